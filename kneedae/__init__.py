@@ -1,0 +1,35 @@
+"""kneedae: a two-dimensional dynamic model of the tibiofemoral knee joint.
+
+Layers, each importing only those above it in this list:
+
+- :mod:`kneedae.parameters`: parameter sets (data, TOML), validation;
+- :mod:`kneedae.model`: the equations, built once in CasADi;
+- :mod:`kneedae.solution`: the one result type;
+- :mod:`kneedae.solvers`: Newmark and IDAS, one interface;
+- :mod:`kneedae.api`: ``simulate``;
+- :mod:`kneedae.plots`, :mod:`kneedae.cli`: figures and the command line.
+"""
+
+from .api import METHODS, get_model, make_solver, simulate
+from .model import KneeModel
+from .parameters import ParameterError, Parameters, load_parameters, preset
+from .solution import SimulationError, Solution
+from .solvers import NewmarkSolver, Solver
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "METHODS",
+    "KneeModel",
+    "NewmarkSolver",
+    "ParameterError",
+    "Parameters",
+    "SimulationError",
+    "Solution",
+    "Solver",
+    "get_model",
+    "load_parameters",
+    "make_solver",
+    "preset",
+    "simulate",
+]

@@ -1,0 +1,370 @@
+"""Parameter sets: loading, validation, overrides and writing.
+
+A parameter set is data: a nested mapping with the sections of the ``paper`` preset
+(``kneedae/presets/paper.toml``). A user file is merged key by key onto the preset unless it says
+``preset = "none"``, in which case it must be complete. Ligaments form a table of any number of
+named entries; an entry whose name is not in the preset must be complete.
+
+Every check runs when a set is built, and a failure raises :class:`ParameterError` naming the
+dotted key and the bad value.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterable, Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+LOAD_SHAPES = ("engin", "half-sine", "rectangular")
+
+
+class ParameterError(ValueError):
+    """A parameter has a bad key or value. ``str(err)`` is one line naming both."""
+
+    def __init__(self, key: str, value: Any, reason: str):
+        self.key, self.value, self.reason = key, value, reason
+        super().__init__(f"parameter {key} = {_show(value)}: {reason}")
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+# --- the schema: one checker per kind of value ---------------------------------------------
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(key, value, "expected a number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ParameterError(key, value, "must be finite")
+    return value
+
+
+def _positive(key: str, value: Any) -> float:
+    value = _number(key, value)
+    if value <= 0:
+        raise ParameterError(key, value, "must be positive")
+    return value
+
+
+def _nonnegative(key: str, value: Any) -> float:
+    value = _number(key, value)
+    if value < 0:
+        raise ParameterError(key, value, "must be >= 0")
+    return value
+
+
+def _strain(key: str, value: Any) -> float:
+    value = _number(key, value)
+    if value <= -1:
+        raise ParameterError(key, value, "must be > -1 (a strain)")
+    return value
+
+
+def _vector(key: str, value: Any, length: int | None = None, min_length: int = 1) -> list[float]:
+    if not isinstance(value, list):
+        raise ParameterError(key, value, "expected a list of numbers")
+    if length is not None and len(value) != length:
+        raise ParameterError(key, value, f"expected {length} numbers, got {len(value)}")
+    if len(value) < min_length:
+        raise ParameterError(key, value, f"expected at least {min_length} numbers")
+    return [_number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+
+
+def _point(key: str, value: Any) -> list[float]:
+    return _vector(key, value, length=2)
+
+
+def _profile(key: str, value: Any) -> list[float]:
+    return _vector(key, value, min_length=2)
+
+
+def _domain(key: str, value: Any) -> list[float]:
+    low, high = _vector(key, value, length=2)
+    if not low < high:
+        raise ParameterError(key, value, "empty domain: need lower < upper")
+    return [low, high]
+
+
+def _direction(key: str, value: Any) -> list[float]:
+    vec = _vector(key, value, length=2)
+    if math.hypot(*vec) == 0:
+        raise ParameterError(key, value, "direction must be non-zero")
+    return vec
+
+
+def _shape(key: str, value: Any) -> str:
+    if value not in LOAD_SHAPES:
+        raise ParameterError(key, value, f"unknown load shape; choose one of {', '.join(LOAD_SHAPES)}")
+    return value
+
+
+SCHEMA: dict[str, dict[str, Any]] = {
+    "femur": {"profile": _profile, "domain": _domain},
+    "tibia": {"profile": _profile, "domain": _domain},
+    "body": {
+        "mass": _positive,
+        "leg_mass_fraction": _positive,
+        "tibia_length": _positive,
+        "gyration_ratio": _positive,
+    },
+    "load": {
+        "shape": _shape,
+        "peak": _nonnegative,
+        "duration": _positive,
+        "direction": _direction,
+        "moment": _number,
+    },
+    "friction": {"mu": _nonnegative, "slip_velocity": _positive},
+    "gravity": {"vector": _point},
+    "initial": {"flexion_deg": _number, "tibia_contact": _number},
+    "simulation": {"t_end": _positive, "dt": _positive},
+}
+LIGAMENTS_SCHEMA = {"initial_strain": _strain}
+LIGAMENT_SCHEMA = {"stiffness": _positive, "tibia": _point, "femur": _point}
+LIGAMENT_OPTIONAL = {"reference_length": _positive}
+
+
+def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Check a complete nested mapping and return a normalised deep copy."""
+    if not isinstance(raw, Mapping):
+        raise ParameterError("<file>", raw, "expected a table of sections")
+    out: dict[str, Any] = {}
+    for section in raw:
+        if section not in SCHEMA and section != "ligaments":
+            raise ParameterError(section, raw[section], "unknown section")
+    for section, fields in SCHEMA.items():
+        table = raw.get(section)
+        if not isinstance(table, Mapping):
+            raise ParameterError(section, table, "missing or not a table")
+        for key in table:
+            if key not in fields:
+                raise ParameterError(f"{section}.{key}", table[key], "unknown key")
+        out[section] = {}
+        for key, check in fields.items():
+            if key not in table:
+                raise ParameterError(f"{section}.{key}", None, "missing")
+            out[section][key] = check(f"{section}.{key}", table[key])
+    out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
+    return out
+
+
+def _validate_ligaments(table: Any) -> dict[str, Any]:
+    if not isinstance(table, Mapping):
+        raise ParameterError("ligaments", table, "missing or not a table")
+    out: dict[str, Any] = {}
+    for key, check in LIGAMENTS_SCHEMA.items():
+        if key not in table:
+            raise ParameterError(f"ligaments.{key}", None, "missing")
+        out[key] = check(f"ligaments.{key}", table[key])
+    names = [k for k in table if k not in LIGAMENTS_SCHEMA]
+    if not names:
+        raise ParameterError("ligaments", table, "no ligament given")
+    for name in names:
+        entry, prefix = table[name], f"ligaments.{name}"
+        if not isinstance(entry, Mapping):
+            raise ParameterError(prefix, entry, "unknown key (a ligament must be a table)")
+        if not name.isidentifier():
+            raise ParameterError(prefix, name, "a ligament name must be a plain identifier")
+        for key in entry:
+            if key not in LIGAMENT_SCHEMA and key not in LIGAMENT_OPTIONAL:
+                raise ParameterError(f"{prefix}.{key}", entry[key], "unknown key")
+        clean = {}
+        for key, check in LIGAMENT_SCHEMA.items():
+            if key not in entry:
+                raise ParameterError(f"{prefix}.{key}", None, "missing")
+            clean[key] = check(f"{prefix}.{key}", entry[key])
+        for key, check in LIGAMENT_OPTIONAL.items():
+            if key in entry:
+                clean[key] = check(f"{prefix}.{key}", entry[key])
+        out[name] = clean
+    return out
+
+
+# --- the public type ------------------------------------------------------------------------
+
+
+class Parameters:
+    """A validated parameter set.
+
+    Read values with dotted keys (``params["ligaments.MC.stiffness"]``) or through
+    :attr:`data`; derive changed sets with :meth:`updated`. Instances are never mutated.
+    """
+
+    def __init__(self, data: Mapping[str, Any]):
+        self._data = _validate(data)
+
+    @property
+    def data(self) -> dict[str, Any]:
+        """A deep copy of the nested mapping."""
+        return copy.deepcopy(self._data)
+
+    @property
+    def ligament_names(self) -> list[str]:
+        """Ligament names in file order."""
+        return [k for k in self._data["ligaments"] if k not in LIGAMENTS_SCHEMA]
+
+    def __getitem__(self, key: str) -> Any:
+        node: Any = self._data
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise KeyError(key)
+            node = node[part]
+        return copy.deepcopy(node)
+
+    def __contains__(self, key: str) -> bool:
+        try:
+            self[key]
+        except KeyError:
+            return False
+        return True
+
+    def updated(self, changes: Mapping[str, Any]) -> Parameters:
+        """A new set with dotted keys replaced; raises :class:`ParameterError` on a bad one."""
+        data = self.data
+        for key, value in changes.items():
+            _set_dotted(data, key, value)
+        return Parameters(data)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Parameters) and self._data == other._data
+
+    def __repr__(self) -> str:
+        return f"Parameters(ligaments={self.ligament_names}, body.mass={self['body.mass']})"
+
+    def to_toml(self) -> str:
+        """A complete TOML file (``preset = "none"``) that :func:`load_parameters` reads back."""
+        lines = ['preset = "none"', ""]
+        for section in ("femur", "tibia"):
+            lines += _toml_table(section, self._data[section])
+        lig = self._data["ligaments"]
+        lines += _toml_table("ligaments", {k: lig[k] for k in LIGAMENTS_SCHEMA})
+        for name in self.ligament_names:
+            lines += _toml_table(f"ligaments.{name}", lig[name])
+        for section in SCHEMA:
+            if section not in ("femur", "tibia"):
+                lines += _toml_table(section, self._data[section])
+        return "\n".join(lines)
+
+    def save(self, path: str | Path) -> None:
+        """Write :meth:`to_toml` to ``path``."""
+        Path(path).write_text(self.to_toml())
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return repr(float(value))
+
+
+def _toml_table(name: str, table: Mapping[str, Any]) -> list[str]:
+    return [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    if not all(parts):
+        raise ParameterError(key, value, "malformed key")
+    node = data
+    for depth, part in enumerate(parts[:-1]):
+        if part not in node:
+            if parts[0] == "ligaments" and depth == 1:
+                node[part] = {}  # a new ligament; validation asks for the rest of its keys
+            else:
+                raise ParameterError(key, value, "unknown key")
+        node = node[part]
+        if not isinstance(node, dict):
+            raise ParameterError(key, value, "unknown key")
+    if parts[-1] not in node and not (parts[0] == "ligaments" and len(parts) in (2, 3)):
+        raise ParameterError(key, value, "unknown key")
+    node[parts[-1]] = value
+
+
+def _merge(base: dict[str, Any], extra: Mapping[str, Any], prefix: str = "") -> None:
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
+            _merge(base[key], value, f"{prefix}{key}.")
+        else:
+            base[key] = copy.deepcopy(value)
+
+
+def preset(name: str = "paper") -> Parameters:
+    """A parameter set shipped with the package (``paper``)."""
+    try:
+        text = resources.files("kneedae.presets").joinpath(f"{name}.toml").read_text()
+    except FileNotFoundError:
+        raise ParameterError("preset", name, "no such preset") from None
+    return Parameters(tomllib.loads(text))
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """Parse one ``KEY=VALUE`` override; the value is TOML, or else a bare string."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ParameterError(text, text, "expected KEY=VALUE")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()
+    return key, parsed
+
+
+def load_parameters(
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] | None = None,
+) -> Parameters:
+    """Load a parameter set.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A TOML file, merged onto the ``paper`` preset unless it says ``preset = "none"``
+        (or names another preset). Default: the ``paper`` preset alone.
+    overrides : mapping or iterable of "KEY=VALUE" strings, optional
+        Dotted keys applied last, e.g. ``{"friction.mu": 0.02}`` or ``["body.mass=50"]``.
+
+    Raises
+    ------
+    ParameterError
+        On an unreadable file, an unknown key, a wrong type or a bad value.
+    """
+    data = preset().data
+    if path is not None:
+        try:
+            raw = tomllib.loads(Path(path).read_text())
+        except OSError as err:
+            raise ParameterError("--config", str(path), f"cannot read file ({err.strerror})") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ParameterError("--config", str(path), f"not valid TOML ({err})") from None
+        base = raw.pop("preset", "paper")
+        if base == "none":
+            data = {}
+        elif base != "paper":
+            data = preset(base).data if isinstance(base, str) else _bad_preset(base)
+        _merge(data, raw)
+    params = Parameters(data)
+    return apply_overrides(params, overrides) if overrides else params
+
+
+def apply_overrides(params: Parameters, overrides: Mapping[str, Any] | Iterable[str]) -> Parameters:
+    """``params`` with dotted-key overrides: a mapping, or ``"KEY=VALUE"`` strings."""
+    items = overrides.items() if isinstance(overrides, Mapping) else map(parse_assignment, overrides)
+    return params.updated(dict(items))
+
+
+def _bad_preset(value: Any) -> dict[str, Any]:
+    raise ParameterError("preset", value, "expected a preset name or \"none\"")

@@ -1,0 +1,70 @@
+"""What every solver shares: the interface and the run-stopping checks."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from ..model import KneeModel
+from ..parameters import Parameters
+from ..solution import SimulationError, Solution
+
+
+class Solver(ABC):
+    """A solver takes a model and a parameter set and returns a :class:`~kneedae.Solution`.
+
+    Subclasses implement :meth:`solve`; a failed run raises :class:`~kneedae.SimulationError`
+    carrying the solution up to the last good time.
+    """
+
+    #: Name written as ``solver`` in summary.json.
+    name: str = ""
+
+    @abstractmethod
+    def solve(self, model: KneeModel, params: Parameters, t_end: float | None = None) -> Solution:
+        """Integrate from the consistent initial state to ``t_end`` (default ``simulation.t_end``)."""
+
+    @property
+    @abstractmethod
+    def settings(self) -> dict:
+        """The solver's options, as written to summary.json."""
+
+
+def first_violation(params: Parameters, t: np.ndarray, s: np.ndarray, N: np.ndarray) -> tuple[int, str, float, str] | None:
+    """The first row where the single-point contact model stops holding, or None.
+
+    Returns ``(row, cause, value, detail)``: lift-off when N <= 0, ``domain`` when a contact point
+    leaves its profile's validity interval.
+    """
+    lo1, hi1 = params["femur.domain"]
+    lo2, hi2 = params["tibia.domain"]
+    bad_n = N <= 0
+    bad_f = (s[:, 0] < lo1) | (s[:, 0] > hi1)
+    bad_t = (s[:, 1] < lo2) | (s[:, 1] > hi2)
+    bad = bad_n | bad_f | bad_t | ~np.isfinite(N)
+    if not bad.any():
+        return None
+    i = int(np.argmax(bad))
+    if bad_n[i] or not np.isfinite(N[i]):
+        return i, "lift-off", float(N[i]), "contact force N <= 0: the bones separate, single-point contact no longer holds"
+    if bad_f[i]:
+        return i, "domain", float(s[i, 0]), f"femoral contact point xc left the femur's domain [{lo1}, {hi1}]"
+    return i, "domain", float(s[i, 1]), f"tibial contact point xc' left the tibia's domain [{lo2}, {hi2}]"
+
+
+def time_grid(t_end: float, dt: float) -> np.ndarray:
+    """Uniform steps of ``dt`` from 0, the last one shortened to land on ``t_end`` exactly."""
+    n = int(np.ceil(t_end / dt - 1e-9))
+    t = np.arange(n + 1) * dt
+    t[-1] = t_end
+    return t
+
+
+def stop(sol: Solution, row: int, cause: str, value: float, detail: str) -> SimulationError:
+    """A SimulationError at ``row`` with the solution up to the row before, marked incomplete."""
+    partial = sol.truncated(max(row, 1))
+    err = SimulationError(float(sol.t[row]), cause, value, detail)
+    partial.complete, partial.error = False, str(err)
+    err.solution = partial
+    return err
