@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import sys
+import tempfile
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -31,7 +36,9 @@ class Solver(ABC):
         """The solver's options, as written to summary.json."""
 
 
-def first_violation(params: Parameters, t: np.ndarray, s: np.ndarray, N: np.ndarray) -> tuple[int, str, float, str] | None:
+def first_violation(
+    params: Parameters, t: np.ndarray, s: np.ndarray, N: np.ndarray
+) -> tuple[int, str, float, str] | None:
     """The first row where the single-point contact model stops holding, or None.
 
     Returns ``(row, cause, value, detail)``: lift-off when N <= 0, ``domain`` when a contact point
@@ -47,7 +54,8 @@ def first_violation(params: Parameters, t: np.ndarray, s: np.ndarray, N: np.ndar
         return None
     i = int(np.argmax(bad))
     if bad_n[i] or not np.isfinite(N[i]):
-        return i, "lift-off", float(N[i]), "contact force N <= 0: the bones separate, single-point contact no longer holds"
+        detail = "contact force N <= 0: the bones separate, single-point contact no longer holds"
+        return i, "lift-off", float(N[i]), detail
     if bad_f[i]:
         return i, "domain", float(s[i, 0]), f"femoral contact point xc left the femur's domain [{lo1}, {hi1}]"
     return i, "domain", float(s[i, 1]), f"tibial contact point xc' left the tibia's domain [{lo2}, {hi2}]"
@@ -68,3 +76,34 @@ def stop(sol: Solution, row: int, cause: str, value: float, detail: str) -> Simu
     partial.complete, partial.error = False, str(err)
     err.solution = partial
     return err
+
+
+@contextlib.contextmanager
+def casadi_errors_quiet():
+    """Hold back what CasADi writes to stderr while a call fails.
+
+    A failing CasADi call dumps every input of every nested Function to stderr (through Python's
+    ``sys.stderr`` or the C stream) before it raises; the solvers turn the failure into one
+    SimulationError instead. Text written by a call that succeeds is passed on.
+    """
+    sys.stderr.flush()
+    saved_fd, saved_stream = os.dup(2), sys.stderr
+    buffer = io.StringIO()
+    with tempfile.TemporaryFile() as capture:
+        os.dup2(capture.fileno(), 2)
+        sys.stderr = buffer
+        failed = False
+        try:
+            yield
+        except Exception:
+            failed = True
+            raise
+        finally:
+            sys.stderr = saved_stream
+            os.dup2(saved_fd, 2)
+            os.close(saved_fd)
+            if not failed:
+                capture.seek(0)
+                text = capture.read().decode(errors="replace") + buffer.getvalue()
+                if text:
+                    sys.stderr.write(text)

@@ -26,7 +26,7 @@ import numpy as np
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import SimulationError, Solution
-from .base import Solver, first_violation, stop, time_grid
+from .base import Solver, casadi_errors_quiet, first_violation, stop, time_grid
 
 STATE_SIZE = 12  # q (3), s (2), N (1), v (3), a (3)
 
@@ -63,7 +63,7 @@ class _Stepper:
         else:
             solver = ca.rootfinder(
                 "newmark_newton", "newton", self.residual,
-                {"abstol": abstol, "abstolStep": 1e-16, "max_iter": max_iter, "error_on_fail": True},
+                {"abstol": abstol, "abstolStep": 1e-15, "max_iter": max_iter, "error_on_fail": True},
             )
             xn_mx = ca.MX.sym("x_n", STATE_SIZE)
             t, h = ca.MX.sym("t"), ca.MX.sym("h")
@@ -109,8 +109,11 @@ class NewmarkSolver(Solver):
         One linearisation per step about the previous state (the seed's procedure) instead of a
         converged Newton solve. Not checked for convergence: it is first-order consistent only
         in the constraint error it leaves, which is reported in the solution.
-    abstol : float, default 1e-12
-        Newton tolerance on the scaled residual (m, rad).
+    abstol : float, default 1e-14
+        Newton tolerance on the scaled residual (m, rad). Tight on purpose: the average-acceleration
+        rule has an undamped period-2h mode in the contact force (it is applied to the index-3
+        system), and the Newton tolerance feeds it; 1e-12 lets it reach ~14 N at h = 2.5e-5 s,
+        1e-14 keeps it below ~0.5 N there and ~0.04 N at the default h = 1e-4 s.
     max_iter : int, default 30
         Newton iterations before a step counts as failed.
     max_halvings : int, default 6
@@ -119,7 +122,7 @@ class NewmarkSolver(Solver):
         Steps per ``mapaccum`` call; the checks for lift-off and domain exits run after each.
     """
 
-    def __init__(self, dt: float | None = None, linearised: bool = False, abstol: float = 1e-12,
+    def __init__(self, dt: float | None = None, linearised: bool = False, abstol: float = 1e-14,
                  max_iter: int = 30, max_halvings: int = 6, chunk: int = 500):
         if dt is not None and not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
@@ -152,19 +155,21 @@ class NewmarkSolver(Solver):
             n = min(self.chunk, n_steps - done)
             t_row, h_row = grid[done + 1:done + n + 1][None, :], steps[done:done + n][None, :]
             try:
-                block = np.array(stepper.march(n)(states[done], t_row, h_row, init.p, init.l)).T
+                with casadi_errors_quiet():
+                    block = np.array(stepper.march(n)(states[done], t_row, h_row, init.p, init.l)).T
             except RuntimeError:
                 block, failure = self._step_by_step(stepper, states[done], grid[done:done + n + 1], init, stats)
             states[done + 1:done + 1 + len(block)] = block
             stats["chunks"] += 1
             rows = slice(0, done + 1 + len(block))
+            done += len(block)
             bad = first_violation(params, grid[rows], states[rows, 3:5], states[rows, 5])
             if bad is not None:
                 failure = ("violation",) + bad
-                break
-            done += len(block)
+                done = bad[0]
 
         last = done + 1
+        stats["steps"] = last - 1
         sol = Solution.from_states(
             model, params, grid[:last], states[:last, 0:3], states[:last, 3:5], states[:last, 5],
             states[:last, 6:9], states[:last, 9:12], method=self.name, settings=settings, stats=stats,
@@ -185,7 +190,11 @@ class NewmarkSolver(Solver):
             err.solution = partial
             raise err
         if not self.linearised and stats["step_retries"] == 0:
-            stats["max_newton_residual"] = self._max_residual(stepper, states, grid, init)
+            worst = self._max_residual(stepper, states, grid, init)
+            stats["max_newton_residual"] = worst
+            if worst > 1e3 * self.abstol:  # a step accepted without converging: never pass it on
+                raise SimulationError(float(grid[-1]), "newton", worst, "a Newmark step was accepted with a "
+                                      "residual far above the Newton tolerance")
         return sol
 
     def _step_by_step(self, stepper: _Stepper, x0: np.ndarray, grid: np.ndarray, init, stats: dict):
@@ -203,7 +212,8 @@ class NewmarkSolver(Solver):
 
     def _advance(self, stepper, x, t0, t1, init, depth, stats):
         try:
-            return np.array(stepper.step(x, t1, t1 - t0, init.p, init.l)).ravel()
+            with casadi_errors_quiet():
+                return np.array(stepper.step(x, t1, t1 - t0, init.p, init.l)).ravel()
         except RuntimeError:
             if depth >= self.max_halvings:
                 raise _GiveUp(t0, t1 - t0) from None

@@ -1,0 +1,146 @@
+"""The ``kneedae`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .api import METHODS, get_model, make_solver
+from .parameters import ParameterError, load_parameters
+from .solution import SimulationError, Solution
+
+
+class UserError(Exception):
+    """A mistake in the command's input: reported in one line, exit status 2."""
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _add_case_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE",
+                        help="TOML parameter file, merged onto the paper preset (default: the paper preset)")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                        help="override one parameter by its dotted key, e.g. --set friction.mu=0.02 "
+                             "(repeatable; the value is TOML: numbers, [lists], strings)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kneedae",
+        description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
+                    "fixed femur, tibia in plane motion, rigid single-point contact, nonlinear ligaments, "
+                    "friction. Solved by Newmark's method or by SUNDIALS IDAS.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    sim = sub.add_parser(
+        "simulate", help="run the impulse simulation and write trajectory.csv, summary.json and plots",
+        description="Run the impulse simulation on the paper preset (or --config/--set) and write "
+                    "trajectory.csv, summary.json and three PNG plots into --out.",
+    )
+    _add_case_options(sim)
+    sim.add_argument("--dt", type=_positive_float, metavar="H",
+                     help="step size in s; sets simulation.dt (default 1e-4); the output grid for IDAS")
+    sim.add_argument("--t-end", type=_positive_float, metavar="T",
+                     help="end time in s; sets simulation.t_end (default 0.2)")
+    sim.add_argument("--method", choices=METHODS, default="newmark",
+                     help="newmark: converged Newton per step (default); newmark-linearised: one "
+                          "linearisation per step, as in the paper; idas: SUNDIALS IDAS on the index-reduced DAE")
+    sim.add_argument("--rtol", type=_positive_float, help="IDAS relative tolerance (default 1e-8)")
+    sim.add_argument("--atol", type=_positive_float, help="IDAS absolute tolerance (default 1e-10)")
+    sim.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
+    sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
+    sim.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def _load(args: argparse.Namespace):
+    overrides = list(args.overrides)
+    if getattr(args, "dt", None) is not None:
+        overrides.append(f"simulation.dt={args.dt!r}")
+    if getattr(args, "t_end", None) is not None:
+        overrides.append(f"simulation.t_end={args.t_end!r}")
+    params = load_parameters(args.config, overrides)
+    model = get_model(params)
+    model.initial_pose(params)  # an initial pose without contact is a parameter error, found now
+    return params, model
+
+
+def _report(sol: Solution, out: Path, files: list[Path]) -> None:
+    summary = sol.summary()
+    if not sol.complete:
+        print(f"INCOMPLETE RUN, stopped {sol.error}")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    peak = summary["peak"]
+    print(f"peak contact force {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
+    for name in sol.ligaments:
+        item = peak[f"force_{name}"]
+        print(f"peak {name} force {item['value']:.2f} N at t = {item['time']:.4f} s")
+    flex = summary["min_flexion_deg"]
+    print(f"minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s "
+          f"({sol.method}, {sol.steps} steps, {sol.wall_time * 1e3:.1f} ms)")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    params, model = _load(args)
+    if args.method == "idas":
+        options = {k: v for k, v in (("rtol", args.rtol), ("atol", args.atol)) if v is not None}
+    elif args.rtol is not None or args.atol is not None:
+        raise UserError("--rtol/--atol apply to --method idas only")
+    else:
+        options = {}
+    solver = make_solver(args.method, **options)
+    status = 0
+    try:
+        sol = solver.solve(model, params)
+    except SimulationError as err:
+        if err.solution is None:
+            raise
+        sol, status = err.solution, 1
+    out = Path(args.out)
+    try:
+        files = list(sol.save(out).values())
+        if not args.no_plots:
+            from .plots import save_plots
+
+            files += save_plots(sol, out)
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    _report(sol, out, files)
+    if status:
+        print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
+              f"are in {out} (summary.json status \"incomplete\")", file=sys.stderr)
+    return status
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except (ParameterError, UserError) as err:
+        print(f"kneedae: error: {err}", file=sys.stderr)
+        return 2
+    except SimulationError as err:
+        print(f"kneedae: run failed: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("kneedae: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""Figures of a Solution (PNG, matplotlib's Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .model import KneeModel  # noqa: E402
+from .parameters import Parameters  # noqa: E402
+from .solution import Solution  # noqa: E402
+
+PLOT_FILES = ("motion.png", "ligament_forces.png", "contact_vs_flexion.png")
+
+
+def _title(sol: Solution) -> str:
+    status = "" if sol.complete else "  [INCOMPLETE]"
+    return f"{sol.method}, mu = {sol.params['friction.mu']:g}, body mass = {sol.params['body.mass']:g} kg{status}"
+
+
+def plot_motion(sol: Solution, path: str | Path) -> None:
+    """Flexion angle and the two contact points against time."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    ax1.plot(sol.t, sol["flexion_deg"], color="k")
+    ax1.set_ylabel("flexion angle (deg)")
+    ax2.plot(sol.t, sol["xc"] * 1e3, label="xc, on the femur (fixed frame)")
+    ax2.plot(sol.t, sol["xc_tibia"] * 1e3, label="xc', on the tibia (tibial frame)")
+    ax2.set_ylabel("contact point (mm)")
+    ax2.set_xlabel("time (s)")
+    ax2.legend()
+    ax1.set_title(_title(sol))
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_ligament_forces(sol: Solution, path: str | Path) -> None:
+    """Each ligament's force against time (the paper's Figs. 4-5 view)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name in sol.ligaments:
+        ax.plot(sol.t, sol[f"force_{name}"], label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("ligament force (N)")
+    ax.set_title(_title(sol))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_contact_vs_flexion(sol: Solution, path: str | Path) -> None:
+    """Contact force and friction force against the flexion angle (the paper's Fig. 3 view)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    flex = sol["flexion_deg"]
+    ax.plot(flex, sol["contact_force"], color="k", label="contact force N")
+    ax.plot(flex, sol["friction_force"], color="k", ls="--", label="friction force (signed, tangential)")
+    ax.set_xlabel("flexion angle (deg)")
+    ax.set_ylabel("force (N)")
+    ax.set_title(_title(sol))
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def save_plots(sol: Solution, out_dir: str | Path) -> list[Path]:
+    """The three standard figures, written into ``out_dir``."""
+    out = Path(out_dir)
+    paths = [out / name for name in PLOT_FILES]
+    plot_motion(sol, paths[0])
+    plot_ligament_forces(sol, paths[1])
+    plot_contact_vs_flexion(sol, paths[2])
+    return paths
+
+
+def plot_geometry(model: KneeModel, params: Parameters, path: str | Path, sol: Solution | None = None,
+                  times: tuple[float, ...] = ()) -> None:
+    """The femur, the tibia and the ligaments at the initial pose (and at ``times`` of ``sol``)."""
+    poses = [("t = 0", *model.initial_pose(params))]
+    for t in times:
+        i = int(np.argmin(np.abs(sol.t - t)))
+        poses.append((f"t = {sol.t[i]:.3f} s", sol.q[i], sol.s[i]))
+    poly = np.polynomial.polynomial
+    f1, f2 = np.array(params["femur.profile"]), np.array(params["tibia.profile"])
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    x = np.linspace(*params["femur.domain"], 200)
+    ax.plot(x, poly.polyval(x, f1), color="k", lw=2, label="femoral profile (fixed)")
+    ax.fill_between(x, poly.polyval(x, f1), poly.polyval(x, f1).min() - 0.02, color="0.85")
+    xt = np.linspace(*params["tibia.domain"], 100)
+    for k, (label, q, s) in enumerate(poses):
+        rot = np.array([[np.cos(q[2]), -np.sin(q[2])], [np.sin(q[2]), np.cos(q[2])]])
+        shade = 1.0 - 0.6 * k / max(len(poses) - 1, 1)
+        pts = q[:2, None] + rot @ np.vstack([xt, poly.polyval(xt, f2)])
+        axis = q[:2, None] + rot @ np.array([[0, 0], [0, poly.polyval(0, f2)]])
+        ax.plot(*pts, color=(0.1, 0.3, 0.8, shade), lw=2, label=f"tibial profile, {label}")
+        ax.plot(*axis, color=(0.1, 0.3, 0.8, shade), lw=1, ls=":")
+        ax.plot(*q[:2], "o", color=(0.1, 0.3, 0.8, shade))
+        ax.plot(s[0], poly.polyval(s[0], f1), "x", color="r")
+        for name in model.ligaments:
+            lig = params["ligaments"][name]
+            tib = q[:2] + rot @ np.array(lig["tibia"])
+            fem = np.array(lig["femur"])
+            ax.plot([tib[0], fem[0]], [tib[1], fem[1]], color=(0.7, 0.2, 0.1, shade), lw=1.5)
+            if k == 0:
+                ax.annotate(name, (0.5 * (tib[0] + fem[0]), 0.5 * (tib[1] + fem[1])), fontsize=9)
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m), femoral frame")
+    ax.set_ylabel("Y (m)")
+    ax.set_title("Knee model: femur fixed, tibia in plane motion; ligaments in red")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

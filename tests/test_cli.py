@@ -1,0 +1,93 @@
+"""The command line: files written, messages, exit codes."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from kneedae.cli import main
+
+HEADER = ("t,flexion_deg,alpha,x0,y0,xc,xc_tibia,contact_force,friction_force,slip_velocity,load,"
+          "length_MC,length_LC,length_AC,length_PC,force_MC,force_LC,force_AC,force_PC")
+
+
+def run(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "kneedae", *args], cwd=cwd, capture_output=True, text=True)
+
+
+def test_simulate_writes_results_in_a_fresh_folder(tmp_path):
+    proc = run("simulate", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "results"
+    assert (out / "trajectory.csv").read_text().splitlines()[0] == HEADER
+    for name in ("motion.png", "ligament_forces.png", "contact_vs_flexion.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["steps"] == 2000 and summary["solver"] == "newmark"
+    assert summary["parameters"]["friction"]["mu"] == 0.008
+    assert summary["max_constraint_residual"] < 1e-9
+    with open(out / "trajectory.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 2001
+    peak = max(float(r["contact_force"]) for r in rows)
+    assert summary["peak"]["contact_force"]["value"] == pytest.approx(peak)
+    assert "results" in proc.stdout and "peak contact force" in proc.stdout and "minimum flexion" in proc.stdout
+    assert proc.stderr == ""
+
+
+def test_options_reach_the_run(tmp_path):
+    code = main(["simulate", "--set", "friction.mu=0.02", "--dt", "2e-4", "--t-end", "0.05",
+                 "--out", str(tmp_path / "o"), "--no-plots"])
+    assert code == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["steps"] == 250 and summary["t_end"] == 0.05
+    assert summary["parameters"]["friction"]["mu"] == 0.02
+    assert not (tmp_path / "o" / "motion.png").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--set", "friction.mu=-1"], "parameter friction.mu = -1.0: must be >= 0"),
+    (["--set", "body.mass=abc"], "parameter body.mass = 'abc': expected a number"),
+    (["--set", "ligaments.MC.stifness=1"], "parameter ligaments.MC.stifness = 1: unknown key"),
+    (["--set", "femur.domain=[1, 0]"], "parameter femur.domain = [1, 0]: empty domain"),
+    (["--set", "initial.flexion_deg=80"], "parameter initial.flexion_deg = 80.0: no contact point"),
+    (["--set", "nokey"], "expected KEY=VALUE"),
+    (["--config", "missing.toml"], "parameter --config = 'missing.toml': cannot read file"),
+])
+def test_bad_input_is_one_line(tmp_path, monkeypatch, capsys, args, needle):
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", *args]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and err.startswith("kneedae: error: ")
+    assert not (tmp_path / "results").exists()
+
+
+def test_bad_file_is_one_line_without_traceback(tmp_path):
+    (tmp_path / "p.toml").write_text("[body]\nmass = -70\n")
+    proc = run("simulate", "--config", "p.toml", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "kneedae: error: parameter body.mass = -70.0: must be positive"
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert not (tmp_path / "results").exists()
+
+
+def test_failed_run_writes_what_it_computed_marked_incomplete(tmp_path):
+    proc = run("simulate", "--set", "load.peak=3000", "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert "INCOMPLETE" in proc.stderr and "domain" in proc.stderr and "t = 0.027" in proc.stderr
+    assert "Traceback" not in proc.stderr and "Input 0" not in proc.stderr
+    summary = json.loads((tmp_path / "results" / "summary.json").read_text())
+    assert summary["status"] == "incomplete" and "domain" in summary["error"]
+    rows = (tmp_path / "results" / "trajectory.csv").read_text().splitlines()
+    assert rows[0] == HEADER and float(rows[-1].split(",")[0]) == pytest.approx(summary["t_end"])
+    assert proc.stdout.startswith("INCOMPLETE RUN")
+
+
+def test_help_explains_every_option(tmp_path):
+    proc = run("simulate", "--help", cwd=tmp_path)
+    for option in ("--config", "--set", "--dt", "--t-end", "--out", "--method", "--rtol", "--atol"):
+        assert option in proc.stdout
+    top = run("--help", cwd=tmp_path)
+    assert "simulate" in top.stdout and top.returncode == 0

@@ -1,0 +1,106 @@
+"""The Newmark solver: constraints, energy, order of accuracy, failures that stop the run."""
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+
+
+def test_constraints_hold_at_every_output_time(default_run):
+    assert default_run.complete
+    assert len(default_run.t) == 2001 and default_run.t[-1] == 0.2
+    for name in ("constraint_x", "constraint_y", "constraint_tangent"):
+        assert np.max(np.abs(default_run[name])) < 1e-9
+    assert default_run.stats["max_newton_residual"] < 1e-13
+
+
+def test_energy_balance_without_friction_drifts_at_second_order(paper):
+    """Drift found (max |E(t) - E(0) - W(t)|, mu = 0): about 3.4e-6 J at h = 2e-4 s and 8.5e-7 J
+    at h = 1e-4 s, against a kinetic energy of order 1e-2 J; halving h divides it by 4.0."""
+    frictionless = paper.updated({"friction.mu": 0.0})
+    drift = {}
+    for h in (2e-4, 1e-4):
+        sol = kd.simulate(frictionless, dt=h)
+        drift[h] = np.max(np.abs(sol.energy_balance()))
+    assert drift[1e-4] < 1.5e-6
+    assert 3.5 < drift[2e-4] / drift[1e-4] < 4.5
+    assert np.max(sol["kinetic_energy"]) > 1e3 * drift[1e-4]  # the balance is not trivially small
+
+
+def test_friction_dissipates(paper, default_run):
+    dissipated = -np.trapezoid(default_run["friction_power"], default_run.t)
+    assert dissipated > 0
+    assert np.max(np.abs(default_run.energy_balance())) < 2e-6
+
+
+def _error(sol, ref, name):
+    step = int(round((sol.t[1] - sol.t[0]) / (ref.t[1] - ref.t[0])))
+    return np.max(np.abs(sol[name] - ref[name][::step]))
+
+
+def test_observed_order_is_two(paper):
+    """Errors against h = 2.5e-5 s: flexion 2.6e-4, 6.7e-5, 1.7e-5 deg at h = 4e-4, 2e-4, 1e-4 s."""
+    ref = kd.simulate(paper, dt=2.5e-5)
+    errors = {h: kd.simulate(paper, dt=h) for h in (4e-4, 2e-4, 1e-4)}
+    for name in ("flexion_deg", "x0", "force_MC"):
+        e = [_error(errors[h], ref, name) for h in (4e-4, 2e-4, 1e-4)]
+        # Richardson against a reference at h/4 inflates the last ratio by (1 - 1/16)/(1 - 1/4)... so
+        # the observed order is taken from the two coarser pairs and must be 2 within 0.25.
+        orders = np.log2([e[0] / e[1], e[1] / e[2]])
+        assert np.all(np.abs(orders - 2) < 0.25), (name, e, orders)
+
+
+def test_grid_lands_on_t_end(paper):
+    sol = kd.simulate(paper, dt=3e-4, t_end=0.01)
+    assert sol.t[-1] == 0.01 and np.all(np.diff(sol.t) > 0) and sol.steps == 34
+
+
+def test_domain_exit_stops_the_run(paper):
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(paper.updated({"load.peak": 3000.0}))
+    err = info.value
+    assert err.cause == "domain" and 0.02 < err.time < 0.03
+    assert abs(err.value) > 0.03  # the tibial domain is [-0.03, 0.03]
+    partial = err.solution
+    assert not partial.complete and partial.t[-1] < err.time
+    assert np.all(np.abs(partial["xc_tibia"]) <= 0.03)
+    assert "t = " in str(err) and "domain" in str(err)
+
+
+def test_lift_off_stops_the_run(paper):
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(paper.updated({"load.direction": [0.0, 1.0], "load.peak": 1000.0}))
+    err = info.value
+    assert err.cause == "lift-off" and err.value <= 0 and 0 < err.time < 0.01
+    assert np.all(err.solution["contact_force"] > 0)
+    assert err.solution.summary()["status"] == "incomplete"
+
+
+def test_newton_failure_is_retried_then_reported(paper):
+    # Three Newton iterations are too few at h = 2e-3 s: halved steps recover for a while, and
+    # the run stops with the time and the smallest step tried.
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(paper, dt=2e-3, max_iter=3, max_halvings=4)
+    err = info.value
+    assert err.cause == "newton" and err.value == pytest.approx(2e-3 / 16)
+    assert err.solution.stats["step_retries"] > 0
+    assert err.solution.t[-1] <= err.time < err.solution.t[-1] + 2e-3
+    # With enough halvings allowed the same settings go through and agree with a plain run.
+    recovered = kd.simulate(paper, dt=1e-3, max_iter=3, max_halvings=6, t_end=0.02)
+    assert recovered.stats["step_retries"] > 0
+    plain = kd.simulate(paper, dt=1e-3, t_end=0.02)
+    assert np.max(np.abs(recovered["flexion_deg"] - plain["flexion_deg"])) < 1e-3
+
+
+@pytest.mark.parametrize("drop,add", [("PC", None), (None, "OBL")])
+def test_any_number_of_ligaments(paper, drop, add):
+    data = paper.data
+    if drop:
+        del data["ligaments"][drop]
+    if add:
+        data["ligaments"][add] = {"stiffness": 1e7, "tibia": [0.0, 0.17], "femur": [0.0, 0.015]}
+    params = kd.Parameters(data)
+    sol = kd.simulate(params, t_end=0.05)
+    names = params.ligament_names
+    assert sol.trajectory_columns[-2 * len(names):] == [f"length_{m}" for m in names] + [f"force_{m}" for m in names]
+    assert np.max(sol.constraint_residual) < 1e-9

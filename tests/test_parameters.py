@@ -1,0 +1,134 @@
+"""Parameter sets: the contract of keys and defaults, validation, overrides, round trips."""
+
+import math
+
+import pytest
+
+import kneedae as kd
+from kneedae.parameters import ParameterError
+
+
+def test_paper_preset_has_model_md_defaults(paper):
+    assert paper["femur.profile"] == [0.04014, -0.247621, -6.889185, -270.4456, -8589.942]
+    assert paper["femur.domain"] == [-0.05, 0.045]
+    assert paper["tibia.profile"] == [0.213373, -0.0456051, 1.073446]
+    assert paper["tibia.domain"] == [-0.03, 0.03]
+    assert paper.ligament_names == ["MC", "LC", "AC", "PC"]
+    assert paper["ligaments.LC.tibia"] == [0.025, 0.178]
+    assert paper["ligaments.PC.stiffness"] == 3.5e7
+    assert paper["ligaments.initial_strain"] == 0.02
+    assert paper["body.mass"] == 70.0 and paper["body.leg_mass_fraction"] == 0.0465
+    assert paper["load.shape"] == "engin" and paper["load.peak"] == 60.0 and paper["load.direction"] == [-1.0, 0.0]
+    assert paper["friction.mu"] == 0.008 and paper["friction.slip_velocity"] == 1e-3
+    assert paper["gravity.vector"] == [0.0, 0.0]
+    assert paper["initial.flexion_deg"] == 30.0 and paper["simulation.dt"] == 1e-4
+
+
+def test_toml_round_trip(paper, tmp_path):
+    changed = paper.updated({"friction.mu": 0.02, "ligaments.MC.reference_length": 0.0675})
+    path = tmp_path / "p.toml"
+    changed.save(path)
+    assert kd.load_parameters(path) == changed
+
+
+def test_user_file_merges_onto_preset(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[friction]\nmu = 0.02\n[ligaments.MC]\nstiffness = 2e7\n")
+    params = kd.load_parameters(path)
+    assert params["friction.mu"] == 0.02
+    assert params["ligaments.MC.stiffness"] == 2e7
+    assert params["ligaments.MC.tibia"] == [0.008, 0.163]
+    assert params["body.mass"] == 70.0
+
+
+def test_any_number_of_ligaments(paper, tmp_path):
+    path = tmp_path / "three.toml"
+    data = paper.data
+    del data["ligaments"]["PC"]
+    text = kd.Parameters(data).to_toml()
+    path.write_text(text)
+    three = kd.load_parameters(path)
+    assert three.ligament_names == ["MC", "LC", "AC"]
+    five = paper.updated({"ligaments.OBL.stiffness": 1e7, "ligaments.OBL.tibia": [0.0, 0.17],
+                          "ligaments.OBL.femur": [0.0, 0.015]})
+    assert five.ligament_names == ["MC", "LC", "AC", "PC", "OBL"]
+
+
+def test_overrides_parse_toml_values(paper):
+    params = kd.load_parameters(None, ["friction.mu=0.02", "load.shape=half-sine", "gravity.vector=[0, -9.81]"])
+    assert params["friction.mu"] == 0.02
+    assert params["load.shape"] == "half-sine"
+    assert params["gravity.vector"] == [0.0, -9.81]
+
+
+BAD = [
+    ("nope.key", "1", "nope", "unknown"),
+    ("friction.coefficient", "0.1", "friction.coefficient", "unknown key"),
+    ("ligaments.MC.stifness", "1e7", "ligaments.MC.stifness", "unknown key"),
+    ("body.mass", '"heavy"', "body.mass", "expected a number"),
+    ("body.mass", "true", "body.mass", "expected a number"),
+    ("body.mass", "nan", "body.mass", "must be finite"),
+    ("load.peak", "inf", "load.peak", "must be finite"),
+    ("body.mass", "0", "body.mass", "must be positive"),
+    ("body.tibia_length", "-0.4", "body.tibia_length", "must be positive"),
+    ("ligaments.AC.stiffness", "-3e7", "ligaments.AC.stiffness", "must be positive"),
+    ("ligaments.AC.reference_length", "0", "ligaments.AC.reference_length", "must be positive"),
+    ("load.duration", "0", "load.duration", "must be positive"),
+    ("simulation.dt", "-1e-4", "simulation.dt", "must be positive"),
+    ("friction.mu", "-0.01", "friction.mu", "must be >= 0"),
+    ("femur.domain", "[0.05, -0.05]", "femur.domain", "empty domain"),
+    ("tibia.domain", "[0.01, 0.01]", "tibia.domain", "empty domain"),
+    ("ligaments.MC.tibia", "[0.01]", "ligaments.MC.tibia", "expected 2 numbers"),
+    ("load.shape", "square", "load.shape", "unknown load shape"),
+    ("ligaments.XY.stiffness", "1e7", "ligaments.XY.tibia", "missing"),
+]
+
+
+@pytest.mark.parametrize("key,value,named,reason", BAD)
+def test_bad_override_names_key_and_value(paper, key, value, named, reason):
+    with pytest.raises(ParameterError) as info:
+        kd.load_parameters(None, [f"{key}={value}"])
+    message = str(info.value)
+    assert named in message and reason in message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize("key,value,named,reason", BAD)
+def test_bad_file_names_key_and_value(paper, tmp_path, key, value, named, reason):
+    section, _, rest = key.rpartition(".")
+    path = tmp_path / "bad.toml"
+    literal = value if value[0] in '[-0123456789"' or value in ("nan", "inf", "true") else f'"{value}"'
+    path.write_text(f"[{section}]\n{rest} = {literal}\n")
+    with pytest.raises(ParameterError) as info:
+        kd.load_parameters(path)
+    assert named in str(info.value) and reason in str(info.value)
+
+
+def test_unreadable_and_invalid_files(tmp_path):
+    with pytest.raises(ParameterError, match="cannot read"):
+        kd.load_parameters(tmp_path / "missing.toml")
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[friction\nmu = 1")
+    with pytest.raises(ParameterError, match="not valid TOML"):
+        kd.load_parameters(broken)
+
+
+def test_initial_pose_without_contact_is_a_parameter_error(paper):
+    model = kd.get_model(paper)
+    for key, value in [("initial.flexion_deg", 80.0), ("initial.tibia_contact", 0.05)]:
+        with pytest.raises(ParameterError) as info:
+            model.initial_pose(paper.updated({key: value}))
+        assert key in str(info.value) and repr(value) in str(info.value)
+    assert math.isfinite(model.initial_pose(paper)[0][0])
+
+
+def test_readme_parameter_block_is_the_preset(paper):
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "README.md").read_text()
+    block = text.split("```toml", 1)[1].split("```", 1)[0]
+    import tomllib
+
+    from kneedae.parameters import Parameters
+
+    assert Parameters(tomllib.loads(block)) == paper
