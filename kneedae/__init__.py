@@ -14,12 +14,13 @@ from .api import METHODS, get_model, make_solver, simulate
 from .model import KneeModel
 from .parameters import ParameterError, Parameters, load_parameters, preset
 from .solution import SimulationError, Solution
-from .solvers import NewmarkSolver, Solver
+from .solvers import IdasSolver, NewmarkSolver, Solver
 
 __version__ = "0.1.0"
 
 __all__ = [
     "METHODS",
+    "IdasSolver",
     "KneeModel",
     "NewmarkSolver",
     "ParameterError",

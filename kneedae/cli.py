@@ -61,7 +61,26 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
     sim.set_defaults(func=cmd_simulate)
+
+    cmp_ = sub.add_parser(
+        "compare", help="measure Newmark, single-linearisation Newmark and IDAS against a tight reference",
+        description="Run converged Newmark and the single-linearisation Newmark at several step sizes and "
+                    "IDAS at several tolerances against a tight reference (IDAS at rtol 1e-12, cross-checked "
+                    "against Richardson-extrapolated Newmark); write compare.csv and work_precision.png, print "
+                    "the table and each method's observed order.",
+    )
+    _add_case_options(cmp_)
+    cmp_.add_argument("--steps", type=_float_list, metavar="H,H,...",
+                      help="Newmark step sizes, each half the previous (default 4e-4,2e-4,1e-4,5e-5)")
+    cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
+                      help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
+    cmp_.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
+    cmp_.set_defaults(func=cmd_compare)
     return parser
+
+
+def _float_list(text: str) -> tuple[float, ...]:
+    return tuple(_positive_float(part) for part in text.split(",") if part.strip())
 
 
 def _load(args: argparse.Namespace):
@@ -121,6 +140,37 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
               f"are in {out} (summary.json status \"incomplete\")", file=sys.stderr)
     return status
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import DEFAULT_RTOLS, DEFAULT_STEPS, compare, write_csv
+    from .plots import plot_work_precision
+
+    params, _ = _load(args)
+    steps = args.steps or DEFAULT_STEPS
+    finest = min(steps)
+    for h in steps:
+        if abs(h / finest - round(h / finest)) > 1e-9:
+            raise UserError(f"--steps: {h:g} is not a multiple of the finest step {finest:g}")
+    result = compare(params, steps=steps, rtols=args.rtols or DEFAULT_RTOLS)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        files = [write_csv(result, out / "compare.csv"), out / "work_precision.png"]
+        plot_work_precision(result.rows, files[1])
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    print(result.table())
+    print(f"reference: {result.reference}")
+    check = result.reference_check
+    if check:
+        print(f"reference check against Richardson-extrapolated Newmark (h = {check['richardson_steps']}): "
+              f"flexion {check['max_flexion_gap_deg']:.2e} deg, forces {check['max_force_gap_N']:.2e} N")
+    for method, order in result.orders.items():
+        unit = "per halving of h" if method != "idas" else "slope of log error against log rtol"
+        print(f"observed order, {method}: {'n/a' if order is None else f'{order:.2f}'} ({unit})")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

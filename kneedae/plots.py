@@ -120,3 +120,24 @@ def plot_geometry(model: KneeModel, params: Parameters, path: str | Path, sol: S
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_work_precision(rows: list[dict], path: str | Path) -> None:
+    """Error against wall time, log-log, one line per method (rows of ``kneedae compare``)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for method in methods:
+        mine = [r for r in rows if r["method"] == method]
+        wall = [r["wall_s"] for r in mine]
+        err = [max(r["max_flexion_error_deg"], 1e-16) for r in mine]
+        ax.loglog(wall, err, "o-", label=method)
+        for r, x, y in zip(mine, wall, err):
+            ax.annotate(r["setting"], (x, y), fontsize=7, textcoords="offset points", xytext=(4, 4))
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("max flexion error (deg)")
+    ax.set_title("Work-precision on the default case, against the tight reference")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -70,6 +70,12 @@ class Solution:
     stats: dict[str, Any] = field(default_factory=dict)
     complete: bool = True
     error: str | None = None
+    #: Work of the load and of friction from t = 0 (J), when the solver integrates it (IDAS does,
+    #: as quadratures); None otherwise, and :meth:`energy_balance` then uses the trapezoidal rule.
+    load_work: np.ndarray | None = None
+    friction_work: np.ndarray | None = None
+    #: Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
+    series: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_states(cls, model: KneeModel, params: Parameters, t, q, s, N, v, a, **info) -> Solution:
@@ -92,7 +98,9 @@ class Solution:
 
     def truncated(self, n: int) -> Solution:
         """The first ``n`` rows."""
-        arrays = {k: getattr(self, k)[:n] for k in ("t", "q", "s", "N", "v", "a", "outputs")}
+        names = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work")
+        arrays = {k: getattr(self, k)[:n] for k in names if getattr(self, k) is not None}
+        arrays["series"] = {k: v[:n] for k, v in self.series.items()}
         return Solution(**{**self.__dict__, **arrays})
 
     @property
@@ -117,12 +125,16 @@ class Solution:
     def energy_balance(self) -> np.ndarray:
         """Kinetic + strain + potential energy minus the work of load and friction, from t = 0 (J).
 
-        The work is the trapezoidal integral of the powers over the output grid. With mu = 0 it is
-        constant for the exact solution.
+        The work is the solver's own quadrature when it has one (:attr:`load_work`), else the
+        trapezoidal integral of the powers over the output grid, whose error (about 5e-7 J on the
+        default grid) is then part of the balance. With mu = 0 it is constant for the exact solution.
         """
         energy = self["kinetic_energy"] + self["strain_energy"] + self["potential_energy"]
-        power = self["load_power"] + self["friction_power"]
-        work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(self.t))])
+        if self.load_work is not None and self.friction_work is not None:
+            work = self.load_work + self.friction_work
+        else:
+            power = self["load_power"] + self["friction_power"]
+            work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(self.t))])
         return energy - work - energy[0]
 
     def summary(self) -> dict[str, Any]:

@@ -1,0 +1,58 @@
+"""The integrator comparison, and what it shows about the paper's single-linearisation step."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.compare import COLUMNS
+
+HEADER = ("method,setting,wall_s,steps,max_flexion_error_deg,max_force_error_N,"
+          "max_constraint_residual,energy_drift_J")
+
+
+def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "kneedae", "compare", "--steps", "2e-4,1e-4", "--rtols", "1e-6,1e-8",
+         "--set", "simulation.t_end=0.05", "--out", str(tmp_path)],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "compare.csv").read_text()
+    assert text.splitlines()[0] == HEADER == ",".join(COLUMNS)
+    rows = list(csv.DictReader(text.splitlines()))
+    assert [r["method"] for r in rows] == ["newmark"] * 2 + ["newmark-linearised"] * 2 + ["idas"] * 2
+    newmark = [float(r["max_flexion_error_deg"]) for r in rows[:2]]
+    assert newmark[0] > newmark[1] > 0
+    assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"
+    assert "observed order, newmark:" in proc.stdout and "reference: idas rtol=1e-12" in proc.stdout
+
+
+def test_bad_step_list_is_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "kneedae", "compare", "--steps", "2e-4,0.7e-4",
+                           "--out", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not a multiple" in proc.stderr
+
+
+def _flexion_error(sol, ref):
+    k = int(round((sol.t[1] - sol.t[0]) / (ref.t[1] - ref.t[0])))
+    return np.max(np.abs(sol["flexion_deg"] - ref["flexion_deg"][::k]))
+
+
+def test_single_linearisation_does_not_converge(paper):
+    """Found: the paper's step (one linearisation about the previous state, "Delta^2 neglected")
+    leaves an O(h^2) constraint defect each step, which the Newmark formulas turn into O(1)
+    acceleration errors. Its error against the reference stays at 0.24-0.25 degrees in flexion
+    (and about 120 N in the ligament forces) whatever h: observed order 0, against 2 for the
+    converged solve."""
+    ref = kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
+    errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h), ref) for h in (2e-4, 1e-4, 5e-5)}
+    orders = np.log2([errors[2e-4] / errors[1e-4], errors[1e-4] / errors[5e-5]])
+    assert np.all(np.abs(orders) < 0.1)
+    assert all(0.2 < e < 0.3 for e in errors.values())
+    converged = {h: _flexion_error(kd.simulate(paper, dt=h), ref) for h in (2e-4, 1e-4)}
+    assert np.log2(converged[2e-4] / converged[1e-4]) == pytest.approx(2, abs=0.15)
+    assert converged[1e-4] < 1e-4 * errors[1e-4]

@@ -1,0 +1,139 @@
+"""The IDAS solver: agreement with Newmark, invariants' drift, energy, failures that stop the run."""
+
+import json
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.solvers.base import time_grid
+from kneedae.solvers.idas import IdasSolver
+
+
+@pytest.fixture(scope="module")
+def idas_run(paper) -> kd.Solution:
+    return kd.simulate(paper, method="idas")
+
+
+FORCES = ["contact_force", "force_MC", "force_LC", "force_AC", "force_PC"]
+
+
+@pytest.mark.parametrize("overrides", [{}, {"friction.mu": 0.02}, {"body.mass": 50.0}, {"body.mass": 100.0}],
+                         ids=["default", "mu=0.02", "mass=50", "mass=100"])
+def test_agrees_with_newmark(paper, overrides):
+    """Measured: flexion within 2.3e-5 deg, every force within 2e-5 of its peak (Newmark's own error
+    at h = 1e-4 s; IDAS at rtol 1e-8 is within 1.3e-7 deg and 2.2e-7 of IDAS at rtol 1e-11)."""
+    params = paper.updated(overrides) if overrides else paper
+    newmark = kd.simulate(params, method="newmark", dt=1e-4)
+    idas = kd.simulate(params, method="idas", rtol=1e-8)
+    assert newmark.complete and idas.complete
+    np.testing.assert_array_equal(idas.t, newmark.t)
+    assert np.max(np.abs(idas["flexion_deg"] - newmark["flexion_deg"])) < 1e-3
+    assert [f"force_{m}" for m in idas.ligaments] == FORCES[1:]
+    for name in FORCES:
+        scale = np.max(np.abs(newmark[name]))
+        assert scale > 1.0, name  # every force carries load in these runs
+        assert np.max(np.abs(idas[name] - newmark[name])) / scale < 5e-3, name
+
+
+def test_output_grid_and_statistics(paper, idas_run):
+    np.testing.assert_array_equal(idas_run.t, time_grid(0.2, 1e-4))
+    stats = idas_run.stats
+    assert idas_run.method == "idas" and idas_run.settings["rtol"] == 1e-8 and idas_run.settings["dt"] == 1e-4
+    assert stats["segments"] == 2 and stats["restart_time"] == 0.1
+    # IDAS chooses its own steps: fewer than the 2000 outputs, each costing at least one residual.
+    assert 100 < stats["steps"] < 2000 and stats["function_evaluations"] >= stats["steps"]
+    assert stats["error_test_failures"] >= 0 and stats["newton_iterations"] >= stats["steps"]
+    json.dumps(idas_run.summary())  # summary.json can be written
+
+
+def test_output_grid_off_the_restart_time(paper, idas_run):
+    """dt = 3e-4 s puts t = 0.1 s between outputs: the run still restarts there and lands on t_end."""
+    coarse = kd.simulate(paper, method="idas", dt=3e-4)
+    assert coarse.t[-1] == 0.2 and coarse.stats["restart_time"] == 0.1 and 0.1 not in coarse.t
+    common = coarse.t[:-1]
+    assert np.max(np.abs(coarse["flexion_deg"][:-1] - idas_run["flexion_deg"][::3][:len(common)])) < 1e-6
+
+
+def test_invariants_drift(paper, idas_run):
+    """Measured at rtol 1e-8: max |C| = 3.1e-10 (m, rad), max |dC/dt| = 4.3e-8 (m/s, rad/s); the
+    bounds leave a margin of about 10. Without stabilisation (omega = 0) |C| is 4.5 times larger."""
+    stats = idas_run.stats
+    assert stats["max_position_drift"] < 3e-9
+    assert stats["max_velocity_drift"] < 4e-7
+    assert stats["max_position_drift"] == pytest.approx(np.max(idas_run.constraint_residual))
+    assert idas_run.series["velocity_drift"].shape == idas_run.t.shape
+    assert stats["max_velocity_drift"] == pytest.approx(np.max(idas_run.series["velocity_drift"]))
+    unstabilised = kd.simulate(paper, method="idas", omega=0.0)
+    assert unstabilised.stats["max_position_drift"] > 2 * stats["max_position_drift"]
+
+
+def test_energy_balance_without_friction(paper):
+    """mu = 0, rtol 1e-10, atol 1e-12: energy minus the quadrature work stays within 1.3e-9 J (bound
+    1e-8 J) while the kinetic energy reaches 0.47 J. The trapezoidal work on the output grid is off
+    by 5e-7 J by itself, which is why the solver integrates the work as a quadrature."""
+    sol = kd.simulate(paper.updated({"friction.mu": 0.0}), method="idas", rtol=1e-10, atol=1e-12)
+    balance = sol.energy_balance()
+    assert np.max(np.abs(balance)) < 1e-8
+    assert sol.stats["max_energy_balance"] == pytest.approx(np.max(np.abs(balance)))
+    assert np.max(sol["kinetic_energy"]) > 1e7 * np.max(np.abs(balance))  # not trivially small
+    assert np.all(sol.friction_work == 0.0)
+    # The load's work is the quadrature of load_power: the trapezoidal rule agrees to its own error.
+    trapezoid = np.concatenate([[0.0], np.cumsum(0.5 * (sol["load_power"][1:] + sol["load_power"][:-1])
+                                                 * np.diff(sol.t))])
+    assert np.max(np.abs(trapezoid - sol.load_work)) < 1e-6
+    energy = sol["kinetic_energy"] + sol["strain_energy"] + sol["potential_energy"]
+    assert np.max(np.abs(energy - energy[0] - trapezoid)) > 10 * np.max(np.abs(balance))  # why quadrature
+
+
+def test_friction_dissipates(idas_run):
+    assert idas_run.friction_work[-1] < 0 and np.all(np.diff(idas_run.friction_work) <= 1e-15)
+    assert np.max(np.abs(idas_run.energy_balance())) < 1e-7  # measured 8.6e-9 J at rtol 1e-8
+
+
+def test_lift_off_stops_the_run(paper):
+    """Pulling the tibia off the femur (+y) with 1000 N: N reaches 0 at 1.5 ms in both solvers."""
+    params = paper.updated({"load.direction": [0.0, 1.0], "load.peak": 1000.0})
+    with pytest.raises(kd.SimulationError) as newmark:
+        kd.simulate(params)
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(params, method="idas")
+    err = info.value
+    assert err.cause == "lift-off" and err.value <= 0 and err.time == pytest.approx(newmark.value.time)
+    partial = err.solution
+    assert isinstance(partial, kd.Solution) and not partial.complete
+    assert partial.t[-1] < err.time and np.all(partial["contact_force"] > 0)
+    assert partial.series["velocity_drift"].shape == partial.load_work.shape == partial.t.shape
+    assert partial.summary()["status"] == "incomplete" and "lift-off" in str(err)
+
+
+def test_domain_exit_is_found_although_idas_fails_later(paper):
+    """With a 3000 N pulse the tibial contact point leaves [-0.03, 0.03] at 27.3 ms; IDAS carries on
+    beyond the domain until it fails. The failed segment is recovered and the exit reported."""
+    params = paper.updated({"load.peak": 3000.0})
+    with pytest.raises(kd.SimulationError) as newmark:
+        kd.simulate(params)
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(params, method="idas")
+    err = info.value
+    assert err.cause == "domain" and abs(err.value) > 0.03
+    assert abs(err.time - newmark.value.time) <= 2e-4 + 1e-12
+    partial = err.solution
+    assert not partial.complete and partial.stats["failed_segments"] == 1
+    assert np.all(np.abs(partial["xc_tibia"]) <= 0.03)
+
+
+def test_idas_failure_is_reported(paper):
+    """Twenty steps per output interval are too few for IDAS to start (its first steps are ~1e-12 s)."""
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(paper, method="idas", max_num_steps=20)
+    err = info.value
+    assert err.cause == "idas" and err.time == 0.0
+    assert "IDA_TOO_MUCH_WORK" in str(err)
+    assert not err.solution.complete and len(err.solution.t) == 1
+
+
+def test_bad_options_are_refused():
+    for options in ({"rtol": 0.0}, {"atol": -1.0}, {"omega": -1.0}, {"dt": 0.0}, {"max_num_steps": 0}):
+        with pytest.raises(ValueError):
+            IdasSolver(**options)
