@@ -10,9 +10,9 @@ Layers, each importing only those above it in this list:
 - :mod:`kneedae.plots`, :mod:`kneedae.cli`: figures and the command line.
 """
 
-from .api import METHODS, get_model, make_solver, simulate
+from .api import METHODS, get_model, load_parameters, make_solver, simulate
 from .model import KneeModel
-from .parameters import ParameterError, Parameters, load_parameters, preset
+from .parameters import ParameterError, Parameters, preset
 from .solution import SimulationError, Solution
 from .solvers import IdasSolver, NewmarkSolver, Solver
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
+from . import parameters
 from .model import KneeModel, Structure
-from .parameters import Parameters, apply_overrides, load_parameters
+from .parameters import Parameters, apply_overrides
 from .solution import Solution
 from .solvers import NewmarkSolver, Solver
 
@@ -19,6 +21,19 @@ def get_model(params: Parameters) -> KneeModel:
     if key not in _MODELS:
         _MODELS[key] = KneeModel(params)
     return _MODELS[key]
+
+
+def load_parameters(
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | Iterable[str] | None = None,
+) -> Parameters:
+    """Load and fully validate a parameter set: the checks of
+    :func:`kneedae.parameters.load_parameters`, then the initial pose, which must have a contact
+    point inside both profiles' domains (else :class:`ParameterError` naming
+    ``initial.flexion_deg`` or ``initial.tibia_contact``)."""
+    params = parameters.load_parameters(path, overrides)
+    get_model(params).initial_pose(params)
+    return params
 
 
 def make_solver(method: str = "newmark", **options: Any) -> Solver:
@@ -76,6 +91,7 @@ def simulate(
         params = load_parameters(params, overrides)
     elif overrides:
         params = apply_overrides(params, overrides)
+        get_model(params).initial_pose(params)
     model = get_model(params)
     return make_solver(method, **options).solve(model, params, t_end)
 

@@ -7,9 +7,16 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .api import METHODS, get_model, make_solver
-from .parameters import ParameterError, load_parameters
+from .api import METHODS, get_model, load_parameters, make_solver
+from .parameters import ParameterError
 from .solution import SimulationError, Solution
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error reported in one line."""
+
+    def error(self, message: str):
+        self.exit(2, f"kneedae: error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 class UserError(Exception):
@@ -26,6 +33,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _tolerance(text: str) -> float:
+    value = _positive_float(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"a tolerance must be below 1, got {text!r}")
+    return value
+
+
 def _add_case_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE",
                         help="TOML parameter file, merged onto the paper preset (default: the paper preset)")
@@ -35,13 +49,13 @@ def _add_case_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kneedae",
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
                     "fixed femur, tibia in plane motion, rigid single-point contact, nonlinear ligaments, "
                     "friction. Solved by Newmark's method or by SUNDIALS IDAS.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     sim = sub.add_parser(
         "simulate", help="run the impulse simulation and write trajectory.csv, summary.json and plots",
@@ -56,8 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--method", choices=METHODS, default="newmark",
                      help="newmark: converged Newton per step (default); newmark-linearised: one "
                           "linearisation per step, as in the paper; idas: SUNDIALS IDAS on the index-reduced DAE")
-    sim.add_argument("--rtol", type=_positive_float, help="IDAS relative tolerance (default 1e-8)")
-    sim.add_argument("--atol", type=_positive_float, help="IDAS absolute tolerance (default 1e-10)")
+    sim.add_argument("--rtol", type=_tolerance, help="IDAS relative tolerance, in (0, 1) (default 1e-8)")
+    sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
     sim.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
     sim.set_defaults(func=cmd_simulate)
@@ -80,7 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _float_list(text: str) -> tuple[float, ...]:
-    return tuple(_positive_float(part) for part in text.split(",") if part.strip())
+    values = tuple(_positive_float(part) for part in text.split(",") if part.strip())
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    return values
 
 
 def _load(args: argparse.Namespace):
@@ -90,9 +107,7 @@ def _load(args: argparse.Namespace):
     if getattr(args, "t_end", None) is not None:
         overrides.append(f"simulation.t_end={args.t_end!r}")
     params = load_parameters(args.config, overrides)
-    model = get_model(params)
-    model.initial_pose(params)  # an initial pose without contact is a parameter error, found now
-    return params, model
+    return params, get_model(params)
 
 
 def _report(sol: Solution, out: Path, files: list[Path]) -> None:
@@ -143,19 +158,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import DEFAULT_RTOLS, DEFAULT_STEPS, compare, write_csv
+    from .compare import DEFAULT_RTOLS, DEFAULT_STEPS, check_settings, compare, write_csv
     from .plots import plot_work_precision
 
     params, _ = _load(args)
-    steps = args.steps or DEFAULT_STEPS
-    finest = min(steps)
-    for h in steps:
-        if abs(h / finest - round(h / finest)) > 1e-9:
-            raise UserError(f"--steps: {h:g} is not a multiple of the finest step {finest:g}")
-    result = compare(params, steps=steps, rtols=args.rtols or DEFAULT_RTOLS)
+    steps, rtols = args.steps or DEFAULT_STEPS, args.rtols or DEFAULT_RTOLS
+    try:
+        check_settings(steps, rtols)
+    except ValueError as err:
+        raise UserError(str(err)) from None
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    result = compare(params, steps=steps, rtols=rtols)
+    try:
         files = [write_csv(result, out / "compare.csv"), out / "work_precision.png"]
         plot_work_precision(result.rows, files[1])
     except OSError as err:
@@ -166,8 +184,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if check:
         print(f"reference check against Richardson-extrapolated Newmark (h = {check['richardson_steps']}): "
               f"flexion {check['max_flexion_gap_deg']:.2e} deg, forces {check['max_force_gap_N']:.2e} N")
+    for row in result.rows:
+        if "failure" in row:
+            print(f"{row['method']} {row['setting']} failed: {row['failure']}", file=sys.stderr)
     for method, order in result.orders.items():
-        unit = "per halving of h" if method != "idas" else "slope of log error against log rtol"
+        unit = "slope of log error against log h" if method != "idas" else "slope of log error against log rtol"
         print(f"observed order, {method}: {'n/a' if order is None else f'{order:.2f}'} ({unit})")
     print(f"wrote {', '.join(str(f) for f in files)}")
     return 0

@@ -16,7 +16,7 @@ import numpy as np
 
 from .api import get_model, make_solver
 from .parameters import Parameters
-from .solution import Solution
+from .solution import SimulationError, Solution
 
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
            "max_constraint_residual", "energy_drift_J")
@@ -73,13 +73,25 @@ def _timed(model, params, method, **options) -> tuple[Solution, float]:
     return sol, time.perf_counter() - start
 
 
-def _order(errors: list[float], ratio: float) -> float | None:
-    """Least-squares slope of log(error) against log(step), for steps in ratio ``ratio``."""
-    e = np.array(errors)
-    if len(e) < 2 or np.any(e <= 0):
+def _order(settings: list[float], errors: list[float]) -> float | None:
+    """Least-squares slope of log(error) against log(setting): the observed order in h, or the
+    tolerance proportionality of an adaptive solver in rtol."""
+    x, e = np.log(np.array(settings)), np.array(errors)
+    if len(e) < 2 or np.any(~np.isfinite(e)) or np.any(e <= 0) or np.ptp(x) == 0:
         return None
-    x = np.arange(len(e)) * np.log(1 / ratio)
-    return float(-np.polyfit(x, np.log(e), 1)[0])
+    return float(np.polyfit(x, np.log(e), 1)[0])
+
+
+def check_settings(steps: tuple[float, ...], rtols: tuple[float, ...]) -> None:
+    """Raise ValueError unless every step is a whole multiple of the finest and the tolerances differ."""
+    finest = min(steps)
+    for h in steps:
+        if abs(h / finest - round(h / finest)) > 1e-9:
+            raise ValueError(f"--steps: {h:g} is not a multiple of the finest step {finest:g}")
+    if len(set(steps)) != len(steps) or len(set(rtols)) != len(rtols):
+        raise ValueError("--steps and --rtols must not repeat a value")
+    if any(not 0 < r < 1 for r in rtols):
+        raise ValueError("--rtols must lie in (0, 1)")
 
 
 def compare(params: Parameters, steps: tuple[float, ...] = DEFAULT_STEPS,
@@ -91,11 +103,13 @@ def compare(params: Parameters, steps: tuple[float, ...] = DEFAULT_STEPS,
     params : Parameters
         The case (its ``simulation.t_end``; ``simulation.dt`` is the IDAS output grid).
     steps : tuple of float, default (4e-4, 2e-4, 1e-4, 5e-5)
-        Newmark step sizes, each half the one before, each a multiple of the finest.
+        Newmark step sizes, each a whole multiple of the finest (the reference's grid).
     rtols : tuple of float, default (1e-4, 1e-6, 1e-8, 1e-10)
         IDAS relative tolerances (atol = rtol / 100).
     """
     steps = tuple(sorted(steps, reverse=True))
+    rtols = tuple(sorted(rtols, reverse=True))
+    check_settings(steps, rtols)
     model = get_model(params)
     frictionless = params.updated({"friction.mu": 0.0})
     fine = steps[-1]
@@ -106,7 +120,8 @@ def compare(params: Parameters, steps: tuple[float, ...] = DEFAULT_STEPS,
     if len(steps) >= 2:
         coarse, finer = _newmark(model, params, steps[-2]), _newmark(model, params, fine)
         idx = _on_grid(coarse, finer)
-        richardson = {c: (4 * finer[c][idx] - coarse[c]) / 3 for c in ["flexion_deg"] + _forces(ref)}
+        gain = (steps[-2] / fine) ** 2  # second order
+        richardson = {c: (gain * finer[c][idx] - coarse[c]) / (gain - 1) for c in ["flexion_deg"] + _forces(ref)}
         ridx = _on_grid(coarse, ref)
         check = {
             "richardson_steps": [steps[-2], fine],
@@ -118,20 +133,25 @@ def compare(params: Parameters, steps: tuple[float, ...] = DEFAULT_STEPS,
     errors: dict[str, list[float]] = {}
     plan = [("newmark", f"h={h:g}", {"dt": h}) for h in steps]
     plan += [("newmark-linearised", f"h={h:g}", {"dt": h}) for h in steps]
-    plan += [("idas", f"rtol={r:g}", {"rtol": r, "atol": r * 1e-2}) for r in rtols]
+    dt = params["simulation.dt"]
+    idas_dt = dt if abs(dt / fine - round(dt / fine)) < 1e-9 else fine  # IDAS output on the reference grid
+    plan += [("idas", f"rtol={r:g}", {"rtol": r, "atol": r * 1e-2, "dt": idas_dt}) for r in rtols]
+    nan = float("nan")
     for method, setting, options in plan:
-        sol, wall = _timed(model, params, method, **options)
-        flex, force = _errors(sol, ref)
-        energy = make_solver(method, **options).solve(model, frictionless)
-        rows.append({
-            "method": method, "setting": setting, "wall_s": wall, "steps": int(sol.steps),
-            "max_flexion_error_deg": flex, "max_force_error_N": force,
-            "max_constraint_residual": float(np.max(sol.constraint_residual)),
-            "energy_drift_J": float(np.max(np.abs(energy.energy_balance()))),
-        })
-        errors.setdefault(method, []).append(flex)
-    orders = {m: _order(errors[m], 0.5) for m in ("newmark", "newmark-linearised")}
-    orders["idas"] = _order(errors["idas"], rtols[1] / rtols[0]) if len(rtols) > 1 else None
+        try:
+            sol, wall = _timed(model, params, method, **options)
+            flex, force = _errors(sol, ref)
+            energy = make_solver(method, **options).solve(model, frictionless)
+            row = {"wall_s": wall, "steps": int(sol.steps), "max_flexion_error_deg": flex,
+                   "max_force_error_N": force, "max_constraint_residual": float(np.max(sol.constraint_residual)),
+                   "energy_drift_J": float(np.max(np.abs(energy.energy_balance())))}
+        except SimulationError as err:  # one setting failing is a result, not the end of the table
+            row = {"wall_s": nan, "steps": 0, "max_flexion_error_deg": nan, "max_force_error_N": nan,
+                   "max_constraint_residual": nan, "energy_drift_J": nan, "failure": str(err)}
+        rows.append({"method": method, "setting": setting, **row})
+        errors.setdefault(method, []).append(row["max_flexion_error_deg"])
+    orders = {m: _order(list(steps), errors[m]) for m in ("newmark", "newmark-linearised")}
+    orders["idas"] = _order(list(rtols), errors["idas"])
     name = f"idas rtol={REFERENCE_RTOL:g} atol={REFERENCE_RTOL * 1e-2:g} on the h={fine:g} grid"
     return Comparison(rows, name, check, orders)
 
@@ -146,5 +166,5 @@ def write_csv(result: Comparison, path: str | Path) -> Path:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS)
         writer.writeheader()
         for row in result.rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items() if k in COLUMNS})
     return Path(path)

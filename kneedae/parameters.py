@@ -99,8 +99,12 @@ def _domain(key: str, value: Any) -> list[float]:
 
 def _direction(key: str, value: Any) -> list[float]:
     vec = _vector(key, value, length=2)
-    if math.hypot(*vec) == 0:
-        raise ParameterError(key, value, "direction must be non-zero")
+    try:  # the model normalises with sqrt(x^2 + y^2): that must not overflow
+        square = vec[0] ** 2 + vec[1] ** 2
+    except OverflowError:
+        square = math.inf
+    if square == 0 or not math.isfinite(square):
+        raise ParameterError(key, value, "direction must be non-zero and of finite length")
     return vec
 
 
@@ -157,6 +161,12 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
                 raise ParameterError(f"{section}.{key}", None, "missing")
             out[section][key] = check(f"{section}.{key}", table[key])
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
+    dt, t_end, duration = out["simulation"]["dt"], out["simulation"]["t_end"], out["load"]["duration"]
+    if dt > t_end:
+        raise ParameterError("simulation.dt", dt, f"larger than simulation.t_end = {t_end}")
+    if dt > duration / 10:
+        raise ParameterError("simulation.dt", dt, f"too coarse for the pulse: need at least 10 steps over "
+                             f"load.duration = {duration}")
     return out
 
 

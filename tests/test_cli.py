@@ -85,9 +85,33 @@ def test_failed_run_writes_what_it_computed_marked_incomplete(tmp_path):
     assert proc.stdout.startswith("INCOMPLETE RUN")
 
 
+def test_usage_errors_are_one_line(tmp_path, capsys):
+    for args in (["simulate", "--t-end", "0"], ["simulate", "--method", "foo"], ["simulate", "--dt", "abc"],
+                 ["simulate", "--method", "idas", "--atol", "1e300"], ["compare", "--rtols", "1e-6,1e-6"]):
+        with pytest.raises(SystemExit) as info:
+            main(args) if args[0] != "compare" else _raise_from(main(args))
+        assert info.value.code == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("kneedae: error: "), (args, err)
+
+
+def _raise_from(code):
+    raise SystemExit(code)
+
+
+def test_idas_through_the_cli(tmp_path):
+    proc = run("simulate", "--method", "idas", "--rtol", "1e-8", "--no-plots", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "results" / "trajectory.csv").read_text().splitlines()[0] == HEADER
+    summary = json.loads((tmp_path / "results" / "summary.json").read_text())
+    assert summary["solver"] == "idas" and summary["settings"]["rtol"] == 1e-8
+    assert summary["stats"]["max_position_drift"] < 3e-9 and summary["stats"]["error_test_failures"] > 0
+
+
 def test_help_explains_every_option(tmp_path):
     proc = run("simulate", "--help", cwd=tmp_path)
     for option in ("--config", "--set", "--dt", "--t-end", "--out", "--method", "--rtol", "--atol"):
         assert option in proc.stdout
+    assert "dotted key" in proc.stdout and "SUNDIALS IDAS" in proc.stdout and "default ./results" in proc.stdout
     top = run("--help", cwd=tmp_path)
     assert "simulate" in top.stdout and top.returncode == 0

@@ -43,7 +43,7 @@ def test_output_grid_and_statistics(paper, idas_run):
     assert stats["segments"] == 2 and stats["restart_time"] == 0.1
     # IDAS chooses its own steps: fewer than the 2000 outputs, each costing at least one residual.
     assert 100 < stats["steps"] < 2000 and stats["function_evaluations"] >= stats["steps"]
-    assert stats["error_test_failures"] >= 0 and stats["newton_iterations"] >= stats["steps"]
+    assert stats["error_test_failures"] > 0 and stats["newton_iterations"] >= stats["steps"]  # 58 measured
     json.dumps(idas_run.summary())  # summary.json can be written
 
 

@@ -93,6 +93,24 @@ def test_friction_opposes_slip_and_vanishes_with_mu(paper, default_run):
     assert np.all(frictionless["friction_force"] == 0)
 
 
+def test_slip_velocity_is_that_of_the_tibial_point_at_the_contact(default_run):
+    """Independent of the model's formula: follow the tibial material point that sits at the
+    contact at t_n, by finite differences of its position r0 + T(alpha) rho' over t_n +- h."""
+    sol, h = default_run, default_run.t[1] - default_run.t[0]
+    for n in (100, 500, 999, 1500):
+        xc = sol["xc"][n]
+        yc = np.polynomial.polynomial.polyval(xc, sol.params["femur.profile"])
+        def rot(a):
+            return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        rho = rot(sol.q[n, 2]).T @ (np.array([xc, yc]) - sol.q[n, :2])
+        pos = [sol.q[k, :2] + rot(sol.q[k, 2]) @ rho for k in (n - 1, n + 1)]
+        velocity = (pos[1] - pos[0]) / (2 * h)
+        slope = np.polynomial.polynomial.polyval(xc, np.polynomial.polynomial.polyder(sol.params["femur.profile"]))
+        tangent = np.array([1.0, slope]) / np.hypot(1.0, slope)
+        # central differences are O(h^2): about 3e-4 of the speed here
+        assert velocity @ tangent == pytest.approx(sol["slip_velocity"][n], abs=2e-3 * np.linalg.norm(velocity))
+
+
 def test_ligaments_pull_only_in_tension(paper):
     slack = paper.updated({"ligaments.PC.reference_length": 0.06})  # PC is about 38 mm long: slack
     sol = kd.simulate(slack, t_end=0.05)

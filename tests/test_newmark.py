@@ -28,7 +28,8 @@ def test_energy_balance_without_friction_drifts_at_second_order(paper):
 
 
 def test_friction_dissipates(paper, default_run):
-    dissipated = -np.trapezoid(default_run["friction_power"], default_run.t)
+    power, t = default_run["friction_power"], default_run.t
+    dissipated = -np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))
     assert dissipated > 0
     assert np.max(np.abs(default_run.energy_balance())) < 2e-6
 

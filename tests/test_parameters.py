@@ -113,6 +113,25 @@ def test_unreadable_and_invalid_files(tmp_path):
         kd.load_parameters(broken)
 
 
+def test_initial_pose_without_contact_fails_at_load(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[initial]\nflexion_deg = 80.0\n")
+    with pytest.raises(ParameterError, match=r"initial.flexion_deg = 80.0: no contact point"):
+        kd.load_parameters(path)
+    with pytest.raises(ParameterError, match=r"initial.tibia_contact = 0.05: outside"):
+        kd.load_parameters(None, ["initial.tibia_contact=0.05"])
+
+
+@pytest.mark.parametrize("change,named", [
+    ({"simulation.dt": 0.3}, "larger than simulation.t_end"),
+    ({"simulation.dt": 0.02}, "too coarse for the pulse"),
+    ({"load.direction": [1e308, 1e308]}, "finite length"),
+])
+def test_cross_checks(paper, change, named):
+    with pytest.raises(ParameterError, match=named):
+        paper.updated(change)
+
+
 def test_initial_pose_without_contact_is_a_parameter_error(paper):
     model = kd.get_model(paper)
     for key, value in [("initial.flexion_deg", 80.0), ("initial.tibia_contact", 0.05)]:
@@ -127,8 +146,6 @@ def test_readme_parameter_block_is_the_preset(paper):
 
     text = (Path(__file__).parents[1] / "README.md").read_text()
     block = text.split("```toml", 1)[1].split("```", 1)[0]
-    import tomllib
-
-    from kneedae.parameters import Parameters
+    from kneedae.parameters import Parameters, tomllib
 
     assert Parameters(tomllib.loads(block)) == paper

@@ -53,7 +53,9 @@ def first_violation(
     if not bad.any():
         return None
     i = int(np.argmax(bad))
-    if bad_n[i] or not np.isfinite(N[i]):
+    if not np.isfinite(N[i]):
+        return i, "non-finite", float(N[i]), "the contact force is not a finite number"
+    if bad_n[i]:
         detail = "contact force N <= 0: the bones separate, single-point contact no longer holds"
         return i, "lift-off", float(N[i]), detail
     if bad_f[i]:

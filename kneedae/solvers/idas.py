@@ -217,8 +217,8 @@ class IdasSolver(Solver):
                  max_num_steps: int = 10000, max_step_size: float | None = None, suppress_algebraic: bool = True,
                  restart: bool = True):
         for key, value in (("rtol", rtol), ("atol", atol)):
-            if not value > 0:
-                raise ValueError(f"{key} must be positive, got {value}")
+            if not 0 < value < 1:
+                raise ValueError(f"{key} must be in (0, 1), got {value}")
         if not omega >= 0:
             raise ValueError(f"omega must be >= 0, got {omega}")
         if dt is not None and not dt > 0:

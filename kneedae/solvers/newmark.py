@@ -193,8 +193,8 @@ class NewmarkSolver(Solver):
             worst = self._max_residual(stepper, states, grid, init)
             stats["max_newton_residual"] = worst
             if worst > 1e3 * self.abstol:  # a step accepted without converging: never pass it on
-                raise SimulationError(float(grid[-1]), "newton", worst, "a Newmark step was accepted with a "
-                                      "residual far above the Newton tolerance")
+                raise stop(sol, len(sol.t) - 1, "newton", worst,
+                           "a Newmark step was accepted with a residual far above the Newton tolerance")
         return sol
 
     def _step_by_step(self, stepper: _Stepper, x0: np.ndarray, grid: np.ndarray, init, stats: dict):
