@@ -90,6 +90,18 @@ def build_parser() -> argparse.ArgumentParser:
                       help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
     cmp_.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
     cmp_.set_defaults(func=cmd_compare)
+
+    study = sub.add_parser(
+        "study", help="reproduce one of the paper's studies, or write the claims report",
+        description="friction: mu 0.008 against 0.02 (the paper's Figs. 3-5); body-weight: body mass 50-100 kg "
+                    "(Figs. 6-10); sensitivity: how each claim's verdict moves with MODEL.md's decisions; "
+                    "report: REPORT.md (beside --out) from the CSVs the studies wrote.",
+    )
+    study.add_argument("name", choices=("friction", "body-weight", "sensitivity", "report"))
+    _add_case_options(study)
+    study.add_argument("--out", default="studies/figures", metavar="DIR",
+                       help="folder for figures and CSVs (default ./studies/figures; the report goes to its parent)")
+    study.set_defaults(func=cmd_study)
     return parser
 
 
@@ -191,6 +203,26 @@ def cmd_compare(args: argparse.Namespace) -> int:
         unit = "slope of log error against log h" if method != "idas" else "slope of log error against log rtol"
         print(f"observed order, {method}: {'n/a' if order is None else f'{order:.2f}'} ({unit})")
     print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from .studies import run_study
+
+    params, _ = _load(args)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    command = f"kneedae study report --out {args.out}" if args.name == "report" else None
+    try:
+        files = run_study(args.name, params, out, command=command) if command else run_study(args.name, params, out)
+    except FileNotFoundError as err:
+        raise UserError(f"{err.filename}: not found; run the friction, body-weight and sensitivity studies "
+                        "first") from None
+    for path in files:
+        print(f"wrote {path}")
     return 0
 
 

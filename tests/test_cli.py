@@ -108,6 +108,15 @@ def test_idas_through_the_cli(tmp_path):
     assert summary["stats"]["max_position_drift"] < 3e-9 and summary["stats"]["error_test_failures"] > 0
 
 
+def test_study_command_writes_figures_and_csv(tmp_path):
+    proc = run("study", "friction", "--out", "figs", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "figs" / "friction_traces.csv").exists()
+    assert (tmp_path / "figs" / "friction_fig3_contact_vs_flexion.png").read_bytes()[:4] == b"\x89PNG"
+    missing = run("study", "report", "--out", "figs", cwd=tmp_path)
+    assert missing.returncode == 2 and "not found" in missing.stderr and "Traceback" not in missing.stderr
+
+
 def test_help_explains_every_option(tmp_path):
     proc = run("simulate", "--help", cwd=tmp_path)
     for option in ("--config", "--set", "--dt", "--t-end", "--out", "--method", "--rtol", "--atol"):

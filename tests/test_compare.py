@@ -44,10 +44,11 @@ def _flexion_error(sol, ref):
 
 def test_single_linearisation_does_not_converge(paper):
     """Found: the paper's step (one linearisation about the previous state, "Delta^2 neglected")
-    leaves an O(h^2) constraint defect each step, which the Newmark formulas turn into O(1)
-    acceleration errors. Its error against the reference stays at 0.24-0.25 degrees in flexion
-    (and about 120 N in the ligament forces) whatever h: observed order 0, against 2 for the
-    converged solve."""
+    does not converge with friction: its error stays at 0.24-0.25 degrees in flexion (about 50 N
+    in LC, 120 N in the worst ligament) whatever h, observed order 0. Expanding about q_n makes
+    the Newmark trial velocity -v_n, so the friction law tanh(v_s / v_eps) is linearised at the
+    opposite slip velocity, a distance 2 v_s that does not shrink with h. With mu = 0 the same
+    step is second order (errors 1.1e-3, 2.8e-4, 7.0e-5 degrees at h = 2e-4, 1e-4, 5e-5 s)."""
     ref = kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
     errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h), ref) for h in (2e-4, 1e-4, 5e-5)}
     orders = np.log2([errors[2e-4] / errors[1e-4], errors[1e-4] / errors[5e-5]])
@@ -56,3 +57,7 @@ def test_single_linearisation_does_not_converge(paper):
     converged = {h: _flexion_error(kd.simulate(paper, dt=h), ref) for h in (2e-4, 1e-4)}
     assert np.log2(converged[2e-4] / converged[1e-4]) == pytest.approx(2, abs=0.15)
     assert converged[1e-4] < 1e-4 * errors[1e-4]
+    frictionless = paper.updated({"friction.mu": 0.0})
+    ref0 = kd.simulate(frictionless, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
+    e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h), ref0) for h in (2e-4, 1e-4)]
+    assert np.log2(e0[0] / e0[1]) == pytest.approx(2, abs=0.15)
