@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_case_options(cmp_)
     cmp_.add_argument("--steps", type=_float_list, metavar="H,H,...",
-                      help="Newmark step sizes, each half the previous (default 4e-4,2e-4,1e-4,5e-5)")
+                      help="Newmark step sizes, each a whole multiple of the finest (default 4e-4,2e-4,1e-4,5e-5)")
     cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
                       help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
     cmp_.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
@@ -137,6 +137,13 @@ def _report(sol: Solution, out: Path, files: list[Path]) -> None:
           f"({sol.method}, {sol.steps} steps, {sol.wall_time * 1e3:.1f} ms)")
 
 
+def _make_out(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     if args.method == "idas":
@@ -180,10 +187,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UserError(str(err)) from None
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    _make_out(out)
     result = compare(params, steps=steps, rtols=rtols)
     try:
         files = [write_csv(result, out / "compare.csv"), out / "work_precision.png"]
@@ -211,10 +215,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
     params, _ = _load(args)
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    _make_out(out)
     command = f"kneedae study report --out {args.out}" if args.name == "report" else None
     try:
         files = run_study(args.name, params, out, command=command) if command else run_study(args.name, params, out)

@@ -22,6 +22,15 @@ def _title(sol: Solution) -> str:
     return f"{sol.method}, mu = {sol.params['friction.mu']:g}, body mass = {sol.params['body.mass']:g} kg{status}"
 
 
+def _finish(fig, ax, title: str, path: str | Path) -> None:
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_motion(sol: Solution, path: str | Path) -> None:
     """Flexion angle and the two contact points against time."""
     fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
@@ -47,12 +56,7 @@ def plot_ligament_forces(sol: Solution, path: str | Path) -> None:
         ax.plot(sol.t, sol[f"force_{name}"], label=name)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("ligament force (N)")
-    ax.set_title(_title(sol))
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, _title(sol), path)
 
 
 def plot_contact_vs_flexion(sol: Solution, path: str | Path) -> None:
@@ -63,12 +67,7 @@ def plot_contact_vs_flexion(sol: Solution, path: str | Path) -> None:
     ax.plot(flex, sol["friction_force"], color="k", ls="--", label="friction force (signed, tangential)")
     ax.set_xlabel("flexion angle (deg)")
     ax.set_ylabel("force (N)")
-    ax.set_title(_title(sol))
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, _title(sol), path)
 
 
 def save_plots(sol: Solution, out_dir: str | Path) -> list[Path]:
