@@ -135,6 +135,10 @@ class KneeModel:
         The equations of motion with the constraints' second derivative (Baumgarte-stabilised with
         rate ``omega``; 0 gives the plain index-1 system), solved as the linear system they are.
     outputs(q, s, N, v, t, p, l) -> every column of :attr:`output_names`.
+    initial_pose_residual(q, s, p, flexion_deg, tibia_contact) -> r (5)
+        Zero at the initial pose of MODEL.md section 7 (constraints, alpha, xc').
+    strained_reference_lengths(q, p, initial_strain) -> l
+        Ligament lengths at pose ``q`` divided by (1 + initial strain).
     """
 
     def __init__(self, params: Parameters):
@@ -200,12 +204,12 @@ class KneeModel:
     def reference_lengths(self, params: Parameters) -> np.ndarray:
         """Ligament reference lengths ``l``: given, or initial length / (1 + initial_strain)."""
         q0, _ = self.initial_pose(params)
-        lengths = np.array(self.ligament_lengths(q0, self.parameter_vector(params))).ravel()
         eps0 = params["ligaments.initial_strain"]
+        lengths = np.array(self.strained_reference_lengths(q0, self.parameter_vector(params), eps0)).ravel()
         out = []
         for name, length in zip(self.ligaments, lengths):
             given = params["ligaments"][name].get("reference_length")
-            out.append(given if given is not None else length / (1.0 + eps0))
+            out.append(given if given is not None else length)
         return np.array(out)
 
     def state_scale(self, params: Parameters) -> dict[str, float]:
@@ -343,6 +347,21 @@ class KneeModel:
             ["q", "s", "v", "w", "a", "b", "p"], ["C_dot", "C_ddot"],
         )
         self.ligament_lengths = ca.Function("ligament_lengths", [q, p], [ca.vertcat(*lengths)], ["q", "p"], ["L"])
+
+        # The initial pose and the reference lengths it defines (MODEL.md section 7), as equations,
+        # for problems in which they move with the parameters (fitting).
+        flexion0 = ca.SX.sym("flexion_deg")
+        tibia_contact0 = ca.SX.sym("tibia_contact")
+        eps0 = ca.SX.sym("initial_strain")
+        pose_residual = ca.vertcat(C, alpha - (ca.pi - flexion0 * ca.pi / 180), xcp - tibia_contact0)
+        self.initial_pose_residual = ca.Function(
+            "initial_pose_residual", [q, s, p, flexion0, tibia_contact0], [pose_residual],
+            ["q", "s", "p", "flexion_deg", "tibia_contact"], ["r"],
+        )
+        self.strained_reference_lengths = ca.Function(
+            "strained_reference_lengths", [q, p, eps0], [ca.vertcat(*lengths) / (1 + eps0)],
+            ["q", "p", "initial_strain"], ["l"],
+        )
 
         # Index-1 system: M a = Q(N), d2C/dt2 + 2 omega dC/dt + omega^2 C = 0, linear in (a, b, N).
         unknowns = ca.vertcat(a, b, N)

@@ -35,6 +35,56 @@ def _split(x):
     return x[0:3], x[3:5], x[5], x[6:9], x[9:12]
 
 
+def newmark_update(qn, vn, an, q, h):
+    """Velocity and acceleration at t_n + h implied by the new position q (beta = 1/4, gamma = 1/2)."""
+    v = 2 / h * (q - qn) - vn
+    a = 4 / h**2 * (q - qn) - 4 / h * vn - an
+    return v, a
+
+
+class NewmarkEquations:
+    """The discretised equations of one step, as CasADi Functions of a model (built once).
+
+    State ``x = (q, s, N, v, a)`` (12); ``z = (q, s, N)`` are a step's unknowns.
+
+    Attributes
+    ----------
+    residual(z, x_n, t, h, p, l) -> r (6)
+        Equations of motion scaled by h^2 / (4 m_i) (metres, radians) and the contact constraints.
+    defect(x, x_n, t, h, p, l) -> d (12)
+        Zero exactly when ``x`` is the Newmark step from ``x_n``: the residual, then v and a minus
+        their update from q.
+    interpolate(x_n, x, tau, h) -> (q, s, N, v)
+        The state at t_n + tau, 0 <= tau <= h, as the method sees it: the acceleration is constant,
+        (a_n + a)/2, over the step, so q is quadratic and v linear; s and N are interpolated linearly.
+    """
+
+    def __init__(self, model: KneeModel):
+        xn = ca.SX.sym("x_n", STATE_SIZE)
+        x = ca.SX.sym("x", STATE_SIZE)
+        t, h, tau = ca.SX.sym("t"), ca.SX.sym("h"), ca.SX.sym("tau")
+        p = ca.SX.sym("p", len(model.parameter_keys))
+        l = ca.SX.sym("l", len(model.ligaments))  # noqa: E741
+        qn, sn, n_n, vn, an = _split(xn)
+        z = x[0:6]
+        q, s, N = z[0:3], z[3:5], z[5]
+        v, a = newmark_update(qn, vn, an, q, h)
+        mass = model.mass(p)
+        force = model.generalized_force(q, v, s, N, t, p, l)
+        residual = ca.vertcat((mass * a - force) * h**2 / (4 * mass), model.constraints(q, s, p))
+        self.residual = ca.Function("newmark_residual", [z, xn, t, h, p, l], [residual])
+        defect = ca.vertcat(self.residual(z, xn, t, h, p, l), x[6:9] - v, x[9:12] - a)
+        self.defect = ca.Function("newmark_defect", [x, xn, t, h, p, l], [defect])
+        _, s1, n1, _, a1 = _split(x)
+        mean_a = (an + a1) / 2
+        theta = tau / h
+        self.interpolate = ca.Function(
+            "newmark_interpolate", [xn, x, tau, h],
+            [qn + vn * tau + mean_a * tau**2 / 2, sn + theta * (s1 - sn), n_n + theta * (n1 - n_n), vn + mean_a * tau],
+            ["x_n", "x", "tau", "h"], ["q", "s", "N", "v"],
+        )
+
+
 class _Stepper:
     """The CasADi Functions of one Newmark variant for one model, built once."""
 
@@ -46,13 +96,8 @@ class _Stepper:
         p = ca.SX.sym("p", len(model.parameter_keys))
         l = ca.SX.sym("l", len(model.ligaments))  # noqa: E741
         qn, sn, n_n, vn, an = _split(xn)
-        q, s, N = z[0:3], z[3:5], z[5]
-        v = 2 / h * (q - qn) - vn
-        a = 4 / h**2 * (q - qn) - 4 / h * vn - an
-        mass = model.mass(p)
-        force = model.generalized_force(q, v, s, N, t, p, l)
-        residual = ca.vertcat((mass * a - force) * h**2 / (4 * mass), model.constraints(q, s, p))
-        self.residual = ca.Function("newmark_residual", [z, xn, t, h, p, l], [residual])
+        self.residual = newmark_equations(model).residual
+        residual = self.residual(z, xn, t, h, p, l)
 
         if linearised:
             z0 = ca.vertcat(qn, sn, n_n)  # expand about the previous state
@@ -73,9 +118,7 @@ class _Stepper:
             z_next = solver(guess, xn_mx, t, h, p, l)
             xn = xn_mx
             inputs = [xn, t, h, p, l]
-        q1 = z_next[0:3]
-        v1 = 2 / h * (q1 - qn) - vn
-        a1 = 4 / h**2 * (q1 - qn) - 4 / h * vn - an
+        v1, a1 = newmark_update(qn, vn, an, z_next[0:3], h)
         x_next = ca.vertcat(z_next, v1, a1)
         self.step = ca.Function("newmark_step", inputs, [x_next], ["x_n", "t", "h", "p", "l"], ["x"])
         self._marches: dict[int, ca.Function] = {}
@@ -88,6 +131,14 @@ class _Stepper:
 
 
 _STEPPERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_EQUATIONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def newmark_equations(model: KneeModel) -> NewmarkEquations:
+    """The model's :class:`NewmarkEquations`, built on first use."""
+    if model not in _EQUATIONS:
+        _EQUATIONS[model] = NewmarkEquations(model)
+    return _EQUATIONS[model]
 
 
 def _stepper(model: KneeModel, linearised: bool, abstol: float, max_iter: int) -> _Stepper:
