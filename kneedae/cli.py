@@ -74,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
     sim.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
+    sim.add_argument("--no-compile", action="store_true",
+                     help="run on CasADi's virtual machine instead of compiled C (same results, slower; "
+                          "the environment variable KNEEDAE_COMPILE=0 does the same)")
     sim.set_defaults(func=cmd_simulate)
 
     cmp_ = sub.add_parser(
@@ -152,6 +155,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UserError("--rtol/--atol apply to --method idas only")
     else:
         options = {}
+    if args.no_compile:
+        options["compiled"] = False
     solver = make_solver(args.method, **options)
     status = 0
     try:

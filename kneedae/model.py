@@ -95,11 +95,15 @@ def _parameter_keys(structure: Structure) -> list[str]:
     return keys
 
 
-def _lookup(params: Parameters, key: str) -> float:
+def _lookup(data: dict, key: str) -> float:
+    """The number at a parameter key such as ``ligaments.MC.tibia[1]`` in the nested ``data``."""
+    index = None
     if key.endswith("]"):
-        base, index = key[:-1].split("[")
-        return float(params[base][int(index)])
-    return float(params[key])
+        key, index = key[:-1].split("[")
+    node = data
+    for part in key.split("."):
+        node = node[part]
+    return float(node if index is None else node[int(index)])
 
 
 def _polyval(coefficients, x):
@@ -160,7 +164,8 @@ class KneeModel:
     def parameter_vector(self, params: Parameters) -> np.ndarray:
         """The numeric ``p`` for ``params``, in the order of :attr:`parameter_keys`."""
         self.check(params)
-        return np.array([_lookup(params, k) for k in self.parameter_keys])
+        data = params.data  # one copy, then plain lookups
+        return np.array([_lookup(data, k) for k in self.parameter_keys])
 
     def initial_pose(self, params: Parameters) -> tuple[np.ndarray, np.ndarray]:
         """The pose ``q0`` and contact abscissae ``s0`` of MODEL.md section 7.
@@ -197,14 +202,22 @@ class KneeModel:
         r0 = np.array([xc, poly.polyval(xc, f1)]) - rot @ np.array([xcp, poly.polyval(xcp, f2)])
         return np.array([r0[0], r0[1], alpha]), np.array([xc, xcp])
 
-    def reference_lengths(self, params: Parameters) -> np.ndarray:
-        """Ligament reference lengths ``l``: given, or initial length / (1 + initial_strain)."""
-        q0, _ = self.initial_pose(params)
-        lengths = np.array(self.ligament_lengths(q0, self.parameter_vector(params))).ravel()
+    def reference_lengths(self, params: Parameters, q0: np.ndarray | None = None,
+                          p: np.ndarray | None = None) -> np.ndarray:
+        """Ligament reference lengths ``l``: given, or initial length / (1 + initial_strain).
+
+        ``q0`` and ``p``, when the caller has them, are :meth:`initial_pose`'s pose and
+        :meth:`parameter_vector`, which are then not computed again.
+        """
+        if q0 is None:
+            q0, _ = self.initial_pose(params)
+        p = self.parameter_vector(params) if p is None else p
+        lengths = np.array(self.ligament_lengths(q0, p)).ravel()
         eps0 = params["ligaments.initial_strain"]
+        table = params["ligaments"]
         out = []
         for name, length in zip(self.ligaments, lengths):
-            given = params["ligaments"][name].get("reference_length")
+            given = table[name].get("reference_length")
             out.append(given if given is not None else length / (1.0 + eps0))
         return np.array(out)
 
@@ -373,7 +386,7 @@ class KneeModel:
         """
         q0, s0 = self.initial_pose(params)
         p = self.parameter_vector(params)
-        l = self.reference_lengths(params)  # noqa: E741
+        l = self.reference_lengths(params, q0, p)  # noqa: E741
         zeros3, zeros2 = np.zeros(3), np.zeros(2)
         a0, b0, n0 = (np.array(x).ravel() for x in self.accelerations(q0, s0, zeros3, zeros2, 0.0, p, l, 0.0))
         return InitialState(q=q0, s=s0, v=zeros3, w=zeros2, a=a0, b=b0, N=float(n0[0]), p=p, l=l)

@@ -78,12 +78,17 @@ class Solution:
     series: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
-    def from_states(cls, model: KneeModel, params: Parameters, t, q, s, N, v, a, **info) -> Solution:
-        """Evaluate every model output on the given states (one mapped call)."""
+    def from_states(cls, model: KneeModel, params: Parameters, t, q, s, N, v, a, outputs: np.ndarray | None = None,
+                    **info) -> Solution:
+        """Evaluate every model output on the given states (one mapped call), unless the solver
+        passes them already evaluated as ``outputs`` (n, k), in the order of ``model.output_names``."""
         t = np.asarray(t, dtype=float)
-        p = model.parameter_vector(params)
-        l = model.reference_lengths(params)  # noqa: E741
-        y = np.array(model.outputs(q.T, s.T, np.asarray(N)[None, :], v.T, t[None, :], p, l)).T
+        if outputs is None:
+            p = model.parameter_vector(params)
+            l = model.reference_lengths(params)  # noqa: E741
+            y = np.array(model.outputs(q.T, s.T, np.asarray(N)[None, :], v.T, t[None, :], p, l)).T
+        else:
+            y = outputs
         return cls(t, q, s, np.asarray(N, float), v, a, y, list(model.output_names), list(model.ligaments),
                    params, **info)
 

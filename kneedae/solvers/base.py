@@ -7,10 +7,12 @@ import io
 import os
 import sys
 import tempfile
+import weakref
 from abc import ABC, abstractmethod
 
 import numpy as np
 
+from .. import codegen
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import SimulationError, Solution
@@ -109,3 +111,31 @@ def casadi_errors_quiet():
                 text = capture.read().decode(errors="replace") + buffer.getvalue()
                 if text:
                     sys.stderr.write(text)
+
+
+_OUTPUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def use_compiled(option: bool | None) -> bool:
+    """Whether a solver with option ``compiled`` tries compiled code: None follows ``KNEEDAE_COMPILE``."""
+    return codegen.compile_enabled() if option is None else bool(option)
+
+
+def model_outputs(model: KneeModel, t, q, s, N, v, p, l, compiled: bool) -> np.ndarray:  # noqa: E741
+    """Every output of ``model.outputs`` at the given states, as an (n, k) array.
+
+    With ``compiled``, the outputs run as compiled C over the grid (built once per model, falling
+    back to the CasADi virtual machine when no compiler is available); the values are the same.
+    """
+    n = len(t)
+    if compiled:
+        if model not in _OUTPUTS:
+            built = codegen.build("outputs", codegen.mapped_functions(model.outputs, "outputs", 2))
+            _OUTPUTS[model] = codegen.chunked_map(built, "outputs") if built else None
+        evaluate = _OUTPUTS[model]
+        if evaluate is not None:
+            mapped = [np.ascontiguousarray(x, dtype=float) for x in (q, s, np.reshape(N, (n, 1)), v,
+                                                                      np.reshape(t, (n, 1)))]
+            shared = [np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(l, dtype=float)]
+            return evaluate(mapped, shared, np.empty((n, model.outputs.size1_out(0))))
+    return np.array(model.outputs(q.T, s.T, np.asarray(N)[None, :], v.T, np.asarray(t)[None, :], p, l)).T

@@ -62,10 +62,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .. import codegen
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import SimulationError, Solution
-from .base import Solver, casadi_errors_quiet, first_violation, stop, time_grid
+from .base import Solver, casadi_errors_quiet, first_violation, model_outputs, stop, time_grid, use_compiled
 
 N_X = 10  # q (3), s (2), v (3), w (2)
 N_Z = 6  # a (3), b (2), N (1)
@@ -106,15 +107,50 @@ class _Dae:
         C_dot_out, _ = model.constraint_rates(q, s, v, w, a_out, b_out, p)
         self.post = ca.Function("idas_post", [x, t, P], [a_out, n_out, C_dot_out], ["x", "t", "P"],
                                 ["a", "N", "C_dot"])
+        self._stacked_post = ca.Function("idas_post_stacked", [x, t, P], [ca.vertcat(a_out, n_out, C_dot_out)])
+        self._compiled_post: codegen.ChunkedMap | None | bool = False  # False: not tried yet
+        self._compiled_dae: ca.Function | None | bool = False
         self._integrators: OrderedDict = OrderedDict()
 
-    def integrator(self, t0: float, tout: np.ndarray, opts: dict) -> ca.Function:
+    def post_on_grid(self, X: np.ndarray, t: np.ndarray, P: np.ndarray, compiled: bool):
+        """``post`` at every column of ``X`` (10 x n): a (3 x n), N (1 x n), C_dot (3 x n)."""
+        if compiled and self._compiled_post is False:
+            built = codegen.build("idas_post", codegen.mapped_functions(self._stacked_post, "idas_post", 1))
+            self._compiled_post = codegen.chunked_map(built, "idas_post") if built else None
+        if compiled and self._compiled_post is not None:
+            n = len(t)
+            out = self._compiled_post([np.ascontiguousarray(X.T), np.ascontiguousarray(t).reshape(n, 1)],
+                                      [np.ascontiguousarray(P, dtype=float)], np.empty((n, 7))).T
+            return out[0:3], out[3:4], out[4:7]
+        return (np.array(v) for v in self.post(X, t[None, :], P))
+
+    def oracle(self, compiled: bool):
+        """The DAE handed to IDAS: the expressions, or with ``compiled`` the same DAE as compiled C.
+
+        The compiled DAE is a Function of CasADi's DAE scheme (t, x, z, p, u) -> (ode, alg, quad,
+        zero) generated with its full Jacobian (``jac_knee_dae``), which IDAS then takes for its
+        Newton matrix; None for no compiler falls back to the expressions.
+        """
+        if not compiled:
+            return self.dae
+        if self._compiled_dae is False:
+            d = self.dae
+            f = ca.Function("knee_dae", [d["t"], d["x"], d["z"], d["p"], ca.SX.sym("u", 0)],
+                            [d["ode"], d["alg"], d["quad"], ca.SX(0, 1)], list(ca.dyn_in()), list(ca.dyn_out()))
+            jac = f.jacobian()
+            jac = ca.Function("jac_knee_dae", jac.sx_in(), jac.call(jac.sx_in()), jac.name_in(), jac.name_out())
+            built = codegen.build("idas_dae", [f, jac])
+            self._compiled_dae = built["knee_dae"] if built else None
+        return self.dae if self._compiled_dae is None else self._compiled_dae
+
+    def integrator(self, t0: float, tout: np.ndarray, opts: dict, compiled: bool = False) -> ca.Function:
         """IDAS from ``t0`` with output at ``tout``; built on first use for this grid and options."""
-        key = (float(t0), np.asarray(tout, float).tobytes(), tuple(sorted(opts.items())))
+        key = (float(t0), np.asarray(tout, float).tobytes(), tuple(sorted(opts.items())), compiled)
         if key in self._integrators:
             self._integrators.move_to_end(key)
         else:
-            self._integrators[key] = ca.integrator("knee_idas", "idas", self.dae, float(t0), list(tout), opts)
+            self._integrators[key] = ca.integrator("knee_idas", "idas", self.oracle(compiled), float(t0),
+                                                   list(tout), opts)
             if len(self._integrators) > _CACHE_SIZE:
                 self._integrators.popitem(last=False)
         return self._integrators[key]
@@ -192,6 +228,12 @@ class IdasSolver(Solver):
     restart : bool, default True
         Stop and restart IDAS at the end of the load pulse (t = ``load.duration``) when it falls
         inside the horizon, rather than step across its kink.
+    compiled : bool, optional
+        Hand IDAS the DAE and its Jacobian as compiled C, and evaluate the outputs and the
+        post-processing at the output times compiled too. The outputs are the same; the
+        trajectory agrees with the uncompiled one to round-off amplified by IDAS's step control
+        (about 1e-12 on the default run). Default: compiled unless ``KNEEDAE_COMPILE`` is 0;
+        without a C compiler, one logged line and the uncompiled path.
 
     Notes
     -----
@@ -215,7 +257,7 @@ class IdasSolver(Solver):
 
     def __init__(self, rtol: float = 1e-8, atol: float = 1e-10, omega: float = 300.0, dt: float | None = None,
                  max_num_steps: int = 10000, max_step_size: float | None = None, suppress_algebraic: bool = True,
-                 restart: bool = True):
+                 restart: bool = True, compiled: bool | None = None):
         for key, value in (("rtol", rtol), ("atol", atol)):
             if not 0 < value < 1:
                 raise ValueError(f"{key} must be in (0, 1), got {value}")
@@ -230,12 +272,13 @@ class IdasSolver(Solver):
         self.rtol, self.atol, self.omega, self.dt = float(rtol), float(atol), float(omega), dt
         self.max_num_steps, self.max_step_size = int(max_num_steps), max_step_size
         self.suppress_algebraic, self.restart = bool(suppress_algebraic), bool(restart)
+        self.compiled = compiled
 
     @property
     def settings(self) -> dict[str, Any]:
         return {"rtol": self.rtol, "atol": self.atol, "omega": self.omega, "dt": self.dt,
                 "max_num_steps": self.max_num_steps, "max_step_size": self.max_step_size,
-                "suppress_algebraic": self.suppress_algebraic, "restart": self.restart}
+                "suppress_algebraic": self.suppress_algebraic, "restart": self.restart, "compiled": self.compiled}
 
     def _options(self) -> dict[str, Any]:
         opts: dict[str, Any] = {"reltol": self.rtol, "abstol": self.atol, "max_num_steps": self.max_num_steps,
@@ -312,7 +355,7 @@ class IdasSolver(Solver):
         its tolerance. :class:`_IdasFailure` carries what was computed.
         """
         try:
-            integrator = dae.integrator(seg.t0, seg.tout, opts)
+            integrator = dae.integrator(seg.t0, seg.tout, opts, use_compiled(self.compiled))
             return self._run(integrator, x0, z0, P, stats)
         except RuntimeError as exc:
             error = exc
@@ -321,7 +364,8 @@ class IdasSolver(Solver):
         probe_stats: dict[str, Any] = {}
         while bad - good > 1:
             k = (good + bad) // 2
-            probe = ca.integrator("knee_idas_probe", "idas", dae.dae, float(seg.t0), list(seg.tout[:k]), opts)
+            probe = ca.integrator("knee_idas_probe", "idas", dae.oracle(use_compiled(self.compiled)), float(seg.t0),
+                                  list(seg.tout[:k]), opts)
             trial: dict[str, Any] = dict.fromkeys(_STAT_KEYS, 0)
             try:
                 result = self._run(probe, x0, z0, P, trial)
@@ -343,9 +387,13 @@ class IdasSolver(Solver):
         return np.array(res["xf"]), np.array(res["zf"]), np.array(res["qf"])
 
     def _solution(self, model, params, dae: _Dae, t, X, W, P, stats, dt) -> Solution:
-        a, N, C_dot = (np.array(v) for v in dae.post(X, t[None, :], P))
+        compiled = use_compiled(self.compiled)
+        a, N, C_dot = dae.post_on_grid(X, t, P, compiled)
+        n_p, n_l = len(model.parameter_keys), len(model.ligaments)
+        outputs = model_outputs(model, t, X[0:3].T, X[3:5].T, N.ravel(), X[5:8].T, P[:n_p], P[n_p:n_p + n_l],
+                                compiled=compiled)
         sol = Solution.from_states(
-            model, params, t, X[0:3].T, X[3:5].T, N.ravel(), X[5:8].T, a.T,
+            model, params, t, X[0:3].T, X[3:5].T, N.ravel(), X[5:8].T, a.T, outputs=outputs,
             method=self.name, settings={**self.settings, "dt": dt}, stats=stats,
         )
         sol.load_work, sol.friction_work = W[0], W[1]

@@ -13,6 +13,16 @@ state instead, the seed's "Delta^2 and higher orders neglected".
 
 The march is one ``mapaccum`` call per chunk of steps. A chunk whose Newton solve fails is redone
 step by step, each failed step retried as two half steps (recursively), before the run gives up.
+
+Compiled path (``compiled``, the default when a C compiler is found). The same step, with CasADi's
+``fast_newton`` in place of ``newton`` (it performs the same iterations and can be generated as C),
+is compiled with the model's outputs (:mod:`kneedae.codegen`, cached on disk) and marched by
+``mapaccum`` over chunks of 1000 steps (the last one cut into 100, 10 and 1). ``fast_newton`` does
+not report a failure, so each compiled step also returns the infinity norm of its scaled residual
+at the accepted point: a step whose residual is not within ``abstol`` (or is not finite) is done
+again by the uncompiled ``newton`` with ``error_on_fail``, and from there on exactly as on the
+uncompiled path (halving, giving up). The results are those of the uncompiled path to round-off:
+identical on the default run, where every step meets ``abstol``.
 """
 
 from __future__ import annotations
@@ -23,10 +33,11 @@ import weakref
 import casadi as ca
 import numpy as np
 
+from .. import codegen
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import SimulationError, Solution
-from .base import Solver, casadi_errors_quiet, first_violation, stop, time_grid
+from .base import Solver, casadi_errors_quiet, first_violation, model_outputs, stop, time_grid, use_compiled
 
 STATE_SIZE = 12  # q (3), s (2), N (1), v (3), a (3)
 
@@ -73,18 +84,77 @@ class _Stepper:
             z_next = solver(guess, xn_mx, t, h, p, l)
             xn = xn_mx
             inputs = [xn, t, h, p, l]
+        self.step = ca.Function("newmark_step", inputs, [self._next(z_next, xn, h)], ["x_n", "t", "h", "p", "l"],
+                                ["x"])
+        self._marches: dict[int, ca.Function] = {}
+        self._settings = (linearised, abstol, max_iter)
+        self._compiled: _CompiledMarch | None | bool = False  # False: not tried yet
+
+    @staticmethod
+    def _next(z_next, xn, h):
+        """The state after the step: the unknowns, then Newmark's velocity and acceleration."""
+        qn, _, _, vn, an = _split(xn)
         q1 = z_next[0:3]
         v1 = 2 / h * (q1 - qn) - vn
         a1 = 4 / h**2 * (q1 - qn) - 4 / h * vn - an
-        x_next = ca.vertcat(z_next, v1, a1)
-        self.step = ca.Function("newmark_step", inputs, [x_next], ["x_n", "t", "h", "p", "l"], ["x"])
-        self._marches: dict[int, ca.Function] = {}
+        return ca.vertcat(z_next, v1, a1)
+
+    def compiled(self) -> _CompiledMarch | None:
+        """The compiled march (built, or found in the disk cache, on first use); None without a compiler."""
+        if self._compiled is False:
+            self._compiled = self._build_compiled()
+        return self._compiled
+
+    def _build_compiled(self) -> _CompiledMarch | None:
+        linearised, abstol, max_iter = self._settings
+        xn, t, h = ca.MX.sym("x_n", STATE_SIZE), ca.MX.sym("t"), ca.MX.sym("h")
+        p = ca.MX.sym("p", self.residual.size1_in(4))
+        l = ca.MX.sym("l", self.residual.size1_in(5))  # noqa: E741
+        if linearised:
+            z_next = self.step(xn, t, h, p, l)[0:6]
+        else:
+            # The uncompiled path's iterations, in a form CasADi generates as C. newton spends its last
+            # iteration evaluating the residual it then accepts; fast_newton returns its last update
+            # unevaluated (the check below evaluates it): one update fewer accepts the same steps.
+            solver = ca.rootfinder("newmark_fast_newton", "fast_newton", self.residual,
+                                   {"abstol": abstol, "abstolStep": 1e-15, "max_iter": max(max_iter - 1, 0)})
+            qn, sn, n_n, vn, an = _split(xn)
+            z_next = solver(ca.vertcat(qn + h * vn + h**2 / 2 * an, sn, n_n), xn, t, h, p, l)
+        worst = ca.mmax(ca.fabs(self.residual(z_next, xn, t, h, p, l)))
+        step = ca.Function("newmark_checked_step", [xn, t, h, p, l], [self._next(z_next, xn, h), worst])
+        marches = []
+        for size in codegen.SIZES:
+            x0, ts, hs = ca.MX.sym("x0", STATE_SIZE), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
+            X, R = step.mapaccum(f"newmark_accum_{size}", size, [0], [0])(x0, ts, hs, ca.repmat(p, 1, size),
+                                                                          ca.repmat(l, 1, size))
+            marches.append(ca.Function(f"newmark_march_{size}", [x0, ts, hs, p, l], [X, R]))
+        built = codegen.build("newmark", marches)
+        if built is None:
+            return None
+        return _CompiledMarch({size: codegen.Evaluator(built[f"newmark_march_{size}"]) for size in codegen.SIZES})
 
     def march(self, n: int) -> ca.Function:
         """``n`` steps in one call: (x_0, t (1 x n), h (1 x n), p, l) -> X (12 x n)."""
         if n not in self._marches:
             self._marches[n] = self.step.mapaccum("newmark_march", n)
         return self._marches[n]
+
+
+class _CompiledMarch:
+    """Compiled marches of 1000, 100, 10 and 1 steps, evaluated in place on the solver's arrays."""
+
+    def __init__(self, evaluators: dict[int, codegen.Evaluator]):
+        self.evaluators = evaluators
+
+    def __call__(self, states: np.ndarray, residuals: np.ndarray, t: np.ndarray, h: np.ndarray, first: int,
+                 n: int, p: np.ndarray, l: np.ndarray) -> None:  # noqa: E741
+        """Steps ``first`` to ``first + n``: fills ``states[first + 1:first + n + 1]`` and
+        ``residuals[first:first + n]`` (max |scaled residual| of each step) from ``states[first]``;
+        ``t`` and ``h`` are the end time and length of each step."""
+        for start, size in codegen.pieces(n):
+            k = first + start
+            self.evaluators[size]([states[k], t[k:k + size], h[k:k + size], p, l],
+                                  [states[k + 1:k + size + 1], residuals[k:k + size]])
 
 
 _STEPPERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -118,22 +188,29 @@ class NewmarkSolver(Solver):
         Newton iterations before a step counts as failed.
     max_halvings : int, default 6
         How many times a failed step is split in two before the run gives up.
-    chunk : int, default 500
+    chunk : int, optional
         Steps per ``mapaccum`` call; the checks for lift-off and domain exits run after each.
+        Default: 500, or 1000 on the compiled path (whose calls come in sizes 1000, 100, 10, 1).
+    compiled : bool, optional
+        Run the step and the outputs as compiled C (see the module docstring). Default: compiled
+        unless the environment variable ``KNEEDAE_COMPILE`` is 0. Where no C compiler is found the
+        solver says so in one logged line and runs uncompiled; it never fails for that.
     """
 
     def __init__(self, dt: float | None = None, linearised: bool = False, abstol: float = 1e-14,
-                 max_iter: int = 30, max_halvings: int = 6, chunk: int = 500):
+                 max_iter: int = 30, max_halvings: int = 6, chunk: int | None = None,
+                 compiled: bool | None = None):
         if dt is not None and not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         self.dt, self.linearised, self.abstol = dt, linearised, abstol
         self.max_iter, self.max_halvings, self.chunk = max_iter, max_halvings, chunk
+        self.compiled = compiled
         self.name = "newmark-linearised" if linearised else "newmark"
 
     @property
     def settings(self) -> dict:
         return {"dt": self.dt, "linearised": self.linearised, "abstol": self.abstol,
-                "max_iter": self.max_iter, "max_halvings": self.max_halvings}
+                "max_iter": self.max_iter, "max_halvings": self.max_halvings, "compiled": self.compiled}
 
     def solve(self, model: KneeModel, params: Parameters, t_end: float | None = None) -> Solution:
         start = time.perf_counter()
@@ -149,30 +226,47 @@ class NewmarkSolver(Solver):
         stats = {"steps": n_steps, "chunks": 0, "step_retries": 0}
         settings = {**self.settings, "dt": dt}
         failure: tuple | None = None
+        compiled = use_compiled(self.compiled)
+        march = stepper.compiled() if compiled else None
+        stats["compiled"] = march is not None
+        if march is not None:
+            residuals = np.zeros(n_steps)
+            stats["compiled_steps_redone"] = 0
 
-        done = 0
+        chunk = self.chunk or (codegen.SIZES[0] if march is not None else 500)
+        done = checked = 0
         while done < n_steps and failure is None:
-            n = min(self.chunk, n_steps - done)
-            t_row, h_row = grid[done + 1:done + n + 1][None, :], steps[done:done + n][None, :]
-            try:
-                with casadi_errors_quiet():
-                    block = np.array(stepper.march(n)(states[done], t_row, h_row, init.p, init.l)).T
-            except RuntimeError:
-                block, failure = self._step_by_step(stepper, states[done], grid[done:done + n + 1], init, stats)
-            states[done + 1:done + 1 + len(block)] = block
+            n = min(chunk, n_steps - done)
+            if march is not None:
+                count, failure = self._compiled_chunk(march, stepper, params, states, residuals, grid, done, n,
+                                                      init, stats)
+                done += count
+            else:
+                t_row, h_row = grid[done + 1:done + n + 1][None, :], steps[done:done + n][None, :]
+                try:
+                    with casadi_errors_quiet():
+                        block = np.array(stepper.march(n)(states[done], t_row, h_row, init.p, init.l)).T
+                except RuntimeError:
+                    block, failure = self._step_by_step(stepper, states[done], grid[done:done + n + 1], init,
+                                                        stats)
+                states[done + 1:done + 1 + len(block)] = block
+                done += len(block)
             stats["chunks"] += 1
-            rows = slice(0, done + 1 + len(block))
-            done += len(block)
+            rows = slice(checked, done + 1)  # rows before ``checked`` passed already
             bad = first_violation(params, grid[rows], states[rows, 3:5], states[rows, 5])
+            checked = done + 1
             if bad is not None:
-                failure = ("violation",) + bad
-                done = bad[0]
+                failure = ("violation", bad[0] + rows.start) + bad[1:]
+                done = failure[1]
 
         last = done + 1
         stats["steps"] = last - 1
+        outputs = model_outputs(model, grid[:last], states[:last, 0:3], states[:last, 3:5], states[:last, 5],
+                                states[:last, 6:9], init.p, init.l, compiled=compiled)
         sol = Solution.from_states(
             model, params, grid[:last], states[:last, 0:3], states[:last, 3:5], states[:last, 5],
-            states[:last, 6:9], states[:last, 9:12], method=self.name, settings=settings, stats=stats,
+            states[:last, 6:9], states[:last, 9:12], outputs=outputs, method=self.name, settings=settings,
+            stats=stats,
         )
         sol.wall_time = time.perf_counter() - start
         if failure is not None:
@@ -190,12 +284,44 @@ class NewmarkSolver(Solver):
             err.solution = partial
             raise err
         if not self.linearised and stats["step_retries"] == 0:
-            worst = self._max_residual(stepper, states, grid, init)
+            if march is not None and stats["compiled_steps_redone"] == 0:
+                worst = float(np.max(residuals[:last - 1], initial=0.0))  # computed by the compiled steps
+            else:
+                worst = self._max_residual(stepper, states[:last], grid[:last], init)
             stats["max_newton_residual"] = worst
             if worst > 1e3 * self.abstol:  # a step accepted without converging: never pass it on
                 raise stop(sol, len(sol.t) - 1, "newton", worst,
                            "a Newmark step was accepted with a residual far above the Newton tolerance")
         return sol
+
+    def _compiled_chunk(self, march: _CompiledMarch, stepper: _Stepper, params: Parameters, states: np.ndarray,
+                        residuals: np.ndarray, grid: np.ndarray, first: int, n: int, init, stats: dict):
+        """Steps ``first`` to ``first + n`` compiled, each step whose residual is not within ``abstol``
+        done again uncompiled (``newton`` with ``error_on_fail``, halving on failure).
+
+        Returns ``(steps done, failure or None)`` like :meth:`_step_by_step`.
+        """
+        end_times, lengths = grid[1:], np.diff(grid)
+        k, stop_at = first, first + n
+        while k < stop_at:
+            march(states, residuals, end_times, lengths, k, stop_at - k, init.p, init.l)
+            if self.linearised:  # one linearisation: nothing to converge
+                return n, None
+            converged = residuals[k:stop_at] <= self.abstol  # False for nan
+            if converged.all():
+                return n, None
+            bad = k + int(np.argmin(converged))
+            rows = slice(first, bad + 1)
+            if first_violation(params, grid[rows], states[rows, 3:5], states[rows, 5]) is not None:
+                return bad - first, None  # the contact model failed first: the caller reports that
+            stats["compiled_steps_redone"] += 1
+            block, failure = self._step_by_step(stepper, states[bad], grid[bad:bad + 2], init, stats)
+            if failure is not None or len(block) == 0:
+                return bad - first, failure
+            states[bad + 1] = block[0]
+            residuals[bad] = np.nan  # checked by newton itself
+            k = bad + 1
+        return n, None
 
     def _step_by_step(self, stepper: _Stepper, x0: np.ndarray, grid: np.ndarray, init, stats: dict):
         """Steps one at a time with halving on failure; returns (rows done, failure or None)."""

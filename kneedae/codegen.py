@@ -1,0 +1,238 @@
+"""Compiled CasADi Functions: C code generation, a C compiler, and a cache of shared libraries on disk.
+
+A group of Functions is written as one C file by :class:`casadi.CodeGenerator`, compiled into a
+shared library by the machine's C compiler, and loaded back with :func:`casadi.external`. The
+library is named after a hash of the generated source, the compiler command and flags and the
+CasADi version, so anything that changes the code (the model's structure, a solver setting, a new
+CasADi) gives a new library, and an unchanged one is found again by every later process instead of
+being compiled again. Files are written to a temporary name and moved into place with
+:func:`os.replace`, so concurrent processes never see half a library.
+
+Environment:
+
+- ``KNEEDAE_CACHE_DIR``: the cache folder; default ``$XDG_CACHE_HOME/kneedae``, else
+  ``~/.cache/kneedae``.
+- ``CC``: the C compiler command (default: the first of ``gcc``, ``cc``, ``clang`` on the ``PATH``).
+- ``KNEEDAE_COMPILE=0``: never compile; the solvers run the CasADi virtual machine.
+
+When no compiler is found, or compiling or loading fails, :func:`build` returns None and logs one
+line on the ``kneedae`` logger (once per process and cause); the callers then run uncompiled.
+Nothing here ever raises for a missing compiler.
+
+Compiled code is evaluated through :class:`casadi.FunctionBuffer` on numpy arrays in place
+(:class:`Evaluator`): converting a 2000-column matrix between numpy and CasADi costs more than
+the compiled arithmetic on it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import logging
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+LOG = logging.getLogger("kneedae")
+CACHE_ENV = "KNEEDAE_CACHE_DIR"
+COMPILE_ENV = "KNEEDAE_COMPILE"
+#: -ffp-contract=off: no fused multiply-add, so compiled results round exactly like CasADi's
+#: virtual machine (gcc contracts by default on targets with FMA, e.g. arm64 or -march=native).
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
+#: Sizes of the compiled map / mapaccum Functions; a run of n columns is cut into these (greedy).
+#: Powers of ten: CasADi nests mapaccum by tens, and each further size adds compile time.
+SIZES = (1000, 100, 10, 1)
+
+#: Libraries compiled and libraries found in the cache by this process (for tests and benchmarks).
+STATS = {"compiled": 0, "loaded": 0}
+_LOADED: dict[str, dict[str, ca.Function]] = {}
+_WARNED: set[str] = set()
+_LOCK = threading.Lock()
+
+
+def cache_dir() -> Path:
+    """The folder of compiled libraries (``KNEEDAE_CACHE_DIR``, else the XDG cache folder)."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base).expanduser() / "kneedae"
+
+
+def compile_enabled() -> bool:
+    """False when ``KNEEDAE_COMPILE`` is set to 0 / false / no / off."""
+    return os.environ.get(COMPILE_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def find_compiler() -> list[str] | None:
+    """The C compiler command: ``CC`` if set (None when it is not found), else gcc, cc or clang."""
+    if os.environ.get("CC"):
+        command = shlex.split(os.environ["CC"])
+        found = shutil.which(command[0]) if command else None
+        return [found, *command[1:]] if found else None
+    for name in ("gcc", "cc", "clang"):
+        found = shutil.which(name)
+        if found:
+            return [found]
+    return None
+
+
+def _warn_once(cause: str, detail: str) -> None:
+    if cause not in _WARNED:
+        _WARNED.add(cause)
+        LOG.warning("kneedae: %s; running uncompiled (slower; KNEEDAE_COMPILE=0 silences this)", detail)
+
+
+def build(kind: str, functions: Sequence[ca.Function]) -> dict[str, ca.Function] | None:
+    """The compiled versions of ``functions``, by name; None (and one logged line) when impossible.
+
+    Parameters
+    ----------
+    kind : str
+        A short label for the library's file name (``newmark``, ``outputs``, ...).
+    functions : sequence of casadi.Function
+        Generated together into one C file; their names must be distinct.
+
+    Returns
+    -------
+    dict of str to casadi.Function, or None
+        External Functions loaded from the cached library, or None when compilation is off, no
+        compiler is found, or compiling or loading failed.
+    """
+    if not compile_enabled():
+        return None
+    compiler = find_compiler()
+    if compiler is None:
+        cc = os.environ.get("CC")
+        _warn_once("compiler", f"C compiler {cc!r} (from CC) not found" if cc else "no C compiler found")
+        return None
+    gen = ca.CodeGenerator(f"kneedae_{kind}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    key = "\n".join([ca.__version__, shlex.join(compiler), " ".join(CFLAGS), source])
+    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+    with _LOCK:
+        if digest in _LOADED:
+            return _LOADED[digest]
+        folder = cache_dir()
+        path = folder / f"kneedae_{kind}_{digest}.so"
+        try:
+            if path.exists():
+                try:
+                    loaded = _load(path, functions)
+                    STATS["loaded"] += 1
+                except RuntimeError:  # a damaged file: compile it again below
+                    path.unlink(missing_ok=True)
+            if not path.exists():
+                _compile(compiler, source, folder, path)
+                loaded = _load(path, functions)
+                STATS["compiled"] += 1
+        except (OSError, RuntimeError, subprocess.SubprocessError) as err:
+            _warn_once("build", f"compiling the {kind} functions failed ({_first_line(err)})")
+            return None
+        _LOADED[digest] = loaded
+        return loaded
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _compile(compiler: list[str], source: str, folder: Path, path: Path) -> None:
+    """Compile ``source`` into ``path`` through temporary files in ``folder`` and an atomic rename."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, c_file = tempfile.mkstemp(prefix=path.stem + ".", suffix=".c", dir=folder)
+    so_file = c_file[:-2] + ".so"
+    try:
+        with os.fdopen(fd, "w") as handle:
+            handle.write(source)
+        done = subprocess.run([*compiler, *CFLAGS, c_file, "-o", so_file, "-lm"],
+                              capture_output=True, text=True, timeout=300)
+        if done.returncode != 0:
+            raise RuntimeError(f"{Path(compiler[0]).name} exit status {done.returncode}: "
+                               f"{(done.stderr.strip().splitlines() or [''])[0]}")
+        os.replace(so_file, path)
+    finally:
+        for leftover in (c_file, so_file):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(leftover)
+
+
+def _load(path: Path, functions: Sequence[ca.Function]) -> dict[str, ca.Function]:
+    return {f.name(): ca.external(f.name(), str(path)) for f in functions}
+
+
+class Evaluator:
+    """Evaluate a (compiled) Function on caller-owned numpy arrays, without conversions.
+
+    Each argument and result must be a C-contiguous float64 array holding the Function's input or
+    output nonzeros in column-major order: an ``(n, k)`` C array is a ``k x n`` CasADi matrix.
+    One evaluation at a time (a lock): the FunctionBuffer holds one set of work vectors.
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buffer, self._evaluate = function.buffer()
+        self._lock = threading.Lock()
+
+    def __call__(self, args: Sequence[np.ndarray], results: Sequence[np.ndarray]) -> None:
+        with self._lock:
+            for i, a in enumerate(args):
+                self._buffer.set_arg(i, memoryview(a))
+            for i, r in enumerate(results):
+                self._buffer.set_res(i, memoryview(r))
+            self._evaluate()
+            if self._buffer.ret() != 0:
+                raise RuntimeError(f"compiled {self.function.name()} returned {self._buffer.ret()}")
+
+
+def pieces(n: int, sizes: Sequence[int] = SIZES) -> list[tuple[int, int]]:
+    """``(start, size)`` pieces of ``range(n)``, each size one of ``sizes`` (largest first)."""
+    out, start = [], 0
+    for size in sizes:
+        while n - start >= size:
+            out.append((start, size))
+            start += size
+    return out
+
+
+class ChunkedMap:
+    """A Function evaluated over any number of columns with compiled maps of the sizes :data:`SIZES`.
+
+    Parameters
+    ----------
+    evaluators : dict of int to Evaluator
+        One map per size: mapped inputs first (one column per point), then the shared ones.
+    """
+
+    def __init__(self, evaluators: dict[int, Evaluator]):
+        self.evaluators = evaluators
+
+    def __call__(self, mapped: Sequence[np.ndarray], shared: Sequence[np.ndarray], out: np.ndarray) -> np.ndarray:
+        """Fill ``out`` (n, m) from ``mapped`` arrays (n, k_i), all C-contiguous; returns ``out``."""
+        n = out.shape[0]
+        for start, size in pieces(n):
+            stop = start + size
+            self.evaluators[size]([a[start:stop] for a in mapped] + list(shared), [out[start:stop]])
+        return out
+
+
+def mapped_functions(f: ca.Function, name: str, n_shared: int) -> list[ca.Function]:
+    """``f`` mapped (serially) over each size of :data:`SIZES`; its last ``n_shared`` inputs not mapped."""
+    n_in = f.n_in()
+    shared = list(range(n_in - n_shared, n_in))
+    return [f.map(f"{name}_{size}", "serial", size, shared, []) for size in SIZES]
+
+
+def chunked_map(compiled: dict[str, ca.Function], name: str) -> ChunkedMap:
+    """The :class:`ChunkedMap` of the Functions made by :func:`mapped_functions` and compiled."""
+    return ChunkedMap({size: Evaluator(compiled[f"{name}_{size}"]) for size in SIZES})

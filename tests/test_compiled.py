@@ -1,0 +1,165 @@
+"""The compiled path: same results as the CasADi virtual machine, a disk cache shared between
+processes, failures detected, and a fallback without a C compiler."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae import codegen
+from kneedae.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+needs_compiler = pytest.mark.skipif(codegen.find_compiler() is None or not codegen.compile_enabled(),
+                                    reason="no C compiler, or KNEEDAE_COMPILE=0")
+
+
+def _relative_gap(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest difference of each column, relative to the column's largest magnitude."""
+    scale = np.maximum(np.max(np.abs(b), axis=0), 1e-300)
+    return float(np.max(np.abs(a - b) / scale))
+
+
+@needs_compiler
+def test_compiled_newmark_matches_uncompiled(paper, model):
+    fast = kd.make_solver("newmark", compiled=True).solve(model, paper)
+    slow = kd.make_solver("newmark", compiled=False).solve(model, paper)
+    assert fast.stats["compiled"] and not slow.stats["compiled"]
+    assert fast.stats["compiled_steps_redone"] == 0
+    for name in ("q", "s", "N", "v", "a", "outputs"):
+        assert _relative_gap(getattr(fast, name), getattr(slow, name)) <= 1e-12, name
+    assert fast.stats["max_newton_residual"] == pytest.approx(slow.stats["max_newton_residual"], rel=1e-12)
+
+
+@needs_compiler
+def test_compiled_linearised_matches_uncompiled(paper, model):
+    fast = kd.make_solver("newmark-linearised", compiled=True).solve(model, paper, t_end=0.05)
+    slow = kd.make_solver("newmark-linearised", compiled=False).solve(model, paper, t_end=0.05)
+    assert fast.stats["compiled"]
+    assert _relative_gap(fast.outputs, slow.outputs) <= 1e-12
+
+
+@needs_compiler
+def test_compiled_idas_matches_uncompiled(paper, model):
+    fast = kd.make_solver("idas", rtol=1e-6, atol=1e-8, compiled=True).solve(model, paper)
+    slow = kd.make_solver("idas", rtol=1e-6, atol=1e-8, compiled=False).solve(model, paper)
+    assert fast.stats["steps"] == slow.stats["steps"]
+    # The Jacobian is summed in another order; IDAS's error control amplifies that round-off a little.
+    # (The trajectory's columns: the constraint residuals are round-off themselves in both runs.)
+    assert _relative_gap(fast.trajectory(), slow.trajectory()) <= 1e-9
+
+
+@needs_compiler
+def test_unconverged_compiled_steps_are_redone_uncompiled(paper, model):
+    """With max_iter = 3 many steps need a fourth Newton iteration: fast_newton returns them
+    unconverged, the residual check catches every one, and the uncompiled path halves them exactly
+    as it does on its own."""
+    fast = kd.make_solver("newmark", max_iter=3, compiled=True).solve(model, paper)
+    slow = kd.make_solver("newmark", max_iter=3, compiled=False).solve(model, paper)
+    assert fast.stats["compiled_steps_redone"] > 100
+    assert fast.stats["step_retries"] == slow.stats["step_retries"] > 0
+    assert _relative_gap(fast.outputs, slow.outputs) <= 1e-12
+    for compiled in (True, False):  # two iterations are too few anywhere: the run stops, it is not wrong
+        with pytest.raises(kd.SimulationError) as info:
+            kd.make_solver("newmark", max_iter=2, compiled=compiled).solve(model, paper, t_end=0.01)
+        assert info.value.cause == "newton"
+
+
+@needs_compiler
+def test_compiled_run_still_stops_at_lift_off(paper, model):
+    pulling = paper.updated({"load.direction": [0.0, -1.0], "load.peak": 2000.0})
+    causes = {}
+    for compiled in (True, False):
+        with pytest.raises(kd.SimulationError) as info:
+            kd.make_solver("newmark", compiled=compiled).solve(model, pulling)
+        causes[compiled] = (info.value.cause, info.value.time)
+    assert causes[True] == causes[False] and causes[True][0] in ("lift-off", "domain")
+
+
+SCRIPT = """
+import json, sys
+import kneedae as kd
+from kneedae import codegen
+overrides = json.loads(sys.argv[1])
+sol = kd.simulate(overrides=overrides, t_end=0.01)
+print(json.dumps({"stats": codegen.STATS, "compiled": sol.stats["compiled"], "N": sol.N.tolist()}))
+"""
+
+
+def _run(cache: Path, overrides: dict | None = None, **env) -> tuple[dict, str]:
+    environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(cache), "PYTHONPATH": str(ROOT), **env}
+    environ.pop("KNEEDAE_COMPILE", None)
+    done = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(overrides or {})], env=environ,
+                          capture_output=True, text=True, check=True, cwd=ROOT)
+    return json.loads(done.stdout.strip().splitlines()[-1]), done.stderr
+
+
+def _libraries(cache: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in cache.glob("*.so")}
+
+
+@needs_compiler
+def test_cache_is_reused_by_a_second_process_and_rebuilt_for_a_new_structure(tmp_path):
+    cache = tmp_path / "cache"
+    first, _ = _run(cache)
+    assert first["compiled"] and first["stats"]["compiled"] >= 2 and first["stats"]["loaded"] == 0
+    libraries = _libraries(cache)
+    assert len(libraries) == first["stats"]["compiled"]
+    assert not [p for p in cache.iterdir() if p.suffix != ".so"]  # no temporary files left behind
+
+    second, _ = _run(cache)
+    assert second["stats"] == {"compiled": 0, "loaded": first["stats"]["compiled"]}
+    assert _libraries(cache) == libraries  # nothing written again
+    assert second["N"] == first["N"]
+
+    # Another structure (a fifth ligament) is other code: compiled anew, the old libraries kept.
+    fifth = {"ligaments.OBL.stiffness": 1e7, "ligaments.OBL.tibia": [0.0, 0.17], "ligaments.OBL.femur": [0.0, 0.02]}
+    third, _ = _run(cache, fifth)
+    assert third["stats"]["compiled"] >= 2
+    now = _libraries(cache)
+    assert set(libraries) < set(now) and all(now[k] == v for k, v in libraries.items())
+    # Other numbers with the same structure reuse the code.
+    fourth, _ = _run(cache, {"friction.mu": 0.02, "body.mass": 50.0})
+    assert fourth["stats"]["compiled"] == 0 and fourth["N"] != first["N"]
+
+
+def test_without_a_compiler_one_line_and_the_same_results(tmp_path, paper):
+    result, stderr = _run(tmp_path / "cache", CC="/nonexistent/kneedae-cc")
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "running uncompiled" in lines[0] and "kneedae-cc" in lines[0], stderr
+    assert not result["compiled"] and result["stats"] == {"compiled": 0, "loaded": 0}
+    reference = kd.make_solver("newmark", compiled=False).solve(kd.get_model(paper), paper, t_end=0.01)
+    np.testing.assert_allclose(result["N"], reference.N, rtol=1e-12)
+
+
+def test_compile_switches(monkeypatch, tmp_path, paper, model):
+    monkeypatch.setenv("KNEEDAE_COMPILE", "0")
+    sol = kd.make_solver("newmark").solve(model, paper, t_end=0.001)
+    assert not sol.stats["compiled"] and sol.settings["compiled"] is None
+    monkeypatch.delenv("KNEEDAE_COMPILE")
+    assert main(["simulate", "--no-compile", "--no-plots", "--t-end", "0.001", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["settings"]["compiled"] is False and summary["stats"]["compiled"] is False
+
+
+def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("KNEEDAE_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert codegen.cache_dir() == tmp_path / "xdg" / "kneedae"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    assert codegen.cache_dir() == Path.home() / ".cache" / "kneedae"
+    monkeypatch.setenv("KNEEDAE_CACHE_DIR", str(tmp_path / "mine"))
+    assert codegen.cache_dir() == tmp_path / "mine"
+
+
+def test_pieces_cover_any_count():
+    for n in (0, 1, 9, 10, 999, 1000, 2001, 12345):
+        parts = codegen.pieces(n)
+        assert sum(size for _, size in parts) == n
+        assert [start for start, _ in parts] == list(np.cumsum([0] + [size for _, size in parts])[:-1])
+        assert all(size in codegen.SIZES for _, size in parts)
