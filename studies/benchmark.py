@@ -1,50 +1,312 @@
-"""Time the default run in-process, after the model and solver Functions are built.
+"""Benchmark: kneedae's solvers side by side with what a user would write instead, and how the cost scales.
 
-Usage: ``python studies/benchmark.py [--repeat N]``. Prints one table: median and best wall time
-of each solver on the paper's default case (0.2 s), with its step count.
+Usage: ``python studies/benchmark.py [--repeat N] [--quick]``. Prints:
+
+1. One table on the paper's default case (0.2 s): kneedae's Newmark compiled and uncompiled, IDAS
+   compiled and uncompiled, and two baselines written the way a user without kneedae would:
+   (a) the same Newmark equations solved at every step by ``scipy.optimize.fsolve`` on a numpy
+   residual; (b) the model in minimal coordinates (xc, xc') as an ODE for ``scipy.integrate.solve_ivp``
+   (DOP853 and Radau) at the loosest tolerance that is as accurate as kneedae's Newmark. Every figure is
+   the median of several runs in this process after everything is built; the ratio is to the fastest
+   row; the errors are against the tight reference of ``kneedae compare`` (IDAS, rtol 1e-12).
+2. The build: model and both solvers in a new process, with an empty compiled-code cache and again
+   with the cache filled; and the peak memory of ``kneedae simulate``.
+3. Scaling: cost against the number of steps (1e2 to 1e5) and of ligament bundles (4 to 40), and 1000
+   cases (a grid of mu and body mass) through one CasADi ``map`` with 2 threads against one by one.
+
+The baselines' equations come from ``studies/minimal_ode.py``, an independent numpy restatement of
+MODEL.md (it does not use kneedae.model). The machine's other load makes single timings noisy: read
+the medians.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import fsolve
 
 import kneedae as kd
+from kneedae import codegen
+from kneedae.solvers.newmark import STATE_SIZE, _stepper
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from minimal_ode import Knee  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def time_run(params: kd.Parameters, method: str, repeat: int, **options) -> tuple[float, float, int]:
-    model = kd.get_model(params)
-    solver = kd.make_solver(method, **options)
-    solver.solve(model, params)  # builds and caches the Functions
-    times = []
+def median_time(run, repeat: int) -> tuple[float, object]:
+    """Median wall time (s) of ``repeat`` calls of ``run`` and the last result."""
+    times, result = [], None
     for _ in range(repeat):
         start = time.perf_counter()
-        sol = solver.solve(model, params)
+        result = run()
         times.append(time.perf_counter() - start)
-    return statistics.median(times), min(times), sol.steps
+    return statistics.median(times), result
+
+
+# --- baseline (a): Newmark by fsolve on a numpy residual ----------------------------------------------
+
+def fsolve_newmark(knee: Knee, h: float) -> dict[str, np.ndarray]:
+    """Average-acceleration Newmark (MODEL.md section 9), each step's six equations by fsolve."""
+    q, s = knee.initial_pose()
+    b0, n = knee.accelerations(0.0, s, np.zeros(2))
+    _, _, J, c = knee.pose(s, np.zeros(2))
+    v, a = np.zeros(3), J @ b0 + c
+    steps = int(math.ceil(knee.t_end / h - 1e-9))
+    t = np.arange(steps + 1) * h
+    t[-1] = knee.t_end
+    flexion, contact, forces = [math.degrees(math.pi - q[2])], [n], [knee.ligament_forces(q)]
+    for k in range(steps):
+        dt, t1 = t[k + 1] - t[k], t[k + 1]
+        scale = dt * dt / (4 * knee.M)
+
+        def residual(z, q=q, v=v, a=a, dt=dt, t1=t1, scale=scale):
+            dq = z[:3] - q
+            v1 = 2 / dt * dq - v
+            a1 = 4 / dt**2 * dq - 4 / dt * v - a
+            motion = (knee.M * a1 - knee.generalized_force(z[:3], v1, z[3:5], z[5], t1)) * scale
+            return np.concatenate([motion, knee.constraints(z[:3], z[3:5])])
+
+        guess = np.concatenate([q + dt * v + dt**2 / 2 * a, s, [n]])
+        z, _, ier, message = fsolve(residual, guess, xtol=1e-13, full_output=True)
+        if ier != 1:
+            raise RuntimeError(f"fsolve failed at t = {t1:.6g}: {message}")
+        dq = z[:3] - q
+        v, a = 2 / dt * dq - v, 4 / dt**2 * dq - 4 / dt * v - a
+        q, s, n = z[:3], z[3:5], z[5]
+        flexion.append(math.degrees(math.pi - q[2]))
+        contact.append(n)
+        forces.append(knee.ligament_forces(q))
+    out = {"t": t, "flexion_deg": np.array(flexion), "contact_force": np.array(contact)}
+    for m, name in enumerate(knee.ligaments):
+        out[f"force_{name}"] = np.array(forces)[:, m]
+    return out
+
+
+# --- the table -------------------------------------------------------------------------------------
+
+def errors(result, ref: kd.Solution) -> tuple[float, float]:
+    """Largest flexion error (deg) and force error (N, contact and ligaments) against ``ref``."""
+    flexion = float(np.max(np.abs(np.asarray(result["flexion_deg"]) - ref["flexion_deg"])))
+    names = ["contact_force"] + [f"force_{m}" for m in ref.ligaments]
+    return flexion, max(float(np.max(np.abs(np.asarray(result[c]) - ref[c]))) for c in names)
+
+
+def table(params: kd.Parameters, repeat: int, quick: bool) -> None:
+    model = kd.get_model(params)
+    ref = kd.make_solver("idas", rtol=1e-12, atol=1e-14).solve(model, params)
+    knee = Knee(params)
+    rows = []
+
+    def kneedae_row(label, setting, method, **options):
+        solver = kd.make_solver(method, **options)
+        solver.solve(model, params)  # build (and compile) first
+        wall, sol = median_time(lambda: solver.solve(model, params), repeat)
+        assert sol.stats.get("compiled", False) == options.get("compiled"), "compiled path not taken"
+        rows.append((label, setting, wall, sol.stats["steps"], *errors(sol, ref)))
+
+    kneedae_row("kneedae newmark, compiled", "h = 1e-4 s", "newmark", compiled=True)
+    kneedae_row("kneedae newmark, uncompiled", "h = 1e-4 s", "newmark", compiled=False)
+    kneedae_row("kneedae idas, compiled", "rtol 1e-6", "idas", rtol=1e-6, atol=1e-8, compiled=True)
+    kneedae_row("kneedae idas, uncompiled", "rtol 1e-6", "idas", rtol=1e-6, atol=1e-8, compiled=False)
+    kneedae_row("kneedae idas, compiled", "rtol 1e-8", "idas", rtol=1e-8, atol=1e-10, compiled=True)
+    newmark_flexion = rows[0][4]
+
+    slow_repeat = 1 if quick else max(1, min(3, repeat))
+    wall, out = median_time(lambda: fsolve_newmark(knee, params["simulation.dt"]), slow_repeat)
+    rows.append(("(a) numpy + fsolve Newmark", "h = 1e-4 s", wall, len(out["t"]) - 1, *errors(out, ref)))
+
+    for method in ("DOP853", "Radau"):
+        # the loosest tolerance at least as accurate as kneedae's Newmark in flexion
+        chosen = None
+        for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8):
+            try:
+                with np.errstate(all="ignore"):  # a loose tolerance can step far off the profiles
+                    trial = knee.solve(method, rtol=rtol, atol=rtol * 1e-2)
+            except (RuntimeError, np.linalg.LinAlgError):
+                continue
+            if errors(trial, ref)[0] <= newmark_flexion:
+                chosen = rtol
+                break
+        chosen = chosen or 1e-8
+        wall, out = median_time(lambda m=method, r=chosen: knee.solve(m, rtol=r, atol=r * 1e-2), slow_repeat)
+        rows.append((f"(b) minimal ODE, solve_ivp {method}", f"rtol {chosen:g}", wall, int(out["nfev"]),
+                     *errors(out, ref)))
+
+    fastest = min(r[2] for r in rows)
+    print(f"Default case (0.2 s), median of {repeat} runs (kneedae) / {slow_repeat} (baselines), "
+          f"errors against IDAS rtol 1e-12:")
+    print(f"{'row':<36}{'setting':<13}{'median ms':>11}{'ratio':>9}{'steps/nfev':>12}{'flex err deg':>14}"
+          f"{'force err N':>13}")
+    for label, setting, wall, steps, flex, force in rows:
+        print(f"{label:<36}{setting:<13}{wall * 1e3:>11.2f}{wall / fastest:>9.1f}{steps:>12d}{flex:>14.2e}"
+              f"{force:>13.2e}")
+
+
+# --- build time and memory, in new processes -------------------------------------------------------
+
+BUILD = """
+import time
+start = time.perf_counter()
+import kneedae as kd
+params = kd.preset()
+model = kd.get_model(params)
+kd.make_solver("newmark").solve(model, params, t_end=0.001)
+kd.make_solver("idas", rtol=1e-6, atol=1e-8).solve(model, params, t_end=0.001)
+from kneedae import codegen
+print(time.perf_counter() - start, codegen.STATS["compiled"], codegen.STATS["loaded"])
+"""
+
+
+def build_and_memory() -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    with tempfile.TemporaryDirectory() as out_dir:  # the first child process: its peak is the maximum
+        subprocess.run([sys.executable, "-m", "kneedae", "simulate", "--out", out_dir], env=env,
+                       capture_output=True, check=True)
+        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    print(f"Peak memory of `kneedae simulate` (default run, CSV, JSON and plots): {peak / 1024:.0f} MB")
+    with tempfile.TemporaryDirectory() as cache:
+        env["KNEEDAE_CACHE_DIR"] = cache
+        print("Build (import, model, Newmark and IDAS built and run for one step), new process:")
+        for label in ("empty cache", "cache filled"):
+            out = subprocess.run([sys.executable, "-c", BUILD], env=env, capture_output=True, text=True,
+                                 check=True).stdout.split()
+            print(f"  {label:<13} {float(out[0]):.2f} s ({out[1]} libraries compiled, {out[2]} loaded)")
+
+
+# --- scaling ---------------------------------------------------------------------------------------
+
+def bundles(params: kd.Parameters, k: int) -> kd.Parameters:
+    """Each ligament split into ``k`` identical bundles of stiffness K / k: the same mechanics."""
+    if k == 1:
+        return params
+    data = params.data
+    ligs = data["ligaments"]
+    split = {"initial_strain": ligs["initial_strain"]}
+    for name in params.ligament_names:
+        for j in range(k):
+            split[f"{name}{j}"] = {**ligs[name], "stiffness": ligs[name]["stiffness"] / k}
+    data["ligaments"] = split
+    return kd.Parameters(data)
+
+
+def scaling(params: kd.Parameters, repeat: int, quick: bool) -> None:
+    model = kd.get_model(params)
+    # h = 2e-5 s, t_end = n h. The 1e5-step run (2 s) stops at 1.84 s on a spurious lift-off: Newmark's
+    # period-2h force mode grows over long runs (IDAS keeps N above 69 N to 2 s); its cost is still per step.
+    print("\nCost against the number of steps (h = 2e-5 s, t_end = n h), median ms (microseconds per step):")
+    print(f"{'steps':>8}{'compiled':>22}{'uncompiled':>22}")
+    fast, slow = kd.make_solver("newmark", compiled=True), kd.make_solver("newmark", compiled=False)
+    stopped = None
+
+    def steps_run(solver, case):
+        try:
+            return solver.solve(model, case).steps
+        except kd.SimulationError as err:
+            return err.solution.steps, err
+
+    for n in (100, 1000, 10000, 100000):
+        case = params.updated({"simulation.t_end": n * 2e-5, "simulation.dt": 2e-5})
+        cells = []
+        for solver in (fast, slow):
+            if solver is slow and n == 100000 and quick:
+                cells.append("(skipped)")
+                continue
+            reps = repeat if n <= 10000 else max(1, repeat // 5)
+            reps = reps if solver is fast else max(1, reps // 3)
+            wall, done = median_time(lambda s=solver, c=case: steps_run(s, c), reps)
+            if isinstance(done, tuple):
+                done, stopped = done[0], done[1]
+            cells.append(f"{wall * 1e3:.2f} ({wall / done * 1e6:.2f})" + ("*" if done < n else ""))
+        print(f"{n:>8}" + "".join(f"{c:>22}" for c in cells))
+    if stopped is not None:
+        print(f"  * stopped after fewer steps, {stopped}")
+
+    print("\nCost against the number of ligament bundles (each of the 4 split in k, stiffness K / k; "
+          "same mechanics), median ms:")
+    print(f"{'bundles':>8}{'compiled':>12}{'uncompiled':>12}{'build s':>9}{'flexion gap deg':>17}{'N gap N':>10}")
+    base = None
+    for k in (1, 2, 5, 10):
+        case = bundles(params, k)
+        start = time.perf_counter()
+        case_model = kd.get_model(case)
+        sol = fast.solve(case_model, case)
+        build = time.perf_counter() - start
+        base = sol if base is None else base
+        wall_fast, _ = median_time(lambda c=case, m=case_model: fast.solve(m, c), repeat)
+        wall_slow, _ = median_time(lambda c=case, m=case_model: slow.solve(m, c), max(1, repeat // 4))
+        print(f"{4 * k:>8}{wall_fast * 1e3:>12.2f}{wall_slow * 1e3:>12.2f}{build:>9.2f}"
+              f"{float(np.max(np.abs(sol['flexion_deg'] - base['flexion_deg']))):>17.1e}"
+              f"{float(np.max(np.abs(sol.N - base.N))):>10.1e}")
+    print("  (build: model and compiled code for the new structure; the gaps against 4 ligaments are round-off,\n"
+          "   the contact force's amplified by Newmark's period-2h mode)")
+
+    many(params, 100 if quick else 1000)
+
+
+def many(params: kd.Parameters, count: int) -> None:
+    """``count`` cases on a grid of mu and body mass: one threaded CasADi map against a loop."""
+    model = kd.get_model(params)
+    n_mass = 40 if count >= 1000 else 10
+    mus, masses = np.linspace(0.0, 0.04, count // n_mass), np.linspace(50.0, 100.0, n_mass)
+    cases = [params.updated({"friction.mu": float(mu), "body.mass": float(m)}) for mu in mus for m in masses]
+    solver = kd.make_solver("newmark", compiled=True)
+    solver.solve(model, cases[0])
+
+    start = time.perf_counter()
+    peaks_loop = np.array([np.max(solver.solve(model, c).N) for c in cases])
+    loop = time.perf_counter() - start
+
+    # One Function for a whole run from the compiled marches, mapped over the cases on 2 threads.
+    march = _stepper(model, False, 1e-14, 30).compiled()
+    grid = kd.solvers.base.time_grid(params["simulation.t_end"], params["simulation.dt"])
+    n = len(grid) - 1
+    x0, p = ca.MX.sym("x0", STATE_SIZE), ca.MX.sym("p", len(model.parameter_keys))
+    lengths = ca.MX.sym("l", len(model.ligaments))
+    t, h = ca.DM(grid[1:]).T, ca.DM(np.diff(grid)).T
+    x, peak, worst = x0, ca.MX(x0[5]), ca.MX(0)
+    for first, size in codegen.pieces(n):
+        X, R = march.evaluators[size].function(x, t[:, first:first + size], h[:, first:first + size], p, lengths)
+        x, peak, worst = X[:, -1], ca.fmax(peak, ca.mmax(X[5, :])), ca.fmax(worst, ca.mmax(R))
+    run = ca.Function("knee_run", [x0, p, lengths], [peak, worst])
+    start = time.perf_counter()
+    inits = [model.initial_state(c) for c in cases]
+    X0 = np.column_stack([np.concatenate([i.q, i.s, [i.N], i.v, i.a]) for i in inits])
+    P = np.column_stack([i.p for i in inits])
+    L = np.column_stack([i.l for i in inits])
+    peaks_map, worst_map = (np.array(v).ravel() for v in run.map(len(cases), "thread", 2)(X0, P, L))
+    mapped = time.perf_counter() - start
+    assert np.max(worst_map) <= 1e-14, "a mapped step did not converge"
+    print(f"\n{len(cases)} cases (mu 0-0.04 x body mass 50-100 kg), 2000 steps each, compiled:")
+    per_case = 1e3 / len(cases)
+    print(f"  one by one (NewmarkSolver.solve, all outputs): {loop:.2f} s ({loop * per_case:.2f} ms a case)")
+    print(f"  one CasADi map, 2 threads (peak N only):        {mapped:.2f} s ({mapped * per_case:.2f} ms a case), "
+          f"same peaks to {np.max(np.abs(peaks_map - peaks_loop)):.1e} N")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=20)
+    parser.add_argument("--repeat", type=int, default=21, help="runs per kneedae figure (default 21)")
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions, 100 cases, no 1e5 uncompiled")
     args = parser.parse_args()
+    repeat = 5 if args.quick else args.repeat
     params = kd.preset()
-    start = time.perf_counter()
-    kd.get_model(params)
-    print(f"model build: {time.perf_counter() - start:.3f} s")
-    rows = [("newmark", {}), ("newmark-linearised", {})]
-    try:
-        import kneedae.solvers.idas  # noqa: F401
-
-        rows += [("idas", {"rtol": 1e-6, "atol": 1e-8}), ("idas", {"rtol": 1e-8})]
-    except ImportError:
-        pass
-    print(f"{'method':<20} {'options':<28} {'median ms':>10} {'best ms':>9} {'steps':>7}")
-    for method, options in rows:
-        median, best, steps = time_run(params, method, args.repeat, **options)
-        text = ", ".join(f"{k}={v:g}" for k, v in options.items()) or "h = 1e-4 s"
-        print(f"{method:<20} {text:<28} {median * 1e3:>10.1f} {best * 1e3:>9.1f} {steps:>7}")
+    table(params, repeat, args.quick)
+    print()
+    build_and_memory()
+    scaling(params, repeat, args.quick)
 
 
 if __name__ == "__main__":

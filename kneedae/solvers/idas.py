@@ -306,6 +306,7 @@ class IdasSolver(Solver):
         x, z, w0 = X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(2)
         stats: dict[str, Any] = dict.fromkeys(_STAT_KEYS, 0)
         stats["segments"] = len(segments)
+        stats["compiled"] = dae.oracle(use_compiled(self.compiled)) is not dae.dae
         stats["restart_time"] = t_break
         failure: _IdasFailure | None = None
         good = 1  # rows of the grid filled so far
