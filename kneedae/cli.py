@@ -102,7 +102,37 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default="studies/figures", metavar="DIR",
                        help="folder for figures and CSVs (default ./studies/figures; the report goes to its parent)")
     study.set_defaults(func=cmd_study)
+
+    sweep = sub.add_parser(
+        "sweep", help="run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
+        description="Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
+                    "distributions; see the README) in chunks, and write cases.csv (one row per case: its values, "
+                    "peak forces, minimum flexion, status and cause), and for a Monte Carlo sensitivity.csv and "
+                    "sensitivity.png. A failed case is a row, not a crash; finished chunks are kept, so an "
+                    "interrupted sweep goes on with --resume.",
+    )
+    sweep.add_argument("spec", metavar="SPEC.toml", help="the sweep spec")
+    sweep.add_argument("--out", metavar="DIR", help="output folder (default ./results/<SPEC name>)")
+    sweep.add_argument("--workers", type=_positive_int, metavar="N",
+                       help="local worker processes (default: the machine's cores; 1 runs in this process)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="send the chunks to a running dask.distributed scheduler, e.g. tcp://host:8786 "
+                            "(needs pip install 'kneedae[dask]')")
+    sweep.add_argument("--resume", action="store_true",
+                       help="finish the sweep in --out: skip its saved chunks (the spec must be the same)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=cmd_sweep)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
+    return value
 
 
 def _float_list(text: str) -> tuple[float, ...]:
@@ -224,6 +254,32 @@ def cmd_study(args: argparse.Namespace) -> int:
                         "first") from None
     for path in files:
         print(f"wrote {path}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import SweepAborted, SweepError, SweepInterrupted, load_spec, run_sweep
+
+    if args.scheduler is not None and args.workers is not None:
+        raise UserError("--workers sets local processes; with --scheduler the cluster's workers run the chunks")
+    try:
+        spec = load_spec(args.spec)
+        out = Path(args.out) if args.out else Path("results") / Path(args.spec).stem
+        result = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                           progress=not args.quiet)
+    except SweepError as err:
+        raise UserError(str(err)) from None
+    except SweepInterrupted as err:
+        print(f"kneedae: {err}", file=sys.stderr)
+        return 130
+    except SweepAborted as err:
+        print(f"kneedae: sweep stopped: {err}", file=sys.stderr)
+        return 1
+    print(result.report())
+    if result.unexpected:
+        print(f"kneedae: {result.unexpected} cases raised an unexpected error (cause \"exception\" in "
+              f"{out / 'cases.csv'}): please report it", file=sys.stderr)
+        return 1
     return 0
 
 
