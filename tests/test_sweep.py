@@ -1,0 +1,250 @@
+"""Sweeps: the same numbers as simulate, on any executor, across an interruption; failed cases kept; bad specs."""
+
+import csv
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae import sweep as sw
+from kneedae.cli import main
+
+SHORT = 'set = { "simulation.t_end" = 0.05 }\n'
+# friction.mu x load.peak: 3000 N takes the tibial contact point off its domain at t = 0.0275 s.
+GRID = SHORT + 'chunk = 3\n[grid]\n"friction.mu" = [0.0, 0.02]\n"load.peak" = [60.0, 3000.0]\n'
+MONTE_CARLO = SHORT + """chunk = 3
+[grid]
+"friction.mu" = [0.008, 0.02]
+[sample]
+n = 4
+seed = 7
+"ligaments.MC.stiffness" = { dist = "lognormal", mean = 1.5e7, sd = 3e6, lower = 5e6 }
+ligaments.initial_strain = { dist = "uniform", lower = 0.01, upper = 0.03 }
+"""
+
+
+def write(tmp_path, text, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def rows(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_a_grid_gives_the_numbers_of_simulate(tmp_path):
+    result = sw.run_sweep(write(tmp_path, GRID), tmp_path / "out", workers=1, progress=False)
+    table = rows(tmp_path / "out" / "cases.csv")
+    assert [r["case"] for r in table] == ["0", "1", "2", "3"]
+    assert [(float(r["friction.mu"]), float(r["load.peak"])) for r in table] == [
+        (0.0, 60.0), (0.0, 3000.0), (0.02, 60.0), (0.02, 3000.0)]  # the last key varies fastest
+    for row in table:
+        overrides = {"simulation.t_end": 0.05, "friction.mu": float(row["friction.mu"]),
+                     "load.peak": float(row["load.peak"])}
+        try:
+            sol = kd.simulate(overrides=overrides)
+        except kd.SimulationError as err:
+            sol = err.solution
+            assert (row["status"], row["cause"]) == ("failed", err.cause) and row["detail"] == str(err)
+        else:
+            assert (row["status"], row["cause"], row["detail"]) == ("complete", "", "")
+        summary = sol.summary()
+        for name in ["contact_force"] + [f"force_{m}" for m in sol.ligaments]:
+            assert float(row[f"peak_{name}"]) == summary["peak"][name]["value"]  # exactly: repr round-trips
+            assert float(row[f"t_peak_{name}"]) == summary["peak"][name]["time"]
+        assert float(row["min_flexion_deg"]) == summary["min_flexion_deg"]["value"]
+        assert float(row["t_min_flexion_deg"]) == summary["min_flexion_deg"]["time"]
+        assert float(row["t_end"]) == summary["t_end"]
+    assert result.status == {"complete": 2, "failed": 2} and result.causes == {"domain": 2}
+    assert "complete 2, failed 2 (domain 2)" in result.report()
+    assert result.sensitivity is None  # a grid alone has no Monte Carlo summary
+
+
+def test_the_cases_do_not_depend_on_chunking(tmp_path):
+    one = sw.load_spec(write(tmp_path, MONTE_CARLO))
+    other = sw.load_spec(write(tmp_path, MONTE_CARLO.replace("chunk = 3", "chunk = 5"), "b.toml"))
+    assert [one.case(i) for i in range(one.n_cases)] == [other.case(i) for i in range(other.n_cases)]
+    assert one.n_cases == 8 and one.n_chunks == 3 and other.n_chunks == 2
+    assert one.digest() != other.digest()  # chunking is part of an output folder's identity
+    # every grid point gets the same draws (common random numbers); draws within their bounds
+    assert one.case(0)["ligaments.MC.stiffness"] == one.case(4)["ligaments.MC.stiffness"]
+    assert all(one.case(i)["ligaments.MC.stiffness"] >= 5e6 for i in range(8))
+    assert all(0.01 <= one.case(i)["ligaments.initial_strain"] <= 0.03 for i in range(8))
+
+
+def test_the_distributions_draw_what_they_say():
+    base = kd.preset()
+    spec = sw.parse_spec({"sample": {"n": 20000, "seed": 3,
+                                     "friction.mu": {"dist": "normal", "mean": 0.01, "sd": 0.002},
+                                     "body.mass": {"dist": "lognormal", "mean": 70.0, "sd": 10.0},
+                                     "load.peak": {"dist": "normal", "mean": 60.0, "sd": 20.0, "lower": 50.0,
+                                                   "upper": 70.0}}})
+    assert spec.base == base
+    mu, mass, peak = spec.draws.T
+    assert abs(mu.mean() - 0.01) < 5e-5 and abs(mu.std() - 0.002) < 5e-5
+    assert abs(mass.mean() - 70.0) < 0.3 and abs(mass.std() - 10.0) < 0.3 and mass.min() > 0
+    assert 50.0 <= peak.min() and peak.max() <= 70.0 and abs(peak.mean() - 60.0) < 0.2
+
+
+def test_dask_local_cluster_and_local_processes_give_identical_tables(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    spec = write(tmp_path, MONTE_CARLO)
+    sw.run_sweep(spec, tmp_path / "local", workers=2, progress=False)
+    # threads of one process share the module's lock: this also checks that threaded workers are safe
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None,
+                                  host="127.0.0.1", protocol="tcp") as cluster:  # loopback TCP, as a real cluster
+        result = sw.run_sweep(spec, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+    assert "Dask scheduler" in result.executor
+    local, dask = (tmp_path / "local" / "cases.csv").read_bytes(), (tmp_path / "dask" / "cases.csv").read_bytes()
+    assert local == dask and len(rows(tmp_path / "dask" / "cases.csv")) == 8
+    assert (tmp_path / "local" / "sensitivity.csv").read_bytes() == (tmp_path / "dask" / "sensitivity.csv").read_bytes()
+
+
+def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path):
+    spec = write(tmp_path, MONTE_CARLO)
+    sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
+
+    def stop_after_two(index):
+        if index == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(sw.SweepInterrupted, match="2 of 3 chunks are saved"):
+        sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False, on_chunk=stop_after_two)
+    assert not (tmp_path / "cut" / "cases.csv").exists()
+    with pytest.raises(sw.SweepError, match="already holds a sweep; pass --resume"):
+        sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False)
+    seen = []
+    result = sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False, resume=True, on_chunk=seen.append)
+    assert seen == [2] and result.resumed_chunks == 2
+    assert (tmp_path / "cut" / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
+    assert [int(r["case"]) for r in rows(tmp_path / "cut" / "cases.csv")] == list(range(8))
+
+
+def test_resume_refuses_another_spec(tmp_path, capsys):
+    spec = write(tmp_path, GRID)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1", "--quiet"]) == 0
+    other = write(tmp_path, GRID.replace("3000.0", "2000.0"), "other.toml")
+    capsys.readouterr()
+    assert main(["sweep", str(other), "--out", str(tmp_path / "o"), "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "was started by a different spec" in err and err.count("\n") == 1
+
+
+def test_failed_cases_are_rows_with_their_cause(tmp_path):
+    text = SHORT + """[grid]
+"load.direction" = [[-1.0, 0.0], [0.0, 1.0]]
+"load.peak" = [60.0, 2000.0]
+[sample]
+n = 3
+seed = 2
+"friction.mu" = { dist = "normal", mean = 0.0, sd = 0.01 }
+"""
+    result = sw.run_sweep(write(tmp_path, text), tmp_path / "out", workers=1, progress=False)
+    table = rows(tmp_path / "out" / "cases.csv")
+    assert len(table) == 12
+    negative = [float(r["friction.mu"]) < 0 for r in table]
+    assert any(negative) and not all(negative)
+    for r, neg in zip(table, negative):
+        if neg:  # an invalid sampled value: a row with nan metrics, never a crash
+            assert (r["status"], r["cause"]) == ("failed", "parameter")
+            assert "parameter friction.mu = " in r["detail"] and "must be >= 0" in r["detail"]
+            assert math.isnan(float(r["peak_contact_force"]))
+    pulled = [r for r, neg in zip(table, negative) if not neg and r["load.direction"] == "[0.0, 1.0]"
+              and r["load.peak"] == "2000.0"]
+    assert pulled and all((r["status"], r["cause"]) == ("failed", "lift-off") for r in pulled)
+    assert all(float(r["t_end"]) < 0.01 for r in pulled)  # the metrics of the part computed
+    assert result.causes["parameter"] == sum(negative) and result.causes["lift-off"] == len(pulled)
+    assert result.unexpected == 0
+
+
+def test_trajectories_one_file_per_chunk(tmp_path):
+    text = GRID.replace("chunk = 3", "chunk = 3\ntrajectories = true")
+    sw.run_sweep(write(tmp_path, text), tmp_path / "out", workers=1, progress=False)
+    files = sorted((tmp_path / "out" / "trajectories").glob("*.npz"))
+    assert [f.name for f in files] == ["chunk_00000.npz", "chunk_00001.npz"]
+    with np.load(files[0]) as data:
+        assert sorted(data.files) == ["case_00000000", "case_00000001", "case_00000002", "columns"]
+        sol = kd.simulate(overrides={"simulation.t_end": 0.05, "friction.mu": 0.0, "load.peak": 60.0})
+        assert list(data["columns"]) == sol.trajectory_columns
+        np.testing.assert_array_equal(data["case_00000000"], sol.trajectory())
+        assert data["case_00000001"].shape[0] < sol.trajectory().shape[0]  # the failed case, up to its stop
+
+
+def test_standardised_regression_coefficients():
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.normal(0, 1, 500), rng.normal(5, 3, 500)])
+    src, r2 = sw.standardised_regression(x, 2 * x[:, 0] - x[:, 1])
+    sd = np.hypot(2 * x[:, 0].std(), x[:, 1].std())  # about: the inputs are nearly independent
+    np.testing.assert_allclose(src, [2 * x[:, 0].std() / sd, -x[:, 1].std() / sd], rtol=0.05)
+    assert r2 == pytest.approx(1.0)
+    src, r2 = sw.standardised_regression(x, np.full(500, 3.0))
+    assert np.isnan(src).all() and np.isnan(r2)
+
+
+def test_a_monte_carlo_writes_its_sensitivity(tmp_path, capsys):
+    spec = write(tmp_path, MONTE_CARLO)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1"]) == 0
+    out = capsys.readouterr()
+    assert "sweep [" in out.err and "cases/s" in out.err
+    assert "complete 8, failed 0" in out.out and "standardised regression coefficients over 8" in out.out
+    table = rows(tmp_path / "o" / "sensitivity.csv")
+    assert table[0]["output"] == "peak_contact_force"
+    assert set(table[0]) == {"output", "n_cases", "r2", "src_friction.mu", "src_ligaments.MC.stiffness",
+                             "src_ligaments.initial_strain"}
+    assert (tmp_path / "o" / "sensitivity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+BAD_SPECS = [
+    ("bogus = 1\n", "bogus = 1: unknown key"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { dist = "gamma", mean = 1 }\n',
+     "sample.friction.mu.dist = 'gamma': unknown distribution"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.02, upper = 0.01 }\n',
+     "sample.friction.mu.lower = 0.02: must be below upper = 0.01"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { dist = "normal", mean = 0.01 }\n',
+     "sample.friction.mu.sd = None: missing"),
+    ('[sample]\nn = 5\n"friction.mu" = { dist = "normal", mean = 0.01, sd = 0.001 }\n',
+     "sample.seed = None: missing"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = 0.01\n', "sample.friction.mu = 0.01: expected a distribution"),
+    ('[grid]\n"friction.nu" = [0.01]\n', "grid.friction.nu = [0.01]: unknown parameter key 'friction.nu'"),
+    ('[grid]\n"friction.mu" = 0.01\n', "grid.friction.mu = 0.01: expected a non-empty list"),
+    ('[grid]\n"friction.mu" = [0.01, -1.0]\n', "grid.friction.mu = -1.0: must be >= 0"),
+    ('base = "nope.toml"\n', "base = 'nope.toml': no such preset and no parameter file"),
+    ('method = "euler"\n', "method = 'euler': unknown method"),
+    ('[solver]\nstep = 1e-4\n', "solver = {'step': 0.0001}: not accepted by method 'newmark'"),
+    ('chunk = 0\n', "chunk = 0: expected a whole number >= 1"),
+    ('set = { "body.mass" = -1 }\n', "base case: parameter body.mass = -1.0: must be positive"),
+    ("[grid\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("text,needle", BAD_SPECS)
+def test_a_bad_spec_is_one_line(tmp_path, capsys, text, needle):
+    spec = write(tmp_path, text)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
+    out = capsys.readouterr()
+    assert needle in out.err, out.err
+    assert out.err.startswith("kneedae: error: ") and out.err.count("\n") == 1 and out.out == ""
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_missing_spec_file_without_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "missing.toml"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr == "kneedae: error: sweep spec: file = 'missing.toml': cannot read (No such file or directory)\n"
+    assert not (tmp_path / "results").exists()
+
+
+def test_scheduler_without_dask_says_what_to_install(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
+    spec = write(tmp_path, GRID)
+    assert main(["sweep", str(spec), "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err == "kneedae: error: --scheduler needs dask.distributed, which is not installed: " \
+                  "pip install 'kneedae[dask]'\n"
+    assert not (tmp_path / "o").exists()
