@@ -619,12 +619,13 @@ class _Local:
 
     def close(self, abort: bool = False) -> None:
         if abort:  # cancel the queue and stop the chunks in flight: they are lost, by design
-            self.pool.shutdown(wait=False, cancel_futures=True)
             terminate = getattr(self.pool, "terminate_workers", None)  # Python >= 3.14
             if terminate is not None:
                 terminate()
             else:
-                for proc in list(getattr(self.pool, "_processes", {}).values()):
+                procs = list((getattr(self.pool, "_processes", None) or {}).values())  # before shutdown clears it
+                self.pool.shutdown(wait=False, cancel_futures=True)
+                for proc in procs:
                     proc.terminate()
         self.pool.shutdown(wait=True)
 
@@ -683,6 +684,7 @@ class Progress:
         self._draw()
 
     def _draw(self) -> None:
+        self.drawn = self.done
         elapsed = time.perf_counter() - self.start
         filled = int(self.width * self.done / self.total)
         rate = (self.done - self.start_done) / elapsed if elapsed > 0 else 0.0
@@ -699,7 +701,8 @@ class Progress:
             self._draw()
 
     def close(self) -> None:
-        self._draw()
+        if self.drawn != self.done:
+            self._draw()
         self.stream.write("\n")
         self.stream.flush()
 
