@@ -32,7 +32,7 @@ Distributions (``lower``/``upper`` truncate; the draw is from the distribution c
 - ``uniform``: ``lower`` < ``upper``, both required.
 
 Output folder: ``cases.csv`` (one row per case, in case order: ``case``, the grid and sampled values, the
-metrics of :data:`METRIC_COLUMNS`-style names, ``status``, ``cause``, ``detail``), ``chunks/chunk_NNNNN.csv``
+metrics of :func:`metric_columns`, ``status``, ``cause``, ``detail``), ``chunks/chunk_NNNNN.csv``
 (each written atomically when its chunk finishes; ``cases.csv`` is assembled from them),
 ``trajectories/chunk_NNNNN.npz`` when asked, ``spec.toml`` (a copy) and ``sweep.json`` (the spec's digest,
 checked by ``resume``), and for a Monte Carlo ``sensitivity.csv`` and ``sensitivity.png``.
@@ -252,7 +252,8 @@ class SweepSpec:
     def describe(self) -> dict[str, Any]:
         """Everything that decides the numbers, as plain data (the base resolved to its values)."""
         sample = {"n": self.n, "seed": self.seed, **{d.key: d.describe() for d in self.samples}}
-        return {"format": FORMAT, "base": self.base.data, "method": self.method, "solver": self.solver,
+        return {"format": FORMAT, "base": self.base.data, "ligaments": self.base.ligament_names,  # column order
+                "method": self.method, "solver": self.solver,
                 "chunk": self.chunk, "trajectories": self.trajectories, "grid": self.grid,
                 "sample": sample if self.samples else None}
 
@@ -956,32 +957,43 @@ def _drive(executor, spec: SweepSpec, todo: Sequence[int]) -> Iterator[ChunkResu
 
 
 def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str) -> SweepResult:
-    """Assemble cases.csv from the chunks, in case order, and the sensitivity summary."""
+    """Assemble cases.csv from the chunks, in case order, and the sensitivity summary.
+
+    Streams chunk by chunk (a 1e6-case table is not held in memory): only the complete cases' inputs and
+    outputs, as numbers, are kept for the regression."""
     header = columns(spec)
-    parts, rows = [format_rows(header, [])], []
-    expected = 0
-    for index in range(spec.n_chunks):
-        text = chunk_path(out, index).read_text()
-        lines = text.split("\n", 1)
-        if next(csv.reader([lines[0]])) != header:
-            raise SweepAborted(f"{chunk_path(out, index)} has other columns than this spec's")
-        body = lines[1] if len(lines) > 1 else ""
-        chunk_rows = list(csv.DictReader(io.StringIO(text)))
-        ids = [int(r["case"]) for r in chunk_rows]
-        if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
-            raise SweepAborted(f"{chunk_path(out, index)} holds cases {ids[:3]}..., expected "
-                               f"{spec.chunk_range(index)}")
-        expected += len(ids)
-        parts.append(body)
-        rows += chunk_rows
-    _write_atomic(out / "cases.csv", "".join(parts))
-    status = Counter(r["status"] for r in rows)
-    causes = Counter(r["cause"] for r in rows if r["status"] != "complete")
-    files = [out / "cases.csv"]
+    inputs, outputs = _regressors(spec), _sensitivity_outputs(spec)
+    status, causes = Counter(), Counter()
+    x_parts, y_parts = [], []
+    target = out / "cases.csv"
+    tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
+    with open(tmp, "w", newline="") as handle:
+        handle.write(format_rows(header, []))
+        for index in range(spec.n_chunks):
+            path = chunk_path(out, index)
+            text = path.read_text()
+            head, _, body = text.partition("\n")
+            if next(csv.reader([head])) != header:
+                raise SweepAborted(f"{path} has other columns than this spec's")
+            chunk_rows = list(csv.DictReader(io.StringIO(text)))
+            ids = [int(r["case"]) for r in chunk_rows]
+            if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
+                raise SweepAborted(f"{path} holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
+            handle.write(body)
+            status.update(r["status"] for r in chunk_rows)
+            causes.update(r["cause"] for r in chunk_rows if r["status"] != "complete")
+            ok = [r for r in chunk_rows if r["status"] == "complete"]
+            if spec.samples and ok:
+                x_parts.append(np.array([[float(r[k]) for k in inputs] for r in ok]))
+                y_parts.append(np.array([[float(r[k]) for k in outputs] for r in ok]))
+    os.replace(tmp, target)
+    files = [target]
     sens, note = None, ""
     if spec.samples:
+        x = np.concatenate(x_parts) if x_parts else np.empty((0, len(inputs)))
+        y = np.concatenate(y_parts) if y_parts else np.empty((0, len(outputs)))
         try:
-            sens = sensitivity(rows, _regressors(spec), _sensitivity_outputs(spec))
+            sens = sensitivity_of(x, y, inputs, outputs)
         except ValueError as err:
             note = f"sensitivity: not computed ({err})"
         if sens is not None:
@@ -1061,26 +1073,36 @@ def standardised_regression(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, f
 
 
 def sensitivity(rows: Sequence[Mapping[str, str]], inputs: Sequence[str], outputs: Sequence[str]) -> Sensitivity:
-    """The :class:`Sensitivity` of ``outputs`` on ``inputs`` over the complete rows of ``cases.csv``.
+    """The :class:`Sensitivity` of ``outputs`` on ``inputs`` over the complete rows of ``cases.csv``
+    (as :func:`read_cases` gives them); see :func:`sensitivity_of`."""
+    ok = [r for r in rows if r["status"] == "complete"]
+    x = np.array([[float(r[k]) for k in inputs] for r in ok]).reshape(len(ok), len(inputs))
+    y = np.array([[float(r[k]) for k in outputs] for r in ok]).reshape(len(ok), len(outputs))
+    return sensitivity_of(x, y, inputs, outputs)
+
+
+def sensitivity_of(x: np.ndarray, y: np.ndarray, inputs: Sequence[str], outputs: Sequence[str]) -> Sensitivity:
+    """SRCs of each column of ``y`` (cases, outputs) on the columns of ``x`` (cases, inputs).
+
+    Inputs that do not vary are left out (and listed in :attr:`Sensitivity.dropped`).
 
     Raises
     ------
     ValueError
-        Too few complete cases (fewer than inputs + 2), or an input that does not vary.
+        No input varies, or fewer cases than the varied inputs + 2.
     """
-    ok = [r for r in rows if r["status"] == "complete"]
-    x = np.array([[float(r[k]) for k in inputs] for r in ok]).reshape(len(ok), len(inputs))
-    varied = [j for j in range(len(inputs)) if len(ok) > 1 and x[:, j].std() > 0]
+    n = len(x)
+    varied = [j for j in range(len(inputs)) if n > 1 and x[:, j].std() > 0]
     dropped = [k for j, k in enumerate(inputs) if j not in varied]  # e.g. a grid value whose cases all failed
     if not varied:
-        raise ValueError(f"no input varies over the {len(ok)} complete cases")
-    if len(ok) < len(varied) + 2:
-        raise ValueError(f"{len(ok)} complete cases, need at least {len(varied) + 2} for {len(varied)} inputs")
+        raise ValueError(f"no input varies over the {n} complete cases")
+    if n < len(varied) + 2:
+        raise ValueError(f"{n} complete cases, need at least {len(varied) + 2} for {len(varied)} inputs")
     x = x[:, varied]
     src, r2 = np.empty((len(outputs), len(varied))), np.empty(len(outputs))
-    for i, name in enumerate(outputs):
-        src[i], r2[i] = standardised_regression(x, np.array([float(r[name]) for r in ok]))
-    return Sensitivity(list(outputs), [inputs[j] for j in varied], src, r2, len(ok), dropped)
+    for i in range(len(outputs)):
+        src[i], r2[i] = standardised_regression(x, y[:, i])
+    return Sensitivity(list(outputs), [inputs[j] for j in varied], src, r2, n, dropped)
 
 
 def plot_sensitivity(sens: Sensitivity, path: str | Path) -> None:
@@ -1116,4 +1138,4 @@ def read_cases(path: str | Path) -> list[dict[str, str]]:
 
 
 __all__ = ["SpecError", "SweepAborted", "SweepError", "SweepInterrupted", "SweepResult", "SweepSpec",
-           "Sensitivity", "load_spec", "parse_spec", "read_cases", "run_sweep", "sensitivity"]
+           "Sensitivity", "load_spec", "parse_spec", "read_cases", "run_sweep", "sensitivity", "sensitivity_of"]
