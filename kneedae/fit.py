@@ -41,11 +41,15 @@ from .api import get_model, load_parameters, simulate
 from .model import BASE_COLUMNS, KneeModel
 from .parameters import ParameterError, Parameters, apply_overrides
 from .solution import SimulationError, Solution
-from .solvers.base import time_grid
-from .solvers.newmark import STATE_SIZE, _stepper, newmark_equations
+from .solvers.base import casadi_errors_quiet, time_grid
+from .solvers.newmark import _stepper, newmark_equations
 
 #: Keys that may be freed besides the model's parameter vector (see :func:`fittable_keys`).
 EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_contact")
+#: Newton tolerance of the march inside the fit: the solvers' default.
+NEWTON_TOLERANCE = 1e-14
+#: IPOPT iterations per solve before the fit counts as failed.
+MAX_ITERATIONS = 100
 #: Correlation above which two parameters are reported as not separately identifiable.
 CORRELATION_LIMIT = 0.99
 #: Condition number of the scaled Gauss-Newton matrix above which it counts as near-singular.
@@ -398,27 +402,18 @@ class FitResult:
 
 
 class _Problem:
-    """The simultaneous-approach NLP for one model, free set, grid and sample layout."""
+    """The NLP for one model, free set, grid and sample layout (single shooting, see the module text)."""
 
-    def __init__(self, model: KneeModel, params: Parameters, free: list[_Free], grid: np.ndarray,
-                 targets: Targets, x_scale: np.ndarray, shooting: bool = False):
-        eq = newmark_equations(model)
-        n = len(grid) - 1
-        nu = len(free)
-        self.n, self.nu = n, nu
+    def __init__(self, model: KneeModel, params: Parameters, free: list[_Free], grid: np.ndarray, targets: Targets):
+        n, nu = len(grid) - 1, len(free)
         columns = [model.output_names.index(c) for c in targets.columns]
-
         u = ca.MX.sym("u", nu)
-        pose = ca.MX.sym("pose", 5)  # q0 (3), s0 (2)
-        xs = ca.MX.sym("xs", STATE_SIZE, n)  # scaled states at t_1 .. t_n
-        sigma = ca.MX.sym("sigma", targets.values.shape[0], len(columns))  # noise levels, a parameter
+        sigma = ca.MX.sym("sigma", targets.values.shape[0], len(columns))
+        norm = ca.MX.sym("norm")  # objective scale, see solve()
 
-        # Numbers of the parameter set, with the free ones replaced by their scaled variables.
-        p_base = model.parameter_vector(params)
-        p_entries = [ca.MX(v) for v in p_base]
-        extra = {"ligaments.initial_strain": ca.MX(params["ligaments.initial_strain"]),
-                 "initial.flexion_deg": ca.MX(params["initial.flexion_deg"]),
-                 "initial.tibia_contact": ca.MX(params["initial.tibia_contact"])}
+        # The parameter set's numbers, the free ones replaced by functions of their scaled variables.
+        p_entries = [ca.MX(v) for v in model.parameter_vector(params)]
+        extra = {k: ca.MX(params[k]) for k in EXTRA_KEYS}
         ref_free: dict[str, ca.MX] = {}
         for i, f in enumerate(free):
             value = f.start * ca.exp(u[i]) if f.log else f.start + f.scale * u[i]
@@ -429,91 +424,80 @@ class _Problem:
             else:
                 ref_free[f.key.split(".")[1]] = value
         p = ca.vertcat(*p_entries)
+        # The initial pose solves its equations (MODEL.md section 7) for the current parameters, from
+        # the start pose: free profile coefficients or initial angles move it.
+        pose_sym = ca.MX.sym("pose", 5)
+        pose_p = ca.MX.sym("pose_p", p.shape[0] + 2)
+        pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
+            pose_sym[0:3], pose_sym[3:5], pose_p[:-2], pose_p[-2], pose_p[-1])])
+        pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq, {"abstol": 1e-15, "error_on_fail": True})
+        q_start, s_start = model.initial_pose(params)
+        pose = pose_solver(np.concatenate([q_start, s_start]),
+                           ca.vertcat(p, extra["initial.flexion_deg"], extra["initial.tibia_contact"]))
         q0, s0 = pose[0:3], pose[3:5]
         strained = model.strained_reference_lengths(q0, p, extra["ligaments.initial_strain"])
         l_entries = []
         for i, name in enumerate(model.ligaments):
             given = params["ligaments"][name].get("reference_length")
-            if name in ref_free:
-                l_entries.append(ref_free[name])
-            elif given is not None:
-                l_entries.append(ca.MX(given))
-            else:
-                l_entries.append(strained[i])
+            l_entries.append(ref_free[name] if name in ref_free else ca.MX(given) if given is not None else strained[i])
         l = ca.vertcat(*l_entries)  # noqa: E741
 
-        # The consistent initial state, then the states of every step.
+        # The consistent initial state, the converged Newmark march, the states at the sample times.
         zero3, zero2 = ca.MX.zeros(3), ca.MX.zeros(2)
         a0, _, n0 = model.accelerations(q0, s0, zero3, zero2, 0, p, l, 0)
         x0 = ca.vertcat(q0, s0, n0, zero3, a0)
-        t_row = ca.DM(grid[1:]).T
-        h_row = ca.DM(np.diff(grid)).T
-        g_pose = model.initial_pose_residual(q0, s0, p, extra["initial.flexion_deg"], extra["initial.tibia_contact"])
-        if shooting:
-            march = _stepper(model, False, 1e-14, 30).march(n)
-            x = march(x0, t_row, h_row, p, l)
-            g = g_pose
-        else:
-            x = xs * ca.repmat(ca.DM(x_scale), 1, n)
-            defect = eq.defect.map(n)(x, ca.horzcat(x0, x)[:, :n], t_row, h_row, p, l)
-            # v and a rows in position units (times h/2 and h^2/4), like the step residual's
-            h = float(np.min(np.diff(grid)))
-            row_scale = np.concatenate([x_scale[0:3], [x_scale[3], x_scale[3], 1.0],
-                                        2 * x_scale[0:3] / h, 4 * x_scale[0:3] / h**2])
-            g_steps = defect / ca.repmat(ca.DM(row_scale), 1, n)
-            g = ca.vertcat(ca.vec(g_pose), ca.vec(g_steps))
+        steps = np.diff(grid)
+        x = _stepper(model, False, NEWTON_TOLERANCE, 30).march(n)(x0, ca.DM(grid[1:]).T, ca.DM(steps).T, p, l)
         x_all = ca.horzcat(x0, x)
-
-        # The trajectory at the sample times, as the method interpolates it.
         k = np.clip(np.searchsorted(grid, targets.t, side="right") - 1, 0, n - 1)
-        tau = targets.t - grid[k]
         m = len(targets.t)
-        q_i, s_i, n_i, v_i = eq.interpolate.map(m)(x_all[:, k.tolist()], x_all[:, (k + 1).tolist()],
-                                                   ca.DM(tau).T, ca.DM(np.diff(grid)[k]).T)
-        y = model.outputs.map(m)(q_i, s_i, n_i, v_i, ca.DM(targets.t).T, p, l)
-        y = y[columns, :].T  # m x c
+        q_i, s_i, n_i, v_i = newmark_equations(model).interpolate.map(m)(
+            x_all[:, k.tolist()], x_all[:, (k + 1).tolist()], ca.DM(targets.t - grid[k]).T, ca.DM(steps[k]).T)
+        y = model.outputs.map(m)(q_i, s_i, n_i, v_i, ca.DM(targets.t).T, p, l)[columns, :].T  # m x c
         residual = ca.vec((y - ca.DM(targets.values)) / sigma)
-        norm = ca.MX.sym("norm")  # the start objective: IPOPT's tolerances then act relative to it
-        f = 0.5 * ca.sumsqr(residual) / norm
 
-        w = ca.vertcat(u, pose) if shooting else ca.vertcat(u, pose, ca.vec(xs))
-        self.w_size = w.shape[0]
-        jac_r = ca.jacobian(residual, w)
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
         nlp_p = ca.vertcat(ca.vec(sigma), norm)
-        hess_opts = {} if __import__("os").environ.get("KD_EXACT") else {"hess_lag": ca.Function("nlp_hess_l", [w, nlp_p, lam_f, lam_g], [ca.triu(lam_f / norm * (jac_r.T @ jac_r))],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])}
-        self.solver = ca.nlpsol("kneedae_fit", "ipopt", {"x": w, "p": nlp_p, "f": f, "g": g}, {
-            **hess_opts,
+        jac_r = ca.jacobian(residual, u)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        gauss_newton = ca.Function("nlp_hess_l", [u, nlp_p, lam_f, lam_g],
+                                   [ca.triu(lam_f / norm * (jac_r.T @ jac_r))],
+                                   ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        self.solver = ca.nlpsol("kneedae_fit", "ipopt", {"x": u, "p": nlp_p, "f": 0.5 * ca.sumsqr(residual) / norm}, {
+            "hess_lag": gauss_newton,
             "print_time": False,
             "ipopt.print_level": 5 if __import__("os").environ.get("KD_DEBUG") else 0,
             "ipopt.sb": "yes",
-            "ipopt.tol": 1e-7,
-            "ipopt.acceptable_tol": 1e-6,
-            "ipopt.constr_viol_tol": 1e-11,
-            "ipopt.max_iter": 200,
-            "ipopt.acceptable_iter": 3,
-            "ipopt.nlp_scaling_method": "none",
+            # Converged when the optimality error is small, or (acceptable) when it is moderate and the
+            # objective stops changing: near the optimum of a noisy fit the objective is flat to round-off
+            # long before its gradient meets a tight tolerance. Convergence is checked again on the
+            # parameters afterwards (the size of one more Gauss-Newton step).
+            "ipopt.tol": 1e-8,
+            "ipopt.acceptable_tol": 1e-3,
+            "ipopt.acceptable_obj_change_tol": 1e-13,
+            "ipopt.acceptable_iter": 2,
+            "ipopt.constr_viol_tol": 1e-12,
+            "ipopt.max_iter": MAX_ITERATIONS,
         })
-        # Sensitivity of the weighted residuals to u with the trajectory eliminated: S = r_u - r_w g_w^-1 g_u.
-        traj = pose if shooting else ca.vertcat(pose, ca.vec(xs))
-        g_w, g_u = ca.jacobian(g, traj), ca.jacobian(g, u)
-        r_w, r_u = ca.jacobian(residual, traj), ca.jacobian(residual, u)
-        sens = r_u - r_w @ ca.solve(g_w, g_u, "csparse")
-        self.curves = ca.Function("fit_curves", [w, sigma], [ca.densify(y), residual, ca.vec(g)])
-        self.sensitivity = ca.Function("fit_sensitivity", [w, sigma], [ca.densify(sens)])
-        self.lbx = np.concatenate([[f.lower for f in free], np.full(self.w_size - nu, -np.inf)])
-        self.ubx = np.concatenate([[f.upper for f in free], np.full(self.w_size - nu, np.inf)])
-        self.g_size = g.shape[0]
+        self.curves = ca.Function("fit_curves", [u, sigma], [ca.densify(y), residual])
+        self.sensitivity = ca.Function("fit_sensitivity", [u, sigma], [ca.densify(jac_r)])
+        self.rejected_trials = 0
+        self.lbx = np.array([f.lower for f in free])
+        self.ubx = np.array([f.upper for f in free])
 
     def solve(self, w0: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, str, int, bool]:
-        r0 = np.array(self.curves(w0, sigma)[1]).ravel()
-        norm = max(0.5 * float(r0 @ r0), 1e-300)
-        sol = self.solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]),
-                          lbx=self.lbx, ubx=self.ubx, lbg=0, ubg=0)
+        """IPOPT from ``w0`` with noise levels ``sigma``: (w, status, iterations, converged)."""
+        # Objective scaled by the largest Gauss-Newton curvature at the start: IPOPT's gradient
+        # tolerance then bounds the distance to the optimum in the scaled parameters.
+        s0 = np.array(self.sensitivity(w0, sigma))
+        norm = float(np.max(np.sum(s0**2, axis=0), initial=0.0)) or 1.0
+        # Trial points where the march fails (Newton) are IPOPT's to reject; CasADi's report of each is not shown.
+        with casadi_errors_quiet(passthrough=False) as held:
+            sol = self.solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]),
+                              lbx=self.lbx, ubx=self.ubx)
         stats = self.solver.stats()
         status = stats.get("return_status", "unknown")
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        self.rejected_trials += "".join(held).count("WARNING(")
         return np.array(sol["x"]).ravel(), status, int(stats.get("iter_count", 0)), ok
 
 
@@ -650,14 +634,10 @@ def fit(
     except SimulationError as err:
         raise FitError(f"the start values do not run: {err}", "start simulation failed") from None
     grid = start_sol.t
-    states = np.column_stack([start_sol.q, start_sol.s, start_sol.N, start_sol.v, start_sol.a])
-    x_scale = np.max(np.abs(states), axis=0) + 1e-6
     if progress:
         _say(f"fit: building the NLP ({len(grid) - 1} steps, {len(frees)} free, {n_obs} target values)")
-    shooting = __import__("os").environ.get("KD_SHOOT") == "1"
-    problem = _Problem(model, params, frees, grid, targets, x_scale, shooting)
-    q0, s0 = model.initial_pose(params)
-    w = np.concatenate([np.zeros(len(frees)), q0, s0] + ([] if shooting else [(states[1:] / x_scale).ravel()]))
+    problem = _Problem(model, params, frees, grid, targets)
+    w = np.zeros(len(frees))
 
     given = targets.given_std
     spread = np.ptp(targets.values, axis=0)
@@ -679,10 +659,10 @@ def fit(
                 break  # the targets are reproduced to round-off: the weights no longer matter
 
     sigma = _noise_levels(problem, w, sigma, targets, len(frees))
-    y, _, g = (np.array(v) for v in problem.curves(w, sigma))
+    y = np.array(problem.curves(w, sigma)[0])
     sens = np.array(problem.sensitivity(w, sigma))
     fitted = y.reshape(len(targets.t), len(targets.columns))
-    u = w[: len(frees)]
+    u = w
     values = np.array([f.value(ui) for f, ui in zip(frees, u)])
     fitted_params = _with_values(params, dict(zip(keys, values)))
     try:
@@ -710,8 +690,9 @@ def fit(
     # The forward run at the fitted values must reproduce the NLP's trajectory.
     forward = {c: float(np.max(np.abs(np.interp(targets.t, solution.t, solution[c]) - fitted[:, j])))
                for j, c in enumerate(targets.columns)}
-    settings = {"dt": dt, "horizon": horizon, "steps": len(grid) - 1, "formulation": "simultaneous (Newmark)",
-                "hessian": "gauss-newton", "max_constraint_violation": float(np.max(np.abs(g)))}
+    settings = {"dt": dt, "horizon": horizon, "steps": len(grid) - 1, "formulation": "single shooting",
+                "hessian": "gauss-newton",
+                "rejected_trial_points": problem.rejected_trials}
     for j, c in enumerate(targets.columns):
         if np.all(np.abs(targets.values[:, j]) == 0) and np.all(np.abs(fitted[:, j]) == 0):
             warnings.append(f"target {c} is zero throughout and stays zero: it carries no information")

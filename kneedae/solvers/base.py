@@ -83,13 +83,15 @@ def stop(sol: Solution, row: int, cause: str, value: float, detail: str) -> Simu
 
 
 @contextlib.contextmanager
-def casadi_errors_quiet():
+def casadi_errors_quiet(passthrough: bool = True):
     """Hold back what CasADi writes to stderr while a call fails.
 
     A failing CasADi call dumps every input of every nested Function to stderr (through Python's
     ``sys.stderr`` or the C stream) before it raises; the solvers turn the failure into one
-    SimulationError instead. Text written by a call that succeeds is passed on.
+    SimulationError instead. Text written by a call that succeeds is passed on, unless
+    ``passthrough`` is False; either way it is left in the yielded list.
     """
+    held: list[str] = []
     sys.stderr.flush()
     saved_fd, saved_stream = os.dup(2), sys.stderr
     buffer = io.StringIO()
@@ -98,7 +100,7 @@ def casadi_errors_quiet():
         sys.stderr = buffer
         failed = False
         try:
-            yield
+            yield held
         except Exception:
             failed = True
             raise
@@ -106,11 +108,11 @@ def casadi_errors_quiet():
             sys.stderr = saved_stream
             os.dup2(saved_fd, 2)
             os.close(saved_fd)
-            if not failed:
-                capture.seek(0)
-                text = capture.read().decode(errors="replace") + buffer.getvalue()
-                if text:
-                    sys.stderr.write(text)
+            capture.seek(0)
+            text = capture.read().decode(errors="replace") + buffer.getvalue()
+            held.append(text)
+            if text and passthrough and not failed:
+                sys.stderr.write(text)
 
 
 _OUTPUTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
