@@ -75,6 +75,30 @@ def test_lift_off_stops_the_run(paper):
     assert err.cause == "lift-off" and err.value <= 0 and 0 < err.time < 0.01
     assert np.all(err.solution["contact_force"] > 0)
     assert err.solution.summary()["status"] == "incomplete"
+    assert "the bones separate" in str(err) and "period-2h" not in str(err)
+
+
+def test_a_lift_off_from_the_period_2h_oscillation_says_so(paper):
+    """Over 2 s at h = 2e-5 s Newmark's period-2h mode in N grows until its low swing reaches 0
+    (N alternates between about 0 and 140 N), while IDAS keeps the contact at about 70 N: the
+    message must not claim that the bones separate."""
+    long = paper.updated({"simulation.t_end": 2.0, "simulation.dt": 2e-5})
+    with pytest.raises(kd.SimulationError) as info:
+        kd.simulate(long)
+    err = info.value
+    assert err.cause == "lift-off" and 1.5 < err.time < 2.0
+    assert "period-2h oscillation" in str(err) and "not evidence that the bones separate" in str(err)
+    assert "method idas" in str(err)
+    assert kd.simulate(long, method="idas").N.min() > 50.0  # the contact holds
+
+
+def test_oscillation_lift_off_tells_the_mode_from_a_smooth_decline():
+    from kneedae.solvers.newmark import oscillation_lift_off
+
+    assert oscillation_lift_off(np.array([0.03, 140.4, -0.002])) is not None  # about 70 N, +-70 N
+    assert oscillation_lift_off(np.array([2.0, 1.0, -0.001])) is None  # a smooth crossing of zero
+    assert oscillation_lift_off(np.array([1.0, -0.5])) is None  # too short to tell
+    assert oscillation_lift_off(np.array([-5.0, -1.0, -3.0])) is None  # no positive mean
 
 
 def test_newton_failure_is_retried_then_reported(paper):

@@ -53,6 +53,39 @@ def newmark_update(qn, vn, an, q, h):
     return v, a
 
 
+def oscillation_lift_off(N: np.ndarray) -> str | None:
+    """The message of a lift-off that Newmark's period-2h oscillation in N caused, or None.
+
+    The average-acceleration rule leaves an undamped period-2h mode in the contact force (see
+    ``abstol`` of :class:`NewmarkSolver`); over long runs it grows until its low swing reaches
+    N <= 0 while the force's mean is still well above zero (IDAS, which has no such mode, keeps the
+    contact). Over the last three values (N_{k-2}, N_{k-1}, N_k), the mean (N_{k-2} + 2 N_{k-1} + N_k) / 4
+    removes that mode exactly and |N_{k-2} - 2 N_{k-1} + N_k| / 4 is its amplitude; a lift-off counts
+    as the oscillation's when the mean is positive and the amplitude at least half of it (a real
+    separation has a smooth N, whose amplitude is of order h^2 N'').
+
+    Parameters
+    ----------
+    N : numpy.ndarray
+        The contact force up to and including the first row with N <= 0.
+
+    Returns
+    -------
+    str or None
+        The detail for the :class:`~kneedae.SimulationError`; None when the lift-off looks real
+        (or fewer than three values are given).
+    """
+    if len(N) < 3:
+        return None
+    a, b, c = (float(x) for x in N[-3:])
+    mean, swing = (a + 2 * b + c) / 4, abs(a - 2 * b + c) / 4
+    if not (mean > 0 and swing >= 0.5 * mean):
+        return None
+    return (f"contact force N <= 0 at a low swing of Newmark's period-2h oscillation in N (+-{swing:.3g} N "
+            f"about a mean of {mean:.3g} N over the last steps): a numerical artefact of the method, not "
+            "evidence that the bones separate; check the case with IDAS (method idas)")
+
+
 class NewmarkEquations:
     """The discretised equations of one step, as CasADi Functions of a model (built once).
 
@@ -323,6 +356,8 @@ class NewmarkSolver(Solver):
         if failure is not None:
             if failure[0] == "violation":
                 _, row, cause, value, detail = failure
+                if cause == "lift-off":
+                    detail = oscillation_lift_off(states[max(row - 2, 0):row + 1, 5]) or detail
                 raise stop(sol, row, cause, value, detail)
             _, t_fail, h_fail = failure
             partial = sol.truncated(len(sol.t))
