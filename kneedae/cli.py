@@ -281,11 +281,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"kneedae: sweep stopped: {err}", file=sys.stderr)
         return 1
     print(result.report())
+    status = 0
+    if result.invalid:
+        print(f"kneedae: {result.invalid} of {result.n_cases} cases have parameter values that are invalid together "
+              f"(cause \"parameter\" in {out / 'cases.csv'}; its detail column names the key and value)",
+              file=sys.stderr)
+        status = 1
     if result.unexpected:
         print(f"kneedae: {result.unexpected} cases raised an unexpected error (cause \"exception\" in "
               f"{out / 'cases.csv'}): please report it", file=sys.stderr)
-        return 1
-    return 0
+        status = 1
+    return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:

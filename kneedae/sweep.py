@@ -39,7 +39,8 @@ checked by ``resume``), and for a Monte Carlo ``sensitivity.csv`` and ``sensitiv
 
 A case that fails is a row, never a crashed sweep: ``status`` is ``complete`` or ``failed``; ``cause`` is
 the :class:`~kneedae.SimulationError` cause (``lift-off``, ``domain``, ``newton``, ``idas``, ``non-finite``),
-``parameter`` for a case whose values are invalid (:class:`~kneedae.ParameterError`), or ``exception`` for
+``parameter`` for a case whose values are invalid together (:class:`~kneedae.ParameterError`, e.g. a sampled
+pulse shorter than 10 steps; a value invalid on its own, even one draw, is a spec error), or ``exception`` for
 anything unexpected (a bug: counted and reported, see :attr:`SweepResult.unexpected`). A failed run's
 metrics are those of the part it computed, up to ``t_end`` (the time reached); a case with invalid
 parameters has ``nan`` metrics.
@@ -335,7 +336,24 @@ def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str 
         raise bad(f"sample.{key}", key, "also in [grid]; a key is either gridded or sampled")
     spec = SweepSpec(base=base, method=method, solver=dict(solver), chunk=chunk, trajectories=trajectories,
                      grid=grid, samples=samples, n=n, seed=seed, text=text)
+    _check_draws(spec, bad)
     return spec
+
+
+def _check_draws(spec: SweepSpec, bad) -> None:
+    """Each sampled key's smallest and largest draw must be a valid value of that key on its own (the
+    checks on a single value are ranges, so the extremes stand for all the draws). A draw that is
+    invalid only together with other values (e.g. a pulse shorter than 10 steps) is its case's failure."""
+    for col, d in enumerate(spec.samples):
+        values = spec.draws[:, col]
+        for name, value in (("smallest", float(values.min())), ("largest", float(values.max()))):
+            try:
+                params = apply_overrides(spec.base, {d.key: value})
+                get_model(params).initial_pose(params)
+            except ParameterError as err:
+                if err.key == d.key:
+                    raise bad(f"sample.{d.key}", value, f"{err.reason} (the {name} of the {spec.n} draws); "
+                              "bound the distribution to valid values with lower/upper") from None
 
 
 def _base(data: Mapping[str, Any], base_dir: Path, bad, source: str) -> Parameters:
@@ -356,6 +374,8 @@ def _base(data: Mapping[str, Any], base_dir: Path, bad, source: str) -> Paramete
                 raise bad("base", name, f"no such preset and no parameter file {str(path)!r}")
             params = load_parameters(path, overrides)
     except ParameterError as err:
+        if err.key == "--config":  # the file itself: unreadable or not TOML
+            raise bad("base", name, err.reason) from None
         raise SweepError(f"{source}: base case: {err}") from None
     return params
 
@@ -745,6 +765,11 @@ class SweepResult:
     files: list[Path]
     sensitivity: Sensitivity | None = None
     note: str = ""
+
+    @property
+    def invalid(self) -> int:
+        """Cases whose values are invalid together (cause ``parameter``): a mistake in the spec's ranges."""
+        return self.causes.get("parameter", 0)
 
     @property
     def unexpected(self) -> int:

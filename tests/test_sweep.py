@@ -141,25 +141,36 @@ def test_failed_cases_are_rows_with_their_cause(tmp_path):
 "load.peak" = [60.0, 2000.0]
 [sample]
 n = 3
-seed = 2
-"friction.mu" = { dist = "normal", mean = 0.0, sd = 0.01 }
+seed = 3
+"load.duration" = { dist = "uniform", lower = 0.0005, upper = 0.003 }
 """
     result = sw.run_sweep(write(tmp_path, text), tmp_path / "out", workers=1, progress=False)
     table = rows(tmp_path / "out" / "cases.csv")
     assert len(table) == 12
-    negative = [float(r["friction.mu"]) < 0 for r in table]
-    assert any(negative) and not all(negative)
-    for r, neg in zip(table, negative):
-        if neg:  # an invalid sampled value: a row with nan metrics, never a crash
+    short = [float(r["load.duration"]) < 10 * 1e-4 for r in table]
+    assert any(short) and not all(short)
+    for r, bad in zip(table, short):
+        if bad:  # valid on its own, not with simulation.dt = 1e-4: a row with nan metrics, never a crash
             assert (r["status"], r["cause"]) == ("failed", "parameter")
-            assert "parameter friction.mu = " in r["detail"] and "must be >= 0" in r["detail"]
+            assert "parameter simulation.dt = 0.0001: too coarse for the pulse" in r["detail"]
             assert math.isnan(float(r["peak_contact_force"]))
-    pulled = [r for r, neg in zip(table, negative) if not neg and r["load.direction"] == "[0.0, 1.0]"
+    pulled = [r for r, bad in zip(table, short) if not bad and r["load.direction"] == "[0.0, 1.0]"
               and r["load.peak"] == "2000.0"]
     assert pulled and all((r["status"], r["cause"]) == ("failed", "lift-off") for r in pulled)
     assert all(float(r["t_end"]) < 0.01 for r in pulled)  # the metrics of the part computed
-    assert result.causes["parameter"] == sum(negative) and result.causes["lift-off"] == len(pulled)
-    assert result.unexpected == 0
+    assert result.causes["parameter"] == sum(short) and result.causes["lift-off"] == len(pulled)
+    assert result.invalid == sum(short) and result.unexpected == 0
+    assert all(r["status"] == "complete" for r, bad in zip(table, short) if not bad and r not in pulled)
+
+
+def test_cases_invalid_together_make_the_command_fail_after_the_sweep(tmp_path, capsys):
+    text = SHORT + '[sample]\nn = 3\nseed = 3\n"load.duration" = { dist = "uniform", lower = 0.0005, upper = 0.003 }\n'
+    assert main(["sweep", str(write(tmp_path, text)), "--out", str(tmp_path / "o"), "--workers", "1",
+                 "--quiet"]) == 1
+    out = capsys.readouterr()
+    assert "complete 2, failed 1 (parameter 1)" in out.out
+    assert out.err.count("\n") == 1 and "1 of 3 cases have parameter values that are invalid together" in out.err
+    assert len(rows(tmp_path / "o" / "cases.csv")) == 3  # the sweep itself is finished, every case a row
 
 
 def test_trajectories_one_file_per_chunk(tmp_path):
@@ -219,11 +230,23 @@ BAD_SPECS = [
     ('chunk = 0\n', "chunk = 0: expected a whole number >= 1"),
     ('set = { "body.mass" = -1 }\n', "base case: parameter body.mass = -1.0: must be positive"),
     ("[grid\n", "not valid TOML"),
+    ('[sample]\nn = 0\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n',
+     "sample.n = 0: expected a whole number >= 1"),
+    ('[sample]\nn = 5\nseed = -1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n',
+     "sample.seed = -1: expected a whole number >= 0"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { dist = "normal", mean = 0.01, sd = -0.1 }\n',
+     "sample.friction.mu.sd = -0.1: must be positive"),
+    ('[grid]\n"friction.mu" = ["high"]\n', "grid.friction.mu = 'high': expected a number"),
+    # one draw of the 20 goes below 0: the spec is wrong before any case runs
+    ('[sample]\nn = 20\nseed = 1\n"friction.mu" = { dist = "normal", mean = 0.01, sd = 0.006 }\n',
+     "sample.friction.mu = -0.00"),
+    ('base = "broken.toml"\n', "base = 'broken.toml': not valid TOML"),
 ]
 
 
 @pytest.mark.parametrize("text,needle", BAD_SPECS)
 def test_a_bad_spec_is_one_line(tmp_path, capsys, text, needle):
+    write(tmp_path, "[femur\n", "broken.toml")
     spec = write(tmp_path, text)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o")]) == 2
     out = capsys.readouterr()
