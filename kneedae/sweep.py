@@ -992,25 +992,33 @@ def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str) -
     x_parts, y_parts = [], []
     target = out / "cases.csv"
     tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as handle:
-        handle.write(format_rows(header, []))
-        for index in range(spec.n_chunks):
-            path = chunk_path(out, index)
-            text = path.read_text()
-            head, _, body = text.partition("\n")
-            if next(csv.reader([head])) != header:
-                raise SweepAborted(f"{path} has other columns than this spec's")
-            chunk_rows = list(csv.DictReader(io.StringIO(text)))
-            ids = [int(r["case"]) for r in chunk_rows]
-            if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
-                raise SweepAborted(f"{path} holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
-            handle.write(body)
-            status.update(r["status"] for r in chunk_rows)
-            causes.update(r["cause"] for r in chunk_rows if r["status"] != "complete")
-            ok = [r for r in chunk_rows if r["status"] == "complete"]
-            if spec.samples and ok:
-                x_parts.append(np.array([[float(r[k]) for k in inputs] for r in ok]))
-                y_parts.append(np.array([[float(r[k]) for k in outputs] for r in ok]))
+    try:
+        with open(tmp, "w", newline="") as handle:
+            handle.write(format_rows(header, []))
+            for index in range(spec.n_chunks):
+                path = chunk_path(out, index)
+                try:
+                    text = path.read_text()
+                except OSError as err:  # removed or damaged since it was saved
+                    raise SweepAborted(f"{path}: cannot read ({err.strerror}); cases.csv not written, run again with "
+                                       "--resume to redo the chunk") from None
+                head, _, body = text.partition("\n")
+                if next(csv.reader([head])) != header:
+                    raise SweepAborted(f"{path} has other columns than this spec's")
+                chunk_rows = list(csv.DictReader(io.StringIO(text)))
+                ids = [int(r["case"]) for r in chunk_rows]
+                if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
+                    raise SweepAborted(f"{path} holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
+                handle.write(body)
+                status.update(r["status"] for r in chunk_rows)
+                causes.update(r["cause"] for r in chunk_rows if r["status"] != "complete")
+                ok = [r for r in chunk_rows if r["status"] == "complete"]
+                if spec.samples and ok:
+                    x_parts.append(np.array([[float(r[k]) for k in inputs] for r in ok]))
+                    y_parts.append(np.array([[float(r[k]) for k in outputs] for r in ok]))
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, target)
     files = [target]
     sens, note = None, ""

@@ -271,3 +271,21 @@ def test_scheduler_without_dask_says_what_to_install(tmp_path, capsys, monkeypat
     assert err == "kneedae: error: --scheduler needs dask.distributed, which is not installed: " \
                   "pip install 'kneedae[dask]'\n"
     assert not (tmp_path / "o").exists()
+
+
+def test_a_chunk_lost_before_the_table_is_assembled_is_redone_by_resume(tmp_path):
+    spec = write(tmp_path, MONTE_CARLO)
+    sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
+    out = tmp_path / "cut"
+
+    def lose_the_first(index):
+        if index == 2:
+            sw.chunk_path(out, 0).unlink()
+
+    with pytest.raises(sw.SweepAborted, match="chunk_00000.csv: cannot read"):
+        sw.run_sweep(spec, out, workers=1, progress=False, on_chunk=lose_the_first)
+    assert not (out / "cases.csv").exists() and not list(out.glob(".*tmp*"))
+    seen = []
+    sw.run_sweep(spec, out, workers=1, progress=False, resume=True, on_chunk=seen.append)
+    assert seen == [0]
+    assert (out / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
