@@ -75,6 +75,7 @@ from . import __version__
 from .api import METHODS, get_model, load_parameters, make_solver
 from .parameters import ParameterError, Parameters, apply_overrides, preset
 from .solution import SimulationError, Solution
+from .solvers import Solver
 
 try:
     import tomllib
@@ -522,6 +523,7 @@ class ChunkResult:
 
 
 def make_job(spec: SweepSpec, index: int) -> ChunkJob:
+    """The job of chunk ``index``: the base case as data and the overrides of its cases."""
     return ChunkJob(index, spec.base.data, spec.method, spec.solver, spec.trajectories,
                     [(i, spec.case(i)) for i in spec.chunk_range(index)])
 
@@ -552,7 +554,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         return ChunkResult(job.index, rows, trajectories)
 
 
-def run_case(base: Parameters, overrides: Mapping[str, Any], solver, ligaments: Sequence[str]
+def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, ligaments: Sequence[str]
              ) -> tuple[dict[str, Any], Solution | None]:
     """One case: its row of metrics, status and cause, and its (possibly partial) solution."""
     row: dict[str, Any] = dict(overrides)
@@ -817,10 +819,12 @@ def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
 
 
 def chunk_path(out: Path, index: int) -> Path:
+    """The rows of chunk ``index`` in the output folder ``out``."""
     return out / "chunks" / f"chunk_{index:05d}.csv"
 
 
 def trajectory_path(out: Path, index: int) -> Path:
+    """The trajectories of chunk ``index`` in the output folder ``out``."""
     return out / "trajectories" / f"chunk_{index:05d}.npz"
 
 
