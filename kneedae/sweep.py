@@ -39,7 +39,8 @@ checked by ``resume``), and for a Monte Carlo ``sensitivity.csv`` and ``sensitiv
 
 A case that fails is a row, never a crashed sweep: ``status`` is ``complete`` or ``failed``; ``cause`` is
 the :class:`~kneedae.SimulationError` cause (``lift-off``, ``domain``, ``newton``, ``idas``, ``non-finite``),
-``parameter`` for a case whose values are invalid (:class:`~kneedae.ParameterError`), or ``exception`` for
+``parameter`` for a case whose values are invalid together (:class:`~kneedae.ParameterError`, e.g. a sampled
+pulse shorter than 10 steps; a value invalid on its own, even one draw, is a spec error), or ``exception`` for
 anything unexpected (a bug: counted and reported, see :attr:`SweepResult.unexpected`). A failed run's
 metrics are those of the part it computed, up to ``t_end`` (the time reached); a case with invalid
 parameters has ``nan`` metrics.
@@ -74,6 +75,7 @@ from . import __version__
 from .api import METHODS, get_model, load_parameters, make_solver
 from .parameters import ParameterError, Parameters, apply_overrides, preset
 from .solution import SimulationError, Solution
+from .solvers import Solver
 
 try:
     import tomllib
@@ -335,7 +337,24 @@ def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str 
         raise bad(f"sample.{key}", key, "also in [grid]; a key is either gridded or sampled")
     spec = SweepSpec(base=base, method=method, solver=dict(solver), chunk=chunk, trajectories=trajectories,
                      grid=grid, samples=samples, n=n, seed=seed, text=text)
+    _check_draws(spec, bad)
     return spec
+
+
+def _check_draws(spec: SweepSpec, bad) -> None:
+    """Each sampled key's smallest and largest draw must be a valid value of that key on its own (the
+    checks on a single value are ranges, so the extremes stand for all the draws). A draw that is
+    invalid only together with other values (e.g. a pulse shorter than 10 steps) is its case's failure."""
+    for col, d in enumerate(spec.samples):
+        values = spec.draws[:, col]
+        for name, value in (("smallest", float(values.min())), ("largest", float(values.max()))):
+            try:
+                params = apply_overrides(spec.base, {d.key: value})
+                get_model(params).initial_pose(params)
+            except ParameterError as err:
+                if err.key == d.key:
+                    raise bad(f"sample.{d.key}", value, f"{err.reason} (the {name} of the {spec.n} draws); "
+                              "bound the distribution to valid values with lower/upper") from None
 
 
 def _base(data: Mapping[str, Any], base_dir: Path, bad, source: str) -> Parameters:
@@ -356,6 +375,8 @@ def _base(data: Mapping[str, Any], base_dir: Path, bad, source: str) -> Paramete
                 raise bad("base", name, f"no such preset and no parameter file {str(path)!r}")
             params = load_parameters(path, overrides)
     except ParameterError as err:
+        if err.key == "--config":  # the file itself: unreadable or not TOML
+            raise bad("base", name, err.reason) from None
         raise SweepError(f"{source}: base case: {err}") from None
     return params
 
@@ -502,6 +523,7 @@ class ChunkResult:
 
 
 def make_job(spec: SweepSpec, index: int) -> ChunkJob:
+    """The job of chunk ``index``: the base case as data and the overrides of its cases."""
     return ChunkJob(index, spec.base.data, spec.method, spec.solver, spec.trajectories,
                     [(i, spec.case(i)) for i in spec.chunk_range(index)])
 
@@ -532,7 +554,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         return ChunkResult(job.index, rows, trajectories)
 
 
-def run_case(base: Parameters, overrides: Mapping[str, Any], solver, ligaments: Sequence[str]
+def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, ligaments: Sequence[str]
              ) -> tuple[dict[str, Any], Solution | None]:
     """One case: its row of metrics, status and cause, and its (possibly partial) solution."""
     row: dict[str, Any] = dict(overrides)
@@ -747,6 +769,11 @@ class SweepResult:
     note: str = ""
 
     @property
+    def invalid(self) -> int:
+        """Cases whose values are invalid together (cause ``parameter``): a mistake in the spec's ranges."""
+        return self.causes.get("parameter", 0)
+
+    @property
     def unexpected(self) -> int:
         """Cases that raised an unexpected exception (cause ``exception``): a bug to report."""
         return self.causes.get("exception", 0)
@@ -792,10 +819,12 @@ def _write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
 
 
 def chunk_path(out: Path, index: int) -> Path:
+    """The rows of chunk ``index`` in the output folder ``out``."""
     return out / "chunks" / f"chunk_{index:05d}.csv"
 
 
 def trajectory_path(out: Path, index: int) -> Path:
+    """The trajectories of chunk ``index`` in the output folder ``out``."""
     return out / "trajectories" / f"chunk_{index:05d}.npz"
 
 
@@ -967,25 +996,33 @@ def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str) -
     x_parts, y_parts = [], []
     target = out / "cases.csv"
     tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as handle:
-        handle.write(format_rows(header, []))
-        for index in range(spec.n_chunks):
-            path = chunk_path(out, index)
-            text = path.read_text()
-            head, _, body = text.partition("\n")
-            if next(csv.reader([head])) != header:
-                raise SweepAborted(f"{path} has other columns than this spec's")
-            chunk_rows = list(csv.DictReader(io.StringIO(text)))
-            ids = [int(r["case"]) for r in chunk_rows]
-            if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
-                raise SweepAborted(f"{path} holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
-            handle.write(body)
-            status.update(r["status"] for r in chunk_rows)
-            causes.update(r["cause"] for r in chunk_rows if r["status"] != "complete")
-            ok = [r for r in chunk_rows if r["status"] == "complete"]
-            if spec.samples and ok:
-                x_parts.append(np.array([[float(r[k]) for k in inputs] for r in ok]))
-                y_parts.append(np.array([[float(r[k]) for k in outputs] for r in ok]))
+    try:
+        with open(tmp, "w", newline="") as handle:
+            handle.write(format_rows(header, []))
+            for index in range(spec.n_chunks):
+                path = chunk_path(out, index)
+                try:
+                    text = path.read_text()
+                except OSError as err:  # removed or damaged since it was saved
+                    raise SweepAborted(f"{path}: cannot read ({err.strerror}); cases.csv not written, run again with "
+                                       "--resume to redo the chunk") from None
+                head, _, body = text.partition("\n")
+                if next(csv.reader([head])) != header:
+                    raise SweepAborted(f"{path} has other columns than this spec's")
+                chunk_rows = list(csv.DictReader(io.StringIO(text)))
+                ids = [int(r["case"]) for r in chunk_rows]
+                if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
+                    raise SweepAborted(f"{path} holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
+                handle.write(body)
+                status.update(r["status"] for r in chunk_rows)
+                causes.update(r["cause"] for r in chunk_rows if r["status"] != "complete")
+                ok = [r for r in chunk_rows if r["status"] == "complete"]
+                if spec.samples and ok:
+                    x_parts.append(np.array([[float(r[k]) for k in inputs] for r in ok]))
+                    y_parts.append(np.array([[float(r[k]) for k in outputs] for r in ok]))
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, target)
     files = [target]
     sens, note = None, ""
