@@ -106,6 +106,23 @@ def build_parser() -> argparse.ArgumentParser:
                        help="folder for figures and CSVs (default ./studies/figures; the report goes to its parent)")
     study.set_defaults(func=cmd_study)
 
+    fit = sub.add_parser(
+        "fit", help="fit ligament stiffnesses (or any parameters) to target curves",
+        description="Fit free parameters so that the converged Newmark solution reproduces the curves in "
+                    "TARGETS.csv (a column t, then any of trajectory.csv's columns such as force_MC, "
+                    "contact_force, flexion_deg, optionally std_<column>), as one IPOPT problem. Writes fit.json "
+                    "(values, standard errors, 95% intervals, correlations, residual RMS, IPOPT status), fit.png "
+                    "and fitted.toml (a parameter file for simulate --config); prints the table.",
+    )
+    fit.add_argument("targets", metavar="TARGETS.csv", help="the target samples")
+    _add_case_options(fit)
+    fit.add_argument("--free", type=_key_list, metavar="KEY,KEY,...",
+                     help="parameters to fit (default: every ligament's stiffness), e.g. "
+                          "ligaments.MC.stiffness,friction.mu")
+    fit.add_argument("--out", default="results", metavar="DIR", help="output folder (default ./results)")
+    fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
+    fit.set_defaults(func=cmd_fit)
+
     sweep = sub.add_parser(
         "sweep", help="run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         description="Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
@@ -136,6 +153,13 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
     return value
+
+
+def _key_list(text: str) -> list[str]:
+    keys = [part.strip() for part in text.split(",") if part.strip()]
+    if not keys:
+        raise argparse.ArgumentTypeError(f"expected comma-separated parameter keys, got {text!r}")
+    return keys
 
 
 def _float_list(text: str) -> tuple[float, ...]:
@@ -241,6 +265,41 @@ def cmd_compare(args: argparse.Namespace) -> int:
     for method, order in result.orders.items():
         unit = "slope of log error against log h" if method != "idas" else "slope of log error against log rtol"
         print(f"observed order, {method}: {'n/a' if order is None else f'{order:.2f}'} ({unit})")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
+FIT_FILES = ("fit.json", "fitted.toml", "fit.png")
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from .fitting import FitError, TargetError, fit
+    from .plots import plot_fit
+
+    params, _ = _load(args)
+    out = Path(args.out)
+    try:
+        result = fit(args.targets, params, free=args.free, progress=True)
+    except TargetError as err:
+        raise UserError(str(err)) from None
+    except FitError as err:
+        stale = [out / name for name in FIT_FILES if (out / name).exists()]
+        for path in stale:  # an earlier fit's files must not pass for this one's
+            path.unlink()
+        note = f" (removed the earlier {', '.join(p.name for p in stale)} in {out})" if stale else ""
+        print(f"kneedae: fit failed: {err}{note}", file=sys.stderr)
+        return 1
+    _make_out(out)
+    try:
+        files = result.save(out)
+        if not args.no_plots:
+            plot_fit(result, out / "fit.png")
+            files.append(out / "fit.png")
+    except OSError as err:
+        raise UserError(f"cannot write into --out {str(out)!r}: {err.strerror}") from None
+    print(result.table())
+    for warning in result.warnings:
+        print(f"warning: {warning}")
     print(f"wrote {', '.join(str(f) for f in files)}")
     return 0
 

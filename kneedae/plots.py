@@ -140,3 +140,38 @@ def plot_work_precision(rows: list[dict], path: str | Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def plot_fit(result, path: str | Path) -> None:
+    """Targets against the start and fitted curves, one column each, with the residuals below.
+
+    ``result`` is a :class:`kneedae.fitting.FitResult`.
+    """
+    targets = result.targets
+    n = len(targets.columns)
+    fig, axes = plt.subplots(2, n, sharex=True, figsize=(4.2 * n, 5.6), squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 1]})
+    for j, column in enumerate(targets.columns):
+        top, bottom = axes[0, j], axes[1, j]
+        if np.all(np.isfinite(targets.std[:, j])):
+            top.errorbar(targets.t, targets.values[:, j], yerr=targets.std[:, j], fmt="o", ms=2.5, color="0.35",
+                         elinewidth=0.6, label="targets")
+        else:
+            top.plot(targets.t, targets.values[:, j], "o", ms=2.5, color="0.35", label="targets")
+        top.plot(result.start_solution.t, result.start_solution[column], "--", color="tab:blue", lw=1,
+                 label="start")
+        top.plot(result.solution.t, result.solution[column], color="tab:red", lw=1.4, label="fitted")
+        top.set_ylabel(column)
+        top.grid(alpha=0.3)
+        top.legend(fontsize=8)
+        residual = result.fitted[:, j] - targets.values[:, j]
+        bottom.plot(targets.t, residual, ".", ms=3, color="tab:red")
+        bottom.axhline(0, color="k", lw=0.6)
+        bottom.set_ylabel("fitted - target")
+        bottom.set_xlabel("t (s)")
+        bottom.grid(alpha=0.3)
+        bottom.set_title(f"RMS {result.residual_rms[column]:.3g}", fontsize=9)
+    fig.suptitle(f"fit of {', '.join(result.keys)}  ({result.status})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -95,9 +95,6 @@ class NewmarkEquations:
     ----------
     residual(z, x_n, t, h, p, l) -> r (6)
         Equations of motion scaled by h^2 / (4 m_i) (metres, radians) and the contact constraints.
-    defect(x, x_n, t, h, p, l) -> d (12)
-        Zero exactly when ``x`` is the Newmark step from ``x_n``: the residual, then v and a minus
-        their update from q.
     interpolate(x_n, x, tau, h) -> (q, s, N, v)
         The state at t_n + tau, 0 <= tau <= h, as the method sees it: the acceleration is constant,
         (a_n + a)/2, over the step, so q is quadratic and v linear; s and N are interpolated linearly.
@@ -117,8 +114,6 @@ class NewmarkEquations:
         force = model.generalized_force(q, v, s, N, t, p, l)
         residual = ca.vertcat((mass * a - force) * h**2 / (4 * mass), model.constraints(q, s, p))
         self.residual = ca.Function("newmark_residual", [z, xn, t, h, p, l], [residual])
-        defect = ca.vertcat(self.residual(z, xn, t, h, p, l), x[6:9] - v, x[9:12] - a)
-        self.defect = ca.Function("newmark_defect", [x, xn, t, h, p, l], [defect])
         _, s1, n1, _, a1 = _split(x)
         mean_a = (an + a1) / 2
         theta = tau / h

@@ -398,13 +398,36 @@ class FitResult:
         return [json_path, toml_path]
 
 
+def sample(solution: Solution, times: Sequence[float], columns: Sequence[str]) -> np.ndarray:
+    """Output columns of a solution at any times inside it, interpolated as the Newmark method sees
+    the motion (constant acceleration over a step: q quadratic, v linear; s and N linear).
+
+    This is the interpolation :func:`fit` applies to its trajectory, so targets made with it from a
+    forward run are reproduced exactly at the true parameters. Returns an (m, c) array.
+    """
+    model = get_model(solution.params)
+    grid = solution.t
+    times = np.asarray(times, dtype=float)
+    if times.size and (times.min() < grid[0] or times.max() > grid[-1] * (1 + 1e-12)):
+        raise ValueError(f"times must lie in [{grid[0]}, {grid[-1]}] s")
+    index = [model.output_names.index(c) for c in columns]
+    x = np.column_stack([solution.q, solution.s, solution.N, solution.v, solution.a]).T
+    k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, len(grid) - 2)
+    h = np.diff(grid)[k]
+    q, s, n, v = newmark_equations(model).interpolate(x[:, k], x[:, k + 1], (times - grid[k])[None, :], h[None, :])
+    p, l = model.parameter_vector(solution.params), model.reference_lengths(solution.params)  # noqa: E741
+    y = np.array(model.outputs(q, s, n, v, times[None, :], p, l))
+    return y[index, :].T
+
+
 # --- the NLP -----------------------------------------------------------------------------
 
 
 class _Problem:
     """The NLP for one model, free set, grid and sample layout (single shooting, see the module text)."""
 
-    def __init__(self, model: KneeModel, params: Parameters, free: list[_Free], grid: np.ndarray, targets: Targets):
+    def __init__(self, model: KneeModel, params: Parameters, free: list[_Free], grid: np.ndarray, targets: Targets,
+                 ipopt_options: Mapping[str, Any]):
         n, nu = len(grid) - 1, len(free)
         columns = [model.output_names.index(c) for c in targets.columns]
         u = ca.MX.sym("u", nu)
@@ -465,7 +488,7 @@ class _Problem:
         self.solver = ca.nlpsol("kneedae_fit", "ipopt", {"x": u, "p": nlp_p, "f": 0.5 * ca.sumsqr(residual) / norm}, {
             "hess_lag": gauss_newton,
             "print_time": False,
-            "ipopt.print_level": 5 if __import__("os").environ.get("KD_DEBUG") else 0,
+            "ipopt.print_level": 0,
             "ipopt.sb": "yes",
             # Converged when the optimality error is small, or (acceptable) when it is moderate and the
             # objective stops changing: near the optimum of a noisy fit the objective is flat to round-off
@@ -477,6 +500,7 @@ class _Problem:
             "ipopt.acceptable_iter": 2,
             "ipopt.constr_viol_tol": 1e-12,
             "ipopt.max_iter": MAX_ITERATIONS,
+            **{f"ipopt.{k}": v for k, v in ipopt_options.items()},
         })
         self.curves = ca.Function("fit_curves", [u, sigma], [ca.densify(y), residual])
         self.sensitivity = ca.Function("fit_sensitivity", [u, sigma], [ca.densify(jac_r)])
@@ -579,6 +603,7 @@ def fit(
     free: Iterable[str] | None = None,
     overrides: Mapping[str, Any] | Iterable[str] | None = None,
     progress: bool = False,
+    ipopt_options: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the Newmark solution reproduces target curves.
 
@@ -596,6 +621,8 @@ def fit(
         Applied to ``params`` first (``simulation.dt`` sets the step of the fit).
     progress : bool, default False
         Print one line per stage to stderr.
+    ipopt_options : mapping, optional
+        Extra IPOPT options (without the ``ipopt.`` prefix), e.g. ``{"print_level": 5}``.
 
     Returns
     -------
@@ -636,7 +663,7 @@ def fit(
     grid = start_sol.t
     if progress:
         _say(f"fit: building the NLP ({len(grid) - 1} steps, {len(frees)} free, {n_obs} target values)")
-    problem = _Problem(model, params, frees, grid, targets)
+    problem = _Problem(model, params, frees, grid, targets, ipopt_options or {})
     w = np.zeros(len(frees))
 
     given = targets.given_std
@@ -671,12 +698,23 @@ def fit(
     except (ParameterError, SimulationError) as err:
         raise FitError(f"the fitted parameters do not give a complete run: {err}", statuses[-1], iterations) from None
 
+    # Converged in the parameters: one more Gauss-Newton step would move none of them by more than
+    # a small fraction of its standard error.
+    residual = np.array(problem.curves(w, sigma)[1]).ravel()
+    gn_step = -np.linalg.lstsq(sens, residual, rcond=None)[0]
     estimated = not all(given)
     dof = n_obs - len(frees)
     quantile = t_quantile(0.975, dof if estimated else math.inf)
     se_u, corr, warnings = _covariance(sens, keys, frees)
     std_errors = np.where(np.isfinite(se_u), [abs(f.start * math.exp(ui)) * s if f.log else f.scale * s
                                               for f, ui, s in zip(frees, u, np.nan_to_num(se_u, nan=0.0))], np.nan)
+    moving = [i for i in range(len(frees)) if np.isfinite(se_u[i]) and abs(gn_step[i]) > 0.01 * se_u[i]
+              and abs(gn_step[i]) > 1e-9]
+    if moving:
+        i = moving[0]
+        raise FitError(f"IPOPT stopped ({statuses[-1]}) short of the optimum: one more Gauss-Newton step would move "
+                       f"{keys[i]} by {gn_step[i]:.3g} (scaled), {abs(gn_step[i]) / se_u[i]:.2g} standard errors",
+                       statuses[-1], iterations)
     intervals = np.full((len(frees), 2), np.nan)
     for i, f in enumerate(frees):
         if np.isfinite(se_u[i]):
@@ -687,12 +725,12 @@ def fit(
                     for j, c in enumerate(targets.columns)}
     noise = {c: {"value": float(np.mean(sigma[:, j])), "source": "given" if given[j] else "estimated"}
              for j, c in enumerate(targets.columns)}
-    # The forward run at the fitted values must reproduce the NLP's trajectory.
-    forward = {c: float(np.max(np.abs(np.interp(targets.t, solution.t, solution[c]) - fitted[:, j])))
-               for j, c in enumerate(targets.columns)}
+    # The forward run at the fitted values must reproduce the NLP's curves.
+    forward_curves = sample(solution, targets.t, targets.columns)
+    forward = {c: float(np.max(np.abs(forward_curves[:, j] - fitted[:, j]))) for j, c in enumerate(targets.columns)}
     settings = {"dt": dt, "horizon": horizon, "steps": len(grid) - 1, "formulation": "single shooting",
-                "hessian": "gauss-newton",
-                "rejected_trial_points": problem.rejected_trials}
+                "hessian": "gauss-newton", "rejected_trial_points": problem.rejected_trials,
+                "final_gauss_newton_step": float(np.max(np.abs(gn_step), initial=0.0))}
     for j, c in enumerate(targets.columns):
         if np.all(np.abs(targets.values[:, j]) == 0) and np.all(np.abs(fitted[:, j]) == 0):
             warnings.append(f"target {c} is zero throughout and stays zero: it carries no information")
