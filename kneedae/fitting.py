@@ -42,7 +42,7 @@ from .model import BASE_COLUMNS, KneeModel
 from .parameters import ParameterError, Parameters, apply_overrides
 from .solution import SimulationError, Solution
 from .solvers.base import casadi_errors_quiet, time_grid
-from .solvers.newmark import _stepper, newmark_equations
+from .solvers.newmark import _stepper, filtered_contact_force, newmark_equations
 
 #: Keys that may be freed besides the model's parameter vector (see :func:`fittable_keys`).
 EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_contact")
@@ -50,6 +50,8 @@ EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_
 NEWTON_TOLERANCE = 1e-14
 #: IPOPT iterations per solve before the fit counts as failed.
 MAX_ITERATIONS = 100
+#: A final Gauss-Newton step (scaled parameters) this small counts as converged whatever the standard error.
+GN_STEP_FLOOR = 1e-5
 #: Correlation above which two parameters are reported as not separately identifiable.
 CORRELATION_LIMIT = 0.99
 #: Condition number of the scaled Gauss-Newton matrix above which it counts as near-singular.
@@ -242,8 +244,6 @@ class _Free:
     start: float
     log: bool
     scale: float
-    lower: float
-    upper: float
 
     def value(self, u):
         return self.start * np.exp(u) if self.log else self.start + self.scale * u
@@ -260,15 +260,9 @@ def _free_parameters(params: Parameters, model: KneeModel, free: Sequence[str]) 
             raise ParameterError(key, "--free", "named twice")
         start = _value(params, model, key)
         if _is_positive(key):
-            out.append(_Free(key, start, True, 1.0, -np.inf, np.inf))
-            continue
-        scale = abs(start) if start != 0 else _TYPICAL.get(key, 1.0)
-        lower, upper = -np.inf, np.inf
-        if key == "friction.mu":
-            lower = (0.0 - start) / scale
-        elif key == "ligaments.initial_strain":
-            lower = (-0.5 - start) / scale  # keep well clear of -1, where l = L / (1 + strain) blows up
-        out.append(_Free(key, start, False, scale, lower, upper))
+            out.append(_Free(key, start, True, 1.0))
+        else:
+            out.append(_Free(key, start, False, abs(start) if start != 0 else _TYPICAL.get(key, 1.0)))
     return out
 
 
@@ -400,10 +394,11 @@ class FitResult:
 
 def sample(solution: Solution, times: Sequence[float], columns: Sequence[str]) -> np.ndarray:
     """Output columns of a solution at any times inside it, interpolated as the Newmark method sees
-    the motion (constant acceleration over a step: q quadratic, v linear; s and N linear).
+    the motion (constant acceleration over a step: q quadratic, v linear; s and N linear), with the
+    contact force filtered (:func:`~kneedae.solvers.newmark.filtered_contact_force`).
 
-    This is the interpolation :func:`fit` applies to its trajectory, so targets made with it from a
-    forward run are reproduced exactly at the true parameters. Returns an (m, c) array.
+    This is what :func:`fit` applies to its trajectory, so targets made with it from a forward run
+    of the same step are reproduced exactly at the true parameters. Returns an (m, c) array.
     """
     model = get_model(solution.params)
     grid = solution.t
@@ -411,7 +406,7 @@ def sample(solution: Solution, times: Sequence[float], columns: Sequence[str]) -
     if times.size and (times.min() < grid[0] or times.max() > grid[-1] * (1 + 1e-12)):
         raise ValueError(f"times must lie in [{grid[0]}, {grid[-1]}] s")
     index = [model.output_names.index(c) for c in columns]
-    x = np.column_stack([solution.q, solution.s, solution.N, solution.v, solution.a]).T
+    x = np.column_stack([solution.q, solution.s, filtered_contact_force(solution.N), solution.v, solution.a]).T
     k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, len(grid) - 2)
     h = np.diff(grid)[k]
     q, s, n, v = newmark_equations(model).interpolate(x[:, k], x[:, k + 1], (times - grid[k])[None, :], h[None, :])
@@ -472,6 +467,7 @@ class _Problem:
         steps = np.diff(grid)
         x = _stepper(model, False, NEWTON_TOLERANCE, 30).march(n)(x0, ca.DM(grid[1:]).T, ca.DM(steps).T, p, l)
         x_all = ca.horzcat(x0, x)
+        x_all = ca.vertcat(x_all[0:5, :], filtered_contact_force(x_all[5, :]), x_all[6:, :])
         k = np.clip(np.searchsorted(grid, targets.t, side="right") - 1, 0, n - 1)
         m = len(targets.t)
         q_i, s_i, n_i, v_i = newmark_equations(model).interpolate.map(m)(
@@ -505,8 +501,6 @@ class _Problem:
         self.curves = ca.Function("fit_curves", [u, sigma], [ca.densify(y), residual])
         self.sensitivity = ca.Function("fit_sensitivity", [u, sigma], [ca.densify(jac_r)])
         self.rejected_trials = 0
-        self.lbx = np.array([f.lower for f in free])
-        self.ubx = np.array([f.upper for f in free])
 
     def solve(self, w0: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, str, int, bool]:
         """IPOPT from ``w0`` with noise levels ``sigma``: (w, status, iterations, converged)."""
@@ -516,8 +510,7 @@ class _Problem:
         norm = float(np.max(np.sum(s0**2, axis=0), initial=0.0)) or 1.0
         # Trial points where the march fails (Newton) are IPOPT's to reject; CasADi's report of each is not shown.
         with casadi_errors_quiet(passthrough=False) as held:
-            sol = self.solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]),
-                              lbx=self.lbx, ubx=self.ubx)
+            sol = self.solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]))
         stats = self.solver.stats()
         status = stats.get("return_status", "unknown")
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -655,6 +648,7 @@ def fit(
     # Horizon: the step grid up to the first point at or after the last sample.
     full = time_grid(t_end, dt)
     n = max(int(np.searchsorted(full, targets.t[-1] - 1e-12 * t_end, side="left")), 1)
+    n = min(n + 1, len(full) - 1)  # one step more, for the contact-force filter at the last sample
     horizon = float(full[n])
     try:
         start_sol = simulate(params, t_end=horizon)
@@ -682,7 +676,7 @@ def fit(
             raise FitError(f"IPOPT did not converge: {status} after {iters} iterations", status, iterations)
         if stage + 1 < stages:
             sigma = _noise_levels(problem, w, sigma, targets, len(frees))
-            if np.all(sigma < 1e-9 * spread[None, :]):
+            if np.all(sigma < 1e-7 * spread[None, :]):
                 break  # the targets are reproduced to round-off: the weights no longer matter
 
     sigma = _noise_levels(problem, w, sigma, targets, len(frees))
@@ -691,7 +685,10 @@ def fit(
     fitted = y.reshape(len(targets.t), len(targets.columns))
     u = w
     values = np.array([f.value(ui) for f, ui in zip(frees, u)])
-    fitted_params = _with_values(params, dict(zip(keys, values)))
+    try:
+        fitted_params = _with_values(params, dict(zip(keys, values)))
+    except ParameterError as err:  # the NLP is unbounded: a value outside its valid range ends here
+        raise FitError(f"the best fit is not a valid parameter set: {err}", statuses[-1], iterations) from None
     try:
         model.initial_pose(fitted_params)
         solution = simulate(fitted_params)
@@ -699,7 +696,7 @@ def fit(
         raise FitError(f"the fitted parameters do not give a complete run: {err}", statuses[-1], iterations) from None
 
     # Converged in the parameters: one more Gauss-Newton step would move none of them by more than
-    # a small fraction of its standard error.
+    # 1 % of its standard error or 1e-5 of its scale (noiseless targets make standard errors tiny).
     residual = np.array(problem.curves(w, sigma)[1]).ravel()
     gn_step = -np.linalg.lstsq(sens, residual, rcond=None)[0]
     estimated = not all(given)
@@ -709,7 +706,7 @@ def fit(
     std_errors = np.where(np.isfinite(se_u), [abs(f.start * math.exp(ui)) * s if f.log else f.scale * s
                                               for f, ui, s in zip(frees, u, np.nan_to_num(se_u, nan=0.0))], np.nan)
     moving = [i for i in range(len(frees)) if np.isfinite(se_u[i]) and abs(gn_step[i]) > 0.01 * se_u[i]
-              and abs(gn_step[i]) > 1e-9]
+              and abs(gn_step[i]) > GN_STEP_FLOOR]
     if moving:
         i = moving[0]
         raise FitError(f"IPOPT stopped ({statuses[-1]}) short of the optimum: one more Gauss-Newton step would move "

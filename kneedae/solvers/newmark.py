@@ -86,6 +86,24 @@ def oscillation_lift_off(N: np.ndarray) -> str | None:
             "evidence that the bones separate; check the case with IDAS (method idas)")
 
 
+def filtered_contact_force(N):
+    """N with the period-2h mode of the average-acceleration rule removed: the (1, 2, 1)/4 filter.
+
+    ``(N[j-1] + 2 N[j] + N[j+1]) / 4`` inside, ``N[0]`` (consistent, no oscillation yet) at the start,
+    ``(N[-2] + N[-1]) / 2`` at the end. The mode alternates sign every step and is fed by the Newton
+    tolerance, so raw N is not a smooth function of the parameters at the ~0.01 N level; the filtered
+    N is, and differs from the true force by O(h^2). Works on a numpy vector or a CasADi row.
+    """
+    if isinstance(N, np.ndarray):
+        if N.size < 3:
+            return N.copy()
+        return np.concatenate([N[:1], (N[:-2] + 2 * N[1:-1] + N[2:]) / 4, (N[-2:-1] + N[-1:]) / 2])
+    n = N.numel()
+    if n < 3:
+        return N
+    return ca.horzcat(N[0], (N[:, 0:n - 2] + 2 * N[:, 1:n - 1] + N[:, 2:n]) / 4, (N[n - 2] + N[n - 1]) / 2)
+
+
 class NewmarkEquations:
     """The discretised equations of one step, as CasADi Functions of a model (built once).
 
