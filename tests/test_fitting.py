@@ -1,0 +1,262 @@
+"""Parameter identification: recovery, intervals, subsets, sampling, identifiability, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae import cli, fitting
+from kneedae.fitting import FitError, TargetError, Targets, fit, sample
+
+FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
+STIFFNESS = [f"ligaments.{m}.stiffness" for m in ("MC", "LC", "AC", "PC")]
+# Every stiffness changed by 20-40 % from the preset.
+TRUTH = {"ligaments.MC.stiffness": 1.5e7 * 1.3, "ligaments.LC.stiffness": 1.5e7 * 0.75,
+         "ligaments.AC.stiffness": 3.0e7 * 1.25, "ligaments.PC.stiffness": 3.5e7 * 0.65}
+GRID_TIMES = np.arange(1, 201) * 1e-3  # 200 samples on the step grid over 0.2 s
+
+
+@pytest.fixture(scope="module")
+def truth_solution():
+    return kd.simulate(overrides=TRUTH)
+
+
+def _targets(sol, times, columns, noise=0.0, seed=0, std=False):
+    rng = np.random.default_rng(seed)
+    values = sample(sol, times, columns)
+    data = {"t": np.asarray(times)}
+    for j, c in enumerate(columns):
+        data[c] = values[:, j] + noise * rng.standard_normal(len(times))
+        if std:
+            data[f"std_{c}"] = np.full(len(times), noise)
+    return data
+
+
+def _relative_errors(result, truth):
+    return {k: abs(v / truth[k] - 1) for k, v in zip(result.keys, result.values)}
+
+
+def test_recovers_four_stiffnesses_from_noiseless_forces(truth_solution):
+    result = fit(_targets(truth_solution, GRID_TIMES, FORCES))
+    assert result.keys == STIFFNESS
+    assert np.allclose(result.start, [1.5e7, 1.5e7, 3.0e7, 3.5e7])
+    assert max(_relative_errors(result, TRUTH).values()) < 1e-6
+    assert result.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert result.warnings == []
+    # The fitted parameter set reproduces the targets through an independent forward run.
+    assert max(result.forward_difference.values()) < 1e-6
+    for key, value in TRUTH.items():
+        assert result.params[key] == pytest.approx(value, rel=1e-6)
+
+
+def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(truth_solution):
+    result = fit(_targets(truth_solution, GRID_TIMES, FORCES, noise=1.0, seed=0))
+    for i, key in enumerate(result.keys):
+        lo, hi = result.intervals[i]
+        assert lo < TRUTH[key] < hi, key
+        assert lo < result.values[i] < hi
+        assert result.std_errors[i] > 0
+    for column, rms in result.residual_rms.items():
+        assert 0.85 < rms < 1.15, column
+        assert result.noise_std[column]["source"] == "estimated"
+        assert result.noise_std[column]["value"] == pytest.approx(1.0, abs=0.15)
+    assert result.solves == 2  # four columns of unknown noise: a second, reweighted solve
+    assert result.quantile == pytest.approx(1.9630, abs=1e-3)  # Student's t, 796 degrees of freedom
+    corr = result.correlation
+    assert np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
+
+
+def test_given_std_sets_the_weights_and_the_normal_quantile(truth_solution):
+    result = fit(_targets(truth_solution, GRID_TIMES, FORCES, noise=1.0, seed=1, std=True))
+    assert result.solves == 1
+    assert result.quantile == pytest.approx(1.959964, abs=1e-5)
+    assert all(v["source"] == "given" and v["value"] == 1.0 for v in result.noise_std.values())
+    for i, key in enumerate(result.keys):
+        assert result.intervals[i, 0] < TRUTH[key] < result.intervals[i, 1], key
+
+
+def test_subset_fit_leaves_the_others_at_their_file_values():
+    truth = {"ligaments.MC.stiffness": 1.5e7 * 1.35, "ligaments.AC.stiffness": 3.0e7 * 0.7}
+    sol = kd.simulate(overrides=truth)
+    result = fit(_targets(sol, GRID_TIMES, FORCES), free=list(truth))
+    assert result.keys == list(truth)
+    assert max(_relative_errors(result, truth).values()) < 1e-6
+    assert result.params["ligaments.LC.stiffness"] == 1.5e7
+    assert result.params["ligaments.PC.stiffness"] == 3.5e7
+
+
+def test_coarse_off_grid_targets(truth_solution):
+    times = np.linspace(0.00237, 0.19913, 37)  # 37 samples, none on the 1e-4 s grid
+    assert np.all(np.abs(times / 1e-4 - np.round(times / 1e-4)) > 1e-3)
+    result = fit(_targets(truth_solution, times, FORCES))
+    assert max(_relative_errors(result, TRUTH).values()) < 1e-6
+
+
+def test_flexion_alone_determines_the_stiffnesses(truth_solution):
+    result = fit(_targets(truth_solution, GRID_TIMES, ["flexion_deg"]))
+    assert max(_relative_errors(result, TRUTH).values()) < 1e-6
+
+
+def test_other_parameters_by_key():
+    base = kd.load_parameters()
+    l_lc = kd.get_model(base).reference_lengths(base)[1]
+    truth = {"ligaments.initial_strain": 0.025, "friction.mu": 0.012, "ligaments.LC.reference_length": 0.99 * l_lc}
+    sol = kd.simulate(base.updated(truth))
+    columns = ["contact_force", "flexion_deg", "force_LC", "force_MC"]
+    result = fit(_targets(sol, GRID_TIMES, columns), base, free=list(truth))
+    assert max(_relative_errors(result, truth).values()) < 1e-5
+    assert result.scales == ["linear", "linear", "log"]
+    assert result.params["ligaments.LC.reference_length"] == pytest.approx(truth["ligaments.LC.reference_length"])
+
+
+def test_a_profile_coefficient_moves_the_initial_pose():
+    base = kd.load_parameters()
+    profile = base["femur.profile"]
+    profile[2] *= 1.01
+    sol = kd.simulate(base.updated({"femur.profile": profile}))
+    result = fit(_targets(sol, GRID_TIMES, ["flexion_deg", "contact_force"]), base, free=["femur.profile[2]"])
+    assert result.values[0] == pytest.approx(profile[2], rel=1e-6)
+
+
+def test_slack_ligament_is_reported_not_determined():
+    overrides = {"ligaments.PC.reference_length": 0.045}  # longer than PC ever gets: slack throughout
+    base = kd.load_parameters(overrides=overrides)
+    assert np.all(kd.simulate(base)["force_PC"] == 0)
+    truth = {"ligaments.MC.stiffness": 1.8e7}
+    sol = kd.simulate(base.updated(truth))
+    free = ["ligaments.MC.stiffness", "ligaments.PC.stiffness"]
+    result = fit(_targets(sol, GRID_TIMES, ["force_MC", "force_LC"]), base, free=free)
+    assert any("ligaments.PC.stiffness" in w and "insensitive" in w for w in result.warnings)
+    assert np.isnan(result.std_errors[1]) and np.isfinite(result.std_errors[0])
+    assert result.values[1] == result.start[1]  # no information: it stays where it started
+    assert result.values[0] == pytest.approx(1.8e7, rel=1e-6)
+    record = result.to_dict()
+    assert record["free"]["ligaments.PC.stiffness"]["identifiable"] is False
+    assert record["free"]["ligaments.PC.stiffness"]["std_error"] is None
+    assert record["warnings"] == result.warnings
+
+
+def test_covariance_flags_correlated_and_near_singular_pairs():
+    rng = np.random.default_rng(2)
+    a = rng.standard_normal(300)
+    sens = np.column_stack([a, a + 1e-6 * rng.standard_normal(300), rng.standard_normal(300)])
+    keys = ["x", "y", "z"]
+    se, corr, warnings = fitting._covariance(sens, keys, [])
+    assert any("x and y are correlated" in w for w in warnings)
+    assert any("near-singular" in w for w in warnings)
+    assert abs(corr[0, 1]) > 0.99 and abs(corr[0, 2]) < 0.2
+    se, corr, warnings = fitting._covariance(rng.standard_normal((300, 3)), keys, [])
+    assert warnings == []
+    assert np.all(se > 0)
+
+
+def test_sample_is_the_solution_on_the_grid(truth_solution):
+    sol = truth_solution
+    idx = np.arange(10, 1990, 37)
+    values = sample(sol, sol.t[idx], ["force_MC", "flexion_deg", "contact_force"])
+    assert np.allclose(values[:, 0], sol["force_MC"][idx], rtol=1e-12, atol=1e-9)
+    assert np.allclose(values[:, 1], sol["flexion_deg"][idx], rtol=1e-13)
+    filtered = (sol.N[idx - 1] + 2 * sol.N[idx] + sol.N[idx + 1]) / 4
+    assert np.allclose(values[:, 2], filtered, rtol=1e-12)
+    mid = sample(sol, sol.t[idx] + 5e-5, ["flexion_deg"])[:, 0]
+    lo, hi = np.minimum(sol["flexion_deg"][idx], sol["flexion_deg"][idx + 1]), np.maximum(
+        sol["flexion_deg"][idx], sol["flexion_deg"][idx + 1])
+    assert np.all((mid >= lo - 1e-9) & (mid <= hi + 1e-9))
+
+
+def test_t_quantile_matches_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    for dof in (1, 3, 12, 200, 5000):
+        assert fitting.t_quantile(0.975, dof) == pytest.approx(stats.t.ppf(0.975, dof), rel=1e-9)
+    assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963985, rel=1e-9)
+
+
+def test_ipopt_not_converging_is_an_error(truth_solution, monkeypatch):
+    monkeypatch.setattr(fitting, "MAX_ITERATIONS", 1)
+    with pytest.raises(FitError, match="IPOPT did not converge: Maximum_Iterations_Exceeded"):
+        fit(_targets(truth_solution, GRID_TIMES, FORCES))
+
+
+# --- the command line ----------------------------------------------------------------------
+
+
+def _write_csv(path, data):
+    columns = list(data)
+    rows = zip(*(np.asarray(data[c]) for c in columns))
+    path.write_text(",".join(columns) + "\n" + "".join(",".join(repr(float(v)) for v in r) + "\n" for r in rows))
+    return path
+
+
+def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, capsys):
+    targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
+    out = tmp_path / "out"
+    assert cli.main(["fit", str(targets), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "ligaments.MC.stiffness" in printed and "residual RMS" in printed
+    record = json.loads((out / "fit.json").read_text())
+    assert record["success"] is True and record["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert set(record["free"]) == set(STIFFNESS)
+    for key, entry in record["free"].items():
+        assert entry["value"] == pytest.approx(TRUTH[key], rel=1e-6)
+        assert entry["ci95"][0] <= entry["value"] <= entry["ci95"][1]
+    assert set(record["residual_rms"]) == set(FORCES)
+    assert record["iterations"] > 0 and record["wall_time_s"] > 0
+    assert (out / "fit.png").stat().st_size > 10_000
+    fitted = kd.load_parameters(out / "fitted.toml")
+    for key, value in TRUTH.items():
+        assert fitted[key] == pytest.approx(value, rel=1e-6)
+    assert cli.main(["simulate", "--config", str(out / "fitted.toml"), "--out", str(tmp_path / "sim"),
+                     "--no-plots"]) == 0
+
+
+@pytest.mark.parametrize("content, message", [
+    ("", "empty targets file"),
+    ("time,force_MC\n0.01,1\n", "no column 't'"),
+    ("t,force_XY\n0.01,1\n0.02,2\n", "unknown column 'force_XY'"),
+    ("t,force_MC\n0.01,1\n0.3,2\n", "outside the horizon"),
+    ("t,force_MC\n0.02,1\n0.01,2\n", "times must increase"),
+    ("t,force_MC\n0.01,1\n0.02,nan\n", "is not finite"),
+    ("t,force_MC\n0.01,1\n0.02,abc\n", "'abc' is not a number"),
+    ("t,force_MC,std_force_MC\n0.01,1,1\n0.02,2,0\n", "must be positive"),
+    ("t,force_MC,std_contact_force\n0.01,1,1\n0.02,2,1\n", "not a target column"),
+    ("t\n0.01\n", "no target column"),
+])
+def test_cli_bad_targets_one_line(tmp_path, capsys, content, message):
+    path = tmp_path / "targets.csv"
+    path.write_text(content)
+    out = tmp_path / "out"
+    assert cli.main(["fit", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (out / "fit.json").exists()
+
+
+def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
+    path = _write_csv(tmp_path / "t.csv", {"t": [0.01, 0.02, 0.03], "force_MC": [1.0, 2.0, 3.0]})
+    assert cli.main(["fit", str(path), "--free", "ligaments.XX.stiffness", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "ligaments.XX.stiffness" in err and err.count("\n") == 1
+    assert cli.main(["fit", str(tmp_path / "missing.csv"), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read" in err and err.count("\n") == 1
+    assert not (tmp_path / "fit.json").exists()
+
+
+def test_cli_ipopt_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, capsys, monkeypatch):
+    targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "fit.json").write_text('{"success": true}')  # an earlier fit's result
+    monkeypatch.setattr(fitting, "MAX_ITERATIONS", 1)
+    assert cli.main(["fit", str(targets), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Maximum_Iterations_Exceeded" in err and "removed the earlier fit.json" in err
+    assert not (out / "fit.json").exists() and not (out / "fitted.toml").exists()
+
+
+def test_targets_from_columns_rejects_ragged_input():
+    with pytest.raises(TargetError, match="has 2 values"):
+        Targets.from_columns({"t": [0.0, 0.1, 0.2], "force_MC": [1.0, 2.0]})
