@@ -669,6 +669,7 @@ def fit(
     for stage in range(stages):
         if progress:
             _say(f"fit: IPOPT solve {stage + 1} of {stages}")
+        solved_sigma = sigma  # the weights of the objective IPOPT minimises in this solve
         w, status, iters, ok = problem.solve(w, sigma)
         iterations, solves = iterations + iters, solves + 1
         statuses.append(status)
@@ -695,10 +696,12 @@ def fit(
     except (ParameterError, SimulationError) as err:
         raise FitError(f"the fitted parameters do not give a complete run: {err}", statuses[-1], iterations) from None
 
-    # Converged in the parameters: one more Gauss-Newton step would move none of them by more than
-    # 1 % of its standard error or 1e-5 of its scale (noiseless targets make standard errors tiny).
-    residual = np.array(problem.curves(w, sigma)[1]).ravel()
-    gn_step = -np.linalg.lstsq(sens, residual, rcond=None)[0]
+    # Converged in the parameters: one more Gauss-Newton step on the objective IPOPT minimised (the
+    # weights of the last solve, not the levels re-estimated after it, whose optimum lies slightly
+    # elsewhere) would move none of them by more than 1 % of its standard error or 1e-5 of its scale
+    # (noiseless targets make standard errors tiny).
+    residual = np.array(problem.curves(w, solved_sigma)[1]).ravel()
+    gn_step = -np.linalg.lstsq(np.array(problem.sensitivity(w, solved_sigma)), residual, rcond=None)[0]
     estimated = not all(given)
     dof = n_obs - len(frees)
     quantile = t_quantile(0.975, dof if estimated else math.inf)

@@ -69,6 +69,20 @@ def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(truth_solutio
     assert np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
 
 
+def test_reweighted_noisy_fit_passes_its_own_convergence_check():
+    # Two stiffnesses from four noisy forces of unknown noise: the second solve's weights are the
+    # levels estimated after the first. The check after IPOPT must judge the objective IPOPT
+    # minimised; judged with the levels re-estimated after the last solve, this seed failed with
+    # "short of the optimum" (one more step of 0.02 standard errors, Solve_Succeeded).
+    truth = {"ligaments.MC.stiffness": 1.95e7, "ligaments.PC.stiffness": 2.275e7}
+    sol = kd.simulate(overrides=truth)
+    result = fit(_targets(sol, GRID_TIMES, FORCES, noise=1.0, seed=109), free=list(truth))
+    assert result.solves == 2
+    for i, key in enumerate(result.keys):
+        assert result.intervals[i, 0] < truth[key] < result.intervals[i, 1], key
+    assert result.settings["final_gauss_newton_step"] < 1e-3 * np.min(result.std_errors / result.values)
+
+
 def test_given_std_sets_the_weights_and_the_normal_quantile(truth_solution):
     result = fit(_targets(truth_solution, GRID_TIMES, FORCES, noise=1.0, seed=1, std=True))
     assert result.solves == 1
