@@ -26,6 +26,7 @@ level is estimated, the normal quantile when all are given.
 from __future__ import annotations
 
 import csv
+import difflib
 import json
 import math
 import time
@@ -139,13 +140,14 @@ class Targets:
                 raise TargetError(f"{source}: column {k!r} has {len(a)} values, 't' has {m}")
             bad = np.flatnonzero(~np.isfinite(a))
             if bad.size:
-                raise TargetError(f"{source}: column {k!r}, sample {bad[0] + 1}: value {a[bad[0]]!r} is not finite")
+                raise TargetError(f"{source}: column {k!r}, sample {bad[0] + 1}: value {float(a[bad[0]])!r} "
+                                  f"is not finite")
         t = arrays["t"]
         dec = np.flatnonzero(np.diff(t) <= 0)
         if dec.size:
             i = dec[0] + 1
-            raise TargetError(f"{source}: times must increase strictly: sample {i + 1} has t = {t[i]!r} "
-                              f"after t = {t[i - 1]!r}")
+            raise TargetError(f"{source}: times must increase strictly: sample {i + 1} has t = {float(t[i])!r} "
+                              f"after t = {float(t[i - 1])!r}")
         values = np.column_stack([arrays[c] for c in columns])
         std = np.full_like(values, np.nan)
         for j, c in enumerate(columns):
@@ -154,7 +156,7 @@ class Targets:
                 bad = np.flatnonzero(s <= 0)
                 if bad.size:
                     raise TargetError(f"{source}: column 'std_{c}', sample {bad[0] + 1}: "
-                                      f"standard deviation {s[bad[0]]!r} must be positive")
+                                      f"standard deviation {float(s[bad[0]])!r} must be positive")
                 std[:, j] = s
         return cls(t, columns, values, std, source)
 
@@ -162,27 +164,50 @@ class Targets:
 def read_targets(path: str | Path) -> Targets:
     """Read a targets CSV: a header with ``t`` and output columns, then one row per sample.
 
-    Raises :class:`TargetError` (one line naming the file, column, sample and value) on an unreadable
-    or empty file, a missing ``t``, a malformed row, a non-numeric or non-finite value, times that do
-    not increase, or a non-positive standard deviation. Columns are checked against the model by
-    :func:`fit`.
+    The file is UTF-8 text (a byte-order mark, as spreadsheet programs write it, is skipped), comma
+    separated, with any line endings; spaces around names and numbers and blank lines are ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    Targets
+        The samples, not yet checked against a model (:func:`fit` checks the column names and the
+        horizon).
+
+    Raises
+    ------
+    TargetError
+        One line naming the file, and the line, column and value where there is one: an unreadable,
+        non-UTF-8 or empty file, a missing, unnamed or repeated column, a row of the wrong length, a
+        non-numeric or non-finite value, times that do not increase, or a non-positive standard
+        deviation.
     """
     path = Path(path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise TargetError(f"{path}: cannot read the targets file ({getattr(err, 'strerror', None) or err})") from None
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(cell.strip() for cell in r)]
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise TargetError(f"{path}: cannot read the targets file: not UTF-8 text (byte "
+                          f"0x{err.object[err.start]:02x} at offset {err.start})") from None
+    except OSError as err:
+        raise TargetError(f"{path}: cannot read the targets file ({err.strerror or err})") from None
+    rows = [(line, r) for line, r in enumerate(csv.reader(text.splitlines()), start=1)
+            if r and any(cell.strip() for cell in r)]
     if not rows:
         raise TargetError(f"{path}: empty targets file")
-    header = [h.strip() for h in rows[0]]
+    header_line, header = rows[0][0], [h.strip() for h in rows[0][1]]
+    if "" in header:
+        raise TargetError(f"{path}: line {header_line}: column {header.index('') + 1} of the header has no name")
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         raise TargetError(f"{path}: column {dup!r} appears twice")
     if "t" not in header:
         raise TargetError(f"{path}: no column 't' (the sample times) in the header {','.join(header)}")
     data: dict[str, list[float]] = {h: [] for h in header}
-    for line, row in enumerate(rows[1:], start=2):
+    for line, row in rows[1:]:
         if len(row) != len(header):
             raise TargetError(f"{path}: line {line} has {len(row)} fields, the header has {len(header)}")
         for h, cell in zip(header, row):
@@ -254,10 +279,12 @@ def _free_parameters(params: Parameters, model: KneeModel, free: Sequence[str]) 
     out = []
     for key in free:
         if key not in allowed:
-            raise ParameterError(key, "--free", "not a parameter that can be fitted; fittable keys are the model's "
-                                 "numbers, e.g. ligaments.MC.stiffness, friction.mu, ligaments.initial_strain")
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f"did you mean {close[0]}? " if close else ""
+            raise ParameterError("--free", key, f"not a parameter that can be fitted; {hint}fittable keys are the "
+                                 "model's numbers, e.g. ligaments.MC.stiffness, friction.mu, ligaments.initial_strain")
         if key in [f.key for f in out]:
-            raise ParameterError(key, "--free", "named twice")
+            raise ParameterError("--free", key, "named twice")
         start = _value(params, model, key)
         if _is_positive(key):
             out.append(_Free(key, start, True, 1.0))
@@ -584,7 +611,7 @@ def _targets_checked(targets: Targets | str | Path | Mapping, model: KneeModel, 
             raise TargetError(f"{targets.source}: column 'load' is an input, not something a parameter can fit")
     if targets.t[0] < 0 or targets.t[-1] > t_end * (1 + 1e-12):
         bad = targets.t[0] if targets.t[0] < 0 else targets.t[-1]
-        raise TargetError(f"{targets.source}: sample time t = {bad!r} is outside the horizon [0, {t_end}] s "
+        raise TargetError(f"{targets.source}: sample time t = {float(bad)!r} is outside the horizon [0, {t_end}] s "
                           f"(simulation.t_end)")
     return targets
 

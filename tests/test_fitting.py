@@ -237,22 +237,68 @@ def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, 
     ("t,force_MC,std_force_MC\n0.01,1,1\n0.02,2,0\n", "must be positive"),
     ("t,force_MC,std_contact_force\n0.01,1,1\n0.02,2,1\n", "not a target column"),
     ("t\n0.01\n", "no target column"),
+    ("t,force_MC\n", "no samples"),
+    ("\n \n", "empty targets file"),
+    ("t,force_MC,\n0.01,1,\n", "line 1: column 3 of the header has no name"),
+    ("t,force_MC,force_MC\n0.01,1,1\n", "column 'force_MC' appears twice"),
+    ("t,force_MC\n\n0.01,1\n\n0.02,x\n", "line 5, column 'force_MC': 'x' is not a number"),
+    ("t,force_MC\n0.01,1,2\n", "line 2 has 3 fields"),
+    ("t,force_MC\n-0.01,1\n0.02,2\n", "t = -0.01 is outside the horizon"),
+    ("t,force_MC\n0.01,1\n0.01,2\n", "sample 2 has t = 0.01 after t = 0.01"),
+    ("t,force_MC\n0.01,inf\n0.02,2\n", "value inf is not finite"),
+    (b"t,force_MC\n0.01,1\xe9\n", "not UTF-8 text (byte 0xe9"),
 ])
 def test_cli_bad_targets_one_line(tmp_path, capsys, content, message):
     path = tmp_path / "targets.csv"
-    path.write_text(content)
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
     out = tmp_path / "out"
     assert cli.main(["fit", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
-    assert not (out / "fit.json").exists()
+    assert "np.float64" not in err  # numbers as the user wrote them, not numpy's repr
+    assert not out.exists()
+
+
+def test_a_directory_as_targets_is_one_line(tmp_path, capsys):
+    assert cli.main(["fit", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read the targets file" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("raw", [
+    b"t,force_MC,force_LC\r\n0.01,1,2\r\n0.02,3,4\r\n",  # Windows line endings
+    b"\xef\xbb\xbft,force_MC,force_LC\n0.01,1,2\n0.02,3,4\n",  # UTF-8 byte-order mark (Excel's "CSV UTF-8")
+    b" t , force_MC ,force_LC\n0.01, 1 ,2\n\n0.02,3, 4\n\n",  # spaces, blank lines
+])
+def test_read_targets_accepts_what_spreadsheets_write(tmp_path, raw):
+    path = tmp_path / "targets.csv"
+    path.write_bytes(raw)
+    targets = fitting.read_targets(path)
+    assert targets.columns == ["force_MC", "force_LC"]
+    assert targets.t.tolist() == [0.01, 0.02]
+    assert targets.values.tolist() == [[1, 2], [3, 4]]
 
 
 def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
     path = _write_csv(tmp_path / "t.csv", {"t": [0.01, 0.02, 0.03], "force_MC": [1.0, 2.0, 3.0]})
     assert cli.main(["fit", str(path), "--free", "ligaments.XX.stiffness", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "ligaments.XX.stiffness" in err and err.count("\n") == 1
+    assert "--free = 'ligaments.XX.stiffness': not a parameter that can be fitted" in err and err.count("\n") == 1
+    assert cli.main(["fit", str(path), "--free", "ligaments.MC.stifness", "--out", str(tmp_path)]) == 2
+    assert "did you mean ligaments.MC.stiffness?" in capsys.readouterr().err
+    assert cli.main(["fit", str(path), "--free", "friction.mu,friction.mu", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--free = 'friction.mu': named twice" in err and err.count("\n") == 1
+    for empty in ("", ",", " , "):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["fit", str(path), "--free", empty, "--out", str(tmp_path)])
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert "--free: expected comma-separated parameter keys" in err and err.count("\n") == 1
     assert cli.main(["fit", str(tmp_path / "missing.csv"), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "cannot read" in err and err.count("\n") == 1
