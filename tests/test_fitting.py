@@ -52,8 +52,15 @@ def test_recovers_four_stiffnesses_from_noiseless_forces(truth_solution):
         assert result.params[key] == pytest.approx(value, rel=1e-6)
 
 
-def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(truth_solution):
-    result = fit(_targets(truth_solution, GRID_TIMES, FORCES, noise=1.0, seed=0))
+@pytest.fixture(scope="module")
+def noisy(truth_solution):
+    """Four forces with 1 N of noise (unknown to the fit), and the fit of the four stiffnesses."""
+    data = _targets(truth_solution, GRID_TIMES, FORCES, noise=1.0, seed=0)
+    return data, fit(data)
+
+
+def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(noisy):
+    result = noisy[1]
     for i, key in enumerate(result.keys):
         lo, hi = result.intervals[i]
         assert lo < TRUTH[key] < hi, key
@@ -67,6 +74,42 @@ def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(truth_solutio
     assert result.quantile == pytest.approx(1.9630, abs=1e-3)  # Student's t, 796 degrees of freedom
     corr = result.correlation
     assert np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
+
+
+def test_standard_errors_match_an_independent_finite_difference_covariance(noisy):
+    # Gauss-Newton covariance from scratch: central differences of forward runs (kneedae.simulate,
+    # not the NLP) in log stiffness, each column weighted by its noise level estimated from the
+    # residuals with the parameters' share of the degrees of freedom, cov = (S^T S)^-1.
+    data, result = noisy
+    targets = np.column_stack([data[c] for c in FORCES])
+    base = kd.load_parameters()
+
+    def curves(log_values):
+        params = base.updated({k: float(v) for k, v in zip(result.keys, np.exp(log_values))})
+        return sample(kd.simulate(params), GRID_TIMES, FORCES)
+
+    u = np.log(result.values)
+    residual = curves(u) - targets
+    m, k = residual.shape[0], len(u)
+    sigma = np.sqrt(np.sum(residual**2, axis=0) / (m - k * m / residual.size))
+    jac = np.empty(residual.shape + (k,))
+    for i in range(k):
+        du = np.zeros(k)
+        du[i] = 1e-4
+        jac[..., i] = (curves(u + du) - curves(u - du)) / 2e-4
+    weighted = (jac / sigma[None, :, None]).reshape(-1, k)
+    cov = np.linalg.inv(weighted.T @ weighted)
+    se_log = np.sqrt(np.diag(cov))
+    assert [result.noise_std[c]["value"] for c in FORCES] == pytest.approx(sigma, rel=1e-6)
+    assert result.std_errors == pytest.approx(se_log * result.values, rel=1e-4)
+    assert result.correlation == pytest.approx(cov / np.outer(se_log, se_log), abs=1e-4)
+    # At the optimum: one more Gauss-Newton step on these residuals is a tiny fraction of a standard error.
+    step = np.linalg.lstsq(weighted, (residual / sigma).ravel(), rcond=None)[0]
+    assert np.all(np.abs(step) < 0.01 * se_log)
+    # Intervals: Student's t with the residual degrees of freedom, symmetric in log scale.
+    q = fitting.t_quantile(0.975, residual.size - k)
+    assert result.intervals == pytest.approx(np.column_stack([result.values * np.exp(-q * se_log),
+                                                              result.values * np.exp(q * se_log)]), rel=1e-6)
 
 
 def test_reweighted_noisy_fit_passes_its_own_convergence_check():
@@ -181,11 +224,14 @@ def test_sample_is_the_solution_on_the_grid(truth_solution):
     assert np.all((mid >= lo - 1e-9) & (mid <= hi + 1e-9))
 
 
-def test_t_quantile_matches_scipy():
-    stats = pytest.importorskip("scipy.stats")
-    for dof in (1, 3, 12, 200, 5000):
-        assert fitting.t_quantile(0.975, dof) == pytest.approx(stats.t.ppf(0.975, dof), rel=1e-9)
-    assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963985, rel=1e-9)
+def test_t_quantile_matches_tabulated_values():
+    # Student's t 0.975 quantiles (scipy.stats.t.ppf), so that the check does not need scipy.
+    table = {1: 12.706204736174694, 3: 3.1824463052837078, 12: 2.1788128296672284, 200: 1.9718962236339088,
+             5000: 1.9604385517065073}
+    for dof, value in table.items():
+        assert fitting.t_quantile(0.975, dof) == pytest.approx(value, rel=1e-9)
+    assert fitting.t_quantile(0.025, 12) == pytest.approx(-table[12], rel=1e-9)
+    assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963984540054, rel=1e-12)
 
 
 def test_ipopt_not_converging_is_an_error(truth_solution, monkeypatch):
