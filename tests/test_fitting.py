@@ -178,22 +178,28 @@ def test_a_profile_coefficient_moves_the_initial_pose():
     assert result.values[0] == pytest.approx(profile[2], rel=1e-6)
 
 
-def test_slack_ligament_is_reported_not_determined():
-    overrides = {"ligaments.PC.reference_length": 0.045}  # longer than PC ever gets: slack throughout
-    base = kd.load_parameters(overrides=overrides)
+def test_slack_ligament_is_reported_not_determined(tmp_path, capsys):
+    slack = "ligaments.PC.reference_length=0.045"  # longer than PC ever gets: slack throughout
+    base = kd.load_parameters(overrides=[slack])
     assert np.all(kd.simulate(base)["force_PC"] == 0)
-    truth = {"ligaments.MC.stiffness": 1.8e7}
-    sol = kd.simulate(base.updated(truth))
-    free = ["ligaments.MC.stiffness", "ligaments.PC.stiffness"]
-    result = fit(_targets(sol, GRID_TIMES, ["force_MC", "force_LC"]), base, free=free)
-    assert any("ligaments.PC.stiffness" in w and "insensitive" in w for w in result.warnings)
-    assert np.isnan(result.std_errors[1]) and np.isfinite(result.std_errors[0])
-    assert result.values[1] == result.start[1]  # no information: it stays where it started
-    assert result.values[0] == pytest.approx(1.8e7, rel=1e-6)
-    record = result.to_dict()
-    assert record["free"]["ligaments.PC.stiffness"]["identifiable"] is False
-    assert record["free"]["ligaments.PC.stiffness"]["std_error"] is None
-    assert record["warnings"] == result.warnings
+    sol = kd.simulate(base.updated({"ligaments.MC.stiffness": 1.8e7}))
+    targets = _write_csv(tmp_path / "targets.csv", _targets(sol, GRID_TIMES, ["force_MC", "force_LC"]))
+    out = tmp_path / "out"
+    free = "ligaments.MC.stiffness,ligaments.PC.stiffness"
+    assert cli.main(["fit", str(targets), "--set", slack, "--free", free, "--out", str(out), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    warning = next(line for line in printed.splitlines() if line.startswith("warning: "))
+    assert "ligaments.PC.stiffness" in warning and "insensitive" in warning
+    assert "not determined" in next(line for line in printed.splitlines() if line.startswith("ligaments.PC"))
+    record = json.loads((out / "fit.json").read_text())
+    assert record["warnings"] == [warning[len("warning: "):]]
+    pc, mc = record["free"]["ligaments.PC.stiffness"], record["free"]["ligaments.MC.stiffness"]
+    assert pc["identifiable"] is False and pc["std_error"] is None and pc["ci95"] == [None, None]
+    assert pc["value"] == pc["start"] == 3.5e7  # no information: it stays where it started
+    assert mc["identifiable"] is True and mc["std_error"] > 0
+    assert mc["value"] == pytest.approx(1.8e7, rel=1e-6)
+    assert record["correlation"]["matrix"][1] == [None, None]
+    assert kd.load_parameters(out / "fitted.toml")["ligaments.PC.reference_length"] == 0.045
 
 
 def test_covariance_flags_correlated_and_near_singular_pairs():
@@ -263,7 +269,12 @@ def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, 
         assert entry["value"] == pytest.approx(TRUTH[key], rel=1e-6)
         assert entry["ci95"][0] <= entry["value"] <= entry["ci95"][1]
     assert set(record["residual_rms"]) == set(FORCES)
-    assert record["iterations"] > 0 and record["wall_time_s"] > 0
+    assert all(rms < 1e-6 for rms in record["residual_rms"].values())
+    assert record["correlation"]["keys"] == STIFFNESS
+    corr = np.array(record["correlation"]["matrix"])
+    assert corr.shape == (4, 4) and np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
+    assert np.all(np.abs(corr[~np.eye(4, dtype=bool)]) < 1)
+    assert record["iterations"] > 0 and record["wall_time_s"] > 0 and record["warnings"] == []
     assert (out / "fit.png").stat().st_size > 10_000
     fitted = kd.load_parameters(out / "fitted.toml")
     for key, value in TRUTH.items():
