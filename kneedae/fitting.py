@@ -110,11 +110,31 @@ class Targets:
 
     @property
     def given_std(self) -> list[bool]:
+        """Per column: whether its standard deviations are given (else they are estimated)."""
         return [bool(np.all(np.isfinite(self.std[:, j]))) for j in range(len(self.columns))]
 
     @classmethod
     def from_columns(cls, data: Mapping[str, Sequence[float]], source: str = "targets") -> Targets:
-        """From a mapping with ``t``, output columns and optional ``std_<column>`` entries."""
+        """Targets from arrays.
+
+        Parameters
+        ----------
+        data : mapping of str to sequences of float
+            ``t``, output columns and optional ``std_<column>`` entries, all of the same length.
+        source : str, default "targets"
+            Named at the start of every error message.
+
+        Returns
+        -------
+        Targets
+
+        Raises
+        ------
+        TargetError
+            No ``t`` or no output column, a ``std_`` entry without its column, ragged, non-numeric
+            or non-finite values, times that do not increase strictly, a non-positive standard
+            deviation.
+        """
         if "t" not in data:
             raise TargetError(f"{source}: no column 't' (the sample times)")
         names = [k for k in data if k != "t"]
@@ -224,9 +244,18 @@ def read_targets(path: str | Path) -> Targets:
 def fittable_keys(params: Parameters) -> list[str]:
     """Every key :func:`fit` can free for ``params``' structure.
 
-    The numbers of the model's parameter vector (stiffnesses, insertions, profile coefficients
-    ``femur.profile[i]``, body, load, friction, gravity components), ``ligaments.<name>.reference_length``,
-    ``ligaments.initial_strain``, ``initial.flexion_deg`` and ``initial.tibia_contact``.
+    Parameters
+    ----------
+    params : Parameters
+        A parameter set; its profiles' degrees and its ligaments decide the keys.
+
+    Returns
+    -------
+    list of str
+        The numbers of the model's parameter vector (stiffnesses, insertions, profile coefficients
+        ``femur.profile[i]``, body, load, friction, gravity components),
+        ``ligaments.<name>.reference_length``, ``ligaments.initial_strain``, ``initial.flexion_deg``
+        and ``initial.tibia_contact``.
     """
     model = get_model(params)
     return list(model.parameter_keys) + [f"ligaments.{m}.reference_length" for m in model.ligaments] + list(EXTRA_KEYS)
@@ -243,7 +272,7 @@ def _value(params: Parameters, model: KneeModel, key: str) -> float:
 
 
 def _is_positive(key: str) -> bool:
-    """Keys that the parameter schema requires to be positive: fitted in log scale."""
+    """Keys that the parameter schema requires to be positive (``load.peak``: non-negative): fitted in log scale."""
     leaf = key.split(".")[-1]
     return leaf in ("stiffness", "reference_length", "mass", "leg_mass_fraction", "tibia_length",
                     "gyration_ratio", "peak", "duration", "slip_velocity")
@@ -286,7 +315,7 @@ def _free_parameters(params: Parameters, model: KneeModel, free: Sequence[str]) 
         if key in [f.key for f in out]:
             raise ParameterError("--free", key, "named twice")
         start = _value(params, model, key)
-        if _is_positive(key):
+        if _is_positive(key) and start > 0:  # load.peak may be 0
             out.append(_Free(key, start, True, 1.0))
         else:
             out.append(_Free(key, start, False, abs(start) if start != 0 else _TYPICAL.get(key, 1.0)))
@@ -354,6 +383,7 @@ class FitResult:
 
     @property
     def identifiable(self) -> np.ndarray:
+        """Per free key: whether the targets determine it (it has a standard error)."""
         return np.isfinite(self.std_errors)
 
     def table(self) -> str:
@@ -374,6 +404,7 @@ class FitResult:
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
+        """The contents of ``fit.json`` (JSON types; None where a value is not determined)."""
         def num(x: float) -> float | None:
             return float(x) if np.isfinite(x) else None
 
@@ -408,7 +439,20 @@ class FitResult:
         }
 
     def save(self, out_dir: str | Path, parameters_name: str = "fitted.toml") -> list[Path]:
-        """Write ``fit.json`` and the fitted parameter file; return the paths."""
+        """Write ``fit.json`` and the fitted parameter file.
+
+        Parameters
+        ----------
+        out_dir : str or Path
+            Folder, created if needed.
+        parameters_name : str, default "fitted.toml"
+            File name of the parameter file (a complete one, for ``kneedae simulate --config``).
+
+        Returns
+        -------
+        list of Path
+            The two files written.
+        """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         json_path, toml_path = out / "fit.json", out / parameters_name
@@ -420,12 +464,31 @@ class FitResult:
 
 
 def sample(solution: Solution, times: Sequence[float], columns: Sequence[str]) -> np.ndarray:
-    """Output columns of a solution at any times inside it, interpolated as the Newmark method sees
-    the motion (constant acceleration over a step: q quadratic, v linear; s and N linear), with the
-    contact force filtered (:func:`~kneedae.solvers.newmark.filtered_contact_force`).
+    """Output columns of a solution at any times inside it, as :func:`fit` sees its trajectory.
 
-    This is what :func:`fit` applies to its trajectory, so targets made with it from a forward run
-    of the same step are reproduced exactly at the true parameters. Returns an (m, c) array.
+    The motion is interpolated as the Newmark method sees it (constant acceleration over a step: q
+    quadratic, v linear; s and N linear), with the contact force filtered
+    (:func:`~kneedae.solvers.newmark.filtered_contact_force`), so targets made with it from a
+    forward run of the same step are reproduced exactly at the true parameters.
+
+    Parameters
+    ----------
+    solution : Solution
+        A Newmark run.
+    times : sequence of float
+        Sample times (s) inside the solution's span.
+    columns : sequence of str
+        Output names, as in ``trajectory.csv``.
+
+    Returns
+    -------
+    (m, c) numpy.ndarray
+        One row per time, one column per name.
+
+    Raises
+    ------
+    ValueError
+        A time outside the solution's span.
     """
     model = get_model(solution.params)
     grid = solution.t
@@ -579,7 +642,20 @@ def _student_t_cdf(t: float, dof: float) -> float:
 
 
 def t_quantile(prob: float, dof: float) -> float:
-    """Quantile of Student's t distribution (bisection on its CDF); ``dof = inf`` gives the normal one."""
+    """Quantile of Student's t distribution, by bisection on its CDF.
+
+    Parameters
+    ----------
+    prob : float
+        Probability, in (0, 1).
+    dof : float
+        Degrees of freedom, positive; ``math.inf`` gives the normal quantile.
+
+    Returns
+    -------
+    float
+        The value below which the distribution has probability ``prob`` (to about 1e-12).
+    """
     if not math.isfinite(dof):
         from statistics import NormalDist
 
@@ -711,8 +787,7 @@ def fit(
     y = np.array(problem.curves(w, sigma)[0])
     sens = np.array(problem.sensitivity(w, sigma))
     fitted = y.reshape(len(targets.t), len(targets.columns))
-    u = w
-    values = np.array([f.value(ui) for f, ui in zip(frees, u)])
+    values = np.array([f.value(wi) for f, wi in zip(frees, w)])
     try:
         fitted_params = _with_values(params, dict(zip(keys, values)))
     except ParameterError as err:  # the NLP is unbounded: a value outside its valid range ends here
@@ -732,9 +807,9 @@ def fit(
     estimated = not all(given)
     dof = n_obs - len(frees)
     quantile = t_quantile(0.975, dof if estimated else math.inf)
-    se_u, corr, warnings = _covariance(sens, keys, frees)
-    std_errors = np.where(np.isfinite(se_u), [abs(f.start * math.exp(ui)) * s if f.log else f.scale * s
-                                              for f, ui, s in zip(frees, u, np.nan_to_num(se_u, nan=0.0))], np.nan)
+    se_u, corr, warnings = _covariance(sens, keys)
+    std_errors = np.where(np.isfinite(se_u), [abs(f.start * math.exp(wi)) * s if f.log else f.scale * s
+                                              for f, wi, s in zip(frees, w, np.nan_to_num(se_u, nan=0.0))], np.nan)
     moving = [i for i in range(len(frees)) if np.isfinite(se_u[i]) and abs(gn_step[i]) > 0.01 * se_u[i]
               and abs(gn_step[i]) > GN_STEP_FLOOR]
     if moving:
@@ -745,7 +820,7 @@ def fit(
     intervals = np.full((len(frees), 2), np.nan)
     for i, f in enumerate(frees):
         if np.isfinite(se_u[i]):
-            lo, hi = u[i] - quantile * se_u[i], u[i] + quantile * se_u[i]
+            lo, hi = w[i] - quantile * se_u[i], w[i] + quantile * se_u[i]
             intervals[i] = [f.value(lo), f.value(hi)]
 
     residual_rms = {c: float(np.sqrt(np.mean((fitted[:, j] - targets.values[:, j]) ** 2)))
@@ -787,7 +862,7 @@ def _noise_levels(problem: _Problem, w: np.ndarray, sigma: np.ndarray, targets: 
     return out
 
 
-def _covariance(sens: np.ndarray, keys: list[str], frees: list[_Free]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def _covariance(sens: np.ndarray, keys: list[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Standard errors of the scaled parameters, their correlation, and identifiability warnings."""
     k = len(keys)
     norms = np.linalg.norm(sens, axis=0)

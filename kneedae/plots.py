@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .fitting import FitResult  # noqa: E402
 from .model import KneeModel  # noqa: E402
 from .parameters import Parameters  # noqa: E402
 from .solution import Solution  # noqa: E402
@@ -142,10 +143,15 @@ def plot_work_precision(rows: list[dict], path: str | Path) -> None:
     plt.close(fig)
 
 
-def plot_fit(result, path: str | Path) -> None:
+def plot_fit(result: FitResult, path: str | Path) -> None:
     """Targets against the start and fitted curves, one column each, with the residuals below.
 
-    ``result`` is a :class:`kneedae.fitting.FitResult`.
+    Parameters
+    ----------
+    result : FitResult
+        What :func:`kneedae.fitting.fit` returned.
+    path : str or Path
+        The PNG file to write.
     """
     targets = result.targets
     n = len(targets.columns)

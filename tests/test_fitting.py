@@ -207,11 +207,11 @@ def test_covariance_flags_correlated_and_near_singular_pairs():
     a = rng.standard_normal(300)
     sens = np.column_stack([a, a + 1e-6 * rng.standard_normal(300), rng.standard_normal(300)])
     keys = ["x", "y", "z"]
-    se, corr, warnings = fitting._covariance(sens, keys, [])
+    se, corr, warnings = fitting._covariance(sens, keys)
     assert any("x and y are correlated" in w for w in warnings)
     assert any("near-singular" in w for w in warnings)
     assert abs(corr[0, 1]) > 0.99 and abs(corr[0, 2]) < 0.2
-    se, corr, warnings = fitting._covariance(rng.standard_normal((300, 3)), keys, [])
+    se, corr, warnings = fitting._covariance(rng.standard_normal((300, 3)), keys)
     assert warnings == []
     assert np.all(se > 0)
 

@@ -92,7 +92,17 @@ def filtered_contact_force(N):
     ``(N[j-1] + 2 N[j] + N[j+1]) / 4`` inside, ``N[0]`` (consistent, no oscillation yet) at the start,
     ``(N[-2] + N[-1]) / 2`` at the end. The mode alternates sign every step and is fed by the Newton
     tolerance, so raw N is not a smooth function of the parameters at the ~0.01 N level; the filtered
-    N is, and differs from the true force by O(h^2). Works on a numpy vector or a CasADi row.
+    N is, and differs from the true force by O(h^2).
+
+    Parameters
+    ----------
+    N : numpy.ndarray or casadi.MX or casadi.SX
+        The contact force at consecutive steps: a numpy vector or a CasADi row.
+
+    Returns
+    -------
+    numpy.ndarray or casadi.MX or casadi.SX
+        The filtered force, same type and length (fewer than three values are returned unchanged).
     """
     if isinstance(N, np.ndarray):
         if N.size < 3:
