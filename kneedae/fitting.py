@@ -43,7 +43,7 @@ from .model import BASE_COLUMNS, KneeModel
 from .parameters import ParameterError, Parameters, apply_overrides
 from .solution import SimulationError, Solution
 from .solvers.base import casadi_errors_quiet, time_grid
-from .solvers.newmark import _stepper, filtered_contact_force, newmark_equations
+from .solvers.newmark import converged_march, filtered_contact_force, newmark_equations
 
 #: Keys that may be freed besides the model's parameter vector (see :func:`fittable_keys`).
 EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_contact")
@@ -555,7 +555,7 @@ class _Problem:
         a0, _, n0 = model.accelerations(q0, s0, zero3, zero2, 0, p, l, 0)
         x0 = ca.vertcat(q0, s0, n0, zero3, a0)
         steps = np.diff(grid)
-        x = _stepper(model, False, NEWTON_TOLERANCE, 30).march(n)(x0, ca.DM(grid[1:]).T, ca.DM(steps).T, p, l)
+        x = converged_march(model, n, NEWTON_TOLERANCE)(x0, ca.DM(grid[1:]).T, ca.DM(steps).T, p, l)
         x_all = ca.horzcat(x0, x)
         x_all = ca.vertcat(x_all[0:5, :], filtered_contact_force(x_all[5, :]), x_all[6:, :])
         k = np.clip(np.searchsorted(grid, targets.t, side="right") - 1, 0, n - 1)

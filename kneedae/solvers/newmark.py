@@ -267,6 +267,17 @@ def newmark_equations(model: KneeModel) -> NewmarkEquations:
     return _EQUATIONS[model]
 
 
+def converged_march(model: KneeModel, n: int, abstol: float = 1e-14, max_iter: int = 30) -> ca.Function:
+    """``n`` converged Newmark steps as one differentiable CasADi Function (uncompiled).
+
+    ``(x_0, t (1 x n), h (1 x n), p, l) -> X (12 x n)``, with ``x = (q, s, N, v, a)``, ``t`` the end
+    time and ``h`` the length of each step. The Newton solve of each step raises on failure
+    (``error_on_fail``); derivatives go through it exactly (implicit function theorem), which is
+    what parameter fitting needs. The same step as :class:`NewmarkSolver`'s.
+    """
+    return _stepper(model, False, abstol, max_iter).march(n)
+
+
 def _stepper(model: KneeModel, linearised: bool, abstol: float, max_iter: int) -> _Stepper:
     cache = _STEPPERS.setdefault(model, {})
     key = (linearised, abstol, max_iter)
