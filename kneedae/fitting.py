@@ -1,26 +1,28 @@
 """Parameter identification: fit model parameters to target curves as one nonlinear program.
 
-The simultaneous approach: the decision variables are the free parameters and the whole Newmark
-trajectory (the initial pose and the state of every step), the constraints are the Newmark step
-equations of :class:`~kneedae.solvers.newmark.NewmarkEquations` and the initial-pose equations of
-the model, and the objective is the weighted least-squares misfit to the targets,
+Single shooting: the decision variables are the free parameters only. For given values the initial
+pose solves the model's pose equations (a rootfinder, so free profiles or angles move it), the
+converged Newmark march (:func:`~kneedae.solvers.newmark.converged_march`, the step of
+``kneedae simulate``) gives the trajectory, and the objective is the weighted least-squares misfit
+to the targets,
 
     f = 1/2 sum_i ((y_i - target_i) / sigma_i)^2,
 
 with the trajectory interpolated to each sample time as the method itself sees it (constant
-acceleration over a step). IPOPT solves it through CasADi with a Gauss-Newton Hessian of the
-Lagrangian (the objective's J^T J; the constraints' curvature is left out). Positive parameters are
-fitted as log(value / start), the others as (value - start) / scale, so every variable is of order
-one; the trajectory is scaled by its magnitude in the start simulation.
+acceleration over a step) and the contact force filtered of Newmark's period-2h mode
+(:func:`~kneedae.solvers.newmark.filtered_contact_force`). IPOPT solves it through CasADi with a
+Gauss-Newton Hessian (J^T J, J differentiated exactly through every Newton solve). Positive
+parameters are fitted as log(value / start), the others as (value - start) / scale, so every
+variable is of order one. The simultaneous approach (the trajectory as variables, the step
+equations as constraints) was measured first and did not converge; see the README.
 
 Noise levels: a ``std_<column>`` column gives each sample's standard deviation. A column without
 one has an unknown noise level of its own: the first solve weights it by a provisional level
 (1 % of the column's range), its level is then estimated from its residuals, and, if there is more
 than one column, a second (warm-started) solve uses the estimates (feasible generalised least
 squares). The covariance of the fitted parameters is the Gauss-Newton one, (S^T S)^-1 with S the
-sensitivity of the weighted residuals to the free parameters, the trajectory eliminated through the
-step equations; intervals use Student's t with the residual degrees of freedom when any noise
-level is estimated, the normal quantile when all are given.
+sensitivity of the weighted residuals to the free parameters; intervals use Student's t with the
+residual degrees of freedom when any noise level is estimated, the normal quantile when all are given.
 """
 
 from __future__ import annotations
