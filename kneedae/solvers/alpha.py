@@ -125,7 +125,7 @@ class AlphaScheme(Scheme):
         out[COMMON:COMMON + 3] = a + (self.c.alpha_m - self.c.alpha_f) * h * jerk
         return out
 
-    def corrected_start_symbolic(self, x0: ca.MX, h: float, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
+    def corrected_start_symbolic(self, x0: ca.MX, h: float | ca.MX, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
         """The same for a symbolic start (the fit's differentiable march)."""
         q, s, _, v, a = parts(x0)
         return ca.vertcat(x0[0:COMMON], a + (self.c.alpha_m - self.c.alpha_f) * h * self._jerk(q, s, v, a, p, l))
@@ -217,7 +217,7 @@ class _AlphaSolver(SteppingSolver):
         assert isinstance(scheme, AlphaScheme)
         return scheme.corrected_start(x0, h, p, l) if self.settings.start_correction else x0
 
-    def start_symbolic(self, scheme: Scheme, x0: ca.MX, h: float, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
+    def start_symbolic(self, scheme: Scheme, x0: ca.MX, h: float | ca.MX, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
         assert isinstance(scheme, AlphaScheme)
         return scheme.corrected_start_symbolic(x0, h, p, l) if self.settings.start_correction else x0
 

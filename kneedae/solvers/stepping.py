@@ -27,7 +27,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -36,6 +36,9 @@ from .. import codegen
 from ..model import KneeModel
 from ..solution import SolverStats
 from .base import Failure, Located, March, Run, Settings, Solver, component, crossing, load_jumps, with_breaks
+
+if TYPE_CHECKING:
+    from .sensitivity import SensitivityMarcher
 
 COMMON = 12  # q (3), s (2), N (1), v (3), a (3): the head of every scheme's state
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
@@ -244,7 +247,7 @@ class SteppingSolver(Solver):
         may correct its starting values); this one is ``x0``."""
         return x0
 
-    def start_symbolic(self, scheme: Scheme, x0: ca.MX, h: float, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
+    def start_symbolic(self, scheme: Scheme, x0: ca.MX, h: float | ca.MX, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
         """:meth:`start` for a symbolic initial state (the fit's differentiable march)."""
         return x0
 
@@ -437,6 +440,15 @@ class SteppingSolver(Solver):
         return None
 
     # --- the differentiable march (for fitting) --------------------------------------------------
+
+    def sensitivity_marcher(self, model: KneeModel, directions: int) -> SensitivityMarcher:
+        """This method's march with the forward sensitivities of its states in ``directions`` directions
+        of the initial values and parameters (:mod:`kneedae.solvers.sensitivity`), built once per model."""
+        from .sensitivity import SensitivityMarcher
+
+        key = ("sensitivity", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled,
+               int(directions))
+        return model.artifact(key, lambda: SensitivityMarcher(self, model, directions))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
                                restarts: tuple[int, ...] = ()) -> ca.Function:

@@ -1,0 +1,167 @@
+"""The march of a one-step method with the forward sensitivities of its states (for fitting).
+
+Each step of :class:`~kneedae.solvers.stepping.SteppingSolver` is a Newton solve; differentiating it
+(CasADi's forward mode through the rootfinder: the implicit-function theorem on the step's own
+equations) carries ``k`` directional derivatives of the state along with the state. The directions
+are seeds of the initial values and of the parameters ``p`` and ``l``, given at run time, so one
+compiled march serves any choice of free parameters of the same number. The steps run as
+``mapaccum`` pieces of :data:`~kneedae.codegen.SIZES` steps, compiled through the model's
+:class:`~kneedae.codegen.Libraries` (cached on disk) or on CasADi's virtual machine, as the plain march.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+from .. import codegen
+from ..model import KneeModel
+
+if TYPE_CHECKING:
+    from .stepping import SteppingSolver
+
+#: Entries of the state every scheme starts with: q (3), s (2), N (1), v (3), a (3).
+HEAD = 12
+
+
+@dataclass
+class SensitivityRun:
+    """States and sensitivities at the nodes of a march.
+
+    Attributes
+    ----------
+    leaving, arriving : (n + 1, 12) arrays
+        ``(q, s, N, v, a)`` at each node: the state a step starts from, and the one the step before
+        reached. They differ only where the march started again (after a jump of the load).
+    d_leaving, d_arriving : (n + 1, k, 12) arrays
+        Their derivatives along each of the ``k`` directions.
+    worst : float
+        The largest scaled step residual (NaN when one is not a number); a converged march keeps it
+        within the solver's ``abstol``.
+    """
+
+    leaving: np.ndarray
+    arriving: np.ndarray
+    d_leaving: np.ndarray
+    d_arriving: np.ndarray
+    worst: float
+
+
+class SensitivityMarcher:
+    """A one-step method's march with forward sensitivities in ``directions`` directions.
+
+    Parameters
+    ----------
+    solver : SteppingSolver
+        The method (its step, restart and starting value).
+    model : KneeModel
+    directions : int
+        The number ``k`` of directional derivatives carried.
+    """
+
+    def __init__(self, solver: SteppingSolver, model: KneeModel, directions: int):
+        self.k = int(directions)
+        scheme = solver.scheme(model)
+        step = solver._step(model)
+        ss, n_p, n_l = scheme.state_size, len(model.parameter_keys), len(model.ligaments)
+        self.state_size = ss
+        k = self.k
+        x, dx = ca.MX.sym("x", ss), ca.MX.sym("dx", ss, k)
+        t, h = ca.MX.sym("t"), ca.MX.sym("h")
+        p, dp, l, dl = ca.MX.sym("p", n_p), ca.MX.sym("dp", n_p, k), ca.MX.sym("l", n_l), ca.MX.sym("dl", n_l, k)  # noqa: E741
+        x1, worst, g = step(x, t, h, p, l)
+        zero = ca.MX.zeros(1, k)
+        dx1 = step.forward(k)(x, t, h, p, l, x1, worst, g, dx, zero, zero, dp, dl)[0]
+        sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl], [x1, dx1, worst])
+        restart = solver.restart_function(model)
+        x_r = restart(x, t, h, p, l)
+        self._restart = ca.Function("sensitivity_restart", [x, dx, t, h, p, dp, l, dl],
+                                    [x_r, ca.jtimes(x_r, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))])
+        init, d_init = ca.MX.sym("init", HEAD), ca.MX.sym("d_init", HEAD, k)
+        x0 = solver.start_symbolic(scheme, scheme.start(init[0:3], init[3:5], init[5], init[6:9], init[9:12]), h, p, l)
+        self._start = ca.Function("sensitivity_start", [init, d_init, h, p, dp, l, dl],
+                                  [x0, ca.jtimes(x0, ca.vertcat(init, p, l), ca.vertcat(d_init, dp, dl))])
+        label = f"{solver.name.replace('-', '_')}_sensitivity_{k}"
+        marches = [self._piece(sens_step, label, size) for size in codegen.SIZES]
+        built = model.libraries.build(label, marches) if solver.settings.compiled else None
+        self.compiled = built is not None
+        self._functions = {size: f for size, f in zip(codegen.SIZES, marches)}
+        self._evaluators = ({size: codegen.Evaluator(built[f.name()]) for size, f in self._functions.items()}
+                            if built is not None else {})
+
+    @staticmethod
+    def _piece(sens_step: ca.Function, label: str, size: int) -> ca.Function:
+        names = ["x0", "dx0", "t", "h", "p", "dp", "l", "dl"]
+        args = [ca.MX.sym(n, sens_step.size1_in(i), sens_step.size2_in(i) * (size if n in ("t", "h") else 1))
+                for i, n in enumerate(names)]
+        x0, dx0, t, h, p, dp, l, dl = args  # noqa: E741
+        X, DX, W = sens_step.mapaccum(f"{label}_accum_{size}", size, [0, 1], [0, 1])(
+            x0, dx0, t, h, ca.repmat(p, 1, size), ca.repmat(dp, 1, size), ca.repmat(l, 1, size), ca.repmat(dl, 1, size))
+        return ca.Function(f"{label}_march_{size}", args, [X, DX, W])
+
+    def __call__(self, init: np.ndarray, d_init: np.ndarray, grid: np.ndarray, restarts: tuple[int, ...],
+                 p: np.ndarray, dp: np.ndarray, l: np.ndarray, dl: np.ndarray) -> SensitivityRun:  # noqa: E741
+        """March from the consistent initial values over ``grid``.
+
+        Parameters
+        ----------
+        init : (12,) array
+            ``(q0, s0, N0, v0, a0)``.
+        d_init : (k, 12) array
+            Their derivatives along each direction.
+        grid : (n + 1,) array
+            The nodes of the march (with the load's jumps, :func:`~kneedae.solvers.base.with_breaks`).
+        restarts : tuple of int
+            The rows where the method starts again after a jump of the load.
+        p, l : arrays
+            The parameter vector and reference lengths.
+        dp, dl : (k, n_p) and (k, n_l) arrays
+            Their derivatives along each direction.
+
+        Returns
+        -------
+        SensitivityRun
+        """
+        n, k, ss = len(grid) - 1, self.k, self.state_size
+        t, h = np.ascontiguousarray(grid[1:], dtype=float), np.ascontiguousarray(np.diff(grid), dtype=float)
+        args = [np.ascontiguousarray(a, dtype=float) for a in (p, dp, l, dl)]
+        states, sens, worst = np.empty((n + 1, ss)), np.empty((n + 1, k, ss)), np.empty(n)
+        x0, dx0 = self._start(init, np.asarray(d_init, dtype=float).T, float(h[0]), args[0], args[1].T, args[2],
+                              args[3].T)
+        states[0], sens[0] = np.array(x0).ravel(), np.array(dx0).T
+        leaving_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        first = 0
+        for stop in sorted({r for r in restarts if 0 < r < n}) + [n]:
+            if first > 0:  # the method starts again after a jump of the load
+                xr, dxr = self._restart(states[first], sens[first].T, float(grid[first]), float(h[first]), args[0],
+                                        args[1].T, args[2], args[3].T)
+                leaving_rows[first] = (np.array(xr).ravel(), np.array(dxr).T)
+            x_start, dx_start = leaving_rows.get(first, (states[first], sens[first]))
+            self._march(x_start, dx_start, states, sens, worst, t, h, first, stop - first, args)
+            first = stop
+        leaving, d_leaving = states.copy(), sens.copy()
+        for row, (x, dx) in leaving_rows.items():
+            leaving[row], d_leaving[row] = x, dx
+        bad = not np.all(np.isfinite(worst))
+        return SensitivityRun(leaving[:, :HEAD], states[:, :HEAD], d_leaving[:, :, :HEAD], sens[:, :, :HEAD],
+                              float("nan") if bad else float(np.max(worst, initial=0.0)))
+
+    def _march(self, x0: np.ndarray, dx0: np.ndarray, states: np.ndarray, sens: np.ndarray, worst: np.ndarray,
+               t: np.ndarray, h: np.ndarray, first: int, n: int, args: list[np.ndarray]) -> None:
+        """Steps ``first`` to ``first + n`` from ``(x0, dx0)``, in place, by pieces."""
+        x, dx = np.ascontiguousarray(x0), np.ascontiguousarray(dx0)
+        for start, size in codegen.pieces(n):
+            i = first + start
+            if self.compiled:
+                self._evaluators[size]([x, dx, t[i:i + size], h[i:i + size], *args],
+                                       [states[i + 1:i + size + 1], sens[i + 1:i + size + 1], worst[i:i + size]])
+            else:
+                X, DX, W = self._functions[size](x, dx.T, t[None, i:i + size], h[None, i:i + size], args[0],
+                                                 args[1].T, args[2], args[3].T)
+                states[i + 1:i + size + 1] = np.array(X).T
+                sens[i + 1:i + size + 1] = np.array(DX).T.reshape(size, self.k, self.state_size)
+                worst[i:i + size] = np.array(W).ravel()
+            x, dx = states[i + size], sens[i + size]
