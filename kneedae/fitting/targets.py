@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,25 @@ from ..errors import TargetError, show
 from ..model import BASE_COLUMNS, KneeModel
 from ..schema import Overflowed, read_float
 
+
+class TargetOptionError(TargetError):
+    """An option applied to target samples (a time window, a noise level) that they cannot take.
+
+    Attributes
+    ----------
+    option : str
+        ``t_range`` or ``noise_std``.
+    value : str
+        The option's value as given.
+    detail : str
+        What is wrong, naming the targets.
+    """
+
+    def __init__(self, option: str, value: str, detail: str):
+        self.option, self.value, self.detail = option, value, detail
+        super().__init__(f"{option} {value}: {detail}")
+
+
 #: Bytes a targets file may have at most: 64 MiB is over a million samples of a few columns.
 MAX_FILE_BYTES = 64 * 2**20
 #: Samples a fit takes at most: a fit of one column of 100,000 samples takes 23 s and 0.5 GB here, and
@@ -23,7 +43,7 @@ MAX_SAMPLES = 100_000
 
 @dataclass
 class Targets:
-    """Target samples: times, one column per fitted output, and optional standard deviations.
+    """Target samples: times, one column per fitted output, and optional standard deviations or weights.
 
     Attributes
     ----------
@@ -32,10 +52,14 @@ class Targets:
     columns : list of str
         Output names, as in ``trajectory.csv`` (e.g. ``force_MC``, ``contact_force``, ``flexion_deg``).
     values : (m, c) array
+        NaN where a column has no sample at that time (each column may have its own times).
     std : (m, c) array
         Given standard deviations; NaN where a column has none.
     source : str
         Where the samples came from, for messages.
+    weights : (m, c) array or None
+        Relative weights of the samples of a column whose noise level is estimated: sample i has the
+        standard deviation level / sqrt(weight_i); None: all 1.
     """
 
     t: np.ndarray
@@ -43,11 +67,75 @@ class Targets:
     values: np.ndarray
     std: np.ndarray
     source: str = "targets"
+    weights: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.weights is None:
+            self.weights = np.where(np.isfinite(self.values), 1.0, np.nan)
+
+    @property
+    def present(self) -> np.ndarray:
+        """(m, c) booleans: where a column has a sample."""
+        return np.isfinite(self.values)
+
+    @property
+    def observations(self) -> int:
+        """The number of target values (samples of all columns)."""
+        return int(np.count_nonzero(self.present))
 
     @property
     def given_std(self) -> list[bool]:
         """Per column: whether its standard deviations are given (else they are estimated)."""
-        return [bool(np.all(np.isfinite(self.std[:, j]))) for j in range(len(self.columns))]
+        present = self.present
+        return [bool(np.all(np.isfinite(self.std[present[:, j], j]))) for j in range(len(self.columns))]
+
+    def window(self, t_range: Sequence[float]) -> Targets:
+        """The samples with ``t_range[0] <= t <= t_range[1]``.
+
+        Raises
+        ------
+        TargetOptionError
+            No sample, or a column without a sample, inside the window.
+        """
+        lo, hi = (float(x) for x in t_range)
+        keep = (self.t >= lo) & (self.t <= hi)
+        given = f"{lo:g},{hi:g}"
+        if not keep.any():
+            raise TargetOptionError("t_range", given, f"{self.source} has no sample inside (its samples span "
+                                                      f"[{float(self.t[0]):g}, {float(self.t[-1]):g}] s)")
+        for j, c in enumerate(self.columns):
+            if not self.present[keep, j].any():
+                raise TargetOptionError("t_range", given, f"column {show(c)} of {self.source} has no sample inside")
+        assert self.weights is not None
+        return Targets(self.t[keep], list(self.columns), self.values[keep], self.std[keep], self.source,
+                       self.weights[keep])
+
+    def with_noise_levels(self, levels: Mapping[str, float]) -> Targets:
+        """These targets with a known noise level (standard deviation) for whole columns.
+
+        A column with weights gets level / sqrt(weight) for each sample.
+
+        Raises
+        ------
+        TargetOptionError
+            A column that is not a target column, one with a ``std_`` column already, or a level that is
+            not a positive finite number.
+        """
+        std = self.std.copy()
+        assert self.weights is not None
+        for c, level in levels.items():
+            given = f"{c}={level!r}"
+            if c not in self.columns:
+                raise TargetOptionError("noise_std", given, f"not a target column of {self.source} (its columns: "
+                                                            f"{', '.join(self.columns)})")
+            j = self.columns.index(c)
+            if np.any(np.isfinite(self.std[:, j])):
+                raise TargetOptionError("noise_std", given, f"{self.source} gives its standard deviations in "
+                                                            f"std_{c} already; give one or the other")
+            if isinstance(level, bool) or not isinstance(level, (int, float)) or not (0 < level < math.inf):
+                raise TargetOptionError("noise_std", given, "a noise level must be a positive finite number")
+            std[:, j] = np.where(self.present[:, j], float(level) / np.sqrt(self.weights[:, j]), np.nan)
+        return Targets(self.t, list(self.columns), self.values, std, self.source, self.weights)
 
     @classmethod
     def from_columns(cls, data: Mapping[str, Sequence[float]], source: str = "targets") -> Targets:
@@ -56,7 +144,11 @@ class Targets:
         Parameters
         ----------
         data : mapping of str to sequences of float
-            ``t``, output columns and optional ``std_<column>`` entries, all of the same length.
+            ``t``, output columns and optional ``std_<column>`` (standard deviations) or
+            ``weight_<column>`` (relative weights, for a column whose noise level is estimated) entries,
+            all of the same length. NaN in an output column marks a time at which that column has no
+            sample (its ``std_``/``weight_`` entry there is then ignored); a time at which no column has
+            one is dropped.
         source : str, default "targets"
             Named at the start of every error message.
 
@@ -67,19 +159,24 @@ class Targets:
         Raises
         ------
         TargetError
-            No ``t`` or no output column, a ``std_`` entry without its column, ragged, non-numeric
-            or non-finite values, more than :data:`MAX_SAMPLES` samples, times that do not increase
-            strictly, a non-positive standard deviation.
+            No ``t`` or no output column, a ``std_`` or ``weight_`` entry without its column or both for
+            one column, ragged, non-numeric or infinite values, a column without a sample, more than
+            :data:`MAX_SAMPLES` samples, times that are not finite or do not increase strictly, a
+            standard deviation or weight that is not a positive number where its column has a sample.
         """
         if "t" not in data:
             raise TargetError(f"{source}: no column 't' (the sample times)")
         names = [k for k in data if k != "t"]
-        std_names = [k for k in names if k.startswith("std_")]
-        columns = [k for k in names if not k.startswith("std_")]
-        for k in std_names:
-            if k[4:] not in columns:
-                raise TargetError(f"{source}: column {show(k)} gives the standard deviation of {show(k[4:])}, "
-                                  f"which is not a target column")
+        columns = [k for k in names if not k.startswith(tuple(_PREFIXES))]
+        for k in names:
+            prefix = next((x for x in _PREFIXES if k.startswith(x)), None)
+            if prefix is not None and k[len(prefix):] not in columns:
+                raise TargetError(f"{source}: column {show(k)} gives the {_PREFIXES[prefix]} of "
+                                  f"{show(k[len(prefix):])}, which is not a target column")
+        for c in columns:
+            if f"std_{c}" in names and f"weight_{c}" in names:
+                raise TargetError(f"{source}: column {show(c)} has both std_{c} and weight_{c}; give standard "
+                                  "deviations (a known noise level) or weights (an estimated one)")
         if not columns:
             raise TargetError(f"{source}: no target column besides 't'")
         arrays = {}
@@ -96,7 +193,7 @@ class Targets:
         for k, a in arrays.items():
             if len(a) != m:
                 raise TargetError(f"{source}: column {show(k)} has {len(a)} values, 't' has {m}")
-            bad = np.flatnonzero(~np.isfinite(a))
+            bad = np.flatnonzero(~np.isfinite(a) if k == "t" else np.isinf(a))
             if bad.size:
                 raise TargetError(f"{source}: column {show(k)}, sample {bad[0] + 1}: value {float(a[bad[0]])!r} "
                                   f"is not finite")
@@ -107,16 +204,32 @@ class Targets:
             raise TargetError(f"{source}: times must increase strictly: sample {i + 1} has t = {float(t[i])!r} "
                               f"after t = {float(t[i - 1])!r}")
         values = np.column_stack([arrays[c] for c in columns])
-        std = np.full_like(values, np.nan)
+        present = np.isfinite(values)
         for j, c in enumerate(columns):
-            if f"std_{c}" in arrays:
-                s = arrays[f"std_{c}"]
-                bad = np.flatnonzero(s <= 0)
-                if bad.size:
-                    raise TargetError(f"{source}: column 'std_{c}', sample {bad[0] + 1}: "
-                                      f"standard deviation {float(s[bad[0]])!r} must be positive")
-                std[:, j] = s
-        return cls(t, columns, values, std, source)
+            if not present[:, j].any():
+                raise TargetError(f"{source}: column {show(c)} has no sample")
+        std, weights = np.full_like(values, np.nan), np.where(present, 1.0, np.nan)
+        for j, c in enumerate(columns):
+            for prefix, out in (("std_", std), ("weight_", weights)):
+                if f"{prefix}{c}" in arrays:
+                    out[:, j] = _positive_where(arrays[f"{prefix}{c}"], present[:, j], f"{prefix}{c}", source)
+        keep = present.any(axis=1)  # a time at which no column has a sample tells nothing
+        return cls(t[keep], columns, values[keep], std[keep], source, weights[keep])
+
+
+#: Prefixes of the columns that qualify a target column, and what they give.
+_PREFIXES = {"std_": "standard deviation", "weight_": "weight"}
+
+
+def _positive_where(a: np.ndarray, present: np.ndarray, name: str, source: str) -> np.ndarray:
+    """``a`` where its target column has a sample (NaN elsewhere): there it must be a positive number."""
+    what = _PREFIXES[name[:name.index("_") + 1]]
+    bad = np.flatnonzero(present & ~(a > 0))
+    if bad.size:
+        value = float(a[bad[0]])
+        reason = "is missing where its column has a sample" if np.isnan(value) else f"{value!r} must be positive"
+        raise TargetError(f"{source}: column {show(name)}, sample {bad[0] + 1}: {what} {reason}")
+    return np.where(present, a, np.nan)
 
 
 def read_targets(path: str | Path) -> Targets:
@@ -124,7 +237,9 @@ def read_targets(path: str | Path) -> Targets:
 
     The file is UTF-8 text (a byte-order mark, as spreadsheet programs write it, is skipped), comma
     separated, with any line endings; spaces around names and numbers and blank lines are ignored.
-    It has at most :data:`MAX_FILE_BYTES` and :data:`MAX_SAMPLES` samples.
+    It has at most :data:`MAX_FILE_BYTES` and :data:`MAX_SAMPLES` samples. An empty cell in a target
+    column means that column has no sample at that time, so columns sampled at different times share
+    one file (``std_``/``weight_`` columns as in :meth:`Targets.from_columns`).
 
     Parameters
     ----------
@@ -142,8 +257,10 @@ def read_targets(path: str | Path) -> Targets:
     TargetError
         One line naming the file, and the line, column and value where there is one: an unreadable,
         non-UTF-8, empty or too large file, a missing, unnamed or repeated column, a row of the wrong
-        length, a field of more than 131072 characters, a non-numeric or non-finite value, more than
-        :data:`MAX_SAMPLES` samples, times that do not increase, or a non-positive standard deviation.
+        length, a field of more than 131072 characters, a non-numeric or non-finite value (``nan`` and
+        ``inf`` included: a missing sample is an empty cell), an empty time, more than
+        :data:`MAX_SAMPLES` samples, times that do not increase, or a non-positive standard deviation or
+        weight.
     """
     path = Path(path)
     lines = _lines(path, _read_text(path))
@@ -199,16 +316,26 @@ def _samples(path: Path, lines: Iterator[tuple[int, list[str]]], header: list[st
         if len(row) != len(header):
             raise TargetError(f"{path}: line {line} has {len(row)} fields, the header has {len(header)}")
         for h, cell in zip(header, row):
-            try:
-                value = read_float(cell)
-            except ValueError:
-                raise TargetError(f"{path}: line {line}, column {show(h)}: {show(cell.strip())} is not a "
-                                  "number") from None
-            if isinstance(value, Overflowed):
-                raise TargetError(f"{path}: line {line}, column {show(h)}: {show(cell.strip())} does not fit a "
-                                  "floating-point number")
-            data[h].append(value)
+            data[h].append(_cell(path, line, h, cell))
     return data
+
+
+def _cell(path: Path, line: int, column: str, cell: str) -> float:
+    """A CSV cell as a number; an empty one (no sample of that column at that time) as NaN."""
+    where = f"{path}: line {line}, column {show(column)}"
+    if not cell.strip():
+        if column == "t":
+            raise TargetError(f"{where}: the sample time is missing")
+        return math.nan
+    try:
+        value = read_float(cell)
+    except ValueError:
+        raise TargetError(f"{where}: {show(cell.strip())} is not a number") from None
+    if isinstance(value, Overflowed):
+        raise TargetError(f"{where}: {show(cell.strip())} does not fit a floating-point number")
+    if not math.isfinite(value):
+        raise TargetError(f"{where}: value {cell.strip()} is not finite (a missing sample is an empty cell)")
+    return value
 
 
 def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t_end: float) -> Targets:
