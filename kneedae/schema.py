@@ -56,6 +56,9 @@ class Field:
         A scale for the value where it may be zero (fitting in linear scale).
     fit_log : bool or None
         Fit in log scale (when the start is positive); None: exactly when the value must be positive.
+    fit_range : float
+        A fit's default bounds: a factor ``fit_range`` either side of the start in log scale,
+        ``fit_range`` times the scale either side in linear scale (then within ``lower``/``upper``).
     check : callable or None
         A further check of the cleaned value: ``check(value)`` returns what is wrong, or None.
     doc : str
@@ -75,6 +78,7 @@ class Field:
     optional: bool = False
     typical: float = 1.0
     fit_log: bool | None = None
+    fit_range: float = 3.0
     check: Callable[[Any], str | None] | None = None
     doc: str = ""
 
@@ -260,7 +264,8 @@ LIGAMENT: tuple[Field, ...] = (
     Field("stiffness", unit="N/m^2", lower=0.0, lower_open=True),
     Field("tibia", "vector", unit="m", length=2, doc="insertion, tibial frame"),
     Field("femur", "vector", unit="m", length=2, doc="insertion, fixed frame"),
-    Field("reference_length", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True),
+    # A tenth either way moves a ligament from slack to several times its force (strains are a few per cent).
+    Field("reference_length", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True, fit_range=1.1),
 )
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -10,7 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import OptionError, ParameterError, plain, show
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import field_of
@@ -32,20 +34,44 @@ def fittable_keys(model: KneeModel) -> list[str]:
 
 @dataclass(frozen=True)
 class FreeParameter:
-    """A freed key and its scaling: ``value = start * exp(u)`` (log) or ``start + scale * u`` (linear)."""
+    """A freed key and its scaling: ``value = start * exp(u)`` (log) or ``start + scale * u`` (linear),
+    with the bounds of the search, ``lower <= value <= upper``."""
 
     key: str
     start: float
     log: bool
     scale: float
+    lower: float = -math.inf
+    upper: float = math.inf
 
     def value(self, u: float) -> float:
         """The parameter's value for the scaled variable ``u``."""
         return float(self.start * np.exp(u)) if self.log else float(self.start + self.scale * u)
 
+    def derivative(self, u: float) -> float:
+        """d value / d u at ``u``."""
+        return float(self.start * np.exp(u)) if self.log else float(self.scale)
+
+    def scaled(self, value: float) -> float:
+        """The scaled variable of ``value`` (the inverse of :meth:`value`)."""
+        return float(np.log(value / self.start)) if self.log else float((value - self.start) / self.scale)
+
+    @property
+    def scaled_bounds(self) -> tuple[float, float]:
+        """The bounds in the scaled variable."""
+        return self.scaled(self.lower), self.scaled(self.upper)
+
     def symbolic(self, u: ca.MX) -> ca.MX:
         """The same, for a CasADi variable."""
         return self.start * ca.exp(u) if self.log else self.start + self.scale * u
+
+
+class BoundError(OptionError):
+    """A bound of a free parameter that cannot be used: ``key``, the bounds as given, and why."""
+
+    def __init__(self, key: str, bounds: Any, reason: str):
+        self.key, self.bounds, self.reason = key, bounds, reason
+        super().__init__(f"bounds of {plain(key)} = {show(bounds)}: {reason}")
 
 
 def current_value(params: Parameters, model: KneeModel, key: str) -> float:
@@ -60,13 +86,28 @@ def current_value(params: Parameters, model: KneeModel, key: str) -> float:
     return float(params[key])
 
 
-def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str]) -> list[FreeParameter]:
+def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
+                    bounds: Mapping[str, Sequence[float]] | None = None) -> list[FreeParameter]:
     """The free parameters for ``keys``: positive keys (by the schema) in log scale, others linear.
+
+    Parameters
+    ----------
+    params : Parameters
+        The start values.
+    model : KneeModel
+        The model of ``params``' structure.
+    keys : sequence of str
+        The keys to free.
+    bounds : mapping of str to (lower, upper), optional
+        Bounds of the search for some free keys; the others get :func:`default_bounds`.
 
     Raises
     ------
     ParameterError
         Naming ``free``: a key that cannot be fitted (with the closest one), or a key named twice.
+    BoundError
+        A bound for a key that is not free, not two finite increasing numbers, outside the values the
+        key may take, or not around the start value.
     """
     allowed = fittable_keys(model)
     out: list[FreeParameter] = []
@@ -81,11 +122,58 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str]) -
         start = current_value(params, model, key)
         field = field_of(key)
         if field is not None and field.log_scale and start > 0:
-            out.append(FreeParameter(key, start, True, 1.0))
+            free = FreeParameter(key, start, True, 1.0)
         else:
             typical = field.typical if field is not None else 1.0
-            out.append(FreeParameter(key, start, False, abs(start) if start != 0 else typical))
-    return out
+            free = FreeParameter(key, start, False, abs(start) if start != 0 else typical)
+        lower, upper = default_bounds(free)
+        out.append(dataclasses.replace(free, lower=lower, upper=upper))
+    given = dict(bounds or {})
+    for key in given:
+        if key not in keys:
+            raise BoundError(key, given[key], "not a free parameter (bounds apply to the keys of free)")
+    return [_bounded(f, given[f.key]) if f.key in given else f for f in out]
+
+
+def default_bounds(free: FreeParameter) -> tuple[float, float]:
+    """A free parameter's default bounds: a factor ``fit_range`` (:class:`~kneedae.schema.Field`, 3 unless
+    the schema says otherwise) either side of the start in log scale, ``fit_range`` scales either side in
+    linear scale, within the values the key may take."""
+    field = field_of(free.key)
+    spread = field.fit_range if field is not None else 3.0
+    if free.log:
+        return free.start / spread, free.start * spread
+    lower, upper = free.start - spread * free.scale, free.start + spread * free.scale
+    if field is not None and field.lower is not None:
+        # An open lower bound (a strain above -1) is kept a hair inside.
+        lower = max(lower, field.lower + (1e-9 * free.scale if field.lower_open else 0.0))
+    if field is not None and field.upper is not None:
+        upper = min(upper, field.upper)
+    return lower, upper
+
+
+def _bounded(free: FreeParameter, given: Any) -> FreeParameter:
+    """``free`` with the bounds ``given``, checked."""
+    try:
+        lower, upper = (float(x) for x in given)
+    except (TypeError, ValueError):
+        raise BoundError(free.key, given, "expected two numbers, lower and upper") from None
+    if not (math.isfinite(lower) and math.isfinite(upper)):
+        raise BoundError(free.key, given, "bounds must be finite")
+    if not lower < upper:
+        raise BoundError(free.key, given, "the lower bound must be below the upper")
+    field = field_of(free.key)
+    if free.log and lower <= 0:
+        raise BoundError(free.key, given, "the parameter is fitted in log scale: its bounds must be positive")
+    if field is not None and field.lower is not None and (lower < field.lower or (field.lower_open and
+                                                                                  lower == field.lower)):
+        raise BoundError(free.key, given, f"below the values the parameter may take ({field._bound_text()})")
+    if field is not None and field.upper is not None and upper > field.upper:
+        raise BoundError(free.key, given, f"above the values the parameter may take (at most {field.upper:g})")
+    if not lower <= free.start <= upper:
+        raise BoundError(free.key, given, f"the start value {free.start:.6g} lies outside them (set the start "
+                                          "in the parameter file)")
+    return dataclasses.replace(free, lower=lower, upper=upper)
 
 
 def with_values(params: Parameters, values: Mapping[str, float]) -> Parameters:
