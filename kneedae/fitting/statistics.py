@@ -1,4 +1,5 @@
-"""The statistics of a fit: noise levels from residuals, the Gauss-Newton covariance, Student's t."""
+"""The statistics of a fit: noise levels from residuals, the Gauss-Newton covariance, Student's t, the
+chi-square distribution and the likelihood-ratio threshold of the profiles."""
 
 from __future__ import annotations
 
@@ -76,22 +77,114 @@ def t_quantile(prob: float, dof: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def noise_levels(y: np.ndarray, sigma: np.ndarray, targets: Targets, n_free: int) -> np.ndarray:
+def noise_levels(y: np.ndarray, sigma: np.ndarray, targets: Targets, n_free: int,
+                 observations: int | None = None) -> np.ndarray:
     """Given standard deviations where there are, else each column's level from its residuals.
 
-    ``y`` (m, c) are the fitted curves at the samples, ``sigma`` the levels used so far.
+    ``y`` (m, c) are the fitted curves at the samples, ``sigma`` the levels used so far,
+    ``observations`` the number of target values of the whole fit (default: those of ``targets``).
+    A column with weights w_i has the standard deviation level / sqrt(w_i), with
+    level^2 = sum w_i r_i^2 / dof; dof is the column's samples less its share of the ``n_free`` parameters.
     """
     out = sigma.copy()
-    m, c = targets.values.shape
-    for j in range(c):
-        if np.all(np.isfinite(targets.std[:, j])):
+    present, weights = targets.present, targets.weights
+    assert weights is not None
+    total = observations if observations is not None else targets.observations
+    for j, given in enumerate(targets.given_std):
+        if given:
             continue
-        ssr = float(np.sum((y[:, j] - targets.values[:, j]) ** 2))
-        dof = m - n_free * m / targets.values.size  # the parameters' share of this column's samples
+        rows = present[:, j]
+        m = int(np.count_nonzero(rows))
+        ssr = float(np.sum(weights[rows, j] * (y[rows, j] - targets.values[rows, j]) ** 2))
+        dof = m - n_free * m / total  # the parameters' share of this column's samples
         level = math.sqrt(ssr / max(dof, 1.0))
-        floor = 1e-13 * max(float(np.max(np.abs(targets.values[:, j]))), 1e-300)
-        out[:, j] = max(level, floor)
+        floor = 1e-13 * max(float(np.max(np.abs(targets.values[rows, j]))), 1e-300)
+        out[:, j] = np.where(rows, max(level, floor) / np.sqrt(weights[:, j]), np.nan)
     return out
+
+
+def _gamma_p(a: float, x: float) -> float:
+    """The regularised lower incomplete gamma function P(a, x) (series, or Lentz's continued fraction)."""
+    if x <= 0:
+        return 0.0
+    front = math.exp(a * math.log(x) - x - math.lgamma(a))
+    if x < a + 1:
+        term = total = 1.0 / a
+        n = a
+        for _ in range(1000):
+            n += 1
+            term *= x / n
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        return total * front
+    tiny = 1e-300
+    b, c, d = x + 1 - a, 1 / tiny, 1 / (x + 1 - a)
+    h = d
+    for i in range(1, 1000):
+        an = -i * (i - a)
+        b += 2
+        d = an * d + b
+        d = 1 / (d if abs(d) > tiny else tiny)
+        c = b + an / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        if abs(d * c - 1) < 1e-16:
+            break
+    return 1 - front * h
+
+
+def chi2_quantile(prob: float, dof: float) -> float:
+    """Quantile of the chi-square distribution, by bisection on its CDF P(dof / 2, x / 2).
+
+    Parameters
+    ----------
+    prob : float
+        Probability, in (0, 1).
+    dof : float
+        Degrees of freedom, positive.
+
+    Returns
+    -------
+    float
+        The value below which the distribution has probability ``prob`` (to about 1e-12 relative).
+    """
+    lo, hi = 0.0, max(1.0, dof)
+    while _gamma_p(dof / 2, hi / 2) < prob:
+        hi *= 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if _gamma_p(dof / 2, mid / 2) < prob:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-14 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+def profile_threshold(level: float, dof: float) -> tuple[float, str]:
+    """The rise of the objective ``1/2 sum r^2`` (weighted residuals) that bounds a profile interval.
+
+    Parameters
+    ----------
+    level : float
+        The confidence level, e.g. 0.95.
+    dof : float
+        The residual degrees of freedom when a noise level is estimated; ``math.inf`` when all are given.
+
+    Returns
+    -------
+    (float, str)
+        The threshold and how it was made. Known noise: the likelihood ratio, half the chi-square
+        quantile with one degree of freedom (1.92 at 95 %). Estimated noise: half the F(1, dof) quantile,
+        which is the square of Student's t quantile, the one of the Wald intervals; for a model linear in
+        its parameters both intervals are then the same.
+    """
+    if not math.isfinite(dof):
+        return 0.5 * chi2_quantile(level, 1), "chi-square, 1 degree of freedom (noise levels given)"
+    q = t_quantile(0.5 + level / 2, dof)
+    return 0.5 * q * q, f"F(1, {dof:g}) = t^2 (noise levels estimated from the residuals)"
 
 
 def covariance(sens: np.ndarray, keys: list[str]) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -102,8 +195,8 @@ def covariance(sens: np.ndarray, keys: list[str]) -> tuple[np.ndarray, np.ndarra
     weak = (norms < SENSITIVITY_LIMIT) | (norms < 1e-8 * max(norms.max(), 1e-300))
     for i in np.flatnonzero(weak):
         warnings.append(f"{keys[i]}: the targets are insensitive to it (a factor-e change moves the weighted "
-                        f"residuals by {norms[i]:.2g} noise standard deviations); it is not determined and stays "
-                        f"near its start value (a ligament slack over the targets' time span does this)")
+                        f"residuals by {norms[i]:.2g} noise standard deviations); it is not determined, and its value is "
+                        f"where the search left it (a ligament slack over the targets' time span does this)")
     se = np.full(k, np.nan)
     corr = np.full((k, k), np.nan)
     keep = np.flatnonzero(~weak)
