@@ -72,7 +72,9 @@ class FitProblem:
         worst = ca.fmax(march_worst, pose_residual * self.tolerance / POSE_TOLERANCE)
         m = len(targets.t)
         y = model.outputs.map(m)(q_i, s_i, n_i, v_i, ca.DM(targets.t).T, p, l)[columns, :].T  # m x c
-        residual = ca.vec((y - ca.DM(targets.values)) / sigma)
+        # The samples each column has (column by column): a column may have its own times.
+        present = np.flatnonzero(targets.present.ravel(order="F")).tolist()
+        residual = ca.vec((y - ca.DM(np.nan_to_num(targets.values))) / sigma)[present]
         objective = ca.if_else(worst <= self.tolerance, 0.5 * ca.sumsqr(residual) / norm, np.nan, True)
 
         nlp_p = ca.vertcat(ca.vec(sigma), norm)
@@ -90,9 +92,12 @@ class FitProblem:
         self.sensitivity = ca.Function("fit_sensitivity", [u, sigma], [ca.densify(jac_r)])
         self.worst = ca.Function("fit_worst", [u], [worst])
 
-    def solve(self, w0: np.ndarray, sigma: np.ndarray, max_time: float = math.inf) -> tuple[np.ndarray, str, int, bool]:
-        """IPOPT from ``w0`` with noise levels ``sigma``, for at most ``max_time`` seconds:
-        (w, status, iterations, converged)."""
+    def solve(self, w0: np.ndarray, sigma: np.ndarray, max_time: float = math.inf, lower: np.ndarray | None = None,
+              upper: np.ndarray | None = None) -> tuple[np.ndarray, str, int, bool]:
+        """IPOPT from ``w0`` with noise levels ``sigma`` (NaN where a column has no sample), within
+        ``lower <= w <= upper`` (default unbounded; equal bounds hold a variable), for at most ``max_time``
+        seconds: (w, status, iterations, converged)."""
+        sigma = np.where(np.isfinite(sigma), sigma, 1.0)
         # Objective scaled by the largest Gauss-Newton curvature at the start: IPOPT's gradient
         # tolerance then bounds the distance to the optimum in the scaled parameters.
         s0 = np.array(self.sensitivity(w0, sigma))
@@ -100,8 +105,9 @@ class FitProblem:
         # IPOPT reads its options when the solver is made: one solver per solve, with the time left (0.1 s).
         limit = {"ipopt.max_wall_time": max(float(max_time), 1e-3)} if math.isfinite(max_time) else {}
         solver = ca.nlpsol("kneedae_fit", "ipopt", self._nlp, {**self._options, **limit, **self._extra})
+        bounds = {"lbx": lower if lower is not None else -np.inf, "ubx": upper if upper is not None else np.inf}
         with messages.held("ipopt"):
-            sol = solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]))
+            sol = solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]), **bounds)
         stats = solver.stats()
         status = stats.get("return_status", "unknown")
         w = np.array(sol["x"]).ravel()

@@ -1,0 +1,246 @@
+"""The weighted residuals of a fit and their Jacobian in the scaled free parameters.
+
+For one experiment (a targets set with its own parameter set and horizon) and values ``w`` of the
+scaled free parameters: the numbers of the case ``theta = (p, initial_strain, initial flexion, initial
+contact, given reference lengths)`` and their derivatives along each free parameter; the initial pose
+(solved from its equations, so free profiles or angles move it), the reference lengths and the
+consistent initial accelerations, with their Jacobian in ``theta``; the solver's march with the forward
+sensitivities of its states (:meth:`~kneedae.solvers.SteppingSolver.sensitivity_marcher`); and the
+outputs at the sample times on the solver's own interpolant, with their derivatives. Every CasADi
+Function here is built once per model (:meth:`~kneedae.model.KneeModel.artifact`) and takes the
+numbers as inputs, so a new targets file, a new parameter file or a new start uses the same
+(compiled) code; the march and the sampling run compiled through the model's
+:class:`~kneedae.codegen.Libraries`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .. import codegen
+from ..model import KneeModel
+from ..parameters import Parameters
+from ..solvers import SteppingSolver
+from ..solvers.base import load_jumps, with_breaks
+from ..solvers.sensitivity import HEAD
+from .free import EXTRA_KEYS, FreeParameter
+from .problem import POSE_TOLERANCE
+from .targets import Targets
+
+
+@dataclass
+class Curves:
+    """One experiment's outputs at its samples for given free values.
+
+    Attributes
+    ----------
+    y : (m, c) array
+        The target columns at the sample times.
+    dy : (m, c, k) array
+        Their derivatives in the scaled free parameters.
+    """
+
+    y: np.ndarray
+    dy: np.ndarray
+
+
+class ExperimentResiduals:
+    """The outputs, residuals and Jacobian of one experiment.
+
+    Parameters
+    ----------
+    solver : SteppingSolver
+        The method whose march is fitted.
+    model : KneeModel
+        The model of ``params``' structure.
+    params : Parameters
+        The experiment's case: its fixed values (the free ones are set from ``w``).
+    targets : Targets
+        Its samples.
+    grid : (n + 1,) array
+        The step grid of its horizon.
+    free : list of FreeParameter
+        The free parameters, shared by every experiment.
+    """
+
+    def __init__(self, solver: SteppingSolver, model: KneeModel, params: Parameters, targets: Targets,
+                 grid: np.ndarray, free: list[FreeParameter]):
+        self.solver, self.model, self.targets, self.free = solver, model, targets, free
+        self.tolerance = solver.settings.abstol
+        n_p = len(model.parameter_keys)
+        lengths = model.reference_lengths(params)
+        given = [params["ligaments"][m].get("reference_length") is not None for m in model.ligaments]
+        self.theta0 = np.concatenate([model.parameter_vector(params), [params[k] for k in EXTRA_KEYS], lengths])
+        self.index = [_theta_index(model, f.key) for f in free]
+        flags = tuple(g or f"ligaments.{m}.reference_length" in [f.key for f in free]
+                      for m, g in zip(model.ligaments, given))
+        self.case = model.artifact(("fit-case", flags), lambda: _case_function(model, flags))
+        self.guess = np.concatenate(model.initial_pose(params))
+        self.nodes, _, self.restarts = with_breaks(grid, load_jumps(params, float(grid[-1])))
+        self.marcher = solver.sensitivity_marcher(model, len(free))
+        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
+                                      lambda: Sampler(solver, model, len(free)))
+        steps = np.diff(self.nodes)
+        row = np.clip(np.searchsorted(self.nodes, targets.t, side="right") - 1, 0, len(steps) - 1)
+        self.rows, self.tau, self.h = row, targets.t - self.nodes[row], steps[row]
+        self.columns = [model.output_names.index(c) for c in targets.columns]
+        self.n_p = n_p
+
+    def theta(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The case's numbers at ``w`` and their derivatives, (n_theta,) and (n_theta, k)."""
+        theta, seeds = self.theta0.copy(), np.zeros((len(self.theta0), len(self.free)))
+        for i, (f, j) in enumerate(zip(self.free, self.index)):
+            theta[j], seeds[j, i] = f.value(w[i]), f.derivative(w[i])
+        return theta, seeds
+
+    def curves(self, w: np.ndarray) -> Curves | None:
+        """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
+        pose or of the march did not converge, or a value is not finite."""
+        theta, seeds = self.theta(w)
+        init, l, pose_residual, jac = self.case(theta, self.guess)  # noqa: E741
+        init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
+        if not float(pose_residual) <= POSE_TOLERANCE:
+            return None
+        d_case = jac @ seeds  # (12 + n_l, k)
+        p, dp = theta[:self.n_p], seeds[:self.n_p]
+        run = self.marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T)
+        if not run.worst <= self.tolerance:
+            return None
+        observed = [self._observed(x) for x in (run.leaving, run.arriving, run.d_leaving, run.d_arriving)]
+        lo, hi = self.rows, self.rows + 1
+        y, dy = self.sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],
+                             self.tau, self.h, self.targets.t, p, dp.T, l, d_case[HEAD:].T)
+        y, dy = y[:, self.columns], dy[:, :, self.columns].transpose(0, 2, 1)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
+            return None
+        return Curves(y, dy)
+
+    def _observed(self, states: np.ndarray) -> np.ndarray:
+        """States with the contact force as the solver reads it (a linear filter, so also for derivatives)."""
+        out = states.copy()
+        if out.ndim == 2:
+            out[:, 5] = self.solver.observed_contact_force(states[:, 5])
+        else:
+            for j in range(out.shape[1]):
+                out[:, j, 5] = self.solver.observed_contact_force(states[:, j, 5])
+        return out
+
+
+class Sampler:
+    """The model's outputs at sample times on the solver's interpolant, with derivatives along k directions.
+
+    Mapped over the samples and compiled (sizes :data:`~kneedae.codegen.SIZES`), or on CasADi's virtual
+    machine.
+    """
+
+    def __init__(self, solver: SteppingSolver, model: KneeModel, k: int):
+        n_p, n_l, self.k = len(model.parameter_keys), len(model.ligaments), k
+        self.n_out = model.outputs.size1_out(0)
+        e_lo, e_hi, de_lo, de_hi = (ca.SX.sym(n, HEAD * m) for n, m in (("e_lo", 1), ("e_hi", 1), ("de_lo", k),
+                                                                          ("de_hi", k)))
+        tau, h, t = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t")
+        p, dp, l, dl = ca.SX.sym("p", n_p), ca.SX.sym("dp", n_p * k), ca.SX.sym("l", n_l), ca.SX.sym("dl", n_l * k)  # noqa: E741
+
+        def split(e):
+            return e[0:3], e[3:5], e[5], e[6:9], e[9:12]
+
+        q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
+        y = model.outputs(q, s, N, v, t, p, l)
+        seeds = ca.vertcat(*(ca.reshape(x, -1, k) for x in (de_lo, de_hi, dp, dl)))
+        dy = ca.jtimes(y, ca.vertcat(e_lo, e_hi, p, l), seeds)
+        self.function = ca.Function("fit_sample", [e_lo, e_hi, de_lo, de_hi, tau, h, t, p, dp, l, dl],
+                                    [ca.vertcat(y, ca.vec(dy))])
+        label = f"fit_sample_{k}"
+        built = model.libraries.build(label, codegen.mapped_functions(self.function, label, 4)) \
+            if solver.settings.compiled else None
+        self._compiled = codegen.chunked_map(built, label) if built is not None else None
+
+    def __call__(self, ends: list[np.ndarray], tau: np.ndarray, h: np.ndarray, t: np.ndarray, p: np.ndarray,
+                 dp: np.ndarray, l: np.ndarray, dl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: E741
+        """``(y (m, n_out), dy (m, k, n_out))`` from the states at both ends of each sample's step
+        (``ends``: (m, 12), (m, 12), (m, k, 12), (m, k, 12)), its offset ``tau`` and step ``h``, its time,
+        and the parameters with their derivatives ((k, n_p), (k, n_l))."""
+        m = len(t)
+        mapped = [np.ascontiguousarray(e.reshape(m, -1)) for e in ends] + \
+            [np.ascontiguousarray(x, dtype=float).reshape(m, 1) for x in (tau, h, t)]
+        shared = [np.ascontiguousarray(x, dtype=float).ravel() for x in (p, dp, l, dl)]
+        if self._compiled is not None:
+            out = self._compiled(mapped, shared, np.empty((m, self.n_out * (1 + self.k))))
+        else:
+            out = np.array(self.function.map(m)(*(a.T for a in mapped), *shared)).T
+        return out[:, :self.n_out], out[:, self.n_out:].reshape(m, self.k, self.n_out)
+
+
+def _theta_index(model: KneeModel, key: str) -> int:
+    """Where a free key sits in the case's numbers ``theta``."""
+    n_p = len(model.parameter_keys)
+    if key in model.parameter_keys:
+        return model.parameter_keys.index(key)
+    if key in EXTRA_KEYS:
+        return n_p + EXTRA_KEYS.index(key)
+    return n_p + len(EXTRA_KEYS) + model.ligaments.index(key.split(".")[1])
+
+
+def _case_function(model: KneeModel, given: tuple[bool, ...]) -> ca.Function:
+    """``(theta, guess) -> (init (12), l, pose residual, d (init, l) / d theta)``: the consistent initial
+    values ``(q0, s0, N0, v0, a0)`` and reference lengths of a case, the largest residual of its initial
+    pose (solved by Newton from ``guess``), and their Jacobian; ``given`` says which ligaments take their
+    reference length from ``theta`` (the others from the initial strain)."""
+    n_p, n_l = len(model.parameter_keys), len(model.ligaments)
+    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + n_l), ca.MX.sym("guess", 5)
+    p, strain, flexion, contact = theta[:n_p], theta[n_p], theta[n_p + 1], theta[n_p + 2]
+    lengths = theta[n_p + len(EXTRA_KEYS):]
+    pose_sym, pose_p = ca.MX.sym("pose", 5), ca.MX.sym("pose_p", n_p + 2)
+    pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
+        pose_sym[0:3], pose_sym[3:5], pose_p[:-2], pose_p[-2], pose_p[-1])])
+    pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
+                                {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
+    pose_p_value = ca.vertcat(p, flexion, contact)
+    pose = pose_solver(guess, pose_p_value)
+    residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
+    q0, s0 = pose[0:3], pose[3:5]
+    strained = model.strained_reference_lengths(q0, p, strain)
+    l = ca.vertcat(*(lengths[i] if given[i] else strained[i] for i in range(n_l)))  # noqa: E741
+    a0, _, n0 = model.accelerations(q0, s0, ca.MX.zeros(3), ca.MX.zeros(2), 0, p, l, 0)
+    init = ca.vertcat(q0, s0, n0, ca.MX.zeros(3), a0)
+    return ca.Function("fit_case", [theta, guess], [init, l, residual, ca.densify(ca.jacobian(ca.vertcat(init, l),
+                                                                                               theta))])
+
+
+class Residuals:
+    """The weighted residuals of every experiment as one vector, and their Jacobian.
+
+    The residuals of an experiment are ``(y - target) / sigma`` over the samples its columns have,
+    column by column; the experiments follow one another.
+    """
+
+    def __init__(self, experiments: list[ExperimentResiduals]):
+        self.experiments = experiments
+        self._present = [e.targets.present.ravel(order="F") for e in experiments]
+
+    def curves(self, w: np.ndarray) -> list[Curves] | None:
+        """Each experiment's :class:`Curves` at ``w``; None where one of them cannot be evaluated."""
+        out = []
+        for e in self.experiments:
+            c = e.curves(w)
+            if c is None:
+                return None
+            out.append(c)
+        return out
+
+    def weighted(self, curves: list[Curves], sigmas: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """``(r, J)`` from the curves and each experiment's noise levels ((m, c) arrays)."""
+        rs, js = [], []
+        for e, c, sigma, present in zip(self.experiments, curves, sigmas, self._present):
+            m, n_c, k = c.dy.shape
+            rs.append(((c.y - e.targets.values) / sigma).ravel(order="F")[present])
+            js.append((c.dy / sigma[:, :, None]).transpose(1, 0, 2).reshape(n_c * m, k)[present])
+        return np.concatenate(rs), np.concatenate(js)
+
+    def __call__(self, w: np.ndarray, sigmas: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(r, J)`` at ``w``; None where an experiment cannot be evaluated."""
+        curves = self.curves(w)
+        return None if curves is None else self.weighted(curves, sigmas)
