@@ -127,9 +127,12 @@ COMMANDS = {
         "Fit free parameters so that the solution of a one-step method (default: the damped generalised-alpha "
         "method) reproduces the curves in "
         "TARGETS.csv (a column t, then any of trajectory.csv's columns such as force_MC, "
-        "contact_force, flexion_deg, optionally std_<column>), as one IPOPT problem. Writes fit.json "
-        "(values, standard errors, 95% intervals, correlations, residual RMS, IPOPT status), fit.png "
-        "and fitted.toml (a parameter file for simulate --config); prints the table.",
+        "contact_force, flexion_deg, optionally std_<column> or weight_<column>; an empty cell where a column "
+        "has no sample), and of further experiments (--experiment), by bounded least squares from one or "
+        "several starts, optionally with profile-likelihood intervals. Writes fit.json (values, standard "
+        "errors, Wald and profile 95% intervals, identifiability, correlations, residual RMS, every start), "
+        "fit.png, starts.png and profiles.png, and fitted.toml (a parameter file for simulate --config); prints "
+        "the table.",
     ),
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
@@ -240,13 +243,80 @@ def _fit_parser(sub: Any) -> None:
                           "ligaments.MC.stiffness,friction.mu")
     fit.add_argument("--method", choices=("generalized-alpha", "hht", "newmark"), default=DEFAULT_METHOD,
                      help=f"the one-step method whose solution is fitted (default {DEFAULT_METHOD})")
+    fit.add_argument("--experiment", action="append", default=[], type=_experiment, metavar="TARGETS.csv[:PARAMS]",
+                     help="another experiment fitted together with TARGETS.csv (repeatable): its targets and its own "
+                          "parameter file (merged onto the preset, then --set; default --config's); the free "
+                          "parameters are shared")
+    fit.add_argument("--t-range", type=_time_range, metavar="T0,T1",
+                     help="fit only the samples with T0 <= t <= T1 (s), of every experiment")
+    fit.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
+                     help="a known noise level (standard deviation) of a whole target column (repeatable; default: "
+                          "std_<column>, else estimated from the residuals)")
+    fit.add_argument("--bound", action="append", default=[], type=_bound, metavar="KEY=LO,HI",
+                     help="bounds of a free parameter's search (repeatable; default a factor 3 either side of the "
+                          "start for positive parameters, 3 scales for the others)")
+    fit.add_argument("--starts", type=_positive_int, default=1, metavar="N",
+                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1)")
+    fit.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the Latin hypercube (default 0)")
+    fit.add_argument("--workers", type=_positive_int, default=1, metavar="N",
+                     help="processes for the starts and profiles (default 1: this process; same results)")
+    fit.add_argument("--profile", action="store_true",
+                     help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
+    fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
+                     help="trust-region (default): bounded Levenberg-Marquardt on the compiled sensitivities; ipopt: "
+                          "the single-shooting NLP (one experiment, slower)")
     fit.add_argument("--max-iter", type=_positive_int, default=MAX_ITERATIONS, metavar="N",
-                     help=f"IPOPT iterations per solve before the fit counts as failed (default {MAX_ITERATIONS})")
+                     help=f"iterations per solve before the solve counts as failed (default {MAX_ITERATIONS})")
     fit.add_argument("--max-time", type=_positive_float, default=MAX_TIME, metavar="SECONDS",
-                     help=f"seconds IPOPT may take over all its solves before the fit counts as failed (default "
-                          f"{MAX_TIME:g}; the setup is not counted)")
+                     help=f"seconds the optimizer may take over all its solves before the fit counts as failed "
+                          f"(default {MAX_TIME:g}; the setup is not counted)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
+
+
+def _experiment(text: str) -> tuple[str, str | None]:
+    """``TARGETS.csv[:PARAMS.toml]``: a parameter file after the last colon when it names a .toml file."""
+    head, sep, tail = text.rpartition(":")
+    if sep and head and tail.lower().endswith(".toml"):
+        return head, tail
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected TARGETS.csv or TARGETS.csv:PARAMS.toml")
+    return text, None
+
+
+def _time_range(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected two times T0,T1 (s), got {text!r}")
+    lo, hi = (_number(x) for x in parts)
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"the first time must be below the second, got {text!r}")
+    return lo, hi
+
+
+def _column_level(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected COLUMN=VALUE, got {text!r}")
+    return name.strip(), _positive_float(value)
+
+
+def _bound(text: str) -> tuple[str, tuple[float, float]]:
+    key, sep, value = text.partition("=")
+    parts = value.split(",")
+    if not sep or not key.strip() or len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected KEY=LO,HI, got {text!r}")
+    return key.strip(), (_number(parts[0]), _number(parts[1]))
+
+
+def _natural(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected at least 0, got {text!r}")
+    return value
 
 
 def _sweep_parser(sub: Any) -> None:
@@ -435,30 +505,44 @@ def _report_comparison(result: Any) -> None:
 
 
 COMPARE_FILES = ("compare.csv", "work_precision.png")
-FIT_FILES = ("fit.json", "fitted.toml", "fit.png")
-#: What to raise when a fit stops at a limit: IPOPT's status -> the option.
-FIT_LIMITS = {"Maximum_Iterations_Exceeded": "--max-iter", "Maximum_WallTime_Exceeded": "--max-time"}
+FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png")
+#: What to raise when a fit stops at a limit: the stopped solve's status -> the option.
+FIT_LIMITS = {"Maximum_Iterations_Exceeded": "--max-iter", "Maximum_WallTime_Exceeded": "--max-time",
+              "max_iterations": "--max-iter", "max_time": "--max-time"}
+
+
+def _fit_files(n_experiments: int) -> tuple[str, ...]:
+    """The files a fit writes: :data:`FIT_FILES`, and a parameter file and figure per further experiment."""
+    more = [f"{stem}_{i}.{ext}" for i in range(2, n_experiments + 1) for stem, ext in (("fitted", "toml"),
+                                                                                      ("fit", "png"))]
+    return FIT_FILES + tuple(more)
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from .fitting import fit
-    from .plots import plot_fit
+    from .fitting import BoundError, Experiment, fit
+    from .fitting.targets import TargetOptionError
 
     params, _ = _load(args)
+    experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
     out = Path(args.out)
-    stage = _staging(out, FIT_FILES, "fit.json")
+    stage = _staging(out, _fit_files(1 + len(experiments)), "fit.json")
     try:
         with _writing(stage):  # a failed fit removes an earlier fit's files: they must not pass for this one's
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
-                         max_time=args.max_time, progress=True)
+                         max_time=args.max_time, progress=True, optimizer=args.optimizer, starts=args.starts,
+                         workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
+                         t_range=args.t_range, noise_std=dict(args.std), experiments=experiments)
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
-                plot_fit(result, stage.folder / "fit.png")
-                files.append(out / "fit.png")
+                files += [out / f.name for f in _fit_figures(result, stage.folder)]
     except ParameterError as err:
         if err.key == "free":
             raise UserError(f"--free = {show(err.value)}: {err.reason}") from None
         raise
+    except BoundError as err:
+        raise UserError(f"--bound {err.key}={','.join(map(str, err.bounds))}: {err.reason}") from None
+    except TargetOptionError as err:
+        raise UserError(f"--{'t-range' if err.option == 't_range' else 'std'} {err.value}: {err.detail}") from None
     except FitError as err:
         limit = FIT_LIMITS.get(err.status)
         hint = f"; allow more with {limit}" if limit else ""
@@ -469,6 +553,36 @@ def cmd_fit(args: argparse.Namespace) -> int:
         print(f"warning: {warning}")
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
     return 0
+
+
+def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
+    """An experiment's parameter set: its file merged onto the preset with --set, or None for --config's."""
+    if path is None:
+        return None
+    try:
+        return load_parameters(path, args.overrides)
+    except ParameterError as err:
+        if err.key == "file":
+            raise UserError(f"--experiment {err.value}: {err.reason}") from None
+        raise
+
+
+def _fit_figures(result: Any, folder: Path) -> list[Path]:
+    from .fitting.figures import plot_profiles, plot_starts
+    from .plots import plot_fit
+
+    files = [folder / "fit.png"]
+    plot_fit(result, files[0])
+    for i in range(1, len(result.experiments)):
+        files.append(folder / f"fit_{i + 1}.png")
+        plot_fit(result.for_experiment(i), files[-1])
+    if len(result.starts) > 1:
+        files.append(folder / "starts.png")
+        plot_starts(result, files[-1])
+    if result.profiles:
+        files.append(folder / "profiles.png")
+        plot_profiles(result, files[-1])
+    return files
 
 
 def cmd_study(args: argparse.Namespace) -> int:

@@ -45,7 +45,7 @@ def test_recovers_four_stiffnesses_from_noiseless_forces(truth_solution):
     assert result.keys == STIFFNESS
     assert np.allclose(result.start, [1.5e7, 1.5e7, 3.0e7, 3.5e7])
     assert max(_relative_errors(result, TRUTH).values()) < 1e-6
-    assert result.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert result.status == "converged" and result.settings["optimizer"] == "trust-region"
     assert result.warnings == []
     # The fitted parameter set reproduces the targets through an independent forward run.
     assert max(result.forward_difference.values()) < 1e-6
@@ -72,7 +72,7 @@ def test_noise_intervals_cover_the_truth_and_rms_matches_the_noise(noisy):
         assert 0.85 < rms < 1.15, column
         assert result.noise_std[column]["source"] == "estimated"
         assert result.noise_std[column]["value"] == pytest.approx(1.0, abs=0.15)
-    assert result.solves == 2  # four columns of unknown noise: a second, reweighted solve
+    assert result.solves >= 2  # four columns of unknown noise: reweighted solves until the levels settle
     assert result.quantile == pytest.approx(1.9630, abs=1e-3)  # Student's t, 796 degrees of freedom
     corr = result.correlation
     assert np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
@@ -124,7 +124,7 @@ def test_reweighted_noisy_fit_passes_its_own_convergence_check():
     truth = {"ligaments.MC.stiffness": 1.95e7, "ligaments.PC.stiffness": 2.275e7}
     sol = kd.simulate(overrides=truth)
     result = fit(_targets(sol, GRID_TIMES, FORCES, noise=1.0, seed=109), free=list(truth))
-    assert result.solves == 2
+    assert result.solves >= 2
     for i, key in enumerate(result.keys):
         assert result.intervals[i, 0] < truth[key] < result.intervals[i, 1], key
     assert result.settings["final_gauss_newton_step"] < 1e-3 * np.min(result.std_errors / result.values)
@@ -256,8 +256,8 @@ def test_t_quantile_matches_tabulated_values():
     assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963984540054, rel=1e-12)
 
 
-def test_ipopt_not_converging_is_an_error(truth_solution):
-    with pytest.raises(FitError, match="IPOPT did not converge: Maximum_Iterations_Exceeded"):
+def test_not_converging_is_an_error(truth_solution):
+    with pytest.raises(FitError, match="the trust region did not converge: max_iterations after 1 iteration$"):
         fit(_targets(truth_solution, GRID_TIMES, FORCES), max_iter=1)
 
 
@@ -279,7 +279,7 @@ def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, 
     printed = capsys.readouterr().out
     assert "ligaments.MC.stiffness" in printed and "residual RMS" in printed
     record = json.loads((out / "fit.json").read_text())
-    assert record["success"] is True and record["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert record["success"] is True and record["status"] == "converged"
     assert set(record["free"]) == set(STIFFNESS)
     for key, entry in record["free"].items():
         assert entry["value"] == pytest.approx(TRUTH[key], rel=1e-6)
@@ -386,7 +386,7 @@ def test_cli_ipopt_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, c
     (out / "fit.json").write_text('{"success": true}')  # an earlier fit's result
     assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1"]) == 1
     err = capsys.readouterr().err
-    assert "Maximum_Iterations_Exceeded" in err and "removed the earlier fit.json" in err
+    assert "max_iterations" in err and "allow more with --max-iter" in err and "removed the earlier fit.json" in err
     assert not (out / "fit.json").exists() and not (out / "fitted.toml").exists()
 
 
@@ -395,11 +395,21 @@ def test_targets_from_columns_rejects_ragged_input():
         Targets.from_columns({"t": [0.0, 0.1, 0.2], "force_MC": [1.0, 2.0]})
 
 
+def _engine(data, free, method, optimizer="trust-region", overrides=None):
+    """The optimiser a fit of ``data`` builds (its residuals and their Jacobian)."""
+    import sys
+
+    from kneedae.fitting.engines import EngineSpec
+
+    setup = sys.modules["kneedae.fitting.fit"]._setup(data, None, free, overrides, method, optimizer, None, None,
+                                                     None, ())
+    return EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
+                      10).build()
+
+
 def _contact_force_gap(method, monkeypatch=None, raw_newmark=False):
     """Largest gap between the NLP's exact sensitivity of contact-force residuals and central finite
     differences of its own residuals (step 1e-3 in the scaled parameters), relative to the largest entry."""
-    from kneedae.fitting.fit import _setup
-    from kneedae.fitting.problem import FitProblem
     from kneedae.solvers.newmark import NewmarkSolver
 
     if raw_newmark:
@@ -407,12 +417,12 @@ def _contact_force_gap(method, monkeypatch=None, raw_newmark=False):
     truth = {"ligaments.MC.stiffness": 1.95e7, "ligaments.PC.stiffness": 2.275e7}
     sol = kd.simulate(overrides=truth, method=method)
     data = {"t": GRID_TIMES, "contact_force": sample(sol, GRID_TIMES, ["contact_force"])[:, 0]}
-    setup = _setup(data, None, [*truth, "ligaments.LC.stiffness"], None, method)
-    problem = FitProblem(setup.solver, setup.model, setup.params, setup.free, setup.grid, setup.targets, 10, {})
-    sigma, u0, step = np.ones((len(GRID_TIMES), 1)), np.array([0.1, -0.2, 0.05]), 1e-3
-    exact = np.array(problem.sensitivity(u0, sigma))
+    engine = _engine(data, [*truth, "ligaments.LC.stiffness"], method)
+    sigma, u0, step = [np.ones((len(GRID_TIMES), 1))], np.array([0.1, -0.2, 0.05]), 1e-3
+    exact = engine.evaluate(u0, sigma)[1]
+
     def residual(u):
-        return np.array(problem.curves(u, sigma)[1]).ravel()
+        return engine.evaluate(u, sigma)[0]
 
     fd = np.column_stack([(residual(u0 + step * e) - residual(u0 - step * e)) / (2 * step) for e in np.eye(3)])
     return float(np.max(np.abs(exact - fd)) / np.max(np.abs(exact)))
@@ -508,7 +518,7 @@ def test_time_limit_ends_an_impossible_fit(tmp_path, capsys):
     assert cli.main(["fit", str(targets), "--out", str(out), "--max-time", "2"]) == 1
     assert time.perf_counter() - started < 20
     err = capsys.readouterr().err.splitlines()[-1]  # after the progress meter's one line
-    assert err.startswith("kneedae: fit failed: IPOPT did not converge: Maximum_WallTime_Exceeded after ")
+    assert err.startswith("kneedae: fit failed: the trust region did not converge: max_time after ")
     assert err.endswith("iterations (the time limit, max_time = 2 s); allow more with --max-time")
     assert not out.exists()
 

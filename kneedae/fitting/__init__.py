@@ -1,19 +1,31 @@
-"""Parameter identification: fit model parameters to target curves as one nonlinear program.
+"""Parameter identification: fit model parameters to target curves, with multi-start and profiles.
 
 - :mod:`.targets`: target samples (CSV or arrays) and their checks;
-- :mod:`.free`: which keys can be freed, and their scaling;
-- :mod:`.problem`: the NLP (single shooting through the solver's differentiable march, IPOPT);
-- :mod:`.statistics`: noise levels, the Gauss-Newton covariance, Student's t;
-- :mod:`.result`: :class:`FitResult`, its table and files;
-- :mod:`.fit`: :func:`fit`, in stages, and :func:`sample`.
+- :mod:`.free`: which keys can be freed, their scaling and bounds;
+- :mod:`.experiments`: one or several experiments (targets with their own parameter files);
+- :mod:`.residuals`: the weighted residuals and Jacobian from the solver's forward-sensitivity march;
+- :mod:`.lsq`: the bounded trust-region least-squares solver;
+- :mod:`.problem`: the single-shooting NLP for IPOPT (``optimizer="ipopt"``);
+- :mod:`.engines`: either optimiser behind one interface;
+- :mod:`.starts`: Latin-hypercube starts, in this process or in worker processes;
+- :mod:`.profile`: profile likelihood and identifiability classes;
+- :mod:`.statistics`: noise levels, the Gauss-Newton covariance, Student's t, chi-square, thresholds;
+- :mod:`.result`, :mod:`.report`: :class:`FitResult`, its table and files;
+- :mod:`.fit`: :func:`fit`, in stages; :mod:`.sampling`: :func:`sample`.
 """
 
 from ..errors import FitError, TargetError
-from .fit import MAX_ITERATIONS, MAX_TIME, fit, sample
-from .free import FreeParameter, fittable_keys
+from .experiments import Experiment
+from .fit import MAX_ITERATIONS, MAX_TIME, fit
+from .free import BoundError, FreeParameter, fittable_keys
+from .profile import IDENTIFIABLE, PRACTICAL, STRUCTURAL, UNRESOLVED, Profile
 from .result import FitResult
-from .statistics import covariance, t_quantile
+from .sampling import sample
+from .starts import latin_hypercube
+from .statistics import chi2_quantile, covariance, profile_threshold, t_quantile
 from .targets import Targets, read_targets
 
-__all__ = ["MAX_ITERATIONS", "MAX_TIME", "FitError", "FitResult", "FreeParameter", "TargetError", "Targets",
-           "covariance", "fit", "fittable_keys", "read_targets", "sample", "t_quantile"]
+__all__ = ["IDENTIFIABLE", "MAX_ITERATIONS", "MAX_TIME", "PRACTICAL", "STRUCTURAL", "UNRESOLVED", "BoundError",
+           "Experiment", "FitError", "FitResult", "FreeParameter", "Profile", "TargetError", "Targets",
+           "chi2_quantile", "covariance", "fit", "fittable_keys", "latin_hypercube", "profile_threshold",
+           "read_targets", "sample", "t_quantile"]

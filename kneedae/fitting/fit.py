@@ -1,12 +1,14 @@
-"""The fit, in stages: set up, solve (reweighting unknown noise levels), check, measure, report.
+"""The fit, in stages: set up, solve from every start (reweighting unknown noise levels), check, profile, report.
 
-Noise levels: a ``std_<column>`` column gives each sample's standard deviation. A column without one
-has an unknown noise level of its own: the first solve weights it by a provisional level (1 % of the
-column's range), its level is then estimated from its residuals, and, if there is more than one
-column, a second (warm-started) solve uses the estimates (feasible generalised least squares). The
-covariance of the fitted parameters is the Gauss-Newton one, (S^T S)^-1 with S the sensitivity of
-the weighted residuals to the free parameters; intervals use Student's t with the residual degrees
-of freedom when any noise level is estimated, the normal quantile when all are given.
+Noise levels: a ``std_<column>`` column (or a level given for a whole column) gives each sample's
+standard deviation. A column without one has an unknown noise level of its own (per experiment): the
+first solves weight it by a provisional level (1 % of the column's range), its level is then
+estimated from the residuals of the best start, and the fit is solved again with the estimates until
+they settle (feasible generalised least squares; at most :data:`MAX_SOLVES` solves). The covariance of
+the fitted parameters is the Gauss-Newton one, (S^T S)^-1 with S the sensitivity of the weighted
+residuals to the free parameters; intervals use Student's t with the residual degrees of freedom
+when any noise level is estimated, the normal quantile when all are given; the profile intervals use
+the matching threshold (:func:`~.statistics.profile_threshold`) on the objective with the same weights.
 """
 
 from __future__ import annotations
@@ -21,55 +23,83 @@ from typing import Any
 
 import numpy as np
 
-from ..api import DEFAULT_METHOD, get_model, load_parameters, make_solver, simulate
-from ..errors import FitError, OptionError, ParameterError, SimulationError, TargetError
-from ..model import KneeModel
-from ..parameters import Parameters, apply_overrides
+from ..api import DEFAULT_METHOD, make_solver
+from ..errors import FitError, OptionError, ParameterError
+from ..parameters import Parameters
 from ..progress import Progress
-from ..solution import Solution
-from ..solvers import SteppingSolver, time_grid
+from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..text import count
-from .free import FreeParameter, free_parameters, with_values
-from .problem import FitProblem
+from .engines import OPTIMIZERS, STOPPED_BY, Engine, EngineSpec, Solve, bounds
+from .experiments import MAX_STEPS, Experiment, Prepared, case_parameters, check_shared, prepare
+from .free import FreeParameter, free_parameters
+from .lsq import free_variables, gauss_newton_step
+from .profile import Profile, Side, profile_side
+from .report import assemble
 from .result import FitResult
-from .statistics import covariance, noise_levels, t_quantile
-from .targets import Targets, checked_targets
+from .sampling import sample
+from .starts import Runner, solve_task, start_points
+from .statistics import covariance, noise_levels, profile_threshold, t_quantile
+from .targets import TargetOptionError, Targets
 
-#: IPOPT iterations per solve before the fit counts as failed.
+__all__ = ["MAX_ITERATIONS", "MAX_SOLVES", "MAX_STEPS", "MAX_TIME", "Experiment", "fit", "sample"]
+
+#: Iterations per solve before the fit counts as failed.
 MAX_ITERATIONS = 100
-#: Seconds IPOPT may take over all the solves of a fit: the fits of the tests take 5-10 s here, while
-#: one to targets no parameter can reach (a contact force of 1e6 N, a flexion of 1000 deg) would
-#: otherwise go on for 100 iterations of up to 5 s each.
+#: Seconds the optimiser may take over all the solves of a fit: the fits of the tests take well under
+#: a second each here, while one to targets no parameter can reach (a contact force of 1e6 N, a
+#: flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
 MAX_TIME = 30.0
-#: A final Gauss-Newton step (scaled parameters) this small counts as converged whatever the standard error.
-GN_STEP_FLOOR = 1e-5
-#: Steps the horizon of a fit may have at most: the march and its derivatives take about 10 kB a step,
-#: and a fit of 20,000 steps already takes 45 s here.
-MAX_STEPS = 100_000
-#: IPOPT's status when ``max_time`` ran out.
-TIME_STATUS = "Maximum_WallTime_Exceeded"
+#: Solves from the best start while estimated noise levels settle (to 1e-6, relative).
+MAX_SOLVES = 8
+#: Two starts reached the same optimum when their objectives agree to this (relative, and absolute in
+#: units of the objective, half the weighted sum of squares).
+SAME_OPTIMUM = 1e-6
 
 
 @dataclass
 class _Setup:
-    params: Parameters
-    model: KneeModel
-    solver: SteppingSolver
-    targets: Targets
+    method: str
+    optimizer: str
+    experiments: list[Prepared]
     free: list[FreeParameter]
-    grid: np.ndarray
-    start_solution: Solution
+    warnings: list[str]
+
+    @property
+    def observations(self) -> int:
+        return sum(e.targets.observations for e in self.experiments)
+
+    @property
+    def all_given(self) -> bool:
+        return all(all(e.targets.given_std) for e in self.experiments)
 
 
 @dataclass
-class _Solved:
-    w: np.ndarray
-    sigma: np.ndarray  # the levels re-estimated after the last solve
-    solved_sigma: np.ndarray  # the weights of the objective the last solve minimised
-    iterations: int
+class Estimate:
+    """What the solves found: the best solve, its noise levels, and every start's result.
+
+    Attributes
+    ----------
+    best : Solve
+    sigmas : list of (m, c) arrays
+        Each experiment's noise levels: the weights of the objective the best solve minimised.
+    reported : list of (m, c) arrays
+        The levels re-estimated after it (the same once they settled).
+    solves, iterations : int
+        Solves and iterations along the best start's path.
+    points : (n, k) array
+        The scaled start points.
+    runs : list of Solve
+        Each start's result, with the final weights.
+    """
+
+    best: Solve
+    sigmas: list[np.ndarray]
+    reported: list[np.ndarray]
     solves: int
-    status: str
+    iterations: int
+    points: np.ndarray
+    runs: list[Solve]
 
 
 def fit(
@@ -83,6 +113,15 @@ def fit(
     max_time: float = MAX_TIME,
     progress: bool = False,
     ipopt_options: Mapping[str, Any] | None = None,
+    optimizer: str = "trust-region",
+    starts: int = 1,
+    workers: int = 1,
+    seed: int = 0,
+    bounds: Mapping[str, Sequence[float]] | None = None,
+    profile: bool = False,
+    t_range: Sequence[float] | None = None,
+    noise_std: Mapping[str, float] | None = None,
+    experiments: Sequence[Experiment] = (),
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -90,26 +129,54 @@ def fit(
     ----------
     targets : Targets, path to a CSV, or mapping of columns
         ``t`` and any of ``trajectory.csv``'s output columns (``force_<ligament>``,
-        ``contact_force``, ``flexion_deg``, ...), optionally ``std_<column>``. Times anywhere in
-        [0, simulation.t_end]; the horizon of the fit ends at the first step at or after the last one.
+        ``contact_force``, ``flexion_deg``, ...), optionally ``std_<column>`` (standard deviations) or
+        ``weight_<column>`` (relative weights); an empty cell (NaN) where a column has no sample. Times
+        anywhere in [0, simulation.t_end]; the horizon of the fit ends at the first step at or after the
+        last one.
     params : Parameters, path or None
         The start values and everything held fixed; None for the ``paper`` preset.
     free : iterable of str, optional
         Keys to fit (see :func:`~kneedae.fitting.fittable_keys`). Default: every ligament's stiffness.
     overrides : mapping or "KEY=VALUE" strings, optional
-        Applied to ``params`` first (``simulation.dt`` sets the step of the fit).
+        Applied to ``params`` (and to every experiment's) first (``simulation.dt`` sets the step of the fit).
     method : str, default :data:`kneedae.api.DEFAULT_METHOD`
         A solver with a differentiable march (the Newmark family: newmark, generalized-alpha, hht).
     max_iter : int, default 100
-        IPOPT iterations per solve before the fit counts as failed.
+        Iterations per solve before the solve counts as failed.
     max_time : float, default 30
-        Seconds IPOPT may take over all solves together (its ``max_wall_time``) before the fit counts
-        as failed; ``math.inf`` for no limit. The setup (building the model, the start run) is not counted.
+        Seconds the optimiser may take over all solves together (starts, reweighting, profiles) before
+        the fit counts as failed (a profile stopped by it is recorded as unresolved); ``math.inf`` for no
+        limit. The setup (building the model and the fit's functions, the start runs) is not counted.
     progress : bool, default False
         Show the progress meter on stderr (redrawn on a terminal, one final line otherwise).
     ipopt_options : mapping, optional
-        Extra IPOPT options (without the ``ipopt.`` prefix), e.g. ``{"print_level": 5}``; they take
-        precedence over ``max_iter`` and ``max_time``.
+        Extra IPOPT options (without the ``ipopt.`` prefix) for ``optimizer="ipopt"``, e.g.
+        ``{"print_level": 5}``; they take precedence over ``max_iter`` and ``max_time``.
+    optimizer : {"trust-region", "ipopt"}, default "trust-region"
+        The bounded Levenberg-Marquardt trust region on the compiled forward-sensitivity march, or IPOPT
+        on the single-shooting NLP (one experiment; slower, kept for comparison).
+    starts : int, default 1
+        Solves from this many starts: the start values, then a Latin hypercube over the bounds
+        (:mod:`~kneedae.fitting.starts`); the best is the fit.
+    workers : int, default 1
+        Processes that run the starts and profiles (1: this process); the results do not depend on it.
+    seed : int, default 0
+        Seed of the Latin hypercube.
+    bounds : mapping of key to (lower, upper), optional
+        Bounds of the search per free key; default a factor 3 either side of the start for positive
+        parameters, three scales either side for the others (the schema's ``fit_range``), within the
+        values the key may take.
+    profile : bool, default False
+        Compute the profile likelihood of every free parameter, its 95 % profile interval and its
+        identifiability class (:mod:`~kneedae.fitting.profile`).
+    t_range : (float, float), optional
+        Fit only the samples with ``t_range[0] <= t <= t_range[1]`` (s), of every experiment.
+    noise_std : mapping of column to float, optional
+        Known noise levels (standard deviations) of whole target columns, of every experiment that has
+        the column (with ``weight_`` columns: the level of weight 1).
+    experiments : sequence of Experiment, default ()
+        Further experiments fitted together with this one: their own targets and parameter files, the
+        free parameters shared (:mod:`~kneedae.fitting.experiments`).
 
     Returns
     -------
@@ -118,208 +185,210 @@ def fit(
     Raises
     ------
     TargetError, ParameterError, OptionError
-        Bad targets, a bad parameter or free key, a horizon of more than :data:`MAX_STEPS` steps, a method
-        without a differentiable march, a
-        ``max_iter`` or ``max_time`` that is not positive.
+        Bad targets, a bad parameter, free key or bound (:class:`~kneedae.fitting.free.BoundError`), a
+        horizon of more than :data:`MAX_STEPS` steps, a method without a differentiable march, a
+        ``max_iter``, ``max_time``, ``starts``, ``workers``, ``seed`` or ``t_range`` out of range.
     FitError
-        IPOPT did not converge (within ``max_iter`` and ``max_time``), or the start or fitted case does
-        not run; nothing is returned.
+        No start converged (within ``max_iter`` and ``max_time``), a reweighted solve did not, or the
+        start or fitted case does not run; nothing is returned.
     """
     started = time.perf_counter()
+    _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
+    setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments)
+    spec = EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
+                      max_iter, dict(ipopt_options or {}))
+    engine = spec.build()
+    deadline = time.perf_counter() + max_time
+    with Runner(engine, spec, workers) as runner:
+        estimate = _estimate(runner, setup, starts, seed, deadline, progress, max_time)
+        se_u, covar = _covariance(engine, setup, estimate)
+        profiles = _profiles(runner, setup, estimate, se_u, deadline, progress) if profile else {}
+    result = assemble(engine, setup, estimate, covar, profiles, time.perf_counter() - started)
+    result.settings["seed"] = seed
+    return result
+
+
+def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, workers: Any, seed: Any,
+                   t_range: Any) -> None:
     if not max_iter >= 1:
         raise OptionError(f"max_iter = {max_iter!r}: must be at least 1")
     if not max_time > 0:
         raise OptionError(f"max_time = {max_time!r}: must be positive (math.inf for no limit)")
-    setup = _setup(targets, params, free, overrides, method)
-    problem = FitProblem(setup.solver, setup.model, setup.params, setup.free, setup.grid, setup.targets, max_iter,
-                         ipopt_options or {})
-    meter = Progress(_stages(setup.targets), "fit", unit="solve", interactive=None if progress else False,
-                     stream=None if progress else io.StringIO())
-    with meter:
-        solved = _solve(problem, setup, meter, max_time)
-    return _result(problem, setup, solved, time.perf_counter() - started)
+    if optimizer not in OPTIMIZERS:
+        raise OptionError(f"optimizer = {optimizer!r}: choose {' or '.join(OPTIMIZERS)}")
+    for name, value in (("starts", starts), ("workers", workers)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise OptionError(f"{name} = {value!r}: must be a whole number, at least 1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise OptionError(f"seed = {seed!r}: must be a whole number, at least 0")
+    if t_range is not None:
+        try:
+            lo, hi = (float(x) for x in t_range)
+        except (TypeError, ValueError):
+            raise OptionError(f"t_range = {t_range!r}: expected two numbers, the first and last time (s)") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+            raise OptionError(f"t_range = {t_range!r}: expected two finite times, the first below the second")
 
 
-def _stages(targets: Targets) -> int:
-    """IPOPT solves: one, or two where unknown noise levels are re-estimated between them."""
-    given = targets.given_std
-    return 1 if all(given) or len(given) == 1 else 2
-
-
-def _setup(targets, params, free, overrides, method: str) -> _Setup:
-    if not isinstance(params, Parameters):
-        params = load_parameters(params, overrides)
-    elif overrides:
-        params = apply_overrides(params, overrides)
+def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds, t_range, noise_std,
+           experiments: Sequence[Experiment]) -> _Setup:
     solver = make_solver(method)
     if not isinstance(solver, SteppingSolver):
         raise OptionError(no_differentiable_march(solver.name))
-    model = get_model(params)
-    model.initial_pose(params)
-    checked = checked_targets(targets, model, params["simulation.t_end"])
+    if optimizer == "ipopt" and experiments:
+        raise OptionError("optimizer ipopt fits one experiment; several experiments need the trust-region optimizer")
+    first = case_parameters(params, overrides)
+    cases = [first] + [case_parameters(e.params, overrides) if e.params is not None else first for e in experiments]
+    all_experiments = [Experiment(targets, params)] + list(experiments)
+    prepared = [prepare(e, p, i, method, t_range, noise_std) for i, (e, p) in enumerate(zip(all_experiments, cases))]
+    columns = {c for e in prepared for c in e.targets.columns}
+    for c, level in (noise_std or {}).items():
+        if c not in columns:
+            others = " or of the other experiments" if experiments else ""
+            raise TargetOptionError("noise_std", f"{c}={level!r}",
+                                    f"not a target column of {prepared[0].targets.source}{others}")
+    model = prepared[0].model
     keys = list(free) if free is not None else [f"ligaments.{m}.stiffness" for m in model.ligaments]
     if not keys:
         raise ParameterError("free", "", "no parameter to fit")
-    frees = free_parameters(params, model, keys)
-    if checked.values.size <= len(frees):
-        raise TargetError(f"{checked.source}: {checked.values.size} target values cannot determine {len(frees)} "
-                          "parameters")
-    # Horizon: the step grid up to the first point at or after the last sample, and one step more,
-    # for the contact-force filter at the last sample.
-    full = time_grid(params["simulation.t_end"], params["simulation.dt"])
-    n = max(int(np.searchsorted(full, checked.t[-1] - 1e-12 * full[-1], side="left")), 1)
-    if n > MAX_STEPS:
-        raise ParameterError("simulation.dt", params["simulation.dt"], f"the fit's horizon to t = "
-                             f"{float(checked.t[-1]):g} s is {n:,} steps, more than the limit of a fit ({MAX_STEPS:,}: "
-                             f"its derivatives take about 10 kB a step)")
-    horizon = float(full[min(n + 1, len(full) - 1)])
-    try:
-        start = simulate(params, t_end=horizon, method=method)
-    except SimulationError as err:
-        raise FitError(f"the start values do not run: {err}", "start simulation failed") from None
-    return _Setup(params, model, solver, checked, frees, start.t, start)
+    frees = free_parameters(first, model, keys, bounds)
+    warnings = check_shared(prepared, keys, len(frees))
+    return _Setup(solver.name, optimizer, prepared, frees, warnings)
 
 
-def _solve(problem: FitProblem, setup: _Setup, meter: Progress, max_time: float) -> _Solved:
-    """One solve, or two with the unknown noise levels re-estimated between them, in ``max_time`` seconds."""
-    targets = setup.targets
-    spread = np.ptp(targets.values, axis=0)
-    spread = np.where(spread > 0, spread, np.maximum(np.abs(targets.values).max(axis=0), 1.0))
-    sigma = np.where(np.isfinite(targets.std), targets.std, 0.01 * spread[None, :])
-    w, iterations, solves, status = np.zeros(len(setup.free)), 0, 0, ""
-    solved_sigma = sigma
-    deadline = time.perf_counter() + max_time
-    for _ in range(_stages(targets)):
-        solved_sigma = sigma
-        w, status, iters, ok = problem.solve(w, sigma, deadline - time.perf_counter())
-        iterations, solves = iterations + iters, solves + 1
-        meter.advance()
-        if not ok:
-            limit = f" (the time limit, max_time = {max_time:g} s)" if status == TIME_STATUS else ""
-            raise FitError(f"IPOPT did not converge: {status} after {count(iters, 'iteration')}{limit}", status,
-                           iterations)
-        sigma = _levels(problem, w, sigma, setup)
-        if np.all(sigma < 1e-7 * spread[None, :]):
-            break  # the targets are reproduced to round-off: the weights no longer matter
-    return _Solved(w, sigma, solved_sigma, iterations, solves, status)
+# --- solving ---------------------------------------------------------------------------------------
 
 
-def _levels(problem: FitProblem, w: np.ndarray, sigma: np.ndarray, setup: _Setup) -> np.ndarray:
-    y = np.array(problem.curves(w, sigma)[0]).reshape(setup.targets.values.shape)
-    return noise_levels(y, sigma, setup.targets, len(setup.free))
+def _meter(total: int, label: str, unit: str, progress: bool) -> Progress:
+    return Progress(total, label, unit=unit, interactive=None if progress else False,
+                    stream=None if progress else io.StringIO())
 
 
-def _gauss_newton_step(problem: FitProblem, solved: _Solved) -> np.ndarray:
-    """One more Gauss-Newton step on the objective IPOPT minimised (the weights of the last solve,
-    not the levels re-estimated after it, whose optimum lies slightly elsewhere)."""
-    residual = np.array(problem.curves(solved.w, solved.solved_sigma)[1]).ravel()
-    sens = np.array(problem.sensitivity(solved.w, solved.solved_sigma))
-    return -np.linalg.lstsq(sens, residual, rcond=None)[0]
-
-
-def _check_converged(keys: list[str], se_u: np.ndarray, step: np.ndarray, solved: _Solved) -> None:
-    """Converged in the parameters: one more Gauss-Newton step moves none by more than 1 % of its
-    standard error or 1e-5 of its scale (noiseless targets make standard errors tiny)."""
-    moving = [i for i in range(len(keys)) if np.isfinite(se_u[i]) and abs(step[i]) > 0.01 * se_u[i]
-              and abs(step[i]) > GN_STEP_FLOOR]
-    if moving:
-        i = moving[0]
-        raise FitError(f"IPOPT stopped ({solved.status}) short of the optimum: one more Gauss-Newton step would move "
-                       f"{keys[i]} by {step[i]:.3g} (scaled), {abs(step[i]) / se_u[i]:.2g} standard errors",
-                       solved.status, solved.iterations)
-
-
-def _fitted_case(setup: _Setup, keys: list[str], values: np.ndarray, solved: _Solved) -> tuple[Parameters, Solution]:
-    try:
-        fitted = with_values(setup.params, dict(zip(keys, values)))
-    except ParameterError as err:  # the NLP is unbounded: a value outside its valid range ends here
-        raise FitError(f"the best fit is not a valid parameter set: {err}", solved.status, solved.iterations) from None
-    try:
-        setup.model.initial_pose(fitted)
-        return fitted, simulate(fitted, method=setup.solver.name)
-    except (ParameterError, SimulationError) as err:
-        raise FitError(f"the fitted parameters do not give a complete run: {err}", solved.status,
-                       solved.iterations) from None
-
-
-def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quantile: float) -> np.ndarray:
-    out = np.full((len(free), 2), np.nan)
-    for i, f in enumerate(free):
-        if np.isfinite(se_u[i]):
-            out[i] = [f.value(w[i] - quantile * se_u[i]), f.value(w[i] + quantile * se_u[i])]
+def _provisional(setup: _Setup) -> list[np.ndarray]:
+    """Given standard deviations, else 1 % of each column's range (the first solves' weights)."""
+    out = []
+    for e in setup.experiments:
+        values = e.targets.values
+        spread = np.nanmax(values, axis=0) - np.nanmin(values, axis=0)
+        spread = np.where(spread > 0, spread, np.maximum(np.nanmax(np.abs(values), axis=0), 1.0))
+        weights = e.targets.weights
+        assert weights is not None
+        level = 0.01 * spread[None, :] / np.sqrt(weights)
+        out.append(np.where(np.isfinite(e.targets.std), e.targets.std, np.where(e.targets.present, level, np.nan)))
     return out
 
 
-def _result(problem: FitProblem, setup: _Setup, solved: _Solved, wall: float) -> FitResult:
-    targets, free, w, sigma = setup.targets, setup.free, solved.w, solved.sigma
-    keys = [f.key for f in free]
-    fitted_curves = np.array(problem.curves(w, sigma)[0]).reshape(targets.values.shape)
-    se_u, corr, warnings = covariance(np.array(problem.sensitivity(w, sigma)), keys)
-    step = _gauss_newton_step(problem, solved)
-    values = np.array([f.value(wi) for f, wi in zip(free, w)])
-    params, solution = _fitted_case(setup, keys, values, solved)
-    _check_converged(keys, se_u, step, solved)
-    given = targets.given_std
-    dof = targets.values.size - len(free)
-    quantile = t_quantile(0.975, dof if not all(given) else math.inf)
-    std_errors = np.array([abs(f.value(wi)) * s if f.log else f.scale * s for f, wi, s in zip(free, w, se_u)])
-    forward_curves = sample(solution, targets.t, targets.columns)  # the forward run must reproduce the NLP's curves
-    for j, c in enumerate(targets.columns):
-        if np.all(targets.values[:, j] == 0) and np.all(fitted_curves[:, j] == 0):
-            warnings.append(f"target {c} is zero throughout and stays zero: it carries no information")
-    return FitResult(
-        keys=keys, start=np.array([f.start for f in free]), values=values, std_errors=std_errors,
-        intervals=_intervals(free, w, se_u, quantile), correlation=corr,
-        residual_rms={c: float(np.sqrt(np.mean((fitted_curves[:, j] - targets.values[:, j]) ** 2)))
-                      for j, c in enumerate(targets.columns)},
-        noise_std={c: {"value": float(np.mean(sigma[:, j])), "source": "given" if given[j] else "estimated"}
-                   for j, c in enumerate(targets.columns)},
-        status=solved.status, iterations=solved.iterations, wall_time=wall, warnings=warnings, params=params,
-        start_params=setup.params, solution=solution, start_solution=setup.start_solution, targets=targets,
-        fitted=fitted_curves, scales=["log" if f.log else "linear" for f in free], solves=solved.solves, dof=dof,
-        quantile=quantile,
-        forward_difference={c: float(np.max(np.abs(forward_curves[:, j] - fitted_curves[:, j])))
-                            for j, c in enumerate(targets.columns)},
-        settings={"method": setup.solver.name, "dt": setup.params["simulation.dt"], "horizon": float(setup.grid[-1]),
-                  "steps": len(setup.grid) - 1, "formulation": "single shooting", "hessian": "gauss-newton",
-                  "final_gauss_newton_step": float(np.max(np.abs(step), initial=0.0))},
-    )
+def _estimate(runner: Runner, setup: _Setup, n_starts: int, seed: int, deadline: float, progress: bool,
+              max_time: float) -> Estimate:
+    """Every start with the provisional weights, the noise levels settled from the best, and (several
+    starts, estimated levels) every start again with the final weights."""
+    again = n_starts > 1 and not setup.all_given
+    points = start_points(setup.free, n_starts, seed)
+    with _meter(n_starts * (2 if again else 1), "fit", "start", progress) as meter:
+        sigmas = _provisional(setup)
+        runs = runner.map(solve_task, [(w0, sigmas, None) for w0 in points], deadline, meter.advance)
+        best = _best(runs, max_time, setup.optimizer)
+        best, sigmas, reported, solves, iterations = _settle(runner.engine, setup, best, sigmas, deadline, max_time)
+        if again:
+            runs = runner.map(solve_task, [(r.w, sigmas, None) for r in runs], deadline, meter.advance)
+            better = _best(runs, max_time, setup.optimizer)
+            if better.objective < best.objective - SAME_OPTIMUM * max(abs(best.objective), 1.0):
+                best, sigmas, reported, more, extra = _settle(runner.engine, setup, better, sigmas, deadline, max_time)
+                solves, iterations = solves + more, iterations + extra
+    return Estimate(best, sigmas, reported, solves, iterations, points, runs)
 
 
-def sample(solution: Solution, times: Sequence[float] | np.ndarray, columns: Sequence[str]) -> np.ndarray:
-    """Output columns of a solution at any times inside it, as :func:`fit` sees its trajectory.
+def _best(runs: list[Solve], max_time: float, optimizer: str) -> Solve:
+    """The converged run of least objective; FitError (the first start's status) when none converged."""
+    done = [r for r in runs if r.converged and math.isfinite(r.objective)]
+    if done:
+        return min(done, key=lambda r: r.objective)
+    _failed(runs[0], max_time, optimizer, len(runs))
+    raise AssertionError  # _failed raises
 
-    The states between output times come from the interpolant of the solver that made the solution
-    (for Newmark: constant acceleration over a step, q quadratic, v linear, s and N linear, and the
-    contact force filtered of the method's period-2h mode), so targets made with it from a forward
-    run of the same step are reproduced exactly at the true parameters.
 
-    Parameters
-    ----------
-    solution : Solution
-        A run of any solver.
-    times : sequence of float
-        Sample times (s) inside the solution's span.
-    columns : sequence of str
-        Output names, as in ``trajectory.csv``.
+def _failed(run: Solve, max_time: float, optimizer: str, n_starts: int = 1) -> None:
+    limit = f" (the time limit, max_time = {max_time:g} s)" if STOPPED_BY.get(run.status) == "max_time" else ""
+    which = f"; none of the {n_starts} starts converged" if n_starts > 1 else ""
+    name = "IPOPT" if optimizer == "ipopt" else "the trust region"
+    raise FitError(f"{name} did not converge: {run.status} after {count(run.iterations, 'iteration')}{limit}{which}",
+                   run.status, run.iterations)
 
-    Returns
-    -------
-    (m, c) numpy.ndarray
-        One row per time, one column per name.
 
-    Raises
-    ------
-    ValueError
-        A time outside the solution's span.
-    """
-    model = get_model(solution.params)
-    grid = solution.t
-    at = np.asarray(times, dtype=float)
-    if at.size and (at.min() < grid[0] or at.max() > grid[-1] * (1 + 1e-12)):
-        raise ValueError(f"times must lie in [{grid[0]}, {grid[-1]}] s")
-    q, s, n, v = make_solver(solution.method).sample(solution, at)
-    p, l = model.parameter_vector(solution.params), model.reference_lengths(solution.params)  # noqa: E741
-    y = np.array(model.outputs(q, s, n, v, at[None, :], p, l))
-    return y[[model.output_names.index(c) for c in columns], :].T
+def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray], deadline: float,
+            max_time: float) -> tuple[Solve, list[np.ndarray], list[np.ndarray], int, int]:
+    """Re-estimate unknown noise levels from ``best`` and solve again until they settle."""
+    solves, iterations = 1, best.iterations
+    reported = sigmas
+    while not setup.all_given:
+        reported = _levels(engine, setup, best.w, sigmas)
+        settled = all(np.allclose(a, b, rtol=1e-6, atol=0, equal_nan=True) for a, b in zip(reported, sigmas))
+        exact = all(np.all(~np.isfinite(r) | (r < 1e-7 * _spread(e.targets))) for r, e in
+                    zip(reported, setup.experiments))
+        if settled or exact or solves >= MAX_SOLVES:
+            break  # exact: the targets are reproduced to round-off, the weights no longer matter
+        sigmas = reported
+        best = engine.solve(best.w, sigmas, deadline)
+        solves, iterations = solves + 1, iterations + best.iterations
+        if not best.converged:
+            _failed(best, max_time, setup.optimizer)
+    return best, sigmas, reported, solves, iterations
 
+
+def _spread(targets: Targets) -> np.ndarray:
+    spread = np.nanmax(targets.values, axis=0) - np.nanmin(targets.values, axis=0)
+    return np.where(spread > 0, spread, np.maximum(np.nanmax(np.abs(targets.values), axis=0), 1.0))[None, :]
+
+
+def _levels(engine: Engine, setup: _Setup, w: np.ndarray, sigmas: list[np.ndarray]) -> list[np.ndarray]:
+    curves = engine.curves(w)
+    assert curves is not None  # w is a converged solve's point
+    total, k = setup.observations, len(setup.free)
+    return [noise_levels(y, s, e.targets, k, total) for y, s, e in zip(curves, sigmas, setup.experiments)]
+
+
+@dataclass
+class Covariance:
+    """The Gauss-Newton statistics at the best fit (scaled variables)."""
+
+    se: np.ndarray
+    correlation: np.ndarray
+    warnings: list[str]
+    step: np.ndarray
+    quantile: float
+    dof: int
+    objective: float
+
+
+def _covariance(engine: Engine, setup: _Setup, estimate: Estimate) -> tuple[np.ndarray, Covariance]:
+    """Standard errors, correlations and the quantile at the best fit, and one more Gauss-Newton step on
+    the objective the last solve minimised (the convergence check)."""
+    keys = [f.key for f in setup.free]
+    at = engine.evaluate(estimate.best.w, estimate.reported)
+    solved = engine.evaluate(estimate.best.w, estimate.sigmas)
+    assert at is not None and solved is not None
+    se_u, corr, warnings = covariance(at[1], keys)
+    # The Gauss-Newton step of the free variables not held at a bound (those stay, as in the solves).
+    r, J = solved
+    lower, upper = bounds(setup.free)
+    g = J.T @ r
+    step = gauss_newton_step(J.T @ J, g, free_variables(estimate.best.w, g, lower, upper))[0]
+    dof = setup.observations - len(keys)
+    quantile = t_quantile(0.975, math.inf if setup.all_given else dof)
+    objective = 0.5 * float(at[0] @ at[0])
+    return se_u, Covariance(se_u, corr, warnings, step, quantile, dof, objective)
+
+
+def _profiles(runner: Runner, setup: _Setup, estimate: Estimate, se_u: np.ndarray, deadline: float,
+              progress: bool) -> dict[str, Profile]:
+    """Both sides of every free parameter's profile, with the weights of the Wald intervals."""
+    threshold, _ = profile_threshold(0.95, math.inf if setup.all_given else setup.observations - len(setup.free))
+    at = runner.engine.evaluate(estimate.best.w, estimate.reported)
+    assert at is not None
+    f_hat = 0.5 * float(at[0] @ at[0])
+    jobs = [(estimate.best.w, f_hat, i, d, estimate.reported, threshold, float(se_u[i]))
+            for i in range(len(setup.free)) for d in (-1, 1)]
+    with _meter(len(jobs), "profiles", "side", progress) as meter:
+        sides: list[Side] = runner.map(profile_side, jobs, deadline, meter.advance)
+    return {f.key: Profile(f.key, i, sides[2 * i], sides[2 * i + 1], threshold, setup.free)
+            for i, f in enumerate(setup.free)}

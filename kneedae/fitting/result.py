@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,60 @@ from ..parameters import Parameters
 from ..provenance import parameters_digest, versions
 from ..solution import Solution
 from ..text import count
+from .profile import Profile
 from .targets import Targets
+
+
+@dataclass
+class ExperimentFit:
+    """One experiment of a fit: what it was fitted to and how the fit reproduces it.
+
+    Attributes
+    ----------
+    name : str
+    targets : Targets
+    params, start_params : Parameters
+        Its parameter set with the fitted values, and at the start.
+    solution, start_solution : Solution
+        Forward runs at the fitted and the start values.
+    fitted : (m, c) array
+        The fitted curves at its sample times.
+    residual_rms, noise_std, forward_difference : dict
+        Per target column, as :class:`FitResult`'s.
+    """
+
+    name: str
+    targets: Targets
+    params: Parameters
+    start_params: Parameters
+    solution: Solution
+    start_solution: Solution
+    fitted: np.ndarray
+    residual_rms: dict[str, float]
+    noise_std: dict[str, dict[str, Any]]
+    forward_difference: dict[str, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Its entry of ``fit.json``'s ``experiments``."""
+        return {"name": self.name, "targets": self.targets.source, "samples": int(len(self.targets.t)),
+                "observations": self.targets.observations, "residual_rms": self.residual_rms,
+                "noise_std": self.noise_std, "forward_check_max_difference": self.forward_difference,
+                "parameters_digest": parameters_digest(self.params.data),
+                "start_parameters_digest": parameters_digest(self.start_params.data)}
+
+
+@dataclass
+class StartRun:
+    """One start of a multi-start fit: where it started and ended (parameter values), its objective
+    (``1/2 sum r^2`` with the fit's final weights; NaN where it failed), status and iterations."""
+
+    index: int
+    start: np.ndarray
+    end: np.ndarray
+    objective: float
+    status: str
+    iterations: int
+    converged: bool
 
 
 @dataclass
@@ -41,11 +95,19 @@ class FitResult:
     warnings : list of str
         Identifiability warnings.
     params : Parameters
-        The parameter set with the fitted values, ready to simulate or save.
+        The parameter set with the fitted values, ready to simulate or save (of the first experiment).
     solution : Solution
-        A forward simulation at the fitted values.
+        A forward simulation at the fitted values (of the first experiment).
     fitted : (m, c) array
-        The fitted curves at the sample times.
+        The fitted curves at the sample times (of the first experiment).
+    experiments : list of ExperimentFit
+        Every experiment, the first included.
+    starts : list of StartRun
+        Every start, in order (the first from the start values).
+    profiles : dict of str to Profile
+        The profiles (empty unless asked for).
+    bounds : (k, 2) array
+        The bounds of the search.
     """
 
     keys: list[str]
@@ -72,15 +134,53 @@ class FitResult:
     quantile: float
     forward_difference: dict[str, float] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
+    experiments: list[ExperimentFit] = field(default_factory=list)
+    starts: list[StartRun] = field(default_factory=list)
+    profiles: dict[str, Profile] = field(default_factory=dict)
+    bounds: np.ndarray | None = None
 
     @property
     def identifiable(self) -> np.ndarray:
         """Per free key: whether the targets determine it (it has a standard error)."""
         return np.isfinite(self.std_errors)
 
+    @property
+    def identifiability(self) -> dict[str, str]:
+        """Per free key, the class its profile gives (empty without profiles)."""
+        return {k: p.identifiability for k, p in self.profiles.items()}
+
+    @property
+    def profile_intervals(self) -> np.ndarray:
+        """(k, 2): the 95 % profile intervals (NaN on a side the profile did not cross, or without profiles)."""
+        out = np.full((len(self.keys), 2), np.nan)
+        for i, key in enumerate(self.keys):
+            if key in self.profiles:
+                out[i] = [np.nan if v is None else v for v in self.profiles[key].interval]
+        return out
+
+    @property
+    def fraction_at_best(self) -> float:
+        """The fraction of starts that reached the best objective (within 1e-6, relative)."""
+        from .fit import SAME_OPTIMUM
+
+        best = min((r.objective for r in self.starts if r.converged), default=np.nan)
+        tol = SAME_OPTIMUM * max(abs(best), 1.0)
+        return float(np.mean([r.converged and abs(r.objective - best) <= tol for r in self.starts])) \
+            if self.starts else float("nan")
+
+    def for_experiment(self, index: int) -> FitResult:
+        """This result with experiment ``index``'s targets, curves and runs in place of the first's (for its figure)."""
+        e = self.experiments[index]
+        return dataclasses.replace(self, targets=e.targets, fitted=e.fitted, solution=e.solution,
+                                   start_solution=e.start_solution, residual_rms=e.residual_rms, params=e.params,
+                                   start_params=e.start_params)
+
     def table(self) -> str:
-        """The fitted parameters as a fixed-width text table."""
+        """The fitted parameters as a fixed-width text table (with the profile intervals and classes when
+        there are profiles), then the residuals, the starts and the optimiser's count."""
         head = f"{'parameter':<28} {'start':>12} {'fitted':>12} {'std error':>11} {'95% interval':>27}"
+        if self.profiles:
+            head += f" {'95% profile interval':>27}  identifiability"
         lines = [head, "-" * len(head)]
         for i, key in enumerate(self.keys):
             if np.isfinite(self.std_errors[i]):
@@ -88,11 +188,22 @@ class FitResult:
                 ci = f"[{self.intervals[i, 0]:.6g}, {self.intervals[i, 1]:.6g}]"
             else:
                 se, ci = f"{'n/a':>11}", "not determined"
-            lines.append(f"{key:<28} {self.start[i]:12.6g} {self.values[i]:12.6g} {se} {ci:>27}")
+            line = f"{key:<28} {self.start[i]:12.6g} {self.values[i]:12.6g} {se} {ci:>27}"
+            if key in self.profiles:
+                lo, hi = ("open" if v is None else f"{v:.6g}" for v in self.profiles[key].interval)
+                line += f" {f'[{lo}, {hi}]':>27}  {self.profiles[key].identifiability}"
+            lines.append(line)
         lines.append("")
-        lines.append("residual RMS: " + ", ".join(f"{c} {v:.4g}" for c, v in self.residual_rms.items()))
-        lines.append(f"IPOPT: {self.status}, {count(self.iterations, 'iteration')} in {count(self.solves, 'solve')}, "
-                     f"{self.wall_time:.2f} s")
+        for e in self.experiments:
+            label = f"residual RMS ({e.name})" if len(self.experiments) > 1 else "residual RMS"
+            lines.append(f"{label}: " + ", ".join(f"{c} {v:.4g}" for c, v in e.residual_rms.items()))
+        if not self.experiments:
+            lines.append("residual RMS: " + ", ".join(f"{c} {v:.4g}" for c, v in self.residual_rms.items()))
+        if len(self.starts) > 1:
+            lines.append(f"starts: {len(self.starts)}, {self.fraction_at_best:.0%} reached the best objective")
+        name = "IPOPT" if self.settings.get("optimizer") == "ipopt" else "trust region"
+        lines.append(f"{name}: {self.status}, {count(self.iterations, 'iteration')} in "
+                     f"{count(self.solves, 'solve')}, {self.wall_time:.2f} s")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -105,6 +216,7 @@ class FitResult:
             return float(x) if np.isfinite(x) else None
 
         free = {}
+        profile_ci = self.profile_intervals
         for i, key in enumerate(self.keys):
             free[key] = {
                 "start": float(self.start[i]),
@@ -114,6 +226,11 @@ class FitResult:
                 "scale": self.scales[i],
                 "identifiable": bool(np.isfinite(self.std_errors[i])),
             }
+            if self.bounds is not None:
+                free[key]["bounds"] = [float(self.bounds[i, 0]), float(self.bounds[i, 1])]
+            if key in self.profiles:
+                free[key]["profile_ci95"] = [num(profile_ci[i, 0]), num(profile_ci[i, 1])]
+                free[key]["identifiability"] = self.profiles[key].identifiability
         return {
             "success": True,
             "status": self.status,
@@ -135,33 +252,66 @@ class FitResult:
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "start_parameters_digest": parameters_digest(self.start_params.data),
+            "experiments": [e.to_dict() for e in self.experiments],
+            "starts": self._starts_dict(),
+            "profiles": {k: self._profile_dict(p) for k, p in self.profiles.items()},
+            "identifiability": self.identifiability,
         }
 
+    def _starts_dict(self) -> dict[str, Any]:
+        best = min((r.objective for r in self.starts if r.converged), default=None)
+        return {
+            "count": len(self.starts),
+            "seed": self.settings.get("seed"),
+            "best_objective": best,
+            "fraction_at_best": self.fraction_at_best if self.starts else None,
+            "same_objective_tolerance": "1e-6 relative (at least 1e-6 absolute)",
+            "runs": [{"index": r.index, "start": dict(zip(self.keys, map(float, r.start))),
+                      "end": dict(zip(self.keys, map(float, r.end))), "objective": r.objective, "status": r.status,
+                      "converged": r.converged, "iterations": r.iterations} for r in self.starts],
+        }
+
+    @staticmethod
+    def _profile_dict(profile: Profile) -> dict[str, Any]:
+        f = profile.free
+        sides = {}
+        for name, side in (("lower", profile.lower), ("upper", profile.upper)):
+            sides[name] = {"end": side.end, "crossing": None if side.crossing is None else f.value(side.crossing)}
+        points = [{"value": f.value(p.u), "delta": p.delta, "status": p.status, "converged": p.converged,
+                   "values": dict(zip(profile.keys, map(float, profile.values(p))))} for p in profile.points()]
+        return {"threshold": profile.threshold, "interval": list(profile.interval),
+                "identifiability": profile.identifiability, **sides, "points": points}
+
     def save(self, out_dir: str | Path, parameters_name: str = "fitted.toml") -> list[Path]:
-        """Write ``fit.json`` and the fitted parameter file.
+        """Write ``fit.json`` and the fitted parameter file (one per experiment).
 
         Parameters
         ----------
         out_dir : str or Path
             Folder, created if needed.
         parameters_name : str, default "fitted.toml"
-            File name of the parameter file (a complete one, for ``kneedae simulate --config``).
+            File name of the (first experiment's) parameter file, a complete one for ``kneedae simulate
+            --config``; experiment i >= 2 gets ``<stem>_<i>.toml``.
 
         Returns
         -------
         list of Path
-            The two files written.
+            The files written, ``fit.json`` first.
 
         Raises
         ------
         OSError
-            The folder cannot be written; then neither file is in ``out_dir`` (an earlier pair there
-            is removed). Both appear whole or not at all, ``fit.json`` last.
+            The folder cannot be written; then none of the files is in ``out_dir`` (an earlier fit's there
+            are removed). All appear whole or not at all, ``fit.json`` last.
         """
         out = Path(out_dir)
-        with Staging(out, ("fit.json", parameters_name), last="fit.json") as stage:
+        stem = Path(parameters_name)
+        names = [parameters_name] + [f"{stem.stem}_{i}{stem.suffix}" for i in range(2, len(self.experiments) + 1)]
+        cases = [(e.targets.source, e.params) for e in self.experiments] or [(self.targets.source, self.params)]
+        with Staging(out, ("fit.json", *names), last="fit.json") as stage:
             (stage.folder / "fit.json").write_text(json_text(self.to_dict()))
-            header = (f"# Parameters fitted by kneedae fit to {plain(self.targets.source, 1000)}\n"
-                      f"# free: {', '.join(self.keys)}; IPOPT {self.status}\n")
-            (stage.folder / parameters_name).write_text(header + self.params.to_toml())
-        return [out / "fit.json", out / parameters_name]
+            for name, (source, params) in zip(names, cases):
+                header = (f"# Parameters fitted by kneedae fit to {plain(source, 1000)}\n"
+                          f"# free: {', '.join(self.keys)}; {self.settings.get('optimizer', 'ipopt')} {self.status}\n")
+                (stage.folder / name).write_text(header + params.to_toml())
+        return [out / "fit.json"] + [out / name for name in names]
