@@ -13,7 +13,7 @@ from .result import FitResult
 
 
 def plot_starts(result: FitResult, path: str | Path) -> None:
-    """The waterfall of a multi-start fit: every start's final objective, sorted, the best marked.
+    """The waterfall of a multi-start fit: every start's final objective, sorted, those at the best marked.
 
     Parameters
     ----------
@@ -22,20 +22,33 @@ def plot_starts(result: FitResult, path: str | Path) -> None:
     path : str or Path
         The image file to write.
     """
+    from .fit import SAME_OPTIMUM
+
     runs = sorted(result.starts, key=lambda r: (not r.converged, r.objective if np.isfinite(r.objective) else np.inf))
-    best = min((r.objective for r in runs if r.converged), default=np.nan)
+    done = [r for r in runs if r.converged]
+    best = min((r.objective for r in done), default=np.nan)
+    at_best = [abs(r.objective - best) <= SAME_OPTIMUM * max(abs(best), 1.0) for r in done]
     fig = Figure(figsize=(6.4, 4.2))
     ax = fig.subplots()
-    rank = np.arange(1, len(runs) + 1)
-    excess = np.array([r.objective - best if r.converged else np.nan for r in runs])
-    floor = 1e-6 * max(abs(best), 1.0)  # the tolerance of "the same optimum", drawn as the lowest level
-    ax.semilogy(rank, np.maximum(excess, floor), "o-", color="tab:blue", ms=4, lw=0.8, label="converged")
-    failed = [i for i, r in enumerate(runs) if not r.converged]
-    if failed:
-        ax.semilogy(rank[failed], np.full(len(failed), floor), "x", color="tab:red", label="not converged")
-    ax.axhline(floor, color="0.4", lw=0.8, ls="--", label="same optimum (1e-6)")
+    rank = np.arange(1, len(done) + 1)
+    values = np.array([r.objective for r in done])
+    ax.plot(rank, values, "-", color="0.6", lw=0.8)
+    ax.plot(rank[at_best], values[at_best], "o", color="tab:green", ms=5, label="at the best (1e-6)")
+    others = ~np.array(at_best, dtype=bool)
+    if others.any():
+        ax.plot(rank[others], values[others], "o", color="tab:blue", ms=5, label="another optimum")
+    if len(done) < len(runs):
+        top = float(np.max(values)) if len(values) else 1.0
+        failed = np.arange(len(done) + 1, len(runs) + 1)
+        ax.plot(failed, np.full(len(failed), top), "x", color="tab:red", label="not converged (drawn at the top)")
+    if len(values) and np.min(values) > 0 and np.max(values) > 100 * np.min(values):
+        ax.set_yscale("log")
+    elif len(values):  # at least twenty tolerances tall: differences within it are round-off, not optima
+        span = max(float(np.max(values)) - best, 20 * SAME_OPTIMUM * max(abs(best), 1.0))
+        ax.set_ylim(best - 0.1 * span, best + 1.1 * span)
+        ax.ticklabel_format(axis="y", useOffset=False)
     ax.set_xlabel("start, sorted by final objective")
-    ax.set_ylabel("objective - best (at least 1e-6 of it)")
+    ax.set_ylabel("objective (half the weighted sum of squares)")
     ax.set_title(f"{len(runs)} starts: {result.fraction_at_best:.0%} at the best objective {best:.6g}", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)

@@ -6,11 +6,11 @@ Jacobian, both from one evaluation of the solver's forward-sensitivity march. Ea
 not held at a bound by the gradient, clips the trial point to the bounds, and accepts it when the
 objective falls by at least a small fraction of the decrease the model predicts; mu is updated by
 Nielsen's rule. A trial point whose evaluation fails (a Newton solve of the march that does not
-converge) counts as a rejected step. Converged when the Gauss-Newton step (mu = 0) moves no free
-variable by more than :data:`STEP_TOLERANCE` of its standard error (or :data:`STEP_FLOOR` in the scaled
-variable), or when the objective is at round-off. A variable the residuals are insensitive to (the norm
-of its column of J below ``insensitive``, or 1e-8 of the largest) is held where it is: any value is as
-good, and the damped step would otherwise throw it to a bound.
+converge) counts as a rejected step. Converged when the Gauss-Newton step (mu = 0), cut at the bounds,
+would lower the objective by at most :data:`OBJECTIVE_TOLERANCE`, moves no free variable by more than
+:data:`STEP_FLOOR`, or promises less than the objective's round-off. A variable the residuals are
+insensitive to (the norm of its column of J below ``insensitive``, or 1e-8 of the largest) is held where
+it is: any value is as good, and the damped step would otherwise throw it to a bound.
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: A Gauss-Newton step below this fraction of every free variable's standard error is converged: the
-#: objective is then within about (1e-4)^2 / 2 of its minimum, far below what moves an interval.
-STEP_TOLERANCE = 1e-4
-#: ... or below this in the scaled variable (relative 1e-10 for a log-scaled parameter): noiseless targets.
+#: Converged when the Gauss-Newton step would lower the objective (half the weighted sum of squares,
+#: half a chi-square) by at most this: a ten-thousandth of a standard error from the minimum, far below
+#: what moves an interval (a profile's threshold is 1.92).
+OBJECTIVE_TOLERANCE = 1e-8
+#: ... or when it moves no variable by more than this (relative 1e-10 for a log-scaled parameter).
 STEP_FLOOR = 1e-10
 #: Accept a step when the objective falls by this fraction of the predicted decrease.
 ACCEPT = 1e-4
@@ -108,7 +109,7 @@ def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.nd
     for iteration in range(max_iter):
         g, A = state.J.T @ state.r, state.J.T @ state.J
         free = free_variables(state.w, g, lower, upper, hold | _insensitive(A, insensitive))
-        if _converged(A, g, free, state.f):
+        if _converged(A, g, free, state.f, (state.w, lower, upper)):
             return state.result(CONVERGED, iteration)
         if time.perf_counter() > deadline:
             return state.result(MAX_TIME, iteration)
@@ -117,7 +118,8 @@ def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.nd
             return state.result(status, iteration + 1)
     g, A = state.J.T @ state.r, state.J.T @ state.J
     free = free_variables(state.w, g, lower, upper, hold | _insensitive(A, insensitive))
-    return state.result(CONVERGED if _converged(A, g, free, state.f) else MAX_ITERATIONS, max_iter)
+    return state.result(CONVERGED if _converged(A, g, free, state.f, (state.w, lower, upper)) else MAX_ITERATIONS,
+                        max_iter)
 
 
 def _insensitive(A: np.ndarray, limit: float) -> np.ndarray:
@@ -170,7 +172,7 @@ def _damped_step(evaluate: Callable[[np.ndarray], Evaluation | None], state: _St
         state.mu, state.nu = state.mu * state.nu, state.nu * 2
         if time.perf_counter() > deadline:
             return MAX_TIME
-    return CONVERGED if _at_round_off(A, g, free, state.f) else STALLED
+    return CONVERGED if _at_round_off(A, g, free, state.f, (state.w, lower, upper)) else STALLED
 
 
 def free_variables(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -195,14 +197,20 @@ def gauss_newton_step(A: np.ndarray, g: np.ndarray, free: np.ndarray) -> tuple[n
     return step, se
 
 
-def _converged(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float) -> bool:
-    step, se = gauss_newton_step(A, g, free)
-    small = np.abs(step) <= np.maximum(STEP_TOLERANCE * np.where(np.isfinite(se), se, 0.0), STEP_FLOOR)
-    return bool(np.all(small[free])) or _at_round_off(A, g, free, f)
-
-
-def _at_round_off(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float) -> bool:
-    """The decrease the Gauss-Newton model promises is below the round-off of the objective."""
+def _promised(A: np.ndarray, g: np.ndarray, free: np.ndarray, box: tuple[np.ndarray, ...]) -> tuple[float, np.ndarray]:
+    """The decrease the Gauss-Newton step promises, the step cut at the bounds ``box = (w, lower, upper)``
+    (a variable of almost no curvature would otherwise promise a decrease far outside them), and the step."""
     step, _ = gauss_newton_step(A, g, free)
-    predicted = -(g @ step + 0.5 * step @ A @ step)
-    return bool(predicted <= 1e-14 * f + 1e-300)
+    w, lower, upper = box
+    step = np.clip(w + step, lower, upper) - w
+    return float(-(g @ step + 0.5 * step @ A @ step)), step
+
+
+def _converged(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:
+    promised, step = _promised(A, g, free, box)
+    return bool(promised <= max(OBJECTIVE_TOLERANCE, 1e-14 * f) or np.all(np.abs(step[free]) <= STEP_FLOOR))
+
+
+def _at_round_off(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:
+    """The decrease the Gauss-Newton model promises is below the round-off of the objective."""
+    return bool(_promised(A, g, free, box)[0] <= 1e-14 * f + 1e-300)

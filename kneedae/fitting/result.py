@@ -241,8 +241,10 @@ class FitResult:
             "correlation": {"keys": self.keys, "matrix": [[num(x) for x in row] for row in self.correlation]},
             "residual_rms": self.residual_rms,
             "noise_std": self.noise_std,
-            "samples": int(len(self.targets.t)),
-            "observations": int(self.targets.values.size),
+            "samples": sum(int(len(e.targets.t)) for e in self.experiments) if self.experiments else
+            int(len(self.targets.t)),
+            "observations": sum(e.targets.observations for e in self.experiments) if self.experiments else
+            self.targets.observations,
             "dof": self.dof,
             "interval_quantile": self.quantile,
             "warnings": self.warnings,

@@ -195,8 +195,8 @@ def covariance(sens: np.ndarray, keys: list[str]) -> tuple[np.ndarray, np.ndarra
     weak = (norms < SENSITIVITY_LIMIT) | (norms < 1e-8 * max(norms.max(), 1e-300))
     for i in np.flatnonzero(weak):
         warnings.append(f"{keys[i]}: the targets are insensitive to it (a factor-e change moves the weighted "
-                        f"residuals by {norms[i]:.2g} noise standard deviations); it is not determined, and its value is "
-                        f"where the search left it (a ligament slack over the targets' time span does this)")
+                        f"residuals by {norms[i]:.2g} noise standard deviations); it is not determined, and its "
+                        f"value is where the search left it (a ligament slack over the targets' time span does this)")
     se = np.full(k, np.nan)
     corr = np.full((k, k), np.nan)
     keep = np.flatnonzero(~weak)
