@@ -69,10 +69,10 @@ class TargetError(KneedaeError, ValueError):
 
 
 class FitError(KneedaeError, RuntimeError):
-    """A fit did not succeed (IPOPT did not converge, or the fitted case does not run).
+    """A fit did not succeed (its optimizer did not converge, or the fitted case does not run).
 
-    ``status`` is IPOPT's return status (or a short label of the failed stage) and ``iterations`` the
-    IPOPT iterations spent.
+    ``status`` is the optimizer's status (``max_iterations``, ``max_time``, ..., or IPOPT's return status)
+    or a short label of the failed stage, and ``iterations`` the iterations spent.
     """
 
     def __init__(self, message: str, status: str = "", iterations: int = 0):

@@ -1,6 +1,6 @@
 """Cost of ``kneedae.fit``: the four ligament stiffnesses from 200 samples of the four ligament forces.
 
-Usage: ``python studies/fit_benchmark.py [--repeat N] [--methods M,M] [--breakdown] [--cold]``.
+Usage: ``python studies/fit_benchmark.py [--repeat N] [--methods M,M] [--breakdown] [--cold] [--large]``.
 
 The case: the default run (0.2 s, h = 1e-4 s, 2000 steps), targets made by a forward run with all four
 stiffnesses changed by 20-40 % (on the step grid, noiseless, and with Gaussian noise of 1 N), the fit
@@ -15,7 +15,8 @@ and the fit's functions are built before the first; what a fit builds itself is 
 
 Printed: wall time (median, min), iterations and solves, and the largest relative error of the fitted
 stiffnesses. ``--breakdown`` adds where the time of one fit with noise goes, for both optimisers;
-``--cold`` times building the fit's functions in a new process with an empty compiled-code cache.
+``--cold`` times building the fit's functions in a new process with an empty compiled-code cache;
+``--large`` the largest inputs (100,000 samples; a horizon of 20,000 steps) and the memory they take.
 """
 
 from __future__ import annotations
@@ -112,8 +113,9 @@ def breakdown(method: str) -> None:
         build_s = time.perf_counter() - started
         started = time.perf_counter()
         engine.evaluate(np.zeros(len(setup.free)), sigmas)
-        print(f"{optimizer}: building its functions {build_s:.3f} s (once per process for the trust region); one "
-              f"evaluation of the residuals and their Jacobian {(time.perf_counter() - started) * 1e3:.1f} ms")
+        when = "for every fit" if optimizer == "ipopt" else "once per process, here already built"
+        print(f"{optimizer}: building its functions {build_s:.3f} s ({when}); one evaluation of the residuals and "
+              f"their Jacobian {(time.perf_counter() - started) * 1e3:.1f} ms")
         if optimizer == "ipopt":
             _ipopt_calls(engine, sigmas)
         else:
@@ -175,6 +177,30 @@ def cold() -> None:
               "first solve; every later process loads them from the cache")
 
 
+def large() -> None:
+    """The limits of a fit's input: 100,000 samples of one column, and a horizon of 20,000 steps."""
+    import resource
+
+    sol = kd.simulate(overrides={"ligaments.MC.stiffness": 1.8e7})
+    times = np.linspace(1e-4, 0.2, 100_000)
+    values = sample(sol, times, ["force_MC"])[:, 0] + np.random.default_rng(0).standard_normal(len(times))
+    started = time.perf_counter()
+    result = fit({"t": times, "force_MC": values}, free=["ligaments.MC.stiffness"])
+    print(f"100,000 samples of force_MC, one stiffness: {time.perf_counter() - started:.1f} s "
+          f"({result.solves} solves)")
+    fine = kd.load_parameters(overrides={"simulation.dt": 1e-5})
+    data = {"t": TIMES_FINE, "force_MC": sample(kd.simulate(fine.updated({"ligaments.MC.stiffness": 1.8e7})),
+                                                 TIMES_FINE, ["force_MC"])[:, 0]}
+    started = time.perf_counter()
+    result = fit(data, fine, free=["ligaments.MC.stiffness"])
+    print(f"a horizon of {result.settings['steps']:,} steps (h = 1e-5 s), one stiffness: "
+          f"{time.perf_counter() - started:.1f} s; peak memory of this process "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+
+
+TIMES_FINE = np.arange(1, 201) * 1e-3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="fits per case (default 3)")
@@ -182,6 +208,7 @@ def main() -> None:
                         help="comma-separated one-step methods to fit with (default: the default method)")
     parser.add_argument("--breakdown", action="store_true", help="also time the stages of one fit")
     parser.add_argument("--cold", action="store_true", help="also time the first fit in an empty cache")
+    parser.add_argument("--large", action="store_true", help="also time the largest inputs a fit takes")
     args = parser.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} at the start, {os.cpu_count()} cores")
     table(args.methods.split(","), args.repeat)
@@ -189,6 +216,8 @@ def main() -> None:
         breakdown(args.methods.split(",")[0])
     if args.cold:
         cold()
+    if args.large:
+        large()
 
 
 if __name__ == "__main__":

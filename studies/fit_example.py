@@ -1,11 +1,12 @@
-"""The worked fitting example of the README: targets, fit, figure.
+"""The worked fitting example of the README: targets, fit, figures.
 
 Usage: ``python studies/fit_example.py [--out DIR | --write-committed]``. Writes ``fit_targets.csv`` (100
 samples of the four ligament forces from a forward run with MC stiffened by 30 % and PC softened by 35 %,
-plus Gaussian noise of 1 N, seed 3), then runs ``kneedae fit`` on it into ``fit/`` (fit.json, fitted.toml,
-fit.png), both in ``DIR`` (default ``./results/fit_example``). With ``--write-committed`` they are the
-repository's ``studies/fit_targets.csv`` and ``studies/figures/fit/``, written from the repository's root so
-that fit.json names them by relative paths.
+plus Gaussian noise of 1 N, seed 3), then runs ``kneedae fit --starts 8 --profile`` on it into ``fit/``
+(fit.json, fitted.toml, fit.png, starts.png, profiles.png), both in ``DIR`` (default
+``./results/fit_example``). With ``--write-committed`` they are the repository's ``studies/fit_targets.csv``
+and ``studies/figures/fit/``, written from the repository's root so that fit.json names them by relative
+paths.
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         targets, fit_out = args.out / "fit_targets.csv", args.out / "fit"
     targets.parent.mkdir(parents=True, exist_ok=True)
     targets.write_text("\n".join(lines) + "\n")
-    return cli.main(["fit", str(targets), "--out", str(fit_out)])
+    return cli.main(["fit", str(targets), "--starts", "8", "--profile", "--out", str(fit_out)])
 
 
 if __name__ == "__main__":

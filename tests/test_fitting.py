@@ -117,9 +117,9 @@ def test_standard_errors_match_an_independent_finite_difference_covariance(noisy
 
 @pytest.mark.slow
 def test_reweighted_noisy_fit_passes_its_own_convergence_check():
-    # Two stiffnesses from four noisy forces of unknown noise: the second solve's weights are the
-    # levels estimated after the first. The check after IPOPT must judge the objective IPOPT
-    # minimised; judged with the levels re-estimated after the last solve, this seed failed with
+    # Two stiffnesses from four noisy forces of unknown noise: each solve's weights are the levels
+    # estimated after the one before. The check after the solves must judge the objective the last one
+    # minimised; judged with the levels re-estimated after it, this seed failed with IPOPT (two solves)
     # "short of the optimum" (one more step of 0.02 standard errors, Solve_Succeeded).
     truth = {"ligaments.MC.stiffness": 1.95e7, "ligaments.PC.stiffness": 2.275e7}
     sol = kd.simulate(overrides=truth)
@@ -379,7 +379,7 @@ def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_cli_ipopt_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, capsys):
+def test_cli_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, capsys):
     targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
     out = tmp_path / "out"
     out.mkdir()

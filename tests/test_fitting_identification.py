@@ -467,3 +467,19 @@ def test_experiment_parameters_in_python(two_solution):
     assert result.warnings == ["experiment copy gives ligaments.MC.stiffness = 2e+07; a free parameter is shared, "
                                "so it starts from experiment 1's 1.5e+07"]
     assert max(abs(v / TWO[k] - 1) for k, v in zip(result.keys, result.values)) < 1e-6
+
+
+@pytest.mark.slow
+def test_the_ipopt_formulation_finds_the_same_fit():
+    """The benchmark case with noise: IPOPT on the single-shooting NLP and the trust region agree to IPOPT's
+    tolerance, in values, standard errors and noise levels."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    from fit_benchmark import targets
+
+    data = targets(1.0, kd.api.DEFAULT_METHOD)
+    ours, theirs = fit(data), fit(data, optimizer="ipopt")
+    assert theirs.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and ours.status == "converged"
+    assert ours.values == pytest.approx(theirs.values, rel=1e-5)
+    assert ours.std_errors == pytest.approx(theirs.std_errors, rel=1e-4)
+    assert ours.solves == theirs.solves  # the same reweighting
+    assert theirs.to_dict()["settings"]["optimizer"] == "ipopt" and "IPOPT: Solve" in theirs.table()

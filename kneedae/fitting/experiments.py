@@ -23,8 +23,8 @@ from ..solvers import time_grid
 from .free import current_value, fittable_keys
 from .targets import Targets, checked_targets
 
-#: Steps the horizon of a fit may have at most: the march and its derivatives take about 10 kB a step,
-#: and a fit of 20,000 steps already takes 45 s here.
+#: Steps the horizon of a fit may have at most: the march and its derivatives take about 10 kB a step
+#: (a fit of one parameter over 20,000 steps takes about a second here, ``studies/fit_benchmark.py --large``).
 MAX_STEPS = 100_000
 
 

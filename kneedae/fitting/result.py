@@ -91,7 +91,8 @@ class FitResult:
     noise_std : dict
         Per column: the noise level used (given, or estimated from the residuals).
     status : str
-        IPOPT's return status; ``iterations`` its iteration count (all solves).
+        The optimizer's status at the fit (``converged``; IPOPT's return status with ``optimizer="ipopt"``);
+        ``iterations`` its iteration count (all solves along the best start's path).
     warnings : list of str
         Identifiability warnings.
     params : Parameters

@@ -120,8 +120,9 @@ class Runner:
                 if done is not None:
                     done()
         except BrokenProcessPool as err:
-            raise FitError(f"a worker process of the fit ended unexpectedly ({err or 'no detail'})",
-                           "worker failed") from None
+            raise FitError(f"a worker process of the fit ended unexpectedly ({err or 'no detail'}); a script that "
+                           "asks for workers must call the fit under `if __name__ == \"__main__\":`, which the "
+                           "spawned workers do not run", "worker failed") from None
         return results
 
     def _executor(self) -> ProcessPoolExecutor:

@@ -36,8 +36,8 @@ class TargetOptionError(TargetError):
 
 #: Bytes a targets file may have at most: 64 MiB is over a million samples of a few columns.
 MAX_FILE_BYTES = 64 * 2**20
-#: Samples a fit takes at most: a fit of one column of 100,000 samples takes 23 s and 0.5 GB here, and
-#: more samples than steps add little.
+#: Samples a fit takes at most: a fit of one column of 100,000 samples takes about 2 s and 0.3 GB here
+#: (``studies/fit_benchmark.py --large``), and more samples than steps add little.
 MAX_SAMPLES = 100_000
 
 
