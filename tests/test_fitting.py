@@ -265,9 +265,11 @@ def test_not_converging_is_an_error(truth_solution):
 
 
 def _write_csv(path, data):
+    """A targets CSV of columns of numbers; NaN as an empty cell (no sample of that column then)."""
     columns = list(data)
     rows = zip(*(np.asarray(data[c]) for c in columns))
-    path.write_text(",".join(columns) + "\n" + "".join(",".join(repr(float(v)) for v in r) + "\n" for r in rows))
+    text = "".join(",".join("" if np.isnan(v) else repr(float(v)) for v in r) + "\n" for r in rows)
+    path.write_text(",".join(columns) + "\n" + text)
     return path
 
 

@@ -18,6 +18,8 @@ from kneedae.fitting.engines import Solve, bounds
 from kneedae.fitting.profile import IDENTIFIABLE, PRACTICAL, STRUCTURAL, Profile, profile_side
 from kneedae.fitting.starts import start_points
 from kneedae.fitting.statistics import noise_levels
+from test_fitting import _targets as _targets_at
+from test_fitting import _write_csv
 
 FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
 TIMES = np.arange(1, 201) * 1e-3
@@ -25,22 +27,7 @@ TWO = {"ligaments.MC.stiffness": 1.95e7, "ligaments.PC.stiffness": 2.275e7}
 
 
 def _targets(sol, columns, noise=0.0, seed=0, std=False, times=TIMES):
-    rng = np.random.default_rng(seed)
-    values = sample(sol, times, columns)
-    data = {"t": np.asarray(times)}
-    for j, c in enumerate(columns):
-        data[c] = values[:, j] + noise * rng.standard_normal(len(times))
-        if std:
-            data[f"std_{c}"] = np.full(len(times), noise)
-    return data
-
-
-def _write_csv(path, data):
-    columns = list(data)
-    rows = zip(*(np.asarray(data[c]) for c in columns))
-    text = "".join(",".join("" if np.isnan(v) else repr(float(v)) for v in r) + "\n" for r in rows)
-    path.write_text(",".join(columns) + "\n" + text)
-    return path
+    return _targets_at(sol, times, columns, noise, seed, std)
 
 
 @pytest.fixture(scope="module")
