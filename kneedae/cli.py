@@ -23,7 +23,8 @@ from .errors import (
     plain,
     show,
 )
-from .outputs import Staging
+from .outputs import PLOT_FILES, Staging
+from .profiles import report_lines
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -105,7 +106,8 @@ COMMANDS = {
     "simulate": (
         "run the impulse simulation and write trajectory.csv, summary.json and plots",
         "Run the impulse simulation on the paper preset (or --config/--set) and write "
-        "trajectory.csv, summary.json and three PNG plots into --out.",
+        "trajectory.csv, summary.json and three plots (PNG, or --format) into --out; with --animate, the "
+        "animation of the run too.",
     ),
     "compare": (
         "measure every integrator against a tight reference: accuracy, cost, order, drift",
@@ -134,6 +136,20 @@ COMMANDS = {
         "fit.png, starts.png and profiles.png, and fitted.toml (a parameter file for simulate --config); prints "
         "the table.",
     ),
+    "show": (
+        "draw the model's geometry at its initial pose (frames, profiles, ligaments, contact, load)",
+        "Draw the model of the paper preset (or --config/--set) at its initial pose, to scale: both profiles "
+        "with the bone side shaded, the fixed and the tibial frames, each ligament with its insertions, the "
+        "contact point with its normal and tangent, the load's direction and point of application, gravity "
+        "if set, the flexion angle. Writes geometry.png (or --format) into --out.",
+    ),
+    "animate": (
+        "animate a run written by kneedae simulate --out DIR (GIF, or MP4 with ffmpeg)",
+        "Animate the run saved in RESULTS_DIR (its summary.json and trajectory.csv): the tibia moving against "
+        "the fixed femur, the ligaments coloured by force, the contact force as an arrow, flexion and contact "
+        "force against time with a moving cursor. Frames: ceil(duration / speed * fps) + 1, each the saved "
+        "state nearest its time.",
+    ),
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
@@ -160,14 +176,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="kneedae",
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
-                    "fixed femur, tibia in plane motion, rigid single-point contact, nonlinear ligaments, "
-                    "friction. Solved by Newmark's method or by SUNDIALS IDAS.",
+                    "fixed femur, tibia in plane motion, rigid single-point contact (or compliant, through which the "
+                    "bones part and touch again), nonlinear ligaments, friction. Solved by Newmark's method or by "
+                    "SUNDIALS IDAS.",
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser):
+    for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
+                _animate_parser):
         add(sub)
     return parser
+
+
+def _format_option(parser: Any) -> None:
+    """``--format``: the figures' file format (the names stay, the suffix changes)."""
+    from .style import FORMATS
+
+    parser.add_argument("--format", choices=FORMATS, default="png", dest="fmt",
+                        help="file format of the figures: png (default), or svg or pdf for vector output; the "
+                             "names stay, the suffix changes")
 
 
 def _out_option(parser: Any, default: str = "results") -> None:
@@ -199,6 +226,9 @@ def _simulate_parser(sub: Any) -> None:
     sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
     _out_option(sim)
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
+    _format_option(sim)
+    sim.add_argument("--animate", action="store_true",
+                     help="also write the animation of the run into --out (as kneedae animate OUT would)")
     sim.add_argument("--no-compile", action="store_true",
                      help="run on CasADi's virtual machine instead of compiled C (same results, slower; "
                           "the environment variable KNEEDAE_COMPILE=0 does the same)")
@@ -217,6 +247,7 @@ def _compare_parser(sub: Any) -> None:
     cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
                       help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
     _out_option(cmp_)
+    _format_option(cmp_)
 
 
 #: Where ``kneedae study NAME`` writes unless --out says otherwise.
@@ -231,6 +262,7 @@ def _study_parser(sub: Any) -> None:
     study.add_argument("--from", dest="sources", metavar="DIR",
                        help="report only: the folder holding the friction, body-weight and sensitivity studies' "
                             f"files (default: each study's own default folder, ./{STUDY_OUT.format(name='<study>')})")
+    _format_option(study)
 
 
 def _fit_parser(sub: Any) -> None:
@@ -272,6 +304,29 @@ def _fit_parser(sub: Any) -> None:
                           f"(default {MAX_TIME:g}; the setup is not counted)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
+    _format_option(fit)
+
+
+def _show_parser(sub: Any) -> None:
+    show = _command(sub, "show", cmd_show)
+    _out_option(show)
+    _format_option(show)
+
+
+def _animate_parser(sub: Any) -> None:
+    from .style import ANIMATION_FPS as DEFAULT_FPS
+    from .style import ANIMATION_SPEED as DEFAULT_SPEED
+
+    anim = _command(sub, "animate", cmd_animate, case=False)
+    anim.add_argument("results", metavar="RESULTS_DIR", help="a folder written by kneedae simulate --out")
+    anim.add_argument("--fps", type=_positive_float, default=DEFAULT_FPS, metavar="N",
+                      help=f"frames per second of the video (default {DEFAULT_FPS:g})")
+    anim.add_argument("--speed", type=_positive_float, default=DEFAULT_SPEED, metavar="X",
+                      help=f"simulated seconds per second of video (default {DEFAULT_SPEED:g}: "
+                           f"{1 / DEFAULT_SPEED:g} times slower than real time)")
+    anim.add_argument("--out", metavar="FILE.gif|FILE.mp4",
+                      help="the file to write (default RESULTS_DIR/animation.mp4 when ffmpeg is on PATH, "
+                           "else RESULTS_DIR/animation.gif)")
 
 
 def _experiment(text: str) -> tuple[str, str | None]:
@@ -331,6 +386,7 @@ def _sweep_parser(sub: Any) -> None:
     sweep.add_argument("--resume", action="store_true",
                        help="finish the sweep in --out: skip its saved chunks (the spec must be the same)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    _format_option(sweep)
 
 
 def _positive_int(text: str) -> int:
@@ -387,6 +443,43 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
     flex = summary["min_flexion_deg"]
     print(f"minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s "
           f"({sol.method}, {count(sol.steps, 'step')}, {sol.wall_time * 1e3:.1f} ms)")
+    for line in report_lines(sol.params.data):
+        print(line)
+    _report_events(sol)
+
+
+#: Events the summary lists at most; summary.json has them all.
+SHOWN_EVENTS = 10
+
+
+def _report_events(sol: Solution) -> None:
+    """The events the run went on through (contact loss, re-contact), one line each, at most SHOWN_EVENTS."""
+    passed = [e for e in sol.events if not e.terminal]
+    if not passed:
+        return
+    print(f"{count(len(passed), 'contact event')} (the run went on through them):")
+    for event in passed[:SHOWN_EVENTS]:
+        print(f"  {event.name} at t = {event.time:.6f} s (penetration rate {event.value:+.4g} m/s)")
+    if len(passed) > SHOWN_EVENTS:
+        print(f"  ... and {len(passed) - SHOWN_EVENTS} more (summary.json lists every event)")
+
+
+#: The formats a figure can be written in (:data:`kneedae.style.FORMATS`, not imported: it loads numpy).
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def _figure_name(name: str, fmt: str | None) -> str:
+    """``name`` with the suffix of ``fmt`` (the names stay, the formats change)."""
+    return name if fmt is None else str(Path(name).with_suffix(f".{fmt}"))
+
+
+def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
+    """``names``, each figure among them in every format: an earlier run's figure in another format is an
+    earlier run's file too."""
+    out: list[str] = []
+    for name in names:
+        out += [_figure_name(name, f) for f in FIGURE_FORMATS] if name.endswith(".png") else [name]
+    return tuple(out)
 
 
 def _staging(out: Path, names: Sequence[str], last: str | None) -> Staging:
@@ -448,18 +541,20 @@ def _method_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .plots import PLOT_FILES, save_plots
-
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
     out = Path(args.out)
-    with _writing(_staging(out, SOLUTION_FILES + PLOT_FILES, "summary.json")) as stage:
+    with _writing(_staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json")) as stage:
         sol = solver.solve(model, params, on_failure="return")
         files = list(sol.save(stage.folder).values())
         if not args.no_plots:
-            files += save_plots(sol, stage.folder)
+            from .plots import save_plots
+
+            files += save_plots(sol, stage.folder, args.fmt)
     status = 0 if sol.complete else 1
     _report(sol, out, [stage.final(f) for f in files], stage.note)
+    if args.animate:
+        _animate(out, None, None, None)
     if sol.status is Status.SUSPECT:
         print(f"kneedae: run SUSPECT, {sol.error}; the results are in {out} (summary.json status \"suspect\")",
               file=sys.stderr)
@@ -478,12 +573,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
     check_settings(steps, rtols)
     variants = variants_of(args.methods) if args.methods else DEFAULT_VARIANTS
     out = Path(args.out)
-    with _writing(_staging(out, COMPARE_FILES, "compare.csv")) as stage:
+    figure = _figure_name(COMPARE_FILES[1], args.fmt)
+    with _writing(_staging(out, _in_every_format(COMPARE_FILES), "compare.csv")) as stage:
         result = compare(params, steps=steps, rtols=rtols, variants=variants)
         write_csv(result, stage.folder / COMPARE_FILES[0])
-        plot_work_precision(result.rows, stage.folder / COMPARE_FILES[1], params)
+        plot_work_precision(result.rows, stage.folder / figure, params)
     _report_comparison(result)
-    print(f"wrote {', '.join(str(out / f) for f in COMPARE_FILES)}")
+    print(f"wrote {out / COMPARE_FILES[0]}, {out / figure}")
     return 0
 
 
@@ -525,7 +621,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     params, _ = _load(args)
     experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
     out = Path(args.out)
-    stage = _staging(out, _fit_files(1 + len(experiments)), "fit.json")
+    stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json")
     try:
         with _writing(stage):  # a failed fit removes an earlier fit's files: they must not pass for this one's
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
@@ -534,7 +630,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments)
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
-                files += [out / f.name for f in _fit_figures(result, stage.folder)]
+                files += [out / f.name for f in _fit_figures(result, stage.folder, args.fmt)]
     except ParameterError as err:
         if err.key == "free":
             raise UserError(f"--free = {show(err.value)}: {err.reason}") from None
@@ -567,22 +663,62 @@ def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
         raise
 
 
-def _fit_figures(result: Any, folder: Path) -> list[Path]:
-    from .fitting.figures import plot_profiles, plot_starts
-    from .plots import plot_fit
+def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
+    """The fit's figures in ``folder``, in the format ``fmt``: fit.png (and one per further experiment),
+    starts.png with several starts, profiles.png with profiles."""
+    from .plots import plot_fit, plot_profiles, plot_starts
 
-    files = [folder / "fit.png"]
-    plot_fit(result, files[0])
-    for i in range(1, len(result.experiments)):
-        files.append(folder / f"fit_{i + 1}.png")
-        plot_fit(result.for_experiment(i), files[-1])
+    figures = [("fit.png", plot_fit, result)]
+    figures += [(f"fit_{i + 1}.png", plot_fit, result.for_experiment(i)) for i in range(1, len(result.experiments))]
     if len(result.starts) > 1:
-        files.append(folder / "starts.png")
-        plot_starts(result, files[-1])
+        figures.append(("starts.png", plot_starts, result))
     if result.profiles:
-        files.append(folder / "profiles.png")
-        plot_profiles(result, files[-1])
+        figures.append(("profiles.png", plot_profiles, result))
+    files = []
+    for name, plot, what in figures:
+        files.append(folder / _figure_name(name, fmt))
+        plot(what, files[-1])
     return files
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from .plots import plot_geometry
+    from .plots.geometry import pose_summary
+
+    params, _ = _load(args)
+    out = Path(args.out)
+    figure = _figure_name("geometry.png", args.fmt)
+    with _writing(_staging(out, _in_every_format(("geometry.png",)), figure)) as stage:
+        plot_geometry(params, stage.folder / figure)
+    print("\n".join(pose_summary(params)))
+    print(f"wrote {out / figure}{stage.note}")
+    return 0
+
+
+def _animate(results: Path, out: str | None, fps: float | None, speed: float | None) -> Path:
+    from .plots.animation import (
+        DEFAULT_FPS,
+        DEFAULT_SPEED,
+        default_output,
+        load_recording,
+        write_animation,
+        writer_note,
+    )
+
+    recording = load_recording(results)
+    target = Path(out) if out is not None else default_output(results)
+    print(writer_note(target), flush=True)
+    try:
+        path = write_animation(recording, target, fps or DEFAULT_FPS, speed or DEFAULT_SPEED, progress=True)
+    except OSError as err:
+        raise UserError(f"cannot write --out {str(target)!r}: {err.strerror or err}") from None
+    print(f"wrote {path}")
+    return path
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    _animate(Path(args.results), args.out, args.fps, args.speed)
+    return 0
 
 
 def cmd_study(args: argparse.Namespace) -> int:
@@ -595,8 +731,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     out = Path(args.out if args.out is not None else STUDY_OUT.format(name=args.name))
     if args.name != "report":
         names = study_files(args.name, params.ligament_names)
-        with _writing(_staging(out, names, names[-1])) as stage:
-            files = [stage.final(f) for f in run_study(args.name, params, stage.folder)]
+        with _writing(_staging(out, _in_every_format(names), names[-1])) as stage:
+            files = [stage.final(f) for f in run_study(args.name, params, stage.folder, fmt=args.fmt)]
     else:  # REPORT.md in --out, replaced whole (write_report)
         sources: Any = Path(args.sources) if args.sources is not None else \
             {name: Path(STUDY_OUT.format(name=name)) for name in SOURCE_STUDIES}
@@ -622,7 +758,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         spec = load_spec(args.spec)
         out = Path(args.out) if args.out else Path("results") / Path(args.spec).stem
         result = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                           progress=not args.quiet)
+                           progress=not args.quiet, fmt=args.fmt)
     except SweepError as err:
         raise UserError(str(err)) from None
     except SweepInterrupted as err:  # Ctrl-C or SIGTERM: the shell's statuses for them

@@ -15,7 +15,7 @@ import copy
 import math
 import re
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -26,13 +26,17 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from .errors import ParameterError
+from .profiles import fit_profiles, resolve_paths
 from .schema import (
+    BLANKEVOORT_DEFAULTS,
     LIGAMENT,
     LIGAMENTS_TABLE,
     LOAD_SHAPES,
     MAX_NAME_LENGTH,
+    REFERENCE_KEYS,
     SECTIONS,
     Field,
+    field_of,
     ligament_names,
     read_float,
     steps_problem,
@@ -60,8 +64,10 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     for section in raw:
         if section not in SECTIONS and section != "ligaments":
             raise ParameterError(section, raw[section], "unknown section")
-    out: dict[str, Any] = {section: _table(section, raw.get(section), fields) for section, fields in SECTIONS.items()}
+    out: dict[str, Any] = {section: _table(section, raw.get(section, {} if _defaulted(fields) else None), fields)
+                           for section, fields in SECTIONS.items()}
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
+    fit_profiles(out)  # profiles given as points: their polynomials and domains, or a one-line refusal
     dt, t_end, duration = out["simulation"]["dt"], out["simulation"]["t_end"], out["load"]["duration"]
     if dt > t_end:
         raise ParameterError("simulation.dt", dt, f"larger than simulation.t_end = {t_end}")
@@ -97,6 +103,11 @@ def _check_inertia(body: dict[str, float]) -> None:
                              "(solving the equations of motion squares it)")
 
 
+def _defaulted(fields: tuple[Field, ...]) -> bool:
+    """Whether every key of a table has a default or may be absent, so that the table itself may be."""
+    return all(f.default is not None or f.optional for f in fields)
+
+
 def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]:
     """One table checked field by field: unknown keys, missing keys, each value."""
     if not isinstance(table, Mapping):
@@ -108,6 +119,9 @@ def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]
     out: dict[str, Any] = {}
     for f in fields:
         if f.name not in table:
+            if f.default is not None:
+                out[f.name] = f.clean(f"{prefix}.{f.name}", f.default)
+                continue
             if f.optional:
                 continue
             raise ParameterError(f"{prefix}.{f.name}", None, "missing")
@@ -130,7 +144,20 @@ def _validate_ligaments(table: Any) -> dict[str, Any]:
             raise ParameterError(prefix, name, "a ligament name must be a plain identifier")
         if len(name) > MAX_NAME_LENGTH:
             raise ParameterError(prefix, name, f"a ligament name has at most {MAX_NAME_LENGTH} characters")
-        out[name] = _table(prefix, entry, LIGAMENT)
+        out[name] = _ligament(prefix, entry)
+    return out
+
+
+def _ligament(prefix: str, entry: Mapping[str, Any]) -> dict[str, Any]:
+    """One ligament's table: its law's defaults filled in, at most one way of giving its slack length."""
+    out = _table(prefix, entry, LIGAMENT)
+    if out["law"] == "blankevoort":
+        for key, value in BLANKEVOORT_DEFAULTS.items():
+            out.setdefault(key, value)
+    given = [k for k in REFERENCE_KEYS if k in out]
+    if len(given) > 1:
+        raise ParameterError(f"{prefix}.{given[1]}", out[given[1]], f"the slack length is set once: "
+                             f"{prefix}.{given[0]} is given too")
     return out
 
 
@@ -146,11 +173,21 @@ class Parameters:
 
     def __init__(self, data: Mapping[str, Any]):
         self._data = _validate(data)
+        self._derived: dict[str, Any] = {}
+
+    def derived(self, name: str, compute: Callable[[], Any]) -> Any:
+        """A value computed from this set alone (e.g. the model's initial state), computed on first use
+        and kept: a set never changes, so neither does the value. Its holder must not change it."""
+        try:
+            return self._derived[name]
+        except KeyError:
+            value = self._derived[name] = compute()
+            return value
 
     @property
     def data(self) -> dict[str, Any]:
         """A deep copy of the nested mapping."""
-        return copy.deepcopy(self._data)
+        return _tree_copy(self._data)
 
     @property
     def ligament_names(self) -> list[str]:
@@ -163,7 +200,9 @@ class Parameters:
             if not isinstance(node, dict) or part not in node:
                 raise KeyError(key)
             node = node[part]
-        return copy.deepcopy(node)
+        if isinstance(node, (float, int, str)):  # immutable: no copy (most reads, and the hot ones)
+            return node
+        return _tree_copy(node)
 
     def __contains__(self, key: str) -> bool:
         try:
@@ -176,8 +215,15 @@ class Parameters:
         """A new set with dotted keys replaced; raises :class:`ParameterError` on a bad one."""
         data = self.data
         for key, value in changes.items():
+            _check_not_fitted(data, key, value, changes)
             _set_dotted(data, key, value)
         return Parameters(data)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"_data": self._data}  # what is derived is computed again where it is needed
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._data, self._derived = state["_data"], {}
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Parameters) and self._data == other._data
@@ -204,6 +250,16 @@ class Parameters:
         Path(path).write_text(self.to_toml())
 
 
+def _tree_copy(node: Any) -> Any:
+    """A deep copy of validated data (dicts, lists, numbers, strings), several times faster than
+    :func:`copy.deepcopy`, which a parameter set's reads and updates would otherwise spend most time in."""
+    if isinstance(node, dict):
+        return {k: _tree_copy(v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_tree_copy(v) for v in node]
+    return node
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
@@ -214,6 +270,15 @@ def _toml_value(value: Any) -> str:
 
 def _toml_table(name: str, table: Mapping[str, Any]) -> list[str]:
     return [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+
+
+def _check_not_fitted(data: dict[str, Any], key: str, value: Any, changes: Mapping[str, Any]) -> None:
+    """A profile fitted to points follows its points: setting its coefficients or domain is refused."""
+    section, _, name = key.partition(".")
+    if section in ("femur", "tibia") and name.split("[")[0] in ("profile", "domain") and \
+            "points" in data[section] and f"{section}.points" not in changes:
+        raise ParameterError(key, value, f"{section}.{name.split('[')[0]} is fitted to {section}.points: change the "
+                             "points instead")
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
@@ -230,7 +295,7 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
         node = node[part]
         if not isinstance(node, dict):
             raise ParameterError(key, value, "unknown key")
-    if parts[-1] not in node and not (parts[0] == "ligaments" and len(parts) in (2, 3)):
+    if parts[-1] not in node and not (parts[0] == "ligaments" and len(parts) in (2, 3)) and field_of(key) is None:
         raise ParameterError(key, value, "unknown key")
     node[parts[-1]] = value
 
@@ -244,7 +309,18 @@ def _merge(base: dict[str, Any], extra: Mapping[str, Any], prefix: str = "") -> 
 
 
 def preset(name: str = "paper") -> Parameters:
-    """A parameter set shipped with the package (``paper``)."""
+    """A parameter set shipped with the package (``paper``); read and checked once, then shared (a
+    :class:`Parameters` is never changed)."""
+    found = _PRESETS.get(name)
+    if found is None:
+        found = _PRESETS[name] = _read_preset(name)
+    return found
+
+
+_PRESETS: dict[str, Parameters] = {}
+
+
+def _read_preset(name: str) -> Parameters:
     folder = resources.files("kneedae.presets")
     if not (len(name) <= MAX_NAME_LENGTH and _PRESET_NAME.fullmatch(name)):
         names = sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
@@ -296,6 +372,7 @@ def load_parameters(
     data = preset().data
     if path is not None:
         raw = _read_file(path)
+        resolve_paths(raw, Path(path).parent)  # a points file is named relative to the parameter file
         base = raw.pop("preset", "paper")
         if base == "none":
             data = {}

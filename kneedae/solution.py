@@ -13,9 +13,10 @@ from typing import Any
 import numpy as np
 
 from .errors import SimulationError
-from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS
+from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS, CONTACT_COLUMNS
 from .outputs import Staging, json_text
 from .parameters import Parameters
+from .profiles import fit_report
 from .provenance import parameters_digest, versions
 
 __all__ = ["SOLUTION_FILES", "EventRecord", "Record", "Solution", "SolverStats", "Status", "Termination"]
@@ -89,13 +90,15 @@ class Status(str, Enum):
 
 @dataclass(frozen=True)
 class EventRecord(Record):
-    """A model event met during a run: its name (``lift-off``, ``tibia-domain-upper``), its cause,
-    the time located inside the step, and the value of its quantity there."""
+    """A model event met during a run: its name (``lift-off``, ``tibia-domain-upper``, ``contact-loss``),
+    its cause, the time located inside the step, the value of its quantity there, and whether it ended
+    the run (``terminal``; a contact loss or re-contact of compliant contact does not)."""
 
     name: str
     cause: str
     time: float
     value: float
+    terminal: bool = True
 
 
 @dataclass(frozen=True)
@@ -171,10 +174,12 @@ class Solution:
     termination : Termination or None
         None for a complete run.
     events : tuple of EventRecord
-        Model events met (a terminal one ends the run).
-    load_work, friction_work : (n,) arrays or None
-        Work of the load and of friction from t = 0 (J), when the solver integrates it (IDAS does,
-        as quadratures); None otherwise, and :meth:`energy_balance` then uses the trapezoidal rule.
+        Model events met, in time order (a terminal one ends the run; the others, contact loss and
+        re-contact of compliant contact, are recorded and the run goes on).
+    load_work, friction_work, damping_work : (n,) arrays or None
+        Work of the load, of friction and of the contact's and ligaments' damping from t = 0 (J), when
+        the solver integrates it (IDAS does, as quadratures); None otherwise, and :meth:`energy_balance`
+        then uses the trapezoidal rule.
     series : mapping of str to (n,) arrays
         Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
     """
@@ -198,8 +203,9 @@ class Solution:
     load_work: np.ndarray | None = None
     friction_work: np.ndarray | None = None
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
+    damping_work: np.ndarray | None = None
 
-    _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work")
+    _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
     def __post_init__(self) -> None:
         for name in self._ARRAYS:
@@ -246,9 +252,14 @@ class Solution:
 
     @property
     def trajectory_columns(self) -> list[str]:
-        """Columns of ``trajectory.csv``, in order."""
+        """Columns of ``trajectory.csv``, in order: the paper's, then ``penetration`` and
+        ``penetration_rate`` under a compliant contact law and ``strain_<name>`` for every ligament when
+        one follows the Blankevoort law."""
+        extra = list(CONTACT_COLUMNS) if self.params["contact.law"] != "rigid" else []
+        if any(self.params[f"ligaments.{m}.law"] != "quadratic" for m in self.ligaments):
+            extra += [f"strain_{m}" for m in self.ligaments]
         return (["t"] + list(BASE_COLUMNS) + [f"length_{m}" for m in self.ligaments]
-                + [f"force_{m}" for m in self.ligaments])
+                + [f"force_{m}" for m in self.ligaments] + extra)
 
     def trajectory(self) -> np.ndarray:
         """The ``trajectory.csv`` table as an array."""
@@ -260,29 +271,29 @@ class Solution:
         return np.max(np.abs(np.column_stack([self[c] for c in CONSTRAINT_COLUMNS])), axis=1)
 
     def energy_balance(self) -> np.ndarray:
-        """Kinetic + strain + potential energy minus the work of load and friction, from t = 0 (J).
+        """Kinetic + strain + potential energy minus the work of load, friction and damping, from t = 0 (J).
 
-        The work is the solver's own quadrature when it has one (:attr:`load_work`), else the
-        trapezoidal integral of the powers over the output grid, whose error (about 5e-7 J on the
-        default grid) is then part of the balance. With mu = 0 it is constant for the exact solution.
+        The strain energy is the ligaments' and, under compliant contact, the cartilage's; the damping is
+        the contact's and the Blankevoort ligaments' (both zero under the paper's laws). The work is the
+        solver's own quadrature when it has one (:attr:`load_work`), else the trapezoidal integral of the
+        powers over the output grid, whose error (about 5e-7 J on the default grid) is then part of the
+        balance. Without friction and damping it is constant for the exact solution.
         """
         energy = self["kinetic_energy"] + self["strain_energy"] + self["potential_energy"]
         if self.load_work is not None and self.friction_work is not None:
             work = self.load_work + self.friction_work
+            if self.damping_work is not None:
+                work = work + self.damping_work
         else:
-            power = self["load_power"] + self["friction_power"]
+            power = self["load_power"] + self["friction_power"] + self["damping_power"]
             work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(self.t))])
         return energy - work - energy[0]
 
     # --- files -------------------------------------------------------------------------------
 
-    def summary(self) -> dict[str, Any]:
-        """The content of ``summary.json``.
-
-        With the run's status, settings, peaks and statistics, ``versions`` (kneedae, CasADi, numpy,
-        Python) and ``parameters_digest``, the SHA-256 of the canonical JSON of the parameters
-        (:func:`kneedae.provenance.parameters_digest`).
-        """
+    def extremes(self) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+        """The peak of the contact force and of each ligament's force, and the minimum flexion, each as
+        ``{"value": ..., "time": ...}`` (the first time it is reached): ``(peaks by column, min flexion)``."""
         peak = {}
         for name in ["contact_force"] + [f"force_{m}" for m in self.ligaments]:
             values = self[name]
@@ -290,6 +301,18 @@ class Solution:
             peak[name] = {"value": float(values[i]), "time": float(self.t[i])}
         flex = self["flexion_deg"]
         i_min = int(np.argmin(flex))
+        return peak, {"value": float(flex[i_min]), "time": float(self.t[i_min])}
+
+    def summary(self) -> dict[str, Any]:
+        """The content of ``summary.json``.
+
+        With the run's status, settings, peaks and statistics, the events met (``events``: name, cause,
+        time, value, terminal), the residuals of the profiles fitted to points (``profile_fit``, empty
+        for profiles given by coefficients; :func:`kneedae.profiles.fit_report`), ``versions`` (kneedae,
+        CasADi, numpy, Python) and ``parameters_digest``, the SHA-256 of the canonical JSON of the
+        parameters (:func:`kneedae.provenance.parameters_digest`).
+        """
+        peak, min_flexion = self.extremes()
         return {
             "status": "complete" if self.complete else "suspect" if self.status is Status.SUSPECT else "incomplete",
             "error": self.error,
@@ -301,8 +324,9 @@ class Solution:
             "t_end": float(self.t[-1]),
             "wall_time_s": self.wall_time,
             "peak": peak,
-            "min_flexion_deg": {"value": float(flex[i_min]), "time": float(self.t[i_min])},
+            "min_flexion_deg": min_flexion,
             "max_constraint_residual": float(np.max(self.constraint_residual)),
+            "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),

@@ -355,13 +355,21 @@ def _subparser(name: str):
 
 
 def _check_synopsis(block: Block) -> None:
-    """A ``kneedae COMMAND [--option ...]`` synopsis names only options that COMMAND has."""
-    words = block.text.split()
-    assert words[:1] == ["kneedae"], f"{block.where}: a text block must be a kneedae synopsis"
-    sub = _subparser(words[1])
-    known = {opt for a in sub._actions for opt in a.option_strings}
-    named = set(re.findall(r"(?<![\w-])--[a-z][\w-]*", block.text))
-    assert named <= known, f"{block.where}: unknown options {sorted(named - known)}"
+    """A ``kneedae COMMAND [--option ...]`` synopsis names only options that COMMAND has; a line that does not
+    start with ``kneedae`` continues the synopsis above it."""
+    synopses: list[str] = []
+    for line in block.text.splitlines():
+        if line.startswith("kneedae "):
+            synopses.append(line)
+        else:
+            assert synopses, f"{block.where}: a text block must be a kneedae synopsis"
+            synopses[-1] += " " + line
+    assert synopses, f"{block.where}: a text block must be a kneedae synopsis"
+    for text in synopses:
+        sub = _subparser(text.split()[1])
+        known = {opt for a in sub._actions for opt in a.option_strings}
+        named = set(re.findall(r"(?<![\w-])--[a-z][\w-]*", text))
+        assert named <= known, f"{block.where}: unknown options {sorted(named - known)}"
 
 
 def _parse_only(block: Block) -> None:

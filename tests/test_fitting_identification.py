@@ -10,16 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_fitting import _targets as _targets_at
+from test_fitting import _write_csv
 
 import kneedae as kd
 from kneedae import cli, fitting
-from kneedae.fitting import Experiment, FreeParameter, Targets, fit, lsq, sample
+from kneedae.fitting import Experiment, FreeParameter, Targets, fit, lsq
 from kneedae.fitting.engines import Solve, bounds
 from kneedae.fitting.profile import IDENTIFIABLE, PRACTICAL, STRUCTURAL, Profile, profile_side
 from kneedae.fitting.starts import start_points
 from kneedae.fitting.statistics import noise_levels
-from test_fitting import _targets as _targets_at
-from test_fitting import _write_csv
 
 FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
 TIMES = np.arange(1, 201) * 1e-3

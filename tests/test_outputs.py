@@ -51,7 +51,7 @@ def test_a_write_failure_halfway_leaves_no_new_file_and_no_stale_summary(tmp_pat
         def plot(sol, path):
             raise _no_space(path)
 
-        monkeypatch.setattr("kneedae.plots.plot_ligament_forces", plot)
+        monkeypatch.setattr("kneedae.plots.series.plot_ligament_forces", plot)
     assert main(["simulate", *SHORT, "--out", str(out)]) == 1
     err = capsys.readouterr().err
     where_text = "cannot write ligament_forces.png into" if where == "plot" else "cannot write into"
@@ -69,7 +69,7 @@ def test_an_interrupted_run_leaves_nothing_that_looks_finished(tmp_path, capsys,
     def interrupt(sol, path):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("kneedae.plots.plot_contact_vs_flexion", interrupt)
+    monkeypatch.setattr("kneedae.plots.series.plot_contact_vs_flexion", interrupt)
     assert main(["simulate", *SHORT, "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert err.startswith("kneedae: interrupted; this run's files were not written (removed the earlier ")

@@ -37,14 +37,17 @@ def test_scripts_that_write_committed_files_do_so_only_when_asked(name, monkeypa
     assert "--write-committed" in out and "./results/" in out  # the default is under ./results
 
 
+@pytest.mark.slow  # it runs the worked fit again
 def test_make_figures_writes_under_results_by_default(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", [str(STUDIES / "make_figures.py")])
     with pytest.raises(SystemExit) as stop:
         runpy.run_path(str(STUDIES / "make_figures.py"), run_name="__main__")
     assert stop.value.code == 0
-    assert sorted(p.name for p in (tmp_path / "results" / "figures").iterdir()) == [
-        "default_contact_vs_flexion.png", "default_ligament_forces.png", "model.png"]
+    out = tmp_path / "results" / "figures"
+    assert sorted(p.name for p in out.iterdir()) == [
+        "compare", "default_contact_vs_flexion.png", "default_ligament_forces.png", "fit", "model.png"]
+    assert (out / "compare" / "work_precision.png").exists() and (out / "fit" / "fit.png").exists()
 
 
 def test_counts_are_singular_for_one():

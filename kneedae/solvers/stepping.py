@@ -23,7 +23,9 @@ twelve entries are always ``q, s, N, v, a``), the residual of the six equations 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -34,8 +36,21 @@ import numpy as np
 
 from .. import codegen
 from ..model import KneeModel
-from ..solution import SolverStats
-from .base import Failure, Located, March, Run, Settings, Solver, component, crossing, load_jumps, with_breaks
+from ..parameters import Parameters
+from ..solution import Solution, SolverStats
+from .base import (
+    Failure,
+    Located,
+    March,
+    Run,
+    Settings,
+    Solver,
+    component,
+    event_crossings,
+    load_jumps,
+    locate_crossing,
+    with_breaks,
+)
 
 if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
@@ -47,6 +62,17 @@ RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
 def parts(x):
     """``(q, s, N, v, a)`` from the head of a scheme's state (numpy or CasADi)."""
     return x[0:3], x[3:5], x[5], x[6:9], x[9:12]
+
+
+def contact_rows(model: KneeModel, motion, scale, q, v, s, N, p):
+    """The six step equations: the equations of motion ``motion``, already scaled into metres and radians,
+    then the model's contact equations: the rigid constraints (3), or, under compliant contact, the
+    closest-point conditions (2) and the force law N - law = 0, in newtons, times ``scale`` (metres per
+    newton, as the translational equations of motion are scaled)."""
+    rows = [motion, model.constraints(q, s, p)]
+    if model.structure.compliant:
+        rows.append(model.force_law(q, v, s, N, p) * scale)
+    return ca.vertcat(*rows)
 
 
 @dataclass(frozen=True)
@@ -181,44 +207,101 @@ class Scheme(ABC):
 
 
 class Marcher:
-    """Steps of a scheme by pieces of :data:`codegen.SIZES`, compiled or on the virtual machine."""
+    """Steps of a scheme by pieces of :data:`codegen.SIZES`, compiled or on the virtual machine, with the
+    model's outputs at each new state computed in the same call (no second pass over the run)."""
 
-    def __init__(self, step: ca.Function, libraries: codegen.Libraries, compiled: bool, label: str):
+    def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
+                 label: str):
         self.step = step
-        marches = []
+        xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
+        p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
+        x, worst, g = step(xn, t, h, p, l)
+        q, s, N, v, _ = parts(x)
+        with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
+                                   [x, worst, g, outputs(q, s, N, v, t, p, l)])
+        marches, batches = [], []
         for size in codegen.SIZES:
             x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
-            p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
-            X, W, G = step.mapaccum(f"{label}_accum_{size}", size, [0], [0])(x0, ts, hs, ca.repmat(p, 1, size),
-                                                                             ca.repmat(l, 1, size))
-            marches.append(ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G]))
-        built = libraries.build(label, marches) if compiled else None
+            X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
+                x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
+            march = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
+            marches.append(march)
+            # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
+            batches.append(march.map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], []))
+        built = libraries.build(label, marches + batches) if compiled else None
         self.compiled = built is not None
         if built is not None:
             self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
+            self._batch_evaluators = {size: codegen.Evaluator(built[f"{label}_batch_{size}"])
+                                      for size in codegen.SIZES}
         self._functions = dict(zip(codegen.SIZES, marches))
+        self._batch_functions = dict(zip(codegen.SIZES, batches))
 
     def function(self, size: int) -> ca.Function:
         """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
 
-        ``(x_0, t (1 x size), h (1 x size), p, l) -> (X, worst, G)``: the states after each step,
-        each step's largest scaled residual and the event indicators at each new state.
+        ``(x_0, t (1 x size), h (1 x size), p, l) -> (X, worst, G, Y)``: the states after each step,
+        each step's largest scaled residual, the event indicators and the outputs at each new state.
         """
         return self._evaluators[size].function if self.compiled else self._functions[size]
 
-    def __call__(self, states: np.ndarray, worst: np.ndarray, g: np.ndarray, t: np.ndarray, h: np.ndarray,
-                 first: int, n: int, p: np.ndarray, l: np.ndarray) -> None:  # noqa: E741
-        """Steps ``first`` to ``first + n`` in place: ``states[first + 1:first + n + 1]``, and
-        ``worst``, ``g`` of each step; ``t`` and ``h`` are each step's end time and length."""
+    def __call__(self, rows: Rows, t: np.ndarray, h: np.ndarray, first: int, n: int, p: np.ndarray,
+                 l: np.ndarray) -> None:  # noqa: E741
+        """Steps ``first`` to ``first + n`` in place: ``rows.states[first + 1:first + n + 1]`` and their
+        outputs, and ``worst``, ``g`` of each step; ``t`` and ``h`` are each step's end time and length."""
         for start, size in codegen.pieces(n):
             k = first + start
+            new, steps = slice(k + 1, k + size + 1), slice(k, k + size)
             if self.compiled:
-                self._evaluators[size]([states[k], t[k:k + size], h[k:k + size], p, l],
-                                       [states[k + 1:k + size + 1], worst[k:k + size], g[k:k + size]])
+                self._evaluators[size]([rows.states[k], t[steps], h[steps], p, l],
+                                       [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
                 continue
-            X, W, G = self._functions[size](states[k], t[None, k:k + size], h[None, k:k + size], p, l)
-            states[k + 1:k + size + 1], worst[k:k + size], g[k:k + size] = np.array(X).T, np.array(W).ravel(), \
-                np.array(G).T
+            X, W, G, Y = self._functions[size](rows.states[k], t[None, steps], h[None, steps], p, l)
+            rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
+                np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
+
+
+    def batch(self, rows: Sequence[Rows], t: np.ndarray, h: np.ndarray, n: int, P: np.ndarray,
+              L: np.ndarray) -> None:
+        """Steps 0 to ``n`` of :data:`BATCH` runs on the same steps in one call per piece, in place (each
+        run's numbers exactly those of :meth:`__call__`: the same compiled step, run for each). ``P`` and
+        ``L`` hold the runs' parameter vectors and reference lengths, one row each."""
+        width = rows[0].states.shape[1]
+        for k, size in codegen.pieces(n):
+            x0 = np.ascontiguousarray(np.stack([r.states[k] for r in rows]))
+            steps = slice(k, k + size)
+            X, W = np.empty((BATCH * size, width)), np.empty(BATCH * size)
+            G, Y = np.empty((BATCH * size, rows[0].g.shape[1])), np.empty((BATCH * size, rows[0].y.shape[1]))
+            if self.compiled:
+                self._batch_evaluators[size]([x0, t[steps], h[steps], P, L], [X, W, G, Y])
+            else:
+                out = self._batch_functions[size](x0.T, t[None, steps], h[None, steps], P.T, L.T)
+                X, W, G, Y = (np.array(o).T for o in out)
+                W = W.ravel()
+            for j, r in enumerate(rows):
+                own = slice(j * size, (j + 1) * size)
+                r.states[k + 1:k + size + 1], r.worst[steps], r.g[steps], r.y[k + 1:k + size + 1] = \
+                    X[own], W[own], G[own], Y[own]
+
+
+#: Runs a batched march takes side by side (:meth:`Marcher.batch`, :meth:`SteppingSolver.solve_many`).
+BATCH = 8
+
+
+@dataclass
+class Rows:
+    """What a march fills, row by row: the states (row 0 the start), their outputs, and per step its largest
+    scaled residual and the event indicators at its new state."""
+
+    states: np.ndarray
+    y: np.ndarray
+    worst: np.ndarray
+    g: np.ndarray
+
+    @classmethod
+    def empty(cls, steps: int, state_size: int, outputs: int, events: int) -> Rows:
+        return cls(np.empty((steps + 1, state_size)), np.empty((steps + 1, outputs)), np.full(steps, np.nan),
+                   np.empty((steps, events)))
 
 
 class _GiveUp(Exception):
@@ -264,8 +347,8 @@ class SteppingSolver(Solver):
         """The marches of this method on ``model`` (compiled when the settings ask for it), built once."""
         key = ("marcher", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled)
         label = self.name.replace("-", "_")
-        return model.artifact(key, lambda: Marcher(self._step(model), model.libraries, bool(self.settings.compiled),
-                                                    label))
+        return model.artifact(key, lambda: Marcher(self._step(model), model.outputs, model.libraries,
+                                                    bool(self.settings.compiled), label))
 
     # --- the march -------------------------------------------------------------------------------
 
@@ -292,6 +375,63 @@ class SteppingSolver(Solver):
             return self._march(run, restarts)
         return self._march(dataclasses.replace(run, grid=nodes), restarts).on_rows(keep)
 
+    def solve_many(self, model: KneeModel, cases: Sequence[Parameters], t_end: float | None = None
+                   ) -> list[Solution]:
+        """Each case as ``solve(model, params, t_end, on_failure="return")`` solves it, :data:`BATCH` runs at a
+        time side by side where they share their steps (no jump of the load, no event at t = 0).
+
+        A batch marches every run to the end in one compiled call per piece; a run that meets a terminal
+        event or a step that does not converge in it is solved again alone (its batch result is dropped), so every
+        solution is the one :meth:`solve` gives, bit for bit. Cases left over from whole batches run alone.
+        """
+        runs = [self.prepare(model, p, t_end) for p in cases]
+        out: list[Solution | None] = [None] * len(runs)
+        groups: dict[bytes, list[int]] = {}
+        for i, run in enumerate(runs):
+            if len(run.grid) > 1 and not load_jumps(run.params, run.t_end) and \
+                    self._terminal_at_start(run, run.init.g) is None:
+                groups.setdefault(run.grid.tobytes(), []).append(i)
+        for members in groups.values():
+            for first in range(0, len(members) - BATCH + 1, BATCH):
+                batch = members[first:first + BATCH]
+                start = time.perf_counter()
+                marches = self._march_batch([runs[i] for i in batch])
+                share = (time.perf_counter() - start) * (BATCH - 1) / BATCH  # the wall time of the others
+                for i, march in zip(batch, marches):
+                    if march is not None:
+                        out[i] = self._solution(runs[i], march, start + share)
+        for i, run in enumerate(runs):
+            if out[i] is None:
+                out[i] = self._solution(run, self.march(run), time.perf_counter())
+        return [sol for sol in out if sol is not None]
+
+    def _march_batch(self, runs: Sequence[Run]) -> list[March | None]:
+        """:data:`BATCH` runs on the same steps marched together to the end: each run's march, or None where
+        it met a terminal event or an unconverged step (to be solved alone). Non-terminal events (contact
+        loss and re-contact) are located as the run alone locates them."""
+        model, grid = runs[0].model, runs[0].grid
+        scheme, marcher = self.scheme(model), self.marcher(model)
+        n = len(grid) - 1
+        rows = [Rows.empty(n, scheme.state_size, model.outputs.size1_out(0), len(model.events)) for _ in runs]
+        for r, run in zip(rows, runs):
+            init = run.init
+            r.states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a),
+                                     float(grid[1] - grid[0]), init.p, init.l)
+            r.y[0] = init.y
+        P = np.ascontiguousarray(np.stack([run.init.p for run in runs]))
+        L = np.ascontiguousarray(np.stack([run.init.l for run in runs]))
+        marcher.batch(rows, grid[1:], np.diff(grid), n, P, L)
+        counts = {"chunks": -(-n // self.settings.chunk), "step_retries": 0, "steps_redone": 0}
+        out: list[March | None] = []
+        for run, r in zip(runs, rows):
+            if not (scheme.linearised or self._first_unconverged(r.worst, 0, n) is None):
+                out.append(None)
+                continue
+            met, terminal = self._events(run, r.states, r.g, run.init.g, 0, n)
+            out.append(None if terminal is not None else
+                       self._stopped(run, r, n + 1, dict(counts), marcher, events=met))
+        return out
+
     def _restarted(self, run: Run, x: np.ndarray, row: int) -> np.ndarray:
         h = float(run.grid[row + 1] - run.grid[row])
         return np.array(self.restart_function(run.model)(x, run.grid[row], h, run.init.p, run.init.l)).ravel()
@@ -300,63 +440,75 @@ class SteppingSolver(Solver):
         model, grid, init = run.model, run.grid, run.init
         scheme, marcher = self.scheme(model), self.marcher(model)
         n_steps = len(grid) - 1
-        states = np.empty((n_steps + 1, scheme.state_size))
+        rows = Rows.empty(n_steps, scheme.state_size, model.outputs.size1_out(0), len(model.events))
         h0 = float(grid[1] - grid[0]) if len(grid) > 1 else 0.0
-        states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h0, init.p, init.l)
-        worst = np.full(n_steps, np.nan)
-        g = np.empty((n_steps, len(model.events)))
+        rows.states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h0, init.p, init.l)
+        rows.y[0] = init.y
         counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0}
         done = checked = 0
         before_restart: dict[int, np.ndarray] = {}
-        if np.any(np.array(model.event_indicators(init.q, init.s, init.N, init.p)).ravel() <= 0):
-            return self._stopped(run, states, worst, 1, counts, marcher, self._located_at_start(run))
+        met: list[Located] = []  # non-terminal events, recorded on the way
+        at_start = self._terminal_at_start(run, init.g)
+        if at_start is not None:
+            return self._stopped(run, rows, 1, counts, marcher, at_start)
         while done < n_steps:
             if done in restarts:  # kept for output: the row holds the state before the jump, as IDAS's
-                before_restart[done] = states[done].copy()
-                states[done] = self._restarted(run, states[done], done)
+                before_restart[done] = rows.states[done].copy()
+                rows.states[done] = self._restarted(run, rows.states[done], done)
             n = min(self.settings.chunk, min((r for r in restarts if r > done), default=n_steps) - done)
-            marcher(states, worst, g, grid[1:], np.diff(grid), done, n, init.p, init.l)
+            marcher(rows, grid[1:], np.diff(grid), done, n, init.p, init.l)
             counts["chunks"] += 1
-            bad = None if scheme.linearised else self._first_unconverged(worst, done, done + n)
+            bad = None if scheme.linearised else self._first_unconverged(rows.worst, done, done + n)
             end = done + n if bad is None else bad
-            event = self._first_event(run, states, g, checked, end)
-            if event is not None:
-                row, found = event
-                return self._stopped(run, states, worst, row + 1, counts, marcher, found, restored=before_restart)
+            events, terminal = self._events(run, rows.states, rows.g, init.g, checked, end)
+            met += events
+            if terminal is not None:
+                row, found = terminal
+                return self._stopped(run, rows, row + 1, counts, marcher, found, restored=before_restart,
+                                     events=met)
             checked = end
             if bad is None:
                 done += n
                 continue
             counts["steps_redone"] += 1
             try:
-                states[bad + 1], worst[bad], g[bad] = self._halved(run, states[bad], bad, 0, counts)
+                rows.states[bad + 1], rows.worst[bad], rows.g[bad] = self._halved(run, rows.states[bad], bad, 0,
+                                                                                  counts)
             except _GiveUp as give_up:
                 failure = Failure(give_up.time, "newton", give_up.h,
                                   f"Newton did not converge from t = {give_up.time:.6g} s even with the step "
                                   f"halved {self.settings.max_halvings} times (smallest step in value); "
                                   f"{self.failure_advice()}")
-                return self._stopped(run, states, worst, bad + 1, counts, marcher, failure=failure,
-                                     restored=before_restart)
+                return self._stopped(run, rows, bad + 1, counts, marcher, failure=failure, restored=before_restart,
+                                     events=met)
+            rows.y[bad + 1] = self._outputs_at(run, rows.states[bad + 1], float(grid[bad + 1]))
             done = bad + 1
-        return self._stopped(run, states, worst, n_steps + 1, counts, marcher, restored=before_restart)
+        return self._stopped(run, rows, n_steps + 1, counts, marcher, restored=before_restart, events=met)
 
-    def _stopped(self, run: Run, states: np.ndarray, worst: np.ndarray, rows: int, counts: dict, marcher: Marcher,
+    def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
+        """The model's outputs at one state (where the compiled march did not compute them)."""
+        q, s, N, v, _ = parts(x)
+        return np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()
+
+    def _stopped(self, run: Run, rows: Rows, reached: int, counts: dict, marcher: Marcher,
                  event: Located | None = None, failure: Failure | None = None,
-                 restored: dict[int, np.ndarray] | None = None) -> March:
+                 restored: dict[int, np.ndarray] | None = None, events: list[Located] | None = None) -> March:
+        states = rows.states
         for row, x in (restored or {}).items():
             states[row] = x
-        accepted = worst[:rows - 1]
-        residual = math.nan if self.scheme(run.model).linearised or rows == 1 else float(np.nanmax(accepted))
-        breaks = load_breaks(run.grid[:rows], float(run.params["load.duration"]))
-        amplitude, at = period_2h_peak(states[:rows, 5], breaks=breaks)
-        stats = SteppingStats(steps=rows - 1, compiled=marcher.compiled, max_newton_residual=residual,
+        accepted = rows.worst[:reached - 1]
+        residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
+        breaks = load_breaks(run.grid[:reached], float(run.params["load.duration"]))
+        amplitude, at = period_2h_peak(states[:reached, 5], breaks=breaks)
+        stats = SteppingStats(steps=reached - 1, compiled=marcher.compiled, max_newton_residual=residual,
                               period_2h_amplitude=amplitude, **counts)
         suspect = None
         # The single linearisation is inexact by design (kept to reproduce the paper's procedure): not checked.
         if event is None and failure is None and not self.scheme(run.model).linearised:
-            suspect = self_check(states[:rows, 5], amplitude, float(run.grid[min(at, rows - 1)]), self.name)
+            suspect = self_check(states[:reached, 5], amplitude, float(run.grid[min(at, reached - 1)]), self.name)
         q, s, N, v, a = (states[:, 0:3], states[:, 3:5], states[:, 5], states[:, 6:9], states[:, 9:12])
-        return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect)
+        return March(reached, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect, outputs=rows.y,
+                     events=sorted(events or [], key=lambda e: e.time))
 
     def _first_unconverged(self, worst: np.ndarray, first: int, stop: int) -> int | None:
         ok = worst[first:stop] <= self.settings.abstol  # False for nan
@@ -381,23 +533,38 @@ class SteppingSolver(Solver):
 
     # --- events ----------------------------------------------------------------------------------
 
-    def _first_event(self, run: Run, states: np.ndarray, g: np.ndarray, checked: int,
-                     end: int) -> tuple[int, Located] | None:
-        """The first step in (checked, end] whose new state has an indicator <= 0, located inside it."""
-        crossed = np.any(g[checked:end] <= 0, axis=1)
-        if not crossed.any():
-            return None
-        k = checked + int(np.argmax(crossed))  # the step from row k to row k + 1
-        return k, self._locate(run, states, k, g[k])
+    def _events(self, run: Run, states: np.ndarray, g: np.ndarray, g0: np.ndarray, checked: int,
+                end: int) -> tuple[list[Located], tuple[int, Located] | None]:
+        """The events in steps (checked, end]: the non-terminal ones, each located inside its step, and the
+        first terminal one (its step and where it is located), before which they happened."""
+        events = run.model.events
+        before = g[checked - 1] if checked > 0 else g0
+        crossed = event_crossings(events, np.vstack([before, g[checked:end]]))
+        terminal_steps = np.flatnonzero(np.any(crossed[:, [e.terminal for e in events]], axis=1))
+        terminal = None
+        if terminal_steps.size:
+            k = checked + int(terminal_steps[0])  # the step from row k to row k + 1
+            terminal = k, self._locate(run, states, k, crossed[k - checked] & np.array([e.terminal for e in events]))
+        found = []
+        for j, i in zip(*np.nonzero(crossed)):
+            k = checked + int(j)
+            if events[i].terminal or (terminal is not None and k > terminal[0]):
+                continue
+            located = self._locate_one(run, states, k, int(i))
+            if terminal is None or located.time <= terminal[1].time:
+                found.append(located)
+        return found, terminal
 
-    def _located_at_start(self, run: Run) -> Located:
-        g = np.array(run.model.event_indicators(run.init.q, run.init.s, run.init.N, run.init.p)).ravel()
-        index = int(np.argmax(g <= 0))
-        return Located(index, 0.0, self._quantity(run, index, run.init.q, run.init.s, run.init.N, run.init.v, 0.0))
+    def _terminal_at_start(self, run: Run, g0: np.ndarray) -> Located | None:
+        """A terminal event whose indicator is already at or past zero at t = 0 (the run cannot start)."""
+        init = run.init
+        for index, event in enumerate(run.model.events):
+            if event.terminal and event.direction * g0[index] >= 0:
+                return Located(index, 0.0, self._quantity(run, index, init.q, init.s, init.N, init.v, 0.0))
+        return None
 
-    def _locate(self, run: Run, states: np.ndarray, k: int, g_end: np.ndarray) -> Located:
-        """The earliest zero of a crossing indicator inside step k, by regula falsi (Illinois) on the
-        method's interpolant."""
+    def _probe(self, run: Run, states: np.ndarray, k: int) -> tuple[float, Any]:
+        """Step k's length and the event indicators along it on the method's interpolant, as a function of tau."""
         h = float(run.grid[k + 1] - run.grid[k])
         probe = self._event_probe(run.model)
         ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
@@ -405,17 +572,32 @@ class SteppingSolver(Solver):
         def at(tau: float) -> np.ndarray:
             return np.array(probe(*ends, tau, h, run.init.p)).ravel()
 
-        best: tuple[float, int] | None = None
-        for i in np.flatnonzero(g_end <= 0):
-            tau = crossing(component(at, int(i)), 0.0, h)
-            if best is None or tau < best[0]:
-                best = (tau, int(i))
-        assert best is not None
-        tau, index = best
+        return h, at
+
+    def _located(self, run: Run, states: np.ndarray, k: int, index: int, tau: float) -> Located:
+        """The event ``index`` at ``tau`` inside step k: its time and the value of its quantity there."""
+        h = float(run.grid[k + 1] - run.grid[k])
+        ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
         q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
         t = float(run.grid[k]) + tau
         value = self._quantity(run, index, q, s, N[0], v, t)
-        return Located(index, t, value, self.explain(run, states, k + 1, index))
+        detail = self.explain(run, states, k + 1, index) if run.model.events[index].terminal else None
+        return Located(index, t, value, detail)
+
+    def _locate_one(self, run: Run, states: np.ndarray, k: int, index: int) -> Located:
+        """Event ``index``, which occurs in step k, located on the method's interpolant (regula falsi)."""
+        h, at = self._probe(run, states, k)
+        tau = locate_crossing(component(at, index), 0.0, h, run.model.events[index].direction)
+        return self._located(run, states, k, index, tau)
+
+    def _locate(self, run: Run, states: np.ndarray, k: int, crossing_events: np.ndarray) -> Located:
+        """The earliest of the terminal events ``crossing_events`` (a mask) inside step k, by regula falsi
+        (Illinois) on the method's interpolant."""
+        h, at = self._probe(run, states, k)
+        events = run.model.events
+        tau, index = min((locate_crossing(component(at, int(i)), 0.0, h, events[int(i)].direction), int(i))
+                         for i in np.flatnonzero(crossing_events))
+        return self._located(run, states, k, index, tau)
 
     def _quantity(self, run: Run, index: int, q, s, N, v, t: float) -> float:
         column = run.model.output_names.index(run.model.events[index].quantity)
@@ -567,11 +749,18 @@ def _pieces(values: np.ndarray, breaks: Sequence[int]) -> list[tuple[int, np.nda
     return pieces
 
 
+@functools.lru_cache(maxsize=8)
+def _hann(width: int) -> np.ndarray:
+    weights = np.hanning(width + 2)[1:-1]
+    weights.setflags(write=False)
+    return weights
+
+
 def _alternating_profile(N: np.ndarray, window: int) -> np.ndarray:
     values = np.asarray(N, dtype=float)
     width = min(window, (len(values) // 2) * 2)
     if width < 4:
         return np.zeros(0)
-    weights = np.hanning(width + 2)[1:-1]
+    weights = _hann(width)
     alternating = values * np.where(np.arange(len(values)) % 2 == 0, 1.0, -1.0)
     return np.abs(np.convolve(alternating, weights / weights.sum(), mode="valid"))
