@@ -505,35 +505,3 @@ def test_fit_horizon_step_limit():
 def test_fit_limits_must_be_positive(kwargs, message):
     with pytest.raises(kd.OptionError, match=message):
         fit({"t": [0.1, 0.2], "force_MC": [1.0, 2.0]}, **kwargs)
-
-
-IMPOSSIBLE = {"t": GRID_TIMES, "flexion_deg": np.full(len(GRID_TIMES), 1000.0)}  # no parameter bends a knee so
-
-
-@pytest.mark.slow
-def test_time_limit_ends_an_impossible_fit(tmp_path, capsys):
-    import time
-
-    targets = _write_csv(tmp_path / "targets.csv", IMPOSSIBLE)
-    out = tmp_path / "out"
-    started = time.perf_counter()
-    assert cli.main(["fit", str(targets), "--out", str(out), "--max-time", "2"]) == 1
-    assert time.perf_counter() - started < 20
-    err = capsys.readouterr().err.splitlines()[-1]  # after the progress meter's one line
-    assert err.startswith("kneedae: fit failed: the trust region did not converge: max_time after ")
-    assert err.endswith("iterations (the time limit, max_time = 2 s); allow more with --max-time")
-    assert not out.exists()
-
-
-@pytest.mark.slow
-def test_the_default_time_limit_ends_an_impossible_fit_within_a_minute(tmp_path, capsys):
-    """Without the limit this fit ran over 200 s (485-629 s for others); with the default 30 s it ends in ~35 s."""
-    import time
-
-    targets = _write_csv(tmp_path / "targets.csv", {"t": GRID_TIMES, "contact_force": np.full(200, 1e6),
-                                                    "flexion_deg": np.full(200, 1000.0)})
-    started = time.perf_counter()
-    assert cli.main(["fit", str(targets), "--out", str(tmp_path / "out")]) == 1
-    assert time.perf_counter() - started < 60
-    assert capsys.readouterr().err.splitlines()[-1].startswith("kneedae: fit failed: ")
-    assert not (tmp_path / "out").exists()

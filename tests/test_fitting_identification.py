@@ -16,7 +16,7 @@ from test_fitting import _write_csv
 import kneedae as kd
 from kneedae import cli, fitting
 from kneedae.fitting import Experiment, FreeParameter, Targets, fit, lsq
-from kneedae.fitting.engines import Solve, bounds
+from kneedae.fitting.engines import EngineSpec, Solve, bounds
 from kneedae.fitting.profile import IDENTIFIABLE, PRACTICAL, STRUCTURAL, Profile, profile_side
 from kneedae.fitting.starts import start_points
 from kneedae.fitting.statistics import noise_levels
@@ -202,9 +202,28 @@ def test_residuals_and_jacobian_are_those_of_the_ipopt_nlp():
     assert np.max(np.abs(j1 - j2)) <= 1e-8 * np.max(np.abs(j2))
 
 
-def _engine(data, free, optimizer="trust-region", overrides=None, method=kd.api.DEFAULT_METHOD):
-    from kneedae.fitting.engines import EngineSpec
+def test_residuals_under_compliant_contact_and_slack_keys_are_those_of_the_ipopt_nlp():
+    """The same with compliant contact (the initial pose pressed in by its own Newton solve), Blankevoort
+    ligaments, a free contact stiffness, a ligament's reference strain and another's reference force."""
+    overrides = {"contact.law": "compliant", "simulation.t_end": 0.03, "ligaments.LC.reference_force": 5.0}
+    base = kd.preset("blankevoort").updated(overrides)
+    data = _targets(kd.simulate(base), ["contact_force", "force_MC", "penetration"], times=TIMES[:30])
+    free = ["contact.stiffness", "ligaments.MC.reference_strain", "ligaments.LC.reference_force"]
+    engines = []
+    for optimizer in ("trust-region", "ipopt"):
+        setup = sys.modules["kneedae.fitting.fit"]._setup(data, base, free, None, kd.api.DEFAULT_METHOD, optimizer,
+                                                         None, None, None, ())
+        engines.append(EngineSpec(kd.api.DEFAULT_METHOD, optimizer, [(e.params, e.targets, e.grid) for e in
+                                                                     setup.experiments], setup.free, 10).build())
+    w = np.array([0.05, 0.1, -0.2])
+    sigmas = [np.full((30, 3), 0.5)]
+    (r1, j1), (r2, j2) = (e.evaluate(w, sigmas) for e in engines)
+    assert np.max(np.abs(r1 - r2)) <= 1e-9 * np.max(np.abs(r2))
+    assert np.max(np.abs(j1 - j2)) <= 1e-8 * np.max(np.abs(j2))
+    assert np.all(np.abs(j1).max(axis=0) > 0)  # every free key moves the residuals
 
+
+def _engine(data, free, optimizer="trust-region", overrides=None, method=kd.api.DEFAULT_METHOD):
     setup = sys.modules["kneedae.fitting.fit"]._setup(data, None, free, overrides, method, optimizer, None, None,
                                                      None, ())
     return EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,

@@ -7,7 +7,8 @@ not held at a bound by the gradient, clips the trial point to the bounds, and ac
 objective falls by at least a small fraction of the decrease the model predicts; mu is updated by
 Nielsen's rule. A trial point whose evaluation fails (a Newton solve of the march that does not
 converge) counts as a rejected step. Converged when the Gauss-Newton step (mu = 0), cut at the bounds,
-would lower the objective by at most :data:`OBJECTIVE_TOLERANCE`, moves no free variable by more than
+would lower the objective by at most :data:`OBJECTIVE_TOLERANCE` and :data:`RELATIVE_TOLERANCE` of it,
+moves no free variable by more than
 :data:`STEP_FLOOR`, or promises less than the objective's round-off. A variable the residuals are
 insensitive to (the norm of its column of J below ``insensitive``, or 1e-8 of the largest) is held where
 it is: any value is as good, and the damped step would otherwise throw it to a bound.
@@ -26,6 +27,8 @@ import numpy as np
 #: half a chi-square) by at most this: a ten-thousandth of a standard error from the minimum, far below
 #: what moves an interval (a profile's threshold is 1.92).
 OBJECTIVE_TOLERANCE = 1e-8
+#: ... and by at most this fraction of the objective (targets fitted exactly are followed to round-off).
+RELATIVE_TOLERANCE = 1e-4
 #: ... or when it moves no variable by more than this (relative 1e-10 for a log-scaled parameter).
 STEP_FLOOR = 1e-10
 #: Accept a step when the objective falls by this fraction of the predicted decrease.
@@ -172,7 +175,11 @@ def _damped_step(evaluate: Callable[[np.ndarray], Evaluation | None], state: _St
         state.mu, state.nu = state.mu * state.nu, state.nu * 2
         if time.perf_counter() > deadline:
             return MAX_TIME
-    return CONVERGED if _at_round_off(A, g, free, state.f, (state.w, lower, upper)) else STALLED
+    # No step lowers the objective: converged when what the model still promises is negligible (exactly
+    # fitted targets reach the round-off of their residuals before the relative tolerance), else stalled.
+    promised = _promised(A, g, free, (state.w, lower, upper))[0]
+    return CONVERGED if promised <= OBJECTIVE_TOLERANCE or _at_round_off(A, g, free, state.f,
+                                                                         (state.w, lower, upper)) else STALLED
 
 
 def free_variables(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -208,7 +215,9 @@ def _promised(A: np.ndarray, g: np.ndarray, free: np.ndarray, box: tuple[np.ndar
 
 def _converged(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:
     promised, step = _promised(A, g, free, box)
-    return bool(promised <= max(OBJECTIVE_TOLERANCE, 1e-14 * f) or np.all(np.abs(step[free]) <= STEP_FLOOR))
+    # Also small against the objective itself: targets fitted exactly (noiseless) are followed to round-off.
+    small = promised <= OBJECTIVE_TOLERANCE and promised <= RELATIVE_TOLERANCE * f
+    return bool(small or promised <= 1e-14 * f or np.all(np.abs(step[free]) <= STEP_FLOOR))
 
 
 def _at_round_off(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:

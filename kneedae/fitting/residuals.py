@@ -2,10 +2,12 @@
 
 For one experiment (a targets set with its own parameter set and horizon) and values ``w`` of the
 scaled free parameters: the numbers of the case ``theta = (p, initial_strain, initial flexion, initial
-contact, given reference lengths)`` and their derivatives along each free parameter; the initial pose
-(solved from its equations, so free profiles or angles move it), the reference lengths and the
-consistent initial accelerations, with their Jacobian in ``theta``; the solver's march with the forward
-sensitivities of its states (:meth:`~kneedae.solvers.SteppingSolver.sensitivity_marcher`); and the
+contact, each ligament's reference strain, force and length)`` and their derivatives along each free
+parameter; the initial pose (solved from its equations, so free profiles or angles move it; under
+compliant contact pressed in until the contact holds it at rest), the reference lengths (given, or set
+by the initial strain, a ligament's own strain or force) and the consistent initial accelerations, with
+their Jacobian in ``theta``, as :mod:`~kneedae.fitting.problem` poses them for IPOPT; the solver's march
+with the forward sensitivities of its states (:meth:`~kneedae.solvers.SteppingSolver.sensitivity_marcher`); and the
 outputs at the sample times on the solver's own interpolant, with their derivatives. Every CasADi
 Function here is built once per model (:meth:`~kneedae.model.KneeModel.artifact`) and takes the
 numbers as inputs, so a new targets file, a new parameter file or a new start uses the same
@@ -71,14 +73,17 @@ class ExperimentResiduals:
         self.solver, self.model, self.targets, self.free = solver, model, targets, free
         self.tolerance = solver.settings.abstol
         n_p = len(model.parameter_keys)
-        lengths = model.reference_lengths(params)
-        given = [params["ligaments"][m].get("reference_length") is not None for m in model.ligaments]
-        self.theta0 = np.concatenate([model.parameter_vector(params), [params[k] for k in EXTRA_KEYS], lengths])
+        strains, forces, by_force = model.slack_inputs(params)
+        self.theta0 = np.concatenate([model.parameter_vector(params), [params[k] for k in EXTRA_KEYS], strains,
+                                      forces, model.reference_lengths(params)])
         self.index = [_theta_index(model, f.key) for f in free]
-        flags = tuple(g or f"ligaments.{m}.reference_length" in [f.key for f in free]
-                      for m, g in zip(model.ligaments, given))
-        self.case = model.artifact(("fit-case", flags), lambda: _case_function(model, flags))
-        self.guess = np.concatenate(model.initial_pose(params))
+        layout = _layout(model, params, [f.key for f in free])
+        self.case = model.artifact(("fit-case", layout), lambda: _case_function(model, layout))
+        q_touch, s_touch = model.initial_pose(params)
+        self.guess = np.concatenate([q_touch, s_touch, [0.0, 1.0]])
+        if layout.pressed:  # the penetration's start, and the rest condition's scale into metres there
+            self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
+            self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = with_breaks(grid, load_jumps(params, float(grid[-1])))
         self.marcher = solver.sensitivity_marcher(model, len(free))
         self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
@@ -100,7 +105,7 @@ class ExperimentResiduals:
         """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
         pose or of the march did not converge, or a value is not finite."""
         theta, seeds = self.theta(w)
-        init, l, pose_residual, jac = self.case(theta, self.guess)  # noqa: E741
+        init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
         init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
         if not float(pose_residual) <= POSE_TOLERANCE:
             return None
@@ -176,38 +181,107 @@ class Sampler:
 
 def _theta_index(model: KneeModel, key: str) -> int:
     """Where a free key sits in the case's numbers ``theta``."""
-    n_p = len(model.parameter_keys)
+    n_p, n = len(model.parameter_keys), len(model.ligaments)
     if key in model.parameter_keys:
         return model.parameter_keys.index(key)
     if key in EXTRA_KEYS:
         return n_p + EXTRA_KEYS.index(key)
-    return n_p + len(EXTRA_KEYS) + model.ligaments.index(key.split(".")[1])
+    _, name, what = key.split(".")
+    return n_p + len(EXTRA_KEYS) + THETA_SLACK.index(what) * n + model.ligaments.index(name)
 
 
-def _case_function(model: KneeModel, given: tuple[bool, ...]) -> ca.Function:
-    """``(theta, guess) -> (init (12), l, pose residual, d (init, l) / d theta)``: the consistent initial
-    values ``(q0, s0, N0, v0, a0)`` and reference lengths of a case, the largest residual of its initial
-    pose (solved by Newton from ``guess``), and their Jacobian; ``given`` says which ligaments take their
-    reference length from ``theta`` (the others from the initial strain)."""
-    n_p, n_l = len(model.parameter_keys), len(model.ligaments)
-    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + n_l), ca.MX.sym("guess", 5)
-    p, strain, flexion, contact = theta[:n_p], theta[n_p], theta[n_p + 1], theta[n_p + 2]
-    lengths = theta[n_p + len(EXTRA_KEYS):]
+#: The order of the ligaments' numbers in ``theta``, after ``p`` and :data:`EXTRA_KEYS`: n of each.
+THETA_SLACK = ("reference_strain", "reference_force", "reference_length")
+
+
+@dataclass(frozen=True)
+class CaseLayout:
+    """What sets each ligament's reference length in a case (``kind``: 0 the initial strain, 1 its own strain
+    or force, 2 its length), whether its own strain is used, whether its force sets it, and whether the
+    initial pose is pressed in (compliant contact that holds the bones together at rest)."""
+
+    kind: tuple[int, ...]
+    own_strain: tuple[bool, ...]
+    by_force: tuple[float, ...]
+    pressed: bool
+
+
+def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout:
+    table = params["ligaments"]
+
+    def has(name: str, what: str) -> bool:
+        return what in table[name] or f"ligaments.{name}.{what}" in free
+
+    kind = tuple(2 if has(m, "reference_length") else 1 if has(m, "reference_strain") or has(m, "reference_force")
+                 else 0 for m in model.ligaments)
+    pressed = False
+    if model.structure.compliant:
+        q, s = model.initial_pose(params)
+        pressed = model.initial_penetration(params, q, s, model.parameter_vector(params)) != 0
+    return CaseLayout(kind, tuple(has(m, "reference_strain") for m in model.ligaments),
+                      tuple(float(x) for x in model.slack_inputs(params)[2]), pressed)
+
+
+def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
+    """``(theta, guess) -> (init (12), l, pose residual, d (init, l) / d theta, rest slope)``: the consistent
+    initial values ``(q0, s0, N0, v0, a0)`` and reference lengths of a case, the largest residual of its initial
+    pose (solved by Newton from ``guess[:5]``; pressed in from the penetration ``guess[5]`` under compliant
+    contact, the rest condition's residual over ``guess[6]``, the contact's stiffness, in metres), their
+    Jacobian, and d(rest gap)/d(penetration) at ``guess[5]`` (the scale, for the caller to take once)."""
+    n_p, n = len(model.parameter_keys), len(model.ligaments)
+    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + 3 * n), ca.MX.sym("guess", 7)
+    p, flexion, contact = theta[:n_p], theta[n_p + 1], theta[n_p + 2]
     pose_sym, pose_p = ca.MX.sym("pose", 5), ca.MX.sym("pose_p", n_p + 2)
     pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
         pose_sym[0:3], pose_sym[3:5], pose_p[:-2], pose_p[-2], pose_p[-1])])
     pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
                                 {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
     pose_p_value = ca.vertcat(p, flexion, contact)
-    pose = pose_solver(guess, pose_p_value)
+    pose = pose_solver(guess[0:5], pose_p_value)
     residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
     q0, s0 = pose[0:3], pose[3:5]
-    strained = model.strained_reference_lengths(q0, p, strain)
-    l = ca.vertcat(*(lengths[i] if given[i] else strained[i] for i in range(n_l)))  # noqa: E741
+    lengths = _lengths(model, layout, theta)
+    slope = ca.MX(0)
+    if layout.pressed:
+        q0, residual, slope = _pressed(model, lengths, theta, q0, s0, guess, residual)
+    l = lengths(q0, theta)  # noqa: E741
     a0, _, n0 = model.accelerations(q0, s0, ca.MX.zeros(3), ca.MX.zeros(2), 0, p, l, 0)
     init = ca.vertcat(q0, s0, n0, ca.MX.zeros(3), a0)
-    return ca.Function("fit_case", [theta, guess], [init, l, residual, ca.densify(ca.jacobian(ca.vertcat(init, l),
-                                                                                               theta))])
+    jac = ca.densify(ca.jacobian(ca.vertcat(init, l), theta))
+    return ca.Function("fit_case", [theta, guess], [init, l, residual, jac, slope])
+
+
+def _lengths(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.Function:
+    """``(q, theta) -> l``: each ligament's reference length at the pose ``q`` by its kind (see :class:`CaseLayout`)."""
+    n_p, n, extra = len(model.parameter_keys), len(model.ligaments), len(EXTRA_KEYS)
+    q, th = ca.MX.sym("q", 3), ca.MX.sym("theta", theta.shape[0])
+    p, eps0 = th[:n_p], th[n_p]
+    strains = ca.vertcat(*(th[n_p + extra + i] if layout.own_strain[i] else eps0 for i in range(n)))
+    strained = model.strained_reference_lengths(q, p, eps0)
+    slack = model.slack_lengths(q, p, strains, th[n_p + extra + n:n_p + extra + 2 * n], ca.DM(layout.by_force))
+    given = th[n_p + extra + 2 * n:]
+    out = [given[i] if kind == 2 else slack[i] if kind == 1 else strained[i] for i, kind in enumerate(layout.kind)]
+    return ca.Function("fit_reference_lengths", [q, th], [ca.vertcat(*out)])
+
+
+def _pressed(model: KneeModel, lengths: ca.Function, theta: ca.MX, q0: ca.MX, s0: ca.MX, guess: ca.MX,
+             residual: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """The touching pose pressed in until compliant contact holds it at rest (docs/model.md#compliant-initial-state),
+    the largest residual with the rest condition's (a force, over the contact's stiffness ``guess[6]``: metres),
+    and d(gap)/d(delta) at the penetration's start ``guess[5]``."""
+    n_p = len(model.parameter_keys)
+    delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", 5 + theta.shape[0])
+    q_r, s_r, th = rest[0:3], rest[3:5], rest[5:]
+    pressed = model.pressed_pose(q_r, s_r, delta, th[:n_p])
+    g = model.rest_gap_acceleration(pressed, s_r, th[:n_p], lengths(pressed, th))
+    gap = ca.Function("rest_gap", [delta, rest], [g])
+    solver = ca.rootfinder("initial_penetration", "newton", gap,
+                           {"abstol": 1e-12, "abstolStep": 1e-18, "max_iter": 50, "error_on_fail": False})
+    args = ca.vertcat(q0, s0, theta)
+    delta0 = solver(guess[5], args)
+    slope = ca.Function("rest_gap_slope", [delta, rest], [ca.jacobian(g, delta)])(guess[5], args)
+    residual = ca.fmax(residual, ca.fabs(gap(delta0, args)) / guess[6])
+    return model.pressed_pose(q0, s0, delta0, theta[:n_p]), residual, slope
 
 
 class Residuals:
