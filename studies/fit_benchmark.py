@@ -173,8 +173,8 @@ def cold() -> None:
         out = subprocess.run([sys.executable, "-c", COLD], env=env, capture_output=True, text=True, check=True)
         seconds, compiled = out.stdout.split()
         print(f"first fit in a new compiled-code cache: {seconds} s to import, build the model and compile "
-              f"{compiled} libraries (the forward march, outputs, the sensitivity march, the sampling) before the "
-              "first solve; every later process loads them from the cache")
+              f"{compiled} libraries (the forward run's and the fit's: its sensitivity march and sampling) before "
+              "the first solve; every later process loads them from the cache")
 
 
 def large() -> None:

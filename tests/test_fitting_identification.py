@@ -489,3 +489,34 @@ def test_the_ipopt_formulation_finds_the_same_fit():
     assert ours.std_errors == pytest.approx(theirs.std_errors, rel=1e-4)
     assert ours.solves == theirs.solves  # the same reweighting
     assert theirs.to_dict()["settings"]["optimizer"] == "ipopt" and "IPOPT: Solve" in theirs.table()
+
+
+def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
+    """The waterfall and the profiles: what they draw, labels with units, titles that say what the fit is,
+    every line in a legend, no small text, and --format's suffixes."""
+    from matplotlib.text import Text
+
+    from kneedae.plots import plot_profiles, plot_starts
+    from kneedae.style import MIN_FONT_PT
+
+    data = _targets(two_solution, ["force_MC"], noise=1.0, std=True)
+    result = fit(data, free=["ligaments.MC.stiffness"], starts=3, profile=True)
+    waterfall = plot_starts(result, tmp_path / "starts.png", fmt="svg")
+    (ax,) = waterfall.axes
+    (best,) = ax.get_lines()
+    np.testing.assert_allclose(best.get_ydata(), sorted(r.objective for r in result.starts))
+    assert ax.get_title() == f"3 starts: 100% reach the best objective, {min(best.get_ydata()):.6g}"
+    assert waterfall.get_suptitle() == "starts of the fit of ligaments.MC.stiffness (generalized-alpha); start: " \
+                                       "paper preset"
+    figure = plot_profiles(result, tmp_path / "profiles.png")
+    (ax,) = [a for a in figure.axes if a.get_visible()]
+    assert ax.get_xlabel().startswith("ligaments.MC.stiffness (N/m^2") and ax.get_title() == IDENTIFIABLE
+    profile = result.profiles["ligaments.MC.stiffness"]
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [p.delta for p in profile.points()])
+    assert [t.get_text() for t in ax.get_legend().get_texts()][:3] == ["profile", "95 % threshold 1.92", "fit"]
+    for fig in (waterfall, figure):
+        small = [t.get_text() for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()
+                 and t.get_fontsize() < MIN_FONT_PT]
+        assert not small
+    assert (tmp_path / "starts.svg").read_text().lstrip().startswith("<?xml")
+    assert (tmp_path / "profiles.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

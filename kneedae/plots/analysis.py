@@ -129,6 +129,30 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
     return fig
 
 
+def _unit_of(key: str, params: Parameters) -> str:
+    """A parameter's unit from the schema ("" for a pure number); of a ligament's law where it depends on it
+    (``N/m^2 (quadratic) or N per unit strain (blankevoort)``)."""
+    from ..schema import field_of
+
+    field = field_of(key)
+    unit = field.unit if field is not None and field.unit != "1" else ""
+    if " or " in unit and key.startswith("ligaments."):
+        name = key.split(".")[1]
+        law = "(" + str(params[f"ligaments.{name}.law"]) + ")"
+        unit = next((u.replace(law, "").strip() for u in unit.split(" or ") if law in u), unit)
+    if unit.endswith("for coefficient i") and key.endswith("]"):  # a profile's coefficient i: m^(1 - i)
+        power = 1 - int(key[key.rindex("[") + 1:-1])
+        unit = {0: "", 1: "m"}.get(power, f"m^{power}")
+    return unit
+
+
+def _fit_title(result: FitResult, what: str) -> str:
+    """``<what> of <keys> (<method>); start: <what differs from the preset>``."""
+    method = result.settings.get("method", "")
+    return (f"{what} of {', '.join(result.keys)}" + (f" ({method})" if method else "")
+            + f"; start: {describe_differences(result.start_params)}")
+
+
 def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
     """The waterfall of a multi-start fit: every start's final objective, sorted, those at the best marked.
 
@@ -152,13 +176,12 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     best = min((r.objective for r in done), default=np.nan)
     tolerance = SAME_OPTIMUM * max(abs(best), 1.0)
     at_best = np.array([abs(r.objective - best) <= tolerance for r in done], dtype=bool)
-    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+    fig = Figure(figsize=(7.0, 4.4), layout="constrained")
     ax = fig.subplots()
     rank, values = np.arange(1, len(done) + 1), np.array([r.objective for r in done])
-    ax.plot(rank, values, "-", color="0.6", lw=0.8)
-    ax.plot(rank[at_best], values[at_best], "o", color=PALETTE[3], ms=5, label="at the best (1e-6)")
+    ax.plot(rank[at_best], values[at_best], "o", color=PALETTE[3], ms=5, label="at the best objective (within 1e-6)")
     if (~at_best).any():
-        ax.plot(rank[~at_best], values[~at_best], "o", color=PALETTE[2], ms=5, label="another optimum")
+        ax.plot(rank[~at_best], values[~at_best], "s", color=PALETTE[2], ms=5, label="another optimum")
     if len(done) < len(runs):
         failed = np.arange(len(done) + 1, len(runs) + 1)
         top = float(np.max(values)) if len(values) else 1.0
@@ -169,11 +192,13 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
         span = max(float(np.max(values)) - best, 20 * tolerance)
         ax.set_ylim(best - 0.1 * span, best + 1.1 * span)
         ax.ticklabel_format(axis="y", useOffset=False)
-    ax.set_xlabel("start, sorted by final objective")
-    ax.set_ylabel("objective (half the weighted sum of squares)")
-    ax.set_title(f"{len(runs)} starts: {result.fraction_at_best:.0%} at the best objective {best:.6g}", fontsize=10)
+    ax.set_xlabel("start, sorted by its final objective")
+    ax.set_ylabel("objective, half the weighted sum of squares (1)")
+    ax.set_title(f"{len(runs)} starts: {result.fraction_at_best:.0%} reach the best objective, {best:.6g}",
+                 fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
+    fig.suptitle(_fit_title(result, "starts of the fit"), fontsize=10)
     if path is not None:
         save_figure(fig, path, fmt)
     return fig
@@ -199,7 +224,7 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
     keys = [k for k in result.keys if k in result.profiles]
     columns = min(len(keys), 3)
     rows = -(-len(keys) // columns)
-    fig = Figure(figsize=(4.3 * columns, 3.5 * rows), layout="constrained")
+    fig = Figure(figsize=(4.6 * columns, 3.8 * rows), layout="constrained")
     axes = fig.subplots(rows, columns, squeeze=False)
     for ax in axes.ravel()[len(keys):]:
         ax.set_visible(False)
@@ -208,18 +233,22 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
         points = [p for p in profile.points() if p.converged]
         x = np.array([profile.free.value(p.u) for p in points])
         ax.plot(x, [p.delta for p in points], ".-", color=PALETTE[2], ms=4, lw=1, label="profile")
-        ax.axhline(profile.threshold, color=PALETTE[5], lw=0.9, ls="--", label=f"threshold {profile.threshold:.3g}")
-        ax.axvline(result.values[i], color="k", lw=0.7)
+        ax.axhline(profile.threshold, color=PALETTE[5], lw=0.9, ls="--",
+                   label=f"95 % threshold {profile.threshold:.3g}")
+        ax.axvline(result.values[i], color=PALETTE[0], lw=0.7, label="fit")
         if np.all(np.isfinite(result.intervals[i])):
-            ax.axvspan(*result.intervals[i], color="0.88", zorder=0, label="Wald 95 %")
-        for bound in result.bounds[i] if result.bounds is not None else ():
-            if x.size and min(x) <= bound <= max(x):
-                ax.axvline(bound, color="0.5", lw=0.8, ls=":")
-        ax.set_xlabel(key)
-        ax.set_ylabel("objective - fit")
+            ax.axvspan(*result.intervals[i], color="0.88", zorder=0, label="Wald 95 % interval")
+        bounds = result.bounds[i] if result.bounds is not None else ()
+        inside = [b for b in bounds if x.size and min(x) <= b <= max(x)]
+        for j, bound in enumerate(inside):
+            ax.axvline(bound, color="0.45", lw=0.8, ls=":", label="bound of the search" if j == 0 else None)
+        unit = _unit_of(key, result.start_params)
+        ax.set_xlabel(f"{key} ({unit})" if unit else key)
+        ax.set_ylabel("rise of the objective (1)")
         ax.set_title(profile.identifiability, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    fig.suptitle(_fit_title(result, "profiles of the fit"), fontsize=10)
     if path is not None:
         save_figure(fig, path, fmt)
     return fig
