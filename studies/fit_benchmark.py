@@ -11,7 +11,9 @@ and the fit's functions are built before the first; what a fit builds itself is 
   march, noise levels reweighted until they settle);
 - ``ipopt (before)``: the formulation kneedae had before, IPOPT on the single-shooting NLP without
   bounds and with one reweighted solve (``MAX_SOLVES = 2``), for the comparison;
-- ``profiles``: the fit with noise and the profile likelihood of all four stiffnesses (``profile=True``).
+- ``profiles``: the fit with noise and the profile likelihood of all four stiffnesses (``profile=True``);
+- ``12 starts, 1w`` and ``2w``: the fit with noise from 12 starts (``starts=12``) in this process and in
+  two worker processes (spawned, each building the fit's functions and loading the compiled code).
 
 Printed: wall time (median, min), iterations and solves, and the largest relative error of the fitted
 stiffnesses. ``--breakdown`` adds where the time of one fit with noise goes, for both optimisers;
@@ -93,6 +95,10 @@ def table(methods: list[str], repeat: int) -> None:
         points = sum(len(p.points()) for p in runs[-1].profiles.values())
         print(f"{'':<18} (profiles: {points} points for 4 parameters; "
               f"{', '.join(sorted(set(runs[-1].identifiability.values())))})")
+        for workers in (1, 2):  # the same starts and results; the workers are spawned and build their own
+            runs = [fit(data, method=method, starts=12, workers=workers) for _ in range(repeat)]
+            error = max(abs(v / TRUTH[k] - 1) for k, v in zip(runs[-1].keys, runs[-1].values))
+            print(_row(method, f"12 starts, {workers}w", "noise 1 N", runs, error))
 
 
 def breakdown(method: str) -> None:

@@ -71,7 +71,11 @@ class Profile:
     index : int
         Its place among the free parameters ``frees``.
     lower, upper : Side
+        The sides below and above the fit, their points outward.
     threshold : float
+        The rise of the objective that bounds the interval (:func:`~.statistics.profile_threshold`).
+    frees : list of FreeParameter
+        Every free parameter of the fit (their scaling), for the values at each point.
     interval : (float or None, float or None)
         The 95 % profile interval in the parameter's own values (None on a side not crossed).
     identifiability : str
@@ -87,6 +91,7 @@ class Profile:
 
     @property
     def free(self) -> FreeParameter:
+        """The profiled parameter."""
         return self.frees[self.index]
 
     @property
