@@ -70,6 +70,9 @@ class Field:
         A scale for the value where it may be zero (fitting in linear scale).
     fit_log : bool or None
         Fit in log scale (when the start is positive); None: exactly when the value must be positive.
+    fit_range : float
+        A fit's default bounds: a factor ``fit_range`` either side of the start in log scale,
+        ``fit_range`` times the scale either side in linear scale (then within ``lower``/``upper``).
     check : callable or None
         A further check of the cleaned value: ``check(value)`` returns what is wrong, or None.
     doc : str
@@ -91,6 +94,7 @@ class Field:
     laws: tuple[str, ...] = ()
     typical: float = 1.0
     fit_log: bool | None = None
+    fit_range: float = 3.0
     check: Callable[[Any], str | None] | None = None
     doc: str = ""
 
@@ -327,7 +331,8 @@ LIGAMENT: tuple[Field, ...] = (
     Field("stiffness", unit="N/m^2 (quadratic) or N per unit strain (blankevoort)", lower=0.0, lower_open=True),
     Field("tibia", "vector", unit="m", length=2, doc="insertion, tibial frame"),
     Field("femur", "vector", unit="m", length=2, doc="insertion, fixed frame"),
-    Field("reference_length", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True),
+    # A tenth either way moves a ligament from slack to several times its force (strains are a few per cent).
+    Field("reference_length", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True, fit_range=1.1),
     Field("law", "choice", choices=LIGAMENT_LAWS, in_model=False, default="quadratic", doc="ligament law"),
     Field("transition_strain", lower=0.0, lower_open=True, upper=1.0, optional=True, laws=("blankevoort",),
           typical=0.05, doc="strain e_t where the toe region ends"),
