@@ -25,6 +25,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
+from .schema import MAX_ITERATIONS, MAX_TIME
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -266,8 +267,6 @@ def _study_parser(sub: Any) -> None:
 
 
 def _fit_parser(sub: Any) -> None:
-    from .fitting import MAX_ITERATIONS, MAX_TIME
-
     fit = _command(sub, "fit", cmd_fit)
     fit.add_argument("targets", metavar="TARGETS.csv", help="the target samples")
     fit.add_argument("--free", type=_key_list, metavar="KEY,KEY,...",
@@ -386,6 +385,7 @@ def _sweep_parser(sub: Any) -> None:
     sweep.add_argument("--resume", action="store_true",
                        help="finish the sweep in --out: skip its saved chunks (the spec must be the same)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.add_argument("--no-plots", action="store_true", help="write the tables only (no sensitivity figure)")
     _format_option(sweep)
 
 
@@ -758,7 +758,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         spec = load_spec(args.spec)
         out = Path(args.out) if args.out else Path("results") / Path(args.spec).stem
         result = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                           progress=not args.quiet, fmt=args.fmt)
+                           progress=not args.quiet, fmt=args.fmt, plots=not args.no_plots)
     except SweepError as err:
         raise UserError(str(err)) from None
     except SweepInterrupted as err:  # Ctrl-C or SIGTERM: the shell's statuses for them

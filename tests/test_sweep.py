@@ -244,6 +244,15 @@ def test_a_monte_carlo_writes_its_sensitivity(tmp_path, capsys):
     assert set(table[0]) == {"output", "n_cases", "r2", "src_friction.mu", "src_ligaments.MC.stiffness",
                              "src_ligaments.initial_strain"}
     assert (tmp_path / "o" / "sensitivity.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    first = (tmp_path / "o" / "cases.csv").read_bytes()
+
+    # --no-plots: the same tables, and the earlier figure gone (nothing left that this run did not make)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1", "--resume", "--quiet",
+                 "--no-plots"]) == 0
+    assert "sensitivity.png" not in capsys.readouterr().out
+    assert (tmp_path / "o" / "cases.csv").read_bytes() == first
+    assert rows(tmp_path / "o" / "sensitivity.csv") == table
+    assert not (tmp_path / "o" / "sensitivity.png").exists()
 
 
 BAD_SPECS = [

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..parameters import Parameters
-from ..style import DPI, describe_differences, figure_path
+from ..style import DPI, FORMATS, describe_differences, figure_path
 from .store import format_rows, metric_columns, write_atomic
 
 if TYPE_CHECKING:
@@ -114,7 +114,7 @@ class Sensitivity:
             lines.append(f"(left out, constant over the complete cases: {', '.join(self.dropped)})")
         return "\n".join(lines)
 
-    def save(self, out: Path, fmt: str = "png", base: Parameters | None = None) -> list[Path]:
+    def save(self, out: Path, fmt: str = "png", base: Parameters | None = None, plot: bool = True) -> list[Path]:
         """Write ``sensitivity.csv`` and ``sensitivity.png`` (or ``.svg``, ``.pdf``: ``fmt``) in ``out``.
 
         Parameters
@@ -123,14 +123,21 @@ class Sensitivity:
         fmt : {"png", "svg", "pdf"}, default "png"
         base : Parameters, optional
             The sweep's base case: what it changes from the preset goes into the figure's title.
+        plot : bool, default True
+            Draw the figure; without it, a figure of an earlier run in ``out`` (any format) is removed, so
+            that none is left that does not come from this table.
 
         Returns
         -------
         list of Path
-            The two files.
+            The files written.
         """
         rows = self.rows()
         write_atomic(out / "sensitivity.csv", format_rows(list(rows[0]), rows))
+        if not plot:
+            for suffix in FORMATS:
+                (out / f"sensitivity.{suffix}").unlink(missing_ok=True)
+            return [out / "sensitivity.csv"]
         figure = plot_sensitivity(self, out / "sensitivity.png", fmt, base)
         return [out / "sensitivity.csv", figure]
 

@@ -134,6 +134,7 @@ def run_sweep(
     progress: bool = True,
     on_chunk: Callable[[int], None] | None = None,
     fmt: str = "png",
+    plots: bool = True,
 ) -> SweepResult:
     """Run every case of a spec, in chunks, and write the output folder (see :mod:`kneedae.sweep`).
 
@@ -158,6 +159,9 @@ def run_sweep(
         Called with each chunk's index once it is saved (a hook for tests and front ends).
     fmt : {"png", "svg", "pdf"}, default "png"
         The format of ``sensitivity.png`` (the name stays, the suffix changes).
+    plots : bool, default True
+        Draw ``sensitivity.png``; without it only the tables are written (and a figure left in ``out`` by an
+        earlier run is removed).
 
     Returns
     -------
@@ -181,13 +185,14 @@ def run_sweep(
     check_format(fmt)  # before any case runs
     with _stop_signals() as signals:
         try:
-            return _run(spec, out, workers, scheduler, resume, progress, on_chunk, signals, fmt)
+            return _run(spec, out, workers, scheduler, resume, progress, on_chunk, signals, fmt, plots)
         except KeyboardInterrupt as err:
             raise _interrupted(spec, out, isinstance(err, _Terminate)) from None
 
 
 def _run(spec: SweepSpec, out: Path, workers: int | None, scheduler: str | Any | None, resume: bool,
-         progress: bool, on_chunk: Callable[[int], None] | None, signals: _Signals, fmt: str) -> SweepResult:
+         progress: bool, on_chunk: Callable[[int], None] | None, signals: _Signals, fmt: str,
+         plots: bool = True) -> SweepResult:
     # The cluster is reached before the folder is made: an unreachable one leaves nothing behind.
     executor: Executor | None = DaskCluster(scheduler) if scheduler is not None else None
     start = time.perf_counter()
@@ -209,7 +214,7 @@ def _run(spec: SweepSpec, out: Path, workers: int | None, scheduler: str | Any |
         finally:
             if bar is not None:
                 bar.close()
-        return _finish(spec, out, len(done), time.perf_counter() - start, executor.label, fmt)
+        return _finish(spec, out, len(done), time.perf_counter() - start, executor.label, fmt, plots)
     except OSError as err:
         raise SweepAborted(f"{store.describe(err)}; the sweep stopped, its finished chunks are saved in {out}: "
                            "run the same command with --resume once that is fixed") from None
@@ -326,7 +331,8 @@ def _drive(executor: Executor, spec: SweepSpec, todo: Sequence[int]) -> Iterator
         fill()
 
 
-def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, fmt: str = "png") -> SweepResult:
+def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, fmt: str = "png",
+            plots: bool = True) -> SweepResult:
     """Assemble cases.csv from the chunks and, for a Monte Carlo, the sensitivity summary."""
     inputs, outputs = (regressors(spec), sensitivity_outputs(spec)) if spec.samples else ([], [])
     tally = store.assemble(spec, out, keep=inputs + outputs)
@@ -339,6 +345,6 @@ def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, f
         except ValueError as err:
             note = f"sensitivity: not computed ({err})"
         if sens is not None:
-            files += sens.save(out, fmt, spec.base)
+            files += sens.save(out, fmt, spec.base, plots)
     return SweepResult(out, spec.n_cases, spec.n_chunks, resumed, tally.status, tally.causes, wall, label, files,
                        sens, note)
