@@ -33,6 +33,12 @@ MAX_NAME_LENGTH = 64
 #: Steps a run may have at most (simulation.t_end / simulation.dt): 1e7 steps of the paper's case need
 #: about 6 GiB of memory and a minute and a half here; more is a typing slip (dt = 1e-9), not a study.
 MAX_STEPS = 10_000_000
+#: Iterations per solve before a fit counts as failed (``kneedae fit --max-iter``'s default).
+MAX_ITERATIONS = 100
+#: Seconds the optimiser may take over all the solves of a fit (``--max-time``'s default): the fits of the
+#: tests take well under a second each here, while one to targets no parameter can reach (a contact force
+#: of 1e6 N, a flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
+MAX_TIME = 30.0
 
 
 @dataclass(frozen=True)

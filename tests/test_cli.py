@@ -189,3 +189,19 @@ def test_compare_refuses_a_step_too_fine(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "the finest step 1e-09 s: t_end / dt = 0.2 s / 1e-09 s is 2e+08 steps" in err and err.count("\n") == 1
     assert not (tmp_path / "c").exists()
+
+
+def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
+    """`kneedae simulate --no-plots` loads neither matplotlib, scipy, dask nor the fit's modules (their
+    import is a third of a process's start)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from kneedae.cli import main; status = main(['simulate', '--no-plots', '--out', "
+            f"{str(tmp_path / 'run')!r}]); "
+            "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('matplotlib', 'scipy', 'dask', "
+            "'distributed') or m.startswith('kneedae.fitting')); "
+            "assert status == 0 and not heavy, heavy")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "run" / "summary.json").exists()

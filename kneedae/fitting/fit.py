@@ -27,6 +27,7 @@ from ..api import DEFAULT_METHOD, make_solver
 from ..errors import FitError, OptionError, ParameterError
 from ..parameters import Parameters
 from ..progress import Progress
+from ..schema import MAX_ITERATIONS, MAX_TIME
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..text import count
@@ -44,12 +45,6 @@ from .targets import TargetOptionError, Targets
 
 __all__ = ["MAX_ITERATIONS", "MAX_SOLVES", "MAX_STEPS", "MAX_TIME", "Experiment", "fit", "sample"]
 
-#: Iterations per solve before the fit counts as failed.
-MAX_ITERATIONS = 100
-#: Seconds the optimiser may take over all the solves of a fit: the fits of the tests take well under
-#: a second each here, while one to targets no parameter can reach (a contact force of 1e6 N, a
-#: flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
-MAX_TIME = 30.0
 #: Solves from the best start while estimated noise levels settle (to 1e-6, relative).
 MAX_SOLVES = 8
 #: Two starts reached the same optimum when their objectives agree to this (relative, and absolute in
