@@ -177,6 +177,7 @@ def test_pieces_cover_any_count():
         assert all(size in codegen.SIZES for _, size in parts)
 
 
+@pytest.mark.slow  # three processes, compiling the default libraries into a fresh cache
 @needs_compiler
 def test_a_damaged_cached_library_is_compiled_again(tmp_path):
     """A truncated library used to crash every later run (SIGBUS while loading it). Its size and hash are

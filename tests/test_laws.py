@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -151,9 +152,10 @@ def test_blankevoort_forces_against_their_closed_form():
         e = 1e-7
         below, here, above = (_blankevoort(at + d)[0] for d in (-e, 0.0, e))
         assert abs(above - below) < 3 * e * k and abs((above - here) / e - (here - below) / e) < 1e-3 * k
-    energy, force = _blankevoort(0.1)[1], lambda s: _blankevoort(s)[0]
-    grid = np.linspace(0, 0.1, 20001)
-    assert energy == pytest.approx(0.05 * np.trapezoid([force(s) for s in grid], grid), rel=1e-7)
+    energy, grid = _blankevoort(0.1)[1], np.linspace(0, 0.1, 20001)
+    forces = np.array(ligaments.blankevoort(k, et, c, ca.DM(0.05 * (1 + grid)), 0.0, 0.05).force).ravel()
+    assert forces[-1] == _blankevoort(0.1)[0]  # the same law, evaluated on the whole grid at once
+    assert energy == pytest.approx(0.05 * np.trapezoid(forces, grid), rel=1e-7)
 
 
 def test_blankevoort_forces_in_the_model_with_damping():

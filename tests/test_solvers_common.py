@@ -53,6 +53,9 @@ def test_friction_dissipates(paper, solver):
     assert np.max(np.abs(sol.energy_balance())) < solver[1]["energy_friction"]  # the work of friction balances
 
 
+_EVENT_TIMES: dict = {}
+
+
 def _independent_event_time(params, quantity):
     """The event time from the equations restated in minimal coordinates (studies/minimal_ode.py, no
     kneedae code), integrated by scipy at rtol 1e-13 and the crossing found by Brent's method on
@@ -84,7 +87,9 @@ def test_an_event_stops_the_run_at_its_located_time(paper, solver, case, quantit
     """Measured against the independent time: lift-off 1.8e-10 s (Newmark, h = 1e-4 s) and 5e-13 s
     (IDAS); the domain exit 7.4e-7 s (Newmark) and 1e-9 s (IDAS)."""
     params = paper.updated(case)
-    exact = _independent_event_time(params, quantity)
+    key = (repr(sorted(case.items())), quantity)  # the same for every solver: integrated once
+    exact = _EVENT_TIMES[key] if key in _EVENT_TIMES else _EVENT_TIMES.setdefault(
+        key, _independent_event_time(params, quantity))
     with pytest.raises(kd.SimulationError) as info:
         _run(params, solver)
     err = info.value
