@@ -22,6 +22,7 @@ the medians.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
 import os
 import resource
@@ -283,18 +284,28 @@ def many(params: kd.Parameters, count: int) -> None:
     solver = kd.make_solver(kd.api.DEFAULT_METHOD, compiled=True)
     solver.solve(model, params)
 
-    def fresh():  # new parameter sets, so that neither side reuses the other's initial states
-        return [params.updated(c) for c in grid]
+    def fresh(block):  # new parameter sets, so that neither side reuses the other's initial states
+        return [params.updated(c) for c in block]
 
-    cases = fresh()
-    start = time.perf_counter()
-    alone = [solver.solve(model, c, on_failure="return") for c in cases]
-    loop = time.perf_counter() - start
-    cases = fresh()
-    start = time.perf_counter()
-    together = solver.solve_many(model, cases)
-    batched = time.perf_counter() - start
-    same = all(np.array_equal(a.trajectory(), b.trajectory()) for a, b in zip(alone, together))
+    def digest(sol):
+        return hashlib.sha256(sol.trajectory().tobytes()).hexdigest()
+
+    # In interleaved blocks, keeping only each trajectory's digest: the two sides see the same machine
+    # and neither pays for the other's memory.
+    loop = batched = 0.0
+    same = True
+    for first in range(0, len(grid), 5 * BATCH):
+        block = grid[first:first + 5 * BATCH]
+        cases = fresh(block)
+        start = time.perf_counter()
+        alone = [digest(solver.solve(model, c, on_failure="return")) for c in cases]
+        loop += time.perf_counter() - start
+        cases = fresh(block)
+        start = time.perf_counter()
+        together = [digest(sol) for sol in solver.solve_many(model, cases)]
+        batched += time.perf_counter() - start
+        same = same and alone == together
+    cases = grid
     print(f"\n{len(cases)} cases (mu 0-0.04 x body mass 50-100 kg), 2000 {kd.api.DEFAULT_METHOD} steps each, "
           f"compiled, one process:")
     per_case = 1e3 / len(cases)

@@ -4,7 +4,9 @@ Usage: ``python studies/sweep_benchmark.py [--cases N] [--chunk C] [--workers W]
 [--option KEY=VALUE ...] [--skip-dask] [--skip-serial] [--memory]``.
 
 The rate is printed against the ideal: the cores times the single-case rate, that of the bare compiled march
-of the default case in this process (the target is 80 % of it). ``--memory`` also runs sweeps of 1e3, 1e4
+of the default case in this process (the target is 80 % of it). A row without the figure (``plots=False``,
+``kneedae sweep --no-plots``) and where the time goes (the workers' start, a case in a worker's chunk against
+the bare march, the figure) follow. ``--memory`` also runs sweeps of 1e3, 1e4
 and 1e5 cases as ``kneedae sweep`` processes and prints each one's peak memory (the largest process: the
 driver or a worker) and rate.
 
@@ -77,6 +79,76 @@ def single_case_rate(method: str, options: dict, repeat: int = 31) -> float:
     return 1.0 / float(np.median(walls))
 
 
+def breakdown(full: sw.SweepSpec, workers: int, rate: float, local: sw.SweepResult, out: Path) -> None:
+    """Where the local sweep's wall time goes, each part measured on its own in this process: starting the
+    workers; a case in a worker's chunk, and its parts against the bare march; the sensitivity figure; and the
+    wall time they add up to."""
+    import numpy as np
+
+    import kneedae as kd
+    from kneedae.parameters import Parameters, apply_overrides
+    from kneedae.solvers.stepping import BATCH, Rows
+    from kneedae.sweep.cases import case_row, make_job, run_chunk
+    from kneedae.sweep.executors import LocalProcesses
+
+    one = spec(workers, 1, full.method, dict(full.solver))
+    start = time.perf_counter()
+    pool = LocalProcesses(workers)
+    try:
+        for future in [pool.submit(make_job(one, k)) for k in range(workers)]:
+            future.result()
+        started = time.perf_counter() - start
+    finally:
+        pool.close()
+    jobs = [make_job(full, k) for k in range(min(full.n_chunks, 5))]
+    run_chunk(jobs[0])  # the model built and the code loaded, as in a worker after its first chunk
+    start = time.perf_counter()
+    cases = sum(len(run_chunk(job).rows) for job in jobs[1:])
+    per_case = (time.perf_counter() - start) / max(cases, 1)
+
+    # The parts of a case, on the same cases (fresh parameter sets: nothing memoized from the chunks above).
+    base, overrides = Parameters(jobs[0].base), [o for job in jobs[1:] for _, o in job.cases]
+    count = len(overrides) - len(overrides) % BATCH
+    overrides = overrides[:count]
+    solver = kd.make_solver(full.method, **dict(full.solver))
+
+    def timed_part(work):
+        begin = time.perf_counter()
+        result = work()
+        return result, (time.perf_counter() - begin) / count
+
+    params, t_params = timed_part(lambda: [apply_overrides(base, o) for o in overrides])
+    model = kd.get_model(params[0])
+    _, t_init = timed_part(lambda: [model.initial_state(p) for p in params])
+    sols, t_solve = timed_part(lambda: [s for k in range(0, count, BATCH)
+                                        for s in solver.solve_many(model, params[k:k + BATCH])])
+    _, t_row = timed_part(lambda: [case_row(o, base.ligament_names, s) for o, s in zip(overrides, sols)])
+    run, marcher, scheme = solver.prepare(model, params[0]), solver.marcher(model), solver.scheme(model)
+    n = len(run.grid) - 1
+    rows = [Rows.empty(n, scheme.state_size, model.outputs.size1_out(0), len(model.events)) for _ in range(BATCH)]
+    for r in rows:
+        r.states[0] = scheme.start(run.init.q, run.init.s, run.init.N, run.init.v, run.init.a)
+    P, L = np.stack([run.init.p] * BATCH), np.stack([run.init.l] * BATCH)
+    _, t_batch = timed_part(lambda: [marcher.batch(rows, run.grid[1:], np.diff(run.grid), n, P, L)
+                                     for _ in range(count // BATCH)])
+    out.mkdir()
+    start = time.perf_counter()
+    if local.sensitivity is not None:
+        local.sensitivity.save(out, base=full.base)
+    figure = time.perf_counter() - start
+    share = full.n_cases / workers
+    ms = 1e3
+    print(f"where the time goes: {workers} workers started (each imports kneedae and loads the compiled code, "
+          f"side by side) {started:.2f} s; a case in a chunk {per_case * ms:.2f} ms against the bare march's "
+          f"{ms / rate:.2f} ms; the sensitivity figure drawn again here {figure:.2f} s (a sweep process imports "
+          f"matplotlib for it too: the rows with and without figures differ by both); so {started:.2f} + "
+          f"{share:.0f} x {per_case * ms:.2f} ms + {figure:.2f} = {started + share * per_case + figure:.1f} s "
+          f"against the {local.wall_time:.1f} s measured")
+    print(f"  a case's parts, ms: its parameter set {t_params * ms:.2f}, initial state {t_init * ms:.2f}, "
+          f"solved {BATCH} at a time {t_solve * ms:.2f} (of which the compiled batched march {t_batch * ms:.2f}, "
+          f"the bare march alone {ms / rate:.2f}), its row {t_row * ms:.2f}")
+
+
 def memory(method: str, workers: int, chunk: int) -> None:
     """Peak memory and rate of sweeps of 1e3, 1e4 and 1e5 cases, each a new ``kneedae sweep`` process."""
     for cases in (1000, 10_000, 100_000):
@@ -121,8 +193,16 @@ def main() -> int:
         rate = single_case_rate(args.method, options)
         ideal = args.workers * rate
         print(f"{'single-case rate (bare march)':<34} {rate:21.1f} cases/s, one core")
-        timed(f"local, {args.workers} processes", lambda: sw.run_sweep(full, out / "local", workers=args.workers,
-                                                                        progress=False), ideal)
+        _, local = timed(f"local, {args.workers} processes", lambda: sw.run_sweep(full, out / "local",
+                                                                                   workers=args.workers,
+                                                                                   progress=False), ideal)
+        timed(f"local, {args.workers} processes, --no-plots", lambda: sw.run_sweep(
+            full, out / "local-no-plots", workers=args.workers, progress=False, plots=False), ideal)
+        same = (out / "local" / "cases.csv").read_bytes() == (out / "local-no-plots" / "cases.csv").read_bytes()
+        if not same:
+            print("with and without figures: cases.csv differ")
+            return 1
+        breakdown(full, args.workers, rate, local, out / "figure")
         if not args.skip_dask:
             try:
                 import distributed
