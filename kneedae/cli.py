@@ -364,13 +364,7 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
 
 
 def _natural(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected at least 0, got {text!r}")
-    return value
+    return _whole_number(text, 0)
 
 
 def _sweep_parser(sub: Any) -> None:
@@ -390,12 +384,16 @@ def _sweep_parser(sub: Any) -> None:
 
 
 def _positive_int(text: str) -> int:
+    return _whole_number(text, 1)
+
+
+def _whole_number(text: str, least: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
     return value
 
 
