@@ -202,6 +202,14 @@ def figure_path(path: str | Path, fmt: str | None = None) -> Path:
     return path if fmt is None else path.with_suffix("." + check_format(fmt))
 
 
+def finish_figure(fig: Figure, path: str | Path | None, fmt: str | None = None) -> Figure:
+    """``fig``, written first to ``path`` by :func:`save_figure` when a path is given: the ending of every
+    ``plot_*`` function, which returns its figure whether or not it writes it."""
+    if path is not None:
+        save_figure(fig, path, fmt)
+    return fig
+
+
 def save_figure(fig: Figure, path: str | Path, fmt: str | None = None, dpi: float = DPI) -> Path:
     """Write ``fig`` to ``path`` (its suffix replaced by ``fmt`` when given), atomically.
 

@@ -10,7 +10,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from ..parameters import Parameters
-from ..style import PALETTE, column_label, describe_differences, save_figure
+from ..style import PALETTE, column_label, describe_differences, finish_figure
 
 if TYPE_CHECKING:
     from ..fitting import FitResult
@@ -75,9 +75,7 @@ def plot_work_precision(rows: list[dict], path: str | Path | None = None, params
     fig.suptitle(f"Work-precision over {case}; errors against IDAS at rtol 1e-12", fontsize=11)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=min(len(labels), 4),
                fontsize=8, title=f"along each line, coarse to fine: {_settings_text(rows)}", title_fontsize=8)
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
+    return finish_figure(fig, path, fmt)
 
 
 def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
@@ -124,9 +122,7 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
     fig.supxlabel(column_label("t"), fontsize=10)
     start = describe_differences(result.start_params)
     fig.suptitle(f"fit of {', '.join(result.keys)} ({result.status}); start: {start}", fontsize=10)
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
+    return finish_figure(fig, path, fmt)
 
 
 def _unit_of(key: str, params: Parameters) -> str:
@@ -199,9 +195,7 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.suptitle(_fit_title(result, "starts of the fit"), fontsize=10)
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
+    return finish_figure(fig, path, fmt)
 
 
 def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
@@ -249,6 +243,4 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(_fit_title(result, "profiles of the fit"), fontsize=10)
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
+    return finish_figure(fig, path, fmt)

@@ -21,7 +21,7 @@ from ..api import get_model
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
-from ..style import PALETTE, describe_differences, save_figure
+from ..style import PALETTE, describe_differences, finish_figure
 
 #: Colours of the parts, from the Okabe-Ito palette.
 COLOURS = {"femur": PALETTE[0], "tibia": PALETTE[2], "ligament": PALETTE[5], "contact": PALETTE[1],
@@ -328,6 +328,4 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
         handles.append(Line2D([], [], color=COLOURS["femur"], marker=".", ls="none",
                               label="digitised points (the profiles are fitted to them)"))
     fig.legend(handles=handles, loc="outside lower center", ncol=5, fontsize=8)
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
+    return finish_figure(fig, path, fmt)

@@ -21,7 +21,7 @@ from ..style import (
     direction_arrows,
     direction_handle,
     figure_path,
-    save_figure,
+    finish_figure,
     style_axes,
 )
 
@@ -37,12 +37,6 @@ def run_title(sol: Solution) -> str:
     """A run's title: the method and what differs from the preset (``generalized-alpha; mu = 0.02``)."""
     status = "" if sol.complete else f"  [{sol.status.value.upper()}]"
     return f"{sol.method}; {describe_differences(sol.params)}{status}"
-
-
-def _save(fig: Figure, path: str | Path | None, fmt: str | None) -> Figure:
-    if path is not None:
-        save_figure(fig, path, fmt)
-    return fig
 
 
 def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None = None) -> Figure:
@@ -73,7 +67,7 @@ def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None =
     ax1.legend(loc="best")
     ax2.legend(loc="best")
     ax1.set_title(run_title(sol))
-    return _save(fig, path, fmt)
+    return finish_figure(fig, path, fmt)
 
 
 def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str | None = None) -> Figure:
@@ -88,7 +82,7 @@ def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str
     ax.set_ylabel("ligament force (N)")
     ax.set_title(run_title(sol))
     ax.legend(title="ligament")
-    return _save(fig, path, fmt)
+    return finish_figure(fig, path, fmt)
 
 
 def _time_coloured(ax: Axes, x: np.ndarray, y: np.ndarray, t: np.ndarray, norm: Normalize,
@@ -126,7 +120,7 @@ def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: 
     bottom.set_xlabel(column_label("flexion_deg"))
     top.set_title(run_title(sol))
     fig.colorbar(lines, ax=[top, bottom], label=column_label("t"), fraction=0.05, pad=0.02)
-    return _save(fig, path, fmt)
+    return finish_figure(fig, path, fmt)
 
 
 def save_plots(sol: Solution, out_dir: str | Path, fmt: str = "png") -> list[Path]:
