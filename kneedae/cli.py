@@ -151,6 +151,13 @@ COMMANDS = {
         "force against time with a moving cursor. Frames: ceil(duration / speed * fps) + 1, each the saved "
         "state nearest its time.",
     ),
+    "params": (
+        "list the parameter keys with their unit, default, range and meaning",
+        "List the keys of a parameter set (for --set, a parameter file, a sweep spec, fit --free) with their "
+        "unit, the paper preset's value, the physical range that is checked before any work, what they mean, "
+        "and the law that reads them. PATTERN selects keys: part of a key (friction, stiffness) or a shell "
+        "pattern (ligaments.*.femur).",
+    ),
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
@@ -178,13 +185,14 @@ def build_parser() -> argparse.ArgumentParser:
         prog="kneedae",
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
                     "fixed femur, tibia in plane motion, rigid single-point contact (or compliant, through which the "
-                    "bones part and touch again), nonlinear ligaments, friction. Solved by Newmark's method or by "
-                    "SUNDIALS IDAS.",
+                    "bones part and touch again), nonlinear ligaments, friction. Solved by the damped generalised-alpha "
+                    "method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. 'kneedae params' lists "
+                    "the parameter keys.",
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
-                _animate_parser):
+                _animate_parser, _params_parser):
         add(sub)
     return parser
 
@@ -328,6 +336,13 @@ def _animate_parser(sub: Any) -> None:
                            "else RESULTS_DIR/animation.gif)")
 
 
+def _params_parser(sub: Any) -> None:
+    params = _command(sub, "params", cmd_params, case=False)
+    params.add_argument("pattern", nargs="?", default="", metavar="PATTERN",
+                        help="part of a key or a shell pattern, e.g. friction or 'ligaments.*.stiffness' "
+                             "(default: every key)")
+
+
 def _experiment(text: str) -> tuple[str, str | None]:
     """``TARGETS.csv[:PARAMS.toml]``: a parameter file after the last colon when it names a .toml file."""
     head, sep, tail = text.rpartition(":")
@@ -441,6 +456,10 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
     flex = summary["min_flexion_deg"]
     print(f"minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s "
           f"({sol.method}, {count(sol.steps, 'step')}, {sol.wall_time * 1e3:.1f} ms)")
+    hyper = summary["hyperextension"]
+    if hyper is not None:
+        print(f"hyperextension: flexion below 0 deg from t = {hyper['from']:.4f} s, down to "
+              f"{hyper['min_flexion_deg']:.3f} deg at t = {hyper['time']:.4f} s (initial.flexion_deg is in degrees)")
     for line in report_lines(sol.params.data):
         print(line)
     _report_events(sol)
@@ -560,6 +579,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
               f"are in {out} (summary.json status \"incomplete\")", file=sys.stderr)
     return status
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from .catalogue import every_key, params, table
+    from .schema import did_you_mean
+
+    rows = params(args.pattern)
+    if not rows:
+        raise UserError(f"no parameter key matches {args.pattern!r}{did_you_mean(args.pattern, every_key())} "
+                        "(kneedae params with no pattern lists them all)")
+    for line in table(rows):
+        print(line)
+    return 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

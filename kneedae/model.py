@@ -315,43 +315,16 @@ class KneeModel:
 
         With alpha = pi - theta0 and xc' = xc'0 fixed, the tangent condition is linear in f1'(xc):
         its roots are found exactly as polynomial roots, and compatibility then gives (x0, y0).
-        Raises :class:`ParameterError` when no contact exists inside the profiles' domains.
+        Raises :class:`ParameterError` when no contact exists inside the profiles' domains; for the flexion,
+        the message gives the range of initial flexions that have one (:func:`flexion_range`).
         """
-        theta0 = params["initial.flexion_deg"]
-        xcp = params["initial.tibia_contact"]
-        lo2, hi2 = params["tibia.domain"]
-        if not lo2 <= xcp <= hi2:
-            raise ParameterError("initial.tibia_contact", xcp, f"outside the tibial domain [{lo2}, {hi2}]")
-        alpha = math.pi - math.radians(theta0)
-        poly = np.polynomial.polynomial
-        f1 = np.array(params["femur.profile"])
-        f2 = np.array(params["tibia.profile"])
-        sa, co = math.sin(alpha), math.cos(alpha)
-        with np.errstate(all="ignore"):  # an overflow is reported below, naming the profile it came from
-            d2 = poly.polyval(xcp, poly.polyder(f2))
-            # sin(a)(1 + f1' f2') - cos(a)(f1' - f2') = 0  =>  f1' (sa f2' - co) = -(sa + co f2')
-            tangent = poly.polyder(f1) * (sa * d2 - co)
-            tangent[0] += sa + co * d2
-        _finite_pose("tibia.profile", params, d2)
-        _finite_pose("femur.profile", params, tangent)
-        lo1, hi1 = params["femur.domain"]
-        try:
-            roots = poly.polyroots(tangent) if np.any(tangent[1:] != 0) else np.array([])
-        except np.linalg.LinAlgError:
-            roots = np.array([])
-        real = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and lo1 <= r.real <= hi1]
-        if not real:
-            raise ParameterError(
-                "initial.flexion_deg", theta0, f"no contact point on the femoral profile inside [{lo1}, {hi1}]"
-            )
-        xc = min(real, key=abs)  # the root nearest the origin of the femoral frame when several exist
-        rot = np.array([[co, -sa], [sa, co]])
-        with np.errstate(all="ignore"):
-            y1, y2 = poly.polyval(xc, f1), poly.polyval(xcp, f2)
-        _finite_pose("femur.profile", params, y1)
-        _finite_pose("tibia.profile", params, y2)
-        r0 = np.array([xc, y1]) - rot @ np.array([xcp, y2])
-        return np.array([r0[0], r0[1], alpha]), np.array([xc, xcp])
+        pose = contact_pose(params, params["initial.flexion_deg"])
+        if pose is None:
+            lo1, hi1 = params["femur.domain"]
+            raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
+                                 f"no contact point on the femoral profile inside [{lo1}, {hi1}]; "
+                                 f"{flexion_range_text(params)}")
+        return pose
 
     def reference_lengths(self, params: Parameters, q0: np.ndarray | None = None,
                           p: np.ndarray | None = None) -> np.ndarray:
@@ -827,3 +800,100 @@ class InitialState:
     #: The outputs (:attr:`KneeModel.output_names`) and the event indicators at t = 0.
     y: np.ndarray
     g: np.ndarray
+
+
+def contact_pose(params: Parameters, theta0: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The initial pose at the flexion ``theta0`` (deg): ``(q0, s0)``, or None when the femoral profile has no
+    contact point inside its domain (:meth:`KneeModel.initial_pose`). Raises :class:`ParameterError` for a
+    tibial contact abscissa outside its domain or a profile that overflows.
+    """
+    xcp = params["initial.tibia_contact"]
+    lo2, hi2 = params["tibia.domain"]
+    if not lo2 <= xcp <= hi2:
+        raise ParameterError("initial.tibia_contact", xcp, f"outside the tibial domain [{lo2}, {hi2}]")
+    alpha = math.pi - math.radians(theta0)
+    poly = np.polynomial.polynomial
+    f1 = np.array(params["femur.profile"])
+    f2 = np.array(params["tibia.profile"])
+    sa, co = math.sin(alpha), math.cos(alpha)
+    with np.errstate(all="ignore"):  # an overflow is reported below, naming the profile it came from
+        d2 = poly.polyval(xcp, poly.polyder(f2))
+        # sin(a)(1 + f1' f2') - cos(a)(f1' - f2') = 0  =>  f1' (sa f2' - co) = -(sa + co f2')
+        tangent = poly.polyder(f1) * (sa * d2 - co)
+        tangent[0] += sa + co * d2
+    _finite_pose("tibia.profile", params, d2)
+    _finite_pose("femur.profile", params, tangent)
+    lo1, hi1 = params["femur.domain"]
+    try:
+        roots = poly.polyroots(tangent) if np.any(tangent[1:] != 0) else np.array([])
+    except np.linalg.LinAlgError:
+        roots = np.array([])
+    real = [r.real for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and lo1 <= r.real <= hi1]
+    rot = np.array([[co, -sa], [sa, co]])
+    # Contact, not a tangency of the bones on one side: the outward normals (the bone lies below each profile)
+    # point against each other. Flexions near +-180 deg (the tibia not turned over) meet only this test.
+    outward = rot @ np.array([-d2, 1.0])
+    real = [x for x in real if -poly.polyval(x, poly.polyder(f1)) * outward[0] + outward[1] < 0]
+    if not real:
+        return None
+    xc = min(real, key=abs)  # the root nearest the origin of the femoral frame when several exist
+    with np.errstate(all="ignore"):
+        y1, y2 = poly.polyval(xc, f1), poly.polyval(xcp, f2)
+    _finite_pose("femur.profile", params, y1)
+    _finite_pose("tibia.profile", params, y2)
+    r0 = np.array([xc, y1]) - rot @ np.array([xcp, y2])
+    return np.array([r0[0], r0[1], alpha]), np.array([xc, xcp])
+
+
+#: Flexions (deg) scanned for the initial poses that have a contact point, and the resolution of the edges.
+_SCAN_STEP, _EDGE_TOLERANCE = 1.0, 0.01
+
+
+def flexion_range(params: Parameters) -> list[tuple[float, float]]:
+    """The initial flexions (deg) at which both profiles have a contact point (:meth:`KneeModel.initial_pose`
+    finds one), as intervals: a scan over [-180, 180] deg by 1 deg, each edge bisected to 0.01 deg. The
+    paper's profiles give one interval, about -30 to 75 deg. Computed once per parameter set."""
+
+    def compute() -> list[tuple[float, float]]:
+        grid = np.arange(-180.0, 180.0 + _SCAN_STEP / 2, _SCAN_STEP)
+        inside = [_has_contact(params, float(t)) for t in grid]
+        out: list[tuple[float, float]] = []
+        start: float | None = None
+        for i, ok in enumerate(inside):
+            if ok and start is None:
+                start = grid[0] if i == 0 else _edge(params, float(grid[i - 1]), float(grid[i]))
+            if start is not None and (not ok or i == len(grid) - 1):
+                end = grid[-1] if ok else _edge(params, float(grid[i]), float(grid[i - 1]))
+                out.append((float(start), float(end)))
+                start = None
+        return out
+
+    return params.derived(("flexion-range", params["initial.tibia_contact"]), compute)
+
+
+def _has_contact(params: Parameters, flexion_deg: float) -> bool:
+    try:
+        return contact_pose(params, flexion_deg) is not None
+    except ParameterError:  # a profile that overflows at this pose
+        return False
+
+
+def _edge(params: Parameters, outside: float, inside: float) -> float:
+    """The flexion between ``outside`` (no contact) and ``inside`` (contact) where contact begins, to
+    :data:`_EDGE_TOLERANCE` on the inside."""
+    while abs(inside - outside) > _EDGE_TOLERANCE:
+        middle = 0.5 * (inside + outside)
+        if _has_contact(params, middle):
+            inside = middle
+        else:
+            outside = middle
+    return inside
+
+
+def flexion_range_text(params: Parameters) -> str:
+    """``initial.flexion_deg must be within -30.26 to 74.93 deg with these profiles (degrees, not radians)``."""
+    spans = flexion_range(params)
+    if not spans:
+        return "no initial flexion in [-180, 180] deg has a contact point with these profiles and initial.tibia_contact"
+    shown = " or ".join(f"{math.ceil(a * 100) / 100:.2f} to {math.floor(b * 100) / 100:.2f}" for a, b in spans)
+    return f"with these profiles initial.flexion_deg must be within {shown} deg (degrees, not radians)"

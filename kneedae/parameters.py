@@ -36,14 +36,16 @@ from .schema import (
     REFERENCE_KEYS,
     SECTIONS,
     Field,
+    did_you_mean,
     field_of,
+    known_keys,
     ligament_names,
     read_float,
     steps_problem,
 )
 
 __all__ = ["LOAD_SHAPES", "MAX_FILE_BYTES", "ParameterError", "Parameters", "apply_overrides", "load_parameters",
-           "parse_assignment", "preset"]
+           "parse_assignment", "preset", "presets"]
 
 #: Bytes a parameter file may have at most: the paper's preset has 2 kB; 1 MiB is room for any
 #: number of ligaments, and bounds what a wrong path (``/dev/zero``) costs.
@@ -63,7 +65,8 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
         raise ParameterError("<file>", raw, "expected a table of sections")
     for section in raw:
         if section not in SECTIONS and section != "ligaments":
-            raise ParameterError(section, raw[section], "unknown section")
+            hint = did_you_mean(str(section), [*SECTIONS, "ligaments"]) or did_you_mean(str(section), known_keys())
+            raise ParameterError(section, raw[section], f"unknown section{hint}")
     out: dict[str, Any] = {section: _table(section, raw.get(section, {} if _defaulted(fields) else None), fields)
                            for section, fields in SECTIONS.items()}
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
@@ -115,7 +118,8 @@ def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]
     names = {f.name for f in fields}
     for key in table:
         if key not in names:
-            raise ParameterError(f"{prefix}.{key}", table[key], "unknown key")
+            candidates = [f"{prefix}.{name}" for name in names] + known_keys()
+            raise ParameterError(f"{prefix}.{key}", table[key], f"unknown key{did_you_mean(f'{prefix}.{key}', candidates)}")
     out: dict[str, Any] = {}
     for f in fields:
         if f.name not in table:
@@ -144,8 +148,25 @@ def _validate_ligaments(table: Any) -> dict[str, Any]:
             raise ParameterError(prefix, name, "a ligament name must be a plain identifier")
         if len(name) > MAX_NAME_LENGTH:
             raise ParameterError(prefix, name, f"a ligament name has at most {MAX_NAME_LENGTH} characters")
+        _check_complete(name, entry, names)
         out[name] = _ligament(prefix, entry)
     return out
+
+
+def _check_complete(name: str, entry: Mapping[str, Any], names: list[str]) -> None:
+    """A ligament without all of its required keys is most often a name that is not in the set
+    (``ligaments.MCL.stiffness`` for the preset's ``MC``): the message names the set's ligaments and how to
+    add one."""
+    required = [f.name for f in LIGAMENT if f.default is None and not f.optional]
+    missing = [k for k in required if k not in entry]
+    if not missing:
+        return
+    others = [m for m in names if m != name]
+    hint = did_you_mean(name, others).replace("; did you mean", " (did you mean").replace("?", "?)")
+    where = f"the ligaments are {', '.join(others)}{hint}; " if others else ""
+    needs = ", ".join(f"ligaments.{name}.{k}" for k in required)
+    raise ParameterError(f"ligaments.{name}.{missing[0]}", None,
+                         f"missing: no ligament {name} in the set: {where}a new ligament needs all of {needs}")
 
 
 def _ligament(prefix: str, entry: Mapping[str, Any]) -> dict[str, Any]:
@@ -291,13 +312,19 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
             if parts[0] == "ligaments" and depth == 1:
                 node[part] = {}  # a new ligament; validation asks for the rest of its keys
             else:
-                raise ParameterError(key, value, "unknown key")
+                raise ParameterError(key, value, _unknown(data, key))
         node = node[part]
         if not isinstance(node, dict):
-            raise ParameterError(key, value, "unknown key")
+            raise ParameterError(key, value, _unknown(data, key))
     if parts[-1] not in node and not (parts[0] == "ligaments" and len(parts) in (2, 3)) and field_of(key) is None:
-        raise ParameterError(key, value, "unknown key")
+        raise ParameterError(key, value, _unknown(data, key))
     node[parts[-1]] = value
+
+
+def _unknown(data: dict[str, Any], key: str) -> str:
+    """``unknown key``, with the closest key of ``data``'s set."""
+    names = ligament_names(data["ligaments"]) if isinstance(data.get("ligaments"), dict) else []
+    return f"unknown key{did_you_mean(key, known_keys(names))}"
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any], prefix: str = "") -> None:
@@ -309,26 +336,42 @@ def _merge(base: dict[str, Any], extra: Mapping[str, Any], prefix: str = "") -> 
 
 
 def preset(name: str = "paper") -> Parameters:
-    """A parameter set shipped with the package (``paper``); read and checked once, then shared (a
-    :class:`Parameters` is never changed)."""
+    """A parameter set shipped with the package; read and checked once, then shared (a
+    :class:`Parameters` is never changed).
+
+    Parameters
+    ----------
+    name : str, default "paper"
+        One of :func:`presets`: ``paper`` (the paper's case) or ``blankevoort`` (Blankevoort ligaments).
+
+    Raises
+    ------
+    ParameterError
+        An unknown name; the message lists the presets.
+    """
     found = _PRESETS.get(name)
     if found is None:
         found = _PRESETS[name] = _read_preset(name)
     return found
 
 
+def presets() -> list[str]:
+    """The names of the parameter sets shipped with the package, for :func:`preset`."""
+    folder = resources.files("kneedae.presets")
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
 _PRESETS: dict[str, Parameters] = {}
 
 
 def _read_preset(name: str) -> Parameters:
-    folder = resources.files("kneedae.presets")
-    if not (len(name) <= MAX_NAME_LENGTH and _PRESET_NAME.fullmatch(name)):
-        names = sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
-        raise ParameterError("preset", name, f"no such preset: a preset is one of {', '.join(names)}")
-    try:
-        text = folder.joinpath(f"{name}.toml").read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError("preset", name, "no such preset") from None
+    names = presets()
+    if not (isinstance(name, str) and len(name) <= MAX_NAME_LENGTH and _PRESET_NAME.fullmatch(name)) \
+            or name not in names:
+        hint = next((f"; did you mean {n}?" for n in names if isinstance(name, str) and n == name.lower()), "")
+        hint = hint or (did_you_mean(name, names) if isinstance(name, str) else "")
+        raise ParameterError("preset", name, f"no such preset: a preset is one of {', '.join(names)}{hint}")
+    text = resources.files("kneedae.presets").joinpath(f"{name}.toml").read_text(encoding="utf-8")
     return Parameters(_toml(text))
 
 

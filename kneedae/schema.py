@@ -149,16 +149,29 @@ class Field:
         if self.lower is not None:
             low = value <= self.lower if self.lower_open else value < self.lower
             if low:
-                raise ParameterError(key, value, self._bound_text())
+                raise ParameterError(key, value, f"{self._bound_text()} (range {self.range_text})")
         if self.upper is not None and value > self.upper:
-            raise ParameterError(key, value, f"must be <= {self.upper:g}")
+            raise ParameterError(key, value, f"must be <= {self.upper:g} (range {self.range_text})")
         return value
 
     def _bound_text(self) -> str:
         if self.lower == 0:
             return "must be positive" if self.lower_open else "must be >= 0"
         sign = ">" if self.lower_open else ">="
-        return f"must be {sign} {self.lower:g}" + (f" ({self.doc})" if self.doc else "")
+        return f"must be {sign} {self.lower:g}"
+
+    @property
+    def range_text(self) -> str:
+        """The physical range of a number (of each entry of a vector) with its unit, e.g. ``(0, 1e+05] N``;
+        the words of a choice; empty for points."""
+        if self.kind == "choice":
+            return " | ".join(self.choices)
+        if self.kind == "points":
+            return ""
+        low = "(-inf" if self.lower is None else f"{'(' if self.lower_open else '['}{self.lower:g}"
+        high = "inf)" if self.upper is None else f"{self.upper:g}]"
+        unit = "" if self.unit == "1" else f" {self.unit}"
+        return f"{low}, {high}{unit}"
 
     def entries(self, key: str, value: Any) -> Iterator[str]:
         """The keys this field gives in the model's parameter vector: ``key`` or ``key[i]``."""
@@ -242,12 +255,14 @@ def _direction(value: list[float]) -> str | None:
 
 
 def _profile(name: str) -> Field:
-    return Field("profile", "vector", unit="m^(1-i) for coefficient i", min_length=2,
-                 max_length=MAX_PROFILE_COEFFICIENTS, doc=f"{name} profile, increasing powers")
+    return Field("profile", "vector", unit="m^(1-i) for coefficient i", lower=-MAX_COEFFICIENT, upper=MAX_COEFFICIENT,
+                 min_length=2, max_length=MAX_PROFILE_COEFFICIENTS,
+                 doc=f"{name} profile, polynomial coefficients in increasing powers")
 
 
 def _domain(name: str) -> Field:
-    return Field("domain", "vector", unit="m", length=2, check=_ordered, doc=f"{name} profile's validity interval")
+    return Field("domain", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, check=_ordered,
+                 doc=f"{name} profile's validity interval [lower, upper] of its abscissa")
 
 
 def _degree(value: float) -> str | None:
@@ -265,12 +280,24 @@ def _points(name: str) -> tuple[Field, ...]:
     return (
         Field("points", "points", unit="m", in_model=False, optional=True, max_length=MAX_POINTS,
               doc=f"digitised points of the {name} profile: [[x, y], ...] or a CSV file of x, y"),
-        Field("points_degree", unit="1", in_model=False, optional=True, check=_degree,
-              doc="degree of the polynomial fitted to the points (default: that of the profile)"),
-        Field("points_tolerance", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True,
+        Field("points_degree", unit="1", lower=1.0, upper=MAX_PROFILE_COEFFICIENTS - 1.0, in_model=False, optional=True,
+              check=_degree, doc="degree of the polynomial fitted to the points (default: that of the profile)"),
+        Field("points_tolerance", unit="m", lower=0.0, lower_open=True, upper=0.01, in_model=False, optional=True,
               doc="largest RMS residual of the fit to the points (default 5e-4 m)"),
     )
 
+
+#: Physical ranges shared by several keys. A knee's lengths are centimetres: half a metre either way bounds
+#: every insertion, domain and contact abscissa; a profile coefficient beyond 1e10 m^(1-i) is a typing slip.
+MAX_LENGTH = 0.5
+MAX_COEFFICIENT = 1e10
+#: Strains of ligaments are a few per cent (they rupture near 15 %); half the length either way is no ligament.
+MAX_STRAIN = 0.5
+#: Forces: 1e5 N is some 150 body weights, beyond any load a knee meets.
+MAX_FORCE = 1e5
+#: Step sizes: below 1e-8 s a run of the paper's length is 2e7 steps (beyond :data:`MAX_STEPS`); above 0.1 s no
+#: pulse is resolved.
+MIN_DT, MAX_DT = 1e-8, 0.1
 
 #: The compliant contact laws' keys (docs/model.md#compliant-contact), in the model under those laws only.
 _COMPLIANT = ("compliant",)
@@ -278,20 +305,20 @@ _DAMPED = ("compliant", "elastic-foundation")
 _FOUNDATION = ("elastic-foundation",)
 CONTACT: tuple[Field, ...] = (
     Field("law", "choice", choices=CONTACT_LAWS, in_model=False, default="rigid", doc="contact law"),
-    Field("stiffness", unit="N/m^exponent", lower=0.0, lower_open=True, default=5.83e7, laws=_COMPLIANT,
+    Field("stiffness", unit="N/m^exponent", lower=0.0, lower_open=True, upper=1e15, default=5.83e7, laws=_COMPLIANT,
           doc="k of N = k delta^n (1 + chi d(delta)/dt)"),
     Field("exponent", lower=1.0, upper=3.0, default=1.5, laws=_COMPLIANT, doc="n of N = k delta^n"),
     Field("restitution", lower=0.0, upper=1.0, default=1.0, laws=_DAMPED, typical=0.5,
           doc="coefficient of restitution e at the approach speed contact.impact_velocity"),
-    Field("impact_velocity", unit="m/s", lower=0.0, lower_open=True, default=1.0, laws=_DAMPED,
+    Field("impact_velocity", unit="m/s", lower=0.0, lower_open=True, upper=100.0, default=1.0, laws=_DAMPED,
           doc="approach speed v_ref of the restitution: chi = 3 (1 - e^2) / (4 v_ref)"),
-    Field("modulus", unit="Pa", lower=0.0, lower_open=True, default=5e6, laws=_FOUNDATION,
+    Field("modulus", unit="Pa", lower=0.0, lower_open=True, upper=1e12, default=5e6, laws=_FOUNDATION,
           doc="cartilage elastic modulus E"),
-    Field("poisson", lower=0.0, default=0.45, laws=_FOUNDATION, check=_below_half, typical=0.1,
-          doc="cartilage Poisson's ratio"),
-    Field("thickness", unit="m", lower=0.0, lower_open=True, default=0.006, laws=_FOUNDATION,
+    Field("poisson", lower=0.0, upper=0.5, default=0.45, laws=_FOUNDATION, check=_below_half, typical=0.1,
+          doc="cartilage Poisson's ratio (below 0.5)"),
+    Field("thickness", unit="m", lower=0.0, lower_open=True, upper=0.1, default=0.006, laws=_FOUNDATION,
           doc="cartilage thickness, both layers together"),
-    Field("width", unit="m", lower=0.0, lower_open=True, default=0.0528, laws=_FOUNDATION,
+    Field("width", unit="m", lower=0.0, lower_open=True, upper=MAX_LENGTH, default=0.0528, laws=_FOUNDATION,
           doc="width of the contact across the sagittal plane (both condyles)"),
 )
 
@@ -301,52 +328,68 @@ SECTIONS: dict[str, tuple[Field, ...]] = {
     "femur": (_profile("femoral"), _domain("femoral"), *_points("femoral")),
     "tibia": (_profile("tibial"), _domain("tibial"), *_points("tibial")),
     "body": (
-        Field("mass", unit="kg", lower=0.0, lower_open=True, doc="body mass"),
-        Field("leg_mass_fraction", lower=0.0, lower_open=True, doc="shank mass / body mass"),
-        Field("tibia_length", unit="m", lower=0.0, lower_open=True),
-        Field("gyration_ratio", lower=0.0, lower_open=True, doc="radius of gyration / tibia length"),
+        Field("mass", unit="kg", lower=1.0, upper=1000.0, doc="body mass"),
+        Field("leg_mass_fraction", lower=0.0, lower_open=True, upper=0.5, doc="shank (and foot) mass / body mass"),
+        Field("tibia_length", unit="m", lower=0.05, upper=1.0, doc="tibia length (centre of mass at its half)"),
+        Field("gyration_ratio", lower=0.0, lower_open=True, upper=1.0,
+              doc="radius of gyration about the centre of mass / tibia length"),
     ),
     "load": (
         Field("shape", "choice", choices=LOAD_SHAPES, in_model=False, doc="load shape"),
-        Field("peak", unit="N", lower=0.0, typical=10.0, fit_log=True),
-        Field("duration", unit="s", lower=0.0, lower_open=True),
-        Field("direction", "vector", length=2, check=_direction),
-        Field("moment", unit="N m", typical=1.0),
+        Field("peak", unit="N", lower=0.0, upper=MAX_FORCE, typical=10.0, fit_log=True,
+              doc="the maximum of the impulse force"),
+        Field("duration", unit="s", lower=0.0, lower_open=True, upper=60.0, doc="duration t0 of the pulse"),
+        Field("direction", "vector", lower=-1e3, upper=1e3, length=2, check=_direction,
+              doc="direction of the force at the centre of mass (normalised)"),
+        Field("moment", unit="N m", lower=-1e4, upper=1e4, typical=1.0,
+              doc="external moment about the centre of mass, applied with the pulse shape"),
     ),
     "friction": (
-        Field("mu", lower=0.0, typical=0.01),
-        Field("slip_velocity", unit="m/s", lower=0.0, lower_open=True),
+        Field("mu", lower=0.0, upper=2.0, typical=0.01, doc="Coulomb friction coefficient"),
+        Field("slip_velocity", unit="m/s", lower=1e-9, upper=10.0,
+              doc="slip velocity v_eps of the regularised Coulomb law"),
     ),
     "contact": CONTACT,
-    "gravity": (Field("vector", "vector", unit="m/s^2", length=2),),
+    "gravity": (Field("vector", "vector", unit="m/s^2", lower=-100.0, upper=100.0, length=2,
+                      doc="gravitational acceleration in the fixed frame"),),
     "initial": (
-        Field("flexion_deg", unit="deg", in_model=False, typical=10.0),
-        Field("tibia_contact", unit="m", in_model=False, typical=0.01),
+        Field("flexion_deg", unit="deg", lower=-180.0, upper=180.0, in_model=False, typical=10.0,
+              doc="flexion at t = 0, in degrees; valid where both profiles have a contact point (-72.33 to "
+                  "77.33 deg for the paper's profiles; checked before a run)"),
+        Field("tibia_contact", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, in_model=False, typical=0.01,
+              doc="contact abscissa xc' on the tibia at t = 0, inside tibia.domain"),
     ),
     "simulation": (
-        Field("t_end", unit="s", lower=0.0, lower_open=True, in_model=False),
-        Field("dt", unit="s", lower=0.0, lower_open=True, in_model=False),
+        Field("t_end", unit="s", lower=0.0, lower_open=True, upper=3600.0, in_model=False, doc="end time"),
+        Field("dt", unit="s", lower=MIN_DT, upper=MAX_DT, in_model=False,
+              doc="step size (the output grid for IDAS)"),
     ),
 }
 #: Keys of the ``[ligaments]`` table itself (the other entries are ligaments).
 LIGAMENTS_TABLE: tuple[Field, ...] = (
-    Field("initial_strain", lower=-1.0, lower_open=True, in_model=False, typical=0.01, doc="a strain"),
+    Field("initial_strain", lower=-MAX_STRAIN, upper=MAX_STRAIN, in_model=False, typical=0.01,
+          doc="strain of every ligament at the initial pose (sets its reference length)"),
 )
 #: Keys of each ligament.
 LIGAMENT: tuple[Field, ...] = (
-    Field("stiffness", unit="N/m^2 (quadratic) or N per unit strain (blankevoort)", lower=0.0, lower_open=True),
-    Field("tibia", "vector", unit="m", length=2, doc="insertion, tibial frame"),
-    Field("femur", "vector", unit="m", length=2, doc="insertion, fixed frame"),
+    Field("stiffness", unit="N/m^2 (quadratic) or N per unit strain (blankevoort)", lower=0.0, lower_open=True,
+          upper=1e12, doc="stiffness K of the force K (L - l)^2 under the quadratic law"),
+    Field("tibia", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="insertion, tibial frame"),
+    Field("femur", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="insertion, fixed frame"),
     # A tenth either way moves a ligament from slack to several times its force (strains are a few per cent).
-    Field("reference_length", unit="m", lower=0.0, lower_open=True, in_model=False, optional=True, fit_range=1.1),
+    Field("reference_length", unit="m", lower=0.0, lower_open=True, upper=1.0, in_model=False, optional=True,
+          fit_range=1.1, doc="reference (slack) length l"),
     Field("law", "choice", choices=LIGAMENT_LAWS, in_model=False, default="quadratic", doc="ligament law"),
     Field("transition_strain", lower=0.0, lower_open=True, upper=1.0, optional=True, laws=("blankevoort",),
           typical=0.05, doc="strain e_t where the toe region ends"),
-    Field("damping", unit="N s", lower=0.0, optional=True, laws=("blankevoort",), typical=0.01,
+    Field("damping", unit="N s", lower=0.0, upper=1e4, optional=True, laws=("blankevoort",), typical=0.01,
           doc="damping coefficient c of the force c de/dt"),
-    Field("reference_strain", lower=-1.0, lower_open=True, in_model=False, optional=True, typical=0.01,
-          doc="a strain"),
-    Field("reference_force", unit="N", lower=0.0, in_model=False, optional=True, typical=10.0),
+    Field("reference_strain", lower=-MAX_STRAIN, upper=MAX_STRAIN, in_model=False, optional=True, typical=0.01,
+          doc="strain at the initial pose (sets l instead of ligaments.initial_strain)"),
+    Field("reference_force", unit="N", lower=0.0, upper=MAX_FORCE, in_model=False, optional=True, typical=10.0,
+          doc="force at the initial pose (sets l)"),
 )
 #: The Blankevoort law's defaults, filled in for a ligament of that law (OpenSim's Blankevoort1991Ligament).
 BLANKEVOORT_DEFAULTS = {"transition_strain": 0.06, "damping": 0.003}
@@ -386,3 +429,22 @@ def ligament_names(table: dict[str, Any]) -> list[str]:
     """The ligaments of a ``[ligaments]`` table, in file order."""
     own = {f.name for f in LIGAMENTS_TABLE}
     return [k for k in table if k not in own]
+
+
+def known_keys(ligaments: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Every dotted key of a parameter set whose ligaments are ``ligaments``, in file order."""
+    keys = [f"{section}.{f.name}" for section, fields in SECTIONS.items() for f in fields]
+    keys += [f"ligaments.{f.name}" for f in LIGAMENTS_TABLE]
+    keys += [f"ligaments.{name}.{f.name}" for name in ligaments for f in LIGAMENT]
+    return keys
+
+
+def did_you_mean(key: str, candidates: list[str] | tuple[str, ...]) -> str:
+    """``"; did you mean friction.mu?"`` for the candidate closest to ``key``, or ``""`` when none is close."""
+    import difflib  # only when a key is wrong
+
+    close = difflib.get_close_matches(key, list(candidates), n=1, cutoff=0.6)
+    if not close:  # a key whose last part alone is right (``mu`` for ``friction.mu``)
+        tail = key.rpartition(".")[2]
+        close = [c for c in candidates if c.rpartition(".")[2] == tail][:1]
+    return f"; did you mean {close[0]}?" if close and close[0] != key else ""

@@ -303,10 +303,21 @@ class Solution:
         i_min = int(np.argmin(flex))
         return peak, {"value": float(flex[i_min]), "time": float(self.t[i_min])}
 
+    def hyperextension(self) -> dict[str, float] | None:
+        """Where the knee is hyperextended (flexion below 0 deg): ``{"from": first time (s), "min_flexion_deg":
+        the least flexion, "time": its time}``, or None when the flexion stays >= 0 deg."""
+        flex = self["flexion_deg"]
+        below = np.flatnonzero(flex < 0)
+        if not len(below):
+            return None
+        i_min = int(np.argmin(flex))
+        return {"from": float(self.t[below[0]]), "min_flexion_deg": float(flex[i_min]), "time": float(self.t[i_min])}
+
     def summary(self) -> dict[str, Any]:
         """The content of ``summary.json``.
 
-        With the run's status, settings, peaks and statistics, the events met (``events``: name, cause,
+        With the run's status, settings, peaks and statistics, the hyperextension (:meth:`hyperextension`:
+        None, or where the flexion is below 0 deg), the events met (``events``: name, cause,
         time, value, terminal), the residuals of the profiles fitted to points (``profile_fit``, empty
         for profiles given by coefficients; :func:`kneedae.profiles.fit_report`), ``versions`` (kneedae,
         CasADi, numpy, Python) and ``parameters_digest``, the SHA-256 of the canonical JSON of the
@@ -325,6 +336,7 @@ class Solution:
             "wall_time_s": self.wall_time,
             "peak": peak,
             "min_flexion_deg": min_flexion,
+            "hyperextension": self.hyperextension(),
             "max_constraint_residual": float(np.max(self.constraint_residual)),
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),

@@ -70,7 +70,7 @@ def test_the_parameters_digest_is_of_their_canonical_json(paper):
     (["--set", "friction.mu=-1"], "parameter friction.mu = -1.0: must be >= 0"),
     (["--set", "body.mass=abc"], "parameter body.mass = 'abc': expected a number"),
     (["--set", "ligaments.MC.stifness=1"], "parameter ligaments.MC.stifness = 1: unknown key"),
-    (["--set", "femur.domain=[1, 0]"], "parameter femur.domain = [1, 0]: empty domain"),
+    (["--set", "femur.domain=[0.1, 0]"], "parameter femur.domain = [0.1, 0]: empty domain"),
     (["--set", "initial.flexion_deg=80"], "parameter initial.flexion_deg = 80.0: no contact point"),
     (["--set", "nokey"], "expected KEY=VALUE"),
     (["--config", "missing.toml"], "--config missing.toml: cannot read (No such file or directory)"),
@@ -87,7 +87,7 @@ def test_bad_file_is_one_line_without_traceback(tmp_path):
     (tmp_path / "p.toml").write_text("[body]\nmass = -70\n")
     proc = run("simulate", "--config", "p.toml", cwd=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == "kneedae: error: parameter body.mass = -70.0: must be positive"
+    assert proc.stderr.strip() == "kneedae: error: parameter body.mass = -70.0: must be >= 1 (range [1, 1000] kg)"
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert not (tmp_path / "results").exists()
 
@@ -157,12 +157,17 @@ def test_help_explains_every_option(tmp_path):
     (["--set", "body.mass=1" + "0" * 100_000], "'<integer of 100001 digits>': does not fit a floating-point"),
     (["--set", "body.mass=1" + "0" * 5000 + ".0"], "'<number of 5003 characters>': does not fit a floating-point"),
     (["--set", "body.mass=70\nfriction.mu=5"], "a value is one line: it contains a line break"),
-    (["--set", "body.mass=1e-320"], "parameter body.mass = 1e-320: the leg's mass"),
-    (["--set", "tibia.profile=[1e308, 1e308, 1e308]"], "tibia.profile = [1e+308, 1e+308, 1e+308]: the initial pose"),
+    (["--set", "body.leg_mass_fraction=1e-320"], "parameter body.leg_mass_fraction = 1e-320: the leg's mass"),
+    (["--set", "body.mass=1e-320"], "parameter body.mass = 1e-320: must be >= 1 (range [1, 1000] kg)"),
+    (["--set", "tibia.profile=[1e308, 1e308, 1e308]"], "tibia.profile[0] = 1e+308: must be <= 1e+10"),
+    (["--set", "load.peak=1e308"], "parameter load.peak = 1e+308: must be <= 100000 (range [0, 100000] N)"),
+    (["--set", "ligaments.MC.stiffness=1e300"], "ligaments.MC.stiffness = 1e+300: must be <= 1e+12"),
+    (["--set", "initial.flexion_deg=720"], "initial.flexion_deg = 720.0: must be <= 180 (range [-180, 180] deg)"),
+    (["--set", "ligaments.initial_strain=1e300"], "ligaments.initial_strain = 1e+300: must be <= 0.5"),
     (["--set", "load.shape=" + "x" * 100_000], "unknown load shape"),
-    (["--t-end", "1e308"], "parameter simulation.t_end = 1e+308: t_end / dt"),
-    (["--dt", "1e-300"], "parameter simulation.dt = 1e-300: t_end / dt = 0.2 s / 1e-300 s is 2e+299 steps"),
-    (["--dt", "1e-9"], "2e+08 steps, more than the limit of 10,000,000 (they would need about 116 GiB of memory)"),
+    (["--t-end", "1e308"], "parameter simulation.t_end = 1e+308: must be <= 3600 (range (0, 3600] s)"),
+    (["--dt", "1e-300"], "parameter simulation.dt = 1e-300: must be >= 1e-08 (range [1e-08, 0.1] s)"),
+    (["--dt", "1e-8"], "2e+07 steps, more than the limit of 10,000,000 (they would need about 11.6 GiB of memory)"),
     (["--config", "/dev/zero"], "--config /dev/zero: larger than 1 MiB, the limit of a parameter file"),
     (["--config", "."], "--config .: cannot read (Is a directory)"),
 ])

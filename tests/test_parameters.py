@@ -70,12 +70,12 @@ BAD = [
     ("body.mass", "true", "body.mass", "expected a number"),
     ("body.mass", "nan", "body.mass", "must be finite"),
     ("load.peak", "inf", "load.peak", "must be finite"),
-    ("body.mass", "0", "body.mass", "must be positive"),
-    ("body.tibia_length", "-0.4", "body.tibia_length", "must be positive"),
+    ("body.mass", "0", "body.mass", "must be >= 1 (range [1, 1000] kg)"),
+    ("body.tibia_length", "-0.4", "body.tibia_length", "must be >= 0.05 (range [0.05, 1] m)"),
     ("ligaments.AC.stiffness", "-3e7", "ligaments.AC.stiffness", "must be positive"),
     ("ligaments.AC.reference_length", "0", "ligaments.AC.reference_length", "must be positive"),
     ("load.duration", "0", "load.duration", "must be positive"),
-    ("simulation.dt", "-1e-4", "simulation.dt", "must be positive"),
+    ("simulation.dt", "-1e-4", "simulation.dt", "must be >= 1e-08 (range [1e-08, 0.1] s)"),
     ("friction.mu", "-0.01", "friction.mu", "must be >= 0"),
     ("femur.domain", "[0.05, -0.05]", "femur.domain", "empty domain"),
     ("tibia.domain", "[0.01, 0.01]", "tibia.domain", "empty domain"),
@@ -124,9 +124,9 @@ def test_initial_pose_without_contact_fails_at_load(tmp_path):
 
 
 @pytest.mark.parametrize("change,named", [
-    ({"simulation.dt": 0.3}, "larger than simulation.t_end"),
+    ({"simulation.dt": 0.05, "simulation.t_end": 0.04}, "larger than simulation.t_end"),
     ({"simulation.dt": 0.02}, "too coarse for the pulse"),
-    ({"load.direction": [1e308, 1e308]}, "finite length"),
+    ({"load.direction": [0.0, 0.0]}, "non-zero"),
 ])
 def test_cross_checks(paper, change, named):
     with pytest.raises(ParameterError, match=named):
@@ -243,10 +243,8 @@ def test_profile_degree_limit(paper):
 
 
 @pytest.mark.parametrize("change,key,needle", [
-    ({"simulation.dt": 1e-9}, "simulation.dt = 1e-09", "is 2e+08 steps, more than the limit of 10,000,000 "
-                                                       "(they would need about 116 GiB of memory)"),
-    ({"simulation.dt": 1e-300}, "simulation.dt = 1e-300", "is 2e+299 steps"),
-    ({"simulation.t_end": 1e308}, "simulation.t_end = 1e+308", "more steps than a float counts"),
+    ({"simulation.dt": 1e-8}, "simulation.dt = 1e-08", "is 2e+07 steps, more than the limit of 10,000,000 "
+                                                       "(they would need about 11.6 GiB of memory)"),
     ({"simulation.t_end": 2000.0}, "simulation.t_end = 2000.0", "is 2e+07 steps"),
 ])
 def test_step_count_limit(paper, change, key, needle):
@@ -256,7 +254,9 @@ def test_step_count_limit(paper, change, key, needle):
 
 
 def test_step_count_limit_of_the_api(paper):
-    with pytest.raises(kd.OptionError, match="is 2e\\+09 steps, more than the limit"):
+    with pytest.raises(kd.OptionError, match="is 2e\\+07 steps, more than the limit"):
+        kd.simulate(paper, dt=1e-8)
+    with pytest.raises(kd.OptionError, match=r"dt = 1e-10: outside its range \[1e-08, 0.1\] s"):
         kd.simulate(paper, dt=1e-10)
     with pytest.raises(kd.OptionError, match="more steps than a float counts"):
         kd.simulate(paper, t_end=1e308)
@@ -265,10 +265,10 @@ def test_step_count_limit_of_the_api(paper):
 
 
 @pytest.mark.parametrize("change,key,quantity", [
-    ({"body.mass": 1e-320}, "body.mass = 1e-320", "mass body.mass * body.leg_mass_fraction = 4.64e-322 kg is below"),
+    ({"body.leg_mass_fraction": 1e-320}, "body.leg_mass_fraction = 1e-320",
+     "mass body.mass * body.leg_mass_fraction = 7e-319 kg is below"),
     ({"body.leg_mass_fraction": 1e-200}, "body.leg_mass_fraction = 1e-200", "mass"),
     ({"body.gyration_ratio": 1e-100}, "body.gyration_ratio = 1e-100", "moment of inertia"),
-    ({"body.mass": 1e160}, "body.mass = 1e+160", "mass body.mass * body.leg_mass_fraction = 4.65e+158 kg is above"),
 ])
 def test_a_degenerate_leg_is_refused(paper, change, key, quantity):
     with pytest.raises(ParameterError) as info:
@@ -278,16 +278,16 @@ def test_a_degenerate_leg_is_refused(paper, change, key, quantity):
 
 
 def test_the_smallest_accepted_leg_still_has_a_finite_initial_state(paper, model):
-    state = model.initial_state(paper.updated({"body.mass": 1e-150}))
+    state = model.initial_state(paper.updated({"body.leg_mass_fraction": 1e-150}))
     assert np.all(np.isfinite(state.a)) and np.isfinite(state.N)
 
 
 @pytest.mark.parametrize("change,key", [
-    ({"tibia.profile": [1e308, 1e308, 1e308]}, "tibia.profile"),
-    ({"femur.profile": [0.04, 0.0, -1e308, 1e308]}, "femur.profile"),
+    ({"tibia.profile": [1e308, 1e308, 1e308]}, "tibia.profile[0]"),
+    ({"femur.profile": [0.04, 0.0, -1e308, 1e308]}, "femur.profile[2]"),
 ])
-def test_profiles_whose_initial_pose_overflows(paper, model, change, key, recwarn):
+def test_profiles_whose_initial_pose_would_overflow_are_out_of_range(paper, change, key, recwarn):
     with pytest.raises(ParameterError) as info:
-        model.initial_pose(paper.updated(change))
-    assert str(info.value).startswith(f"parameter {key} = ") and "overflows a floating-point number" in str(info.value)
+        paper.updated(change)
+    assert str(info.value).startswith(f"parameter {key} = ") and "(range [-1e+10, 1e+10]" in str(info.value)
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]  # no numpy warnings on stderr

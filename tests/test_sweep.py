@@ -273,7 +273,7 @@ BAD_SPECS = [
     ('method = "euler"\n', "method = 'euler': unknown method"),
     ('[solver]\nstep = 1e-4\n', "solver = {'step': 0.0001}: not accepted by method 'generalized-alpha'"),
     ('chunk = 0\n', "chunk = 0: expected a whole number >= 1"),
-    ('set = { "body.mass" = -1 }\n', "base case: parameter body.mass = -1.0: must be positive"),
+    ('set = { "body.mass" = -1 }\n', "base case: parameter body.mass = -1.0: must be >= 1"),
     ("[grid\n", "not valid TOML"),
     ('[sample]\nn = 0\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n',
      "sample.n = 0: expected a whole number >= 1"),

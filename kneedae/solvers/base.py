@@ -26,6 +26,7 @@ import numpy as np
 from .. import codegen
 from ..cache import default_cache
 from ..errors import OptionError
+from ..schema import MAX_DT, MIN_DT
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
@@ -51,8 +52,13 @@ class Settings(Record):
     compiled: bool | None = None
 
     def __post_init__(self) -> None:
-        if self.dt is not None and not (isinstance(self.dt, (int, float)) and self.dt > 0):
+        if self.dt is not None and not (isinstance(self.dt, (int, float)) and not isinstance(self.dt, bool)
+                                        and self.dt > 0):
             raise OptionError(f"dt must be positive, got {self.dt!r}")
+        if self.dt is not None and not MIN_DT <= self.dt <= MAX_DT:
+            raise OptionError(f"dt = {self.dt!r}: outside its range [{MIN_DT:g}, {MAX_DT:g}] s")
+        if self.compiled is not None and not isinstance(self.compiled, bool):
+            raise OptionError(f"compiled = {self.compiled!r}: expected true or false")
         if self.compiled is None:
             object.__setattr__(self, "compiled", codegen.compile_enabled())
 

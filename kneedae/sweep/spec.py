@@ -21,7 +21,7 @@ import numpy as np
 from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..parameters import Parameters, apply_overrides, preset, tomllib
-from ..schema import field_of, read_float
+from ..schema import did_you_mean, field_of, known_keys, read_float, steps_problem
 from .sampling import Bad, Distribution, draw, parse_distribution
 from .store import read_bounded
 
@@ -254,6 +254,10 @@ def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str 
             raise bad(key, data[key], f"unknown key; a spec has {', '.join(SPEC_KEYS)}")
     base = _base(data, Path(base_dir), bad, source)
     method, solver = _solver(data, bad)
+    if "dt" in solver:  # the cases' step: the base case's steps checked with it, before any case runs
+        problem = steps_problem(base["simulation.t_end"], solver["dt"], len(base.ligament_names))
+        if problem is not None:
+            raise bad("solver.dt", solver["dt"], problem)
     chunk = data.get("chunk", DEFAULT_CHUNK)
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise bad("chunk", chunk, "expected a whole number >= 1")
@@ -392,10 +396,15 @@ def _check_key(base: Parameters, key: str, value: Any, where: str, bad: Bad) -> 
     """A key the base case has, or an optional key of a table it has (``ligaments.MC.reference_strain``)."""
     if key in base:
         if isinstance(base[key], dict):
-            raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}")
+            raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}{_hint(base, key)}")
         return
     if field_of(key) is None or key.rpartition(".")[0] not in base:
-        raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}")
+        raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}{_hint(base, key)}")
+
+
+def _hint(base: Parameters, key: str) -> str:
+    """``; did you mean friction.mu?`` for the base case's key closest to ``key`` (kneedae params lists them)."""
+    return did_you_mean(key, known_keys(base.ligament_names))
 
 
 def _current(base: Parameters, key: str) -> Any:

@@ -1,0 +1,128 @@
+"""The parameter catalogue: every key of a parameter set with its unit, default, range, meaning and law.
+
+Read from the schema (:mod:`kneedae.schema`) and the ``paper`` preset's values, so that ``kneedae params``,
+:func:`params` and the documentation's catalogue page cannot disagree with what validation checks.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+from dataclasses import dataclass
+from typing import Any
+
+from .parameters import preset
+from .schema import LIGAMENT, LIGAMENTS_TABLE, SECTIONS, Field, known_keys
+
+__all__ = ["ParameterInfo", "params", "table"]
+
+
+@dataclass(frozen=True)
+class ParameterInfo:
+    """One parameter key of the catalogue.
+
+    Attributes
+    ----------
+    key : str
+        The dotted key (``friction.mu``, ``ligaments.MC.stiffness``).
+    unit : str
+        SI unit ("1" for a pure number).
+    default : Any
+        The ``paper`` preset's value; None for an optional key the preset does not give.
+    range : str
+        Allowed values: an interval with its unit (``[0, 2]``), or the words of a choice.
+    meaning : str
+        What it is.
+    law : str
+        The law whose model reads it (``contact.law = compliant``); empty when every law does.
+    """
+
+    key: str
+    unit: str
+    default: Any
+    range: str
+    meaning: str
+    law: str
+
+    def __str__(self) -> str:
+        return f"{self.key} = {_shown(self.default)} {'' if self.unit == '1' else self.unit}".rstrip()
+
+
+def _shown(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list) and all(isinstance(v, float) for v in value):
+        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+    return str(value)
+
+
+def _info(key: str, f: Field, default: Any, law_key: str) -> ParameterInfo:
+    law = f"{law_key} = {' | '.join(f.laws)}" if f.laws else ""
+    meaning = f.doc or key.rpartition(".")[2].replace("_", " ")
+    unit, span = f.unit, f.range_text
+    if " or " in unit:  # a ligament's stiffness: the preset's law's unit, the other law's in the meaning
+        first, second = unit.split(" or ")
+        unit = first.rpartition(" (")[0]
+        span = span.replace(f.unit, unit)
+        meaning += f"; in {second.replace(' (', ' under the ').rstrip(')')} law"
+    return ParameterInfo(key, unit, default, span, meaning, law)
+
+
+def _all() -> list[ParameterInfo]:
+    data = preset().data
+    out: list[ParameterInfo] = []
+    for section, fields in SECTIONS.items():
+        if section == "body":  # ligaments come between the profiles and the body, as in a file
+            for f in LIGAMENTS_TABLE:
+                out.append(_info(f"ligaments.{f.name}", f, data["ligaments"].get(f.name), ""))
+            for name in preset().ligament_names:
+                for f in LIGAMENT:
+                    out.append(_info(f"ligaments.{name}.{f.name}", f, data["ligaments"][name].get(f.name),
+                                     f"ligaments.{name}.law"))
+        for f in fields:
+            out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.law"))
+    return out
+
+
+def params(pattern: str = "") -> list[ParameterInfo]:
+    """The catalogue's keys matching ``pattern``.
+
+    Parameters
+    ----------
+    pattern : str, optional
+        Part of a key (``friction``, ``stiffness``), or a shell pattern (``ligaments.*.femur``); case does
+        not matter. Empty: every key.
+
+    Returns
+    -------
+    list of ParameterInfo
+        In the order of a parameter file; the ligaments are the ``paper`` preset's (a ligament of your own
+        has the same keys).
+
+    Examples
+    --------
+    >>> import kneedae as kd
+    >>> [p.key for p in kd.params("friction")]
+    ['friction.mu', 'friction.slip_velocity']
+    """
+    rows = _all()
+    wanted = pattern.lower()
+    if any(c in wanted for c in "*?["):
+        return [r for r in rows if fnmatch.fnmatchcase(r.key.lower(), wanted)]
+    return [r for r in rows if wanted in r.key.lower()]
+
+
+def table(rows: list[ParameterInfo]) -> list[str]:
+    """Lines of a plain-text table of ``rows``: key, default, unit, range, meaning (and law)."""
+    heads = ("key", "default", "unit", "range", "meaning")
+    cells = [(r.key, _shown(r.default), r.unit, r.range.removesuffix(f" {r.unit}") if r.unit != "1" else r.range,
+              r.meaning + (f" (when {r.law})" if r.law else "")) for r in rows]
+    widths = [max([len(h)] + [len(c[i]) for c in cells]) for i, h in enumerate(heads[:-1])]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths) + "  {}"
+    return [fmt.format(*heads).rstrip()] + [fmt.format(*c).rstrip() for c in cells]
+
+
+def every_key() -> list[str]:
+    """Every dotted key of the ``paper`` preset's structure (the keys the catalogue lists)."""
+    return known_keys(preset().ligament_names)
