@@ -8,7 +8,8 @@ Layers, each importing only those above it in this list:
 - :mod:`kneedae.codegen`, :mod:`kneedae.messages`: compiled CasADi code, CasADi's own messages;
 - :mod:`kneedae.model`: the equations, built once in CasADi, and the model's events;
 - :mod:`kneedae.cache`: built models and compiled code, in one bounded object;
-- :mod:`kneedae.solution`: the one result type;
+- :mod:`kneedae.catalogue`: the parameter catalogue (``kneedae params``, :func:`params`);
+- :mod:`kneedae.solution`: the one result type, and :func:`load_run` reading a written run back;
 - :mod:`kneedae.solvers`: the shared run loop and its integrators (Newmark, IDAS);
 - :mod:`kneedae.api`: ``simulate``, ``make_solver``, ``load_parameters``;
 - :mod:`kneedae.fitting`, :mod:`kneedae.compare`, :mod:`kneedae.sweep`, :mod:`kneedae.paper`: analyses;
@@ -31,8 +32,8 @@ from .errors import (
     TargetError,
 )
 from .model import KneeModel
-from .parameters import Parameters, preset
-from .solution import EventRecord, Solution, Status, Termination
+from .parameters import Parameters, preset, preset_names
+from .solution import EventRecord, Solution, Status, Termination, load_run
 from .solvers import IdasSolver, NewmarkSolver, Solver
 
 __all__ = [
@@ -62,9 +63,12 @@ __all__ = [
     "default_cache",
     "get_model",
     "load_parameters",
+    "load_run",
     "make_solver",
+    "params",
     "plot_geometry",
     "preset",
+    "preset_names",
     "simulate",
 ]
 
@@ -75,6 +79,10 @@ def __getattr__(name: str):
         from . import fitting
 
         return getattr(fitting, name)
+    if name in ("params", "ParameterInfo"):  # the catalogue reads the preset: on first use
+        from . import catalogue
+
+        return getattr(catalogue, name)
     if name == "plot_geometry":  # figures import matplotlib, which a run does not need
         from .plots import plot_geometry
 

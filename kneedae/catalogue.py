@@ -7,6 +7,7 @@ Read from the schema (:mod:`kneedae.schema`) and the ``paper`` preset's values, 
 from __future__ import annotations
 
 import fnmatch
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -91,7 +92,8 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     Parameters
     ----------
     pattern : str, optional
-        Part of a key (``friction``, ``stiffness``), or a shell pattern (``ligaments.*.femur``); case does
+        The start of a word of a key (``friction``, ``stiff``, ``mu``), a part of a key with a dot
+        (``MC.stiff``), or a shell pattern (``ligaments.*.femur``); case does
         not matter. Empty: every key.
 
     Returns
@@ -110,7 +112,10 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     wanted = pattern.lower()
     if any(c in wanted for c in "*?["):
         return [r for r in rows if fnmatch.fnmatchcase(r.key.lower(), wanted)]
-    return [r for r in rows if wanted in r.key.lower()]
+    if "." in wanted:
+        return [r for r in rows if wanted in r.key.lower()]
+    return [r for r in rows if any(w.startswith(wanted) for w in re.split(r"[._]", r.key.lower()))
+            or r.key.lower().split(".")[-1].startswith(wanted)]
 
 
 def table(rows: list[ParameterInfo]) -> list[str]:

@@ -185,8 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="kneedae",
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
                     "fixed femur, tibia in plane motion, rigid single-point contact (or compliant, through which the "
-                    "bones part and touch again), nonlinear ligaments, friction. Solved by the damped generalised-alpha "
-                    "method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. 'kneedae params' lists "
+                    "bones part and touch again), nonlinear ligaments, friction. Solved by the damped "
+                    "generalised-alpha method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. 'kneedae params' lists "
                     "the parameter keys.",
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
@@ -234,6 +234,10 @@ def _simulate_parser(sub: Any) -> None:
     sim.add_argument("--rtol", type=_tolerance, help="IDAS relative tolerance, in (0, 1) (default 1e-8)")
     sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
     _out_option(sim)
+    sim.add_argument("--columns", type=_column_groups, default=(), metavar="GROUP,...",
+                     help="further columns of trajectory.csv: velocities (vx0, vy0, valpha), energies (kinetic, "
+                          "ligament, contact, gravity energy, the work of the load, friction and damping, and the "
+                          "energy balance), or velocities,energies")
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
     _format_option(sim)
     sim.add_argument("--animate", action="store_true",
@@ -419,6 +423,14 @@ def _key_list(text: str) -> list[str]:
     return keys
 
 
+def _column_groups(text: str) -> tuple[str, ...]:
+    groups = tuple(part.strip() for part in text.split(",") if part.strip())
+    wrong = [g for g in groups if g not in ("velocities", "energies")]
+    if not groups or wrong:
+        raise argparse.ArgumentTypeError(f"expected velocities, energies or velocities,energies, got {text!r}")
+    return groups
+
+
 def _float_list(text: str) -> tuple[float, ...]:
     values = tuple(_positive_float(part) for part in text.split(",") if part.strip())
     if not values:
@@ -563,7 +575,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     with _writing(_staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json")) as stage:
         sol = solver.solve(model, params, on_failure="return")
-        files = list(sol.save(stage.folder).values())
+        files = list(sol.save(stage.folder, args.columns).values())
         if not args.no_plots:
             from .plots import save_plots
 

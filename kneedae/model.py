@@ -52,6 +52,13 @@ CONSTRAINT_COLUMNS = ("constraint_x", "constraint_y", "constraint_tangent")
 #: per ligament (written to the CSV when a ligament follows the Blankevoort law).
 CONTACT_COLUMNS = ("penetration", "penetration_rate")
 DAMPING_COLUMNS = ("damping_power",)
+#: The elastic energy of the contact law (the cartilage's, zero for rigid contact; part of ``strain_energy``).
+CONTACT_ENERGY_COLUMNS = ("contact_energy",)
+#: The optional columns of ``trajectory.csv`` (``kneedae simulate --columns``; :meth:`Solution.to_pandas`):
+#: the velocities, and the energies and works of docs/model.md#energy-balance, from the model's outputs.
+VELOCITY_COLUMNS = ("vx0", "vy0", "valpha")
+ENERGY_TABLE_COLUMNS = ("kinetic_energy", "ligament_energy", "contact_energy", "gravity_energy", "load_work",
+                        "friction_work", "damping_work", "energy_balance")
 
 #: Solver-derived objects kept per model (see :meth:`KneeModel.artifact`).
 MAX_ARTIFACTS = 32
@@ -278,6 +285,7 @@ class KneeModel:
             + list(CONTACT_COLUMNS)
             + list(DAMPING_COLUMNS)
             + [f"strain_{m}" for m in self.ligaments]
+            + list(CONTACT_ENERGY_COLUMNS)
         )
         self._build()
 
@@ -662,6 +670,7 @@ class KneeModel:
         columns += e.C_out
         columns += [e.delta, e.delta_dot, e.damping_power]
         columns += e.strains
+        columns += [e.contact_energy]
         self.outputs = ca.Function(
             "outputs", [q, s, N, v, t, p, l], [ca.vertcat(*columns)], ["q", "s", "N", "v", "t", "p", "l"], ["y"]
         )

@@ -45,7 +45,7 @@ from .schema import (
 )
 
 __all__ = ["LOAD_SHAPES", "MAX_FILE_BYTES", "ParameterError", "Parameters", "apply_overrides", "load_parameters",
-           "parse_assignment", "preset", "presets"]
+           "parse_assignment", "preset", "preset_names"]
 
 #: Bytes a parameter file may have at most: the paper's preset has 2 kB; 1 MiB is room for any
 #: number of ligaments, and bounds what a wrong path (``/dev/zero``) costs.
@@ -119,7 +119,8 @@ def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]
     for key in table:
         if key not in names:
             candidates = [f"{prefix}.{name}" for name in names] + known_keys()
-            raise ParameterError(f"{prefix}.{key}", table[key], f"unknown key{did_you_mean(f'{prefix}.{key}', candidates)}")
+            hint = did_you_mean(f"{prefix}.{key}", candidates)
+            raise ParameterError(f"{prefix}.{key}", table[key], f"unknown key{hint}")
     out: dict[str, Any] = {}
     for f in fields:
         if f.name not in table:
@@ -342,7 +343,7 @@ def preset(name: str = "paper") -> Parameters:
     Parameters
     ----------
     name : str, default "paper"
-        One of :func:`presets`: ``paper`` (the paper's case) or ``blankevoort`` (Blankevoort ligaments).
+        One of :func:`preset_names`: ``paper`` (the paper's case) or ``blankevoort`` (Blankevoort ligaments).
 
     Raises
     ------
@@ -355,7 +356,7 @@ def preset(name: str = "paper") -> Parameters:
     return found
 
 
-def presets() -> list[str]:
+def preset_names() -> list[str]:
     """The names of the parameter sets shipped with the package, for :func:`preset`."""
     folder = resources.files("kneedae.presets")
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
@@ -365,7 +366,7 @@ _PRESETS: dict[str, Parameters] = {}
 
 
 def _read_preset(name: str) -> Parameters:
-    names = presets()
+    names = preset_names()
     if not (isinstance(name, str) and len(name) <= MAX_NAME_LENGTH and _PRESET_NAME.fullmatch(name)) \
             or name not in names:
         hint = next((f"; did you mean {n}?" for n in names if isinstance(name, str) and n == name.lower()), "")

@@ -4,25 +4,31 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import html
+import json
+import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from .errors import SimulationError
-from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS, CONTACT_COLUMNS
+from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS, CONTACT_COLUMNS, ENERGY_TABLE_COLUMNS, VELOCITY_COLUMNS
 from .outputs import Staging, json_text
 from .parameters import Parameters
 from .profiles import fit_report
 from .provenance import parameters_digest, versions
 
-__all__ = ["SOLUTION_FILES", "EventRecord", "Record", "Solution", "SolverStats", "Status", "Termination"]
+__all__ = ["COLUMN_GROUPS", "SOLUTION_FILES", "EventRecord", "Record", "Solution", "SolverStats", "Status",
+           "Termination", "load_run"]
 
 #: The files :meth:`Solution.save` writes.
 SOLUTION_FILES = ("trajectory.csv", "summary.json")
+#: Optional column groups of ``trajectory.csv`` and :meth:`Solution.to_pandas`, after the usual columns.
+COLUMN_GROUPS: dict[str, tuple[str, ...]] = {"velocities": VELOCITY_COLUMNS, "energies": ENERGY_TABLE_COLUMNS}
 
 
 class Record:
@@ -145,7 +151,7 @@ def _frozen(array: np.ndarray | None) -> np.ndarray | None:
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Solution:
     """Time histories of one run, and how it ended. Immutable: arrays are read-only.
 
@@ -182,6 +188,12 @@ class Solution:
         then uses the trapezoidal rule.
     series : mapping of str to (n,) arrays
         Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
+    recorded : mapping
+        What a run read back from its files (:func:`load_run`) holds beside its columns: the summary's
+        ``max_constraint_residual`` (the constraint columns are not written). Empty for a run just made.
+
+    Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
+    the parameters, method, settings, statistics, wall time, termination and events.
     """
 
     t: np.ndarray
@@ -204,6 +216,7 @@ class Solution:
     friction_work: np.ndarray | None = None
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
     damping_work: np.ndarray | None = None
+    recorded: Mapping[str, Any] = field(default_factory=dict)
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
@@ -213,6 +226,39 @@ class Solution:
         object.__setattr__(self, "series", {k: _frozen(v) for k, v in self.series.items()})
         object.__setattr__(self, "output_names", tuple(self.output_names))
         object.__setattr__(self, "ligaments", tuple(self.ligaments))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Solution):
+            return NotImplemented
+        return (self.method == other.method and self.params == other.params
+                and self.settings.as_dict() == other.settings.as_dict()
+                and self.stats.as_dict() == other.stats.as_dict()
+                and self.wall_time == other.wall_time and self.termination == other.termination
+                and tuple(self.events) == tuple(other.events) and self.trajectory_columns == other.trajectory_columns
+                and np.array_equal(self.trajectory(), other.trajectory(), equal_nan=True))
+
+    __hash__ = None  # type: ignore[assignment]  # mutable arrays inside: equal by value, not hashable
+
+    def __repr__(self) -> str:
+        peak, flex = self.extremes()
+        lines = [f"Solution({self.method}, {self.status.value}, t = 0 .. {self.t[-1]:.6g} s, {len(self.t)} rows, "
+                 f"{self.steps} steps, {self.wall_time * 1e3:.1f} ms)",
+                 f"  peak contact force {peak['contact_force']['value']:.2f} N at t = "
+                 f"{peak['contact_force']['time']:.4f} s",
+                 "  peak ligament forces "
+                 + ", ".join(f"{m} {peak[f'force_{m}']['value']:.2f} N" for m in self.ligaments),
+                 f"  minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s"]
+        if self.termination is not None:
+            lines.append(f"  {self.termination.message}")
+        lines.append(f"  columns: {', '.join(self.trajectory_columns[:6])}, ... ({len(self.trajectory_columns)}; "
+                     "sol[name], sol.to_pandas())")
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The :meth:`__repr__` lines as a small HTML table (notebooks)."""
+        head, *rest = repr(self).splitlines()
+        rows = "".join(f"<tr><td>{html.escape(line.strip())}</td></tr>" for line in rest)
+        return f"<table><caption>{html.escape(head)}</caption>{rows}</table>"
 
     # --- how it ended -------------------------------------------------------------------------
 
@@ -269,6 +315,81 @@ class Solution:
     def constraint_residual(self) -> np.ndarray:
         """Largest absolute constraint residual at each output time (m, rad)."""
         return np.max(np.abs(np.column_stack([self[c] for c in CONSTRAINT_COLUMNS])), axis=1)
+
+    def works(self) -> dict[str, np.ndarray]:
+        """The work from t = 0 (J) of the load, of friction and of the contact's and ligaments' damping: the
+        solver's own quadratures when it has them (IDAS), else the trapezoidal integral of the model's powers
+        over the output grid."""
+
+        def integral(power: np.ndarray) -> np.ndarray:
+            return np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * np.diff(self.t))])
+
+        if self.load_work is not None and self.friction_work is not None:
+            damping = self.damping_work if self.damping_work is not None else np.zeros_like(self.t)
+            return {"load_work": self.load_work, "friction_work": self.friction_work, "damping_work": damping}
+        return {name: integral(self[power]) for name, power in
+                (("load_work", "load_power"), ("friction_work", "friction_power"), ("damping_work", "damping_power"))}
+
+    def energies(self) -> dict[str, np.ndarray]:
+        """The energy columns (J), each from the model's outputs: ``kinetic_energy``, ``ligament_energy``,
+        ``contact_energy`` (the cartilage's under compliant contact), ``gravity_energy``, the works of
+        :meth:`works`, and ``energy_balance`` (:meth:`energy_balance`: the sum of the energies minus the works,
+        from its value at t = 0; zero for the exact solution without friction and damping)."""
+        if all(c in self.output_names for c in ENERGY_TABLE_COLUMNS):  # read back from a file that has them
+            return {c: self[c] for c in ENERGY_TABLE_COLUMNS}
+        contact = self["contact_energy"]
+        out = {"kinetic_energy": self["kinetic_energy"], "ligament_energy": self["strain_energy"] - contact,
+               "contact_energy": contact, "gravity_energy": self["potential_energy"], **self.works()}
+        out["energy_balance"] = self.energy_balance()
+        return out
+
+    @property
+    def column_groups(self) -> list[str]:
+        """The groups of :data:`COLUMN_GROUPS` this Solution has (a run read back from a file without them
+        has not)."""
+        have = []
+        if np.all(np.isfinite(self.v)):
+            have.append("velocities")
+        if "kinetic_energy" in self.output_names or all(c in self.output_names for c in ENERGY_TABLE_COLUMNS):
+            have.append("energies")
+        return have
+
+    def columns(self, extra: tuple[str, ...] | list[str] | None = ()) -> dict[str, np.ndarray]:
+        """The trajectory's columns by name, then those of the groups ``extra`` (:data:`COLUMN_GROUPS`:
+        ``velocities`` -- ``vx0, vy0`` (m/s), ``valpha`` (rad/s) -- and ``energies`` (J); None: every group
+        the Solution has, :attr:`column_groups`)."""
+        out = {c: self[c] for c in self.trajectory_columns}
+        for group in self.column_groups if extra is None else extra:
+            if group not in COLUMN_GROUPS:
+                raise KeyError(f"unknown column group {group!r}; choose {', '.join(COLUMN_GROUPS)}")
+            if group == "velocities":
+                out.update(zip(VELOCITY_COLUMNS, self.v.T))
+            else:
+                out.update(self.energies())
+        return out
+
+    def to_pandas(self, extra: tuple[str, ...] | list[str] | None = None) -> Any:
+        """The run as a :class:`pandas.DataFrame` indexed by ``t`` (s): the trajectory's columns, then the
+        velocities and energies (``extra``; default: those it has, see :meth:`columns`). Needs pandas (``pip install
+        'kneedae[pandas]'``)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Solution.to_pandas needs pandas: pip install 'kneedae[pandas]'") from None
+        frame = pd.DataFrame(self.columns(extra)).set_index("t")
+        frame.attrs.update({"method": self.method, "status": self.status.value})
+        return frame
+
+    def to_xarray(self, extra: tuple[str, ...] | list[str] | None = None) -> Any:
+        """The run as an :class:`xarray.Dataset` over the dimension ``t`` (needs xarray)."""
+        try:
+            import xarray as xr
+        except ImportError:
+            raise ImportError("Solution.to_xarray needs xarray: pip install xarray") from None
+        columns = self.columns(extra)
+        t = columns.pop("t")
+        return xr.Dataset({k: ("t", v) for k, v in columns.items()}, coords={"t": t},
+                          attrs={"method": self.method, "status": self.status.value})
 
     def energy_balance(self) -> np.ndarray:
         """Kinetic + strain + potential energy minus the work of load, friction and damping, from t = 0 (J).
@@ -337,7 +458,7 @@ class Solution:
             "peak": peak,
             "min_flexion_deg": min_flexion,
             "hyperextension": self.hyperextension(),
-            "max_constraint_residual": float(np.max(self.constraint_residual)),
+            "max_constraint_residual": self._constraint_residual(),
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
             "versions": versions(),
@@ -345,16 +466,24 @@ class Solution:
             "parameters": self.params.data,
         }
 
-    def to_csv(self, path: str | Path) -> None:
-        """Write ``trajectory.csv``: the columns of :attr:`trajectory_columns`, SI units."""
+    def _constraint_residual(self) -> float:
+        if "constraint_x" not in self.output_names:  # read back from files: as the summary recorded it
+            return float(self.recorded.get("max_constraint_residual", math.nan))
+        return float(np.max(self.constraint_residual))
+
+    def to_csv(self, path: str | Path, extra: tuple[str, ...] | list[str] = ()) -> None:
+        """Write ``trajectory.csv``: the columns of :attr:`trajectory_columns`, SI units, then those of the
+        groups ``extra`` (:meth:`columns`)."""
+        columns = self.columns(extra)
         with open(path, "w", newline="") as handle:
             writer = csv.writer(handle)
-            writer.writerow(self.trajectory_columns)
-            for row in self.trajectory():
+            writer.writerow(list(columns))
+            for row in np.column_stack(list(columns.values())):
                 writer.writerow([repr(float(x)) for x in row])
 
-    def save(self, out_dir: str | Path) -> dict[str, Path]:
-        """Write ``trajectory.csv`` and ``summary.json`` into ``out_dir`` (created if needed).
+    def save(self, out_dir: str | Path, extra: tuple[str, ...] | list[str] = ()) -> dict[str, Path]:
+        """Write ``trajectory.csv`` (with the column groups ``extra``, see :meth:`columns`) and
+        ``summary.json`` into ``out_dir`` (created if needed); :func:`load_run` reads them back.
 
         Both appear whole or not at all: they are written beside ``out_dir`` and moved in,
         ``summary.json`` last. Non-finite numbers are written as ``null`` (JSON has no NaN).
@@ -372,6 +501,67 @@ class Solution:
         """
         out = Path(out_dir)
         with Staging(out, SOLUTION_FILES, last="summary.json") as stage:
-            self.to_csv(stage.folder / "trajectory.csv")
+            self.to_csv(stage.folder / "trajectory.csv", extra)
             (stage.folder / "summary.json").write_text(json_text(self.summary()))
         return {"trajectory": out / "trajectory.csv", "summary": out / "summary.json"}
+
+
+def _record(name: str, data: Mapping[str, Any]) -> Record:
+    """A read-only record of ``data``'s items (a run's settings or statistics read back from its summary)."""
+    kind = dataclasses.make_dataclass(name, list(data), bases=(Record,), frozen=True)
+    return kind(**data)
+
+
+def _number(value: Any) -> float:
+    return math.nan if value is None else float(value)  # JSON writes a non-finite number as null
+
+
+def load_run(folder: str | Path) -> Solution:
+    """The run written into ``folder`` (by ``kneedae simulate --out`` or :meth:`Solution.save`), read back.
+
+    The result equals (``==``) the Solution that was written: its columns are those of ``trajectory.csv``
+    (``sol["force_MC"]``, :meth:`Solution.to_pandas`), its parameters, method, settings, statistics, status
+    and events those of ``summary.json``. The velocities are those of the ``velocities`` columns when the
+    file has them (``kneedae simulate --columns velocities``), else NaN, as are the accelerations.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``folder`` has no ``summary.json`` or ``trajectory.csv``.
+    ValueError
+        A file that is not what a run writes (one line naming it).
+    """
+    folder = Path(folder)
+    summary_path, table_path = folder / "summary.json", folder / "trajectory.csv"
+    for path in (summary_path, table_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: not found; a run's folder holds summary.json and trajectory.csv")
+    try:
+        summary = json.loads(summary_path.read_text())
+        params = Parameters(summary["parameters"])
+        with open(table_path, newline="") as handle:
+            rows = list(csv.reader(handle))
+        header, table = rows[0], np.array([[float(x) for x in row] for row in rows[1:] if row], dtype=float)
+    except (KeyError, TypeError, ValueError, IndexError, UnicodeDecodeError) as err:
+        raise ValueError(f"{folder}: not a run written by kneedae ({type(err).__name__}: {err})") from None
+    if table.ndim != 2 or table.shape[1] != len(header) or header[0] != "t":
+        raise ValueError(f"{table_path}: not a trajectory table (a column t first, rows of equal length)")
+    col = {name: table[:, k] for k, name in enumerate(header)}
+    n = len(table)
+    nan = np.full(n, math.nan)
+    end = summary.get("termination")
+    termination = None if end is None else Termination(Status(end["status"]), _number(end["time"]), end["cause"],
+                                                       _number(end["value"]), end["detail"])
+    events = tuple(EventRecord(e["name"], e["cause"], _number(e["time"]), _number(e["value"]), e["terminal"])
+                   for e in summary.get("events", []))
+    names = tuple(h for h in header if h != "t")
+    return Solution(
+        t=col["t"], q=np.column_stack([col["x0"], col["y0"], col["alpha"]]),
+        s=np.column_stack([col["xc"], col["xc_tibia"]]), N=col["contact_force"],
+        v=np.column_stack([col.get(c, nan) for c in VELOCITY_COLUMNS]), a=np.column_stack([nan, nan, nan]),
+        outputs=np.column_stack([col[h] for h in names]), output_names=names, ligaments=tuple(params.ligament_names),
+        params=params, method=summary["solver"], settings=_record("Settings", summary["settings"]),
+        stats=cast(SolverStats, _record("Stats", summary["stats"])), wall_time=float(summary["wall_time_s"]),
+        termination=termination, events=events,
+        recorded={"max_constraint_residual": _number(summary.get("max_constraint_residual"))},
+    )

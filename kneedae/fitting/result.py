@@ -71,7 +71,7 @@ class StartRun:
     converged: bool
 
 
-@dataclass
+@dataclass(repr=False)
 class FitResult:
     """What :func:`fit` found.
 
@@ -175,6 +175,28 @@ class FitResult:
         return dataclasses.replace(self, targets=e.targets, fitted=e.fitted, solution=e.solution,
                                    start_solution=e.start_solution, residual_rms=e.residual_rms, params=e.params,
                                    start_params=e.start_params)
+
+    def __repr__(self) -> str:
+        """At most ten lines: the status, each fitted value (the first seven) and the residuals."""
+        name = "ipopt" if self.settings.get("optimizer") == "ipopt" else "trust-region"
+        lines = [f"FitResult({name}, {self.status}, {len(self.keys)} free, {count(self.iterations, 'iteration')}, "
+                 f"{self.wall_time:.2f} s)"]
+        shown = 7 if len(self.keys) <= 8 else 6
+        for i, key in enumerate(self.keys[:shown]):
+            se = f" +- {self.std_errors[i]:.3g}" if np.isfinite(self.std_errors[i]) else " (not determined)"
+            lines.append(f"  {key} = {self.values[i]:.6g}{se} (start {self.start[i]:.6g})")
+        if len(self.keys) > shown:
+            lines.append(f"  ... and {len(self.keys) - shown} more (result.table())")
+        lines.append("  residual RMS: " + ", ".join(f"{c} {v:.4g}" for c, v in list(self.residual_rms.items())[:4]))
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """:meth:`__repr__` as a small HTML table (notebooks)."""
+        import html
+
+        head, *rest = repr(self).splitlines()
+        rows = "".join(f"<tr><td>{html.escape(line.strip())}</td></tr>" for line in rest)
+        return f"<table><caption>{html.escape(head)}</caption>{rows}</table>"
 
     def table(self) -> str:
         """The fitted parameters as a fixed-width text table (with the profile intervals and classes when

@@ -26,9 +26,9 @@ import numpy as np
 from .. import codegen
 from ..cache import default_cache
 from ..errors import OptionError
-from ..schema import MAX_DT, MIN_DT
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
+from ..schema import MAX_DT, MIN_DT
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
 
 OnFailure = Literal["raise", "return"]
@@ -309,7 +309,8 @@ class Solver(ABC):
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
             params=run.params, method=self.name, settings=settings, stats=march.stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
-            series={k: v[:n] for k, v in march.series.items()}, **extras,
+            series={k: v[:n] for k, v in march.series.items()}, load_work=extras["load_work"],
+            friction_work=extras["friction_work"], damping_work=extras["damping_work"],
         )
 
     def _termination(self, run: Run, march: March, states, outputs) -> tuple[Termination | None, tuple]:

@@ -1,0 +1,256 @@
+"""The user's view: the parameter catalogue, suggestions for wrong keys, the initial flexion's range, the
+results in pandas, a written run read back, and short reprs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae import cli
+from kneedae.catalogue import every_key
+from kneedae.errors import ParameterError
+from kneedae.model import contact_pose, flexion_range
+from kneedae.schema import LIGAMENT, SECTIONS
+
+
+@pytest.fixture(scope="module")
+def sol():
+    return kd.simulate(t_end=0.05)
+
+
+# --- the catalogue ---------------------------------------------------------------------------------
+
+
+def test_the_catalogue_lists_every_key_of_the_preset_with_unit_range_and_meaning():
+    rows = kd.params()
+    keys = [r.key for r in rows]
+    assert keys == sorted(set(keys), key=keys.index)  # no key twice
+    flat = _flat_keys(kd.preset().data)
+    assert set(flat) <= set(keys)
+    assert set(keys) == set(every_key())
+    for r in rows:
+        assert r.meaning and r.unit
+        assert r.range or r.key.endswith(".points"), r.key
+    mu = next(r for r in rows if r.key == "friction.mu")
+    assert (mu.default, mu.range, mu.unit) == (0.008, "[0, 2]", "1")
+    stiffness = next(r for r in rows if r.key == "contact.stiffness")
+    assert stiffness.law == "contact.law = compliant"
+
+
+def _flat_keys(data, prefix=""):
+    for key, value in data.items():
+        if isinstance(value, dict):
+            yield from _flat_keys(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}"
+
+
+def test_params_selects_by_word_dotted_part_and_shell_pattern():
+    assert [r.key for r in kd.params("friction")] == ["friction.mu", "friction.slip_velocity"]
+    assert [r.key for r in kd.params("mu")] == ["friction.mu"]
+    assert [r.key for r in kd.params("MC.stiff")] == ["ligaments.MC.stiffness"]
+    assert [r.key for r in kd.params("ligaments.*.femur")] == [f"ligaments.{m}.femur" for m in ("MC", "LC", "AC", "PC")]
+    assert kd.params("no-such-thing") == []
+
+
+def test_kneedae_params_prints_the_table(capsys):
+    assert cli.main(["params", "friction"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["key", "default", "unit", "range", "meaning"]
+    assert out[1].split()[:4] == ["friction.mu", "0.008", "1", "[0,"]
+    assert out[2].split()[:4] == ["friction.slip_velocity", "0.001", "m/s", "[1e-09,"]
+    assert cli.main(["params", "fricton.mu"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "did you mean friction.mu?" in err
+
+
+def test_every_number_key_has_a_physical_range():
+    for fields in (*SECTIONS.values(), LIGAMENT):
+        for f in fields:
+            if f.kind in ("number", "vector"):
+                assert f.lower is not None and f.upper is not None, f.name
+
+
+@pytest.mark.parametrize("change,needle", [
+    ({"load.peak": 1e308}, "parameter load.peak = 1e+308: must be <= 100000 (range [0, 100000] N)"),
+    ({"ligaments.MC.stiffness": 1e300}, "ligaments.MC.stiffness = 1e+300: must be <= 1e+12 (range (0, 1e+12]"),
+    ({"initial.flexion_deg": 720}, "initial.flexion_deg = 720.0: must be <= 180 (range [-180, 180] deg)"),
+    ({"ligaments.initial_strain": 1e300}, "ligaments.initial_strain = 1e+300: must be <= 0.5 (range [-0.5, 0.5])"),
+    ({"body.mass": 1e-320}, "body.mass = 1e-320: must be >= 1 (range [1, 1000] kg)"),
+    ({"gravity.vector": [0, -1e6]}, "gravity.vector[1] = -1000000.0: must be >= -100 (range [-100, 100] m/s^2)"),
+])
+def test_a_value_outside_its_range_is_one_line_naming_key_value_and_range(change, needle):
+    with pytest.raises(ParameterError) as info:
+        kd.preset().updated(change)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("options,needle", [
+    ({"dt": 1e-12}, "dt = 1e-12: outside its range [1e-08, 0.1] s"),
+    ({"compiled": "yes"}, "compiled = 'yes': expected true or false"),
+])
+def test_solver_options_have_ranges(options, needle):
+    with pytest.raises(kd.OptionError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+        kd.make_solver("generalized-alpha", **options)
+
+
+# --- suggestions -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key,suggested", [
+    ("friction.muu", "friction.mu"), ("body.mas", "body.mass"), ("ligaments.MC.stifness", "ligaments.MC.stiffness"),
+    ("load.peek", "load.peak"),
+])
+def test_an_unknown_key_gets_the_closest_one(key, suggested, tmp_path):
+    with pytest.raises(ParameterError, match=f"unknown key; did you mean {suggested}\\?"):
+        kd.load_parameters(None, {key: 1.0})
+    section, _, rest = key.partition(".")
+    path = tmp_path / "p.toml"
+    path.write_text(f"[{section}]\n{rest} = 1.0\n" if section != "ligaments" else
+                    f"[ligaments.MC]\n{rest.split('.')[1]} = 1.0\n")
+    with pytest.raises(ParameterError, match=f"did you mean {suggested}\\?"):
+        kd.load_parameters(path)
+
+
+def test_a_misspelt_section_and_a_sweep_key_get_suggestions(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[frictoin]\nmu = 0.01\n")
+    with pytest.raises(ParameterError, match="unknown section; did you mean friction\\?"):
+        kd.load_parameters(path)
+    from kneedae.errors import SpecError
+    from kneedae.sweep import parse_spec
+
+    with pytest.raises(SpecError, match="unknown parameter key 'friction.muu'; did you mean friction.mu\\?"):
+        parse_spec({"grid": {"friction.muu": [0.01, 0.02]}}, tmp_path, source="spec")
+
+
+def test_a_ligament_not_in_the_set_names_those_that_are_and_how_to_add_one():
+    with pytest.raises(ParameterError) as info:
+        kd.load_parameters(None, ["ligaments.MCL.stiffness=2e7"])
+    text = str(info.value)
+    assert "no ligament MCL in the set: the ligaments are MC, LC, AC, PC (did you mean MC?)" in text
+    assert "a new ligament needs all of ligaments.MCL.stiffness, ligaments.MCL.tibia, ligaments.MCL.femur" in text
+
+
+def test_presets_are_listed_and_a_wrong_name_names_them():
+    assert kd.preset_names() == ["blankevoort", "paper"]
+    with pytest.raises(ParameterError, match="a preset is one of blankevoort, paper; did you mean paper\\?"):
+        kd.preset("Paper")
+
+
+# --- the initial flexion ---------------------------------------------------------------------------
+
+
+def test_the_flexion_range_is_where_both_profiles_touch():
+    paper = kd.preset()
+    spans = flexion_range(paper)
+    assert len(spans) == 1
+    low, high = spans[0]
+    assert -75 < low < -70 and 75 < high < 80  # measured: -72.34 to 77.34 deg
+    for inside in (low + 0.02, 30.0, high - 0.02):
+        assert contact_pose(paper, inside) is not None
+    for outside in (low - 0.02, high + 0.02, 90.0, 180.0, -180.0):
+        assert contact_pose(paper, outside) is None
+
+
+def test_a_flexion_without_contact_says_the_range_before_any_work():
+    with pytest.raises(ParameterError) as info:
+        kd.load_parameters(None, {"initial.flexion_deg": 90.0})
+    assert "initial.flexion_deg must be within -72.33 to 77.33 deg (degrees, not radians)" in str(info.value)
+
+
+def test_hyperextension_is_reported_in_the_summary():
+    sol = kd.simulate(overrides={"initial.flexion_deg": 0.52}, t_end=0.05)  # radians typed as degrees
+    hyper = sol.summary()["hyperextension"]
+    flex = sol["flexion_deg"]
+    assert hyper["min_flexion_deg"] == flex.min() < 0
+    assert flex[sol.t < hyper["from"]].min() >= 0 and sol.t[np.argmax(flex < 0)] == hyper["from"]
+
+
+def test_a_run_that_stays_flexed_has_no_hyperextension(sol):
+    assert sol["flexion_deg"].min() > 0 and sol.summary()["hyperextension"] is None
+
+
+# --- results in Python -----------------------------------------------------------------------------
+
+
+def test_to_pandas_holds_every_column_with_velocities_and_energies(sol):
+    pd = pytest.importorskip("pandas")
+    frame = sol.to_pandas()
+    assert isinstance(frame, pd.DataFrame) and frame.index.name == "t"
+    np.testing.assert_array_equal(frame.index.to_numpy(), sol.t)
+    for column in sol.trajectory_columns[1:]:
+        np.testing.assert_array_equal(frame[column].to_numpy(), sol[column])
+    np.testing.assert_array_equal(frame[["vx0", "vy0", "valpha"]].to_numpy(), sol.v)
+    assert list(sol.to_pandas(extra=()).columns) == sol.trajectory_columns[1:]
+
+
+def test_the_energy_columns_balance(sol):
+    e = sol.energies()
+    total = e["kinetic_energy"] + e["ligament_energy"] + e["contact_energy"] + e["gravity_energy"]
+    work = e["load_work"] + e["friction_work"] + e["damping_work"]
+    balance = total - work - total[0]
+    np.testing.assert_allclose(balance, e["energy_balance"], atol=1e-15)
+    # the load does work of order 0.1 J; the balance holds to the trapezoidal rule's error on the output grid
+    assert np.max(np.abs(work)) > 1e-2 and np.max(np.abs(balance)) < 1e-5 * np.max(np.abs(work))
+    assert np.all(e["kinetic_energy"] >= 0) and np.all(e["ligament_energy"] >= 0)
+    assert np.all(e["contact_energy"] == 0)  # rigid contact stores nothing
+    # the work of the load is the integral of its power: compare with a finer rule (Simpson's) on the same grid
+    assert e["load_work"][-1] == pytest.approx(np.trapezoid(sol["load_power"], sol.t), rel=1e-12)
+
+
+def test_a_written_run_reads_back_equal(sol, tmp_path):
+    sol.save(tmp_path / "a")
+    back = kd.load_run(tmp_path / "a")
+    assert back == sol and back is not sol
+    assert {k: v for k, v in back.summary().items() if k != "versions"} == \
+        {k: v for k, v in sol.summary().items() if k != "versions"}
+    assert np.all(np.isnan(back.v)) and back.column_groups == []
+    sol.save(tmp_path / "b", extra=("velocities", "energies"))
+    full = kd.load_run(tmp_path / "b")
+    assert full == sol and np.array_equal(full.v, sol.v)
+    assert full.to_pandas().equals(sol.to_pandas())
+    changed = kd.simulate(overrides={"friction.mu": 0.02}, t_end=0.05)
+    assert changed != sol
+
+
+def test_an_incomplete_run_reads_back_with_its_termination(tmp_path):
+    sol = kd.simulate(overrides={"load.peak": 3000.0}, t_end=0.05, on_failure="return")
+    assert not sol.complete
+    sol.save(tmp_path)
+    back = kd.load_run(tmp_path)
+    assert back == sol and back.termination == sol.termination and back.status is sol.status
+
+
+def test_load_run_of_a_folder_that_is_not_a_run(tmp_path):
+    with pytest.raises(FileNotFoundError, match="summary.json: not found"):
+        kd.load_run(tmp_path)
+    (tmp_path / "summary.json").write_text("{}")
+    (tmp_path / "trajectory.csv").write_text("t\n0\n")
+    with pytest.raises(ValueError, match="not a run written by kneedae"):
+        kd.load_run(tmp_path)
+
+
+def test_the_reprs_are_short(sol):
+    for text in (repr(sol), repr(kd.simulate(overrides={"load.peak": 3000.0}, t_end=0.05, on_failure="return"))):
+        assert len(text.splitlines()) <= 10 and len(text) < 1000
+    assert repr(sol).startswith("Solution(generalized-alpha, complete, t = 0 .. 0.05 s, 501 rows")
+    assert "<table>" in sol._repr_html_() and "peak contact force" in sol._repr_html_()
+
+
+def test_the_fit_result_repr_is_short():
+    from kneedae.fitting.result import FitResult
+
+    n = 9
+    result = FitResult.__new__(FitResult)
+    result.keys = [f"ligaments.L{i}.stiffness" for i in range(n)]
+    result.values, result.start = np.full(n, 2e7), np.full(n, 1.5e7)
+    result.std_errors = np.array([1e5] * (n - 1) + [math.nan])
+    result.residual_rms, result.status, result.iterations, result.wall_time = {"force_MC": 0.1}, "converged", 7, 1.5
+    result.settings = {}
+    text = repr(result)
+    assert len(text.splitlines()) <= 10 and "and 3 more" in text and "converged" in text
+    assert "<caption>" in result._repr_html_()
