@@ -26,7 +26,7 @@ SOLVERS: dict[str, Callable[..., Solver]] = {
     "idas": IdasSolver,
 }
 METHODS = tuple(SOLVERS)
-#: The method of ``simulate``, ``fit`` and the command line when none is named (see the README's
+#: The method of ``simulate``, ``fit`` and the command line when none is named (see docs/integrators.md,
 #: "Choosing an integrator" for the measurements behind it).
 DEFAULT_METHOD = "generalized-alpha"
 

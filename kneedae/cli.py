@@ -161,7 +161,7 @@ COMMANDS = {
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
-        "distributions; see the README) in chunks, and write cases.csv (one row per case: its values, "
+        "distributions; see docs/sweeps.md) in chunks, and write cases.csv (one row per case: its values, "
         "peak forces, minimum flexion, status and cause), and for a Monte Carlo sensitivity.csv and "
         "sensitivity.png. A failed case is a row, not a crash; finished chunks are kept, so an "
         "interrupted sweep goes on with --resume.",
@@ -186,8 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
                     "fixed femur, tibia in plane motion, rigid single-point contact (or compliant, through which the "
                     "bones part and touch again), nonlinear ligaments, friction. Solved by the damped "
-                    "generalised-alpha method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. 'kneedae params' lists "
-                    "the parameter keys.",
+                    "generalised-alpha method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. "
+                    "'kneedae params' lists the parameter keys.",
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -222,7 +222,7 @@ def _simulate_parser(sub: Any) -> None:
     sim = _command(sub, "simulate", cmd_simulate)
     _time_options(sim)
     sim.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
-                     help=f"{DEFAULT_METHOD} (default); see the README's 'Choosing an integrator': newmark: "
+                     help=f"{DEFAULT_METHOD} (default); see docs/integrators.md: newmark: "
                           "average acceleration, converged Newton per step; newmark-linearised: one "
                           "linearisation per step, as in the paper; generalized-alpha: damped, second order "
                           "(--rho-inf); hht: HHT-alpha (--alpha); idas: SUNDIALS IDAS on the index-reduced DAE")

@@ -215,7 +215,7 @@ def _cross(r, f):
 
 
 class KneeModel:
-    """The symbolic knee model for one parameter structure.
+    """The symbolic knee model for one parameter structure; its attributes below are CasADi Functions, built once.
 
     Parameters
     ----------
@@ -223,8 +223,8 @@ class KneeModel:
         Fixes the structure (profile degrees, ligaments, load shape); the numbers are inputs of
         every Function, filled by :meth:`parameter_vector` and :meth:`reference_lengths`.
 
-    Attributes (CasADi Functions, built once)
-    ------------------------------------------
+    Attributes
+    ----------
     constraints(q, s, p) -> C (3)
         Geometric compatibility (2) and the common tangent (1), docs/model.md#contact-constraints.
     mass(p) -> diag(M, M, I) as a 3-vector.

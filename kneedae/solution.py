@@ -187,7 +187,7 @@ class Solution:
         the solver integrates it (IDAS does, as quadratures); None otherwise, and :meth:`energy_balance`
         then uses the trapezoidal rule.
     series : mapping of str to (n,) arrays
-        Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
+        Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (``max |dC/dt|``).
     recorded : mapping
         What a run read back from its files (:func:`load_run`) holds beside its columns: the summary's
         ``max_constraint_residual`` (the constraint columns are not written). Empty for a run just made.

@@ -1,4 +1,5 @@
-"""Time the commands whose wall times the README quotes, and print the block to paste into its Timings.
+"""Time the commands whose wall times the documentation quotes, and print the block to paste into
+docs/performance.md (Timings).
 
 Usage: ``python studies/timings.py [--only NAME,...] [--repeat N]``. Each command runs as a new process in a
 temporary folder (into its ``./results``; the repository's ``studies/`` inputs are linked there), with the

@@ -409,6 +409,27 @@ def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
     _run_document(doc, tmp_path, slow=True)
 
 
+def test_the_site_names_every_command_parameter_key_and_public_name():
+    """The site's generated pages (command line, catalogue, API) name everything; CI checks the built site the
+    same way (docs/_ext/check_site.py after sphinx-build -W)."""
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    try:
+        import check_site
+        import kneedae_reference
+    finally:
+        sys.path.remove(str(ROOT / "docs" / "_ext"))
+    pages = kneedae_reference.pages()
+    assert not any(check_site.missing("\n".join(pages.values())).values())
+    assert all(check_site.missing("just some words").values())  # the check can fail
+    for name in cli.COMMANDS:
+        assert f"## kneedae {name}" in pages["cli.md"]
+    for key in kd.params():
+        assert f"| `{key.key}` |" in pages["parameters.md"]
+    index = (ROOT / "docs" / "index.md").read_text()
+    for doc in (ROOT / "docs").glob("*.md"):
+        assert doc.name == "index.md" or f"\n{doc.stem}\n" in index, f"{doc.name} is in no table of contents"
+
+
 def test_the_packaging_facts_agree():
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert pyproject["project"]["license"] == "MIT"

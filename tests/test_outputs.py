@@ -41,7 +41,7 @@ def test_a_write_failure_halfway_leaves_no_new_file_and_no_stale_summary(tmp_pat
     _earlier_run(out)
     capsys.readouterr()
     if where == "csv":  # half a trajectory, then the disk is full
-        def to_csv(self, path):
+        def to_csv(self, path, extra=()):
             with open(path, "w") as handle:
                 handle.write("t,flexion_deg\n0.0,")
             raise _no_space()
@@ -124,7 +124,7 @@ def test_a_later_run_without_plots_removes_the_earlier_plots(tmp_path, capsys):
 
 def test_summary_json_is_valid_json_when_the_run_is_not_finite(tmp_path, capsys):
     out = tmp_path / "o"
-    assert main(["simulate", *SHORT, "--set", "body.mass=1e-150", "--out", str(out), "--no-plots"]) == 1
+    assert main(["simulate", *SHORT, "--set", "body.leg_mass_fraction=1e-150", "--out", str(out), "--no-plots"]) == 1
     summary = _strict_json((out / "summary.json").read_text())
     assert summary["status"] == "incomplete" and summary["termination"]["cause"] == "non-finite"
     assert summary["termination"]["value"] is None

@@ -142,10 +142,10 @@ def test_initial_pose_without_contact_is_a_parameter_error(paper):
     assert math.isfinite(model.initial_pose(paper)[0][0])
 
 
-def test_readme_parameter_block_is_the_preset(paper):
+def test_the_documented_parameter_block_is_the_preset(paper):
     from pathlib import Path
 
-    text = (Path(__file__).parents[1] / "README.md").read_text()
+    text = (Path(__file__).parents[1] / "docs" / "parameter-files.md").read_text()
     block = text.split("```toml", 1)[1].split("```", 1)[0]
     from kneedae.parameters import Parameters, tomllib
 

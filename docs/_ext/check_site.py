@@ -1,0 +1,56 @@
+"""Check a built documentation site: its pages name every command of the command line, every parameter key
+of the catalogue and every public name of ``kneedae`` (``kneedae.__all__``).
+
+Usage: ``python docs/_ext/check_site.py docs/_build/html`` (after ``sphinx-build -W -b html docs
+docs/_build/html``); prints what is missing and exits 1, or prints a one-line count and exits 0.
+"""
+
+from __future__ import annotations
+
+import html
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+
+def site_text(folder: Path) -> str:
+    """The text of every HTML page of the site, tags removed, entities decoded."""
+    pages = sorted(folder.rglob("*.html"))
+    if not pages:
+        raise SystemExit(f"{folder}: no HTML pages; build the site first")
+    return "\n".join(html.unescape(re.sub(r"<[^>]+>", " ", p.read_text(errors="replace"))) for p in pages)
+
+
+def missing(text: str) -> dict[str, list[str]]:
+    """What the site's text does not name: commands, parameter keys, public names."""
+    import kneedae
+    from kneedae import cli
+    from kneedae.catalogue import every_key
+
+    parser = cli.build_parser()
+    action = next(a for a in parser._actions if isinstance(getattr(a, "choices", None), dict))
+    words = set(re.findall(r"[\w.\[\]-]+", text))
+    return {
+        "commands": [c for c in action.choices if f"kneedae {c}" not in text],
+        "parameter keys": [k for k in every_key() if k not in words],
+        "public names": [n for n in kneedae.__all__ if n not in words and f"kneedae.{n}" not in words],
+    }
+
+
+def main(argv: list[str]) -> int:
+    folder = Path(argv[0] if argv else ROOT / "docs" / "_build" / "html")
+    found = missing(site_text(folder))
+    if any(found.values()):
+        for what, names in found.items():
+            if names:
+                print(f"the site does not name these {what}: {', '.join(names)}")
+        return 1
+    print(f"{folder}: every command, parameter key and public name is on the site")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
