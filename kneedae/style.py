@@ -25,6 +25,20 @@ if TYPE_CHECKING:
 
 #: Okabe & Ito's colour-blind-safe palette (black first).
 PALETTE = ("#000000", "#E69F00", "#0072B2", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442")
+#: One colour per solution method, in every figure (work-precision, fits, comparisons, studies): fixed, so that
+#: IDAS is the same colour in every figure and every run.
+METHOD_COLOURS = {"generalized-alpha": PALETTE[2], "hht": PALETTE[1], "newmark": PALETTE[3],
+                  "newmark-linearised": PALETTE[4], "idas": PALETTE[5], "reference": PALETTE[0]}
+#: Marker of digitised points in every figure: hollow, above the profile lines, in a colour no line has.
+POINTS_STYLE: dict[str, Any] = {"marker": "o", "ms": 3.5, "mfc": "white", "mew": 0.9, "ls": "none", "zorder": 6}
+POINTS_COLOUR = PALETTE[6]
+
+
+def method_colour(method: str) -> str:
+    """The colour of a solution method (:data:`METHOD_COLOURS`); a method it does not know is grey."""
+    return METHOD_COLOURS.get(method, "#777777")
+
+
 #: The formats a figure can be written in: raster PNG, or vector SVG and PDF.
 FORMATS = ("png", "svg", "pdf")
 #: The smallest text of any figure, in points at the saved size.
@@ -162,7 +176,8 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
     base : Parameters, optional
         Default: the ``paper`` preset.
     limit : int, default 3
-        Differences shown; the rest are counted (``and 2 more``).
+        Differences shown with their values; the others are named without them (``also changed: load
+        peak, initial flexion``), so that no changed key is hidden.
 
     Returns
     -------
@@ -184,9 +199,33 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
         items.append(_show(key, value, params))
     if not items:
         return "paper preset"
-    shown = items[:limit]
-    more = len(items) - limit
-    return ", ".join(shown) + (f" and {more} more" if more > 0 else "")
+    # Beyond ``limit`` the values give way to the keys' names alone: a title never hides a changed key.
+    rest = [item.split(" = ")[0] for item in items[limit:]]
+    return ", ".join(items[:limit]) + (f"; also changed: {', '.join(rest)}" if rest else "")
+
+
+def figure_axes(ax: Any, shape: tuple[int, ...], figsize: tuple[float, float], **subplots: Any) -> tuple[Figure, Any]:
+    """The figure and axes a plot function draws into.
+
+    ``ax`` None: a new figure of ``figsize``, its axes ``fig.subplots(**subplots)``. Otherwise the caller's
+    axes (the figure returned is theirs): one Axes for a figure of one panel (``shape`` ``()``), or as many
+    Axes as ``shape`` holds, in any nesting, returned as an array of that shape.
+    """
+    from matplotlib.figure import Figure
+
+    if ax is None:
+        fig = Figure(figsize=figsize, layout="constrained")
+        return fig, fig.subplots(**subplots)
+    flat = [ax] if not isinstance(ax, (list, tuple, np.ndarray)) else list(np.asarray(ax, dtype=object).ravel())
+    needed = int(np.prod(shape)) if shape else 1
+    if len(flat) != needed:
+        raise OptionError(f"ax: this figure draws into {needed} axes, got {len(flat)}")
+    fig = flat[0].get_figure(root=True) if hasattr(flat[0], "get_figure") else flat[0].figure
+    if not shape:
+        return fig, flat[0]
+    out = np.empty(needed, dtype=object)
+    out[:] = flat
+    return fig, out.reshape(shape)
 
 
 def check_format(fmt: str) -> str:

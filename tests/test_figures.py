@@ -17,7 +17,15 @@ from kneedae.plots import (
     save_plots,
 )
 from kneedae.plots.series import ARROWS
-from kneedae.style import MIN_FONT_PT, PALETTE, describe_differences, differences, figure_path, save_figure
+from kneedae.style import (
+    METHOD_COLOURS,
+    MIN_FONT_PT,
+    PALETTE,
+    describe_differences,
+    differences,
+    figure_path,
+    save_figure,
+)
 
 
 def texts(fig: Figure) -> list[Text]:
@@ -35,7 +43,8 @@ def test_what_differs_from_the_preset(paper):
     changed = paper.updated({"friction.mu": 0.02, "body.mass": 90.0})
     assert describe_differences(changed) == "body mass = 90 kg, mu = 0.02"  # in file order, with units
     many = changed.updated({"load.peak": 80.0, "gravity.vector": [0.0, -9.81], "ligaments.MC.stiffness": 2e7})
-    assert describe_differences(many) == "body mass = 90 kg, load peak = 80 N, mu = 0.02 and 2 more"
+    assert describe_differences(many) == ("body mass = 90 kg, load peak = 80 N, mu = 0.02; also changed: gravity, "
+                                          "ligaments.MC.stiffness")  # no changed key hidden
     assert describe_differences(many, limit=5).endswith(
         "gravity = [0, -9.81] m/s^2, ligaments.MC.stiffness = 2e+07 N/m^2")
     added = paper.updated({"ligaments.OBL.stiffness": 1e7, "ligaments.OBL.tibia": [0.0, 0.17],
@@ -173,24 +182,21 @@ def test_study_figures(default_run, tmp_path, paper):
     trace = {c: sol[c] for c in ["t", "flexion_deg", "contact_force", "friction_force", "force_MC", "force_PC"]}
     traces = {0.008: trace, 0.02: trace}
     fig3 = plot_friction_contact(traces, tmp_path / "fig3.png", paper, "svg")
-    assert fig3.name == "fig3.svg"
+    assert (tmp_path / "fig3.svg").exists() and not (tmp_path / "fig3.png").exists() and fig3.axes
     masses = {50.0: trace, 70.0: trace}
-    grid = plot_vs_flexion(masses, ["contact_force", "force_MC", "force_PC", "force_MC"], tmp_path / "v.png")
-    assert grid.exists() and not (tmp_path / "v.svg").exists()
+    plot_vs_flexion(masses, ["contact_force", "force_MC", "force_PC", "force_MC"], tmp_path / "v.png")
+    assert (tmp_path / "v.png").exists() and not (tmp_path / "v.svg").exists()
 
 
-def test_study_figure_grid_has_shared_labels_and_no_small_text(default_run, paper, monkeypatch):
+def test_study_figure_grid_has_shared_labels_and_no_small_text(default_run, paper):
     import kneedae.paper.figures as figures
 
-    made = []
-    monkeypatch.setattr(figures, "save_figure", lambda fig, path, fmt=None: made.append(fig) or path)
     sol = default_run
     trace = {c: sol[c] for c in ["t", "flexion_deg", "contact_force", "friction_force"] + [
         f"force_{m}" for m in sol.ligaments]}
     names = ["contact_force"] + [f"force_{m}" for m in sol.ligaments]
-    figures.plot_vs_flexion({50.0: trace, 90.0: trace}, names, None, paper.updated({"friction.mu": 0.02}))
-    figures.plot_friction_contact({0.008: trace, 0.02: trace}, None, paper)
-    grid, fig3 = made
+    grid = figures.plot_vs_flexion({50.0: trace, 90.0: trace}, names, None, paper.updated({"friction.mu": 0.02}))
+    fig3 = figures.plot_friction_contact({0.008: trace, 0.02: trace}, None, paper)
     panels = [ax for ax in grid.axes if ax.get_visible() and ax.axison]
     assert [ax.get_title() for ax in panels] == ["contact force", "MC force", "LC force", "AC force", "PC force"]
     assert grid._supxlabel.get_text() == "flexion angle (deg)" and grid._supylabel.get_text() == "force (N)"
@@ -200,7 +206,7 @@ def test_study_figure_grid_has_shared_labels_and_no_small_text(default_run, pape
     top, bottom = fig3.axes
     assert top.get_title() == "Fig. 3: contact and friction force against flexion (paper preset)"
     assert len([a for a in top.texts if a.arrow_patch is not None]) == 8  # 4 arrows per friction coefficient
-    for fig in made:
+    for fig in (grid, fig3):
         assert_readable(fig)
 
 
@@ -224,7 +230,7 @@ def test_fit_figure_labels_its_columns_with_units(default_run, paper):
     assert [ax.get_title() for ax in bottom] == ["residual RMS 0.5 N", "residual RMS 0.5 deg"]
     assert fig._supxlabel.get_text() == "time (s)"
     assert fig.get_suptitle() == "fit of ligaments.MC.stiffness (Solve_Succeeded); start: mu = 0.02"
-    assert [t.get_text() for t in top[0].get_legend().get_texts()] == ["targets", "start", "fitted"]
+    assert [t.get_text() for t in top[0].get_legend().get_texts()] == ["targets", "start", "fitted (generalized-alpha)"]
     np.testing.assert_allclose(bottom[0].get_lines()[0].get_ydata(), 0.5)
     assert_readable(fig)
 
@@ -237,3 +243,26 @@ def test_the_command_line_and_a_run_need_no_matplotlib():
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_every_run_figure_draws_into_the_callers_axes_and_returns_their_figure(default_run):
+    for draw, count in ((plot_motion, 2), (plot_ligament_forces, 1), (plot_contact_vs_flexion, 2)):
+        mine = Figure()
+        axes = mine.subplots(1, count) if count > 1 else mine.subplots()
+        assert draw(default_run, ax=axes) is mine
+        assert all(ax.lines or ax.collections for ax in np.atleast_1d(axes))
+    with pytest.raises(kd.OptionError, match="this figure draws into 2 axes, got 1"):
+        plot_motion(default_run, ax=Figure().subplots())
+
+
+def test_one_colour_per_method_in_every_figure():
+    rows = [{"label": f"{m} h={h}", "method": m, "value": h, "wall_s": 0.1 * k + 0.01,
+             "max_flexion_error_deg": 1e-3 / (k + 1), "max_contact_force_error_N": 1e-2 / (k + 1),
+             "max_ligament_force_error_N": 1e-2 / (k + 1)}
+            for m in ("idas", "newmark", "generalized-alpha") for k, h in enumerate((2e-4, 1e-4))]
+    first = plot_work_precision(rows)
+    again = plot_work_precision(list(reversed(rows)))  # another order of the methods: the same colours
+    for fig in (first, again):
+        for line in fig.axes[0].lines:
+            assert line.get_color() == METHOD_COLOURS[line.get_label().split()[0]]
+    assert len(set(METHOD_COLOURS.values())) == len(METHOD_COLOURS)

@@ -170,8 +170,14 @@ def test_digitised_points_are_drawn_with_the_profiles_fitted_to_them(paper):
     params = paper.updated({"femur.points": sampled("femur", 40), "tibia.points": sampled("tibia", 25)})
     fig = kd.plot_geometry(params)
     joint = fig.axes[1]
-    dots = [ln for ln in joint.lines if ln.get_marker() == "." and ln.get_linestyle() == "None"]
+    from kneedae.style import POINTS_COLOUR
+
+    dots = [ln for ln in joint.lines if ln.get_linestyle() == "None" and ln.get_markeredgecolor() == POINTS_COLOUR]
     assert len(dots) == 2
+    # visible on the profiles: hollow markers above the lines, in a colour no profile line has
+    lines = [ln for ln in joint.lines if ln.get_linestyle() != "None"]
+    assert all(d.get_zorder() > max(ln.get_zorder() for ln in lines) for d in dots)
+    assert {d.get_markeredgecolor() for d in dots}.isdisjoint({ln.get_color() for ln in lines})
     femur = np.array(params["femur.points"])
     np.testing.assert_allclose(np.column_stack(dots[0].get_data()), femur)
     model, state = kd.get_model(params), kd.get_model(params).initial_state(params)

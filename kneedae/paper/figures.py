@@ -21,7 +21,8 @@ from ..style import (
     describe_differences,
     direction_arrows,
     direction_handle,
-    save_figure,
+    figure_axes,
+    finish_figure,
     style_axes,
 )
 from .claims import AGREED, CLAIMS, NOT_AGREED, NOT_TESTABLE, verdicts
@@ -36,8 +37,8 @@ VERDICT_CMAP = ListedColormap(VERDICT_COLOURS, name="verdicts")
 STYLES = ("-", "--", "-.", ":")
 
 
-def _save(fig: Figure, path: Path, fmt: str | None = None) -> Path:
-    return save_figure(fig, path, fmt)
+def _save(fig: Figure, path: Path | None, fmt: str | None = None) -> Figure:
+    return finish_figure(fig, path, fmt)
 
 
 def _case(params: Parameters | None, varied: str) -> str:
@@ -47,8 +48,8 @@ def _case(params: Parameters | None, varied: str) -> str:
     return f" ({describe_differences(params.updated({varied: preset()[varied]}))})"
 
 
-def plot_friction_contact(traces: Traces, path: Path, params: Parameters | None = None,
-                          fmt: str | None = None) -> Path:
+def plot_friction_contact(traces: Traces, path: Path | None, params: Parameters | None = None,
+                          fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Fig. 3: contact (top) and friction force (bottom) against flexion, one colour and style per friction
     coefficient, arrows pointing the way time runs and a mark at t = 0.
 
@@ -64,10 +65,11 @@ def plot_friction_contact(traces: Traces, path: Path, params: Parameters | None 
 
     Returns
     -------
-    Path
+    Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
-    fig = Figure(figsize=(7, 6), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    fig, (top, bottom) = figure_axes(ax, (2,), (7, 6), nrows=2, ncols=1, sharex=True,
+                                     gridspec_kw={"height_ratios": [2, 1]})
     for k, (mu, tr) in enumerate(traces.items()):
         colour, style = PALETTE[(2 * k + 2) % len(PALETTE)], STYLES[k % len(STYLES)]
         for ax, column in ((top, "contact_force"), (bottom, "friction_force")):
@@ -86,7 +88,8 @@ def plot_friction_contact(traces: Traces, path: Path, params: Parameters | None 
 
 
 def plot_friction_ligaments(traces: Traces, errors: Mapping[float, str], ligaments: Sequence[str],
-                            path: Path, params: Parameters | None = None, fmt: str | None = None) -> Path:
+                            path: Path | None, params: Parameters | None = None, fmt: str | None = None, *,
+                            ax: Any = None) -> Figure:
     """Figs. 4-5: each ligament's force against time, one panel per friction coefficient, shared axes.
 
     Parameters
@@ -102,10 +105,11 @@ def plot_friction_ligaments(traces: Traces, errors: Mapping[float, str], ligamen
 
     Returns
     -------
-    Path
+    Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
-    fig = Figure(figsize=(5 * len(traces) + 1, 4.2), layout="constrained")
-    axes = fig.subplots(1, len(traces), sharey=True, squeeze=False)
+    fig, axes = figure_axes(ax, (1, len(traces)), (5 * len(traces) + 1, 4.2), nrows=1, ncols=len(traces), sharey=True,
+                            squeeze=False)
     for ax, (mu, tr) in zip(axes[0], traces.items()):
         style_axes(ax)
         for k, m in enumerate(ligaments):
@@ -119,8 +123,8 @@ def plot_friction_ligaments(traces: Traces, errors: Mapping[float, str], ligamen
     return _save(fig, path, fmt)
 
 
-def plot_against_mass(table: BodyTable, force: str, path: Path, params: Parameters | None = None,
-                      fmt: str | None = None) -> Path:
+def plot_against_mass(table: BodyTable, force: str, path: Path | None, params: Parameters | None = None,
+                      fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Figs. 6-10: one force against body mass, one curve per time.
 
     Parameters
@@ -135,13 +139,13 @@ def plot_against_mass(table: BodyTable, force: str, path: Path, params: Paramete
 
     Returns
     -------
-    Path
+    Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     label = f"{short_name(force)} force"
     number = BODY_FIGURE_NUMBERS.get(force)
     masses = sorted({m for m, _ in table})
-    fig = Figure(figsize=(6.5, 4.4), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = figure_axes(ax, (), (6.5, 4.4))
     style_axes(ax)
     for k, t in enumerate(sorted({t for _, t in table})):
         ax.plot(masses, [table[(m, t)][force] for m in masses], marker="os^vD"[k % 5], ls=STYLES[k % len(STYLES)],
@@ -154,7 +158,7 @@ def plot_against_mass(table: BodyTable, force: str, path: Path, params: Paramete
 
 
 def plot_body_figures(table: BodyTable, forces: Sequence[str], out: Path, params: Parameters | None = None,
-                      fmt: str | None = None) -> list[Path]:
+                      fmt: str | None = None) -> list[Figure]:
     """:func:`plot_against_mass` for each of ``forces``, into ``out`` under :func:`~kneedae.paper.design.body_figure`.
 
     Parameters
@@ -167,13 +171,13 @@ def plot_body_figures(table: BodyTable, forces: Sequence[str], out: Path, params
 
     Returns
     -------
-    list of Path
+    list of Figure
     """
     return [plot_against_mass(table, force, out / body_figure(force), params, fmt) for force in forces]
 
 
-def plot_vs_flexion(traces: Traces, forces: Sequence[str], path: Path, params: Parameters | None = None,
-                    fmt: str | None = None) -> Path:
+def plot_vs_flexion(traces: Traces, forces: Sequence[str], path: Path | None, params: Parameters | None = None,
+                    fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Each force against flexion on [0, WINDOW], a grid of panels (one per force) with shared labels, one
     curve per body mass, arrows pointing the way time runs.
 
@@ -189,12 +193,14 @@ def plot_vs_flexion(traces: Traces, forces: Sequence[str], path: Path, params: P
 
     Returns
     -------
-    Path
+    Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     ncols = min(3, len(forces))
     nrows = math.ceil(len(forces) / ncols)
-    fig = Figure(figsize=(3.6 * ncols + 1.0, 3.0 * nrows + 1.0), layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True).ravel()
+    fig, axes = figure_axes(ax, (nrows, ncols), (3.6 * ncols + 1.0, 3.0 * nrows + 1.0), nrows=nrows, ncols=ncols,
+                            squeeze=False, sharex=True)
+    axes = axes.ravel()
     for ax, name in zip(axes, forces):
         style_axes(ax)
         for k, (m, tr) in enumerate(traces.items()):
@@ -220,8 +226,8 @@ def plot_vs_flexion(traces: Traces, forces: Sequence[str], path: Path, params: P
     return _save(fig, path, fmt)
 
 
-def plot_sensitivity(rows: Sequence[Mapping[str, Any]], ligaments: Sequence[str], path: Path,
-                     fmt: str | None = None, params: Parameters | None = None) -> Path:
+def plot_sensitivity(rows: Sequence[Mapping[str, Any]], ligaments: Sequence[str], path: Path | None,
+                     fmt: str | None = None, params: Parameters | None = None, *, ax: Any = None) -> Figure:
     """Each claim's verdict at each setting of the sensitivity study, as a coloured grid.
 
     Parameters
@@ -238,14 +244,14 @@ def plot_sensitivity(rows: Sequence[Mapping[str, Any]], ligaments: Sequence[str]
 
     Returns
     -------
-    Path
+    Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     labels = [f"{r['factor'].split('.')[-1]}={r['value']}" if r["factor"] != "baseline" else "baseline"
               for r in rows]
     judged = [verdicts(r["features"], ligaments) for r in rows]
     grid = np.array([[_VERDICT_CODE[v[c][0]] for v in judged] for c in CLAIMS])
-    fig = Figure(figsize=(max(6, 0.36 * len(rows) + 2), 3.8), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = figure_axes(ax, (), (max(6, 0.36 * len(rows) + 2), 3.8))
     ax.imshow(grid, cmap=VERDICT_CMAP, vmin=0, vmax=1, aspect="auto")
     ax.set_yticks(range(len(CLAIMS)), list(CLAIMS))
     ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=8)

@@ -22,6 +22,7 @@ from ..api import simulate
 from ..parameters import Parameters, preset
 from ..progress import Progress
 from ..solution import Solution
+from ..style import figure_path
 from .design import (
     BODY_TABLE,
     BODY_TRACES,
@@ -38,6 +39,7 @@ from .design import (
     SENSITIVITY_PNG,
     STUDIES,
     TIMES,
+    body_figure,
     forces,
     trace_columns,
 )
@@ -130,8 +132,9 @@ def friction_study(params: Parameters | None = None, out_dir: str | Path = FIG_D
     with Progress(len(mus), "friction   ") as progress:
         traces, errors = _sweep(params, "friction.mu", mus, method, {}, progress)
     write_traces(out / FRICTION_TRACES, "mu", traces, errors, params.ligament_names)
-    return [out / FRICTION_TRACES, plot_friction_contact(traces, out / FIG3, params, fmt),
-            plot_friction_ligaments(traces, errors, params.ligament_names, out / FIG4_5, params, fmt)]
+    plot_friction_contact(traces, out / FIG3, params, fmt)
+    plot_friction_ligaments(traces, errors, params.ligament_names, out / FIG4_5, params, fmt)
+    return [out / FRICTION_TRACES, figure_path(out / FIG3, fmt), figure_path(out / FIG4_5, fmt)]
 
 
 def body_weight_study(params: Parameters | None = None, out_dir: str | Path = FIG_DIR,
@@ -163,8 +166,10 @@ def body_weight_study(params: Parameters | None = None, out_dir: str | Path = FI
     table = _body_table(traces, times, ("flexion_deg",) + names)
     write_body_table(out / BODY_TABLE, table, errors, ("flexion_deg",) + names)
     write_traces(out / BODY_TRACES, "mass", traces, errors, params.ligament_names, step=_every_ms(traces))
-    return ([out / BODY_TABLE, out / BODY_TRACES] + plot_body_figures(table, names, out, params, fmt)
-            + [plot_vs_flexion(traces, names, out / BODY_VS_FLEXION, params, fmt)])
+    plot_body_figures(table, names, out, params, fmt)
+    plot_vs_flexion(traces, names, out / BODY_VS_FLEXION, params, fmt)
+    return ([out / BODY_TABLE, out / BODY_TRACES] + [figure_path(out / body_figure(n), fmt) for n in names]
+            + [figure_path(out / BODY_VS_FLEXION, fmt)])
 
 
 def _settings(factors: Mapping[str, Sequence[Any]], methods: Sequence[str]) -> list[tuple[str, Any, dict, str]]:
@@ -221,9 +226,8 @@ def sensitivity_study(params: Parameters | None = None, out_dir: str | Path = FI
     with Progress(len(settings) * (len(MUS) + len(masses)), "sensitivity") as progress:
         rows = [_setting_row(params, s, masses, times, progress) for s in settings]
     write_sensitivity(out / SENSITIVITY_CSV, rows)
-    figure = plot_sensitivity(read_sensitivity(out / SENSITIVITY_CSV), params.ligament_names, out / SENSITIVITY_PNG,
-                              fmt, params)
-    return [out / SENSITIVITY_CSV, figure]
+    plot_sensitivity(read_sensitivity(out / SENSITIVITY_CSV), params.ligament_names, out / SENSITIVITY_PNG, fmt, params)
+    return [out / SENSITIVITY_CSV, figure_path(out / SENSITIVITY_PNG, fmt)]
 
 
 def run_study(name: str, params: Parameters | None = None, out_dir: str | Path = FIG_DIR,

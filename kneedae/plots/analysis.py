@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from ..parameters import Parameters
-from ..style import PALETTE, column_label, describe_differences, finish_figure
+from ..style import PALETTE, column_label, describe_differences, figure_axes, finish_figure, method_colour
 
 if TYPE_CHECKING:
     from ..fitting import FitResult
@@ -31,7 +31,7 @@ def _settings_text(rows: list[dict]) -> str:
 
 
 def plot_work_precision(rows: list[dict], path: str | Path | None = None, params: Parameters | None = None,
-                        fmt: str | None = None) -> Figure:
+                        fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Error against wall time, log-log, one panel per output, one line per method variant.
 
     Parameters
@@ -44,15 +44,17 @@ def plot_work_precision(rows: list[dict], path: str | Path | None = None, params
         The case compared: its horizon and what differs from the preset go into the title.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix.
+    ax : three Axes, optional
+        Draw into these instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
-    fig = Figure(figsize=(13, 5.6), layout="constrained")
-    axes = fig.subplots(1, len(WORK_PRECISION_OUTPUTS), sharex=True)
+    fig, axes = figure_axes(ax, (len(WORK_PRECISION_OUTPUTS),), (13, 5.6), nrows=1, ncols=len(WORK_PRECISION_OUTPUTS),
+                            sharex=True)
     labels = list(dict.fromkeys(r["label"] for r in rows))
-    families = list(dict.fromkeys(r["method"] for r in rows))
     family_of = {r["label"]: r["method"] for r in rows}
     styles = ["o-", "s--", "^-.", "v:", "D-", "P--"]
     for ax, (column, ylabel) in zip(axes, WORK_PRECISION_OUTPUTS):
@@ -62,7 +64,7 @@ def plot_work_precision(rows: list[dict], path: str | Path | None = None, params
             mine = [r for r in rows if r["label"] == label and np.isfinite(r[column])]
             if mine:
                 ax.loglog([r["wall_s"] for r in mine], [max(r[column], 1e-16) for r in mine], styles[k % 6],
-                          color=PALETTE[families.index(family) % len(PALETTE)], label=label, ms=4, lw=1.2)
+                          color=method_colour(family), label=label, ms=4, lw=1.2)
         ax.set_ylabel(ylabel)
         # Ticks at 1, 2 and 5 of each decade, written as plain numbers: a run's times span a decade or two.
         ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
@@ -78,7 +80,7 @@ def plot_work_precision(rows: list[dict], path: str | Path | None = None, params
     return finish_figure(fig, path, fmt)
 
 
-def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Targets against the start and fitted curves, one column each, with the residuals below.
 
     Parameters
@@ -89,15 +91,19 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
         Where to write the figure; default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix.
+    ax : 2 x (target columns) Axes, optional
+        Draw into these instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     targets = result.targets
     n = len(targets.columns)
-    fig = Figure(figsize=(max(4.2 * n, 6.0), 5.6), layout="constrained")
-    axes = fig.subplots(2, n, sharex=True, squeeze=False, gridspec_kw={"height_ratios": [3, 1]})
+    fig, axes = figure_axes(ax, (2, n), (max(4.2 * n, 6.0), 5.6), nrows=2, ncols=n, sharex=True, squeeze=False,
+                            gridspec_kw={"height_ratios": [3, 1]})
+    colour = method_colour(result.solution.method)
     for j, column in enumerate(targets.columns):
         top, bottom = axes[0, j], axes[1, j]
         label = column_label(column)
@@ -107,14 +113,15 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
                          elinewidth=0.6, label="targets")
         else:
             top.plot(targets.t, targets.values[:, j], "o", ms=2.5, color="0.35", label="targets")
-        top.plot(result.start_solution.t, result.start_solution[column], "--", color=PALETTE[2], lw=1,
+        top.plot(result.start_solution.t, result.start_solution[column], "--", color="0.45", lw=1,
                  label="start")
-        top.plot(result.solution.t, result.solution[column], color=PALETTE[5], lw=1.4, label="fitted")
+        top.plot(result.solution.t, result.solution[column], color=colour, lw=1.4,
+                 label=f"fitted ({result.solution.method})")
         top.set_ylabel(label)
         top.grid(alpha=0.3)
         top.legend(fontsize=8)
         residual = result.fitted[:, j] - targets.values[:, j]
-        bottom.plot(targets.t, residual, ".", ms=3, color=PALETTE[5])
+        bottom.plot(targets.t, residual, ".", ms=3, color=colour)
         bottom.axhline(0, color="k", lw=0.6)
         bottom.set_ylabel(f"fitted - target ({unit})" if unit else "fitted - target")
         bottom.grid(alpha=0.3)
@@ -149,7 +156,8 @@ def _fit_title(result: FitResult, what: str) -> str:
             + f"; start: {describe_differences(result.start_params)}")
 
 
-def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | None = None, *,
+                ax: Any = None) -> Figure:
     """The waterfall of a multi-start fit: every start's final objective, sorted, those at the best marked.
 
     Parameters
@@ -160,10 +168,13 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
         Where to write the figure; default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix.
+    ax : one Axes, optional
+        Draw into these instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     from ..fitting.fit import SAME_OPTIMUM
 
@@ -172,8 +183,7 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     best = min((r.objective for r in done), default=np.nan)
     tolerance = SAME_OPTIMUM * max(abs(best), 1.0)
     at_best = np.array([abs(r.objective - best) <= tolerance for r in done], dtype=bool)
-    fig = Figure(figsize=(7.0, 4.4), layout="constrained")
-    ax = fig.subplots()
+    fig, ax = figure_axes(ax, (), (7.0, 4.4))
     rank, values = np.arange(1, len(done) + 1), np.array([r.objective for r in done])
     ax.plot(rank[at_best], values[at_best], "o", color=PALETTE[3], ms=5, label="at the best objective (within 1e-6)")
     if (~at_best).any():
@@ -198,7 +208,8 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     return finish_figure(fig, path, fmt)
 
 
-def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | None = None, *,
+                  ax: Any = None) -> Figure:
     """The profile of every free parameter: the rise of the objective against the parameter, the threshold
     of the 95 % interval, the fit, the Wald interval and the bounds within the profile's span.
 
@@ -210,16 +221,19 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
         Where to write the figure; default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix.
+    ax : rows x columns Axes (three columns at most), optional
+        Draw into these instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     keys = [k for k in result.keys if k in result.profiles]
     columns = min(len(keys), 3)
     rows = -(-len(keys) // columns)
-    fig = Figure(figsize=(4.6 * columns, 3.8 * rows), layout="constrained")
-    axes = fig.subplots(rows, columns, squeeze=False)
+    fig, axes = figure_axes(ax, (rows, columns), (4.6 * columns, 3.8 * rows), nrows=rows, ncols=columns,
+                            squeeze=False)
     for ax in axes.ravel()[len(keys):]:
         ax.set_visible(False)
     for ax, key in zip(axes.ravel(), keys):

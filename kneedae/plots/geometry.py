@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -21,7 +22,7 @@ from ..api import get_model
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
-from ..style import PALETTE, describe_differences, finish_figure
+from ..style import PALETTE, POINTS_COLOUR, POINTS_STYLE, describe_differences, figure_axes, finish_figure
 
 #: Colours of the parts, from the Okabe-Ito palette.
 COLOURS = {"femur": PALETTE[0], "tibia": PALETTE[2], "ligament": PALETTE[5], "contact": PALETTE[1],
@@ -223,14 +224,14 @@ def _digitised(ax: Axes, model: KneeModel, params: Parameters, q0: np.ndarray) -
     """The digitised points a profile was fitted to (``femur.points``, ``tibia.points``), at the pose ``q0``
     (the tibia's carried into the fixed frame): whether there were any."""
     drawn = False
-    for section, colour in (("femur", COLOURS["femur"]), ("tibia", COLOURS["tibia"])):
+    for section in ("femur", "tibia"):
         try:
             points = np.asarray(params[f"{section}.points"], dtype=float)
         except KeyError:
             continue
         if section == "tibia":
             points = np.array(model.to_fixed.map(len(points))(q0, points.T)).T
-        ax.plot(points[:, 0], points[:, 1], ".", color=colour, ms=3, zorder=4)
+        ax.plot(points[:, 0], points[:, 1], color=POINTS_COLOUR, mec=POINTS_COLOUR, **POINTS_STYLE)
         drawn = True
     return drawn
 
@@ -276,7 +277,7 @@ def pose_summary(params: Parameters) -> list[str]:
 
 
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,
-                  sol: Solution | None = None, times: tuple[float, ...] = ()) -> Figure:
+                  sol: Solution | None = None, times: tuple[float, ...] = (), ax: Any = None) -> Figure:
     """The model at its initial pose, to scale: the leg (left) and the joint (right).
 
     Draws both profiles over their domains with the bone side shaded, the fixed frame (X, Y) and the
@@ -295,10 +296,13 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
         A run of ``params``; with ``times``, the tibia is also drawn (dashed) at those times.
     times : tuple of float, default ()
         Times (s) of ``sol``; each is drawn at the nearest output time.
+    ax : two Axes, optional
+        Draw the leg and the joint into these instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
     model = get_model(params)
     p = model.parameter_vector(params)
@@ -310,8 +314,7 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
             i = int(np.argmin(np.abs(sol.t - t)))
             poses.append(pose(model, params, p, sol.q[i], sol.s[i], f"t = {sol.t[i]:.3f} s"))
     depth = profiles(model, params, p)[2]
-    fig = Figure(figsize=(11, 6.2), layout="constrained")
-    left, right = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 1.6]})
+    fig, (left, right) = figure_axes(ax, (2,), (11, 6.2), nrows=1, ncols=2, gridspec_kw={"width_ratios": [1, 1.6]})
     _overview(left, model, params, p, poses[0], depth)
     _joint(right, model, poses, depth)
     digitised = _digitised(right, model, params, q0)
@@ -325,7 +328,7 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
     fig.suptitle(f"Knee model {when}, to scale ({describe_differences(params)})")
     handles = _legend_handles(params, later)
     if digitised:
-        handles.append(Line2D([], [], color=COLOURS["femur"], marker=".", ls="none",
-                              label="digitised points (the profiles are fitted to them)"))
+        handles.append(Line2D([], [], color=POINTS_COLOUR, mec=POINTS_COLOUR,
+                              label="digitised points (the profiles are fitted to them)", **POINTS_STYLE))
     fig.legend(handles=handles, loc="outside lower center", ncol=5, fontsize=8)
     return finish_figure(fig, path, fmt)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
@@ -20,6 +21,7 @@ from ..style import (
     describe_differences,
     direction_arrows,
     direction_handle,
+    figure_axes,
     figure_path,
     finish_figure,
     style_axes,
@@ -39,7 +41,7 @@ def run_title(sol: Solution) -> str:
     return f"{sol.method}; {describe_differences(sol.params)}{status}"
 
 
-def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *, ax: Any = None) -> Figure:
     """Flexion angle and the two contact points against time, on two panels sharing the time axis.
 
     Parameters
@@ -49,13 +51,15 @@ def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None =
         Where to write the figure; default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix; default: ``path``'s own.
+    ax : two Axes, optional
+        Draw into these (flexion, contact points) instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
+        The figure drawn (written to ``path`` too when it is given).
     """
-    fig = Figure(figsize=(7, 5.5), layout="constrained")
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    fig, (ax1, ax2) = figure_axes(ax, (2,), (7, 5.5), nrows=2, ncols=1, sharex=True)
     for ax in (ax1, ax2):
         style_axes(ax)
     ax1.plot(sol.t, sol["flexion_deg"], label="flexion angle")
@@ -70,10 +74,11 @@ def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None =
     return finish_figure(fig, path, fmt)
 
 
-def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str | None = None) -> Figure:
-    """Each ligament's force against time (the paper's Figs. 4-5 view). Options as :func:`plot_motion`."""
-    fig = Figure(figsize=(7, 4.5), layout="constrained")
-    ax = fig.subplots()
+def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *,
+                         ax: Any = None) -> Figure:
+    """Each ligament's force against time (the paper's Figs. 4-5 view). Options as :func:`plot_motion`
+    (``ax``: one Axes)."""
+    fig, ax = figure_axes(ax, (), (7, 4.5))
     style_axes(ax)
     styles = ("-", "--", "-.", ":")
     for k, name in enumerate(sol.ligaments):
@@ -96,15 +101,16 @@ def _time_coloured(ax: Axes, x: np.ndarray, y: np.ndarray, t: np.ndarray, norm: 
     return lines
 
 
-def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *,
+                            ax: Any = None) -> Figure:
     """Contact force (top) and friction force (bottom) against the flexion angle (the paper's Fig. 3 view).
 
     Each curve is coloured by time (colour bar in s) and carries arrows pointing the way time runs, so
     loading (extension) and unloading (return) are told apart, also on a long run that passes a flexion
-    angle many times. Options as :func:`plot_motion`.
+    angle many times. Options as :func:`plot_motion` (``ax``: two Axes, contact and friction).
     """
-    fig = Figure(figsize=(7, 6), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    fig, (top, bottom) = figure_axes(ax, (2,), (7, 6), nrows=2, ncols=1, sharex=True,
+                                     gridspec_kw={"height_ratios": [2, 1]})
     flex, t = sol["flexion_deg"], sol.t
     norm = Normalize(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
     lines = None

@@ -7,7 +7,6 @@ heat map, ``sensitivity.png``.
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..parameters import Parameters
-from ..style import DPI, FORMATS, describe_differences, figure_path
+from ..style import FORMATS, describe_differences, figure_axes, figure_path, finish_figure
 from .store import format_rows, metric_columns, write_atomic
 
 if TYPE_CHECKING:
@@ -138,8 +137,8 @@ class Sensitivity:
             for suffix in FORMATS:
                 (out / f"sensitivity.{suffix}").unlink(missing_ok=True)
             return [out / "sensitivity.csv"]
-        figure = plot_sensitivity(self, out / "sensitivity.png", fmt, base)
-        return [out / "sensitivity.csv", figure]
+        plot_sensitivity(self, out / "sensitivity.png", fmt, base)
+        return [out / "sensitivity.csv", figure_path(out / "sensitivity.png", fmt)]
 
 
 def standardised_regression(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -223,32 +222,32 @@ def sensitivity_of(x: np.ndarray, y: np.ndarray, inputs: Sequence[str], outputs:
     return Sensitivity(list(outputs), [inputs[j] for j in varied], src, r2, n, dropped)
 
 
-def plot_sensitivity(sens: Sensitivity, path: str | Path, fmt: str | None = None,
-                     base: Parameters | None = None) -> Path:
+def plot_sensitivity(sens: Sensitivity, path: str | Path | None = None, fmt: str | None = None,
+                     base: Parameters | None = None, *, ax: Any = None) -> Any:
     """A heat map of the SRCs of the peak forces and the minimum flexion (times are in the CSV only).
 
     Parameters
     ----------
     sens : Sensitivity
-    path : str or Path
-        The figure's file.
+    path : str or Path, optional
+        Where to write the figure (atomically, as every figure); default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix.
     base : Parameters, optional
         The sweep's base case, for the title.
+    ax : Axes, optional
+        Draw into this instead of a new figure; its figure is returned.
 
     Returns
     -------
-    Path
-        The file written.
+    matplotlib.figure.Figure
+        The figure drawn.
     """
-    from matplotlib.figure import Figure  # imported when a figure is drawn: a sweep without one needs no matplotlib
-
     keep = [i for i, o in enumerate(sens.outputs) if not o.startswith("t_")]
     src = sens.src[keep]
     labels = [f"{sens.outputs[i]}  (R² {sens.r2[i]:.2f})" for i in keep]
-    fig = Figure(figsize=(max(6.5, 3.2 + 1.6 * len(sens.inputs)), 1.6 + 0.45 * len(keep)), layout="constrained")
-    ax = fig.subplots()
+    # matplotlib is imported when a figure is drawn (figure_axes): a sweep without one needs none
+    fig, ax = figure_axes(ax, (), (max(6.5, 3.2 + 1.6 * len(sens.inputs)), 1.6 + 0.45 * len(keep)))
     image = ax.imshow(src, cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
     ax.set_xticks(range(len(sens.inputs)), sens.inputs, rotation=20, ha="right")
     ax.set_yticks(range(len(keep)), labels)
@@ -260,8 +259,4 @@ def plot_sensitivity(sens: Sensitivity, path: str | Path, fmt: str | None = None
     fig.colorbar(image, ax=ax, label="standardised regression coefficient")
     case = "" if base is None else f"\nbase case: {describe_differences(base)}"
     ax.set_title(f"Sensitivity over {sens.n} complete cases{case}", fontsize=10)
-    target = figure_path(path, fmt)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=target.suffix.lstrip("."), dpi=DPI)
-    write_atomic(target, buf.getvalue())  # as every file of the folder: whole or not there
-    return target
+    return finish_figure(fig, path, fmt)
