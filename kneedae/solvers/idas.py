@@ -187,7 +187,7 @@ class _Dae:
         self.model = model
         x, z, t = ca.SX.sym("x", N_X), ca.SX.sym("z", N_Z), ca.SX.sym("t")
         p = ca.SX.sym("p", len(model.parameter_keys))
-        l = ca.SX.sym("l", len(model.ligaments))  # noqa: E741 - the seed's l_m
+        l = ca.SX.sym("l", len(model.ligaments))  # noqa: E741 - the paper's l_m
         omega = ca.SX.sym("omega")
         P = ca.vertcat(p, l, omega)
         q, s, v, w = x[0:3], x[3:5], x[5:8], x[8:10]

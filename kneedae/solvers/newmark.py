@@ -8,7 +8,7 @@ Per step from t_n to t_{n+1} = t_n + h, with q = (x0, y0, alpha):
 and the six unknowns (q, xc, xc', N) at t_{n+1} solve the three equations of motion, scaled by
 h^2 / (4 m_i) so that their residual is in metres (radians) like the constraints', together with
 the three contact constraints. The default solves them to convergence (a Newton solve per step);
-``linearised=True`` takes one Newton step from the previous state instead, the seed's "Delta^2 and
+``linearised=True`` takes one Newton step from the previous state instead, the paper's "Delta^2 and
 higher orders neglected". The march, its retries and its events are those of every one-step
 method (:mod:`kneedae.solvers.stepping`).
 
@@ -72,7 +72,7 @@ class NewmarkSettings(SteppingSettings):
     Attributes
     ----------
     linearised : bool, default False
-        One linearisation per step about the previous state (the seed's procedure) instead of a
+        One linearisation per step about the previous state (the paper's procedure) instead of a
         converged Newton solve. Not checked for convergence: the constraint error it leaves is
         reported in the solution.
     abstol : float, default 1e-14

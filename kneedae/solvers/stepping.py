@@ -195,7 +195,7 @@ class Scheme(ABC):
                            ["x_n", "t", "h", "p", "l"], ["x", "worst", "g"])
 
     def _linearised(self, residual: ca.Function) -> ca.Function:
-        """One Newton step from the previous state's unknowns (the seed's "Delta^2 neglected")."""
+        """One Newton step from the previous state's unknowns (the paper's "Delta^2 neglected")."""
         n_p, n_l = residual.size1_in(4), residual.size1_in(5)
         xn, t, h = ca.SX.sym("x_n", self.state_size), ca.SX.sym("t"), ca.SX.sym("h")
         p, l = ca.SX.sym("p", n_p), ca.SX.sym("l", n_l)  # noqa: E741
