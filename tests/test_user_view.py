@@ -198,8 +198,12 @@ def test_the_energy_columns_balance(sol):
     assert np.max(np.abs(work)) > 1e-2 and np.max(np.abs(balance)) < 1e-5 * np.max(np.abs(work))
     assert np.all(e["kinetic_energy"] >= 0) and np.all(e["ligament_energy"] >= 0)
     assert np.all(e["contact_energy"] == 0)  # rigid contact stores nothing
-    # the work of the load is the integral of its power: compare with a finer rule (Simpson's) on the same grid
     assert e["load_work"][-1] == pytest.approx(np.trapezoid(sol["load_power"], sol.t), rel=1e-12)
+    # IDAS integrates the works as quadratures: the same columns balance to its tolerance
+    idas = kd.simulate(method="idas", t_end=0.05, rtol=1e-10, atol=1e-12).energies()
+    drift = idas["kinetic_energy"] + idas["ligament_energy"] + idas["gravity_energy"] - idas["load_work"] \
+        - idas["friction_work"] - idas["damping_work"]
+    assert np.max(np.abs(drift - drift[0])) < 1e-9 * np.max(np.abs(idas["load_work"]))
 
 
 def test_a_written_run_reads_back_equal(sol, tmp_path):
@@ -254,3 +258,21 @@ def test_the_fit_result_repr_is_short():
     text = repr(result)
     assert len(text.splitlines()) <= 10 and "and 3 more" in text and "converged" in text
     assert "<caption>" in result._repr_html_()
+
+
+def test_simulate_columns_writes_velocities_and_energies_that_read_back(tmp_path):
+    out = tmp_path / "o"
+    assert cli.main(["simulate", "--t-end", "0.02", "--columns", "velocities,energies", "--no-plots",
+                     "--out", str(out)]) == 0
+    header = (out / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header[-11:] == ["vx0", "vy0", "valpha", "kinetic_energy", "ligament_energy", "contact_energy",
+                            "gravity_energy", "load_work", "friction_work", "damping_work", "energy_balance"]
+    back = kd.load_run(out)
+    assert back.column_groups == ["velocities", "energies"]
+    total = sum(back[c] for c in ("kinetic_energy", "ligament_energy", "contact_energy", "gravity_energy"))
+    work = back["load_work"] + back["friction_work"] + back["damping_work"]
+    np.testing.assert_allclose(total - work - total[0], back["energy_balance"], atol=1e-15)
+    # generalised-alpha's numerical damping and the trapezoidal works leave a few parts in 1e5 of the work
+    assert np.max(np.abs(back["energy_balance"])) < 1e-4 * np.max(np.abs(work))
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["simulate", "--columns", "speeds"])
