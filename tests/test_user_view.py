@@ -198,7 +198,8 @@ def test_the_energy_columns_balance(sol):
     assert np.max(np.abs(work)) > 1e-2 and np.max(np.abs(balance)) < 1e-5 * np.max(np.abs(work))
     assert np.all(e["kinetic_energy"] >= 0) and np.all(e["ligament_energy"] >= 0)
     assert np.all(e["contact_energy"] == 0)  # rigid contact stores nothing
-    assert e["load_work"][-1] == pytest.approx(np.trapezoid(sol["load_power"], sol.t), rel=1e-12)
+    power = sol["load_power"]
+    assert e["load_work"][-1] == pytest.approx(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(sol.t)), rel=1e-12)
     # IDAS integrates the works as quadratures: the same columns balance to its tolerance
     idas = kd.simulate(method="idas", t_end=0.05, rtol=1e-10, atol=1e-12).energies()
     drift = idas["kinetic_energy"] + idas["ligament_energy"] + idas["gravity_energy"] - idas["load_work"] \
