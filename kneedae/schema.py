@@ -166,7 +166,7 @@ class Field:
         the words of a choice; empty for points."""
         if self.kind == "choice":
             return " | ".join(self.choices)
-        if self.kind == "points":
+        if self.kind not in ("number", "vector"):  # points, tables: their own modules check them
             return ""
         low = "(-inf" if self.lower is None else f"{'(' if self.lower_open else '['}{self.lower:g}"
         high = "inf)" if self.upper is None else f"{self.upper:g}]"

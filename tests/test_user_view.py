@@ -13,7 +13,7 @@ from kneedae import cli
 from kneedae.catalogue import every_key
 from kneedae.errors import ParameterError
 from kneedae.model import contact_pose, flexion_range
-from kneedae.schema import LIGAMENT, SECTIONS
+from kneedae.schema import LIGAMENT, SECTIONS, field_of
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def test_the_catalogue_lists_every_key_of_the_preset_with_unit_range_and_meaning
     assert set(keys) == set(every_key())
     for r in rows:
         assert r.meaning and r.unit
-        assert r.range or r.key.endswith(".points"), r.key
+        assert r.range or field_of(r.key).kind not in ("number", "vector", "choice"), r.key
     mu = next(r for r in rows if r.key == "friction.mu")
     assert (mu.default, mu.range, mu.unit) == (0.008, "[0, 2]", "1")
     stiffness = next(r for r in rows if r.key == "contact.stiffness")
