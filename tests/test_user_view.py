@@ -277,3 +277,11 @@ def test_simulate_columns_writes_velocities_and_energies_that_read_back(tmp_path
     assert np.max(np.abs(back["energy_balance"])) < 1e-4 * np.max(np.abs(work))
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["simulate", "--columns", "speeds"])
+
+
+def test_a_misspelt_target_column_gets_the_closest_one():
+    from kneedae.errors import TargetError
+    from kneedae.fitting.targets import checked_targets
+
+    with pytest.raises(TargetError, match="unknown column 'force_MCC'; did you mean force_MC\\?"):
+        checked_targets({"t": [0.01, 0.02], "force_MCC": [1.0, 2.0]}, kd.get_model(kd.preset()), 0.2)

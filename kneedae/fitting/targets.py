@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import TargetError, show
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
-from ..schema import Overflowed, read_float
+from ..schema import Overflowed, did_you_mean, read_float
 
 
 class TargetOptionError(TargetError):
@@ -350,8 +350,9 @@ def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t
     examples = ", ".join(["contact_force", "flexion_deg"] + [f"force_{m}" for m in model.ligaments])
     for c in targets.columns:
         if c not in allowed:
-            raise TargetError(f"{targets.source}: unknown column {show(c)}; target columns are trajectory.csv's "
-                              f"(e.g. {examples})")
+            hint = did_you_mean(c, allowed).lstrip("; ")
+            raise TargetError(f"{targets.source}: unknown column {show(c)}; {hint + ' ' if hint else ''}target columns "
+                              f"are trajectory.csv's (e.g. {examples})")
         if c == "load":
             raise TargetError(f"{targets.source}: column 'load' is an input, not something a parameter can fit")
     if targets.t[0] < 0 or targets.t[-1] > t_end * (1 + 1e-12):
