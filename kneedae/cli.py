@@ -294,13 +294,14 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
-                     help="trust-region (default): bounded Levenberg-Marquardt on the compiled sensitivities; ipopt: "
-                          "the single-shooting NLP (one experiment, slower)")
+                     help="trust-region (default): SciPy's bounded trust-region reflective least squares on the "
+                          "compiled sensitivities; ipopt: the single-shooting NLP (one experiment, slower)")
     fit.add_argument("--max-iter", type=_positive_int, default=MAX_ITERATIONS, metavar="N",
-                     help=f"iterations per solve before the solve counts as failed (default {MAX_ITERATIONS})")
+                     help=f"iterations per solve before the fit stops with the best point found, exit 1 "
+                          f"(default {MAX_ITERATIONS})")
     fit.add_argument("--max-time", type=_positive_float, default=MAX_TIME, metavar="SECONDS",
-                     help=f"seconds the optimizer may take over all its solves before the fit counts as failed "
-                          f"(default {MAX_TIME:g}; the setup is not counted)")
+                     help=f"seconds the optimizer may take over all its solves before the fit stops with the "
+                          f"best point found, exit 1 (default {MAX_TIME:g}; the setup is not counted)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)
@@ -600,9 +601,8 @@ def _report_comparison(result: Any) -> None:
 
 COMPARE_FILES = ("compare.csv", "work_precision.png")
 FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png")
-#: What to raise when a fit stops at a limit: the stopped solve's status -> the option.
-FIT_LIMITS = {"Maximum_Iterations_Exceeded": "--max-iter", "Maximum_WallTime_Exceeded": "--max-time",
-              "max_iterations": "--max-iter", "max_time": "--max-time"}
+#: What to raise when a fit stops at a limit: the limit (``FitResult.stopped_by``) -> the option.
+FIT_LIMITS = {"max_iter": "--max-iter", "max_time": "--max-time"}
 
 
 def _fit_files(n_experiments: int) -> tuple[str, ...]:
@@ -638,14 +638,19 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except TargetOptionError as err:
         raise UserError(f"--{'t-range' if err.option == 't_range' else 'std'} {err.value}: {err.detail}") from None
     except FitError as err:
-        limit = FIT_LIMITS.get(err.status)
-        hint = f"; allow more with {limit}" if limit else ""
-        print(f"kneedae: fit failed: {err}{hint}{stage.note}", file=sys.stderr)
+        print(f"kneedae: fit failed: {err}{stage.note}", file=sys.stderr)
         return 1
     print(result.table())
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
+    if result.stopped_by is not None:
+        option = FIT_LIMITS[result.stopped_by]
+        value = args.max_iter if result.stopped_by == "max_iter" else args.max_time
+        print(f"kneedae: fit stopped at the {'iteration' if result.stopped_by == 'max_iter' else 'time'} limit "
+              f"({option} {value:g}) before it converged; the files hold the best point found: raise {option} "
+              "to go on", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -79,13 +79,30 @@ class SolverStats(Record):
 
 
 class Status(str, Enum):
-    """How a run ended: it reached its end, a model event stopped it, the solver failed, or it reached
-    its end but its own check says the result is not to be trusted (``suspect``)."""
+    """How a run, a sweep's case or a fit ended: one vocabulary of plain strings (``Status.COMPLETE ==
+    "complete"``, written as its value to JSON and CSV).
+
+    A run (:attr:`Solution.status`, a sweep's ``status`` column): ``complete`` (it reached its end),
+    ``stopped`` (a model event stopped it), ``failed`` (the solver failed) or ``suspect`` (it reached its
+    end but its own check says the result is not to be trusted). A fit (``FitResult.status``):
+    ``converged`` (the optimizer's convergence test passed) or ``stopped`` (at the iteration or time limit,
+    with the best point found).
+    """
 
     COMPLETE = "complete"
     STOPPED = "stopped"
     FAILED = "failed"
     SUSPECT = "suspect"
+    CONVERGED = "converged"
+
+    # Equal to its value, so hashed as it: a member and its string are the same key of a dict or Counter.
+    __hash__ = str.__hash__
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import pytest
 
 import kneedae as kd
 from kneedae import cli, fitting
-from kneedae.fitting import FitError, TargetError, Targets, fit, sample
+from kneedae.fitting import TargetError, Targets, fit, sample
 from kneedae.provenance import parameters_digest
 
 FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
@@ -256,9 +256,16 @@ def test_t_quantile_matches_tabulated_values():
     assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963984540054, rel=1e-12)
 
 
-def test_not_converging_is_an_error(truth_solution):
-    with pytest.raises(FitError, match="the trust region did not converge: max_iterations after 1 iteration$"):
-        fit(_targets(truth_solution, GRID_TIMES, FORCES), max_iter=1)
+def test_a_fit_stopped_at_its_iteration_limit_returns_its_best_point(truth_solution):
+    targets = _targets(truth_solution, GRID_TIMES, FORCES)
+    stopped = fit(targets, max_iter=1, what_would_help=False)
+    assert stopped.status is kd.Status.STOPPED and stopped.stopped_by == "max_iter" and stopped.iterations == 1
+    record = stopped.to_dict()
+    assert record["status"] == "stopped" and record["stopped_by"] == "max_iter" and record["success"] is False
+    assert record["cost"] > 0 and record["gradient_norm"] > 0 and record["step_norm"] > 0
+    done = fit(targets, what_would_help=False)
+    assert done.status is kd.Status.CONVERGED and done.stopped_by is None
+    assert done.cost < 1e-6 * stopped.cost  # noiseless targets: the converged fit reproduces them
 
 
 # --- the command line ----------------------------------------------------------------------

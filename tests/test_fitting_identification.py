@@ -173,11 +173,13 @@ def test_trust_region_on_bounds_fixed_variables_and_failed_evaluations():
     assert found.evaluations >= found.iterations + 2  # the two failed trials were refused, and the search went on
     failures[:] = []
     bounded = lsq.least_squares(evaluate, np.array([1.0, 0.1]), np.array([0.0, 0.0]), np.array([10.0, 1.0]))
-    assert bounded.status == lsq.CONVERGED and bounded.w[1] == 1.0  # on its bound
+    # On its bound (the trust-region reflective method stays strictly inside, a fraction of a step short).
+    assert bounded.status == lsq.CONVERGED and bounded.w[1] == pytest.approx(1.0, abs=1e-8)
     held = lsq.least_squares(evaluate, np.array([1.0, 0.5]), -inf, inf, fixed=np.array([False, True]))
     assert held.converged and held.w[1] == 0.5
     g, curvature = held.jacobian[:, 0] @ held.residual, held.jacobian[:, 0] @ held.jacobian[:, 0]
-    assert 0.5 * g**2 / curvature <= lsq.OBJECTIVE_TOLERANCE  # the free variable at its minimum
+    assert abs(g) / np.sqrt(curvature) <= 1e-6 * np.linalg.norm(held.residual)  # the free variable at its minimum
+    assert held.gradient_norm <= 1e-6 * np.linalg.norm(held.residual) ** 2
     assert lsq.least_squares(lambda w: None, np.zeros(2), -inf, inf).status == lsq.FAILED
 
 
@@ -312,33 +314,34 @@ def test_an_unreachable_target_ends_on_the_bounds_and_says_so(tmp_path, capsys):
 
 def test_cli_time_limit_is_one_line_naming_the_option(two_solution, tmp_path, capsys):
     path = _write_csv(tmp_path / "targets.csv", _targets(two_solution, FORCES))
-    assert cli.main(["fit", str(path), "--out", str(tmp_path / "out"), "--max-time", "1e-4"]) == 1
+    """A limit no search can meet (0.1 ms; the setup is not counted, the first evaluation is): the fit ends
+    with the best point found, marked stopped, exit 1 and one line naming the option to raise."""
+    assert cli.main(["fit", str(path), "--out", str(tmp_path / "out"), "--max-time", "1e-4", "--no-plots"]) == 1
     err = capsys.readouterr().err.splitlines()[-1]
-    assert err.startswith("kneedae: fit failed: the trust region did not converge: max_time after ")
-    assert err.endswith("(the time limit, max_time = 0.0001 s); allow more with --max-time")
-    assert not (tmp_path / "out").exists()
+    assert err == ("kneedae: fit stopped at the time limit (--max-time 0.0001) before it converged; the files hold "
+                   "the best point found: raise --max-time to go on")
+    record = json.loads((tmp_path / "out" / "fit.json").read_text())
+    assert record["status"] == "stopped" and record["stopped_by"] == "max_time" and record["success"] is False
+    assert record["cost"] > 0 and all(entry["value"] > 0 for entry in record["free"].values())
 
 
 # --- what the issue asks to be shown (slow) --------------------------------------------------------
 
 
 @pytest.mark.slow
-def test_profile_and_wald_intervals_cover_the_truth_at_95_percent():
-    """60 noise seeds of studies/fit_coverage.py's case (MC and PC stiffness from 100 samples of their forces,
-    noise 1 N given): observed 96.7 % (58 of 60) for both stiffnesses' profile intervals and 96.7 % for their
-    Wald intervals (the model is near linear at this noise), each consistent with 95 % (two-sided exact
-    binomial test, p = 0.77 >= 0.01); studies/fit_coverage.py prints the same (and 100 seeds by default)."""
+@pytest.mark.parametrize("cell, seeds", [("drop", 12), ("flexion-2-noisy", 12), ("ligaments-noisy", 8)])
+def test_every_fit_of_the_data_users_have_ends_and_its_intervals_cover(cell, seeds):
+    """The coverage study (studies/fit_coverage.py) reduced: flexion and contact force with noise estimated
+    (the case that failed 17 of 20 seeds with the hand-written trust region), flexion alone with noise given,
+    the four ligament forces with 10 N estimated from 25 samples. Every fit ends with a result, and the Wald
+    intervals of the parameters classed identifiable hold the truth at a rate consistent with 95 % (two-sided
+    exact binomial test, p >= 0.01); the full study's table is in docs/fit-your-data.md."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
-    from fit_coverage import binomial_p_value, coverage
+    from fit_coverage import CELLS, pooled, run_cell, worst_p_value
 
-    hits = coverage(60)
-    for key, h in hits.items():
-        assert h["n"] == 60
-        for kind in ("profile", "wald"):
-            assert binomial_p_value(h[kind], h["n"], 0.95) >= 0.01, (key, kind, h)
-    pooled = sum(h["profile"] for h in hits.values())
-    assert binomial_p_value(pooled, 120, 0.95) >= 0.01, pooled
-    assert binomial_p_value(120, 120, 0.95) < 0.01  # the test can tell 100 % from 95 %
+    tally = run_cell(CELLS[cell], seeds, profile=False)
+    assert tally.ended == tally.fits == seeds, tally.errors
+    assert pooled(tally.wald)["n"] > 0 and worst_p_value(tally.wald) >= 0.01, tally
 
 
 @pytest.mark.slow
@@ -483,12 +486,14 @@ def test_the_ipopt_formulation_finds_the_same_fit():
     from fit_benchmark import targets
 
     data = targets(1.0, kd.api.DEFAULT_METHOD)
-    ours, theirs = fit(data), fit(data, optimizer="ipopt")
-    assert theirs.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and ours.status == "converged"
+    # Bounded by iterations, not time: IPOPT's solves take seconds each here, more on a loaded machine.
+    ours, theirs = fit(data), fit(data, optimizer="ipopt", max_time=math.inf)
+    assert theirs.status is kd.Status.CONVERGED and ours.status == "converged"
+    assert theirs.settings["optimizer_status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
     assert ours.values == pytest.approx(theirs.values, rel=1e-5)
     assert ours.std_errors == pytest.approx(theirs.std_errors, rel=1e-4)
     assert ours.solves == theirs.solves  # the same reweighting
-    assert theirs.to_dict()["settings"]["optimizer"] == "ipopt" and "IPOPT: Solve" in theirs.table()
+    assert theirs.to_dict()["settings"]["optimizer"] == "ipopt" and "IPOPT: converged" in theirs.table()
 
 
 def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):

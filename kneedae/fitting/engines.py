@@ -1,8 +1,8 @@
 """The optimisers of a fit, behind one interface: a solve from a start with given noise levels.
 
-- :class:`TrustRegion` (the default, ``optimizer="trust-region"``): the bounded Levenberg-Marquardt
-  trust region of :mod:`.lsq` on the residuals and Jacobian of :mod:`.residuals` (the solver's
-  compiled forward-sensitivity march), any number of experiments;
+- :class:`TrustRegion` (the default, ``optimizer="trust-region"``): the bounded trust region of
+  :mod:`.lsq` (SciPy's trust-region reflective method) on the residuals and Jacobian of
+  :mod:`.residuals` (the solver's compiled forward-sensitivity march), any number of experiments;
 - :class:`Ipopt` (``optimizer="ipopt"``): IPOPT on the single-shooting NLP of :mod:`.problem`, one
   experiment, the formulation kneedae had before the trust region (kept for comparison: the same
   optimum, about ten times the cost).
@@ -36,20 +36,35 @@ from .targets import Targets
 OPTIMIZERS = ("trust-region", "ipopt")
 #: IPOPT's statuses of a solve that converged.
 IPOPT_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-#: What a stopped solve's status says, for either optimiser.
+#: The limit a stopped solve reached (either optimiser's status) -> the fit's option that raises it.
 STOPPED_BY = {"Maximum_Iterations_Exceeded": "max_iter", lsq.MAX_ITERATIONS: "max_iter",
               "Maximum_WallTime_Exceeded": "max_time", lsq.MAX_TIME: "max_time"}
 
 
 @dataclass
 class Solve:
-    """One solve: where it ended, its objective ``1/2 sum r^2`` there, its status and iterations."""
+    """One solve: where it ended (the best point found), its objective ``1/2 sum r^2`` there, its status
+    (the optimiser's own) and iterations, whether it converged, and the first-order optimality and last
+    step there (:class:`~.lsq.LsqResult`'s; NaN where the optimiser does not report them)."""
 
     w: np.ndarray
     objective: float
     status: str
     iterations: int
     converged: bool
+    gradient_norm: float = math.nan
+    step_norm: float = math.nan
+    evaluations: int = 0
+
+    @property
+    def stopped_by(self) -> str | None:
+        """The limit that stopped it (``max_iter`` or ``max_time``), None otherwise."""
+        return None if self.converged else STOPPED_BY.get(self.status)
+
+    @property
+    def usable(self) -> bool:
+        """Converged, or stopped at a limit with a finite objective: a result."""
+        return math.isfinite(self.objective) and (self.converged or self.stopped_by is not None)
 
 
 class Engine(Protocol):
@@ -97,7 +112,8 @@ class TrustRegion:
               fixed: np.ndarray | None = None) -> Solve:
         found = lsq.least_squares(lambda w: self.residuals(w, sigmas), w0, self.lower, self.upper, fixed=fixed,
                                   max_iter=self.max_iter, deadline=deadline, insensitive=SENSITIVITY_LIMIT)
-        return Solve(found.w, found.objective, found.status, found.iterations, found.converged)
+        return Solve(found.w, found.objective, found.status, found.iterations, found.converged, found.gradient_norm,
+                     found.step_norm, found.evaluations)
 
 
 class Ipopt:
@@ -133,7 +149,8 @@ class Ipopt:
                                                        deadline - time.perf_counter(), lower, upper)
         found = self.evaluate(w, sigmas)
         objective = 0.5 * float(found[0] @ found[0]) if found is not None else math.nan
-        return Solve(w, objective, status, iterations, ok and status in IPOPT_CONVERGED)
+        optimality = lsq.optimality(w, found[1].T @ found[0], lower, upper) if found is not None else math.nan
+        return Solve(w, objective, status, iterations, ok and status in IPOPT_CONVERGED, optimality)
 
 
 @dataclass

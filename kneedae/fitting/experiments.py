@@ -88,7 +88,7 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
         targets = targets.with_noise_levels({c: v for c, v in noise_std.items() if c in targets.columns})
     name = experiment.name or (Path(str(experiment.targets)).stem if isinstance(experiment.targets, (str, Path))
                                else f"experiment {index + 1}")
-    grid = _grid(params, targets)
+    grid = grid_for(params, targets)
     try:
         start = simulate(params, t_end=float(grid[-1]), method=method)
     except SimulationError as err:
@@ -97,7 +97,7 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
     return Prepared(name, params, model, targets, start.t, start)
 
 
-def _grid(params: Parameters, targets: Targets) -> np.ndarray:
+def grid_for(params: Parameters, targets: Targets) -> np.ndarray:
     """The step grid up to the first point at or after the last sample, and one step more, for the
     contact-force filter at the last sample."""
     full = time_grid(params["simulation.t_end"], params["simulation.dt"])

@@ -31,7 +31,8 @@ from ..schema import MAX_ITERATIONS, MAX_TIME
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..text import count
-from .engines import OPTIMIZERS, STOPPED_BY, Engine, EngineSpec, Solve, bounds
+from . import identifiability, lsq
+from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, bounds
 from .experiments import MAX_STEPS, Experiment, Prepared, case_parameters, check_shared, prepare
 from .free import FreeParameter, free_parameters
 from .lsq import free_variables, gauss_newton_step
@@ -117,6 +118,7 @@ def fit(
     t_range: Sequence[float] | None = None,
     noise_std: Mapping[str, float] | None = None,
     experiments: Sequence[Experiment] = (),
+    what_would_help: bool = True,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -172,6 +174,10 @@ def fit(
     experiments : sequence of Experiment, default ()
         Further experiments fitted together with this one: their own targets and parameter files, the
         free parameters shared (:mod:`~kneedae.fitting.experiments`).
+    what_would_help : bool, default True
+        Measure, for the identifiability report, each parameter's expected interval with half the noise,
+        another target column and a longer window (:mod:`~kneedae.fitting.identifiability`; a few
+        evaluations of the residuals, about as many as a solve).
 
     Returns
     -------
@@ -198,7 +204,11 @@ def fit(
         estimate = _estimate(runner, setup, starts, seed, deadline, progress, max_time)
         se_u, covar = _covariance(engine, setup, estimate)
         profiles = _profiles(runner, setup, estimate, se_u, deadline, progress) if profile else {}
-    result = assemble(engine, setup, estimate, covar, profiles, time.perf_counter() - started)
+    solver = make_solver(setup.method)
+    assert isinstance(solver, SteppingSolver)  # checked by _setup
+    told = identifiability.report(solver, setup.experiments, setup.free, estimate.best.w,
+                                  estimate.reported, covar.sensitivity, covar.quantile, profiles, what_would_help)
+    result = assemble(engine, setup, estimate, covar, profiles, told, time.perf_counter() - started)
     result.settings["seed"] = seed
     return result
 
@@ -294,25 +304,29 @@ def _estimate(runner: Runner, setup: _Setup, n_starts: int, seed: int, deadline:
 
 
 def _best(runs: list[Solve], max_time: float, optimizer: str) -> Solve:
-    """The converged run of least objective; FitError (the first start's status) when none converged."""
-    done = [r for r in runs if r.converged and math.isfinite(r.objective)]
+    """The converged run of least objective, else (none converged) the stopped one of least objective;
+    FitError (the first start's status) when no run gave a result."""
+    done = [r for r in runs if r.usable]
     if done:
-        return min(done, key=lambda r: r.objective)
+        return min(done, key=lambda r: (not r.converged, r.objective))
     _failed(runs[0], max_time, optimizer, len(runs))
     raise AssertionError  # _failed raises
 
 
 def _failed(run: Solve, max_time: float, optimizer: str, n_starts: int = 1) -> None:
-    limit = f" (the time limit, max_time = {max_time:g} s)" if STOPPED_BY.get(run.status) == "max_time" else ""
-    which = f"; none of the {n_starts} starts converged" if n_starts > 1 else ""
+    which = f"; none of the {n_starts} starts did" if n_starts > 1 else ""
+    if run.status == lsq.FAILED:
+        raise FitError(f"the start cannot be evaluated: a Newton solve of the initial pose or of the march does not "
+                       f"converge there{which}", run.status, run.iterations)
     name = "IPOPT" if optimizer == "ipopt" else "the trust region"
-    raise FitError(f"{name} did not converge: {run.status} after {count(run.iterations, 'iteration')}{limit}{which}",
+    raise FitError(f"{name} ended without a result: {run.status} after {count(run.iterations, 'iteration')}{which}",
                    run.status, run.iterations)
 
 
 def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray], deadline: float,
             max_time: float) -> tuple[Solve, list[np.ndarray], list[np.ndarray], int, int]:
-    """Re-estimate unknown noise levels from ``best`` and solve again until they settle."""
+    """Re-estimate unknown noise levels from ``best`` and solve again until they settle (or a solve stops
+    at a limit: the levels then are those of its best point)."""
     solves, iterations = 1, best.iterations
     reported = sigmas
     while not setup.all_given:
@@ -320,13 +334,13 @@ def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray]
         settled = all(np.allclose(a, b, rtol=1e-6, atol=0, equal_nan=True) for a, b in zip(reported, sigmas))
         exact = all(np.all(~np.isfinite(r) | (r < 1e-7 * _spread(e.targets))) for r, e in
                     zip(reported, setup.experiments))
-        if settled or exact or solves >= MAX_SOLVES:
+        if settled or exact or solves >= MAX_SOLVES or not best.converged:
             break  # exact: the targets are reproduced to round-off, the weights no longer matter
         sigmas = reported
-        best = engine.solve(best.w, sigmas, deadline)
-        solves, iterations = solves + 1, iterations + best.iterations
-        if not best.converged:
-            _failed(best, max_time, setup.optimizer)
+        again = engine.solve(best.w, sigmas, deadline)
+        if not again.usable:
+            _failed(again, max_time, setup.optimizer)
+        best, solves, iterations = again, solves + 1, iterations + again.iterations
     return best, sigmas, reported, solves, iterations
 
 
@@ -337,7 +351,7 @@ def _spread(targets: Targets) -> np.ndarray:
 
 def _levels(engine: Engine, setup: _Setup, w: np.ndarray, sigmas: list[np.ndarray]) -> list[np.ndarray]:
     curves = engine.curves(w)
-    assert curves is not None  # w is a converged solve's point
+    assert curves is not None  # w is a point a solve evaluated
     total, k = setup.observations, len(setup.free)
     return [noise_levels(y, s, e.targets, k, total) for y, s, e in zip(curves, sigmas, setup.experiments)]
 
@@ -353,6 +367,7 @@ class Covariance:
     quantile: float
     dof: int
     objective: float
+    sensitivity: np.ndarray
 
 
 def _covariance(engine: Engine, setup: _Setup, estimate: Estimate) -> tuple[np.ndarray, Covariance]:
@@ -371,7 +386,7 @@ def _covariance(engine: Engine, setup: _Setup, estimate: Estimate) -> tuple[np.n
     dof = setup.observations - len(keys)
     quantile = t_quantile(0.975, math.inf if setup.all_given else dof)
     objective = 0.5 * float(at[0] @ at[0])
-    return se_u, Covariance(se_u, corr, warnings, step, quantile, dof, objective)
+    return se_u, Covariance(se_u, corr, warnings, step, quantile, dof, objective, at[1])
 
 
 def _profiles(runner: Runner, setup: _Setup, estimate: Estimate, se_u: np.ndarray, deadline: float,

@@ -1,17 +1,18 @@
-"""Bounded nonlinear least squares: a Levenberg-Marquardt trust region on the Gauss-Newton model.
+"""Bounded nonlinear least squares: SciPy's trust-region reflective method on the fit's residuals.
 
 The fit's objective is ``1/2 |r(w)|^2`` with r the weighted residuals of every experiment and J their
-Jacobian, both from one evaluation of the solver's forward-sensitivity march. Each iteration solves
-``(J^T J + mu D) step = -J^T r`` (D the diagonal of J^T J, floored) on the variables that are free and
-not held at a bound by the gradient, clips the trial point to the bounds, and accepts it when the
-objective falls by at least a small fraction of the decrease the model predicts; mu is updated by
-Nielsen's rule. A trial point whose evaluation fails (a Newton solve of the march that does not
-converge) counts as a rejected step. Converged when the Gauss-Newton step (mu = 0), cut at the bounds,
-would lower the objective by at most :data:`OBJECTIVE_TOLERANCE` and :data:`RELATIVE_TOLERANCE` of it,
-moves no free variable by more than
-:data:`STEP_FLOOR`, or promises less than the objective's round-off. A variable the residuals are
-insensitive to (the norm of its column of J below ``insensitive``, or 1e-8 of the largest) is held where
-it is: any value is as good, and the damped step would otherwise throw it to a bound.
+Jacobian, both from one evaluation of the solver's forward-sensitivity march. It is minimised by
+:func:`scipy.optimize.least_squares` (``method="trf"`` within the bounds, ``x_scale="jac"``: each variable
+scaled by the norm of its column of J), whose tests of convergence are MINPACK's, on the problem's own
+scale: the relative decrease of the objective (actual and predicted) below :data:`FTOL`, the relative
+step below :data:`XTOL`, or the scaled gradient below :data:`GTOL`. A trial point whose evaluation fails
+(a Newton solve of the march that does not converge) has infinite residuals, which the method answers by
+shrinking its trust region. An iteration is an evaluation of J (one per accepted step); a search stops
+at ``max_iter`` of them, or at a deadline, with the best point found.
+
+Measured against the hand-written Levenberg-Marquardt trust region it replaced on the coverage study
+(``studies/fit_coverage.py``; docs/fit-your-data.md): that one ended 3 of 20 fits of flexion and contact
+force, this one all of them.
 """
 
 from __future__ import annotations
@@ -23,24 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Converged when the Gauss-Newton step would lower the objective (half the weighted sum of squares,
-#: half a chi-square) by at most this: a ten-thousandth of a standard error from the minimum, far below
-#: what moves an interval (a profile's threshold is 1.92).
-OBJECTIVE_TOLERANCE = 1e-8
-#: ... and by at most this fraction of the objective (targets fitted exactly are followed to round-off).
-RELATIVE_TOLERANCE = 1e-4
-#: ... or when it moves no variable by more than this (relative 1e-10 for a log-scaled parameter).
-STEP_FLOOR = 1e-10
-#: Accept a step when the objective falls by this fraction of the predicted decrease.
-ACCEPT = 1e-4
-#: The first damping, relative to each variable's curvature (D = diag(J^T J) scales it).
-MU_START = 1e-3
-#: Give up when the damping exceeds this (no step decreases the objective).
-MU_LIMIT = 1e16
+#: MINPACK's tolerances, as :func:`scipy.optimize.least_squares` takes them: converged when the objective
+#: falls by less than FTOL of itself in a step and the model predicts no more, when a step moves the
+#: scaled variables by less than XTOL of their size, or when the scaled gradient is below GTOL.
+FTOL, XTOL, GTOL = 1e-8, 1e-8, 1e-8
 
-#: The statuses :func:`least_squares` returns.
-CONVERGED, MAX_ITERATIONS, MAX_TIME, STALLED, FAILED = "converged", "max_iterations", "max_time", "stalled", \
-    "start_failed"
+#: The statuses :func:`least_squares` returns: converged, stopped at the iteration limit or at the
+#: deadline, or the start could not be evaluated.
+CONVERGED, MAX_ITERATIONS, MAX_TIME, FAILED = "converged", "max_iter", "max_time", "start_failed"
 
 Evaluation = tuple[np.ndarray, np.ndarray]
 
@@ -52,16 +43,22 @@ class LsqResult:
     Attributes
     ----------
     w : (k,) array
-        The last accepted point (the start when the start itself failed).
+        The best point evaluated (the start when the start itself failed).
     objective : float
         ``1/2 |r(w)|^2`` (NaN when the start failed).
     residual, jacobian : arrays or None
         r and J at ``w``.
     status : str
-        :data:`CONVERGED`, :data:`MAX_ITERATIONS`, :data:`MAX_TIME`, :data:`STALLED` (no step decreases
-        the objective, short of the convergence test) or :data:`FAILED` (the start cannot be evaluated).
+        :data:`CONVERGED`, :data:`MAX_ITERATIONS`, :data:`MAX_TIME` or :data:`FAILED`.
     iterations, evaluations : int
-        Iterations done and evaluations of r and J.
+        Evaluations of J (iterations) and of r.
+    gradient_norm : float
+        The first-order optimality at ``w``: the largest component of the gradient ``J^T r``, each scaled
+        by the distance to the bound it points to (zero at a constrained minimum; SciPy's ``optimality``).
+    step_norm : float
+        The length of the last accepted step, in the scaled variables (0 without one).
+    criterion : str
+        What ended the search: ``ftol``, ``xtol``, ``gtol`` (several joined by ``+``), or the status.
     """
 
     w: np.ndarray
@@ -71,10 +68,74 @@ class LsqResult:
     status: str
     iterations: int
     evaluations: int
+    gradient_norm: float = math.nan
+    step_norm: float = math.nan
+    criterion: str = ""
 
     @property
     def converged(self) -> bool:
         return self.status == CONVERGED
+
+
+class _Stop(Exception):
+    """Raised inside SciPy's search to end it at a limit (SciPy has no deadline)."""
+
+    def __init__(self, status: str):
+        super().__init__(status)
+        self.status = status
+
+
+#: SciPy's termination codes that mean converged, and the test that ended the search.
+_CRITERIA = {1: "gtol", 2: "ftol", 3: "xtol", 4: "ftol+xtol"}
+
+
+class _Search:
+    """The evaluations of one search: each point's (r, J) evaluated once, the best kept, the limits."""
+
+    def __init__(self, evaluate: Callable[[np.ndarray], Evaluation | None], w_start: np.ndarray, move: np.ndarray,
+                 first: Evaluation, max_iter: int, deadline: float):
+        self.evaluate, self.w_start, self.move = evaluate, w_start, move
+        self.max_iter, self.deadline = max_iter, deadline
+        self.size = len(first[0])
+        self.key: bytes = w_start[move].tobytes()  # the point last evaluated, and its value
+        self.value: Evaluation | None = first
+        self.best: tuple[np.ndarray, float, Evaluation] = (w_start, 0.5 * float(first[0] @ first[0]), first)
+        self.last_step = 0.0
+        self.evaluations, self.jacobians = 1, 0
+
+    def at(self, x: np.ndarray) -> Evaluation | None:
+        key = np.asarray(x, dtype=float).tobytes()
+        if key != self.key:
+            if time.perf_counter() > self.deadline:
+                raise _Stop(MAX_TIME)
+            w = self.w_start.copy()
+            w[self.move] = x
+            self.key, self.value = key, self.evaluate(w)
+            self.evaluations += 1
+            if self.value is not None and np.all(np.isfinite(self.value[0])):
+                f = 0.5 * float(self.value[0] @ self.value[0])
+                if f < self.best[1]:
+                    self.last_step = float(np.linalg.norm(_scaled(self.best[2][1][:, self.move])
+                                                          * (w - self.best[0])[self.move]))
+                    self.best = (w, f, self.value)
+        return self.value
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        value = self.at(x)
+        return value[0] if value is not None else np.full(self.size, np.inf)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        if self.jacobians >= self.max_iter:
+            raise _Stop(MAX_ITERATIONS)
+        self.jacobians += 1
+        value = self.at(x)
+        return value[1][:, self.move] if value is not None else np.zeros((self.size, int(self.move.sum())))
+
+
+def _scaled(J: np.ndarray) -> np.ndarray:
+    """The scale of each variable, ``x_scale="jac"``'s: the norm of its column of J (1 where zero)."""
+    norms = np.linalg.norm(J, axis=0)
+    return np.where(norms > 0, norms, 1.0)
 
 
 def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.ndarray, lower: np.ndarray,
@@ -87,104 +148,65 @@ def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.nd
     evaluate : callable
         ``w -> (r, J)``, or None where the residuals cannot be evaluated.
     w0 : (k,) array
-        The start, inside the bounds (it is clipped to them).
+        The start (clipped to the bounds).
     lower, upper : (k,) arrays
-        Bounds (may be infinite).
+        Bounds (may be infinite), lower below upper.
     fixed : (k,) boolean array, optional
         Variables held at their start value (a profile's parameter). Default: none.
     max_iter : int, default 100
-        Iterations before :data:`MAX_ITERATIONS`.
+        Iterations (evaluations of J) before :data:`MAX_ITERATIONS`.
     deadline : float, default inf
         ``time.perf_counter()`` value after which :data:`MAX_TIME`.
     insensitive : float, default 0
-        Hold a variable whose column of J has a norm below this (and below 1e-8 of the largest always).
+        Hold a variable whose column of J at the start has a norm below this (and below 1e-8 of the
+        largest always): any value is as good, and it stays where it is.
 
     Returns
     -------
     LsqResult
     """
-    w = np.clip(np.asarray(w0, dtype=float), lower, upper)
-    hold = np.zeros(len(w), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
-    first = evaluate(w)
-    if first is None:
-        return LsqResult(w, math.nan, None, None, FAILED, 0, 1)
-    state = _State(w, *first, evaluations=1)
-    for iteration in range(max_iter):
-        g, A = state.J.T @ state.r, state.J.T @ state.J
-        free = free_variables(state.w, g, lower, upper, hold | _insensitive(A, insensitive))
-        if _converged(A, g, free, state.f, (state.w, lower, upper)):
-            return state.result(CONVERGED, iteration)
-        if time.perf_counter() > deadline:
-            return state.result(MAX_TIME, iteration)
-        status = _damped_step(evaluate, state, g, A, free, lower, upper, deadline)
-        if status is not None:
-            return state.result(status, iteration + 1)
-    g, A = state.J.T @ state.r, state.J.T @ state.J
-    free = free_variables(state.w, g, lower, upper, hold | _insensitive(A, insensitive))
-    return state.result(CONVERGED if _converged(A, g, free, state.f, (state.w, lower, upper)) else MAX_ITERATIONS,
-                        max_iter)
+    from scipy.optimize import least_squares as trust_region_reflective
+
+    w_start = np.clip(np.asarray(w0, dtype=float), lower, upper)
+    hold = np.zeros(len(w_start), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool).copy()
+    first = evaluate(w_start)
+    if first is None or not np.all(np.isfinite(first[0])):
+        return LsqResult(w_start, math.nan, None, None, FAILED, 0, 1, criterion=FAILED)
+    norms = np.linalg.norm(first[1], axis=0)
+    hold |= (norms < insensitive) | (norms < 1e-8 * max(float(np.max(norms, initial=0.0)), 1e-300))
+    move = ~hold
+    search = _Search(evaluate, w_start, move, first, max_iter, deadline)
+    status, criterion = CONVERGED, "no free variable"
+    if move.any():
+        try:
+            found = trust_region_reflective(search.residual, w_start[move], jac=search.jacobian,
+                                            bounds=(lower[move], upper[move]), method="trf", x_scale="jac",
+                                            ftol=FTOL, xtol=XTOL, gtol=GTOL, max_nfev=10 * max_iter + 10)
+            status = CONVERGED if found.status > 0 else MAX_ITERATIONS
+            criterion = _CRITERIA.get(found.status, status)
+        except _Stop as stop:
+            status = criterion = stop.status
+    w, f, (r, J) = search.best
+    return LsqResult(w, f, r, J, status, search.jacobians, search.evaluations,
+                     optimality(w, J.T @ r, lower, upper, move), search.last_step, criterion)
 
 
-def _insensitive(A: np.ndarray, limit: float) -> np.ndarray:
-    norms = np.sqrt(np.maximum(np.diag(A), 0.0))
-    return (norms < limit) | (norms < 1e-8 * max(float(np.max(norms, initial=0.0)), 1e-300))
-
-
-@dataclass
-class _State:
-    """The accepted point of :func:`least_squares` and its damping."""
-
-    w: np.ndarray
-    r: np.ndarray
-    J: np.ndarray
-    evaluations: int
-    mu: float = -1.0
-    nu: float = 2.0
-
-    @property
-    def f(self) -> float:
-        return 0.5 * float(self.r @ self.r)
-
-    def result(self, status: str, iterations: int) -> LsqResult:
-        return LsqResult(self.w, self.f, self.r, self.J, status, iterations, self.evaluations)
-
-
-def _damped_step(evaluate: Callable[[np.ndarray], Evaluation | None], state: _State, g: np.ndarray, A: np.ndarray,
-                 free: np.ndarray, lower: np.ndarray, upper: np.ndarray, deadline: float) -> str | None:
-    """Raise the damping until a step is accepted (None, ``state`` moved there), or a stopping status."""
-    diag = np.diag(A)[free]
-    diag = np.maximum(diag, 1e-12 * max(float(np.max(diag)), 1e-300))
-    if state.mu < 0:
-        state.mu = MU_START
-    while state.mu <= MU_LIMIT:
-        step = np.zeros(len(state.w))
-        step[free] = np.linalg.solve(A[np.ix_(free, free)] + state.mu * np.diag(diag), -g[free])
-        trial = np.clip(state.w + step, lower, upper)
-        taken = trial - state.w
-        predicted = -(g @ taken + 0.5 * taken @ A @ taken)
-        result = None
-        if predicted > 0:
-            result = evaluate(trial)
-            state.evaluations += 1
-        if result is not None and (state.f - 0.5 * float(result[0] @ result[0])) > ACCEPT * predicted:
-            rho = (state.f - 0.5 * float(result[0] @ result[0])) / predicted
-            state.w, (state.r, state.J) = trial, result
-            state.mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
-            state.nu = 2.0
-            return None
-        state.mu, state.nu = state.mu * state.nu, state.nu * 2
-        if time.perf_counter() > deadline:
-            return MAX_TIME
-    # No step lowers the objective: converged when what the model still promises is negligible (exactly
-    # fitted targets reach the round-off of their residuals before the relative tolerance), else stalled.
-    promised = _promised(A, g, free, (state.w, lower, upper))[0]
-    return CONVERGED if promised <= OBJECTIVE_TOLERANCE or _at_round_off(A, g, free, state.f,
-                                                                         (state.w, lower, upper)) else STALLED
+def optimality(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+               move: np.ndarray | None = None) -> float:
+    """The first-order optimality of a bounded least-squares problem at ``w`` with gradient ``g`` (the
+    Coleman-Li scaling SciPy's trust-region reflective method uses: each component of the gradient times
+    the distance to the bound it points to, where that bound is finite), over the ``move`` variables."""
+    distance = np.where(g < 0, upper - w, w - lower)
+    scale = np.where(np.isfinite(distance), distance, 1.0)
+    scaled = np.abs(g * scale)
+    if move is not None:
+        scaled = scaled[move]
+    return float(np.max(scaled, initial=0.0))
 
 
 def free_variables(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                    hold: np.ndarray | None = None) -> np.ndarray:
-    """The variables an iteration moves: not held, and not at a bound the descent direction points out of."""
+    """The variables a Gauss-Newton step moves: not held, and not at a bound the descent direction points out of."""
     at_lower = (w <= lower) & (g > 0)
     at_upper = (w >= upper) & (g < 0)
     out = ~at_lower & ~at_upper
@@ -202,24 +224,3 @@ def gauss_newton_step(A: np.ndarray, g: np.ndarray, free: np.ndarray) -> tuple[n
         var = np.diag(inverse)
         se[free] = np.where(var > 0, np.sqrt(np.maximum(var, 0.0)), math.inf)
     return step, se
-
-
-def _promised(A: np.ndarray, g: np.ndarray, free: np.ndarray, box: tuple[np.ndarray, ...]) -> tuple[float, np.ndarray]:
-    """The decrease the Gauss-Newton step promises, the step cut at the bounds ``box = (w, lower, upper)``
-    (a variable of almost no curvature would otherwise promise a decrease far outside them), and the step."""
-    step, _ = gauss_newton_step(A, g, free)
-    w, lower, upper = box
-    step = np.clip(w + step, lower, upper) - w
-    return float(-(g @ step + 0.5 * step @ A @ step)), step
-
-
-def _converged(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:
-    promised, step = _promised(A, g, free, box)
-    # Also small against the objective itself: targets fitted exactly (noiseless) are followed to round-off.
-    small = promised <= OBJECTIVE_TOLERANCE and promised <= RELATIVE_TOLERANCE * f
-    return bool(small or promised <= 1e-14 * f or np.all(np.abs(step[free]) <= STEP_FLOOR))
-
-
-def _at_round_off(A: np.ndarray, g: np.ndarray, free: np.ndarray, f: float, box: tuple[np.ndarray, ...]) -> bool:
-    """The decrease the Gauss-Newton model promises is below the round-off of the objective."""
-    return bool(_promised(A, g, free, box)[0] <= 1e-14 * f + 1e-300)

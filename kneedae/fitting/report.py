@@ -9,10 +9,10 @@ import numpy as np
 from ..api import simulate
 from ..errors import FitError, ParameterError, SimulationError
 from ..parameters import Parameters
-from ..solution import Solution
+from ..solution import Solution, Status
 from .engines import Engine
 from .free import FreeParameter, with_values
-from .lsq import STEP_FLOOR
+from .identifiability import IdentifiabilityReport
 from .profile import STRUCTURAL, Profile
 from .result import ExperimentFit, FitResult, StartRun
 from .sampling import sample
@@ -23,17 +23,19 @@ if TYPE_CHECKING:
 
 #: A final Gauss-Newton step (scaled parameters) this small counts as converged whatever the standard error.
 GN_STEP_FLOOR = 1e-5
+#: A scaled parameter this close to a bound is on it (the trust-region reflective method stays strictly
+#: inside its bounds: a fraction of a step short of one it presses against).
+ON_BOUND = 1e-6
 
 
 def assemble(engine: Engine, setup: _Setup, estimate: Estimate, covar: Covariance, profiles: dict[str, Profile],
-             wall: float) -> FitResult:
+             told: IdentifiabilityReport, wall: float) -> FitResult:
     """The :class:`FitResult` of a fit.
 
     Raises
     ------
     FitError
-        The best fit is not a valid parameter set, does not give a complete run, or one more Gauss-Newton
-        step would still move a parameter (the optimiser stopped short).
+        The best fit is not a valid parameter set, or does not give a complete run.
     """
     free, best = setup.free, estimate.best
     keys = [f.key for f in free]
@@ -42,21 +44,22 @@ def assemble(engine: Engine, setup: _Setup, estimate: Estimate, covar: Covarianc
     assert curves is not None
     fits = [_experiment(e, keys, values, y, sigma, best, setup.method) for e, y, sigma in
             zip(setup.experiments, curves, estimate.reported)]
-    _check_converged(free, best.w, covar.se, covar.step, best)
     first = fits[0]
     std_errors = np.array([abs(f.value(wi)) * s if f.log else f.scale * s for f, wi, s in zip(free, best.w, covar.se)])
     threshold, basis = profile_threshold(0.95, np.inf if setup.all_given else covar.dof)
     return FitResult(
         keys=keys, start=np.array([f.start for f in free]), values=values, std_errors=std_errors,
         intervals=_intervals(free, best.w, covar.se, covar.quantile), correlation=covar.correlation,
-        residual_rms=first.residual_rms, noise_std=first.noise_std, status=best.status,
+        residual_rms=first.residual_rms, noise_std=first.noise_std,
+        status=Status.CONVERGED if best.converged else Status.STOPPED, stopped_by=best.stopped_by,
+        cost=best.objective, gradient_norm=best.gradient_norm, step_norm=best.step_norm,
         iterations=estimate.iterations, wall_time=wall, warnings=_warnings(setup, covar, fits, best, profiles),
         params=first.params, start_params=first.start_params, solution=first.solution,
         start_solution=first.start_solution, targets=first.targets, fitted=first.fitted,
         scales=["log" if f.log else "linear" for f in free], solves=estimate.solves, dof=covar.dof,
         quantile=covar.quantile, forward_difference=first.forward_difference,
         settings=_settings(setup, engine, covar, estimate, threshold, basis), experiments=fits,
-        starts=_starts(free, estimate), profiles=profiles,
+        starts=_starts(free, estimate), profiles=profiles, identifiability_report=told,
         bounds=np.array([[f.lower, f.upper] for f in free]),
     )
 
@@ -66,7 +69,9 @@ def _settings(setup: _Setup, engine: Engine, covar: Covariance, estimate: Estima
     first = setup.experiments[0]
     return {"method": setup.method, "dt": first.params["simulation.dt"], "horizon": float(first.grid[-1]),
             "steps": len(first.grid) - 1, "formulation": "single shooting", "hessian": "gauss-newton",
-            "optimizer": engine.name, "final_gauss_newton_step": float(np.max(np.abs(covar.step), initial=0.0)),
+            "optimizer": engine.name, "optimizer_status": estimate.best.status,
+            "evaluations": estimate.best.evaluations,
+            "final_gauss_newton_step": float(np.max(np.abs(covar.step), initial=0.0)),
             "objective": covar.objective, "profile_threshold": threshold, "profile_threshold_basis": basis,
             "noise": "given" if setup.all_given else "estimated"}
 
@@ -101,23 +106,17 @@ def _fitted_case(start: Parameters, model: Any, keys: list[str], values: np.ndar
                        best.iterations) from None
 
 
-def _check_converged(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, step: np.ndarray,
-                     best: Any) -> None:
-    """Converged in the parameters: one more Gauss-Newton step moves none by more than 1 % of its
-    standard error or 1e-5 of its scale (noiseless targets make standard errors tiny), but for one
-    on a bound that the step would cross."""
+def _short_of_optimum(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, step: np.ndarray) -> list[str]:
+    """A warning where one more Gauss-Newton step would move a parameter by more than 1 % of its standard
+    error and 1e-5 of its scale (but for one on a bound that the step would cross)."""
     def held(i: int) -> bool:
         lo, hi = free[i].scaled_bounds
-        near = STEP_FLOOR * max(1.0, abs(w[i]))
-        return (w[i] - lo <= near and step[i] < 0) or (hi - w[i] <= near and step[i] > 0)
+        return (w[i] - lo <= ON_BOUND and step[i] < 0) or (hi - w[i] <= ON_BOUND and step[i] > 0)
 
     moving = [i for i in range(len(free)) if np.isfinite(se_u[i]) and abs(step[i]) > 0.01 * se_u[i]
               and abs(step[i]) > GN_STEP_FLOOR and not held(i)]
-    if moving:
-        i = moving[0]
-        raise FitError(f"the optimizer stopped ({best.status}) short of the optimum: one more Gauss-Newton step "
-                       f"would move {free[i].key} by {step[i]:.3g} (scaled), {abs(step[i]) / se_u[i]:.2g} standard "
-                       "errors", best.status, best.iterations)
+    return [f"one more Gauss-Newton step would move {free[i].key} by {step[i]:.3g} (scaled), "
+            f"{abs(step[i]) / se_u[i]:.2g} standard errors: the fit may lie a little further" for i in moving]
 
 
 def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quantile: float) -> np.ndarray:
@@ -131,7 +130,8 @@ def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quant
 
 def _warnings(setup: _Setup, covar: Covariance, fits: list[ExperimentFit], best: Any,
               profiles: dict[str, Profile]) -> list[str]:
-    warnings = list(setup.warnings) + list(covar.warnings)
+    warnings = list(setup.warnings) + list(covar.warnings) + _short_of_optimum(setup.free, best.w, covar.se,
+                                                                               covar.step)
     for e in fits:
         for j, c in enumerate(e.targets.columns):
             rows = e.targets.present[:, j]
@@ -140,7 +140,7 @@ def _warnings(setup: _Setup, covar: Covariance, fits: list[ExperimentFit], best:
                 warnings.append(f"target {c}{where} is zero throughout and stays zero: it carries no information")
     for f, wi in zip(setup.free, best.w):
         lo, hi = f.scaled_bounds
-        if min(abs(wi - lo), abs(wi - hi)) <= STEP_FLOOR * max(1.0, abs(wi)):
+        if min(abs(wi - lo), abs(wi - hi)) <= ON_BOUND * max(1.0, abs(wi)):
             bound = f.lower if abs(wi - lo) < abs(wi - hi) else f.upper
             warnings.append(f"{f.key} ended on its bound {bound:.6g}: the best fit may lie beyond it (widen the "
                             "bounds)")

@@ -13,8 +13,9 @@ from ..errors import plain
 from ..outputs import Staging, json_text
 from ..parameters import Parameters
 from ..provenance import parameters_digest, versions
-from ..solution import Solution
+from ..solution import Solution, Status
 from ..text import count
+from .identifiability import IdentifiabilityReport
 from .profile import Profile
 from .targets import Targets
 
@@ -90,9 +91,19 @@ class FitResult:
         RMS of (fitted - target) per target column, in the column's units.
     noise_std : dict
         Per column: the noise level used (given, or estimated from the residuals).
-    status : str
-        The optimizer's status at the fit (``converged``; IPOPT's return status with ``optimizer="ipopt"``);
-        ``iterations`` its iteration count (all solves along the best start's path).
+    status : Status
+        ``converged`` (the optimizer's convergence test passed at ``values``) or ``stopped`` (at the limit
+        ``stopped_by``: ``values`` is the best point found); ``iterations`` the iteration count (all solves
+        along the best start's path). The optimizer's own status is ``settings["optimizer_status"]``.
+    stopped_by : str or None
+        ``max_iter`` or ``max_time`` (the argument that raises the limit) when stopped, else None.
+    cost : float
+        The objective at ``values``, ``1/2 sum r^2`` of the weighted residuals the last solve minimised.
+    gradient_norm : float
+        The first-order optimality there: the largest component of the gradient of ``cost`` in the scaled
+        parameters, each times the distance to the bound it points to (zero at a constrained minimum).
+    step_norm : float
+        The length of the optimizer's last accepted step in the scaled parameters (NaN for IPOPT).
     warnings : list of str
         Identifiability warnings.
     params : Parameters
@@ -107,6 +118,8 @@ class FitResult:
         Every start, in order (the first from the start values).
     profiles : dict of str to Profile
         The profiles (empty unless asked for).
+    identifiability_report : IdentifiabilityReport
+        What the data determine and what would help, in words (``report.lines()``).
     bounds : (k, 2) array
         The bounds of the search.
     """
@@ -119,7 +132,7 @@ class FitResult:
     correlation: np.ndarray
     residual_rms: dict[str, float]
     noise_std: dict[str, dict[str, Any]]
-    status: str
+    status: Status
     iterations: int
     wall_time: float
     warnings: list[str]
@@ -134,10 +147,15 @@ class FitResult:
     dof: int
     quantile: float
     forward_difference: dict[str, float] = field(default_factory=dict)
+    stopped_by: str | None = None
+    cost: float = float("nan")
+    gradient_norm: float = float("nan")
+    step_norm: float = float("nan")
     settings: dict[str, Any] = field(default_factory=dict)
     experiments: list[ExperimentFit] = field(default_factory=list)
     starts: list[StartRun] = field(default_factory=list)
     profiles: dict[str, Profile] = field(default_factory=dict)
+    identifiability_report: IdentifiabilityReport | None = None
     bounds: np.ndarray | None = None
 
     @property
@@ -147,7 +165,10 @@ class FitResult:
 
     @property
     def identifiability(self) -> dict[str, str]:
-        """Per free key, the class its profile gives (empty without profiles)."""
+        """Per free key, its class: its profile's, else from its Wald interval
+        (:mod:`~kneedae.fitting.identifiability`)."""
+        if self.identifiability_report is not None:
+            return dict(self.identifiability_report.classes)
         return {k: p.identifiability for k, p in self.profiles.items()}
 
     @property
@@ -203,8 +224,12 @@ class FitResult:
         if len(self.starts) > 1:
             lines.append(f"starts: {len(self.starts)}, {self.fraction_at_best:.0%} reached the best objective")
         name = "IPOPT" if self.settings.get("optimizer") == "ipopt" else "trust region"
-        lines.append(f"{name}: {self.status}, {count(self.iterations, 'iteration')} in "
-                     f"{count(self.solves, 'solve')}, {self.wall_time:.2f} s")
+        status = f"stopped at {self.stopped_by}" if self.status is Status.STOPPED else str(self.status)
+        if self.identifiability_report is not None:
+            lines += [""] + self.identifiability_report.lines() + [""]
+        lines.append(f"{name}: {status}, {count(self.iterations, 'iteration')} in "
+                     f"{count(self.solves, 'solve')}, {self.wall_time:.2f} s; cost {self.cost:.6g}, scaled gradient "
+                     f"{self.gradient_norm:.2g}, last step {self.step_norm:.2g}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -218,6 +243,7 @@ class FitResult:
 
         free = {}
         profile_ci = self.profile_intervals
+        classes = self.identifiability
         for i, key in enumerate(self.keys):
             free[key] = {
                 "start": float(self.start[i]),
@@ -231,10 +257,15 @@ class FitResult:
                 free[key]["bounds"] = [float(self.bounds[i, 0]), float(self.bounds[i, 1])]
             if key in self.profiles:
                 free[key]["profile_ci95"] = [num(profile_ci[i, 0]), num(profile_ci[i, 1])]
-                free[key]["identifiability"] = self.profiles[key].identifiability
+            if key in classes:
+                free[key]["identifiability"] = classes[key]
         return {
-            "success": True,
+            "success": self.status is Status.CONVERGED,
             "status": self.status,
+            "stopped_by": self.stopped_by,
+            "cost": num(self.cost),
+            "gradient_norm": num(self.gradient_norm),
+            "step_norm": num(self.step_norm),
             "iterations": self.iterations,
             "solves": self.solves,
             "wall_time_s": self.wall_time,
@@ -259,6 +290,8 @@ class FitResult:
             "starts": self._starts_dict(),
             "profiles": {k: self._profile_dict(p) for k, p in self.profiles.items()},
             "identifiability": self.identifiability,
+            "identifiability_report": None if self.identifiability_report is None else
+            self.identifiability_report.to_dict(),
         }
 
     def _starts_dict(self) -> dict[str, Any]:

@@ -191,11 +191,11 @@ def case_row(overrides: Mapping[str, Any], ligaments: Sequence[str], sol: Soluti
     """A case's row from its solution, or from the ``(cause, message)`` of why it did not run."""
     row: dict[str, Any] = dict(overrides)
     row.update(dict.fromkeys(metric_columns(ligaments), math.nan))
-    status, cause, detail = "complete", "", ""
+    status, cause, detail = Status.COMPLETE, "", ""
     if error is not None:
-        status, (cause, detail) = "failed", error
+        status, (cause, detail) = Status.FAILED, error
     if sol is not None and sol.termination is not None:
-        status = "suspect" if sol.status is Status.SUSPECT else "failed"
+        status = Status.SUSPECT if sol.status is Status.SUSPECT else Status.FAILED
         cause, detail = sol.termination.cause, sol.termination.message
     if sol is not None and len(sol.t):
         row.update(metrics(sol))
