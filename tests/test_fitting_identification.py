@@ -3,6 +3,7 @@ identifiability classes, several experiments, and the inputs of real data."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -501,7 +502,7 @@ def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
     every line in a legend, no small text, and --format's suffixes."""
     from matplotlib.text import Text
 
-    from kneedae.plots import plot_profiles, plot_starts
+    from kneedae.plots import plot_fit, plot_profiles, plot_starts
     from kneedae.style import MIN_FONT_PT
 
     data = _targets(two_solution, ["force_MC"], noise=1.0, std=True)
@@ -517,9 +518,25 @@ def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
     (ax,) = [a for a in figure.axes if a.get_visible()]
     assert ax.get_xlabel().startswith("ligaments.MC.stiffness (N/m^2") and ax.get_title() == IDENTIFIABLE
     profile = result.profiles["ligaments.MC.stiffness"]
-    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [p.delta for p in profile.points()])
+    # Drawn through the optimum: zero at the fitted value, between the sides' points.
+    line = ax.get_lines()[0]
+    np.testing.assert_allclose(line.get_ydata(), sorted([p.delta for p in profile.lower.points] + [0.0],
+                                                        reverse=True) + [p.delta for p in profile.upper.points])
+    assert line.get_xdata()[len(profile.lower.points)] == result.values[0]
     assert [t.get_text() for t in ax.get_legend().get_texts()][:3] == ["profile", "95 % threshold 1.92", "fit"]
-    for fig in (waterfall, figure):
+    # Every start agrees: the ticks are differences from the best objective, said once in the label.
+    assert waterfall.axes[0].get_ylabel() == f"objective - {min(best.get_ydata()):.6g} (1)"
+    # A long title is wrapped inside the figure, and the window of --t-range is marked.
+    long = dataclasses.replace(result, keys=[f"ligaments.{m}.reference_length" for m in "ABCDEFGH"],
+                               settings={**result.settings, "t_range": [0.05, 0.15]})
+    window = plot_fit(long)
+    window.draw_without_rendering()
+    title = window.get_suptitle()
+    assert "\n" in title and window._suptitle.get_window_extent().x1 <= window.bbox.x1
+    assert window._suptitle.get_window_extent().x0 >= 0
+    spans = [p for p in window.axes[0].patches if p.get_label() == "fitted window (--t-range)"]
+    assert len(spans) == 1 and spans[0].get_x() == 0.05 and spans[0].get_width() == pytest.approx(0.1)
+    for fig in (waterfall, figure, window):
         small = [t.get_text() for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()
                  and t.get_fontsize() < MIN_FONT_PT]
         assert not small

@@ -210,6 +210,8 @@ def fit(
                                   estimate.reported, covar.sensitivity, covar.quantile, profiles, what_would_help)
     result = assemble(engine, setup, estimate, covar, profiles, told, time.perf_counter() - started)
     result.settings["seed"] = seed
+    if t_range is not None:
+        result.settings["t_range"] = [float(x) for x in t_range]
     return result
 
 

@@ -228,8 +228,7 @@ class FitResult:
         if self.identifiability_report is not None:
             lines += [""] + self.identifiability_report.lines() + [""]
         lines.append(f"{name}: {status}, {count(self.iterations, 'iteration')} in "
-                     f"{count(self.solves, 'solve')}, {self.wall_time:.2f} s; cost {self.cost:.6g}, scaled gradient "
-                     f"{self.gradient_norm:.2g}, last step {self.step_norm:.2g}")
+                     f"{count(self.solves, 'solve')}, {self.wall_time:.2f} s")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:

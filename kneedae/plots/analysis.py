@@ -96,6 +96,7 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
     """
     targets = result.targets
     n = len(targets.columns)
+    window = result.settings.get("t_range")
     fig = Figure(figsize=(max(4.2 * n, 6.0), 5.6), layout="constrained")
     axes = fig.subplots(2, n, sharex=True, squeeze=False, gridspec_kw={"height_ratios": [3, 1]})
     for j, column in enumerate(targets.columns):
@@ -110,6 +111,10 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
         top.plot(result.start_solution.t, result.start_solution[column], "--", color=PALETTE[2], lw=1,
                  label="start")
         top.plot(result.solution.t, result.solution[column], color=PALETTE[5], lw=1.4, label="fitted")
+        if window is not None:  # the samples outside --t-range were not fitted
+            for ax in (top, bottom):
+                ax.axvspan(*window, color=PALETTE[3], alpha=0.08, lw=0, zorder=0,
+                           label="fitted window (--t-range)" if ax is top else None)
         top.set_ylabel(label)
         top.grid(alpha=0.3)
         top.legend(fontsize=8)
@@ -121,7 +126,8 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
         bottom.set_title(f"residual RMS {result.residual_rms[column]:.3g} {unit}".rstrip(), fontsize=9)
     fig.supxlabel(column_label("t"), fontsize=10)
     start = describe_differences(result.start_params)
-    fig.suptitle(f"fit of {', '.join(result.keys)} ({result.status}); start: {start}", fontsize=10)
+    status = f"stopped at {result.stopped_by}" if result.stopped_by else str(result.status)
+    fig.suptitle(_wrapped(f"fit of {', '.join(result.keys)} ({status}); start: {start}", fig, 10), fontsize=10)
     return finish_figure(fig, path, fmt)
 
 
@@ -147,6 +153,15 @@ def _fit_title(result: FitResult, what: str) -> str:
     method = result.settings.get("method", "")
     return (f"{what} of {', '.join(result.keys)}" + (f" ({method})" if method else "")
             + f"; start: {describe_differences(result.start_params)}")
+
+
+def _wrapped(text: str, fig: Figure, fontsize: float) -> str:
+    """``text`` broken into lines that fit the figure's width at ``fontsize`` (never clipped at its edges;
+    a character of the default sans-serif is at most about 0.6 em wide)."""
+    import textwrap
+
+    chars = max(int(fig.get_figwidth() * 72 / (0.6 * fontsize)), 20)
+    return "\n".join(textwrap.wrap(text, chars, break_long_words=False, break_on_hyphens=False)) or text
 
 
 def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
@@ -187,14 +202,21 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     elif len(values):  # at least twenty tolerances tall: differences within one are round-off, not optima
         span = max(float(np.max(values)) - best, 20 * tolerance)
         ax.set_ylim(best - 0.1 * span, best + 1.1 * span)
-        ax.ticklabel_format(axis="y", useOffset=False)
+        # Ticks as differences from the best, said once in the label: the values agree to many digits.
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: f"{y - best:+.2g}" if y != best else "0"))
+        ax.set_ylabel(f"objective - {best:.6g} (1)")
+    else:
+        ax.set_ylabel("objective, half the weighted sum of squares (1)")
+    if ax.get_yscale() == "log":
+        ax.set_ylabel("objective, half the weighted sum of squares (1)")
     ax.set_xlabel("start, sorted by its final objective")
-    ax.set_ylabel("objective, half the weighted sum of squares (1)")
+    if len(runs) <= 20:
+        ax.set_xticks(np.arange(1, len(runs) + 1))
     ax.set_title(f"{len(runs)} starts: {result.fraction_at_best:.0%} reach the best objective, {best:.6g}",
                  fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.suptitle(_fit_title(result, "starts of the fit"), fontsize=10)
+    fig.suptitle(_wrapped(_fit_title(result, "starts of the fit"), fig, 10), fontsize=10)
     return finish_figure(fig, path, fmt)
 
 
@@ -225,8 +247,12 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
     for ax, key in zip(axes.ravel(), keys):
         i, profile = result.keys.index(key), result.profiles[key]
         points = [p for p in profile.points() if p.converged]
-        x = np.array([profile.free.value(p.u) for p in points])
-        ax.plot(x, [p.delta for p in points], ".-", color=PALETTE[2], ms=4, lw=1, label="profile")
+        # Through the fit itself: the profile is zero there (its sides' points start a step away).
+        x = np.array([profile.free.value(p.u) for p in points] + [float(result.values[i])])
+        delta = np.array([p.delta for p in points] + [0.0])
+        order = np.argsort(x, kind="stable")
+        x, delta = x[order], delta[order]
+        ax.plot(x, delta, ".-", color=PALETTE[2], ms=4, lw=1, label="profile")
         ax.axhline(profile.threshold, color=PALETTE[5], lw=0.9, ls="--",
                    label=f"95 % threshold {profile.threshold:.3g}")
         ax.axvline(result.values[i], color=PALETTE[0], lw=0.7, label="fit")
@@ -242,5 +268,5 @@ def plot_profiles(result: FitResult, path: str | Path | None = None, fmt: str | 
         ax.set_title(profile.identifiability, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(_fit_title(result, "profiles of the fit"), fontsize=10)
+    fig.suptitle(_wrapped(_fit_title(result, "profiles of the fit"), fig, 10), fontsize=10)
     return finish_figure(fig, path, fmt)
