@@ -294,7 +294,7 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
-                     help="trust-region (default): SciPy's bounded trust-region reflective least squares on the "
+                     help="trust-region (default): SciPy's bounded least squares (dogbox) on the "
                           "compiled sensitivities; ipopt: the single-shooting NLP (one experiment, slower)")
     fit.add_argument("--max-iter", type=_positive_int, default=MAX_ITERATIONS, metavar="N",
                      help=f"iterations per solve before the fit stops with the best point found, exit 1 "

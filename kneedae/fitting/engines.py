@@ -1,7 +1,7 @@
 """The optimisers of a fit, behind one interface: a solve from a start with given noise levels.
 
 - :class:`TrustRegion` (the default, ``optimizer="trust-region"``): the bounded trust region of
-  :mod:`.lsq` (SciPy's trust-region reflective method) on the residuals and Jacobian of
+  :mod:`.lsq` (SciPy's least_squares, dogbox) on the residuals and Jacobian of
   :mod:`.residuals` (the solver's compiled forward-sensitivity march), any number of experiments;
 - :class:`Ipopt` (``optimizer="ipopt"``): IPOPT on the single-shooting NLP of :mod:`.problem`, one
   experiment, the formulation kneedae had before the trust region (kept for comparison: the same
@@ -149,7 +149,8 @@ class Ipopt:
                                                        deadline - time.perf_counter(), lower, upper)
         found = self.evaluate(w, sigmas)
         objective = 0.5 * float(found[0] @ found[0]) if found is not None else math.nan
-        optimality = lsq.optimality(w, found[1].T @ found[0], lower, upper) if found is not None else math.nan
+        optimality = lsq.optimality(w, found[1].T @ found[0], found[1], lower, upper) if found is not None \
+            else math.nan
         return Solve(w, objective, status, iterations, ok and status in IPOPT_CONVERGED, optimality)
 
 

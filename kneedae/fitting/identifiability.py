@@ -148,7 +148,8 @@ def _in_words(sd: float, quantile: float, log: bool) -> str:
         return f"+/-{half:.2g} (scaled)"
     if half < math.log(2):
         return f"+/-{100 * math.expm1(half):.2g} %"
-    return f"a factor {math.exp(half):.2g}"
+    factor = math.exp(half)
+    return f"a factor {factor:.0f}" if factor >= 10 else f"a factor {factor:.2g}"
 
 
 def _relative(sd: float, quantile: float) -> float:

@@ -1,18 +1,23 @@
-"""Bounded nonlinear least squares: SciPy's trust-region reflective method on the fit's residuals.
+"""Bounded nonlinear least squares: SciPy's least_squares on the fit's residuals.
 
 The fit's objective is ``1/2 |r(w)|^2`` with r the weighted residuals of every experiment and J their
 Jacobian, both from one evaluation of the solver's forward-sensitivity march. It is minimised by
-:func:`scipy.optimize.least_squares` (``method="trf"`` within the bounds, ``x_scale="jac"``: each variable
-scaled by the norm of its column of J), whose tests of convergence are MINPACK's, on the problem's own
-scale: the relative decrease of the objective (actual and predicted) below :data:`FTOL`, the relative
-step below :data:`XTOL`, or the scaled gradient below :data:`GTOL`. A trial point whose evaluation fails
-(a Newton solve of the march that does not converge) has infinite residuals, which the method answers by
-shrinking its trust region. An iteration is an evaluation of J (one per accepted step); a search stops
-at ``max_iter`` of them, or at a deadline, with the best point found.
+:func:`scipy.optimize.least_squares` (``method="dogbox"`` within the bounds, ``x_scale="jac"``: each
+variable scaled by the norm of its column of J), whose tests of convergence are MINPACK's, on the
+problem's own scale: the relative decrease of the objective (actual and predicted) below :data:`FTOL`,
+the relative step below :data:`XTOL`, or the scaled gradient below :data:`GTOL`. Those tests look at one
+step, which a trust region shrunk in a curved valley makes small before the minimum, so a search that
+passes them is checked with one Gauss-Newton step and started again from its best point (a fresh trust
+region) while that step would move a parameter by more than :data:`SHORT` of its standard error. A trial
+point whose evaluation fails (a Newton solve of the march that does not converge) has infinite
+residuals, which the method answers by shrinking its trust region. An iteration is an evaluation of J
+(one per accepted step); a search stops at ``max_iter`` of them, or at a deadline, with the best point
+found.
 
-Measured against the hand-written Levenberg-Marquardt trust region it replaced on the coverage study
-(``studies/fit_coverage.py``; docs/fit-your-data.md): that one ended 3 of 20 fits of flexion and contact
-force, this one all of them.
+Measured (studies/fit_coverage.py, docs/fit-your-data.md): the hand-written Levenberg-Marquardt trust
+region this replaced ended 106 of 180 fits of the study's cells (3 of 20 of flexion and contact force
+with the noise estimated), SciPy's ended all of them; "trf" (the reflective method) crawled towards an
+active bound where "dogbox" takes the variable onto it.
 """
 
 from __future__ import annotations
@@ -24,6 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: SciPy's method: the dogleg in a rectangular trust region, which takes a variable onto its bound and
+#: holds it there; the trust-region reflective method ("trf") stays strictly inside and crawled towards
+#: an active bound (a fit of flexion alone with two stiffnesses on their bounds: stopped at 100
+#: iterations, against 22 to convergence with "dogbox"; docs/fit-your-data.md).
+METHOD = "dogbox"
 #: MINPACK's tolerances, as :func:`scipy.optimize.least_squares` takes them: converged when the objective
 #: falls by less than FTOL of itself in a step and the model predicts no more, when a step moves the
 #: scaled variables by less than XTOL of their size, or when the scaled gradient is below GTOL.
@@ -32,6 +42,12 @@ FTOL, XTOL, GTOL = 1e-8, 1e-8, 1e-8
 #: The statuses :func:`least_squares` returns: converged, stopped at the iteration limit or at the
 #: deadline, or the start could not be evaluated.
 CONVERGED, MAX_ITERATIONS, MAX_TIME, FAILED = "converged", "max_iter", "max_time", "start_failed"
+
+#: Searches from the best point again at most this often when the convergence tests passed but one
+#: Gauss-Newton step would still move a parameter by more than :data:`SHORT` of its standard error.
+MAX_RESTARTS = 3
+#: ... that fraction.
+SHORT = 0.01
 
 Evaluation = tuple[np.ndarray, np.ndarray]
 
@@ -53,8 +69,9 @@ class LsqResult:
     iterations, evaluations : int
         Evaluations of J (iterations) and of r.
     gradient_norm : float
-        The first-order optimality at ``w``: the largest component of the gradient ``J^T r``, each scaled
-        by the distance to the bound it points to (zero at a constrained minimum; SciPy's ``optimality``).
+        The first-order optimality at ``w``: the largest component of the gradient ``J^T r`` in the
+        variables scaled as the search scales them (``x_scale="jac"``: over the norm of the column of J),
+        leaving out a variable on a bound the gradient presses it against (zero at a constrained minimum).
     step_norm : float
         The length of the last accepted step, in the scaled variables (0 without one).
     criterion : str
@@ -165,7 +182,7 @@ def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.nd
     -------
     LsqResult
     """
-    from scipy.optimize import least_squares as trust_region_reflective
+    from scipy.optimize import least_squares as scipy_least_squares
 
     w_start = np.clip(np.asarray(w0, dtype=float), lower, upper)
     hold = np.zeros(len(w_start), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool).copy()
@@ -177,31 +194,48 @@ def least_squares(evaluate: Callable[[np.ndarray], Evaluation | None], w0: np.nd
     move = ~hold
     search = _Search(evaluate, w_start, move, first, max_iter, deadline)
     status, criterion = CONVERGED, "no free variable"
-    if move.any():
+    for _ in range(MAX_RESTARTS + 1) if move.any() else ():
         try:
-            found = trust_region_reflective(search.residual, w_start[move], jac=search.jacobian,
-                                            bounds=(lower[move], upper[move]), method="trf", x_scale="jac",
+            found = scipy_least_squares(search.residual, search.best[0][move], jac=search.jacobian,
+                                            bounds=(lower[move], upper[move]), method=METHOD, x_scale="jac",
                                             ftol=FTOL, xtol=XTOL, gtol=GTOL, max_nfev=10 * max_iter + 10)
             status = CONVERGED if found.status > 0 else MAX_ITERATIONS
             criterion = _CRITERIA.get(found.status, status)
         except _Stop as stop:
             status = criterion = stop.status
+        w, _, (r, J) = search.best
+        if status != CONVERGED or not short_of_minimum(w, J.T @ r, J.T @ J, lower, upper, move):
+            break
+        criterion += ", restarted"  # the tests passed on a step the trust region had shrunk: again from here
     w, f, (r, J) = search.best
     return LsqResult(w, f, r, J, status, search.jacobians, search.evaluations,
-                     optimality(w, J.T @ r, lower, upper, move), search.last_step, criterion)
+                     optimality(w, J.T @ r, J, lower, upper, move), search.last_step, criterion)
 
 
-def optimality(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+def short_of_minimum(w: np.ndarray, g: np.ndarray, A: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                     move: np.ndarray) -> bool:
+    """Whether one Gauss-Newton step (cut at the bounds, on the ``move`` variables not held at a bound by
+    the gradient) would move a determined variable by more than :data:`SHORT` of its standard error:
+    MINPACK's tests look at one step, which a trust region shrunk in a curved valley makes small long
+    before the minimum."""
+    span = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    near_lower, near_upper = (w - lower <= 1e-8 * span) & (g > 0), (upper - w <= 1e-8 * span) & (g < 0)
+    free = move & ~near_lower & ~near_upper
+    step, se = gauss_newton_step(A, g, free)
+    step = np.clip(w + step, lower, upper) - w
+    determined = free & np.isfinite(se) & (se > 0)
+    return bool(np.any(np.abs(step[determined]) > SHORT * se[determined]))
+
+
+def optimality(w: np.ndarray, g: np.ndarray, J: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                move: np.ndarray | None = None) -> float:
-    """The first-order optimality of a bounded least-squares problem at ``w`` with gradient ``g`` (the
-    Coleman-Li scaling SciPy's trust-region reflective method uses: each component of the gradient times
-    the distance to the bound it points to, where that bound is finite), over the ``move`` variables."""
-    distance = np.where(g < 0, upper - w, w - lower)
-    scale = np.where(np.isfinite(distance), distance, 1.0)
-    scaled = np.abs(g * scale)
-    if move is not None:
-        scaled = scaled[move]
-    return float(np.max(scaled, initial=0.0))
+    """The largest component of the gradient ``g`` in the scaled variables (each over the norm of its column
+    of ``J``), over the ``move`` variables not on a bound that ``g`` presses them against."""
+    span = np.where(np.isfinite(upper - lower), upper - lower, 1.0)
+    pressed = ((w - lower <= 1e-10 * span) & (g > 0)) | ((upper - w <= 1e-10 * span) & (g < 0))
+    keep = ~pressed if move is None else move & ~pressed
+    scaled = np.abs(g) / _scaled(J)
+    return float(np.max(scaled[keep], initial=0.0))
 
 
 def free_variables(w: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray,

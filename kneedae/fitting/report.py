@@ -23,8 +23,7 @@ if TYPE_CHECKING:
 
 #: A final Gauss-Newton step (scaled parameters) this small counts as converged whatever the standard error.
 GN_STEP_FLOOR = 1e-5
-#: A scaled parameter this close to a bound is on it (the trust-region reflective method stays strictly
-#: inside its bounds: a fraction of a step short of one it presses against).
+#: A scaled parameter this close to a bound is on it.
 ON_BOUND = 1e-6
 
 
