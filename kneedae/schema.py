@@ -33,12 +33,14 @@ MAX_NAME_LENGTH = 64
 #: Steps a run may have at most (simulation.t_end / simulation.dt): 1e7 steps of the paper's case need
 #: about 6 GiB of memory and a minute and a half here; more is a typing slip (dt = 1e-9), not a study.
 MAX_STEPS = 10_000_000
-#: Iterations per solve before a fit counts as failed (``kneedae fit --max-iter``'s default).
+#: Iterations per solve before a fit stops with its best point (``kneedae fit --max-iter``'s default).
 MAX_ITERATIONS = 100
-#: Seconds the optimiser may take over all the solves of a fit (``--max-time``'s default): the fits of the
-#: tests take well under a second each here, while one to targets no parameter can reach (a contact force
-#: of 1e6 N, a flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
-MAX_TIME = 30.0
+#: Seconds the optimiser may take over all the solves of a fit (``--max-time``'s default) before it stops
+#: with its best point: a user's safety net, not a bound of the work (iterations bound it). The worked
+#: example with 8 starts and profiles took 4.4 s on a quiet machine and 34 s on the same machine under a
+#: load of 10 (2 cores), where the earlier limit of 30 s cut its profiles short; IPOPT on the example,
+#: 34 iterations in 5 solves, takes 23 s of CPU.
+MAX_TIME = 600.0
 
 
 @dataclass(frozen=True)

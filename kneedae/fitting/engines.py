@@ -55,6 +55,7 @@ class Solve:
     gradient_norm: float = math.nan
     step_norm: float = math.nan
     evaluations: int = 0
+    criterion: str = ""
 
     @property
     def stopped_by(self) -> str | None:
@@ -113,7 +114,7 @@ class TrustRegion:
         found = lsq.least_squares(lambda w: self.residuals(w, sigmas), w0, self.lower, self.upper, fixed=fixed,
                                   max_iter=self.max_iter, deadline=deadline, insensitive=SENSITIVITY_LIMIT)
         return Solve(found.w, found.objective, found.status, found.iterations, found.converged, found.gradient_norm,
-                     found.step_norm, found.evaluations)
+                     found.step_norm, found.evaluations, found.criterion)
 
 
 class Ipopt:

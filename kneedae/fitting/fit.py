@@ -139,11 +139,12 @@ def fit(
     method : str, default :data:`kneedae.api.DEFAULT_METHOD`
         A solver with a differentiable march (the Newmark family: newmark, generalized-alpha, hht).
     max_iter : int, default 100
-        Iterations per solve before the solve counts as failed.
-    max_time : float, default 30
+        Iterations per solve before the fit stops with its best point (``status`` ``stopped``).
+    max_time : float, default 600
         Seconds the optimiser may take over all solves together (starts, reweighting, profiles) before
-        the fit counts as failed (a profile stopped by it is recorded as unresolved); ``math.inf`` for no
-        limit. The setup (building the model and the fit's functions, the start runs) is not counted.
+        the fit stops with its best point (a profile stopped by it is recorded as unresolved); a user's
+        safety net, ``math.inf`` for none. The setup (building the model and the fit's functions, the
+        start runs) is not counted.
     progress : bool, default False
         Show the progress meter on stderr (redrawn on a terminal, one final line otherwise).
     ipopt_options : mapping, optional
@@ -190,8 +191,9 @@ def fit(
         horizon of more than :data:`MAX_STEPS` steps, a method without a differentiable march, a
         ``max_iter``, ``max_time``, ``starts``, ``workers``, ``seed`` or ``t_range`` out of range.
     FitError
-        No start converged (within ``max_iter`` and ``max_time``), a reweighted solve did not, or the
-        start or fitted case does not run; nothing is returned.
+        No start can be evaluated (a Newton solve of the initial pose or the march fails there; IPOPT:
+        no solve ended at a point or a limit), or the start or fitted case does not run; nothing is
+        returned. A fit stopped at ``max_iter`` or ``max_time`` is returned (``status`` ``stopped``).
     """
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)

@@ -19,8 +19,9 @@ What would help, measured at the fitted values on the fit's own solver (each a F
 computed anew, so what the extra data add is what the model says they add): half the noise; every
 further output column that could be measured (flexion, contact force, a ligament force, the tibia's
 position), sampled at the same times with the noise level of a target column of the same unit, or 1 %
-of the column's range over the window where the fit has none; and the window twice as long (the same
-sampling, the simulation's end moved with it). Each gives every parameter's expected 95 % interval.
+of the largest range over the window of the columns of its unit where the fit has none; and the window
+twice as long (the same sampling, the simulation's end moved with it). Each gives every parameter's
+expected 95 % interval.
 """
 
 from __future__ import annotations
@@ -329,19 +330,25 @@ def _what_would_help(out: IdentifiabilityReport, solver: SteppingSolver, experim
     level = {c: float(np.nanmean(sigma[:, j])) for j, c in enumerate(first.targets.columns)}
     by_unit = {_unit(c): v for c, v in level.items()}
     times = first.targets.t
-    candidates = []
+    probes = {}
     for column in _candidates(first):
         probe = _sample(times, [column])
-        S_probe = _sensitivity(solver, first, probe, first.grid, free, w, np.ones((len(times), 1)))
-        if S_probe is None:
-            continue
-        noise, assumed = by_unit.get(_unit(column)), "as the targets'"
+        found = _probe(solver, first, probe, free, w)
+        if found is not None:
+            probes[column] = found
+    # A column of a unit no target has: 1 % of the largest range of that unit's columns (a transducer's
+    # noise does not depend on which ligament it is on).
+    spread: dict[str, float] = {}
+    for column, (_, y) in probes.items():
+        spread[_unit(column)] = max(spread.get(_unit(column), 0.0), float(np.ptp(y)))
+    candidates = []
+    for column, (S_probe, _) in probes.items():
+        unit = _unit(column)
+        noise, assumed = by_unit.get(unit), "as the targets'"
         if noise is None:
-            y = _curve(solver, first, probe, free, w)
-            noise, assumed = 0.01 * max(float(np.ptp(y)), 1e-12), "1 % of its range"
-        scenario = _scenario(f"+ {column} ({noise:.2g} {_unit(column)}, {assumed})",
-                             fisher + _fisher(S_probe / noise), keys, quantile, log)
-        candidates.append(scenario)
+            noise, assumed = 0.01 * max(spread[unit], 1e-12), f"1 % of the largest {unit} range"
+        candidates.append(_scenario(f"+ {column} ({noise:.2g} {unit}, {assumed})",
+                                    fisher + _fisher(S_probe / noise), keys, quantile, log))
     worst = max(range(len(keys)), key=lambda i: np.nan_to_num(out.help[0].relative[keys[i]], nan=np.inf))
     candidates.sort(key=lambda s: np.nan_to_num(s.relative[keys[worst]], nan=np.inf))
     out.help += candidates[:MAX_COLUMNS]
@@ -354,11 +361,11 @@ def _what_would_help(out: IdentifiabilityReport, solver: SteppingSolver, experim
         out.help.append(_scenario(f"window to {t_end:.3g} s", others + _fisher(S_long), keys, quantile, log))
 
 
-def _curve(solver: SteppingSolver, e: Prepared, targets: Targets, free: list[FreeParameter],
-           w: np.ndarray) -> np.ndarray:
-    residuals = ExperimentResiduals(solver, e.model, e.params, targets, e.grid, free)
-    curves = residuals.curves(w)
-    return np.zeros(1) if curves is None else curves.y
+def _probe(solver: SteppingSolver, e: Prepared, targets: Targets, free: list[FreeParameter],
+           w: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A candidate column's unweighted sensitivity (m, k) and values (m,) at ``w``, None where it cannot be had."""
+    curves = ExperimentResiduals(solver, e.model, e.params, targets, e.grid, free).curves(w)
+    return None if curves is None else (curves.dy[:, 0, :], curves.y[:, 0])
 
 
 def _weighted_own(solver: SteppingSolver, e: Prepared, free: list[FreeParameter], w: np.ndarray,

@@ -68,7 +68,7 @@ def _settings(setup: _Setup, engine: Engine, covar: Covariance, estimate: Estima
     first = setup.experiments[0]
     return {"method": setup.method, "dt": first.params["simulation.dt"], "horizon": float(first.grid[-1]),
             "steps": len(first.grid) - 1, "formulation": "single shooting", "hessian": "gauss-newton",
-            "optimizer": engine.name, "optimizer_status": estimate.best.status,
+            "optimizer": engine.name, "optimizer_status": estimate.best.criterion or estimate.best.status,
             "evaluations": estimate.best.evaluations,
             "final_gauss_newton_step": float(np.max(np.abs(covar.step), initial=0.0)),
             "objective": covar.objective, "profile_threshold": threshold, "profile_threshold_basis": basis,
