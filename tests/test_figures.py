@@ -215,7 +215,8 @@ def test_fit_figure_labels_its_columns_with_units(default_run, paper):
     targets = SimpleNamespace(columns=columns, t=t, values=values, std=np.full(values.shape, np.nan))
     result = SimpleNamespace(targets=targets, start_solution=sol, solution=sol, fitted=values + 0.5,
                              residual_rms={"force_MC": 0.5, "flexion_deg": 0.5}, keys=["ligaments.MC.stiffness"],
-                             status="Solve_Succeeded", start_params=paper.updated({"friction.mu": 0.02}))
+                             status=kd.Status.CONVERGED, stopped_by=None, settings={},
+                             start_params=paper.updated({"friction.mu": 0.02}))
     fig = plot_fit(result)
     top = [ax for ax in fig.axes if ax.get_legend() is not None]
     assert [ax.get_ylabel() for ax in top] == ["MC force (N)", "flexion angle (deg)"]
@@ -223,7 +224,7 @@ def test_fit_figure_labels_its_columns_with_units(default_run, paper):
     assert [ax.get_ylabel() for ax in bottom] == ["fitted - target (N)", "fitted - target (deg)"]
     assert [ax.get_title() for ax in bottom] == ["residual RMS 0.5 N", "residual RMS 0.5 deg"]
     assert fig._supxlabel.get_text() == "time (s)"
-    assert fig.get_suptitle() == "fit of ligaments.MC.stiffness (Solve_Succeeded); start: mu = 0.02"
+    assert fig.get_suptitle() == "fit of ligaments.MC.stiffness (converged); start: mu = 0.02"
     assert [t.get_text() for t in top[0].get_legend().get_texts()] == ["targets", "start", "fitted"]
     np.testing.assert_allclose(bottom[0].get_lines()[0].get_ydata(), 0.5)
     assert_readable(fig)
