@@ -335,7 +335,8 @@ def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray]
     reported = sigmas
     while not setup.all_given:
         reported = _levels(engine, setup, best.w, sigmas)
-        settled = all(np.allclose(a, b, rtol=1e-6, atol=0, equal_nan=True) for a, b in zip(reported, sigmas))
+        settled = all(np.allclose(a, b, rtol=1e-6, atol=0, equal_nan=True) for a, b in zip(reported, sigmas)) \
+            or _common_factor(setup, reported, sigmas)
         exact = all(np.all(~np.isfinite(r) | (r < 1e-7 * _spread(e.targets))) for r, e in
                     zip(reported, setup.experiments))
         if settled or exact or solves >= MAX_SOLVES or not best.converged:
@@ -346,6 +347,15 @@ def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray]
             _failed(again, max_time, setup.optimizer)
         best, solves, iterations = again, solves + 1, iterations + again.iterations
     return best, sigmas, reported, solves, iterations
+
+
+def _common_factor(setup: _Setup, reported: list[np.ndarray], sigmas: list[np.ndarray]) -> bool:
+    """Every level estimated and the new ones the old times one common factor: the weights keep their
+    ratios, so the minimum does not move (one column of unknown noise: the second solve would repeat the first)."""
+    if any(any(e.targets.given_std) for e in setup.experiments):
+        return False
+    ratios = np.concatenate([(a / b)[np.isfinite(a) & np.isfinite(b)] for a, b in zip(reported, sigmas)])
+    return bool(ratios.size) and bool(np.allclose(ratios, ratios[0], rtol=1e-6, atol=0))
 
 
 def _spread(targets: Targets) -> np.ndarray:
