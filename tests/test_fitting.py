@@ -388,15 +388,19 @@ def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_cli_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, capsys):
+def test_cli_fit_stopped_at_its_limit_exits_1_with_its_best_point(truth_solution, tmp_path, capsys):
     targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "fit.json").write_text('{"success": true}')  # an earlier fit's result
-    assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1"]) == 1
-    err = capsys.readouterr().err
-    assert "max_iterations" in err and "allow more with --max-iter" in err and "removed the earlier fit.json" in err
-    assert not (out / "fit.json").exists() and not (out / "fitted.toml").exists()
+    assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1", "--no-plots"]) == 1
+    captured = capsys.readouterr()
+    assert captured.err.splitlines()[-1] == (
+        "kneedae: fit stopped at the iteration limit (--max-iter 1) before it converged; the files hold the best "
+        "point found: raise --max-iter to go on")
+    assert "trust region: stopped at max_iter, 1 iteration in 1 solve" in captured.out
+    record = json.loads((out / "fit.json").read_text())
+    assert record["status"] == "stopped" and record["stopped_by"] == "max_iter" and record["success"] is False
+    fitted = kd.load_parameters(out / "fitted.toml")  # the best point, a complete parameter file
+    assert all(fitted[key] == pytest.approx(record["free"][key]["value"], rel=1e-12) for key in STIFFNESS)
 
 
 def test_targets_from_columns_rejects_ragged_input():

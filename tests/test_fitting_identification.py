@@ -362,7 +362,7 @@ def test_a_slack_ligament_is_structurally_non_identifiable(tmp_path, capsys):
                                          "ligaments.PC.stiffness": "structurally non-identifiable"}
     pc = record["profiles"]["ligaments.PC.stiffness"]
     assert pc["lower"]["end"] == pc["upper"]["end"] == "bound" and pc["interval"] == [None, None]
-    assert max(p["delta"] for p in pc["points"]) == 0.0
+    assert max(abs(p["delta"]) for p in pc["points"]) < 1e-6  # flat: MC's minimum does not move with PC
     assert [p["value"] for p in pc["points"]][::len(pc["points"]) - 1] == pytest.approx([3.5e7 / 3, 3.5e7 * 3])
     mc = record["free"]["ligaments.MC.stiffness"]
     assert mc["profile_ci95"][0] < 1.8e7 < mc["profile_ci95"][1]
@@ -542,3 +542,33 @@ def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
         assert not small
     assert (tmp_path / "starts.svg").read_text().lstrip().startswith("<?xml")
     assert (tmp_path / "profiles.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_identifiability_report_names_the_combinations_the_data_determine():
+    """A Fisher information that determines log MC + log LC to 1 % and log MC - log LC to 30 % (one standard
+    deviation, each in the unit-norm direction): the report names the product and the ratio with their 95 %
+    intervals, the trade-off, and the classes from the Wald intervals against the bounds."""
+    from kneedae.fitting import identifiability as ident
+
+    keys = ["ligaments.MC.stiffness", "ligaments.LC.stiffness"]
+    v_sum, v_diff = np.array([1.0, 1.0]) / np.sqrt(2), np.array([1.0, -1.0]) / np.sqrt(2)
+    fisher = np.outer(v_sum, v_sum) / 0.01**2 + np.outer(v_diff, v_diff) / 0.3**2
+    best, worst = ident.combinations(fisher, keys, [True, True], 1.96)
+    assert best.name == "MC x LC" and worst.name == "MC / LC"
+    # Scaled so that the largest exponent is 1: sd 0.01 * sqrt(2) of log(MC x LC).
+    assert best.sd == pytest.approx(0.01 * np.sqrt(2)) and best.interval == f"+/-{100 * np.expm1(1.96 * best.sd):.2g} %"
+    assert worst.interval == "a factor 2.3"
+    se = ident.standard_errors(fisher)
+    np.testing.assert_allclose(se, np.sqrt(np.diag(np.linalg.inv(fisher))))
+    cov = np.linalg.inv(fisher)
+    r = cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1])
+    assert r == pytest.approx((0.01**2 - 0.3**2) / (0.01**2 + 0.3**2))  # -0.998
+    assert ident._trade_offs(fisher, keys, ident._short(keys), se) == [
+        f"MC and LC trade off (correlation {r:.2f}: the data take one for the other)"]
+    free = [FreeParameter(k, 1.5e7, True, 1.0, 5e6, 4.5e7) for k in keys]
+    assert ident.wald_classes(free, np.zeros(2), np.array([0.1, 0.9]), 1.96) == {
+        keys[0]: fitting.IDENTIFIABLE, keys[1]: fitting.PRACTICAL}
+    assert ident.wald_classes(free, np.zeros(2), np.array([0.1, np.inf]), 1.96)[keys[1]] == fitting.STRUCTURAL
+    singular = np.outer(v_sum, v_sum)  # the ratio not determined at all
+    assert ident.combinations(singular, keys, [True, True], 1.96)[1].interval == "not determined"
+    assert np.all(np.isinf(ident.standard_errors(singular)))

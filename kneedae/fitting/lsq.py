@@ -47,7 +47,7 @@ CONVERGED, MAX_ITERATIONS, MAX_TIME, FAILED = "converged", "max_iter", "max_time
 #: Gauss-Newton step would still move a parameter by more than :data:`SHORT` of its standard error.
 MAX_RESTARTS = 3
 #: ... that fraction.
-SHORT = 0.01
+SHORT = 1e-3
 
 Evaluation = tuple[np.ndarray, np.ndarray]
 
