@@ -32,7 +32,7 @@ import numpy as np
 #: SciPy's method: the dogleg in a rectangular trust region, which takes a variable onto its bound and
 #: holds it there; the trust-region reflective method ("trf") stays strictly inside and crawled towards
 #: an active bound (a fit of flexion alone with two stiffnesses on their bounds: stopped at 100
-#: iterations, against 22 to convergence with "dogbox"; docs/fit-your-data.md).
+#: iterations, against 26 to convergence with "dogbox"; docs/fit-your-data.md).
 METHOD = "dogbox"
 #: MINPACK's tolerances, as :func:`scipy.optimize.least_squares` takes them: converged when the objective
 #: falls by less than FTOL of itself in a step and the model predicts no more, when a step moves the
