@@ -127,7 +127,10 @@ def test_reweighted_noisy_fit_passes_its_own_convergence_check():
     assert result.solves >= 2
     for i, key in enumerate(result.keys):
         assert result.intervals[i, 0] < truth[key] < result.intervals[i, 1], key
-    assert result.settings["final_gauss_newton_step"] < 1e-3 * np.min(result.std_errors / result.values)
+    # One more Gauss-Newton step on the last solve's objective moves no parameter by 1 % of its standard error
+    # (the fit's own check; MINPACK's ftol of 1e-8 on an objective of about 400 leaves 0.3 %, 2.4e-6 scaled).
+    assert result.settings["final_gauss_newton_step"] < 1e-2 * np.min(result.std_errors / result.values)
+    assert not [w for w in result.warnings if "Gauss-Newton" in w]
 
 
 @pytest.mark.slow
