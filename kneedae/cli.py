@@ -25,7 +25,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import MAX_ITERATIONS, MAX_TIME
+from .schema import MAX_ITERATIONS, MAX_TIME, TOLERANCE_RANGE
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -88,9 +88,11 @@ def _hht_alpha(text: str) -> float:
 
 
 def _tolerance(text: str) -> float:
+    """A tolerance: a number; its range is the solver settings' one check (TOLERANCE_RANGE)."""
     value = _positive_float(text)
-    if not value < 1:
-        raise argparse.ArgumentTypeError(f"a tolerance must be below 1, got {text!r}")
+    low, high = TOLERANCE_RANGE
+    if not low <= value < high:
+        raise argparse.ArgumentTypeError(f"a tolerance must lie in [{low:g}, {high:g}), got {text!r}")
     return value
 
 
@@ -223,8 +225,12 @@ def _simulate_parser(sub: Any) -> None:
                           "1 is Newmark's undamped step)")
     sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
                      help="hht: alpha in [-1/3, 0] (default -0.2; 0 is Newmark's undamped step)")
-    sim.add_argument("--rtol", type=_tolerance, help="IDAS relative tolerance, in (0, 1) (default 1e-8)")
-    sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
+    sim.add_argument("--rtol", type=_tolerance, metavar="R",
+                     help="relative tolerance, in [1e-14, 1), for every method: the one-step methods then take "
+                          "error-controlled steps (--dt is the output step), IDAS its own (default: fixed steps of "
+                          "--dt for the one-step methods, 1e-8 for IDAS); see docs/integrators.md")
+    sim.add_argument("--atol", type=_tolerance, metavar="A",
+                     help="absolute tolerance (m, rad; IDAS: and their rates), with --rtol (default 1e-10)")
     _out_option(sim)
     sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
     _format_option(sim)
@@ -520,7 +526,7 @@ def _os_text(err: OSError) -> str:
 
 
 #: Method options of ``simulate`` and the methods they belong to.
-METHOD_OPTIONS = {"rtol": ("idas",), "atol": ("idas",), "rho_inf": ("generalized-alpha",), "alpha": ("hht",)}
+METHOD_OPTIONS = {"rtol": METHODS, "atol": METHODS, "rho_inf": ("generalized-alpha",), "alpha": ("hht",)}
 
 
 def _method_options(args: argparse.Namespace) -> dict[str, Any]:

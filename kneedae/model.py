@@ -172,6 +172,15 @@ class Event:
         return self.detail.format(lo=lo, hi=hi)
 
 
+@dataclass(frozen=True)
+class Discontinuity:
+    """A time where the model's forcing jumps (``jump``) or only kinks, and what it is (``cause``)."""
+
+    time: float
+    jump: bool
+    cause: str
+
+
 _FEMUR_EXIT = "femoral contact point xc left the femur's domain [{lo}, {hi}]"
 _TIBIA_EXIT = "tibial contact point xc' left the tibia's domain [{lo}, {hi}]"
 #: The events of the rigid single-point contact model, in the order of ``event_indicators``.
@@ -302,6 +311,22 @@ class KneeModel:
         """Raise ``ValueError`` if ``params`` has another structure than this model."""
         if Structure.of(params) != self.structure:
             raise ValueError(f"parameter structure {Structure.of(params)} differs from the model's {self.structure}")
+
+    def discontinuities(self, params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:
+        """The times inside ``(0, t_end)`` where the model's forcing is not smooth, in time order.
+
+        The one list every solver steps to (PyBaMM's ``EventType.DISCONTINUITY``): the end of the pulse,
+        ``load.duration``, a jump of the load for a rectangular pulse and a kink (the load falls to zero
+        with a non-zero slope) for the other shapes. A solver ends a step on each and starts again from
+        the state there; at a jump, from the accelerations just after it. A forcing with further
+        breaks (a tabulated load's knots) adds them here.
+        """
+        self.check(params)
+        duration = float(params["load.duration"])
+        found = []
+        if 0.0 < duration < t_end:
+            found.append(Discontinuity(duration, jump=params["load.shape"] == "rectangular", cause="end of the pulse"))
+        return tuple(sorted(found, key=lambda d: d.time))
 
     def parameter_vector(self, params: Parameters) -> np.ndarray:
         """The numeric ``p`` for ``params``, in the order of :attr:`parameter_keys`."""

@@ -30,6 +30,11 @@ MAX_POINTS = 10_000
 MAX_PROFILE_COEFFICIENTS = 13
 #: Characters a name may have at most (a ligament, a preset): it becomes output columns and file names.
 MAX_NAME_LENGTH = 64
+#: The range of every relative and absolute tolerance, for every method: from the round-off of a state
+#: of order one (a tighter atol made IDAS grind for minutes without output) to 1 (exclusive).
+TOLERANCE_RANGE = (1e-14, 1.0)
+#: The absolute tolerance when only rtol is given, the same for every method (m, rad; IDAS: and their rates).
+DEFAULT_ATOL = 1e-10
 #: Steps a run may have at most (simulation.t_end / simulation.dt): 1e7 steps of the paper's case need
 #: about 6 GiB of memory and a minute and a half here; more is a typing slip (dt = 1e-9), not a study.
 MAX_STEPS = 10_000_000

@@ -37,9 +37,10 @@ def test_a_break_inside_a_step_becomes_a_node():
 
 
 def test_only_a_rectangular_pulse_ending_inside_the_run_jumps(paper):
-    assert load_jumps(paper.updated(OFF_GRID), 0.1) == (0.05004,)
-    assert load_jumps(paper.updated({**OFF_GRID, "load.shape": "half-sine"}), 0.1) == ()  # a kink only
-    assert load_jumps(paper.updated(OFF_GRID), 0.05) == ()
+    assert load_jumps(kd.get_model(paper.updated(OFF_GRID)), paper.updated(OFF_GRID), 0.1) == (0.05004,)
+    half_sine = paper.updated({**OFF_GRID, "load.shape": "half-sine"})
+    assert load_jumps(kd.get_model(half_sine), half_sine, 0.1) == ()  # a kink only
+    assert load_jumps(kd.get_model(paper.updated(OFF_GRID)), paper.updated(OFF_GRID), 0.05) == ()
 
 
 @pytest.mark.parametrize("method", ["newmark", "generalized-alpha", "hht"])
@@ -71,7 +72,7 @@ def test_the_output_row_at_a_jump_on_the_grid_is_the_state_before_it(paper):
 def test_the_fit_march_restarts_as_the_solver_does(off_grid, method):
     model, solver = kd.get_model(off_grid), kd.make_solver(method, compiled=False)
     sol = solver.solve(model, off_grid, on_failure="return")  # Newmark: suspect, its 2h mode in N
-    nodes, _, restarts = with_breaks(sol.t, load_jumps(off_grid, 0.1))
+    nodes, _, restarts = with_breaks(sol.t, load_jumps(model, off_grid, 0.1))
     assert restarts == (501,)
     times = sol.t[[100, 499, 500, 501, 502, 900]]
     init = model.initial_state(off_grid)

@@ -68,7 +68,7 @@ def test_every_error_on_purpose_has_one_base():
         kd.load_parameters("missing.toml")
     with pytest.raises(kd.OptionError, match="unknown method 'euler'"):
         kd.make_solver("euler")
-    with pytest.raises(kd.OptionError, match="rtol must be positive and below 1"):
+    with pytest.raises(kd.OptionError, match=r"rtol must lie in \[1e-14, 1\)"):
         kd.make_solver("idas", rtol=2.0)
 
 

@@ -84,7 +84,7 @@ class ExperimentResiduals:
         if layout.pressed:  # the penetration's start, and the rest condition's scale into metres there
             self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
             self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
-        self.nodes, _, self.restarts = with_breaks(grid, load_jumps(params, float(grid[-1])))
+        self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
         self.marcher = solver.sensitivity_marcher(model, len(free))
         self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
                                       lambda: Sampler(solver, model, len(free)))

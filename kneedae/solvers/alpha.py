@@ -75,6 +75,7 @@ class AlphaScheme(Scheme):
     def __init__(self, model: KneeModel, parameters: AlphaParameters):
         super().__init__(model)
         self.c = parameters
+        self.beta = parameters.beta
         self._jerk = _jerk_function(model)
 
     def start(self, q, s, N, v, a):
@@ -116,6 +117,12 @@ class AlphaScheme(Scheme):
         """The predictor of q from the scheme's own update with abar_{n+1} = abar_n."""
         q, s, N, v, _ = parts(x_n)
         return ca.vertcat(q + h * v + h**2 / 2 * x_n[COMMON:COMMON + 3], s, N)
+
+    def changed_step(self, x, restarted, ratio):
+        """abar after a change of h by ``ratio``: abar - a is (alpha_m - alpha_f) h a' to first order, so it is
+        scaled by the ratio and added to the consistent a (which drops the period-2h part of a and N)."""
+        a, a_new = x[9:12], restarted[9:12]
+        return ca.vertcat(restarted[0:COMMON], a_new + ratio * (x[COMMON:COMMON + 3] - a))
 
     def corrected_start(self, x0: np.ndarray, h: float, p: np.ndarray, l: np.ndarray) -> np.ndarray:  # noqa: E741
         """``x0`` with abar_0 = a_0 + (alpha_m - alpha_f) h a'_0 (Arnold & Bruls's starting value)."""

@@ -28,6 +28,7 @@ from ..cache import default_cache
 from ..errors import OptionError
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
+from ..schema import TOLERANCE_RANGE
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
 
 OnFailure = Literal["raise", "return"]
@@ -55,6 +56,14 @@ class Settings(Record):
             raise OptionError(f"dt must be positive, got {self.dt!r}")
         if self.compiled is None:
             object.__setattr__(self, "compiled", codegen.compile_enabled())
+
+    def tolerance(self, name: str) -> None:
+        """Check that tolerance ``name`` lies in :data:`TOLERANCE_RANGE` (one rule for every method)."""
+        value = getattr(self, name)
+        low, high = TOLERANCE_RANGE
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and low <= value < high):
+            raise OptionError(f"{name} must lie in [{low:g}, {high:g}), got {value!r}: below {low:g} no method "
+                              "resolves it in double precision (the run would only grind)")
 
     def positive(self, name: str, integer: bool = False, below: float | None = None) -> None:
         """Check that option ``name`` is a positive number (a whole one; below ``below``)."""
@@ -179,11 +188,11 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
 BREAK_MERGE = 1e-3
 
 
-def load_jumps(params: Parameters, t_end: float) -> tuple[float, ...]:
-    """The times inside ``(0, t_end)`` where the load jumps: the end of a rectangular pulse. (The other
-    shapes end at zero, with a kink, which costs a one-step method nothing of its order.)"""
-    duration = float(params["load.duration"])
-    return (duration,) if params["load.shape"] == "rectangular" and 0.0 < duration < t_end else ()
+def load_jumps(model: KneeModel, params: Parameters, t_end: float) -> tuple[float, ...]:
+    """The times inside ``(0, t_end)`` where the load jumps, from the model's declared discontinuities
+    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse). A kink (the other shapes end at
+    zero with a slope) costs a fixed-step one-step method nothing of its order and is stepped over."""
+    return tuple(d.time for d in model.discontinuities(params, t_end) if d.jump)
 
 
 def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
@@ -294,7 +303,9 @@ class Solver(ABC):
         extras = {k: (v[:n] if v is not None else None) for k, v in
                   (("load_work", march.load_work), ("friction_work", march.friction_work),
                    ("damping_work", march.damping_work))}
-        settings = dataclasses.replace(self.settings, dt=run.dt)
+        # The step used, as the settings record it (an error-controlled run has none: dt stays None).
+        settings = self.settings if getattr(self.settings, "adaptive", False) else \
+            dataclasses.replace(self.settings, dt=run.dt)
         for array in (run.grid, march.q, march.s, march.N, march.v, march.a, outputs, *extras.values(),
                       *march.series.values()):
             _seal(array)

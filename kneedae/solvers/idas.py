@@ -71,8 +71,19 @@ import numpy as np
 from .. import codegen, messages
 from ..errors import OptionError
 from ..model import KneeModel
+from ..schema import DEFAULT_ATOL
 from ..solution import SolverStats
-from .base import Failure, Located, March, Run, Settings, Solver, component, event_crossings, locate_crossing
+from .base import (
+    Failure,
+    Located,
+    March,
+    Run,
+    Settings,
+    Solver,
+    component,
+    event_crossings,
+    locate_crossing,
+)
 
 N_X = 10  # q (3), s (2), v (3), w (2)
 N_Z = 6  # a (3), b (2), N (1)
@@ -96,9 +107,10 @@ class IdasSettings(Settings):
     Attributes
     ----------
     rtol : float, default 1e-8
-        IDAS relative tolerance, in (0, 1).
+        IDAS relative tolerance, in [1e-14, 1) (:data:`~kneedae.solvers.base.TOLERANCE_RANGE`).
     atol : float, default 1e-10
-        IDAS absolute tolerance, the same for every differential state (m, rad, m/s, rad/s).
+        IDAS absolute tolerance, the same for every differential state (m, rad, m/s, rad/s)
+        (:data:`~kneedae.solvers.base.DEFAULT_ATOL`).
     omega : float, default 300.0
         Baumgarte rate (1/s) of the constraint stabilisation; 0 gives the plain index-1 system.
     dt : float or None
@@ -118,7 +130,7 @@ class IdasSettings(Settings):
     """
 
     rtol: float = 1e-8
-    atol: float = 1e-10
+    atol: float = DEFAULT_ATOL
     omega: float = 300.0
     max_num_steps: int = 10000
     max_step_size: float | None = None
@@ -127,8 +139,8 @@ class IdasSettings(Settings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.positive("rtol", below=1.0)
-        self.positive("atol", below=1.0)
+        self.tolerance("rtol")
+        self.tolerance("atol")
         self.positive("max_num_steps", integer=True)
         if self.max_step_size is not None:
             self.positive("max_step_size")
@@ -374,8 +386,9 @@ class IdasSolver(Solver):
     def march(self, run: Run) -> March:
         dae, init = self.dae(run.model), run.init
         P = np.concatenate([init.p, init.l, [self.settings.omega]])
-        duration = run.params["load.duration"]
-        t_break = duration if self.settings.restart and 0 < duration < run.t_end * (1 - 1e-12) else None
+        # The model's first discontinuity (the end of the pulse), where IDAS stops and starts again.
+        breaks = [d.time for d in run.model.discontinuities(run.params, run.t_end) if d.time < run.t_end * (1 - 1e-12)]
+        t_break = breaks[0] if self.settings.restart and breaks else None
         segments = [seg for seg in _segments(run.grid, t_break) if len(seg.tout)]
         X, W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
         X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])

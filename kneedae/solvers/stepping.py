@@ -35,9 +35,12 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
+from ..errors import OptionError
 from ..model import KneeModel
 from ..parameters import Parameters
+from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
+from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher
 from .base import (
     Failure,
     Located,
@@ -93,20 +96,49 @@ class SteppingSettings(Settings):
         How many times a failed step is split in two before the run gives up.
     chunk : int, default 1000
         Steps marched between two checks for events.
+    rtol : float or None, default None
+        Error-controlled steps (:mod:`kneedae.solvers.adaptive`): the relative tolerance on the local
+        error in the pose, in [1e-14, 1). None: fixed steps of ``dt``. With it, ``dt`` may not be given
+        (``simulation.dt`` is then the output step only).
+    atol : float or None, default None
+        The absolute tolerance with ``rtol`` (m, rad); None: 1e-10, as IDAS's.
+    max_step : float or None, default None
+        The largest step error control may take (s); None: no bound but the horizon.
     """
 
     abstol: float = 1e-14
     max_iter: int = 30
     max_halvings: int = 6
     chunk: int = codegen.SIZES[0]
+    rtol: float | None = None
+    atol: float | None = None
+    max_step: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.rtol is not None:
+            self.tolerance("rtol")
+            if self.dt is not None:
+                raise OptionError(f"dt = {self.dt!r} and rtol = {self.rtol!r}: dt is the fixed step, rtol asks for "
+                                  "error-controlled steps; give one of them")
+        if self.atol is not None:
+            if self.rtol is None:
+                raise OptionError(f"atol = {self.atol!r} without rtol: the tolerances ask for error-controlled "
+                                  "steps; give rtol too (or dt for a fixed step)")
+            self.tolerance("atol")
+        if self.max_step is not None:
+            self.positive("max_step")
+
         self.positive("abstol", below=1.0)
         self.positive("max_iter", integer=True)
         self.positive("chunk", integer=True)
         if not (isinstance(self.max_halvings, int) and self.max_halvings >= 0):
             self.positive("max_halvings", integer=True)
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the steps are error-controlled (``rtol`` given)."""
+        return self.rtol is not None
 
 
 @dataclass(frozen=True)
@@ -129,6 +161,11 @@ class SteppingStats(SolverStats):
         Largest amplitude (N) of an oscillation of the contact force that alternates in sign every step
         (:func:`period_2h_amplitude`, away from the end of the pulse), the quantity of the self-check
         (:func:`self_check`).
+    rejected_steps : int
+        Error-controlled steps: attempts rejected by the error test or by Newton (``steps`` counts the
+        accepted ones).
+    smallest_step, largest_step : float
+        Error-controlled steps: the smallest and largest accepted step (s); NaN for fixed steps.
     """
 
     chunks: int = 0
@@ -136,6 +173,9 @@ class SteppingStats(SolverStats):
     steps_redone: int = 0
     max_newton_residual: float = math.nan
     period_2h_amplitude: float = 0.0
+    rejected_steps: int = 0
+    smallest_step: float = math.nan
+    largest_step: float = math.nan
 
 
 class Scheme(ABC):
@@ -163,6 +203,25 @@ class Scheme(ABC):
     @abstractmethod
     def advance(self, z, x_n, h):
         """The state after the step, from its solved unknowns ``z``."""
+
+    #: Newmark's beta of the position update (the local error's constant, :meth:`local_error`).
+    beta: float = 0.25
+
+    def local_error(self, x_n, x, h):
+        """The estimate of the step's local error in the pose q (m, m, rad) that index-3 generalised-alpha
+        codes use (Geradin & Cardona 2001, section 7.7): ``(beta - 1/6) h^2 (a_{n+1} - a_n)``.
+
+        The position update is exact for a cubic up to ``(beta - 1/6) h^3`` times the third derivative
+        of q, and ``a_{n+1} - a_n`` is h times that to first order; it reads the true accelerations,
+        which the step has anyway.
+        """
+        return (self.beta - 1 / 6) * h**2 * (parts(x)[4] - parts(x_n)[4])
+
+    def changed_step(self, x, restarted, ratio):
+        """The state to step on with h = ``ratio`` times the step that made ``x``, given ``restarted``, x with the
+        accelerations and N of the index-1 system: that (a method that carries more scales it, see
+        :meth:`AlphaScheme.changed_step`)."""
+        return restarted
 
     def guess(self, x_n, h):
         """Newton's starting point: the constant-acceleration predictor of q, the previous s and N."""
@@ -367,10 +426,20 @@ class SteppingSolver(Solver):
             return ca.Function("restart", [x, t, h, p, l], [scheme.start(q, s, N, v, a)])
         return model.artifact(("restart", self.scheme_key()), build)
 
+    def adaptive_marcher(self, model: KneeModel) -> AdaptiveMarcher:
+        """The compiled controlled attempts of this method on ``model`` (:mod:`kneedae.solvers.adaptive`)."""
+        key = ("adaptive", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled)
+        label = self.name.replace("-", "_")
+        return model.artifact(key, lambda: AdaptiveMarcher(self.scheme(model), self._step(model),
+                                                           self.restart_function(model), model.libraries,
+                                                           bool(self.settings.compiled), label))
+
     def march(self, run: Run) -> March:
+        if self.settings.adaptive:
+            return self._march_adaptive(run)
         # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
         # added are not output.
-        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.params, run.t_end))
+        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
         if len(nodes) == len(run.grid):
             return self._march(run, restarts)
         return self._march(dataclasses.replace(run, grid=nodes), restarts).on_rows(keep)
@@ -388,7 +457,7 @@ class SteppingSolver(Solver):
         out: list[Solution | None] = [None] * len(runs)
         groups: dict[bytes, list[int]] = {}
         for i, run in enumerate(runs):
-            if len(run.grid) > 1 and not load_jumps(run.params, run.t_end) and \
+            if len(run.grid) > 1 and not load_jumps(run.model, run.params, run.t_end) and \
                     self._terminal_at_start(run, run.init.g) is None:
                 groups.setdefault(run.grid.tobytes(), []).append(i)
         for members in groups.values():
@@ -484,6 +553,131 @@ class SteppingSolver(Solver):
             rows.y[bad + 1] = self._outputs_at(run, rows.states[bad + 1], float(grid[bad + 1]))
             done = bad + 1
         return self._stopped(run, rows, n_steps + 1, counts, marcher, restored=before_restart, events=met)
+
+    def _march_adaptive(self, run: Run) -> March:
+        """Error-controlled steps (:mod:`kneedae.solvers.adaptive`) to each of the model's discontinuities and
+        to the end, events located on the method's interpolant between accepted steps, the states then
+        sampled at the output times."""
+        model, init, settings = run.model, run.init, self.settings
+        scheme, marcher = self.scheme(model), self.adaptive_marcher(model)
+        n = scheme.state_size
+        h_max = min(settings.max_step or run.t_end, run.t_end)
+        tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
+                        settings.abstol, h_max], dtype=float)
+        h = h_x = min(FIRST_STEP, h_max)
+        x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
+        times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
+        restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
+        counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
+        nodes, worst_accepted = 1, 0.0
+        at_start = self._terminal_at_start(run, init.g)
+        event, failure, met = at_start, None, []
+        stops = [d for d in model.discontinuities(run.params, run.t_end)]
+        h_min = MIN_STEP_FRACTION * run.t_end
+        for stop in [*(d.time for d in stops), run.t_end]:
+            t = float(times[-1][-1])
+            while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
+                size = ATTEMPTS[0] if (stop - t) > ATTEMPTS[1] * h else ATTEMPTS[1]
+                C, accepted, _, tried, worst, G = marcher(np.concatenate([x, [t, h, h_x]]), stop, init.p, init.l, tol,
+                                                          size)
+                counts["chunks"] += 1
+                ok = accepted > 0.5
+                counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < stop - 1e-13 * max(1.0, stop))))
+                if ok.any():
+                    worst_accepted = max(worst_accepted, float(np.max(worst[ok])))
+                    first = nodes
+                    times.append(C[ok, n])
+                    states.append(C[ok, :n])
+                    g.append(G[ok])
+                    nodes += int(np.count_nonzero(ok))
+                    node_t = np.concatenate(times)
+                    node_x = np.concatenate(states)
+                    found, terminal = self._events(dataclasses.replace(run, grid=node_t), node_x,
+                                                   np.concatenate(g)[1:], init.g, first - 1, nodes - 1)
+                    met += found
+                    if terminal is not None:
+                        event = terminal[1]
+                        nodes = terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
+                        nodes += 1
+                x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+                if event is None and (h < h_min or not np.all(np.isfinite(x))):
+                    failure = Failure(t, "step-size", h,
+                                      f"error control cut the step below {h_min:.3g} s at t = {t:.6g} s (the Newton "
+                                      f"solve or the error test kept failing; smallest step in value); "
+                                      f"{self.failure_advice()}")
+                elif event is None and nodes > MAX_STEPS:
+                    failure = Failure(t, "steps", float(nodes),
+                                      f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
+                                      "value); a looser rtol, or idas")
+            if event is not None or failure is not None:
+                break
+            jump = next((d for d in stops if d.time == stop and d.jump), None)
+            if jump is not None:  # start again from the accelerations and N just after the jump
+                restored[nodes - 1] = x.copy()
+                x = np.array(self.restart_function(model)(x, stop, h, init.p, init.l)).ravel()
+                h_x = h  # restarted for the next step's h
+                states[-1] = states[-1].copy()
+                states[-1][-1] = x
+        node_t, node_x = np.concatenate(times)[:nodes], np.concatenate(states)[:nodes]
+        node_g = np.concatenate(g)[:nodes]
+        counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
+        return self._sampled(run, node_t, node_x, node_g, restored, counts, event, failure, met)
+
+    def _sampled(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, node_g: np.ndarray,
+                 restored: dict[int, np.ndarray], counts: dict, event: Located | None, failure: Failure | None,
+                 met: list[Located]) -> March:
+        """An error-controlled march on its nodes, sampled at the output times up to where it got."""
+        model = run.model
+        hi = node_x.copy()  # the states that end each interval (the one before a jump at a restart node)
+        for row, x in restored.items():
+            if row < len(hi):
+                hi[row] = x
+        end = event.time if event is not None else float(node_t[-1])
+        # Output times inside the run: up to its end, or before an event (the step holding it included).
+        rows = int(np.searchsorted(run.grid, end, side="right" if event is None else "left"))
+        rows = max(rows, 1)
+        times = run.grid[:rows]
+        if len(node_t) > 1:
+            k = np.clip(np.searchsorted(node_t, times, side="left") - 1, 0, len(node_t) - 2)
+            h = node_t[k + 1] - node_t[k]
+            tau = np.clip(times - node_t[k], 0.0, h)
+            N_lo = self.observed_contact_force(node_x[:, 5])
+            N_hi = N_lo.copy()
+            for row in restored:
+                if row < len(N_hi):
+                    N_hi[row] = hi[row, 5]
+            lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
+            hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
+            interpolate = self.interpolant(model).map(len(times))
+            q, s, N, v = (np.array(o) for o in interpolate(*lo_parts, *hi_parts, tau[None, :], h[None, :]))
+            # s, a and N of the index-1 system at the interpolated pose and velocity (s cubic between the
+            # nodes, from the contact rates there): N to the order of q and v, not of a line between nodes.
+            p_, l_ = run.init.p, run.init.l
+            w_lo = np.array(model.contact_rates(node_x[k, 0:3].T, node_x[k, 3:5].T, node_x[k, 6:9].T, p_))
+            w_hi = np.array(model.contact_rates(hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, hi[k + 1, 6:9].T, p_))
+            u = tau / h
+            s = ((2 * u**3 - 3 * u**2 + 1) * node_x[k, 3:5].T + (u**3 - 2 * u**2 + u) * h * w_lo
+                 + (-2 * u**3 + 3 * u**2) * hi[k + 1, 3:5].T + (u**3 - u**2) * h * w_hi)
+            w_t = np.array(model.contact_rates(q, s, v, p_))
+            a, _, N = (np.array(o) for o in model.accelerations(q, s, v, w_t, times[None, :] + RIGHT_OF * h, p_, l_, 0))
+            q, s, N, v, a = q.T, s.T, N.ravel(), v.T, a.T
+            q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
+        else:
+            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
+            N = N.ravel()
+        steps = np.diff(node_t)
+        steps = steps[steps > 0]
+        breaks = tuple(sorted(restored))
+        amplitude, at = period_2h_peak(hi[:, 5], breaks=breaks)
+        stats = SteppingStats(steps=len(node_t) - 1, compiled=self.adaptive_marcher(model).compiled,
+                              period_2h_amplitude=amplitude,
+                              smallest_step=float(np.min(steps)) if steps.size else math.nan,
+                              largest_step=float(np.max(steps)) if steps.size else math.nan, **counts)
+        suspect = None
+        if event is None and failure is None and not self.scheme(model).linearised:
+            suspect = self_check(hi[:, 5], amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
+        return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
+                     events=sorted(met, key=lambda e: e.time))
 
     def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""

@@ -1,0 +1,126 @@
+"""Error-controlled steps for the one-step methods: the estimate, the controller and the compiled attempts.
+
+A step of any :class:`~kneedae.solvers.stepping.Scheme` from t_n with size h is attempted, its local
+error in the pose estimated (:meth:`Scheme.local_error`, Geradin & Cardona's
+``(beta - 1/6) h^2 (a_{n+1} - a_n)``) and weighed against the tolerance
+
+    err = max_i |e_i| / ((atol + rtol max(|q_i,n|, |q_i,n+1|)) h / T_UNIT)
+
+(an error per unit step, :data:`T_UNIT`, so that the error at the end is proportional to ``rtol``
+rather than to ``rtol^(2/3)``). The attempt is accepted when ``err <= 1`` and its Newton solve
+converged; either way the next h is ``h min(GROW, max(SHRINK, SAFETY err^(-1/2)))`` (``err`` of an
+h^3 estimate per h falls like h^2), a quarter of h after a Newton failure. A step never crosses a stop
+(a declared discontinuity of the model, or the end): the last step before it is cut to land on it
+(split in two equal steps where one would be short).
+
+The attempts, their acceptance and the next h run inside one compiled ``mapaccum`` of
+:data:`ATTEMPTS` attempts: the carried state is ``(x, t, h)``; once t reaches the stop the remaining
+attempts leave it as it is. Python reads the accepted rows, looks for events on them and goes on.
+
+The state the method carries (for generalised-alpha, the acceleration-like ``abar``) is kept across a
+change of h, as Project Chrono's and Arnold & Bruls's variable-step codes keep it; a growth of at most
+:data:`GROW` per step keeps the period-2h mode the change excites below the self-check's limit
+(measured in docs/model.md, tested in tests/test_adaptive.py).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .. import codegen
+
+#: The controller's safety factor, largest growth and largest cut of h per attempt.
+SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
+#: The cut of h after an attempt whose Newton solve did not converge.
+NEWTON_SHRINK = 0.25
+#: The time unit of the error per unit step (s): the local error allowed in a step of h is the tolerance
+#: times h / T_UNIT. Chosen by measurement so that rtol means what it means to IDAS on the paper's case
+#: (the flexion error at a given rtol within a factor 10 of IDAS's; docs/integrators.md).
+T_UNIT = 0.2
+#: A growth of h by less than this factor is not taken (h is held): each change costs a restart.
+HOLD = 1.25
+#: Entries carried after the scheme's state: t, the next h, and the h that made the state.
+CARRIED = 3
+#: Attempts per compiled call.
+ATTEMPTS = (100, 10)
+#: The first step tried (s), and the smallest step before the run gives up, as a fraction of the horizon.
+FIRST_STEP = 1e-5
+MIN_STEP_FRACTION = 1e-12
+
+
+def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Function:
+    """``(c, t_stop, p, l, tol) -> (c', accepted, err, h, worst, g)``: one controlled attempt.
+
+    ``c = (x, t, h, h_x)`` is the carried state (``h_x`` the step that made ``x``), ``tol = (rtol, atol,
+    abstol, h_max)``; an attempt with another h than ``h_x`` starts from ``restart(x)``, the accelerations
+    and N of the index-1 system at x (the scheme's start there). ``accepted`` is 1 for an
+    accepted step (then ``c'`` holds its new state and time), ``err`` the weighted estimate, ``h`` the size
+    tried, ``worst`` the Newton residual, ``g`` the event indicators at the new state.
+    """
+    n = scheme.state_size
+    n_p, n_l = step.size1_in(3), step.size1_in(4)
+    c, t_stop = ca.MX.sym("c", n + CARRIED), ca.MX.sym("t_stop")
+    p, l, tol = ca.MX.sym("p", n_p), ca.MX.sym("l", n_l), ca.MX.sym("tol", 4)  # noqa: E741
+    x_made, t, h, h_x = c[0:n], c[n], c[n + 1], c[n + 2]
+    rtol, atol, abstol, h_max = tol[0], tol[1], tol[2], tol[3]
+    remaining = t_stop - t
+    done = remaining <= 1e-13 * ca.fmax(1.0, ca.fabs(t_stop))
+    h_try = ca.if_else(remaining <= 1.1 * h, remaining, ca.if_else(remaining < 2 * h, remaining / 2, h))
+    h_use = ca.if_else(done, h, h_try)
+    # A change of h restarts from consistent accelerations: the period-2h mode is not fed.
+    x = ca.if_else(h_use == h_x, x_made, scheme.changed_step(x_made, restart(x_made, t, h_use, p, l), h_use / h_x))
+    x_new, worst, g = step(x, t + h_use, h_use, p, l)
+    e = scheme.local_error(x, x_new, h_use)
+    q_n, q = x[0:3], x_new[0:3]
+    weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h_use / T_UNIT
+    err = ca.mmax(ca.fabs(e) / weight)
+    converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
+    accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))
+    factor = ca.if_else(converged, ca.fmin(GROW, ca.fmax(SHRINK, SAFETY * ca.power(ca.fmax(err, 1e-12), -0.5))),
+                        NEWTON_SHRINK)
+    factor = ca.if_else(ca.logic_and(accept, ca.logic_and(factor >= 1, factor < HOLD)), 1, factor)
+    shortened = h_try < h
+    h_next = ca.if_else(done, h, ca.if_else(ca.logic_and(accept, shortened), h, h_try * factor))
+    h_next = ca.fmin(h_next, h_max)
+    t_new = ca.if_else(h_use == remaining, t_stop, t + h_use)  # on the stop exactly
+    c_next = ca.vertcat(ca.if_else(accept, x_new, x_made), ca.if_else(accept, t_new, t), h_next,
+                        ca.if_else(accept, h_use, h_x))
+    return ca.Function("controlled_attempt", [c, t_stop, p, l, tol],
+                       [c_next, accept, ca.if_else(done, 0, err), h_use, worst, g],
+                       ["c", "t_stop", "p", "l", "tol"], ["c_next", "accepted", "err", "h", "worst", "g"])
+
+
+class AdaptiveMarcher:
+    """Attempts by :data:`ATTEMPTS` per call, compiled or on the virtual machine (the same numbers)."""
+
+    def __init__(self, scheme, step: ca.Function, restart: ca.Function, libraries: codegen.Libraries,
+                 compiled: bool, label: str):
+        attempt = attempt_function(scheme, step, restart)
+        self.state_size = scheme.state_size
+        self.n_g = attempt.size1_out(5)
+        functions = {}
+        for size in ATTEMPTS:
+            c0, t_stop = ca.MX.sym("c0", attempt.size1_in(0)), ca.MX.sym("t_stop")
+            p, l, tol = ca.MX.sym("p", attempt.size1_in(2)), ca.MX.sym("l", attempt.size1_in(3)), ca.MX.sym("tol", 4)  # noqa: E741
+            outs = attempt.mapaccum(f"{label}_attempts_{size}", size, [0], [0])(
+                c0, ca.repmat(t_stop, 1, size), ca.repmat(p, 1, size), ca.repmat(l, 1, size), ca.repmat(tol, 1, size))
+            functions[size] = ca.Function(f"{label}_controlled_{size}", [c0, t_stop, p, l, tol], outs)
+        built = libraries.build(f"{label}_controlled", list(functions.values())) if compiled else None
+        self.compiled = built is not None
+        self._evaluators = ({size: codegen.Evaluator(built[f.name()]) for size, f in functions.items()}
+                            if built is not None else {})
+        self._functions = functions
+
+    def __call__(self, c: np.ndarray, t_stop: float, p: np.ndarray, l: np.ndarray, tol: np.ndarray,  # noqa: E741
+                 size: int) -> tuple[np.ndarray, ...]:
+        """``size`` attempts from ``c``: the carried states after each (size x (n + 2)), accepted, err, h,
+        worst (size), g (size x events)."""
+        if self.compiled:
+            out = [np.empty((size, self.state_size + CARRIED)), np.empty(size), np.empty(size), np.empty(size),
+                   np.empty(size), np.empty((size, self.n_g))]
+            self._evaluators[size]([np.ascontiguousarray(c), np.array([t_stop]), np.ascontiguousarray(p),
+                                    np.ascontiguousarray(l), np.ascontiguousarray(tol)], out)
+            return tuple(out)
+        res = self._functions[size](c, t_stop, p, l, tol)
+        return tuple(np.array(r).T if r.size1() > 1 else np.array(r).ravel() for r in res)
