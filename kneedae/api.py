@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,6 @@ from .cache import default_cache
 from .errors import OptionError
 from .model import KneeModel
 from .parameters import Parameters, apply_overrides
-from .schema import steps_problem
 from .solution import Solution
 from .solvers import GeneralizedAlphaSolver, HHTSolver, IdasSolver, NewmarkSolver, Solver
 from .solvers.base import OnFailure
@@ -135,17 +133,5 @@ def simulate(
         params = apply_overrides(params, overrides)
         get_model(params).initial_pose(params)
     solver = make_solver(method, **options)
-    _check_steps(params, solver, t_end)
+    # dt and t_end given here are checked as the parameter set's own are (Solver.prepare, schema.step_problem).
     return solver.solve(get_model(params), params, t_end, on_failure=on_failure)
-
-
-def _check_steps(params: Parameters, solver: Solver, t_end: float | None) -> None:
-    """OptionError for a ``t_end`` or ``dt`` given here that makes the run too long (the parameter set's
-    own are checked when it is built)."""
-    if t_end is not None and not 0 < t_end < math.inf:
-        raise OptionError(f"t_end = {t_end!r}: must be positive and finite")
-    dt = solver.settings.dt if solver.settings.dt is not None else params["simulation.dt"]
-    end = t_end if t_end is not None else params["simulation.t_end"]
-    problem = steps_problem(end, dt, len(params.ligament_names))
-    if problem is not None:
-        raise OptionError(problem)

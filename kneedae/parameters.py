@@ -39,7 +39,7 @@ from .schema import (
     field_of,
     ligament_names,
     read_float,
-    steps_problem,
+    step_problem,
 )
 
 __all__ = ["LOAD_SHAPES", "MAX_FILE_BYTES", "ParameterError", "Parameters", "apply_overrides", "load_parameters",
@@ -69,15 +69,10 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
     fit_profiles(out)  # profiles given as points: their polynomials and domains, or a one-line refusal
     dt, t_end, duration = out["simulation"]["dt"], out["simulation"]["t_end"], out["load"]["duration"]
-    if dt > t_end:
-        raise ParameterError("simulation.dt", dt, f"larger than simulation.t_end = {t_end}")
-    if dt > duration / 10:
-        raise ParameterError("simulation.dt", dt, f"too coarse for the pulse: need at least 10 steps over "
-                             f"load.duration = {duration}")
-    problem = steps_problem(t_end, dt, len(ligament_names(out["ligaments"])))
-    if problem is not None:  # blame the factor further from the pulse: steps per pulse, or pulses per run
-        key = "simulation.dt" if duration / dt >= t_end / duration else "simulation.t_end"
-        raise ParameterError(key, out["simulation"][key.split(".")[1]], problem)
+    problem = step_problem(dt, t_end, duration, len(ligament_names(out["ligaments"])))
+    if problem is not None:
+        key, reason = problem
+        raise ParameterError(f"simulation.{key}", out["simulation"][key], reason)
     _check_inertia(out["body"])
     return out
 

@@ -219,6 +219,24 @@ def run_memory(steps: float, ligaments: int) -> float:
     return steps * 16 * (31 + 2 * ligaments)
 
 
+def step_problem(dt: float, t_end: float, duration: float, ligaments: int) -> tuple[str, str] | None:
+    """What is wrong with a run's step ``dt`` (the fixed step, or the output step of error-controlled steps and
+    IDAS), as ``(key, reason)`` with key ``dt`` or ``t_end`` (the one to blame), or None.
+
+    The one check of a step however it is given (a parameter file or ``--set simulation.dt``, ``--dt``,
+    ``simulate(dt=...)``, a sweep spec's ``[solver] dt``): not beyond the run, at least 10 steps over the
+    pulse, at most :data:`MAX_STEPS` steps.
+    """
+    if dt > t_end:
+        return "dt", f"larger than simulation.t_end = {t_end}"
+    if dt > duration / 10:
+        return "dt", f"too coarse for the pulse: need at least 10 steps over load.duration = {duration}"
+    problem = steps_problem(t_end, dt, ligaments)
+    if problem is not None:  # blame the factor further from the pulse: steps per pulse, or pulses per run
+        return ("dt" if duration / dt >= t_end / duration else "t_end"), problem
+    return None
+
+
 def steps_problem(t_end: float, dt: float, ligaments: int) -> str | None:
     """What is wrong with a run of ``t_end / dt`` steps (more than :data:`MAX_STEPS`), or None."""
     steps = t_end / dt

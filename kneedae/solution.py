@@ -182,6 +182,10 @@ class Solution:
         then uses the trapezoidal rule.
     series : mapping of str to (n,) arrays
         Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
+    error_estimate : Record or None
+        The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a fixed
+        step the largest errors in flexion and in each force by step doubling; for error-controlled steps
+        the tolerances); ``error_estimate`` in summary.json.
     """
 
     t: np.ndarray
@@ -204,6 +208,7 @@ class Solution:
     friction_work: np.ndarray | None = None
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
     damping_work: np.ndarray | None = None
+    error_estimate: Record | None = None
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
@@ -328,6 +333,7 @@ class Solution:
             "max_constraint_residual": float(np.max(self.constraint_residual)),
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
+            "error_estimate": None if self.error_estimate is None else self.error_estimate.as_dict(),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "parameters": self.params.data,

@@ -230,3 +230,24 @@ def sweep_spec(rng: np.random.Generator, keys: list[str]) -> bytes:
     elif damage == 10:
         text = text.replace("0.01", str(rng.choice(["-1", "1e9", "0", "1e-12"])), 1)
     return text.encode()
+
+
+def intense_pulse_case(rng: np.random.Generator) -> dict:
+    """A valid case with a short intense pulse and a coarse step: 1-10 ms, 1-6 kN, 10-40 steps per pulse (the
+    regime where a fixed step is most often wrong without knowing it)."""
+    duration = float(10 ** rng.uniform(-3, -2))
+    angle = rng.uniform(np.pi * 0.6, np.pi * 1.4)
+    return {
+        "load.shape": str(rng.choice(["engin", "half-sine", "rectangular"])),
+        "load.peak": float(rng.uniform(1000, 6000)),
+        "load.duration": duration,
+        "load.direction": [float(np.cos(angle)), float(np.sin(angle))],
+        "friction.mu": float(rng.uniform(0, 0.05)),
+        "simulation.t_end": float(max(3 * duration, rng.uniform(0.01, 0.04))),
+        "simulation.dt": duration / float(rng.uniform(10, 40)),
+    }
+
+
+def intense_pulse_cases(seed: int, n: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    return [intense_pulse_case(rng) for _ in range(n)]

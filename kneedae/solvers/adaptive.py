@@ -38,6 +38,8 @@ NEWTON_SHRINK = 0.25
 #: times h / T_UNIT. Chosen by measurement so that rtol means what it means to IDAS on the paper's case
 #: (the flexion error at a given rtol within a factor 10 of IDAS's; docs/integrators.md).
 T_UNIT = 0.2
+#: The noise floor of the estimate, in Newton tolerances.
+NOISE = 2.0
 #: A growth of h by less than this factor is not taken (h is held): each change costs a restart.
 HOLD = 1.25
 #: Entries carried after the scheme's state: t, the next h, and the h that made the state.
@@ -70,11 +72,19 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     h_use = ca.if_else(done, h, h_try)
     # A change of h restarts from consistent accelerations: the period-2h mode is not fed.
     x = ca.if_else(h_use == h_x, x_made, scheme.changed_step(x_made, restart(x_made, t, h_use, p, l), h_use / h_x))
-    x_new, worst, g = step(x, t + h_use, h_use, p, l)
+    x_new, worst, _ = step(x, t + h_use, h_use, p, l)
+    # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
+    model = scheme.model
+    q1, s1, v1 = x_new[0:3], x_new[3:5], x_new[6:9]
+    _, _, N1 = model.accelerations(q1, s1, v1, model.contact_rates(q1, s1, v1, p), t + h_use, p, l, 0)
+    g = model.event_indicators(q1, s1, N1, p)
     e = scheme.local_error(x, x_new, h_use)
     q_n, q = x[0:3], x_new[0:3]
     weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h_use / T_UNIT
-    err = ca.mmax(ca.fabs(e) / weight)
+    # The Newton tolerance (metres, radians) is the estimate's noise floor: a estimated from q solved to abstol
+    # carries abstol / h^2, so e carries about abstol at any h. What lies within it is not error that a smaller
+    # step would remove.
+    err = ca.mmax(ca.fmax(ca.fabs(e) - NOISE * abstol, 0) / weight)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))
     factor = ca.if_else(converged, ca.fmin(GROW, ca.fmax(SHRINK, SAFETY * ca.power(ca.fmax(err, 1e-12), -0.5))),

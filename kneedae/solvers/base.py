@@ -14,6 +14,7 @@ dataclasses (:class:`Settings`), complete by construction, so ``settings`` in su
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -28,7 +29,7 @@ from ..cache import default_cache
 from ..errors import OptionError
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
-from ..schema import TOLERANCE_RANGE
+from ..schema import TOLERANCE_RANGE, step_problem
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
 
 OnFailure = Literal["raise", "return"]
@@ -150,6 +151,7 @@ class March:
     damping_work: np.ndarray | None = None
     series: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[Located] = field(default_factory=list)  # the non-terminal events met on the way, in time order
+    error_estimate: Any = None  # the run's estimate of its own error (kneedae.solvers.accuracy.ErrorEstimate)
 
     def on_rows(self, keep: np.ndarray) -> March:
         """This march on the output rows ``keep`` of its nodes (a march on more nodes than the grid)."""
@@ -286,7 +288,15 @@ class Solver(ABC):
         """The consistent initial state and the output grid of a run."""
         model.check(params)
         dt = self.settings.dt if self.settings.dt is not None else params["simulation.dt"]
+        if t_end is not None and not (isinstance(t_end, (int, float)) and 0 < t_end < math.inf):
+            raise OptionError(f"t_end = {t_end!r}: must be positive and finite")
         t_end = t_end if t_end is not None else params["simulation.t_end"]
+        if self.settings.dt is not None or t_end != params["simulation.t_end"]:
+            # The parameter set's own step was checked when it was built; the same check for one given here.
+            problem = step_problem(dt, t_end, float(params["load.duration"]), len(params.ligament_names))
+            if problem is not None:
+                key, reason = problem
+                raise OptionError(f"{key} = {dt if key == 'dt' else t_end!r}: {reason}")
         return Run(model, params, model.initial_state(params), time_grid(t_end, dt), dt)
 
     @abstractmethod
@@ -314,6 +324,7 @@ class Solver(ABC):
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
             params=run.params, method=self.name, settings=settings, stats=march.stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
+            error_estimate=march.error_estimate,
             series={k: v[:n] for k, v in march.series.items()}, **extras,
         )
 

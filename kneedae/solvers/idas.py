@@ -73,6 +73,7 @@ from ..errors import OptionError
 from ..model import KneeModel
 from ..schema import DEFAULT_ATOL
 from ..solution import SolverStats
+from .accuracy import ErrorEstimate
 from .base import (
     Failure,
     Located,
@@ -422,6 +423,7 @@ class IdasSolver(Solver):
             z = np.array(dae.consistent(x, seg.tout[-1], P)).ravel()  # consistent, not IDAS's interpolated z
         march = self._finish(run, dae, X[:, :good], W[:, :good], P, counts, t_break, event, failure)
         march.events = met
+        march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol, atol=self.settings.atol)
         return march
 
     def _finish(self, run: Run, dae: _Dae, X: np.ndarray, W: np.ndarray, P: np.ndarray, counts: dict,

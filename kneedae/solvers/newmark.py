@@ -102,6 +102,11 @@ class NewmarkSolver(SteppingSolver):
     def make_scheme(self, model: KneeModel) -> Scheme:
         return (LinearisedNewmarkScheme if self.settings.linearised else NewmarkScheme)(model)
 
+    def converged_companion(self) -> SteppingSolver | None:
+        if not self.settings.linearised:
+            return None
+        return NewmarkSolver(**{**self.settings.as_dict(), "linearised": False})
+
     def interpolant(self, model: KneeModel) -> ca.Function:
         """The method's own view between two steps: constant acceleration (a_n + a)/2, so q is quadratic
         and v linear; s and N linear."""

@@ -40,6 +40,7 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
+from .accuracy import SUGGESTED_RTOL, ErrorEstimate, step_doubling, verdict
 from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher
 from .base import (
     Failure,
@@ -436,7 +437,80 @@ class SteppingSolver(Solver):
 
     def march(self, run: Run) -> March:
         if self.settings.adaptive:
-            return self._march_adaptive(run)
+            march = self._march_adaptive(run)
+            march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol,
+                                                 atol=self.settings.atol if self.settings.atol is not None
+                                                 else DEFAULT_ATOL)
+            return march
+        return self._estimated(run, self._fixed_march(run))
+
+    def _estimated(self, run: Run, march: March) -> March:
+        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at twice
+        and four times the step, and the verdict of a complete run whose estimate exceeds the limits
+        (``suspect``)."""
+        grid = run.grid
+        if march.rows < 3 or march.outputs is None or len(grid) < 5:
+            return march
+        names = run.model.output_names
+        column = names.index("contact_force")
+
+        def observed(y: np.ndarray) -> np.ndarray:  # the contact force as the method's results are read
+            y = np.array(y, dtype=float)
+            y[:, column] = self.observed_contact_force(y[:, column])
+            return y
+
+        def halved(nodes: np.ndarray) -> np.ndarray:
+            return nodes[::2].copy() if (len(nodes) - 1) % 2 == 0 else np.append(nodes[::2], nodes[-1])
+
+        grid2 = halved(grid)
+        grid4 = halved(grid2)
+        coarse = self._fixed_march(dataclasses.replace(run, grid=grid2))
+        coarser = self._fixed_march(dataclasses.replace(run, grid=grid4))
+        rows2, rows4 = np.searchsorted(grid, grid2), np.searchsorted(grid2, grid4)
+        common = int(min(coarse.rows, np.count_nonzero(rows2 < march.rows)))
+        common4 = int(min(coarser.rows, np.count_nonzero(rows4 < common)))
+        fine_y = observed(march.outputs[rows2[:common]])
+        coarse_y = observed(coarse.outputs[:common]) if coarse.outputs is not None else fine_y
+        pair = None
+        if coarser.outputs is not None and common4 >= 3:
+            pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
+        peaks = np.max(np.abs(march.outputs[:march.rows]), axis=0)
+        # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
+        # inexact step's distance from the converged one at the same h.
+        unseen = np.zeros(len(names))
+        raw = np.asarray(march.outputs[:march.rows, column], dtype=float)
+        unseen[column] = max(float(np.max(np.abs(raw - self.observed_contact_force(raw)))) if
+                             self.observed_contact_force(raw) is not raw and len(raw) > 2 else 0.0,
+                             float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
+        companion = self.converged_companion()
+        if companion is not None:
+            exact = companion._fixed_march(run)
+            both = int(min(exact.rows, march.rows))
+            if exact.outputs is not None and both:
+                unseen += np.max(np.abs(march.outputs[:both] - exact.outputs[:both]), axis=0)
+        march.error_estimate = step_doubling(names, fine_y, coarse_y, pair, peaks, unseen)
+        coarse_grid = grid2
+        if march.event is not None or march.failure is not None or march.suspect is not None:
+            return march
+        dt = float(grid[1] - grid[0])
+        if common < len(coarse_grid):
+            t_short = float(coarse_grid[max(common - 1, 0)])
+            march.suspect = Failure(t_short, "accuracy", dt,
+                                    f"the run at twice the step (the error estimate) stopped at t = {t_short:.6g} s, "
+                                    f"so nothing vouches for this one's accuracy (its step in value); rerun with "
+                                    f"--dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
+            return march
+        peak = {c: float(peaks[names.index(c)]) for c in march.error_estimate.forces}
+        advice = None if companion is None else (f"--method {companion.name} (the converged step: this one's error, "
+                                                 "its distance from it, does not fall with the step)")
+        detail = verdict(march.error_estimate, dt, peak, advice)
+        if detail is not None:
+            value = march.error_estimate.flexion_deg or 0.0
+            march.suspect = Failure(float(grid[march.rows - 1]), "accuracy", value, detail + " (flexion estimate, "
+                                    "deg, in value)")
+        return march
+
+    def _fixed_march(self, run: Run) -> March:
         # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
         # added are not output.
         nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
@@ -468,7 +542,7 @@ class SteppingSolver(Solver):
                 share = (time.perf_counter() - start) * (BATCH - 1) / BATCH  # the wall time of the others
                 for i, march in zip(batch, marches):
                     if march is not None:
-                        out[i] = self._solution(runs[i], march, start + share)
+                        out[i] = self._solution(runs[i], self._estimated(runs[i], march), start + share)
         for i, run in enumerate(runs):
             if out[i] is None:
                 out[i] = self._solution(run, self.march(run), time.perf_counter())
@@ -603,8 +677,9 @@ class SteppingSolver(Solver):
                 if event is None and (h < h_min or not np.all(np.isfinite(x))):
                     failure = Failure(t, "step-size", h,
                                       f"error control cut the step below {h_min:.3g} s at t = {t:.6g} s (the Newton "
-                                      f"solve or the error test kept failing; smallest step in value); "
-                                      f"{self.failure_advice()}")
+                                      f"solve or the error test kept failing; smallest step in value): rtol "
+                                      f"{settings.rtol:g} may ask for more than this method resolves within its "
+                                      f"Newton tolerance {settings.abstol:g}; a looser rtol or idas may go through")
                 elif event is None and nodes > MAX_STEPS:
                     failure = Failure(t, "steps", float(nodes),
                                       f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
@@ -648,18 +723,9 @@ class SteppingSolver(Solver):
                     N_hi[row] = hi[row, 5]
             lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
             hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
-            interpolate = self.interpolant(model).map(len(times))
-            q, s, N, v = (np.array(o) for o in interpolate(*lo_parts, *hi_parts, tau[None, :], h[None, :]))
-            # s, a and N of the index-1 system at the interpolated pose and velocity (s cubic between the
-            # nodes, from the contact rates there): N to the order of q and v, not of a line between nodes.
-            p_, l_ = run.init.p, run.init.l
-            w_lo = np.array(model.contact_rates(node_x[k, 0:3].T, node_x[k, 3:5].T, node_x[k, 6:9].T, p_))
-            w_hi = np.array(model.contact_rates(hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, hi[k + 1, 6:9].T, p_))
-            u = tau / h
-            s = ((2 * u**3 - 3 * u**2 + 1) * node_x[k, 3:5].T + (u**3 - 2 * u**2 + u) * h * w_lo
-                 + (-2 * u**3 + 3 * u**2) * hi[k + 1, 3:5].T + (u**3 - u**2) * h * w_hi)
-            w_t = np.array(model.contact_rates(q, s, v, p_))
-            a, _, N = (np.array(o) for o in model.accelerations(q, s, v, w_t, times[None, :] + RIGHT_OF * h, p_, l_, 0))
+            state = self.consistent_state(model).map(len(times))
+            q, s, N, v, a = (np.array(o) for o in state(*lo_parts, *hi_parts, tau[None, :], h[None, :],
+                                                        node_t[None, k], run.init.p, run.init.l))
             q, s, N, v, a = q.T, s.T, N.ravel(), v.T, a.T
             q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
         else:
@@ -760,8 +826,16 @@ class SteppingSolver(Solver):
     def _probe(self, run: Run, states: np.ndarray, k: int) -> tuple[float, Any]:
         """Step k's length and the event indicators along it on the method's interpolant, as a function of tau."""
         h = float(run.grid[k + 1] - run.grid[k])
-        probe = self._event_probe(run.model)
         ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
+        if self.settings.adaptive:  # on the consistent state, as the run's output reads it
+            state, t_n, init = self.consistent_state(run.model), float(run.grid[k]), run.init
+
+            def consistent(tau: float) -> np.ndarray:
+                q, s, N, _, _ = state(*ends, tau, h, t_n, init.p, init.l)
+                return np.array(run.model.event_indicators(q, s, N, init.p)).ravel()
+
+            return h, consistent
+        probe = self._event_probe(run.model)
 
         def at(tau: float) -> np.ndarray:
             return np.array(probe(*ends, tau, h, run.init.p)).ravel()
@@ -772,7 +846,11 @@ class SteppingSolver(Solver):
         """The event ``index`` at ``tau`` inside step k: its time and the value of its quantity there."""
         h = float(run.grid[k + 1] - run.grid[k])
         ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
-        q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
+        if self.settings.adaptive:
+            q, s, N, v, _ = (np.array(x).ravel() for x in self.consistent_state(run.model)(
+                *ends, tau, h, float(run.grid[k]), run.init.p, run.init.l))
+        else:
+            q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
         t = float(run.grid[k]) + tau
         value = self._quantity(run, index, q, s, N[0], v, t)
         detail = self.explain(run, states, k + 1, index) if run.model.events[index].terminal else None
@@ -797,6 +875,33 @@ class SteppingSolver(Solver):
         column = run.model.output_names.index(run.model.events[index].quantity)
         return float(np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()[column])
 
+    def consistent_state(self, model: KneeModel) -> ca.Function:
+        """The state inside a step as an error-controlled run reads it (its output and its events).
+
+        ``(q_n, s_n, N_n, v_n, a_n, q, s, N, v, a, tau, h, t_n, p, l) -> (q, s, N, v, a)`` at ``t_n + tau``: q
+        and v on the method's interpolant, s cubic between the ends (slopes: the contact rates there), and
+        a and N of the index-1 system at that state, so that N is as accurate as q and v (the index-3 N of
+        the ends, between which a line would run, carries the Newton tolerance divided by h^2: noise at the
+        small steps near an event).
+        """
+        def build() -> ca.Function:
+            interpolate = self.interpolant(model)
+            ends = [ca.SX.sym(f"e{i}", interpolate.size1_in(i)) for i in range(10)]
+            tau, h, t_n = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t_n")
+            p, l = ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741
+            q, _, _, v = interpolate(*ends, tau, h)
+            (q0, s0, _, v0, _), (q1, s1, _, v1, _) = ends[0:5], ends[5:10]
+            w0, w1 = model.contact_rates(q0, s0, v0, p), model.contact_rates(q1, s1, v1, p)
+            u = tau / h
+            s = ((2 * u**3 - 3 * u**2 + 1) * s0 + (u**3 - 2 * u**2 + u) * h * w0 + (-2 * u**3 + 3 * u**2) * s1
+                 + (u**3 - u**2) * h * w1)
+            # The load inside the step (the left end of a jump is the step's start, the right end its end).
+            t = t_n + tau * (1 - 2 * RIGHT_OF) + RIGHT_OF * h
+            a, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
+            return ca.Function("consistent_state", [*ends, tau, h, t_n, p, l], [q, s, N, v, a])
+
+        return model.artifact(("consistent-state", self.scheme_key()), build)
+
     def _event_probe(self, model: KneeModel) -> ca.Function:
         def build() -> ca.Function:
             interpolate = self.interpolant(model)
@@ -806,6 +911,11 @@ class SteppingSolver(Solver):
             return ca.Function("event_probe", [*ends, tau, h, p], [model.event_indicators(q, s, N, p)])
 
         return model.artifact(("event-probe", self.scheme_key()), build)
+
+    def converged_companion(self) -> SteppingSolver | None:
+        """For a method whose step is inexact by design (one linearisation), the same method with converged
+        steps, whose distance from it is part of its error estimate; None for a converged method."""
+        return None
 
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""

@@ -1,0 +1,128 @@
+"""Every one-step run's estimate of its own error, and the rule that no run is ``complete`` without one.
+
+A fixed-step run is marched again with twice and with four times the step (three quarters of the work
+again). The methods are of second order, where the difference of the first two is three times the error
+of the run (Richardson); where stick-slip friction or a jump of the load lowers the order that the
+three runs show, the estimate takes the order observed (:func:`step_doubling`). It is the largest
+error over the run, for the flexion and for every force (the contact force and each ligament's). An
+error-controlled run's estimate is its tolerance's (the local errors it accepted); the rule below
+applies to fixed steps, whose error nobody asked for.
+
+The rule (the same for every method): a fixed-step run whose estimated error exceeds
+:data:`FLEXION_LIMIT` in flexion or :data:`FORCE_LIMIT` of a force's peak is ``suspect``, with a line
+that names the estimate and the step that would meet the limits (the estimate falls as h^2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..solution import Record
+
+#: The largest estimated error in flexion (deg) a complete run may carry.
+FLEXION_LIMIT = 0.01
+#: The largest estimated error in a force, as a fraction of that force's peak magnitude.
+FORCE_LIMIT = 0.01
+#: The estimate is held against the limits times this margin (measured on the compare cases and the fuzz
+#: suite, docs/integrators.md: the estimate is within a factor 1.5 of the truth on the compare cases).
+MARGIN = 1.0
+#: The order of the one-step methods (Richardson's 2^p - 1 = 3), and the lowest observed order the estimate
+#: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then 3.3 times the
+#: difference of the runs).
+ORDER = 2
+MIN_ORDER = 0.4
+#: The rtol suggested beside a --dt: on the paper's case the error-controlled methods' flexion error is
+#: about 20 rtol deg and their force errors below 0.5 % of the peak at rtol 1e-3 (docs/integrators.md).
+SUGGESTED_RTOL = 1e-5
+
+
+@dataclass(frozen=True)
+class ErrorEstimate(Record):
+    """A run's estimate of its own error (``error_estimate`` in summary.json).
+
+    Attributes
+    ----------
+    method : str
+        ``step doubling`` (a fixed step, Richardson against the run at twice the step) or ``tolerance``
+        (error-controlled steps: the tolerances the local error was held to).
+    flexion_deg : float or None
+        The largest estimated error in flexion (deg) over the run; None where not estimated.
+    forces : dict of str to float
+        The largest estimated error of each force (N): ``contact_force`` and ``force_<ligament>``.
+    relative_force : float or None
+        The largest of the force errors as a fraction of that force's peak magnitude.
+    worst_force : str or None
+        The force it is.
+    rtol, atol : float or None
+        The tolerances of an error-controlled run.
+    order : float or None
+        Step doubling: the order observed in flexion (from the runs at twice and four times the step).
+    """
+
+    method: str
+    flexion_deg: float | None = None
+    forces: dict[str, float] = field(default_factory=dict)
+    relative_force: float | None = None
+    worst_force: str | None = None
+    rtol: float | None = None
+    atol: float | None = None
+    order: float | None = None
+
+
+def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
+    """The forces the rule looks at: the contact force and every ligament's."""
+    return [c for c in output_names if c == "contact_force" or c.startswith("force_")]
+
+
+def step_doubling(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
+                  pair: tuple[np.ndarray, np.ndarray] | None, peaks: np.ndarray,
+                  unseen: np.ndarray | None = None) -> ErrorEstimate:
+    """The estimate from the outputs of a run (``fine``) and of the run at twice its step (``coarse``) at the
+    same times, the runs at twice and four times the step at the same times (``pair``, for the observed order),
+    each output's peak magnitude over the fine run (``peaks``), and errors of each output that step doubling
+    cannot see, added (``unseen``).
+
+    The error of the fine run is ``max |fine - coarse| / (2^p - 1)`` with p the order observed in the
+    ratio of the two differences, within [:data:`MIN_ORDER`, :data:`ORDER`]: where friction's stick-slip
+    or a jump lowers the order, the estimate grows with it (at order 2 it is Richardson's third).
+    """
+    columns = list(names)
+    near = np.max(np.abs(fine - coarse), axis=0) if len(fine) else np.zeros(len(columns))
+    order = np.full(len(columns), float(ORDER))
+    if pair is not None:
+        far = np.max(np.abs(pair[0] - pair[1]), axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            observed = np.log2(far / near)
+        order = np.clip(np.where(np.isfinite(observed), observed, ORDER), MIN_ORDER, ORDER)
+    worst = near / (2**order - 1) + (unseen if unseen is not None else 0.0)
+    forces = {c: float(worst[columns.index(c)]) for c in force_columns(columns)}
+    relative = {c: forces[c] / max(float(peaks[columns.index(c)]), 1e-12) for c in forces}
+    worst_force = max(relative, key=lambda c: relative[c]) if relative else None
+    flexion = columns.index("flexion_deg")
+    return ErrorEstimate("step doubling", float(worst[flexion]), forces,
+                         relative[worst_force] if worst_force else None, worst_force, order=float(order[flexion]))
+
+
+def verdict(estimate: ErrorEstimate, dt: float, peaks: dict[str, float], advice: str | None = None) -> str | None:
+    """Why a fixed-step run with this estimate is not to be trusted, or None (within the limits); ``advice``
+    replaces the step that would meet the limits (a method whose error does not fall with h)."""
+    flexion = estimate.flexion_deg or 0.0
+    relative = estimate.relative_force or 0.0
+    over = max(flexion / (MARGIN * FLEXION_LIMIT), relative / (MARGIN * FORCE_LIMIT))
+    if not over > 1:
+        return None
+    parts = []
+    if flexion > MARGIN * FLEXION_LIMIT:
+        parts.append(f"{flexion:.3g} deg in flexion")
+    if relative > MARGIN * FORCE_LIMIT and estimate.worst_force is not None:
+        name = estimate.worst_force
+        parts.append(f"{estimate.forces[name]:.3g} N in {name} ({100 * relative:.2g} % of its peak "
+                     f"{peaks.get(name, float('nan')):.4g} N)")
+    needed = 0.8 * dt / np.sqrt(over)
+    advice = advice or (f"--dt {needed:.2g} (where this estimate, falling as h^2, meets them) or "
+                        f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
+    return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
+            f"{' and '.join(parts)}, beyond what a complete run may carry ({MARGIN * FLEXION_LIMIT:g} deg in flexion, "
+            f"{100 * MARGIN * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")
