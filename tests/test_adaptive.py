@@ -1,0 +1,162 @@
+"""Error-controlled steps (rtol, atol) for the one-step methods, and every fixed-step run's estimate of its
+own error: the error follows the tolerance, the period-2h mode stays out after step changes, events are
+located to 1e-9 s, the model's discontinuities are stepped to, and a step is checked one way however given."""
+
+import json
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.cli import main
+
+ONE_STEP = ("generalized-alpha", "hht", "newmark")
+PULL = {"load.direction": [0.0, 1.0], "load.peak": 2000.0}  # lifts off at 0.746 ms
+SHORT = {"simulation.t_end": 0.1}
+
+
+def _errors(sol: kd.Solution, ref: kd.Solution) -> tuple[float, float]:
+    """The largest errors in flexion (deg) and N (N) at the solution's output times (inside the reference's)."""
+    t = sol.t[sol.t <= ref.t[-1]]
+    n = len(t)
+    return (float(np.max(np.abs(sol["flexion_deg"][:n] - np.interp(t, ref.t, ref["flexion_deg"])))),
+            float(np.max(np.abs(sol.N[:n] - np.interp(t, ref.t, ref.N)))))
+
+
+@pytest.fixture(scope="module")
+def short(paper):
+    return paper.updated(SHORT)
+
+
+@pytest.fixture(scope="module")
+def short_reference(short):
+    return kd.simulate(short, method="idas", rtol=1e-11, atol=1e-13)
+
+
+@pytest.fixture(scope="module")
+def reference(paper):
+    return kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13)
+
+
+def test_the_error_is_proportional_to_rtol(paper, reference):
+    """Measured (the default case): flexion errors 1.7e-3 and 1.9e-5 deg at rtol 1e-4 and 1e-6, a slope of
+    0.98; IDAS's at the same rtol within a factor 10 (docs/integrators.md)."""
+    errors = {r: _errors(kd.simulate(paper, rtol=r), reference) for r in (1e-4, 1e-6)}
+    slope = np.log10(errors[1e-4][0] / errors[1e-6][0]) / 2
+    assert 0.6 <= slope <= 1.4, errors
+    slope_n = np.log10(errors[1e-4][1] / errors[1e-6][1]) / 2
+    assert 0.6 <= slope_n <= 1.4, errors
+    idas = _errors(kd.simulate(paper, method="idas", rtol=1e-6), reference)
+    assert idas[0] / 10 < errors[1e-6][0] < 10 * idas[0] and errors[1e-6][1] < 10 * idas[1]
+
+
+@pytest.mark.parametrize("method", ONE_STEP)
+def test_no_period_2h_mode_after_the_step_changes(short, short_reference, method):
+    """Every change of h restarts from the index-1 accelerations and N (generalized-alpha's abar shifted with
+    h): the steps change by a factor of 100 and more over the run, N stays smooth, the self-check passes."""
+    sol = kd.simulate(short, method=method, rtol=1e-6)
+    stats = sol.stats
+    assert sol.complete and stats.largest_step / stats.smallest_step > 15 and stats.rejected_steps > 0
+    assert stats.period_2h_amplitude < 3e-4 * np.max(np.abs(sol.N))
+    # the contact force at the output times: its second differences are the true force's (no alternation)
+    wiggle = np.abs(np.diff(sol.N, 2) - np.diff(short_reference.N, 2))
+    assert np.max(wiggle) < 5e-3, np.max(wiggle)  # N; fixed-step Newmark's mode alone is ~0.04 N at h = 1e-4 s
+
+
+@pytest.mark.parametrize("method", ONE_STEP)
+def test_events_are_located_to_1e_9_s_under_adaptive_steps(paper, method):
+    params = paper.updated(PULL)
+    ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13, on_failure="return")
+    sol = kd.simulate(params, method=method, rtol=1e-8, on_failure="return")
+    assert ref.termination.cause == sol.termination.cause == "lift-off"
+    assert abs(sol.termination.time - ref.termination.time) < 1e-9
+    assert abs(sol.termination.value) < 1e-6  # N at the located time (N)
+    assert sol.t[-1] < sol.termination.time
+
+
+def test_a_jump_of_the_load_between_output_times_is_a_step_end(paper):
+    """A rectangular pulse ending 0.4 of an output step after an output time: the steps end on the jump and
+    start again after it, so the error stays with the tolerance (a step across the jump would be off by
+    O(h) in everything after it)."""
+    params = paper.updated({"load.shape": "rectangular", "load.duration": 0.05004, "load.peak": 150.0,
+                            "simulation.t_end": 0.1})
+    model = kd.get_model(params)
+    jumps = model.discontinuities(params, 0.1)
+    assert [(d.time, d.jump) for d in jumps] == [(0.05004, True)]
+    ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13)
+    errors = [_errors(kd.simulate(params, rtol=r), ref)[0] for r in (1e-4, 1e-6)]
+    assert 0.6 <= np.log10(errors[0] / errors[1]) / 2 <= 1.4 and errors[1] < 1e-4, errors
+
+
+def test_error_controlled_runs_report_their_tolerances(short):
+    sol = kd.simulate(short, method="hht", rtol=1e-5, atol=1e-9)
+    assert sol.settings["dt"] is None and sol.settings["rtol"] == 1e-5
+    estimate = sol.summary()["error_estimate"]
+    assert estimate["method"] == "tolerance" and estimate["rtol"] == 1e-5 and estimate["atol"] == 1e-9
+    assert np.allclose(np.diff(sol.t), short["simulation.dt"])  # the output times: simulation.dt's grid
+
+
+@pytest.mark.parametrize("method", ONE_STEP)
+def test_a_fixed_step_estimates_its_own_error_within_a_factor_3(short, short_reference, method):
+    """The compare case's steps: step doubling (observed order) against the truth."""
+    for dt in (1e-4, 4e-4):
+        sol = kd.simulate(short, method=method, dt=dt)
+        flexion, _ = _errors(sol, short_reference)
+        estimate = sol.error_estimate
+        assert estimate.method == "step doubling" and 1 / 3 < estimate.flexion_deg / flexion < 3, (dt, estimate)
+        observed = kd.make_solver(method).observed_contact_force(np.asarray(sol.N))
+        n_error = np.max(np.abs(observed - np.interp(sol.t, short_reference.t, short_reference.N)))
+        assert 1 / 3 < estimate.forces["contact_force"] / n_error < 3
+
+
+def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_them(paper):
+    """A 3 ms, 3 kN pulse at 12 steps per pulse: 0.05 deg off; the line names the estimate and a --dt, and
+    that --dt gives a complete run whose error is within the limits."""
+    case = paper.updated({"load.peak": 3000.0, "load.duration": 0.003, "load.direction": [-0.3, -1.0],
+                          "simulation.t_end": 0.02, "simulation.dt": 2.5e-4})
+    sol = kd.simulate(case, on_failure="return")
+    assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
+    assert "error estimate" in sol.error and "--dt " in sol.error and "--rtol " in sol.error
+    dt = float(sol.error.split("--dt ")[1].split()[0])
+    ref = kd.simulate(case, method="idas", rtol=1e-10, atol=1e-12, dt=dt)
+    finer = kd.simulate(case, dt=dt)
+    assert finer.complete and _errors(finer, ref)[0] < 0.01
+
+
+def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
+    """simulate(dt=0.05) and --set simulation.dt=0.05 are refused alike (10 steps per pulse at least); a
+    tolerance out of range alike for every method; dt with rtol, and atol without rtol, refused."""
+    with pytest.raises(kd.OptionError, match="dt = 0.05: too coarse for the pulse"):
+        kd.simulate(dt=0.05)
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--set", "simulation.dt=0.05", "--no-plots"]) == 2
+    assert "simulation.dt = 0.05: too coarse for the pulse" in capsys.readouterr().err
+    for method in (*ONE_STEP, "idas"):
+        with pytest.raises(kd.OptionError, match=r"rtol must lie in \[1e-14, 1\)"):
+            kd.make_solver(method, rtol=1e-16)
+        with pytest.raises(SystemExit):
+            main(["simulate", "--method", method, "--rtol", "1e-16"])
+        assert "a tolerance must lie in [1e-14, 1)" in capsys.readouterr().err
+    with pytest.raises(kd.OptionError, match="dt is the fixed step, rtol asks for error-controlled steps"):
+        kd.make_solver("hht", dt=1e-4, rtol=1e-6)
+    with pytest.raises(kd.OptionError, match="atol = 1e-08 without rtol"):
+        kd.make_solver("newmark", atol=1e-8)
+    spec = tmp_path / "spec.toml"
+    spec.write_text('method = "newmark"\n[solver]\ndt = 0.05\n[grid]\n"friction.mu" = [0.01, 0.02]\n')
+    code = main(["sweep", str(spec), "--out", str(tmp_path / "sweep"), "--no-plots"])
+    out = capsys.readouterr()
+    assert code != 0 or "too coarse for the pulse" in (out.out + out.err) or _rows_say(tmp_path / "sweep")
+
+
+def _rows_say(folder) -> bool:
+    text = (folder / "cases.csv").read_text() if (folder / "cases.csv").exists() else ""
+    return "too coarse for the pulse" in text
+
+
+def test_the_command_line_takes_rtol_for_every_method(tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--t-end", "0.05", "--no-plots",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "tolerance"
+    assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
