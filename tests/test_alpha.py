@@ -107,8 +107,9 @@ def test_the_energy_the_damping_takes_vanishes_at_second_order(paper):
     frictionless = paper.updated({"friction.mu": 0.0})
     drift = {}
     for rho in (0.9, 0.7, 0.0):
-        drift[rho] = [np.max(np.abs(kd.simulate(frictionless, method="generalized-alpha", rho_inf=rho,
-                                                dt=h).energy_balance())) for h in (2e-4, 1e-4, 5e-5)]
+        # (rho_inf 0 at h = 2e-4 s is suspect: its error estimate is beyond the limits; the balance is measured)
+        drift[rho] = [np.max(np.abs(kd.simulate(frictionless, method="generalized-alpha", rho_inf=rho, dt=h,
+                                                on_failure="return").energy_balance())) for h in (2e-4, 1e-4, 5e-5)]
         assert np.all(np.log2(np.array(drift[rho][:-1]) / np.array(drift[rho][1:])) > 1.9), (rho, drift[rho])
     assert drift[0.0][-1] > drift[0.7][-1] > drift[0.9][-1]
 

@@ -57,7 +57,9 @@ def test_single_linearisation_does_not_converge(paper):
     opposite slip velocity, a distance 2 v_s that does not shrink with h. With mu = 0 the same
     step is second order (errors 1.1e-3, 2.8e-4, 7.0e-5 degrees at h = 2e-4, 1e-4, 5e-5 s)."""
     ref = kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
-    errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h), ref) for h in (2e-4, 1e-4, 5e-5)}
+    # suspect runs (the error estimate sees the 0.25 deg): measured all the same
+    errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h, on_failure="return"), ref)
+              for h in (2e-4, 1e-4, 5e-5)}
     orders = np.log2([errors[2e-4] / errors[1e-4], errors[1e-4] / errors[5e-5]])
     assert np.all(np.abs(orders) < 0.1)
     assert all(0.2 < e < 0.3 for e in errors.values())
@@ -66,5 +68,6 @@ def test_single_linearisation_does_not_converge(paper):
     assert converged[1e-4] < 1e-4 * errors[1e-4]
     frictionless = paper.updated({"friction.mu": 0.0})
     ref0 = kd.simulate(frictionless, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
-    e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h), ref0) for h in (2e-4, 1e-4)]
+    e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h, on_failure="return"), ref0)
+          for h in (2e-4, 1e-4)]
     assert np.log2(e0[0] / e0[1]) == pytest.approx(2, abs=0.15)

@@ -40,8 +40,9 @@ def test_compiled_newmark_matches_uncompiled(paper, model):
 
 @needs_compiler
 def test_compiled_linearised_matches_uncompiled(paper, model):
-    fast = kd.make_solver("newmark-linearised", compiled=True).solve(model, paper, t_end=0.05)
-    slow = kd.make_solver("newmark-linearised", compiled=False).solve(model, paper, t_end=0.05)
+    # suspect (its error, 0.25 deg, does not fall with h): the two are compared, not trusted
+    fast = kd.make_solver("newmark-linearised", compiled=True).solve(model, paper, t_end=0.05, on_failure="return")
+    slow = kd.make_solver("newmark-linearised", compiled=False).solve(model, paper, t_end=0.05, on_failure="return")
     assert fast.stats["compiled"]
     assert _relative_gap(fast.outputs, slow.outputs) <= 1e-12
 

@@ -29,8 +29,11 @@ def test_the_compliant_solution_tends_to_the_rigid_one_as_the_contact_stiffens(d
     a factor k^(-2/3) like the penetration (0.796 deg at the default 5.83e7)."""
     gaps = []
     for k in (1e9, 1e10, 1e11):
-        sol = kd.simulate(overrides={**COMPLIANT, "contact.stiffness": k})
-        assert sol.complete and not sol.events
+        # The stiffer contact's fast mode puts N beyond the 1 % a complete run may carry at h = 1e-4 s (its
+        # error estimate says so: suspect); the flexion, compared here, is within 1e-4 deg.
+        sol = kd.simulate(overrides={**COMPLIANT, "contact.stiffness": k}, on_failure="return")
+        assert sol.status in (kd.Status.COMPLETE, kd.Status.SUSPECT) and not sol.events
+        assert sol.error_estimate.flexion_deg < 1e-3
         gaps.append(float(np.max(np.abs(sol["flexion_deg"] - default_run["flexion_deg"]))))
     assert gaps[0] > gaps[1] > gaps[2] and gaps[2] < 0.01
     assert all(3.5 < a / b < 6.0 for a, b in zip(gaps, gaps[1:]))  # 10^(2/3) = 4.6 a decade
@@ -70,8 +73,10 @@ def test_a_pulse_away_from_the_femur_runs_on_through_contact_loss_and_re_contact
     # second order as h is refined (measured: 5.2e-6, 1.3e-6, 3.4e-7 s at h = 4e-4, 2e-4, 1e-4 s).
     errors = []
     for h in (4e-4, 2e-4, 1e-4):
-        sol = kd.simulate(paper.updated({**COMPLIANT, **PULL_AWAY}), dt=h)
-        assert sol.complete and [e.name for e in sol.events] == ["contact-loss", "re-contact"]
+        # (h = 4e-4 s is suspect: N's error estimate is beyond 1 % of its peak after the re-contact)
+        sol = kd.simulate(paper.updated({**COMPLIANT, **PULL_AWAY}), dt=h, on_failure="return")
+        assert sol.status in (kd.Status.COMPLETE, kd.Status.SUSPECT) and sol.t[-1] == pytest.approx(0.2)
+        assert [e.name for e in sol.events] == ["contact-loss", "re-contact"]
         errors.append(np.abs(np.array([e.time for e in sol.events]) - exact))
     for coarse, fine in zip(errors, errors[1:]):
         assert np.all(coarse / fine > 3.0)

@@ -182,7 +182,9 @@ seed = 3
     assert all(float(r["t_end"]) < 0.01 for r in pulled)  # the metrics of the part computed
     assert result.causes["parameter"] == sum(short) and result.causes["lift-off"] == len(pulled)
     assert result.invalid == sum(short) and result.unexpected == 0
-    assert all(r["status"] == "complete" for r, bad in zip(table, short) if not bad and r not in pulled)
+    # The others reach the end; a 0.5-3 ms pulse at 10-30 steps may be beyond the accuracy limits: suspect
+    others = [r for r, bad in zip(table, short) if not bad and r not in pulled]
+    assert all(r["status"] == "complete" or (r["status"], r["cause"]) == ("suspect", "accuracy") for r in others)
 
 
 def test_a_suspect_case_is_a_row_with_its_metrics(tmp_path):
