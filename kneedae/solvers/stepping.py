@@ -723,10 +723,15 @@ class SteppingSolver(Solver):
                     N_hi[row] = hi[row, 5]
             lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
             hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
-            state = self.consistent_state(model).map(len(times))
-            q, s, N, v, a = (np.array(o) for o in state(*lo_parts, *hi_parts, tau[None, :], h[None, :],
-                                                        node_t[None, k], run.init.p, run.init.l))
-            q, s, N, v, a = q.T, s.T, N.ravel(), v.T, a.T
+            mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
+            compiled = self._compiled_consistent(model) if self.settings.compiled else None
+            if compiled is not None:
+                out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
+                               np.empty((len(times), 12)))
+            else:
+                state = self.consistent_state(model).map(len(times))
+                out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
+            q, s, N, v, a = out[:, 0:3], out[:, 3:5], out[:, 5], out[:, 6:9], out[:, 9:12]
             q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
         else:
             q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
@@ -901,6 +906,18 @@ class SteppingSolver(Solver):
             return ca.Function("consistent_state", [*ends, tau, h, t_n, p, l], [q, s, N, v, a])
 
         return model.artifact(("consistent-state", self.scheme_key()), build)
+
+    def _compiled_consistent(self, model: KneeModel) -> codegen.ChunkedMap | None:
+        """:meth:`consistent_state` compiled over many times (one stacked output), or None without a compiler."""
+        def build() -> codegen.ChunkedMap | None:
+            f = self.consistent_state(model)
+            args = f.mx_in()
+            stacked = ca.Function("consistent_stacked", args, [ca.vertcat(*f.call(args))])
+            label = f"{self.name.replace('-', '_')}_consistent"
+            built = model.libraries.build(label, codegen.mapped_functions(stacked, label, 2))
+            return codegen.chunked_map(built, label) if built else None
+
+        return model.artifact(("consistent-compiled", self.scheme_key()), build)
 
     def _event_probe(self, model: KneeModel) -> ca.Function:
         def build() -> ca.Function:
