@@ -30,12 +30,15 @@ METHODS = ("generalized-alpha", "hht", "newmark")
 CASES = {"default": {}, "stick-slip (mu 0.043)": {"friction.mu": 0.043}, "2 s horizon": {"simulation.t_end": 2.0}}
 
 
-def timed(repeat: int, run):
+def timed(repeat: int, params: kd.Parameters, **options) -> tuple[kd.Solution, float]:
+    """The run and its least wall time of ``repeat`` (after a warm-up)."""
+    kd.simulate(params, on_failure="return", **options)
     best, out = np.inf, None
     for _ in range(repeat):
         start = time.perf_counter()
-        out = run()
+        out = kd.simulate(params, on_failure="return", **options)
         best = min(best, time.perf_counter() - start)
+    assert out is not None
     return out, best
 
 
@@ -65,9 +68,7 @@ def main() -> None:
         for method in ("idas", *METHODS):
             rows = []
             for rtol in RTOLS + FINER:
-                kd.simulate(params, method=method, rtol=rtol, on_failure="return")  # warm-up (compiled, cached)
-                sol, wall = timed(args.repeat, lambda: kd.simulate(params, method=method, rtol=rtol,
-                                                                    on_failure="return"))
+                sol, wall = timed(args.repeat, params, method=method, rtol=rtol)
                 flex, force = errors(sol, ref)
                 rows.append((flex, force, sol.steps, wall))
             table[method] = rows

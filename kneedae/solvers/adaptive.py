@@ -115,7 +115,7 @@ class AdaptiveMarcher:
             p, l, tol = ca.MX.sym("p", attempt.size1_in(2)), ca.MX.sym("l", attempt.size1_in(3)), ca.MX.sym("tol", 4)  # noqa: E741
             outs = attempt.mapaccum(f"{label}_attempts_{size}", size, [0], [0])(
                 c0, ca.repmat(t_stop, 1, size), ca.repmat(p, 1, size), ca.repmat(l, 1, size), ca.repmat(tol, 1, size))
-            functions[size] = ca.Function(f"{label}_controlled_{size}", [c0, t_stop, p, l, tol], outs)
+            functions[size] = ca.Function(f"{label}_controlled_{size}", [c0, t_stop, p, l, tol], list(outs))
         built = libraries.build(f"{label}_controlled", list(functions.values())) if compiled else None
         self.compiled = built is not None
         self._evaluators = ({size: codegen.Evaluator(built[f.name()]) for size, f in functions.items()}

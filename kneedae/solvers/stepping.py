@@ -467,12 +467,12 @@ class SteppingSolver(Solver):
         coarse = self._fixed_march(dataclasses.replace(run, grid=grid2))
         coarser = self._fixed_march(dataclasses.replace(run, grid=grid4))
         rows2, rows4 = np.searchsorted(grid, grid2), np.searchsorted(grid2, grid4)
-        common = int(min(coarse.rows, np.count_nonzero(rows2 < march.rows)))
-        common4 = int(min(coarser.rows, np.count_nonzero(rows4 < common)))
+        common = min(int(coarse.rows), int(np.count_nonzero(rows2 < march.rows)))
+        common4 = min(int(coarser.rows), int(np.count_nonzero(rows4 < common)))
         fine_y = observed(march.outputs[rows2[:common]])
         coarse_y = observed(coarse.outputs[:common]) if coarse.outputs is not None else fine_y
         pair = None
-        if coarser.outputs is not None and common4 >= 3:
+        if coarse.outputs is not None and coarser.outputs is not None and common4 >= 3:
             pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
         peaks = np.max(np.abs(march.outputs[:march.rows]), axis=0)
         # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
@@ -642,7 +642,7 @@ class SteppingSolver(Solver):
         x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
         times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
         restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
-        counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
+        counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
         nodes, worst_accepted = 1, 0.0
         at_start = self._terminal_at_start(run, init.g)
         event, failure, met = at_start, None, []
