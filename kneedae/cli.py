@@ -598,7 +598,7 @@ def _report_comparison(result: Any) -> None:
         if "failure" in row:
             print(f"{row['label']} {row['setting']} failed: {row['failure']}", file=sys.stderr)
     for label, orders in result.orders.items():
-        unit = "slope of log error against log rtol" if label.startswith("idas") else \
+        unit = "slope of log error against log rtol" if label.startswith("idas") or "error-controlled" in label else \
             "slope of log error against log h"
         text = ", ".join(f"{name} {'n/a' if value is None else f'{value:.2f}'}" for name, value in orders.items())
         print(f"observed order, {label}: {text} ({unit})")

@@ -47,14 +47,17 @@ class Variant:
 
     method: str
     options: tuple[tuple[str, Any], ...] = ()
+    controlled: bool = False  # a one-step method on error-controlled steps, run at each of CONTROLLED_RTOLS
 
     @property
     def label(self) -> str:
-        return " ".join([self.method] + [f"{k}={_number(v)}" for k, v in self.options])
+        return " ".join([self.method] + [f"{k}={_number(v)}" for k, v in self.options]
+                        + (["error-controlled"] if self.controlled else []))
 
     @property
     def adaptive(self) -> bool:
-        return self.method == "idas"
+        """Whether it is run at tolerances (IDAS, or a one-step method on error-controlled steps)."""
+        return self.method == "idas" or self.controlled
 
 
 def _number(value: Any) -> str:
@@ -68,7 +71,10 @@ DEFAULT_VARIANTS = (
     *(Variant("generalized-alpha", (("rho_inf", rho),)) for rho in (1.0, 0.9, 0.7, 0.6, 0.0)),
     *(Variant("hht", (("alpha", alpha),)) for alpha in (-0.05, -0.2, -1 / 3)),
     Variant("idas"),
+    *(Variant(m, controlled=True) for m in ("generalized-alpha", "hht", "newmark")),
 )
+#: The tolerances of the error-controlled rows (work against precision; atol = rtol / 100).
+CONTROLLED_RTOLS = (1e-3, 1e-4, 1e-5, 1e-6)
 #: Method families a user may pick with ``--methods``.
 FAMILIES = tuple(dict.fromkeys(v.method for v in DEFAULT_VARIANTS))
 
@@ -208,7 +214,10 @@ def _reference_check(model: KneeModel, params: Parameters, steps: Sequence[float
 
 def _plan(variants: Sequence[Variant], steps: Sequence[float], rtols: Sequence[float], idas_dt: float):
     for variant in variants:
-        if variant.adaptive:
+        if variant.controlled:  # output on simulation.dt's grid, which the reference's contains
+            for r in CONTROLLED_RTOLS:
+                yield variant, f"rtol={r:g}", r, {**dict(variant.options), "rtol": r, "atol": r * 1e-2}
+        elif variant.adaptive:
             for r in rtols:
                 yield variant, f"rtol={r:g}", r, {**dict(variant.options), "rtol": r, "atol": r * 1e-2, "dt": idas_dt}
         else:
@@ -252,8 +261,10 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
     dt = params["simulation.dt"]
     idas_dt = dt if abs(dt / fine - round(dt / fine)) < 1e-9 else fine  # IDAS output on the reference grid
     rows: list[dict] = []
+    on_grid = params if idas_dt == dt else params.updated({"simulation.dt": idas_dt})  # output on the reference's
     for variant, setting, value, options in _plan(variants, steps, rtols, idas_dt):
-        row = _row(model, params, frictionless, ref, variant.method, options)
+        case, still = (on_grid, on_grid.updated({"friction.mu": 0.0})) if variant.controlled else (params, frictionless)
+        row = _row(model, case, still, ref, variant.method, options)
         rows.append({"method": variant.method, "label": variant.label, "setting": setting, "value": value, **row})
     name = f"idas rtol={REFERENCE_RTOL:g} atol={REFERENCE_RTOL * 1e-2:g} on the h={fine:g} grid"
     return Comparison(rows, name, _reference_check(model, params, steps, ref), _orders(rows))
