@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,7 @@ def simulate(
     method: str = DEFAULT_METHOD,
     t_end: float | None = None,
     on_failure: OnFailure = "raise",
+    t_eval: Sequence[float] | None = None,
     **options: Any,
 ) -> Solution:
     """Run the impulse simulation.
@@ -110,8 +111,11 @@ def simulate(
     on_failure : {"raise", "return"}, default "raise"
         A run that stops short raises :class:`~kneedae.SimulationError` (with ``err.solution``),
         or returns its partial solution (``sol.status`` is ``stopped`` or ``failed``).
+    t_eval : sequence of float, optional
+        Output times, apart from the step (increasing from 0); default the grid of ``simulation.dt``.
     **options
-        Solver options, e.g. ``dt=5e-5`` for Newmark or ``rtol=1e-8`` for IDAS.
+        Solver options: ``dt=5e-5`` (a fixed step), ``rtol=1e-6`` (error-controlled steps, for every
+        method), ``rho_inf``, ``alpha``, ...
 
     Returns
     -------
@@ -134,4 +138,4 @@ def simulate(
         get_model(params).initial_pose(params)
     solver = make_solver(method, **options)
     # dt and t_end given here are checked as the parameter set's own are (Solver.prepare, schema.step_problem).
-    return solver.solve(get_model(params), params, t_end, on_failure=on_failure)
+    return solver.solve(get_model(params), params, t_end, on_failure=on_failure, t_eval=t_eval)

@@ -160,3 +160,23 @@ def test_the_command_line_takes_rtol_for_every_method(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "tolerance"
     assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
+
+
+@pytest.mark.parametrize("options", [{}, {"rtol": 1e-6}, {"method": "idas"}])
+def test_output_times_are_their_own_argument(short, options):
+    """t_eval sets the output times apart from the step: the same motion on a coarser set of times."""
+    every = kd.simulate(short, on_failure="return", **options)
+    times = every.t[::25]
+    sol = kd.simulate(short, t_eval=times, **options)
+    assert np.array_equal(sol.t, times) and sol.steps == every.steps
+    np.testing.assert_allclose(sol["flexion_deg"], every["flexion_deg"][::25], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sol.N, every.N[::25], rtol=0, atol=2e-3)  # a fixed step's N: index-1 there
+
+
+def test_bad_output_times_are_one_line(short):
+    for bad, needle in (([0.0], "at least two"), ([0.01, 0.02], "from 0"), ([0.0, 0.02, 0.01], "increasing"),
+                        ([0.0, float("nan")], "finite"), ("abc", "sequence of times")):
+        with pytest.raises(kd.OptionError, match=needle if needle != "finite" else "at least two finite"):
+            kd.simulate(short, t_eval=bad)
+    with pytest.raises(kd.OptionError, match="not at t_end"):
+        kd.simulate(short, t_eval=[0.0, 0.05], t_end=0.1)

@@ -29,7 +29,7 @@ from ..cache import default_cache
 from ..errors import OptionError
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
-from ..schema import TOLERANCE_RANGE, step_problem
+from ..schema import MAX_STEPS, TOLERANCE_RANGE, step_problem
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
 
 OnFailure = Literal["raise", "return"]
@@ -93,7 +93,10 @@ class Run:
     grid : (n + 1,) array
         Output times from 0 to ``t_end``.
     dt : float
-        The output step used.
+        The step used (``simulation.dt`` or the solver's ``dt``): a fixed-step method's step, the output
+        step of the others.
+    steps : (m + 1,) array or None
+        A fixed-step method's step grid where the output times (``t_eval``) are not it; None otherwise.
     """
 
     model: KneeModel
@@ -101,6 +104,7 @@ class Run:
     init: InitialState
     grid: np.ndarray
     dt: float
+    steps: np.ndarray | None = None
 
     @property
     def t_end(self) -> float:
@@ -245,7 +249,7 @@ class Solver(ABC):
     # --- the run ---------------------------------------------------------------------------
 
     def solve(self, model: KneeModel, params: Parameters, t_end: float | None = None, *,
-              on_failure: OnFailure = "raise") -> Solution:
+              on_failure: OnFailure = "raise", t_eval: Sequence[float] | np.ndarray | None = None) -> Solution:
         """Integrate from the consistent initial state to ``t_end`` (default ``simulation.t_end``).
 
         Parameters
@@ -258,6 +262,10 @@ class Solver(ABC):
             What a run that stops short does: raise :class:`~kneedae.SimulationError` (carrying
             the partial solution as ``err.solution``), or return that solution, whose ``status``
             is ``stopped`` (a model event) or ``failed`` (the solver).
+        t_eval : sequence of float, optional
+            The output times, apart from the step: increasing from 0 (the initial state) to the end (which
+            they set when ``t_end`` is not given); default the grid of ``dt``. A fixed step is sampled
+            there on the method's interpolant (a and N from the index-1 system there).
 
         Returns
         -------
@@ -266,7 +274,7 @@ class Solver(ABC):
         if on_failure not in ("raise", "return"):
             raise OptionError(f"on_failure must be 'raise' or 'return', got {on_failure!r}")
         start = time.perf_counter()
-        run = self.prepare(model, params, t_end)
+        run = self.prepare(model, params, t_end, t_eval)
         sol = self._solution(run, self.march(run), start)
         if sol.termination is not None and on_failure == "raise":
             raise sol.termination.error(sol)
@@ -284,9 +292,13 @@ class Solver(ABC):
         """
         return [self.solve(model, params, t_end, on_failure="return") for params in cases]
 
-    def prepare(self, model: KneeModel, params: Parameters, t_end: float | None = None) -> Run:
+    def prepare(self, model: KneeModel, params: Parameters, t_end: float | None = None,
+                t_eval: Sequence[float] | np.ndarray | None = None) -> Run:
         """The consistent initial state and the output grid of a run."""
         model.check(params)
+        times = None if t_eval is None else output_times(t_eval, t_end)
+        if times is not None and t_end is None:
+            t_end = float(times[-1])
         dt = self.settings.dt if self.settings.dt is not None else params["simulation.dt"]
         if t_end is not None and not (isinstance(t_end, (int, float)) and 0 < t_end < math.inf):
             raise OptionError(f"t_end = {t_end!r}: must be positive and finite")
@@ -297,7 +309,10 @@ class Solver(ABC):
             if problem is not None:
                 key, reason = problem
                 raise OptionError(f"{key} = {dt if key == 'dt' else t_end!r}: {reason}")
-        return Run(model, params, model.initial_state(params), time_grid(t_end, dt), dt)
+        grid = time_grid(t_end, dt)
+        if times is None:
+            return Run(model, params, model.initial_state(params), grid, dt)
+        return Run(model, params, model.initial_state(params), times, dt, steps=grid)
 
     @abstractmethod
     def march(self, run: Run) -> March:
@@ -413,6 +428,22 @@ class Solver(ABC):
         this one cannot.
         """
         raise OptionError(no_differentiable_march(self.name))
+
+
+def output_times(t_eval: Sequence[float] | np.ndarray, t_end: float | None) -> np.ndarray:
+    """``t_eval`` checked as output times: finite, strictly increasing from 0 to ``t_end`` (when given)."""
+    try:
+        times = np.array(t_eval, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise OptionError(f"t_eval must be a sequence of times in s, got {t_eval!r}") from None
+    if len(times) < 2 or not np.all(np.isfinite(times)) or times[0] != 0 or np.any(np.diff(times) <= 0):
+        raise OptionError("t_eval must hold at least two finite times, increasing strictly from 0 "
+                          f"(the initial state), got {np.array2string(times, threshold=6)}")
+    if t_end is not None and times[-1] != t_end:
+        raise OptionError(f"t_eval ends at {times[-1]:g} s, not at t_end = {t_end:g} s")
+    if len(times) > MAX_STEPS:
+        raise OptionError(f"t_eval holds {len(times):,} times, more than the limit of {MAX_STEPS:,}")
+    return times
 
 
 def _seal(array: np.ndarray | None) -> None:

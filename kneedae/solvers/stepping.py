@@ -442,7 +442,21 @@ class SteppingSolver(Solver):
                                                  atol=self.settings.atol if self.settings.atol is not None
                                                  else DEFAULT_ATOL)
             return march
-        return self._estimated(run, self._fixed_march(run))
+        if run.steps is None:
+            return self._estimated(run, self._fixed_march(run))
+        on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
+        return self._resampled(run, on_steps, self._estimated(on_steps, self._fixed_march(on_steps)))
+
+    def _resampled(self, run: Run, on_steps: Run, march: March) -> March:
+        """A fixed-step march (on ``on_steps``' grid) sampled at ``run``'s output times up to where it got."""
+        node_t = on_steps.grid[:march.rows]
+        node_x = np.column_stack([march.q[:march.rows], march.s[:march.rows], march.N[:march.rows],
+                                  march.v[:march.rows], march.a[:march.rows]])
+        end = march.event.time if march.event is not None else float(node_t[-1])
+        rows = max(int(np.searchsorted(run.grid, end, side="right" if march.event is None else "left")), 1)
+        q, s, N, v, a = self._states_at(run, node_t, node_x, node_x, {}, run.grid[:rows])
+        return dataclasses.replace(march, rows=rows, q=q, s=s, N=N, v=v, a=a, outputs=None, series={},
+                                   load_work=None, friction_work=None, damping_work=None)
 
     def _estimated(self, run: Run, march: March) -> March:
         """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at twice
@@ -698,6 +712,36 @@ class SteppingSolver(Solver):
         counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
         return self._sampled(run, node_t, node_x, node_g, restored, counts, event, failure, met)
 
+    def _states_at(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, hi: np.ndarray,
+                   restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(q, s, N, v, a)`` at ``times`` (from 0, inside the nodes) on :meth:`consistent_state` between the
+        nodes ``node_t`` with states ``node_x`` (each interval starting there) and ``hi`` (ending there)."""
+        model = run.model
+        if len(node_t) < 2:
+            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
+            return q, s, N.ravel(), v, a
+        k = np.clip(np.searchsorted(node_t, times, side="left") - 1, 0, len(node_t) - 2)
+        h = node_t[k + 1] - node_t[k]
+        tau = np.clip(times - node_t[k], 0.0, h)
+        N_lo = self.observed_contact_force(node_x[:, 5])
+        N_hi = N_lo.copy()
+        for row in restored:
+            if row < len(N_hi):
+                N_hi[row] = hi[row, 5]
+        lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
+        hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
+        mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
+        compiled = self._compiled_consistent(model) if self.settings.compiled else None
+        if compiled is not None:
+            out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
+                           np.empty((len(times), 12)))
+        else:
+            state = self.consistent_state(model).map(len(times))
+            out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
+        q, s, N, v, a = out[:, 0:3], out[:, 3:5], out[:, 5], out[:, 6:9], out[:, 9:12]
+        q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
+        return q, s, N, v, a
+
     def _sampled(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, node_g: np.ndarray,
                  restored: dict[int, np.ndarray], counts: dict, event: Located | None, failure: Failure | None,
                  met: list[Located]) -> March:
@@ -711,31 +755,7 @@ class SteppingSolver(Solver):
         # Output times inside the run: up to its end, or before an event (the step holding it included).
         rows = int(np.searchsorted(run.grid, end, side="right" if event is None else "left"))
         rows = max(rows, 1)
-        times = run.grid[:rows]
-        if len(node_t) > 1:
-            k = np.clip(np.searchsorted(node_t, times, side="left") - 1, 0, len(node_t) - 2)
-            h = node_t[k + 1] - node_t[k]
-            tau = np.clip(times - node_t[k], 0.0, h)
-            N_lo = self.observed_contact_force(node_x[:, 5])
-            N_hi = N_lo.copy()
-            for row in restored:
-                if row < len(N_hi):
-                    N_hi[row] = hi[row, 5]
-            lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
-            hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
-            mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
-            compiled = self._compiled_consistent(model) if self.settings.compiled else None
-            if compiled is not None:
-                out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
-                               np.empty((len(times), 12)))
-            else:
-                state = self.consistent_state(model).map(len(times))
-                out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
-            q, s, N, v, a = out[:, 0:3], out[:, 3:5], out[:, 5], out[:, 6:9], out[:, 9:12]
-            q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
-        else:
-            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
-            N = N.ravel()
+        q, s, N, v, a = self._states_at(run, node_t, node_x, hi, restored, run.grid[:rows])
         steps = np.diff(node_t)
         steps = steps[steps > 0]
         breaks = tuple(sorted(restored))
