@@ -209,6 +209,7 @@ class Solution:
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
     damping_work: np.ndarray | None = None
     error_estimate: Record | None = None
+    evaluator: Any = field(default=None, repr=False, compare=False)  # (solution, times) -> outputs, the solver's
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
@@ -245,6 +246,36 @@ class Solution:
             return self.outputs[:, self.output_names.index(name)]
         except ValueError:
             raise KeyError(name) from None
+
+    def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
+        """The outputs at times ``t`` inside the run, on the solver's own interpolant between the output times
+        (a one-step method's: Newmark's quadratic, generalised-alpha's cubic Hermite in q and v; IDAS's
+        cubic Hermite), as IDAS's and the event location read them.
+
+        Parameters
+        ----------
+        t : float or array of float
+            Times (s) within ``[t[0], t[-1]]``.
+        name : str, optional
+            One output (``"flexion_deg"``, ``"force_MC"``, ...); default every output, columns by
+            :attr:`output_names`.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(m, k)`` outputs, or the ``(m,)`` column of ``name``.
+        """
+        if self.evaluator is None:
+            raise ValueError("this solution carries no interpolant (it was not made by a solver)")
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        if times.size == 0 or not np.all((times >= self.t[0]) & (times <= self.t[-1])):
+            raise ValueError(f"evaluate: times must lie within the run [{self.t[0]:g}, {self.t[-1]:g}] s")
+        out = np.asarray(self.evaluator(self, times))
+        if name is None:
+            return out
+        if name not in self.output_names:
+            raise KeyError(name)
+        return out[:, self.output_names.index(name)]
 
     def truncated(self, n: int) -> Solution:
         """The first ``n`` rows, as a new Solution."""

@@ -180,3 +180,20 @@ def test_bad_output_times_are_one_line(short):
             kd.simulate(short, t_eval=bad)
     with pytest.raises(kd.OptionError, match="not at t_end"):
         kd.simulate(short, t_eval=[0.0, 0.05], t_end=0.1)
+
+
+@pytest.mark.parametrize("method", ["generalized-alpha", "newmark", "idas"])
+def test_evaluate_reads_the_solution_on_its_interpolant(paper, method):
+    """At its output times evaluate() gives the outputs; between them the motion to the method's own error
+    (IDAS at rtol 1e-11 as the truth: generalized-alpha's and Newmark's 2e-5 deg at h = 1e-4 s)."""
+    case = paper.updated({"simulation.t_end": 0.05})
+    sol = kd.simulate(case, method=method)
+    # (Newmark's N as its results are read: without its period-2h mode, the (1, 2, 1)/4 filter)
+    same = [i for i, c in enumerate(sol.output_names) if method != "newmark" or not c.startswith(("contact_f", "fric"))]
+    np.testing.assert_allclose(sol.evaluate(sol.t)[:, same], sol.outputs[:, same], rtol=1e-12, atol=1e-12)
+    middle = sol.t[:-1] + 0.5 * np.diff(sol.t)
+    truth = kd.simulate(case, method="idas", rtol=1e-11, atol=1e-13, t_eval=np.append(0.0, middle))
+    gap = np.max(np.abs(sol.evaluate(middle, "flexion_deg") - truth["flexion_deg"][1:]))
+    assert gap < (2e-5 if method != "idas" else 1e-6), gap
+    with pytest.raises(ValueError, match="within the run"):
+        sol.evaluate([0.06])

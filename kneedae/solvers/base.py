@@ -14,6 +14,7 @@ dataclasses (:class:`Settings`), complete by construction, so ``settings`` in su
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from abc import ABC, abstractmethod
@@ -339,7 +340,7 @@ class Solver(ABC):
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
             params=run.params, method=self.name, settings=settings, stats=march.stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
-            error_estimate=march.error_estimate,
+            error_estimate=march.error_estimate, evaluator=functools.partial(self._evaluate, run.model),
             series={k: v[:n] for k, v in march.series.items()}, **extras,
         )
 
@@ -397,6 +398,12 @@ class Solver(ABC):
         """
         return model.artifact("hermite-interpolant", lambda: _hermite(model))
 
+    def _evaluate(self, model: KneeModel, solution: Solution, times: np.ndarray) -> np.ndarray:
+        """Every output at ``times`` on :meth:`interpolant` between ``solution``'s output times."""
+        q, s, N, v = self._sample_on(model, solution, times)
+        p, l = model.parameter_vector(solution.params), model.reference_lengths(solution.params)  # noqa: E741
+        return np.array(model.outputs(q, s, N, v, times[None, :], p, l)).T
+
     def observed_contact_force(self, N: Any) -> Any:
         """The contact force as this solver's results should be read (a row of N, numpy or CasADi)."""
         return N
@@ -405,6 +412,9 @@ class Solver(ABC):
         """``(q, s, N, v)`` of ``solution`` at ``times`` inside it (each k x m), by :meth:`interpolant`."""
         if solution.method != self.name:
             raise OptionError(f"a {solution.method} solution cannot be sampled as {self.name} sees it")
+        return self._sample_on(solution_model(solution), solution, times)
+
+    def _sample_on(self, model: KneeModel, solution: Solution, times: np.ndarray) -> tuple[np.ndarray, ...]:
         grid = solution.t
         times = np.asarray(times, dtype=float)
         k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, max(len(grid) - 2, 0))
@@ -412,7 +422,7 @@ class Solver(ABC):
         N = self.observed_contact_force(np.asarray(solution.N))
         ends = [(x[k].T, x[k + 1].T) for x in (solution.q, solution.s, N[:, None], solution.v, solution.a)]
         args = [e[0] for e in ends] + [e[1] for e in ends] + [(times - grid[k])[None, :], h[None, :]]
-        interpolate = self.interpolant(solution_model(solution))
+        interpolate = self.interpolant(model)
         return tuple(np.array(x) for x in interpolate.map(len(times))(*args))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
