@@ -207,7 +207,7 @@ def _out_option(parser: Any, default: str = "results") -> None:
 def _time_options(parser: Any) -> None:
     """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
     for flag, metavar, text in (("--dt", "H", "step size in s; sets simulation.dt (default 1e-4); the output "
-                                                "grid for IDAS"),
+                                                "grid for IDAS and for error-controlled steps (--rtol)"),
                                 ("--t-end", "T", "end time in s; sets simulation.t_end (default 0.2)")):
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
 
