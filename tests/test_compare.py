@@ -24,7 +24,11 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     text = (tmp_path / "compare.csv").read_text()
     assert text.splitlines()[0] == HEADER == ",".join(COLUMNS)
     rows = list(csv.DictReader(text.splitlines()))
-    assert [r["method"] for r in rows] == ["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
+    # then the error-controlled rows of each family named, at rtol 1e-3 to 1e-6
+    assert [r["method"] for r in rows] == (["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
+                                           + ["generalized-alpha"] * 4 + ["newmark"] * 4)
+    controlled = [float(r["max_flexion_error_deg"]) for r in rows[14:18]]
+    assert all(a > b for a, b in zip(controlled, controlled[1:]))  # the error falls with rtol
     assert [r["setting"] for r in rows[2:4]] == ["rho_inf=1 h=0.0002", "rho_inf=1 h=0.0001"]
     newmark = [float(r["max_flexion_error_deg"]) for r in rows[:2]]
     assert newmark[0] > newmark[1] > 0
@@ -36,6 +40,7 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"
     assert "observed order, newmark: flexion" in proc.stdout and "reference: idas rtol=1e-12" in proc.stdout
     assert "observed order, generalized-alpha rho_inf=0.6: flexion" in proc.stdout
+    assert "observed order, generalized-alpha error-controlled: flexion" in proc.stdout
 
 
 def test_bad_step_list_is_one_line(tmp_path):
