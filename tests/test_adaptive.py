@@ -11,6 +11,8 @@ import kneedae as kd
 from kneedae.cli import main
 
 ONE_STEP = ("generalized-alpha", "hht", "newmark")
+#: The same, the two besides the default in the slow set (the fast suite's minute).
+ONE_STEP_FAST = ("generalized-alpha", *(pytest.param(m, marks=pytest.mark.slow) for m in ONE_STEP[1:]))
 PULL = {"load.direction": [0.0, 1.0], "load.peak": 2000.0}  # lifts off at 0.746 ms
 SHORT = {"simulation.t_end": 0.1}
 
@@ -63,7 +65,7 @@ def test_no_period_2h_mode_after_the_step_changes(short, short_reference, method
     assert np.max(wiggle) < 5e-3, np.max(wiggle)  # N; fixed-step Newmark's mode alone is ~0.04 N at h = 1e-4 s
 
 
-@pytest.mark.parametrize("method", ONE_STEP)
+@pytest.mark.parametrize("method", ONE_STEP_FAST)
 def test_events_are_located_to_1e_9_s_under_adaptive_steps(paper, method):
     params = paper.updated(PULL)
     ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13, on_failure="return")
@@ -96,7 +98,7 @@ def test_error_controlled_runs_report_their_tolerances(short):
     assert np.allclose(np.diff(sol.t), short["simulation.dt"])  # the output times: simulation.dt's grid
 
 
-@pytest.mark.parametrize("method", ONE_STEP)
+@pytest.mark.parametrize("method", ONE_STEP_FAST)
 def test_a_fixed_step_estimates_its_own_error_within_a_factor_3(short, short_reference, method):
     """The compare case's steps: step doubling (observed order) against the truth."""
     for dt in (1e-4, 4e-4):
@@ -197,3 +199,21 @@ def test_evaluate_reads_the_solution_on_its_interpolant(paper, method):
     assert gap < (2e-5 if method != "idas" else 1e-6), gap
     with pytest.raises(ValueError, match="within the run"):
         sol.evaluate([0.06])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [{}, {"friction.mu": 0.043}], ids=["default", "stick-slip"])
+def test_every_method_means_by_rtol_what_idas_means(paper, case):
+    """studies/integrators_benchmark.py's targets on the default and a stick-slip case: the flexion error's
+    slope against rtol over 1e-3 to 1e-6 within 0.6-1.4 and, for the damped methods, the flexion and N errors
+    within a factor 10 of IDAS's at the same rtol (Newmark: 13 at rtol 1e-6 on the default case)."""
+    params = paper.updated(case)
+    truth = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13)
+    rtols = (1e-3, 1e-4, 1e-5, 1e-6)
+    idas = [_errors(kd.simulate(params, method="idas", rtol=r), truth) for r in rtols]
+    for method in ONE_STEP:
+        mine = [_errors(kd.simulate(params, method=method, rtol=r, on_failure="return"), truth) for r in rtols]
+        slope = np.polyfit(np.log10(rtols), np.log10([m[0] for m in mine]), 1)[0]
+        assert 0.6 <= slope <= 1.4, (method, slope)
+        ratios = [m[k] / i[k] for m, i in zip(mine, idas) for k in (0, 1)]
+        assert max(ratios) <= (10 if method != "newmark" else 15) and min(ratios) >= 0.1, (method, ratios)
