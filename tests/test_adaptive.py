@@ -217,3 +217,14 @@ def test_every_method_means_by_rtol_what_idas_means(paper, case):
         assert 0.6 <= slope <= 1.4, (method, slope)
         ratios = [m[k] / i[k] for m, i in zip(mine, idas) for k in (0, 1)]
         assert max(ratios) <= (10 if method != "newmark" else 15) and min(ratios) >= 0.1, (method, ratios)
+
+
+def test_many_cases_on_error_controlled_steps_are_each_run_alone(short):
+    """solve_many (the sweep's) with rtol: each case its own steps, the numbers of solve."""
+    model = kd.get_model(short)
+    cases = [short.updated({"friction.mu": mu}) for mu in np.linspace(0.01, 0.03, 9)]
+    solver = kd.make_solver("generalized-alpha", rtol=1e-5)
+    many = solver.solve_many(model, cases)
+    alone = [solver.solve(model, case, on_failure="return") for case in cases]
+    assert all(np.array_equal(a.outputs, b.outputs) and a.steps == b.steps for a, b in zip(many, alone))
+    assert len({s.steps for s in many}) > 1

@@ -545,6 +545,8 @@ class SteppingSolver(Solver):
         out: list[Solution | None] = [None] * len(runs)
         groups: dict[bytes, list[int]] = {}
         for i, run in enumerate(runs):
+            if self.settings.adaptive:  # error-controlled steps differ from run to run: each alone
+                break
             if len(run.grid) > 1 and not load_jumps(run.model, run.params, run.t_end) and \
                     self._terminal_at_start(run, run.init.g) is None:
                 groups.setdefault(run.grid.tobytes(), []).append(i)
