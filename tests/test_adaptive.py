@@ -145,14 +145,10 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
         kd.make_solver("newmark", atol=1e-8)
     spec = tmp_path / "spec.toml"
     spec.write_text('method = "newmark"\n[solver]\ndt = 0.05\n[grid]\n"friction.mu" = [0.01, 0.02]\n')
-    code = main(["sweep", str(spec), "--out", str(tmp_path / "sweep"), "--no-plots"])
-    out = capsys.readouterr()
-    assert code != 0 or "too coarse for the pulse" in (out.out + out.err) or _rows_say(tmp_path / "sweep")
-
-
-def _rows_say(folder) -> bool:
-    text = (folder / "cases.csv").read_text() if (folder / "cases.csv").exists() else ""
-    return "too coarse for the pulse" in text
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "sweep"), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "solver.dt" in err and "too coarse for the pulse" in err and err.count("\n") == 1
+    assert not (tmp_path / "sweep" / "cases.csv").exists()
 
 
 def test_the_command_line_takes_rtol_for_every_method(tmp_path):

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..api import get_model, make_solver
-from ..errors import ParameterError
+from ..errors import OptionError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution, Status
@@ -180,7 +180,7 @@ def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, lig
         params = apply_overrides(base, overrides)
         # The initial pose is checked (ParameterError) here too; a run that stops short is returned.
         return case_row(overrides, ligaments, solver.solve(get_model(params), params, on_failure="return"))
-    except ParameterError as err:
+    except (ParameterError, OptionError) as err:  # OptionError: the solver's step does not fit this case
         return case_row(overrides, ligaments, None, ("parameter", str(err)))
     except Exception as err:  # noqa: BLE001 - a bug must not cost the other cases; it is counted and reported
         return case_row(overrides, ligaments, None, ("exception", f"{type(err).__name__}: {err}"))

@@ -21,7 +21,7 @@ import numpy as np
 from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..parameters import Parameters, apply_overrides, preset, tomllib
-from ..schema import field_of, read_float
+from ..schema import field_of, read_float, step_problem
 from .sampling import Bad, Distribution, draw, parse_distribution
 from .store import read_bounded
 
@@ -254,6 +254,11 @@ def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str 
             raise bad(key, data[key], f"unknown key; a spec has {', '.join(SPEC_KEYS)}")
     base = _base(data, Path(base_dir), bad, source)
     method, solver = _solver(data, bad)
+    if solver.get("dt") is not None:  # the step against the base case, as simulate(dt=...) checks it
+        problem = step_problem(float(solver["dt"]), base["simulation.t_end"], base["load.duration"],
+                               len(base.ligament_names))
+        if problem is not None:
+            raise bad("solver.dt" if problem[0] == "dt" else "solver", solver["dt"], problem[1])
     chunk = data.get("chunk", DEFAULT_CHUNK)
     if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
         raise bad("chunk", chunk, "expected a whole number >= 1")
