@@ -511,6 +511,44 @@ def event_crossings(events: Sequence[Event], G: np.ndarray) -> np.ndarray:
     return out
 
 
+def scan_events(events: Sequence[Event], G: np.ndarray, first: int,
+                locate: Callable[[int, list[int]], Located]) -> tuple[list[Located], tuple[int, Located] | None]:
+    """The model's events in consecutive steps, the one search every solver runs.
+
+    Parameters
+    ----------
+    events : sequence of Event
+        The model's events, in the order of its indicators.
+    G : (k + 1, m) array
+        The indicators at the start of step ``first`` and at the end of each of the k steps that follow.
+    first : int
+        The number of the first step.
+    locate : callable
+        ``locate(step, indices)``: the earliest of the events ``indices`` inside that step, located on the
+        solver's own dense output.
+
+    Returns
+    -------
+    found : list of Located
+        The non-terminal events, each located, up to the first terminal one, in time order.
+    terminal : (int, Located) or None
+        The first terminal event: its step and where it is.
+    """
+    crossed = event_crossings(events, G)
+    terminal = np.array([e.terminal for e in events], dtype=bool)
+    found: list[Located] = []
+    for j in np.flatnonzero(np.any(crossed, axis=1)):
+        step = first + int(j)
+        stop = None
+        if np.any(crossed[j] & terminal):
+            stop = locate(step, [int(i) for i in np.flatnonzero(crossed[j] & terminal)])
+        met = [locate(step, [int(i)]) for i in np.flatnonzero(crossed[j] & ~terminal)]
+        found += sorted((e for e in met if stop is None or e.time <= stop.time), key=lambda e: e.time)
+        if stop is not None:
+            return found, (step, stop)
+    return found, None
+
+
 def locate_crossing(f: Callable[[float], float], a: float, b: float, direction: int) -> float:
     """Where ``f`` crosses zero in [a, b] in ``direction`` (-1: falling, +1: rising), by :func:`crossing`."""
     return crossing(f if direction < 0 else (lambda x: -f(x)), a, b)

@@ -82,8 +82,8 @@ from .base import (
     Settings,
     Solver,
     component,
-    event_crossings,
     locate_crossing,
+    scan_events,
 )
 
 N_X = 10  # q (3), s (2), v (3), w (2)
@@ -448,19 +448,12 @@ class IdasSolver(Solver):
         rows = np.arange(first - 1, stop)
         _, N, _ = dae.post_on_grid(X[:, rows], run.grid[rows], P, bool(self.settings.compiled))
         g = np.array(run.model.event_indicators(X[0:3, rows], X[3:5, rows], N, run.init.p)).T
-        events = run.model.events
-        crossed = event_crossings(events, g)
-        found: list[Located] = []
-        for j in np.flatnonzero(np.any(crossed, axis=1)):
-            k = int(rows[j])  # the interval from row k to row k + 1
-            located = [self._locate(run, dae, X, k, int(i), P) for i in np.flatnonzero(crossed[j])]
-            terminal = [e for e in located if events[e.index].terminal]
-            stop_at = min((e.time for e in terminal), default=np.inf)
-            found += sorted((e for e in located if not events[e.index].terminal and e.time <= stop_at),
-                            key=lambda e: e.time)
-            if terminal:
-                return found, min(terminal, key=lambda e: e.time)
-        return found, None
+
+        def locate(step: int, indices: list[int]) -> Located:  # the interval from grid row step to step + 1
+            return min((self._locate(run, dae, X, step, i, P) for i in indices), key=lambda e: e.time)
+
+        found, terminal = scan_events(run.model.events, g, first - 1, locate)
+        return found, None if terminal is None else terminal[1]
 
     def _locate(self, run: Run, dae: _Dae, X: np.ndarray, k: int, index: int, P: np.ndarray) -> Located:
         """Event ``index``, which occurs between grid rows k and k + 1, located on the Hermite interpolant."""

@@ -50,9 +50,9 @@ from .base import (
     Settings,
     Solver,
     component,
-    event_crossings,
     load_jumps,
     locate_crossing,
+    scan_events,
     with_breaks,
 )
 
@@ -824,23 +824,14 @@ class SteppingSolver(Solver):
                 end: int) -> tuple[list[Located], tuple[int, Located] | None]:
         """The events in steps (checked, end]: the non-terminal ones, each located inside its step, and the
         first terminal one (its step and where it is located), before which they happened."""
-        events = run.model.events
         before = g[checked - 1] if checked > 0 else g0
-        crossed = event_crossings(events, np.vstack([before, g[checked:end]]))
-        terminal_steps = np.flatnonzero(np.any(crossed[:, [e.terminal for e in events]], axis=1))
-        terminal = None
-        if terminal_steps.size:
-            k = checked + int(terminal_steps[0])  # the step from row k to row k + 1
-            terminal = k, self._locate(run, states, k, crossed[k - checked] & np.array([e.terminal for e in events]))
-        found = []
-        for j, i in zip(*np.nonzero(crossed)):
-            k = checked + int(j)
-            if events[i].terminal or (terminal is not None and k > terminal[0]):
-                continue
-            located = self._locate_one(run, states, k, int(i))
-            if terminal is None or located.time <= terminal[1].time:
-                found.append(located)
-        return found, terminal
+
+        def locate(step: int, indices: list[int]) -> Located:
+            if len(indices) == 1 and not run.model.events[indices[0]].terminal:
+                return self._locate_one(run, states, step, indices[0])
+            return self._locate(run, states, step, np.isin(np.arange(len(run.model.events)), indices))
+
+        return scan_events(run.model.events, np.vstack([before, g[checked:end]]), checked, locate)
 
     def _terminal_at_start(self, run: Run, g0: np.ndarray) -> Located | None:
         """A terminal event whose indicator is already at or past zero at t = 0 (the run cannot start)."""
