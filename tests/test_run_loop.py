@@ -26,8 +26,8 @@ def march(grid):
     """The dummy run: events located on the dense output by the solvers' own regula falsi."""
     def locate(step, indices):
         a, b = grid[step], grid[step + 1]
-        found = [Located(i, locate_crossing(lambda t: float(indicators(t)[0, i]), a, b, EVENTS[i].direction), 0.0)
-                 for i in indices]
+        found = [Located(i, locate_crossing(lambda t, i=i: float(indicators(t)[0, i]), a, b, EVENTS[i].direction),
+                         0.0) for i in indices]
         return min(found, key=lambda e: e.time)
 
     return scan_events(EVENTS, indicators(grid), 0, locate)
@@ -45,7 +45,7 @@ def test_events_on_a_dummy_problem_are_found_in_order_and_located_to_round_off(h
 
 
 def test_a_non_terminal_event_after_the_terminal_one_in_its_step_is_dropped():
-    grid = np.array([0.0, 1.2, 2.2, 3.0])  # the second step holds pi / 2 (stop) and 2 pi / 3 (up) after it
+    grid = np.array([0.1, 1.2, 2.2, 3.0])  # the second step holds pi / 2 (stop) and 2 pi / 3 (up) after it
     found, (step, stop) = march(grid)
     assert step == 1 and [EVENTS[e.index].name for e in found] == ["down"]
     assert all(e.time <= stop.time for e in found)
