@@ -480,15 +480,21 @@ def _compiled_outputs(model: KneeModel) -> codegen.ChunkedMap | None:
     return codegen.chunked_map(built, "outputs") if built else None
 
 
+def hermite(x0: Any, d0: Any, x1: Any, d1: Any, tau: Any, h: Any) -> Any:
+    """The cubic Hermite interpolant at ``tau`` in a step of ``h`` from values ``x0``, ``x1`` and slopes ``d0``,
+    ``d1`` at its ends (numpy or CasADi): the one every solver's dense output is built from."""
+    u = tau / h
+    return ((2 * u**3 - 3 * u**2 + 1) * x0 + (u**3 - 2 * u**2 + u) * h * d0 + (-2 * u**3 + 3 * u**2) * x1
+            + (u**3 - u**2) * h * d1)
+
+
 def _hermite(model: KneeModel) -> ca.Function:
     ends = [ca.SX.sym(name, size) for name, size in (("q_n", 3), ("s_n", 2), ("N_n", 1), ("v_n", 3), ("a_n", 3),
                                                      ("q", 3), ("s", 2), ("N", 1), ("v", 3), ("a", 3))]
     qn, sn, n_n, vn, an, q, s, N, v, a = ends
     tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
     x = tau / h
-    h00, h10, h01, h11 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2
-    q_t = h00 * qn + h10 * h * vn + h01 * q + h11 * h * v
-    v_t = h00 * vn + h10 * h * an + h01 * v + h11 * h * a
+    q_t, v_t = hermite(qn, vn, q, v, tau, h), hermite(vn, an, v, a, tau, h)
     return ca.Function("hermite_interpolate", [*ends, tau, h], [q_t, sn + x * (s - sn), n_n + x * (N - n_n), v_t],
                        ["q_n", "s_n", "N_n", "v_n", "a_n", "q", "s", "N", "v", "a", "tau", "h"],
                        ["q_t", "s_t", "N_t", "v_t"])

@@ -82,6 +82,7 @@ from .base import (
     Settings,
     Solver,
     component,
+    hermite,
     locate_crossing,
     scan_events,
 )
@@ -300,12 +301,9 @@ def _event_probe(model: KneeModel, x: ca.SX, t: ca.SX, P: ca.SX, rate: ca.SX, in
     x0, x1 = ca.SX.sym("x0", N_X), ca.SX.sym("x1", N_X)
     t0, tau, h = ca.SX.sym("t0"), ca.SX.sym("tau"), ca.SX.sym("h")
     slope = ca.Function("idas_rate", [x, t, P], [rate])
-    d0, d1 = slope(x0, t0, P), slope(x1, t0 + h, P)
-    u = tau / h
-    xt = ((2 * u**3 - 3 * u**2 + 1) * x0 + (u**3 - 2 * u**2 + u) * h * d0 + (-2 * u**3 + 3 * u**2) * x1
-          + (u**3 - u**2) * h * d1)
-    hermite = ca.Function("idas_hermite", [x0, x1, t0, tau, h, P], [xt])
-    return hermite, ca.Function("idas_event_probe", [x0, x1, t0, tau, h, P], [indicators(xt, t0 + tau, P)])
+    xt = hermite(x0, slope(x0, t0, P), x1, slope(x1, t0 + h, P), tau, h)
+    dense = ca.Function("idas_hermite", [x0, x1, t0, tau, h, P], [xt])
+    return dense, ca.Function("idas_event_probe", [x0, x1, t0, tau, h, P], [indicators(xt, t0 + tau, P)])
 
 
 @dataclass

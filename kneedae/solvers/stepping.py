@@ -50,6 +50,7 @@ from .base import (
     Settings,
     Solver,
     component,
+    hermite,
     load_jumps,
     locate_crossing,
     scan_events,
@@ -910,9 +911,7 @@ class SteppingSolver(Solver):
             q, _, _, v = interpolate(*ends, tau, h)
             (q0, s0, _, v0, _), (q1, s1, _, v1, _) = ends[0:5], ends[5:10]
             w0, w1 = model.contact_rates(q0, s0, v0, p), model.contact_rates(q1, s1, v1, p)
-            u = tau / h
-            s = ((2 * u**3 - 3 * u**2 + 1) * s0 + (u**3 - 2 * u**2 + u) * h * w0 + (-2 * u**3 + 3 * u**2) * s1
-                 + (u**3 - u**2) * h * w1)
+            s = hermite(s0, w0, s1, w1, tau, h)
             # The load inside the step (the left end of a jump is the step's start, the right end its end).
             t = t_n + tau * (1 - 2 * RIGHT_OF) + RIGHT_OF * h
             a, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
