@@ -170,7 +170,8 @@ def _row(model: KneeModel, params: Parameters, frictionless: Parameters, ref: So
             "max_force_error_N": max(contact, lig), "max_constraint_residual": float(np.max(sol.constraint_residual)),
             "energy_drift_J": float(np.max(np.abs(energy.energy_balance()))), "max_contact_force_error_N": contact,
             "max_ligament_force_error_N": lig,
-            "period_2h_amplitude_N": period_2h_amplitude(sol.N, breaks=load_breaks(sol.t, sol.params["load.duration"])),
+            "period_2h_amplitude_N": period_2h_amplitude(sol.N, breaks=load_breaks(
+                sol.t, [d.time for d in model.discontinuities(sol.params, float(sol.t[-1]) + 1.0)])),
             "max_velocity_drift": velocity_drift(model, sol)}
 
 

@@ -786,7 +786,7 @@ class SteppingSolver(Solver):
             states[row] = x
         accepted = rows.worst[:reached - 1]
         residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
-        breaks = load_breaks(run.grid[:reached], float(run.params["load.duration"]))
+        breaks = load_breaks(run.grid[:reached], [d.time for d in run.model.discontinuities(run.params, run.t_end)])
         amplitude, at = period_2h_peak(states[:reached, 5], breaks=breaks)
         stats = SteppingStats(steps=reached - 1, compiled=marcher.compiled, max_newton_residual=residual,
                               period_2h_amplitude=amplitude, **counts)
@@ -1064,12 +1064,11 @@ def period_2h_amplitude(N: np.ndarray, window: int = 32, breaks: Sequence[int] =
     return period_2h_peak(N, window, breaks)[0]
 
 
-def load_breaks(t: np.ndarray, duration: float) -> tuple[int, ...]:
-    """The rows of the output times ``t`` where the load may jump (a rectangular pulse) or kink: the
-    first row at or after the end of the pulse, ``duration``, when it falls inside the run."""
-    if not 0.0 < duration < t[-1]:
-        return ()
-    return (int(np.searchsorted(t, duration - 1e-12 * max(duration, 1.0))),)
+def load_breaks(t: np.ndarray, breaks: Sequence[float]) -> tuple[int, ...]:
+    """The rows of the output times ``t`` where the load may jump or kink: for each of the model's declared
+    discontinuities ``breaks`` (:meth:`KneeModel.discontinuities`) inside the run, the first row at or
+    after it."""
+    return tuple(int(np.searchsorted(t, b - 1e-12 * max(b, 1.0))) for b in breaks if 0.0 < b < t[-1])
 
 
 def _pieces(values: np.ndarray, breaks: Sequence[int]) -> list[tuple[int, np.ndarray]]:
