@@ -24,7 +24,11 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     text = (tmp_path / "compare.csv").read_text()
     assert text.splitlines()[0] == HEADER == ",".join(COLUMNS)
     rows = list(csv.DictReader(text.splitlines()))
-    assert [r["method"] for r in rows] == ["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
+    # then the error-controlled rows of each family named, at rtol 1e-3 to 1e-6
+    assert [r["method"] for r in rows] == (["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
+                                           + ["generalized-alpha"] * 4 + ["newmark"] * 4)
+    controlled = [float(r["max_flexion_error_deg"]) for r in rows[14:18]]
+    assert all(a > b for a, b in zip(controlled, controlled[1:]))  # the error falls with rtol
     assert [r["setting"] for r in rows[2:4]] == ["rho_inf=1 h=0.0002", "rho_inf=1 h=0.0001"]
     newmark = [float(r["max_flexion_error_deg"]) for r in rows[:2]]
     assert newmark[0] > newmark[1] > 0
@@ -36,6 +40,7 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"
     assert "observed order, newmark: flexion" in proc.stdout and "reference: idas rtol=1e-12" in proc.stdout
     assert "observed order, generalized-alpha rho_inf=0.6: flexion" in proc.stdout
+    assert "observed order, generalized-alpha error-controlled: flexion" in proc.stdout
 
 
 def test_bad_step_list_is_one_line(tmp_path):
@@ -57,7 +62,9 @@ def test_single_linearisation_does_not_converge(paper):
     opposite slip velocity, a distance 2 v_s that does not shrink with h. With mu = 0 the same
     step is second order (errors 1.1e-3, 2.8e-4, 7.0e-5 degrees at h = 2e-4, 1e-4, 5e-5 s)."""
     ref = kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
-    errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h), ref) for h in (2e-4, 1e-4, 5e-5)}
+    # suspect runs (the error estimate sees the 0.25 deg): measured all the same
+    errors = {h: _flexion_error(kd.simulate(paper, method="newmark-linearised", dt=h, on_failure="return"), ref)
+              for h in (2e-4, 1e-4, 5e-5)}
     orders = np.log2([errors[2e-4] / errors[1e-4], errors[1e-4] / errors[5e-5]])
     assert np.all(np.abs(orders) < 0.1)
     assert all(0.2 < e < 0.3 for e in errors.values())
@@ -66,5 +73,6 @@ def test_single_linearisation_does_not_converge(paper):
     assert converged[1e-4] < 1e-4 * errors[1e-4]
     frictionless = paper.updated({"friction.mu": 0.0})
     ref0 = kd.simulate(frictionless, method="idas", rtol=1e-11, atol=1e-13, dt=5e-5)
-    e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h), ref0) for h in (2e-4, 1e-4)]
+    e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h, on_failure="return"), ref0)
+          for h in (2e-4, 1e-4)]
     assert np.log2(e0[0] / e0[1]) == pytest.approx(2, abs=0.15)

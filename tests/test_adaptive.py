@@ -1,0 +1,226 @@
+"""Error-controlled steps (rtol, atol) for the one-step methods, and every fixed-step run's estimate of its
+own error: the error follows the tolerance, the period-2h mode stays out after step changes, events are
+located to 1e-9 s, the model's discontinuities are stepped to, and a step is checked one way however given."""
+
+import json
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.cli import main
+
+ONE_STEP = ("generalized-alpha", "hht", "newmark")
+#: The same, the two besides the default in the slow set (the fast suite's minute).
+ONE_STEP_FAST = ("generalized-alpha", *(pytest.param(m, marks=pytest.mark.slow) for m in ONE_STEP[1:]))
+PULL = {"load.direction": [0.0, 1.0], "load.peak": 2000.0}  # lifts off at 0.746 ms
+SHORT = {"simulation.t_end": 0.1}
+
+
+def _errors(sol: kd.Solution, ref: kd.Solution) -> tuple[float, float]:
+    """The largest errors in flexion (deg) and N (N) at the solution's output times (inside the reference's)."""
+    t = sol.t[sol.t <= ref.t[-1]]
+    n = len(t)
+    return (float(np.max(np.abs(sol["flexion_deg"][:n] - np.interp(t, ref.t, ref["flexion_deg"])))),
+            float(np.max(np.abs(sol.N[:n] - np.interp(t, ref.t, ref.N)))))
+
+
+@pytest.fixture(scope="module")
+def short(paper):
+    return paper.updated(SHORT)
+
+
+@pytest.fixture(scope="module")
+def short_reference(short):
+    return kd.simulate(short, method="idas", rtol=1e-11, atol=1e-13)
+
+
+@pytest.fixture(scope="module")
+def reference(paper):
+    return kd.simulate(paper, method="idas", rtol=1e-11, atol=1e-13)
+
+
+def test_the_error_is_proportional_to_rtol(paper, reference):
+    """Measured (the default case): flexion errors 1.7e-3 and 1.9e-5 deg at rtol 1e-4 and 1e-6, a slope of
+    0.98; IDAS's at the same rtol within a factor 10 (docs/integrators.md)."""
+    errors = {r: _errors(kd.simulate(paper, rtol=r), reference) for r in (1e-4, 1e-6)}
+    slope = np.log10(errors[1e-4][0] / errors[1e-6][0]) / 2
+    assert 0.6 <= slope <= 1.4, errors
+    slope_n = np.log10(errors[1e-4][1] / errors[1e-6][1]) / 2
+    assert 0.6 <= slope_n <= 1.4, errors
+    idas = _errors(kd.simulate(paper, method="idas", rtol=1e-6), reference)
+    assert idas[0] / 10 < errors[1e-6][0] < 10 * idas[0] and errors[1e-6][1] < 10 * idas[1]
+
+
+@pytest.mark.parametrize("method", ONE_STEP)
+def test_no_period_2h_mode_after_the_step_changes(short, short_reference, method):
+    """Every change of h restarts from the index-1 accelerations and N (generalized-alpha's abar shifted with
+    h): the steps change by a factor of 100 and more over the run, N stays smooth, the self-check passes."""
+    sol = kd.simulate(short, method=method, rtol=1e-6)
+    stats = sol.stats
+    assert sol.complete and stats.largest_step / stats.smallest_step > 15 and stats.rejected_steps > 0
+    assert stats.period_2h_amplitude < 3e-4 * np.max(np.abs(sol.N))
+    # the contact force at the output times: its second differences are the true force's (no alternation)
+    wiggle = np.abs(np.diff(sol.N, 2) - np.diff(short_reference.N, 2))
+    assert np.max(wiggle) < 5e-3, np.max(wiggle)  # N; fixed-step Newmark's mode alone is ~0.04 N at h = 1e-4 s
+
+
+@pytest.mark.parametrize("method", ONE_STEP_FAST)
+def test_events_are_located_to_1e_9_s_under_adaptive_steps(paper, method):
+    params = paper.updated(PULL)
+    ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13, on_failure="return")
+    sol = kd.simulate(params, method=method, rtol=1e-8, on_failure="return")
+    assert ref.termination.cause == sol.termination.cause == "lift-off"
+    assert abs(sol.termination.time - ref.termination.time) < 1e-9
+    assert abs(sol.termination.value) < 1e-6  # N at the located time (N)
+    assert sol.t[-1] < sol.termination.time
+
+
+def test_a_jump_of_the_load_between_output_times_is_a_step_end(paper):
+    """A rectangular pulse ending 0.4 of an output step after an output time: the steps end on the jump and
+    start again after it, so the error stays with the tolerance (a step across the jump would be off by
+    O(h) in everything after it)."""
+    params = paper.updated({"load.shape": "rectangular", "load.duration": 0.05004, "load.peak": 150.0,
+                            "simulation.t_end": 0.1})
+    model = kd.get_model(params)
+    jumps = model.discontinuities(params, 0.1)
+    assert [(d.time, d.jump) for d in jumps] == [(0.05004, True)]
+    ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13)
+    errors = [_errors(kd.simulate(params, rtol=r), ref)[0] for r in (1e-4, 1e-6)]
+    assert 0.6 <= np.log10(errors[0] / errors[1]) / 2 <= 1.4 and errors[1] < 1e-4, errors
+
+
+def test_error_controlled_runs_report_their_tolerances(short):
+    sol = kd.simulate(short, method="hht", rtol=1e-5, atol=1e-9)
+    assert sol.settings["dt"] is None and sol.settings["rtol"] == 1e-5
+    estimate = sol.summary()["error_estimate"]
+    assert estimate["method"] == "tolerance" and estimate["rtol"] == 1e-5 and estimate["atol"] == 1e-9
+    assert np.allclose(np.diff(sol.t), short["simulation.dt"])  # the output times: simulation.dt's grid
+
+
+@pytest.mark.parametrize("method", ONE_STEP_FAST)
+def test_a_fixed_step_estimates_its_own_error_within_a_factor_3(short, short_reference, method):
+    """The compare case's steps: step doubling (observed order) against the truth."""
+    for dt in (1e-4, 4e-4):
+        sol = kd.simulate(short, method=method, dt=dt)
+        flexion, _ = _errors(sol, short_reference)
+        estimate = sol.error_estimate
+        assert estimate.method == "step doubling" and 1 / 3 < estimate.flexion_deg / flexion < 3, (dt, estimate)
+        observed = kd.make_solver(method).observed_contact_force(np.asarray(sol.N))
+        n_error = np.max(np.abs(observed - np.interp(sol.t, short_reference.t, short_reference.N)))
+        assert 1 / 3 < estimate.forces["contact_force"] / n_error < 3
+
+
+def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_them(paper):
+    """A 3 ms, 3 kN pulse at 12 steps per pulse: 0.05 deg off; the line names the estimate and a --dt, and
+    that --dt gives a complete run whose error is within the limits."""
+    case = paper.updated({"load.peak": 3000.0, "load.duration": 0.003, "load.direction": [-0.3, -1.0],
+                          "simulation.t_end": 0.02, "simulation.dt": 2.5e-4})
+    sol = kd.simulate(case, on_failure="return")
+    assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
+    assert "error estimate" in sol.error and "--dt " in sol.error and "--rtol " in sol.error
+    dt = float(sol.error.split("--dt ")[1].split()[0])
+    ref = kd.simulate(case, method="idas", rtol=1e-10, atol=1e-12, dt=dt)
+    finer = kd.simulate(case, dt=dt)
+    assert finer.complete and _errors(finer, ref)[0] < 0.01
+
+
+def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
+    """simulate(dt=0.05) and --set simulation.dt=0.05 are refused alike (10 steps per pulse at least); a
+    tolerance out of range alike for every method; dt with rtol, and atol without rtol, refused."""
+    with pytest.raises(kd.OptionError, match="dt = 0.05: too coarse for the pulse"):
+        kd.simulate(dt=0.05)
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--set", "simulation.dt=0.05", "--no-plots"]) == 2
+    assert "simulation.dt = 0.05: too coarse for the pulse" in capsys.readouterr().err
+    for method in (*ONE_STEP, "idas"):
+        with pytest.raises(kd.OptionError, match=r"rtol must lie in \[1e-14, 1\)"):
+            kd.make_solver(method, rtol=1e-16)
+        with pytest.raises(SystemExit):
+            main(["simulate", "--method", method, "--rtol", "1e-16"])
+        assert "a tolerance must lie in [1e-14, 1)" in capsys.readouterr().err
+    with pytest.raises(kd.OptionError, match="dt is the fixed step, rtol asks for error-controlled steps"):
+        kd.make_solver("hht", dt=1e-4, rtol=1e-6)
+    with pytest.raises(kd.OptionError, match="atol = 1e-08 without rtol"):
+        kd.make_solver("newmark", atol=1e-8)
+    spec = tmp_path / "spec.toml"
+    spec.write_text('method = "newmark"\n[solver]\ndt = 0.05\n[grid]\n"friction.mu" = [0.01, 0.02]\n')
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "sweep"), "--no-plots"]) == 2
+    err = capsys.readouterr().err
+    assert "solver.dt" in err and "too coarse for the pulse" in err and err.count("\n") == 1
+    assert not (tmp_path / "sweep" / "cases.csv").exists()
+
+
+def test_the_command_line_takes_rtol_for_every_method(tmp_path):
+    out = tmp_path / "run"
+    assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--t-end", "0.05", "--no-plots",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "tolerance"
+    assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
+
+
+@pytest.mark.parametrize("options", [{}, {"rtol": 1e-6}, {"method": "idas"}])
+def test_output_times_are_their_own_argument(short, options):
+    """t_eval sets the output times apart from the step: the same motion on a coarser set of times."""
+    every = kd.simulate(short, on_failure="return", **options)
+    times = every.t[::25]
+    sol = kd.simulate(short, t_eval=times, **options)
+    assert np.array_equal(sol.t, times) and sol.steps == every.steps
+    np.testing.assert_allclose(sol["flexion_deg"], every["flexion_deg"][::25], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sol.N, every.N[::25], rtol=0, atol=2e-3)  # a fixed step's N: index-1 there
+
+
+def test_bad_output_times_are_one_line(short):
+    for bad, needle in (([0.0], "at least two"), ([0.01, 0.02], "from 0"), ([0.0, 0.02, 0.01], "increasing"),
+                        ([0.0, float("nan")], "finite"), ("abc", "sequence of times")):
+        with pytest.raises(kd.OptionError, match=needle if needle != "finite" else "at least two finite"):
+            kd.simulate(short, t_eval=bad)
+    with pytest.raises(kd.OptionError, match="not at t_end"):
+        kd.simulate(short, t_eval=[0.0, 0.05], t_end=0.1)
+
+
+@pytest.mark.parametrize("method", ["generalized-alpha", "newmark", "idas"])
+def test_evaluate_reads_the_solution_on_its_interpolant(paper, method):
+    """At its output times evaluate() gives the outputs; between them the motion to the method's own error
+    (IDAS at rtol 1e-11 as the truth: generalized-alpha's and Newmark's 2e-5 deg at h = 1e-4 s)."""
+    case = paper.updated({"simulation.t_end": 0.05})
+    sol = kd.simulate(case, method=method)
+    # (Newmark's N as its results are read: without its period-2h mode, the (1, 2, 1)/4 filter)
+    same = [i for i, c in enumerate(sol.output_names) if method != "newmark" or not c.startswith(("contact_f", "fric"))]
+    np.testing.assert_allclose(sol.evaluate(sol.t)[:, same], sol.outputs[:, same], rtol=1e-12, atol=1e-12)
+    middle = sol.t[:-1] + 0.5 * np.diff(sol.t)
+    truth = kd.simulate(case, method="idas", rtol=1e-11, atol=1e-13, t_eval=np.append(0.0, middle))
+    gap = np.max(np.abs(sol.evaluate(middle, "flexion_deg") - truth["flexion_deg"][1:]))
+    assert gap < (2e-5 if method != "idas" else 1e-6), gap
+    with pytest.raises(ValueError, match="within the run"):
+        sol.evaluate([0.06])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [{}, {"friction.mu": 0.043}], ids=["default", "stick-slip"])
+def test_every_method_means_by_rtol_what_idas_means(paper, case):
+    """studies/integrators_benchmark.py's targets on the default and a stick-slip case: the flexion error's
+    slope against rtol over 1e-3 to 1e-6 within 0.6-1.4 and, for the damped methods, the flexion and N errors
+    within a factor 10 of IDAS's at the same rtol (Newmark: 13 at rtol 1e-6 on the default case)."""
+    params = paper.updated(case)
+    truth = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13)
+    rtols = (1e-3, 1e-4, 1e-5, 1e-6)
+    idas = [_errors(kd.simulate(params, method="idas", rtol=r), truth) for r in rtols]
+    for method in ONE_STEP:
+        mine = [_errors(kd.simulate(params, method=method, rtol=r, on_failure="return"), truth) for r in rtols]
+        slope = np.polyfit(np.log10(rtols), np.log10([m[0] for m in mine]), 1)[0]
+        assert 0.6 <= slope <= 1.4, (method, slope)
+        ratios = [m[k] / i[k] for m, i in zip(mine, idas) for k in (0, 1)]
+        assert max(ratios) <= (10 if method != "newmark" else 15) and min(ratios) >= 0.1, (method, ratios)
+
+
+def test_many_cases_on_error_controlled_steps_are_each_run_alone(short):
+    """solve_many (the sweep's) with rtol: each case its own steps, the numbers of solve."""
+    model = kd.get_model(short)
+    cases = [short.updated({"friction.mu": mu}) for mu in np.linspace(0.01, 0.03, 9)]
+    solver = kd.make_solver("generalized-alpha", rtol=1e-5)
+    many = solver.solve_many(model, cases)
+    alone = [solver.solve(model, case, on_failure="return") for case in cases]
+    assert all(np.array_equal(a.outputs, b.outputs) and a.steps == b.steps for a, b in zip(many, alone))
+    assert len({s.steps for s in many}) > 1
