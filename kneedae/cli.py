@@ -25,7 +25,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import MAX_ITERATIONS, MAX_TIME
+from .schema import MAX_ITERATIONS, MAX_TIME, TOLERANCE_RANGE
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -88,9 +88,11 @@ def _hht_alpha(text: str) -> float:
 
 
 def _tolerance(text: str) -> float:
+    """A tolerance: a number; its range is the solver settings' one check (TOLERANCE_RANGE)."""
     value = _positive_float(text)
-    if not value < 1:
-        raise argparse.ArgumentTypeError(f"a tolerance must be below 1, got {text!r}")
+    low, high = TOLERANCE_RANGE
+    if not low <= value < high:
+        raise argparse.ArgumentTypeError(f"a tolerance must lie in [{low:g}, {high:g}), got {text!r}")
     return value
 
 
@@ -213,7 +215,7 @@ def _out_option(parser: Any, default: str = "results") -> None:
 def _time_options(parser: Any) -> None:
     """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
     for flag, metavar, text in (("--dt", "H", "step size in s; sets simulation.dt (default 1e-4); the output "
-                                                "grid for IDAS"),
+                                                "grid for IDAS and for error-controlled steps (--rtol)"),
                                 ("--t-end", "T", "end time in s; sets simulation.t_end (default 0.2)")):
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
 
@@ -231,8 +233,12 @@ def _simulate_parser(sub: Any) -> None:
                           "1 is Newmark's undamped step)")
     sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
                      help="hht: alpha in [-1/3, 0] (default -0.2; 0 is Newmark's undamped step)")
-    sim.add_argument("--rtol", type=_tolerance, help="IDAS relative tolerance, in (0, 1) (default 1e-8)")
-    sim.add_argument("--atol", type=_tolerance, help="IDAS absolute tolerance, in (0, 1) (default 1e-10)")
+    sim.add_argument("--rtol", type=_tolerance, metavar="R",
+                     help="relative tolerance, in [1e-14, 1), for every method: the one-step methods then take "
+                          "error-controlled steps (--dt is the output step), IDAS its own (default: fixed steps of "
+                          "--dt for the one-step methods, 1e-8 for IDAS); see docs/integrators.md")
+    sim.add_argument("--atol", type=_tolerance, metavar="A",
+                     help="absolute tolerance (m, rad; IDAS: and their rates), with --rtol (default 1e-10)")
     _out_option(sim)
     sim.add_argument("--columns", type=_column_groups, default=(), metavar="GROUP,...",
                      help="further columns of trajectory.csv: velocities (vx0, vy0, valpha), energies (kinetic, "
@@ -306,13 +312,14 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
-                     help="trust-region (default): bounded Levenberg-Marquardt on the compiled sensitivities; ipopt: "
-                          "the single-shooting NLP (one experiment, slower)")
+                     help="trust-region (default): SciPy's bounded least squares (dogbox) on the "
+                          "compiled sensitivities; ipopt: the single-shooting NLP (one experiment, slower)")
     fit.add_argument("--max-iter", type=_positive_int, default=MAX_ITERATIONS, metavar="N",
-                     help=f"iterations per solve before the solve counts as failed (default {MAX_ITERATIONS})")
+                     help=f"iterations per solve before the fit stops with the best point found, exit 1 "
+                          f"(default {MAX_ITERATIONS})")
     fit.add_argument("--max-time", type=_positive_float, default=MAX_TIME, metavar="SECONDS",
-                     help=f"seconds the optimizer may take over all its solves before the fit counts as failed "
-                          f"(default {MAX_TIME:g}; the setup is not counted)")
+                     help=f"seconds the optimizer may take over all its solves before the fit stops with the "
+                          f"best point found, exit 1 (default {MAX_TIME:g}; the setup is not counted)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)
@@ -551,7 +558,7 @@ def _os_text(err: OSError) -> str:
 
 
 #: Method options of ``simulate`` and the methods they belong to.
-METHOD_OPTIONS = {"rtol": ("idas",), "atol": ("idas",), "rho_inf": ("generalized-alpha",), "alpha": ("hht",)}
+METHOD_OPTIONS = {"rtol": METHODS, "atol": METHODS, "rho_inf": ("generalized-alpha",), "alpha": ("hht",)}
 
 
 def _method_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -636,7 +643,7 @@ def _report_comparison(result: Any) -> None:
         if "failure" in row:
             print(f"{row['label']} {row['setting']} failed: {row['failure']}", file=sys.stderr)
     for label, orders in result.orders.items():
-        unit = "slope of log error against log rtol" if label.startswith("idas") else \
+        unit = "slope of log error against log rtol" if label.startswith("idas") or "error-controlled" in label else \
             "slope of log error against log h"
         text = ", ".join(f"{name} {'n/a' if value is None else f'{value:.2f}'}" for name, value in orders.items())
         print(f"observed order, {label}: {text} ({unit})")
@@ -644,9 +651,8 @@ def _report_comparison(result: Any) -> None:
 
 COMPARE_FILES = ("compare.csv", "work_precision.png")
 FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png")
-#: What to raise when a fit stops at a limit: the stopped solve's status -> the option.
-FIT_LIMITS = {"Maximum_Iterations_Exceeded": "--max-iter", "Maximum_WallTime_Exceeded": "--max-time",
-              "max_iterations": "--max-iter", "max_time": "--max-time"}
+#: What to raise when a fit stops at a limit: the limit (``FitResult.stopped_by``) -> the option.
+FIT_LIMITS = {"max_iter": "--max-iter", "max_time": "--max-time"}
 
 
 def _fit_files(n_experiments: int) -> tuple[str, ...]:
@@ -682,14 +688,19 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except TargetOptionError as err:
         raise UserError(f"--{'t-range' if err.option == 't_range' else 'std'} {err.value}: {err.detail}") from None
     except FitError as err:
-        limit = FIT_LIMITS.get(err.status)
-        hint = f"; allow more with {limit}" if limit else ""
-        print(f"kneedae: fit failed: {err}{hint}{stage.note}", file=sys.stderr)
+        print(f"kneedae: fit failed: {err}{stage.note}", file=sys.stderr)
         return 1
     print(result.table())
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
+    if result.stopped_by is not None:
+        option = FIT_LIMITS[result.stopped_by]
+        value = args.max_iter if result.stopped_by == "max_iter" else args.max_time
+        print(f"kneedae: fit stopped at the {'iteration' if result.stopped_by == 'max_iter' else 'time'} limit "
+              f"({option} {value:g}) before it converged; the files hold the best point found: raise {option} "
+              "to go on", file=sys.stderr)
+        return 1
     return 0
 
 

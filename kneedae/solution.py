@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import SimulationError
 from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS, CONTACT_COLUMNS, ENERGY_TABLE_COLUMNS, VELOCITY_COLUMNS
-from .outputs import Staging, json_text
+from .outputs import Staging, finite, json_text
 from .parameters import Parameters
 from .profiles import fit_report
 from .provenance import parameters_digest, versions
@@ -85,13 +85,30 @@ class SolverStats(Record):
 
 
 class Status(str, Enum):
-    """How a run ended: it reached its end, a model event stopped it, the solver failed, or it reached
-    its end but its own check says the result is not to be trusted (``suspect``)."""
+    """How a run, a sweep's case or a fit ended: one vocabulary of plain strings (``Status.COMPLETE ==
+    "complete"``, written as its value to JSON and CSV).
+
+    A run (:attr:`Solution.status`, a sweep's ``status`` column): ``complete`` (it reached its end),
+    ``stopped`` (a model event stopped it), ``failed`` (the solver failed) or ``suspect`` (it reached its
+    end but its own check says the result is not to be trusted). A fit (``FitResult.status``):
+    ``converged`` (the optimizer's convergence test passed) or ``stopped`` (at the iteration or time limit,
+    with the best point found).
+    """
 
     COMPLETE = "complete"
     STOPPED = "stopped"
     FAILED = "failed"
     SUSPECT = "suspect"
+    CONVERGED = "converged"
+
+    # Equal to its value, so hashed as it: a member and its string are the same key of a dict or Counter.
+    __hash__ = str.__hash__
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
 
 
 @dataclass(frozen=True)
@@ -193,7 +210,11 @@ class Solution:
         ``max_constraint_residual`` (the constraint columns are not written). Empty for a run just made.
 
     Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
-    the parameters, method, settings, statistics, wall time, termination and events.
+    the parameters, method, settings, statistics, error estimate, wall time, termination and events.
+    error_estimate : Record or None
+        The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a fixed
+        step the largest errors in flexion and in each force by step doubling; for error-controlled steps
+        the tolerances); ``error_estimate`` in summary.json.
     """
 
     t: np.ndarray
@@ -217,6 +238,8 @@ class Solution:
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
     damping_work: np.ndarray | None = None
     recorded: Mapping[str, Any] = field(default_factory=dict)
+    error_estimate: Record | None = None
+    evaluator: Any = field(default=None, repr=False, compare=False)  # (solution, times) -> outputs, the solver's
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
@@ -230,10 +253,12 @@ class Solution:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Solution):
             return NotImplemented
+        # compared as written: a NaN (an IDAS step size of a fixed-step run) is JSON's null in a file
         return (self.method == other.method and self.params == other.params
-                and self.settings.as_dict() == other.settings.as_dict()
-                and self.stats.as_dict() == other.stats.as_dict()
+                and finite(self.settings.as_dict()) == finite(other.settings.as_dict())
+                and finite(self.stats.as_dict()) == finite(other.stats.as_dict())
                 and self.wall_time == other.wall_time and self.termination == other.termination
+                and finite(_as_dict(self.error_estimate)) == finite(_as_dict(other.error_estimate))
                 and tuple(self.events) == tuple(other.events) and self.trajectory_columns == other.trajectory_columns
                 and np.array_equal(self.trajectory(), other.trajectory(), equal_nan=True))
 
@@ -286,6 +311,36 @@ class Solution:
             return self.outputs[:, self.output_names.index(name)]
         except ValueError:
             raise KeyError(name) from None
+
+    def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
+        """The outputs at times ``t`` inside the run, on the solver's own interpolant between the output times
+        (a one-step method's: Newmark's quadratic, generalised-alpha's cubic Hermite in q and v; IDAS's
+        cubic Hermite), as IDAS's and the event location read them.
+
+        Parameters
+        ----------
+        t : float or array of float
+            Times (s) within ``[t[0], t[-1]]``.
+        name : str, optional
+            One output (``"flexion_deg"``, ``"force_MC"``, ...); default every output, columns by
+            :attr:`output_names`.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(m, k)`` outputs, or the ``(m,)`` column of ``name``.
+        """
+        if self.evaluator is None:
+            raise ValueError("this solution carries no interpolant (it was not made by a solver)")
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        if times.size == 0 or not np.all((times >= self.t[0]) & (times <= self.t[-1])):
+            raise ValueError(f"evaluate: times must lie within the run [{self.t[0]:g}, {self.t[-1]:g}] s")
+        out = np.asarray(self.evaluator(self, times))
+        if name is None:
+            return out
+        if name not in self.output_names:
+            raise KeyError(name)
+        return out[:, self.output_names.index(name)]
 
     def truncated(self, n: int) -> Solution:
         """The first ``n`` rows, as a new Solution."""
@@ -461,6 +516,7 @@ class Solution:
             "max_constraint_residual": self._constraint_residual(),
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
+            "error_estimate": None if self.error_estimate is None else self.error_estimate.as_dict(),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "parameters": self.params.data,
@@ -504,6 +560,10 @@ class Solution:
             self.to_csv(stage.folder / "trajectory.csv", extra)
             (stage.folder / "summary.json").write_text(json_text(self.summary()))
         return {"trajectory": out / "trajectory.csv", "summary": out / "summary.json"}
+
+
+def _as_dict(record: Record | None) -> dict[str, Any] | None:
+    return None if record is None else record.as_dict()
 
 
 def _record(name: str, data: Mapping[str, Any]) -> Record:
@@ -563,5 +623,6 @@ def load_run(folder: str | Path) -> Solution:
         params=params, method=summary["solver"], settings=_record("Settings", summary["settings"]),
         stats=cast(SolverStats, _record("Stats", summary["stats"])), wall_time=float(summary["wall_time_s"]),
         termination=termination, events=events,
+        error_estimate=_record("ErrorEstimate", summary["error_estimate"]) if summary.get("error_estimate") else None,
         recorded={"max_constraint_residual": _number(summary.get("max_constraint_residual"))},
     )

@@ -211,8 +211,10 @@ def test_a_written_run_reads_back_equal(sol, tmp_path):
     sol.save(tmp_path / "a")
     back = kd.load_run(tmp_path / "a")
     assert back == sol and back is not sol
-    assert {k: v for k, v in back.summary().items() if k != "versions"} == \
-        {k: v for k, v in sol.summary().items() if k != "versions"}
+    from kneedae.outputs import finite
+
+    assert finite({k: v for k, v in back.summary().items() if k != "versions"}) == \
+        finite({k: v for k, v in sol.summary().items() if k != "versions"})  # as JSON holds them: NaN as null
     assert np.all(np.isnan(back.v)) and back.column_groups == []
     sol.save(tmp_path / "b", extra=("velocities", "energies"))
     full = kd.load_run(tmp_path / "b")

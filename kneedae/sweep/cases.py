@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..api import get_model, make_solver
-from ..errors import ParameterError
+from ..errors import OptionError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution, Status
@@ -180,7 +180,7 @@ def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, lig
         params = apply_overrides(base, overrides)
         # The initial pose is checked (ParameterError) here too; a run that stops short is returned.
         return case_row(overrides, ligaments, solver.solve(get_model(params), params, on_failure="return"))
-    except ParameterError as err:
+    except (ParameterError, OptionError) as err:  # OptionError: the solver's step does not fit this case
         return case_row(overrides, ligaments, None, ("parameter", str(err)))
     except Exception as err:  # noqa: BLE001 - a bug must not cost the other cases; it is counted and reported
         return case_row(overrides, ligaments, None, ("exception", f"{type(err).__name__}: {err}"))
@@ -191,11 +191,11 @@ def case_row(overrides: Mapping[str, Any], ligaments: Sequence[str], sol: Soluti
     """A case's row from its solution, or from the ``(cause, message)`` of why it did not run."""
     row: dict[str, Any] = dict(overrides)
     row.update(dict.fromkeys(metric_columns(ligaments), math.nan))
-    status, cause, detail = "complete", "", ""
+    status, cause, detail = Status.COMPLETE, "", ""
     if error is not None:
-        status, (cause, detail) = "failed", error
+        status, (cause, detail) = Status.FAILED, error
     if sol is not None and sol.termination is not None:
-        status = "suspect" if sol.status is Status.SUSPECT else "failed"
+        status = Status.SUSPECT if sol.status is Status.SUSPECT else Status.FAILED
         cause, detail = sol.termination.cause, sol.termination.message
     if sol is not None and len(sol.t):
         row.update(metrics(sol))
