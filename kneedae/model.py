@@ -28,6 +28,7 @@ import numpy as np
 from . import contact, ligaments
 from .codegen import Libraries, default_libraries
 from .errors import ParameterError
+from .loads import TABLE_COLUMNS, table_entry
 from .parameters import Parameters
 from .schema import model_keys
 
@@ -91,6 +92,7 @@ class Structure:
     load_shape: str
     contact_law: str = "rigid"
     ligament_laws: tuple[str, ...] = ()
+    load_rows: int = 0  # the rows of a tabulated load (their numbers are in p)
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -106,6 +108,7 @@ class Structure:
             load_shape=params["load.shape"],
             contact_law=params["contact.law"],
             ligament_laws=tuple(params[f"ligaments.{m}.law"] for m in names),
+            load_rows=len(params["load.table"]) if params["load.shape"] == "table" else 0,
         )
 
     @property
@@ -119,7 +122,11 @@ def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
     lists: dict[str, Any] = {}
     out = []
     for key in keys:
-        if key.endswith("]"):
+        if key.startswith("load.table."):
+            if "load.table" not in lists:
+                lists["load.table"] = params["load.table"]
+            out.append(table_entry(lists["load.table"], key))
+        elif key.endswith("]"):
             base, index = key[:-1].split("[")
             if base not in lists:
                 lists[base] = params[base]
@@ -441,6 +448,24 @@ class KneeModel:
             s = 1
         return ca.if_else(inside, s, 0)
 
+    def _table_load(self, t, P: _Symbols) -> tuple[Any, Any, Any]:
+        """The tabulated load's (fx, fy, moment) at ``t``: linear between the rows, zero outside their span
+        (docs/model.md#tabulated-loads). Written as a sum of hat functions of the rows' times, which are
+        inputs like the values, so one model serves every table of its number of rows, and the load is
+        differentiable in every entry (a design's forward sensitivities need it)."""
+        times = P.vector("load.table.t")
+        n = len(times)
+        inside = ca.logic_and(t >= times[0], t <= times[-1])
+        hats = []
+        for i in range(n):
+            rise = (t - times[i - 1]) / (times[i] - times[i - 1]) if i > 0 else None
+            fall = (times[i + 1] - t) / (times[i + 1] - times[i]) if i < n - 1 else None
+            slope = fall if rise is None else rise if fall is None else ca.fmin(rise, fall)
+            hats.append(ca.fmin(ca.fmax(slope, 0), 1))
+        weights = ca.vertcat(*hats)
+        columns = [ca.dot(weights, ca.vertcat(*P.vector(f"load.table.{c}"))) for c in TABLE_COLUMNS[1:]]
+        return tuple(ca.if_else(inside, c, 0) for c in columns)
+
     def _build(self) -> None:
         """Build every Function of the model: the symbols, the contact, the forces, then the Functions."""
         e = self._symbols()
@@ -563,12 +588,17 @@ class KneeModel:
         e.friction = -P["friction.mu"] * N * ca.tanh(e.slip / P["friction.slip_velocity"])
         contact_force = N * e.normal + e.friction * e.tang
 
-        pulse = self._pulse(e.t, P["load.duration"])
-        direction = ca.vertcat(*P.vector("load.direction"))
-        direction = direction / ca.norm_2(direction)
-        e.load_mag = P["load.peak"] * pulse
-        e.f_ext = f_ext = e.load_mag * direction
-        m_ext = P["load.moment"] * pulse
+        if self.structure.load_shape == "table":
+            fx, fy, m_ext = self._table_load(e.t, P)
+            e.f_ext = f_ext = ca.vertcat(fx, fy)
+            e.load_mag = ca.norm_2(f_ext)
+        else:
+            pulse = self._pulse(e.t, P["load.duration"])
+            direction = ca.vertcat(*P.vector("load.direction"))
+            direction = direction / ca.norm_2(direction)
+            e.load_mag = P["load.peak"] * pulse
+            e.f_ext = f_ext = e.load_mag * direction
+            m_ext = P["load.moment"] * pulse
         e.gravity = gravity = m_leg * ca.vertcat(*P.vector("gravity.vector"))
 
         force = contact_force + f_ext + gravity

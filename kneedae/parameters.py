@@ -79,7 +79,17 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
         key = "simulation.dt" if duration / dt >= t_end / duration else "simulation.t_end"
         raise ParameterError(key, out["simulation"][key.split(".")[1]], problem)
     _check_inertia(out["body"])
+    _check_table(out["load"])
     return out
+
+
+def _check_table(load: dict[str, Any]) -> None:
+    """A tabulated load needs its table, and a table is read only as the load."""
+    if load["shape"] == "table" and "table" not in load:
+        raise ParameterError("load.table", None, 'missing: load.shape = "table" needs the table of t, fx, fy')
+    if load["shape"] != "table" and "table" in load:
+        raise ParameterError("load.table", f"<{len(load['table'])} rows>", f'given, but load.shape = '
+                             f'"{load["shape"]}": a table is the load only under load.shape = "table"')
 
 
 def _check_inertia(body: dict[str, float]) -> None:

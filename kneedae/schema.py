@@ -15,9 +15,9 @@ from typing import Any, Literal
 
 from .errors import ParameterError
 
-Kind = Literal["number", "vector", "choice", "points"]
+Kind = Literal["number", "vector", "choice", "points", "table"]
 #: The load shapes the model knows (``load.shape``).
-LOAD_SHAPES = ("engin", "half-sine", "rectangular")
+LOAD_SHAPES = ("engin", "half-sine", "rectangular", "table")
 #: The contact laws (``contact.law``): the paper's rigid single-point contact, and two compliant ones.
 CONTACT_LAWS = ("rigid", "compliant", "elastic-foundation")
 #: The ligament laws (``ligaments.<name>.law``).
@@ -125,6 +125,10 @@ class Field:
             from .profiles import clean_points  # the points' own module: reading, sorting, their limits
 
             return clean_points(key, value, self.max_length or MAX_POINTS)
+        if self.kind == "table":
+            from .loads import clean_table  # the tables' own module: reading, checking, their limits
+
+            return clean_table(key, value)
         if self.kind == "number":
             out: Any = self._bounded(key, number(key, value))
         else:
@@ -166,6 +170,10 @@ class Field:
             yield key
         elif self.kind == "vector":
             yield from (f"{key}[{i}]" for i in range(len(value)))
+        elif self.kind == "table":
+            from .loads import table_keys
+
+            yield from table_keys(value)
 
 
 class Overflowed(float):
@@ -312,6 +320,9 @@ SECTIONS: dict[str, tuple[Field, ...]] = {
         Field("duration", unit="s", lower=0.0, lower_open=True),
         Field("direction", "vector", length=2, check=_direction),
         Field("moment", unit="N m", typical=1.0),
+        # Under load.shape = "table" only (its ``laws`` are the shapes it enters the model under).
+        Field("table", "table", unit="s, N, N, N m", optional=True, laws=("table",),
+              doc="tabulated load: rows [t, fx, fy(, moment)] or a CSV file with columns t, fx, fy(, moment)"),
     ),
     "friction": (
         Field("mu", lower=0.0, typical=0.01),
@@ -375,7 +386,7 @@ def model_keys(data: dict[str, Any]) -> list[str]:
                 for f in LIGAMENT:
                     if f.in_model and (not f.laws or table["law"] in f.laws):
                         keys += f.entries(f"ligaments.{name}.{f.name}", table[f.name])
-        law = data[section].get("law")
+        law = data[section].get("law", data[section].get("shape"))  # the load's fields follow its shape
         for f in fields:
             if f.in_model and (not f.laws or law in f.laws):
                 keys += f.entries(f"{section}.{f.name}", data[section][f.name])

@@ -180,10 +180,18 @@ BREAK_MERGE = 1e-3
 
 
 def load_jumps(params: Parameters, t_end: float) -> tuple[float, ...]:
-    """The times inside ``(0, t_end)`` where the load jumps: the end of a rectangular pulse. (The other
+    """The times inside ``(0, t_end)`` where the load jumps: the end of a rectangular pulse, and every row
+    of a tabulated load (its kinks, and its jumps where it starts or ends away from zero). (The other
     shapes end at zero, with a kink, which costs a one-step method nothing of its order.)"""
+    if params["load.shape"] == "table":
+        return tuple(row[0] for row in params["load.table"] if 0.0 < row[0] < t_end)
     duration = float(params["load.duration"])
     return (duration,) if params["load.shape"] == "rectangular" and 0.0 < duration < t_end else ()
+
+
+def load_end(params: Parameters) -> float:
+    """When the load ends: ``load.duration``, or the last time of a tabulated load."""
+    return float(params["load.table"][-1][0]) if params["load.shape"] == "table" else float(params["load.duration"])
 
 
 def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:

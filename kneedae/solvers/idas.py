@@ -72,7 +72,8 @@ from .. import codegen, messages
 from ..errors import OptionError
 from ..model import KneeModel
 from ..solution import SolverStats
-from .base import Failure, Located, March, Run, Settings, Solver, component, event_crossings, locate_crossing
+from .base import (Failure, Located, March, Run, Settings, Solver, component, event_crossings, load_jumps,
+                   locate_crossing)
 
 N_X = 10  # q (3), s (2), v (3), w (2)
 N_Z = 6  # a (3), b (2), N (1)
@@ -156,7 +157,7 @@ class IdasStats(SolverStats):
     segments : int
         Integrations (two when the run restarts at the end of the pulse).
     restart_time : float or None
-        Where it restarted.
+        Where it restarted (the last restart, for a tabulated load that restarts at each of its rows).
     failed_segments : int
         Segments IDAS could not finish.
     max_position_drift : float
@@ -302,18 +303,21 @@ class _Segment:
     rows: np.ndarray  # grid row of each output time, -1 for the restart time when off the grid
 
 
-def _segments(grid: np.ndarray, t_break: float | None) -> list[_Segment]:
-    """Split the output grid at ``t_break`` (kept as the segment end even when off the grid)."""
+def _segments(grid: np.ndarray, breaks: tuple[float, ...]) -> list[_Segment]:
+    """Split the output grid at each of ``breaks`` (increasing; each kept as a segment's end even when off the
+    grid)."""
     rows = np.arange(1, len(grid))
-    if t_break is None:
-        return [_Segment(0.0, grid[1:], rows)]
     tol = 1e-9 * (grid[-1] - grid[0]) / max(len(grid) - 1, 1)
-    first = grid[1:] < t_break - tol
-    on_grid = np.abs(grid[1:] - t_break) <= tol
-    second = grid[1:] > t_break + tol
-    tout1 = np.append(grid[1:][first], t_break)
-    rows1 = np.append(rows[first], rows[on_grid][0] if on_grid.any() else -1)
-    return [_Segment(0.0, tout1, rows1), _Segment(t_break, grid[1:][second], rows[second])]
+    segments, t0 = [], 0.0
+    for t_break in breaks:
+        part = (grid[1:] > t0 + tol) & (grid[1:] < t_break - tol)
+        on_grid = np.abs(grid[1:] - t_break) <= tol
+        segments.append(_Segment(t0, np.append(grid[1:][part], t_break),
+                                 np.append(rows[part], rows[on_grid][0] if on_grid.any() else -1)))
+        t0 = t_break
+    after = grid[1:] > t0 + tol
+    segments.append(_Segment(t0, grid[1:][after], rows[after]))
+    return segments
 
 
 @dataclass
@@ -374,9 +378,9 @@ class IdasSolver(Solver):
     def march(self, run: Run) -> March:
         dae, init = self.dae(run.model), run.init
         P = np.concatenate([init.p, init.l, [self.settings.omega]])
-        duration = run.params["load.duration"]
-        t_break = duration if self.settings.restart and 0 < duration < run.t_end * (1 - 1e-12) else None
-        segments = [seg for seg in _segments(run.grid, t_break) if len(seg.tout)]
+        breaks = self._breaks(run)
+        t_break = breaks[-1] if breaks else None
+        segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
         X, W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
         X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
         x, z, w0 = X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(len(QUADRATURES))
@@ -410,6 +414,17 @@ class IdasSolver(Solver):
         march = self._finish(run, dae, X[:, :good], W[:, :good], P, counts, t_break, event, failure)
         march.events = met
         return march
+
+    def _breaks(self, run: Run) -> tuple[float, ...]:
+        """Where IDAS stops and starts again: the end of the pulse (a kink, or a rectangular pulse's jump), or
+        every row of a tabulated load inside the run (:func:`~kneedae.solvers.base.load_jumps`)."""
+        if not self.settings.restart:
+            return ()
+        inside = run.t_end * (1 - 1e-12)
+        if run.params["load.shape"] == "table":
+            return tuple(t for t in load_jumps(run.params, run.t_end) if t < inside)
+        duration = run.params["load.duration"]
+        return (duration,) if 0 < duration < inside else ()
 
     def _finish(self, run: Run, dae: _Dae, X: np.ndarray, W: np.ndarray, P: np.ndarray, counts: dict,
                 t_break: float | None, event: Located | None, failure: Failure | None) -> March:

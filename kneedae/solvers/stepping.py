@@ -47,6 +47,7 @@ from .base import (
     Solver,
     component,
     event_crossings,
+    load_end,
     load_jumps,
     locate_crossing,
     with_breaks,
@@ -498,7 +499,7 @@ class SteppingSolver(Solver):
             states[row] = x
         accepted = rows.worst[:reached - 1]
         residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
-        breaks = load_breaks(run.grid[:reached], float(run.params["load.duration"]))
+        breaks = load_breaks(run.grid[:reached], load_end(run.params))
         amplitude, at = period_2h_peak(states[:reached, 5], breaks=breaks)
         stats = SteppingStats(steps=reached - 1, compiled=marcher.compiled, max_newton_residual=residual,
                               period_2h_amplitude=amplitude, **counts)

@@ -1,0 +1,135 @@
+"""Tabulated loads (docs/model.md#tabulated-loads): ``load.shape = "table"``.
+
+``load.table`` is the path of a CSV file with a header naming its columns (``t, fx, fy`` and optionally
+``moment``, in any order; s, N in the fixed frame, N m) or inline rows ``[[t, fx, fy], ...]`` (or
+``[t, fx, fy, moment]``). The load is the linear interpolant of the rows, zero outside the table's span.
+Every check runs before any work, each failure one line naming the key: times strictly increasing from
+>= 0, finite numbers, at least 2 and at most :data:`MAX_TABLE_ROWS` rows, known columns. The cleaned
+value is always four columns ``[t, fx, fy, moment]`` a row (the moment 0 where it is not given), so that
+a parameter set written back to TOML reads the same table.
+
+The interpolation itself is the model's (:mod:`kneedae.model`); this module only reads and checks data.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .errors import ParameterError
+
+#: The columns of a table, in the order of a cleaned row; ``moment`` may be absent.
+TABLE_COLUMNS = ("t", "fx", "fy", "moment")
+REQUIRED_COLUMNS = TABLE_COLUMNS[:3]
+#: Rows a table may have at most: the model evaluates the interpolant as a sum over the rows, so its cost
+#: (and the compiled code's size) grows with them; a measured load at 5 kHz over 0.2 s has 1000.
+MAX_TABLE_ROWS = 1000
+#: Bytes a table's CSV file may have at most.
+MAX_TABLE_FILE_BYTES = 2**20
+
+
+def _shown(rows: Any) -> str:
+    return f"<{len(rows)} rows>" if isinstance(rows, list) and len(rows) > 4 else repr(rows)
+
+
+def clean_table(key: str, value: Any) -> list[list[float]]:
+    """The rows of ``value`` (inline rows or a CSV path) as ``[t, fx, fy, moment]`` floats, checked; or
+    :class:`ParameterError` naming ``key`` (the row's key, ``load.table[3]``, where one row is wrong)."""
+    from .schema import number
+
+    if isinstance(value, str):
+        value = read_table(key, value)
+    if not isinstance(value, list):
+        raise ParameterError(key, value, "expected rows [[t, fx, fy], ...] or the path of a CSV file with columns "
+                             "t, fx, fy (and optionally moment)")
+    if len(value) > MAX_TABLE_ROWS:
+        raise ParameterError(key, _shown(value), f"more than {MAX_TABLE_ROWS} rows")
+    if len(value) < 2:
+        raise ParameterError(key, _shown(value), "a table needs at least 2 rows")
+    out: list[list[float]] = []
+    for i, row in enumerate(value):
+        if not (isinstance(row, list) and len(row) in (3, 4)):
+            raise ParameterError(f"{key}[{i}]", row, "a row is [t, fx, fy] or [t, fx, fy, moment]")
+        cleaned = [number(f"{key}[{i}]", x) for x in row] + ([0.0] if len(row) == 3 else [])
+        out.append(cleaned)
+    if out[0][0] < 0:
+        raise ParameterError(f"{key}[0]", value[0], "the first time must be >= 0")
+    for i in range(1, len(out)):
+        if not out[i][0] > out[i - 1][0]:
+            raise ParameterError(f"{key}[{i}]", value[i], f"times must increase strictly: t = {out[i][0]:g} s "
+                                 f"after t = {out[i - 1][0]:g} s")
+    return out
+
+
+def read_table(key: str, path: str) -> list[list[float]]:
+    """The rows of a CSV table: a header line naming the columns (t, fx, fy, optionally moment), then one
+    row of numbers a line; blank lines skipped. Returned in the order [t, fx, fy(, moment)]."""
+    from .schema import read_float
+
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(MAX_TABLE_FILE_BYTES + 1)
+    except OSError as err:
+        raise ParameterError(key, path, f"cannot read ({err.strerror or err})") from None
+    except ValueError as err:  # a NUL byte in the path
+        raise ParameterError(key, path, f"cannot read ({err})") from None
+    if len(data) > MAX_TABLE_FILE_BYTES:
+        raise ParameterError(key, path, f"larger than {MAX_TABLE_FILE_BYTES // 2**20} MiB, the limit of a table")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise ParameterError(key, path, "not a UTF-8 text file") from None
+    lines = [(n, line) for n, line in enumerate(text.splitlines(), start=1) if line.strip()]
+    if not lines:
+        raise ParameterError(key, path, "empty file: expected a header t, fx, fy (, moment) and rows")
+    header = [c.strip().lower() for c in lines[0][1].split(",")]
+    unknown = [c for c in header if c not in TABLE_COLUMNS]
+    if unknown or len(set(header)) != len(header):
+        what = f"unknown column {unknown[0]!r}" if unknown else "a column is repeated"
+        raise ParameterError(key, path, f"line {lines[0][0]}: {what}; the columns are t, fx, fy and optionally moment")
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise ParameterError(key, path, f"line {lines[0][0]}: no column {missing[0]!r} (the header names t, fx, fy "
+                             "and optionally moment)")
+    order = [header.index(c) for c in TABLE_COLUMNS if c in header]
+    rows: list[list[float]] = []
+    for number, line in lines[1:]:
+        cells = [c.strip() for c in line.split(",")]
+        if len(cells) != len(header):
+            raise ParameterError(key, path, f"line {number}: expected {len(header)} values, got {len(cells)}")
+        try:
+            values = [read_float(c) for c in cells]
+        except ValueError:
+            raise ParameterError(key, path, f"line {number}: expected numbers, got {line[:60]!r}") from None
+        rows.append([values[j] for j in order])
+        if len(rows) > MAX_TABLE_ROWS:
+            raise ParameterError(key, path, f"more than {MAX_TABLE_ROWS} rows")
+    try:
+        return clean_table(key, rows)
+    except ParameterError as err:  # the file's line, not an index into it
+        raise ParameterError(key, path, f"{err.reason} (row {_row_of(err.key)} of the data)") from None
+
+
+def _row_of(key: str) -> str:
+    return key.rsplit("[", 1)[1].rstrip("]") if key.endswith("]") else "?"
+
+
+def write_table(path: str, rows: list[list[float]]) -> None:
+    """A table as a CSV file :func:`read_table` reads back (every float written to round-trip)."""
+    lines = [",".join(TABLE_COLUMNS)] + [",".join(repr(float(x)) for x in row) for row in rows]
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write("\n".join(lines) + "\n")
+
+
+def table_entry(rows: list[list[float]], key: str) -> float:
+    """The number at a model key of the table, ``load.table.fx[3]``: column ``fx`` of row 3."""
+    column, index = key[len("load.table."):-1].split("[")
+    return float(rows[int(index)][TABLE_COLUMNS.index(column)])
+
+
+def table_keys(rows: list[list[float]]) -> list[str]:
+    """The model's parameter keys of a table: ``load.table.<column>[i]``, column by column."""
+    return [f"load.table.{c}[{i}]" for c in TABLE_COLUMNS for i in range(len(rows))]
+
+
+__all__ = ["MAX_TABLE_ROWS", "TABLE_COLUMNS", "clean_table", "read_table", "table_entry", "table_keys",
+           "write_table"]
