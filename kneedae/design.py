@@ -1,0 +1,526 @@
+"""Designed loads (docs/model.md#designed-loads): the load that best determines parameters, or the worst
+(or best) load for an output, within bounds.
+
+The load is piecewise linear on ``knots`` equally spaced times over ``[0, duration]`` (a tabulated load,
+:mod:`kneedae.loads`), each knot a force vector with ``|F| <= peak``; the design variables are the knots'
+forces over ``peak``. Two problems, each solved by IPOPT from several starts (the preset's load scaled into
+the bounds, then random loads of the bounds):
+
+- **identification**: maximise a criterion of the Fisher information ``F = J^T J`` of the named parameters,
+  ``J`` the target columns' derivatives in the parameters (scaled as the fit scales them: log for a
+  positive key) over their noise, sampled every :data:`SAMPLE_STEP`; D (log det F), A (-log trace F^-1)
+  or E (log of F's least eigenvalue). ``J`` comes from the compiled forward-sensitivity march of the fit
+  (:class:`~kneedae.fitting.residuals.ExperimentResiduals`);
+- **an output's peak**: maximise (or minimise) the largest value of a column over the run.
+
+The criteria's gradients in the 2 ``knots`` design variables are forward differences of these
+evaluations (each a march of a few milliseconds). A load under which the contact lifts off or a contact
+point leaves its profile's domain is outside the model: it is refused (an infinite objective, which IPOPT
+steps back from) and never returned.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .api import DEFAULT_METHOD, get_model, make_solver, simulate
+from .errors import OptionError
+from .fitting.free import FreeParameter, free_parameters
+from .fitting.residuals import ExperimentResiduals
+from .fitting.targets import Targets
+from .loads import write_table
+from .parameters import Parameters
+from .solvers import SteppingSolver
+from .solvers.base import time_grid
+
+#: Criteria of the Fisher information.
+CRITERIA = ("D", "A", "E")
+#: The targets' sample step (s): every 10th step of the paper's run.
+SAMPLE_STEP = 1e-3
+#: The default noise standard deviation of a target column (in its unit: N for a force).
+DEFAULT_STD = 1.0
+#: The step in a key (scaled: log for a positive one) of the information's mixed second derivatives.
+THETA_STEP = 1e-5
+#: The random loads the designed peak is compared with.
+RANDOM_LOADS = 1000
+#: IPOPT's iterations per start.
+MAX_ITER = 15
+#: Columns that must stay inside the model: the contact force positive, the contact points in their domains.
+GUARDS = ("contact_force", "xc", "xc_tibia")
+
+
+@dataclass
+class DesignSpec:
+    """What to design: the bounds and the goal.
+
+    ``identify``: keys to determine (else ``objective``: a column whose peak is maximised, or minimised
+    where ``sense`` is -1).
+    """
+
+    knots: int
+    duration: float
+    peak: float
+    identify: list[str] = field(default_factory=list)
+    criterion: str = "D"
+    columns: list[str] = field(default_factory=list)
+    std: dict[str, float] = field(default_factory=dict)
+    objective: str | None = None
+    sense: int = 1
+    starts: int = 3
+    seed: int = 0
+
+
+def knot_times(spec: DesignSpec) -> np.ndarray:
+    return np.linspace(0.0, spec.duration, spec.knots)
+
+
+def table_rows(spec: DesignSpec, u: np.ndarray) -> list[list[float]]:
+    """The rows of the load of design variables ``u`` (knots' fx then fy, over the peak)."""
+    fx, fy = spec.peak * u[:spec.knots], spec.peak * u[spec.knots:]
+    return [[float(t), float(x), float(y), 0.0] for t, x, y in zip(knot_times(spec), fx, fy)]
+
+
+def preset_variables(params: Parameters, spec: DesignSpec) -> np.ndarray:
+    """The preset's own load sampled at the knots, as design variables (within the bounds: over the peak)."""
+    model = get_model(params)
+    p, q = model.parameter_vector(params), np.zeros(3)
+    forces = np.array([np.array(model.external_load(q, t, p)[1]).ravel() for t in knot_times(spec)])
+    norms = np.maximum(np.linalg.norm(forces, axis=1) / spec.peak, 1.0)
+    forces = forces / norms[:, None]
+    return np.concatenate([forces[:, 0], forces[:, 1]]) / spec.peak
+
+
+class Evaluator:
+    """The criterion of a design at design variables ``u``, from the fit's forward-sensitivity march."""
+
+    def __init__(self, params: Parameters, spec: DesignSpec, method: str = DEFAULT_METHOD):
+        self.spec = spec
+        zero = np.zeros(2 * spec.knots)
+        self.params = params.updated({"load.shape": "table", "load.table": table_rows(spec, zero)})
+        self.model = get_model(self.params)
+        solver = make_solver(method)
+        if not isinstance(solver, SteppingSolver):
+            raise OptionError(f"the design needs a differentiable march: {method} has none")
+        self.solver = solver
+        t_end, dt = self.params["simulation.t_end"], self.params["simulation.dt"]
+        grid = time_grid(t_end, dt)
+        step = spec.duration / max(spec.knots - 1, 1)
+        if spec.identify:
+            self.t = np.arange(1, int(round(t_end / SAMPLE_STEP)) + 1) * SAMPLE_STEP
+            self.t = self.t[self.t <= t_end]
+            self.fitted = list(spec.columns)
+        else:
+            self.t = grid[1:]
+            self.fitted = [spec.objective or ""]
+        if step <= 10 * dt:
+            raise OptionError(f"--knots {spec.knots} over --duration {spec.duration:g} s are {step:g} s apart, under "
+                              f"10 steps of {dt:g} s: fewer knots or a longer duration")
+        names = self.model.output_names
+        for c in self.fitted:
+            if c not in names:
+                raise OptionError(f"unknown column {c!r}; the columns are {', '.join(names)}")
+        self.columns = self.fitted + [c for c in GUARDS if c not in self.fitted]
+        m = len(self.t)
+        targets = Targets(self.t, self.columns, np.zeros((m, len(self.columns))), np.ones((m, len(self.columns))))
+        keys = spec.identify or [f"ligaments.{self.model.ligaments[0]}.stiffness"]
+        self.free = free_parameters(self.params, self.model, keys)
+        # The value: a march with the keys' sensitivities. The gradient: one with the load's too (scaled by
+        # the peak: the design variables), and for the information one more per key, a step of THETA_STEP in
+        # it, whose difference is the load's mixed second derivative.
+        self.residuals = ExperimentResiduals(self.solver, self.model, self.params, targets, grid, self.free)
+        self.load_keys = [f"load.table.{c}[{i}]" for c in ("fx", "fy") for i in range(spec.knots)]
+        self.load_index = [self.model.parameter_keys.index(k) for k in self.load_keys]
+        load_free = [FreeParameter(k, 0.0, False, spec.peak) for k in self.load_keys]
+        self.n_keys = len(self.free) if spec.identify else 0
+        self.full = ExperimentResiduals(self.solver, self.model, self.params, targets, grid,
+                                        (self.free if spec.identify else []) + load_free)
+        self.sigma = np.array([spec.std.get(c, DEFAULT_STD) for c in self.fitted])
+        self.lo = {c: params[f"{'femur' if c == 'xc' else 'tibia'}.domain"] for c in ("xc", "xc_tibia")}
+        self.evaluations = 0
+        self.gradients = 0
+
+    def _inside(self, y: np.ndarray) -> bool:
+        """Whether the sampled run stays inside the model: contact force positive, contact points in domain."""
+        if np.min(y[:, self.columns.index("contact_force")]) <= 0:
+            return False
+        for g in ("xc", "xc_tibia"):
+            lo, hi = self.lo[g]
+            column = y[:, self.columns.index(g)]
+            if np.min(column) <= lo or np.max(column) >= hi:
+                return False
+        return True
+
+    def curves(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The sampled columns (m, c) and their derivatives in the scaled keys (m, c, k) under the load ``u``;
+        None where the run leaves the model (lift-off, a domain exit) or does not converge."""
+        self.residuals.theta0[self.load_index] = self.spec.peak * np.asarray(u, dtype=float)
+        self.evaluations += 1
+        c = self.residuals.curves(np.zeros(len(self.free)))
+        if c is None or not self._inside(c.y):
+            return None
+        n = len(self.fitted)
+        return c.y[:, :n], c.dy[:, :n]
+
+    def information(self, u: np.ndarray) -> np.ndarray | None:
+        """The Fisher information of the scaled keys under the load ``u``."""
+        out = self.curves(u)
+        if out is None:
+            return None
+        J = (out[1] / self.sigma[None, :, None]).transpose(1, 0, 2).reshape(-1, len(self.free))
+        return J.T @ J
+
+    def value(self, u: np.ndarray) -> float:
+        """The quantity maximised: the criterion of the information, or ``sense`` times the column's peak; -inf
+        outside the model."""
+        if self.spec.identify:
+            info = self.information(u)
+            return -math.inf if info is None else criterion(info, self.spec.criterion)
+        out = self.curves(u)
+        return -math.inf if out is None else self.spec.sense * float(np.max(self.spec.sense * out[0][:, 0]))
+
+    def gradient(self, u: np.ndarray) -> np.ndarray:
+        """d value / d u: the peak's from the load's sensitivities at the peak's sample; the information's from
+        its mixed second derivatives (a difference of the load's sensitivities along each key)."""
+        self.gradients += 1
+        n, k = len(self.fitted), self.n_keys
+        u = np.asarray(u, dtype=float)
+        base = self.full.curves(np.concatenate([np.zeros(k), u]))
+        if base is None:
+            return np.zeros(len(u))
+        if not self.spec.identify:
+            y = base.y[:, 0]
+            row = int(np.argmax(self.spec.sense * y))
+            return self.spec.sense * base.dy[row, 0, :]
+        sigma = self.sigma[None, :, None]
+        J = base.dy[:, :n, :k] / sigma  # (m, c, k)
+        dJ = np.empty(J.shape + (len(u),))  # d J / d u
+        for a in range(k):
+            shifted = self.full.curves(np.concatenate([THETA_STEP * np.eye(k)[a], u]))
+            if shifted is None:
+                return np.zeros(len(u))
+            dJ[:, :, a, :] = (shifted.dy[:, :n, k:] - base.dy[:, :n, k:]) / (THETA_STEP * sigma)
+        J2, dJ2 = J.reshape(-1, k), dJ.reshape(-1, k, len(u))
+        info = J2.T @ J2
+        d_info = np.einsum("ra,rbj->abj", J2, dJ2)
+        d_info = d_info + d_info.transpose(1, 0, 2)
+        return criterion_gradient(info, d_info, self.spec.criterion)
+
+    def standard_errors(self, info: np.ndarray) -> dict[str, float]:
+        """Expected standard errors of the keys (in their units, to first order) from the information."""
+        cov = np.linalg.inv(info)
+        return {f.key: float(math.sqrt(max(cov[i, i], 0.0)) * f.derivative(0.0)) for i, f in enumerate(self.free)}
+
+
+def criterion_gradient(info: np.ndarray, d_info: np.ndarray, kind: str) -> np.ndarray:
+    """The gradient of :func:`criterion` from the information's derivatives ``d_info`` (k, k, n)."""
+    eig, vec = np.linalg.eigh(info)
+    if kind == "D":
+        return np.einsum("ab,baj->j", np.linalg.inv(info), d_info)
+    if kind == "A":
+        inv = np.linalg.inv(info)
+        return np.einsum("ab,baj->j", inv @ inv, d_info) / np.trace(inv)
+    v = vec[:, 0]
+    return np.einsum("a,abj,b->j", v, d_info, v) / eig[0]
+
+
+def criterion(info: np.ndarray, kind: str) -> float:
+    """log det F (D), -log trace F^-1 (A) or log of F's least eigenvalue (E): larger is better; -inf for a
+    singular F."""
+    eig = np.linalg.eigvalsh(info)
+    if not eig[0] > 0:
+        return -math.inf
+    if kind == "D":
+        return float(np.sum(np.log(eig)))
+    if kind == "A":
+        return float(-math.log(np.sum(1.0 / eig)))
+    return float(math.log(eig[0]))
+
+
+class _Objective(ca.Callback):
+    """IPOPT's objective (to minimise): minus the value, with its forward-difference gradient."""
+
+    def __init__(self, name: str, evaluate: Callable[[np.ndarray], float],
+                 gradient: Callable[[np.ndarray], np.ndarray], n: int, opts: dict | None = None):
+        ca.Callback.__init__(self)
+        self.evaluate, self.gradient, self.n = evaluate, gradient, n
+        self.cache: dict[bytes, float] = {}
+        self._gradient = None
+        self.construct(name, opts or {})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.n, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1, 1)
+
+    def f(self, u: np.ndarray) -> float:
+        key = np.asarray(u, dtype=float).tobytes()
+        if key not in self.cache:
+            value = self.evaluate(np.asarray(u, dtype=float))
+            self.cache[key] = -value if math.isfinite(value) else math.inf
+        return self.cache[key]
+
+    def eval(self, arg: list) -> list:
+        return [self.f(np.array(arg[0]).ravel())]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Function:
+        self._gradient = _Gradient(name, self, opts)
+        return self._gradient
+
+
+class _Gradient(ca.Callback):
+    def __init__(self, name: str, objective: _Objective, opts: dict):
+        ca.Callback.__init__(self)
+        self.objective = objective
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.objective.n, 1) if i == 0 else ca.Sparsity.dense(1, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1, self.objective.n)
+
+    def eval(self, arg: list) -> list:
+        u = np.array(arg[0]).ravel()
+        return [-self.objective.gradient(u).reshape(1, -1)]
+
+
+def random_loads(spec: DesignSpec, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` loads of the bounds: each knot uniform in the disc |F| <= peak (design variables)."""
+    radius = np.sqrt(rng.uniform(size=(n, spec.knots)))
+    angle = rng.uniform(0, 2 * np.pi, size=(n, spec.knots))
+    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+
+
+@dataclass
+class StartResult:
+    start: list[float]
+    value: float
+    status: str
+    u: np.ndarray
+    evaluations: int
+
+
+def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int = MAX_ITER) -> list[StartResult]:
+    """IPOPT from each start: maximise the value over |F_i| <= peak (a disc per knot, in the variables)."""
+    spec = evaluator.spec
+    n = 2 * spec.knots
+    objective = _Objective("design_objective", evaluator.value, evaluator.gradient, n, {"enable_fd": False})
+    u = ca.MX.sym("u", n)
+    disc = u[:spec.knots] ** 2 + u[spec.knots:] ** 2
+    nlp = {"x": u, "f": objective(u), "g": disc}
+    solver = ca.nlpsol("design", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
+        "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_iter": 3, "error_on_fail": False, "ipopt.mu_strategy": "adaptive"})
+    out = []
+    for start in starts:
+        before = evaluator.evaluations
+        result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
+        x = np.array(result["x"]).ravel()
+        value = evaluator.value(x)
+        out.append(StartResult([float(v) for v in start], value, str(solver.stats()["return_status"]), x,
+                               evaluator.evaluations - before))
+    return out
+
+
+def feasible_starts(evaluator: Evaluator, first: np.ndarray, count: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """The first start, then random loads of the bounds inside the model (tried until ``count`` are found)."""
+    starts = [first] if math.isfinite(evaluator.value(first)) else []
+    tries = 0
+    while len(starts) < count and tries < 50 * count:
+        tries += 1
+        u = random_loads(evaluator.spec, 1, rng)[0] * 0.5
+        if math.isfinite(evaluator.value(u)):
+            starts.append(u)
+    return starts
+
+
+def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str = DEFAULT_METHOD,
+           plots: bool = True, report: Callable[[str], None] = print) -> dict[str, Any]:
+    """Design a load; write ``load.csv``, ``design.json`` and ``design.png`` to ``out``; return design.json's
+    content."""
+    clock = time.perf_counter()
+    evaluator = Evaluator(params, spec, method)
+    rng = np.random.default_rng(spec.seed)
+    preset_u = preset_variables(params, spec)
+    starts = feasible_starts(evaluator, preset_u, spec.starts, rng)
+    if not starts:
+        raise OptionError("no load of the bounds keeps the model valid (contact and domains) to start from")
+    results = optimise(evaluator, starts)
+    best = max(results, key=lambda r: r.value)
+    values = np.array([r.value for r in results])
+    agree = [bool(abs(v - best.value) <= 1e-3 * max(1.0, abs(best.value))) for v in values]
+    doc: dict[str, Any] = {
+        "goal": "identify" if spec.identify else ("maximise" if spec.sense > 0 else "minimise"),
+        "method": method,
+        "bounds": {"knots": spec.knots, "duration": spec.duration, "peak": spec.peak,
+                   "knot_times": [float(t) for t in knot_times(spec)]},
+        "starts": [{"start": r.start, "value": r.value, "status": r.status, "evaluations": r.evaluations,
+                    "agrees_with_best": a} for r, a in zip(results, agree)],
+        "starts_agreeing": int(sum(agree)),
+    }
+    rows = table_rows(spec, best.u)
+    if spec.identify:
+        info_design, info_preset = evaluator.information(best.u), _preset_information(params, spec, method)
+        assert info_design is not None
+        doc.update({
+            "criterion": spec.criterion, "value": best.value, "identify": list(spec.identify),
+            "columns": list(spec.columns), "std": {c: float(s) for c, s in zip(spec.columns, evaluator.sigma)},
+            "sample_step": SAMPLE_STEP,
+            "value_under_preset": criterion(info_preset, spec.criterion) if info_preset is not None else None,
+            "standard_errors": {"preset": evaluator.standard_errors(info_preset) if info_preset is not None else None,
+                                "design": evaluator.standard_errors(info_design)},
+        })
+        se = doc["standard_errors"]
+        for key in spec.identify:
+            ratio = se["preset"][key] / se["design"][key] if se["preset"] else float("nan")
+            report(f"{key}: expected standard error {se['preset'][key]:.4g} under the preset's load, "
+                   f"{se['design'][key]:.4g} under the design ({ratio:.3g}x tighter)")
+    else:
+        column = spec.objective or ""
+        confirmed = confirm_peak(params, rows, column, spec.sense)
+        sample = random_loads(spec, RANDOM_LOADS, np.random.default_rng(spec.seed + 1))
+        found = [evaluator.value(u) for u in sample]
+        finite = [v for v in found if math.isfinite(v)]
+        best_random = max(finite) if finite else -math.inf
+        doc.update({
+            "objective": {"name": column, "value": confirmed["idas"], "march": best.value * 1.0,
+                          "sense": "max" if spec.sense > 0 else "min", "idas_rtol": confirmed["rtol"],
+                          "idas_relative_difference": confirmed["relative"]},
+            "random_search": {"loads": RANDOM_LOADS, "inside_model": len(finite),
+                              "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1},
+        })
+        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.6g} (IDAS rtol {confirmed['rtol']:g}; the march "
+               f"{best.value * spec.sense:.6g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
+               f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}")
+    report(f"starts: {sum(agree)} of {len(results)} agree with the best ({', '.join(f'{v:.6g}' for v in values)})")
+    doc["seconds"] = time.perf_counter() - clock
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_table(str(folder / "load.csv"), rows)
+    if plots:
+        _figure(evaluator, params, spec, method, best.u, folder / "design.png")
+    (folder / "design.json").write_text(json.dumps(_plain(doc), indent=2) + "\n")
+    return doc
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _preset_information(params: Parameters, spec: DesignSpec, method: str) -> np.ndarray | None:
+    """The information under the preset's own load, with the same samples, columns and noise."""
+    model = get_model(params)
+    solver = make_solver(method)
+    assert isinstance(solver, SteppingSolver)
+    t_end, dt = params["simulation.t_end"], params["simulation.dt"]
+    t = np.arange(1, int(round(t_end / SAMPLE_STEP)) + 1) * SAMPLE_STEP
+    t = t[t <= t_end]
+    targets = Targets(t, list(spec.columns), np.zeros((len(t), len(spec.columns))),
+                      np.ones((len(t), len(spec.columns))))
+    free = free_parameters(params, model, spec.identify)
+    curves = ExperimentResiduals(solver, model, params, targets, time_grid(t_end, dt), free).curves(np.zeros(len(free)))
+    if curves is None:
+        return None
+    sigma = np.array([spec.std.get(c, DEFAULT_STD) for c in spec.columns])
+    J = (curves.dy / sigma[None, :, None]).reshape(-1, len(free))
+    return J.T @ J
+
+
+def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense: int,
+                 rtol: float = 1e-10) -> dict[str, float]:
+    """The column's peak under the load ``rows`` by IDAS at ``rtol`` (on the run's output grid), and its relative
+    difference from the design's march (generalized-alpha at the same grid)."""
+    table = params.updated({"load.shape": "table", "load.table": rows})
+    idas = simulate(table, method="idas", rtol=rtol, atol=rtol * 1e-2)
+    march = simulate(table)
+    a, b = (float(sense * np.max(sense * s[column])) for s in (idas, march))
+    return {"idas": a, "march": b, "rtol": rtol, "relative": abs(a - b) / max(abs(a), 1e-300)}
+
+
+def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: str, u: np.ndarray,
+            path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = np.array(table_rows(spec, u))
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
+    ax1.plot(rows[:, 0], rows[:, 1], "o-", label="designed fx")
+    ax1.plot(rows[:, 0], rows[:, 2], "s-", label="designed fy")
+    ax1.plot(rows[:, 0], np.hypot(rows[:, 1], rows[:, 2]), "k:", label="designed |F|")
+    preset_run = simulate(params, method=method)
+    ax1.plot(preset_run.t, preset_run["load"], color="0.6", label=f"preset's load |F| ({params['load.shape']})")
+    ax1.set_ylabel("force (N)")
+    ax1.set_title(f"designed load: {spec.knots} knots, |F| <= {spec.peak:g} N")
+    ax1.legend(fontsize=8)
+    if spec.identify:
+        out = evaluator.curves(u)
+        if out is not None:
+            for j, c in enumerate(evaluator.fitted):
+                for i, f in enumerate(evaluator.free):
+                    ax2.plot(evaluator.t, out[1][:, j, i], label=f"d {c} / d log {f.key.split('.', 1)[1]}")
+        ax2.set_ylabel("sensitivity (N per unit log)")
+        ax2.set_title("sensitivities of the target columns under the design")
+    else:
+        run = simulate(params.updated({"load.shape": "table", "load.table": rows.tolist()}), method=method)
+        ax2.plot(run.t, run[spec.objective or ""], label=f"{spec.objective} under the design")
+        ax2.plot(preset_run.t, preset_run[spec.objective or ""], color="0.6", label=f"{spec.objective}, preset's load")
+        ax2.set_ylabel(f"{spec.objective} (N)")
+        ax2.set_title(f"{spec.objective} under the designed and the preset's load")
+    ax2.set_xlabel("time (s)")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def parse_std(items: Sequence[str]) -> dict[str, float]:
+    """``COLUMN=VALUE`` noise levels."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not sep or not name.strip() or not (math.isfinite(number) and number > 0):
+            raise OptionError(f"--std {item!r}: expected COLUMN=VALUE with a positive number")
+        out[name.strip()] = number
+    return out
+
+
+def summary_of(doc: Mapping[str, Any]) -> str:
+    return json.dumps(_plain(dict(doc)), indent=2)
