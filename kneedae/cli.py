@@ -151,6 +151,15 @@ COMMANDS = {
         "force against time with a moving cursor. Frames: ceil(duration / speed * fps) + 1, each the saved "
         "state nearest its time.",
     ),
+    "design": (
+        "design a load: the one that best determines parameters, or the worst (or best) for an output",
+        "Design the load, piecewise linear on --knots equally spaced knots over --duration, each knot a force "
+        "vector with |F| <= --peak, by IPOPT from --starts starts: with --identify KEYS the one that maximises the "
+        "Fisher information of the keys (--criterion D, A or E) from the target --columns and their noise "
+        "(--std); with --maximise/--minimise COLUMN the one with the largest (smallest) peak of the column, "
+        "confirmed by IDAS and against 1000 random loads of the same bounds. Writes load.csv (for "
+        "load.shape = \"table\", load.table = \"load.csv\"), design.json and design.png into --out.",
+    ),
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
@@ -184,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
-                _animate_parser):
+                _animate_parser, _design_parser):
         add(sub)
     return parser
 
@@ -777,6 +786,63 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"{out / 'cases.csv'}): please report it", file=sys.stderr)
         status = 1
     return status
+
+
+# --- kneedae design ------------------------------------------------------------------------------------------
+
+
+def _design_parser(sub: Any) -> None:
+    design = _command(sub, "design", cmd_design)
+    goal = design.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--identify", type=_key_list, metavar="KEY,KEY,...",
+                      help="parameters the load should determine, e.g. ligaments.PC.stiffness")
+    goal.add_argument("--maximise", metavar="COLUMN", help="the output whose peak the load should make largest")
+    goal.add_argument("--minimise", metavar="COLUMN", help="the output whose peak the load should make smallest")
+    design.add_argument("--knots", type=lambda t: _whole_number(t, 2), default=12, metavar="K",
+                        help="equally spaced knots of the piecewise linear load (default 12)")
+    design.add_argument("--duration", type=_positive_float, metavar="T",
+                        help="the knots span [0, T] s (default load.duration)")
+    design.add_argument("--peak", type=_positive_float, metavar="P",
+                        help="|F| <= P N at every knot (default load.peak)")
+    design.add_argument("--criterion", choices=("A", "D", "E"), default="D",
+                        help="D: log det of the information (default); A: minus log of the trace of its inverse; "
+                             "E: log of its least eigenvalue")
+    design.add_argument("--columns", type=_key_list, metavar="COLUMN,COLUMN,...",
+                        help="the target columns of the information (default the ligament forces)")
+    design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
+                        help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
+    design.add_argument("--starts", type=_positive_int, default=3, metavar="N",
+                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3)")
+    design.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the random starts (default 0)")
+    _out_option(design, "design")
+    design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from .design import DESIGN_FILES, DesignSpec, check_spec, design
+
+    params, model = _load(args)
+    columns = args.columns or [f"force_{m}" for m in model.ligaments]
+    spec = DesignSpec(knots=args.knots, duration=args.duration or params["load.duration"],
+                      peak=args.peak or params["load.peak"], identify=args.identify or [],
+                      criterion=args.criterion, columns=columns, std=dict(args.std),
+                      objective=args.maximise or args.minimise, sense=-1 if args.minimise else 1,
+                      starts=args.starts, seed=args.seed)
+    try:
+        check_spec(params, model, spec)
+    except ParameterError as err:
+        if err.key == "free":
+            raise UserError(f"--identify = {show(err.value)}: {err.reason}") from None
+        raise
+    out = Path(args.out)
+    with _writing(_staging(out, DESIGN_FILES, "design.json")) as stage:
+        design(params, spec, stage.folder, plots=not args.no_plots)
+        files = [stage.final(stage.folder / f) for f in DESIGN_FILES if (stage.folder / f).exists()]
+    print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
+    return 0
+
+
+# --- end of kneedae design ---------------------------------------------------------------------------------
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -31,6 +31,7 @@ from .model import KneeModel
 from .parameters import Parameters
 from .schema import steps_problem
 from .solution import Solution, Status
+from .solvers.base import load_end
 from .solvers.stepping import load_breaks, period_2h_amplitude
 
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
@@ -164,7 +165,7 @@ def _row(model: KneeModel, params: Parameters, frictionless: Parameters, ref: So
             "max_force_error_N": max(contact, lig), "max_constraint_residual": float(np.max(sol.constraint_residual)),
             "energy_drift_J": float(np.max(np.abs(energy.energy_balance()))), "max_contact_force_error_N": contact,
             "max_ligament_force_error_N": lig,
-            "period_2h_amplitude_N": period_2h_amplitude(sol.N, breaks=load_breaks(sol.t, sol.params["load.duration"])),
+            "period_2h_amplitude_N": period_2h_amplitude(sol.N, breaks=load_breaks(sol.t, load_end(sol.params))),
             "max_velocity_drift": velocity_drift(model, sol)}
 
 

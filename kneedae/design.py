@@ -42,6 +42,8 @@ from .parameters import Parameters
 from .solvers import SteppingSolver
 from .solvers.base import time_grid
 
+#: The files a design writes.
+DESIGN_FILES = ("load.csv", "design.png", "design.json")
 #: Criteria of the Fisher information.
 CRITERIA = ("D", "A", "E")
 #: The targets' sample step (s): every 10th step of the paper's run.
@@ -54,6 +56,10 @@ THETA_STEP = 1e-5
 RANDOM_LOADS = 1000
 #: IPOPT's iterations per start.
 MAX_ITER = 15
+#: Two starts reached the same design when their criteria agree to this (a log: 5 % of the determinant, about
+#: 2.5 % of a standard error), or their peaks to this, relative.
+SAME_INFORMATION = 0.05
+SAME_PEAK = 1e-3
 #: Columns that must stay inside the model: the contact force positive, the contact points in their domains.
 GUARDS = ("contact_force", "xc", "xc_tibia")
 
@@ -77,6 +83,37 @@ class DesignSpec:
     sense: int = 1
     starts: int = 3
     seed: int = 0
+
+
+def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
+    """Every option of a design checked before any work: :class:`OptionError` in one line (a key that cannot be
+    identified: :class:`ParameterError` naming ``free``, as the fit's)."""
+    t_end, dt = params["simulation.t_end"], params["simulation.dt"]
+    if spec.knots < 2:
+        raise OptionError(f"--knots {spec.knots}: at least 2")
+    if not (math.isfinite(spec.peak) and spec.peak > 0):
+        raise OptionError(f"--peak {spec.peak:g}: a positive force (N)")
+    if not (math.isfinite(spec.duration) and 0 < spec.duration <= t_end):
+        raise OptionError(f"--duration {spec.duration:g}: the knots must span (0, simulation.t_end = {t_end:g}] s")
+    step = spec.duration / (spec.knots - 1)
+    if step < 10 * dt:
+        raise OptionError(f"--knots {spec.knots} over --duration {spec.duration:g} s are {step:g} s apart, under "
+                          f"10 steps of {dt:g} s: fewer knots or a longer duration")
+    if spec.criterion not in CRITERIA:
+        raise OptionError(f"--criterion {spec.criterion}: one of {', '.join(CRITERIA)}")
+    if spec.starts < 1:
+        raise OptionError(f"--starts {spec.starts}: at least 1")
+    names = model.output_names
+    wanted = spec.columns if spec.identify else [spec.objective or ""]
+    option = "--columns" if spec.identify else ("--maximise" if spec.sense > 0 else "--minimise")
+    for c in wanted:
+        if c not in names:
+            raise OptionError(f"{option} {c!r}: not an output; the outputs are {', '.join(names)}")
+    for c in spec.std:
+        if c not in wanted:
+            raise OptionError(f"--std {c}: not a target column ({', '.join(wanted)})")
+    if spec.identify:
+        free_parameters(params, model, spec.identify)
 
 
 def knot_times(spec: DesignSpec) -> np.ndarray:
@@ -113,7 +150,6 @@ class Evaluator:
         self.solver = solver
         t_end, dt = self.params["simulation.t_end"], self.params["simulation.dt"]
         grid = time_grid(t_end, dt)
-        step = spec.duration / max(spec.knots - 1, 1)
         if spec.identify:
             self.t = np.arange(1, int(round(t_end / SAMPLE_STEP)) + 1) * SAMPLE_STEP
             self.t = self.t[self.t <= t_end]
@@ -121,13 +157,6 @@ class Evaluator:
         else:
             self.t = grid[1:]
             self.fitted = [spec.objective or ""]
-        if step <= 10 * dt:
-            raise OptionError(f"--knots {spec.knots} over --duration {spec.duration:g} s are {step:g} s apart, under "
-                              f"10 steps of {dt:g} s: fewer knots or a longer duration")
-        names = self.model.output_names
-        for c in self.fitted:
-            if c not in names:
-                raise OptionError(f"unknown column {c!r}; the columns are {', '.join(names)}")
         self.columns = self.fitted + [c for c in GUARDS if c not in self.fitted]
         m = len(self.t)
         targets = Targets(self.t, self.columns, np.zeros((m, len(self.columns))), np.ones((m, len(self.columns))))
@@ -179,13 +208,14 @@ class Evaluator:
         return J.T @ J
 
     def value(self, u: np.ndarray) -> float:
-        """The quantity maximised: the criterion of the information, or ``sense`` times the column's peak; -inf
+        """The quantity maximised: the criterion of the information, or ``sense`` times the column's peak (its
+        largest value over the run); -inf
         outside the model."""
         if self.spec.identify:
             info = self.information(u)
             return -math.inf if info is None else criterion(info, self.spec.criterion)
         out = self.curves(u)
-        return -math.inf if out is None else self.spec.sense * float(np.max(self.spec.sense * out[0][:, 0]))
+        return -math.inf if out is None else self.spec.sense * float(np.max(out[0][:, 0]))
 
     def gradient(self, u: np.ndarray) -> np.ndarray:
         """d value / d u: the peak's from the load's sensitivities at the peak's sample; the information's from
@@ -198,7 +228,7 @@ class Evaluator:
             return np.zeros(len(u))
         if not self.spec.identify:
             y = base.y[:, 0]
-            row = int(np.argmax(self.spec.sense * y))
+            row = int(np.argmax(y))
             return self.spec.sense * base.dy[row, 0, :]
         sigma = self.sigma[None, :, None]
         J = base.dy[:, :n, :k] / sigma  # (m, c, k)
@@ -334,18 +364,25 @@ def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int =
     disc = u[:spec.knots] ** 2 + u[spec.knots:] ** 2
     nlp = {"x": u, "f": objective(u), "g": disc}
     solver = ca.nlpsol("design", "ipopt", nlp, {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": max_iter,
+        "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": max_iter,
         "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
         "ipopt.acceptable_iter": 3, "error_on_fail": False, "ipopt.mu_strategy": "adaptive"})
     out = []
     for start in starts:
         before = evaluator.evaluations
         result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
-        x = np.array(result["x"]).ravel()
+        x = project(np.array(result["x"]).ravel(), spec.knots)  # IPOPT may leave the disc by its tolerance
         value = evaluator.value(x)
         out.append(StartResult([float(v) for v in start], value, str(solver.stats()["return_status"]), x,
                                evaluator.evaluations - before))
     return out
+
+
+def project(u: np.ndarray, knots: int) -> np.ndarray:
+    """``u`` with every knot's force scaled back into |F| <= peak (a point IPOPT returns may lie outside it by
+    its constraint tolerance, 1e-4 of the peak)."""
+    norms = np.maximum(np.hypot(u[:knots], u[knots:]), 1.0)
+    return np.concatenate([u[:knots] / norms, u[knots:] / norms])
 
 
 def feasible_starts(evaluator: Evaluator, first: np.ndarray, count: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -365,6 +402,7 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     """Design a load; write ``load.csv``, ``design.json`` and ``design.png`` to ``out``; return design.json's
     content."""
     clock = time.perf_counter()
+    check_spec(params, get_model(params), spec)
     evaluator = Evaluator(params, spec, method)
     rng = np.random.default_rng(spec.seed)
     preset_u = preset_variables(params, spec)
@@ -374,7 +412,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     results = optimise(evaluator, starts)
     best = max(results, key=lambda r: r.value)
     values = np.array([r.value for r in results])
-    agree = [bool(abs(v - best.value) <= 1e-3 * max(1.0, abs(best.value))) for v in values]
+    tolerance = SAME_INFORMATION if spec.identify else SAME_PEAK * abs(best.value)
+    agree = [bool(abs(v - best.value) <= tolerance) for v in values]
     doc: dict[str, Any] = {
         "goal": "identify" if spec.identify else ("maximise" if spec.sense > 0 else "minimise"),
         "method": method,
@@ -383,6 +422,7 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         "starts": [{"start": r.start, "value": r.value, "status": r.status, "evaluations": r.evaluations,
                     "agrees_with_best": a} for r, a in zip(results, agree)],
         "starts_agreeing": int(sum(agree)),
+        "agreement_tolerance": tolerance,
     }
     rows = table_rows(spec, best.u)
     if spec.identify:
@@ -409,14 +449,17 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         finite = [v for v in found if math.isfinite(v)]
         best_random = max(finite) if finite else -math.inf
         doc.update({
-            "objective": {"name": column, "value": confirmed["idas"], "march": best.value * 1.0,
+            "objective": {"name": column, "value": confirmed["idas"], "march": best.value * spec.sense,
                           "sense": "max" if spec.sense > 0 else "min", "idas_rtol": confirmed["rtol"],
-                          "idas_relative_difference": confirmed["relative"]},
+                          "march_relative_difference": confirmed["relative"],
+                          "idas_relative_change_from_rtol_1e-9": confirmed["idas_converged"]},
             "random_search": {"loads": RANDOM_LOADS, "inside_model": len(finite),
-                              "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1},
+                              "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1,
+                              "beaten": bool(best.value > best_random)},
         })
-        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.6g} (IDAS rtol {confirmed['rtol']:g}; the march "
-               f"{best.value * spec.sense:.6g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
+        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} (IDAS rtol {confirmed['rtol']:g}, "
+               f"{confirmed['idas_converged']:.2g} relative from rtol {10 * confirmed['rtol']:g}; the design's march "
+               f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
                f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}")
     report(f"starts: {sum(agree)} of {len(results)} agree with the best ({', '.join(f'{v:.6g}' for v in values)})")
     doc["seconds"] = time.perf_counter() - clock
@@ -460,13 +503,16 @@ def _preset_information(params: Parameters, spec: DesignSpec, method: str) -> np
 
 def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense: int,
                  rtol: float = 1e-10) -> dict[str, float]:
-    """The column's peak under the load ``rows`` by IDAS at ``rtol`` (on the run's output grid), and its relative
-    difference from the design's march (generalized-alpha at the same grid)."""
+    """The column's peak under the load ``rows`` by IDAS at ``rtol`` on the run's output grid (the value a user's
+    ``kneedae simulate --method idas --rtol`` of ``load.csv`` gives), by IDAS at ten times ``rtol`` (their relative
+    difference: how far IDAS's is converged) and by the design's march; the relative differences."""
     table = params.updated({"load.shape": "table", "load.table": rows})
-    idas = simulate(table, method="idas", rtol=rtol, atol=rtol * 1e-2)
+    tight = simulate(table, method="idas", rtol=rtol, atol=rtol * 1e-2)
+    loose = simulate(table, method="idas", rtol=10 * rtol, atol=rtol * 1e-1)
     march = simulate(table)
-    a, b = (float(sense * np.max(sense * s[column])) for s in (idas, march))
-    return {"idas": a, "march": b, "rtol": rtol, "relative": abs(a - b) / max(abs(a), 1e-300)}
+    a, b, c = (float(np.max(s[column])) for s in (tight, loose, march))
+    scale = max(abs(a), 1e-300)
+    return {"idas": a, "march": c, "rtol": rtol, "relative": abs(a - c) / scale, "idas_converged": abs(a - b) / scale}
 
 
 def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: str, u: np.ndarray,

@@ -13,6 +13,7 @@ The interpolation itself is the model's (:mod:`kneedae.model`); this module only
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from .errors import ParameterError
@@ -120,6 +121,18 @@ def write_table(path: str, rows: list[list[float]]) -> None:
         handle.write("\n".join(lines) + "\n")
 
 
+def load_peak(params: Any) -> tuple[float, list[float], str]:
+    """The load's peak |F| (N), its direction there and a few words on its shape, for figures and summaries: a
+    table's largest row (its direction that row's), or ``load.peak`` along ``load.direction``."""
+    if params["load.shape"] != "table":
+        return float(params["load.peak"]), list(params["load.direction"]), f"{params['load.shape']} pulse"
+    rows = params["load.table"]
+    row = max(rows, key=lambda r: math.hypot(r[1], r[2]))
+    peak = math.hypot(row[1], row[2])
+    direction = [row[1] / peak, row[2] / peak] if peak > 0 else [-1.0, 0.0]
+    return peak, direction, f"table of {len(rows)} rows, largest at t = {row[0]:g} s"
+
+
 def table_entry(rows: list[list[float]], key: str) -> float:
     """The number at a model key of the table, ``load.table.fx[3]``: column ``fx`` of row 3."""
     column, index = key[len("load.table."):-1].split("[")
@@ -131,5 +144,5 @@ def table_keys(rows: list[list[float]]) -> list[str]:
     return [f"load.table.{c}[{i}]" for c in TABLE_COLUMNS for i in range(len(rows))]
 
 
-__all__ = ["MAX_TABLE_ROWS", "TABLE_COLUMNS", "clean_table", "read_table", "table_entry", "table_keys",
+__all__ = ["MAX_TABLE_ROWS", "TABLE_COLUMNS", "clean_table", "load_peak", "read_table", "table_entry", "table_keys",
            "write_table"]

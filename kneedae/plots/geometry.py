@@ -18,6 +18,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Arc, Patch
 
 from ..api import get_model
+from ..loads import load_peak
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
@@ -153,11 +154,12 @@ def _overview(ax: Axes, model: KneeModel, params: Parameters, p: np.ndarray, fir
     _flexion_arc(ax, q, 0.05)
     # Forces drawn ending at their point of application (the centre of mass), clear of the frame's arrows.
     point, _, _ = (_column(x) for x in model.external_load(q, 0.0, p))
-    direction = np.asarray(params["load.direction"], float)
+    peak, along, _ = load_peak(params)
+    direction = np.asarray(along, float)
     direction /= np.linalg.norm(direction)
     _arrow(ax, point - 0.06 * direction, 0.06 * direction, COLOURS["load"])
     tails = [point - 0.06 * direction, point + 0.06 * rot[:, 0], point + 0.06 * rot[:, 1]]
-    ax.annotate(f"load, peak {params['load.peak']:g} N", _xy(point - 0.06 * direction), xytext=(0, 6),
+    ax.annotate(f"load, peak {peak:g} N", _xy(point - 0.06 * direction), xytext=(0, 6),
                 textcoords="offset points", ha="center", va="bottom", fontsize=8, color=COLOURS["load"])
     g = np.asarray(params["gravity.vector"], float)
     if np.any(g != 0):
@@ -265,13 +267,15 @@ def pose_summary(params: Parameters) -> list[str]:
     model = get_model(params)
     state = model.initial_state(params)
     (x0, y0, alpha), (xc, xct) = state.q, state.s
-    direction = ", ".join(f"{v:g}" for v in params["load.direction"])
+    peak, along, shape = load_peak(params)
+    direction = ", ".join(f"{v:.4g}" for v in along)
+    shape = f" ({shape})" if params["load.shape"] == "table" else ""
     gravity = ", ".join(f"{v:g}" for v in params["gravity.vector"])
     return [f"initial pose: x0 = {x0:.5f} m, y0 = {y0:.5f} m, alpha = {math.degrees(alpha):.4g} deg "
             f"(flexion {math.degrees(math.pi - alpha):.4g} deg)",
             f"contact point: xc = {xc * 1e3:.3f} mm on the femur, xc' = {xct * 1e3:.3f} mm on the tibia; "
             f"contact force at t = 0: {state.N:.2f} N",
-            f"load: peak {params['load.peak']:g} N along ({direction}) at the centre of mass; "
+            f"load: peak {peak:.4g} N along ({direction}) at the centre of mass{shape}; "
             f"gravity ({gravity}) m/s^2"]
 
 

@@ -72,8 +72,18 @@ from .. import codegen, messages
 from ..errors import OptionError
 from ..model import KneeModel
 from ..solution import SolverStats
-from .base import (Failure, Located, March, Run, Settings, Solver, component, event_crossings, load_jumps,
-                   locate_crossing)
+from .base import (
+    Failure,
+    Located,
+    March,
+    Run,
+    Settings,
+    Solver,
+    component,
+    event_crossings,
+    load_jumps,
+    locate_crossing,
+)
 
 N_X = 10  # q (3), s (2), v (3), w (2)
 N_Z = 6  # a (3), b (2), N (1)

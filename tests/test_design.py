@@ -1,0 +1,135 @@
+"""Designed loads (kneedae design): the information criteria and their gradients, the options' checks, and
+the designs themselves: the optimum beats random loads of the same bounds, its peak is IDAS's, and the
+information it promises is what a fit to data simulated under it measures."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.design import (
+    DesignSpec,
+    Evaluator,
+    check_spec,
+    criterion,
+    criterion_gradient,
+    design,
+    project,
+    random_loads,
+)
+from kneedae.loads import read_table
+
+COLUMNS = ["force_MC", "force_LC", "force_AC", "force_PC"]
+PC = "ligaments.PC.stiffness"
+
+
+@pytest.mark.parametrize("kind", ["D", "A", "E"])
+def test_the_criteria_gradients_are_their_derivatives(kind):
+    rng = np.random.default_rng(3)
+    J, dJ = rng.normal(size=(30, 3)), rng.normal(size=(30, 3, 4))
+    info = J.T @ J
+    d_info = np.einsum("ra,rbj->abj", J, dJ)
+    d_info = d_info + d_info.transpose(1, 0, 2)
+    grad = criterion_gradient(info, d_info, kind)
+    h = 1e-6
+    for j in range(4):
+        Jh = J + h * dJ[:, :, j]
+        assert abs((criterion(Jh.T @ Jh, kind) - criterion(info, kind)) / h - grad[j]) < 1e-4 * max(1, abs(grad[j]))
+    assert criterion(np.zeros((2, 2)), kind) == -np.inf
+
+
+def test_random_loads_and_the_projection_keep_the_bounds():
+    spec = DesignSpec(knots=5, duration=0.1, peak=60.0)
+    u = random_loads(spec, 200, np.random.default_rng(0))
+    assert np.max(np.hypot(u[:, :5], u[:, 5:])) <= 1.0
+    outside = np.array([1.2, 0.3, 0, 0, 0, 0.9, 0.1, 0, 0, 0])
+    inside = project(outside, 5)
+    np.testing.assert_allclose(np.hypot(inside[:5], inside[5:])[0], 1.0)
+    np.testing.assert_array_equal(inside[1:5], outside[1:5])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"knots": 1}, "--knots 1"),
+    ({"knots": 200}, "under 10 steps"),
+    ({"duration": 0.3}, "--duration 0.3"),
+    ({"peak": 0.0}, "--peak 0"),
+    ({"columns": ["force_XX"]}, "--columns 'force_XX'"),
+    ({"std": {"flexion_deg": 1.0}}, "--std flexion_deg"),
+    ({"identify": ["ligaments.PC.stifness"]}, "did you mean ligaments.PC.stiffness"),
+])
+def test_bad_options_are_refused_before_any_work(paper, model, change, message):
+    spec = DesignSpec(**{"knots": 12, "duration": 0.1, "peak": 60.0, "identify": [PC], "columns": COLUMNS, **change})
+    with pytest.raises((kd.OptionError, kd.ParameterError), match=message.replace("(", r"\(")) as err:
+        check_spec(paper, model, spec)
+    assert "\n" not in str(err.value)
+
+
+def test_a_bad_design_option_is_one_line_and_exit_2(tmp_path):
+    out = tmp_path / "d"
+    result = subprocess.run([sys.executable, "-m", "kneedae", "design", "--identify", "ligaments.PC.stifness",
+                             "--out", str(out)], capture_output=True, text=True)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    assert "--identify" in result.stderr and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def identified(tmp_path_factory, paper):
+    spec = DesignSpec(knots=12, duration=0.1, peak=60.0, identify=[PC], columns=COLUMNS, starts=2)
+    out = tmp_path_factory.mktemp("design")
+    doc = design(paper, spec, out, report=lambda line: None)
+    return spec, out, doc
+
+
+@pytest.mark.slow
+def test_the_identification_design_beats_random_loads(identified, paper):
+    spec, out, doc = identified
+    assert json.loads((out / "design.json").read_text())["criterion"] == "D"
+    rows = read_table("load.table", str(out / "load.csv"))
+    assert len(rows) == 12 and max(np.hypot(r[1], r[2]) for r in rows) <= 60.0 * (1 + 1e-12)
+    evaluator = Evaluator(paper, spec)
+    u = np.array([r[1] for r in rows] + [r[2] for r in rows]) / 60.0
+    best = evaluator.value(u)
+    assert abs(best - doc["value"]) < 1e-9 * abs(best)
+    values = [evaluator.value(v) for v in random_loads(spec, 50, np.random.default_rng(7))]
+    assert best > max(values)
+    assert doc["value"] > doc["value_under_preset"]
+
+
+@pytest.mark.slow
+def test_the_information_gain_is_measured_by_a_fit(identified, paper):
+    """Data simulated under the paper's pulse and under the design, the same noise (1 N) and samples (1 ms),
+    fitted for PC's stiffness: the design's 95 % interval is at least 5 times tighter, and each interval's
+    half-width is 1.96 of the standard error design.json expected."""
+    _, out, doc = identified
+    designed = paper.updated({"load.shape": "table", "load.table": str(out / "load.csv")})
+    widths = {}
+    for name, params in (("preset", paper), ("design", designed)):
+        sol = kd.simulate(params)
+        rows = np.arange(10, len(sol.t), 10)
+        rng = np.random.default_rng(11)
+        data = {"t": sol.t[rows], **{c: sol[c][rows] + rng.normal(0.0, 1.0, len(rows)) for c in COLUMNS}}
+        result = kd.fit(data, params, free=[PC], noise_std=dict.fromkeys(COLUMNS, 1.0))
+        lo, hi = result.intervals[0]
+        assert lo < params[PC] < hi  # the truth inside
+        widths[name] = hi - lo
+        expected = doc["standard_errors"][name][PC]
+        assert abs((hi - lo) / (2 * 1.96 * expected) - 1) < 0.1
+    assert widths["preset"] / widths["design"] > 5
+
+
+@pytest.mark.slow
+def test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads(tmp_path, paper):
+    spec = DesignSpec(knots=12, duration=0.1, peak=60.0, objective="force_AC", starts=2)
+    doc = design(paper, spec, tmp_path, plots=False, report=lambda line: None)
+    objective, search = doc["objective"], doc["random_search"]
+    assert objective["name"] == "force_AC" and search["loads"] == 1000
+    assert objective["value"] > search["best"] and search["beaten"]
+    designed = paper.updated({"load.shape": "table", "load.table": str(tmp_path / "load.csv")})
+    idas = kd.simulate(designed, method="idas", rtol=1e-10, atol=1e-12)
+    assert abs(np.max(idas["force_AC"]) - objective["value"]) <= 1e-6 * objective["value"]
+    assert objective["idas_relative_change_from_rtol_1e-9"] < 1e-6
+    # The paper's pulse, for scale: the worst load of the same peak pulls the ACL far harder.
+    assert objective["value"] > 1.5 * np.max(kd.simulate(paper)["force_AC"])
