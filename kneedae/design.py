@@ -282,8 +282,8 @@ class _Objective(ca.Callback):
                  gradient: Callable[[np.ndarray], np.ndarray], n: int, opts: dict | None = None):
         ca.Callback.__init__(self)
         self.evaluate, self.gradient, self.n = evaluate, gradient, n
-        self.cache: dict[bytes, float] = {}
-        self._gradient = None
+        self._values: dict[bytes, float] = {}
+        self._gradient: _Gradient | None = None
         self.construct(name, opts or {})
 
     def get_n_in(self) -> int:
@@ -300,20 +300,22 @@ class _Objective(ca.Callback):
 
     def f(self, u: np.ndarray) -> float:
         key = np.asarray(u, dtype=float).tobytes()
-        if key not in self.cache:
+        if key not in self._values:
             value = self.evaluate(np.asarray(u, dtype=float))
-            self.cache[key] = -value if math.isfinite(value) else math.inf
-        return self.cache[key]
+            self._values[key] = -value if math.isfinite(value) else math.inf
+        return self._values[key]
 
-    def eval(self, arg: list) -> list:
+    def eval(self, arg: Sequence[ca.DM]) -> list:
         return [self.f(np.array(arg[0]).ravel())]
 
     def has_jacobian(self) -> bool:
         return True
 
-    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Function:
-        self._gradient = _Gradient(name, self, opts)
-        return self._gradient
+    def get_jacobian(self, name: str, inames: Sequence[str], onames: Sequence[str], opts: Mapping[str, Any]
+                     ) -> ca.Function:
+        gradient = _Gradient(name, self, dict(opts))
+        self._gradient = gradient  # held: CasADi keeps no Python reference to a callback
+        return gradient
 
 
 class _Gradient(ca.Callback):
@@ -334,7 +336,7 @@ class _Gradient(ca.Callback):
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(1, self.objective.n)
 
-    def eval(self, arg: list) -> list:
+    def eval(self, arg: Sequence[ca.DM]) -> list:
         u = np.array(arg[0]).ravel()
         return [-self.objective.gradient(u).reshape(1, -1)]
 
@@ -462,6 +464,7 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
                f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
                f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}")
     report(f"starts: {sum(agree)} of {len(results)} agree with the best ({', '.join(f'{v:.6g}' for v in values)})")
+    doc["evaluations"] = {"marches": evaluator.evaluations, "gradients": evaluator.gradients}
     doc["seconds"] = time.perf_counter() - clock
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)

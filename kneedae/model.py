@@ -458,9 +458,12 @@ class KneeModel:
         inside = ca.logic_and(t >= times[0], t <= times[-1])
         hats = []
         for i in range(n):
-            rise = (t - times[i - 1]) / (times[i] - times[i - 1]) if i > 0 else None
-            fall = (times[i + 1] - t) / (times[i + 1] - times[i]) if i < n - 1 else None
-            slope = fall if rise is None else rise if fall is None else ca.fmin(rise, fall)
+            sides = []
+            if i > 0:
+                sides.append((t - times[i - 1]) / (times[i] - times[i - 1]))  # rising from the row before
+            if i < n - 1:
+                sides.append((times[i + 1] - t) / (times[i + 1] - times[i]))  # falling to the row after
+            slope = sides[0] if len(sides) == 1 else ca.fmin(sides[0], sides[1])
             hats.append(ca.fmin(ca.fmax(slope, 0), 1))
         weights = ca.vertcat(*hats)
         columns = [ca.dot(weights, ca.vertcat(*P.vector(f"load.table.{c}"))) for c in TABLE_COLUMNS[1:]]
