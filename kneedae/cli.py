@@ -13,6 +13,7 @@ from typing import Any
 from ._version import __version__
 from .api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from .errors import (
+    DesignError,
     FitError,
     KneedaeError,
     OptionError,
@@ -855,7 +856,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except SimulationError as err:
         return _fail(f"run failed: {err}", 1)
-    except (FitError, SweepAborted, RunFailed) as err:
+    except (FitError, DesignError, SweepAborted, RunFailed) as err:
         return _fail(str(err), 1)
     except Interrupted as err:
         return _fail(str(err), 130)

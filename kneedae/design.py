@@ -13,8 +13,9 @@ the bounds, then random loads of the bounds):
   (:class:`~kneedae.fitting.residuals.ExperimentResiduals`);
 - **an output's peak**: maximise (or minimise) the largest value of a column over the run.
 
-The criteria's gradients in the 2 ``knots`` design variables are forward differences of these
-evaluations (each a march of a few milliseconds). A load under which the contact lifts off or a contact
+The gradients in the 2 ``knots`` design variables come from the same march with the load's sensitivities
+(the peak's: exactly; the information's: its mixed second derivatives, the difference of the load's
+sensitivities across a small step in each key). A load under which the contact lifts off or a contact
 point leaves its profile's domain is outside the model: it is refused (an infinite objective, which IPOPT
 steps back from) and never returned.
 """
@@ -33,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .api import DEFAULT_METHOD, get_model, make_solver, simulate
-from .errors import OptionError
+from .errors import DesignError, OptionError
 from .fitting.free import FreeParameter, free_parameters
 from .fitting.residuals import ExperimentResiduals
 from .fitting.targets import Targets
@@ -410,9 +411,13 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     preset_u = preset_variables(params, spec)
     starts = feasible_starts(evaluator, preset_u, spec.starts, rng)
     if not starts:
-        raise OptionError("no load of the bounds keeps the model valid (contact and domains) to start from")
+        raise DesignError("no load of the bounds keeps the model valid (the contact held, the contact points in their "
+                          "domains) to start from")
     results = optimise(evaluator, starts)
     best = max(results, key=lambda r: r.value)
+    if not math.isfinite(best.value):
+        raise DesignError(f"no start of {len(results)} ended on a load inside the model (the contact held, the contact "
+                          "points in their domains); nothing written")
     values = np.array([r.value for r in results])
     tolerance = SAME_INFORMATION if spec.identify else SAME_PEAK * abs(best.value)
     agree = [bool(abs(v - best.value) <= tolerance) for v in values]
@@ -440,9 +445,12 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         })
         se = doc["standard_errors"]
         for key in spec.identify:
-            ratio = se["preset"][key] / se["design"][key] if se["preset"] else float("nan")
+            if se["preset"] is None:
+                report(f"{key}: expected standard error {se['design'][key]:.4g} under the design (the preset's load "
+                       "leaves the model, so it has none)")
+                continue
             report(f"{key}: expected standard error {se['preset'][key]:.4g} under the preset's load, "
-                   f"{se['design'][key]:.4g} under the design ({ratio:.3g}x tighter)")
+                   f"{se['design'][key]:.4g} under the design ({se['preset'][key] / se['design'][key]:.3g}x tighter)")
     else:
         column = spec.objective or ""
         confirmed = confirm_peak(params, rows, column, spec.sense)

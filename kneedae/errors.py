@@ -68,6 +68,10 @@ class TargetError(KneedaeError, ValueError):
     """Target samples (a CSV file or arrays) that cannot be fitted."""
 
 
+class DesignError(KneedaeError, RuntimeError):
+    """A load design found no load inside the model (every start, or its result, lifts off or leaves a domain)."""
+
+
 class FitError(KneedaeError, RuntimeError):
     """A fit did not succeed (its optimizer did not converge, or the fitted case does not run).
 

@@ -3,13 +3,12 @@ the designs themselves: the optimum beats random loads of the same bounds, its p
 information it promises is what a fit to data simulated under it measures."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import kneedae as kd
+from kneedae import cli
 from kneedae.design import (
     DesignSpec,
     Evaluator,
@@ -67,12 +66,12 @@ def test_bad_options_are_refused_before_any_work(paper, model, change, message):
     assert "\n" not in str(err.value)
 
 
-def test_a_bad_design_option_is_one_line_and_exit_2(tmp_path):
+def test_a_bad_design_option_is_one_line_and_exit_2(tmp_path, capsys):
     out = tmp_path / "d"
-    result = subprocess.run([sys.executable, "-m", "kneedae", "design", "--identify", "ligaments.PC.stifness",
-                             "--out", str(out)], capture_output=True, text=True)
-    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
-    assert "--identify" in result.stderr and not out.exists()
+    status = cli.main(["design", "--identify", "ligaments.PC.stifness", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.strip().splitlines()) == 1
+    assert "--identify" in err and not out.exists()
 
 
 @pytest.fixture(scope="module")

@@ -1,13 +1,11 @@
 """Tabulated loads (load.shape = "table"): the model's linear interpolant of the rows, checked before any
 work, every row a break of the one-step methods' march and a restart of IDAS."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
 import kneedae as kd
+from kneedae import cli
 from kneedae.loads import read_table, write_table
 from kneedae.model import ENGIN_EXPONENT, ENGIN_PEAK
 from kneedae.solvers.base import load_jumps
@@ -104,16 +102,17 @@ def test_a_bad_table_is_refused_naming_the_key(tmp_path, text, reason):
 
 
 @pytest.mark.parametrize("text, reason", BAD[:1] + BAD[3:4])
-def test_a_bad_table_is_one_line_and_exit_2(tmp_path, text, reason):
+def test_a_bad_table_is_one_line_and_exit_2(tmp_path, capsys, text, reason):
     path = tmp_path / "load.csv"
     path.write_text(text)
     out = tmp_path / "out"
-    result = subprocess.run([sys.executable, "-m", "kneedae", "simulate", "--set", "load.shape=table", "--set",
-                             f"load.table={path}", "--out", str(out), "--no-plots"], capture_output=True, text=True)
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "load.table" in lines[0] and reason in lines[0], result.stderr
-    assert "Traceback" not in result.stderr and not out.exists()
+    status = cli.main(["simulate", "--set", "load.shape=table", "--set", f"load.table={path}", "--out", str(out),
+                       "--no-plots"])
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert status == 2 and captured.out == ""
+    assert len(lines) == 1 and "load.table" in lines[0] and reason in lines[0], captured.err
+    assert not out.exists()
 
 
 @pytest.mark.parametrize("value, reason", [
