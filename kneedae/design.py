@@ -433,7 +433,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     }
     rows = table_rows(spec, best.u)
     if spec.identify:
-        info_design, info_preset = evaluator.information(best.u), _preset_information(params, spec, method)
+        info_preset, preset_curves = _preset_information(params, spec, method)
+        info_design = evaluator.information(best.u)
         assert info_design is not None
         doc.update({
             "criterion": spec.criterion, "value": best.value, "identify": list(spec.identify),
@@ -478,7 +479,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     folder.mkdir(parents=True, exist_ok=True)
     write_table(str(folder / "load.csv"), rows)
     if plots:
-        _figure(evaluator, params, spec, method, best.u, folder / "design.png")
+        _figure(evaluator, params, spec, method, best.u, folder / "design.png",
+                preset_curves if spec.identify else None)
     (folder / "design.json").write_text(json.dumps(_plain(doc), indent=2) + "\n")
     return doc
 
@@ -493,8 +495,10 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def _preset_information(params: Parameters, spec: DesignSpec, method: str) -> np.ndarray | None:
-    """The information under the preset's own load, with the same samples, columns and noise."""
+def _preset_information(params: Parameters, spec: DesignSpec, method: str
+                        ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The information under the preset's own load, with the same samples, columns and noise, and the columns'
+    sensitivities (m, c, k) there."""
     model = get_model(params)
     solver = make_solver(method)
     assert isinstance(solver, SteppingSolver)
@@ -506,10 +510,10 @@ def _preset_information(params: Parameters, spec: DesignSpec, method: str) -> np
     free = free_parameters(params, model, spec.identify)
     curves = ExperimentResiduals(solver, model, params, targets, time_grid(t_end, dt), free).curves(np.zeros(len(free)))
     if curves is None:
-        return None
+        return None, None
     sigma = np.array([spec.std.get(c, DEFAULT_STD) for c in spec.columns])
     J = (curves.dy / sigma[None, :, None]).reshape(-1, len(free))
-    return J.T @ J
+    return J.T @ J, curves.dy
 
 
 def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense: int,
@@ -527,7 +531,7 @@ def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense
 
 
 def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: str, u: np.ndarray,
-            path: Path) -> None:
+            path: Path, preset_dy: np.ndarray | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -548,9 +552,13 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
         if out is not None:
             for j, c in enumerate(evaluator.fitted):
                 for i, f in enumerate(evaluator.free):
-                    ax2.plot(evaluator.t, out[1][:, j, i], label=f"d {c} / d log {f.key.split('.', 1)[1]}")
-        ax2.set_ylabel("sensitivity (N per unit log)")
-        ax2.set_title("sensitivities of the target columns under the design")
+                    line = ax2.plot(evaluator.t, out[1][:, j, i],
+                                    label=f"d {c} / d {'log ' if f.log else ''}{f.key.split('.', 1)[1]}, design")[0]
+                    if preset_dy is not None:
+                        ax2.plot(evaluator.t, preset_dy[:, j, i], ls=":", color=line.get_color(),
+                                 label="the same, preset's load")
+        ax2.set_ylabel("sensitivity (column unit per unit of the scaled key)")
+        ax2.set_title("sensitivities of the target columns: design (solid), preset's load (dotted)")
     else:
         run = simulate(params.updated({"load.shape": "table", "load.table": rows.tolist()}), method=method)
         ax2.plot(run.t, run[spec.objective or ""], label=f"{spec.objective} under the design")
