@@ -458,12 +458,14 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         sample = random_loads(spec, RANDOM_LOADS, np.random.default_rng(spec.seed + 1))
         found = [evaluator.value(u) for u in sample]
         finite = [v for v in found if math.isfinite(v)]
+        preset_peak = float(np.max(simulate(params, method="idas", rtol=1e-10, atol=1e-12)[column]))
         best_random = max(finite) if finite else -math.inf
         doc.update({
             "objective": {"name": column, "value": confirmed["idas"], "march": best.value * spec.sense,
                           "sense": "max" if spec.sense > 0 else "min", "idas_rtol": confirmed["rtol"],
                           "march_relative_difference": confirmed["relative"],
-                          "idas_relative_change_from_rtol_1e-9": confirmed["idas_converged"]},
+                          "idas_relative_change_from_rtol_1e-9": confirmed["idas_converged"],
+                          "under_preset": preset_peak},
             "random_search": {"loads": RANDOM_LOADS, "inside_model": len(finite),
                               "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1,
                               "beaten": bool(best.value > best_random)},
@@ -471,7 +473,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} (IDAS rtol {confirmed['rtol']:g}, "
                f"{confirmed['idas_converged']:.2g} relative from rtol {10 * confirmed['rtol']:g}; the design's march "
                f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
-               f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}")
+               f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}; under the preset's load "
+               f"{preset_peak:.6g}")
     report(f"starts: {sum(agree)} of {len(results)} agree with the best ({', '.join(f'{v:.6g}' for v in values)})")
     doc["evaluations"] = {"marches": evaluator.evaluations, "gradients": evaluator.gradients}
     doc["seconds"] = time.perf_counter() - clock
