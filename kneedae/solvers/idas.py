@@ -42,7 +42,8 @@ derivative twice more per step, which made the default run 2.8 times slower, 9.6
 first segment, and it did not return for an indicator that reads the algebraic N.)
 
 Time stepping. The run is integrated on ``[0, t0]`` and restarted on ``[t0, t_end]``, where
-``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse). The restart
+``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse); a tabulated load restarts
+it at each of its rows inside the run (kinks, and jumps where it starts or ends away from zero). The restart
 starts from the algebraic state of the index-1 system at the states reached and the derivatives
 that go with them (``init_xdot``), with no initial-condition search (IDACalcIC's line search failed
 there for some valid cases). Output is on the solvers' shared grid;
