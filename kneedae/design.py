@@ -115,6 +115,10 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
             raise OptionError(f"--std {c}: not a target column ({', '.join(wanted)})")
     if spec.identify:
         free_parameters(params, model, spec.identify)
+        for key in spec.identify:
+            if key.startswith("load."):
+                raise OptionError(f"--identify {key}: the load is what the design chooses, not a parameter to "
+                                  "determine")
 
 
 def knot_times(spec: DesignSpec) -> np.ndarray:

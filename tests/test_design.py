@@ -58,6 +58,7 @@ def test_random_loads_and_the_projection_keep_the_bounds():
     ({"columns": ["force_XX"]}, "--columns 'force_XX'"),
     ({"std": {"flexion_deg": 1.0}}, "--std flexion_deg"),
     ({"identify": ["ligaments.PC.stifness"]}, "did you mean ligaments.PC.stiffness"),
+    ({"identify": ["load.peak"]}, "the load is what the design chooses"),
 ])
 def test_bad_options_are_refused_before_any_work(paper, model, change, message):
     spec = DesignSpec(**{"knots": 12, "duration": 0.1, "peak": 60.0, "identify": [PC], "columns": COLUMNS, **change})
