@@ -424,13 +424,18 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
                           "points in their domains); nothing written")
     values = np.array([r.value for r in results])
     tolerance = SAME_INFORMATION if spec.identify else SAME_PEAK * abs(best.value)
+
+    def shown(value: float) -> float:
+        return value if spec.identify else spec.sense * value
+
     agree = [bool(abs(v - best.value) <= tolerance) for v in values]
     doc: dict[str, Any] = {
         "goal": "identify" if spec.identify else ("maximise" if spec.sense > 0 else "minimise"),
         "method": method,
         "bounds": {"knots": spec.knots, "duration": spec.duration, "peak": spec.peak,
                    "knot_times": [float(t) for t in knot_times(spec)]},
-        "starts": [{"start": r.start, "value": r.value, "status": r.status, "evaluations": r.evaluations,
+        # A start's value: the criterion, or the column's peak under the load it ended on.
+        "starts": [{"start": r.start, "value": shown(r.value), "status": r.status, "evaluations": r.evaluations,
                     "agrees_with_best": a} for r, a in zip(results, agree)],
         "starts_agreeing": int(sum(agree)),
         "agreement_tolerance": tolerance,
@@ -479,7 +484,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
                f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
                f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}; under the preset's load "
                f"{preset_peak:.6g}")
-    report(f"starts: {sum(agree)} of {len(results)} agree with the best ({', '.join(f'{v:.6g}' for v in values)})")
+    report(f"starts: {sum(agree)} of {len(results)} agree with the best "
+           f"({', '.join(f'{shown(v):.6g}' for v in values)})")
     doc["evaluations"] = {"marches": evaluator.evaluations, "gradients": evaluator.gradients}
     doc["seconds"] = time.perf_counter() - clock
     folder = Path(out)
