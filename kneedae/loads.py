@@ -133,16 +133,10 @@ def load_peak(params: Any) -> tuple[float, list[float], str]:
     return peak, direction, f"table of {len(rows)} rows, largest at t = {row[0]:g} s"
 
 
-def table_entry(rows: list[list[float]], key: str) -> float:
-    """The number at a model key of the table, ``load.table.fx[3]``: column ``fx`` of row 3."""
-    column, index = key[len("load.table."):-1].split("[")
-    return float(rows[int(index)][TABLE_COLUMNS.index(column)])
-
-
 def table_keys(rows: list[list[float]]) -> list[str]:
     """The model's parameter keys of a table: ``load.table.<column>[i]``, column by column."""
     return [f"load.table.{c}[{i}]" for c in TABLE_COLUMNS for i in range(len(rows))]
 
 
-__all__ = ["MAX_TABLE_ROWS", "TABLE_COLUMNS", "clean_table", "load_peak", "read_table", "table_entry", "table_keys",
+__all__ = ["MAX_TABLE_ROWS", "TABLE_COLUMNS", "clean_table", "load_peak", "read_table", "table_keys",
            "write_table"]

@@ -28,7 +28,7 @@ import numpy as np
 from . import contact, ligaments
 from .codegen import Libraries, default_libraries
 from .errors import ParameterError
-from .loads import TABLE_COLUMNS, table_entry
+from .loads import TABLE_COLUMNS
 from .parameters import Parameters
 from .schema import model_keys
 
@@ -122,11 +122,7 @@ def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
     lists: dict[str, Any] = {}
     out = []
     for key in keys:
-        if key.startswith("load.table."):
-            if "load.table" not in lists:
-                lists["load.table"] = params["load.table"]
-            out.append(table_entry(lists["load.table"], key))
-        elif key.endswith("]"):
+        if key.endswith("]"):  # an entry of a vector, or of a tabulated load's column (load.table.fx[3])
             base, index = key[:-1].split("[")
             if base not in lists:
                 lists[base] = params[base]

@@ -26,6 +26,7 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from .errors import ParameterError
+from .loads import TABLE_COLUMNS
 from .profiles import fit_profiles, resolve_paths
 from .schema import (
     BLANKEVOORT_DEFAULTS,
@@ -205,6 +206,10 @@ class Parameters:
         return ligament_names(self._data["ligaments"])
 
     def __getitem__(self, key: str) -> Any:
+        column = key[len(_TABLE_PREFIX):] if key.startswith(_TABLE_PREFIX) else None
+        if column in TABLE_COLUMNS and "table" in self._data["load"]:
+            j = TABLE_COLUMNS.index(column)  # a column of a tabulated load: its numbers in p
+            return [row[j] for row in self._data["load"]["table"]]
         node: Any = self._data
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
@@ -226,7 +231,10 @@ class Parameters:
         data = self.data
         for key, value in changes.items():
             _check_not_fitted(data, key, value, changes)
-            _set_dotted(data, key, value)
+            if key.startswith(_TABLE_PREFIX) and key[len(_TABLE_PREFIX):] in TABLE_COLUMNS:
+                _set_column(data, key, value)
+            else:
+                _set_dotted(data, key, value)
         return Parameters(data)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -289,6 +297,20 @@ def _check_not_fitted(data: dict[str, Any], key: str, value: Any, changes: Mappi
             "points" in data[section] and f"{section}.points" not in changes:
         raise ParameterError(key, value, f"{section}.{name.split('[')[0]} is fitted to {section}.points: change the "
                              "points instead")
+
+
+_TABLE_PREFIX = "load.table."
+
+
+def _set_column(data: dict[str, Any], key: str, value: Any) -> None:
+    """A column of a tabulated load (``load.table.fx``) replaced by a list of as many numbers as it has rows."""
+    rows = data["load"].get("table")
+    if not isinstance(rows, list):
+        raise ParameterError(key, value, "there is no load.table to set a column of")
+    if not (isinstance(value, list) and len(value) == len(rows)):
+        raise ParameterError(key, value, f"expected a list of {len(rows)} numbers, one a row of load.table")
+    j = TABLE_COLUMNS.index(key[len(_TABLE_PREFIX):])
+    data["load"]["table"] = [[*row[:j], v, *row[j + 1:]] for row, v in zip(rows, value)]
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
