@@ -160,7 +160,7 @@ class Evaluator:
             self.t = self.t[self.t <= t_end]
             self.fitted = list(spec.columns)
         else:
-            self.t = grid[1:]
+            self.t = grid.copy()  # every step, t = 0 too: the peak is the column's largest value over the run
             self.fitted = [spec.objective or ""]
         self.columns = self.fitted + [c for c in GUARDS if c not in self.fitted]
         m = len(self.t)
@@ -583,22 +583,3 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def parse_std(items: Sequence[str]) -> dict[str, float]:
-    """``COLUMN=VALUE`` noise levels."""
-    out: dict[str, float] = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        try:
-            number = float(value)
-        except ValueError:
-            number = math.nan
-        if not sep or not name.strip() or not (math.isfinite(number) and number > 0):
-            raise OptionError(f"--std {item!r}: expected COLUMN=VALUE with a positive number")
-        out[name.strip()] = number
-    return out
-
-
-def summary_of(doc: Mapping[str, Any]) -> str:
-    return json.dumps(_plain(dict(doc)), indent=2)
