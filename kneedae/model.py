@@ -175,6 +175,15 @@ class Event:
         return self.detail.format(lo=lo, hi=hi)
 
 
+@dataclass(frozen=True)
+class Discontinuity:
+    """A time where the model's forcing jumps (``jump``) or only kinks, and what it is (``cause``)."""
+
+    time: float
+    jump: bool
+    cause: str
+
+
 _FEMUR_EXIT = "femoral contact point xc left the femur's domain [{lo}, {hi}]"
 _TIBIA_EXIT = "tibial contact point xc' left the tibia's domain [{lo}, {hi}]"
 #: The events of the rigid single-point contact model, in the order of ``event_indicators``.
@@ -305,6 +314,24 @@ class KneeModel:
         """Raise ``ValueError`` if ``params`` has another structure than this model."""
         if Structure.of(params) != self.structure:
             raise ValueError(f"parameter structure {Structure.of(params)} differs from the model's {self.structure}")
+
+    def discontinuities(self, params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:
+        """The times inside ``(0, t_end)`` where the model's forcing is not smooth, in time order.
+
+        The one list every solver steps to (PyBaMM's ``EventType.DISCONTINUITY``): the end of the pulse,
+        ``load.duration``, a jump of the load for a rectangular pulse and a kink (the load falls to zero
+        with a non-zero slope) for the other shapes. A solver ends a step on each and starts again from
+        the state there; at a jump, from the accelerations just after it. A forcing with further
+        breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends away from zero).
+        """
+        self.check(params)
+        if self.structure.load_shape == "table":
+            return _table_discontinuities(params["load.table"], t_end)
+        duration = float(params["load.duration"])
+        found = []
+        if 0.0 < duration < t_end:
+            found.append(Discontinuity(duration, jump=params["load.shape"] == "rectangular", cause="end of the pulse"))
+        return tuple(sorted(found, key=lambda d: d.time))
 
     def parameter_vector(self, params: Parameters) -> np.ndarray:
         """The numeric ``p`` for ``params``, in the order of :attr:`parameter_keys`."""
@@ -832,6 +859,20 @@ def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
             g_lo = g_lo / 2 if side == 1 else g_lo
             side = 1
     return hi
+
+
+def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:
+    """Every row of a tabulated load inside ``(0, t_end)``, in time order: a kink of the interpolant, or a jump
+    where the table starts (its first row) or ends (its last) away from zero (docs/model.md#tabulated-loads)."""
+    found = []
+    for i, (t, *values) in enumerate(rows):
+        if not 0.0 < t < t_end:
+            continue
+        edge = i in (0, len(rows) - 1)
+        jump = edge and any(v != 0.0 for v in values)
+        cause = ("start" if i == 0 else "end") + " of the table" if edge else f"row {i} of the table"
+        found.append(Discontinuity(float(t), jump=jump, cause=cause))
+    return tuple(found)
 
 
 def _finite_pose(key: str, params: Parameters, values: Any) -> None:

@@ -30,15 +30,22 @@ MAX_POINTS = 10_000
 MAX_PROFILE_COEFFICIENTS = 13
 #: Characters a name may have at most (a ligament, a preset): it becomes output columns and file names.
 MAX_NAME_LENGTH = 64
+#: The range of every relative and absolute tolerance, for every method: from the round-off of a state
+#: of order one (a tighter atol made IDAS grind for minutes without output) to 1 (exclusive).
+TOLERANCE_RANGE = (1e-14, 1.0)
+#: The absolute tolerance when only rtol is given, the same for every method (m, rad; IDAS: and their rates).
+DEFAULT_ATOL = 1e-10
 #: Steps a run may have at most (simulation.t_end / simulation.dt): 1e7 steps of the paper's case need
 #: about 6 GiB of memory and a minute and a half here; more is a typing slip (dt = 1e-9), not a study.
 MAX_STEPS = 10_000_000
-#: Iterations per solve before a fit counts as failed (``kneedae fit --max-iter``'s default).
+#: Iterations per solve before a fit stops with its best point (``kneedae fit --max-iter``'s default).
 MAX_ITERATIONS = 100
-#: Seconds the optimiser may take over all the solves of a fit (``--max-time``'s default): the fits of the
-#: tests take well under a second each here, while one to targets no parameter can reach (a contact force
-#: of 1e6 N, a flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
-MAX_TIME = 30.0
+#: Seconds the optimiser may take over all the solves of a fit (``--max-time``'s default) before it stops
+#: with its best point: a user's safety net, not a bound of the work (iterations bound it). The worked
+#: example with 8 starts and profiles took 4.4 s on a quiet machine and 34 s on the same machine under a
+#: load of 10 (2 cores), where the earlier limit of 30 s cut its profiles short; IPOPT on the example,
+#: 34 iterations in 5 solves, takes 23 s of CPU.
+MAX_TIME = 600.0
 
 
 @dataclass(frozen=True)
@@ -220,6 +227,24 @@ def run_memory(steps: float, ligaments: int) -> float:
     """Bytes a run of ``steps`` steps holds: the march's states and outputs, and the Solution's copy
     (measured: 630 bytes a step for the paper's four ligaments)."""
     return steps * 16 * (31 + 2 * ligaments)
+
+
+def step_problem(dt: float, t_end: float, duration: float, ligaments: int) -> tuple[str, str] | None:
+    """What is wrong with a run's step ``dt`` (the fixed step, or the output step of error-controlled steps and
+    IDAS), as ``(key, reason)`` with key ``dt`` or ``t_end`` (the one to blame), or None.
+
+    The one check of a step however it is given (a parameter file or ``--set simulation.dt``, ``--dt``,
+    ``simulate(dt=...)``, a sweep spec's ``[solver] dt``): not beyond the run, at least 10 steps over the
+    pulse, at most :data:`MAX_STEPS` steps.
+    """
+    if dt > t_end:
+        return "dt", f"larger than simulation.t_end = {t_end}"
+    if dt > duration / 10:
+        return "dt", f"too coarse for the pulse: need at least 10 steps over load.duration = {duration}"
+    problem = steps_problem(t_end, dt, ligaments)
+    if problem is not None:  # blame the factor further from the pulse: steps per pulse, or pulses per run
+        return ("dt" if duration / dt >= t_end / duration else "t_end"), problem
+    return None
 
 
 def steps_problem(t_end: float, dt: float, ligaments: int) -> str | None:

@@ -8,7 +8,6 @@ import kneedae as kd
 from kneedae import cli
 from kneedae.loads import read_table, write_table
 from kneedae.model import ENGIN_EXPONENT, ENGIN_PEAK
-from kneedae.solvers.base import load_jumps
 
 
 def engin_rows(params, n):
@@ -32,8 +31,10 @@ def test_a_table_sampling_the_engin_pulse_reproduces_the_analytic_run(paper, sam
     assert run.t[-1] == default_run.t[-1]
     assert np.max(np.abs(run["load"] - default_run["load"])) < 0.5
     assert np.max(np.abs(run["flexion_deg"] - default_run["flexion_deg"])) < 0.01
-    # The table's rows are the loop's breaks (inside the run, not at t = 0).
-    assert load_jumps(sampled, 0.2) == tuple(row[0] for row in sampled["load.table"][1:])
+    # The table's rows are the model's discontinuities (inside the run, not at t = 0): kinks, as it ends at 0.
+    found = kd.get_model(sampled).discontinuities(sampled, 0.2)
+    assert tuple(d.time for d in found) == tuple(row[0] for row in sampled["load.table"][1:])
+    assert not any(d.jump for d in found[:-1])
 
 
 @pytest.mark.slow
@@ -124,6 +125,14 @@ def test_bad_inline_rows_name_the_key(paper, value, reason):
     with pytest.raises(kd.ParameterError, match="load.table") as err:
         paper.updated({"load.shape": "table", "load.table": value})
     assert reason in str(err.value)
+
+
+def test_a_table_jumps_where_it_starts_or_ends_away_from_zero(paper):
+    rows = [[0.01, -20.0, 0.0], [0.03, -60.0, 0.0], [0.05, 0.0, 0.0], [0.07, 10.0, 0.0]]
+    params = paper.updated({"load.shape": "table", "load.table": rows})
+    found = kd.get_model(params).discontinuities(params, 0.2)
+    assert [(d.time, d.jump) for d in found] == [(0.01, True), (0.03, False), (0.05, False), (0.07, True)]
+    assert [d.time for d in kd.get_model(params).discontinuities(params, 0.04)] == [0.01, 0.03]
 
 
 def test_a_table_needs_its_shape_and_the_shape_its_table(paper):

@@ -42,8 +42,7 @@ derivative twice more per step, which made the default run 2.8 times slower, 9.6
 first segment, and it did not return for an indicator that reads the algebraic N.)
 
 Time stepping. The run is integrated on ``[0, t0]`` and restarted on ``[t0, t_end]``, where
-``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse); a tabulated load restarts
-it at each of its rows inside the run (kinks, and jumps where it starts or ends away from zero). The restart
+``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse). The restart
 starts from the algebraic state of the index-1 system at the states reached and the derivatives
 that go with them (``init_xdot``), with no initial-condition search (IDACalcIC's line search failed
 there for some valid cases). Output is on the solvers' shared grid;
@@ -72,7 +71,9 @@ import numpy as np
 from .. import codegen, messages
 from ..errors import OptionError
 from ..model import KneeModel
+from ..schema import DEFAULT_ATOL
 from ..solution import SolverStats
+from .accuracy import ErrorEstimate
 from .base import (
     Failure,
     Located,
@@ -81,9 +82,9 @@ from .base import (
     Settings,
     Solver,
     component,
-    event_crossings,
-    load_jumps,
+    hermite,
     locate_crossing,
+    scan_events,
 )
 
 N_X = 10  # q (3), s (2), v (3), w (2)
@@ -108,9 +109,10 @@ class IdasSettings(Settings):
     Attributes
     ----------
     rtol : float, default 1e-8
-        IDAS relative tolerance, in (0, 1).
+        IDAS relative tolerance, in [1e-14, 1) (:data:`~kneedae.solvers.base.TOLERANCE_RANGE`).
     atol : float, default 1e-10
-        IDAS absolute tolerance, the same for every differential state (m, rad, m/s, rad/s).
+        IDAS absolute tolerance, the same for every differential state (m, rad, m/s, rad/s)
+        (:data:`~kneedae.solvers.base.DEFAULT_ATOL`).
     omega : float, default 300.0
         Baumgarte rate (1/s) of the constraint stabilisation; 0 gives the plain index-1 system.
     dt : float or None
@@ -130,7 +132,7 @@ class IdasSettings(Settings):
     """
 
     rtol: float = 1e-8
-    atol: float = 1e-10
+    atol: float = DEFAULT_ATOL
     omega: float = 300.0
     max_num_steps: int = 10000
     max_step_size: float | None = None
@@ -139,8 +141,8 @@ class IdasSettings(Settings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.positive("rtol", below=1.0)
-        self.positive("atol", below=1.0)
+        self.tolerance("rtol")
+        self.tolerance("atol")
         self.positive("max_num_steps", integer=True)
         if self.max_step_size is not None:
             self.positive("max_step_size")
@@ -299,12 +301,9 @@ def _event_probe(model: KneeModel, x: ca.SX, t: ca.SX, P: ca.SX, rate: ca.SX, in
     x0, x1 = ca.SX.sym("x0", N_X), ca.SX.sym("x1", N_X)
     t0, tau, h = ca.SX.sym("t0"), ca.SX.sym("tau"), ca.SX.sym("h")
     slope = ca.Function("idas_rate", [x, t, P], [rate])
-    d0, d1 = slope(x0, t0, P), slope(x1, t0 + h, P)
-    u = tau / h
-    xt = ((2 * u**3 - 3 * u**2 + 1) * x0 + (u**3 - 2 * u**2 + u) * h * d0 + (-2 * u**3 + 3 * u**2) * x1
-          + (u**3 - u**2) * h * d1)
-    hermite = ca.Function("idas_hermite", [x0, x1, t0, tau, h, P], [xt])
-    return hermite, ca.Function("idas_event_probe", [x0, x1, t0, tau, h, P], [indicators(xt, t0 + tau, P)])
+    xt = hermite(x0, slope(x0, t0, P), x1, slope(x1, t0 + h, P), tau, h)
+    dense = ca.Function("idas_hermite", [x0, x1, t0, tau, h, P], [xt])
+    return dense, ca.Function("idas_event_probe", [x0, x1, t0, tau, h, P], [indicators(xt, t0 + tau, P)])
 
 
 @dataclass
@@ -314,7 +313,7 @@ class _Segment:
     rows: np.ndarray  # grid row of each output time, -1 for the restart time when off the grid
 
 
-def _segments(grid: np.ndarray, breaks: tuple[float, ...]) -> list[_Segment]:
+def _segments(grid: np.ndarray, breaks: list[float]) -> list[_Segment]:
     """Split the output grid at each of ``breaks`` (increasing; each kept as a segment's end even when off the
     grid)."""
     rows = np.arange(1, len(grid))
@@ -389,8 +388,11 @@ class IdasSolver(Solver):
     def march(self, run: Run) -> March:
         dae, init = self.dae(run.model), run.init
         P = np.concatenate([init.p, init.l, [self.settings.omega]])
-        breaks = self._breaks(run)
-        t_break = breaks[-1] if breaks else None
+        # The model's discontinuities (the end of the pulse; a tabulated load's rows), where IDAS stops and starts
+        # again.
+        breaks = [d.time for d in run.model.discontinuities(run.params, run.t_end) if d.time < run.t_end * (1 - 1e-12)]
+        breaks = breaks if self.settings.restart else []
+        t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
         segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
         X, W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
         X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
@@ -424,18 +426,8 @@ class IdasSolver(Solver):
             z = np.array(dae.consistent(x, seg.tout[-1], P)).ravel()  # consistent, not IDAS's interpolated z
         march = self._finish(run, dae, X[:, :good], W[:, :good], P, counts, t_break, event, failure)
         march.events = met
+        march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol, atol=self.settings.atol)
         return march
-
-    def _breaks(self, run: Run) -> tuple[float, ...]:
-        """Where IDAS stops and starts again: the end of the pulse (a kink, or a rectangular pulse's jump), or
-        every row of a tabulated load inside the run (:func:`~kneedae.solvers.base.load_jumps`)."""
-        if not self.settings.restart:
-            return ()
-        inside = run.t_end * (1 - 1e-12)
-        if run.params["load.shape"] == "table":
-            return tuple(t for t in load_jumps(run.params, run.t_end) if t < inside)
-        duration = run.params["load.duration"]
-        return (duration,) if 0 < duration < inside else ()
 
     def _finish(self, run: Run, dae: _Dae, X: np.ndarray, W: np.ndarray, P: np.ndarray, counts: dict,
                 t_break: float | None, event: Located | None, failure: Failure | None) -> March:
@@ -459,19 +451,12 @@ class IdasSolver(Solver):
         rows = np.arange(first - 1, stop)
         _, N, _ = dae.post_on_grid(X[:, rows], run.grid[rows], P, bool(self.settings.compiled))
         g = np.array(run.model.event_indicators(X[0:3, rows], X[3:5, rows], N, run.init.p)).T
-        events = run.model.events
-        crossed = event_crossings(events, g)
-        found: list[Located] = []
-        for j in np.flatnonzero(np.any(crossed, axis=1)):
-            k = int(rows[j])  # the interval from row k to row k + 1
-            located = [self._locate(run, dae, X, k, int(i), P) for i in np.flatnonzero(crossed[j])]
-            terminal = [e for e in located if events[e.index].terminal]
-            stop_at = min((e.time for e in terminal), default=np.inf)
-            found += sorted((e for e in located if not events[e.index].terminal and e.time <= stop_at),
-                            key=lambda e: e.time)
-            if terminal:
-                return found, min(terminal, key=lambda e: e.time)
-        return found, None
+
+        def locate(step: int, indices: list[int]) -> Located:  # the interval from grid row step to step + 1
+            return min((self._locate(run, dae, X, step, i, P) for i in indices), key=lambda e: e.time)
+
+        found, terminal = scan_events(run.model.events, g, first - 1, locate)
+        return found, None if terminal is None else terminal[1]
 
     def _locate(self, run: Run, dae: _Dae, X: np.ndarray, k: int, index: int, P: np.ndarray) -> Located:
         """Event ``index``, which occurs between grid rows k and k + 1, located on the Hermite interpolant."""
