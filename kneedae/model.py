@@ -28,6 +28,7 @@ import numpy as np
 from . import contact, ligaments
 from .codegen import Libraries, default_libraries
 from .errors import ParameterError
+from .loads import TABLE_COLUMNS
 from .parameters import Parameters
 from .schema import model_keys
 
@@ -98,6 +99,7 @@ class Structure:
     load_shape: str
     contact_law: str = "rigid"
     ligament_laws: tuple[str, ...] = ()
+    load_rows: int = 0  # the rows of a tabulated load (their numbers are in p)
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -113,6 +115,7 @@ class Structure:
             load_shape=params["load.shape"],
             contact_law=params["contact.law"],
             ligament_laws=tuple(params[f"ligaments.{m}.law"] for m in names),
+            load_rows=len(params["load.table"]) if params["load.shape"] == "table" else 0,
         )
 
     @property
@@ -126,7 +129,7 @@ def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
     lists: dict[str, Any] = {}
     out = []
     for key in keys:
-        if key.endswith("]"):
+        if key.endswith("]"):  # an entry of a vector, or of a tabulated load's column (load.table.fx[3])
             base, index = key[:-1].split("[")
             if base not in lists:
                 lists[base] = params[base]
@@ -327,9 +330,11 @@ class KneeModel:
         ``load.duration``, a jump of the load for a rectangular pulse and a kink (the load falls to zero
         with a non-zero slope) for the other shapes. A solver ends a step on each and starts again from
         the state there; at a jump, from the accelerations just after it. A forcing with further
-        breaks (a tabulated load's knots) adds them here.
+        breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends away from zero).
         """
         self.check(params)
+        if self.structure.load_shape == "table":
+            return _table_discontinuities(params["load.table"], t_end)
         duration = float(params["load.duration"])
         found = []
         if 0.0 < duration < t_end:
@@ -446,6 +451,27 @@ class KneeModel:
         else:  # rectangular
             s = 1
         return ca.if_else(inside, s, 0)
+
+    def _table_load(self, t, P: _Symbols) -> tuple[Any, Any, Any]:
+        """The tabulated load's (fx, fy, moment) at ``t``: linear between the rows, zero outside their span
+        (docs/model.md#tabulated-loads). Written as a sum of hat functions of the rows' times, which are
+        inputs like the values, so one model serves every table of its number of rows, and the load is
+        differentiable in every entry (a design's forward sensitivities need it)."""
+        times = P.vector("load.table.t")
+        n = len(times)
+        inside = ca.logic_and(t >= times[0], t <= times[-1])
+        hats = []
+        for i in range(n):
+            sides = []
+            if i > 0:
+                sides.append((t - times[i - 1]) / (times[i] - times[i - 1]))  # rising from the row before
+            if i < n - 1:
+                sides.append((times[i + 1] - t) / (times[i + 1] - times[i]))  # falling to the row after
+            slope = sides[0] if len(sides) == 1 else ca.fmin(sides[0], sides[1])
+            hats.append(ca.fmin(ca.fmax(slope, 0), 1))
+        weights = ca.vertcat(*hats)
+        columns = [ca.dot(weights, ca.vertcat(*P.vector(f"load.table.{c}"))) for c in TABLE_COLUMNS[1:]]
+        return tuple(ca.if_else(inside, c, 0) for c in columns)
 
     def _build(self) -> None:
         """Build every Function of the model: the symbols, the contact, the forces, then the Functions."""
@@ -569,12 +595,17 @@ class KneeModel:
         e.friction = -P["friction.mu"] * N * ca.tanh(e.slip / P["friction.slip_velocity"])
         contact_force = N * e.normal + e.friction * e.tang
 
-        pulse = self._pulse(e.t, P["load.duration"])
-        direction = ca.vertcat(*P.vector("load.direction"))
-        direction = direction / ca.norm_2(direction)
-        e.load_mag = P["load.peak"] * pulse
-        e.f_ext = f_ext = e.load_mag * direction
-        m_ext = P["load.moment"] * pulse
+        if self.structure.load_shape == "table":
+            fx, fy, m_ext = self._table_load(e.t, P)
+            e.f_ext = f_ext = ca.vertcat(fx, fy)
+            e.load_mag = ca.norm_2(f_ext)
+        else:
+            pulse = self._pulse(e.t, P["load.duration"])
+            direction = ca.vertcat(*P.vector("load.direction"))
+            direction = direction / ca.norm_2(direction)
+            e.load_mag = P["load.peak"] * pulse
+            e.f_ext = f_ext = e.load_mag * direction
+            m_ext = P["load.moment"] * pulse
         e.gravity = gravity = m_leg * ca.vertcat(*P.vector("gravity.vector"))
 
         force = contact_force + f_ext + gravity
@@ -810,6 +841,20 @@ def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
             g_lo = g_lo / 2 if side == 1 else g_lo
             side = 1
     return hi
+
+
+def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:
+    """Every row of a tabulated load inside ``(0, t_end)``, in time order: a kink of the interpolant, or a jump
+    where the table starts (its first row) or ends (its last) away from zero (docs/model.md#tabulated-loads)."""
+    found = []
+    for i, (t, *values) in enumerate(rows):
+        if not 0.0 < t < t_end:
+            continue
+        edge = i in (0, len(rows) - 1)
+        jump = edge and any(v != 0.0 for v in values)
+        cause = ("start" if i == 0 else "end") + " of the table" if edge else f"row {i} of the table"
+        found.append(Discontinuity(float(t), jump=jump, cause=cause))
+    return tuple(found)
 
 
 def _finite_pose(key: str, params: Parameters, values: Any) -> None:

@@ -170,7 +170,7 @@ class IdasStats(SolverStats):
     segments : int
         Integrations (two when the run restarts at the end of the pulse).
     restart_time : float or None
-        Where it restarted.
+        Where it restarted (the last restart, for a tabulated load that restarts at each of its rows).
     failed_segments : int
         Segments IDAS could not finish.
     max_position_drift : float
@@ -313,18 +313,21 @@ class _Segment:
     rows: np.ndarray  # grid row of each output time, -1 for the restart time when off the grid
 
 
-def _segments(grid: np.ndarray, t_break: float | None) -> list[_Segment]:
-    """Split the output grid at ``t_break`` (kept as the segment end even when off the grid)."""
+def _segments(grid: np.ndarray, breaks: list[float]) -> list[_Segment]:
+    """Split the output grid at each of ``breaks`` (increasing; each kept as a segment's end even when off the
+    grid)."""
     rows = np.arange(1, len(grid))
-    if t_break is None:
-        return [_Segment(0.0, grid[1:], rows)]
     tol = 1e-9 * (grid[-1] - grid[0]) / max(len(grid) - 1, 1)
-    first = grid[1:] < t_break - tol
-    on_grid = np.abs(grid[1:] - t_break) <= tol
-    second = grid[1:] > t_break + tol
-    tout1 = np.append(grid[1:][first], t_break)
-    rows1 = np.append(rows[first], rows[on_grid][0] if on_grid.any() else -1)
-    return [_Segment(0.0, tout1, rows1), _Segment(t_break, grid[1:][second], rows[second])]
+    segments, t0 = [], 0.0
+    for t_break in breaks:
+        part = (grid[1:] > t0 + tol) & (grid[1:] < t_break - tol)
+        on_grid = np.abs(grid[1:] - t_break) <= tol
+        segments.append(_Segment(t0, np.append(grid[1:][part], t_break),
+                                 np.append(rows[part], rows[on_grid][0] if on_grid.any() else -1)))
+        t0 = t_break
+    after = grid[1:] > t0 + tol
+    segments.append(_Segment(t0, grid[1:][after], rows[after]))
+    return segments
 
 
 @dataclass
@@ -385,10 +388,12 @@ class IdasSolver(Solver):
     def march(self, run: Run) -> March:
         dae, init = self.dae(run.model), run.init
         P = np.concatenate([init.p, init.l, [self.settings.omega]])
-        # The model's first discontinuity (the end of the pulse), where IDAS stops and starts again.
+        # The model's discontinuities (the end of the pulse; a tabulated load's rows), where IDAS stops and starts
+        # again.
         breaks = [d.time for d in run.model.discontinuities(run.params, run.t_end) if d.time < run.t_end * (1 - 1e-12)]
-        t_break = breaks[0] if self.settings.restart and breaks else None
-        segments = [seg for seg in _segments(run.grid, t_break) if len(seg.tout)]
+        breaks = breaks if self.settings.restart else []
+        t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
+        segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
         X, W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
         X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
         x, z, w0 = X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(len(QUADRATURES))
