@@ -528,6 +528,17 @@ def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _out_dir(text: str) -> Path:
+    """``--out`` as a folder, checked before any work: not empty (which would be the current folder) and not a
+    link to nowhere (found only when the files are moved in, after the run)."""
+    if not text.strip():
+        raise UserError("--out '': an empty folder name; name the folder to write into (default ./results)")
+    out = Path(text)
+    if out.is_symlink() and not out.exists():
+        raise UserError(f"--out {text!r}: a symbolic link to {os.readlink(out)!r}, which does not exist")
+    return out
+
+
 def _staging(out: Path, names: Sequence[str], last: str | None) -> Staging:
     """The staging folder of a run into ``out``, made before any work: an --out that cannot be written
     is a usage error found at once, not after the run."""
@@ -589,7 +600,7 @@ def _method_options(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
-    out = Path(args.out)
+    out = _out_dir(args.out)
     with _writing(_staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json")) as stage:
         sol = solver.solve(model, params, on_failure="return")
         files = list(sol.save(stage.folder, args.columns).values())
@@ -631,7 +642,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     steps, rtols = args.steps or DEFAULT_STEPS, args.rtols or DEFAULT_RTOLS
     check_settings(steps, rtols)
     variants = variants_of(args.methods) if args.methods else DEFAULT_VARIANTS
-    out = Path(args.out)
+    out = _out_dir(args.out)
     figure = _figure_name(COMPARE_FILES[1], args.fmt)
     with _writing(_staging(out, _in_every_format(COMPARE_FILES), "compare.csv")) as stage:
         result = compare(params, steps=steps, rtols=rtols, variants=variants)
@@ -678,7 +689,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
     params, _ = _load(args)
     experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
-    out = Path(args.out)
+    out = _out_dir(args.out)
     stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json")
     try:
         with _writing(stage):  # a failed fit removes an earlier fit's files: they must not pass for this one's
@@ -749,7 +760,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     from .plots.geometry import pose_summary
 
     params, _ = _load(args)
-    out = Path(args.out)
+    out = _out_dir(args.out)
     figure = _figure_name("geometry.png", args.fmt)
     with _writing(_staging(out, _in_every_format(("geometry.png",)), figure)) as stage:
         plot_geometry(params, stage.folder / figure)
@@ -791,7 +802,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     if args.sources is not None and args.name != "report":
         raise UserError("--from applies to kneedae study report only")
     params, _ = _load(args)
-    out = Path(args.out if args.out is not None else STUDY_OUT.format(name=args.name))
+    out = _out_dir(args.out if args.out is not None else STUDY_OUT.format(name=args.name))
     if args.name != "report":
         names = study_files(args.name, params.ligament_names)
         with _writing(_staging(out, _in_every_format(names), names[-1])) as stage:
@@ -819,7 +830,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError("--workers sets local processes; with --scheduler the cluster's workers run the chunks")
     try:
         spec = load_spec(args.spec)
-        out = Path(args.out) if args.out else Path("results") / Path(args.spec).stem
+        out = _out_dir(args.out) if args.out is not None else Path("results") / Path(args.spec).stem
         result = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
                            progress=not args.quiet, fmt=args.fmt, plots=not args.no_plots)
     except SweepError as err:
@@ -890,7 +901,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         if err.key == "free":
             raise UserError(f"--identify = {show(err.value)}: {err.reason}") from None
         raise
-    out = Path(args.out)
+    out = _out_dir(args.out)
     with _writing(_staging(out, DESIGN_FILES, "design.json")) as stage:
         design(params, spec, stage.folder, plots=not args.no_plots)
         files = [stage.final(stage.folder / f) for f in DESIGN_FILES if (stage.folder / f).exists()]
