@@ -25,6 +25,7 @@ from . import store
 from .cases import ChunkResult, make_job
 from .executors import DaskCluster, Executor, InProcess, LocalProcesses
 from .regression import Sensitivity, regressors, sensitivity_of, sensitivity_outputs
+from .sobol import SobolResult, analyse, sobol_outputs_of
 from .spec import SweepSpec, load_spec
 
 LOG = logging.getLogger("kneedae")
@@ -60,6 +61,8 @@ class SweepResult:
         Files written (cases.csv, sensitivity.csv and .png).
     sensitivity : Sensitivity or None
         For a spec with ``[sample]`` and enough complete cases.
+    sobol : SobolResult or None
+        For a spec with ``[sample] design = "sobol"``.
     note : str
         Why no sensitivity summary was made, if none was.
     """
@@ -75,6 +78,7 @@ class SweepResult:
     files: list[Path]
     sensitivity: Sensitivity | None = None
     note: str = ""
+    sobol: SobolResult | None = None
 
     @property
     def invalid(self) -> int:
@@ -103,7 +107,9 @@ class SweepResult:
         suspect = self.status.get("suspect", 0)
         lines.append(f"complete {self.status.get('complete', 0)}, " + (f"suspect {suspect}, " if suspect else "")
                      + f"failed {failed}" + (f" ({by_cause})" if failed else ""))
-        if self.sensitivity is not None:
+        if self.sobol is not None:
+            lines.append(self.sobol.table())
+        elif self.sensitivity is not None:
             lines.append(self.sensitivity.table())
         elif self.note:
             lines.append(self.note)
@@ -333,7 +339,10 @@ def _drive(executor: Executor, spec: SweepSpec, todo: Sequence[int]) -> Iterator
 
 def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, fmt: str = "png",
             plots: bool = True) -> SweepResult:
-    """Assemble cases.csv from the chunks and, for a Monte Carlo, the sensitivity summary."""
+    """Assemble cases.csv from the chunks and, for a Monte Carlo, the sensitivity summary (for a Sobol
+    design, the Sobol indices)."""
+    if spec.design == "sobol":
+        return _finish_sobol(spec, out, resumed, wall, label, fmt, plots)
     inputs, outputs = (regressors(spec), sensitivity_outputs(spec)) if spec.samples else ([], [])
     tally = store.assemble(spec, out, keep=inputs + outputs)
     files = [out / "cases.csv"]
@@ -348,3 +357,17 @@ def _finish(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, f
             files += sens.save(out, fmt, spec.base, plots)
     return SweepResult(out, spec.n_cases, spec.n_chunks, resumed, tally.status, tally.causes, wall, label, files,
                        sens, note)
+
+
+def _finish_sobol(spec: SweepSpec, out: Path, resumed: int, wall: float, label: str, fmt: str,
+                  plots: bool) -> SweepResult:
+    """cases.csv, then the Sobol indices of every metric over the cases in order (NaN where one did not
+    complete) and, with ``[sobol] outputs``, along the trajectories."""
+    metrics = sobol_outputs_of(spec)
+    tally = store.assemble(spec, out, keep=["case", *metrics])
+    y = np.full((spec.n_cases, len(metrics)), np.nan)
+    y[tally.values[:, 0].astype(int)] = tally.values[:, 1:]
+    found = analyse(spec, out, y, metrics)
+    files = [out / "cases.csv", *found.save(out, fmt, spec.base, plots)]
+    return SweepResult(out, spec.n_cases, spec.n_chunks, resumed, tally.status, tally.causes, wall, label, files,
+                       None, "", found)

@@ -25,7 +25,9 @@ from ..schema import field_of, read_float
 from .sampling import Bad, Distribution, draw, parse_distribution
 from .store import read_bounded
 
-SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample")
+SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample", "sobol")
+#: How ``[sample]`` draws its cases: independent draws, or Saltelli's design for Sobol indices.
+DESIGNS = ("random", "sobol")
 DEFAULT_CHUNK = 100
 #: Bumped when the meaning of a spec or the layout of the output folder changes (part of the digest).
 FORMAT = 1
@@ -63,7 +65,12 @@ class SweepSpec:
     samples : list of Distribution
         Sampled keys in spec order.
     n, seed : int
-        Draws per grid point and their seed (``n = 0`` without ``[sample]``).
+        Draws per grid point and their seed (``n = 0`` without ``[sample]``); for a Sobol design, the
+        base points of Saltelli's design and the seed of its scrambling.
+    design : {"random", "sobol"}
+        ``[sample]``'s design (:mod:`~kneedae.sweep.sobol`).
+    sobol_outputs : list of str
+        ``[sobol] outputs``: trajectory columns whose indices are computed along the motion.
     text : str
         The spec's source, copied into the output folder.
     """
@@ -77,6 +84,8 @@ class SweepSpec:
     samples: list[Distribution] = field(default_factory=list)
     n: int = 0
     seed: int = 0
+    design: str = "random"
+    sobol_outputs: list[str] = field(default_factory=list)
     text: str = ""
     _draws: np.ndarray | None = field(default=None, repr=False)
 
@@ -91,9 +100,14 @@ class SweepSpec:
         return math.prod(len(v) for v in self.grid.values())
 
     @property
+    def n_draws(self) -> int:
+        """Rows of :attr:`draws`: ``n``, or ``n (d + 2)`` for a Sobol design of ``d`` keys."""
+        return self.n * (len(self.samples) + 2) if self.design == "sobol" else self.n
+
+    @property
     def n_cases(self) -> int:
         """Cases in all: every grid point crossed with the draws."""
-        return self.n_grid * (self.n if self.samples else 1)
+        return self.n_grid * (self.n_draws if self.samples else 1)
 
     @property
     def n_chunks(self) -> int:
@@ -117,9 +131,14 @@ class SweepSpec:
 
     @property
     def draws(self) -> np.ndarray:
-        """The sampled values, (n, number of sampled keys), drawn once from the seed."""
+        """The sampled values, (:attr:`n_draws`, number of sampled keys), drawn once from the seed."""
         if self._draws is None:
-            self._draws = draw(self.samples, self.n, self.seed)
+            if self.design == "sobol":
+                from .sobol import sobol_design  # SALib only for a Sobol design
+
+                self._draws = sobol_design(self.samples, self.n, self.seed)
+            else:
+                self._draws = draw(self.samples, self.n, self.seed)
         return self._draws
 
     def case(self, i: int) -> dict[str, Any]:
@@ -135,7 +154,7 @@ class SweepSpec:
         dict
             Dotted key -> value, grid keys first, in spec order.
         """
-        per_point = self.n if self.samples else 1
+        per_point = self.n_draws if self.samples else 1
         g, j = divmod(i, per_point)
         out: dict[str, Any] = {}
         for key, values in reversed(self.grid.items()):  # last key varies fastest
@@ -154,7 +173,11 @@ class SweepSpec:
         dict
         """
         sample = {"n": self.n, "seed": self.seed, **{d.key: d.describe() for d in self.samples}}
-        return {"format": FORMAT, "base": self.base.data, "ligaments": self.base.ligament_names,  # column order
+        described: dict[str, Any] = {}
+        if self.design == "sobol":  # only then, so that the digests of other sweeps stay as they were
+            sample["design"] = self.design
+            described["sobol"] = {"outputs": self.sobol_outputs}
+        return {**described, "format": FORMAT, "base": self.base.data, "ligaments": self.base.ligament_names,  # column order
                 "method": self.method, "solver": self.solver,
                 "chunk": self.chunk, "trajectories": self.trajectories, "grid": self.grid,
                 "sample": sample if self.samples else None}
@@ -263,13 +286,21 @@ def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str 
         raise bad("trajectories", trajectories, "expected true or false")
 
     grid = _grid(data.get("grid", {}), base, bad)
-    samples, n, seed = _sample(data.get("sample"), base, bad)
+    samples, n, seed, design = _sample(data.get("sample"), base, bad)
+    outputs = _sobol(data.get("sobol"), design, base, bad)
+    if outputs:
+        if "trajectories" in data and not trajectories:
+            raise bad("trajectories", trajectories, "[sobol] outputs needs every case's trajectory; leave "
+                      "trajectories out or set it true")
+        trajectories = True
+    if design == "sobol" and grid:
+        raise bad("grid", dict(grid), "a Sobol design varies its sampled keys only; sample every key or drop [grid]")
     both = set(grid) & {d.key for d in samples}
     if both:
         key = sorted(both)[0]
         raise bad(f"sample.{key}", key, "also in [grid]; a key is either gridded or sampled")
     spec = SweepSpec(base=base, method=method, solver=solver, chunk=chunk, trajectories=trajectories,
-                     grid=grid, samples=samples, n=n, seed=seed, text=text)
+                     grid=grid, samples=samples, n=n, seed=seed, design=design, sobol_outputs=outputs, text=text)
     _check_draws(spec, bad)
     return spec
 
@@ -295,8 +326,10 @@ def _check_size(data: Mapping[str, Any], chunk: int, bad: Bad) -> None:
     n, keys = 1, 0
     if isinstance(sample, Mapping) and isinstance(sample.get("n"), int) and not isinstance(sample["n"], bool):
         n = max(sample["n"], 1)
-        keys = len(_flatten({k: v for k, v in sample.items() if k not in ("n", "seed")},
+        keys = len(_flatten({k: v for k, v in sample.items() if k not in ("n", "seed", "design")},
                             stop=lambda v: "dist" in v))
+        if sample.get("design") == "sobol":  # Saltelli's design: d + 2 cases per base point
+            n *= keys + 2
         if n > MAX_CASES:
             raise bad("sample.n", n, f"more than the limit of {MAX_CASES} draws (cases) in one sweep")
         if n * keys > MAX_DRAWS:
@@ -427,14 +460,40 @@ def _grid(table: Any, base: Parameters, bad: Bad) -> dict[str, list[Any]]:
     return grid
 
 
-def _sample(table: Any, base: Parameters, bad: Bad) -> tuple[list[Distribution], int, int]:
+def _sobol(table: Any, design: str, base: Parameters, bad: Bad) -> list[str]:
+    """``[sobol] outputs``: trajectory columns, for a Sobol design only."""
     if table is None:
-        return [], 0, 0
+        return []
+    if design != "sobol":
+        raise bad("sobol", table, "needs [sample] design = \"sobol\"")
+    if not isinstance(table, Mapping):
+        raise bad("sobol", table, "expected a table with outputs = [trajectory columns]")
+    for key in table:
+        if key != "outputs":
+            raise bad(f"sobol.{key}", table[key], "unknown key; [sobol] has outputs")
+    outputs = table.get("outputs", [])
+    columns = [c for c in get_model(base).output_names if c != "t"]
+    if not isinstance(outputs, list) or not all(isinstance(o, str) for o in outputs):
+        raise bad("sobol.outputs", outputs, "expected a list of trajectory columns, e.g. [\"contact_force\"]")
+    for o in outputs:
+        if o not in columns:
+            raise bad("sobol.outputs", o, f"not a trajectory column; choose from {', '.join(columns)}")
+    if len(set(outputs)) < len(outputs):
+        raise bad("sobol.outputs", outputs, "an output is repeated")
+    return list(outputs)
+
+
+def _sample(table: Any, base: Parameters, bad: Bad) -> tuple[list[Distribution], int, int, str]:
+    if table is None:
+        return [], 0, 0, "random"
     if not isinstance(table, Mapping):
         raise bad("sample", table, "expected a table with n, seed and distributions")
     table = dict(table)
+    design = table.pop("design", "random")
+    if design not in DESIGNS:
+        raise bad("sample.design", design, f"unknown design; choose {' or '.join(DESIGNS)}")
     counts = {}
-    for key, least in (("n", 1), ("seed", 0)):
+    for key, least in (("n", 2 if design == "sobol" else 1), ("seed", 0)):
         if key not in table:
             raise bad(f"sample.{key}", None, "missing")
         value = table.pop(key)
@@ -452,4 +511,4 @@ def _sample(table: Any, base: Parameters, bad: Bad) -> tuple[list[Distribution],
         samples.append(parse_distribution(key, value, bad))
     if not samples:
         raise bad("sample", table, "no key to sample; give at least one, e.g. \"friction.mu\" = {dist = ...}")
-    return samples, counts["n"], counts["seed"]
+    return samples, counts["n"], counts["seed"], design
