@@ -301,6 +301,19 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--max-time", type=_positive_float, default=MAX_TIME, metavar="SECONDS",
                      help=f"seconds the optimizer may take over all its solves before the fit counts as failed "
                           f"(default {MAX_TIME:g}; the setup is not counted)")
+    # Posterior sampling (kneedae.fitting.posterior)
+    fit.add_argument("--sample", action="store_true",
+                     help="also sample the posterior of the free parameters (emcee, walkers in --workers processes): "
+                          "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
+                          "the chain did not mix (split R-hat >= 1.01 or ESS < 400)")
+    fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
+                     help="walkers of the ensemble (default 16, or 4 per free parameter)")
+    fit.add_argument("--sample-steps", type=_positive_int, default=4000, metavar="N",
+                     help="steps of the chain at most; it stops earlier once it has mixed (default 4000)")
+    fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
+                     help="uniform in the fit's bounds (default), or log-normal about the start values")
+    fit.add_argument("--prior-sd", type=_positive_float, default=1.0, metavar="S",
+                     help="standard deviation of the log-normal prior's log (default 1)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)
@@ -599,7 +612,8 @@ def _report_comparison(result: Any) -> None:
 
 
 COMPARE_FILES = ("compare.csv", "work_precision.png")
-FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png")
+FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png", "posterior.npz",
+             "posterior_corner.png", "posterior_trace.png")
 #: What to raise when a fit stops at a limit: the stopped solve's status -> the option.
 FIT_LIMITS = {"Maximum_Iterations_Exceeded": "--max-iter", "Maximum_WallTime_Exceeded": "--max-time",
               "max_iterations": "--max-iter", "max_time": "--max-time"}
@@ -625,7 +639,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
                          max_time=args.max_time, progress=True, optimizer=args.optimizer, starts=args.starts,
                          workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
-                         t_range=args.t_range, noise_std=dict(args.std), experiments=experiments)
+                         t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
+                         sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
+                                                       "prior": args.prior, "prior_sd": args.prior_sd})
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
                 files += [out / f.name for f in _fit_figures(result, stage.folder, args.fmt)]
@@ -646,7 +662,24 @@ def cmd_fit(args: argparse.Namespace) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}")
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
-    return 0
+    return _posterior_report(result.posterior)
+
+
+def _posterior_report(posterior: Any) -> int:
+    """Print a fit's posterior summary; 1 (and why, on stderr) when its chain did not mix."""
+    if posterior is None:
+        return 0
+    s = posterior.settings
+    print(f"posterior: {s['walkers']} walkers x {s['steps']} steps ({posterior.burn} burn-in), acceptance "
+          f"{s['acceptance']:.2f}, {s['wall_time_s']:.1f} s")
+    for key, v in posterior.stats.items():
+        print(f"  {key:<28} median {v['median']:.6g}  95% [{v['ci95'][0]:.6g}, {v['ci95'][1]:.6g}]  "
+              f"R-hat {v['r_hat']:.4f}  ESS {v['ess']:.0f}")
+    if posterior.mixed:
+        return 0
+    print(f"kneedae: posterior: the chain did not mix ({'; '.join(posterior.problems)}); its numbers are not to be "
+          "used (the files are kept to look at the traces); run longer with --sample-steps", file=sys.stderr)
+    return 1
 
 
 def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
@@ -672,6 +705,11 @@ def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
         figures.append(("starts.png", plot_starts, result))
     if result.profiles:
         figures.append(("profiles.png", plot_profiles, result))
+    if result.posterior is not None:
+        from .plots.uncertainty import plot_posterior_corner, plot_posterior_trace
+
+        figures += [("posterior_corner.png", plot_posterior_corner, result.posterior),
+                    ("posterior_trace.png", plot_posterior_trace, result.posterior)]
     files = []
     for name, plot, what in figures:
         files.append(folder / _figure_name(name, fmt))

@@ -117,6 +117,8 @@ def fit(
     t_range: Sequence[float] | None = None,
     noise_std: Mapping[str, float] | None = None,
     experiments: Sequence[Experiment] = (),
+    sample: bool = False,
+    sampling: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -172,6 +174,13 @@ def fit(
     experiments : sequence of Experiment, default ()
         Further experiments fitted together with this one: their own targets and parameter files, the
         free parameters shared (:mod:`~kneedae.fitting.experiments`).
+    sample : bool, default False
+        Also sample the posterior of the free parameters (:mod:`~kneedae.fitting.posterior`: emcee's
+        ensemble on the fit's residuals, walkers in ``workers`` processes): ``FitResult.posterior``. Its
+        time is not counted in ``max_time``.
+    sampling : mapping, optional
+        The sampler's options: ``walkers``, ``steps`` (at most), ``prior`` (``"uniform"`` in the bounds or
+        ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1).
 
     Returns
     -------
@@ -190,6 +199,10 @@ def fit(
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
     setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments)
+    if sample:  # posterior sampling: its options checked before the fit runs
+        from . import posterior
+
+        posterior.check_options(dict(sampling or {}), setup.free)
     spec = EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
                       max_iter, dict(ipopt_options or {}))
     engine = spec.build()
@@ -200,6 +213,9 @@ def fit(
         profiles = _profiles(runner, setup, estimate, se_u, deadline, progress) if profile else {}
     result = assemble(engine, setup, estimate, covar, profiles, time.perf_counter() - started)
     result.settings["seed"] = seed
+    if sample:
+        result.posterior = posterior.posterior_of_fit(engine, spec, setup, estimate, covar, seed=seed, workers=workers,
+                                                      progress=progress, options=dict(sampling or {}))
     return result
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,8 +15,12 @@ from ..parameters import Parameters
 from ..provenance import parameters_digest, versions
 from ..solution import Solution
 from ..text import count
+from .information import information_criteria
 from .profile import Profile
 from .targets import Targets
+
+if TYPE_CHECKING:
+    from .posterior import Posterior
 
 
 @dataclass
@@ -109,6 +113,8 @@ class FitResult:
         The profiles (empty unless asked for).
     bounds : (k, 2) array
         The bounds of the search.
+    posterior : Posterior or None
+        The posterior samples (``fit(..., sample=True)``).
     """
 
     keys: list[str]
@@ -139,6 +145,13 @@ class FitResult:
     starts: list[StartRun] = field(default_factory=list)
     profiles: dict[str, Profile] = field(default_factory=dict)
     bounds: np.ndarray | None = None
+    posterior: Posterior | None = None
+
+    @property
+    def information(self) -> dict[str, Any]:
+        """AIC, AICc, BIC and the log-likelihood (:mod:`~kneedae.fitting.information`)."""
+        fits = [(e.targets, e.fitted) for e in self.experiments] or [(self.targets, self.fitted)]
+        return information_criteria([t for t, _ in fits], [y for _, y in fits], len(self.keys))
 
     @property
     def identifiable(self) -> np.ndarray:
@@ -259,7 +272,22 @@ class FitResult:
             "starts": self._starts_dict(),
             "profiles": {k: self._profile_dict(p) for k, p in self.profiles.items()},
             "identifiability": self.identifiability,
+            **self._uncertainty_dict(),
         }
+
+    def _uncertainty_dict(self) -> dict[str, Any]:
+        """fit.json's model comparison (``aic``, ``aicc``, ``bic``, ``log_likelihood``, ``information``) and,
+        when sampled, ``posterior`` and ``posterior_sampling``."""
+        info = self.information
+        out: dict[str, Any] = {key: info[key] for key in ("aic", "aicc", "bic", "log_likelihood")}
+        out["information"] = {"k": info["k"], "n": info["n"],
+                              "definition": "AIC = 2k - 2 log L, AICc = AIC + 2k(k+1)/(n-k-1), BIC = k log n - 2 log L;"
+                                            " k = free parameters + estimated noise levels, log L Gaussian at the fit "
+                                            "(estimated levels at their maximum-likelihood values)"}
+        if self.posterior is not None:
+            out["posterior"] = self.posterior.to_dict()
+            out["posterior_sampling"] = self.posterior.sampling_dict()
+        return out
 
     def _starts_dict(self) -> dict[str, Any]:
         best = min((r.objective for r in self.starts if r.converged), default=None)
@@ -311,10 +339,13 @@ class FitResult:
         stem = Path(parameters_name)
         names = [parameters_name] + [f"{stem.stem}_{i}{stem.suffix}" for i in range(2, len(self.experiments) + 1)]
         cases = [(e.targets.source, e.params) for e in self.experiments] or [(self.targets.source, self.params)]
-        with Staging(out, ("fit.json", *names), last="fit.json") as stage:
+        extra = ("posterior.npz",) if self.posterior is not None else ()
+        with Staging(out, ("fit.json", *names, *extra), last="fit.json") as stage:
+            if self.posterior is not None:
+                self.posterior.save(stage.folder / "posterior.npz")
             (stage.folder / "fit.json").write_text(json_text(self.to_dict()))
             for name, (source, params) in zip(names, cases):
                 header = (f"# Parameters fitted by kneedae fit to {plain(source, 1000)}\n"
                           f"# free: {', '.join(self.keys)}; {self.settings.get('optimizer', 'ipopt')} {self.status}\n")
                 (stage.folder / name).write_text(header + params.to_toml())
-        return [out / "fit.json"] + [out / name for name in names]
+        return [out / "fit.json"] + [out / name for name in (*names, *extra)]

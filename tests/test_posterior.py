@@ -1,0 +1,116 @@
+"""Posterior sampling and model comparison: the chain diagnostics, the information criteria, a chain that did
+not mix, the coverage of the credible intervals and their agreement with the profile intervals."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.cli import main
+from kneedae.fitting import fit, sample
+from kneedae.fitting.information import information_criteria
+from kneedae.fitting.posterior import ensemble_tau, split_r_hat
+from kneedae.fitting.targets import Targets
+
+pytest.importorskip("emcee")
+
+KEY = "ligaments.MC.stiffness"
+TRUTH = 1.95e7
+SHORT = {"simulation.t_end": 0.03}
+TIMES = np.arange(1, 31) * 1e-3
+
+
+def test_split_r_hat_is_one_for_agreeing_chains_and_large_for_disagreeing_ones():
+    rng = np.random.default_rng(0)
+    agree = rng.standard_normal((2000, 16, 2))
+    assert np.all(np.abs(split_r_hat(agree) - 1) < 0.005)
+    stuck = agree + np.arange(16)[None, :, None] * 0.5  # walkers that never left their starts
+    assert np.all(split_r_hat(stuck) > 1.5)
+    drifting = agree + np.linspace(0, 3, 2000)[:, None, None]  # a trend: the two halves of each chain disagree
+    assert np.all(split_r_hat(drifting) > 1.1)
+
+
+def test_ensemble_tau_of_independent_draws_is_one_and_of_an_ar1_chain_its_theory():
+    rng = np.random.default_rng(1)
+    assert np.allclose(ensemble_tau(rng.standard_normal((4000, 8, 1))), 1.0, atol=0.15)
+    rho, x = 0.8, np.zeros((20000, 8, 1))
+    for t in range(1, len(x)):
+        x[t] = rho * x[t - 1] + rng.standard_normal((8, 1))
+    assert ensemble_tau(x)[0] == pytest.approx((1 + rho) / (1 - rho), rel=0.1)  # 9 steps
+
+
+def targets(values, std=None, weights=None):
+    values = np.asarray(values, dtype=float)[:, None]
+    return Targets(np.arange(1, len(values) + 1) * 1e-3, ["force_MC"], values,
+                   np.full_like(values, np.nan) if std is None else np.asarray(std, dtype=float)[:, None],
+                   weights=None if weights is None else np.asarray(weights, dtype=float)[:, None])
+
+
+def test_information_criteria_are_the_gaussian_likelihood_at_the_fit():
+    rng = np.random.default_rng(2)
+    y = rng.standard_normal(50)
+    data = y + 0.3 * rng.standard_normal(50)
+    # known noise: the normal density of every residual, no noise parameter
+    known = information_criteria([targets(data, std=np.full(50, 0.3))], [y[:, None]], 2)
+    log_l = float(np.sum(-0.5 * np.log(2 * np.pi * 0.09) - 0.5 * ((data - y) / 0.3) ** 2))
+    assert known["log_likelihood"] == pytest.approx(log_l, rel=1e-12) and known["k"] == 2
+    assert known["aic"] == pytest.approx(4 - 2 * log_l) and known["bic"] == pytest.approx(2 * math.log(50) - 2 * log_l)
+    assert known["aicc"] == pytest.approx(known["aic"] + 12 / 47)
+    # estimated noise: the likelihood maximised over the level (no other level does better), one more parameter
+    weights = rng.uniform(0.5, 2.0, 50)
+    est = information_criteria([targets(data, weights=weights)], [y[:, None]], 2)
+
+    def at(level):
+        s = level / np.sqrt(weights)
+        return float(np.sum(-0.5 * np.log(2 * np.pi * s * s) - 0.5 * ((data - y) / s) ** 2))
+
+    levels = np.linspace(0.1, 1.0, 901)
+    assert est["log_likelihood"] == pytest.approx(max(at(v) for v in levels), abs=1e-3) and est["k"] == 3
+    assert est["log_likelihood"] >= max(at(v) for v in levels) - 1e-9
+
+
+def noisy(seed, noise=0.5):
+    clean = sample(kd.simulate(overrides={**SHORT, KEY: TRUTH}), TIMES, ["force_MC"])[:, 0]
+    rng = np.random.default_rng(seed)
+    return {"t": TIMES, "force_MC": clean + noise * rng.standard_normal(len(TIMES)),
+            "std_force_MC": np.full(len(TIMES), noise)}
+
+
+@pytest.mark.slow
+def test_a_chain_that_did_not_mix_says_so_and_exits_1(tmp_path, capsys):
+    data = noisy(0)
+    path = tmp_path / "t.csv"
+    path.write_text("t,force_MC,std_force_MC\n" + "".join(f"{float(a)!r},{float(b)!r},{float(c)!r}\n" for a, b, c in
+                                                          zip(data["t"], data["force_MC"], data["std_force_MC"])))
+    code = main(["fit", str(path), "--free", KEY, "--set", "simulation.t_end=0.03", "--sample", "--sample-steps",
+                 "150", "--walkers", "4", "--out", str(tmp_path / "o"), "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 1 and "the chain did not mix" in err, err
+    saved = json.loads((tmp_path / "o" / "fit.json").read_text())
+    assert saved["posterior_sampling"]["mixed"] is False and set(saved["posterior"]) == {KEY}
+    assert set(saved["posterior"][KEY]) == {"mean", "median", "ci95", "r_hat", "ess"}
+    assert {"aic", "aicc", "bic"} <= set(saved)
+    with np.load(tmp_path / "o" / "posterior.npz") as chain:
+        assert chain["chain"].shape == (150, 4, 1)
+
+
+@pytest.mark.slow
+def test_credible_intervals_cover_the_truth_and_agree_with_the_profile():
+    """Over 12 noise seeds the 95 % credible interval holds the truth at least 9 times (P(X <= 8) = 0.002
+    for a binomial of 12 draws at 0.95); on the first seed the model is near linear in log stiffness at this
+    noise, so the posterior is near Gaussian and its interval is the profile interval within 10 %."""
+    hits = 0
+    for seed in range(12):
+        result = fit(noisy(seed), free=[KEY], overrides=SHORT, profile=seed == 0, sample=True, seed=seed,
+                     sampling={"walkers": 8, "steps": 1500})
+        post = result.posterior
+        assert post is not None and post.mixed, post.problems
+        lo, hi = post.stats[KEY]["ci95"]
+        hits += lo <= TRUTH <= hi
+        if seed == 0:
+            plo, phi = result.profile_intervals[0]
+            assert hi - lo == pytest.approx(phi - plo, rel=0.10)
+            assert (lo + hi) / 2 == pytest.approx((plo + phi) / 2, abs=0.1 * (phi - plo))
+    assert hits >= 9
