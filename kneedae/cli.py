@@ -699,7 +699,7 @@ def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
     starts.png with several starts, profiles.png with profiles."""
     from .plots import plot_fit, plot_profiles, plot_starts
 
-    figures = [("fit.png", plot_fit, result)]
+    figures: list[tuple[str, Any, Any]] = [("fit.png", plot_fit, result)]
     figures += [(f"fit_{i + 1}.png", plot_fit, result.for_experiment(i)) for i in range(1, len(result.experiments))]
     if len(result.starts) > 1:
         figures.append(("starts.png", plot_starts, result))

@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     met = post.mixed and wall <= 300
     print(f"target (R-hat < 1.01, ESS >= 400, within 300 s): {'met' if met else 'missed'}"
           + ("" if post.mixed else f" ({'; '.join(post.problems)})"))
-    print("mean ESS per second of sampling:", f"{np.mean([s['ess'] for s in post.stats.values()]) / post.settings['wall_time_s']:.2f}")
+    rate = np.mean([s["ess"] for s in post.stats.values()]) / post.settings["wall_time_s"]
+    print(f"mean ESS per second of sampling: {rate:.2f}")
     return 0 if met else 1
 
 

@@ -59,7 +59,8 @@ def test_ishigami_indices_through_the_sweeps_design_and_estimators():
     assert np.max(np.abs(found.S1[:3] - s1)) < 0.01
     assert np.max(np.abs(found.ST[:3] - st)) < 0.01
     # the intervals hold the analytic values, and the ignored input's indices are within theirs of zero
-    assert np.all(np.abs(found.S1[:3] - s1) <= found.S1_conf[:3]) and np.all(np.abs(found.ST[:3] - st) <= found.ST_conf[:3])
+    assert np.all(np.abs(found.S1[:3] - s1) <= found.S1_conf[:3])
+    assert np.all(np.abs(found.ST[:3] - st) <= found.ST_conf[:3])
     assert abs(found.S1[3]) <= found.S1_conf[3] and abs(found.ST[3]) <= found.ST_conf[3]
 
 
@@ -110,7 +111,8 @@ def test_a_sobol_sweep_resumes_byte_for_byte_with_its_indices(tmp_path):
     ('[sample]\ndesign = "lhs"\nn = 4\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n',
      "sample.design = 'lhs': unknown design"),
     ('[grid]\n"load.peak" = [50.0, 60.0]\n[sample]\ndesign = "sobol"\nn = 4\nseed = 1\n'
-     '"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n', "a Sobol design varies its sampled keys only"),
+     '"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n',
+     "a Sobol design varies its sampled keys only"),
     ('[sample]\nn = 4\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n'
      '[sobol]\noutputs = ["force_AC"]\n', "needs [sample] design"),
     ('[sample]\ndesign = "sobol"\nn = 4\nseed = 1\n"friction.mu" = { dist = "uniform", lower = 0.0, upper = 0.01 }\n'

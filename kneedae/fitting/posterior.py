@@ -257,7 +257,8 @@ def residual_groups(targets: Sequence[Targets]) -> tuple[np.ndarray, np.ndarray]
     """Per residual (in the order of :class:`~kneedae.fitting.residuals.Residuals`: experiment, column,
     sample) the index of its estimated column, -1 where its level is given; and each estimated column's
     number of samples."""
-    groups, counts = [], []
+    groups: list[np.ndarray] = []
+    counts: list[int] = []
     for t in targets:
         present = t.present
         given = t.given_std

@@ -158,7 +158,8 @@ def sobol_indices(y: np.ndarray, keys: Sequence[str], seed: int = 0) -> Indices:
         warnings.simplefilter("ignore")
         found = analyze.analyze(problem, values, calc_second_order=False, num_resamples=RESAMPLES,
                                 conf_level=CONFIDENCE, seed=seed)
-    return Indices(*(np.asarray(found[k], dtype=float) for k in ("S1", "S1_conf", "ST", "ST_conf")), len(groups))
+    s1, c1, st, ct = (np.asarray(found[k], dtype=float) for k in ("S1", "S1_conf", "ST", "ST_conf"))
+    return Indices(s1, c1, st, ct, len(groups))
 
 
 @dataclass

@@ -177,10 +177,10 @@ class SweepSpec:
         if self.design == "sobol":  # only then, so that the digests of other sweeps stay as they were
             sample["design"] = self.design
             described["sobol"] = {"outputs": self.sobol_outputs}
-        return {**described, "format": FORMAT, "base": self.base.data, "ligaments": self.base.ligament_names,  # column order
+        return {"format": FORMAT, "base": self.base.data, "ligaments": self.base.ligament_names,  # column order
                 "method": self.method, "solver": self.solver,
                 "chunk": self.chunk, "trajectories": self.trajectories, "grid": self.grid,
-                "sample": sample if self.samples else None}
+                "sample": sample if self.samples else None, **described}
 
     def digest(self) -> str:
         """SHA-256 of :meth:`describe` and of the drawn values (so a change in the generator shows too).
