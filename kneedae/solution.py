@@ -79,13 +79,30 @@ class SolverStats(Record):
 
 
 class Status(str, Enum):
-    """How a run ended: it reached its end, a model event stopped it, the solver failed, or it reached
-    its end but its own check says the result is not to be trusted (``suspect``)."""
+    """How a run, a sweep's case or a fit ended: one vocabulary of plain strings (``Status.COMPLETE ==
+    "complete"``, written as its value to JSON and CSV).
+
+    A run (:attr:`Solution.status`, a sweep's ``status`` column): ``complete`` (it reached its end),
+    ``stopped`` (a model event stopped it), ``failed`` (the solver failed) or ``suspect`` (it reached its
+    end but its own check says the result is not to be trusted). A fit (``FitResult.status``):
+    ``converged`` (the optimizer's convergence test passed) or ``stopped`` (at the iteration or time limit,
+    with the best point found).
+    """
 
     COMPLETE = "complete"
     STOPPED = "stopped"
     FAILED = "failed"
     SUSPECT = "suspect"
+    CONVERGED = "converged"
+
+    # Equal to its value, so hashed as it: a member and its string are the same key of a dict or Counter.
+    __hash__ = str.__hash__
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
 
 
 @dataclass(frozen=True)
@@ -182,6 +199,10 @@ class Solution:
         then uses the trapezoidal rule.
     series : mapping of str to (n,) arrays
         Further per-time arrays a solver reports, e.g. IDAS's ``velocity_drift`` (max |dC/dt|).
+    error_estimate : Record or None
+        The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a fixed
+        step the largest errors in flexion and in each force by step doubling; for error-controlled steps
+        the tolerances); ``error_estimate`` in summary.json.
     """
 
     t: np.ndarray
@@ -204,6 +225,8 @@ class Solution:
     friction_work: np.ndarray | None = None
     series: Mapping[str, np.ndarray] = field(default_factory=dict)
     damping_work: np.ndarray | None = None
+    error_estimate: Record | None = None
+    evaluator: Any = field(default=None, repr=False, compare=False)  # (solution, times) -> outputs, the solver's
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
 
@@ -240,6 +263,36 @@ class Solution:
             return self.outputs[:, self.output_names.index(name)]
         except ValueError:
             raise KeyError(name) from None
+
+    def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
+        """The outputs at times ``t`` inside the run, on the solver's own interpolant between the output times
+        (a one-step method's: Newmark's quadratic, generalised-alpha's cubic Hermite in q and v; IDAS's
+        cubic Hermite), as IDAS's and the event location read them.
+
+        Parameters
+        ----------
+        t : float or array of float
+            Times (s) within ``[t[0], t[-1]]``.
+        name : str, optional
+            One output (``"flexion_deg"``, ``"force_MC"``, ...); default every output, columns by
+            :attr:`output_names`.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(m, k)`` outputs, or the ``(m,)`` column of ``name``.
+        """
+        if self.evaluator is None:
+            raise ValueError("this solution carries no interpolant (it was not made by a solver)")
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        if times.size == 0 or not np.all((times >= self.t[0]) & (times <= self.t[-1])):
+            raise ValueError(f"evaluate: times must lie within the run [{self.t[0]:g}, {self.t[-1]:g}] s")
+        out = np.asarray(self.evaluator(self, times))
+        if name is None:
+            return out
+        if name not in self.output_names:
+            raise KeyError(name)
+        return out[:, self.output_names.index(name)]
 
     def truncated(self, n: int) -> Solution:
         """The first ``n`` rows, as a new Solution."""
@@ -328,6 +381,7 @@ class Solution:
             "max_constraint_residual": float(np.max(self.constraint_residual)),
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
+            "error_estimate": None if self.error_estimate is None else self.error_estimate.as_dict(),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "parameters": self.params.data,

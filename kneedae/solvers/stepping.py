@@ -35,9 +35,13 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
+from ..errors import OptionError
 from ..model import KneeModel
 from ..parameters import Parameters
+from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
+from .accuracy import SUGGESTED_RTOL, ErrorEstimate, step_doubling, verdict
+from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher
 from .base import (
     Failure,
     Located,
@@ -46,9 +50,10 @@ from .base import (
     Settings,
     Solver,
     component,
-    event_crossings,
+    hermite,
     load_jumps,
     locate_crossing,
+    scan_events,
     with_breaks,
 )
 
@@ -93,20 +98,49 @@ class SteppingSettings(Settings):
         How many times a failed step is split in two before the run gives up.
     chunk : int, default 1000
         Steps marched between two checks for events.
+    rtol : float or None, default None
+        Error-controlled steps (:mod:`kneedae.solvers.adaptive`): the relative tolerance on the local
+        error in the pose, in [1e-14, 1). None: fixed steps of ``dt``. With it, ``dt`` may not be given
+        (``simulation.dt`` is then the output step only).
+    atol : float or None, default None
+        The absolute tolerance with ``rtol`` (m, rad); None: 1e-10, as IDAS's.
+    max_step : float or None, default None
+        The largest step error control may take (s); None: no bound but the horizon.
     """
 
     abstol: float = 1e-14
     max_iter: int = 30
     max_halvings: int = 6
     chunk: int = codegen.SIZES[0]
+    rtol: float | None = None
+    atol: float | None = None
+    max_step: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.rtol is not None:
+            self.tolerance("rtol")
+            if self.dt is not None:
+                raise OptionError(f"dt = {self.dt!r} and rtol = {self.rtol!r}: dt is the fixed step, rtol asks for "
+                                  "error-controlled steps; give one of them")
+        if self.atol is not None:
+            if self.rtol is None:
+                raise OptionError(f"atol = {self.atol!r} without rtol: the tolerances ask for error-controlled "
+                                  "steps; give rtol too (or dt for a fixed step)")
+            self.tolerance("atol")
+        if self.max_step is not None:
+            self.positive("max_step")
+
         self.positive("abstol", below=1.0)
         self.positive("max_iter", integer=True)
         self.positive("chunk", integer=True)
         if not (isinstance(self.max_halvings, int) and self.max_halvings >= 0):
             self.positive("max_halvings", integer=True)
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the steps are error-controlled (``rtol`` given)."""
+        return self.rtol is not None
 
 
 @dataclass(frozen=True)
@@ -129,6 +163,11 @@ class SteppingStats(SolverStats):
         Largest amplitude (N) of an oscillation of the contact force that alternates in sign every step
         (:func:`period_2h_amplitude`, away from the end of the pulse), the quantity of the self-check
         (:func:`self_check`).
+    rejected_steps : int
+        Error-controlled steps: attempts rejected by the error test or by Newton (``steps`` counts the
+        accepted ones).
+    smallest_step, largest_step : float
+        Error-controlled steps: the smallest and largest accepted step (s); NaN for fixed steps.
     """
 
     chunks: int = 0
@@ -136,6 +175,9 @@ class SteppingStats(SolverStats):
     steps_redone: int = 0
     max_newton_residual: float = math.nan
     period_2h_amplitude: float = 0.0
+    rejected_steps: int = 0
+    smallest_step: float = math.nan
+    largest_step: float = math.nan
 
 
 class Scheme(ABC):
@@ -163,6 +205,25 @@ class Scheme(ABC):
     @abstractmethod
     def advance(self, z, x_n, h):
         """The state after the step, from its solved unknowns ``z``."""
+
+    #: Newmark's beta of the position update (the local error's constant, :meth:`local_error`).
+    beta: float = 0.25
+
+    def local_error(self, x_n, x, h):
+        """The estimate of the step's local error in the pose q (m, m, rad) that index-3 generalised-alpha
+        codes use (Geradin & Cardona 2001, section 7.7): ``(beta - 1/6) h^2 (a_{n+1} - a_n)``.
+
+        The position update is exact for a cubic up to ``(beta - 1/6) h^3`` times the third derivative
+        of q, and ``a_{n+1} - a_n`` is h times that to first order; it reads the true accelerations,
+        which the step has anyway.
+        """
+        return (self.beta - 1 / 6) * h**2 * (parts(x)[4] - parts(x_n)[4])
+
+    def changed_step(self, x, restarted, ratio):
+        """The state to step on with h = ``ratio`` times the step that made ``x``, given ``restarted``, x with the
+        accelerations and N of the index-1 system: that (a method that carries more scales it, see
+        :meth:`AlphaScheme.changed_step`)."""
+        return restarted
 
     def guess(self, x_n, h):
         """Newton's starting point: the constant-acceleration predictor of q, the previous s and N."""
@@ -367,10 +428,107 @@ class SteppingSolver(Solver):
             return ca.Function("restart", [x, t, h, p, l], [scheme.start(q, s, N, v, a)])
         return model.artifact(("restart", self.scheme_key()), build)
 
+    def adaptive_marcher(self, model: KneeModel) -> AdaptiveMarcher:
+        """The compiled controlled attempts of this method on ``model`` (:mod:`kneedae.solvers.adaptive`)."""
+        key = ("adaptive", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled)
+        label = self.name.replace("-", "_")
+        return model.artifact(key, lambda: AdaptiveMarcher(self.scheme(model), self._step(model),
+                                                           self.restart_function(model), model.libraries,
+                                                           bool(self.settings.compiled), label))
+
     def march(self, run: Run) -> March:
+        if self.settings.adaptive:
+            march = self._march_adaptive(run)
+            march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol,
+                                                 atol=self.settings.atol if self.settings.atol is not None
+                                                 else DEFAULT_ATOL)
+            return march
+        if run.steps is None:
+            return self._estimated(run, self._fixed_march(run))
+        on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
+        return self._resampled(run, on_steps, self._estimated(on_steps, self._fixed_march(on_steps)))
+
+    def _resampled(self, run: Run, on_steps: Run, march: March) -> March:
+        """A fixed-step march (on ``on_steps``' grid) sampled at ``run``'s output times up to where it got."""
+        node_t = on_steps.grid[:march.rows]
+        node_x = np.column_stack([march.q[:march.rows], march.s[:march.rows], march.N[:march.rows],
+                                  march.v[:march.rows], march.a[:march.rows]])
+        end = march.event.time if march.event is not None else float(node_t[-1])
+        rows = max(int(np.searchsorted(run.grid, end, side="right" if march.event is None else "left")), 1)
+        q, s, N, v, a = self._states_at(run, node_t, node_x, node_x, {}, run.grid[:rows])
+        return dataclasses.replace(march, rows=rows, q=q, s=s, N=N, v=v, a=a, outputs=None, series={},
+                                   load_work=None, friction_work=None, damping_work=None)
+
+    def _estimated(self, run: Run, march: March) -> March:
+        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at twice
+        and four times the step, and the verdict of a complete run whose estimate exceeds the limits
+        (``suspect``)."""
+        grid = run.grid
+        if march.rows < 3 or march.outputs is None or len(grid) < 5:
+            return march
+        names = run.model.output_names
+        column = names.index("contact_force")
+
+        def observed(y: np.ndarray) -> np.ndarray:  # the contact force as the method's results are read
+            y = np.array(y, dtype=float)
+            y[:, column] = self.observed_contact_force(y[:, column])
+            return y
+
+        def halved(nodes: np.ndarray) -> np.ndarray:
+            return nodes[::2].copy() if (len(nodes) - 1) % 2 == 0 else np.append(nodes[::2], nodes[-1])
+
+        grid2 = halved(grid)
+        grid4 = halved(grid2)
+        coarse = self._fixed_march(dataclasses.replace(run, grid=grid2))
+        coarser = self._fixed_march(dataclasses.replace(run, grid=grid4))
+        rows2, rows4 = np.searchsorted(grid, grid2), np.searchsorted(grid2, grid4)
+        common = min(int(coarse.rows), int(np.count_nonzero(rows2 < march.rows)))
+        common4 = min(int(coarser.rows), int(np.count_nonzero(rows4 < common)))
+        fine_y = observed(march.outputs[rows2[:common]])
+        coarse_y = observed(coarse.outputs[:common]) if coarse.outputs is not None else fine_y
+        pair = None
+        if coarse.outputs is not None and coarser.outputs is not None and common4 >= 3:
+            pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
+        peaks = np.max(np.abs(march.outputs[:march.rows]), axis=0)
+        # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
+        # inexact step's distance from the converged one at the same h.
+        unseen = np.zeros(len(names))
+        raw = np.asarray(march.outputs[:march.rows, column], dtype=float)
+        unseen[column] = max(float(np.max(np.abs(raw - self.observed_contact_force(raw)))) if
+                             self.observed_contact_force(raw) is not raw and len(raw) > 2 else 0.0,
+                             float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
+        companion = self.converged_companion()
+        if companion is not None:
+            exact = companion._fixed_march(run)
+            both = int(min(exact.rows, march.rows))
+            if exact.outputs is not None and both:
+                unseen += np.max(np.abs(march.outputs[:both] - exact.outputs[:both]), axis=0)
+        march.error_estimate = step_doubling(names, fine_y, coarse_y, pair, peaks, unseen)
+        coarse_grid = grid2
+        if march.event is not None or march.failure is not None or march.suspect is not None:
+            return march
+        dt = float(grid[1] - grid[0])
+        if common < len(coarse_grid):
+            t_short = float(coarse_grid[max(common - 1, 0)])
+            march.suspect = Failure(t_short, "accuracy", dt,
+                                    f"the run at twice the step (the error estimate) stopped at t = {t_short:.6g} s, "
+                                    f"so nothing vouches for this one's accuracy (its step in value); rerun with "
+                                    f"--dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
+            return march
+        peak = {c: float(peaks[names.index(c)]) for c in march.error_estimate.forces}
+        advice = None if companion is None else (f"--method {companion.name} (the converged step: this one's error, "
+                                                 "its distance from it, does not fall with the step)")
+        detail = verdict(march.error_estimate, dt, peak, advice)
+        if detail is not None:
+            value = march.error_estimate.flexion_deg or 0.0
+            march.suspect = Failure(float(grid[march.rows - 1]), "accuracy", value, detail + " (flexion estimate, "
+                                    "deg, in value)")
+        return march
+
+    def _fixed_march(self, run: Run) -> March:
         # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
         # added are not output.
-        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.params, run.t_end))
+        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
         if len(nodes) == len(run.grid):
             return self._march(run, restarts)
         return self._march(dataclasses.replace(run, grid=nodes), restarts).on_rows(keep)
@@ -388,7 +546,9 @@ class SteppingSolver(Solver):
         out: list[Solution | None] = [None] * len(runs)
         groups: dict[bytes, list[int]] = {}
         for i, run in enumerate(runs):
-            if len(run.grid) > 1 and not load_jumps(run.params, run.t_end) and \
+            if self.settings.adaptive:  # error-controlled steps differ from run to run: each alone
+                break
+            if len(run.grid) > 1 and not load_jumps(run.model, run.params, run.t_end) and \
                     self._terminal_at_start(run, run.init.g) is None:
                 groups.setdefault(run.grid.tobytes(), []).append(i)
         for members in groups.values():
@@ -399,7 +559,7 @@ class SteppingSolver(Solver):
                 share = (time.perf_counter() - start) * (BATCH - 1) / BATCH  # the wall time of the others
                 for i, march in zip(batch, marches):
                     if march is not None:
-                        out[i] = self._solution(runs[i], march, start + share)
+                        out[i] = self._solution(runs[i], self._estimated(runs[i], march), start + share)
         for i, run in enumerate(runs):
             if out[i] is None:
                 out[i] = self._solution(run, self.march(run), time.perf_counter())
@@ -485,6 +645,134 @@ class SteppingSolver(Solver):
             done = bad + 1
         return self._stopped(run, rows, n_steps + 1, counts, marcher, restored=before_restart, events=met)
 
+    def _march_adaptive(self, run: Run) -> March:
+        """Error-controlled steps (:mod:`kneedae.solvers.adaptive`) to each of the model's discontinuities and
+        to the end, events located on the method's interpolant between accepted steps, the states then
+        sampled at the output times."""
+        model, init, settings = run.model, run.init, self.settings
+        scheme, marcher = self.scheme(model), self.adaptive_marcher(model)
+        n = scheme.state_size
+        h_max = min(settings.max_step or run.t_end, run.t_end)
+        tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
+                        settings.abstol, h_max], dtype=float)
+        h = h_x = min(FIRST_STEP, h_max)
+        x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
+        times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
+        restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
+        counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
+        nodes, worst_accepted = 1, 0.0
+        at_start = self._terminal_at_start(run, init.g)
+        event, failure, met = at_start, None, []
+        stops = [d for d in model.discontinuities(run.params, run.t_end)]
+        h_min = MIN_STEP_FRACTION * run.t_end
+        for stop in [*(d.time for d in stops), run.t_end]:
+            t = float(times[-1][-1])
+            while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
+                size = ATTEMPTS[0] if (stop - t) > ATTEMPTS[1] * h else ATTEMPTS[1]
+                C, accepted, _, tried, worst, G = marcher(np.concatenate([x, [t, h, h_x]]), stop, init.p, init.l, tol,
+                                                          size)
+                counts["chunks"] += 1
+                ok = accepted > 0.5
+                counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < stop - 1e-13 * max(1.0, stop))))
+                if ok.any():
+                    worst_accepted = max(worst_accepted, float(np.max(worst[ok])))
+                    first = nodes
+                    times.append(C[ok, n])
+                    states.append(C[ok, :n])
+                    g.append(G[ok])
+                    nodes += int(np.count_nonzero(ok))
+                    node_t = np.concatenate(times)
+                    node_x = np.concatenate(states)
+                    found, terminal = self._events(dataclasses.replace(run, grid=node_t), node_x,
+                                                   np.concatenate(g)[1:], init.g, first - 1, nodes - 1)
+                    met += found
+                    if terminal is not None:
+                        event = terminal[1]
+                        nodes = terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
+                        nodes += 1
+                x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+                if event is None and (h < h_min or not np.all(np.isfinite(x))):
+                    failure = Failure(t, "step-size", h,
+                                      f"error control cut the step below {h_min:.3g} s at t = {t:.6g} s (the Newton "
+                                      f"solve or the error test kept failing; smallest step in value): rtol "
+                                      f"{settings.rtol:g} may ask for more than this method resolves within its "
+                                      f"Newton tolerance {settings.abstol:g}; a looser rtol or idas may go through")
+                elif event is None and nodes > MAX_STEPS:
+                    failure = Failure(t, "steps", float(nodes),
+                                      f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
+                                      "value); a looser rtol, or idas")
+            if event is not None or failure is not None:
+                break
+            jump = next((d for d in stops if d.time == stop and d.jump), None)
+            if jump is not None:  # start again from the accelerations and N just after the jump
+                restored[nodes - 1] = x.copy()
+                x = np.array(self.restart_function(model)(x, stop, h, init.p, init.l)).ravel()
+                h_x = h  # restarted for the next step's h
+                states[-1] = states[-1].copy()
+                states[-1][-1] = x
+        node_t, node_x = np.concatenate(times)[:nodes], np.concatenate(states)[:nodes]
+        node_g = np.concatenate(g)[:nodes]
+        counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
+        return self._sampled(run, node_t, node_x, node_g, restored, counts, event, failure, met)
+
+    def _states_at(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, hi: np.ndarray,
+                   restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(q, s, N, v, a)`` at ``times`` (from 0, inside the nodes) on :meth:`consistent_state` between the
+        nodes ``node_t`` with states ``node_x`` (each interval starting there) and ``hi`` (ending there)."""
+        model = run.model
+        if len(node_t) < 2:
+            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
+            return q, s, N.ravel(), v, a
+        k = np.clip(np.searchsorted(node_t, times, side="left") - 1, 0, len(node_t) - 2)
+        h = node_t[k + 1] - node_t[k]
+        tau = np.clip(times - node_t[k], 0.0, h)
+        N_lo = self.observed_contact_force(node_x[:, 5])
+        N_hi = N_lo.copy()
+        for row in restored:
+            if row < len(N_hi):
+                N_hi[row] = hi[row, 5]
+        lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
+        hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
+        mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
+        compiled = self._compiled_consistent(model) if self.settings.compiled else None
+        if compiled is not None:
+            out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
+                           np.empty((len(times), 12)))
+        else:
+            state = self.consistent_state(model).map(len(times))
+            out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
+        q, s, N, v, a = out[:, 0:3], out[:, 3:5], out[:, 5], out[:, 6:9], out[:, 9:12]
+        q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
+        return q, s, N, v, a
+
+    def _sampled(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, node_g: np.ndarray,
+                 restored: dict[int, np.ndarray], counts: dict, event: Located | None, failure: Failure | None,
+                 met: list[Located]) -> March:
+        """An error-controlled march on its nodes, sampled at the output times up to where it got."""
+        model = run.model
+        hi = node_x.copy()  # the states that end each interval (the one before a jump at a restart node)
+        for row, x in restored.items():
+            if row < len(hi):
+                hi[row] = x
+        end = event.time if event is not None else float(node_t[-1])
+        # Output times inside the run: up to its end, or before an event (the step holding it included).
+        rows = int(np.searchsorted(run.grid, end, side="right" if event is None else "left"))
+        rows = max(rows, 1)
+        q, s, N, v, a = self._states_at(run, node_t, node_x, hi, restored, run.grid[:rows])
+        steps = np.diff(node_t)
+        steps = steps[steps > 0]
+        breaks = tuple(sorted(restored))
+        amplitude, at = period_2h_peak(hi[:, 5], breaks=breaks)
+        stats = SteppingStats(steps=len(node_t) - 1, compiled=self.adaptive_marcher(model).compiled,
+                              period_2h_amplitude=amplitude,
+                              smallest_step=float(np.min(steps)) if steps.size else math.nan,
+                              largest_step=float(np.max(steps)) if steps.size else math.nan, **counts)
+        suspect = None
+        if event is None and failure is None and not self.scheme(model).linearised:
+            suspect = self_check(hi[:, 5], amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
+        return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
+                     events=sorted(met, key=lambda e: e.time))
+
     def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""
         q, s, N, v, _ = parts(x)
@@ -498,7 +786,7 @@ class SteppingSolver(Solver):
             states[row] = x
         accepted = rows.worst[:reached - 1]
         residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
-        breaks = load_breaks(run.grid[:reached], float(run.params["load.duration"]))
+        breaks = load_breaks(run.grid[:reached], [d.time for d in run.model.discontinuities(run.params, run.t_end)])
         amplitude, at = period_2h_peak(states[:reached, 5], breaks=breaks)
         stats = SteppingStats(steps=reached - 1, compiled=marcher.compiled, max_newton_residual=residual,
                               period_2h_amplitude=amplitude, **counts)
@@ -537,23 +825,14 @@ class SteppingSolver(Solver):
                 end: int) -> tuple[list[Located], tuple[int, Located] | None]:
         """The events in steps (checked, end]: the non-terminal ones, each located inside its step, and the
         first terminal one (its step and where it is located), before which they happened."""
-        events = run.model.events
         before = g[checked - 1] if checked > 0 else g0
-        crossed = event_crossings(events, np.vstack([before, g[checked:end]]))
-        terminal_steps = np.flatnonzero(np.any(crossed[:, [e.terminal for e in events]], axis=1))
-        terminal = None
-        if terminal_steps.size:
-            k = checked + int(terminal_steps[0])  # the step from row k to row k + 1
-            terminal = k, self._locate(run, states, k, crossed[k - checked] & np.array([e.terminal for e in events]))
-        found = []
-        for j, i in zip(*np.nonzero(crossed)):
-            k = checked + int(j)
-            if events[i].terminal or (terminal is not None and k > terminal[0]):
-                continue
-            located = self._locate_one(run, states, k, int(i))
-            if terminal is None or located.time <= terminal[1].time:
-                found.append(located)
-        return found, terminal
+
+        def locate(step: int, indices: list[int]) -> Located:
+            if len(indices) == 1 and not run.model.events[indices[0]].terminal:
+                return self._locate_one(run, states, step, indices[0])
+            return self._locate(run, states, step, np.isin(np.arange(len(run.model.events)), indices))
+
+        return scan_events(run.model.events, np.vstack([before, g[checked:end]]), checked, locate)
 
     def _terminal_at_start(self, run: Run, g0: np.ndarray) -> Located | None:
         """A terminal event whose indicator is already at or past zero at t = 0 (the run cannot start)."""
@@ -566,8 +845,16 @@ class SteppingSolver(Solver):
     def _probe(self, run: Run, states: np.ndarray, k: int) -> tuple[float, Any]:
         """Step k's length and the event indicators along it on the method's interpolant, as a function of tau."""
         h = float(run.grid[k + 1] - run.grid[k])
-        probe = self._event_probe(run.model)
         ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
+        if self.settings.adaptive:  # on the consistent state, as the run's output reads it
+            state, t_n, init = self.consistent_state(run.model), float(run.grid[k]), run.init
+
+            def consistent(tau: float) -> np.ndarray:
+                q, s, N, _, _ = state(*ends, tau, h, t_n, init.p, init.l)
+                return np.array(run.model.event_indicators(q, s, N, init.p)).ravel()
+
+            return h, consistent
+        probe = self._event_probe(run.model)
 
         def at(tau: float) -> np.ndarray:
             return np.array(probe(*ends, tau, h, run.init.p)).ravel()
@@ -578,7 +865,11 @@ class SteppingSolver(Solver):
         """The event ``index`` at ``tau`` inside step k: its time and the value of its quantity there."""
         h = float(run.grid[k + 1] - run.grid[k])
         ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
-        q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
+        if self.settings.adaptive:
+            q, s, N, v, _ = (np.array(x).ravel() for x in self.consistent_state(run.model)(
+                *ends, tau, h, float(run.grid[k]), run.init.p, run.init.l))
+        else:
+            q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
         t = float(run.grid[k]) + tau
         value = self._quantity(run, index, q, s, N[0], v, t)
         detail = self.explain(run, states, k + 1, index) if run.model.events[index].terminal else None
@@ -603,6 +894,43 @@ class SteppingSolver(Solver):
         column = run.model.output_names.index(run.model.events[index].quantity)
         return float(np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()[column])
 
+    def consistent_state(self, model: KneeModel) -> ca.Function:
+        """The state inside a step as an error-controlled run reads it (its output and its events).
+
+        ``(q_n, s_n, N_n, v_n, a_n, q, s, N, v, a, tau, h, t_n, p, l) -> (q, s, N, v, a)`` at ``t_n + tau``: q
+        and v on the method's interpolant, s cubic between the ends (slopes: the contact rates there), and
+        a and N of the index-1 system at that state, so that N is as accurate as q and v (the index-3 N of
+        the ends, between which a line would run, carries the Newton tolerance divided by h^2: noise at the
+        small steps near an event).
+        """
+        def build() -> ca.Function:
+            interpolate = self.interpolant(model)
+            ends = [ca.SX.sym(f"e{i}", interpolate.size1_in(i)) for i in range(10)]
+            tau, h, t_n = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t_n")
+            p, l = ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741
+            q, _, _, v = interpolate(*ends, tau, h)
+            (q0, s0, _, v0, _), (q1, s1, _, v1, _) = ends[0:5], ends[5:10]
+            w0, w1 = model.contact_rates(q0, s0, v0, p), model.contact_rates(q1, s1, v1, p)
+            s = hermite(s0, w0, s1, w1, tau, h)
+            # The load inside the step (the left end of a jump is the step's start, the right end its end).
+            t = t_n + tau * (1 - 2 * RIGHT_OF) + RIGHT_OF * h
+            a, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
+            return ca.Function("consistent_state", [*ends, tau, h, t_n, p, l], [q, s, N, v, a])
+
+        return model.artifact(("consistent-state", self.scheme_key()), build)
+
+    def _compiled_consistent(self, model: KneeModel) -> codegen.ChunkedMap | None:
+        """:meth:`consistent_state` compiled over many times (one stacked output), or None without a compiler."""
+        def build() -> codegen.ChunkedMap | None:
+            f = self.consistent_state(model)
+            args = f.mx_in()
+            stacked = ca.Function("consistent_stacked", args, [ca.vertcat(*f.call(args))])
+            label = f"{self.name.replace('-', '_')}_consistent"
+            built = model.libraries.build(label, codegen.mapped_functions(stacked, label, 2))
+            return codegen.chunked_map(built, label) if built else None
+
+        return model.artifact(("consistent-compiled", self.scheme_key()), build)
+
     def _event_probe(self, model: KneeModel) -> ca.Function:
         def build() -> ca.Function:
             interpolate = self.interpolant(model)
@@ -612,6 +940,11 @@ class SteppingSolver(Solver):
             return ca.Function("event_probe", [*ends, tau, h, p], [model.event_indicators(q, s, N, p)])
 
         return model.artifact(("event-probe", self.scheme_key()), build)
+
+    def converged_companion(self) -> SteppingSolver | None:
+        """For a method whose step is inexact by design (one linearisation), the same method with converged
+        steps, whose distance from it is part of its error estimate; None for a converged method."""
+        return None
 
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""
@@ -731,12 +1064,11 @@ def period_2h_amplitude(N: np.ndarray, window: int = 32, breaks: Sequence[int] =
     return period_2h_peak(N, window, breaks)[0]
 
 
-def load_breaks(t: np.ndarray, duration: float) -> tuple[int, ...]:
-    """The rows of the output times ``t`` where the load may jump (a rectangular pulse) or kink: the
-    first row at or after the end of the pulse, ``duration``, when it falls inside the run."""
-    if not 0.0 < duration < t[-1]:
-        return ()
-    return (int(np.searchsorted(t, duration - 1e-12 * max(duration, 1.0))),)
+def load_breaks(t: np.ndarray, breaks: Sequence[float]) -> tuple[int, ...]:
+    """The rows of the output times ``t`` where the load may jump or kink: for each of the model's declared
+    discontinuities ``breaks`` (:meth:`KneeModel.discontinuities`) inside the run, the first row at or
+    after it."""
+    return tuple(int(np.searchsorted(t, b - 1e-12 * max(b, 1.0))) for b in breaks if 0.0 < b < t[-1])
 
 
 def _pieces(values: np.ndarray, breaks: Sequence[int]) -> list[tuple[int, np.ndarray]]:
