@@ -318,6 +318,19 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--max-time", type=_positive_float, default=MAX_TIME, metavar="SECONDS",
                      help=f"seconds the optimizer may take over all its solves before the fit stops with the "
                           f"best point found, exit 1 (default {MAX_TIME:g}; the setup is not counted)")
+    # Posterior sampling (kneedae.fitting.posterior)
+    fit.add_argument("--sample", action="store_true",
+                     help="also sample the posterior of the free parameters (emcee, walkers in --workers processes): "
+                          "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
+                          "the chain did not mix (split R-hat >= 1.01 or ESS < 400)")
+    fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
+                     help="walkers of the ensemble (default 16, or 4 per free parameter)")
+    fit.add_argument("--sample-steps", type=_positive_int, default=4000, metavar="N",
+                     help="steps of the chain at most; it stops earlier once it has mixed (default 4000)")
+    fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
+                     help="uniform in the fit's bounds (default), or log-normal about the start values")
+    fit.add_argument("--prior-sd", type=_positive_float, default=1.0, metavar="S",
+                     help="standard deviation of the log-normal prior's log (default 1)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)
@@ -616,7 +629,8 @@ def _report_comparison(result: Any) -> None:
 
 
 COMPARE_FILES = ("compare.csv", "work_precision.png")
-FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png")
+FIT_FILES = ("fit.json", "fitted.toml", "fit.png", "starts.png", "profiles.png", "posterior.npz",
+             "posterior_corner.png", "posterior_trace.png")
 #: What to raise when a fit stops at a limit: the limit (``FitResult.stopped_by``) -> the option.
 FIT_LIMITS = {"max_iter": "--max-iter", "max_time": "--max-time"}
 
@@ -641,7 +655,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
                          max_time=args.max_time, progress=True, optimizer=args.optimizer, starts=args.starts,
                          workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
-                         t_range=args.t_range, noise_std=dict(args.std), experiments=experiments)
+                         t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
+                         sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
+                                                       "prior": args.prior, "prior_sd": args.prior_sd})
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
                 files += [out / f.name for f in _fit_figures(result, stage.folder, args.fmt)]
@@ -667,7 +683,24 @@ def cmd_fit(args: argparse.Namespace) -> int:
               f"({option} {value:g}) before it converged; the files hold the best point found: raise {option} "
               "to go on", file=sys.stderr)
         return 1
-    return 0
+    return _posterior_report(result.posterior)
+
+
+def _posterior_report(posterior: Any) -> int:
+    """Print a fit's posterior summary; 1 (and why, on stderr) when its chain did not mix."""
+    if posterior is None:
+        return 0
+    s = posterior.settings
+    print(f"posterior: {s['walkers']} walkers x {s['steps']} steps ({posterior.burn} burn-in), acceptance "
+          f"{s['acceptance']:.2f}, {s['wall_time_s']:.1f} s")
+    for key, v in posterior.stats.items():
+        print(f"  {key:<28} median {v['median']:.6g}  95% [{v['ci95'][0]:.6g}, {v['ci95'][1]:.6g}]  "
+              f"R-hat {v['r_hat']:.4f}  ESS {v['ess']:.0f}")
+    if posterior.mixed:
+        return 0
+    print(f"kneedae: posterior: the chain did not mix ({'; '.join(posterior.problems)}); its numbers are not to be "
+          "used (the files are kept to look at the traces); run longer with --sample-steps", file=sys.stderr)
+    return 1
 
 
 def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
@@ -687,12 +720,17 @@ def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
     starts.png with several starts, profiles.png with profiles."""
     from .plots import plot_fit, plot_profiles, plot_starts
 
-    figures = [("fit.png", plot_fit, result)]
+    figures: list[tuple[str, Any, Any]] = [("fit.png", plot_fit, result)]
     figures += [(f"fit_{i + 1}.png", plot_fit, result.for_experiment(i)) for i in range(1, len(result.experiments))]
     if len(result.starts) > 1:
         figures.append(("starts.png", plot_starts, result))
     if result.profiles:
         figures.append(("profiles.png", plot_profiles, result))
+    if result.posterior is not None:
+        from .plots.uncertainty import plot_posterior_corner, plot_posterior_trace
+
+        figures += [("posterior_corner.png", plot_posterior_corner, result.posterior),
+                    ("posterior_trace.png", plot_posterior_trace, result.posterior)]
     files = []
     for name, plot, what in figures:
         files.append(folder / _figure_name(name, fmt))

@@ -119,6 +119,8 @@ def fit(
     noise_std: Mapping[str, float] | None = None,
     experiments: Sequence[Experiment] = (),
     what_would_help: bool = True,
+    sample: bool = False,
+    sampling: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -179,6 +181,13 @@ def fit(
         Measure, for the identifiability report, each parameter's expected interval with half the noise,
         another target column and a longer window (:mod:`~kneedae.fitting.identifiability`; a few
         evaluations of the residuals, about as many as a solve).
+    sample : bool, default False
+        Also sample the posterior of the free parameters (:mod:`~kneedae.fitting.posterior`: emcee's
+        ensemble on the fit's residuals, walkers in ``workers`` processes): ``FitResult.posterior``. Its
+        time is not counted in ``max_time``.
+    sampling : mapping, optional
+        The sampler's options: ``walkers``, ``steps`` (at most), ``prior`` (``"uniform"`` in the bounds or
+        ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1).
 
     Returns
     -------
@@ -198,6 +207,10 @@ def fit(
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
     setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments)
+    if sample:  # posterior sampling: its options checked before the fit runs
+        from . import posterior
+
+        posterior.check_options(dict(sampling or {}), setup.free)
     spec = EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
                       max_iter, dict(ipopt_options or {}))
     engine = spec.build()
@@ -214,6 +227,9 @@ def fit(
     result.settings["seed"] = seed
     if t_range is not None:
         result.settings["t_range"] = [float(x) for x in t_range]
+    if sample:
+        result.posterior = posterior.posterior_of_fit(engine, spec, setup, estimate, covar, seed=seed, workers=workers,
+                                                      progress=progress, options=dict(sampling or {}))
     return result
 
 
