@@ -359,8 +359,62 @@ def test_every_chunk_carries_the_checksum_of_its_bytes(tmp_path):
     out = whole_and_cut(tmp_path, GRID.replace("chunk = 3", "chunk = 3\ntrajectories = true"))[1]
     record = sw.record_path(out, 1).read_text().splitlines()
     assert record == [f"{hashlib.sha256(sw.chunk_path(out, 1).read_bytes()).hexdigest()}  chunk_00001.csv",
+                      f"{hashlib.sha256(sw.store.identity_path(out, 1).read_bytes()).hexdigest()}  chunk_00001.json",
                       f"{hashlib.sha256(sw.trajectory_path(out, 1).read_bytes()).hexdigest()}  "
                       "../trajectories/chunk_00001.npz"]
+    identity = json.loads(sw.store.identity_path(out, 1).read_text())
+    assert identity["spec"] == sw.load_spec(tmp_path / "spec.toml").digest() and len(identity["inputs"]) == 64
+
+
+def _foreign_chunk(tmp_path, index=1):
+    """Chunk ``index`` of a sweep of another spec (the same keys, columns and case numbers, one other value)."""
+    other = tmp_path / "other"
+    other.mkdir()
+    sw.run_sweep(write(other, GRID.replace("[0.0, 0.02]", "[0.0, 0.03]")), other / "out", workers=1, progress=False)
+    return [sw.chunk_path(other / "out", index), sw.store.identity_path(other / "out", index),
+            sw.record_path(other / "out", index)]
+
+
+def test_resume_redoes_a_chunk_copied_from_another_specs_sweep(tmp_path, caplog):
+    spec, out = whole_and_cut(tmp_path)
+    for path in _foreign_chunk(tmp_path):
+        shutil.copy(path, out / "chunks" / path.name)
+    seen, lines = resume_redoes(spec, out, caplog)
+    assert seen == [1] and len(lines) == 1 and "chunk_00001.csv: was made by another spec" in lines[0]
+    assert (out / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
+
+
+def test_a_foreign_chunk_with_this_specs_record_is_found_by_its_inputs(tmp_path, caplog):
+    import hashlib
+
+    spec, out = whole_and_cut(tmp_path)
+    csv_path = _foreign_chunk(tmp_path)[0]
+    data = csv_path.read_bytes()  # its rows, this chunk's record of identity, checksums made to match
+    sw.chunk_path(out, 1).write_bytes(data)
+    identity = sw.store.identity_path(out, 1).read_bytes()
+    sw.record_path(out, 1).write_text(f"{hashlib.sha256(data).hexdigest()}  chunk_00001.csv\n"
+                                      f"{hashlib.sha256(identity).hexdigest()}  chunk_00001.json\n")
+    seen, lines = resume_redoes(spec, out, caplog)
+    assert seen == [1] and len(lines) == 1 and "case 3 has friction.mu = 0.03, this spec's is 0.02" in lines[0]
+    assert (out / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
+
+
+def test_a_foreign_chunk_copied_in_before_assembly_is_never_taken_in(tmp_path, capsys, monkeypatch):
+    spec = write(tmp_path, GRID)
+    foreign = _foreign_chunk(tmp_path)
+    out = tmp_path / "o"
+    real = sw.store.assemble
+
+    def copy_then_assemble(spec, out, keep=()):
+        for path in foreign:
+            shutil.copy(path, out / "chunks" / path.name)
+        return real(spec, out, keep)
+
+    monkeypatch.setattr(sw.store, "assemble", copy_then_assemble)
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "chunk_00001.csv: was made by another spec" in err
+    assert not (out / "cases.csv").exists()
 
 
 @pytest.mark.parametrize("damage,reason", [
@@ -510,15 +564,15 @@ def test_an_out_that_is_a_file_is_one_line(tmp_path, capsys):
 
 def read_only(monkeypatch, folder):
     """Writes into ``folder`` fail as in a read-only folder (chmod does not stop root)."""
-    real = sw.store.Path.touch
+    real = sw.store.tempfile.mkstemp
 
-    def touch(self, *args, **kwargs):
-        if self.parent == folder:
-            raise PermissionError(13, "Permission denied", str(self))
-        return real(self, *args, **kwargs)
+    def mkstemp(*args, **kwargs):
+        if Path(kwargs["dir"]) == folder:
+            raise PermissionError(13, "Permission denied", str(folder / kwargs["prefix"]))
+        return real(*args, **kwargs)
 
     if os.geteuid() == 0:
-        monkeypatch.setattr(sw.store.Path, "touch", touch)
+        monkeypatch.setattr(sw.store.tempfile, "mkstemp", mkstemp)
     else:
         folder.chmod(0o555)
 
@@ -535,9 +589,25 @@ def test_a_read_only_output_folder_is_refused_before_any_work(tmp_path, capsys, 
     assert err == f"kneedae: error: cannot write into --out {str(out)!r} ({out / 'chunks'}: Permission denied)\n"
 
 
-def fill_the_disk(path):
-    """Make the next write of ``path`` in this process meet a full disk (its temporary is /dev/full)."""
-    path.with_name(f".{path.name}.tmp{os.getpid()}").symlink_to("/dev/full")
+_FULL: set = set()
+
+
+def fill_the_disk(path, monkeypatch=None):
+    """Make the writes of ``path`` in this process meet a full disk (their temporary file is /dev/full)."""
+    from kneedae import files
+
+    _FULL.add(Path(path))
+    if monkeypatch is not None:
+        real = files.tempfile.mkstemp
+
+        def mkstemp(prefix="", suffix="", dir=None):
+            if any(prefix == files.temporary_prefix(p) and Path(dir) == p.parent for p in _FULL):
+                return os.open("/dev/full", os.O_WRONLY), os.path.join(dir, prefix + "full" + suffix)
+            return real(prefix=prefix, suffix=suffix, dir=dir)
+
+        _FULL.clear()
+        _FULL.add(Path(path))
+        monkeypatch.setattr(files.tempfile, "mkstemp", mkstemp)
 
 
 @pytest.mark.parametrize("name", ["chunks/chunk_00001.csv", "chunks/chunk_00001.sha256", "cases.csv"])
@@ -546,6 +616,8 @@ def test_a_full_disk_stops_the_sweep_in_one_line_and_resume_finishes_it(tmp_path
     sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
     out = tmp_path / "o"
     real = sw.store.save_chunk
+
+    fill_the_disk(tmp_path / "nothing", monkeypatch)
 
     def full_from_the_second(spec, out, result):
         if result.index == 1:
@@ -560,14 +632,15 @@ def test_a_full_disk_stops_the_sweep_in_one_line_and_resume_finishes_it(tmp_path
         f"are saved in {out}: run the same command with --resume once that is fixed\n")
     assert not list(out.rglob(".*tmp*")) and not (out / "cases.csv").exists()
     monkeypatch.setattr(sw.store, "save_chunk", real)
+    _FULL.clear()
     assert main(["sweep", str(spec), "--out", str(out), "--resume", "--quiet"]) == 0
     assert (out / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
 
 
-def test_a_full_disk_before_the_sweep_starts_is_an_error(tmp_path, capsys):
+def test_a_full_disk_before_the_sweep_starts_is_an_error(tmp_path, capsys, monkeypatch):
     spec = write(tmp_path, GRID)
     (tmp_path / "o").mkdir()
-    fill_the_disk(tmp_path / "o" / "spec.toml")
+    fill_the_disk(tmp_path / "o" / "spec.toml", monkeypatch)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert capsys.readouterr().err == f"kneedae: error: cannot write into --out {str(tmp_path / 'o')!r} " \
                                       f"({tmp_path / 'o' / 'spec.toml'}: No space left on device)\n"

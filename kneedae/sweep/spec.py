@@ -79,6 +79,7 @@ class SweepSpec:
     seed: int = 0
     text: str = ""
     _draws: np.ndarray | None = field(default=None, repr=False)
+    _digest: str | None = field(default=None, repr=False)
 
     @property
     def inputs(self) -> list[str]:
@@ -167,9 +168,11 @@ class SweepSpec:
         str
             Hexadecimal.
         """
-        h = hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode())
-        h.update(np.ascontiguousarray(self.draws, dtype="<f8").tobytes())
-        return h.hexdigest()
+        if self._digest is None:  # asked for each chunk checked
+            h = hashlib.sha256(json.dumps(self.describe(), sort_keys=True).encode())
+            h.update(np.ascontiguousarray(self.draws, dtype="<f8").tobytes())
+            self._digest = h.hexdigest()
+        return self._digest
 
 
 def load_spec(path: str | Path) -> SweepSpec:

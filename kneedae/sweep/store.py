@@ -2,17 +2,18 @@
 
 ``sweep.json`` (the spec's digest, checked on resume) and ``spec.toml`` when the folder is made;
 ``chunks/chunk_NNNNN.csv`` and ``trajectories/chunk_NNNNN.npz``, each written atomically as its chunk
-finishes, then ``chunks/chunk_NNNNN.sha256``, the SHA-256 of their bytes (the chunk's mark of being
+finishes, ``chunks/chunk_NNNNN.json`` (the digests of the spec that made it and of its cases' inputs),
+then ``chunks/chunk_NNNNN.sha256``, the SHA-256 of their bytes (the chunk's mark of being
 done); ``cases.csv``, assembled from the verified chunks at the end.
 
-A chunk is *verified* when its record is there, its files' bytes match it, and its CSV has this spec's
-columns and exactly its cases. Resume redoes any other (saying so, one line each), and ``cases.csv``
+A chunk is *verified* when its record is there, its files' bytes match it, it was made by this spec
+(its spec digest, its inputs' digest and its rows' inputs are this spec's), and its CSV has this
+spec's columns and exactly its cases. Resume redoes any other (saying so, one line each), and ``cases.csv``
 never takes one in.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import hashlib
 import io
@@ -20,14 +21,16 @@ import json
 import logging
 import os
 import re
+import tempfile
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, BinaryIO
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import files
 from .._version import __version__
 from ..errors import SweepAborted, SweepError
 from ..provenance import parameters_digest, versions
@@ -42,7 +45,6 @@ REPORTED = 10
 _CHUNK_NAME = re.compile(r"chunk_(\d{5,})\.(?:csv|sha256)")
 #: Bytes read of a sweep.json at most (it holds a digest and the column names).
 STATE_LIMIT = 4 << 20
-_TEMPORARY = re.compile(r"\..+\.tmp(\d+)")
 
 
 def columns(spec: SweepSpec) -> list[str]:
@@ -160,11 +162,6 @@ def _chunk_file(out: Path, folder: str, index: int, suffix: str) -> Path:
     return out / folder / f"chunk_{index:05d}.{suffix}"
 
 
-def _temporary(path: Path) -> Path:
-    # Hidden and named by process, so that a stale one is recognised (and removed) on resume.
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
-
-
 def describe(err: OSError) -> str:
     """``PATH: reason`` for an operating-system error (its message when it names no file).
 
@@ -209,41 +206,10 @@ def read_bounded(path: Path, limit: int) -> bytes:
     return data
 
 
-@contextlib.contextmanager
-def _replacing(path: Path) -> Iterator[BinaryIO]:
-    """A temporary file that replaces ``path`` when the block ends; on any error it is removed, ``path``
-    is left as it was, and an OSError names ``path`` (not the hidden temporary)."""
-    tmp = _temporary(path)
-    try:
-        with open(tmp, "wb") as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)  # readers see the old file or the whole new one, never a part
-    except BaseException as err:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError) and err.errno is not None:
-            raise OSError(err.errno, err.strerror, str(path)) from None
-        raise
-
-
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename.
-
-    Parameters
-    ----------
-    path : Path
-    data : bytes or str
-        Text is encoded as UTF-8.
-
-    Raises
-    ------
-    OSError
-        Naming ``path``, which is left as it was.
-    """
-    with _replacing(path) as handle:
-        handle.write(data.encode() if isinstance(data, str) else data)
+    """Write ``data`` to ``path`` through an exclusively created temporary file and a rename
+    (:func:`kneedae.files.write_atomic`); an OSError names ``path``, which is left as it was."""
+    files.write_atomic(path, data)
 
 
 def save_chunk(spec: SweepSpec, out: Path, result: ChunkResult) -> None:
@@ -257,18 +223,36 @@ def save_chunk(spec: SweepSpec, out: Path, result: ChunkResult) -> None:
         The output folder.
     result : ChunkResult
     """
-    files = []
+    written = []
     if spec.trajectories and result.trajectories is not None:
         buf = io.BytesIO()
         np.savez_compressed(buf, **result.trajectories)  # type: ignore[arg-type]  # numpy's stub types **kwds as its options
         path = trajectory_path(out, result.index)
         write_atomic(path, buf.getvalue())
-        files.append((f"../trajectories/{path.name}", buf.getvalue()))
+        written.append((f"../trajectories/{path.name}", buf.getvalue()))
     rows = format_rows(columns(spec), result.rows).encode()
     write_atomic(chunk_path(out, result.index), rows)
-    files.insert(0, (chunk_path(out, result.index).name, rows))
+    identity = identity_text(spec, result.index).encode()
+    write_atomic(identity_path(out, result.index), identity)
+    written = [(chunk_path(out, result.index).name, rows), (identity_path(out, result.index).name, identity), *written]
     write_atomic(record_path(out, result.index),
-                 "".join(f"{hashlib.sha256(data).hexdigest()}  {name}\n" for name, data in files))
+                 "".join(f"{hashlib.sha256(data).hexdigest()}  {name}\n" for name, data in written))
+
+
+def identity_path(out: Path, index: int) -> Path:
+    """Whose chunk ``index`` is: ``chunks/chunk_NNNNN.json``, the digests of its spec and of its cases' inputs."""
+    return _chunk_file(out, "chunks", index, "json")
+
+
+def inputs_digest(spec: SweepSpec, index: int) -> str:
+    """SHA-256 of chunk ``index``'s case ids and their varied values, as its rows write them."""
+    cases = [[i, {k: _cell(v) for k, v in spec.case(i).items()}] for i in spec.chunk_range(index)]
+    return hashlib.sha256(json.dumps(cases, sort_keys=True).encode()).hexdigest()
+
+
+def identity_text(spec: SweepSpec, index: int) -> str:
+    """The text of :func:`identity_path`: ``{"spec": digest, "inputs": digest}``."""
+    return json.dumps({"spec": spec.digest(), "inputs": inputs_digest(spec, index)}, sort_keys=True) + "\n"
 
 
 def saved_chunks(spec: SweepSpec, out: Path) -> list[int]:
@@ -357,34 +341,17 @@ def _prepare(spec: SweepSpec, out: Path, resume: bool) -> set[int]:
 def _remove_stale(folder: Path) -> None:
     """Remove the temporaries of writes cut short by a kill; those of a running process (a concurrent
     resume, or this one) are its own."""
-    for path in folder.glob(".*.tmp*"):
-        match = _TEMPORARY.fullmatch(path.name)
-        if match and not _running(int(match.group(1))):
-            path.unlink(missing_ok=True)
+    files.remove_stale(folder)
 
 
 def _check_writable(folder: Path) -> None:
     """A folder this process cannot write (read-only) fails now, before any work, not at the first chunk."""
-    probe = _temporary(folder / "probe")
     try:
-        probe.touch()
-        probe.unlink()
+        fd, probe = tempfile.mkstemp(prefix=files.temporary_prefix(folder / "probe"), suffix=".tmp", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as err:
         raise OSError(err.errno, err.strerror, str(folder)) from None
-
-
-def _running(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    if os.name != "posix":  # os.kill(pid, 0) would end the process on Windows
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # it exists (another user's)
-        return True
-    return True
 
 
 def _verified_chunks(spec: SweepSpec, out: Path) -> set[int]:
@@ -476,7 +443,7 @@ def assemble(spec: SweepSpec, out: Path, keep: Sequence[str] = ()) -> Tally:
     status: Counter[str] = Counter()
     causes: Counter[str] = Counter()
     parts = []
-    with _replacing(out / "cases.csv") as handle:
+    with files.replacing(out / "cases.csv") as handle:
         handle.write(format_rows(header, []).encode())
         for index in range(spec.n_chunks):
             try:
@@ -527,7 +494,38 @@ def _verified(spec: SweepSpec, out: Path, index: int, header: list[str], traject
         raise _Damaged(path, f"not a chunk's table ({type(err).__name__})") from None
     if ids != list(spec.chunk_range(index)):  # never a case missing or repeated
         raise _Damaged(path, f"holds cases {ids[:3]}..., expected those of {spec.chunk_range(index)}")
+    _check_identity(spec, out, index, sums, rows)
     return body, rows
+
+
+def _check_identity(spec: SweepSpec, out: Path, index: int, sums: Mapping[str, str],
+                    rows: Sequence[Mapping[str, str]]) -> None:
+    """A chunk made by another spec (copied in from another sweep) is not this sweep's, even with the same
+    columns and case numbers: its record of the spec's digest and of its inputs', and its rows' inputs."""
+    path = identity_path(out, index)
+    try:
+        data = read_bounded(path, 4096)
+    except (OSError, ValueError) as err:
+        raise _Damaged(chunk_path(out, index), f"no record of the spec it was made by ({path.name}: "
+                       f"{getattr(err, 'strerror', None) or err})") from None
+    if sums.get(path.name) != hashlib.sha256(data).hexdigest():
+        raise _Damaged(path, "its bytes do not match its checksum (changed since it was saved)")
+    try:
+        identity = json.loads(data)
+        spec_digest, inputs = identity["spec"], identity["inputs"]
+    except (ValueError, KeyError, TypeError) as err:
+        raise _Damaged(path, f"not a chunk's record ({type(err).__name__})") from None
+    if spec_digest != spec.digest():
+        raise _Damaged(chunk_path(out, index), f"was made by another spec (digest {str(spec_digest)[:12]}, this "
+                       f"spec {spec.digest()[:12]})")
+    if inputs != inputs_digest(spec, index):
+        raise _Damaged(chunk_path(out, index), "its record of its cases' inputs is not this spec's")
+    for row in rows:
+        case = spec.case(int(row["case"]))
+        for key, value in case.items():
+            if row.get(key) != _cell(value):
+                raise _Damaged(chunk_path(out, index), f"case {row['case']} has {key} = {row.get(key)}, this "
+                               f"spec's is {_cell(value)}")
 
 
 def _record(out: Path, index: int) -> dict[str, str]:

@@ -1,0 +1,171 @@
+"""The one way kneedae writes a file: a new temporary file beside the target, renamed over it when whole.
+
+Every temporary file and folder is created *exclusively* (:func:`tempfile.mkstemp` /
+:func:`tempfile.mkdtemp`: ``O_CREAT | O_EXCL``, so a symbolic link or any file planted at its name is
+never followed or overwritten; another name is drawn instead), in the target's own folder (so the rename
+is atomic: a reader sees the earlier file or the whole new one). Temporary names carry the writing
+process's id, ``.NAME.PID.XXXXXXXX.tmp``, so that the next writer into the same folder removes those
+of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`).
+
+Inputs are read through :func:`check_input`: a FIFO, socket or device given as a file would block a
+read forever or never end, so it is refused in one line before it is opened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import stat
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+__all__ = ["check_input", "make_private_folder", "remove_stale", "replacing", "running", "write_atomic"]
+
+#: A temporary file of :func:`replacing` (group 1: the writer's process id).
+TEMPORARY = re.compile(r"\..+\.(\d+)\.[^.]+\.tmp")
+#: A staging or build folder of :func:`make_private_folder` (group 1: the process id).
+PRIVATE = re.compile(r"\..*\.(\d+)\.[^.]+\.partial")
+
+
+def temporary_prefix(path: Path) -> str:
+    """The start of the temporary names for ``path``: hidden, then its name and this process's id."""
+    return f".{path.name}.{os.getpid()}."
+
+
+@contextlib.contextmanager
+def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
+    """A new, exclusively created temporary file that replaces ``path`` when the block ends.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write; its folder must exist.
+    sync : bool, default True
+        Flush the file to the disk before the rename (a crash then leaves the old file or the new one).
+
+    Yields
+    ------
+    binary file
+        Open for writing.
+
+    Raises
+    ------
+    OSError
+        Naming ``path`` (not the hidden temporary); ``path`` is left as it was and the temporary removed,
+        on this or any other error (Ctrl-C included).
+    """
+    target = Path(path)
+    tmp = ""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(target), suffix=".tmp", dir=target.parent)
+        with os.fdopen(fd, "wb") as handle:
+            yield handle
+            handle.flush()
+            if sync:
+                os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException as err:
+        if tmp:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        if isinstance(err, OSError) and err.errno is not None:
+            raise OSError(err.errno, err.strerror, str(target)) from None
+        raise
+
+
+def write_atomic(path: str | Path, data: bytes | str, sync: bool = True) -> Path:
+    """Write ``data`` (text as UTF-8) to ``path`` through :func:`replacing`; returns ``path``."""
+    with replacing(path, sync) as handle:
+        handle.write(data.encode() if isinstance(data, str) else data)
+    return Path(path)
+
+
+def make_private_folder(beside: Path, name: str) -> Path:
+    """A new folder ``.NAME.PID.XXXXXXXX.partial`` in ``beside``, created exclusively, mode 0700."""
+    return Path(tempfile.mkdtemp(prefix=f".{name}.{os.getpid()}.", suffix=".partial", dir=beside))
+
+
+def running(pid: int) -> bool:
+    """Whether process ``pid`` is alive (this one is; on a system without signals, none other is)."""
+    if pid == os.getpid():
+        return True
+    if os.name != "posix":  # os.kill(pid, 0) would end the process on Windows
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # it exists (another user's)
+        return True
+    return True
+
+
+def remove_stale(folder: Path, name: str | None = None) -> list[Path]:
+    """Remove the temporary files (and private folders) in ``folder`` of processes no longer running.
+
+    Parameters
+    ----------
+    folder : Path
+    name : str, optional
+        Only the private folders made for this name (:func:`make_private_folder`); the temporary files
+        of :func:`replacing` are removed whatever their name.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        if not entry.name.startswith("."):
+            continue
+        file_match = TEMPORARY.fullmatch(entry.name)
+        folder_match = PRIVATE.fullmatch(entry.name)
+        if folder_match and name is not None and not entry.name.startswith(f".{name}."):
+            folder_match = None
+        match = file_match or folder_match
+        if match is None or running(int(match.group(1))):
+            continue
+        path = Path(entry.path)
+        with contextlib.suppress(OSError):
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+            removed.append(path)
+    return removed
+
+
+class InputError(ValueError):
+    """A file given as input that is not a regular file, or cannot be found (its reason in one line)."""
+
+
+def check_input(path: str | Path) -> Path:
+    """``path``, once it is known to be a regular file (a symbolic link to one is followed).
+
+    Raises
+    ------
+    InputError
+        It is a FIFO, socket, device or folder (a read of it would block, or never end), or is missing.
+    """
+    target = Path(path)
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        raise InputError("not found") from None
+    except OSError as err:
+        raise InputError(err.strerror or type(err).__name__) from None
+    if stat.S_ISREG(mode):
+        return target
+    kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+            "a socket" if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else
+            "not a regular file")
+    raise InputError(f"is {kind}, not a regular file; give a file")
