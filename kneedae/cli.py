@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -46,7 +48,58 @@ class RunFailed(KneedaeError):
 
 
 class Interrupted(KneedaeError):
-    """Ctrl-C during a run that writes files: one line saying what was removed, exit status 130."""
+    """Ctrl-C (or SIGTERM, SIGHUP) during a run that writes files: one line saying what was removed and
+    what was kept; exit status 130 (143, 129)."""
+
+    def __init__(self, message: str, status: int = 130):
+        super().__init__(message)
+        self.status = status
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread so that a run stops wherever Ctrl-C would stop it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name
+
+    @property
+    def status(self) -> int:
+        return 128 + self.signum
+
+
+#: The signals a command stops on as on Ctrl-C (the shell's exit status 128 + the signal's number).
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+@contextmanager
+def _stopping_on_signals() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the block runs (in the main thread only: a
+    handler cannot be set elsewhere); the earlier handlers are restored after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise Terminated(signum)
+
+    earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in earlier.items():
+            signal.signal(signum, handler)
+
+
+def _interruption(err: KeyboardInterrupt) -> tuple[str, int]:
+    """``interrupted`` or ``terminated by SIGTERM``, and the exit status."""
+    if isinstance(err, Terminated):
+        return f"terminated by {err.name}", err.status
+    return "interrupted", 130
 
 
 #: Errors in a command's input, found before any work: an earlier run's files in --out stay.
@@ -480,13 +533,24 @@ def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _staging(out: Path, names: Sequence[str], last: str | None) -> Staging:
+def _staging(out: Path, names: Sequence[str], last: str | None, earlier_complete: Any = None) -> Staging:
     """The staging folder of a run into ``out``, made before any work: an --out that cannot be written
     is a usage error found at once, not after the run."""
     try:
-        return Staging(out, names, last, keep_on=INPUT_ERRORS)
+        return Staging(out, names, last, keep_on=INPUT_ERRORS, earlier_complete=earlier_complete)
     except OSError as err:
         raise UserError(_cannot_write(err, out)) from None
+
+
+def check_out(out: Path | str) -> None:
+    """An --out that is empty (it would write into the current folder) or a symbolic link to nothing is a
+    usage error, before any work."""
+    if str(out) == "":
+        raise UserError("--out '': an empty folder name; give a folder (--out . for the current one)")
+    path = Path(out)
+    if path.is_symlink() and not path.exists():
+        raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "
+                        "not exist; create it or choose another --out")
 
 
 @contextmanager
@@ -498,8 +562,9 @@ def _writing(stage: Staging) -> Iterator[Staging]:
             yield stage
     except OSError as err:
         raise RunFailed(f"{_cannot_write(err, stage.out)}; this run's files were not written{stage.note}") from None
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted; this run's files were not written{stage.note}") from None
+    except KeyboardInterrupt as err:
+        what, status = _interruption(err)
+        raise Interrupted(f"{what}; this run's files were not written{stage.note}", status) from None
 
 
 def _cannot_write(err: OSError, out: Path) -> str:
@@ -542,8 +607,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
     out = Path(args.out)
-    with _writing(_staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json")) as stage:
+    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
+    with _writing(stage):
         sol = solver.solve(model, params, on_failure="return")
+        stage.complete = sol.complete  # a run that stopped early does not replace an earlier complete one
         files = list(sol.save(stage.folder).values())
         if not args.no_plots:
             from .plots import save_plots
@@ -551,15 +618,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             files += save_plots(sol, stage.folder, args.fmt)
     status = 0 if sol.complete else 1
     _report(sol, out, [stage.final(f) for f in files], stage.note)
+    where = stage.kept if stage.kept is not None else out
     if args.animate:
-        _animate(out, None, None, None)
+        _animate(where, None, None, None)
+    kept = f"; the earlier complete result in {out} is kept" if stage.kept is not None else ""
     if sol.status is Status.SUSPECT:
-        print(f"kneedae: run SUSPECT, {sol.error}; the results are in {out} (summary.json status \"suspect\")",
-              file=sys.stderr)
+        print(f"kneedae: run SUSPECT, {sol.error}; the results are in {where} (summary.json status \"suspect\")"
+              f"{kept}", file=sys.stderr)
     elif status:
         print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
-              f"are in {out} (summary.json status \"incomplete\")", file=sys.stderr)
+              f"are in {where} (summary.json status \"incomplete\"){kept}", file=sys.stderr)
     return status
+
+
+def _complete_summary(path: Path) -> bool:
+    """Whether an earlier run's summary.json says it is complete (an unreadable one is not)."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            return json.loads(handle.read(1 << 22)).get("status") == "complete"
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -786,19 +866,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return args.func(args)
+        if getattr(args, "out", None) is not None:
+            check_out(args.out)
+        with _stopping_on_signals():
+            return args.func(args)
     except SimulationError as err:
         return _fail(f"run failed: {err}", 1)
     except (FitError, SweepAborted, RunFailed) as err:
         return _fail(str(err), 1)
     except Interrupted as err:
-        return _fail(str(err), 130)
+        return _fail(str(err), err.status)
     except KneedaeError as err:  # bad input: parameters, options, targets, specs
         return _fail(f"error: {err}", 2)
     except OSError as err:  # a file or folder none of the above names
         return _fail(f"error: {_os_text(err)}", 2)
-    except KeyboardInterrupt:
-        return _fail("interrupted", 130)
+    except KeyboardInterrupt as err:
+        return _fail(*_interruption(err))
 
 
 def _fail(message: str, status: int) -> int:

@@ -5,8 +5,10 @@ shared library by the machine's C compiler, and loaded back with :func:`casadi.e
 library is named after a hash of the generated source, the compiler command and flags and the
 CasADi version, so anything that changes the code (the model's structure, a solver setting, a new
 CasADi) gives a new library, and an unchanged one is found again by every later process instead of
-being compiled again. Files are written to a temporary name and moved into place with
-:func:`os.replace`, so concurrent processes never see half a library.
+being compiled again. A library is compiled in a private folder beside it (created exclusively) and
+moved into place with :func:`os.replace`, so concurrent processes never see half a library. The
+compiler runs in a process group of its own, killed as a group at the timeout and when the run ends
+(Ctrl-C, SIGTERM, an exit) while it compiles: no ``cc1`` outlives the run.
 
 Environment:
 
@@ -18,9 +20,10 @@ Environment:
 - ``KNEEDAE_COMPILE_TIMEOUT``: seconds a compilation may take (default 60) before it is abandoned
   for the uncompiled path, with one logged line.
 
-Each library's size and SHA-256 are recorded beside it (``<library>.so.sha256``) when it is compiled
-and checked before it is loaded: a truncated or altered library (loading one can crash the process)
-is compiled again, with one logged line.
+Each library's size, SHA-256 and key (the hash in its name) are recorded beside it
+(``<library>.so.sha256``) when it is compiled and checked before it is loaded: a truncated or altered
+library, or one copied over another's name with its record (loading one can crash the process), is
+compiled again, with one logged line.
 
 State lives in a :class:`Libraries` object (the process has a default one, :func:`default_libraries`):
 the libraries loaded, bounded in number, and the warnings given. When no compiler is found, or
@@ -35,14 +38,15 @@ the compiled arithmetic on it.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import logging
 import os
 import shlex
 import shutil
+import signal
 import subprocess
-import tempfile
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -50,6 +54,8 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from .files import replacing_path, write_atomic
 
 LOG = logging.getLogger("kneedae")
 CACHE_ENV = "KNEEDAE_CACHE_DIR"
@@ -162,7 +168,7 @@ class Libraries:
             folder = self.folder if self.folder is not None else cache_dir()
             path = folder / f"kneedae_{kind}_{digest}.so"
             try:
-                loaded = self._load_or_compile(compiler, source, folder, path, functions)
+                loaded = self._load_or_compile(compiler, source, folder, path, functions, digest)
             except (OSError, RuntimeError, subprocess.SubprocessError) as err:
                 if isinstance(err, CompileTimeout):
                     self._hung.add(shlex.join(compiler))
@@ -174,9 +180,9 @@ class Libraries:
             return loaded
 
     def _load_or_compile(self, compiler: list[str], source: str, folder: Path, path: Path,
-                         functions: Sequence[ca.Function]) -> dict[str, ca.Function]:
+                         functions: Sequence[ca.Function], key: str) -> dict[str, ca.Function]:
         if path.exists():
-            damage = _damage(path)  # checked before the loader maps the file: a truncated library crashes it
+            damage = _damage(path, key)  # checked before the loader maps the file: a truncated library crashes it
             if damage is None:
                 try:
                     loaded = _load(path, functions)
@@ -187,7 +193,7 @@ class Libraries:
             if damage:
                 LOG.warning("kneedae: the cached library %s is damaged (%s); compiling it again", path.name, damage)
             path.unlink(missing_ok=True)
-        _compile(compiler, source, folder, path)
+        _compile(compiler, source, folder, path, key)
         loaded = _load(path, functions)
         self.stats["compiled"] += 1
         return loaded
@@ -230,47 +236,88 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _damage(path: Path) -> str | None:
+def _damage(path: Path, key: str) -> str | None:
     """Why a cached library cannot be trusted (its size or hash differ from the record written beside it
-    when it was compiled), "" when there is no record (a library of an older kneedae, or a compilation
-    cut short between the two renames: compiled again without a word), or None."""
+    when it was compiled, or the record is of another library: a file copied over this one), "" when there
+    is no record (a library of an older kneedae, or a compilation cut short between the two renames:
+    compiled again without a word), or None."""
     try:
-        size_text, digest = _record(path).read_text().split()
+        fields = _record(path).read_text().split()
         size = path.stat().st_size
     except (OSError, ValueError):
         return ""
-    if size != int(size_text):
+    if len(fields) != 3:
+        return ""
+    size_text, digest, built_for = fields
+    if built_for != key:
+        return f"it was built for another model's structure (key {built_for[:12]}, this one {key[:12]})"
+    if not size_text.isdigit() or size != int(size_text):
         return f"{size} bytes, {size_text} when it was compiled"
     if _digest(path) != digest:
         return "its SHA-256 differs from the one recorded when it was compiled"
     return None
 
 
-def _compile(compiler: list[str], source: str, folder: Path, path: Path) -> None:
-    """Compile ``source`` into ``path`` through temporary files in ``folder`` and an atomic rename, then
-    record its size and hash beside it (``<library>.sha256``), also atomically."""
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, c_file = tempfile.mkstemp(prefix=path.stem + ".", suffix=".c", dir=folder)
-    so_file, record = c_file[:-2] + ".so", c_file[:-2] + ".sha256"
-    timeout = compile_timeout()
+#: Process groups of compilers running now: killed when the process exits, however it exits.
+_RUNNING: set[int] = set()
+
+
+def _kill_group(pgid: int) -> None:
+    with contextlib.suppress(OSError):
+        os.killpg(pgid, signal.SIGKILL)
+
+
+@atexit.register
+def _kill_running_compilers() -> None:
+    for pgid in list(_RUNNING):
+        _kill_group(pgid)
+
+
+def run_compiler(command: Sequence[str], timeout: float) -> subprocess.CompletedProcess:
+    """Run ``command`` in a process group of its own, the whole group (``cc1``, ``as``, ``ld`` with the
+    driver) killed at ``timeout`` and whenever this call ends by an exception (Ctrl-C, SIGTERM) or the
+    process exits while it runs.
+
+    Raises
+    ------
+    CompileTimeout
+        It did not finish within ``timeout`` seconds.
+    """
+    posix = os.name == "posix"
+    process = subprocess.Popen(list(command), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               start_new_session=posix)
+    if posix:
+        _RUNNING.add(process.pid)  # the new session's group id is the driver's pid
     try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(source)
         try:
-            done = subprocess.run([*compiler, *CFLAGS, c_file, "-o", so_file, "-lm"], capture_output=True,
-                                  text=True, timeout=timeout)
+            out, err = process.communicate(timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise CompileTimeout(f"{Path(compiler[0]).name} did not finish within {timeout:g} s") from None
+            raise CompileTimeout(f"{Path(command[0]).name} did not finish within {timeout:g} s") from None
+    finally:
+        if posix:
+            _kill_group(process.pid)  # what is left of the group (nothing, after a normal exit)
+            _RUNNING.discard(process.pid)
+        else:
+            process.kill()
+        with contextlib.suppress(Exception):
+            process.communicate(timeout=5)
+    return subprocess.CompletedProcess(list(command), process.returncode, out, err)
+
+
+def _compile(compiler: list[str], source: str, folder: Path, path: Path, key: str) -> None:
+    """Compile ``source`` into ``path`` in a private folder (created exclusively in ``folder``) and move it
+    in with an atomic rename, then record its size, hash and ``key`` beside it (``<library>.sha256``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    timeout = compile_timeout()
+    with replacing_path(path) as so_file:
+        c_file = so_file.with_suffix(".c")
+        c_file.write_text(source)
+        done = run_compiler([*compiler, *CFLAGS, str(c_file), "-o", str(so_file), "-lm"], timeout)
         if done.returncode != 0:
             raise RuntimeError(f"{Path(compiler[0]).name} exit status {done.returncode}: "
                                f"{(done.stderr.strip().splitlines() or [''])[0]}")
-        Path(record).write_text(f"{Path(so_file).stat().st_size} {_digest(Path(so_file))}\n")
-        os.replace(so_file, path)
-        os.replace(record, _record(path))
-    finally:
-        for leftover in (c_file, so_file, record):
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(leftover)
+        record = f"{so_file.stat().st_size} {_digest(so_file)} {key}\n"
+    write_atomic(_record(path), record)
 
 
 def _load(path: Path, functions: Sequence[ca.Function]) -> dict[str, ca.Function]:

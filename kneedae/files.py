@@ -23,7 +23,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["check_input", "make_private_folder", "remove_stale", "replacing", "running", "write_atomic"]
+__all__ = ["check_input", "make_private_folder", "remove_stale", "replacing", "replacing_path", "running",
+           "write_atomic"]
 
 #: A temporary file of :func:`replacing` (group 1: the writer's process id).
 TEMPORARY = re.compile(r"\..+\.(\d+)\.[^.]+\.tmp")
@@ -82,6 +83,24 @@ def write_atomic(path: str | Path, data: bytes | str, sync: bool = True) -> Path
     with replacing(path, sync) as handle:
         handle.write(data.encode() if isinstance(data, str) else data)
     return Path(path)
+
+
+@contextlib.contextmanager
+def replacing_path(path: str | Path) -> Iterator[Path]:
+    """A path to write (by another program: a compiler, ffmpeg) in a new private folder beside ``path``,
+    moved over ``path`` when the block ends; on any error the folder is removed and ``path`` left as it was.
+
+    The folder is created exclusively (:func:`make_private_folder`, mode 0700), so nothing can be planted
+    at the path the writer is given.
+    """
+    target = Path(path)
+    folder = make_private_folder(target.parent, target.name)
+    try:
+        inner = folder / target.name
+        yield inner
+        os.replace(inner, target)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def make_private_folder(beside: Path, name: str) -> Path:

@@ -8,7 +8,6 @@ use it.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import OptionError
+from .files import replacing
 from .parameters import Parameters, preset
 from .schema import field_of
 
@@ -213,8 +213,9 @@ def finish_figure(fig: Figure, path: str | Path | None, fmt: str | None = None) 
 def save_figure(fig: Figure, path: str | Path, fmt: str | None = None, dpi: float = DPI) -> Path:
     """Write ``fig`` to ``path`` (its suffix replaced by ``fmt`` when given), atomically.
 
-    The figure goes to a temporary file in the target folder first, renamed over ``path`` only when
-    complete, so a failed or interrupted write never leaves a file that looks finished.
+    The figure goes to a new temporary file in the target folder first (:func:`kneedae.files.replacing`),
+    renamed over ``path`` only when complete, so a failed or interrupted write never leaves a file that
+    looks finished.
 
     Returns
     -------
@@ -223,11 +224,6 @@ def save_figure(fig: Figure, path: str | Path, fmt: str | None = None, dpi: floa
     """
     target = figure_path(path, fmt)
     kind = check_format(target.suffix.lstrip(".").lower() or "png")
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.partial")
-    try:
-        fig.savefig(tmp, format=kind, dpi=dpi)
-        os.replace(tmp, target)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with replacing(target, sync=False) as handle:
+        fig.savefig(handle, format=kind, dpi=dpi)
     return target

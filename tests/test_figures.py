@@ -132,8 +132,8 @@ def test_a_failed_write_leaves_no_file(tmp_path, monkeypatch):
     fig = Figure()
     fig.subplots().plot([0, 1])
 
-    def broken(path, **kwargs):
-        open(path, "wb").write(b"half a figure")
+    def broken(handle, **kwargs):
+        handle.write(b"half a figure")
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(fig, "savefig", broken)

@@ -3,6 +3,7 @@
 import errno
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,11 @@ def _strict_json(text):
 def _earlier_run(out):
     assert main(["simulate", *SHORT, "--out", str(out)]) == 0
     assert _strict_json((out / "summary.json").read_text())["status"] == "complete"
+    return _contents(out)
+
+
+def _contents(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir()}
 
 
 def _leftovers(folder):
@@ -35,10 +41,17 @@ def _leftovers(folder):
            [p.name for p in folder.iterdir() if p.name.endswith(".partial")] if folder.exists() else []
 
 
+def _kept_folder(err):
+    """The folder a failed run's line names for its partial files."""
+    assert "this run's partial files are in " in err
+    return Path(err.split("this run's partial files are in ")[1].split(")")[0])
+
+
 @pytest.mark.parametrize("where", ["csv", "plot"])
-def test_a_write_failure_halfway_leaves_no_new_file_and_no_stale_summary(tmp_path, capsys, monkeypatch, where):
+def test_a_write_failure_halfway_keeps_the_earlier_result_and_says_where_the_partial_one_is(
+        tmp_path, capsys, monkeypatch, where):
     out = tmp_path / "o"
-    _earlier_run(out)
+    earlier = _earlier_run(out)
     capsys.readouterr()
     if where == "csv":  # half a trajectory, then the disk is full
         def to_csv(self, path):
@@ -56,14 +69,17 @@ def test_a_write_failure_halfway_leaves_no_new_file_and_no_stale_summary(tmp_pat
     err = capsys.readouterr().err
     where_text = "cannot write ligament_forces.png into" if where == "plot" else "cannot write into"
     assert err.startswith(f"kneedae: {where_text} --out '{out}': No space left on device; this run's files were "
-                          "not written (removed the earlier ") and err.count("\n") == 1
-    assert "summary.json" in err and "trajectory.csv" in err and "motion.png" in err
-    assert list(out.iterdir()) == [] and _leftovers(out) == []
+                          "not written (the earlier ") and err.count("\n") == 1
+    assert f"summary.json, motion.png, ligament_forces.png, contact_vs_flexion.png in {out} kept" in err
+    assert _contents(out) == earlier  # the earlier complete result, whole
+    kept = _kept_folder(err)
+    assert kept.is_dir() and kept.name.startswith(".o.") and kept.name.endswith(".partial")
+    assert (kept / "trajectory.csv").exists() and [p for p in tmp_path.iterdir() if p != out] == [kept]
 
 
-def test_an_interrupted_run_leaves_nothing_that_looks_finished(tmp_path, capsys, monkeypatch):
+def test_an_interrupted_run_keeps_the_earlier_result_and_leaves_nothing(tmp_path, capsys, monkeypatch):
     out = tmp_path / "o"
-    _earlier_run(out)
+    earlier = _earlier_run(out)
     capsys.readouterr()
 
     def interrupt(sol, path):
@@ -72,29 +88,62 @@ def test_an_interrupted_run_leaves_nothing_that_looks_finished(tmp_path, capsys,
     monkeypatch.setattr("kneedae.plots.series.plot_contact_vs_flexion", interrupt)
     assert main(["simulate", *SHORT, "--out", str(out)]) == 130
     err = capsys.readouterr().err
-    assert err.startswith("kneedae: interrupted; this run's files were not written (removed the earlier ")
-    assert err.count("\n") == 1 and list(out.iterdir()) == [] and _leftovers(out) == []
+    assert err.startswith("kneedae: interrupted; this run's files were not written (the earlier trajectory.csv, ")
+    assert err.count("\n") == 1 and _contents(out) == earlier and _leftovers(out) == []
+
+
+def test_a_stopped_run_does_not_replace_an_earlier_complete_one(tmp_path, capsys):
+    out = tmp_path / "o"
+    earlier = _earlier_run(out)
+    capsys.readouterr()
+    assert main(["simulate", *SHORT, "--set", "load.peak=3000", "--t-end", "0.05", "--out", str(out),
+                 "--no-plots"]) == 1
+    printed = capsys.readouterr()
+    assert _contents(out) == earlier
+    kept = _kept_folder(printed.out)
+    assert f"the earlier complete result in {out} is kept" in printed.err and str(kept) in printed.err
+    assert _strict_json((kept / "summary.json").read_text())["status"] == "incomplete"
+    # The next run into the same --out, once the run that left the folder is gone, removes it.
+    dead = kept.with_name(f".o.{2**31 - 1}.abcdefgh.partial")
+    kept.rename(dead)
+    assert main(["simulate", *SHORT, "--out", str(out), "--no-plots"]) == 0
+    assert not dead.exists() and _leftovers(out) == []
+
+
+def test_an_empty_or_dangling_out_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(kd.Solution, "save", lambda *a: pytest.fail("the run went on"))
+    assert main(["simulate", *SHORT, "--out", ""]) == 2
+    assert capsys.readouterr().err == "kneedae: error: --out '': an empty folder name; give a folder (--out . for " \
+                                      "the current one)\n"
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere")
+    for command in (["simulate", *SHORT], ["show"], ["sweep", "spec.toml"]):
+        assert main([*command, "--out", "link"]) == 2
+        err = capsys.readouterr().err
+        assert err == f"kneedae: error: --out 'link' is a symbolic link to '{tmp_path / 'nowhere'}', which does not " \
+                      "exist; create it or choose another --out\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link"]
 
 
 def test_a_move_that_fails_midway_mixes_nothing(tmp_path, capsys, monkeypatch):
     out = tmp_path / "o"
-    _earlier_run(out)
+    earlier = _earlier_run(out)
     capsys.readouterr()
     real, calls = outputs._move, []
 
     def move(src, dst):
         calls.append(dst)
-        if len(calls) == 3:
+        if dst.parent == out and len([c for c in calls if c.parent == out]) == 2:
             raise _no_space(dst)
         real(src, dst)
 
     monkeypatch.setattr(outputs, "_move", move)
-    # Solution.save's own staging moves its two files first; the third move is the command's.
+    # The command's staging moves the earlier files aside, then this run's in: the second into out fails.
     assert main(["simulate", *SHORT, "--out", str(out), "--no-plots"]) == 1
     err = capsys.readouterr().err
-    assert err.startswith(f"kneedae: cannot write trajectory.csv into --out '{out}': No space left on device")
-    assert err.count("\n") == 1
-    assert list(out.iterdir()) == [] and _leftovers(out) == []
+    assert err.startswith(f"kneedae: cannot write summary.json into --out '{out}': No space left on device")
+    assert err.count("\n") == 1 and f"in {out} kept" in err
+    assert _contents(out) == earlier  # the earlier files, moved back whole
 
 
 def test_an_out_that_cannot_be_written_is_a_usage_error_before_any_work(tmp_path, capsys, monkeypatch):
@@ -139,11 +188,12 @@ def test_solution_save_is_whole_or_nothing(tmp_path, default_run, monkeypatch):
     paths = default_run.save(tmp_path / "o")
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["summary.json", "trajectory.csv"]
     assert paths["summary"] == tmp_path / "o" / "summary.json"
+    earlier = _contents(tmp_path / "o")
     monkeypatch.setattr(outputs, "json_text", lambda data: (_ for _ in ()).throw(_no_space()))
     monkeypatch.setattr("kneedae.solution.json_text", outputs.json_text)
     with pytest.raises(OSError):
         default_run.save(tmp_path / "o")
-    assert list((tmp_path / "o").iterdir()) == [] and _leftovers(tmp_path / "o") == []
+    assert _contents(tmp_path / "o") == earlier
 
 
 def test_compare_write_failure(tmp_path, capsys, monkeypatch):
@@ -159,12 +209,14 @@ def test_compare_write_failure(tmp_path, capsys, monkeypatch):
                  "--out", str(out)])
     assert code == 1
     err = capsys.readouterr().err
-    assert err == (f"kneedae: cannot write work_precision.png into --out '{out}': No space left on device; this run's "
-                   f"files were not written (removed the earlier compare.csv in {out})\n")
-    assert list(out.iterdir()) == [] and _leftovers(out) == []
+    assert err.startswith(f"kneedae: cannot write work_precision.png into --out '{out}': No space left on device; "
+                          f"this run's files were not written (the earlier compare.csv in {out} kept; this run's "
+                          "partial files are in ")
+    assert err.count("\n") == 1 and (out / "compare.csv").read_text() == "an earlier comparison\n"
+    assert (_kept_folder(err) / "compare.csv").exists()
 
 
-def test_study_write_failure_keeps_the_other_studies(tmp_path, capsys, monkeypatch):
+def test_study_write_failure_keeps_the_earlier_studies(tmp_path, capsys, monkeypatch):
     out = tmp_path / "figs"
     out.mkdir()
     for name in ("friction_traces.csv", "friction_fig3_contact_vs_flexion.png", "sensitivity.csv"):
@@ -178,8 +230,11 @@ def test_study_write_failure_keeps_the_other_studies(tmp_path, capsys, monkeypat
     assert main(["study", "friction", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert "cannot write friction_fig4_5_ligaments.png into --out" in err and err.count("\n") == 1
-    assert "removed the earlier friction_fig3_contact_vs_flexion.png, friction_traces.csv" in err
-    assert [p.name for p in out.iterdir()] == ["sensitivity.csv"] and _leftovers(out) == []
+    assert "the earlier friction_fig3_contact_vs_flexion.png, friction_traces.csv" in err
+    assert sorted(p.name for p in out.iterdir()) == ["friction_fig3_contact_vs_flexion.png", "friction_traces.csv",
+                                                    "sensitivity.csv"]
+    assert all(p.read_text() == "earlier\n" for p in out.iterdir())
+    assert (_kept_folder(err) / "friction_traces.csv").read_text() == "t,mu\n"
 
 
 def test_fit_write_failure(tmp_path, capsys, monkeypatch):
@@ -197,13 +252,15 @@ def test_fit_write_failure(tmp_path, capsys, monkeypatch):
     targets.write_text("t,force_MC\n0.01,1\n0.02,2\n")
     assert main(["fit", str(targets), "--out", str(out)]) == 1
     err = capsys.readouterr().err
-    assert err == (f"kneedae: cannot write into --out '{out}': No space left on device; this run's files were not "
-                   f"written (removed the earlier fit.json in {out})\n")
-    assert list(out.iterdir()) == [] and _leftovers(out) == []
+    assert err.startswith(f"kneedae: cannot write into --out '{out}': No space left on device; this run's files "
+                          f"were not written (the earlier fit.json in {out} kept; this run's partial files are in ")
+    assert (out / "fit.json").read_text() == '{"success": true}' and [p.name for p in out.iterdir()] == ["fit.json"]
 
 
 def test_staging_falls_back_inside_out_when_its_parent_is_read_only(tmp_path, monkeypatch):
-    real, calls = outputs.tempfile.mkdtemp, []
+    from kneedae import files
+
+    real, calls = files.tempfile.mkdtemp, []
 
     def mkdtemp(**kwargs):
         calls.append(kwargs["dir"])
@@ -211,7 +268,7 @@ def test_staging_falls_back_inside_out_when_its_parent_is_read_only(tmp_path, mo
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(kwargs["dir"]))
         return real(**kwargs)
 
-    monkeypatch.setattr(outputs.tempfile, "mkdtemp", mkdtemp)
+    monkeypatch.setattr(files.tempfile, "mkdtemp", mkdtemp)
     with outputs.Staging(tmp_path / "o", ("a.txt",), last="a.txt") as stage:
         assert stage.folder.parent == tmp_path / "o"
         (stage.folder / "a.txt").write_text("whole")

@@ -13,8 +13,8 @@ t_k = t_0 + k speed / fps (the last at the run's end); each frame draws the save
 (the output grid, so every drawn state satisfies the constraints as the solver left them).
 
 Writing. GIF through Pillow (which matplotlib depends on); MP4 through ``ffmpeg`` when it is on PATH.
-The file is written under a temporary name in the target folder and renamed when complete, so a failed
-or interrupted render never leaves a file that looks finished.
+The file is written in a private folder beside the target (created exclusively) and renamed when
+complete, so a failed or interrupted render never leaves a file that looks finished.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import shutil
 import subprocess
 from collections.abc import Callable
@@ -39,6 +38,7 @@ from matplotlib.lines import Line2D
 
 from ..api import get_model
 from ..errors import KneedaeError, OptionError, ParameterError
+from ..files import replacing_path
 from ..parameters import Parameters
 from ..progress import Progress
 from ..style import ANIMATION_FPS, ANIMATION_SPEED, PALETTE, column_label, describe_differences, style_axes
@@ -443,11 +443,6 @@ def write_animation(recording: Recording, path: str | Path | None = None, fps: f
     if not target.parent.is_dir():
         raise OptionError(f"--out {str(target)!r}: folder {str(target.parent)!r} does not exist")
     animation = KneeAnimation(recording, fps, speed)
-    tmp = target.with_name(f".{target.stem}.{os.getpid()}.partial{target.suffix}")
-    try:
+    with replacing_path(target) as tmp:  # ffmpeg writes by name: into a private folder, created exclusively
         (_write_gif if kind == "gif" else _write_mp4)(animation, tmp, progress)
-        os.replace(tmp, target)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return target
