@@ -27,7 +27,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import MAX_ITERATIONS, MAX_TIME
+from .schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -339,11 +339,13 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--bound", action="append", default=[], type=_bound, metavar="KEY=LO,HI",
                      help="bounds of a free parameter's search (repeatable; default a factor 3 either side of the "
                           "start for positive parameters, 3 scales for the others)")
-    fit.add_argument("--starts", type=_positive_int, default=1, metavar="N",
-                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1)")
+    fit.add_argument("--starts", type=_count(MAX_STARTS), default=1, metavar="N",
+                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1; "
+                          f"at most {MAX_STARTS})")
     fit.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the Latin hypercube (default 0)")
-    fit.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                     help="processes for the starts and profiles (default 1: this process; same results)")
+    fit.add_argument("--workers", type=_count(MAX_WORKERS), default=1, metavar="N",
+                     help=f"processes for the starts and profiles (default 1: this process; same results; at most "
+                          f"{MAX_WORKERS})")
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
@@ -424,7 +426,7 @@ def _sweep_parser(sub: Any) -> None:
     sweep = _command(sub, "sweep", cmd_sweep, case=False)
     sweep.add_argument("spec", metavar="SPEC.toml", help="the sweep spec")
     sweep.add_argument("--out", metavar="DIR", help="output folder (default ./results/<SPEC name>)")
-    sweep.add_argument("--workers", type=_positive_int, metavar="N",
+    sweep.add_argument("--workers", type=_count(MAX_WORKERS), metavar="N",
                        help="local worker processes (default: the machine's cores; 1 runs in this process)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",
                        help="send the chunks to a running dask.distributed scheduler, e.g. tcp://host:8786 "
@@ -440,14 +442,23 @@ def _positive_int(text: str) -> int:
     return _whole_number(text, 1)
 
 
-def _whole_number(text: str, least: int) -> int:
+def _whole_number(text: str, least: int, most: int | None = None) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}") from None
     if value < least:
         raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
+    if most is not None and value > most:
+        raise argparse.ArgumentTypeError(f"expected at most {most}, got {text!r}")
     return value
+
+
+def _count(most: int) -> Any:
+    """A whole number from 1 to ``most`` (an argparse type)."""
+    def count(text: str) -> int:
+        return _whole_number(text, 1, most)
+    return count
 
 
 def _key_list(text: str) -> list[str]:
@@ -868,6 +879,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if getattr(args, "out", None) is not None:
             check_out(args.out)
+        if args.command == "sweep":  # its own handlers hold a signal while a chunk is saved
+            return args.func(args)
         with _stopping_on_signals():
             return args.func(args)
     except SimulationError as err:

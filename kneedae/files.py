@@ -164,7 +164,7 @@ def remove_stale(folder: Path, name: str | None = None) -> list[Path]:
 
 
 class InputError(ValueError):
-    """A file given as input that is not a regular file, or cannot be found (its reason in one line)."""
+    """A file given as input that is not a regular file (what it is, in one line)."""
 
 
 def check_input(path: str | Path) -> Path:
@@ -173,18 +173,16 @@ def check_input(path: str | Path) -> Path:
     Raises
     ------
     InputError
-        It is a FIFO, socket, device or folder (a read of it would block, or never end), or is missing.
+        It is a FIFO, socket or device (a read of it would block, or never end). A missing or
+        unreadable file is left to the open that follows, which names its reason.
     """
     target = Path(path)
     try:
         mode = os.stat(target).st_mode
-    except FileNotFoundError:
-        raise InputError("not found") from None
-    except OSError as err:
-        raise InputError(err.strerror or type(err).__name__) from None
-    if stat.S_ISREG(mode):
+    except OSError:  # missing or unreadable: the open that follows says why, as it always did
         return target
-    kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
-            "a socket" if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else
-            "not a regular file")
+    if stat.S_ISREG(mode) or stat.S_ISDIR(mode):  # a folder: the open says "Is a directory"
+        return target
+    kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else
+            "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
     raise InputError(f"is {kind}, not a regular file; give a file")

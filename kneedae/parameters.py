@@ -26,6 +26,7 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from .errors import ParameterError
+from .files import InputError, check_input
 from .profiles import fit_profiles, resolve_paths
 from .schema import (
     BLANKEVOORT_DEFAULTS,
@@ -52,9 +53,36 @@ MAX_FILE_BYTES = 2**20
 _PRESET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 
+#: Tables and lists nest at most this deep in a parameter file or a --set value (the deepest key of a
+#: parameter set is 3 deep, a profile's points 4): deeper is refused before anything recurses into it.
+MAX_NESTING = 32
+
+
+class NestingError(ValueError):
+    """TOML nested deeper than :data:`MAX_NESTING`."""
+
+
 def _toml(text: str) -> dict[str, Any]:
-    """TOML text parsed, with a float literal too large for a float kept as an ``Overflowed``."""
-    return tomllib.loads(text, parse_float=read_float)
+    """TOML text parsed, with a float literal too large for a float kept as an ``Overflowed``; nesting
+    deeper than :data:`MAX_NESTING` is a :class:`NestingError`."""
+    try:
+        data = tomllib.loads(text, parse_float=read_float)
+    except RecursionError:
+        raise NestingError(f"tables and lists nested more than {MAX_NESTING} deep") from None
+    if nesting(data) > MAX_NESTING:
+        raise NestingError(f"tables and lists nested more than {MAX_NESTING} deep")
+    return data
+
+
+def nesting(value: Any) -> int:
+    """How deep tables and lists nest in ``value`` (0 for a plain value), found without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth <= MAX_NESTING and isinstance(item, (Mapping, list)):
+            stack.extend((v, depth + 1) for v in (item.values() if isinstance(item, Mapping) else item))
+    return deepest
 
 
 def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -344,6 +372,8 @@ def parse_assignment(text: str) -> tuple[str, Any]:
         parsed = _toml(f"v = {value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         parsed = value.strip()
+    except NestingError as err:
+        raise ParameterError(key, f"<a value of {len(value)} characters>", str(err)) from None
     except ValueError:  # Python's limit on the digits of an integer (4300)
         digits = sum(c.isdigit() for c in value)
         raise ParameterError(key, f"<integer of {digits} digits>", "does not fit a floating-point number") from None
@@ -390,7 +420,14 @@ def apply_overrides(params: Parameters, overrides: Mapping[str, Any] | Iterable[
 
 
 def _read_file(path: str | Path) -> dict[str, Any]:
-    """A parameter file parsed: at most :data:`MAX_FILE_BYTES`, UTF-8, TOML."""
+    """A parameter file parsed: a regular file (a FIFO would block the read), at most
+    :data:`MAX_FILE_BYTES`, UTF-8, TOML, nested at most :data:`MAX_NESTING` deep."""
+    try:
+        check_input(path)
+    except InputError as err:
+        raise ParameterError("file", str(path), str(err)) from None
+    except ValueError as err:  # a NUL byte in the path
+        raise ParameterError("file", str(path), f"cannot read ({err})") from None
     try:
         with open(path, "rb") as handle:
             data = handle.read(MAX_FILE_BYTES + 1)
@@ -403,6 +440,8 @@ def _read_file(path: str | Path) -> dict[str, Any]:
                              "parameter file")
     try:
         return _toml(data.decode("utf-8"))
+    except NestingError as err:
+        raise ParameterError("file", str(path), f"not a parameter file ({err})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise ParameterError("file", str(path), f"not valid TOML ({err})") from None
     except ValueError:  # Python's limit on the digits of an integer

@@ -9,6 +9,7 @@ bounds, its unit, and whether it enters the model's numeric parameter vector. Va
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -39,6 +40,12 @@ MAX_ITERATIONS = 100
 #: tests take well under a second each here, while one to targets no parameter can reach (a contact force
 #: of 1e6 N, a flexion of 1000 deg) would otherwise go on for 100 iterations of every solve.
 MAX_TIME = 30.0
+#: Starts of a fit at most (``kneedae fit --starts``): each is a full least-squares solve; a thousand take
+#: minutes, more is a typing slip.
+MAX_STARTS = 1000
+#: Worker processes at most (``--workers`` of fit and sweep): far more than the cores of any one machine
+#: buys nothing but memory (each loads the model and its compiled code).
+MAX_WORKERS = 256
 
 
 @dataclass(frozen=True)
@@ -214,11 +221,40 @@ def run_memory(steps: float, ligaments: int) -> float:
     return steps * 16 * (31 + 2 * ligaments)
 
 
+def available_memory() -> float | None:
+    """Bytes of memory this machine has free for a new run (``MemAvailable``), or None where unknown."""
+    try:
+        with open("/proc/meminfo", "rb") as handle:
+            for line in handle.read(1 << 16).decode().splitlines():
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+#: A run is refused before work when twice its estimated memory (:func:`run_memory`; the margin for the
+#: files written from it) exceeds what the machine has free. Checked only for runs above 256 MiB.
+MEMORY_CHECKED = 256 * 2**20
+
+
 def steps_problem(t_end: float, dt: float, ligaments: int) -> str | None:
-    """What is wrong with a run of ``t_end / dt`` steps (more than :data:`MAX_STEPS`), or None."""
+    """What is wrong with a run of ``t_end / dt`` steps (more than :data:`MAX_STEPS`, or more memory than
+    the machine has free), or None."""
     steps = t_end / dt
     if steps <= MAX_STEPS:
-        return None
+        need = run_memory(steps, ligaments)
+        if need < MEMORY_CHECKED:
+            return None
+        free = available_memory()
+        if free is None or 2 * need <= free:
+            return None
+        return (f"t_end / dt = {t_end:g} s / {dt:g} s is {steps:.3g} steps, which need about {need / 2**30:.3g} GiB "
+                f"of memory and twice that to be written; this machine has {free / 2**30:.3g} GiB free: a larger "
+                "dt or a shorter t_end")
     if not math.isfinite(steps):
         return f"t_end / dt = {t_end:g} s / {dt:g} s is more steps than a float counts (the limit is {MAX_STEPS:,})"
     gib = run_memory(steps, ligaments) / 2**30

@@ -163,7 +163,7 @@ def test_help_explains_every_option(tmp_path):
     (["--t-end", "1e308"], "parameter simulation.t_end = 1e+308: t_end / dt"),
     (["--dt", "1e-300"], "parameter simulation.dt = 1e-300: t_end / dt = 0.2 s / 1e-300 s is 2e+299 steps"),
     (["--dt", "1e-9"], "2e+08 steps, more than the limit of 10,000,000 (they would need about 116 GiB of memory)"),
-    (["--config", "/dev/zero"], "--config /dev/zero: larger than 1 MiB, the limit of a parameter file"),
+    (["--config", "/dev/zero"], "--config /dev/zero: is a device, not a regular file; give a file"),
     (["--config", "."], "--config .: cannot read (Is a directory)"),
 ])
 def test_out_of_bounds_input_is_one_line_before_any_work(tmp_path, monkeypatch, capsys, args, needle):

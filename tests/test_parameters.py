@@ -224,8 +224,8 @@ def test_file_size_limit(tmp_path):
 
 
 @pytest.mark.skipif(not __import__("os").path.exists("/dev/zero"), reason="no /dev/zero")
-def test_an_endless_file_is_refused_at_the_size_limit():
-    with pytest.raises(ParameterError, match="file /dev/zero: larger than 1 MiB"):
+def test_a_device_is_refused_before_it_is_read():
+    with pytest.raises(ParameterError, match="file /dev/zero: is a device, not a regular file"):
         kd.load_parameters("/dev/zero")
 
 

@@ -532,7 +532,7 @@ def test_unbounded_work_is_refused_before_any(tmp_path, capsys, monkeypatch, tex
     (lambda p: p.write_bytes(b'chunk = 3\n\xff\xfe[grid]\n'), "not UTF-8 text (byte 10), so not a TOML spec"),
     (lambda p: p.write_bytes(b"chunk = 3\x00\n"), "not valid TOML"),
     (lambda p: p.mkdir(), "cannot read (Is a directory)"),
-    (lambda p: p.symlink_to("/dev/zero"), "larger than the limit of 1048576 bytes (1 MiB)"),
+    (lambda p: p.symlink_to("/dev/zero"), "is a device, not a regular file; give a file"),
 ])
 def test_a_spec_file_that_is_not_a_spec_is_one_line(tmp_path, capsys, make, needle):
     make(tmp_path / "spec.toml")
@@ -545,8 +545,7 @@ def test_sweep_dev_zero_is_refused_without_reading_it(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "/dev/zero"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
-    assert proc.stderr == "kneedae: error: sweep spec: file = '/dev/zero': larger than the limit of 1048576 bytes " \
-                          "(1 MiB) for a spec\n"
+    assert proc.stderr == "kneedae: error: sweep spec: file = '/dev/zero': is a device, not a regular file; give a file\n"
 
 
 def test_an_out_that_is_a_file_is_one_line(tmp_path, capsys):

@@ -27,7 +27,7 @@ from ..api import DEFAULT_METHOD, make_solver
 from ..errors import FitError, OptionError, ParameterError
 from ..parameters import Parameters
 from ..progress import Progress
-from ..schema import MAX_ITERATIONS, MAX_TIME
+from ..schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..text import count
@@ -211,9 +211,9 @@ def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, wo
         raise OptionError(f"max_time = {max_time!r}: must be positive (math.inf for no limit)")
     if optimizer not in OPTIMIZERS:
         raise OptionError(f"optimizer = {optimizer!r}: choose {' or '.join(OPTIMIZERS)}")
-    for name, value in (("starts", starts), ("workers", workers)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise OptionError(f"{name} = {value!r}: must be a whole number, at least 1")
+    for name, value, most in (("starts", starts, MAX_STARTS), ("workers", workers, MAX_WORKERS)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= most:
+            raise OptionError(f"{name} = {value!r}: must be a whole number from 1 to {most}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise OptionError(f"seed = {seed!r}: must be a whole number, at least 0")
     if t_range is not None:

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TargetError, show
+from ..files import InputError, check_input
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
 from ..schema import Overflowed, read_float
 
@@ -291,7 +292,13 @@ def _lines(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
 
 
 def _read_text(path: Path) -> str:
-    """The file's text: at most :data:`MAX_FILE_BYTES`, UTF-8."""
+    """The file's text: a regular file (a FIFO would block the read), at most :data:`MAX_FILE_BYTES`, UTF-8."""
+    try:
+        check_input(path)
+    except InputError as err:
+        raise TargetError(f"{path}: cannot read the targets file: it {err}") from None
+    except ValueError as err:  # a NUL byte in the path
+        raise TargetError(f"{path}: cannot read the targets file ({err})") from None
     try:
         with open(path, "rb") as handle:
             data = handle.read(MAX_FILE_BYTES + 1)

@@ -89,6 +89,10 @@ _COUNTERS = {  # IdasStats field -> IDAS counter in integrator.stats()
 }
 
 
+#: The least rtol and atol (IDAS's tolerances): a few dozen units of double-precision round-off, 2.2e-16.
+TOLERANCE_FLOOR = 1e-14
+
+
 @dataclass(frozen=True)
 class IdasSettings(Settings):
     """Options of :class:`IdasSolver`.
@@ -129,6 +133,11 @@ class IdasSettings(Settings):
         super().__post_init__()
         self.positive("rtol", below=1.0)
         self.positive("atol", below=1.0)
+        for name in ("rtol", "atol"):  # below them IDAS stalls for minutes on steps it cannot take
+            if getattr(self, name) < TOLERANCE_FLOOR:
+                raise OptionError(f"{name} must be at least {TOLERANCE_FLOOR:g}, got {getattr(self, name)!r}: a "
+                                  "tighter tolerance is below double precision's round-off (2.2e-16 relative), "
+                                  "which IDAS cannot meet")
         self.positive("max_num_steps", integer=True)
         if self.max_step_size is not None:
             self.positive("max_step_size")

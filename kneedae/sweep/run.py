@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import SweepAborted, SweepError, SweepInterrupted
 from ..progress import Progress
+from ..schema import MAX_WORKERS
 from ..style import check_format
 from ..text import count
 from . import store
@@ -180,8 +181,8 @@ def run_sweep(
     """
     spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
     out = Path(out_dir)
-    if workers is not None and workers < 1:
-        raise SweepError(f"--workers must be at least 1, got {workers}")
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        raise SweepError(f"--workers must be from 1 to {MAX_WORKERS}, got {workers}")
     check_format(fmt)  # before any case runs
     with _stop_signals() as signals:
         try:

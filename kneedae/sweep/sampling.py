@@ -150,6 +150,15 @@ def parse_distribution(key: str, table: Mapping[str, Any], bad: Bad) -> Distribu
     if not lower < upper:
         raise bad(f"{where}.lower", lower, f"must be below upper = {upper}")
     d = Distribution(key, dist, values.get("mean", math.nan), values.get("sd", math.nan), lower, upper)
+    try:  # the extreme draws must be numbers: sd 1e160 overflows the lognormal's variance
+        with np.errstate(all="ignore"):
+            extremes = d.transform(np.array([0.0, 1.0 - 2.0**-53])) if d.mass() >= 1e-9 else None
+    except (OverflowError, ValueError, ZeroDivisionError):
+        extremes = np.array([math.inf])
+    if extremes is not None and not np.all(np.isfinite(extremes)):
+        name = "sd" if "sd" in values else "upper"
+        raise bad(f"{where}.{name}", values.get(name), f"too large for a {dist} distribution: its draws overflow a "
+                  "floating-point number")
     if d.mass() < 1e-9:  # the inverse distribution function is meaningless there
         raise bad(f"{where}", dict(table), "the bounds hold almost none of the distribution (< 1e-9)")
     return d

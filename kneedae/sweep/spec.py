@@ -20,6 +20,7 @@ import numpy as np
 
 from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
+from ..files import InputError, check_input
 from ..parameters import Parameters, apply_overrides, preset, tomllib
 from ..schema import field_of, read_float
 from .sampling import Bad, Distribution, draw, parse_distribution
@@ -197,6 +198,12 @@ def load_spec(path: str | Path) -> SweepSpec:
         A base case whose values are invalid together.
     """
     path = Path(path)
+    try:
+        check_input(path)  # a FIFO or socket would block the open or the read
+    except InputError as err:
+        raise SpecError("sweep spec", "file", str(path), str(err)) from None
+    except ValueError as err:  # a NUL byte in the path
+        raise SpecError("sweep spec", "file", str(path), f"cannot read ({err})") from None
     try:  # bounded, so that a huge file or a device (/dev/zero) is refused rather than read
         raw = read_bounded(path, MAX_SPEC_BYTES)
     except OSError as err:
