@@ -431,6 +431,20 @@ def _hermite(model: KneeModel) -> ca.Function:
                        ["q_t", "s_t", "N_t", "v_t"])
 
 
+#: A contact force this close to zero (N) is contact without load, not lift-off: a run with no ligament
+#: preload (``ligaments.initial_strain = 0``) starts at N = 0 (IDAS's initial state at -7e-12 N) and
+#: presses in; only a force that falls from positive to zero, or below -ZERO_FORCE, is a lift-off.
+ZERO_FORCE = 1e-6
+
+
+def at_start(event: Event, g0: float) -> bool:
+    """Whether a terminal event has happened already at t = 0 (its indicator at or past zero there);
+    a lift-off only when N is clearly negative (:data:`ZERO_FORCE`)."""
+    if event.cause == "lift-off":
+        return g0 < -ZERO_FORCE
+    return event.direction * g0 >= 0
+
+
 def event_crossings(events: Sequence[Event], G: np.ndarray) -> np.ndarray:
     """Which events occur in each step, from their indicators ``G`` at consecutive times ((k + 1) x m):
     a (k x m) boolean array, True where the indicator crosses zero in the event's direction in step j
@@ -441,7 +455,9 @@ def event_crossings(events: Sequence[Event], G: np.ndarray) -> np.ndarray:
     out = np.zeros(after.shape, dtype=bool)
     for i, event in enumerate(events):
         sign = event.direction
-        if event.terminal:
+        if event.cause == "lift-off":  # a crossing from N > 0; from N = 0 (no preload), only N clearly < 0
+            out[:, i] = ((before[:, i] > 0) & (after[:, i] <= 0)) | (after[:, i] < -ZERO_FORCE)
+        elif event.terminal:
             out[:, i] = sign * after[:, i] >= 0
         else:
             out[:, i] = (sign * before[:, i] < 0) & (sign * after[:, i] >= 0)

@@ -45,12 +45,14 @@ from .base import (
     Run,
     Settings,
     Solver,
+    at_start,
     component,
     event_crossings,
     load_jumps,
     locate_crossing,
     with_breaks,
 )
+from .liftoff import confirm_lift_off
 
 if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
@@ -375,6 +377,11 @@ class SteppingSolver(Solver):
             return self._march(run, restarts)
         return self._march(dataclasses.replace(run, grid=nodes), restarts).on_rows(keep)
 
+    def _solution(self, run: Run, march: March, start: float) -> Solution:
+        # A lift-off that N's trend does not lead to is confirmed at a quarter of the step (liftoff.py).
+        sol = super()._solution(run, march, start)
+        return confirm_lift_off(self, run, sol) if getattr(self, "confirming", True) else sol
+
     def solve_many(self, model: KneeModel, cases: Sequence[Parameters], t_end: float | None = None
                    ) -> list[Solution]:
         """Each case as ``solve(model, params, t_end, on_failure="return")`` solves it, :data:`BATCH` runs at a
@@ -559,7 +566,7 @@ class SteppingSolver(Solver):
         """A terminal event whose indicator is already at or past zero at t = 0 (the run cannot start)."""
         init = run.init
         for index, event in enumerate(run.model.events):
-            if event.terminal and event.direction * g0[index] >= 0:
+            if event.terminal and at_start(event, float(g0[index])):
                 return Located(index, 0.0, self._quantity(run, index, init.q, init.s, init.N, init.v, 0.0))
         return None
 

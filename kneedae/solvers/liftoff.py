@@ -1,0 +1,82 @@
+"""A one-step method's lift-off, confirmed before it is reported as the bones separating.
+
+A fixed step can carry the contact force N through zero in one step while the force was far from zero and
+not heading there: the step's solution, not the physics, went negative (Newmark's single linearisation on
+the Blankevoort preset with mu = 0.3 at dt = 1e-3 s reported a lift-off at 0.115 s from N = 60 N, where
+IDAS keeps N >= 59.8 N). A lift-off is therefore checked against the trend of N over the steps before it:
+where a straight line through the last two rows before the step still gives N above a quarter of its last
+value at the located time, the run is solved again with a step a quarter as long. When that run also
+lifts off within two of the original steps, the lift-off is reported (confirmed); when it does not, the
+original run ends with the cause ``step-size`` (not a physical one) and the advice to use the smaller
+step, and the events keep no lift-off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..solution import Solution, Status, Termination
+
+if TYPE_CHECKING:
+    from .base import Run, Solver
+
+#: The refined run's step, as a fraction of the original.
+REFINEMENT = 4
+#: A lift-off disagrees with N's trend where the line through the last two rows gives N above this
+#: fraction of the last value at the lift-off's time.
+TREND_FRACTION = 0.25
+
+
+def disagrees_with_trend(sol: Solution) -> bool:
+    """Whether ``sol``'s lift-off comes in a step that N's trend does not lead to zero in."""
+    term = sol.termination
+    if term is None or term.cause != "lift-off" or len(sol.t) < 2:
+        return False
+    t, N = sol.t, sol.N
+    slope = (N[-1] - N[-2]) / (t[-1] - t[-2])
+    predicted = N[-1] + slope * (term.time - t[-1])
+    return bool(N[-1] > 0 and predicted > TREND_FRACTION * N[-1])
+
+
+def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
+    """``sol``, its lift-off confirmed by a run at a quarter of the step, or ended as ``step-size``.
+
+    Parameters
+    ----------
+    solver : Solver
+        The one-step solver that made ``sol``.
+    run : Run
+        Its run (model, parameters, step, end).
+    sol : Solution
+
+    Returns
+    -------
+    Solution
+        ``sol`` itself when its lift-off agrees with N's trend or the refined run confirms it; else ``sol``
+        with the termination ``step-size`` (status ``stopped``) naming the refined run's force there.
+    """
+    if not disagrees_with_trend(sol):
+        return sol
+    term = sol.termination
+    assert term is not None
+    fine_dt = run.dt / REFINEMENT
+    refined = type(solver)(**{**dataclasses.asdict(solver.settings), "dt": fine_dt})
+    refined.confirming = False  # type: ignore[attr-defined]  # no second refinement of the refined run
+    try:
+        fine = refined.solve(run.model, run.params, run.t_end, on_failure="return")
+    except Exception:  # noqa: BLE001  # the refined run cannot be made: the original stands, unconfirmed
+        return sol
+    fine_term = fine.termination
+    if fine_term is not None and fine_term.cause == "lift-off" and abs(fine_term.time - term.time) <= 2 * run.dt:
+        return sol
+    window = fine.t <= term.time + 2 * run.dt
+    least = float(np.min(fine.N[window])) if np.any(window) else float("nan")
+    detail = (f"N fell through zero in one step of {run.dt:g} s against its trend; a run at dt = {fine_dt:g} s "
+              f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
+              f"not a lift-off: use --dt {fine_dt:g} or smaller (or --method idas)")
+    stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
+    events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
+    return dataclasses.replace(sol, termination=stopped, events=events)
