@@ -53,6 +53,7 @@ from .base import (
     with_breaks,
 )
 from .liftoff import confirm_lift_off
+from .watch import RunWatch
 
 if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
@@ -373,9 +374,13 @@ class SteppingSolver(Solver):
         # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
         # added are not output.
         nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.params, run.t_end))
-        if len(nodes) == len(run.grid):
-            return self._march(run, restarts)
-        return self._march(dataclasses.replace(run, grid=nodes), restarts).on_rows(keep)
+        watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
+        try:
+            if len(nodes) == len(run.grid):
+                return self._march(run, restarts, watch)
+            return self._march(dataclasses.replace(run, grid=nodes), restarts, watch).on_rows(keep)
+        finally:
+            watch.close()
 
     def _solution(self, run: Run, march: March, start: float) -> Solution:
         # A lift-off that N's trend does not lead to is confirmed at a quarter of the step (liftoff.py).
@@ -443,7 +448,7 @@ class SteppingSolver(Solver):
         h = float(run.grid[row + 1] - run.grid[row])
         return np.array(self.restart_function(run.model)(x, run.grid[row], h, run.init.p, run.init.l)).ravel()
 
-    def _march(self, run: Run, restarts: tuple[int, ...] = ()) -> March:
+    def _march(self, run: Run, restarts: tuple[int, ...] = (), watch: RunWatch | None = None) -> March:
         model, grid, init = run.model, run.grid, run.init
         scheme, marcher = self.scheme(model), self.marcher(model)
         n_steps = len(grid) - 1
@@ -474,6 +479,10 @@ class SteppingSolver(Solver):
                 return self._stopped(run, rows, row + 1, counts, marcher, found, restored=before_restart,
                                      events=met)
             checked = end
+            stalled = watch.tick(end, counts["step_retries"]) if watch is not None else None
+            if stalled is not None:
+                return self._stopped(run, rows, end + 1, counts, marcher, failure=stalled, restored=before_restart,
+                                     events=met)
             if bad is None:
                 done += n
                 continue
