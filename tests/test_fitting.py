@@ -381,15 +381,16 @@ def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_cli_failure_exits_1_and_leaves_no_fit(truth_solution, tmp_path, capsys):
+def test_cli_failure_exits_1_and_keeps_the_earlier_fit(truth_solution, tmp_path, capsys):
     targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
     out = tmp_path / "out"
     out.mkdir()
     (out / "fit.json").write_text('{"success": true}')  # an earlier fit's result
     assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1"]) == 1
     err = capsys.readouterr().err
-    assert "max_iterations" in err and "allow more with --max-iter" in err and "removed the earlier fit.json" in err
-    assert not (out / "fit.json").exists() and not (out / "fitted.toml").exists()
+    assert "max_iterations" in err and "allow more with --max-iter" in err
+    assert f"the earlier fit.json in {out} kept" in err
+    assert (out / "fit.json").read_text() == '{"success": true}' and not (out / "fitted.toml").exists()
 
 
 def test_targets_from_columns_rejects_ragged_input():
