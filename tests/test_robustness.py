@@ -80,6 +80,7 @@ def _untouched(tmp_path):
     assert all(p.is_symlink() for p in (tmp_path / "victims").iterdir())  # links planted through, no file
 
 
+@pytest.mark.slow
 def test_links_planted_at_every_temporary_name_of_a_run_are_never_followed(tmp_path, recorded, capsys):
     out = tmp_path / "o"
     assert main(["simulate", *SHORT, "--out", str(out)]) == 0
