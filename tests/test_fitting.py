@@ -487,7 +487,8 @@ def test_the_stated_limits_of_a_targets_file():
 def test_cli_fit_of_a_device_is_refused_before_it_is_read(tmp_path, capsys):
     assert cli.main(["fit", "/dev/zero", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert err == "kneedae: error: /dev/zero: cannot read the targets file: it is a device, not a regular file; give a file\n"
+    assert err == ("kneedae: error: /dev/zero: cannot read the targets file: it is a device, not a regular file; "
+                   "give a file\n")
     assert not (tmp_path / "out").exists()
 
 

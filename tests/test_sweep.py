@@ -545,7 +545,8 @@ def test_sweep_dev_zero_is_refused_without_reading_it(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "/dev/zero"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 2 and proc.stdout == ""
-    assert proc.stderr == "kneedae: error: sweep spec: file = '/dev/zero': is a device, not a regular file; give a file\n"
+    assert proc.stderr == ("kneedae: error: sweep spec: file = '/dev/zero': is a device, not a regular file; "
+                           "give a file\n")
 
 
 def test_an_out_that_is_a_file_is_one_line(tmp_path, capsys):
