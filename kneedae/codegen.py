@@ -55,7 +55,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .files import replacing_path, write_atomic
+from .files import remove_stale, replacing_path, write_atomic
 
 LOG = logging.getLogger("kneedae")
 CACHE_ENV = "KNEEDAE_CACHE_DIR"
@@ -308,6 +308,7 @@ def _compile(compiler: list[str], source: str, folder: Path, path: Path, key: st
     """Compile ``source`` into ``path`` in a private folder (created exclusively in ``folder``) and move it
     in with an atomic rename, then record its size, hash and ``key`` beside it (``<library>.sha256``)."""
     folder.mkdir(parents=True, exist_ok=True)
+    remove_stale(folder, every_folder=True)  # what compilations killed with -9 left
     timeout = compile_timeout()
     with replacing_path(path) as so_file:
         c_file = so_file.with_suffix(".c")

@@ -123,7 +123,7 @@ def running(pid: int) -> bool:
     return True
 
 
-def remove_stale(folder: Path, name: str | None = None) -> list[Path]:
+def remove_stale(folder: Path, name: str | None = None, every_folder: bool = False) -> list[Path]:
     """Remove the temporary files (and private folders) in ``folder`` of processes no longer running.
 
     Parameters
@@ -132,6 +132,8 @@ def remove_stale(folder: Path, name: str | None = None) -> list[Path]:
     name : str, optional
         Only the private folders made for this name (:func:`make_private_folder`); the temporary files
         of :func:`replacing` are removed whatever their name.
+    every_folder : bool, default False
+        Remove the private folders of dead processes whatever their name (a cache folder's).
 
     Returns
     -------
@@ -148,7 +150,7 @@ def remove_stale(folder: Path, name: str | None = None) -> list[Path]:
             continue
         file_match = TEMPORARY.fullmatch(entry.name)
         folder_match = PRIVATE.fullmatch(entry.name)
-        if folder_match and name is not None and not entry.name.startswith(f".{name}."):
+        if folder_match and not every_folder and (name is None or not entry.name.startswith(f".{name}.")):
             folder_match = None
         match = file_match or folder_match
         if match is None or running(int(match.group(1))):

@@ -374,3 +374,20 @@ def test_a_long_run_shows_its_progress_on_a_terminal_only(paper, monkeypatch):
     monkeypatch.setattr(sys, "stderr", log)
     kd.simulate(paper, t_end=0.05)
     assert log.getvalue() == ""
+
+
+@pytest.mark.slow
+def test_what_a_run_killed_with_9_leaves_is_removed_by_the_next_run(tmp_path):
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", "--t-end", "30", "--no-plots", "--out",
+                             str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    left = [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+    assert len(left) == 1 and left[0].name.startswith(f".o.{proc.pid}.")
+    assert main(["simulate", *SHORT, "--no-plots", "--out", str(out)]) == 0
+    assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".partial")]
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.csv"]
