@@ -246,8 +246,15 @@ def identity_path(out: Path, index: int) -> Path:
 
 def inputs_digest(spec: SweepSpec, index: int) -> str:
     """SHA-256 of chunk ``index``'s case ids and their varied values, as its rows write them."""
-    cases = [[i, {k: _cell(v) for k, v in spec.case(i).items()}] for i in spec.chunk_range(index)]
-    return hashlib.sha256(json.dumps(cases, sort_keys=True).encode()).hexdigest()
+    return _digest_of(_case_cells(spec, index))
+
+
+def _case_cells(spec: SweepSpec, index: int) -> list[tuple[int, dict[str, str]]]:
+    return [(i, {k: _cell(v) for k, v in spec.case(i).items()}) for i in spec.chunk_range(index)]
+
+
+def _digest_of(cells: Sequence[tuple[int, dict[str, str]]]) -> str:
+    return hashlib.sha256(json.dumps([[i, c] for i, c in cells], sort_keys=True).encode()).hexdigest()
 
 
 def identity_text(spec: SweepSpec, index: int) -> str:
@@ -518,14 +525,14 @@ def _check_identity(spec: SweepSpec, out: Path, index: int, sums: Mapping[str, s
     if spec_digest != spec.digest():
         raise _Damaged(chunk_path(out, index), f"was made by another spec (digest {str(spec_digest)[:12]}, this "
                        f"spec {spec.digest()[:12]})")
-    if inputs != inputs_digest(spec, index):
+    cells = _case_cells(spec, index)
+    if inputs != _digest_of(cells):
         raise _Damaged(chunk_path(out, index), "its record of its cases' inputs is not this spec's")
-    for row in rows:
-        case = spec.case(int(row["case"]))
+    for row, (case_id, case) in zip(rows, cells):  # the rows' own inputs (their case ids are checked)
         for key, value in case.items():
-            if row.get(key) != _cell(value):
-                raise _Damaged(chunk_path(out, index), f"case {row['case']} has {key} = {row.get(key)}, this "
-                               f"spec's is {_cell(value)}")
+            if row.get(key) != value:
+                raise _Damaged(chunk_path(out, index), f"case {case_id} has {key} = {row.get(key)}, this "
+                               f"spec's is {value}")
 
 
 def _record(out: Path, index: int) -> dict[str, str]:
