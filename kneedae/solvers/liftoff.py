@@ -8,7 +8,8 @@ where a straight line through the last two rows before the step still gives N ab
 value at the located time, the run is solved again with a step a quarter as long. When that run also
 lifts off within two of the original steps, the lift-off is reported (confirmed); when it does not, the
 original run ends with the cause ``step-size`` (not a physical one) and the advice to use the smaller
-step, and the events keep no lift-off.
+step, and the events keep no lift-off. A lift-off the method has diagnosed already (Newmark's period-2h
+oscillation, :func:`~kneedae.solvers.newmark.oscillation_lift_off`) keeps its diagnosis.
 """
 
 from __future__ import annotations
@@ -18,11 +19,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..model import EVENTS
 from ..solution import Solution, Status, Termination
 
 if TYPE_CHECKING:
     from .base import Run, Solver
 
+#: The lift-off event, whose plain detail a method's own diagnosis replaces.
+LIFT_OFF = next(e for e in EVENTS if e.cause == "lift-off")
 #: The refined run's step, as a fraction of the original.
 REFINEMENT = 4
 #: A lift-off disagrees with N's trend where the line through the last two rows gives N above this
@@ -31,9 +35,10 @@ TREND_FRACTION = 0.25
 
 
 def disagrees_with_trend(sol: Solution) -> bool:
-    """Whether ``sol``'s lift-off comes in a step that N's trend does not lead to zero in."""
+    """Whether ``sol``'s lift-off comes in a step that N's trend does not lead to zero in (one the method
+    has explained already, Newmark's period-2h oscillation, is left as it is)."""
     term = sol.termination
-    if term is None or term.cause != "lift-off" or len(sol.t) < 2:
+    if term is None or term.cause != "lift-off" or len(sol.t) < 2 or term.detail != LIFT_OFF.detail:
         return False
     t, N = sol.t, sol.N
     slope = (N[-1] - N[-2]) / (t[-1] - t[-2])
