@@ -95,10 +95,39 @@ def _stopping_on_signals() -> Iterator[None]:
             signal.signal(signum, handler)
 
 
+class TimeLimit(KeyboardInterrupt):
+    """``simulate --max-time`` ran out: raised in the main thread by SIGALRM, handled as an interruption."""
+
+    def __init__(self, seconds: float):
+        super().__init__(seconds)
+        self.seconds = seconds
+
+
+@contextmanager
+def _time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`TimeLimit` after ``seconds`` of wall time (None, or no SIGALRM here: no limit)."""
+    if seconds is None or not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise TimeLimit(seconds)
+
+    earlier = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, earlier)
+
+
 def _interruption(err: KeyboardInterrupt) -> tuple[str, int]:
     """``interrupted`` or ``terminated by SIGTERM``, and the exit status."""
     if isinstance(err, Terminated):
         return f"terminated by {err.name}", err.status
+    if isinstance(err, TimeLimit):
+        return f"stopped at the time limit of {err.seconds:g} s (--max-time; raise it, or a larger --dt)", 1
     return "interrupted", 130
 
 
@@ -283,6 +312,10 @@ def _simulate_parser(sub: Any) -> None:
     _format_option(sim)
     sim.add_argument("--animate", action="store_true",
                      help="also write the animation of the run into --out (as kneedae animate OUT would)")
+    sim.add_argument("--max-time", type=_positive_float, metavar="SECONDS",
+                     help="stop the run after this many seconds of wall time, with one line and exit status 1, "
+                          "leaving --out as it was (default: no limit; a long run shows its progress on a "
+                          "terminal and stops on Ctrl-C)")
     sim.add_argument("--no-compile", action="store_true",
                      help="run on CasADi's virtual machine instead of compiled C (same results, slower; "
                           "the environment variable KNEEDAE_COMPILE=0 does the same)")
@@ -620,7 +653,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
     with _writing(stage):
-        sol = solver.solve(model, params, on_failure="return")
+        with _time_limit(args.max_time):
+            sol = solver.solve(model, params, on_failure="return")
         stage.complete = sol.complete  # a run that stopped early does not replace an earlier complete one
         files = list(sol.save(stage.folder).values())
         if not args.no_plots:

@@ -391,3 +391,13 @@ def test_what_a_run_killed_with_9_leaves_is_removed_by_the_next_run(tmp_path):
     assert main(["simulate", *SHORT, "--no-plots", "--out", str(out)]) == 0
     assert not [p for p in tmp_path.rglob("*") if p.name.endswith(".partial")]
     assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.csv"]
+
+
+def test_simulate_stops_at_its_wall_time_limit_in_one_line(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["simulate", "--t-end", "30", "--no-plots", "--max-time", "0.3", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err == "kneedae: stopped at the time limit of 0.3 s (--max-time; raise it, or a larger --dt); this run's " \
+                  "files were not written\n"
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
