@@ -85,6 +85,7 @@ def _stopping_on_signals() -> Iterator[None]:
         return
 
     def stop(signum: int, frame: Any) -> None:
+        _RECEIVED[:] = [signum]
         raise Terminated(signum)
 
     earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
@@ -120,6 +121,20 @@ def _time_limit(seconds: float | None) -> Iterator[None]:
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, earlier)
+
+
+#: The stop signal last received (CasADi turns an exception raised inside its call into a RuntimeError).
+_RECEIVED: list[int] = []
+
+
+def _as_interrupt(err: BaseException) -> KeyboardInterrupt | None:
+    """The interruption a CasADi RuntimeError stands for (Ctrl-C or a stop signal that arrived inside a
+    compiled call, which CasADi reports as ``... KeyboardInterrupt``), or None for any other error."""
+    if isinstance(err, KeyboardInterrupt):
+        return err
+    if isinstance(err, RuntimeError) and "KeyboardInterrupt" in str(err):
+        return Terminated(_RECEIVED[-1]) if _RECEIVED else KeyboardInterrupt()
+    return None
 
 
 def _interruption(err: KeyboardInterrupt) -> tuple[str, int]:
@@ -603,7 +618,13 @@ def _writing(stage: Staging) -> Iterator[Staging]:
     all; a write failure or Ctrl-C is one line that says which earlier files were removed."""
     try:
         with stage:
-            yield stage
+            try:
+                yield stage
+            except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call
+                stop = _as_interrupt(err)
+                if stop is None:
+                    raise
+                raise stop from None
     except OSError as err:
         raise RunFailed(f"{_cannot_write(err, stage.out)}; this run's files were not written{stage.note}") from None
     except KeyboardInterrupt as err:
@@ -929,6 +950,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"error: {_os_text(err)}", 2)
     except KeyboardInterrupt as err:
         return _fail(*_interruption(err))
+    except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call, outside a run's writing
+        stop = _as_interrupt(err)
+        if stop is None:
+            raise
+        return _fail(*_interruption(stop))
 
 
 def _fail(message: str, status: int) -> int:

@@ -401,3 +401,21 @@ def test_simulate_stops_at_its_wall_time_limit_in_one_line(tmp_path, capsys):
                   "files were not written\n"
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
+@pytest.mark.slow
+def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
+    """A signal that arrives inside a CasADi call comes back as CasADi's RuntimeError: still one line, the
+    signal's exit status, and the earlier fit kept."""
+    targets = Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv"
+    out = tmp_path / "f"
+    assert main(["fit", str(targets), "--out", str(out), "--no-plots"]) == 0
+    earlier = {p.name: p.read_bytes() for p in out.iterdir()}
+    proc = subprocess.Popen([sys.executable, "-m", "kneedae", "fit", str(targets), "--starts", "400", "--no-plots",
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    last = err.strip().splitlines()[-1]
+    assert proc.returncode == 143 and last.startswith("kneedae: terminated by SIGTERM") and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier
