@@ -9,7 +9,7 @@ import pytest
 
 import kneedae as kd
 from kneedae import cli, fitting
-from kneedae.fitting import FitError, TargetError, Targets, fit, sample
+from kneedae.fitting import TargetError, Targets, fit, sample
 from kneedae.provenance import parameters_digest
 
 FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
@@ -127,7 +127,10 @@ def test_reweighted_noisy_fit_passes_its_own_convergence_check():
     assert result.solves >= 2
     for i, key in enumerate(result.keys):
         assert result.intervals[i, 0] < truth[key] < result.intervals[i, 1], key
-    assert result.settings["final_gauss_newton_step"] < 1e-3 * np.min(result.std_errors / result.values)
+    # One more Gauss-Newton step on the last solve's objective moves no parameter by 1 % of its standard error
+    # (the fit's own check; MINPACK's ftol of 1e-8 on an objective of about 400 leaves 0.3 %, 2.4e-6 scaled).
+    assert result.settings["final_gauss_newton_step"] < 1e-2 * np.min(result.std_errors / result.values)
+    assert not [w for w in result.warnings if "Gauss-Newton" in w]
 
 
 @pytest.mark.slow
@@ -256,9 +259,16 @@ def test_t_quantile_matches_tabulated_values():
     assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963984540054, rel=1e-12)
 
 
-def test_not_converging_is_an_error(truth_solution):
-    with pytest.raises(FitError, match="the trust region did not converge: max_iterations after 1 iteration$"):
-        fit(_targets(truth_solution, GRID_TIMES, FORCES), max_iter=1)
+def test_a_fit_stopped_at_its_iteration_limit_returns_its_best_point(truth_solution):
+    targets = _targets(truth_solution, GRID_TIMES, FORCES)
+    stopped = fit(targets, max_iter=1, what_would_help=False)
+    assert stopped.status is kd.Status.STOPPED and stopped.stopped_by == "max_iter" and stopped.iterations == 1
+    record = stopped.to_dict()
+    assert record["status"] == "stopped" and record["stopped_by"] == "max_iter" and record["success"] is False
+    assert record["cost"] > 0 and record["gradient_norm"] > 0 and record["step_norm"] > 0
+    done = fit(targets, what_would_help=False)
+    assert done.status is kd.Status.CONVERGED and done.stopped_by is None
+    assert done.cost < 1e-6 * stopped.cost  # noiseless targets: the converged fit reproduces them
 
 
 # --- the command line ----------------------------------------------------------------------
@@ -381,16 +391,19 @@ def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_cli_failure_exits_1_and_keeps_the_earlier_fit(truth_solution, tmp_path, capsys):
+def test_cli_fit_stopped_at_its_limit_exits_1_with_its_best_point(truth_solution, tmp_path, capsys):
     targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "fit.json").write_text('{"success": true}')  # an earlier fit's result
-    assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1"]) == 1
-    err = capsys.readouterr().err
-    assert "max_iterations" in err and "allow more with --max-iter" in err
-    assert f"the earlier fit.json in {out} kept" in err
-    assert (out / "fit.json").read_text() == '{"success": true}' and not (out / "fitted.toml").exists()
+    assert cli.main(["fit", str(targets), "--out", str(out), "--max-iter", "1", "--no-plots"]) == 1
+    captured = capsys.readouterr()
+    assert captured.err.splitlines()[-1] == (
+        "kneedae: fit stopped at the iteration limit (--max-iter 1) before it converged; the files hold the best "
+        "point found: raise --max-iter to go on")
+    assert "trust region: stopped at max_iter, 1 iteration in 1 solve" in captured.out
+    record = json.loads((out / "fit.json").read_text())
+    assert record["status"] == "stopped" and record["stopped_by"] == "max_iter" and record["success"] is False
+    fitted = kd.load_parameters(out / "fitted.toml")  # the best point, a complete parameter file
+    assert all(fitted[key] == pytest.approx(record["free"][key]["value"], rel=1e-12) for key in STIFFNESS)
 
 
 def test_targets_from_columns_rejects_ragged_input():

@@ -243,6 +243,8 @@ def test_fit_write_failure(tmp_path, capsys, monkeypatch):
     (out / "fit.json").write_text('{"success": true}')
 
     class Result:
+        stopped_by = None
+
         def save(self, folder):
             (folder / "fit.json").write_text('{"succ')
             raise _no_space()
@@ -301,3 +303,32 @@ def test_a_study_moves_in_exactly_its_stated_files(tmp_path, capsys):
     assert main(["study", "friction", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(study_files("friction", kd.preset().ligament_names))
     assert _leftovers(out) == []
+
+
+def test_a_fit_stopped_at_its_limit_does_not_replace_an_earlier_converged_fit(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "f"
+    out.mkdir()
+    (out / "fit.json").write_text('{"status": "converged"}')
+
+    class Stopped:
+        stopped_by, warnings = "max_iter", []
+
+        def save(self, folder):
+            (folder / "fit.json").write_text('{"status": "stopped"}')
+            return [folder / "fit.json"]
+
+        def table(self):
+            return "table"
+
+    monkeypatch.setattr("kneedae.fitting.fit", lambda *a, **k: Stopped())
+    targets = tmp_path / "t.csv"
+    targets.write_text("t,force_MC\n0.01,1\n0.02,2\n")
+    assert main(["fit", str(targets), "--out", str(out), "--no-plots", "--max-iter", "3"]) == 1
+    err = capsys.readouterr().err
+    assert f"the earlier converged fit in {out} is kept): raise --max-iter to go on" in err and err.count("\n") == 1
+    assert (out / "fit.json").read_text() == '{"status": "converged"}'
+    kept = Path(err.split("best point found (in ")[1].split(";")[0])
+    assert (kept / "fit.json").read_text() == '{"status": "stopped"}'
+    (out / "fit.json").write_text('{"status": "stopped"}')  # an earlier stopped fit is replaced
+    assert main(["fit", str(targets), "--out", str(out), "--no-plots", "--max-iter", "3"]) == 1
+    assert "is kept" not in capsys.readouterr().err

@@ -293,7 +293,7 @@ def test_fit_counts_are_bounded_in_python_too():
 
 @pytest.mark.parametrize("option", ["rtol", "atol"])
 def test_tolerances_below_round_off_are_refused_with_the_bound(option):
-    with pytest.raises(kd.OptionError, match=f"{option} must be at least 1e-14, got 1e-300"):
+    with pytest.raises(kd.OptionError, match=fr"{option} must lie in \[1e-14, 1\), got 1e-300"):
         kd.make_solver("idas", **{option: 1e-300})
     assert kd.make_solver("idas", **{option: 1e-14}).settings.rtol > 0
 

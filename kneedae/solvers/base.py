@@ -14,6 +14,8 @@ dataclasses (:class:`Settings`), complete by construction, so ``settings`` in su
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -28,6 +30,7 @@ from ..cache import default_cache
 from ..errors import OptionError
 from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
+from ..schema import MAX_STEPS, TOLERANCE_RANGE, step_problem
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
 
 OnFailure = Literal["raise", "return"]
@@ -56,6 +59,14 @@ class Settings(Record):
         if self.compiled is None:
             object.__setattr__(self, "compiled", codegen.compile_enabled())
 
+    def tolerance(self, name: str) -> None:
+        """Check that tolerance ``name`` lies in :data:`TOLERANCE_RANGE` (one rule for every method)."""
+        value = getattr(self, name)
+        low, high = TOLERANCE_RANGE
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and low <= value < high):
+            raise OptionError(f"{name} must lie in [{low:g}, {high:g}), got {value!r}: below {low:g} no method "
+                              "resolves it in double precision (the run would only grind)")
+
     def positive(self, name: str, integer: bool = False, below: float | None = None) -> None:
         """Check that option ``name`` is a positive number (a whole one; below ``below``)."""
         value = getattr(self, name)
@@ -83,7 +94,10 @@ class Run:
     grid : (n + 1,) array
         Output times from 0 to ``t_end``.
     dt : float
-        The output step used.
+        The step used (``simulation.dt`` or the solver's ``dt``): a fixed-step method's step, the output
+        step of the others.
+    steps : (m + 1,) array or None
+        A fixed-step method's step grid where the output times (``t_eval``) are not it; None otherwise.
     """
 
     model: KneeModel
@@ -91,6 +105,7 @@ class Run:
     init: InitialState
     grid: np.ndarray
     dt: float
+    steps: np.ndarray | None = None
 
     @property
     def t_end(self) -> float:
@@ -141,6 +156,7 @@ class March:
     damping_work: np.ndarray | None = None
     series: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[Located] = field(default_factory=list)  # the non-terminal events met on the way, in time order
+    error_estimate: Any = None  # the run's estimate of its own error (kneedae.solvers.accuracy.ErrorEstimate)
 
     def on_rows(self, keep: np.ndarray) -> March:
         """This march on the output rows ``keep`` of its nodes (a march on more nodes than the grid)."""
@@ -179,11 +195,11 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
 BREAK_MERGE = 1e-3
 
 
-def load_jumps(params: Parameters, t_end: float) -> tuple[float, ...]:
-    """The times inside ``(0, t_end)`` where the load jumps: the end of a rectangular pulse. (The other
-    shapes end at zero, with a kink, which costs a one-step method nothing of its order.)"""
-    duration = float(params["load.duration"])
-    return (duration,) if params["load.shape"] == "rectangular" and 0.0 < duration < t_end else ()
+def load_jumps(model: KneeModel, params: Parameters, t_end: float) -> tuple[float, ...]:
+    """The times inside ``(0, t_end)`` where the load jumps, from the model's declared discontinuities
+    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse). A kink (the other shapes end at
+    zero with a slope) costs a fixed-step one-step method nothing of its order and is stepped over."""
+    return tuple(d.time for d in model.discontinuities(params, t_end) if d.jump)
 
 
 def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
@@ -234,7 +250,7 @@ class Solver(ABC):
     # --- the run ---------------------------------------------------------------------------
 
     def solve(self, model: KneeModel, params: Parameters, t_end: float | None = None, *,
-              on_failure: OnFailure = "raise") -> Solution:
+              on_failure: OnFailure = "raise", t_eval: Sequence[float] | np.ndarray | None = None) -> Solution:
         """Integrate from the consistent initial state to ``t_end`` (default ``simulation.t_end``).
 
         Parameters
@@ -247,6 +263,10 @@ class Solver(ABC):
             What a run that stops short does: raise :class:`~kneedae.SimulationError` (carrying
             the partial solution as ``err.solution``), or return that solution, whose ``status``
             is ``stopped`` (a model event) or ``failed`` (the solver).
+        t_eval : sequence of float, optional
+            The output times, apart from the step: increasing from 0 (the initial state) to the end (which
+            they set when ``t_end`` is not given); default the grid of ``dt``. A fixed step is sampled
+            there on the method's interpolant (a and N from the index-1 system there).
 
         Returns
         -------
@@ -255,7 +275,7 @@ class Solver(ABC):
         if on_failure not in ("raise", "return"):
             raise OptionError(f"on_failure must be 'raise' or 'return', got {on_failure!r}")
         start = time.perf_counter()
-        run = self.prepare(model, params, t_end)
+        run = self.prepare(model, params, t_end, t_eval)
         sol = self._solution(run, self.march(run), start)
         if sol.termination is not None and on_failure == "raise":
             raise sol.termination.error(sol)
@@ -273,12 +293,27 @@ class Solver(ABC):
         """
         return [self.solve(model, params, t_end, on_failure="return") for params in cases]
 
-    def prepare(self, model: KneeModel, params: Parameters, t_end: float | None = None) -> Run:
+    def prepare(self, model: KneeModel, params: Parameters, t_end: float | None = None,
+                t_eval: Sequence[float] | np.ndarray | None = None) -> Run:
         """The consistent initial state and the output grid of a run."""
         model.check(params)
+        times = None if t_eval is None else output_times(t_eval, t_end)
+        if times is not None and t_end is None:
+            t_end = float(times[-1])
         dt = self.settings.dt if self.settings.dt is not None else params["simulation.dt"]
+        if t_end is not None and not (isinstance(t_end, (int, float)) and 0 < t_end < math.inf):
+            raise OptionError(f"t_end = {t_end!r}: must be positive and finite")
         t_end = t_end if t_end is not None else params["simulation.t_end"]
-        return Run(model, params, model.initial_state(params), time_grid(t_end, dt), dt)
+        if self.settings.dt is not None or t_end != params["simulation.t_end"]:
+            # The parameter set's own step was checked when it was built; the same check for one given here.
+            problem = step_problem(dt, t_end, float(params["load.duration"]), len(params.ligament_names))
+            if problem is not None:
+                key, reason = problem
+                raise OptionError(f"{key} = {dt if key == 'dt' else t_end!r}: {reason}")
+        grid = time_grid(t_end, dt)
+        if times is None:
+            return Run(model, params, model.initial_state(params), grid, dt)
+        return Run(model, params, model.initial_state(params), times, dt, steps=grid)
 
     @abstractmethod
     def march(self, run: Run) -> March:
@@ -294,7 +329,9 @@ class Solver(ABC):
         extras = {k: (v[:n] if v is not None else None) for k, v in
                   (("load_work", march.load_work), ("friction_work", march.friction_work),
                    ("damping_work", march.damping_work))}
-        settings = dataclasses.replace(self.settings, dt=run.dt)
+        # The step used, as the settings record it (an error-controlled run has none: dt stays None).
+        settings = self.settings if getattr(self.settings, "adaptive", False) else \
+            dataclasses.replace(self.settings, dt=run.dt)
         for array in (run.grid, march.q, march.s, march.N, march.v, march.a, outputs, *extras.values(),
                       *march.series.values()):
             _seal(array)
@@ -303,6 +340,7 @@ class Solver(ABC):
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
             params=run.params, method=self.name, settings=settings, stats=march.stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
+            error_estimate=march.error_estimate, evaluator=functools.partial(self._evaluate, run.model),
             series={k: v[:n] for k, v in march.series.items()}, **extras,
         )
 
@@ -360,6 +398,12 @@ class Solver(ABC):
         """
         return model.artifact("hermite-interpolant", lambda: _hermite(model))
 
+    def _evaluate(self, model: KneeModel, solution: Solution, times: np.ndarray) -> np.ndarray:
+        """Every output at ``times`` on :meth:`interpolant` between ``solution``'s output times."""
+        q, s, N, v = self._sample_on(model, solution, times)
+        p, l = model.parameter_vector(solution.params), model.reference_lengths(solution.params)  # noqa: E741
+        return np.array(model.outputs(q, s, N, v, times[None, :], p, l)).T
+
     def observed_contact_force(self, N: Any) -> Any:
         """The contact force as this solver's results should be read (a row of N, numpy or CasADi)."""
         return N
@@ -368,6 +412,9 @@ class Solver(ABC):
         """``(q, s, N, v)`` of ``solution`` at ``times`` inside it (each k x m), by :meth:`interpolant`."""
         if solution.method != self.name:
             raise OptionError(f"a {solution.method} solution cannot be sampled as {self.name} sees it")
+        return self._sample_on(solution_model(solution), solution, times)
+
+    def _sample_on(self, model: KneeModel, solution: Solution, times: np.ndarray) -> tuple[np.ndarray, ...]:
         grid = solution.t
         times = np.asarray(times, dtype=float)
         k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, max(len(grid) - 2, 0))
@@ -375,7 +422,7 @@ class Solver(ABC):
         N = self.observed_contact_force(np.asarray(solution.N))
         ends = [(x[k].T, x[k + 1].T) for x in (solution.q, solution.s, N[:, None], solution.v, solution.a)]
         args = [e[0] for e in ends] + [e[1] for e in ends] + [(times - grid[k])[None, :], h[None, :]]
-        interpolate = self.interpolant(solution_model(solution))
+        interpolate = self.interpolant(model)
         return tuple(np.array(x) for x in interpolate.map(len(times))(*args))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
@@ -391,6 +438,22 @@ class Solver(ABC):
         this one cannot.
         """
         raise OptionError(no_differentiable_march(self.name))
+
+
+def output_times(t_eval: Sequence[float] | np.ndarray, t_end: float | None) -> np.ndarray:
+    """``t_eval`` checked as output times: finite, strictly increasing from 0 to ``t_end`` (when given)."""
+    try:
+        times = np.array(t_eval, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise OptionError(f"t_eval must be a sequence of times in s, got {t_eval!r}") from None
+    if len(times) < 2 or not np.all(np.isfinite(times)) or times[0] != 0 or np.any(np.diff(times) <= 0):
+        raise OptionError("t_eval must hold at least two finite times, increasing strictly from 0 "
+                          f"(the initial state), got {np.array2string(times, threshold=6)}")
+    if t_end is not None and times[-1] != t_end:
+        raise OptionError(f"t_eval ends at {times[-1]:g} s, not at t_end = {t_end:g} s")
+    if len(times) > MAX_STEPS:
+        raise OptionError(f"t_eval holds {len(times):,} times, more than the limit of {MAX_STEPS:,}")
+    return times
 
 
 def _seal(array: np.ndarray | None) -> None:
@@ -417,15 +480,21 @@ def _compiled_outputs(model: KneeModel) -> codegen.ChunkedMap | None:
     return codegen.chunked_map(built, "outputs") if built else None
 
 
+def hermite(x0: Any, d0: Any, x1: Any, d1: Any, tau: Any, h: Any) -> Any:
+    """The cubic Hermite interpolant at ``tau`` in a step of ``h`` from values ``x0``, ``x1`` and slopes ``d0``,
+    ``d1`` at its ends (numpy or CasADi): the one every solver's dense output is built from."""
+    u = tau / h
+    return ((2 * u**3 - 3 * u**2 + 1) * x0 + (u**3 - 2 * u**2 + u) * h * d0 + (-2 * u**3 + 3 * u**2) * x1
+            + (u**3 - u**2) * h * d1)
+
+
 def _hermite(model: KneeModel) -> ca.Function:
     ends = [ca.SX.sym(name, size) for name, size in (("q_n", 3), ("s_n", 2), ("N_n", 1), ("v_n", 3), ("a_n", 3),
                                                      ("q", 3), ("s", 2), ("N", 1), ("v", 3), ("a", 3))]
     qn, sn, n_n, vn, an, q, s, N, v, a = ends
     tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
     x = tau / h
-    h00, h10, h01, h11 = 2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2
-    q_t = h00 * qn + h10 * h * vn + h01 * q + h11 * h * v
-    v_t = h00 * vn + h10 * h * an + h01 * v + h11 * h * a
+    q_t, v_t = hermite(qn, vn, q, v, tau, h), hermite(vn, an, v, a, tau, h)
     return ca.Function("hermite_interpolate", [*ends, tau, h], [q_t, sn + x * (s - sn), n_n + x * (N - n_n), v_t],
                        ["q_n", "s_n", "N_n", "v_n", "a_n", "q", "s", "N", "v", "a", "tau", "h"],
                        ["q_t", "s_t", "N_t", "v_t"])
@@ -462,6 +531,44 @@ def event_crossings(events: Sequence[Event], G: np.ndarray) -> np.ndarray:
         else:
             out[:, i] = (sign * before[:, i] < 0) & (sign * after[:, i] >= 0)
     return out
+
+
+def scan_events(events: Sequence[Event], G: np.ndarray, first: int,
+                locate: Callable[[int, list[int]], Located]) -> tuple[list[Located], tuple[int, Located] | None]:
+    """The model's events in consecutive steps, the one search every solver runs.
+
+    Parameters
+    ----------
+    events : sequence of Event
+        The model's events, in the order of its indicators.
+    G : (k + 1, m) array
+        The indicators at the start of step ``first`` and at the end of each of the k steps that follow.
+    first : int
+        The number of the first step.
+    locate : callable
+        ``locate(step, indices)``: the earliest of the events ``indices`` inside that step, located on the
+        solver's own dense output.
+
+    Returns
+    -------
+    found : list of Located
+        The non-terminal events, each located, up to the first terminal one, in time order.
+    terminal : (int, Located) or None
+        The first terminal event: its step and where it is.
+    """
+    crossed = event_crossings(events, G)
+    terminal = np.array([e.terminal for e in events], dtype=bool)
+    found: list[Located] = []
+    for j in np.flatnonzero(np.any(crossed, axis=1)):
+        step = first + int(j)
+        stop = None
+        if np.any(crossed[j] & terminal):
+            stop = locate(step, [int(i) for i in np.flatnonzero(crossed[j] & terminal)])
+        met = [locate(step, [int(i)]) for i in np.flatnonzero(crossed[j] & ~terminal)]
+        found += sorted((e for e in met if stop is None or e.time <= stop.time), key=lambda e: e.time)
+        if stop is not None:
+            return found, (step, stop)
+    return found, None
 
 
 def locate_crossing(f: Callable[[float], float], a: float, b: float, direction: int) -> float:
