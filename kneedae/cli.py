@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,7 +28,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import MAX_ITERATIONS, MAX_TIME, TOLERANCE_RANGE
+from .schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS, TOLERANCE_RANGE
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -47,7 +49,102 @@ class RunFailed(KneedaeError):
 
 
 class Interrupted(KneedaeError):
-    """Ctrl-C during a run that writes files: one line saying what was removed, exit status 130."""
+    """Ctrl-C (or SIGTERM, SIGHUP) during a run that writes files: one line saying what was removed and
+    what was kept; exit status 130 (143, 129)."""
+
+    def __init__(self, message: str, status: int = 130):
+        super().__init__(message)
+        self.status = status
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread so that a run stops wherever Ctrl-C would stop it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name
+
+    @property
+    def status(self) -> int:
+        return 128 + self.signum
+
+
+#: The signals a command stops on as on Ctrl-C (the shell's exit status 128 + the signal's number).
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+@contextmanager
+def _stopping_on_signals() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the block runs (in the main thread only: a
+    handler cannot be set elsewhere); the earlier handlers are restored after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        _RECEIVED[:] = [signum]
+        raise Terminated(signum)
+
+    earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in earlier.items():
+            signal.signal(signum, handler)
+
+
+class TimeLimit(KeyboardInterrupt):
+    """``simulate --max-time`` ran out: raised in the main thread by SIGALRM, handled as an interruption."""
+
+    def __init__(self, seconds: float):
+        super().__init__(seconds)
+        self.seconds = seconds
+
+
+@contextmanager
+def _time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`TimeLimit` after ``seconds`` of wall time (None, or no SIGALRM here: no limit)."""
+    if seconds is None or not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise TimeLimit(seconds)
+
+    earlier = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, earlier)
+
+
+#: The stop signal last received (CasADi turns an exception raised inside its call into a RuntimeError).
+_RECEIVED: list[int] = []
+
+
+def _as_interrupt(err: BaseException) -> KeyboardInterrupt | None:
+    """The interruption a CasADi RuntimeError stands for (Ctrl-C or a stop signal that arrived inside a
+    compiled call, which CasADi reports as ``... KeyboardInterrupt``), or None for any other error."""
+    if isinstance(err, KeyboardInterrupt):
+        return err
+    if isinstance(err, RuntimeError) and "KeyboardInterrupt" in str(err):
+        return Terminated(_RECEIVED[-1]) if _RECEIVED else KeyboardInterrupt()
+    return None
+
+
+def _interruption(err: KeyboardInterrupt) -> tuple[str, int]:
+    """``interrupted`` or ``terminated by SIGTERM``, and the exit status."""
+    if isinstance(err, Terminated):
+        return f"terminated by {err.name}", err.status
+    if isinstance(err, TimeLimit):
+        return f"stopped at the time limit of {err.seconds:g} s (--max-time; raise it, or a larger --dt)", 1
+    return "interrupted", 130
 
 
 #: Errors in a command's input, found before any work: an earlier run's files in --out stay.
@@ -246,6 +343,10 @@ def _simulate_parser(sub: Any) -> None:
     _format_option(sim)
     sim.add_argument("--animate", action="store_true",
                      help="also write the animation of the run into --out (as kneedae animate OUT would)")
+    sim.add_argument("--max-time", type=_positive_float, metavar="SECONDS",
+                     help="stop the run after this many seconds of wall time, with one line and exit status 1, "
+                          "leaving --out as it was (default: no limit; a long run shows its progress on a "
+                          "terminal and stops on Ctrl-C)")
     sim.add_argument("--no-compile", action="store_true",
                      help="run on CasADi's virtual machine instead of compiled C (same results, slower; "
                           "the environment variable KNEEDAE_COMPILE=0 does the same)")
@@ -302,11 +403,13 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--bound", action="append", default=[], type=_bound, metavar="KEY=LO,HI",
                      help="bounds of a free parameter's search (repeatable; default a factor 3 either side of the "
                           "start for positive parameters, 3 scales for the others)")
-    fit.add_argument("--starts", type=_positive_int, default=1, metavar="N",
-                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1)")
+    fit.add_argument("--starts", type=_count(MAX_STARTS), default=1, metavar="N",
+                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1; "
+                          f"at most {MAX_STARTS})")
     fit.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the Latin hypercube (default 0)")
-    fit.add_argument("--workers", type=_positive_int, default=1, metavar="N",
-                     help="processes for the starts and profiles (default 1: this process; same results)")
+    fit.add_argument("--workers", type=_count(MAX_WORKERS), default=1, metavar="N",
+                     help=f"processes for the starts and profiles (default 1: this process; same results; at most "
+                          f"{MAX_WORKERS})")
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
@@ -401,7 +504,7 @@ def _sweep_parser(sub: Any) -> None:
     sweep = _command(sub, "sweep", cmd_sweep, case=False)
     sweep.add_argument("spec", metavar="SPEC.toml", help="the sweep spec")
     sweep.add_argument("--out", metavar="DIR", help="output folder (default ./results/<SPEC name>)")
-    sweep.add_argument("--workers", type=_positive_int, metavar="N",
+    sweep.add_argument("--workers", type=_count(MAX_WORKERS), metavar="N",
                        help="local worker processes (default: the machine's cores; 1 runs in this process)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",
                        help="send the chunks to a running dask.distributed scheduler, e.g. tcp://host:8786 "
@@ -417,14 +520,23 @@ def _positive_int(text: str) -> int:
     return _whole_number(text, 1)
 
 
-def _whole_number(text: str, least: int) -> int:
+def _whole_number(text: str, least: int, most: int | None = None) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}") from None
     if value < least:
         raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
+    if most is not None and value > most:
+        raise argparse.ArgumentTypeError(f"expected at most {most}, got {text!r}")
     return value
+
+
+def _count(most: int) -> Any:
+    """A whole number from 1 to ``most`` (an argparse type)."""
+    def count(text: str) -> int:
+        return _whole_number(text, 1, most)
+    return count
 
 
 def _key_list(text: str) -> list[str]:
@@ -510,13 +622,24 @@ def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _staging(out: Path, names: Sequence[str], last: str | None) -> Staging:
+def _staging(out: Path, names: Sequence[str], last: str | None, earlier_complete: Any = None) -> Staging:
     """The staging folder of a run into ``out``, made before any work: an --out that cannot be written
     is a usage error found at once, not after the run."""
     try:
-        return Staging(out, names, last, keep_on=INPUT_ERRORS)
+        return Staging(out, names, last, keep_on=INPUT_ERRORS, earlier_complete=earlier_complete)
     except OSError as err:
         raise UserError(_cannot_write(err, out)) from None
+
+
+def check_out(out: Path | str) -> None:
+    """An --out that is empty (it would write into the current folder) or a symbolic link to nothing is a
+    usage error, before any work."""
+    if str(out) == "":
+        raise UserError("--out '': an empty folder name; give a folder (--out . for the current one)")
+    path = Path(out)
+    if path.is_symlink() and not path.exists():
+        raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "
+                        "not exist; create it or choose another --out")
 
 
 @contextmanager
@@ -525,11 +648,18 @@ def _writing(stage: Staging) -> Iterator[Staging]:
     all; a write failure or Ctrl-C is one line that says which earlier files were removed."""
     try:
         with stage:
-            yield stage
+            try:
+                yield stage
+            except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call
+                stop = _as_interrupt(err)
+                if stop is None:
+                    raise
+                raise stop from None
     except OSError as err:
         raise RunFailed(f"{_cannot_write(err, stage.out)}; this run's files were not written{stage.note}") from None
-    except KeyboardInterrupt:
-        raise Interrupted(f"interrupted; this run's files were not written{stage.note}") from None
+    except KeyboardInterrupt as err:
+        what, status = _interruption(err)
+        raise Interrupted(f"{what}; this run's files were not written{stage.note}", status) from None
 
 
 def _cannot_write(err: OSError, out: Path) -> str:
@@ -572,8 +702,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
     out = Path(args.out)
-    with _writing(_staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json")) as stage:
-        sol = solver.solve(model, params, on_failure="return")
+    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
+    with _writing(stage):
+        with _time_limit(args.max_time):
+            sol = solver.solve(model, params, on_failure="return")
+        stage.complete = sol.complete  # a run that stopped early does not replace an earlier complete one
         files = list(sol.save(stage.folder).values())
         if not args.no_plots:
             from .plots import save_plots
@@ -581,15 +714,28 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             files += save_plots(sol, stage.folder, args.fmt)
     status = 0 if sol.complete else 1
     _report(sol, out, [stage.final(f) for f in files], stage.note)
+    where = stage.kept if stage.kept is not None else out
     if args.animate:
-        _animate(out, None, None, None)
+        _animate(where, None, None, None)
+    kept = f"; the earlier complete result in {out} is kept" if stage.kept is not None else ""
     if sol.status is Status.SUSPECT:
-        print(f"kneedae: run SUSPECT, {sol.error}; the results are in {out} (summary.json status \"suspect\")",
-              file=sys.stderr)
+        print(f"kneedae: run SUSPECT, {sol.error}; the results are in {where} (summary.json status \"suspect\")"
+              f"{kept}", file=sys.stderr)
     elif status:
         print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
-              f"are in {out} (summary.json status \"incomplete\")", file=sys.stderr)
+              f"are in {where} (summary.json status \"incomplete\"){kept}", file=sys.stderr)
     return status
+
+
+def _complete_summary(path: Path) -> bool:
+    """Whether an earlier run's summary.json says it is complete (an unreadable one is not)."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            return json.loads(handle.read(1 << 22)).get("status") == "complete"
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -649,18 +795,20 @@ def cmd_fit(args: argparse.Namespace) -> int:
     params, _ = _load(args)
     experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
     out = Path(args.out)
-    stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json")
+    stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json", _converged_fit)
     try:
-        with _writing(stage):  # a failed fit removes an earlier fit's files: they must not pass for this one's
+        with _writing(stage):  # a fit stopped at a limit does not replace an earlier converged one
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
                          max_time=args.max_time, progress=True, optimizer=args.optimizer, starts=args.starts,
                          workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
                                                        "prior": args.prior, "prior_sd": args.prior_sd})
+            # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
+            stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
-                files += [out / f.name for f in _fit_figures(result, stage.folder, args.fmt)]
+                files += [stage.final(f) for f in _fit_figures(result, stage.folder, args.fmt)]
     except ParameterError as err:
         if err.key == "free":
             raise UserError(f"--free = {show(err.value)}: {err.reason}") from None
@@ -679,14 +827,16 @@ def cmd_fit(args: argparse.Namespace) -> int:
     if result.stopped_by is not None:
         option = FIT_LIMITS[result.stopped_by]
         value = args.max_iter if result.stopped_by == "max_iter" else args.max_time
+        where = "" if stage.kept is None else f" (in {stage.kept}; the earlier converged fit in {out} is kept)"
         print(f"kneedae: fit stopped at the {'iteration' if result.stopped_by == 'max_iter' else 'time'} limit "
-              f"({option} {value:g}) before it converged; the files hold the best point found: raise {option} "
-              "to go on", file=sys.stderr)
+              f"({option} {value:g}) before it converged; the files hold the best point found{where}: raise "
+              f"{option} to go on", file=sys.stderr)
         return 1
-    return _posterior_report(result.posterior)
+    where = "" if stage.kept is None else f" in {stage.kept}; the earlier converged fit in {out} is kept"
+    return _posterior_report(result.posterior, where)
 
 
-def _posterior_report(posterior: Any) -> int:
+def _posterior_report(posterior: Any, where: str = "") -> int:
     """Print a fit's posterior summary; 1 (and why, on stderr) when its chain did not mix."""
     if posterior is None:
         return 0
@@ -699,8 +849,20 @@ def _posterior_report(posterior: Any) -> int:
     if posterior.mixed:
         return 0
     print(f"kneedae: posterior: the chain did not mix ({'; '.join(posterior.problems)}); its numbers are not to be "
-          "used (the files are kept to look at the traces); run longer with --sample-steps", file=sys.stderr)
+          f"used (the files are kept to look at the traces{where}); run longer with --sample-steps", file=sys.stderr)
     return 1
+
+
+def _converged_fit(path: Path) -> bool:
+    """Whether an earlier fit.json is of a fit that converged (an unreadable one is not)."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            record = json.loads(handle.read(1 << 26))
+        return record.get("status") == "converged" or record.get("success") is True
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
 
 
 def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
@@ -902,19 +1064,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return args.func(args)
+        if getattr(args, "out", None) is not None:
+            check_out(args.out)
+        if args.command == "sweep":  # its own handlers hold a signal while a chunk is saved
+            return args.func(args)
+        with _stopping_on_signals():
+            return args.func(args)
     except SimulationError as err:
         return _fail(f"run failed: {err}", 1)
     except (FitError, DesignError, SweepAborted, RunFailed) as err:
         return _fail(str(err), 1)
     except Interrupted as err:
-        return _fail(str(err), 130)
+        return _fail(str(err), err.status)
     except KneedaeError as err:  # bad input: parameters, options, targets, specs
         return _fail(f"error: {err}", 2)
     except OSError as err:  # a file or folder none of the above names
         return _fail(f"error: {_os_text(err)}", 2)
-    except KeyboardInterrupt:
-        return _fail("interrupted", 130)
+    except KeyboardInterrupt as err:
+        return _fail(*_interruption(err))
+    except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call, outside a run's writing
+        stop = _as_interrupt(err)
+        if stop is None:
+            raise
+        return _fail(*_interruption(stop))
 
 
 def _fail(message: str, status: int) -> int:

@@ -17,6 +17,7 @@ import math
 from typing import Any
 
 from .errors import ParameterError
+from .files import InputError, check_input, write_atomic
 
 #: The columns of a table, in the order of a cleaned row; ``moment`` may be absent.
 TABLE_COLUMNS = ("t", "fx", "fy", "moment")
@@ -67,8 +68,11 @@ def read_table(key: str, path: str) -> list[list[float]]:
     from .schema import read_float
 
     try:
+        check_input(path)  # a FIFO or socket would block the read
         with open(path, "rb") as handle:
             data = handle.read(MAX_TABLE_FILE_BYTES + 1)
+    except InputError as err:
+        raise ParameterError(key, path, str(err)) from None
     except OSError as err:
         raise ParameterError(key, path, f"cannot read ({err.strerror or err})") from None
     except ValueError as err:  # a NUL byte in the path
@@ -117,8 +121,7 @@ def _row_of(key: str) -> str:
 def write_table(path: str, rows: list[list[float]]) -> None:
     """A table as a CSV file :func:`read_table` reads back (every float written to round-trip)."""
     lines = [",".join(TABLE_COLUMNS)] + [",".join(repr(float(x)) for x in row) for row in rows]
-    with open(path, "w", encoding="utf-8") as handle:
-        handle.write("\n".join(lines) + "\n")
+    write_atomic(path, "\n".join(lines) + "\n")
 
 
 def load_peak(params: Any) -> tuple[float, list[float], str]:
