@@ -243,7 +243,7 @@ def test_fit_write_failure(tmp_path, capsys, monkeypatch):
     (out / "fit.json").write_text('{"success": true}')
 
     class Result:
-        stopped_by = None
+        stopped_by, posterior = None, None
 
         def save(self, folder):
             (folder / "fit.json").write_text('{"succ')
@@ -311,7 +311,7 @@ def test_a_fit_stopped_at_its_limit_does_not_replace_an_earlier_converged_fit(tm
     (out / "fit.json").write_text('{"status": "converged"}')
 
     class Stopped:
-        stopped_by, warnings = "max_iter", []
+        stopped_by, posterior, warnings = "max_iter", None, []
 
         def save(self, folder):
             (folder / "fit.json").write_text('{"status": "stopped"}')
