@@ -168,7 +168,7 @@ def test_help_explains_every_option(tmp_path):
     (["--t-end", "1e308"], "parameter simulation.t_end = 1e+308: must be <= 3600 (range (0, 3600] s)"),
     (["--dt", "1e-300"], "parameter simulation.dt = 1e-300: must be >= 1e-08 (range [1e-08, 0.1] s)"),
     (["--dt", "1e-8"], "2e+07 steps, more than the limit of 10,000,000 (they would need about 11.6 GiB of memory)"),
-    (["--config", "/dev/zero"], "--config /dev/zero: larger than 1 MiB, the limit of a parameter file"),
+    (["--config", "/dev/zero"], "--config /dev/zero: is a device, not a regular file; give a file"),
     (["--config", "."], "--config .: cannot read (Is a directory)"),
 ])
 def test_out_of_bounds_input_is_one_line_before_any_work(tmp_path, monkeypatch, capsys, args, needle):

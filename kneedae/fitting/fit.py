@@ -27,7 +27,7 @@ from ..api import DEFAULT_METHOD, make_solver
 from ..errors import FitError, OptionError, ParameterError
 from ..parameters import Parameters
 from ..progress import Progress
-from ..schema import MAX_ITERATIONS, MAX_TIME
+from ..schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..text import count
@@ -119,6 +119,8 @@ def fit(
     noise_std: Mapping[str, float] | None = None,
     experiments: Sequence[Experiment] = (),
     what_would_help: bool = True,
+    sample: bool = False,
+    sampling: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -179,6 +181,13 @@ def fit(
         Measure, for the identifiability report, each parameter's expected interval with half the noise,
         another target column and a longer window (:mod:`~kneedae.fitting.identifiability`; a few
         evaluations of the residuals, about as many as a solve).
+    sample : bool, default False
+        Also sample the posterior of the free parameters (:mod:`~kneedae.fitting.posterior`: emcee's
+        ensemble on the fit's residuals, walkers in ``workers`` processes): ``FitResult.posterior``. Its
+        time is not counted in ``max_time``.
+    sampling : mapping, optional
+        The sampler's options: ``walkers``, ``steps`` (at most), ``prior`` (``"uniform"`` in the bounds or
+        ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1).
 
     Returns
     -------
@@ -198,6 +207,10 @@ def fit(
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
     setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments)
+    if sample:  # posterior sampling: its options checked before the fit runs
+        from . import posterior
+
+        posterior.check_options(dict(sampling or {}), setup.free)
     spec = EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
                       max_iter, dict(ipopt_options or {}))
     engine = spec.build()
@@ -214,6 +227,9 @@ def fit(
     result.settings["seed"] = seed
     if t_range is not None:
         result.settings["t_range"] = [float(x) for x in t_range]
+    if sample:
+        result.posterior = posterior.posterior_of_fit(engine, spec, setup, estimate, covar, seed=seed, workers=workers,
+                                                      progress=progress, options=dict(sampling or {}))
     return result
 
 
@@ -225,9 +241,9 @@ def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, wo
         raise OptionError(f"max_time = {max_time!r}: must be positive (math.inf for no limit)")
     if optimizer not in OPTIMIZERS:
         raise OptionError(f"optimizer = {optimizer!r}: choose {' or '.join(OPTIMIZERS)}")
-    for name, value in (("starts", starts), ("workers", workers)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise OptionError(f"{name} = {value!r}: must be a whole number, at least 1")
+    for name, value, most in (("starts", starts, MAX_STARTS), ("workers", workers, MAX_WORKERS)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 1 <= value <= most:
+            raise OptionError(f"{name} = {value!r}: must be a whole number from 1 to {most}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise OptionError(f"seed = {seed!r}: must be a whole number, at least 0")
     if t_range is not None:
