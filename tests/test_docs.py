@@ -151,6 +151,10 @@ def test_every_model_anchor_in_the_repository_exists():
     assert found and not missing, missing
 
 
+GENERATED = ROOT / "docs" / "_generated"
+GENERATED_PAGES = ("cli.md", "parameters.md", "api.md")
+
+
 @pytest.mark.parametrize("doc", DOCS)
 def test_links_inside_the_documents_exist(doc):
     path = ROOT / doc
@@ -161,7 +165,10 @@ def test_links_inside_the_documents_exist(doc):
             continue
         file, _, anchor = target.partition("#")
         linked = (path.parent / file).resolve() if file else path
-        if not linked.exists():
+        if linked.parent == GENERATED:  # written by the site's build from the parser, schema and API
+            if linked.name not in GENERATED_PAGES:
+                missing.append(target)
+        elif not linked.exists():
             missing.append(target)
         elif anchor and linked.suffix == ".md" and anchor not in anchors(linked):
             missing.append(target)
@@ -419,6 +426,7 @@ def test_the_site_names_every_command_parameter_key_and_public_name():
     finally:
         sys.path.remove(str(ROOT / "docs" / "_ext"))
     pages = kneedae_reference.pages()
+    assert sorted(pages) == sorted(GENERATED_PAGES)  # the pages the documents may link to
     assert not any(check_site.missing("\n".join(pages.values())).values())
     assert all(check_site.missing("just some words").values())  # the check can fail
     for name in cli.COMMANDS:
