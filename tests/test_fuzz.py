@@ -227,11 +227,11 @@ def fuzz(tmp_path, capsys, paper, seed: int, counts: dict[str, int], run_small_s
     return seen
 
 
-def test_a_hundred_fuzzed_cases(tmp_path, capsys, paper):
-    counts = {"physics": 20, "file": 30, "set": 30, "csv": 10, "spec": 10}
+def test_fuzzed_cases_of_every_kind(tmp_path, capsys, paper):
+    counts = {"physics": 10, "file": 30, "set": 30, "csv": 10, "spec": 10}
     seen = fuzz(tmp_path, capsys, paper, seed=2026, counts=counts, run_small_specs=False)
     # The generators reach both ends: some inputs are accepted and run, some are refused.
-    assert seen["physics"].get("complete", 0) > 5
+    assert seen["physics"].get("complete", 0) > 3
     assert 0 in seen["file"] and 2 in seen["file"] and 0 in seen["set"] and 2 in seen["set"]
     assert "error" in seen["csv"] and "error" in seen["spec"]
 

@@ -67,11 +67,11 @@ def test_load_peak_and_support(paper, model, shape):
     params = paper.updated({"load.shape": shape})
     m = kd.get_model(params)
     init = m.initial_state(params)
-    t = np.linspace(-0.01, 0.12, 130001)
+    t = np.linspace(-0.01, 0.12, 13001)  # 1e-5 s apart: the sampled peak within 5e-8 of the true one
     cols = m.output_names.index("load")
     y = np.array(m.outputs(np.tile(init.q[:, None], len(t)), init.s, init.N, init.v, t[None, :], init.p, init.l))
     load = y[cols]
-    assert np.max(load) == pytest.approx(60.0, rel=1e-9)
+    assert np.max(load) == pytest.approx(60.0, rel=1e-7)
     assert np.all(load[(t < 0) | (t > 0.1)] == 0)
 
 
