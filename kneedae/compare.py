@@ -71,7 +71,9 @@ DEFAULT_VARIANTS = (
     *(Variant("generalized-alpha", (("rho_inf", rho),)) for rho in (1.0, 0.9, 0.7, 0.6, 0.0)),
     *(Variant("hht", (("alpha", alpha),)) for alpha in (-0.05, -0.2, -1 / 3)),
     Variant("idas"),
-    *(Variant(m, controlled=True) for m in ("generalized-alpha", "hht", "newmark")),
+    # Not Newmark: its undamped period-2h mode keeps its local-error estimate from falling with h, so over a
+    # long frictionless horizon its error-controlled step collapses (2e-7 s by t = 1 s at rtol 1e-5 over 2 s).
+    *(Variant(m, controlled=True) for m in ("generalized-alpha", "hht")),
 )
 #: The tolerances of the error-controlled rows (work against precision; atol = rtol / 100).
 CONTROLLED_RTOLS = (1e-3, 1e-4, 1e-5, 1e-6)

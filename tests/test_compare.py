@@ -24,9 +24,10 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     text = (tmp_path / "compare.csv").read_text()
     assert text.splitlines()[0] == HEADER == ",".join(COLUMNS)
     rows = list(csv.DictReader(text.splitlines()))
-    # then the error-controlled rows of each family named, at rtol 1e-3 to 1e-6
+    # then the error-controlled rows of each damped family named, at rtol 1e-3 to 1e-6 (none of Newmark's:
+    # its undamped period-2h mode keeps its error estimate from falling with h)
     assert [r["method"] for r in rows] == (["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
-                                           + ["generalized-alpha"] * 4 + ["newmark"] * 4)
+                                           + ["generalized-alpha"] * 4)
     controlled = [float(r["max_flexion_error_deg"]) for r in rows[14:18]]
     assert all(a > b for a, b in zip(controlled, controlled[1:]))  # the error falls with rtol
     assert [r["setting"] for r in rows[2:4]] == ["rho_inf=1 h=0.0002", "rho_inf=1 h=0.0001"]
