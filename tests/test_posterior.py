@@ -78,6 +78,29 @@ def noisy(seed, noise=0.5):
             "std_force_MC": np.full(len(TIMES), noise)}
 
 
+def test_the_likelihood_s_value_only_residuals_are_those_of_the_jacobian_path():
+    """The walkers' density reads the residuals without their Jacobian (no sensitivities carried through the
+    march): the same numbers as the fit's residuals with it, at a point off the truth, over two experiments."""
+    import sys
+
+    from kneedae.fitting.engines import EngineSpec
+    from kneedae.fitting.experiments import Experiment
+
+    other = {**noisy(1), "force_PC": noisy(2)["force_MC"]}
+    setup = sys.modules["kneedae.fitting.fit"]._setup(noisy(0), None, [KEY, "ligaments.PC.stiffness"], SHORT,
+                                                     kd.api.DEFAULT_METHOD, "trust-region", None, None, None,
+                                                     [Experiment(other)])
+    engine = EngineSpec(kd.api.DEFAULT_METHOD, "trust-region", [(e.params, e.targets, e.grid)
+                                                                 for e in setup.experiments], setup.free, 10).build()
+    sigmas = [np.full(e.targets.values.shape, 0.5) for e in setup.experiments]
+    w = np.array([0.07, -0.11])
+    full, jacobian = engine.evaluate(w, sigmas)
+    values = engine.values(w, sigmas)
+    assert len(setup.experiments) == 2 and jacobian.shape == (len(full), 2) and np.all(np.abs(jacobian).max(0) > 0)
+    assert values.shape == full.shape and np.max(np.abs(values - full)) <= 1e-12 * np.max(np.abs(full))
+    assert np.max(np.abs(full)) > 1  # a point off the fit, where the residuals are not noise alone
+
+
 @pytest.mark.slow
 def test_a_chain_that_did_not_mix_says_so_and_exits_1(tmp_path, capsys):
     data = noisy(0)

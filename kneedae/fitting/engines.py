@@ -83,6 +83,10 @@ class Engine(Protocol):
     def evaluate(self, w: np.ndarray, sigmas: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
         """The weighted residuals and their Jacobian at ``w`` (None where they cannot be evaluated)."""
 
+    def values(self, w: np.ndarray, sigmas: list[np.ndarray]) -> np.ndarray | None:
+        """The weighted residuals at ``w`` alone, those of :meth:`evaluate` without the cost of the Jacobian
+        (a likelihood's; None where they cannot be evaluated)."""
+
     def curves(self, w: np.ndarray) -> list[np.ndarray] | None:
         """Each experiment's target columns at ``w``, (m, c) arrays."""
 
@@ -104,6 +108,9 @@ class TrustRegion:
 
     def evaluate(self, w: np.ndarray, sigmas: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
         return self.residuals(w, sigmas)
+
+    def values(self, w: np.ndarray, sigmas: list[np.ndarray]) -> np.ndarray | None:
+        return self.residuals.values(w, sigmas)
 
     def curves(self, w: np.ndarray) -> list[np.ndarray] | None:
         curves = self.residuals.curves(w)
@@ -135,6 +142,11 @@ class Ipopt:
             return None
         sigma = self._sigma(sigmas)
         return np.array(self.problem.curves(w, sigma)[1]).ravel(), np.array(self.problem.sensitivity(w, sigma))
+
+    def values(self, w: np.ndarray, sigmas: list[np.ndarray]) -> np.ndarray | None:
+        if not float(self.problem.worst(w)) <= self.problem.tolerance:
+            return None
+        return np.array(self.problem.curves(w, self._sigma(sigmas))[1]).ravel()
 
     def curves(self, w: np.ndarray) -> list[np.ndarray] | None:
         if not float(self.problem.worst(w)) <= self.problem.tolerance:

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -58,6 +57,7 @@ import numpy as np
 from ..errors import OptionError
 from .engines import Engine, EngineSpec
 from .free import FreeParameter
+from .starts import init_worker, worker_engine
 from .targets import Targets
 
 #: The priors a fit can sample with.
@@ -244,12 +244,11 @@ class LogPosterior:
         prior = self.log_prior(w)
         if not math.isfinite(prior):
             return -math.inf
-        engine = self.engine if self.engine is not None else _WORKER_ENGINE
-        assert engine is not None
-        found = engine.evaluate(np.asarray(w, dtype=float), self.sigmas)
-        if found is None:  # a Newton solve of the march failed there: outside what the model can run
+        engine = self.engine if self.engine is not None else worker_engine()
+        r = engine.values(np.asarray(w, dtype=float), self.sigmas)  # the values alone: no Jacobian
+        if r is None:  # a Newton solve of the march failed there: outside what the model can run
             return -math.inf
-        value = prior + self.log_likelihood(found[0])
+        value = prior + self.log_likelihood(r)
         return value if math.isfinite(value) else -math.inf
 
 
@@ -270,18 +269,6 @@ def residual_groups(targets: Sequence[Targets]) -> tuple[np.ndarray, np.ndarray]
                 groups.append(np.full(m, len(counts)))
                 counts.append(m)
     return np.concatenate(groups).astype(int), np.array(counts, dtype=float)
-
-
-_WORKER_ENGINE: Engine | None = None
-
-
-def _init_worker(parent: int, spec: EngineSpec) -> None:
-    from ..sweep.executors import _end_with  # the sweep's guard against orphaned workers
-
-    global _WORKER_ENGINE
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _end_with(parent)
-    _WORKER_ENGINE = spec.build()
 
 
 def check_sampling(prior: Any, prior_sd: Any, walkers: Any, steps: Any, free: Sequence[FreeParameter]) -> None:
@@ -344,7 +331,7 @@ def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter]
     started = time.perf_counter()
     pool = None
     if workers > 1:
-        pool = get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(os.getpid(), spec))
+        pool = get_context("spawn").Pool(workers, initializer=init_worker, initargs=(os.getpid(), spec))
     try:
         sampler = emcee.EnsembleSampler(n_walkers, k, target, pool=pool,
                                         moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)])

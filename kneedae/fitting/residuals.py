@@ -27,7 +27,7 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
 from ..solvers.base import load_jumps, with_breaks
-from ..solvers.sensitivity import HEAD
+from ..solvers.sensitivity import HEAD, SensitivityMarcher
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE
 from .targets import Targets
@@ -101,27 +101,47 @@ class ExperimentResiduals:
             theta[j], seeds[j, i] = f.value(w[i]), f.derivative(w[i])
         return theta, seeds
 
-    def curves(self, w: np.ndarray) -> Curves | None:
+    def curves(self, w: np.ndarray, jacobian: bool = True) -> Curves | None:
         """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
-        pose or of the march did not converge, or a value is not finite."""
+        pose or of the march did not converge, or a value is not finite.
+
+        With ``jacobian=False`` the values only (``dy`` has no columns): the same march and sampling
+        with no directions carried (:meth:`values`), so the same numbers at a fraction of the cost."""
         theta, seeds = self.theta(w)
         init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
         init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
         if not float(pose_residual) <= POSE_TOLERANCE:
             return None
+        marcher, sampler = (self.marcher, self.sampler) if jacobian else self._value_functions()
+        if not jacobian:
+            seeds = seeds[:, :0]
         d_case = jac @ seeds  # (12 + n_l, k)
         p, dp = theta[:self.n_p], seeds[:self.n_p]
-        run = self.marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T)
+        run = marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T)
         if not run.worst <= self.tolerance:
             return None
         observed = [self._observed(x) for x in (run.leaving, run.arriving, run.d_leaving, run.d_arriving)]
         lo, hi = self.rows, self.rows + 1
-        y, dy = self.sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],
-                             self.tau, self.h, self.targets.t, p, dp.T, l, d_case[HEAD:].T)
+        y, dy = sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],
+                        self.tau, self.h, self.targets.t, p, dp.T, l, d_case[HEAD:].T)
         y, dy = y[:, self.columns], dy[:, :, self.columns].transpose(0, 2, 1)
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
             return None
         return Curves(y, dy)
+
+    def values(self, w: np.ndarray) -> np.ndarray | None:
+        """The target columns at ``w``, (m, c), without their derivatives (None as for :meth:`curves`)."""
+        curves = self.curves(w, jacobian=False)
+        return None if curves is None else curves.y
+
+    def _value_functions(self) -> tuple[SensitivityMarcher, Sampler]:
+        """The march and the sampling with no directions: built (or loaded compiled) on first use, once per
+        model, so a fit that does not ask for values alone does not build them."""
+        solver, model = self.solver, self.model
+        marcher = solver.sensitivity_marcher(model, 0)
+        sampler = model.artifact(("fit-sampler", solver.scheme_key(), 0, bool(solver.settings.compiled)),
+                                 lambda: Sampler(solver, model, 0))
+        return marcher, sampler
 
     def _observed(self, states: np.ndarray) -> np.ndarray:
         """States with the contact force as the solver reads it (a linear filter, so also for derivatives)."""
@@ -154,8 +174,11 @@ class Sampler:
 
         q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
         y = model.outputs(q, s, N, v, t, p, l)
-        seeds = ca.vertcat(*(ca.reshape(x, -1, k) for x in (de_lo, de_hi, dp, dl)))
-        dy = ca.jtimes(y, ca.vertcat(e_lo, e_hi, p, l), seeds)
+        if k:
+            seeds = ca.vertcat(*(ca.reshape(x, -1, k) for x in (de_lo, de_hi, dp, dl)))
+            dy = ca.jtimes(y, ca.vertcat(e_lo, e_hi, p, l), seeds)
+        else:  # the values only (the likelihood of posterior sampling)
+            dy = ca.SX(self.n_out, 0)
         self.function = ca.Function("fit_sample", [e_lo, e_hi, de_lo, de_hi, tau, h, t, p, dp, l, dl],
                                     [ca.vertcat(y, ca.vec(dy))])
         label = f"fit_sample_{k}"
@@ -318,3 +341,14 @@ class Residuals:
         """``(r, J)`` at ``w``; None where an experiment cannot be evaluated."""
         curves = self.curves(w)
         return None if curves is None else self.weighted(curves, sigmas)
+
+    def values(self, w: np.ndarray, sigmas: list[np.ndarray]) -> np.ndarray | None:
+        """``r`` at ``w`` without its Jacobian (the values of :meth:`__call__`'s, at a fraction of the cost: no
+        forward sensitivities); None where an experiment cannot be evaluated."""
+        curves = []
+        for e in self.experiments:
+            c = e.curves(w, jacobian=False)
+            if c is None:
+                return None
+            curves.append(c)
+        return self.weighted(curves, sigmas)[0]

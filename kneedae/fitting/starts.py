@@ -63,8 +63,9 @@ def start_points(free: list[FreeParameter], n: int, seed: int) -> np.ndarray:
 _ENGINE: Engine | None = None
 
 
-def _init_worker(parent: int, spec: EngineSpec) -> None:
-    """Set up a worker process: Ctrl-C is the parent's to handle, end with the parent, build the optimiser."""
+def init_worker(parent: int, spec: EngineSpec) -> None:
+    """Set up a worker process of a fit (its starts, profiles or posterior walkers): Ctrl-C is the parent's
+    to handle, end with the parent, build the optimiser (:func:`worker_engine`)."""
     from ..sweep.executors import _end_with  # the sweep's guard against orphaned workers
 
     global _ENGINE
@@ -73,9 +74,14 @@ def _init_worker(parent: int, spec: EngineSpec) -> None:
     _ENGINE = spec.build()
 
 
+def worker_engine() -> Engine:
+    """The optimiser :func:`init_worker` built in this worker process."""
+    assert _ENGINE is not None, "not a fit's worker process"
+    return _ENGINE
+
+
 def _in_worker(task: Callable[..., Any], args: tuple[Any, ...], deadline_epoch: float) -> Any:
-    assert _ENGINE is not None
-    return task(_ENGINE, *args, time.perf_counter() + (deadline_epoch - time.time()))
+    return task(worker_engine(), *args, time.perf_counter() + (deadline_epoch - time.time()))
 
 
 def solve_task(engine: Engine, w0: np.ndarray, sigmas: list[np.ndarray], fixed: np.ndarray | None,
@@ -128,7 +134,7 @@ class Runner:
     def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
-                                             initializer=_init_worker, initargs=(os.getpid(), self.spec))
+                                             initializer=init_worker, initargs=(os.getpid(), self.spec))
         return self._pool
 
     def close(self) -> None:
