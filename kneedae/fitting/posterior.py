@@ -10,7 +10,9 @@ Prior, per free parameter (``prior``):
 - ``lognormal``: the value's log normal about the log of the start value with standard deviation
   ``prior_sd`` (default 1, a factor e), truncated to the fit's bounds (positive parameters only).
 
-Likelihood, from the weighted residuals ``r = (y - target) / sigma`` of the fit's compiled march:
+Likelihood, from the weighted residuals ``r = (y - target) / sigma`` of the fit's compiled march, their
+values alone (:meth:`~kneedae.fitting.engines.Engine.values`: the same march and sampling with no forward
+sensitivities carried, the fit's numbers without the cost of its Jacobian):
 
 - a column whose noise level is given: Gaussian, ``-1/2 sum r_i^2``;
 - a column whose level is estimated (per experiment): its level is a parameter with the scale-invariant
@@ -23,8 +25,9 @@ approximation (a normal about the best fit with its covariance, inside the bound
 differential-evolution moves (80 % DEMove, 20 % DESnookerMove: they mix faster than the stretch move on
 the near-Gaussian posteriors of a fit) and run in blocks of :data:`BLOCK` steps until the chain has
 mixed or ``steps`` are done. The first third of the steps is burn-in. With ``workers > 1`` the walkers'
-densities are evaluated in worker processes (each builds the fit's compiled functions); the chain is
-the same whatever the number.
+densities are evaluated in worker processes (each builds the fit's compiled functions, set up by
+:func:`~kneedae.fitting.starts.init_worker` as the fit's starts are); the chain is the same whatever the
+number.
 
 Diagnostics, per parameter, over the samples after burn-in:
 
