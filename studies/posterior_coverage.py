@@ -7,10 +7,10 @@ The case of ``studies/fit_coverage.py``: the MC and PC stiffnesses (truth 1.95e7
 100 samples of the MC and PC forces (every 2 ms over 0.2 s) with Gaussian noise of ``--noise`` N (default
 1, given as std_ columns), then ``sample=True`` with the uniform prior in the fit's bounds, one fit per seed
 0, 1, ... (default 100 seeds). Printed, per parameter and pooled: how many credible intervals hold the
-truth, the rate and the two-sided exact binomial p-value of 95 % (the target: 95 +/- 4 %); how many chains
-mixed; and, over the seeds with ``--profile-every`` (default every 10th seed), the largest relative
-difference between the widths of the credible and the profile intervals (the target: within 10 % where
-the posterior is Gaussian, which it is at this noise).
+truth, the rate with its exact (Clopper-Pearson) 95 % interval and the two-sided exact binomial p-value of
+95 % (the target: 95 +/- 4 %); how many chains mixed; and, over the seeds with ``--profile-every``
+(default every 10th seed), the largest relative difference between the widths of the credible and the
+profile intervals (the target: within 10 % where the posterior is Gaussian, which it is at this noise).
 """
 
 from __future__ import annotations
@@ -34,6 +34,14 @@ def binomial_p_value(k: int, n: int, p: float) -> float:
 
     probs = [comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(n + 1)]
     return min(1.0, sum(q for q in probs if q <= probs[k] * (1 + 1e-9)))
+
+
+def clopper_pearson(k: int, n: int) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) 95 % interval of a binomial rate from ``k`` successes in ``n``."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(0.95, method="exact")
+    return float(ci.low), float(ci.high)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,9 +74,13 @@ def main(argv: list[str] | None = None) -> int:
                 widths.append(abs((hi - lo) / (phi - plo) - 1))
     n = args.seeds
     for key, k in hits.items():
-        print(f"{key:<26} {k}/{n} = {k / n:.1%} hold the truth, binomial p = {binomial_p_value(k, n, 0.95):.3f}")
+        lo, hi = clopper_pearson(k, n)
+        print(f"{key:<26} {k}/{n} = {k / n:.1%} hold the truth (exact binomial 95 % interval {lo:.1%} to {hi:.1%}), "
+              f"binomial p = {binomial_p_value(k, n, 0.95):.3f}")
     total = sum(hits.values())
-    print(f"pooled {total}/{len(hits) * n} = {total / (len(hits) * n):.1%}; chains mixed {mixed}/{n}; "
+    lo, hi = clopper_pearson(total, len(hits) * n)
+    print(f"pooled {total}/{len(hits) * n} = {total / (len(hits) * n):.1%} (exact binomial 95 % interval {lo:.1%} "
+          f"to {hi:.1%}; the parameters' intervals of one seed are not independent); chains mixed {mixed}/{n}; "
           f"{time.perf_counter() - start:.0f} s")
     if widths:
         print(f"credible against profile interval widths: largest relative difference {max(widths):.3f} "
