@@ -42,6 +42,16 @@ Diagnostics, per parameter, over the samples after burn-in:
 The chain has mixed when every parameter has ``r_hat < 1.01`` and ``ess >= 400`` (:data:`R_HAT_LIMIT`,
 :data:`ESS_MIN`) and the chain is at least :data:`MIN_TAUS` autocorrelation times long (a shorter one
 underestimates tau).
+
+Of the three, split R-hat over the walkers binds: on the four stiffnesses of ``studies/fit_targets.csv``
+(``studies/posterior_benchmark.py``) the chain that first has every R-hat below 1.01 has ESS above 1200,
+three times the 400 asked for, since each walker's half-chain, not the ensemble, must hold enough
+independent draws. It stays the diagnostic: it is the one that sees a walker stuck apart from the others.
+Fewer walkers, each run longer, meet it with about as many evaluations (10 walkers: 3400 steps, 16: 2300,
+the same seed: 34000 against 36800 evaluations), so the default stays at 16, whose halves span the
+parameters with room (the differential-evolution moves step along differences of the other half's
+walkers). An R-hat over independent ensembles is not used: it is a correct diagnostic too, but each
+ensemble must then mix on its own.
 """
 
 from __future__ import annotations
