@@ -7,8 +7,10 @@ is atomic: a reader sees the earlier file or the whole new one). Temporary names
 process's id, ``.NAME.PID.XXXXXXXX.tmp``, so that the next writer into the same folder removes those
 of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`).
 
-Inputs are read through :func:`check_input`: a FIFO, socket or device given as a file would block a
-read forever or never end, so it is refused in one line before it is opened.
+Inputs are read through :func:`read_bounded` / :func:`read_text`, which start with :func:`check_input`: a
+FIFO, socket or device given as a file would block a read forever or never end, so it is refused in one
+line before it is opened; and they read at most the input's limit plus one byte, so that a huge file is
+refused rather than read.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["check_input", "make_private_folder", "remove_stale", "replacing", "replacing_path", "running",
+__all__ = ["InputError", "check_input", "make_private_folder", "read_bounded", "read_text", "remove_stale",
+           "replacing", "replacing_path", "running",
            "write_atomic"]
 
 #: A temporary file of :func:`replacing` (group 1: the writer's process id).
@@ -188,3 +191,52 @@ def check_input(path: str | Path) -> Path:
     kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else
             "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a regular file")
     raise InputError(f"is {kind}, not a regular file; give a file")
+
+
+def read_bounded(path: str | Path, limit: int, what: str) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes.
+
+    Parameters
+    ----------
+    path : str or Path
+    limit : int
+        Bytes at most; only ``limit + 1`` are ever read (so ``/dev/zero`` is refused, not read).
+    what : str
+        The input's name in the message of a file over the limit (``"parameter file"``).
+
+    Raises
+    ------
+    InputError
+        One line without the path: ``cannot read (No such file or directory)``, ``is a FIFO (named pipe),
+        not a regular file; give a file``, ``larger than 1 MiB, the limit of a parameter file``.
+    """
+    try:
+        check_input(path)
+        with open(path, "rb") as handle:
+            data = handle.read(limit + 1)
+    except InputError:
+        raise
+    except OSError as err:
+        raise InputError(f"cannot read ({err.strerror or err})") from None
+    except ValueError as err:  # a NUL byte in the path
+        raise InputError(f"cannot read ({err})") from None
+    if len(data) > limit:
+        size = f"{limit // 2**20} MiB" if limit >= 2**20 else f"{limit:,} bytes"
+        raise InputError(f"larger than {size}, the limit of a {what}")
+    return data
+
+
+def read_text(path: str | Path, limit: int, what: str) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes (a byte-order mark, as spreadsheet
+    programs write "CSV UTF-8", dropped).
+
+    Raises
+    ------
+    InputError
+        As :func:`read_bounded`'s, or ``not UTF-8 text (byte 0xe9 at offset 27)``.
+    """
+    data = read_bounded(path, limit, what)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise InputError(f"not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset {err.start})") from None

@@ -17,7 +17,7 @@ import math
 from typing import Any
 
 from .errors import ParameterError
-from .files import InputError, check_input, write_atomic
+from .files import InputError, read_text, write_atomic
 
 #: The columns of a table, in the order of a cleaned row; ``moment`` may be absent.
 TABLE_COLUMNS = ("t", "fx", "fy", "moment")
@@ -68,21 +68,9 @@ def read_table(key: str, path: str) -> list[list[float]]:
     from .schema import read_float
 
     try:
-        check_input(path)  # a FIFO or socket would block the read
-        with open(path, "rb") as handle:
-            data = handle.read(MAX_TABLE_FILE_BYTES + 1)
+        text = read_text(path, MAX_TABLE_FILE_BYTES, "table")
     except InputError as err:
         raise ParameterError(key, path, str(err)) from None
-    except OSError as err:
-        raise ParameterError(key, path, f"cannot read ({err.strerror or err})") from None
-    except ValueError as err:  # a NUL byte in the path
-        raise ParameterError(key, path, f"cannot read ({err})") from None
-    if len(data) > MAX_TABLE_FILE_BYTES:
-        raise ParameterError(key, path, f"larger than {MAX_TABLE_FILE_BYTES // 2**20} MiB, the limit of a table")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise ParameterError(key, path, "not a UTF-8 text file") from None
     lines = [(n, line) for n, line in enumerate(text.splitlines(), start=1) if line.strip()]
     if not lines:
         raise ParameterError(key, path, "empty file: expected a header t, fx, fy (, moment) and rows")

@@ -26,7 +26,7 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from .errors import ParameterError
-from .files import InputError, check_input
+from .files import InputError, read_text
 from .loads import TABLE_COLUMNS
 from .profiles import fit_profiles, resolve_paths
 from .schema import (
@@ -494,26 +494,14 @@ def _read_file(path: str | Path) -> dict[str, Any]:
     """A parameter file parsed: a regular file (a FIFO would block the read), at most
     :data:`MAX_FILE_BYTES`, UTF-8, TOML, nested at most :data:`MAX_NESTING` deep."""
     try:
-        check_input(path)
+        text = read_text(path, MAX_FILE_BYTES, "parameter file")
     except InputError as err:
         raise ParameterError("file", str(path), str(err)) from None
-    except ValueError as err:  # a NUL byte in the path
-        raise ParameterError("file", str(path), f"cannot read ({err})") from None
     try:
-        with open(path, "rb") as handle:
-            data = handle.read(MAX_FILE_BYTES + 1)
-    except OSError as err:
-        raise ParameterError("file", str(path), f"cannot read ({err.strerror or err})") from None
-    except ValueError as err:  # a NUL byte in the path
-        raise ParameterError("file", str(path), f"cannot read ({err})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ParameterError("file", str(path), f"larger than {MAX_FILE_BYTES // 2**20} MiB, the limit of a "
-                             "parameter file")
-    try:
-        return _toml(data.decode("utf-8"))
+        return _toml(text)
     except NestingError as err:
         raise ParameterError("file", str(path), f"not a parameter file ({err})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+    except tomllib.TOMLDecodeError as err:
         raise ParameterError("file", str(path), f"not valid TOML ({err})") from None
     except ValueError:  # Python's limit on the digits of an integer
         raise ParameterError("file", str(path), "an integer of thousands of digits, which does not fit a "

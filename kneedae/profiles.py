@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ParameterError
+from .files import InputError, read_text
 
 #: RMS residual (m) a fit may leave at most unless ``points_tolerance`` says otherwise: half a
 #: millimetre, of the order of the pixel of a clinical MRI slice.
@@ -58,18 +59,9 @@ def read_points(key: str, path: str, max_points: int) -> list[list[float]]:
     from .schema import read_float
 
     try:
-        with open(path, "rb") as handle:
-            data = handle.read(MAX_POINTS_FILE_BYTES + 1)
-    except OSError as err:
-        raise ParameterError(key, path, f"cannot read ({err.strerror or err})") from None
-    except ValueError as err:  # a NUL byte in the path
-        raise ParameterError(key, path, f"cannot read ({err})") from None
-    if len(data) > MAX_POINTS_FILE_BYTES:
-        raise ParameterError(key, path, f"larger than {MAX_POINTS_FILE_BYTES // 2**20} MiB, the limit of a points file")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise ParameterError(key, path, "not a UTF-8 text file") from None
+        text = read_text(path, MAX_POINTS_FILE_BYTES, "points file")
+    except InputError as err:
+        raise ParameterError(key, path, str(err)) from None
     points: list[list[float]] = []
     for number, line in enumerate(text.splitlines(), start=1):
         cells = [c.strip() for c in line.split(",")]

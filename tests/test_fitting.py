@@ -480,7 +480,8 @@ def test_targets_file_limits(tmp_path, monkeypatch):
     monkeypatch.setattr(module, "MAX_FILE_BYTES", 1000)
     big = tmp_path / "big.csv"
     big.write_text("t,force_MC\n" + "0.01,1\n" * 200)
-    with pytest.raises(TargetError, match=r"big.csv: cannot read the targets file: larger than 0 MiB, the limit"):
+    with pytest.raises(TargetError, match=r"big.csv: cannot read the targets file: larger than 1,000 bytes, the "
+                                          r"limit of a targets file"):
         fitting.read_targets(big)
     monkeypatch.setattr(module, "MAX_FILE_BYTES", 64 * 2**20)
     monkeypatch.setattr(module, "MAX_SAMPLES", 50)  # the file is read row by row, and stops at the limit

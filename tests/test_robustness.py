@@ -232,7 +232,9 @@ def test_sigterm_and_sighup_stop_simulate_as_ctrl_c_does(tmp_path, name, status)
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs")
 @pytest.mark.parametrize("command", [["simulate", "--config", "F"], ["sweep", "F"], ["fit", "F"],
-                                     ["fit", "t.csv", "--experiment", "F"]])
+                                     ["fit", "t.csv", "--experiment", "F"],
+                                     ["simulate", "--set", "femur.points=F"],
+                                     ["simulate", "--set", "load.shape=table", "--set", "load.table=F"]])
 def test_a_fifo_given_as_an_input_is_one_line_not_a_hang(tmp_path, monkeypatch, capsys, command):
     monkeypatch.chdir(tmp_path)
     os.mkfifo("F")

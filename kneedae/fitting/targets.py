@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TargetError, show
-from ..files import InputError, check_input
+from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
 from ..schema import Overflowed, did_you_mean, read_float
 
@@ -294,24 +294,13 @@ def _lines(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
 def _read_text(path: Path) -> str:
     """The file's text: a regular file (a FIFO would block the read), at most :data:`MAX_FILE_BYTES`, UTF-8."""
     try:
-        check_input(path)
+        return read_text(path, MAX_FILE_BYTES, "targets file")
     except InputError as err:
-        raise TargetError(f"{path}: cannot read the targets file: it {err}") from None
-    except ValueError as err:  # a NUL byte in the path
-        raise TargetError(f"{path}: cannot read the targets file ({err})") from None
-    try:
-        with open(path, "rb") as handle:
-            data = handle.read(MAX_FILE_BYTES + 1)
-    except (OSError, ValueError) as err:  # ValueError: a NUL byte in the path
-        raise TargetError(f"{path}: cannot read the targets file ({getattr(err, 'strerror', None) or err})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise TargetError(f"{path}: cannot read the targets file: larger than {MAX_FILE_BYTES // 2**20} MiB, the "
-                          "limit of a targets file")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as err:
-        raise TargetError(f"{path}: cannot read the targets file: not UTF-8 text (byte "
-                          f"0x{err.object[err.start]:02x} at offset {err.start})") from None
+        reason = str(err)
+        if reason.startswith("cannot read "):  # "(No such file or directory)"
+            raise TargetError(f"{path}: cannot read the targets file {reason.removeprefix('cannot read ')}") from None
+        raise TargetError(f"{path}: cannot read the targets file: {'it ' if reason.startswith('is ') else ''}"
+                          f"{reason}") from None
 
 
 def _samples(path: Path, lines: Iterator[tuple[int, list[str]]], header: list[str]) -> dict[str, list[float]]:
