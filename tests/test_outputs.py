@@ -177,6 +177,9 @@ def test_summary_json_is_valid_json_when_the_run_is_not_finite(tmp_path, capsys)
     summary = _strict_json((out / "summary.json").read_text())
     assert summary["status"] == "incomplete" and summary["termination"]["cause"] == "non-finite"
     assert summary["termination"]["value"] is None
+    rows = (out / "trajectory.csv").read_text().splitlines()[1:]
+    # What it says it computed is what it wrote: the rows up to the first non-finite one, and its steps.
+    assert summary["steps"] == len(rows) and summary["t_end"] == float(rows[-1].split(",")[0])
 
 
 def test_json_text_writes_non_finite_numbers_as_null():

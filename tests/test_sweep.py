@@ -778,8 +778,9 @@ def test_the_no_compiler_warning_is_said_once_for_a_sweep(tmp_path):
     ("[grid]\n" + "a." * 5000 + "x = [1]\n", "grid = 'dict': tables and lists nested more than 32 deep"),
     ("bogus = " + "[" * 40 + "]" * 40 + "\n", "bogus = 'list': tables and lists nested more than 32 deep"),
 ])
-def test_a_spec_nested_too_deep_is_one_line(tmp_path, capsys, text, needle):
-    assert main(["sweep", str(write(tmp_path, text)), "--out", str(tmp_path / "o")]) == 2
+def test_a_spec_nested_too_deep_is_one_line(tmp_path, capsys, monkeypatch, text, needle):
+    monkeypatch.chdir(tmp_path)  # a short path: a long one is shortened in the message
+    assert main(["sweep", write(tmp_path, text).name, "--out", "o"]) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1
 

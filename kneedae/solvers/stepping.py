@@ -800,6 +800,9 @@ class SteppingSolver(Solver):
         states = rows.states
         for row, x in (restored or {}).items():
             states[row] = x
+        bad = ~np.all(np.isfinite(states[:reached]), axis=1)
+        if bad.any():  # the steps after a non-finite state only carry it on: the march ends at its row
+            reached = int(np.argmax(bad)) + 1
         accepted = rows.worst[:reached - 1]
         residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
         breaks = load_breaks(run.grid[:reached], [d.time for d in run.model.discontinuities(run.params, run.t_end)])
