@@ -106,7 +106,7 @@ class ExperimentResiduals:
         pose or of the march did not converge, or a value is not finite.
 
         With ``jacobian=False`` the values only (``dy`` has no columns): the same march and sampling
-        with no directions carried (:meth:`values`), so the same numbers at a fraction of the cost."""
+        with no directions carried (:meth:`Residuals.values`), so the same numbers at a fraction of the cost."""
         theta, seeds = self.theta(w)
         init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
         init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
@@ -128,11 +128,6 @@ class ExperimentResiduals:
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
             return None
         return Curves(y, dy)
-
-    def values(self, w: np.ndarray) -> np.ndarray | None:
-        """The target columns at ``w``, (m, c), without their derivatives (None as for :meth:`curves`)."""
-        curves = self.curves(w, jacobian=False)
-        return None if curves is None else curves.y
 
     def _value_functions(self) -> tuple[SensitivityMarcher, Sampler]:
         """The march and the sampling with no directions: built (or loaded compiled) on first use, once per
