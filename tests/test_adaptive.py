@@ -9,6 +9,7 @@ import pytest
 
 import kneedae as kd
 from kneedae.cli import main
+from kneedae.solvers import stepping
 
 ONE_STEP = ("generalized-alpha", "hht", "newmark")
 #: The same, the two besides the default in the slow set (the fast suite's minute).
@@ -158,6 +159,36 @@ def test_the_command_line_takes_rtol_for_every_method(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "tolerance"
     assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
+
+
+def test_a_step_that_collapses_stops_the_run_at_the_smallest_step(tmp_path, capsys, monkeypatch):
+    """Undamped Newmark over a frictionless 2 s: its period-2h mode keeps the error estimate from falling with h,
+    so the step falls without end (1.8e-7 s by t = 0.32 s, then on to 1e-7 s); the run stops where the step falls
+    below 1e-6 of the horizon, failed, exit status 1. The budget of accepted steps is cut to 20,000 here so that
+    a run without the limit ends (on that budget, cause ``steps``) instead of running for minutes."""
+    monkeypatch.setattr(stepping, "MAX_STEPS", 20_000)
+    out = tmp_path / "run"
+    assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--set", "simulation.t_end=2", "--set",
+                 "friction.mu=0", "--no-plots", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "step-size: the step size fell below 1e-06 s (1e-06 of the horizon) at t = " in err[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "incomplete" and summary["termination"]["status"] == "failed"
+    term = summary["termination"]
+    assert term["cause"] == "step-size" and term["value"] < 1e-6 and 0 < term["time"] < 1.0
+    assert summary["steps"] < 20_000 and summary["t_end"] <= term["time"]
+
+
+def test_a_newton_solve_that_never_converges_stops_at_the_smallest_step(short):
+    """Newton allowed no iteration: every attempt fails, h is quartered each time; the run stops at the first
+    check where the step is below 1e-6 of the horizon (2e-7 s), not at round-off."""
+    sol = kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1, on_failure="return")
+    term = sol.termination
+    assert sol.status == "failed" and term.cause == "step-size" and term.time < 1e-6
+    assert 1e-12 < term.value < 1e-7 and "the step size fell below 1e-07 s" in sol.error
+    with pytest.raises(kd.SimulationError, match="step-size: the step size fell below") as raised:
+        kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1)
+    assert raised.value.cause == "step-size" and raised.value.value == term.value
 
 
 @pytest.mark.parametrize("options", [{}, {"rtol": 1e-6}, {"method": "idas"}])

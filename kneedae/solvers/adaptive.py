@@ -46,9 +46,20 @@ HOLD = 1.25
 CARRIED = 3
 #: Attempts per compiled call.
 ATTEMPTS = (100, 10)
-#: The first step tried (s), and the smallest step before the run gives up, as a fraction of the horizon.
+#: The first step tried (s).
 FIRST_STEP = 1e-5
-MIN_STEP_FRACTION = 1e-12
+#: The smallest step before the run gives up, as a fraction of the horizon (:func:`smallest_step`): below it the
+#: rest of the run would take more than a million steps. Measured: the paper's case, a stick-slip case, a
+#: lift-off and a rectangular pulse keep their steps above 1.9e-6 s (0.2 s horizon) down to rtol 1e-8 and above
+#: 2.6e-7 s at rtol 1e-10, while undamped Newmark over a frictionless horizon cuts its step without end (1.1e-7 s
+#: by t = 0.37 s at rtol 1e-5) and a tolerance below the Newton solve's noise floor cuts it to round-off.
+MIN_STEP_FRACTION = 1e-6
+
+
+def smallest_step(t_end: float) -> float:
+    """The step (s) below which an error-controlled run over ``[0, t_end]`` stops: :data:`MIN_STEP_FRACTION` of
+    the horizon, and never above a tenth of :data:`FIRST_STEP` (a long horizon starts with that step)."""
+    return min(MIN_STEP_FRACTION * t_end, FIRST_STEP / 10)
 
 
 def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Function:

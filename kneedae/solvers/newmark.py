@@ -115,6 +115,12 @@ class NewmarkSolver(SteppingSolver):
     def observed_contact_force(self, N: Any) -> Any:
         return filtered_contact_force(N)
 
+    def step_size_advice(self) -> str:
+        # Measured: frictionless over 0.4 s at rtol 1e-5 the step fell to 1.1e-7 s, the contact force's
+        # period-2h oscillation at 64 % of its peak (docs/integrators.md).
+        return ("Newmark's undamped period-2h mode keeps its error estimate from falling with the step: a damped "
+                "method (generalized-alpha or hht) or idas may go through")
+
     def failure_advice(self) -> str:
         return "a damped method (generalized-alpha), a smaller step (--dt) or idas may go through"
 

@@ -41,7 +41,7 @@ from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, step_doubling, verdict
-from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher
+from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
     Located,
@@ -680,7 +680,7 @@ class SteppingSolver(Solver):
         at_start = self._terminal_at_start(run, init.g)
         event, failure, met = at_start, None, []
         stops = [d for d in model.discontinuities(run.params, run.t_end)]
-        h_min = MIN_STEP_FRACTION * run.t_end
+        h_min = smallest_step(run.t_end)
         for stop in [*(d.time for d in stops), run.t_end]:
             t = float(times[-1][-1])
             while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
@@ -709,10 +709,11 @@ class SteppingSolver(Solver):
                 x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
                 if event is None and (h < h_min or not np.all(np.isfinite(x))):
                     failure = Failure(t, "step-size", h,
-                                      f"error control cut the step below {h_min:.3g} s at t = {t:.6g} s (the Newton "
-                                      f"solve or the error test kept failing; smallest step in value): rtol "
-                                      f"{settings.rtol:g} may ask for more than this method resolves within its "
-                                      f"Newton tolerance {settings.abstol:g}; a looser rtol or idas may go through")
+                                      f"the step size fell below {h_min:.3g} s ({MIN_STEP_FRACTION:g} of the horizon) "
+                                      f"at t = {t:.6g} s: the Newton solve or the error test kept failing (the next "
+                                      f"step in value); rtol {settings.rtol:g} may ask for more than this method "
+                                      f"resolves within its Newton tolerance {settings.abstol:g}; "
+                                      f"{self.step_size_advice()}")
                 elif event is None and nodes > MAX_STEPS:
                     failure = Failure(t, "steps", float(nodes),
                                       f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
@@ -961,6 +962,10 @@ class SteppingSolver(Solver):
         """For a method whose step is inexact by design (one linearisation), the same method with converged
         steps, whose distance from it is part of its error estimate; None for a converged method."""
         return None
+
+    def step_size_advice(self) -> str:
+        """What to try after error control cut the step below :func:`~kneedae.solvers.adaptive.smallest_step`."""
+        return "a looser rtol, a fixed step (dt) or idas may go through"
 
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""
