@@ -65,6 +65,9 @@ if TYPE_CHECKING:
 
 COMMON = 12  # q (3), s (2), N (1), v (3), a (3): the head of every scheme's state
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
+#: Nodes before a chunk's steps that its event search sees besides the step's start (a method's diagnosis of an
+#: event, :meth:`SteppingSolver.explain`, reads the two rows before the step's end).
+EVENT_CONTEXT = 2
 
 
 def parts(x):
@@ -674,6 +677,7 @@ class SteppingSolver(Solver):
         h = h_x = min(FIRST_STEP, h_max)
         x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
         times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
+        tail_t, tail_x, tail_g = times[0], states[0], g[0]  # the last nodes, for the event search's window
         restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
         counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
         nodes, worst_accepted = 1, 0.0
@@ -697,14 +701,19 @@ class SteppingSolver(Solver):
                     states.append(C[ok, :n])
                     g.append(G[ok])
                     nodes += int(np.count_nonzero(ok))
-                    node_t = np.concatenate(times)
-                    node_x = np.concatenate(states)
-                    found, terminal = self._events(dataclasses.replace(run, grid=node_t), node_x,
-                                                   np.concatenate(g)[1:], init.g, first - 1, nodes - 1)
+                    # The events in the new steps only, on a window of the new nodes and the EVENT_CONTEXT before
+                    # them (the step before the first new one, and rows a method's diagnosis reads): the search
+                    # costs the chunk, not the run so far.
+                    lo = max(first - 1 - EVENT_CONTEXT, 0)
+                    window_t, window_x, window_g = (np.concatenate([tail, new]) for tail, new in
+                                                    ((tail_t, C[ok, n]), (tail_x, C[ok, :n]), (tail_g, G[ok])))
+                    found, terminal = self._events(dataclasses.replace(run, grid=window_t), window_x, window_g[1:],
+                                                   window_g[0], first - 1 - lo, nodes - 1 - lo)
+                    tail_t, tail_x, tail_g = (w[-(EVENT_CONTEXT + 1):] for w in (window_t, window_x, window_g))
                     met += found
                     if terminal is not None:
                         event = terminal[1]
-                        nodes = terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
+                        nodes = lo + terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
                         nodes += 1
                 x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
                 if event is None and (h < h_min or not np.all(np.isfinite(x))):
@@ -727,6 +736,8 @@ class SteppingSolver(Solver):
                 h_x = h  # restarted for the next step's h
                 states[-1] = states[-1].copy()
                 states[-1][-1] = x
+                tail_x = tail_x.copy()
+                tail_x[-1] = x
         node_t, node_x = np.concatenate(times)[:nodes], np.concatenate(states)[:nodes]
         node_g = np.concatenate(g)[:nodes]
         counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
