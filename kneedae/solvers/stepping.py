@@ -40,7 +40,7 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
-from .accuracy import SUGGESTED_RTOL, ErrorEstimate, step_doubling, verdict
+from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
 from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
@@ -472,11 +472,14 @@ class SteppingSolver(Solver):
         grid = run.grid
         if march.rows < 3 or march.outputs is None or len(grid) < 5:
             return march
-        names = run.model.output_names
+        # The outputs the estimate reads (flexion and the forces), picked before any arithmetic on the runs.
+        every = run.model.output_names
+        kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
+        names = [every[i] for i in kept]
         column = names.index("contact_force")
 
         def observed(y: np.ndarray) -> np.ndarray:  # the contact force as the method's results are read
-            y = np.array(y, dtype=float)
+            y = np.array(y[:, kept], dtype=float)
             y[:, column] = self.observed_contact_force(y[:, column])
             return y
 
@@ -495,20 +498,20 @@ class SteppingSolver(Solver):
         pair = None
         if coarse.outputs is not None and coarser.outputs is not None and common4 >= 3:
             pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
-        peaks = np.max(np.abs(march.outputs[:march.rows]), axis=0)
+        peaks = np.max(np.abs(march.outputs[:march.rows, kept]), axis=0)
         # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
         # inexact step's distance from the converged one at the same h.
         unseen = np.zeros(len(names))
-        raw = np.asarray(march.outputs[:march.rows, column], dtype=float)
-        unseen[column] = max(float(np.max(np.abs(raw - self.observed_contact_force(raw)))) if
-                             self.observed_contact_force(raw) is not raw and len(raw) > 2 else 0.0,
+        raw = np.asarray(march.outputs[:march.rows, kept[column]], dtype=float)
+        filtered = self.observed_contact_force(raw)
+        unseen[column] = max(float(np.max(np.abs(raw - filtered))) if filtered is not raw and len(raw) > 2 else 0.0,
                              float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
         companion = self.converged_companion()
         if companion is not None:
             exact = companion._fixed_march(run)
             both = int(min(exact.rows, march.rows))
             if exact.outputs is not None and both:
-                unseen += np.max(np.abs(march.outputs[:both] - exact.outputs[:both]), axis=0)
+                unseen += np.max(np.abs(march.outputs[:both, kept] - exact.outputs[:both, kept]), axis=0)
         march.error_estimate = step_doubling(names, fine_y, coarse_y, pair, peaks, unseen)
         coarse_grid = grid2
         if march.event is not None or march.failure is not None or march.suspect is not None:
@@ -626,12 +629,13 @@ class SteppingSolver(Solver):
         at_start = self._terminal_at_start(run, init.g)
         if at_start is not None:
             return self._stopped(run, rows, 1, counts, marcher, at_start)
+        ends, steps = grid[1:], np.diff(grid)  # once, not per chunk (a chunk's march reads only its own)
         while done < n_steps:
             if done in restarts:  # kept for output: the row holds the state before the jump, as IDAS's
                 before_restart[done] = rows.states[done].copy()
                 rows.states[done] = self._restarted(run, rows.states[done], done)
             n = min(self.settings.chunk, min((r for r in restarts if r > done), default=n_steps) - done)
-            marcher(rows, grid[1:], np.diff(grid), done, n, init.p, init.l)
+            marcher(rows, ends, steps, done, n, init.p, init.l)
             counts["chunks"] += 1
             bad = None if scheme.linearised else self._first_unconverged(rows.worst, done, done + n)
             end = done + n if bad is None else bad
