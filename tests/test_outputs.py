@@ -177,6 +177,10 @@ def test_summary_json_is_valid_json_when_the_run_is_not_finite(tmp_path, capsys)
     summary = _strict_json((out / "summary.json").read_text())
     assert summary["status"] == "incomplete" and summary["termination"]["cause"] == "non-finite"
     assert summary["termination"]["value"] is None
+    # the steps it states are those whose rows trajectory.csv holds (the finite ones), not the march's
+    rows = len((out / "trajectory.csv").read_text().splitlines()) - 1
+    assert summary["steps"] == summary["stats"]["steps"] == rows - 1
+    assert summary["t_end"] < summary["termination"]["time"]
 
 
 def test_json_text_writes_non_finite_numbers_as_null():

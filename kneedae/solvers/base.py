@@ -329,8 +329,11 @@ class Solver(ABC):
         states = (march.q[:n], march.s[:n], march.N[:n], march.v[:n], march.a[:n])
         outputs = march.outputs[:n] if march.outputs is not None else self.outputs(run, *states)
         termination, events = self._termination(run, march, states, outputs)
+        stats = march.stats
         if termination is not None and termination.status is Status.FAILED and termination.cause == "non-finite":
             n = max(int(np.argmax(~np.all(np.isfinite(outputs), axis=1))), 1)
+            if stats.steps == march.rows - 1:  # the rows are the steps (a fixed step): count the finite ones
+                stats = dataclasses.replace(stats, steps=n - 1)
         extras = {k: (v[:n] if v is not None else None) for k, v in
                   (("load_work", march.load_work), ("friction_work", march.friction_work),
                    ("damping_work", march.damping_work))}
@@ -343,7 +346,7 @@ class Solver(ABC):
         return Solution(
             t=run.grid[:n], q=states[0][:n], s=states[1][:n], N=states[2][:n], v=states[3][:n], a=states[4][:n],
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
-            params=run.params, method=self.name, settings=settings, stats=march.stats,
+            params=run.params, method=self.name, settings=settings, stats=stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
             error_estimate=march.error_estimate, evaluator=functools.partial(self._evaluate, run.model),
             series={k: v[:n] for k, v in march.series.items()}, load_work=extras["load_work"],
