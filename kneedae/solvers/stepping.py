@@ -688,7 +688,7 @@ class SteppingSolver(Solver):
         at_start = self._terminal_at_start(run, init.g)
         event, failure, met = at_start, None, []
         stops = [d for d in model.discontinuities(run.params, run.t_end)]
-        h_min = smallest_step(run.t_end)
+        h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
         for stop in [*(d.time for d in stops), run.t_end]:
             t = float(times[-1][-1])
             while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
