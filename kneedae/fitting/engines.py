@@ -171,6 +171,9 @@ class EngineSpec:
     max_iter : int
     ipopt_options : dict
         IPOPT's extra options (``optimizer="ipopt"``).
+    tolerances : list of (rtol, atol) or None
+        Per experiment, the tolerances of the error-controlled run whose step sequence its grid is (None: a
+        fixed-step grid); empty: every grid fixed-step.
     """
 
     method: str
@@ -179,6 +182,7 @@ class EngineSpec:
     free: list[FreeParameter]
     max_iter: int
     ipopt_options: Mapping[str, Any] = field(default_factory=dict)
+    tolerances: list[tuple[float, float] | None] = field(default_factory=list)
 
     def build(self) -> Engine:
         """The optimiser (models from the default cache, compiled code from the disk cache)."""
@@ -192,6 +196,7 @@ class EngineSpec:
             problem = FitProblem(solver, get_model(params), params, self.free, grid, targets, self.max_iter,
                                  self.ipopt_options)
             return Ipopt(problem, self.free)
-        parts = [ExperimentResiduals(solver, get_model(params), params, targets, grid, self.free)
-                 for params, targets, grid in self.experiments]
+        tolerances = self.tolerances or [None] * len(self.experiments)
+        parts = [ExperimentResiduals(solver, get_model(params), params, targets, grid, self.free, tol)
+                 for (params, targets, grid), tol in zip(self.experiments, tolerances)]
         return TrustRegion(Residuals(parts), self.free, self.max_iter)

@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from ..api import get_model, load_parameters, simulate
+from ..api import get_model, load_parameters, make_solver, simulate
 from ..errors import FitError, ParameterError, SimulationError, TargetError
 from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution
-from ..solvers import time_grid
+from ..solvers import SteppingSolver, time_grid
 from .free import current_value, fittable_keys
 from .targets import Targets, checked_targets
 
@@ -50,7 +50,8 @@ class Experiment:
 
 @dataclass
 class Prepared:
-    """An experiment ready to fit: its case, model, checked samples, step grid and the run at the start."""
+    """An experiment ready to fit: its case, model, checked samples, step grid and the run at the start;
+    ``tolerances`` (rtol, atol) where the grid is the frozen step sequence of an error-controlled run."""
 
     name: str
     params: Parameters
@@ -58,6 +59,7 @@ class Prepared:
     targets: Targets
     grid: np.ndarray
     start_solution: Solution
+    tolerances: tuple[float, float] | None = None
 
 
 def case_parameters(params: Parameters | str | Path | None, overrides: Any) -> Parameters:
@@ -68,8 +70,10 @@ def case_parameters(params: Parameters | str | Path | None, overrides: Any) -> P
 
 
 def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
-            t_range: Sequence[float] | None, noise_std: Mapping[str, float] | None) -> Prepared:
-    """Check an experiment's samples against its model and run it once at the start values.
+            t_range: Sequence[float] | None, noise_std: Mapping[str, float] | None,
+            tolerances: tuple[float, float] | None = None) -> Prepared:
+    """Check an experiment's samples against its model and run it once at the start values (with
+    ``tolerances`` (rtol, atol): error-controlled, its step sequence frozen as the grid, :func:`frozen_grid`).
 
     Raises
     ------
@@ -90,11 +94,30 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
                                else f"experiment {index + 1}")
     grid = grid_for(params, targets)
     try:
+        if tolerances is not None:
+            start, nodes = frozen_grid(params, method, float(grid[-1]), tolerances)
+            return Prepared(name, params, model, targets, nodes, start, tolerances)
         start = simulate(params, t_end=float(grid[-1]), method=method)
     except SimulationError as err:
         where = "" if index == 0 else f" of experiment {name}"
         raise FitError(f"the start values{where} do not run: {err}", "start simulation failed") from None
     return Prepared(name, params, model, targets, start.t, start)
+
+
+def frozen_grid(params: Parameters, method: str, t_end: float, tolerances: tuple[float, float]
+                ) -> tuple[Solution, np.ndarray]:
+    """The error-controlled run of ``params`` to ``t_end`` at ``tolerances`` (rtol, atol) and its step nodes (the
+    model's declared discontinuities among them): the step sequence a fit with ``rtol`` marches on.
+
+    Raises
+    ------
+    SimulationError
+        The run stopped short.
+    """
+    solver = make_solver(method, rtol=tolerances[0], atol=tolerances[1])
+    assert isinstance(solver, SteppingSolver)
+    solution, nodes = solver.error_controlled_steps(get_model(params), params, t_end)
+    return solution, nodes[np.concatenate([[True], np.diff(nodes) > 0])]
 
 
 def grid_for(params: Parameters, targets: Targets) -> np.ndarray:

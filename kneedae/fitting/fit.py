@@ -13,6 +13,7 @@ the matching threshold (:func:`~.statistics.profile_threshold`) on the objective
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 import time
@@ -24,17 +25,18 @@ from typing import Any
 import numpy as np
 
 from ..api import DEFAULT_METHOD, make_solver
-from ..errors import FitError, OptionError, ParameterError
+from ..errors import FitError, OptionError, ParameterError, SimulationError
 from ..parameters import Parameters
 from ..progress import Progress
-from ..schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
+from ..schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
+from ..solvers.stepping import SteppingSettings
 from ..text import count
 from . import identifiability, lsq
-from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, bounds
-from .experiments import MAX_STEPS, Experiment, Prepared, case_parameters, check_shared, prepare
-from .free import FreeParameter, free_parameters
+from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, TrustRegion, bounds
+from .experiments import MAX_STEPS, Experiment, Prepared, case_parameters, check_shared, frozen_grid, prepare
+from .free import FreeParameter, free_parameters, with_values
 from .lsq import free_variables, gauss_newton_step
 from .profile import Profile, Side, profile_side
 from .report import assemble
@@ -60,6 +62,12 @@ class _Setup:
     experiments: list[Prepared]
     free: list[FreeParameter]
     warnings: list[str]
+    tolerances: tuple[float, float] | None = None
+
+    def spec(self, max_iter: int, ipopt_options: Mapping[str, Any] | None) -> EngineSpec:
+        """What builds the fit's optimiser on the experiments' grids."""
+        return EngineSpec(self.method, self.optimizer, [(e.params, e.targets, e.grid) for e in self.experiments],
+                          self.free, max_iter, dict(ipopt_options or {}), [e.tolerances for e in self.experiments])
 
     @property
     def observations(self) -> int:
@@ -121,6 +129,8 @@ def fit(
     what_would_help: bool = True,
     sample: bool = False,
     sampling: Mapping[str, Any] | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -188,6 +198,13 @@ def fit(
     sampling : mapping, optional
         The sampler's options: ``walkers``, ``steps`` (at most), ``prior`` (``"uniform"`` in the bounds or
         ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1).
+    rtol, atol : float, optional
+        Error-controlled steps, as :func:`~kneedae.simulate`'s (the same options, checked by the same
+        solver settings): each experiment's step sequence is taken from an error-controlled run at the start
+        values and frozen, and the fit marches on it (:func:`frozen_step_control`); after the fit the
+        frozen steps are checked at the fitted values and, where one fails the tolerance, frozen again
+        there and the fit solved once more (``settings["step_control"]``, fit.json's ``step_control``).
+        Trust-region optimizer only. Default: fixed steps of ``simulation.dt``.
 
     Returns
     -------
@@ -206,17 +223,25 @@ def fit(
     """
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
-    setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments)
+    tolerances = _tolerances(method, optimizer, rtol, atol)
+    setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments,
+                   tolerances)
     if sample:  # posterior sampling: its options checked before the fit runs
         from . import posterior
 
         posterior.check_options(dict(sampling or {}), setup.free)
-    spec = EngineSpec(method, optimizer, [(e.params, e.targets, e.grid) for e in setup.experiments], setup.free,
-                      max_iter, dict(ipopt_options or {}))
+    spec = setup.spec(max_iter, ipopt_options)
     engine = spec.build()
     deadline = time.perf_counter() + max_time
+    control: dict[str, Any] | None = None
+    if tolerances is not None:
+        with Runner(engine, spec, workers) as runner:
+            estimate = _estimate(runner, setup, starts, seed, deadline, progress, max_time)
+        setup, spec, engine, estimate, control = frozen_step_control(setup, spec, engine, estimate, max_iter,
+                                                                     ipopt_options, deadline, max_time)
     with Runner(engine, spec, workers) as runner:
-        estimate = _estimate(runner, setup, starts, seed, deadline, progress, max_time)
+        if tolerances is None:
+            estimate = _estimate(runner, setup, starts, seed, deadline, progress, max_time)
         se_u, covar = _covariance(engine, setup, estimate)
         profiles = _profiles(runner, setup, estimate, se_u, deadline, progress) if profile else {}
     solver = make_solver(setup.method)
@@ -225,6 +250,8 @@ def fit(
                                   estimate.reported, covar.sensitivity, covar.quantile, profiles, what_would_help)
     result = assemble(engine, setup, estimate, covar, profiles, told, time.perf_counter() - started)
     result.settings["seed"] = seed
+    if control is not None:
+        result.settings["step_control"] = control
     if t_range is not None:
         result.settings["t_range"] = [float(x) for x in t_range]
     if sample:
@@ -255,8 +282,21 @@ def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, wo
             raise OptionError(f"t_range = {t_range!r}: expected two finite times, the first below the second")
 
 
+def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[float, float] | None:
+    """``(rtol, atol)`` of a fit on error-controlled steps, checked by the solver's settings as simulate's are
+    (None: fixed steps)."""
+    if rtol is None and atol is None:
+        return None
+    solver = make_solver(method, rtol=rtol, atol=atol)  # the one check of the tolerances, simulate's
+    if optimizer == "ipopt":
+        raise OptionError("rtol applies to the trust-region optimizer; ipopt marches on fixed steps")
+    assert isinstance(solver.settings, SteppingSettings) and solver.settings.rtol is not None
+    return float(solver.settings.rtol), float(solver.settings.atol if solver.settings.atol is not None
+                                              else DEFAULT_ATOL)
+
+
 def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds, t_range, noise_std,
-           experiments: Sequence[Experiment]) -> _Setup:
+           experiments: Sequence[Experiment], tolerances: tuple[float, float] | None = None) -> _Setup:
     solver = make_solver(method)
     if not isinstance(solver, SteppingSolver):
         raise OptionError(no_differentiable_march(solver.name))
@@ -265,7 +305,8 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
     first = case_parameters(params, overrides)
     cases = [first] + [case_parameters(e.params, overrides) if e.params is not None else first for e in experiments]
     all_experiments = [Experiment(targets, params)] + list(experiments)
-    prepared = [prepare(e, p, i, method, t_range, noise_std) for i, (e, p) in enumerate(zip(all_experiments, cases))]
+    prepared = [prepare(e, p, i, method, t_range, noise_std, tolerances)
+                for i, (e, p) in enumerate(zip(all_experiments, cases))]
     columns = {c for e in prepared for c in e.targets.columns}
     for c, level in (noise_std or {}).items():
         if c not in columns:
@@ -278,7 +319,59 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
         raise ParameterError("free", "", "no parameter to fit")
     frees = free_parameters(first, model, keys, bounds)
     warnings = check_shared(prepared, keys, len(frees))
-    return _Setup(solver.name, optimizer, prepared, frees, warnings)
+    return _Setup(solver.name, optimizer, prepared, frees, warnings, tolerances)
+
+
+# --- frozen step sequences --------------------------------------------------------------------------
+
+
+def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimate: Estimate, max_iter: int,
+                        ipopt_options: Mapping[str, Any] | None, deadline: float, max_time: float
+                        ) -> tuple[_Setup, EngineSpec, Engine, Estimate, dict[str, Any]]:
+    """The frozen-grid rule of a fit with ``rtol``: check each experiment's frozen steps at the fitted point
+    with the controller's own test (every step's error measure at most 1, :func:`~kneedae.solvers.adaptive.
+    weighted_error`); where one fails, freeze the step sequence of an error-controlled run at the fitted
+    values instead and solve once more from the fitted point (its noise levels settled again). Once: the
+    measure after it is reported as it is (``step_error``), with a warning where it still exceeds 1.
+
+    Returns the setup, spec, engine and estimate to go on with, and fit.json's ``step_control``.
+    """
+    assert setup.tolerances is not None and isinstance(engine, TrustRegion)
+    before = [e.step_error(estimate.best.w) for e in engine.residuals.experiments]
+    refrozen = not all(x <= 1 for x in before)
+    if refrozen:
+        keys = [f.key for f in setup.free]
+        values = {k: f.value(wi) for k, f, wi in zip(keys, setup.free, estimate.best.w)}
+        experiments = []
+        for e in setup.experiments:
+            try:
+                _, nodes = frozen_grid(with_values(e.params, values), setup.method, float(e.grid[-1]),
+                                       setup.tolerances)
+            except SimulationError as err:
+                raise FitError(f"the fitted values ({e.name}) do not give an error-controlled run to freeze its steps "
+                               f"again: {err}", estimate.best.status, estimate.best.iterations) from None
+            experiments.append(dataclasses.replace(e, grid=nodes))
+        setup = dataclasses.replace(setup, experiments=experiments)
+        spec = setup.spec(max_iter, ipopt_options)
+        engine = spec.build()
+        again = engine.solve(estimate.best.w, estimate.sigmas, deadline)
+        if not again.usable:
+            _failed(again, max_time, setup.optimizer)
+        best, sigmas, reported, solves, iterations = _settle(engine, setup, again, estimate.sigmas, deadline, max_time)
+        estimate = dataclasses.replace(estimate, best=best, sigmas=sigmas, reported=reported,
+                                       solves=estimate.solves + solves, iterations=estimate.iterations + iterations)
+    assert isinstance(engine, TrustRegion)
+    after = [e.step_error(estimate.best.w) for e in engine.residuals.experiments] if refrozen else before
+    if not all(x <= 1 for x in after):
+        worst = max(after)
+        setup.warnings.append(f"the frozen steps' error measure at the fitted point is {worst:.3g} (above 1: a step "
+                              f"there fails the error test of rtol {setup.tolerances[0]:g}); a tighter rtol freezes "
+                              "finer steps")
+    control = {"rtol": setup.tolerances[0], "atol": setup.tolerances[1],
+               "steps": [len(e.grid) - 1 for e in setup.experiments],
+               "refrozen": refrozen, "step_error_before": [float(x) for x in before],
+               "step_error": [float(x) for x in after]}
+    return setup, spec, engine, estimate, control
 
 
 # --- solving ---------------------------------------------------------------------------------------

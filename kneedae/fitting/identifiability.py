@@ -221,7 +221,10 @@ def _fisher(S: np.ndarray) -> np.ndarray:
 def _sensitivity(solver: SteppingSolver, e: Prepared, targets: Targets, grid: np.ndarray, free: list[FreeParameter],
                  w: np.ndarray, sigma: np.ndarray, params: Any = None) -> np.ndarray | None:
     """The weighted sensitivity of ``targets``' columns at ``w`` (None where the run cannot be evaluated)."""
-    residuals = ExperimentResiduals(solver, e.model, params if params is not None else e.params, targets, grid, free)
+    # The experiment's own grid keeps its step control; another (a longer window's) is a fixed-step grid.
+    tolerances = e.tolerances if grid is e.grid else None
+    residuals = ExperimentResiduals(solver, e.model, params if params is not None else e.params, targets, grid, free,
+                                    tolerances)
     curves = residuals.curves(w)
     if curves is None:
         return None
@@ -364,7 +367,7 @@ def _what_would_help(out: IdentifiabilityReport, solver: SteppingSolver, experim
 def _probe(solver: SteppingSolver, e: Prepared, targets: Targets, free: list[FreeParameter],
            w: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """A candidate column's unweighted sensitivity (m, k) and values (m,) at ``w``, None where it cannot be had."""
-    curves = ExperimentResiduals(solver, e.model, e.params, targets, e.grid, free).curves(w)
+    curves = ExperimentResiduals(solver, e.model, e.params, targets, e.grid, free, e.tolerances).curves(w)
     return None if curves is None else (curves.dy[:, 0, :], curves.y[:, 0])
 
 

@@ -77,7 +77,7 @@ def _settings(setup: _Setup, engine: Engine, covar: Covariance, estimate: Estima
 
 def _experiment(e: Any, keys: list[str], values: np.ndarray, fitted: np.ndarray, sigma: np.ndarray,
                 best: Any, method: str) -> ExperimentFit:
-    params, solution = _fitted_case(e.params, e.model, keys, values, best, e.name, method)
+    params, solution = _fitted_case(e.params, e.model, keys, values, best, e.name, method, e.tolerances)
     targets = e.targets
     present = targets.present
     forward = sample(solution, targets.t, targets.columns)  # the forward run must reproduce the fit's curves
@@ -92,14 +92,16 @@ def _experiment(e: Any, keys: list[str], values: np.ndarray, fitted: np.ndarray,
 
 
 def _fitted_case(start: Parameters, model: Any, keys: list[str], values: np.ndarray, best: Any,
-                 name: str, method: str) -> tuple[Parameters, Solution]:
+                 name: str, method: str, tolerances: tuple[float, float] | None = None) -> tuple[Parameters, Solution]:
     try:
         fitted = with_values(start, dict(zip(keys, values)))
     except ParameterError as err:  # a bound outside the valid range would end here
         raise FitError(f"the best fit is not a valid parameter set: {err}", best.status, best.iterations) from None
     try:
         model.initial_pose(fitted)
-        return fitted, simulate(fitted, method=method)
+        # A fit on a frozen step sequence is checked against an error-controlled run at the fitted values.
+        options = {} if tolerances is None else {"rtol": tolerances[0], "atol": tolerances[1]}
+        return fitted, simulate(fitted, method=method, **options)
     except (ParameterError, SimulationError) as err:
         raise FitError(f"the fitted parameters do not give a complete run ({name}): {err}", best.status,
                        best.iterations) from None

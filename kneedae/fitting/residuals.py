@@ -17,6 +17,7 @@ numbers as inputs, so a new targets file, a new parameter file or a new start us
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -27,7 +28,7 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
 from ..solvers.base import load_jumps, with_breaks
-from ..solvers.sensitivity import HEAD
+from ..solvers.sensitivity import HEAD, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE
 from .targets import Targets
@@ -66,11 +67,15 @@ class ExperimentResiduals:
         The step grid of its horizon.
     free : list of FreeParameter
         The free parameters, shared by every experiment.
+    tolerances : (rtol, atol), optional
+        ``grid`` is the frozen step sequence of an error-controlled run at these tolerances: the march steps
+        as that run's accepted steps did (:mod:`~kneedae.solvers.sensitivity`) and measures its steps' errors.
     """
 
     def __init__(self, solver: SteppingSolver, model: KneeModel, params: Parameters, targets: Targets,
-                 grid: np.ndarray, free: list[FreeParameter]):
+                 grid: np.ndarray, free: list[FreeParameter], tolerances: tuple[float, float] | None = None):
         self.solver, self.model, self.targets, self.free = solver, model, targets, free
+        self.tolerances = tolerances
         self.tolerance = solver.settings.abstol
         n_p = len(model.parameter_keys)
         strains, forces, by_force = model.slack_inputs(params)
@@ -85,7 +90,7 @@ class ExperimentResiduals:
             self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
             self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
-        self.marcher = solver.sensitivity_marcher(model, len(free))
+        self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
         self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
                                       lambda: Sampler(solver, model, len(free)))
         steps = np.diff(self.nodes)
@@ -101,9 +106,15 @@ class ExperimentResiduals:
             theta[j], seeds[j, i] = f.value(w[i]), f.derivative(w[i])
         return theta, seeds
 
-    def curves(self, w: np.ndarray) -> Curves | None:
-        """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
-        pose or of the march did not converge, or a value is not finite."""
+    def step_error(self, w: np.ndarray) -> float:
+        """On a frozen step sequence, the largest step's error measure at ``w`` (at most 1: every step passes
+        the error test of the controller that took them, :func:`~kneedae.solvers.adaptive.weighted_error`);
+        NaN on a fixed grid or where the march cannot be run."""
+        marched = self._march(w)
+        return math.nan if marched is None else marched[0].step_error
+
+    def _march(self, w: np.ndarray) -> tuple[SensitivityRun, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The march with sensitivities at ``w``, with ``p``, ``dp``, ``l`` and the case's derivatives."""
         theta, seeds = self.theta(w)
         init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
         init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
@@ -111,9 +122,19 @@ class ExperimentResiduals:
             return None
         d_case = jac @ seeds  # (12 + n_l, k)
         p, dp = theta[:self.n_p], seeds[:self.n_p]
-        run = self.marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T)
+        run = self.marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T,
+                           self.tolerances)
         if not run.worst <= self.tolerance:
             return None
+        return run, p, dp, l, d_case
+
+    def curves(self, w: np.ndarray) -> Curves | None:
+        """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
+        pose or of the march did not converge, or a value is not finite."""
+        marched = self._march(w)
+        if marched is None:
+            return None
+        run, p, dp, l, d_case = marched  # noqa: E741
         observed = [self._observed(x) for x in (run.leaving, run.arriving, run.d_leaving, run.d_arriving)]
         lo, hi = self.rows, self.rows + 1
         y, dy = self.sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],

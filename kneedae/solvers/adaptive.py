@@ -62,6 +62,25 @@ def smallest_step(t_end: float) -> float:
     return min(MIN_STEP_FRACTION * t_end, FIRST_STEP / 10)
 
 
+def weighted_error(scheme, x, x_new, h, rtol, atol, abstol):
+    """The controller's measure of a step of h from ``x`` (the state it stepped from) to ``x_new``: the local
+    error estimate over its share of the tolerance (the module docstring's ``err``); a step passes at ``err <= 1``."""
+    e = scheme.local_error(x, x_new, h)
+    q_n, q = x[0:3], x_new[0:3]
+    weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h / T_UNIT
+    # The Newton tolerance (metres, radians) is the estimate's noise floor: a estimated from q solved to abstol
+    # carries abstol / h^2, so e carries about abstol at any h. What lies within it is not error that a smaller
+    # step would remove.
+    return ca.mmax(ca.fmax(ca.fabs(e) - NOISE * abstol, 0) / weight)
+
+
+def stepped_from(scheme, x_made, restarted, h, h_x):
+    """The state a step of h starts from, given ``x_made`` (made by a step of ``h_x``) and ``restarted`` (it with
+    the index-1 accelerations and N): a change of h restarts from consistent accelerations, so the period-2h
+    mode is not fed."""
+    return ca.if_else(h == h_x, x_made, scheme.changed_step(x_made, restarted, h / h_x))
+
+
 def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Function:
     """``(c, t_stop, p, l, tol) -> (c', accepted, err, h, worst, g)``: one controlled attempt.
 
@@ -81,21 +100,14 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     done = remaining <= 1e-13 * ca.fmax(1.0, ca.fabs(t_stop))
     h_try = ca.if_else(remaining <= 1.1 * h, remaining, ca.if_else(remaining < 2 * h, remaining / 2, h))
     h_use = ca.if_else(done, h, h_try)
-    # A change of h restarts from consistent accelerations: the period-2h mode is not fed.
-    x = ca.if_else(h_use == h_x, x_made, scheme.changed_step(x_made, restart(x_made, t, h_use, p, l), h_use / h_x))
+    x = stepped_from(scheme, x_made, restart(x_made, t, h_use, p, l), h_use, h_x)
     x_new, worst, _ = step(x, t + h_use, h_use, p, l)
     # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
     model = scheme.model
     q1, s1, v1 = x_new[0:3], x_new[3:5], x_new[6:9]
     _, _, N1 = model.accelerations(q1, s1, v1, model.contact_rates(q1, s1, v1, p), t + h_use, p, l, 0)
     g = model.event_indicators(q1, s1, N1, p)
-    e = scheme.local_error(x, x_new, h_use)
-    q_n, q = x[0:3], x_new[0:3]
-    weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h_use / T_UNIT
-    # The Newton tolerance (metres, radians) is the estimate's noise floor: a estimated from q solved to abstol
-    # carries abstol / h^2, so e carries about abstol at any h. What lies within it is not error that a smaller
-    # step would remove.
-    err = ca.mmax(ca.fmax(ca.fabs(e) - NOISE * abstol, 0) / weight)
+    err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))
     factor = ca.if_else(converged, ca.fmin(GROW, ca.fmax(SHRINK, SAFETY * ca.power(ca.fmax(err, 1e-12), -0.5))),

@@ -162,6 +162,7 @@ class March:
     series: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[Located] = field(default_factory=list)  # the non-terminal events met on the way, in time order
     error_estimate: Any = None  # the run's estimate of its own error (kneedae.solvers.accuracy.ErrorEstimate)
+    nodes: np.ndarray | None = None  # an error-controlled march's accepted step nodes (times), where it has them
 
     def on_rows(self, keep: np.ndarray) -> March:
         """This march on the output rows ``keep`` of its nodes (a march on more nodes than the grid)."""

@@ -7,6 +7,11 @@ are seeds of the initial values and of the parameters ``p`` and ``l``, given at 
 compiled march serves any choice of free parameters of the same number. The steps run as
 ``mapaccum`` pieces of :data:`~kneedae.codegen.SIZES` steps, compiled through the model's
 :class:`~kneedae.codegen.Libraries` (cached on disk) or on CasADi's virtual machine, as the plain march.
+
+On a frozen step sequence (``frozen=True``: the nodes an error-controlled run took, :mod:`.adaptive`) each
+step is the controller's accepted attempt: after a change of h the method starts again from consistent
+accelerations as the controlled run did (:func:`~.adaptive.stepped_from`), and each step's error measure
+(:func:`~.adaptive.weighted_error`, at most 1 where the controller would accept the step) comes with it.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from .. import codegen
 from ..model import KneeModel
+from .adaptive import stepped_from, weighted_error
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
@@ -41,6 +47,9 @@ class SensitivityRun:
     worst : float
         The largest scaled step residual (NaN when one is not a number); a converged march keeps it
         within the solver's ``abstol``.
+    step_error : float
+        On a frozen step sequence, the largest step's error measure (:func:`~.adaptive.weighted_error`:
+        at most 1 where every step passes the controller's test); NaN otherwise.
     """
 
     leaving: np.ndarray
@@ -48,6 +57,7 @@ class SensitivityRun:
     d_leaving: np.ndarray
     d_arriving: np.ndarray
     worst: float
+    step_error: float = float("nan")
 
 
 class SensitivityMarcher:
@@ -60,10 +70,13 @@ class SensitivityMarcher:
     model : KneeModel
     directions : int
         The number ``k`` of directional derivatives carried.
+    frozen : bool, default False
+        March a frozen step sequence of an error-controlled run (see the module docstring); the call then
+        takes the tolerances.
     """
 
-    def __init__(self, solver: SteppingSolver, model: KneeModel, directions: int):
-        self.k = int(directions)
+    def __init__(self, solver: SteppingSolver, model: KneeModel, directions: int, frozen: bool = False):
+        self.k, self.frozen = int(directions), bool(frozen)
         scheme = solver.scheme(model)
         step = solver._step(model)
         ss, n_p, n_l = scheme.state_size, len(model.parameter_keys), len(model.ligaments)
@@ -72,11 +85,20 @@ class SensitivityMarcher:
         x, dx = ca.MX.sym("x", ss), ca.MX.sym("dx", ss, k)
         t, h = ca.MX.sym("t"), ca.MX.sym("h")
         p, dp, l, dl = ca.MX.sym("p", n_p), ca.MX.sym("dp", n_p, k), ca.MX.sym("l", n_l), ca.MX.sym("dl", n_l, k)  # noqa: E741
-        x1, worst, g = step(x, t, h, p, l)
-        zero = ca.MX.zeros(1, k)
-        dx1 = step.forward(k)(x, t, h, p, l, x1, worst, g, dx, zero, zero, dp, dl)[0]
-        sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl], [x1, dx1, worst])
         restart = solver.restart_function(model)
+        zero = ca.MX.zeros(1, k)
+        if self.frozen:
+            h_x, tol = ca.MX.sym("h_x"), ca.MX.sym("tol", 2)
+            x_in = stepped_from(scheme, x, restart(x, t - h, h, p, l), h, h_x)
+            dx_in = ca.jtimes(x_in, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))
+            x1, worst, g = step(x_in, t, h, p, l)
+            dx1 = step.forward(k)(x_in, t, h, p, l, x1, worst, g, dx_in, zero, zero, dp, dl)[0]
+            err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol)
+            sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl, h_x, tol], [x1, dx1, worst, err])
+        else:
+            x1, worst, g = step(x, t, h, p, l)
+            dx1 = step.forward(k)(x, t, h, p, l, x1, worst, g, dx, zero, zero, dp, dl)[0]
+            sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl], [x1, dx1, worst])
         x_r = restart(x, t, h, p, l)
         self._restart = ca.Function("sensitivity_restart", [x, dx, t, h, p, dp, l, dl],
                                     [x_r, ca.jtimes(x_r, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))])
@@ -84,7 +106,7 @@ class SensitivityMarcher:
         x0 = solver.start_symbolic(scheme, scheme.start(init[0:3], init[3:5], init[5], init[6:9], init[9:12]), h, p, l)
         self._start = ca.Function("sensitivity_start", [init, d_init, h, p, dp, l, dl],
                                   [x0, ca.jtimes(x0, ca.vertcat(init, p, l), ca.vertcat(d_init, dp, dl))])
-        label = f"{solver.name.replace('-', '_')}_sensitivity_{k}"
+        label = f"{solver.name.replace('-', '_')}_sensitivity{'_frozen' if self.frozen else ''}_{k}"
         marches = [self._piece(sens_step, label, size) for size in codegen.SIZES]
         built = model.libraries.build(label, marches) if solver.settings.compiled else None
         self.compiled = built is not None
@@ -94,16 +116,17 @@ class SensitivityMarcher:
 
     @staticmethod
     def _piece(sens_step: ca.Function, label: str, size: int) -> ca.Function:
-        names = ["x0", "dx0", "t", "h", "p", "dp", "l", "dl"]
-        args = [ca.MX.sym(n, sens_step.size1_in(i), sens_step.size2_in(i) * (size if n in ("t", "h") else 1))
+        names = ["x0", "dx0", "t", "h", "p", "dp", "l", "dl", "h_x", "tol"][:sens_step.n_in()]
+        mapped = ("t", "h", "h_x")
+        args = [ca.MX.sym(n, sens_step.size1_in(i), sens_step.size2_in(i) * (size if n in mapped else 1))
                 for i, n in enumerate(names)]
-        x0, dx0, t, h, p, dp, l, dl = args  # noqa: E741
-        X, DX, W = sens_step.mapaccum(f"{label}_accum_{size}", size, [0, 1], [0, 1])(
-            x0, dx0, t, h, ca.repmat(p, 1, size), ca.repmat(dp, 1, size), ca.repmat(l, 1, size), ca.repmat(dl, 1, size))
-        return ca.Function(f"{label}_march_{size}", args, [X, DX, W])
+        inputs = [a if n in mapped or n in ("x0", "dx0") else ca.repmat(a, 1, size) for n, a in zip(names, args)]
+        outs = sens_step.mapaccum(f"{label}_accum_{size}", size, [0, 1], [0, 1])(*inputs)
+        return ca.Function(f"{label}_march_{size}", args, list(outs))
 
     def __call__(self, init: np.ndarray, d_init: np.ndarray, grid: np.ndarray, restarts: tuple[int, ...],
-                 p: np.ndarray, dp: np.ndarray, l: np.ndarray, dl: np.ndarray) -> SensitivityRun:  # noqa: E741
+                 p: np.ndarray, dp: np.ndarray, l: np.ndarray, dl: np.ndarray,  # noqa: E741
+                 tolerances: tuple[float, float] | None = None) -> SensitivityRun:
         """March from the consistent initial values over ``grid``.
 
         Parameters
@@ -120,6 +143,8 @@ class SensitivityMarcher:
             The parameter vector and reference lengths.
         dp, dl : (k, n_p) and (k, n_l) arrays
             Their derivatives along each direction.
+        tolerances : (rtol, atol), optional
+            A frozen march's tolerances (those of the error-controlled run that took its steps).
 
         Returns
         -------
@@ -128,7 +153,15 @@ class SensitivityMarcher:
         n, k, ss = len(grid) - 1, self.k, self.state_size
         t, h = np.ascontiguousarray(grid[1:], dtype=float), np.ascontiguousarray(np.diff(grid), dtype=float)
         args = [np.ascontiguousarray(a, dtype=float) for a in (p, dp, l, dl)]
-        states, sens, worst = np.empty((n + 1, ss)), np.empty((n + 1, k, ss)), np.empty(n)
+        states, sens, worst, err = np.empty((n + 1, ss)), np.empty((n + 1, k, ss)), np.empty(n), np.full(n, np.nan)
+        extra: list[np.ndarray] = []
+        if self.frozen:
+            if tolerances is None:
+                raise ValueError("a frozen march needs the tolerances of the run that took its steps")
+            h_x = np.concatenate([h[:1], h[:-1]])  # the step that made each step's start
+            restarted = [r for r in restarts if 0 < r < n]
+            h_x[restarted] = h[restarted]  # started again there: no change of h to make up for
+            extra = [np.ascontiguousarray(h_x), np.ascontiguousarray(tolerances, dtype=float)]
         x0, dx0 = self._start(init, np.asarray(d_init, dtype=float).T, float(h[0]), args[0], args[1].T, args[2],
                               args[3].T)
         states[0], sens[0] = np.array(x0).ravel(), np.array(dx0).T
@@ -140,28 +173,36 @@ class SensitivityMarcher:
                                         args[1].T, args[2], args[3].T)
                 leaving_rows[first] = (np.array(xr).ravel(), np.array(dxr).T)
             x_start, dx_start = leaving_rows.get(first, (states[first], sens[first]))
-            self._march(x_start, dx_start, states, sens, worst, t, h, first, stop - first, args)
+            self._march(x_start, dx_start, states, sens, worst, err, t, h, first, stop - first, args, extra)
             first = stop
         leaving, d_leaving = states.copy(), sens.copy()
         for row, (x, dx) in leaving_rows.items():
             leaving[row], d_leaving[row] = x, dx
         bad = not np.all(np.isfinite(worst))
+        step_error = float(np.max(err, initial=0.0)) if self.frozen else float("nan")
         return SensitivityRun(leaving[:, :HEAD], states[:, :HEAD], d_leaving[:, :, :HEAD], sens[:, :, :HEAD],
-                              float("nan") if bad else float(np.max(worst, initial=0.0)))
+                              float("nan") if bad else float(np.max(worst, initial=0.0)), step_error)
 
     def _march(self, x0: np.ndarray, dx0: np.ndarray, states: np.ndarray, sens: np.ndarray, worst: np.ndarray,
-               t: np.ndarray, h: np.ndarray, first: int, n: int, args: list[np.ndarray]) -> None:
-        """Steps ``first`` to ``first + n`` from ``(x0, dx0)``, in place, by pieces."""
+               err: np.ndarray, t: np.ndarray, h: np.ndarray, first: int, n: int, args: list[np.ndarray],
+               extra: list[np.ndarray]) -> None:
+        """Steps ``first`` to ``first + n`` from ``(x0, dx0)``, in place, by pieces (``extra``: a frozen march's
+        ``h_x`` over the whole grid and its tolerances)."""
         x, dx = np.ascontiguousarray(x0), np.ascontiguousarray(dx0)
         for start, size in codegen.pieces(n):
             i = first + start
+            more = [extra[0][i:i + size], extra[1]] if self.frozen else []
             if self.compiled:
-                self._evaluators[size]([x, dx, t[i:i + size], h[i:i + size], *args],
-                                       [states[i + 1:i + size + 1], sens[i + 1:i + size + 1], worst[i:i + size]])
+                outs = [states[i + 1:i + size + 1], sens[i + 1:i + size + 1], worst[i:i + size]]
+                self._evaluators[size]([x, dx, t[i:i + size], h[i:i + size], *args, *more],
+                                       outs + ([err[i:i + size]] if self.frozen else []))
             else:
-                X, DX, W = self._functions[size](x, dx.T, t[None, i:i + size], h[None, i:i + size], args[0],
-                                                 args[1].T, args[2], args[3].T)
-                states[i + 1:i + size + 1] = np.array(X).T
-                sens[i + 1:i + size + 1] = np.array(DX).T.reshape(size, self.k, self.state_size)
-                worst[i:i + size] = np.array(W).ravel()
+                vm_more = [more[0][None, :], more[1]] if more else []
+                res = self._functions[size](x, dx.T, t[None, i:i + size], h[None, i:i + size], args[0],
+                                            args[1].T, args[2], args[3].T, *vm_more)
+                states[i + 1:i + size + 1] = np.array(res[0]).T
+                sens[i + 1:i + size + 1] = np.array(res[1]).T.reshape(size, self.k, self.state_size)
+                worst[i:i + size] = np.array(res[2]).ravel()
+                if self.frozen:
+                    err[i:i + size] = np.array(res[3]).ravel()
             x, dx = states[i + size], sens[i + size]

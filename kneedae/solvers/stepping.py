@@ -803,7 +803,7 @@ class SteppingSolver(Solver):
         if event is None and failure is None and not self.scheme(model).linearised:
             suspect = self_check(hi[:, 5], amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
         return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
-                     events=sorted(met, key=lambda e: e.time))
+                     events=sorted(met, key=lambda e: e.time), nodes=node_t)
 
     def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""
@@ -995,14 +995,37 @@ class SteppingSolver(Solver):
 
     # --- the differentiable march (for fitting) --------------------------------------------------
 
-    def sensitivity_marcher(self, model: KneeModel, directions: int) -> SensitivityMarcher:
+    def error_controlled_steps(self, model: KneeModel, params: Parameters, t_end: float) -> tuple[Solution, np.ndarray]:
+        """An error-controlled run of ``params`` to ``t_end`` and the nodes of its accepted steps (landing on the
+        model's declared discontinuities): the step sequence a fit freezes.
+
+        Raises
+        ------
+        OptionError
+            The solver's steps are not error-controlled (no ``rtol``).
+        SimulationError
+            The run stopped short (an event or a failure).
+        """
+        if not self.settings.adaptive:
+            raise OptionError(f"{self.name}: a step sequence of error-controlled steps needs rtol")
+        start = time.perf_counter()
+        run = self.prepare(model, params, t_end)
+        march = self.march(run)
+        sol = self._solution(run, march, start)
+        if sol.termination is not None:
+            raise sol.termination.error(sol)
+        assert march.nodes is not None
+        return sol, march.nodes
+
+    def sensitivity_marcher(self, model: KneeModel, directions: int, frozen: bool = False) -> SensitivityMarcher:
         """This method's march with the forward sensitivities of its states in ``directions`` directions
-        of the initial values and parameters (:mod:`kneedae.solvers.sensitivity`), built once per model."""
+        of the initial values and parameters (:mod:`kneedae.solvers.sensitivity`; ``frozen``: on the frozen
+        step sequence of an error-controlled run), built once per model."""
         from .sensitivity import SensitivityMarcher
 
         key = ("sensitivity", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled,
-               int(directions))
-        return model.artifact(key, lambda: SensitivityMarcher(self, model, directions))
+               int(directions), bool(frozen))
+        return model.artifact(key, lambda: SensitivityMarcher(self, model, directions, frozen))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
                                restarts: tuple[int, ...] = ()) -> ca.Function:
