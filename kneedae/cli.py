@@ -28,7 +28,7 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS, TOLERANCE_RANGE
+from .schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS, TOLERANCE_RANGE
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -327,6 +327,14 @@ def _time_options(parser: Any) -> None:
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
 
 
+def _tolerance_options(parser: Any, rtol_help: str) -> None:
+    """``--rtol`` and ``--atol``, of simulate and fit: one type, checked again by the solver's settings."""
+    parser.add_argument("--rtol", type=_tolerance, metavar="R", help=rtol_help)
+    parser.add_argument("--atol", type=_tolerance, metavar="A",
+                        help=f"absolute tolerance (m, rad; IDAS: and their rates), with --rtol (default "
+                             f"{DEFAULT_ATOL:g})")
+
+
 def _simulate_parser(sub: Any) -> None:
     sim = _command(sub, "simulate", cmd_simulate)
     _time_options(sim)
@@ -340,12 +348,9 @@ def _simulate_parser(sub: Any) -> None:
                           "1 is Newmark's undamped step)")
     sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
                      help="hht: alpha in [-1/3, 0] (default -0.2; 0 is Newmark's undamped step)")
-    sim.add_argument("--rtol", type=_tolerance, metavar="R",
-                     help="relative tolerance, in [1e-14, 1), for every method: the one-step methods then take "
-                          "error-controlled steps (--dt is the output step), IDAS its own (default: fixed steps of "
-                          "--dt for the one-step methods, 1e-8 for IDAS); see docs/integrators.md")
-    sim.add_argument("--atol", type=_tolerance, metavar="A",
-                     help="absolute tolerance (m, rad; IDAS: and their rates), with --rtol (default 1e-10)")
+    _tolerance_options(sim, "relative tolerance, in [1e-14, 1), for every method: the one-step methods then take "
+                            "error-controlled steps (--dt is the output step), IDAS its own (default: fixed steps of "
+                            "--dt for the one-step methods, 1e-8 for IDAS); see docs/integrators.md")
     _out_option(sim)
     sim.add_argument("--columns", type=_column_groups, default=(), metavar="GROUP,...",
                      help="further columns of trajectory.csv: velocities (vx0, vy0, valpha), energies (kinetic, "
@@ -403,6 +408,9 @@ def _fit_parser(sub: Any) -> None:
                           "ligaments.MC.stiffness,friction.mu")
     fit.add_argument("--method", choices=("generalized-alpha", "hht", "newmark"), default=DEFAULT_METHOD,
                      help=f"the one-step method whose solution is fitted (default {DEFAULT_METHOD})")
+    _tolerance_options(fit, "relative tolerance, in [1e-14, 1): error-controlled steps, as kneedae simulate --rtol's, "
+                            "taken at the start values and frozen for the fit, checked again at the fitted values "
+                            "(fit.json's step_control; see docs/fitting.md); default: fixed steps of simulation.dt")
     fit.add_argument("--experiment", action="append", default=[], type=_experiment, metavar="TARGETS.csv[:PARAMS]",
                      help="another experiment fitted together with TARGETS.csv (repeatable): its targets and its own "
                           "parameter file (merged onto the preset, then --set; default --config's); the free "
@@ -858,7 +866,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
-                                                       "prior": args.prior, "prior_sd": args.prior_sd})
+                                                       "prior": args.prior, "prior_sd": args.prior_sd},
+                         rtol=args.rtol, atol=args.atol)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
             stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]

@@ -317,6 +317,9 @@ class FitResult:
             "forward_check_max_difference": self.forward_difference,
             "targets": self.targets.source,
             "settings": self.settings,
+            # the step control of a fit on error-controlled steps (kneedae.fitting.fit's frozen-grid rule); None:
+            # fixed steps of settings.dt
+            "step_control": self.settings.get("step_control"),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "start_parameters_digest": parameters_digest(self.start_params.data),
