@@ -91,8 +91,9 @@ class ExperimentResiduals:
             self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
         self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
-        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
-                                      lambda: Sampler(solver, model, len(free)))
+        consistent = tolerances is not None  # read as the error-controlled run reads its steps
+        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled),
+                                       consistent), lambda: Sampler(solver, model, len(free), consistent))
         steps = np.diff(self.nodes)
         row = np.clip(np.searchsorted(self.nodes, targets.t, side="right") - 1, 0, len(steps) - 1)
         self.rows, self.tau, self.h = row, targets.t - self.nodes[row], steps[row]
@@ -159,10 +160,11 @@ class Sampler:
     """The model's outputs at sample times on the solver's interpolant, with derivatives along k directions.
 
     Mapped over the samples and compiled (sizes :data:`~kneedae.codegen.SIZES`), or on CasADi's virtual
-    machine.
+    machine. ``consistent``: the states inside a step as an error-controlled run reads them
+    (:meth:`~kneedae.solvers.SteppingSolver.consistent_state`: N and a of the index-1 system there).
     """
 
-    def __init__(self, solver: SteppingSolver, model: KneeModel, k: int):
+    def __init__(self, solver: SteppingSolver, model: KneeModel, k: int, consistent: bool = False):
         n_p, n_l, self.k = len(model.parameter_keys), len(model.ligaments), k
         self.n_out = model.outputs.size1_out(0)
         e_lo, e_hi, de_lo, de_hi = (ca.SX.sym(n, HEAD * m) for n, m in (("e_lo", 1), ("e_hi", 1), ("de_lo", k),
@@ -173,13 +175,16 @@ class Sampler:
         def split(e):
             return e[0:3], e[3:5], e[5], e[6:9], e[9:12]
 
-        q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
+        if consistent:
+            q, s, N, v, _ = solver.consistent_state(model)(*split(e_lo), *split(e_hi), tau, h, t - tau, p, l)
+        else:
+            q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
         y = model.outputs(q, s, N, v, t, p, l)
         seeds = ca.vertcat(*(ca.reshape(x, -1, k) for x in (de_lo, de_hi, dp, dl)))
         dy = ca.jtimes(y, ca.vertcat(e_lo, e_hi, p, l), seeds)
         self.function = ca.Function("fit_sample", [e_lo, e_hi, de_lo, de_hi, tau, h, t, p, dp, l, dl],
                                     [ca.vertcat(y, ca.vec(dy))])
-        label = f"fit_sample_{k}"
+        label = f"fit_sample{'_consistent' if consistent else ''}_{k}"
         built = model.libraries.build(label, codegen.mapped_functions(self.function, label, 4)) \
             if solver.settings.compiled else None
         self._compiled = codegen.chunked_map(built, label) if built is not None else None
