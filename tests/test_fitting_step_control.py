@@ -120,7 +120,8 @@ def test_cli_fit_records_its_step_control(paper, virtual_machine, tmp_path, caps
     truth = kd.simulate(paper.updated({**SHORT, "ligaments.MC.stiffness": 1.8e7}), rtol=RTOL)
     data = _data(truth, TIMES, ["force_MC"])
     targets = tmp_path / "targets.csv"
-    targets.write_text("t,force_MC\n" + "".join(f"{float(t)!r},{float(v)!r}\n" for t, v in zip(data["t"], data["force_MC"])))
+    rows = "".join(f"{float(t)!r},{float(v)!r}\n" for t, v in zip(data["t"], data["force_MC"]))
+    targets.write_text("t,force_MC\n" + rows)
     out = tmp_path / "fit"
     assert cli.main(["fit", str(targets), "--set", "simulation.t_end=0.04", "--free", "ligaments.MC.stiffness",
                      "--rtol", str(RTOL), "--no-plots", "--out", str(out)]) == 0

@@ -97,8 +97,8 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
         if tolerances is not None:
             start, nodes = frozen_grid(params, method, float(grid[-1]), tolerances)
             if len(nodes) - 1 > MAX_STEPS:
-                raise OptionError(f"rtol = {tolerances[0]!r}: the fit's horizon to t = {float(targets.t[-1]):g} s takes "
-                                  f"{len(nodes) - 1:,} error-controlled steps, more than the limit of a fit "
+                raise OptionError(f"rtol = {tolerances[0]!r}: the fit's horizon to t = {float(targets.t[-1]):g} s "
+                                  f"takes {len(nodes) - 1:,} error-controlled steps, more than the limit of a fit "
                                   f"({MAX_STEPS:,}: its derivatives take about 10 kB a step)")
             return Prepared(name, params, model, targets, nodes, start, tolerances)
         start = simulate(params, t_end=float(grid[-1]), method=method)

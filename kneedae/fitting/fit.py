@@ -336,7 +336,8 @@ def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimat
 
     Returns the setup, spec, engine and estimate to go on with, and fit.json's ``step_control``.
     """
-    assert setup.tolerances is not None and isinstance(engine, TrustRegion)
+    tolerances = setup.tolerances
+    assert tolerances is not None and isinstance(engine, TrustRegion)
     before = [e.step_error(estimate.best.w) for e in engine.residuals.experiments]
     refrozen = not all(x <= 1 for x in before)
     if refrozen:
@@ -346,7 +347,7 @@ def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimat
         for e in setup.experiments:
             try:
                 _, nodes = frozen_grid(with_values(e.params, values), setup.method, float(e.grid[-1]),
-                                       setup.tolerances)
+                                       tolerances)
             except SimulationError as err:
                 raise FitError(f"the fitted values ({e.name}) do not give an error-controlled run to freeze its steps "
                                f"again: {err}", estimate.best.status, estimate.best.iterations) from None
@@ -364,10 +365,11 @@ def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimat
     after = [e.step_error(estimate.best.w) for e in engine.residuals.experiments] if refrozen else before
     if not all(x <= 1 for x in after):
         worst = max(after)
-        setup.warnings.append(f"the frozen steps' error measure at the fitted point is {worst:.3g} (above 1: a step "
-                              f"there fails the error test of rtol {setup.tolerances[0]:g}); a tighter rtol freezes "
-                              "finer steps")
-    control = {"rtol": setup.tolerances[0], "atol": setup.tolerances[1],
+        setup.warnings.append(f"the frozen steps' error measure at the fitted point is {worst:.3g} after freezing them "
+                              f"again there (above 1: a step fails the error test of rtol {tolerances[0]:g}); the "
+                              "forward check against an error-controlled run at the fitted values says how far the "
+                              "fitted curves are from it")
+    control = {"rtol": tolerances[0], "atol": tolerances[1],
                "steps": [len(e.grid) - 1 for e in setup.experiments],
                "refrozen": refrozen, "step_error_before": [float(x) for x in before],
                "step_error": [float(x) for x in after]}
