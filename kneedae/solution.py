@@ -532,10 +532,10 @@ class Solution:
         groups ``extra`` (:meth:`columns`)."""
         columns = self.columns(extra)
         with open(path, "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(list(columns))
-            for row in np.column_stack(list(columns.values())):
-                writer.writerow([repr(float(x)) for x in row])
+            csv.writer(handle).writerow(list(columns))
+            # repr: the shortest text that reads back to the same float; on Python floats (tolist), not numpy's
+            rows = np.column_stack(list(columns.values())).tolist()
+            handle.write("".join(",".join(map(repr, row)) + "\r\n" for row in rows))
 
     def save(self, out_dir: str | Path, extra: tuple[str, ...] | list[str] = ()) -> dict[str, Path]:
         """Write ``trajectory.csv`` (with the column groups ``extra``, see :meth:`columns`) and
