@@ -43,13 +43,14 @@ import contextlib
 import hashlib
 import logging
 import os
+import re
 import shlex
 import shutil
 import signal
 import subprocess
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -155,12 +156,7 @@ class Libraries:
             return None
         if shlex.join(compiler) in self._hung:
             return None
-        gen = ca.CodeGenerator(f"kneedae_{kind}.c", {"with_header": False})
-        for f in functions:
-            gen.add(f)
-        source = gen.dump()
-        key = "\n".join([ca.CasadiMeta.version(), shlex.join(compiler), " ".join(CFLAGS), source])
-        digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+        source, digest = _source(kind, functions, compiler)
         with self._lock:
             if digest in self._loaded:
                 self._loaded.move_to_end(digest)
@@ -174,6 +170,66 @@ class Libraries:
                     self._hung.add(shlex.join(compiler))
                 self._warn_once("build", f"compiling the {kind} functions failed ({_first_line(err)})")
                 return None
+            self._loaded[digest] = loaded
+            while len(self._loaded) > self.max_loaded:
+                self._loaded.popitem(last=False)
+            return loaded
+
+    def build_from_recipe(self, kind: str, recipe: bytes, names: Sequence[str],
+                          make: Callable[[], Sequence[ca.Function]]) -> dict[str, ca.Function] | None:
+        """:meth:`build` of ``make()``, without calling ``make`` when the library it gives is cached.
+
+        Building and generating the C source of large mapped Functions costs a tenth of a second in every
+        process, so a library is also found by its recipe: ``recipe`` must determine what ``make`` returns
+        (the serialised Functions it maps, and the code that maps them), and names the library built from
+        it last in a small index file beside it (``kneedae_<kind>_<recipe digest>.recipe``). A missing,
+        unreadable or stale index, or a damaged library, falls back to :meth:`build`, which is keyed by
+        the C source itself.
+
+        Parameters
+        ----------
+        kind : str
+        recipe : bytes
+        names : sequence of str
+            The names of the Functions ``make`` returns (the library's symbols).
+        make : callable
+            Builds the Functions.
+        """
+        compiler = find_compiler()
+        if compiler is not None and shlex.join(compiler) not in self._hung:
+            folder = self.folder if self.folder is not None else cache_dir()
+            index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
+            found = self._load_indexed(kind, folder, index, names)
+            if found is not None:
+                return found
+        functions = make()
+        built = self.build(kind, functions)
+        if built is not None and compiler is not None:
+            with contextlib.suppress(OSError):  # only a shortcut: the library is found by its source anyway
+                write_atomic(index, _source(kind, functions, compiler)[1] + "\n")
+        return built
+
+    def _load_indexed(self, kind: str, folder: Path, index: Path, names: Sequence[str]
+                      ) -> dict[str, ca.Function] | None:
+        try:
+            with open(index, "rb") as handle:
+                digest = handle.read(64).decode("ascii").strip()
+        except (OSError, UnicodeDecodeError):
+            return None
+        if not re.fullmatch(r"[0-9a-f]{24}", digest):
+            return None
+        with self._lock:
+            if digest in self._loaded:
+                self._loaded.move_to_end(digest)
+                return self._loaded[digest]
+            path = folder / f"kneedae_{kind}_{digest}.so"
+            if not path.exists() or _damage(path, digest) is not None:
+                return None
+            try:
+                loaded = {name: ca.external(name, str(path)) for name in names}
+            except RuntimeError:
+                return None
+            self.stats["loaded"] += 1
             self._loaded[digest] = loaded
             while len(self._loaded) > self.max_loaded:
                 self._loaded.popitem(last=False)
@@ -319,6 +375,22 @@ def _compile(compiler: list[str], source: str, folder: Path, path: Path, key: st
                                f"{(done.stderr.strip().splitlines() or [''])[0]}")
         record = f"{so_file.stat().st_size} {_digest(so_file)} {key}\n"
     write_atomic(_record(path), record)
+
+
+def _source(kind: str, functions: Sequence[ca.Function], compiler: list[str]) -> tuple[str, str]:
+    """The C source of ``functions`` and the digest that keys its library (with the CasADi version, the
+    compiler and its flags)."""
+    gen = ca.CodeGenerator(f"kneedae_{kind}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    source = gen.dump()
+    key = "\n".join([ca.CasadiMeta.version(), shlex.join(compiler), " ".join(CFLAGS), source])
+    return source, hashlib.sha256(key.encode()).hexdigest()[:24]
+
+
+def _recipe_digest(kind: str, recipe: bytes, compiler: list[str]) -> str:
+    head = "\n".join([ca.CasadiMeta.version(), shlex.join(compiler), " ".join(CFLAGS), kind, ""]).encode()
+    return hashlib.sha256(head + recipe).hexdigest()[:24]
 
 
 def _load(path: Path, functions: Sequence[ca.Function]) -> dict[str, ca.Function]:

@@ -122,7 +122,9 @@ def test_cache_is_reused_by_a_second_process_and_rebuilt_for_a_new_structure(tmp
     assert len(libraries) == first["stats"]["compiled"]
     records = {p.name for p in cache.glob("*.so.sha256")}
     assert records == {f"{name}.sha256" for name in libraries}  # each library's size and hash beside it
-    assert not [p for p in cache.iterdir() if p.suffix not in (".so", ".sha256")]  # no temporary files left
+    # no temporary files left; the march's library is also indexed by its recipe
+    assert not [p for p in cache.iterdir() if p.suffix not in (".so", ".sha256", ".recipe")]
+    assert len(list(cache.glob("*.recipe"))) >= 1
 
     second, _ = _run(cache)
     assert second["stats"] == {"compiled": 0, "loaded": first["stats"]["compiled"]}
@@ -168,6 +170,33 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     assert codegen.cache_dir() == Path.home() / ".cache" / "kneedae"
     monkeypatch.setenv("KNEEDAE_CACHE_DIR", str(tmp_path / "mine"))
     assert codegen.cache_dir() == tmp_path / "mine"
+
+
+@needs_compiler
+def test_a_library_is_found_by_its_recipe_without_building_its_functions(tmp_path):
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    built = []
+
+    def make():
+        built.append(1)
+        return [ca.Function("recipe_test_f", [x], [2 * x + 1])]
+
+    def find(recipe=b"one"):
+        return codegen.Libraries(tmp_path).build_from_recipe("recipe_test", recipe, ["recipe_test_f"], make)
+
+    assert float(find()["recipe_test_f"](3)) == 7 and built == [1]
+    assert float(find()["recipe_test_f"](3)) == 7 and built == [1]  # another process's view: not built again
+    assert float(find(b"two")["recipe_test_f"](3)) == 7 and built == [1, 1]  # another recipe: built
+    for damage in (b"0" * 24, b"\xff" * 30):  # a stale or a damaged index: built, and found by its source
+        for index in tmp_path.glob("*.recipe"):
+            index.write_bytes(damage)
+        libraries = codegen.Libraries(tmp_path)
+        found = libraries.build_from_recipe("recipe_test", b"one", ["recipe_test_f"], make)
+        assert float(found["recipe_test_f"](3)) == 7 and libraries.stats == {"compiled": 0, "loaded": 1}
+    assert built == [1, 1, 1, 1]
+    assert float(find()["recipe_test_f"](3)) == 7 and built == [1, 1, 1, 1]  # the index written again
 
 
 def test_pieces_cover_any_count():

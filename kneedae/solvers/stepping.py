@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import casadi as ca
@@ -68,6 +70,8 @@ RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
 #: Nodes before a chunk's steps that its event search sees besides the step's start (a method's diagnosis of an
 #: event, :meth:`SteppingSolver.explain`, reads the two rows before the step's end).
 EVENT_CONTEXT = 2
+#: This file's digest, in the recipe of a compiled march (a change here builds its library again).
+_THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
 
 def parts(x):
@@ -279,30 +283,50 @@ class Marcher:
 
     def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
                  label: str):
-        self.step = step
-        xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
-        p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
-        x, worst, g = step(xn, t, h, p, l)
-        q, s, N, v, _ = parts(x)
-        with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
-                                   [x, worst, g, outputs(q, s, N, v, t, p, l)])
-        marches, batches = [], []
-        for size in codegen.SIZES:
-            x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
-            X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
-                x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
-            march = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
-            marches.append(march)
-            # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
-            batches.append(march.map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], []))
-        built = libraries.build(label, marches + batches) if compiled else None
+        self.step, self._outputs, self._label = step, outputs, label
+        self._built: tuple[dict[int, ca.Function], dict[int, ca.Function]] | None = None
+        names = [f"{label}_{kind}_{size}" for kind in ("march", "batch") for size in codegen.SIZES]
+        # The recipe of the library: the step and outputs it maps, and this module (which maps them).
+        recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
+                             repr((codegen.SIZES, BATCH)).encode()])
+        built = libraries.build_from_recipe(
+            label, recipe, names, lambda: [*self._functions.values(), *self._batch_functions.values()]) \
+            if compiled else None
         self.compiled = built is not None
         if built is not None:
             self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
             self._batch_evaluators = {size: codegen.Evaluator(built[f"{label}_batch_{size}"])
                                       for size in codegen.SIZES}
-        self._functions = dict(zip(codegen.SIZES, marches))
-        self._batch_functions = dict(zip(codegen.SIZES, batches))
+
+    def _mapped(self) -> tuple[dict[int, ca.Function], dict[int, ca.Function]]:
+        """The marches of each size and their batches, built when first needed (on the virtual machine, or
+        to compile them: a cached library of the same recipe needs neither)."""
+        if self._built is None:
+            step, label = self.step, self._label
+            xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
+            p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
+            x, worst, g = step(xn, t, h, p, l)
+            q, s, N, v, _ = parts(x)
+            with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
+                                       [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
+            marches, batches = {}, {}
+            for size in codegen.SIZES:
+                x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
+                X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
+                    x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
+                marches[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
+                # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
+                batches[size] = marches[size].map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], [])
+            self._built = marches, batches
+        return self._built
+
+    @property
+    def _functions(self) -> dict[int, ca.Function]:
+        return self._mapped()[0]
+
+    @property
+    def _batch_functions(self) -> dict[int, ca.Function]:
+        return self._mapped()[1]
 
     def function(self, size: int) -> ca.Function:
         """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
