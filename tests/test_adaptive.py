@@ -161,32 +161,43 @@ def test_the_command_line_takes_rtol_for_every_method(tmp_path):
     assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
 
 
-def test_a_step_that_collapses_stops_the_run_at_the_smallest_step(tmp_path, capsys, monkeypatch):
+def test_a_step_that_collapses_stops_the_run(tmp_path, capsys, monkeypatch):
     """Undamped Newmark over a frictionless 2 s: its period-2h mode keeps the error estimate from falling with h,
-    so the step falls without end (1.8e-7 s by t = 0.32 s, then on to 1e-7 s); the run stops where the step falls
-    below 1e-6 of the horizon, failed, exit status 1. The budget of accepted steps is cut to 20,000 here so that
-    a run without the limit ends (on that budget, cause ``steps``) instead of running for minutes."""
-    monkeypatch.setattr(stepping, "MAX_STEPS", 20_000)
+    so the step falls without end (1.2e-7 s by t = 0.63 s); the run stops once its step would take it past the
+    budget of steps before its end, failed, exit status 1. The budget is cut to 100,000 here so that the test is
+    quick, and a run without the rule ends on that budget (cause ``steps``) instead."""
+    monkeypatch.setattr(stepping, "MAX_STEPS", 100_000)
     out = tmp_path / "run"
     assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--set", "simulation.t_end=2", "--set",
                  "friction.mu=0", "--no-plots", "--out", str(out)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "step-size: the step size fell below 1e-06 s (1e-06 of the horizon) at t = " in err[0]
+    assert len(err) == 1 and "step-size: the step size fell to " in err[0]
+    assert "a step that would take more than 100,000 steps to t = 2 s" in err[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "incomplete" and summary["termination"]["status"] == "failed"
     term = summary["termination"]
-    assert term["cause"] == "step-size" and term["value"] < 1e-6 and 0 < term["time"] < 1.0
-    assert summary["steps"] < 20_000 and summary["t_end"] <= term["time"]
+    assert term["cause"] == "step-size" and term["value"] < 2 / 100_000 and 0 < term["time"] < 2.0
+    assert summary["steps"] < 100_000 and summary["t_end"] <= term["time"]
+
+
+@pytest.mark.slow  # 140,000 steps
+def test_a_dip_of_the_step_does_not_stop_a_long_run():
+    """The step dips to 5.3e-7 s at the impact and grows again: a longer horizon does not turn that into a
+    failure (about the same smallest step over 0.2 s and 0.6 s; a floor of 1e-6 of the horizon, 6e-7 s, stopped the
+    second)."""
+    runs = [kd.simulate(overrides={"simulation.t_end": t_end}, method="hht", rtol=1e-10) for t_end in (0.2, 0.6)]
+    assert all(sol.complete for sol in runs)
+    assert 0.9 < runs[1].stats.smallest_step / runs[0].stats.smallest_step <= 1.0 and runs[1].stats.smallest_step < 6e-7
 
 
 def test_a_newton_solve_that_never_converges_stops_at_the_smallest_step(short):
-    """Newton allowed no iteration: every attempt fails, h is quartered each time; the run stops at the first
-    check where the step is below 1e-6 of the horizon (2e-7 s), not at round-off."""
+    """Newton allowed no iteration: every attempt fails, h is quartered each time; the run stops within a few
+    chunks of attempts, at a step that could not reach the end within the budget of steps."""
     sol = kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1, on_failure="return")
     term = sol.termination
     assert sol.status == "failed" and term.cause == "step-size" and term.time < 1e-6
-    assert 1e-12 < term.value < 1e-7 and "the step size fell below 1e-07 s" in sol.error
-    with pytest.raises(kd.SimulationError, match="step-size: the step size fell below") as raised:
+    assert term.value < 1e-7 and "the step size fell to " in sol.error
+    with pytest.raises(kd.SimulationError, match="step-size: the step size fell to ") as raised:
         kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1)
     assert raised.value.cause == "step-size" and raised.value.value == term.value
 

@@ -48,18 +48,21 @@ CARRIED = 3
 ATTEMPTS = (100, 10)
 #: The first step tried (s).
 FIRST_STEP = 1e-5
-#: The smallest step before the run gives up, as a fraction of the horizon (:func:`smallest_step`): below it the
-#: rest of the run would take more than a million steps. Measured: the paper's case, a stick-slip case, a
-#: lift-off and a rectangular pulse keep their steps above 1.9e-6 s (0.2 s horizon) down to rtol 1e-8 and above
-#: 2.6e-7 s at rtol 1e-10, while undamped Newmark over a frictionless horizon cuts its step without end (1.1e-7 s
-#: by t = 0.37 s at rtol 1e-5) and a tolerance below the Newton solve's noise floor cuts it to round-off.
-MIN_STEP_FRACTION = 1e-6
+#: A step below this fraction of the horizon (of 1 s at least) is lost in the round-off of t: the run stops there
+#: (:func:`smallest_step`).
+ROUND_OFF_STEP = 1e-12
+#: Chunks of attempts in a row whose step would take the run past :data:`~kneedae.schema.MAX_STEPS` steps before
+#: its end: then the step has collapsed and the run stops (cause ``step-size``). A step that only dips (at an
+#: impact, or a load's jump) grows again within a chunk or two; undamped Newmark over a frictionless horizon cuts
+#: its step without end (its period-2h mode keeps the error estimate from falling with h), and so does a
+#: tolerance below the Newton solve's noise floor.
+COLLAPSE_CHUNKS = 10
 
 
 def smallest_step(t_end: float) -> float:
-    """The step (s) below which an error-controlled run over ``[0, t_end]`` stops: :data:`MIN_STEP_FRACTION` of
-    the horizon, and never above a tenth of :data:`FIRST_STEP` (a long horizon starts with that step)."""
-    return min(MIN_STEP_FRACTION * t_end, FIRST_STEP / 10)
+    """The step (s) below which an error-controlled run over ``[0, t_end]`` stops at once: the round-off of t
+    (:data:`ROUND_OFF_STEP`)."""
+    return ROUND_OFF_STEP * max(1.0, t_end)
 
 
 def weighted_error(scheme, x, x_new, h, rtol, atol, abstol):

@@ -43,7 +43,7 @@ from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
-from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher, smallest_step
+from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
     Located,
@@ -713,6 +713,7 @@ class SteppingSolver(Solver):
         event, failure, met = at_start, None, []
         stops = [d for d in model.discontinuities(run.params, run.t_end)]
         h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
+        collapsing = 0  # chunks in a row at a step that would take more than MAX_STEPS steps to the end
         for stop in [*(d.time for d in stops), run.t_end]:
             t = float(times[-1][-1])
             while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
@@ -744,13 +745,15 @@ class SteppingSolver(Solver):
                         nodes = lo + terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
                         nodes += 1
                 x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
-                if event is None and (h < h_min or not np.all(np.isfinite(x))):
+                collapsing = collapsing + 1 if nodes + (run.t_end - t) / h > MAX_STEPS else 0
+                if event is None and (h < h_min or collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(x))):
+                    limit = f"below {h_min:.3g} s, the round-off of t" if h < h_min or not np.isfinite(h) else \
+                        f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
                     failure = Failure(t, "step-size", h,
-                                      f"the step size fell below {h_min:.3g} s ({MIN_STEP_FRACTION:g} of the horizon) "
-                                      f"at t = {t:.6g} s: the Newton solve or the error test kept failing (the next "
-                                      f"step in value); rtol {settings.rtol:g} may ask for more than this method "
-                                      f"resolves within its Newton tolerance {settings.abstol:g}; "
-                                      f"{self.step_size_advice()}")
+                                      f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
+                                      f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
+                                      f"may ask for more than this method resolves within its Newton tolerance "
+                                      f"{settings.abstol:g}; {self.step_size_advice()}")
                 elif event is None and nodes > MAX_STEPS:
                     failure = Failure(t, "steps", float(nodes),
                                       f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
