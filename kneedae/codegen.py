@@ -50,7 +50,7 @@ import signal
 import subprocess
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
@@ -175,7 +175,7 @@ class Libraries:
                 self._loaded.popitem(last=False)
             return loaded
 
-    def build_from_recipe(self, kind: str, recipe: bytes, names: Sequence[str],
+    def build_from_recipe(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature],
                           make: Callable[[], Sequence[ca.Function]]) -> dict[str, ca.Function] | None:
         """:meth:`build` of ``make()``, without calling ``make`` when the library it gives is cached.
 
@@ -190,8 +190,9 @@ class Libraries:
         ----------
         kind : str
         recipe : bytes
-        names : sequence of str
-            The names of the Functions ``make`` returns (the library's symbols).
+        signatures : mapping of str to (input shapes, output shapes)
+            The Functions ``make`` returns, by name (the library's symbols): a library of the index whose
+            Functions have other shapes is not used (a check against a recipe that missed a change).
         make : callable
             Builds the Functions.
         """
@@ -199,7 +200,7 @@ class Libraries:
         if compiler is not None and shlex.join(compiler) not in self._hung:
             folder = self.folder if self.folder is not None else cache_dir()
             index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
-            found = self._load_indexed(kind, folder, index, names)
+            found = self._load_indexed(kind, folder, index, signatures)
             if found is not None:
                 return found
         functions = make()
@@ -209,7 +210,7 @@ class Libraries:
                 write_atomic(index, _source(kind, functions, compiler)[1] + "\n")
         return built
 
-    def _load_indexed(self, kind: str, folder: Path, index: Path, names: Sequence[str]
+    def _load_indexed(self, kind: str, folder: Path, index: Path, signatures: Mapping[str, Signature]
                       ) -> dict[str, ca.Function] | None:
         try:
             with open(index, "rb") as handle:
@@ -226,8 +227,10 @@ class Libraries:
             if not path.exists() or _damage(path, digest) is not None:
                 return None
             try:
-                loaded = {name: ca.external(name, str(path)) for name in names}
+                loaded = {name: ca.external(name, str(path)) for name in signatures}
             except RuntimeError:
+                return None
+            if any(signature(loaded[name]) != tuple(map(tuple, shapes)) for name, shapes in signatures.items()):
                 return None
             self.stats["loaded"] += 1
             self._loaded[digest] = loaded
@@ -388,8 +391,24 @@ def _source(kind: str, functions: Sequence[ca.Function], compiler: list[str]) ->
     return source, hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
+#: Input and output shapes of a Function: ``((rows, columns) of each input), ((rows, columns) of each output)``.
+Signature = tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...]]
+#: This file's digest, in every recipe: a change of how the C source is generated builds the libraries again.
+_THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()
+
+
+def signature(function: ca.Function) -> Signature:
+    """The shapes of ``function``'s inputs and outputs."""
+    def shape(size: Sequence[int]) -> tuple[int, int]:
+        return int(size[0]), int(size[1])
+
+    return (tuple(shape(function.size_in(i)) for i in range(function.n_in())),
+            tuple(shape(function.size_out(i)) for i in range(function.n_out())))
+
+
 def _recipe_digest(kind: str, recipe: bytes, compiler: list[str]) -> str:
-    head = "\n".join([ca.CasadiMeta.version(), shlex.join(compiler), " ".join(CFLAGS), kind, ""]).encode()
+    head = "\n".join([ca.CasadiMeta.version(), shlex.join(compiler), " ".join(CFLAGS), _THIS_MODULE_DIGEST, kind,
+                      ""]).encode()
     return hashlib.sha256(head + recipe).hexdigest()[:24]
 
 

@@ -172,6 +172,9 @@ def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     assert codegen.cache_dir() == tmp_path / "mine"
 
 
+SIGNATURE = {"recipe_test_f": (((1, 1),), ((1, 1),))}
+
+
 @needs_compiler
 def test_a_library_is_found_by_its_recipe_without_building_its_functions(tmp_path):
     import casadi as ca
@@ -184,7 +187,7 @@ def test_a_library_is_found_by_its_recipe_without_building_its_functions(tmp_pat
         return [ca.Function("recipe_test_f", [x], [2 * x + 1])]
 
     def find(recipe=b"one"):
-        return codegen.Libraries(tmp_path).build_from_recipe("recipe_test", recipe, ["recipe_test_f"], make)
+        return codegen.Libraries(tmp_path).build_from_recipe("recipe_test", recipe, SIGNATURE, make)
 
     assert float(find()["recipe_test_f"](3)) == 7 and built == [1]
     assert float(find()["recipe_test_f"](3)) == 7 and built == [1]  # another process's view: not built again
@@ -193,10 +196,30 @@ def test_a_library_is_found_by_its_recipe_without_building_its_functions(tmp_pat
         for index in tmp_path.glob("*.recipe"):
             index.write_bytes(damage)
         libraries = codegen.Libraries(tmp_path)
-        found = libraries.build_from_recipe("recipe_test", b"one", ["recipe_test_f"], make)
+        found = libraries.build_from_recipe("recipe_test", b"one", SIGNATURE, make)
         assert float(found["recipe_test_f"](3)) == 7 and libraries.stats == {"compiled": 0, "loaded": 1}
     assert built == [1, 1, 1, 1]
     assert float(find()["recipe_test_f"](3)) == 7 and built == [1, 1, 1, 1]  # the index written again
+    # A library of the index whose Functions have other shapes than asked for is not used: built again.
+    other = {"recipe_test_f": (((2, 1),), ((2, 1),))}
+    libraries = codegen.Libraries(tmp_path)
+    assert libraries.build_from_recipe("recipe_test", b"one", other, make) is not None and built == [1, 1, 1, 1, 1]
+
+
+def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch):
+    """The shapes a march checks a library of its recipe against are those of the Functions it builds (else
+    every process would build them again)."""
+    from kneedae.solvers.stepping import Marcher
+
+    model = kd.get_model(paper)
+    step = kd.make_solver("newmark")._step(model)
+    stated = {}
+    monkeypatch.setattr(codegen.Libraries, "build_from_recipe",
+                        lambda self, kind, recipe, signatures, make: stated.update(signatures))  # nothing compiled
+    marcher = Marcher(step, model.outputs, codegen.Libraries(), True, "shape_test")
+    assert not marcher.compiled
+    built = {f.name(): codegen.signature(f) for f in [*marcher._functions.values(), *marcher._batch_functions.values()]}
+    assert len(stated) == 2 * len(codegen.SIZES) and stated == built
 
 
 def test_pieces_cover_any_count():

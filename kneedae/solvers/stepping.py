@@ -285,12 +285,20 @@ class Marcher:
                  label: str):
         self.step, self._outputs, self._label = step, outputs, label
         self._built: tuple[dict[int, ca.Function], dict[int, ca.Function]] | None = None
-        names = [f"{label}_{kind}_{size}" for kind in ("march", "batch") for size in codegen.SIZES]
+        n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
+        n_g, n_y = step.size1_out(2), outputs.size1_out(0)
+        signatures: dict[str, codegen.Signature] = {}
+        for size in codegen.SIZES:  # what _mapped builds: the march of each size, and BATCH of them side by side
+            signatures[f"{label}_march_{size}"] = (((n, 1), (1, size), (1, size), (n_p, 1), (n_l, 1)),
+                                                   ((n, size), (1, size), (n_g, size), (n_y, size)))
+            signatures[f"{label}_batch_{size}"] = (
+                ((n, BATCH), (1, size), (1, size), (n_p, BATCH), (n_l, BATCH)),
+                ((n, size * BATCH), (1, size * BATCH), (n_g, size * BATCH), (n_y, size * BATCH)))
         # The recipe of the library: the step and outputs it maps, and this module (which maps them).
         recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
                              repr((codegen.SIZES, BATCH)).encode()])
         built = libraries.build_from_recipe(
-            label, recipe, names, lambda: [*self._functions.values(), *self._batch_functions.values()]) \
+            label, recipe, signatures, lambda: [*self._functions.values(), *self._batch_functions.values()]) \
             if compiled else None
         self.compiled = built is not None
         if built is not None:
