@@ -17,6 +17,7 @@ numbers as inputs, so a new targets file, a new parameter file or a new start us
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -27,7 +28,7 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
 from ..solvers.base import load_jumps, with_breaks
-from ..solvers.sensitivity import HEAD, SensitivityMarcher
+from ..solvers.sensitivity import HEAD, SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE
 from .targets import Targets
@@ -66,11 +67,15 @@ class ExperimentResiduals:
         The step grid of its horizon.
     free : list of FreeParameter
         The free parameters, shared by every experiment.
+    tolerances : (rtol, atol), optional
+        ``grid`` is the frozen step sequence of an error-controlled run at these tolerances: the march steps
+        as that run's accepted steps did (:mod:`~kneedae.solvers.sensitivity`) and measures its steps' errors.
     """
 
     def __init__(self, solver: SteppingSolver, model: KneeModel, params: Parameters, targets: Targets,
-                 grid: np.ndarray, free: list[FreeParameter]):
+                 grid: np.ndarray, free: list[FreeParameter], tolerances: tuple[float, float] | None = None):
         self.solver, self.model, self.targets, self.free = solver, model, targets, free
+        self.tolerances = tolerances
         self.tolerance = solver.settings.abstol
         n_p = len(model.parameter_keys)
         strains, forces, by_force = model.slack_inputs(params)
@@ -85,9 +90,10 @@ class ExperimentResiduals:
             self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
             self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
-        self.marcher = solver.sensitivity_marcher(model, len(free))
-        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled)),
-                                      lambda: Sampler(solver, model, len(free)))
+        self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
+        consistent = tolerances is not None  # read as the error-controlled run reads its steps
+        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled),
+                                       consistent), lambda: Sampler(solver, model, len(free), consistent))
         steps = np.diff(self.nodes)
         row = np.clip(np.searchsorted(self.nodes, targets.t, side="right") - 1, 0, len(steps) - 1)
         self.rows, self.tau, self.h = row, targets.t - self.nodes[row], steps[row]
@@ -101,25 +107,44 @@ class ExperimentResiduals:
             theta[j], seeds[j, i] = f.value(w[i]), f.derivative(w[i])
         return theta, seeds
 
+    def step_error(self, w: np.ndarray) -> float:
+        """On a frozen step sequence, the largest step's error measure at ``w`` (at most 1: every step passes
+        the error test of the controller that took them, :func:`~kneedae.solvers.adaptive.weighted_error`);
+        NaN on a fixed grid or where the march cannot be run."""
+        marched = self._march(w)
+        return math.nan if marched is None else marched[0].step_error
+
+    def _march(self, w: np.ndarray, jacobian: bool = True
+               ) -> tuple[SensitivityRun, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The march with sensitivities at ``w``, with ``p``, ``dp``, ``l`` and the case's derivatives (with
+        ``jacobian=False``, with no directions carried)."""
+        theta, seeds = self.theta(w)
+        init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
+        init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
+        if not float(pose_residual) <= POSE_TOLERANCE:
+            return None
+        marcher = self.marcher if jacobian else self._value_functions()[0]
+        if not jacobian:
+            seeds = seeds[:, :0]
+        d_case = jac @ seeds  # (12 + n_l, k)
+        p, dp = theta[:self.n_p], seeds[:self.n_p]
+        run = marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T,
+                           self.tolerances)
+        if not run.worst <= self.tolerance:
+            return None
+        return run, p, dp, l, d_case
+
     def curves(self, w: np.ndarray, jacobian: bool = True) -> Curves | None:
         """The target columns and their derivatives at ``w``; None where a Newton solve of the initial
         pose or of the march did not converge, or a value is not finite.
 
         With ``jacobian=False`` the values only (``dy`` has no columns): the same march and sampling
         with no directions carried (:meth:`Residuals.values`), so the same numbers at a fraction of the cost."""
-        theta, seeds = self.theta(w)
-        init, l, pose_residual, jac, _ = self.case(theta, self.guess)  # noqa: E741
-        init, l, jac = np.array(init).ravel(), np.array(l).ravel(), np.array(jac)  # noqa: E741
-        if not float(pose_residual) <= POSE_TOLERANCE:
+        marched = self._march(w, jacobian)
+        if marched is None:
             return None
-        marcher, sampler = (self.marcher, self.sampler) if jacobian else self._value_functions()
-        if not jacobian:
-            seeds = seeds[:, :0]
-        d_case = jac @ seeds  # (12 + n_l, k)
-        p, dp = theta[:self.n_p], seeds[:self.n_p]
-        run = marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T)
-        if not run.worst <= self.tolerance:
-            return None
+        run, p, dp, l, d_case = marched  # noqa: E741
+        sampler = self.sampler if jacobian else self._value_functions()[1]
         observed = [self._observed(x) for x in (run.leaving, run.arriving, run.d_leaving, run.d_arriving)]
         lo, hi = self.rows, self.rows + 1
         y, dy = sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],
@@ -132,10 +157,10 @@ class ExperimentResiduals:
     def _value_functions(self) -> tuple[SensitivityMarcher, Sampler]:
         """The march and the sampling with no directions: built (or loaded compiled) on first use, once per
         model, so a fit that does not ask for values alone does not build them."""
-        solver, model = self.solver, self.model
-        marcher = solver.sensitivity_marcher(model, 0)
-        sampler = model.artifact(("fit-sampler", solver.scheme_key(), 0, bool(solver.settings.compiled)),
-                                 lambda: Sampler(solver, model, 0))
+        solver, model, frozen = self.solver, self.model, self.tolerances is not None
+        marcher = solver.sensitivity_marcher(model, 0, frozen=frozen)
+        sampler = model.artifact(("fit-sampler", solver.scheme_key(), 0, bool(solver.settings.compiled), frozen),
+                                 lambda: Sampler(solver, model, 0, frozen))
         return marcher, sampler
 
     def _observed(self, states: np.ndarray) -> np.ndarray:
@@ -153,10 +178,11 @@ class Sampler:
     """The model's outputs at sample times on the solver's interpolant, with derivatives along k directions.
 
     Mapped over the samples and compiled (sizes :data:`~kneedae.codegen.SIZES`), or on CasADi's virtual
-    machine.
+    machine. ``consistent``: the states inside a step as an error-controlled run reads them
+    (:meth:`~kneedae.solvers.SteppingSolver.consistent_state`: N and a of the index-1 system there).
     """
 
-    def __init__(self, solver: SteppingSolver, model: KneeModel, k: int):
+    def __init__(self, solver: SteppingSolver, model: KneeModel, k: int, consistent: bool = False):
         n_p, n_l, self.k = len(model.parameter_keys), len(model.ligaments), k
         self.n_out = model.outputs.size1_out(0)
         e_lo, e_hi, de_lo, de_hi = (ca.SX.sym(n, HEAD * m) for n, m in (("e_lo", 1), ("e_hi", 1), ("de_lo", k),
@@ -167,7 +193,10 @@ class Sampler:
         def split(e):
             return e[0:3], e[3:5], e[5], e[6:9], e[9:12]
 
-        q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
+        if consistent:
+            q, s, N, v, _ = solver.consistent_state(model)(*split(e_lo), *split(e_hi), tau, h, t - tau, p, l)
+        else:
+            q, s, N, v = solver.interpolant(model)(*split(e_lo), *split(e_hi), tau, h)
         y = model.outputs(q, s, N, v, t, p, l)
         if k:
             seeds = ca.vertcat(*(ca.reshape(x, -1, k) for x in (de_lo, de_hi, dp, dl)))
@@ -176,7 +205,7 @@ class Sampler:
             dy = ca.SX(self.n_out, 0)
         self.function = ca.Function("fit_sample", [e_lo, e_hi, de_lo, de_hi, tau, h, t, p, dp, l, dl],
                                     [ca.vertcat(y, ca.vec(dy))])
-        label = f"fit_sample_{k}"
+        label = f"fit_sample{'_consistent' if consistent else ''}_{k}"
         built = model.libraries.build(label, codegen.mapped_functions(self.function, label, 4)) \
             if solver.settings.compiled else None
         self._compiled = codegen.chunked_map(built, label) if built is not None else None

@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
 import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import casadi as ca
@@ -40,8 +42,8 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
-from .accuracy import SUGGESTED_RTOL, ErrorEstimate, step_doubling, verdict
-from .adaptive import ATTEMPTS, FIRST_STEP, MIN_STEP_FRACTION, AdaptiveMarcher
+from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
+from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
     Located,
@@ -65,6 +67,11 @@ if TYPE_CHECKING:
 
 COMMON = 12  # q (3), s (2), N (1), v (3), a (3): the head of every scheme's state
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
+#: Nodes before a chunk's steps that its event search sees besides the step's start (a method's diagnosis of an
+#: event, :meth:`SteppingSolver.explain`, reads the two rows before the step's end).
+EVENT_CONTEXT = 2
+#: This file's digest, in the recipe of a compiled march (a change here builds its library again).
+_THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
 
 def parts(x):
@@ -276,30 +283,58 @@ class Marcher:
 
     def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
                  label: str):
-        self.step = step
-        xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
-        p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
-        x, worst, g = step(xn, t, h, p, l)
-        q, s, N, v, _ = parts(x)
-        with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
-                                   [x, worst, g, outputs(q, s, N, v, t, p, l)])
-        marches, batches = [], []
-        for size in codegen.SIZES:
-            x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
-            X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
-                x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
-            march = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
-            marches.append(march)
-            # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
-            batches.append(march.map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], []))
-        built = libraries.build(label, marches + batches) if compiled else None
+        self.step, self._outputs, self._label = step, outputs, label
+        self._built: tuple[dict[int, ca.Function], dict[int, ca.Function]] | None = None
+        n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
+        n_g, n_y = step.size1_out(2), outputs.size1_out(0)
+        signatures: dict[str, codegen.Signature] = {}
+        for size in codegen.SIZES:  # what _mapped builds: the march of each size, and BATCH of them side by side
+            signatures[f"{label}_march_{size}"] = (((n, 1), (1, size), (1, size), (n_p, 1), (n_l, 1)),
+                                                   ((n, size), (1, size), (n_g, size), (n_y, size)))
+            signatures[f"{label}_batch_{size}"] = (
+                ((n, BATCH), (1, size), (1, size), (n_p, BATCH), (n_l, BATCH)),
+                ((n, size * BATCH), (1, size * BATCH), (n_g, size * BATCH), (n_y, size * BATCH)))
+        # The recipe of the library: the step and outputs it maps, and this module (which maps them).
+        recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
+                             repr((codegen.SIZES, BATCH)).encode()])
+        built = libraries.build_from_recipe(
+            label, recipe, signatures, lambda: [*self._functions.values(), *self._batch_functions.values()]) \
+            if compiled else None
         self.compiled = built is not None
         if built is not None:
             self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
             self._batch_evaluators = {size: codegen.Evaluator(built[f"{label}_batch_{size}"])
                                       for size in codegen.SIZES}
-        self._functions = dict(zip(codegen.SIZES, marches))
-        self._batch_functions = dict(zip(codegen.SIZES, batches))
+
+    def _mapped(self) -> tuple[dict[int, ca.Function], dict[int, ca.Function]]:
+        """The marches of each size and their batches, built when first needed (on the virtual machine, or
+        to compile them: a cached library of the same recipe needs neither)."""
+        if self._built is None:
+            step, label = self.step, self._label
+            xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
+            p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
+            x, worst, g = step(xn, t, h, p, l)
+            q, s, N, v, _ = parts(x)
+            with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
+                                       [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
+            marches, batches = {}, {}
+            for size in codegen.SIZES:
+                x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
+                X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
+                    x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
+                marches[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
+                # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
+                batches[size] = marches[size].map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], [])
+            self._built = marches, batches
+        return self._built
+
+    @property
+    def _functions(self) -> dict[int, ca.Function]:
+        return self._mapped()[0]
+
+    @property
+    def _batch_functions(self) -> dict[int, ca.Function]:
+        return self._mapped()[1]
 
     def function(self, size: int) -> ca.Function:
         """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
@@ -469,11 +504,14 @@ class SteppingSolver(Solver):
         grid = run.grid
         if march.rows < 3 or march.outputs is None or len(grid) < 5:
             return march
-        names = run.model.output_names
+        # The outputs the estimate reads (flexion and the forces), picked before any arithmetic on the runs.
+        every = run.model.output_names
+        kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
+        names = [every[i] for i in kept]
         column = names.index("contact_force")
 
         def observed(y: np.ndarray) -> np.ndarray:  # the contact force as the method's results are read
-            y = np.array(y, dtype=float)
+            y = np.array(y[:, kept], dtype=float)
             y[:, column] = self.observed_contact_force(y[:, column])
             return y
 
@@ -492,20 +530,20 @@ class SteppingSolver(Solver):
         pair = None
         if coarse.outputs is not None and coarser.outputs is not None and common4 >= 3:
             pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
-        peaks = np.max(np.abs(march.outputs[:march.rows]), axis=0)
+        peaks = np.max(np.abs(march.outputs[:march.rows, kept]), axis=0)
         # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
         # inexact step's distance from the converged one at the same h.
         unseen = np.zeros(len(names))
-        raw = np.asarray(march.outputs[:march.rows, column], dtype=float)
-        unseen[column] = max(float(np.max(np.abs(raw - self.observed_contact_force(raw)))) if
-                             self.observed_contact_force(raw) is not raw and len(raw) > 2 else 0.0,
+        raw = np.asarray(march.outputs[:march.rows, kept[column]], dtype=float)
+        filtered = self.observed_contact_force(raw)
+        unseen[column] = max(float(np.max(np.abs(raw - filtered))) if filtered is not raw and len(raw) > 2 else 0.0,
                              float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
         companion = self.converged_companion()
         if companion is not None:
             exact = companion._fixed_march(run)
             both = int(min(exact.rows, march.rows))
             if exact.outputs is not None and both:
-                unseen += np.max(np.abs(march.outputs[:both] - exact.outputs[:both]), axis=0)
+                unseen += np.max(np.abs(march.outputs[:both, kept] - exact.outputs[:both, kept]), axis=0)
         march.error_estimate = step_doubling(names, fine_y, coarse_y, pair, peaks, unseen)
         coarse_grid = grid2
         if march.event is not None or march.failure is not None or march.suspect is not None:
@@ -623,12 +661,13 @@ class SteppingSolver(Solver):
         at_start = self._terminal_at_start(run, init.g)
         if at_start is not None:
             return self._stopped(run, rows, 1, counts, marcher, at_start)
+        ends, steps = grid[1:], np.diff(grid)  # once, not per chunk (a chunk's march reads only its own)
         while done < n_steps:
             if done in restarts:  # kept for output: the row holds the state before the jump, as IDAS's
                 before_restart[done] = rows.states[done].copy()
                 rows.states[done] = self._restarted(run, rows.states[done], done)
             n = min(self.settings.chunk, min((r for r in restarts if r > done), default=n_steps) - done)
-            marcher(rows, grid[1:], np.diff(grid), done, n, init.p, init.l)
+            marcher(rows, ends, steps, done, n, init.p, init.l)
             counts["chunks"] += 1
             bad = None if scheme.linearised else self._first_unconverged(rows.worst, done, done + n)
             end = done + n if bad is None else bad
@@ -674,13 +713,15 @@ class SteppingSolver(Solver):
         h = h_x = min(FIRST_STEP, h_max)
         x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
         times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
+        tail_t, tail_x, tail_g = times[0], states[0], g[0]  # the last nodes, for the event search's window
         restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
         counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
         nodes, worst_accepted = 1, 0.0
         at_start = self._terminal_at_start(run, init.g)
         event, failure, met = at_start, None, []
         stops = [d for d in model.discontinuities(run.params, run.t_end)]
-        h_min = MIN_STEP_FRACTION * run.t_end
+        h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
+        collapsing = 0  # chunks in a row at a step that would take more than MAX_STEPS steps to the end
         for stop in [*(d.time for d in stops), run.t_end]:
             t = float(times[-1][-1])
             while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
@@ -697,22 +738,30 @@ class SteppingSolver(Solver):
                     states.append(C[ok, :n])
                     g.append(G[ok])
                     nodes += int(np.count_nonzero(ok))
-                    node_t = np.concatenate(times)
-                    node_x = np.concatenate(states)
-                    found, terminal = self._events(dataclasses.replace(run, grid=node_t), node_x,
-                                                   np.concatenate(g)[1:], init.g, first - 1, nodes - 1)
+                    # The events in the new steps only, on a window of the new nodes and the EVENT_CONTEXT before
+                    # them (the step before the first new one, and rows a method's diagnosis reads): the search
+                    # costs the chunk, not the run so far.
+                    lo = max(first - 1 - EVENT_CONTEXT, 0)
+                    window_t, window_x, window_g = (np.concatenate([tail, new]) for tail, new in
+                                                    ((tail_t, C[ok, n]), (tail_x, C[ok, :n]), (tail_g, G[ok])))
+                    found, terminal = self._events(dataclasses.replace(run, grid=window_t), window_x, window_g[1:],
+                                                   window_g[0], first - 1 - lo, nodes - 1 - lo)
+                    tail_t, tail_x, tail_g = (w[-(EVENT_CONTEXT + 1):] for w in (window_t, window_x, window_g))
                     met += found
                     if terminal is not None:
                         event = terminal[1]
-                        nodes = terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
+                        nodes = lo + terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
                         nodes += 1
                 x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
-                if event is None and (h < h_min or not np.all(np.isfinite(x))):
+                collapsing = collapsing + 1 if nodes + (run.t_end - t) / h > MAX_STEPS else 0
+                if event is None and (h < h_min or collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(x))):
+                    limit = f"below {h_min:.3g} s, the round-off of t" if h < h_min or not np.isfinite(h) else \
+                        f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
                     failure = Failure(t, "step-size", h,
-                                      f"error control cut the step below {h_min:.3g} s at t = {t:.6g} s (the Newton "
-                                      f"solve or the error test kept failing; smallest step in value): rtol "
-                                      f"{settings.rtol:g} may ask for more than this method resolves within its "
-                                      f"Newton tolerance {settings.abstol:g}; a looser rtol or idas may go through")
+                                      f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
+                                      f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
+                                      f"may ask for more than this method resolves within its Newton tolerance "
+                                      f"{settings.abstol:g}; {self.step_size_advice()}")
                 elif event is None and nodes > MAX_STEPS:
                     failure = Failure(t, "steps", float(nodes),
                                       f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
@@ -726,6 +775,8 @@ class SteppingSolver(Solver):
                 h_x = h  # restarted for the next step's h
                 states[-1] = states[-1].copy()
                 states[-1][-1] = x
+                tail_x = tail_x.copy()
+                tail_x[-1] = x
         node_t, node_x = np.concatenate(times)[:nodes], np.concatenate(states)[:nodes]
         node_g = np.concatenate(g)[:nodes]
         counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
@@ -787,7 +838,7 @@ class SteppingSolver(Solver):
         if event is None and failure is None and not self.scheme(model).linearised:
             suspect = self_check(hi[:, 5], amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
         return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
-                     events=sorted(met, key=lambda e: e.time))
+                     events=sorted(met, key=lambda e: e.time), nodes=node_t)
 
     def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""
@@ -965,6 +1016,10 @@ class SteppingSolver(Solver):
         steps, whose distance from it is part of its error estimate; None for a converged method."""
         return None
 
+    def step_size_advice(self) -> str:
+        """What to try after error control cut the step below :func:`~kneedae.solvers.adaptive.smallest_step`."""
+        return "a looser rtol, a fixed step (dt) or idas may go through"
+
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""
         return "a smaller step (--dt) or idas may go through"
@@ -975,14 +1030,37 @@ class SteppingSolver(Solver):
 
     # --- the differentiable march (for fitting) --------------------------------------------------
 
-    def sensitivity_marcher(self, model: KneeModel, directions: int) -> SensitivityMarcher:
+    def error_controlled_steps(self, model: KneeModel, params: Parameters, t_end: float) -> tuple[Solution, np.ndarray]:
+        """An error-controlled run of ``params`` to ``t_end`` and the nodes of its accepted steps (landing on the
+        model's declared discontinuities): the step sequence a fit freezes.
+
+        Raises
+        ------
+        OptionError
+            The solver's steps are not error-controlled (no ``rtol``).
+        SimulationError
+            The run stopped short (an event or a failure).
+        """
+        if not self.settings.adaptive:
+            raise OptionError(f"{self.name}: a step sequence of error-controlled steps needs rtol")
+        start = time.perf_counter()
+        run = self.prepare(model, params, t_end)
+        march = self.march(run)
+        sol = self._solution(run, march, start)
+        if sol.termination is not None:
+            raise sol.termination.error(sol)
+        assert march.nodes is not None
+        return sol, march.nodes
+
+    def sensitivity_marcher(self, model: KneeModel, directions: int, frozen: bool = False) -> SensitivityMarcher:
         """This method's march with the forward sensitivities of its states in ``directions`` directions
-        of the initial values and parameters (:mod:`kneedae.solvers.sensitivity`), built once per model."""
+        of the initial values and parameters (:mod:`kneedae.solvers.sensitivity`; ``frozen``: on the frozen
+        step sequence of an error-controlled run), built once per model."""
         from .sensitivity import SensitivityMarcher
 
         key = ("sensitivity", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled,
-               int(directions))
-        return model.artifact(key, lambda: SensitivityMarcher(self, model, directions))
+               int(directions), bool(frozen))
+        return model.artifact(key, lambda: SensitivityMarcher(self, model, directions, frozen))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
                                restarts: tuple[int, ...] = ()) -> ca.Function:
