@@ -327,12 +327,12 @@ def _time_options(parser: Any) -> None:
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
 
 
-def _tolerance_options(parser: Any, rtol_help: str) -> None:
+def _tolerance_options(parser: Any, rtol_help: str, idas: bool = True) -> None:
     """``--rtol`` and ``--atol``, of simulate and fit: one type, checked again by the solver's settings."""
     parser.add_argument("--rtol", type=_tolerance, metavar="R", help=rtol_help)
     parser.add_argument("--atol", type=_tolerance, metavar="A",
-                        help=f"absolute tolerance (m, rad; IDAS: and their rates), with --rtol (default "
-                             f"{DEFAULT_ATOL:g})")
+                        help=f"absolute tolerance (m, rad{'; IDAS: and their rates' if idas else ''}), with --rtol "
+                             f"(default {DEFAULT_ATOL:g})")
 
 
 def _simulate_parser(sub: Any) -> None:
@@ -410,7 +410,8 @@ def _fit_parser(sub: Any) -> None:
                      help=f"the one-step method whose solution is fitted (default {DEFAULT_METHOD})")
     _tolerance_options(fit, "relative tolerance, in [1e-14, 1): error-controlled steps, as kneedae simulate --rtol's, "
                             "taken at the start values and frozen for the fit, checked again at the fitted values "
-                            "(fit.json's step_control; see docs/fitting.md); default: fixed steps of simulation.dt")
+                            "(fit.json's step_control; see docs/fitting.md); default: fixed steps of simulation.dt",
+                       idas=False)
     fit.add_argument("--experiment", action="append", default=[], type=_experiment, metavar="TARGETS.csv[:PARAMS]",
                      help="another experiment fitted together with TARGETS.csv (repeatable): its targets and its own "
                           "parameter file (merged onto the preset, then --set; default --config's); the free "

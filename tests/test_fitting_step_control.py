@@ -112,10 +112,14 @@ def _exit_code(argv: list[str]) -> int:
 
 
 def test_rtol_is_for_the_trust_region():
-    with pytest.raises(kd.OptionError, match="rtol applies to the trust-region optimizer"):
+    with pytest.raises(kd.OptionError, match=r"^rtol = 1e-06 with optimizer = 'ipopt': error-controlled steps are "):
         fit({"t": [0.01, 0.02], "force_MC": [1.0, 2.0]}, rtol=1e-6, optimizer="ipopt")
+    # idas has no differentiable march, with or without a tolerance: the same message (no atol named).
+    with pytest.raises(kd.OptionError, match="^the idas solver offers no differentiable march"):
+        fit({"t": [0.01, 0.02], "force_MC": [1.0, 2.0]}, method="idas", rtol=1e-6)
 
 
+@pytest.mark.slow  # a fit and its check at the fitted values, 3 s
 def test_cli_fit_records_its_step_control(paper, virtual_machine, tmp_path, capsys):
     truth = kd.simulate(paper.updated({**SHORT, "ligaments.MC.stiffness": 1.8e7}), rtol=RTOL)
     data = _data(truth, TIMES, ["force_MC"])

@@ -287,9 +287,13 @@ def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[floa
     (None: fixed steps)."""
     if rtol is None and atol is None:
         return None
-    solver = make_solver(method, rtol=rtol, atol=atol)  # the one check of the tolerances, simulate's
+    if not isinstance(make_solver(method), SteppingSolver):  # idas: the fit's own message
+        raise OptionError(no_differentiable_march(method))
+    # The one check of the tolerances, simulate's (an atol not given is the solver's default).
+    solver = make_solver(method, **{k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None})
     if optimizer == "ipopt":
-        raise OptionError("rtol applies to the trust-region optimizer; ipopt marches on fixed steps")
+        raise OptionError(f"rtol = {rtol!r} with optimizer = 'ipopt': error-controlled steps are the trust region's; "
+                          "ipopt marches on fixed steps")
     assert isinstance(solver.settings, SteppingSettings) and solver.settings.rtol is not None
     return float(solver.settings.rtol), float(solver.settings.atol if solver.settings.atol is not None
                                               else DEFAULT_ATOL)
@@ -351,6 +355,10 @@ def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimat
             except SimulationError as err:
                 raise FitError(f"the fitted values ({e.name}) do not give an error-controlled run to freeze its steps "
                                f"again: {err}", estimate.best.status, estimate.best.iterations) from None
+            if len(nodes) - 1 > MAX_STEPS:
+                raise FitError(f"rtol = {tolerances[0]!r}: at the fitted values ({e.name}) the horizon takes "
+                               f"{len(nodes) - 1:,} error-controlled steps, more than the limit of a fit "
+                               f"({MAX_STEPS:,})", estimate.best.status, estimate.best.iterations)
             experiments.append(dataclasses.replace(e, grid=nodes))
         setup = dataclasses.replace(setup, experiments=experiments)
         spec = setup.spec(max_iter, ipopt_options)
