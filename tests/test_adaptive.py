@@ -112,6 +112,27 @@ def test_a_fixed_step_estimates_its_own_error_within_a_factor_3(short, short_ref
         assert 1 / 3 < estimate.forces["contact_force"] / n_error < 3
 
 
+def test_the_error_estimate_can_be_skipped_and_changes_nothing_else(paper, tmp_path):
+    """error_estimate = false (a solver option, as a sweep's [solver] table gives it): the same trajectory, no
+    estimate, and the coarse case that the estimate calls suspect is then complete (only the estimate saw it)."""
+    case = {"simulation.t_end": 0.02}
+    with_it = kd.simulate(paper.updated(case))
+    without = kd.simulate(paper.updated(case), error_estimate=False)
+    assert with_it.error_estimate is not None and without.error_estimate is None
+    np.testing.assert_array_equal(with_it.trajectory(), without.trajectory())
+    without.save(tmp_path / "run")
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["error_estimate"] is None
+    coarse = paper.updated({"load.peak": 3000.0, "load.duration": 0.003, "load.direction": [-0.3, -1.0],
+                            "simulation.t_end": 0.02, "simulation.dt": 2.5e-4})
+    assert kd.simulate(coarse, on_failure="return").status is kd.Status.SUSPECT
+    assert kd.simulate(coarse, error_estimate=False).status is kd.Status.COMPLETE
+    with pytest.raises(kd.OptionError, match=r"^error_estimate = 'no': expected true or false$"):
+        kd.make_solver(error_estimate="no")
+    with pytest.raises(kd.SpecError, match="error_estimate"):
+        from kneedae import sweep as sw
+        sw.parse_spec({"solver": {"error_estimate": "no"}, "grid": {"friction.mu": [0.0]}})
+
+
 def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_them(paper):
     """A 3 ms, 3 kN pulse at 12 steps per pulse: 0.05 deg off; the line names the estimate and a --dt, and
     that --dt gives a complete run whose error is within the limits."""

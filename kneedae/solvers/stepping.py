@@ -116,6 +116,11 @@ class SteppingSettings(Settings):
         The absolute tolerance with ``rtol`` (m, rad); None: 1e-10, as IDAS's.
     max_step : float or None, default None
         The largest step error control may take (s); None: no bound but the horizon.
+    error_estimate : bool, default True
+        A fixed-step run estimates its own error (:mod:`kneedae.solvers.accuracy`: the run again at twice and
+        four times the step, about 0.9x the run's cost) and is ``suspect`` beyond its limits. False skips it
+        (``error_estimate`` null in summary.json): for a sweep of many cases at a step already checked on
+        representative ones, where it is most of a case's cost; the self-check of the contact force stays.
     """
 
     abstol: float = 1e-14
@@ -125,9 +130,12 @@ class SteppingSettings(Settings):
     rtol: float | None = None
     atol: float | None = None
     max_step: float | None = None
+    error_estimate: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.error_estimate, bool):
+            raise OptionError(f"error_estimate = {self.error_estimate!r}: expected true or false")
         if self.rtol is not None:
             self.tolerance("rtol")
             if self.dt is not None:
@@ -502,7 +510,7 @@ class SteppingSolver(Solver):
         and four times the step, and the verdict of a complete run whose estimate exceeds the limits
         (``suspect``)."""
         grid = run.grid
-        if march.rows < 3 or march.outputs is None or len(grid) < 5:
+        if not self.settings.error_estimate or march.rows < 3 or march.outputs is None or len(grid) < 5:
             return march
         # The outputs the estimate reads (flexion and the forces), picked before any arithmetic on the runs.
         every = run.model.output_names
