@@ -149,18 +149,22 @@ class Libraries:
             External Functions loaded from the cached library, or None when no compiler is found,
             or compiling or loading failed.
         """
+        return self._build(kind, functions)[0]
+
+    def _build(self, kind: str, functions: Sequence[ca.Function]) -> tuple[dict[str, ca.Function] | None, str]:
+        """:meth:`build`, and the digest of the library's source ("" where there is no compiler to key it)."""
         compiler = find_compiler()
         if compiler is None:
             cc = os.environ.get("CC")
             self._warn_once("compiler", f"C compiler {cc!r} (from CC) not found" if cc else "no C compiler found")
-            return None
+            return None, ""
         if shlex.join(compiler) in self._hung:
-            return None
+            return None, ""
         source, digest = _source(kind, functions, compiler)
         with self._lock:
             if digest in self._loaded:
                 self._loaded.move_to_end(digest)
-                return self._loaded[digest]
+                return self._loaded[digest], digest
             folder = self.folder if self.folder is not None else cache_dir()
             path = folder / f"kneedae_{kind}_{digest}.so"
             try:
@@ -169,11 +173,11 @@ class Libraries:
                 if isinstance(err, CompileTimeout):
                     self._hung.add(shlex.join(compiler))
                 self._warn_once("build", f"compiling the {kind} functions failed ({_first_line(err)})")
-                return None
+                return None, digest
             self._loaded[digest] = loaded
             while len(self._loaded) > self.max_loaded:
                 self._loaded.popitem(last=False)
-            return loaded
+            return loaded, digest
 
     def build_from_recipe(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature],
                           make: Callable[[], Sequence[ca.Function]]) -> dict[str, ca.Function] | None:
@@ -197,17 +201,17 @@ class Libraries:
             Builds the Functions.
         """
         compiler = find_compiler()
+        index = None
         if compiler is not None and shlex.join(compiler) not in self._hung:
             folder = self.folder if self.folder is not None else cache_dir()
             index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
             found = self._load_indexed(kind, folder, index, signatures)
             if found is not None:
                 return found
-        functions = make()
-        built = self.build(kind, functions)
-        if built is not None and compiler is not None:
+        built, digest = self._build(kind, make())
+        if built is not None and index is not None:
             with contextlib.suppress(OSError):  # only a shortcut: the library is found by its source anyway
-                write_atomic(index, _source(kind, functions, compiler)[1] + "\n")
+                write_atomic(index, digest + "\n")
         return built
 
     def _load_indexed(self, kind: str, folder: Path, index: Path, signatures: Mapping[str, Signature]
