@@ -22,7 +22,6 @@ the medians.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
 import os
 import resource
@@ -38,7 +37,7 @@ import numpy as np
 from scipy.optimize import fsolve
 
 import kneedae as kd
-from kneedae.solvers.stepping import BATCH, Marcher, Rows
+from kneedae.solvers.stepping import Marcher, Rows
 from kneedae.text import count
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -272,46 +271,6 @@ def scaling(params: kd.Parameters, repeat: int, quick: bool) -> None:
     print("  (build: model and compiled code for the new structure; the gaps against 4 ligaments are round-off,\n"
           "   the contact force's amplified by Newmark's period-2h mode)")
 
-    many(params, 100 if quick else 1000)
-
-
-def many(params: kd.Parameters, count: int) -> None:
-    """``count`` cases on a grid of mu and body mass: solved together (``solve_many``) against one by one."""
-    model = kd.get_model(params)
-    n_mass = 40 if count >= 1000 else 10
-    mus, masses = np.linspace(0.0, 0.04, count // n_mass), np.linspace(50.0, 100.0, n_mass)
-    grid = [{"friction.mu": float(mu), "body.mass": float(m)} for mu in mus for m in masses]
-    solver = kd.make_solver(kd.api.DEFAULT_METHOD, compiled=True)
-    solver.solve(model, params)
-
-    def fresh(block):  # new parameter sets, so that neither side reuses the other's initial states
-        return [params.updated(c) for c in block]
-
-    def digest(sol):
-        return hashlib.sha256(sol.trajectory().tobytes()).hexdigest()
-
-    # In interleaved blocks, keeping only each trajectory's digest: the two sides see the same machine
-    # and neither pays for the other's memory.
-    loop = batched = 0.0
-    same = True
-    for first in range(0, len(grid), 5 * BATCH):
-        block = grid[first:first + 5 * BATCH]
-        cases = fresh(block)
-        start = time.perf_counter()
-        alone = [digest(solver.solve(model, c, on_failure="return")) for c in cases]
-        loop += time.perf_counter() - start
-        cases = fresh(block)
-        start = time.perf_counter()
-        together = [digest(sol) for sol in solver.solve_many(model, cases)]
-        batched += time.perf_counter() - start
-        same = same and alone == together
-    cases = grid
-    print(f"\n{len(cases)} cases (mu 0-0.04 x body mass 50-100 kg), 2000 {kd.api.DEFAULT_METHOD} steps each, "
-          f"compiled, one process:")
-    per_case = 1e3 / len(cases)
-    print(f"  one by one (solve, all outputs):            {loop:.2f} s ({loop * per_case:.2f} ms a case)")
-    print(f"  batched (solve_many, {BATCH} runs a call):       {batched:.2f} s ({batched * per_case:.2f} ms a case), "
-          f"ratio {batched / loop:.2f}, trajectories bit-identical: {same}")
 
 
 # --- the performance targets ---------------------------------------------------------------------

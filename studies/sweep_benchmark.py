@@ -83,11 +83,9 @@ def breakdown(full: sw.SweepSpec, workers: int, rate: float, local: sw.SweepResu
     """Where the local sweep's wall time goes, each part measured on its own in this process: starting the
     workers; a case in a worker's chunk, and its parts against the bare march; the sensitivity figure; and the
     wall time they add up to."""
-    import numpy as np
 
     import kneedae as kd
     from kneedae.parameters import Parameters, apply_overrides
-    from kneedae.solvers.stepping import BATCH, Rows
     from kneedae.sweep.cases import case_row, make_job, run_chunk
     from kneedae.sweep.executors import LocalProcesses
 
@@ -108,8 +106,7 @@ def breakdown(full: sw.SweepSpec, workers: int, rate: float, local: sw.SweepResu
 
     # The parts of a case, on the same cases (fresh parameter sets: nothing memoized from the chunks above).
     base, overrides = Parameters(jobs[0].base), [o for job in jobs[1:] for _, o in job.cases]
-    count = len(overrides) - len(overrides) % BATCH
-    overrides = overrides[:count]
+    count = len(overrides)
     solver = kd.make_solver(full.method, **dict(full.solver))
 
     def timed_part(work):
@@ -120,17 +117,8 @@ def breakdown(full: sw.SweepSpec, workers: int, rate: float, local: sw.SweepResu
     params, t_params = timed_part(lambda: [apply_overrides(base, o) for o in overrides])
     model = kd.get_model(params[0])
     _, t_init = timed_part(lambda: [model.initial_state(p) for p in params])
-    sols, t_solve = timed_part(lambda: [s for k in range(0, count, BATCH)
-                                        for s in solver.solve_many(model, params[k:k + BATCH])])
+    sols, t_solve = timed_part(lambda: solver.solve_many(model, params))
     _, t_row = timed_part(lambda: [case_row(o, base.ligament_names, s) for o, s in zip(overrides, sols)])
-    run, marcher, scheme = solver.prepare(model, params[0]), solver.marcher(model), solver.scheme(model)
-    n = len(run.grid) - 1
-    rows = [Rows.empty(n, scheme.state_size, model.outputs.size1_out(0), len(model.events)) for _ in range(BATCH)]
-    for r in rows:
-        r.states[0] = scheme.start(run.init.q, run.init.s, run.init.N, run.init.v, run.init.a)
-    P, L = np.stack([run.init.p] * BATCH), np.stack([run.init.l] * BATCH)
-    _, t_batch = timed_part(lambda: [marcher.batch(rows, run.grid[1:], np.diff(run.grid), n, P, L)
-                                     for _ in range(count // BATCH)])
     out.mkdir()
     start = time.perf_counter()
     if local.sensitivity is not None:
@@ -145,8 +133,7 @@ def breakdown(full: sw.SweepSpec, workers: int, rate: float, local: sw.SweepResu
           f"{share:.0f} x {per_case * ms:.2f} ms + {figure:.2f} = {started + share * per_case + figure:.1f} s "
           f"against the {local.wall_time:.1f} s measured")
     print(f"  a case's parts, ms: its parameter set {t_params * ms:.2f}, initial state {t_init * ms:.2f}, "
-          f"solved {BATCH} at a time {t_solve * ms:.2f} (of which the compiled batched march {t_batch * ms:.2f}, "
-          f"the bare march alone {ms / rate:.2f}), its row {t_row * ms:.2f}")
+          f"solved {t_solve * ms:.2f} (the bare march alone {ms / rate:.2f}), its row {t_row * ms:.2f}")
 
 
 def memory(method: str, workers: int, chunk: int) -> None:

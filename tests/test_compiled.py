@@ -218,8 +218,8 @@ def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch
                         lambda self, kind, recipe, signatures, make: stated.update(signatures))  # nothing compiled
     marcher = Marcher(step, model.outputs, codegen.Libraries(), True, "shape_test")
     assert not marcher.compiled
-    built = {f.name(): codegen.signature(f) for f in [*marcher._functions.values(), *marcher._batch_functions.values()]}
-    assert len(stated) == 2 * len(codegen.SIZES) and stated == built
+    built = {f.name(): codegen.signature(f) for f in marcher._functions.values()}
+    assert len(stated) == len(codegen.SIZES) and stated == built
 
 
 def test_pieces_cover_any_count():

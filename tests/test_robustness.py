@@ -419,5 +419,5 @@ def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     last = err.strip().splitlines()[-1]
-    assert proc.returncode == 143 and last.startswith("kneedae: terminated by SIGTERM") and "Traceback" not in err
+    assert proc.returncode == 143 and last.startswith("kneedae: terminated by SIGTERM") and "Traceback" not in err, err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier

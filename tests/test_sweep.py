@@ -1,7 +1,6 @@
 """Sweeps: the same numbers as simulate, on any executor, across an interruption; failed cases kept; bad specs."""
 
 import csv
-import dataclasses
 import json
 import math
 import os
@@ -783,29 +782,6 @@ def test_a_spec_nested_too_deep_is_one_line(tmp_path, capsys, monkeypatch, text,
     assert main(["sweep", write(tmp_path, text).name, "--out", "o"]) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1
-
-
-def test_batched_and_one_by_one_give_the_same_table_bit_for_bit(tmp_path, monkeypatch):
-    """The chunks' valid cases are marched BATCH at a time (the compiled march mapped over them); a
-    case that meets an event in its batch (the 3000 N pulls take the contact point off its domain) is
-    solved again alone. cases.csv and the trajectories equal those of running every case alone."""
-    text = 'set = { "simulation.t_end" = 0.03 }\nchunk = 20\ntrajectories = true\n[grid]\n' \
-           '"friction.mu" = [0.0, 0.01, 0.02, 0.03]\n"load.peak" = [60.0, 120.0, 3000.0]\n' \
-           '"body.mass" = [50.0, 70.0]\n'
-    spec = write(tmp_path, text)
-    sw.run_sweep(spec, tmp_path / "batched", workers=1, progress=False)
-    make_job = sw.run.make_job
-    monkeypatch.setattr(sw.run, "make_job", lambda s, i: dataclasses.replace(make_job(s, i), batched=False))
-    sw.run_sweep(spec, tmp_path / "alone", workers=1, progress=False)
-    batched, alone = (tmp_path / d / "cases.csv" for d in ("batched", "alone"))
-    assert batched.read_bytes() == alone.read_bytes()
-    table = rows(batched)
-    assert len(table) == 24 and {r["status"] for r in table} == {"complete", "failed"}
-    for chunk in sorted((tmp_path / "batched" / "chunks").glob("*.npz")):
-        with np.load(chunk) as a, np.load(tmp_path / "alone" / "chunks" / chunk.name) as b:
-            assert sorted(a.files) == sorted(b.files)
-            for key in a.files:
-                np.testing.assert_array_equal(a[key], b[key])
 
 
 def test_solve_many_gives_what_solve_gives(paper, model):

@@ -35,14 +35,16 @@ are evaluated at the output times, from the states and the consistent N; where o
 between two output times, the event is located inside that interval on the cubic Hermite
 interpolant of IDAS's states (its derivatives are the DAE's right-hand side there, so the
 interpolation error is O(dt^4)), with N from the index-1 system at each interpolated state. The run
-keeps the output times before the event and goes no further. So an event costs no second
+keeps the output times before the event and goes no further (the search and the location are the run
+loop's, :func:`~kneedae.solvers.loop.run_loop`, shared with the one-step methods). So an event costs no second
 integration, and a run without one takes exactly the steps it took before events existed. (CasADi's
 own event location, by IDAS root functions, was measured: it evaluates the whole DAE and its forward
 derivative twice more per step, which made the default run 2.8 times slower, 9.6 to 27 ms for the
 first segment, and it did not return for an indicator that reads the algebraic N.)
 
 Time stepping. The run is integrated on ``[0, t0]`` and restarted on ``[t0, t_end]``, where
-``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse). The restart
+``t0 = load.duration`` ends the pulse with a kink (a jump for a rectangular pulse), and likewise at every
+discontinuity the model declares (a tabulated load's rows). The restart
 starts from the algebraic state of the index-1 system at the states reached and the derivatives
 that go with them (``init_xdot``), with no initial-condition search (IDACalcIC's line search failed
 there for some valid cases). Output is on the solvers' shared grid;
@@ -62,6 +64,7 @@ from __future__ import annotations
 import re
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,11 +84,9 @@ from .base import (
     Run,
     Settings,
     Solver,
-    component,
     hermite,
-    locate_crossing,
-    scan_events,
 )
+from .loop import Method, Outcome, Piece, Stop, Window, output_rows, run_loop
 
 N_X = 10  # q (3), s (2), v (3), w (2)
 N_Z = 6  # a (3), b (2), N (1)
@@ -386,48 +387,8 @@ class IdasSolver(Solver):
         return model.artifact("idas-dae", lambda: _Dae(model))
 
     def march(self, run: Run) -> March:
-        dae, init = self.dae(run.model), run.init
-        P = np.concatenate([init.p, init.l, [self.settings.omega]])
-        # The model's discontinuities (the end of the pulse; a tabulated load's rows), where IDAS stops and starts
-        # again.
-        breaks = [d.time for d in run.model.discontinuities(run.params, run.t_end) if d.time < run.t_end * (1 - 1e-12)]
-        breaks = breaks if self.settings.restart else []
-        t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
-        segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
-        X, W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
-        X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
-        x, z, w0 = X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(len(QUADRATURES))
-        counts: dict[str, Any] = dict.fromkeys(_COUNTERS, 0) | {"segments": len(segments), "failed_segments": 0}
-        good, event, failure = 1, None, None  # grid rows filled so far
-        met: list[Located] = []  # non-terminal events, recorded on the way
-        compiled, opts = bool(self.settings.compiled), self.settings.options()
-        for seg in segments:
-            # The restart is given consistent values and derivatives, with no initial-condition search.
-            integrator = dae.integrator(seg.t0, seg.tout, opts, compiled) if seg.t0 == 0.0 else \
-                dae.restart(seg.t0, seg.tout, opts, compiled, x, z)
-            out = _integrate(dae, integrator, x, z, P)
-            for name, key in _COUNTERS.items():
-                counts[name] += int(out.stats.get(key, 0))
-            n = out.xs.shape[1]
-            keep = seg.rows[:n] >= 0
-            X[:, seg.rows[:n][keep]], W[:, seg.rows[:n][keep]] = out.xs[:, keep], out.ws[:, keep] + w0[:, None]
-            events, event = self._events(run, dae, X, good, good + int(np.count_nonzero(keep)), P)
-            met += events
-            if event is not None:
-                good = max(int(np.searchsorted(run.grid, event.time, side="left")), 1)  # the rows before the event
-                break
-            good += int(np.count_nonzero(keep))
-            if out.failed or n < len(seg.tout):
-                counts["failed_segments"] += 1
-                t_last = float(seg.tout[n - 1]) if n else seg.t0
-                failure = _diagnose(out, t_last, float(seg.tout[n]))
-                break
-            x, w0 = out.xs[:, -1], out.ws[:, -1] + w0
-            z = np.array(dae.consistent(x, seg.tout[-1], P)).ravel()  # consistent, not IDAS's interpolated z
-        march = self._finish(run, dae, X[:, :good], W[:, :good], P, counts, t_break, event, failure)
-        march.events = met
-        march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol, atol=self.settings.atol)
-        return march
+        method = IdasSteps(self, run)
+        return method.finish(run_loop(method, run.t_end))
 
     def _finish(self, run: Run, dae: _Dae, X: np.ndarray, W: np.ndarray, P: np.ndarray, counts: dict,
                 t_break: float | None, event: Located | None, failure: Failure | None) -> March:
@@ -441,32 +402,6 @@ class IdasSolver(Solver):
         return March(rows, q, s, N.ravel(), v, a.T, stats, event=event, failure=failure, outputs=outputs,
                      load_work=W[0], friction_work=W[1], damping_work=W[2],
                      series={"velocity_drift": np.max(np.abs(C_dot), axis=0)})
-
-    def _events(self, run: Run, dae: _Dae, X: np.ndarray, first: int, stop: int, P: np.ndarray
-                ) -> tuple[list[Located], Located | None]:
-        """The events between grid rows ``first - 1`` and ``stop - 1`` (the rows just filled), each located: the
-        non-terminal ones before the first terminal one, and that one."""
-        if stop <= first:
-            return [], None
-        rows = np.arange(first - 1, stop)
-        _, N, _ = dae.post_on_grid(X[:, rows], run.grid[rows], P, bool(self.settings.compiled))
-        g = np.array(run.model.event_indicators(X[0:3, rows], X[3:5, rows], N, run.init.p)).T
-
-        def locate(step: int, indices: list[int]) -> Located:  # the interval from grid row step to step + 1
-            return min((self._locate(run, dae, X, step, i, P) for i in indices), key=lambda e: e.time)
-
-        found, terminal = scan_events(run.model.events, g, first - 1, locate)
-        return found, None if terminal is None else terminal[1]
-
-    def _locate(self, run: Run, dae: _Dae, X: np.ndarray, k: int, index: int, P: np.ndarray) -> Located:
-        """Event ``index``, which occurs between grid rows k and k + 1, located on the Hermite interpolant."""
-        t0, h = float(run.grid[k]), float(run.grid[k + 1] - run.grid[k])
-
-        def at(tau: float) -> np.ndarray:
-            return np.array(dae.probe(X[:, k], X[:, k + 1], t0, tau, h, P)).ravel()
-
-        tau = locate_crossing(component(at, index), 0.0, h, run.model.events[index].direction)
-        return Located(index, t0 + tau, self._event_value(run, dae, X[:, k], X[:, k + 1], t0, tau, h, P, index))
 
     def _event_value(self, run: Run, dae: _Dae, x0: np.ndarray, x1: np.ndarray, t0: float, tau: float, h: float,
                      P: np.ndarray, index: int) -> float:
@@ -487,6 +422,96 @@ class IdasSolver(Solver):
         return IdasStats(compiled=compiled, restart_time=t_break, max_position_drift=float(np.max(constraint)),
                          max_velocity_drift=float(np.max(np.abs(C_dot))),
                          max_energy_balance=float(np.max(np.abs(balance))), **counts)
+
+
+class IdasSteps(Method):
+    """IDAS as :func:`~kneedae.solvers.loop.run_loop` drives it: one IDAS call per segment of the output times
+    between the model's discontinuities (where it starts again from consistent values, with no
+    initial-condition search; none with ``restart`` false), its nodes the output times, its dense output the
+    cubic Hermite interpolant of the state (slopes: the DAE's rate)."""
+
+    def __init__(self, solver: IdasSolver, run: Run):
+        self.solver, self.run = solver, run
+        self.events = run.model.events
+        self.dae, init = solver.dae(run.model), run.init
+        self.P = np.concatenate([init.p, init.l, [solver.settings.omega]])
+        breaks = [d.time for d in run.model.discontinuities(run.params, run.t_end) if d.time < run.t_end * (1 - 1e-12)]
+        breaks = breaks if solver.settings.restart else []
+        self.t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
+        self.segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
+        self.X, self.W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
+        self.X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
+        self.x, self.z, self.w0 = self.X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(len(QUADRATURES))
+        self.counts: dict[str, Any] = dict.fromkeys(_COUNTERS, 0) | {"segments": len(self.segments),
+                                                                    "failed_segments": 0}
+        self.index, self.good = 0, 1  # the next segment; grid rows filled so far
+        self.compiled, self.opts = bool(solver.settings.compiled), solver.settings.options()
+
+    def _indicators(self, rows: np.ndarray) -> np.ndarray:
+        """The event indicators at the grid rows ``rows`` (one row each), from N of the index-1 system there."""
+        X = self.X[:, rows]
+        _, N, _ = self.dae.post_on_grid(X, self.run.grid[rows], self.P, self.compiled)
+        return np.array(self.run.model.event_indicators(X[0:3], X[3:5], N, self.run.init.p)).T
+
+    def start(self) -> tuple[float, np.ndarray, np.ndarray]:
+        return 0.0, self.X[:, 0], self._indicators(np.array([0]))[0]
+
+    def stops(self) -> list[Stop]:
+        return [Stop(seg.t0, True) for seg in self.segments[1:]]
+
+    def reached(self, t_stop: float) -> bool:
+        return self.index >= len(self.segments) or self.segments[self.index].t0 >= t_stop
+
+    def advance(self, t_stop: float) -> Piece:
+        seg, dae, counts = self.segments[self.index], self.dae, self.counts
+        self.index += 1
+        integrator = dae.integrator(seg.t0, seg.tout, self.opts, self.compiled) if seg.t0 == 0.0 else \
+            dae.restart(seg.t0, seg.tout, self.opts, self.compiled, self.x, self.z)
+        out = _integrate(dae, integrator, self.x, self.z, self.P)
+        for name, key in _COUNTERS.items():
+            counts[name] += int(out.stats.get(key, 0))
+        n = out.xs.shape[1]
+        keep = seg.rows[:n] >= 0
+        rows = seg.rows[:n][keep]
+        self.X[:, rows], self.W[:, rows] = out.xs[:, keep], out.ws[:, keep] + self.w0[:, None]
+        self.good += len(rows)
+        piece = Piece(self.run.grid[rows], self.X[:, rows].T, self._indicators(rows) if len(rows) else
+                      np.zeros((0, len(self.events))))
+        if out.failed or n < len(seg.tout):  # (counted in finish: an event before it is what stopped the run)
+            t_last = float(seg.tout[n - 1]) if n else seg.t0
+            piece.failure = _diagnose(out, t_last, float(seg.tout[n]))
+            return piece
+        # The next segment starts from here: consistent values, not IDAS's interpolated z.
+        self.x, self.w0 = out.xs[:, -1], out.ws[:, -1] + self.w0
+        self.z = np.array(dae.consistent(self.x, seg.tout[-1], self.P)).ravel()
+        return piece
+
+    def restart(self, t: float) -> None:
+        return None  # the next segment's IDAS call starts from the consistent state advance left
+
+    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+        t0, t1, x0, x1 = window.step(k)
+        return lambda tau: np.array(self.dae.probe(x0, x1, t0, tau, t1 - t0, self.P)).ravel()
+
+    def located(self, window: Window, k: int, index: int, tau: float) -> Located:
+        t0, t1, x0, x1 = window.step(k)
+        return Located(index, t0 + tau, self.solver._event_value(self.run, self.dae, x0, x1, t0, tau, t1 - t0, self.P,
+                                                                 index))
+
+    def at_start(self, index: int) -> Located:
+        x0, h = self.X[:, 0], float(self.run.grid[1] - self.run.grid[0])
+        return Located(index, 0.0, self.solver._event_value(self.run, self.dae, x0, x0, 0.0, 0.0, h, self.P, index))
+
+    def finish(self, outcome: Outcome) -> March:
+        """The output rows reached (before the event's time where one stopped the run), post-processed."""
+        good = output_rows(self.run.grid, outcome.event.time, True) if outcome.event is not None else self.good
+        self.counts["failed_segments"] += outcome.failure is not None
+        march = self.solver._finish(self.run, self.dae, self.X[:, :good], self.W[:, :good], self.P, self.counts,
+                                    self.t_break, outcome.event, outcome.failure)
+        march.events = outcome.met
+        settings = self.solver.settings
+        march.error_estimate = ErrorEstimate("tolerance", rtol=settings.rtol, atol=settings.atol)
+        return march
 
 
 def _diagnose(out: _Outcome, t_last: float, t_next: float) -> Failure:

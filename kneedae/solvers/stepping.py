@@ -3,7 +3,9 @@
 A :class:`Scheme` states one step of a method: the state it carries from step to step (whose first
 twelve entries are always ``q, s, N, v, a``), the residual of the six equations in the six unknowns
 ``z = (q, s, N)`` at t_{n+1}, and the update of the rest of the state from ``z``. A
-:class:`SteppingSolver` marches any scheme:
+:class:`SteppingSolver` marches any scheme, on fixed steps (:class:`FixedSteps`) or error-controlled ones
+(:class:`ControlledSteps`), each a :class:`~kneedae.solvers.loop.Method` of the one run loop
+(:func:`~kneedae.solvers.loop.run_loop`, which owns the stops, the events and the failures):
 
 - the step is a Newton solve (CasADi's ``fast_newton``, which generates as C) from the predictor
   ``q + h v + h^2 a / 2``; each step also returns the infinity norm of its scaled residual at the
@@ -28,7 +30,7 @@ import hashlib
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -51,15 +53,12 @@ from .base import (
     Run,
     Settings,
     Solver,
-    at_start,
-    component,
     hermite,
     load_jumps,
-    locate_crossing,
-    scan_events,
     with_breaks,
 )
 from .liftoff import confirm_lift_off
+from .loop import Method, Outcome, Piece, Stop, Window, run_loop
 from .watch import RunWatch
 
 if TYPE_CHECKING:
@@ -67,9 +66,6 @@ if TYPE_CHECKING:
 
 COMMON = 12  # q (3), s (2), N (1), v (3), a (3): the head of every scheme's state
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
-#: Nodes before a chunk's steps that its event search sees besides the step's start (a method's diagnosis of an
-#: event, :meth:`SteppingSolver.explain`, reads the two rows before the step's end).
-EVENT_CONTEXT = 2
 #: This file's digest, in the recipe of a compiled march (a change here builds its library again).
 _THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
@@ -292,31 +288,26 @@ class Marcher:
     def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
                  label: str):
         self.step, self._outputs, self._label = step, outputs, label
-        self._built: tuple[dict[int, ca.Function], dict[int, ca.Function]] | None = None
+        self._built: dict[int, ca.Function] | None = None
         n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
         n_g, n_y = step.size1_out(2), outputs.size1_out(0)
-        signatures: dict[str, codegen.Signature] = {}
-        for size in codegen.SIZES:  # what _mapped builds: the march of each size, and BATCH of them side by side
-            signatures[f"{label}_march_{size}"] = (((n, 1), (1, size), (1, size), (n_p, 1), (n_l, 1)),
-                                                   ((n, size), (1, size), (n_g, size), (n_y, size)))
-            signatures[f"{label}_batch_{size}"] = (
-                ((n, BATCH), (1, size), (1, size), (n_p, BATCH), (n_l, BATCH)),
-                ((n, size * BATCH), (1, size * BATCH), (n_g, size * BATCH), (n_y, size * BATCH)))
+        signatures: dict[str, codegen.Signature] = {
+            f"{label}_march_{size}": (((n, 1), (1, size), (1, size), (n_p, 1), (n_l, 1)),
+                                      ((n, size), (1, size), (n_g, size), (n_y, size)))
+            for size in codegen.SIZES}
         # The recipe of the library: the step and outputs it maps, and this module (which maps them).
         recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
-                             repr((codegen.SIZES, BATCH)).encode()])
-        built = libraries.build_from_recipe(
-            label, recipe, signatures, lambda: [*self._functions.values(), *self._batch_functions.values()]) \
+                             repr(codegen.SIZES).encode()])
+        built = libraries.build_from_recipe(label, recipe, signatures, lambda: list(self._functions.values())) \
             if compiled else None
         self.compiled = built is not None
         if built is not None:
             self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
-            self._batch_evaluators = {size: codegen.Evaluator(built[f"{label}_batch_{size}"])
-                                      for size in codegen.SIZES}
 
-    def _mapped(self) -> tuple[dict[int, ca.Function], dict[int, ca.Function]]:
-        """The marches of each size and their batches, built when first needed (on the virtual machine, or
-        to compile them: a cached library of the same recipe needs neither)."""
+    @property
+    def _functions(self) -> dict[int, ca.Function]:
+        """The marches of each size, built when first needed (on the virtual machine, or to compile them: a
+        cached library of the same recipe needs neither)."""
         if self._built is None:
             step, label = self.step, self._label
             xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
@@ -325,24 +316,14 @@ class Marcher:
             q, s, N, v, _ = parts(x)
             with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
                                        [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
-            marches, batches = {}, {}
+            marches = {}
             for size in codegen.SIZES:
                 x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
                 X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
                     x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
                 marches[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
-                # BATCH runs side by side: their own states, parameters and reference lengths, the same steps.
-                batches[size] = marches[size].map(f"{label}_batch_{size}", "serial", BATCH, [1, 2], [])
-            self._built = marches, batches
+            self._built = marches
         return self._built
-
-    @property
-    def _functions(self) -> dict[int, ca.Function]:
-        return self._mapped()[0]
-
-    @property
-    def _batch_functions(self) -> dict[int, ca.Function]:
-        return self._mapped()[1]
 
     def function(self, size: int) -> ca.Function:
         """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
@@ -366,33 +347,6 @@ class Marcher:
             X, W, G, Y = self._functions[size](rows.states[k], t[None, steps], h[None, steps], p, l)
             rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
                 np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
-
-
-    def batch(self, rows: Sequence[Rows], t: np.ndarray, h: np.ndarray, n: int, P: np.ndarray,
-              L: np.ndarray) -> None:
-        """Steps 0 to ``n`` of :data:`BATCH` runs on the same steps in one call per piece, in place (each
-        run's numbers exactly those of :meth:`__call__`: the same compiled step, run for each). ``P`` and
-        ``L`` hold the runs' parameter vectors and reference lengths, one row each."""
-        width = rows[0].states.shape[1]
-        for k, size in codegen.pieces(n):
-            x0 = np.ascontiguousarray(np.stack([r.states[k] for r in rows]))
-            steps = slice(k, k + size)
-            X, W = np.empty((BATCH * size, width)), np.empty(BATCH * size)
-            G, Y = np.empty((BATCH * size, rows[0].g.shape[1])), np.empty((BATCH * size, rows[0].y.shape[1]))
-            if self.compiled:
-                self._batch_evaluators[size]([x0, t[steps], h[steps], P, L], [X, W, G, Y])
-            else:
-                out = self._batch_functions[size](x0.T, t[None, steps], h[None, steps], P.T, L.T)
-                X, W, G, Y = (np.array(o).T for o in out)
-                W = W.ravel()
-            for j, r in enumerate(rows):
-                own = slice(j * size, (j + 1) * size)
-                r.states[k + 1:k + size + 1], r.worst[steps], r.g[steps], r.y[k + 1:k + size + 1] = \
-                    X[own], W[own], G[own], Y[own]
-
-
-#: Runs a batched march takes side by side (:meth:`Marcher.batch`, :meth:`SteppingSolver.solve_many`).
-BATCH = 8
 
 
 @dataclass
@@ -580,9 +534,10 @@ class SteppingSolver(Solver):
         nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
         watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
         try:
-            if len(nodes) == len(run.grid):
-                return self._march(run, restarts, watch)
-            return self._march(dataclasses.replace(run, grid=nodes), restarts, watch).on_rows(keep)
+            on_nodes = run if len(nodes) == len(run.grid) else dataclasses.replace(run, grid=nodes)
+            method = FixedSteps(self, on_nodes, restarts, watch)
+            march = method.finish(run_loop(method, run.t_end))
+            return march if on_nodes is run else march.on_rows(keep)
         finally:
             watch.close()
 
@@ -591,204 +546,16 @@ class SteppingSolver(Solver):
         sol = super()._solution(run, march, start)
         return confirm_lift_off(self, run, sol) if getattr(self, "confirming", True) else sol
 
-    def solve_many(self, model: KneeModel, cases: Sequence[Parameters], t_end: float | None = None
-                   ) -> list[Solution]:
-        """Each case as ``solve(model, params, t_end, on_failure="return")`` solves it, :data:`BATCH` runs at a
-        time side by side where they share their steps (no jump of the load, no event at t = 0).
-
-        A batch marches every run to the end in one compiled call per piece; a run that meets a terminal
-        event or a step that does not converge in it is solved again alone (its batch result is dropped), so every
-        solution is the one :meth:`solve` gives, bit for bit. Cases left over from whole batches run alone.
-        """
-        runs = [self.prepare(model, p, t_end) for p in cases]
-        out: list[Solution | None] = [None] * len(runs)
-        groups: dict[bytes, list[int]] = {}
-        for i, run in enumerate(runs):
-            if self.settings.adaptive:  # error-controlled steps differ from run to run: each alone
-                break
-            if len(run.grid) > 1 and not load_jumps(run.model, run.params, run.t_end) and \
-                    self._terminal_at_start(run, run.init.g) is None:
-                groups.setdefault(run.grid.tobytes(), []).append(i)
-        for members in groups.values():
-            for first in range(0, len(members) - BATCH + 1, BATCH):
-                batch = members[first:first + BATCH]
-                start = time.perf_counter()
-                marches = self._march_batch([runs[i] for i in batch])
-                share = (time.perf_counter() - start) * (BATCH - 1) / BATCH  # the wall time of the others
-                for i, march in zip(batch, marches):
-                    if march is not None:
-                        out[i] = self._solution(runs[i], self._estimated(runs[i], march), start + share)
-        for i, run in enumerate(runs):
-            if out[i] is None:
-                out[i] = self._solution(run, self.march(run), time.perf_counter())
-        return [sol for sol in out if sol is not None]
-
-    def _march_batch(self, runs: Sequence[Run]) -> list[March | None]:
-        """:data:`BATCH` runs on the same steps marched together to the end: each run's march, or None where
-        it met a terminal event or an unconverged step (to be solved alone). Non-terminal events (contact
-        loss and re-contact) are located as the run alone locates them."""
-        model, grid = runs[0].model, runs[0].grid
-        scheme, marcher = self.scheme(model), self.marcher(model)
-        n = len(grid) - 1
-        rows = [Rows.empty(n, scheme.state_size, model.outputs.size1_out(0), len(model.events)) for _ in runs]
-        for r, run in zip(rows, runs):
-            init = run.init
-            r.states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a),
-                                     float(grid[1] - grid[0]), init.p, init.l)
-            r.y[0] = init.y
-        P = np.ascontiguousarray(np.stack([run.init.p for run in runs]))
-        L = np.ascontiguousarray(np.stack([run.init.l for run in runs]))
-        marcher.batch(rows, grid[1:], np.diff(grid), n, P, L)
-        counts = {"chunks": -(-n // self.settings.chunk), "step_retries": 0, "steps_redone": 0}
-        out: list[March | None] = []
-        for run, r in zip(runs, rows):
-            if not (scheme.linearised or self._first_unconverged(r.worst, 0, n) is None):
-                out.append(None)
-                continue
-            met, terminal = self._events(run, r.states, r.g, run.init.g, 0, n)
-            out.append(None if terminal is not None else
-                       self._stopped(run, r, n + 1, dict(counts), marcher, events=met))
-        return out
-
     def _restarted(self, run: Run, x: np.ndarray, row: int) -> np.ndarray:
         h = float(run.grid[row + 1] - run.grid[row])
         return np.array(self.restart_function(run.model)(x, run.grid[row], h, run.init.p, run.init.l)).ravel()
-
-    def _march(self, run: Run, restarts: tuple[int, ...] = (), watch: RunWatch | None = None) -> March:
-        model, grid, init = run.model, run.grid, run.init
-        scheme, marcher = self.scheme(model), self.marcher(model)
-        n_steps = len(grid) - 1
-        rows = Rows.empty(n_steps, scheme.state_size, model.outputs.size1_out(0), len(model.events))
-        h0 = float(grid[1] - grid[0]) if len(grid) > 1 else 0.0
-        rows.states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h0, init.p, init.l)
-        rows.y[0] = init.y
-        counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0}
-        done = checked = 0
-        before_restart: dict[int, np.ndarray] = {}
-        met: list[Located] = []  # non-terminal events, recorded on the way
-        at_start = self._terminal_at_start(run, init.g)
-        if at_start is not None:
-            return self._stopped(run, rows, 1, counts, marcher, at_start)
-        ends, steps = grid[1:], np.diff(grid)  # once, not per chunk (a chunk's march reads only its own)
-        while done < n_steps:
-            if done in restarts:  # kept for output: the row holds the state before the jump, as IDAS's
-                before_restart[done] = rows.states[done].copy()
-                rows.states[done] = self._restarted(run, rows.states[done], done)
-            n = min(self.settings.chunk, min((r for r in restarts if r > done), default=n_steps) - done)
-            marcher(rows, ends, steps, done, n, init.p, init.l)
-            counts["chunks"] += 1
-            bad = None if scheme.linearised else self._first_unconverged(rows.worst, done, done + n)
-            end = done + n if bad is None else bad
-            events, terminal = self._events(run, rows.states, rows.g, init.g, checked, end)
-            met += events
-            if terminal is not None:
-                row, found = terminal
-                return self._stopped(run, rows, row + 1, counts, marcher, found, restored=before_restart,
-                                     events=met)
-            checked = end
-            stalled = watch.tick(end, counts["step_retries"]) if watch is not None else None
-            if stalled is not None:
-                return self._stopped(run, rows, end + 1, counts, marcher, failure=stalled, restored=before_restart,
-                                     events=met)
-            if bad is None:
-                done += n
-                continue
-            counts["steps_redone"] += 1
-            try:
-                rows.states[bad + 1], rows.worst[bad], rows.g[bad] = self._halved(run, rows.states[bad], bad, 0,
-                                                                                  counts)
-            except _GiveUp as give_up:
-                failure = Failure(give_up.time, "newton", give_up.h,
-                                  f"Newton did not converge from t = {give_up.time:.6g} s even with the step "
-                                  f"halved {self.settings.max_halvings} times (smallest step in value); "
-                                  f"{self.failure_advice()}")
-                return self._stopped(run, rows, bad + 1, counts, marcher, failure=failure, restored=before_restart,
-                                     events=met)
-            rows.y[bad + 1] = self._outputs_at(run, rows.states[bad + 1], float(grid[bad + 1]))
-            done = bad + 1
-        return self._stopped(run, rows, n_steps + 1, counts, marcher, restored=before_restart, events=met)
 
     def _march_adaptive(self, run: Run) -> March:
         """Error-controlled steps (:mod:`kneedae.solvers.adaptive`) to each of the model's discontinuities and
         to the end, events located on the method's interpolant between accepted steps, the states then
         sampled at the output times."""
-        model, init, settings = run.model, run.init, self.settings
-        scheme, marcher = self.scheme(model), self.adaptive_marcher(model)
-        n = scheme.state_size
-        h_max = min(settings.max_step or run.t_end, run.t_end)
-        tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
-                        settings.abstol, h_max], dtype=float)
-        h = h_x = min(FIRST_STEP, h_max)
-        x = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), h, init.p, init.l)
-        times, states, g = [np.zeros(1)], [x[None, :]], [init.g[None, :]]
-        tail_t, tail_x, tail_g = times[0], states[0], g[0]  # the last nodes, for the event search's window
-        restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
-        counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
-        nodes, worst_accepted = 1, 0.0
-        at_start = self._terminal_at_start(run, init.g)
-        event, failure, met = at_start, None, []
-        stops = [d for d in model.discontinuities(run.params, run.t_end)]
-        h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
-        collapsing = 0  # chunks in a row at a step that would take more than MAX_STEPS steps to the end
-        for stop in [*(d.time for d in stops), run.t_end]:
-            t = float(times[-1][-1])
-            while event is None and failure is None and stop - t > 1e-13 * max(1.0, stop):
-                size = ATTEMPTS[0] if (stop - t) > ATTEMPTS[1] * h else ATTEMPTS[1]
-                C, accepted, _, tried, worst, G = marcher(np.concatenate([x, [t, h, h_x]]), stop, init.p, init.l, tol,
-                                                          size)
-                counts["chunks"] += 1
-                ok = accepted > 0.5
-                counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < stop - 1e-13 * max(1.0, stop))))
-                if ok.any():
-                    worst_accepted = max(worst_accepted, float(np.max(worst[ok])))
-                    first = nodes
-                    times.append(C[ok, n])
-                    states.append(C[ok, :n])
-                    g.append(G[ok])
-                    nodes += int(np.count_nonzero(ok))
-                    # The events in the new steps only, on a window of the new nodes and the EVENT_CONTEXT before
-                    # them (the step before the first new one, and rows a method's diagnosis reads): the search
-                    # costs the chunk, not the run so far.
-                    lo = max(first - 1 - EVENT_CONTEXT, 0)
-                    window_t, window_x, window_g = (np.concatenate([tail, new]) for tail, new in
-                                                    ((tail_t, C[ok, n]), (tail_x, C[ok, :n]), (tail_g, G[ok])))
-                    found, terminal = self._events(dataclasses.replace(run, grid=window_t), window_x, window_g[1:],
-                                                   window_g[0], first - 1 - lo, nodes - 1 - lo)
-                    tail_t, tail_x, tail_g = (w[-(EVENT_CONTEXT + 1):] for w in (window_t, window_x, window_g))
-                    met += found
-                    if terminal is not None:
-                        event = terminal[1]
-                        nodes = lo + terminal[0] + 1  # the nodes before the event's step, and its end (for sampling)
-                        nodes += 1
-                x, t, h, h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
-                collapsing = collapsing + 1 if nodes + (run.t_end - t) / h > MAX_STEPS else 0
-                if event is None and (h < h_min or collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(x))):
-                    limit = f"below {h_min:.3g} s, the round-off of t" if h < h_min or not np.isfinite(h) else \
-                        f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
-                    failure = Failure(t, "step-size", h,
-                                      f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
-                                      f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
-                                      f"may ask for more than this method resolves within its Newton tolerance "
-                                      f"{settings.abstol:g}; {self.step_size_advice()}")
-                elif event is None and nodes > MAX_STEPS:
-                    failure = Failure(t, "steps", float(nodes),
-                                      f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
-                                      "value); a looser rtol, or idas")
-            if event is not None or failure is not None:
-                break
-            jump = next((d for d in stops if d.time == stop and d.jump), None)
-            if jump is not None:  # start again from the accelerations and N just after the jump
-                restored[nodes - 1] = x.copy()
-                x = np.array(self.restart_function(model)(x, stop, h, init.p, init.l)).ravel()
-                h_x = h  # restarted for the next step's h
-                states[-1] = states[-1].copy()
-                states[-1][-1] = x
-                tail_x = tail_x.copy()
-                tail_x[-1] = x
-        node_t, node_x = np.concatenate(times)[:nodes], np.concatenate(states)[:nodes]
-        node_g = np.concatenate(g)[:nodes]
-        counts["max_newton_residual"] = math.nan if scheme.linearised or nodes == 1 else worst_accepted
-        return self._sampled(run, node_t, node_x, node_g, restored, counts, event, failure, met)
+        method = ControlledSteps(self, run)
+        return method.finish(run_loop(method, run.t_end))
 
     def _states_at(self, run: Run, node_t: np.ndarray, node_x: np.ndarray, hi: np.ndarray,
                    restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -899,74 +666,44 @@ class SteppingSolver(Solver):
 
     # --- events ----------------------------------------------------------------------------------
 
-    def _events(self, run: Run, states: np.ndarray, g: np.ndarray, g0: np.ndarray, checked: int,
-                end: int) -> tuple[list[Located], tuple[int, Located] | None]:
-        """The events in steps (checked, end]: the non-terminal ones, each located inside its step, and the
-        first terminal one (its step and where it is located), before which they happened."""
-        before = g[checked - 1] if checked > 0 else g0
-
-        def locate(step: int, indices: list[int]) -> Located:
-            if len(indices) == 1 and not run.model.events[indices[0]].terminal:
-                return self._locate_one(run, states, step, indices[0])
-            return self._locate(run, states, step, np.isin(np.arange(len(run.model.events)), indices))
-
-        return scan_events(run.model.events, np.vstack([before, g[checked:end]]), checked, locate)
-
-    def _terminal_at_start(self, run: Run, g0: np.ndarray) -> Located | None:
-        """A terminal event whose indicator is already at or past zero at t = 0 (the run cannot start)."""
+    def dense_indicators(self, run: Run, t0: float, t1: float, x0: np.ndarray, x1: np.ndarray
+                         ) -> Callable[[float], np.ndarray]:
+        """The event indicators inside the step from ``x0`` at ``t0`` to ``x1`` at ``t1`` on the method's dense
+        output, as a function of the time from its start: on the interpolant, or, for error-controlled steps,
+        on the consistent state (as the run's output reads it)."""
+        h = t1 - t0
+        ends = [np.asarray(x) for x in (*parts(x0), *parts(x1))]
         init = run.init
-        for index, event in enumerate(run.model.events):
-            if event.terminal and at_start(event, float(g0[index])):
-                return Located(index, 0.0, self._quantity(run, index, init.q, init.s, init.N, init.v, 0.0))
-        return None
-
-    def _probe(self, run: Run, states: np.ndarray, k: int) -> tuple[float, Any]:
-        """Step k's length and the event indicators along it on the method's interpolant, as a function of tau."""
-        h = float(run.grid[k + 1] - run.grid[k])
-        ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
-        if self.settings.adaptive:  # on the consistent state, as the run's output reads it
-            state, t_n, init = self.consistent_state(run.model), float(run.grid[k]), run.init
+        if self.settings.adaptive:
+            state = self.consistent_state(run.model)
 
             def consistent(tau: float) -> np.ndarray:
-                q, s, N, _, _ = state(*ends, tau, h, t_n, init.p, init.l)
+                q, s, N, _, _ = state(*ends, tau, h, t0, init.p, init.l)
                 return np.array(run.model.event_indicators(q, s, N, init.p)).ravel()
 
-            return h, consistent
+            return consistent
         probe = self._event_probe(run.model)
+        return lambda tau: np.array(probe(*ends, tau, h, init.p)).ravel()
 
-        def at(tau: float) -> np.ndarray:
-            return np.array(probe(*ends, tau, h, run.init.p)).ravel()
-
-        return h, at
-
-    def _located(self, run: Run, states: np.ndarray, k: int, index: int, tau: float) -> Located:
-        """The event ``index`` at ``tau`` inside step k: its time and the value of its quantity there."""
-        h = float(run.grid[k + 1] - run.grid[k])
-        ends = [np.asarray(x) for x in (*parts(states[k]), *parts(states[k + 1]))]
+    def dense_located(self, run: Run, window: Window, k: int, index: int, tau: float) -> Located:
+        """The event ``index`` at ``tau`` inside the window's step k: its time and the value of its quantity
+        there, and the method's diagnosis of a terminal one (:meth:`explain`)."""
+        t0, t1, x0, x1 = window.step(k)
+        h = t1 - t0
+        ends = [np.asarray(x) for x in (*parts(x0), *parts(x1))]
         if self.settings.adaptive:
             q, s, N, v, _ = (np.array(x).ravel() for x in self.consistent_state(run.model)(
-                *ends, tau, h, float(run.grid[k]), run.init.p, run.init.l))
+                *ends, tau, h, t0, run.init.p, run.init.l))
         else:
             q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
-        t = float(run.grid[k]) + tau
-        value = self._quantity(run, index, q, s, N[0], v, t)
-        detail = self.explain(run, states, k + 1, index) if run.model.events[index].terminal else None
-        return Located(index, t, value, detail)
+        value = self._quantity(run, index, q, s, N[0], v, t0 + tau)
+        detail = self.explain(run, window.x, k + 1, index) if run.model.events[index].terminal else None
+        return Located(index, t0 + tau, value, detail)
 
-    def _locate_one(self, run: Run, states: np.ndarray, k: int, index: int) -> Located:
-        """Event ``index``, which occurs in step k, located on the method's interpolant (regula falsi)."""
-        h, at = self._probe(run, states, k)
-        tau = locate_crossing(component(at, index), 0.0, h, run.model.events[index].direction)
-        return self._located(run, states, k, index, tau)
-
-    def _locate(self, run: Run, states: np.ndarray, k: int, crossing_events: np.ndarray) -> Located:
-        """The earliest of the terminal events ``crossing_events`` (a mask) inside step k, by regula falsi
-        (Illinois) on the method's interpolant."""
-        h, at = self._probe(run, states, k)
-        events = run.model.events
-        tau, index = min((locate_crossing(component(at, int(i)), 0.0, h, events[int(i)].direction), int(i))
-                         for i in np.flatnonzero(crossing_events))
-        return self._located(run, states, k, index, tau)
+    def located_at_start(self, run: Run, index: int) -> Located:
+        """The terminal event ``index`` at t = 0 (the run cannot start)."""
+        init = run.init
+        return Located(index, 0.0, self._quantity(run, index, init.q, init.s, init.N, init.v, 0.0))
 
     def _quantity(self, run: Run, index: int, q, s, N, v, t: float) -> float:
         column = run.model.output_names.index(run.model.events[index].quantity)
@@ -1105,6 +842,198 @@ class SteppingSolver(Solver):
         W = ca.mmax(ca.horzcat(*worst))
         return ca.Function(f"{label}_samples", [q0, s0, n0, v0, a0, p, l], [q, s, N, v, W],
                            ["q0", "s0", "N0", "v0", "a0", "p", "l"], ["q", "s", "N", "v", "worst"])
+
+
+class _OneStepMethod(Method):
+    """What the one-step methods' :class:`~kneedae.solvers.loop.Method` s share: the dense output of their
+    solver (:meth:`SteppingSolver.dense_indicators`, :meth:`SteppingSolver.dense_located`)."""
+
+    solver: SteppingSolver
+    run: Run
+
+    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+        t0, t1, x0, x1 = window.step(k)
+        return self.solver.dense_indicators(self.run, t0, t1, x0, x1)
+
+    def located(self, window: Window, k: int, index: int, tau: float) -> Located:
+        return self.solver.dense_located(self.run, window, k, index, tau)
+
+    def at_start(self, index: int) -> Located:
+        return self.solver.located_at_start(self.run, index)
+
+
+class FixedSteps(_OneStepMethod):
+    """A one-step method on the fixed steps of a run's grid, as :func:`~kneedae.solvers.loop.run_loop` drives it.
+
+    Pieces of at most ``chunk`` steps in one compiled march each; a step whose residual is not within ``abstol``
+    is redone as two half steps, recursively (at the start of the next piece, after the events before it were
+    searched), up to ``max_halvings`` times, before the run fails with cause ``newton``; ``restarts`` are the rows
+    of the grid where the load jumps, where the method starts again.
+    """
+
+    def __init__(self, solver: SteppingSolver, run: Run, restarts: tuple[int, ...], watch: RunWatch | None = None):
+        self.solver, self.run, self.watch = solver, run, watch
+        model, grid = run.model, run.grid
+        self.events = model.events
+        self.scheme, self.marcher = solver.scheme(model), solver.marcher(model)
+        self.n_steps = len(grid) - 1
+        self.rows = Rows.empty(self.n_steps, self.scheme.state_size, model.outputs.size1_out(0), len(model.events))
+        self.restarts = tuple(sorted({r for r in restarts if r < self.n_steps}))
+        self.counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0}
+        self.before_restart: dict[int, np.ndarray] = {}  # a restart row's state before the jump, kept for output
+        self.done = 0  # steps done
+        self.unconverged = False  # the step after the last done one is to be redone in halves
+        self.ends, self.steps = grid[1:], np.diff(grid)  # once, not per piece
+
+    def start(self) -> tuple[float, np.ndarray, np.ndarray]:
+        init, rows = self.run.init, self.rows
+        h0 = float(self.steps[0]) if self.n_steps else 0.0
+        rows.states[0] = self.solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), h0,
+                                           init.p, init.l)
+        rows.y[0] = init.y
+        return float(self.run.grid[0]), rows.states[0], init.g
+
+    def stops(self) -> list[Stop]:
+        return [Stop(float(self.run.grid[r]), True) for r in self.restarts]
+
+    def reached(self, t_stop: float) -> bool:
+        return not self.unconverged and self.run.grid[self.done] >= t_stop
+
+    def advance(self, t_stop: float) -> Piece:
+        run, rows, solver = self.run, self.rows, self.solver
+        init = run.init
+        first = self.done + 1  # the first new node
+        if self.unconverged:
+            self.unconverged = False
+            redo = self.done
+            self.counts["steps_redone"] += 1
+            try:
+                rows.states[redo + 1], rows.worst[redo], rows.g[redo] = solver._halved(run, rows.states[redo], redo, 0,
+                                                                                    self.counts)
+            except _GiveUp as give_up:
+                failure = Failure(give_up.time, "newton", give_up.h,
+                                  f"Newton did not converge from t = {give_up.time:.6g} s even with the step "
+                                  f"halved {solver.settings.max_halvings} times (smallest step in value); "
+                                  f"{solver.failure_advice()}")
+                return self._piece(first, first - 1, failure)
+            rows.y[redo + 1] = solver._outputs_at(run, rows.states[redo + 1], float(run.grid[redo + 1]))
+            self.done = redo + 1
+            if self.reached(t_stop):
+                return self._piece(first, self.done)
+        stop_row = int(np.searchsorted(run.grid, t_stop))
+        n = min(solver.settings.chunk, stop_row - self.done)
+        self.marcher(rows, self.ends, self.steps, self.done, n, init.p, init.l)
+        self.counts["chunks"] += 1
+        bad = None if self.scheme.linearised else solver._first_unconverged(rows.worst, self.done, self.done + n)
+        end = self.done + n if bad is None else bad
+        stalled = self.watch.tick(end, self.counts["step_retries"]) if self.watch is not None else None
+        self.done, self.unconverged = end, bad is not None
+        return self._piece(first, end, stalled)
+
+    def _piece(self, first: int, end: int, failure: Failure | None = None) -> Piece:
+        """The nodes ``first`` to ``end`` (their rows, views) as a piece."""
+        rows = self.rows
+        return Piece(self.run.grid[first:end + 1], rows.states[first:end + 1], rows.g[first - 1:end], failure)
+
+    def restart(self, t: float) -> np.ndarray:
+        row, states = self.done, self.rows.states
+        self.before_restart[row] = states[row].copy()
+        states[row] = self.solver._restarted(self.run, states[row], row)
+        return states[row]
+
+    def finish(self, outcome: Outcome) -> March:
+        """The march on the grid's rows: those before the event's step, or reached."""
+        reached = max(outcome.nodes - 1, 1) if outcome.event is not None else outcome.nodes
+        return self.solver._stopped(self.run, self.rows, reached, self.counts, self.marcher, outcome.event,
+                                    outcome.failure, restored=self.before_restart, events=outcome.met)
+
+
+class ControlledSteps(_OneStepMethod):
+    """A one-step method on error-controlled steps (:mod:`kneedae.solvers.adaptive`), as
+    :func:`~kneedae.solvers.loop.run_loop` drives it: each piece is one compiled call of :data:`ATTEMPTS`
+    attempts (acceptance and the next step inside it); the run fails with cause ``step-size`` where the step
+    collapses and ``steps`` past :data:`MAX_STEPS` accepted steps."""
+
+    def __init__(self, solver: SteppingSolver, run: Run):
+        self.solver, self.run = solver, run
+        model, init, settings = run.model, run.init, solver.settings
+        self.events = model.events
+        self.scheme, self.marcher = solver.scheme(model), solver.adaptive_marcher(model)
+        self.n = self.scheme.state_size
+        h_max = min(settings.max_step or run.t_end, run.t_end)
+        self.tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
+                             settings.abstol, h_max], dtype=float)
+        self.h = self.h_x = min(FIRST_STEP, h_max)
+        self.x = solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), self.h, init.p,
+                              init.l)
+        self.t = 0.0
+        self.times, self.states, self.g = [np.zeros(1)], [self.x[None, :]], [init.g[None, :]]
+        self.restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
+        self.counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
+        self.nodes, self.worst_accepted = 1, 0.0
+        self.h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
+        self.collapsing = 0  # pieces in a row at a step that would take more than MAX_STEPS steps to the end
+
+    def start(self) -> tuple[float, np.ndarray, np.ndarray]:
+        return 0.0, self.x, self.run.init.g
+
+    def stops(self) -> list[Stop]:
+        return [Stop(d.time, d.jump) for d in self.run.model.discontinuities(self.run.params, self.run.t_end)]
+
+    def reached(self, t_stop: float) -> bool:
+        return not t_stop - self.t > 1e-13 * max(1.0, t_stop)
+
+    def advance(self, t_stop: float) -> Piece:
+        run, init, settings, n = self.run, self.run.init, self.solver.settings, self.n
+        size = ATTEMPTS[0] if (t_stop - self.t) > ATTEMPTS[1] * self.h else ATTEMPTS[1]
+        C, accepted, _, _, worst, G = self.marcher(np.concatenate([self.x, [self.t, self.h, self.h_x]]), t_stop,
+                                                   init.p, init.l, self.tol, size)
+        self.counts["chunks"] += 1
+        ok = accepted > 0.5
+        self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - 1e-13 * max(1.0, t_stop))))
+        piece = Piece(C[ok, n], C[ok, :n], G[ok])
+        if ok.any():
+            self.worst_accepted = max(self.worst_accepted, float(np.max(worst[ok])))
+            self.times.append(piece.t)
+            self.states.append(piece.x)
+            self.g.append(piece.g)
+            self.nodes += int(np.count_nonzero(ok))
+        self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        t, h = self.t, self.h
+        self.collapsing = self.collapsing + 1 if self.nodes + (run.t_end - t) / h > MAX_STEPS else 0
+        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)):
+            limit = f"below {self.h_min:.3g} s, the round-off of t" if h < self.h_min or not np.isfinite(h) else \
+                f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
+            piece.failure = Failure(t, "step-size", h,
+                                    f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
+                                    f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
+                                    f"may ask for more than this method resolves within its Newton tolerance "
+                                    f"{settings.abstol:g}; {self.solver.step_size_advice()}")
+        elif self.nodes > MAX_STEPS:
+            piece.failure = Failure(t, "steps", float(self.nodes),
+                                    f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
+                                    "value); a looser rtol, or idas")
+        return piece
+
+    def restart(self, t: float) -> np.ndarray:
+        """Start again from the accelerations and N just after the jump at ``t``."""
+        init = self.run.init
+        self.restored[self.nodes - 1] = self.x.copy()
+        self.x = np.array(self.solver.restart_function(self.run.model)(self.x, t, self.h, init.p, init.l)).ravel()
+        self.h_x = self.h  # restarted for the next step's h
+        self.states[-1] = self.states[-1].copy()
+        self.states[-1][-1] = self.x
+        return self.x
+
+    def finish(self, outcome: Outcome) -> March:
+        """The accepted nodes (to the end of the event's step) sampled at the output times."""
+        nodes = outcome.nodes
+        node_t, node_x = np.concatenate(self.times)[:nodes], np.concatenate(self.states)[:nodes]
+        node_g = np.concatenate(self.g)[:nodes]
+        counts = dict(self.counts)
+        counts["max_newton_residual"] = math.nan if self.scheme.linearised or nodes == 1 else self.worst_accepted
+        return self.solver._sampled(self.run, node_t, node_x, node_g, self.restored, counts, outcome.event,
+                                    outcome.failure, outcome.met)
 
 
 #: The self-check: a run whose contact force carries a period-2h oscillation larger than this fraction of

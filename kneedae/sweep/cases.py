@@ -18,7 +18,6 @@ import numpy as np
 
 from ..api import get_model, make_solver
 from ..errors import OptionError, ParameterError
-from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution, Status
 from ..solvers import Solver
@@ -55,8 +54,6 @@ class ChunkJob:
     solver: dict[str, Any]
     trajectories: bool
     cases: list[tuple[int, dict[str, Any]]]
-    #: Solve the valid cases together (the same rows as one by one, faster).
-    batched: bool = True
 
 
 @dataclass
@@ -92,10 +89,8 @@ def make_job(spec: SweepSpec, index: int) -> ChunkJob:
 def run_chunk(job: ChunkJob) -> ChunkResult:
     """Run a chunk's cases in this process (the model is built on first use and reused).
 
-    With ``job.batched`` (the default) the cases whose parameters are valid are solved together
-    (:meth:`~kneedae.solvers.Solver.solve_many`: the one-step methods march :data:`~kneedae.solvers.stepping.BATCH`
-    of them side by side), which gives the rows of running them one by one, bit for bit.
-    Threads of one process may run chunks side by side: each has its own solver, and the models
+    Each case runs alone (:func:`run_case`; a batched march of several side by side in one compiled call
+    measured no faster). Threads of one process may run chunks side by side: each has its own solver, and the models
     and compiled code are shared through the thread-safe default cache.
 
     Parameters
@@ -111,10 +106,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
     base = Parameters(job.base)
     solver = make_solver(job.method, **job.solver)
     ligaments = base.ligament_names
-    if job.batched:
-        done = _run_batched(base, job.cases, solver, ligaments)
-    else:
-        done = [run_case(base, overrides, solver, ligaments) for _, overrides in job.cases]
+    done = [run_case(base, overrides, solver, ligaments) for _, overrides in job.cases]
     rows: list[dict[str, Any]] = []
     trajectories: dict[str, np.ndarray] | None = {} if job.trajectories else None
     for (case_id, _), (row, sol) in zip(job.cases, done):
@@ -124,34 +116,6 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
             trajectories[f"case_{case_id:08d}"] = sol.trajectory()
             trajectories.setdefault("columns", np.array(sol.trajectory_columns))
     return ChunkResult(job.index, rows, trajectories)
-
-
-def _run_batched(base: Parameters, cases: Sequence[tuple[int, dict[str, Any]]], solver: Solver,
-                 ligaments: Sequence[str]) -> list[tuple[dict[str, Any], Solution | None]]:
-    """The cases' rows and solutions: the valid ones solved together, per model; anything unexpected in a
-    group sends its cases one by one through :func:`run_case`, which gives each its own row."""
-    done: list[tuple[dict[str, Any], Solution | None] | None] = [None] * len(cases)
-    groups: dict[int, tuple[KneeModel, list[tuple[int, Parameters]]]] = {}
-    for position, (_, overrides) in enumerate(cases):
-        try:
-            params = apply_overrides(base, overrides)
-            model = get_model(params)
-            model.initial_state(params)  # the pose is checked here, and kept for the run
-        except Exception:  # noqa: BLE001 - the case's own row says why (run_case)
-            done[position] = run_case(base, overrides, solver, ligaments)
-            continue
-        groups.setdefault(id(model), (model, []))[1].append((position, params))
-    for model, members in groups.values():
-        solutions: list[Solution | None]
-        try:
-            solutions = list(solver.solve_many(model, [params for _, params in members]))
-        except Exception:  # noqa: BLE001 - one by one, each case then has its own row
-            solutions = [None] * len(members)
-        for (position, _), sol in zip(members, solutions):
-            overrides = cases[position][1]
-            done[position] = case_row(overrides, ligaments, sol) if sol is not None else \
-                run_case(base, overrides, solver, ligaments)
-    return [d for d in done if d is not None]
 
 
 def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, ligaments: Sequence[str]
