@@ -18,6 +18,7 @@ from typing import Any
 
 from .errors import ParameterError
 from .files import InputError, read_text, write_atomic
+from .values import number, read_float
 
 #: The columns of a table, in the order of a cleaned row; ``moment`` may be absent.
 TABLE_COLUMNS = ("t", "fx", "fy", "moment")
@@ -36,7 +37,6 @@ def _shown(rows: Any) -> str:
 def clean_table(key: str, value: Any) -> list[list[float]]:
     """The rows of ``value`` (inline rows or a CSV path) as ``[t, fx, fy, moment]`` floats, checked; or
     :class:`ParameterError` naming ``key`` (the row's key, ``load.table[3]``, where one row is wrong)."""
-    from .schema import number
 
     if isinstance(value, str):
         value = read_table(key, value)
@@ -65,7 +65,6 @@ def clean_table(key: str, value: Any) -> list[list[float]]:
 def read_table(key: str, path: str) -> list[list[float]]:
     """The rows of a CSV table: a header line naming the columns (t, fx, fy, optionally moment), then one
     row of numbers a line; blank lines skipped. Returned in the order [t, fx, fy(, moment)]."""
-    from .schema import read_float
 
     try:
         text = read_text(path, MAX_TABLE_FILE_BYTES, "table")
@@ -85,14 +84,14 @@ def read_table(key: str, path: str) -> list[list[float]]:
                              "and optionally moment)")
     order = [header.index(c) for c in TABLE_COLUMNS if c in header]
     rows: list[list[float]] = []
-    for number, line in lines[1:]:
+    for line_number, line in lines[1:]:
         cells = [c.strip() for c in line.split(",")]
         if len(cells) != len(header):
-            raise ParameterError(key, path, f"line {number}: expected {len(header)} values, got {len(cells)}")
+            raise ParameterError(key, path, f"line {line_number}: expected {len(header)} values, got {len(cells)}")
         try:
             values = [read_float(c) for c in cells]
         except ValueError:
-            raise ParameterError(key, path, f"line {number}: expected numbers, got {line[:60]!r}") from None
+            raise ParameterError(key, path, f"line {line_number}: expected numbers, got {line[:60]!r}") from None
         rows.append([values[j] for j in order])
         if len(rows) > MAX_TABLE_ROWS:
             raise ParameterError(key, path, f"more than {MAX_TABLE_ROWS} rows")

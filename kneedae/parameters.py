@@ -42,9 +42,9 @@ from .schema import (
     field_of,
     known_keys,
     ligament_names,
-    read_float,
     step_problem,
 )
+from .values import read_float
 
 __all__ = ["LOAD_SHAPES", "MAX_FILE_BYTES", "ParameterError", "Parameters", "apply_overrides", "load_parameters",
            "parse_assignment", "preset", "preset_names"]

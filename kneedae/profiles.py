@@ -21,6 +21,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .files import InputError, read_text
+from .values import number, read_float
 
 #: RMS residual (m) a fit may leave at most unless ``points_tolerance`` says otherwise: half a
 #: millimetre, of the order of the pixel of a clinical MRI slice.
@@ -38,7 +39,6 @@ def _shown(points: Any) -> str:
 
 def clean_points(key: str, value: Any, max_points: int) -> list[list[float]]:
     """The points of ``value`` (a list of [x, y], or a CSV path) as floats, or ParameterError naming ``key``."""
-    from .schema import number
 
     if isinstance(value, str):
         value = read_points(key, value, max_points)
@@ -56,25 +56,25 @@ def clean_points(key: str, value: Any, max_points: int) -> list[list[float]]:
 
 def read_points(key: str, path: str, max_points: int) -> list[list[float]]:
     """The points of a CSV file: two numbers a line (x, y in m), an optional header line, blank lines skipped."""
-    from .schema import read_float
 
     try:
         text = read_text(path, MAX_POINTS_FILE_BYTES, "points file")
     except InputError as err:
         raise ParameterError(key, path, str(err)) from None
     points: list[list[float]] = []
-    for number, line in enumerate(text.splitlines(), start=1):
+    for line_number, line in enumerate(text.splitlines(), start=1):
         cells = [c.strip() for c in line.split(",")]
         if not any(cells):
             continue
         try:
             row = [read_float(c) for c in cells]
         except ValueError:
-            if not points and number == 1:  # a header
+            if not points and line_number == 1:  # a header
                 continue
-            raise ParameterError(key, path, f"line {number}: expected two numbers x, y, got {line[:60]!r}") from None
+            raise ParameterError(key, path,
+                                 f"line {line_number}: expected two numbers x, y, got {line[:60]!r}") from None
         if len(row) != 2:
-            raise ParameterError(key, path, f"line {number}: expected two numbers x, y, got {len(row)} values")
+            raise ParameterError(key, path, f"line {line_number}: expected two numbers x, y, got {len(row)} values")
         points.append(row)
         if len(points) > max_points:
             raise ParameterError(key, path, f"more than {max_points} points")

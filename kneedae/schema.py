@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from .errors import ParameterError
+from .values import number
 
 Kind = Literal["number", "vector", "choice", "points", "table"]
 #: The load shapes the model knows (``load.shape``).
@@ -201,46 +202,6 @@ class Field:
             from .loads import table_keys
 
             yield from table_keys(value)
-
-
-class Overflowed(float):
-    """A number literal too large for a float: infinite, with the text it was written as (TOML reads
-    ``1e400`` or a float of 5000 digits as ``inf``; :func:`number` refuses it by what it is)."""
-
-    text: str
-
-    def __new__(cls, text: str) -> Overflowed:
-        out = super().__new__(cls, -math.inf if text.lstrip().startswith("-") else math.inf)
-        out.text = text
-        return out
-
-    def __reduce__(self) -> tuple[type, tuple[str]]:  # copies (a parameter set is deep-copied) keep the text
-        return Overflowed, (self.text,)
-
-
-def read_float(text: str) -> float:
-    """``float(text)`` (a TOML float literal, a CSV cell), or an :class:`Overflowed` where it does not fit a float."""
-    value = float(text)
-    if math.isinf(value) and text.strip().lstrip("+-").lower() not in ("inf", "infinity"):
-        return Overflowed(text)
-    return value
-
-
-def number(key: str, value: Any) -> float:
-    """A finite float from an int or float (never a bool), or ParameterError naming ``key``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(key, value, "expected a number")
-    if isinstance(value, Overflowed):
-        shown = value.text if len(value.text) <= 40 else f"<number of {len(value.text)} characters>"
-        raise ParameterError(key, shown, "does not fit a floating-point number")
-    try:
-        out = float(value)
-    except OverflowError:  # an integer of hundreds of digits
-        raise ParameterError(key, f"<integer of {len(str(value))} digits>", "does not fit a floating-point number") \
-            from None
-    if not math.isfinite(out):
-        raise ParameterError(key, out, "must be finite")
-    return out
 
 
 def run_memory(steps: float, ligaments: int) -> float:

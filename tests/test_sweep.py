@@ -16,6 +16,7 @@ import pytest
 
 import kneedae as kd
 from kneedae import sweep as sw
+from kneedae import workers
 from kneedae.cli import main
 
 SHORT = 'set = { "simulation.t_end" = 0.05 }\n'
@@ -748,8 +749,8 @@ def test_sigterm_stops_the_workers_and_keeps_the_finished_chunks(tmp_path):
 def test_a_worker_whose_parent_is_gone_ends_without_the_parent_death_signal(tmp_path):
     # the middle process starts a watcher of itself (no prctl there), reports its pid, and is killed
     # (the parent is read before saying "watching": the kill may come at once after it)
-    watcher = "import os, sys; from kneedae.sweep import executors as e; parent = os.getppid(); " \
-              "print('watching', flush=True); e._watch(parent)"
+    watcher = "import os, sys; from kneedae import workers; parent = os.getppid(); " \
+              "print('watching', flush=True); workers.watch_parent(parent)"
     middle = subprocess.Popen([sys.executable, "-c", "import subprocess, sys, time; "
                                f"w = subprocess.Popen([sys.executable, '-c', {watcher!r}]); print(w.pid, flush=True); "
                                "time.sleep(120)"], stdout=subprocess.PIPE, text=True)
@@ -758,7 +759,7 @@ def test_a_worker_whose_parent_is_gone_ends_without_the_parent_death_signal(tmp_
     middle.kill()
     middle.wait(10)
     took = gone_within([pid], 10)
-    assert took is not None and took < sw.executors.WATCH_PERIOD + 1
+    assert took is not None and took < workers.WATCH_PERIOD + 1
 
 
 @pytest.mark.slow

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import FitError
+from ..workers import end_with_parent
 from .engines import Engine, EngineSpec, Solve
 from .free import FreeParameter
 
@@ -66,11 +67,9 @@ _ENGINE: Engine | None = None
 def init_worker(parent: int, spec: EngineSpec) -> None:
     """Set up a worker process of a fit (its starts, profiles or posterior walkers): Ctrl-C is the parent's
     to handle, end with the parent, build the optimiser (:func:`worker_engine`)."""
-    from ..sweep.executors import _end_with  # the sweep's guard against orphaned workers
-
     global _ENGINE
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _end_with(parent)
+    end_with_parent(parent)
     _ENGINE = spec.build()
 
 

@@ -14,7 +14,8 @@ import numpy as np
 from ..errors import TargetError, show
 from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
-from ..schema import Overflowed, did_you_mean, read_float
+from ..schema import did_you_mean
+from ..values import Overflowed, read_float
 
 
 class TargetOptionError(TargetError):

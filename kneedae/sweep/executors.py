@@ -6,14 +6,9 @@ waits for any to finish, and closes the executor at the end (``abort`` on an int
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import logging
 import os
 import signal
-import sys
-import threading
-import time
 from collections.abc import Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor
 from concurrent.futures import wait as cf_wait
@@ -21,13 +16,10 @@ from multiprocessing import get_context
 from typing import Any, Protocol
 
 from ..errors import SweepError
+from ..workers import end_with_parent
 from .cases import ChunkJob, ChunkResult, run_chunk
 
 INSTALL_DASK = "pip install 'kneedae[dask]'"
-#: prctl(2) option: the signal this process gets when its parent (the thread that spawned it) ends.
-_PR_SET_PDEATHSIG = 1
-#: Seconds between a worker's checks that the sweep's process is still there (the portable fallback).
-WATCH_PERIOD = 1.0
 
 
 class Executor(Protocol):
@@ -124,29 +116,10 @@ def _init_worker(parent: int) -> None:
     """Set up a worker process of the sweep whose process is ``parent``."""
     # Ctrl-C reaches the whole process group; the parent decides what stops, the workers just get killed.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _end_with(parent)
+    end_with_parent(parent)
     log = logging.getLogger("kneedae")
     log.addHandler(_COLLECTED)
     log.propagate = False
-
-
-def _end_with(parent: int) -> None:
-    """End this process when ``parent`` ends, however (kill -9 too): else a worker waits on its job queue
-    for ever, and keeps multiprocessing's resource tracker alive with it."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            # Sent when the thread that spawned this process ends: the sweep's, which outlives the pool.
-            ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != parent:  # gone before the signal was asked for: none will come
-        os._exit(1)
-    threading.Thread(target=_watch, args=(parent,), name="kneedae-watch-parent", daemon=True).start()
-
-
-def _watch(parent: int) -> None:
-    """The fallback where there is no parent-death signal (or it failed): the parent's going, polled."""
-    while os.getppid() == parent:
-        time.sleep(WATCH_PERIOD)
-    os._exit(1)
 
 
 def _run_in_worker(job: ChunkJob) -> ChunkResult:

@@ -22,7 +22,8 @@ from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solv
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..files import InputError, check_input
 from ..parameters import Parameters, apply_overrides, preset, tomllib
-from ..schema import did_you_mean, field_of, known_keys, read_float, step_problem
+from ..schema import did_you_mean, field_of, known_keys, step_problem
+from ..values import read_float
 from .sampling import Bad, Distribution, draw, parse_distribution
 from .store import read_bounded
 

@@ -1,0 +1,52 @@
+"""Numbers read from text (a TOML literal, a CSV cell) and checked: the one place every input reads them.
+
+A literal too large for a float is kept as an :class:`Overflowed` (TOML reads ``1e400`` as ``inf``), so that
+the check (:func:`number`) can name it for what it is.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .errors import ParameterError
+
+
+class Overflowed(float):
+    """A number literal too large for a float: infinite, with the text it was written as (TOML reads
+    ``1e400`` or a float of 5000 digits as ``inf``; :func:`number` refuses it by what it is)."""
+
+    text: str
+
+    def __new__(cls, text: str) -> Overflowed:
+        out = super().__new__(cls, -math.inf if text.lstrip().startswith("-") else math.inf)
+        out.text = text
+        return out
+
+    def __reduce__(self) -> tuple[type, tuple[str]]:  # copies (a parameter set is deep-copied) keep the text
+        return Overflowed, (self.text,)
+
+
+def read_float(text: str) -> float:
+    """``float(text)`` (a TOML float literal, a CSV cell), or an :class:`Overflowed` where it does not fit a float."""
+    value = float(text)
+    if math.isinf(value) and text.strip().lstrip("+-").lower() not in ("inf", "infinity"):
+        return Overflowed(text)
+    return value
+
+
+def number(key: str, value: Any) -> float:
+    """A finite float from an int or float (never a bool), or ParameterError naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(key, value, "expected a number")
+    if isinstance(value, Overflowed):
+        shown = value.text if len(value.text) <= 40 else f"<number of {len(value.text)} characters>"
+        raise ParameterError(key, shown, "does not fit a floating-point number")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        raise ParameterError(key, f"<integer of {len(str(value))} digits>", "does not fit a floating-point number") \
+            from None
+    if not math.isfinite(out):
+        raise ParameterError(key, out, "must be finite")
+    return out
