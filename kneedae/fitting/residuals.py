@@ -92,8 +92,8 @@ class ExperimentResiduals:
         self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
         self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
         consistent = tolerances is not None  # read as the error-controlled run reads its steps
-        self.sampler = model.artifact(("fit-sampler", solver.scheme_key(), len(free), bool(solver.settings.compiled),
-                                       consistent), lambda: Sampler(solver, model, len(free), consistent))
+        self.sampler = model.artifact(("fit-sampler", solver.build_key, len(free), consistent),
+                                      lambda: Sampler(solver, model, len(free), consistent))
         steps = np.diff(self.nodes)
         row = np.clip(np.searchsorted(self.nodes, targets.t, side="right") - 1, 0, len(steps) - 1)
         self.rows, self.tau, self.h = row, targets.t - self.nodes[row], steps[row]
@@ -159,7 +159,7 @@ class ExperimentResiduals:
         model, so a fit that does not ask for values alone does not build them."""
         solver, model, frozen = self.solver, self.model, self.tolerances is not None
         marcher = solver.sensitivity_marcher(model, 0, frozen=frozen)
-        sampler = model.artifact(("fit-sampler", solver.scheme_key(), 0, bool(solver.settings.compiled), frozen),
+        sampler = model.artifact(("fit-sampler", solver.build_key, 0, frozen),
                                  lambda: Sampler(solver, model, 0, frozen))
         return marcher, sampler
 

@@ -194,6 +194,19 @@ class SteppingStats(SolverStats):
     largest_step: float = math.nan
 
 
+@dataclass(frozen=True)
+class StepBuild:
+    """What a one-step method's compiled pieces (its step, marches, sensitivities) are built from beside the
+    model: the method (its name and parameters, :meth:`SteppingSolver.scheme_key`) and the settings that enter
+    its step's code. Two solvers with equal ones share what is built; any other setting (the step, the
+    tolerances of error control, the chunk) is an argument of the built Functions, not a part of them."""
+
+    method: tuple[Any, ...]
+    abstol: float
+    max_iter: int
+    compiled: bool
+
+
 class Scheme(ABC):
     """One step of a one-step method, for one model (built once, kept on the model).
 
@@ -399,14 +412,21 @@ class SteppingSolver(Solver):
         """What distinguishes this method's step from another's (its name and parameters)."""
         return (self.name,)
 
+    @property
+    def build_key(self) -> StepBuild:
+        """What the Functions built from this method's step depend on besides the model: their key in the
+        model's bounded store (:meth:`~kneedae.model.KneeModel.artifact`)."""
+        settings = self.settings
+        return StepBuild(self.scheme_key(), float(settings.abstol), int(settings.max_iter), bool(settings.compiled))
+
     def _step(self, model: KneeModel) -> ca.Function:
-        key = ("step", self.scheme_key(), self.settings.abstol, self.settings.max_iter)
+        key = ("step", self.build_key)
         return model.artifact(key, lambda: self.scheme(model).step_function(self.settings.abstol,
                                                                             self.settings.max_iter))
 
     def marcher(self, model: KneeModel) -> Marcher:
         """The marches of this method on ``model`` (compiled when the settings ask for it), built once."""
-        key = ("marcher", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled)
+        key = ("marcher", self.build_key)
         label = self.name.replace("-", "_")
         return model.artifact(key, lambda: Marcher(self._step(model), model.outputs, model.libraries,
                                                     bool(self.settings.compiled), label))
@@ -430,7 +450,7 @@ class SteppingSolver(Solver):
 
     def adaptive_marcher(self, model: KneeModel) -> AdaptiveMarcher:
         """The compiled controlled attempts of this method on ``model`` (:mod:`kneedae.solvers.adaptive`)."""
-        key = ("adaptive", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled)
+        key = ("adaptive", self.build_key)
         label = self.name.replace("-", "_")
         return model.artifact(key, lambda: AdaptiveMarcher(self.scheme(model), self._step(model),
                                                            self.restart_function(model), model.libraries,
@@ -803,8 +823,7 @@ class SteppingSolver(Solver):
         step sequence of an error-controlled run), built once per model."""
         from .sensitivity import SensitivityMarcher
 
-        key = ("sensitivity", self.scheme_key(), self.settings.abstol, self.settings.max_iter, self.settings.compiled,
-               int(directions), bool(frozen))
+        key = ("sensitivity", self.build_key, int(directions), bool(frozen))
         return model.artifact(key, lambda: SensitivityMarcher(self, model, directions, frozen))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
