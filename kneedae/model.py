@@ -459,7 +459,11 @@ class KneeModel:
         differentiable in every entry (a design's forward sensitivities need it)."""
         times = P.vector("load.table.t")
         n = len(times)
-        inside = ca.logic_and(t >= times[0], t <= times[-1])
+        # At a jump the load is its value before it, as a rectangular pulse's end is: a step that ends on the jump
+        # sees the load before it, and the method starts again just after it. A table from t = 0 holds its first
+        # row there (the initial state's load).
+        after_start = ca.if_else(times[0] > 0, t > times[0], t >= times[0])
+        inside = ca.logic_and(after_start, t <= times[-1])
         hats = []
         for i in range(n):
             sides = []

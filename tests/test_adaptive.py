@@ -287,3 +287,50 @@ def test_many_cases_on_error_controlled_steps_are_each_run_alone(short):
     alone = [solver.solve(model, case, on_failure="return") for case in cases]
     assert all(np.array_equal(a.outputs, b.outputs) and a.steps == b.steps for a, b in zip(many, alone))
     assert len({s.steps for s in many}) > 1
+
+
+@pytest.mark.parametrize("method,options", [("generalized-alpha", {"rtol": 1e-5}), ("newmark", {"rtol": 1e-5}),
+                                            ("generalized-alpha", {}), ("newmark", {})])
+def test_a_lift_off_at_a_jump_of_a_tabulated_load_is_at_the_jump(method, options):
+    """A table that starts with a pull of 300 N at 1.05 ms: N jumps from +74 N to -178 N there, and every method
+    stops at the jump. The table's load at the jump is its value before it, as a rectangular pulse's end is, so
+    the step that ends there sees no pull (it saw it: a fixed step put the lift-off 35 us early, read as
+    Newmark's period-2h mode, and error-controlled Newmark's dense output, which had no crossing, put it at
+    -1.39 s). An error-controlled run is not refined at a quarter of its output step (it used to fail making
+    that solver: dt and rtol at once)."""
+    params = kd.preset().updated({"load.shape": "table", "load.table": [[0.00105, 0.0, 300.0], [0.0155, 0.0, 150.0]],
+                                  "simulation.t_end": 0.03})
+    sol = kd.simulate(params, method=method, on_failure="return", **options)
+    reference = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12, on_failure="return")
+    assert sol.termination.detail == reference.termination.detail  # a lift-off, not the method's artefact
+    assert sol.status is reference.status is kd.Status.STOPPED
+    assert sol.termination.cause == reference.termination.cause == "lift-off"
+    assert abs(sol.termination.time - reference.termination.time) < 1e-6
+
+
+@pytest.mark.slow
+def test_a_tight_tolerance_is_reached_without_a_collapse_of_the_step(paper):
+    """At rtol 1e-9 and 1e-10 the damped methods' error estimate reads the index-1 accelerations: the step's own
+    carry the Newton tolerance over beta h^2, which at small steps swamped the estimate (generalized-alpha took
+    99,646 steps at 1e-9 and was suspect by a self-check that read the same noise in N, and collapsed at
+    1e-10). Below 1e-9 the Newton tolerance's floor, not rtol, sets the error: within 1e-6 deg here."""
+    reference = kd.simulate(paper, method="idas", rtol=1e-12, atol=1e-14)
+    for rtol, most in ((1e-9, 40_000), (1e-10, 60_000)):
+        sol = kd.simulate(paper, method="generalized-alpha", rtol=rtol)
+        assert sol.complete and sol.steps < most
+        assert np.max(np.abs(sol["flexion_deg"] - reference["flexion_deg"])) < 1e-6
+        assert sol.stats["period_2h_amplitude"] < 1e-5 * np.max(np.abs(sol.N))
+
+
+@pytest.mark.parametrize("method", ["generalized-alpha", "hht"])
+def test_discontinuities_closer_than_the_stop_gap_are_stepped_over(method):
+    """Two rows of a table 1e-10 s apart: landing on both forced a step of 1e-10 s, after which the damped methods
+    lost their accuracy (generalized-alpha at rtol 1e-6: 2.5 deg off in flexion, suspect; HHT 0.6 deg off and
+    complete). The second is stepped over, and the run is as accurate as without it."""
+    rows = [[0.0, 0.0, 0.0], [0.005, 0.0, -40.0], [0.01, 0.0, -60.0], [0.01 + 1e-10, 0.0, -60.0], [0.02, 0.0, -30.0],
+            [0.0295, 0.0, 0.0]]
+    params = kd.preset().updated({"load.shape": "table", "load.table": rows, "simulation.t_end": 0.03})
+    reference = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12)
+    sol = kd.simulate(params, method=method, rtol=1e-6)
+    assert sol.complete and sol.stats["smallest_step"] > 1e-7
+    assert np.max(np.abs(sol["flexion_deg"] - reference["flexion_deg"])) < 3e-5

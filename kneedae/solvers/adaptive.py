@@ -48,6 +48,9 @@ CARRIED = 3
 ATTEMPTS = (100, 10)
 #: The first step tried (s).
 FIRST_STEP = 1e-5
+#: The least time (s, per second of horizon beyond 1 s) between two discontinuities the steps land on: one
+#: closer to the one before is stepped over (:meth:`~kneedae.solvers.stepping.ControlledSteps.stops`).
+STOP_GAP = 1e-6
 #: A step below this fraction of the horizon (of 1 s at least) is lost in the round-off of t: the run stops there
 #: (:func:`smallest_step`).
 ROUND_OFF_STEP = 1e-12
@@ -65,10 +68,18 @@ def smallest_step(t_end: float) -> float:
     return ROUND_OFF_STEP * max(1.0, t_end)
 
 
-def weighted_error(scheme, x, x_new, h, rtol, atol, abstol):
+def index1_acceleration(model, x, t, p, l):  # noqa: E741
+    """The accelerations of the index-1 system at the pose and velocity of the scheme state ``x`` at ``t``."""
+    q, s, v = x[0:3], x[3:5], x[6:9]
+    a, _, _ = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
+    return a
+
+
+def weighted_error(scheme, x, x_new, h, rtol, atol, abstol, a_n, a_new):
     """The controller's measure of a step of h from ``x`` (the state it stepped from) to ``x_new``: the local
-    error estimate over its share of the tolerance (the module docstring's ``err``); a step passes at ``err <= 1``."""
-    e = scheme.local_error(x, x_new, h)
+    error estimate over its share of the tolerance (the module docstring's ``err``); a step passes at ``err <= 1``.
+    ``a_n`` and ``a_new`` are the accelerations of the index-1 system at both ends, which the estimate reads."""
+    e = scheme.local_error(x, x_new, h, a_n, a_new)
     q_n, q = x[0:3], x_new[0:3]
     weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h / T_UNIT
     # The Newton tolerance (metres, radians) is the estimate's noise floor: a estimated from q solved to abstol
@@ -103,14 +114,15 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     done = remaining <= 1e-13 * ca.fmax(1.0, ca.fabs(t_stop))
     h_try = ca.if_else(remaining <= 1.1 * h, remaining, ca.if_else(remaining < 2 * h, remaining / 2, h))
     h_use = ca.if_else(done, h, h_try)
-    x = stepped_from(scheme, x_made, restart(x_made, t, h_use, p, l), h_use, h_x)
+    restarted = restart(x_made, t, h_use, p, l)
+    x = stepped_from(scheme, x_made, restarted, h_use, h_x)
     x_new, worst, _ = step(x, t + h_use, h_use, p, l)
     # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
     model = scheme.model
     q1, s1, v1 = x_new[0:3], x_new[3:5], x_new[6:9]
-    _, _, N1 = model.accelerations(q1, s1, v1, model.contact_rates(q1, s1, v1, p), t + h_use, p, l, 0)
+    a1, _, N1 = model.accelerations(q1, s1, v1, model.contact_rates(q1, s1, v1, p), t + h_use, p, l, 0)
     g = model.event_indicators(q1, s1, N1, p)
-    err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol)
+    err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol, restarted[9:12], a1)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))
     factor = ca.if_else(converged, ca.fmin(GROW, ca.fmax(SHRINK, SAFETY * ca.power(ca.fmax(err, 1e-12), -0.5))),

@@ -70,6 +70,8 @@ class AlphaParameters:
 class AlphaScheme(Scheme):
     """One generalised-alpha step. State ``x = (q, s, N, v, a, abar)`` (15): ``a`` the true acceleration."""
 
+    index1_estimate = True  # the error estimate reads the index-1 accelerations (Scheme.local_error)
+
     state_size: ClassVar[int] = COMMON + 3
 
     def __init__(self, model: KneeModel, parameters: AlphaParameters):

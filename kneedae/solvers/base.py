@@ -592,8 +592,8 @@ def crossing(f: Callable[[float], float], a: float, b: float, tol: float = 1e-15
     """Where ``f`` falls to zero in [a, b], given f(a) > 0 >= f(b): the Illinois variant of regula falsi
     (superlinear, and never leaves the bracket)."""
     fa, fb = f(a), f(b)
-    if fb == 0 or fa <= 0:
-        return b if fb == 0 else a
+    if fb >= 0 or fa <= 0:  # fb > 0: the dense output keeps the sign the nodes lost (the step's end, then)
+        return b if fb >= 0 else a
     side = 0
     for _ in range(max_iter):
         c = b - fb * (b - a) / (fb - fa)

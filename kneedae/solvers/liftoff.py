@@ -63,7 +63,9 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
         ``sol`` itself when its lift-off agrees with N's trend or the refined run confirms it; else ``sol``
         with the termination ``step-size`` (status ``stopped``) naming the refined run's force there.
     """
-    if not disagrees_with_trend(sol):
+    # Error-controlled steps locate a lift-off on N of the index-1 system under their own error test: there is
+    # no fixed step to refine (and their output step is not their step).
+    if getattr(solver.settings, "adaptive", False) or not disagrees_with_trend(sol):
         return sol
     term = sol.termination
     assert term is not None

@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import codegen
 from ..model import KneeModel
-from .adaptive import stepped_from, weighted_error
+from .adaptive import index1_acceleration, stepped_from, weighted_error
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
@@ -89,11 +89,13 @@ class SensitivityMarcher:
         zero = ca.MX.zeros(1, k)
         if self.frozen:
             h_x, tol = ca.MX.sym("h_x"), ca.MX.sym("tol", 2)
-            x_in = stepped_from(scheme, x, restart(x, t - h, h, p, l), h, h_x)
+            restarted = restart(x, t - h, h, p, l)
+            x_in = stepped_from(scheme, x, restarted, h, h_x)
             dx_in = ca.jtimes(x_in, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))
             x1, worst, g = step(x_in, t, h, p, l)
             dx1 = step.forward(k)(x_in, t, h, p, l, x1, worst, g, dx_in, zero, zero, dp, dl)[0]
-            err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol)
+            err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol, restarted[9:12],
+                                 index1_acceleration(model, x1, t, p, l))
             sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl, h_x, tol], [x1, dx1, worst, err])
         else:
             x1, worst, g = step(x, t, h, p, l)

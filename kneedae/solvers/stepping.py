@@ -45,7 +45,7 @@ from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
-from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, AdaptiveMarcher, smallest_step
+from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
     Located,
@@ -236,14 +236,23 @@ class Scheme(ABC):
     #: Newmark's beta of the position update (the local error's constant, :meth:`local_error`).
     beta: float = 0.25
 
-    def local_error(self, x_n, x, h):
-        """The estimate of the step's local error in the pose q (m, m, rad) that index-3 generalised-alpha
-        codes use (Geradin & Cardona 2001, section 7.7): ``(beta - 1/6) h^2 (a_{n+1} - a_n)``.
+    #: Whether :meth:`local_error` reads the accelerations of the index-1 system at the step's ends (True), or the
+    #: step's own (False: a method whose period-2h mode the controller must see, undamped Newmark).
+    index1_estimate: ClassVar[bool] = False
 
-        The position update is exact for a cubic up to ``(beta - 1/6) h^3`` times the third derivative
-        of q, and ``a_{n+1} - a_n`` is h times that to first order; it reads the true accelerations,
-        which the step has anyway.
+    def local_error(self, x_n, x, h, a_n, a):
+        """The estimate of the step's local error in the pose q (m, m, rad) of index-3 generalised-alpha codes
+        (Geradin & Cardona 2001, section 7.7): ``(beta - 1/6) h^2 (a_{n+1} - a_n)``.
+
+        The position update is exact for a cubic up to ``(beta - 1/6) h^3`` times the third derivative of q,
+        and ``a_{n+1} - a_n`` is h times that to first order. With :attr:`index1_estimate` it reads ``a_n`` and
+        ``a``, the accelerations of the index-1 system at the step's ends; else the step's own accelerations,
+        which carry the Newton tolerance over beta h^2 and the method's period-2h mode: for a damped method
+        these swamp the difference the estimate reads at small steps (measured at rtol 1e-9 on the paper's
+        case: 0.7 rejected attempts per accepted step after the pulse, and at 1e-10 a collapse of the step).
         """
+        if self.index1_estimate:
+            return (self.beta - 1 / 6) * h**2 * (a - a_n)
         return (self.beta - 1 / 6) * h**2 * (parts(x)[4] - parts(x_n)[4])
 
     def changed_step(self, x, restarted, ratio):
@@ -624,14 +633,20 @@ class SteppingSolver(Solver):
         steps = np.diff(node_t)
         steps = steps[steps > 0]
         breaks = tuple(sorted(restored))
-        amplitude, at = period_2h_peak(hi[:, 5], breaks=breaks)
+        # A damped method's self-check reads N at the nodes as the output reads it, from the index-1 system at
+        # each node's pose and velocity: the step's own N carries the Newton tolerance over h^2, noise that at
+        # small steps reads as a period-2h oscillation although no output carries it. Undamped Newmark's mode
+        # lives in its own N, and leaks into the outputs with friction: there the step's N is read.
+        node_N = self._states_at(run, node_t, node_x, hi, restored, node_t)[2] \
+            if len(node_t) > 1 and self.scheme(model).index1_estimate else hi[:, 5]
+        amplitude, at = period_2h_peak(node_N, breaks=breaks)
         stats = SteppingStats(steps=len(node_t) - 1, compiled=self.adaptive_marcher(model).compiled,
                               period_2h_amplitude=amplitude,
                               smallest_step=float(np.min(steps)) if steps.size else math.nan,
                               largest_step=float(np.max(steps)) if steps.size else math.nan, **counts)
         suspect = None
         if event is None and failure is None and not self.scheme(model).linearised:
-            suspect = self_check(hi[:, 5], amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
+            suspect = self_check(node_N, amplitude, float(node_t[min(at, len(node_t) - 1)]), self.name)
         return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
                      events=sorted(met, key=lambda e: e.time), nodes=node_t)
 
@@ -997,7 +1012,23 @@ class ControlledSteps(_OneStepMethod):
         return 0.0, self.x, self.run.init.g
 
     def stops(self) -> list[Stop]:
-        return [Stop(d.time, d.jump) for d in self.run.model.discontinuities(self.run.params, self.run.t_end)]
+        """The model's discontinuities, but none within :data:`STOP_GAP` (of the horizon, of 1 s at least) of
+        the one before, of the start or of the end: landing on both would force a step that short, and the
+        damped methods' steps lose their accuracy below about 1e-7 s after steps of 1e-5 s (a table's rows
+        1e-8 s apart cost generalized-alpha at rtol 1e-6 a flexion error of 8e-4 deg, 1e-10 s apart 2.5 deg;
+        1e-7 s apart 4.7e-6 deg, as without the second row). A jump takes the place of a kink just before it."""
+        run = self.run
+        gap = STOP_GAP * max(1.0, run.t_end)
+        kept: list[Stop] = []
+        for d in run.model.discontinuities(run.params, run.t_end):
+            if run.t_end - d.time < gap:
+                break
+            before = kept[-1].time if kept else 0.0
+            if d.time - before >= gap:
+                kept.append(Stop(d.time, d.jump))
+            elif d.jump and kept and not kept[-1].restart and d.time - (kept[-2].time if len(kept) > 1 else 0.0) >= gap:
+                kept[-1] = Stop(d.time, True)
+        return kept
 
     def reached(self, t_stop: float) -> bool:
         return not t_stop - self.t > 1e-13 * max(1.0, t_stop)
