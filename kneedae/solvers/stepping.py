@@ -637,8 +637,8 @@ class SteppingSolver(Solver):
         # each node's pose and velocity: the step's own N carries the Newton tolerance over h^2, noise that at
         # small steps reads as a period-2h oscillation although no output carries it. Undamped Newmark's mode
         # lives in its own N, and leaks into the outputs with friction: there the step's N is read.
-        node_N = self._states_at(run, node_t, node_x, hi, restored, node_t)[2] \
-            if len(node_t) > 1 and self.scheme(model).index1_estimate else hi[:, 5]
+        # (Under rigid contact the first event indicator, computed at each node in the attempt, is that N.)
+        node_N = node_g[:, 0] if self.scheme(model).index1_estimate and not model.structure.compliant else hi[:, 5]
         amplitude, at = period_2h_peak(node_N, breaks=breaks)
         stats = SteppingStats(steps=len(node_t) - 1, compiled=self.adaptive_marcher(model).compiled,
                               period_2h_amplitude=amplitude,
