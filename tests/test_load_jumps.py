@@ -79,3 +79,19 @@ def test_the_fit_march_restarts_as_the_solver_does(off_grid, method):
     samples = solver.differentiable_samples(model, nodes, times, restarts)
     q = np.array(samples(init.q, init.s, init.N, init.v, init.a, init.p, init.l)[0])
     np.testing.assert_allclose(q.T, sol.q[[100, 499, 500, 501, 502, 900]], rtol=1e-10, atol=1e-13)
+
+
+def test_a_jump_on_a_node_but_for_round_off_is_on_the_node():
+    """A table that ends with 100 N at 0.3 ms: the grid's node there is 3 x 1e-4 = 0.00030000000000000003, past
+    the jump by round-off, and the step ending on it saw the load after the jump (none): every fixed-step method
+    ran to the end. The node takes the jump's time, and the pull stops every method at lift-off as IDAS does
+    (and as it does with the jump at 0.4 ms, a node without round-off)."""
+    params = kd.preset().updated({"load.shape": "table", "load.table": [[0.0, 0.0, 0.0], [0.0003, 0.0, 100.0]],
+                                  "simulation.t_end": 0.01})
+    reference = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12, t_eval=np.linspace(0, 0.01, 1001),
+                            on_failure="return")
+    assert reference.termination.cause == "lift-off"
+    for method in ("newmark", "generalized-alpha", "hht"):
+        sol = kd.simulate(params, method=method, on_failure="return")
+        assert sol.termination is not None and sol.termination.cause == "lift-off"
+        assert abs(sol.termination.time - reference.termination.time) < 1e-7

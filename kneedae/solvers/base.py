@@ -195,6 +195,8 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
     return t
 
 
+#: Two times this close (relative, of 1 s at least) are the same time but for round-off (:func:`with_breaks`).
+ROUND_OFF = 1e-12
 #: A jump of the load (see :func:`load_jumps`) closer than this fraction of a step to a node of the grid
 #: is left at that node: a shorter sub-step makes the step equations ill-conditioned, and the pulse is
 #: then off by at most this fraction of a step.
@@ -215,21 +217,26 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray
 
     A step across the end of a rectangular pulse sees the load at its end only, which moves the end of
     the pulse to the next node: an error of order h in everything after it. The method restarts at
-    the break's node from the accelerations after the jump (:meth:`SteppingSolver.march`).
+    the break's node from the accelerations after the jump (:meth:`SteppingSolver.march`). A node that is
+    the break but for round-off (3 x 1e-4 is 0.00030000000000000003) takes the break's time, so that the
+    step ending there sees the load before the jump, as it would on the break itself.
     """
     nodes, rows = np.asarray(grid, dtype=float), []
     if not breaks:
         return nodes, np.arange(len(nodes)), ()
+    nodes, output = nodes.copy(), np.ones(len(nodes), dtype=bool)
     for b in breaks:
         k = int(np.searchsorted(nodes, b))  # nodes[k - 1] < b <= nodes[k]
         if not 0 < k < len(nodes):
             continue
         if min(b - nodes[k - 1], nodes[k] - b) > BREAK_MERGE * (nodes[k] - nodes[k - 1]):
-            nodes = np.insert(nodes, k, b)
+            nodes, output = np.insert(nodes, k, b), np.insert(output, k, False)
         elif b - nodes[k - 1] <= nodes[k] - b:
             k -= 1
+        if abs(nodes[k] - b) <= ROUND_OFF * max(1.0, abs(b)):
+            nodes[k] = b
         rows.append(k)
-    return nodes, np.flatnonzero(np.isin(nodes, grid)), tuple(rows)
+    return nodes, np.flatnonzero(output), tuple(rows)
 
 
 class Solver(ABC):

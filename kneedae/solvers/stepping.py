@@ -563,7 +563,7 @@ class SteppingSolver(Solver):
         nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
         watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
         try:
-            on_nodes = run if len(nodes) == len(run.grid) else dataclasses.replace(run, grid=nodes)
+            on_nodes = run if np.array_equal(nodes, run.grid) else dataclasses.replace(run, grid=nodes)
             method = FixedSteps(self, on_nodes, restarts, watch)
             march = method.finish(run_loop(method, run.t_end))
             return march if on_nodes is run else march.on_rows(keep)
