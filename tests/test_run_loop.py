@@ -8,6 +8,7 @@ import pytest
 
 import kneedae as kd
 from kneedae.model import Event
+from kneedae.solvers import loop
 from kneedae.solvers.base import Failure, Located, locate_crossing, output_times, scan_events
 from kneedae.solvers.loop import Method, Piece, Stop, output_rows, run_loop
 
@@ -191,3 +192,15 @@ def test_output_rows_keep_the_times_before_an_event_and_up_to_an_end():
     assert output_rows(times, 0.2, stopped_by_event=True) == 2  # 0.2 is the event's own row
     assert output_rows(times, 0.2, stopped_by_event=False) == 3
     assert output_rows(times, 0.0, stopped_by_event=True) == 1
+
+
+def test_a_method_that_makes_no_step_is_stopped():
+    class Stuck(Oscillator):
+        def advance(self, t_stop):
+            self.advances += 1
+            return Piece(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 3)))
+
+    method = Stuck()
+    out = run_loop(method, 3.0)
+    assert out.failure is not None and out.failure.cause == "no-progress" and out.nodes == 1
+    assert method.advances == loop.MAX_IDLE + 1

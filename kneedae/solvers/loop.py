@@ -33,6 +33,8 @@ import numpy as np
 from ..model import Event
 from .base import Failure, Located, at_start, component, locate_crossing, scan_events
 
+#: Calls of a method in a row that add no node before the loop stops it (its own checks stop it long before).
+MAX_IDLE = 10_000
 #: Nodes before a piece's new ones that the event search keeps besides the step's start (a method's diagnosis
 #: of an event, :meth:`Method.located`, may read the two nodes before the step's end).
 EVENT_CONTEXT = 2
@@ -145,10 +147,16 @@ def run_loop(method: Method, t_end: float) -> Outcome:
         if event.terminal and at_start(event, float(g0[index])):
             return Outcome(1, event=method.at_start(index))
     window = Window(0, np.array([t0]), np.asarray(x0)[None, :], np.asarray(g0)[None, :])
-    nodes, met = 1, list[Located]()
+    nodes, met, idle = 1, list[Located](), 0
     for stop in [*method.stops(), Stop(t_end, False)]:
         while not method.reached(stop.time):
             piece = method.advance(stop.time)
+            idle = 0 if len(piece.t) else idle + 1
+            if idle > MAX_IDLE and piece.failure is None:  # a method that neither steps nor says why
+                t_last = float(window.t[-1])
+                piece.failure = Failure(t_last, "no-progress", float(idle),
+                                        f"the method made no step in {idle} calls in a row from t = {t_last:.6g} s "
+                                        "(the calls in value) without a failure of its own")
             if len(piece.t):
                 window = Window(window.first, *(np.concatenate([old, new]) for old, new in
                                                 ((window.t, piece.t), (window.x, piece.x), (window.g, piece.g))))
