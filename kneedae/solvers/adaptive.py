@@ -68,11 +68,11 @@ def smallest_step(t_end: float) -> float:
     return ROUND_OFF_STEP * max(1.0, t_end)
 
 
-def index1_acceleration(model, x, t, p, l):  # noqa: E741
-    """The accelerations of the index-1 system at the pose and velocity of the scheme state ``x`` at ``t``."""
+def index1_state(model, x, t, p, l):  # noqa: E741
+    """The accelerations and N of the index-1 system at the pose and velocity of the scheme state ``x`` at ``t``."""
     q, s, v = x[0:3], x[3:5], x[6:9]
-    a, _, _ = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
-    return a
+    a, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
+    return a, N
 
 
 def weighted_error(scheme, x, x_new, h, rtol, atol, abstol, a_n, a_new):
@@ -118,10 +118,8 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     x = stepped_from(scheme, x_made, restarted, h_use, h_x)
     x_new, worst, _ = step(x, t + h_use, h_use, p, l)
     # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
-    model = scheme.model
-    q1, s1, v1 = x_new[0:3], x_new[3:5], x_new[6:9]
-    a1, _, N1 = model.accelerations(q1, s1, v1, model.contact_rates(q1, s1, v1, p), t + h_use, p, l, 0)
-    g = model.event_indicators(q1, s1, N1, p)
+    a1, N1 = index1_state(scheme.model, x_new, t + h_use, p, l)
+    g = scheme.model.event_indicators(x_new[0:3], x_new[3:5], N1, p)
     err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol, restarted[9:12], a1)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))

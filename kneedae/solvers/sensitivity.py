@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import codegen
 from ..model import KneeModel
-from .adaptive import index1_acceleration, stepped_from, weighted_error
+from .adaptive import index1_state, stepped_from, weighted_error
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
@@ -95,7 +95,7 @@ class SensitivityMarcher:
             x1, worst, g = step(x_in, t, h, p, l)
             dx1 = step.forward(k)(x_in, t, h, p, l, x1, worst, g, dx_in, zero, zero, dp, dl)[0]
             err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol, restarted[9:12],
-                                 index1_acceleration(model, x1, t, p, l))
+                                 index1_state(model, x1, t, p, l)[0])
             sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl, h_x, tol], [x1, dx1, worst, err])
         else:
             x1, worst, g = step(x, t, h, p, l)

@@ -701,45 +701,6 @@ class SteppingSolver(Solver):
 
     # --- events ----------------------------------------------------------------------------------
 
-    def dense_indicators(self, run: Run, t0: float, t1: float, x0: np.ndarray, x1: np.ndarray
-                         ) -> Callable[[float], np.ndarray]:
-        """The event indicators inside the step from ``x0`` at ``t0`` to ``x1`` at ``t1`` on the method's dense
-        output, as a function of the time from its start: on the interpolant, or, for error-controlled steps,
-        on the consistent state (as the run's output reads it)."""
-        h = t1 - t0
-        ends = [np.asarray(x) for x in (*parts(x0), *parts(x1))]
-        init = run.init
-        if self.settings.adaptive:
-            state = self.consistent_state(run.model)
-
-            def consistent(tau: float) -> np.ndarray:
-                q, s, N, _, _ = state(*ends, tau, h, t0, init.p, init.l)
-                return np.array(run.model.event_indicators(q, s, N, init.p)).ravel()
-
-            return consistent
-        probe = self._event_probe(run.model)
-        return lambda tau: np.array(probe(*ends, tau, h, init.p)).ravel()
-
-    def dense_located(self, run: Run, window: Window, k: int, index: int, tau: float) -> Located:
-        """The event ``index`` at ``tau`` inside the window's step k: its time and the value of its quantity
-        there, and the method's diagnosis of a terminal one (:meth:`explain`)."""
-        t0, t1, x0, x1 = window.step(k)
-        h = t1 - t0
-        ends = [np.asarray(x) for x in (*parts(x0), *parts(x1))]
-        if self.settings.adaptive:
-            q, s, N, v, _ = (np.array(x).ravel() for x in self.consistent_state(run.model)(
-                *ends, tau, h, t0, run.init.p, run.init.l))
-        else:
-            q, s, N, v = (np.array(x).ravel() for x in self.interpolant(run.model)(*ends, tau, h))
-        value = self._quantity(run, index, q, s, N[0], v, t0 + tau)
-        detail = self.explain(run, window.x, k + 1, index) if run.model.events[index].terminal else None
-        return Located(index, t0 + tau, value, detail)
-
-    def located_at_start(self, run: Run, index: int) -> Located:
-        """The terminal event ``index`` at t = 0 (the run cannot start)."""
-        init = run.init
-        return Located(index, 0.0, self._quantity(run, index, init.q, init.s, init.N, init.v, 0.0))
-
     def _quantity(self, run: Run, index: int, q, s, N, v, t: float) -> float:
         column = run.model.output_names.index(run.model.events[index].quantity)
         return float(np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()[column])
@@ -879,21 +840,33 @@ class SteppingSolver(Solver):
 
 
 class _OneStepMethod(Method):
-    """What the one-step methods' :class:`~kneedae.solvers.loop.Method` s share: the dense output of their
-    solver (:meth:`SteppingSolver.dense_indicators`, :meth:`SteppingSolver.dense_located`)."""
+    """What the one-step methods' :class:`~kneedae.solvers.loop.Method` s share: an event's location and value
+    on the state inside a step (:meth:`_inside`, each method's own dense output), and the method's diagnosis of
+    a terminal event (:meth:`SteppingSolver.explain`)."""
 
     solver: SteppingSolver
     run: Run
 
-    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+    @staticmethod
+    def _ends(window: Window, k: int) -> tuple[float, float, list[np.ndarray]]:
+        """The window's step k: its start, its length and ``(q, s, N, v, a)`` at both ends."""
         t0, t1, x0, x1 = window.step(k)
-        return self.solver.dense_indicators(self.run, t0, t1, x0, x1)
+        return t0, t1 - t0, [np.asarray(x) for x in (*parts(x0), *parts(x1))]
+
+    @abstractmethod
+    def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
+        """``(q, s, N, v)`` at ``t0 + tau`` inside a step of ``h`` between the states ``ends``."""
 
     def located(self, window: Window, k: int, index: int, tau: float) -> Located:
-        return self.solver.dense_located(self.run, window, k, index, tau)
+        t0, h, ends = self._ends(window, k)
+        q, s, N, v = (np.array(x).ravel() for x in self._inside(ends, tau, h, t0)[:4])
+        value = self.solver._quantity(self.run, index, q, s, N[0], v, t0 + tau)
+        detail = self.solver.explain(self.run, window.x, k + 1, index) if self.events[index].terminal else None
+        return Located(index, t0 + tau, value, detail)
 
     def at_start(self, index: int) -> Located:
-        return self.solver.located_at_start(self.run, index)
+        init = self.run.init
+        return Located(index, 0.0, self.solver._quantity(self.run, index, init.q, init.s, init.N, init.v, 0.0))
 
 
 class FixedSteps(_OneStepMethod):
@@ -974,6 +947,14 @@ class FixedSteps(_OneStepMethod):
         self.before_restart[row] = states[row].copy()
         states[row] = self.solver._restarted(self.run, states[row], row)
         return states[row]
+
+    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+        _, h, ends = self._ends(window, k)
+        probe, p = self.solver._event_probe(self.run.model), self.run.init.p
+        return lambda tau: np.array(probe(*ends, tau, h, p)).ravel()
+
+    def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
+        return self.solver.interpolant(self.run.model)(*ends, tau, h)
 
     def finish(self, outcome: Outcome) -> March:
         """The march on the grid's rows: those before the event's step, or reached."""
@@ -1074,6 +1055,21 @@ class ControlledSteps(_OneStepMethod):
         self.states[-1] = self.states[-1].copy()
         self.states[-1][-1] = self.x
         return self.x
+
+    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+        t0, h, ends = self._ends(window, k)
+        model, p = self.run.model, self.run.init.p
+
+        def at(tau: float) -> np.ndarray:
+            q, s, N, _ = self._inside(ends, tau, h, t0)[:4]
+            return np.array(model.event_indicators(q, s, N, p)).ravel()
+
+        return at
+
+    def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
+        """On the consistent state, as the run's output reads it (:meth:`SteppingSolver.consistent_state`)."""
+        init = self.run.init
+        return self.solver.consistent_state(self.run.model)(*ends, tau, h, t0, init.p, init.l)
 
     def finish(self, outcome: Outcome) -> March:
         """The accepted nodes (to the end of the event's step) sampled at the output times."""
