@@ -174,10 +174,7 @@ class Libraries:
                     self._hung.add(shlex.join(compiler))
                 self._warn_once("build", f"compiling the {kind} functions failed ({_first_line(err)})")
                 return None, digest
-            self._loaded[digest] = loaded
-            while len(self._loaded) > self.max_loaded:
-                self._loaded.popitem(last=False)
-            return loaded, digest
+            return self._remember(digest, loaded), digest
 
     def build_from_recipe(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature],
                           make: Callable[[], Sequence[ca.Function]]) -> dict[str, ca.Function] | None:
@@ -237,10 +234,14 @@ class Libraries:
             if any(signature(loaded[name]) != tuple(map(tuple, shapes)) for name, shapes in signatures.items()):
                 return None
             self.stats["loaded"] += 1
-            self._loaded[digest] = loaded
-            while len(self._loaded) > self.max_loaded:
-                self._loaded.popitem(last=False)
-            return loaded
+            return self._remember(digest, loaded)
+
+    def _remember(self, digest: str, loaded: dict[str, ca.Function]) -> dict[str, ca.Function]:
+        """Keep a loaded library (under the lock), the least recently used dropped beyond :attr:`max_loaded`."""
+        self._loaded[digest] = loaded
+        while len(self._loaded) > self.max_loaded:
+            self._loaded.popitem(last=False)
+        return loaded
 
     def _load_or_compile(self, compiler: list[str], source: str, folder: Path, path: Path,
                          functions: Sequence[ca.Function], key: str) -> dict[str, ca.Function]:
