@@ -54,6 +54,11 @@ DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").g
 #: Figures in printed output that are wall times: masked before comparing (the group is the time).
 TIMINGS = (r"(\d+(?:\.\d+)?) ms\b", r"wall time (\d+(?:\.\d+)?) s", r"solves?, (\d+(?:\.\d+)?) s$",
            r"done in (\d+(?:\.\d+)?) s")
+#: Counts of an iterative solver's work in printed output (iterations, solves, evaluations): they follow the
+#: floating-point path, which differs between CPUs (BLAS kernels), so they are masked like the timings; what the
+#: solver found (its values, status and intervals) is compared.
+COUNTS = {r"\b\d+ iterations?\b": "<n> iterations", r"\b\d+ solves?\b": "<n> solves",
+          r"\b\d+ (?:function )?evaluations?\b": "<n> evaluations"}
 #: Columns of printed tables that hold wall times (right-aligned under their header).
 TIMING_COLUMNS = ("wall_s",)
 NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
@@ -225,11 +230,14 @@ def run_command(words: list[str], cwd: Path) -> subprocess.CompletedProcess | No
 
 
 def _masked(lines: list[str]) -> list[str]:
-    """Timing figures replaced by ``<t>``: the patterns of :data:`TIMINGS` and the :data:`TIMING_COLUMNS`."""
+    """Timing figures replaced by ``<t>`` (the patterns of :data:`TIMINGS` and the :data:`TIMING_COLUMNS`),
+    solver counts by ``<n>`` (:data:`COUNTS`)."""
     out, columns = [], []
     for line in lines:
         for pattern in TIMINGS:
             line = re.sub(pattern, lambda m: m.group(0).replace(m.group(1), "<t>"), line)
+        for pattern, token in COUNTS.items():
+            line = re.sub(pattern, token, line)
         heads = [line.index(c) + len(c) for c in TIMING_COLUMNS if re.search(rf"(^|\s){c}(\s|$)", line)]
         if heads:
             columns = heads
@@ -458,5 +466,17 @@ def test_the_harness_compares_numbers_and_masks_timings():
     table = ["method   setting  wall_s  steps", "newmark  h=1e-4   0.0031   2000"]
     assert _masked(table)[1] == "newmark  h=1e-4   <t>   2000"
     assert _matches(["head", "...", "tail"], ["head", "a", "b", "tail"], 0, 0)
+
+
+def test_the_harness_masks_solver_counts_but_not_what_the_solver_found():
+    doc = ["trust region: converged, 26 iterations in 4 solves, 7.65 s"]
+    assert _matches(_masked(doc), _masked(["trust region: converged, 29 iterations in 5 solves, 7.9 s"]), 0, 0)
+    assert _matches(_masked(["converged, 1 iteration in 1 solve, 0.2 s"]),
+                    _masked(["converged, 3 iterations in 2 solves, 0.2 s"]), 0, 0)
+    assert not _matches(_masked(doc), _masked(["trust region: stopped, 26 iterations in 4 solves, 7.65 s"]), 0, 0)
+    assert _masked(["(generalized-alpha, 2000 steps, 72.6 ms)"]) == ["(generalized-alpha, 2000 steps, <t> ms)"]
+    assert _masked(["26 iterations in 4 solves"]) == ["<n> iterations in <n> solves"]
+    assert not _matches(_masked(["ligaments.MC.stiffness 1.95188e+07"]),
+                        _masked(["ligaments.MC.stiffness 1.95189e+07"]), 0, 0)
     assert list(commands("pip install . && kneedae simulate \\\n  --t-end 0.1  # the default case\n")) == \
         [["pip", "install", "."], ["kneedae", "simulate", "--t-end", "0.1"]]
