@@ -256,7 +256,16 @@ def _same_line(expected: str, actual: str, rtol: float, atol: float) -> bool:
         return False
     if rtol == 0 and atol == 0:
         return e_nums == a_nums
-    return all(math.isclose(float(x), float(y), rel_tol=rtol, abs_tol=atol) for x, y in zip(e_nums, a_nums))
+    return all(math.isclose(float(x), float(y), rel_tol=rtol, abs_tol=max(atol, last_digit(x) * (1 + 1e-9)))
+               for x, y in zip(e_nums, a_nums))
+
+
+def last_digit(number: str) -> float:
+    """One unit in the last printed digit of ``number`` ("4.2" 0.1, "1.5626e+07" 1e3, "2000" 1): a value a
+    round-off away from a rounding boundary prints one unit apart, so a block with a tolerance allows that."""
+    mantissa, _, exponent = number.lower().partition("e")
+    decimals = len(mantissa.partition(".")[2])
+    return 10.0 ** (int(exponent or 0) - decimals)
 
 
 def _matches(expected: list[str], actual: list[str], rtol: float, atol: float) -> bool:
@@ -476,6 +485,9 @@ def test_the_harness_masks_solver_counts_but_not_what_the_solver_found():
     assert not _matches(_masked(doc), _masked(["trust region: stopped, 26 iterations in 4 solves, 7.65 s"]), 0, 0)
     assert _masked(["(generalized-alpha, 2000 steps, 72.6 ms)"]) == ["(generalized-alpha, 2000 steps, <t> ms)"]
     assert _masked(["26 iterations in 4 solves"]) == ["<n> iterations in <n> solves"]
+    assert last_digit("4.2") == 0.1 and last_digit("1.5626e+07") == 1e3 and last_digit("2000") == 1
+    assert _matches(["+/-4.2 %"], ["+/-4.1 %"], 1e-3, 0) and not _matches(["+/-4.2 %"], ["+/-4.0 %"], 1e-3, 0)
+    assert not _matches(["+/-4.2 %"], ["+/-4.1 %"], 0, 0)  # a block without a tolerance compares exactly
     assert not _matches(_masked(["ligaments.MC.stiffness 1.95188e+07"]),
                         _masked(["ligaments.MC.stiffness 1.95189e+07"]), 0, 0)
     assert list(commands("pip install . && kneedae simulate \\\n  --t-end 0.1  # the default case\n")) == \
