@@ -446,7 +446,7 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--sample", action="store_true",
                      help="also sample the posterior of the free parameters (emcee, walkers in --workers processes): "
                           "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
-                          "the chain did not mix (split R-hat >= 1.01 or ESS < 400)")
+                          "the chain did not mix (rank-normalised split R-hat >= 1.01 or ESS < 400)")
     fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
                      help="walkers of the ensemble (default 16, or 4 per free parameter)")
     fit.add_argument("--sample-steps", type=_positive_int, default=4000, metavar="N",

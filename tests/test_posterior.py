@@ -32,6 +32,19 @@ def test_split_r_hat_is_one_for_agreeing_chains_and_large_for_disagreeing_ones()
     assert np.all(split_r_hat(drifting) > 1.1)
 
 
+def test_r_hat_is_arviz_rank_normalised_one_and_sees_a_walker_wider_than_the_rest():
+    """Values of ``arviz.rhat(chain, method="rank")`` (arviz 0.23.4) on the same draws; the classic split R-hat
+    of the wider walker's draws is 0.998: only the tail R-hat of the folded draws sees it."""
+    rng = np.random.default_rng(3)
+    agree = rng.standard_normal((400, 8, 1))
+    wider = rng.standard_normal((400, 8, 1)) * np.array([1, 1, 1, 1, 1, 1, 1, 4.0])[None, :, None]
+    stuck = agree + np.array([0, 0, 0, 0, 0, 0, 0, 3.0])[None, :, None]
+    odd = rng.standard_t(3, size=(401, 6, 2))  # an odd number of steps: the middle one is dropped
+    for draws, arviz in ((agree, [1.0009961030760142]), (wider, [1.1211176143524617]),
+                         (stuck, [1.2636786120255024]), (odd, [1.002492766973989, 0.9998296804634946])):
+        assert split_r_hat(draws) == pytest.approx(arviz, rel=1e-12)
+
+
 def test_ensemble_tau_of_independent_draws_is_one_and_of_an_ar1_chain_its_theory():
     rng = np.random.default_rng(1)
     assert np.allclose(ensemble_tau(rng.standard_normal((4000, 8, 1))), 1.0, atol=0.15)

@@ -36,8 +36,10 @@ Diagnostics, per parameter, over the samples after burn-in:
   the walkers' normalised autocorrelation functions averaged, then summed to Sokal's automatic window;
   the walkers of an ensemble are not independent chains, so N is divided by one tau of the ensemble,
   not a sum of per-walker effective sizes);
-- ``r_hat``: split R-hat (Gelman et al., BDA3 11.4) over the walkers, each walker's kept steps cut in two
-  halves, so 2 x walkers chains; walkers that have not forgotten their start disagree and raise it.
+- ``r_hat``: the rank-normalised split R-hat of Vehtari et al. (2021), the larger of its bulk and tail
+  values (as ``arviz.rhat(method="rank")``), over the walkers, each walker's kept steps cut in two halves,
+  so 2 x walkers chains; walkers that have not forgotten their start disagree and raise it. The 1.01 limit
+  is the one Vehtari et al. give for it.
 
 The chain has mixed when every parameter has ``r_hat < 1.01`` and ``ess >= 400`` (:data:`R_HAT_LIMIT`,
 :data:`ESS_MIN`) and the chain is at least :data:`MIN_TAUS` autocorrelation times long (a shorter one
@@ -93,7 +95,9 @@ INSTALL_EMCEE = "posterior sampling needs emcee: pip install 'kneedae[uq]'"
 
 
 def split_r_hat(chains: np.ndarray) -> np.ndarray:
-    """Split R-hat of each parameter over chains (BDA3: each chain cut in two halves).
+    """Rank-normalised split R-hat of each parameter over chains (Vehtari et al. 2021, as ``arviz.rhat``
+    computes it with ``method="rank"``): each chain cut in two halves, the draws rank-normalised, and the
+    larger of the bulk R-hat and the tail R-hat (of the folded draws, ``|x - median|``).
 
     Parameters
     ----------
@@ -108,6 +112,23 @@ def split_r_hat(chains: np.ndarray) -> np.ndarray:
     if n < 2:
         return np.full(chains.shape[2], np.nan)
     halves = np.concatenate([chains[:n], chains[chains.shape[0] - n:]], axis=1)  # (n, 2 chains, k)
+    folded = np.abs(halves - np.median(halves.reshape(-1, halves.shape[2]), axis=0))
+    return np.maximum(_r_hat(_rank_normalised(halves)), _r_hat(_rank_normalised(folded)))
+
+
+def _rank_normalised(draws: np.ndarray) -> np.ndarray:
+    """Each parameter's draws (all chains pooled) replaced by the normal quantiles of their fractional ranks
+    (Blom's offsets, (r - 3/8) / (S + 1/4)), ties given their average rank."""
+    from scipy import stats
+
+    size = draws.shape[0] * draws.shape[1]
+    ranks = stats.rankdata(draws.reshape(size, -1), method="average", axis=0).reshape(draws.shape)
+    return stats.norm.ppf((ranks - 0.375) / (size + 0.25))
+
+
+def _r_hat(halves: np.ndarray) -> np.ndarray:
+    """The potential scale reduction of (n, chains, k) draws (BDA3 11.4)."""
+    n = halves.shape[0]
     means = halves.mean(axis=0)
     within = halves.var(axis=0, ddof=1).mean(axis=0)
     between = n * means.var(axis=0, ddof=1)
@@ -205,7 +226,8 @@ class Posterior:
                 "problems": self.problems, "r_hat_limit": R_HAT_LIMIT, "ess_min": ESS_MIN,
                 "chain": "posterior.npz",
                 "ess_definition": "walkers x kept steps / emcee's integrated autocorrelation time of the ensemble",
-                "r_hat_definition": "split R-hat over the walkers (each cut in two halves), after burn-in"}
+                "r_hat_definition": "rank-normalised split R-hat (Vehtari et al. 2021, bulk and tail) over the "
+                                    "walkers (each cut in two halves), after burn-in"}
 
     def save(self, path: str | Path) -> Path:
         """Write the chain to ``path`` (``posterior.npz``): ``chain`` (steps, walkers, k), ``log_prob``,

@@ -18,38 +18,8 @@ CONDITION_LIMIT = 1e10
 SENSITIVITY_LIMIT = 1e-3
 
 
-def _betacf(a: float, b: float, x: float) -> float:
-    """Continued fraction of the regularised incomplete beta function (modified Lentz)."""
-    tiny, c, d = 1e-300, 1.0, 1.0 - (a + b) * x / (a + 1)
-    d = 1 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 500):
-        m2 = 2 * m
-        even = m * (b - m) * x / ((a + m2 - 1) * (a + m2))
-        odd = -(a + m) * (a + b + m) * x / ((a + m2) * (a + m2 + 1))
-        for num in (even, odd):
-            d = 1 + num * d
-            d = 1 / (d if abs(d) > tiny else tiny)
-            c = 1 + num / c
-            c = c if abs(c) > tiny else tiny
-            h *= d * c
-        if abs(d * c - 1) < 1e-15:
-            break
-    return h
-
-
-def _student_t_cdf(t: float, dof: float) -> float:
-    if t == 0:
-        return 0.5
-    x = dof / (dof + t * t)
-    a, b = dof / 2, 0.5
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
-    ibeta = front * _betacf(a, b, x) / a if x < (a + 1) / (a + b + 2) else 1 - front * _betacf(b, a, 1 - x) / b
-    return 1 - 0.5 * ibeta if t > 0 else 0.5 * ibeta
-
-
 def t_quantile(prob: float, dof: float) -> float:
-    """Quantile of Student's t distribution, by bisection on its CDF.
+    """Quantile of Student's t distribution (:data:`scipy.stats.t`).
 
     Parameters
     ----------
@@ -61,20 +31,11 @@ def t_quantile(prob: float, dof: float) -> float:
     Returns
     -------
     float
-        The value below which the distribution has probability ``prob`` (to about 1e-12).
+        The value below which the distribution has probability ``prob``.
     """
-    if not math.isfinite(dof):
-        from statistics import NormalDist
+    from scipy import stats  # imported when a fit reports, not when kneedae is
 
-        return NormalDist().inv_cdf(prob)
-    lo, hi = -1e4, 1e4
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _student_t_cdf(mid, dof) < prob:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
+    return float(stats.norm.ppf(prob) if not math.isfinite(dof) else stats.t.ppf(prob, dof))
 
 
 def noise_levels(y: np.ndarray, sigma: np.ndarray, targets: Targets, n_free: int,
@@ -103,39 +64,8 @@ def noise_levels(y: np.ndarray, sigma: np.ndarray, targets: Targets, n_free: int
     return out
 
 
-def _gamma_p(a: float, x: float) -> float:
-    """The regularised lower incomplete gamma function P(a, x) (series, or Lentz's continued fraction)."""
-    if x <= 0:
-        return 0.0
-    front = math.exp(a * math.log(x) - x - math.lgamma(a))
-    if x < a + 1:
-        term = total = 1.0 / a
-        n = a
-        for _ in range(1000):
-            n += 1
-            term *= x / n
-            total += term
-            if abs(term) < abs(total) * 1e-16:
-                break
-        return total * front
-    tiny = 1e-300
-    b, c, d = x + 1 - a, 1 / tiny, 1 / (x + 1 - a)
-    h = d
-    for i in range(1, 1000):
-        an = -i * (i - a)
-        b += 2
-        d = an * d + b
-        d = 1 / (d if abs(d) > tiny else tiny)
-        c = b + an / c
-        c = c if abs(c) > tiny else tiny
-        h *= d * c
-        if abs(d * c - 1) < 1e-16:
-            break
-    return 1 - front * h
-
-
 def chi2_quantile(prob: float, dof: float) -> float:
-    """Quantile of the chi-square distribution, by bisection on its CDF P(dof / 2, x / 2).
+    """Quantile of the chi-square distribution (:data:`scipy.stats.chi2`).
 
     Parameters
     ----------
@@ -147,20 +77,11 @@ def chi2_quantile(prob: float, dof: float) -> float:
     Returns
     -------
     float
-        The value below which the distribution has probability ``prob`` (to about 1e-12 relative).
+        The value below which the distribution has probability ``prob``.
     """
-    lo, hi = 0.0, max(1.0, dof)
-    while _gamma_p(dof / 2, hi / 2) < prob:
-        hi *= 2
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _gamma_p(dof / 2, mid / 2) < prob:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-14 * hi:
-            break
-    return 0.5 * (lo + hi)
+    from scipy import stats
+
+    return float(stats.chi2.ppf(prob, dof))
 
 
 def profile_threshold(level: float, dof: float) -> tuple[float, str]:

@@ -173,7 +173,7 @@ def plot_posterior_trace(posterior: Posterior, path: str | Path | None = None, f
         ax.plot(steps, chain[:, :, i], color=PALETTE[2], lw=0.3, alpha=0.4)
         ax.axvspan(0, posterior.burn, color="0.85", lw=0)
         stats = posterior.stats[posterior.keys[i]]
-        ax.set_title(f"{posterior.keys[i]}: split R-hat {stats['r_hat']:.4f}, ESS {stats['ess']:.0f}", fontsize=9)
+        ax.set_title(f"{posterior.keys[i]}: R-hat {stats['r_hat']:.4f}, ESS {stats['ess']:.0f}", fontsize=9)
         style_axes(ax)
     axes[-1].set_xlabel("step (burn-in shaded)")
     return finish_figure(fig, path, fmt)
