@@ -821,30 +821,16 @@ MAX_INITIAL_PENETRATION = 0.01
 
 def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
     """The penetration delta in (0, MAX_INITIAL_PENETRATION] where the rest gap acceleration ``gap`` falls to
-    zero (regula falsi, Illinois, to round-off), given gap(0) > 0."""
-    lo, g_lo, hi = 0.0, gap(0.0), 1e-9
-    g_hi = gap(hi)
-    while g_hi > 0:
-        lo, g_lo, hi = hi, g_hi, 2 * hi
+    zero, given gap(0) > 0: a bracket by doubling from 1 nm, then :func:`scipy.optimize.brentq` to round-off."""
+    from scipy.optimize import brentq  # imported under compliant contact only
+
+    lo, hi = 0.0, 1e-9
+    while gap(hi) > 0:
+        lo, hi = hi, 2 * hi
         if hi > MAX_INITIAL_PENETRATION:
             raise ParameterError(key, value, f"the contact law lets the tibia sink more than "
                                  f"{MAX_INITIAL_PENETRATION} m into the femur at rest: too soft")
-        g_hi = gap(hi)
-    side = 0
-    for _ in range(200):
-        mid = hi - g_hi * (hi - lo) / (g_hi - g_lo)
-        g_mid = gap(mid)
-        if g_mid == 0 or hi - lo <= 1e-15 * hi:
-            return mid
-        if g_mid > 0:
-            lo, g_lo = mid, g_mid
-            g_hi = g_hi / 2 if side == -1 else g_hi
-            side = -1
-        else:
-            hi, g_hi = mid, g_mid
-            g_lo = g_lo / 2 if side == 1 else g_lo
-            side = 1
-    return hi
+    return float(brentq(gap, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=200))
 
 
 def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:

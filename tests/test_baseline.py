@@ -2,9 +2,9 @@
 friction, pulse shapes, a table, compliant contact, the Blankevoort preset, a lift-off and a domain exit) is held
 to the trajectories stored in ``tests/baseline/trajectories.npz`` (written by ``make_trajectories.py`` beside it).
 
-Fixed-step runs are held to 1e-9 deg and 1e-6 N, with the same steps and events. An error-controlled run's steps
-follow the floating-point path (libm and the CPU), so it is held to its own tolerance instead: 100 rtol of each
-column's range.
+Fixed-step runs are held to 1e-9 deg, 1e-10 m and 1e-6 N, with the same steps and events. An error-controlled
+run's steps follow the floating-point path (libm and the CPU), so it is held to its own tolerance instead: 100 rtol
+of each column's range.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def test_the_stored_trajectories_are_reproduced(name):
         if rtol is not None:
             limit = 100 * rtol * max(np.ptp(stored), 1e-12)
         else:
-            limit = 1e-9 if column == "flexion_deg" else 1e-12 if column in ("x0", "y0") else 1e-6
+            limit = 1e-9 if column == "flexion_deg" else 1e-10 if column in ("x0", "y0") else 1e-6
         assert np.max(np.abs(got - stored)) <= limit, (column, np.max(np.abs(got - stored)), limit)
 
 

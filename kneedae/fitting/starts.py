@@ -37,17 +37,15 @@ def latin_hypercube(n: int, k: int, seed: int) -> np.ndarray:
     n, k : int
         Points and dimensions.
     seed : int
-        Seed of :func:`numpy.random.default_rng`.
+        Seed of :class:`scipy.stats.qmc.LatinHypercube` (through :func:`numpy.random.default_rng`).
 
     Returns
     -------
     (n, k) numpy.ndarray
     """
-    rng = np.random.default_rng(seed)
-    out = np.empty((n, k))
-    for j in range(k):
-        out[:, j] = (rng.permutation(n) + rng.random(n)) / n
-    return out
+    from scipy.stats import qmc  # imported by a multi-start fit, not by kneedae
+
+    return qmc.LatinHypercube(d=k, seed=np.random.default_rng(seed)).random(n)
 
 
 def start_points(free: list[FreeParameter], n: int, seed: int) -> np.ndarray:
