@@ -5,7 +5,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -251,12 +250,11 @@ def test_a_damaged_cached_library_is_compiled_again(tmp_path):
 def test_a_compiler_that_hangs_is_abandoned(tmp_path):
     """A compiler that does not finish within KNEEDAE_COMPILE_TIMEOUT (default 60 s; 1 s here) is abandoned
     for the uncompiled path, with one line."""
-    hang = tmp_path / "cc"
-    hang.write_text("#!/bin/sh\nexec sleep 30\n")
+    hang, calls = tmp_path / "cc", tmp_path / "calls"
+    hang.write_text(f"#!/bin/sh\necho called >> {calls}\nexec sleep 30\n")
     hang.chmod(0o755)
-    start = time.perf_counter()
     result, stderr = _run(tmp_path / "cache", CC=str(hang), KNEEDAE_COMPILE_TIMEOUT="1")
-    assert time.perf_counter() - start < 10  # one wait, not one per library
+    assert calls.read_text() == "called\n"  # one wait, not one per library: the run stops compiling
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "did not finish within 1 s" in lines[0] and "running uncompiled" in lines[0]
     assert not result["compiled"]

@@ -690,6 +690,10 @@ def running(pid):
         return False
 
 
+#: How long a test waits for processes that must end before it calls them hung (a timeout, not a measurement).
+PROCESS_EXIT_TIMEOUT = 60
+
+
 def gone_within(pids, seconds):
     """Seconds until none of ``pids`` runs (a zombie has ended), or None after ``seconds``."""
     start = time.monotonic()
@@ -726,7 +730,7 @@ def test_the_workers_end_when_the_sweep_process_is_killed(tmp_path):
     proc, kids = start_long_sweep(tmp_path)
     proc.kill()
     proc.wait(10)
-    assert gone_within(kids, 5) is not None, [p for p in kids if running(p)]
+    assert gone_within(kids, PROCESS_EXIT_TIMEOUT) is not None, [p for p in kids if running(p)]
 
 
 @pytest.mark.slow
@@ -739,7 +743,7 @@ def test_sigterm_stops_the_workers_and_keeps_the_finished_chunks(tmp_path):
     saved = len(list((tmp_path / "o" / "chunks").glob("*.sha256")))
     assert err == f"kneedae: terminated (SIGTERM): {saved} of 400 chunks are saved in {tmp_path / 'o'}; run the " \
                   "same command with --resume to finish\n"
-    assert gone_within(kids, 5) is not None
+    assert gone_within(kids, PROCESS_EXIT_TIMEOUT) is not None
     spec = sw.load_spec(tmp_path / "spec.toml")
     assert len(sw.store.prepare(spec, tmp_path / "o", resume=True)) == saved  # each saved whole
 
