@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .parameters import preset
-from .schema import LIGAMENT, LIGAMENTS_TABLE, SECTIONS, Field, known_keys
+from .schema import LIGAMENT, LIGAMENTS_TABLE, MUSCLE, SECTIONS, Field, known_keys
 
 __all__ = ["ParameterInfo", "params", "table"]
 
@@ -83,6 +83,8 @@ def _all() -> list[ParameterInfo]:
                                      f"ligaments.{name}.law"))
         for f in fields:
             out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.law"))
+    for f in MUSCLE:  # no preset has a muscle: the keys of one, under the name it is given
+        out.append(_info(f"muscles.<name>.{f.name}", f, f.default, ""))
     return out
 
 
@@ -114,6 +116,9 @@ def params(pattern: str = "") -> list[ParameterInfo]:
         return [r for r in rows if fnmatch.fnmatchcase(r.key.lower(), wanted)]
     if "." in wanted:
         return [r for r in rows if wanted in r.key.lower()]
+    exact = [r for r in rows if r.key.lower().rpartition(".")[2] == wanted]
+    if exact:  # a key's own name (``mu``) rather than the start of other words (``muscles``)
+        return exact
     return [r for r in rows if any(w.startswith(wanted) for w in re.split(r"[._]", r.key.lower()))
             or r.key.lower().split(".")[-1].startswith(wanted)]
 
@@ -129,5 +134,6 @@ def table(rows: list[ParameterInfo]) -> list[str]:
 
 
 def every_key() -> list[str]:
-    """Every dotted key of the ``paper`` preset's structure (the keys the catalogue lists)."""
-    return known_keys(preset().ligament_names)
+    """Every dotted key of the ``paper`` preset's structure and of a muscle, ``muscles.<name>.*`` (the keys the
+    catalogue lists)."""
+    return known_keys(preset().ligament_names, ["<name>"])

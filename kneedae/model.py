@@ -100,6 +100,8 @@ class Structure:
     contact_law: str = "rigid"
     ligament_laws: tuple[str, ...] = ()
     load_rows: int = 0  # the rows of a tabulated load (their numbers are in p)
+    muscles: tuple[str, ...] = ()
+    muscle_shapes: tuple[str, ...] = ()
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -116,6 +118,8 @@ class Structure:
             contact_law=params["contact.law"],
             ligament_laws=tuple(params[f"ligaments.{m}.law"] for m in names),
             load_rows=len(params["load.table"]) if params["load.shape"] == "table" else 0,
+            muscles=tuple(params.muscle_names),
+            muscle_shapes=tuple(params[f"muscles.{m}.shape"] for m in params.muscle_names),
         )
 
     @property
@@ -288,6 +292,7 @@ class KneeModel:
         self._artifact_lock = threading.RLock()
         self.parameter_keys = model_keys(params.data)
         self.ligaments = list(self.structure.ligaments)
+        self.muscles = list(self.structure.muscles)
         self.output_names = (
             list(BASE_COLUMNS)
             + [f"length_{m}" for m in self.ligaments]
@@ -298,6 +303,8 @@ class KneeModel:
             + list(DAMPING_COLUMNS)
             + [f"strain_{m}" for m in self.ligaments]
             + list(CONTACT_ENERGY_COLUMNS)
+            + [f"force_{m}" for m in self.muscles]
+            + [f"length_{m}" for m in self.muscles]
         )
         self._build()
 
@@ -333,13 +340,14 @@ class KneeModel:
         breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends away from zero).
         """
         self.check(params)
+        muscles = _muscle_discontinuities(params, t_end)
         if self.structure.load_shape == "table":
-            return _table_discontinuities(params["load.table"], t_end)
+            return _merged(_table_discontinuities(params["load.table"], t_end), muscles)
         duration = float(params["load.duration"])
         found = []
         if 0.0 < duration < t_end:
             found.append(Discontinuity(duration, jump=params["load.shape"] == "rectangular", cause="end of the pulse"))
-        return tuple(sorted(found, key=lambda d: d.time))
+        return _merged(tuple(found), muscles)
 
     def parameter_vector(self, params: Parameters) -> np.ndarray:
         """The numeric ``p`` for ``params``, in the order of :attr:`parameter_keys`."""
@@ -439,11 +447,16 @@ class KneeModel:
 
     # --- the physics, written once -----------------------------------------------------
 
-    def _pulse(self, t, duration):
-        """Normalised pulse shape, maximum 1, zero outside [0, duration]."""
+    def _pulse(self, t, duration, shape: str | None = None, onset=None):
+        """Normalised pulse shape (the load's, or ``shape``), maximum 1, zero outside [0, duration]; a ``ramp``
+        rises linearly over [0, duration] and holds 1 after it. ``t`` counts from the pulse's ``onset`` when
+        one is given: after t = 0 it is a jump, at which the pulse is its value before it (0)."""
         tau = t / duration
-        inside = ca.logic_and(tau >= 0, tau <= 1)
-        shape = self.structure.load_shape
+        started = tau >= 0 if onset is None else ca.if_else(onset > 0, tau > 0, tau >= 0)
+        inside = ca.logic_and(started, tau <= 1)
+        shape = self.structure.load_shape if shape is None else shape
+        if shape == "ramp":
+            return ca.if_else(tau >= 0, ca.fmin(tau, 1), 0)
         if shape == "engin":
             s = ca.exp(-ENGIN_EXPONENT * tau**2) * ca.sin(ca.pi * tau) / ENGIN_PEAK
         elif shape == "half-sine":
@@ -627,6 +640,22 @@ class KneeModel:
             e.strain_energy = e.strain_energy + tension.energy
             if law != "quadratic":
                 e.damping_power = e.damping_power + tension.damping_power
+        # Muscles: a force of given time course along the line from the tibial insertion to the origin
+        # (docs/model.md#muscles); their power is part of the load's.
+        e.muscle_forces, e.muscle_lengths, e.muscle_power = [], [], 0
+        for name, shape in zip(self.muscles, self.structure.muscle_shapes):
+            arm = e.rot @ ca.vertcat(*P.vector(f"muscles.{name}.insertion"))
+            d = ca.vertcat(*P.vector(f"muscles.{name}.origin")) - e.r0 - arm
+            length = ca.norm_2(d)
+            onset = P[f"muscles.{name}.onset"]
+            pull = P[f"muscles.{name}.tone"] + P[f"muscles.{name}.peak"] * self._pulse(
+                e.t - onset, P[f"muscles.{name}.duration"], shape, onset)
+            f_muscle = pull * d / length
+            force = force + f_muscle
+            moment = moment + _cross(arm, f_muscle)
+            e.muscle_power = e.muscle_power + ca.dot(f_muscle, v0 + v[2] * ca.vertcat(-arm[1], arm[0]))
+            e.muscle_forces.append(pull)
+            e.muscle_lengths.append(length)
         if self.structure.compliant:
             e.strain_energy = e.strain_energy + e.contact_energy  # the cartilage's, with the ligaments'
         e.Q = ca.vertcat(force, moment)
@@ -637,6 +666,8 @@ class KneeModel:
         e.kinetic = 0.5 * ca.dot(e.mass, v**2)
         e.potential = -ca.dot(gravity, e.r0)
         e.load_power = ca.dot(f_ext, v0) + m_ext * v[2]
+        if self.muscles:
+            e.load_power = e.load_power + e.muscle_power
         e.friction_power = e.friction * e.slip
 
     def _functions(self, e: SimpleNamespace) -> None:
@@ -731,6 +762,7 @@ class KneeModel:
         columns += [e.delta, e.delta_dot, e.damping_power]
         columns += e.strains
         columns += [e.contact_energy]
+        columns += e.muscle_forces + e.muscle_lengths
         self.outputs = ca.Function(
             "outputs", [q, s, N, v, t, p, l], [ca.vertcat(*columns)], ["q", "s", "N", "v", "t", "p", "l"], ["y"]
         )
@@ -831,6 +863,37 @@ def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
             raise ParameterError(key, value, f"the contact law lets the tibia sink more than "
                                  f"{MAX_INITIAL_PENETRATION} m into the femur at rest: too soft")
     return float(brentq(gap, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=200))
+
+
+def _muscle_discontinuities(params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:
+    """Each contracting muscle's onset and the end of its contraction (of its rise, for a ramp) inside
+    ``(0, t_end)``: jumps for a rectangular contraction, kinks for the other shapes (docs/model.md#muscles)."""
+    found = []
+    for name in params.muscle_names:
+        shape, onset = params[f"muscles.{name}.shape"], params[f"muscles.{name}.onset"]
+        end = onset + params[f"muscles.{name}.duration"]
+        if params[f"muscles.{name}.peak"] == 0:
+            continue
+        for t, cause in ((onset, "onset"), (end, "end")):
+            if 0.0 < t < t_end:
+                jump = shape == "rectangular"
+                found.append(Discontinuity(float(t), jump=jump, cause=f"{cause} of muscle {name}"))
+    return tuple(found)
+
+
+def _merged(*groups: tuple[Discontinuity, ...]) -> tuple[Discontinuity, ...]:
+    """The discontinuities of several sources in time order; at a shared time, one (a jump if any is)."""
+    if not any(groups[1:]):
+        return groups[0]
+    by_time: dict[float, Discontinuity] = {}
+    for d in sorted((d for g in groups for d in g), key=lambda d: d.time):
+        if d.time in by_time:
+            first = by_time[d.time]
+            by_time[d.time] = Discontinuity(d.time, jump=first.jump or d.jump,
+                                            cause=first.cause if first.jump or not d.jump else d.cause)
+        else:
+            by_time[d.time] = d
+    return tuple(by_time.values())
 
 
 def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:

@@ -35,6 +35,7 @@ from .schema import (
     LIGAMENTS_TABLE,
     LOAD_SHAPES,
     MAX_NAME_LENGTH,
+    MUSCLE,
     REFERENCE_KEYS,
     SECTIONS,
     Field,
@@ -93,12 +94,15 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(raw, Mapping):
         raise ParameterError("<file>", raw, "expected a table of sections")
     for section in raw:
-        if section not in SECTIONS and section != "ligaments":
-            hint = did_you_mean(str(section), [*SECTIONS, "ligaments"]) or did_you_mean(str(section), known_keys())
+        if section not in SECTIONS and section not in ("ligaments", "muscles"):
+            hint = did_you_mean(str(section), [*SECTIONS, "ligaments", "muscles"]) or \
+                did_you_mean(str(section), known_keys())
             raise ParameterError(section, raw[section], f"unknown section{hint}")
     out: dict[str, Any] = {section: _table(section, raw.get(section, {} if _defaulted(fields) else None), fields)
                            for section, fields in SECTIONS.items()}
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
+    if raw.get("muscles"):  # absent (or empty): a set without muscles, as the paper's
+        out["muscles"] = _validate_muscles(raw["muscles"], ligament_names(out["ligaments"]))
     fit_profiles(out)  # profiles given as points: their polynomials and domains, or a one-line refusal
     dt, t_end, duration = out["simulation"]["dt"], out["simulation"]["t_end"], out["load"]["duration"]
     problem = step_problem(dt, t_end, duration, len(ligament_names(out["ligaments"])))
@@ -188,6 +192,30 @@ def _validate_ligaments(table: Any) -> dict[str, Any]:
     return out
 
 
+def _validate_muscles(table: Any, ligaments: list[str]) -> dict[str, Any]:
+    """The ``[muscles]`` table: named muscles, each checked against :data:`~kneedae.schema.MUSCLE`."""
+    if not isinstance(table, Mapping):
+        raise ParameterError("muscles", table, "not a table (of muscles, e.g. [muscles.hamstrings])")
+    out = {}
+    for name, entry in table.items():
+        prefix = f"muscles.{name}"
+        if not isinstance(entry, Mapping):
+            raise ParameterError(prefix, entry, "a muscle must be a table of origin, insertion, shape, peak, ...")
+        if not name.isidentifier():
+            raise ParameterError(prefix, name, "a muscle name must be a plain identifier")
+        if len(name) > MAX_NAME_LENGTH:
+            raise ParameterError(prefix, name, f"a muscle name has at most {MAX_NAME_LENGTH} characters")
+        if name in ligaments:
+            raise ParameterError(prefix, name, "a ligament has this name: a muscle's columns would collide with it")
+        required = [f.name for f in MUSCLE if f.default is None and not f.optional]
+        missing = [k for k in required if k not in entry]
+        if missing:
+            needs = ", ".join(f"{prefix}.{k}" for k in required)
+            raise ParameterError(f"{prefix}.{missing[0]}", None, f"missing: a muscle needs {needs}")
+        out[name] = _table(prefix, entry, MUSCLE)
+    return out
+
+
 def _check_complete(name: str, entry: Mapping[str, Any], names: list[str]) -> None:
     """A ligament without all of its required keys is most often a name that is not in the set
     (``ligaments.MCL.stiffness`` for the preset's ``MC``): the message names the set's ligaments and how to
@@ -250,6 +278,11 @@ class Parameters:
         """Ligament names in file order."""
         return ligament_names(self._data["ligaments"])
 
+    @property
+    def muscle_names(self) -> list[str]:
+        """Muscle names in file order (none in the paper's presets)."""
+        return list(self._data.get("muscles", {}))
+
     def __getitem__(self, key: str) -> Any:
         column = key[len(_TABLE_PREFIX):] if key.startswith(_TABLE_PREFIX) else None
         if column in TABLE_COLUMNS and "table" in self._data["load"]:
@@ -306,6 +339,8 @@ class Parameters:
         for section in SECTIONS:
             if section not in ("femur", "tibia"):
                 lines += _toml_table(section, self._data[section])
+        for name in self.muscle_names:
+            lines += _toml_table(f"muscles.{name}", self._data["muscles"][name])
         return "\n".join(lines)
 
     def save(self, path: str | Path) -> None:
@@ -365,14 +400,15 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     node = data
     for depth, part in enumerate(parts[:-1]):
         if part not in node:
-            if parts[0] == "ligaments" and depth == 1:
-                node[part] = {}  # a new ligament; validation asks for the rest of its keys
+            if (parts[0] == "ligaments" and depth == 1) or (parts[0] == "muscles" and depth <= 1):
+                node[part] = {}  # a new ligament or muscle; validation asks for the rest of its keys
             else:
                 raise ParameterError(key, value, _unknown(data, key))
         node = node[part]
         if not isinstance(node, dict):
             raise ParameterError(key, value, _unknown(data, key))
-    if parts[-1] not in node and not (parts[0] == "ligaments" and len(parts) in (2, 3)) and field_of(key) is None:
+    if parts[-1] not in node and not (parts[0] in ("ligaments", "muscles") and len(parts) in (2, 3)) \
+            and field_of(key) is None:
         raise ParameterError(key, value, _unknown(data, key))
     node[parts[-1]] = value
 
@@ -380,7 +416,8 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
 def _unknown(data: dict[str, Any], key: str) -> str:
     """``unknown key``, with the closest key of ``data``'s set."""
     names = ligament_names(data["ligaments"]) if isinstance(data.get("ligaments"), dict) else []
-    return f"unknown key{did_you_mean(key, known_keys(names))}"
+    muscles = list(data["muscles"]) if isinstance(data.get("muscles"), dict) else []
+    return f"unknown key{did_you_mean(key, known_keys(names, muscles))}"
 
 
 def _merge(base: dict[str, Any], extra: Mapping[str, Any], prefix: str = "") -> None:

@@ -424,6 +424,27 @@ LIGAMENT: tuple[Field, ...] = (
     Field("reference_force", unit="N", lower=0.0, upper=MAX_FORCE, in_model=False, optional=True, typical=10.0,
           doc="force at the initial pose (sets l)"),
 )
+#: The time courses of a muscle's force (``muscles.<name>.shape``): the load's pulse shapes, and a ramp that
+#: rises linearly over ``duration`` and then holds (a slow contraction, for quasi-static curves).
+MUSCLE_SHAPES = ("engin", "half-sine", "rectangular", "ramp")
+#: Keys of each muscle (``[muscles.<name>]``): a force of given time course along the line from its tibial
+#: insertion to its origin on the femur (docs/model.md#muscles).
+MUSCLE: tuple[Field, ...] = (
+    Field("origin", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="origin (or the point its line passes over), fixed frame"),
+    Field("insertion", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="insertion on the tibia, tibial frame"),
+    Field("shape", "choice", choices=MUSCLE_SHAPES, in_model=False, default="half-sine",
+          doc="time course of the force above its tone"),
+    Field("peak", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, typical=10.0,
+          doc="force of the contraction above the tone, at its maximum"),
+    Field("tone", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, typical=10.0,
+          doc="constant force from t = 0 on (a resting tone, a co-contraction)"),
+    Field("onset", unit="s", lower=0.0, upper=3600.0, default=0.0, typical=0.01,
+          doc="time at which the contraction starts"),
+    Field("duration", unit="s", lower=0.0, lower_open=True, upper=3600.0, default=0.1,
+          doc="duration of the contraction (of the rise, for a ramp)"),
+)
 #: The Blankevoort law's defaults, filled in for a ligament of that law (OpenSim's Blankevoort1991Ligament).
 BLANKEVOORT_DEFAULTS = {"transition_strain": 0.06, "damping": 0.003}
 #: The keys that set a ligament's reference (slack) length; at most one per ligament.
@@ -433,6 +454,8 @@ REFERENCE_KEYS = ("reference_length", "reference_strain", "reference_force")
 def field_of(key: str) -> Field | None:
     """The field of a dotted key (``body.mass``, ``ligaments.MC.stiffness``, ``femur.profile[2]``)."""
     parts = key.split("[")[0].split(".")
+    if parts[0] == "muscles":
+        return next((f for f in MUSCLE if f.name == parts[-1]), None) if len(parts) == 3 else None
     if parts[0] == "ligaments":
         table = LIGAMENTS_TABLE if len(parts) == 2 else LIGAMENT if len(parts) == 3 else ()
         return next((f for f in table if f.name == parts[-1]), None)
@@ -455,6 +478,10 @@ def model_keys(data: dict[str, Any]) -> list[str]:
         for f in fields:
             if f.in_model and (not f.laws or law in f.laws):
                 keys += f.entries(f"{section}.{f.name}", data[section][f.name])
+    for name, table in data.get("muscles", {}).items():  # last: a set without muscles keeps its vector
+        for f in MUSCLE:
+            if f.in_model:
+                keys += f.entries(f"muscles.{name}.{f.name}", table[f.name])
     return keys
 
 
@@ -464,11 +491,13 @@ def ligament_names(table: dict[str, Any]) -> list[str]:
     return [k for k in table if k not in own]
 
 
-def known_keys(ligaments: list[str] | tuple[str, ...] = ()) -> list[str]:
-    """Every dotted key of a parameter set whose ligaments are ``ligaments``, in file order."""
+def known_keys(ligaments: list[str] | tuple[str, ...] = (), muscles: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """Every dotted key of a parameter set whose ligaments are ``ligaments`` (and muscles ``muscles``), in file
+    order."""
     keys = [f"{section}.{f.name}" for section, fields in SECTIONS.items() for f in fields]
     keys += [f"ligaments.{f.name}" for f in LIGAMENTS_TABLE]
     keys += [f"ligaments.{name}.{f.name}" for name in ligaments for f in LIGAMENT]
+    keys += [f"muscles.{name}.{f.name}" for name in muscles for f in MUSCLE]
     return keys
 
 

@@ -354,11 +354,13 @@ class Solution:
     @property
     def trajectory_columns(self) -> list[str]:
         """Columns of ``trajectory.csv``, in order: the paper's, then ``penetration`` and
-        ``penetration_rate`` under a compliant contact law and ``strain_<name>`` for every ligament when
-        one follows the Blankevoort law."""
+        ``penetration_rate`` under a compliant contact law, ``strain_<name>`` for every ligament when
+        one follows the Blankevoort law, and ``force_<name>``, ``length_<name>`` of every muscle."""
         extra = list(CONTACT_COLUMNS) if self.params["contact.law"] != "rigid" else []
         if any(self.params[f"ligaments.{m}.law"] != "quadratic" for m in self.ligaments):
             extra += [f"strain_{m}" for m in self.ligaments]
+        muscles = self.params.muscle_names
+        extra += [f"force_{m}" for m in muscles] + [f"length_{m}" for m in muscles]
         return (["t"] + list(BASE_COLUMNS) + [f"length_{m}" for m in self.ligaments]
                 + [f"force_{m}" for m in self.ligaments] + extra)
 

@@ -32,7 +32,7 @@ def missing(text: str) -> dict[str, list[str]]:
 
     parser = cli.build_parser()
     action = next(a for a in parser._actions if isinstance(getattr(a, "choices", None), dict))
-    words = set(re.findall(r"[\w.\[\]-]+", text))
+    words = set(re.findall(r"[\w.\[\]<>-]+", text))  # <> for the keys of a named part (muscles.<name>.peak)
     return {
         "commands": [c for c in action.choices if f"kneedae {c}" not in text],
         "parameter keys": [k for k in every_key() if k not in words],
