@@ -14,6 +14,7 @@ from typing import Any
 
 from ._version import __version__
 from .api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
+from .clinical.cli import TEST_HELP
 from .errors import (
     DesignError,
     FitError,
@@ -267,6 +268,7 @@ COMMANDS = {
         "confirmed by IDAS and against 1000 random loads of the same bounds. Writes load.csv (for "
         "load.shape = \"table\", load.table = \"load.csv\"), design.json and design.png into --out.",
     ),
+    "test": TEST_HELP,
     "sweep": (
         "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
         "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
@@ -300,8 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    from .clinical.cli import add_parser as _test_parser
+
     for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
-                _animate_parser, _design_parser, _params_parser):
+                _animate_parser, _design_parser, _params_parser, _test_parser):
         add(sub)
     return parser
 

@@ -1,0 +1,287 @@
+"""``kneedae test drawer`` and ``kneedae test passive-flexion`` (docs/clinical-tests.md)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import sys
+from typing import Any
+
+from ..parameters import Parameters
+
+TEST_HELP = ("virtual clinical tests at held flexion: the drawer (laxity) test, the passive flexion path",
+             "Static equilibrium of the tibia at a held flexion, solved from the model's own equations with the "
+             "holding moment that keeps the flexion as an unknown, each point continued from the last. drawer: "
+             "the force-translation curve, anterior and posterior, at each --flexion, beside the published laxities "
+             "(Markolf 1978, and 1984 for a knee without its ACL: --remove AC); passive-flexion: the tibia's path "
+             "through flexion with no load, with every ligament's length, strain and force. Writes a CSV, "
+             "summary.json and a figure into --out.")
+DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
+PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    values = []
+    for part in text.split(","):
+        try:
+            value = float(part)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated numbers (deg), got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+        values.append(value)
+    return tuple(values)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated ligament names, got {text!r}")
+    return names
+
+
+def _scale(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        factor = float(value)
+    except ValueError:
+        factor = float("nan")
+    if not sep or not name.strip() or not (math.isfinite(factor) and factor >= 0):
+        raise argparse.ArgumentTypeError(f"expected NAME=FACTOR with a factor >= 0 (AC=0.5), got {text!r}")
+    return name.strip(), factor
+
+
+def _range(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(":")
+    try:
+        a, b = float(lo), float(hi)
+    except ValueError:
+        a = b = float("nan")
+    if not sep or not (math.isfinite(a) and math.isfinite(b) and a < b):
+        raise argparse.ArgumentTypeError(f"expected LOWER:UPPER in deg with LOWER < UPPER (0:90), got {text!r}")
+    return a, b
+
+
+def add_parser(sub: Any) -> None:
+    """Register ``kneedae test`` and its two tests."""
+    from ..cli import _add_case_options, _format_option, _out_option, _Parser, _positive_float
+
+    parser = sub.add_parser("test", help=TEST_HELP[0], description=TEST_HELP[1])
+    tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True)
+    drawer = tests.add_parser("drawer", help="the drawer test: force against anterior-posterior translation",
+                              description="At each held --flexion, ramp a drawer force along the tibial plateau from "
+                                          "0 to +--force (anterior) and to -FORCE (posterior) in --steps steps; "
+                                          "print the anterior, posterior and total translation beside the "
+                                          "published laxities; write drawer.csv, summary.json and drawer.png. "
+                                          "Exit 1 if a curve stopped short (lift-off, a contact point off its "
+                                          "profile): its points up to there are written, the stop is in "
+                                          "summary.json and on stderr.")
+    drawer.add_argument("--flexion", type=_numbers, default=(0.0, 20.0, 90.0), metavar="DEG[,DEG...]",
+                        help="held flexions in degrees (default 0,20,90)")
+    drawer.add_argument("--force", type=_positive_float, default=200.0, metavar="N",
+                        help="the largest drawer force, applied anterior and posterior (default 200 N)")
+    drawer.add_argument("--steps", type=int, default=50, metavar="K", help="load steps per direction (default 50)")
+    drawer.add_argument("--remove", type=_names, default=(), metavar="NAME[,NAME...]",
+                        help="take ligaments out (e.g. AC, the ACL-deficient knee); the others keep their reference "
+                             "lengths, and the intact knee is also run for the increase")
+    drawer.add_argument("--scale", type=_scale, action="append", default=[], metavar="NAME=FACTOR",
+                        help="multiply a ligament's stiffness (repeatable; 0 removes it)")
+    _compression_option(drawer)
+    _case_and_out(drawer, _add_case_options, _out_option, _format_option, "drawer")
+    drawer.set_defaults(func=cmd_drawer)
+    passive = tests.add_parser("passive-flexion", help="the tibia's path through flexion with no load",
+                               description="Held-flexion equilibria with no load from the flexion where the unloaded "
+                                           "knee rests out to both ends of --range (or where the model stops "
+                                           "holding): the tibia's pose, the holding moment, every ligament's length, "
+                                           "strain and force; write passive_flexion.csv, summary.json and "
+                                           "passive_flexion.png. Exit 1 if the path stopped short of the range.")
+    passive.add_argument("--range", type=_range, default=(0.0, 90.0), metavar="LOWER:UPPER", dest="span",
+                         help="flexions in degrees (default 0:90)")
+    passive.add_argument("--step", type=_positive_float, default=1.0, metavar="DEG",
+                         help="reported every DEG degrees (default 1)")
+    passive.add_argument("--remove", type=_names, default=(), metavar="NAME[,NAME...]", help="take ligaments out")
+    passive.add_argument("--scale", type=_scale, action="append", default=[], metavar="NAME=FACTOR",
+                         help="multiply a ligament's stiffness (repeatable; 0 removes it)")
+    _compression_option(passive)
+    _case_and_out(passive, _add_case_options, _out_option, _format_option, "passive_flexion")
+    passive.set_defaults(func=cmd_passive)
+
+
+def _compression_option(parser: Any) -> None:
+    from ..cli import _number
+
+    parser.add_argument("--compression", type=_number, default=0.0, metavar="N",
+                        help="a force pressing the tibia onto the femur along its axis throughout the test, N "
+                             "(default 0; < 0 pulls the bones apart)")
+
+
+def _case_and_out(parser: Any, case: Any, out: Any, fmt: Any, default: str) -> None:
+    case(parser)
+    out(parser, default)
+    fmt(parser)
+    parser.add_argument("--no-plots", action="store_true", help="write no figure")
+
+
+def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
+    """The parameter set of --config/--set, and the one with --remove/--scale applied (None without them)."""
+    from ..cli import UserError, _load
+    from .laxity import without
+
+    params, _ = _load(args)
+    names = params.ligament_names
+    for name in args.remove:
+        if name not in names:
+            raise UserError(f"--remove {name}: no such ligament; the parameter set has {', '.join(names)}")
+    for name, _factor in args.scale:
+        if name not in names:
+            raise UserError(f"--scale {name}: no such ligament; the parameter set has {', '.join(names)}")
+    if not args.remove and not args.scale:
+        return params, None
+    gone = set(args.remove) | {n for n, f in args.scale if f == 0}
+    if gone >= set(names):
+        raise UserError(f"--remove/--scale: taking out {', '.join(sorted(gone))} leaves no ligament")
+    return params, without(params, args.remove, dict(args.scale))
+
+
+def _csv_text(header: list[str], table: list[list[float]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([[repr(v) for v in row] for row in table])
+    return buffer.getvalue()
+
+
+def _knee_text(args: argparse.Namespace) -> str:
+    parts = []
+    if args.remove:
+        parts.append(f"without {', '.join(args.remove)}")
+    parts += [f"{n} stiffness x {f:g}" for n, f in args.scale]
+    return "; ".join(parts) if parts else "intact"
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def cmd_drawer(args: argparse.Namespace) -> int:
+    from ..cli import RunFailed, UserError, _out_dir, _staging, _writing
+    from ..outputs import json_text
+    from .laxity import curve_summary, drawer_rows, drawer_test, published
+    from .static import StaticError
+
+    if args.steps < 1 or args.steps > 100000:
+        raise UserError(f"--steps {args.steps}: expected a whole number of load steps in [1, 100000]")
+    intact, changed = _knee(args)
+    out = _out_dir(args.out)
+    try:
+        base = drawer_test(intact, args.flexion, args.force, args.steps, compression=args.compression)
+        result = (drawer_test(changed, args.flexion, args.force, args.steps, compression=args.compression)
+                  if changed is not None else base)
+    except StaticError as err:
+        raise RunFailed(f"drawer test: no unloaded equilibrium to start from: {err}") from None
+    stage = _staging(out, DRAWER_FILES, "summary.json")
+    with _writing(stage):
+        header, table = drawer_rows(result)
+        (stage.folder / "drawer.csv").write_text(_csv_text(header, table))
+        data = published()
+        summary = {
+            "test": "drawer", "knee": _knee_text(args), "force_N": args.force, "steps": args.steps,
+            "compression_N": args.compression,
+            "ligaments": result.model.ligaments, "complete": result.complete,
+            "convention": "translation of the tibial reference point (x' = 0 on the tibial profile) relative to "
+                          "the femur along the tibial plateau (the tibia's X' axis), anterior > 0, mm, from the "
+                          "unloaded equilibrium at the same flexion; total = anterior - posterior",
+            "curves": [curve_summary(c) for c in result.curves],
+            "intact": [curve_summary(c) for c in base.curves] if changed is not None else None,
+            "published": data,
+        }
+        if not args.no_plots:
+            from .figures import plot_drawer
+
+            plot_drawer(result, stage.folder / "drawer.png", args.fmt, intact=base if changed is not None else None)
+        (stage.folder / "summary.json").write_text(json_text(summary))
+        stage.complete = True  # a curve that stopped is a result: its stop is in summary.json
+    _print_drawer(args, result, base if changed is not None else None, data)
+    for curve in result.curves:
+        for stop in curve.stops:
+            print(f"kneedae: drawer test at {curve.flexion_deg:g} deg stopped {stop}", file=sys.stderr)
+    print(f"written: {', '.join(n for n in DRAWER_FILES if not (args.no_plots and n.endswith('.png')))} in {out}")
+    return 0 if result.complete else 1
+
+
+def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list[dict[str, Any]]) -> None:
+    force = args.force
+    print(f"drawer test, +-{force:g} N, {_knee_text(args)} knee (ligaments {', '.join(result.model.ligaments)})")
+    if intact is None:
+        ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity" and r["force_N"] == force}
+        print(f"{'flexion_deg':>11} {'anterior_mm':>11} {'posterior_mm':>12} {'total_mm':>8} {'Markolf_mm':>10}"
+              f" {'moment_Nm':>9}  status")
+        for c in result.curves:
+            r = ref.get(c.flexion_deg)
+            pub = f"{r['value_mm']:.1f}" if r else "-"
+            status = "complete" if c.complete else f"stopped: {c.stops[0]}"
+            moment = c.base.moment if c.base is not None else None
+            print(f"{c.flexion_deg:>11g} {_fmt(c.anterior_mm):>11} {_fmt(c.posterior_mm):>12} {_fmt(c.total_mm):>8} "
+                  f"{pub:>10} {_fmt(moment):>9}  {status}")
+        return
+    ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity_increase" and r["force_N"] == force}
+    before = {c.flexion_deg: c for c in intact.curves}
+    print(f"{'flexion_deg':>11} {'intact_mm':>9} {'total_mm':>8} {'increase_mm':>11} {'Markolf1984_mm':>14}  status")
+    for c in result.curves:
+        b = before[c.flexion_deg]
+        increase = None if c.total_mm is None or b.total_mm is None else c.total_mm - b.total_mm
+        r = ref.get(c.flexion_deg)
+        pub = f"{r['value_mm']:.1f}" if r else "-"
+        stops = c.stops or b.stops
+        status = "complete" if not stops else f"stopped: {stops[0]}"
+        print(f"{c.flexion_deg:>11g} {_fmt(b.total_mm):>9} {_fmt(c.total_mm):>8} {_fmt(increase):>11} {pub:>14}  "
+              f"{status}")
+
+
+def cmd_passive(args: argparse.Namespace) -> int:
+    from ..cli import RunFailed, _out_dir, _staging, _writing
+    from ..outputs import json_text
+    from .laxity import passive_flexion, rows, stop_summary
+    from .static import StaticError
+
+    intact, changed = _knee(args)
+    params = changed if changed is not None else intact
+    out = _out_dir(args.out)
+    lower, upper = args.span
+    try:
+        result = passive_flexion(params, lower, upper, args.step, compression=args.compression)
+    except StaticError as err:
+        raise RunFailed(f"passive flexion: no unloaded equilibrium to start from: {err}") from None
+    stage = _staging(out, PASSIVE_FILES, "summary.json")
+    with _writing(stage):
+        header, table = rows(result.model, result.params, result.points)
+        (stage.folder / "passive_flexion.csv").write_text(_csv_text(header, table))
+        reached = (result.points[0].flexion_deg, result.points[-1].flexion_deg)
+        summary = {
+            "test": "passive-flexion", "knee": _knee_text(args), "range_deg": [lower, upper],
+            "compression_N": args.compression,
+            "reached_deg": list(reached), "rest_flexion_deg": result.rest.flexion_deg,
+            "ligaments": result.model.ligaments, "complete": result.complete,
+            "max_residual": max(p.residual for p in result.points),
+            "convention": "position_mm: the tibial reference point (x' = 0 on the tibial profile) along the tibial "
+                          "plateau (the tibia's X' axis, anterior > 0) from the femur's origin; holding_moment: the "
+                          "couple on the tibia that keeps the flexion (N m, counter-clockwise > 0)",
+            "stops": [stop_summary(s) for s in result.stops],
+        }
+        if not args.no_plots:
+            from .figures import plot_passive
+
+            plot_passive(result, stage.folder / "passive_flexion.png", args.fmt)
+        (stage.folder / "summary.json").write_text(json_text(summary))
+        stage.complete = True
+    print(f"passive flexion, {_knee_text(args)} knee: at rest with no load at {result.rest.flexion_deg:.2f} deg; "
+          f"solved from {reached[0]:.2f} to {reached[1]:.2f} deg of {lower:g} to {upper:g}")
+    for stop in result.stops:
+        print(f"kneedae: passive flexion stopped {stop}", file=sys.stderr)
+    print(f"written: {', '.join(n for n in PASSIVE_FILES if not (args.no_plots and n.endswith('.png')))} in {out}")
+    return 0 if result.complete else 1
+
+
+__all__ = ["add_parser", "cmd_drawer", "cmd_passive"]
