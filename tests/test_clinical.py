@@ -1,0 +1,226 @@
+"""Virtual clinical tests (kneedae.clinical): the static equilibrium is the dynamic model's rest state, its
+residuals vanish, the holding moment vanishes where the unloaded knee rests, a curve stops where the model
+stops holding, and the command line reports the tests."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+import kneedae as kd
+from kneedae.cli import main
+from kneedae.clinical.laxity import drawer_test, passive_flexion, published, without
+from kneedae.clinical.static import REST_TIME, StaticModel
+
+
+@pytest.fixture(scope="module")
+def static(paper, model):
+    return StaticModel(model, paper)
+
+
+def _applied(model, p, pt, force, compression=0.0):
+    """The drawer force (along X') and compression (along Y') at the tibial reference point, as a force and a
+    moment about the centre of mass, written here again from the stated convention."""
+    a = pt.q[2]
+    vector = force * np.array([math.cos(a), math.sin(a)]) + compression * np.array([-math.sin(a), math.cos(a)])
+    point = np.array(model.to_fixed(pt.q, np.array([0.0, float(model.tibia_profile(0.0, p))]))).ravel()
+    arm = point - pt.q[:2]
+    return vector, arm[0] * vector[1] - arm[1] * vector[0]
+
+
+def _residual(model, p, l, pt, compression=0.0):  # noqa: E741
+    """Max |row| of the constraints and of static equilibrium from the model's Functions."""
+    vector, moment = _applied(model, p, pt, pt.force, compression)
+    Q = np.array(model.generalized_force(pt.q, np.zeros(3), pt.s, pt.N, REST_TIME, p, l)).ravel()
+    C = np.array(model.constraints(pt.q, pt.s, p)).ravel()
+    balance = Q + np.r_[vector, moment + pt.moment]
+    return max(np.max(np.abs(C)), np.max(np.abs(balance)))
+
+
+def _table_load(params, model, pt, duration):
+    """``params`` with a constant tabulated load equal to the static point's drawer force and holding moment."""
+    p = model.parameter_vector(params)
+    vector, moment = _applied(model, p, pt, pt.force)
+    row = [float(vector[0]), float(vector[1]), float(moment + pt.moment)]
+    return params.updated({"load.shape": "table", "load.table": [[0.0, *row], [duration + 1.0, *row]],
+                           "simulation.t_end": duration})
+
+
+def test_the_static_point_has_no_acceleration_in_the_dynamic_model(paper, static):
+    """Under a constant load equal to the drawer force and the holding moment, the dynamic model's index-1
+    accelerations vanish at the static point and its contact force is the static one."""
+    base = static.passive_path([20.0]).points[-1]
+    pt = static.drawer(20.0, [40.0, 80.0, 120.0], base).points[-1]
+    loaded = _table_load(paper, static.model, pt, 1.0)
+    dynamic = kd.get_model(loaded)
+    _, _, lengths = dynamic.start(loaded)
+    np.testing.assert_array_equal(lengths, static.l)  # the same knee: the load does not move its reference lengths
+    a, b, n = (np.array(x).ravel() for x in dynamic.accelerations(pt.q, pt.s, np.zeros(3), np.zeros(2), 0.5,
+                                                                    dynamic.parameter_vector(loaded), lengths, 0))
+    assert np.max(np.abs(a)) < 1e-9 and np.max(np.abs(b)) < 1e-9
+    assert n[0] == pytest.approx(pt.N, rel=1e-10)
+
+
+def test_a_damped_dynamic_run_settles_to_the_static_point():
+    """The Blankevoort knee with strong ligament damping and friction (both zero at rest, so the static point
+    is the same) under the constant drawer force and holding moment of its static point at 30 deg settles there:
+    within 1e-6 m and 1e-4 deg after 12 s."""
+    knee = kd.preset("blankevoort").updated({"friction.mu": 0.3, **{f"ligaments.{m}.damping": 300.0
+                                                                   for m in ("MC", "LC", "AC", "PC")}})
+    static = StaticModel(kd.get_model(knee), knee)
+    base = static.passive_path([30.0]).points[-1]
+    pt = static.drawer(30.0, [25.0, 50.0], base).points[-1]
+    loaded = _table_load(knee, static.model, pt, 12.0)
+    sol = kd.simulate(loaded, dt=1e-3, on_failure="return")  # its error estimate is of the transient, not the rest
+    assert sol.t[-1] == pytest.approx(12.0)
+    end = sol.to_pandas().iloc[-1]
+    assert abs(end["x0"] - pt.q[0]) < 1e-6 and abs(end["y0"] - pt.q[1]) < 1e-6
+    assert abs(end["flexion_deg"] - 30.0) < 1e-4
+    assert end["contact_force"] == pytest.approx(pt.N, abs=1e-3)
+
+
+def test_the_holding_moment_vanishes_where_the_unloaded_knee_rests(paper, static):
+    rest = static.rest()
+    assert abs(rest.moment) == 0 and rest.residual < 1e-9
+    assert 25 < rest.flexion_deg < 35  # near the initial pose, whose reference strains are equal
+    z, residual = static.held(rest.flexion_deg, 0.0, np.r_[rest.q[:2], rest.s, rest.N, 1.0])
+    assert residual < 1e-9 and abs(z[5]) < 1e-9  # held there, nothing is needed to hold it
+    np.testing.assert_allclose(z[:2], rest.q[:2], atol=1e-12)
+    below, above = static.passive_path([rest.flexion_deg - 2.0]).points[-1], static.passive_path(
+        [rest.flexion_deg + 2.0]).points[-1]
+    assert below.moment > 0 > above.moment  # the knee's own moment restores it: M falls as flexion rises
+
+
+def test_every_point_of_a_curve_is_an_equilibrium(paper, static):
+    result = drawer_test(paper, [20.0, 30.0, 60.0], 200.0, 50)
+    p, l = static.p, static.l  # noqa: E741
+    for curve in result.curves:
+        assert curve.complete and len(curve.anterior) == len(curve.posterior) == 50
+        assert curve.anterior[-1].force == 200.0 and curve.posterior[-1].force == -200.0
+        for pt in curve.points():
+            assert pt.residual < 1e-9
+            assert _residual(static.model, p, l, pt) < 1e-9  # recomputed from the model's Functions
+            assert pt.q[2] == pytest.approx(math.pi - math.radians(curve.flexion_deg), abs=1e-15)
+        translations = [curve.translation_mm(pt) for pt in curve.points()]
+        assert np.all(np.diff(translations) > 0)  # a stiffer push moves the tibia further, monotonically
+        assert curve.anterior_mm > 0 > curve.posterior_mm
+    passive = passive_flexion(paper, 10.0, 60.0, 5.0)
+    assert passive.complete and all(_residual(static.model, p, l, pt) < 1e-9 for pt in passive.points)
+
+
+def test_a_curve_stops_where_a_contact_point_leaves_its_profile_naming_the_force():
+    knee = kd.preset("blankevoort")
+    curve = drawer_test(knee, [20.0], 3000.0, 60).curves[0]
+    (stop,) = curve.stops
+    assert stop.cause == "domain" and stop.quantity == "force" and 1000 < stop.at < 3000
+    assert f"at drawer force {stop.at:.6g} N at 20 deg of flexion: domain: tibial contact point xc'" in str(stop)
+    assert len(curve.posterior) == 60 and curve.anterior_mm is None and curve.total_mm is None
+    static = StaticModel(kd.get_model(knee), knee)
+    last = curve.anterior[-1]
+    hi = knee["tibia.domain"][1]
+    for force, inside in ((stop.at * (1 - 1e-5), True), (stop.at * (1 + 1e-5), False)):
+        z, residual = static.held(20.0, force, np.r_[last.q[:2], last.s, last.N, last.moment])
+        assert residual < 1e-9 and (abs(z[3]) < hi) == inside  # located to the bisection's width
+
+
+def test_a_curve_stops_where_contact_is_lost_naming_the_force():
+    """Pulled apart by 46 N along its axis, the Blankevoort knee at 30 deg loses contact under a small anterior
+    drawer force."""
+    knee = kd.preset("blankevoort")
+    curve = drawer_test(knee, [30.0], 100.0, 50, compression=-46.0).curves[0]
+    (stop,) = curve.stops
+    assert stop.cause == "lift-off" and 0 < stop.at < 100
+    assert str(stop).startswith(f"at drawer force {stop.at:.6g} N at 30 deg of flexion: lift-off: contact force N <= 0")
+    static = StaticModel(kd.get_model(knee), knee, compression=-46.0)
+    last = curve.anterior[-1]
+    guess = np.r_[last.q[:2], last.s, last.N, last.moment]
+    before, _ = static.held(30.0, stop.at - 1e-4, guess)
+    after, _ = static.held(30.0, stop.at + 1e-4, guess)
+    assert before[4] > 0 >= after[4]
+
+
+def test_the_passive_path_stops_at_the_profiles_domain_naming_the_flexion(paper):
+    result = passive_flexion(paper, 0.0, 90.0, 1.0)
+    assert [s.cause for s in result.stops] == ["domain", "domain"]
+    low, high = (s.at for s in result.stops)
+    assert 5 < low < 10 and 65 < high < 72  # the paper's tibial profile holds only this far
+    assert result.points[0].flexion_deg == math.ceil(low) and result.points[-1].flexion_deg == math.floor(high)
+    assert "at flexion" in str(result.stops[0]) and "tibia's domain" in str(result.stops[0])
+    names = result.model.output_names
+    at_rest = result.rest
+    # at the rest flexion the ligaments' strains are near their reference strain (2 %)
+    strains = [at_rest.y[names.index(f"strain_{m}")] for m in result.model.ligaments]
+    assert all(-0.05 < e < 0.05 for e in strains)
+
+
+def test_removing_the_acl_loosens_the_knee_and_keeps_the_other_reference_lengths(paper, model):
+    acl = without(paper, ["AC"])
+    assert acl.ligament_names == ["MC", "LC", "PC"]
+    _, _, intact = model.start(paper)
+    _, _, deficient = kd.get_model(acl).start(acl)
+    np.testing.assert_array_equal(deficient, intact[[0, 1, 3]])
+    before = drawer_test(paper, [20.0], 200.0, 20).curves[0]
+    after = drawer_test(acl, [20.0], 200.0, 20).curves[0]
+    assert after.total_mm > before.total_mm + 1.0
+    half = without(paper, scale={"AC": 0.5})
+    assert half["ligaments.AC.stiffness"] == paper["ligaments.AC.stiffness"] / 2
+    assert without(paper, scale={"AC": 0.0}).ligament_names == ["MC", "LC", "PC"]
+
+
+def test_the_published_points_carry_their_source_and_uncertainty():
+    rows = published()
+    assert {(r["flexion_deg"], r["value_mm"]) for r in rows if r["quantity"] == "total_laxity" and
+            r["force_N"] == 200} == {(0, 3.7), (20, 5.5), (90, 4.8)}
+    assert {(r["flexion_deg"], r["value_mm"]) for r in rows if r["quantity"] == "total_laxity_increase"} == \
+        {(0, 3.1), (20, 5.5), (90, 2.5)}
+    assert all(r["source"] and r["uncertainty_mm"] > 0 for r in rows)
+
+
+def test_the_drawer_command_writes_the_curves_and_the_summary(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    status = main(["test", "drawer", "--flexion", "0,20", "--force", "100", "--steps", "10", "--out", "d"])
+    out, err = capsys.readouterr()
+    assert status == 1  # 0 deg is beyond the paper's tibial profile
+    assert "stopped at flexion 6.9139 deg: domain" in err and len(err.splitlines()) == 1
+    summary = json.loads((tmp_path / "d" / "summary.json").read_text())
+    assert [c["complete"] for c in summary["curves"]] == [False, True]
+    with open(tmp_path / "d" / "drawer.csv") as handle:
+        table = list(csv.DictReader(handle))
+    assert len(table) == 21 and {float(r["flexion_deg"]) for r in table} == {20.0}
+    assert max(float(r["residual"]) for r in table) < 1e-9
+    assert (tmp_path / "d" / "drawer.png").read_bytes()[:4] == b"\x89PNG"
+    assert summary["curves"][1]["total_mm"] == pytest.approx(
+        float(table[-1]["translation_mm"]) - float(table[0]["translation_mm"]))
+
+
+def test_the_passive_flexion_command_and_set_options(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    status = main(["test", "passive-flexion", "--range", "20:40", "--step", "5", "--set", "ligaments.MC.stiffness=2e7",
+                   "--no-plots", "--out", "pf"])
+    out, err = capsys.readouterr()
+    assert status == 0 and err == ""
+    summary = json.loads((tmp_path / "pf" / "summary.json").read_text())
+    assert summary["reached_deg"] == [20.0, 40.0] and summary["max_residual"] < 1e-9
+    header = (tmp_path / "pf" / "passive_flexion.csv").read_text().splitlines()[0].split(",")
+    assert {"strain_AC", "length_PC", "force_MC", "holding_moment", "position_mm"} <= set(header)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--remove", "ACL"], "kneedae: error: --remove ACL: no such ligament; the parameter set has MC, LC, AC, PC"),
+    (["--scale", "AC=-1"], "argument --scale: expected NAME=FACTOR with a factor >= 0 (AC=0.5), got 'AC=-1'"),
+    (["--flexion", "twenty"], "argument --flexion: expected comma-separated numbers (deg), got 'twenty'"),
+    (["--force", "0"], "argument --force: expected a positive finite number, got '0'"),
+    (["--set", "body.mass=-3"], "kneedae: error: parameter body.mass = -3"),
+    (["--remove", "MC,LC,AC,PC"], "kneedae: error: --remove/--scale: taking out AC, LC, MC, PC leaves no ligament"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    try:
+        status = main(["test", "drawer", *args])
+    except SystemExit as stop:
+        status = stop.code
+    out, err = capsys.readouterr()
+    assert status == 2 and len(err.strip().splitlines()) == 1 and message in err
+    assert "Traceback" not in err and not (tmp_path / "drawer").exists()
