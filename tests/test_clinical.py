@@ -224,3 +224,33 @@ def test_bad_input_is_one_line_and_exit_2(args, message, tmp_path, capsys, monke
     out, err = capsys.readouterr()
     assert status == 2 and len(err.strip().splitlines()) == 1 and message in err
     assert "Traceback" not in err and not (tmp_path / "drawer").exists()
+
+
+def test_a_common_stiffness_factor_is_a_drawer_force_divided_by_it(paper):
+    """Quadratic ligaments scaled by s pull s times harder at every pose: the unloaded pose at a held flexion
+    stays, and the knee under F moves as the intact one under F / s."""
+    s = 0.5
+    soft = paper.updated({f"ligaments.{m}.stiffness": paper[f"ligaments.{m}.stiffness"] * s
+                          for m in paper.ligament_names})
+    a = drawer_test(soft, [20.0], 100.0, 20).curves[0]
+    b = drawer_test(paper, [20.0], 200.0, 20).curves[0]
+    np.testing.assert_allclose(a.base.q, b.base.q, atol=1e-12)
+    assert a.base.moment == pytest.approx(s * b.base.moment, rel=1e-9)
+    assert a.anterior_mm == pytest.approx(b.anterior_mm, rel=1e-9)
+    assert a.posterior_mm == pytest.approx(b.posterior_mm, rel=1e-9)
+
+
+def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper):
+    from kneedae.clinical.calibrate import calibrate
+
+    fit = calibrate(paper)
+    assert fit.success and fit.free == ("all",)
+    used = [p for p in fit.points if p["used"]]
+    assert [p["flexion_deg"] for p in used] == [20.0, 30.0]  # 0 and 90 deg are beyond the paper's profiles
+    before = sum(((p["before_mm"] - p["published_mm"]) / p["uncertainty_mm"]) ** 2 for p in used)
+    after = sum(((p["after_mm"] - p["published_mm"]) / p["uncertainty_mm"]) ** 2 for p in used)
+    assert after < before / 10 and after == pytest.approx(2 * fit.cost, rel=1e-6)
+    lo, hi = fit.intervals["all"]
+    assert lo < fit.factors["all"] < hi < 1  # the paper's ligaments are too stiff for Markolf's laxities
+    at20 = next(p for p in fit.prediction if p["flexion_deg"] == 20.0)
+    assert at20["increase_mm"] > 0 and at20["published_mm"] == 5.5

@@ -107,6 +107,24 @@ def add_parser(sub: Any) -> None:
     _compression_option(passive)
     _case_and_out(passive, _add_case_options, _out_option, _format_option, "passive_flexion")
     passive.set_defaults(func=cmd_passive)
+    fit = tests.add_parser("calibrate", help="fit ligament stiffness factors to published laxities",
+                           description="Fit a common stiffness factor for every ligament (or, with --free NAMES, one "
+                                       "per named ligament) so that the intact knee's total AP laxity matches the "
+                                       "data set's (default: the published values shipped with kneedae, each with "
+                                       "its source and uncertainty), by scipy's least squares over the static "
+                                       "drawer test; then predict the increase when --remove takes ligaments out, "
+                                       "beside the published increase. Writes calibration.json and calibrated.toml "
+                                       "(a parameter file for --config).")
+    fit.add_argument("--free", type=_names, default=("all",), metavar="all|NAME[,NAME...]",
+                     help="the factors to fit: all (one for every ligament, default) or ligament names")
+    fit.add_argument("--data", metavar="CSV", help="laxities to fit, in the columns of the shipped data set "
+                                                   "(default: kneedae/clinical/markolf.csv)")
+    fit.add_argument("--remove", type=_names, default=("AC",), metavar="NAME[,NAME...]",
+                     help="the ligaments taken out for the prediction (default AC)")
+    fit.add_argument("--steps", type=int, default=25, metavar="K", help="load steps per direction (default 25)")
+    _add_case_options(fit)
+    _out_option(fit, "calibration")
+    fit.set_defaults(func=cmd_calibrate)
 
 
 def _compression_option(parser: Any) -> None:
@@ -284,4 +302,57 @@ def cmd_passive(args: argparse.Namespace) -> int:
     return 0 if result.complete else 1
 
 
-__all__ = ["add_parser", "cmd_drawer", "cmd_passive"]
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from ..cli import UserError, _load, _out_dir, _staging, _writing
+    from ..outputs import json_text
+    from .calibrate import calibrate
+    from .laxity import published
+
+    if args.steps < 1 or args.steps > 100000:
+        raise UserError(f"--steps {args.steps}: expected a whole number of load steps in [1, 100000]")
+    params, _ = _load(args)
+    names = params.ligament_names
+    free = "all" if args.free == ("all",) else list(args.free)
+    for option, chosen in (("--free", [] if free == "all" else free), ("--remove", args.remove)):
+        for name in chosen:
+            if name not in names:
+                raise UserError(f"{option} {name}: no such ligament; the parameter set has {', '.join(names)}")
+    data = None
+    if args.data is not None:
+        try:
+            data = published(args.data)
+        except (OSError, KeyError, ValueError) as err:
+            raise UserError(f"--data {args.data}: cannot read the laxities: {err}") from None
+    out = _out_dir(args.out)
+    result = calibrate(params, free, data, args.steps, args.remove)
+    stage = _staging(out, ("calibration.json", "calibrated.toml"), "calibration.json")
+    with _writing(stage):
+        result.params.save(stage.folder / "calibrated.toml")
+        (stage.folder / "calibration.json").write_text(json_text({
+            "free": list(result.free), "factors": result.factors,
+            "ci95": {k: list(v) if v else None for k, v in result.intervals.items()},
+            "stiffness": {m: result.params[f"ligaments.{m}.stiffness"] for m in names},
+            "cost": result.cost, "success": result.success, "message": result.message,
+            "evaluations": result.evaluations, "points": result.points, "removed": list(args.remove),
+            "prediction": result.prediction}))
+        stage.complete = result.success
+    for group, factor in result.factors.items():
+        ci = result.intervals[group]
+        shown = f", 95% interval {ci[0]:.3f} to {ci[1]:.3f}" if ci else ", not determined by the data"
+        print(f"stiffness factor {group}: {factor:.3f}{shown}")
+    print(f"{'flexion_deg':>11} {'force_N':>7} {'published_mm':>12} {'before_mm':>9} {'after_mm':>8}  used")
+    for p in result.points:
+        print(f"{p['flexion_deg']:>11g} {p['force_N']:>7g} {p['published_mm']:>12.1f} {_fmt(p['before_mm']):>9} "
+              f"{_fmt(p.get('after_mm')):>8}  {'yes' if p['used'] else 'no: not reached'}")
+    print(f"prediction without {', '.join(args.remove)}:")
+    print(f"{'flexion_deg':>11} {'intact_mm':>9} {'deficient_mm':>12} {'increase_mm':>11} {'published_mm':>12}")
+    for p in result.prediction:
+        print(f"{p['flexion_deg']:>11g} {_fmt(p['intact_mm']):>9} {_fmt(p['deficient_mm']):>12} "
+              f"{_fmt(p['increase_mm']):>11} {p['published_mm']:>12.1f}")
+    print(f"written: calibration.json, calibrated.toml in {out}")
+    if not result.success:
+        print(f"kneedae: the least squares did not converge: {result.message}", file=sys.stderr)
+    return 0 if result.success else 1
+
+
+__all__ = ["add_parser", "cmd_calibrate", "cmd_drawer", "cmd_passive"]

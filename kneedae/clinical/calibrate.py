@@ -1,0 +1,133 @@
+"""Ligament stiffnesses from laxities: scipy's least squares over the static drawer test
+(docs/clinical-tests.md#calibration).
+
+The unknowns are log stiffness factors: one common factor for every ligament (``free="all"``, the default), or
+one per named ligament. The residuals are (model - published) / uncertainty of each intact total laxity of the
+data set (``kneedae/clinical/markolf.csv`` by default) at a flexion the model reaches; a point the model cannot
+reach (its unloaded knee already off the profiles' domains there) is reported and left out. The calibrated knee
+then predicts what removing a ligament does, beside the published increase.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..errors import ParameterError
+from ..parameters import Parameters
+from .laxity import drawer_test, published, without
+
+#: A total laxity (mm) given to the optimiser where a trial knee's curve stops short: far from any datum.
+STOPPED_LAXITY = 1000.0
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The fit: the factors, the calibrated knee, each datum against the model before and after, the prediction."""
+
+    free: tuple[str, ...]
+    factors: dict[str, float]
+    #: Each factor's 95 % interval, exp(log factor +- 1.96 standard errors) from the Jacobian of the normalised
+    #: residuals at the solution (None where the data do not determine it).
+    intervals: dict[str, tuple[float, float] | None]
+    params: Parameters
+    points: list[dict[str, Any]]
+    prediction: list[dict[str, Any]]
+    cost: float
+    success: bool
+    message: str
+    evaluations: int
+
+
+def _total(params: Parameters, flexion: float, force: float, steps: int) -> float | None:
+    curve = drawer_test(params, [flexion], force, steps).curves[0]
+    return curve.total_mm
+
+
+def _scaled(params: Parameters, groups: dict[str, tuple[str, ...]], x: np.ndarray) -> Parameters:
+    changes = {}
+    for (_, names), value in zip(groups.items(), x):
+        for m in names:
+            changes[f"ligaments.{m}.stiffness"] = params[f"ligaments.{m}.stiffness"] * math.exp(float(value))
+    return params.updated(changes)
+
+
+def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[dict[str, Any]] | None = None,
+              steps: int = 25, remove: Sequence[str] = ("AC",)) -> Calibration:
+    """Fit stiffness factors to the intact total laxities of ``data`` (default: :func:`published`), then predict the
+    increase of total laxity when the ligaments ``remove`` are taken out, at the flexions of the data's
+    ``total_laxity_increase`` rows.
+
+    Raises :class:`ParameterError` for a ligament the set does not have, or when no datum is reachable.
+    """
+    names = params.ligament_names
+    if free == "all":
+        groups = {"all": tuple(names)}
+    else:
+        chosen = [free] if isinstance(free, str) else list(free)
+        for m in chosen:
+            if m not in names:
+                raise ParameterError(f"ligaments.{m}", m, f"no such ligament; the set has {', '.join(names)}")
+        groups = {m: (m,) for m in chosen}
+    rows = published() if data is None else data
+    intact = [r for r in rows if r["quantity"] == "total_laxity" and r.get("knee", "intact") == "intact"]
+    points = []
+    for r in intact:
+        before = _total(params, r["flexion_deg"], r["force_N"], steps)
+        points.append({"flexion_deg": r["flexion_deg"], "force_N": r["force_N"], "published_mm": r["value_mm"],
+                       "uncertainty_mm": r["uncertainty_mm"], "source": r["source"], "before_mm": before,
+                       "used": before is not None})
+    used = [p for p in points if p["used"]]
+    if not used:
+        raise ParameterError("data", len(points), "no laxity of the data set is at a flexion the model reaches")
+    count = 0
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        nonlocal count
+        count += 1
+        knee = _scaled(params, groups, x)
+        out = []
+        for p in used:
+            total = _total(knee, p["flexion_deg"], p["force_N"], steps)
+            out.append(((STOPPED_LAXITY if total is None else total) - p["published_mm"]) / p["uncertainty_mm"])
+        return np.array(out)
+
+    fit = least_squares(residuals, np.zeros(len(groups)), bounds=(math.log(1e-3), math.log(1e3)),
+                        x_scale=1.0, diff_step=1e-4, xtol=1e-10, ftol=1e-10)
+    calibrated = _scaled(params, groups, fit.x)
+    for p in points:
+        p["after_mm"] = _total(calibrated, p["flexion_deg"], p["force_N"], steps)
+    prediction = []
+    increases = [r for r in rows if r["quantity"] == "total_laxity_increase"]
+    deficient = without(calibrated, list(remove)) if remove else calibrated
+    for r in increases:
+        a = _total(calibrated, r["flexion_deg"], r["force_N"], steps)
+        b = _total(deficient, r["flexion_deg"], r["force_N"], steps)
+        prediction.append({"flexion_deg": r["flexion_deg"], "force_N": r["force_N"], "intact_mm": a,
+                           "deficient_mm": b, "increase_mm": None if a is None or b is None else b - a,
+                           "published_mm": r["value_mm"], "uncertainty_mm": r["uncertainty_mm"],
+                           "source": r["source"]})
+    factors = {g: float(math.exp(v)) for g, v in zip(groups, fit.x)}
+    intervals: dict[str, tuple[float, float] | None] = {}
+    jac = np.asarray(fit.jac, float)
+    rank = np.linalg.matrix_rank(jac) if jac.size else 0
+    covariance = np.linalg.pinv(jac.T @ jac) if rank == len(groups) else None
+    for i, g in enumerate(groups):
+        if covariance is None:
+            intervals[g] = None
+            continue
+        se = math.sqrt(max(float(covariance[i, i]), 0.0))
+        if not se < 5.0:  # a factor known only to within e^10: not determined
+            intervals[g] = None
+            continue
+        intervals[g] = (math.exp(fit.x[i] - 1.96 * se), math.exp(fit.x[i] + 1.96 * se))
+    return Calibration(tuple(groups), factors, intervals, calibrated, points, prediction, float(fit.cost),
+                       bool(fit.success), str(fit.message), count)
+
+
+__all__ = ["Calibration", "calibrate"]
