@@ -29,18 +29,29 @@ def cli_page() -> str:
              "```none", parser.format_usage().strip(), "```", "", parser.description or "", ""]
     for name, sub in _subparsers(parser).items():
         lines += [f"## kneedae {name}", "", cli.COMMANDS[name][1], "", "```none", sub.format_usage().strip(), "```", ""]
-        for action in sub._actions:
-            if isinstance(action, argparse._HelpAction):
-                continue
-            flags = ", ".join(f"`{o}`" for o in action.option_strings) or f"`{action.metavar or action.dest}`"
-            metavar = "" if action.nargs == 0 or not action.option_strings else \
-                f" {action.metavar or action.dest.upper()}"
-            choices = f" (one of {', '.join(map(str, action.choices))})" if action.choices and \
-                not isinstance(action.choices, dict) else ""
-            text = (action.help or "").replace("%%", "%")
-            lines.append(f"- {flags}{metavar}{choices}: {text}")
-        lines.append("")
+        lines += _options(sub)
+        nested = [a for a in sub._actions if isinstance(getattr(a, "choices", None), dict)]
+        for inner, test in (dict(nested[0].choices) if nested else {}).items():  # kneedae test drawer, ...
+            lines += [f"### kneedae {name} {inner}", "", test.description or "", "", "```none",
+                      test.format_usage().strip(), "```", ""]
+            lines += _options(test)
     return "\n".join(lines)
+
+
+def _options(sub: argparse.ArgumentParser) -> list[str]:
+    lines = []
+    for action in sub._actions:
+        if isinstance(action, argparse._HelpAction):
+            continue
+        flags = ", ".join(f"`{o}`" for o in action.option_strings) or f"`{action.metavar or action.dest}`"
+        metavar = "" if action.nargs == 0 or not action.option_strings else \
+            f" {action.metavar or action.dest.upper()}"
+        choices = f" (one of {', '.join(map(str, action.choices))})" if action.choices and \
+            not isinstance(action.choices, dict) else ""
+        text = (action.help or "").replace("%%", "%")
+        lines.append(f"- {flags}{metavar}{choices}: {text}")
+    lines.append("")
+    return lines
 
 
 def _cell(text: Any) -> str:

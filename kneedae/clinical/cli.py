@@ -16,8 +16,9 @@ TEST_HELP = ("virtual clinical tests at held flexion: the drawer (laxity) test, 
              "holding moment that keeps the flexion as an unknown, each point continued from the last. drawer: "
              "the force-translation curve, anterior and posterior, at each --flexion, beside the published laxities "
              "(Markolf 1978, and 1984 for a knee without its ACL: --remove AC); passive-flexion: the tibia's path "
-             "through flexion with no load, with every ligament's length, strain and force. Writes a CSV, "
-             "summary.json and a figure into --out.")
+             "through flexion with no load, with every ligament's length, strain and force; calibrate: ligament "
+             "stiffness factors fitted to the published laxities, and the prediction without a ligament. Writes "
+             "CSV or JSON files and figures into --out.")
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
 
@@ -69,10 +70,11 @@ def add_parser(sub: Any) -> None:
     from ..cli import _add_case_options, _format_option, _out_option, _Parser, _positive_float
 
     parser = sub.add_parser("test", help=TEST_HELP[0], description=TEST_HELP[1])
-    tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True)
+    tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True,
+                                  help="drawer, passive-flexion or calibrate")
     drawer = tests.add_parser("drawer", help="the drawer test: force against anterior-posterior translation",
                               description="At each held --flexion, ramp a drawer force along the tibial plateau from "
-                                          "0 to +--force (anterior) and to -FORCE (posterior) in --steps steps; "
+                                          "0 to +FORCE (anterior) and to -FORCE (posterior) in --steps steps; "
                                           "print the anterior, posterior and total translation beside the "
                                           "published laxities; write drawer.csv, summary.json and drawer.png. "
                                           "Exit 1 if a curve stopped short (lift-off, a contact point off its "
@@ -234,7 +236,7 @@ def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list
     print(f"drawer test, +-{force:g} N, {_knee_text(args)} knee (ligaments {', '.join(result.model.ligaments)})")
     if intact is None:
         ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity" and r["force_N"] == force}
-        print(f"{'flexion_deg':>11} {'anterior_mm':>11} {'posterior_mm':>12} {'total_mm':>8} {'Markolf_mm':>10}"
+        print(f"{'flexion_deg':>11} {'anterior_mm':>11} {'posterior_mm':>12} {'total_mm':>8} {'published_mm':>12}"
               f" {'moment_Nm':>9}  status")
         for c in result.curves:
             r = ref.get(c.flexion_deg)
@@ -242,7 +244,7 @@ def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list
             status = "complete" if c.complete else f"stopped: {c.stops[0]}"
             moment = c.base.moment if c.base is not None else None
             print(f"{c.flexion_deg:>11g} {_fmt(c.anterior_mm):>11} {_fmt(c.posterior_mm):>12} {_fmt(c.total_mm):>8} "
-                  f"{pub:>10} {_fmt(moment):>9}  {status}")
+                  f"{pub:>12} {_fmt(moment):>9}  {status}")
         return
     ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity_increase" and r["force_N"] == force}
     before = {c.flexion_deg: c for c in intact.curves}
