@@ -254,3 +254,27 @@ def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper)
     assert lo < fit.factors["all"] < hi < 1  # the paper's ligaments are too stiff for Markolf's laxities
     at20 = next(p for p in fit.prediction if p["flexion_deg"] == 20.0)
     assert at20["increase_mm"] > 0 and at20["published_mm"] == 5.5
+
+
+def test_under_compliant_contact_the_force_law_holds_and_the_laxity_is_near_the_rigid_one(paper):
+    knee = paper.updated({"contact.law": "compliant"})
+    model = kd.get_model(knee)
+    static = StaticModel(model, knee)
+    curve = drawer_test(knee, [20.0], 200.0, 20).curves[0]
+    rigid = drawer_test(paper, [20.0], 200.0, 20).curves[0]
+    for pt in curve.points():
+        vector, moment = _applied(model, static.p, pt, pt.force)
+        Q = np.array(model.generalized_force(pt.q, np.zeros(3), pt.s, pt.N, REST_TIME, static.p, static.l)).ravel()
+        law = np.array(model.force_law(pt.q, np.zeros(3), pt.s, pt.N, static.p)).ravel()
+        C = np.array(model.constraints(pt.q, pt.s, static.p)).ravel()
+        assert C.size == 2 and law.size == 1
+        assert max(np.max(np.abs(C)), abs(law[0]), np.max(np.abs(Q + np.r_[vector, moment + pt.moment]))) < 1e-9
+        assert pt.y[model.output_names.index("penetration")] > 0
+    assert curve.total_mm == pytest.approx(rigid.total_mm, rel=0.1)  # the cartilage adds a little laxity
+    assert curve.total_mm > rigid.total_mm
+
+
+def test_under_compliant_contact_the_bones_parting_ends_the_static_problem():
+    knee = kd.preset("blankevoort").updated({"contact.law": "compliant"})
+    with pytest.raises(kd.KneedaeError, match="contact-loss: penetration delta fell to 0"):
+        drawer_test(knee, [30.0], 100.0, 10, compression=-60.0)

@@ -51,7 +51,7 @@ class StaticError(KneedaeError, RuntimeError):
     at : float
         The value of that quantity at which it happened (located by bisection to 1e-6 of the step for an event).
     cause : str
-        ``lift-off``, ``domain`` or ``no-equilibrium``.
+        ``lift-off`` (``contact-loss`` under compliant contact), ``domain`` or ``no-equilibrium``.
     detail : str
         The explanation (the model's event text).
     curve : Curve or None
@@ -137,9 +137,11 @@ class StaticModel:
         return np.array(self.model.event_indicators(q, z[2:4], z[4], self.p)).ravel()
 
     def event(self, g: np.ndarray) -> tuple[str, str] | None:
-        """(cause, detail) of the first event whose indicator is not positive, or None."""
+        """(cause, detail) of the first event whose indicator is not positive, or None. Under compliant contact
+        the bones parting (``contact-loss``) ends a static curve too: a tibia out of contact has no equilibrium
+        (re-contact, a rising crossing, is not a state)."""
         for value, ev in zip(g, self.model.events):
-            if ev.terminal and not value > 0:
+            if (ev.terminal or ev.cause == "contact-loss") and not value > 0:
                 return ev.cause, ev.describe(self.params)
         return None
 
