@@ -984,7 +984,7 @@ _SCAN_STEP, _EDGE_TOLERANCE = 1.0, 0.01
 def flexion_range(params: Parameters) -> list[tuple[float, float]]:
     """The initial flexions (deg) at which both profiles have a contact point (:meth:`KneeModel.initial_pose`
     finds one), as intervals: a scan over [-180, 180] deg by 1 deg, each edge bisected to 0.01 deg. The
-    paper's profiles give one interval, about -30 to 75 deg. Computed once per parameter set."""
+    paper's profiles give one interval, -72.34 to 77.34 deg. Computed once per parameter set."""
 
     def compute() -> list[tuple[float, float]]:
         grid = np.arange(-180.0, 180.0 + _SCAN_STEP / 2, _SCAN_STEP)
@@ -1023,7 +1023,8 @@ def _edge(params: Parameters, outside: float, inside: float) -> float:
 
 
 def flexion_range_text(params: Parameters) -> str:
-    """``initial.flexion_deg must be within -30.26 to 74.93 deg with these profiles (degrees, not radians)``."""
+    """``with these profiles initial.flexion_deg must be within -72.33 to 77.33 deg (degrees, not radians)`` (the
+    paper's profiles)."""
     spans = flexion_range(params)
     if not spans:
         return "no initial flexion in [-180, 180] deg has a contact point with these profiles and initial.tibia_contact"
