@@ -29,7 +29,16 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS, TOLERANCE_RANGE
+from .schema import (
+    DEFAULT_ATOL,
+    MAX_ITERATIONS,
+    MAX_STARTS,
+    MAX_TIME,
+    MAX_WORKERS,
+    SAMPLE_STEPS,
+    TOLERANCE_RANGE,
+    WALKERS,
+)
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -452,9 +461,9 @@ def _fit_parser(sub: Any) -> None:
                           "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
                           "the chain did not mix (rank-normalised split R-hat >= 1.01 or ESS < 400)")
     fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
-                     help="walkers of the ensemble (default 16, or 4 per free parameter)")
-    fit.add_argument("--sample-steps", type=_positive_int, default=4000, metavar="N",
-                     help="steps of the chain at most; it stops earlier once it has mixed (default 4000)")
+                     help=f"walkers of the ensemble (default {WALKERS}, or 4 per free parameter)")
+    fit.add_argument("--sample-steps", type=_positive_int, default=SAMPLE_STEPS, metavar="N",
+                     help=f"steps of the chain at most; it stops earlier once it has mixed (default {SAMPLE_STEPS})")
     fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
                      help="uniform in the fit's bounds (default), or log-normal about the start values")
     fit.add_argument("--prior-sd", type=_positive_float, default=1.0, metavar="S",

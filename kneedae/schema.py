@@ -48,6 +48,11 @@ MAX_ITERATIONS = 100
 #: load of 10 (2 cores), where the earlier limit of 30 s cut its profiles short; IPOPT on the example,
 #: 34 iterations in 5 solves, takes 23 s of CPU.
 MAX_TIME = 600.0
+#: Walkers of a fit's posterior ensemble at least (4 per free parameter when there are more than 4): the chain
+#: must be long per walker for split R-hat over walkers, so fewer walkers reach it for fewer evaluations.
+WALKERS = 16
+#: Steps of a posterior chain at most, by default (``kneedae fit --sample-steps``); it stops earlier once mixed.
+SAMPLE_STEPS = 4000
 #: Starts of a fit at most (``kneedae fit --starts``): each is a full least-squares solve; a thousand take
 #: minutes, more is a typing slip.
 MAX_STARTS = 1000

@@ -70,6 +70,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import OptionError
+from ..schema import SAMPLE_STEPS, WALKERS
 from .engines import Engine, EngineSpec
 from .free import FreeParameter
 from .starts import init_worker, worker_engine
@@ -77,11 +78,6 @@ from .targets import Targets
 
 #: The priors a fit can sample with.
 PRIORS = ("uniform", "lognormal")
-#: Walkers at least (4 per free parameter when there are more than 4): the chain must be long per walker
-#: for split R-hat over walkers, so fewer walkers reach it for fewer evaluations.
-WALKERS = 16
-#: Steps at most, by default.
-MAX_STEPS = 4000
 #: Steps between the checks of the stopping rule.
 BLOCK = 100
 #: Mixed: every split R-hat below this ...
@@ -326,7 +322,7 @@ def check_sampling(prior: Any, prior_sd: Any, walkers: Any, steps: Any, free: Se
 
 def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter], targets: Sequence[Targets],
                      sigmas: list[np.ndarray], w_best: np.ndarray, covariance: np.ndarray, *,
-                     walkers: int | None = None, steps: int = MAX_STEPS, prior: str = "uniform",
+                     walkers: int | None = None, steps: int = SAMPLE_STEPS, prior: str = "uniform",
                      prior_sd: float = 1.0, seed: int = 0, workers: int = 1,
                      advance: Callable[[int], None] | None = None) -> Posterior:
     """Sample the posterior of the free parameters (see the module docstring).
@@ -443,7 +439,7 @@ def posterior_of_fit(engine: Engine, spec: EngineSpec, setup: Any, estimate: Any
     """:func:`sample_posterior` at a finished fit (its setup, estimate and Gauss-Newton statistics)."""
     from ..progress import Progress
 
-    steps = int(options.get("steps", MAX_STEPS))
+    steps = int(options.get("steps", SAMPLE_STEPS))
     se = np.where(np.isfinite(covar.se), covar.se, 1e-3)
     corr = np.where(np.isfinite(covar.correlation), covar.correlation, 0.0)
     np.fill_diagonal(corr, 1.0)
@@ -469,4 +465,4 @@ def check_options(options: dict[str, Any], free: Sequence[FreeParameter]) -> Non
         if key not in SAMPLING_OPTIONS:
             raise OptionError(f"sampling option {key!r}: unknown; choose from {', '.join(SAMPLING_OPTIONS)}")
     check_sampling(options.get("prior", "uniform"), options.get("prior_sd", 1.0), options.get("walkers"),
-                   options.get("steps", MAX_STEPS), free)
+                   options.get("steps", SAMPLE_STEPS), free)

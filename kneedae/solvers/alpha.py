@@ -194,7 +194,7 @@ class HHTSettings(SteppingSettings):
     alpha : float, default -0.2
         HHT's alpha, in [-1/3, 0] (Project Chrono's HHT index-3 stepper uses -0.2 by default); 0
         is the trapezoidal rule, -1/3 the strongest damping (rho_inf = 0.5).
-    start_correction : bool, default True
+    start_correction : bool, default False
         As for the generalised-alpha method.
     """
 
