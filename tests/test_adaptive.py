@@ -334,3 +334,17 @@ def test_discontinuities_closer_than_the_stop_gap_are_stepped_over(method):
     sol = kd.simulate(params, method=method, rtol=1e-6)
     assert sol.complete and sol.stats["smallest_step"] > 1e-7
     assert np.max(np.abs(sol["flexion_deg"] - reference["flexion_deg"])) < 3e-5
+
+
+def test_dt_with_rtol_is_the_output_step_in_python_as_on_the_command_line(tmp_path):
+    """``simulate(dt=H, rtol=R)`` and ``kneedae simulate --dt H --rtol R`` are the same run: error-controlled steps,
+    output every H."""
+    from kneedae import cli
+
+    sol = kd.simulate(dt=1e-3, rtol=1e-5, t_end=0.05)
+    assert sol.complete and len(sol.t) == 51 and np.allclose(np.diff(sol.t), 1e-3)
+    assert sol.steps != 50  # the steps are error control's, not the output grid's
+    assert cli.main(["simulate", "--dt", "1e-3", "--rtol", "1e-5", "--t-end", "0.05", "--no-plots",
+                     "--out", str(tmp_path / "o")]) == 0
+    loaded = kd.load_run(tmp_path / "o")
+    assert np.array_equal(loaded["flexion_deg"], sol["flexion_deg"]) and loaded.steps == sol.steps

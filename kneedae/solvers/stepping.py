@@ -93,7 +93,7 @@ class SteppingSettings(Settings):
     Attributes
     ----------
     dt : float or None
-        Step size (s); None: ``simulation.dt``.
+        Step size (s): the fixed step, or with ``rtol`` the output step; None: ``simulation.dt``.
     compiled : bool or None
         See :class:`~kneedae.solvers.base.Settings`.
     abstol : float, default 1e-14
@@ -106,8 +106,8 @@ class SteppingSettings(Settings):
         Steps marched between two checks for events.
     rtol : float or None, default None
         Error-controlled steps (:mod:`kneedae.solvers.adaptive`): the relative tolerance on the local
-        error in the pose, in [1e-14, 1). None: fixed steps of ``dt``. With it, ``dt`` may not be given
-        (``simulation.dt`` is then the output step only).
+        error in the pose, in [1e-14, 1). None: fixed steps of ``dt``. With it, ``dt`` (or ``simulation.dt``)
+        is the output step only, as for IDAS and ``kneedae simulate --rtol R --dt H``.
     atol : float or None, default None
         The absolute tolerance with ``rtol`` (m, rad); None: 1e-10, as IDAS's.
     max_step : float or None, default None
@@ -134,9 +134,6 @@ class SteppingSettings(Settings):
             raise OptionError(f"error_estimate = {self.error_estimate!r}: expected true or false")
         if self.rtol is not None:
             self.tolerance("rtol")
-            if self.dt is not None:
-                raise OptionError(f"dt = {self.dt!r} and rtol = {self.rtol!r}: dt is the fixed step, rtol asks for "
-                                  "error-controlled steps; give one of them")
         if self.atol is not None:
             if self.rtol is None:
                 raise OptionError(f"atol = {self.atol!r} without rtol: the tolerances ask for error-controlled "
