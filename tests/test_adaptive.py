@@ -149,7 +149,7 @@ def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_th
 
 def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
     """simulate(dt=0.05) and --set simulation.dt=0.05 are refused alike (10 steps per pulse at least); a
-    tolerance out of range alike for every method; dt with rtol, and atol without rtol, refused."""
+    tolerance out of range alike for every method; atol without rtol refused."""
     with pytest.raises(kd.OptionError, match="dt = 0.05: too coarse for the pulse"):
         kd.simulate(dt=0.05)
     monkeypatch.chdir(tmp_path)
@@ -161,8 +161,7 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
         with pytest.raises(SystemExit):
             main(["simulate", "--method", method, "--rtol", "1e-16"])
         assert "a tolerance must lie in [1e-14, 1)" in capsys.readouterr().err
-    with pytest.raises(kd.OptionError, match="dt is the fixed step, rtol asks for error-controlled steps"):
-        kd.make_solver("hht", dt=1e-4, rtol=1e-6)
+    assert kd.make_solver("hht", dt=1e-4, rtol=1e-6).settings.dt == 1e-4  # the output step, as on the command line
     with pytest.raises(kd.OptionError, match="atol = 1e-08 without rtol"):
         kd.make_solver("newmark", atol=1e-8)
     spec = tmp_path / "spec.toml"
