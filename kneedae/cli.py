@@ -34,7 +34,12 @@ from .text import count
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, with a usage error reported in one line."""
+    """argparse, with a usage error reported in one line, and no abbreviated options (``--rtol`` is not taken
+    for ``--rtols``: an option is spelt out, or it is an error)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"kneedae: error: {message} (see {self.prog} --help)\n")
@@ -380,7 +385,9 @@ def _compare_parser(sub: Any) -> None:
                       help="step sizes of the one-step methods, each a whole multiple of the finest "
                            "(default 4e-4,2e-4,1e-4,5e-5)")
     cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
-                      help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
+                      help="relative tolerances of every error-controlled row, IDAS's and the one-step "
+                           "methods', atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10 for IDAS, 1e-3,1e-4,1e-5,1e-6 "
+                           "for the one-step methods)")
     _out_option(cmp_)
     _format_option(cmp_)
 
@@ -807,8 +814,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from .plots import plot_work_precision
 
     params, _ = _load(args)
-    steps, rtols = args.steps or DEFAULT_STEPS, args.rtols or DEFAULT_RTOLS
-    check_settings(steps, rtols)
+    steps, rtols = args.steps or DEFAULT_STEPS, args.rtols  # no --rtols: each family's default tolerances
+    check_settings(steps, rtols or DEFAULT_RTOLS)
     variants = variants_of(args.methods) if args.methods else DEFAULT_VARIANTS
     out = _out_dir(args.out)
     figure = _figure_name(COMPARE_FILES[1], args.fmt)

@@ -47,7 +47,7 @@ class Variant:
 
     method: str
     options: tuple[tuple[str, Any], ...] = ()
-    controlled: bool = False  # a one-step method on error-controlled steps, run at each of CONTROLLED_RTOLS
+    controlled: bool = False  # a one-step method on error-controlled steps, run at each tolerance
 
     @property
     def label(self) -> str:
@@ -75,7 +75,8 @@ DEFAULT_VARIANTS = (
     # long frictionless horizon its error-controlled step collapses (2e-7 s by t = 1 s at rtol 1e-5 over 2 s).
     *(Variant(m, controlled=True) for m in ("generalized-alpha", "hht")),
 )
-#: The tolerances of the error-controlled rows (work against precision; atol = rtol / 100).
+#: The tolerances of the one-step methods' error-controlled rows when none are given (work against precision;
+#: atol = rtol / 100): looser than IDAS's, as those methods are second order.
 CONTROLLED_RTOLS = (1e-3, 1e-4, 1e-5, 1e-6)
 #: Method families a user may pick with ``--methods``.
 FAMILIES = tuple(dict.fromkeys(v.method for v in DEFAULT_VARIANTS))
@@ -215,20 +216,20 @@ def _reference_check(model: KneeModel, params: Parameters, steps: Sequence[float
             "max_force_gap_N": max(float(np.max(np.abs(richardson[c] - ref[c][ridx]))) for c in forces)}
 
 
-def _plan(variants: Sequence[Variant], steps: Sequence[float], rtols: Sequence[float], idas_dt: float):
+def _plan(variants: Sequence[Variant], steps: Sequence[float], rtols: Sequence[float] | None, idas_dt: float):
     for variant in variants:
         if variant.controlled:  # output on simulation.dt's grid, which the reference's contains
-            for r in CONTROLLED_RTOLS:
+            for r in CONTROLLED_RTOLS if rtols is None else rtols:
                 yield variant, f"rtol={r:g}", r, {**dict(variant.options), "rtol": r, "atol": r * 1e-2}
         elif variant.adaptive:
-            for r in rtols:
+            for r in DEFAULT_RTOLS if rtols is None else rtols:
                 yield variant, f"rtol={r:g}", r, {**dict(variant.options), "rtol": r, "atol": r * 1e-2, "dt": idas_dt}
         else:
             for h in steps:
                 yield variant, f"h={h:g}", h, {**dict(variant.options), "dt": h}
 
 
-def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: Sequence[float] = DEFAULT_RTOLS,
+def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: Sequence[float] | None = None,
             variants: Sequence[Variant] = DEFAULT_VARIANTS) -> Comparison:
     """Run every variant at every setting on ``params`` and measure it against the reference.
 
@@ -238,8 +239,10 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
         The case (its ``simulation.t_end``; ``simulation.dt`` is the IDAS output grid).
     steps : sequence of float, default (4e-4, 2e-4, 1e-4, 5e-5)
         Step sizes of the one-step methods, each a whole multiple of the finest (the reference's grid).
-    rtols : sequence of float, default (1e-4, 1e-6, 1e-8, 1e-10)
-        IDAS relative tolerances (atol = rtol / 100).
+    rtols : sequence of float, optional
+        Relative tolerances of every error-controlled row, IDAS's and the one-step methods' alike (atol =
+        rtol / 100). Default: (1e-4, 1e-6, 1e-8, 1e-10) for IDAS, :data:`CONTROLLED_RTOLS` (1e-3 to 1e-6)
+        for the one-step methods.
     variants : sequence of Variant, default :data:`DEFAULT_VARIANTS`
 
     Returns
@@ -252,8 +255,9 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
         Steps that are not whole multiples of the finest, repeated settings, tolerances outside (0, 1),
         or a finest step that makes more than :data:`~kneedae.schema.MAX_STEPS` steps.
     """
-    steps, rtols = tuple(sorted(steps, reverse=True)), tuple(sorted(rtols, reverse=True))
-    check_settings(steps, rtols)
+    steps = tuple(sorted(steps, reverse=True))
+    rtols = None if rtols is None else tuple(sorted(rtols, reverse=True))
+    check_settings(steps, DEFAULT_RTOLS if rtols is None else rtols)
     problem = steps_problem(params["simulation.t_end"], steps[-1], len(params.ligament_names))
     if problem is not None:
         raise OptionError(f"the finest step {steps[-1]:g} s: {problem}")

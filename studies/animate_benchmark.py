@@ -20,7 +20,7 @@ from kneedae.plots.animation import DEFAULT_FPS, DEFAULT_SPEED, frame_count, loa
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=5, help="renders timed (default 5)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

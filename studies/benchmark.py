@@ -339,7 +339,7 @@ def targets(params: kd.Parameters, repeat: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=21, help="runs per kneedae figure (default 21)")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, 100 cases, no 1e5 uncompiled")
     args = parser.parse_args()

@@ -35,7 +35,7 @@ def spec_of(which: str, starts: int) -> DesignSpec:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--which", default="identify,maximise")
     parser.add_argument("--starts", type=int, default=3)
     args = parser.parse_args()

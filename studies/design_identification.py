@@ -36,7 +36,7 @@ def widths(params: kd.Parameters, key: str, std: float, seed: int) -> tuple[floa
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--load", help="a designed load.csv (default: design one)")
     parser.add_argument("--key", default="ligaments.PC.stiffness")
     parser.add_argument("--std", type=float, default=1.0, help="noise standard deviation, N (default 1)")

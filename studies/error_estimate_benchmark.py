@@ -36,7 +36,7 @@ def halved(nodes: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=9, help="interleaved repeats per case (default 9)")
     args = parser.parse_args()
     paper = kd.preset("paper")

@@ -208,7 +208,7 @@ TIMES_FINE = np.arange(1, 201) * 1e-3
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="fits per case (default 3)")
     parser.add_argument("--methods", default=kd.api.DEFAULT_METHOD,
                         help="comma-separated one-step methods to fit with (default: the default method)")

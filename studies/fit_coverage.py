@@ -199,7 +199,7 @@ def report(tallies: dict[str, tuple[Cell, Tally]]) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=100, help="noise seeds per cell (default 100)")
     parser.add_argument("--cells", default=",".join(CELLS), help=f"cells to run (default all: {', '.join(CELLS)})")
     parser.add_argument("--profile", action="store_true", help="compute profiles (their intervals and classes)")

@@ -29,7 +29,7 @@ TRUTH = {"ligaments.MC.stiffness": 1.5e7 * 1.3, "ligaments.LC.stiffness": 1.5e7 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--rtols", default="1e-4,1e-6,1e-8")
     args = parser.parse_args()

@@ -53,7 +53,7 @@ def mark(value: float, ok: bool) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="timed runs of each, the least kept (default 3)")
     parser.add_argument("--quick", action="store_true", help="the default case only")
     args = parser.parse_args()

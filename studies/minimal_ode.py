@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import kneedae as kd
 
-    parser = argparse.ArgumentParser(prog="python studies/minimal_ode.py",
+    parser = argparse.ArgumentParser(allow_abbrev=False, prog="python studies/minimal_ode.py",
                                      description="Integrate the model restated in numpy (minimal coordinates, "
                                                  "scipy's solve_ivp) on the paper preset, or on --set overrides, "
                                                  "and print the peak forces and the minimum flexion. Writes nothing.")

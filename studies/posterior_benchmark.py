@@ -26,7 +26,7 @@ TARGETS = Path(__file__).parent / "fit_targets.csv"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--walkers", type=int, default=None)

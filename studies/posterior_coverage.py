@@ -45,7 +45,7 @@ def clopper_pearson(k: int, n: int) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--noise", type=float, default=1.0)
     parser.add_argument("--workers", type=int, default=1)

@@ -43,7 +43,7 @@ ligaments.initial_strain = {{ dist = "uniform", lower = 0.01, upper = 0.03 }}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--n", type=int, default=1024)
     parser.add_argument("--out", type=Path, default=None, help="keep the sweep's folder here")

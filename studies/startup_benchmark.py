@@ -34,7 +34,7 @@ def timed(command: list[str], folder: Path, env: dict[str, str]) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=9)
     args = parser.parse_args(argv)
     load = os.getloadavg()[0]

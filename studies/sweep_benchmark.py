@@ -155,7 +155,7 @@ def memory(method: str, workers: int, chunk: int) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.splitlines()[0])
     parser.add_argument("--cases", type=int, default=1000)
     parser.add_argument("--chunk", type=int, default=50)
     parser.add_argument("--workers", type=int, default=sw.default_workers())

@@ -114,6 +114,32 @@ def test_usage_errors_are_one_line(tmp_path, capsys):
         assert err.count("\n") == 1 and err.startswith("kneedae: error: "), (args, err)
 
 
+def test_an_abbreviated_option_is_refused_not_taken_for_the_longer_one(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["compare", "--rtol", "1e-6"])  # not --rtols
+    assert info.value.code == 2
+    assert "unrecognized arguments: --rtol 1e-6" in capsys.readouterr().err
+
+
+def test_no_parser_of_the_command_line_takes_an_abbreviation(capsys):
+    """Every option of every command, less its last letter, is refused (where no option is spelt that way)."""
+    from kneedae.cli import build_parser
+
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(getattr(a, "choices", None), dict))
+    tried = 0
+    for name, sub in action.choices.items():
+        flags = {o: a for a in sub._actions for o in a.option_strings}
+        for flag in sorted(f for f in flags if f.startswith("--") and f[:-1] not in flags and len(f) > 4):
+            value = [] if flags[flag].nargs == 0 else ["1"]
+            with pytest.raises(SystemExit) as info:
+                parser.parse_args([name, flag[:-1], *value])
+            assert info.value.code == 2, (name, flag)
+            tried += 1
+    capsys.readouterr()
+    assert tried > 50 and all(sub.allow_abbrev is False for sub in [parser, *action.choices.values()])
+
+
 def _raise_from(code):
     raise SystemExit(code)
 

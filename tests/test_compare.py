@@ -24,12 +24,14 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     text = (tmp_path / "compare.csv").read_text()
     assert text.splitlines()[0] == HEADER == ",".join(COLUMNS)
     rows = list(csv.DictReader(text.splitlines()))
-    # then the error-controlled rows of each damped family named, at rtol 1e-3 to 1e-6 (none of Newmark's:
+    # then the error-controlled rows of each damped family named, at the --rtols as IDAS's (none of Newmark's:
     # its undamped period-2h mode keeps its error estimate from falling with h)
     assert [r["method"] for r in rows] == (["newmark"] * 2 + ["generalized-alpha"] * 10 + ["idas"] * 2
-                                           + ["generalized-alpha"] * 4)
-    controlled = [float(r["max_flexion_error_deg"]) for r in rows[14:18]]
-    assert all(a > b for a, b in zip(controlled, controlled[1:]))  # the error falls with rtol
+                                           + ["generalized-alpha"] * 2)
+    assert [r["setting"] for r in rows[12:]] == ["rtol=1e-06", "rtol=1e-08", "error-controlled rtol=1e-06",
+                                                  "error-controlled rtol=1e-08"]
+    controlled = [float(r["max_flexion_error_deg"]) for r in rows[14:16]]
+    assert controlled[0] > controlled[1]  # the error falls with rtol
     assert [r["setting"] for r in rows[2:4]] == ["rho_inf=1 h=0.0002", "rho_inf=1 h=0.0001"]
     newmark = [float(r["max_flexion_error_deg"]) for r in rows[:2]]
     assert newmark[0] > newmark[1] > 0
@@ -42,6 +44,23 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     assert "observed order, newmark: flexion" in proc.stdout and "reference: idas rtol=1e-12" in proc.stdout
     assert "observed order, generalized-alpha rho_inf=0.6: flexion" in proc.stdout
     assert "observed order, generalized-alpha error-controlled: flexion" in proc.stdout
+
+
+def test_without_rtols_each_family_runs_at_its_own_default_tolerances():
+    from kneedae.compare import CONTROLLED_RTOLS, DEFAULT_RTOLS, _plan, variants_of
+
+    def settings(rtols):
+        out: dict = {}
+        for variant, _, _, options in _plan(variants_of(["generalized-alpha", "idas"]), (2e-4, 1e-4), rtols, 1e-4):
+            out.setdefault((variant.method, variant.controlled), []).append(options.get("rtol"))
+        return out
+
+    default = settings(None)
+    assert default[("idas", False)] == list(DEFAULT_RTOLS)
+    assert default[("generalized-alpha", True)] == list(CONTROLLED_RTOLS)
+    given = settings((1e-5, 1e-7))
+    assert given[("idas", False)] == given[("generalized-alpha", True)] == [1e-5, 1e-7]
+    assert given[("generalized-alpha", False)] == default[("generalized-alpha", False)] == [None] * 10
 
 
 def test_bad_step_list_is_one_line(tmp_path):

@@ -23,10 +23,15 @@ WORK_PRECISION_OUTPUTS = (("max_flexion_error_deg", "max flexion error (deg)"),
 
 def _settings_text(rows: list[dict]) -> str:
     """What runs along each line: the step sizes (s) and the tolerances, coarse to fine."""
-    steps = sorted({r["value"] for r in rows if r["method"] != "idas"}, reverse=True)
-    rtols = sorted({r["value"] for r in rows if r["method"] == "idas"}, reverse=True)
+    def at_tolerances(r: dict) -> bool:  # IDAS, or a one-step method on error-controlled steps
+        return r["method"] == "idas" or str(r.get("setting", "")).startswith("rtol")
+
+    steps = sorted({r["value"] for r in rows if not at_tolerances(r)}, reverse=True)
+    idas = sorted({r["value"] for r in rows if r["method"] == "idas"}, reverse=True)
+    controlled = sorted({r["value"] for r in rows if at_tolerances(r) and r["method"] != "idas"}, reverse=True)
     parts = [f"h = {', '.join(f'{h:g}' for h in steps)} s" if steps else "",
-             f"idas rtol = {', '.join(f'{r:g}' for r in rtols)}" if rtols else ""]
+             f"idas rtol = {', '.join(f'{r:g}' for r in idas)}" if idas else "",
+             f"error-controlled rtol = {', '.join(f'{r:g}' for r in controlled)}" if controlled else ""]
     return "; ".join(p for p in parts if p)
 
 
