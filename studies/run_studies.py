@@ -21,7 +21,8 @@ DEFAULT_OUT = Path("results/studies")
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(allow_abbrev=False, prog="python studies/run_studies.py", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, prog="python studies/run_studies.py",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("names", nargs="*", metavar="NAME",
                         help=f"studies to run, in order: {', '.join(STUDIES)} or all (default all)")
     where = parser.add_mutually_exclusive_group()

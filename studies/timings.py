@@ -72,7 +72,8 @@ def timed(command: str, folder: Path) -> float:
 
 
 def main(argv_: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(allow_abbrev=False, prog="python studies/timings.py", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(allow_abbrev=False, prog="python studies/timings.py",
+                                     description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", metavar="NAME,...", default=",".join(DEFAULT),
                         help=f"commands to time, of {', '.join(COMMANDS)} (default {','.join(DEFAULT)})")
     parser.add_argument("--repeat", type=int, default=1, metavar="N", help="runs per command, median (default 1)")
