@@ -36,6 +36,24 @@ from .parameters import Parameters, preset, preset_names
 from .solution import EventRecord, Solution, Status, Termination, load_run
 from .solvers import IdasSolver, NewmarkSolver, Solver
 
+#: The names imported on first use: what a run does not need (the fit's SciPy, the figures' matplotlib, the
+#: analyses), each the Python entry point of a command (``kneedae fit``: :func:`fit`, ``kneedae compare``:
+#: :func:`compare_methods`, ``kneedae sweep``: :func:`run_sweep`, ``kneedae design``: :func:`design_load`,
+#: ``kneedae study``: :func:`run_study` and :func:`write_report`, ``kneedae show``: :func:`plot_geometry`,
+#: ``kneedae animate``: :func:`animate`, ``kneedae params``: :func:`params`) or what it returns or reads.
+LAZY = {
+    "fit": ("fitting", "fit"), "FitResult": ("fitting", "FitResult"), "Experiment": ("fitting", "Experiment"),
+    "Targets": ("fitting", "Targets"), "read_targets": ("fitting", "read_targets"),
+    "params": ("catalogue", "params"), "ParameterInfo": ("catalogue", "ParameterInfo"),
+    "compare_methods": ("compare", "compare"), "Comparison": ("compare", "Comparison"),
+    "run_sweep": ("sweep", "run_sweep"), "load_spec": ("sweep", "load_spec"), "SweepResult": ("sweep", "SweepResult"),
+    "SweepSpec": ("sweep", "SweepSpec"),
+    "design_load": ("design", "design"), "DesignSpec": ("design", "DesignSpec"),
+    "run_study": ("paper", "run_study"), "write_report": ("paper", "write_report"),
+    "plot_geometry": ("plots", "plot_geometry"), "save_plots": ("plots", "save_plots"),
+    "animate": ("plots.animation", "animate"),
+}
+
 __all__ = [
     "METHODS",
     "__version__",
@@ -65,26 +83,22 @@ __all__ = [
     "load_parameters",
     "load_run",
     "make_solver",
-    "params",
-    "plot_geometry",
     "preset",
     "preset_names",
     "simulate",
+    *LAZY,
 ]
 
 
 def __getattr__(name: str):
-    # The fit's names, imported on first use (the fitting package is not needed to simulate).
-    if name in ("fit", "FitResult", "Targets", "read_targets"):
-        from . import fitting
+    # The fit (SciPy), the figures (matplotlib), the catalogue (it reads the preset) and the analyses: on first use.
+    if name in LAZY:
+        from importlib import import_module
 
-        return getattr(fitting, name)
-    if name in ("params", "ParameterInfo"):  # the catalogue reads the preset: on first use
-        from . import catalogue
-
-        return getattr(catalogue, name)
-    if name == "plot_geometry":  # figures import matplotlib, which a run does not need
-        from .plots import plot_geometry
-
-        return plot_geometry
+        module, attribute = LAZY[name]
+        return getattr(import_module(f".{module}", __name__), attribute)
     raise AttributeError(f"module 'kneedae' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(LAZY))

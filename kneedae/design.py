@@ -406,8 +406,37 @@ def feasible_starts(evaluator: Evaluator, first: np.ndarray, count: int, rng: np
 
 def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str = DEFAULT_METHOD,
            plots: bool = True, report: Callable[[str], None] = print) -> dict[str, Any]:
-    """Design a load; write ``load.csv``, ``design.json`` and ``design.png`` to ``out``; return design.json's
-    content."""
+    """Design a load, as ``kneedae design`` does; write ``load.csv``, ``design.json`` and ``design.png`` to ``out``.
+
+    Parameters
+    ----------
+    params : Parameters
+        The case whose load is designed (its ``load`` is replaced by the designed table).
+    spec : DesignSpec
+        The bounds (knots, duration, peak) and the goal: ``identify`` (keys whose Fisher information is
+        maximised by ``criterion`` from ``columns`` and their noise ``std``), or ``objective`` (a column whose
+        peak is maximised, or minimised with ``sense`` -1).
+    out : str or Path
+        The folder written into.
+    method : str, default "generalized-alpha"
+        The one-step method of the design's runs.
+    plots : bool, default True
+        Draw ``design.png``.
+    report : callable, default print
+        Where the progress lines go.
+
+    Returns
+    -------
+    dict
+        ``design.json``'s content.
+
+    Raises
+    ------
+    OptionError
+        A spec that cannot be designed (checked before any work).
+    DesignError
+        No load of the bounds keeps the model valid.
+    """
     clock = time.perf_counter()
     check_spec(params, get_model(params), spec)
     evaluator = Evaluator(params, spec, method)

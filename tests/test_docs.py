@@ -429,6 +429,12 @@ def test_the_site_names_every_command_parameter_key_and_public_name():
     assert sorted(pages) == sorted(GENERATED_PAGES)  # the pages the documents may link to
     assert not any(check_site.missing("\n".join(pages.values())).values())
     assert all(check_site.missing("just some words").values())  # the check can fail
+    assert check_site.dashed_options("run \u2013config x.toml \u2014set a=1, --out d, a \u2013 b") == [
+        "\u2013config", "\u2014set"]
+    # the generated pages write every option as code, which the site does not retype
+    for name, page in pages.items():
+        prose = re.sub(r"```.*?```|`[^`]*`", "", page, flags=re.S)
+        assert not kneedae_reference.OPTION.search(prose), (name, kneedae_reference.OPTION.search(prose))
     for name in cli.COMMANDS:
         assert f"## kneedae {name}" in pages["cli.md"]
     for key in kd.params():

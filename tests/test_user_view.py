@@ -296,3 +296,43 @@ def test_an_empty_or_dangling_out_is_refused_before_any_work(tmp_path, monkeypat
     (tmp_path / "link").symlink_to(tmp_path / "nowhere" / "x")
     assert cli.main(["show", "--out", "link"]) == 2
     assert "a symbolic link to" in capsys.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["link"]
+
+
+# --- the Python entry points of the commands -------------------------------------------------------
+
+
+#: Each command's Python entry point in ``kneedae``.
+ENTRY_POINTS = {"simulate": "simulate", "compare": "compare_methods", "study": "run_study", "fit": "fit",
+                "show": "plot_geometry", "animate": "animate", "params": "params", "design": "design_load",
+                "sweep": "run_sweep"}
+
+
+def test_every_command_has_its_python_entry_point_in_the_api_and_on_its_reference_page():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "docs" / "_ext"))
+    import kneedae_reference
+
+    assert set(ENTRY_POINTS) == set(cli.COMMANDS)
+    page = kneedae_reference.api_page()
+    for name in [*ENTRY_POINTS.values(), "write_report", "save_plots", "load_spec"]:
+        assert name in kd.__all__ and callable(getattr(kd, name)), name
+        assert f".. autofunction:: {name}\n" in page, name
+    for name in ("FitResult", "Experiment", "Comparison", "SweepResult", "SweepSpec", "DesignSpec", "ParameterInfo"):
+        assert name in kd.__all__ and isinstance(getattr(kd, name), type), name
+        assert f".. autoclass:: {name}\n" in page, name
+    assert set(kd.__all__) <= set(dir(kd))
+
+
+def test_a_submodule_imported_does_not_hide_its_entry_point():
+    import kneedae.compare
+    import kneedae.design
+
+    assert kd.compare_methods is kneedae.compare.compare and kd.design_load is kneedae.design.design
+
+
+def test_kd_animate_writes_the_animation_of_a_saved_run(sol, tmp_path):
+    sol.save(tmp_path / "run")
+    path = kd.animate(tmp_path / "run", tmp_path / "run.gif", fps=5, speed=0.05)
+    assert path == tmp_path / "run.gif" and path.read_bytes()[:6] == b"GIF89a"

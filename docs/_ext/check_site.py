@@ -1,5 +1,6 @@
 """Check a built documentation site: its pages name every command of the command line, every parameter key
-of the catalogue and every public name of ``kneedae`` (``kneedae.__all__``).
+of the catalogue and every public name of ``kneedae`` (``kneedae.__all__``), and no option is shown with an en
+or em dash in place of its ``--`` (as the site's typography sets ``--config`` in running text).
 
 Usage: ``python docs/_ext/check_site.py docs/_build/html`` (after ``sphinx-build -W -b html docs
 docs/_build/html``); prints what is missing and exits 1, or prints a one-line count and exits 0.
@@ -27,28 +28,45 @@ def site_text(folder: Path) -> str:
 def missing(text: str) -> dict[str, list[str]]:
     """What the site's text does not name: commands, parameter keys, public names."""
     import kneedae
-    from kneedae import cli
     from kneedae.catalogue import every_key
 
-    parser = cli.build_parser()
-    action = next(a for a in parser._actions if isinstance(getattr(a, "choices", None), dict))
     words = set(re.findall(r"[\w.\[\]-]+", text))
     return {
-        "commands": [c for c in action.choices if f"kneedae {c}" not in text],
+        "commands": [c for c in _commands() if f"kneedae {c}" not in text],
         "parameter keys": [k for k in every_key() if k not in words],
         "public names": [n for n in kneedae.__all__ if n not in words and f"kneedae.{n}" not in words],
     }
 
 
+def dashed_options(text: str) -> list[str]:
+    """The options the site's text shows with an en or em dash for their ``--`` ("\u2013config", as the site's
+    typography sets ``--config`` outside a code span): a command copied from the page would fail."""
+    options = {o[2:] for sub in _commands().values() for a in sub._actions for o in a.option_strings
+               if o.startswith("--")}
+    return sorted({d + o for d, o in re.findall(r"([\u2013\u2014])([a-z][\w-]*)", text) if o in options})
+
+
+def _commands() -> dict:
+    from kneedae import cli
+
+    parser = cli.build_parser()
+    action = next(a for a in parser._actions if isinstance(getattr(a, "choices", None), dict))
+    return dict(action.choices)
+
+
 def main(argv: list[str]) -> int:
     folder = Path(argv[0] if argv else ROOT / "docs" / "_build" / "html")
-    found = missing(site_text(folder))
-    if any(found.values()):
+    text = site_text(folder)
+    found, dashed = missing(text), dashed_options(text)
+    if any(found.values()) or dashed:
         for what, names in found.items():
             if names:
                 print(f"the site does not name these {what}: {', '.join(names)}")
+        if dashed:
+            print(f"the site shows these options with a dash for their --: {', '.join(dashed)} (write them as "
+                  "code: `--option`)")
         return 1
-    print(f"{folder}: every command, parameter key and public name is on the site")
+    print(f"{folder}: every command, parameter key and public name is on the site, every option with its --")
     return 0
 
 

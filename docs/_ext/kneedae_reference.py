@@ -8,6 +8,7 @@ Also usable without Sphinx: ``pages()`` returns ``{file name: Markdown text}`` (
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,16 @@ def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentP
     return dict(action.choices)
 
 
+#: A long option in running text: ``--config``, ``--set``, ``--t-end`` (not the ``--`` of ``a -- b``).
+OPTION = re.compile(r"(?<![\w`-])--[a-z][a-z0-9-]*")
+
+
+def literal_options(text: str) -> str:
+    """``text`` with every long option a code span: in running text the site would set ``--config`` with an
+    en dash ("\u2013config"), and a command copied from it would fail."""
+    return OPTION.sub(lambda m: f"`{m.group(0)}`", text)
+
+
 def cli_page() -> str:
     """The command line reference: every command's usage, description and options, from the parser."""
     from kneedae import cli
@@ -26,9 +37,10 @@ def cli_page() -> str:
     parser = cli.build_parser()
     lines = ["# Command line reference", "",
              "Generated from the parser of `kneedae` (`kneedae COMMAND --help` prints the same).", "",
-             "```none", parser.format_usage().strip(), "```", "", parser.description or "", ""]
+             "```none", parser.format_usage().strip(), "```", "", literal_options(parser.description or ""), ""]
     for name, sub in _subparsers(parser).items():
-        lines += [f"## kneedae {name}", "", cli.COMMANDS[name][1], "", "```none", sub.format_usage().strip(), "```", ""]
+        lines += [f"## kneedae {name}", "", literal_options(cli.COMMANDS[name][1]), "", "```none",
+                  sub.format_usage().strip(), "```", ""]
         for action in sub._actions:
             if isinstance(action, argparse._HelpAction):
                 continue
@@ -37,7 +49,7 @@ def cli_page() -> str:
                 f" {action.metavar or action.dest.upper()}"
             choices = f" (one of {', '.join(map(str, action.choices))})" if action.choices and \
                 not isinstance(action.choices, dict) else ""
-            text = (action.help or "").replace("%%", "%")
+            text = literal_options((action.help or "").replace("%%", "%"))
             lines.append(f"- {flags}{metavar}{choices}: {text}")
         lines.append("")
     return "\n".join(lines)

@@ -446,3 +446,30 @@ def write_animation(recording: Recording, path: str | Path | None = None, fps: f
     with replacing_path(target) as tmp:  # ffmpeg writes by name: into a private folder, created exclusively
         (_write_gif if kind == "gif" else _write_mp4)(animation, tmp, progress)
     return target
+
+
+def animate(results: str | Path, path: str | Path | None = None, fps: float = DEFAULT_FPS,
+            speed: float = DEFAULT_SPEED, progress: bool = False) -> Path:
+    """Animate a run written by ``kneedae simulate --out`` (or :meth:`~kneedae.Solution.save`), as
+    ``kneedae animate RESULTS_DIR`` does.
+
+    Parameters
+    ----------
+    results : str or Path
+        The run's folder (its ``summary.json`` and ``trajectory.csv``).
+    path : str or Path, optional
+        ``.gif`` or ``.mp4``; default ``animation.mp4`` in ``results`` when ffmpeg is on PATH, else
+        ``animation.gif``.
+    fps : float, default 25
+        Frames per second of the video.
+    speed : float, default 0.05
+        Simulated seconds per second of video.
+    progress : bool, default False
+        Show the progress meter on stderr.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    return write_animation(load_recording(results), path, fps, speed, progress)
