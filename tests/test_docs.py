@@ -416,6 +416,12 @@ def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
     _run_document(doc, tmp_path, slow=True)
 
 
+def test_the_command_line_page_names_every_command_in_its_first_sentence():
+    first = (ROOT / "docs" / "command-line.md").read_text().split("; the")[0]
+    named = re.findall(r"`(\w[\w-]*)`", first)
+    assert sorted(named) == sorted(cli.COMMANDS), named
+
+
 def test_the_site_names_every_command_parameter_key_and_public_name():
     """The site's generated pages (command line, catalogue, API) name everything; CI checks the built site the
     same way (docs/_ext/check_site.py after sphinx-build -W)."""
