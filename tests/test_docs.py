@@ -416,6 +416,18 @@ def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
     _run_document(doc, tmp_path, slow=True)
 
 
+#: Phrases that narrate the project's history, which a reader of the documents cannot place.
+HISTORY = re.compile(r"\b(the issue|issue's|today's|new in this version|before this version|than before|as before|"
+                     r"used to|no longer (gets|carries)|is gone)\b", re.I)
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_the_documents_speak_of_the_project_not_its_history(doc):
+    text = (ROOT / doc).read_text()
+    found = [(text.count("\n", 0, m.start()) + 1, m.group(0)) for m in HISTORY.finditer(text)]
+    assert not found, f"{doc}: {found}"
+
+
 def test_the_command_line_page_names_every_command_in_its_first_sentence():
     first = (ROOT / "docs" / "command-line.md").read_text().split("; the")[0]
     named = re.findall(r"`(\w[\w-]*)`", first)
