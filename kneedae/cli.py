@@ -543,7 +543,7 @@ def _sweep_parser(sub: Any) -> None:
                        help="local worker processes (default: the machine's cores; 1 runs in this process)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",
                        help="send the chunks to a running dask.distributed scheduler, e.g. tcp://host:8786 "
-                            "(needs pip install 'kneedae[dask]')")
+                            "(needs the dask extra: pip install '.[dask]' in a copy of kneedae)")
     sweep.add_argument("--resume", action="store_true",
                        help="finish the sweep in --out: skip its saved chunks (the spec must be the same)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -426,11 +426,12 @@ class Solution:
     def to_pandas(self, extra: tuple[str, ...] | list[str] | None = None) -> Any:
         """The run as a :class:`pandas.DataFrame` indexed by ``t`` (s): the trajectory's columns, then the
         velocities and energies (``extra``; default: those it has, see :meth:`columns`). Needs pandas (``pip install
-        'kneedae[pandas]'``)."""
+        '.[pandas]'`` in a copy of kneedae, or ``pip install pandas``)."""
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("Solution.to_pandas needs pandas: pip install 'kneedae[pandas]'") from None
+            raise ImportError("Solution.to_pandas needs pandas: pip install '.[pandas]' in a copy of kneedae "
+                              "(or pip install pandas)") from None
         frame = pd.DataFrame(self.columns(extra)).set_index("t")
         frame.attrs.update({"method": self.method, "status": self.status.value})
         return frame

@@ -428,6 +428,15 @@ def test_the_documents_speak_of_the_project_not_its_history(doc):
     assert not found, f"{doc}: {found}"
 
 
+def test_the_readme_installs_every_users_extra_and_every_page_installs_from_the_checkout():
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    readme = (ROOT / "README.md").read_text()
+    for extra in set(extras) - {"test", "bench"}:  # the developers' extras are in docs/development.md
+        assert f"pip install '.[{extra}]'" in readme, extra
+    for doc in DOCS:
+        assert "'kneedae[" not in (ROOT / doc).read_text(), doc  # kneedae is installed from a copy of it
+
+
 def test_the_command_line_page_names_every_command_in_its_first_sentence():
     first = (ROOT / "docs" / "command-line.md").read_text().split("; the")[0]
     named = re.findall(r"`(\w[\w-]*)`", first)

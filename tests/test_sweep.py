@@ -316,7 +316,7 @@ def test_scheduler_without_dask_says_what_to_install(tmp_path, capsys, monkeypat
     assert main(["sweep", str(spec), "--scheduler", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err == "kneedae: error: --scheduler needs dask.distributed, which is not installed: " \
-                  "pip install 'kneedae[dask]'\n"
+                  "pip install '.[dask]' in a copy of kneedae (or pip install 'dask[distributed]')\n"
     assert not (tmp_path / "o").exists()
 
 

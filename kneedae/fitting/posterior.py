@@ -89,7 +89,7 @@ ESS_MIN = 400
 #: ... and the kept chain at least this many autocorrelation times long.
 MIN_TAUS = 20
 #: The ensemble is installed with the ``uq`` extra.
-INSTALL_EMCEE = "posterior sampling needs emcee: pip install 'kneedae[uq]'"
+INSTALL_EMCEE = "posterior sampling needs emcee: pip install '.[uq]' in a copy of kneedae (or pip install emcee)"
 
 
 def split_r_hat(chains: np.ndarray) -> np.ndarray:

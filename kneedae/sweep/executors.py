@@ -19,7 +19,7 @@ from ..errors import SweepError
 from ..workers import end_with_parent
 from .cases import ChunkJob, ChunkResult, run_chunk
 
-INSTALL_DASK = "pip install 'kneedae[dask]'"
+INSTALL_DASK = "pip install '.[dask]' in a copy of kneedae (or pip install 'dask[distributed]')"
 
 
 class Executor(Protocol):

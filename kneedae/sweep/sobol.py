@@ -46,7 +46,7 @@ RESAMPLES = 100
 #: The intervals' confidence level.
 CONFIDENCE = 0.95
 #: Sobol designs need the SALib extra.
-INSTALL_SALIB = "Sobol sweeps need SALib: pip install 'kneedae[uq]'"
+INSTALL_SALIB = "Sobol sweeps need SALib: pip install '.[uq]' in a copy of kneedae (or pip install SALib)"
 
 
 def _salib() -> tuple[Any, Any]:
