@@ -3,6 +3,7 @@ messages count in the right number."""
 
 from __future__ import annotations
 
+import re
 import runpy
 import sys
 from collections import Counter
@@ -57,3 +58,17 @@ def test_counts_are_singular_for_one():
                                               "wall time 0.2 s"
     other = SweepResult(Path("x"), 4, 2, 1, Counter(complete=4), Counter(), 1.0, "2 local worker processes", [])
     assert "4 cases in 2 chunks (1 run now, 1 resumed) on 2 local worker processes" in other.report()
+
+
+def test_the_load_range_is_the_largest_complete_peak_and_the_stop_above_it(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", [str(STUDIES / "load_range.py"), "--only", "engin pulse along -x",
+                                      "--resolution", "4"])
+    runpy.run_path(str(STUDIES / "load_range.py"), run_name="__main__")
+    (line,) = [x for x in capsys.readouterr().out.splitlines() if x.startswith("engin pulse along -x")]
+    complete, above = (float(x) for x in re.findall(r"([\d.]+) N", line)[:2])
+    assert 187 <= complete < 191.5 < above <= complete + 4  # docs/model.md: 191.4 N at 1 N
+    assert "stopped, domain (tibia-domain-upper)" in line
+    import kneedae as kd
+
+    assert kd.simulate(overrides={"load.peak": complete}, on_failure="return").complete
+    assert kd.simulate(overrides={"load.peak": above}, on_failure="return").termination.cause == "domain"
