@@ -51,7 +51,7 @@ ANIMATION_FPS = 25.0
 ANIMATION_SPEED = 0.05
 
 #: Short names of the keys a title shows most often (others are shown by their dotted key).
-SHORT_NAMES = {"friction.mu": "mu", "body.mass": "body mass", "load.peak": "load peak",
+SHORT_NAMES = {"friction.mu": "mu", "body.mass": "body mass", "load.peak": "load peak", "load.shape": "load shape",
                "initial.flexion_deg": "initial flexion", "gravity.vector": "gravity",
                "load.direction": "load direction", "simulation.t_end": "t_end", "simulation.dt": "dt"}
 
@@ -59,7 +59,7 @@ SHORT_NAMES = {"friction.mu": "mu", "body.mass": "body mass", "load.peak": "load
 COLUMN_LABELS = {
     "t": "time (s)", "flexion_deg": "flexion angle (deg)", "alpha": "alpha (rad)", "x0": "x0 (m)",
     "y0": "y0 (m)", "xc": "xc, femoral contact point (m)", "xc_tibia": "xc', tibial contact point (m)",
-    "contact_force": "contact force N (N)", "friction_force": "friction force along t (N)",
+    "contact_force": "contact force (N)", "friction_force": "friction force along t (N)",
     "slip_velocity": "slip velocity (m/s)", "load": "external load (N)", "body_mass": "body mass (kg)",
 }
 
@@ -155,6 +155,8 @@ def _show(key: str, value: Any, params: Parameters) -> str:
         return f"no {key}"
     unit = _unit(key, params)
     unit = f" {unit}" if unit else ""
+    if key == "load.table":  # rows [t, fx, fy, moment] (a file's, once read)
+        return f"tabulated load of {len(value)} rows" if isinstance(value, list) else f"tabulated load from {value}"
     if isinstance(value, list) and value and isinstance(value[0], list):  # digitised points
         return f"{key.split('.')[0]} from {len(value)} digitised points"
     if isinstance(value, list):
@@ -196,12 +198,29 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
                 seen.add(parts[1])
                 items.append(f"ligament {parts[1]} {'removed' if value is None else 'added'}")
             continue
+        if key in ("load.shape", "load.peak", "load.duration", "load.direction") and params["load.shape"] == "table":
+            continue  # a table's own rows are its load: "tabulated load of N rows" says it
         items.append(_show(key, value, params))
     if not items:
         return "paper preset"
     # Beyond ``limit`` the values give way to the keys' names alone: a title never hides a changed key.
     rest = [item.split(" = ")[0] for item in items[limit:]]
     return ", ".join(items[:limit]) + (f"; also changed: {', '.join(rest)}" if rest else "")
+
+
+def set_title(ax: Axes, text: str) -> None:
+    """``text`` as ``ax``'s title, broken into lines that fit the figure's width (a long title is wrapped, never
+    cut at the figure's edge)."""
+    import re
+    import textwrap
+
+    title = ax.set_title(text)
+    width_pt = ax.get_figure(root=True).get_figwidth() * 72 if hasattr(ax, "get_figure") else 504
+    per_line = max(20, int(width_pt / (0.6 * title.get_fontsize())))  # a character is about 0.6 em wide
+    # a key, its value and its unit stay on one line (no break in "body mass = 90 kg" but after "mass")
+    tied = re.sub(r"(\d) (?=[^\s\d])", "\\1\u00a0", text.replace(" = ", "\u00a0=\u00a0"))
+    lines = textwrap.wrap(tied, per_line, break_on_hyphens=False)
+    title.set_text("\n".join(lines).replace("\u00a0", " ") or text)
 
 
 def figure_axes(ax: Any, shape: tuple[int, ...], figsize: tuple[float, float], **subplots: Any) -> tuple[Figure, Any]:

@@ -79,7 +79,7 @@ def test_first_and_last_frames_draw_the_first_and_last_states(results, default_r
         assert anim.cursors[0].get_xdata()[0] == pytest.approx(default_run.t[row])
         np.testing.assert_allclose(np.ravel(anim.dots[1].get_data()), [default_run.t[row], n])
     knee, bar, top, bottom = anim.figure.axes
-    assert top.get_ylabel() == "flexion angle (deg)" and bottom.get_ylabel() == "contact force N (N)"
+    assert top.get_ylabel() == "flexion angle (deg)" and bottom.get_ylabel() == "contact force (N)"
     assert bottom.get_xlabel() == "time (s)"
     assert bar.get_ylabel() == "ligament force (N)"  # the colour bar, in N
     assert knee.get_xlabel() == "X (m), fixed frame" and knee.get_ylabel() == "Y (m), fixed frame"

@@ -3,6 +3,7 @@ atomic writing."""
 
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.text import Text
@@ -61,9 +62,14 @@ def test_what_differs_from_the_preset(paper):
 def test_motion_figure(default_run):
     sol = default_run
     fig = plot_motion(sol)
-    top, bottom = fig.axes
+    top, bottom, load = fig.axes
     assert top.get_ylabel() == "flexion angle (deg)" and bottom.get_ylabel() == "contact point abscissa (mm)"
-    assert bottom.get_xlabel() == "time (s)"
+    assert load.get_ylabel() == "external load (N)" and load.get_xlabel() == "time (s)"
+    (applied,) = load.get_lines()  # the load applied, |F| against time: the pulse's peak is the preset's 60 N
+    np.testing.assert_array_equal(applied.get_ydata(), sol["load"])
+    assert max(applied.get_ydata()) == pytest.approx(60.0, rel=1e-3)
+    assert [t.get_text() for t in load.get_legend().get_texts()] == [
+        "|F| at the centre of mass: engin pulse along [-1, 0], peak 60 N"]
     assert top.get_title() == "generalized-alpha; paper preset"
     (flexion,) = top.get_lines()
     np.testing.assert_array_equal(flexion.get_ydata(), sol["flexion_deg"])
@@ -89,7 +95,7 @@ def test_contact_against_flexion_shows_the_direction_of_time(default_run):
     sol = default_run.truncated(1201)
     fig = plot_contact_vs_flexion(sol)
     top, bottom, bar = fig.axes
-    assert top.get_ylabel() == "contact force N (N)" and bottom.get_ylabel() == "friction force along t (N)"
+    assert top.get_ylabel() == "contact force (N)" and bottom.get_ylabel() == "friction force along t (N)"
     assert bottom.get_xlabel() == "flexion angle (deg)" and bar.get_ylabel() == "time (s)"
     for ax, column in ((top, "contact_force"), (bottom, "friction_force")):
         (curve,) = [c for c in ax.collections if isinstance(c, LineCollection)]
@@ -114,6 +120,29 @@ def test_titles_say_what_differs(paper):
     sol = kd.simulate(paper.updated({"friction.mu": 0.02, "body.mass": 90.0, "simulation.t_end": 0.01}))
     title = plot_ligament_forces(sol).axes[0].get_title()
     assert title == "generalized-alpha; body mass = 90 kg, mu = 0.02, t_end = 0.01 s"
+
+
+def test_a_tabulated_load_is_titled_by_its_rows(paper):
+    table = paper.updated({"load.shape": "table", "load.table": [[0.0, 0.0, 0.0], [0.05, -90.0, 0.0], [0.1, 0.0, 0.0]]})
+    assert describe_differences(table) == "tabulated load of 3 rows"  # not "digitised points", nor the unused peak
+    (legend,) = plot_motion(kd.simulate(table, t_end=0.01)).axes[2].get_legend().get_texts()
+    assert legend.get_text() == "|F| at the centre of mass: table of 3 rows, largest at t = 0.05 s, peak 90 N"
+
+
+def test_a_stopped_runs_title_says_where_it_stopped_and_fits_the_figure(paper):
+    many = {"friction.mu": 0.02, "body.mass": 90.0, "initial.flexion_deg": 25.0, "load.peak": 3000.0}
+    sol = kd.simulate(paper.updated(many), on_failure="return")
+    for draw in (plot_motion, plot_ligament_forces, plot_contact_vs_flexion):
+        fig = draw(sol)
+        title = fig.axes[0].title
+        assert title.get_text().replace("\n", " ") == (
+            f"[STOPPED at t = {sol.termination.time:.4g} s: domain] generalized-alpha; body mass = 90 kg, "
+            "load peak = 3000 N, mu = 0.02; also changed: initial flexion")
+        assert "\n" in title.get_text() and "90\nkg" not in title.get_text()
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        box = title.get_window_extent(canvas.get_renderer())
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.width, (draw.__name__, box)  # inside the figure, not cut
 
 
 def test_a_format_changes_the_suffix_only(tmp_path):
@@ -247,12 +276,12 @@ def test_the_command_line_and_a_run_need_no_matplotlib():
 
 
 def test_every_run_figure_draws_into_the_callers_axes_and_returns_their_figure(default_run):
-    for draw, count in ((plot_motion, 2), (plot_ligament_forces, 1), (plot_contact_vs_flexion, 2)):
+    for draw, count in ((plot_motion, 3), (plot_ligament_forces, 1), (plot_contact_vs_flexion, 2)):
         mine = Figure()
         axes = mine.subplots(1, count) if count > 1 else mine.subplots()
         assert draw(default_run, ax=axes) is mine
         assert all(ax.lines or ax.collections for ax in np.atleast_1d(axes))
-    with pytest.raises(kd.OptionError, match="this figure draws into 2 axes, got 1"):
+    with pytest.raises(kd.OptionError, match="this figure draws into 3 axes, got 1"):
         plot_motion(default_run, ax=Figure().subplots())
 
 

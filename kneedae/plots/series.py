@@ -24,6 +24,7 @@ from ..style import (
     figure_axes,
     figure_path,
     finish_figure,
+    set_title,
     style_axes,
 )
 
@@ -36,13 +37,17 @@ ARROWS = 6
 
 
 def run_title(sol: Solution) -> str:
-    """A run's title: the method and what differs from the preset (``generalized-alpha; mu = 0.02``)."""
-    status = "" if sol.complete else f"  [{sol.status.value.upper()}]"
-    return f"{sol.method}; {describe_differences(sol.params)}{status}"
+    """A run's title: the method and what differs from the preset (``generalized-alpha; mu = 0.02``), after the
+    status of a run that is not complete (``[STOPPED at t = 0.0273 s: domain] generalized-alpha; ...``)."""
+    term = sol.termination
+    status = "" if sol.complete else f"[{sol.status.value.upper()}" + (
+        "] " if term is None else f" at t = {term.time:.4g} s: {term.cause}] ")
+    return f"{status}{sol.method}; {describe_differences(sol.params)}"
 
 
 def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *, ax: Any = None) -> Figure:
-    """Flexion angle and the two contact points against time, on two panels sharing the time axis.
+    """Flexion angle, the two contact points and the applied load against time, on three panels sharing the
+    time axis.
 
     Parameters
     ----------
@@ -51,27 +56,39 @@ def plot_motion(sol: Solution, path: str | Path | None = None, fmt: str | None =
         Where to write the figure; default: not written.
     fmt : {"png", "svg", "pdf"}, optional
         Replaces ``path``'s suffix; default: ``path``'s own.
-    ax : two Axes, optional
-        Draw into these (flexion, contact points) instead of a new figure; their figure is returned.
+    ax : three Axes, optional
+        Draw into these (flexion, contact points, load) instead of a new figure; their figure is returned.
 
     Returns
     -------
     Figure
         The figure drawn (written to ``path`` too when it is given).
     """
-    fig, (ax1, ax2) = figure_axes(ax, (2,), (7, 5.5), nrows=2, ncols=1, sharex=True)
-    for ax in (ax1, ax2):
+    fig, (ax1, ax2, ax3) = figure_axes(ax, (3,), (7, 7), nrows=3, ncols=1, sharex=True,
+                                       gridspec_kw={"height_ratios": [2, 2, 1.3]})
+    for ax in (ax1, ax2, ax3):
         style_axes(ax)
     ax1.plot(sol.t, sol["flexion_deg"], label="flexion angle")
     ax1.set_ylabel(column_label("flexion_deg"))
     ax2.plot(sol.t, sol["xc"] * 1e3, color=PALETTE[2], label="xc, on the femur (fixed frame)")
     ax2.plot(sol.t, sol["xc_tibia"] * 1e3, color=PALETTE[5], ls="--", label="xc', on the tibia (tibial frame)")
     ax2.set_ylabel("contact point abscissa (mm)")
-    ax2.set_xlabel(column_label("t"))
-    ax1.legend(loc="best")
-    ax2.legend(loc="best")
-    ax1.set_title(run_title(sol))
+    ax3.plot(sol.t, sol["load"], color=PALETTE[1], label=_load_label(sol))
+    ax3.set_ylabel(column_label("load"))
+    ax3.set_xlabel(column_label("t"))
+    for ax in (ax1, ax2, ax3):
+        ax.legend(loc="best")
+    set_title(ax1, run_title(sol))
     return finish_figure(fig, path, fmt)
+
+
+def _load_label(sol: Solution) -> str:
+    """The load panel's legend: the force's magnitude, its shape and direction (a table's rows are its own)."""
+    from ..loads import load_peak
+
+    peak, direction, shape = load_peak(sol.params)
+    along = "" if sol.params["load.shape"] == "table" else f" along [{direction[0]:g}, {direction[1]:g}]"
+    return f"|F| at the centre of mass: {shape}{along}, peak {peak:g} N"
 
 
 def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *,
@@ -85,7 +102,7 @@ def plot_ligament_forces(sol: Solution, path: str | Path | None = None, fmt: str
         ax.plot(sol.t, sol[f"force_{name}"], ls=styles[k % 4], label=name)
     ax.set_xlabel(column_label("t"))
     ax.set_ylabel("ligament force (N)")
-    ax.set_title(run_title(sol))
+    set_title(ax, run_title(sol))
     ax.legend(title="ligament")
     return finish_figure(fig, path, fmt)
 
@@ -124,7 +141,7 @@ def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: 
                loc="best")
     assert lines is not None
     bottom.set_xlabel(column_label("flexion_deg"))
-    top.set_title(run_title(sol))
+    set_title(top, run_title(sol))
     fig.colorbar(lines, ax=[top, bottom], label=column_label("t"), fraction=0.05, pad=0.02)
     return finish_figure(fig, path, fmt)
 
