@@ -215,8 +215,9 @@ def set_title(ax: Axes, text: str) -> None:
     import textwrap
 
     title = ax.set_title(text)
-    width_pt = ax.get_figure(root=True).get_figwidth() * 72 if hasattr(ax, "get_figure") else 504
-    per_line = max(20, int(width_pt / (0.6 * title.get_fontsize())))  # a character is about 0.6 em wide
+    figure = ax.get_figure(root=True)
+    width_pt = 504.0 if figure is None else float(figure.get_figwidth()) * 72
+    per_line = max(20, int(width_pt / (0.6 * float(title.get_fontsize()))))  # a character is about 0.6 em wide
     # a key, its value and its unit stay on one line (no break in "body mass = 90 kg" but after "mass")
     tied = re.sub(r"(\d) (?=[^\s\d])", "\\1\u00a0", text.replace(" = ", "\u00a0=\u00a0"))
     lines = textwrap.wrap(tied, per_line, break_on_hyphens=False)
