@@ -1135,6 +1135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    _note_compiling()
     try:
         if getattr(args, "out", None) is not None:
             check_out(args.out)
@@ -1159,6 +1160,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         if stop is None:
             raise
         return _fail(*_interruption(stop))
+
+
+def _note_compiling() -> None:
+    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once."""
+    from .codegen import compile_enabled, default_libraries
+
+    if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
+        return
+    said: list[str] = []
+
+    def note(line: str) -> None:
+        if not said:
+            said.append(line)
+            print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
+
+    default_libraries().on_compile = note
 
 
 def _fail(message: str, status: int) -> int:

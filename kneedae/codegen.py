@@ -49,6 +49,7 @@ import shutil
 import signal
 import subprocess
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -111,12 +112,20 @@ class Libraries:
     ----------
     stats : dict
         ``compiled`` and ``loaded``: libraries this object compiled, and found on disk.
+    compile_seconds : float
+        Wall time this object spent compiling (a first run's time is mostly this; later runs load the
+        libraries from the cache).
+    on_compile : callable, optional
+        Called with one line (which library, where it goes) before each compilation: the command line prints
+        it on stderr, so that a first run's compiling is not mistaken for its run time.
     """
 
     def __init__(self, folder: Path | None = None, max_loaded: int = 64):
         self.folder = folder
         self.max_loaded = max_loaded
         self.stats = {"compiled": 0, "loaded": 0}
+        self.compile_seconds = 0.0
+        self.on_compile: Callable[[str], None] | None = None
         self._loaded: OrderedDict[str, dict[str, ca.Function]] = OrderedDict()
         self._warned: set[str] = set()
         self._hung: set[str] = set()  # compilers that did not finish in time: not tried again by this object
@@ -168,7 +177,7 @@ class Libraries:
             folder = self.folder if self.folder is not None else cache_dir()
             path = folder / f"kneedae_{kind}_{digest}.so"
             try:
-                loaded = self._load_or_compile(compiler, source, folder, path, functions, digest)
+                loaded = self._load_or_compile(compiler, source, folder, path, functions, digest, kind)
             except (OSError, RuntimeError, subprocess.SubprocessError) as err:
                 if isinstance(err, CompileTimeout):
                     self._hung.add(shlex.join(compiler))
@@ -244,7 +253,7 @@ class Libraries:
         return loaded
 
     def _load_or_compile(self, compiler: list[str], source: str, folder: Path, path: Path,
-                         functions: Sequence[ca.Function], key: str) -> dict[str, ca.Function]:
+                         functions: Sequence[ca.Function], key: str, kind: str = "") -> dict[str, ca.Function]:
         if path.exists():
             damage = _damage(path, key)  # checked before the loader maps the file: a truncated library crashes it
             if damage is None:
@@ -257,7 +266,14 @@ class Libraries:
             if damage:
                 LOG.warning("kneedae: the cached library %s is damaged (%s); compiling it again", path.name, damage)
             path.unlink(missing_ok=True)
-        _compile(compiler, source, folder, path, key)
+        if self.on_compile is not None:
+            self.on_compile(f"compiling the model's {kind or 'C'} functions into C code, once: later runs load "
+                            f"them from {folder}")
+        start = time.perf_counter()
+        try:
+            _compile(compiler, source, folder, path, key)
+        finally:
+            self.compile_seconds += time.perf_counter() - start
         loaded = _load(path, functions)
         self.stats["compiled"] += 1
         return loaded

@@ -260,3 +260,36 @@ def test_a_compiler_that_hangs_is_abandoned(tmp_path):
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "did not finish within 1 s" in lines[0] and "running uncompiled" in lines[0]
     assert not result["compiled"]
+
+
+@needs_compiler
+def test_a_compilation_is_announced_before_it_runs_and_timed(tmp_path):
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    f = ca.Function("announce_test_f", [x], [3 * x])
+    said: list[str] = []
+    first = codegen.Libraries(tmp_path)
+    first.on_compile = said.append
+    assert float(first.build("announce", [f])["announce_test_f"](2)) == 6
+    assert said == [f"compiling the model's announce functions into C code, once: later runs load them from {tmp_path}"]
+    assert first.stats["compiled"] == 1 and first.compile_seconds > 0
+    again = codegen.Libraries(tmp_path)  # another process: loads the library, compiles nothing, says nothing
+    again.on_compile = said.append
+    assert float(again.build("announce", [f])["announce_test_f"](2)) == 6
+    assert len(said) == 1 and again.compile_seconds == 0 and again.stats["loaded"] == 1
+
+
+@needs_compiler
+def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
+    environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    environ.pop("KNEEDAE_COMPILE", None)
+    command = [sys.executable, "-m", "kneedae", "simulate", "--t-end", "0.002", "--no-plots",
+               "--out", str(tmp_path / "r")]
+    first = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    (line,) = first.stderr.splitlines()
+    assert line.startswith("kneedae: compiling the model's ") and "into C code, once" in line
+    assert str(tmp_path / "cache") in line and "in this run's printed time" in line
+    later = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
+    assert later.returncode == 0 and later.stderr == ""  # loaded from the cache: nothing to say
