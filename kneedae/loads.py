@@ -84,6 +84,7 @@ def read_table(key: str, path: str) -> list[list[float]]:
                              "and optionally moment)")
     order = [header.index(c) for c in TABLE_COLUMNS if c in header]
     rows: list[list[float]] = []
+    numbers: list[int] = []  # each row's line in the file (from 1, as every message counts them)
     for line_number, line in lines[1:]:
         cells = [c.strip() for c in line.split(",")]
         if len(cells) != len(header):
@@ -93,16 +94,21 @@ def read_table(key: str, path: str) -> list[list[float]]:
         except ValueError:
             raise ParameterError(key, path, f"line {line_number}: expected numbers, got {line[:60]!r}") from None
         rows.append([values[j] for j in order])
+        numbers.append(line_number)
         if len(rows) > MAX_TABLE_ROWS:
             raise ParameterError(key, path, f"more than {MAX_TABLE_ROWS} rows")
     try:
         return clean_table(key, rows)
-    except ParameterError as err:  # the file's line, not an index into it
-        raise ParameterError(key, path, f"{err.reason} (row {_row_of(err.key)} of the data)") from None
+    except ParameterError as err:  # the file's line (counted from 1), not an index into its rows
+        row = _row_of(err.key)
+        where = f"line {numbers[row]}: " if row is not None and row < len(numbers) else ""
+        raise ParameterError(key, path, f"{where}{err.reason}") from None
 
 
-def _row_of(key: str) -> str:
-    return key.rsplit("[", 1)[1].rstrip("]") if key.endswith("]") else "?"
+def _row_of(key: str) -> int | None:
+    """The row index of a key ``load.table[3]`` (None for the whole table)."""
+    index = key.rsplit("[", 1)[1].rstrip("]") if key.endswith("]") else ""
+    return int(index) if index.isdigit() else None
 
 
 def write_table(path: str, rows: list[list[float]]) -> None:

@@ -116,6 +116,20 @@ def test_a_bad_table_is_one_line_and_exit_2(tmp_path, capsys, text, reason):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("text, line", [
+    ("t,fx,fy\n\n0,0,0\n0.05,-60,0\n0.04,0,0\n", 5),  # a blank line counts: the file's line, not a data row
+    ("t,fx,fy\n0,0,0\n0.1,0\n", 3),
+    ("t,fx,fy\n-0.01,0,0\n0.05,-60,0\n", 2),
+    ("\nt,fx,fz\n0,0,0\n", 2),
+])
+def test_every_error_of_a_table_file_names_its_line_counted_from_1(tmp_path, text, line):
+    path = tmp_path / "load.csv"
+    path.write_text(text)
+    with pytest.raises(kd.ParameterError) as err:
+        kd.load_parameters(overrides={"load.shape": "table", "load.table": str(path)})
+    assert f": line {line}: " in str(err.value) and "row" not in str(err.value), str(err.value)
+
+
 @pytest.mark.parametrize("value, reason", [
     ([[0, 0, 0], [0.1, 0]], "a row is [t, fx, fy]"),
     ([[0, 0, 0], [0.1, "x", 0]], "expected a number"),
