@@ -963,8 +963,14 @@ def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
     if result.posterior is not None:
         from .plots.uncertainty import plot_posterior_corner, plot_posterior_trace
 
-        figures += [("posterior_corner.png", plot_posterior_corner, result.posterior),
-                    ("posterior_trace.png", plot_posterior_trace, result.posterior)]
+        def corner(posterior: Any, path: Path) -> Any:
+            return plot_posterior_corner(posterior, path, params=result.params)
+
+        def trace(posterior: Any, path: Path) -> Any:
+            return plot_posterior_trace(posterior, path, params=result.params)
+
+        figures += [("posterior_corner.png", corner, result.posterior),
+                    ("posterior_trace.png", trace, result.posterior)]
     files = []
     for name, plot, what in figures:
         files.append(folder / _figure_name(name, fmt))

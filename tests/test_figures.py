@@ -296,3 +296,37 @@ def test_one_colour_per_method_in_every_figure():
         for line in fig.axes[0].lines:
             assert line.get_color() == METHOD_COLOURS[line.get_label().split()[0]]
     assert len(set(METHOD_COLOURS.values())) == len(METHOD_COLOURS)
+
+
+def test_the_sobol_figure_labels_its_indices_and_the_posterior_figures_their_units(paper):
+    from kneedae.fitting.posterior import Posterior
+    from kneedae.plots.uncertainty import plot_posterior_corner, plot_posterior_trace, plot_sobol
+    from kneedae.sweep.sobol import Indices, SobolResult
+
+    half = np.array([0.5, 0.3])
+    indices = Indices(half, 0.1 * half, half, 0.1 * half, 64)
+    result = SobolResult(["friction.mu", "body.mass"], {"peak_contact_force": indices, "min_flexion_deg": indices,
+                                                        "t_peak_contact_force": indices}, np.array([]), {})
+    axes = [a for a in plot_sobol(result).axes if a.get_visible()]
+    assert [a.get_title() for a in axes] == ["peak contact force (N)", "minimum flexion angle (deg)"]
+    assert {a.get_ylabel() for a in axes} == {"Sobol index (share of the variance)"}
+
+    keys = ["ligaments.MC.stiffness", "friction.mu", "body.mass"]
+    chain = np.random.default_rng(0).normal(1.0, 0.1, (40, 8, 3))
+    stats = {k: {"median": 1.0, "ci95": [0.8, 1.2], "r_hat": 1.0, "ess": 500.0} for k in keys}
+    posterior = Posterior(keys, chain, np.zeros((40, 8)), 10, np.ones(3), stats)
+    corner = plot_posterior_corner(posterior)
+    bottom = [a.get_xlabel() for a in corner.axes if a.get_visible() and a.get_xlabel()]
+    left = [a.get_ylabel() for a in corner.axes if a.get_visible() and a.get_ylabel()]
+    assert bottom == ["ligaments.MC.stiffness (N/m^2)", "friction.mu", "body.mass (kg)"]
+    assert left == ["friction.mu", "body.mass (kg)"]
+    blankevoort = plot_posterior_corner(posterior, params=kd.preset("blankevoort"))
+    assert blankevoort.axes[6].get_xlabel() == "ligaments.MC.stiffness (N per unit strain)"
+    trace = plot_posterior_trace(posterior)
+    assert [a.get_ylabel() for a in trace.axes] == ["value (N/m^2)", "value", "value (kg)"]
+    two = plot_posterior_corner(Posterior(keys[:2], chain[..., :2], np.zeros((40, 8)), 10, np.ones(2), stats))
+    canvas = FigureCanvasAgg(two)
+    canvas.draw()
+    box = two._suptitle.get_window_extent(canvas.get_renderer())
+    assert 0 <= box.x0 and box.x1 <= two.bbox.width  # wrapped to the figure's width, not cut at its edges
+    assert_readable(corner)

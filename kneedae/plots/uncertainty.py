@@ -21,6 +21,30 @@ def _title(text: str, base: Parameters | None) -> str:
     return text if base is None else f"{text}\nbase case: {describe_differences(base)}"
 
 
+def _metric_label(metric: str) -> str:
+    """A sweep metric with its unit: ``peak_force_MC`` -> ``peak MC force (N)``."""
+    if metric.startswith("peak_"):
+        return f"peak {column_label(metric[5:])}"
+    if metric == "min_flexion_deg":
+        return "minimum flexion angle (deg)"
+    return column_label(metric)
+
+
+def _key_label(key: str, params: Parameters | None) -> str:
+    """A parameter key with its unit (``ligaments.MC.stiffness (N/m^2)``; its ligament's law's, where it has one)."""
+    from ..parameters import preset
+    from .analysis import _unit_of
+
+    try:
+        unit = _unit_of(key, params if params is not None else preset())
+    except KeyError:  # a ligament of the fit's own, not in the preset: the schema's unit as it stands
+        from ..schema import field_of
+
+        field = field_of(key)
+        unit = field.unit if field is not None and field.unit != "1" else ""
+    return f"{key} ({unit})" if unit else key
+
+
 def plot_sobol(result: SobolResult, path: str | Path | None = None, fmt: str | None = None,
                base: Parameters | None = None) -> Figure:
     """First- (S1) and total-order (ST) indices of the peak values, bars with their 95 % intervals, one
@@ -55,7 +79,8 @@ def plot_sobol(result: SobolResult, path: str | Path | None = None, fmt: str | N
         ax.set_xticks(x, result.keys, rotation=25, ha="right", fontsize=8)
         ax.set_ylim(min(-0.05, float(np.nanmin(ind.S1 - ind.S1_conf, initial=0.0))), 1.05)
         ax.axhline(0.0, color="k", lw=0.6)
-        ax.set_title(column_label(metric), fontsize=9)
+        ax.set_title(_metric_label(metric), fontsize=9)
+        ax.set_ylabel("Sobol index (share of the variance)", fontsize=8)
         style_axes(ax)
     for ax in axes[len(metrics):]:
         ax.set_visible(False)
@@ -103,15 +128,18 @@ def plot_sobol_time(result: SobolResult, path: str | Path | None = None, fmt: st
     return finish_figure(fig, path, fmt)
 
 
-def plot_posterior_corner(posterior: Posterior, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_posterior_corner(posterior: Posterior, path: str | Path | None = None, fmt: str | None = None,
+                          params: Parameters | None = None) -> Figure:
     """The corner figure of a posterior: each parameter's histogram on the diagonal (the median and the
-    equal-tailed 95 % interval marked), each pair's samples below it.
+    equal-tailed 95 % interval marked), each pair's samples below it; each axis names its key and unit.
 
     Parameters
     ----------
     posterior : Posterior
     path, fmt
         As :func:`plot_sobol`.
+    params : Parameters, optional
+        The fit's parameters: a ligament's stiffness has its law's unit (default: the preset's laws).
 
     Returns
     -------
@@ -137,28 +165,33 @@ def plot_posterior_corner(posterior: Posterior, path: str | Path | None = None, 
             else:
                 ax.plot(x[:, j], x[:, i], ",", color=PALETTE[2], alpha=0.3, rasterized=True)
             if i == k - 1:
-                ax.set_xlabel(posterior.keys[j], fontsize=8)
+                ax.set_xlabel(_key_label(posterior.keys[j], params), fontsize=8)
             else:
                 ax.set_xticklabels([])
             if j == 0 and i > 0:
-                ax.set_ylabel(posterior.keys[i], fontsize=8)
+                ax.set_ylabel(_key_label(posterior.keys[i], params), fontsize=8)
             elif j > 0:
                 ax.set_yticklabels([])
             ax.tick_params(labelsize=7)
-    fig.suptitle(f"Posterior: {x.shape[0]} samples of {posterior.walkers} walkers after {posterior.burn} burn-in "
-                 "steps (median solid, 95 % interval dashed)", fontsize=9)
+    from .analysis import _wrapped
+
+    fig.suptitle(_wrapped(f"Posterior: {x.shape[0]} samples of {posterior.walkers} walkers after {posterior.burn} "
+                          "burn-in steps (median solid, 95 % interval dashed)", fig, 9), fontsize=9)
     return finish_figure(fig, path, fmt)
 
 
-def plot_posterior_trace(posterior: Posterior, path: str | Path | None = None, fmt: str | None = None) -> Figure:
+def plot_posterior_trace(posterior: Posterior, path: str | Path | None = None, fmt: str | None = None,
+                         params: Parameters | None = None) -> Figure:
     """Every walker's value of each parameter against the step, the burn-in shaded, split R-hat and ESS in
-    the panel titles.
+    the panel titles, the unit on each panel's axis.
 
     Parameters
     ----------
     posterior : Posterior
     path, fmt
         As :func:`plot_sobol`.
+    params : Parameters, optional
+        As :func:`plot_posterior_corner`.
 
     Returns
     -------
@@ -174,6 +207,8 @@ def plot_posterior_trace(posterior: Posterior, path: str | Path | None = None, f
         ax.axvspan(0, posterior.burn, color="0.85", lw=0)
         stats = posterior.stats[posterior.keys[i]]
         ax.set_title(f"{posterior.keys[i]}: split R-hat {stats['r_hat']:.4f}, ESS {stats['ess']:.0f}", fontsize=9)
+        unit = _key_label(posterior.keys[i], params)[len(posterior.keys[i]):].strip(" ()")
+        ax.set_ylabel(f"value ({unit})" if unit else "value", fontsize=8)
         style_axes(ax)
     axes[-1].set_xlabel("step (burn-in shaded)")
     return finish_figure(fig, path, fmt)
