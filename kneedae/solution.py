@@ -447,6 +447,38 @@ class Solution:
         return xr.Dataset({k: ("t", v) for k, v in columns.items()}, coords={"t": t},
                           attrs={"method": self.method, "status": self.status.value})
 
+    #: The standard figures :meth:`plot` draws, by name: those ``kneedae simulate`` writes.
+    FIGURES = ("motion", "ligament_forces", "contact_vs_flexion")
+
+    def plot(self, figure: str = "motion", path: str | Path | None = None, fmt: str | None = None, *,
+             ax: Any = None) -> Any:
+        """One of the standard figures of the run, as ``kneedae simulate`` writes it (needs matplotlib).
+
+        Parameters
+        ----------
+        figure : {"motion", "ligament_forces", "contact_vs_flexion"}, default "motion"
+            ``motion``: flexion, contact points and the applied load against time; ``ligament_forces``: each
+            ligament's force against time; ``contact_vs_flexion``: contact and friction force against flexion.
+        path : str or Path, optional
+            Where to write the figure; default: not written.
+        fmt : {"png", "svg", "pdf"}, optional
+            Replaces ``path``'s suffix.
+        ax : Axes, optional
+            Draw into these (as many as the figure has panels: 3, 1, 2) instead of a new figure.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure drawn (written to ``path`` too when it is given).
+        """
+        from . import plots
+        from .errors import OptionError
+
+        if figure not in self.FIGURES:
+            raise OptionError(f"figure {figure!r}: unknown; choose one of {', '.join(self.FIGURES)}")
+        draw = getattr(plots, f"plot_{figure}")
+        return draw(self, path, fmt, ax=ax)
+
     def energy_balance(self) -> np.ndarray:
         """Kinetic + strain + potential energy minus the work of load, friction and damping, from t = 0 (J).
 

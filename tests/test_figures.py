@@ -330,3 +330,16 @@ def test_the_sobol_figure_labels_its_indices_and_the_posterior_figures_their_uni
     box = two._suptitle.get_window_extent(canvas.get_renderer())
     assert 0 <= box.x0 and box.x1 <= two.bbox.width  # wrapped to the figure's width, not cut at its edges
     assert_readable(corner)
+
+
+def test_a_solution_draws_its_standard_figures(default_run, tmp_path):
+    fig = default_run.plot()
+    assert [ax.get_ylabel() for ax in fig.axes] == ["flexion angle (deg)", "contact point abscissa (mm)",
+                                                    "external load (N)"]
+    assert default_run.plot("ligament_forces", tmp_path / "forces.png", "svg").axes[0].get_ylabel() == \
+        "ligament force (N)"
+    assert (tmp_path / "forces.svg").read_text().lstrip().startswith("<?xml")
+    mine = Figure()
+    assert default_run.plot("contact_vs_flexion", ax=mine.subplots(2, 1)) is mine
+    with pytest.raises(kd.OptionError, match="figure 'motions': unknown; choose one of motion, ligament_forces"):
+        default_run.plot("motions")
