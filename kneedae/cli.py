@@ -423,6 +423,9 @@ def _fit_parser(sub: Any) -> None:
                      help="another experiment fitted together with TARGETS.csv (repeatable): its targets and its own "
                           "parameter file (merged onto the preset, then --set; default --config's); the free "
                           "parameters are shared")
+    fit.add_argument("--column", action="append", default=[], type=_column_name, metavar="NAME=COLUMN",
+                     help="a column of the targets files named otherwise, and what it is (repeatable), e.g. "
+                          "--column time=t --column Fx=force_MC; its std_ and weight_ columns follow")
     fit.add_argument("--t-range", type=_time_range, metavar="T0,T1",
                      help="fit only the samples with T0 <= t <= T1 (s), of every experiment")
     fit.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
@@ -521,6 +524,13 @@ def _column_level(text: str) -> tuple[str, float]:
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected COLUMN=VALUE, got {text!r}")
     return name.strip(), _positive_float(value)
+
+
+def _column_name(text: str) -> tuple[str, str]:
+    name, sep, column = text.partition("=")
+    if not sep or not name.strip() or not column.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=COLUMN (the file's name, then kneedae's), got {text!r}")
+    return name.strip(), column.strip()
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -875,7 +885,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
                                                        "prior": args.prior, "prior_sd": args.prior_sd},
-                         rtol=args.rtol, atol=args.atol)
+                         rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
             stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]

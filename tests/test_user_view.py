@@ -336,3 +336,49 @@ def test_kd_animate_writes_the_animation_of_a_saved_run(sol, tmp_path):
     sol.save(tmp_path / "run")
     path = kd.animate(tmp_path / "run", tmp_path / "run.gif", fps=5, speed=0.05)
     assert path == tmp_path / "run.gif" and path.read_bytes()[:6] == b"GIF89a"
+
+
+# --- a targets file whose columns are named otherwise ---------------------------------------------
+
+
+def _renamed_copy(tmp_path):
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv").read_text().splitlines()
+    head = text[0].split(",")
+    head = ["time", "Fx", *head[2:], "std_Fx"]
+    rows = [f"{line},1.0" for line in text[1:]]
+    path = tmp_path / "lab.csv"
+    path.write_text("\n".join([",".join(head), *rows]) + "\n")
+    return path
+
+
+def test_a_targets_file_is_read_with_its_own_column_names(tmp_path):
+    from pathlib import Path
+
+    from kneedae.errors import TargetError
+
+    path = _renamed_copy(tmp_path)
+    mine = kd.read_targets(path, {"time": "t", "Fx": "force_MC"})
+    theirs = kd.read_targets(Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv")
+    assert mine.columns == theirs.columns == ["force_MC", "force_LC", "force_AC", "force_PC"]
+    np.testing.assert_array_equal(mine.t, theirs.t)
+    np.testing.assert_array_equal(mine.values, theirs.values)
+    assert np.all(mine.std[:, 0] == 1.0) and np.all(np.isnan(mine.std[:, 1:]))  # std_Fx followed Fx
+    with pytest.raises(TargetError, match="no column 'Fy' to read as 'force_LC'"):
+        kd.read_targets(path, {"time": "t", "Fy": "force_LC"})
+    with pytest.raises(TargetError, match="no column 't'"):
+        kd.read_targets(path)
+
+
+def test_fit_and_the_command_line_take_the_column_names(tmp_path, capsys):
+    path = _renamed_copy(tmp_path)
+    options = {"free": ["ligaments.MC.stiffness"], "t_range": (0, 0.03), "what_would_help": False}
+    named = kd.fit(str(path), column_names={"time": "t", "Fx": "force_MC"}, **options)
+    plain = kd.fit(kd.read_targets(path, {"time": "t", "Fx": "force_MC"}), **options)
+    assert named.values == plain.values and named.status == "converged"
+    code = cli.main(["fit", str(path), "--column", "time=t", "--column", "Fx=force_MC", "--free",
+                     "ligaments.MC.stiffness", "--t-range", "0,0.03", "--no-plots", "--out", str(tmp_path / "f")])
+    assert code == 0 and "ligaments.MC.stiffness" in capsys.readouterr().out
+    assert cli.main(["fit", str(path), "--free", "ligaments.MC.stiffness", "--out", str(tmp_path / "g")]) == 2
+    assert "no column 't'" in capsys.readouterr().err

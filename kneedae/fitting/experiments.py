@@ -71,7 +71,7 @@ def case_parameters(params: Parameters | str | Path | None, overrides: Any) -> P
 
 def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
             t_range: Sequence[float] | None, noise_std: Mapping[str, float] | None,
-            tolerances: tuple[float, float] | None = None) -> Prepared:
+            tolerances: tuple[float, float] | None = None, column_names: Mapping[str, str] | None = None) -> Prepared:
     """Check an experiment's samples against its model and run it once at the start values (with
     ``tolerances`` (rtol, atol): error-controlled, its step sequence frozen as the grid, :func:`frozen_grid`).
 
@@ -85,7 +85,7 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
     """
     model = get_model(params)
     model.initial_pose(params)
-    targets = checked_targets(experiment.targets, model, params["simulation.t_end"])
+    targets = checked_targets(experiment.targets, model, params["simulation.t_end"], column_names)
     if t_range is not None:
         targets = targets.window(t_range)
     if noise_std:  # the levels of the columns this experiment has

@@ -131,6 +131,7 @@ def fit(
     sampling: Mapping[str, Any] | None = None,
     rtol: float | None = None,
     atol: float | None = None,
+    column_names: Mapping[str, str] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -205,6 +206,10 @@ def fit(
         frozen steps are checked at the fitted values and, where one fails the tolerance, frozen again
         there and the fit solved once more (``settings["step_control"]``, fit.json's ``step_control``).
         Trust-region optimizer only. Default: fixed steps of ``simulation.dt``.
+    column_names : mapping of str to str, optional
+        The targets' own column names and what they are, for files (or mappings) whose columns are named
+        otherwise, of every experiment: ``{"time": "t", "Fx": "force_MC"}`` (``std_`` and ``weight_``
+        columns follow; :func:`~kneedae.fitting.read_targets`).
 
     Returns
     -------
@@ -225,7 +230,7 @@ def fit(
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
     tolerances = _tolerances(method, optimizer, rtol, atol)
     setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments,
-                   tolerances)
+                   tolerances, column_names)
     if sample:  # posterior sampling: its options checked before the fit runs
         from . import posterior
 
@@ -300,7 +305,8 @@ def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[floa
 
 
 def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds, t_range, noise_std,
-           experiments: Sequence[Experiment], tolerances: tuple[float, float] | None = None) -> _Setup:
+           experiments: Sequence[Experiment], tolerances: tuple[float, float] | None = None,
+           column_names: Mapping[str, str] | None = None) -> _Setup:
     solver = make_solver(method)
     if not isinstance(solver, SteppingSolver):
         raise OptionError(no_differentiable_march(solver.name))
@@ -309,7 +315,7 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
     first = case_parameters(params, overrides)
     cases = [first] + [case_parameters(e.params, overrides) if e.params is not None else first for e in experiments]
     all_experiments = [Experiment(targets, params)] + list(experiments)
-    prepared = [prepare(e, p, i, method, t_range, noise_std, tolerances)
+    prepared = [prepare(e, p, i, method, t_range, noise_std, tolerances, column_names)
                 for i, (e, p) in enumerate(zip(all_experiments, cases))]
     columns = {c for e in prepared for c in e.targets.columns}
     for c, level in (noise_std or {}).items():

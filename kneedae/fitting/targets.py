@@ -234,7 +234,7 @@ def _positive_where(a: np.ndarray, present: np.ndarray, name: str, source: str) 
     return np.where(present, a, np.nan)
 
 
-def read_targets(path: str | Path) -> Targets:
+def read_targets(path: str | Path, column_names: Mapping[str, str] | None = None) -> Targets:
     """Read a targets CSV: a header with ``t`` and output columns, then one row per sample.
 
     The file is UTF-8 text (a byte-order mark, as spreadsheet programs write it, is skipped), comma
@@ -247,6 +247,9 @@ def read_targets(path: str | Path) -> Targets:
     ----------
     path : str or Path
         The CSV file.
+    column_names : mapping of str to str, optional
+        The file's own column names and what they are (``{"time": "t", "Fx": "force_MC"}``), for a file
+        whose header names them otherwise; ``std_<name>`` and ``weight_<name>`` follow their column.
 
     Returns
     -------
@@ -272,12 +275,29 @@ def read_targets(path: str | Path) -> Targets:
         raise TargetError(f"{path}: empty targets file")
     if "" in header:
         raise TargetError(f"{path}: line {header_line}: column {header.index('') + 1} of the header has no name")
+    header = renamed(header, column_names or {}, str(path))
     if len(set(header)) != len(header):
         dup = next(h for h in header if header.count(h) > 1)
         raise TargetError(f"{path}: column {show(dup)} appears twice")
     if "t" not in header:
         raise TargetError(f"{path}: no column 't' (the sample times) in the header {show(','.join(header), 200)}")
     return Targets.from_columns(_samples(path, lines, header), source=str(path))
+
+
+def renamed(names: Sequence[str], column_names: Mapping[str, str], source: str) -> list[str]:
+    """``names`` (a header, or a mapping's keys) with those of ``column_names`` replaced by what they stand for
+    (their ``std_`` and ``weight_`` columns too); a name ``column_names`` gives that is not there is a
+    :class:`TargetError`."""
+    missing = [old for old in column_names if old not in names]
+    if missing:
+        raise TargetError(f"{source}: no column {show(missing[0])} to read as {show(column_names[missing[0]])} "
+                          f"(its columns: {show(', '.join(names), 200)})")
+    full = dict(column_names)
+    for old, new in column_names.items():
+        for prefix in _PREFIXES:
+            if prefix + old in names and prefix + old not in full:
+                full[prefix + old] = prefix + new
+    return [full.get(name, name) for name in names]
 
 
 def _lines(path: Path, text: str) -> Iterator[tuple[int, list[str]]]:
@@ -335,12 +355,17 @@ def _cell(path: Path, line: int, column: str, cell: str) -> float:
     return value
 
 
-def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t_end: float) -> Targets:
-    """``targets`` (a Targets, a CSV path or a mapping of columns) checked against ``model`` and the horizon."""
+def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t_end: float,
+                    column_names: Mapping[str, str] | None = None) -> Targets:
+    """``targets`` (a Targets, a CSV path or a mapping of columns, its columns named as ``column_names`` says)
+    checked against ``model`` and the horizon."""
     if isinstance(targets, (str, Path)):
-        targets = read_targets(targets)
+        targets = read_targets(targets, column_names)
     elif not isinstance(targets, Targets):
-        targets = Targets.from_columns(targets)
+        keys = renamed(list(targets), column_names or {}, "targets")
+        if len(set(keys)) != len(keys):
+            raise TargetError(f"targets: column {show(next(k for k in keys if keys.count(k) > 1))} appears twice")
+        targets = Targets.from_columns(dict(zip(keys, targets.values())))
     allowed = list(BASE_COLUMNS) + [f"length_{m}" for m in model.ligaments] + [f"force_{m}" for m in model.ligaments]
     allowed += [f"strain_{m}" for m in model.ligaments]
     allowed += list(CONTACT_COLUMNS) if model.structure.compliant else []
