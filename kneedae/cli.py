@@ -44,7 +44,12 @@ from .text import count
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, with a usage error reported in one line."""
+    """argparse, with a usage error reported in one line, and no abbreviated options (``--rtol`` is not taken
+    for ``--rtols``: an option is spelt out, or it is an error)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         self.exit(2, f"kneedae: error: {message} (see {self.prog} --help)\n")
@@ -393,7 +398,9 @@ def _compare_parser(sub: Any) -> None:
                       help="step sizes of the one-step methods, each a whole multiple of the finest "
                            "(default 4e-4,2e-4,1e-4,5e-5)")
     cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
-                      help="IDAS relative tolerances, atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10)")
+                      help="relative tolerances of every error-controlled row, IDAS's and the one-step "
+                           "methods', atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10 for IDAS, 1e-3,1e-4,1e-5,1e-6 "
+                           "for the one-step methods)")
     _out_option(cmp_)
     _format_option(cmp_)
 
@@ -429,6 +436,9 @@ def _fit_parser(sub: Any) -> None:
                      help="another experiment fitted together with TARGETS.csv (repeatable): its targets and its own "
                           "parameter file (merged onto the preset, then --set; default --config's); the free "
                           "parameters are shared")
+    fit.add_argument("--column", action="append", default=[], type=_column_name, metavar="NAME=COLUMN",
+                     help="a column of the targets files named otherwise, and what it is (repeatable), e.g. "
+                          "--column time=t --column Fx=force_MC; its std_ and weight_ columns follow")
     fit.add_argument("--t-range", type=_time_range, metavar="T0,T1",
                      help="fit only the samples with T0 <= t <= T1 (s), of every experiment")
     fit.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
@@ -529,6 +539,13 @@ def _column_level(text: str) -> tuple[str, float]:
     return name.strip(), _positive_float(value)
 
 
+def _column_name(text: str) -> tuple[str, str]:
+    name, sep, column = text.partition("=")
+    if not sep or not name.strip() or not column.strip():
+        raise argparse.ArgumentTypeError(f"expected NAME=COLUMN (the file's name, then kneedae's), got {text!r}")
+    return name.strip(), column.strip()
+
+
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
     key, sep, value = text.partition("=")
     parts = value.split(",")
@@ -549,7 +566,7 @@ def _sweep_parser(sub: Any) -> None:
                        help="local worker processes (default: the machine's cores; 1 runs in this process)")
     sweep.add_argument("--scheduler", metavar="ADDRESS",
                        help="send the chunks to a running dask.distributed scheduler, e.g. tcp://host:8786 "
-                            "(needs pip install 'kneedae[dask]')")
+                            "(needs the dask extra: pip install '.[dask]' in a copy of kneedae)")
     sweep.add_argument("--resume", action="store_true",
                        help="finish the sweep in --out: skip its saved chunks (the spec must be the same)")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -820,8 +837,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from .plots import plot_work_precision
 
     params, _ = _load(args)
-    steps, rtols = args.steps or DEFAULT_STEPS, args.rtols or DEFAULT_RTOLS
-    check_settings(steps, rtols)
+    steps, rtols = args.steps or DEFAULT_STEPS, args.rtols  # no --rtols: each family's default tolerances
+    check_settings(steps, rtols or DEFAULT_RTOLS)
     variants = variants_of(args.methods) if args.methods else DEFAULT_VARIANTS
     out = _out_dir(args.out)
     figure = _figure_name(COMPARE_FILES[1], args.fmt)
@@ -881,7 +898,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
                                                        "prior": args.prior, "prior_sd": args.prior_sd},
-                         rtol=args.rtol, atol=args.atol)
+                         rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
             stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]
@@ -969,8 +986,14 @@ def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:
     if result.posterior is not None:
         from .plots.uncertainty import plot_posterior_corner, plot_posterior_trace
 
-        figures += [("posterior_corner.png", plot_posterior_corner, result.posterior),
-                    ("posterior_trace.png", plot_posterior_trace, result.posterior)]
+        def corner(posterior: Any, path: Path) -> Any:
+            return plot_posterior_corner(posterior, path, params=result.params)
+
+        def trace(posterior: Any, path: Path) -> Any:
+            return plot_posterior_trace(posterior, path, params=result.params)
+
+        figures += [("posterior_corner.png", corner, result.posterior),
+                    ("posterior_trace.png", trace, result.posterior)]
     files = []
     for name, plot, what in figures:
         files.append(folder / _figure_name(name, fmt))
@@ -1141,6 +1164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    _note_compiling()
     try:
         if getattr(args, "out", None) is not None:
             check_out(args.out)
@@ -1165,6 +1189,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         if stop is None:
             raise
         return _fail(*_interruption(stop))
+
+
+def _note_compiling() -> None:
+    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once."""
+    from .codegen import compile_enabled, default_libraries
+
+    if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
+        return
+    said: list[str] = []
+
+    def note(line: str) -> None:
+        if not said:
+            said.append(line)
+            print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
+
+    default_libraries().on_compile = note
 
 
 def _fail(message: str, status: int) -> int:

@@ -428,11 +428,12 @@ class Solution:
     def to_pandas(self, extra: tuple[str, ...] | list[str] | None = None) -> Any:
         """The run as a :class:`pandas.DataFrame` indexed by ``t`` (s): the trajectory's columns, then the
         velocities and energies (``extra``; default: those it has, see :meth:`columns`). Needs pandas (``pip install
-        'kneedae[pandas]'``)."""
+        '.[pandas]'`` in a copy of kneedae, or ``pip install pandas``)."""
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("Solution.to_pandas needs pandas: pip install 'kneedae[pandas]'") from None
+            raise ImportError("Solution.to_pandas needs pandas: pip install '.[pandas]' in a copy of kneedae "
+                              "(or pip install pandas)") from None
         frame = pd.DataFrame(self.columns(extra)).set_index("t")
         frame.attrs.update({"method": self.method, "status": self.status.value})
         return frame
@@ -447,6 +448,38 @@ class Solution:
         t = columns.pop("t")
         return xr.Dataset({k: ("t", v) for k, v in columns.items()}, coords={"t": t},
                           attrs={"method": self.method, "status": self.status.value})
+
+    #: The standard figures :meth:`plot` draws, by name: those ``kneedae simulate`` writes.
+    FIGURES = ("motion", "ligament_forces", "contact_vs_flexion")
+
+    def plot(self, figure: str = "motion", path: str | Path | None = None, fmt: str | None = None, *,
+             ax: Any = None) -> Any:
+        """One of the standard figures of the run, as ``kneedae simulate`` writes it (needs matplotlib).
+
+        Parameters
+        ----------
+        figure : {"motion", "ligament_forces", "contact_vs_flexion"}, default "motion"
+            ``motion``: flexion, contact points and the applied load against time; ``ligament_forces``: each
+            ligament's force against time; ``contact_vs_flexion``: contact and friction force against flexion.
+        path : str or Path, optional
+            Where to write the figure; default: not written.
+        fmt : {"png", "svg", "pdf"}, optional
+            Replaces ``path``'s suffix.
+        ax : Axes, optional
+            Draw into these (as many as the figure has panels: 3, 1, 2) instead of a new figure.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure drawn (written to ``path`` too when it is given).
+        """
+        from . import plots
+        from .errors import OptionError
+
+        if figure not in self.FIGURES:
+            raise OptionError(f"figure {figure!r}: unknown; choose one of {', '.join(self.FIGURES)}")
+        draw = getattr(plots, f"plot_{figure}")
+        return draw(self, path, fmt, ax=ax)
 
     def energy_balance(self) -> np.ndarray:
         """Kinetic + strain + potential energy minus the work of load, friction and damping, from t = 0 (J).

@@ -433,6 +433,33 @@ def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
     _run_document(doc, tmp_path, slow=True)
 
 
+#: Phrases that narrate the project's history, which a reader of the documents cannot place.
+HISTORY = re.compile(r"\b(the issue|issue's|today's|new in this version|before this version|than before|as before|"
+                     r"used to|no longer (gets|carries)|is gone)\b", re.I)
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_the_documents_speak_of_the_project_not_its_history(doc):
+    text = (ROOT / doc).read_text()
+    found = [(text.count("\n", 0, m.start()) + 1, m.group(0)) for m in HISTORY.finditer(text)]
+    assert not found, f"{doc}: {found}"
+
+
+def test_the_readme_installs_every_users_extra_and_every_page_installs_from_the_checkout():
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    readme = (ROOT / "README.md").read_text()
+    for extra in set(extras) - {"test", "bench"}:  # the developers' extras are in docs/development.md
+        assert f"pip install '.[{extra}]'" in readme, extra
+    for doc in DOCS:
+        assert "'kneedae[" not in (ROOT / doc).read_text(), doc  # kneedae is installed from a copy of it
+
+
+def test_the_command_line_page_names_every_command_in_its_first_sentence():
+    first = (ROOT / "docs" / "command-line.md").read_text().split("; the")[0]
+    named = re.findall(r"`(\w[\w-]*)`", first)
+    assert sorted(named) == sorted(cli.COMMANDS), named
+
+
 def test_the_site_names_every_command_parameter_key_and_public_name():
     """The site's generated pages (command line, catalogue, API) name everything; CI checks the built site the
     same way (docs/_ext/check_site.py after sphinx-build -W)."""
@@ -446,6 +473,12 @@ def test_the_site_names_every_command_parameter_key_and_public_name():
     assert sorted(pages) == sorted(GENERATED_PAGES)  # the pages the documents may link to
     assert not any(check_site.missing("\n".join(pages.values())).values())
     assert all(check_site.missing("just some words").values())  # the check can fail
+    assert check_site.dashed_options("run \u2013config x.toml \u2014set a=1, --out d, a \u2013 b") == [
+        "\u2013config", "\u2014set"]
+    # the generated pages write every option as code, which the site does not retype
+    for name, page in pages.items():
+        prose = re.sub(r"```.*?```|`[^`]*`", "", page, flags=re.S)
+        assert not kneedae_reference.OPTION.search(prose), (name, kneedae_reference.OPTION.search(prose))
     for name in cli.COMMANDS:
         assert f"## kneedae {name}" in pages["cli.md"]
     for key in kd.params():
