@@ -40,7 +40,8 @@ from .solvers import IdasSolver, NewmarkSolver, Solver
 #: analyses), each the Python entry point of a command (``kneedae fit``: :func:`fit`, ``kneedae compare``:
 #: :func:`compare_methods`, ``kneedae sweep``: :func:`run_sweep`, ``kneedae design``: :func:`design_load`,
 #: ``kneedae study``: :func:`run_study` and :func:`write_report`, ``kneedae show``: :func:`plot_geometry`,
-#: ``kneedae animate``: :func:`animate`, ``kneedae params``: :func:`params`) or what it returns or reads.
+#: ``kneedae animate``: :func:`animate`, ``kneedae params``: :func:`params`, ``kneedae test``: :func:`drawer_test`,
+#: :func:`passive_flexion` and :func:`calibrate_laxity`) or what it returns or reads.
 LAZY = {
     "fit": ("fitting", "fit"), "FitResult": ("fitting", "FitResult"), "Experiment": ("fitting", "Experiment"),
     "Targets": ("fitting", "Targets"), "read_targets": ("fitting", "read_targets"),
@@ -52,6 +53,9 @@ LAZY = {
     "run_study": ("paper", "run_study"), "write_report": ("paper", "write_report"),
     "plot_geometry": ("plots", "plot_geometry"), "save_plots": ("plots", "save_plots"),
     "animate": ("plots.animation", "animate"),
+    "drawer_test": ("clinical", "drawer_test"), "passive_flexion": ("clinical", "passive_flexion"),
+    "calibrate_laxity": ("clinical.calibrate", "calibrate"), "DrawerResult": ("clinical", "DrawerResult"),
+    "PassiveResult": ("clinical", "PassiveResult"), "Calibration": ("clinical", "Calibration"),
 }
 
 __all__ = [

@@ -304,7 +304,7 @@ def test_an_empty_or_dangling_out_is_refused_before_any_work(tmp_path, monkeypat
 #: Each command's Python entry point in ``kneedae``.
 ENTRY_POINTS = {"simulate": "simulate", "compare": "compare_methods", "study": "run_study", "fit": "fit",
                 "show": "plot_geometry", "animate": "animate", "params": "params", "design": "design_load",
-                "sweep": "run_sweep"}
+                "sweep": "run_sweep", "test": "drawer_test"}
 
 
 def test_every_command_has_its_python_entry_point_in_the_api_and_on_its_reference_page():
@@ -316,10 +316,12 @@ def test_every_command_has_its_python_entry_point_in_the_api_and_on_its_referenc
 
     assert set(ENTRY_POINTS) == set(cli.COMMANDS)
     page = kneedae_reference.api_page()
-    for name in [*ENTRY_POINTS.values(), "write_report", "save_plots", "load_spec"]:
+    for name in [*ENTRY_POINTS.values(), "write_report", "save_plots", "load_spec", "passive_flexion",
+                 "calibrate_laxity"]:
         assert name in kd.__all__ and callable(getattr(kd, name)), name
         assert f".. autofunction:: {name}\n" in page, name
-    for name in ("FitResult", "Experiment", "Comparison", "SweepResult", "SweepSpec", "DesignSpec", "ParameterInfo"):
+    for name in ("FitResult", "Experiment", "Comparison", "SweepResult", "SweepSpec", "DesignSpec", "ParameterInfo",
+                 "DrawerResult", "PassiveResult", "Calibration"):
         assert name in kd.__all__ and isinstance(getattr(kd, name), type), name
         assert f".. autoclass:: {name}\n" in page, name
     assert set(kd.__all__) <= set(dir(kd))
