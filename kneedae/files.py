@@ -25,9 +25,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["InputError", "check_input", "make_private_folder", "read_bounded", "read_text", "remove_stale",
-           "replacing", "replacing_path", "running",
-           "write_atomic"]
+__all__ = ["InputError", "check_input", "make_private_folder", "read_bounded", "read_limited", "read_text",
+           "remove_stale", "replacing", "replacing_path", "running", "write_atomic"]
 
 #: A temporary file of :func:`replacing` (group 1: the writer's process id).
 TEMPORARY = re.compile(r"\..+\.(\d+)\.[^.]+\.tmp")
@@ -211,18 +210,38 @@ def read_bounded(path: str | Path, limit: int, what: str) -> bytes:
         not a regular file; give a file``, ``larger than 1 MiB, the limit of a parameter file``.
     """
     try:
-        check_input(path)
-        with open(path, "rb") as handle:
-            data = handle.read(limit + 1)
-    except InputError:
+        return read_limited(path, limit)
+    except InputError as err:
+        if err.args and err.args[0] == _OVER_LIMIT:
+            size = f"{limit // 2**20} MiB" if limit >= 2**20 else f"{limit:,} bytes"
+            raise InputError(f"larger than {size}, the limit of a {what}") from None
         raise
     except OSError as err:
         raise InputError(f"cannot read ({err.strerror or err})") from None
     except ValueError as err:  # a NUL byte in the path
         raise InputError(f"cannot read ({err})") from None
+
+
+_OVER_LIMIT = "larger than its limit"
+
+
+def read_limited(path: str | Path, limit: int) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes, reading at most ``limit + 1`` (so ``/dev/zero`` is
+    refused, not read): what :func:`read_bounded` reads, with the open's own errors, for the files kneedae
+    writes and reads back (a sweep's chunks and records), whose callers tell a missing file from others.
+
+    Raises
+    ------
+    OSError
+        The open or the read failed (``FileNotFoundError`` for a missing file).
+    InputError
+        Not a regular file (:func:`check_input`), or more than ``limit`` bytes (``larger than its limit``).
+    """
+    check_input(path)
+    with open(path, "rb") as handle:
+        data = handle.read(limit + 1)
     if len(data) > limit:
-        size = f"{limit // 2**20} MiB" if limit >= 2**20 else f"{limit:,} bytes"
-        raise InputError(f"larger than {size}, the limit of a {what}")
+        raise InputError(_OVER_LIMIT)
     return data
 
 

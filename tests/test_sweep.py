@@ -808,3 +808,22 @@ def test_sweep_json_records_the_versions_and_the_base_digest(tmp_path):
     state = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert state["versions"] == versions()
     assert state["parameters_digest"] == parameters_digest(kd.preset().updated({"simulation.t_end": 0.05}).data)
+
+
+def test_the_store_reads_its_own_files_through_the_one_bounded_reader(tmp_path):
+    """A sweep's chunks and records are read as every input is: a FIFO planted in their place is refused before
+    the open (which would block), a file over the bound is refused after limit + 1 bytes, a missing one is the
+    open's FileNotFoundError."""
+    from kneedae import files
+
+    fifo = tmp_path / "chunk_0.sha256"
+    os.mkfifo(fifo)
+    with pytest.raises(files.InputError, match="FIFO"):
+        files.read_limited(fifo, 4096)
+    big = tmp_path / "state.json"
+    big.write_bytes(b"x" * 4097)
+    with pytest.raises(files.InputError, match="larger than its limit"):
+        files.read_limited(big, 4096)
+    with pytest.raises(FileNotFoundError):
+        files.read_limited(tmp_path / "missing", 4096)
+    assert not hasattr(sw.store, "read_bounded")

@@ -20,12 +20,11 @@ import numpy as np
 
 from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
-from ..files import InputError, check_input
+from ..files import InputError, check_input, read_limited
 from ..parameters import Parameters, apply_overrides, preset, tomllib
 from ..schema import did_you_mean, field_of, known_keys, step_problem
 from ..values import read_float
 from .sampling import Bad, Distribution, draw, parse_distribution
-from .store import read_bounded
 
 SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample", "sobol")
 #: How ``[sample]`` draws its cases: independent draws, or Saltelli's design for Sobol indices.
@@ -229,7 +228,7 @@ def load_spec(path: str | Path) -> SweepSpec:
     except ValueError as err:  # a NUL byte in the path
         raise SpecError("sweep spec", "file", str(path), f"cannot read ({err})") from None
     try:  # bounded, so that a huge file or a device (/dev/zero) is refused rather than read
-        raw = read_bounded(path, MAX_SPEC_BYTES)
+        raw = read_limited(path, MAX_SPEC_BYTES)
     except OSError as err:
         raise SpecError("sweep spec", "file", str(path), f"cannot read ({err.strerror})") from None
     except ValueError:

@@ -179,33 +179,6 @@ def describe(err: OSError) -> str:
     return f"{err.filename}: {err.strerror or type(err).__name__}"
 
 
-def read_bounded(path: Path, limit: int) -> bytes:
-    """The bytes of ``path``, reading at most ``limit + 1`` of them (so ``/dev/zero`` is refused, not read).
-
-    Parameters
-    ----------
-    path : Path
-    limit : int
-        Bytes.
-
-    Returns
-    -------
-    bytes
-
-    Raises
-    ------
-    OSError
-        The file cannot be read.
-    ValueError
-        It holds more than ``limit`` bytes.
-    """
-    with open(path, "rb") as handle:
-        data = handle.read(limit + 1)
-    if len(data) > limit:
-        raise ValueError(f"larger than the limit of {limit} bytes")
-    return data
-
-
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Write ``data`` to ``path`` through an exclusively created temporary file and a rename
     (:func:`kneedae.files.write_atomic`); an OSError names ``path``, which is left as it was."""
@@ -382,7 +355,7 @@ def _verified_chunks(spec: SweepSpec, out: Path) -> set[int]:
 
 def _check_state(state: Path, out: Path, digest: str, resume: bool) -> None:
     try:
-        old = json.loads(read_bounded(state, STATE_LIMIT))["digest"]
+        old = json.loads(files.read_limited(state, STATE_LIMIT))["digest"]
         if not isinstance(old, str):
             raise ValueError(f"its digest is {old!r}")
     except OSError as err:
@@ -482,7 +455,7 @@ def _verified(spec: SweepSpec, out: Path, index: int, header: list[str], traject
     (and, with ``trajectories``, its .npz's), its columns are ``header`` and its cases its own."""
     path = chunk_path(out, index)
     try:  # a row is far below 64 KiB: a bound, so that a chunk replaced by a device is not read forever
-        data = read_bounded(path, 65536 * (1 + len(spec.chunk_range(index))))
+        data = files.read_limited(path, 65536 * (1 + len(spec.chunk_range(index))))
     except (OSError, ValueError) as err:  # removed or damaged since it was saved
         raise _Damaged(path, f"cannot read ({getattr(err, 'strerror', None) or err})") from None
     sums = _record(out, index)
@@ -511,7 +484,7 @@ def _check_identity(spec: SweepSpec, out: Path, index: int, sums: Mapping[str, s
     columns and case numbers: its record of the spec's digest and of its inputs', and its rows' inputs."""
     path = identity_path(out, index)
     try:
-        data = read_bounded(path, 4096)
+        data = files.read_limited(path, 4096)
     except (OSError, ValueError) as err:
         raise _Damaged(chunk_path(out, index), f"no record of the spec it was made by ({path.name}: "
                        f"{getattr(err, 'strerror', None) or err})") from None
@@ -539,7 +512,7 @@ def _record(out: Path, index: int) -> dict[str, str]:
     """File name -> SHA-256, from chunk ``index``'s record."""
     path = record_path(out, index)
     try:
-        text = read_bounded(path, 4096).decode("ascii")
+        text = files.read_limited(path, 4096).decode("ascii")
     except FileNotFoundError:
         raise _Damaged(chunk_path(out, index), f"no checksum record {path.name} (its save was cut short, or it "
                        "predates checksums)") from None
