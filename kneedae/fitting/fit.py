@@ -18,7 +18,6 @@ import io
 import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +34,14 @@ from ..solvers.stepping import SteppingSettings
 from ..text import count
 from . import identifiability, lsq
 from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, TrustRegion, bounds
-from .experiments import MAX_STEPS, Experiment, Prepared, case_parameters, check_shared, frozen_grid, prepare
-from .free import FreeParameter, free_parameters, with_values
+from .experiments import MAX_STEPS, Experiment, case_parameters, check_shared, frozen_grid, prepare
+from .free import free_parameters, with_values
 from .lsq import free_variables, gauss_newton_step
 from .profile import Profile, Side, profile_side
 from .report import assemble
 from .result import FitResult
 from .sampling import sample
+from .stages import SAME_OPTIMUM, Covariance, Estimate, Setup
 from .starts import Runner, solve_task, start_points
 from .statistics import covariance, noise_levels, profile_threshold, t_quantile
 from .targets import TargetOptionError, Targets
@@ -50,62 +50,6 @@ __all__ = ["MAX_ITERATIONS", "MAX_SOLVES", "MAX_STEPS", "MAX_TIME", "Experiment"
 
 #: Solves from the best start while estimated noise levels settle (to 1e-6, relative).
 MAX_SOLVES = 8
-#: Two starts reached the same optimum when their objectives agree to this (relative, and absolute in
-#: units of the objective, half the weighted sum of squares).
-SAME_OPTIMUM = 1e-6
-
-
-@dataclass
-class _Setup:
-    method: str
-    optimizer: str
-    experiments: list[Prepared]
-    free: list[FreeParameter]
-    warnings: list[str]
-    tolerances: tuple[float, float] | None = None
-
-    def spec(self, max_iter: int, ipopt_options: Mapping[str, Any] | None) -> EngineSpec:
-        """What builds the fit's optimiser on the experiments' grids."""
-        return EngineSpec(self.method, self.optimizer, [(e.params, e.targets, e.grid) for e in self.experiments],
-                          self.free, max_iter, dict(ipopt_options or {}), [e.tolerances for e in self.experiments])
-
-    @property
-    def observations(self) -> int:
-        return sum(e.targets.observations for e in self.experiments)
-
-    @property
-    def all_given(self) -> bool:
-        return all(all(e.targets.given_std) for e in self.experiments)
-
-
-@dataclass
-class Estimate:
-    """What the solves found: the best solve, its noise levels, and every start's result.
-
-    Attributes
-    ----------
-    best : Solve
-    sigmas : list of (m, c) arrays
-        Each experiment's noise levels: the weights of the objective the best solve minimised.
-    reported : list of (m, c) arrays
-        The levels re-estimated after it (the same once they settled).
-    solves, iterations : int
-        Solves and iterations along the best start's path.
-    points : (n, k) array
-        The scaled start points.
-    runs : list of Solve
-        Each start's result, with the final weights.
-    """
-
-    best: Solve
-    sigmas: list[np.ndarray]
-    reported: list[np.ndarray]
-    solves: int
-    iterations: int
-    points: np.ndarray
-    runs: list[Solve]
-
-
 def fit(
     targets: Targets | str | Path | Mapping[str, Sequence[float]],
     params: Parameters | str | Path | None = None,
@@ -306,7 +250,7 @@ def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[floa
 
 def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds, t_range, noise_std,
            experiments: Sequence[Experiment], tolerances: tuple[float, float] | None = None,
-           column_names: Mapping[str, str] | None = None) -> _Setup:
+           column_names: Mapping[str, str] | None = None) -> Setup:
     solver = make_solver(method)
     if not isinstance(solver, SteppingSolver):
         raise OptionError(no_differentiable_march(solver.name))
@@ -329,15 +273,15 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
         raise ParameterError("free", "", "no parameter to fit")
     frees = free_parameters(first, model, keys, bounds)
     warnings = check_shared(prepared, keys, len(frees))
-    return _Setup(solver.name, optimizer, prepared, frees, warnings, tolerances)
+    return Setup(solver.name, optimizer, prepared, frees, warnings, tolerances)
 
 
 # --- frozen step sequences --------------------------------------------------------------------------
 
 
-def frozen_step_control(setup: _Setup, spec: EngineSpec, engine: Engine, estimate: Estimate, max_iter: int,
+def frozen_step_control(setup: Setup, spec: EngineSpec, engine: Engine, estimate: Estimate, max_iter: int,
                         ipopt_options: Mapping[str, Any] | None, deadline: float, max_time: float
-                        ) -> tuple[_Setup, EngineSpec, Engine, Estimate, dict[str, Any]]:
+                        ) -> tuple[Setup, EngineSpec, Engine, Estimate, dict[str, Any]]:
     """The frozen-grid rule of a fit with ``rtol``: check each experiment's frozen steps at the fitted point
     with the controller's own test (every step's error measure at most 1, :func:`~kneedae.solvers.adaptive.
     weighted_error`); where one fails, freeze the step sequence of an error-controlled run at the fitted
@@ -398,7 +342,7 @@ def _meter(total: int, label: str, unit: str, progress: bool) -> Progress:
                     stream=None if progress else io.StringIO())
 
 
-def _provisional(setup: _Setup) -> list[np.ndarray]:
+def _provisional(setup: Setup) -> list[np.ndarray]:
     """Given standard deviations, else 1 % of each column's range (the first solves' weights)."""
     out = []
     for e in setup.experiments:
@@ -412,7 +356,7 @@ def _provisional(setup: _Setup) -> list[np.ndarray]:
     return out
 
 
-def _estimate(runner: Runner, setup: _Setup, n_starts: int, seed: int, deadline: float, progress: bool,
+def _estimate(runner: Runner, setup: Setup, n_starts: int, seed: int, deadline: float, progress: bool,
               max_time: float) -> Estimate:
     """Every start with the provisional weights, the noise levels settled from the best, and (several
     starts, estimated levels) every start again with the final weights."""
@@ -452,7 +396,7 @@ def _failed(run: Solve, max_time: float, optimizer: str, n_starts: int = 1) -> N
                    run.status, run.iterations)
 
 
-def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray], deadline: float,
+def _settle(engine: Engine, setup: Setup, best: Solve, sigmas: list[np.ndarray], deadline: float,
             max_time: float) -> tuple[Solve, list[np.ndarray], list[np.ndarray], int, int]:
     """Re-estimate unknown noise levels from ``best`` and solve again until they settle (or a solve stops
     at a limit: the levels then are those of its best point)."""
@@ -474,7 +418,7 @@ def _settle(engine: Engine, setup: _Setup, best: Solve, sigmas: list[np.ndarray]
     return best, sigmas, reported, solves, iterations
 
 
-def _common_factor(setup: _Setup, reported: list[np.ndarray], sigmas: list[np.ndarray]) -> bool:
+def _common_factor(setup: Setup, reported: list[np.ndarray], sigmas: list[np.ndarray]) -> bool:
     """Every level estimated and the new ones the old times one common factor: the weights keep their
     ratios, so the minimum does not move (one column of unknown noise: the second solve would repeat the first)."""
     if any(any(e.targets.given_std) for e in setup.experiments):
@@ -488,28 +432,14 @@ def _spread(targets: Targets) -> np.ndarray:
     return np.where(spread > 0, spread, np.maximum(np.nanmax(np.abs(targets.values), axis=0), 1.0))[None, :]
 
 
-def _levels(engine: Engine, setup: _Setup, w: np.ndarray, sigmas: list[np.ndarray]) -> list[np.ndarray]:
+def _levels(engine: Engine, setup: Setup, w: np.ndarray, sigmas: list[np.ndarray]) -> list[np.ndarray]:
     curves = engine.curves(w)
     assert curves is not None  # w is a point a solve evaluated
     total, k = setup.observations, len(setup.free)
     return [noise_levels(y, s, e.targets, k, total) for y, s, e in zip(curves, sigmas, setup.experiments)]
 
 
-@dataclass
-class Covariance:
-    """The Gauss-Newton statistics at the best fit (scaled variables)."""
-
-    se: np.ndarray
-    correlation: np.ndarray
-    warnings: list[str]
-    step: np.ndarray
-    quantile: float
-    dof: int
-    objective: float
-    sensitivity: np.ndarray
-
-
-def _covariance(engine: Engine, setup: _Setup, estimate: Estimate) -> tuple[np.ndarray, Covariance]:
+def _covariance(engine: Engine, setup: Setup, estimate: Estimate) -> tuple[np.ndarray, Covariance]:
     """Standard errors, correlations and the quantile at the best fit, and one more Gauss-Newton step on
     the objective the last solve minimised (the convergence check)."""
     keys = [f.key for f in setup.free]
@@ -528,7 +458,7 @@ def _covariance(engine: Engine, setup: _Setup, estimate: Estimate) -> tuple[np.n
     return se_u, Covariance(se_u, corr, warnings, step, quantile, dof, objective, at[1])
 
 
-def _profiles(runner: Runner, setup: _Setup, estimate: Estimate, se_u: np.ndarray, deadline: float,
+def _profiles(runner: Runner, setup: Setup, estimate: Estimate, se_u: np.ndarray, deadline: float,
               progress: bool) -> dict[str, Profile]:
     """Both sides of every free parameter's profile, with the weights of the Wald intervals."""
     threshold, _ = profile_threshold(0.95, math.inf if setup.all_given else setup.observations - len(setup.free))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -16,10 +16,8 @@ from .identifiability import IdentifiabilityReport
 from .profile import STRUCTURAL, Profile
 from .result import ExperimentFit, FitResult, StartRun
 from .sampling import sample
+from .stages import Covariance, Estimate, Setup
 from .statistics import profile_threshold
-
-if TYPE_CHECKING:
-    from .fit import Covariance, Estimate, _Setup
 
 #: A final Gauss-Newton step (scaled parameters) this small counts as converged whatever the standard error.
 GN_STEP_FLOOR = 1e-5
@@ -27,7 +25,7 @@ GN_STEP_FLOOR = 1e-5
 ON_BOUND = 1e-6
 
 
-def assemble(engine: Engine, setup: _Setup, estimate: Estimate, covar: Covariance, profiles: dict[str, Profile],
+def assemble(engine: Engine, setup: Setup, estimate: Estimate, covar: Covariance, profiles: dict[str, Profile],
              told: IdentifiabilityReport, wall: float) -> FitResult:
     """The :class:`FitResult` of a fit.
 
@@ -63,7 +61,7 @@ def assemble(engine: Engine, setup: _Setup, estimate: Estimate, covar: Covarianc
     )
 
 
-def _settings(setup: _Setup, engine: Engine, covar: Covariance, estimate: Estimate, threshold: float,
+def _settings(setup: Setup, engine: Engine, covar: Covariance, estimate: Estimate, threshold: float,
               basis: str) -> dict[str, Any]:
     first = setup.experiments[0]
     return {"method": setup.method, "dt": first.params["simulation.dt"], "horizon": float(first.grid[-1]),
@@ -129,7 +127,7 @@ def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quant
     return out
 
 
-def _warnings(setup: _Setup, covar: Covariance, fits: list[ExperimentFit], best: Any,
+def _warnings(setup: Setup, covar: Covariance, fits: list[ExperimentFit], best: Any,
               profiles: dict[str, Profile]) -> list[str]:
     warnings = list(setup.warnings) + list(covar.warnings) + _short_of_optimum(setup.free, best.w, covar.se,
                                                                                covar.step)

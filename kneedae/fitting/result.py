@@ -196,7 +196,7 @@ class FitResult:
     @property
     def fraction_at_best(self) -> float:
         """The fraction of starts that reached the best objective (within 1e-6, relative)."""
-        from .fit import SAME_OPTIMUM
+        from .stages import SAME_OPTIMUM
 
         best = min((r.objective for r in self.starts if r.converged), default=np.nan)
         tol = SAME_OPTIMUM * max(abs(best), 1.0)

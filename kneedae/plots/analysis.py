@@ -196,7 +196,7 @@ def plot_starts(result: FitResult, path: str | Path | None = None, fmt: str | No
     Figure
         The figure drawn (written to ``path`` too when it is given).
     """
-    from ..fitting.fit import SAME_OPTIMUM
+    from ..fitting.stages import SAME_OPTIMUM
 
     runs = sorted(result.starts, key=lambda r: (not r.converged, r.objective if np.isfinite(r.objective) else np.inf))
     done = [r for r in runs if r.converged]
