@@ -11,8 +11,8 @@ analyses; :func:`clear_cache` empties it.
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 
+from .bounded import BoundedCache
 from .codegen import Libraries, default_libraries
 from .model import KneeModel, Structure
 from .parameters import Parameters
@@ -34,32 +34,19 @@ class Cache:
             raise ValueError(f"max_models must be at least 1, got {max_models}")
         self.max_models = max_models
         self.libraries = libraries if libraries is not None else default_libraries()
-        self._models: OrderedDict[Structure, KneeModel] = OrderedDict()
-        self._lock = threading.Lock()
+        self._models: BoundedCache[Structure, KneeModel] = BoundedCache(max_models)
 
     def model(self, params: Parameters) -> KneeModel:
         """The built model for ``params``' structure; built on first use, then reused."""
-        key = Structure.of(params)
-        with self._lock:
-            found = self._models.get(key)
-            if found is not None:
-                self._models.move_to_end(key)
-                return found
-        built = KneeModel(params, libraries=self.libraries)  # outside the lock: building takes time
-        with self._lock:
-            model = self._models.setdefault(key, built)
-            self._models.move_to_end(key)
-            while len(self._models) > self.max_models:
-                self._models.popitem(last=False)
-        return model
+        # Built outside the lock (building takes time); of two threads that built one, the first is kept.
+        return self._models.get_or_build(Structure.of(params), lambda: KneeModel(params, libraries=self.libraries))
 
     def __len__(self) -> int:
         return len(self._models)
 
     def clear(self) -> None:
         """Drop every model (and what was derived from it) and the loaded compiled libraries."""
-        with self._lock:
-            self._models.clear()
+        self._models.clear()
         self.libraries.clear()
 
 

@@ -50,13 +50,13 @@ import signal
 import subprocess
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from .bounded import BoundedCache
 from .files import remove_stale, replacing_path, write_atomic
 
 LOG = logging.getLogger("kneedae")
@@ -126,7 +126,7 @@ class Libraries:
         self.stats = {"compiled": 0, "loaded": 0}
         self.compile_seconds = 0.0
         self.on_compile: Callable[[str], None] | None = None
-        self._loaded: OrderedDict[str, dict[str, ca.Function]] = OrderedDict()
+        self._loaded: BoundedCache[str, dict[str, ca.Function]] = BoundedCache(max_loaded)
         self._warned: set[str] = set()
         self._hung: set[str] = set()  # compilers that did not finish in time: not tried again by this object
         self._lock = threading.Lock()
@@ -171,9 +171,9 @@ class Libraries:
             return None, ""
         source, digest = _source(kind, functions, compiler)
         with self._lock:
-            if digest in self._loaded:
-                self._loaded.move_to_end(digest)
-                return self._loaded[digest], digest
+            found = self._loaded.get(digest)
+            if found is not None:
+                return found, digest
             folder = self.folder if self.folder is not None else cache_dir()
             path = folder / f"kneedae_{kind}_{digest}.so"
             try:
@@ -230,9 +230,9 @@ class Libraries:
         if not re.fullmatch(r"[0-9a-f]{24}", digest):
             return None
         with self._lock:
-            if digest in self._loaded:
-                self._loaded.move_to_end(digest)
-                return self._loaded[digest]
+            found = self._loaded.get(digest)
+            if found is not None:
+                return found
             path = folder / f"kneedae_{kind}_{digest}.so"
             if not path.exists() or _damage(path, digest) is not None:
                 return None
@@ -247,10 +247,7 @@ class Libraries:
 
     def _remember(self, digest: str, loaded: dict[str, ca.Function]) -> dict[str, ca.Function]:
         """Keep a loaded library (under the lock), the least recently used dropped beyond :attr:`max_loaded`."""
-        self._loaded[digest] = loaded
-        while len(self._loaded) > self.max_loaded:
-            self._loaded.popitem(last=False)
-        return loaded
+        return self._loaded.put(digest, loaded)
 
     def _load_or_compile(self, compiler: list[str], source: str, folder: Path, path: Path,
                          functions: Sequence[ca.Function], key: str, kind: str = "") -> dict[str, ca.Function]:

@@ -15,8 +15,6 @@ fitting and studies call the Functions built here; none of them restates the phy
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -26,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import contact, ligaments
+from .bounded import BoundedCache
 from .codegen import Libraries, default_libraries
 from .errors import ParameterError
 from .loads import TABLE_COLUMNS
@@ -288,8 +287,7 @@ class KneeModel:
     def __init__(self, params: Parameters, libraries: Libraries | None = None):
         self.structure = Structure.of(params)
         self.libraries = libraries if libraries is not None else default_libraries()
-        self._artifacts: OrderedDict[Hashable, Any] = OrderedDict()
-        self._artifact_lock = threading.RLock()
+        self._artifacts: BoundedCache[Hashable, Any] = BoundedCache(MAX_ARTIFACTS)
         self.parameter_keys = model_keys(params.data)
         self.ligaments = list(self.structure.ligaments)
         self.muscles = list(self.structure.muscles)
@@ -313,15 +311,7 @@ class KneeModel:
 
         Kept on the model, so it goes when the model goes; at most :data:`MAX_ARTIFACTS` are kept.
         """
-        with self._artifact_lock:
-            if key in self._artifacts:
-                self._artifacts.move_to_end(key)
-                return self._artifacts[key]
-            value = build()
-            self._artifacts[key] = value
-            while len(self._artifacts) > MAX_ARTIFACTS:
-                self._artifacts.popitem(last=False)
-            return value
+        return self._artifacts.get_or_build(key, build, exclusive=True)
 
     # --- numbers in ---------------------------------------------------------------------
 

@@ -62,9 +62,7 @@ without integrating again. IDAS's return flag is named from the error CasADi rai
 from __future__ import annotations
 
 import re
-import threading
-from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,6 +70,7 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen, messages
+from ..bounded import BoundedCache
 from ..errors import OptionError
 from ..model import KneeModel
 from ..schema import DEFAULT_ATOL
@@ -232,8 +231,7 @@ class _Dae:
         self._stacked_post = ca.Function("idas_post_stacked", [x, t, P], [ca.vertcat(a_out, n_out, C_dot_out)])
         self._compiled_post: codegen.ChunkedMap | None | bool = False  # False: not tried yet
         self._compiled_dae: ca.Function | None | bool = False
-        self._integrators: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
+        self._integrators: BoundedCache[Hashable, ca.Function] = BoundedCache(_CACHE_SIZE)
 
     def post_on_grid(self, X: np.ndarray, t: np.ndarray, P: np.ndarray, compiled: bool):
         """``post`` at every column of ``X`` (10 x n): a (3 x n), N (1 x n), C_dot (3 x n)."""
@@ -283,17 +281,11 @@ class _Dae:
     def integrator(self, t0: float, tout: np.ndarray, opts: dict, compiled: bool = False) -> ca.Function:
         """IDAS from ``t0`` with output at ``tout``; built on first use for this grid and options."""
         key = (float(t0), np.asarray(tout, float).tobytes(), tuple(sorted(opts.items())), compiled)
-        with self._lock:
-            if key in self._integrators:
-                self._integrators.move_to_end(key)
-                return self._integrators[key]
-        with messages.held("idas"):
-            made = ca.integrator("knee_idas", "idas", self.oracle(compiled), float(t0), list(tout), opts)
-        with self._lock:
-            self._integrators[key] = made
-            while len(self._integrators) > _CACHE_SIZE:
-                self._integrators.popitem(last=False)
-        return made
+        def make() -> ca.Function:
+            with messages.held("idas"):
+                return ca.integrator("knee_idas", "idas", self.oracle(compiled), float(t0), list(tout), opts)
+
+        return self._integrators.get_or_build(key, make)
 
 
 def _event_probe(model: KneeModel, x: ca.SX, t: ca.SX, P: ca.SX, rate: ca.SX, indicators: ca.Function):
