@@ -11,7 +11,6 @@ import pytest
 
 import kneedae as kd
 
-
 #: A first check of a fresh install (``pytest -m smoke``): the paper's numbers, the two kinds of integrator
 #: agreeing, the energy balance, a fit recovering its truth, a static equilibrium, the command line and the README.
 SMOKE = (
