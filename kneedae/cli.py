@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from . import interrupts
 from ._version import __version__
 from .api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from .clinical.cli import TEST_HELP
@@ -27,6 +28,7 @@ from .errors import (
     plain,
     show,
 )
+from .interrupts import Terminated
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
 from .schema import (
@@ -72,22 +74,6 @@ class Interrupted(KneedaeError):
         self.status = status
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM or SIGHUP, raised in the main thread so that a run stops wherever Ctrl-C would stop it."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name
-
-    @property
-    def status(self) -> int:
-        return 128 + self.signum
-
-
 #: The signals a command stops on as on Ctrl-C (the shell's exit status 128 + the signal's number).
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
@@ -101,10 +87,15 @@ def _stopping_on_signals() -> Iterator[None]:
         return
 
     def stop(signum: int, frame: Any) -> None:
-        _RECEIVED[:] = [signum]
+        interrupts.seen(signum)
         raise Terminated(signum)
 
+    def interrupt(signum: int, frame: Any) -> None:  # Ctrl-C, recorded for a CasADi call that catches it
+        interrupts.seen(signum)
+        raise KeyboardInterrupt
+
     earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
+    earlier[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
     try:
         yield
     finally:
@@ -139,17 +130,13 @@ def _time_limit(seconds: float | None) -> Iterator[None]:
         signal.signal(signal.SIGALRM, earlier)
 
 
-#: The stop signal last received (CasADi turns an exception raised inside its call into a RuntimeError).
-_RECEIVED: list[int] = []
-
-
 def _as_interrupt(err: BaseException) -> KeyboardInterrupt | None:
     """The interruption a CasADi RuntimeError stands for (Ctrl-C or a stop signal that arrived inside a
     compiled call, which CasADi reports as ``... KeyboardInterrupt``), or None for any other error."""
     if isinstance(err, KeyboardInterrupt):
         return err
     if isinstance(err, RuntimeError) and "KeyboardInterrupt" in str(err):
-        return Terminated(_RECEIVED[-1]) if _RECEIVED else KeyboardInterrupt()
+        return interrupts.last() or KeyboardInterrupt()
     return None
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import interrupts
 from .api import DEFAULT_METHOD, get_model, make_solver, simulate
 from .errors import DesignError, OptionError
 from .fitting.free import FreeParameter, free_parameters
@@ -311,7 +312,11 @@ class _Objective(ca.Callback):
         return self._values[key]
 
     def eval(self, arg: Sequence[ca.DM]) -> list:
-        return [self.f(np.array(arg[0]).ravel())]
+        try:
+            return [self.f(np.array(arg[0]).ravel())]
+        except KeyboardInterrupt as err:  # IPOPT catches it: recorded, and raised again after the solve
+            interrupts.passing(err)
+            raise
 
     def has_jacobian(self) -> bool:
         return True
@@ -343,7 +348,11 @@ class _Gradient(ca.Callback):
 
     def eval(self, arg: Sequence[ca.DM]) -> list:
         u = np.array(arg[0]).ravel()
-        return [-self.objective.gradient(u).reshape(1, -1)]
+        try:
+            return [-self.objective.gradient(u).reshape(1, -1)]
+        except KeyboardInterrupt as err:  # as in the objective
+            interrupts.passing(err)
+            raise
 
 
 def random_loads(spec: DesignSpec, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -377,7 +386,8 @@ def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int =
     out = []
     for start in starts:
         before = evaluator.evaluations
-        result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
+        with interrupts.compiled_call():  # a signal during the solve stops the design, not only this start
+            result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
         x = project(np.array(result["x"]).ravel(), spec.knots)  # IPOPT may leave the disc by its tolerance
         value = evaluator.value(x)
         out.append(StartResult([float(v) for v in start], value, str(solver.stats()["return_status"]), x,

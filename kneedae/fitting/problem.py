@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .. import messages
+from .. import interrupts, messages
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
@@ -106,7 +106,7 @@ class FitProblem:
         limit = {"ipopt.max_wall_time": max(float(max_time), 1e-3)} if math.isfinite(max_time) else {}
         solver = ca.nlpsol("kneedae_fit", "ipopt", self._nlp, {**self._options, **limit, **self._extra})
         bounds = {"lbx": lower if lower is not None else -np.inf, "ubx": upper if upper is not None else np.inf}
-        with messages.held("ipopt"):
+        with messages.held("ipopt"), interrupts.compiled_call():
             sol = solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]), **bounds)
         stats = solver.stats()
         status = stats.get("return_status", "unknown")
