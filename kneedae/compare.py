@@ -7,10 +7,11 @@ Richardson extrapolation of converged Newmark at the two finest steps (the gap i
 reference's own error is known).
 
 Each row measures a setting's cost (wall time of a warm run, steps), its largest error in the flexion
-angle, the contact force and the ligament forces, the amplitude of a period-2h oscillation in N, the
-invariants' drift (position constraints; the velocity constraints, as the part of C_q v that no
-sliding of the contact point explains), and the energy the method dissipates on its own (the same
-setting with mu = 0, where the exact balance is constant).
+angle, the contact force and the ligament forces, the amplitude of a period-2h oscillation in a fixed-step
+run's N (the part of its error that alternates in sign every step; NaN for IDAS and error-controlled rows,
+whose output rows are not their steps), the invariants' drift (position constraints; the velocity
+constraints, as the part of C_q v that no sliding of the contact point explains), and the energy the
+method dissipates on its own (the same setting with mu = 0, where the exact balance is constant).
 """
 
 from __future__ import annotations
@@ -113,10 +114,15 @@ class Comparison:
         for r in self.rows:
             lines.append(f"{r['label']:<{width}}{r['setting']:<13}{r['wall_s']:>8.4f}{r['steps']:>7d}"
                          f"{r['max_flexion_error_deg']:>10.2e}{r['max_contact_force_error_N']:>10.2e}"
-                         f"{r['max_ligament_force_error_N']:>10.2e}{r['period_2h_amplitude_N']:>11.2e}"
+                         f"{r['max_ligament_force_error_N']:>10.2e}{_or_dash(r['period_2h_amplitude_N']):>11}"
                          f"{r['max_constraint_residual']:>9.1e}{r['max_velocity_drift']:>10.1e}"
                          f"{r['energy_drift_J']:>10.2e}")
         return "\n".join(lines)
+
+
+def _or_dash(value: float) -> str:
+    """A number as the table prints it; "-" for one that does not apply (NaN)."""
+    return "-" if np.isnan(value) else f"{value:.2e}"
 
 
 def _on_grid(sol: Solution, ref: Solution) -> np.ndarray:
@@ -173,9 +179,24 @@ def _row(model: KneeModel, params: Parameters, frictionless: Parameters, ref: So
             "max_force_error_N": max(contact, lig), "max_constraint_residual": float(np.max(sol.constraint_residual)),
             "energy_drift_J": float(np.max(np.abs(energy.energy_balance()))), "max_contact_force_error_N": contact,
             "max_ligament_force_error_N": lig,
-            "period_2h_amplitude_N": period_2h_amplitude(sol.N, breaks=load_breaks(
-                sol.t, [d.time for d in model.discontinuities(sol.params, float(sol.t[-1]) + 1.0)])),
+            "period_2h_amplitude_N": float("nan") if "rtol" in options else period_2h_error(model, sol, ref),
             "max_velocity_drift": velocity_drift(model, sol)}
+
+
+def period_2h_error(model: KneeModel, sol: Solution, ref: Solution) -> float:
+    """The largest amplitude of the period-2h oscillation in a fixed-step run's contact force: the part of its
+    error against the reference ``ref`` that alternates in sign every step (:func:`period_2h_amplitude` of
+    N - N_ref on the run's rows, which are its steps; no window spans the end of the pulse).
+
+    Read on the error, not on N itself: the exact N has fast features of its own, which a 32-step window does
+    not average out. On the default case the friction force reverses at t = 0.0249 s within about two steps
+    of 1e-4 s, and N follows it: the exact N (IDAS at rtol 1e-10) reads 8.3e-4 N on the 1e-4 s grid, as every
+    run on that grid does, whatever its method or tolerance. The error of a method without the mode is
+    smooth and reads far less (generalized-alpha at h = 1e-4 s: 3.8e-5 N against 7.9e-4 N on its N).
+    """
+    idx = _on_grid(sol, ref)
+    breaks = load_breaks(sol.t, [d.time for d in model.discontinuities(sol.params, float(sol.t[-1]) + 1.0)])
+    return period_2h_amplitude(sol.N - ref.N[idx], breaks=breaks)
 
 
 def order(settings: Sequence[float], errors: Sequence[float]) -> float | None:

@@ -39,7 +39,12 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     assert undamped == pytest.approx(newmark, abs=1e-9)  # the same motion to round-off
     for r in rows:
         assert float(r["max_contact_force_error_N"]) <= float(r["max_force_error_N"])
-        assert float(r["max_velocity_drift"]) >= 0 and float(r["period_2h_amplitude_N"]) >= 0
+        assert float(r["max_velocity_drift"]) >= 0
+        # the period-2h mode of a fixed-step run; none on the output grid of IDAS or error-controlled steps
+        assert np.isnan(float(r["period_2h_amplitude_N"])) == ("rtol" in r["setting"])
+        assert "rtol" in r["setting"] or float(r["period_2h_amplitude_N"]) >= 0
+    table = [line.split() for line in proc.stdout.splitlines() if line.startswith(("idas ", "generalized-alpha "))]
+    assert [words[-4] == "-" for words in table] == [any(w.startswith("rtol=") for w in words) for words in table]
     assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"
     assert "observed order, newmark: flexion" in proc.stdout and "reference: idas rtol=1e-12" in proc.stdout
     assert "observed order, generalized-alpha rho_inf=0.6: flexion" in proc.stdout
@@ -96,3 +101,28 @@ def test_single_linearisation_does_not_converge(paper):
     e0 = [_flexion_error(kd.simulate(frictionless, method="newmark-linearised", dt=h, on_failure="return"), ref0)
           for h in (2e-4, 1e-4)]
     assert np.log2(e0[0] / e0[1]) == pytest.approx(2, abs=0.15)
+
+
+def test_the_period_2h_column_reads_the_methods_mode_not_the_forces_own_fast_features(paper, model):
+    """The exact N has a fast feature of its own: the friction force reverses at t = 0.0249 s within about two
+    steps of 1e-4 s, and N follows it. Read on N, a Hann-windowed (-1)^n projection gives 8.3e-4 N there for
+    any accurate run on that grid (IDAS at every rtol); read on the error against the reference, it gives
+    ~0 for a smooth error and A for an added mode A (-1)^n."""
+    from types import SimpleNamespace
+
+    from kneedae.compare import period_2h_error
+    from kneedae.solvers.stepping import period_2h_peak
+
+    short = paper.updated({"simulation.t_end": 0.04})
+    ref = kd.simulate(short, method="idas", rtol=1e-12, atol=1e-14)
+    exact, at = period_2h_peak(ref.N)
+    assert 5e-4 < exact < 1.2e-3 and ref.t[at] == pytest.approx(0.0249, abs=5e-4)  # the reversal, not a mode
+    accurate = kd.simulate(short, method="idas", rtol=1e-10, atol=1e-12)
+    assert period_2h_peak(accurate.N)[0] == pytest.approx(exact, rel=0.01)  # the same whatever the tolerance
+    assert period_2h_error(model, accurate, ref) < 1e-3 * exact
+    n = np.arange(len(ref.t))
+    for amplitude in (1e-3, 0.1):
+        mode = SimpleNamespace(t=ref.t, N=ref.N + amplitude * (-1.0) ** n, params=ref.params)
+        assert period_2h_error(model, mode, ref) == pytest.approx(amplitude, rel=1e-3)
+    damped = kd.simulate(short)  # generalized-alpha, h = 1e-4 s: no mode, only its smooth second-order error
+    assert period_2h_error(model, damped, ref) < 0.1 * exact
