@@ -572,3 +572,31 @@ def test_the_identifiability_report_names_the_combinations_the_data_determine():
     singular = np.outer(v_sum, v_sum)  # the ratio not determined at all
     assert ident.combinations(singular, keys, [True, True], 1.96)[1].interval == "not determined"
     assert np.all(np.isinf(ident.standard_errors(singular)))
+
+
+def test_an_identifiable_parameter_with_a_wide_interval_is_printed_so():
+    """The class identifiable says only that the 95 % interval lies inside the bounds of the search (a factor
+    3 either side by default): one beyond +/-25 % (ident.WIDE) is printed "identifiable but wide", saying so;
+    the classes themselves (fit.json's ``classes``) keep their names."""
+    from kneedae.fitting import identifiability as ident
+
+    keys = ["ligaments.MC.stiffness", "ligaments.LC.stiffness", "ligaments.AC.stiffness"]
+    free = [FreeParameter(k, 1.5e7, True, 1.0, 5e6, 4.5e7) for k in keys]
+    se = np.array([0.05, 0.2, 0.9])  # scaled (log): 95 % intervals +/-10 %, +/-48 %, past the bounds
+    assert ident.WIDE == 0.25
+    fisher = np.diag(1 / se**2)
+    report = ident.IdentifiabilityReport(
+        "Fisher information at the fit, Wald intervals", ident.wald_classes(free, np.zeros(3), se, 1.96),
+        ident.combinations(fisher, keys, [True] * 3, 1.96),
+        {k: ident._in_words(s, 1.96, True) for k, s in zip(keys, se)}, [],
+        relative={k: ident._relative(s, 1.96) for k, s in zip(keys, se)})
+    assert report.classes == {keys[0]: fitting.IDENTIFIABLE, keys[1]: fitting.IDENTIFIABLE, keys[2]: fitting.PRACTICAL}
+    assert [report.wide(k) for k in keys] == [False, True, False]
+    lines = report.lines()
+    assert lines[1] == "  ligaments.MC.stiffness: identifiable, 95 % interval +/-10 %"
+    assert lines[2] == ("  ligaments.LC.stiffness: identifiable but wide, 95 % interval +/-48 % "
+                        "(inside the bounds of the search, wider than +/-25 %)")
+    assert lines[3].startswith("  ligaments.AC.stiffness: practically non-identifiable, 95 % interval a factor")
+    told = report.to_dict()
+    assert told["wide"] == [keys[1]] and told["classes"] == report.classes
+    assert told["relative_half_width"][keys[1]] == pytest.approx(np.expm1(1.96 * 0.2))

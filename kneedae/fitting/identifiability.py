@@ -13,7 +13,8 @@ Each parameter's class: its profile's (:mod:`.profile`) when there are profiles,
 interval: ``structurally non-identifiable`` where the data do not move with it (no standard error, or
 an eigenvalue below :data:`NULL_EIGENVALUE` of the largest carries it), ``practically
 non-identifiable`` where its 95 % interval reaches past a bound of the search, ``identifiable``
-otherwise.
+otherwise. The class says where the interval lies, not how narrow it is: an identifiable parameter whose
+interval is wider than :data:`WIDE` (+/-25 %) is printed ``identifiable but wide``.
 
 What would help, measured at the fitted values on the fit's own solver (each a Fisher information
 computed anew, so what the extra data add is what the model says they add): half the noise; every
@@ -47,6 +48,10 @@ SMALL_WEIGHT = 0.2
 NULL_EIGENVALUE = 1e-12
 #: A 95 % interval wider than this factor either way counts as not determined (in words).
 NOT_DETERMINED = 1e3
+#: An identifiable parameter whose 95 % interval reaches further than this fraction either way (upper side,
+#: ``exp(q sd) - 1``) is printed ``identifiable but wide``: the class says only that the interval lies inside
+#: the bounds of the search (a factor 3 either side of the start by default), not that it is narrow.
+WIDE = 0.25
 #: Outputs that could be measured, offered as another target column.
 MEASURABLE = ("flexion_deg", "contact_force", "x0", "y0")
 #: Further columns reported in "what would help", the most helpful first.
@@ -96,12 +101,23 @@ class IdentifiabilityReport:
     trade_offs: list[str]
     help: list[Scenario] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    #: Each parameter's relative half-width of its 95 % interval (the upper side; NaN where not determined or
+    #: not in log scale).
+    relative: dict[str, float] = field(default_factory=dict)
+
+    def wide(self, key: str) -> bool:
+        """Whether ``key`` is identifiable with an interval beyond :data:`WIDE` either way."""
+        return self.classes[key] == IDENTIFIABLE and self.relative.get(key, math.nan) > WIDE
 
     def lines(self) -> list[str]:
         """The report as printed."""
         out = ["identifiability (" + self.basis + "):"]
         for key, kind in self.classes.items():
-            out.append(f"  {key}: {kind}, 95 % interval {self.intervals[key]}")
+            if self.wide(key):
+                out.append(f"  {key}: {kind} but wide, 95 % interval {self.intervals[key]} (inside the bounds of the "
+                           f"search, wider than +/-{100 * WIDE:g} %)")
+            else:
+                out.append(f"  {key}: {kind}, 95 % interval {self.intervals[key]}")
         out += [f"  {t}" for t in self.trade_offs]
         out.append("  the data determine, independently of each other:")
         out += [f"    {c.name} to {c.interval}" for c in self.combinations]
@@ -121,7 +137,8 @@ class IdentifiabilityReport:
             return float(x) if math.isfinite(x) else None
 
         return {"basis": self.basis, "classes": self.classes, "intervals": self.intervals,
-                "trade_offs": self.trade_offs,
+                "relative_half_width": {k: num(v) for k, v in self.relative.items()},
+                "wide": [k for k in self.classes if self.wide(k)], "trade_offs": self.trade_offs,
                 "combinations": [{"weights": c.weights, "sd": num(c.sd), "name": c.name, "interval": c.interval}
                                  for c in self.combinations],
                 "what_would_help": [{"change": s.change, "intervals": s.intervals,
@@ -293,7 +310,9 @@ def report(solver: SteppingSolver, experiments: list[Prepared], free: list[FreeP
         basis = "profiles for the classes; Fisher information at the fit for the combinations"
     intervals = {k: _in_words(s, quantile, lg) for k, s, lg in zip(keys, se, log)}
     trade_offs = _trade_offs(fisher, keys, short, se)
-    out = IdentifiabilityReport(basis, classes, combinations(fisher, keys, log, quantile), intervals, trade_offs)
+    relative = {k: _relative(s, quantile) if lg else math.nan for k, s, lg in zip(keys, se, log)}
+    out = IdentifiabilityReport(basis, classes, combinations(fisher, keys, log, quantile), intervals, trade_offs,
+                                relative=relative)
     if scenarios:
         _what_would_help(out, solver, experiments, free, w, sigmas, fisher, quantile, log)
     return out
