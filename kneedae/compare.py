@@ -190,8 +190,8 @@ def period_2h_error(model: KneeModel, sol: Solution, ref: Solution) -> float:
 
     Read on the error, not on N itself: the exact N has fast features of its own, which a 32-step window does
     not average out. On the default case the friction force reverses at t = 0.0249 s within about two steps
-    of 1e-4 s, and N follows it: the exact N (IDAS at rtol 1e-10) reads 8.3e-4 N on the 1e-4 s grid, as every
-    run on that grid does, whatever its method or tolerance. The error of a method without the mode is
+    of 1e-4 s, and N follows it: the exact N (IDAS at rtol 1e-10) reads 8.3e-4 N on the 1e-4 s grid, and read
+    on N, IDAS gives 8.26e-4 N at every rtol from 1e-6 to 1e-10. The error of a method without the mode is
     smooth and reads far less (generalized-alpha at h = 1e-4 s: 3.8e-5 N against 7.9e-4 N on its N).
     """
     idx = _on_grid(sol, ref)
