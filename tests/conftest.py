@@ -14,16 +14,16 @@ import kneedae as kd
 #: A first check of a fresh install (``pytest -m smoke``): the paper's numbers, the two kinds of integrator
 #: agreeing, the energy balance, a fit recovering its truth, a static equilibrium, the command line and the README.
 SMOKE = (
-    "tests/test_baseline.py::test_the_stored_trajectories_are_reproduced[paper-generalized-alpha]",
-    "tests/test_idas.py::test_agrees_with_newmark",
-    "tests/test_idas.py::test_energy_balance_without_friction",
-    "tests/test_solvers_common.py::test_constraints_hold",
-    "tests/test_fitting.py::test_recovers_four_stiffnesses_from_noiseless_forces",
-    "tests/test_clinical.py::test_every_point_of_a_curve_is_an_equilibrium",
-    "tests/test_muscles.py::test_generalized_alpha_and_idas_agree_on_a_contraction",
-    "tests/test_cli.py::test_simulate_writes_results_in_a_fresh_folder",
-    "tests/test_cli.py::test_bad_input_is_one_line",
-    "tests/test_docs.py::test_the_documents_quick_blocks_run[README.md]",
+    "tests/model/test_baseline.py::test_the_stored_trajectories_are_reproduced[paper-generalized-alpha]",
+    "tests/solvers/test_idas.py::test_agrees_with_newmark",
+    "tests/solvers/test_idas.py::test_energy_balance_without_friction",
+    "tests/solvers/test_solvers_common.py::test_constraints_hold",
+    "tests/fitting/test_fitting.py::test_recovers_four_stiffnesses_from_noiseless_forces",
+    "tests/analysis/test_clinical.py::test_every_point_of_a_curve_is_an_equilibrium",
+    "tests/model/test_muscles.py::test_generalized_alpha_and_idas_agree_on_a_contraction",
+    "tests/cli/test_cli.py::test_simulate_writes_results_in_a_fresh_folder",
+    "tests/cli/test_cli.py::test_bad_input_is_one_line",
+    "tests/docs/test_docs.py::test_the_documents_quick_blocks_run[README.md]",
 )
 
 

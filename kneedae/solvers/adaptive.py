@@ -20,7 +20,7 @@ attempts leave it as it is. Python reads the accepted rows, looks for events on 
 The state the method carries (for generalised-alpha, the acceleration-like ``abar``) is kept across a
 change of h, as Project Chrono's and Arnold & Bruls's variable-step codes keep it; a growth of at most
 :data:`GROW` per step keeps the period-2h mode the change excites below the self-check's limit
-(measured in docs/model.md, tested in tests/test_adaptive.py).
+(measured in docs/model.md, tested in tests/solvers/test_adaptive.py).
 """
 
 from __future__ import annotations

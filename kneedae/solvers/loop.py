@@ -18,7 +18,7 @@ A method is its advance (a piece of accepted steps towards a stop, with the even
 node), its dense output inside a step, and what it makes of the nodes in the end (sampled at the output
 times, with its own statistics and self-checks). The fixed-step and error-controlled one-step methods
 (:mod:`kneedae.solvers.stepping`) and IDAS (:mod:`kneedae.solvers.idas`) are three such methods; a test
-drives the loop with a dummy one (``tests/test_run_loop.py``).
+drives the loop with a dummy one (``tests/solvers/test_run_loop.py``).
 """
 
 from __future__ import annotations

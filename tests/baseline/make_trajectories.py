@@ -1,4 +1,4 @@
-"""Write ``trajectories.npz``: a fixed set of runs whose trajectories ``tests/test_baseline.py`` holds every later
+"""Write ``trajectories.npz``: a fixed set of runs whose trajectories ``tests/model/test_baseline.py`` holds every later
 version to (the paper's presets and their variants, every method, fixed and error-controlled steps, events).
 
 Run from the repository's root, only when a change of the numbers is intended and explained:

@@ -145,7 +145,7 @@ def test_initial_pose_without_contact_is_a_parameter_error(paper):
 def test_the_documented_parameter_block_is_the_preset(paper):
     from pathlib import Path
 
-    text = (Path(__file__).parents[1] / "docs" / "parameter-files.md").read_text()
+    text = (Path(__file__).parents[2] / "docs" / "parameter-files.md").read_text()
     block = text.split("```toml", 1)[1].split("```", 1)[0]
     from kneedae.parameters import Parameters, tomllib
 

@@ -1,4 +1,4 @@
-"""Seeded generators of the fuzz suite (tests/test_fuzz.py): valid cases around the paper's, and damaged
+"""Seeded generators of the fuzz suite (tests/cli/test_fuzz.py): valid cases around the paper's, and damaged
 inputs of every kind a user can give (parameter files, --set values, target CSVs, sweep specs).
 
 Each generator is a pure function of its seed, so a failing case is reproduced by its seed and index.

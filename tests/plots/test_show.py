@@ -5,7 +5,7 @@ The reference, ``tests/baseline/show_paper.png``, is the figure of the paper pre
 (every label, title and the legend hidden, which also takes fonts out of the layout), so the comparison does
 not depend on the machine's font rendering and can be tight; the text is checked by the other tests here.
 Regenerate it after an intended change of the figure with
-``KNEEDAE_REGENERATE_BASELINE=1 pytest tests/test_show.py`` (then look at it, and commit it).
+``KNEEDAE_REGENERATE_BASELINE=1 pytest tests/plots/test_show.py`` (then look at it, and commit it).
 """
 
 import itertools
@@ -24,7 +24,7 @@ import kneedae as kd
 from kneedae.cli import main
 from kneedae.style import MIN_FONT_PT
 
-BASELINE = Path(__file__).parent / "baseline" / "show_paper.png"
+BASELINE = Path(__file__).parents[1] / "baseline" / "show_paper.png"
 BASELINE_DPI = 40
 #: RMS difference allowed (of 255 grey levels). Measured: the PC or LC missing gives 2.8 and 3.6, the tibial
 #: profile missing 3.6, one degree more initial flexion 15; mu changed (no geometry changed) 0, and so does

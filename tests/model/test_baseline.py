@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "baseline"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "baseline"))
 
 import make_trajectories as baseline  # noqa: E402
 
-STORED = np.load(Path(__file__).resolve().parent / "baseline" / "trajectories.npz")
+STORED = np.load(Path(__file__).resolve().parents[1] / "baseline" / "trajectories.npz")
 FAST = {"paper-generalized-alpha", "paper-lift-off"}
 
 

@@ -64,7 +64,7 @@ def _independent_event_time(params, quantity):
     from scipy.integrate import solve_ivp
     from scipy.optimize import brentq
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "studies"))
     from minimal_ode import Knee
 
     knee = Knee(params)

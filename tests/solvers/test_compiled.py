@@ -14,7 +14,7 @@ import kneedae as kd
 from kneedae import codegen
 from kneedae.cli import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 needs_compiler = pytest.mark.skipif(codegen.find_compiler() is None or not codegen.compile_enabled(),
                                     reason="no C compiler, or KNEEDAE_COMPILE=0")
 

@@ -337,7 +337,7 @@ def test_every_fit_of_the_data_users_have_ends_and_its_intervals_cover(cell, see
     the four ligament forces with 10 N estimated from 25 samples. Every fit ends with a result, and the Wald
     intervals of the parameters classed identifiable hold the truth at a rate consistent with 95 % (two-sided
     exact binomial test, p >= 0.01); the full study's table is in docs/fit-your-data.md."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "studies"))
     from fit_coverage import CELLS, pooled, run_cell, worst_p_value
 
     tally = run_cell(CELLS[cell], seeds, profile=False)
@@ -398,7 +398,7 @@ def test_multi_start_from_poor_starts_and_the_same_result_on_two_workers(tmp_pat
     """The benchmark case (four stiffnesses, 200 samples of the four forces, 1 N of noise) from starts a
     factor 2.5 off, bounds a factor 10 around them: at least 80 % of 12 starts reach the best objective
     (observed: all), and 1 and 2 worker processes give bitwise the same starts and fit."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "studies"))
     from fit_benchmark import TRUTH, targets
 
     data = targets(1.0, kd.api.DEFAULT_METHOD)
@@ -483,7 +483,7 @@ def test_experiment_parameters_in_python(two_solution):
 def test_the_ipopt_formulation_finds_the_same_fit():
     """The benchmark case with noise: IPOPT on the single-shooting NLP and the trust region agree to IPOPT's
     tolerance, in values, standard errors and noise levels."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "studies"))
     from fit_benchmark import targets
 
     data = targets(1.0, kd.api.DEFAULT_METHOD)

@@ -126,7 +126,7 @@ def test_a_tight_restart_without_friction_finishes(paper):
 
 
 # Valid cases on which IDACalcIC's line search failed at the end of the pulse (the first ten such draws of
-# tests/fuzzing.py's physics generator, seed 1, out of 210: draws 19, 76, 81, 113, 116, 120, 122, 161, 165, 204).
+# tests/cli/fuzzing.py's physics generator, seed 1, out of 210: draws 19, 76, 81, 113, 116, 120, 122, 161, 165, 204).
 CALC_IC_FAILURES = (19, 76, 81, 113, 116, 120, 122, 161, 165, 204)
 
 

@@ -311,7 +311,7 @@ def test_every_command_has_its_python_entry_point_in_the_api_and_on_its_referenc
     import sys
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "docs" / "_ext"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "docs" / "_ext"))
     import kneedae_reference
 
     assert set(ENTRY_POINTS) == set(cli.COMMANDS)
@@ -346,7 +346,7 @@ def test_kd_animate_writes_the_animation_of_a_saved_run(sol, tmp_path):
 def _renamed_copy(tmp_path):
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv").read_text().splitlines()
+    text = (Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv").read_text().splitlines()
     head = text[0].split(",")
     head = ["time", "Fx", *head[2:], "std_Fx"]
     rows = [f"{line},1.0" for line in text[1:]]
@@ -362,7 +362,7 @@ def test_a_targets_file_is_read_with_its_own_column_names(tmp_path):
 
     path = _renamed_copy(tmp_path)
     mine = kd.read_targets(path, {"time": "t", "Fx": "force_MC"})
-    theirs = kd.read_targets(Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv")
+    theirs = kd.read_targets(Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv")
     assert mine.columns == theirs.columns == ["force_MC", "force_LC", "force_AC", "force_PC"]
     np.testing.assert_array_equal(mine.t, theirs.t)
     np.testing.assert_array_equal(mine.values, theirs.values)

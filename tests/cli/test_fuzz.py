@@ -1,6 +1,6 @@
 """The fuzz suite: seeded cases of every input a user gives, each of which must end complete or with one line.
 
-- valid parameter sets around the paper's (tests/fuzzing.py ``physics_case``): every one-step run that
+- valid parameter sets around the paper's (tests/cli/fuzzing.py ``physics_case``): every one-step run that
   completes agrees with IDAS within 1 % in peak N and 0.01 deg in minimum flexion, or its self-check
   marks it suspect; IDAS itself never fails on them;
 - short intense pulses (1-10 ms, 1-6 kN) at coarse steps (10-40 per pulse, ``intense_pulse_case``),

@@ -14,7 +14,7 @@ import pytest
 from kneedae.sweep.run import SweepResult
 from kneedae.text import count
 
-STUDIES = Path(__file__).resolve().parents[1] / "studies"
+STUDIES = Path(__file__).resolve().parents[2] / "studies"
 SCRIPTS = sorted(p.name for p in STUDIES.glob("*.py"))
 
 

@@ -409,7 +409,7 @@ def test_simulate_stops_at_its_wall_time_limit_in_one_line(tmp_path, capsys):
 def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
     """A signal that arrives inside a CasADi call comes back as CasADi's RuntimeError: still one line, the
     signal's exit status, and the earlier fit kept."""
-    targets = Path(__file__).resolve().parents[1] / "studies" / "fit_targets.csv"
+    targets = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
     out = tmp_path / "f"
     assert main(["fit", str(targets), "--out", str(out), "--no-plots"]) == 0
     earlier = {p.name: p.read_bytes() for p in out.iterdir()}

@@ -49,7 +49,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10
     import tomli as tomllib
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))]
 #: Figures in printed output that are wall times: masked before comparing (the group is the time).
 TIMINGS = (r"(\d+(?:\.\d+)?) ms\b", r"wall time (\d+(?:\.\d+)?) s", r"solves?, (\d+(?:\.\d+)?) s$",

@@ -11,7 +11,7 @@ import pytest
 import kneedae as kd
 
 pytest.importorskip("scipy")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "studies"))
 from minimal_ode import Knee  # noqa: E402
 
 
