@@ -11,12 +11,9 @@ def default_run(paper):
     return kd.simulate(paper, method="newmark")
 
 
-def test_constraints_hold_at_every_output_time(default_run):
-    assert default_run.complete
-    assert len(default_run.t) == 2001 and default_run.t[-1] == 0.2
-    for name in ("constraint_x", "constraint_y", "constraint_tangent"):
-        assert np.max(np.abs(default_run[name])) < 1e-9
-    assert default_run.stats["max_newton_residual"] < 1e-13
+def test_every_step_converged_to_the_newton_tolerance(default_run):
+    """(The constraints at every output time: tests/solvers/test_solvers_common.py, for every solver.)"""
+    assert default_run.complete and default_run.stats["max_newton_residual"] < 1e-13
 
 
 def test_energy_balance_without_friction_drifts_at_second_order(paper):
