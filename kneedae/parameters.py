@@ -183,13 +183,18 @@ def _validate_ligaments(table: Any) -> dict[str, Any]:
         entry, prefix = table[name], f"ligaments.{name}"
         if not isinstance(entry, Mapping):
             raise ParameterError(prefix, entry, "unknown key (a ligament must be a table)")
-        if not name.isidentifier():
-            raise ParameterError(prefix, name, "a ligament name must be a plain identifier")
-        if len(name) > MAX_NAME_LENGTH:
-            raise ParameterError(prefix, name, f"a ligament name has at most {MAX_NAME_LENGTH} characters")
+        _check_name(prefix, name, "ligament")
         _check_complete(name, entry, names)
         out[name] = _ligament(prefix, entry)
     return out
+
+
+def _check_name(prefix: str, name: str, what: str) -> None:
+    """A part's name becomes output columns and file names: a plain identifier of at most MAX_NAME_LENGTH."""
+    if not name.isidentifier():
+        raise ParameterError(prefix, name, f"a {what} name must be a plain identifier")
+    if len(name) > MAX_NAME_LENGTH:
+        raise ParameterError(prefix, name, f"a {what} name has at most {MAX_NAME_LENGTH} characters")
 
 
 def _validate_muscles(table: Any, ligaments: list[str]) -> dict[str, Any]:
@@ -201,10 +206,7 @@ def _validate_muscles(table: Any, ligaments: list[str]) -> dict[str, Any]:
         prefix = f"muscles.{name}"
         if not isinstance(entry, Mapping):
             raise ParameterError(prefix, entry, "a muscle must be a table of origin, insertion, shape, peak, ...")
-        if not name.isidentifier():
-            raise ParameterError(prefix, name, "a muscle name must be a plain identifier")
-        if len(name) > MAX_NAME_LENGTH:
-            raise ParameterError(prefix, name, f"a muscle name has at most {MAX_NAME_LENGTH} characters")
+        _check_name(prefix, name, "muscle")
         if name in ligaments:
             raise ParameterError(prefix, name, "a ligament has this name: a muscle's columns would collide with it")
         required = [f.name for f in MUSCLE if f.default is None and not f.optional]

@@ -85,12 +85,8 @@ def add_parser(sub: Any) -> None:
     drawer.add_argument("--force", type=_positive_float, default=200.0, metavar="N",
                         help="the largest drawer force, applied anterior and posterior (default 200 N)")
     drawer.add_argument("--steps", type=int, default=50, metavar="K", help="load steps per direction (default 50)")
-    drawer.add_argument("--remove", type=_names, default=(), metavar="NAME[,NAME...]",
-                        help="take ligaments out (e.g. AC, the ACL-deficient knee); the others keep their reference "
-                             "lengths, and the intact knee is also run for the increase")
-    drawer.add_argument("--scale", type=_scale, action="append", default=[], metavar="NAME=FACTOR",
-                        help="multiply a ligament's stiffness (repeatable; 0 removes it)")
-    _compression_option(drawer)
+    _knee_options(drawer, "take ligaments out (e.g. AC, the ACL-deficient knee); the others keep their reference "
+                          "lengths, and the intact knee is also run for the increase")
     _case_and_out(drawer, _add_case_options, _out_option, _format_option, "drawer")
     drawer.set_defaults(func=cmd_drawer)
     passive = tests.add_parser("passive-flexion", help="the tibia's path through flexion with no load",
@@ -103,10 +99,7 @@ def add_parser(sub: Any) -> None:
                          help="flexions in degrees (default 0:90)")
     passive.add_argument("--step", type=_positive_float, default=1.0, metavar="DEG",
                          help="reported every DEG degrees (default 1)")
-    passive.add_argument("--remove", type=_names, default=(), metavar="NAME[,NAME...]", help="take ligaments out")
-    passive.add_argument("--scale", type=_scale, action="append", default=[], metavar="NAME=FACTOR",
-                         help="multiply a ligament's stiffness (repeatable; 0 removes it)")
-    _compression_option(passive)
+    _knee_options(passive, "take ligaments out")
     _case_and_out(passive, _add_case_options, _out_option, _format_option, "passive_flexion")
     passive.set_defaults(func=cmd_passive)
     fit = tests.add_parser("calibrate", help="fit ligament stiffness factors to published laxities",
@@ -127,6 +120,14 @@ def add_parser(sub: Any) -> None:
     _add_case_options(fit)
     _out_option(fit, "calibration")
     fit.set_defaults(func=cmd_calibrate)
+
+
+def _knee_options(parser: Any, remove_help: str) -> None:
+    """``--remove``, ``--scale`` and ``--compression``: the knee a static test is run on."""
+    parser.add_argument("--remove", type=_names, default=(), metavar="NAME[,NAME...]", help=remove_help)
+    parser.add_argument("--scale", type=_scale, action="append", default=[], metavar="NAME=FACTOR",
+                        help="multiply a ligament's stiffness (repeatable; 0 removes it)")
+    _compression_option(parser)
 
 
 def _compression_option(parser: Any) -> None:
