@@ -324,11 +324,27 @@ def _out_option(parser: Any, default: str = "results") -> None:
     parser.add_argument("--out", default=default, metavar="DIR", help=f"output folder (default ./{default})")
 
 
+def _default(key: str) -> Any:
+    """The ``paper`` preset's value at ``key``: the default a help text states, read where it is owned."""
+    from .parameters import preset
+
+    return preset()[key]
+
+
+def _setting(settings: type, name: str) -> Any:
+    """A solver setting's default, from the settings class that owns it."""
+    import dataclasses
+
+    return next(f.default for f in dataclasses.fields(settings) if f.name == name)
+
+
 def _time_options(parser: Any) -> None:
     """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
-    for flag, metavar, text in (("--dt", "H", "step size in s; sets simulation.dt (default 1e-4); the output "
+    dt = _default("simulation.dt")
+    for flag, metavar, text in (("--dt", "H", f"step size in s; sets simulation.dt (default {dt:g}); the output "
                                                 "grid for IDAS and for error-controlled steps (--rtol)"),
-                                ("--t-end", "T", "end time in s; sets simulation.t_end (default 0.2)")):
+                                ("--t-end", "T", "end time in s; sets simulation.t_end (default "
+                                                 f"{_default('simulation.t_end'):g})")):
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
 
 
@@ -348,14 +364,20 @@ def _simulate_parser(sub: Any) -> None:
                           "average acceleration, converged Newton per step; newmark-linearised: one "
                           "linearisation per step, as in the paper; generalized-alpha: damped, second order "
                           "(--rho-inf); hht: HHT-alpha (--alpha); idas: SUNDIALS IDAS on the index-reduced DAE")
+    from .solvers.alpha import GeneralizedAlphaSettings, HHTSettings
+    from .solvers.idas import IdasSettings
+
     sim.add_argument("--rho-inf", type=_unit_interval, metavar="R",
-                     help="generalized-alpha: spectral radius at infinite frequency, in [0, 1] (default 0.7; "
-                          "1 is Newmark's undamped step)")
+                     help="generalized-alpha: spectral radius at infinite frequency, in [0, 1] (default "
+                          f"{_setting(GeneralizedAlphaSettings, 'rho_inf'):g}; 1 is Newmark's undamped step)")
     sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
-                     help="hht: alpha in [-1/3, 0] (default -0.2; 0 is Newmark's undamped step)")
-    _tolerance_options(sim, "relative tolerance, in [1e-14, 1), for every method: the one-step methods then take "
-                            "error-controlled steps (--dt is the output step), IDAS its own (default: fixed steps of "
-                            "--dt for the one-step methods, 1e-8 for IDAS); see docs/integrators.md")
+                     help=f"hht: alpha in [-1/3, 0] (default {_setting(HHTSettings, 'alpha'):g}; 0 is Newmark's "
+                          "undamped step)")
+    low, high = TOLERANCE_RANGE
+    _tolerance_options(sim, f"relative tolerance, in [{low:g}, {high:g}), for every method: the one-step methods "
+                            "then take error-controlled steps (--dt is the output step), IDAS its own (default: "
+                            f"fixed steps of --dt for the one-step methods, {_setting(IdasSettings, 'rtol'):g} for "
+                            "IDAS); see docs/integrators.md")
     _out_option(sim)
     sim.add_argument("--columns", type=_column_groups, default=(), metavar="GROUP,...",
                      help="further columns of trajectory.csv: velocities (vx0, vy0, valpha), energies (kinetic, "
@@ -377,7 +399,8 @@ def _simulate_parser(sub: Any) -> None:
 def _compare_parser(sub: Any) -> None:
     cmp_ = _command(sub, "compare", cmd_compare)
     cmp_.add_argument("--t-end", type=_positive_float, metavar="T",
-                      help="end time in s, for a long horizon; sets simulation.t_end (default 0.2)")
+                      help=f"end time in s, for a long horizon; sets simulation.t_end (default "
+                           f"{_default('simulation.t_end'):g})")
     cmp_.add_argument("--methods", type=_key_list, metavar="NAME,NAME,...",
                       help="method families to measure (default all: newmark, newmark-linearised, "
                            "generalized-alpha, hht, idas)")
