@@ -278,3 +278,19 @@ def test_under_compliant_contact_the_bones_parting_ends_the_static_problem():
     knee = kd.preset("blankevoort").updated({"contact.law": "compliant"})
     with pytest.raises(kd.KneedaeError, match="contact-loss: penetration delta fell to 0"):
         drawer_test(knee, [30.0], 100.0, 10, compression=-60.0)
+
+
+def test_a_muscles_tone_is_held_in_the_static_equilibrium():
+    """A constant muscle force enters the static test as the model's own term: the equilibrium with a tone is
+    the point where the generalized force, the tone's included, balances the holding moment alone."""
+    paper = kd.preset("paper")
+    toned = paper.updated({"muscles.HAM.origin": [0.04, -0.25], "muscles.HAM.insertion": [0.02, 0.16],
+                           "muscles.HAM.tone": 100.0})
+    intact = kd.drawer_test(paper, flexions=(20.0,), force=200.0, steps=20).curves[0]
+    held = kd.drawer_test(toned, flexions=(20.0,), force=200.0, steps=20).curves[0]
+    assert held.complete and intact.complete
+    assert held.anterior_mm < intact.anterior_mm and held.posterior_mm > intact.posterior_mm  # stiffer both ways
+    assert held.base.N > intact.base.N + 10  # the tone presses the tibia onto the femur
+    assert held.base.residual < 1e-9
+    model = kd.get_model(toned)
+    assert held.base.y[model.output_names.index("force_HAM")] == 100.0
