@@ -2,7 +2,7 @@
 path, and ligament stiffnesses calibrated to published laxities (docs/clinical-tests.md).
 
 Its names are imported on first use, so that the command line, which registers ``kneedae test`` from
-:mod:`kneedae.clinical.cli`, does not load scipy's optimiser at start-up.
+:mod:`kneedae.cli.test`, does not load scipy's optimiser at start-up.
 """
 
 from __future__ import annotations

@@ -10,15 +10,8 @@ import sys
 from typing import Any
 
 from ..parameters import Parameters
+from .common import COMMANDS
 
-TEST_HELP = ("virtual clinical tests at held flexion: the drawer (laxity) test, the passive flexion path",
-             "Static equilibrium of the tibia at a held flexion, solved from the model's own equations with the "
-             "holding moment that keeps the flexion as an unknown, each point continued from the last. drawer: "
-             "the force-translation curve, anterior and posterior, at each --flexion, beside the published laxities "
-             "(Markolf 1978, and 1984 for a knee without its ACL: --remove AC); passive-flexion: the tibia's path "
-             "through flexion with no load, with every ligament's length, strain and force; calibrate: ligament "
-             "stiffness factors fitted to the published laxities, and the prediction without a ligament. Writes "
-             "CSV or JSON files and figures into --out.")
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
 
@@ -67,9 +60,9 @@ def _range(text: str) -> tuple[float, float]:
 
 def add_parser(sub: Any) -> None:
     """Register ``kneedae test`` and its two tests."""
-    from ..cli import _add_case_options, _format_option, _out_option, _Parser, _positive_float
+    from .common import _add_case_options, _format_option, _out_option, _Parser, _positive_float
 
-    parser = sub.add_parser("test", help=TEST_HELP[0], description=TEST_HELP[1])
+    parser = sub.add_parser("test", help=COMMANDS["test"][0], description=COMMANDS["test"][1])
     tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True,
                                   help="drawer, passive-flexion or calibrate")
     drawer = tests.add_parser("drawer", help="the drawer test: force against anterior-posterior translation",
@@ -131,7 +124,7 @@ def _knee_options(parser: Any, remove_help: str) -> None:
 
 
 def _compression_option(parser: Any) -> None:
-    from ..cli import _number
+    from .common import _number
 
     parser.add_argument("--compression", type=_number, default=0.0, metavar="N",
                         help="a force pressing the tibia onto the femur along its axis throughout the test, N "
@@ -147,8 +140,8 @@ def _case_and_out(parser: Any, case: Any, out: Any, fmt: Any, default: str) -> N
 
 def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
     """The parameter set of --config/--set, and the one with --remove/--scale applied (None without them)."""
-    from ..cli import UserError, _load
-    from .laxity import without
+    from ..clinical.laxity import without
+    from .common import UserError, _load
 
     params, _ = _load(args)
     names = params.ligament_names
@@ -187,10 +180,10 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 
 
 def cmd_drawer(args: argparse.Namespace) -> int:
-    from ..cli import RunFailed, UserError, _out_dir, _staging, _writing
+    from ..clinical.laxity import curve_summary, drawer_rows, drawer_test, published
+    from ..clinical.static import StaticError
     from ..outputs import json_text
-    from .laxity import curve_summary, drawer_rows, drawer_test, published
-    from .static import StaticError
+    from .common import RunFailed, UserError, _out_dir, _staging, _writing
 
     if args.steps < 1 or args.steps > 100000:
         raise UserError(f"--steps {args.steps}: expected a whole number of load steps in [1, 100000]")
@@ -219,7 +212,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
             "published": data,
         }
         if not args.no_plots:
-            from .figures import plot_drawer
+            from ..clinical.figures import plot_drawer
 
             plot_drawer(result, stage.folder / "drawer.png", args.fmt, intact=base if changed is not None else None)
         (stage.folder / "summary.json").write_text(json_text(summary))
@@ -262,10 +255,10 @@ def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list
 
 
 def cmd_passive(args: argparse.Namespace) -> int:
-    from ..cli import RunFailed, _out_dir, _staging, _writing
+    from ..clinical.laxity import passive_flexion, rows, stop_summary
+    from ..clinical.static import StaticError
     from ..outputs import json_text
-    from .laxity import passive_flexion, rows, stop_summary
-    from .static import StaticError
+    from .common import RunFailed, _out_dir, _staging, _writing
 
     intact, changed = _knee(args)
     params = changed if changed is not None else intact
@@ -292,7 +285,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
             "stops": [stop_summary(s) for s in result.stops],
         }
         if not args.no_plots:
-            from .figures import plot_passive
+            from ..clinical.figures import plot_passive
 
             plot_passive(result, stage.folder / "passive_flexion.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(summary))
@@ -306,10 +299,10 @@ def cmd_passive(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from ..cli import UserError, _load, _out_dir, _staging, _writing
+    from ..clinical.calibrate import calibrate
+    from ..clinical.laxity import published
     from ..outputs import json_text
-    from .calibrate import calibrate
-    from .laxity import published
+    from .common import UserError, _load, _out_dir, _staging, _writing
 
     if args.steps < 1 or args.steps > 100000:
         raise UserError(f"--steps {args.steps}: expected a whole number of load steps in [1, 100000]")

@@ -1,0 +1,87 @@
+"""The ``kneedae`` command line: one module per command (``simulate``, ``fit``, ...), what they share in
+:mod:`kneedae.cli.common`, and :func:`main`, which parses, runs the command and turns its errors into one line
+and an exit status."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from .._version import __version__
+from ..errors import DesignError, FitError, KneedaeError, SimulationError, SweepAborted
+from .animate import _animate_parser
+from .common import (
+    COMMANDS,
+    Interrupted,
+    RunFailed,
+    _as_interrupt,
+    _fail,
+    _interruption,
+    _note_compiling,
+    _os_text,
+    _Parser,
+    _stopping_on_signals,
+    check_out,
+)
+from .compare import _compare_parser
+from .design import _design_parser
+from .fit import _fit_parser
+from .params import _params_parser
+from .show import _show_parser
+from .simulate import _simulate_parser
+from .study import _study_parser
+from .sweep import _sweep_parser
+from .test import add_parser as _test_parser
+
+__all__ = ["COMMANDS", "build_parser", "check_out", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``kneedae`` parser with its subcommands."""
+    parser = _Parser(
+        prog="kneedae",
+        description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
+                    "fixed femur, tibia in plane motion, rigid single-point contact (or compliant, through which the "
+                    "bones part and touch again), nonlinear ligaments, friction. Solved by the damped "
+                    "generalised-alpha method (the default), HHT-alpha, Newmark's method or SUNDIALS IDAS. "
+                    "'kneedae params' lists the parameter keys.",
+    )
+    parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
+                _animate_parser, _design_parser, _params_parser, _test_parser):
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    _note_compiling()
+    try:
+        if getattr(args, "out", None) is not None:
+            check_out(args.out)
+        if args.command == "sweep":  # its own handlers hold a signal while a chunk is saved
+            return args.func(args)
+        with _stopping_on_signals():
+            return args.func(args)
+    except SimulationError as err:
+        return _fail(f"run failed: {err}", 1)
+    except (FitError, DesignError, SweepAborted, RunFailed) as err:
+        return _fail(str(err), 1)
+    except Interrupted as err:
+        return _fail(str(err), err.status)
+    except KneedaeError as err:  # bad input: parameters, options, targets, specs
+        return _fail(f"error: {err}", 2)
+    except OSError as err:  # a file or folder none of the above names
+        return _fail(f"error: {_os_text(err)}", 2)
+    except KeyboardInterrupt as err:
+        return _fail(*_interruption(err))
+    except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call, outside a run's writing
+        stop = _as_interrupt(err)
+        if stop is None:
+            raise
+        return _fail(*_interruption(stop))

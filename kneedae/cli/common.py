@@ -1,0 +1,502 @@
+"""What every command shares: its errors and exit statuses, the signals it stops on, the options and
+argument types of several commands, the parameter set it runs, and how it writes its files."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from .. import interrupts
+from ..api import get_model, load_parameters
+from ..errors import (
+    KneedaeError,
+    OptionError,
+    ParameterError,
+    TargetError,
+    plain,
+)
+from ..interrupts import Terminated
+from ..outputs import Staging
+from ..schema import (
+    DEFAULT_ATOL,
+    TOLERANCE_RANGE,
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error reported in one line, and no abbreviated options (``--rtol`` is not taken
+    for ``--rtols``: an option is spelt out, or it is an error)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f"kneedae: error: {message} (see {self.prog} --help)\n")
+
+
+class UserError(KneedaeError):
+    """A mistake in the command's input: reported in one line, exit status 2."""
+
+
+class RunFailed(KneedaeError):
+    """A run that had started could not finish (its files could not be written): one line, exit status 1."""
+
+
+class Interrupted(KneedaeError):
+    """Ctrl-C (or SIGTERM, SIGHUP) during a run that writes files: one line saying what was removed and
+    what was kept; exit status 130 (143, 129)."""
+
+    def __init__(self, message: str, status: int = 130):
+        super().__init__(message)
+        self.status = status
+
+
+#: The signals a command stops on as on Ctrl-C (the shell's exit status 128 + the signal's number).
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+@contextmanager
+def _stopping_on_signals() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`Terminated` while the block runs (in the main thread only: a
+    handler cannot be set elsewhere); the earlier handlers are restored after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        interrupts.seen(signum)
+        raise Terminated(signum)
+
+    def interrupt(signum: int, frame: Any) -> None:  # Ctrl-C, recorded for a CasADi call that catches it
+        interrupts.seen(signum)
+        raise KeyboardInterrupt
+
+    earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
+    earlier[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
+    try:
+        yield
+    finally:
+        for signum, handler in earlier.items():
+            signal.signal(signum, handler)
+
+
+class TimeLimit(KeyboardInterrupt):
+    """``simulate --max-time`` ran out: raised in the main thread by SIGALRM, handled as an interruption."""
+
+    def __init__(self, seconds: float):
+        super().__init__(seconds)
+        self.seconds = seconds
+
+
+@contextmanager
+def _time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`TimeLimit` after ``seconds`` of wall time (None, or no SIGALRM here: no limit)."""
+    if seconds is None or not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise TimeLimit(seconds)
+
+    earlier = signal.signal(signal.SIGALRM, stop)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, earlier)
+
+
+def _as_interrupt(err: BaseException) -> KeyboardInterrupt | None:
+    """The interruption a CasADi RuntimeError stands for (Ctrl-C or a stop signal that arrived inside a
+    compiled call, which CasADi reports as ``... KeyboardInterrupt``), or None for any other error."""
+    if isinstance(err, KeyboardInterrupt):
+        return err
+    if isinstance(err, RuntimeError) and "KeyboardInterrupt" in str(err):
+        return interrupts.last() or KeyboardInterrupt()
+    return None
+
+
+def _interruption(err: KeyboardInterrupt) -> tuple[str, int]:
+    """``interrupted`` or ``terminated by SIGTERM``, and the exit status."""
+    if isinstance(err, Terminated):
+        return f"terminated by {err.name}", err.status
+    if isinstance(err, TimeLimit):
+        return f"stopped at the time limit of {err.seconds:g} s (--max-time; raise it, or a larger --dt)", 1
+    return "interrupted", 130
+
+
+#: Errors in a command's input, found before any work: an earlier run's files in --out stay.
+INPUT_ERRORS = (ParameterError, OptionError, TargetError, UserError)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _unit_interval(text: str) -> float:
+    value = _number(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
+
+
+def _hht_alpha(text: str) -> float:
+    value = _number(text)
+    if not -1 / 3 - 1e-12 <= value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number in [-1/3, 0], got {text!r}")
+    return value
+
+
+def _tolerance(text: str) -> float:
+    """A tolerance: a number; its range is the solver settings' one check (TOLERANCE_RANGE)."""
+    value = _positive_float(text)
+    low, high = TOLERANCE_RANGE
+    if not low <= value < high:
+        raise argparse.ArgumentTypeError(f"a tolerance must lie in [{low:g}, {high:g}), got {text!r}")
+    return value
+
+
+def _add_case_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE",
+                        help="TOML parameter file, merged onto the paper preset (default: the paper preset)")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[], dest="overrides",
+                        help="override one parameter by its dotted key, e.g. --set friction.mu=0.02 "
+                             "(repeatable; the value is TOML: numbers, [lists], strings)")
+
+
+#: Each command's one-line help and its description.
+COMMANDS = {
+    "simulate": (
+        "run the impulse simulation and write trajectory.csv, summary.json and plots",
+        "Run the impulse simulation on the paper preset (or --config/--set) and write "
+        "trajectory.csv, summary.json and three plots (PNG, or --format) into --out; with --animate, the "
+        "animation of the run too.",
+    ),
+    "compare": (
+        "measure every integrator against a tight reference: accuracy, cost, order, drift",
+        "Run Newmark (converged and single-linearisation), the generalised-alpha family (rho_inf 1, 0.9, "
+        "0.7, 0.6, 0), HHT-alpha (alpha -0.05, -0.2, -1/3) at several step sizes and IDAS at several tolerances "
+        "against a tight reference (IDAS at rtol 1e-12, cross-checked against Richardson-extrapolated "
+        "Newmark); write compare.csv and work_precision.png (error against wall time for the flexion, the "
+        "contact force and the ligament forces), print the table and each method's observed orders.",
+    ),
+    "study": (
+        "reproduce one of the paper's studies, or write the claims report",
+        "friction: mu 0.008 against 0.02 (the paper's Figs. 3-5); body-weight: body mass 50-100 kg "
+        "(Figs. 6-10); sensitivity: how each claim's verdict moves with the decisions taken where the "
+        "paper is silent; report: REPORT.md in --out from the CSVs the three studies wrote (in their "
+        "default folders, or all in --from).",
+    ),
+    "fit": (
+        "fit ligament stiffnesses (or any parameters) to target curves",
+        "Fit free parameters so that the solution of a one-step method (default: the damped generalised-alpha "
+        "method) reproduces the curves in "
+        "TARGETS.csv (a column t, then any of trajectory.csv's columns such as force_MC, "
+        "contact_force, flexion_deg, optionally std_<column> or weight_<column>; an empty cell where a column "
+        "has no sample), and of further experiments (--experiment), by bounded least squares from one or "
+        "several starts, optionally with profile-likelihood intervals. Writes fit.json (values, standard "
+        "errors, Wald and profile 95% intervals, identifiability, correlations, residual RMS, every start), "
+        "fit.png, starts.png and profiles.png, and fitted.toml (a parameter file for simulate --config); prints "
+        "the table.",
+    ),
+    "show": (
+        "draw the model's geometry at its initial pose (frames, profiles, ligaments, contact, load)",
+        "Draw the model of the paper preset (or --config/--set) at its initial pose, to scale: both profiles "
+        "with the bone side shaded, the fixed and the tibial frames, each ligament with its insertions, the "
+        "contact point with its normal and tangent, the load's direction and point of application, gravity "
+        "if set, the flexion angle. Writes geometry.png (or --format) into --out.",
+    ),
+    "animate": (
+        "animate a run written by kneedae simulate --out DIR (GIF, or MP4 with ffmpeg)",
+        "Animate the run saved in RESULTS_DIR (its summary.json and trajectory.csv): the tibia moving against "
+        "the fixed femur, the ligaments coloured by force, the contact force as an arrow, flexion and contact "
+        "force against time with a moving cursor. Frames: ceil(duration / speed * fps) + 1, each the saved "
+        "state nearest its time.",
+    ),
+    "params": (
+        "list the parameter keys with their unit, default, range and meaning",
+        "List the keys of a parameter set (for --set, a parameter file, a sweep spec, fit --free) with their "
+        "unit, the paper preset's value, the physical range that is checked before any work, what they mean, "
+        "and the law that reads them. PATTERN selects keys: part of a key (friction, stiffness) or a shell "
+        "pattern (ligaments.*.femur).",
+    ),
+    "design": (
+        "design a load: the one that best determines parameters, or the worst (or best) for an output",
+        "Design the load, piecewise linear on --knots equally spaced knots over --duration, each knot a force "
+        "vector with |F| <= --peak, by IPOPT from --starts starts: with --identify KEYS the one that maximises the "
+        "Fisher information of the keys (--criterion D, A or E) from the target --columns and their noise "
+        "(--std); with --maximise/--minimise COLUMN the one with the largest (smallest) peak of the column, "
+        "confirmed by IDAS and against 1000 random loads of the same bounds. Writes load.csv (for "
+        "load.shape = \"table\", load.table = \"load.csv\"), design.json and design.png into --out.",
+    ),
+    "test": (
+        "virtual clinical tests at held flexion: the drawer (laxity) test, the passive flexion path",
+        "Static equilibrium of the tibia at a held flexion, solved from the model's own equations with the "
+        "holding moment that keeps the flexion as an unknown, each point continued from the last. drawer: "
+        "the force-translation curve, anterior and posterior, at each --flexion, beside the published laxities "
+        "(Markolf 1978, and 1984 for a knee without its ACL: --remove AC); passive-flexion: the tibia's path "
+        "through flexion with no load, with every ligament's length, strain and force; calibrate: ligament "
+        "stiffness factors fitted to the published laxities, and the prediction without a ligament. Writes "
+        "CSV or JSON files and figures into --out.",
+    ),
+    "sweep": (
+        "run a grid or Monte Carlo study from a spec file, locally or on a Dask cluster",
+        "Run every case of SPEC (a TOML file: base case, [grid] of values, [sample] of "
+        "distributions; see docs/sweeps.md) in chunks, and write cases.csv (one row per case: its values, "
+        "peak forces, minimum flexion, status and cause), and for a Monte Carlo sensitivity.csv and "
+        "sensitivity.png. A failed case is a row, not a crash; finished chunks are kept, so an "
+        "interrupted sweep goes on with --resume.",
+    ),
+}
+
+
+def _command(sub: Any, name: str, func: Any, case: bool = True) -> Any:
+    """A subcommand's parser: its help and description (:data:`COMMANDS`), the case options."""
+    summary, description = COMMANDS[name]
+    parser = sub.add_parser(name, help=summary, description=description)
+    if case:
+        _add_case_options(parser)
+    parser.set_defaults(func=func)
+    return parser
+
+
+def _format_option(parser: Any) -> None:
+    """``--format``: the figures' file format (the names stay, the suffix changes)."""
+    from ..style import FORMATS
+
+    parser.add_argument("--format", choices=FORMATS, default="png", dest="fmt",
+                        help="file format of the figures: png (default), or svg or pdf for vector output; the "
+                             "names stay, the suffix changes")
+
+
+def _out_option(parser: Any, default: str = "results") -> None:
+    parser.add_argument("--out", default=default, metavar="DIR", help=f"output folder (default ./{default})")
+
+
+def _default(key: str) -> Any:
+    """The ``paper`` preset's value at ``key``: the default a help text states, read where it is owned."""
+    from ..parameters import preset
+
+    return preset()[key]
+
+
+def _setting(settings: type, name: str) -> Any:
+    """A solver setting's default, from the settings class that owns it."""
+    import dataclasses
+
+    return next(f.default for f in dataclasses.fields(settings) if f.name == name)
+
+
+def _time_options(parser: Any) -> None:
+    """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
+    dt = _default("simulation.dt")
+    for flag, metavar, text in (("--dt", "H", f"step size in s; sets simulation.dt (default {dt:g}); the output "
+                                                "grid for IDAS and for error-controlled steps (--rtol)"),
+                                ("--t-end", "T", "end time in s; sets simulation.t_end (default "
+                                                 f"{_default('simulation.t_end'):g})")):
+        parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
+
+
+def _tolerance_options(parser: Any, rtol_help: str, idas: bool = True) -> None:
+    """``--rtol`` and ``--atol``, of simulate and fit: one type, checked again by the solver's settings."""
+    parser.add_argument("--rtol", type=_tolerance, metavar="R", help=rtol_help)
+    parser.add_argument("--atol", type=_tolerance, metavar="A",
+                        help=f"absolute tolerance (m, rad{'; IDAS: and their rates' if idas else ''}), with --rtol "
+                             f"(default {DEFAULT_ATOL:g})")
+
+
+def _natural(text: str) -> int:
+    return _whole_number(text, 0)
+
+
+def _positive_int(text: str) -> int:
+    return _whole_number(text, 1)
+
+
+def _whole_number(text: str, least: int, most: int | None = None) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}") from None
+    if value < least:
+        raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
+    if most is not None and value > most:
+        raise argparse.ArgumentTypeError(f"expected at most {most}, got {text!r}")
+    return value
+
+
+def _count(most: int) -> Any:
+    """A whole number from 1 to ``most`` (an argparse type)."""
+    def count(text: str) -> int:
+        return _whole_number(text, 1, most)
+    return count
+
+
+def _key_list(text: str) -> list[str]:
+    keys = [part.strip() for part in text.split(",") if part.strip()]
+    if not keys:
+        raise argparse.ArgumentTypeError(f"expected comma-separated parameter keys, got {text!r}")
+    return keys
+
+
+def _column_groups(text: str) -> tuple[str, ...]:
+    groups = tuple(part.strip() for part in text.split(",") if part.strip())
+    wrong = [g for g in groups if g not in ("velocities", "energies")]
+    if not groups or wrong:
+        raise argparse.ArgumentTypeError(f"expected velocities, energies or velocities,energies, got {text!r}")
+    return groups
+
+
+def _float_list(text: str) -> tuple[float, ...]:
+    values = tuple(_positive_float(part) for part in text.split(",") if part.strip())
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    return values
+
+
+def _load(args: argparse.Namespace):
+    overrides = list(args.overrides)
+    if getattr(args, "dt", None) is not None:
+        overrides.append(f"simulation.dt={args.dt!r}")
+    if getattr(args, "t_end", None) is not None:
+        overrides.append(f"simulation.t_end={args.t_end!r}")
+    try:
+        params = load_parameters(args.config, overrides)
+    except ParameterError as err:
+        if err.key == "file":  # the file itself: name the option that gave it
+            raise UserError(f"--config {err.value}: {err.reason}") from None
+        raise
+    return params, get_model(params)
+
+
+#: The formats a figure can be written in (:data:`kneedae.style.FORMATS`, not imported: it loads numpy).
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def _figure_name(name: str, fmt: str | None) -> str:
+    """``name`` with the suffix of ``fmt`` (the names stay, the formats change)."""
+    return name if fmt is None else str(Path(name).with_suffix(f".{fmt}"))
+
+
+def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
+    """``names``, each figure among them in every format: an earlier run's figure in another format is an
+    earlier run's file too."""
+    out: list[str] = []
+    for name in names:
+        out += [_figure_name(name, f) for f in FIGURE_FORMATS] if name.endswith(".png") else [name]
+    return tuple(out)
+
+
+def _out_dir(text: str) -> Path:
+    """``--out`` as a folder, checked before any work: not empty (which would be the current folder) and not a
+    link to nowhere (found only when the files are moved in, after the run)."""
+    if not text.strip():
+        raise UserError("--out '': an empty folder name; name the folder to write into (default ./results)")
+    out = Path(text)
+    if out.is_symlink() and not out.exists():
+        raise UserError(f"--out {text!r}: a symbolic link to {os.readlink(out)!r}, which does not exist")
+    return out
+
+
+def _staging(out: Path, names: Sequence[str], last: str | None, earlier_complete: Any = None) -> Staging:
+    """The staging folder of a run into ``out``, made before any work: an --out that cannot be written
+    is a usage error found at once, not after the run."""
+    try:
+        return Staging(out, names, last, keep_on=INPUT_ERRORS, earlier_complete=earlier_complete)
+    except OSError as err:
+        raise UserError(_cannot_write(err, out)) from None
+
+
+def check_out(out: Path | str) -> None:
+    """An --out that is empty (it would write into the current folder) or a symbolic link to nothing is a
+    usage error, before any work."""
+    if str(out) == "":
+        raise UserError("--out '': an empty folder name; give a folder (--out . for the current one)")
+    path = Path(out)
+    if path.is_symlink() and not path.exists():
+        raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "
+                        "not exist; create it or choose another --out")
+
+
+@contextmanager
+def _writing(stage: Staging) -> Iterator[Staging]:
+    """``stage`` around a run and its writing: its files appear in --out whole when it is done, or not at
+    all; a write failure or Ctrl-C is one line that says which earlier files were removed."""
+    try:
+        with stage:
+            try:
+                yield stage
+            except RuntimeError as err:  # Ctrl-C or a signal inside a CasADi call
+                stop = _as_interrupt(err)
+                if stop is None:
+                    raise
+                raise stop from None
+    except OSError as err:
+        raise RunFailed(f"{_cannot_write(err, stage.out)}; this run's files were not written{stage.note}") from None
+    except KeyboardInterrupt as err:
+        what, status = _interruption(err)
+        raise Interrupted(f"{what}; this run's files were not written{stage.note}", status) from None
+
+
+def _cannot_write(err: OSError, out: Path) -> str:
+    """One line naming the file of the run, or the folder, that could not be written, and why."""
+    reason = err.strerror or str(err)
+    path = Path(os.fspath(err.filename)) if err.filename is not None else None
+    where = f"--out {plain(str(out))!r}"
+    if path is None or path.name.endswith(".partial") or os.path.abspath(path) == os.path.abspath(out):
+        return f"cannot write into {where}: {reason}"
+    if path.parent.name.endswith(".partial") or os.path.abspath(path.parent) == os.path.abspath(out):  # a run's file
+        return f"cannot write {plain(path.name)} into {where}: {reason}"
+    return f"cannot write {plain(str(path))}: {reason}"
+
+
+def _os_text(err: OSError) -> str:
+    reason = err.strerror or str(err)
+    return f"{plain(os.fspath(err.filename))}: {reason}" if err.filename is not None else reason
+
+
+def _note_compiling() -> None:
+    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once."""
+    from ..codegen import compile_enabled, default_libraries
+
+    if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
+        return
+    said: list[str] = []
+
+    def note(line: str) -> None:
+        if not said:
+            said.append(line)
+            print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
+
+    default_libraries().on_compile = note
+
+
+def _fail(message: str, status: int) -> int:
+    """Print ``kneedae: message`` on one line (a line break in a path or a value is shown as ``\\n``)."""
+    print(f"kneedae: {message}".replace("\r", "\\r").replace("\n", "\\n"), file=sys.stderr)
+    return status

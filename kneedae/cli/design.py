@@ -1,0 +1,77 @@
+"""``kneedae design``: a load designed for an experiment."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..errors import (
+    ParameterError,
+    show,
+)
+from .common import (
+    UserError,
+    _command,
+    _key_list,
+    _load,
+    _natural,
+    _out_dir,
+    _out_option,
+    _positive_float,
+    _positive_int,
+    _staging,
+    _whole_number,
+    _writing,
+)
+from .fit import _column_level
+
+
+def _design_parser(sub: Any) -> None:
+    design = _command(sub, "design", cmd_design)
+    goal = design.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--identify", type=_key_list, metavar="KEY,KEY,...",
+                      help="parameters the load should determine, e.g. ligaments.PC.stiffness")
+    goal.add_argument("--maximise", metavar="COLUMN", help="the output whose peak the load should make largest")
+    goal.add_argument("--minimise", metavar="COLUMN", help="the output whose peak the load should make smallest")
+    design.add_argument("--knots", type=lambda t: _whole_number(t, 2), default=12, metavar="K",
+                        help="equally spaced knots of the piecewise linear load (default 12)")
+    design.add_argument("--duration", type=_positive_float, metavar="T",
+                        help="the knots span [0, T] s (default load.duration)")
+    design.add_argument("--peak", type=_positive_float, metavar="P",
+                        help="|F| <= P N at every knot (default load.peak)")
+    design.add_argument("--criterion", choices=("A", "D", "E"), default="D",
+                        help="D: log det of the information (default); A: minus log of the trace of its inverse; "
+                             "E: log of its least eigenvalue")
+    design.add_argument("--columns", type=_key_list, metavar="COLUMN,COLUMN,...",
+                        help="the target columns of the information (default the ligament forces)")
+    design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
+                        help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
+    design.add_argument("--starts", type=_positive_int, default=3, metavar="N",
+                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3)")
+    design.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the random starts (default 0)")
+    _out_option(design, "design")
+    design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from ..design import DESIGN_FILES, DesignSpec, check_spec, design
+
+    params, model = _load(args)
+    columns = args.columns or [f"force_{m}" for m in model.ligaments]
+    spec = DesignSpec(knots=args.knots, duration=args.duration or params["load.duration"],
+                      peak=args.peak or params["load.peak"], identify=args.identify or [],
+                      criterion=args.criterion, columns=columns, std=dict(args.std),
+                      objective=args.maximise or args.minimise, sense=-1 if args.minimise else 1,
+                      starts=args.starts, seed=args.seed)
+    try:
+        check_spec(params, model, spec)
+    except ParameterError as err:
+        if err.key == "free":
+            raise UserError(f"--identify = {show(err.value)}: {err.reason}") from None
+        raise
+    out = _out_dir(args.out)
+    with _writing(_staging(out, DESIGN_FILES, "design.json")) as stage:
+        design(params, spec, stage.folder, plots=not args.no_plots)
+        files = [stage.final(stage.folder / f) for f in DESIGN_FILES if (stage.folder / f).exists()]
+    print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
+    return 0

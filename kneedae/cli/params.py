@@ -1,0 +1,28 @@
+"""``kneedae params``: the parameter catalogue."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from .common import UserError, _command
+
+
+def _params_parser(sub: Any) -> None:
+    params = _command(sub, "params", cmd_params, case=False)
+    params.add_argument("pattern", nargs="?", default="", metavar="PATTERN",
+                        help="part of a key or a shell pattern, e.g. friction or 'ligaments.*.stiffness' "
+                             "(default: every key)")
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from ..catalogue import every_key, params, table
+    from ..schema import did_you_mean
+
+    rows = params(args.pattern)
+    if not rows:
+        raise UserError(f"no parameter key matches {args.pattern!r}{did_you_mean(args.pattern, every_key())} "
+                        "(kneedae params with no pattern lists them all)")
+    for line in table(rows):
+        print(line)
+    return 0

@@ -1,0 +1,176 @@
+"""``kneedae simulate``: one run, its files and its summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..api import DEFAULT_METHOD, METHODS, make_solver
+from ..outputs import PLOT_FILES
+from ..profiles import report_lines
+from ..schema import (
+    TOLERANCE_RANGE,
+)
+from ..solution import SOLUTION_FILES, Solution, Status
+from ..text import count
+from .animate import _animate
+from .common import (
+    UserError,
+    _column_groups,
+    _command,
+    _format_option,
+    _hht_alpha,
+    _in_every_format,
+    _load,
+    _out_dir,
+    _out_option,
+    _positive_float,
+    _setting,
+    _staging,
+    _time_limit,
+    _time_options,
+    _tolerance_options,
+    _unit_interval,
+    _writing,
+)
+
+
+def _simulate_parser(sub: Any) -> None:
+    sim = _command(sub, "simulate", cmd_simulate)
+    _time_options(sim)
+    sim.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                     help=f"{DEFAULT_METHOD} (default); see docs/integrators.md: newmark: "
+                          "average acceleration, converged Newton per step; newmark-linearised: one "
+                          "linearisation per step, as in the paper; generalized-alpha: damped, second order "
+                          "(--rho-inf); hht: HHT-alpha (--alpha); idas: SUNDIALS IDAS on the index-reduced DAE")
+    from ..solvers.alpha import GeneralizedAlphaSettings, HHTSettings
+    from ..solvers.idas import IdasSettings
+
+    sim.add_argument("--rho-inf", type=_unit_interval, metavar="R",
+                     help="generalized-alpha: spectral radius at infinite frequency, in [0, 1] (default "
+                          f"{_setting(GeneralizedAlphaSettings, 'rho_inf'):g}; 1 is Newmark's undamped step)")
+    sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
+                     help=f"hht: alpha in [-1/3, 0] (default {_setting(HHTSettings, 'alpha'):g}; 0 is Newmark's "
+                          "undamped step)")
+    low, high = TOLERANCE_RANGE
+    _tolerance_options(sim, f"relative tolerance, in [{low:g}, {high:g}), for every method: the one-step methods "
+                            "then take error-controlled steps (--dt is the output step), IDAS its own (default: "
+                            f"fixed steps of --dt for the one-step methods, {_setting(IdasSettings, 'rtol'):g} for "
+                            "IDAS); see docs/integrators.md")
+    _out_option(sim)
+    sim.add_argument("--columns", type=_column_groups, default=(), metavar="GROUP,...",
+                     help="further columns of trajectory.csv: velocities (vx0, vy0, valpha), energies (kinetic, "
+                          "ligament, contact, gravity energy, the work of the load, friction and damping, and the "
+                          "energy balance), or velocities,energies")
+    sim.add_argument("--no-plots", action="store_true", help="write the CSV and JSON only")
+    _format_option(sim)
+    sim.add_argument("--animate", action="store_true",
+                     help="also write the animation of the run into --out (as kneedae animate OUT would)")
+    sim.add_argument("--max-time", type=_positive_float, metavar="SECONDS",
+                     help="stop the run after this many seconds of wall time, with one line and exit status 1, "
+                          "leaving --out as it was (default: no limit; a long run shows its progress on a "
+                          "terminal and stops on Ctrl-C)")
+    sim.add_argument("--no-compile", action="store_true",
+                     help="run on CasADi's virtual machine instead of compiled C (same results, slower; "
+                          "the environment variable KNEEDAE_COMPILE=0 does the same)")
+
+
+def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None:
+    summary = sol.summary()
+    if sol.status is Status.SUSPECT:
+        print(f"SUSPECT RUN, {sol.error}")
+    elif not sol.complete:
+        print(f"INCOMPLETE RUN, stopped {sol.error}")
+    print(f"wrote {', '.join(str(f) for f in files)}{note}")
+    peak = summary["peak"]
+    print(f"peak contact force {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
+    for name in sol.ligaments:
+        item = peak[f"force_{name}"]
+        print(f"peak {name} force {item['value']:.2f} N at t = {item['time']:.4f} s")
+    flex = summary["min_flexion_deg"]
+    print(f"minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s "
+          f"({sol.method}, {count(sol.steps, 'step')}, {sol.wall_time * 1e3:.1f} ms)")
+    hyper = summary["hyperextension"]
+    if hyper is not None:
+        print(f"hyperextension: flexion below 0 deg from t = {hyper['from']:.4f} s, down to "
+              f"{hyper['min_flexion_deg']:.3f} deg at t = {hyper['time']:.4f} s (initial.flexion_deg is in degrees)")
+    for line in report_lines(sol.params.data):
+        print(line)
+    _report_events(sol)
+
+
+#: Events the summary lists at most; summary.json has them all.
+SHOWN_EVENTS = 10
+
+
+def _report_events(sol: Solution) -> None:
+    """The events the run went on through (contact loss, re-contact), one line each, at most SHOWN_EVENTS."""
+    passed = [e for e in sol.events if not e.terminal]
+    if not passed:
+        return
+    print(f"{count(len(passed), 'contact event')} (the run went on through them):")
+    for event in passed[:SHOWN_EVENTS]:
+        print(f"  {event.name} at t = {event.time:.6f} s (penetration rate {event.value:+.4g} m/s)")
+    if len(passed) > SHOWN_EVENTS:
+        print(f"  ... and {len(passed) - SHOWN_EVENTS} more (summary.json lists every event)")
+
+
+#: Method options of ``simulate`` and the methods they belong to.
+METHOD_OPTIONS = {"rtol": METHODS, "atol": METHODS, "rho_inf": ("generalized-alpha",), "alpha": ("hht",)}
+
+
+def _method_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The solver options given on the command line; one that the method does not have is a usage error."""
+    options: dict[str, Any] = {}
+    for name, methods in METHOD_OPTIONS.items():
+        value = getattr(args, name)
+        if value is None:
+            continue
+        if args.method not in methods:
+            raise UserError(f"--{name.replace('_', '-')} applies to --method {' or '.join(methods)} only")
+        options[name] = value
+    if args.no_compile:
+        options["compiled"] = False
+    return options
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    params, model = _load(args)
+    solver = make_solver(args.method, **_method_options(args))
+    out = _out_dir(args.out)
+    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
+    with _writing(stage):
+        with _time_limit(args.max_time):
+            sol = solver.solve(model, params, on_failure="return")
+        stage.complete = sol.complete  # a run that stopped early does not replace an earlier complete one
+        files = list(sol.save(stage.folder, args.columns).values())
+        if not args.no_plots:
+            from ..plots import save_plots
+
+            files += save_plots(sol, stage.folder, args.fmt)
+    status = 0 if sol.complete else 1
+    _report(sol, out, [stage.final(f) for f in files], stage.note)
+    where = stage.kept if stage.kept is not None else out
+    if args.animate:
+        _animate(where, None, None, None)
+    kept = f"; the earlier complete result in {out} is kept" if stage.kept is not None else ""
+    if sol.status is Status.SUSPECT:
+        print(f"kneedae: run SUSPECT, {sol.error}; the results are in {where} (summary.json status \"suspect\")"
+              f"{kept}", file=sys.stderr)
+    elif status:
+        print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
+              f"are in {where} (summary.json status \"incomplete\"){kept}", file=sys.stderr)
+    return status
+
+
+def _complete_summary(path: Path) -> bool:
+    """Whether an earlier run's summary.json says it is complete (an unreadable one is not)."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            return json.loads(handle.read(1 << 22)).get("status") == "complete"
+    except (OSError, ValueError, AttributeError, RecursionError):
+        return False
