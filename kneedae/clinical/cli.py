@@ -71,7 +71,7 @@ def add_parser(sub: Any) -> None:
 
     parser = sub.add_parser("test", help=TEST_HELP[0], description=TEST_HELP[1])
     tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True,
-                                  help="drawer, passive-flexion or calibrate")
+                                  help="drawer, passive-flexion, calibrate or extension")
     drawer = tests.add_parser("drawer", help="the drawer test: force against anterior-posterior translation",
                               description="At each held --flexion, ramp a drawer force along the tibial plateau from "
                                           "0 to +FORCE (anterior) and to -FORCE (posterior) in --steps steps; "
@@ -127,6 +127,9 @@ def add_parser(sub: Any) -> None:
     _add_case_options(fit)
     _out_option(fit, "calibration")
     fit.set_defaults(func=cmd_calibrate)
+    from ..patella.cli import add_extension  # the extensor mechanism (docs/patellofemoral.md)
+
+    add_extension(tests, _add_case_options, _out_option, _format_option, _positive_float, _range)
 
 
 def _compression_option(parser: Any) -> None:

@@ -1,0 +1,90 @@
+"""``kneedae test extension`` (docs/patellofemoral.md#the-command)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+EXTENSION_FILES = ("extension.csv", "extension.png", "summary.json")
+
+
+def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span: Any) -> None:
+    """Register ``kneedae test extension`` under ``kneedae test``."""
+    from .extension import START_FLEXION
+
+    parser = tests.add_parser(
+        "extension", help="quasi-static extension: the patella, the patellar tendon and the quadriceps",
+        description="At held flexions from --start up and down to both ends of --range (or where the model stops "
+                    "holding), the equilibrium of the tibia and of the patella under a quadriceps force: the "
+                    "patellar tendon to quadriceps force ratio, the tendon's angle to the tibial axis and its moment "
+                    "arm about the tibiofemoral contact, the patellofemoral contact force and point, the patella's "
+                    "flexion, beside published values (Buff 1988, van Eijden 1985, Krevolin 2004). The geometry is "
+                    "lenhart2015's (OpenSim JAM) in the paper's frames. Writes extension.csv, summary.json and "
+                    "extension.png. Exit 1 if the curve stopped short of the range.")
+    parser.add_argument("--quadriceps", type=positive, default=100.0, metavar="N",
+                        help="the quadriceps force (default 100 N; the ratios barely depend on it)")
+    parser.add_argument("--range", type=span, default=(0.0, 90.0), metavar="LOWER:UPPER", dest="span",
+                        help="flexions in degrees (default 0:90)")
+    parser.add_argument("--step", type=positive, default=1.0, metavar="DEG", help="reported every DEG degrees "
+                                                                                  "(default 1)")
+    parser.add_argument("--start", type=float, default=START_FLEXION, metavar="DEG",
+                        help=f"the flexion the continuation starts from, inside --range (default {START_FLEXION:g})")
+    parser.add_argument("--tendon", choices=("inextensible", "linear"), default="inextensible",
+                        help="the patellar tendon: a length constraint (default), or a linear spring of "
+                             "lenhart2015's stiffness (6 x 3000 N per unit strain) from its slack length")
+    case(parser)
+    out(parser, "extension")
+    fmt(parser)
+    parser.add_argument("--no-plots", action="store_true", help="write no figure")
+    parser.set_defaults(func=cmd_extension)
+
+
+def cmd_extension(args: argparse.Namespace) -> int:
+    import math
+
+    from ..cli import RunFailed, UserError, _load, _out_dir, _staging, _writing
+    from ..clinical.cli import _csv_text
+    from ..clinical.static import StaticError
+    from ..outputs import json_text
+    from .extension import extension_curve
+    from .geometry import LENHART2015
+    from .report import plot_extension, rows, summary
+
+    lower, upper = args.span
+    if not (math.isfinite(args.start) and lower <= args.start <= upper):
+        raise UserError(f"--start {args.start:g}: expected a flexion inside --range {lower:g}:{upper:g} (deg)")
+    params, model = _load(args)
+    if model.structure.compliant:
+        raise UserError(f"contact.law {params['contact.law']!r}: the extension test needs rigid tibiofemoral contact")
+    geometry = LENHART2015.with_(tendon_law=args.tendon)
+    out = _out_dir(args.out)
+    try:
+        result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, args.start, model)
+    except StaticError as err:
+        raise RunFailed(f"extension: no equilibrium to start from: {err}") from None
+    stage = _staging(out, EXTENSION_FILES, "summary.json")
+    with _writing(stage):
+        header, table = rows(result)
+        (stage.folder / "extension.csv").write_text(_csv_text(header, table))
+        data = summary(result)
+        if not args.no_plots:
+            plot_extension(result, stage.folder / "extension.png", args.fmt)
+        (stage.folder / "summary.json").write_text(json_text(data))
+        stage.complete = True
+    print(f"quasi-static extension, quadriceps {args.quadriceps:g} N, tendon {args.tendon}: solved from "
+          f"{data['reached_deg'][0]:.2f} to {data['reached_deg'][1]:.2f} deg of {lower:g} to {upper:g}")
+    print(f"{'flexion_deg':>11} {'PT/Q':>6} {'angle_deg':>9} {'arm_mm':>7} {'PF/Q':>6} {'patella_deg':>11}")
+    shown = [pt for pt in result.points if abs(pt.flexion_deg / 10 - round(pt.flexion_deg / 10)) < 1e-9]
+    for pt in shown:
+        v = pt.values
+        print(f"{v['flexion_deg']:>11g} {v['ratio']:>6.3f} {v['tendon_angle_deg']:>9.2f} {v['moment_arm_mm']:>7.2f} "
+              f"{v['pf_ratio']:>6.3f} {v['patellar_flexion_deg']:>11.2f}")
+    for stop in result.stops:
+        print(f"kneedae: extension stopped {stop}", file=sys.stderr)
+    names = [n for n in EXTENSION_FILES if not (args.no_plots and n.endswith(".png"))]
+    print(f"written: {', '.join(names)} in {out}")
+    return 0 if result.complete else 1
+
+
+__all__ = ["add_extension", "cmd_extension"]
