@@ -155,7 +155,7 @@ def test_ratio_barely_depends_on_the_quadriceps_force(curve):
     other = extension_curve(kd.load_parameters(), quadriceps_force=200.0, lower=20.0, upper=40.0, step=10.0)
     mine = {pt.flexion_deg: pt.values["ratio"] for pt in curve.points}
     for pt in other.points:
-        assert abs(pt.values["ratio"] - mine[pt.flexion_deg]) < 0.01
+        assert abs(pt.values["ratio"] - mine[pt.flexion_deg]) < 1e-3
 
 
 def test_linear_tendon():

@@ -185,7 +185,7 @@ class ExtensionModel:
 
     def point(self, flexion_deg: float, fq: float, z: np.ndarray, residual: float) -> ExtensionPoint:
         v = np.array(self.f.report(z, self.par(flexion_deg, fq))).ravel()
-        values = dict(zip(COLUMNS, [flexion_deg, fq, *v, residual]))
+        values = dict(zip(COLUMNS, [float(x) for x in (flexion_deg, fq, *v, residual)]))
         return ExtensionPoint(flexion_deg, z, residual, values)
 
 
