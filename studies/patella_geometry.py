@@ -8,13 +8,13 @@ lenhart2015-R-femur-subchondral-bone.stl; the femoral cartilage mesh is not in t
 meshes in a sagittal plane, joins lenhart2015's frames to the paper's (docs/patellofemoral.md#joining-the-frames)
 and fits the polynomial profiles. Prints the numbers that geometry.py holds.
 
-    python studies/patella_geometry.py /path/to/opensim-jam
+Usage: ``python studies/patella_geometry.py /path/to/opensim-jam``.
 """
 
 from __future__ import annotations
 
+import argparse
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -214,4 +214,6 @@ def main(root: Path) -> None:
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1] if len(sys.argv) > 1 else "/work/.mirror/clnsmith+opensim-jam/repo"))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("root", type=Path, help="a checkout of github:clnsmith/opensim-jam (commit fb77705)")
+    main(parser.parse_args().root)

@@ -150,6 +150,15 @@ def test_curves_smooth_and_continuous(curve):
     assert np.all(np.diff(patella) > 0)  # the patella flexes with the knee
 
 
+def test_the_curve_does_not_depend_on_where_it_starts(curve):
+    """Continued from 55 deg instead of 30, the same equilibria (one branch, not a path-dependent one)."""
+    other = extension_curve(kd.load_parameters(), quadriceps_force=100.0, lower=20.0, upper=60.0, step=10.0,
+                            start=55.0)
+    mine = {pt.flexion_deg: pt.z for pt in curve.points}
+    for pt in other.points:
+        assert np.allclose(pt.z, mine[pt.flexion_deg], rtol=1e-7, atol=1e-9)
+
+
 def test_ratio_barely_depends_on_the_quadriceps_force(curve):
     """The patella's equilibrium is homogeneous in the forces; only the tibia's pose moves with the load."""
     other = extension_curve(kd.load_parameters(), quadriceps_force=200.0, lower=20.0, upper=40.0, step=10.0)
