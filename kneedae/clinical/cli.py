@@ -11,14 +11,16 @@ from typing import Any
 
 from ..parameters import Parameters
 
-TEST_HELP = ("virtual clinical tests at held flexion: the drawer (laxity) test, the passive flexion path",
+TEST_HELP = ("virtual clinical tests at held flexion: the drawer (laxity) test, the passive flexion path, "
+             "quasi-static extension",
              "Static equilibrium of the tibia at a held flexion, solved from the model's own equations with the "
              "holding moment that keeps the flexion as an unknown, each point continued from the last. drawer: "
              "the force-translation curve, anterior and posterior, at each --flexion, beside the published laxities "
              "(Markolf 1978, and 1984 for a knee without its ACL: --remove AC); passive-flexion: the tibia's path "
              "through flexion with no load, with every ligament's length, strain and force; calibrate: ligament "
-             "stiffness factors fitted to the published laxities, and the prediction without a ligament. Writes "
-             "CSV or JSON files and figures into --out.")
+             "stiffness factors fitted to the published laxities, and the prediction without a ligament; extension: "
+             "the patella, the patellar tendon and the quadriceps in equilibrium with the tibia under a quadriceps "
+             "force (docs/patellofemoral.md). Writes CSV or JSON files and figures into --out.")
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
 
