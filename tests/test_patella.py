@@ -179,6 +179,17 @@ def test_linear_tendon():
         assert 0 < (L - geo.tendon_length) / geo.tendon_length < 0.01  # a stiff tendon: under 1 % strain at ~100 N
 
 
+def test_compliant_tibiofemoral_contact():
+    """Under compliant tibiofemoral contact the rows hold the contact law; the PF contact stays rigid."""
+    params = kd.load_parameters(overrides=["contact.law=compliant"])
+    result = extension_curve(params, lower=20.0, upper=40.0, step=10.0)
+    assert result.complete and len(result.points) == 3
+    for pt in result.points:
+        q, *_, qp, sp, Np, Ft = unpack(pt)
+        forces, _, _ = forces_on_patella(q, qp, sp, Np, Ft, 100.0)
+        assert pt.residual <= 1e-9 and np.max(np.abs(sum(f for _, f in forces))) <= 1e-8
+
+
 def test_parts_match_numpy():
     pf, g = parts(LENHART2015), LENHART2015.vector()
     for u in (-0.01, 0.0, 0.012):

@@ -55,8 +55,6 @@ def cmd_extension(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.start) and lower <= args.start <= upper):
         raise UserError(f"--start {args.start:g}: expected a flexion inside --range {lower:g}:{upper:g} (deg)")
     params, model = _load(args)
-    if model.structure.compliant:
-        raise UserError(f"contact.law {params['contact.law']!r}: the extension test needs rigid tibiofemoral contact")
     geometry = LENHART2015.with_(tendon_law=args.tendon)
     out = _out_dir(args.out)
     try:
