@@ -280,6 +280,8 @@ class KneeModel:
         and tangent there.
     insertions(q, p) -> (tibia, femur)
         The ligaments' insertions in the fixed frame, one column per ligament.
+    muscle_points(q, p) -> (insertion, origin)
+        Each muscle's insertion on the tibia and its origin, in the fixed frame, one column per muscle.
     external_load(q, t, p) -> (point, force, gravity)
         Where the external force acts (the centre of mass), its vector at ``t``, and the weight M g.
     """
@@ -778,6 +780,11 @@ class KneeModel:
         self.external_load = ca.Function(
             "external_load", [q, t, p], [r0, f_ext, gravity], ["q", "t", "p"], ["point", "force", "gravity"]
         )
+        insertion = [r0 + rot @ ca.vertcat(*P.vector(f"muscles.{m}.insertion")) for m in self.muscles]
+        origin = [ca.vertcat(*P.vector(f"muscles.{m}.origin")) for m in self.muscles]
+        self.muscle_points = ca.Function(  # (2, 0) matrices for a set without muscles
+            "muscle_points", [q, p], [ca.horzcat(ca.SX(2, 0), *insertion), ca.horzcat(ca.SX(2, 0), *origin)],
+            ["q", "p"], ["insertion", "origin"])
 
     def _compliant_start(self, e: SimpleNamespace) -> None:
         """The Functions of the compliant initial state (docs/model.md#compliant-initial-state).

@@ -27,7 +27,7 @@ from ..style import PALETTE, POINTS_COLOUR, POINTS_STYLE, describe_differences, 
 
 #: Colours of the parts, from the Okabe-Ito palette.
 COLOURS = {"femur": PALETTE[0], "tibia": PALETTE[2], "ligament": PALETTE[5], "contact": PALETTE[1],
-           "normal": PALETTE[3], "load": PALETTE[4], "gravity": PALETTE[6], "frame": "#555555"}
+           "normal": PALETTE[3], "load": PALETTE[4], "gravity": PALETTE[6], "frame": "#555555", "muscle": "#882255"}
 BONE = "0.85"  # the bone side's shading
 LABEL_BOX = {"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8}  # a label over bone or lines
 PROFILE_POINTS = 120
@@ -169,10 +169,18 @@ def _overview(ax: Axes, model: KneeModel, params: Parameters, p: np.ndarray, fir
         ax.annotate(f"gravity ({g[0]:g}, {g[1]:g}) m/s²", _xy(point - 0.06 * unit), xytext=(6, -2), va="top",
                     textcoords="offset points", fontsize=8, color=COLOURS["gravity"])
         tails.append(point - 0.06 * unit)
+    insertion, origin = (np.array(x).reshape(2, -1) for x in model.muscle_points(q, p))
+    for k, name in enumerate(model.muscles):  # each muscle's line of action, insertion to origin
+        ax.plot([insertion[0, k], origin[0, k]], [insertion[1, k], origin[1, k]], color=COLOURS["muscle"], lw=1.4,
+                ls="--")
+        ax.plot(*insertion[:, k], "o", color=COLOURS["muscle"], mfc="white", ms=4, zorder=4)
+        ax.annotate(f"muscle {name}", _xy(0.5 * (insertion[:, k] + origin[:, k])), xytext=(4, 0),
+                    textcoords="offset points", fontsize=8, color=COLOURS["muscle"], va="center")
+        tails.append(origin[:, k])
     ax.update_datalim(np.array(tails))  # arrows are annotations, which autoscaling does not see
     ax.autoscale_view()
     ax.margins(0.12)
-    ax.set_title("the leg: frames, load and gravity")
+    ax.set_title("the leg: frames, load, gravity and muscles" if model.muscles else "the leg: frames, load and gravity")
 
 
 def _ligaments(ax: Axes, model: KneeModel, first: Pose, gap: float) -> None:
@@ -256,6 +264,8 @@ def _legend_handles(params: Parameters, later: str) -> list:
     ]
     if any(v != 0 for v in params["gravity.vector"]):
         handles.append(line(color=COLOURS["gravity"], marker=r"$\rightarrow$", ms=12, ls="none", label="gravity"))
+    if params.muscle_names:
+        handles.append(line(color=COLOURS["muscle"], ls="--", lw=1.4, label="muscle, insertion to origin"))
     if later:
         handles.append(line(color=COLOURS["tibia"], ls="--", lw=1.2, label=f"tibial profile, {later}"))
         handles.append(line(color=COLOURS["contact"], marker="x", ls="none", label=f"contact point, {later}"))
@@ -329,7 +339,11 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
         ax.set_ylabel("Y (m), fixed frame")
     later = ", ".join(pz.label for pz in poses[1:])
     when = f"at t = 0 (solid) and {later} (dashed)" if later else "at its initial pose"
-    fig.suptitle(f"Knee model {when}, to scale ({describe_differences(params)})")
+    import textwrap
+
+    title = f"Knee model {when}, to scale ({describe_differences(params)})"
+    per_line = max(40, int(fig.get_figwidth() * 72 / (0.6 * 12)))  # a character is about 0.6 em of a 12 pt title
+    fig.suptitle("\n".join(textwrap.wrap(title, per_line, break_on_hyphens=False)))  # wrapped, never cut
     handles = _legend_handles(params, later)
     if digitised:
         handles.append(Line2D([], [], color=POINTS_COLOUR, mec=POINTS_COLOUR,

@@ -106,3 +106,21 @@ def test_a_bad_muscle_is_one_line_and_exit_2(tmp_path, setting, message):
                            *args], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stdout == "" and proc.stderr.count("\n") == 1, proc.stderr
     assert message in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_the_figure_of_the_model_draws_each_muscle_on_its_line(tmp_path):
+    """kneedae show draws a muscle from the model's own points (KneeModel.muscle_points), insertion to origin."""
+    from matplotlib.lines import Line2D
+
+    params = kd.preset("paper").updated({**HAMSTRINGS, "muscles.HAM.tone": 100.0})
+    fig = kd.plot_geometry(params)
+    model = kd.get_model(params)
+    init = model.initial_state(params)
+    insertion, origin = (np.array(x).ravel() for x in model.muscle_points(init.q, init.p))
+    dashed = [line for ax in fig.axes for line in ax.get_lines() if isinstance(line, Line2D) and line.get_ls() == "--"
+              and np.allclose(line.get_xdata(), [insertion[0], origin[0]])]
+    assert dashed and np.allclose(dashed[0].get_ydata(), [insertion[1], origin[1]])
+    assert np.allclose(origin, [0.04, -0.25])
+    assert np.array(model.muscle_points(init.q, init.p)[0]).shape == (2, 1)
+    paper = kd.get_model(kd.preset("paper"))
+    assert np.array(paper.muscle_points(init.q, paper.parameter_vector(kd.preset("paper")))[0]).shape == (2, 0)
