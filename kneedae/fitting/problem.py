@@ -24,7 +24,7 @@ from .. import messages
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
-from ..solvers.base import load_jumps, with_breaks
+from ..solvers.base import step_nodes
 from .free import EXTRA_KEYS, FreeParameter
 from .targets import Targets
 
@@ -65,7 +65,7 @@ class FitProblem:
         p, l, q0, s0, pose_residual = _case(model, params, free, u)  # noqa: E741
         zero3 = ca.MX.zeros(3)
         a0, _, n0 = model.accelerations(q0, s0, zero3, ca.MX.zeros(2), 0, p, l, 0)
-        nodes, _, restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))  # as the solver's own march
+        nodes, _, restarts = step_nodes(model, params, grid)  # as the solver's own march
         samples = solver.differentiable_samples(model, nodes, targets.t, restarts)
         q_i, s_i, n_i, v_i, march_worst = samples(q0, s0, n0, zero3, a0, p, l)
         # Both Newton solves are checked by their residual: the march's steps, and the initial pose.

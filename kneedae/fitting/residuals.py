@@ -27,7 +27,7 @@ from .. import codegen
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
-from ..solvers.base import load_jumps, with_breaks
+from ..solvers.base import step_nodes
 from ..solvers.sensitivity import HEAD, SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE
@@ -89,7 +89,7 @@ class ExperimentResiduals:
         if layout.pressed:  # the penetration's start, and the rest condition's scale into metres there
             self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
             self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
-        self.nodes, _, self.restarts = with_breaks(grid, load_jumps(model, params, float(grid[-1])))
+        self.nodes, _, self.restarts = step_nodes(model, params, grid)
         self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
         consistent = tolerances is not None  # read as the error-controlled run reads its steps
         self.sampler = model.artifact(("fit-sampler", solver.build_key, len(free), consistent),

@@ -205,25 +205,45 @@ BREAK_MERGE = 1e-3
 
 def load_jumps(model: KneeModel, params: Parameters, t_end: float) -> tuple[float, ...]:
     """The times inside ``(0, t_end)`` where the load jumps, from the model's declared discontinuities
-    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse). A kink (the other shapes end at
-    zero with a slope) costs a fixed-step one-step method nothing of its order and is stepped over."""
+    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse, a table's edge away from zero)."""
     return tuple(d.time for d in model.discontinuities(params, t_end) if d.jump)
 
 
-def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+def step_nodes(model: KneeModel, params: Parameters, grid: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """The nodes of a one-step method's steps on ``grid`` (:func:`with_breaks`), the rows of ``grid`` among them,
+    and the rows where the method starts again (from the index-1 accelerations and N there): a step boundary
+    on every discontinuity the model declares (each row of a table, a jump or a kink, the end of a pulse), a
+    restart at each jump. The one place the solver's march, its error estimate and the fit's and the design's
+    marches take their nodes from.
+
+    (Restarting at the kinks too, where the step changes around a row, was measured on the table fuzz cases
+    of studies/table_fuzz.py: the error estimate then fell to 1/2.3 of the true error, against 1/1.25 without.)
+    """
+    found = model.discontinuities(params, float(grid[-1]))
+    return with_breaks(grid, tuple(d.time for d in found), tuple(d.time for d in found if d.jump))
+
+
+def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[float, ...] | None = None
+                ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     """The nodes of a one-step method's steps: ``grid`` with each break that falls inside one of its
     steps (farther than :data:`BREAK_MERGE` of it from both ends) inserted, so that no step straddles a
-    jump of the load; the rows of ``grid`` among the nodes; and the rows of the breaks.
+    jump or a kink of the load; the rows of ``grid`` among the nodes; and the rows of the breaks in
+    ``restart_at`` (default: every break), where the method starts again.
 
     A step across the end of a rectangular pulse sees the load at its end only, which moves the end of
     the pulse to the next node: an error of order h in everything after it. The method restarts at
-    the break's node from the accelerations after the jump (:meth:`SteppingSolver.march`). A node that is
-    the break but for round-off (3 x 1e-4 is 0.00030000000000000003) takes the break's time, so that the
-    step ending there sees the load before the jump, as it would on the break itself.
+    the break's node from the accelerations after the jump (:meth:`SteppingSolver.march`). A step across a
+    table's row sees the load only at its ends: a spike narrower than the step is not seen at all. A node
+    that is the break but for round-off (3 x 1e-4 is 0.00030000000000000003) takes the break's time, so that
+    the step ending there sees the load before the jump, as it would on the break itself. A break within
+    :data:`BREAK_MERGE` of a step of a node is left at that node (:func:`unseen_load` measures what that
+    costs a table).
     """
     nodes, rows = np.asarray(grid, dtype=float), []
     if not breaks:
         return nodes, np.arange(len(nodes)), ()
+    restart = set(breaks if restart_at is None else restart_at)
     nodes, output = nodes.copy(), np.ones(len(nodes), dtype=bool)
     for b in breaks:
         k = int(np.searchsorted(nodes, b))  # nodes[k - 1] < b <= nodes[k]
@@ -235,8 +255,95 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...]) -> tuple[np.ndarray
             k -= 1
         if abs(nodes[k] - b) <= ROUND_OFF * max(1.0, abs(b)):
             nodes[k] = b
-        rows.append(k)
+        if b in restart and (not rows or rows[-1] != k):
+            rows.append(k)
     return nodes, np.flatnonzero(output), tuple(rows)
+
+
+#: A run whose nodes see a tabulated load off by more than this fraction of its integral (:func:`unseen_load`)
+#: is ``suspect``: a row the grid left at a node of its own (a spike narrower than BREAK_MERGE of a step).
+UNSEEN_LOAD = 1e-3
+
+
+def _table_sides(rows: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A table's load (columns fx, fy, moment) just before and just after each of ``t``: linear between its
+    rows, zero outside their span, its value at a row that is an edge on the table's side (the model's
+    :meth:`~kneedae.model.KneeModel._table_load`)."""
+    times, values = rows[:, 0], rows[:, 1:]
+    inner = np.column_stack([np.interp(t, times, values[:, j]) for j in range(values.shape[1])])
+    before = np.where(((t > times[0]) & (t <= times[-1]))[:, None], inner, 0.0)
+    after = np.where(((t >= times[0]) & (t < times[-1]))[:, None], inner, 0.0)
+    return before, after
+
+
+def _abs_integral(d0: np.ndarray, d1: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """The integral of |d| over segments where d runs linearly from ``d0`` to ``d1`` (columns summed apart)."""
+    a, b = np.abs(d0), np.abs(d1)
+    same = d0 * d1 >= 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        crossing = np.where(a + b > 0, (a**2 + b**2) / (2 * (a + b)), 0.0)
+    return np.sum(length[:, None] * np.where(same, (a + b) / 2, crossing), axis=0)
+
+
+def unseen_load(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tuple[float, float | None]:
+    """How much of a tabulated load the steps cannot vouch for: the integral of |F - F_h| over the run as a
+    fraction of the integral of |F| (force and moment apart, the larger), where F_h runs linearly between the
+    table's values at ``nodes`` and at the rows that count as seen; and the spacing of the closest unseen rows
+    (None where every row is seen). 0 for the other shapes.
+
+    On a fixed step's grid (``fixed``) a row is seen unless it lies closer than the grid's step to another row:
+    the run steps on every row, but between two rows closer than the step its error estimate's runs at twice
+    and four times the step take the same short step, so what that step costs is not in the estimate (a 1500 N
+    spike 2e-5 s wide at dt = 1e-4 s: 0.0015 deg off for generalized-alpha, an estimate of 2e-5 deg). On an
+    error-controlled run's accepted nodes, the rows it did not stop on are unseen.
+    """
+    if params["load.shape"] != "table" or len(nodes) < 2:
+        return 0.0, None
+    rows = np.asarray(params["load.table"], dtype=float)
+    nodes = np.asarray(nodes, dtype=float)
+    t_end = float(nodes[-1])
+    times = rows[:, 0]
+    spacing = np.minimum(np.diff(times, prepend=-np.inf), np.diff(times, append=np.inf))
+    within = (times > 0) & (times < t_end)
+    inside, spacing = times[within], spacing[within]
+    if fixed:
+        k = np.clip(np.searchsorted(nodes, inside, side="right") - 1, 0, len(nodes) - 2)
+        unseen = spacing < (nodes[k + 1] - nodes[k]) * (1 - 1e-9)
+    else:
+        off = np.min(np.abs(inside[:, None] - nodes[None, :]), axis=1) if len(inside) else np.zeros(0, dtype=bool)
+        unseen = off > ROUND_OFF * np.maximum(1.0, inside)
+    seen = np.union1d(nodes, inside[~unseen])
+    u = np.union1d(seen, inside)
+    k = np.clip(np.searchsorted(seen, u[:-1], side="right") - 1, 0, len(seen) - 2)
+    n0, n1 = seen[k], seen[k + 1]
+    f_n0 = _table_sides(rows, n0)[1]
+    f_n1 = _table_sides(rows, n1)[0]
+    w0, w1 = (u[:-1] - n0) / (n1 - n0), (u[1:] - n0) / (n1 - n0)
+    grid0, grid1 = f_n0 + w0[:, None] * (f_n1 - f_n0), f_n0 + w1[:, None] * (f_n1 - f_n0)
+    true0, true1 = _table_sides(rows, u[:-1])[1], _table_sides(rows, u[1:])[0]
+    length = np.diff(u)
+    off = _abs_integral(true0 - grid0, true1 - grid1, length)
+    total = _abs_integral(true0, true1, length)
+    parts = [(off[0] + off[1], total[0] + total[1]), (off[2], total[2])]
+    fraction = max((o / t for o, t in parts if t > 0), default=0.0)
+    needed = float(np.min(spacing[unseen])) if np.any(unseen) else None
+    return float(fraction), needed
+
+
+def unseen_load_failure(params: Parameters, nodes: np.ndarray, fraction: float, needed: float | None,
+                        t: float) -> Failure | None:
+    """The verdict on a run whose nodes see a tabulated load off by ``fraction`` (:func:`unseen_load`): None
+    within :data:`UNSEEN_LOAD`, else why the run is ``suspect`` and the step that would see it."""
+    if not fraction > UNSEEN_LOAD:
+        return None
+    if needed is not None and needed >= MIN_DT and t / needed <= MAX_STEPS:
+        advice = f"--dt {min(needed, MAX_DT):.2g} or smaller (the closest rows' spacing) or --method idas"
+    else:
+        advice = "--method idas (its steps stop on each row)"
+    return Failure(t, "accuracy", fraction,
+                   f"{100 * fraction:.2g} % of the tabulated load's integral lies in features narrower than the "
+                   f"steps (the fraction in value): neither the steps nor the error estimate's runs resolve "
+                   f"them; rerun with {advice}")
 
 
 class Solver(ABC):

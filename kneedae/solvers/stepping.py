@@ -18,8 +18,10 @@ twelve entries are always ``q, s, N, v, a``), the residual of the six equations 
 - a model event (lift-off, a contact point leaving its domain) is found where an indicator falls
   to zero between two steps, and located inside the step on the method's own interpolant
   (regula falsi to round-off);
-- where the load jumps (the end of a rectangular pulse), a step ends on the jump and the method
-  starts again from the accelerations and N after it (:func:`~kneedae.solvers.base.with_breaks`).
+- a step ends on every discontinuity of the load (each row of a table, the end of a pulse); where the load
+  jumps, the method starts again from the accelerations and N after it
+  (:func:`~kneedae.solvers.base.step_nodes`); a table with features narrower than the step is ``suspect``
+  (:func:`~kneedae.solvers.base.unseen_load`).
 """
 
 from __future__ import annotations
@@ -54,8 +56,9 @@ from .base import (
     Settings,
     Solver,
     hermite,
-    load_jumps,
-    with_breaks,
+    step_nodes,
+    unseen_load,
+    unseen_load_failure,
 )
 from .liftoff import confirm_lift_off
 from .loop import Method, Outcome, Piece, Stop, Window, run_loop
@@ -471,11 +474,25 @@ class SteppingSolver(Solver):
             march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol,
                                                  atol=self.settings.atol if self.settings.atol is not None
                                                  else DEFAULT_ATOL)
-            return march
+            return self._load_seen(run, march, march.nodes)
         if run.steps is None:
-            return self._estimated(run, self._fixed_march(run))
+            return self._load_seen(run, self._estimated(run, self._fixed_march(run)), run.grid)
         on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
-        return self._resampled(run, on_steps, self._estimated(on_steps, self._fixed_march(on_steps)))
+        march = self._load_seen(on_steps, self._estimated(on_steps, self._fixed_march(on_steps)), on_steps.grid)
+        return self._resampled(run, on_steps, march)
+
+    def _load_seen(self, run: Run, march: March, nodes: np.ndarray | None) -> March:
+        """A march that got to the end made ``suspect`` where a tabulated load has more than
+        :data:`~kneedae.solvers.base.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a
+        fixed step's grid, whose error estimate does not see what the short steps between rows cost, or an
+        error-controlled run's accepted nodes; whatever its error estimate says."""
+        if nodes is None or march.event is not None or march.failure is not None:
+            return march
+        fraction, needed = unseen_load(run.params, nodes, fixed=not self.settings.adaptive)
+        unseen = unseen_load_failure(run.params, nodes, fraction, needed, float(nodes[-1]))
+        if unseen is not None:
+            march.suspect = unseen
+        return march
 
     def _resampled(self, run: Run, on_steps: Run, march: March) -> March:
         """A fixed-step march (on ``on_steps``' grid) sampled at ``run``'s output times up to where it got."""
@@ -558,9 +575,9 @@ class SteppingSolver(Solver):
         return march
 
     def _fixed_march(self, run: Run) -> March:
-        # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
+        # Steps end on every discontinuity of the load, and start again at a jump (see step_nodes); the nodes
         # added are not output.
-        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
+        nodes, keep, restarts = step_nodes(run.model, run.params, run.grid)
         watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
         try:
             on_nodes = run if np.array_equal(nodes, run.grid) else dataclasses.replace(run, grid=nodes)
