@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model import EVENTS
+from ..schema import MIN_DT
 from ..solution import Solution, Status, Termination
 
 if TYPE_CHECKING:
@@ -70,12 +71,14 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
     term = sol.termination
     assert term is not None
     fine_dt = run.dt / REFINEMENT
+    if fine_dt < MIN_DT:  # no finer step to confirm it with: the consistent N at the pose and velocity decides
+        return _judged_by_consistent_force(run, sol)
     refined = type(solver)(**{**dataclasses.asdict(solver.settings), "dt": fine_dt})
     refined.confirming = False  # type: ignore[attr-defined]  # no second refinement of the refined run
     try:
         fine = refined.solve(run.model, run.params, run.t_end, on_failure="return")
-    except Exception:  # noqa: BLE001  # the refined run cannot be made: the original stands, unconfirmed
-        return sol
+    except Exception:  # noqa: BLE001  # the refined run cannot be made: the consistent N decides
+        return _judged_by_consistent_force(run, sol)
     fine_term = fine.termination
     if fine_term is not None and fine_term.cause == "lift-off" and abs(fine_term.time - term.time) <= 2 * run.dt:
         return sol
@@ -84,6 +87,42 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend; a run at dt = {fine_dt:g} s "
               f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
               f"not a lift-off: use --dt {fine_dt:g} or smaller (or --method idas)")
+    stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
+    events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
+    return dataclasses.replace(sol, termination=stopped, events=events)
+
+
+def consistent_force(run: Run, sol: Solution, rows: np.ndarray) -> np.ndarray:
+    """N of the index-1 system at the pose and velocity of ``sol``'s output ``rows``: free of the Newton
+    tolerance over h^2 that a one-step method's own N carries at small steps."""
+    model, p, l = run.model, run.init.p, run.init.l  # noqa: E741
+    out = []
+    for r in rows:
+        q, s, v = sol.q[r], sol.s[r], sol.v[r]
+        _, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), float(sol.t[r]), p, l, 0)
+        out.append(float(N))
+    return np.array(out)
+
+
+def _judged_by_consistent_force(run: Run, sol: Solution) -> Solution:
+    """``sol``'s lift-off where no finer step can confirm it (a quarter of the step is below the smallest
+    step): kept where the consistent N (:func:`consistent_force`) at the last two rows heads to zero at the
+    lift-off's time, else the run ends as ``step-size``: the step's own N fell through zero, the bones' did
+    not (at dt = 1e-8 s on the paper's case the step's N swings between 0.3 N and 158 N, the Newton tolerance
+    1e-14 m over h^2, while the consistent N stays at 83 N)."""
+    term = sol.termination
+    assert term is not None
+    t = sol.t
+    N1 = consistent_force(run, sol, np.arange(len(t) - 2, len(t)))
+    slope = (N1[-1] - N1[-2]) / (t[-1] - t[-2])
+    predicted = N1[-1] + slope * (term.time - t[-1])
+    if not (N1[-1] > 0 and predicted > TREND_FRACTION * N1[-1]):
+        return sol
+    detail = (f"N fell through zero in one step of {run.dt:g} s against its trend, while the contact force of the "
+              f"pose and velocity there (the index-1 system) is {N1[-1]:.4g} N: at this step the method's own N "
+              f"carries the Newton tolerance over h^2 (noise), so this is not a lift-off; no step a quarter as long "
+              f"is allowed (the smallest is {MIN_DT:g} s) to confirm it: use a larger --dt, --rtol {1e-6:g} or "
+              f"--method idas")
     stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
     events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
     return dataclasses.replace(sol, termination=stopped, events=events)

@@ -1005,6 +1005,7 @@ class ControlledSteps(_OneStepMethod):
         self.nodes, self.worst_accepted = 1, 0.0
         self.h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
         self.collapsing = 0  # pieces in a row at a step that would take more than MAX_STEPS steps to the end
+        self._collapsed_h = 0.0  # the step below the round-off of t that a piece's accepted nodes held
 
     def start(self) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, self.x, self.run.init.g
@@ -1039,6 +1040,9 @@ class ControlledSteps(_OneStepMethod):
         self.counts["chunks"] += 1
         ok = accepted > 0.5
         self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - 1e-13 * max(1.0, t_stop))))
+        collapsed = self._collapsed(C[ok, n], C[ok, :n], t_stop)
+        if collapsed is not None:  # no node from there on is kept: the failure below ends the run before it
+            ok[np.flatnonzero(ok)[collapsed]:] = False
         piece = Piece(C[ok, n], C[ok, :n], G[ok])
         if ok.any():
             self.worst_accepted = max(self.worst_accepted, float(np.max(worst[ok])))
@@ -1046,10 +1050,16 @@ class ControlledSteps(_OneStepMethod):
             self.states.append(piece.x)
             self.g.append(piece.g)
             self.nodes += int(np.count_nonzero(ok))
-        self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        if collapsed is None:
+            self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        else:  # from the last node kept, with the step below the round-off that followed it
+            if len(piece.t):
+                self.x, self.t = piece.x[-1], float(piece.t[-1])
+            self.h = self._collapsed_h
         t, h = self.t, self.h
         self.collapsing = self.collapsing + 1 if self.nodes + (run.t_end - t) / h > MAX_STEPS else 0
-        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)):
+        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)) or \
+                collapsed is not None:
             limit = f"below {self.h_min:.3g} s, the round-off of t" if h < self.h_min or not np.isfinite(h) else \
                 f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
             piece.failure = Failure(t, "step-size", h,
@@ -1062,6 +1072,23 @@ class ControlledSteps(_OneStepMethod):
                                     f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
                                     "value); a looser rtol, or idas")
         return piece
+
+    def _collapsed(self, times: np.ndarray, states: np.ndarray, t_stop: float) -> int | None:
+        """The first of a piece's accepted nodes made by a step below the round-off of t (``h_min``) that does not
+        land on the stop, or whose state is not finite: None where there is none. The steps of a controller that
+        collapsed carry nothing but round-off (at rtol 1e-14 on the paper's case, steps of 1e-17 s with N of
+        1e19 N), whose event indicators would read as an event; the run fails with cause ``step-size`` there."""
+        if not len(times):
+            return None
+        steps = np.diff(np.concatenate([[self.t], times]))
+        landed = np.abs(times - t_stop) <= 1e-13 * max(1.0, t_stop)
+        bad = ((steps < self.h_min) & ~landed) | ~np.all(np.isfinite(states), axis=1)
+        if not bad.any():
+            return None
+        first = int(np.argmax(bad))
+        finite = np.isfinite(steps[first]) and np.all(np.isfinite(states[first]))
+        self._collapsed_h = float(steps[first]) if finite else 0.0  # (0: the failure's "below h_min" either way)
+        return first
 
     def restart(self, t: float) -> np.ndarray:
         """Start again from the accelerations and N just after the jump at ``t``."""
