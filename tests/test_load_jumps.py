@@ -95,3 +95,23 @@ def test_a_jump_on_a_node_but_for_round_off_is_on_the_node():
         sol = kd.simulate(params, method=method, on_failure="return")
         assert sol.termination is not None and sol.termination.cause == "lift-off"
         assert abs(sol.termination.time - reference.termination.time) < 1e-7
+
+
+@pytest.mark.parametrize("load", [
+    {"load.shape": "rectangular", "load.peak": 60.0, "load.duration": 0.0875},
+    {"load.shape": "table", "load.table": [[0.0, -60.0, 0.0], [0.0875, -60.0, 0.0]]},
+])
+def test_the_row_at_a_jump_but_for_round_off_is_the_state_before_it_for_every_method(paper, load):
+    """The grid's row 875 x 1e-4 = 0.08750000000000001 s lies a round-off past a jump at 0.0875 s: IDAS gave there
+    the state after it (load 0, N 397.79 N), the one-step methods the state before it (60 N, 418.52 N). The row
+    takes the jump's time, for every method and for output times given (t_eval)."""
+    params = paper.updated({**load, "simulation.t_end": 0.1})
+    rows = {}
+    for method in ("idas", "generalized-alpha", "newmark"):
+        sol = kd.simulate(params, method=method, on_failure="return")
+        assert sol.t[875] == 0.0875 and sol["load"][875] == 60.0 and sol["load"][876] == 0.0, method
+        rows[method] = sol.N[875]
+    assert abs(rows["idas"] - rows["generalized-alpha"]) < 1e-3 * rows["idas"]
+    assert rows["idas"] == pytest.approx(418.52, abs=0.01)
+    sol = kd.simulate(params, method="idas", t_eval=np.arange(1001) * 1e-4)
+    assert sol.t[875] == 0.0875 and sol["load"][875] == 60.0 and sol.N[875] == pytest.approx(418.52, abs=0.01)

@@ -224,6 +224,21 @@ def step_nodes(model: KneeModel, params: Parameters, grid: np.ndarray
     return with_breaks(grid, tuple(d.time for d in found), tuple(d.time for d in found if d.jump))
 
 
+def on_jumps(times: np.ndarray, jumps: tuple[float, ...]) -> np.ndarray:
+    """``times`` with each one that is a jump of the load but for round-off (:data:`ROUND_OFF`; 875 x 1e-4 is
+    0.08750000000000001 against a pulse ending at 0.0875) set to the jump's time, so that its row is the state
+    before the jump for every method (docs/model.md): IDAS's segment before the jump ends on it, and the one
+    after it does not hold that row."""
+    if not jumps:
+        return times
+    out = np.array(times, dtype=float)
+    for b in jumps:
+        k = int(np.argmin(np.abs(out - b)))
+        if abs(out[k] - b) <= ROUND_OFF * max(1.0, abs(b)):
+            out[k] = b
+    return out
+
+
 def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[float, ...] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     """The nodes of a one-step method's steps: ``grid`` with each break that falls inside one of its
@@ -430,10 +445,11 @@ class Solver(ABC):
             if problem is not None:
                 key, reason = problem
                 raise OptionError(f"{key} = {dt if key == 'dt' else t_end!r}: {reason}")
-        grid = time_grid(t_end, dt)
+        jumps = load_jumps(model, params, t_end)
+        grid = on_jumps(time_grid(t_end, dt), jumps)
         if times is None:
             return Run(model, params, model.initial_state(params), grid, dt)
-        return Run(model, params, model.initial_state(params), times, dt, steps=grid)
+        return Run(model, params, model.initial_state(params), on_jumps(times, jumps), dt, steps=grid)
 
     @abstractmethod
     def march(self, run: Run) -> March:
