@@ -213,12 +213,13 @@ def test_a_dip_of_the_step_does_not_stop_a_long_run():
 
 def test_a_newton_solve_that_never_converges_stops_at_the_smallest_step(short):
     """Newton allowed no iteration: every attempt fails, h is quartered each time; the run stops within a few
-    chunks of attempts, at a step that could not reach the end within the budget of steps."""
+    chunks of attempts, at the first step it accepted below the round-off of t (6e-13 s; the nodes from there on
+    are not kept), before a step that could not reach the end within the budget of steps."""
     sol = kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1, on_failure="return")
     term = sol.termination
     assert sol.status == "failed" and term.cause == "step-size" and term.time < 1e-6
-    assert term.value < 1e-7 and "the step size fell to " in sol.error
-    with pytest.raises(kd.SimulationError, match="step-size: the step size fell to ") as raised:
+    assert term.value < 1e-7 and "the step size fell below 1e-12 s, the round-off of t" in sol.error
+    with pytest.raises(kd.SimulationError, match="step-size: the step size fell below ") as raised:
         kd.simulate(short, method="newmark", rtol=1e-5, max_iter=1)
     assert raised.value.cause == "step-size" and raised.value.value == term.value
 
