@@ -18,8 +18,10 @@ twelve entries are always ``q, s, N, v, a``), the residual of the six equations 
 - a model event (lift-off, a contact point leaving its domain) is found where an indicator falls
   to zero between two steps, and located inside the step on the method's own interpolant
   (regula falsi to round-off);
-- where the load jumps (the end of a rectangular pulse), a step ends on the jump and the method
-  starts again from the accelerations and N after it (:func:`~kneedae.solvers.base.with_breaks`).
+- a step ends on every discontinuity of the load (each row of a table, the end of a pulse); where the load
+  jumps, the method starts again from the accelerations and N after it
+  (:func:`~kneedae.solvers.base.step_nodes`); a table with features narrower than the step is ``suspect``
+  (:func:`~kneedae.solvers.base.unseen_load`).
 """
 
 from __future__ import annotations
@@ -54,8 +56,9 @@ from .base import (
     Settings,
     Solver,
     hermite,
-    load_jumps,
-    with_breaks,
+    step_nodes,
+    unseen_load,
+    unseen_load_failure,
 )
 from .liftoff import confirm_lift_off
 from .loop import Method, Outcome, Piece, Stop, Window, run_loop
@@ -468,11 +471,25 @@ class SteppingSolver(Solver):
             march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol,
                                                  atol=self.settings.atol if self.settings.atol is not None
                                                  else DEFAULT_ATOL)
-            return march
+            return self._load_seen(run, march, march.nodes)
         if run.steps is None:
-            return self._estimated(run, self._fixed_march(run))
+            return self._load_seen(run, self._estimated(run, self._fixed_march(run)), run.grid)
         on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
-        return self._resampled(run, on_steps, self._estimated(on_steps, self._fixed_march(on_steps)))
+        march = self._load_seen(on_steps, self._estimated(on_steps, self._fixed_march(on_steps)), on_steps.grid)
+        return self._resampled(run, on_steps, march)
+
+    def _load_seen(self, run: Run, march: March, nodes: np.ndarray | None) -> March:
+        """A march that got to the end made ``suspect`` where a tabulated load has more than
+        :data:`~kneedae.solvers.base.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a
+        fixed step's grid, whose error estimate does not see what the short steps between rows cost, or an
+        error-controlled run's accepted nodes; whatever its error estimate says."""
+        if nodes is None or march.event is not None or march.failure is not None:
+            return march
+        fraction, needed = unseen_load(run.params, nodes, fixed=not self.settings.adaptive)
+        unseen = unseen_load_failure(run.params, nodes, fraction, needed, float(nodes[-1]))
+        if unseen is not None:
+            march.suspect = unseen
+        return march
 
     def _resampled(self, run: Run, on_steps: Run, march: March) -> March:
         """A fixed-step march (on ``on_steps``' grid) sampled at ``run``'s output times up to where it got."""
@@ -555,9 +572,9 @@ class SteppingSolver(Solver):
         return march
 
     def _fixed_march(self, run: Run) -> March:
-        # Steps end on a jump of the load, where the method starts again (see with_breaks); the nodes
+        # Steps end on every discontinuity of the load, and start again at a jump (see step_nodes); the nodes
         # added are not output.
-        nodes, keep, restarts = with_breaks(run.grid, load_jumps(run.model, run.params, run.t_end))
+        nodes, keep, restarts = step_nodes(run.model, run.params, run.grid)
         watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
         try:
             on_nodes = run if np.array_equal(nodes, run.grid) else dataclasses.replace(run, grid=nodes)
@@ -985,6 +1002,7 @@ class ControlledSteps(_OneStepMethod):
         self.nodes, self.worst_accepted = 1, 0.0
         self.h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
         self.collapsing = 0  # pieces in a row at a step that would take more than MAX_STEPS steps to the end
+        self._collapsed_h = 0.0  # the step below the round-off of t that a piece's accepted nodes held
 
     def start(self) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, self.x, self.run.init.g
@@ -1019,6 +1037,9 @@ class ControlledSteps(_OneStepMethod):
         self.counts["chunks"] += 1
         ok = accepted > 0.5
         self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - 1e-13 * max(1.0, t_stop))))
+        collapsed = self._collapsed(C[ok, n], C[ok, :n], t_stop)
+        if collapsed is not None:  # no node from there on is kept: the failure below ends the run before it
+            ok[np.flatnonzero(ok)[collapsed]:] = False
         piece = Piece(C[ok, n], C[ok, :n], G[ok])
         if ok.any():
             self.worst_accepted = max(self.worst_accepted, float(np.max(worst[ok])))
@@ -1026,10 +1047,16 @@ class ControlledSteps(_OneStepMethod):
             self.states.append(piece.x)
             self.g.append(piece.g)
             self.nodes += int(np.count_nonzero(ok))
-        self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        if collapsed is None:
+            self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        else:  # from the last node kept, with the step below the round-off that followed it
+            if len(piece.t):
+                self.x, self.t = piece.x[-1], float(piece.t[-1])
+            self.h = self._collapsed_h
         t, h = self.t, self.h
         self.collapsing = self.collapsing + 1 if self.nodes + (run.t_end - t) / h > MAX_STEPS else 0
-        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)):
+        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)) or \
+                collapsed is not None:
             limit = f"below {self.h_min:.3g} s, the round-off of t" if h < self.h_min or not np.isfinite(h) else \
                 f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
             piece.failure = Failure(t, "step-size", h,
@@ -1042,6 +1069,23 @@ class ControlledSteps(_OneStepMethod):
                                     f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
                                     "value); a looser rtol, or idas")
         return piece
+
+    def _collapsed(self, times: np.ndarray, states: np.ndarray, t_stop: float) -> int | None:
+        """The first of a piece's accepted nodes made by a step below the round-off of t (``h_min``) that does not
+        land on the stop, or whose state is not finite: None where there is none. The steps of a controller that
+        collapsed carry nothing but round-off (at rtol 1e-14 on the paper's case, steps of 1e-17 s with N of
+        1e19 N), whose event indicators would read as an event; the run fails with cause ``step-size`` there."""
+        if not len(times):
+            return None
+        steps = np.diff(np.concatenate([[self.t], times]))
+        landed = np.abs(times - t_stop) <= 1e-13 * max(1.0, t_stop)
+        bad = ((steps < self.h_min) & ~landed) | ~np.all(np.isfinite(states), axis=1)
+        if not bad.any():
+            return None
+        first = int(np.argmax(bad))
+        finite = np.isfinite(steps[first]) and np.all(np.isfinite(states[first]))
+        self._collapsed_h = float(steps[first]) if finite else 0.0  # (0: the failure's "below h_min" either way)
+        return first
 
     def restart(self, t: float) -> np.ndarray:
         """Start again from the accelerations and N just after the jump at ``t``."""
