@@ -28,8 +28,9 @@ def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span
                         help="flexions in degrees (default 0:90)")
     parser.add_argument("--step", type=positive, default=1.0, metavar="DEG", help="reported every DEG degrees "
                                                                                   "(default 1)")
-    parser.add_argument("--start", type=float, default=START_FLEXION, metavar="DEG",
-                        help=f"the flexion the continuation starts from, inside --range (default {START_FLEXION:g})")
+    parser.add_argument("--start", type=float, default=None, metavar="DEG",
+                        help=f"the flexion the continuation starts from, inside --range (default {START_FLEXION:g}, "
+                             "or the nearest end of --range when that lies outside it)")
     parser.add_argument("--tendon", choices=("inextensible", "linear"), default="inextensible",
                         help="the patellar tendon: a length constraint (default), or a linear spring of "
                              "lenhart2015's stiffness (6 x 3000 N per unit strain) from its slack length")
@@ -45,22 +46,26 @@ def cmd_extension(args: argparse.Namespace) -> int:
 
     from ..clinical.static import StaticError
     from ..outputs import json_text
-    from ..patella.extension import extension_curve
+    from ..patella.extension import START_FLEXION, extension_curve
     from ..patella.geometry import LENHART2015
     from ..patella.report import plot_extension, rows, summary
     from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing
     from .test import _csv_text
 
     lower, upper = args.span
-    if not (math.isfinite(args.start) and lower <= args.start <= upper):
+    if args.start is not None and not (math.isfinite(args.start) and lower <= args.start <= upper):
         raise UserError(f"--start {args.start:g}: expected a flexion inside --range {lower:g}:{upper:g} (deg)")
+    start = min(max(START_FLEXION, lower), upper) if args.start is None else args.start
     params, model = _load(args)
     geometry = LENHART2015.with_(tendon_law=args.tendon)
     out = _out_dir(args.out)
     try:
-        result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, args.start, model)
+        result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, start, model)
     except StaticError as err:
         raise RunFailed(f"extension: no equilibrium to start from: {err}") from None
+    if not result.points:
+        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
+        raise RunFailed(f"extension: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
     stage = _staging(out, EXTENSION_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result)
@@ -73,7 +78,11 @@ def cmd_extension(args: argparse.Namespace) -> int:
     print(f"quasi-static extension, quadriceps {args.quadriceps:g} N, tendon {args.tendon}: solved from "
           f"{data['reached_deg'][0]:.2f} to {data['reached_deg'][1]:.2f} deg of {lower:g} to {upper:g}")
     print(f"{'flexion_deg':>11} {'PT/Q':>6} {'angle_deg':>9} {'arm_mm':>7} {'PF/Q':>6} {'patella_deg':>11}")
+    # Every tenth degree (all rows are in the CSV); a range without one: about ten rows, the first and last among them.
     shown = [pt for pt in result.points if abs(pt.flexion_deg / 10 - round(pt.flexion_deg / 10)) < 1e-9]
+    if not shown:
+        every = max(1, len(result.points) // 10)
+        shown = [pt for k, pt in enumerate(result.points) if k % every == 0 or k == len(result.points) - 1]
     for pt in shown:
         v = pt.values
         print(f"{v['flexion_deg']:>11g} {v['ratio']:>6.3f} {v['tendon_angle_deg']:>9.2f} {v['moment_arm_mm']:>7.2f} "

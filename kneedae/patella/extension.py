@@ -69,7 +69,7 @@ class ExtensionResult:
 
     @property
     def complete(self) -> bool:
-        return not self.stops
+        return bool(self.points) and not self.stops
 
     def column(self, name: str) -> np.ndarray:
         return np.array([pt.values[name] for pt in self.points])
@@ -257,7 +257,7 @@ class _Functions:
 def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry = LENHART2015,
                     quadriceps_force: float = 100.0, lower: float = 0.0, upper: float = 90.0, step: float = 1.0,
                     start: float = START_FLEXION, model: KneeModel | None = None) -> ExtensionResult:
-    """Quasi-static extension curves: at every ``step`` deg from ``lower`` to ``upper`` (solved every
+    """Quasi-static extension curves: at every ``step`` deg from ``lower``, and at ``upper`` (solved every
     :data:`FLEXION_STEP`), the equilibrium of the tibia and the patella under the quadriceps force, continued from
     ``start`` up and down; each end stops where the model stops holding (the error names the flexion and why)."""
     from ..api import get_model, load_parameters
@@ -274,8 +274,9 @@ def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry 
     model = get_model(params) if model is None else model
     ext = ExtensionModel(model, params, geometry)
     first = ext.start(start, quadriceps_force)
-    grid = np.arange(math.ceil(lower / step) * step, upper + step / 2, step)
-    grid = grid[(grid >= lower) & (grid <= upper)]
+    grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)  # from lower, every step
+    if upper - grid[-1] > 1e-9:
+        grid = np.append(grid, upper)  # and the upper end
     keep = {round(float(x), 9) for x in grid}
     points, stops = [], []
     for targets in ([float(x) for x in grid[::-1] if x < start], [float(x) for x in grid if x > start]):

@@ -223,3 +223,22 @@ def test_bad_input(tmp_path, capsys, argv, text):
     assert err.value.code == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and text in lines[0] and "Traceback" not in lines[0]
+
+
+def test_the_reported_flexions_count_from_the_range_and_an_empty_range_is_one_line(tmp_path, capsys):
+    """Rows every --step from LOWER and at UPPER (a range without a multiple of the step has its ends); a range
+    the model cannot hold is one line, exit 1, and no files; the default start moves inside a range without it."""
+    import csv
+
+    from kneedae.cli import main
+
+    out = tmp_path / "o"
+    assert main(["test", "extension", "--range", "21:29", "--step", "10", "--start", "25", "--no-plots",
+                 "--out", str(out)]) == 0
+    flexions = [float(r["flexion_deg"]) for r in csv.DictReader((out / "extension.csv").open())]
+    assert flexions == [21.0, 29.0]
+    assert main(["test", "extension", "--range", "31:32", "--no-plots", "--out", str(tmp_path / "p")]) == 0
+    capsys.readouterr()
+    assert main(["test", "extension", "--range", "0:5", "--no-plots", "--out", str(tmp_path / "q")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "extension" in err and not (tmp_path / "q").exists()
