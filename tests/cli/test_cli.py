@@ -37,7 +37,8 @@ def test_simulate_writes_results_in_a_fresh_folder(tmp_path):
     peak = max(float(r["contact_force"]) for r in rows)
     assert summary["peak"]["contact_force"]["value"] == pytest.approx(peak)
     assert "results" in proc.stdout and "peak contact force" in proc.stdout and "minimum flexion" in proc.stdout
-    assert proc.stderr == ""
+    # nothing on stderr but, with a cold compile cache, the one line that says the first run compiles
+    assert [line for line in proc.stderr.splitlines() if not line.startswith("kneedae: compiling ")] == []
 
 
 def test_options_reach_the_run(tmp_path):

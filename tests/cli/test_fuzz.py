@@ -20,6 +20,7 @@ damage makes would each be compiled otherwise, and the virtual machine gives the
 from __future__ import annotations
 
 import json
+import re
 import signal
 from contextlib import contextmanager
 
@@ -145,7 +146,11 @@ def run_cli(argv: list[str], capsys) -> tuple[int, str, str]:
     except SystemExit as stop:  # argparse's usage errors
         code = int(stop.code or 0)
     out, err = capsys.readouterr()
-    return code, out, err
+    return code, out, COMPILING.sub("", err)  # a cold cache's note that a first run compiles is not the case's
+
+
+#: The line kneedae prints once when a command compiles C code (a cold cache), apart from what a case says.
+COMPILING = re.compile(r"^kneedae: compiling .*\n", re.M)
 
 
 def check_simulate(argv: list[str], out_dir, capsys, what: str) -> int:
