@@ -17,6 +17,10 @@ DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
 
 
+#: Flexions a test may hold, in degrees (those of ``initial.flexion_deg``): beyond them the tibia turns over.
+FLEXION_LIMIT = 180.0
+
+
 def _numbers(text: str) -> tuple[float, ...]:
     values = []
     for part in text.split(","):
@@ -24,8 +28,9 @@ def _numbers(text: str) -> tuple[float, ...]:
             value = float(part)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected comma-separated numbers (deg), got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+        if not (math.isfinite(value) and -FLEXION_LIMIT <= value <= FLEXION_LIMIT):
+            raise argparse.ArgumentTypeError(f"expected flexions in [-{FLEXION_LIMIT:g}, {FLEXION_LIMIT:g}] deg, got "
+                                             f"{text!r}")
         values.append(value)
     return tuple(values)
 
@@ -54,8 +59,9 @@ def _range(text: str) -> tuple[float, float]:
         a, b = float(lo), float(hi)
     except ValueError:
         a = b = float("nan")
-    if not sep or not (math.isfinite(a) and math.isfinite(b) and a < b):
-        raise argparse.ArgumentTypeError(f"expected LOWER:UPPER in deg with LOWER < UPPER (0:90), got {text!r}")
+    if not sep or not (math.isfinite(a) and math.isfinite(b) and -FLEXION_LIMIT <= a < b <= FLEXION_LIMIT):
+        raise argparse.ArgumentTypeError(f"expected LOWER:UPPER in deg with LOWER < UPPER, within "
+                                         f"[-{FLEXION_LIMIT:g}, {FLEXION_LIMIT:g}] (0:90), got {text!r}")
     return a, b
 
 
@@ -155,6 +161,16 @@ def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
     for name, _factor in args.scale:
         if name not in names:
             raise UserError(f"--scale {name}: no such ligament; the parameter set has {', '.join(names)}")
+    repeated = sorted({n for n in args.remove if list(args.remove).count(n) > 1})
+    if repeated:
+        raise UserError(f"--remove {','.join(args.remove)}: {', '.join(repeated)} named twice")
+    scaled = [n for n, _factor in args.scale]
+    both = sorted(set(args.remove) & set(scaled))
+    if both:
+        raise UserError(f"--scale {both[0]}=...: {both[0]} is also removed (--remove); give one of them")
+    twice = sorted({n for n in scaled if scaled.count(n) > 1})
+    if twice:
+        raise UserError(f"--scale {twice[0]}=...: {twice[0]} scaled twice; give one factor")
     if not args.remove and not args.scale:
         return params, None
     gone = set(args.remove) | {n for n, f in args.scale if f == 0}
@@ -171,12 +187,32 @@ def _csv_text(header: list[str], table: list[list[float]]) -> str:
     return buffer.getvalue()
 
 
-def _knee_text(args: argparse.Namespace) -> str:
+def _knee_text(args: argparse.Namespace, params: Parameters | None = None) -> str:
     parts = []
     if args.remove:
         parts.append(f"without {', '.join(args.remove)}")
     parts += [f"{n} stiffness x {f:g}" for n, f in args.scale]
+    if params is not None and params.muscle_names:
+        parts.append("muscle tones " + ", ".join(f"{m} {params[f'muscles.{m}.tone']:g} N" for m in params.muscle_names))
     return "; ".join(parts) if parts else "intact"
+
+
+def provenance(params: Parameters) -> dict:
+    """What a static test ran on, as ``simulate``'s summary.json records it: the parameters, their digest, the
+    versions; and what of a muscle a static test leaves out (its contraction, a function of time)."""
+    from ..provenance import parameters_digest, versions
+
+    left_out = [f"muscles.{m}.peak" for m in params.muscle_names if params[f"muscles.{m}.peak"] != 0]
+    return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
+            "not_in_a_static_test": left_out}
+
+
+def note_left_out(params: Parameters) -> None:
+    """One line on stderr when a muscle's contraction is set: a static test holds its tone, not its peak."""
+    left_out = provenance(params)["not_in_a_static_test"]
+    if left_out:
+        print(f"kneedae: note: a static test holds each muscle's tone; its contraction ({', '.join(left_out)}, "
+              "a function of time) is not part of it", file=sys.stderr)
 
 
 def _fmt(value: float | None, digits: int = 2) -> str:
@@ -192,6 +228,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     if args.steps < 1 or args.steps > 100000:
         raise UserError(f"--steps {args.steps}: expected a whole number of load steps in [1, 100000]")
     intact, changed = _knee(args)
+    note_left_out(intact)
     out = _out_dir(args.out)
     try:
         base = drawer_test(intact, args.flexion, args.force, args.steps, compression=args.compression)
@@ -205,7 +242,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
         (stage.folder / "drawer.csv").write_text(_csv_text(header, table))
         data = published()
         summary = {
-            "test": "drawer", "knee": _knee_text(args), "force_N": args.force, "steps": args.steps,
+            "test": "drawer", "knee": _knee_text(args, intact), "force_N": args.force, "steps": args.steps,
             "compression_N": args.compression,
             "ligaments": result.model.ligaments, "complete": result.complete,
             "convention": "translation of the tibial reference point (x' = 0 on the tibial profile) relative to "
@@ -214,6 +251,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
             "curves": [curve_summary(c) for c in result.curves],
             "intact": [curve_summary(c) for c in base.curves] if changed is not None else None,
             "published": data,
+            **provenance(changed if changed is not None else intact),
         }
         if not args.no_plots:
             from ..clinical.figures import plot_drawer
@@ -231,7 +269,8 @@ def cmd_drawer(args: argparse.Namespace) -> int:
 
 def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list[dict[str, Any]]) -> None:
     force = args.force
-    print(f"drawer test, +-{force:g} N, {_knee_text(args)} knee (ligaments {', '.join(result.model.ligaments)})")
+    print(f"drawer test, +-{force:g} N, {_knee_text(args, result.params)} knee (ligaments "
+          f"{', '.join(result.model.ligaments)})")
     if intact is None:
         ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity" and r["force_N"] == force}
         print(f"{'flexion_deg':>11} {'anterior_mm':>11} {'posterior_mm':>12} {'total_mm':>8} {'published_mm':>12}"
@@ -266,19 +305,23 @@ def cmd_passive(args: argparse.Namespace) -> int:
 
     intact, changed = _knee(args)
     params = changed if changed is not None else intact
+    note_left_out(params)
     out = _out_dir(args.out)
     lower, upper = args.span
     try:
         result = passive_flexion(params, lower, upper, args.step, compression=args.compression)
     except StaticError as err:
         raise RunFailed(f"passive flexion: no unloaded equilibrium to start from: {err}") from None
+    if not result.points:
+        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
+        raise RunFailed(f"passive flexion: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
     stage = _staging(out, PASSIVE_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result.model, result.params, result.points)
         (stage.folder / "passive_flexion.csv").write_text(_csv_text(header, table))
         reached = (result.points[0].flexion_deg, result.points[-1].flexion_deg)
         summary = {
-            "test": "passive-flexion", "knee": _knee_text(args), "range_deg": [lower, upper],
+            "test": "passive-flexion", "knee": _knee_text(args, params), "range_deg": [lower, upper],
             "compression_N": args.compression,
             "reached_deg": list(reached), "rest_flexion_deg": result.rest.flexion_deg,
             "ligaments": result.model.ligaments, "complete": result.complete,
@@ -287,6 +330,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
                           "plateau (the tibia's X' axis, anterior > 0) from the femur's origin; holding_moment: the "
                           "couple on the tibia that keeps the flexion (N m, counter-clockwise > 0)",
             "stops": [stop_summary(s) for s in result.stops],
+            **provenance(params),
         }
         if not args.no_plots:
             from ..clinical.figures import plot_passive
@@ -294,8 +338,9 @@ def cmd_passive(args: argparse.Namespace) -> int:
             plot_passive(result, stage.folder / "passive_flexion.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(summary))
         stage.complete = True
-    print(f"passive flexion, {_knee_text(args)} knee: at rest with no load at {result.rest.flexion_deg:.2f} deg; "
-          f"solved from {reached[0]:.2f} to {reached[1]:.2f} deg of {lower:g} to {upper:g}")
+    print(f"passive flexion, {_knee_text(args, params)} knee: at rest with no load at "
+          f"{result.rest.flexion_deg:.2f} deg; solved from {reached[0]:.2f} to {reached[1]:.2f} deg of {lower:g} to "
+          f"{upper:g}")
     for stop in result.stops:
         print(f"kneedae: passive flexion stopped {stop}", file=sys.stderr)
     print(f"written: {', '.join(n for n in PASSIVE_FILES if not (args.no_plots and n.endswith('.png')))} in {out}")
@@ -323,6 +368,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             data = published(args.data)
         except (OSError, KeyError, ValueError) as err:
             raise UserError(f"--data {args.data}: cannot read the laxities: {err}") from None
+    note_left_out(params)
     out = _out_dir(args.out)
     result = calibrate(params, free, data, args.steps, args.remove)
     stage = _staging(out, ("calibration.json", "calibrated.toml"), "calibration.json")
@@ -334,7 +380,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "stiffness": {m: result.params[f"ligaments.{m}.stiffness"] for m in names},
             "cost": result.cost, "success": result.success, "message": result.message,
             "evaluations": result.evaluations, "points": result.points, "removed": list(args.remove),
-            "prediction": result.prediction}))
+            "prediction": result.prediction, **provenance(params)}))
         stage.complete = result.success
     for group, factor in result.factors.items():
         ci = result.intervals[group]

@@ -27,7 +27,8 @@ def plot_drawer(result: DrawerResult, path: str | Path | None = None, fmt: str |
     left.set_xlabel("tibial translation along the plateau (mm, anterior > 0)")
     left.set_ylabel("drawer force (N, anterior > 0)")
     left.set_title("drawer test: force against translation")
-    left.legend(fontsize=8)
+    if left.get_legend_handles_labels()[0]:  # a flexion the model cannot hold draws no curve
+        left.legend(fontsize=8)
     style_axes(left)
     force = result.curves[0].force if result.curves else 0.0
     data = published()

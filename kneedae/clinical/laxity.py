@@ -217,8 +217,9 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
     model = get_model(params) if model is None else model
     static = StaticModel(model, params, compression)
     rest = static.rest()
-    grid = np.arange(math.ceil(lower / step) * step, upper + step / 2, step)
-    grid = grid[(grid >= lower) & (grid <= upper)]
+    grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)  # from lower, every step
+    if upper - grid[-1] > 1e-9:
+        grid = np.append(grid, upper)  # and the upper end
     up = [float(x) for x in grid if x > rest.flexion_deg]
     down = [float(x) for x in grid[::-1] if x < rest.flexion_deg]
     stops, points = [], []
@@ -231,7 +232,8 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
         points += [pt for pt in path.points if round(pt.flexion_deg, 9) in keep]
         if path.stop is not None:
             stops.append(path.stop)
-    points.append(rest)
+    if lower <= rest.flexion_deg <= upper:
+        points.append(rest)  # the rest point, where the path starts, when it lies in the range
     points.sort(key=lambda pt: pt.flexion_deg)
     return PassiveResult(model, params, rest, points, stops, float(lower), float(upper))
 

@@ -294,3 +294,37 @@ def test_a_muscles_tone_is_held_in_the_static_equilibrium():
     assert held.base.residual < 1e-9
     model = kd.get_model(toned)
     assert held.base.y[model.output_names.index("force_HAM")] == 100.0
+
+
+@pytest.mark.parametrize("args,message", [
+    (["drawer", "--flexion", "20", "--remove", "AC", "--scale", "AC=0.5"], "AC is also removed"),
+    (["drawer", "--flexion", "20", "--remove", "AC,AC"], "AC named twice"),
+    (["drawer", "--flexion", "20", "--scale", "AC=0.5", "--scale", "AC=0.7"], "AC scaled twice"),
+    (["drawer", "--flexion", "200"], "expected flexions in [-180, 180] deg"),
+    (["passive-flexion", "--range", "200:300"], "within [-180, 180]"),
+])
+def test_contradictory_or_impossible_test_options_are_one_line(tmp_path, capsys, args, message):
+    try:
+        status = main(["test", *args, "--out", str(tmp_path / "o")])
+    except SystemExit as stop:  # argparse's refusal of an option's value
+        status = stop.code
+    err = capsys.readouterr().err
+    assert status == 2 and message in err and err.count("\n") == 1 and not (tmp_path / "o").exists()
+
+
+def test_a_static_test_records_what_it_ran_on_and_says_what_of_a_muscle_it_leaves_out(tmp_path, capsys):
+    config = tmp_path / "ham.toml"
+    config.write_text('[muscles.HAM]\norigin = [0.04, -0.25]\ninsertion = [0.02, 0.16]\ntone = 100.0\npeak = 150.0\n')
+    assert main(["test", "drawer", "--flexion", "20", "--config", str(config), "--no-plots",
+                 "--out", str(tmp_path / "o")]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["parameters"]["muscles"]["HAM"]["tone"] == 100.0 and len(summary["parameters_digest"]) == 64
+    assert summary["versions"]["kneedae"] == kd.__version__
+    assert summary["not_in_a_static_test"] == ["muscles.HAM.peak"] and "muscles.HAM.peak" in err
+    assert "muscle tones HAM 100 N" in out and "muscle tones HAM 100 N" in summary["knee"]
+
+
+def test_a_passive_range_below_the_rest_point_keeps_to_its_range(tmp_path):
+    result = passive_flexion(kd.preset("paper"), 21.0, 29.0, 10.0)
+    assert [round(p.flexion_deg, 9) for p in result.points] == [21.0, 29.0]  # the rest point, 29.96 deg, is not
