@@ -3,6 +3,7 @@ passive path's ligament strains against flexion."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -51,13 +52,21 @@ def plot_drawer(result: DrawerResult, path: str | Path | None = None, fmt: str |
         mine = [r for r in rows if r["source"] == source]
         right.errorbar([r["flexion_deg"] for r in mine], [r["value_mm"] for r in mine],
                        yerr=[r["uncertainty_mm"] for r in mine], fmt="s", capsize=3,
-                       label=f"{source.split(',')[0]} ({mine[0]['force_N']:g} N)")
+                       label=f"{_short(source)} ({mine[0]['force_N']:g} N)")
     right.set_xlabel("flexion (deg)")
     right.set_ylabel(ylabel)
-    right.set_title("laxity against flexion, with published values")
-    right.legend(fontsize=7)
+    right.set_title("laxity against flexion, with published values" if intact is None else
+                    "laxity increase over the intact knee")
+    right.legend(fontsize=7, loc="best")
     style_axes(right)
     return _finish(fig, path, fmt)
+
+
+def _short(source: str) -> str:
+    """``Markolf et al. 1978`` from a reference's first author and year (or its first words)."""
+    year = re.search(r"\b(19|20)\d\d\b", source)
+    first = source.split(",")[0].split()[0]
+    return f"{first} et al. {year.group(0)}" if year else source.split(",")[0]
 
 
 def plot_passive(result: PassiveResult, path: str | Path | None = None, fmt: str | None = None) -> Figure:
