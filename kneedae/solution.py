@@ -503,10 +503,11 @@ class Solution:
     # --- files -------------------------------------------------------------------------------
 
     def extremes(self) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
-        """The peak of the contact force and of each ligament's force, and the minimum flexion, each as
-        ``{"value": ..., "time": ...}`` (the first time it is reached): ``(peaks by column, min flexion)``."""
+        """The peak of the contact force, of each ligament's force and of each muscle's, and the minimum flexion,
+        each as ``{"value": ..., "time": ...}`` (the first time it is reached): ``(peaks by column, min flexion)``."""
         peak = {}
-        for name in ["contact_force"] + [f"force_{m}" for m in self.ligaments]:
+        muscles = self.params.muscle_names
+        for name in ["contact_force"] + [f"force_{m}" for m in (*self.ligaments, *muscles)]:
             values = self[name]
             i = int(np.argmax(values))
             peak[name] = {"value": float(values[i]), "time": float(self.t[i])}

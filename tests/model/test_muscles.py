@@ -88,6 +88,7 @@ def test_the_muscle_is_in_the_trajectory_file_and_the_parameter_file(tmp_path):
     params = kd.preset("paper").updated({**HAMSTRINGS, "muscles.HAM.tone": 30.0})
     sol = kd.simulate(params, t_end=0.01)
     assert sol.trajectory_columns[-2:] == ["force_HAM", "length_HAM"]
+    assert sol.summary()["peak"]["force_HAM"] == {"value": 30.0, "time": 0.0}
     path = tmp_path / "with-muscle.toml"
     params.save(path)
     assert kd.load_parameters(path) == params
