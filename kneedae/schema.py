@@ -506,6 +506,20 @@ def known_keys(ligaments: list[str] | tuple[str, ...] = (), muscles: list[str] |
     return keys
 
 
+def undefined_part(key: str, data: dict[str, Any]) -> str | None:
+    """Why ``key`` names nothing when it is a key of a ligament or muscle the set does not define
+    (``muscles.HAM.peak`` without ``[muscles.HAM]``), else None."""
+    parts = key.split("[")[0].split(".")
+    if len(parts) != 3 or parts[0] not in ("ligaments", "muscles") or field_of(key) is None:
+        return None
+    kind = parts[0][:-1]
+    if parts[1] in data.get(parts[0], {}):
+        return None
+    needs = "stiffness, tibia and femur" if kind == "ligament" else "origin and insertion"
+    return (f"the parameter set has no {kind} {parts[1]}: define [{parts[0]}.{parts[1]}] (with its {needs}) in "
+            "the parameter file or by --set first")
+
+
 def did_you_mean(key: str, candidates: list[str] | tuple[str, ...]) -> str:
     """``"; did you mean friction.mu?"`` for the candidate closest to ``key``, or ``""`` when none is close."""
     import difflib  # only when a key is wrong

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import OptionError, ParameterError, plain, show
 from ..model import KneeModel
 from ..parameters import Parameters
-from ..schema import field_of
+from ..schema import field_of, undefined_part
 
 #: Keys that may be freed besides the model's parameter vector (see :func:`fittable_keys`).
 EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_contact")
@@ -122,6 +122,9 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
     out: list[FreeParameter] = []
     for key in keys:
         if key not in allowed:
+            undefined = undefined_part(key, params.data)
+            if undefined is not None:
+                raise ParameterError("free", key, undefined)
             close = difflib.get_close_matches(key, allowed, n=1)
             hint = f"did you mean {close[0]}? " if close else ""
             raise ParameterError("free", key, f"not a parameter that can be fitted; {hint}fittable keys are the "

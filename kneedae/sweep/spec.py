@@ -22,7 +22,7 @@ from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solv
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..files import InputError, check_input, read_limited
 from ..parameters import Parameters, apply_overrides, preset, tomllib
-from ..schema import did_you_mean, field_of, known_keys, step_problem
+from ..schema import did_you_mean, field_of, known_keys, step_problem, undefined_part
 from ..values import read_float
 from .sampling import Bad, Distribution, draw, parse_distribution
 
@@ -443,7 +443,9 @@ def _check_key(base: Parameters, key: str, value: Any, where: str, bad: Bad) -> 
             raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}{_hint(base, key)}")
         return
     if field_of(key) is None or key.rpartition(".")[0] not in base:
-        raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}{_hint(base, key)}")
+        undefined = undefined_part(key, base.data)
+        raise bad(f"{where}.{key}", value, undefined if undefined is not None else
+                  f"unknown parameter key {key!r}{_hint(base, key)}")
 
 
 def _hint(base: Parameters, key: str) -> str:

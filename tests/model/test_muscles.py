@@ -125,3 +125,17 @@ def test_the_figure_of_the_model_draws_each_muscle_on_its_line(tmp_path):
     assert np.array(model.muscle_points(init.q, init.p)[0]).shape == (2, 1)
     paper = kd.get_model(kd.preset("paper"))
     assert np.array(paper.muscle_points(init.q, paper.parameter_vector(kd.preset("paper")))[0]).shape == (2, 0)
+
+
+def test_a_key_of_a_muscle_the_set_does_not_define_says_so(tmp_path, capsys):
+    """kneedae params lists muscles.<name>.*: a fit or a sweep of a muscle not in the set names what to define."""
+    from kneedae.cli import main
+    from kneedae.sweep import parse_spec
+
+    targets = "t,force_MC\n0.01,10\n0.02,20\n0.03,30\n0.04,40\n0.05,50\n"
+    (tmp_path / "targets.csv").write_text(targets)
+    assert main(["fit", str(tmp_path / "targets.csv"), "--free", "muscles.HAM.peak", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "no muscle HAM: define [muscles.HAM]" in err and err.count("\n") == 1
+    with pytest.raises(kd.SpecError, match=r"no muscle HAM: define \[muscles.HAM\]"):
+        parse_spec({"grid": {"muscles.HAM.tone": [10.0, 20.0]}}, tmp_path, source="spec")
