@@ -3,7 +3,10 @@
 On a terminal it redraws one line: ``label [#####.....] 340/1000 cases  41.2 cases/s  12 s left``,
 at most every ``interval`` seconds. When the stream is not a terminal (a log file, a pipe, a CI
 job) it draws nothing while running and writes one final line, so logs are not filled with
-redraws.
+redraws; :meth:`Progress.note` writes a line there at once (a chain's diagnostics after each block).
+
+A meter whose total is a most (``at_most``: a chain that stops once it has mixed) says so:
+``posterior [###.......] 300 of at most 4000 steps  12.1 steps/s  at most 306 s left  R-hat ...``.
 """
 
 from __future__ import annotations
@@ -32,11 +35,17 @@ class Progress:
         Redraw as it goes; default: whether the stream is a terminal.
     interval : float, default 0.2
         Least time between two redraws (s).
+    at_most : bool, default False
+        ``total`` is the most that may be done (the work may end sooner): shown as ``of at most``, and the
+        time left as ``at most``.
     """
 
     def __init__(self, total: int, label: str, unit: str = "run", done: int = 0, stream: TextIO | None = None,
-                 interactive: bool | None = None, interval: float = 0.2, width: int = 30):
+                 interactive: bool | None = None, interval: float = 0.2, width: int = 30, at_most: bool = False):
         self.total, self.label, self.unit = max(total, 1), label, unit
+        self.at_most = at_most
+        #: Words shown after the counts and times (what the work knows of itself as it goes).
+        self.status = ""
         self.done = self.start_done = done
         self.stream = stream if stream is not None else sys.stderr
         if interactive is None:
@@ -45,6 +54,7 @@ class Progress:
         self.interactive, self.interval, self.width = interactive, interval, width
         self.start = self.last = time.perf_counter()
         self.closed = False
+        self._drawn = 0
         if self.interactive:
             self._draw()
 
@@ -53,13 +63,31 @@ class Progress:
         elapsed = time.perf_counter() - self.start
         filled = int(self.width * min(self.done, self.total) / self.total)
         rate = (self.done - self.start_done) / elapsed if elapsed > 0 else 0.0
-        left = f"{(self.total - self.done) / rate:.0f} s left" if rate > 0 and self.done < self.total else \
-            f"{elapsed:.1f} s"
-        return (f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {self.done}/{self.total} "
-                f"{self.unit}{'s' if self.total != 1 else ''}  {rate:.1f} {self.unit}s/s  {left}")
+        if rate > 0 and self.done < self.total and not self.closed:
+            left = f"{'at most ' if self.at_most else ''}{(self.total - self.done) / rate:.0f} s left"
+        else:
+            left = f"{elapsed:.1f} s"
+        count = f"{self.done} of at most {self.total}" if self.at_most else f"{self.done}/{self.total}"
+        return (f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {count} "
+                f"{self.unit}{'s' if self.total != 1 else ''}  {rate:.1f} {self.unit}s/s  {left}"
+                + (f"  {self.status}" if self.status else ""))
+
+    def note(self, status: str) -> None:
+        """Set the words after the counts; off a terminal, write the line at once (flushed)."""
+        self.status = status
+        if self.closed:
+            return
+        if self.interactive:
+            self.last = time.perf_counter()
+            self._draw()
+        else:
+            self.stream.write(self.line() + "\n")
+            self.stream.flush()
 
     def _draw(self) -> None:
-        self.stream.write("\r" + self.line() + "  ")
+        text = self.line()
+        self.stream.write("\r" + text.ljust(self._drawn) + "  ")  # over a longer line drawn before
+        self._drawn = len(text)
         self.stream.flush()
 
     def advance(self, n: int = 1) -> None:

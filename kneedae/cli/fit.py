@@ -170,6 +170,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
     experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
     out = _out_dir(args.out)
     stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json", _converged_fit)
+    shown: list[Any] = []
+
+    def fitted(result: Any) -> None:
+        """The fit's table and warnings, flushed before the posterior's sampling begins (minutes, often)."""
+        if args.sample:
+            _fit_report(result)
+            shown.append(result)
+
     try:
         with _writing(stage):  # a fit stopped at a limit does not replace an earlier converged one
             result = fit(args.targets, params, free=args.free, method=args.method, max_iter=args.max_iter,
@@ -178,7 +186,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
                                                        "prior": args.prior, "prior_sd": args.prior_sd},
-                         rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None)
+                         rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None,
+                         on_fitted=fitted)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
             stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]
@@ -195,9 +204,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except FitError as err:
         print(f"kneedae: fit failed: {err}{stage.note}", file=sys.stderr)
         return 1
-    print(result.table())
-    for warning in result.warnings:
-        print(f"warning: {warning}")
+    if not shown:
+        _fit_report(result)
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
     if result.stopped_by is not None:
         option = FIT_LIMITS[result.stopped_by]
@@ -209,6 +217,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
         return 1
     where = "" if stage.kept is None else f" in {stage.kept}; the earlier converged fit in {out} is kept"
     return _posterior_report(result.posterior, where)
+
+
+def _fit_report(result: Any) -> None:
+    """The fit's table and its warnings on stdout, flushed (a pipe's buffer would hold them to the end)."""
+    print(result.table())
+    for warning in result.warnings:
+        print(f"warning: {warning}")
+    sys.stdout.flush()
 
 
 def _posterior_report(posterior: Any, where: str = "") -> int:

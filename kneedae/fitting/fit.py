@@ -17,7 +17,7 @@ import dataclasses
 import io
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +76,7 @@ def fit(
     rtol: float | None = None,
     atol: float | None = None,
     column_names: Mapping[str, str] | None = None,
+    on_fitted: Callable[[FitResult], None] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -154,6 +155,9 @@ def fit(
         The targets' own column names and what they are, for files (or mappings) whose columns are named
         otherwise, of every experiment: ``{"time": "t", "Fx": "force_MC"}`` (``std_`` and ``weight_``
         columns follow; :func:`~kneedae.fitting.read_targets`).
+    on_fitted : callable, optional
+        Called with the result once the fit is done, before the posterior is sampled (``sample``): the
+        command line prints the fit's table there, so that it is seen while the chain runs.
 
     Returns
     -------
@@ -203,6 +207,8 @@ def fit(
         result.settings["step_control"] = control
     if t_range is not None:
         result.settings["t_range"] = [float(x) for x in t_range]
+    if on_fitted is not None:
+        on_fitted(result)
     if sample:
         result.posterior = posterior.posterior_of_fit(engine, spec, setup, estimate, covar, seed=seed, workers=workers,
                                                       progress=progress, options=dict(sampling or {}))

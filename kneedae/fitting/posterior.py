@@ -324,7 +324,8 @@ def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter]
                      sigmas: list[np.ndarray], w_best: np.ndarray, covariance: np.ndarray, *,
                      walkers: int | None = None, steps: int = SAMPLE_STEPS, prior: str = "uniform",
                      prior_sd: float = 1.0, seed: int = 0, workers: int = 1,
-                     advance: Callable[[int], None] | None = None) -> Posterior:
+                     advance: Callable[[int], None] | None = None,
+                     on_block: Callable[[int, Posterior], None] | None = None) -> Posterior:
     """Sample the posterior of the free parameters (see the module docstring).
 
     Parameters
@@ -344,6 +345,10 @@ def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter]
         See the module docstring; ``steps`` is the most the chain runs.
     advance : callable, optional
         Called with the steps done after each block (a progress meter).
+    on_block : callable, optional
+        Called after each block with the steps done so far and the chain's diagnosis then (its
+        :attr:`Posterior.problems` empty once it has mixed; the stopping rule is applied from
+        ``3 * BLOCK / 2`` steps on).
 
     Returns
     -------
@@ -375,7 +380,11 @@ def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter]
             done += block
             if advance is not None:
                 advance(block)
-            if done >= 3 * BLOCK // 2 and _diagnose(free, sampler.get_chain(), k).mixed:
+            diagnosis = _diagnose(free, sampler.get_chain(), k) if on_block is not None or done >= 3 * BLOCK // 2 \
+                else None
+            if on_block is not None and diagnosis is not None:
+                on_block(done, diagnosis)
+            if done >= 3 * BLOCK // 2 and diagnosis is not None and diagnosis.mixed:
                 break
     finally:
         if pool is not None:
@@ -443,16 +452,50 @@ def posterior_of_fit(engine: Engine, spec: EngineSpec, setup: Any, estimate: Any
     se = np.where(np.isfinite(covar.se), covar.se, 1e-3)
     corr = np.where(np.isfinite(covar.correlation), covar.correlation, 0.0)
     np.fill_diagonal(corr, 1.0)
-    meter = Progress(steps, "posterior", unit="step") if progress else None
+    walkers = options.get("walkers")
+    meter = None
+    if progress:
+        meter = Progress(steps, "posterior", unit="step", at_most=True)
+        meter.stream.write(start_line(walkers or max(WALKERS, 4 * len(setup.free)), steps) + "\n")
+        meter.stream.flush()
+
+    def block(done: int, diagnosis: Posterior) -> None:
+        assert meter is not None
+        meter.status = block_status(diagnosis, done)  # shown by the advance's redraw, then written off a terminal
+        meter.advance(done - meter.done)
+        if not meter.interactive:
+            meter.note(meter.status)
+
     try:
         return sample_posterior(engine, spec, setup.free, [e.targets for e in setup.experiments], estimate.reported,
-                                estimate.best.w, corr * np.outer(se, se), walkers=options.get("walkers"),
+                                estimate.best.w, corr * np.outer(se, se), walkers=walkers,
                                 steps=steps, prior=options.get("prior", "uniform"),
                                 prior_sd=options.get("prior_sd", 1.0), seed=seed, workers=workers,
-                                advance=None if meter is None else meter.advance)
+                                on_block=None if meter is None else block)
     finally:
         if meter is not None:
             meter.close()
+
+
+def start_line(walkers: int, steps: int) -> str:
+    """What the sampling meter says first: how the chain runs and when it stops."""
+    return (f"posterior: {walkers} walkers, at most {steps} steps in blocks of {BLOCK}; stops once every split R-hat "
+            f"< {R_HAT_LIMIT}, every ESS >= {ESS_MIN} and the kept chain >= {MIN_TAUS} autocorrelation times "
+            f"(checked from {3 * BLOCK // 2} steps on); the time left is to the most")
+
+
+def block_status(diagnosis: Posterior, done: int) -> str:
+    """The chain's diagnostics after a block against the stopping rule's targets: the largest R-hat, the least
+    ESS and the kept chain's length in autocorrelation times."""
+    stats = diagnosis.stats.values()
+    r_hat = max((s["r_hat"] for s in stats), default=math.nan)
+    ess = min((s["ess"] for s in stats), default=math.nan)
+    longest = float(np.max(diagnosis.tau, initial=0.0))
+    kept = diagnosis.chain.shape[0] - diagnosis.burn
+    taus = kept / longest if longest > 0 else math.inf
+    state = "mixed" if diagnosis.mixed and done >= 3 * BLOCK // 2 else "not mixed"
+    return (f"R-hat {r_hat:.4f} (< {R_HAT_LIMIT})  ESS {ess:.0f} (>= {ESS_MIN})  {taus:.0f} tau (>= {MIN_TAUS}): "
+            f"{state}")
 
 
 #: The keys of ``fit(..., sampling=...)``.

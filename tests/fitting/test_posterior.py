@@ -150,3 +150,81 @@ def test_credible_intervals_cover_the_truth_and_agree_with_the_profile():
             assert hi - lo == pytest.approx(phi - plo, rel=0.10)
             assert (lo + hi) / 2 == pytest.approx((plo + phi) / 2, abs=0.1 * (phi - plo))
     assert hits >= 5
+
+
+def fake_chain(free, steps=300, walkers=8, seed=0):
+    """A posterior of independent normal draws in the scaled variables: mixed."""
+    from kneedae.fitting.posterior import _diagnose
+
+    chain = 0.01 * np.random.default_rng(seed).standard_normal((steps, walkers, len(free)))
+    return _diagnose(free, chain, len(free), np.zeros((steps, walkers)))
+
+
+def test_the_sampling_meter_says_what_it_knows(monkeypatch, capsys):
+    """Off a terminal the meter writes how the chain runs and when it stops, then after each block the steps
+    done of at most the maximum, the time left to the maximum as "at most", and the largest R-hat, the least
+    ESS and the chain's length in autocorrelation times against their targets."""
+    from types import SimpleNamespace
+
+    from kneedae.fitting import posterior
+    from kneedae.fitting.free import FreeParameter
+
+    free = [FreeParameter(KEY, TRUTH, True, TRUTH)]
+    unmixed = fake_chain(free)
+    unmixed.stats[KEY]["r_hat"] = 1.0432
+    mixed = fake_chain(free, seed=1)
+
+    def sampler(engine, spec, free, targets, sigmas, w, cov, *, on_block, steps, **options):
+        assert steps == 4000
+        on_block(100, unmixed)
+        on_block(200, mixed)
+        mixed.settings = {"walkers": 8, "steps": 200}
+        return mixed
+
+    monkeypatch.setattr(posterior, "sample_posterior", sampler)
+    setup = SimpleNamespace(free=free, experiments=[])
+    estimate = SimpleNamespace(reported=[], best=SimpleNamespace(w=np.zeros(1)))
+    covar = SimpleNamespace(se=np.array([0.01]), correlation=np.eye(1))
+    posterior.posterior_of_fit(None, None, setup, estimate, covar, seed=0, workers=1, progress=True,
+                               options={"walkers": 8})
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("posterior: 8 walkers, at most 4000 steps in blocks of 100; stops once every split "
+                               "R-hat < 1.01, every ESS >= 400")
+    first, second = lines[1], lines[2]
+    assert "100 of at most 4000 steps" in first and "at most" in first.split("steps/s")[1] and "s left" in first
+    assert "R-hat 1.0432 (< 1.01)" in first and "(>= 400)" in first and "(>= 20): not mixed" in first
+    assert "200 of at most 4000 steps" in second and second.endswith(": mixed")
+    assert lines[-1].startswith("posterior [") and "200 of at most 4000 steps" in lines[-1]
+    assert "left" not in lines[-1]  # the final line: the time taken, not a time left to the maximum
+
+
+def test_the_fit_s_table_is_printed_before_the_sampling_begins(tmp_path, monkeypatch):
+    """With stdout and stderr one pipe (not a terminal), the fit's table comes first, flushed, then the
+    sampler's lines, then the posterior's summary."""
+    import io
+    import sys
+
+    from kneedae.fitting import posterior
+
+    def sampler(engine, spec, free, *args, on_block, **options):
+        print("the sampler ran", file=sys.stderr)
+        chain = fake_chain(free)
+        on_block(100, chain)
+        chain.settings = {"walkers": 8, "steps": 300, "acceptance": 0.3, "wall_time_s": 0.1}
+        return chain
+
+    monkeypatch.setattr(posterior, "sample_posterior", sampler)
+    data = noisy(0)
+    path = tmp_path / "t.csv"
+    path.write_text("t,force_MC,std_force_MC\n" + "".join(f"{a:.17g},{b:.17g},{c:.17g}\n" for a, b, c in
+                                                          zip(data["t"], data["force_MC"], data["std_force_MC"])))
+    both = io.StringIO()
+    monkeypatch.setattr(sys, "stdout", both)
+    monkeypatch.setattr(sys, "stderr", both)
+    code = main(["fit", str(path), "--free", KEY, "--set", "simulation.t_end=0.03", "--sample", "--walkers", "8",
+                 "--out", str(tmp_path / "o"), "--no-plots"])
+    text = both.getvalue()
+    assert code == 0, text
+    table, start, ran = (text.index(s) for s in ("parameter ", "posterior: 8 walkers", "the sampler ran"))
+    assert table < start < ran < text.index("wrote ") < text.index("posterior: 8 walkers x 300 steps")
+    assert text.count("residual RMS") == 1  # the table once
