@@ -22,6 +22,7 @@ steps back from) and never returned.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -56,6 +57,11 @@ DEFAULT_STD = 1.0
 THETA_STEP = 1e-5
 #: The random loads the designed peak is compared with.
 RANDOM_LOADS = 1000
+#: The random loads of the rig limits an identification design is compared with (when it has rig limits).
+RANDOM_INFORMATION_LOADS = 50
+#: The criteria's names, as printed and written with their values.
+CRITERION_NAMES = {"D": "log det of the Fisher information", "A": "minus log of the trace of the inverse Fisher "
+                   "information", "E": "log of the Fisher information's least eigenvalue"}
 #: IPOPT's iterations per start.
 MAX_ITER = 15
 #: Two starts reached the same design when their criteria agree to this (a log: 5 % of the determinant, about
@@ -85,6 +91,24 @@ class DesignSpec:
     sense: int = 1
     starts: int = 3
     seed: int = 0
+    #: A rig's limits: the most |F_{i+1} - F_i| / (knot spacing) in N/s, the first and last knot at 0, and the
+    #: range (lo, hi) in degrees of the force's angle atan2(fy, fx) in the fixed frame (at most 180 wide).
+    max_rate: float | None = None
+    zero_ends: bool = False
+    direction: tuple[float, float] | None = None
+
+    @property
+    def constrained(self) -> bool:
+        """Whether any rig limit is set (beyond |F| <= peak)."""
+        return self.max_rate is not None or self.zero_ends or self.direction is not None
+
+    def knot_step(self) -> float:
+        """The knots' spacing (s)."""
+        return self.duration / (self.knots - 1)
+
+    def rate_step(self) -> float:
+        """The most change of the force between two knots, in design variables (over the peak); inf for none."""
+        return math.inf if self.max_rate is None else self.max_rate * self.knot_step() / self.peak
 
 
 def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
@@ -105,6 +129,15 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
         raise OptionError(f"--criterion {spec.criterion}: one of {', '.join(CRITERIA)}")
     if spec.starts < 1:
         raise OptionError(f"--starts {spec.starts}: at least 1")
+    if spec.max_rate is not None and not (math.isfinite(spec.max_rate) and spec.max_rate > 0):
+        raise OptionError(f"--max-rate {spec.max_rate:g}: a positive rate of change of the force (N/s)")
+    if spec.zero_ends and spec.knots < 3:
+        raise OptionError(f"--zero-ends with --knots {spec.knots}: at least 3 knots (the first and last are held at 0)")
+    if spec.direction is not None:
+        lo, hi = spec.direction
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi <= lo + 180):
+            raise OptionError(f"--direction-range {lo:g}:{hi:g}: LO <= HI <= LO + 180 degrees (a sector of the "
+                              "force's angle from the fixed frame's +x, counterclockwise)")
     names = model.output_names
     wanted = spec.columns if spec.identify else [spec.objective or ""]
     option = "--columns" if spec.identify else ("--maximise" if spec.sense > 0 else "--minimise")
@@ -122,8 +155,91 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
                                   "determine")
 
 
+def quantity(spec: DesignSpec) -> str:
+    """What a design's value is, with its unit: the criterion's name, or the column's peak."""
+    if spec.identify:
+        return f"{CRITERION_NAMES[spec.criterion]} ({spec.criterion}, no unit)"
+    from .style import column_label
+
+    label = column_label(spec.objective or "")
+    unit = label[label.rfind("(") + 1:-1] if label.endswith(")") else "its unit"
+    return f"peak of {spec.objective} ({unit})"
+
+
+def assumptions(spec: DesignSpec, sigma: Sequence[float]) -> str:
+    """What the expected standard errors assume, in words."""
+    noise = ", ".join(f"{c} {s:g}" for c, s in zip(spec.columns, sigma))
+    return (f"every parameter but {', '.join(spec.identify)} known; the target columns sampled every "
+            f"{SAMPLE_STEP * 1e3:g} ms over the run with independent Gaussian noise of standard deviation {noise} "
+            "(in their units); the model right; to first order (the inverse Fisher information)")
+
+
 def knot_times(spec: DesignSpec) -> np.ndarray:
     return np.linspace(0.0, spec.duration, spec.knots)
+
+
+def _rays(spec: DesignSpec) -> np.ndarray:
+    """The direction range's unit vectors (3, 2): its low edge, its high edge, its middle."""
+    assert spec.direction is not None
+    lo, hi = np.radians(spec.direction)
+    return np.array([[math.cos(a), math.sin(a)] for a in (lo, hi, (lo + hi) / 2)])
+
+
+def sector_terms(spec: DesignSpec, fx: Any, fy: Any) -> list[Any]:
+    """The three quantities >= 0 exactly when a force (fx, fy) lies in the direction range: its side of the low
+    edge, of the high edge, and its component along the middle (which keeps a range of width 0 a ray)."""
+    (cl, sl), (ch, sh), (cm, sm) = _rays(spec)
+    return [cl * fy - sl * fx, sh * fx - ch * fy, cm * fx + sm * fy]
+
+
+def conform(spec: DesignSpec, u: np.ndarray) -> np.ndarray:
+    """``u`` made to keep every bound and rig limit exactly: the ends set to 0, each knot projected onto the
+    direction range and scaled into |F| <= peak, then the whole load scaled into the rate (each step keeps
+    what the earlier ones made; IPOPT's points meet its constraints only to its tolerance)."""
+    k = spec.knots
+    fx, fy = np.array(u[:k], dtype=float), np.array(u[k:], dtype=float)
+    if spec.zero_ends:
+        fx[[0, -1]] = fy[[0, -1]] = 0.0
+    if spec.direction is not None:
+        rays = _rays(spec)
+        inside = np.all(np.array(sector_terms(spec, fx, fy)) >= 0, axis=0)
+        along = np.maximum(rays[:2] @ np.vstack([fx, fy]), 0.0)  # (2, k): the projections on the two edges
+        edge = np.argmax(along, axis=0)
+        px = np.where(inside, fx, along[edge, np.arange(k)] * rays[edge, 0])
+        py = np.where(inside, fy, along[edge, np.arange(k)] * rays[edge, 1])
+        fx, fy = px, py
+    norms = np.maximum(np.hypot(fx, fy), 1.0)
+    fx, fy = fx / norms, fy / norms
+    steps = np.hypot(np.diff(fx), np.diff(fy))
+    if steps.size and np.max(steps) > spec.rate_step():
+        scale = spec.rate_step() / np.max(steps)
+        fx, fy = fx * scale, fy * scale
+    return np.concatenate([fx, fy])
+
+
+def limits_met(spec: DesignSpec, rows: Sequence[Sequence[float]], rel: float = 1e-9) -> dict[str, Any]:
+    """The rig limits measured on a table's rows (t, fx, fy, ...): the largest |F|, the largest rate of change,
+    the forces at the ends and the angles' range; and whether each limit holds (to ``rel`` of the peak)."""
+    t, fx, fy = (np.array([r[i] for r in rows], dtype=float) for i in range(3))
+    norm = np.hypot(fx, fy)
+    rate = float(np.max(np.hypot(np.diff(fx), np.diff(fy)) / np.diff(t))) if len(t) > 1 else 0.0
+    out: dict[str, Any] = {"peak_N": float(np.max(norm)), "max_rate_N_per_s": rate,
+                           "ends_N": [float(norm[0]), float(norm[-1])]}
+    slack = rel * spec.peak
+    ok = {"peak": out["peak_N"] <= spec.peak + slack}
+    if spec.max_rate is not None:
+        ok["max_rate"] = rate <= spec.max_rate * (1 + rel) + slack
+    if spec.zero_ends:
+        ok["zero_ends"] = max(out["ends_N"]) <= slack
+    if spec.direction is not None:
+        ok["direction"] = bool(np.all(np.array(sector_terms(spec, fx, fy)) >= -slack))
+        loaded = norm > slack
+        if np.any(loaded):
+            mid = math.radians(sum(spec.direction) / 2)
+            angle = np.degrees(np.angle((fx + 1j * fy)[loaded] * np.exp(-1j * mid))) + math.degrees(mid)
+            out["angle_deg"] = [float(np.min(angle)), float(np.max(angle))]
+    out["holds"] = ok
+    return out
 
 
 def table_rows(spec: DesignSpec, u: np.ndarray) -> list[list[float]]:
@@ -137,9 +253,7 @@ def preset_variables(params: Parameters, spec: DesignSpec) -> np.ndarray:
     model = get_model(params)
     p, q = model.parameter_vector(params), np.zeros(3)
     forces = np.array([np.array(model.external_load(q, t, p)[1]).ravel() for t in knot_times(spec)])
-    norms = np.maximum(np.linalg.norm(forces, axis=1) / spec.peak, 1.0)
-    forces = forces / norms[:, None]
-    return np.concatenate([forces[:, 0], forces[:, 1]]) / spec.peak
+    return conform(spec, np.concatenate([forces[:, 0], forces[:, 1]]) / spec.peak)
 
 
 class Evaluator:
@@ -356,10 +470,37 @@ class _Gradient(ca.Callback):
 
 
 def random_loads(spec: DesignSpec, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` loads of the bounds: each knot uniform in the disc |F| <= peak (design variables)."""
+    """``n`` loads of the bounds (design variables): each knot uniform in the disc |F| <= peak; with a rig limit
+    (:attr:`DesignSpec.constrained`), random walks that keep them all (:func:`_random_rig_load`)."""
+    if spec.constrained:
+        return np.array([_random_rig_load(spec, rng) for _ in range(n)])
     radius = np.sqrt(rng.uniform(size=(n, spec.knots)))
     angle = rng.uniform(0, 2 * np.pi, size=(n, spec.knots))
     return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+
+
+def _random_rig_load(spec: DesignSpec, rng: np.random.Generator) -> np.ndarray:
+    """A random load of the rig limits: a random walk, each knot the last plus a step uniform in a disc (of the
+    rate's radius, half of it with ``zero_ends``; at most the peak), brought back into |F| <= peak and the
+    direction range (a projection onto a convex set, which lengthens no step); with ``zero_ends`` it is then
+    tapered to 0 at both ends over as many knots as the rate needs (a taper of at most half the rate a knot)."""
+    k = spec.knots
+    rate = spec.rate_step()
+    radius = min(rate / 2 if spec.zero_ends else rate, 1.0)
+
+    def disc(size: float) -> np.ndarray:
+        r, a = size * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+        return np.array([r * math.cos(a), r * math.sin(a)])
+
+    one = dataclasses.replace(spec, knots=1, max_rate=None, zero_ends=False)  # a knot into the disc and range
+    walk = np.empty((k, 2))
+    walk[0] = conform(one, disc(1.0))
+    for i in range(1, k):
+        walk[i] = conform(one, walk[i - 1] + disc(radius))
+    if spec.zero_ends:
+        index = np.arange(k)
+        walk *= np.minimum(1.0, np.minimum(index, k - 1 - index) * min(rate / 2, 1.0))[:, None]
+    return conform(spec, np.concatenate([walk[:, 0], walk[:, 1]]))
 
 
 @dataclass
@@ -372,13 +513,28 @@ class StartResult:
 
 
 def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int = MAX_ITER) -> list[StartResult]:
-    """IPOPT from each start: maximise the value over |F_i| <= peak (a disc per knot, in the variables)."""
+    """IPOPT from each start: maximise the value over |F_i| <= peak (a disc per knot, in the variables) and the
+    rig limits: |F_{i+1} - F_i| <= max_rate x the knots' spacing (a disc per step), the ends fixed at 0, each
+    knot's force in the direction range (three linear inequalities a knot, :func:`sector_terms`)."""
     spec = evaluator.spec
-    n = 2 * spec.knots
+    k = spec.knots
+    n = 2 * k
     objective = _Objective("design_objective", evaluator.value, evaluator.gradient, n, {"enable_fd": False})
     u = ca.MX.sym("u", n)
-    disc = u[:spec.knots] ** 2 + u[spec.knots:] ** 2
-    nlp = {"x": u, "f": objective(u), "g": disc}
+    fx, fy = u[:k], u[k:]
+    g, ubg = [fx ** 2 + fy ** 2], [np.ones(k)]
+    if spec.max_rate is not None:
+        g.append(((fx[1:] - fx[:-1]) ** 2 + (fy[1:] - fy[:-1]) ** 2) / spec.rate_step() ** 2)
+        ubg.append(np.ones(k - 1))
+    if spec.direction is not None:
+        g += sector_terms(spec, fx, fy)
+        ubg += [np.full(k, np.inf)] * 3
+    lbg = [np.zeros(len(b)) for b in ubg]
+    lbx, ubx = -np.ones(n), np.ones(n)
+    if spec.zero_ends:
+        for i in (0, k - 1, k, n - 1):
+            lbx[i] = ubx[i] = 0.0
+    nlp = {"x": u, "f": objective(u), "g": ca.vertcat(*g)}
     solver = ca.nlpsol("design", "ipopt", nlp, {
         "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": max_iter,
         "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4,
@@ -387,8 +543,8 @@ def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int =
     for start in starts:
         before = evaluator.evaluations
         with interrupts.compiled_call():  # a signal during the solve stops the design, not only this start
-            result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
-        x = project(np.array(result["x"]).ravel(), spec.knots)  # IPOPT may leave the disc by its tolerance
+            result = solver(x0=start, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg), lbx=lbx, ubx=ubx)
+        x = conform(spec, np.array(result["x"]).ravel())  # IPOPT may leave the bounds by its tolerance
         value = evaluator.value(x)
         out.append(StartResult([float(v) for v in start], value, str(solver.stats()["return_status"]), x,
                                evaluator.evaluations - before))
@@ -403,7 +559,8 @@ def project(u: np.ndarray, knots: int) -> np.ndarray:
 
 
 def feasible_starts(evaluator: Evaluator, first: np.ndarray, count: int, rng: np.random.Generator) -> list[np.ndarray]:
-    """The first start, then random loads of the bounds inside the model (tried until ``count`` are found)."""
+    """The first start, then random loads of the bounds and rig limits inside the model, at half their size
+    (tried until ``count`` are found)."""
     starts = [first] if math.isfinite(evaluator.value(first)) else []
     tries = 0
     while len(starts) < count and tries < 50 * count:
@@ -468,18 +625,22 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         return value if spec.identify else spec.sense * value
 
     agree = [bool(abs(v - best.value) <= tolerance) for v in values]
+    rows = table_rows(spec, best.u)
     doc: dict[str, Any] = {
         "goal": "identify" if spec.identify else ("maximise" if spec.sense > 0 else "minimise"),
         "method": method,
+        "quantity": quantity(spec),
         "bounds": {"knots": spec.knots, "duration": spec.duration, "peak": spec.peak,
-                   "knot_times": [float(t) for t in knot_times(spec)]},
+                   "knot_times": [float(t) for t in knot_times(spec)],
+                   "max_rate": spec.max_rate, "zero_ends": spec.zero_ends,
+                   "direction_range_deg": None if spec.direction is None else list(spec.direction)},
+        "limits_met": limits_met(spec, rows),
         # A start's value: the criterion, or the column's peak under the load it ended on.
         "starts": [{"start": r.start, "value": shown(r.value), "status": r.status, "evaluations": r.evaluations,
                     "agrees_with_best": a} for r, a in zip(results, agree)],
         "starts_agreeing": int(sum(agree)),
         "agreement_tolerance": tolerance,
     }
-    rows = table_rows(spec, best.u)
     if spec.identify:
         info_preset, preset_curves = _preset_information(params, spec, method)
         info_design = evaluator.information(best.u)
@@ -491,15 +652,30 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
             "value_under_preset": criterion(info_preset, spec.criterion) if info_preset is not None else None,
             "standard_errors": {"preset": evaluator.standard_errors(info_preset) if info_preset is not None else None,
                                 "design": evaluator.standard_errors(info_design)},
+            "standard_errors_assume": assumptions(spec, [float(v) for v in evaluator.sigma]),
         })
         se = doc["standard_errors"]
         for key in spec.identify:
+            unit = _key_unit(params, key)
             if se["preset"] is None:
-                report(f"{key}: expected standard error {se['design'][key]:.4g} under the design (the preset's load "
-                       "leaves the model, so it has none)")
+                report(f"{key}: expected standard error {se['design'][key]:.4g}{unit} under the design (the preset's "
+                       "load leaves the model, so it has none)")
                 continue
-            report(f"{key}: expected standard error {se['preset'][key]:.4g} under the preset's load, "
-                   f"{se['design'][key]:.4g} under the design ({se['preset'][key] / se['design'][key]:.3g}x tighter)")
+            report(f"{key}: expected standard error {se['preset'][key]:.4g}{unit} under the preset's load, "
+                   f"{se['design'][key]:.4g}{unit} under the design ({se['preset'][key] / se['design'][key]:.3g}x "
+                   "tighter)")
+        report(f"  assuming {doc['standard_errors_assume']}")
+        if spec.constrained:
+            sample = random_loads(spec, RANDOM_INFORMATION_LOADS, np.random.default_rng(spec.seed + 1))
+            finite = [v for v in (evaluator.value(u) for u in sample) if math.isfinite(v)]
+            best_random = max(finite) if finite else None
+            doc["random_search"] = {"loads": RANDOM_INFORMATION_LOADS, "inside_model": len(finite),
+                                    "best": best_random, "seed": spec.seed + 1,
+                                    "beaten": bool(best_random is None or best.value > best_random)}
+            report(f"{doc['quantity']}: design {best.value:.6g}, preset's load "
+                   f"{_shown(doc['value_under_preset'])}, best of {RANDOM_INFORMATION_LOADS} random loads of the same "
+                   f"limits ({len(finite)} inside the model) {_shown(best_random)}"
+                   + ("" if doc["random_search"]["beaten"] else ": the design does not beat it"))
     else:
         column = spec.objective or ""
         confirmed = confirm_peak(params, rows, column, spec.sense)
@@ -518,13 +694,16 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
                               "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1,
                               "beaten": bool(best.value > best_random)},
         })
-        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} (IDAS rtol {confirmed['rtol']:g}, "
+        unit = doc["quantity"][doc["quantity"].rfind("(") + 1:-1]
+        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} {unit} (IDAS rtol {confirmed['rtol']:g}, "
                f"{confirmed['idas_converged']:.2g} relative from rtol {10 * confirmed['rtol']:g}; the design's march "
                f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
-               f"loads ({len(finite)} inside the model): {spec.sense * best_random:.6g}; under the preset's load "
+               f"loads{' of the same limits' if spec.constrained else ''} ({len(finite)} inside the model): "
+               f"{spec.sense * best_random:.6g}; under the preset's load "
                f"{preset_peak:.6g}")
-    report(f"starts: {sum(agree)} of {len(results)} agree with the best "
-           f"({', '.join(f'{shown(v):.6g}' for v in values)})")
+    report(f"starts: {sum(agree)} of {len(results)} agree with the best; {doc['quantity']} where each ended: "
+           f"{', '.join(f'{shown(v):.6g}' for v in values)}")
+    report(_limits_line(spec, doc["limits_met"]))
     doc["evaluations"] = {"marches": evaluator.evaluations, "gradients": evaluator.gradients}
     doc["seconds"] = time.perf_counter() - clock
     folder = Path(out)
@@ -535,6 +714,29 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
                 preset_curves if spec.identify else None)
     (folder / "design.json").write_text(json.dumps(_plain(doc), indent=2) + "\n")
     return doc
+
+
+def _shown(value: float | None) -> str:
+    return "none (outside the model)" if value is None or not math.isfinite(value) else f"{value:.6g}"
+
+
+def _key_unit(params: Parameters, key: str) -> str:
+    from .style import _unit
+
+    unit = _unit(key, params)
+    return f" {unit}" if unit else ""
+
+
+def _limits_line(spec: DesignSpec, met: dict[str, Any]) -> str:
+    """The designed load's measured limits, in one line."""
+    parts = [f"|F| at most {met['peak_N']:.4g} N (limit {spec.peak:g})"]
+    parts.append(f"rate at most {met['max_rate_N_per_s']:.4g} N/s"
+                 + (f" (limit {spec.max_rate:g})" if spec.max_rate is not None else ""))
+    parts.append(f"ends {met['ends_N'][0]:.3g} and {met['ends_N'][1]:.3g} N")
+    if spec.direction is not None and "angle_deg" in met:
+        parts.append(f"angles {met['angle_deg'][0]:.1f} to {met['angle_deg'][1]:.1f} deg "
+                     f"(range {spec.direction[0]:g}:{spec.direction[1]:g})")
+    return "designed load: " + ", ".join(parts)
 
 
 def _plain(x: Any) -> Any:
@@ -597,7 +799,14 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
     preset_run = simulate(params, method=method)
     ax1.plot(preset_run.t, preset_run["load"], color="0.6", label=f"preset's load |F| ({params['load.shape']})")
     ax1.set_ylabel("force (N)")
-    ax1.set_title(f"designed load: {spec.knots} knots, |F| <= {spec.peak:g} N")
+    limits = [f"|F| <= {spec.peak:g} N"]
+    if spec.max_rate is not None:
+        limits.append(f"rate <= {spec.max_rate:g} N/s")
+    if spec.zero_ends:
+        limits.append("0 at both ends")
+    if spec.direction is not None:
+        limits.append(f"angle in [{spec.direction[0]:g}, {spec.direction[1]:g}] deg")
+    ax1.set_title(f"designed load: {spec.knots} knots, {', '.join(limits)}", fontsize=9)
     ax1.legend(fontsize=8)
     if spec.identify:
         out = evaluator.curves(u)

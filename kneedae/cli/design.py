@@ -15,6 +15,7 @@ from .common import (
     _key_list,
     _load,
     _natural,
+    _number,
     _out_dir,
     _out_option,
     _positive_float,
@@ -39,6 +40,14 @@ def _design_parser(sub: Any) -> None:
                         help="the knots span [0, T] s (default load.duration)")
     design.add_argument("--peak", type=_positive_float, metavar="P",
                         help="|F| <= P N at every knot (default load.peak)")
+    design.add_argument("--max-rate", type=_positive_float, metavar="N_PER_S",
+                        help="a rig's limit: |F_{i+1} - F_i| / (the knots' spacing) <= N_PER_S N/s between knots")
+    design.add_argument("--zero-ends", action="store_true",
+                        help="a rig's limit: the first and last knot at 0 N (no jump at either end)")
+    design.add_argument("--direction-range", type=_direction_range, metavar="LO:HI",
+                        help="a rig's limit: the force's angle atan2(fy, fx) in [LO, HI] degrees from the fixed "
+                             "frame's +x, counterclockwise (HI - LO at most 180; LO = HI: one direction), e.g. "
+                             "90:270 for fx <= 0 (a negative LO after an =: --direction-range=-90:0)")
     design.add_argument("--criterion", choices=("A", "D", "E"), default="D",
                         help="D: log det of the information (default); A: minus log of the trace of its inverse; "
                              "E: log of its least eigenvalue")
@@ -53,6 +62,16 @@ def _design_parser(sub: Any) -> None:
     design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")
 
 
+def _direction_range(text: str) -> tuple[float, float]:
+    lo, sep, hi = text.partition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected LO:HI in degrees, got {text!r}")
+    a, b = _number(lo), _number(hi)
+    if not a <= b <= a + 180:
+        raise argparse.ArgumentTypeError(f"expected LO <= HI <= LO + 180 degrees (one side of a line), got {text!r}")
+    return a, b
+
+
 def cmd_design(args: argparse.Namespace) -> int:
     from ..design import DESIGN_FILES, DesignSpec, check_spec, design
 
@@ -62,7 +81,8 @@ def cmd_design(args: argparse.Namespace) -> int:
                       peak=args.peak or params["load.peak"], identify=args.identify or [],
                       criterion=args.criterion, columns=columns, std=dict(args.std),
                       objective=args.maximise or args.minimise, sense=-1 if args.minimise else 1,
-                      starts=args.starts, seed=args.seed)
+                      starts=args.starts, seed=args.seed, max_rate=args.max_rate, zero_ends=args.zero_ends,
+                      direction=args.direction_range)
     try:
         check_spec(params, model, spec)
     except ParameterError as err:

@@ -13,11 +13,14 @@ from kneedae.design import (
     DesignSpec,
     Evaluator,
     check_spec,
+    conform,
     criterion,
     criterion_gradient,
     design,
+    limits_met,
     project,
     random_loads,
+    table_rows,
 )
 from kneedae.loads import read_table
 
@@ -50,7 +53,45 @@ def test_random_loads_and_the_projection_keep_the_bounds():
     np.testing.assert_array_equal(inside[1:5], outside[1:5])
 
 
+RIG = {"max_rate": 2000.0, "zero_ends": True, "direction": (-90.0, 0.0)}
+
+
+def rig_limits(spec, rows, rel=1e-9):
+    """The rig limits measured on a table's rows: each asserted to hold."""
+    t, fx, fy = (np.array([r[i] for r in rows]) for i in range(3))
+    slack = rel * spec.peak
+    assert np.max(np.hypot(fx, fy)) <= spec.peak + slack
+    if spec.max_rate is not None:
+        assert np.max(np.hypot(np.diff(fx), np.diff(fy)) / np.diff(t)) <= spec.max_rate * (1 + rel)
+    if spec.zero_ends:
+        assert fx[0] == fy[0] == fx[-1] == fy[-1] == 0.0
+    if spec.direction is not None:
+        lo, hi = np.radians(spec.direction)
+        loaded = np.hypot(fx, fy) > slack
+        angle = np.angle((fx + 1j * fy)[loaded] * np.exp(-0.5j * (lo + hi))) + 0.5 * (lo + hi)
+        assert np.all(angle >= lo - 1e-9) and np.all(angle <= hi + 1e-9)
+
+
+@pytest.mark.parametrize("limits", [{"max_rate": 500.0}, {"zero_ends": True}, {"direction": (90.0, 270.0)},
+                                    {"direction": (30.0, 30.0)}, RIG])
+def test_random_loads_and_the_conforming_keep_the_rig_limits(limits):
+    spec = DesignSpec(knots=9, duration=0.1, peak=60.0, **limits)
+    rng = np.random.default_rng(4)
+    for u in random_loads(spec, 100, rng):
+        rig_limits(spec, table_rows(spec, u))
+        assert all(limits_met(spec, table_rows(spec, u))["holds"].values())
+    for u in rng.uniform(-1.5, 1.5, size=(100, 18)):  # anything, made to keep them
+        rig_limits(spec, table_rows(spec, conform(spec, u)))
+    sizes = [np.max(np.hypot(u[:9], u[9:])) for u in random_loads(spec, 100, rng)]
+    assert max(sizes) > 0.3  # not all near zero
+
+
 @pytest.mark.parametrize("change, message", [
+    ({"max_rate": 0.0}, "--max-rate 0: a positive rate"),
+    ({"max_rate": float("inf")}, "--max-rate inf"),
+    ({"zero_ends": True, "knots": 2}, "--zero-ends with --knots 2: at least 3"),
+    ({"direction": (0.0, 190.0)}, "--direction-range 0:190: LO <= HI <= LO \\+ 180"),
+    ({"direction": (10.0, 0.0)}, "--direction-range 10:0"),
     ({"knots": 1}, "--knots 1"),
     ({"knots": 200}, "under 10 steps"),
     ({"duration": 0.3}, "--duration 0.3"),
@@ -73,6 +114,63 @@ def test_a_bad_design_option_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert status == 2 and len(err.strip().splitlines()) == 1
     assert "--identify" in err and not out.exists()
+
+
+@pytest.mark.parametrize("words, message", [
+    (["--max-rate", "-5"], "argument --max-rate: expected a positive finite number"),
+    (["--direction-range", "90"], "argument --direction-range: expected LO:HI in degrees"),
+    (["--direction-range", "0:200"], "expected LO <= HI <= LO + 180 degrees"),
+    (["--direction-range", "a:b"], "expected a number"),
+    (["--zero-ends", "--knots", "2"], "--zero-ends with --knots 2"),
+])
+def test_a_bad_rig_limit_is_one_line_and_exit_2(tmp_path, capsys, words, message):
+    out = tmp_path / "d"
+    try:
+        status = cli.main(["design", "--identify", PC, *words, "--out", str(out)])
+    except SystemExit as stop:  # argparse's
+        status = stop.code
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.strip().splitlines()) == 1 and message in err, err
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory, paper):
+    spec = DesignSpec(knots=12, duration=0.1, peak=60.0, identify=[PC], columns=COLUMNS, starts=2, **RIG)
+    out = tmp_path_factory.mktemp("rig")
+    lines = []
+    doc = design(paper, spec, out, report=lines.append)
+    return spec, out, doc, lines
+
+
+def test_a_rig_s_design_keeps_its_limits_and_beats_random_loads_of_them(rig, paper):
+    """The designed load.csv keeps the rate, the zero ends and the direction range, and its information beats
+    that of random loads of the same limits (the command's 50, and 30 more of another seed)."""
+    spec, out, doc, lines = rig
+    rows = read_table("load.table", str(out / "load.csv"))
+    rig_limits(spec, rows)
+    assert all(doc["limits_met"]["holds"].values()) and doc["bounds"]["zero_ends"] is True
+    assert doc["bounds"]["max_rate"] == 2000.0 and doc["bounds"]["direction_range_deg"] == [-90.0, 0.0]
+    search = doc["random_search"]
+    assert search["beaten"] and doc["value"] > search["best"] and search["inside_model"] > 0
+    evaluator = Evaluator(paper, spec)
+    values = [evaluator.value(u) for u in random_loads(spec, 30, np.random.default_rng(9))]
+    assert doc["value"] > max(values)
+    assert doc["value"] > doc["value_under_preset"]
+
+
+def test_the_printed_numbers_name_their_quantity_and_what_the_errors_assume(rig):
+    _, _, doc, lines = rig
+    text = "\n".join(lines)
+    starts = next(line for line in lines if line.startswith("starts: "))
+    assert "log det of the Fisher information (D, no unit)" in starts
+    assert "N/m^2 under the preset's load" in text
+    assume = doc["standard_errors_assume"]
+    assert "every parameter but ligaments.PC.stiffness known" in assume and "every 1 ms" in assume
+    assert f"assuming {assume}" in text
+    assert doc["quantity"] == "log det of the Fisher information (D, no unit)"
+    assert any(line.startswith("designed load: ") and "(limit 2000)" in line and "ends 0 and 0 N" in line
+               for line in lines)
 
 
 @pytest.fixture(scope="module")
