@@ -2,8 +2,9 @@
 (or best) load for an output, within bounds.
 
 The load is piecewise linear on ``knots`` equally spaced times over ``[0, duration]`` (a tabulated load,
-:mod:`kneedae.loads`), each knot a force vector with ``|F| <= peak``; the design variables are the knots'
-forces over ``peak``. Two problems, each solved by IPOPT from several starts (the preset's load scaled into
+:mod:`kneedae.loads`), each knot a force vector with ``|F| <= peak`` and, for a rig, a bounded rate of change
+between knots, zero at both ends and an angle within a range (:class:`DesignSpec`); the design variables are
+the knots' forces over ``peak``. Two problems, each solved by IPOPT from several starts (the preset's load scaled into
 the bounds, then random loads of the bounds):
 
 - **identification**: maximise a criterion of the Fisher information ``F = J^T J`` of the named parameters,
@@ -77,7 +78,8 @@ class DesignSpec:
     """What to design: the bounds and the goal.
 
     ``identify``: keys to determine (else ``objective``: a column whose peak is maximised, or minimised
-    where ``sense`` is -1).
+    where ``sense`` is -1). ``max_rate``, ``zero_ends`` and ``direction``: a rig's limits on the load,
+    constraints beside |F_i| <= peak (docs/design.md#a-load-a-rig-can-apply).
     """
 
     knots: int
@@ -580,9 +582,9 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     params : Parameters
         The case whose load is designed (its ``load`` is replaced by the designed table).
     spec : DesignSpec
-        The bounds (knots, duration, peak) and the goal: ``identify`` (keys whose Fisher information is
-        maximised by ``criterion`` from ``columns`` and their noise ``std``), or ``objective`` (a column whose
-        peak is maximised, or minimised with ``sense`` -1).
+        The bounds (knots, duration, peak; a rig's max_rate, zero_ends, direction) and the goal: ``identify``
+        (keys whose Fisher information is maximised by ``criterion`` from ``columns`` and their noise
+        ``std``), or ``objective`` (a column whose peak is maximised, or minimised with ``sense`` -1).
     out : str or Path
         The folder written into.
     method : str, default "generalized-alpha"
