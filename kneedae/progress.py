@@ -11,6 +11,7 @@ A meter whose total is a most (``at_most``: a chain that stops once it has mixed
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from typing import TextIO
@@ -73,11 +74,14 @@ class Progress:
                 + (f"  {self.status}" if self.status else ""))
 
     def note(self, status: str) -> None:
-        """Set the words after the counts; off a terminal, write the line at once (flushed)."""
+        """Set the words after the counts and write the whole line at once (flushed), to stay: on a terminal
+        above the redrawn one (which is cut to the terminal's width)."""
         self.status = status
         if self.closed:
             return
         if self.interactive:
+            self.stream.write("\r" + " " * self._drawn + "\r" + self.line() + "\n")
+            self._drawn = 0
             self.last = time.perf_counter()
             self._draw()
         else:
@@ -85,7 +89,7 @@ class Progress:
             self.stream.flush()
 
     def _draw(self) -> None:
-        text = self.line()
+        text = self.line()[:shutil.get_terminal_size().columns - 3]  # a wrapped line would not be redrawn
         self.stream.write("\r" + text.ljust(self._drawn) + "  ")  # over a longer line drawn before
         self._drawn = len(text)
         self.stream.flush()
@@ -105,9 +109,8 @@ class Progress:
         if self.closed:
             return
         self.closed = True
-        if self.interactive:
-            self._draw()
-            self.stream.write("\n")
+        if self.interactive:  # the whole line, to stay (the redraws are cut to the terminal's width)
+            self.stream.write("\r" + " " * self._drawn + "\r" + self.line() + "\n")
         else:
             self.stream.write(self.line() + "\n")
         self.stream.flush()

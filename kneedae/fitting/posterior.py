@@ -461,10 +461,9 @@ def posterior_of_fit(engine: Engine, spec: EngineSpec, setup: Any, estimate: Any
 
     def block(done: int, diagnosis: Posterior) -> None:
         assert meter is not None
-        meter.status = block_status(diagnosis, done)  # shown by the advance's redraw, then written off a terminal
+        meter.status = block_status(diagnosis, done)
         meter.advance(done - meter.done)
-        if not meter.interactive:
-            meter.note(meter.status)
+        meter.note(meter.status)  # a line that stays, after each block
 
     try:
         return sample_posterior(engine, spec, setup.free, [e.targets for e in setup.experiments], estimate.reported,

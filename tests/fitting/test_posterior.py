@@ -228,3 +228,21 @@ def test_the_fit_s_table_is_printed_before_the_sampling_begins(tmp_path, monkeyp
     table, start, ran = (text.index(s) for s in ("parameter ", "posterior: 8 walkers", "the sampler ran"))
     assert table < start < ran < text.index("wrote ") < text.index("posterior: 8 walkers x 300 steps")
     assert text.count("residual RMS") == 1  # the table once
+
+
+def test_on_a_terminal_each_block_s_line_stays_above_the_redrawn_bar():
+    import io
+
+    from kneedae.progress import Progress
+
+    tty = io.StringIO()
+    meter = Progress(400, "posterior", unit="step", stream=tty, interactive=True, interval=0.0, at_most=True)
+    meter.advance(100)
+    meter.note("R-hat 1.2000 (< 1.01)")
+    meter.advance(100)
+    meter.close()
+    kept = [line.rsplit("\r", 1)[-1] for line in tty.getvalue().split("\n")[:-1]]
+    assert len(kept) == 2 and tty.getvalue().endswith("\n")
+    assert "100 of at most 400 steps" in kept[0] and "at most" in kept[0].split("steps/s")[1]
+    assert kept[0].endswith("R-hat 1.2000 (< 1.01)")
+    assert "200 of at most 400 steps" in kept[1] and "left" not in kept[1]
