@@ -372,7 +372,8 @@ def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
     path = _write_csv(tmp_path / "t.csv", {"t": [0.01, 0.02, 0.03], "force_MC": [1.0, 2.0, 3.0]})
     assert cli.main(["fit", str(path), "--free", "ligaments.XX.stiffness", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "--free = 'ligaments.XX.stiffness': not a parameter that can be fitted" in err and err.count("\n") == 1
+    assert "--free = 'ligaments.XX.stiffness': the parameter set has no ligament XX: define [ligaments.XX]" in err \
+        and err.count("\n") == 1
     assert cli.main(["fit", str(path), "--free", "ligaments.MC.stifness", "--out", str(tmp_path)]) == 2
     assert "did you mean ligaments.MC.stiffness?" in capsys.readouterr().err
     assert cli.main(["fit", str(path), "--free", "friction.mu,friction.mu", "--out", str(tmp_path)]) == 2
