@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import threading
@@ -28,7 +29,16 @@ from .errors import (
 )
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
-from .schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS, TOLERANCE_RANGE
+from .schema import (
+    DEFAULT_ATOL,
+    MAX_ITERATIONS,
+    MAX_SAMPLE_STEPS,
+    MAX_STARTS,
+    MAX_TIME,
+    MAX_WALKERS,
+    MAX_WORKERS,
+    TOLERANCE_RANGE,
+)
 from .solution import SOLUTION_FILES, Solution, Status
 from .text import count
 
@@ -447,9 +457,10 @@ def _fit_parser(sub: Any) -> None:
                      help="also sample the posterior of the free parameters (emcee, walkers in --workers processes): "
                           "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
                           "the chain did not mix (split R-hat >= 1.01 or ESS < 400)")
-    fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
-                     help="walkers of the ensemble (default 16, or 4 per free parameter)")
-    fit.add_argument("--sample-steps", type=_positive_int, default=4000, metavar="N",
+    fit.add_argument("--walkers", type=_count(MAX_WALKERS), default=None, metavar="N",
+                     help="walkers of the ensemble (default 16, or 4 per free parameter; at least 4 and twice the "
+                          f"free parameters, at most {MAX_WALKERS})")
+    fit.add_argument("--sample-steps", type=_count(MAX_SAMPLE_STEPS), default=4000, metavar="N",
                      help="steps of the chain at most; it stops earlier once it has mixed (default 4000)")
     fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
                      help="uniform in the fit's bounds (default), or log-normal about the start values")
@@ -513,7 +524,15 @@ def _column_level(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected COLUMN=VALUE, got {text!r}")
-    return name.strip(), _positive_float(value)
+    level = _positive_float(value)
+    if not LEVEL_RANGE[0] <= level <= LEVEL_RANGE[1]:  # 1e-320 is subnormal: 1 / level^2 overflows in the weights
+        raise argparse.ArgumentTypeError(f"expected a noise level from {LEVEL_RANGE[0]:g} to {LEVEL_RANGE[1]:g}, "
+                                         f"got {text!r}")
+    return name.strip(), level
+
+
+#: A noise level (``--std``) in this range: its inverse square, the weight of a residual, stays a normal float.
+LEVEL_RANGE = (1e-100, 1e100)
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -549,10 +568,10 @@ def _positive_int(text: str) -> int:
 
 
 def _whole_number(text: str, least: int, most: int | None = None) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}") from None
+    # ASCII digits only: Python's int also reads 1_000, blanks around and other scripts' digits.
+    if not re.fullmatch(r"[+-]?[0-9]{1,30}", text):
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}")
+    value = int(text)
     if value < least:
         raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
     if most is not None and value > most:
@@ -691,6 +710,32 @@ def check_out(out: Path | str) -> None:
     if path.is_symlink() and not path.exists():
         raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "
                         "not exist; create it or choose another --out")
+    # The folders made beside it (.NAME.PID.XXXXXXXX.partial, .earlier.NAME...) must fit the file system too.
+    name = Path(os.path.abspath(path)).name
+    longest = _name_max(path)
+    staged = len(os.fsencode(make_staging_name(name)))
+    if staged > longest:
+        raise UserError(f"--out {plain(str(out)[:60])!r}...: its name has {len(os.fsencode(name))} bytes, and the "
+                        f"staging folder beside it ({staged} bytes) would pass the file system's {longest}; give a "
+                        f"name of at most {longest - (staged - len(os.fsencode(name)))} bytes")
+
+
+def make_staging_name(name: str) -> str:
+    """The longest name of a folder made beside an --out named ``name`` (:func:`~kneedae.files.make_private_folder`:
+    a process id of up to 10 digits, 8 random characters): the one an earlier result is moved aside into while
+    the new one moves in (:class:`~kneedae.outputs.Staging`), ``.earlier.NAME.PID.XXXXXXXX.partial``."""
+    return f".earlier.{name}.{'9' * 10}.{'x' * 8}.partial"
+
+
+def _name_max(path: Path) -> int:
+    """The longest file name the file system of ``path`` (or of its nearest existing parent) takes."""
+    where = Path(os.path.abspath(path))
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        return int(os.pathconf(where, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):
+        return 255
 
 
 @contextmanager
@@ -1088,8 +1133,9 @@ def _design_parser(sub: Any) -> None:
                         help="the target columns of the information (default the ligament forces)")
     design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
                         help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
-    design.add_argument("--starts", type=_positive_int, default=3, metavar="N",
-                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3)")
+    design.add_argument("--starts", type=_count(MAX_STARTS), default=3, metavar="N",
+                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3; at "
+                             f"most {MAX_STARTS})")
     design.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the random starts (default 0)")
     _out_option(design, "design")
     design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")

@@ -40,6 +40,7 @@ from .fitting.residuals import ExperimentResiduals
 from .fitting.targets import Targets
 from .loads import write_table
 from .parameters import Parameters
+from .schema import MAX_STARTS
 from .solvers import SteppingSolver
 from .solvers.base import time_grid
 
@@ -102,8 +103,8 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
                           f"10 steps of {dt:g} s: fewer knots or a longer duration")
     if spec.criterion not in CRITERIA:
         raise OptionError(f"--criterion {spec.criterion}: one of {', '.join(CRITERIA)}")
-    if spec.starts < 1:
-        raise OptionError(f"--starts {spec.starts}: at least 1")
+    if isinstance(spec.starts, bool) or not isinstance(spec.starts, int) or not 1 <= spec.starts <= MAX_STARTS:
+        raise OptionError(f"--starts {spec.starts}: a whole number from 1 to {MAX_STARTS}")
     names = model.output_names
     wanted = spec.columns if spec.identify else [spec.objective or ""]
     option = "--columns" if spec.identify else ("--maximise" if spec.sense > 0 else "--minimise")

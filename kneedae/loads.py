@@ -18,7 +18,7 @@ from typing import Any
 
 from .errors import ParameterError
 from .files import InputError, read_text, write_atomic
-from .values import number, read_float
+from .values import number, read_cell
 
 #: The columns of a table, in the order of a cleaned row; ``moment`` may be absent.
 TABLE_COLUMNS = ("t", "fx", "fy", "moment")
@@ -89,7 +89,7 @@ def read_table(key: str, path: str) -> list[list[float]]:
         if len(cells) != len(header):
             raise ParameterError(key, path, f"line {line_number}: expected {len(header)} values, got {len(cells)}")
         try:
-            values = [read_float(c) for c in cells]
+            values = [read_cell(c) for c in cells]
         except ValueError:
             raise ParameterError(key, path, f"line {line_number}: expected numbers, got {line[:60]!r}") from None
         rows.append([values[j] for j in order])

@@ -486,8 +486,21 @@ def load_parameters(
 
 def apply_overrides(params: Parameters, overrides: Mapping[str, Any] | Iterable[str]) -> Parameters:
     """``params`` with dotted-key overrides: a mapping, or ``"KEY=VALUE"`` strings."""
-    items = overrides.items() if isinstance(overrides, Mapping) else map(parse_assignment, overrides)
-    return params.updated(dict(items))
+    if isinstance(overrides, Mapping):
+        return params.updated(dict(overrides))
+    items = [parse_assignment(o) for o in overrides]
+    final = dict(items)
+    out = params.updated(final)
+    # A key given twice (--set simulation.t_end=abc --t-end 0.01) takes its last value, but every value given is
+    # checked: each earlier one in the place of the last (an error it makes on another key is the last's too).
+    for key, value in items:
+        if value is not final[key]:
+            try:
+                params.updated({**final, key: value})
+            except ParameterError as err:
+                if err.key.split("[", 1)[0] == key:
+                    raise
+    return out
 
 
 def _read_file(path: str | Path) -> dict[str, Any]:

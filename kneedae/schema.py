@@ -51,6 +51,10 @@ MAX_TIME = 600.0
 #: Starts of a fit at most (``kneedae fit --starts``): each is a full least-squares solve; a thousand take
 #: minutes, more is a typing slip.
 MAX_STARTS = 1000
+#: Walkers of a posterior's ensemble at most (``fit --walkers``), and its steps (``--sample-steps``): each walker
+#: step is a march of the fit.
+MAX_WALKERS = 1000
+MAX_SAMPLE_STEPS = 1_000_000
 #: Worker processes at most (``--workers`` of fit and sweep): far more than the cores of any one machine
 #: buys nothing but memory (each loads the model and its compiled code).
 MAX_WORKERS = 256

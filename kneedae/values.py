@@ -7,6 +7,7 @@ the check (:func:`number`) can name it for what it is.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 from .errors import ParameterError
@@ -33,6 +34,20 @@ def read_float(text: str) -> float:
     if math.isinf(value) and text.strip().lstrip("+-").lower() not in ("inf", "infinity"):
         return Overflowed(text)
     return value
+
+
+#: A number as a CSV cell writes it: ASCII digits, an optional sign, point and exponent (or inf and nan, which
+#: the checks refuse by name). Python's ``float`` also reads ``6_0`` and other scripts' digits.
+CELL_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?|[+-]?(?:inf(?:inity)?|nan)",
+                         re.IGNORECASE)
+
+
+def read_cell(text: str) -> float:
+    """A CSV cell (surrounding blanks aside) as :func:`read_float` reads it, if it is a number in
+    :data:`CELL_NUMBER`'s grammar; ``ValueError`` otherwise."""
+    if not CELL_NUMBER.fullmatch(text.strip(" \t")):
+        raise ValueError(f"not a number: {text!r}")
+    return read_float(text.strip(" \t"))
 
 
 def number(key: str, value: Any) -> float:

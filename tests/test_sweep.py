@@ -804,3 +804,17 @@ def test_sweep_json_records_the_versions_and_the_base_digest(tmp_path):
     state = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert state["versions"] == versions()
     assert state["parameters_digest"] == parameters_digest(kd.preset().updated({"simulation.t_end": 0.05}).data)
+
+
+def test_a_sweep_that_meets_a_full_disk_before_it_starts_leaves_no_folder_behind(tmp_path, capsys, monkeypatch):
+    """spec.toml cannot be written: the sweep stopped with an empty chunks/ in --out, which the next run into it
+    refused ("holds chunks but no sweep.json"). The folders it made are removed; the next run goes through."""
+    spec = write(tmp_path, GRID)
+    out = tmp_path / "o"
+    fill_the_disk(out / "spec.toml", monkeypatch)
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert not out.exists()
+    monkeypatch.undo()
+    _FULL.clear()
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 0

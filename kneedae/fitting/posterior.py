@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import OptionError
+from ..schema import MAX_SAMPLE_STEPS, MAX_WALKERS
 from .engines import Engine, EngineSpec
 from .free import FreeParameter
 from .starts import init_worker, worker_engine
@@ -78,6 +79,8 @@ PRIORS = ("uniform", "lognormal")
 #: Walkers at least (4 per free parameter when there are more than 4): the chain must be long per walker
 #: for split R-hat over walkers, so fewer walkers reach it for fewer evaluations.
 WALKERS = 16
+#: The fewest walkers emcee's moves here run with (see :func:`check_sampling`).
+MIN_WALKERS = 4
 #: Steps at most, by default.
 MAX_STEPS = 4000
 #: Steps between the checks of the stopping rule.
@@ -295,11 +298,14 @@ def check_sampling(prior: Any, prior_sd: Any, walkers: Any, steps: Any, free: Se
             if not f.log:
                 raise OptionError(f"prior = 'lognormal': {f.key} is not a positive parameter (its value may be "
                                   "zero or negative); use the uniform prior")
-    for name, value, least in (("walkers", walkers, 2 * len(free)), ("sample_steps", steps, 3 * BLOCK // 2)):
+    # emcee's differential-evolution moves draw from the other half of the ensemble: DESnookerMove needs two
+    # there, so 4 walkers at least (3 end in numpy's "a must be greater than 0"), and 2 per parameter.
+    for name, value, least, most in (("walkers", walkers, max(MIN_WALKERS, 2 * len(free)), MAX_WALKERS),
+                                     ("sample_steps", steps, 3 * BLOCK // 2, MAX_SAMPLE_STEPS)):
         if value is None and name == "walkers":
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise OptionError(f"{name} = {value!r}: must be a whole number, at least {least}")
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not least <= value <= most:
+            raise OptionError(f"{name} = {value!r}: must be a whole number from {least} to {most}")
 
 
 def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter], targets: Sequence[Targets],

@@ -15,7 +15,7 @@ from ..errors import TargetError, show
 from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
 from ..schema import did_you_mean
-from ..values import Overflowed, read_float
+from ..values import Overflowed, read_cell
 
 
 class TargetOptionError(TargetError):
@@ -325,7 +325,7 @@ def _cell(path: Path, line: int, column: str, cell: str) -> float:
             raise TargetError(f"{where}: the sample time is missing")
         return math.nan
     try:
-        value = read_float(cell)
+        value = read_cell(cell)
     except ValueError:
         raise TargetError(f"{where}: {show(cell.strip())} is not a number") from None
     if isinstance(value, Overflowed):

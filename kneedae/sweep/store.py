@@ -14,6 +14,7 @@ never takes one in.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -314,9 +315,15 @@ def prepare(spec: SweepSpec, out: Path, resume: bool) -> set[int]:
         A sweep in ``out`` without ``resume``, or of another spec, or whose ``sweep.json`` is garbled;
         chunks without ``sweep.json``; ``out`` a file; a folder that cannot be written.
     """
+    made = [f for f in (out, out / "chunks", out / "trajectories") if not f.exists()]
     try:
         return _prepare(spec, out, resume)
     except OSError as err:
+        # A fresh sweep that could not start (a full disk) leaves no folder of its own behind: an empty chunks/
+        # without sweep.json would refuse the next run into the same --out.
+        for folder in reversed(made):
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty
         raise SweepError(f"cannot write into --out {str(out)!r} ({describe(err)})") from None
 
 
