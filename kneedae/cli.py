@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from . import interrupts
 from ._version import __version__
 from .api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from .errors import (
@@ -27,6 +28,7 @@ from .errors import (
     plain,
     show,
 )
+from .interrupts import Terminated
 from .outputs import PLOT_FILES, Staging
 from .profiles import report_lines
 from .schema import (
@@ -67,44 +69,32 @@ class Interrupted(KneedaeError):
         self.status = status
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM or SIGHUP, raised in the main thread so that a run stops wherever Ctrl-C would stop it."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name
-
-    @property
-    def status(self) -> int:
-        return 128 + self.signum
-
-
 #: The signals a command stops on as on Ctrl-C (the shell's exit status 128 + the signal's number).
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 
 
 @contextmanager
 def _stopping_on_signals() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise :class:`Terminated` while the block runs (in the main thread only: a
-    handler cannot be set elsewhere); the earlier handlers are restored after it."""
+    """SIGTERM and SIGHUP raise :class:`Terminated`, Ctrl-C ``KeyboardInterrupt``, while the block runs (in the
+    main thread only: a handler cannot be set elsewhere), each noted first (:mod:`kneedae.interrupts`); the
+    earlier handlers are restored after it."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def stop(signum: int, frame: Any) -> None:
         _RECEIVED[:] = [signum]
-        raise Terminated(signum)
+        # Noted before it is raised: a compiled call that catches it, IPOPT's, returns, and its caller raises it.
+        raise interrupts.note(KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum))
 
-    earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
+    interrupts.clear()
+    earlier = {signum: signal.signal(signum, stop) for signum in (signal.SIGINT, *STOP_SIGNALS)}
     try:
         yield
     finally:
         for signum, handler in earlier.items():
             signal.signal(signum, handler)
+        interrupts.clear()
 
 
 class TimeLimit(KeyboardInterrupt):

@@ -33,6 +33,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import interrupts
 from .api import DEFAULT_METHOD, get_model, make_solver, simulate
 from .errors import DesignError, OptionError
 from .fitting.free import FreeParameter, free_parameters
@@ -379,6 +380,7 @@ def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int =
     for start in starts:
         before = evaluator.evaluations
         result = solver(x0=start, lbg=0.0, ubg=1.0, lbx=-1.0, ubx=1.0)
+        interrupts.raise_pending()  # a signal inside IPOPT's callbacks ended its solve as an exception would
         x = project(np.array(result["x"]).ravel(), spec.knots)  # IPOPT may leave the disc by its tolerance
         value = evaluator.value(x)
         out.append(StartResult([float(v) for v in start], value, str(solver.stats()["return_status"]), x,

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .. import messages
+from .. import interrupts, messages
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
@@ -108,6 +108,7 @@ class FitProblem:
         bounds = {"lbx": lower if lower is not None else -np.inf, "ubx": upper if upper is not None else np.inf}
         with messages.held("ipopt"):
             sol = solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]), **bounds)
+        interrupts.raise_pending()  # a signal inside IPOPT (CasADi's interrupt check) ended its solve
         stats = solver.stats()
         status = stats.get("return_status", "unknown")
         w = np.array(sol["x"]).ravel()

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import interrupts
 from ..model import Event
 from .base import Failure, Located, at_start, component, locate_crossing, scan_events
 
@@ -151,6 +152,7 @@ def run_loop(method: Method, t_end: float) -> Outcome:
     for stop in [*method.stops(), Stop(t_end, False)]:
         while not method.reached(stop.time):
             piece = method.advance(stop.time)
+            interrupts.raise_pending()  # a signal that a compiled call (a rootfinder, IDAS) caught stops the run here
             idle = 0 if len(piece.t) else idle + 1
             if idle > MAX_IDLE and piece.failure is None:  # a method that neither steps nor says why
                 t_last = float(window.t[-1])
