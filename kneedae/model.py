@@ -330,7 +330,7 @@ class KneeModel:
         ``load.duration``, a jump of the load for a rectangular pulse and a kink (the load falls to zero
         with a non-zero slope) for the other shapes. A solver ends a step on each and starts again from
         the state there; at a jump, from the accelerations just after it. A forcing with further
-        breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends away from zero).
+        breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends).
         """
         self.check(params)
         if self.structure.load_shape == "table":
@@ -849,13 +849,15 @@ def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
 
 def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:
     """Every row of a tabulated load inside ``(0, t_end)``, in time order: a kink of the interpolant, or a jump
-    where the table starts (its first row) or ends (its last) away from zero (docs/model.md#tabulated-loads)."""
+    where the table starts (its first row) or ends (its last), of the size of its value there, zero or not
+    (docs/model.md#tabulated-loads): which rows a march restarts on does not depend on the table's values, so
+    that a design's march, which varies them, restarts where the simulation of each of its loads does."""
     found = []
-    for i, (t, *values) in enumerate(rows):
+    for i, (t, *_) in enumerate(rows):
         if not 0.0 < t < t_end:
             continue
         edge = i in (0, len(rows) - 1)
-        jump = edge and any(v != 0.0 for v in values)
+        jump = edge
         cause = ("start" if i == 0 else "end") + " of the table" if edge else f"row {i} of the table"
         found.append(Discontinuity(float(t), jump=jump, cause=cause))
     return tuple(found)

@@ -133,3 +133,22 @@ def test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads(
     assert objective["idas_relative_change_from_rtol_1e-9"] < 1e-6
     # The paper's pulse, for scale: the worst load of the same peak pulls the ACL far harder.
     assert objective["value"] > 1.5 * np.max(kd.simulate(paper)["force_AC"])
+
+
+def test_the_designs_march_restarts_at_the_tables_end_jump_as_the_simulation_does(paper):
+    """A load that ends away from zero (12 knots of 60 N over 0.1 s, the run 0.2 s): the design's march was built
+    on a table of zeros, which declares no jump at its end, so it stepped across the end where the simulation of
+    the same load restarts (design.json's march 415.779 N for --maximise force_AC against IDAS's 415.703 N and
+    the simulation's 415.695 N). Every table's edge is a restart now: the march agrees with the simulation to
+    round-off and with IDAS within 1e-5 at dt = 5e-5 s (measured 415.695 N at dt = 1e-4 s, 1.9e-5 from IDAS)."""
+    from kneedae.design import DesignSpec, Evaluator, table_rows
+
+    params = paper.updated({"simulation.dt": 5e-5})
+    spec = DesignSpec(knots=12, duration=0.1, peak=float(paper["load.peak"]), objective="force_AC")
+    u = np.concatenate([np.full(12, -0.9), np.full(12, 0.4)])
+    march = Evaluator(params, spec).value(u)
+    load = params.updated({"load.shape": "table", "load.table": table_rows(spec, u)})
+    simulated = float(np.max(kd.simulate(load)["force_AC"]))
+    truth = float(np.max(kd.simulate(load, method="idas", rtol=1e-10, atol=1e-12)["force_AC"]))
+    assert abs(march - simulated) <= 1e-9 * truth
+    assert abs(march - truth) <= 1e-5 * truth

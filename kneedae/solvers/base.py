@@ -205,7 +205,7 @@ BREAK_MERGE = 1e-3
 
 def load_jumps(model: KneeModel, params: Parameters, t_end: float) -> tuple[float, ...]:
     """The times inside ``(0, t_end)`` where the load jumps, from the model's declared discontinuities
-    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse, a table's edge away from zero)."""
+    (:meth:`KneeModel.discontinuities`: the end of a rectangular pulse, a table's first and last rows)."""
     return tuple(d.time for d in model.discontinuities(params, t_end) if d.jump)
 
 
