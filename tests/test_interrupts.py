@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+from pathlib import Path
 
 import pytest
 
@@ -56,3 +57,30 @@ def test_a_signal_a_compiled_march_caught_stops_the_run(tmp_path, capsys, monkey
     out = tmp_path / "s"
     assert main(["simulate", "--no-plots", "--t-end", "0.01", "--out", str(out)]) == 143
     assert "terminated by SIGTERM" in capsys.readouterr().err and not (out / "summary.json").exists()
+
+
+def test_a_signal_inside_the_fits_ipopt_stops_the_fit(tmp_path, capsys, monkeypatch):
+    """The fit's IPOPT runs no Python: CasADi's own interrupt check catches the signal (the handler noted it) and
+    IPOPT returns; the fit raises the noted interruption after the solve instead of taking its point."""
+    from kneedae.fitting import problem
+
+    real = problem.ca.nlpsol
+
+    def nlpsol(*args, **kwargs):
+        solver = real(*args, **kwargs)
+
+        def solve(**inputs):
+            out = solver(**inputs)
+            interrupts.note(interrupts.Terminated(signal.SIGTERM))
+            return out
+
+        solve.stats = solver.stats
+        return solve
+
+    monkeypatch.setattr(problem.ca, "nlpsol", nlpsol)
+    out = tmp_path / "f"
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
+    code = main(["fit", "studies/fit_targets.csv", "--free", "ligaments.PC.stiffness", "--t-range", "0,0.03",
+                 "--optimizer", "ipopt", "--no-plots", "--out", str(out)])
+    assert code == 143 and "terminated by SIGTERM" in capsys.readouterr().err
+    assert not (out / "fit.json").exists()
