@@ -255,24 +255,39 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[f
     :data:`BREAK_MERGE` of a step of a node is left at that node (:func:`unseen_load` measures what that
     costs a table).
     """
-    nodes, rows = np.asarray(grid, dtype=float), []
+    grid = np.asarray(grid, dtype=float)
     if not breaks:
-        return nodes, np.arange(len(nodes)), ()
+        return grid, np.arange(len(grid)), ()
     restart = set(breaks if restart_at is None else restart_at)
-    nodes, output = nodes.copy(), np.ones(len(nodes), dtype=bool)
-    for b in breaks:
+    # One insertion at the end (a table's 1000 rows into a grid of 1e7 nodes: not 1000 copies of it); the breaks
+    # in time order, each against its step among the grid's nodes and the breaks put in before it.
+    nodes, added, before, refs = grid.copy(), list[float](), list[int](), list[tuple[bool, int]]()
+    for b in sorted(breaks):
         k = int(np.searchsorted(nodes, b))  # nodes[k - 1] < b <= nodes[k]
         if not 0 < k < len(nodes):
             continue
-        if min(b - nodes[k - 1], nodes[k] - b) > BREAK_MERGE * (nodes[k] - nodes[k - 1]):
-            nodes, output = np.insert(nodes, k, b), np.insert(output, k, False)
-        elif b - nodes[k - 1] <= nodes[k] - b:
-            k -= 1
-        if abs(nodes[k] - b) <= ROUND_OFF * max(1.0, abs(b)):
-            nodes[k] = b
-        if b in restart and (not rows or rows[-1] != k):
-            rows.append(k)
-    return nodes, np.flatnonzero(output), tuple(rows)
+        left, ref_left = float(nodes[k - 1]), (False, k - 1)
+        if added and added[-1] > left:
+            left, ref_left = added[-1], (True, len(added) - 1)
+        right = float(nodes[k])
+        if min(b - left, right - b) > BREAK_MERGE * (right - left):
+            added.append(b)
+            before.append(k)
+            ref = (True, len(added) - 1)
+        else:
+            ref = ref_left if b - left <= right - b else (False, k)
+            if ref[0] and abs(added[ref[1]] - b) <= ROUND_OFF * max(1.0, abs(b)):
+                added[ref[1]] = b
+            elif not ref[0] and abs(nodes[ref[1]] - b) <= ROUND_OFF * max(1.0, abs(b)):
+                nodes[ref[1]] = b
+        if b in restart and (not refs or refs[-1] != ref):
+            refs.append(ref)
+    positions = np.asarray(before, dtype=int)
+    out = np.insert(nodes, positions, added) if added else nodes
+    keep = np.arange(len(grid)) + np.searchsorted(positions, np.arange(len(grid)), side="right")
+    rows = [before[j] + j if new else k + int(np.searchsorted(positions, k, side="right")) for new, (j, k) in
+            ((new, (i, i)) for new, i in refs)]
+    return out, keep, tuple(dict.fromkeys(rows))
 
 
 #: A run whose nodes see a tabulated load off by more than this fraction of its integral (:func:`unseen_load`)
@@ -325,8 +340,11 @@ def unseen_load(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tu
         k = np.clip(np.searchsorted(nodes, inside, side="right") - 1, 0, len(nodes) - 2)
         unseen = spacing < (nodes[k + 1] - nodes[k]) * (1 - 1e-9)
     else:
-        off = np.min(np.abs(inside[:, None] - nodes[None, :]), axis=1) if len(inside) else np.zeros(0, dtype=bool)
+        k = np.clip(np.searchsorted(nodes, inside), 1, len(nodes) - 1)  # the nearest node: k - 1 or k
+        off = np.minimum(np.abs(inside - nodes[k - 1]), np.abs(nodes[k] - inside))
         unseen = off > ROUND_OFF * np.maximum(1.0, inside)
+    if not np.any(unseen):  # the steps between the nodes and the rows see the table as it is
+        return 0.0, None
     seen = np.union1d(nodes, inside[~unseen])
     u = np.union1d(seen, inside)
     k = np.clip(np.searchsorted(seen, u[:-1], side="right") - 1, 0, len(seen) - 2)
