@@ -43,6 +43,7 @@ from .fitting.residuals import ExperimentResiduals
 from .fitting.targets import Targets
 from .loads import write_table
 from .parameters import Parameters
+from .schema import MAX_STARTS
 from .solvers import SteppingSolver
 from .solvers.base import time_grid
 
@@ -129,8 +130,8 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
                           f"10 steps of {dt:g} s: fewer knots or a longer duration")
     if spec.criterion not in CRITERIA:
         raise OptionError(f"--criterion {spec.criterion}: one of {', '.join(CRITERIA)}")
-    if spec.starts < 1:
-        raise OptionError(f"--starts {spec.starts}: at least 1")
+    if isinstance(spec.starts, bool) or not isinstance(spec.starts, int) or not 1 <= spec.starts <= MAX_STARTS:
+        raise OptionError(f"--starts {spec.starts}: a whole number from 1 to {MAX_STARTS}")
     if spec.max_rate is not None and not (math.isfinite(spec.max_rate) and spec.max_rate > 0):
         raise OptionError(f"--max-rate {spec.max_rate:g}: a positive rate of change of the force (N/s)")
     if spec.zero_ends and spec.knots < 3:

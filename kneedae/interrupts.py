@@ -1,10 +1,15 @@
-"""Interruptions (Ctrl-C, SIGTERM, SIGHUP) and the CasADi calls they may arrive in.
+"""A signal that arrives inside a compiled call is the same interruption as anywhere else.
 
-A signal raises its exception in the main thread wherever Python runs, which inside a CasADi call is a Python
-callback (the design's objective under IPOPT) or CasADi's own check for Ctrl-C. CasADi then catches it: IPOPT
-ends with ``NonIpopt_Exception_Thrown`` or ``User_Requested_Stop`` as if it had merely failed, other calls
-raise a RuntimeError naming ``KeyboardInterrupt``. :func:`compiled_call` puts the interruption back: what
-arrived during the call is raised once it returns, so that a command stops there as anywhere else.
+Ctrl-C, SIGTERM and SIGHUP raise ``KeyboardInterrupt`` (:class:`Terminated` for the two others) in the main
+thread, wherever Python runs next. Inside a compiled call that runs Python (IPOPT evaluating a design's
+criterion through a CasADi ``Callback``), or one that checks for signals itself (CasADi's interrupt check in
+IPOPT, a rootfinder, IDAS), the exception is caught there: IPOPT ends the solve with status
+``NonIpopt_Exception_Thrown`` and returns as after any other solve (only a CasADi warning says why), other
+calls raise a RuntimeError naming ``KeyboardInterrupt``. The command's signal handlers therefore note each
+signal here before raising (:func:`note`), as do the callbacks an interruption passes through
+(:func:`passing`); a caller of such a call raises a noted one when the call returns, either around it
+(:func:`compiled_call`) or after it (:func:`raise_pending`): the run stops as it would anywhere else (exit
+130, 143 or 129; no files that look finished; an earlier result kept).
 """
 
 from __future__ import annotations
@@ -13,8 +18,7 @@ import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-#: The interruptions seen, in order (a signal's number; SIGINT for a KeyboardInterrupt seen in a callback).
-_SEEN: list[int] = []
+__all__ = ["Terminated", "clear", "compiled_call", "last", "note", "passing", "raise_pending"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -33,38 +37,55 @@ class Terminated(KeyboardInterrupt):
         return 128 + self.signum
 
 
-def seen(signum: int) -> None:
-    """Record an interruption (a signal handler, or a callback that a KeyboardInterrupt passes through)."""
-    _SEEN.append(int(signum))
+#: Every interruption noted, in order (how many were seen tells :func:`compiled_call` whether one came).
+_SEEN: list[KeyboardInterrupt] = []
+#: The interruption noted and not yet raised (at most one: the last).
+_PENDING: list[KeyboardInterrupt] = []
+
+
+def note(stop: KeyboardInterrupt) -> KeyboardInterrupt:
+    """Keep ``stop`` (what a signal handler is about to raise) until it is raised again; returns it."""
+    _SEEN.append(stop)
+    _PENDING[:] = [stop]
+    return stop
 
 
 def passing(err: BaseException) -> None:
-    """Record ``err`` when it is an interruption passing through a callback that CasADi will catch."""
-    if isinstance(err, Terminated):
-        seen(err.signum)
-    elif isinstance(err, KeyboardInterrupt):
-        seen(signal.SIGINT)
+    """Note ``err`` when it is an interruption passing through a callback that CasADi will catch."""
+    if isinstance(err, KeyboardInterrupt) and not (_PENDING and _PENDING[-1] is err):
+        note(err)
 
 
 def last() -> KeyboardInterrupt | None:
-    """The exception of the last interruption seen, or None."""
-    if not _SEEN:
-        return None
-    return KeyboardInterrupt() if _SEEN[-1] == signal.SIGINT else Terminated(_SEEN[-1])
+    """The last interruption noted, or None."""
+    return _SEEN[-1] if _SEEN else None
+
+
+def clear() -> None:
+    """Forget a noted interruption (a command's start and end: one that propagated needs no second raise)."""
+    _PENDING.clear()
+
+
+def raise_pending() -> None:
+    """Raise the interruption noted since the last call, if any: after a compiled call that may have caught it."""
+    if _PENDING:
+        raise _PENDING.pop()
 
 
 @contextmanager
 def compiled_call() -> Iterator[None]:
-    """Around a CasADi call (IPOPT, a rootfinder, IDAS): an interruption that arrived during it and that CasADi
-    caught is raised once the call returns, or in place of the RuntimeError CasADi made of it."""
+    """Around a CasADi call (IPOPT, a rootfinder, IDAS): an interruption noted during it, which CasADi caught, is
+    raised once the call returns, or in place of the RuntimeError CasADi made of it."""
     before = len(_SEEN)
     try:
         yield
     except RuntimeError as err:
         if len(_SEEN) > before:
-            raise last() from None  # type: ignore[misc]
+            clear()
+            raise _SEEN[-1] from None
         if "KeyboardInterrupt" in str(err):
             raise KeyboardInterrupt() from None
         raise
     if len(_SEEN) > before:
-        raise last()  # type: ignore[misc]
+        clear()
+        raise _SEEN[-1]

@@ -7,7 +7,7 @@ starts or ends away from zero close to a node of the grid, or a few random rows;
 1e-3 s. Each of generalized-alpha, HHT and Newmark runs it at that step (with its error estimate), and a
 complete run is held to the accuracy limits (kneedae.solvers.accuracy: 0.01 deg in flexion, 1 % of each
 force's peak) against IDAS at rtol 1e-10. A complete run beyond them is a wrong answer marked right: the
-count the suite holds at 0 (tests/test_table_fuzz.py).
+count the suite holds at 0 (tests/solvers/test_table_steps.py).
 
 Usage::
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 import threading
@@ -72,20 +73,17 @@ def _stopping_on_signals() -> Iterator[None]:
         return
 
     def stop(signum: int, frame: Any) -> None:
-        interrupts.seen(signum)
-        raise Terminated(signum)
+        # Noted before it is raised: a compiled call that catches it, IPOPT's, returns, and its caller raises it.
+        raise interrupts.note(KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum))
 
-    def interrupt(signum: int, frame: Any) -> None:  # Ctrl-C, recorded for a CasADi call that catches it
-        interrupts.seen(signum)
-        raise KeyboardInterrupt
-
-    earlier = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
-    earlier[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
+    interrupts.clear()
+    earlier = {signum: signal.signal(signum, stop) for signum in (signal.SIGINT, *STOP_SIGNALS)}
     try:
         yield
     finally:
         for signum, handler in earlier.items():
             signal.signal(signum, handler)
+        interrupts.clear()
 
 
 class TimeLimit(KeyboardInterrupt):
@@ -341,10 +339,10 @@ def _positive_int(text: str) -> int:
 
 
 def _whole_number(text: str, least: int, most: int | None = None) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}") from None
+    # ASCII digits only: Python's int also reads 1_000, blanks around and other scripts' digits.
+    if not re.fullmatch(r"[+-]?[0-9]{1,30}", text):
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {plain(text[:40])!r}")
+    value = int(text)
     if value < least:
         raise argparse.ArgumentTypeError(f"expected at least {least}, got {text!r}")
     if most is not None and value > most:
@@ -443,6 +441,32 @@ def check_out(out: Path | str) -> None:
     if path.is_symlink() and not path.exists():
         raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "
                         "not exist; create it or choose another --out")
+    # The folders made beside it (.NAME.PID.XXXXXXXX.partial, .earlier.NAME...) must fit the file system too.
+    name = Path(os.path.abspath(path)).name
+    longest = _name_max(path)
+    staged = len(os.fsencode(make_staging_name(name)))
+    if staged > longest:
+        raise UserError(f"--out {plain(str(out)[:60])!r}...: its name has {len(os.fsencode(name))} bytes, and the "
+                        f"staging folder beside it ({staged} bytes) would pass the file system's {longest}; give a "
+                        f"name of at most {longest - (staged - len(os.fsencode(name)))} bytes")
+
+
+def make_staging_name(name: str) -> str:
+    """The longest name of a folder made beside an --out named ``name`` (:func:`~kneedae.files.make_private_folder`:
+    a process id of up to 10 digits, 8 random characters): the one an earlier result is moved aside into while
+    the new one moves in (:class:`~kneedae.outputs.Staging`), ``.earlier.NAME.PID.XXXXXXXX.partial``."""
+    return f".earlier.{name}.{'9' * 10}.{'x' * 8}.partial"
+
+
+def _name_max(path: Path) -> int:
+    """The longest file name the file system of ``path`` (or of its nearest existing parent) takes."""
+    where = Path(os.path.abspath(path))
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        return int(os.pathconf(where, "PC_NAME_MAX"))
+    except (OSError, ValueError, AttributeError):
+        return 255
 
 
 @contextmanager

@@ -9,9 +9,11 @@ from ..errors import (
     ParameterError,
     show,
 )
+from ..schema import MAX_STARTS
 from .common import (
     UserError,
     _command,
+    _count,
     _key_list,
     _load,
     _natural,
@@ -19,7 +21,6 @@ from .common import (
     _out_dir,
     _out_option,
     _positive_float,
-    _positive_int,
     _staging,
     _whole_number,
     _writing,
@@ -55,8 +56,9 @@ def _design_parser(sub: Any) -> None:
                         help="the target columns of the information (default the ligament forces)")
     design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
                         help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
-    design.add_argument("--starts", type=_positive_int, default=3, metavar="N",
-                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3)")
+    design.add_argument("--starts", type=_count(MAX_STARTS), default=3, metavar="N",
+                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3; at "
+                             f"most {MAX_STARTS})")
     design.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the random starts (default 0)")
     _out_option(design, "design")
     design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")

@@ -15,8 +15,10 @@ from ..errors import (
 )
 from ..schema import (
     MAX_ITERATIONS,
+    MAX_SAMPLE_STEPS,
     MAX_STARTS,
     MAX_TIME,
+    MAX_WALKERS,
     MAX_WORKERS,
     SAMPLE_STEPS,
     WALKERS,
@@ -92,9 +94,10 @@ def _fit_parser(sub: Any) -> None:
                      help="also sample the posterior of the free parameters (emcee, walkers in --workers processes): "
                           "fit.json's posterior, posterior.npz, posterior_corner.png, posterior_trace.png; exit 1 if "
                           "the chain did not mix (rank-normalised split R-hat >= 1.01 or ESS < 400)")
-    fit.add_argument("--walkers", type=_positive_int, default=None, metavar="N",
-                     help=f"walkers of the ensemble (default {WALKERS}, or 4 per free parameter)")
-    fit.add_argument("--sample-steps", type=_positive_int, default=SAMPLE_STEPS, metavar="N",
+    fit.add_argument("--walkers", type=_count(MAX_WALKERS), default=None, metavar="N",
+                     help=f"walkers of the ensemble (default {WALKERS}, or 4 per free parameter; at least 4 and twice "
+                          f"the free parameters, at most {MAX_WALKERS})")
+    fit.add_argument("--sample-steps", type=_count(MAX_SAMPLE_STEPS), default=SAMPLE_STEPS, metavar="N",
                      help=f"steps of the chain at most; it stops earlier once it has mixed (default {SAMPLE_STEPS})")
     fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
                      help="uniform in the fit's bounds (default), or log-normal about the start values")
@@ -129,7 +132,15 @@ def _column_level(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected COLUMN=VALUE, got {text!r}")
-    return name.strip(), _positive_float(value)
+    level = _positive_float(value)
+    if not LEVEL_RANGE[0] <= level <= LEVEL_RANGE[1]:  # 1e-320 is subnormal: 1 / level^2 overflows in the weights
+        raise argparse.ArgumentTypeError(f"expected a noise level from {LEVEL_RANGE[0]:g} to {LEVEL_RANGE[1]:g}, "
+                                         f"got {text!r}")
+    return name.strip(), level
+
+
+#: A noise level (``--std``) in this range: its inverse square, the weight of a residual, stays a normal float.
+LEVEL_RANGE = (1e-100, 1e100)
 
 
 def _column_name(text: str) -> tuple[str, str]:

@@ -108,6 +108,7 @@ class FitProblem:
         bounds = {"lbx": lower if lower is not None else -np.inf, "ubx": upper if upper is not None else np.inf}
         with messages.held("ipopt"), interrupts.compiled_call():
             sol = solver(x0=w0, p=np.concatenate([sigma.ravel(order="F"), [norm]]), **bounds)
+        interrupts.raise_pending()  # a signal inside IPOPT (CasADi's interrupt check) ended its solve
         stats = solver.stats()
         status = stats.get("return_status", "unknown")
         w = np.array(sol["x"]).ravel()

@@ -827,3 +827,17 @@ def test_the_store_reads_its_own_files_through_the_one_bounded_reader(tmp_path):
     with pytest.raises(FileNotFoundError):
         files.read_limited(tmp_path / "missing", 4096)
     assert not hasattr(sw.store, "read_bounded")
+
+
+def test_a_sweep_that_meets_a_full_disk_before_it_starts_leaves_no_folder_behind(tmp_path, capsys, monkeypatch):
+    """spec.toml cannot be written: the sweep stopped with an empty chunks/ in --out, which the next run into it
+    refused ("holds chunks but no sweep.json"). The folders it made are removed; the next run goes through."""
+    spec = write(tmp_path, GRID)
+    out = tmp_path / "o"
+    fill_the_disk(out / "spec.toml", monkeypatch)
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert not out.exists()
+    monkeypatch.undo()
+    _FULL.clear()
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 0
