@@ -25,9 +25,11 @@ from ..solution import Record
 FLEXION_LIMIT = 0.01
 #: The largest estimated error in a force, as a fraction of that force's peak magnitude.
 FORCE_LIMIT = 0.01
-#: The estimate is held against the limits times this margin (measured on the compare cases and the fuzz
-#: suite, docs/integrators.md: the estimate is within a factor 1.5 of the truth on the compare cases).
-MARGIN = 1.0
+#: The estimate is held against the limits times this margin: a run is complete only where its estimate is within
+#: 0.8 of each limit. Measured: the estimate is within a factor 1.5 of the truth on the compare cases
+#: (docs/integrators.md), and read 0.89 of the true flexion error on a short intense pulse whose smooth end a
+#: fixed step lands on (tests/cli/test_fuzz.py, seed 11 case 12: 0.0099 deg estimated, 0.0111 deg true).
+MARGIN = 0.8
 #: The order of the one-step methods (Richardson's 2^p - 1 = 3), and the lowest observed order the estimate
 #: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then 3.3 times the
 #: difference of the runs).
@@ -124,5 +126,5 @@ def verdict(estimate: ErrorEstimate, dt: float, peaks: dict[str, float], advice:
     advice = advice or (f"--dt {needed:.2g} (where this estimate, falling as h^2, meets them) or "
                         f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
     return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
-            f"{' and '.join(parts)}, beyond what a complete run may carry ({MARGIN * FLEXION_LIMIT:g} deg in flexion, "
-            f"{100 * MARGIN * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")
+            f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
+            f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

@@ -204,7 +204,9 @@ def test_a_compiler_dies_with_the_run_that_started_it(tmp_path):
     child = int((tmp_path / "child.pid").read_text())
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 143 and err.count("\n") == 1 and "terminated by SIGTERM" in err
+    # the run's one line (after, with a cold cache, the one that says it compiles, which it was doing)
+    lines = [line for line in err.splitlines() if not line.startswith("kneedae: compiling ")]
+    assert proc.returncode == 143 and len(lines) == 1 and "terminated by SIGTERM" in lines[0], err
     deadline = time.monotonic() + 10
     while not _dead(child) and time.monotonic() < deadline:
         time.sleep(0.05)
