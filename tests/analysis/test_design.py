@@ -143,6 +143,7 @@ def rig(tmp_path_factory, paper):
     return spec, out, doc, lines
 
 
+@pytest.mark.slow
 def test_a_rig_s_design_keeps_its_limits_and_beats_random_loads_of_them(rig, paper):
     """The designed load.csv keeps the rate, the zero ends and the direction range, and its information beats
     that of random loads of the same limits (the command's 50, and 30 more of another seed)."""
@@ -159,6 +160,7 @@ def test_a_rig_s_design_keeps_its_limits_and_beats_random_loads_of_them(rig, pap
     assert doc["value"] > doc["value_under_preset"]
 
 
+@pytest.mark.slow
 def test_the_printed_numbers_name_their_quantity_and_what_the_errors_assume(rig):
     _, _, doc, lines = rig
     text = "\n".join(lines)

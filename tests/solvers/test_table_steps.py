@@ -122,10 +122,20 @@ def test_the_command_line_does_not_call_the_narrow_spike_complete(tmp_path, caps
     capsys.readouterr()
 
 
-@pytest.mark.parametrize("seed,n", [(1, 20), pytest.param(34, 200, marks=pytest.mark.slow)])
-def test_random_tables_are_never_complete_beyond_the_limits(seed, n):
-    """studies/table_fuzz.py's cases: seed 1's first 20 held three complete runs 0.095 deg and 9.7 % off IDAS
-    (a spike between the nodes) before every row was a node. The counts: docs/reliability.md."""
-    counts, bad = FUZZ["tally"](seed, n)
+@pytest.mark.slow
+def test_two_hundred_random_tables_are_never_complete_beyond_the_limits():
+    """studies/table_fuzz.py's cases, seed 34 (the counts: docs/reliability.md)."""
+    counts, bad = FUZZ["tally"](34, 200)
     assert not bad, bad
-    assert sum(counts.values()) == 3 * n and counts.get("complete", 0) > 0, counts
+    assert sum(counts.values()) == 600 and counts.get("complete", 0) > 0, counts
+
+
+@pytest.mark.parametrize("part", range(4))
+def test_twenty_random_tables_are_never_complete_beyond_the_limits(part):
+    """Seed 1's first 20 cases, five to a test so that the suite's processes share them: a spike between the
+    nodes is a load a step does not see, so every row is a step boundary (docs/reliability.md)."""
+    cases = FUZZ["table_cases"](1, 20)[5 * part:5 * part + 5]
+    paper = kd.preset("paper")
+    bad = [f"case {5 * part + i} {method}: {result}" for i, (_kind, overrides) in enumerate(cases)
+           for method, result in FUZZ["judge"](paper, overrides).items() if FUZZ["wrong"](result)]
+    assert not bad, bad
