@@ -318,6 +318,8 @@ def test_compare_runs_on_compliant_contact():
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["newmark", "hht", "idas"])
 def test_every_method_runs_through_contact_loss_and_re_contact(paper, method):
-    sol = kd.simulate(paper.updated({**COMPLIANT, **PULL_AWAY}), method=method)
+    """At dt = 5e-5 s: at the default step HHT's estimate of its contact force's error, 0.83 % of the peak, is
+    beyond what a complete run may carry (0.8 of 1 %)."""
+    sol = kd.simulate(paper.updated({**COMPLIANT, **PULL_AWAY}), method=method, dt=5e-5)
     assert sol.complete and [e.name for e in sol.events] == ["contact-loss", "re-contact"]
     assert [e.time for e in sol.events] == pytest.approx([0.0091952, 0.0450563], abs=2e-6)
