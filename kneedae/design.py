@@ -80,7 +80,7 @@ class DesignSpec:
 
     ``identify``: keys to determine (else ``objective``: a column whose peak is maximised, or minimised
     where ``sense`` is -1). ``max_rate``, ``zero_ends`` and ``direction``: a rig's limits on the load,
-    constraints beside |F_i| <= peak (docs/design.md#a-load-a-rig-can-apply).
+    constraints beside ``|F_i|`` <= peak (docs/design.md#a-load-a-rig-can-apply).
     """
 
     knots: int
@@ -94,7 +94,7 @@ class DesignSpec:
     sense: int = 1
     starts: int = 3
     seed: int = 0
-    #: A rig's limits: the most |F_{i+1} - F_i| / (knot spacing) in N/s, the first and last knot at 0, and the
+    #: A rig's limits: the most ``|F_{i+1} - F_i|`` / (knot spacing) in N/s, the first and last knot at 0, and the
     #: range (lo, hi) in degrees of the force's angle atan2(fy, fx) in the fixed frame (at most 180 wide).
     max_rate: float | None = None
     zero_ends: bool = False
@@ -102,7 +102,7 @@ class DesignSpec:
 
     @property
     def constrained(self) -> bool:
-        """Whether any rig limit is set (beyond |F| <= peak)."""
+        """Whether any rig limit is set (beyond ``|F|`` <= peak)."""
         return self.max_rate is not None or self.zero_ends or self.direction is not None
 
     def knot_step(self) -> float:
@@ -197,7 +197,7 @@ def sector_terms(spec: DesignSpec, fx: Any, fy: Any) -> list[Any]:
 
 def conform(spec: DesignSpec, u: np.ndarray) -> np.ndarray:
     """``u`` made to keep every bound and rig limit exactly: the ends set to 0, each knot projected onto the
-    direction range and scaled into |F| <= peak, then the whole load scaled into the rate (each step keeps
+    direction range and scaled into ``|F|`` <= peak, then the whole load scaled into the rate (each step keeps
     what the earlier ones made; IPOPT's points meet its constraints only to its tolerance)."""
     k = spec.knots
     fx, fy = np.array(u[:k], dtype=float), np.array(u[k:], dtype=float)
@@ -221,7 +221,7 @@ def conform(spec: DesignSpec, u: np.ndarray) -> np.ndarray:
 
 
 def limits_met(spec: DesignSpec, rows: Sequence[Sequence[float]], rel: float = 1e-9) -> dict[str, Any]:
-    """The rig limits measured on a table's rows (t, fx, fy, ...): the largest |F|, the largest rate of change,
+    """The rig limits measured on a table's rows (t, fx, fy, ...): the largest ``|F|``, the largest rate of change,
     the forces at the ends and the angles' range; and whether each limit holds (to ``rel`` of the peak)."""
     t, fx, fy = (np.array([r[i] for r in rows], dtype=float) for i in range(3))
     norm = np.hypot(fx, fy)
@@ -473,7 +473,7 @@ class _Gradient(ca.Callback):
 
 
 def random_loads(spec: DesignSpec, n: int, rng: np.random.Generator) -> np.ndarray:
-    """``n`` loads of the bounds (design variables): each knot uniform in the disc |F| <= peak; with a rig limit
+    """``n`` loads of the bounds (design variables): each knot uniform in the disc ``|F|`` <= peak; with a rig limit
     (:attr:`DesignSpec.constrained`), random walks that keep them all (:func:`_random_rig_load`)."""
     if spec.constrained:
         return np.array([_random_rig_load(spec, rng) for _ in range(n)])
@@ -484,7 +484,7 @@ def random_loads(spec: DesignSpec, n: int, rng: np.random.Generator) -> np.ndarr
 
 def _random_rig_load(spec: DesignSpec, rng: np.random.Generator) -> np.ndarray:
     """A random load of the rig limits: a random walk, each knot the last plus a step uniform in a disc (of the
-    rate's radius, half of it with ``zero_ends``; at most the peak), brought back into |F| <= peak and the
+    rate's radius, half of it with ``zero_ends``; at most the peak), brought back into ``|F|`` <= peak and the
     direction range (a projection onto a convex set, which lengthens no step); with ``zero_ends`` it is then
     tapered to 0 at both ends over as many knots as the rate needs (a taper of at most half the rate a knot)."""
     k = spec.knots
@@ -516,8 +516,8 @@ class StartResult:
 
 
 def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int = MAX_ITER) -> list[StartResult]:
-    """IPOPT from each start: maximise the value over |F_i| <= peak (a disc per knot, in the variables) and the
-    rig limits: |F_{i+1} - F_i| <= max_rate x the knots' spacing (a disc per step), the ends fixed at 0, each
+    """IPOPT from each start: maximise the value over ``|F_i|`` <= peak (a disc per knot, in the variables) and the
+    rig limits: ``|F_{i+1} - F_i|`` <= max_rate x the knots' spacing (a disc per step), the ends fixed at 0, each
     knot's force in the direction range (three linear inequalities a knot, :func:`sector_terms`)."""
     spec = evaluator.spec
     k = spec.knots
@@ -555,7 +555,7 @@ def optimise(evaluator: Evaluator, starts: Sequence[np.ndarray], max_iter: int =
 
 
 def project(u: np.ndarray, knots: int) -> np.ndarray:
-    """``u`` with every knot's force scaled back into |F| <= peak (a point IPOPT returns may lie outside it by
+    """``u`` with every knot's force scaled back into ``|F|`` <= peak (a point IPOPT returns may lie outside it by
     its constraint tolerance, 1e-4 of the peak)."""
     norms = np.maximum(np.hypot(u[:knots], u[knots:]), 1.0)
     return np.concatenate([u[:knots] / norms, u[knots:] / norms])
