@@ -50,7 +50,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
     from ..patella.geometry import LENHART2015
     from ..patella.report import plot_extension, rows, summary
     from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing
-    from .test import _csv_text
+    from .test import _csv_text, require_points
 
     lower, upper = args.span
     if args.start is not None and not (math.isfinite(args.start) and lower <= args.start <= upper):
@@ -63,9 +63,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
         result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, start, model)
     except StaticError as err:
         raise RunFailed(f"extension: no equilibrium to start from: {err}") from None
-    if not result.points:
-        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
-        raise RunFailed(f"extension: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
+    require_points("extension", result, lower, upper)
     stage = _staging(out, EXTENSION_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result)

@@ -179,6 +179,15 @@ def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
     return params, without(params, args.remove, dict(args.scale))
 
 
+def require_points(what: str, result: Any, lower: float, upper: float) -> None:
+    """RunFailed, one line naming why, when a curve holds no point of ``--range`` (then no file is written)."""
+    from .common import RunFailed
+
+    if not result.points:
+        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
+        raise RunFailed(f"{what}: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
+
+
 def _csv_text(header: list[str], table: list[list[float]]) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -312,9 +321,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
         result = passive_flexion(params, lower, upper, args.step, compression=args.compression)
     except StaticError as err:
         raise RunFailed(f"passive flexion: no unloaded equilibrium to start from: {err}") from None
-    if not result.points:
-        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
-        raise RunFailed(f"passive flexion: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
+    require_points("passive flexion", result, lower, upper)
     stage = _staging(out, PASSIVE_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result.model, result.params, result.points)

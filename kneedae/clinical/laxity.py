@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from .static import Curve, StaticError, StaticModel, StaticPoint
+from .static import Curve, StaticError, StaticModel, StaticPoint, flexion_grid
 
 #: The step (deg) of the passive path's continuation in flexion.
 FLEXION_STEP = 0.5
@@ -217,9 +217,7 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
     model = get_model(params) if model is None else model
     static = StaticModel(model, params, compression)
     rest = static.rest()
-    grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)  # from lower, every step
-    if upper - grid[-1] > 1e-9:
-        grid = np.append(grid, upper)  # and the upper end
+    grid = flexion_grid(lower, upper, step)
     up = [float(x) for x in grid if x > rest.flexion_deg]
     down = [float(x) for x in grid[::-1] if x < rest.flexion_deg]
     stops, points = [], []

@@ -266,6 +266,12 @@ class StaticModel:
         return 0.5 * (good + bad)
 
 
+def flexion_grid(lower: float, upper: float, step: float) -> np.ndarray:
+    """The flexions a curve reports: every ``step`` deg from ``lower``, and ``upper``."""
+    grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)
+    return grid if upper - grid[-1] <= 1e-9 else np.append(grid, upper)
+
+
 def _unknowns(pt: StaticPoint) -> np.ndarray:
     return np.r_[pt.q[:2], pt.s, pt.N, pt.moment]
 

@@ -24,7 +24,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..clinical.static import RESIDUAL_TOLERANCE, REST_TIME, StaticError, StaticModel
+from ..clinical.static import RESIDUAL_TOLERANCE, REST_TIME, StaticError, StaticModel, flexion_grid
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
@@ -274,9 +274,7 @@ def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry 
     model = get_model(params) if model is None else model
     ext = ExtensionModel(model, params, geometry)
     first = ext.start(start, quadriceps_force)
-    grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)  # from lower, every step
-    if upper - grid[-1] > 1e-9:
-        grid = np.append(grid, upper)  # and the upper end
+    grid = flexion_grid(lower, upper, step)
     keep = {round(float(x), 9) for x in grid}
     points, stops = [], []
     for targets in ([float(x) for x in grid[::-1] if x < start], [float(x) for x in grid if x > start]):

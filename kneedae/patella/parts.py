@@ -29,6 +29,7 @@ from typing import Any
 
 import casadi as ca
 
+from ..model import _Symbols
 from .geometry import PatellaGeometry
 
 
@@ -48,22 +49,11 @@ def _cross(r: Any, f: Any) -> Any:
     return r[0] * f[1] - r[1] * f[0]
 
 
-class _Reader:
-    def __init__(self, keys: list[str], g: Any):
-        self._entries = dict(zip(keys, ca.vertsplit(g)))
-
-    def __getitem__(self, key: str) -> Any:
-        return self._entries[key]
+class _Reader(_Symbols):
+    """The model's reader of a symbolic parameter vector by key, with the 2-vectors the parts read."""
 
     def pair(self, key: str) -> Any:
-        return ca.vertcat(self._entries[f"{key}[0]"], self._entries[f"{key}[1]"])
-
-    def vector(self, key: str) -> list:
-        out, i = [], 0
-        while f"{key}[{i}]" in self._entries:
-            out.append(self._entries[f"{key}[{i}]"])
-            i += 1
-        return out
+        return ca.vertcat(self[f"{key}[0]"], self[f"{key}[1]"])
 
 
 class PatellofemoralParts:
