@@ -219,10 +219,16 @@ def test_sigterm_and_sighup_stop_simulate_as_ctrl_c_does(tmp_path, name, status)
     out = tmp_path / "o"
     assert main(["simulate", *SHORT, "--out", str(out), "--no-plots"]) == 0
     earlier = {p.name: p.read_bytes() for p in out.iterdir()}
-    proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", "--t-end", "30", "--dt", "1e-4",
+    proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", "--t-end", "120", "--dt", "1e-4",
                              "--no-plots", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    time.sleep(4)  # well inside the run (30 s of motion: about a minute here)
+    # Inside the run: its staging folder, made before the work, exists (a wait up to a timeout, not a guess of
+    # how long the run takes; 120 s of motion are 1.2 million steps, far more than the signal's way there).
+    deadline = time.monotonic() + 120
+    while not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")] and proc.poll() is None \
+            and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be signalled"
     proc.send_signal(getattr(signal, name))
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == status
