@@ -89,6 +89,30 @@ ENGIN_PEAK = _engin_peak()
 
 
 @dataclass(frozen=True)
+class Sizes:
+    """The lengths of a model's unknowns: every solver reads them here, never counts them itself.
+
+    ``q`` the pose coordinates (the tibia's x0, y0, alpha, then those of further moving bodies), ``s`` the contact
+    abscissae (two per contact pair), ``N`` the multipliers (one contact force per pair, then the force of each
+    length constraint). The constraints and a compliant contact's force law have ``s + N`` rows together.
+    """
+
+    q: int = 3
+    s: int = 2
+    N: int = 1
+
+    @property
+    def z(self) -> int:
+        """The unknowns of a step: q, s and N."""
+        return self.q + self.s + self.N
+
+    @property
+    def head(self) -> int:
+        """The head of every one-step method's state: q, s, N, v and a."""
+        return 3 * self.q + self.s + self.N
+
+
+@dataclass(frozen=True)
 class Structure:
     """What a built model depends on beyond numbers."""
 
@@ -288,6 +312,7 @@ class KneeModel:
 
     def __init__(self, params: Parameters, libraries: Libraries | None = None):
         self.structure = Structure.of(params)
+        self.sizes = Sizes()
         self.libraries = libraries if libraries is not None else default_libraries()
         self._artifacts: BoundedCache[Hashable, Any] = BoundedCache(MAX_ARTIFACTS)
         self.parameter_keys = model_keys(params.data)
