@@ -60,6 +60,16 @@ VELOCITY_COLUMNS = ("vx0", "vy0", "valpha")
 ENERGY_TABLE_COLUMNS = ("kinetic_energy", "ligament_energy", "contact_energy", "gravity_energy", "load_work",
                         "friction_work", "damping_work", "energy_balance")
 
+#: The patella's columns (docs/model.md#the-patella), after the muscles' under a ``[patella]`` table: its pose and
+#: patellar flexion (-beta, deg), the patellofemoral contact (abscissae, force, point), the patellar tendon (force,
+#: length, angle to the tibial long axis, > 0 leaning anteriorly going up; moment arm about the tibiofemoral contact
+#: point, > 0 extending), the quadriceps force (the muscles on the patella) and the tendon-to-quadriceps force ratio,
+#: then the patellofemoral constraints and the tendon's.
+PATELLA_COLUMNS = ("xp", "yp", "beta", "patellar_flexion_deg", "trochlea_abscissa", "patella_abscissa",
+                   "pf_contact_force", "pf_contact_x", "pf_contact_y", "tendon_force", "tendon_length",
+                   "tendon_angle_deg", "moment_arm_mm", "quadriceps_force", "tendon_ratio",
+                   "constraint_pf_x", "constraint_pf_y", "constraint_pf_tangent", "constraint_tendon")
+
 #: Solver-derived objects kept per model (see :meth:`KneeModel.artifact`).
 MAX_ARTIFACTS = 32
 T = TypeVar("T")
@@ -125,6 +135,12 @@ class Structure:
     load_rows: int = 0  # the rows of a tabulated load (their numbers are in p)
     muscles: tuple[str, ...] = ()
     muscle_shapes: tuple[str, ...] = ()
+    muscle_bodies: tuple[str, ...] = ()
+    #: The patella as a third body: its tendon's law ("" for the two-body knee) and the degrees of the trochlea's
+    #: and the patella's profiles (docs/model.md#the-patella).
+    patella: str = ""
+    trochlea_degree: int = 0
+    surface_degree: int = 0
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -143,12 +159,29 @@ class Structure:
             load_rows=len(params["load.table"]) if params["load.shape"] == "table" else 0,
             muscles=tuple(params.muscle_names),
             muscle_shapes=tuple(params[f"muscles.{m}.shape"] for m in params.muscle_names),
+            muscle_bodies=tuple(params[f"muscles.{m}.body"] for m in params.muscle_names),
+            **_patella_structure(params),
         )
 
     @property
     def compliant(self) -> bool:
         """Whether the contact is compliant (a force law of the penetration) rather than rigid."""
         return self.contact_law != "rigid"
+
+    @property
+    def sizes(self) -> Sizes:
+        """The lengths of the unknowns: the tibia's (3, 2, 1); with the patella its pose, the patellofemoral
+        contact's abscissae and force, and an inextensible tendon's force."""
+        if not self.patella:
+            return Sizes()
+        return Sizes(q=6, s=4, N=3 if self.patella == "inextensible" else 2)
+
+
+def _patella_structure(params: Parameters) -> dict[str, Any]:
+    if not params.has_patella:
+        return {}
+    return {"patella": params["patella.tendon_law"], "trochlea_degree": len(params["patella.trochlea"]) - 1,
+            "surface_degree": len(params["patella.surface"]) - 1}
 
 
 def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
@@ -239,6 +272,20 @@ COMPLIANT_EVENTS = (
           direction=1, terminal=False),
     *EVENTS[1:],
 )
+_TROCHLEA_EXIT = "patellofemoral contact point left the trochlea's domain [{lo}, {hi}]"
+_SURFACE_EXIT = "patellofemoral contact point left the patella's domain [{lo}, {hi}]"
+#: The patella's events, after the tibiofemoral ones (docs/model.md#the-patella); the tendon's under an
+#: inextensible tendon only.
+PATELLA_EVENTS = (
+    Event("pf-lift-off", "pf-lift-off", "pf_contact_force",
+          "patellofemoral contact force <= 0: the patella leaves the trochlea"),
+    Event("trochlea-domain-lower", "domain", "trochlea_abscissa", _TROCHLEA_EXIT, bounds="patella.trochlea_domain"),
+    Event("trochlea-domain-upper", "domain", "trochlea_abscissa", _TROCHLEA_EXIT, bounds="patella.trochlea_domain"),
+    Event("surface-domain-lower", "domain", "patella_abscissa", _SURFACE_EXIT, bounds="patella.surface_domain"),
+    Event("surface-domain-upper", "domain", "patella_abscissa", _SURFACE_EXIT, bounds="patella.surface_domain"),
+)
+TENDON_EVENT = Event("tendon-slack", "tendon-slack", "tendon_force",
+                     "patellar tendon force <= 0: the inextensible tendon goes slack")
 
 
 def _polyval(coefficients, x):
@@ -312,7 +359,8 @@ class KneeModel:
 
     def __init__(self, params: Parameters, libraries: Libraries | None = None):
         self.structure = Structure.of(params)
-        self.sizes = Sizes()
+        self.sizes = self.structure.sizes
+        self._patellofemoral = _patellofemoral_parts(params)
         self.libraries = libraries if libraries is not None else default_libraries()
         self._artifacts: BoundedCache[Hashable, Any] = BoundedCache(MAX_ARTIFACTS)
         self.parameter_keys = model_keys(params.data)
@@ -330,6 +378,7 @@ class KneeModel:
             + list(CONTACT_ENERGY_COLUMNS)
             + [f"force_{m}" for m in self.muscles]
             + [f"length_{m}" for m in self.muscles]
+            + (list(PATELLA_COLUMNS) if self.structure.patella else [])
         )
         self._build()
 
@@ -434,11 +483,62 @@ class KneeModel:
         """
         q0, s0 = self.initial_pose(params)
         p = self.parameter_vector(params)
+        if self.structure.patella:
+            q0, s0 = self.place_patella(params, q0, s0, p)
         if not self.structure.compliant:
             return q0, s0, self.reference_lengths(params, q0, p)
         delta = self.initial_penetration(params, q0, s0, p)
         q = np.array(self.pressed_pose(q0, s0, delta, p)).ravel()
         return q, s0, self.reference_lengths(params, q, p)
+
+    def place_patella(self, params: Parameters, q: np.ndarray, s: np.ndarray,
+                      p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tibia's pose ``q`` and contact abscissae ``s`` with the patella's placed: on the trochlea, the tendon
+        at its length (inextensible) and the patella at rest in equilibrium under the tendon, the contact, its
+        weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from guesses along the
+        trochlea. Raises :class:`ParameterError` naming ``patella.tendon_length`` when no such pose exists."""
+        solve, rows = self.artifact("patella-placement", self._patella_placement)
+        theta = math.pi - q[2]
+        lo_t, hi_t = params["patella.trochlea_domain"]
+        lo_p, hi_p = params["patella.surface_domain"]
+        pulls = [params[f"muscles.{m}.tone"] for m in self.muscles if params[f"muscles.{m}.body"] == "patella"]
+        force = max(sum(pulls), 1.0)
+        par = np.concatenate([q[:3], s[:2], p])
+        g = np.array(ca.vertcat(*[_patellofemoral_entry(_NumericReader(self.parameter_keys, p), k)
+                                  for k in self._patellofemoral.keys])).ravel()
+        pf = self._patellofemoral
+        for ut in np.linspace(lo_t, hi_t, 9)[1:-1]:
+            for factor in (0.7, 0.5, 0.9, 0.3, 1.1):
+                beta = -factor * theta
+                rt = np.array(pf.trochlea_geometry(ut, g)[0]).ravel()
+                rpc = np.array(pf.patella_geometry(np.r_[0.0, 0.0, beta], 0.0, g)[0]).ravel()
+                guess = np.r_[rt - rpc, beta, ut, 0.0, [force] * (self.sizes.N - 1)]
+                w = np.array(solve(guess, par)).ravel()
+                if not np.all(np.isfinite(w)) or np.max(np.abs(np.array(rows(w, par)))) > 1e-9:
+                    continue
+                forces = w[5:]
+                if np.all(forces > 0) and lo_t < w[3] < hi_t and lo_p < w[4] < hi_p:
+                    return np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]]
+        raise ParameterError("patella.tendon_length", params["patella.tendon_length"],
+                             f"no pose of the patella on the trochlea at the initial flexion "
+                             f"{params['initial.flexion_deg']} deg holds it at rest in compression with the tendon "
+                             "taut (check the patella's geometry and the quadriceps' tone)")
+
+    def _patella_placement(self) -> tuple[ca.Function, ca.Function]:
+        """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the
+        tibia's pose and abscissae and ``p``; the rows are the patella's constraints and its equations of motion at
+        rest at t = 0 (the model's own Functions)."""
+        n = self.sizes
+        w = ca.SX.sym("w", 5 + n.N - 1)
+        par = ca.SX.sym("par", 5 + len(self.parameter_keys))
+        q, s = ca.vertcat(par[0:3], w[0:3]), ca.vertcat(par[3:5], w[3:5])
+        N = ca.vertcat(0, w[5:])
+        p, l = par[5:], ca.DM.zeros(len(self.ligaments))  # noqa: E741
+        rows = ca.vertcat(self.constraints(q, s, p)[3:], self.generalized_force(q, ca.DM.zeros(n.q), s, N, 0, p,
+                                                                                 l)[3:6])
+        f = ca.Function("patella_rows", [w, par], [rows], ["w", "par"], ["r"])
+        opts = {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-15, "max_iter": 50}
+        return ca.rootfinder("patella_placement", "newton", f, opts), f
 
     def initial_penetration(self, params: Parameters, q: np.ndarray, s: np.ndarray, p: np.ndarray) -> float:
         """The penetration delta_0 at which compliant contact holds the touching pose ``(q, s)``, pressed along
@@ -522,8 +622,9 @@ class KneeModel:
     def _symbols(self) -> SimpleNamespace:
         """The symbolic states, the parameter vector read by key, and the tibia's pose (rotation, origin)."""
         e = SimpleNamespace()
-        e.q, e.s, e.v, e.w = ca.SX.sym("q", 3), ca.SX.sym("s", 2), ca.SX.sym("v", 3), ca.SX.sym("w", 2)
-        e.a, e.b, e.N, e.t = ca.SX.sym("a", 3), ca.SX.sym("b", 2), ca.SX.sym("N"), ca.SX.sym("t")
+        n = self.sizes
+        e.q, e.s, e.v, e.w = ca.SX.sym("q", n.q), ca.SX.sym("s", n.s), ca.SX.sym("v", n.q), ca.SX.sym("w", n.s)
+        e.a, e.b, e.N, e.t = ca.SX.sym("a", n.q), ca.SX.sym("b", n.s), ca.SX.sym("N", n.N), ca.SX.sym("t")
         e.p = ca.SX.sym("p", len(self.parameter_keys))
         e.l = ca.SX.sym("l", len(self.ligaments))  # the paper's l_m
         e.omega = ca.SX.sym("omega")
@@ -598,7 +699,7 @@ class KneeModel:
             ds_dq = -ca.solve(ca.jacobian(e.C, e.s), ca.jacobian(e.C, e.q))
             e.curvature_force = -(law.energy / k * ca.jacobian(k, e.s) @ ds_dq).T
         e.normal_force = law.force
-        e.law_residual = e.N - law.force
+        e.law_residual = e.N[0] - law.force
         e.contact_energy, e.contact_damping_power = law.energy, law.damping_power
 
     def _ligament(self, e: SimpleNamespace, name: str, law: str, l_ref) -> tuple[Any, Any, Any, ligaments.Tension]:
@@ -617,7 +718,7 @@ class KneeModel:
 
     def _forces(self, e: SimpleNamespace) -> None:
         """Inertia, the forces and moments on the tibia, energies and powers (docs/model.md#forces-on-the-tibia)."""
-        P, v, N = e.P, e.v, e.N
+        P, v, N = e.P, e.v, e.N[0]  # the tibiofemoral contact force
         # Inertia (docs/model.md#inertia-from-body-mass).
         m_leg = P["body.leg_mass_fraction"] * P["body.mass"]
         inertia = m_leg * (P["body.gyration_ratio"] * P["body.tibia_length"]) ** 2
@@ -660,18 +761,20 @@ class KneeModel:
         # Muscles: a force of given time course along the line from the tibial insertion to the origin
         # (docs/model.md#muscles); their power is part of the load's.
         e.muscle_forces, e.muscle_lengths, e.muscle_power = [], [], 0
-        for name, shape in zip(self.muscles, self.structure.muscle_shapes):
+        bodies = self.structure.muscle_bodies or ("tibia",) * len(self.muscles)
+        for name, shape, body in zip(self.muscles, self.structure.muscle_shapes, bodies):
+            pull = self._muscle_pull(e, name, shape)
+            e.muscle_forces.append(pull)
+            if body != "tibia":  # the patella's (its pose is not built yet): :meth:`_patella`
+                e.muscle_lengths.append(None)
+                continue
             arm = e.rot @ ca.vertcat(*P.vector(f"muscles.{name}.insertion"))
             d = ca.vertcat(*P.vector(f"muscles.{name}.origin")) - e.r0 - arm
             length = ca.norm_2(d)
-            onset = P[f"muscles.{name}.onset"]
-            pull = P[f"muscles.{name}.tone"] + P[f"muscles.{name}.peak"] * self._pulse(
-                e.t - onset, P[f"muscles.{name}.duration"], shape, onset)
             f_muscle = pull * d / length
             force = force + f_muscle
             moment = moment + _cross(arm, f_muscle)
             e.muscle_power = e.muscle_power + ca.dot(f_muscle, v0 + v[2] * ca.vertcat(-arm[1], arm[0]))
-            e.muscle_forces.append(pull)
             e.muscle_lengths.append(length)
         if self.structure.compliant:
             e.strain_energy = e.strain_energy + e.contact_energy  # the cartilage's, with the ligaments'
@@ -680,12 +783,76 @@ class KneeModel:
             e.Q = e.Q + e.curvature_force
 
         # Energies and powers, for the energy balance.
-        e.kinetic = 0.5 * ca.dot(e.mass, v**2)
+        e.kinetic = 0.5 * ca.dot(e.mass, v**2 if self.sizes.q == 3 else v[:3] ** 2)
         e.potential = -ca.dot(gravity, e.r0)
         e.load_power = ca.dot(f_ext, v0) + m_ext * v[2]
+        e.friction_power = e.friction * e.slip
+        e.extra_events, e.extra_indicators, e.extra_columns = [], [], []
+        if self.structure.patella:
+            self._patella(e)
         if self.muscles:
             e.load_power = e.load_power + e.muscle_power
-        e.friction_power = e.friction * e.slip
+
+    def _muscle_pull(self, e: SimpleNamespace, name: str, shape: str) -> Any:
+        """A muscle's force magnitude at ``t``: its tone, and its contraction from its onset (docs/model.md#muscles)."""
+        P = e.P
+        onset = P[f"muscles.{name}.onset"]
+        return P[f"muscles.{name}.tone"] + P[f"muscles.{name}.peak"] * self._pulse(
+            e.t - onset, P[f"muscles.{name}.duration"], shape, onset)
+
+    def _patella(self, e: SimpleNamespace) -> None:
+        """The patella as a third body (docs/model.md#the-patella): its pose q[3:6], the patellofemoral contact's
+        abscissae s[2:4] and force N[1], the patellar tendon (a length constraint with its force N[2], or a linear
+        spring), the muscles that pull it; from the patellofemoral parts (:mod:`kneedae.patella.parts`)."""
+        P, pf = e.P, self._patellofemoral
+        g = ca.vertcat(*[_patellofemoral_entry(P, key) for key in pf.keys])
+        q, qp, sp, v = e.q[0:3], e.q[3:6], e.s[2:4], e.v
+        Np = e.N[1]
+        pole, tuberosity, length = pf.tendon(q, qp, g)
+        L0, k = P["patella.tendon_length"], P["patella.tendon_stiffness"]
+        inextensible = self.structure.patella == "inextensible"
+        if inextensible:
+            Ft, tendon_row = e.N[2], [length - L0]
+        else:
+            stretch = ca.fmax(length - L0, 0)
+            Ft, tendon_row = k * stretch / L0, []
+            e.strain_energy = e.strain_energy + 0.5 * k * stretch**2 / L0
+        # The tendon and the contact on the patella (the parts' balance without a quadriceps), the tendon on the tibia.
+        Q_patella = pf.patella_balance(q, qp, sp, Np, Ft, 0, g)
+        _, f_tibia, m_tibia = pf.tendon_on_tibia(q, qp, Ft, g)
+        m_p = P["patella.mass"]
+        gravity = m_p * ca.vertcat(*P.vector("gravity.vector"))
+        Q_patella = Q_patella + ca.vertcat(gravity, 0)
+        rot_b = ca.vertcat(ca.horzcat(ca.cos(qp[2]), -ca.sin(qp[2])), ca.horzcat(ca.sin(qp[2]), ca.cos(qp[2])))
+        quadriceps = 0
+        for i, (name, body) in enumerate(zip(self.muscles, self.structure.muscle_bodies)):
+            if body != "patella":
+                continue
+            arm = rot_b @ ca.vertcat(*P.vector(f"muscles.{name}.insertion"))
+            d = ca.vertcat(*P.vector(f"muscles.{name}.origin")) - qp[:2] - arm
+            e.muscle_lengths[i] = ca.norm_2(d)
+            f_muscle = e.muscle_forces[i] * d / e.muscle_lengths[i]
+            Q_patella = Q_patella + ca.vertcat(f_muscle, _cross(arm, f_muscle))
+            e.muscle_power = e.muscle_power + ca.dot(f_muscle, v[3:5] + v[5] * ca.vertcat(-arm[1], arm[0]))
+            quadriceps = quadriceps + e.muscle_forces[i]
+        e.Q = ca.vertcat(e.Q + ca.vertcat(f_tibia, m_tibia), Q_patella)
+        e.mass = ca.vertcat(e.mass, m_p, m_p, P["patella.inertia"])
+        C_pf = pf.constraints(qp, sp, g)
+        e.C = ca.vertcat(e.C, C_pf, *tendon_row)
+        e.kinetic = e.kinetic + 0.5 * ca.dot(e.mass[3:6], v[3:6] ** 2)
+        e.potential = e.potential - ca.dot(gravity, qp[:2])
+
+        (lo_t, hi_t), (lo_p, hi_p) = P.vector("patella.trochlea_domain"), P.vector("patella.surface_domain")
+        e.extra_events = list(PATELLA_EVENTS) + ([TENDON_EVENT] if inextensible else [])
+        e.extra_indicators = [Np, sp[0] - lo_t, hi_t - sp[0], sp[1] - lo_p, hi_p - sp[1]] + ([Ft] if inextensible
+                                                                                            else [])
+        femoral_point = e.rc  # the tibiofemoral contact point
+        angle, arm = pf.tendon_measures(q, qp, femoral_point, g)
+        point = pf.trochlea_geometry(sp[0], g)[0]
+        ratio = ca.if_else(quadriceps > 0, Ft / ca.fmax(quadriceps, 1e-300), math.nan)
+        e.extra_columns = [qp[0], qp[1], qp[2], -qp[2] * 180 / ca.pi, sp[0], sp[1], Np, point[0], point[1], Ft,
+                           length, angle, 1000 * arm, quadriceps, ratio, C_pf[0], C_pf[1], C_pf[2],
+                           tendon_row[0] if inextensible else 0]
 
     def _functions(self, e: SimpleNamespace) -> None:
         """The constraint rates, the events, and the Functions of the constraints, forces and initial pose."""
@@ -700,9 +867,10 @@ class KneeModel:
         self.constraints = ca.Function("constraints", [q, s, p], [C], ["q", "s", "p"], ["C"])
         (lo1, hi1), (lo2, hi2) = e.P.vector("femur.domain"), e.P.vector("tibia.domain")
         domains = [e.xc - lo1, hi1 - e.xc, e.xcp - lo2, hi2 - e.xcp]
-        first = [e.delta, e.delta] if self.structure.compliant else [N]
-        self.events = COMPLIANT_EVENTS if self.structure.compliant else EVENTS
-        self.event_indicators = ca.Function("event_indicators", [q, s, N, p], [ca.vertcat(*first, *domains)],
+        first = [e.delta, e.delta] if self.structure.compliant else [N[0]]
+        self.events = (COMPLIANT_EVENTS if self.structure.compliant else EVENTS) + tuple(e.extra_events)
+        self.event_indicators = ca.Function("event_indicators", [q, s, N, p],
+                                            [ca.vertcat(*first, *domains, *e.extra_indicators)],
                                             ["q", "s", "N", "p"], ["g"])
         # The compliant law's equation N - law(delta, d(delta)/dt) = 0 (no rows under rigid contact).
         law = e.law_residual if e.law_residual is not None else ca.SX(0, 1)
@@ -764,15 +932,16 @@ class KneeModel:
             rows.append(e.law_residual)
         system = ca.vertcat(*rows)
         jac = ca.jacobian(system, unknowns)
-        rhs = -ca.substitute(system, unknowns, ca.DM.zeros(6))
+        rhs = -ca.substitute(system, unknowns, ca.DM.zeros(unknowns.numel()))
         sol = ca.solve(jac, rhs)
+        n = self.sizes
         self.accelerations = ca.Function(
-            "accelerations", [q, s, v, w, t, p, l, e.omega], [sol[:3], sol[3:5], sol[5]],
+            "accelerations", [q, s, v, w, t, p, l, e.omega], [sol[:n.q], sol[n.q:n.q + n.s], sol[n.q + n.s:]],
             ["q", "s", "v", "w", "t", "p", "l", "omega"], ["a", "b", "N"],
         )
 
         flexion = (ca.pi - e.alpha) * 180 / ca.pi
-        columns = [flexion, e.alpha, e.x0, e.y0, e.xc, e.xcp, N, e.friction, e.slip, e.load_mag]
+        columns = [flexion, e.alpha, e.x0, e.y0, e.xc, e.xcp, N[0], e.friction, e.slip, e.load_mag]
         columns += e.lengths + e.tensions
         columns += [e.kinetic, e.strain_energy, e.potential, e.load_power, e.friction_power]
         columns += e.C_out
@@ -780,6 +949,7 @@ class KneeModel:
         columns += e.strains
         columns += [e.contact_energy]
         columns += e.muscle_forces + e.muscle_lengths
+        columns += e.extra_columns
         self.outputs = ca.Function(
             "outputs", [q, s, N, v, t, p, l], [ca.vertcat(*columns)], ["q", "s", "N", "v", "t", "p", "l"], ["y"]
         )
@@ -822,13 +992,14 @@ class KneeModel:
         q, s, p, l = e.q, e.s, e.p, e.l  # noqa: E741
         delta0 = ca.SX.sym("delta")
         self.pressed_pose = ca.Function("pressed_pose", [q, s, delta0, p],
-                                        [q - delta0 * ca.vertcat(e.normal, 0)], ["q", "s", "delta", "p"],
+                                        [q - delta0 * ca.vertcat(e.normal, ca.DM.zeros(self.sizes.q - 2))],
+                                        ["q", "s", "delta", "p"],
                                         ["q_pressed"])
         if not self.structure.compliant:
             return
         rest = ca.vertcat(e.v, e.t)
         n_rest = ca.substitute(e.normal_force, rest, ca.DM.zeros(4))
-        q_rest = ca.substitute(ca.substitute(e.Q, rest, ca.DM.zeros(4)), e.N, n_rest)
+        q_rest = ca.substitute(ca.substitute(e.Q, rest, ca.DM.zeros(4)), e.N[0], n_rest)
         gap = e.mass[0] * ca.dot(ca.jacobian(e.delta, q).T, q_rest / e.mass)
         self.rest_gap_acceleration = ca.Function("rest_gap_acceleration", [q, s, p, l], [gap],
                                                  ["q", "s", "p", "l"], ["g"])
@@ -848,21 +1019,24 @@ class KneeModel:
     def _initial_state(self, params: Parameters) -> InitialState:
         q0, s0, l = self.start(params)  # noqa: E741
         p = self.parameter_vector(params)
-        zeros3, zeros2 = np.zeros(3), np.zeros(2)
+        n = self.sizes
+        zeros_v, zeros_w = np.zeros(n.q), np.zeros(n.s)
         at_rest = self.artifact("at-rest", self._at_rest)
-        a0, b0, n0, y0, g0 = (np.array(x).ravel() for x in at_rest(q0, s0, np.zeros(7), p, l))
-        for array in (q0, s0, zeros3, zeros2, a0, b0, p, l, y0, g0):
+        a0, b0, n0, y0, g0 = (np.array(x).ravel() for x in at_rest(q0, s0, np.zeros(n.q + n.s + 2), p, l))
+        for array in (q0, s0, zeros_v, zeros_w, a0, b0, n0, p, l, y0, g0):
             array.setflags(write=False)  # shared by every run of this parameter set
-        return InitialState(q=q0, s=s0, v=zeros3, w=zeros2, a=a0, b=b0, N=float(n0[0]), p=p, l=l, y=y0, g=g0)
+        N0 = float(n0[0]) if n.N == 1 else n0
+        return InitialState(q=q0, s=s0, v=zeros_v, w=zeros_w, a=a0, b=b0, N=N0, p=p, l=l, y=y0, g=g0)
 
     def _at_rest(self) -> ca.Function:
         """``(q, s, z, p, l) -> (a, b, N, y, g)``, for ``z`` = 0 (at rest at t = 0): the index-1 system, then the
         outputs and the event indicators there, one call for what the initial state needs. (The zeros are an
         input, not constants that would be folded into the expressions: the values are those of the
         Functions called one by one, bit for bit.)"""
-        q, s, p = ca.SX.sym("q", 3), ca.SX.sym("s", 2), ca.SX.sym("p", len(self.parameter_keys))
-        l, z = ca.SX.sym("l", len(self.ligaments)), ca.SX.sym("z", 7)  # noqa: E741
-        v, w, t, omega = z[0:3], z[3:5], z[5], z[6]
+        n = self.sizes
+        q, s, p = ca.SX.sym("q", n.q), ca.SX.sym("s", n.s), ca.SX.sym("p", len(self.parameter_keys))
+        l, z = ca.SX.sym("l", len(self.ligaments)), ca.SX.sym("z", n.q + n.s + 2)  # noqa: E741
+        v, w, t, omega = z[0:n.q], z[n.q:n.q + n.s], z[n.q + n.s], z[n.q + n.s + 1]
         a, b, N = self.accelerations(q, s, v, w, t, p, l, omega)
         y = self.outputs(q, s, N, v, t, p, l)
         return ca.Function("at_rest", [q, s, z, p, l], [a, b, N, y, self.event_indicators(q, s, N, p)])
@@ -885,6 +1059,45 @@ def _settle(gap: Callable[[float], float], key: str, value: float) -> float:
             raise ParameterError(key, value, f"the contact law lets the tibia sink more than "
                                  f"{MAX_INITIAL_PENETRATION} m into the femur at rest: too soft")
     return float(brentq(gap, lo, hi, xtol=1e-300, rtol=4 * np.finfo(float).eps, maxiter=200))
+
+
+class _NumericReader:
+    """A numeric parameter vector read by key, as :class:`_Symbols` reads a symbolic one."""
+
+    def __init__(self, keys: list[str], p: np.ndarray):
+        self._entries = dict(zip(keys, p))
+
+    def __getitem__(self, key: str) -> float:
+        return float(self._entries[key])
+
+
+#: The patellofemoral parts' geometry keys (:meth:`kneedae.patella.PatellaGeometry.keys`) as parameter keys.
+_PATELLOFEMORAL_KEYS = {
+    "trochlea.origin": "patella.trochlea_origin", "trochlea.angle": "patella.trochlea_angle",
+    "trochlea.profile": "patella.trochlea", "patella.origin": "patella.surface_origin",
+    "patella.angle": "patella.surface_angle", "patella.profile": "patella.surface",
+    "tendon_patella": "patella.tendon_patella", "tendon_tibia": "patella.tendon_tibia",
+    "tendon_length": "patella.tendon_length", "tendon_stiffness": "patella.tendon_stiffness",
+    "mass": "patella.mass", "inertia": "patella.inertia",
+}
+
+
+def _patellofemoral_entry(P: Any, key: str) -> Any:
+    """The parameter entry behind a geometry key of the patellofemoral parts; 0 for the quadriceps' points, which
+    the parts' quadriceps would use (the model's muscles pull the patella instead)."""
+    base, bracket, index = key.partition("[")
+    name = _PATELLOFEMORAL_KEYS.get(base)
+    return 0.0 if name is None else P[name + bracket + index]
+
+
+def _patellofemoral_parts(params: Parameters) -> Any:
+    """The patellofemoral parts for a set with a ``[patella]`` table (built once per structure), else None."""
+    if not params.has_patella:
+        return None
+    from .patella.geometry import from_parameters  # the parts of the third body (kneedae.patella)
+    from .patella.parts import parts
+
+    return parts(from_parameters(params))
 
 
 def _muscle_discontinuities(params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:
@@ -950,7 +1163,7 @@ class InitialState:
     w: np.ndarray
     a: np.ndarray
     b: np.ndarray
-    N: float
+    N: float | np.ndarray  # an array of the multipliers when there are several (the patella's)
     p: np.ndarray
     l: np.ndarray  # noqa: E741
     #: The outputs (:attr:`KneeModel.output_names`) and the event indicators at t = 0.

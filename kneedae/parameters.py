@@ -36,6 +36,7 @@ from .schema import (
     LOAD_SHAPES,
     MAX_NAME_LENGTH,
     MUSCLE,
+    PATELLA,
     REFERENCE_KEYS,
     SECTIONS,
     Field,
@@ -94,8 +95,8 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(raw, Mapping):
         raise ParameterError("<file>", raw, "expected a table of sections")
     for section in raw:
-        if section not in SECTIONS and section not in ("ligaments", "muscles"):
-            hint = did_you_mean(str(section), [*SECTIONS, "ligaments", "muscles"]) or \
+        if section not in SECTIONS and section not in ("ligaments", "muscles", "patella"):
+            hint = did_you_mean(str(section), [*SECTIONS, "ligaments", "muscles", "patella"]) or \
                 did_you_mean(str(section), known_keys())
             raise ParameterError(section, raw[section], f"unknown section{hint}")
     out: dict[str, Any] = {section: _table(section, raw.get(section, {} if _defaulted(fields) else None), fields)
@@ -103,6 +104,15 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
     if raw.get("muscles"):  # absent (or empty): a set without muscles, as the paper's
         out["muscles"] = _validate_muscles(raw["muscles"], ligament_names(out["ligaments"]))
+    if "patella" in raw:  # the third body (docs/model.md#the-patella); absent in the paper's presets
+        out["patella"] = _table("patella", raw["patella"], PATELLA)
+        if out["contact"]["law"] != "rigid":
+            raise ParameterError("contact.law", out["contact"]["law"], "with a [patella] table the tibiofemoral "
+                                 "contact is rigid (a compliant contact's initial state does not place the patella)")
+    for name, muscle in out.get("muscles", {}).items():
+        if muscle["body"] == "patella" and "patella" not in out:
+            raise ParameterError(f"muscles.{name}.body", "patella", "needs a [patella] table (the patella-preset "
+                                 "has one: preset = \"patella\")")
     fit_profiles(out)  # profiles given as points: their polynomials and domains, or a one-line refusal
     dt, t_end, duration = out["simulation"]["dt"], out["simulation"]["t_end"], out["load"]["duration"]
     problem = step_problem(dt, t_end, duration, len(ligament_names(out["ligaments"])))
@@ -281,6 +291,11 @@ class Parameters:
         return ligament_names(self._data["ligaments"])
 
     @property
+    def has_patella(self) -> bool:
+        """Whether the set has the patella as a third body (a ``[patella]`` table)."""
+        return "patella" in self._data
+
+    @property
     def muscle_names(self) -> list[str]:
         """Muscle names in file order (none in the paper's presets)."""
         return list(self._data.get("muscles", {}))
@@ -343,6 +358,8 @@ class Parameters:
                 lines += _toml_table(section, self._data[section])
         for name in self.muscle_names:
             lines += _toml_table(f"muscles.{name}", self._data["muscles"][name])
+        if "patella" in self._data:
+            lines += _toml_table("patella", self._data["patella"])
         return "\n".join(lines)
 
     def save(self, path: str | Path) -> None:

@@ -442,7 +442,9 @@ MUSCLE: tuple[Field, ...] = (
     Field("origin", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
           doc="origin (or the point its line passes over), fixed frame"),
     Field("insertion", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
-          doc="insertion on the tibia, tibial frame"),
+          doc="insertion, in the frame of the body it pulls (muscles.<name>.body)"),
+    Field("body", "choice", choices=("tibia", "patella"), in_model=False, default="tibia",
+          doc="the body the muscle pulls: the tibia, or the patella (the quadriceps; needs [patella])"),
     Field("shape", "choice", choices=MUSCLE_SHAPES, in_model=False, default="half-sine",
           doc="time course of the force above its tone"),
     Field("peak", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, typical=10.0,
@@ -454,6 +456,42 @@ MUSCLE: tuple[Field, ...] = (
     Field("duration", unit="s", lower=0.0, lower_open=True, upper=3600.0, default=0.1,
           doc="duration of the contraction (of the rise, for a ramp)"),
 )
+#: The patellar tendon's laws: a length constraint (its force the multiplier), or a linear spring in tension.
+TENDON_LAWS = ("inextensible", "linear")
+#: Keys of the optional ``[patella]`` table: the patella as a third body, its articular profile against the femoral
+#: trochlea's, and the patellar tendon to the tibia (docs/model.md#the-patella). A profile is a polynomial in its own
+#: profile frame, placed in its body's frame by an origin and an angle.
+PATELLA: tuple[Field, ...] = (
+    Field("mass", unit="kg", lower=0.0, lower_open=True, upper=10.0, doc="the patella's mass"),
+    Field("inertia", unit="kg m^2", lower=0.0, lower_open=True, upper=1.0,
+          doc="the patella's moment of inertia about its centre of mass"),
+    Field("trochlea", "vector", unit="m^(1-i)", lower=-MAX_COEFFICIENT, upper=MAX_COEFFICIENT, min_length=2,
+          max_length=MAX_PROFILE_COEFFICIENTS, doc="the trochlea's profile h(u), increasing powers, its profile frame"),
+    Field("trochlea_origin", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="origin of the trochlea's profile frame, fixed frame"),
+    Field("trochlea_angle", unit="rad", lower=-10.0, upper=10.0, typical=0.1,
+          doc="angle of the trochlea's profile frame to the fixed frame"),
+    Field("trochlea_domain", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, check=_ordered,
+          doc="the trochlea's domain [lo, hi] in u"),
+    Field("surface", "vector", unit="m^(1-i)", lower=-MAX_COEFFICIENT, upper=MAX_COEFFICIENT, min_length=2,
+          max_length=MAX_PROFILE_COEFFICIENTS, doc="the patella's articular profile g(u), increasing powers"),
+    Field("surface_origin", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="origin of the patella's profile frame, patella frame"),
+    Field("surface_angle", unit="rad", lower=-10.0, upper=10.0, typical=0.1,
+          doc="angle of the patella's profile frame to the patella frame"),
+    Field("surface_domain", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, check=_ordered,
+          doc="the patella's profile domain [lo, hi] in u"),
+    Field("tendon_patella", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="the patellar tendon's attachment on the patella (its distal pole), patella frame"),
+    Field("tendon_tibia", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+          doc="the patellar tendon's attachment on the tibia (the tuberosity), tibial frame"),
+    Field("tendon_length", unit="m", lower=0.0, lower_open=True, upper=MAX_LENGTH,
+          doc="the tendon's length (inextensible) or slack length (linear)"),
+    Field("tendon_stiffness", unit="N per unit strain", lower=0.0, lower_open=True, upper=1e9, typical=1e4,
+          doc="the tendon's stiffness k of F = k (L - L0) / L0 (linear law)"),
+    Field("tendon_law", "choice", choices=TENDON_LAWS, in_model=False, default="inextensible",
+          doc="the patellar tendon's law"),
+)
 #: The Blankevoort law's defaults, filled in for a ligament of that law (OpenSim's Blankevoort1991Ligament).
 BLANKEVOORT_DEFAULTS = {"transition_strain": 0.06, "damping": 0.003}
 #: The keys that set a ligament's reference (slack) length; at most one per ligament.
@@ -463,6 +501,8 @@ REFERENCE_KEYS = ("reference_length", "reference_strain", "reference_force")
 def field_of(key: str) -> Field | None:
     """The field of a dotted key (``body.mass``, ``ligaments.MC.stiffness``, ``femur.profile[2]``)."""
     parts = key.split("[")[0].split(".")
+    if parts[0] == "patella":
+        return next((f for f in PATELLA if f.name == parts[1]), None) if len(parts) == 2 else None
     if parts[0] == "muscles":
         return next((f for f in MUSCLE if f.name == parts[-1]), None) if len(parts) == 3 else None
     if parts[0] == "ligaments":
@@ -491,6 +531,8 @@ def model_keys(data: dict[str, Any]) -> list[str]:
         for f in MUSCLE:
             if f.in_model:
                 keys += f.entries(f"muscles.{name}.{f.name}", table[f.name])
+    if "patella" in data:  # after the muscles: a two-body set keeps its vector
+        keys += [k for f in PATELLA if f.in_model for k in f.entries(f"patella.{f.name}", data["patella"][f.name])]
     return keys
 
 
@@ -507,6 +549,7 @@ def known_keys(ligaments: list[str] | tuple[str, ...] = (), muscles: list[str] |
     keys += [f"ligaments.{f.name}" for f in LIGAMENTS_TABLE]
     keys += [f"ligaments.{name}.{f.name}" for name in ligaments for f in LIGAMENT]
     keys += [f"muscles.{name}.{f.name}" for name in muscles for f in MUSCLE]
+    keys += [f"patella.{f.name}" for f in PATELLA]
     return keys
 
 

@@ -215,12 +215,9 @@ def _build(model: KneeModel, pf: PatellofemoralParts) -> _Functions:
     f_prow = ca.Function("patella_rows", [w, ca.vertcat(qt, fq, g)], [prow], ["w", "par"], ["r"])
 
     # The reported quantities (COLUMNS between the first two and the residual).
-    pole, _, length = pf.tendon(q, qp, g)
-    u = (pole - tub) / length  # from the tuberosity to the patella's pole
-    ex, ey = ca.vertcat(ca.cos(alpha), ca.sin(alpha)), ca.vertcat(-ca.sin(alpha), ca.cos(alpha))
-    angle = ca.atan2(ca.dot(u, ex), ca.dot(u, ey)) * 180 / ca.pi  # > 0: the tendon leans anteriorly going up
+    _, _, length = pf.tendon(q, qp, g)
     femoral_point = model.contact_geometry(q, s, p)[0]
-    arm = (tub - femoral_point)[0] * u[1] - (tub - femoral_point)[1] * u[0]  # > 0 extends the knee
+    angle, arm = pf.tendon_measures(q, qp, femoral_point, g)
     rt = pf.trochlea_geometry(sp[0], g)[0]
     tib_ins, fem_ins = model.insertions(q, p)
     lig_moment = 0

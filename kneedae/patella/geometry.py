@@ -21,9 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ParameterError
-
-#: The tendon laws: a length constraint (its force the multiplier), or a linear spring in tension.
-TENDON_LAWS = ("inextensible", "linear")
+from ..schema import TENDON_LAWS
 
 
 @dataclass(frozen=True)
@@ -162,3 +160,21 @@ LENHART2015 = PatellaGeometry(
     reference_pose=(-0.03627112, 0.01017182, 0.0),
     sources=SOURCES,
 )
+
+
+def from_parameters(params: Any) -> PatellaGeometry:
+    """The geometry of a parameter set's ``[patella]`` table (docs/model.md#the-patella); the quadriceps' points are
+    those of its first muscle on the patella (zeros without one)."""
+    quadriceps = next((m for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"), None)
+    points = {} if quadriceps is None else {"quadriceps_insertion": tuple(params[f"muscles.{quadriceps}.insertion"]),
+                                            "quadriceps_origin": tuple(params[f"muscles.{quadriceps}.origin"])}
+    return PatellaGeometry(
+        trochlea=Profile(tuple(params["patella.trochlea_origin"]), params["patella.trochlea_angle"],
+                         tuple(params["patella.trochlea"]), tuple(params["patella.trochlea_domain"])),
+        patella=Profile(tuple(params["patella.surface_origin"]), params["patella.surface_angle"],
+                        tuple(params["patella.surface"]), tuple(params["patella.surface_domain"])),
+        tendon_patella=tuple(params["patella.tendon_patella"]), tendon_tibia=tuple(params["patella.tendon_tibia"]),
+        tendon_length=params["patella.tendon_length"], tendon_stiffness=params["patella.tendon_stiffness"],
+        tendon_law=params["patella.tendon_law"], mass=params["patella.mass"], inertia=params["patella.inertia"],
+        **points,
+    )

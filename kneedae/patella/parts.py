@@ -78,6 +78,9 @@ class PatellofemoralParts:
         Sum of the forces on the patella (x, y) and of their moments about its centre of mass.
     tendon_on_tibia(q, qp, Ft, g) -> (point, force, moment)
         The tendon's force on the tibia, where it acts, and its moment about the tibia's centre of mass.
+    tendon_measures(q, qp, femoral_point, g) -> (angle_deg, moment_arm)
+        The tendon's angle to the tibia's long axis (deg, > 0 leaning anteriorly going up) and its moment arm (m)
+        about the tibiofemoral contact point ``femoral_point`` (> 0 extends the knee).
     indicators(qp, sp, Np, Ft, g) -> (5)
         Positive while the parts hold: Np (compression), Ft (tension), the two abscissae inside their domains
         (as the distance to the nearer end, given with :attr:`domains`), and the facing of the normals.
@@ -155,6 +158,14 @@ class PatellofemoralParts:
         self.tendon_on_tibia = ca.Function("tendon_on_tibia", [q, qp, Ft, g],
                                            [tuberosity, -f_tendon, _cross(arm_tub, -f_tendon)],
                                            ["q", "qp", "Ft", "g"], ["point", "force", "moment"])
+        # The tendon's angle to the tibia's long axis and its moment arm about the tibiofemoral contact point.
+        femoral_point = ca.SX.sym("femoral_point", 2)
+        unit = (pole - tuberosity) / length  # from the tuberosity to the patella's pole
+        ex, ey = ca.vertcat(ca.cos(q[2]), ca.sin(q[2])), ca.vertcat(-ca.sin(q[2]), ca.cos(q[2]))
+        angle = ca.atan2(ca.dot(unit, ex), ca.dot(unit, ey)) * 180 / ca.pi  # > 0: leaning anteriorly going up
+        moment_arm = _cross(tuberosity - femoral_point, unit)  # > 0 extends the knee
+        self.tendon_measures = ca.Function("tendon_measures", [q, qp, femoral_point, g], [angle, moment_arm],
+                                           ["q", "qp", "femoral_point", "g"], ["angle_deg", "moment_arm"])
         domains = ca.vertcat(lo_t, hi_t, lo_p, hi_p)
         inside = ca.vertcat(ca.fmin(ut - lo_t, hi_t - ut), ca.fmin(up - lo_p, hi_p - up))
         self.indicators = ca.Function("pf_indicators", [qp, sp, Np, Ft, g, domains],
