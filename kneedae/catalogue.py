@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .parameters import preset
-from .schema import LIGAMENT, LIGAMENTS_TABLE, MUSCLE, SECTIONS, Field, known_keys
+from .schema import LIGAMENT, LIGAMENTS_TABLE, MUSCLE, PATELLA, SECTIONS, Field, known_keys
 
 __all__ = ["ParameterInfo", "params", "table"]
 
@@ -85,6 +85,9 @@ def _all() -> list[ParameterInfo]:
             out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.law"))
     for f in MUSCLE:  # no preset has a muscle: the keys of one, under the name it is given
         out.append(_info(f"muscles.<name>.{f.name}", f, f.default, ""))
+    patella = preset("patella").data["patella"]
+    for f in PATELLA:  # the patella preset's values (the paper's presets have no patella)
+        out.append(_info(f"patella.{f.name}", f, patella.get(f.name), ""))
     return out
 
 
