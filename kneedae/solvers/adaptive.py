@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
+from .blocks import head, parts
 
 #: The controller's safety factor, largest growth and largest cut of h per attempt.
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
@@ -70,7 +71,7 @@ def smallest_step(t_end: float) -> float:
 
 def index1_state(model, x, t, p, l):  # noqa: E741
     """The accelerations and N of the index-1 system at the pose and velocity of the scheme state ``x`` at ``t``."""
-    q, s, v = x[0:3], x[3:5], x[6:9]
+    q, s, _, v, _ = parts(x, model.sizes)
     a, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), t, p, l, 0)
     return a, N
 
@@ -80,7 +81,8 @@ def weighted_error(scheme, x, x_new, h, rtol, atol, abstol, a_n, a_new):
     error estimate over its share of the tolerance (the module docstring's ``err``); a step passes at ``err <= 1``.
     ``a_n`` and ``a_new`` are the accelerations of the index-1 system at both ends, which the estimate reads."""
     e = scheme.local_error(x, x_new, h, a_n, a_new)
-    q_n, q = x[0:3], x_new[0:3]
+    pose = head(scheme.model.sizes)[0]
+    q_n, q = x[pose], x_new[pose]
     weight = (atol + rtol * ca.fmax(ca.fabs(q_n), ca.fabs(q))) * h / T_UNIT
     # The Newton tolerance (metres, radians) is the estimate's noise floor: a estimated from q solved to abstol
     # carries abstol / h^2, so e carries about abstol at any h. What lies within it is not error that a smaller
@@ -119,8 +121,9 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     x_new, worst, _ = step(x, t + h_use, h_use, p, l)
     # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
     a1, N1 = index1_state(scheme.model, x_new, t + h_use, p, l)
-    g = scheme.model.event_indicators(x_new[0:3], x_new[3:5], N1, p)
-    err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol, restarted[9:12], a1)
+    q_new, s_new, _, _, _ = parts(x_new, scheme.model.sizes)
+    g = scheme.model.event_indicators(q_new, s_new, N1, p)
+    err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol, parts(restarted, scheme.model.sizes)[4], a1)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))
     factor = ca.if_else(converged, ca.fmin(GROW, ca.fmax(SHRINK, SAFETY * ca.power(ca.fmax(err, 1e-12), -0.5))),

@@ -7,9 +7,9 @@ a = q'' and an acceleration-like variable abar:
     v_{n+1} = v_n + h ((1 - gamma) abar_n + gamma abar_{n+1})
     (1 - alpha_m) abar_{n+1} + alpha_m abar_n = (1 - alpha_f) a_{n+1} + alpha_f a_n
 
-and the six unknowns (q, xc, xc', N) at t_{n+1} solve the equations of motion M a_{n+1} = Q at
-t_{n+1} (scaled into metres and radians, like Newmark's) with the three position constraints. One
-parameter, the spectral radius at infinite frequency rho_inf in [0, 1], sets the rest:
+and the unknowns (q, s, N) at t_{n+1} (for the paper's model the six (x0, y0, alpha, xc, xc', N)) solve the
+equations of motion M a_{n+1} = Q at t_{n+1} (scaled into metres and radians, like Newmark's) with the position
+constraints. One parameter, the spectral radius at infinite frequency rho_inf in [0, 1], sets the rest:
 
     alpha_m = (2 rho_inf - 1) / (rho_inf + 1),  alpha_f = rho_inf / (rho_inf + 1),
     gamma = 1/2 + alpha_f - alpha_m,  beta = (gamma + 1/2)^2 / 4,
@@ -29,14 +29,15 @@ default starts from abar_0 = a_0, consistent with the index-1 accelerations as N
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ..errors import OptionError
 from ..model import KneeModel
-from .stepping import COMMON, Scheme, SteppingSettings, SteppingSolver, contact_rows, parts
+from .blocks import head, parts, unknowns
+from .stepping import Scheme, SteppingSettings, SteppingSolver, contact_rows
 
 
 @dataclass(frozen=True)
@@ -68,14 +69,17 @@ class AlphaParameters:
 
 
 class AlphaScheme(Scheme):
-    """One generalised-alpha step. State ``x = (q, s, N, v, a, abar)`` (15): ``a`` the true acceleration."""
+    """One generalised-alpha step. State ``x = (q, s, N, v, a, abar)`` (the head and abar, one per pose
+    coordinate): ``a`` the true acceleration."""
 
     index1_estimate = True  # the error estimate reads the index-1 accelerations (Scheme.local_error)
 
-    state_size: ClassVar[int] = COMMON + 3
-
     def __init__(self, model: KneeModel, parameters: AlphaParameters):
         super().__init__(model)
+        sizes = self.sizes
+        self.state_size = sizes.head + sizes.q
+        self._abar_rows = slice(sizes.head, sizes.head + sizes.q)  # where abar sits, after the head
+        self._a_rows = head(sizes)[4]
         self.c = parameters
         self.beta = parameters.beta
         self._jerk = _jerk_function(model)
@@ -86,24 +90,24 @@ class AlphaScheme(Scheme):
         ``h`` is not known here: it is applied by :meth:`first_state`; this gives ``abar_0 = a_0``.
         """
         if isinstance(q, np.ndarray):
-            return np.concatenate([q, s, [N], v, a, a])
+            return np.concatenate([q, s, np.atleast_1d(N), v, a, a])
         return ca.vertcat(q, s, N, v, a, a)
 
     def _abar(self, z, x_n, h):
-        qn, _, _, vn, _ = parts(x_n)
-        abar_n, c = x_n[COMMON:COMMON + 3], self.c
-        return (z[0:3] - qn - h * vn - h**2 * (0.5 - c.beta) * abar_n) / (h**2 * c.beta)
+        qn, _, _, vn, _ = parts(x_n, self.sizes)
+        abar_n, c = x_n[self._abar_rows], self.c
+        return (unknowns(z, self.sizes)[0] - qn - h * vn - h**2 * (0.5 - c.beta) * abar_n) / (h**2 * c.beta)
 
     def _velocity_and_acceleration(self, z, x_n, h):
-        _, _, _, vn, an = parts(x_n)
-        abar_n, c = x_n[COMMON:COMMON + 3], self.c
+        _, _, _, vn, an = parts(x_n, self.sizes)
+        abar_n, c = x_n[self._abar_rows], self.c
         abar = self._abar(z, x_n, h)
         v = vn + h * ((1 - c.gamma) * abar_n + c.gamma * abar)
         a = ((1 - c.alpha_m) * abar + c.alpha_m * abar_n - c.alpha_f * an) / (1 - c.alpha_f)
         return v, a, abar
 
     def residual(self, z, x_n, t, h, p, l):  # noqa: E741
-        q, s, N = z[0:3], z[3:5], z[5]
+        q, s, N = unknowns(z, self.sizes)
         v, a, _ = self._velocity_and_acceleration(z, x_n, h)
         mass = self.model.mass(p)
         force = self.model.generalized_force(q, v, s, N, t, p, l)
@@ -117,27 +121,28 @@ class AlphaScheme(Scheme):
 
     def guess(self, x_n, h):
         """The predictor of q from the scheme's own update with abar_{n+1} = abar_n."""
-        q, s, N, v, _ = parts(x_n)
-        return ca.vertcat(q + h * v + h**2 / 2 * x_n[COMMON:COMMON + 3], s, N)
+        q, s, N, v, _ = parts(x_n, self.sizes)
+        return ca.vertcat(q + h * v + h**2 / 2 * x_n[self._abar_rows], s, N)
 
     def changed_step(self, x, restarted, ratio):
         """abar after a change of h by ``ratio``: abar - a is (alpha_m - alpha_f) h a' to first order, so it is
         scaled by the ratio and added to the consistent a (which drops the period-2h part of a and N)."""
-        a, a_new = x[9:12], restarted[9:12]
-        return ca.vertcat(restarted[0:COMMON], a_new + ratio * (x[COMMON:COMMON + 3] - a))
+        a, a_new = x[self._a_rows], restarted[self._a_rows]
+        return ca.vertcat(restarted[0:self.sizes.head], a_new + ratio * (x[self._abar_rows] - a))
 
     def corrected_start(self, x0: np.ndarray, h: float, p: np.ndarray, l: np.ndarray) -> np.ndarray:  # noqa: E741
         """``x0`` with abar_0 = a_0 + (alpha_m - alpha_f) h a'_0 (Arnold & Bruls's starting value)."""
-        q, s, N, v, a = parts(x0)
+        q, s, N, v, a = parts(x0, self.sizes)
         jerk = np.array(self._jerk(q, s, v, a, p, l)).ravel()
         out = np.array(x0, dtype=float)
-        out[COMMON:COMMON + 3] = a + (self.c.alpha_m - self.c.alpha_f) * h * jerk
+        out[self._abar_rows] = a + (self.c.alpha_m - self.c.alpha_f) * h * jerk
         return out
 
     def corrected_start_symbolic(self, x0: ca.MX, h: float | ca.MX, p: ca.MX, l: ca.MX) -> ca.MX:  # noqa: E741
         """The same for a symbolic start (the fit's differentiable march)."""
-        q, s, _, v, a = parts(x0)
-        return ca.vertcat(x0[0:COMMON], a + (self.c.alpha_m - self.c.alpha_f) * h * self._jerk(q, s, v, a, p, l))
+        q, s, _, v, a = parts(x0, self.sizes)
+        jerk = self._jerk(q, s, v, a, p, l)
+        return ca.vertcat(x0[0:self.sizes.head], a + (self.c.alpha_m - self.c.alpha_f) * h * jerk)
 
 
 def _jerk_function(model: KneeModel) -> ca.Function:
@@ -145,13 +150,14 @@ def _jerk_function(model: KneeModel) -> ca.Function:
 
     Along the motion a = A(q, s, v, w, t); at t = 0 with v = w = 0, a' = A_v a + A_w b + A_t.
     """
-    q, s, v, a = ca.SX.sym("q", 3), ca.SX.sym("s", 2), ca.SX.sym("v", 3), ca.SX.sym("a", 3)
-    w, t = ca.SX.sym("w", 2), ca.SX.sym("t")
+    sizes = model.sizes
+    q, s, v, a = ca.SX.sym("q", sizes.q), ca.SX.sym("s", sizes.s), ca.SX.sym("v", sizes.q), ca.SX.sym("a", sizes.q)
+    w, t = ca.SX.sym("w", sizes.s), ca.SX.sym("t")
     p, l = ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741
     acc, b, _ = model.accelerations(q, s, v, w, t, p, l, 0)
     state, rate = ca.vertcat(q, s, v, w, t), ca.vertcat(v, w, acc, b, 1)
     jerk = ca.jtimes(acc, state, rate)
-    zero_w = ca.substitute(ca.substitute(jerk, w, ca.DM.zeros(2)), t, 0)
+    zero_w = ca.substitute(ca.substitute(jerk, w, ca.DM.zeros(sizes.s)), t, 0)
     return ca.Function("jerk_at_start", [q, s, v, a, p, l], [zero_w])
 
 
@@ -232,7 +238,7 @@ class _AlphaSolver(SteppingSolver):
 
 
 class GeneralizedAlphaSolver(_AlphaSolver):
-    """The generalised-alpha method on the six unknowns (see the module docstring).
+    """The generalised-alpha method on the unknowns (q, s, N) (see the module docstring).
 
     Options: ``rho_inf`` (0.7), ``start_correction`` (False) and those of every one-step method
     (``dt``, ``abstol``, ``max_iter``, ``max_halvings``, ``chunk``, ``compiled``).

@@ -32,6 +32,7 @@ from ..model import Event, InitialState, KneeModel
 from ..parameters import Parameters
 from ..schema import MAX_DT, MAX_STEPS, MIN_DT, TOLERANCE_RANGE, step_problem
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
+from .blocks import by_rows
 
 OnFailure = Literal["raise", "return"]
 
@@ -141,7 +142,8 @@ class Failure:
 class March:
     """What an integrator hands back.
 
-    ``q, s, N, v, a`` hold the states on the grid; the first ``rows`` rows are valid (row 0 is the
+    ``q, s, N, v, a`` hold the states on the grid, one row per output time (``N`` a vector where the model has
+    one multiplier, as :attr:`~kneedae.Solution.N`); the first ``rows`` rows are valid (row 0 is the
     initial state). ``event`` or ``failure`` says why it stopped short of the end (at most one).
     """
 
@@ -535,14 +537,14 @@ class Solver(ABC):
         """
         model, n = run.model, len(q)
         t = run.grid[:n]
+        N = np.reshape(N, (n, -1))  # one row per state
         if self.settings.compiled:
             evaluate = model.artifact("outputs-compiled", lambda: _compiled_outputs(model))
             if evaluate is not None:
-                mapped = [np.ascontiguousarray(x, dtype=float) for x in (q, s, np.reshape(N, (n, 1)), v,
-                                                                          np.reshape(t, (n, 1)))]
+                mapped = [np.ascontiguousarray(x, dtype=float) for x in (q, s, N, v, np.reshape(t, (n, 1)))]
                 shared = [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)]
                 return evaluate(mapped, shared, np.empty((n, model.outputs.size1_out(0))))
-        return np.array(model.outputs(q.T, s.T, np.asarray(N)[None, :], v.T, t[None, :], run.init.p, run.init.l)).T
+        return np.array(model.outputs(q.T, s.T, N.T, v.T, t[None, :], run.init.p, run.init.l)).T
 
     def interpolant(self, model: KneeModel) -> ca.Function:
         """The state between two output times as this solver sees it.
@@ -574,8 +576,8 @@ class Solver(ABC):
         times = np.asarray(times, dtype=float)
         k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, max(len(grid) - 2, 0))
         h = np.diff(grid)[k]
-        N = self.observed_contact_force(np.asarray(solution.N))
-        ends = [(x[k].T, x[k + 1].T) for x in (solution.q, solution.s, N[:, None], solution.v, solution.a)]
+        N = self.observed_contact_force(by_rows(solution.N))
+        ends = [(x[k].T, x[k + 1].T) for x in (solution.q, solution.s, N, solution.v, solution.a)]
         args = [e[0] for e in ends] + [e[1] for e in ends] + [(times - grid[k])[None, :], h[None, :]]
         interpolate = self.interpolant(model)
         return tuple(np.array(x) for x in interpolate.map(len(times))(*args))
@@ -644,8 +646,10 @@ def hermite(x0: Any, d0: Any, x1: Any, d1: Any, tau: Any, h: Any) -> Any:
 
 
 def _hermite(model: KneeModel) -> ca.Function:
-    ends = [ca.SX.sym(name, size) for name, size in (("q_n", 3), ("s_n", 2), ("N_n", 1), ("v_n", 3), ("a_n", 3),
-                                                     ("q", 3), ("s", 2), ("N", 1), ("v", 3), ("a", 3))]
+    sizes = model.sizes
+    lengths = (sizes.q, sizes.s, sizes.N, sizes.q, sizes.q) * 2
+    names = ("q_n", "s_n", "N_n", "v_n", "a_n", "q", "s", "N", "v", "a")
+    ends = [ca.SX.sym(name, size) for name, size in zip(names, lengths)]
     qn, sn, n_n, vn, an, q, s, N, v, a = ends
     tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
     x = tau / h

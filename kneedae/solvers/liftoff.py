@@ -22,6 +22,7 @@ import numpy as np
 from ..model import EVENTS
 from ..schema import MIN_DT
 from ..solution import Solution, Status, Termination
+from .blocks import contact_force, first
 
 if TYPE_CHECKING:
     from .base import Run, Solver
@@ -41,7 +42,7 @@ def disagrees_with_trend(sol: Solution) -> bool:
     term = sol.termination
     if term is None or term.cause != "lift-off" or len(sol.t) < 2 or term.detail != LIFT_OFF.detail:
         return False
-    t, N = sol.t, sol.N
+    t, N = sol.t, contact_force(sol.N)
     slope = (N[-1] - N[-2]) / (t[-1] - t[-2])
     predicted = N[-1] + slope * (term.time - t[-1])
     return bool(N[-1] > 0 and predicted > TREND_FRACTION * N[-1])
@@ -83,7 +84,7 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
     if fine_term is not None and fine_term.cause == "lift-off" and abs(fine_term.time - term.time) <= 2 * run.dt:
         return sol
     window = fine.t <= term.time + 2 * run.dt
-    least = float(np.min(fine.N[window])) if np.any(window) else float("nan")
+    least = float(np.min(contact_force(fine.N)[window])) if np.any(window) else float("nan")
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend; a run at dt = {fine_dt:g} s "
               f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
               f"not a lift-off: use --dt {fine_dt:g} or smaller (or --method idas)")
@@ -93,14 +94,14 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
 
 
 def consistent_force(run: Run, sol: Solution, rows: np.ndarray) -> np.ndarray:
-    """N of the index-1 system at the pose and velocity of ``sol``'s output ``rows``: free of the Newton
-    tolerance over h^2 that a one-step method's own N carries at small steps."""
+    """The contact force (the first multiplier) of the index-1 system at the pose and velocity of ``sol``'s output
+    ``rows``: free of the Newton tolerance over h^2 that a one-step method's own N carries at small steps."""
     model, p, l = run.model, run.init.p, run.init.l  # noqa: E741
     out = []
     for r in rows:
         q, s, v = sol.q[r], sol.s[r], sol.v[r]
         _, _, N = model.accelerations(q, s, v, model.contact_rates(q, s, v, p), float(sol.t[r]), p, l, 0)
-        out.append(float(N))
+        out.append(first(N))
     return np.array(out)
 
 

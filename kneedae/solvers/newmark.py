@@ -1,13 +1,13 @@
-"""Newmark's average-acceleration method on the six equations.
+"""Newmark's average-acceleration method on the step's equations.
 
-Per step from t_n to t_{n+1} = t_n + h, with q = (x0, y0, alpha):
+Per step from t_n to t_{n+1} = t_n + h, with the pose q (for the paper's model (x0, y0, alpha)):
 
     v_{n+1} = 2/h (q_{n+1} - q_n) - v_n
     a_{n+1} = 4/h^2 (q_{n+1} - q_n) - 4/h v_n - a_n
 
-and the six unknowns (q, xc, xc', N) at t_{n+1} solve the three equations of motion, scaled by
-h^2 / (4 m_i) so that their residual is in metres (radians) like the constraints', together with
-the three contact constraints. The default solves them to convergence (a Newton solve per step);
+and the unknowns (q, s, N) at t_{n+1} (the paper's six: x0, y0, alpha, xc, xc', N) solve the equations of
+motion, scaled by h^2 / (4 m_i) so that their residual is in metres (radians) like the constraints', together
+with the contact constraints. The default solves them to convergence (a Newton solve per step);
 ``linearised=True`` takes one Newton step from the previous state instead, the paper's "Delta^2 and
 higher orders neglected". The march, its retries and its events are those of every one-step
 method (:mod:`kneedae.solvers.stepping`).
@@ -27,9 +27,10 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ..model import KneeModel
+from ..model import KneeModel, Sizes
 from .base import Run, Settings
-from .stepping import Scheme, SteppingSettings, SteppingSolver, contact_rows, parts
+from .blocks import contact_column, parts, unknowns
+from .stepping import Scheme, SteppingSettings, SteppingSolver, contact_rows
 
 
 def newmark_update(qn, vn, an, q, h):
@@ -40,22 +41,24 @@ def newmark_update(qn, vn, an, q, h):
 
 
 class NewmarkScheme(Scheme):
-    """The converged average-acceleration step. State ``x = (q, s, N, v, a)`` (12)."""
+    """The converged average-acceleration step. State ``x = (q, s, N, v, a)``, the head alone."""
 
     def start(self, q, s, N, v, a):
-        return np.concatenate([q, s, [N], v, a]) if isinstance(q, np.ndarray) else ca.vertcat(q, s, N, v, a)
+        if isinstance(q, np.ndarray):
+            return np.concatenate([q, s, np.atleast_1d(N), v, a])
+        return ca.vertcat(q, s, N, v, a)
 
     def residual(self, z, x_n, t, h, p, l):  # noqa: E741
-        qn, _, _, vn, an = parts(x_n)
-        q, s, N = z[0:3], z[3:5], z[5]
+        qn, _, _, vn, an = parts(x_n, self.sizes)
+        q, s, N = unknowns(z, self.sizes)
         v, a = newmark_update(qn, vn, an, q, h)
         mass = self.model.mass(p)
         force = self.model.generalized_force(q, v, s, N, t, p, l)
         return contact_rows(self.model, (mass * a - force) * h**2 / (4 * mass), h**2 / (4 * mass[0]), q, v, s, N, p)
 
     def advance(self, z, x_n, h):
-        qn, _, _, vn, an = parts(x_n)
-        v, a = newmark_update(qn, vn, an, z[0:3], h)
+        qn, _, _, vn, an = parts(x_n, self.sizes)
+        v, a = newmark_update(qn, vn, an, unknowns(z, self.sizes)[0], h)
         return ca.vertcat(z, v, a)
 
 
@@ -110,7 +113,7 @@ class NewmarkSolver(SteppingSolver):
     def interpolant(self, model: KneeModel) -> ca.Function:
         """The method's own view between two steps: constant acceleration (a_n + a)/2, so q is quadratic
         and v linear; s and N linear."""
-        return model.artifact("newmark-interpolant", _newmark_interpolant)
+        return model.artifact("newmark-interpolant", lambda: _newmark_interpolant(model.sizes))
 
     def observed_contact_force(self, N: Any) -> Any:
         return filtered_contact_force(N)
@@ -127,13 +130,13 @@ class NewmarkSolver(SteppingSolver):
     def explain(self, run: Run, states: np.ndarray, row: int, index: int) -> str | None:
         if run.model.events[index].cause != "lift-off":
             return None
-        return oscillation_lift_off(states[max(row - 2, 0):row + 1, 5])
+        return oscillation_lift_off(states[max(row - 2, 0):row + 1, contact_column(run.model.sizes)])
 
 
-def _newmark_interpolant() -> ca.Function:
+def _newmark_interpolant(sizes: Sizes) -> ca.Function:
     names = ("q_n", "s_n", "N_n", "v_n", "a_n", "q", "s", "N", "v", "a")
-    sizes = (3, 2, 1, 3, 3, 3, 2, 1, 3, 3)
-    ends = [ca.SX.sym(n, k) for n, k in zip(names, sizes)]
+    lengths = (sizes.q, sizes.s, sizes.N, sizes.q, sizes.q) * 2
+    ends = [ca.SX.sym(n, k) for n, k in zip(names, lengths)]
     qn, sn, n_n, vn, an, _, s1, n1, _, a1 = ends
     tau, h = ca.SX.sym("tau"), ca.SX.sym("h")
     mean_a, theta = (an + a1) / 2, tau / h
@@ -180,28 +183,29 @@ def filtered_contact_force(N):
     """N with the period-2h mode of the average-acceleration rule removed: the (1, 2, 1)/4 filter.
 
     ``(N[j-1] + 2 N[j] + N[j+1]) / 4`` inside, ``N[0]`` (consistent, no oscillation yet) at the start,
-    ``(N[-2] + N[-1]) / 2`` at the end. The mode alternates sign every step and is fed by the Newton
-    tolerance, so raw N is not a smooth function of the parameters at the ~0.01 N level; the filtered
-    N is, and differs from the true force by O(h^2).
+    ``(N[-2] + N[-1]) / 2`` at the end, for each multiplier. The mode alternates sign every step and is fed
+    by the Newton tolerance, so raw N is not a smooth function of the parameters at the ~0.01 N level; the
+    filtered N is, and differs from the true force by O(h^2).
 
     Parameters
     ----------
     N : numpy.ndarray or casadi.MX or casadi.SX
-        The contact force at consecutive steps: a numpy vector or a CasADi row.
+        The multipliers at consecutive steps: numpy, one step per row (a vector for one multiplier), or
+        CasADi, one step per column (a row for one multiplier).
 
     Returns
     -------
     numpy.ndarray or casadi.MX or casadi.SX
-        The filtered force, same type and length (fewer than three values are returned unchanged).
+        The filtered multipliers, same type and shape (fewer than three steps are returned unchanged).
     """
     if isinstance(N, np.ndarray):
-        if N.size < 3:
+        if len(N) < 3:
             return N.copy()
         return np.concatenate([N[:1], (N[:-2] + 2 * N[1:-1] + N[2:]) / 4, (N[-2:-1] + N[-1:]) / 2])
-    n = N.numel()
+    n = N.size2()
     if n < 3:
         return N
-    return ca.horzcat(N[0], (N[:, 0:n - 2] + 2 * N[:, 1:n - 1] + N[:, 2:n]) / 4, (N[n - 2] + N[n - 1]) / 2)
+    return ca.horzcat(N[:, 0], (N[:, 0:n - 2] + 2 * N[:, 1:n - 1] + N[:, 2:n]) / 4, (N[:, n - 2] + N[:, n - 1]) / 2)
 
 
 __all__ = ["NewmarkScheme", "NewmarkSettings", "NewmarkSolver", "Settings", "filtered_contact_force",

@@ -1,8 +1,9 @@
 """One-step methods on the index-3 system: the march they share, each method only its step.
 
-A :class:`Scheme` states one step of a method: the state it carries from step to step (whose first
-twelve entries are always ``q, s, N, v, a``), the residual of the six equations in the six unknowns
-``z = (q, s, N)`` at t_{n+1}, and the update of the rest of the state from ``z``. A
+A :class:`Scheme` states one step of a method: the state it carries from step to step (whose head is always
+``q, s, N, v, a``, :attr:`~kneedae.model.Sizes.head` entries), the residual of the step's equations in as many
+unknowns ``z = (q, s, N)`` at t_{n+1} (:attr:`~kneedae.model.Sizes.z`), and the update of the rest of the state
+from ``z``. Every block's length is the model's (:mod:`kneedae.solvers.blocks`). A
 :class:`SteppingSolver` marches any scheme, on fixed steps (:class:`FixedSteps`) or error-controlled ones
 (:class:`ControlledSteps`), each a :class:`~kneedae.solvers.loop.Method` of the one run loop
 (:func:`~kneedae.solvers.loop.run_loop`, which owns the stops, the events and the failures):
@@ -42,7 +43,7 @@ import numpy as np
 
 from .. import codegen
 from ..errors import OptionError
-from ..model import KneeModel
+from ..model import KneeModel, Sizes
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
@@ -60,6 +61,7 @@ from .base import (
     unseen_load,
     unseen_load_failure,
 )
+from .blocks import columns, contact_column, head, parts, public_multipliers
 from .liftoff import confirm_lift_off
 from .loop import Method, Outcome, Piece, Stop, Window, run_loop
 from .watch import RunWatch
@@ -67,22 +69,17 @@ from .watch import RunWatch
 if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
 
-COMMON = 12  # q (3), s (2), N (1), v (3), a (3): the head of every scheme's state
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
 #: This file's digest, in the recipe of a compiled march (a change here builds its library again).
 _THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
 
-def parts(x):
-    """``(q, s, N, v, a)`` from the head of a scheme's state (numpy or CasADi)."""
-    return x[0:3], x[3:5], x[5], x[6:9], x[9:12]
-
-
 def contact_rows(model: KneeModel, motion, scale, q, v, s, N, p):
-    """The six step equations: the equations of motion ``motion``, already scaled into metres and radians,
-    then the model's contact equations: the rigid constraints (3), or, under compliant contact, the
-    closest-point conditions (2) and the force law N - law = 0, in newtons, times ``scale`` (metres per
-    newton, as the translational equations of motion are scaled)."""
+    """The step's equations: the equations of motion ``motion`` (one per pose coordinate), already scaled into
+    metres and radians, then the model's contact equations: its constraints (under rigid contact one per
+    abscissa and multiplier), or, under compliant contact, the closest-point conditions and the force law
+    N - law = 0, in newtons, times ``scale`` (metres per newton, as the translational equations of motion are
+    scaled)."""
     rows = [motion, model.constraints(q, s, p)]
     if model.structure.compliant:
         rows.append(model.force_law(q, v, s, N, p) * scale)
@@ -210,16 +207,18 @@ class StepBuild:
 class Scheme(ABC):
     """One step of a one-step method, for one model (built once, kept on the model).
 
-    Subclasses give :attr:`state_size`, :meth:`start`, :meth:`residual` and :meth:`advance`.
+    Subclasses give :meth:`start`, :meth:`residual` and :meth:`advance`, and :attr:`state_size` where they carry
+    more than the head.
     """
 
-    #: Length of the state carried from step to step; its head is ``q, s, N, v, a``.
-    state_size: ClassVar[int] = COMMON
     #: Whether the step is a single linearisation (no Newton iterations, no convergence check).
     linearised: ClassVar[bool] = False
 
     def __init__(self, model: KneeModel):
         self.model = model
+        self.sizes: Sizes = model.sizes
+        #: Length of the state carried from step to step; its head is ``q, s, N, v, a``.
+        self.state_size: int = self.sizes.head
 
     @abstractmethod
     def start(self, q, s, N, v, a):
@@ -227,7 +226,7 @@ class Scheme(ABC):
 
     @abstractmethod
     def residual(self, z, x_n, t, h, p, l):  # noqa: E741
-        """The six equations of the step in the unknowns ``z = (q, s, N)`` at ``t = t_n + h``."""
+        """The equations of the step in its unknowns ``z = (q, s, N)`` at ``t = t_n + h``."""
 
     @abstractmethod
     def advance(self, z, x_n, h):
@@ -253,7 +252,7 @@ class Scheme(ABC):
         """
         if self.index1_estimate:
             return (self.beta - 1 / 6) * h**2 * (a - a_n)
-        return (self.beta - 1 / 6) * h**2 * (parts(x)[4] - parts(x_n)[4])
+        return (self.beta - 1 / 6) * h**2 * (parts(x, self.sizes)[4] - parts(x_n, self.sizes)[4])
 
     def changed_step(self, x, restarted, ratio):
         """The state to step on with h = ``ratio`` times the step that made ``x``, given ``restarted``, x with the
@@ -263,14 +262,14 @@ class Scheme(ABC):
 
     def guess(self, x_n, h):
         """Newton's starting point: the constant-acceleration predictor of q, the previous s and N."""
-        q, s, N, v, a = parts(x_n)
+        q, s, N, v, a = parts(x_n, self.sizes)
         return ca.vertcat(q + h * v + h**2 / 2 * a, s, N)
 
     def step_function(self, abstol: float, max_iter: int) -> ca.Function:
         """``(x_n, t, h, p, l) -> (x, worst, g)``: the state after a step, its largest scaled residual,
         and the model's event indicators at the new state."""
         n_p, n_l = len(self.model.parameter_keys), len(self.model.ligaments)
-        z_s, xn_s = ca.SX.sym("z", 6), ca.SX.sym("x_n", self.state_size)
+        z_s, xn_s = ca.SX.sym("z", self.sizes.z), ca.SX.sym("x_n", self.state_size)
         t_s, h_s, p_s, l_s = ca.SX.sym("t"), ca.SX.sym("h"), ca.SX.sym("p", n_p), ca.SX.sym("l", n_l)
         residual = ca.Function("step_residual", [z_s, xn_s, t_s, h_s, p_s, l_s],
                                [self.residual(z_s, xn_s, t_s, h_s, p_s, l_s)])
@@ -286,7 +285,7 @@ class Scheme(ABC):
             z = solver(self.guess(xn, h), xn, t, h, p, l)
         worst = ca.mmax(ca.fabs(residual(z, xn, t, h, p, l)))
         x = self.advance(z, xn, h)
-        q, s, N, _, _ = parts(x)
+        q, s, N, _, _ = parts(x, self.sizes)
         g = self.model.event_indicators(q, s, N, p)
         return ca.Function(f"{type(self).__name__}_step", [xn, t, h, p, l], [x, worst, g],
                            ["x_n", "t", "h", "p", "l"], ["x", "worst", "g"])
@@ -296,7 +295,7 @@ class Scheme(ABC):
         n_p, n_l = residual.size1_in(4), residual.size1_in(5)
         xn, t, h = ca.SX.sym("x_n", self.state_size), ca.SX.sym("t"), ca.SX.sym("h")
         p, l = ca.SX.sym("p", n_p), ca.SX.sym("l", n_l)  # noqa: E741
-        z, z0 = ca.SX.sym("z", 6), xn[0:6]
+        z, z0 = ca.SX.sym("z", self.sizes.z), xn[0:self.sizes.z]
         r = residual(z, xn, t, h, p, l)
         step = ca.substitute(ca.jacobian(r, z), z, z0)
         z_next = z0 - ca.solve(step, ca.substitute(r, z, z0))
@@ -310,6 +309,8 @@ class Marcher:
     def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
                  label: str):
         self.step, self._outputs, self._label = step, outputs, label
+        # The blocks of the state, as the outputs take them: outputs(q, s, N, v, t, p, l).
+        self._sizes = Sizes(outputs.size1_in(0), outputs.size1_in(1), outputs.size1_in(2))
         self._built: dict[int, ca.Function] | None = None
         n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
         n_g, n_y = step.size1_out(2), outputs.size1_out(0)
@@ -335,7 +336,7 @@ class Marcher:
             xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
             p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
             x, worst, g = step(xn, t, h, p, l)
-            q, s, N, v, _ = parts(x)
+            q, s, N, v, _ = parts(x, self._sizes)
             with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
                                        [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
             marches = {}
@@ -393,7 +394,7 @@ class _GiveUp(Exception):
 
 
 class SteppingSolver(Solver):
-    """A one-step method on the six unknowns; subclasses name their :attr:`scheme_type`."""
+    """A one-step method on the unknowns (q, s, N); subclasses name their :attr:`scheme_type`."""
 
     settings_type: ClassVar[type[Settings]] = SteppingSettings
     scheme_type: ClassVar[type[Scheme]]
@@ -450,7 +451,7 @@ class SteppingSolver(Solver):
             scheme = self.scheme(model)
             x, t, h = ca.MX.sym("x", scheme.state_size), ca.MX.sym("t"), ca.MX.sym("h")
             p, l = ca.MX.sym("p", len(model.parameter_keys)), ca.MX.sym("l", len(model.ligaments))  # noqa: E741
-            q, s, _, v, _ = parts(x)
+            q, s, _, v, _ = parts(x, model.sizes)
             w = model.contact_rates(q, s, v, p)
             # The load's right-hand value: a rectangular pulse holds its peak at t = duration itself.
             a, _, N = model.accelerations(q, s, v, w, t + RIGHT_OF * h, p, l, ca.MX(0))
@@ -604,29 +605,35 @@ class SteppingSolver(Solver):
                    restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray) -> tuple[np.ndarray, ...]:
         """``(q, s, N, v, a)`` at ``times`` (from 0, inside the nodes) on :meth:`consistent_state` between the
         nodes ``node_t`` with states ``node_x`` (each interval starting there) and ``hi`` (ending there)."""
-        model = run.model
+        model, sizes = run.model, run.model.sizes
         if len(node_t) < 2:
-            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, [run.init.N], run.init.v, run.init.a))
-            return q, s, N.ravel(), v, a
+            q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, np.atleast_1d(run.init.N), run.init.v,
+                                                        run.init.a))
+            return q, s, public_multipliers(N, sizes), v, a
         k = np.clip(np.searchsorted(node_t, times, side="left") - 1, 0, len(node_t) - 2)
         h = node_t[k + 1] - node_t[k]
         tau = np.clip(times - node_t[k], 0.0, h)
-        N_lo = self.observed_contact_force(node_x[:, 5])
+        q_b, s_b, n_b, v_b, a_b = head(sizes)
+        N_lo = self.observed_contact_force(node_x[:, n_b])
         N_hi = N_lo.copy()
         for row in restored:
             if row < len(N_hi):
-                N_hi[row] = hi[row, 5]
-        lo_parts = (node_x[k, 0:3].T, node_x[k, 3:5].T, N_lo[None, k], node_x[k, 6:9].T, node_x[k, 9:12].T)
-        hi_parts = (hi[k + 1, 0:3].T, hi[k + 1, 3:5].T, N_hi[None, k + 1], hi[k + 1, 6:9].T, hi[k + 1, 9:12].T)
+                N_hi[row] = hi[row, n_b]
+
+        def at(x: np.ndarray, N: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:  # one column per row
+            return x[rows, q_b].T, x[rows, s_b].T, N[rows].T, x[rows, v_b].T, x[rows, a_b].T
+
+        lo_parts, hi_parts = at(node_x, N_lo, k), at(hi, N_hi, k + 1)
         mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
         compiled = self._compiled_consistent(model) if self.settings.compiled else None
         if compiled is not None:
             out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
-                           np.empty((len(times), 12)))
+                           np.empty((len(times), sizes.head)))
         else:
             state = self.consistent_state(model).map(len(times))
             out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
-        q, s, N, v, a = out[:, 0:3], out[:, 3:5], out[:, 5], out[:, 6:9], out[:, 9:12]
+        q, s, N, v, a = columns(out, sizes)
+        N = public_multipliers(N, sizes)
         q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
         return q, s, N, v, a
 
@@ -652,7 +659,8 @@ class SteppingSolver(Solver):
         # small steps reads as a period-2h oscillation although no output carries it. Undamped Newmark's mode
         # lives in its own N, and leaks into the outputs with friction: there the step's N is read.
         # (Under rigid contact the first event indicator, computed at each node in the attempt, is that N.)
-        node_N = node_g[:, 0] if self.scheme(model).index1_estimate and not model.structure.compliant else hi[:, 5]
+        node_N = node_g[:, 0] if self.scheme(model).index1_estimate and not model.structure.compliant else \
+            hi[:, contact_column(model.sizes)]
         amplitude, at = period_2h_peak(node_N, breaks=breaks)
         stats = SteppingStats(steps=len(node_t) - 1, compiled=self.adaptive_marcher(model).compiled,
                               period_2h_amplitude=amplitude,
@@ -666,7 +674,7 @@ class SteppingSolver(Solver):
 
     def _outputs_at(self, run: Run, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""
-        q, s, N, v, _ = parts(x)
+        q, s, N, v, _ = parts(x, run.model.sizes)
         return np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()
 
     def _stopped(self, run: Run, rows: Rows, reached: int, counts: dict, marcher: Marcher,
@@ -681,16 +689,17 @@ class SteppingSolver(Solver):
         accepted = rows.worst[:reached - 1]
         residual = math.nan if self.scheme(run.model).linearised or reached == 1 else float(np.nanmax(accepted))
         breaks = load_breaks(run.grid[:reached], [d.time for d in run.model.discontinuities(run.params, run.t_end)])
-        amplitude, at = period_2h_peak(states[:reached, 5], breaks=breaks)
+        contact = states[:reached, contact_column(run.model.sizes)]
+        amplitude, at = period_2h_peak(contact, breaks=breaks)
         stats = SteppingStats(steps=reached - 1, compiled=marcher.compiled, max_newton_residual=residual,
                               period_2h_amplitude=amplitude, **counts)
         suspect = None
         # The single linearisation is inexact by design (kept to reproduce the paper's procedure): not checked.
         if event is None and failure is None and not self.scheme(run.model).linearised:
-            suspect = self_check(states[:reached, 5], amplitude, float(run.grid[min(at, reached - 1)]), self.name)
-        q, s, N, v, a = (states[:, 0:3], states[:, 3:5], states[:, 5], states[:, 6:9], states[:, 9:12])
-        return March(reached, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect, outputs=rows.y,
-                     events=sorted(events or [], key=lambda e: e.time))
+            suspect = self_check(contact, amplitude, float(run.grid[min(at, reached - 1)]), self.name)
+        q, s, N, v, a = columns(states, run.model.sizes)
+        return March(reached, q, s, public_multipliers(N, run.model.sizes), v, a, stats, event=event, failure=failure,
+                     suspect=suspect, outputs=rows.y, events=sorted(events or [], key=lambda e: e.time))
 
     def _first_unconverged(self, worst: np.ndarray, first: int, stop: int) -> int | None:
         ok = worst[first:stop] <= self.settings.abstol  # False for nan
@@ -730,11 +739,12 @@ class SteppingSolver(Solver):
         """
         def build() -> ca.Function:
             interpolate = self.interpolant(model)
-            ends = [ca.SX.sym(f"e{i}", interpolate.size1_in(i)) for i in range(10)]
+            ends = _end_symbols(interpolate)
             tau, h, t_n = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t_n")
             p, l = ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741
             q, _, _, v = interpolate(*ends, tau, h)
-            (q0, s0, _, v0, _), (q1, s1, _, v1, _) = ends[0:5], ends[5:10]
+            half = len(ends) // 2
+            (q0, s0, _, v0, _), (q1, s1, _, v1, _) = ends[:half], ends[half:]
             w0, w1 = model.contact_rates(q0, s0, v0, p), model.contact_rates(q1, s1, v1, p)
             s = hermite(s0, w0, s1, w1, tau, h)
             # The load inside the step (the left end of a jump is the step's start, the right end its end).
@@ -759,7 +769,7 @@ class SteppingSolver(Solver):
     def _event_probe(self, model: KneeModel) -> ca.Function:
         def build() -> ca.Function:
             interpolate = self.interpolant(model)
-            ends = [ca.SX.sym(f"e{i}", interpolate.size1_in(i)) for i in range(10)]
+            ends = _end_symbols(interpolate)
             tau, h, p = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("p", len(model.parameter_keys))
             q, s, N, _ = interpolate(*ends, tau, h)
             return ca.Function("event_probe", [*ends, tau, h, p], [model.event_indicators(q, s, N, p)])
@@ -819,9 +829,10 @@ class SteppingSolver(Solver):
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
                                restarts: tuple[int, ...] = ()) -> ca.Function:
         n = len(grid) - 1
-        scheme, step = self.scheme(model), self._step(model)
-        q0, s0, v0, a0 = ca.MX.sym("q0", 3), ca.MX.sym("s0", 2), ca.MX.sym("v0", 3), ca.MX.sym("a0", 3)
-        n0 = ca.MX.sym("N0")
+        scheme, step, sizes = self.scheme(model), self._step(model), model.sizes
+        q0, s0, v0, a0 = (ca.MX.sym(name, size) for name, size in (("q0", sizes.q), ("s0", sizes.s), ("v0", sizes.q),
+                                                                    ("a0", sizes.q)))
+        n0 = ca.MX.sym("N0", sizes.N)
         p, l = ca.MX.sym("p", len(model.parameter_keys)), ca.MX.sym("l", len(model.ligaments))  # noqa: E741
         steps = np.diff(grid)
         x0 = self.start_symbolic(scheme, scheme.start(q0, s0, n0, v0, a0), float(steps[0]), p, l)
@@ -842,15 +853,25 @@ class SteppingSolver(Solver):
                 starts.append(X)
             first = stop
         X_lo, X_hi = ca.horzcat(*starts), ca.horzcat(*reached)
-        N_lo, N_hi = self.observed_contact_force(X_lo[5, :]), self.observed_contact_force(X_hi[5, :])
+        q_b, s_b, n_b, v_b, a_b = head(sizes)
+        N_lo, N_hi = self.observed_contact_force(X_lo[n_b, :]), self.observed_contact_force(X_hi[n_b, :])
         k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, n - 1)
         lo, hi = k.tolist(), (k + 1).tolist()
-        ends = [X_lo[0:3, lo], X_lo[3:5, lo], N_lo[:, lo], X_lo[6:9, lo], X_lo[9:12, lo],
-                X_hi[0:3, hi], X_hi[3:5, hi], N_hi[:, hi], X_hi[6:9, hi], X_hi[9:12, hi]]
+
+        def at(x: ca.MX, N: ca.MX, picked: list[int]) -> list[ca.MX]:  # (q, s, N, v, a) at the columns picked
+            return [x[q_b, picked], x[s_b, picked], N[:, picked], x[v_b, picked], x[a_b, picked]]
+
+        ends = [*at(X_lo, N_lo, lo), *at(X_hi, N_hi, hi)]
         q, s, N, v = self.interpolant(model).map(len(times))(*ends, ca.DM(times - grid[k]).T, ca.DM(steps[k]).T)
         W = ca.mmax(ca.horzcat(*worst))
         return ca.Function(f"{label}_samples", [q0, s0, n0, v0, a0, p, l], [q, s, N, v, W],
                            ["q0", "s0", "N0", "v0", "a0", "p", "l"], ["q", "s", "N", "v", "worst"])
+
+
+def _end_symbols(interpolate: ca.Function) -> list[ca.SX]:
+    """Symbols of an interpolant's ends ``(q_n, s_n, N_n, v_n, a_n, q, s, N, v, a)``, sized as it takes them
+    (its last two inputs, ``tau`` and ``h``, left out)."""
+    return [ca.SX.sym(f"e{i}", interpolate.size1_in(i)) for i in range(interpolate.n_in() - 2)]
 
 
 class _OneStepMethod(Method):
@@ -861,11 +882,11 @@ class _OneStepMethod(Method):
     solver: SteppingSolver
     run: Run
 
-    @staticmethod
-    def _ends(window: Window, k: int) -> tuple[float, float, list[np.ndarray]]:
+    def _ends(self, window: Window, k: int) -> tuple[float, float, list[np.ndarray]]:
         """The window's step k: its start, its length and ``(q, s, N, v, a)`` at both ends."""
         t0, t1, x0, x1 = window.step(k)
-        return t0, t1 - t0, [np.asarray(x) for x in (*parts(x0), *parts(x1))]
+        sizes = self.run.model.sizes
+        return t0, t1 - t0, [np.asarray(x) for x in (*parts(x0, sizes), *parts(x1, sizes))]
 
     @abstractmethod
     def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
@@ -874,7 +895,7 @@ class _OneStepMethod(Method):
     def located(self, window: Window, k: int, index: int, tau: float) -> Located:
         t0, h, ends = self._ends(window, k)
         q, s, N, v = (np.array(x).ravel() for x in self._inside(ends, tau, h, t0)[:4])
-        value = self.solver._quantity(self.run, index, q, s, N[0], v, t0 + tau)
+        value = self.solver._quantity(self.run, index, q, s, N, v, t0 + tau)
         detail = self.solver.explain(self.run, window.x, k + 1, index) if self.events[index].terminal else None
         return Located(index, t0 + tau, value, detail)
 
