@@ -1,7 +1,7 @@
 """SUNDIALS IDAS on the knee model reduced by hand to a semi-explicit index-1 DAE.
 
-Formulation. The contact abscissae ``s = (xc, xc')`` are promoted to differential states with the
-pose, and the three position constraints ``C(q, s) = 0`` are replaced by their Baumgarte-stabilised
+Formulation. The contact abscissae ``s`` (for the paper's model ``(xc, xc')``) are promoted to differential
+states with the pose, and the position constraints ``C(q, s) = 0`` are replaced by their Baumgarte-stabilised
 second time derivative, so that the DAE handed to IDAS is
 
     differential  x = (q, s, v, w):   q' = v,  s' = w,  v' = a,  w' = b
@@ -18,7 +18,8 @@ system is index 1.
 Why this form: of the three hand reductions measured on the default run (algebraic residual as
 above; ``z = accelerations(x)`` as an explicit algebraic equation; the pure ODE
 ``x' = (v, w, accelerations(x))``), this one is the cheapest for IDAS, whose Jacobian of the short
-residual is sparse and cheap, where the other two differentiate through the symbolic 6 x 6 solve.
+residual is sparse and cheap, where the other two differentiate through the symbolic solve (6 x 6 for the
+paper's model).
 The algebraic variables are left out of IDAS's error test (``suppress_algebraic``, they follow from
 the states), which divides the step count by about three and keeps very tight tolerances
 attainable. ``casadi.dae_reduce_index`` is not used: it fails on this model.
@@ -85,10 +86,9 @@ from .base import (
     Solver,
     hermite,
 )
+from .blocks import algebraic, differential, public_multipliers
 from .loop import Method, Outcome, Piece, Stop, Window, output_rows, run_loop
 
-N_X = 10  # q (3), s (2), v (3), w (2)
-N_Z = 6  # a (3), b (2), N (1)
 #: The powers integrated as quadratures: the work of the load, of friction and of damping.
 QUADRATURES = ("load_power", "friction_power", "damping_power")
 _CACHE_SIZE = 16  # integrators kept per model (one per distinct output grid and option set)
@@ -199,13 +199,17 @@ class _Dae:
 
     def __init__(self, model: KneeModel):
         self.model = model
-        x, z, t = ca.SX.sym("x", N_X), ca.SX.sym("z", N_Z), ca.SX.sym("t")
+        sizes = model.sizes
+        #: The lengths of the differential state x = (q, s, v, w) and of the algebraic one z = (a, b, N).
+        self.n_x, self.n_z = 2 * (sizes.q + sizes.s), sizes.z
+        self.x_blocks, self.z_blocks = differential(sizes), algebraic(sizes)
+        x, z, t = ca.SX.sym("x", self.n_x), ca.SX.sym("z", self.n_z), ca.SX.sym("t")
         p = ca.SX.sym("p", len(model.parameter_keys))
         l = ca.SX.sym("l", len(model.ligaments))  # noqa: E741 - the paper's l_m
         omega = ca.SX.sym("omega")
         P = ca.vertcat(p, l, omega)
-        q, s, v, w = x[0:3], x[3:5], x[5:8], x[8:10]
-        a, b, N = z[0:3], z[3:5], z[5]
+        q, s, v, w = (x[block] for block in self.x_blocks)
+        a, b, N = (z[block] for block in self.z_blocks)
 
         C = model.constraints(q, s, p)
         C_dot, C_ddot = model.constraint_rates(q, s, v, w, a, b, p)
@@ -227,24 +231,25 @@ class _Dae:
         self.post = ca.Function("idas_post", [x, t, P], [a_out, n_out, C_dot_out], ["x", "t", "P"],
                                 ["a", "N", "C_dot"])
         indicators = ca.Function("idas_events", [x, t, P], [model.event_indicators(q, s, n_out, p)])
-        self.hermite, self.probe = _event_probe(model, x, t, P, ca.vertcat(v, w, a_out, b_out), indicators)
+        self.hermite, self.probe = _event_probe(x, t, P, ca.vertcat(v, w, a_out, b_out), indicators)
         self._stacked_post = ca.Function("idas_post_stacked", [x, t, P], [ca.vertcat(a_out, n_out, C_dot_out)])
         self._compiled_post: codegen.ChunkedMap | None | bool = False  # False: not tried yet
         self._compiled_dae: ca.Function | None | bool = False
         self._integrators: BoundedCache[Hashable, ca.Function] = BoundedCache(_CACHE_SIZE)
 
     def post_on_grid(self, X: np.ndarray, t: np.ndarray, P: np.ndarray, compiled: bool):
-        """``post`` at every column of ``X`` (10 x n): a (3 x n), N (1 x n), C_dot (3 x n)."""
+        """``post`` at every column of ``X`` (n_x x n): a (q x n), N (N x n), C_dot (its rows x n)."""
         if compiled and self._compiled_post is False:
             built = self.model.libraries.build("idas_post", codegen.mapped_functions(self._stacked_post,
                                                                                      "idas_post", 1))
             self._compiled_post = codegen.chunked_map(built, "idas_post") if built else None
         if compiled and isinstance(self._compiled_post, codegen.ChunkedMap):
             n = len(t)
-            rows = self._stacked_post.size1_out(0)  # a (3), N (1), dC/dt (3 rigid, 2 compliant)
+            rows = self._stacked_post.size1_out(0)  # a (q), N (N), dC/dt (s + N rigid, s compliant)
             out = self._compiled_post([np.ascontiguousarray(X.T), np.ascontiguousarray(t).reshape(n, 1)],
                                       [np.ascontiguousarray(P, dtype=float)], np.empty((n, rows))).T
-            return out[0:3], out[3:4], out[4:]
+            n_a, n_N = self.post.size1_out(0), self.post.size1_out(1)
+            return out[0:n_a], out[n_a:n_a + n_N], out[n_a + n_N:]
         return tuple(np.array(v) for v in self.post(X, t[None, :], P))
 
     def oracle(self, compiled: bool):
@@ -273,7 +278,8 @@ class _Dae:
         cases. Built for this start (about 1 ms) and not kept: the derivatives are an option, not an input.
         (Measured: guessing zero derivatives instead failed at rtol 1e-11 and made the run at rtol 1e-8
         three times less accurate, for 1 ms less.)"""
-        xdot = np.concatenate([x[5:8], x[8:10], z[0:3], z[3:5]])
+        (_, _, v, w), (a, b, _) = self.x_blocks, self.z_blocks
+        xdot = np.concatenate([x[v], x[w], z[a], z[b]])
         with messages.held("idas"):
             return ca.integrator("knee_idas_restart", "idas", self.oracle(compiled), float(t0), list(tout),
                                  {**opts, "calc_ic": False, "init_xdot": [float(v) for v in xdot]})
@@ -288,10 +294,10 @@ class _Dae:
         return self._integrators.get_or_build(key, make)
 
 
-def _event_probe(model: KneeModel, x: ca.SX, t: ca.SX, P: ca.SX, rate: ca.SX, indicators: ca.Function):
+def _event_probe(x: ca.SX, t: ca.SX, P: ca.SX, rate: ca.SX, indicators: ca.Function):
     """``(x_0, x_1, t_0, tau, h, P) -> g``: the event indicators at ``t_0 + tau`` on the cubic Hermite
-    interpolant of the state between two output times (slopes: the DAE's ``rate`` at each end)."""
-    x0, x1 = ca.SX.sym("x0", N_X), ca.SX.sym("x1", N_X)
+    interpolant of the state ``x`` between two output times (slopes: the DAE's ``rate`` at each end)."""
+    x0, x1 = ca.SX.sym("x0", x.size1()), ca.SX.sym("x1", x.size1())
     t0, tau, h = ca.SX.sym("t0"), ca.SX.sym("tau"), ca.SX.sym("h")
     slope = ca.Function("idas_rate", [x, t, P], [rate])
     xt = hermite(x0, slope(x0, t0, P), x1, slope(x1, t0 + h, P), tau, h)
@@ -325,7 +331,7 @@ def _segments(grid: np.ndarray, breaks: list[float]) -> list[_Segment]:
 
 @dataclass
 class _Outcome:
-    """One segment's outputs reached: states (10 x n), algebraic (6 x n), work (2 x n); how it ended."""
+    """One segment's outputs reached: states (n_x x n), algebraic (n_z x n), work (3 x n); how it ended."""
 
     xs: np.ndarray
     zs: np.ndarray
@@ -340,7 +346,7 @@ def _integrate(dae: _Dae, integrator: ca.Function, x0: np.ndarray, z0: np.ndarra
     n = integrator.size2_out(0)
     buffer, evaluate = integrator.buffer()
     args = [np.ascontiguousarray(v, dtype=float) for v in (x0, z0, P)]
-    outs = [np.full((n, size), np.nan) for size in (N_X, N_Z, len(QUADRATURES))]
+    outs = [np.full((n, size), np.nan) for size in (dae.n_x, dae.n_z, len(QUADRATURES))]
     codegen.bind(buffer, args, outs)
     failed, flag = False, ""
     with messages.held("idas"):
@@ -388,10 +394,11 @@ class IdasSolver(Solver):
         rows = X.shape[1]
         t = run.grid[:rows]
         a, N, C_dot = dae.post_on_grid(X, t, P, bool(self.settings.compiled))
-        q, s, v = X[0:3].T, X[3:5].T, X[5:8].T
-        outputs = self.outputs(run, q, s, N.ravel(), v, a.T)
+        q, s, v, _ = (X[block].T for block in dae.x_blocks)
+        N = public_multipliers(N.T, run.model.sizes)
+        outputs = self.outputs(run, q, s, N, v, a.T)
         stats = self._stats(run, outputs, W, C_dot, counts, t_break, dae)
-        return March(rows, q, s, N.ravel(), v, a.T, stats, event=event, failure=failure, outputs=outputs,
+        return March(rows, q, s, N, v, a.T, stats, event=event, failure=failure, outputs=outputs,
                      load_work=W[0], friction_work=W[1], damping_work=W[2],
                      series={"velocity_drift": np.max(np.abs(C_dot), axis=0)})
 
@@ -399,7 +406,8 @@ class IdasSolver(Solver):
                      P: np.ndarray, index: int) -> float:
         x = np.array(dae.hermite(x0, x1, t0, tau, h, P)).ravel()
         _, N, _ = (np.array(v).ravel() for v in dae.post(x, t0 + tau, P))
-        out = np.array(run.model.outputs(x[0:3], x[3:5], N[0], x[5:8], t0 + tau, run.init.p, run.init.l)).ravel()
+        q, s, v, _ = (x[block] for block in dae.x_blocks)
+        out = np.array(run.model.outputs(q, s, N, v, t0 + tau, run.init.p, run.init.l)).ravel()
         return float(out[run.model.output_names.index(run.model.events[index].quantity)])
 
     def _stats(self, run: Run, outputs: np.ndarray, W: np.ndarray, C_dot: np.ndarray, counts: dict,
@@ -431,9 +439,10 @@ class IdasSteps(Method):
         breaks = breaks if solver.settings.restart else []
         self.t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
         self.segments = [seg for seg in _segments(run.grid, breaks) if len(seg.tout)]
-        self.X, self.W = np.full((N_X, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
+        self.X, self.W = np.full((self.dae.n_x, len(run.grid)), np.nan), np.zeros((len(QUADRATURES), len(run.grid)))
         self.X[:, 0] = np.concatenate([init.q, init.s, init.v, init.w])
-        self.x, self.z, self.w0 = self.X[:, 0], np.concatenate([init.a, init.b, [init.N]]), np.zeros(len(QUADRATURES))
+        self.x, self.z = self.X[:, 0], np.concatenate([init.a, init.b, np.atleast_1d(init.N)])
+        self.w0 = np.zeros(len(QUADRATURES))
         self.counts: dict[str, Any] = dict.fromkeys(_COUNTERS, 0) | {"segments": len(self.segments),
                                                                     "failed_segments": 0}
         self.index, self.good = 0, 1  # the next segment; grid rows filled so far
@@ -443,7 +452,8 @@ class IdasSteps(Method):
         """The event indicators at the grid rows ``rows`` (one row each), from N of the index-1 system there."""
         X = self.X[:, rows]
         _, N, _ = self.dae.post_on_grid(X, self.run.grid[rows], self.P, self.compiled)
-        return np.array(self.run.model.event_indicators(X[0:3], X[3:5], N, self.run.init.p)).T
+        q, s, _, _ = (X[block] for block in self.dae.x_blocks)
+        return np.array(self.run.model.event_indicators(q, s, N, self.run.init.p)).T
 
     def start(self) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, self.X[:, 0], self._indicators(np.array([0]))[0]
