@@ -63,11 +63,11 @@ class FitProblem:
         sigma = ca.MX.sym("sigma", targets.values.shape[0], len(columns))
         norm = ca.MX.sym("norm")  # objective scale, see solve()
         p, l, q0, s0, pose_residual = _case(model, params, free, u)  # noqa: E741
-        zero3 = ca.MX.zeros(3)
-        a0, _, n0 = model.accelerations(q0, s0, zero3, ca.MX.zeros(2), 0, p, l, 0)
+        at_rest = ca.MX.zeros(model.sizes.q)  # the velocity at t = 0
+        a0, _, n0 = model.accelerations(q0, s0, at_rest, ca.MX.zeros(model.sizes.s), 0, p, l, 0)
         nodes, _, restarts = step_nodes(model, params, grid)  # as the solver's own march
         samples = solver.differentiable_samples(model, nodes, targets.t, restarts)
-        q_i, s_i, n_i, v_i, march_worst = samples(q0, s0, n0, zero3, a0, p, l)
+        q_i, s_i, n_i, v_i, march_worst = samples(q0, s0, n0, at_rest, a0, p, l)
         # Both Newton solves are checked by their residual: the march's steps, and the initial pose.
         worst = ca.fmax(march_worst, pose_residual * self.tolerance / POSE_TOLERANCE)
         m = len(targets.t)
@@ -133,16 +133,17 @@ def _case(model: KneeModel, params: Parameters, free: list[FreeParameter], u: ca
     p = ca.vertcat(*p_entries)
     # The initial pose solves its equations for the current parameters, from the start pose: free
     # profile coefficients or initial angles move it.
-    pose_sym, pose_p = ca.MX.sym("pose", 5), ca.MX.sym("pose_p", p.shape[0] + 2)
+    n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s  # the pose's unknowns: q, then s
+    pose_sym, pose_p = ca.MX.sym("pose", n_pose), ca.MX.sym("pose_p", p.shape[0] + 2)
     pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
-        pose_sym[0:3], pose_sym[3:5], pose_p[:-2], pose_p[-2], pose_p[-1])])
+        pose_sym[0:n_q], pose_sym[n_q:n_pose], pose_p[:-2], pose_p[-2], pose_p[-1])])
     pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
                                 {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
     q_start, s_start = model.initial_pose(params)
     pose_p_value = ca.vertcat(p, extra["initial.flexion_deg"], extra["initial.tibia_contact"])
     pose = pose_solver(np.concatenate([q_start, s_start]), pose_p_value)
     pose_residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
-    q0, s0 = pose[0:3], pose[3:5]
+    q0, s0 = pose[0:n_q], pose[n_q:n_pose]
     lengths, aux = _slack(model, params, extra["ligaments.initial_strain"], slack_free)
     if model.structure.compliant:
         q0, pose_residual = _pressed(model, params, q0, s0, p, lengths, aux, pose_residual)
@@ -163,7 +164,7 @@ def _slack(model: KneeModel, params: Parameters, eps0: ca.MX,
     aux += [slack_free.get((name, "reference_force"), ca.MX(forces[i])) for i, name in enumerate(model.ligaments)]
     aux += [slack_free.get((name, "reference_length"), ca.MX(table[name].get("reference_length", 0.0)))
             for name in model.ligaments]
-    q, p, a = ca.MX.sym("q", 3), ca.MX.sym("p", len(model.parameter_keys)), ca.MX.sym("aux", 1 + 3 * n)
+    q, p, a = ca.MX.sym("q", model.sizes.q), ca.MX.sym("p", len(model.parameter_keys)), ca.MX.sym("aux", 1 + 3 * n)
     strained = model.strained_reference_lengths(q, p, a[0])
     slack = model.slack_lengths(q, p, a[1:1 + n], a[1 + n:1 + 2 * n], ca.DM(by_force))
     out = []
@@ -189,9 +190,9 @@ def _pressed(model: KneeModel, params: Parameters, q0: ca.MX, s0: ca.MX, p: ca.M
     delta_start = model.initial_penetration(params, q_touch, s_touch, p_start)
     if delta_start == 0:  # nothing presses the bones together at rest at the start: they just touch
         return q0, pose_residual
-    n_q, n_p = 5, p.shape[0]
-    delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", n_q + n_p + aux.shape[0])
-    q_r, s_r, p_r, aux_r = rest[0:3], rest[3:5], rest[5:5 + n_p], rest[5 + n_p:]
+    n_q, n_pose, n_p = model.sizes.q, model.sizes.q + model.sizes.s, p.shape[0]
+    delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", n_pose + n_p + aux.shape[0])
+    q_r, s_r, p_r, aux_r = rest[0:n_q], rest[n_q:n_pose], rest[n_pose:n_pose + n_p], rest[n_pose + n_p:]
     pressed = model.pressed_pose(q_r, s_r, delta, p_r)
     g = model.rest_gap_acceleration(pressed, s_r, p_r, lengths(pressed, p_r, aux_r))
     gap = ca.Function("rest_gap", [delta, rest], [g])

@@ -28,7 +28,8 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
 from ..solvers.base import step_nodes
-from ..solvers.sensitivity import HEAD, SensitivityMarcher, SensitivityRun
+from ..solvers.blocks import head, parts
+from ..solvers.sensitivity import SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE
 from .targets import Targets
@@ -87,8 +88,9 @@ class ExperimentResiduals:
         q_touch, s_touch = model.initial_pose(params)
         self.guess = np.concatenate([q_touch, s_touch, [0.0, 1.0]])
         if layout.pressed:  # the penetration's start, and the rest condition's scale into metres there
-            self.guess[5] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
-            self.guess[6] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
+            pressing = model.sizes.q + model.sizes.s  # after the pose's unknowns
+            self.guess[pressing] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
+            self.guess[pressing + 1] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = step_nodes(model, params, grid)
         self.marcher = solver.sensitivity_marcher(model, len(free), frozen=tolerances is not None)
         consistent = tolerances is not None  # read as the error-controlled run reads its steps
@@ -99,6 +101,7 @@ class ExperimentResiduals:
         self.rows, self.tau, self.h = row, targets.t - self.nodes[row], steps[row]
         self.columns = [model.output_names.index(c) for c in targets.columns]
         self.n_p = n_p
+        self.head, self.multipliers = model.sizes.head, head(model.sizes)[2]
 
     def theta(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The case's numbers at ``w`` and their derivatives, (n_theta,) and (n_theta, k)."""
@@ -126,10 +129,9 @@ class ExperimentResiduals:
         marcher = self.marcher if jacobian else self._value_functions()[0]
         if not jacobian:
             seeds = seeds[:, :0]
-        d_case = jac @ seeds  # (12 + n_l, k)
-        p, dp = theta[:self.n_p], seeds[:self.n_p]
-        run = marcher(init, d_case[:HEAD].T, self.nodes, self.restarts, p, dp.T, l, d_case[HEAD:].T,
-                           self.tolerances)
+        d_case = jac @ seeds  # (head + n_l, k)
+        p, dp, n = theta[:self.n_p], seeds[:self.n_p], self.head
+        run = marcher(init, d_case[:n].T, self.nodes, self.restarts, p, dp.T, l, d_case[n:].T, self.tolerances)
         if not run.worst <= self.tolerance:
             return None
         return run, p, dp, l, d_case
@@ -148,7 +150,7 @@ class ExperimentResiduals:
         observed = [self._observed(x) for x in (run.leaving, run.arriving, run.d_leaving, run.d_arriving)]
         lo, hi = self.rows, self.rows + 1
         y, dy = sampler([observed[0][lo], observed[1][hi], observed[2][lo], observed[3][hi]],
-                        self.tau, self.h, self.targets.t, p, dp.T, l, d_case[HEAD:].T)
+                        self.tau, self.h, self.targets.t, p, dp.T, l, d_case[self.head:].T)
         y, dy = y[:, self.columns], dy[:, :, self.columns].transpose(0, 2, 1)
         if not (np.all(np.isfinite(y)) and np.all(np.isfinite(dy))):
             return None
@@ -164,13 +166,13 @@ class ExperimentResiduals:
         return marcher, sampler
 
     def _observed(self, states: np.ndarray) -> np.ndarray:
-        """States with the contact force as the solver reads it (a linear filter, so also for derivatives)."""
-        out = states.copy()
+        """States with the multipliers as the solver reads them (a linear filter, so also for derivatives)."""
+        out, N = states.copy(), self.multipliers
         if out.ndim == 2:
-            out[:, 5] = self.solver.observed_contact_force(states[:, 5])
+            out[:, N] = self.solver.observed_contact_force(states[:, N])
         else:
             for j in range(out.shape[1]):
-                out[:, j, 5] = self.solver.observed_contact_force(states[:, j, 5])
+                out[:, j, N] = self.solver.observed_contact_force(states[:, j, N])
         return out
 
 
@@ -185,13 +187,14 @@ class Sampler:
     def __init__(self, solver: SteppingSolver, model: KneeModel, k: int, consistent: bool = False):
         n_p, n_l, self.k = len(model.parameter_keys), len(model.ligaments), k
         self.n_out = model.outputs.size1_out(0)
-        e_lo, e_hi, de_lo, de_hi = (ca.SX.sym(n, HEAD * m) for n, m in (("e_lo", 1), ("e_hi", 1), ("de_lo", k),
-                                                                          ("de_hi", k)))
+        n_head = model.sizes.head
+        e_lo, e_hi, de_lo, de_hi = (ca.SX.sym(n, n_head * m) for n, m in (("e_lo", 1), ("e_hi", 1), ("de_lo", k),
+                                                                            ("de_hi", k)))
         tau, h, t = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t")
         p, dp, l, dl = ca.SX.sym("p", n_p), ca.SX.sym("dp", n_p * k), ca.SX.sym("l", n_l), ca.SX.sym("dl", n_l * k)  # noqa: E741
 
         def split(e):
-            return e[0:3], e[3:5], e[5], e[6:9], e[9:12]
+            return parts(e, model.sizes)
 
         if consistent:
             q, s, N, v, _ = solver.consistent_state(model)(*split(e_lo), *split(e_hi), tau, h, t - tau, p, l)
@@ -213,7 +216,7 @@ class Sampler:
     def __call__(self, ends: list[np.ndarray], tau: np.ndarray, h: np.ndarray, t: np.ndarray, p: np.ndarray,
                  dp: np.ndarray, l: np.ndarray, dl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: E741
         """``(y (m, n_out), dy (m, k, n_out))`` from the states at both ends of each sample's step
-        (``ends``: (m, 12), (m, 12), (m, k, 12), (m, k, 12)), its offset ``tau`` and step ``h``, its time,
+        (``ends``: (m, head), (m, head), (m, k, head), (m, k, head)), its offset ``tau`` and step ``h``, its time,
         and the parameters with their derivatives ((k, n_p), (k, n_l))."""
         m = len(t)
         mapped = [np.ascontiguousarray(e.reshape(m, -1)) for e in ends] + \
@@ -270,30 +273,32 @@ def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout
 
 
 def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
-    """``(theta, guess) -> (init (12), l, pose residual, d (init, l) / d theta, rest slope)``: the consistent
+    """``(theta, guess) -> (init (head), l, pose residual, d (init, l) / d theta, rest slope)``: the consistent
     initial values ``(q0, s0, N0, v0, a0)`` and reference lengths of a case, the largest residual of its initial
-    pose (solved by Newton from ``guess[:5]``; pressed in from the penetration ``guess[5]`` under compliant
-    contact, the rest condition's residual over ``guess[6]``, the contact's stiffness, in metres), their
-    Jacobian, and d(rest gap)/d(penetration) at ``guess[5]`` (the scale, for the caller to take once)."""
+    pose (solved by Newton from ``guess[:q + s]``; pressed in from the penetration ``guess[q + s]`` under
+    compliant contact, the rest condition's residual over ``guess[q + s + 1]``, the contact's stiffness, in
+    metres), their Jacobian, and d(rest gap)/d(penetration) at ``guess[q + s]`` (the scale, for the caller to take
+    once)."""
     n_p, n = len(model.parameter_keys), len(model.ligaments)
-    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + 3 * n), ca.MX.sym("guess", 7)
+    n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s  # the pose's unknowns: q, then s
+    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + 3 * n), ca.MX.sym("guess", n_pose + 2)
     p, flexion, contact = theta[:n_p], theta[n_p + 1], theta[n_p + 2]
-    pose_sym, pose_p = ca.MX.sym("pose", 5), ca.MX.sym("pose_p", n_p + 2)
+    pose_sym, pose_p = ca.MX.sym("pose", n_pose), ca.MX.sym("pose_p", n_p + 2)
     pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
-        pose_sym[0:3], pose_sym[3:5], pose_p[:-2], pose_p[-2], pose_p[-1])])
+        pose_sym[0:n_q], pose_sym[n_q:n_pose], pose_p[:-2], pose_p[-2], pose_p[-1])])
     pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
                                 {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
     pose_p_value = ca.vertcat(p, flexion, contact)
-    pose = pose_solver(guess[0:5], pose_p_value)
+    pose = pose_solver(guess[0:n_pose], pose_p_value)
     residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
-    q0, s0 = pose[0:3], pose[3:5]
+    q0, s0 = pose[0:n_q], pose[n_q:n_pose]
     lengths = _lengths(model, layout, theta)
     slope = ca.MX(0)
     if layout.pressed:
         q0, residual, slope = _pressed(model, lengths, theta, q0, s0, guess, residual)
     l = lengths(q0, theta)  # noqa: E741
-    a0, _, n0 = model.accelerations(q0, s0, ca.MX.zeros(3), ca.MX.zeros(2), 0, p, l, 0)
-    init = ca.vertcat(q0, s0, n0, ca.MX.zeros(3), a0)
+    a0, _, n0 = model.accelerations(q0, s0, ca.MX.zeros(model.sizes.q), ca.MX.zeros(model.sizes.s), 0, p, l, 0)
+    init = ca.vertcat(q0, s0, n0, ca.MX.zeros(model.sizes.q), a0)
     jac = ca.densify(ca.jacobian(ca.vertcat(init, l), theta))
     return ca.Function("fit_case", [theta, guess], [init, l, residual, jac, slope])
 
@@ -301,7 +306,7 @@ def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
 def _lengths(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.Function:
     """``(q, theta) -> l``: each ligament's reference length at the pose ``q`` by its kind (see :class:`CaseLayout`)."""
     n_p, n, extra = len(model.parameter_keys), len(model.ligaments), len(EXTRA_KEYS)
-    q, th = ca.MX.sym("q", 3), ca.MX.sym("theta", theta.shape[0])
+    q, th = ca.MX.sym("q", model.sizes.q), ca.MX.sym("theta", theta.shape[0])
     p, eps0 = th[:n_p], th[n_p]
     strains = ca.vertcat(*(th[n_p + extra + i] if layout.own_strain[i] else eps0 for i in range(n)))
     strained = model.strained_reference_lengths(q, p, eps0)
@@ -314,20 +319,21 @@ def _lengths(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.Function:
 def _pressed(model: KneeModel, lengths: ca.Function, theta: ca.MX, q0: ca.MX, s0: ca.MX, guess: ca.MX,
              residual: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     """The touching pose pressed in until compliant contact holds it at rest (docs/model.md#compliant-initial-state),
-    the largest residual with the rest condition's (a force, over the contact's stiffness ``guess[6]``: metres),
-    and d(gap)/d(delta) at the penetration's start ``guess[5]``."""
+    the largest residual with the rest condition's (a force, over the contact's stiffness ``guess[q + s + 1]``:
+    metres), and d(gap)/d(delta) at the penetration's start ``guess[q + s]``."""
     n_p = len(model.parameter_keys)
-    delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", 5 + theta.shape[0])
-    q_r, s_r, th = rest[0:3], rest[3:5], rest[5:]
+    n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s
+    delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", n_pose + theta.shape[0])
+    q_r, s_r, th = rest[0:n_q], rest[n_q:n_pose], rest[n_pose:]
     pressed = model.pressed_pose(q_r, s_r, delta, th[:n_p])
     g = model.rest_gap_acceleration(pressed, s_r, th[:n_p], lengths(pressed, th))
     gap = ca.Function("rest_gap", [delta, rest], [g])
     solver = ca.rootfinder("initial_penetration", "newton", gap,
                            {"abstol": 1e-12, "abstolStep": 1e-18, "max_iter": 50, "error_on_fail": False})
     args = ca.vertcat(q0, s0, theta)
-    delta0 = solver(guess[5], args)
-    slope = ca.Function("rest_gap_slope", [delta, rest], [ca.jacobian(g, delta)])(guess[5], args)
-    residual = ca.fmax(residual, ca.fabs(gap(delta0, args)) / guess[6])
+    delta0 = solver(guess[n_pose], args)
+    slope = ca.Function("rest_gap_slope", [delta, rest], [ca.jacobian(g, delta)])(guess[n_pose], args)
+    residual = ca.fmax(residual, ca.fabs(gap(delta0, args)) / guess[n_pose + 1])
     return model.pressed_pose(q0, s0, delta0, theta[:n_p]), residual, slope
 
 

@@ -25,12 +25,10 @@ import numpy as np
 from .. import codegen
 from ..model import KneeModel
 from .adaptive import index1_state, stepped_from, weighted_error
+from .blocks import parts
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
-
-#: Entries of the state every scheme starts with: q (3), s (2), N (1), v (3), a (3).
-HEAD = 12
 
 
 @dataclass
@@ -39,10 +37,11 @@ class SensitivityRun:
 
     Attributes
     ----------
-    leaving, arriving : (n + 1, 12) arrays
-        ``(q, s, N, v, a)`` at each node: the state a step starts from, and the one the step before
-        reached. They differ only where the march started again (after a jump of the load).
-    d_leaving, d_arriving : (n + 1, k, 12) arrays
+    leaving, arriving : (n + 1, head) arrays
+        ``(q, s, N, v, a)`` at each node (the head of the state, :attr:`~kneedae.model.Sizes.head` entries):
+        the state a step starts from, and the one the step before reached. They differ only where the march
+        started again (after a jump of the load).
+    d_leaving, d_arriving : (n + 1, k, head) arrays
         Their derivatives along each of the ``k`` directions.
     worst : float
         The largest scaled step residual (NaN when one is not a number); a converged march keeps it
@@ -80,7 +79,7 @@ class SensitivityMarcher:
         scheme = solver.scheme(model)
         step = solver._step(model)
         ss, n_p, n_l = scheme.state_size, len(model.parameter_keys), len(model.ligaments)
-        self.state_size = ss
+        self.state_size, self.head = ss, model.sizes.head
         k = self.k
         x, dx = ca.MX.sym("x", ss), ca.MX.sym("dx", ss, k)
         t, h = ca.MX.sym("t"), ca.MX.sym("h")
@@ -94,8 +93,8 @@ class SensitivityMarcher:
             dx_in = ca.jtimes(x_in, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))
             x1, worst, g = step(x_in, t, h, p, l)
             dx1 = step.forward(k)(x_in, t, h, p, l, x1, worst, g, dx_in, zero, zero, dp, dl)[0]
-            err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol, restarted[9:12],
-                                 index1_state(model, x1, t, p, l)[0])
+            err = weighted_error(scheme, x_in, x1, h, tol[0], tol[1], solver.settings.abstol,
+                                 parts(restarted, model.sizes)[4], index1_state(model, x1, t, p, l)[0])
             sens_step = ca.Function("sensitivity_step", [x, dx, t, h, p, dp, l, dl, h_x, tol], [x1, dx1, worst, err])
         else:
             x1, worst, g = step(x, t, h, p, l)
@@ -104,8 +103,8 @@ class SensitivityMarcher:
         x_r = restart(x, t, h, p, l)
         self._restart = ca.Function("sensitivity_restart", [x, dx, t, h, p, dp, l, dl],
                                     [x_r, ca.jtimes(x_r, ca.vertcat(x, p, l), ca.vertcat(dx, dp, dl))])
-        init, d_init = ca.MX.sym("init", HEAD), ca.MX.sym("d_init", HEAD, k)
-        x0 = solver.start_symbolic(scheme, scheme.start(init[0:3], init[3:5], init[5], init[6:9], init[9:12]), h, p, l)
+        init, d_init = ca.MX.sym("init", self.head), ca.MX.sym("d_init", self.head, k)
+        x0 = solver.start_symbolic(scheme, scheme.start(*parts(init, model.sizes)), h, p, l)
         self._start = ca.Function("sensitivity_start", [init, d_init, h, p, dp, l, dl],
                                   [x0, ca.jtimes(x0, ca.vertcat(init, p, l), ca.vertcat(d_init, dp, dl))])
         label = f"{solver.name.replace('-', '_')}_sensitivity{'_frozen' if self.frozen else ''}_{k}"
@@ -133,9 +132,9 @@ class SensitivityMarcher:
 
         Parameters
         ----------
-        init : (12,) array
+        init : (head,) array
             ``(q0, s0, N0, v0, a0)``.
-        d_init : (k, 12) array
+        d_init : (k, head) array
             Their derivatives along each direction.
         grid : (n + 1,) array
             The nodes of the march (with the load's jumps, :func:`~kneedae.solvers.base.with_breaks`).
@@ -182,7 +181,8 @@ class SensitivityMarcher:
             leaving[row], d_leaving[row] = x, dx
         bad = not np.all(np.isfinite(worst))
         step_error = float(np.max(err, initial=0.0)) if self.frozen else float("nan")
-        return SensitivityRun(leaving[:, :HEAD], states[:, :HEAD], d_leaving[:, :, :HEAD], sens[:, :, :HEAD],
+        head = self.head
+        return SensitivityRun(leaving[:, :head], states[:, :head], d_leaving[:, :, :head], sens[:, :, :head],
                               float("nan") if bad else float(np.max(worst, initial=0.0)), step_error)
 
     def _march(self, x0: np.ndarray, dx0: np.ndarray, states: np.ndarray, sens: np.ndarray, worst: np.ndarray,
