@@ -32,6 +32,7 @@ from .model import KneeModel
 from .parameters import Parameters
 from .schema import steps_problem
 from .solution import Solution, Status
+from .solvers.blocks import contact_force
 from .solvers.stepping import load_breaks, period_2h_amplitude
 
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
@@ -148,10 +149,11 @@ def velocity_drift(model: KneeModel, sol: Solution) -> float:
 
 
 def _velocity_drift_function(model: KneeModel) -> ca.Function:
-    q, s, v = ca.SX.sym("q", 3), ca.SX.sym("s", 2), ca.SX.sym("v", 3)
+    sizes = model.sizes
+    q, s, v = ca.SX.sym("q", sizes.q), ca.SX.sym("s", sizes.s), ca.SX.sym("v", sizes.q)
     p = ca.SX.sym("p", len(model.parameter_keys))
     w = model.contact_rates(q, s, v, p)  # the sliding that best satisfies the velocity constraints
-    C_dot, _ = model.constraint_rates(q, s, v, w, ca.SX.zeros(3), ca.SX.zeros(2), p)
+    C_dot, _ = model.constraint_rates(q, s, v, w, ca.SX.zeros(sizes.q), ca.SX.zeros(sizes.s), p)
     return ca.Function("velocity_drift", [q, s, v, p], [ca.norm_inf(C_dot)])
 
 
@@ -196,7 +198,7 @@ def period_2h_error(model: KneeModel, sol: Solution, ref: Solution) -> float:
     """
     idx = _on_grid(sol, ref)
     breaks = load_breaks(sol.t, [d.time for d in model.discontinuities(sol.params, float(sol.t[-1]) + 1.0)])
-    return period_2h_amplitude(sol.N - ref.N[idx], breaks=breaks)
+    return period_2h_amplitude(contact_force(sol.N) - contact_force(ref.N)[idx], breaks=breaks)
 
 
 def order(settings: Sequence[float], errors: Sequence[float]) -> float | None:

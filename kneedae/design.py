@@ -254,7 +254,7 @@ def table_rows(spec: DesignSpec, u: np.ndarray) -> list[list[float]]:
 def preset_variables(params: Parameters, spec: DesignSpec) -> np.ndarray:
     """The preset's own load sampled at the knots, as design variables (within the bounds: over the peak)."""
     model = get_model(params)
-    p, q = model.parameter_vector(params), np.zeros(3)
+    p, q = model.parameter_vector(params), np.zeros(model.sizes.q)
     forces = np.array([np.array(model.external_load(q, t, p)[1]).ravel() for t in knot_times(spec)])
     return conform(spec, np.concatenate([forces[:, 0], forces[:, 1]]) / spec.peak)
 

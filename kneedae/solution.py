@@ -176,12 +176,14 @@ class Solution:
     ----------
     t : (n,) array
         Output times (s).
-    q, v, a : (n, 3) arrays
-        Pose (x0, y0, alpha), its velocity and acceleration.
-    s : (n, 2) array
-        Contact abscissae (xc on the femur, xc' on the tibia).
+    q, v, a : (n, q) arrays
+        Pose, its velocity and acceleration: the tibia's (x0, y0, alpha) first, then those of any further
+        moving body of the model (its ``sizes``).
+    s : (n, s) array
+        Contact abscissae (xc on the femur, xc' on the tibia; then those of any further contact pair).
     N : (n,) array
-        Contact force (N).
+        Contact force (N); for a model with more than one multiplier (n, N), the tibiofemoral contact force
+        first.
     outputs : (n, k) array
         Every output of the model, named by ``output_names``.
     params : Parameters

@@ -23,6 +23,7 @@ from ..loads import load_peak
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
+from ..solvers.blocks import first
 from ..style import PALETTE, POINTS_COLOUR, POINTS_STYLE, describe_differences, figure_axes, finish_figure
 
 #: Colours of the parts, from the Okabe-Ito palette.
@@ -277,7 +278,7 @@ def pose_summary(params: Parameters) -> list[str]:
     contact force at t = 0 (from the model's consistent initial state), the load and gravity."""
     model = get_model(params)
     state = model.initial_state(params)
-    (x0, y0, alpha), (xc, xct) = state.q, state.s
+    (x0, y0, alpha), (xc, xct) = state.q[:3], state.s[:2]  # the tibia's pose and its contact with the femur
     peak, along, shape = load_peak(params)
     direction = ", ".join(f"{v:.4g}" for v in along)
     shape = f" ({shape})" if params["load.shape"] == "table" else ""
@@ -285,7 +286,7 @@ def pose_summary(params: Parameters) -> list[str]:
     return [f"initial pose: x0 = {x0:.5f} m, y0 = {y0:.5f} m, alpha = {math.degrees(alpha):.4g} deg "
             f"(flexion {math.degrees(math.pi - alpha):.4g} deg)",
             f"contact point: xc = {xc * 1e3:.3f} mm on the femur, xc' = {xct * 1e3:.3f} mm on the tibia; "
-            f"contact force at t = 0: {state.N:.2f} N",
+            f"contact force at t = 0: {first(state.N):.2f} N",
             f"load: peak {peak:.4g} N along ({direction}) at the centre of mass{shape}; "
             f"gravity ({gravity}) m/s^2"]
 
