@@ -16,7 +16,18 @@ from typing import Any, cast
 import numpy as np
 
 from .errors import SimulationError
-from .model import BASE_COLUMNS, CONSTRAINT_COLUMNS, CONTACT_COLUMNS, ENERGY_TABLE_COLUMNS, VELOCITY_COLUMNS
+from .model import (
+    BASE_COLUMNS,
+    CONSTRAINT_COLUMNS,
+    CONTACT_COLUMNS,
+    ENERGY_TABLE_COLUMNS,
+    PATELLA_COLUMNS,
+    VELOCITY_COLUMNS,
+)
+
+#: The patella's columns of ``trajectory.csv`` (its constraint residuals are kept in the Solution only).
+PATELLA_TRAJECTORY_COLUMNS = tuple(c for c in PATELLA_COLUMNS if not c.startswith("constraint_"))
+PATELLA_CONSTRAINT_COLUMNS = tuple(c for c in PATELLA_COLUMNS if c.startswith("constraint_"))
 from .outputs import Staging, finite, json_text
 from .parameters import Parameters
 from .profiles import fit_report
@@ -357,12 +368,15 @@ class Solution:
     def trajectory_columns(self) -> list[str]:
         """Columns of ``trajectory.csv``, in order: the paper's, then ``penetration`` and
         ``penetration_rate`` under a compliant contact law, ``strain_<name>`` for every ligament when
-        one follows the Blankevoort law, and ``force_<name>``, ``length_<name>`` of every muscle."""
+        one follows the Blankevoort law, ``force_<name>``, ``length_<name>`` of every muscle, and the patella's
+        columns with a ``[patella]`` table (docs/model.md#the-patella)."""
         extra = list(CONTACT_COLUMNS) if self.params["contact.law"] != "rigid" else []
         if any(self.params[f"ligaments.{m}.law"] != "quadratic" for m in self.ligaments):
             extra += [f"strain_{m}" for m in self.ligaments]
         muscles = self.params.muscle_names
         extra += [f"force_{m}" for m in muscles] + [f"length_{m}" for m in muscles]
+        if self.params.has_patella:
+            extra += list(PATELLA_TRAJECTORY_COLUMNS)
         return (["t"] + list(BASE_COLUMNS) + [f"length_{m}" for m in self.ligaments]
                 + [f"force_{m}" for m in self.ligaments] + extra)
 
@@ -373,7 +387,8 @@ class Solution:
     @property
     def constraint_residual(self) -> np.ndarray:
         """Largest absolute constraint residual at each output time (m, rad)."""
-        return np.max(np.abs(np.column_stack([self[c] for c in CONSTRAINT_COLUMNS])), axis=1)
+        names = CONSTRAINT_COLUMNS + (PATELLA_CONSTRAINT_COLUMNS if self.params.has_patella else ())
+        return np.max(np.abs(np.column_stack([self[c] for c in names])), axis=1)
 
     def works(self) -> dict[str, np.ndarray]:
         """The work from t = 0 (J) of the load, of friction and of the contact's and ligaments' damping: the
@@ -505,11 +520,13 @@ class Solution:
     # --- files -------------------------------------------------------------------------------
 
     def extremes(self) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
-        """The peak of the contact force, of each ligament's force and of each muscle's, and the minimum flexion,
+        """The peak of the contact force, of each ligament's force and of each muscle's (and with the patella, of
+        the patellofemoral contact force and the tendon's), and the minimum flexion,
         each as ``{"value": ..., "time": ...}`` (the first time it is reached): ``(peaks by column, min flexion)``."""
         peak = {}
         muscles = self.params.muscle_names
-        for name in ["contact_force"] + [f"force_{m}" for m in (*self.ligaments, *muscles)]:
+        patella = ["pf_contact_force", "tendon_force"] if self.params.has_patella else []
+        for name in ["contact_force"] + [f"force_{m}" for m in (*self.ligaments, *muscles)] + patella:
             values = self[name]
             i = int(np.argmax(values))
             peak[name] = {"value": float(values[i]), "time": float(self.t[i])}
@@ -653,10 +670,15 @@ def load_run(folder: str | Path) -> Solution:
     events = tuple(EventRecord(e["name"], e["cause"], _number(e["time"]), _number(e["value"]), e["terminal"])
                    for e in summary.get("events", []))
     names = tuple(h for h in header if h != "t")
+    q, s, N = ["x0", "y0", "alpha"], ["xc", "xc_tibia"], ["contact_force"]
+    if params.has_patella:  # the patella's pose, abscissae and forces (docs/model.md#the-patella)
+        q, s = q + ["xp", "yp", "beta"], s + ["trochlea_abscissa", "patella_abscissa"]
+        N += ["pf_contact_force"] + (["tendon_force"] if params["patella.tendon_law"] == "inextensible" else [])
     return Solution(
-        t=col["t"], q=np.column_stack([col["x0"], col["y0"], col["alpha"]]),
-        s=np.column_stack([col["xc"], col["xc_tibia"]]), N=col["contact_force"],
-        v=np.column_stack([col.get(c, nan) for c in VELOCITY_COLUMNS]), a=np.column_stack([nan, nan, nan]),
+        t=col["t"], q=np.column_stack([col[c] for c in q]), s=np.column_stack([col[c] for c in s]),
+        N=col["contact_force"] if len(N) == 1 else np.column_stack([col[c] for c in N]),
+        v=np.column_stack([col.get(c, nan) for c in VELOCITY_COLUMNS] + [nan] * (len(q) - 3)),
+        a=np.column_stack([nan] * len(q)),
         outputs=np.column_stack([col[h] for h in names]), output_names=names, ligaments=tuple(params.ligament_names),
         params=params, method=summary["solver"], settings=_record("Settings", summary["settings"]),
         stats=cast(SolverStats, _record("Stats", summary["stats"])), wall_time=float(summary["wall_time_s"]),

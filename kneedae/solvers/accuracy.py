@@ -74,8 +74,10 @@ class ErrorEstimate(Record):
 
 
 def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
-    """The forces the rule looks at: the contact force and every ligament's."""
-    return [c for c in output_names if c == "contact_force" or c.startswith("force_")]
+    """The forces the rule looks at: the contact force, every ligament's and muscle's, and with the patella the
+    patellofemoral contact force and the tendon's."""
+    return [c for c in output_names if c in ("contact_force", "pf_contact_force", "tendon_force")
+            or c.startswith("force_")]
 
 
 def step_doubling(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
