@@ -69,6 +69,9 @@ PATELLA_COLUMNS = ("xp", "yp", "beta", "patellar_flexion_deg", "trochlea_absciss
                    "pf_contact_force", "pf_contact_x", "pf_contact_y", "tendon_force", "tendon_length",
                    "tendon_angle_deg", "moment_arm_mm", "quadriceps_force", "tendon_ratio",
                    "constraint_pf_x", "constraint_pf_y", "constraint_pf_tangent", "constraint_tendon")
+#: The patella's columns of ``trajectory.csv`` (its constraint residuals are kept in a Solution only).
+PATELLA_TRAJECTORY_COLUMNS = tuple(c for c in PATELLA_COLUMNS if not c.startswith("constraint_"))
+PATELLA_CONSTRAINT_COLUMNS = tuple(c for c in PATELLA_COLUMNS if c.startswith("constraint_"))
 
 #: Solver-derived objects kept per model (see :meth:`KneeModel.artifact`).
 MAX_ARTIFACTS = 32

@@ -21,13 +21,10 @@ from .model import (
     CONSTRAINT_COLUMNS,
     CONTACT_COLUMNS,
     ENERGY_TABLE_COLUMNS,
-    PATELLA_COLUMNS,
+    PATELLA_CONSTRAINT_COLUMNS,
+    PATELLA_TRAJECTORY_COLUMNS,
     VELOCITY_COLUMNS,
 )
-
-#: The patella's columns of ``trajectory.csv`` (its constraint residuals are kept in the Solution only).
-PATELLA_TRAJECTORY_COLUMNS = tuple(c for c in PATELLA_COLUMNS if not c.startswith("constraint_"))
-PATELLA_CONSTRAINT_COLUMNS = tuple(c for c in PATELLA_COLUMNS if c.startswith("constraint_"))
 from .outputs import Staging, finite, json_text
 from .parameters import Parameters
 from .profiles import fit_report

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -74,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         against = best["paper"] / best["paper, other checkout"]
         print(f"paper, this checkout / other checkout: {against:.3f} (target <= 1.05)")
         ok = ok and against <= 1.05
-    print(f"spread of the medians: " + ", ".join(
+    print("spread of the medians: " + ", ".join(
         f"{label} {1000 * (max(v) - min(v)):.2f} ms" for label, v in medians.items()))
     return 0 if ok else 1
 

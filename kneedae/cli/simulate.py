@@ -92,7 +92,8 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
     for name in sol.params.muscle_names:
         item = peak[f"force_{name}"]
         print(f"peak muscle {name} force {item['value']:.2f} N at t = {item['time']:.4f} s")
-    for column, what in (("pf_contact_force", "patellofemoral contact force"), ("tendon_force", "patellar tendon force")):
+    for column, what in (("pf_contact_force", "patellofemoral contact force"),
+                         ("tendon_force", "patellar tendon force")):
         if column in peak:
             print(f"peak {what} {peak[column]['value']:.2f} N at t = {peak[column]['time']:.4f} s")
     flex = summary["min_flexion_deg"]
