@@ -1,16 +1,20 @@
 """Every one-step run's estimate of its own error, and the rule that no run is ``complete`` without one.
 
-A fixed-step run is marched again with twice and with four times the step (three quarters of the work
-again). The methods are of second order, where the difference of the first two is three times the error
-of the run (Richardson); where stick-slip friction or a jump of the load lowers the order that the
-three runs show, the estimate takes the order observed (:func:`step_doubling`). It is the largest
-error over the run, for the flexion and for every force (the contact force and each ligament's). An
-error-controlled run's estimate is its tolerance's (the local errors it accepted); the rule below
-applies to fixed steps, whose error nobody asked for.
+A run is marched again with four and with sixteen times its step (a third of the work again, in a march that
+neither searches for events nor keeps states, :meth:`~kneedae.solvers.stepping.SteppingSolver.coarse_outputs`).
+The difference of the run and the one at four times the step, divided by 4^p - 1, is the error of the run
+(Richardson), with p the order the three runs show, within [1, 2] (:func:`richardson`); where stick-slip friction
+or a jump of the load lowers the order, the estimate grows with it. It is the largest error over the run, for
+the flexion and for every force (:func:`force_columns`). An error-controlled run is estimated alike, on the
+steps it accepted (the march on them against the march on every fourth of them).
 
-The rule (the same for every method): a fixed-step run whose estimated error exceeds
-:data:`FLEXION_LIMIT` in flexion or :data:`FORCE_LIMIT` of a force's peak is ``suspect``, with a line
-that names the estimate and the step that would meet the limits (the estimate falls as h^2).
+The rule (the same for every method, fixed step or tolerance): a run whose estimated error exceeds
+:data:`MARGIN` of :data:`FLEXION_LIMIT` in flexion or of :data:`FORCE_LIMIT` of a force's peak is ``suspect``,
+with a line that names the estimate and the step or the tolerance that would meet the limits (:func:`verdict`).
+
+Measured against IDAS at rtol 1e-10 (``studies/accuracy_contract_benchmark.py``): on the compare cases and on
+random valid cases the estimate is within a factor 3 of the true error in flexion on most cases, and lower
+where friction's stick-slip makes the error of the contact force a spike at one output row.
 """
 
 from __future__ import annotations
@@ -30,11 +34,16 @@ FORCE_LIMIT = 0.01
 #: (docs/integrators.md), and read 0.89 of the true flexion error on a short intense pulse whose smooth end a
 #: fixed step lands on (tests/cli/test_fuzz.py, seed 11 case 12: 0.0099 deg estimated, 0.0111 deg true).
 MARGIN = 0.8
-#: The order of the one-step methods (Richardson's 2^p - 1 = 3), and the lowest observed order the estimate
-#: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then 3.3 times the
-#: difference of the runs).
+#: The order of the one-step methods (Richardson's 4^p - 1 = 15), and the lowest observed order the estimate
+#: takes (the estimate is then a third of the difference of the runs). Measured on the compare cases and 26
+#: random valid cases against IDAS at rtol 1e-10: a lower bound of 0.4 put more estimates beyond a factor 3 of
+#: the truth (two cases at 12 times it) and none within it that 1 left out.
 ORDER = 2
-MIN_ORDER = 0.4
+MIN_ORDER = 1.0
+#: The coarse runs' steps: this many times the run's, and this squared (the observed order).
+COARSENING = 4
+#: ``method`` of a one-step run's estimate.
+METHOD = "richardson"
 #: The rtol suggested beside a --dt: on the paper's case the error-controlled methods' flexion error is
 #: about 20 rtol deg and their force errors below 0.5 % of the peak at rtol 1e-3 (docs/integrators.md).
 SUGGESTED_RTOL = 1e-5
@@ -47,8 +56,8 @@ class ErrorEstimate(Record):
     Attributes
     ----------
     method : str
-        ``step doubling`` (a fixed step, Richardson against the run at twice the step) or ``tolerance``
-        (error-controlled steps: the tolerances the local error was held to).
+        ``richardson`` (a one-step method, fixed step or tolerance: Richardson against the run at four times
+        the step) or ``tolerance`` (IDAS: the tolerances its local error was held to).
     flexion_deg : float or None
         The largest estimated error in flexion (deg) over the run; None where not estimated.
     forces : dict of str to float
@@ -60,7 +69,7 @@ class ErrorEstimate(Record):
     rtol, atol : float or None
         The tolerances of an error-controlled run.
     order : float or None
-        Step doubling: the order observed in flexion (from the runs at twice and four times the step).
+        The order observed in flexion (from the runs at four and sixteen times the step).
     """
 
     method: str
@@ -80,38 +89,43 @@ def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
             or c.startswith("force_")]
 
 
-def step_doubling(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
-                  pair: tuple[np.ndarray, np.ndarray] | None, peaks: np.ndarray,
-                  unseen: np.ndarray | None = None) -> ErrorEstimate:
-    """The estimate from the outputs of a run (``fine``) and of the run at twice its step (``coarse``) at the
-    same times, the runs at twice and four times the step at the same times (``pair``, for the observed order),
-    each output's peak magnitude over the fine run (``peaks``), and errors of each output that step doubling
-    cannot see, added (``unseen``).
+def richardson(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
+               triple: tuple[np.ndarray, np.ndarray, np.ndarray] | None, peaks: np.ndarray,
+               unseen: np.ndarray | None = None,
+               factor: int = COARSENING) -> ErrorEstimate:
+    """The estimate from the outputs of a run (``fine``) and of the run at ``factor`` times its step (``coarse``)
+    at the same times, the three runs (at the step, ``factor`` and ``factor``^2 times it) at the same times up to
+    where the coarsest reached (``triple``, for the observed order; None where it reached too little), each
+    output's peak magnitude over the fine run (``peaks``), and errors of each output that the coarse runs cannot
+    see, added (``unseen``).
 
-    The error of the fine run is ``max |fine - coarse| / (2^p - 1)`` with p the order observed in the
-    ratio of the two differences, within [:data:`MIN_ORDER`, :data:`ORDER`]: where friction's stick-slip
-    or a jump lowers the order, the estimate grows with it (at order 2 it is Richardson's third).
+    The error of the fine run is ``max |fine - coarse| / (factor^p - 1)`` with p the order observed in the
+    ratio of the differences of the three runs (``factor^p`` where the error falls as h^p), within
+    [:data:`MIN_ORDER`, :data:`ORDER`]; without ``triple``, p is :data:`MIN_ORDER`.
     """
     columns = list(names)
     near = np.max(np.abs(fine - coarse), axis=0) if len(fine) else np.zeros(len(columns))
-    order = np.full(len(columns), float(ORDER))
-    if pair is not None:
-        far = np.max(np.abs(pair[0] - pair[1]), axis=0)
+    order = np.full(len(columns), float(MIN_ORDER))
+    if triple is not None:
+        first = np.max(np.abs(triple[0] - triple[1]), axis=0)
+        far = np.max(np.abs(triple[1] - triple[2]), axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            observed = np.log2(far / near)
+            observed = np.log(far / first) / np.log(factor)
         order = np.clip(np.where(np.isfinite(observed), observed, ORDER), MIN_ORDER, ORDER)
-    worst = near / (2**order - 1) + (unseen if unseen is not None else 0.0)
+    worst = near / (float(factor)**order - 1) + (unseen if unseen is not None else 0.0)
     forces = {c: float(worst[columns.index(c)]) for c in force_columns(columns)}
     relative = {c: forces[c] / max(float(peaks[columns.index(c)]), 1e-12) for c in forces}
     worst_force = max(relative, key=lambda c: relative[c]) if relative else None
     flexion = columns.index("flexion_deg")
-    return ErrorEstimate("step doubling", float(worst[flexion]), forces,
+    return ErrorEstimate(METHOD, float(worst[flexion]), forces,
                          relative[worst_force] if worst_force else None, worst_force, order=float(order[flexion]))
 
 
-def verdict(estimate: ErrorEstimate, dt: float, peaks: dict[str, float], advice: str | None = None) -> str | None:
-    """Why a fixed-step run with this estimate is not to be trusted, or None (within the limits); ``advice``
-    replaces the step that would meet the limits (a method whose error does not fall with h)."""
+def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], advice: str | None = None,
+            rtol: float | None = None) -> str | None:
+    """Why a run with this estimate is not to be trusted, or None (within the limits); ``advice`` replaces the
+    step (``dt``, a fixed step) or the tolerance (``rtol``, error-controlled steps) that would meet the limits (a
+    method whose error does not fall with h)."""
     flexion = estimate.flexion_deg or 0.0
     relative = estimate.relative_force or 0.0
     over = max(flexion / (MARGIN * FLEXION_LIMIT), relative / (MARGIN * FORCE_LIMIT))
@@ -124,9 +138,14 @@ def verdict(estimate: ErrorEstimate, dt: float, peaks: dict[str, float], advice:
         name = estimate.worst_force
         parts.append(f"{estimate.forces[name]:.3g} N in {name} ({100 * relative:.2g} % of its peak "
                      f"{peaks.get(name, float('nan')):.4g} N)")
-    needed = 0.8 * dt / np.sqrt(over)
-    advice = advice or (f"--dt {needed:.2g} (where this estimate, falling as h^2, meets them) or "
-                        f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
-    return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
+    order = min(max(estimate.order or ORDER, MIN_ORDER), ORDER)
+    if advice is None and rtol is not None:
+        # The error of error-controlled steps falls about as the tolerance (docs/integrators.md).
+        advice = f"--rtol {0.8 * rtol / over:.2g} (where this estimate, falling as the tolerance, meets them)"
+    elif advice is None:
+        needed = 0.8 * (dt or 0.0) / over ** (1 / order)
+        advice = (f"--dt {needed:.2g} (where this estimate, falling as h^{order:.2g}, meets them) or "
+                  f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
+    return (f"the run's error estimate (Richardson: the runs at four and sixteen times the step) is "
             f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
             f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

@@ -47,7 +47,7 @@ from ..model import KneeModel, Sizes
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
-from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
+from .accuracy import COARSENING, SUGGESTED_RTOL, ErrorEstimate, force_columns, richardson, verdict
 from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
@@ -70,6 +70,8 @@ if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
 
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
+#: The rows the three runs of the error estimate share, at the least, for the order they show.
+MIN_ROWS = 5
 #: This file's digest, in the recipe of a compiled march (a change here builds its library again).
 _THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
@@ -469,10 +471,7 @@ class SteppingSolver(Solver):
     def march(self, run: Run) -> March:
         if self.settings.adaptive:
             march = self._march_adaptive(run)
-            march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol,
-                                                 atol=self.settings.atol if self.settings.atol is not None
-                                                 else DEFAULT_ATOL)
-            return self._load_seen(run, march, march.nodes)
+            return self._load_seen(run, self._estimated_on_nodes(run, march), march.nodes)
         if run.steps is None:
             return self._load_seen(run, self._estimated(run, self._fixed_march(run)), run.grid)
         on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
@@ -504,13 +503,50 @@ class SteppingSolver(Solver):
                                    load_work=None, friction_work=None, damping_work=None)
 
     def _estimated(self, run: Run, march: March) -> March:
-        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at twice
-        and four times the step, and the verdict of a complete run whose estimate exceeds the limits
-        (``suspect``)."""
+        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at four
+        and sixteen times the step (:meth:`coarse_outputs`), and the verdict of a complete run whose estimate
+        exceeds the limits (``suspect``)."""
         grid = run.grid
         if not self.settings.error_estimate or march.rows < 3 or march.outputs is None or len(grid) < 5:
             return march
-        # The outputs the estimate reads (flexion and the forces), picked before any arithmetic on the runs.
+        every = run.model.output_names
+        kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
+        fine = np.asarray(march.outputs[:march.rows], dtype=float)
+        # Errors the coarse runs cannot see: Newmark's period-2h oscillation of N (every run carries one), and an
+        # inexact step's distance from the converged one at the same h.
+        unseen = np.zeros(len(kept))
+        column = [every[i] for i in kept].index("contact_force")
+        raw = fine[:, kept[column]]
+        filtered = self.observed_contact_force(raw)
+        unseen[column] = max(float(np.max(np.abs(raw - filtered))) if filtered is not raw and len(raw) > 2 else 0.0,
+                             float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
+        companion = self.converged_companion()
+        if companion is not None:
+            exact = companion._fixed_march(run)
+            both = int(min(exact.rows, march.rows))
+            if exact.outputs is not None and both:
+                unseen += np.max(np.abs(fine[:both, kept] - exact.outputs[:both, kept]), axis=0)
+        march.error_estimate, peaks, short = self._estimate(run, grid, fine, unseen)
+        if march.event is not None or march.failure is not None or march.suspect is not None:
+            return march
+        dt = float(grid[1] - grid[0])
+        if short is not None:
+            march.suspect = Failure(short, "accuracy", dt,
+                                    f"the run at {COARSENING} times the step (the error estimate) stopped at t = "
+                                    f"{short:.6g} s, so nothing vouches for this one's accuracy (its step in value); "
+                                    f"rerun with --dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled "
+                                    "steps)")
+            return march
+        advice = None if companion is None else (f"--method {companion.name} (the converged step: this one's error, "
+                                                 "its distance from it, does not fall with the step)")
+        _judge(march, peaks, dt, None, advice, float(grid[march.rows - 1]))
+        return march
+
+    def _estimate(self, run: Run, grid: np.ndarray, fine: np.ndarray, unseen: np.ndarray
+                  ) -> tuple[ErrorEstimate, dict[str, float], float | None]:
+        """The error estimate of a run whose outputs at the nodes ``grid`` are ``fine`` (the rows it reached), each
+        force's peak, and the time where the run at :data:`COARSENING` times the step stopped short of the fine
+        run's last row (None where it did not)."""
         every = run.model.output_names
         kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
         names = [every[i] for i in kept]
@@ -521,55 +557,105 @@ class SteppingSolver(Solver):
             y[:, column] = self.observed_contact_force(y[:, column])
             return y
 
-        def halved(nodes: np.ndarray) -> np.ndarray:
-            return nodes[::2].copy() if (len(nodes) - 1) % 2 == 0 else np.append(nodes[::2], nodes[-1])
+        def coarsened(nodes: np.ndarray) -> np.ndarray:  # every COARSENING-th node, the last kept
+            picked = nodes[::COARSENING]
+            return picked.copy() if picked[-1] == nodes[-1] else np.append(picked, nodes[-1])
 
-        grid2 = halved(grid)
-        grid4 = halved(grid2)
-        coarse = self._fixed_march(dataclasses.replace(run, grid=grid2))
-        coarser = self._fixed_march(dataclasses.replace(run, grid=grid4))
-        rows2, rows4 = np.searchsorted(grid, grid2), np.searchsorted(grid2, grid4)
-        common = min(int(coarse.rows), int(np.count_nonzero(rows2 < march.rows)))
-        common4 = min(int(coarser.rows), int(np.count_nonzero(rows4 < common)))
-        fine_y = observed(march.outputs[rows2[:common]])
-        coarse_y = observed(coarse.outputs[:common]) if coarse.outputs is not None else fine_y
-        pair = None
-        if coarse.outputs is not None and coarser.outputs is not None and common4 >= 3:
-            pair = (observed(coarse.outputs[rows4[:common4]]), observed(coarser.outputs[:common4]))
-        peaks = np.max(np.abs(march.outputs[:march.rows, kept]), axis=0)
-        # Errors step doubling cannot see: Newmark's period-2h oscillation of N (both runs carry one), and an
-        # inexact step's distance from the converged one at the same h.
+        reached = len(fine)
+        grid = grid[:reached]
+        grid4 = coarsened(grid)
+        grid16 = coarsened(grid4) if len(grid4) >= 5 else None
+        y4, rows4_reached = self.coarse_outputs(run, grid4)
+        rows4 = np.searchsorted(grid, grid4)
+        common = min(rows4_reached, len(grid4))
+        fine_y = observed(fine[rows4[:common]])
+        coarse_y = observed(y4[:common])
+        triple = None
+        if grid16 is not None:
+            # The order is observed up to where the run at 16 times the step got (a Newton solve that fails at
+            # that step ends it); short of MIN_ROWS rows, the estimate takes the lowest order.
+            y16, rows16_reached = self.coarse_outputs(run, grid16, halve=False)
+            both = int(np.count_nonzero(np.searchsorted(grid4, grid16[:rows16_reached]) < common))
+            if both >= MIN_ROWS:
+                at16 = np.searchsorted(grid4, grid16[:both])
+                triple = (fine_y[at16], coarse_y[at16], observed(y16[:both]))
+        peaks = np.max(np.abs(fine[:, kept]), axis=0)
+        peak = {c: float(peaks[names.index(c)]) for c in force_columns(names)}
+        return (richardson(names, fine_y, coarse_y, triple, peaks, unseen), peak,
+                None if common == len(grid4) else float(grid4[max(common - 1, 0)]))
+
+    def coarse_outputs(self, run: Run, grid: np.ndarray, halve: bool = True) -> tuple[np.ndarray, int]:
+        """The model's outputs of this method's march on the nodes ``grid`` (the error estimate's coarse runs),
+        and the rows reached: the compiled march in pieces, the load's discontinuities added as steps' ends and
+        restarts as for the run (:func:`step_nodes`), no event search and no states kept. A terminal event
+        indicator changing sign, or a state that is not finite, ends it; a step whose Newton solve fails sends the
+        whole march to :meth:`_fixed_march` (which halves it), or with ``halve`` False ends it there."""
+        model, init = run.model, run.init
+        nodes, keep, restarts = step_nodes(model, run.params, grid)
+        scheme, marcher = self.scheme(model), self.marcher(model)
+        n = len(nodes) - 1
+        rows = Rows.empty(n, scheme.state_size, model.outputs.size1_out(0), len(model.events))
+        ends, steps = nodes[1:], np.diff(nodes)
+        rows.states[0] = self.start(scheme, scheme.start(init.q, init.s, init.N, init.v, init.a), float(steps[0]),
+                                    init.p, init.l)
+        rows.y[0] = init.y
+        restart_fn = self.restart_function(model)
+        # Without halving, pieces of at most 100 steps, the march ending after the first that fails (each step
+        # after a failed one would spend every Newton iteration on nothing).
+        piece = self.settings.chunk if halve else min(self.settings.chunk, codegen.SIZES[1])
+        first = 0
+        for stop in sorted({r for r in restarts if 0 < r < n}) + [n]:
+            while first < stop:
+                size = min(piece, stop - first)
+                marcher(rows, ends, steps, first, size, init.p, init.l)
+                first += size
+                if not halve and not scheme.linearised and not np.all(rows.worst[first - size:first] <=
+                                                                      self.settings.abstol):
+                    break
+            else:
+                if stop < n:
+                    rows.states[stop] = np.array(restart_fn(rows.states[stop], nodes[stop], steps[stop], init.p,
+                                                            init.l)).ravel()
+                continue
+            break
+        unconverged = np.zeros(n, dtype=bool) if scheme.linearised else ~(rows.worst <= self.settings.abstol)
+        if halve and unconverged.any():
+            march = self._fixed_march(dataclasses.replace(run, grid=grid))
+            out = march.outputs if march.outputs is not None else np.empty((0, rows.y.shape[1]))
+            return out, int(march.rows) if march.event is None else max(int(march.rows) - 1, 1)
+        bad = ~np.all(np.isfinite(rows.states[1:]), axis=1) | unconverged
+        terminal = [i for i, e in enumerate(model.events) if e.terminal]
+        if terminal:
+            start = np.sign(np.asarray(init.g, dtype=float)[terminal])
+            bad |= np.any(np.sign(rows.g[:, terminal]) != start, axis=1) & np.all(start != 0)
+        reached_nodes = n + 1 if not bad.any() else int(np.argmax(bad)) + 1
+        reached = int(np.count_nonzero(keep < reached_nodes))
+        return rows.y[keep], reached
+
+    def _estimated_on_nodes(self, run: Run, march: March) -> March:
+        """An error-controlled march with its error estimate: the method's march on the accepted nodes against
+        the march on every fourth of them (and sixteenth, for the order), as a fixed step's (:meth:`_estimated`),
+        and ``suspect`` where the estimate is beyond the limits, with the tolerance that would meet them."""
+        nodes = march.nodes
+        if not self.settings.error_estimate or nodes is None or len(nodes) < 5 or march.event is not None \
+                or march.failure is not None:
+            return march
+        on_nodes = dataclasses.replace(run, grid=np.asarray(nodes, dtype=float), steps=None)
+        fine, reached = self.coarse_outputs(on_nodes, on_nodes.grid)
+        if reached < len(nodes):
+            return march
+        every = run.model.output_names
+        names = ["flexion_deg", *force_columns(every)]
         unseen = np.zeros(len(names))
-        raw = np.asarray(march.outputs[:march.rows, kept[column]], dtype=float)
-        filtered = self.observed_contact_force(raw)
-        unseen[column] = max(float(np.max(np.abs(raw - filtered))) if filtered is not raw and len(raw) > 2 else 0.0,
-                             float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0))
-        companion = self.converged_companion()
-        if companion is not None:
-            exact = companion._fixed_march(run)
-            both = int(min(exact.rows, march.rows))
-            if exact.outputs is not None and both:
-                unseen += np.max(np.abs(march.outputs[:both, kept] - exact.outputs[:both, kept]), axis=0)
-        march.error_estimate = step_doubling(names, fine_y, coarse_y, pair, peaks, unseen)
-        coarse_grid = grid2
-        if march.event is not None or march.failure is not None or march.suspect is not None:
+        unseen[names.index("contact_force")] = float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0)
+        estimate, peaks, short = self._estimate(on_nodes, on_nodes.grid, fine, unseen)
+        if short is not None:
             return march
-        dt = float(grid[1] - grid[0])
-        if common < len(coarse_grid):
-            t_short = float(coarse_grid[max(common - 1, 0)])
-            march.suspect = Failure(t_short, "accuracy", dt,
-                                    f"the run at twice the step (the error estimate) stopped at t = {t_short:.6g} s, "
-                                    f"so nothing vouches for this one's accuracy (its step in value); rerun with "
-                                    f"--dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
-            return march
-        peak = {c: float(peaks[names.index(c)]) for c in march.error_estimate.forces}
-        advice = None if companion is None else (f"--method {companion.name} (the converged step: this one's error, "
-                                                 "its distance from it, does not fall with the step)")
-        detail = verdict(march.error_estimate, dt, peak, advice)
-        if detail is not None:
-            value = march.error_estimate.flexion_deg or 0.0
-            march.suspect = Failure(float(grid[march.rows - 1]), "accuracy", value, detail + " (flexion estimate, "
-                                    "deg, in value)")
+        march.error_estimate = dataclasses.replace(estimate, rtol=self.settings.rtol,
+                                                   atol=self.settings.atol if self.settings.atol is not None
+                                                   else DEFAULT_ATOL)
+        if march.suspect is None:
+            _judge(march, peaks, None, float(self.settings.rtol), None, float(nodes[-1]))
         return march
 
     def _fixed_march(self, run: Run) -> March:
@@ -866,6 +952,16 @@ class SteppingSolver(Solver):
         W = ca.mmax(ca.horzcat(*worst))
         return ca.Function(f"{label}_samples", [q0, s0, n0, v0, a0, p, l], [q, s, N, v, W],
                            ["q0", "s0", "N0", "v0", "a0", "p", "l"], ["q", "s", "N", "v", "worst"])
+
+
+def _judge(march: March, peaks: dict[str, float], dt: float | None, rtol: float | None, advice: str | None,
+           end: float) -> None:
+    """``march`` made ``suspect`` where its error estimate is beyond the limits (:func:`verdict`)."""
+    estimate = march.error_estimate
+    detail = verdict(estimate, dt, peaks, advice, rtol=rtol)
+    if detail is not None:
+        march.suspect = Failure(end, "accuracy", estimate.flexion_deg or 0.0, detail + " (flexion estimate, "
+                                "deg, in value)")
 
 
 def _end_symbols(interpolate: ca.Function) -> list[ca.SX]:
