@@ -35,11 +35,11 @@ FORCE_LIMIT = 0.01
 #: fixed step lands on (tests/cli/test_fuzz.py, seed 11 case 12: 0.0099 deg estimated, 0.0111 deg true).
 MARGIN = 0.8
 #: The order of the one-step methods (Richardson's 4^p - 1 = 15), and the lowest observed order the estimate
-#: takes (the estimate is then a third of the difference of the runs). Measured on the compare cases and 26
-#: random valid cases against IDAS at rtol 1e-10: a lower bound of 0.4 put more estimates beyond a factor 3 of
-#: the truth (two cases at 12 times it) and none within it that 1 left out.
+#: takes (where runs too coarse to show an order read lower, as it: the estimate is then 1.35 times the
+#: difference of the runs). A bound of 1 left a table's jump next to a node (studies/table_fuzz.py, seed 1
+#: case 14, HHT) complete 0.0102 deg off with an estimate of 0.0036 deg; at 0.4 it is suspect.
 ORDER = 2
-MIN_ORDER = 1.0
+MIN_ORDER = 0.4
 #: The coarse runs' steps: this many times the run's, and this squared (the observed order).
 COARSENING = 4
 #: ``method`` of a one-step run's estimate.

@@ -645,9 +645,8 @@ class SteppingSolver(Solver):
         if reached < len(nodes):
             return march
         every = run.model.output_names
-        names = ["flexion_deg", *force_columns(every)]
-        unseen = np.zeros(len(names))
-        unseen[names.index("contact_force")] = float(getattr(march.stats, "period_2h_amplitude", 0.0) or 0.0)
+        # (Its outputs read N from the index-1 system, which carries no period-2h mode: nothing unseen is added.)
+        unseen = np.zeros(1 + len(force_columns(every)))
         estimate, peaks, short = self._estimate(on_nodes, on_nodes.grid, fine, unseen)
         if short is not None:
             return march
