@@ -499,7 +499,8 @@ class KneeModel:
         """The tibia's pose ``q`` and contact abscissae ``s`` with the patella's placed: on the trochlea, the tendon
         at its length (inextensible) and the patella at rest in equilibrium under the tendon, the contact, its
         weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from guesses along the
-        trochlea. Raises :class:`ParameterError` naming ``patella.tendon_length`` when no such pose exists."""
+        trochlea. Raises :class:`ParameterError` naming ``initial.flexion_deg`` when no such pose exists, with why
+        (the contact would pull, the tendon push, or the contact point lie off a profile)."""
         solve, rows = self.artifact("patella-placement", self._patella_placement)
         theta = math.pi - q[2]
         lo_t, hi_t = params["patella.trochlea_domain"]
@@ -510,6 +511,7 @@ class KneeModel:
         g = np.array(ca.vertcat(*[_patellofemoral_entry(_NumericReader(self.parameter_keys, p), k)
                                   for k in self._patellofemoral.keys])).ravel()
         pf = self._patellofemoral
+        why = "Newton found no pose of the patella in equilibrium on the trochlea"
         for ut in np.linspace(lo_t, hi_t, 9)[1:-1]:
             for factor in (0.7, 0.5, 0.9, 0.3, 1.1):
                 beta = -factor * theta
@@ -519,13 +521,18 @@ class KneeModel:
                 w = np.array(solve(guess, par)).ravel()
                 if not np.all(np.isfinite(w)) or np.max(np.abs(np.array(rows(w, par)))) > 1e-9:
                     continue
-                forces = w[5:]
-                if np.all(forces > 0) and lo_t < w[3] < hi_t and lo_p < w[4] < hi_p:
+                if w[5] <= 0:
+                    why = (f"its equilibrium at rest needs a patellofemoral force of {w[5]:.3g} N (tension): the "
+                           "quadriceps and the tendon pull it off the trochlea at this flexion")
+                elif self.sizes.N > 2 and w[6] <= 0:
+                    why = f"its equilibrium at rest needs the tendon to push ({w[6]:.3g} N)"
+                elif not (lo_t < w[3] < hi_t and lo_p < w[4] < hi_p):
+                    why = (f"its contact point lies outside the profiles' domains (trochlea {w[3]:.4g} m in "
+                           f"[{lo_t}, {hi_t}], patella {w[4]:.4g} m in [{lo_p}, {hi_p}])")
+                else:
                     return np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]]
-        raise ParameterError("patella.tendon_length", params["patella.tendon_length"],
-                             f"no pose of the patella on the trochlea at the initial flexion "
-                             f"{params['initial.flexion_deg']} deg holds it at rest in compression with the tendon "
-                             "taut (check the patella's geometry and the quadriceps' tone)")
+        raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
+                             f"the patella has no pose at rest on the trochlea at this flexion: {why}")
 
     def _patella_placement(self) -> tuple[ca.Function, ca.Function]:
         """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the

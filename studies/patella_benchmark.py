@@ -32,7 +32,7 @@ for _ in range(int(sys.argv[2])):
     t0 = time.perf_counter()
     sol = kd.simulate(params)
     times.append(time.perf_counter() - t0)
-assert sol.status.complete, sol.status
+assert sol.complete, sol.status
 print(statistics.median(times), len(sol.t))
 """
 
