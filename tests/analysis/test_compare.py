@@ -14,6 +14,7 @@ HEADER = ("method,setting,wall_s,steps,max_flexion_error_deg,max_force_error_N,m
           "energy_drift_J,max_contact_force_error_N,max_ligament_force_error_N,period_2h_amplitude_N,max_velocity_drift")
 
 
+@pytest.mark.slow
 def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "kneedae", "compare", "--steps", "2e-4,1e-4", "--rtols", "1e-6,1e-8",

@@ -235,6 +235,7 @@ def test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads(
     assert objective["value"] > 1.5 * np.max(kd.simulate(paper)["force_AC"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,status", [("SIGTERM", 143), ("SIGINT", 130)])
 def test_a_signal_inside_ipopt_stops_the_design_and_keeps_the_earlier_one(tmp_path, monkeypatch, capsys, name,
                                                                            status):
@@ -268,6 +269,7 @@ def test_a_signal_inside_ipopt_stops_the_design_and_keeps_the_earlier_one(tmp_pa
     assert len(calls) == 3  # stopped at the signal: no further evaluation, no further start
 
 
+@pytest.mark.slow
 def test_the_designs_march_restarts_at_the_tables_end_jump_as_the_simulation_does(paper):
     """A load that ends away from zero (12 knots of 60 N over 0.1 s, the run 0.2 s): the design's march was built
     on a table of zeros, which declares no jump at its end, so it stepped across the end where the simulation of

@@ -232,6 +232,7 @@ def fuzz(tmp_path, capsys, paper, seed: int, counts: dict[str, int], run_small_s
     return seen
 
 
+@pytest.mark.slow
 def test_fuzzed_cases_of_every_kind(tmp_path, capsys, paper):
     counts = {"physics": 10, "file": 30, "set": 30, "csv": 10, "spec": 10}
     seen = fuzz(tmp_path, capsys, paper, seed=2026, counts=counts, run_small_specs=False)

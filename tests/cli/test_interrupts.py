@@ -16,6 +16,7 @@ from kneedae.solvers import stepping
 DESIGN = ["design", "--no-plots", "--identify", "ligaments.PC.stiffness"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGHUP, 129)])
 def test_a_signal_inside_ipopt_stops_the_design_and_keeps_the_earlier_one(tmp_path, capsys, monkeypatch, signum,
                                                                           status):

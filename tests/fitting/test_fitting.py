@@ -445,6 +445,7 @@ def _contact_force_gap(method, monkeypatch=None, raw_newmark=False):
     return float(np.max(np.abs(exact - fd)) / np.max(np.abs(exact)))
 
 
+@pytest.mark.slow
 def test_the_contact_force_is_differentiable_unfiltered(monkeypatch):
     """The damped default method's N is a smooth function of the parameters: exact derivatives and finite
     differences of contact-force residuals agree to 1.3e-5 (relative), with no filter. Newmark's raw N,

@@ -187,6 +187,7 @@ def test_trust_region_on_bounds_fixed_variables_and_failed_evaluations():
 # --- the fit's residuals ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_residuals_and_jacobian_are_those_of_the_ipopt_nlp():
     """The compiled forward-sensitivity path and the NLP (reverse through CasADi's graph) agree, with a
     restart of the march (a rectangular pulse), a free reference length, profile coefficient, initial

@@ -91,6 +91,7 @@ def noisy(seed, noise=0.5):
             "std_force_MC": np.full(len(TIMES), noise)}
 
 
+@pytest.mark.slow
 def test_the_likelihood_s_value_only_residuals_are_those_of_the_jacobian_path():
     """The walkers' density reads the residuals without their Jacobian (no sensitivities carried through the
     march): the same numbers as the fit's residuals with it, at a point off the truth, over two experiments."""

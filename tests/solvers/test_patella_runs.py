@@ -45,6 +45,7 @@ def test_the_inextensible_tendon_keeps_its_length_and_every_constraint_holds(ref
         assert np.all(sol["pf_contact_force"] > 0) and np.all(sol["tendon_force"] > 0)
 
 
+@pytest.mark.slow
 def test_the_energy_balances_and_its_drift_falls_as_h_squared():
     """Frictionless; after the impulse (t >= 0.1 s) only the quadriceps' constant tone works, and its work is in
     the balance. Measured: drift 7.2e-6, 1.8e-6, 4.6e-7 J at h = 2e-4, 1e-4, 5e-5 s; IDAS 2.5e-9 J."""
@@ -73,6 +74,7 @@ def _narrowed(column: str, side: str, margin: float) -> dict:
     ("trochlea_abscissa", "lower", 0.001, "trochlea-domain-lower"),
     ("patella_abscissa", "lower", 0.0005, "surface-domain-lower"),
 ])
+@pytest.mark.slow
 def test_a_patellofemoral_domain_exit_is_located_to_1e_9_s(column, side, margin, event):
     params = PATELLA.updated(_narrowed(column, side, margin))
     ref = kd.simulate(params, method="idas", rtol=1e-11, atol=1e-13, on_failure="return")
@@ -89,6 +91,7 @@ def test_a_patellofemoral_domain_exit_is_located_to_1e_9_s(column, side, margin,
         kd.simulate(params)
 
 
+@pytest.mark.slow
 def test_the_tibiofemoral_lift_off_is_located_with_the_patella_as_without():
     pushed = PATELLA.updated({"load.peak": 600.0, "load.direction": [1.0, 0.0]})
     ref = kd.simulate(pushed, method="idas", rtol=1e-11, atol=1e-13, on_failure="return")

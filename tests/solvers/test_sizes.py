@@ -128,6 +128,7 @@ def test_two_uncoupled_knees_each_move_as_the_paper_knee(paper, model, uncoupled
     assert np.max(np.abs(sol["flexion_deg"] - one["flexion_deg"])) < 1e-8
 
 
+@pytest.mark.slow
 def test_a_coupled_model_with_three_multipliers_runs_through_every_solver(paper, coupled):
     reference = _solve(coupled, paper, "idas")
     assert reference.complete and reference.N.shape == (len(reference.t), 3)

@@ -87,6 +87,7 @@ def test_a_spike_whose_top_is_inside_a_step_at_a_small_step(paper):
     assert sol.complete and abs(sol["flexion_deg"][-1] - truth["flexion_deg"][-1]) < 1e-6
 
 
+@pytest.mark.slow
 def test_a_sawtooth_of_rows_closer_than_the_step_is_not_complete_and_wrong(paper):
     """700 rows over 0.1 s at dt = 1e-3 s: stepping over them, generalized-alpha and HHT were complete 2.3 deg
     off IDAS at rtol 1e-10 (estimates 2.5e-3 deg); on the rows, suspect, 0.011 and 0.019 deg off. The truth
@@ -130,6 +131,7 @@ def test_two_hundred_random_tables_are_never_complete_beyond_the_limits():
     assert sum(counts.values()) == 600 and counts.get("complete", 0) > 0, counts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("part", range(4))
 def test_twenty_random_tables_are_never_complete_beyond_the_limits(part):
     """Seed 1's first 20 cases, five to a test so that the suite's processes share them: a spike between the
