@@ -914,6 +914,7 @@ class KneeModel:
             "initial_pose_residual", [q, s, p, flexion0, tibia_contact0], [pose_residual],
             ["q", "s", "p", "flexion_deg", "tibia_contact"], ["r"],
         )
+        self.initial_velocities = self._initial_velocities(e)
         self.strained_reference_lengths = ca.Function(
             "strained_reference_lengths", [q, p, eps0], [ca.vertcat(*e.lengths) / (1 + eps0)],
             ["q", "p", "initial_strain"], ["l"],
@@ -930,6 +931,27 @@ class KneeModel:
             "slack_lengths", [q, p, strains, forces, by_force], [ca.vertcat(*slack)],
             ["q", "p", "strains", "forces", "by_force"], ["l"],
         )
+
+    def _initial_velocities(self, e: SimpleNamespace) -> ca.Function:
+        """``(q, s, p, flexion_rate, slip_velocity) -> (v, w)``: the velocities at t = 0 of a knee already moving
+        (docs/model.md#initial-state): the flexion's rate (deg/s) and the sliding velocity at the contact given, the
+        constraints' rates zero (and under compliant contact the penetration's), and of the velocities that do so
+        the one of least kinetic energy (a free direction is left only with the patella). A linear system (the
+        equality-constrained least-squares problem's KKT system), written with the model's own expressions."""
+        q, s, v, w = e.q, e.s, e.v, e.w
+        rate, slip = ca.SX.sym("flexion_rate"), ca.SX.sym("slip_velocity")
+        rows = [ca.jtimes(e.C, ca.vertcat(q, s), ca.vertcat(v, w)), v[2] + rate * ca.pi / 180, e.slip - slip]
+        if self.structure.compliant:
+            rows.append(e.delta_dot)
+        u = ca.vertcat(v, w)
+        A = ca.jacobian(ca.vertcat(*rows), u)
+        b = -ca.substitute(ca.vertcat(*rows), u, ca.DM.zeros(u.numel()))
+        H = ca.diag(ca.vertcat(e.mass, ca.DM.zeros(self.sizes.s)))
+        kkt = ca.vertcat(ca.horzcat(H, A.T), ca.horzcat(A, ca.SX.zeros(A.size1(), A.size1())))
+        sol = ca.solve(kkt, ca.vertcat(ca.DM.zeros(u.numel()), b))
+        n = self.sizes
+        return ca.Function("initial_velocities", [q, s, e.p, rate, slip], [sol[:n.q], sol[n.q:n.q + n.s]],
+                           ["q", "s", "p", "flexion_rate", "slip_velocity"], ["v", "w"])
 
     def _index1_and_outputs(self, e: SimpleNamespace) -> None:
         """The index-1 acceleration system and the outputs (the columns of :attr:`output_names`)."""
@@ -1030,18 +1052,22 @@ class KneeModel:
         q0, s0, l = self.start(params)  # noqa: E741
         p = self.parameter_vector(params)
         n = self.sizes
-        zeros_v, zeros_w = np.zeros(n.q), np.zeros(n.s)
+        v0, w0 = np.zeros(n.q), np.zeros(n.s)
+        rate, slip = params["initial.flexion_rate"], params["initial.slip_velocity"]
+        if rate != 0 or slip != 0:  # a knee already moving (else at rest: the zeros, bit for bit)
+            v0, w0 = (np.array(x).ravel() for x in self.initial_velocities(q0, s0, p, rate, slip))
         at_rest = self.artifact("at-rest", self._at_rest)
-        a0, b0, n0, y0, g0 = (np.array(x).ravel() for x in at_rest(q0, s0, np.zeros(n.q + n.s + 2), p, l))
-        for array in (q0, s0, zeros_v, zeros_w, a0, b0, n0, p, l, y0, g0):
+        z = np.concatenate([v0, w0, [0.0, 0.0]])
+        a0, b0, n0, y0, g0 = (np.array(x).ravel() for x in at_rest(q0, s0, z, p, l))
+        for array in (q0, s0, v0, w0, a0, b0, n0, p, l, y0, g0):
             array.setflags(write=False)  # shared by every run of this parameter set
         N0 = float(n0[0]) if n.N == 1 else n0
-        return InitialState(q=q0, s=s0, v=zeros_v, w=zeros_w, a=a0, b=b0, N=N0, p=p, l=l, y=y0, g=g0)
+        return InitialState(q=q0, s=s0, v=v0, w=w0, a=a0, b=b0, N=N0, p=p, l=l, y=y0, g=g0)
 
     def _at_rest(self) -> ca.Function:
-        """``(q, s, z, p, l) -> (a, b, N, y, g)``, for ``z`` = 0 (at rest at t = 0): the index-1 system, then the
-        outputs and the event indicators there, one call for what the initial state needs. (The zeros are an
-        input, not constants that would be folded into the expressions: the values are those of the
+        """``(q, s, z, p, l) -> (a, b, N, y, g)``, for ``z = (v, w, t, omega)`` (zeros at rest at t = 0): the index-1
+        system, then the outputs and the event indicators there, one call for what the initial state needs. (The
+        zeros are an input, not constants that would be folded into the expressions: the values are those of the
         Functions called one by one, bit for bit.)"""
         n = self.sizes
         q, s, p = ca.SX.sym("q", n.q), ca.SX.sym("s", n.s), ca.SX.sym("p", len(self.parameter_keys))

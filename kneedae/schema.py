@@ -400,6 +400,10 @@ SECTIONS: dict[str, tuple[Field, ...]] = {
                   "77.33 deg for the paper's profiles; checked before a run)"),
         Field("tibia_contact", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, in_model=False, typical=0.01,
               doc="contact abscissa xc' on the tibia at t = 0, inside tibia.domain"),
+        Field("flexion_rate", unit="deg/s", lower=-5000.0, upper=5000.0, in_model=False, default=0.0, typical=10.0,
+              doc="flexion's rate d(theta)/dt at t = 0 (> 0 flexing): a knee already moving; 0 starts at rest"),
+        Field("slip_velocity", unit="m/s", lower=-10.0, upper=10.0, in_model=False, default=0.0, typical=0.01,
+              doc="the tibia's sliding velocity over the femur at the contact at t = 0 (0: rolling)"),
     ),
     "simulation": (
         Field("t_end", unit="s", lower=0.0, lower_open=True, upper=3600.0, in_model=False, doc="end time"),

@@ -63,8 +63,9 @@ class FitProblem:
         sigma = ca.MX.sym("sigma", targets.values.shape[0], len(columns))
         norm = ca.MX.sym("norm")  # objective scale, see solve()
         p, l, q0, s0, pose_residual = _case(model, params, free, u)  # noqa: E741
-        at_rest = ca.MX.zeros(model.sizes.q)  # the velocity at t = 0
-        a0, _, n0 = model.accelerations(q0, s0, at_rest, ca.MX.zeros(model.sizes.s), 0, p, l, 0)
+        moving = (float(params["initial.flexion_rate"]), float(params["initial.slip_velocity"]))
+        at_rest, w0 = initial_velocities(model, q0, s0, p, moving)  # the velocities at t = 0 (zeros at rest)
+        a0, _, n0 = model.accelerations(q0, s0, at_rest, w0, 0, p, l, 0)
         nodes, _, restarts = step_nodes(model, params, grid)  # as the solver's own march
         samples = solver.differentiable_samples(model, nodes, targets.t, restarts)
         q_i, s_i, n_i, v_i, march_worst = samples(q0, s0, n0, at_rest, a0, p, l)
@@ -209,3 +210,12 @@ def _pressed(model: KneeModel, params: Parameters, q0: ca.MX, s0: ca.MX, p: ca.M
     stiffness = abs(float(slope(delta_start, start)))
     residual = ca.fmax(pose_residual, ca.fabs(gap(delta0, args)) / max(stiffness, 1.0))
     return model.pressed_pose(q0, s0, delta0, p), residual
+
+
+def initial_velocities(model: KneeModel, q0: Any, s0: Any, p: Any, moving: tuple[float, float]) -> tuple[Any, Any]:
+    """The velocities ``(v0, w0)`` at t = 0 as expressions of the pose and ``p``: zeros at rest, else the model's
+    :attr:`~kneedae.model.KneeModel.initial_velocities` for the flexion rate and slip velocity ``moving``."""
+    if moving == (0.0, 0.0):
+        return ca.MX.zeros(model.sizes.q), ca.MX.zeros(model.sizes.s)
+    v0, w0 = model.initial_velocities(q0, s0, p, moving[0], moving[1])
+    return v0, w0

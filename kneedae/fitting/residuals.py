@@ -31,7 +31,7 @@ from ..solvers.base import step_nodes
 from ..solvers.blocks import head, parts
 from ..solvers.sensitivity import SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
-from .problem import POSE_TOLERANCE
+from .problem import POSE_TOLERANCE, initial_velocities
 from .targets import Targets
 
 
@@ -248,12 +248,14 @@ THETA_SLACK = ("reference_strain", "reference_force", "reference_length")
 class CaseLayout:
     """What sets each ligament's reference length in a case (``kind``: 0 the initial strain, 1 its own strain
     or force, 2 its length), whether its own strain is used, whether its force sets it, and whether the
-    initial pose is pressed in (compliant contact that holds the bones together at rest)."""
+    initial pose is pressed in (compliant contact that holds the bones together at rest), and the knee's motion at
+    t = 0 (``initial.flexion_rate``, ``initial.slip_velocity``; zeros: at rest)."""
 
     kind: tuple[int, ...]
     own_strain: tuple[bool, ...]
     by_force: tuple[float, ...]
     pressed: bool
+    moving: tuple[float, float] = (0.0, 0.0)
 
 
 def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout:
@@ -269,7 +271,8 @@ def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout
         q, s = model.initial_pose(params)
         pressed = model.initial_penetration(params, q, s, model.parameter_vector(params)) != 0
     return CaseLayout(kind, tuple(has(m, "reference_strain") for m in model.ligaments),
-                      tuple(float(x) for x in model.slack_inputs(params)[2]), pressed)
+                      tuple(float(x) for x in model.slack_inputs(params)[2]), pressed,
+                      (float(params["initial.flexion_rate"]), float(params["initial.slip_velocity"])))
 
 
 def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
@@ -297,8 +300,9 @@ def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
     if layout.pressed:
         q0, residual, slope = _pressed(model, lengths, theta, q0, s0, guess, residual)
     l = lengths(q0, theta)  # noqa: E741
-    a0, _, n0 = model.accelerations(q0, s0, ca.MX.zeros(model.sizes.q), ca.MX.zeros(model.sizes.s), 0, p, l, 0)
-    init = ca.vertcat(q0, s0, n0, ca.MX.zeros(model.sizes.q), a0)
+    v0, w0 = initial_velocities(model, q0, s0, p, layout.moving)
+    a0, _, n0 = model.accelerations(q0, s0, v0, w0, 0, p, l, 0)
+    init = ca.vertcat(q0, s0, n0, v0, a0)
     jac = ca.densify(ca.jacobian(ca.vertcat(init, l), theta))
     return ca.Function("fit_case", [theta, guess], [init, l, residual, jac, slope])
 

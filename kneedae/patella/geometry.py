@@ -166,8 +166,10 @@ def from_parameters(params: Any) -> PatellaGeometry:
     """The geometry of a parameter set's ``[patella]`` table (docs/model.md#the-patella); the quadriceps' points are
     those of its first muscle on the patella (zeros without one)."""
     quadriceps = next((m for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"), None)
-    points = {} if quadriceps is None else {"quadriceps_insertion": tuple(params[f"muscles.{quadriceps}.insertion"]),
-                                            "quadriceps_origin": tuple(params[f"muscles.{quadriceps}.origin"])}
+    insertion, origin = (0.0, 0.0), (0.0, 0.0)
+    if quadriceps is not None:
+        insertion = tuple(params[f"muscles.{quadriceps}.insertion"])
+        origin = tuple(params[f"muscles.{quadriceps}.origin"])
     return PatellaGeometry(
         trochlea=Profile(tuple(params["patella.trochlea_origin"]), params["patella.trochlea_angle"],
                          tuple(params["patella.trochlea"]), tuple(params["patella.trochlea_domain"])),
@@ -176,5 +178,5 @@ def from_parameters(params: Any) -> PatellaGeometry:
         tendon_patella=tuple(params["patella.tendon_patella"]), tendon_tibia=tuple(params["patella.tendon_tibia"]),
         tendon_length=params["patella.tendon_length"], tendon_stiffness=params["patella.tendon_stiffness"],
         tendon_law=params["patella.tendon_law"], mass=params["patella.mass"], inertia=params["patella.inertia"],
-        **points,
+        quadriceps_insertion=insertion, quadriceps_origin=origin,
     )
