@@ -14,7 +14,7 @@ from typing import Any
 from .parameters import preset
 from .schema import LIGAMENT, LIGAMENTS_TABLE, MUSCLE, PATELLA, SECTIONS, Field, known_keys
 
-__all__ = ["ParameterInfo", "params", "table"]
+__all__ = ["LiteratureStiffness", "ParameterInfo", "literature_stiffness", "literature_table", "params", "table"]
 
 
 @dataclass(frozen=True)
@@ -140,3 +140,71 @@ def every_key() -> list[str]:
     """Every dotted key of the ``paper`` preset's structure and of a muscle, ``muscles.<name>.*`` (the keys the
     catalogue lists)."""
     return known_keys(preset().ligament_names, ["<name>"])
+
+
+@dataclass(frozen=True)
+class LiteratureStiffness:
+    """A ligament's stiffness in the units the literature quotes, at a parameter set's initial pose.
+
+    ``per_mm`` is dF/dL (N/mm) and ``per_strain`` dF/d(strain) (N per unit strain) at the ligament's length there,
+    from its law (:mod:`kneedae.ligaments`): for the quadratic law F = K (L - l)^2 they are 2 K (L - l) / 1000 and
+    2 K l (L - l); for the Blankevoort law k e / e_t in its toe region and k in its linear region, per unit strain.
+    """
+
+    name: str
+    law: str
+    stiffness: float
+    reference_length: float
+    strain: float
+    force: float
+    per_mm: float
+    per_strain: float
+
+
+def literature_stiffness(parameters: Any = None) -> list[LiteratureStiffness]:
+    """Each ligament's stiffness as dF/dL (N/mm) and dF/d(strain) (N per unit strain) at the initial pose of
+    ``parameters`` (default: the ``paper`` preset), with its reference length, strain and force there.
+
+    A quadratic ligament is stiffer the more it is stretched, so its slope is that at the initial strain; a
+    literature value S in N/mm at strain e is K = 1000 S / (2 l e) in N/m^2.
+
+    Examples
+    --------
+    >>> from kneedae.catalogue import literature_stiffness
+    >>> mc = literature_stiffness()[0]
+    >>> print(f"{mc.name}: {mc.per_mm:.1f} N/mm, {mc.per_strain / 1000:.2f} kN per unit strain")
+    MC: 40.6 N/mm, 2.75 kN per unit strain
+    """
+    import casadi as ca
+
+    from . import ligaments
+    from .cache import default_cache  # the model, only when the table is asked for
+
+    params = preset() if parameters is None else parameters
+    model = default_cache().model(params)
+    init = model.initial_state(params)
+    y = dict(zip(model.output_names, init.y))
+    length = ca.SX.sym("L")
+    out = []
+    for name, l_ref in zip(model.ligaments, init.l):
+        law, k = params[f"ligaments.{name}.law"], params[f"ligaments.{name}.stiffness"]
+        if law == "quadratic":
+            force = ligaments.quadratic(k, length, float(l_ref)).force
+        else:
+            force = ligaments.blankevoort(k, params[f"ligaments.{name}.transition_strain"], 0.0, length, 0.0,
+                                          float(l_ref)).force
+        slope = float(ca.Function("slope", [length], [ca.jacobian(force, length)])(y[f"length_{name}"]))  # N/m
+        out.append(LiteratureStiffness(name, law, k, float(l_ref), float(y[f"length_{name}"] / l_ref - 1),
+                                       float(y[f"force_{name}"]), slope / 1000, slope * float(l_ref)))
+    return out
+
+
+def literature_table(rows: list[LiteratureStiffness]) -> list[str]:
+    """Lines of a plain-text table of :func:`literature_stiffness`."""
+    head = (f"{'ligament':<9}{'law':<12}{'stiffness':>11}{'l (mm)':>9}{'strain':>8}{'force N':>9}{'N/mm':>8}"
+            f"{'kN/strain':>11}")
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r.name:<9}{r.law:<12}{r.stiffness:>11.4g}{1000 * r.reference_length:>9.2f}"
+                     f"{100 * r.strain:>7.2f}%{r.force:>9.2f}{r.per_mm:>8.2f}{r.per_strain / 1000:>11.3f}")
+    return lines

@@ -25,4 +25,12 @@ def cmd_params(args: argparse.Namespace) -> int:
                         "(kneedae params with no pattern lists them all)")
     for line in table(rows):
         print(line)
+    if any(r.key.startswith("ligaments.") and r.key.endswith(".stiffness") for r in rows):
+        from ..catalogue import literature_stiffness, literature_table
+
+        print()
+        print("the ligaments' stiffness in the literature's units, the slope of the force at the paper preset's "
+              "initial pose (a quadratic ligament stiffens as it stretches):")
+        for line in literature_table(literature_stiffness()):
+            print(line)
     return 0

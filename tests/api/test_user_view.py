@@ -384,3 +384,28 @@ def test_fit_and_the_command_line_take_the_column_names(tmp_path, capsys):
     assert code == 0 and "ligaments.MC.stiffness" in capsys.readouterr().out
     assert cli.main(["fit", str(path), "--free", "ligaments.MC.stiffness", "--out", str(tmp_path / "g")]) == 2
     assert "no column 't'" in capsys.readouterr().err
+
+
+def test_the_stiffness_in_the_literatures_units_is_the_slope_of_each_law():
+    from kneedae.catalogue import literature_stiffness
+
+    for row, name in zip(literature_stiffness(), ("MC", "LC", "AC", "PC")):
+        k = kd.preset()[f"ligaments.{name}.stiffness"]
+        stretch = row.reference_length * row.strain
+        assert row.per_mm == pytest.approx(2 * k * stretch / 1000, rel=1e-9)  # F = K (L - l)^2
+        assert row.per_strain == pytest.approx(2 * k * stretch * row.reference_length, rel=1e-9)
+        assert row.force == pytest.approx(k * stretch**2, rel=1e-9)
+    blank = kd.preset("blankevoort")
+    for row in literature_stiffness(blank):  # the toe region at 2 %: k e / e_t per unit strain
+        k, e_t = blank[f"ligaments.{row.name}.stiffness"], blank[f"ligaments.{row.name}.transition_strain"]
+        assert row.per_strain == pytest.approx(k * row.strain / e_t, rel=1e-9)
+
+
+def test_the_catalogue_of_stiffness_adds_the_literatures_units(capsys):
+    from kneedae import cli
+
+    assert cli.main(["params", "stiffness"]) == 0
+    out = capsys.readouterr().out
+    assert "N/mm" in out and "kN/strain" in out and "\nMC       quadratic" in out
+    assert cli.main(["params", "friction"]) == 0
+    assert "N/mm" not in capsys.readouterr().out
