@@ -983,6 +983,37 @@ class KneeModel:
         self.muscle_points = ca.Function(  # (2, 0) matrices for a set without muscles
             "muscle_points", [q, p], [ca.horzcat(ca.SX(2, 0), *insertion), ca.horzcat(ca.SX(2, 0), *origin)],
             ["q", "p"], ["insertion", "origin"])
+        if self.structure.patella:
+            self._build_patella_geometry(q, s, p, P)
+
+    def _build_patella_geometry(self, q, s, p, P: _Symbols) -> None:
+        """With the patella, its points for figures, from the patellofemoral parts the equations use:
+
+        ``patella_points(q, s, p) -> (trochlea_point, patella_point, normal, pole, tuberosity, quadriceps_insertion,
+        quadriceps_origin)``: the trochlea's point at abscissa ``s[2]`` and the patella's at ``s[3]`` at the
+        patella's pose ``q[3:6]`` (at a state's ``s`` the patellofemoral contact point on each profile; over the
+        domains, the profiles), the trochlea's unit outward normal there (the contact force's direction on the
+        patella), the tendon's ends (the patella's pole and the tibial tuberosity), and each muscle on the patella's
+        insertion and femoral point, one column per muscle; all in the fixed frame."""
+        pf = self._patellofemoral
+        g = ca.vertcat(*[_patellofemoral_entry(P, key) for key in pf.keys])
+        tibia, qp = q[0:3], q[3:6]
+        trochlea_point, normal, _ = pf.trochlea_geometry(s[2], g)
+        patella_point = pf.patella_geometry(qp, s[3], g)[0]
+        pole, tuberosity, _ = pf.tendon(tibia, qp, g)
+        insertion, origin = [ca.SX(2, 0)], [ca.SX(2, 0)]
+        for name, body in zip(self.muscles, self.structure.muscle_bodies):
+            if body != "patella":
+                continue
+            g_muscle = ca.vertcat(*[P[f"muscles.{name}.{key[len('quadriceps_'):]}"] if key.startswith("quadriceps_")
+                                    else _patellofemoral_entry(P, key) for key in pf.keys])  # its points, in g
+            insertion.append(pf.quadriceps(qp, 1, g_muscle)[0])
+            origin.append(ca.vertcat(*P.vector(f"muscles.{name}.origin")))
+        self.patella_points = ca.Function(
+            "patella_points", [q, s, p],
+            [trochlea_point, patella_point, normal, pole, tuberosity, ca.horzcat(*insertion), ca.horzcat(*origin)],
+            ["q", "s", "p"], ["trochlea_point", "patella_point", "normal", "pole", "tuberosity",
+                              "quadriceps_insertion", "quadriceps_origin"])
 
     def _compliant_start(self, e: SimpleNamespace) -> None:
         """The Functions of the compliant initial state (docs/model.md#compliant-initial-state).
