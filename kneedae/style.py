@@ -176,7 +176,7 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
     ----------
     params : Parameters
     base : Parameters, optional
-        Default: the ``paper`` preset.
+        Default: the ``paper`` preset; for a set with a ``[patella]`` table, the ``patella`` preset.
     limit : int, default 3
         Differences shown with their values; the others are named without them (``also changed: load
         peak, initial flexion``), so that no changed key is hidden.
@@ -184,8 +184,11 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
     Returns
     -------
     str
-        ``paper preset`` when nothing differs.
+        ``paper preset`` (``patella preset``) when nothing differs from the default base.
     """
+    same = "paper preset"
+    if base is None and params.has_patella:  # the patella's table and muscle are the patella preset's, not changes
+        base, same = preset("patella"), "patella preset"
     base = base or preset()
     items, seen = [], set()
     fitted = {section for section in ("femur", "tibia") if f"{section}.points" in params}
@@ -202,7 +205,7 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
             continue  # a table's own rows are its load: "tabulated load of N rows" says it
         items.append(_show(key, value, params))
     if not items:
-        return "paper preset"
+        return same
     # Beyond ``limit`` the values give way to the keys' names alone: a title never hides a changed key.
     rest = [item.split(" = ")[0] for item in items[limit:]]
     return ", ".join(items[:limit]) + (f"; also changed: {', '.join(rest)}" if rest else "")
