@@ -2,7 +2,7 @@
 
 Every point and direction comes from the model's own geometry Functions (:class:`~kneedae.KneeModel`'s
 ``femur_profile``, ``tibia_profile``, ``to_fixed``, ``contact_geometry``, ``insertions``,
-``external_load``), so the figure shows what the equations use.
+``external_load``, and with the patella ``patella_points``), so the figure shows what the equations use.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Arc, Patch
@@ -28,8 +29,10 @@ from ..style import PALETTE, POINTS_COLOUR, POINTS_STYLE, describe_differences, 
 
 #: Colours of the parts, from the Okabe-Ito palette.
 COLOURS = {"femur": PALETTE[0], "tibia": PALETTE[2], "ligament": PALETTE[5], "contact": PALETTE[1],
-           "normal": PALETTE[3], "load": PALETTE[4], "gravity": PALETTE[6], "frame": "#555555", "muscle": "#882255"}
+           "normal": PALETTE[3], "load": PALETTE[4], "gravity": PALETTE[6], "frame": "#555555", "muscle": "#882255",
+           "trochlea": PALETTE[0], "patella": "#332288", "tendon": "#999933"}
 BONE = "0.85"  # the bone side's shading
+PATELLA_FILL = to_rgba(COLOURS["patella"], 0.18)  # the patella's, told apart from the femur's bone behind it
 LABEL_BOX = {"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8}  # a label over bone or lines
 PROFILE_POINTS = 120
 
@@ -58,6 +61,55 @@ class Pose:
     tangent: np.ndarray
     insertions_tibia: np.ndarray  # (2, k)
     insertions_femur: np.ndarray  # (2, k)
+    patella: PatellaPose | None = None  # with a [patella] table
+
+
+@dataclass(frozen=True)
+class PatellaPose:
+    """The patella's geometry at one state, in the fixed frame (m), from the model's ``patella_points``."""
+
+    trochlea: np.ndarray  # (2, n) the trochlea's profile over its domain
+    surface: np.ndarray  # (2, n) the patella's articular profile over its domain, at its pose
+    bone: np.ndarray  # (2, m) the patella's outline, closed: its profile, then its tendon pole and muscle insertions
+    contact_trochlea: np.ndarray  # the patellofemoral contact point on each profile
+    contact_patella: np.ndarray
+    normal: np.ndarray  # the trochlea's unit outward normal there: the contact force's direction on the patella
+    pole: np.ndarray  # the tendon's ends
+    tuberosity: np.ndarray
+    insertions: np.ndarray  # (2, k) each muscle on the patella: its insertion and its femoral point
+    origins: np.ndarray
+
+
+def patella_poses(model: KneeModel, params: Parameters, p: np.ndarray, q: np.ndarray, s: np.ndarray,
+                  n: int = PROFILE_POINTS) -> list[PatellaPose]:
+    """The patella's geometry at each state (the columns of ``q`` (6, f) and ``s`` (4, f)), evaluated over all of
+    them at once; the profiles over their domains are the model's points at abscissae spread over them."""
+    q = np.asarray(q, float).reshape(model.sizes.q, -1, order="F")
+    s = np.asarray(s, float).reshape(model.sizes.s, -1, order="F")
+    f = q.shape[1]
+    (lo_t, hi_t), (lo_p, hi_p) = params["patella.trochlea_domain"], params["patella.surface_domain"]
+    along = np.repeat(s, n, axis=1)
+    along[2], along[3] = np.tile(np.linspace(float(lo_t), float(hi_t), n), f), \
+        np.tile(np.linspace(float(lo_p), float(hi_p), n), f)
+    trochlea, surface = (np.array(x).reshape(2, f, n) for x in model.patella_points(np.repeat(q, n, axis=1), along,
+                                                                                     p)[:2])
+    points = [np.array(x) for x in model.patella_points(q, s, p)]
+    contact_t, contact_p, normal, pole, tuberosity = (x.reshape(2, f) for x in points[:5])
+    k = points[5].shape[1] // f
+    insertions, origins = (x.reshape(2, f, k) for x in points[5:])
+    poses = []
+    for j in range(f):
+        bone = np.hstack([surface[:, j], _closing(surface[:, j], np.column_stack([pole[:, j], insertions[:, j]]))])
+        poses.append(PatellaPose(trochlea[:, j], surface[:, j], bone, contact_t[:, j], contact_p[:, j], normal[:, j],
+                                 pole[:, j], tuberosity[:, j], insertions[:, j], origins[:, j]))
+    return poses
+
+
+def _closing(profile: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points`` in the order that closes an outline from the profile's last point back to its first: by their
+    projection on the profile's chord, from its last end to its first."""
+    chord = profile[:, -1] - profile[:, 0]
+    return points[:, np.argsort(-(chord @ (points - profile[:, :1])))]
 
 
 def profiles(model: KneeModel, params: Parameters, p: np.ndarray, n: int = PROFILE_POINTS):
@@ -78,8 +130,9 @@ def pose(model: KneeModel, params: Parameters, p: np.ndarray, q: np.ndarray, s: 
     fixed = lambda rho: np.array(model.to_fixed(q, rho))  # noqa: E731
     cf, ct, nrm, tng = (_column(x) for x in model.contact_geometry(q, s, p))
     tib, fem = (np.array(x) for x in model.insertions(q, p))
+    patella = patella_poses(model, params, p, q, s)[0] if model.structure.patella else None
     return Pose(label, np.asarray(q, float), np.asarray(s, float), femur, fixed(tibia), fixed(band),
-                cf, ct, nrm, tng, tib.reshape(2, -1), fem.reshape(2, -1))
+                cf, ct, nrm, tng, tib.reshape(2, -1), fem.reshape(2, -1), patella)
 
 
 def spread(values: list[float], gap: float) -> list[float]:
@@ -170,32 +223,49 @@ def _overview(ax: Axes, model: KneeModel, params: Parameters, p: np.ndarray, fir
         ax.annotate(f"gravity ({g[0]:g}, {g[1]:g}) m/s²", _xy(point - 0.06 * unit), xytext=(6, -2), va="top",
                     textcoords="offset points", fontsize=8, color=COLOURS["gravity"])
         tails.append(point - 0.06 * unit)
-    insertion, origin = (np.array(x).reshape(2, -1) for x in model.muscle_points(q, p))
-    for k, name in enumerate(model.muscles):  # each muscle's line of action, insertion to origin
+    names, insertion, origin = muscle_lines(model, p, first)
+    for k, name in enumerate(names):  # each muscle's line of action, insertion to origin
         ax.plot([insertion[0, k], origin[0, k]], [insertion[1, k], origin[1, k]], color=COLOURS["muscle"], lw=1.4,
                 ls="--")
         ax.plot(*insertion[:, k], "o", color=COLOURS["muscle"], mfc="white", ms=4, zorder=4)
         ax.annotate(f"muscle {name}", _xy(0.5 * (insertion[:, k] + origin[:, k])), xytext=(4, 0),
                     textcoords="offset points", fontsize=8, color=COLOURS["muscle"], va="center")
         tails.append(origin[:, k])
+    if first.patella is not None:  # the patella and its tendon, to scale (the joint beside shows them closer)
+        pat = first.patella
+        ax.fill(*pat.bone, fc=PATELLA_FILL, ec=COLOURS["patella"], lw=0.8, zorder=1)
+        ax.plot(*np.column_stack([pat.pole, pat.tuberosity]), color=COLOURS["tendon"], lw=1.6)
     ax.update_datalim(np.array(tails))  # arrows are annotations, which autoscaling does not see
     ax.autoscale_view()
     ax.margins(0.12)
-    ax.set_title("the leg: frames, load, gravity and muscles" if model.muscles else "the leg: frames, load and gravity")
+    ax.set_title("the leg: frames, load, gravity, muscles and the patella" if first.patella is not None else
+                 "the leg: frames, load, gravity and muscles" if model.muscles else "the leg: frames, load and gravity")
+
+
+def muscle_lines(model: KneeModel, p: np.ndarray, pz: Pose) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Each muscle's name, insertion and origin (fixed frame, one column per muscle) at the pose ``pz``: a muscle
+    on the tibia from the model's ``muscle_points``, one on the patella from its ``patella_points``."""
+    insertion, origin = (np.array(x).reshape(2, -1) for x in model.muscle_points(pz.q, p))
+    bodies = model.structure.muscle_bodies or ("tibia",) * len(model.muscles)
+    if pz.patella is not None:
+        on_patella = [k for k, body in enumerate(bodies) if body == "patella"]
+        insertion[:, on_patella], origin[:, on_patella] = pz.patella.insertions, pz.patella.origins
+    return list(model.muscles), insertion, origin
 
 
 def _ligaments(ax: Axes, model: KneeModel, first: Pose, gap: float) -> None:
-    """Each ligament as a line between its insertions, named at one side with a leader line."""
+    """Each ligament as a line between its insertions, named at one side with a leader line (beside the patella
+    when there is one)."""
     tib, fem = first.insertions_tibia, first.insertions_femur
     mid = 0.5 * (tib + fem)
     centre = float(np.mean(mid[0]))
     span = float(np.ptp(np.hstack([tib[0], fem[0], first.femur[0]])))
+    beside = np.hstack([tib[0], fem[0]] + ([] if first.patella is None else [first.patella.bone[0]]))
     for side in (-1, 1):
         names = [k for k in range(len(model.ligaments)) if (mid[0, k] >= centre) == (side > 0)]
         if not names:
             continue
-        x = (np.max(np.hstack([tib[0], fem[0]])) + 0.1 * span) if side > 0 else \
-            (np.min(np.hstack([tib[0], fem[0]])) - 0.1 * span)
+        x = (np.max(beside) + 0.1 * span) if side > 0 else (np.min(beside) - 0.1 * span)
         ys = spread([float(mid[1, k]) for k in names], gap)
         for k, y in zip(names, ys):
             ax.annotate(model.ligaments[k], _xy(mid[:, k]), xytext=(x, y), ha="left" if side > 0 else "right",
@@ -228,7 +298,53 @@ def _joint(ax: Axes, model: KneeModel, poses: list[Pose], depth: float) -> None:
     ax.annotate(f"contact point\nxc = {first.s[0] * 1e3:.2f} mm, xc' = {first.s[1] * 1e3:.2f} mm",
                 _xy(first.contact_femur), xytext=_xy(below), ha="left", va="top",
                 fontsize=8, bbox=LABEL_BOX, arrowprops={"arrowstyle": "-", "lw": 0.6, "color": COLOURS["contact"]})
-    ax.set_title("the joint: profiles, ligaments, contact")
+    if first.patella is None:
+        ax.set_title("the joint: profiles, ligaments, contact")
+        return
+    _patella(ax, poses)
+    ax.set_title("the joint: profiles, ligaments, contacts, the patella and its tendon")
+
+
+#: Length (m) of the quadriceps' line drawn in the joint, from its insertion towards its femoral point.
+QUADRICEPS_SHOWN = 0.03
+
+
+def _patella(ax: Axes, poses: list[Pose]) -> None:
+    """The trochlea, the patella (its articular profile, its outline), the tendon from the pole to the tuberosity,
+    the quadriceps' line from its insertion towards its femoral point, and the patellofemoral contact point on both
+    profiles with the trochlea's normal, the direction of the contact force on the patella."""
+    pat = poses[0].patella
+    assert pat is not None
+    ax.plot(*pat.trochlea, color=COLOURS["trochlea"], lw=1.4, ls=(0, (6, 1.5)))
+    ax.fill(*pat.bone, fc=PATELLA_FILL, ec=COLOURS["patella"], lw=0.8, zorder=1)
+    ax.plot(*pat.surface, color=COLOURS["patella"], lw=2)
+    for pz in poses[1:]:
+        assert pz.patella is not None
+        ax.plot(*pz.patella.surface, color=COLOURS["patella"], lw=1.2, ls="--")
+        ax.plot(*pz.patella.contact_trochlea, "x", color=COLOURS["contact"], ms=6)
+    ax.plot(*np.column_stack([pat.pole, pat.tuberosity]), color=COLOURS["tendon"], lw=2.2, solid_capstyle="round")
+    ax.plot(*np.column_stack([pat.pole, pat.tuberosity]), "D", color=COLOURS["tendon"], mfc="white", ms=4.5,
+            zorder=4, ls="none")
+    mid = 0.5 * (pat.pole + pat.tuberosity)
+    ax.annotate("patellar tendon", _xy(mid), xytext=(-8, 0), textcoords="offset points", ha="right", va="center",
+                fontsize=8, color=COLOURS["tendon"], bbox=LABEL_BOX)
+    for k in range(pat.insertions.shape[1]):
+        line = pat.origins[:, k] - pat.insertions[:, k]
+        _arrow(ax, pat.insertions[:, k], QUADRICEPS_SHOWN * line / np.linalg.norm(line), COLOURS["muscle"], lw=1.4)
+        ax.plot(*pat.insertions[:, k], "o", color=COLOURS["muscle"], mfc="white", ms=4, zorder=4)
+    ax.plot(*pat.contact_trochlea, "o", color=COLOURS["contact"], ms=6, zorder=5)
+    ax.plot(*pat.contact_patella, "o", color=COLOURS["contact"], mfc="none", ms=10, mew=1.4, zorder=5)
+    _arrow(ax, pat.contact_trochlea, 0.014 * pat.normal, COLOURS["normal"], "n", fontsize=10,
+           offset=tuple(7 * pat.normal), ha="center", va="center", bbox=LABEL_BOX)
+    s = poses[0].s
+    ax.annotate(f"patellofemoral contact\nut = {s[2] * 1e3:.2f} mm, up = {s[3] * 1e3:.2f} mm",
+                _xy(pat.contact_trochlea), xytext=_xy(pat.contact_trochlea + np.array([-0.012, -0.022])), ha="right",
+                va="top", fontsize=8, bbox=LABEL_BOX, arrowprops={"arrowstyle": "-", "lw": 0.6,
+                                                                    "color": COLOURS["contact"]})
+    tips = [pat.insertions[:, k] + QUADRICEPS_SHOWN * (pat.origins[:, k] - pat.insertions[:, k])
+            / np.linalg.norm(pat.origins[:, k] - pat.insertions[:, k]) for k in range(pat.insertions.shape[1])]
+    if tips:
+        ax.update_datalim(np.array(tips))  # arrows are annotations, which autoscaling does not see
 
 
 def _digitised(ax: Axes, model: KneeModel, params: Parameters, q0: np.ndarray) -> bool:
@@ -249,6 +365,7 @@ def _digitised(ax: Axes, model: KneeModel, params: Parameters, q0: np.ndarray) -
 
 def _legend_handles(params: Parameters, later: str) -> list:
     line = lambda **kw: Line2D([], [], **kw)  # noqa: E731
+    patella = params.has_patella
     handles = [
         line(color=COLOURS["femur"], lw=2, label="femoral profile f1 (fixed)"),
         line(color=COLOURS["tibia"], lw=2, label="tibial profile f2"),
@@ -256,8 +373,10 @@ def _legend_handles(params: Parameters, later: str) -> list:
         line(color=COLOURS["ligament"], lw=1.6, label="ligament"),
         line(color=COLOURS["ligament"], marker="o", mfc="white", ls="none", label="tibial insertion"),
         line(color=COLOURS["ligament"], marker="s", ls="none", label="femoral insertion"),
-        line(color=COLOURS["contact"], marker="o", ls="none", label="contact point, femur"),
-        line(color=COLOURS["contact"], marker="o", mfc="none", ms=10, ls="none", label="contact point, tibia"),
+        line(color=COLOURS["contact"], marker="o", ls="none",
+             label="contact point, femur / trochlea" if patella else "contact point, femur"),
+        line(color=COLOURS["contact"], marker="o", mfc="none", ms=10, ls="none",
+             label="contact point, tibia / patella" if patella else "contact point, tibia"),
         line(color=COLOURS["normal"], marker=r"$\rightarrow$", ms=12, ls="none", label="normal n, tangent t"),
         line(color=COLOURS["tibia"], ls="-.", label="tibial axis Y'"),
         line(color=COLOURS["frame"], ls=":", label="full extension (-Y)"),
@@ -267,8 +386,20 @@ def _legend_handles(params: Parameters, later: str) -> list:
         handles.append(line(color=COLOURS["gravity"], marker=r"$\rightarrow$", ms=12, ls="none", label="gravity"))
     if params.muscle_names:
         handles.append(line(color=COLOURS["muscle"], ls="--", lw=1.4, label="muscle, insertion to origin"))
+    if patella:
+        handles += [
+            line(color=COLOURS["trochlea"], lw=1.4, ls=(0, (6, 1.5)), label="trochlear profile (fixed)"),
+            line(color=COLOURS["patella"], lw=2, label="patellar profile"),
+            Patch(fc=PATELLA_FILL, ec=COLOURS["patella"], lw=0.8, label="patella: profile, pole, insertion"),
+            line(color=COLOURS["tendon"], lw=2.2, marker="D", mfc="white", ms=4.5,
+                 label="patellar tendon, pole to tuberosity"),
+            line(color=COLOURS["muscle"], marker=r"$\rightarrow$", ms=12, ls="none",
+                 label="muscle on the patella, its line"),
+        ]
     if later:
         handles.append(line(color=COLOURS["tibia"], ls="--", lw=1.2, label=f"tibial profile, {later}"))
+        if patella:
+            handles.append(line(color=COLOURS["patella"], ls="--", lw=1.2, label=f"patellar profile, {later}"))
         handles.append(line(color=COLOURS["contact"], marker="x", ls="none", label=f"contact point, {later}"))
     return handles
 
@@ -283,12 +414,19 @@ def pose_summary(params: Parameters) -> list[str]:
     direction = ", ".join(f"{v:.4g}" for v in along)
     shape = f" ({shape})" if params["load.shape"] == "table" else ""
     gravity = ", ".join(f"{v:g}" for v in params["gravity.vector"])
-    return [f"initial pose: x0 = {x0:.5f} m, y0 = {y0:.5f} m, alpha = {math.degrees(alpha):.4g} deg "
-            f"(flexion {math.degrees(math.pi - alpha):.4g} deg)",
-            f"contact point: xc = {xc * 1e3:.3f} mm on the femur, xc' = {xct * 1e3:.3f} mm on the tibia; "
-            f"contact force at t = 0: {first(state.N):.2f} N",
-            f"load: peak {peak:.4g} N along ({direction}) at the centre of mass{shape}; "
-            f"gravity ({gravity}) m/s^2"]
+    lines = [f"initial pose: x0 = {x0:.5f} m, y0 = {y0:.5f} m, alpha = {math.degrees(alpha):.4g} deg "
+             f"(flexion {math.degrees(math.pi - alpha):.4g} deg)",
+             f"contact point: xc = {xc * 1e3:.3f} mm on the femur, xc' = {xct * 1e3:.3f} mm on the tibia; "
+             f"contact force at t = 0: {first(state.N):.2f} N",
+             f"load: peak {peak:.4g} N along ({direction}) at the centre of mass{shape}; "
+             f"gravity ({gravity}) m/s^2"]
+    if model.structure.patella:
+        y = dict(zip(model.output_names, np.asarray(state.y, float).ravel()))
+        lines[2:2] = [f"patella: xp = {y['xp']:.5f} m, yp = {y['yp']:.5f} m, beta = {math.degrees(y['beta']):.4g} deg; "
+                      f"patellofemoral contact: ut = {y['trochlea_abscissa'] * 1e3:.3f} mm on the trochlea, "
+                      f"up = {y['patella_abscissa'] * 1e3:.3f} mm on the patella; at t = 0: contact force "
+                      f"{y['pf_contact_force']:.2f} N, tendon force {y['tendon_force']:.2f} N"]
+    return lines
 
 
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,
@@ -349,5 +487,5 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
     if digitised:
         handles.append(Line2D([], [], color=POINTS_COLOUR, mec=POINTS_COLOUR,
                               label="digitised points (the profiles are fitted to them)", **POINTS_STYLE))
-    fig.legend(handles=handles, loc="outside lower center", ncol=5, fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncol=4 if params.has_patella else 5, fontsize=8)
     return finish_figure(fig, path, fmt)
