@@ -2,7 +2,9 @@
 
 The tibia moves against the fixed femur; the ligaments are coloured by their force (colour bar in N);
 the contact force is an arrow along the normal, scaled in N (the key gives the scale); the contact
-points on both profiles are marked; beside it, flexion and N against time with a moving cursor.
+points on both profiles are marked; beside it, flexion and N against time with a moving cursor. With the
+patella, the patella moves on the fixed trochlea too: its profile and outline, the patellar tendon to the tibial
+tuberosity, the quadriceps' line, and the patellofemoral contact force as an arrow on the same scale.
 
 The geometry of every frame is rebuilt from the saved parameters (``summary.json``) and the saved
 trajectory (``trajectory.csv``) through the model's geometry Functions, never restated here.
@@ -42,7 +44,7 @@ from ..files import replacing_path
 from ..parameters import Parameters
 from ..progress import Progress
 from ..style import ANIMATION_FPS, ANIMATION_SPEED, PALETTE, column_label, describe_differences, style_axes
-from .geometry import BONE, COLOURS, profiles
+from .geometry import BONE, COLOURS, PATELLA_FILL, QUADRICEPS_SHOWN, patella_poses, profiles
 
 #: Frames per second and playback speed (simulated s per s of video) of ``kneedae animate``.
 DEFAULT_FPS, DEFAULT_SPEED = ANIMATION_FPS, ANIMATION_SPEED
@@ -57,6 +59,8 @@ FRAME_SIZE, FRAME_DPI = (9.6, 4.8), 100
 ARROW_LENGTH = 0.025
 #: Columns the animation reads, beside ``force_<name>`` of each ligament.
 NEEDED = ("t", "flexion_deg", "alpha", "x0", "y0", "xc", "xc_tibia", "contact_force")
+#: The patella's pose, contact abscissae and forces, which it reads too for a set with a ``[patella]`` table.
+PATELLA_NEEDED = ("xp", "yp", "beta", "trochlea_abscissa", "patella_abscissa", "pf_contact_force", "tendon_force")
 
 
 class AnimationError(KneedaeError):
@@ -132,7 +136,8 @@ def load_recording(folder: str | Path) -> Recording:
         raise AnimationError(f"{folder / 'summary.json'}: its parameters are not valid: {err}") from None
     path = folder / "trajectory.csv"
     columns = _read_columns(path)
-    for name in NEEDED + tuple(f"force_{m}" for m in params.ligament_names):
+    for name in NEEDED + tuple(f"force_{m}" for m in params.ligament_names) + \
+            (PATELLA_NEEDED if params.has_patella else ()):
         if name not in columns:
             raise AnimationError(f"{path}: no column {name!r}, which the animation needs (columns: "
                                  f"{', '.join(columns)})")
@@ -205,8 +210,10 @@ class KneeAnimation:
         model = self.model = get_model(rec.params)
         p = model.parameter_vector(rec.params)
         c, rows = rec.columns, self.rows
-        q = np.vstack([c["x0"][rows], c["y0"][rows], c["alpha"][rows]])
-        s = np.vstack([c["xc"][rows], c["xc_tibia"][rows]])
+        patella = bool(model.structure.patella)
+        q = np.vstack([c[name][rows] for name in ("x0", "y0", "alpha") + (("xp", "yp", "beta") if patella else ())])
+        s = np.vstack([c[name][rows] for name in ("xc", "xc_tibia") + (("trochlea_abscissa", "patella_abscissa")
+                                                                        if patella else ())])
         self.femur, tibia, self.depth = profiles(model, rec.params, p)
         band = np.hstack([tibia, (tibia - np.array([[0.0], [self.depth]]))[:, ::-1]])
         n, f = band.shape[1], len(rows)
@@ -220,6 +227,9 @@ class KneeAnimation:
         self.insertions = (tib, fem)
         self.forces = np.vstack([c[f"force_{m}"][rows] for m in model.ligaments])  # (ligaments, frames)
         self.N = c["contact_force"][rows]
+        self.patella = patella_poses(model, rec.params, p, q, s) if patella else []
+        self.Np = c["pf_contact_force"][rows] if patella else np.zeros(0)
+        self.Ft = c["tendon_force"][rows] if patella else np.zeros(0)
 
     def _bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
         tib, fem = self.insertions
@@ -227,6 +237,10 @@ class KneeAnimation:
         ys = np.concatenate([self.tibia_band[:, 1].ravel(), tib[1].ravel(), fem[1].ravel()])
         lo = np.array([xs.min(), ys.min() - self.depth])
         hi = np.array([xs.max(), ys.max()])
+        if self.patella:  # and the patella's parts, wherever they go
+            extra = np.hstack([np.hstack([pz.trochlea, pz.bone, pz.tuberosity[:, None], *self._quadriceps(pz)])
+                               for pz in self.patella])
+            lo, hi = np.minimum(lo, extra.min(axis=1)), np.maximum(hi, extra.max(axis=1))
         pad = 0.08 * (hi - lo)
         return (lo[0] - pad[0], hi[0] + pad[0]), (lo[1] - pad[1], hi[1] + pad[1])
 
@@ -249,16 +263,20 @@ class KneeAnimation:
         self.ligament_lines = [ax.plot([], [], lw=2.5, solid_capstyle="round")[0] for _ in self.model.ligaments]
         self.ligament_names = [ax.annotate(name, (0.0, 0.0), xytext=(4, 0), textcoords="offset points", fontsize=8,
                                            va="center", color=COLOURS["ligament"]) for name in self.model.ligaments]
+        patella = bool(self.patella)
         (self.femur_point,) = ax.plot([], [], "o", color=COLOURS["contact"], ms=6, zorder=5,
-                                      label="contact point, femur")
+                                      label="contact point, femur / trochlea" if patella else "contact point, femur")
         (self.tibia_point,) = ax.plot([], [], "o", color=COLOURS["contact"], mfc="none", ms=11, mew=1.5, zorder=5,
-                                      label="contact point, tibia")
-        peak = max(float(self.N.max()), 1e-9)
+                                      label="contact point, tibia / patella" if patella else "contact point, tibia")
+        peak = max(float(self.N.max()), float(self.Np.max(initial=0.0)), 1e-9)  # one scale for both contacts
         self.arrow = ax.quiver([0.0], [0.0], [0.0], [0.0], angles="xy", scale_units="xy", scale=peak / ARROW_LENGTH,
                                color=COLOURS["normal"], width=0.006, zorder=6)
         key = float(f"{peak / 2:.0e}") if peak >= 1 else peak / 2
         ax.quiverkey(self.arrow, 0.78, 0.06, key, f"contact force {key:g} N", labelpos="N", coordinates="axes",
                      fontproperties={"size": 8})
+        self.patella_artists: list[Any] = []
+        if self.patella:
+            self._draw_patella(ax, peak)
         self.clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
         xlim, ylim = self._bounds()
         ax.set_xlim(*xlim)
@@ -271,8 +289,48 @@ class KneeAnimation:
         handles = ax.get_legend_handles_labels()[0] + [
             Line2D([], [], color=FORCE_LEGEND, lw=2.5, label="ligament (colour: force)"),
             Line2D([], [], color=COLOURS["normal"], marker=r"$\rightarrow$", ms=12, ls="none",
-                   label="contact force N n")]
-        ax.legend(handles=handles, loc="lower left", fontsize=8, framealpha=0.85)
+                   label="contact forces N n, Np nt" if self.patella else "contact force N n")]
+        if self.patella:  # beside the knee, whose view the patella's parts fill
+            self.figure.legend(handles=handles, loc="outside left center", fontsize=8)
+        else:
+            ax.legend(handles=handles, loc="lower left", fontsize=8, framealpha=0.85)
+
+    def _quadriceps(self, pz: Any) -> list[np.ndarray]:
+        """The drawn part of each muscle on the patella: from its insertion towards its femoral point, (2, 2) each."""
+        lines = pz.origins - pz.insertions
+        tips = pz.insertions + QUADRICEPS_SHOWN * lines / np.linalg.norm(lines, axis=0)
+        return [np.column_stack([pz.insertions[:, k], tips[:, k]]) for k in range(lines.shape[1])]
+
+    def _draw_patella(self, ax: Any, peak: float) -> None:
+        """The trochlea (fixed) and the artists of the patella that each frame moves."""
+        first = self.patella[0]
+        ax.plot(*first.trochlea, color=COLOURS["trochlea"], lw=1.4, ls=(0, (6, 1.5)), label="trochlea (fixed)")
+        self.patella_fill = ax.fill(*first.bone, fc=PATELLA_FILL, ec=COLOURS["patella"], lw=0.8, zorder=1)[0]
+        (self.patella_line,) = ax.plot(*first.surface, color=COLOURS["patella"], lw=2, label="patella")
+        (self.tendon_line,) = ax.plot([], [], color=COLOURS["tendon"], lw=2.2, solid_capstyle="round",
+                                      label="patellar tendon")
+        self.quadriceps_lines = [ax.plot([], [], color=COLOURS["muscle"], lw=1.4, ls="--")[0]
+                                 for _ in self._quadriceps(first)]
+        if self.quadriceps_lines:
+            self.quadriceps_lines[0].set_label("muscle on the patella, its line")
+        (self.trochlea_point,) = ax.plot([], [], "o", color=COLOURS["contact"], ms=6, zorder=5)
+        (self.patella_point,) = ax.plot([], [], "o", color=COLOURS["contact"], mfc="none", ms=11, mew=1.5, zorder=5)
+        self.pf_arrow = ax.quiver([0.0], [0.0], [0.0], [0.0], angles="xy", scale_units="xy",
+                                  scale=peak / ARROW_LENGTH, color=COLOURS["normal"], width=0.006, zorder=6)
+        self.patella_artists = [self.patella_fill, self.patella_line, self.tendon_line, *self.quadriceps_lines,
+                                self.trochlea_point, self.patella_point, self.pf_arrow]
+
+    def _update_patella(self, k: int) -> None:
+        pz = self.patella[k]
+        self.patella_fill.set_xy(pz.bone.T)
+        self.patella_line.set_data(*pz.surface)
+        self.tendon_line.set_data(*np.column_stack([pz.pole, pz.tuberosity]))
+        for line, part in zip(self.quadriceps_lines, self._quadriceps(pz)):
+            line.set_data(*part)
+        self.trochlea_point.set_data([pz.contact_trochlea[0]], [pz.contact_trochlea[1]])
+        self.patella_point.set_data([pz.contact_patella[0]], [pz.contact_patella[1]])
+        self.pf_arrow.set_offsets([pz.contact_trochlea])
+        self.pf_arrow.set_UVC([self.Np[k] * pz.normal[0]], [self.Np[k] * pz.normal[1]])
 
     def _draw_series(self, top: Any, bottom: Any) -> None:
         c = self.recording.columns
@@ -282,7 +340,8 @@ class KneeAnimation:
             ax.plot(c["t"], c[column], color=colour, lw=1.2)
             self.cursors.append(ax.axvline(c["t"][0], color=PALETTE[5], lw=1))
             self.dots.append(ax.plot([], [], "o", color=PALETTE[5], ms=5)[0])
-            ax.set_ylabel(column_label(column))
+            ax.set_ylabel("tibiofemoral contact force (N)" if column == "contact_force" and self.patella
+                          else column_label(column))
         top.tick_params(labelbottom=False)
         bottom.set_xlabel(column_label("t"))
         top.sharex(bottom)
@@ -303,7 +362,10 @@ class KneeAnimation:
         self.arrow.set_offsets([self.contact_femur[:, k]])
         self.arrow.set_UVC([self.N[k] * self.normal[0, k]], [self.N[k] * self.normal[1, k]])
         t = float(c["t"][row])
-        self.clock.set_text(f"t = {t:.4f} s   flexion {c['flexion_deg'][row]:.2f}°   N = {self.N[k]:.1f} N")
+        self.clock.set_text(f"t = {t:.4f} s   flexion {c['flexion_deg'][row]:.2f}°   N = {self.N[k]:.1f} N"
+                            + (f"\nNp = {self.Np[k]:.1f} N   tendon {self.Ft[k]:.1f} N" if self.patella else ""))
+        if self.patella:
+            self._update_patella(k)
         for cursor, dot, column in zip(self.cursors, self.dots, ("flexion_deg", "contact_force")):
             cursor.set_xdata([t, t])
             dot.set_data([t], [c[column][row]])
@@ -312,7 +374,7 @@ class KneeAnimation:
     def animated(self) -> list[Any]:
         """The artists a frame changes, in drawing order."""
         artists = [self.tibia_fill, self.tibia_line, *self.ligament_lines, *self.ligament_names, self.femur_point,
-                   self.tibia_point, self.arrow, self.clock, *self.cursors, *self.dots]
+                   self.tibia_point, self.arrow, self.clock, *self.cursors, *self.dots, *self.patella_artists]
         return sorted(artists, key=lambda a: a.get_zorder())
 
     def render(self, on_frame: Callable[[np.ndarray], None], progress: bool = False) -> None:
