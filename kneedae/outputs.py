@@ -25,10 +25,12 @@ import numpy as np
 
 from .files import PRIVATE, make_private_folder, remove_stale
 
-__all__ = ["PLOT_FILES", "Staging", "finite", "json_text"]
+__all__ = ["PATELLA_PLOT_FILES", "PLOT_FILES", "Staging", "finite", "json_text"]
 
 #: The figures ``kneedae simulate`` writes (in PNG; ``--format`` changes the suffix only).
 PLOT_FILES = ("motion.png", "ligament_forces.png", "contact_vs_flexion.png")
+#: The figure it writes too for a set with a ``[patella]`` table (docs/model.md#the-patella).
+PATELLA_PLOT_FILES = ("patella.png",)
 
 
 def finite(data: Any) -> Any:

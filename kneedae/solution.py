@@ -463,8 +463,9 @@ class Solution:
         return xr.Dataset({k: ("t", v) for k, v in columns.items()}, coords={"t": t},
                           attrs={"method": self.method, "status": self.status.value})
 
-    #: The standard figures :meth:`plot` draws, by name: those ``kneedae simulate`` writes.
-    FIGURES = ("motion", "ligament_forces", "contact_vs_flexion")
+    #: The standard figures :meth:`plot` draws, by name: those ``kneedae simulate`` writes (``patella`` for a set with
+    #: a ``[patella]`` table only).
+    FIGURES = ("motion", "ligament_forces", "contact_vs_flexion", "patella")
 
     def plot(self, figure: str = "motion", path: str | Path | None = None, fmt: str | None = None, *,
              ax: Any = None) -> Any:
@@ -472,15 +473,17 @@ class Solution:
 
         Parameters
         ----------
-        figure : {"motion", "ligament_forces", "contact_vs_flexion"}, default "motion"
+        figure : {"motion", "ligament_forces", "contact_vs_flexion", "patella"}, default "motion"
             ``motion``: flexion, contact points and the applied load against time; ``ligament_forces``: each
-            ligament's force against time; ``contact_vs_flexion``: contact and friction force against flexion.
+            ligament's force against time; ``contact_vs_flexion``: contact and friction force against flexion;
+            ``patella`` (a run with the patella): the patellofemoral, tendon and quadriceps forces against time, the
+            tendon-to-quadriceps ratio, the tendon's angle and its moment arm against flexion.
         path : str or Path, optional
             Where to write the figure; default: not written.
         fmt : {"png", "svg", "pdf"}, optional
             Replaces ``path``'s suffix.
         ax : Axes, optional
-            Draw into these (as many as the figure has panels: 3, 1, 2) instead of a new figure.
+            Draw into these (as many as the figure has panels: 3, 1, 2, 4) instead of a new figure.
 
         Returns
         -------

@@ -61,6 +61,9 @@ COLUMN_LABELS = {
     "y0": "y0 (m)", "xc": "xc, femoral contact point (m)", "xc_tibia": "xc', tibial contact point (m)",
     "contact_force": "contact force (N)", "friction_force": "friction force along t (N)",
     "slip_velocity": "slip velocity (m/s)", "load": "external load (N)", "body_mass": "body mass (kg)",
+    "pf_contact_force": "patellofemoral contact force (N)", "tendon_force": "patellar tendon force (N)",
+    "quadriceps_force": "quadriceps force (N)", "tendon_ratio": "tendon / quadriceps force",
+    "tendon_angle_deg": "patellar tendon angle (deg)", "moment_arm_mm": "tendon moment arm (mm)",
 }
 
 

@@ -192,7 +192,8 @@ COMMANDS = {
     "simulate": (
         "run the impulse simulation and write trajectory.csv, summary.json and plots",
         "Run the impulse simulation on the paper preset (or --config/--set) and write "
-        "trajectory.csv, summary.json and three plots (PNG, or --format) into --out; with --animate, the "
+        "trajectory.csv, summary.json and three plots (PNG, or --format; a fourth, patella.png, with a [patella] "
+        "table) into --out; with --animate, the "
         "animation of the run too.",
     ),
     "compare": (

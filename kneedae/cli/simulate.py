@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..api import DEFAULT_METHOD, METHODS, make_solver
-from ..outputs import PLOT_FILES
+from ..outputs import PATELLA_PLOT_FILES, PLOT_FILES
 from ..profiles import report_lines
 from ..schema import (
     TOLERANCE_RANGE,
@@ -147,7 +147,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
     out = _out_dir(args.out)
-    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
+    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES + PATELLA_PLOT_FILES), "summary.json",
+                     _complete_summary)  # an earlier patella.png goes when a run without the patella replaces it
     with _writing(stage):
         with _time_limit(args.max_time):
             sol = solver.solve(model, params, on_failure="return")

@@ -1,4 +1,5 @@
-"""The figures of one run against time and flexion: ``motion``, ``ligament_forces``, ``contact_vs_flexion``."""
+"""The figures of one run against time and flexion: ``motion``, ``ligament_forces``, ``contact_vs_flexion``, and
+with the patella ``patella``."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from matplotlib.colors import ListedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from ..outputs import PLOT_FILES
+from ..outputs import PATELLA_PLOT_FILES, PLOT_FILES
 from ..solution import Solution
 from ..style import (
     PALETTE,
@@ -131,11 +132,13 @@ def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: 
     flex, t = sol["flexion_deg"], sol.t
     norm = Normalize(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
     lines = None
+    patella = sol.params.has_patella  # then the contact force is the tibiofemoral one of two
     for ax, column, label in ((top, "contact_force", "contact force N"), (bottom, "friction_force", "friction force")):
         style_axes(ax)
         lines = _time_coloured(ax, flex, sol[column], t, norm, label)
         direction_arrows(ax, flex, sol[column], ARROWS)
-        ax.set_ylabel(column_label(column))
+        ax.set_ylabel(f"tibiofemoral {column_label(column)}" if patella and column == "contact_force"
+                      else column_label(column))
     top.legend(handles=[Line2D([], [], color=TIME_CMAP(0.5), lw=1.6, label="coloured by time (colour bar)"),
                         direction_handle()],
                loc="best")
@@ -146,10 +149,66 @@ def plot_contact_vs_flexion(sol: Solution, path: str | Path | None = None, fmt: 
     return finish_figure(fig, path, fmt)
 
 
+#: The panels of :func:`plot_patella` against flexion: each column and its legend.
+PATELLA_PANELS = (("tendon_ratio", "patellar tendon / quadriceps force"),
+                  ("tendon_angle_deg", "tendon angle to the tibia's long axis, > 0 leaning anteriorly going up"),
+                  ("moment_arm_mm", "tendon moment arm about the tibiofemoral contact, > 0 extending"))
+#: The forces of :func:`plot_patella` against time: each column and its legend.
+PATELLA_FORCES = (("pf_contact_force", "patellofemoral contact force Np"), ("tendon_force", "patellar tendon force Ft"),
+                  ("quadriceps_force", "quadriceps force (the muscles on the patella)"))
+
+
+def plot_patella(sol: Solution, path: str | Path | None = None, fmt: str | None = None, *, ax: Any = None) -> Figure:
+    """The patella of a run with a ``[patella]`` table (docs/model.md#the-patella): the patellofemoral contact
+    force, the patellar tendon's force and the quadriceps force against time (top left), and against flexion
+    the tendon-to-quadriceps force ratio, the tendon's angle to the tibia's long axis and its moment arm about the
+    tibiofemoral contact point, with arrows the way time runs. Options as :func:`plot_motion` (``ax``: four
+    Axes, in the order of a 2 x 2 grid read by rows).
+
+    Raises
+    ------
+    OptionError
+        The run's parameter set has no patella.
+    """
+    from ..errors import OptionError
+
+    if not sol.params.has_patella:
+        raise OptionError("figure 'patella': the run's parameter set has no [patella] table")
+    fig, axes = figure_axes(ax, (2, 2), (10, 7.5), nrows=2, ncols=2)
+    forces, *against = np.asarray(axes, dtype=object).ravel()
+    style_axes(forces)
+    for k, (column, label) in enumerate(PATELLA_FORCES):
+        forces.plot(sol.t, sol[column], color=PALETTE[k + 1], ls=("-", "--", "-.")[k], label=label)
+    forces.set_xlabel(column_label("t"))
+    forces.set_ylabel("force (N)")
+    forces.legend(loc="best", fontsize=8)
+    flex = sol["flexion_deg"]
+    for k, (panel, (column, label)) in enumerate(zip(against, PATELLA_PANELS)):
+        style_axes(panel)
+        values = sol[column]
+        panel.plot(flex, values, color=PALETTE[k + 4 if k else 2], label=label)
+        finite = np.isfinite(values)  # the ratio is NaN without a quadriceps force
+        direction_arrows(panel, flex[finite], values[finite], ARROWS)
+        panel.set_xlabel(column_label("flexion_deg"))
+        panel.set_ylabel(column_label(column))
+        panel.legend(handles=[*panel.get_lines(), direction_handle()], loc="best", fontsize=8)
+    import textwrap
+
+    per_line = max(40, int(fig.get_figwidth() * 72 / (0.6 * 12)))  # a character is about 0.6 em of a 12 pt title
+    fig.suptitle("\n".join(textwrap.wrap(f"the patella: {run_title(sol)}", per_line, break_on_hyphens=False)))
+    return finish_figure(fig, path, fmt)
+
+
 def save_plots(sol: Solution, out_dir: str | Path, fmt: str = "png") -> list[Path]:
-    """The three standard figures (:data:`PLOT_FILES`), written into ``out_dir`` in ``fmt``."""
+    """The three standard figures (:data:`PLOT_FILES`), and with the patella :data:`PATELLA_PLOT_FILES`, written
+    into ``out_dir`` in ``fmt``."""
     out = Path(out_dir)
-    paths = [figure_path(out / name, fmt) for name in PLOT_FILES]
-    for draw, path in zip((plot_motion, plot_ligament_forces, plot_contact_vs_flexion), paths):
+    draws = [plot_motion, plot_ligament_forces, plot_contact_vs_flexion]
+    names = list(PLOT_FILES)
+    if sol.params.has_patella:
+        draws.append(plot_patella)
+        names += PATELLA_PLOT_FILES
+    paths = [figure_path(out / name, fmt) for name in names]
+    for draw, path in zip(draws, paths):
         draw(sol, path)
     return paths
