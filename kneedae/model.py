@@ -355,7 +355,8 @@ class KneeModel:
     insertions(q, p) -> (tibia, femur)
         The ligaments' insertions in the fixed frame, one column per ligament.
     muscle_points(q, p) -> (insertion, origin)
-        Each muscle's insertion on the tibia and its origin, in the fixed frame, one column per muscle.
+        Each muscle's insertion (on the tibia, or on the patella) and its origin, in the fixed frame, one column
+        per muscle.
     external_load(q, t, p) -> (point, force, gravity)
         Where the external force acts (the centre of mass), its vector at ``t``, and the weight M g.
     """
@@ -1007,7 +1008,13 @@ class KneeModel:
         self.external_load = ca.Function(
             "external_load", [q, t, p], [r0, f_ext, gravity], ["q", "t", "p"], ["point", "force", "gravity"]
         )
-        insertion = [r0 + rot @ ca.vertcat(*P.vector(f"muscles.{m}.insertion")) for m in self.muscles]
+        bodies = self.structure.muscle_bodies or ("tibia",) * len(self.muscles)
+        frames = {"tibia": (r0, rot)}
+        if self.structure.patella:  # a muscle on the patella: its insertion in the patella's frame
+            frames["patella"] = (q[3:5], ca.vertcat(ca.horzcat(ca.cos(q[5]), -ca.sin(q[5])),
+                                                    ca.horzcat(ca.sin(q[5]), ca.cos(q[5]))))
+        insertion = [frames[b][0] + frames[b][1] @ ca.vertcat(*P.vector(f"muscles.{m}.insertion"))
+                     for m, b in zip(self.muscles, bodies)]
         origin = [ca.vertcat(*P.vector(f"muscles.{m}.origin")) for m in self.muscles]
         self.muscle_points = ca.Function(  # (2, 0) matrices for a set without muscles
             "muscle_points", [q, p], [ca.horzcat(ca.SX(2, 0), *insertion), ca.horzcat(ca.SX(2, 0), *origin)],

@@ -85,7 +85,8 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
         print(f"INCOMPLETE RUN, stopped {sol.error}")
     print(f"wrote {', '.join(str(f) for f in files)}{note}")
     peak = summary["peak"]
-    print(f"peak contact force {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
+    which = "tibiofemoral contact force" if sol.params.has_patella else "contact force"
+    print(f"peak {which} {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
     for name in sol.ligaments:
         item = peak[f"force_{name}"]
         print(f"peak {name} force {item['value']:.2f} N at t = {item['time']:.4f} s")
