@@ -61,6 +61,9 @@ COLUMN_LABELS = {
     "y0": "y0 (m)", "xc": "xc, femoral contact point (m)", "xc_tibia": "xc', tibial contact point (m)",
     "contact_force": "contact force (N)", "friction_force": "friction force along t (N)",
     "slip_velocity": "slip velocity (m/s)", "load": "external load (N)", "body_mass": "body mass (kg)",
+    "pf_contact_force": "patellofemoral contact force (N)", "tendon_force": "patellar tendon force (N)",
+    "quadriceps_force": "quadriceps force (N)", "tendon_ratio": "tendon / quadriceps force",
+    "tendon_angle_deg": "patellar tendon angle (deg)", "moment_arm_mm": "tendon moment arm (mm)",
 }
 
 
@@ -176,7 +179,7 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
     ----------
     params : Parameters
     base : Parameters, optional
-        Default: the ``paper`` preset.
+        Default: the ``paper`` preset; for a set with a ``[patella]`` table, the ``patella`` preset.
     limit : int, default 3
         Differences shown with their values; the others are named without them (``also changed: load
         peak, initial flexion``), so that no changed key is hidden.
@@ -184,8 +187,11 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
     Returns
     -------
     str
-        ``paper preset`` when nothing differs.
+        ``paper preset`` (``patella preset``) when nothing differs from the default base.
     """
+    same = "paper preset"
+    if base is None and params.has_patella:  # the patella's table and muscle are the patella preset's, not changes
+        base, same = preset("patella"), "patella preset"
     base = base or preset()
     items, seen = [], set()
     fitted = {section for section in ("femur", "tibia") if f"{section}.points" in params}
@@ -202,7 +208,7 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
             continue  # a table's own rows are its load: "tabulated load of N rows" says it
         items.append(_show(key, value, params))
     if not items:
-        return "paper preset"
+        return same
     # Beyond ``limit`` the values give way to the keys' names alone: a title never hides a changed key.
     rest = [item.split(" = ")[0] for item in items[limit:]]
     return ", ".join(items[:limit]) + (f"; also changed: {', '.join(rest)}" if rest else "")

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..api import DEFAULT_METHOD, METHODS, make_solver
-from ..outputs import PLOT_FILES
+from ..outputs import PATELLA_PLOT_FILES, PLOT_FILES
 from ..profiles import report_lines
 from ..schema import (
     TOLERANCE_RANGE,
@@ -85,7 +85,8 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
         print(f"INCOMPLETE RUN, stopped {sol.error}")
     print(f"wrote {', '.join(str(f) for f in files)}{note}")
     peak = summary["peak"]
-    print(f"peak contact force {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
+    which = "tibiofemoral contact force" if sol.params.has_patella else "contact force"
+    print(f"peak {which} {peak['contact_force']['value']:.2f} N at t = {peak['contact_force']['time']:.4f} s")
     for name in sol.ligaments:
         item = peak[f"force_{name}"]
         print(f"peak {name} force {item['value']:.2f} N at t = {item['time']:.4f} s")
@@ -147,7 +148,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
     solver = make_solver(args.method, **_method_options(args))
     out = _out_dir(args.out)
-    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES), "summary.json", _complete_summary)
+    stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES + PATELLA_PLOT_FILES), "summary.json",
+                     _complete_summary)  # an earlier patella.png goes when a run without the patella replaces it
     with _writing(stage):
         with _time_limit(args.max_time):
             sol = solver.solve(model, params, on_failure="return")
