@@ -1,20 +1,18 @@
 """Every one-step run's estimate of its own error, and the rule that no run is ``complete`` without one.
 
-A run is marched again with four and with sixteen times its step (a third of the work again, in a march that
-neither searches for events nor keeps states, :meth:`~kneedae.solvers.stepping.SteppingSolver.coarse_outputs`).
-The difference of the run and the one at four times the step, divided by 4^p - 1, is the error of the run
-(Richardson), with p the order the three runs show, within [1, 2] (:func:`richardson`); where stick-slip friction
-or a jump of the load lowers the order, the estimate grows with it. It is the largest error over the run, for
-the flexion and for every force (:func:`force_columns`). An error-controlled run is estimated alike, on the
-steps it accepted (the march on them against the march on every fourth of them).
+A run is marched again with twice and with four times its step (three quarters of the work again, in marches
+that neither search for events nor keep states, :meth:`~kneedae.solvers.stepping.SteppingSolver.coarse_outputs`).
+The methods are of second order, where the difference of the first two is three times the error of the run
+(Richardson); where stick-slip friction or a jump of the load lowers the order that the three runs show, the
+estimate takes the order observed (:func:`step_doubling`). It is the largest error over the run, for the flexion
+and for every force (:func:`force_columns`). An error-controlled run is estimated alike, on the steps it
+accepted (the march on them against the marches on every second and every fourth of them), every output read
+as the run's output reads it (N of the index-1 system).
 
 The rule (the same for every method, fixed step or tolerance): a run whose estimated error exceeds
 :data:`MARGIN` of :data:`FLEXION_LIMIT` in flexion or of :data:`FORCE_LIMIT` of a force's peak is ``suspect``,
 with a line that names the estimate and the step or the tolerance that would meet the limits (:func:`verdict`).
-
-Measured against IDAS at rtol 1e-10 (``studies/accuracy_contract_benchmark.py``): on the compare cases and on
-random valid cases the estimate is within a factor 3 of the true error in flexion on most cases, and lower
-where friction's stick-slip makes the error of the contact force a spike at one output row.
+Measured against IDAS at rtol 1e-10: ``studies/accuracy_contract_benchmark.py``.
 """
 
 from __future__ import annotations
@@ -34,16 +32,13 @@ FORCE_LIMIT = 0.01
 #: (docs/integrators.md), and read 0.89 of the true flexion error on a short intense pulse whose smooth end a
 #: fixed step lands on (tests/cli/test_fuzz.py, seed 11 case 12: 0.0099 deg estimated, 0.0111 deg true).
 MARGIN = 0.8
-#: The order of the one-step methods (Richardson's 4^p - 1 = 15), and the lowest observed order the estimate
-#: takes (where runs too coarse to show an order read lower, as it: the estimate is then 1.35 times the
-#: difference of the runs). A bound of 1 left a table's jump next to a node (studies/table_fuzz.py, seed 1
-#: case 14, HHT) complete 0.0102 deg off with an estimate of 0.0036 deg; at 0.4 it is suspect.
+#: The order of the one-step methods (Richardson's 2^p - 1 = 3), and the lowest observed order the estimate
+#: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then 3.3 times the
+#: difference of the runs).
 ORDER = 2
 MIN_ORDER = 0.4
-#: The coarse runs' steps: this many times the run's, and this squared (the observed order).
-COARSENING = 4
 #: ``method`` of a one-step run's estimate.
-METHOD = "richardson"
+METHOD = "step doubling"
 #: The rtol suggested beside a --dt: on the paper's case the error-controlled methods' flexion error is
 #: about 20 rtol deg and their force errors below 0.5 % of the peak at rtol 1e-3 (docs/integrators.md).
 SUGGESTED_RTOL = 1e-5
@@ -56,8 +51,9 @@ class ErrorEstimate(Record):
     Attributes
     ----------
     method : str
-        ``richardson`` (a one-step method, fixed step or tolerance: Richardson against the run at four times
-        the step) or ``tolerance`` (IDAS: the tolerances its local error was held to).
+        ``step doubling`` (a one-step method, fixed step or tolerance: Richardson against the run at twice the
+        step) or ``tolerance`` (IDAS, or an error-controlled run whose step doubling could not be made: the
+        tolerances its local error was held to).
     flexion_deg : float or None
         The largest estimated error in flexion (deg) over the run; None where not estimated.
     forces : dict of str to float
@@ -69,7 +65,7 @@ class ErrorEstimate(Record):
     rtol, atol : float or None
         The tolerances of an error-controlled run.
     order : float or None
-        The order observed in flexion (from the runs at four and sixteen times the step).
+        The order observed in flexion (from the runs at twice and four times the step).
     """
 
     method: str
@@ -89,30 +85,27 @@ def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
             or c.startswith("force_")]
 
 
-def richardson(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
-               triple: tuple[np.ndarray, np.ndarray, np.ndarray] | None, peaks: np.ndarray,
-               unseen: np.ndarray | None = None,
-               factor: int = COARSENING) -> ErrorEstimate:
-    """The estimate from the outputs of a run (``fine``) and of the run at ``factor`` times its step (``coarse``)
-    at the same times, the three runs (at the step, ``factor`` and ``factor``^2 times it) at the same times up to
-    where the coarsest reached (``triple``, for the observed order; None where it reached too little), each
-    output's peak magnitude over the fine run (``peaks``), and errors of each output that the coarse runs cannot
-    see, added (``unseen``).
+def step_doubling(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: np.ndarray,
+                  pair: tuple[np.ndarray, np.ndarray] | None, peaks: np.ndarray,
+                  unseen: np.ndarray | None = None) -> ErrorEstimate:
+    """The estimate from the outputs of a run (``fine``) and of the run at twice its step (``coarse``) at the
+    same times, the runs at twice and four times the step at the same times (``pair``, for the observed order),
+    each output's peak magnitude over the fine run (``peaks``), and errors of each output that step doubling
+    cannot see, added (``unseen``).
 
-    The error of the fine run is ``max |fine - coarse| / (factor^p - 1)`` with p the order observed in the
-    ratio of the differences of the three runs (``factor^p`` where the error falls as h^p), within
-    [:data:`MIN_ORDER`, :data:`ORDER`]; without ``triple``, p is :data:`MIN_ORDER`.
+    The error of the fine run is ``max |fine - coarse| / (2^p - 1)`` with p the order observed in the
+    ratio of the two differences, within [:data:`MIN_ORDER`, :data:`ORDER`]: where friction's stick-slip
+    or a jump lowers the order, the estimate grows with it (at order 2 it is Richardson's third).
     """
     columns = list(names)
     near = np.max(np.abs(fine - coarse), axis=0) if len(fine) else np.zeros(len(columns))
-    order = np.full(len(columns), float(MIN_ORDER))
-    if triple is not None:
-        first = np.max(np.abs(triple[0] - triple[1]), axis=0)
-        far = np.max(np.abs(triple[1] - triple[2]), axis=0)
+    order = np.full(len(columns), float(ORDER))
+    if pair is not None:
+        far = np.max(np.abs(pair[0] - pair[1]), axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            observed = np.log(far / first) / np.log(factor)
+            observed = np.log2(far / near)
         order = np.clip(np.where(np.isfinite(observed), observed, ORDER), MIN_ORDER, ORDER)
-    worst = near / (float(factor)**order - 1) + (unseen if unseen is not None else 0.0)
+    worst = near / (2**order - 1) + (unseen if unseen is not None else 0.0)
     forces = {c: float(worst[columns.index(c)]) for c in force_columns(columns)}
     relative = {c: forces[c] / max(float(peaks[columns.index(c)]), 1e-12) for c in forces}
     worst_force = max(relative, key=lambda c: relative[c]) if relative else None
@@ -146,6 +139,6 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
         needed = 0.8 * (dt or 0.0) / over ** (1 / order)
         advice = (f"--dt {needed:.2g} (where this estimate, falling as h^{order:.2g}, meets them) or "
                   f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
-    return (f"the run's error estimate (Richardson: the runs at four and sixteen times the step) is "
+    return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
             f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
             f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

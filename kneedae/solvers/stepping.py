@@ -47,7 +47,7 @@ from ..model import KneeModel, Sizes
 from ..parameters import Parameters
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from ..solution import Solution, SolverStats
-from .accuracy import COARSENING, SUGGESTED_RTOL, ErrorEstimate, force_columns, richardson, verdict
+from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
 from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, AdaptiveMarcher, smallest_step
 from .base import (
     Failure,
@@ -70,8 +70,6 @@ if TYPE_CHECKING:
     from .sensitivity import SensitivityMarcher
 
 RIGHT_OF = 1e-9  # the load just after a jump at t: at t + RIGHT_OF h
-#: The rows the three runs of the error estimate share, at the least, for the order they show.
-MIN_ROWS = 5
 #: This file's digest, in the recipe of a compiled march (a change here builds its library again).
 _THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 
@@ -503,8 +501,8 @@ class SteppingSolver(Solver):
                                    load_work=None, friction_work=None, damping_work=None)
 
     def _estimated(self, run: Run, march: March) -> March:
-        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at four
-        and sixteen times the step (:meth:`coarse_outputs`), and the verdict of a complete run whose estimate
+        """A fixed-step march with its error estimate (:mod:`kneedae.solvers.accuracy`): the run again at twice
+        and four times the step (:meth:`coarse_outputs`), and the verdict of a complete run whose estimate
         exceeds the limits (``suspect``)."""
         grid = run.grid
         if not self.settings.error_estimate or march.rows < 3 or march.outputs is None or len(grid) < 5:
@@ -512,7 +510,7 @@ class SteppingSolver(Solver):
         every = run.model.output_names
         kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
         fine = np.asarray(march.outputs[:march.rows], dtype=float)
-        # Errors the coarse runs cannot see: Newmark's period-2h oscillation of N (every run carries one), and an
+        # Errors step doubling cannot see: Newmark's period-2h oscillation of N (every run carries one), and an
         # inexact step's distance from the converged one at the same h.
         unseen = np.zeros(len(kept))
         column = [every[i] for i in kept].index("contact_force")
@@ -532,21 +530,22 @@ class SteppingSolver(Solver):
         dt = float(grid[1] - grid[0])
         if short is not None:
             march.suspect = Failure(short, "accuracy", dt,
-                                    f"the run at {COARSENING} times the step (the error estimate) stopped at t = "
-                                    f"{short:.6g} s, so nothing vouches for this one's accuracy (its step in value); "
-                                    f"rerun with --dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled "
-                                    "steps)")
+                                    f"the run at twice the step (the error estimate) stopped at t = {short:.6g} s, "
+                                    f"so nothing vouches for this one's accuracy (its step in value); rerun with "
+                                    f"--dt {dt / 2:.2g} or --rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
             return march
         advice = None if companion is None else (f"--method {companion.name} (the converged step: this one's error, "
                                                  "its distance from it, does not fall with the step)")
         _judge(march, peaks, dt, None, advice, float(grid[march.rows - 1]))
         return march
 
-    def _estimate(self, run: Run, grid: np.ndarray, fine: np.ndarray, unseen: np.ndarray
+    def _estimate(self, run: Run, grid: np.ndarray, fine: np.ndarray, unseen: np.ndarray, index1: bool = False
                   ) -> tuple[ErrorEstimate, dict[str, float], float | None]:
         """The error estimate of a run whose outputs at the nodes ``grid`` are ``fine`` (the rows it reached), each
-        force's peak, and the time where the run at :data:`COARSENING` times the step stopped short of the fine
-        run's last row (None where it did not)."""
+        force's peak, and the time where the run at twice the step stopped short of the fine run's last row (None
+        where it did not). The runs at twice and four times the step are :meth:`coarse_outputs`; ``index1``: every
+        run's contact force read from the index-1 system at its states, as an error-controlled run's output reads
+        it (else as :meth:`observed_contact_force` reads a fixed step's)."""
         every = run.model.output_names
         kept = [every.index("flexion_deg"), *(every.index(c) for c in force_columns(every))]
         names = [every[i] for i in kept]
@@ -554,42 +553,37 @@ class SteppingSolver(Solver):
 
         def observed(y: np.ndarray) -> np.ndarray:  # the contact force as the method's results are read
             y = np.array(y[:, kept], dtype=float)
-            y[:, column] = self.observed_contact_force(y[:, column])
+            if not index1:
+                y[:, column] = self.observed_contact_force(y[:, column])
             return y
 
-        def coarsened(nodes: np.ndarray) -> np.ndarray:  # every COARSENING-th node, the last kept
-            picked = nodes[::COARSENING]
+        def halved(nodes: np.ndarray) -> np.ndarray:  # every other node, the last kept
+            picked = nodes[::2]
             return picked.copy() if picked[-1] == nodes[-1] else np.append(picked, nodes[-1])
 
-        reached = len(fine)
-        grid = grid[:reached]
-        grid4 = coarsened(grid)
-        grid16 = coarsened(grid4) if len(grid4) >= 5 else None
-        y4, rows4_reached = self.coarse_outputs(run, grid4)
-        rows4 = np.searchsorted(grid, grid4)
-        common = min(rows4_reached, len(grid4))
-        fine_y = observed(fine[rows4[:common]])
-        coarse_y = observed(y4[:common])
-        triple = None
-        if grid16 is not None:
-            # The order is observed up to where the run at 16 times the step got (a Newton solve that fails at
-            # that step ends it); short of MIN_ROWS rows, the estimate takes the lowest order.
-            y16, rows16_reached = self.coarse_outputs(run, grid16, halve=False)
-            both = int(np.count_nonzero(np.searchsorted(grid4, grid16[:rows16_reached]) < common))
-            if both >= MIN_ROWS:
-                at16 = np.searchsorted(grid4, grid16[:both])
-                triple = (fine_y[at16], coarse_y[at16], observed(y16[:both]))
+        grid = grid[:len(fine)]
+        grid2 = halved(grid)
+        grid4 = halved(grid2)
+        y2, reached2 = self.coarse_outputs(run, grid2, index1=index1)
+        y4, reached4 = self.coarse_outputs(run, grid4, index1=index1)
+        rows2, rows4 = np.searchsorted(grid, grid2), np.searchsorted(grid2, grid4)
+        common = min(reached2, len(grid2))
+        common4 = min(reached4, int(np.count_nonzero(rows4 < common)))
+        fine_y = observed(fine[rows2[:common]])
+        coarse_y = observed(y2[:common])
+        pair = (observed(y2[rows4[:common4]]), observed(y4[:common4])) if common4 >= 3 else None
         peaks = np.max(np.abs(fine[:, kept]), axis=0)
         peak = {c: float(peaks[names.index(c)]) for c in force_columns(names)}
-        return (richardson(names, fine_y, coarse_y, triple, peaks, unseen), peak,
-                None if common == len(grid4) else float(grid4[max(common - 1, 0)]))
+        return (step_doubling(names, fine_y, coarse_y, pair, peaks, unseen), peak,
+                None if common == len(grid2) else float(grid2[max(common - 1, 0)]))
 
-    def coarse_outputs(self, run: Run, grid: np.ndarray, halve: bool = True) -> tuple[np.ndarray, int]:
-        """The model's outputs of this method's march on the nodes ``grid`` (the error estimate's coarse runs),
-        and the rows reached: the compiled march in pieces, the load's discontinuities added as steps' ends and
-        restarts as for the run (:func:`step_nodes`), no event search and no states kept. A terminal event
-        indicator changing sign, or a state that is not finite, ends it; a step whose Newton solve fails sends the
-        whole march to :meth:`_fixed_march` (which halves it), or with ``halve`` False ends it there."""
+    def coarse_outputs(self, run: Run, grid: np.ndarray, index1: bool = False) -> tuple[np.ndarray, int]:
+        """The model's outputs of this method's march on the nodes ``grid`` (the error estimate's runs), and the
+        rows reached: the compiled march in pieces, the load's discontinuities added as steps' ends and restarts as
+        for the run (:func:`step_nodes`), no event search and no states kept. A terminal event indicator changing
+        sign, or a state that is not finite, ends it; a step whose Newton solve fails sends the whole march to
+        :meth:`_fixed_march` (which halves it). ``index1``: the outputs read N of the index-1 system at each state
+        (an error-controlled run's output, :meth:`consistent_state`), not the step's own N."""
         model, init = run.model, run.init
         nodes, keep, restarts = step_nodes(model, run.params, grid)
         scheme, marcher = self.scheme(model), self.marcher(model)
@@ -600,59 +594,76 @@ class SteppingSolver(Solver):
                                     init.p, init.l)
         rows.y[0] = init.y
         restart_fn = self.restart_function(model)
-        # Without halving, pieces of at most 100 steps, the march ending after the first that fails (each step
-        # after a failed one would spend every Newton iteration on nothing).
-        piece = self.settings.chunk if halve else min(self.settings.chunk, codegen.SIZES[1])
         first = 0
         for stop in sorted({r for r in restarts if 0 < r < n}) + [n]:
             while first < stop:
-                size = min(piece, stop - first)
+                size = min(self.settings.chunk, stop - first)
                 marcher(rows, ends, steps, first, size, init.p, init.l)
                 first += size
-                if not halve and not scheme.linearised and not np.all(rows.worst[first - size:first] <=
-                                                                      self.settings.abstol):
-                    break
-            else:
-                if stop < n:
-                    rows.states[stop] = np.array(restart_fn(rows.states[stop], nodes[stop], steps[stop], init.p,
-                                                            init.l)).ravel()
-                continue
-            break
+            if stop < n:
+                rows.states[stop] = np.array(restart_fn(rows.states[stop], nodes[stop], steps[stop], init.p,
+                                                        init.l)).ravel()
         unconverged = np.zeros(n, dtype=bool) if scheme.linearised else ~(rows.worst <= self.settings.abstol)
-        if halve and unconverged.any():
+        if unconverged.any():
             march = self._fixed_march(dataclasses.replace(run, grid=grid))
+            reached = int(march.rows) if march.event is None else max(int(march.rows) - 1, 1)
+            if index1:
+                return self._index1_outputs(run, march.q[:reached], march.s[:reached], march.v[:reached],
+                                            np.asarray(grid, dtype=float)[:reached]), reached
             out = march.outputs if march.outputs is not None else np.empty((0, rows.y.shape[1]))
-            return out, int(march.rows) if march.event is None else max(int(march.rows) - 1, 1)
-        bad = ~np.all(np.isfinite(rows.states[1:]), axis=1) | unconverged
+            return out, reached
+        bad = ~np.all(np.isfinite(rows.states[1:]), axis=1)
         terminal = [i for i, e in enumerate(model.events) if e.terminal]
         if terminal:
             start = np.sign(np.asarray(init.g, dtype=float)[terminal])
             bad |= np.any(np.sign(rows.g[:, terminal]) != start, axis=1) & np.all(start != 0)
         reached_nodes = n + 1 if not bad.any() else int(np.argmax(bad)) + 1
         reached = int(np.count_nonzero(keep < reached_nodes))
+        if index1:
+            q, s, _, v, _ = columns(rows.states[keep[:reached]], model.sizes)
+            return self._index1_outputs(run, q, s, v, nodes[keep[:reached]]), reached
         return rows.y[keep], reached
+
+    def _index1_outputs(self, run: Run, q: np.ndarray, s: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The model's outputs at the poses and velocities ``q, s, v`` (one a row) at ``t``, with N of the index-1
+        system there."""
+        model = run.model
+
+        def build() -> ca.Function:
+            sizes = model.sizes
+            qs, ss, vs, ts = ca.SX.sym("q", sizes.q), ca.SX.sym("s", sizes.s), ca.SX.sym("v", sizes.q), ca.SX.sym("t")
+            p, l = ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741
+            _, _, N = model.accelerations(qs, ss, vs, model.contact_rates(qs, ss, vs, p), ts, p, l, 0)
+            return ca.Function("index1_outputs", [qs, ss, vs, ts, p, l], [model.outputs(qs, ss, N, vs, ts, p, l)])
+
+        f = model.artifact(("index1-outputs",), build)
+        if not len(t):
+            return np.empty((0, model.outputs.size1_out(0)))
+        return np.array(f.map(len(t))(np.atleast_2d(q.T), np.atleast_2d(s.T), np.atleast_2d(v.T), t[None, :],
+                                      run.init.p, run.init.l)).T
 
     def _estimated_on_nodes(self, run: Run, march: March) -> March:
         """An error-controlled march with its error estimate: the method's march on the accepted nodes against
-        the march on every fourth of them (and sixteenth, for the order), as a fixed step's (:meth:`_estimated`),
-        and ``suspect`` where the estimate is beyond the limits, with the tolerance that would meet them."""
+        the marches on every second and every fourth of them, as a fixed step's (:meth:`_estimated`), each read
+        as the run's output reads it (N of the index-1 system at each state), and ``suspect`` where the estimate
+        is beyond the limits, with the tolerance that would meet them. Where that cannot be made (a run to an
+        event, or marches that stop short of its end), the estimate is its tolerances'."""
+        atol = self.settings.atol if self.settings.atol is not None else DEFAULT_ATOL
+        march.error_estimate = ErrorEstimate("tolerance", rtol=self.settings.rtol, atol=atol)
         nodes = march.nodes
         if not self.settings.error_estimate or nodes is None or len(nodes) < 5 or march.event is not None \
                 or march.failure is not None:
             return march
         on_nodes = dataclasses.replace(run, grid=np.asarray(nodes, dtype=float), steps=None)
-        fine, reached = self.coarse_outputs(on_nodes, on_nodes.grid)
+        fine, reached = self.coarse_outputs(on_nodes, on_nodes.grid, index1=True)
         if reached < len(nodes):
             return march
-        every = run.model.output_names
-        # (Its outputs read N from the index-1 system, which carries no period-2h mode: nothing unseen is added.)
-        unseen = np.zeros(1 + len(force_columns(every)))
-        estimate, peaks, short = self._estimate(on_nodes, on_nodes.grid, fine, unseen)
+        # (N of the index-1 system carries no period-2h mode: nothing unseen is added.)
+        unseen = np.zeros(1 + len(force_columns(run.model.output_names)))
+        estimate, peaks, short = self._estimate(on_nodes, on_nodes.grid, fine, unseen, index1=True)
         if short is not None:
             return march
-        march.error_estimate = dataclasses.replace(estimate, rtol=self.settings.rtol,
-                                                   atol=self.settings.atol if self.settings.atol is not None
-                                                   else DEFAULT_ATOL)
+        march.error_estimate = dataclasses.replace(estimate, rtol=self.settings.rtol, atol=atol)
         if march.suspect is None:
             _judge(march, peaks, None, float(self.settings.rtol), None, float(nodes[-1]))
         return march

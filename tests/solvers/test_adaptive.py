@@ -95,7 +95,7 @@ def test_error_controlled_runs_report_their_tolerances_and_their_estimate(short)
     sol = kd.simulate(short, method="hht", rtol=1e-5, atol=1e-9)
     assert sol.settings["dt"] is None and sol.settings["rtol"] == 1e-5
     estimate = sol.summary()["error_estimate"]
-    assert estimate["method"] == "richardson" and estimate["rtol"] == 1e-5 and estimate["atol"] == 1e-9
+    assert estimate["method"] == "step doubling" and estimate["rtol"] == 1e-5 and estimate["atol"] == 1e-9
     assert 0 < estimate["flexion_deg"] < 1e-3 and set(estimate["forces"]) >= {"contact_force", "force_LC"}
     assert np.allclose(np.diff(sol.t), short["simulation.dt"])  # the output times: simulation.dt's grid
 
@@ -113,13 +113,12 @@ def test_an_error_controlled_run_beyond_the_claim_is_suspect_and_names_the_toler
 
 @pytest.mark.parametrize("method", ONE_STEP_FAST)
 def test_a_fixed_step_estimates_its_own_error_within_a_factor_3(short, short_reference, method):
-    """The compare case's steps: Richardson against the run at four times the step (observed order) against the
-    truth."""
+    """The compare case's steps: step doubling (observed order) against the truth."""
     for dt in (1e-4, 4e-4):
         sol = kd.simulate(short, method=method, dt=dt)
         flexion, _ = _errors(sol, short_reference)
         estimate = sol.error_estimate
-        assert estimate.method == "richardson" and 1 / 3 < estimate.flexion_deg / flexion < 3, (dt, estimate)
+        assert estimate.method == "step doubling" and 1 / 3 < estimate.flexion_deg / flexion < 3, (dt, estimate)
         observed = kd.make_solver(method).observed_contact_force(np.asarray(sol.N))
         n_error = np.max(np.abs(observed - np.interp(sol.t, short_reference.t, short_reference.N)))
         assert 1 / 3 < estimate.forces["contact_force"] / n_error < 3
@@ -190,7 +189,7 @@ def test_the_command_line_takes_rtol_for_every_method(tmp_path):
     assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--t-end", "0.05", "--no-plots",
                  "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "richardson"
+    assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "step doubling"
     assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
 
 
