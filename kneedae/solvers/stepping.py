@@ -665,7 +665,7 @@ class SteppingSolver(Solver):
             return march
         march.error_estimate = dataclasses.replace(estimate, rtol=self.settings.rtol, atol=atol)
         if march.suspect is None:
-            _judge(march, peaks, None, float(self.settings.rtol), None, float(nodes[-1]))
+            _judge(march, peaks, None, self.settings.rtol, None, float(nodes[-1]))
         return march
 
     def _fixed_march(self, run: Run) -> March:
