@@ -7,14 +7,19 @@ Three measurements, each printed beside its target:
   2 s horizon (target: within 1.4x);
 - estimate against truth: on the compare cases (generalized-alpha, HHT and Newmark at h = 1e-4 and 4e-4 s to
   0.1 s), on random valid cases (tests/cli/fuzzing.py ``physics_case``) and on error-controlled runs of the
-  paper's case, each run's estimate of its largest error in flexion and in every force
-  (``accuracy.force_columns``) divided by its true largest error against IDAS at rtol 1e-10 on the same output
-  times (target: within a factor 3);
+  paper's case (each method at rtol 1e-3 to 1e-5), each run's estimate of its largest error in flexion and in
+  every force (``accuracy.force_columns``) divided by its true largest error against IDAS at rtol 1e-10 on the
+  same output times, the contact force read as the run's output reads it (target: within a factor 3);
 - no run ``complete`` whose true error is beyond the claim (0.01 deg in flexion, 1 % of a force's peak).
+
+With ``--candidates`` it also prints, from the same runs, the share within a factor 3 and the runs complete beyond
+the claim of other lower bounds of the observed order (``accuracy.MIN_ORDER``) and of plain Richardson at order 2
+(the estimate ``|y_h - y_2h| / 3``): the differences of the runs are read where :func:`step_doubling` is called.
 
 Usage::
 
-    python studies/accuracy_contract_benchmark.py [--repeats N] [--random N] [--seed S]
+    python studies/accuracy_contract_benchmark.py [--repeats N] [--random N] [--seed S] [--candidates]
+        [--no-cost] [--no-accuracy]
 """
 
 from __future__ import annotations
@@ -29,12 +34,37 @@ from pathlib import Path
 import numpy as np
 
 import kneedae as kd
-from kneedae.solvers.accuracy import FLEXION_LIMIT, FORCE_LIMIT, force_columns
+from kneedae.solvers import accuracy as acc
+from kneedae.solvers import stepping
+from kneedae.solvers.accuracy import FLEXION_LIMIT, FORCE_LIMIT, MARGIN, force_columns
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "cli"))
 from fuzzing import physics_cases  # noqa: E402
 
 TIMED = (("paper case", {}), ("2 s horizon", {"simulation.t_end": 2.0}))
+#: Lower bounds of the observed order to compare (None: plain Richardson, order 2).
+CANDIDATES = (0.4, 0.7, 1.0, 1.5, None)
+DIFFERENCES: list[dict] = []  # the last run's differences of the runs at h, 2h and 4h (--candidates)
+
+
+def _recorded(names, fine, coarse, pair, peaks, unseen=None):  # type: ignore[no-untyped-def]
+    """accuracy.step_doubling, its inputs' largest differences kept for the candidates."""
+    near = np.max(np.abs(fine - coarse), axis=0) if len(fine) else np.zeros(len(names))
+    far = np.max(np.abs(pair[0] - pair[1]), axis=0) if pair is not None else None
+    DIFFERENCES.append({"near": near, "far": far, "unseen": np.zeros(len(names)) if unseen is None else unseen,
+                        "peaks": np.asarray(peaks, dtype=float)})
+    return acc.step_doubling(names, fine, coarse, pair, peaks, unseen)
+
+
+def candidate(d: dict, lowest: float | None) -> np.ndarray:
+    """The estimate (flexion, then each force) with the observed order bounded below by ``lowest``."""
+    if lowest is None or d["far"] is None:
+        order = np.full(len(d["near"]), float(acc.ORDER))
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            observed = np.log2(d["far"] / d["near"])
+        order = np.clip(np.where(np.isfinite(observed), observed, acc.ORDER), lowest, acc.ORDER)
+    return d["near"] / (2**order - 1) + d["unseen"]
 
 
 def cost(repeats: int) -> None:
@@ -59,29 +89,52 @@ def cost(repeats: int) -> None:
               flush=True)
 
 
-def truth_factors(label: str, params: kd.Parameters, method: str, options: dict) -> tuple[list[float], bool, str]:
+def truth_factors(label: str, params: kd.Parameters, method: str, options: dict
+                  ) -> tuple[list[float], bool, str, dict[str, tuple[list[float], bool]]]:
     """The estimate / truth factors of one run (flexion, then each force), whether it is complete beyond the
-    claim, and its status."""
+    claim, its status, and the same two for each candidate (:data:`CANDIDATES`)."""
+    DIFFERENCES.clear()
     sol = kd.simulate(params, method=method, on_failure="return", **options)
     if sol.error_estimate is None or sol.error_estimate.flexion_deg is None:
-        return [], False, sol.status.value
+        return [], False, sol.status.value, {}
     ref = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12, t_eval=sol.t, on_failure="return")
     rows = min(len(ref.t), len(sol.t))
     est = sol.error_estimate
-    factors, beyond = [], False
-    for column in ["flexion_deg", *force_columns(sol.error_estimate.forces)]:
+    columns = ["flexion_deg", *force_columns(sol.error_estimate.forces)]
+    true, peak = [], []
+    for column in columns:
         fine = np.asarray(sol[column])[:rows]
-        if column == "contact_force":
-            fine = kd.make_solver(method).observed_contact_force(fine)
-        true = float(np.max(np.abs(fine - np.asarray(ref[column])[:rows])))
-        estimate = est.flexion_deg if column == "flexion_deg" else est.forces[column]
-        factors.append(estimate / max(true, 1e-300))
-        limit = FLEXION_LIMIT if column == "flexion_deg" else FORCE_LIMIT * float(np.max(np.abs(fine)))
-        beyond |= sol.complete and true > limit
-    return factors, beyond, sol.status.value
+        if column == "contact_force" and "rtol" not in options:
+            fine = kd.make_solver(method).observed_contact_force(fine)  # an error-controlled run's N: index-1
+        true.append(float(np.max(np.abs(fine - np.asarray(ref[column])[:rows]))))
+        peak.append(float(np.max(np.abs(fine))))
+    limits = np.array([FLEXION_LIMIT] + [FORCE_LIMIT * p for p in peak[1:]])
+    beyond_truth = bool(np.any(np.array(true) > limits))
+    estimates = [est.flexion_deg if c == "flexion_deg" else est.forces[c] for c in columns]
+    factors = [e / max(t, 1e-300) for e, t in zip(estimates, true)]
+    others: dict[str, tuple[list[float], bool]] = {}
+    if DIFFERENCES:
+        d = DIFFERENCES[-1]
+        # Complete under a candidate: nothing but the estimate made the run suspect, and the candidate's is within.
+        judged = sol.complete or (sol.termination is not None and sol.termination.cause == "accuracy"
+                                  and "(the error estimate) stopped" not in (sol.error or ""))
+        for lowest in CANDIDATES:
+            e = candidate(d, lowest)
+            over = max(e[0] / FLEXION_LIMIT, float(np.max(e[1:] / np.maximum(d["peaks"][1:], 1e-12))) / FORCE_LIMIT)
+            complete = judged and over <= MARGIN
+            others[f"{lowest}"] = ([x / max(t, 1e-300) for x, t in zip(e, true)], complete and beyond_truth)
+    return factors, sol.complete and beyond_truth, sol.status.value, others
 
 
-def accuracy(random: int, seed: int) -> None:
+def share(factors: list[float]) -> tuple[float, str]:
+    """The share of ``factors`` within a factor 3, and their range."""
+    f = np.array(factors)
+    if not f.size:
+        return float("nan"), "none"
+    return float(np.mean((f >= 1 / 3) & (f <= 3))), f"{f.min():.2f}-{f.max():.3g}"
+
+
+def accuracy(random: int, seed: int, candidates: bool) -> None:
     paper = kd.preset("paper")
     groups: dict[str, list[tuple[str, kd.Parameters, str, dict]]] = {"compare cases": [], "random cases": [],
                                                                       "error-controlled": []}
@@ -91,30 +144,43 @@ def accuracy(random: int, seed: int) -> None:
                 {"simulation.t_end": 0.1, "simulation.dt": dt}), method, {}))
     for i, case in enumerate(physics_cases(seed, random)):
         groups["random cases"].append((f"random {i}", paper.updated(case), "generalized-alpha", {}))
-    for method in ("generalized-alpha", "hht"):
+    for method in ("generalized-alpha", "hht", "newmark"):
         for rtol in (1e-3, 1e-4, 1e-5):
             groups["error-controlled"].append((f"{method} rtol {rtol:g}", paper, method, {"rtol": rtol}))
     wrong = 0
+    other_factors: dict[str, dict[str, list[float]]] = {}
+    other_wrong: dict[str, int] = {}
     for group, cases in groups.items():
-        every, runs, inside_runs = [], 0, 0
+        every: list[float] = []
+        runs, inside_runs = 0, 0
         for label, params, method, options in cases:
-            factors, beyond, status = truth_factors(label, params, method, options)
+            factors, beyond, status, others = truth_factors(label, params, method, options)
             wrong += beyond
             if not factors:
                 print(f"  {group}: {label}: {status}, no estimate", flush=True)
                 continue
             runs += 1
-            inside = all(1 / 3 <= f <= 3 for f in factors)
-            inside_runs += inside
+            inside_runs += all(1 / 3 <= f <= 3 for f in factors)
             every += factors
+            for name, (f, bad) in others.items():
+                other_factors.setdefault(name, {}).setdefault(group, []).extend(f)
+                other_wrong[name] = other_wrong.get(name, 0) + bad
             print(f"  {group}: {label}: {status}; estimate / truth " + " ".join(f"{f:.2f}" for f in factors),
                   flush=True)
-        f = np.array(every)
-        share = float(np.mean((f >= 1 / 3) & (f <= 3))) if f.size else float("nan")
+        inside, span = share(every)
         print(f"| estimate / truth | {group}: {inside_runs} of {runs} runs within 3 in every output; "
-              f"{100 * share:.0f} % of outputs; range {f.min():.2f}-{f.max():.2f} | {share:.2f} | 1.00 | "
-              f"{'met' if share == 1 else 'missed'} |", flush=True)
+              f"{100 * inside:.0f} % of outputs; range {span} | {inside:.2f} | 1.00 | "
+              f"{'met' if inside == 1 else 'missed'} |", flush=True)
     print(f"| complete beyond the claim | every run above | {wrong} | 0 | {'met' if wrong == 0 else 'missed'} |")
+    if candidates:
+        print("\n| lowest observed order | " + " | ".join(groups) + " | all | complete beyond the claim |\n"
+              "|---|---|---|---|---|---|")
+        for name, by_group in other_factors.items():
+            cells = [f"{100 * share(by_group.get(g, []))[0]:.0f} % ({share(by_group.get(g, []))[1]})" for g in groups]
+            total = share([f for fs in by_group.values() for f in fs])
+            label = "none (order 2)" if name == "None" else name
+            print(f"| {label} | " + " | ".join(cells) + f" | {100 * total[0]:.0f} % | {other_wrong[name]} |",
+                  flush=True)
 
 
 def main() -> None:
@@ -122,10 +188,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=15, help="interleaved repeats of the timed runs (default 15)")
     parser.add_argument("--random", type=int, default=20, help="random valid cases (default 20)")
     parser.add_argument("--seed", type=int, default=3, help="their seed (default 3)")
+    parser.add_argument("--candidates", action="store_true", help="the other estimators, from the same runs")
+    parser.add_argument("--no-cost", action="store_true", help="leave out the timings")
+    parser.add_argument("--no-accuracy", action="store_true", help="the timings alone")
     args = parser.parse_args()
+    stepping.step_doubling = _recorded  # the differences of the runs, for the candidates
     print("| target | case | measured | target | |\n|---|---|---|---|---|")
-    cost(args.repeats)
-    accuracy(args.random, args.seed)
+    if not args.no_cost:
+        cost(args.repeats)
+    if not args.no_accuracy:
+        accuracy(args.random, args.seed, args.candidates)
 
 
 if __name__ == "__main__":

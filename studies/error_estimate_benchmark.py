@@ -2,8 +2,9 @@
 
 A fixed-step run is marched again at twice and four times its step (kneedae.solvers.accuracy); this prints,
 for a few cases, the median wall time of the march alone (``SteppingSolver._fixed_march``), of the march
-with its estimate (``SteppingSolver.march``), of each of the two further marches, and the ratios, each
-line with the load average (the machine is shared: the ratios, interleaved repeats, are what to read).
+with its estimate (``SteppingSolver.march``), of each of the two further marches (the direct compiled marches
+the estimate makes, ``SteppingSolver.coarse_outputs``), and the ratios, each line with the load average (the
+machine is shared: the ratios, interleaved repeats, are what to read).
 
 Usage::
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
 import statistics
 import time
@@ -35,6 +37,11 @@ def halved(nodes: np.ndarray) -> np.ndarray:
     return nodes[::2].copy() if (len(nodes) - 1) % 2 == 0 else np.append(nodes[::2], nodes[-1])
 
 
+def coarse(solver, run):  # type: ignore[no-untyped-def]
+    """One of the estimate's marches: the direct compiled march on ``run``'s grid."""
+    return solver.coarse_outputs(run, run.grid)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=9, help="interleaved repeats per case (default 9)")
@@ -49,7 +56,8 @@ def main() -> None:
         four = dataclasses.replace(run, grid=halved(twice.grid))
         solver.march(run)  # compiled and loaded before timing
         pieces = {"march": (solver._fixed_march, run), "with estimate": (solver.march, run),
-                  "2h": (solver._fixed_march, twice), "4h": (solver._fixed_march, four)}
+                  "2h": (functools.partial(coarse, solver), twice),
+                  "4h": (functools.partial(coarse, solver), four)}
         times: dict[str, list[float]] = {name: [] for name in pieces}
         for _ in range(args.repeats):
             for name, (f, on) in pieces.items():

@@ -33,10 +33,14 @@ FORCE_LIMIT = 0.01
 #: fixed step lands on (tests/cli/test_fuzz.py, seed 11 case 12: 0.0099 deg estimated, 0.0111 deg true).
 MARGIN = 0.8
 #: The order of the one-step methods (Richardson's 2^p - 1 = 3), and the lowest observed order the estimate
-#: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then 3.3 times the
-#: difference of the runs).
+#: takes (an order below it, from runs too coarse to show one, reads as it: the estimate is then the difference
+#: of the runs, a first-order method's error). Measured against IDAS at rtol 1e-10 on the same runs
+#: (studies/accuracy_contract_benchmark.py --candidates, studies/table_fuzz.py, tests/cli/fuzzing.py's intense
+#: pulses): a bound of 1 keeps the estimate within a factor 3 of the truth more often than 0.4 or 0.7 with no run
+#: complete beyond the claim; at 1.5, or at order 2 throughout, a table's jump next to a node (table_fuzz seed 1
+#: case 14, seed 34 case 20) is complete 0.010-0.013 deg off.
 ORDER = 2
-MIN_ORDER = 0.4
+MIN_ORDER = 1.0
 #: ``method`` of a one-step run's estimate.
 METHOD = "step doubling"
 #: The rtol suggested beside a --dt: on the paper's case the error-controlled methods' flexion error is

@@ -29,8 +29,9 @@ def test_the_compliant_solution_tends_to_the_rigid_one_as_the_contact_stiffens(d
     a factor k^(-2/3) like the penetration (0.796 deg at the default 5.83e7)."""
     gaps = []
     for k in (1e9, 1e10, 1e11):
-        # The stiffer contact's fast mode puts N beyond the 1 % a complete run may carry at h = 1e-4 s (its
-        # error estimate says so: suspect); the flexion, compared here, is within 1e-4 deg.
+        # The stiffer contact's fast mode puts N's error near the 1 % a complete run may carry at h = 1e-4 s (at
+        # k = 1e9 its estimate 3.5 N is 0.8 % of the peak, the truth 1.6 N); the flexion, compared here, is
+        # within 1e-4 deg.
         sol = kd.simulate(overrides={**COMPLIANT, "contact.stiffness": k}, on_failure="return")
         assert sol.status in (kd.Status.COMPLETE, kd.Status.SUSPECT) and not sol.events
         assert sol.error_estimate.flexion_deg < 1e-3
