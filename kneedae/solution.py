@@ -222,9 +222,9 @@ class Solution:
     Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
     the parameters, method, settings, statistics, error estimate, wall time, termination and events.
     error_estimate : Record or None
-        The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a fixed
-        step the largest errors in flexion and in each force by step doubling; for error-controlled steps
-        the tolerances); ``error_estimate`` in summary.json.
+        The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a one-step
+        method, fixed step or tolerance, the largest errors in flexion and in each force by step doubling; for
+        IDAS the tolerances); ``error_estimate`` in summary.json.
     """
 
     t: np.ndarray
