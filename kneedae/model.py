@@ -500,7 +500,7 @@ class KneeModel:
         at its length (inextensible) and the patella at rest in equilibrium under the tendon, the contact, its
         weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from guesses along the
         trochlea. Raises :class:`ParameterError` naming ``patella.tendon_length`` when no such pose exists."""
-        solve, rows = self.artifact("patella-placement", self._patella_placement)
+        solve, rows = self.patella_placement()
         theta = math.pi - q[2]
         lo_t, hi_t = params["patella.trochlea_domain"]
         lo_p, hi_p = params["patella.surface_domain"]
@@ -526,6 +526,11 @@ class KneeModel:
                              f"no pose of the patella on the trochlea at the initial flexion "
                              f"{params['initial.flexion_deg']} deg holds it at rest in compression with the tendon "
                              "taut (check the patella's geometry and the quadriceps' tone)")
+
+    def patella_placement(self) -> tuple[ca.Function, ca.Function]:
+        """The Newton solve of :meth:`place_patella` and its rows, ``(w, par) -> w`` and ``(w, par) -> r``, built once
+        (see :meth:`_patella_placement`); for problems in which the placement moves with the parameters (fitting)."""
+        return self.artifact("patella-placement", self._patella_placement)
 
     def _patella_placement(self) -> tuple[ca.Function, ca.Function]:
         """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the

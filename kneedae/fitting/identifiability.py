@@ -52,8 +52,10 @@ NOT_DETERMINED = 1e3
 #: ``exp(q sd) - 1``) is printed ``identifiable but wide``: the class says only that the interval lies inside
 #: the bounds of the search (a factor 3 either side of the start by default), not that it is narrow.
 WIDE = 0.25
-#: Outputs that could be measured, offered as another target column.
+#: Outputs that could be measured, offered as another target column; with a patella also its tendon's force (a
+#: buckle transducer's) and the patellofemoral contact force (a pressure film's).
 MEASURABLE = ("flexion_deg", "contact_force", "x0", "y0")
+PATELLA_MEASURABLE = ("tendon_force", "pf_contact_force")
 #: Further columns reported in "what would help", the most helpful first.
 MAX_COLUMNS = 3
 
@@ -124,10 +126,13 @@ class IdentifiabilityReport:
         if self.help:
             names = list(self.classes)
             width = max(len(s.change) for s in self.help) + 2
+            short = _short(names)
+            # Two spaces at least between columns (one column may take a long name: nothing beside it).
+            widths = {k: max(14, len(short[k]) + 2) if len(names) > 1 else 14 for k in names}
             out.append("  what would help (expected 95 % intervals at the fitted values):")
-            out.append("    " + " " * width + "".join(f"{_short(names)[k]:>14}" for k in names))
+            out.append("    " + " " * width + "".join(f"{short[k]:>{widths[k]}}" for k in names))
             for s in self.help:
-                out.append(f"    {s.change:<{width}}" + "".join(f"{s.intervals[k]:>14}" for k in names))
+                out.append(f"    {s.change:<{width}}" + "".join(f"{s.intervals[k]:>{widths[k]}}" for k in names))
         out += [f"  note: {n}" for n in self.notes]
         return out
 
@@ -253,14 +258,14 @@ def _sensitivity(solver: SteppingSolver, e: Prepared, targets: Targets, grid: np
 def _unit(column: str) -> str:
     if column.endswith("_deg"):
         return "deg"
-    if column.startswith("force_") or column in ("contact_force", "friction_force", "load"):
+    if column.startswith("force_") or column.endswith("_force") or column == "load":
         return "N"
     return "m" if column in ("x0", "y0", "xc", "xc_tibia") else column
 
 
 def _candidates(e: Prepared) -> list[str]:
     names = e.model.output_names
-    offered = [c for c in MEASURABLE if c in names] + [f"force_{m}" for m in e.model.ligaments]
+    offered = [c for c in MEASURABLE + PATELLA_MEASURABLE if c in names] + [f"force_{m}" for m in e.model.ligaments]
     return [c for c in offered if c not in e.targets.columns]
 
 

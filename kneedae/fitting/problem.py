@@ -30,6 +30,9 @@ from .targets import Targets
 
 #: The initial pose's equations (m, rad) must hold to this at every point the march starts from.
 POSE_TOLERANCE = 1e-12
+#: The unknowns of the tibia's initial pose: its pose (x0, y0, alpha) and the tibiofemoral abscissae (xc, xc');
+#: a patella's are solved after them (:func:`placed_patella`).
+TIBIA_POSE = 5
 #: IPOPT's settings. Converged when the optimality error is small, or (acceptable) when it is
 #: moderate and the objective stops changing: near the optimum of a noisy fit the objective is flat
 #: to round-off long before its gradient meets a tight tolerance. Convergence is checked again on
@@ -133,21 +136,54 @@ def _case(model: KneeModel, params: Parameters, free: list[FreeParameter], u: ca
     p = ca.vertcat(*p_entries)
     # The initial pose solves its equations for the current parameters, from the start pose: free
     # profile coefficients or initial angles move it.
-    n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s  # the pose's unknowns: q, then s
-    pose_sym, pose_p = ca.MX.sym("pose", n_pose), ca.MX.sym("pose_p", p.shape[0] + 2)
+    pose_sym, pose_p = ca.MX.sym("pose", TIBIA_POSE), ca.MX.sym("pose_p", p.shape[0] + 2)
     pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
-        pose_sym[0:n_q], pose_sym[n_q:n_pose], pose_p[:-2], pose_p[-2], pose_p[-1])])
+        *tibia_pose(model, pose_sym), pose_p[:-2], pose_p[-2], pose_p[-1])])
     pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
                                 {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
     q_start, s_start = model.initial_pose(params)
     pose_p_value = ca.vertcat(p, extra["initial.flexion_deg"], extra["initial.tibia_contact"])
     pose = pose_solver(np.concatenate([q_start, s_start]), pose_p_value)
     pose_residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
-    q0, s0 = pose[0:n_q], pose[n_q:n_pose]
+    q0, s0 = pose[0:3], pose[3:TIBIA_POSE]
+    if model.structure.patella:
+        q0, s0, placement_residual = placed_patella(model, q0, s0, p, patella_guess(model, params))
+        pose_residual = ca.fmax(pose_residual, placement_residual)
     lengths, aux = _slack(model, params, extra["ligaments.initial_strain"], slack_free)
     if model.structure.compliant:
         q0, pose_residual = _pressed(model, params, q0, s0, p, lengths, aux, pose_residual)
     return p, lengths(q0, p, aux), q0, s0, pose_residual
+
+
+def tibia_pose(model: KneeModel, pose: ca.MX) -> tuple[ca.MX, ca.MX]:
+    """The model's ``q`` and ``s`` from the tibia's pose unknowns ``pose`` (:data:`TIBIA_POSE`), a patella's entries
+    zero (:meth:`~kneedae.model.KneeModel.initial_pose_residual` reads the tibia's only)."""
+    q, s = pose[0:3], pose[3:TIBIA_POSE]
+    if model.structure.patella:
+        q, s = ca.vertcat(q, ca.MX.zeros(model.sizes.q - 3)), ca.vertcat(s, ca.MX.zeros(model.sizes.s - 2))
+    return q, s
+
+
+def placed_patella(model: KneeModel, q0: ca.MX, s0: ca.MX, p: ca.MX, guess: Any) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """The tibia's initial pose ``q0`` (3) and abscissae ``s0`` (2) with the patella placed at rest as
+    :meth:`~kneedae.model.KneeModel.place_patella` places it (its Newton solve, from ``guess``: the patella's pose,
+    abscissae and forces, :func:`patella_guess`), and the largest residual of the placement's rows over the
+    scale of each (m, and N over the forces' scale: a relative force), so that it moves with the parameters."""
+    solve, rows = model.patella_placement()
+    par = ca.vertcat(q0, s0, p)
+    w = solve(guess, par)
+    r = rows(w, par)
+    forces = ca.fmax(ca.mmax(ca.fabs(w[5:])), 1.0)  # the rows end with the patella's balance (N, N, N m)
+    residual = ca.fmax(ca.mmax(ca.fabs(r[:-3])), ca.mmax(ca.fabs(r[-3:])) / forces)
+    return ca.vertcat(q0, w[0:3]), ca.vertcat(s0, w[3:5]), residual
+
+
+def patella_guess(model: KneeModel, params: Parameters) -> np.ndarray:
+    """The unknowns of the patella's placement at the values of ``params``: its pose, abscissae and forces."""
+    state = model.initial_state(params)
+    solve, _ = model.patella_placement()
+    guess = np.concatenate([state.q[3:6], state.s[2:4], np.ones(model.sizes.N - 1)])
+    return np.array(solve(guess, np.concatenate([state.q[:3], state.s[:2], state.p]))).ravel()
 
 
 def _slack(model: KneeModel, params: Parameters, eps0: ca.MX,

@@ -31,7 +31,7 @@ from ..solvers.base import step_nodes
 from ..solvers.blocks import head, parts
 from ..solvers.sensitivity import SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
-from .problem import POSE_TOLERANCE
+from .problem import POSE_TOLERANCE, TIBIA_POSE, patella_guess, placed_patella, tibia_pose
 from .targets import Targets
 
 
@@ -86,9 +86,11 @@ class ExperimentResiduals:
         layout = _layout(model, params, [f.key for f in free])
         self.case = model.artifact(("fit-case", layout), lambda: _case_function(model, layout))
         q_touch, s_touch = model.initial_pose(params)
-        self.guess = np.concatenate([q_touch, s_touch, [0.0, 1.0]])
+        # The tibia's pose, the penetration and its scale, then the patella's placement (docs of _case_function).
+        patella = patella_guess(model, params) if model.structure.patella else np.zeros(0)
+        self.guess = np.concatenate([q_touch, s_touch, [0.0, 1.0], patella])
         if layout.pressed:  # the penetration's start, and the rest condition's scale into metres there
-            pressing = model.sizes.q + model.sizes.s  # after the pose's unknowns
+            pressing = TIBIA_POSE  # after the pose's unknowns
             self.guess[pressing] = model.initial_penetration(params, q_touch, s_touch, model.parameter_vector(params))
             self.guess[pressing + 1] = max(abs(float(self.case(self.theta0, self.guess)[4])), 1.0)
         self.nodes, _, self.restarts = step_nodes(model, params, grid)
@@ -275,23 +277,27 @@ def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout
 def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
     """``(theta, guess) -> (init (head), l, pose residual, d (init, l) / d theta, rest slope)``: the consistent
     initial values ``(q0, s0, N0, v0, a0)`` and reference lengths of a case, the largest residual of its initial
-    pose (solved by Newton from ``guess[:q + s]``; pressed in from the penetration ``guess[q + s]`` under
-    compliant contact, the rest condition's residual over ``guess[q + s + 1]``, the contact's stiffness, in
-    metres), their Jacobian, and d(rest gap)/d(penetration) at ``guess[q + s]`` (the scale, for the caller to take
-    once)."""
+    pose (the tibia's solved by Newton from ``guess[:5]``; pressed in from the penetration ``guess[5]`` under
+    compliant contact, the rest condition's residual over ``guess[6]``, the contact's stiffness, in metres; a
+    patella placed at rest from ``guess[7:]``, :func:`~kneedae.fitting.problem.placed_patella`), their Jacobian, and
+    d(rest gap)/d(penetration) at ``guess[5]`` (the scale, for the caller to take once)."""
     n_p, n = len(model.parameter_keys), len(model.ligaments)
-    n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s  # the pose's unknowns: q, then s
-    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + 3 * n), ca.MX.sym("guess", n_pose + 2)
+    n_pose = TIBIA_POSE  # the tibia's pose unknowns: q, then s
+    n_patella = model.sizes.q - 3 + model.sizes.s - 2 + model.sizes.N - 1  # the patella's placement unknowns
+    theta, guess = ca.MX.sym("theta", n_p + len(EXTRA_KEYS) + 3 * n), ca.MX.sym("guess", n_pose + 2 + n_patella)
     p, flexion, contact = theta[:n_p], theta[n_p + 1], theta[n_p + 2]
     pose_sym, pose_p = ca.MX.sym("pose", n_pose), ca.MX.sym("pose_p", n_p + 2)
     pose_eq = ca.Function("pose_eq", [pose_sym, pose_p], [model.initial_pose_residual(
-        pose_sym[0:n_q], pose_sym[n_q:n_pose], pose_p[:-2], pose_p[-2], pose_p[-1])])
+        *tibia_pose(model, pose_sym), pose_p[:-2], pose_p[-2], pose_p[-1])])
     pose_solver = ca.rootfinder("initial_pose", "newton", pose_eq,
                                 {"abstol": 1e-15, "abstolStep": 1e-16, "max_iter": 50, "error_on_fail": False})
     pose_p_value = ca.vertcat(p, flexion, contact)
     pose = pose_solver(guess[0:n_pose], pose_p_value)
     residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
-    q0, s0 = pose[0:n_q], pose[n_q:n_pose]
+    q0, s0 = pose[0:3], pose[3:n_pose]
+    if model.structure.patella:
+        q0, s0, placement_residual = placed_patella(model, q0, s0, p, guess[n_pose + 2:])
+        residual = ca.fmax(residual, placement_residual)
     lengths = _lengths(model, layout, theta)
     slope = ca.MX(0)
     if layout.pressed:
@@ -319,8 +325,8 @@ def _lengths(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.Function:
 def _pressed(model: KneeModel, lengths: ca.Function, theta: ca.MX, q0: ca.MX, s0: ca.MX, guess: ca.MX,
              residual: ca.MX) -> tuple[ca.MX, ca.MX, ca.MX]:
     """The touching pose pressed in until compliant contact holds it at rest (docs/model.md#compliant-initial-state),
-    the largest residual with the rest condition's (a force, over the contact's stiffness ``guess[q + s + 1]``:
-    metres), and d(gap)/d(delta) at the penetration's start ``guess[q + s]``."""
+    the largest residual with the rest condition's (a force, over the contact's stiffness ``guess[6]``: metres), and
+    d(gap)/d(delta) at the penetration's start ``guess[5]``."""
     n_p = len(model.parameter_keys)
     n_q, n_pose = model.sizes.q, model.sizes.q + model.sizes.s
     delta, rest = ca.MX.sym("delta"), ca.MX.sym("rest", n_pose + theta.shape[0])
@@ -331,9 +337,9 @@ def _pressed(model: KneeModel, lengths: ca.Function, theta: ca.MX, q0: ca.MX, s0
     solver = ca.rootfinder("initial_penetration", "newton", gap,
                            {"abstol": 1e-12, "abstolStep": 1e-18, "max_iter": 50, "error_on_fail": False})
     args = ca.vertcat(q0, s0, theta)
-    delta0 = solver(guess[n_pose], args)
-    slope = ca.Function("rest_gap_slope", [delta, rest], [ca.jacobian(g, delta)])(guess[n_pose], args)
-    residual = ca.fmax(residual, ca.fabs(gap(delta0, args)) / guess[n_pose + 1])
+    delta0 = solver(guess[TIBIA_POSE], args)  # after the tibia's pose unknowns (a patella takes no compliant contact)
+    slope = ca.Function("rest_gap_slope", [delta, rest], [ca.jacobian(g, delta)])(guess[TIBIA_POSE], args)
+    residual = ca.fmax(residual, ca.fabs(gap(delta0, args)) / guess[TIBIA_POSE + 1])
     return model.pressed_pose(q0, s0, delta0, theta[:n_p]), residual, slope
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import TargetError, show
 from ..files import InputError, read_text
-from ..model import BASE_COLUMNS, CONTACT_COLUMNS, KneeModel
+from ..model import BASE_COLUMNS, CONTACT_COLUMNS, PATELLA_TRAJECTORY_COLUMNS, KneeModel
 from ..schema import did_you_mean
 from ..values import Overflowed, read_cell
 
@@ -369,6 +369,8 @@ def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t
     allowed = list(BASE_COLUMNS) + [f"length_{m}" for m in model.ligaments] + [f"force_{m}" for m in model.ligaments]
     allowed += [f"strain_{m}" for m in model.ligaments]
     allowed += list(CONTACT_COLUMNS) if model.structure.compliant else []
+    allowed += [f"force_{m}" for m in model.muscles] + [f"length_{m}" for m in model.muscles]
+    allowed += list(PATELLA_TRAJECTORY_COLUMNS) if model.structure.patella else []
     examples = ", ".join(["contact_force", "flexion_deg"] + [f"force_{m}" for m in model.ligaments])
     for c in targets.columns:
         if c not in allowed:
