@@ -166,8 +166,9 @@ def from_parameters(params: Any) -> PatellaGeometry:
     """The geometry of a parameter set's ``[patella]`` table (docs/model.md#the-patella); the quadriceps' points are
     those of its first muscle on the patella (zeros without one)."""
     quadriceps = next((m for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"), None)
-    points: dict[str, Any] = {} if quadriceps is None else {"quadriceps_insertion": tuple(params[f"muscles.{quadriceps}.insertion"]),
-                                            "quadriceps_origin": tuple(params[f"muscles.{quadriceps}.origin"])}
+    points: dict[str, Any] = {} if quadriceps is None else {
+        "quadriceps_insertion": tuple(params[f"muscles.{quadriceps}.insertion"]),
+        "quadriceps_origin": tuple(params[f"muscles.{quadriceps}.origin"])}
     return PatellaGeometry(
         trochlea=Profile(tuple(params["patella.trochlea_origin"]), params["patella.trochlea_angle"],
                          tuple(params["patella.trochlea"]), tuple(params["patella.trochlea_domain"])),

@@ -32,7 +32,7 @@ Distributions (``lower``/``upper`` truncate; the draw is from the distribution c
 - ``uniform``: ``lower`` < ``upper``, both required.
 
 Output folder: ``cases.csv`` (one row per case, in case order: ``case``, the grid and sampled values, the
-metrics of :func:`~kneedae.sweep.store.metric_columns`, ``status``, ``cause``, ``detail``),
+metrics of :func:`~kneedae.sweep.cases.metric_columns`, ``status``, ``cause``, ``detail``),
 ``chunks/chunk_NNNNN.csv`` (each written atomically when its chunk finishes, then its SHA-256 in
 ``chunks/chunk_NNNNN.sha256``; ``cases.csv`` is assembled from the chunks that match theirs, and resume
 redoes any other),
@@ -60,7 +60,7 @@ sensitivity summary) and :mod:`~kneedae.sweep.run` (the driver, :func:`run_sweep
 """
 
 from ..errors import SpecError, SweepAborted, SweepError, SweepInterrupted
-from .cases import ChunkJob, ChunkResult, make_job, metrics, run_case, run_chunk
+from .cases import ChunkJob, ChunkResult, make_job, metric_columns, metric_columns_of, metrics, run_case, run_chunk
 from .executors import INSTALL_DASK, DaskCluster, Executor, InProcess, LocalProcesses
 from .regression import (
     Sensitivity,
@@ -80,7 +80,6 @@ from .store import (
     chunk_path,
     columns,
     format_rows,
-    metric_columns,
     prepare,
     read_cases,
     record_path,
@@ -122,6 +121,7 @@ __all__ = [
     "load_spec",
     "make_job",
     "metric_columns",
+    "metric_columns_of",
     "metrics",
     "parse_distribution",
     "parse_spec",

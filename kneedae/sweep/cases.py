@@ -26,22 +26,36 @@ if TYPE_CHECKING:
     from .spec import SweepSpec
 
 
-def metric_columns(ligaments: Sequence[str]) -> list[str]:
-    """Metric columns of ``cases.csv``, named after the ``trajectory.csv`` columns they come from.
+def metric_columns(ligaments: Sequence[str], muscles: Sequence[str] = (), patella: bool = False) -> list[str]:
+    """Metric columns of ``cases.csv``, named after the ``trajectory.csv`` columns they come from: the peaks of
+    :meth:`Solution.extremes <kneedae.Solution.extremes>` with their times, then the least flexion.
 
     Parameters
     ----------
     ligaments : sequence of str
         The parameter set's ligament names, in order.
+    muscles : sequence of str, default ()
+        Its muscles' names, in order.
+    patella : bool, default False
+        Whether it has a ``[patella]`` table (the peaks of ``pf_contact_force`` and ``tendon_force``).
 
     Returns
     -------
     list of str
     """
     cols = ["peak_contact_force", "t_peak_contact_force"]
-    for m in ligaments:
-        cols += [f"peak_force_{m}", f"t_peak_force_{m}"]
+    for name in [f"force_{m}" for m in (*ligaments, *muscles)] + (list(PATELLA_PEAKS) if patella else []):
+        cols += [f"peak_{name}", f"t_peak_{name}"]
     return cols + ["min_flexion_deg", "t_min_flexion_deg", "t_end"]
+
+
+def metric_columns_of(params: Parameters) -> list[str]:
+    """:func:`metric_columns` of a parameter set (its ligaments, muscles and patella)."""
+    return metric_columns(params.ligament_names, params.muscle_names, params.has_patella)
+
+
+#: The patella's columns whose peaks are metrics (those of :meth:`Solution.extremes <kneedae.Solution.extremes>`).
+PATELLA_PEAKS = ("pf_contact_force", "tendon_force")
 
 
 @dataclass
@@ -140,21 +154,24 @@ def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, lig
     solution : Solution or None
         None when the case did not run (invalid values, an unexpected error).
     """
+    others: dict[str, Any] = {"muscles": base.muscle_names, "patella": base.has_patella}
     try:
         params = apply_overrides(base, overrides)
         # The initial pose is checked (ParameterError) here too; a run that stops short is returned.
-        return case_row(overrides, ligaments, solver.solve(get_model(params), params, on_failure="return"))
+        return case_row(overrides, ligaments, solver.solve(get_model(params), params, on_failure="return"), **others)
     except (ParameterError, OptionError) as err:  # OptionError: the solver's step does not fit this case
-        return case_row(overrides, ligaments, None, ("parameter", str(err)))
+        return case_row(overrides, ligaments, None, ("parameter", str(err)), **others)
     except Exception as err:  # noqa: BLE001 - a bug must not cost the other cases; it is counted and reported
-        return case_row(overrides, ligaments, None, ("exception", f"{type(err).__name__}: {err}"))
+        return case_row(overrides, ligaments, None, ("exception", f"{type(err).__name__}: {err}"), **others)
 
 
 def case_row(overrides: Mapping[str, Any], ligaments: Sequence[str], sol: Solution | None,
-             error: tuple[str, str] | None = None) -> tuple[dict[str, Any], Solution | None]:
-    """A case's row from its solution, or from the ``(cause, message)`` of why it did not run."""
+             error: tuple[str, str] | None = None, muscles: Sequence[str] = (),
+             patella: bool = False) -> tuple[dict[str, Any], Solution | None]:
+    """A case's row from its solution, or from the ``(cause, message)`` of why it did not run; ``ligaments``,
+    ``muscles`` and ``patella`` name its metric columns (:func:`metric_columns`)."""
     row: dict[str, Any] = dict(overrides)
-    row.update(dict.fromkeys(metric_columns(ligaments), math.nan))
+    row.update(dict.fromkeys(metric_columns(ligaments, muscles, patella), math.nan))
     status, cause, detail = Status.COMPLETE, "", ""
     if error is not None:
         status, (cause, detail) = Status.FAILED, error

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..parameters import Parameters
 from ..style import FORMATS, describe_differences, figure_axes, figure_path, finish_figure
-from .store import format_rows, metric_columns, write_atomic
+from .store import format_rows, metric_columns_of, write_atomic
 
 if TYPE_CHECKING:
     from .spec import SweepSpec
@@ -48,13 +48,13 @@ def sensitivity_outputs(spec: SweepSpec) -> list[str]:
     Parameters
     ----------
     spec : SweepSpec
-        Its base case's ligaments name the columns.
+        Its base case's ligaments, muscles and patella name the columns.
 
     Returns
     -------
     list of str
     """
-    return [c for c in metric_columns(spec.base.ligament_names) if c != "t_end"]
+    return [c for c in metric_columns_of(spec.base) if c != "t_end"]
 
 
 @dataclass

@@ -35,7 +35,7 @@ from .. import files
 from .._version import __version__
 from ..errors import SweepAborted, SweepError
 from ..provenance import parameters_digest, versions
-from .cases import ChunkResult, metric_columns
+from .cases import ChunkResult, metric_columns_of
 
 if TYPE_CHECKING:
     from .spec import SweepSpec
@@ -54,14 +54,14 @@ def columns(spec: SweepSpec) -> list[str]:
     Parameters
     ----------
     spec : SweepSpec
-        Its varied keys and its base case's ligaments name the columns.
+        Its varied keys and its base case's ligaments, muscles and patella name the columns.
 
     Returns
     -------
     list of str
         ``case``, the varied keys, the metrics, ``status``, ``cause``, ``detail``.
     """
-    return ["case", *spec.inputs, *metric_columns(spec.base.ligament_names), "status", "cause", "detail"]
+    return ["case", *spec.inputs, *metric_columns_of(spec.base), "status", "cause", "detail"]
 
 
 def _cell(value: Any) -> str:
