@@ -91,6 +91,13 @@ from .loop import Method, Outcome, Piece, Stop, Window, output_rows, run_loop
 
 #: The powers integrated as quadratures: the work of the load, of friction and of damping.
 QUADRATURES = ("load_power", "friction_power", "damping_power")
+#: With a patella, the least absolute tolerance of the algebraic unknowns (a, b, N; m/s^2, rad/s^2, N). They are
+#: out of the error test (``suppress_algebraic``), but IDAS's Newton test weighs them by 1/(rtol |z| + atol): the
+#: patella placed at rest under a linear tendon starts with its accelerations exactly 0, their round-off (1e-12
+#: rad/s^2 and more, for its small inertia) is then above an atol of 1e-12, and the corrector fails at t = 0
+#: (measured: it fails with 1e-12 and runs with 1e-10, at rtol 1e-12 and atol 1e-14 for the states). The
+#: two-body knee never starts at rest (its ligaments pull at the initial strain): its tolerances stay as given.
+PATELLA_ALGEBRAIC_ATOL = 1e-10
 _CACHE_SIZE = 16  # integrators kept per model (one per distinct output grid and option set)
 _COUNTERS = {  # IdasStats field -> IDAS counter in integrator.stats()
     "steps": "nsteps",
@@ -284,9 +291,20 @@ class _Dae:
             return ca.integrator("knee_idas_restart", "idas", self.oracle(compiled), float(t0), list(tout),
                                  {**opts, "calc_ic": False, "init_xdot": [float(v) for v in xdot]})
 
+    def tolerances(self, opts: dict) -> dict:
+        """IDAS's options ``opts`` with, for a model with a patella, the algebraic unknowns' absolute tolerance at
+        least :data:`PATELLA_ALGEBRAIC_ATOL` (a per-component ``abstolv``); as given otherwise."""
+        atol = float(opts["abstol"])
+        if not self.model.structure.patella or atol >= PATELLA_ALGEBRAIC_ATOL:
+            return opts
+        out = {k: v for k, v in opts.items() if k != "abstol"}
+        out["abstolv"] = [atol] * self.n_x + [PATELLA_ALGEBRAIC_ATOL] * self.n_z
+        return out
+
     def integrator(self, t0: float, tout: np.ndarray, opts: dict, compiled: bool = False) -> ca.Function:
         """IDAS from ``t0`` with output at ``tout``; built on first use for this grid and options."""
-        key = (float(t0), np.asarray(tout, float).tobytes(), tuple(sorted(opts.items())), compiled)
+        key = (float(t0), np.asarray(tout, float).tobytes(),
+               tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in opts.items())), compiled)
         def make() -> ca.Function:
             with messages.held("idas"):
                 return ca.integrator("knee_idas", "idas", self.oracle(compiled), float(t0), list(tout), opts)
@@ -446,7 +464,7 @@ class IdasSteps(Method):
         self.counts: dict[str, Any] = dict.fromkeys(_COUNTERS, 0) | {"segments": len(self.segments),
                                                                     "failed_segments": 0}
         self.index, self.good = 0, 1  # the next segment; grid rows filled so far
-        self.compiled, self.opts = bool(solver.settings.compiled), solver.settings.options()
+        self.compiled, self.opts = bool(solver.settings.compiled), self.dae.tolerances(solver.settings.options())
 
     def _indicators(self, rows: np.ndarray) -> np.ndarray:
         """The event indicators at the grid rows ``rows`` (one row each), from N of the index-1 system there."""
