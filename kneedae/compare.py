@@ -7,11 +7,12 @@ Richardson extrapolation of converged Newmark at the two finest steps (the gap i
 reference's own error is known).
 
 Each row measures a setting's cost (wall time of a warm run, steps), its largest error in the flexion
-angle, the contact force and the ligament forces, the amplitude of a period-2h oscillation in a fixed-step
-run's N (the part of its error that alternates in sign every step; NaN for IDAS and error-controlled rows,
-whose output rows are not their steps), the invariants' drift (position constraints; the velocity
-constraints, as the part of C_q v that no sliding of the contact point explains), and the energy the
-method dissipates on its own (the same setting with mu = 0, where the exact balance is constant).
+angle, the contact force and the ligament forces (and a patella's patellofemoral and tendon forces), the
+amplitude of a period-2h oscillation in a fixed-step run's N (the part of its error that alternates in sign
+every step; NaN for IDAS and error-controlled rows, whose output rows are not their steps), the invariants'
+drift (position constraints; the velocity constraints, as the part of C_q v that no sliding of the contact
+point explains), and the energy the method dissipates on its own (the same setting with mu = 0, where the
+exact balance is constant).
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ from .solvers.stepping import load_breaks, period_2h_amplitude
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
            "max_constraint_residual", "energy_drift_J", "max_contact_force_error_N", "max_ligament_force_error_N",
            "period_2h_amplitude_N", "max_velocity_drift")
+#: The columns after :data:`COLUMNS` for a set with a patella: the largest errors in its two forces.
+PATELLA_COLUMNS = ("max_pf_contact_force_error_N", "max_tendon_force_error_N")
+#: The patella's forces, the trajectory columns measured in :data:`PATELLA_COLUMNS`.
+PATELLA_FORCES = ("pf_contact_force", "tendon_force")
 DEFAULT_STEPS = (4e-4, 2e-4, 1e-4, 5e-5)
 DEFAULT_RTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 REFERENCE_RTOL = 1e-12
@@ -91,33 +96,46 @@ class Comparison:
     Attributes
     ----------
     rows : list of dict
-        One per variant and setting, the columns of :data:`COLUMNS` (and ``failure`` when it stopped).
+        One per variant and setting, the columns of :data:`COLUMNS` (and of :data:`PATELLA_COLUMNS` for a set
+        with a patella; ``failure`` when it stopped).
     reference : str
         How the reference was made.
     reference_check : dict
         Its gap to Richardson-extrapolated Newmark.
     orders : dict
         Per variant label: observed order in h (or the slope against rtol for IDAS) of the flexion,
-        contact-force and ligament-force errors.
+        contact-force and ligament-force errors (and, with a patella, of its patellofemoral and tendon forces').
+    patella : bool
+        Whether the set has a patella (the rows have :data:`PATELLA_COLUMNS`).
     """
 
     rows: list[dict]
     reference: str
     reference_check: dict
     orders: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    patella: bool = False
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The columns of ``compare.csv``: :data:`COLUMNS`, then :data:`PATELLA_COLUMNS` with a patella."""
+        return COLUMNS + (PATELLA_COLUMNS if self.patella else ())
 
     def table(self) -> str:
         """The rows as a fixed-width text table."""
         width = max(len(r["label"]) for r in self.rows) + 2
         head = (f"{'method':<{width}}{'setting':<13}{'wall_s':>8}{'steps':>7}{'flex deg':>10}{'N N':>10}"
                 f"{'lig N':>10}{'2h-mode N':>11}{'constr':>9}{'vel drift':>10}{'energy J':>10}")
+        head += f"{'PF N':>10}{'tendon N':>10}" if self.patella else ""
         lines = [head]
         for r in self.rows:
-            lines.append(f"{r['label']:<{width}}{r['setting']:<13}{r['wall_s']:>8.4f}{r['steps']:>7d}"
-                         f"{r['max_flexion_error_deg']:>10.2e}{r['max_contact_force_error_N']:>10.2e}"
-                         f"{r['max_ligament_force_error_N']:>10.2e}{_or_dash(r['period_2h_amplitude_N']):>11}"
-                         f"{r['max_constraint_residual']:>9.1e}{r['max_velocity_drift']:>10.1e}"
-                         f"{r['energy_drift_J']:>10.2e}")
+            line = (f"{r['label']:<{width}}{r['setting']:<13}{r['wall_s']:>8.4f}{r['steps']:>7d}"
+                    f"{r['max_flexion_error_deg']:>10.2e}{r['max_contact_force_error_N']:>10.2e}"
+                    f"{r['max_ligament_force_error_N']:>10.2e}{_or_dash(r['period_2h_amplitude_N']):>11}"
+                    f"{r['max_constraint_residual']:>9.1e}{r['max_velocity_drift']:>10.1e}"
+                    f"{r['energy_drift_J']:>10.2e}")
+            if self.patella:
+                line += "".join(f"{r[c]:>10.2e}" for c in PATELLA_COLUMNS)
+            lines.append(line)
         return "\n".join(lines)
 
 
@@ -173,16 +191,19 @@ def _row(model: KneeModel, params: Parameters, frictionless: Parameters, ref: So
     energy = make_solver(method, **options).solve(model, frictionless, on_failure="return")
     # A suspect run reached its end: its errors are what this table is for (the 2h-mode column shows why).
     failure = next((x.termination for x in (sol, energy) if x.termination and x.status is not Status.SUSPECT), None)
+    patella = PATELLA_COLUMNS if params.has_patella else ()
     if failure is not None:
-        return {**dict.fromkeys(COLUMNS[2:], float("nan")), "steps": 0, "failure": failure.message}
+        return {**dict.fromkeys(COLUMNS[2:] + patella, float("nan")), "steps": 0, "failure": failure.message}
     ligaments = [f"force_{m}" for m in sol.ligaments]
     contact, lig = _max_gap(sol, ref, ["contact_force"]), _max_gap(sol, ref, ligaments)
+    others = {column: _max_gap(sol, ref, [force]) for column, force in zip(patella, PATELLA_FORCES)}
     return {"wall_s": wall, "steps": int(sol.steps), "max_flexion_error_deg": _max_gap(sol, ref, ["flexion_deg"]),
-            "max_force_error_N": max(contact, lig), "max_constraint_residual": float(np.max(sol.constraint_residual)),
+            "max_force_error_N": max(contact, lig, *others.values()),
+            "max_constraint_residual": float(np.max(sol.constraint_residual)),
             "energy_drift_J": float(np.max(np.abs(energy.energy_balance()))), "max_contact_force_error_N": contact,
             "max_ligament_force_error_N": lig,
             "period_2h_amplitude_N": float("nan") if "rtol" in options else period_2h_error(model, sol, ref),
-            "max_velocity_drift": velocity_drift(model, sol)}
+            "max_velocity_drift": velocity_drift(model, sol), **others}
 
 
 def period_2h_error(model: KneeModel, sol: Solution, ref: Solution) -> float:
@@ -231,7 +252,8 @@ def _reference_check(model: KneeModel, params: Parameters, steps: Sequence[float
         return {}
     idx = _on_grid(coarse, finer)
     gain = (steps[-2] / steps[-1]) ** 2  # second order
-    forces = ["contact_force"] + [f"force_{m}" for m in ref.ligaments]
+    forces = ["contact_force"] + [f"force_{m}" for m in ref.ligaments] + (list(PATELLA_FORCES) if
+                                                                           params.has_patella else [])
     richardson = {c: (gain * finer[c][idx] - coarse[c]) / (gain - 1) for c in ["flexion_deg"] + forces}
     ridx = _on_grid(coarse, ref)
     return {"richardson_steps": list(steps[-2:]),
@@ -297,17 +319,20 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
         row = _row(model, case, still, ref, variant.method, options)
         rows.append({"method": variant.method, "label": variant.label, "setting": setting, "value": value, **row})
     name = f"idas rtol={REFERENCE_RTOL:g} atol={REFERENCE_RTOL * 1e-2:g} on the h={fine:g} grid"
-    return Comparison(rows, name, _reference_check(model, params, steps, ref), _orders(rows))
+    return Comparison(rows, name, _reference_check(model, params, steps, ref), _orders(rows, params.has_patella),
+                      params.has_patella)
 
 
-def _orders(rows: list[dict]) -> dict[str, dict[str, float | None]]:
+def _orders(rows: list[dict], patella: bool = False) -> dict[str, dict[str, float | None]]:
+    measured = [("flexion", "max_flexion_error_deg"), ("contact force", "max_contact_force_error_N"),
+                ("ligament forces", "max_ligament_force_error_N")]
+    if patella:
+        measured += [("patellofemoral force", PATELLA_COLUMNS[0]), ("tendon force", PATELLA_COLUMNS[1])]
     out: dict[str, dict[str, float | None]] = {}
     for label in dict.fromkeys(r["label"] for r in rows):
         mine = [r for r in rows if r["label"] == label]
         settings = [r["value"] for r in mine]
-        out[label] = {name: order(settings, [r[column] for r in mine]) for name, column in (
-            ("flexion", "max_flexion_error_deg"), ("contact force", "max_contact_force_error_N"),
-            ("ligament forces", "max_ligament_force_error_N"))}
+        out[label] = {name: order(settings, [r[column] for r in mine]) for name, column in measured}
     return out
 
 
@@ -320,15 +345,17 @@ def variants_of(families: Sequence[str]) -> tuple[Variant, ...]:
 
 
 def write_csv(result: Comparison, path: str | Path) -> Path:
-    """``compare.csv``: one row per variant and setting, the columns of :data:`COLUMNS`.
+    """``compare.csv``: one row per variant and setting, the columns of :attr:`Comparison.columns` (:data:`COLUMNS`,
+    then with a patella :data:`PATELLA_COLUMNS`).
 
     ``setting`` names the variant's fixed options and its step (``rho_inf=0.6 h=0.0001``).
     """
+    columns = result.columns
     with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer = csv.DictWriter(handle, fieldnames=columns)
         writer.writeheader()
         for row in result.rows:
             options = row["label"][len(row["method"]):].strip()
             out = {**row, "setting": f"{options} {row['setting']}".strip()}
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in out.items() if k in COLUMNS})
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in out.items() if k in columns})
     return Path(path)
