@@ -30,6 +30,7 @@ from .errors import ParameterError
 from .loads import TABLE_COLUMNS
 from .parameters import Parameters
 from .schema import model_keys
+from .symbols import ParameterReader as _Symbols
 
 #: The columns of ``trajectory.csv`` before the per-ligament ones, in order.
 BASE_COLUMNS = (
@@ -200,24 +201,6 @@ def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
         else:
             out.append(float(params[key]))
     return np.array(out)
-
-
-class _Symbols:
-    """The symbolic parameter vector ``p`` read by key, so the physics never counts positions."""
-
-    def __init__(self, keys: list[str], p):
-        self._entries = dict(zip(keys, ca.vertsplit(p)))
-
-    def __getitem__(self, key: str):
-        return self._entries[key]
-
-    def vector(self, key: str) -> list:
-        """The entries ``key[0]``, ``key[1]``, ... in order."""
-        out, i = [], 0
-        while f"{key}[{i}]" in self._entries:
-            out.append(self._entries[f"{key}[{i}]"])
-            i += 1
-        return out
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from typing import Any
 
 import casadi as ca
 
-from ..model import _Symbols
+from ..symbols import ParameterReader
 from .geometry import PatellaGeometry
 
 
@@ -49,7 +49,7 @@ def _cross(r: Any, f: Any) -> Any:
     return r[0] * f[1] - r[1] * f[0]
 
 
-class _Reader(_Symbols):
+class _Reader(ParameterReader):
     """The model's reader of a symbolic parameter vector by key, with the 2-vectors the parts read."""
 
     def pair(self, key: str) -> Any:
