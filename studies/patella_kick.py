@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     tone = kd.preset("patella")["muscles.quadriceps.tone"]
     print(f"kick: quadriceps {tone:g} N tone + {args.peak:g} N half-sine over {1000 * args.duration:g} ms, "
           "no external impulse")
-    print(f"{'flexion':>7} {'PF rest':>8} {'PF peak':>8} {'at ms':>6} {'PF/Q':>5} {'TF peak':>8} {'PT peak':>8} "
-          f"{'min flex':>8}  status")
+    print(f"{'flexion':>7} {'PF rest':>8} {'PF peak':>8} {'at ms':>6} {'PF/Q':>5} {'TF peak':>8} {'at ms':>6} "
+          f"{'PT peak':>8} {'min flex':>8}  status")
     failed = False
     for flexion in (float(x) for x in args.flexions.split(",")):
         sol = kick(flexion, args.peak, args.duration)
@@ -43,8 +43,9 @@ def main(argv: list[str] | None = None) -> int:
         i = int(np.argmax(pf))
         status = "complete" if sol.complete else sol.status.value
         failed = failed or not sol.complete
+        j = int(np.argmax(sol["contact_force"]))
         print(f"{flexion:7.0f} {pf[0]:8.1f} {pf[i]:8.1f} {1000 * sol.t[i]:6.1f} {pf[i] / np.max(quadriceps):5.2f} "
-              f"{np.max(sol['contact_force']):8.1f} {np.max(sol['tendon_force']):8.1f} "
+              f"{sol['contact_force'][j]:8.1f} {1000 * sol.t[j]:6.1f} {np.max(sol['tendon_force']):8.1f} "
               f"{np.min(sol['flexion_deg']):8.2f}  {status}")
     return 1 if failed else 0
 
