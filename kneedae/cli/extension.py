@@ -20,7 +20,8 @@ def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span
                     "patellar tendon to quadriceps force ratio, the tendon's angle to the tibial axis and its moment "
                     "arm about the tibiofemoral contact, the patellofemoral contact force and point, the patella's "
                     "flexion, beside published values (Buff 1988, van Eijden 1985, Krevolin 2004). The geometry is "
-                    "lenhart2015's (OpenSim JAM) in the paper's frames. Writes extension.csv, summary.json and "
+                    "the set's [patella] table and quadriceps line (the patella preset's), or lenhart2015's (OpenSim "
+                    "JAM) in the paper's frames for a set without one. Writes extension.csv, summary.json and "
                     "extension.png. Exit 1 if the curve stopped short of the range.")
     parser.add_argument("--quadriceps", type=positive, default=100.0, metavar="N",
                         help="the quadriceps force (default 100 N; the ratios barely depend on it)")
@@ -31,9 +32,11 @@ def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span
     parser.add_argument("--start", type=float, default=None, metavar="DEG",
                         help=f"the flexion the continuation starts from, inside --range (default {START_FLEXION:g}, "
                              "or the nearest end of --range when that lies outside it)")
-    parser.add_argument("--tendon", choices=("inextensible", "linear"), default="inextensible",
-                        help="the patellar tendon: a length constraint (default), or a linear spring of "
-                             "lenhart2015's stiffness (6 x 3000 N per unit strain) from its slack length")
+    parser.add_argument("--tendon", choices=("inextensible", "linear"), default=None,
+                        help="the patellar tendon: a length constraint, or a linear spring of the set's "
+                             "patella.tendon_stiffness (lenhart2015's 6 x 3000 N per unit strain without a [patella] "
+                             "table) from its slack length (default: the set's patella.tendon_law, else "
+                             "inextensible)")
     case(parser)
     out(parser, "extension")
     fmt(parser)
@@ -47,7 +50,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
     from ..clinical.static import StaticError
     from ..outputs import json_text
     from ..patella.extension import START_FLEXION, extension_curve
-    from ..patella.geometry import LENHART2015
+    from ..patella.geometry import LENHART2015, from_parameters
     from ..patella.report import plot_extension, rows, summary
     from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing
     from .test import _csv_text, require_points
@@ -57,7 +60,9 @@ def cmd_extension(args: argparse.Namespace) -> int:
         raise UserError(f"--start {args.start:g}: expected a flexion inside --range {lower:g}:{upper:g} (deg)")
     start = min(max(START_FLEXION, lower), upper) if args.start is None else args.start
     params, model = _load(args)
-    geometry = LENHART2015.with_(tendon_law=args.tendon)
+    geometry = from_parameters(params) if params.has_patella else LENHART2015
+    if args.tendon is not None:
+        geometry = geometry.with_(tendon_law=args.tendon)
     out = _out_dir(args.out)
     try:
         result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, start, model)
@@ -73,7 +78,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
             plot_extension(result, stage.folder / "extension.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(data))
         stage.complete = True
-    print(f"quasi-static extension, quadriceps {args.quadriceps:g} N, tendon {args.tendon}: solved from "
+    print(f"quasi-static extension, quadriceps {args.quadriceps:g} N, tendon {geometry.tendon_law}: solved from "
           f"{data['reached_deg'][0]:.2f} to {data['reached_deg'][1]:.2f} deg of {lower:g} to {upper:g}")
     print(f"{'flexion_deg':>11} {'PT/Q':>6} {'angle_deg':>9} {'arm_mm':>7} {'PF/Q':>6} {'patella_deg':>11}")
     # Every tenth degree (all rows are in the CSV); a range without one: about ten rows, the first and last among them.

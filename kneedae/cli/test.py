@@ -208,17 +208,30 @@ def _knee_text(args: argparse.Namespace, params: Parameters | None = None) -> st
 
 def provenance(params: Parameters) -> dict:
     """What a static test ran on, as ``simulate``'s summary.json records it: the parameters, their digest, the
-    versions; and what of a muscle a static test leaves out (its contraction, a function of time)."""
+    versions; and what a static test leaves out: a muscle's contraction (a function of time), and the patella with
+    the muscles on it (:func:`~kneedae.clinical.static.tibiofemoral`)."""
+    from ..clinical.static import left_out_of_static
     from ..provenance import parameters_digest, versions
 
-    left_out = [f"muscles.{m}.peak" for m in params.muscle_names if params[f"muscles.{m}.peak"] != 0]
+    patella = left_out_of_static(params)
+    left_out = [f"muscles.{m}.peak" for m in params.muscle_names
+                if params[f"muscles.{m}.peak"] != 0 and f"muscles.{m}" not in patella]
     return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
-            "not_in_a_static_test": left_out}
+            "not_in_a_static_test": patella + left_out}
 
 
 def note_left_out(params: Parameters) -> None:
-    """One line on stderr when a muscle's contraction is set: a static test holds its tone, not its peak."""
-    left_out = provenance(params)["not_in_a_static_test"]
+    """One line on stderr for each thing a static test leaves out: the patella (and the muscles on it), a muscle's
+    contraction (it holds the tone, not the peak)."""
+    from ..clinical.static import left_out_of_static
+
+    patella = left_out_of_static(params)
+    if patella:
+        named = ["[patella] table" if k == "patella" else k for k in patella]
+        listed = named[0] if len(named) == 1 else f"{', '.join(named[:-1])} and {named[-1]}"
+        print(f"kneedae: note: a static test holds the tibia on the femur, the quadriceps relaxed: the set's "
+              f"{listed} {'is' if len(named) == 1 else 'are'} left out", file=sys.stderr)
+    left_out = [k for k in provenance(params)["not_in_a_static_test"] if k.endswith(".peak")]
     if left_out:
         print(f"kneedae: note: a static test holds each muscle's tone; its contraction ({', '.join(left_out)}, "
               "a function of time) is not part of it", file=sys.stderr)
@@ -251,7 +264,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
         (stage.folder / "drawer.csv").write_text(_csv_text(header, table))
         data = published()
         summary = {
-            "test": "drawer", "knee": _knee_text(args, intact), "force_N": args.force, "steps": args.steps,
+            "test": "drawer", "knee": _knee_text(args, base.params), "force_N": args.force, "steps": args.steps,
             "compression_N": args.compression,
             "ligaments": result.model.ligaments, "complete": result.complete,
             "convention": "translation of the tibial reference point (x' = 0 on the tibial profile) relative to "
@@ -328,7 +341,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
         (stage.folder / "passive_flexion.csv").write_text(_csv_text(header, table))
         reached = (result.points[0].flexion_deg, result.points[-1].flexion_deg)
         summary = {
-            "test": "passive-flexion", "knee": _knee_text(args, params), "range_deg": [lower, upper],
+            "test": "passive-flexion", "knee": _knee_text(args, result.params), "range_deg": [lower, upper],
             "compression_N": args.compression,
             "reached_deg": list(reached), "rest_flexion_deg": result.rest.flexion_deg,
             "ligaments": result.model.ligaments, "complete": result.complete,
@@ -345,7 +358,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
             plot_passive(result, stage.folder / "passive_flexion.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(summary))
         stage.complete = True
-    print(f"passive flexion, {_knee_text(args, params)} knee: at rest with no load at "
+    print(f"passive flexion, {_knee_text(args, result.params)} knee: at rest with no load at "
           f"{result.rest.flexion_deg:.2f} deg; solved from {reached[0]:.2f} to {reached[1]:.2f} deg of {lower:g} to "
           f"{upper:g}")
     for stop in result.stops:

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from .static import Curve, StaticError, StaticModel, StaticPoint, flexion_grid
+from .static import Curve, StaticError, StaticModel, StaticPoint, flexion_grid, tibiofemoral
 
 #: The step (deg) of the passive path's continuation in flexion.
 FLEXION_STEP = 0.5
@@ -149,7 +149,8 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
     knee rests. ``compression`` (N) presses the tibia onto the femur along its axis throughout (< 0 pulls it
     away), at the tibial reference point. A curve that cannot go on (lift-off, a contact point leaving its
     profile's domain, no equilibrium) keeps the points before it and records the :class:`StaticError` naming
-    the force (or, before any load, the flexion) where it happened.
+    the force (or, before any load, the flexion) where it happened. A set with a patella is tested on its
+    :func:`~kneedae.clinical.static.tibiofemoral` part (the result's ``params``), the quadriceps relaxed.
     """
     from ..api import get_model
 
@@ -159,7 +160,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
         raise ParameterError("compression", compression, "the compression must be a finite number (N)")
     if steps < 1:
         raise ParameterError("steps", steps, "at least one load step")
-    model = get_model(params) if model is None else model
+    params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()
     curves = []
@@ -179,6 +180,15 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
                 curve.stops.append(ramp.stop)
         curves.append(curve)
     return DrawerResult(model, params, curves)
+
+
+def _two_body(params: Parameters, model: KneeModel | None, get_model: Any) -> tuple[Parameters, KneeModel]:
+    """The set's :func:`~kneedae.clinical.static.tibiofemoral` part and its model (``model`` when it is that part's)."""
+    part = tibiofemoral(params)
+    if model is None or part is not params:
+        model = get_model(part)
+    assert model is not None
+    return part, model
 
 
 def _flexion_steps(start: float, end: float) -> list[float]:
@@ -207,14 +217,15 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
                     model: KneeModel | None = None, compression: float = 0.0) -> PassiveResult:
     """The tibia's path through flexion with no load: from the flexion where the unloaded knee rests, up to
     ``upper`` and down to ``lower`` (deg), reported every ``step`` deg (solved every :data:`FLEXION_STEP`), each
-    point from the last; each end stops early where the model stops holding (the error names the flexion)."""
+    point from the last; each end stops early where the model stops holding (the error names the flexion). A set
+    with a patella is tested on its :func:`~kneedae.clinical.static.tibiofemoral` part."""
     from ..api import get_model
 
     if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
         raise ParameterError("flexion range", f"{lower}:{upper}", "expected finite lower < upper (deg)")
     if not step > 0:
         raise ParameterError("step", step, "the flexion step must be positive (deg)")
-    model = get_model(params) if model is None else model
+    params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()
     grid = flexion_grid(lower, upper, step)

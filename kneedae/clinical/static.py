@@ -29,7 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import KneedaeError
+from ..errors import KneedaeError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
 
@@ -89,18 +89,55 @@ class Curve:
     stop: StaticError | None = None
 
 
+def tibiofemoral(params: Parameters) -> Parameters:
+    """The tibiofemoral part of ``params``, the two-body knee a static test holds: without its ``[patella]`` table
+    and the muscles that pull the patella (``body = "patella"``); ``params`` itself when it has no patella.
+
+    A static test is of the passive knee, the quadriceps relaxed: with the patella and its tendon left out, what
+    remains is the tibia on the femur under its ligaments (and the muscles on the tibia, at their tone). The
+    tibia's initial pose, and so the ligaments' reference lengths, are those of the whole set (the patella is
+    placed on the tibia's initial pose, docs/model.md#the-patella)."""
+    if not params.has_patella:
+        return params
+    data = params.data
+    del data["patella"]
+    muscles = data.get("muscles", {})
+    for name in [m for m in muscles if muscles[m].get("body") == "patella"]:
+        del muscles[name]
+    if "muscles" in data and not muscles:
+        del data["muscles"]
+    return Parameters(data)
+
+
+def left_out_of_static(params: Parameters) -> list[str]:
+    """What of ``params`` :func:`tibiofemoral` leaves out: ``patella`` and ``muscles.<name>`` of each muscle on the
+    patella (none without a patella)."""
+    if not params.has_patella:
+        return []
+    return ["patella"] + [f"muscles.{m}" for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"]
+
+
 class StaticModel:
     """The static problems of one built model and one parameter set.
 
     Parameters
     ----------
     model : KneeModel
+        A two-body model: for a set with a patella, that of its :func:`tibiofemoral` part.
     params : Parameters
         Its numbers; the ligaments' reference lengths are the model's (:meth:`KneeModel.start`): those of the
         initial pose, whatever flexion is tested.
+
+    Raises
+    ------
+    ParameterError
+        ``patella``: a set with a patella (give :func:`tibiofemoral` of it).
     """
 
     def __init__(self, model: KneeModel, params: Parameters, compression: float = 0.0):
+        if params.has_patella:
+            raise ParameterError("patella", "[patella]", "a static test holds the tibia on the femur (two bodies); "
+                                 "give the set's tibiofemoral part, kneedae.clinical.static.tibiofemoral(params)")
         model.check(params)
         self.model, self.params, self.compression = model, params, float(compression)
         self.p = model.parameter_vector(params)

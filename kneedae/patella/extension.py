@@ -251,13 +251,20 @@ class _Functions:
     report: ca.Function
 
 
-def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry = LENHART2015,
+def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry | None = None,
                     quadriceps_force: float = 100.0, lower: float = 0.0, upper: float = 90.0, step: float = 1.0,
                     start: float = START_FLEXION, model: KneeModel | None = None) -> ExtensionResult:
     """Quasi-static extension curves: at every ``step`` deg from ``lower``, and at ``upper`` (solved every
     :data:`FLEXION_STEP`), the equilibrium of the tibia and the patella under the quadriceps force, continued from
-    ``start`` up and down; each end stops where the model stops holding (the error names the flexion and why)."""
+    ``start`` up and down; each end stops where the model stops holding (the error names the flexion and why).
+
+    ``geometry`` defaults to the set's ``[patella]`` table (:func:`~kneedae.patella.geometry.from_parameters`) when it
+    has one, else :data:`~kneedae.patella.geometry.LENHART2015`. The tibia is the set's two-body part
+    (:func:`~kneedae.clinical.static.tibiofemoral`: the patella's table and the muscles on it are this problem's own
+    unknowns and force); ``model``, when given, is used when it is that part's."""
     from ..api import get_model, load_parameters
+    from ..clinical.static import tibiofemoral
+    from .geometry import from_parameters
 
     if not (math.isfinite(quadriceps_force) and quadriceps_force > 0):
         raise ParameterError("quadriceps force", quadriceps_force, "expected a positive finite force (N)")
@@ -268,8 +275,11 @@ def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry 
     if not lower <= start <= upper:
         start = min(max(start, lower), upper)
     params = load_parameters() if params is None else params
-    model = get_model(params) if model is None else model
-    ext = ExtensionModel(model, params, geometry)
+    if geometry is None:
+        geometry = from_parameters(params) if params.has_patella else LENHART2015
+    part = tibiofemoral(params)
+    model = get_model(part) if model is None or part is not params else model
+    ext = ExtensionModel(model, part, geometry)
     first = ext.start(start, quadriceps_force)
     grid = flexion_grid(lower, upper, step)
     keep = {round(float(x), 9) for x in grid}
