@@ -93,9 +93,9 @@ from .loop import Method, Outcome, Piece, Stop, Window, output_rows, run_loop
 QUADRATURES = ("load_power", "friction_power", "damping_power")
 #: With a patella, the least absolute tolerance of the algebraic unknowns (a, b, N; m/s^2, rad/s^2, N). They are
 #: out of the error test (``suppress_algebraic``), but IDAS's Newton test weighs them by 1/(rtol |z| + atol): the
-#: patella placed at rest under a linear tendon starts with its accelerations exactly 0, their round-off (1e-12
-#: rad/s^2 and more, for its small inertia) is then above an atol of 1e-12, and the corrector fails at t = 0
-#: (measured: it fails with 1e-12 and runs with 1e-10, at rtol 1e-12 and atol 1e-14 for the states). The
+#: patella placed at rest under a linear tendon starts with its accelerations 0 but for round-off (up to 3e-9
+#: rad/s^2 in the preset, for its small inertia), which an atol of 1e-12 cannot hold, and the corrector fails at
+#: t = 0 (measured: it fails with 1e-12 and runs with 1e-10, at rtol 1e-12 and atol 1e-14 for the states). The
 #: two-body knee never starts at rest (its ligaments pull at the initial strain): its tolerances stay as given.
 PATELLA_ALGEBRAIC_ATOL = 1e-10
 _CACHE_SIZE = 16  # integrators kept per model (one per distinct output grid and option set)
