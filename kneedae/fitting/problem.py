@@ -169,13 +169,16 @@ def placed_patella(model: KneeModel, q0: ca.MX, s0: ca.MX, p: ca.MX, guess: Any)
     """The tibia's initial pose ``q0`` (3) and abscissae ``s0`` (2) with the patella placed at rest as
     :meth:`~kneedae.model.KneeModel.place_patella` places it (its Newton solve, from ``guess``: the patella's pose,
     abscissae and forces, :func:`patella_guess`), and the largest residual of the placement's rows over the
-    scale of each (m, and N over the forces' scale: a relative force), so that it moves with the parameters."""
+    scale of each (m, and N over the forces' scale: a relative force), so that it moves with the parameters; the
+    residual is infinite where a force is not positive (the contact pulling, the tendon pushing), a placement the
+    model refuses."""
     solve, rows = model.patella_placement()
     par = ca.vertcat(q0, s0, p)
     w = solve(guess, par)
     r = rows(w, par)
     forces = ca.fmax(ca.mmax(ca.fabs(w[5:])), 1.0)  # the rows end with the patella's balance (N, N, N m)
     residual = ca.fmax(ca.mmax(ca.fabs(r[:-3])), ca.mmax(ca.fabs(r[-3:])) / forces)
+    residual = ca.if_else(ca.mmin(w[5:]) > 0, residual, ca.inf)
     return ca.vertcat(q0, w[0:3]), ca.vertcat(s0, w[3:5]), residual
 
 
