@@ -1079,7 +1079,7 @@ class KneeModel:
         p = self.parameter_vector(params)
         n = self.sizes
         v0, w0 = np.zeros(n.q), np.zeros(n.s)
-        rate, slip = params["initial.flexion_rate"], params["initial.slip_velocity"]
+        rate, slip = params.initial_motion
         if rate != 0 or slip != 0:  # a knee already moving (else at rest: the zeros, bit for bit)
             v0, w0 = (np.array(x).ravel() for x in self.initial_velocities(q0, s0, p, rate, slip))
         at_rest = self.artifact("at-rest", self._at_rest)

@@ -291,6 +291,12 @@ class Parameters:
         return ligament_names(self._data["ligaments"])
 
     @property
+    def initial_motion(self) -> tuple[float, float]:
+        """``(initial.flexion_rate, initial.slip_velocity)``, each 0 where not given: the knee's motion at t = 0."""
+        initial = self._data["initial"]
+        return float(initial.get("flexion_rate", 0.0)), float(initial.get("slip_velocity", 0.0))
+
+    @property
     def has_patella(self) -> bool:
         """Whether the set has the patella as a third body (a ``[patella]`` table)."""
         return "patella" in self._data

@@ -66,7 +66,7 @@ class FitProblem:
         sigma = ca.MX.sym("sigma", targets.values.shape[0], len(columns))
         norm = ca.MX.sym("norm")  # objective scale, see solve()
         p, l, q0, s0, pose_residual = _case(model, params, free, u)  # noqa: E741
-        moving = (float(params["initial.flexion_rate"]), float(params["initial.slip_velocity"]))
+        moving = params.initial_motion
         at_rest, w0 = initial_velocities(model, q0, s0, p, moving)  # the velocities at t = 0 (zeros at rest)
         a0, _, n0 = model.accelerations(q0, s0, at_rest, w0, 0, p, l, 0)
         nodes, _, restarts = step_nodes(model, params, grid)  # as the solver's own march

@@ -274,7 +274,7 @@ def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout
         pressed = model.initial_penetration(params, q, s, model.parameter_vector(params)) != 0
     return CaseLayout(kind, tuple(has(m, "reference_strain") for m in model.ligaments),
                       tuple(float(x) for x in model.slack_inputs(params)[2]), pressed,
-                      (float(params["initial.flexion_rate"]), float(params["initial.slip_velocity"])))
+                      params.initial_motion)
 
 
 def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
