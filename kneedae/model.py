@@ -30,6 +30,7 @@ from .errors import ParameterError
 from .loads import TABLE_COLUMNS
 from .parameters import Parameters
 from .schema import model_keys
+from .symbols import ParameterReader as _Symbols
 
 #: The columns of ``trajectory.csv`` before the per-ligament ones, in order.
 BASE_COLUMNS = (
@@ -200,24 +201,6 @@ def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
         else:
             out.append(float(params[key]))
     return np.array(out)
-
-
-class _Symbols:
-    """The symbolic parameter vector ``p`` read by key, so the physics never counts positions."""
-
-    def __init__(self, keys: list[str], p):
-        self._entries = dict(zip(keys, ca.vertsplit(p)))
-
-    def __getitem__(self, key: str):
-        return self._entries[key]
-
-    def vector(self, key: str) -> list:
-        """The entries ``key[0]``, ``key[1]``, ... in order."""
-        out, i = [], 0
-        while f"{key}[{i}]" in self._entries:
-            out.append(self._entries[f"{key}[{i}]"])
-            i += 1
-        return out
 
 
 @dataclass(frozen=True)
@@ -502,7 +485,7 @@ class KneeModel:
         weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from guesses along the
         trochlea. Raises :class:`ParameterError` naming ``initial.flexion_deg`` when no such pose exists, with why
         (the contact would pull, the tendon push, or the contact point lie off a profile)."""
-        solve, rows = self.artifact("patella-placement", self._patella_placement)
+        solve, rows = self.patella_placement()
         theta = math.pi - q[2]
         lo_t, hi_t = params["patella.trochlea_domain"]
         lo_p, hi_p = params["patella.surface_domain"]
@@ -534,6 +517,11 @@ class KneeModel:
                     return np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]]
         raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
                              f"the patella has no pose at rest on the trochlea at this flexion: {why}")
+
+    def patella_placement(self) -> tuple[ca.Function, ca.Function]:
+        """The Newton solve of :meth:`place_patella` and its rows, ``(w, par) -> w`` and ``(w, par) -> r``, built once
+        (see :meth:`_patella_placement`); for problems in which the placement moves with the parameters (fitting)."""
+        return self.artifact("patella-placement", self._patella_placement)
 
     def _patella_placement(self) -> tuple[ca.Function, ca.Function]:
         """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the
@@ -1091,7 +1079,7 @@ class KneeModel:
         p = self.parameter_vector(params)
         n = self.sizes
         v0, w0 = np.zeros(n.q), np.zeros(n.s)
-        rate, slip = params["initial.flexion_rate"], params["initial.slip_velocity"]
+        rate, slip = params.initial_motion
         if rate != 0 or slip != 0:  # a knee already moving (else at rest: the zeros, bit for bit)
             v0, w0 = (np.array(x).ravel() for x in self.initial_velocities(q0, s0, p, rate, slip))
         at_rest = self.artifact("at-rest", self._at_rest)
