@@ -4,6 +4,8 @@ argument types of several commands, the parameter set it runs, and how it writes
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import os
 import re
 import signal
@@ -527,3 +529,19 @@ def _fail(message: str, status: int) -> int:
     """Print ``kneedae: message`` on one line (a line break in a path or a value is shown as ``\\n``)."""
     print(f"kneedae: {message}".replace("\r", "\\r").replace("\n", "\\n"), file=sys.stderr)
     return status
+
+
+def require_points(what: str, result: Any, lower: float, upper: float) -> None:
+    """RunFailed, one line naming why, when a curve holds no point of ``--range`` (then no file is written)."""
+    if not result.points:
+        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
+        raise RunFailed(f"{what}: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
+
+
+def csv_text(header: list[str], table: list[list[float]]) -> str:
+    """A CSV table whose every float reads back to itself (repr)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([[repr(v) for v in row] for row in table])
+    return buffer.getvalue()

@@ -52,8 +52,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
     from ..patella.extension import START_FLEXION, extension_curve
     from ..patella.geometry import LENHART2015, from_parameters
     from ..patella.report import plot_extension, rows, summary
-    from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing
-    from .test import _csv_text, require_points
+    from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing, csv_text, require_points
 
     lower, upper = args.span
     if args.start is not None and not (math.isfinite(args.start) and lower <= args.start <= upper):
@@ -72,7 +71,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
     stage = _staging(out, EXTENSION_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result)
-        (stage.folder / "extension.csv").write_text(_csv_text(header, table))
+        (stage.folder / "extension.csv").write_text(csv_text(header, table))
         data = summary(result)
         if not args.no_plots:
             plot_extension(result, stage.folder / "extension.png", args.fmt)

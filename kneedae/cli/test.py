@@ -4,14 +4,12 @@ in :mod:`kneedae.cli.extension`."""
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
 import sys
 from typing import Any
 
 from ..parameters import Parameters
-from .common import COMMANDS
+from .common import COMMANDS, csv_text, require_points
 
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
@@ -179,23 +177,6 @@ def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
     return params, without(params, args.remove, dict(args.scale))
 
 
-def require_points(what: str, result: Any, lower: float, upper: float) -> None:
-    """RunFailed, one line naming why, when a curve holds no point of ``--range`` (then no file is written)."""
-    from .common import RunFailed
-
-    if not result.points:
-        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
-        raise RunFailed(f"{what}: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
-
-
-def _csv_text(header: list[str], table: list[list[float]]) -> str:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows([[repr(v) for v in row] for row in table])
-    return buffer.getvalue()
-
-
 def _knee_text(args: argparse.Namespace, params: Parameters | None = None) -> str:
     parts = []
     if args.remove:
@@ -261,7 +242,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     stage = _staging(out, DRAWER_FILES, "summary.json")
     with _writing(stage):
         header, table = drawer_rows(result)
-        (stage.folder / "drawer.csv").write_text(_csv_text(header, table))
+        (stage.folder / "drawer.csv").write_text(csv_text(header, table))
         data = published()
         summary = {
             "test": "drawer", "knee": _knee_text(args, base.params), "force_N": args.force, "steps": args.steps,
@@ -338,7 +319,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
     stage = _staging(out, PASSIVE_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result.model, result.params, result.points)
-        (stage.folder / "passive_flexion.csv").write_text(_csv_text(header, table))
+        (stage.folder / "passive_flexion.csv").write_text(csv_text(header, table))
         reached = (result.points[0].flexion_deg, result.points[-1].flexion_deg)
         summary = {
             "test": "passive-flexion", "knee": _knee_text(args, result.params), "range_deg": [lower, upper],

@@ -8,6 +8,7 @@ distribution function. So a case's values depend on the spec only, never on chun
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
@@ -178,3 +179,43 @@ def _numbers(where: str, dist: str, table: Mapping[str, Any], bad: Bad) -> dict[
             raise bad(f"{where}.{name}", value, "expected a finite number")
         values[name] = float(value)
     return values
+
+
+#: Sobol designs need the SALib extra.
+INSTALL_SALIB = "Sobol sweeps need SALib: pip install '.[uq]' in a copy of kneedae (or pip install SALib)"
+
+
+def salib() -> tuple[Any, Any]:
+    """SALib's Sobol sampler and analyser, or SweepError naming the extra that installs them."""
+    try:
+        from SALib.analyze import sobol as analyze
+        from SALib.sample import sobol as sample
+    except ImportError:
+        from ..errors import SweepError
+
+        raise SweepError(INSTALL_SALIB) from None
+    return sample, analyze
+
+
+def sobol_design(samples: Sequence[Distribution], n: int, seed: int) -> np.ndarray:
+    """Saltelli's design for ``samples``: ``n (d + 2)`` rows, one column per key, in spec order.
+
+    Parameters
+    ----------
+    samples : sequence of Distribution
+        The sampled keys' distributions.
+    n : int
+        Base points (a power of 2 keeps the Sobol' sequence balanced).
+    seed : int
+        Seed of the sequence's scrambling.
+
+    Returns
+    -------
+    (n (d + 2), d) array
+    """
+    sample, _ = salib()
+    problem = {"num_vars": len(samples), "names": [d.key for d in samples], "bounds": [[0.0, 1.0]] * len(samples)}
+    with warnings.catch_warnings():  # the balance warning for n not a power of 2: documented, not an error
+        warnings.simplefilter("ignore")
+        u = sample.sample(problem, n, calc_second_order=False, scramble=True, seed=seed)
+    return np.column_stack([d.transform(u[:, j]) for j, d in enumerate(samples)])

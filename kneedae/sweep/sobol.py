@@ -31,7 +31,7 @@ import numpy as np
 
 from ..parameters import Parameters
 from ..style import FORMATS, figure_path
-from .sampling import Distribution
+from .sampling import salib
 from .store import format_rows, trajectory_path, write_atomic
 
 if TYPE_CHECKING:
@@ -45,21 +45,6 @@ TIME_POINTS = 51
 RESAMPLES = 100
 #: The intervals' confidence level.
 CONFIDENCE = 0.95
-#: Sobol designs need the SALib extra.
-INSTALL_SALIB = "Sobol sweeps need SALib: pip install '.[uq]' in a copy of kneedae (or pip install SALib)"
-
-
-def _salib() -> tuple[Any, Any]:
-    try:
-        from SALib.analyze import sobol as analyze
-        from SALib.sample import sobol as sample
-    except ImportError:
-        from ..errors import SweepError
-
-        raise SweepError(INSTALL_SALIB) from None
-    return sample, analyze
-
-
 def group_size(n_keys: int) -> int:
     """Cases per base point of a Saltelli design without second-order indices: ``d + 2``.
 
@@ -73,30 +58,6 @@ def group_size(n_keys: int) -> int:
     int
     """
     return n_keys + 2
-
-
-def sobol_design(samples: Sequence[Distribution], n: int, seed: int) -> np.ndarray:
-    """Saltelli's design for ``samples``: ``n (d + 2)`` rows, one column per key, in spec order.
-
-    Parameters
-    ----------
-    samples : sequence of Distribution
-        The sampled keys' distributions.
-    n : int
-        Base points (a power of 2 keeps the Sobol' sequence balanced).
-    seed : int
-        Seed of the sequence's scrambling.
-
-    Returns
-    -------
-    (n (d + 2), d) array
-    """
-    sample, _ = _salib()
-    problem = {"num_vars": len(samples), "names": [d.key for d in samples], "bounds": [[0.0, 1.0]] * len(samples)}
-    with warnings.catch_warnings():  # the balance warning for n not a power of 2: documented, not an error
-        warnings.simplefilter("ignore")
-        u = sample.sample(problem, n, calc_second_order=False, scramble=True, seed=seed)
-    return np.column_stack([d.transform(u[:, j]) for j, d in enumerate(samples)])
 
 
 @dataclass
@@ -145,7 +106,7 @@ def sobol_indices(y: np.ndarray, keys: Sequence[str], seed: int = 0) -> Indices:
     Indices
         NaN throughout when fewer than 2 base points are complete or the output does not vary.
     """
-    _, analyze = _salib()
+    _, analyze = salib()
     d = len(keys)
     groups = np.asarray(y, dtype=float).reshape(-1, group_size(d))
     groups = groups[np.all(np.isfinite(groups), axis=1)]

@@ -24,7 +24,7 @@ from ..files import InputError, check_input, read_limited
 from ..parameters import Parameters, apply_overrides, preset, tomllib
 from ..schema import did_you_mean, field_of, known_keys, step_problem, undefined_part
 from ..values import read_float
-from .sampling import Bad, Distribution, draw, parse_distribution
+from .sampling import Bad, Distribution, draw, parse_distribution, sobol_design
 
 SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample", "sobol")
 #: How ``[sample]`` draws its cases: independent draws, or Saltelli's design for Sobol indices.
@@ -136,7 +136,6 @@ class SweepSpec:
         """The sampled values, (:attr:`n_draws`, number of sampled keys), drawn once from the seed."""
         if self._draws is None:
             if self.design == "sobol":
-                from .sobol import sobol_design  # SALib only for a Sobol design
 
                 self._draws = sobol_design(self.samples, self.n, self.seed)
             else:

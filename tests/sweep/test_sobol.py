@@ -11,7 +11,8 @@ import kneedae as kd
 from kneedae import sweep as sw
 from kneedae.cli import main
 from kneedae.sweep.sampling import Distribution
-from kneedae.sweep.sobol import COLUMNS, group_size, sobol_design, sobol_indices
+from kneedae.sweep.sampling import sobol_design
+from kneedae.sweep.sobol import COLUMNS, group_size, sobol_indices
 
 pytest.importorskip("SALib")
 
