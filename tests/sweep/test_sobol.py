@@ -10,8 +10,7 @@ import pytest
 import kneedae as kd
 from kneedae import sweep as sw
 from kneedae.cli import main
-from kneedae.sweep.sampling import Distribution
-from kneedae.sweep.sampling import sobol_design
+from kneedae.sweep.sampling import Distribution, sobol_design
 from kneedae.sweep.sobol import COLUMNS, group_size, sobol_indices
 
 pytest.importorskip("SALib")
