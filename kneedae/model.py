@@ -812,10 +812,16 @@ class KneeModel:
         inextensible = self.structure.patella == "inextensible"
         if inextensible:
             Ft, tendon_row = e.N[2], [length - L0]
-        else:
+        elif self.structure.patella == "linear":
             stretch = ca.fmax(length - L0, 0)
             Ft, tendon_row = k * stretch / L0, []
             e.strain_energy = e.strain_energy + 0.5 * k * stretch**2 / L0
+        else:  # the ligaments' Blankevoort law, its slack length L0 (docs/model.md#the-blankevoort-law)
+            tension = ligaments.blankevoort(k, P["patella.tendon_transition_strain"], P["patella.tendon_damping"],
+                                            length, ca.jtimes(length, e.q, e.v), L0)
+            Ft, tendon_row = tension.force, []
+            e.strain_energy = e.strain_energy + tension.energy
+            e.damping_power = e.damping_power + tension.damping_power
         # The tendon and the contact on the patella (the parts' balance without a quadriceps), the tendon on the tibia.
         Q_patella = pf.patella_balance(q, qp, sp, Np, Ft, 0, g)
         _, f_tibia, m_tibia = pf.tendon_on_tibia(q, qp, Ft, g)
@@ -1159,7 +1165,8 @@ def _patellofemoral_parts(params: Parameters) -> Any:
     from .patella.geometry import from_parameters  # the parts of the third body (kneedae.patella)
     from .patella.parts import parts
 
-    return parts(from_parameters(params))
+    # The dynamic model writes the tendon's law itself: the parts' own tendon row is not used, any of theirs serves.
+    return parts(from_parameters(params, tendon_law="inextensible"))
 
 
 def _muscle_discontinuities(params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:

@@ -460,8 +460,11 @@ MUSCLE: tuple[Field, ...] = (
     Field("duration", unit="s", lower=0.0, lower_open=True, upper=3600.0, default=0.1,
           doc="duration of the contraction (of the rise, for a ramp)"),
 )
-#: The patellar tendon's laws: a length constraint (its force the multiplier), or a linear spring in tension.
-TENDON_LAWS = ("inextensible", "linear")
+#: The patellar tendon's laws: a length constraint (its force the multiplier), a linear spring in tension, or the
+#: ligaments' Blankevoort law (a toe region, then linear; damped while stretched and lengthening).
+TENDON_LAWS = ("inextensible", "linear", "blankevoort")
+#: The laws the quasi-static parts (:mod:`kneedae.patella.parts`) take: a length constraint or a linear spring.
+STATIC_TENDON_LAWS = TENDON_LAWS[:2]
 #: Keys of the optional ``[patella]`` table: the patella as a third body, its articular profile against the femoral
 #: trochlea's, and the patellar tendon to the tibia (docs/model.md#the-patella). A profile is a polynomial in its own
 #: profile frame, placed in its body's frame by an origin and an angle.
@@ -492,7 +495,11 @@ PATELLA: tuple[Field, ...] = (
     Field("tendon_length", unit="m", lower=0.0, lower_open=True, upper=MAX_LENGTH,
           doc="the tendon's length (inextensible) or slack length (linear)"),
     Field("tendon_stiffness", unit="N per unit strain", lower=0.0, lower_open=True, upper=1e9, typical=1e4,
-          doc="the tendon's stiffness k of F = k (L - L0) / L0 (linear law)"),
+          doc="the tendon's stiffness k of F = k (L - L0) / L0 (linear law; the linear region's under blankevoort)"),
+    Field("tendon_transition_strain", lower=0.0, lower_open=True, upper=1.0, default=0.06, laws=("blankevoort",),
+          typical=0.05, doc="the tendon's strain e_t where the toe region ends (blankevoort law)"),
+    Field("tendon_damping", unit="N s", lower=0.0, upper=1e4, default=0.003, laws=("blankevoort",), typical=0.01,
+          doc="the tendon's damping c of the force c de/dt (blankevoort law)"),
     Field("tendon_law", "choice", choices=TENDON_LAWS, in_model=False, default="inextensible",
           doc="the patellar tendon's law"),
 )
@@ -536,7 +543,9 @@ def model_keys(data: dict[str, Any]) -> list[str]:
             if f.in_model:
                 keys += f.entries(f"muscles.{name}.{f.name}", table[f.name])
     if "patella" in data:  # after the muscles: a two-body set keeps its vector
-        keys += [k for f in PATELLA if f.in_model for k in f.entries(f"patella.{f.name}", data["patella"][f.name])]
+        law = data["patella"]["tendon_law"]
+        keys += [k for f in PATELLA if f.in_model and (not f.laws or law in f.laws)
+                 for k in f.entries(f"patella.{f.name}", data["patella"][f.name])]
     return keys
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ParameterError
-from ..schema import TENDON_LAWS
+from ..schema import STATIC_TENDON_LAWS as TENDON_LAWS
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,8 @@ class PatellaGeometry:
 
     def __post_init__(self) -> None:
         if self.tendon_law not in TENDON_LAWS:
-            raise ParameterError("patella.tendon_law", self.tendon_law, f"expected one of {', '.join(TENDON_LAWS)}")
+            raise ParameterError("patella.tendon_law", self.tendon_law, f"the quasi-static extension takes a tendon "
+                                 f"{' or '.join(TENDON_LAWS)} (--tendon chooses one)")
         if not (self.tendon_length > 0 and math.isfinite(self.tendon_length)):
             raise ParameterError("patella.tendon_length", self.tendon_length, "expected a positive length (m)")
         if not (self.tendon_stiffness > 0 and math.isfinite(self.tendon_stiffness)):
@@ -162,9 +163,10 @@ LENHART2015 = PatellaGeometry(
 )
 
 
-def from_parameters(params: Any) -> PatellaGeometry:
+def from_parameters(params: Any, tendon_law: str | None = None) -> PatellaGeometry:
     """The geometry of a parameter set's ``[patella]`` table (docs/model.md#the-patella); the quadriceps' points are
-    those of its first muscle on the patella (zeros without one)."""
+    those of its first muscle on the patella (zeros without one). ``tendon_law`` replaces the set's (the quasi-static
+    parts take an inextensible or a linear tendon: a Blankevoort tendon is refused naming ``patella.tendon_law``)."""
     quadriceps = next((m for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"), None)
     insertion, origin = (0.0, 0.0), (0.0, 0.0)
     if quadriceps is not None:
@@ -177,6 +179,7 @@ def from_parameters(params: Any) -> PatellaGeometry:
                         tuple(params["patella.surface"]), tuple(params["patella.surface_domain"])),
         tendon_patella=tuple(params["patella.tendon_patella"]), tendon_tibia=tuple(params["patella.tendon_tibia"]),
         tendon_length=params["patella.tendon_length"], tendon_stiffness=params["patella.tendon_stiffness"],
-        tendon_law=params["patella.tendon_law"], mass=params["patella.mass"], inertia=params["patella.inertia"],
+        tendon_law=params["patella.tendon_law"] if tendon_law is None else tendon_law, mass=params["patella.mass"],
+        inertia=params["patella.inertia"],
         quadriceps_insertion=insertion, quadriceps_origin=origin,
     )

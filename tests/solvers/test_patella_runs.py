@@ -109,3 +109,21 @@ def test_a_kick_loads_the_patellofemoral_joint_as_tumer_and_engin_found(referenc
     assert np.max(kick["tendon_force"]) > 0.8 * np.max(kick["quadriceps_force"])
     # The kick extends the knee: the flexion falls while the quadriceps pulls.
     assert kick["flexion_deg"][np.argmax(pf)] < kick["flexion_deg"][0]
+
+
+@pytest.mark.slow
+def test_a_blankevoort_tendon_keeps_the_energy_balance_and_tends_to_the_linear_one():
+    """The ligaments' law on the tendon (docs/model.md#the-patella): its damping's work is in the balance
+    (measured 9e-10 J with IDAS at rtol 1e-10), generalized-alpha agrees with IDAS, and with a vanishing toe region
+    and no damping the run is the linear tendon's (the force offset k e_t / 2 taken up by the tendon's length)."""
+    blankevoort = PATELLA.updated({"patella.tendon_law": "blankevoort", "friction.mu": 0.0})
+    exact = kd.simulate(blankevoort, method="idas", rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(exact.energy_balance())) < 1e-8
+    sol = kd.simulate(blankevoort)
+    assert np.max(np.abs(sol["flexion_deg"] - exact["flexion_deg"])) < 1e-3
+    assert np.max(np.abs(sol["tendon_force"] - exact["tendon_force"])) < 0.005 * np.max(exact["tendon_force"])
+    linear = kd.simulate(PATELLA.updated({"patella.tendon_law": "linear"}), method="idas", rtol=1e-10, atol=1e-12)
+    sharp = kd.simulate(PATELLA.updated({"patella.tendon_law": "blankevoort", "patella.tendon_transition_strain": 1e-7,
+                                         "patella.tendon_damping": 0.0}), method="idas", rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(sharp["flexion_deg"] - linear["flexion_deg"])) < 1e-5
+    assert np.max(np.abs(sharp["tendon_force"] - linear["tendon_force"])) < 1e-3
