@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from kneedae.cli.test import _csv_text
+from kneedae.cli.common import csv_text
 from kneedae.patella import extension_curve
 from kneedae.patella.report import plot_extension, rows
 
@@ -32,7 +32,7 @@ def main() -> None:
     plot_extension(result, out / "patella_curves.png")
     if not args.write_committed:
         header, table = rows(result)
-        (out / "patella_curves.csv").write_text(_csv_text(header, table))
+        (out / "patella_curves.csv").write_text(csv_text(header, table))
     reached = result.column("flexion_deg")
     print(f"solved from {reached[0]:g} to {reached[-1]:g} deg; written patella_curves.png in {out}")
     for stop in result.stops:

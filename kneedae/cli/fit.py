@@ -65,6 +65,10 @@ def _fit_parser(sub: Any) -> None:
                           "--column time=t --column Fx=force_MC; its std_ and weight_ columns follow")
     fit.add_argument("--t-range", type=_time_range, metavar="T0,T1",
                      help="fit only the samples with T0 <= t <= T1 (s), of every experiment")
+    fit.add_argument("--time-offset", type=_offset_range, metavar="LO,HI",
+                     help="fit the offset (s) of the targets' time over the model's, t_targets = t_model + offset, "
+                          "within LO,HI, by its profile likelihood (a rig's record whose clock does not start with "
+                          "the load; default: none)")
     fit.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
                      help="a known noise level (standard deviation) of a whole target column (repeatable; default: "
                           "std_<column>, else estimated from the residuals)")
@@ -125,6 +129,16 @@ def _time_range(text: str) -> tuple[float, float]:
     lo, hi = (_number(x) for x in parts)
     if not lo < hi:
         raise argparse.ArgumentTypeError(f"the first time must be below the second, got {text!r}")
+    return lo, hi
+
+
+def _offset_range(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected two offsets LO,HI (s), got {text!r}")
+    lo, hi = (_number(x) for x in parts)
+    if not lo < hi:
+        raise argparse.ArgumentTypeError(f"the first offset must be below the second, got {text!r}")
     return lo, hi
 
 
@@ -198,7 +212,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
                                                        "prior": args.prior, "prior_sd": args.prior_sd},
                          rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None,
-                         on_fitted=fitted)
+                         on_fitted=fitted, time_offset=args.time_offset)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit
             stage.complete = result.stopped_by is None and (result.posterior is None or result.posterior.mixed)
             files = [stage.final(f) for f in result.save(stage.folder)]

@@ -44,7 +44,7 @@ from .sampling import sample
 from .stages import SAME_OPTIMUM, Covariance, Estimate, Setup
 from .starts import Runner, solve_task, start_points
 from .statistics import covariance, noise_levels, profile_threshold, t_quantile
-from .targets import TargetOptionError, Targets
+from .targets import TargetOptionError, Targets, as_targets
 
 __all__ = ["MAX_ITERATIONS", "MAX_SOLVES", "MAX_STEPS", "MAX_TIME", "Experiment", "fit", "sample"]
 
@@ -77,6 +77,7 @@ def fit(
     atol: float | None = None,
     column_names: Mapping[str, str] | None = None,
     on_fitted: Callable[[FitResult], None] | None = None,
+    time_offset: Sequence[float] | None = None,
 ) -> FitResult:
     """Fit free parameters so that the solution of ``method`` reproduces target curves.
 
@@ -158,6 +159,11 @@ def fit(
     on_fitted : callable, optional
         Called with the result once the fit is done, before the posterior is sampled (``sample``): the
         command line prints the fit's table there, so that it is seen while the chain runs.
+    time_offset : (float, float), optional
+        Fit the offset (s) of the targets' time over the model's, ``t_targets = t_model + offset``, in this range,
+        by its profile likelihood (:mod:`~kneedae.fitting.offset`): a rig's record whose clock does not start
+        with the load. ``FitResult.time_offset`` holds it and its 95 % interval; only the samples inside the
+        horizon at every offset of the range are fitted. Default: the targets' times are the model's.
 
     Returns
     -------
@@ -174,6 +180,13 @@ def fit(
         no solve ended at a point or a limit), or the start or fitted case does not run; nothing is
         returned. A fit stopped at ``max_iter`` or ``max_time`` is returned (``status`` ``stopped``).
     """
+    if time_offset is not None:
+        return _fit_offset(targets, params, time_offset, column_names, dict(
+            free=free, overrides=overrides, method=method, max_iter=max_iter, max_time=max_time, progress=progress,
+            ipopt_options=ipopt_options, optimizer=optimizer, starts=starts, workers=workers, seed=seed,
+            bounds=bounds, profile=profile, t_range=t_range, noise_std=noise_std, experiments=experiments,
+            what_would_help=what_would_help, sample=sample, sampling=sampling, rtol=rtol, atol=atol,
+            on_fitted=on_fitted))
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
     tolerances = _tolerances(method, optimizer, rtol, atol)
@@ -252,6 +265,18 @@ def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[floa
     assert isinstance(solver.settings, SteppingSettings) and solver.settings.rtol is not None
     return float(solver.settings.rtol), float(solver.settings.atol if solver.settings.atol is not None
                                               else DEFAULT_ATOL)
+
+
+def _fit_offset(targets: Any, params: Any, time_offset: Sequence[float], column_names: Mapping[str, str] | None,
+                options: dict[str, Any]) -> FitResult:
+    """:func:`fit` with the targets' time offset fitted (:func:`~kneedae.fitting.offset.fit_with_offset`)."""
+    from .offset import check_range, fit_with_offset
+
+    base = case_parameters(params, options["overrides"])
+    t_end = float(base["simulation.t_end"])
+    data = as_targets(targets, column_names)
+    return fit_with_offset(lambda shifted, **kw: fit(shifted, base, **{**kw, "overrides": None}), data,
+                           check_range(time_offset, t_end), t_end, options)
 
 
 def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds, t_range, noise_std,

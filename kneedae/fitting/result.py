@@ -21,6 +21,7 @@ from .profile import Profile
 from .targets import Targets
 
 if TYPE_CHECKING:
+    from .offset import TimeOffset
     from .posterior import Posterior
 
 
@@ -128,6 +129,9 @@ class FitResult:
         The bounds of the search.
     posterior : Posterior or None
         The posterior samples (``fit(..., sample=True)``).
+    time_offset : TimeOffset or None
+        The targets' fitted time offset over the model's and its 95 % profile interval
+        (``fit(..., time_offset=(lo, hi))``; :mod:`~kneedae.fitting.offset`).
     """
 
     keys: list[str]
@@ -164,6 +168,7 @@ class FitResult:
     identifiability_report: IdentifiabilityReport | None = None
     bounds: np.ndarray | None = None
     posterior: Posterior | None = None
+    time_offset: TimeOffset | None = None
 
     @property
     def information(self) -> dict[str, Any]:
@@ -258,6 +263,8 @@ class FitResult:
             lines.append("residual RMS: " + ", ".join(f"{c} {v:.4g}" for c, v in self.residual_rms.items()))
         if len(self.starts) > 1:
             lines.append(f"starts: {len(self.starts)}, {self.fraction_at_best:.0%} reached the best objective")
+        if self.time_offset is not None:
+            lines.append(self.time_offset.line())
         name = "IPOPT" if self.settings.get("optimizer") == "ipopt" else "trust region"
         status = f"stopped at {self.stopped_by}" if self.status is Status.STOPPED else str(self.status)
         if self.identifiability_report is not None:
@@ -329,6 +336,7 @@ class FitResult:
             "identifiability": self.identifiability,
             "identifiability_report": None if self.identifiability_report is None else
             self.identifiability_report.to_dict(),
+            "time_offset": None if self.time_offset is None else self.time_offset.as_dict(),
             **self._uncertainty_dict(),
         }
 

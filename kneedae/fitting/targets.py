@@ -355,17 +355,24 @@ def _cell(path: Path, line: int, column: str, cell: str) -> float:
     return value
 
 
+def as_targets(targets: Targets | str | Path | Mapping, column_names: Mapping[str, str] | None = None) -> Targets:
+    """``targets`` as a :class:`Targets`: read from a CSV path, or made from a mapping of columns, its columns named
+    as ``column_names`` says; a Targets as it is."""
+    if isinstance(targets, (str, Path)):
+        return read_targets(targets, column_names)
+    if isinstance(targets, Targets):
+        return targets
+    keys = renamed(list(targets), column_names or {}, "targets")
+    if len(set(keys)) != len(keys):
+        raise TargetError(f"targets: column {show(next(k for k in keys if keys.count(k) > 1))} appears twice")
+    return Targets.from_columns(dict(zip(keys, targets.values())))
+
+
 def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t_end: float,
                     column_names: Mapping[str, str] | None = None) -> Targets:
     """``targets`` (a Targets, a CSV path or a mapping of columns, its columns named as ``column_names`` says)
     checked against ``model`` and the horizon."""
-    if isinstance(targets, (str, Path)):
-        targets = read_targets(targets, column_names)
-    elif not isinstance(targets, Targets):
-        keys = renamed(list(targets), column_names or {}, "targets")
-        if len(set(keys)) != len(keys):
-            raise TargetError(f"targets: column {show(next(k for k in keys if keys.count(k) > 1))} appears twice")
-        targets = Targets.from_columns(dict(zip(keys, targets.values())))
+    targets = as_targets(targets, column_names)
     allowed = list(BASE_COLUMNS) + [f"length_{m}" for m in model.ligaments] + [f"force_{m}" for m in model.ligaments]
     allowed += [f"strain_{m}" for m in model.ligaments]
     allowed += list(CONTACT_COLUMNS) if model.structure.compliant else []
