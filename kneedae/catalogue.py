@@ -84,7 +84,7 @@ def _all() -> list[ParameterInfo]:
         for f in fields:
             out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.law"))
     for f in MUSCLE:  # no preset has a muscle: the keys of one, under the name it is given
-        out.append(_info(f"muscles.<name>.{f.name}", f, f.default, ""))
+        out.append(_info(f"muscles.<name>.{f.name}", f, f.default, "muscles.<name>.shape"))
     patella = preset("patella").data["patella"]
     for f in PATELLA:  # the patella preset's values (the paper's presets have no patella)
         out.append(_info(f"patella.{f.name}", f, patella.get(f.name), ""))

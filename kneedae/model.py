@@ -140,6 +140,7 @@ class Structure:
     muscles: tuple[str, ...] = ()
     muscle_shapes: tuple[str, ...] = ()
     muscle_bodies: tuple[str, ...] = ()
+    muscle_rows: tuple[int, ...] = ()  # the rows of each muscle's table, 0 for a pulse (their numbers are in p)
     #: The patella as a third body: its tendon's law ("" for the two-body knee) and the degrees of the trochlea's
     #: and the patella's profiles (docs/model.md#the-patella).
     patella: str = ""
@@ -164,6 +165,8 @@ class Structure:
             muscles=tuple(params.muscle_names),
             muscle_shapes=tuple(params[f"muscles.{m}.shape"] for m in params.muscle_names),
             muscle_bodies=tuple(params[f"muscles.{m}.body"] for m in params.muscle_names),
+            muscle_rows=tuple(len(params[f"muscles.{m}.table"]) if params[f"muscles.{m}.shape"] == "table" else 0
+                              for m in params.muscle_names),
             **_patella_structure(params),
         )
 
@@ -390,7 +393,8 @@ class KneeModel:
         ``load.duration``, a jump of the load for a rectangular pulse and a kink (the load falls to zero
         with a non-zero slope) for the other shapes. A solver ends a step on each and starts again from
         the state there; at a jump, from the accelerations just after it. A forcing with further
-        breaks adds them here: a tabulated load's rows (kinks; a jump where it starts or ends).
+        breaks adds them here: a tabulated load's rows and a muscle's table's (kinks; a jump where
+        a table starts or ends).
         """
         self.check(params)
         muscles = _muscle_discontinuities(params, t_end)
@@ -582,15 +586,21 @@ class KneeModel:
         return ca.if_else(inside, s, 0)
 
     def _table_load(self, t, P: _Symbols) -> tuple[Any, Any, Any]:
-        """The tabulated load's (fx, fy, moment) at ``t``: linear between the rows, zero outside their span
-        (docs/model.md#tabulated-loads). Written as a sum of hat functions of the rows' times, which are
-        inputs like the values, so one model serves every table of its number of rows, and the load is
-        differentiable in every entry (a design's forward sensitivities need it)."""
-        times = P.vector("load.table.t")
+        """The tabulated load's (fx, fy, moment) at ``t`` (docs/model.md#tabulated-loads)."""
+        fx, fy, moment = self._tabulated(t, P, "load.table", TABLE_COLUMNS[1:])
+        return fx, fy, moment
+
+    def _tabulated(self, t, P: _Symbols, key: str, columns: Sequence[str]) -> list[Any]:
+        """The columns ``columns`` of the table at ``key`` (``load.table``, ``muscles.<name>.table``) at ``t``:
+        linear between the rows, zero outside their span (docs/model.md#tabulated-loads). Written as a sum of
+        hat functions of the rows' times, which are inputs like the values, so one model serves every table of
+        its number of rows, and the force is differentiable in every entry (a design's forward sensitivities
+        need it)."""
+        times = P.vector(f"{key}.t")
         n = len(times)
-        # At a jump the load is its value before it, as a rectangular pulse's end is: a step that ends on the jump
-        # sees the load before it, and the method starts again just after it. A table from t = 0 holds its first
-        # row there (the initial state's load).
+        # At a jump the force is its value before it, as a rectangular pulse's end is: a step that ends on the jump
+        # sees the force before it, and the method starts again just after it. A table from t = 0 holds its first
+        # row there (the initial state's force).
         after_start = ca.if_else(times[0] > 0, t > times[0], t >= times[0])
         inside = ca.logic_and(after_start, t <= times[-1])
         hats = []
@@ -603,8 +613,8 @@ class KneeModel:
             slope = sides[0] if len(sides) == 1 else ca.fmin(sides[0], sides[1])
             hats.append(ca.fmin(ca.fmax(slope, 0), 1))
         weights = ca.vertcat(*hats)
-        columns = [ca.dot(weights, ca.vertcat(*P.vector(f"load.table.{c}"))) for c in TABLE_COLUMNS[1:]]
-        return tuple(ca.if_else(inside, c, 0) for c in columns)
+        values = [ca.dot(weights, ca.vertcat(*P.vector(f"{key}.{c}"))) for c in columns]
+        return [ca.if_else(inside, v, 0) for v in values]
 
     def _build(self) -> None:
         """Build every Function of the model: the symbols, the contact, the forces, then the Functions."""
@@ -793,8 +803,11 @@ class KneeModel:
             e.load_power = e.load_power + e.muscle_power
 
     def _muscle_pull(self, e: SimpleNamespace, name: str, shape: str) -> Any:
-        """A muscle's force magnitude at ``t``: its tone, and its contraction from its onset (docs/model.md#muscles)."""
+        """A muscle's force magnitude at ``t``: its tone, and its contraction from its onset, or its table
+        (docs/model.md#muscles)."""
         P = e.P
+        if shape == "table":
+            return P[f"muscles.{name}.tone"] + self._tabulated(e.t, P, f"muscles.{name}.table", ("force",))[0]
         onset = P[f"muscles.{name}.onset"]
         return P[f"muscles.{name}.tone"] + P[f"muscles.{name}.peak"] * self._pulse(
             e.t - onset, P[f"muscles.{name}.duration"], shape, onset)
@@ -1171,10 +1184,15 @@ def _patellofemoral_parts(params: Parameters) -> Any:
 
 def _muscle_discontinuities(params: Parameters, t_end: float) -> tuple[Discontinuity, ...]:
     """Each contracting muscle's onset and the end of its contraction (of its rise, for a ramp) inside
-    ``(0, t_end)``: jumps for a rectangular contraction, kinks for the other shapes (docs/model.md#muscles)."""
-    found = []
+    ``(0, t_end)``: jumps for a rectangular contraction, kinks for the other shapes; every row of a muscle's
+    table, as a tabulated load's (docs/model.md#muscles)."""
+    found: list[Discontinuity] = []
     for name in params.muscle_names:
-        shape, onset = params[f"muscles.{name}.shape"], params[f"muscles.{name}.onset"]
+        shape = params[f"muscles.{name}.shape"]
+        if shape == "table":
+            found += _table_discontinuities(params[f"muscles.{name}.table"], t_end, f"muscle {name}'s table")
+            continue
+        onset = params[f"muscles.{name}.onset"]
         end = onset + params[f"muscles.{name}.duration"]
         if params[f"muscles.{name}.peak"] == 0:
             continue
@@ -1200,18 +1218,20 @@ def _merged(*groups: tuple[Discontinuity, ...]) -> tuple[Discontinuity, ...]:
     return tuple(by_time.values())
 
 
-def _table_discontinuities(rows: list[list[float]], t_end: float) -> tuple[Discontinuity, ...]:
-    """Every row of a tabulated load inside ``(0, t_end)``, in time order: a kink of the interpolant, or a jump
-    where the table starts (its first row) or ends (its last), of the size of its value there, zero or not
-    (docs/model.md#tabulated-loads): which rows a march restarts on does not depend on the table's values, so
-    that a design's march, which varies them, restarts where the simulation of each of its loads does."""
+def _table_discontinuities(rows: list[list[float]], t_end: float, what: str = "the table"
+                           ) -> tuple[Discontinuity, ...]:
+    """Every row of a table (a tabulated load's, a muscle's: ``what``, for the causes) inside ``(0, t_end)``, in
+    time order: a kink of the interpolant, or a jump where the table starts (its first row) or ends (its last),
+    of the size of its value there, zero or not (docs/model.md#tabulated-loads): which rows a march restarts on
+    does not depend on the table's values, so that a design's march, which varies them, restarts where the
+    simulation of each of its loads does."""
     found = []
     for i, (t, *_) in enumerate(rows):
         if not 0.0 < t < t_end:
             continue
         edge = i in (0, len(rows) - 1)
         jump = edge
-        cause = ("start" if i == 0 else "end") + " of the table" if edge else f"row {i} of the table"
+        cause = ("start" if i == 0 else "end") + f" of {what}" if edge else f"row {i} of {what}"
         found.append(Discontinuity(float(t), jump=jump, cause=cause))
     return tuple(found)
 

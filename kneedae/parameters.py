@@ -27,7 +27,7 @@ else:  # Python 3.10
 
 from .errors import ParameterError
 from .files import InputError, read_text
-from .loads import TABLE_COLUMNS
+from .loads import columns_of
 from .profiles import fit_profiles, resolve_paths
 from .schema import (
     BLANKEVOORT_DEFAULTS,
@@ -120,17 +120,23 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
         key, reason = problem
         raise ParameterError(f"simulation.{key}", out["simulation"][key], reason)
     _check_inertia(out["body"])
-    _check_table(out["load"])
+    _check_table("load", out["load"], "the load")
+    for name, muscle in out.get("muscles", {}).items():
+        _check_table(f"muscles.{name}", muscle, "the muscle's force")
     return out
 
 
-def _check_table(load: dict[str, Any]) -> None:
-    """A tabulated load needs its table, and a table is read only as the load."""
-    if load["shape"] == "table" and "table" not in load:
-        raise ParameterError("load.table", None, 'missing: load.shape = "table" needs the table of t, fx, fy')
-    if load["shape"] != "table" and "table" in load:
-        raise ParameterError("load.table", f"<{len(load['table'])} rows>", f'given, but load.shape = '
-                             f'"{load["shape"]}": a table is the load only under load.shape = "table"')
+def _check_table(prefix: str, table: dict[str, Any], what: str) -> None:
+    """A tabulated force (the load's, a muscle's: ``what``) needs its table, and a table is read only under
+    ``shape = "table"``."""
+    columns = columns_of(f"{prefix}.table")
+    assert columns is not None
+    needed = ", ".join(columns.names[:columns.required])
+    if table["shape"] == "table" and "table" not in table:
+        raise ParameterError(f"{prefix}.table", None, f'missing: {prefix}.shape = "table" needs the table of {needed}')
+    if table["shape"] != "table" and "table" in table:
+        raise ParameterError(f"{prefix}.table", f"<{len(table['table'])} rows>", f'given, but {prefix}.shape = '
+                             f'"{table["shape"]}": a table is {what} only under {prefix}.shape = "table"')
 
 
 def _check_inertia(body: dict[str, float]) -> None:
@@ -307,10 +313,12 @@ class Parameters:
         return list(self._data.get("muscles", {}))
 
     def __getitem__(self, key: str) -> Any:
-        column = key[len(_TABLE_PREFIX):] if key.startswith(_TABLE_PREFIX) else None
-        if column in TABLE_COLUMNS and "table" in self._data["load"]:
-            j = TABLE_COLUMNS.index(column)  # a column of a tabulated load: its numbers in p
-            return [row[j] for row in self._data["load"]["table"]]
+        column = _column(key)
+        if column is not None:  # a column of a table (load.table.fx, muscles.HAM.table.force): its numbers in p
+            owner, j = column
+            rows = _owner(self._data, owner).get("table")
+            if isinstance(rows, list):
+                return [row[j] for row in rows]
         node: Any = self._data
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
@@ -332,7 +340,7 @@ class Parameters:
         data = self.data
         for key, value in changes.items():
             _check_not_fitted(data, key, value, changes)
-            if key.startswith(_TABLE_PREFIX) and key[len(_TABLE_PREFIX):] in TABLE_COLUMNS:
+            if _column(key) is not None:
                 _set_column(data, key, value)
             else:
                 _set_dotted(data, key, value)
@@ -404,18 +412,38 @@ def _check_not_fitted(data: dict[str, Any], key: str, value: Any, changes: Mappi
                              "points instead")
 
 
-_TABLE_PREFIX = "load.table."
+def _column(key: str) -> tuple[str, int] | None:
+    """The owner (``load``, ``muscles.HAM``) and the index of the column a key names (``load.table.fx``,
+    ``muscles.HAM.table.force``), or None for a key of another kind."""
+    if ".table." not in key:  # (most keys, read often)
+        return None
+    table, _, name = key.rpartition(".")
+    columns = columns_of(table)
+    if columns is None or name not in columns.names:
+        return None
+    return table.rpartition(".")[0], columns.names.index(name)
+
+
+def _owner(data: dict[str, Any], owner: str) -> dict[str, Any]:
+    """The table of parameters (``load``, ``muscles.HAM``) a tabulated force belongs to; empty when absent."""
+    node: Any = data
+    for part in owner.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node if isinstance(node, dict) else {}
 
 
 def _set_column(data: dict[str, Any], key: str, value: Any) -> None:
-    """A column of a tabulated load (``load.table.fx``) replaced by a list of as many numbers as it has rows."""
-    rows = data["load"].get("table")
+    """A column of a table (``load.table.fx``, ``muscles.HAM.table.force``) replaced by a list of as many
+    numbers as it has rows."""
+    column = _column(key)
+    assert column is not None
+    owner, j = column
+    rows = _owner(data, owner).get("table")
     if not isinstance(rows, list):
-        raise ParameterError(key, value, "there is no load.table to set a column of")
+        raise ParameterError(key, value, f"there is no {owner}.table to set a column of")
     if not (isinstance(value, list) and len(value) == len(rows)):
-        raise ParameterError(key, value, f"expected a list of {len(rows)} numbers, one a row of load.table")
-    j = TABLE_COLUMNS.index(key[len(_TABLE_PREFIX):])
-    data["load"]["table"] = [[*row[:j], v, *row[j + 1:]] for row, v in zip(rows, value)]
+        raise ParameterError(key, value, f"expected a list of {len(rows)} numbers, one a row of {owner}.table")
+    _owner(data, owner)["table"] = [[*row[:j], v, *row[j + 1:]] for row, v in zip(rows, value)]
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:

@@ -190,16 +190,19 @@ def report_lines(data: dict[str, Any]) -> list[str]:
 
 
 def resolve_paths(raw: dict[str, Any], folder: Path) -> None:
-    """Points (and a load's table) given as a CSV path in a parameter file are read relative to that file's folder."""
+    """Points (and a load's or a muscle's table) given as a CSV path in a parameter file are read relative to that
+    file's folder."""
     for section in SECTIONS:
         table = raw.get(section)
         if isinstance(table, dict) and isinstance(table.get("points"), str):
             path = Path(table["points"]).expanduser()
             table["points"] = str(path if path.is_absolute() else folder / path)
-    load = raw.get("load")
-    if isinstance(load, dict) and isinstance(load.get("table"), str):  # a load's table, likewise
-        path = Path(load["table"]).expanduser()
-        load["table"] = str(path if path.is_absolute() else folder / path)
+    muscles = raw.get("muscles")
+    owners = [raw.get("load"), *(muscles.values() if isinstance(muscles, dict) else ())]
+    for owner in owners:  # a load's table and a muscle's, likewise
+        if isinstance(owner, dict) and isinstance(owner.get("table"), str):
+            path = Path(owner["table"]).expanduser()
+            owner["table"] = str(path if path.is_absolute() else folder / path)
 
 
 __all__ = ["DEFAULT_TOLERANCE", "clean_points", "fit_polynomial", "fit_profiles", "fit_report",

@@ -150,9 +150,9 @@ class Field:
 
             return clean_points(key, value, self.max_length or MAX_POINTS)
         if self.kind == "table":
-            from .loads import clean_table  # the tables' own module: reading, checking, their limits
+            from .loads import LOAD_TABLE, clean_table, columns_of  # the tables' own module: reading, checking
 
-            return clean_table(key, value)
+            return clean_table(key, value, columns_of(key) or LOAD_TABLE)
         if self.kind == "number":
             out: Any = self._bounded(key, number(key, value))
         else:
@@ -210,7 +210,7 @@ class Field:
         elif self.kind == "table":
             from .loads import table_keys
 
-            yield from table_keys(value)
+            yield from table_keys(value, key)
 
 
 def run_memory(steps: float, ligaments: int) -> float:
@@ -437,9 +437,12 @@ LIGAMENT: tuple[Field, ...] = (
     Field("reference_force", unit="N", lower=0.0, upper=MAX_FORCE, in_model=False, optional=True, typical=10.0,
           doc="force at the initial pose (sets l)"),
 )
-#: The time courses of a muscle's force (``muscles.<name>.shape``): the load's pulse shapes, and a ramp that
-#: rises linearly over ``duration`` and then holds (a slow contraction, for quasi-static curves).
-MUSCLE_SHAPES = ("engin", "half-sine", "rectangular", "ramp")
+#: The time courses of a muscle's force (``muscles.<name>.shape``): the load's pulse shapes, a ramp that rises
+#: linearly over ``duration`` and then holds (a slow contraction, for quasi-static curves), and a table of the
+#: force over time (``muscles.<name>.table``).
+MUSCLE_SHAPES = ("engin", "half-sine", "rectangular", "ramp", "table")
+#: The muscle shapes that are pulses of ``peak``, ``onset`` and ``duration`` (every one but the table).
+MUSCLE_PULSES = MUSCLE_SHAPES[:4]
 #: Keys of each muscle (``[muscles.<name>]``): a force of given time course along the line from its tibial
 #: insertion to its origin on the femur (docs/model.md#muscles).
 MUSCLE: tuple[Field, ...] = (
@@ -451,14 +454,18 @@ MUSCLE: tuple[Field, ...] = (
           doc="the body the muscle pulls: the tibia, or the patella (the quadriceps; needs [patella])"),
     Field("shape", "choice", choices=MUSCLE_SHAPES, in_model=False, default="half-sine",
           doc="time course of the force above its tone"),
-    Field("peak", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, typical=10.0,
+    # ``laws``: the shapes the key enters the model under (a table's force is its rows').
+    Field("peak", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, laws=MUSCLE_PULSES, typical=10.0,
           doc="force of the contraction above the tone, at its maximum"),
     Field("tone", unit="N", lower=0.0, upper=MAX_FORCE, default=0.0, typical=10.0,
           doc="constant force from t = 0 on (a resting tone, a co-contraction)"),
-    Field("onset", unit="s", lower=0.0, upper=3600.0, default=0.0, typical=0.01,
+    Field("onset", unit="s", lower=0.0, upper=3600.0, default=0.0, laws=MUSCLE_PULSES, typical=0.01,
           doc="time at which the contraction starts"),
-    Field("duration", unit="s", lower=0.0, lower_open=True, upper=3600.0, default=0.1,
+    Field("duration", unit="s", lower=0.0, lower_open=True, upper=3600.0, default=0.1, laws=MUSCLE_PULSES,
           doc="duration of the contraction (of the rise, for a ramp)"),
+    Field("table", "table", unit="s, N", optional=True, laws=("table",),
+          doc="tabulated force above the tone: rows [t, force] or a CSV file with columns t, force; linear "
+              "between the rows, zero outside them, force >= 0"),
 )
 #: The patellar tendon's laws: a length constraint (its force the multiplier), a linear spring in tension, or the
 #: ligaments' Blankevoort law (a toe region, then linear; damped while stretched and lengthening).
@@ -540,7 +547,7 @@ def model_keys(data: dict[str, Any]) -> list[str]:
                 keys += f.entries(f"{section}.{f.name}", data[section][f.name])
     for name, table in data.get("muscles", {}).items():  # last: a set without muscles keeps its vector
         for f in MUSCLE:
-            if f.in_model:
+            if f.in_model and (not f.laws or table["shape"] in f.laws):
                 keys += f.entries(f"muscles.{name}.{f.name}", table[f.name])
     if "patella" in data:  # after the muscles: a two-body set keeps its vector
         law = data["patella"]["tendon_law"]
