@@ -292,15 +292,32 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[f
     return out, keep, tuple(dict.fromkeys(rows))
 
 
-#: A run whose nodes see a tabulated load off by more than this fraction of its integral (:func:`unseen_load`)
-#: is ``suspect``: a row the grid left at a node of its own (a spike narrower than BREAK_MERGE of a step).
+#: A run whose nodes see a table (a tabulated load, a muscle's table) off by more than this fraction of its
+#: integral (:func:`unseen_load`) is ``suspect``: a row the grid left at a node of its own (a spike narrower than
+#: BREAK_MERGE of a step).
 UNSEEN_LOAD = 1e-3
 
 
+Groups = tuple[tuple[int, ...], ...]
+
+
+def tables(params: Parameters) -> list[tuple[str, np.ndarray, Groups]]:
+    """The set's tables: each one's key (``load.table``, ``muscles.<name>.table``), its rows and its forces, the
+    groups of its value columns measured apart (the load's force, fx and fy, and its moment; a muscle's force)."""
+    out: list[tuple[str, np.ndarray, Groups]] = []
+    if params["load.shape"] == "table":
+        out.append(("load.table", np.asarray(params["load.table"], dtype=float), ((0, 1), (2,))))
+    for name in params.muscle_names:
+        if params[f"muscles.{name}.shape"] == "table":
+            key = f"muscles.{name}.table"
+            out.append((key, np.asarray(params[key], dtype=float), ((0,),)))
+    return out
+
+
 def _table_sides(rows: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A table's load (columns fx, fy, moment) just before and just after each of ``t``: linear between its
-    rows, zero outside their span, its value at a row that is an edge on the table's side (the model's
-    :meth:`~kneedae.model.KneeModel._table_load`)."""
+    """A table's values (its columns after the time: the load's fx, fy, moment) just before and just after each
+    of ``t``: linear between its rows, zero outside their span, its value at a row that is an edge on the table's
+    side (the model's :meth:`~kneedae.model.KneeModel._tabulated`)."""
     times, values = rows[:, 0], rows[:, 1:]
     inner = np.column_stack([np.interp(t, times, values[:, j]) for j in range(values.shape[1])])
     before = np.where(((t > times[0]) & (t <= times[-1]))[:, None], inner, 0.0)
@@ -318,10 +335,30 @@ def _abs_integral(d0: np.ndarray, d1: np.ndarray, length: np.ndarray) -> np.ndar
 
 
 def unseen_load(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tuple[float, float | None]:
-    """How much of a tabulated load the steps cannot vouch for: the integral of |F - F_h| over the run as a
-    fraction of the integral of |F| (force and moment apart, the larger), where F_h runs linearly between the
-    table's values at ``nodes`` and at the rows that count as seen; and the spacing of the closest unseen rows
-    (None where every row is seen). 0 for the other shapes.
+    """How much of the set's tables the steps cannot vouch for (:func:`unseen_tables`): the largest fraction, and
+    the spacing of the closest unseen rows of the tables beyond :data:`UNSEEN_LOAD` (of every table, when none
+    is; None where every row is seen). 0 without a table."""
+    fraction, needed, _ = unseen_worst(params, nodes, fixed)
+    return fraction, needed
+
+
+def unseen_worst(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tuple[float, float | None, str]:
+    """:func:`unseen_load`, and the key of the table of the largest fraction (``""`` without a table)."""
+    found = unseen_tables(params, nodes, fixed)
+    if not found:
+        return 0.0, None, ""
+    key = max(found, key=lambda k: found[k][0])
+    beyond = [n for f, n in found.values() if f > UNSEEN_LOAD and n is not None]
+    spacings = beyond or [n for _, n in found.values() if n is not None]
+    return found[key][0], min(spacings, default=None), key
+
+
+def unseen_tables(params: Parameters, nodes: np.ndarray, fixed: bool = True
+                  ) -> dict[str, tuple[float, float | None]]:
+    """For each table of the set (:func:`tables`), how much of it the steps cannot vouch for: the integral of
+    |F - F_h| over the run as a fraction of the integral of |F| (each of its forces apart, the larger), where F_h
+    runs linearly between the table's values at ``nodes`` and at the rows that count as seen; and the spacing of
+    the closest unseen rows (None where every row is seen).
 
     On a fixed step's grid (``fixed``) a row is seen unless it lies closer than the grid's step to another row:
     the run steps on every row, but between two rows closer than the step its error estimate's runs at twice
@@ -329,10 +366,15 @@ def unseen_load(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tu
     spike 2e-5 s wide at dt = 1e-4 s: 0.0015 deg off for generalized-alpha, an estimate of 2e-5 deg). On an
     error-controlled run's accepted nodes, the rows it did not stop on are unseen.
     """
-    if params["load.shape"] != "table" or len(nodes) < 2:
-        return 0.0, None
-    rows = np.asarray(params["load.table"], dtype=float)
+    if len(nodes) < 2:
+        return {}
     nodes = np.asarray(nodes, dtype=float)
+    return {key: _unseen(rows, groups, nodes, fixed) for key, rows, groups in tables(params)}
+
+
+def _unseen(rows: np.ndarray, groups: Groups, nodes: np.ndarray,
+            fixed: bool) -> tuple[float, float | None]:
+    """One table's unseen fraction and the spacing of its closest unseen rows (:func:`unseen_tables`)."""
     t_end = float(nodes[-1])
     times = rows[:, 0]
     spacing = np.minimum(np.diff(times, prepend=-np.inf), np.diff(times, append=np.inf))
@@ -359,24 +401,28 @@ def unseen_load(params: Parameters, nodes: np.ndarray, fixed: bool = True) -> tu
     length = np.diff(u)
     off = _abs_integral(true0 - grid0, true1 - grid1, length)
     total = _abs_integral(true0, true1, length)
-    parts = [(off[0] + off[1], total[0] + total[1]), (off[2], total[2])]
+    parts = [(sum(off[j] for j in group), sum(total[j] for j in group)) for group in groups]
     fraction = max((o / t for o, t in parts if t > 0), default=0.0)
     needed = float(np.min(spacing[unseen])) if np.any(unseen) else None
     return float(fraction), needed
 
 
 def unseen_load_failure(params: Parameters, nodes: np.ndarray, fraction: float, needed: float | None,
-                        t: float) -> Failure | None:
-    """The verdict on a run whose nodes see a tabulated load off by ``fraction`` (:func:`unseen_load`): None
-    within :data:`UNSEEN_LOAD`, else why the run is ``suspect`` and the step that would see it."""
+                        t: float, table: str = "load.table") -> Failure | None:
+    """The verdict on a run whose nodes see a table (``table``, the key of the worst) off by ``fraction``
+    (:func:`unseen_load`): None within :data:`UNSEEN_LOAD`, else why the run is ``suspect`` and the step that
+    would see it."""
     if not fraction > UNSEEN_LOAD:
         return None
     if needed is not None and needed >= MIN_DT and t / needed <= MAX_STEPS:
         advice = f"--dt {min(needed, MAX_DT):.2g} or smaller (the closest rows' spacing) or --method idas"
     else:
         advice = "--method idas (its steps stop on each row)"
+    muscle = table.split(".")[1] if table.startswith("muscles.") else None
+    integral = "the tabulated load's integral" if muscle is None else \
+        f"the integral of muscle {muscle}'s tabulated force"
     return Failure(t, "accuracy", fraction,
-                   f"{100 * fraction:.2g} % of the tabulated load's integral lies in features narrower than the "
+                   f"{100 * fraction:.2g} % of {integral} lies in features narrower than the "
                    f"steps (the fraction in value): neither the steps nor the error estimate's runs resolve "
                    f"them; rerun with {advice}")
 

@@ -19,10 +19,10 @@ from ``z``. Every block's length is the model's (:mod:`kneedae.solvers.blocks`).
 - a model event (lift-off, a contact point leaving its domain) is found where an indicator falls
   to zero between two steps, and located inside the step on the method's own interpolant
   (regula falsi to round-off);
-- a step ends on every discontinuity of the load (each row of a table, the end of a pulse); where the load
-  jumps, the method starts again from the accelerations and N after it
-  (:func:`~kneedae.solvers.base.step_nodes`); a table with features narrower than the step is ``suspect``
-  (:func:`~kneedae.solvers.base.unseen_load`).
+- a step ends on every discontinuity of the load and the muscles (each row of a table, the end of a pulse);
+  where the forcing jumps, the method starts again from the accelerations and N after it
+  (:func:`~kneedae.solvers.base.step_nodes`); a table (the load's, a muscle's) with features narrower than the
+  step is ``suspect`` (:func:`~kneedae.solvers.base.unseen_load`).
 """
 
 from __future__ import annotations
@@ -58,8 +58,8 @@ from .base import (
     Solver,
     hermite,
     step_nodes,
-    unseen_load,
     unseen_load_failure,
+    unseen_worst,
 )
 from .blocks import columns, contact_column, head, parts, public_multipliers
 from .liftoff import confirm_lift_off
@@ -480,14 +480,14 @@ class SteppingSolver(Solver):
         return self._resampled(run, on_steps, march)
 
     def _load_seen(self, run: Run, march: March, nodes: np.ndarray | None) -> March:
-        """A march that got to the end made ``suspect`` where a tabulated load has more than
+        """A march that got to the end made ``suspect`` where a table (the load's, a muscle's) has more than
         :data:`~kneedae.solvers.base.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a
         fixed step's grid, whose error estimate does not see what the short steps between rows cost, or an
         error-controlled run's accepted nodes; whatever its error estimate says."""
         if nodes is None or march.event is not None or march.failure is not None:
             return march
-        fraction, needed = unseen_load(run.params, nodes, fixed=not self.settings.adaptive)
-        unseen = unseen_load_failure(run.params, nodes, fraction, needed, float(nodes[-1]))
+        fraction, needed, table = unseen_worst(run.params, nodes, fixed=not self.settings.adaptive)
+        unseen = unseen_load_failure(run.params, nodes, fraction, needed, float(nodes[-1]), table)
         if unseen is not None:
             march.suspect = unseen
         return march
