@@ -158,8 +158,9 @@ def _show(key: str, value: Any, params: Parameters) -> str:
         return f"no {key}"
     unit = _unit(key, params)
     unit = f" {unit}" if unit else ""
-    if key == "load.table":  # rows [t, fx, fy, moment] (a file's, once read)
-        return f"tabulated load of {len(value)} rows" if isinstance(value, list) else f"tabulated load from {value}"
+    if key == "load.table" or (key.startswith("muscles.") and key.endswith(".table")):  # rows (a file's, once read)
+        what = "tabulated load" if key == "load.table" else f"muscle {key.split('.')[1]}'s tabulated force"
+        return f"{what} of {len(value)} rows" if isinstance(value, list) else f"{what} from {value}"
     if isinstance(value, list) and value and isinstance(value[0], list):  # digitised points
         return f"{key.split('.')[0]} from {len(value)} digitised points"
     if isinstance(value, list):
@@ -206,6 +207,9 @@ def describe_differences(params: Parameters, base: Parameters | None = None, lim
             continue
         if key in ("load.shape", "load.peak", "load.duration", "load.direction") and params["load.shape"] == "table":
             continue  # a table's own rows are its load: "tabulated load of N rows" says it
+        if parts[0] == "muscles" and len(parts) == 3 and parts[2] in ("shape", "peak", "onset", "duration") and \
+                f"muscles.{parts[1]}.shape" in params and params[f"muscles.{parts[1]}.shape"] == "table":
+            continue  # likewise a muscle's table
         items.append(_show(key, value, params))
     if not items:
         return same

@@ -195,15 +195,22 @@ def provenance(params: Parameters) -> dict:
     from ..provenance import parameters_digest, versions
 
     patella = left_out_of_static(params)
-    left_out = [f"muscles.{m}.peak" for m in params.muscle_names
-                if params[f"muscles.{m}.peak"] != 0 and f"muscles.{m}" not in patella]
+    left_out = [f"muscles.{m}.table" if params[f"muscles.{m}.shape"] == "table" else f"muscles.{m}.peak"
+                for m in params.muscle_names if _contracts(params, m) and f"muscles.{m}" not in patella]
     return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
             "not_in_a_static_test": patella + left_out}
 
 
+def _contracts(params: Parameters, muscle: str) -> bool:
+    """Whether a muscle's force changes with time: a pulse of a peak above 0, or a table with a force above 0."""
+    if params[f"muscles.{muscle}.shape"] == "table":
+        return any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
+    return params[f"muscles.{muscle}.peak"] != 0
+
+
 def note_left_out(params: Parameters) -> None:
     """One line on stderr for each thing a static test leaves out: the patella (and the muscles on it), a muscle's
-    contraction (it holds the tone, not the peak)."""
+    contraction (it holds the tone, not the peak or the table)."""
     from ..clinical.static import left_out_of_static
 
     patella = left_out_of_static(params)
@@ -212,7 +219,7 @@ def note_left_out(params: Parameters) -> None:
         listed = named[0] if len(named) == 1 else f"{', '.join(named[:-1])} and {named[-1]}"
         print(f"kneedae: note: a static test holds the tibia on the femur, the quadriceps relaxed: the set's "
               f"{listed} {'is' if len(named) == 1 else 'are'} left out", file=sys.stderr)
-    left_out = [k for k in provenance(params)["not_in_a_static_test"] if k.endswith(".peak")]
+    left_out = [k for k in provenance(params)["not_in_a_static_test"] if k.endswith((".peak", ".table"))]
     if left_out:
         print(f"kneedae: note: a static test holds each muscle's tone; its contraction ({', '.join(left_out)}, "
               "a function of time) is not part of it", file=sys.stderr)
