@@ -200,3 +200,14 @@ def test_a_kick_of_the_patellas_quadriceps_as_a_table_agrees_with_idas():
     expected = 100.0 + np.where(ours.t <= 0.05, np.interp(ours.t, table[:, 0], table[:, 1]), 0.0)
     np.testing.assert_allclose(ours["quadriceps_force"], expected, rtol=0, atol=1e-9)
     assert np.max(ours["pf_contact_force"]) > 5 * ours["pf_contact_force"][0]  # the kick presses the patella
+
+
+def test_a_static_test_names_the_table_it_leaves_out_and_a_title_names_the_table():
+    from kneedae.cli.test import provenance
+    from kneedae.style import describe_differences
+
+    params = tabled([[0.02, 0.0], [0.04, 150.0], [0.07, 0.0]])
+    assert provenance(params)["not_in_a_static_test"] == ["muscles.HAM.table"]
+    assert provenance(params.updated({"muscles.HAM.table.force": [0.0, 0.0, 0.0]}))["not_in_a_static_test"] == []
+    title = describe_differences(params, limit=10)
+    assert "muscle HAM's tabulated force of 3 rows" in title and "muscles.HAM.shape" not in title
