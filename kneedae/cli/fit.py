@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -122,24 +123,24 @@ def _experiment(text: str) -> tuple[str, str | None]:
     return text, None
 
 
-def _time_range(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected two times T0,T1 (s), got {text!r}")
-    lo, hi = (_number(x) for x in parts)
-    if not lo < hi:
-        raise argparse.ArgumentTypeError(f"the first time must be below the second, got {text!r}")
-    return lo, hi
+def _ordered_pair(what: str) -> Callable[[str], tuple[float, float]]:
+    """An argparse type of two numbers LO,HI (s) with LO below HI, named ``what`` in its messages."""
+
+    def parse(text: str) -> tuple[float, float]:
+        parts = text.split(",")
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(f"expected two {what}s {'T0,T1' if what == 'time' else 'LO,HI'} (s), "
+                                             f"got {text!r}")
+        lo, hi = (_number(x) for x in parts)
+        if not lo < hi:
+            raise argparse.ArgumentTypeError(f"the first {what} must be below the second, got {text!r}")
+        return lo, hi
+
+    return parse
 
 
-def _offset_range(text: str) -> tuple[float, float]:
-    parts = text.split(",")
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected two offsets LO,HI (s), got {text!r}")
-    lo, hi = (_number(x) for x in parts)
-    if not lo < hi:
-        raise argparse.ArgumentTypeError(f"the first offset must be below the second, got {text!r}")
-    return lo, hi
+_time_range = _ordered_pair("time")
+_offset_range = _ordered_pair("offset")
 
 
 def _column_level(text: str) -> tuple[str, float]:
