@@ -4,14 +4,12 @@ in :mod:`kneedae.cli.extension`."""
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
 import sys
 from typing import Any
 
 from ..parameters import Parameters
-from .common import COMMANDS
+from .common import COMMANDS, csv_text, require_points
 
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
@@ -179,23 +177,6 @@ def _knee(args: argparse.Namespace) -> tuple[Parameters, Parameters | None]:
     return params, without(params, args.remove, dict(args.scale))
 
 
-def require_points(what: str, result: Any, lower: float, upper: float) -> None:
-    """RunFailed, one line naming why, when a curve holds no point of ``--range`` (then no file is written)."""
-    from .common import RunFailed
-
-    if not result.points:
-        stopped = "; ".join(str(stop) for stop in result.stops) or "no flexion of the range was reached"
-        raise RunFailed(f"{what}: no equilibrium in --range {lower:g}:{upper:g}: {stopped}; no files written")
-
-
-def _csv_text(header: list[str], table: list[list[float]]) -> str:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows([[repr(v) for v in row] for row in table])
-    return buffer.getvalue()
-
-
 def _knee_text(args: argparse.Namespace, params: Parameters | None = None) -> str:
     parts = []
     if args.remove:
@@ -214,15 +195,22 @@ def provenance(params: Parameters) -> dict:
     from ..provenance import parameters_digest, versions
 
     patella = left_out_of_static(params)
-    left_out = [f"muscles.{m}.peak" for m in params.muscle_names
-                if params[f"muscles.{m}.peak"] != 0 and f"muscles.{m}" not in patella]
+    left_out = [f"muscles.{m}.table" if params[f"muscles.{m}.shape"] == "table" else f"muscles.{m}.peak"
+                for m in params.muscle_names if _contracts(params, m) and f"muscles.{m}" not in patella]
     return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
             "not_in_a_static_test": patella + left_out}
 
 
+def _contracts(params: Parameters, muscle: str) -> bool:
+    """Whether a muscle's force changes with time: a pulse of a peak above 0, or a table with a force above 0."""
+    if params[f"muscles.{muscle}.shape"] == "table":
+        return any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
+    return params[f"muscles.{muscle}.peak"] != 0
+
+
 def note_left_out(params: Parameters) -> None:
     """One line on stderr for each thing a static test leaves out: the patella (and the muscles on it), a muscle's
-    contraction (it holds the tone, not the peak)."""
+    contraction (it holds the tone, not the peak or the table)."""
     from ..clinical.static import left_out_of_static
 
     patella = left_out_of_static(params)
@@ -231,7 +219,7 @@ def note_left_out(params: Parameters) -> None:
         listed = named[0] if len(named) == 1 else f"{', '.join(named[:-1])} and {named[-1]}"
         print(f"kneedae: note: a static test holds the tibia on the femur, the quadriceps relaxed: the set's "
               f"{listed} {'is' if len(named) == 1 else 'are'} left out", file=sys.stderr)
-    left_out = [k for k in provenance(params)["not_in_a_static_test"] if k.endswith(".peak")]
+    left_out = [k for k in provenance(params)["not_in_a_static_test"] if k.endswith((".peak", ".table"))]
     if left_out:
         print(f"kneedae: note: a static test holds each muscle's tone; its contraction ({', '.join(left_out)}, "
               "a function of time) is not part of it", file=sys.stderr)
@@ -261,7 +249,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     stage = _staging(out, DRAWER_FILES, "summary.json")
     with _writing(stage):
         header, table = drawer_rows(result)
-        (stage.folder / "drawer.csv").write_text(_csv_text(header, table))
+        (stage.folder / "drawer.csv").write_text(csv_text(header, table))
         data = published()
         summary = {
             "test": "drawer", "knee": _knee_text(args, base.params), "force_N": args.force, "steps": args.steps,
@@ -338,7 +326,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
     stage = _staging(out, PASSIVE_FILES, "summary.json")
     with _writing(stage):
         header, table = rows(result.model, result.params, result.points)
-        (stage.folder / "passive_flexion.csv").write_text(_csv_text(header, table))
+        (stage.folder / "passive_flexion.csv").write_text(csv_text(header, table))
         reached = (result.points[0].flexion_deg, result.points[-1].flexion_deg)
         summary = {
             "test": "passive-flexion", "knee": _knee_text(args, result.params), "range_deg": [lower, upper],
