@@ -80,6 +80,7 @@ def _flexion_error(sol, ref):
     return np.max(np.abs(sol["flexion_deg"] - ref["flexion_deg"][::k]))
 
 
+@pytest.mark.slow
 def test_single_linearisation_does_not_converge(paper):
     """Found: the paper's step (one linearisation about the previous state, "Delta^2 neglected")
     does not converge with friction: its error stays at 0.24-0.25 degrees in flexion (about 50 N

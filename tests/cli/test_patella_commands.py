@@ -32,6 +32,7 @@ def _rows(path):
         return list(csv.DictReader(handle))
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_tendons_stiffness_from_the_patellas_forces(tmp_path, monkeypatch, capsys):
     """Targets of the linear tendon at 25000 N per unit strain (0.05 N of noise, known), fitted from 23500: the fit
     gives 25000 back within three standard errors and 0.2 %."""
@@ -96,6 +97,7 @@ def test_sobol_indices_of_the_patellas_outputs(tmp_path, capsys):
     assert {r["output"] for r in _rows(tmp_path / "out" / "sobol_time.csv")} == {"tendon_force"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [PATELLA, LINEAR], ids=["inextensible", "linear"])
 def test_compare_measures_the_patellas_forces(tmp_path, monkeypatch, capsys, config):
     """compare.csv and the table have the patellofemoral and tendon forces' errors, which fall with the step; the

@@ -335,6 +335,7 @@ def test_a_run_without_preload_presses_in_and_is_no_lift_off(paper):
     assert crossed[:, 0].tolist() == [False, False, True]
 
 
+@pytest.mark.slow
 def test_a_lift_off_against_the_forces_trend_is_retried_and_not_reported_as_physics():
     """The Blankevoort preset with mu = 0.3 under Newmark's single linearisation at dt = 1e-3 s: N jumps from
     60 N through zero in one step at 0.115 s, where IDAS keeps N >= 59.8 N. A run at a quarter of the step

@@ -37,6 +37,7 @@ def test_the_offset_and_the_stiffnesses_are_recovered_inside_their_intervals(rec
     assert result.to_dict()["time_offset"]["value"] == pytest.approx(offset.value)
 
 
+@pytest.mark.slow
 def test_a_fit_that_ignores_the_offset_misses_the_truth(record):
     """Without the offset the same record gives stiffnesses far outside their intervals: the offset matters."""
     result = fit(record, free=list(TRUTH), what_would_help=False)

@@ -36,6 +36,7 @@ def test_a_start_at_rest_is_the_preset_bit_for_bit(default_run):
     assert np.array_equal(still["flexion_deg"], default_run["flexion_deg"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper", "patella"])
 def test_a_moving_start_runs_alike_in_every_method_and_keeps_the_energy_balance(name):
     params = preset(name).updated({**MOVING, "friction.mu": 0.0})

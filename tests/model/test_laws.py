@@ -188,6 +188,7 @@ def test_blankevoort_forces_in_the_model_with_damping():
             assert y[column] == pytest.approx(expected, rel=1e-7), (strain, damped)
 
 
+@pytest.mark.slow
 def test_a_reference_force_sets_the_slack_length_that_gives_it_at_the_initial_pose():
     """In the toe (MC, 50 N < k e_t / 2 = 90 N), on the linear part (AC, 400 N > 295 N), for a quadratic
     ligament, and under compliant contact at its pressed initial pose."""
@@ -275,6 +276,7 @@ def test_bad_point_sets_are_refused_in_one_line(paper, tmp_path):
 # --- the other commands ----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_fit_recovers_the_contact_stiffness_and_blankevoort_parameters():
     """From noiseless contact force, ligament forces and penetration over 50 ms (measured: to 6e-10)."""
     base = kd.preset("blankevoort").updated({**COMPLIANT, "simulation.t_end": 0.05})

@@ -73,6 +73,7 @@ def test_every_row_is_a_step_boundary_and_the_ends_jumps():
     assert found == [(0.01, True), (0.02, True)]
 
 
+@pytest.mark.slow
 def test_a_finely_sampled_half_sine_table_gives_the_half_sine_run():
     """81 rows 1 ms apart, 150 N over 80 ms: the interpolant within 0.03 N of the pulse (measured 0.029 N) and the
     flexion within 4e-4 deg of the half-sine run's (measured 2.9e-4 deg; 1.2e-3 deg with 41 rows, 7.3e-5 deg with
@@ -186,6 +187,7 @@ def test_rows_narrower_than_the_step_make_the_run_suspect_naming_the_muscle():
         sol.termination.detail
 
 
+@pytest.mark.slow
 def test_a_kick_of_the_patellas_quadriceps_as_a_table_agrees_with_idas():
     """The patella preset's quadriceps from its 100 N tone, 1000 N above it over 50 ms sampled at 26 rows (no
     external load): generalized-alpha within 1e-3 deg of IDAS at rtol 1e-10 (measured 8e-5 deg)."""

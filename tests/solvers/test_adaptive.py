@@ -77,6 +77,7 @@ def test_events_are_located_to_1e_9_s_under_adaptive_steps(paper, method):
     assert sol.t[-1] < sol.termination.time
 
 
+@pytest.mark.slow
 def test_a_jump_of_the_load_between_output_times_is_a_step_end(paper):
     """A rectangular pulse ending 0.4 of an output step after an output time: the steps end on the jump and
     start again after it, so the error stays with the tolerance (a step across the jump would be off by
@@ -301,6 +302,7 @@ def test_many_cases_on_error_controlled_steps_are_each_run_alone(short):
     assert len({s.steps for s in many}) > 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method,options", [("generalized-alpha", {"rtol": 1e-5}), ("newmark", {"rtol": 1e-5}),
                                             ("generalized-alpha", {}), ("newmark", {})])
 def test_a_lift_off_at_a_jump_of_a_tabulated_load_is_at_the_jump(method, options):
@@ -334,6 +336,7 @@ def test_a_tight_tolerance_is_reached_without_a_collapse_of_the_step(paper):
         assert sol.stats["period_2h_amplitude"] < 1e-5 * np.max(np.abs(sol.N))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["generalized-alpha", "hht"])
 def test_discontinuities_closer_than_the_stop_gap_are_stepped_over(method):
     """Two rows of a table 1e-10 s apart: landing on both forced a step of 1e-10 s, after which the damped methods

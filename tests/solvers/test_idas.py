@@ -130,6 +130,7 @@ def test_a_tight_restart_without_friction_finishes(paper):
 CALC_IC_FAILURES = (19, 76, 81, 113, 116, 120, 122, 161, 165, 204)
 
 
+@pytest.mark.slow
 def test_the_restarts_idacalcic_failed_on_finish(paper):
     from fuzzing import physics_cases
 

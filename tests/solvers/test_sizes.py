@@ -22,6 +22,9 @@ import kneedae as kd
 from kneedae.bounded import BoundedCache
 from kneedae.model import InitialState, Sizes
 
+#: Larger models built from the paper's run, through every solver: with the whole suite (they compile their own).
+pytestmark = pytest.mark.slow
+
 #: The solvers run on both models (IDAS tighter, to compare with the one-step methods on the coupled one).
 RUNS = {
     "generalized-alpha": {},
