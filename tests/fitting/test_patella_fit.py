@@ -51,6 +51,7 @@ def test_fit_recovers_the_linear_tendons_stiffness():
     assert result.params["patella.tendon_stiffness"] == pytest.approx(result.values[0])
 
 
+@pytest.mark.slow
 def test_fit_recovers_a_ligaments_stiffness_beside_the_inextensible_tendon():
     """MC's stiffness from its force and the patella's (1 N and 0.1 N of noise), the preset's inextensible tendon."""
     truth = 2.0e7

@@ -31,6 +31,7 @@ def test_the_parameters_of_the_family():
         kd.make_solver("hht", alpha=-0.5)
 
 
+@pytest.mark.slow
 def test_rho_inf_one_is_newmark(paper):
     """rho_inf = 1 is the trapezoidal rule: the same motion and ligament forces as Newmark to
     round-off (measured 8e-12 m in q). Its contact force carries the same undamped period-2h mode,
@@ -100,6 +101,7 @@ def test_a_long_run_keeps_the_contact_and_matches_idas(paper):
     assert kd.simulate(long, method="newmark", on_failure="return").termination.cause == "lift-off"
 
 
+@pytest.mark.slow
 def test_the_energy_the_damping_takes_vanishes_at_second_order(paper):
     """With mu = 0 the exact balance is constant. Measured max |balance| (J) at h = 2e-4, 1e-4, 5e-5 s:
     rho_inf 0.9 3.4e-6, 8.6e-7, 2.2e-7 (Newmark's own); 0.7 4.2e-6, 1.0e-6, 2.5e-7; 0 7.6e-5,

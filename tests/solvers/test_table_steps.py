@@ -57,6 +57,7 @@ def spike_truth(paper):
     return params, kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["generalized-alpha", "hht", "newmark"])
 def test_a_spike_narrower_than_the_step_is_never_complete_and_wrong(spike_truth, method):
     """Measured at dt = 1e-4 s: stepping over the rows, every method was complete 0.055 deg and 5.6 % of the
