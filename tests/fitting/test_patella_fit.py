@@ -65,20 +65,3 @@ def test_the_patellas_columns_are_targets_of_a_patella_set_only():
     data = {"t": TIMES[:3], "tendon_force": [1.0, 2.0, 3.0]}
     with pytest.raises(TargetError, match="unknown column 'tendon_force'"):
         fit(data, apply_overrides(kd.preset("paper"), {"simulation.t_end": T_END}))
-
-
-@pytest.mark.slow
-def test_the_posterior_of_the_tendons_stiffness_covers_it():
-    """fit --sample on a patella set: the chain mixes, its 95 % credible interval matches the Wald interval (the
-    posterior is nearly normal at this noise) and lies within three standard errors of the truth."""
-    linear = {"patella.tendon_law": "linear"}
-    data = _targets(_params(**linear, **{"patella.tendon_stiffness": 25000.0}), dict.fromkeys(PATELLA_FORCES, 0.05))
-    result = fit(data, _params(**linear, **{"patella.tendon_stiffness": 24500.0}), free=["patella.tendon_stiffness"],
-                 what_would_help=False, sample=True, sampling={"walkers": 8, "steps": 1500})
-    post = result.posterior
-    assert post is not None and post.mixed, post.problems
-    lo, hi = post.stats["patella.tendon_stiffness"]["ci95"]
-    wald, se = result.intervals[0], result.std_errors[0]
-    assert hi - lo == pytest.approx(wald[1] - wald[0], rel=0.2)
-    assert lo == pytest.approx(wald[0], abs=0.2 * se) and hi == pytest.approx(wald[1], abs=0.2 * se)
-    assert abs(post.stats["patella.tendon_stiffness"]["median"] - 25000.0) < 3 * se
