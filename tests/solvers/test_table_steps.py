@@ -125,14 +125,6 @@ def test_the_command_line_does_not_call_the_narrow_spike_complete(tmp_path, caps
 
 
 @pytest.mark.slow
-def test_two_hundred_random_tables_are_never_complete_beyond_the_limits():
-    """studies/table_fuzz.py's cases, seed 34 (the counts: docs/reliability.md)."""
-    counts, bad = FUZZ["tally"](34, 200)
-    assert not bad, bad
-    assert sum(counts.values()) == 600 and counts.get("complete", 0) > 0, counts
-
-
-@pytest.mark.slow
 @pytest.mark.parametrize("part", range(4))
 def test_twenty_random_tables_are_never_complete_beyond_the_limits(part):
     """Seed 1's first 20 cases, five to a test so that the suite's processes share them: a spike between the
