@@ -1,6 +1,6 @@
 """The extensor mechanism (the patella, the patellar tendon, the quadriceps), docs/patellofemoral.md.
 
-:mod:`.parts` holds the patellofemoral physics as CasADi expressions (for the later dynamic three-body model),
+:mod:`.parts` holds the patellofemoral physics as CasADi expressions (the quasi-static curves' and the dynamic model's),
 :mod:`.geometry` its numbers from OpenSim JAM's lenhart2015 knee in the paper's frames, and :mod:`.extension` the
 quasi-static extension curves at held flexions.
 """

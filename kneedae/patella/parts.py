@@ -18,7 +18,8 @@ inextensible (a length constraint, Ft its multiplier) or a linear spring in tens
 at its insertion with the magnitude ``Fq`` along the line towards its femoral point.
 
 The Functions take the geometry's numeric vector ``g`` (:meth:`PatellaGeometry.vector`), so one build serves every
-geometry of the same structure (the profiles' degrees, the tendon law). A later dynamic three-body model reuses them.
+geometry of the same structure (the profiles' degrees, the tendon law). The dynamic model (docs/model.md#the-patella)
+calls them with the parameter set's [patella] entries.
 """
 
 from __future__ import annotations
