@@ -27,10 +27,23 @@ SMOKE = (
 )
 
 
+#: The longest tests of the whole suite (minutes on one core), started first: run last, one of them held the suite's
+#: other process idle for minutes.
+LONGEST = (
+    "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/reliability.md]",
+    "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/uncertainty.md]",
+    "tests/cli/test_fuzz.py::test_eleven_hundred_fuzzed_cases",
+    "tests/fitting/test_posterior.py::test_credible_intervals_cover_the_truth_and_agree_with_the_profile",
+    "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/design.md]",
+    "tests/analysis/test_design.py::test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads",
+)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if any(item.nodeid == name or item.nodeid.startswith(name + "[") for name in SMOKE):
             item.add_marker(pytest.mark.smoke)
+    items.sort(key=lambda item: item.nodeid not in LONGEST)  # stable: the rest keep their order
 
 
 def pytest_configure(config):
