@@ -34,7 +34,7 @@ from .parameters import Parameters
 from .schema import steps_problem
 from .solution import Solution, Status
 from .solvers.blocks import contact_force
-from .solvers.stepping import load_breaks, period_2h_amplitude
+from .solvers.selfcheck import load_breaks, period_2h_amplitude
 
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
            "max_constraint_residual", "energy_drift_J", "max_contact_force_error_N", "max_ligament_force_error_N",

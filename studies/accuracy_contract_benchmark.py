@@ -3,7 +3,7 @@
 Three measurements, each printed beside its target:
 
 - cost: the default ``kd.simulate()`` (its error estimate included) against the bare compiled march of the same
-  steps (``SteppingSolver._fixed_march``), the median of interleaved repeats, on the paper's case and over a
+  steps (``SteppingSolver.fixed_march``), the median of interleaved repeats, on the paper's case and over a
   2 s horizon (target: within 1.4x);
 - estimate against truth: on the compare cases (generalized-alpha, HHT and Newmark at h = 1e-4 and 4e-4 s to
   0.1 s), on random valid cases (tests/cli/fuzzing.py ``physics_case``) and on error-controlled runs of the
@@ -35,7 +35,7 @@ import numpy as np
 
 import kneedae as kd
 from kneedae.solvers import accuracy as acc
-from kneedae.solvers import stepping
+from kneedae.solvers import estimate
 from kneedae.solvers.accuracy import FLEXION_LIMIT, FORCE_LIMIT, MARGIN, force_columns
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "cli"))
@@ -78,7 +78,7 @@ def cost(repeats: int) -> None:
         bare, full = [], []
         for _ in range(repeats):
             start = time.perf_counter()
-            solver._fixed_march(run)
+            solver.fixed_march(run)
             bare.append(time.perf_counter() - start)
             start = time.perf_counter()
             kd.simulate(params)
@@ -192,7 +192,7 @@ def main() -> None:
     parser.add_argument("--no-cost", action="store_true", help="leave out the timings")
     parser.add_argument("--no-accuracy", action="store_true", help="the timings alone")
     args = parser.parse_args()
-    stepping.step_doubling = _recorded  # the differences of the runs, for the candidates
+    estimate.step_doubling = _recorded  # the differences of the runs, for the candidates
     print("| target | case | measured | target | |\n|---|---|---|---|---|")
     if not args.no_cost:
         cost(args.repeats)

@@ -1,9 +1,9 @@
 """What a fixed-step run's error estimate costs: the march alone against the march with its estimate.
 
 A fixed-step run is marched again at twice and four times its step (kneedae.solvers.accuracy); this prints,
-for a few cases, the median wall time of the march alone (``SteppingSolver._fixed_march``), of the march
+for a few cases, the median wall time of the march alone (``SteppingSolver.fixed_march``), of the march
 with its estimate (``SteppingSolver.march``), of each of the two further marches (the direct compiled marches
-the estimate makes, ``SteppingSolver.coarse_outputs``), and the ratios, each line with the load average (the
+the estimate makes, ``kneedae.solvers.estimate.coarse_outputs``), and the ratios, each line with the load average (the
 machine is shared: the ratios, interleaved repeats, are what to read).
 
 Usage::
@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 import kneedae as kd
+from kneedae.solvers.estimate import coarse_outputs
 
 CASES = (
     ("paper case, generalized-alpha", "generalized-alpha", {}),
@@ -39,7 +40,7 @@ def halved(nodes: np.ndarray) -> np.ndarray:
 
 def coarse(solver, run):  # type: ignore[no-untyped-def]
     """One of the estimate's marches: the direct compiled march on ``run``'s grid."""
-    return solver.coarse_outputs(run, run.grid)
+    return coarse_outputs(solver, run, run.grid)
 
 
 def main() -> None:
@@ -55,7 +56,7 @@ def main() -> None:
         twice = dataclasses.replace(run, grid=halved(run.grid))
         four = dataclasses.replace(run, grid=halved(twice.grid))
         solver.march(run)  # compiled and loaded before timing
-        pieces = {"march": (solver._fixed_march, run), "with estimate": (solver.march, run),
+        pieces = {"march": (solver.fixed_march, run), "with estimate": (solver.march, run),
                   "2h": (functools.partial(coarse, solver), twice),
                   "4h": (functools.partial(coarse, solver), four)}
         times: dict[str, list[float]] = {name: [] for name in pieces}

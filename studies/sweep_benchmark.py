@@ -62,7 +62,7 @@ def single_case_rate(method: str, options: dict, repeat: int = 31) -> float:
     import numpy as np
 
     import kneedae as kd
-    from kneedae.solvers.stepping import Rows
+    from kneedae.solvers.marcher import Rows
 
     params = kd.preset()
     model, solver = kd.get_model(params), kd.make_solver(method, **options)

@@ -30,7 +30,7 @@ from ..progress import Progress
 from ..schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
-from ..solvers.stepping import SteppingSettings
+from ..solvers.onestep import SteppingSettings
 from ..text import count
 from . import identifiability, lsq
 from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, TrustRegion, bounds

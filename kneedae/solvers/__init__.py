@@ -4,7 +4,9 @@ from .alpha import AlphaParameters, GeneralizedAlphaSettings, GeneralizedAlphaSo
 from .base import Failure, Located, March, Run, Settings, Solver, time_grid
 from .idas import IdasSettings, IdasSolver, IdasStats
 from .newmark import NewmarkSettings, NewmarkSolver
-from .stepping import Scheme, SteppingSettings, SteppingSolver, SteppingStats
+from .onestep import SteppingSettings, SteppingStats
+from .scheme import Scheme
+from .stepping import SteppingSolver
 
 __all__ = ["AlphaParameters", "GeneralizedAlphaSettings", "GeneralizedAlphaSolver", "HHTSettings", "HHTSolver",
            "Failure", "IdasSettings", "IdasSolver", "IdasStats", "Located", "March", "NewmarkSettings",

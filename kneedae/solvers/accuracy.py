@@ -1,7 +1,7 @@
 """Every one-step run's estimate of its own error, and the rule that no run is ``complete`` without one.
 
 A run is marched again with twice and with four times its step (three quarters of the work again, in marches
-that neither search for events nor keep states, :meth:`~kneedae.solvers.stepping.SteppingSolver.coarse_outputs`).
+that neither search for events nor keep states, :func:`~kneedae.solvers.estimate.coarse_outputs`).
 The methods are of second order, where the difference of the first two is three times the error of the run
 (Richardson); where stick-slip friction or a jump of the load lowers the order that the three runs show, the
 estimate takes the order observed (:func:`step_doubling`). It is the largest error over the run, for the flexion

@@ -1,6 +1,6 @@
 """Error-controlled steps for the one-step methods: the estimate, the controller and the compiled attempts.
 
-A step of any :class:`~kneedae.solvers.stepping.Scheme` from t_n with size h is attempted, its local
+A step of any :class:`~kneedae.solvers.scheme.Scheme` from t_n with size h is attempted, its local
 error in the pose estimated (:meth:`Scheme.local_error`, Geradin & Cardona's
 ``(beta - 1/6) h^2 (a_{n+1} - a_n)``) and weighed against the tolerance
 
@@ -50,7 +50,7 @@ ATTEMPTS = (100, 10)
 #: The first step tried (s).
 FIRST_STEP = 1e-5
 #: The least time (s, per second of horizon beyond 1 s) between two discontinuities the steps land on: one
-#: closer to the one before is stepped over (:meth:`~kneedae.solvers.stepping.ControlledSteps.stops`).
+#: closer to the one before is stepped over (:meth:`~kneedae.solvers.controlled.ControlledSteps.stops`).
 STOP_GAP = 1e-6
 #: A step below this fraction of the horizon (of 1 s at least) is lost in the round-off of t: the run stops there
 #: (:func:`smallest_step`).

@@ -37,7 +37,9 @@ import numpy as np
 from ..errors import OptionError
 from ..model import KneeModel
 from .blocks import head, parts, unknowns
-from .stepping import Scheme, SteppingSettings, SteppingSolver, contact_rows
+from .onestep import SteppingSettings
+from .scheme import Scheme, contact_rows
+from .stepping import SteppingSolver
 
 
 @dataclass(frozen=True)
@@ -163,7 +165,7 @@ def _jerk_function(model: KneeModel) -> ca.Function:
 
 @dataclass(frozen=True)
 class GeneralizedAlphaSettings(SteppingSettings):
-    """Options of :class:`GeneralizedAlphaSolver` (and of :class:`~kneedae.solvers.stepping.SteppingSettings`).
+    """Options of :class:`GeneralizedAlphaSolver` (and of :class:`~kneedae.solvers.onestep.SteppingSettings`).
 
     Attributes
     ----------

@@ -75,7 +75,7 @@ def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
     if fine_dt < MIN_DT:  # no finer step to confirm it with: the consistent N at the pose and velocity decides
         return _judged_by_consistent_force(run, sol)
     refined = type(solver)(**{**dataclasses.asdict(solver.settings), "dt": fine_dt})
-    refined.confirming = False  # type: ignore[attr-defined]  # no second refinement of the refined run
+    refined.post_run_checks = ()  # no second refinement of the refined run
     try:
         fine = refined.solve(run.model, run.params, run.t_end, on_failure="return")
     except Exception:  # noqa: BLE001  # the refined run cannot be made: the consistent N decides

@@ -30,7 +30,9 @@ import numpy as np
 from ..model import KneeModel, Sizes
 from .base import Run, Settings
 from .blocks import contact_column, parts, unknowns
-from .stepping import Scheme, SteppingSettings, SteppingSolver, contact_rows
+from .onestep import SteppingSettings
+from .scheme import Scheme, contact_rows
+from .stepping import SteppingSolver
 
 
 def newmark_update(qn, vn, an, q, h):
@@ -70,7 +72,7 @@ class LinearisedNewmarkScheme(NewmarkScheme):
 
 @dataclass(frozen=True)
 class NewmarkSettings(SteppingSettings):
-    """Options of :class:`NewmarkSolver` (see :class:`~kneedae.solvers.stepping.SteppingSettings`).
+    """Options of :class:`NewmarkSolver` (see :class:`~kneedae.solvers.onestep.SteppingSettings`).
 
     Attributes
     ----------

@@ -77,7 +77,7 @@ class SensitivityMarcher:
     def __init__(self, solver: SteppingSolver, model: KneeModel, directions: int, frozen: bool = False):
         self.k, self.frozen = int(directions), bool(frozen)
         scheme = solver.scheme(model)
-        step = solver._step(model)
+        step = solver.step_function(model)
         ss, n_p, n_l = scheme.state_size, len(model.parameter_keys), len(model.ligaments)
         self.state_size, self.head = ss, model.sizes.head
         k = self.k

@@ -113,7 +113,7 @@ def test_the_period_2h_column_reads_the_methods_mode_not_the_forces_own_fast_fea
     from types import SimpleNamespace
 
     from kneedae.compare import period_2h_error
-    from kneedae.solvers.stepping import period_2h_peak
+    from kneedae.solvers.selfcheck import period_2h_peak
 
     short = paper.updated({"simulation.t_end": 0.04})
     ref = kd.simulate(short, method="idas", rtol=1e-12, atol=1e-14)

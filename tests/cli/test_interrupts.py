@@ -11,7 +11,7 @@ import pytest
 
 from kneedae import design, interrupts
 from kneedae.cli import main
-from kneedae.solvers import stepping
+from kneedae.solvers import marcher
 
 DESIGN = ["design", "--no-plots", "--identify", "ligaments.PC.stiffness"]
 
@@ -48,13 +48,13 @@ def test_a_signal_inside_ipopt_stops_the_design_and_keeps_the_earlier_one(tmp_pa
 def test_a_signal_a_compiled_march_caught_stops_the_run(tmp_path, capsys, monkeypatch):
     """A compiled call that catches the signal (CasADi's interrupt check in a rootfinder or IDAS) returns as if
     nothing happened; the run loop raises the noted interruption after it."""
-    real = stepping.Marcher.__call__
+    real = marcher.Marcher.__call__
 
     def caught(self, *args):
         real(self, *args)
         interrupts.note(interrupts.Terminated(signal.SIGTERM))  # what the handler noted before CasADi caught it
 
-    monkeypatch.setattr(stepping.Marcher, "__call__", caught)
+    monkeypatch.setattr(marcher.Marcher, "__call__", caught)
     out = tmp_path / "s"
     assert main(["simulate", "--no-plots", "--t-end", "0.01", "--out", str(out)]) == 143
     assert "terminated by SIGTERM" in capsys.readouterr().err and not (out / "summary.json").exists()

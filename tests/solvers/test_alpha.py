@@ -8,7 +8,7 @@ import pytest
 import kneedae as kd
 from kneedae.solvers.alpha import AlphaParameters
 from kneedae.solvers.newmark import filtered_contact_force
-from kneedae.solvers.stepping import period_2h_amplitude
+from kneedae.solvers.selfcheck import period_2h_amplitude
 
 FORCES = ["force_MC", "force_LC", "force_AC", "force_PC"]
 STEPS = (4e-4, 2e-4, 1e-4, 5e-5, 2.5e-5)

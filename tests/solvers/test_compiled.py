@@ -208,10 +208,10 @@ def test_a_library_is_found_by_its_recipe_without_building_its_functions(tmp_pat
 def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch):
     """The shapes a march checks a library of its recipe against are those of the Functions it builds (else
     every process would build them again)."""
-    from kneedae.solvers.stepping import Marcher
+    from kneedae.solvers.marcher import Marcher
 
     model = kd.get_model(paper)
-    step = kd.make_solver("newmark")._step(model)
+    step = kd.make_solver("newmark").step_function(model)
     stated = {}
     monkeypatch.setattr(codegen.Libraries, "build_from_recipe",
                         lambda self, kind, recipe, signatures, make: stated.update(signatures))  # nothing compiled

@@ -1,0 +1,205 @@
+"""Error-controlled steps: a one-step method on steps chosen by its local error estimate
+(:mod:`kneedae.solvers.adaptive`), as :func:`~kneedae.solvers.loop.run_loop` drives it, each piece one compiled
+call of many attempts; the accepted nodes are then read at the output times
+(:func:`~kneedae.solvers.sampling.states_at`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..schema import DEFAULT_ATOL, MAX_STEPS
+from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
+from .base import Failure, Located, March, Run
+from .blocks import contact_column
+from .loop import Outcome, Piece, Stop, Window
+from .onestep import OneStepMethod, SteppingStats
+from .sampling import states_at
+from .selfcheck import period_2h_peak, self_check
+
+if TYPE_CHECKING:
+    from .stepping import SteppingSolver
+
+
+class ControlledSteps(OneStepMethod):
+    """A one-step method on error-controlled steps (:mod:`kneedae.solvers.adaptive`), as
+    :func:`~kneedae.solvers.loop.run_loop` drives it: each piece is one compiled call of :data:`ATTEMPTS`
+    attempts (acceptance and the next step inside it); the run fails with cause ``step-size`` where the step
+    collapses and ``steps`` past :data:`MAX_STEPS` accepted steps."""
+
+    def __init__(self, solver: SteppingSolver, run: Run):
+        self.solver, self.run = solver, run
+        model, init, settings = run.model, run.init, solver.settings
+        self.events = model.events
+        self.scheme, self.marcher = solver.scheme(model), solver.adaptive_marcher(model)
+        self.n = self.scheme.state_size
+        h_max = min(settings.max_step or run.t_end, run.t_end)
+        self.tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
+                             settings.abstol, h_max], dtype=float)
+        self.h = self.h_x = min(FIRST_STEP, h_max)
+        self.x = solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), self.h, init.p,
+                              init.l)
+        self.t = 0.0
+        self.times, self.states, self.g = [np.zeros(1)], [self.x[None, :]], [init.g[None, :]]
+        self.restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
+        self.counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
+        self.nodes, self.worst_accepted = 1, 0.0
+        self.h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
+        self.collapsing = 0  # pieces in a row at a step that would take more than MAX_STEPS steps to the end
+        self._collapsed_h = 0.0  # the step below the round-off of t that a piece's accepted nodes held
+
+    def start(self) -> tuple[float, np.ndarray, np.ndarray]:
+        return 0.0, self.x, self.run.init.g
+
+    def stops(self) -> list[Stop]:
+        """The model's discontinuities, but none within :data:`STOP_GAP` (of the horizon, of 1 s at least) of
+        the one before, of the start or of the end: landing on both would force a step that short, and the
+        damped methods' steps lose their accuracy below about 1e-7 s after steps of 1e-5 s (a table's rows
+        1e-8 s apart cost generalized-alpha at rtol 1e-6 a flexion error of 8e-4 deg, 1e-10 s apart 2.5 deg;
+        1e-7 s apart 4.7e-6 deg, as without the second row). A jump takes the place of a kink just before it."""
+        run = self.run
+        gap = STOP_GAP * max(1.0, run.t_end)
+        kept: list[Stop] = []
+        for d in run.model.discontinuities(run.params, run.t_end):
+            if run.t_end - d.time < gap:
+                break
+            before = kept[-1].time if kept else 0.0
+            if d.time - before >= gap:
+                kept.append(Stop(d.time, d.jump))
+            elif d.jump and kept and not kept[-1].restart and d.time - (kept[-2].time if len(kept) > 1 else 0.0) >= gap:
+                kept[-1] = Stop(d.time, True)
+        return kept
+
+    def reached(self, t_stop: float) -> bool:
+        return not t_stop - self.t > 1e-13 * max(1.0, t_stop)
+
+    def advance(self, t_stop: float) -> Piece:
+        run, init, settings, n = self.run, self.run.init, self.solver.settings, self.n
+        size = ATTEMPTS[0] if (t_stop - self.t) > ATTEMPTS[1] * self.h else ATTEMPTS[1]
+        C, accepted, _, _, worst, G = self.marcher(np.concatenate([self.x, [self.t, self.h, self.h_x]]), t_stop,
+                                                   init.p, init.l, self.tol, size)
+        self.counts["chunks"] += 1
+        ok = accepted > 0.5
+        self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - 1e-13 * max(1.0, t_stop))))
+        collapsed = self._collapsed(C[ok, n], C[ok, :n], t_stop)
+        if collapsed is not None:  # no node from there on is kept: the failure below ends the run before it
+            ok[np.flatnonzero(ok)[collapsed]:] = False
+        piece = Piece(C[ok, n], C[ok, :n], G[ok])
+        if ok.any():
+            self.worst_accepted = max(self.worst_accepted, float(np.max(worst[ok])))
+            self.times.append(piece.t)
+            self.states.append(piece.x)
+            self.g.append(piece.g)
+            self.nodes += int(np.count_nonzero(ok))
+        if collapsed is None:
+            self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+        else:  # from the last node kept, with the step below the round-off that followed it
+            if len(piece.t):
+                self.x, self.t = piece.x[-1], float(piece.t[-1])
+            self.h = self._collapsed_h
+        t, h = self.t, self.h
+        self.collapsing = self.collapsing + 1 if self.nodes + (run.t_end - t) / h > MAX_STEPS else 0
+        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)) or \
+                collapsed is not None:
+            limit = f"below {self.h_min:.3g} s, the round-off of t" if h < self.h_min or not np.isfinite(h) else \
+                f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
+            piece.failure = Failure(t, "step-size", h,
+                                    f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
+                                    f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
+                                    f"may ask for more than this method resolves within its Newton tolerance "
+                                    f"{settings.abstol:g}; {self.solver.step_size_advice()}")
+        elif self.nodes > MAX_STEPS:
+            piece.failure = Failure(t, "steps", float(self.nodes),
+                                    f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
+                                    "value); a looser rtol, or idas")
+        return piece
+
+    def _collapsed(self, times: np.ndarray, states: np.ndarray, t_stop: float) -> int | None:
+        """The first of a piece's accepted nodes made by a step below the round-off of t (``h_min``) that does not
+        land on the stop, or whose state is not finite: None where there is none. The steps of a controller that
+        collapsed carry nothing but round-off (at rtol 1e-14 on the paper's case, steps of 1e-17 s with N of
+        1e19 N), whose event indicators would read as an event; the run fails with cause ``step-size`` there."""
+        if not len(times):
+            return None
+        steps = np.diff(np.concatenate([[self.t], times]))
+        landed = np.abs(times - t_stop) <= 1e-13 * max(1.0, t_stop)
+        bad = ((steps < self.h_min) & ~landed) | ~np.all(np.isfinite(states), axis=1)
+        if not bad.any():
+            return None
+        first = int(np.argmax(bad))
+        finite = np.isfinite(steps[first]) and np.all(np.isfinite(states[first]))
+        self._collapsed_h = float(steps[first]) if finite else 0.0  # (0: the failure's "below h_min" either way)
+        return first
+
+    def restart(self, t: float) -> np.ndarray:
+        """Start again from the accelerations and N just after the jump at ``t``."""
+        init = self.run.init
+        self.restored[self.nodes - 1] = self.x.copy()
+        self.x = np.array(self.solver.restart_function(self.run.model)(self.x, t, self.h, init.p, init.l)).ravel()
+        self.h_x = self.h  # restarted for the next step's h
+        self.states[-1] = self.states[-1].copy()
+        self.states[-1][-1] = self.x
+        return self.x
+
+    def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
+        t0, h, ends = self._ends(window, k)
+        model, p = self.run.model, self.run.init.p
+
+        def at(tau: float) -> np.ndarray:
+            q, s, N, _ = self._inside(ends, tau, h, t0)[:4]
+            return np.array(model.event_indicators(q, s, N, p)).ravel()
+
+        return at
+
+    def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
+        """On the consistent state, as the run's output reads it (:meth:`SteppingSolver.consistent_state`)."""
+        init = self.run.init
+        return self.solver.consistent_state(self.run.model)(*ends, tau, h, t0, init.p, init.l)
+
+    def finish(self, outcome: Outcome) -> March:
+        """The accepted nodes (to the end of the event's step) sampled at the output times."""
+        nodes = outcome.nodes
+        node_t, node_x = np.concatenate(self.times)[:nodes], np.concatenate(self.states)[:nodes]
+        node_g = np.concatenate(self.g)[:nodes]
+        counts = dict(self.counts)
+        counts["max_newton_residual"] = math.nan if self.scheme.linearised or nodes == 1 else self.worst_accepted
+        return self._sampled(node_t, node_x, node_g, counts, outcome.event, outcome.failure, outcome.met)
+
+    def _sampled(self, node_t: np.ndarray, node_x: np.ndarray, node_g: np.ndarray, counts: dict,
+                 event: Located | None, failure: Failure | None, met: list[Located]) -> March:
+        """The run on its nodes, sampled at the output times up to where it got."""
+        solver, run, restored = self.solver, self.run, self.restored
+        model = run.model
+        hi = node_x.copy()  # the states that end each interval (the one before a jump at a restart node)
+        for row, x in restored.items():
+            if row < len(hi):
+                hi[row] = x
+        end = event.time if event is not None else float(node_t[-1])
+        # Output times inside the run: up to its end, or before an event (the step holding it included).
+        rows = int(np.searchsorted(run.grid, end, side="right" if event is None else "left"))
+        rows = max(rows, 1)
+        q, s, N, v, a = states_at(solver, run, node_t, node_x, hi, restored, run.grid[:rows])
+        steps = np.diff(node_t)
+        steps = steps[steps > 0]
+        breaks = tuple(sorted(restored))
+        # A damped method's self-check reads N at the nodes as the output reads it, from the index-1 system at
+        # each node's pose and velocity: the step's own N carries the Newton tolerance over h^2, noise that at
+        # small steps reads as a period-2h oscillation although no output carries it. Undamped Newmark's mode
+        # lives in its own N, and leaks into the outputs with friction: there the step's N is read.
+        # (Under rigid contact the first event indicator, computed at each node in the attempt, is that N.)
+        node_N = node_g[:, 0] if solver.scheme(model).index1_estimate and not model.structure.compliant else \
+            hi[:, contact_column(model.sizes)]
+        amplitude, at = period_2h_peak(node_N, breaks=breaks)
+        stats = SteppingStats(steps=len(node_t) - 1, compiled=solver.adaptive_marcher(model).compiled,
+                              period_2h_amplitude=amplitude,
+                              smallest_step=float(np.min(steps)) if steps.size else math.nan,
+                              largest_step=float(np.max(steps)) if steps.size else math.nan, **counts)
+        suspect = None
+        if event is None and failure is None and not solver.scheme(model).linearised:
+            suspect = self_check(node_N, amplitude, float(node_t[min(at, len(node_t) - 1)]), solver.name)
+        return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
+                     events=sorted(met, key=lambda e: e.time), nodes=node_t)

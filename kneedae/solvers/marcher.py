@@ -1,0 +1,108 @@
+"""The compiled march of a one-step method: its step mapped over pieces of :data:`kneedae.codegen.SIZES` steps
+(``mapaccum``), the model's outputs at each new state computed in the same call, compiled and cached on disk
+(:mod:`kneedae.codegen`) or on CasADi's virtual machine: the same Function, the same numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .. import codegen
+from ..model import Sizes
+from .blocks import parts
+
+#: This file's digest, in the recipe of a compiled march (a change here builds its library again).
+_THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
+
+
+class Marcher:
+    """Steps of a scheme by pieces of :data:`codegen.SIZES`, compiled or on the virtual machine, with the
+    model's outputs at each new state computed in the same call (no second pass over the run)."""
+
+    def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
+                 label: str):
+        self.step, self._outputs, self._label = step, outputs, label
+        # The blocks of the state, as the outputs take them: outputs(q, s, N, v, t, p, l).
+        self._sizes = Sizes(outputs.size1_in(0), outputs.size1_in(1), outputs.size1_in(2))
+        self._built: dict[int, ca.Function] | None = None
+        n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
+        n_g, n_y = step.size1_out(2), outputs.size1_out(0)
+        signatures: dict[str, codegen.Signature] = {
+            f"{label}_march_{size}": (((n, 1), (1, size), (1, size), (n_p, 1), (n_l, 1)),
+                                      ((n, size), (1, size), (n_g, size), (n_y, size)))
+            for size in codegen.SIZES}
+        # The recipe of the library: the step and outputs it maps, and this module (which maps them).
+        recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
+                             repr(codegen.SIZES).encode()])
+        built = libraries.build_from_recipe(label, recipe, signatures, lambda: list(self._functions.values())) \
+            if compiled else None
+        self.compiled = built is not None
+        if built is not None:
+            self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
+
+    @property
+    def _functions(self) -> dict[int, ca.Function]:
+        """The marches of each size, built when first needed (on the virtual machine, or to compile them: a
+        cached library of the same recipe needs neither)."""
+        if self._built is None:
+            step, label = self.step, self._label
+            xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
+            p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
+            x, worst, g = step(xn, t, h, p, l)
+            q, s, N, v, _ = parts(x, self._sizes)
+            with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
+                                       [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
+            marches = {}
+            for size in codegen.SIZES:
+                x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
+                X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
+                    x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
+                marches[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
+            self._built = marches
+        return self._built
+
+    def function(self, size: int) -> ca.Function:
+        """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
+
+        ``(x_0, t (1 x size), h (1 x size), p, l) -> (X, worst, G, Y)``: the states after each step,
+        each step's largest scaled residual, the event indicators and the outputs at each new state.
+        """
+        return self._evaluators[size].function if self.compiled else self._functions[size]
+
+    def __call__(self, rows: Rows, t: np.ndarray, h: np.ndarray, first: int, n: int, p: np.ndarray,
+                 l: np.ndarray) -> None:  # noqa: E741
+        """Steps ``first`` to ``first + n`` in place: ``rows.states[first + 1:first + n + 1]`` and their
+        outputs, and ``worst``, ``g`` of each step; ``t`` and ``h`` are each step's end time and length."""
+        for start, size in codegen.pieces(n):
+            k = first + start
+            new, steps = slice(k + 1, k + size + 1), slice(k, k + size)
+            if self.compiled:
+                self._evaluators[size]([rows.states[k], t[steps], h[steps], p, l],
+                                       [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
+                continue
+            X, W, G, Y = self._functions[size](rows.states[k], t[None, steps], h[None, steps], p, l)
+            rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
+                np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
+
+
+@dataclass
+class Rows:
+    """What a march fills, row by row: the states (row 0 the start), their outputs, and per step its largest
+    scaled residual and the event indicators at its new state."""
+
+    states: np.ndarray
+    y: np.ndarray
+    worst: np.ndarray
+    g: np.ndarray
+
+    @classmethod
+    def empty(cls, steps: int, state_size: int, outputs: int, events: int) -> Rows:
+        return cls(np.empty((steps + 1, state_size)), np.empty((steps + 1, outputs)), np.full(steps, np.nan),
+                   np.empty((steps, events)))
+
+
