@@ -45,7 +45,7 @@ from .loads import write_table
 from .parameters import Parameters
 from .schema import MAX_STARTS
 from .solvers import SteppingSolver
-from .solvers.base import time_grid
+from .solvers.grid import time_grid
 
 #: The files a design writes.
 DESIGN_FILES = ("load.csv", "design.png", "design.json")

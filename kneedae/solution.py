@@ -490,12 +490,13 @@ class Solution:
         matplotlib.figure.Figure
             The figure drawn (written to ``path`` too when it is given).
         """
-        from . import plots
+        # The one call from results up to the figures, a convenience for ``kneedae.plots.series.plot_<figure>``.
         from .errors import OptionError
+        from .plots import series
 
         if figure not in self.FIGURES:
             raise OptionError(f"figure {figure!r}: unknown; choose one of {', '.join(self.FIGURES)}")
-        draw = getattr(plots, f"plot_{figure}")
+        draw = getattr(series, f"plot_{figure}")
         return draw(self, path, fmt, ax=ax)
 
     def energy_balance(self) -> np.ndarray:

@@ -24,7 +24,7 @@ from .. import interrupts, messages
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
-from ..solvers.base import step_nodes
+from ..solvers.grid import step_nodes
 from .free import EXTRA_KEYS, FreeParameter
 from .targets import Targets
 

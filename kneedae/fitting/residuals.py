@@ -27,8 +27,8 @@ from .. import codegen
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solvers import SteppingSolver
-from ..solvers.base import step_nodes
 from ..solvers.blocks import head, parts
+from ..solvers.grid import step_nodes
 from ..solvers.sensitivity import SensitivityMarcher, SensitivityRun
 from .free import EXTRA_KEYS, FreeParameter
 from .problem import POSE_TOLERANCE, TIBIA_POSE, initial_velocities, patella_guess, placed_patella, tibia_pose

@@ -12,19 +12,30 @@ its Figure and, given a path, writes it atomically (``fmt`` png, svg or pdf; see
 - :mod:`kneedae.plots.animation`: the animation of a run (``kneedae animate``).
 """
 
-from ..style import PALETTE
-from .analysis import WORK_PRECISION_OUTPUTS, plot_fit, plot_profiles, plot_starts, plot_work_precision
-from .geometry import plot_geometry
-from .series import (
-    PLOT_FILES,
-    plot_contact_vs_flexion,
-    plot_ligament_forces,
-    plot_motion,
-    plot_patella,
-    run_title,
-    save_plots,
-)
+from importlib import import_module
+from typing import Any
 
-__all__ = ["PALETTE", "PLOT_FILES", "WORK_PRECISION_OUTPUTS", "plot_contact_vs_flexion", "plot_fit", "plot_geometry",
-           "plot_ligament_forces", "plot_motion", "plot_patella", "plot_profiles", "plot_starts", "plot_work_precision",
-           "run_title", "save_plots"]
+#: Each public name and the module that holds it, imported on first use: the figures of a run need neither the
+#: fit's nor the geometry's modules (and a :class:`~kneedae.Solution` draws its own through ``series`` alone).
+_HOMES = {
+    "PALETTE": "..style",
+    "PLOT_FILES": ".series", "plot_contact_vs_flexion": ".series", "plot_ligament_forces": ".series",
+    "plot_motion": ".series", "plot_patella": ".series", "run_title": ".series", "save_plots": ".series",
+    "WORK_PRECISION_OUTPUTS": ".analysis", "plot_fit": ".analysis", "plot_profiles": ".analysis",
+    "plot_starts": ".analysis", "plot_work_precision": ".analysis",
+    "plot_geometry": ".geometry",
+}
+
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(_HOMES[name], __name__), name)
+    globals()[name] = value  # once: later lookups do not come here
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOMES))

@@ -4,7 +4,7 @@ with the patella ``patella``."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib import colormaps
@@ -15,7 +15,6 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from ..outputs import PATELLA_PLOT_FILES, PLOT_FILES
-from ..solution import Solution
 from ..style import (
     PALETTE,
     column_label,
@@ -28,6 +27,9 @@ from ..style import (
     set_title,
     style_axes,
 )
+
+if TYPE_CHECKING:
+    from ..solution import Solution
 
 #: The standard figures of ``kneedae simulate``, by their names (``--format`` changes the suffix only).
 #: Colour map of time in the flexion figures: cividis (perceptually uniform, readable with colour-vision

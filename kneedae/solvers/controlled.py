@@ -14,10 +14,10 @@ import numpy as np
 
 from ..schema import DEFAULT_ATOL, MAX_STEPS
 from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
-from .base import Failure, Located, March, Run
 from .blocks import contact_column
 from .loop import Outcome, Piece, Stop, Window
 from .onestep import OneStepMethod, SteppingStats
+from .records import Failure, Located, March, Run
 from .sampling import states_at
 from .selfcheck import period_2h_peak, self_check
 

@@ -15,9 +15,10 @@ import numpy as np
 
 from ..schema import DEFAULT_ATOL
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
-from .base import Failure, March, Run, step_nodes, unseen_load_failure, unseen_worst
 from .blocks import columns
+from .grid import step_nodes, unseen_load_failure, unseen_worst
 from .marcher import Rows
+from .records import Failure, March, Run
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
 
 def load_seen(solver: SteppingSolver, run: Run, march: March, nodes: np.ndarray | None) -> March:
     """A march that got to the end made ``suspect`` where a table (the load's, a muscle's) has more than
-    :data:`~kneedae.solvers.base.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a
+    :data:`~kneedae.solvers.grid.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a
     fixed step's grid, whose error estimate does not see what the short steps between rows cost, or an
     error-controlled run's accepted nodes; whatever its error estimate says."""
     if nodes is None or march.event is not None or march.failure is not None:

@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .base import Failure, March, Run
 from .blocks import columns, contact_column, parts, public_multipliers
 from .loop import Outcome, Piece, Stop, Window
 from .marcher import Rows
 from .onestep import OneStepMethod, SteppingStats
+from .records import Failure, March, Run
 from .selfcheck import load_breaks, period_2h_peak, self_check
 
 if TYPE_CHECKING:

@@ -25,7 +25,8 @@ from ..solution import Solution, Status, Termination
 from .blocks import contact_force, first
 
 if TYPE_CHECKING:
-    from .base import Run, Solver
+    from .records import Run
+    from .stepping import SteppingSolver
 
 #: The lift-off event, whose plain detail a method's own diagnosis replaces.
 LIFT_OFF = next(e for e in EVENTS if e.cause == "lift-off")
@@ -48,12 +49,12 @@ def disagrees_with_trend(sol: Solution) -> bool:
     return bool(N[-1] > 0 and predicted > TREND_FRACTION * N[-1])
 
 
-def confirm_lift_off(solver: Solver, run: Run, sol: Solution) -> Solution:
+def confirm_lift_off(solver: SteppingSolver, run: Run, sol: Solution) -> Solution:
     """``sol``, its lift-off confirmed by a run at a quarter of the step, or ended as ``step-size``.
 
     Parameters
     ----------
-    solver : Solver
+    solver : SteppingSolver
         The one-step solver that made ``sol``.
     run : Run
         Its run (model, parameters, step, end).

@@ -8,7 +8,7 @@ every method:
   pulse, a rectangular pulse's jump, a tabulated load's rows), where the method lands (:meth:`Method.stops`)
   and, where it says so, starts again (:meth:`Method.restart`);
 - the events: a terminal one already at the start, then after each piece of steps the one search
-  (:func:`~kneedae.solvers.base.scan_events`) over the new steps only, each event located on the method's
+  (:func:`~kneedae.solvers.events.scan_events`) over the new steps only, each event located on the method's
   own dense output (:meth:`Method.probe`) by regula falsi;
 - failure handling: the first failure a method reports ends the run after the events in the steps it did
   make (an event before it is what stopped the run);
@@ -32,7 +32,8 @@ import numpy as np
 
 from .. import interrupts
 from ..model import Event
-from .base import Failure, Located, at_start, component, locate_crossing, scan_events
+from .events import at_start, component, locate_crossing, scan_events
+from .records import Failure, Located
 
 #: Calls of a method in a row that add no node before the loop stops it (its own checks stop it long before).
 MAX_IDLE = 10_000

@@ -28,9 +28,10 @@ import casadi as ca
 import numpy as np
 
 from ..model import KneeModel, Sizes
-from .base import Run, Settings
+from .base import Settings
 from .blocks import contact_column, parts, unknowns
 from .onestep import SteppingSettings
+from .records import Run
 from .scheme import Scheme, contact_rows
 from .stepping import SteppingSolver
 

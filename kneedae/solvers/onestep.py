@@ -17,9 +17,10 @@ import numpy as np
 from .. import codegen
 from ..errors import OptionError
 from ..solution import SolverStats
-from .base import Located, Run, Settings
+from .base import Settings
 from .blocks import parts
 from .loop import Method, Window
+from .records import Located, Run
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver

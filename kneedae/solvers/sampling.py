@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .base import March, Run
 from .blocks import columns, head, public_multipliers
+from .records import March, Run
 
 if TYPE_CHECKING:
     from .stepping import SteppingSolver

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import Failure
+from .records import Failure
 
 #: The self-check: a run whose contact force carries a period-2h oscillation larger than this fraction of
 #: its largest magnitude is not trusted (status ``suspect``). The damped methods keep it below 2e-6 on

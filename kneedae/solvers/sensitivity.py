@@ -137,7 +137,7 @@ class SensitivityMarcher:
         d_init : (k, head) array
             Their derivatives along each direction.
         grid : (n + 1,) array
-            The nodes of the march (with the load's jumps, :func:`~kneedae.solvers.base.with_breaks`).
+            The nodes of the march (with the load's jumps, :func:`~kneedae.solvers.grid.with_breaks`).
         restarts : tuple of int
             The rows where the method starts again after a jump of the load.
         p, l : arrays

@@ -22,8 +22,8 @@ the lift-off confirmation, :mod:`kneedae.solvers.liftoff`) are the solver's :att
   (regula falsi to round-off);
 - a step ends on every discontinuity of the load and the muscles (each row of a table, the end of a pulse);
   where the forcing jumps, the method starts again from the accelerations and N after it
-  (:func:`~kneedae.solvers.base.step_nodes`); a table (the load's, a muscle's) with features narrower than the
-  step is ``suspect`` (:func:`~kneedae.solvers.base.unseen_load`).
+  (:func:`~kneedae.solvers.grid.step_nodes`); a table (the load's, a muscle's) with features narrower than the
+  step is ``suspect`` (:func:`~kneedae.solvers.grid.unseen_load`).
 """
 
 from __future__ import annotations
@@ -42,16 +42,18 @@ from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
 from .adaptive import AdaptiveMarcher
-from .base import March, Run, Settings, Solver, hermite, step_nodes
+from .base import Settings, Solver, hermite
 from .blocks import parts
 from .controlled import ControlledSteps
 from .differentiable import differentiable_samples
 from .estimate import estimated, estimated_on_nodes, load_seen
 from .fixed import FixedSteps
+from .grid import step_nodes
 from .liftoff import confirm_lift_off
 from .loop import run_loop
 from .marcher import Marcher
 from .onestep import SteppingSettings, SteppingStats
+from .records import March, Run
 from .sampling import resampled
 from .scheme import RIGHT_OF, Scheme, StepBuild, contact_rows
 from .watch import RunWatch
@@ -161,7 +163,7 @@ class SteppingSolver(Solver):
     def fixed_march(self, run: Run) -> March:
         """The march on fixed steps of ``run``'s grid (:class:`~kneedae.solvers.fixed.FixedSteps`), without the
         checks after it: steps end on every discontinuity of the load, and start again at a jump
-        (:func:`~kneedae.solvers.base.step_nodes`); the nodes added are not output."""
+        (:func:`~kneedae.solvers.grid.step_nodes`); the nodes added are not output."""
         nodes, keep, restarts = step_nodes(run.model, run.params, run.grid)
         watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
         try:

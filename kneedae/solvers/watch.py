@@ -16,7 +16,7 @@ import time
 from typing import TextIO
 
 from ..progress import Progress
-from .base import Failure
+from .records import Failure
 
 #: Retries a run may spend per step marched (plus the allowance) before it counts as stalled.
 RETRIES_PER_STEP = 4

@@ -190,7 +190,7 @@ class SobolResult:
                 for suffix in FORMATS:
                     (out / f"{name}.{suffix}").unlink(missing_ok=True)
             return files
-        from ..plots.uncertainty import plot_sobol, plot_sobol_time  # a sweep without figures needs no matplotlib
+        from .sobol_figures import plot_sobol, plot_sobol_time  # a sweep without figures needs no matplotlib
 
         files.append(figure_path(out / "sobol.png", fmt))
         plot_sobol(self, files[-1], None, base)

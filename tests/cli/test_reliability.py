@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import kneedae as kd
-from kneedae.solvers.base import time_grid
+from kneedae.solvers.grid import time_grid
 
 STIFF_FRICTION = {"friction.mu": 0.3, "friction.slip_velocity": 1e-5, "simulation.t_end": 0.14}
 

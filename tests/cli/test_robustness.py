@@ -328,7 +328,7 @@ def test_a_run_without_preload_presses_in_and_is_no_lift_off(paper):
         assert sol.N.max() == pytest.approx(idas.N.max(), rel=2e-3)
     # A run whose contact force is clearly negative at the start still cannot start.
     from kneedae.model import EVENTS
-    from kneedae.solvers.base import at_start, event_crossings
+    from kneedae.solvers.events import at_start, event_crossings
 
     assert at_start(EVENTS[0], -1.0) and not at_start(EVENTS[0], -1e-12) and not at_start(EVENTS[0], 0.0)
     crossed = event_crossings(EVENTS[:1], np.array([[0.0], [0.0], [5.0], [-0.1]]))

@@ -10,7 +10,7 @@ import pytest
 import kneedae as kd
 from kneedae import cli
 from kneedae.loads import MUSCLE_TABLE, write_table
-from kneedae.solvers.base import step_nodes, unseen_load, unseen_tables
+from kneedae.solvers.grid import step_nodes, unseen_load, unseen_tables
 
 #: The hamstring-like line of tests/model/test_muscles.py.
 HAMSTRINGS = {"muscles.HAM.origin": [0.04, -0.25], "muscles.HAM.insertion": [0.02, 0.16]}

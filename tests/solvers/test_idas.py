@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import kneedae as kd
-from kneedae.solvers.base import time_grid
+from kneedae.solvers.grid import time_grid
 from kneedae.solvers.idas import IdasSolver
 
 

@@ -4,7 +4,7 @@ import numpy as np
 
 import kneedae as kd
 from kneedae.parameters import apply_overrides
-from kneedae.solvers.idas import PATELLA_ALGEBRAIC_ATOL
+from kneedae.solvers.idas_dae import PATELLA_ALGEBRAIC_ATOL
 
 
 def test_a_linear_tendon_runs_at_the_tightest_tolerances():

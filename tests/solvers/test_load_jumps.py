@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import kneedae as kd
-from kneedae.solvers.base import BREAK_MERGE, load_jumps, with_breaks
+from kneedae.solvers.grid import BREAK_MERGE, load_jumps, with_breaks
 
 # The pulse ends 0.4 of a step after a grid point (h = 1e-4 s).
 OFF_GRID = {"load.shape": "rectangular", "load.duration": 0.05004, "load.peak": 150.0, "simulation.t_end": 0.1}

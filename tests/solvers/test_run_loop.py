@@ -1,5 +1,5 @@
 """The run's shared parts on a dummy problem, apart from any knee model (as PyBaMM's test_dummy_solver.py does):
-the one event search every solver runs (:func:`kneedae.solvers.base.scan_events`) and its location on a dense
+the one event search every solver runs (:func:`kneedae.solvers.events.scan_events`) and its location on a dense
 output, the output times' check, and the run loop (:func:`kneedae.solvers.loop.run_loop`) driving a dummy
 method: its pieces, stops, restarts, events, failures."""
 
@@ -9,8 +9,10 @@ import pytest
 import kneedae as kd
 from kneedae.model import Event
 from kneedae.solvers import loop
-from kneedae.solvers.base import Failure, Located, locate_crossing, output_times, scan_events
+from kneedae.solvers.events import locate_crossing, scan_events
+from kneedae.solvers.grid import output_times
 from kneedae.solvers.loop import Method, Piece, Stop, output_rows, run_loop
+from kneedae.solvers.records import Failure, Located
 
 # A dummy "model": a terminal indicator falling through zero at t = pi / 2 (cos t) and a non-terminal one
 # that changes sign both ways (sin 3t: falls at pi / 3, rises at 2 pi / 3), with a dense output that is

@@ -25,7 +25,7 @@ def table(paper, rows, **more):
 
 
 def test_every_row_is_a_node_and_only_jumps_restart(paper):
-    from kneedae.solvers.base import step_nodes
+    from kneedae.solvers.grid import step_nodes
 
     params = table(paper, [[0.0, 0, 0], [0.00025, -50, 0], [0.00061, -80, 0], [0.0009, -10, 0]], **{
         "simulation.t_end": 0.002})
@@ -38,7 +38,7 @@ def test_every_row_is_a_node_and_only_jumps_restart(paper):
 
 
 def test_unseen_load_is_zero_on_the_rows_and_the_spike_between_nodes(paper):
-    from kneedae.solvers.base import step_nodes, unseen_load
+    from kneedae.solvers.grid import step_nodes, unseen_load
 
     params = table(paper, SPIKE)
     grid = np.linspace(0, 0.2, 2001)
