@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..schema import DEFAULT_ATOL, MAX_STEPS
+from ..schema import MAX_STEPS
 from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
 from .blocks import contact_column
 from .loop import Outcome, Piece, Stop, Window
@@ -38,8 +38,7 @@ class ControlledSteps(OneStepMethod):
         self.scheme, self.marcher = solver.scheme(model), solver.adaptive_marcher(model)
         self.n = self.scheme.state_size
         h_max = min(settings.max_step or run.t_end, run.t_end)
-        self.tol = np.array([settings.rtol, settings.atol if settings.atol is not None else DEFAULT_ATOL,
-                             settings.abstol, h_max], dtype=float)
+        self.tol = np.array([settings.rtol, settings.absolute_tolerance, settings.abstol, h_max], dtype=float)
         self.h = self.h_x = min(FIRST_STEP, h_max)
         self.x = solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), self.h, init.p,
                               init.l)

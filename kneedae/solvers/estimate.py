@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from ..schema import DEFAULT_ATOL
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
 from .blocks import columns
 from .grid import step_nodes, unseen_load_failure, unseen_worst
@@ -192,7 +191,7 @@ def estimated_on_nodes(solver: SteppingSolver, run: Run, march: March) -> March:
     as the run's output reads it (N of the index-1 system at each state), and ``suspect`` where the estimate
     is beyond the limits, with the tolerance that would meet them. Where that cannot be made (a run to an
     event, or marches that stop short of its end), the estimate is its tolerances'."""
-    atol = solver.settings.atol if solver.settings.atol is not None else DEFAULT_ATOL
+    atol = solver.settings.absolute_tolerance
     march.error_estimate = ErrorEstimate("tolerance", rtol=solver.settings.rtol, atol=atol)
     nodes = march.nodes
     if not solver.settings.error_estimate or nodes is None or len(nodes) < 5 or march.event is not None \

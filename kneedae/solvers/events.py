@@ -1,6 +1,6 @@
 """The one event search every solver runs: which of the model's events occur in each step, from their indicators
 at consecutive times (:func:`event_crossings`, :func:`scan_events`), and where inside a step, on the solver's own
-dense output (:func:`locate_crossing`: the Illinois variant of regula falsi, which never leaves the bracket).
+dense output (:func:`locate_crossing`: Brent's method, which never leaves the bracket).
 """
 
 from __future__ import annotations
@@ -94,25 +94,17 @@ def component(f: Callable[[float], np.ndarray], i: int) -> Callable[[float], flo
 
 
 def crossing(f: Callable[[float], float], a: float, b: float, tol: float = 1e-15, max_iter: int = 100) -> float:
-    """Where ``f`` falls to zero in [a, b], given f(a) > 0 >= f(b): the Illinois variant of regula falsi
-    (superlinear, and never leaves the bracket)."""
+    """Where ``f`` falls to zero in [a, b], given f(a) > 0 >= f(b), by :func:`scipy.optimize.brentq` (to a relative
+    ``tol`` of b, at most ``max_iter`` iterations; it never leaves the bracket). Where the ends do not bracket a
+    fall (the dense output keeping the sign the nodes lost), the step's end if f(b) >= 0, its start if f(a) <= 0."""
+    from scipy.optimize import brentq  # imported when an event is located, not when kneedae is
+
     fa, fb = f(a), f(b)
-    if fb >= 0 or fa <= 0:  # fb > 0: the dense output keeps the sign the nodes lost (the step's end, then)
+    if fb >= 0 or fa <= 0:
         return b if fb >= 0 else a
-    side = 0
-    for _ in range(max_iter):
-        c = b - fb * (b - a) / (fb - fa)
-        fc = f(c)
-        if fc == 0 or abs(b - a) <= tol * max(abs(b), 1e-300):
-            return c
-        if fc > 0:
-            a, fa = c, fc
-            if side == -1:
-                fb /= 2
-            side = -1
-        else:
-            b, fb = c, fc
-            if side == 1:
-                fa /= 2
-            side = 1
-    return b  # the first point known to lie at or past the event
+    if fb == 0:
+        return b
+    xtol = tol * max(abs(b), 1e-300)
+    root = brentq(f, a, b, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=max_iter, full_output=True,
+                  disp=False)[0]
+    return float(root)

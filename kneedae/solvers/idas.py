@@ -97,10 +97,10 @@ class IdasSettings(Settings):
     Attributes
     ----------
     rtol : float, default 1e-8
-        IDAS relative tolerance, in [1e-14, 1) (:data:`~kneedae.solvers.base.TOLERANCE_RANGE`).
+        IDAS relative tolerance, in [1e-14, 1) (:data:`~kneedae.schema.TOLERANCE_RANGE`).
     atol : float, default 1e-10
         IDAS absolute tolerance, the same for every differential state (m, rad, m/s, rad/s)
-        (:data:`~kneedae.solvers.base.DEFAULT_ATOL`).
+        (:data:`~kneedae.schema.DEFAULT_ATOL`).
     omega : float, default 300.0
         Baumgarte rate (1/s) of the constraint stabilisation; 0 gives the plain index-1 system.
     dt : float or None

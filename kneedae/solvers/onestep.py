@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import codegen
 from ..errors import OptionError
+from ..schema import DEFAULT_ATOL
 from ..solution import SolverStats
 from .base import Settings
 from .blocks import parts
@@ -86,6 +87,11 @@ class SteppingSettings(Settings):
         self.positive("chunk", integer=True)
         if not (isinstance(self.max_halvings, int) and self.max_halvings >= 0):
             self.positive("max_halvings", integer=True)
+
+    @property
+    def absolute_tolerance(self) -> float:
+        """The absolute tolerance error control runs with: ``atol``, or :data:`~kneedae.schema.DEFAULT_ATOL`."""
+        return self.atol if self.atol is not None else DEFAULT_ATOL
 
     @property
     def adaptive(self) -> bool:
