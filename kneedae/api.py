@@ -94,6 +94,7 @@ def simulate(
     t_end: float | None = None,
     on_failure: OnFailure = "raise",
     t_eval: Sequence[float] | None = None,
+    refine: bool = True,
     **options: Any,
 ) -> Solution:
     """Run the impulse simulation.
@@ -113,6 +114,12 @@ def simulate(
         or returns its partial solution (``sol.status`` is ``stopped`` or ``failed``).
     t_eval : sequence of float, optional
         Output times, apart from the step (increasing from 0); default the grid of ``simulation.dt``.
+    refine : bool, default True
+        Where the step is the default's (no ``dt`` option, ``simulation.dt`` the presets' 1e-4 s; a fixed-step
+        one-step method) and the run's error estimate misses the accuracy claim, march it again at the step the
+        estimate advises, at most twice (:meth:`~kneedae.solvers.base.Solver.solve`): ``sol.step_choice`` then
+        records the first step, the step used (also ``sol.settings["dt"]``) and the runs made. A given ``dt``,
+        or a ``simulation.dt`` of another value, is never changed. False: the one run at the default step.
     **options
         Solver options: ``dt=5e-5`` (a fixed step), ``rtol=1e-6`` (error-controlled steps, for every
         method), ``rho_inf``, ``alpha``, ...
@@ -138,4 +145,4 @@ def simulate(
         get_model(params).initial_pose(params)
     solver = make_solver(method, **options)
     # dt and t_end given here are checked as the parameter set's own are (Solver.prepare, schema.step_problem).
-    return solver.solve(get_model(params), params, t_end, on_failure=on_failure, t_eval=t_eval)
+    return solver.solve(get_model(params), params, t_end, on_failure=on_failure, t_eval=t_eval, refine=refine)

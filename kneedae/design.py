@@ -781,7 +781,7 @@ def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense
     table = params.updated({"load.shape": "table", "load.table": rows})
     tight = simulate(table, method="idas", rtol=rtol, atol=rtol * 1e-2)
     loose = simulate(table, method="idas", rtol=10 * rtol, atol=rtol * 1e-1)
-    march = simulate(table)
+    march = simulate(table, refine=False)  # the design's march, on its own grid
     a, b, c = (float(np.max(s[column])) for s in (tight, loose, march))
     scale = max(abs(a), 1e-300)
     return {"idas": a, "march": c, "rtol": rtol, "relative": abs(a - c) / scale, "idas_converged": abs(a - b) / scale}
@@ -799,7 +799,7 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
     ax1.plot(rows[:, 0], rows[:, 1], "o-", label="designed fx")
     ax1.plot(rows[:, 0], rows[:, 2], "s-", label="designed fy")
     ax1.plot(rows[:, 0], np.hypot(rows[:, 1], rows[:, 2]), "k:", label="designed |F|")
-    preset_run = simulate(params, method=method)
+    preset_run = simulate(params, method=method, refine=False)
     ax1.plot(preset_run.t, preset_run["load"], color="0.6", label=f"preset's load |F| ({params['load.shape']})")
     ax1.set_ylabel("force (N)")
     limits = [f"|F| <= {spec.peak:g} N"]
@@ -824,7 +824,8 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
         ax2.set_ylabel("sensitivity (column unit per unit of the scaled key)")
         ax2.set_title("sensitivities of the target columns: design (solid), preset's load (dotted)")
     else:
-        run = simulate(params.updated({"load.shape": "table", "load.table": rows.tolist()}), method=method)
+        run = simulate(params.updated({"load.shape": "table", "load.table": rows.tolist()}), method=method,
+                       refine=False)
         ax2.plot(run.t, run[spec.objective or ""], label=f"{spec.objective} under the design")
         ax2.plot(preset_run.t, preset_run[spec.objective or ""], color="0.6", label=f"{spec.objective}, preset's load")
         ax2.set_ylabel(f"{spec.objective} (N)")

@@ -220,11 +220,16 @@ class Solution:
         ``max_constraint_residual`` (the constraint columns are not written). Empty for a run just made.
 
     Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
-    the parameters, method, settings, statistics, error estimate, wall time, termination and events.
+    the parameters, method, settings, statistics, error estimate, step choice, wall time, termination and events.
     error_estimate : Record or None
         The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a one-step
         method, fixed step or tolerance, the largest errors in flexion and in each force by step doubling; for
         IDAS the tolerances); ``error_estimate`` in summary.json.
+    step_choice : Record or None
+        How a run whose step was the default's chose it (:class:`kneedae.solvers.accuracy.StepChoice`: the first
+        step, the step of this run, the runs made), where its first run's estimate missed the claim and it was
+        marched again (:func:`kneedae.simulate`); None where the run kept the step it was given.
+        ``step_choice`` in summary.json.
     """
 
     t: np.ndarray
@@ -249,6 +254,7 @@ class Solution:
     damping_work: np.ndarray | None = None
     recorded: Mapping[str, Any] = field(default_factory=dict)
     error_estimate: Record | None = None
+    step_choice: Record | None = None
     evaluator: Any = field(default=None, repr=False, compare=False)  # (solution, times) -> outputs, the solver's
 
     _ARRAYS = ("t", "q", "s", "N", "v", "a", "outputs", "load_work", "friction_work", "damping_work")
@@ -269,6 +275,7 @@ class Solution:
                 and finite(self.stats.as_dict()) == finite(other.stats.as_dict())
                 and self.wall_time == other.wall_time and self.termination == other.termination
                 and finite(_as_dict(self.error_estimate)) == finite(_as_dict(other.error_estimate))
+                and _as_dict(self.step_choice) == _as_dict(other.step_choice)
                 and tuple(self.events) == tuple(other.events) and self.trajectory_columns == other.trajectory_columns
                 and np.array_equal(self.trajectory(), other.trajectory(), equal_nan=True))
 
@@ -572,6 +579,7 @@ class Solution:
             "profile_fit": fit_report(self.params.data),
             "stats": self.stats.as_dict(),
             "error_estimate": None if self.error_estimate is None else self.error_estimate.as_dict(),
+            "step_choice": _as_dict(self.step_choice),
             "versions": versions(),
             "parameters_digest": parameters_digest(self.params.data),
             "parameters": self.params.data,
@@ -684,5 +692,6 @@ def load_run(folder: str | Path) -> Solution:
         stats=cast(SolverStats, _record("Stats", summary["stats"])), wall_time=float(summary["wall_time_s"]),
         termination=termination, events=events,
         error_estimate=_record("ErrorEstimate", summary["error_estimate"]) if summary.get("error_estimate") else None,
+        step_choice=_record("StepChoice", summary["step_choice"]) if summary.get("step_choice") else None,
         recorded={"max_constraint_residual": _number(summary.get("max_constraint_residual"))},
     )

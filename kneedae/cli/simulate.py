@@ -79,6 +79,9 @@ def _simulate_parser(sub: Any) -> None:
 
 def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None:
     summary = sol.summary()
+    choice = sol.step_choice
+    if choice is not None:
+        print(step_choice_line(choice))
     if sol.status is Status.SUSPECT:
         print(f"SUSPECT RUN, {sol.error}")
     elif not sol.complete:
@@ -107,6 +110,16 @@ def _report(sol: Solution, out: Path, files: list[Path], note: str = "") -> None
     for line in report_lines(sol.params.data):
         print(line)
     _report_events(sol)
+
+
+def step_choice_line(choice: Any) -> str:
+    """The line of a run whose step the default chose (:class:`~kneedae.solvers.accuracy.StepChoice`)."""
+    runs = f"{choice.runs} runs, {count(choice.steps, 'step')} in all"
+    if choice.complete:
+        return (f"step refined to {choice.dt:.2g} s to meet the accuracy claim (the estimate at {choice.first_dt:g} s "
+                f"was {choice.first_excess:.3g} times what a complete run may carry; {runs}; --dt keeps a fixed grid)")
+    return (f"step refined to {choice.dt:.2g} s for the accuracy claim (the estimate at {choice.first_dt:g} s was "
+            f"{choice.first_excess:.3g} times what a complete run may carry; {runs}); the run at it is not complete")
 
 
 #: Events the summary lists at most; summary.json has them all.
@@ -152,7 +165,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                      _complete_summary)  # an earlier patella.png goes when a run without the patella replaces it
     with _writing(stage):
         with _time_limit(args.max_time):
-            sol = solver.solve(model, params, on_failure="return")
+            # No --dt: the default's step, marched again at the step its estimate advises where it misses the claim.
+            sol = solver.solve(model, params, on_failure="return", refine=args.dt is None)
         stage.complete = sol.complete  # a run that stopped early does not replace an earlier complete one
         files = list(sol.save(stage.folder, args.columns).values())
         if not args.no_plots:

@@ -101,7 +101,8 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
                                   f"takes {len(nodes) - 1:,} error-controlled steps, more than the limit of a fit "
                                   f"({MAX_STEPS:,}: its derivatives take about 10 kB a step)")
             return Prepared(name, params, model, targets, nodes, start, tolerances)
-        start = simulate(params, t_end=float(grid[-1]), method=method)
+        # Its output times are the fit's grid: the set's own step, never refined (a fit's grid stays fixed).
+        start = simulate(params, t_end=float(grid[-1]), method=method, refine=False)
     except SimulationError as err:
         where = "" if index == 0 else f" of experiment {name}"
         raise FitError(f"the start values{where} do not run: {err}", "start simulation failed") from None

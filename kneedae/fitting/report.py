@@ -99,7 +99,7 @@ def _fitted_case(start: Parameters, model: Any, keys: list[str], values: np.ndar
         model.initial_pose(fitted)
         # A fit on a frozen step sequence is checked against an error-controlled run at the fitted values.
         options: dict[str, Any] = {} if tolerances is None else {"rtol": tolerances[0], "atol": tolerances[1]}
-        return fitted, simulate(fitted, method=method, **options)
+        return fitted, simulate(fitted, method=method, refine=False, **options)  # on the fit's own step
     except (ParameterError, SimulationError) as err:
         raise FitError(f"the fitted parameters do not give a complete run ({name}): {err}", best.status,
                        best.iterations) from None

@@ -64,8 +64,9 @@ from .tables import (
 
 
 def _run(params: Parameters, overrides: Mapping[str, Any], method: str = "newmark") -> tuple[Solution, str]:
-    """One simulation and its termination message ("" if it reached its end); a short run is kept, not raised."""
-    sol = simulate(params, overrides=dict(overrides), method=method, on_failure="return")
+    """One simulation and its termination message ("" if it reached its end); a short run is kept, not raised. On
+    the set's own step (``refine=False``): every study's run on the paper's grid, a suspect one reported as such."""
+    sol = simulate(params, overrides=dict(overrides), method=method, on_failure="return", refine=False)
     return sol, "" if sol.termination is None else sol.termination.message
 
 

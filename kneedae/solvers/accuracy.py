@@ -17,6 +17,7 @@ Measured against IDAS at rtol 1e-10: ``studies/accuracy_contract_benchmark.py``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,6 +83,40 @@ class ErrorEstimate(Record):
     order: float | None = None
 
 
+#: How many times at most a run whose step is the default's is marched again at the step its estimate advises
+#: (:meth:`~kneedae.solvers.base.Solver.solve` with ``refine``); a run still beyond the claim then stays suspect.
+REFINEMENTS = 2
+
+
+@dataclass(frozen=True)
+class StepChoice(Record):
+    """How a run whose step was the default's chose it (``step_choice`` in summary.json; null where the run kept
+    the step it was given).
+
+    Attributes
+    ----------
+    first_dt : float
+        The default's first step (s): ``simulation.dt`` of the presets.
+    dt : float
+        The step of the run returned (s), chosen from the estimate of the run before it (:func:`refined_step`).
+    runs : int
+        The runs made, the first included (at most 1 + :data:`REFINEMENTS`).
+    steps : int
+        The steps of every run together: the cost of the choice, the first run's included.
+    first_excess : float
+        The first run's estimate as a multiple of what a complete run may carry (:func:`excess`; beyond 1).
+    complete : bool
+        Whether the run returned is complete.
+    """
+
+    first_dt: float
+    dt: float
+    runs: int
+    steps: int
+    first_excess: float
+    complete: bool
+
+
 def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
     """The forces the rule looks at: the contact force, every ligament's and muscle's, and with the patella the
     patellofemoral contact force and the tendon's."""
@@ -118,6 +153,40 @@ def step_doubling(names: list[str] | tuple[str, ...], fine: np.ndarray, coarse: 
                          relative[worst_force] if worst_force else None, worst_force, order=float(order[flexion]))
 
 
+def excess(estimate: ErrorEstimate) -> float:
+    """The estimate as a multiple of what a complete run may carry (:data:`MARGIN` of each limit): the larger of
+    flexion's and the worst force's; beyond 1 the run is ``suspect`` (:func:`verdict`)."""
+    flexion = estimate.flexion_deg or 0.0
+    relative = estimate.relative_force or 0.0
+    return max(flexion / (MARGIN * FLEXION_LIMIT), relative / (MARGIN * FORCE_LIMIT))
+
+
+def _order(estimate: ErrorEstimate) -> float:
+    return min(max(estimate.order or ORDER, MIN_ORDER), ORDER)
+
+
+def advised_step(estimate: ErrorEstimate, dt: float) -> float:
+    """The fixed step where an estimate made at ``dt``, falling as h to the order it observed, would be 0.8 of what
+    a complete run may carry: ``0.8 dt / excess^(1/order)`` (the ``--dt`` a suspect run's line advises)."""
+    return 0.8 * dt / excess(estimate) ** (1 / _order(estimate))
+
+
+def refined_step(estimate: ErrorEstimate, dt: float, t_end: float) -> float | None:
+    """The step a run whose step is the default's (:meth:`~kneedae.solvers.base.Solver.solve` with ``refine``)
+    is marched again at, or None where its estimate made at ``dt`` is within the claim: :func:`advised_step`
+    rounded down to two significant digits (as the line prints it, never above it), then down to ``t_end / n``,
+    the largest step that divides the horizon into whole steps (so that
+    :func:`~kneedae.solvers.base.time_grid`'s last step is a step like the others)."""
+    if not excess(estimate) > 1:
+        return None
+    needed = advised_step(estimate, dt)
+    if not (math.isfinite(needed) and needed > 0):
+        return None
+    scale = 10.0 ** (math.floor(math.log10(needed)) - 1)
+    rounded = math.floor(needed / scale * (1 + 1e-12)) * scale  # 5.49999... of round-off reads as 5.5
+    return t_end / max(math.ceil(t_end / rounded - 1e-9), 1)
+
+
 def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], advice: str | None = None,
             rtol: float | None = None) -> str | None:
     """Why a run with this estimate is not to be trusted, or None (within the limits); ``advice`` replaces the
@@ -125,7 +194,7 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
     method whose error does not fall with h)."""
     flexion = estimate.flexion_deg or 0.0
     relative = estimate.relative_force or 0.0
-    over = max(flexion / (MARGIN * FLEXION_LIMIT), relative / (MARGIN * FORCE_LIMIT))
+    over = excess(estimate)
     if not over > 1:
         return None
     parts = []
@@ -135,12 +204,12 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
         name = estimate.worst_force
         parts.append(f"{estimate.forces[name]:.3g} N in {name} ({100 * relative:.2g} % of its peak "
                      f"{peaks.get(name, float('nan')):.4g} N)")
-    order = min(max(estimate.order or ORDER, MIN_ORDER), ORDER)
+    order = _order(estimate)
     if advice is None and rtol is not None:
         # The error of error-controlled steps falls about as the tolerance (docs/integrators.md).
         advice = f"--rtol {0.8 * rtol / over:.2g} (where this estimate, falling as the tolerance, meets them)"
     elif advice is None:
-        needed = 0.8 * (dt or 0.0) / over ** (1 / order)
+        needed = advised_step(estimate, dt or 0.0)
         advice = (f"--dt {needed:.2g} (where this estimate, falling as h^{order:.2g}, meets them) or "
                   f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
     return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "

@@ -13,6 +13,7 @@ dataclasses (:class:`Settings`), complete by construction, so ``settings`` in su
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -29,12 +30,24 @@ from .. import codegen
 from ..cache import default_cache
 from ..errors import OptionError
 from ..model import Event, InitialState, KneeModel
-from ..parameters import Parameters
+from ..parameters import Parameters, preset, preset_names
 from ..schema import MAX_DT, MAX_STEPS, MIN_DT, TOLERANCE_RANGE, step_problem
 from ..solution import EventRecord, Record, Solution, SolverStats, Status, Termination
+from .accuracy import METHOD as STEP_DOUBLING
+from .accuracy import REFINEMENTS, ErrorEstimate, StepChoice, excess, refined_step
 from .blocks import by_rows
 
 OnFailure = Literal["raise", "return"]
+
+
+@functools.cache
+def default_step() -> float:
+    """The presets' ``simulation.dt`` (s), the default's first step (every preset has the same; a parameter set
+    with another is a choice of grid, :meth:`Solver.chooses_step`)."""
+    steps = {float(preset(name)["simulation.dt"]) for name in preset_names()}
+    if len(steps) != 1:
+        raise RuntimeError(f"the presets' simulation.dt differ: {sorted(steps)}")
+    return steps.pop()
 
 
 @dataclass(frozen=True)
@@ -451,7 +464,8 @@ class Solver(ABC):
     # --- the run ---------------------------------------------------------------------------
 
     def solve(self, model: KneeModel, params: Parameters, t_end: float | None = None, *,
-              on_failure: OnFailure = "raise", t_eval: Sequence[float] | np.ndarray | None = None) -> Solution:
+              on_failure: OnFailure = "raise", t_eval: Sequence[float] | np.ndarray | None = None,
+              refine: bool = False) -> Solution:
         """Integrate from the consistent initial state to ``t_end`` (default ``simulation.t_end``).
 
         Parameters
@@ -468,6 +482,13 @@ class Solver(ABC):
             The output times, apart from the step: increasing from 0 (the initial state) to the end (which
             they set when ``t_end`` is not given); default the grid of ``dt``. A fixed step is sampled
             there on the method's interpolant (a and N from the index-1 system there).
+        refine : bool, default False
+            Where the step is the default's (:meth:`chooses_step`) and the run's error estimate misses the
+            accuracy claim, march it again at the step the estimate advises (:func:`~.accuracy.refined_step`),
+            at most :data:`~.accuracy.REFINEMENTS` times; the Solution returned is the last run's, its
+            ``step_choice`` says so and its ``wall_time`` counts every run. A run still beyond the claim stays
+            ``suspect``. :func:`kneedae.simulate` and ``kneedae simulate`` refine; sweeps, fits and
+            :meth:`solve_many` keep the step they are given.
 
         Returns
         -------
@@ -478,9 +499,47 @@ class Solver(ABC):
         start = time.perf_counter()
         run = self.prepare(model, params, t_end, t_eval)
         sol = self._solution(run, self.march(run), start)
+        if refine and self.chooses_step(params):
+            sol = self._refined(model, params, t_end, t_eval, sol, start)
         if sol.termination is not None and on_failure == "raise":
             raise sol.termination.error(sol)
         return sol
+
+    def chooses_step(self, params: Parameters) -> bool:
+        """Whether the step of a run of ``params`` is the default's, which :meth:`solve` with ``refine`` may
+        change: a fixed-step method that estimates its error (a one-step method, ``error_estimate`` on, no
+        ``rtol``, not ``newmark-linearised``, whose error does not fall with the step), given no ``dt`` option, on a
+        parameter set whose ``simulation.dt`` is the presets' (:func:`default_step`). Any other ``simulation.dt``
+        (a parameter file's, ``--set simulation.dt``) is a choice of grid and is kept; ``--dt`` and ``dt=`` are
+        kept whatever their value."""
+        settings = self.settings
+        return (settings.dt is None and getattr(settings, "error_estimate", False) is True
+                and getattr(settings, "rtol", 0.0) is None and not getattr(settings, "linearised", False)
+                and params["simulation.dt"] == default_step())
+
+    def _refined(self, model: KneeModel, params: Parameters, t_end: float | None,
+                 t_eval: Sequence[float] | np.ndarray | None, sol: Solution, start: float) -> Solution:
+        """``sol`` marched again at the step its estimate advises while it is suspect by its estimate alone
+        (:func:`~.accuracy.refined_step`), at most :data:`~.accuracy.REFINEMENTS` times (:meth:`solve`)."""
+        first, runs, steps = sol, 1, int(sol.steps)
+        while runs <= REFINEMENTS and sol.termination is not None and sol.status is Status.SUSPECT \
+                and sol.termination.cause == "accuracy" and isinstance(sol.error_estimate, ErrorEstimate) \
+                and sol.error_estimate.method == STEP_DOUBLING:
+            horizon = float(sol.t[-1])
+            dt = refined_step(sol.error_estimate, float(sol.settings["dt"]), horizon)
+            if dt is None or step_problem(dt, horizon, float(params["load.duration"]),
+                                          len(params.ligament_names)) is not None:
+                break
+            again = copy.copy(self)
+            again.settings = dataclasses.replace(self.settings, dt=dt)
+            sol = again.solve(model, params, t_end, on_failure="return", t_eval=t_eval)
+            runs, steps = runs + 1, steps + int(sol.steps)
+        if runs == 1:
+            return sol
+        assert isinstance(first.error_estimate, ErrorEstimate)
+        choice = StepChoice(float(first.settings["dt"]), float(sol.settings["dt"]), runs, steps,
+                            excess(first.error_estimate), sol.complete)
+        return dataclasses.replace(sol, step_choice=choice, wall_time=time.perf_counter() - start)
 
     def solve_many(self, model: KneeModel, cases: Sequence[Parameters], t_end: float | None = None
                    ) -> list[Solution]:
