@@ -10,7 +10,11 @@ Three measurements, each printed beside its target:
   paper's case (each method at rtol 1e-3 to 1e-5), each run's estimate of its largest error in flexion and in
   every force (``accuracy.force_columns``) divided by its true largest error against IDAS at rtol 1e-10 on the
   same output times, the contact force read as the run's output reads it (target: within a factor 3);
-- no run ``complete`` whose true error is beyond the claim (0.01 deg in flexion, 1 % of a force's peak).
+- no run ``complete`` whose true error is beyond the claim (0.01 deg in flexion, 1 % of a force's peak);
+- the random cases complete with defaults, one run at the default's step against the step chosen where its estimate
+  misses the claim (``kd.simulate``'s ``refine``), and the steps that costs.
+
+Every run judged is one run at its step (``refine=False``): the estimate of that run, not of a second one.
 
 With ``--candidates`` it also prints, from the same runs, the share within a factor 3 and the runs complete beyond
 the claim of other lower bounds of the observed order (``accuracy.MIN_ORDER``) and of plain Richardson at order 2
@@ -94,7 +98,7 @@ def truth_factors(label: str, params: kd.Parameters, method: str, options: dict
     """The estimate / truth factors of one run (flexion, then each force), whether it is complete beyond the
     claim, its status, and the same two for each candidate (:data:`CANDIDATES`)."""
     DIFFERENCES.clear()
-    sol = kd.simulate(params, method=method, on_failure="return", **options)
+    sol = kd.simulate(params, method=method, on_failure="return", refine=False, **options)  # the one run's estimate
     if sol.error_estimate is None or sol.error_estimate.flexion_deg is None:
         return [], False, sol.status.value, {}
     ref = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12, t_eval=sol.t, on_failure="return")
@@ -172,6 +176,7 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
               f"{100 * inside:.0f} % of outputs; range {span} | {inside:.2f} | 1.00 | "
               f"{'met' if inside == 1 else 'missed'} |", flush=True)
     print(f"| complete beyond the claim | every run above | {wrong} | 0 | {'met' if wrong == 0 else 'missed'} |")
+    chosen(groups["random cases"])
     if candidates:
         print("\n| lowest observed order | " + " | ".join(groups) + " | all | complete beyond the claim |\n"
               "|---|---|---|---|---|---|")
@@ -181,6 +186,23 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
             label = "none (order 2)" if name == "None" else name
             print(f"| {label} | " + " | ".join(cells) + f" | {100 * total[0]:.0f} % | {other_wrong[name]} |",
                   flush=True)
+
+
+def chosen(cases: list[tuple[str, kd.Parameters, str, dict]]) -> None:
+    """The random cases with defaults (the step chosen where the estimate at the default's misses the claim,
+    ``kd.simulate``) against the one run at the default's step: how many end complete, and what the second runs
+    cost in steps."""
+    one = every = runs = steps_one = steps_every = 0
+    for _, params, method, options in cases:
+        first = kd.simulate(params, method=method, on_failure="return", refine=False, **options)
+        sol = kd.simulate(params, method=method, on_failure="return", **options)
+        one, every = one + first.complete, every + sol.complete
+        runs += 1 if sol.step_choice is None else sol.step_choice.runs
+        steps_one += first.steps
+        steps_every += sol.steps if sol.step_choice is None else sol.step_choice.steps
+    print(f"| complete with defaults | random cases: one run at the default's step / the step chosen ({runs} runs "
+          f"for {len(cases)} cases, {steps_every / max(steps_one, 1):.2f}x the steps) | {one} / {every} | "
+          "- | |", flush=True)
 
 
 def main() -> None:
