@@ -11,8 +11,9 @@ Three measurements, each printed beside its target:
   every force (``accuracy.force_columns``) divided by its true largest error against IDAS at rtol 1e-10 on the
   same output times, the contact force read as the run's output reads it (target: within a factor 3);
 - no run ``complete`` whose true error is beyond the claim (0.01 deg in flexion, 1 % of a force's peak);
-- the random cases complete with defaults, one run at the default's step against the step chosen where its estimate
-  misses the claim (``kd.simulate``'s ``refine``), and the steps that costs.
+- the random cases complete with defaults, and the same under a compliant contact 5 to 50 times stiffer than the
+  preset's: one run at the default's step against the step chosen where its estimate misses the claim
+  (``kd.simulate``'s ``refine``), the steps that costs, and the chosen runs' true error.
 
 Every run judged is one run at its step (``refine=False``): the estimate of that run, not of a second one.
 
@@ -176,7 +177,8 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
               f"{100 * inside:.0f} % of outputs; range {span} | {inside:.2f} | 1.00 | "
               f"{'met' if inside == 1 else 'missed'} |", flush=True)
     print(f"| complete beyond the claim | every run above | {wrong} | 0 | {'met' if wrong == 0 else 'missed'} |")
-    chosen(groups["random cases"])
+    chosen("random cases", groups["random cases"])
+    chosen("random cases, stiff compliant contact", stiff_cases(seed, random))
     if candidates:
         print("\n| lowest observed order | " + " | ".join(groups) + " | all | complete beyond the claim |\n"
               "|---|---|---|---|---|---|")
@@ -188,11 +190,26 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
                   flush=True)
 
 
-def chosen(cases: list[tuple[str, kd.Parameters, str, dict]]) -> None:
-    """The random cases with defaults (the step chosen where the estimate at the default's misses the claim,
-    ``kd.simulate``) against the one run at the default's step: how many end complete, and what the second runs
-    cost in steps."""
+def true_over_claim(sol: kd.Solution) -> float:
+    """A run's largest true error (IDAS at rtol 1e-10 on its output times) as a multiple of the claim."""
+    ref = kd.simulate(sol.params, method="idas", rtol=1e-10, atol=1e-12, t_eval=sol.t, on_failure="return")
+    rows = min(len(ref.t), len(sol.t))
+    worst = 0.0
+    for column in ["flexion_deg", *force_columns(sol.output_names)]:
+        fine = np.asarray(sol[column])[:rows]
+        if column == "contact_force":
+            fine = kd.make_solver(sol.method).observed_contact_force(fine)
+        limit = FLEXION_LIMIT if column == "flexion_deg" else FORCE_LIMIT * float(np.max(np.abs(fine)))
+        worst = max(worst, float(np.max(np.abs(fine - np.asarray(ref[column])[:rows]))) / limit)
+    return worst
+
+
+def chosen(label: str, cases: list[tuple[str, kd.Parameters, str, dict]]) -> None:
+    """The cases with defaults (the step chosen where the estimate at the default's misses the claim,
+    ``kd.simulate``) against the one run at the default's step: how many end complete, what the second runs
+    cost in steps, and the largest true error of a run whose step was chosen, as a multiple of the claim."""
     one = every = runs = steps_one = steps_every = 0
+    worst = 0.0
     for _, params, method, options in cases:
         first = kd.simulate(params, method=method, on_failure="return", refine=False, **options)
         sol = kd.simulate(params, method=method, on_failure="return", **options)
@@ -200,9 +217,21 @@ def chosen(cases: list[tuple[str, kd.Parameters, str, dict]]) -> None:
         runs += 1 if sol.step_choice is None else sol.step_choice.runs
         steps_one += first.steps
         steps_every += sol.steps if sol.step_choice is None else sol.step_choice.steps
-    print(f"| complete with defaults | random cases: one run at the default's step / the step chosen ({runs} runs "
-          f"for {len(cases)} cases, {steps_every / max(steps_one, 1):.2f}x the steps) | {one} / {every} | "
-          "- | |", flush=True)
+        if sol.step_choice is not None and sol.complete:
+            worst = max(worst, true_over_claim(sol))
+    truth = f"the chosen runs' true error {worst:.2f} of the claim at most" if runs > len(cases) else "none chosen"
+    print(f"| complete with defaults | {label}: one run at the default's step / the step chosen ({runs} runs for "
+          f"{len(cases)} cases, {steps_every / max(steps_one, 1):.2f}x the steps; {truth}) | {one} / {every} | - | |",
+          flush=True)
+
+
+def stiff_cases(seed: int, random: int) -> list[tuple[str, kd.Parameters, str, dict]]:
+    """The random cases under a compliant contact 5 to 50 times stiffer than the preset's (k = 10^U(8.5, 9.5)
+    N/m^1.5, drawn with ``seed + 2``)."""
+    paper, rng = kd.preset("paper"), np.random.default_rng(seed + 2)
+    return [(f"stiff {i}", paper.updated({**case, "contact.law": "compliant",
+                                          "contact.stiffness": float(10 ** rng.uniform(8.5, 9.5))}),
+             "generalized-alpha", {}) for i, case in enumerate(physics_cases(seed, random))]
 
 
 def main() -> None:
