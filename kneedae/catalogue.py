@@ -87,7 +87,8 @@ def _all() -> list[ParameterInfo]:
         out.append(_info(f"muscles.<name>.{f.name}", f, f.default, "muscles.<name>.shape"))
     patella = preset("patella").data["patella"]
     for f in PATELLA:  # the patella preset's values (the paper's presets have no patella)
-        out.append(_info(f"patella.{f.name}", f, patella.get(f.name), ""))
+        law_key = "patella.contact_law" if f.name.startswith("contact_") else "patella.tendon_law"
+        out.append(_info(f"patella.{f.name}", f, patella.get(f.name), law_key))
     return out
 
 

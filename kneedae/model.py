@@ -73,6 +73,9 @@ PATELLA_COLUMNS = ("xp", "yp", "beta", "patellar_flexion_deg", "trochlea_absciss
 #: The patella's columns of ``trajectory.csv`` (its constraint residuals are kept in a Solution only).
 PATELLA_TRAJECTORY_COLUMNS = tuple(c for c in PATELLA_COLUMNS if not c.startswith("constraint_"))
 PATELLA_CONSTRAINT_COLUMNS = tuple(c for c in PATELLA_COLUMNS if c.startswith("constraint_"))
+#: Under a compliant patellofemoral law (``patella.contact_law``), after the patella's columns: the penetration of
+#: the trochlea's and the patella's profiles and its rate (written to the CSV).
+PF_CONTACT_COLUMNS = ("pf_penetration", "pf_penetration_rate")
 
 #: Solver-derived objects kept per model (see :meth:`KneeModel.artifact`).
 MAX_ARTIFACTS = 32
@@ -146,6 +149,8 @@ class Structure:
     patella: str = ""
     trochlea_degree: int = 0
     surface_degree: int = 0
+    #: The patellofemoral contact's law (``patella.contact_law``; "rigid" for the two-body knee).
+    patella_contact: str = "rigid"
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -172,8 +177,19 @@ class Structure:
 
     @property
     def compliant(self) -> bool:
-        """Whether the contact is compliant (a force law of the penetration) rather than rigid."""
+        """Whether a contact pair is compliant (its force a law of its penetration: rows of :attr:`KneeModel.force_law`)
+        rather than rigid: the tibiofemoral pair or, with the patella, the patellofemoral one."""
+        return self.tibiofemoral_compliant or self.patellofemoral_compliant
+
+    @property
+    def tibiofemoral_compliant(self) -> bool:
+        """Whether the tibiofemoral contact is compliant (``contact.law``)."""
         return self.contact_law != "rigid"
+
+    @property
+    def patellofemoral_compliant(self) -> bool:
+        """Whether the patellofemoral contact is compliant (``patella.contact_law``)."""
+        return bool(self.patella) and self.patella_contact != "rigid"
 
     @property
     def sizes(self) -> Sizes:
@@ -188,7 +204,7 @@ def _patella_structure(params: Parameters) -> dict[str, Any]:
     if not params.has_patella:
         return {}
     return {"patella": params["patella.tendon_law"], "trochlea_degree": len(params["patella.trochlea"]) - 1,
-            "surface_degree": len(params["patella.surface"]) - 1}
+            "surface_degree": len(params["patella.surface"]) - 1, "patella_contact": params["patella.contact_law"]}
 
 
 def _vector(params: Parameters, keys: Sequence[str]) -> np.ndarray:
@@ -273,8 +289,45 @@ PATELLA_EVENTS = (
     Event("surface-domain-lower", "domain", "patella_abscissa", _SURFACE_EXIT, bounds="patella.surface_domain"),
     Event("surface-domain-upper", "domain", "patella_abscissa", _SURFACE_EXIT, bounds="patella.surface_domain"),
 )
+#: Under a compliant patellofemoral law, in place of ``pf-lift-off``: the patella parting from the trochlea and
+#: touching it again, recorded as the run goes on (as the tibiofemoral contact-loss and re-contact).
+PF_COMPLIANT_EVENTS = (
+    Event("pf-contact-loss", "pf-contact-loss", "pf_penetration_rate",
+          "patellofemoral penetration fell to 0: the patella leaves the trochlea (value: its rate, m/s)",
+          terminal=False),
+    Event("pf-re-contact", "pf-re-contact", "pf_penetration_rate",
+          "patellofemoral penetration rose through 0: the patella touches the trochlea again (value: the approach "
+          "speed, m/s)", direction=1, terminal=False),
+    *PATELLA_EVENTS[1:],
+)
 TENDON_EVENT = Event("tendon-slack", "tendon-slack", "tendon_force",
                      "patellar tendon force <= 0: the inextensible tendon goes slack")
+
+
+def _normal_law(law: str, key: Callable[[str], Any], delta: Any, rate: Any, closest: Any, q: Any, s: Any,
+                curvature: Any) -> tuple[contact.Normal, Any]:
+    """A compliant contact pair's normal force under ``law`` (``compliant`` or ``elastic-foundation``), from its
+    penetration ``delta`` and rate ``rate``, the law's numbers read by ``key`` (``stiffness`` -> its key's entry of
+    p), written once for every pair (docs/model.md#compliant-contact); and the elastic foundation's curvature force
+    on the pair's pose ``q`` (None for the compliant law): k follows the contact point's relative ``curvature``, so
+    the energy k(s) g(delta) has a part -g dk/ds ds/dq of its gradient besides the normal force, with ds/dq =
+    -C_s^-1 C_q from the pair's closest-point conditions ``closest`` in its abscissae ``s``; without it the law would
+    not conserve energy (docs/model.md#elastic-foundation)."""
+    chi = contact.damping_factor(key("restitution"), key("impact_velocity"))
+    if law == "compliant":
+        return contact.hunt_crossley(key("stiffness"), key("exponent"), chi, delta, rate), None
+    k = contact.foundation_stiffness(key("modulus"), key("poisson"), key("thickness"), key("width"), curvature)
+    normal = contact.hunt_crossley(k, 1.5, chi, delta, rate)
+    ds_dq = -ca.solve(ca.jacobian(closest, s), ca.jacobian(closest, q))
+    return normal, -(normal.energy / k * ca.jacobian(k, s) @ ds_dq).T
+
+
+def _signed_curvature(point: Any, u: Any) -> Any:
+    """The signed curvature cross(r', r'') / |r'|^3 of the curve ``point``(u) (fixed frame): y'' / (1 + y'^2)^(3/2)
+    of a profile y(u) in a turned frame, whatever its angle."""
+    d1 = ca.jacobian(point, u)
+    d2 = ca.jacobian(d1, u)
+    return _cross(d1, d2) / ca.norm_2(d1) ** 3
 
 
 def _polyval(coefficients, x):
@@ -369,6 +422,7 @@ class KneeModel:
             + [f"force_{m}" for m in self.muscles]
             + [f"length_{m}" for m in self.muscles]
             + (list(PATELLA_COLUMNS) if self.structure.patella else [])
+            + (list(PF_CONTACT_COLUMNS) if self.structure.patellofemoral_compliant else [])
         )
         self._build()
 
@@ -476,19 +530,23 @@ class KneeModel:
         p = self.parameter_vector(params)
         if self.structure.patella:
             q0, s0 = self.place_patella(params, q0, s0, p)
-        if not self.structure.compliant:
+        if not self.structure.tibiofemoral_compliant:
             return q0, s0, self.reference_lengths(params, q0, p)
         delta = self.initial_penetration(params, q0, s0, p)
         q = np.array(self.pressed_pose(q0, s0, delta, p)).ravel()
+        if self.structure.patella:  # the patella placed again, at the pressed tibia
+            q, s0 = self.place_patella(params, q, s0, p, guess=np.r_[q0[3:6], s0[2:4]])
         return q, s0, self.reference_lengths(params, q, p)
 
-    def place_patella(self, params: Parameters, q: np.ndarray, s: np.ndarray,
-                      p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The tibia's pose ``q`` and contact abscissae ``s`` with the patella's placed: on the trochlea, the tendon
-        at its length (inextensible) and the patella at rest in equilibrium under the tendon, the contact, its
-        weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from guesses along the
-        trochlea. Raises :class:`ParameterError` naming ``initial.flexion_deg`` when no such pose exists, with why
-        (the contact would pull, the tendon push, or the contact point lie off a profile)."""
+    def place_patella(self, params: Parameters, q: np.ndarray, s: np.ndarray, p: np.ndarray,
+                      guess: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The tibia's pose ``q`` and contact abscissae ``s`` with the patella's placed: on the trochlea (under a
+        compliant patellofemoral law pressed into it by the penetration at which its law carries the contact
+        force), the tendon at its length (inextensible) and the patella at rest in equilibrium under the tendon,
+        the contact, its weight and the muscles that pull it at t = 0 (docs/model.md#the-patella), by Newton from
+        guesses along the trochlea (first from ``guess``, the patella's pose and abscissae, when given). Raises
+        :class:`ParameterError` naming ``initial.flexion_deg`` when no such pose exists, with why (the contact
+        would pull, the tendon push, or the contact point lie off a profile)."""
         solve, rows = self.patella_placement()
         theta = math.pi - q[2]
         lo_t, hi_t = params["patella.trochlea_domain"]
@@ -498,18 +556,16 @@ class KneeModel:
         par = np.concatenate([q[:3], s[:2], p])
         g = np.array(ca.vertcat(*[_patellofemoral_entry(_NumericReader(self.parameter_keys, p), k)
                                   for k in self._patellofemoral.keys])).ravel()
-        pf = self._patellofemoral
         why = "Newton found no pose of the patella in equilibrium on the trochlea"
-        for ut in np.linspace(lo_t, hi_t, 9)[1:-1]:
-            for factor in (0.7, 0.5, 0.9, 0.3, 1.1):
-                beta = -factor * theta
-                rt = np.array(pf.trochlea_geometry(ut, g)[0]).ravel()
-                rpc = np.array(pf.patella_geometry(np.r_[0.0, 0.0, beta], 0.0, g)[0]).ravel()
-                guess = np.r_[rt - rpc, beta, ut, 0.0, [force] * (self.sizes.N - 1)]
-                w = np.array(solve(guess, par)).ravel()
+        pressed = self.structure.patellofemoral_compliant
+        for start in self._placement_guesses(guess, lo_t, hi_t, theta, force, g):
+            for w in self._placements(start, par, g):
                 if not np.all(np.isfinite(w)) or np.max(np.abs(np.array(rows(w, par)))) > 1e-9:
                     continue
-                if w[5] <= 0:
+                if pressed and self.patellofemoral_penetration(np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]], p) <= 0:
+                    why = ("its equilibrium at rest leaves it apart from the trochlea: the quadriceps and the tendon "
+                           "do not press it on at this flexion")
+                elif w[5] <= 0:
                     why = (f"its equilibrium at rest needs a patellofemoral force of {w[5]:.3g} N (tension): the "
                            "quadriceps and the tendon pull it off the trochlea at this flexion")
                 elif self.sizes.N > 2 and w[6] <= 0:
@@ -522,23 +578,61 @@ class KneeModel:
         raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
                              f"the patella has no pose at rest on the trochlea at this flexion: {why}")
 
+    def _placement_guesses(self, guess: np.ndarray | None, lo_t: float, hi_t: float, theta: float, force: float,
+                           g: np.ndarray):
+        """The starts of :meth:`place_patella`'s Newton: ``guess`` (with the forces at ``force``) when given, then
+        the patella on the trochlea at seven abscissae, turned by a fraction of the flexion ``theta``."""
+        forces = [force] * (self.sizes.N - 1)
+        if guess is not None:
+            yield np.r_[guess, forces]
+        pf = self._patellofemoral
+        for ut in np.linspace(lo_t, hi_t, 9)[1:-1]:
+            for factor in (0.7, 0.5, 0.9, 0.3, 1.1):
+                beta = -factor * theta
+                rt = np.array(pf.trochlea_geometry(ut, g)[0]).ravel()
+                rpc = np.array(pf.patella_geometry(np.r_[0.0, 0.0, beta], 0.0, g)[0]).ravel()
+                yield np.r_[rt - rpc, beta, ut, 0.0, forces]
+
+    def _placements(self, start: np.ndarray, par: np.ndarray, g: np.ndarray):
+        """The placements Newton reaches from ``start``: rigid patellofemoral contact, the one; under a compliant law,
+        from ``start`` itself, then from the rigid placement pressed into the trochlea by 0.1 mm, 30 um, 0.3 mm,
+        10 um, 1 mm along its normal (the law carries no force at the touching pose, where Newton has no slope)."""
+        solve, _ = self.patella_placement()
+        yield np.array(solve(start, par)).ravel()
+        if not self.structure.patellofemoral_compliant:
+            return
+        rigid, rigid_rows = self.artifact("patella-placement-rigid", lambda: self._patella_placement(rigid=True))
+        touching = np.array(rigid(start, par)).ravel()
+        if not np.all(np.isfinite(touching)) or np.max(np.abs(np.array(rigid_rows(touching, par)))) > 1e-9:
+            return
+        normal = np.array(self._patellofemoral.trochlea_geometry(touching[3], g)[1]).ravel()
+        for depth in (1e-4, 3e-5, 3e-4, 1e-5, 1e-3):
+            yield np.array(solve(np.r_[touching[0:2] - depth * normal, touching[2:]], par)).ravel()
+
     def patella_placement(self) -> tuple[ca.Function, ca.Function]:
         """The Newton solve of :meth:`place_patella` and its rows, ``(w, par) -> w`` and ``(w, par) -> r``, built once
         (see :meth:`_patella_placement`); for problems in which the placement moves with the parameters (fitting)."""
         return self.artifact("patella-placement", self._patella_placement)
 
-    def _patella_placement(self) -> tuple[ca.Function, ca.Function]:
+    def _patella_placement(self, rigid: bool = False) -> tuple[ca.Function, ca.Function]:
         """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the
-        tibia's pose and abscissae and ``p``; the rows are the patella's constraints and its equations of motion at
-        rest at t = 0 (the model's own Functions)."""
+        tibia's pose and abscissae and ``p``; the rows are the patella's constraints (under a compliant
+        patellofemoral law its closest-point conditions and its law; with ``rigid``, the rigid contact's
+        constraints in their place) and its equations of motion at rest at t = 0 (the model's own Functions)."""
         n = self.sizes
         w = ca.SX.sym("w", 5 + n.N - 1)
         par = ca.SX.sym("par", 5 + len(self.parameter_keys))
         q, s = ca.vertcat(par[0:3], w[0:3]), ca.vertcat(par[3:5], w[3:5])
         N = ca.vertcat(0, w[5:])
         p, l = par[5:], ca.DM.zeros(len(self.ligaments))  # noqa: E741
-        rows = ca.vertcat(self.constraints(q, s, p)[3:], self.generalized_force(q, ca.DM.zeros(n.q), s, N, 0, p,
-                                                                                 l)[3:6])
+        if rigid:
+            contact_rows = self.patellofemoral_rigid_rows(q, s, p)
+        else:
+            tibiofemoral = 2 if self.structure.tibiofemoral_compliant else 3  # the tibia's constraint rows
+            contact_rows = self.constraints(q, s, p)[tibiofemoral:]
+            if self.structure.patellofemoral_compliant:  # the law's row, the last of force_law's
+                contact_rows = ca.vertcat(contact_rows, self.force_law(q, ca.DM.zeros(n.q), s, N, p)[-1])
+        rows = ca.vertcat(contact_rows, self.generalized_force(q, ca.DM.zeros(n.q), s, N, 0, p, l)[3:6])
         f = ca.Function("patella_rows", [w, par], [rows], ["w", "par"], ["r"])
         opts = {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-15, "max_iter": 50}
         return ca.rootfinder("patella_placement", "newton", f, opts), f
@@ -548,12 +642,18 @@ class KneeModel:
         the normal, still at rest: where M d2(delta)/dt2 = 0, the ligaments' reference lengths taken at the
         pressed pose (docs/model.md#compliant-initial-state).
 
-        0 when nothing presses the bones together at rest (the rigid contact force would be <= 0 there).
+        0 when nothing presses the bones together at rest (the rigid contact force would be <= 0 there). With the
+        patella, it is placed again at each pressed pose of the tibia (:meth:`place_patella`, from its last place).
         """
+        last = [np.r_[q[3:6], s[2:4]]] if self.structure.patella else []
+
         def gap(delta: float) -> float:
-            pressed = self.pressed_pose(q, s, delta, p)
+            pressed, at = self.pressed_pose(q, s, delta, p), s
+            if last:  # the patella placed again at the pressed tibia, from its last place
+                pressed, at = self.place_patella(params, np.array(pressed).ravel(), s, p, guess=last[0])
+                last[0] = np.r_[pressed[3:6], at[2:4]]
             lengths = self.reference_lengths(params, np.array(pressed).ravel(), p)
-            return float(self.rest_gap_acceleration(pressed, s, p, lengths))
+            return float(self.rest_gap_acceleration(pressed, at, p, lengths))
 
         if not gap(0.0) > 0:
             return 0.0
@@ -670,7 +770,7 @@ class KneeModel:
         e.tang = ca.vertcat(1, e.df1) / root
         # The tibial point lies below the femur's surface (inside it) by delta along the normal.
         e.delta = ca.dot(compat, e.normal)
-        if not self.structure.compliant:
+        if not self.structure.tibiofemoral_compliant:
             e.C, e.C_out = e.C_rigid, ca.vertsplit(e.C_rigid)
             return
         tangential = ca.dot(compat, e.tang)
@@ -691,24 +791,18 @@ class KneeModel:
         """
         e.delta_dot = ca.jtimes(e.delta, e.q, e.v)
         e.curvature_force = None
-        if not self.structure.compliant:
+        e.law_rows = []
+        if not self.structure.tibiofemoral_compliant:
             e.law_residual, e.contact_energy, e.contact_damping_power = None, 0, 0
             return
-        P = e.P
-        chi = contact.damping_factor(P["contact.restitution"], P["contact.impact_velocity"])
-        if self.structure.contact_law == "compliant":
-            law = contact.hunt_crossley(P["contact.stiffness"], P["contact.exponent"], chi, e.delta, e.delta_dot)
-        else:
-            k = contact.foundation_stiffness(P["contact.modulus"], P["contact.poisson"], P["contact.thickness"],
-                                             P["contact.width"], e.relative_curvature)
-            law = contact.hunt_crossley(k, 1.5, chi, e.delta, e.delta_dot)
-            # k follows the contact point's curvature: the energy k(s) g(delta) has a part -g dk/ds ds/dq of its
-            # gradient besides the normal force, with ds/dq = -C_s^-1 C_q from the closest-point conditions;
-            # without it the law would not conserve energy (docs/model.md#elastic-foundation).
-            ds_dq = -ca.solve(ca.jacobian(e.C, e.s), ca.jacobian(e.C, e.q))
-            e.curvature_force = -(law.energy / k * ca.jacobian(k, e.s) @ ds_dq).T
+        # The tibiofemoral pair's own coordinates: the tibia's pose and its two abscissae.
+        q_tf, s_tf = (e.q, e.s) if self.sizes.q == 3 else (e.q[0:3], e.s[0:2])
+        curvature = getattr(e, "relative_curvature", None)
+        law, e.curvature_force = _normal_law(self.structure.contact_law, lambda name: e.P[f"contact.{name}"],
+                                             e.delta, e.delta_dot, e.C, q_tf, s_tf, curvature)
         e.normal_force = law.force
         e.law_residual = e.N[0] - law.force
+        e.law_rows = [e.law_residual]
         e.contact_energy, e.contact_damping_power = law.energy, law.damping_power
 
     def _ligament(self, e: SimpleNamespace, name: str, law: str, l_ref) -> tuple[Any, Any, Any, ligaments.Tension]:
@@ -785,7 +879,7 @@ class KneeModel:
             moment = moment + _cross(arm, f_muscle)
             e.muscle_power = e.muscle_power + ca.dot(f_muscle, v0 + v[2] * ca.vertcat(-arm[1], arm[0]))
             e.muscle_lengths.append(length)
-        if self.structure.compliant:
+        if self.structure.tibiofemoral_compliant:
             e.strain_energy = e.strain_energy + e.contact_energy  # the cartilage's, with the ligaments'
         e.Q = ca.vertcat(force, moment)
         if e.curvature_force is not None:
@@ -841,6 +935,13 @@ class KneeModel:
         m_p = P["patella.mass"]
         gravity = m_p * ca.vertcat(*P.vector("gravity.vector"))
         Q_patella = Q_patella + ca.vertcat(gravity, 0)
+        C_pf = pf.constraints(qp, sp, g)
+        e.pf_rigid_rows = ca.vertcat(C_pf, *tendon_row)  # the patella's rows under rigid contact: its placement
+        e.pf_columns = []
+        if self.structure.patellofemoral_compliant:
+            C_pf, curvature_force = self._patellofemoral_law(e, g, C_pf)
+            if curvature_force is not None:
+                Q_patella = Q_patella + curvature_force
         rot_b = ca.vertcat(ca.horzcat(ca.cos(qp[2]), -ca.sin(qp[2])), ca.horzcat(ca.sin(qp[2]), ca.cos(qp[2])))
         quadriceps = 0
         for i, (name, body) in enumerate(zip(self.muscles, self.structure.muscle_bodies)):
@@ -855,22 +956,59 @@ class KneeModel:
             quadriceps = quadriceps + e.muscle_forces[i]
         e.Q = ca.vertcat(e.Q + ca.vertcat(f_tibia, m_tibia), Q_patella)
         e.mass = ca.vertcat(e.mass, m_p, m_p, P["patella.inertia"])
-        C_pf = pf.constraints(qp, sp, g)
         e.C = ca.vertcat(e.C, C_pf, *tendon_row)
+        self.patellofemoral_rigid_rows = ca.Function("patellofemoral_rigid_rows", [e.q, e.s, e.p],
+                                                     [e.pf_rigid_rows], ["q", "s", "p"], ["r"])
+        if self.structure.patellofemoral_compliant:
+            self.patellofemoral_penetration = ca.Function("patellofemoral_penetration", [e.q, e.s, e.p],
+                                                          [e.pf_delta], ["q", "s", "p"], ["delta"])
         e.kinetic = e.kinetic + 0.5 * ca.dot(e.mass[3:6], v[3:6] ** 2)
         e.potential = e.potential - ca.dot(gravity, qp[:2])
 
         (lo_t, hi_t), (lo_p, hi_p) = P.vector("patella.trochlea_domain"), P.vector("patella.surface_domain")
-        e.extra_events = list(PATELLA_EVENTS) + ([TENDON_EVENT] if inextensible else [])
-        e.extra_indicators = [Np, sp[0] - lo_t, hi_t - sp[0], sp[1] - lo_p, hi_p - sp[1]] + ([Ft] if inextensible
-                                                                                            else [])
+        compliant = self.structure.patellofemoral_compliant
+        e.extra_events = list(PF_COMPLIANT_EVENTS if compliant else PATELLA_EVENTS) + ([TENDON_EVENT] if inextensible
+                                                                                       else [])
+        first = [e.pf_delta, e.pf_delta] if compliant else [Np]
+        e.extra_indicators = [*first, sp[0] - lo_t, hi_t - sp[0], sp[1] - lo_p, hi_p - sp[1]] + ([Ft] if inextensible
+                                                                                                 else [])
         femoral_point = e.rc  # the tibiofemoral contact point
         angle, arm = pf.tendon_measures(q, qp, femoral_point, g)
         point = pf.trochlea_geometry(sp[0], g)[0]
         ratio = ca.if_else(quadriceps > 0, Ft / ca.fmax(quadriceps, 1e-300), math.nan)
+        C_out = e.pf_C_out if compliant else ca.vertsplit(C_pf[0:3])
         e.extra_columns = [qp[0], qp[1], qp[2], -qp[2] * 180 / ca.pi, sp[0], sp[1], Np, point[0], point[1], Ft,
-                           length, angle, 1000 * arm, quadriceps, ratio, C_pf[0], C_pf[1], C_pf[2],
-                           tendon_row[0] if inextensible else 0]
+                           length, angle, 1000 * arm, quadriceps, ratio, *C_out,
+                           tendon_row[0] if inextensible else 0, *e.pf_columns]
+
+    def _patellofemoral_law(self, e: SimpleNamespace, g: Any, C_pf: Any) -> tuple[Any, Any]:
+        """A compliant patellofemoral contact (``patella.contact_law``), as the tibiofemoral one is
+        (docs/model.md#compliant-contact): the parts' contact points are the profiles' closest points, where the
+        common tangent holds and the gap has no tangential part; the gap's part along the trochlea's normal is the
+        penetration, and the force Np = N[1] follows the pair's law of it (:func:`_normal_law`, the tibiofemoral
+        law's expressions, its numbers the ``patella.contact_*`` keys). Returns the two closest-point conditions
+        and the elastic foundation's curvature force on the patella (None for the compliant law)."""
+        pf, qp, sp = self._patellofemoral, e.q[3:6], e.s[2:4]
+        trochlea_point, normal, tangent = pf.trochlea_geometry(sp[0], g)
+        compat = C_pf[0:2]  # the trochlea's point less the patella's
+        tangential = ca.dot(compat, tangent)
+        closest = ca.vertcat(tangential, C_pf[2])
+        # The patella's point lies inside the femur (below the trochlea's surface) by delta along the normal.
+        e.pf_delta = ca.dot(compat, normal)
+        rate = ca.jtimes(e.pf_delta, e.q, e.v)
+        curvature = None
+        if self.structure.patella_contact == "elastic-foundation":  # both profiles convex towards each other: > 0
+            patella_point = pf.patella_geometry(qp, sp[1], g)[0]
+            curvature = -_signed_curvature(trochlea_point, sp[0]) - _signed_curvature(patella_point, sp[1])
+        law, curvature_force = _normal_law(self.structure.patella_contact, lambda name: e.P[f"patella.contact_{name}"],
+                                           e.pf_delta, rate, closest, qp, sp, curvature)
+        e.law_rows.append(e.N[1] - law.force)
+        e.strain_energy = e.strain_energy + law.energy
+        e.contact_energy = e.contact_energy + law.energy
+        e.damping_power = e.damping_power + law.damping_power
+        e.pf_C_out = [tangential * tangent[0], tangential * tangent[1], C_pf[2]]  # compat less its normal part
+        e.pf_columns, e.pf_rate = [e.pf_delta, rate], rate
+        return closest, curvature_force
 
     def _functions(self, e: SimpleNamespace) -> None:
         """The constraint rates, the events, and the Functions of the constraints, forces and initial pose."""
@@ -885,13 +1023,14 @@ class KneeModel:
         self.constraints = ca.Function("constraints", [q, s, p], [C], ["q", "s", "p"], ["C"])
         (lo1, hi1), (lo2, hi2) = e.P.vector("femur.domain"), e.P.vector("tibia.domain")
         domains = [e.xc - lo1, hi1 - e.xc, e.xcp - lo2, hi2 - e.xcp]
-        first = [e.delta, e.delta] if self.structure.compliant else [N[0]]
-        self.events = (COMPLIANT_EVENTS if self.structure.compliant else EVENTS) + tuple(e.extra_events)
+        compliant = self.structure.tibiofemoral_compliant
+        first = [e.delta, e.delta] if compliant else [N[0]]
+        self.events = (COMPLIANT_EVENTS if compliant else EVENTS) + tuple(e.extra_events)
         self.event_indicators = ca.Function("event_indicators", [q, s, N, p],
                                             [ca.vertcat(*first, *domains, *e.extra_indicators)],
                                             ["q", "s", "N", "p"], ["g"])
-        # The compliant law's equation N - law(delta, d(delta)/dt) = 0 (no rows under rigid contact).
-        law = e.law_residual if e.law_residual is not None else ca.SX(0, 1)
+        # Each compliant pair's equation N - law(delta, d(delta)/dt) = 0 (no rows under rigid contact).
+        law = ca.vertcat(*e.law_rows) if e.law_rows else ca.SX(0, 1)
         self.force_law = ca.Function("force_law", [q, v, s, N, p], [law], ["q", "v", "s", "N", "p"], ["r"])
         self.mass = ca.Function("mass", [p], [e.mass], ["p"], ["mass"])
         self.generalized_force = ca.Function(
@@ -949,8 +1088,10 @@ class KneeModel:
         q, s, v, w = e.q, e.s, e.v, e.w
         rate, slip = ca.SX.sym("flexion_rate"), ca.SX.sym("slip_velocity")
         rows = [ca.jtimes(e.C, ca.vertcat(q, s), ca.vertcat(v, w)), v[2] + rate * ca.pi / 180, e.slip - slip]
-        if self.structure.compliant:
+        if self.structure.tibiofemoral_compliant:
             rows.append(e.delta_dot)
+        if self.structure.patellofemoral_compliant:
+            rows.append(e.pf_rate)
         u = ca.vertcat(v, w)
         A = ca.jacobian(ca.vertcat(*rows), u)
         b = -ca.substitute(ca.vertcat(*rows), u, ca.DM.zeros(u.numel()))
@@ -968,8 +1109,7 @@ class KneeModel:
         # d2C/dt2 + 2 omega dC/dt + omega^2 C = 0, and under compliant contact N = law: linear in (a, b, N).
         unknowns = ca.vertcat(a, b, N)
         rows = [e.mass * a - e.Q, e.C_ddot + 2 * e.omega * e.C_dot + e.omega**2 * e.C]
-        if e.law_residual is not None:
-            rows.append(e.law_residual)
+        rows += e.law_rows
         system = ca.vertcat(*rows)
         jac = ca.jacobian(system, unknowns)
         rhs = -ca.substitute(system, unknowns, ca.DM.zeros(unknowns.numel()))
@@ -1072,12 +1212,17 @@ class KneeModel:
                                         [q - delta0 * ca.vertcat(e.normal, ca.DM.zeros(self.sizes.q - 2))],
                                         ["q", "s", "delta", "p"],
                                         ["q_pressed"])
-        if not self.structure.compliant:
+        if not self.structure.tibiofemoral_compliant:
             return
-        rest = ca.vertcat(e.v, e.t)
-        n_rest = ca.substitute(e.normal_force, rest, ca.DM.zeros(4))
-        q_rest = ca.substitute(ca.substitute(e.Q, rest, ca.DM.zeros(4)), e.N[0], n_rest)
-        gap = e.mass[0] * ca.dot(ca.jacobian(e.delta, q).T, q_rest / e.mass)
+        if self.structure.patella:  # the whole system's accelerations at rest, the patella's and the tendon's included
+            n = self.sizes
+            a = self.accelerations(q, s, ca.DM.zeros(n.q), ca.DM.zeros(n.s), 0, p, l, 0)[0]
+            gap = e.mass[0] * ca.dot(ca.jacobian(e.delta, q).T, a)
+        else:
+            rest = ca.vertcat(e.v, e.t)
+            n_rest = ca.substitute(e.normal_force, rest, ca.DM.zeros(4))
+            q_rest = ca.substitute(ca.substitute(e.Q, rest, ca.DM.zeros(4)), e.N[0], n_rest)
+            gap = e.mass[0] * ca.dot(ca.jacobian(e.delta, q).T, q_rest / e.mass)
         self.rest_gap_acceleration = ca.Function("rest_gap_acceleration", [q, s, p, l], [gap],
                                                  ["q", "s", "p", "l"], ["g"])
 

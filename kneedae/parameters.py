@@ -37,6 +37,7 @@ from .schema import (
     MAX_NAME_LENGTH,
     MUSCLE,
     PATELLA,
+    PF_CONTACT_DEFAULTS,
     REFERENCE_KEYS,
     SECTIONS,
     Field,
@@ -105,10 +106,7 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     if raw.get("muscles"):  # absent (or empty): a set without muscles, as the paper's
         out["muscles"] = _validate_muscles(raw["muscles"], ligament_names(out["ligaments"]))
     if "patella" in raw:  # the third body (docs/model.md#the-patella); absent in the paper's presets
-        out["patella"] = _table("patella", raw["patella"], PATELLA)
-        if out["contact"]["law"] != "rigid":
-            raise ParameterError("contact.law", out["contact"]["law"], "with a [patella] table the tibiofemoral "
-                                 "contact is rigid (a compliant contact's initial state does not place the patella)")
+        out["patella"] = _patella_contact(_table("patella", raw["patella"], PATELLA))
     for name, muscle in out.get("muscles", {}).items():
         if muscle["body"] == "patella" and "patella" not in out:
             raise ParameterError(f"muscles.{name}.body", "patella", "needs a [patella] table (the patella-preset "
@@ -124,6 +122,21 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
     for name, muscle in out.get("muscles", {}).items():
         _check_table(f"muscles.{name}", muscle, "the muscle's force")
     return out
+
+
+def _patella_contact(table: dict[str, Any]) -> dict[str, Any]:
+    """A ``[patella]`` table whose patellofemoral law is compliant has that law's keys: the damping's and exponent's
+    filled in where absent (:data:`~kneedae.schema.PF_CONTACT_DEFAULTS`), the others required."""
+    law = table["contact_law"]
+    if law == "rigid":
+        return table
+    for f in PATELLA:
+        if f.name in table or law not in f.laws:
+            continue
+        if f.name not in PF_CONTACT_DEFAULTS:
+            raise ParameterError(f"patella.{f.name}", None, f"missing: patella.contact_law = \"{law}\" reads it")
+        table[f.name] = f.clean(f"patella.{f.name}", PF_CONTACT_DEFAULTS[f.name])
+    return table
 
 
 def _check_table(prefix: str, table: dict[str, Any], what: str) -> None:

@@ -509,7 +509,30 @@ PATELLA: tuple[Field, ...] = (
           doc="the tendon's damping c of the force c de/dt (blankevoort law)"),
     Field("tendon_law", "choice", choices=TENDON_LAWS, in_model=False, default="inextensible",
           doc="the patellar tendon's law"),
+    # The patellofemoral contact's law and its numbers, as the tibiofemoral contact's (``contact.*``); a compliant
+    # law's keys have no default but its damping's and exponent's (:data:`PF_CONTACT_DEFAULTS`).
+    Field("contact_law", "choice", choices=CONTACT_LAWS, in_model=False, default="rigid",
+          doc="the patellofemoral contact's law"),
+    Field("contact_stiffness", unit="N/m^exponent", lower=0.0, lower_open=True, upper=1e15, optional=True,
+          laws=_COMPLIANT, doc="the patellofemoral k of N = k delta^n (1 + chi d(delta)/dt)"),
+    Field("contact_exponent", lower=1.0, upper=3.0, optional=True, laws=_COMPLIANT,
+          doc="the patellofemoral n of N = k delta^n (default 1.5)"),
+    Field("contact_restitution", lower=0.0, upper=1.0, optional=True, laws=_DAMPED, typical=0.5,
+          doc="the patellofemoral restitution e at patella.contact_impact_velocity (default 1: undamped)"),
+    Field("contact_impact_velocity", unit="m/s", lower=0.0, lower_open=True, upper=100.0, optional=True,
+          laws=_DAMPED, doc="the patellofemoral v_ref: chi = 3 (1 - e^2) / (4 v_ref) (default 1 m/s)"),
+    Field("contact_modulus", unit="Pa", lower=0.0, lower_open=True, upper=1e12, optional=True, laws=_FOUNDATION,
+          doc="the patellofemoral cartilage's elastic modulus E"),
+    Field("contact_poisson", lower=0.0, upper=0.5, optional=True, laws=_FOUNDATION, check=_below_half, typical=0.1,
+          doc="the patellofemoral cartilage's Poisson's ratio (below 0.5)"),
+    Field("contact_thickness", unit="m", lower=0.0, lower_open=True, upper=0.1, optional=True, laws=_FOUNDATION,
+          doc="the patellofemoral cartilage's thickness, both layers together"),
+    Field("contact_width", unit="m", lower=0.0, lower_open=True, upper=MAX_LENGTH, optional=True, laws=_FOUNDATION,
+          doc="the patellofemoral contact's width across the sagittal plane"),
 )
+#: A compliant patellofemoral law's keys filled in where absent (the tibiofemoral contact's defaults); its others
+#: (the stiffness, or the foundation's cartilage and width) must be given.
+PF_CONTACT_DEFAULTS = {"contact_exponent": 1.5, "contact_restitution": 1.0, "contact_impact_velocity": 1.0}
 #: The Blankevoort law's defaults, filled in for a ligament of that law (OpenSim's Blankevoort1991Ligament).
 BLANKEVOORT_DEFAULTS = {"transition_strain": 0.06, "damping": 0.003}
 #: The keys that set a ligament's reference (slack) length; at most one per ligament.
@@ -550,8 +573,9 @@ def model_keys(data: dict[str, Any]) -> list[str]:
             if f.in_model and (not f.laws or table["shape"] in f.laws):
                 keys += f.entries(f"muscles.{name}.{f.name}", table[f.name])
     if "patella" in data:  # after the muscles: a two-body set keeps its vector
-        law = data["patella"]["tendon_law"]
-        keys += [k for f in PATELLA if f.in_model and (not f.laws or law in f.laws)
+        # A field's laws are the tendon's or the patellofemoral contact's (their words differ).
+        laws = (data["patella"]["tendon_law"], data["patella"].get("contact_law", "rigid"))
+        keys += [k for f in PATELLA if f.in_model and (not f.laws or any(law in f.laws for law in laws))
                  for k in f.entries(f"patella.{f.name}", data["patella"][f.name])]
     return keys
 

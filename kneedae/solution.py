@@ -23,6 +23,7 @@ from .model import (
     ENERGY_TABLE_COLUMNS,
     PATELLA_CONSTRAINT_COLUMNS,
     PATELLA_TRAJECTORY_COLUMNS,
+    PF_CONTACT_COLUMNS,
     VELOCITY_COLUMNS,
 )
 from .outputs import Staging, finite, json_text
@@ -366,7 +367,8 @@ class Solution:
         """Columns of ``trajectory.csv``, in order: the paper's, then ``penetration`` and
         ``penetration_rate`` under a compliant contact law, ``strain_<name>`` for every ligament when
         one follows the Blankevoort law, ``force_<name>``, ``length_<name>`` of every muscle, and the patella's
-        columns with a ``[patella]`` table (docs/model.md#the-patella)."""
+        columns with a ``[patella]`` table (docs/model.md#the-patella), ``pf_penetration`` and
+        ``pf_penetration_rate`` last under a compliant patellofemoral law."""
         extra = list(CONTACT_COLUMNS) if self.params["contact.law"] != "rigid" else []
         if any(self.params[f"ligaments.{m}.law"] != "quadratic" for m in self.ligaments):
             extra += [f"strain_{m}" for m in self.ligaments]
@@ -374,6 +376,7 @@ class Solution:
         extra += [f"force_{m}" for m in muscles] + [f"length_{m}" for m in muscles]
         if self.params.has_patella:
             extra += list(PATELLA_TRAJECTORY_COLUMNS)
+            extra += list(PF_CONTACT_COLUMNS) if self.params["patella.contact_law"] != "rigid" else []
         return (["t"] + list(BASE_COLUMNS) + [f"length_{m}" for m in self.ligaments]
                 + [f"force_{m}" for m in self.ligaments] + extra)
 

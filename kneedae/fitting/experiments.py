@@ -84,6 +84,10 @@ def prepare(experiment: Experiment, params: Parameters, index: int, method: str,
         The start values do not run.
     """
     model = get_model(params)
+    if model.structure.patella and model.structure.compliant:  # its start presses the patella in by Newton here
+        key = "contact.law" if model.structure.tibiofemoral_compliant else "patella.contact_law"
+        raise ParameterError(key, params[key], "a fit with the patella takes rigid contact (the fit's start does "
+                             "not place the patella at a compliant contact's pressed pose)")
     model.initial_pose(params)
     targets = checked_targets(experiment.targets, model, params["simulation.t_end"], column_names)
     if t_range is not None:

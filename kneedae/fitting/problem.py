@@ -151,7 +151,7 @@ def _case(model: KneeModel, params: Parameters, free: list[FreeParameter], u: ca
         q0, s0, placement_residual = placed_patella(model, q0, s0, p, patella_guess(model, params))
         pose_residual = ca.fmax(pose_residual, placement_residual)
     lengths, aux = _slack(model, params, extra["ligaments.initial_strain"], slack_free)
-    if model.structure.compliant:
+    if model.structure.tibiofemoral_compliant:
         q0, pose_residual = _pressed(model, params, q0, s0, p, lengths, aux, pose_residual)
     return p, lengths(q0, p, aux), q0, s0, pose_residual
 

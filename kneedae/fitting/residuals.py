@@ -269,7 +269,7 @@ def _layout(model: KneeModel, params: Parameters, free: list[str]) -> CaseLayout
     kind = tuple(2 if has(m, "reference_length") else 1 if has(m, "reference_strain") or has(m, "reference_force")
                  else 0 for m in model.ligaments)
     pressed = False
-    if model.structure.compliant:
+    if model.structure.tibiofemoral_compliant:
         q, s = model.initial_pose(params)
         pressed = model.initial_penetration(params, q, s, model.parameter_vector(params)) != 0
     return CaseLayout(kind, tuple(has(m, "reference_strain") for m in model.ligaments),

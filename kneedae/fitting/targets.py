@@ -375,7 +375,7 @@ def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t
     targets = as_targets(targets, column_names)
     allowed = list(BASE_COLUMNS) + [f"length_{m}" for m in model.ligaments] + [f"force_{m}" for m in model.ligaments]
     allowed += [f"strain_{m}" for m in model.ligaments]
-    allowed += list(CONTACT_COLUMNS) if model.structure.compliant else []
+    allowed += list(CONTACT_COLUMNS) if model.structure.tibiofemoral_compliant else []
     allowed += [f"force_{m}" for m in model.muscles] + [f"length_{m}" for m in model.muscles]
     allowed += list(PATELLA_TRAJECTORY_COLUMNS) if model.structure.patella else []
     examples = ", ".join(["contact_force", "flexion_deg"] + [f"force_{m}" for m in model.ligaments])

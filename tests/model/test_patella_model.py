@@ -72,11 +72,6 @@ def test_a_muscle_on_the_patella_needs_the_patella():
                                       "muscles.Q.body": "patella"})
 
 
-def test_the_patella_takes_rigid_tibiofemoral_contact_only():
-    with pytest.raises(ParameterError, match=r"contact\.law.*rigid"):
-        preset("patella").updated({"contact.law": "compliant"})
-
-
 def test_a_misspelt_patella_key_names_the_right_one():
     with pytest.raises(ParameterError, match=r"did you mean patella\.tendon_length"):
         preset("patella").updated({"patella.tendon_lenght": 0.05})
