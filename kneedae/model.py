@@ -374,8 +374,12 @@ class KneeModel:
         Each ligament's slack length at pose ``q`` from its reference strain, or from the force it pulls
         with there where ``by_force`` is 1 (docs/model.md#the-blankevoort-law).
     force_law(q, v, s, N, p) -> r
-        Under compliant contact N - law(delta, d(delta)/dt) (1 row; none under rigid contact),
-        docs/model.md#compliant-contact. ``constraints`` then holds the two closest-point conditions.
+        For each compliant pair N - law(delta, d(delta)/dt), the tibiofemoral first, then with the patella the
+        patellofemoral one (Np; no rows under rigid contact), docs/model.md#compliant-contact. ``constraints`` then
+        holds the pair's two closest-point conditions in place of its three.
+    patellofemoral_rigid_rows(q, s, p) -> r, patellofemoral_penetration(q, s, p) -> delta_p
+        With the patella: its rigid contact's constraints and the tendon's row (the start of a compliant
+        patellofemoral placement); under a compliant patellofemoral law, its penetration.
     pressed_pose(q, s, delta, p) -> q, rest_gap_acceleration(q, s, p, l) -> M d2(delta)/dt2
         The compliant initial state's pose and its condition (docs/model.md#compliant-initial-state).
     events : tuple of Event

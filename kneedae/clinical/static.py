@@ -96,7 +96,9 @@ def tibiofemoral(params: Parameters) -> Parameters:
     A static test is of the passive knee, the quadriceps relaxed: with the patella and its tendon left out, what
     remains is the tibia on the femur under its ligaments (and the muscles on the tibia, at their tone). The
     tibia's initial pose, and so the ligaments' reference lengths, are those of the whole set (the patella is
-    placed on the tibia's initial pose, docs/model.md#the-patella)."""
+    placed on the tibia's initial pose, docs/model.md#the-patella; under a compliant
+    tibiofemoral law the two-body part is pressed in without the tendon's pull: 0.117 mm against the whole
+    set's 0.193 mm with the patella preset's numbers)."""
     if not params.has_patella:
         return params
     data = params.data
