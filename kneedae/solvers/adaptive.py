@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import codegen
 from .blocks import head, parts
+from .grid import SAME_TIME
 
 #: The controller's safety factor, largest growth and largest cut of h per attempt.
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
@@ -113,7 +114,7 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     x_made, t, h, h_x = c[0:n], c[n], c[n + 1], c[n + 2]
     rtol, atol, abstol, h_max = tol[0], tol[1], tol[2], tol[3]
     remaining = t_stop - t
-    done = remaining <= 1e-13 * ca.fmax(1.0, ca.fabs(t_stop))
+    done = remaining <= SAME_TIME * ca.fmax(1.0, ca.fabs(t_stop))
     h_try = ca.if_else(remaining <= 1.1 * h, remaining, ca.if_else(remaining < 2 * h, remaining / 2, h))
     h_use = ca.if_else(done, h, h_try)
     restarted = restart(x_made, t, h_use, p, l)

@@ -15,6 +15,7 @@ import numpy as np
 from ..schema import MAX_STEPS
 from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
 from .blocks import contact_column
+from .grid import SAME_TIME
 from .loop import Outcome, Piece, Stop, Window
 from .onestep import OneStepMethod, SteppingStats
 from .records import Failure, Located, March, Run
@@ -74,7 +75,7 @@ class ControlledSteps(OneStepMethod):
         return kept
 
     def reached(self, t_stop: float) -> bool:
-        return not t_stop - self.t > 1e-13 * max(1.0, t_stop)
+        return not t_stop - self.t > SAME_TIME * max(1.0, t_stop)
 
     def advance(self, t_stop: float) -> Piece:
         run, init, settings, n = self.run, self.run.init, self.solver.settings, self.n
@@ -83,7 +84,7 @@ class ControlledSteps(OneStepMethod):
                                                    init.p, init.l, self.tol, size)
         self.counts["chunks"] += 1
         ok = accepted > 0.5
-        self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - 1e-13 * max(1.0, t_stop))))
+        self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - SAME_TIME * max(1.0, t_stop))))
         collapsed = self._collapsed(C[ok, n], C[ok, :n], t_stop)
         if collapsed is not None:  # no node from there on is kept: the failure below ends the run before it
             ok[np.flatnonzero(ok)[collapsed]:] = False
@@ -125,7 +126,7 @@ class ControlledSteps(OneStepMethod):
         if not len(times):
             return None
         steps = np.diff(np.concatenate([[self.t], times]))
-        landed = np.abs(times - t_stop) <= 1e-13 * max(1.0, t_stop)
+        landed = np.abs(times - t_stop) <= SAME_TIME * max(1.0, t_stop)
         bad = ((steps < self.h_min) & ~landed) | ~np.all(np.isfinite(states), axis=1)
         if not bad.any():
             return None

@@ -35,8 +35,14 @@ def time_grid(t_end: float, dt: float) -> np.ndarray:
     return t
 
 
-#: Two times this close (relative, of 1 s at least) are the same time but for round-off (:func:`with_breaks`).
-ROUND_OFF = 1e-12
+#: Two times this close (relative, of 1 s at least) are the same time but for round-off: the one rule of time
+#: equality of every solver (:func:`same_time`; grid nodes and breaks, a step landing on its stop, IDAS's segments).
+SAME_TIME = 1e-12
+
+
+def same_time(a: float, b: float) -> bool:
+    """Whether ``a`` and ``b`` are the same time but for round-off (:data:`SAME_TIME`)."""
+    return abs(a - b) <= SAME_TIME * max(1.0, abs(b))
 #: A jump of the load (see :func:`load_jumps`) closer than this fraction of a step to a node of the grid
 #: is left at that node: a shorter sub-step makes the step equations ill-conditioned, and the pulse is
 #: then off by at most this fraction of a step.
@@ -65,7 +71,7 @@ def step_nodes(model: KneeModel, params: Parameters, grid: np.ndarray
 
 
 def on_jumps(times: np.ndarray, jumps: tuple[float, ...]) -> np.ndarray:
-    """``times`` with each one that is a jump of the load but for round-off (:data:`ROUND_OFF`; 875 x 1e-4 is
+    """``times`` with each one that is a jump of the load but for round-off (:data:`SAME_TIME`; 875 x 1e-4 is
     0.08750000000000001 against a pulse ending at 0.0875) set to the jump's time, so that its row is the state
     before the jump for every method (docs/model.md): IDAS's segment before the jump ends on it, and the one
     after it does not hold that row."""
@@ -74,7 +80,7 @@ def on_jumps(times: np.ndarray, jumps: tuple[float, ...]) -> np.ndarray:
     out = np.array(times, dtype=float)
     for b in jumps:
         k = int(np.argmin(np.abs(out - b)))
-        if abs(out[k] - b) <= ROUND_OFF * max(1.0, abs(b)):
+        if abs(out[k] - b) <= SAME_TIME * max(1.0, abs(b)):
             out[k] = b
     return out
 
@@ -116,9 +122,9 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[f
             ref = (True, len(added) - 1)
         else:
             ref = ref_left if b - left <= right - b else (False, k)
-            if ref[0] and abs(added[ref[1]] - b) <= ROUND_OFF * max(1.0, abs(b)):
+            if ref[0] and abs(added[ref[1]] - b) <= SAME_TIME * max(1.0, abs(b)):
                 added[ref[1]] = b
-            elif not ref[0] and abs(nodes[ref[1]] - b) <= ROUND_OFF * max(1.0, abs(b)):
+            elif not ref[0] and abs(nodes[ref[1]] - b) <= SAME_TIME * max(1.0, abs(b)):
                 nodes[ref[1]] = b
         if b in restart and (not refs or refs[-1] != ref):
             refs.append(ref)
@@ -224,7 +230,7 @@ def _unseen(rows: np.ndarray, groups: Groups, nodes: np.ndarray,
     else:
         k = np.clip(np.searchsorted(nodes, inside), 1, len(nodes) - 1)  # the nearest node: k - 1 or k
         off = np.minimum(np.abs(inside - nodes[k - 1]), np.abs(nodes[k] - inside))
-        unseen = off > ROUND_OFF * np.maximum(1.0, inside)
+        unseen = off > SAME_TIME * np.maximum(1.0, inside)
     if not np.any(unseen):  # the steps between the nodes and the rows see the table as it is
         return 0.0, None
     seen = np.union1d(nodes, inside[~unseen])

@@ -19,6 +19,7 @@ from ..bounded import BoundedCache
 from ..model import KneeModel
 from .base import hermite
 from .blocks import algebraic, differential
+from .grid import SAME_TIME
 from .records import Failure
 
 QUADRATURES = ("load_power", "friction_power", "damping_power")
@@ -165,7 +166,7 @@ def segments(grid: np.ndarray, breaks: list[float]) -> list[Segment]:
     """Split the output grid at each of ``breaks`` (increasing; each kept as a segment's end even when off the
     grid)."""
     rows = np.arange(1, len(grid))
-    tol = 1e-9 * (grid[-1] - grid[0]) / max(len(grid) - 1, 1)
+    tol = SAME_TIME * max(1.0, float(grid[-1]))
     segments, t0 = [], 0.0
     for t_break in breaks:
         part = (grid[1:] > t0 + tol) & (grid[1:] < t_break - tol)

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .grid import SAME_TIME
 from .records import Failure
 
 #: The self-check: a run whose contact force carries a period-2h oscillation larger than this fraction of
@@ -78,7 +79,7 @@ def load_breaks(t: np.ndarray, breaks: Sequence[float]) -> tuple[int, ...]:
     """The rows of the output times ``t`` where the load may jump or kink: for each of the model's declared
     discontinuities ``breaks`` (:meth:`KneeModel.discontinuities`) inside the run, the first row at or
     after it."""
-    return tuple(int(np.searchsorted(t, b - 1e-12 * max(b, 1.0))) for b in breaks if 0.0 < b < t[-1])
+    return tuple(int(np.searchsorted(t, b - SAME_TIME * max(b, 1.0))) for b in breaks if 0.0 < b < t[-1])
 
 
 def _pieces(values: np.ndarray, breaks: Sequence[int]) -> list[tuple[int, np.ndarray]]:
