@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..schema import MAX_STEPS
-from .adaptive import ATTEMPTS, COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
+from .adaptive import ATTEMPTS
 from .blocks import contact_column
+from .control import ErrorControl, Landing, error_control_stops
 from .grid import SAME_TIME
 from .loop import Outcome, Piece, Stop, Window
 from .onestep import OneStepMethod, SteppingStats
@@ -29,8 +29,8 @@ if TYPE_CHECKING:
 class ControlledSteps(OneStepMethod):
     """A one-step method on error-controlled steps (:mod:`kneedae.solvers.adaptive`), as
     :func:`~kneedae.solvers.loop.run_loop` drives it: each piece is one compiled call of :data:`ATTEMPTS`
-    attempts (acceptance and the next step inside it); the run fails with cause ``step-size`` where the step
-    collapses and ``steps`` past :data:`MAX_STEPS` accepted steps."""
+    attempts (acceptance and the next step inside it); the step and its limits are the run's
+    :class:`~kneedae.solvers.control.ErrorControl`."""
 
     def __init__(self, solver: SteppingSolver, run: Run):
         self.solver, self.run = solver, run
@@ -38,54 +38,40 @@ class ControlledSteps(OneStepMethod):
         self.events = model.events
         self.scheme, self.marcher = solver.scheme(model), solver.adaptive_marcher(model)
         self.n = self.scheme.state_size
-        h_max = min(settings.max_step or run.t_end, run.t_end)
-        self.tol = np.array([settings.rtol, settings.absolute_tolerance, settings.abstol, h_max], dtype=float)
-        self.h = self.h_x = min(FIRST_STEP, h_max)
-        self.x = solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), self.h, init.p,
+        self.control = ErrorControl(run.t_end, settings.max_step)
+        self.tol = np.array([settings.rtol, settings.absolute_tolerance, settings.abstol, self.control.h_max],
+                            dtype=float)
+        self.x = solver.start(self.scheme, self.scheme.start(init.q, init.s, init.N, init.v, init.a), self.control.h,
+                              init.p,
                               init.l)
         self.t = 0.0
         self.times, self.states, self.g = [np.zeros(1)], [self.x[None, :]], [init.g[None, :]]
         self.restored: dict[int, np.ndarray] = {}  # the state before a jump at a restart node (the interval's end)
         self.counts: dict[str, Any] = {"chunks": 0, "step_retries": 0, "steps_redone": 0, "rejected_steps": 0}
         self.nodes, self.worst_accepted = 1, 0.0
-        self.h_min = min(smallest_step(run.t_end), 0.1 * h_max)  # a max_step asked below it moves it down
-        self.collapsing = 0  # pieces in a row at a step that would take more than MAX_STEPS steps to the end
-        self._collapsed_h = 0.0  # the step below the round-off of t that a piece's accepted nodes held
 
     def start(self) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, self.x, self.run.init.g
 
     def stops(self) -> list[Stop]:
-        """The model's discontinuities, but none within :data:`STOP_GAP` (of the horizon, of 1 s at least) of
-        the one before, of the start or of the end: landing on both would force a step that short, and the
-        damped methods' steps lose their accuracy below about 1e-7 s after steps of 1e-5 s (a table's rows
-        1e-8 s apart cost generalized-alpha at rtol 1e-6 a flexion error of 8e-4 deg, 1e-10 s apart 2.5 deg;
-        1e-7 s apart 4.7e-6 deg, as without the second row). A jump takes the place of a kink just before it."""
+        """The model's discontinuities as error control lands on them
+        (:func:`~kneedae.solvers.control.error_control_stops`)."""
         run = self.run
-        gap = STOP_GAP * max(1.0, run.t_end)
-        kept: list[Stop] = []
-        for d in run.model.discontinuities(run.params, run.t_end):
-            if run.t_end - d.time < gap:
-                break
-            before = kept[-1].time if kept else 0.0
-            if d.time - before >= gap:
-                kept.append(Stop(d.time, d.jump))
-            elif d.jump and kept and not kept[-1].restart and d.time - (kept[-2].time if len(kept) > 1 else 0.0) >= gap:
-                kept[-1] = Stop(d.time, True)
-        return kept
+        found = [Landing(d.time, d.jump) for d in run.model.discontinuities(run.params, run.t_end)]
+        return [Stop(d.time, d.jump) for d in error_control_stops(found, run.t_end)]
 
     def reached(self, t_stop: float) -> bool:
         return not t_stop - self.t > SAME_TIME * max(1.0, t_stop)
 
     def advance(self, t_stop: float) -> Piece:
-        run, init, settings, n = self.run, self.run.init, self.solver.settings, self.n
-        size = ATTEMPTS[0] if (t_stop - self.t) > ATTEMPTS[1] * self.h else ATTEMPTS[1]
-        C, accepted, _, _, worst, G = self.marcher(np.concatenate([self.x, [self.t, self.h, self.h_x]]), t_stop,
+        init, settings, n, control = self.run.init, self.solver.settings, self.n, self.control
+        size = ATTEMPTS[0] if (t_stop - self.t) > ATTEMPTS[1] * control.h else ATTEMPTS[1]
+        C, accepted, _, _, worst, G = self.marcher(np.concatenate([self.x, [self.t, control.h, control.h_x]]), t_stop,
                                                    init.p, init.l, self.tol, size)
         self.counts["chunks"] += 1
         ok = accepted > 0.5
         self.counts["rejected_steps"] += int(np.count_nonzero(~ok & (C[:, n] < t_stop - SAME_TIME * max(1.0, t_stop))))
-        collapsed = self._collapsed(C[ok, n], C[ok, :n], t_stop)
+        collapsed = control.collapsed(self.t, C[ok, n], C[ok, :n], t_stop)
         if collapsed is not None:  # no node from there on is kept: the failure below ends the run before it
             ok[np.flatnonzero(ok)[collapsed]:] = False
         piece = Piece(C[ok, n], C[ok, :n], G[ok])
@@ -96,51 +82,26 @@ class ControlledSteps(OneStepMethod):
             self.g.append(piece.g)
             self.nodes += int(np.count_nonzero(ok))
         if collapsed is None:
-            self.x, self.t, self.h, self.h_x = C[-1, :n], float(C[-1, n]), float(C[-1, n + 1]), float(C[-1, n + 2])
+            self.x, self.t = C[-1, :n], float(C[-1, n])
+            control.h, control.h_x = float(C[-1, n + 1]), float(C[-1, n + 2])
         else:  # from the last node kept, with the step below the round-off that followed it
             if len(piece.t):
                 self.x, self.t = piece.x[-1], float(piece.t[-1])
-            self.h = self._collapsed_h
-        t, h = self.t, self.h
-        self.collapsing = self.collapsing + 1 if self.nodes + (run.t_end - t) / h > MAX_STEPS else 0
-        if h < self.h_min or self.collapsing >= COLLAPSE_CHUNKS or not np.all(np.isfinite(self.x)) or \
-                collapsed is not None:
-            limit = f"below {self.h_min:.3g} s, the round-off of t" if h < self.h_min or not np.isfinite(h) else \
-                f"to {h:.3g} s, a step that would take more than {MAX_STEPS:,} steps to t = {run.t_end:g} s"
-            piece.failure = Failure(t, "step-size", h,
-                                    f"the step size fell {limit}, at t = {t:.6g} s: the Newton solve or the "
-                                    f"error test kept cutting it (the next step in value); rtol {settings.rtol:g} "
-                                    f"may ask for more than this method resolves within its Newton tolerance "
-                                    f"{settings.abstol:g}; {self.solver.step_size_advice()}")
-        elif self.nodes > MAX_STEPS:
-            piece.failure = Failure(t, "steps", float(self.nodes),
-                                    f"more than {MAX_STEPS:,} accepted steps before t = {t:.6g} s (the number in "
-                                    "value); a looser rtol, or idas")
+            control.h = control.collapsed_h
+        advice = (f"the Newton solve or the error test kept cutting it (the next step in value); rtol "
+                  f"{settings.rtol:g} may ask for more than this method resolves within its Newton tolerance "
+                  f"{settings.abstol:g}; {self.solver.step_size_advice()}")
+        piece.failure = control.limit(self.t, self.nodes, bool(np.all(np.isfinite(self.x))), collapsed is not None,
+                                      advice)
         return piece
-
-    def _collapsed(self, times: np.ndarray, states: np.ndarray, t_stop: float) -> int | None:
-        """The first of a piece's accepted nodes made by a step below the round-off of t (``h_min``) that does not
-        land on the stop, or whose state is not finite: None where there is none. The steps of a controller that
-        collapsed carry nothing but round-off (at rtol 1e-14 on the paper's case, steps of 1e-17 s with N of
-        1e19 N), whose event indicators would read as an event; the run fails with cause ``step-size`` there."""
-        if not len(times):
-            return None
-        steps = np.diff(np.concatenate([[self.t], times]))
-        landed = np.abs(times - t_stop) <= SAME_TIME * max(1.0, t_stop)
-        bad = ((steps < self.h_min) & ~landed) | ~np.all(np.isfinite(states), axis=1)
-        if not bad.any():
-            return None
-        first = int(np.argmax(bad))
-        finite = np.isfinite(steps[first]) and np.all(np.isfinite(states[first]))
-        self._collapsed_h = float(steps[first]) if finite else 0.0  # (0: the failure's "below h_min" either way)
-        return first
 
     def restart(self, t: float) -> np.ndarray:
         """Start again from the accelerations and N just after the jump at ``t``."""
         init = self.run.init
         self.restored[self.nodes - 1] = self.x.copy()
-        self.x = np.array(self.solver.restart_function(self.run.model)(self.x, t, self.h, init.p, init.l)).ravel()
-        self.h_x = self.h  # restarted for the next step's h
+        control = self.control
+        self.x = np.array(self.solver.restart_function(self.run.model)(self.x, t, control.h, init.p, init.l)).ravel()
+        control.h_x = control.h  # restarted for the next step's h
         self.states[-1] = self.states[-1].copy()
         self.states[-1][-1] = self.x
         return self.x

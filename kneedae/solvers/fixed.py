@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .blocks import columns, contact_column, parts, public_multipliers
+from .control import GiveUp, Halving
 from .loop import Outcome, Piece, Stop, Window
 from .marcher import Rows
 from .onestep import OneStepMethod, SteppingStats
@@ -23,11 +24,6 @@ from .selfcheck import load_breaks, period_2h_peak, self_check
 if TYPE_CHECKING:
     from .stepping import SteppingSolver
     from .watch import RunWatch
-
-
-class _GiveUp(Exception):
-    def __init__(self, time: float, h: float):
-        self.time, self.h = time, h
 
 
 class FixedSteps(OneStepMethod):
@@ -48,6 +44,10 @@ class FixedSteps(OneStepMethod):
         self.rows = Rows.empty(self.n_steps, self.scheme.state_size, model.outputs.size1_out(0), len(model.events))
         self.restarts = tuple(sorted({r for r in restarts if r < self.n_steps}))
         self.counts = {"chunks": 0, "step_retries": 0, "steps_redone": 0}
+        step = solver.step_function(model)
+        init = run.init
+        self.control = Halving(lambda x, t1, h: step(x, t1, h, init.p, init.l), solver.settings.abstol,
+                               solver.settings.max_halvings)
         self.before_restart: dict[int, np.ndarray] = {}  # a restart row's state before the jump, kept for output
         self.done = 0  # steps done
         self.unconverged = False  # the step after the last done one is to be redone in halves
@@ -76,8 +76,9 @@ class FixedSteps(OneStepMethod):
             redo = self.done
             self.counts["steps_redone"] += 1
             try:
-                rows.states[redo + 1], rows.worst[redo], rows.g[redo] = self._halved(rows.states[redo], redo, 0)
-            except _GiveUp as give_up:
+                rows.states[redo + 1], rows.worst[redo], rows.g[redo] = self.control.take(
+                    rows.states[redo], float(run.grid[redo]), float(run.grid[redo + 1]))
+            except GiveUp as give_up:
                 failure = Failure(give_up.time, "newton", give_up.h,
                                   f"Newton did not converge from t = {give_up.time:.6g} s even with the step "
                                   f"halved {solver.settings.max_halvings} times (smallest step in value); "
@@ -93,27 +94,11 @@ class FixedSteps(OneStepMethod):
         self.counts["chunks"] += 1
         bad = None if self.scheme.linearised else self._first_unconverged(self.done, self.done + n)
         end = self.done + n if bad is None else bad
-        stalled = self.watch.tick(end, self.counts["step_retries"]) if self.watch is not None else None
+        if self.watch is not None:
+            self.watch.tick(end)
+        stalled = self.control.stalled(end, float(run.grid[end]))
         self.done, self.unconverged = end, bad is not None
         return self._piece(first, end, stalled)
-
-    def _halved(self, x: np.ndarray, k: int, depth: int, t0: float | None = None,
-                t1: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
-        """The step from ``x`` over [t0, t1] (default: grid step ``k``), split in two while it fails."""
-        run, settings = self.run, self.solver.settings
-        t0 = float(run.grid[k]) if t0 is None else t0
-        t1 = float(run.grid[k + 1]) if t1 is None else t1
-        step = self.solver.step_function(run.model)
-        x_new, worst, g = (np.array(r).ravel() for r in step(x, t1, t1 - t0, run.init.p, run.init.l))
-        if worst[0] <= settings.abstol:
-            return x_new, float(worst[0]), g
-        if depth >= settings.max_halvings:
-            raise _GiveUp(t0, t1 - t0)
-        self.counts["step_retries"] += 1
-        mid = 0.5 * (t0 + t1)
-        x_mid, w1, _ = self._halved(x, k, depth + 1, t0, mid)
-        x_end, w2, g_end = self._halved(x_mid, k, depth + 1, mid, t1)
-        return x_end, max(w1, w2), g_end
 
     def _outputs_at(self, x: np.ndarray, t: float) -> np.ndarray:
         """The model's outputs at one state (where the compiled march did not compute them)."""
@@ -122,7 +107,7 @@ class FixedSteps(OneStepMethod):
         return np.array(run.model.outputs(q, s, N, v, t, run.init.p, run.init.l)).ravel()
 
     def _first_unconverged(self, first: int, stop: int) -> int | None:
-        ok = self.rows.worst[first:stop] <= self.solver.settings.abstol  # False for nan
+        ok = self.control.converged(self.rows.worst[first:stop])  # False for nan
         return None if ok.all() else first + int(np.argmin(ok))
 
     def _piece(self, first: int, end: int, failure: Failure | None = None) -> Piece:
@@ -151,6 +136,7 @@ class FixedSteps(OneStepMethod):
         """The march on the grid's rows: those before the event's step, or reached."""
         reached = max(outcome.nodes - 1, 1) if outcome.event is not None else outcome.nodes
         run, rows, model = self.run, self.rows, self.run.model
+        self.counts["step_retries"] = self.control.retries
         states = rows.states
         for row, x in self.before_restart.items():
             states[row] = x

@@ -165,7 +165,7 @@ class SteppingSolver(Solver):
         checks after it: steps end on every discontinuity of the load, and start again at a jump
         (:func:`~kneedae.solvers.grid.step_nodes`); the nodes added are not output."""
         nodes, keep, restarts = step_nodes(run.model, run.params, run.grid)
-        watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal, and the budget of step retries
+        watch = RunWatch(nodes, len(nodes) - 1)  # progress on a terminal
         try:
             on_nodes = run if np.array_equal(nodes, run.grid) else dataclasses.replace(run, grid=nodes)
             method = FixedSteps(self, on_nodes, restarts, watch)

@@ -354,10 +354,10 @@ STIFF = {"friction.mu": 0.3, "friction.slip_velocity": 1e-5, "simulation.t_end":
 def test_a_run_beyond_its_budget_of_step_retries_stops_with_a_line(paper, monkeypatch):
     """Stiff friction halves steps from its first milliseconds; with the budget made tiny the run stops
     there, cause stall, where the budget is spent (counted in steps, so always at the same step)."""
-    from kneedae.solvers import watch
+    from kneedae.solvers import control
 
-    monkeypatch.setattr(watch, "RETRY_ALLOWANCE", 10)
-    monkeypatch.setattr(watch, "RETRIES_PER_STEP", 0)
+    monkeypatch.setattr(control, "RETRY_ALLOWANCE", 10)
+    monkeypatch.setattr(control, "RETRIES_PER_STEP", 0)
     sol = kd.simulate(paper.updated(STIFF), on_failure="return")
     assert sol.status is kd.Status.FAILED and sol.termination.cause == "stall"
     assert sol.stats["step_retries"] == 11 and "beyond the budget" in sol.error and "--method idas" in sol.error
