@@ -308,6 +308,25 @@ def _default(key: str) -> Any:
     return preset()[key]
 
 
+def _argument(function: Any, name: str) -> Any:
+    """The default of argument ``name`` of the API ``function`` a command runs: the default its option takes and
+    its help states, read where it is owned (import only light modules here: every command line builds the
+    parser)."""
+    import inspect
+
+    return inspect.signature(function).parameters[name].default
+
+
+def _shown(value: Any, sep: str = ",") -> str:
+    """A default as its option is typed: numbers in %g (below 1e-3 as ``4e-4``), a sequence joined by ``sep``."""
+    if isinstance(value, (tuple, list)):
+        return sep.join(_shown(v) for v in value)
+    if isinstance(value, float) and 0 < abs(value) < 1e-3:  # 4e-4, as a step is typed, not 0.0004
+        mantissa, exponent = f"{value:.6e}".split("e")
+        return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
 def _setting(settings: type, name: str) -> Any:
     """A solver setting's default, from the settings class that owns it."""
     import dataclasses

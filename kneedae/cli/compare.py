@@ -18,6 +18,7 @@ from .common import (
     _out_dir,
     _out_option,
     _positive_float,
+    _shown,
     _staging,
     _writing,
 )
@@ -31,13 +32,15 @@ def _compare_parser(sub: Any) -> None:
     cmp_.add_argument("--methods", type=_key_list, metavar="NAME,NAME,...",
                       help="method families to measure (default all: newmark, newmark-linearised, "
                            "generalized-alpha, hht, idas)")
+    from ..compare import CONTROLLED_RTOLS, DEFAULT_RTOLS, DEFAULT_STEPS
+
     cmp_.add_argument("--steps", type=_float_list, metavar="H,H,...",
                       help="step sizes of the one-step methods, each a whole multiple of the finest "
-                           "(default 4e-4,2e-4,1e-4,5e-5)")
+                           f"(default {_shown(DEFAULT_STEPS)})")
     cmp_.add_argument("--rtols", type=_float_list, metavar="R,R,...",
                       help="relative tolerances of every error-controlled row, IDAS's and the one-step "
-                           "methods', atol = rtol/100 (default 1e-4,1e-6,1e-8,1e-10 for IDAS, 1e-3,1e-4,1e-5,1e-6 "
-                           "for the one-step methods)")
+                           f"methods', atol = rtol/100 (default {_shown(DEFAULT_RTOLS)} for IDAS, "
+                           f"{_shown(CONTROLLED_RTOLS)} for the one-step methods)")
     _out_option(cmp_)
     _format_option(cmp_)
 

@@ -36,7 +36,7 @@ def _design_parser(sub: Any) -> None:
     goal.add_argument("--maximise", metavar="COLUMN", help="the output whose peak the load should make largest")
     goal.add_argument("--minimise", metavar="COLUMN", help="the output whose peak the load should make smallest")
     design.add_argument("--knots", type=lambda t: _whole_number(t, 2), default=12, metavar="K",
-                        help="equally spaced knots of the piecewise linear load (default 12)")
+                        help="equally spaced knots of the piecewise linear load (default %(default)s)")
     design.add_argument("--duration", type=_positive_float, metavar="T",
                         help="the knots span [0, T] s (default load.duration)")
     design.add_argument("--peak", type=_positive_float, metavar="P",
@@ -57,9 +57,10 @@ def _design_parser(sub: Any) -> None:
     design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
                         help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
     design.add_argument("--starts", type=_count(MAX_STARTS), default=3, metavar="N",
-                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default 3; at "
-                             f"most {MAX_STARTS})")
-    design.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the random starts (default 0)")
+                        help="IPOPT's starts: the preset's load within the bounds, then random loads (default "
+                             f"%(default)s; at most {MAX_STARTS})")
+    design.add_argument("--seed", type=_natural, default=0, metavar="S",
+                        help="seed of the random starts (default %(default)s)")
     _out_option(design, "design")
     design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")
 

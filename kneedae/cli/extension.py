@@ -11,7 +11,11 @@ EXTENSION_FILES = ("extension.csv", "extension.png", "summary.json")
 
 def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span: Any) -> None:
     """Register ``kneedae test extension`` under ``kneedae test``."""
-    from ..patella.extension import START_FLEXION
+    from ..patella.extension import START_FLEXION, extension_curve
+    from .common import _argument, _shown
+
+    force, step = _argument(extension_curve, "quadriceps_force"), _argument(extension_curve, "step")
+    lower, upper = _argument(extension_curve, "lower"), _argument(extension_curve, "upper")
 
     parser = tests.add_parser(
         "extension", help="quasi-static extension: the patella, the patellar tendon and the quadriceps",
@@ -23,12 +27,12 @@ def add_extension(tests: Any, case: Any, out: Any, fmt: Any, positive: Any, span
                     "the set's [patella] table and quadriceps line (the patella preset's), or lenhart2015's (OpenSim "
                     "JAM) in the paper's frames for a set without one. Writes extension.csv, summary.json and "
                     "extension.png. Exit 1 if the curve stopped short of the range.")
-    parser.add_argument("--quadriceps", type=positive, default=100.0, metavar="N",
-                        help="the quadriceps force (default 100 N; the ratios barely depend on it)")
-    parser.add_argument("--range", type=span, default=(0.0, 90.0), metavar="LOWER:UPPER", dest="span",
-                        help="flexions in degrees (default 0:90)")
-    parser.add_argument("--step", type=positive, default=1.0, metavar="DEG", help="reported every DEG degrees "
-                                                                                  "(default 1)")
+    parser.add_argument("--quadriceps", type=positive, default=force, metavar="N",
+                        help=f"the quadriceps force (default {force:g} N; the ratios barely depend on it)")
+    parser.add_argument("--range", type=span, default=(lower, upper), metavar="LOWER:UPPER", dest="span",
+                        help=f"flexions in degrees (default {_shown((lower, upper), ':')})")
+    parser.add_argument("--step", type=positive, default=step, metavar="DEG",
+                        help=f"reported every DEG degrees (default {step:g})")
     parser.add_argument("--start", type=float, default=None, metavar="DEG",
                         help=f"the flexion the continuation starts from, inside --range (default {START_FLEXION:g}, "
                              "or the nearest end of --range when that lies outside it)")

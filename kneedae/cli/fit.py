@@ -77,12 +77,13 @@ def _fit_parser(sub: Any) -> None:
                      help="bounds of a free parameter's search (repeatable; default a factor 3 either side of the "
                           "start for positive parameters, 3 scales for the others)")
     fit.add_argument("--starts", type=_count(MAX_STARTS), default=1, metavar="N",
-                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default 1; "
-                          f"at most {MAX_STARTS})")
-    fit.add_argument("--seed", type=_natural, default=0, metavar="S", help="seed of the Latin hypercube (default 0)")
+                     help="solve from N starts: the start values, then a Latin hypercube over the bounds (default "
+                          f"%(default)s; at most {MAX_STARTS})")
+    fit.add_argument("--seed", type=_natural, default=0, metavar="S",
+                     help="seed of the Latin hypercube (default %(default)s)")
     fit.add_argument("--workers", type=_count(MAX_WORKERS), default=1, metavar="N",
-                     help=f"processes for the starts and profiles (default 1: this process; same results; at most "
-                          f"{MAX_WORKERS})")
+                     help="processes for the starts and profiles (default %(default)s: this process; same results; "
+                          f"at most {MAX_WORKERS})")
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
     fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
@@ -107,7 +108,7 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
                      help="uniform in the fit's bounds (default), or log-normal about the start values")
     fit.add_argument("--prior-sd", type=_positive_float, default=1.0, metavar="S",
-                     help="standard deviation of the log-normal prior's log (default 1)")
+                     help="standard deviation of the log-normal prior's log (default %(default)g)")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)

@@ -65,7 +65,8 @@ def _range(text: str) -> tuple[float, float]:
 
 def add_parser(sub: Any) -> None:
     """Register ``kneedae test`` and its two tests."""
-    from .common import _add_case_options, _format_option, _out_option, _Parser, _positive_float
+    from ..clinical.laxity import drawer_test, passive_flexion
+    from .common import _add_case_options, _argument, _format_option, _out_option, _Parser, _positive_float, _shown
 
     parser = sub.add_parser("test", help=COMMANDS["test"][0], description=COMMANDS["test"][1])
     tests = parser.add_subparsers(dest="test", metavar="TEST", parser_class=_Parser, required=True,
@@ -78,11 +79,13 @@ def add_parser(sub: Any) -> None:
                                           "Exit 1 if a curve stopped short (lift-off, a contact point off its "
                                           "profile): its points up to there are written, the stop is in "
                                           "summary.json and on stderr.")
-    drawer.add_argument("--flexion", type=_numbers, default=(0.0, 20.0, 90.0), metavar="DEG[,DEG...]",
-                        help="held flexions in degrees (default 0,20,90)")
-    drawer.add_argument("--force", type=_positive_float, default=200.0, metavar="N",
-                        help="the largest drawer force, applied anterior and posterior (default 200 N)")
-    drawer.add_argument("--steps", type=int, default=50, metavar="K", help="load steps per direction (default 50)")
+    flexions, force, steps = (_argument(drawer_test, name) for name in ("flexions", "force", "steps"))
+    drawer.add_argument("--flexion", type=_numbers, default=flexions, metavar="DEG[,DEG...]",
+                        help=f"held flexions in degrees (default {_shown(flexions)})")
+    drawer.add_argument("--force", type=_positive_float, default=force, metavar="N",
+                        help=f"the largest drawer force, applied anterior and posterior (default {force:g} N)")
+    drawer.add_argument("--steps", type=int, default=steps, metavar="K",
+                        help=f"load steps per direction (default {steps})")
     _knee_options(drawer, "take ligaments out (e.g. AC, the ACL-deficient knee); the others keep their reference "
                           "lengths, and the intact knee is also run for the increase")
     _case_and_out(drawer, _add_case_options, _out_option, _format_option, "drawer")
@@ -93,10 +96,12 @@ def add_parser(sub: Any) -> None:
                                            "holding): the tibia's pose, the holding moment, every ligament's length, "
                                            "strain and force; write passive_flexion.csv, summary.json and "
                                            "passive_flexion.png. Exit 1 if the path stopped short of the range.")
-    passive.add_argument("--range", type=_range, default=(0.0, 90.0), metavar="LOWER:UPPER", dest="span",
-                         help="flexions in degrees (default 0:90)")
-    passive.add_argument("--step", type=_positive_float, default=1.0, metavar="DEG",
-                         help="reported every DEG degrees (default 1)")
+    span = (_argument(passive_flexion, "lower"), _argument(passive_flexion, "upper"))
+    step = _argument(passive_flexion, "step")
+    passive.add_argument("--range", type=_range, default=span, metavar="LOWER:UPPER", dest="span",
+                         help=f"flexions in degrees (default {_shown(span, ':')})")
+    passive.add_argument("--step", type=_positive_float, default=step, metavar="DEG",
+                         help=f"reported every DEG degrees (default {step:g})")
     _knee_options(passive, "take ligaments out")
     _case_and_out(passive, _add_case_options, _out_option, _format_option, "passive_flexion")
     passive.set_defaults(func=cmd_passive)
@@ -112,9 +117,13 @@ def add_parser(sub: Any) -> None:
                      help="the factors to fit: all (one for every ligament, default) or ligament names")
     fit.add_argument("--data", metavar="CSV", help="laxities to fit, in the columns of the shipped data set "
                                                    "(default: kneedae/clinical/markolf.csv)")
-    fit.add_argument("--remove", type=_names, default=("AC",), metavar="NAME[,NAME...]",
-                     help="the ligaments taken out for the prediction (default AC)")
-    fit.add_argument("--steps", type=int, default=25, metavar="K", help="load steps per direction (default 25)")
+    from ..clinical.calibrate import calibrate
+
+    removed, steps = _argument(calibrate, "remove"), _argument(calibrate, "steps")
+    fit.add_argument("--remove", type=_names, default=removed, metavar="NAME[,NAME...]",
+                     help=f"the ligaments taken out for the prediction (default {_shown(removed)})")
+    fit.add_argument("--steps", type=int, default=steps, metavar="K",
+                     help=f"load steps per direction (default {steps})")
     _add_case_options(fit)
     _out_option(fit, "calibration")
     fit.set_defaults(func=cmd_calibrate)
@@ -132,11 +141,13 @@ def _knee_options(parser: Any, remove_help: str) -> None:
 
 
 def _compression_option(parser: Any) -> None:
-    from .common import _number
+    from ..clinical.laxity import drawer_test
+    from .common import _argument, _number
 
-    parser.add_argument("--compression", type=_number, default=0.0, metavar="N",
+    compression = _argument(drawer_test, "compression")
+    parser.add_argument("--compression", type=_number, default=compression, metavar="N",
                         help="a force pressing the tibia onto the femur along its axis throughout the test, N "
-                             "(default 0; < 0 pulls the bones apart)")
+                             f"(default {compression:g}; < 0 pulls the bones apart)")
 
 
 def _case_and_out(parser: Any, case: Any, out: Any, fmt: Any, default: str) -> None:

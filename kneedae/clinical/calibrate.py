@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from ..errors import ParameterError
 from ..parameters import Parameters
@@ -96,6 +95,8 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
             total = _total(knee, p["flexion_deg"], p["force_N"], steps)
             out.append(((STOPPED_LAXITY if total is None else total) - p["published_mm"]) / p["uncertainty_mm"])
         return np.array(out)
+
+    from scipy.optimize import least_squares  # imported when a calibration runs, not when kneedae is
 
     fit = least_squares(residuals, np.zeros(len(groups)), bounds=(math.log(1e-3), math.log(1e3)),
                         x_scale=1.0, diff_step=1e-4, xtol=1e-10, ftol=1e-10)
