@@ -29,7 +29,7 @@ from .codegen import Libraries, default_libraries
 from .errors import ParameterError
 from .loads import TABLE_COLUMNS
 from .parameters import Parameters
-from .schema import model_keys
+from .schema import ligament_ends, model_keys
 from .symbols import ParameterReader as _Symbols
 
 #: The columns of ``trajectory.csv`` before the per-ligament ones, in order.
@@ -76,6 +76,9 @@ PATELLA_CONSTRAINT_COLUMNS = tuple(c for c in PATELLA_COLUMNS if c.startswith("c
 #: Under a compliant patellofemoral law (``patella.contact_law``), after the patella's columns: the penetration of
 #: the trochlea's and the patella's profiles and its rate (written to the CSV).
 PF_CONTACT_COLUMNS = ("pf_penetration", "pf_penetration_rate")
+
+#: The ends of the paper's ligaments (:attr:`Structure.ends`).
+FEMUR_TIBIA = ("tibia", "femur")
 
 #: Solver-derived objects kept per model (see :meth:`KneeModel.artifact`).
 MAX_ARTIFACTS = 32
@@ -151,6 +154,9 @@ class Structure:
     surface_degree: int = 0
     #: The patellofemoral contact's law (``patella.contact_law``; "rigid" for the two-body knee).
     patella_contact: str = "rigid"
+    #: The two bodies each ligament joins (:func:`~kneedae.schema.ligament_ends`), given only when one is not from
+    #: the tibia to the femur (empty for the paper's sets: every ligament is).
+    ligament_ends: tuple[tuple[str, str], ...] = ()
 
     @classmethod
     def of(cls, params: Parameters) -> Structure:
@@ -159,6 +165,7 @@ class Structure:
     @classmethod
     def _of(cls, params: Parameters) -> Structure:
         names = tuple(params.ligament_names)
+        ends = tuple(ligament_ends(params[f"ligaments.{m}"]) for m in names)
         return cls(
             femur_degree=len(params["femur.profile"]) - 1,
             tibia_degree=len(params["tibia.profile"]) - 1,
@@ -173,7 +180,14 @@ class Structure:
             muscle_rows=tuple(len(params[f"muscles.{m}.table"]) if params[f"muscles.{m}.shape"] == "table" else 0
                               for m in params.muscle_names),
             **_patella_structure(params),
+            ligament_ends=ends if any(pair != FEMUR_TIBIA for pair in ends) else (),
         )
+
+    @property
+    def ends(self) -> tuple[tuple[str, str], ...]:
+        """The two bodies each ligament joins, the moving one its force pulls first (:func:`~kneedae.schema.
+        ligament_ends`): ``("tibia", "femur")``, ``("patella", "femur")`` or ``("tibia", "patella")``."""
+        return self.ligament_ends or (FEMUR_TIBIA,) * len(self.ligaments)
 
     @property
     def compliant(self) -> bool:
@@ -342,6 +356,11 @@ def _cross(r, f):
     return r[0] * f[1] - r[1] * f[0]
 
 
+def _rotation(angle):
+    """The rotation by ``angle`` (counter-clockwise), as a 2 x 2 matrix."""
+    return ca.vertcat(ca.horzcat(ca.cos(angle), -ca.sin(angle)), ca.horzcat(ca.sin(angle), ca.cos(angle)))
+
+
 class KneeModel:
     """The symbolic knee model for one parameter structure; its attributes below are CasADi Functions, built once.
 
@@ -395,8 +414,10 @@ class KneeModel:
     contact_geometry(q, s, p) -> (femoral_point, tibial_point, normal, tangent)
         The contact point on each profile (fixed frame) and the femur's unit normal (into the tibia)
         and tangent there.
-    insertions(q, p) -> (tibia, femur)
-        The ligaments' insertions in the fixed frame, one column per ligament.
+    insertions(q, p) -> (first, second)
+        The ligaments' insertions in the fixed frame, one column per ligament: each one's first end (on the tibia,
+        or on the patella for a femur-patella ligament) and its second (on the femur, or on the patella for a
+        patella-tibia ligament), as :attr:`Structure.ends` orders them.
     muscle_points(q, p) -> (insertion, origin)
         Each muscle's insertion (on the tibia, or on the patella) and its origin, in the fixed frame, one column
         per muscle.
@@ -523,6 +544,14 @@ class KneeModel:
         by_force = [1.0 if "reference_force" in table[m] else 0.0 for m in self.ligaments]
         return np.array(strains, dtype=float), np.array(forces, dtype=float), np.array(by_force)
 
+    def rule_inputs(self, params: Parameters) -> np.ndarray:
+        """The input ``rule`` of :attr:`reference_rule` for ``params``: :meth:`slack_inputs`, then each ligament's
+        given ``reference_length`` (0 when none) and whether it gives one (1)."""
+        table = params["ligaments"]
+        given = [table[m].get("reference_length", 0.0) for m in self.ligaments]
+        by_length = [1.0 if "reference_length" in table[m] else 0.0 for m in self.ligaments]
+        return np.concatenate([*self.slack_inputs(params), given, by_length])
+
     def start(self, params: Parameters) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The initial pose ``q0``, contact abscissae ``s0`` and ligament reference lengths ``l``.
 
@@ -557,7 +586,7 @@ class KneeModel:
         lo_p, hi_p = params["patella.surface_domain"]
         pulls = [params[f"muscles.{m}.tone"] for m in self.muscles if params[f"muscles.{m}.body"] == "patella"]
         force = max(sum(pulls), 1.0)
-        par = np.concatenate([q[:3], s[:2], p])
+        par = np.concatenate([q[:3], s[:2], p, self.rule_inputs(params)])
         g = np.array(ca.vertcat(*[_patellofemoral_entry(_NumericReader(self.parameter_keys, p), k)
                                   for k in self._patellofemoral.keys])).ravel()
         why = "Newton found no pose of the patella in equilibrium on the trochlea"
@@ -620,15 +649,17 @@ class KneeModel:
 
     def _patella_placement(self, rigid: bool = False) -> tuple[ca.Function, ca.Function]:
         """``(w, par) -> w`` Newton on the patella's rows, and the rows: ``w = (qp, (ut, up), N[1:])``, ``par`` the
-        tibia's pose and abscissae and ``p``; the rows are the patella's constraints (under a compliant
-        patellofemoral law its closest-point conditions and its law; with ``rigid``, the rigid contact's
-        constraints in their place) and its equations of motion at rest at t = 0 (the model's own Functions)."""
-        n = self.sizes
+        tibia's pose and abscissae, ``p`` and the ligaments' reference rule (:meth:`rule_inputs`); the rows are the
+        patella's constraints (under a compliant patellofemoral law its closest-point conditions and its law; with
+        ``rigid``, the rigid contact's constraints in their place) and its equations of motion at rest at t = 0 (the
+        model's own Functions), a ligament on the patella at its reference length at the pose solved for."""
+        n, k = self.sizes, len(self.parameter_keys)
         w = ca.SX.sym("w", 5 + n.N - 1)
-        par = ca.SX.sym("par", 5 + len(self.parameter_keys))
+        par = ca.SX.sym("par", 5 + k + 5 * len(self.ligaments))
         q, s = ca.vertcat(par[0:3], w[0:3]), ca.vertcat(par[3:5], w[3:5])
         N = ca.vertcat(0, w[5:])
-        p, l = par[5:], ca.DM.zeros(len(self.ligaments))  # noqa: E741
+        p = par[5:5 + k]
+        l = self.reference_rule(q, p, par[5 + k:])  # noqa: E741  (the patella's rows read only its own ligaments)
         if rigid:
             contact_rows = self.patellofemoral_rigid_rows(q, s, p)
         else:
@@ -809,19 +840,29 @@ class KneeModel:
         e.law_rows = [e.law_residual]
         e.contact_energy, e.contact_damping_power = law.energy, law.damping_power
 
-    def _ligament(self, e: SimpleNamespace, name: str, law: str, l_ref) -> tuple[Any, Any, Any, ligaments.Tension]:
-        """A ligament's tibial insertion relative to the centre of mass, the vector from it to the femoral
-        insertion, its length, and its law's tension."""
+    def _ligament(self, e: SimpleNamespace, name: str, law: str, l_ref, ends: tuple[str, str]
+                  ) -> tuple[Any, Any, Any, Any, ligaments.Tension]:
+        """A ligament between the bodies ``ends`` (docs/model.md#ligaments): its first insertion relative to its
+        body's centre of mass, the second's relative to the patella's when it is on the patella (else None), the
+        vector from the first insertion to the second, its length, and its law's tension."""
         P = e.P
-        arm = e.rot @ ca.vertcat(*P.vector(f"ligaments.{name}.tibia"))
-        d = ca.vertcat(*P.vector(f"ligaments.{name}.femur")) - e.r0 - arm
+        first, second = ends
+        origin, rot = (e.r0, e.rot) if first == "tibia" else (e.q[3:5], _rotation(e.q[5]))
+        arm = rot @ ca.vertcat(*P.vector(f"ligaments.{name}.{first}"))
+        far_arm = None
+        if second == "femur":
+            far = ca.vertcat(*P.vector(f"ligaments.{name}.femur"))
+        else:  # the patella (the first end then on the tibia)
+            far_arm = _rotation(e.q[5]) @ ca.vertcat(*P.vector(f"ligaments.{name}.patella"))
+            far = e.q[3:5] + far_arm
+        d = far - origin - arm
         length = ca.norm_2(d)
         stiffness = P[f"ligaments.{name}.stiffness"]
         if law == "quadratic":
-            return arm, d, length, ligaments.quadratic(stiffness, length, l_ref)
+            return arm, far_arm, d, length, ligaments.quadratic(stiffness, length, l_ref)
         rate = ca.jtimes(length, e.q, e.v)  # dL/dt along the motion
-        return arm, d, length, ligaments.blankevoort(stiffness, P[f"ligaments.{name}.transition_strain"],
-                                                     P[f"ligaments.{name}.damping"], length, rate, l_ref)
+        return arm, far_arm, d, length, ligaments.blankevoort(stiffness, P[f"ligaments.{name}.transition_strain"],
+                                                              P[f"ligaments.{name}.damping"], length, rate, l_ref)
 
     def _forces(self, e: SimpleNamespace) -> None:
         """Inertia, the forces and moments on the tibia, energies and powers (docs/model.md#forces-on-the-tibia)."""
@@ -854,11 +895,18 @@ class KneeModel:
         moment = m_ext + _cross(arm_c, contact_force)
         e.lengths, e.tensions, e.strains, e.strain_energy = [], [], [], 0
         e.damping_power = e.contact_damping_power
-        for name, law, l_ref in zip(self.ligaments, self.structure.ligament_laws, ca.vertsplit(e.l)):
-            arm, d, length, tension = self._ligament(e, name, law, l_ref)
-            f_lig = tension.force * d / length
-            force = force + f_lig
-            moment = moment + _cross(arm, f_lig)
+        e.patella_ligaments = 0  # the ligaments' force and moment on the patella: :meth:`_patella`
+        for name, law, l_ref, ends in zip(self.ligaments, self.structure.ligament_laws, ca.vertsplit(e.l),
+                                          self.structure.ends):
+            arm, far_arm, d, length, tension = self._ligament(e, name, law, l_ref, ends)
+            f_lig = tension.force * d / length  # on the first end's body, towards the second end
+            if ends[0] == "tibia":
+                force = force + f_lig
+                moment = moment + _cross(arm, f_lig)
+            else:
+                e.patella_ligaments = e.patella_ligaments + ca.vertcat(f_lig, _cross(arm, f_lig))
+            if far_arm is not None:  # and its reaction on the patella
+                e.patella_ligaments = e.patella_ligaments - ca.vertcat(f_lig, _cross(far_arm, f_lig))
             e.lengths.append(length)
             e.tensions.append(tension.force)
             e.strains.append(tension.strain)
@@ -939,6 +987,8 @@ class KneeModel:
         m_p = P["patella.mass"]
         gravity = m_p * ca.vertcat(*P.vector("gravity.vector"))
         Q_patella = Q_patella + ca.vertcat(gravity, 0)
+        if self.structure.ligament_ends:  # a ligament with an end on the patella
+            Q_patella = Q_patella + e.patella_ligaments
         C_pf = pf.constraints(qp, sp, g)
         e.pf_rigid_rows = ca.vertcat(C_pf, *tendon_row)  # the patella's rows under rigid contact: its placement
         e.pf_columns = []
@@ -1082,6 +1132,13 @@ class KneeModel:
             "slack_lengths", [q, p, strains, forces, by_force], [ca.vertcat(*slack)],
             ["q", "p", "strains", "forces", "by_force"], ["l"],
         )
+        # The same with the given lengths: the reference lengths at a pose that is itself being solved for (the
+        # patella's placement, when a ligament pulls it).
+        rule = ca.SX.sym("rule", 5 * n)
+        given, by_length = rule[3 * n:4 * n], rule[4 * n:]
+        at_pose = self.slack_lengths(q, p, rule[:n], rule[n:2 * n], rule[2 * n:3 * n])
+        self.reference_rule = ca.Function("reference_rule", [q, p, rule],
+                                          [ca.if_else(by_length > 0, given, at_pose)], ["q", "p", "rule"], ["l"])
 
     def _initial_velocities(self, e: SimpleNamespace) -> ca.Function:
         """``(q, s, p, flexion_rate, slip_velocity) -> (v, w)``: the velocities at t = 0 of a knee already moving
@@ -1151,19 +1208,22 @@ class KneeModel:
             "contact_geometry", [q, s, p], [rc, tibial_point, normal, tang],
             ["q", "s", "p"], ["femoral_point", "tibial_point", "normal", "tangent"],
         )
-        tibia = [r0 + rot @ ca.vertcat(*P.vector(f"ligaments.{m}.tibia")) for m in self.ligaments]
-        femur = [ca.vertcat(*P.vector(f"ligaments.{m}.femur")) for m in self.ligaments]
+        frames = {"tibia": (r0, rot)}
+        if self.structure.patella:  # a muscle or a ligament on the patella: its insertion in the patella's frame
+            frames["patella"] = (q[3:5], ca.vertcat(ca.horzcat(ca.cos(q[5]), -ca.sin(q[5])),
+                                                    ca.horzcat(ca.sin(q[5]), ca.cos(q[5]))))
+        ends: list[list[Any]] = [[], []]
+        for m, pair in zip(self.ligaments, self.structure.ends):
+            for k, body in enumerate(pair):
+                rho = ca.vertcat(*P.vector(f"ligaments.{m}.{body}"))
+                ends[k].append(rho if body == "femur" else frames[body][0] + frames[body][1] @ rho)
         self.insertions = ca.Function(
-            "insertions", [q, p], [ca.horzcat(*tibia), ca.horzcat(*femur)], ["q", "p"], ["tibia", "femur"]
+            "insertions", [q, p], [ca.horzcat(*ends[0]), ca.horzcat(*ends[1])], ["q", "p"], ["first", "second"]
         )
         self.external_load = ca.Function(
             "external_load", [q, t, p], [r0, f_ext, gravity], ["q", "t", "p"], ["point", "force", "gravity"]
         )
         bodies = self.structure.muscle_bodies or ("tibia",) * len(self.muscles)
-        frames = {"tibia": (r0, rot)}
-        if self.structure.patella:  # a muscle on the patella: its insertion in the patella's frame
-            frames["patella"] = (q[3:5], ca.vertcat(ca.horzcat(ca.cos(q[5]), -ca.sin(q[5])),
-                                                    ca.horzcat(ca.sin(q[5]), ca.cos(q[5]))))
         insertion = [frames[b][0] + frames[b][1] @ ca.vertcat(*P.vector(f"muscles.{m}.insertion"))
                      for m, b in zip(self.muscles, bodies)]
         origin = [ca.vertcat(*P.vector(f"muscles.{m}.origin")) for m in self.muscles]

@@ -32,6 +32,7 @@ from .profiles import fit_profiles, resolve_paths
 from .schema import (
     BLANKEVOORT_DEFAULTS,
     LIGAMENT,
+    LIGAMENT_BODIES,
     LIGAMENTS_TABLE,
     LOAD_SHAPES,
     MAX_NAME_LENGTH,
@@ -102,7 +103,7 @@ def _validate(raw: Mapping[str, Any]) -> dict[str, Any]:
             raise ParameterError(section, raw[section], f"unknown section{hint}")
     out: dict[str, Any] = {section: _table(section, raw.get(section, {} if _defaulted(fields) else None), fields)
                            for section, fields in SECTIONS.items()}
-    out["ligaments"] = _validate_ligaments(raw.get("ligaments"))
+    out["ligaments"] = _validate_ligaments(raw.get("ligaments"), "patella" in raw)
     if raw.get("muscles"):  # absent (or empty): a set without muscles, as the paper's
         out["muscles"] = _validate_muscles(raw["muscles"], ligament_names(out["ligaments"]))
     if "patella" in raw:  # the third body (docs/model.md#the-patella); absent in the paper's presets
@@ -201,7 +202,7 @@ def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]
     return out
 
 
-def _validate_ligaments(table: Any) -> dict[str, Any]:
+def _validate_ligaments(table: Any, has_patella: bool) -> dict[str, Any]:
     if not isinstance(table, Mapping):
         raise ParameterError("ligaments", table, "missing or not a table")
     names = ligament_names(dict(table))
@@ -214,6 +215,7 @@ def _validate_ligaments(table: Any) -> dict[str, Any]:
             raise ParameterError(prefix, entry, "unknown key (a ligament must be a table)")
         _check_name(prefix, name, "ligament")
         _check_complete(name, entry, names)
+        _ligament_ends(prefix, entry, has_patella)
         out[name] = _ligament(prefix, entry)
     return out
 
@@ -253,14 +255,33 @@ def _check_complete(name: str, entry: Mapping[str, Any], names: list[str]) -> No
     add one."""
     required = [f.name for f in LIGAMENT if f.default is None and not f.optional]
     missing = [k for k in required if k not in entry]
-    if not missing:
+    ends = [k for k in LIGAMENT_BODIES if k in entry]
+    if not missing and ends:  # one end or three: :func:`_ligament_ends`
         return
     others = [m for m in names if m != name]
     hint = did_you_mean(name, others).replace("; did you mean", " (did you mean").replace("?", "?)")
     where = f"the ligaments are {', '.join(others)}{hint}; " if others else ""
     needs = ", ".join(f"ligaments.{name}.{k}" for k in required)
-    raise ParameterError(f"ligaments.{name}.{missing[0]}", None,
-                         f"missing: no ligament {name} in the set: {where}a new ligament needs all of {needs}")
+    bodies = ", ".join(f"ligaments.{name}.{k}" for k in LIGAMENT_BODIES)
+    first = missing[0] if missing else LIGAMENT_BODIES[0]
+    raise ParameterError(f"ligaments.{name}.{first}", None, f"missing: no ligament {name} in the set: {where}a new "
+                         f"ligament needs {needs} and two of {bodies}")
+
+
+def _ligament_ends(prefix: str, entry: Mapping[str, Any], has_patella: bool) -> None:
+    """A ligament joins exactly two of the bodies (:data:`~kneedae.schema.LIGAMENT_BODIES`), the patella only in a
+    set that has one."""
+    ends = [k for k in LIGAMENT_BODIES if k in entry]
+    if len(ends) == 1:
+        others = " or ".join(f"{prefix}.{k}" for k in LIGAMENT_BODIES if k != ends[0])
+        raise ParameterError(f"{prefix}.{ends[0]}", entry[ends[0]], f"the ligament's only end: a ligament joins two "
+                             f"bodies, give {others} too")
+    if len(ends) > 2:
+        raise ParameterError(f"{prefix}.{ends[2]}", entry[ends[2]], f"a ligament joins two bodies: {prefix}.{ends[0]} "
+                             f"and {prefix}.{ends[1]} are given too")
+    if "patella" in ends and not has_patella:
+        raise ParameterError(f"{prefix}.patella", entry["patella"], "an end on the patella needs a [patella] table "
+                             "(the patella preset has one: preset = \"patella\")")
 
 
 def _ligament(prefix: str, entry: Mapping[str, Any]) -> dict[str, Any]:

@@ -420,10 +420,13 @@ LIGAMENTS_TABLE: tuple[Field, ...] = (
 LIGAMENT: tuple[Field, ...] = (
     Field("stiffness", unit="N/m^2 (quadratic) or N per unit strain (blankevoort)", lower=0.0, lower_open=True,
           upper=1e12, doc="stiffness K of the force K (L - l)^2 under the quadratic law"),
-    Field("tibia", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+    # Its two ends (:data:`LIGAMENT_BODIES`): exactly two of these three, each in its body's frame.
+    Field("tibia", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, optional=True,
           doc="insertion, tibial frame"),
-    Field("femur", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2,
+    Field("femur", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, optional=True,
           doc="insertion, fixed frame"),
+    Field("patella", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, optional=True,
+          doc="insertion, patella frame (needs [patella])"),
     # A tenth either way moves a ligament from slack to several times its force (strains are a few per cent).
     Field("reference_length", unit="m", lower=0.0, lower_open=True, upper=1.0, in_model=False, optional=True,
           fit_range=1.1, doc="reference (slack) length l"),
@@ -535,6 +538,10 @@ PATELLA: tuple[Field, ...] = (
 PF_CONTACT_DEFAULTS = {"contact_exponent": 1.5, "contact_restitution": 1.0, "contact_impact_velocity": 1.0}
 #: The Blankevoort law's defaults, filled in for a ligament of that law (OpenSim's Blankevoort1991Ligament).
 BLANKEVOORT_DEFAULTS = {"transition_strain": 0.06, "damping": 0.003}
+#: The bodies a ligament may join, each an insertion key of its table (``ligaments.<name>.patella``): a ligament
+#: gives exactly two. Its ends are taken in this order (:func:`ligament_ends`): the first end is on a moving body,
+#: and the force pulls it towards the second (docs/model.md#ligaments).
+LIGAMENT_BODIES = ("tibia", "patella", "femur")
 #: The keys that set a ligament's reference (slack) length; at most one per ligament.
 REFERENCE_KEYS = ("reference_length", "reference_strain", "reference_force")
 
@@ -561,8 +568,8 @@ def model_keys(data: dict[str, Any]) -> list[str]:
         if section == "body":  # ligaments come between the profiles and the body, as in a file
             for name in ligament_names(data["ligaments"]):
                 table = data["ligaments"][name]
-                for f in LIGAMENT:
-                    if f.in_model and (not f.laws or table["law"] in f.laws):
+                for f in LIGAMENT:  # (an end the ligament does not have is not in it)
+                    if f.in_model and f.name in table and (not f.laws or table["law"] in f.laws):
                         keys += f.entries(f"ligaments.{name}.{f.name}", table[f.name])
         law = data[section].get("law", data[section].get("shape"))  # the load's fields follow its shape
         for f in fields:
@@ -578,6 +585,13 @@ def model_keys(data: dict[str, Any]) -> list[str]:
         keys += [k for f in PATELLA if f.in_model and (not f.laws or any(law in f.laws for law in laws))
                  for k in f.entries(f"patella.{f.name}", data["patella"][f.name])]
     return keys
+
+
+def ligament_ends(table: dict[str, Any]) -> tuple[str, str]:
+    """The two bodies a (validated) ligament's table joins, in the order of :data:`LIGAMENT_BODIES`: ``("tibia",
+    "femur")`` for the paper's ligaments."""
+    first, second = (body for body in LIGAMENT_BODIES if body in table)
+    return first, second
 
 
 def ligament_names(table: dict[str, Any]) -> list[str]:
@@ -606,7 +620,7 @@ def undefined_part(key: str, data: dict[str, Any]) -> str | None:
     kind = parts[0][:-1]
     if parts[1] in data.get(parts[0], {}):
         return None
-    needs = "stiffness, tibia and femur" if kind == "ligament" else "origin and insertion"
+    needs = "stiffness and two of tibia, femur, patella" if kind == "ligament" else "origin and insertion"
     return (f"the parameter set has no {kind} {parts[1]}: define [{parts[0]}.{parts[1]}] (with its {needs}) in "
             "the parameter file or by --set first")
 

@@ -147,10 +147,11 @@ def _case(model: KneeModel, params: Parameters, free: list[FreeParameter], u: ca
     pose = pose_solver(np.concatenate([q_start, s_start]), pose_p_value)
     pose_residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
     q0, s0 = pose[0:3], pose[3:TIBIA_POSE]
-    if model.structure.patella:
-        q0, s0, placement_residual = placed_patella(model, q0, s0, p, patella_guess(model, params))
-        pose_residual = ca.fmax(pose_residual, placement_residual)
     lengths, aux = _slack(model, params, extra["ligaments.initial_strain"], slack_free)
+    if model.structure.patella:
+        rule = _rule(model, params, aux, slack_free)
+        q0, s0, placement_residual = placed_patella(model, q0, s0, p, patella_guess(model, params), rule)
+        pose_residual = ca.fmax(pose_residual, placement_residual)
     if model.structure.tibiofemoral_compliant:
         q0, pose_residual = _pressed(model, params, q0, s0, p, lengths, aux, pose_residual)
     return p, lengths(q0, p, aux), q0, s0, pose_residual
@@ -165,15 +166,17 @@ def tibia_pose(model: KneeModel, pose: ca.MX) -> tuple[ca.MX, ca.MX]:
     return q, s
 
 
-def placed_patella(model: KneeModel, q0: ca.MX, s0: ca.MX, p: ca.MX, guess: Any) -> tuple[ca.MX, ca.MX, ca.MX]:
+def placed_patella(model: KneeModel, q0: ca.MX, s0: ca.MX, p: ca.MX, guess: Any, rule: Any
+                   ) -> tuple[ca.MX, ca.MX, ca.MX]:
     """The tibia's initial pose ``q0`` (3) and abscissae ``s0`` (2) with the patella placed at rest as
     :meth:`~kneedae.model.KneeModel.place_patella` places it (its Newton solve, from ``guess``: the patella's pose,
-    abscissae and forces, :func:`patella_guess`), and the largest residual of the placement's rows over the
+    abscissae and forces, :func:`patella_guess`; the ligaments' reference ``rule``, :func:`_rule`, for a ligament
+    on the patella), and the largest residual of the placement's rows over the
     scale of each (m, and N over the forces' scale: a relative force), so that it moves with the parameters; the
     residual is infinite where a force is not positive (the contact pulling, the tendon pushing), a placement the
     model refuses."""
     solve, rows = model.patella_placement()
-    par = ca.vertcat(q0, s0, p)
+    par = ca.vertcat(q0, s0, p, rule)
     w = solve(guess, par)
     r = rows(w, par)
     forces = ca.fmax(ca.mmax(ca.fabs(w[5:])), 1.0)  # the rows end with the patella's balance (N, N, N m)
@@ -187,7 +190,18 @@ def patella_guess(model: KneeModel, params: Parameters) -> np.ndarray:
     state = model.initial_state(params)
     solve, _ = model.patella_placement()
     guess = np.concatenate([state.q[3:6], state.s[2:4], np.ones(model.sizes.N - 1)])
-    return np.array(solve(guess, np.concatenate([state.q[:3], state.s[:2], state.p]))).ravel()
+    par = np.concatenate([state.q[:3], state.s[:2], state.p, model.rule_inputs(params)])
+    return np.array(solve(guess, par)).ravel()
+
+
+def _rule(model: KneeModel, params: Parameters, aux: ca.MX, slack_free: dict[tuple[str, str], ca.MX]) -> ca.MX:
+    """The ligaments' reference rule (:meth:`~kneedae.model.KneeModel.rule_inputs`) with the free reference lengths,
+    strains and forces of :func:`_slack`'s ``aux`` in place: what the patella's placement reads."""
+    n, table = len(model.ligaments), params["ligaments"]
+    _, _, by_force = model.slack_inputs(params)
+    by_length = [1.0 if (name, "reference_length") in slack_free or "reference_length" in table[name] else 0.0
+                 for name in model.ligaments]
+    return ca.vertcat(aux[1:1 + 2 * n], ca.DM(by_force), aux[1 + 2 * n:1 + 3 * n], ca.DM(by_length))
 
 
 def _slack(model: KneeModel, params: Parameters, eps0: ca.MX,

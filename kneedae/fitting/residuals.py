@@ -299,7 +299,7 @@ def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
     residual = ca.mmax(ca.fabs(pose_eq(pose, pose_p_value)))
     q0, s0 = pose[0:3], pose[3:n_pose]
     if model.structure.patella:
-        q0, s0, placement_residual = placed_patella(model, q0, s0, p, guess[n_pose + 2:])
+        q0, s0, placement_residual = placed_patella(model, q0, s0, p, guess[n_pose + 2:], _rule(model, layout, theta))
         residual = ca.fmax(residual, placement_residual)
     lengths = _lengths(model, layout, theta)
     slope = ca.MX(0)
@@ -311,6 +311,16 @@ def _case_function(model: KneeModel, layout: CaseLayout) -> ca.Function:
     init = ca.vertcat(q0, s0, n0, v0, a0)
     jac = ca.densify(ca.jacobian(ca.vertcat(init, l), theta))
     return ca.Function("fit_case", [theta, guess], [init, l, residual, jac, slope])
+
+
+def _rule(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.MX:
+    """The ligaments' reference rule (:meth:`~kneedae.model.KneeModel.rule_inputs`) from ``theta`` by each one's
+    kind, as :func:`_lengths` reads it: what the patella's placement reads."""
+    n_p, n, extra = len(model.parameter_keys), len(model.ligaments), len(EXTRA_KEYS)
+    eps0 = theta[n_p]
+    strains = ca.vertcat(*(theta[n_p + extra + i] if layout.own_strain[i] else eps0 for i in range(n)))
+    return ca.vertcat(strains, theta[n_p + extra + n:n_p + extra + 2 * n], ca.DM(layout.by_force),
+                      theta[n_p + extra + 2 * n:], ca.DM([1.0 if kind == 2 else 0.0 for kind in layout.kind]))
 
 
 def _lengths(model: KneeModel, layout: CaseLayout, theta: ca.MX) -> ca.Function:

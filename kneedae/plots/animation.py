@@ -356,7 +356,7 @@ class KneeAnimation:
         for j, line in enumerate(self.ligament_lines):
             line.set_data([tib[0, k, j], fem[0, k, j]], [tib[1, k, j], fem[1, k, j]])
             line.set_color(self.cmap.to_rgba(self.forces[j, k]))
-            self.ligament_names[j].xy = (tib[0, k, j], tib[1, k, j])  # named at the tibial insertion
+            self.ligament_names[j].xy = (tib[0, k, j], tib[1, k, j])  # named at its first insertion (the tibial)
         self.femur_point.set_data([self.contact_femur[0, k]], [self.contact_femur[1, k]])
         self.tibia_point.set_data([self.contact_tibia[0, k]], [self.contact_tibia[1, k]])
         self.arrow.set_offsets([self.contact_femur[:, k]])

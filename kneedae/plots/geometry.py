@@ -23,6 +23,7 @@ from ..api import get_model
 from ..loads import load_peak
 from ..model import KneeModel
 from ..parameters import Parameters
+from ..schema import ligament_ends
 from ..solution import Solution
 from ..solvers.blocks import first
 from ..style import PALETTE, POINTS_COLOUR, POINTS_STYLE, describe_differences, figure_axes, finish_figure
@@ -35,6 +36,11 @@ BONE = "0.85"  # the bone side's shading
 PATELLA_FILL = to_rgba(COLOURS["patella"], 0.18)  # the patella's, told apart from the femur's bone behind it
 LABEL_BOX = {"boxstyle": "round,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8}  # a label over bone or lines
 PROFILE_POINTS = 120
+
+
+#: The marker of a ligament's insertion on each body, and its style.
+LIGAMENT_MARKERS: dict[str, tuple[str, dict[str, Any]]] = {
+    "tibia": ("o", {"mfc": "white", "ms": 5}), "femur": ("s", {"ms": 4.5}), "patella": ("^", {"mfc": "white", "ms": 5})}
 
 
 def _column(x) -> np.ndarray:
@@ -59,8 +65,8 @@ class Pose:
     contact_tibia: np.ndarray
     normal: np.ndarray
     tangent: np.ndarray
-    insertions_tibia: np.ndarray  # (2, k)
-    insertions_femur: np.ndarray  # (2, k)
+    insertions_tibia: np.ndarray  # (2, k) each ligament's first end: on the tibia (on the patella, femur-patella)
+    insertions_femur: np.ndarray  # (2, k) and its second: on the femur (on the patella, patella-tibia)
     patella: PatellaPose | None = None  # with a [patella] table
 
 
@@ -274,8 +280,11 @@ def _ligaments(ax: Axes, model: KneeModel, first: Pose, gap: float) -> None:
                                     "shrinkB": 0})
     for k in range(len(model.ligaments)):
         ax.plot([tib[0, k], fem[0, k]], [tib[1, k], fem[1, k]], color=COLOURS["ligament"], lw=1.6)
-    ax.plot(*tib, "o", color=COLOURS["ligament"], mfc="white", ms=5, zorder=4)
-    ax.plot(*fem, "s", color=COLOURS["ligament"], ms=4.5, zorder=4)
+    for j, points in enumerate((tib, fem)):  # each insertion marked by its body (LIGAMENT_MARKERS)
+        for body, (marker, style) in LIGAMENT_MARKERS.items():
+            on = [k for k, ends in enumerate(model.structure.ends) if ends[j] == body]
+            if on:
+                ax.plot(*points[:, on], marker, color=COLOURS["ligament"], zorder=4, **style)
 
 
 def _joint(ax: Axes, model: KneeModel, poses: list[Pose], depth: float) -> None:
@@ -373,6 +382,8 @@ def _legend_handles(params: Parameters, later: str) -> list:
         line(color=COLOURS["ligament"], lw=1.6, label="ligament"),
         line(color=COLOURS["ligament"], marker="o", mfc="white", ls="none", label="tibial insertion"),
         line(color=COLOURS["ligament"], marker="s", ls="none", label="femoral insertion"),
+        *([line(color=COLOURS["ligament"], marker="^", mfc="white", ls="none", label="patellar insertion")]
+          if any("patella" in ligament_ends(params[f"ligaments.{m}"]) for m in params.ligament_names) else []),
         line(color=COLOURS["contact"], marker="o", ls="none",
              label="contact point, femur / trochlea" if patella else "contact point, femur"),
         line(color=COLOURS["contact"], marker="o", mfc="none", ms=10, ls="none",

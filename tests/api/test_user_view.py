@@ -132,7 +132,8 @@ def test_a_ligament_not_in_the_set_names_those_that_are_and_how_to_add_one():
         kd.load_parameters(None, ["ligaments.MCL.stiffness=2e7"])
     text = str(info.value)
     assert "no ligament MCL in the set: the ligaments are MC, LC, AC, PC (did you mean MC?)" in text
-    assert "a new ligament needs all of ligaments.MCL.stiffness, ligaments.MCL.tibia, ligaments.MCL.femur" in text
+    assert ("a new ligament needs ligaments.MCL.stiffness and two of ligaments.MCL.tibia, ligaments.MCL.patella, "
+            "ligaments.MCL.femur") in text
 
 
 def test_presets_are_listed_and_a_wrong_name_names_them():

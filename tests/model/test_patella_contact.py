@@ -45,7 +45,7 @@ def test_a_compliant_tibiofemoral_start_holds_the_gap_still_with_the_patella_pla
     assert abs(gap) < 1e-9 * state.N[0]
     # The patella placed at rest in equilibrium at the pressed tibia: its placement's Newton, started from the
     # state, stays at the state's pose, its rows holding (their forces are the static ones, not the index-1 N).
-    _placed_at(model, state)
+    _placed_at(model, params, state)
     # The ligaments' reference lengths are taken at the pressed pose: their strains there are the given 2 %.
     lengths = np.array(model.ligament_lengths(state.q, state.p)).ravel()
     assert np.allclose(lengths / state.l - 1, params["ligaments.initial_strain"], rtol=1e-12)
@@ -53,9 +53,9 @@ def test_a_compliant_tibiofemoral_start_holds_the_gap_still_with_the_patella_pla
     assert state.N[0] == pytest.approx(rigid.N[0], rel=0.01)
 
 
-def _placed_at(model, state):
+def _placed_at(model, params, state):
     solve, rows = model.patella_placement()
-    par = np.r_[state.q[:3], state.s[:2], state.p]
+    par = np.r_[state.q[:3], state.s[:2], state.p, model.rule_inputs(params)]
     w = np.array(solve(np.r_[state.q[3:6], state.s[2:4], state.N[1:]], par)).ravel()
     assert np.max(np.abs(w[0:5] - np.r_[state.q[3:6], state.s[2:4]])) < 1e-12
     assert np.max(np.abs(np.array(rows(w, par)))) < 1e-9
@@ -79,7 +79,7 @@ def test_a_compliant_patellofemoral_start_presses_the_patella_in_by_its_own_law(
         assert y["pf_contact_force"] == pytest.approx(5.83e7 * delta**1.5, rel=1e-12)
     assert np.max(np.abs(np.array(model.constraints(state.q, state.s, state.p)))) < 1e-12
     assert np.max(np.abs(np.array(model.force_law(state.q, state.v, state.s, state.N, state.p)))) < 1e-9
-    _placed_at(model, state)
+    _placed_at(model, params, state)
     assert y["pf_contact_force"] == pytest.approx(_start(PATELLA)[2]["pf_contact_force"], rel=0.01)
     names = [e.name for e in model.events]
     assert "pf-lift-off" not in names and {"pf-contact-loss", "pf-re-contact"} <= set(names)
