@@ -276,9 +276,10 @@ def _ligament_ends(prefix: str, entry: Mapping[str, Any], has_patella: bool) -> 
         others = " or ".join(f"{prefix}.{k}" for k in LIGAMENT_BODIES if k != ends[0])
         raise ParameterError(f"{prefix}.{ends[0]}", entry[ends[0]], f"the ligament's only end: a ligament joins two "
                              f"bodies, give {others} too")
-    if len(ends) > 2:
-        raise ParameterError(f"{prefix}.{ends[2]}", entry[ends[2]], f"a ligament joins two bodies: {prefix}.{ends[0]} "
-                             f"and {prefix}.{ends[1]} are given too")
+    if len(ends) > 2:  # the last of them as written (an end set on a preset's ligament comes after its own)
+        given = [k for k in entry if k in LIGAMENT_BODIES]
+        raise ParameterError(f"{prefix}.{given[2]}", entry[given[2]], f"a ligament joins two bodies: "
+                             f"{prefix}.{given[0]} and {prefix}.{given[1]} are given too")
     if "patella" in ends and not has_patella:
         raise ParameterError(f"{prefix}.patella", entry["patella"], "an end on the patella needs a [patella] table "
                              "(the patella preset has one: preset = \"patella\")")
