@@ -32,6 +32,7 @@ import numpy as np
 from ..errors import KneedaeError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
+from ..schema import ligament_ends
 
 #: The time at which the model's Functions are evaluated in a static problem: before its load starts.
 REST_TIME = -1.0
@@ -90,8 +91,9 @@ class Curve:
 
 
 def tibiofemoral(params: Parameters) -> Parameters:
-    """The tibiofemoral part of ``params``, the two-body knee a static test holds: without its ``[patella]`` table
-    and the muscles that pull the patella (``body = "patella"``); ``params`` itself when it has no patella.
+    """The tibiofemoral part of ``params``, the two-body knee a static test holds: without its ``[patella]`` table,
+    the muscles that pull the patella (``body = "patella"``) and the ligaments with an end on it; ``params`` itself
+    when it has no patella.
 
     A static test is of the passive knee, the quadriceps relaxed: with the patella and its tendon left out, what
     remains is the tibia on the femur under its ligaments (and the muscles on the tibia, at their tone). The
@@ -108,15 +110,23 @@ def tibiofemoral(params: Parameters) -> Parameters:
         del muscles[name]
     if "muscles" in data and not muscles:
         del data["muscles"]
+    for name in _on_patella(params):
+        del data["ligaments"][name]
     return Parameters(data)
 
 
+def _on_patella(params: Parameters) -> list[str]:
+    """The ligaments of ``params`` with an end on the patella (docs/model.md#ligaments)."""
+    return [m for m in params.ligament_names if "patella" in ligament_ends(params[f"ligaments.{m}"])]
+
+
 def left_out_of_static(params: Parameters) -> list[str]:
-    """What of ``params`` :func:`tibiofemoral` leaves out: ``patella`` and ``muscles.<name>`` of each muscle on the
-    patella (none without a patella)."""
+    """What of ``params`` :func:`tibiofemoral` leaves out: ``patella``, ``muscles.<name>`` of each muscle on the
+    patella and ``ligaments.<name>`` of each ligament with an end on it (none without a patella)."""
     if not params.has_patella:
         return []
-    return ["patella"] + [f"muscles.{m}" for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"]
+    return (["patella"] + [f"muscles.{m}" for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"]
+            + [f"ligaments.{m}" for m in _on_patella(params)])
 
 
 class StaticModel:

@@ -3,9 +3,9 @@ the patella preset's four, checked against their law at the lengths computed her
 the energy balance, IDAS, and the refusals of ends that do not make a ligament.
 
 The test ligaments are illustrative, not measured: ``SPF`` a band from the patella's superior pole (patella frame,
-beside the quadriceps' insertion) to the femur's anterior surface 19 mm proximal of the trochlea's upper end (fixed
+beside the quadriceps' insertion) to the femur's anterior surface 18.5 mm proximal of the trochlea's upper end (fixed
 frame), at the stiffness of the paper's collaterals; ``PT2`` a second patellotibial line from the patella's distal
-border to the tibia 13 mm posterior of the tuberosity, under the Blankevoort law with a reference force of 20 N.
+border to the tibia 12.5 mm posterior of the tuberosity, under the Blankevoort law with a reference force of 20 N.
 """
 
 from __future__ import annotations
@@ -219,3 +219,13 @@ def test_the_frictionless_unloaded_energy_balances_and_its_drift_falls_as_h_squa
     assert 1.7 < order < 2.3, drifts
     assert error < 1e-7 * np.max(exact["kinetic_energy"]) + 1e-8
     assert np.max(spf_energy) > 1e4 * error
+
+
+def test_a_static_test_leaves_the_ligaments_on_the_patella_out_with_the_patella():
+    from kneedae.clinical.static import left_out_of_static, tibiofemoral
+
+    params = PATELLA.updated({**SPF, **PT2})
+    part = tibiofemoral(params)
+    assert part.ligament_names == PATELLA.ligament_names and not part.has_patella
+    assert left_out_of_static(params) == ["patella", "muscles.quadriceps", "ligaments.SPF", "ligaments.PT2"]
+    assert left_out_of_static(PATELLA) == ["patella", "muscles.quadriceps"]
