@@ -1,4 +1,4 @@
-"""A fit of a femur-patella ligament's stiffness (docs/model.md#ligaments): the patella's placement moves with it."""
+"""Fits of a femur-patella ligament's numbers (docs/model.md#ligaments): the patella's placement moves with them."""
 
 from __future__ import annotations
 
@@ -35,6 +35,27 @@ def test_fit_recovers_a_femur_patella_ligaments_stiffness():
     result = fit(data, _params(1.2e7), free=["ligaments.SPF.stiffness"], what_would_help=False)
     value, se = result.values[0], result.std_errors[0]
     print(f"SPF stiffness {value:.6g} +- {se:.3g} (truth {truth:g})")
+    assert result.status == "converged"
+    assert abs(value - truth) <= 3 * se
+    assert abs(value / truth - 1) < 1e-2
+
+
+@pytest.mark.slow
+def test_fit_recovers_a_femur_patella_ligaments_reference_strain():
+    """Its strain at the initial pose, 3 % (the set's initial strain 2 % the start): the patella's placement reads
+    the ligament at its reference length there, which moves with the strain."""
+    truth, noise = 0.03, {"force_SPF": 0.05, "tendon_force": 0.05, "pf_contact_force": 0.05}
+    params = _params(1.5e7)
+    columns = list(noise)
+    values = sample(kd.simulate(apply_overrides(params, {"ligaments.SPF.reference_strain": truth})), TIMES, columns)
+    rng = np.random.default_rng(1)
+    data = {"t": TIMES}
+    for j, c in enumerate(columns):
+        data[c] = values[:, j] + noise[c] * rng.standard_normal(len(TIMES))
+        data[f"std_{c}"] = np.full(len(TIMES), noise[c])
+    result = fit(data, params, free=["ligaments.SPF.reference_strain"], what_would_help=False)
+    value, se = result.values[0], result.std_errors[0]
+    print(f"SPF reference strain {value:.6g} +- {se:.3g} (truth {truth:g})")
     assert result.status == "converged"
     assert abs(value - truth) <= 3 * se
     assert abs(value / truth - 1) < 1e-2
