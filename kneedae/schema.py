@@ -426,7 +426,7 @@ LIGAMENT: tuple[Field, ...] = (
     Field("femur", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, optional=True,
           doc="insertion, fixed frame"),
     Field("patella", "vector", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, length=2, optional=True,
-          doc="insertion, patella frame (needs [patella])"),
+          doc="insertion, patella frame (needs [patella]); a ligament has two of tibia, femur, patella"),
     # A tenth either way moves a ligament from slack to several times its force (strains are a few per cent).
     Field("reference_length", unit="m", lower=0.0, lower_open=True, upper=1.0, in_model=False, optional=True,
           fit_range=1.1, doc="reference (slack) length l"),
