@@ -302,6 +302,14 @@ PF_COMPLIANT_EVENTS = (
 )
 TENDON_EVENT = Event("tendon-slack", "tendon-slack", "tendon_force",
                      "patellar tendon force <= 0: the inextensible tendon goes slack")
+#: Last of the patella's events: nothing but its contact acts on it any more (the muscles on it pull 0 N, the tendon
+#: is slack, gravity is off), a free body the trochlea carries by its motion alone, whose contact force is of the
+#: order of its inertia (6e-5 N for the 100 N pull of the preset once released) and whose lift-off the methods
+#: would decide on round-off (docs/model.md#the-patella).
+FREE_PATELLA_EVENT = Event("patella-free", "patella-free", "pf_contact_force",
+                           "the muscles on the patella pull 0 N and the patellar tendon is slack: the patella is a "
+                           "free body, held on the trochlea by nothing but its motion (value: the patellofemoral "
+                           "force, N)")
 
 
 def _normal_law(law: str, key: Callable[[str], Any], delta: Any, rate: Any, closest: Any, q: Any, s: Any,
@@ -569,9 +577,16 @@ class KneeModel:
                 if pressed and self.patellofemoral_penetration(np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]], p) <= 0:
                     why = ("its equilibrium at rest leaves it apart from the trochlea: the quadriceps and the tendon "
                            "do not press it on at this flexion")
-                elif w[5] <= 0:
+                elif w[5] < -1e-9:
                     why = (f"its equilibrium at rest needs a patellofemoral force of {w[5]:.3g} N (tension): the "
                            "quadriceps and the tendon pull it off the trochlea at this flexion")
+                elif w[5] <= 1e-9:  # zero to the rows' tolerance: every pose along the trochlea is such an equilibrium,
+                    # so no other start is tried
+                    raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
+                                         "the patella has no pose at rest on the trochlea at this flexion: its "
+                                         f"equilibrium at rest needs no patellofemoral force ({w[5]:.2g} N): nothing "
+                                         "presses it on the trochlea, and a patella with no force on it has no one "
+                                         "pose at rest (a quadriceps force at t = 0 seats it)")
                 elif self.sizes.N > 2 and w[6] <= 0:
                     why = f"its equilibrium at rest needs the tendon to push ({w[6]:.3g} N)"
                 elif not (lo_t < w[3] < hi_t and lo_p < w[4] < hi_p):
@@ -972,10 +987,16 @@ class KneeModel:
         (lo_t, hi_t), (lo_p, hi_p) = P.vector("patella.trochlea_domain"), P.vector("patella.surface_domain")
         compliant = self.structure.patellofemoral_compliant
         e.extra_events = list(PF_COMPLIANT_EVENTS if compliant else PATELLA_EVENTS) + ([TENDON_EVENT] if inextensible
-                                                                                       else [])
+                                                                                       else []) + [FREE_PATELLA_EVENT]
         first = [e.pf_delta, e.pf_delta] if compliant else [Np]
+        # The free patella's indicator: what pulls it besides its contact while the muscles on it (or its weight)
+        # act; once they do not, the tendon's signed tension (a spring's elastic part: k times the signed strain),
+        # which falls through 0 where it goes slack.
+        held = quadriceps + ca.norm_2(gravity)
+        signed = Ft if inextensible else k * (length - L0) / L0
+        free = ca.if_else(held > 0, held + ca.fmax(signed, 0), signed)
         e.extra_indicators = [*first, sp[0] - lo_t, hi_t - sp[0], sp[1] - lo_p, hi_p - sp[1]] + ([Ft] if inextensible
-                                                                                                 else [])
+                                                                                                 else []) + [free]
         femoral_point = e.rc  # the tibiofemoral contact point
         angle, arm = pf.tendon_measures(q, qp, femoral_point, g)
         point = pf.trochlea_geometry(sp[0], g)[0]
@@ -1030,9 +1051,9 @@ class KneeModel:
         compliant = self.structure.tibiofemoral_compliant
         first = [e.delta, e.delta] if compliant else [N[0]]
         self.events = (COMPLIANT_EVENTS if compliant else EVENTS) + tuple(e.extra_events)
-        self.event_indicators = ca.Function("event_indicators", [q, s, N, p],
+        self.event_indicators = ca.Function("event_indicators", [q, s, N, t, p],
                                             [ca.vertcat(*first, *domains, *e.extra_indicators)],
-                                            ["q", "s", "N", "p"], ["g"])
+                                            ["q", "s", "N", "t", "p"], ["g"])
         # Each compliant pair's equation N - law(delta, d(delta)/dt) = 0 (no rows under rigid contact).
         law = ca.vertcat(*e.law_rows) if e.law_rows else ca.SX(0, 1)
         self.force_law = ca.Function("force_law", [q, v, s, N, p], [law], ["q", "v", "s", "N", "p"], ["r"])
@@ -1269,7 +1290,7 @@ class KneeModel:
         v, w, t, omega = z[0:n.q], z[n.q:n.q + n.s], z[n.q + n.s], z[n.q + n.s + 1]
         a, b, N = self.accelerations(q, s, v, w, t, p, l, omega)
         y = self.outputs(q, s, N, v, t, p, l)
-        return ca.Function("at_rest", [q, s, z, p, l], [a, b, N, y, self.event_indicators(q, s, N, p)])
+        return ca.Function("at_rest", [q, s, z, p, l], [a, b, N, y, self.event_indicators(q, s, N, t, p)])
 
 
 #: The largest initial penetration (m) searched for: a contact law that lets the tibia sink a centimetre

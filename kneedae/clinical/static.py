@@ -173,7 +173,7 @@ class StaticModel:
     def indicators(self, z: np.ndarray, flexion_deg: float) -> np.ndarray:
         """The model's event indicators (positive while it holds) at held-flexion unknowns ``z``."""
         q = np.r_[z[0], z[1], _alpha(flexion_deg)]
-        return np.array(self.model.event_indicators(q, z[2:4], z[4], self.p)).ravel()
+        return np.array(self.model.event_indicators(q, z[2:4], z[4], REST_TIME, self.p)).ravel()
 
     def event(self, g: np.ndarray) -> tuple[str, str] | None:
         """(cause, detail) of the first event whose indicator is not positive, or None. Under compliant contact

@@ -122,7 +122,7 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
     # The events on the index-1 N at the new state (the index-3 N carries abstol / h^2 of noise at small steps).
     a1, N1 = index1_state(scheme.model, x_new, t + h_use, p, l)
     q_new, s_new, _, _, _ = parts(x_new, scheme.model.sizes)
-    g = scheme.model.event_indicators(q_new, s_new, N1, p)
+    g = scheme.model.event_indicators(q_new, s_new, N1, t + h_use, p)
     err = weighted_error(scheme, x, x_new, h_use, rtol, atol, abstol, parts(restarted, scheme.model.sizes)[4], a1)
     converged = ca.logic_and(worst <= abstol, err == err)  # False for NaN
     accept = ca.logic_and(ca.logic_not(done), ca.logic_and(converged, err <= 1))

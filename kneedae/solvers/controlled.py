@@ -150,7 +150,7 @@ class ControlledSteps(OneStepMethod):
 
         def at(tau: float) -> np.ndarray:
             q, s, N, _ = self._inside(ends, tau, h, t0)[:4]
-            return np.array(model.event_indicators(q, s, N, p)).ravel()
+            return np.array(model.event_indicators(q, s, N, t0 + tau, p)).ravel()
 
         return at
 

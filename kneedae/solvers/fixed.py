@@ -140,9 +140,9 @@ class FixedSteps(OneStepMethod):
         return states[row]
 
     def probe(self, window: Window, k: int) -> Callable[[float], np.ndarray]:
-        _, h, ends = self._ends(window, k)
+        t0, h, ends = self._ends(window, k)
         probe, p = self.solver.event_probe(self.run.model), self.run.init.p
-        return lambda tau: np.array(probe(*ends, tau, h, p)).ravel()
+        return lambda tau: np.array(probe(*ends, tau, h, t0, p)).ravel()
 
     def _inside(self, ends: list[np.ndarray], tau: float, h: float, t0: float) -> Sequence[Any]:
         return self.solver.interpolant(self.run.model)(*ends, tau, h)

@@ -233,7 +233,8 @@ class IdasSteps(Method):
         X = self.X[:, rows]
         _, N, _ = self.dae.post_on_grid(X, self.run.grid[rows], self.P, self.compiled)
         q, s, _, _ = (X[block] for block in self.dae.x_blocks)
-        return np.array(self.run.model.event_indicators(q, s, N, self.run.init.p)).T
+        return np.array(self.run.model.event_indicators(q, s, N, self.run.grid[rows][None, :],
+                                                        self.run.init.p)).T
 
     def start(self) -> tuple[float, np.ndarray, np.ndarray]:
         return 0.0, self.X[:, 0], self._indicators(np.array([0]))[0]

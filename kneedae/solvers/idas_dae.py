@@ -68,7 +68,7 @@ class Dae:
         self.consistent = ca.Function("idas_consistent_z", [x, t, P], [ca.vertcat(a_out, b_out, n_out)])
         self.post = ca.Function("idas_post", [x, t, P], [a_out, n_out, C_dot_out], ["x", "t", "P"],
                                 ["a", "N", "C_dot"])
-        indicators = ca.Function("idas_events", [x, t, P], [model.event_indicators(q, s, n_out, p)])
+        indicators = ca.Function("idas_events", [x, t, P], [model.event_indicators(q, s, n_out, t, p)])
         self.hermite, self.probe = event_probe(x, t, P, ca.vertcat(v, w, a_out, b_out), indicators)
         self._stacked_post = ca.Function("idas_post_stacked", [x, t, P], [ca.vertcat(a_out, n_out, C_dot_out)])
         self._compiled_post: codegen.ChunkedMap | None | bool = False  # False: not tried yet

@@ -128,7 +128,7 @@ class Scheme(ABC):
         worst = ca.mmax(ca.fabs(residual(z, xn, t, h, p, l)))
         x = self.advance(z, xn, h)
         q, s, N, _, _ = parts(x, self.sizes)
-        g = self.model.event_indicators(q, s, N, p)
+        g = self.model.event_indicators(q, s, N, t, p)
         return ca.Function(f"{type(self).__name__}_step", [xn, t, h, p, l], [x, worst, g],
                            ["x_n", "t", "h", "p", "l"], ["x", "worst", "g"])
 

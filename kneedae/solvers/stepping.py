@@ -226,13 +226,15 @@ class SteppingSolver(Solver):
         return model.artifact(("consistent-compiled", self.scheme_key()), build)
 
     def event_probe(self, model: KneeModel) -> ca.Function:
-        """``(ends, tau, h, p) -> g``: the model's event indicators inside a step, on the method's interpolant."""
+        """``(ends, tau, h, t0, p) -> g``: the model's event indicators at ``t0 + tau`` inside a step from ``t0``, on
+        the method's interpolant."""
         def build() -> ca.Function:
             interpolate = self.interpolant(model)
             ends = _end_symbols(interpolate)
-            tau, h, p = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("p", len(model.parameter_keys))
+            tau, h, t0 = ca.SX.sym("tau"), ca.SX.sym("h"), ca.SX.sym("t0")
+            p = ca.SX.sym("p", len(model.parameter_keys))
             q, s, N, _ = interpolate(*ends, tau, h)
-            return ca.Function("event_probe", [*ends, tau, h, p], [model.event_indicators(q, s, N, p)])
+            return ca.Function("event_probe", [*ends, tau, h, t0, p], [model.event_indicators(q, s, N, t0 + tau, p)])
 
         return model.artifact(("event-probe", self.scheme_key()), build)
 

@@ -87,7 +87,7 @@ class Bigger:
                                          [solved[0:6], solved[6:10], solved[10:]])
         first = (q[0:3], s[0:2], N[0])
         self.outputs = ca.Function("outputs", [q, s, N, v, t, p, l], [m.outputs(*first, v[0:3], t, p, l)])
-        self.event_indicators = ca.Function("event_indicators", [q, s, N, p], [m.event_indicators(*first, p)])
+        self.event_indicators = ca.Function("event_indicators", [q, s, N, t, p], [m.event_indicators(*first, t, p)])
 
     def initial_state(self, params: kd.Parameters) -> InitialState:
         init = self.paper.initial_state(params)
