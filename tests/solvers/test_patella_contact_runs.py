@@ -105,3 +105,47 @@ def test_a_patellofemoral_domain_exit_under_a_compliant_law_is_located_to_1e_9_s
     print(f"trochlea-domain-lower at {ref.termination.time!r} s (IDAS), {sol.termination.time!r} s")
     assert abs(sol.termination.time - ref.termination.time) < 1e-9
     assert sol.termination.value == pytest.approx(start - 0.001, abs=1e-9)
+
+
+#: The quadriceps dropped from 100 N to its 1 N tone over 5 ms, held there, raised again from 30 to 40 ms, under the
+#: compliant patellofemoral law with a linear tendon: the patella leaves the trochlea and the tone brings it back.
+DROPPED = PATELLA.updated({**PF_COMPLIANT, "patella.tendon_law": "linear", "muscles.quadriceps.tone": 1.0,
+                           "muscles.quadriceps.shape": "table",
+                           "muscles.quadriceps.table": [[0.0, 99.0], [0.005, 0.0], [0.03, 0.0], [0.04, 99.0]],
+                           "simulation.t_end": 0.035})
+
+
+@pytest.mark.slow
+def test_a_dropped_quadriceps_parts_the_patella_from_the_trochlea_and_its_tone_brings_it_back():
+    """The patellofemoral contact-loss and re-contact, each located by generalized-alpha within 1e-9 s of IDAS at
+    rtol 1e-8 and atol 1e-12 (measured 7.6e-11 and 3.1e-10 s; its run ends suspect, the tibiofemoral force carrying
+    a period-2h oscillation of 0.12 % of its peak at 0.6 ms, which the events do not see). At fixed steps the state's
+    error sets the tolerance, falling as h^2: 2.4e-6 and 4.7e-5 s at h = 1e-4 s, 6e-7 and 1.2e-5 s at 5e-5 s (the
+    default step re-marches at the 3.2e-5 s its estimate advises: 2.5e-7 and 4.6e-6 s). IDAS at rtol 1e-11 and 1e-12
+    agree to 3e-11 s."""
+    ref = kd.simulate(DROPPED, method="idas", rtol=1e-11, atol=1e-13)
+    tighter = kd.simulate(DROPPED, method="idas", rtol=1e-12, atol=1e-14)
+    assert ref.complete and [e.name for e in ref.events] == ["pf-contact-loss", "pf-re-contact"]
+    loss, back = ref.events
+    assert max(abs(a.time - b.time) for a, b in zip(ref.events, tighter.events)) < 1e-10
+    # The patella parts once the pull has fallen to the tone, moving away (delta_p falling), and is out of contact
+    # until the rising pull has brought it back, approaching.
+    assert 0.005 < loss.time < 0.006 and loss.value < 0
+    assert 0.03 < back.time < 0.035 and back.value > 0
+    out = (ref.t > loss.time) & (ref.t < back.time)
+    assert np.all(ref["pf_penetration"][out] < 0) and np.max(np.abs(ref["pf_contact_force"][out])) < 1e-9
+    assert np.all(ref["tendon_force"][out] == 0)  # the tendon slack in flight: the tone alone pulls the patella back
+    assert np.all(ref["pf_penetration"][~out & (ref.t > 0)] > -1e-12)
+    sol = kd.simulate(DROPPED, method="generalized-alpha", rtol=1e-8, atol=1e-12, on_failure="return")
+    assert [e.name for e in sol.events] == ["pf-contact-loss", "pf-re-contact"]
+    errors = [abs(a.time - b.time) for a, b in zip(sol.events, ref.events)]
+    print(f"generalized-alpha rtol 1e-8: pf-contact-loss {errors[0]:.2g} s, pf-re-contact {errors[1]:.2g} s off IDAS")
+    assert max(errors) < 1e-9
+    fixed = {}
+    for h in (1e-4, 5e-5):
+        run = kd.simulate(DROPPED, method="generalized-alpha", dt=h, on_failure="return")
+        assert [e.name for e in run.events] == ["pf-contact-loss", "pf-re-contact"]
+        fixed[h] = np.array([abs(a.time - b.time) for a, b in zip(run.events, ref.events)])
+        print(f"generalized-alpha h = {h:g} s: {fixed[h][0]:.2g} s, {fixed[h][1]:.2g} s off IDAS")
+    assert np.all(fixed[1e-4] < [1e-5, 1e-4])
+    assert np.all((3.5 < fixed[1e-4] / fixed[5e-5]) & (fixed[1e-4] / fixed[5e-5] < 4.5))  # second order
