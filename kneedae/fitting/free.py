@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import OptionError, ParameterError, plain, show
 from ..model import KneeModel
 from ..parameters import Parameters
-from ..schema import field_of, undefined_part
+from ..schema import entry_field, field_of, undefined_part
 
 #: Keys that may be freed besides the model's parameter vector (see :func:`fittable_keys`).
 EXTRA_KEYS = ("ligaments.initial_strain", "initial.flexion_deg", "initial.tibia_contact")
@@ -133,7 +133,7 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
             raise ParameterError("free", key, "named twice")
         _check_slack_key(params, key)
         start = current_value(params, model, key)
-        field = field_of(key)
+        field = field_of(key) or entry_field(key)
         if field is not None and field.log_scale and start > 0:
             free = FreeParameter(key, start, True, 1.0)
         else:
@@ -152,7 +152,7 @@ def default_bounds(free: FreeParameter) -> tuple[float, float]:
     """A free parameter's default bounds: a factor ``fit_range`` (:class:`~kneedae.schema.Field`, 3 unless
     the schema says otherwise) either side of the start in log scale, ``fit_range`` scales either side in
     linear scale, within the values the key may take."""
-    field = field_of(free.key)
+    field = field_of(free.key) or entry_field(free.key)
     spread = field.fit_range if field is not None else 3.0
     if free.log:
         return free.start / spread, free.start * spread
@@ -175,7 +175,7 @@ def _bounded(free: FreeParameter, given: Any) -> FreeParameter:
         raise BoundError(free.key, given, "bounds must be finite")
     if not lower < upper:
         raise BoundError(free.key, given, "the lower bound must be below the upper")
-    field = field_of(free.key)
+    field = field_of(free.key) or entry_field(free.key)
     if free.log and lower <= 0:
         raise BoundError(free.key, given, "the parameter is fitted in log scale: its bounds must be positive")
     if field is not None and field.lower is not None and (lower < field.lower or (field.lower_open and

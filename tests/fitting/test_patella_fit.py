@@ -65,3 +65,42 @@ def test_the_patellas_columns_are_targets_of_a_patella_set_only():
     data = {"t": TIMES[:3], "tendon_force": [1.0, 2.0, 3.0]}
     with pytest.raises(TargetError, match="unknown column 'tendon_force'"):
         fit(data, apply_overrides(kd.preset("paper"), {"simulation.t_end": T_END}))
+
+
+TABLE_FORCES = ["muscles.quadriceps.table.force[0]", "muscles.quadriceps.table.force[1]"]
+
+
+def _tabled(tone: float, force: float):
+    """The preset with its quadriceps' tone at ``tone`` and a table of ``force`` over the run above it."""
+    return _params(**{"muscles.quadriceps.tone": tone, "muscles.quadriceps.shape": "table",
+                      "muscles.quadriceps.table": [[0.0, force], [T_END, force]]})
+
+
+def test_a_freed_muscle_table_force_is_bounded_below_by_zero_and_a_negative_bound_refused():
+    """A muscle only pulls: the entries of its table's force column, freed, keep a lower bound of 0 (the default
+    bounds of a start of 100 N were -200 to 400 N), its times one of 0; a bound below is refused in one line."""
+    from kneedae.fitting.free import BoundError, free_parameters
+
+    params = _tabled(100.0, 100.0)
+    model = kd.get_model(params)
+    free = free_parameters(params, model, [*TABLE_FORCES, "muscles.quadriceps.table.t[1]"])
+    assert [(f.lower, f.upper) for f in free] == [(0.0, 400.0), (0.0, 400.0), (0.0, pytest.approx(4 * T_END))]
+    with pytest.raises(BoundError) as error:
+        free_parameters(params, model, TABLE_FORCES[:1], {TABLE_FORCES[0]: [-10.0, 200.0]})
+    assert str(error.value) == ("bounds of muscles.quadriceps.table.force[0] = [-10.0, 200.0]: below the values the "
+                                "parameter may take (must be >= 0)")
+
+
+def test_a_fit_that_would_push_with_a_muscle_stops_at_its_zero_bound():
+    """The data from the preset (a 100 N tone), the fit's quadriceps at a 110 N tone with a table above it: the
+    misfit's minimum is the table at -10 N, a push; bounded, the fit converges with both entries at 0 N (it used
+    to reach -10 N and end in a FitError, the best point not a valid parameter set)."""
+    columns = ["tendon_force", "pf_contact_force"]
+    values = sample(kd.simulate(_params()), TIMES, columns)
+    data = {"t": TIMES, **{c: values[:, j] for j, c in enumerate(columns)},
+            **{f"std_{c}": np.full(len(TIMES), 0.1) for c in columns}}
+    result = fit(data, _tabled(110.0, 5.0), free=TABLE_FORCES, what_would_help=False)
+    assert result.status == "converged"
+    assert np.all(result.values == 0.0)
+    assert result.params["muscles.quadriceps.table.force"] == [0.0, 0.0]
+    assert np.all(result.bounds[:, 0] == 0.0)
