@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import runpy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -242,3 +244,37 @@ def test_the_reported_flexions_count_from_the_range_and_an_empty_range_is_one_li
     assert main(["test", "extension", "--range", "0:5", "--no-plots", "--out", str(tmp_path / "q")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "extension" in err and not (tmp_path / "q").exists()
+
+
+def _ramp_study():
+    return runpy.run_path(str(Path(__file__).resolve().parents[2] / "studies" / "patella_ramp.py"))
+
+
+@pytest.mark.slow
+def test_a_slow_quadriceps_ramp_follows_the_quasi_static_curve_and_a_fast_one_does_not():
+    """studies/patella_ramp.py (docs/patellofemoral.md#a-slow-ramp): the quadriceps rising 300 N over 16 s extends
+    the knee along the static curve, its ratio within 2e-4, tendon angle within 0.01 deg and moment arm within
+    0.005 mm at 25 and 19 deg (measured 2e-5, 0.002 deg, 0.002 mm), the static point needing no holding moment there
+    (its M, what the knee's inertia supplies, below 0.05 N m); over 0.25 s the knee lags its static path by 10 times
+    more, M above 2 N m."""
+    study = _ramp_study()
+    measured = {}
+    for duration in (0.25, 16.0):
+        params = study["ramp"](300.0, duration)
+        sol = kd.simulate(params, method="idas", rtol=1e-8)
+        for flexion in (25.0, 19.0):
+            d = study["at_flexion"](sol, flexion)
+            if d is None:  # the fast ramp ends before the knee reaches 19 deg
+                continue
+            static = extension_curve(params, quadriceps_force=d["quadriceps_force"], lower=flexion,
+                                     upper=flexion + 1e-9).points[0].values
+            measured[duration, flexion] = (abs(d["tendon_ratio"] - static["ratio"]),
+                                           abs(d["tendon_angle_deg"] - static["tendon_angle_deg"]),
+                                           abs(d["moment_arm_mm"] - static["moment_arm_mm"]),
+                                           abs(static["holding_moment"]))
+    print(measured)
+    for flexion in (25.0, 19.0):
+        ratio, angle, arm, moment = measured[16.0, flexion]
+        assert ratio < 2e-4 and angle < 0.01 and arm < 0.005 and moment < 0.05
+    ratio, angle, arm, moment = measured[0.25, 25.0]
+    assert ratio > 10 * measured[16.0, 25.0][0] and angle > 0.1 and arm > 0.05 and moment > 2.0
