@@ -38,7 +38,7 @@ from ..solution import EventRecord, Record, Solution, Status, Termination
 from .accuracy import METHOD as STEP_DOUBLING
 from .accuracy import REFINEMENTS, ErrorEstimate, StepChoice, excess, refined_step
 from .blocks import by_rows
-from .grid import load_jumps, on_jumps, output_times, time_grid
+from .grid import load_jumps, on_jumps, output_times, time_grid, unseen_load_failure, unseen_worst
 from .records import Located, March, Run
 
 OnFailure = Literal["raise", "return"]
@@ -188,7 +188,7 @@ class Solver(ABC):
         first, runs, steps = sol, 1, int(sol.steps)
         while runs <= REFINEMENTS and sol.termination is not None and sol.status is Status.SUSPECT \
                 and sol.termination.cause == "accuracy" and isinstance(sol.error_estimate, ErrorEstimate) \
-                and sol.error_estimate.method == STEP_DOUBLING:
+                and sol.error_estimate.method == STEP_DOUBLING and not self._misses_a_table(params, sol):
             horizon = float(sol.t[-1])
             dt = refined_step(sol.error_estimate, float(sol.settings["dt"]), horizon)
             if dt is None or step_problem(dt, horizon, float(params["load.duration"]),
@@ -204,6 +204,15 @@ class Solver(ABC):
         choice = StepChoice(float(first.settings["dt"]), float(sol.settings["dt"]), runs, steps,
                             excess(first.error_estimate), sol.complete)
         return dataclasses.replace(sol, step_choice=choice, wall_time=time.perf_counter() - start)
+
+    @staticmethod
+    def _misses_a_table(params: Parameters, sol: Solution) -> bool:
+        """Whether ``sol`` is suspect for a table's features narrower than its steps (:func:`~.grid.unseen_load`),
+        which a step from the error estimate does not answer: the run keeps its step and its line names the step
+        that sees the table."""
+        nodes = np.asarray(sol.t, dtype=float)  # a fixed step's grid, as its march judged it
+        fraction, needed, table = unseen_worst(params, nodes, fixed=True)
+        return unseen_load_failure(params, nodes, fraction, needed, float(sol.t[-1]), table) is not None
 
     def solve_many(self, model: KneeModel, cases: Sequence[Parameters], t_end: float | None = None
                    ) -> list[Solution]:
