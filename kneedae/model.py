@@ -1043,8 +1043,10 @@ class KneeModel:
         # ligament on it act; once they do not, the tendon's signed tension (a spring's elastic part: k times the
         # signed strain), which falls through 0 where it goes slack.
         held = quadriceps + ca.norm_2(gravity)
-        if not isinstance(e.patella_ligaments, (int, float)):  # and a taut ligament on it (a femur-patella band)
-            held = held + ca.norm_2(e.patella_ligaments[0:2])
+        if not isinstance(e.patella_ligaments, (int, float)):
+            # A ligament on the patella holds it whenever it is taut, and its tension needs the reference lengths,
+            # which the indicators do not take: a patella with a ligament on it counts as held (not free).
+            held = held + 1.0
         signed = Ft if inextensible else k * (length - L0) / L0
         free = ca.if_else(held > 0, held + ca.fmax(signed, 0), signed)
         e.extra_indicators = [*first, sp[0] - lo_t, hi_t - sp[0], sp[1] - lo_p, hi_p - sp[1]] + ([Ft] if inextensible
