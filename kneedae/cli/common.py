@@ -11,7 +11,7 @@ import re
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -158,18 +158,18 @@ def _number(text: str) -> float:
     return value
 
 
-def _unit_interval(text: str) -> float:
-    value = _number(text)
-    if not 0 <= value <= 1:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return value
+def _ranged(bounds: tuple[float, float], shown: str) -> Callable[[str], float]:
+    """A number within ``bounds`` (a solver setting's range, from the settings that own it), ``shown`` in its
+    message."""
+    def parse(text: str) -> float:
+        from ..solvers.alpha import in_range
 
+        value = _number(text)
+        if not in_range(value, bounds):
+            raise argparse.ArgumentTypeError(f"expected a number in {shown}, got {text!r}")
+        return value
 
-def _hht_alpha(text: str) -> float:
-    value = _number(text)
-    if not -1 / 3 - 1e-12 <= value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number in [-1/3, 0], got {text!r}")
-    return value
+    return parse
 
 
 def _tolerance(text: str) -> float:

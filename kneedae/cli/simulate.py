@@ -21,18 +21,17 @@ from .common import (
     _column_groups,
     _command,
     _format_option,
-    _hht_alpha,
     _in_every_format,
     _load,
     _out_dir,
     _out_option,
     _positive_float,
+    _ranged,
     _setting,
     _staging,
     _time_limit,
     _time_options,
     _tolerance_options,
-    _unit_interval,
     _writing,
 )
 
@@ -45,15 +44,22 @@ def _simulate_parser(sub: Any) -> None:
                           "average acceleration, converged Newton per step; newmark-linearised: one "
                           "linearisation per step, as in the paper; generalized-alpha: damped, second order "
                           "(--rho-inf); hht: HHT-alpha (--alpha); idas: SUNDIALS IDAS on the index-reduced DAE")
-    from ..solvers.alpha import GeneralizedAlphaSettings, HHTSettings
+    from ..solvers.alpha import (
+        HHT_ALPHA_RANGE,
+        HHT_ALPHA_TEXT,
+        RHO_INF_RANGE,
+        RHO_INF_TEXT,
+        GeneralizedAlphaSettings,
+        HHTSettings,
+    )
     from ..solvers.idas import IdasSettings
 
-    sim.add_argument("--rho-inf", type=_unit_interval, metavar="R",
-                     help="generalized-alpha: spectral radius at infinite frequency, in [0, 1] (default "
+    sim.add_argument("--rho-inf", type=_ranged(RHO_INF_RANGE, RHO_INF_TEXT), metavar="R",
+                     help=f"generalized-alpha: spectral radius at infinite frequency, in {RHO_INF_TEXT} (default "
                           f"{_setting(GeneralizedAlphaSettings, 'rho_inf'):g}; 1 is Newmark's undamped step)")
-    sim.add_argument("--alpha", type=_hht_alpha, metavar="A",
-                     help=f"hht: alpha in [-1/3, 0] (default {_setting(HHTSettings, 'alpha'):g}; 0 is Newmark's "
-                          "undamped step)")
+    sim.add_argument("--alpha", type=_ranged(HHT_ALPHA_RANGE, HHT_ALPHA_TEXT), metavar="A",
+                     help=f"hht: alpha in {HHT_ALPHA_TEXT} (default {_setting(HHTSettings, 'alpha'):g}; 0 is "
+                          "Newmark's undamped step)")
     low, high = TOLERANCE_RANGE
     _tolerance_options(sim, f"relative tolerance, in [{low:g}, {high:g}), for every method: the one-step methods "
                             "then take error-controlled steps (--dt is the output step), IDAS its own (default: "

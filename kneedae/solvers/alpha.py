@@ -163,6 +163,19 @@ def _jerk_function(model: KneeModel) -> ca.Function:
     return ca.Function("jerk_at_start", [q, s, v, a, p, l], [zero_w])
 
 
+#: The range of generalized-alpha's ``rho_inf`` and of HHT's ``alpha`` (the settings' checks and the command line's).
+RHO_INF_RANGE = (0.0, 1.0)
+HHT_ALPHA_RANGE = (-1 / 3, 0.0)
+#: How the ranges read in a message.
+RHO_INF_TEXT, HHT_ALPHA_TEXT = "[0, 1]", "[-1/3, 0]"
+
+
+def in_range(value: object, bounds: tuple[float, float]) -> bool:
+    """Whether ``value`` is a number within ``bounds`` (to round-off of its ends: -1/3 as typed is in)."""
+    low, high = bounds
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and low - 1e-12 <= value <= high + 1e-12
+
+
 @dataclass(frozen=True)
 class GeneralizedAlphaSettings(SteppingSettings):
     """Options of :class:`GeneralizedAlphaSolver` (and of :class:`~kneedae.solvers.onestep.SteppingSettings`).
@@ -186,8 +199,8 @@ class GeneralizedAlphaSettings(SteppingSettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not (isinstance(self.rho_inf, (int, float)) and 0 <= self.rho_inf <= 1):
-            raise OptionError(f"rho_inf must lie in [0, 1], got {self.rho_inf!r}")
+        if not in_range(self.rho_inf, RHO_INF_RANGE):
+            raise OptionError(f"rho_inf must lie in {RHO_INF_TEXT}, got {self.rho_inf!r}")
 
     def parameters(self) -> AlphaParameters:
         return AlphaParameters.from_rho_inf(float(self.rho_inf))
@@ -211,8 +224,8 @@ class HHTSettings(SteppingSettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not (isinstance(self.alpha, (int, float)) and -1 / 3 - 1e-12 <= self.alpha <= 0):
-            raise OptionError(f"alpha must lie in [-1/3, 0], got {self.alpha!r}")
+        if not in_range(self.alpha, HHT_ALPHA_RANGE):
+            raise OptionError(f"alpha must lie in {HHT_ALPHA_TEXT}, got {self.alpha!r}")
 
     def parameters(self) -> AlphaParameters:
         return AlphaParameters.hht(float(self.alpha))
