@@ -331,9 +331,11 @@ class Solution:
             raise KeyError(name) from None
 
     def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
-        """The outputs at times ``t`` inside the run, on the solver's own interpolant between the output times
-        (a one-step method's: Newmark's quadratic, generalised-alpha's cubic Hermite in q and v; IDAS's
-        cubic Hermite), as IDAS's and the event location read them.
+        """The outputs at times ``t`` inside the run, on the solver's own interpolant between its steps (a one-step
+        method's: Newmark's quadratic, generalised-alpha's cubic Hermite in q and v; IDAS's cubic Hermite between
+        its output times), as the event location reads them. Where the output rows are not the steps
+        (error-controlled steps, output times ``t_eval``), between the steps themselves, with a and N of the
+        index-1 system there, as those rows were read.
 
         Parameters
         ----------

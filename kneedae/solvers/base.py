@@ -21,7 +21,7 @@ import functools
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -258,6 +258,8 @@ class Solver(ABC):
         states = (march.q[:n], march.s[:n], march.N[:n], march.v[:n], march.a[:n])
         outputs = march.outputs[:n] if march.outputs is not None else self.outputs(run, *states)
         termination, events = self._termination(run, march, states, outputs)
+        evaluator = functools.partial(self._evaluate, run.model) if march.dense is None else \
+            functools.partial(_evaluate_dense, run, march.dense)
         if termination is not None and termination.status is Status.FAILED and termination.cause == "non-finite":
             n = max(int(np.argmax(~np.all(np.isfinite(outputs), axis=1))), 1)
         extras = {k: (v[:n] if v is not None else None) for k, v in
@@ -274,7 +276,7 @@ class Solver(ABC):
             outputs=outputs[:n], output_names=tuple(run.model.output_names), ligaments=tuple(run.model.ligaments),
             params=run.params, method=self.name, settings=settings, stats=march.stats,
             wall_time=time.perf_counter() - start, termination=termination, events=events,
-            error_estimate=march.error_estimate, evaluator=functools.partial(self._evaluate, run.model),
+            error_estimate=march.error_estimate, evaluator=evaluator,
             series={k: v[:n] for k, v in march.series.items()}, load_work=extras["load_work"],
             friction_work=extras["friction_work"], damping_work=extras["damping_work"],
         )
@@ -374,6 +376,14 @@ class Solver(ABC):
         """
         raise OptionError(no_differentiable_march(self.name))
 
+
+
+def _evaluate_dense(run: Run, dense: Callable[[np.ndarray], tuple[np.ndarray, ...]], solution: Solution,
+                    times: np.ndarray) -> np.ndarray:
+    """Every output at ``times`` on the method's own steps (:attr:`~kneedae.solvers.records.March.dense`)."""
+    q, s, N, v, _ = dense(np.asarray(times, dtype=float))
+    N = np.reshape(N, (len(times), -1))
+    return np.array(run.model.outputs(q.T, s.T, N.T, v.T, np.asarray(times)[None, :], run.init.p, run.init.l)).T
 
 
 def _seal(array: np.ndarray | None) -> None:

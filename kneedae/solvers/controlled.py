@@ -162,5 +162,9 @@ class ControlledSteps(OneStepMethod):
         suspect = None
         if event is None and failure is None and not solver.scheme(model).linearised:
             suspect = self_check(node_N, amplitude, float(node_t[min(at, len(node_t) - 1)]), solver.name)
+
+        def dense(times: np.ndarray) -> tuple[np.ndarray, ...]:
+            return states_at(solver, run, node_t, node_x, hi, restored, times, from_start=False)
+
         return March(rows, q, s, N, v, a, stats, event=event, failure=failure, suspect=suspect,
-                     events=sorted(met, key=lambda e: e.time), nodes=node_t)
+                     events=sorted(met, key=lambda e: e.time), nodes=node_t, dense=dense)

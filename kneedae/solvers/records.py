@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -95,6 +96,9 @@ class March:
     events: list[Located] = field(default_factory=list)  # the non-terminal events met on the way, in time order
     error_estimate: Any = None  # the run's estimate of its own error (kneedae.solvers.accuracy.ErrorEstimate)
     nodes: np.ndarray | None = None  # an error-controlled march's accepted step nodes (times), where it has them
+    #: ``times -> (q, s, N, v, a)`` inside the run on the method's own steps, where its output rows are not its
+    #: steps (error-controlled steps, output times ``t_eval``): what :meth:`~kneedae.Solution.evaluate` reads.
+    dense: Callable[[np.ndarray], tuple[np.ndarray, ...]] | None = None
 
     def on_rows(self, keep: np.ndarray) -> March:
         """This march on the output rows ``keep`` of its nodes (a march on more nodes than the grid)."""

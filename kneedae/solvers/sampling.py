@@ -20,10 +20,12 @@ if TYPE_CHECKING:
 
 
 def states_at(solver: SteppingSolver, run: Run, node_t: np.ndarray, node_x: np.ndarray, hi: np.ndarray,
-               restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray) -> tuple[np.ndarray, ...]:
+              restored: dict[int, np.ndarray] | dict[int, Any], times: np.ndarray, from_start: bool = True
+              ) -> tuple[np.ndarray, ...]:
     """``(q, s, N, v, a)`` at ``times`` (from 0, inside the nodes) on ``solver``'s consistent state
     (:meth:`~kneedae.solvers.stepping.SteppingSolver.consistent_state`) between the nodes ``node_t`` with states
-    ``node_x`` (each interval starting there) and ``hi`` (ending there)."""
+    ``node_x`` (each interval starting there) and ``hi`` (ending there). ``from_start``: ``times`` are output
+    times from 0, whose first row is the initial state itself."""
     model, sizes = run.model, run.model.sizes
     if len(node_t) < 2:
         q, s, N, v, a = (np.atleast_2d(x) for x in (run.init.q, run.init.s, np.atleast_1d(run.init.N), run.init.v,
@@ -53,7 +55,8 @@ def states_at(solver: SteppingSolver, run: Run, node_t: np.ndarray, node_x: np.n
         out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
     q, s, N, v, a = columns(out, sizes)
     N = public_multipliers(N, sizes)
-    q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
+    if from_start:
+        q[0], s[0], N[0], v[0], a[0] = run.init.q, run.init.s, run.init.N, run.init.v, run.init.a
     return q, s, N, v, a
 
 
@@ -65,5 +68,9 @@ def resampled(solver: SteppingSolver, run: Run, on_steps: Run, march: March) -> 
     end = march.event.time if march.event is not None else float(node_t[-1])
     rows = max(int(np.searchsorted(run.grid, end, side="right" if march.event is None else "left")), 1)
     q, s, N, v, a = states_at(solver, run, node_t, node_x, node_x, {}, run.grid[:rows])
+
+    def dense(times: np.ndarray) -> tuple[np.ndarray, ...]:
+        return states_at(solver, run, node_t, node_x, node_x, {}, times, from_start=False)
+
     return dataclasses.replace(march, rows=rows, q=q, s=s, N=N, v=v, a=a, outputs=None, series={},
-                               load_work=None, friction_work=None, damping_work=None)
+                               load_work=None, friction_work=None, damping_work=None, dense=dense)

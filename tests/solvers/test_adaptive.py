@@ -273,6 +273,32 @@ def test_evaluate_reads_the_solution_on_its_interpolant(paper, method):
         sol.evaluate([0.06])
 
 
+def test_evaluate_reads_a_run_on_its_own_steps_where_its_output_rows_are_not_them(paper):
+    """Output times apart from the steps (t_eval every 5 ms, steps of 1e-4 s) and error-controlled steps: evaluate()
+    between two output rows reads the method's own steps, not an interpolant over the rows: the fixed-step run with
+    t_eval gives what the run without it gives there (the same steps), and the error-controlled run at rtol 1e-6 is
+    1.0e-5 deg off IDAS at rtol 1e-11 there (a cubic over the 5 ms between the rows: 3.0e-4 deg)."""
+    case = paper.updated({"simulation.t_end": 0.05})
+    rows = np.linspace(0.0, 0.05, 11)
+    middle = rows[:-1] + 0.5 * np.diff(rows)
+    on_steps = kd.simulate(case, error_estimate=False)
+    sampled = kd.simulate(case, t_eval=rows, error_estimate=False)
+    for column in ("flexion_deg", "x0", "y0"):  # the pose on the same steps' interpolant
+        np.testing.assert_allclose(sampled.evaluate(middle, column), on_steps.evaluate(middle, column), rtol=0,
+                                   atol=1e-10)
+    # The forces: N of the index-1 system at that pose (t_eval's reading) against N linear between the steps.
+    for column in ("contact_force", *(f"force_{m}" for m in sampled.ligaments)):
+        gap = np.max(np.abs(sampled.evaluate(middle, column) - on_steps.evaluate(middle, column)))
+        assert gap < 1e-5 * np.max(np.abs(on_steps[column])), (column, gap)
+    truth = kd.simulate(case, method="idas", rtol=1e-11, atol=1e-13, t_eval=np.append(0.0, middle))
+    controlled = kd.simulate(case, rtol=1e-6, dt=0.005)
+    assert len(controlled.t) == 11
+    gap = np.max(np.abs(controlled.evaluate(middle, "flexion_deg") - truth["flexion_deg"][1:]))
+    assert gap < 3e-5, gap
+    on_rows = np.max(np.abs(controlled.evaluate(controlled.t, "flexion_deg") - controlled["flexion_deg"]))
+    assert on_rows < 1e-12, on_rows
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [{}, {"friction.mu": 0.043}], ids=["default", "stick-slip"])
 def test_every_method_means_by_rtol_what_idas_means(paper, case):
