@@ -9,7 +9,7 @@ import pytest
 
 import kneedae as kd
 from kneedae.cli import main
-from kneedae.solvers import controlled
+from kneedae.solvers import control
 
 ONE_STEP = ("generalized-alpha", "hht", "newmark")
 #: The same, the two besides the default in the slow set (the fast suite's minute).
@@ -199,7 +199,7 @@ def test_a_step_that_collapses_stops_the_run(tmp_path, capsys, monkeypatch):
     so the step falls without end (1.2e-7 s by t = 0.63 s); the run stops once its step would take it past the
     budget of steps before its end, failed, exit status 1. The budget is cut to 100,000 here so that the test is
     quick, and a run without the rule ends on that budget (cause ``steps``) instead."""
-    monkeypatch.setattr(controlled, "MAX_STEPS", 100_000)
+    monkeypatch.setattr(control, "MAX_STEPS", 100_000)
     out = tmp_path / "run"
     assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--set", "simulation.t_end=2", "--set",
                  "friction.mu=0", "--no-plots", "--out", str(out)]) == 1
