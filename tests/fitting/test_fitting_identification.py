@@ -206,6 +206,7 @@ def test_residuals_and_jacobian_are_those_of_the_ipopt_nlp():
     assert np.max(np.abs(j1 - j2)) <= 1e-8 * np.max(np.abs(j2))
 
 
+@pytest.mark.slow
 def test_residuals_under_compliant_contact_and_slack_keys_are_those_of_the_ipopt_nlp():
     """The same with compliant contact (the initial pose pressed in by its own Newton solve), Blankevoort
     ligaments, a free contact stiffness, a ligament's reference strain and another's reference force."""

@@ -39,6 +39,7 @@ def _within(result, key, truth, relative):
     assert abs(value / truth - 1) < relative
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_linear_tendons_stiffness():
     """The tendon's and the patellofemoral contact's forces (0.05 N of noise) give the tendon's stiffness back,
     from a start 6 % off (the tendon's force oscillates at the patella's frequency on its tendon, so the misfit has
@@ -91,6 +92,7 @@ def test_a_freed_muscle_table_force_is_bounded_below_by_zero_and_a_negative_boun
                                 "parameter may take (must be >= 0)")
 
 
+@pytest.mark.slow
 def test_a_fit_that_would_push_with_a_muscle_stops_at_its_zero_bound():
     """The data from the preset (a 100 N tone), the fit's quadriceps at a 110 N tone with a table above it: the
     misfit's minimum is the table at -10 N, a push; bounded, the fit converges with both entries at 0 N (it used

@@ -51,6 +51,7 @@ def test_a_moving_start_runs_alike_in_every_method_and_keeps_the_energy_balance(
     assert np.max(np.abs(exact.energy_balance())) < 1e-8 * np.max(exact["kinetic_energy"]) + 1e-9
 
 
+@pytest.mark.slow
 def test_a_fit_of_a_moving_start_recovers_the_stiffnesses():
     truth = {"ligaments.MC.stiffness": 1.5e7 * 1.3, "ligaments.AC.stiffness": 3.0e7 * 0.8}
     moving = preset("paper").updated(MOVING)

@@ -1,12 +1,14 @@
 """IDAS on the patella set at tight tolerances: a linear tendon's patella starts at rest, its accelerations 0."""
 
 import numpy as np
+import pytest
 
 import kneedae as kd
 from kneedae.parameters import apply_overrides
 from kneedae.solvers.idas_dae import PATELLA_ALGEBRAIC_ATOL
 
 
+@pytest.mark.slow
 def test_a_linear_tendon_runs_at_the_tightest_tolerances():
     """At rtol 1e-12, atol 1e-14 (compare's reference) the run completes and agrees with rtol 1e-10 to within that
     run's own error."""

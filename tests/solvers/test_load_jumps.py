@@ -81,6 +81,7 @@ def test_the_fit_march_restarts_as_the_solver_does(off_grid, method):
     np.testing.assert_allclose(q.T, sol.q[[100, 499, 500, 501, 502, 900]], rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_a_jump_on_a_node_but_for_round_off_is_on_the_node():
     """A table that ends with 100 N at 0.3 ms: the grid's node there is 3 x 1e-4 = 0.00030000000000000003, past
     the jump by round-off, and the step ending on it saw the load after the jump (none): every fixed-step method

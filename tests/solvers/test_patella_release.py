@@ -20,6 +20,7 @@ def released(duration: float, law: str = "linear") -> kd.Parameters:
         "muscles.quadriceps.table": [[0.0, 100.0], [duration, 0.0]]})
 
 
+@pytest.mark.slow
 def test_a_quadriceps_falling_to_zero_behind_a_slack_tendon_ends_the_run_with_the_patella_free():
     """The colleague's case of issue 32 (it failed as non-finite at 0.02 s: the tendon-to-quadriceps ratio is 0/0
     there). The linear tendon goes slack while the force still falls (at 0.0196 s), and where the quadriceps reaches

@@ -67,6 +67,7 @@ def test_the_paper_default_is_one_run_at_its_step_bit_for_bit():
         assert kd.preset(name)["simulation.dt"] == base.default_step() == 1e-4
 
 
+@pytest.mark.slow
 def test_a_stiff_foundation_completes_with_defaults_within_the_claim():
     first = kd.simulate(overrides=STIFF, on_failure="return", refine=False)
     assert first.status is kd.Status.SUSPECT and "rerun with --dt 7.9e-05" in first.error

@@ -73,6 +73,7 @@ def test_a_spike_narrower_than_the_step_is_never_complete_and_wrong(spike_truth,
     assert "--dt 1e-05 or smaller" in sol.termination.detail
 
 
+@pytest.mark.slow
 def test_a_spike_whose_top_is_inside_a_step_at_a_small_step(paper):
     """3000 N over 1e-5 s, its top between the nodes of dt = 1e-5 s: generalized-alpha 5e-5 deg off IDAS at
     the end whatever the step down to 4e-5 s (its estimate 1.4e-7 deg): suspect at 1e-5 s; at the step it
