@@ -176,7 +176,7 @@ def refined_step(estimate: ErrorEstimate, dt: float, t_end: float) -> float | No
     is marched again at, or None where its estimate made at ``dt`` is within the claim: :func:`advised_step`
     rounded down to two significant digits (as the line prints it, never above it), then down to ``t_end / n``,
     the largest step that divides the horizon into whole steps (so that
-    :func:`~kneedae.solvers.base.time_grid`'s last step is a step like the others)."""
+    :func:`~kneedae.solvers.grid.time_grid`'s last step is a step like the others)."""
     if not excess(estimate) > 1:
         return None
     needed = advised_step(estimate, dt)

@@ -9,7 +9,7 @@ every method:
   and, where it says so, starts again (:meth:`Method.restart`);
 - the events: a terminal one already at the start, then after each piece of steps the one search
   (:func:`~kneedae.solvers.events.scan_events`) over the new steps only, each event located on the method's
-  own dense output (:meth:`Method.probe`) by regula falsi;
+  own dense output (:meth:`Method.probe`) by Brent's method;
 - failure handling: the first failure a method reports ends the run after the events in the steps it did
   make (an event before it is what stopped the run);
 - the output rows a stopped run keeps (:func:`output_rows`).

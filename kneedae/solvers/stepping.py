@@ -19,7 +19,7 @@ the lift-off confirmation, :mod:`kneedae.solvers.liftoff`) are the solver's :att
   is read from CasADi's messages;
 - a model event (lift-off, a contact point leaving its domain) is found where an indicator falls
   to zero between two steps, and located inside the step on the method's own interpolant
-  (regula falsi to round-off);
+  (Brent's method, to round-off);
 - a step ends on every discontinuity of the load and the muscles (each row of a table, the end of a pulse);
   where the forcing jumps, the method starts again from the accelerations and N after it
   (:func:`~kneedae.solvers.grid.step_nodes`); a table (the load's, a muscle's) with features narrower than the
