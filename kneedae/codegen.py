@@ -65,7 +65,9 @@ COMPILE_ENV = "KNEEDAE_COMPILE"
 TIMEOUT_ENV = "KNEEDAE_COMPILE_TIMEOUT"
 #: -ffp-contract=off: no fused multiply-add, so compiled results round exactly like CasADi's
 #: virtual machine (gcc contracts by default on targets with FMA, e.g. arm64 or -march=native).
-CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
+#: -O1, not -O2: gcc 12 compiles the generated code 1.5 to 2 times faster, and the compiled march and the
+#: fit run as fast within the machine's noise, to the same bits (studies/benchmark.py, studies/fit_benchmark.py).
+CFLAGS = ("-O1", "-fPIC", "-shared", "-ffp-contract=off")
 #: Sizes of the compiled map / mapaccum Functions; a run of n columns is cut into these (greedy).
 #: Powers of ten: CasADi nests mapaccum by tens, and each further size adds compile time.
 SIZES = (1000, 100, 10, 1)

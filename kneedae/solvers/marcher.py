@@ -29,7 +29,8 @@ class Marcher:
         self.step, self._outputs, self._label = step, outputs, label
         # The blocks of the state, as the outputs take them: outputs(q, s, N, v, t, p, l).
         self._sizes = Sizes(outputs.size1_in(0), outputs.size1_in(1), outputs.size1_in(2))
-        self._built: dict[int, ca.Function] | None = None
+        self._built: dict[int, ca.Function] = {}
+        self._step_outputs: ca.Function | None = None
         n, n_p, n_l = step.size1_in(0), step.size1_in(3), step.size1_in(4)
         n_g, n_y = step.size1_out(2), outputs.size1_out(0)
         signatures: dict[str, codegen.Signature] = {
@@ -39,32 +40,35 @@ class Marcher:
         # The recipe of the library: the step and outputs it maps, and this module (which maps them).
         recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
                              repr(codegen.SIZES).encode()])
-        built = libraries.build_from_recipe(label, recipe, signatures, lambda: list(self._functions.values())) \
-            if compiled else None
+        every = lambda: [self._march(size) for size in codegen.SIZES]  # noqa: E731
+        built = libraries.build_from_recipe(label, recipe, signatures, every) if compiled else None
         self.compiled = built is not None
         if built is not None:
             self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
 
-    @property
-    def _functions(self) -> dict[int, ca.Function]:
-        """The marches of each size, built when first needed (on the virtual machine, or to compile them: a
-        cached library of the same recipe needs neither)."""
-        if self._built is None:
+    def _with_outputs(self) -> ca.Function:
+        """One step and the model's outputs at its new state: ``(x_n, t, h, p, l) -> (x, worst, g, y)``."""
+        if self._step_outputs is None:
             step, label = self.step, self._label
             xn, t, h = ca.MX.sym("x_n", step.size1_in(0)), ca.MX.sym("t"), ca.MX.sym("h")
             p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
             x, worst, g = step(xn, t, h, p, l)
             q, s, N, v, _ = parts(x, self._sizes)
-            with_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
-                                       [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
-            marches = {}
-            for size in codegen.SIZES:
-                x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
-                X, W, G, Y = with_outputs.mapaccum(f"{label}_accum_{size}", size, [0], [0])(
-                    x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
-                marches[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
-            self._built = marches
-        return self._built
+            self._step_outputs = ca.Function(f"{label}_step_outputs", [xn, t, h, p, l],
+                                             [x, worst, g, self._outputs(q, s, N, v, t, p, l)])
+        return self._step_outputs
+
+    def _march(self, size: int) -> ca.Function:
+        """The march of ``size`` steps on the virtual machine, built when first needed: a short run between a
+        table's rows never pays for the 1000-step piece (46 ms to build on the paper's model)."""
+        if size not in self._built:
+            step, label = self.step, self._label
+            p, l = ca.MX.sym("p", step.size1_in(3)), ca.MX.sym("l", step.size1_in(4))  # noqa: E741
+            x0, ts, hs = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("t", 1, size), ca.MX.sym("h", 1, size)
+            X, W, G, Y = self._with_outputs().mapaccum(f"{label}_accum_{size}", size, [0], [0])(
+                x0, ts, hs, ca.repmat(p, 1, size), ca.repmat(l, 1, size))
+            self._built[size] = ca.Function(f"{label}_march_{size}", [x0, ts, hs, p, l], [X, W, G, Y])
+        return self._built[size]
 
     def function(self, size: int) -> ca.Function:
         """The march of ``size`` steps (one of :data:`codegen.SIZES`): compiled where it was compiled.
@@ -72,7 +76,7 @@ class Marcher:
         ``(x_0, t (1 x size), h (1 x size), p, l) -> (X, worst, G, Y)``: the states after each step,
         each step's largest scaled residual, the event indicators and the outputs at each new state.
         """
-        return self._evaluators[size].function if self.compiled else self._functions[size]
+        return self._evaluators[size].function if self.compiled else self._march(size)
 
     def __call__(self, rows: Rows, t: np.ndarray, h: np.ndarray, first: int, n: int, p: np.ndarray,
                  l: np.ndarray) -> None:  # noqa: E741
@@ -85,7 +89,7 @@ class Marcher:
                 self._evaluators[size]([rows.states[k], t[steps], h[steps], p, l],
                                        [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
                 continue
-            X, W, G, Y = self._functions[size](rows.states[k], t[None, steps], h[None, steps], p, l)
+            X, W, G, Y = self._march(size)(rows.states[k], t[None, steps], h[None, steps], p, l)
             rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
                 np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
 
