@@ -217,7 +217,7 @@ def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch
                         lambda self, kind, recipe, signatures, make: stated.update(signatures))  # nothing compiled
     marcher = Marcher(step, model.outputs, codegen.Libraries(), True, "shape_test")
     assert not marcher.compiled
-    built = {f.name(): codegen.signature(f) for f in marcher._functions.values()}
+    built = {f.name(): codegen.signature(f) for f in (marcher.function(size) for size in codegen.SIZES)}
     assert len(stated) == len(codegen.SIZES) and stated == built
 
 
