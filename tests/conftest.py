@@ -32,7 +32,7 @@ SMOKE = (
 LONGEST = (
     "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/reliability.md]",
     "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/uncertainty.md]",
-    "tests/cli/test_fuzz.py::test_eleven_hundred_fuzzed_cases",
+    "tests/cli/test_fuzz.py::test_five_hundred_and_fifty_fuzzed_cases",
     "tests/fitting/test_posterior.py::test_credible_intervals_cover_the_truth_and_agree_with_the_profile",
     "tests/docs/test_docs.py::test_every_block_of_the_documents_runs[docs/design.md]",
     "tests/analysis/test_design.py::test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads",

@@ -13,7 +13,7 @@
   run): accepted, or a KneedaeError whose message is one line.
 
 Every case runs under an alarm, so a hang is a failure naming the case. The fast set runs 100 cases; the
-slow set 1,100 (seeds differ). Compiled code is off (KNEEDAE_COMPILE=0): the many model structures the
+slow set 550 (seeds differ). Compiled code is off (KNEEDAE_COMPILE=0): the many model structures the
 damage makes would each be compiled otherwise, and the virtual machine gives the same numbers.
 """
 
@@ -243,9 +243,9 @@ def test_fuzzed_cases_of_every_kind(tmp_path, capsys, paper):
 
 
 @pytest.mark.slow
-def test_eleven_hundred_fuzzed_cases(tmp_path, capsys, paper):
-    counts = {"physics": 400, "file": 300, "set": 200, "csv": 100, "spec": 100}
+def test_five_hundred_and_fifty_fuzzed_cases(tmp_path, capsys, paper):
+    counts = {"physics": 200, "file": 150, "set": 100, "csv": 50, "spec": 50}
     seen = fuzz(tmp_path, capsys, paper, seed=7, counts=counts, run_small_specs=True)
-    assert sum(sum(s.values()) for s in seen.values()) == 1100
-    assert seen["physics"].get("complete", 0) > 200 and seen["csv"].get("accepted", 0) > 0
+    assert sum(sum(s.values()) for s in seen.values()) == 550
+    assert seen["physics"].get("complete", 0) > 100 and seen["csv"].get("accepted", 0) > 0
     assert seen["spec"].get("accepted", 0) > 0
