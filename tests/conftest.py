@@ -39,6 +39,7 @@ LONGEST = (
 )
 
 
+@pytest.hookimpl(tryfirst=True)  # the smoke marks before -m chooses by them
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if any(item.nodeid == name or item.nodeid.startswith(name + "[") for name in SMOKE):
@@ -46,7 +47,26 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.nodeid not in LONGEST)  # stable: the rest keep their order
 
 
+QUICK_BLOCKS = "tests/docs/test_docs.py::test_the_documents_quick_blocks_run["
+EVERY_BLOCK = "tests/docs/test_docs.py::test_every_block_of_the_documents_runs["
+
+
+class QuickBlocksOnce:
+    """A document's quick blocks are run once: where its every-block test is chosen too (the whole suite), that
+    test runs them, and the quick-blocks test of the same document is deselected."""
+
+    @pytest.hookimpl(trylast=True)  # after -m and -k have chosen
+    def pytest_collection_modifyitems(self, config, items):
+        every = {item.nodeid[len(EVERY_BLOCK):] for item in items if item.nodeid.startswith(EVERY_BLOCK)}
+        twice = [item for item in items
+                 if item.nodeid.startswith(QUICK_BLOCKS) and item.nodeid[len(QUICK_BLOCKS):] in every]
+        if twice:
+            config.hook.pytest_deselected(items=twice)
+            items[:] = [item for item in items if item not in twice]
+
+
 def pytest_configure(config):
+    config.pluginmanager.register(QuickBlocksOnce(), "kneedae-quick-blocks-once")
     if not os.environ.get("KNEEDAE_CACHE_DIR") and getattr(config, "cache", None) is not None:
         os.environ["KNEEDAE_CACHE_DIR"] = str(config.cache.mkdir("kneedae-compiled"))
 

@@ -429,8 +429,11 @@ def test_the_documents_quick_blocks_run(doc, tmp_path, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.parametrize("doc", DOCS)
 def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
+    """Every block, the quick ones among them (tests/conftest.py then leaves the quick-blocks test of the same
+    document out: one run of each block)."""
     monkeypatch.chdir(tmp_path)
-    _run_document(doc, tmp_path, slow=True)
+    session = _run_document(doc, tmp_path, slow=True)
+    assert all(": " in s for s in session.skipped)  # every skipped block says why
 
 
 #: Phrases that narrate the project's history, which a reader of the documents cannot place.
