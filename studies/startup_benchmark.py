@@ -4,8 +4,8 @@ later one against a bare ``python -c "import numpy, casadi"``.
 Usage: ``python studies/startup_benchmark.py [--repeat N]``.
 
 Each command runs as a new process in a temporary folder. The cold run gets an empty cache folder
-(``KNEEDAE_CACHE_DIR``) of its own, so it runs on CasADi's virtual machine while the library compiles for
-the next run; the warm runs then use that cache. Warm runs and bare imports are interleaved and their
+(``KNEEDAE_CACHE_DIR``) of its own, so it waits for the C compiler to build the libraries; the warm runs then
+load them from that cache. Warm runs and bare imports are interleaved and their
 medians compared. Printed: the machine's load average before and after (the machine is shared: a load
 above its cores slows every process), each median, and each ratio beside its target (cold run within
 3 s; a warm run within 2.2x the bare import).
