@@ -154,6 +154,7 @@ def test_idas_through_the_cli(tmp_path):
     assert summary["stats"]["max_position_drift"] < 3e-9 and summary["stats"]["error_test_failures"] > 0
 
 
+@pytest.mark.slow  # a study's runs and figures
 def test_study_command_writes_figures_and_csv(tmp_path, capsys, monkeypatch):
     proc = run("study", "friction", cwd=tmp_path)  # by default under ./results, never beside the package
     assert proc.returncode == 0, proc.stderr

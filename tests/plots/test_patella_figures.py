@@ -234,6 +234,7 @@ def test_the_paper_s_run_has_no_patella_figure(default_run, tmp_path):
         default_run.plot("patella")
 
 
+@pytest.mark.slow  # two runs with every figure
 def test_simulate_writes_patella_png_and_a_run_without_the_patella_removes_it(tmp_path, capsys):
     config = resources.files("kneedae.presets").joinpath("patella.toml")
     out = tmp_path / "o"

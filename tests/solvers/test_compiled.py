@@ -246,6 +246,7 @@ def test_a_damaged_cached_library_is_compiled_again(tmp_path):
     assert third["stats"] == {"compiled": 0, "loaded": first["stats"]["compiled"]} and stderr.strip() == ""
 
 
+@pytest.mark.slow  # waits for the hung compiler's time limit
 @needs_compiler
 def test_a_compiler_that_hangs_is_abandoned(tmp_path):
     """A compiler that does not finish within KNEEDAE_COMPILE_TIMEOUT (default 60 s; 1 s here) is abandoned

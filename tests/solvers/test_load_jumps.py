@@ -43,7 +43,9 @@ def test_only_a_rectangular_pulse_ending_inside_the_run_jumps(paper):
     assert load_jumps(kd.get_model(paper.updated(OFF_GRID)), paper.updated(OFF_GRID), 0.05) == ()
 
 
-@pytest.mark.parametrize("method", ["newmark", "generalized-alpha", "hht"])
+# generalized-alpha, the default, in the fast suite; Newmark and HHT (each its own compiled march) in the whole one
+@pytest.mark.parametrize("method", [pytest.param("newmark", marks=pytest.mark.slow), "generalized-alpha",
+                                    pytest.param("hht", marks=pytest.mark.slow)])
 def test_the_order_is_kept_across_the_jump(off_grid, reference, method):
     """Measured (flexion at t = 0.1 s against IDAS at rtol 1e-12): 8.2e-5, 1.3e-5, 3.5e-6 deg at
     h = 2e-4, 1e-4, 5e-5 s for generalized-alpha, order 1.9-2.7; stepping across the jump instead gave

@@ -46,6 +46,7 @@ def test_a_quadriceps_falling_to_zero_behind_a_slack_tendon_ends_the_run_with_th
     assert 0.019 < slack < 0.02
 
 
+@pytest.mark.slow  # 6 s with its compiling; the release's other tests are in the fast suite
 def test_a_faster_release_lifts_the_patella_off_before_the_quadriceps_reaches_zero():
     """Released over 5 ms, the patella's inertia outruns the falling pull: the contact force falls to 0 N before the
     quadriceps does, a lift-off, located by generalized-alpha within 1e-9 s of IDAS (measured 2.4e-13 s)."""

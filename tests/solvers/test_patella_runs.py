@@ -23,7 +23,9 @@ def reference():
 
 
 @pytest.mark.parametrize("case", ["impulse", "kick"])
-@pytest.mark.parametrize("method", ["generalized-alpha", "hht", "newmark"])
+# generalized-alpha, the default, in the fast suite; HHT and Newmark (each its own compiled march) in the whole one
+@pytest.mark.parametrize("method", ["generalized-alpha", pytest.param("hht", marks=pytest.mark.slow),
+                                    pytest.param("newmark", marks=pytest.mark.slow)])
 def test_each_method_at_its_default_step_agrees_with_idas_in_every_output(reference, method, case):
     """Measured (impulse): generalized-alpha 2.7e-5 deg and 0.002 % of a peak force off IDAS at rtol 1e-10."""
     ref = reference[case]

@@ -105,6 +105,7 @@ def test_a_sawtooth_of_rows_closer_than_the_step_is_not_complete_and_wrong(paper
         assert not sol.complete or flexion <= 0.01, (method, flexion)
 
 
+@pytest.mark.slow  # 7 s with its compiling; the command line's narrow spike below is in the fast suite
 def test_a_spike_narrower_than_a_thousandth_of_the_step_is_suspect_with_the_step_that_sees_it(paper):
     params = table(paper, [[0, 0, 0], [0.05002, 0, 0], [0.05002 + 1e-8, -1500, 0], [0.05002 + 2e-8, 0, 0],
                            [0.1, 0, 0]], **{"simulation.t_end": 0.06})
