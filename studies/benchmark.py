@@ -332,7 +332,8 @@ def targets(params: kd.Parameters, repeat: int) -> None:
           f"{medians['march'] * 1e3:.2f} ms (states and outputs, what simulate runs), "
           f"{medians['states'] * 1e3:.2f} ms (states alone)")
     print(f"    simulate / march {medians['simulate'] / medians['march']:.2f}, simulate / states-alone march "
-          f"{medians['simulate'] / medians['states']:.2f} (target <= 1.3)")
+          f"{medians['simulate'] / medians['states']:.2f} (target <= 1.4 for simulate / march, its error estimate "
+          "included: studies/accuracy_contract_benchmark.py)")
     start = process_start(max(repeat // 4, 5))
     print(f"  kneedae simulate --no-plots as a new process, warm cache: {start:.2f} s (target <= 0.4 s, "
           f"ratio {start / 0.4:.2f})")
