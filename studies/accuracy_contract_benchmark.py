@@ -20,10 +20,13 @@ Every run judged is one run at its step (``refine=False``): the estimate of that
 With ``--candidates`` it also prints, from the same runs, the share within a factor 3 and the runs complete beyond
 the claim of other lower bounds of the observed order (``accuracy.MIN_ORDER``) and of plain Richardson at order 2
 (the estimate ``|y_h - y_2h| / 3``): the differences of the runs are read where :func:`step_doubling` is called.
+With ``--cheaper``, also a cheaper estimator of the fixed-step runs, whose runs cost 3/8 of the march against the
+3/4 of the runs at 2h and 4h: Richardson's from the runs at h and 4h, its order observed against the run at 8h
+(:func:`four_eight`).
 
 Usage::
 
-    python studies/accuracy_contract_benchmark.py [--repeats N] [--random N] [--seed S] [--candidates]
+    python studies/accuracy_contract_benchmark.py [--repeats N] [--random N] [--seed S] [--candidates] [--cheaper]
         [--no-cost] [--no-accuracy]
 """
 
@@ -72,6 +75,51 @@ def candidate(d: dict, lowest: float | None) -> np.ndarray:
     return d["near"] / (2**order - 1) + d["unseen"]
 
 
+def order_from_four_eight(ratio: np.ndarray) -> np.ndarray:
+    """The order p with ``4^p / (2^p + 1) = ratio``, the ratio of ``|y_4h - y_8h|`` to ``|y_h - y_4h|`` for an
+    error ``C h^p`` (1.33 at p = 1, 3.2 at p = 2), within [MIN_ORDER, ORDER]; ORDER where it is not finite."""
+    grid = np.linspace(acc.MIN_ORDER, acc.ORDER, 401)
+    values = 4**grid / (2**grid + 1)
+    out = np.interp(ratio, values, grid)
+    return np.where(np.isfinite(ratio), out, float(acc.ORDER))
+
+
+def four_eight(sol: kd.Solution, params: kd.Parameters, method: str, columns: list[str], unseen: np.ndarray
+               ) -> np.ndarray | None:
+    """The cheaper estimate of a fixed-step run (flexion, then each force): Richardson's from the run at h and
+    the run at 4h, its order observed against the run at 8h (the two cost 3/8 of the march, against 3/4 for
+    the runs at 2h and 4h), plus what step doubling cannot see (``unseen``); None where a coarse run stops
+    short of the end."""
+    dt = float(sol.settings["dt"])
+    solver = kd.make_solver(method)
+
+    def outputs(run: kd.Solution) -> np.ndarray:
+        y = np.array([np.asarray(run[c], dtype=float) for c in columns]).T
+        if "contact_force" in columns:
+            k = columns.index("contact_force")
+            y[:, k] = solver.observed_contact_force(y[:, k])
+        return y
+
+    runs = [kd.simulate(params, method=method, dt=k * dt, error_estimate=False, refine=False, on_failure="return")
+            for k in (4, 8)]
+    if not all(r.complete for r in runs) or not sol.complete:
+        return None
+    fine, y4, y8 = outputs(sol), outputs(runs[0]), outputs(runs[1])
+
+    def common(t_fine: np.ndarray, t_coarse: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # rows at the same times
+        k = np.clip(np.searchsorted(t_fine, t_coarse), 0, len(t_fine) - 1)
+        same = np.abs(t_fine[k] - t_coarse) <= 1e-12 * max(1.0, float(t_coarse[-1]))
+        return k[same], np.flatnonzero(same)
+
+    f4, c4 = common(np.asarray(sol.t), np.asarray(runs[0].t))
+    f8, c8 = common(np.asarray(runs[0].t), np.asarray(runs[1].t))
+    near = np.max(np.abs(fine[f4] - y4[c4]), axis=0)
+    far = np.max(np.abs(y4[f8] - y8[c8]), axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        order = order_from_four_eight(far / near)
+    return near / (4**order - 1) + unseen
+
+
 def cost(repeats: int) -> None:
     paper = kd.preset("paper")
     for label, overrides in TIMED:
@@ -94,7 +142,7 @@ def cost(repeats: int) -> None:
               flush=True)
 
 
-def truth_factors(label: str, params: kd.Parameters, method: str, options: dict
+def truth_factors(label: str, params: kd.Parameters, method: str, options: dict, cheaper: bool = False
                   ) -> tuple[list[float], bool, str, dict[str, tuple[list[float], bool]]]:
     """The estimate / truth factors of one run (flexion, then each force), whether it is complete beyond the
     claim, its status, and the same two for each candidate (:data:`CANDIDATES`)."""
@@ -128,6 +176,13 @@ def truth_factors(label: str, params: kd.Parameters, method: str, options: dict
             over = max(e[0] / FLEXION_LIMIT, float(np.max(e[1:] / np.maximum(d["peaks"][1:], 1e-12))) / FORCE_LIMIT)
             complete = judged and over <= MARGIN
             others[f"{lowest}"] = ([x / max(t, 1e-300) for x, t in zip(e, true)], complete and beyond_truth)
+        if cheaper and "rtol" not in options:
+            e = four_eight(sol, params, method, columns, d["unseen"])
+            if e is not None:
+                over = max(e[0] / FLEXION_LIMIT,
+                           float(np.max(e[1:] / np.maximum(d["peaks"][1:], 1e-12))) / FORCE_LIMIT)
+                others["4h and 8h"] = ([x / max(t, 1e-300) for x, t in zip(e, true)],
+                                       judged and over <= MARGIN and beyond_truth)
     return factors, sol.complete and beyond_truth, sol.status.value, others
 
 
@@ -139,7 +194,7 @@ def share(factors: list[float]) -> tuple[float, str]:
     return float(np.mean((f >= 1 / 3) & (f <= 3))), f"{f.min():.2f}-{f.max():.3g}"
 
 
-def accuracy(random: int, seed: int, candidates: bool) -> None:
+def accuracy(random: int, seed: int, candidates: bool, cheaper: bool = False) -> None:
     paper = kd.preset("paper")
     groups: dict[str, list[tuple[str, kd.Parameters, str, dict]]] = {"compare cases": [], "random cases": [],
                                                                       "error-controlled": []}
@@ -159,7 +214,7 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
         every: list[float] = []
         runs, inside_runs = 0, 0
         for label, params, method, options in cases:
-            factors, beyond, status, others = truth_factors(label, params, method, options)
+            factors, beyond, status, others = truth_factors(label, params, method, options, cheaper)
             wrong += beyond
             if not factors:
                 print(f"  {group}: {label}: {status}, no estimate", flush=True)
@@ -179,13 +234,13 @@ def accuracy(random: int, seed: int, candidates: bool) -> None:
     print(f"| complete beyond the claim | every run above | {wrong} | 0 | {'met' if wrong == 0 else 'missed'} |")
     chosen("random cases", groups["random cases"])
     chosen("random cases, stiff compliant contact", stiff_cases(seed, random))
-    if candidates:
+    if candidates or cheaper:
         print("\n| lowest observed order | " + " | ".join(groups) + " | all | complete beyond the claim |\n"
               "|---|---|---|---|---|---|")
         for name, by_group in other_factors.items():
             cells = [f"{100 * share(by_group.get(g, []))[0]:.0f} % ({share(by_group.get(g, []))[1]})" for g in groups]
             total = share([f for fs in by_group.values() for f in fs])
-            label = "none (order 2)" if name == "None" else name
+            label = {"None": "none (order 2)", "4h and 8h": "h, 4h and 8h (order from 8h)"}.get(name, name)
             print(f"| {label} | " + " | ".join(cells) + f" | {100 * total[0]:.0f} % | {other_wrong[name]} |",
                   flush=True)
 
@@ -240,6 +295,8 @@ def main() -> None:
     parser.add_argument("--random", type=int, default=20, help="random valid cases (default 20)")
     parser.add_argument("--seed", type=int, default=3, help="their seed (default 3)")
     parser.add_argument("--candidates", action="store_true", help="the other estimators, from the same runs")
+    parser.add_argument("--cheaper", action="store_true",
+                        help="also Richardson's estimate from the runs at h and 4h, its order from 8h (3/8 of a march)")
     parser.add_argument("--no-cost", action="store_true", help="leave out the timings")
     parser.add_argument("--no-accuracy", action="store_true", help="the timings alone")
     args = parser.parse_args()
@@ -248,7 +305,7 @@ def main() -> None:
     if not args.no_cost:
         cost(args.repeats)
     if not args.no_accuracy:
-        accuracy(args.random, args.seed, args.candidates)
+        accuracy(args.random, args.seed, args.candidates, args.cheaper)
 
 
 if __name__ == "__main__":
