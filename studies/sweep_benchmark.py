@@ -4,10 +4,11 @@ Usage: ``python studies/sweep_benchmark.py [--cases N] [--chunk C] [--workers W]
 [--option KEY=VALUE ...] [--skip-dask] [--skip-serial] [--memory]``.
 
 The rate is printed against the ideal: the cores times the single-case rate, that of the bare compiled march
-of the default case in this process (the target is 80 % of it). A row without the figure (``plots=False``,
-``kneedae sweep --no-plots``) and where the time goes (the workers' start, a case in a worker's chunk against
-the bare march, the figure) follow. ``--memory`` also runs sweeps of 1e3, 1e4
-and 1e5 cases as ``kneedae sweep`` processes and prints each one's peak memory (the largest process: the
+of the default case in this process (the target is 80 % of it), and against the cores times the rate of a whole run
+(``Solver.solve``, its error estimate included: what a sweep's case runs), the parallel efficiency alone.
+A row without the figure (``plots=False``, ``kneedae sweep --no-plots``) and where the time goes (the workers'
+start, a case in a worker's chunk against the bare march, the figure) follow. ``--memory`` also runs sweeps of 1e3,
+1e4 and 1e5 cases as ``kneedae sweep`` processes and prints each one's peak memory (the largest process: the
 driver or a worker) and rate.
 
 The cases are a Monte Carlo over the MC ligament's stiffness (lognormal, mean 1.5e7, sd 3e6), so every
@@ -46,15 +47,35 @@ def spec(cases: int, chunk: int, method: str, options: dict) -> sw.SweepSpec:
     }, source="benchmark spec")
 
 
-def timed(label: str, run, ideal: float | None = None) -> tuple[float, sw.SweepResult]:
+def timed(label: str, run, ideal: float | None = None, whole: float | None = None) -> tuple[float, sw.SweepResult]:
     start = time.perf_counter()
     result = run()
     wall = time.perf_counter() - start
     rate = result.n_cases / wall
     against = f", {rate / ideal:.0%} of the ideal {ideal:.0f} cases/s (target >= 80 %)" if ideal else ""
+    if whole:
+        against += f"; {rate / whole:.0%} of the cores times a whole run's rate ({whole:.0f} cases/s)"
     print(f"{label:<34} {result.n_cases:6d} cases  {wall:7.1f} s  {rate:6.1f} cases/s  "
           f"(complete {result.status.get('complete', 0)}){against}", flush=True)
     return wall, result
+
+
+def whole_case_rate(method: str, options: dict, repeat: int = 31) -> float:
+    """Cases per second of one core running the default case as a sweep's case runs it (``Solver.solve``: the
+    march, its error estimate and its Solution; the median)."""
+    import numpy as np
+
+    import kneedae as kd
+
+    params = kd.preset()
+    model, solver = kd.get_model(params), kd.make_solver(method, **options)
+    solver.solve(model, params)
+    walls = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        solver.solve(model, params, on_failure="return")
+        walls.append(time.perf_counter() - start)
+    return 1.0 / float(np.median(walls))
 
 
 def single_case_rate(method: str, options: dict, repeat: int = 31) -> float:
@@ -179,12 +200,15 @@ def main() -> int:
             print(f"{'':<34} {1e3 * wall / result.n_cases:.1f} ms per case, one core")
         rate = single_case_rate(args.method, options)
         ideal = args.workers * rate
+        whole = args.workers * whole_case_rate(args.method, options)
         print(f"{'single-case rate (bare march)':<34} {rate:21.1f} cases/s, one core")
+        print(f"{'single-case rate (whole run)':<34} {whole / args.workers:21.1f} cases/s, one core (its error "
+              "estimate included)")
         _, local = timed(f"local, {args.workers} processes", lambda: sw.run_sweep(full, out / "local",
                                                                                    workers=args.workers,
-                                                                                   progress=False), ideal)
+                                                                                   progress=False), ideal, whole)
         timed(f"local, {args.workers} processes, --no-plots", lambda: sw.run_sweep(
-            full, out / "local-no-plots", workers=args.workers, progress=False, plots=False), ideal)
+            full, out / "local-no-plots", workers=args.workers, progress=False, plots=False), ideal, whole)
         same = (out / "local" / "cases.csv").read_bytes() == (out / "local-no-plots" / "cases.csv").read_bytes()
         if not same:
             print("with and without figures: cases.csv differ")
