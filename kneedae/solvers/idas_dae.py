@@ -164,7 +164,10 @@ class Segment:
 
 def segments(grid: np.ndarray, breaks: list[float]) -> list[Segment]:
     """Split the output grid at each of ``breaks`` (increasing; each kept as a segment's end even when off the
-    grid)."""
+    grid). IDAS lands on every break, however close to the one before: unlike the one-step methods (which merge a
+    break into a node, :func:`~kneedae.solvers.grid.with_breaks`, or drop one too close to another,
+    :func:`~kneedae.solvers.control.error_control_stops`), its restart from consistent values loses nothing on a
+    short segment, so it resolves a table's spike 1e-8 s wide, the case the one-step methods send to it."""
     rows = np.arange(1, len(grid))
     tol = SAME_TIME * max(1.0, float(grid[-1]))
     segments, t0 = [], 0.0
