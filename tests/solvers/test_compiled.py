@@ -279,6 +279,7 @@ def test_a_compilation_is_announced_before_it_runs_and_timed(tmp_path):
     assert len(said) == 1 and again.compile_seconds == 0 and again.stats["loaded"] == 1
 
 
+@pytest.mark.slow  # two processes, compiling the default libraries into a fresh cache
 @needs_compiler
 def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
     environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
