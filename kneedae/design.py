@@ -644,66 +644,11 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         "starts_agreeing": int(sum(agree)),
         "agreement_tolerance": tolerance,
     }
+    preset_curves = None
     if spec.identify:
-        info_preset, preset_curves = _preset_information(params, spec, method)
-        info_design = evaluator.information(best.u)
-        assert info_design is not None
-        doc.update({
-            "criterion": spec.criterion, "value": best.value, "identify": list(spec.identify),
-            "columns": list(spec.columns), "std": {c: float(s) for c, s in zip(spec.columns, evaluator.sigma)},
-            "sample_step": SAMPLE_STEP,
-            "value_under_preset": criterion(info_preset, spec.criterion) if info_preset is not None else None,
-            "standard_errors": {"preset": evaluator.standard_errors(info_preset) if info_preset is not None else None,
-                                "design": evaluator.standard_errors(info_design)},
-            "standard_errors_assume": assumptions(spec, [float(v) for v in evaluator.sigma]),
-        })
-        se = doc["standard_errors"]
-        for key in spec.identify:
-            unit = _key_unit(params, key)
-            if se["preset"] is None:
-                report(f"{key}: expected standard error {se['design'][key]:.4g}{unit} under the design (the preset's "
-                       "load leaves the model, so it has none)")
-                continue
-            report(f"{key}: expected standard error {se['preset'][key]:.4g}{unit} under the preset's load, "
-                   f"{se['design'][key]:.4g}{unit} under the design ({se['preset'][key] / se['design'][key]:.3g}x "
-                   "tighter)")
-        report(f"  assuming {doc['standard_errors_assume']}")
-        if spec.constrained:
-            sample = random_loads(spec, RANDOM_INFORMATION_LOADS, np.random.default_rng(spec.seed + 1))
-            finite = [v for v in (evaluator.value(u) for u in sample) if math.isfinite(v)]
-            best_random = max(finite) if finite else None
-            doc["random_search"] = {"loads": RANDOM_INFORMATION_LOADS, "inside_model": len(finite),
-                                    "best": best_random, "seed": spec.seed + 1,
-                                    "beaten": bool(best_random is None or best.value > best_random)}
-            report(f"{doc['quantity']}: design {best.value:.6g}, preset's load "
-                   f"{_shown(doc['value_under_preset'])}, best of {RANDOM_INFORMATION_LOADS} random loads of the same "
-                   f"limits ({len(finite)} inside the model) {_shown(best_random)}"
-                   + ("" if doc["random_search"]["beaten"] else ": the design does not beat it"))
+        preset_curves = _identification(params, spec, method, evaluator, best, doc, report)
     else:
-        column = spec.objective or ""
-        confirmed = confirm_peak(params, rows, column, spec.sense)
-        sample = random_loads(spec, RANDOM_LOADS, np.random.default_rng(spec.seed + 1))
-        found = [evaluator.value(u) for u in sample]
-        finite = [v for v in found if math.isfinite(v)]
-        preset_peak = float(np.max(simulate(params, method="idas", rtol=1e-10, atol=1e-12)[column]))
-        best_random = max(finite) if finite else -math.inf
-        doc.update({
-            "objective": {"name": column, "value": confirmed["idas"], "march": best.value * spec.sense,
-                          "sense": "max" if spec.sense > 0 else "min", "idas_rtol": confirmed["rtol"],
-                          "march_relative_difference": confirmed["relative"],
-                          "idas_relative_change_from_rtol_1e-9": confirmed["idas_converged"],
-                          "under_preset": preset_peak},
-            "random_search": {"loads": RANDOM_LOADS, "inside_model": len(finite),
-                              "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1,
-                              "beaten": bool(best.value > best_random)},
-        })
-        unit = doc["quantity"][doc["quantity"].rfind("(") + 1:-1]
-        report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} {unit} (IDAS rtol {confirmed['rtol']:g}, "
-               f"{confirmed['idas_converged']:.2g} relative from rtol {10 * confirmed['rtol']:g}; the design's march "
-               f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
-               f"loads{' of the same limits' if spec.constrained else ''} ({len(finite)} inside the model): "
-               f"{spec.sense * best_random:.6g}; under the preset's load "
-               f"{preset_peak:.6g}")
+        _objective(params, spec, evaluator, best, rows, doc, report)
     report(f"starts: {sum(agree)} of {len(results)} agree with the best; {doc['quantity']} where each ended: "
            f"{', '.join(f'{shown(v):.6g}' for v in values)}")
     report(_limits_line(spec, doc["limits_met"]))
@@ -713,10 +658,80 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     folder.mkdir(parents=True, exist_ok=True)
     write_table(str(folder / "load.csv"), rows)
     if plots:
-        _figure(evaluator, params, spec, method, best.u, folder / "design.png",
-                preset_curves if spec.identify else None)
+        _figure(evaluator, params, spec, method, best.u, folder / "design.png", preset_curves)
     (folder / "design.json").write_text(json.dumps(_plain(doc), indent=2) + "\n")
     return doc
+
+
+def _identification(params: Parameters, spec: DesignSpec, method: str, evaluator: Evaluator, best: StartResult,
+                    doc: dict[str, Any], report: Callable[[str], None]) -> Any:
+    """``doc``'s part of an identification design (the criterion, the standard errors under the preset's load and
+    the design's, the random search of a rig's limits), its lines reported; the preset's curves for the figure."""
+    info_preset, preset_curves = _preset_information(params, spec, method)
+    info_design = evaluator.information(best.u)
+    assert info_design is not None
+    doc.update({
+        "criterion": spec.criterion, "value": best.value, "identify": list(spec.identify),
+        "columns": list(spec.columns), "std": {c: float(s) for c, s in zip(spec.columns, evaluator.sigma)},
+        "sample_step": SAMPLE_STEP,
+        "value_under_preset": criterion(info_preset, spec.criterion) if info_preset is not None else None,
+        "standard_errors": {"preset": evaluator.standard_errors(info_preset) if info_preset is not None else None,
+                            "design": evaluator.standard_errors(info_design)},
+        "standard_errors_assume": assumptions(spec, [float(v) for v in evaluator.sigma]),
+    })
+    se = doc["standard_errors"]
+    for key in spec.identify:
+        unit = _key_unit(params, key)
+        if se["preset"] is None:
+            report(f"{key}: expected standard error {se['design'][key]:.4g}{unit} under the design (the preset's "
+                   "load leaves the model, so it has none)")
+            continue
+        report(f"{key}: expected standard error {se['preset'][key]:.4g}{unit} under the preset's load, "
+               f"{se['design'][key]:.4g}{unit} under the design ({se['preset'][key] / se['design'][key]:.3g}x "
+               "tighter)")
+    report(f"  assuming {doc['standard_errors_assume']}")
+    if spec.constrained:
+        sample = random_loads(spec, RANDOM_INFORMATION_LOADS, np.random.default_rng(spec.seed + 1))
+        finite = [v for v in (evaluator.value(u) for u in sample) if math.isfinite(v)]
+        best_random = max(finite) if finite else None
+        doc["random_search"] = {"loads": RANDOM_INFORMATION_LOADS, "inside_model": len(finite),
+                                "best": best_random, "seed": spec.seed + 1,
+                                "beaten": bool(best_random is None or best.value > best_random)}
+        report(f"{doc['quantity']}: design {best.value:.6g}, preset's load "
+               f"{_shown(doc['value_under_preset'])}, best of {RANDOM_INFORMATION_LOADS} random loads of the same "
+               f"limits ({len(finite)} inside the model) {_shown(best_random)}"
+               + ("" if doc["random_search"]["beaten"] else ": the design does not beat it"))
+    return preset_curves
+
+
+def _objective(params: Parameters, spec: DesignSpec, evaluator: Evaluator, best: StartResult,
+               rows: list[list[float]], doc: dict[str, Any], report: Callable[[str], None]) -> None:
+    """``doc``'s part of a design for a column's peak (confirmed by IDAS, against random loads and the preset's), its
+    line reported."""
+    column = spec.objective or ""
+    confirmed = confirm_peak(params, rows, column, spec.sense)
+    sample = random_loads(spec, RANDOM_LOADS, np.random.default_rng(spec.seed + 1))
+    found = [evaluator.value(u) for u in sample]
+    finite = [v for v in found if math.isfinite(v)]
+    preset_peak = float(np.max(simulate(params, method="idas", rtol=1e-10, atol=1e-12)[column]))
+    best_random = max(finite) if finite else -math.inf
+    doc.update({
+        "objective": {"name": column, "value": confirmed["idas"], "march": best.value * spec.sense,
+                      "sense": "max" if spec.sense > 0 else "min", "idas_rtol": confirmed["rtol"],
+                      "march_relative_difference": confirmed["relative"],
+                      "idas_relative_change_from_rtol_1e-9": confirmed["idas_converged"],
+                      "under_preset": preset_peak},
+        "random_search": {"loads": RANDOM_LOADS, "inside_model": len(finite),
+                          "best": spec.sense * best_random if finite else None, "seed": spec.seed + 1,
+                          "beaten": bool(best.value > best_random)},
+    })
+    unit = doc["quantity"][doc["quantity"].rfind("(") + 1:-1]
+    report(f"{doc['goal']} peak of {column}: {confirmed['idas']:.8g} {unit} (IDAS rtol {confirmed['rtol']:g}, "
+           f"{confirmed['idas_converged']:.2g} relative from rtol {10 * confirmed['rtol']:g}; the design's march "
+           f"{best.value * spec.sense:.8g}, {confirmed['relative']:.2g} relative); best of {RANDOM_LOADS} random "
+           f"loads{' of the same limits' if spec.constrained else ''} ({len(finite)} inside the model): "
+           f"{spec.sense * best_random:.6g}; under the preset's load "
+           f"{preset_peak:.6g}")
 
 
 def _shown(value: float | None) -> str:
