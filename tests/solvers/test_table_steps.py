@@ -96,10 +96,11 @@ def test_a_sawtooth_of_rows_closer_than_the_step_is_not_complete_and_wrong(paper
     here is HHT at dt = 2.5e-5 s, 7e-5 deg from IDAS's (which restarts on each of the 700 rows: 90 s)."""
     rows = [[float(t), float(-60 * ((i % 7) / 6)), 0.0] for i, t in enumerate(np.linspace(0, 0.1, 700))]
     params = table(paper, rows, **{"simulation.dt": 1e-3})
-    fine = kd.simulate(params, method="hht", dt=2.5e-5, error_estimate=False)
+    # On CasADi's virtual machine (the same numbers): compiling a model of 700 rows takes 12 to 16 s a method.
+    fine = kd.simulate(params, method="hht", dt=2.5e-5, error_estimate=False, compiled=False)
     truth = {"flexion_deg": fine["flexion_deg"][::40]}
     for method in ("generalized-alpha", "hht"):
-        sol = kd.simulate(params, method=method, on_failure="return")
+        sol = kd.simulate(params, method=method, on_failure="return", compiled=False)
         flexion = np.max(np.abs(sol["flexion_deg"] - truth["flexion_deg"]))
         assert flexion < 0.05, method
         assert not sol.complete or flexion <= 0.01, (method, flexion)
