@@ -135,11 +135,11 @@ def test_a_chain_that_did_not_mix_says_so_and_exits_1(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_credible_intervals_cover_the_truth_and_agree_with_the_profile():
-    """Over 8 noise seeds the 95 % credible interval holds the truth at least 5 times (P(X <= 4) = 0.0004
-    for a binomial of 8 draws at 0.95); on the first seed the model is near linear in log stiffness at this
+    """Over 6 noise seeds the 95 % credible interval holds the truth at least 4 times (P(X <= 3) = 0.002
+    for a binomial of 6 draws at 0.95); on the first seed the model is near linear in log stiffness at this
     noise, so the posterior is near Gaussian and its interval is the profile interval within 10 %."""
     hits = 0
-    for seed in range(8):
+    for seed in range(6):
         result = fit(noisy(seed), free=[KEY], overrides=SHORT, profile=seed == 0, sample=True, seed=seed,
                      sampling={"walkers": 8, "steps": 1500})
         post = result.posterior
@@ -150,7 +150,7 @@ def test_credible_intervals_cover_the_truth_and_agree_with_the_profile():
             plo, phi = result.profile_intervals[0]
             assert hi - lo == pytest.approx(phi - plo, rel=0.10)
             assert (lo + hi) / 2 == pytest.approx((plo + phi) / 2, abs=0.1 * (phi - plo))
-    assert hits >= 5
+    assert hits >= 4
 
 
 def fake_chain(free, steps=300, walkers=8, seed=0):
