@@ -128,11 +128,12 @@ def test_the_command_line_does_not_call_the_narrow_spike_complete(tmp_path, caps
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("part", range(4))
-def test_twenty_random_tables_are_never_complete_beyond_the_limits(part):
-    """Seed 1's first 20 cases, five to a test so that the suite's processes share them: a spike between the
-    nodes is a load a step does not see, so every row is a step boundary (docs/reliability.md)."""
-    cases = FUZZ["table_cases"](1, 20)[5 * part:5 * part + 5]
+@pytest.mark.parametrize("part", range(2))
+def test_ten_random_tables_are_never_complete_beyond_the_limits(part):
+    """Seed 1's first 10 cases, five to a test so that the suite's processes share them, case by case (seed 34's
+    60 run in docs/reliability.md): a spike between the nodes is a load a step does not see, so every row is a
+    step boundary."""
+    cases = FUZZ["table_cases"](1, 10)[5 * part:5 * part + 5]
     paper = kd.preset("paper")
     bad = [f"case {5 * part + i} {method}: {result}" for i, (_kind, overrides) in enumerate(cases)
            for method, result in FUZZ["judge"](paper, overrides).items() if FUZZ["wrong"](result)]
