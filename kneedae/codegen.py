@@ -19,6 +19,11 @@ Environment:
   reads it once, when it is made).
 - ``KNEEDAE_COMPILE_TIMEOUT``: seconds a compilation may take (default 60) before it is abandoned
   for the uncompiled path, with one logged line.
+- ``KNEEDAE_COMPILE_AFTER``: the solvers' default ``compile_after``, the steps a march runs on the virtual
+  machine in a process before its library is compiled (default :data:`COMPILE_AFTER`; 0 compiles before the
+  first step). A library already in the cache is loaded at once. Compiling pays only for long or many runs:
+  the paper's default run takes 0.06 to 0.1 s on the virtual machine and 0.01 to 0.02 s compiled, and
+  compiling its march 0.6 to 1.1 s (:class:`WhenItPays`, ``studies/compile_policy_benchmark.py``).
 
 Each library's size, SHA-256 and key (the hash in its name) are recorded beside it
 (``<library>.so.sha256``) when it is compiled and checked before it is loaded: a truncated or altered
@@ -63,6 +68,11 @@ LOG = logging.getLogger("kneedae")
 CACHE_ENV = "KNEEDAE_CACHE_DIR"
 COMPILE_ENV = "KNEEDAE_COMPILE"
 TIMEOUT_ENV = "KNEEDAE_COMPILE_TIMEOUT"
+AFTER_ENV = "KNEEDAE_COMPILE_AFTER"
+#: Steps on the virtual machine before a march compiles: about a compilation's time in the virtual machine's
+#: extra time per step (0.6 to 1.1 s against 13 to 23 us a step: a break-even of 32,000 to 56,000 steps,
+#: studies/compile_policy_benchmark.py), so a process spends at most about twice the better of the two choices.
+COMPILE_AFTER = 50_000
 #: -ffp-contract=off: no fused multiply-add, so compiled results round exactly like CasADi's
 #: virtual machine (gcc contracts by default on targets with FMA, e.g. arm64 or -march=native).
 #: -O1, not -O2: gcc 12 compiles the generated code 1.5 to 2 times faster, and the compiled march and the
@@ -208,19 +218,29 @@ class Libraries:
         make : callable
             Builds the Functions.
         """
-        compiler = find_compiler()
-        index = None
-        if compiler is not None and shlex.join(compiler) not in self._hung:
-            folder = self.folder if self.folder is not None else cache_dir()
-            index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
-            found = self._load_indexed(kind, folder, index, signatures)
-            if found is not None:
-                return found
+        found, index = self._find_indexed(kind, recipe, signatures)
+        if found is not None:
+            return found
         built, digest = self._build(kind, make())
         if built is not None and index is not None:
             with contextlib.suppress(OSError):  # only a shortcut: the library is found by its source anyway
                 write_atomic(index, digest + "\n")
         return built
+
+    def find_from_recipe(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature]
+                         ) -> dict[str, ca.Function] | None:
+        """The library of a recipe where it is cached (loaded here or on disk), else None: nothing is compiled."""
+        return self._find_indexed(kind, recipe, signatures)[0]
+
+    def _find_indexed(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature]
+                      ) -> tuple[dict[str, ca.Function] | None, Path | None]:
+        """The library the recipe's index names, if it loads, and the index's path (None without a compiler)."""
+        compiler = find_compiler()
+        if compiler is None or shlex.join(compiler) in self._hung:
+            return None, None
+        folder = self.folder if self.folder is not None else cache_dir()
+        index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
+        return self._load_indexed(kind, folder, index, signatures), index
 
     def _load_indexed(self, kind: str, folder: Path, index: Path, signatures: Mapping[str, Signature]
                       ) -> dict[str, ca.Function] | None:
@@ -305,6 +325,54 @@ def compile_timeout() -> float:
     except ValueError:
         value = 60.0
     return value if value > 0 else 60.0
+
+
+def compile_after() -> int:
+    """Steps a march runs uncompiled before it compiles (``KNEEDAE_COMPILE_AFTER``, default
+    :data:`COMPILE_AFTER`; a value that is not a whole number >= 0 gives the default)."""
+    try:
+        value = int(os.environ.get(AFTER_ENV, str(COMPILE_AFTER)))
+    except ValueError:
+        value = COMPILE_AFTER
+    return value if value >= 0 else COMPILE_AFTER
+
+
+class WhenItPays:
+    """A library of a recipe (:meth:`Libraries.build_from_recipe`) loaded at once where it is cached, else
+    compiled once its caller has run ``after`` steps on the virtual machine.
+
+    The virtual machine and the compiled code give the same numbers (``-ffp-contract=off``), so a run may
+    switch between two of its pieces. ``functions`` is None until the library is loaded.
+
+    Parameters
+    ----------
+    libraries : Libraries
+    kind, recipe, signatures, make
+        As :meth:`Libraries.build_from_recipe` takes them.
+    after : int or None
+        Steps before compiling (0: at once); None: never compiled, nor looked for in the cache.
+    """
+
+    def __init__(self, libraries: Libraries, kind: str, recipe: bytes, signatures: Mapping[str, Signature],
+                 make: Callable[[], Sequence[ca.Function]], after: int | None):
+        self._libraries, self._args = libraries, (kind, recipe, signatures, make)
+        self._left = -1 if after is None else after  # steps before compiling; -1: never
+        self.functions: dict[str, ca.Function] | None = None
+        if after is not None:
+            self.functions = libraries.find_from_recipe(kind, recipe, signatures)
+            if self.functions is None and self._left == 0:
+                self._build()
+
+    def ran(self, steps: int) -> None:
+        """Count ``steps`` run uncompiled; compile when they reach the limit."""
+        if self.functions is None and self._left > 0:
+            self._left = max(self._left - steps, 0)
+            if self._left == 0:
+                self._build()
+
+    def _build(self) -> None:
+        self._left = -1  # one try: a failed build logs its line and the caller stays uncompiled
+        self.functions = self._libraries.build_from_recipe(*self._args)
 
 
 def _record(path: Path) -> Path:
@@ -507,3 +575,53 @@ def mapped_functions(f: ca.Function, name: str, n_shared: int) -> list[ca.Functi
 def chunked_map(compiled: dict[str, ca.Function], name: str) -> ChunkedMap:
     """The :class:`ChunkedMap` of the Functions made by :func:`mapped_functions` and compiled."""
     return ChunkedMap({size: Evaluator(compiled[f"{name}_{size}"]) for size in SIZES})
+
+
+class MapWhenItPays:
+    """A one-output Function over any number of columns: on the virtual machine, and by compiled maps
+    (:func:`mapped_functions`, :class:`ChunkedMap`) once they pay (:class:`WhenItPays`, each column counted as a
+    step). The same numbers either way.
+
+    Parameters
+    ----------
+    libraries : Libraries
+    f : casadi.Function
+        One output; its last ``n_shared`` inputs are the same for every column.
+    name : str
+        The library's kind and the mapped Functions' stem.
+    n_shared : int
+    after : int or None
+        Columns evaluated before compiling (0: at once); None: never compiled.
+    """
+
+    def __init__(self, libraries: Libraries, f: ca.Function, name: str, n_shared: int, after: int | None):
+        if f.n_out() != 1:
+            raise ValueError(f"{f.name()}: one output expected, got {f.n_out()}")
+        self._f, self._name = f, name
+        n_in = f.n_in()
+
+        def mapped(size: int) -> Signature:
+            ins = tuple((int(f.size1_in(i)), int(f.size2_in(i)) * (size if i < n_in - n_shared else 1))
+                        for i in range(n_in))
+            return ins, ((int(f.size1_out(0)), int(f.size2_out(0)) * size),)
+
+        signatures = {f"{name}_{size}": mapped(size) for size in SIZES}
+        recipe = b"\n".join([f.serialize().encode(), repr((n_shared, SIZES)).encode()])
+        self._library = WhenItPays(libraries, name, recipe, signatures,
+                                   lambda: mapped_functions(f, name, n_shared), after)
+        self._compiled: ChunkedMap | None = None
+
+    @property
+    def compiled(self) -> bool:
+        return self._library.functions is not None
+
+    def __call__(self, mapped: Sequence[np.ndarray], shared: Sequence[np.ndarray], out: np.ndarray) -> np.ndarray:
+        """Fill ``out`` (n, m) from ``mapped`` arrays (n, k_i), all C-contiguous; returns ``out``."""
+        built = self._library.functions
+        if built is not None:
+            if self._compiled is None:
+                self._compiled = chunked_map(built, self._name)
+            return self._compiled(mapped, shared, out)
+        out[:] = np.array(self._f(*(a.T for a in mapped), *shared)).T
+        self._library.ran(out.shape[0])
+        return out

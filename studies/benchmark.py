@@ -285,7 +285,7 @@ def bare_marches(model, params: kd.Parameters):
     N, t, p, l = ca.SX.sym("N"), ca.SX.sym("t"), ca.SX.sym("p", len(model.parameter_keys)), ca.SX.sym("l", len(model.ligaments))  # noqa: E741,E501
     dummy = ca.Function("states_only", [q, s, N, v, t, p, l], [q[0]])
     own = solver.marcher(model)
-    states_only = Marcher(solver.step_function(model), dummy, model.libraries, True, "benchmark_states_only")
+    states_only = Marcher(solver.step_function(model), dummy, model.libraries, 0, "benchmark_states_only")
 
     def bare(marcher, width):
         rows = Rows.empty(n, scheme.state_size, width, len(model.events))

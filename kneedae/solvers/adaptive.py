@@ -25,6 +25,9 @@ change of h, as Project Chrono's and Arnold & Bruls's variable-step codes keep i
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
@@ -32,6 +35,8 @@ from .. import codegen
 from .blocks import head, parts
 from .grid import SAME_TIME
 
+#: This file's digest, in the recipe of the compiled attempts (a change here builds their library again).
+_THIS_MODULE_DIGEST = hashlib.sha256(Path(__file__).read_bytes()).hexdigest().encode()
 #: The controller's safety factor, largest growth and largest cut of h per attempt.
 SAFETY, GROW, SHRINK = 0.9, 2.0, 0.2
 #: The cut of h after an attempt whose Newton solve did not converge.
@@ -142,10 +147,11 @@ def attempt_function(scheme, step: ca.Function, restart: ca.Function) -> ca.Func
 
 
 class AdaptiveMarcher:
-    """Attempts by :data:`ATTEMPTS` per call, compiled or on the virtual machine (the same numbers)."""
+    """Attempts by :data:`ATTEMPTS` per call, on the virtual machine or compiled (the same numbers), compiled once
+    it pays (:class:`kneedae.codegen.WhenItPays`, each attempt counted as a step)."""
 
     def __init__(self, scheme, step: ca.Function, restart: ca.Function, libraries: codegen.Libraries,
-                 compiled: bool, label: str):
+                 compile_after: int | None, label: str):
         attempt = attempt_function(scheme, step, restart)
         self.state_size = scheme.state_size
         self.n_g = attempt.size1_out(5)
@@ -156,11 +162,20 @@ class AdaptiveMarcher:
             outs = attempt.mapaccum(f"{label}_attempts_{size}", size, [0], [0])(
                 c0, ca.repmat(t_stop, 1, size), ca.repmat(p, 1, size), ca.repmat(l, 1, size), ca.repmat(tol, 1, size))
             functions[size] = ca.Function(f"{label}_controlled_{size}", [c0, t_stop, p, l, tol], list(outs))
-        built = libraries.build(f"{label}_controlled", list(functions.values())) if compiled else None
-        self.compiled = built is not None
-        self._evaluators = ({size: codegen.Evaluator(built[f.name()]) for size, f in functions.items()}
-                            if built is not None else {})
         self._functions = functions
+        recipe = b"\n".join([attempt.serialize().encode(), _THIS_MODULE_DIGEST, repr(ATTEMPTS).encode()])
+        signatures = {f.name(): codegen.signature(f) for f in functions.values()}
+        self._library = codegen.WhenItPays(libraries, f"{label}_controlled", recipe, signatures,
+                                           lambda: list(functions.values()), compile_after)
+        self._evaluators: dict[int, codegen.Evaluator] = {}
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the attempts run compiled (from now on: the run may have begun on the virtual machine)."""
+        built = self._library.functions
+        if built is not None and not self._evaluators:
+            self._evaluators = {size: codegen.Evaluator(built[f.name()]) for size, f in self._functions.items()}
+        return built is not None
 
     def __call__(self, c: np.ndarray, t_stop: float, p: np.ndarray, l: np.ndarray, tol: np.ndarray,  # noqa: E741
                  size: int) -> tuple[np.ndarray, ...]:
@@ -173,4 +188,5 @@ class AdaptiveMarcher:
                                     np.ascontiguousarray(l), np.ascontiguousarray(tol)], out)
             return tuple(out)
         res = self._functions[size](c, t_stop, p, l, tol)
+        self._library.ran(size)
         return tuple(np.array(r).T if r.size1() > 1 else np.array(r).ravel() for r in res)

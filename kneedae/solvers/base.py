@@ -66,10 +66,17 @@ class Settings(Record):
     compiled : bool or None
         Run compiled C where the solver has it. None when the solver is made: compiled unless the
         environment variable ``KNEEDAE_COMPILE`` is 0 (read once, then fixed for the solver).
+    compile_after : int or None
+        Steps a one-step method's march runs on CasADi's virtual machine, in a process, before it is
+        compiled; 0 compiles before the first step. A march already compiled into the cache runs
+        compiled at once, and the numbers are the same either way. None when the solver is made:
+        ``KNEEDAE_COMPILE_AFTER``, else :data:`kneedae.codegen.COMPILE_AFTER` (50,000). IDAS
+        compiles its DAE at once: its round-off differs on the virtual machine.
     """
 
     dt: float | None = None
     compiled: bool | None = None
+    compile_after: int | None = None
 
     def __post_init__(self) -> None:
         if self.dt is not None and not (isinstance(self.dt, (int, float)) and not isinstance(self.dt, bool)
@@ -81,6 +88,12 @@ class Settings(Record):
             raise OptionError(f"compiled = {self.compiled!r}: expected true or false")
         if self.compiled is None:
             object.__setattr__(self, "compiled", codegen.compile_enabled())
+        if self.compile_after is not None and not (isinstance(self.compile_after, int)
+                                                   and not isinstance(self.compile_after, bool)
+                                                   and self.compile_after >= 0):
+            raise OptionError(f"compile_after = {self.compile_after!r}: expected a whole number >= 0")
+        if self.compile_after is None:
+            object.__setattr__(self, "compile_after", codegen.compile_after())
 
     def tolerance(self, name: str) -> None:
         """Check that tolerance ``name`` lies in :data:`TOLERANCE_RANGE` (one rule for every method)."""
@@ -312,19 +325,18 @@ class Solver(ABC):
     def outputs(self, run: Run, q, s, N, v, a) -> np.ndarray:
         """Every output of ``model.outputs`` at the given states, as an (n, k) array.
 
-        Compiled (built once per model) where the settings ask for it and a compiler exists; the
-        CasADi virtual machine otherwise. The values are the same.
+        On CasADi's virtual machine, compiled once it pays (:class:`kneedae.codegen.MapWhenItPays`, after
+        the settings' ``compile_after`` states; never with ``compiled = False``). The values are the same.
         """
         model, n = run.model, len(q)
         t = run.grid[:n]
         N = np.reshape(N, (n, -1))  # one row per state
-        if self.settings.compiled:
-            evaluate = model.artifact("outputs-compiled", lambda: _compiled_outputs(model))
-            if evaluate is not None:
-                mapped = [np.ascontiguousarray(x, dtype=float) for x in (q, s, N, v, np.reshape(t, (n, 1)))]
-                shared = [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)]
-                return evaluate(mapped, shared, np.empty((n, model.outputs.size1_out(0))))
-        return np.array(model.outputs(q.T, s.T, N.T, v.T, t[None, :], run.init.p, run.init.l)).T
+        after = self.settings.compile_after if self.settings.compiled else None
+        evaluate = model.artifact(("outputs-map", after),
+                                  lambda: codegen.MapWhenItPays(model.libraries, model.outputs, "outputs", 2, after))
+        mapped = [np.ascontiguousarray(x, dtype=float) for x in (q, s, N, v, np.reshape(t, (n, 1)))]
+        shared = [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)]
+        return evaluate(mapped, shared, np.empty((n, model.outputs.size1_out(0))))
 
     def interpolant(self, model: KneeModel) -> ca.Function:
         """The state between two output times as this solver sees it.
@@ -403,11 +415,6 @@ def no_differentiable_march(name: str) -> str:
 def solution_model(solution: Solution) -> KneeModel:
     """The built model of a solution's parameter structure (from the default cache)."""
     return default_cache().model(solution.params)
-
-
-def _compiled_outputs(model: KneeModel) -> codegen.ChunkedMap | None:
-    built = model.libraries.build("outputs", codegen.mapped_functions(model.outputs, "outputs", 2))
-    return codegen.chunked_map(built, "outputs") if built else None
 
 
 def hermite(x0: Any, d0: Any, x1: Any, d1: Any, tau: Any, h: Any) -> Any:

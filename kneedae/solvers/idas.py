@@ -229,11 +229,14 @@ class IdasSteps(Method):
                                                                     "failed_segments": 0}
         self.index, self.good = 0, 1  # the next segment; grid rows filled so far
         self.compiled, self.opts = bool(solver.settings.compiled), self.dae.tolerances(solver.settings.options())
+        # The post-processing's maps compile once they pay; the DAE handed to IDAS compiles at once (its
+        # round-off on the virtual machine differs, and so would IDAS's steps).
+        self.post_after = solver.settings.compile_after if self.compiled else None
 
     def _indicators(self, rows: np.ndarray) -> np.ndarray:
         """The event indicators at the grid rows ``rows`` (one row each), from N of the index-1 system there."""
         X = self.X[:, rows]
-        _, N, _ = self.dae.post_on_grid(X, self.run.grid[rows], self.P, self.compiled)
+        _, N, _ = self.dae.post_on_grid(X, self.run.grid[rows], self.P, self.post_after)
         q, s, _, _ = (X[block] for block in self.dae.x_blocks)
         return np.array(self.run.model.event_indicators(q, s, N, self.run.grid[rows][None, :],
                                                         self.run.init.p)).T
@@ -301,7 +304,7 @@ class IdasSteps(Method):
         run, dae, P, solver = self.run, self.dae, self.P, self.solver
         rows = X.shape[1]
         t = run.grid[:rows]
-        a, N, C_dot = dae.post_on_grid(X, t, P, self.compiled)
+        a, N, C_dot = dae.post_on_grid(X, t, P, self.post_after)
         q, s, v, _ = (X[block].T for block in dae.x_blocks)
         N = public_multipliers(N.T, run.model.sizes)
         outputs = solver.outputs(run, q, s, N, v, a.T)

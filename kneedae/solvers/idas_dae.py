@@ -72,24 +72,23 @@ class Dae:
         indicators = ca.Function("idas_events", [x, t, P], [model.event_indicators(q, s, n_out, t, p)])
         self.hermite, self.probe = event_probe(x, t, P, ca.vertcat(v, w, a_out, b_out), indicators)
         self._stacked_post = ca.Function("idas_post_stacked", [x, t, P], [ca.vertcat(a_out, n_out, C_dot_out)])
-        self._compiled_post: codegen.ChunkedMap | None | bool = False  # False: not tried yet
+        self._post_maps: dict[int | None, codegen.MapWhenItPays] = {}
         self._compiled_dae: ca.Function | None | bool = False
         self._integrators: BoundedCache[Hashable, ca.Function] = BoundedCache(_CACHE_SIZE)
 
-    def post_on_grid(self, X: np.ndarray, t: np.ndarray, P: np.ndarray, compiled: bool):
-        """``post`` at every column of ``X`` (n_x x n): a (q x n), N (N x n), C_dot (its rows x n)."""
-        if compiled and self._compiled_post is False:
-            built = self.model.libraries.build("idas_post", codegen.mapped_functions(self._stacked_post,
-                                                                                     "idas_post", 1))
-            self._compiled_post = codegen.chunked_map(built, "idas_post") if built else None
-        if compiled and isinstance(self._compiled_post, codegen.ChunkedMap):
-            n = len(t)
-            rows = self._stacked_post.size1_out(0)  # a (q), N (N), dC/dt (s + N rigid, s compliant)
-            out = self._compiled_post([np.ascontiguousarray(X.T), np.ascontiguousarray(t).reshape(n, 1)],
-                                      [np.ascontiguousarray(P, dtype=float)], np.empty((n, rows))).T
-            n_a, n_N = self.post.size1_out(0), self.post.size1_out(1)
-            return out[0:n_a], out[n_a:n_a + n_N], out[n_a + n_N:]
-        return tuple(np.array(v) for v in self.post(X, t[None, :], P))
+    def post_on_grid(self, X: np.ndarray, t: np.ndarray, P: np.ndarray, after: int | None):
+        """``post`` at every column of ``X`` (n_x x n): a (q x n), N (N x n), C_dot (its rows x n); compiled once
+        ``after`` columns have been evaluated (:class:`kneedae.codegen.MapWhenItPays`; None: never)."""
+        post = self._post_maps.get(after)
+        if post is None:
+            post = self._post_maps[after] = codegen.MapWhenItPays(self.model.libraries, self._stacked_post,
+                                                                  "idas_post", 1, after)
+        n = len(t)
+        rows = self._stacked_post.size1_out(0)  # a (q), N (N), dC/dt (s + N rigid, s compliant)
+        out = post([np.ascontiguousarray(X.T), np.ascontiguousarray(t, dtype=float).reshape(n, 1)],
+                   [np.ascontiguousarray(P, dtype=float)], np.empty((n, rows))).T
+        n_a, n_N = self.post.size1_out(0), self.post.size1_out(1)
+        return out[0:n_a], out[n_a:n_a + n_N], out[n_a + n_N:]
 
     def oracle(self, compiled: bool):
         """The DAE handed to IDAS: the expressions, or with ``compiled`` the same DAE as compiled C.

@@ -1,6 +1,8 @@
 """The compiled march of a one-step method: its step mapped over pieces of :data:`kneedae.codegen.SIZES` steps
-(``mapaccum``), the model's outputs at each new state computed in the same call, compiled and cached on disk
-(:mod:`kneedae.codegen`) or on CasADi's virtual machine: the same Function, the same numbers.
+(``mapaccum``), the model's outputs at each new state computed in the same call, on CasADi's virtual machine or
+compiled and cached on disk (:mod:`kneedae.codegen`): the same Function, the same numbers. A march is compiled
+once it pays (:class:`kneedae.codegen.WhenItPays`): at once where the library is cached, else after the solver's
+``compile_after`` steps on the virtual machine (never with ``compile_after`` None).
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ class Marcher:
     """Steps of a scheme by pieces of :data:`codegen.SIZES`, compiled or on the virtual machine, with the
     model's outputs at each new state computed in the same call (no second pass over the run)."""
 
-    def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries, compiled: bool,
-                 label: str):
+    def __init__(self, step: ca.Function, outputs: ca.Function, libraries: codegen.Libraries,
+                 compile_after: int | None, label: str):
         self.step, self._outputs, self._label = step, outputs, label
         # The blocks of the state, as the outputs take them: outputs(q, s, N, v, t, p, l).
         self._sizes = Sizes(outputs.size1_in(0), outputs.size1_in(1), outputs.size1_in(2))
@@ -41,10 +43,17 @@ class Marcher:
         recipe = b"\n".join([step.serialize().encode(), outputs.serialize().encode(), _THIS_MODULE_DIGEST,
                              repr(codegen.SIZES).encode()])
         every = lambda: [self._march(size) for size in codegen.SIZES]  # noqa: E731
-        built = libraries.build_from_recipe(label, recipe, signatures, every) if compiled else None
-        self.compiled = built is not None
-        if built is not None:
-            self._evaluators = {size: codegen.Evaluator(built[f"{label}_march_{size}"]) for size in codegen.SIZES}
+        self._library = codegen.WhenItPays(libraries, label, recipe, signatures, every, compile_after)
+        self._evaluators: dict[int, codegen.Evaluator] = {}
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the march runs compiled (from now on: it may have begun on the virtual machine)."""
+        built = self._library.functions
+        if built is not None and not self._evaluators:
+            self._evaluators = {size: codegen.Evaluator(built[f"{self._label}_march_{size}"])
+                                for size in codegen.SIZES}
+        return built is not None
 
     def _with_outputs(self) -> ca.Function:
         """One step and the model's outputs at its new state: ``(x_n, t, h, p, l) -> (x, worst, g, y)``."""
@@ -92,6 +101,7 @@ class Marcher:
             X, W, G, Y = self._march(size)(rows.states[k], t[None, steps], h[None, steps], p, l)
             rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
                 np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
+            self._library.ran(size)
 
 
 @dataclass

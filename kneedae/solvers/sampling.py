@@ -46,13 +46,8 @@ def states_at(solver: SteppingSolver, run: Run, node_t: np.ndarray, node_x: np.n
 
     lo_parts, hi_parts = at(node_x, N_lo, k), at(hi, N_hi, k + 1)
     mapped = [np.ascontiguousarray(np.atleast_2d(x).T) for x in (*lo_parts, *hi_parts, tau, h, node_t[k])]
-    compiled = solver.compiled_consistent(model) if solver.settings.compiled else None
-    if compiled is not None:
-        out = compiled(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
-                       np.empty((len(times), sizes.head)))
-    else:
-        state = solver.consistent_state(model).map(len(times))
-        out = np.vstack([np.array(o) for o in state(*(m.T for m in mapped), run.init.p, run.init.l)]).T
+    out = solver.consistent_map(model)(mapped, [np.ascontiguousarray(run.init.p), np.ascontiguousarray(run.init.l)],
+                                       np.empty((len(times), sizes.head)))
     q, s, N, v, a = columns(out, sizes)
     N = public_multipliers(N, sizes)
     if from_start:

@@ -119,10 +119,10 @@ class SteppingSolver(Solver):
 
     def marcher(self, model: KneeModel) -> Marcher:
         """The marches of this method on ``model`` (compiled when the settings ask for it), built once."""
-        key = ("marcher", self.build_key)
+        key = ("marcher", self.build_key, self.settings.compile_after)
         label = self.name.replace("-", "_")
         return model.artifact(key, lambda: Marcher(self.step_function(model), model.outputs, model.libraries,
-                                                    bool(self.settings.compiled), label))
+                                                    self._compile_after(), label))
 
     # --- the march -------------------------------------------------------------------------------
 
@@ -143,11 +143,15 @@ class SteppingSolver(Solver):
 
     def adaptive_marcher(self, model: KneeModel) -> AdaptiveMarcher:
         """The compiled controlled attempts of this method on ``model`` (:mod:`kneedae.solvers.adaptive`)."""
-        key = ("adaptive", self.build_key)
+        key = ("adaptive", self.build_key, self.settings.compile_after)
         label = self.name.replace("-", "_")
         return model.artifact(key, lambda: AdaptiveMarcher(self.scheme(model), self.step_function(model),
                                                            self.restart_function(model), model.libraries,
-                                                           bool(self.settings.compiled), label))
+                                                           self._compile_after(), label))
+
+    def _compile_after(self) -> int | None:
+        """Steps on the virtual machine before a march compiles; None: never (``compiled = False``)."""
+        return self.settings.compile_after if self.settings.compiled else None
 
     def march(self, run: Run) -> March:
         if self.settings.adaptive:
@@ -213,17 +217,18 @@ class SteppingSolver(Solver):
 
         return model.artifact(("consistent-state", self.scheme_key()), build)
 
-    def compiled_consistent(self, model: KneeModel) -> codegen.ChunkedMap | None:
-        """:meth:`consistent_state` compiled over many times (one stacked output), or None without a compiler."""
-        def build() -> codegen.ChunkedMap | None:
+    def consistent_map(self, model: KneeModel) -> codegen.MapWhenItPays:
+        """:meth:`consistent_state` over many times (one stacked output), compiled once it pays."""
+        after = self._compile_after()
+
+        def build() -> codegen.MapWhenItPays:
             f = self.consistent_state(model)
             args = f.mx_in()
             stacked = ca.Function("consistent_stacked", args, [ca.vertcat(*f.call(args))])
-            label = f"{self.name.replace('-', '_')}_consistent"
-            built = model.libraries.build(label, codegen.mapped_functions(stacked, label, 2))
-            return codegen.chunked_map(built, label) if built else None
+            return codegen.MapWhenItPays(model.libraries, stacked, f"{self.name.replace('-', '_')}_consistent", 2,
+                                         after)
 
-        return model.artifact(("consistent-compiled", self.scheme_key()), build)
+        return model.artifact(("consistent-map", self.scheme_key(), after), build)
 
     def event_probe(self, model: KneeModel) -> ca.Function:
         """``(ends, tau, h, t0, p) -> g``: the model's event indicators at ``t0 + tau`` inside a step from ``t0``, on

@@ -27,7 +27,7 @@ def _relative_gap(a: np.ndarray, b: np.ndarray) -> float:
 
 @needs_compiler
 def test_compiled_newmark_matches_uncompiled(paper, model):
-    fast = kd.make_solver("newmark", compiled=True).solve(model, paper)
+    fast = kd.make_solver("newmark", compiled=True, compile_after=0).solve(model, paper)
     slow = kd.make_solver("newmark", compiled=False).solve(model, paper)
     assert fast.stats["compiled"] and not slow.stats["compiled"]
     assert fast.stats["steps_redone"] == 0
@@ -40,7 +40,7 @@ def test_compiled_newmark_matches_uncompiled(paper, model):
 @needs_compiler
 def test_compiled_linearised_matches_uncompiled(paper, model):
     # suspect (its error, 0.25 deg, does not fall with h): the two are compared, not trusted
-    fast = kd.make_solver("newmark-linearised", compiled=True).solve(model, paper, t_end=0.05, on_failure="return")
+    fast = kd.make_solver("newmark-linearised", compile_after=0).solve(model, paper, t_end=0.05, on_failure="return")
     slow = kd.make_solver("newmark-linearised", compiled=False).solve(model, paper, t_end=0.05, on_failure="return")
     assert fast.stats["compiled"]
     assert _relative_gap(fast.outputs, slow.outputs) <= 1e-12
@@ -62,7 +62,7 @@ def test_unconverged_steps_are_found_by_their_residual_and_halved(paper, model):
     """With max_iter = 3 many steps need a fourth Newton iteration: the Newton solve returns them
     unconverged, the residual check catches every one, and each is redone as two half steps, the
     same way compiled or not."""
-    fast = kd.make_solver("newmark", max_iter=3, compiled=True).solve(model, paper, on_failure="return")
+    fast = kd.make_solver("newmark", max_iter=3, compile_after=0).solve(model, paper, on_failure="return")
     slow = kd.make_solver("newmark", max_iter=3, compiled=False).solve(model, paper, on_failure="return")
     # The uneven steps feed Newmark's undamped period-2h mode in N (17 N): its self-check says so.
     assert fast.status is slow.status is kd.Status.SUSPECT and fast.termination.cause == "self-check"
@@ -72,7 +72,7 @@ def test_unconverged_steps_are_found_by_their_residual_and_halved(paper, model):
     assert _relative_gap(fast.outputs, slow.outputs) <= 1e-12
     for compiled in (True, False):  # two iterations are too few anywhere: the run stops, it is not wrong
         with pytest.raises(kd.SimulationError) as info:
-            kd.make_solver("newmark", max_iter=2, compiled=compiled).solve(model, paper, t_end=0.01)
+            kd.make_solver("newmark", max_iter=2, compiled=compiled, compile_after=0).solve(model, paper, t_end=0.01)
         assert info.value.cause == "newton"
 
 
@@ -82,7 +82,7 @@ def test_compiled_run_still_stops_at_lift_off(paper, model):
     causes = {}
     for compiled in (True, False):
         with pytest.raises(kd.SimulationError) as info:
-            kd.make_solver("newmark", compiled=compiled).solve(model, pulling)
+            kd.make_solver("newmark", compiled=compiled, compile_after=0).solve(model, pulling)
         causes[compiled] = (info.value.cause, info.value.time)
     assert causes[True] == causes[False] and causes[True][0] in ("lift-off", "domain")
 
@@ -99,7 +99,8 @@ print(json.dumps({"stats": kd.default_cache().libraries.stats, "compiled": sol.s
 
 
 def _run(cache: Path, overrides: dict | None = None, **env) -> tuple[dict, str]:
-    environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(cache), "PYTHONPATH": str(ROOT), **env}
+    environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(cache), "PYTHONPATH": str(ROOT), "KNEEDAE_COMPILE_AFTER": "0",
+               **env}
     environ.pop("KNEEDAE_COMPILE", None)
     done = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(overrides or {})], env=environ,
                           capture_output=True, text=True, check=True, cwd=ROOT)
@@ -215,10 +216,43 @@ def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch
     stated = {}
     monkeypatch.setattr(codegen.Libraries, "build_from_recipe",
                         lambda self, kind, recipe, signatures, make: stated.update(signatures))  # nothing compiled
-    marcher = Marcher(step, model.outputs, codegen.Libraries(), True, "shape_test")
+    marcher = Marcher(step, model.outputs, codegen.Libraries(), 0, "shape_test")
     assert not marcher.compiled
     built = {f.name(): codegen.signature(f) for f in (marcher.function(size) for size in codegen.SIZES)}
     assert len(stated) == len(codegen.SIZES) and stated == built
+
+
+@needs_compiler
+def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_the_same_bits(tmp_path, paper):
+    """Compiling pays only past some steps: below ``compile_after`` nothing is compiled, past it the march
+    compiles between two of its pieces and goes on compiled, and the numbers are those of a run that never
+    compiles. A later process finds the library and runs compiled from its first step."""
+    libraries = codegen.Libraries(tmp_path)
+    model = kd.KneeModel(paper, libraries=libraries)
+    never = kd.make_solver("generalized-alpha", compiled=False).solve(model, paper, t_end=0.1)  # 1000 steps
+    short = kd.make_solver("generalized-alpha", compile_after=5000).solve(model, paper, t_end=0.1)
+    assert not short.stats["compiled"] and libraries.stats == {"compiled": 0, "loaded": 0}
+    # 1000 steps and the estimate's 500 + 250, twice: the limit is reached within the second run.
+    solver = kd.make_solver("generalized-alpha", compile_after=2500)
+    first = solver.solve(model, paper, t_end=0.1)
+    assert not first.stats["compiled"] and libraries.stats["compiled"] == 0
+    switched = solver.solve(model, paper, t_end=0.1)
+    assert switched.stats["compiled"] and libraries.stats["compiled"] == 1
+    for sol in (short, first, switched):
+        for name in ("q", "s", "N", "v", "a", "outputs"):
+            np.testing.assert_array_equal(getattr(sol, name), getattr(never, name), err_msg=name)
+        assert sol.error_estimate == never.error_estimate
+    later = kd.KneeModel(paper, libraries=codegen.Libraries(tmp_path))  # another process's view of the cache
+    again = kd.make_solver("generalized-alpha", compile_after=10**9).solve(later, paper, t_end=0.1)
+    assert again.stats["compiled"] and later.libraries.stats == {"compiled": 0, "loaded": 1}
+    np.testing.assert_array_equal(again.outputs, never.outputs)
+
+
+def test_compile_after_is_a_whole_number_at_least_zero():
+    assert kd.make_solver("newmark").settings.compile_after == codegen.compile_after() == codegen.COMPILE_AFTER
+    for bad in (-1, 2.5, True, "10"):
+        with pytest.raises(kd.OptionError, match="compile_after"):
+            kd.make_solver("newmark", compile_after=bad)
 
 
 def test_pieces_cover_any_count():
@@ -284,8 +318,13 @@ def test_a_compilation_is_announced_before_it_runs_and_timed(tmp_path):
 def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
     environ = {**os.environ, "KNEEDAE_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
     environ.pop("KNEEDAE_COMPILE", None)
+    environ.pop("KNEEDAE_COMPILE_AFTER", None)
     command = [sys.executable, "-m", "kneedae", "simulate", "--t-end", "0.002", "--no-plots",
                "--out", str(tmp_path / "r")]
+    short = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
+    # 20 steps: below the default compile_after, a run on the virtual machine with nothing to compile or say
+    assert short.returncode == 0 and short.stderr == "" and not (tmp_path / "cache").exists()
+    environ["KNEEDAE_COMPILE_AFTER"] = "0"
     first = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     (line,) = first.stderr.splitlines()
