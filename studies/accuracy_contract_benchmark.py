@@ -300,6 +300,9 @@ def main() -> None:
     parser.add_argument("--no-cost", action="store_true", help="leave out the timings")
     parser.add_argument("--no-accuracy", action="store_true", help="the timings alone")
     args = parser.parse_args()
+    # Its compiled figures are of compiled code from the first step (a march compiles once it pays otherwise:
+    # studies/compile_policy_benchmark.py); the processes it starts inherit this.
+    os.environ.setdefault("KNEEDAE_COMPILE_AFTER", "0")
     estimate.step_doubling = _recorded  # the differences of the runs, for the candidates
     print("| target | case | measured | target | |\n|---|---|---|---|---|")
     if not args.no_cost:

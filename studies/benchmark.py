@@ -344,6 +344,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=21, help="runs per kneedae figure (default 21)")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions, 100 cases, no 1e5 uncompiled")
     args = parser.parse_args()
+    # Its compiled figures are of compiled code from the first step (a march compiles once it pays otherwise:
+    # studies/compile_policy_benchmark.py); the processes it starts inherit this.
+    os.environ.setdefault("KNEEDAE_COMPILE_AFTER", "0")
     repeat = 5 if args.quick else args.repeat
     params = kd.preset()
     table(params, repeat, args.quick)

@@ -4,11 +4,11 @@ later one against a bare ``python -c "import numpy, casadi"``.
 Usage: ``python studies/startup_benchmark.py [--repeat N]``.
 
 Each command runs as a new process in a temporary folder. The cold run gets an empty cache folder
-(``KNEEDAE_CACHE_DIR``) of its own, so it waits for the C compiler to build the libraries; the warm runs then
-load them from that cache. Warm runs and bare imports are interleaved and their
-medians compared. Printed: the machine's load average before and after (the machine is shared: a load
-above its cores slows every process), each median, and each ratio beside its target (cold run within
-3 s; a warm run within 2.2x the bare import).
+(``KNEEDAE_CACHE_DIR``) of its own. The default run's march stays below the solvers' ``compile_after``, so it
+runs on CasADi's virtual machine and compiles nothing (the cache stays empty: printed); the later runs use the
+same folder. Warm runs and bare imports are interleaved and their medians compared. Printed: the machine's load
+average before and after (the machine is shared: a load above its cores slows every process), each median, and
+each ratio beside its target (cold run within 3 s; a warm run within 2.2x the bare import).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         env = {**os.environ, "KNEEDAE_CACHE_DIR": str(folder / "cache")}
         cold = timed(SIMULATE, folder, env)
+        libraries = len(list((folder / "cache").glob("*.so")))
         warm, bare = [], []
         for _ in range(args.repeat):
             warm.append(timed(SIMULATE, folder, env))
@@ -50,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(folder, ignore_errors=True)
     w, b = statistics.median(warm), statistics.median(bare)
     print(f"load average before {load:.2f}, after {os.getloadavg()[0]:.2f} (on {os.cpu_count()} cores)")
-    print(f"first simulate --no-plots, cold cache: {cold:.2f} s (target 3 s: {'met' if cold <= 3 else 'missed'})")
+    print(f"first simulate --no-plots, cold cache: {cold:.2f} s, {libraries} libraries compiled "
+          f"(target 3 s: {'met' if cold <= 3 else 'missed'})")
     print(f"simulate --no-plots {w:.3f} s, bare import of numpy and casadi {b:.3f} s (medians of {args.repeat}): "
           f"{w / b:.2f}x (target 2.2x: {'met' if w / b <= 2.2 else 'missed'})")
     return 0

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .. import codegen
 from ..api import get_model, make_solver
 from ..errors import OptionError, ParameterError
 from ..parameters import Parameters, apply_overrides
@@ -118,7 +119,7 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
         job) propagates.
     """
     base = Parameters(job.base)
-    solver = make_solver(job.method, **job.solver)
+    solver = make_solver(job.method, **_compiled_when_it_pays(base, job.solver, len(job.cases)))
     ligaments = base.ligament_names
     done = [run_case(base, overrides, solver, ligaments) for _, overrides in job.cases]
     rows: list[dict[str, Any]] = []
@@ -130,6 +131,18 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
             trajectories[f"case_{case_id:08d}"] = sol.trajectory()
             trajectories.setdefault("columns", np.array(sol.trajectory_columns))
     return ChunkResult(job.index, rows, trajectories)
+
+
+def _compiled_when_it_pays(base: Parameters, solver: Mapping[str, Any], cases: int) -> dict[str, Any]:
+    """The solver's options, with ``compile_after = 0`` where the chunk's cases alone would pass the limit (their
+    steps, the error estimate's three quarters included): their march compiles before the first case, not after
+    the limit's worth on the virtual machine. A ``compile_after`` of the sweep's own is kept."""
+    options = dict(solver)
+    if "compile_after" not in options:
+        steps = float(base["simulation.t_end"]) / float(options.get("dt") or base["simulation.dt"]) * 7 / 4
+        if cases * steps >= codegen.compile_after():
+            options["compile_after"] = 0
+    return options
 
 
 def run_case(base: Parameters, overrides: Mapping[str, Any], solver: Solver, ligaments: Sequence[str]

@@ -195,7 +195,8 @@ def test_a_hung_compilers_whole_process_group_is_killed_at_the_timeout(tmp_path,
 @pytest.mark.slow
 def test_a_compiler_dies_with_the_run_that_started_it(tmp_path):
     script = _fake_compiler(tmp_path)
-    env = {**os.environ, "CC": str(script), codegen.TIMEOUT_ENV: "100", codegen.CACHE_ENV: str(tmp_path / "cache")}
+    env = {**os.environ, "CC": str(script), codegen.TIMEOUT_ENV: "100", codegen.CACHE_ENV: str(tmp_path / "cache"),
+           codegen.AFTER_ENV: "0"}  # compiling before the first step, as a long run does
     proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", *SHORT, "--no-plots", "--out",
                              str(tmp_path / "o")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60

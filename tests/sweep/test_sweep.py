@@ -769,7 +769,7 @@ def test_the_no_compiler_warning_is_said_once_for_a_sweep(tmp_path):
     spec = write(tmp_path, GRID.replace("chunk = 3", "chunk = 1").replace("[60.0, 3000.0]", "[50.0, 60.0, 70.0]"))
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", str(spec), "--out", str(tmp_path / "o"),
                            "--workers", "2", "--quiet"], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "CC": "no-such-cc-anywhere"})
+                          env={**os.environ, "CC": "no-such-cc-anywhere", "KNEEDAE_COMPILE_AFTER": "0"})
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == "kneedae: C compiler 'no-such-cc-anywhere' (from CC) not found; running uncompiled " \
                           "(slower; KNEEDAE_COMPILE=0 silences this)\n"
@@ -839,3 +839,17 @@ def test_a_sweep_that_meets_a_full_disk_before_it_starts_leaves_no_folder_behind
     monkeypatch.undo()
     _FULL.clear()
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+
+
+def test_a_chunk_whose_cases_pay_for_compiling_compiles_before_its_first_case(paper):
+    """The default case is 2000 steps and the estimate's 1500: 15 of them pass the 50,000 steps of
+    compile_after, so a chunk of that many compiles at once; a smaller one runs on the virtual machine
+    until it has run the limit's worth, and a compile_after of the sweep's own is kept."""
+    from kneedae import codegen
+    from kneedae.sweep.cases import _compiled_when_it_pays
+
+    assert codegen.COMPILE_AFTER == 50_000
+    assert _compiled_when_it_pays(paper, {}, 15) == {"compile_after": 0}
+    assert _compiled_when_it_pays(paper, {}, 14) == {}
+    assert _compiled_when_it_pays(paper, {"dt": 1e-3}, 100) == {"dt": 1e-3}  # 350 steps a case
+    assert _compiled_when_it_pays(paper, {"compile_after": 10**6}, 1000) == {"compile_after": 10**6}
