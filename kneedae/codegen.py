@@ -73,6 +73,10 @@ AFTER_ENV = "KNEEDAE_COMPILE_AFTER"
 #: extra time per step (0.6 to 1.1 s against 13 to 23 us a step: a break-even of 32,000 to 56,000 steps,
 #: studies/compile_policy_benchmark.py), so a process spends at most about twice the better of the two choices.
 COMPILE_AFTER = 50_000
+#: Seconds on the virtual machine after which a march compiles whatever its steps: a structure whose steps cost
+#: far more than the paper's (a load table of hundreds of rows is summed at every evaluation) passes the break-even
+#: in far fewer steps. Only when compiling happens depends on it, never the numbers.
+COMPILE_AFTER_SECONDS = 1.0
 #: -ffp-contract=off: no fused multiply-add, so compiled results round exactly like CasADi's
 #: virtual machine (gcc contracts by default on targets with FMA, e.g. arm64 or -march=native).
 #: -O1, not -O2: gcc 12 compiles the generated code 1.5 to 2 times faster, and the compiled march and the
@@ -339,7 +343,7 @@ def compile_after() -> int:
 
 class WhenItPays:
     """A library of a recipe (:meth:`Libraries.build_from_recipe`) loaded at once where it is cached, else
-    compiled once its caller has run ``after`` steps on the virtual machine.
+    compiled once its caller has run ``after`` steps, or :data:`COMPILE_AFTER_SECONDS`, on the virtual machine.
 
     The virtual machine and the compiled code give the same numbers (``-ffp-contract=off``), so a run may
     switch between two of its pieces. ``functions`` is None until the library is loaded.
@@ -357,17 +361,19 @@ class WhenItPays:
                  make: Callable[[], Sequence[ca.Function]], after: int | None):
         self._libraries, self._args = libraries, (kind, recipe, signatures, make)
         self._left = -1 if after is None else after  # steps before compiling; -1: never
+        self._seconds = 0.0  # spent on the virtual machine
         self.functions: dict[str, ca.Function] | None = None
         if after is not None:
             self.functions = libraries.find_from_recipe(kind, recipe, signatures)
             if self.functions is None and self._left == 0:
                 self._build()
 
-    def ran(self, steps: int) -> None:
-        """Count ``steps`` run uncompiled; compile when they reach the limit."""
+    def ran(self, steps: int, seconds: float) -> None:
+        """Count ``steps`` run uncompiled in ``seconds``; compile when either reaches its limit."""
         if self.functions is None and self._left > 0:
             self._left = max(self._left - steps, 0)
-            if self._left == 0:
+            self._seconds += seconds
+            if self._left == 0 or self._seconds >= COMPILE_AFTER_SECONDS:
                 self._build()
 
     def _build(self) -> None:
@@ -622,6 +628,7 @@ class MapWhenItPays:
             if self._compiled is None:
                 self._compiled = chunked_map(built, self._name)
             return self._compiled(mapped, shared, out)
+        start = time.perf_counter()
         out[:] = np.array(self._f(*(a.T for a in mapped), *shared)).T
-        self._library.ran(out.shape[0])
+        self._library.ran(out.shape[0], time.perf_counter() - start)
         return out

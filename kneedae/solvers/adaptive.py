@@ -26,6 +26,7 @@ change of h, as Project Chrono's and Arnold & Bruls's variable-step codes keep i
 from __future__ import annotations
 
 import hashlib
+import time
 from pathlib import Path
 
 import casadi as ca
@@ -187,6 +188,7 @@ class AdaptiveMarcher:
             self._evaluators[size]([np.ascontiguousarray(c), np.array([t_stop]), np.ascontiguousarray(p),
                                     np.ascontiguousarray(l), np.ascontiguousarray(tol)], out)
             return tuple(out)
+        start = time.perf_counter()
         res = self._functions[size](c, t_stop, p, l, tol)
-        self._library.ran(size)
+        self._library.ran(size, time.perf_counter() - start)
         return tuple(np.array(r).T if r.size1() > 1 else np.array(r).ravel() for r in res)

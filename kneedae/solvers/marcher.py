@@ -8,6 +8,7 @@ once it pays (:class:`kneedae.codegen.WhenItPays`): at once where the library is
 from __future__ import annotations
 
 import hashlib
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -98,10 +99,11 @@ class Marcher:
                 self._evaluators[size]([rows.states[k], t[steps], h[steps], p, l],
                                        [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
                 continue
-            X, W, G, Y = self._march(size)(rows.states[k], t[None, steps], h[None, steps], p, l)
+            march, began = self._march(size), time.perf_counter()
+            X, W, G, Y = march(rows.states[k], t[None, steps], h[None, steps], p, l)
             rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new] = \
                 np.array(X).T, np.array(W).ravel(), np.array(G).T, np.array(Y).T
-            self._library.ran(size)
+            self._library.ran(size, time.perf_counter() - began)
 
 
 @dataclass

@@ -223,10 +223,12 @@ def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch
 
 
 @needs_compiler
-def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_the_same_bits(tmp_path, paper):
+def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_the_same_bits(tmp_path, paper,
+                                                                                           monkeypatch):
     """Compiling pays only past some steps: below ``compile_after`` nothing is compiled, past it the march
     compiles between two of its pieces and goes on compiled, and the numbers are those of a run that never
     compiles. A later process finds the library and runs compiled from its first step."""
+    monkeypatch.setattr(codegen, "COMPILE_AFTER_SECONDS", float("inf"))  # steps alone decide here
     libraries = codegen.Libraries(tmp_path)
     model = kd.KneeModel(paper, libraries=libraries)
     never = kd.make_solver("generalized-alpha", compiled=False).solve(model, paper, t_end=0.1)  # 1000 steps
@@ -246,6 +248,20 @@ def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_th
     again = kd.make_solver("generalized-alpha", compile_after=10**9).solve(later, paper, t_end=0.1)
     assert again.stats["compiled"] and later.libraries.stats == {"compiled": 0, "loaded": 1}
     np.testing.assert_array_equal(again.outputs, never.outputs)
+
+
+@needs_compiler
+def test_a_march_whose_steps_cost_more_compiles_after_its_seconds_on_the_virtual_machine(tmp_path, paper,
+                                                                                        monkeypatch):
+    """Whatever its steps, a march compiles once it has spent COMPILE_AFTER_SECONDS on the virtual machine (a long
+    load table's steps cost a hundred times the paper's): here 0 s, so after its first piece, to the same bits."""
+    monkeypatch.setattr(codegen, "COMPILE_AFTER_SECONDS", 0.0)
+    libraries = codegen.Libraries(tmp_path)
+    model = kd.KneeModel(paper, libraries=libraries)
+    never = kd.make_solver("newmark", compiled=False).solve(model, paper, t_end=0.05)
+    sol = kd.make_solver("newmark", compile_after=10**9).solve(model, paper, t_end=0.05)
+    assert sol.stats["compiled"] and libraries.stats["compiled"] == 1
+    np.testing.assert_array_equal(sol.outputs, never.outputs)
 
 
 def test_compile_after_is_a_whole_number_at_least_zero():
