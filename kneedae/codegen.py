@@ -71,7 +71,8 @@ TIMEOUT_ENV = "KNEEDAE_COMPILE_TIMEOUT"
 AFTER_ENV = "KNEEDAE_COMPILE_AFTER"
 #: Steps on the virtual machine before a march compiles: about a compilation's time in the virtual machine's
 #: extra time per step (0.6 to 1.1 s against 13 to 23 us a step: a break-even of 32,000 to 56,000 steps,
-#: studies/compile_policy_benchmark.py), so a process spends at most about twice the better of the two choices.
+#: studies/compile_policy_benchmark.py), so on a model like the paper's a process spends at most about twice the
+#: better of the two choices.
 COMPILE_AFTER = 50_000
 #: Seconds on the virtual machine after which a march compiles whatever its steps: a structure whose steps cost
 #: far more than the paper's (a load table of hundreds of rows is summed at every evaluation) passes the break-even

@@ -8,7 +8,8 @@ march (generating the C code, the compiler, loading the library), and the time o
 runs after one warm-up each. The break-even is the compile time over the virtual machine's extra time per
 step: a process that runs fewer steps of a structure is better off never compiling it. Printed beside it:
 :data:`kneedae.codegen.COMPILE_AFTER`, the steps a march runs uncompiled before it compiles (a limit near the
-break-even costs a process at most about twice the better of the two choices, whatever it goes on to run).
+break-even costs a process on this model at most about twice the better of the two choices, whatever it goes on
+to run).
 """
 
 from __future__ import annotations
