@@ -333,13 +333,20 @@ def compile_timeout() -> float:
 
 
 def compile_after() -> int:
-    """Steps a march runs uncompiled before it compiles (``KNEEDAE_COMPILE_AFTER``, default
-    :data:`COMPILE_AFTER`; a value that is not a whole number >= 0 gives the default)."""
-    try:
-        value = int(os.environ.get(AFTER_ENV, str(COMPILE_AFTER)))
-    except ValueError:
-        value = COMPILE_AFTER
-    return value if value >= 0 else COMPILE_AFTER
+    """Steps a march runs uncompiled before it compiles (``KNEEDAE_COMPILE_AFTER``, default :data:`COMPILE_AFTER`).
+
+    Raises
+    ------
+    ValueError
+        Naming the variable and its value, when it is not a whole number >= 0.
+    """
+    raw = os.environ.get(AFTER_ENV, "").strip()
+    if not raw:
+        return COMPILE_AFTER
+    if not raw.isdigit():
+        raise ValueError(f"{AFTER_ENV} = {raw!r}: expected a whole number >= 0 (steps on the virtual machine "
+                         "before a march compiles)")
+    return int(raw)
 
 
 class WhenItPays:

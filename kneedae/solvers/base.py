@@ -94,7 +94,10 @@ class Settings(Record):
                                                    and self.compile_after >= 0):
             raise OptionError(f"compile_after = {self.compile_after!r}: expected a whole number >= 0")
         if self.compile_after is None:
-            object.__setattr__(self, "compile_after", codegen.compile_after())
+            try:
+                object.__setattr__(self, "compile_after", codegen.compile_after())
+            except ValueError as err:
+                raise OptionError(str(err)) from None
 
     def tolerance(self, name: str) -> None:
         """Check that tolerance ``name`` lies in :data:`TOLERANCE_RANGE` (one rule for every method)."""

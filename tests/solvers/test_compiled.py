@@ -264,11 +264,22 @@ def test_a_march_whose_steps_cost_more_compiles_after_its_seconds_on_the_virtual
     np.testing.assert_array_equal(sol.outputs, never.outputs)
 
 
-def test_compile_after_is_a_whole_number_at_least_zero():
+def test_compile_after_is_a_whole_number_at_least_zero(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv(codegen.AFTER_ENV, raising=False)
     assert kd.make_solver("newmark").settings.compile_after == codegen.compile_after() == codegen.COMPILE_AFTER
     for bad in (-1, 2.5, True, "10"):
         with pytest.raises(kd.OptionError, match="compile_after"):
             kd.make_solver("newmark", compile_after=bad)
+    monkeypatch.setenv(codegen.AFTER_ENV, "20000")
+    assert kd.make_solver("newmark").settings.compile_after == 20000
+    for bad in ("-5", "1e4", "many"):  # the variable too: one line naming it and its value, nothing written
+        monkeypatch.setenv(codegen.AFTER_ENV, bad)
+        with pytest.raises(kd.OptionError, match=f"KNEEDAE_COMPILE_AFTER = '{bad}'"):
+            kd.make_solver("newmark")
+        assert main(["simulate", "--no-plots", "--t-end", "0.001", "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"KNEEDAE_COMPILE_AFTER = '{bad}'" in err and "Traceback" not in err
+        assert not (tmp_path / "o").exists()
 
 
 def test_pieces_cover_any_count():
