@@ -370,6 +370,7 @@ class WhenItPays:
         self._libraries, self._args = libraries, (kind, recipe, signatures, make)
         self._left = -1 if after is None else after  # steps before compiling; -1: never
         self._seconds = 0.0  # spent on the virtual machine
+        self._evaluators: dict[str, Evaluator] = {}
         self.functions: dict[str, ca.Function] | None = None
         if after is not None:
             self.functions = libraries.find_from_recipe(kind, recipe, signatures)
@@ -383,6 +384,15 @@ class WhenItPays:
             self._seconds += seconds
             if self._left == 0 or self._seconds >= COMPILE_AFTER_SECONDS:
                 self._build()
+
+    def evaluator(self, name: str) -> Evaluator:
+        """The loaded library's Function ``name`` as an :class:`Evaluator` (made once; only once ``functions`` is
+        set)."""
+        found = self._evaluators.get(name)
+        if found is None:
+            assert self.functions is not None
+            found = self._evaluators[name] = Evaluator(self.functions[name])
+        return found
 
     def _build(self) -> None:
         self._left = -1  # one try: a failed build logs its line and the caller stays uncompiled

@@ -168,15 +168,11 @@ class AdaptiveMarcher:
         signatures = {f.name(): codegen.signature(f) for f in functions.values()}
         self._library = codegen.WhenItPays(libraries, f"{label}_controlled", recipe, signatures,
                                            lambda: list(functions.values()), compile_after)
-        self._evaluators: dict[int, codegen.Evaluator] = {}
 
     @property
     def compiled(self) -> bool:
         """Whether the attempts run compiled (from now on: the run may have begun on the virtual machine)."""
-        built = self._library.functions
-        if built is not None and not self._evaluators:
-            self._evaluators = {size: codegen.Evaluator(built[f.name()]) for size, f in self._functions.items()}
-        return built is not None
+        return self._library.functions is not None
 
     def __call__(self, c: np.ndarray, t_stop: float, p: np.ndarray, l: np.ndarray, tol: np.ndarray,  # noqa: E741
                  size: int) -> tuple[np.ndarray, ...]:
@@ -185,8 +181,9 @@ class AdaptiveMarcher:
         if self.compiled:
             out = [np.empty((size, self.state_size + CARRIED)), np.empty(size), np.empty(size), np.empty(size),
                    np.empty(size), np.empty((size, self.n_g))]
-            self._evaluators[size]([np.ascontiguousarray(c), np.array([t_stop]), np.ascontiguousarray(p),
-                                    np.ascontiguousarray(l), np.ascontiguousarray(tol)], out)
+            attempts = self._library.evaluator(self._functions[size].name())
+            attempts([np.ascontiguousarray(c), np.array([t_stop]), np.ascontiguousarray(p), np.ascontiguousarray(l),
+                      np.ascontiguousarray(tol)], out)
             return tuple(out)
         start = time.perf_counter()
         res = self._functions[size](c, t_stop, p, l, tol)

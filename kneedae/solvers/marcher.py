@@ -45,16 +45,11 @@ class Marcher:
                              repr(codegen.SIZES).encode()])
         every = lambda: [self._march(size) for size in codegen.SIZES]  # noqa: E731
         self._library = codegen.WhenItPays(libraries, label, recipe, signatures, every, compile_after)
-        self._evaluators: dict[int, codegen.Evaluator] = {}
 
     @property
     def compiled(self) -> bool:
         """Whether the march runs compiled (from now on: it may have begun on the virtual machine)."""
-        built = self._library.functions
-        if built is not None and not self._evaluators:
-            self._evaluators = {size: codegen.Evaluator(built[f"{self._label}_march_{size}"])
-                                for size in codegen.SIZES}
-        return built is not None
+        return self._library.functions is not None
 
     def _with_outputs(self) -> ca.Function:
         """One step and the model's outputs at its new state: ``(x_n, t, h, p, l) -> (x, worst, g, y)``."""
@@ -86,7 +81,9 @@ class Marcher:
         ``(x_0, t (1 x size), h (1 x size), p, l) -> (X, worst, G, Y)``: the states after each step,
         each step's largest scaled residual, the event indicators and the outputs at each new state.
         """
-        return self._evaluators[size].function if self.compiled else self._march(size)
+        if self.compiled:
+            return self._library.evaluator(f"{self._label}_march_{size}").function
+        return self._march(size)
 
     def __call__(self, rows: Rows, t: np.ndarray, h: np.ndarray, first: int, n: int, p: np.ndarray,
                  l: np.ndarray) -> None:  # noqa: E741
@@ -96,8 +93,9 @@ class Marcher:
             k = first + start
             new, steps = slice(k + 1, k + size + 1), slice(k, k + size)
             if self.compiled:
-                self._evaluators[size]([rows.states[k], t[steps], h[steps], p, l],
-                                       [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
+                self._library.evaluator(f"{self._label}_march_{size}")(
+                    [rows.states[k], t[steps], h[steps], p, l],
+                    [rows.states[new], rows.worst[steps], rows.g[steps], rows.y[new]])
                 continue
             march, began = self._march(size), time.perf_counter()
             X, W, G, Y = march(rows.states[k], t[None, steps], h[None, steps], p, l)
