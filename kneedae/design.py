@@ -311,12 +311,13 @@ class Evaluator:
                 return False
         return True
 
-    def curves(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def curves(self, u: np.ndarray, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
         """The sampled columns (m, c) and their derivatives in the scaled keys (m, c, k) under the load ``u``;
-        None where the run leaves the model (lift-off, a domain exit) or does not converge."""
+        None where the run leaves the model (lift-off, a domain exit) or does not converge. With
+        ``jacobian=False`` the same columns with no derivatives (k = 0): the march carries no directions."""
         self.residuals.theta0[self.load_index] = self.spec.peak * np.asarray(u, dtype=float)
         self.evaluations += 1
-        c = self.residuals.curves(np.zeros(len(self.free)))
+        c = self.residuals.curves(np.zeros(len(self.free)), jacobian=jacobian)
         if c is None or not self._inside(c.y):
             return None
         n = len(self.fitted)
@@ -337,7 +338,7 @@ class Evaluator:
         if self.spec.identify:
             info = self.information(u)
             return -math.inf if info is None else criterion(info, self.spec.criterion)
-        out = self.curves(u)
+        out = self.curves(u, jacobian=False)  # a peak needs no derivatives: its gradient is gradient()'s
         return -math.inf if out is None else self.spec.sense * float(np.max(out[0][:, 0]))
 
     def gradient(self, u: np.ndarray) -> np.ndarray:

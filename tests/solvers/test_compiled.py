@@ -61,9 +61,10 @@ def test_compiled_idas_matches_uncompiled(paper, model):
 def test_unconverged_steps_are_found_by_their_residual_and_halved(paper, model):
     """With max_iter = 3 many steps need a fourth Newton iteration: the Newton solve returns them
     unconverged, the residual check catches every one, and each is redone as two half steps, the
-    same way compiled or not."""
-    fast = kd.make_solver("newmark", max_iter=3, compile_after=0).solve(model, paper, on_failure="return")
-    slow = kd.make_solver("newmark", max_iter=3, compiled=False).solve(model, paper, on_failure="return")
+    same way compiled or not (the error estimate's marches, not the subject, are left out)."""
+    options = {"max_iter": 3, "error_estimate": False}
+    fast = kd.make_solver("newmark", compile_after=0, **options).solve(model, paper, on_failure="return")
+    slow = kd.make_solver("newmark", compiled=False, **options).solve(model, paper, on_failure="return")
     # The uneven steps feed Newmark's undamped period-2h mode in N (17 N): its self-check says so.
     assert fast.status is slow.status is kd.Status.SUSPECT and fast.termination.cause == "self-check"
     assert fast.stats["steps_redone"] > 100 and fast.stats["steps_redone"] == slow.stats["steps_redone"]
