@@ -16,7 +16,7 @@ Environment:
   ``~/.cache/kneedae``.
 - ``CC``: the C compiler command (default: the first of ``gcc``, ``cc``, ``clang`` on the ``PATH``).
 - ``KNEEDAE_COMPILE=0``: solvers built while it is set run the CasADi virtual machine (each solver
-  reads it once, when it is made).
+  reads it once, when it is made; 1 / true / yes / on or 0 / false / no / off, any other value refused then).
 - ``KNEEDAE_COMPILE_TIMEOUT``: seconds a compilation may take (default 60) before it is abandoned
   for the uncompiled path, with one logged line.
 - ``KNEEDAE_COMPILE_AFTER``: the solvers' default ``compile_after``, the steps a march runs on the virtual
@@ -47,6 +47,7 @@ import atexit
 import contextlib
 import hashlib
 import logging
+import math
 import os
 import re
 import shlex
@@ -97,9 +98,23 @@ def cache_dir() -> Path:
     return Path(base).expanduser() / "kneedae"
 
 
+#: The words ``KNEEDAE_COMPILE`` may hold (any case), and what each means.
+SWITCH_WORDS = {"1": True, "true": True, "yes": True, "on": True, "0": False, "false": False, "no": False, "off": False}
+
+
 def compile_enabled() -> bool:
-    """False when ``KNEEDAE_COMPILE`` is set to 0 / false / no / off."""
-    return os.environ.get(COMPILE_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+    """Whether the solvers compile (``KNEEDAE_COMPILE``: 1 / true / yes / on, the default, or 0 / false / no / off).
+
+    Raises
+    ------
+    ValueError
+        Naming the variable and its value, when it is none of those words.
+    """
+    raw = os.environ.get(COMPILE_ENV, "1")
+    word = raw.strip().lower() or "1"
+    if word not in SWITCH_WORDS:
+        raise ValueError(f"{COMPILE_ENV} = {raw!r}: expected one of {', '.join(SWITCH_WORDS)}")
+    return SWITCH_WORDS[word]
 
 
 def find_compiler() -> list[str] | None:
@@ -324,12 +339,23 @@ class CompileTimeout(RuntimeError):
 
 
 def compile_timeout() -> float:
-    """Seconds a compilation may take before it is abandoned (``KNEEDAE_COMPILE_TIMEOUT``, default 60)."""
+    """Seconds a compilation may take before it is abandoned (``KNEEDAE_COMPILE_TIMEOUT``, default 60).
+
+    Raises
+    ------
+    ValueError
+        Naming the variable and its value, when it is not a positive number of seconds.
+    """
+    raw = os.environ.get(TIMEOUT_ENV, "").strip()
+    if not raw:
+        return 60.0
     try:
-        value = float(os.environ.get(TIMEOUT_ENV, "60"))
+        value = float(raw)
     except ValueError:
-        value = 60.0
-    return value if value > 0 else 60.0
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{TIMEOUT_ENV} = {raw!r}: expected a positive number of seconds")
+    return value
 
 
 def compile_after() -> int:

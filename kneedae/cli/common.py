@@ -532,7 +532,10 @@ def _note_compiling() -> None:
     """One line on stderr when the command first compiles C code (a first run's time is mostly that), once."""
     from ..codegen import compile_enabled, default_libraries
 
-    if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
+    try:
+        if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
+            return
+    except ValueError:  # refused in one line where the command makes its solver
         return
     said: list[str] = []
 

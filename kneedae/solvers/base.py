@@ -87,8 +87,13 @@ class Settings(Record):
             raise OptionError(f"dt = {self.dt!r}: outside its range [{MIN_DT:g}, {MAX_DT:g}] s")
         if self.compiled is not None and not isinstance(self.compiled, bool):
             raise OptionError(f"compiled = {self.compiled!r}: expected true or false")
-        if self.compiled is None:
-            object.__setattr__(self, "compiled", codegen.compile_enabled())
+        try:  # the variables are read (and refused in one line) here, not at a first compilation
+            if self.compiled is None:
+                object.__setattr__(self, "compiled", codegen.compile_enabled())
+            if self.compiled:
+                codegen.compile_timeout()
+        except ValueError as err:
+            raise OptionError(str(err)) from None
         if self.compile_after is not None and not (isinstance(self.compile_after, int)
                                                    and not isinstance(self.compile_after, bool)
                                                    and self.compile_after >= 0):

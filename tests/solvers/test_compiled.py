@@ -283,6 +283,24 @@ def test_compile_after_is_a_whole_number_at_least_zero(monkeypatch, tmp_path, ca
         assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("variable,bad", [("KNEEDAE_COMPILE", "maybe"), ("KNEEDAE_COMPILE_TIMEOUT", "soon"),
+                                          ("KNEEDAE_COMPILE_TIMEOUT", "0"), ("KNEEDAE_COMPILE_TIMEOUT", "nan")])
+def test_a_compile_variable_that_means_nothing_is_one_line(monkeypatch, tmp_path, capsys, variable, bad):
+    """Neither read as its default nor met at a first compilation: refused when a solver is made, and on the command
+    line one line naming the variable and the value, exit 2, nothing written."""
+    monkeypatch.setenv(variable, bad)
+    with pytest.raises(kd.OptionError, match=f"{variable} = '{bad}'"):
+        kd.make_solver("newmark")
+    assert main(["simulate", "--no-plots", "--t-end", "0.001", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{variable} = '{bad}'" in err and "Traceback" not in err, err
+    assert not (tmp_path / "o").exists()
+    for good, compiled in (("off", False), ("Yes", True), ("", True)):
+        monkeypatch.setenv("KNEEDAE_COMPILE", good)
+        monkeypatch.setenv("KNEEDAE_COMPILE_TIMEOUT", "90")
+        assert kd.make_solver("newmark").settings.compiled is compiled and codegen.compile_timeout() == 90.0
+
+
 def test_pieces_cover_any_count():
     for n in (0, 1, 9, 10, 999, 1000, 2001, 12345):
         parts = codegen.pieces(n)
