@@ -58,6 +58,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -613,6 +614,13 @@ class ChunkedMap:
             stop = start + size
             self.evaluators[size]([a[start:stop] for a in mapped] + list(shared), [out[start:stop]])
         return out
+
+
+def by_columns(f: ca.Function, n: int, *args: Any) -> Any:
+    """``f`` on each of the ``n`` columns of its arguments (an argument of ``f``'s own width is the same for every
+    column), on the virtual machine: what ``f.map(n)(*args)`` gives, without building the map, whose
+    construction costs time in proportion to ``n`` (60 ms at 20,000 columns, more than the evaluation)."""
+    return f.map(0)(*args) if n == 0 else f(*args)
 
 
 def mapped_functions(f: ca.Function, name: str, n_shared: int) -> list[ca.Function]:

@@ -27,6 +27,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import codegen
 from .api import get_model, make_solver
 from .errors import OptionError
 from .model import KneeModel
@@ -163,7 +164,7 @@ def velocity_drift(model: KneeModel, sol: Solution) -> float:
     ``min_w |C_q v + C_s w|`` (m/s, rad/s), over the output times."""
     drift = model.artifact("velocity-drift", lambda: _velocity_drift_function(model))
     p = model.parameter_vector(sol.params)
-    return float(np.max(np.array(drift.map(len(sol.t))(sol.q.T, sol.s.T, sol.v.T, p))))
+    return float(np.max(np.array(codegen.by_columns(drift, len(sol.t), sol.q.T, sol.s.T, sol.v.T, p))))
 
 
 def _velocity_drift_function(model: KneeModel) -> ca.Function:

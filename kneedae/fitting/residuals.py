@@ -227,7 +227,7 @@ class Sampler:
         if self._compiled is not None:
             out = self._compiled(mapped, shared, np.empty((m, self.n_out * (1 + self.k))))
         else:
-            out = np.array(self.function.map(m)(*(a.T for a in mapped), *shared)).T
+            out = np.array(codegen.by_columns(self.function, m, *(a.T for a in mapped), *shared)).T
         return out[:, :self.n_out], out[:, self.n_out:].reshape(m, self.k, self.n_out)
 
 

@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Arc, Patch
 
+from .. import codegen
 from ..api import get_model
 from ..loads import load_peak
 from ..model import KneeModel
@@ -366,7 +367,7 @@ def _digitised(ax: Axes, model: KneeModel, params: Parameters, q0: np.ndarray) -
         except KeyError:
             continue
         if section == "tibia":
-            points = np.array(model.to_fixed.map(len(points))(q0, points.T)).T
+            points = np.array(codegen.by_columns(model.to_fixed, len(points), q0, points.T)).T
         ax.plot(points[:, 0], points[:, 1], color=POINTS_COLOUR, mec=POINTS_COLOUR, **POINTS_STYLE)
         drawn = True
     return drawn

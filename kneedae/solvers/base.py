@@ -381,7 +381,7 @@ class Solver(ABC):
         ends = [(x[k].T, x[k + 1].T) for x in (solution.q, solution.s, N, solution.v, solution.a)]
         args = [e[0] for e in ends] + [e[1] for e in ends] + [(times - grid[k])[None, :], h[None, :]]
         interpolate = self.interpolant(model)
-        return tuple(np.array(x) for x in interpolate.map(len(times))(*args))
+        return tuple(np.array(x) for x in codegen.by_columns(interpolate, len(times), *args))
 
     def differentiable_samples(self, model: KneeModel, grid: np.ndarray, times: np.ndarray,
                                restarts: tuple[int, ...] = ()) -> ca.Function:

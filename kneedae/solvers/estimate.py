@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
+from .. import codegen
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
 from .blocks import columns
 from .grid import step_nodes, unseen_load_failure, unseen_worst
@@ -181,8 +182,8 @@ def index1_outputs(solver: SteppingSolver, run: Run, q: np.ndarray, s: np.ndarra
     f = model.artifact(("index1-outputs",), build)
     if not len(t):
         return np.empty((0, model.outputs.size1_out(0)))
-    return np.array(f.map(len(t))(np.atleast_2d(q.T), np.atleast_2d(s.T), np.atleast_2d(v.T), t[None, :],
-                                  run.init.p, run.init.l)).T
+    return np.array(codegen.by_columns(f, len(t), np.atleast_2d(q.T), np.atleast_2d(s.T), np.atleast_2d(v.T),
+                                       t[None, :], run.init.p, run.init.l)).T
 
 
 def estimated_on_nodes(solver: SteppingSolver, run: Run, march: March) -> March:
