@@ -5,7 +5,9 @@ Every temporary file and folder is created *exclusively* (:func:`tempfile.mkstem
 never followed or overwritten; another name is drawn instead), in the target's own folder (so the rename
 is atomic: a reader sees the earlier file or the whole new one). Temporary names carry the writing
 process's id, ``.NAME.PID.XXXXXXXX.tmp``, so that the next writer into the same folder removes those
-of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`).
+of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`). A finished
+file has the mode a plain ``open()`` would give it (0666 less the umask, :func:`new_file_mode`), not the
+temporary's 0600.
 
 Inputs are read through :func:`read_bounded` / :func:`read_text`, which start with :func:`check_input`: a
 FIFO, socket or device given as a file would block a read forever or never end, so it is refused in one
@@ -21,6 +23,7 @@ import re
 import shutil
 import stat
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -65,6 +68,8 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
     tmp = ""
     try:
         fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(target), suffix=".tmp", dir=target.parent)
+        if hasattr(os, "fchmod"):  # mkstemp's 0600 would keep the finished file from those the umask lets read it
+            os.fchmod(fd, new_file_mode())
         with os.fdopen(fd, "wb") as handle:
             yield handle
             handle.flush()
@@ -78,6 +83,25 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
         if isinstance(err, OSError) and err.errno is not None:
             raise OSError(err.errno, err.strerror, str(target)) from None
         raise
+
+
+def new_file_mode() -> int:
+    """The mode ``open()`` gives a new file: 0666 less the process's umask (read from /proc where it can be,
+    else set and restored at once, under a lock, since the umask is the whole process's)."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        umask = os.umask(0o022)
+        os.umask(umask)
+    return 0o666 & ~umask
+
+
+_UMASK_LOCK = threading.Lock()
 
 
 def write_atomic(path: str | Path, data: bytes | str, sync: bool = True) -> Path:
