@@ -32,7 +32,7 @@ from .api import get_model, make_solver
 from .errors import OptionError
 from .model import KneeModel
 from .parameters import Parameters
-from .schema import steps_problem
+from .schema import TOLERANCE_RANGE, steps_problem
 from .solution import Solution, Status
 from .solvers.blocks import contact_force
 from .solvers.selfcheck import load_breaks, period_2h_amplitude
@@ -240,8 +240,10 @@ def check_settings(steps: Sequence[float], rtols: Sequence[float]) -> None:
             raise OptionError(f"--steps: {h:g} is not a multiple of the finest step {finest:g}")
     if len(set(steps)) != len(steps) or len(set(rtols)) != len(rtols):
         raise OptionError("--steps and --rtols must not repeat a value")
-    if any(not 0 < r < 1 for r in rtols):
-        raise OptionError("--rtols must lie in (0, 1)")
+    low, high = TOLERANCE_RANGE
+    for r in rtols:
+        if not low <= r < high:  # every solver's own rule, checked before any run
+            raise OptionError(f"--rtols {r:g}: a tolerance must lie in [{low:g}, {high:g})")
 
 
 def _reference_check(model: KneeModel, params: Parameters, steps: Sequence[float], ref: Solution) -> dict:

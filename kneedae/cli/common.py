@@ -35,11 +35,14 @@ from ..schema import (
 
 class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error reported in one line, and no abbreviated options (``--rtol`` is not taken
-    for ``--rtols``: an option is spelt out, or it is an error)."""
+    for ``--rtols``: an option is spelt out, or it is an error). A word that starts with a minus and a digit is a
+    value, not an option (``--dt -1e-4`` is refused for its value, ``--time-offset -0.01,0.01`` is a range), as
+    Python 3.12's argparse reads it: no option of kneedae's starts so."""
 
     def __init__(self, *args: Any, **kwargs: Any):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
 
     def error(self, message: str):
         self.exit(2, f"kneedae: error: {message} (see {self.prog} --help)\n")

@@ -109,8 +109,12 @@ class Settings(Record):
         value = getattr(self, name)
         low, high = TOLERANCE_RANGE
         if not (isinstance(value, (int, float)) and not isinstance(value, bool) and low <= value < high):
-            raise OptionError(f"{name} must lie in [{low:g}, {high:g}), got {value!r}: below {low:g} no method "
-                              "resolves it in double precision (the run would only grind)")
+            why = ""
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < low:
+                why = f": below {low:g} no method resolves it in double precision (the run would only grind)"
+            elif isinstance(value, (int, float)) and not isinstance(value, bool) and value >= high:
+                why = ": a tolerance of 1 or more asks for no accuracy at all"
+            raise OptionError(f"{name} must lie in [{low:g}, {high:g}), got {value!r}{why}")
 
     def positive(self, name: str, integer: bool = False, below: float | None = None) -> None:
         """Check that option ``name`` is a positive number (a whole one; below ``below``)."""

@@ -75,10 +75,10 @@ class SteppingSettings(Settings):
         if self.rtol is not None:
             self.tolerance("rtol")
         if self.atol is not None:
+            self.tolerance("atol")  # its range first: a value out of it is named as such, with or without rtol
             if self.rtol is None:
                 raise OptionError(f"atol = {self.atol!r} without rtol: the tolerances ask for error-controlled "
                                   "steps; give rtol too (or dt for a fixed step)")
-            self.tolerance("atol")
         if self.max_step is not None:
             self.positive("max_step")
 

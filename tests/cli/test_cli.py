@@ -9,7 +9,7 @@ import sys
 import pytest
 
 import kneedae as kd
-from kneedae.cli import main
+from kneedae.cli import build_parser, main
 from kneedae.provenance import canonical_json, parameters_digest, versions
 
 HEADER = ("t,flexion_deg,alpha,x0,y0,xc,xc_tibia,contact_force,friction_force,slip_velocity,load,"
@@ -82,6 +82,32 @@ def test_bad_input_is_one_line(tmp_path, monkeypatch, capsys, args, needle):
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1 and err.startswith("kneedae: error: ")
     assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["simulate", "--dt", "-1e-4"], "--dt: expected a positive finite number, got '-1e-4'"),
+    (["simulate", "--t-end", "-.5"], "--t-end: expected a positive finite number, got '-.5'"),
+    (["compare", "--rtols", "5"], "--rtols 5: a tolerance must lie in [1e-14, 1)"),
+    (["compare", "--rtols", "1e-16"], "--rtols 1e-16: a tolerance must lie in [1e-14, 1)"),
+])
+def test_a_negative_or_out_of_range_value_is_named(tmp_path, monkeypatch, capsys, args, needle):
+    """A value that starts with a minus is read as the option's value and refused for what it is, not taken for an
+    option ("expected one argument"); --rtols is held to the solvers' own range, and names the value."""
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = main([*args, "--out", "o"])
+    except SystemExit as stop:  # argparse's own refusal
+        code = stop.code
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_range_that_starts_below_zero_is_a_value():
+    args = build_parser().parse_args(["fit", "t.csv", "--time-offset", "-0.01,0.01"])
+    assert tuple(args.time_offset) == (-0.01, 0.01)
+    args = build_parser().parse_args(["design", "--identify", "ligaments.PC.stiffness", "--direction-range", "-90:0"])
+    assert tuple(args.direction_range) == (-90.0, 0.0)
 
 
 def test_bad_file_is_one_line_without_traceback(tmp_path):

@@ -174,6 +174,13 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
         with pytest.raises(SystemExit):
             main(["simulate", "--method", method, "--rtol", "1e-16"])
         assert "a tolerance must lie in [1e-14, 1)" in capsys.readouterr().err
+    # the reason given is the side the value is on
+    for value, reason in ((1e-16, "below 1e-14"), (5, "asks for no accuracy"), (float("nan"), None), (-1, None)):
+        with pytest.raises(kd.OptionError) as info:
+            kd.make_solver("generalized-alpha", rtol=value)
+        assert f"got {value!r}" in str(info.value)
+        assert (reason in str(info.value)) if reason else ("below" not in str(info.value)
+                                                          and "no accuracy" not in str(info.value))
     assert kd.make_solver("hht", dt=1e-4, rtol=1e-6).settings.dt == 1e-4  # the output step, as on the command line
     with pytest.raises(kd.OptionError, match="atol = 1e-08 without rtol"):
         kd.make_solver("newmark", atol=1e-8)
