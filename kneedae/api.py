@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -138,6 +139,9 @@ def simulate(
     SimulationError
         The run stopped early (with ``on_failure="raise"``).
     """
+    if isinstance(params, bool) or not (params is None or isinstance(params, (Parameters, str, os.PathLike))):
+        raise OptionError(f"params = {params!r}: expected a Parameters, the path of a TOML file, or None for the "
+                          "paper preset")
     if not isinstance(params, Parameters):
         params = load_parameters(params, overrides)
     elif overrides:

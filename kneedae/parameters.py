@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import re
 import sys
 from collections.abc import Callable, Hashable, Iterable, Mapping
@@ -596,6 +597,8 @@ def load_parameters(
         On an unreadable file, an unknown key, a wrong type or a bad value.
     """
     data = preset().data
+    if path is not None and (isinstance(path, bool) or not isinstance(path, (str, os.PathLike))):
+        raise ParameterError("file", repr(path), "expected the path of a TOML file, or None for the paper preset")
     if path is not None:
         raw = _read_file(path)
         resolve_paths(raw, Path(path).parent)  # a points file is named relative to the parameter file

@@ -203,8 +203,9 @@ def plot_patella(sol: Solution, path: str | Path | None = None, fmt: str | None 
 
 def save_plots(sol: Solution, out_dir: str | Path, fmt: str = "png") -> list[Path]:
     """The three standard figures (:data:`PLOT_FILES`), and with the patella :data:`PATELLA_PLOT_FILES`, written
-    into ``out_dir`` in ``fmt``."""
+    into ``out_dir`` in ``fmt`` (the folder made where it is missing, as :meth:`Solution.save` makes its own)."""
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     draws = [plot_motion, plot_ligament_forces, plot_contact_vs_flexion]
     names = list(PLOT_FILES)
     if sol.params.has_patella:

@@ -2,6 +2,7 @@
 thread, one error base, and no global side effect of importing kneedae."""
 
 import io
+import re
 import subprocess
 import sys
 import threading
@@ -70,6 +71,13 @@ def test_every_error_on_purpose_has_one_base():
         kd.make_solver("euler")
     with pytest.raises(kd.OptionError, match=r"rtol must lie in \[1e-14, 1\)"):
         kd.make_solver("idas", rtol=2.0)
+    with pytest.raises(kd.OptionError, match=r"^atol must lie in \[1e-14, 1\), got -1$"):
+        kd.make_solver("newmark", atol=-1)
+    for bad in (42, True, [1.0]):  # not a parameter set nor a path: one of kneedae's errors, naming the value
+        with pytest.raises(kd.OptionError, match=rf"^params = {re.escape(repr(bad))}: expected a Parameters"):
+            kd.simulate(bad)
+        with pytest.raises(kd.ParameterError, match=rf"^file {re.escape(repr(bad))}: expected the path"):
+            kd.load_parameters(bad)
 
 
 def test_importing_kneedae_leaves_matplotlib_and_stderr_alone(tmp_path):

@@ -228,8 +228,10 @@ def test_the_simulate_figures_name_the_tibiofemoral_contact(run, tmp_path):
 
 
 def test_the_paper_s_run_has_no_patella_figure(default_run, tmp_path):
-    assert [p.name for p in save_plots(default_run.truncated(11), tmp_path)] == [
+    new = tmp_path / "not" / "there"  # made, as Solution.save makes its folder
+    assert [p.name for p in save_plots(default_run.truncated(11), new)] == [
         "motion.png", "ligament_forces.png", "contact_vs_flexion.png"]
+    assert sorted(p.name for p in new.iterdir()) == ["contact_vs_flexion.png", "ligament_forces.png", "motion.png"]
     with pytest.raises(kd.OptionError, match=r"figure 'patella': the run's parameter set has no \[patella\] table"):
         default_run.plot("patella")
 
