@@ -293,6 +293,8 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
     prepared = [prepare(e, p, i, method, t_range, noise_std, tolerances, column_names)
                 for i, (e, p) in enumerate(zip(all_experiments, cases))]
     columns = {c for e in prepared for c in e.targets.columns}
+    for e in prepared:  # after the window and the given noise levels
+        e.targets.check_estimable()
     for c, level in (noise_std or {}).items():
         if c not in columns:
             others = " or of the other experiments" if experiments else ""

@@ -17,6 +17,9 @@ from ..model import BASE_COLUMNS, CONTACT_COLUMNS, PATELLA_TRAJECTORY_COLUMNS, K
 from ..schema import did_you_mean
 from ..values import Overflowed, read_cell
 
+#: The fewest samples of a column whose noise level a fit estimates from its residuals.
+MIN_ESTIMATED_SAMPLES = 3
+
 
 class TargetOptionError(TargetError):
     """An option applied to target samples (a time window, a noise level) that they cannot take.
@@ -90,6 +93,19 @@ class Targets:
         """Per column: whether its standard deviations are given (else they are estimated)."""
         present = self.present
         return [bool(np.all(np.isfinite(self.std[present[:, j], j]))) for j in range(len(self.columns))]
+
+    def check_estimable(self) -> None:
+        """Raise :class:`~kneedae.TargetError` for a column whose noise level is to be estimated (no standard
+        deviations given) from fewer than :data:`MIN_ESTIMATED_SAMPLES` samples: the fit could all but zero
+        so few residuals, and the level, the weights and every interval would follow them to nothing."""
+        present = self.present
+        for j, (c, given) in enumerate(zip(self.columns, self.given_std)):
+            m = int(np.count_nonzero(present[:, j]))
+            if not given and m < MIN_ESTIMATED_SAMPLES:
+                raise TargetError(f"column {show(c)} of {self.source}: {m} sample{'s' if m != 1 else ''}, and its "
+                                  f"noise level is estimated from its residuals, which needs at least "
+                                  f"{MIN_ESTIMATED_SAMPLES}; give its standard deviation (a std_{c} column, or "
+                                  f"--std {c}=LEVEL) or more samples")
 
     def window(self, t_range: Sequence[float]) -> Targets:
         """The samples with ``t_range[0] <= t <= t_range[1]``.

@@ -522,3 +522,27 @@ def test_fit_horizon_step_limit():
 def test_fit_limits_must_be_positive(kwargs, message):
     with pytest.raises(kd.OptionError, match=message):
         fit({"t": [0.1, 0.2], "force_MC": [1.0, 2.0]}, **kwargs)
+
+
+def test_a_column_too_short_to_estimate_its_noise_is_refused_before_any_solve(tmp_path, capsys):
+    """One or two samples of a column whose noise level is estimated: the fit would all but zero their residuals
+    and report intervals of nothing. Refused, naming the column and the count (one line on the command line,
+    exit 2, nothing written); with the level given, or three samples, the same targets are fitted."""
+    short = {"simulation.t_end": 0.03}
+    clean = sample(kd.simulate(overrides=short), np.array([0.01, 0.02, 0.03]), ["force_MC"])[:, 0]
+    two = {"t": [0.01, 0.02], "force_MC": clean[:2]}
+    with pytest.raises(TargetError, match=r"column 'force_MC' of targets: 2 samples, and its noise level is "
+                                          r"estimated from its residuals, which needs at least 3"):
+        fit(two, free=["ligaments.MC.stiffness"], overrides=short)
+    given = fit({**two, "std_force_MC": [0.5, 0.5]}, free=["ligaments.MC.stiffness"], overrides=short)
+    truth = kd.preset("paper")["ligaments.MC.stiffness"]
+    assert given.status is kd.Status.CONVERGED and abs(given.values[0] / truth - 1) < 1e-6
+    three = fit({"t": [0.01, 0.02, 0.03], "force_MC": clean}, free=["ligaments.MC.stiffness"], overrides=short)
+    assert three.status is kd.Status.CONVERGED and abs(three.values[0] / truth - 1) < 1e-6
+    path = tmp_path / "one.csv"
+    path.write_text(f"t,force_MC\n0.01,{float(clean[0])!r}\n")
+    assert cli.main(["fit", str(path), "--free", "ligaments.MC.stiffness", "--set", "simulation.t_end=0.03",
+                     "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"column 'force_MC' of {path}: 1 sample," in err and "--std force_MC=" in err
+    assert not (tmp_path / "o").exists()
