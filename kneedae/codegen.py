@@ -619,8 +619,12 @@ class ChunkedMap:
 def by_columns(f: ca.Function, n: int, *args: Any) -> Any:
     """``f`` on each of the ``n`` columns of its arguments (an argument of ``f``'s own width is the same for every
     column), on the virtual machine: what ``f.map(n)(*args)`` gives, without building the map, whose
-    construction costs time in proportion to ``n`` (60 ms at 20,000 columns, more than the evaluation)."""
-    return f.map(0)(*args) if n == 0 else f(*args)
+    construction costs time in proportion to ``n`` (60 ms at 20,000 columns, more than the evaluation). With
+    ``n == 0``, outputs of no columns (CasADi has no map of none)."""
+    if n == 0:
+        empty = [ca.DM(f.size1_out(i), 0) for i in range(f.n_out())]
+        return empty[0] if f.n_out() == 1 else empty
+    return f(*args)
 
 
 def mapped_functions(f: ca.Function, name: str, n_shared: int) -> list[ca.Function]:

@@ -6,8 +6,8 @@ never followed or overwritten; another name is drawn instead), in the target's o
 is atomic: a reader sees the earlier file or the whole new one). Temporary names carry the writing
 process's id, ``.NAME.PID.XXXXXXXX.tmp``, so that the next writer into the same folder removes those
 of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`). A finished
-file has the mode a plain ``open()`` would give it (0666 less the umask, :func:`new_file_mode`), not the
-temporary's 0600.
+file has the mode a plain ``open()`` gives it: a new one 0666 less the umask (not mkstemp's 0600), a rewritten one
+the mode of the file it replaces.
 
 Inputs are read through :func:`read_bounded` / :func:`read_text`, which start with :func:`check_input`: a
 FIFO, socket or device given as a file would block a read forever or never end, so it is refused in one
@@ -18,12 +18,13 @@ refused rather than read.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
+import secrets
 import shutil
 import stat
 import tempfile
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -67,10 +68,9 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
     target = Path(path)
     tmp = ""
     try:
-        fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(target), suffix=".tmp", dir=target.parent)
-        if hasattr(os, "fchmod"):  # mkstemp's 0600 would keep the finished file from those the umask lets read it
-            os.fchmod(fd, new_file_mode())
+        fd, tmp = _new_temporary(target)
         with os.fdopen(fd, "wb") as handle:
+            _keep_mode(handle.fileno(), target)
             yield handle
             handle.flush()
             if sync:
@@ -85,23 +85,33 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
         raise
 
 
-def new_file_mode() -> int:
-    """The mode ``open()`` gives a new file: 0666 less the process's umask (read from /proc where it can be,
-    else set and restored at once, under a lock, since the umask is the whole process's)."""
+#: The flags of a temporary: created exclusively, never through a link (as :func:`tempfile.mkstemp` makes its own).
+_EXCLUSIVE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)
+
+
+def _new_temporary(target: Path) -> tuple[int, str]:
+    """A new temporary beside ``target`` (``.NAME.PID.XXXXXXXX.tmp``), open for writing: created exclusively as
+    :func:`tempfile.mkstemp` creates, but with the mode 0666 for the umask to narrow, as ``open()`` gives a new
+    file (mkstemp's 0600 would keep a finished figure from those the umask lets read it)."""
+    for _ in range(tempfile.TMP_MAX):
+        name = str(target.parent / f"{temporary_prefix(target)}{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(name, _EXCLUSIVE, 0o666), name
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no temporary name is free", str(target))
+
+
+def _keep_mode(fd: int, target: Path) -> None:
+    """The mode of the file ``target`` replaces, where there is one, for the new file: a rewrite keeps what its
+    owner set. Where it cannot be set (a file system without modes), the new file keeps its own."""
     try:
-        with open("/proc/self/status") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return 0o666 & ~int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    with _UMASK_LOCK:
-        umask = os.umask(0o022)
-        os.umask(umask)
-    return 0o666 & ~umask
-
-
-_UMASK_LOCK = threading.Lock()
+        mode = stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        return
+    if hasattr(os, "fchmod"):
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, mode)
 
 
 def write_atomic(path: str | Path, data: bytes | str, sync: bool = True) -> Path:

@@ -90,8 +90,7 @@ class Settings(Record):
         try:  # the variables are read (and refused in one line) here, not at a first compilation
             if self.compiled is None:
                 object.__setattr__(self, "compiled", codegen.compile_enabled())
-            if self.compiled:
-                codegen.compile_timeout()
+            codegen.compile_timeout()  # whether or not this solver compiles: a bad value is never silent
         except ValueError as err:
             raise OptionError(str(err)) from None
         if self.compile_after is not None and not (isinstance(self.compile_after, int)

@@ -340,13 +340,13 @@ def test_a_fit_stopped_at_its_limit_does_not_replace_an_earlier_converged_fit(tm
 @pytest.mark.skipif(os.name != "posix", reason="file modes and the umask are POSIX's")
 @pytest.mark.parametrize("umask", [0o022, 0o077])
 def test_written_files_have_the_mode_the_umask_gives_a_new_file(tmp_path, capsys, umask):
-    """Every file a command writes, figures included (each written through a temporary, which mkstemp makes 0600),
-    has the mode open() gives a new file under the process's umask: readable by those the umask lets read it."""
+    """Every file a command writes, figures included (each written through a temporary), has the mode open() gives
+    a new file under the process's umask: readable by those the umask lets read it; a rewritten file keeps its
+    mode."""
     from kneedae import files
 
     previous = os.umask(umask)
     try:
-        assert files.new_file_mode() == 0o666 & ~umask
         out = tmp_path / "results"
         assert main(["simulate", "--t-end", "0.005", "--out", str(out)]) == 0
         written = sorted(out.iterdir())
@@ -355,5 +355,8 @@ def test_written_files_have_the_mode_the_umask_gives_a_new_file(tmp_path, capsys
         assert set(modes.values()) == {0o666 & ~umask}, modes
         files.write_atomic(tmp_path / "one.txt", "x")
         assert (tmp_path / "one.txt").stat().st_mode & 0o777 == 0o666 & ~umask
+        (tmp_path / "one.txt").chmod(0o640)  # a rewrite keeps the mode its owner set
+        files.write_atomic(tmp_path / "one.txt", "y")
+        assert (tmp_path / "one.txt").stat().st_mode & 0o777 == 0o640 and (tmp_path / "one.txt").read_text() == "y"
     finally:
         os.umask(previous)

@@ -295,10 +295,32 @@ def test_a_compile_variable_that_means_nothing_is_one_line(monkeypatch, tmp_path
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{variable} = '{bad}'" in err and "Traceback" not in err, err
     assert not (tmp_path / "o").exists()
+    if variable == "KNEEDAE_COMPILE_TIMEOUT":  # refused whether or not the solver compiles
+        monkeypatch.setenv("KNEEDAE_COMPILE", "0")
+        with pytest.raises(kd.OptionError, match=f"{variable} = '{bad}'"):
+            kd.make_solver("newmark")
     for good, compiled in (("off", False), ("Yes", True), ("", True)):
         monkeypatch.setenv("KNEEDAE_COMPILE", good)
         monkeypatch.setenv("KNEEDAE_COMPILE_TIMEOUT", "90")
         assert kd.make_solver("newmark").settings.compiled is compiled and codegen.compile_timeout() == 90.0
+
+
+def test_column_wise_evaluation_is_the_map_to_the_bit_and_takes_no_columns(paper, default_run):
+    """codegen.by_columns against Function.map on the solver's interpolant, at 1 and 7 columns, and with none."""
+    solver = kd.make_solver("generalized-alpha", compiled=False)
+    for times in ([0.05], np.linspace(0.01, 0.19, 7)):
+        sampled = solver.sample(default_run, times)
+        f = solver.interpolant(kd.get_model(paper))
+        grid = default_run.t
+        k = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, len(grid) - 2)
+        N = solver.observed_contact_force(default_run.N.reshape(len(grid), -1))
+        ends = [(x[k].T, x[k + 1].T) for x in (default_run.q, default_run.s, N, default_run.v, default_run.a)]
+        args = [e[0] for e in ends] + [e[1] for e in ends] + [(np.asarray(times) - grid[k])[None, :],
+                                                              np.diff(grid)[k][None, :]]
+        mapped = f.map(len(times))(*args)
+        for a, b in zip(sampled, mapped):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert [np.shape(x) for x in solver.sample(default_run, [])] == [(3, 0), (2, 0), (1, 0), (3, 0)]
 
 
 def test_pieces_cover_any_count():
