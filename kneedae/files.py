@@ -7,7 +7,7 @@ is atomic: a reader sees the earlier file or the whole new one). Temporary names
 process's id, ``.NAME.PID.XXXXXXXX.tmp``, so that the next writer into the same folder removes those
 of a process that died (kill -9) and leaves those of a running one alone (:func:`remove_stale`). A finished
 file has the mode a plain ``open()`` gives it: a new one 0666 less the umask (not mkstemp's 0600), a rewritten one
-the mode of the file it replaces.
+the mode of the file it replaces (:func:`new_file_mode`).
 
 Inputs are read through :func:`read_bounded` / :func:`read_text`, which start with :func:`check_input`: a
 FIFO, socket or device given as a file would block a read forever or never end, so it is refused in one
@@ -18,7 +18,6 @@ refused rather than read.
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import re
 import secrets
@@ -68,9 +67,9 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
     target = Path(path)
     tmp = ""
     try:
-        fd, tmp = _new_temporary(target)
+        fd, tmp = tempfile.mkstemp(prefix=temporary_prefix(target), suffix=".tmp", dir=target.parent)
         with os.fdopen(fd, "wb") as handle:
-            _keep_mode(handle.fileno(), target)
+            _give_mode(handle.fileno(), target)
             yield handle
             handle.flush()
             if sync:
@@ -85,33 +84,49 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
         raise
 
 
-#: The flags of a temporary: created exclusively, never through a link (as :func:`tempfile.mkstemp` makes its own).
+#: The flags of a probe file: created exclusively, never through a link (as :func:`tempfile.mkstemp` creates).
 _EXCLUSIVE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)
+_NEW_MODE: dict[str, int] = {}  # by folder: the mode open() gives a new file there
 
 
-def _new_temporary(target: Path) -> tuple[int, str]:
-    """A new temporary beside ``target`` (``.NAME.PID.XXXXXXXX.tmp``), open for writing: created exclusively as
-    :func:`tempfile.mkstemp` creates, but with the mode 0666 for the umask to narrow, as ``open()`` gives a new
-    file (mkstemp's 0600 would keep a finished figure from those the umask lets read it)."""
-    for _ in range(tempfile.TMP_MAX):
-        name = str(target.parent / f"{temporary_prefix(target)}{secrets.token_hex(4)}.tmp")
+def new_file_mode(folder: Path) -> int:
+    """The mode ``open()`` gives a new file in ``folder``: learnt once a folder from a probe file created with
+    0666 for the umask (and the folder's default ACL) to narrow, then removed. The umask is never set, so no other
+    thread's file meets a changed one."""
+    key = os.fspath(folder)
+    mode = _NEW_MODE.get(key)
+    if mode is None:
+        for _ in range(tempfile.TMP_MAX):
+            probe = os.path.join(key, f".probe.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+            try:
+                fd = os.open(probe, _EXCLUSIVE, 0o666)
+            except FileExistsError:
+                continue
+            try:
+                mode = stat.S_IMODE(os.fstat(fd).st_mode)
+            finally:
+                os.close(fd)
+                with contextlib.suppress(OSError):
+                    os.unlink(probe)
+            break
+        else:
+            mode = 0o600
+        _NEW_MODE[key] = mode
+    return mode
+
+
+def _give_mode(fd: int, target: Path) -> None:
+    """The temporary ``fd`` (mkstemp's 0600) given the mode the finished file should have: that of the file it
+    replaces (a rewrite keeps what its owner set), else the mode ``open()`` gives a new file. Only a regular file's,
+    and where the file system takes no mode the temporary keeps its own."""
+    with contextlib.suppress(OSError):
+        if not hasattr(os, "fchmod") or not stat.S_ISREG(os.fstat(fd).st_mode):
+            return
         try:
-            return os.open(name, _EXCLUSIVE, 0o666), name
-        except FileExistsError:
-            continue
-    raise FileExistsError(errno.EEXIST, "no temporary name is free", str(target))
-
-
-def _keep_mode(fd: int, target: Path) -> None:
-    """The mode of the file ``target`` replaces, where there is one, for the new file: a rewrite keeps what its
-    owner set. Where it cannot be set (a file system without modes), the new file keeps its own."""
-    try:
-        mode = stat.S_IMODE(os.stat(target).st_mode)
-    except OSError:
-        return
-    if hasattr(os, "fchmod"):
-        with contextlib.suppress(OSError):
-            os.fchmod(fd, mode)
+            mode = stat.S_IMODE(os.stat(target).st_mode)
+        except FileNotFoundError:
+            mode = new_file_mode(target.parent)
+        os.fchmod(fd, mode)
 
 
 def write_atomic(path: str | Path, data: bytes | str, sync: bool = True) -> Path:

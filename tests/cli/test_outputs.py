@@ -355,6 +355,10 @@ def test_written_files_have_the_mode_the_umask_gives_a_new_file(tmp_path, capsys
         assert set(modes.values()) == {0o666 & ~umask}, modes
         files.write_atomic(tmp_path / "one.txt", "x")
         assert (tmp_path / "one.txt").stat().st_mode & 0o777 == 0o666 & ~umask
+        before = os.stat("/dev/null").st_mode
+        with open("/dev/null", "wb") as device:  # a temporary that is no regular file (a test's /dev/full) is let be
+            files._give_mode(device.fileno(), tmp_path / "one.txt")
+        assert os.stat("/dev/null").st_mode == before
         (tmp_path / "one.txt").chmod(0o640)  # a rewrite keeps the mode its owner set
         files.write_atomic(tmp_path / "one.txt", "y")
         assert (tmp_path / "one.txt").stat().st_mode & 0o777 == 0o640 and (tmp_path / "one.txt").read_text() == "y"
