@@ -143,7 +143,8 @@ class Field:
         if self.kind == "choice":
             if value not in self.choices:
                 choices = ", ".join(self.choices)
-                raise ParameterError(key, value, f"unknown {self.doc or 'value'}; choose one of {choices}")
+                what = (self.doc or "value").removeprefix("the ")  # "unknown patellar tendon's law", no article
+                raise ParameterError(key, value, f"unknown {what}; choose one of {choices}")
             return value
         if self.kind == "points":
             from .profiles import clean_points  # the points' own module: reading, sorting, their limits

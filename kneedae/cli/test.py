@@ -385,8 +385,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.data is not None:
         try:
             data = published(args.data)
-        except (OSError, KeyError, ValueError) as err:
-            raise UserError(f"--data {args.data}: cannot read the laxities: {err}") from None
+        except OSError as err:
+            raise UserError(f"--data {args.data}: cannot read the laxities: {err.strerror or err}") from None
+        except ValueError as err:
+            raise UserError(f"--data {err}") from None
     note_left_out(params)
     out = _out_dir(args.out)
     result = calibrate(params, free, data, args.steps, args.remove)

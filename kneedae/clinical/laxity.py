@@ -30,18 +30,47 @@ POINT_COLUMNS = ("flexion_deg", "force", "translation_mm", "position_mm", "holdi
                  "xc_tibia", "contact_force", "residual")
 
 
+#: The columns a laxity file must have, and the rule each number column's value must meet.
+LAXITY_COLUMNS = ("test", "flexion_deg", "force_N", "quantity", "value_mm", "uncertainty_mm")
+_LAXITY_RULES = {"flexion_deg": (lambda v: True, "a finite number"),
+                 "force_N": (lambda v: v > 0, "a drawer force > 0 N"),
+                 "value_mm": (lambda v: v >= 0, "a laxity >= 0 mm"),
+                 "uncertainty_mm": (lambda v: v > 0, "an uncertainty > 0 mm")}
+
+
 def published(path: str | None = None) -> list[dict[str, Any]]:
     """The published laxities (``kneedae/clinical/markolf.csv``, or ``path``): each row with its source, its
-    stated (or assumed, see its note) uncertainty, the flexion and the drawer force."""
+    stated (or assumed, see its note) uncertainty, the flexion and the drawer force.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the row, the column and the value: a column missing, a number that is not finite or
+        breaks its rule (a laxity below 0, an uncertainty or a force not above 0).
+    """
+    name = "markolf.csv" if path is None else path
     if path is None:
         text = resources.files("kneedae.clinical").joinpath("markolf.csv").read_text()
     else:
         with open(path, encoding="utf-8") as handle:
             text = handle.read()
-    rows = list(csv.DictReader(text.splitlines()))
-    for row in rows:
-        for key in ("flexion_deg", "force_N", "value_mm", "uncertainty_mm"):
-            row[key] = float(row[key])
+    reader = csv.DictReader(text.splitlines())
+    missing = [c for c in LAXITY_COLUMNS if c not in (reader.fieldnames or [])]
+    if missing:
+        raise ValueError(f"{name}: no column {', '.join(missing)} (the columns: {', '.join(LAXITY_COLUMNS)}, ...)")
+    rows = list(reader)
+    if not rows:
+        raise ValueError(f"{name}: no laxity in it")
+    for line, row in enumerate(rows, start=2):
+        for key, (rule, what) in _LAXITY_RULES.items():
+            cell = row[key]
+            try:
+                value = float(cell)
+            except (TypeError, ValueError):
+                value = math.nan
+            if not (math.isfinite(value) and rule(value)):
+                raise ValueError(f"{name}: line {line}, {key} = {cell!r}: expected {what}")
+            row[key] = value
     return rows
 
 

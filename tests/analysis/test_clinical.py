@@ -328,3 +328,25 @@ def test_a_static_test_records_what_it_ran_on_and_says_what_of_a_muscle_it_leave
 def test_a_passive_range_below_the_rest_point_keeps_to_its_range(tmp_path):
     result = passive_flexion(kd.preset("paper"), 21.0, 29.0, 10.0)
     assert [round(p.flexion_deg, 9) for p in result.points] == [21.0, 29.0]  # the rest point, 29.96 deg, is not
+
+
+@pytest.mark.parametrize("row,needle", [
+    ("drawer,20,200,total_laxity,-5.5,1,intact,x,y", "line 2, value_mm = '-5.5': expected a laxity >= 0 mm"),
+    ("drawer,20,200,total_laxity,5.5,0,intact,x,y", "line 2, uncertainty_mm = '0': expected an uncertainty > 0 mm"),
+    ("drawer,20,200,total_laxity,5.5,-1,intact,x,y", "line 2, uncertainty_mm = '-1': expected an uncertainty > 0"),
+    ("drawer,20,-200,total_laxity,5.5,1,intact,x,y", "line 2, force_N = '-200': expected a drawer force > 0 N"),
+    ("drawer,20,200,total_laxity,abc,1,intact,x,y", "line 2, value_mm = 'abc': expected a laxity >= 0 mm"),
+])
+def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, monkeypatch, capsys, row, needle):
+    """A negative laxity hung the calibration, a zero uncertainty divided by zero, a negative one gave a result that
+    looked right: each is refused in one line naming the line, the column and the value, exit 2, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    header = "test,flexion_deg,force_N,quantity,value_mm,uncertainty_mm,knee,source,note"
+    (tmp_path / "d.csv").write_text(f"{header}\n{row}\n")
+    assert main(["test", "calibrate", "--data", "d.csv", "--out", "cal"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"kneedae: error: --data d.csv: {needle}\n" or (needle in err and err.count("\n") == 1), err
+    assert not (tmp_path / "cal").exists()
+    (tmp_path / "e.csv").write_text("test,flexion_deg\ndrawer,20\n")
+    assert main(["test", "calibrate", "--data", "e.csv", "--out", "cal"]) == 2
+    assert "no column force_N, quantity, value_mm, uncertainty_mm" in capsys.readouterr().err
