@@ -389,7 +389,10 @@ def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
     environ.pop("KNEEDAE_COMPILE_AFTER", None)
     command = [sys.executable, "-m", "kneedae", "simulate", "--t-end", "0.002", "--no-plots",
                "--out", str(tmp_path / "r")]
-    short = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
+    # The command line's own main, its seconds guard off (tested on its own above): steps alone decide, not load.
+    unguarded = [sys.executable, "-c", "import sys; from kneedae import codegen; codegen.COMPILE_AFTER_SECONDS = "
+                 "float('inf'); from kneedae.cli import main; sys.exit(main(sys.argv[1:]))", *command[3:]]
+    short = subprocess.run(unguarded, env=environ, capture_output=True, text=True, cwd=tmp_path)
     # 20 steps: below the default compile_after, a run on the virtual machine with nothing to compile or say
     assert short.returncode == 0 and short.stderr == "" and not (tmp_path / "cache").exists()
     environ["KNEEDAE_COMPILE_AFTER"] = "0"
