@@ -18,6 +18,7 @@ refused rather than read.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
 import secrets
@@ -86,33 +87,24 @@ def replacing(path: str | Path, sync: bool = True) -> Iterator[BinaryIO]:
 
 #: The flags of a probe file: created exclusively, never through a link (as :func:`tempfile.mkstemp` creates).
 _EXCLUSIVE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_BINARY", 0)
-_NEW_MODE: dict[str, int] = {}  # by folder: the mode open() gives a new file there
-
-
-def new_file_mode(folder: Path) -> int:
+@functools.lru_cache(maxsize=64)
+def new_file_mode(folder: str) -> int:
     """The mode ``open()`` gives a new file in ``folder``: learnt once a folder from a probe file created with
     0666 for the umask (and the folder's default ACL) to narrow, then removed. The umask is never set, so no other
     thread's file meets a changed one."""
-    key = os.fspath(folder)
-    mode = _NEW_MODE.get(key)
-    if mode is None:
-        for _ in range(tempfile.TMP_MAX):
-            probe = os.path.join(key, f".probe.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-            try:
-                fd = os.open(probe, _EXCLUSIVE, 0o666)
-            except FileExistsError:
-                continue
-            try:
-                mode = stat.S_IMODE(os.fstat(fd).st_mode)
-            finally:
-                os.close(fd)
-                with contextlib.suppress(OSError):
-                    os.unlink(probe)
-            break
-        else:
-            mode = 0o600
-        _NEW_MODE[key] = mode
-    return mode
+    for _ in range(tempfile.TMP_MAX):
+        probe = os.path.join(folder, f".probe.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        try:
+            fd = os.open(probe, _EXCLUSIVE, 0o666)
+        except FileExistsError:
+            continue
+        try:
+            return stat.S_IMODE(os.fstat(fd).st_mode)
+        finally:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                os.unlink(probe)
+    return 0o600
 
 
 def _give_mode(fd: int, target: Path) -> None:
@@ -125,7 +117,7 @@ def _give_mode(fd: int, target: Path) -> None:
         try:
             mode = stat.S_IMODE(os.stat(target).st_mode)
         except FileNotFoundError:
-            mode = new_file_mode(target.parent)
+            mode = new_file_mode(os.fspath(target.parent))
         os.fchmod(fd, mode)
 
 
