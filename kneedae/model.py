@@ -623,6 +623,13 @@ class KneeModel:
                            f"[{lo_t}, {hi_t}], patella {w[4]:.4g} m in [{lo_p}, {hi_p}])")
                 else:
                     return np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]]
+        from .patella.parts import tendon_out_of_reach, tendon_reach_reason
+
+        length, inextensible = params["patella.tendon_length"], self.structure.patella == "inextensible"
+        reach = self._patellofemoral.tendon_reach(q[:3], g, (lo_t, hi_t, lo_p, hi_p))
+        if tendon_out_of_reach(length, reach, inextensible):
+            raise ParameterError("patella.tendon_length", length, tendon_reach_reason(
+                reach, f"initial.flexion_deg = {params['initial.flexion_deg']:g}", inextensible))
         raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
                              f"the patella has no pose at rest on the trochlea at this flexion: {why}")
 
@@ -684,7 +691,8 @@ class KneeModel:
                 contact_rows = ca.vertcat(contact_rows, self.force_law(q, ca.DM.zeros(n.q), s, N, p)[-1])
         rows = ca.vertcat(contact_rows, self.generalized_force(q, ca.DM.zeros(n.q), s, N, 0, p, l)[3:6])
         f = ca.Function("patella_rows", [w, par], [rows], ["w", "par"], ["r"])
-        opts = {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-15, "max_iter": 50}
+        opts = {"error_on_fail": False, "abstol": 1e-12, "abstolStep": 1e-15, "max_iter": 50,
+                "show_eval_warnings": False}
         return ca.rootfinder("patella_placement", "newton", f, opts), f
 
     def initial_penetration(self, params: Parameters, q: np.ndarray, s: np.ndarray, p: np.ndarray) -> float:

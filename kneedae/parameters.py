@@ -506,6 +506,9 @@ def _unknown(data: dict[str, Any], key: str) -> str:
     """``unknown key``, with the closest key of ``data``'s set."""
     names = ligament_names(data["ligaments"]) if isinstance(data.get("ligaments"), dict) else []
     muscles = list(data["muscles"]) if isinstance(data.get("muscles"), dict) else []
+    if key.split(".")[0] == "patella" and "patella" not in data:
+        return ('unknown key: this set has no [patella] table (preset = "patella" gives the patella as a third '
+                "body, docs/patellofemoral.md)")
     return f"unknown key{did_you_mean(key, known_keys(names, muscles))}"
 
 

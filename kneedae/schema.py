@@ -32,6 +32,10 @@ MAX_POINTS = 10_000
 MAX_PROFILE_COEFFICIENTS = 13
 #: Characters a name may have at most (a ligament, a preset): it becomes output columns and file names.
 MAX_NAME_LENGTH = 64
+
+#: Flexions a pose may hold, in degrees (initial.flexion_deg, and the flexions a clinical test holds): beyond them
+#: the tibia turns over.
+FLEXION_LIMIT = 180.0
 #: The range of every relative and absolute tolerance, for every method: from the round-off of a state
 #: of order one (a tighter atol made IDAS grind for minutes without output) to 1 (exclusive).
 TOLERANCE_RANGE = (1e-14, 1.0)
@@ -396,7 +400,7 @@ SECTIONS: dict[str, tuple[Field, ...]] = {
     "gravity": (Field("vector", "vector", unit="m/s^2", lower=-100.0, upper=100.0, length=2,
                       doc="gravitational acceleration in the fixed frame"),),
     "initial": (
-        Field("flexion_deg", unit="deg", lower=-180.0, upper=180.0, in_model=False, typical=10.0,
+        Field("flexion_deg", unit="deg", lower=-FLEXION_LIMIT, upper=FLEXION_LIMIT, in_model=False, typical=10.0,
               doc="flexion at t = 0, in degrees; valid where both profiles have a contact point (-72.33 to "
                   "77.33 deg for the paper's profiles; checked before a run)"),
         Field("tibia_contact", unit="m", lower=-MAX_LENGTH, upper=MAX_LENGTH, in_model=False, typical=0.01,

@@ -9,14 +9,11 @@ import sys
 from typing import Any
 
 from ..parameters import Parameters
+from ..schema import FLEXION_LIMIT
 from .common import COMMANDS, csv_text, require_points
 
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
-
-
-#: Flexions a test may hold, in degrees (those of ``initial.flexion_deg``): beyond them the tibia turns over.
-FLEXION_LIMIT = 180.0
 
 
 def _numbers(text: str) -> tuple[float, ...]:

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from .static import Curve, StaticError, StaticModel, StaticPoint, flexion_grid, tibiofemoral
+from .static import Curve, StaticError, StaticModel, StaticPoint, check_flexion, check_range, flexion_grid, tibiofemoral
 
 #: The step (deg) of the passive path's continuation in flexion.
 FLEXION_STEP = 0.5
@@ -189,6 +189,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
         raise ParameterError("compression", compression, "the compression must be a finite number (N)")
     if steps < 1:
         raise ParameterError("steps", steps, "at least one load step")
+    flexions = [check_flexion("flexion", x) for x in flexions]
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()
@@ -250,10 +251,7 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
     with a patella is tested on its :func:`~kneedae.clinical.static.tibiofemoral` part."""
     from ..api import get_model
 
-    if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
-        raise ParameterError("flexion range", f"{lower}:{upper}", "expected finite lower < upper (deg)")
-    if not step > 0:
-        raise ParameterError("step", step, "the flexion step must be positive (deg)")
+    lower, upper, step = check_range(lower, upper, step)
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import KneedaeError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from ..schema import ligament_ends
+from ..schema import FLEXION_LIMIT, ligament_ends
 
 #: The time at which the model's Functions are evaluated in a static problem: before its load starts.
 REST_TIME = -1.0
@@ -315,6 +315,33 @@ class StaticModel:
         return 0.5 * (good + bad)
 
 
+def check_flexion(name: str, value: Any) -> float:
+    """``value`` as a flexion a test may hold (a finite number of degrees within :data:`FLEXION_LIMIT`), else a
+    :class:`ParameterError` naming ``name`` and the value."""
+    try:
+        flexion = float(value)
+    except (TypeError, ValueError):
+        flexion = math.nan
+    if not (math.isfinite(flexion) and -FLEXION_LIMIT <= flexion <= FLEXION_LIMIT):
+        raise ParameterError(name, value, f"expected a flexion in [-{FLEXION_LIMIT:g}, {FLEXION_LIMIT:g}] deg")
+    return flexion
+
+
+def check_range(lower: Any, upper: Any, step: Any) -> tuple[float, float, float]:
+    """A test's flexion range and step checked: flexions as :func:`check_flexion`, lower < upper, a positive finite
+    step (deg)."""
+    lower, upper = check_flexion("lower flexion", lower), check_flexion("upper flexion", upper)
+    if not lower < upper:
+        raise ParameterError("flexion range", f"{lower:g}:{upper:g}", "expected lower < upper (deg)")
+    try:
+        step = float(step)
+    except (TypeError, ValueError):
+        step = math.nan
+    if not (math.isfinite(step) and step > 0):
+        raise ParameterError("step", step, "the flexion step must be a positive finite number (deg)")
+    return lower, upper, step
+
+
 def flexion_grid(lower: float, upper: float, step: float) -> np.ndarray:
     """The flexions a curve reports: every ``step`` deg from ``lower``, and ``upper``."""
     grid = lower + step * np.arange(int(math.floor((upper - lower) / step + 1e-9)) + 1)
@@ -358,7 +385,8 @@ def _build(model: KneeModel) -> _Functions:
     p, l = ca.SX.sym("p", n_p), ca.SX.sym("l", n_l)  # noqa: E741
     z = ca.SX.sym("z", 6)
     F, C, alpha, M = ca.SX.sym("F"), ca.SX.sym("C"), ca.SX.sym("alpha"), ca.SX.sym("M")
-    opts = {"error_on_fail": False, "abstol": 1e-11, "abstolStep": 1e-15, "max_iter": 30}
+    opts = {"error_on_fail": False, "abstol": 1e-11, "abstolStep": 1e-15, "max_iter": 30,
+            "show_eval_warnings": False}
 
     q = ca.vertcat(z[0], z[1], alpha)
     held = ca.Function("static_held", [z, ca.vertcat(alpha, F, C, p, l)],

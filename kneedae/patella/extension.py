@@ -24,12 +24,20 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..clinical.static import RESIDUAL_TOLERANCE, REST_TIME, StaticError, StaticModel, flexion_grid
+from ..clinical.static import (
+    RESIDUAL_TOLERANCE,
+    REST_TIME,
+    StaticError,
+    StaticModel,
+    check_flexion,
+    check_range,
+    flexion_grid,
+)
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
 from .geometry import LENHART2015, PatellaGeometry
-from .parts import INDICATORS, PatellofemoralParts, parts
+from .parts import INDICATORS, PatellofemoralParts, parts, tendon_out_of_reach, tendon_reach_reason
 
 #: The flexion (deg) the curves start from: the model's initial flexion, where the patella sits in the trochlea.
 START_FLEXION = 30.0
@@ -122,6 +130,11 @@ class ExtensionModel:
         tibia = path.points[-1] if path.points else rest
         patella = self._place_patella(tibia.q, fq)
         if patella is None:
+            inextensible = self.geometry.tendon_law == "inextensible"
+            reach = self.parts.tendon_reach(tibia.q, self.g, self.domains)
+            if tendon_out_of_reach(self.geometry.tendon_length, reach, inextensible):
+                raise ParameterError("patella.tendon_length", self.geometry.tendon_length,
+                                     tendon_reach_reason(reach, f"flexion {flexion_deg:g} deg", inextensible))
             raise StaticError("flexion", flexion_deg, "no-equilibrium",
                               "no patellar equilibrium found on the trochlea from the scanned starting guesses")
         guess = np.r_[tibia.q[:2], tibia.s, tibia.N, tibia.moment, patella]
@@ -205,7 +218,8 @@ def _build(model: KneeModel, pf: PatellofemoralParts) -> _Functions:
         pf.constraints(qp, sp, g), pf.tendon_row(q, qp, Ft, g), pf.patella_balance(q, qp, sp, Np, Ft, fq, g),
     )
     par = ca.vertcat(alpha, fq, p, l, g)
-    opts = {"error_on_fail": False, "abstol": 1e-11, "abstolStep": 1e-15, "max_iter": 40}
+    opts = {"error_on_fail": False, "abstol": 1e-11, "abstolStep": 1e-15, "max_iter": 40,
+            "show_eval_warnings": False}
     f_rows = ca.Function("extension_rows", [z, par], [rows], ["z", "par"], ["r"])
 
     # The patella alone on a given tibia (the start's first step).
@@ -268,10 +282,8 @@ def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry 
 
     if not (math.isfinite(quadriceps_force) and quadriceps_force > 0):
         raise ParameterError("quadriceps force", quadriceps_force, "expected a positive finite force (N)")
-    if not (math.isfinite(lower) and math.isfinite(upper) and lower < upper):
-        raise ParameterError("flexion range", f"{lower}:{upper}", "expected finite lower < upper (deg)")
-    if not (math.isfinite(step) and step > 0):
-        raise ParameterError("step", step, "the flexion step must be positive (deg)")
+    lower, upper, step = check_range(lower, upper, step)
+    start = check_flexion("start flexion", start)
     if not lower <= start <= upper:
         start = min(max(start, lower), upper)
     params = load_parameters() if params is None else params

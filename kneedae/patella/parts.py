@@ -29,6 +29,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from ..symbols import ParameterReader
 from .geometry import PatellaGeometry
@@ -173,6 +174,43 @@ class PatellofemoralParts:
                                       [ca.vertcat(Np, Ft, inside, -ca.dot(e.nt, e.np_))],
                                       ["qp", "sp", "Np", "Ft", "g", "domains"], ["indicators"])
 
+    def tendon_reach(self, q: Any, g: Any, domains: Any, samples: int = 61) -> tuple[float, float]:
+        """The least and the greatest distance from the tibial tuberosity (the tibia at pose ``q``) to the patella's
+        distal pole, over every patella touching the trochlea: at any abscissae in ``domains`` (lo_t, hi_t, lo_p,
+        hi_p) and any turn (the pole then lies on a circle about the trochlea's point). Sampled on a grid, so a
+        bound of the tendon's length at a pose of rest, not an exact one."""
+        zero = np.zeros(3)
+        pole, tuberosity, _ = (np.array(v).ravel() for v in self.tendon(q, zero, g))
+        ut = np.linspace(domains[0], domains[1], samples)
+        up = np.linspace(domains[2], domains[3], samples)
+        trochlea = np.array(self.trochlea_geometry.map(samples)(ut, g)[0]).T  # (samples, 2)
+        surface = np.array(self.patella_geometry.map(samples)(np.tile(zero, (samples, 1)).T, up, g)[0]).T
+        centre = np.linalg.norm(trochlea - tuberosity, axis=1)[:, None]  # tuberosity to the trochlea's point
+        radius = np.linalg.norm(pole - surface, axis=1)[None, :]  # the patella's point to its pole
+        return float(np.min(np.abs(centre - radius))), float(np.max(centre + radius))
+
+
+
+#: How far outside its sampled reach (:meth:`PatellofemoralParts.tendon_reach`) a tendon's length is before it is
+#: named as the reason no patella finds a pose: beyond the grid's sampling error.
+REACH_MARGIN = 0.05
+
+
+def tendon_out_of_reach(length: float, reach: tuple[float, float], inextensible: bool) -> bool:
+    """Whether a tendon of slack ``length`` can hold no patella on the trochlea: an inextensible one shorter or
+    longer than every pose allows, a spring (which stretches) slack at every pose."""
+    lo, hi = reach
+    return length > (1 + REACH_MARGIN) * hi or (inextensible and length < (1 - REACH_MARGIN) * lo)
+
+
+def tendon_reach_reason(reach: tuple[float, float], where: str, inextensible: bool) -> str:
+    """Why a tendon out of ``reach`` holds no patella, at ``where`` (the tibia's flexion)."""
+    span = f"{reach[0] * 1000:.3g} to {reach[1] * 1000:.3g} mm"
+    if inextensible:
+        return (f"the tendon cannot hold a patella on the trochlea at {where}: every such pose puts the patella's "
+                f"pole {span} from the tibial tuberosity")
+    return (f"the tendon is slack at every pose of a patella on the trochlea at {where} (its pole lies {span} from "
+            "the tibial tuberosity), so nothing holds the patella against the quadriceps")
 
 #: The indicators of :attr:`PatellofemoralParts.indicators`: what stops holding where each reaches zero.
 INDICATORS = (

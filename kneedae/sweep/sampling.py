@@ -20,6 +20,16 @@ import numpy as np
 DISTRIBUTIONS = {"normal": ("mean", "sd"), "lognormal": ("mean", "sd"), "uniform": ("lower", "upper")}
 BOUNDS = ("lower", "upper")
 
+#: The keys a distribution's table may hold.
+DISTRIBUTION_KEYS = frozenset({"dist", *BOUNDS, *(k for needs in DISTRIBUTIONS.values() for k in needs)})
+
+
+def is_distribution(value: Any) -> bool:
+    """Whether a ``[sample]`` table is a distribution (it names ``dist``, or holds only a distribution's keys, so
+    that one without ``dist`` is refused for that, not read as more parameter keys)."""
+    return isinstance(value, Mapping) and ("dist" in value or (bool(value) and set(value) <= DISTRIBUTION_KEYS))
+
+
 #: Makes the error for a spec key, its value and what is wrong (``bad(key, value, reason)``).
 Bad = Callable[[str, Any, str], Exception]
 
@@ -134,7 +144,9 @@ def parse_distribution(key: str, table: Mapping[str, Any], bad: Bad) -> Distribu
     Distribution
     """
     where = f"sample.{key}"
-    dist = table.get("dist")
+    if "dist" not in table:
+        raise bad(f"{where}.dist", None, f"missing; choose {', '.join(DISTRIBUTIONS)}")
+    dist = table["dist"]
     if dist not in DISTRIBUTIONS:
         raise bad(f"{where}.dist", dist, f"unknown distribution; choose {', '.join(DISTRIBUTIONS)}")
     needs = DISTRIBUTIONS[dist]

@@ -24,7 +24,7 @@ from ..files import InputError, check_input, read_limited
 from ..parameters import Parameters, apply_overrides, preset, tomllib
 from ..schema import did_you_mean, field_of, known_keys, step_problem, undefined_part
 from ..values import read_float
-from .sampling import Bad, Distribution, draw, parse_distribution, sobol_design
+from .sampling import Bad, Distribution, draw, is_distribution, parse_distribution, sobol_design
 
 SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample", "sobol")
 #: How ``[sample]`` draws its cases: independent draws, or Saltelli's design for Sobol indices.
@@ -341,7 +341,7 @@ def _check_size(data: Mapping[str, Any], chunk: int, bad: Bad) -> None:
     if isinstance(sample, Mapping) and isinstance(sample.get("n"), int) and not isinstance(sample["n"], bool):
         n = max(sample["n"], 1)
         keys = len(_flatten({k: v for k, v in sample.items() if k not in ("n", "seed", "design")},
-                            stop=lambda v: "dist" in v))
+                            stop=is_distribution))
         if sample.get("design") == "sobol":  # Saltelli's design: d + 2 cases per base point
             n *= keys + 2
         if n > MAX_CASES:
@@ -522,7 +522,7 @@ def _sample(table: Any, base: Parameters, bad: Bad) -> tuple[list[Distribution],
             raise bad(f"sample.{key}", value, f"expected a whole number >= {least}")
         counts[key] = value
     samples = []
-    for key, value in _flatten(table, stop=lambda v: "dist" in v).items():
+    for key, value in _flatten(table, stop=is_distribution).items():
         _check_key(base, key, value, "sample", bad)
         if not isinstance(value, Mapping):
             raise bad(f"sample.{key}", value, "expected a distribution table, e.g. {dist = \"normal\", mean = .., "

@@ -350,3 +350,18 @@ def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, 
     (tmp_path / "e.csv").write_text("test,flexion_deg\ndrawer,20\n")
     assert main(["test", "calibrate", "--data", "e.csv", "--out", "cal"]) == 2
     assert "no column force_N, quantity, value_mm, uncertainty_mm" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("call", [
+    lambda p: kd.drawer_test(p, flexions=[float("nan")]),
+    lambda p: kd.drawer_test(p, flexions=[20.0, 181.0]),
+    lambda p: kd.drawer_test(p, flexions=["twenty"]),
+    lambda p: kd.passive_flexion(p, lower=float("nan")),
+    lambda p: kd.passive_flexion(p, upper=200.0),
+    lambda p: kd.passive_flexion(p, step=float("inf")),
+    lambda p: kd.passive_flexion(p, lower=50.0, upper=10.0),
+])
+def test_a_flexion_a_test_cannot_hold_is_a_parameter_error(call):
+    """Before any solve: a flexion that is not a finite number within +-180 deg, or a range or step that is not."""
+    with pytest.raises(kd.ParameterError, match="flexion|step"):
+        call(kd.load_parameters())

@@ -210,3 +210,47 @@ def test_a_static_model_of_a_three_body_set_is_refused_in_one_line():
         StaticModel(kd.get_model(params), params)
     part = tibiofemoral(params)
     assert not part.has_patella and part.muscle_names == [] and part.data == kd.preset("paper").data
+
+
+@pytest.mark.parametrize("command", [["simulate", "--no-plots"], ["test", "extension", "--no-plots"]])
+@pytest.mark.parametrize("length", [0.001, 0.3])
+def test_a_tendon_no_patella_pose_fits_is_named_in_one_line(tmp_path, monkeypatch, capfd, command, length):
+    """A tendon shorter or longer than any patella on the trochlea allows: the one line names
+    patella.tendon_length (not the flexion), exit 2, nothing from CasADi's evaluations on stderr, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    config = _write(tmp_path, PATELLA)
+    code = main([*command, "--config", str(config), "--set", f"patella.tendon_length={length}", "--out", "o"])
+    err = capfd.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"kneedae: error: parameter patella.tendon_length = {length}: ") and "mm from" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_tendon_reach_bounds_every_patella_on_the_trochlea():
+    """The poles of 50,000 patellae touching the trochlea at random abscissae and turns lie within the reach and
+    come within 2 % of its span to both its ends; the preset's tendon lies within it."""
+    from kneedae.patella.geometry import from_parameters
+    from kneedae.patella.parts import parts
+
+    params = kd.preset("patella")
+    geo = from_parameters(params)
+    pf, g = parts(geo), geo.vector()
+    domains = np.r_[geo.trochlea.domain, geo.patella.domain]
+    q = kd.get_model(params).initial_pose(params)[0][:3]  # the tibia at rest at the preset's flexion
+    lo, hi = pf.tendon_reach(q, g, domains)
+    rng, n = np.random.default_rng(3), 50_000
+    ut, up = rng.uniform(*geo.trochlea.domain, n), rng.uniform(*geo.patella.domain, n)
+    beta = rng.uniform(-math.pi, math.pi, n)
+    rt = np.array(pf.trochlea_geometry.map(n)(ut, g)[0])
+    rpc = np.array(pf.patella_geometry.map(n)(np.vstack([0 * beta, 0 * beta, beta]), up, g)[0])  # patella at 0
+    pole, tub, _ = pf.tendon.map(n)(q, np.vstack([rt - rpc, beta]), g)  # the patella moved to touch at rt
+    distances = np.linalg.norm(np.array(pole) - np.array(tub), axis=0)
+    assert lo - 1e-12 <= min(distances) and max(distances) <= hi + 1e-12
+    assert min(distances) <= lo + 0.02 * (hi - lo) and max(distances) >= hi - 0.02 * (hi - lo)
+    assert lo < params["patella.tendon_length"] < hi
+
+
+def test_a_patella_key_on_a_set_without_one_says_so(tmp_path, capsys):
+    assert main(["simulate", "--set", "patella.tendon_length=0.04", "--no-plots", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no [patella] table" in err and 'preset = "patella"' in err

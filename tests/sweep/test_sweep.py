@@ -264,6 +264,8 @@ BAD_SPECS = [
      "sample.friction.mu.lower = 0.02: must be below upper = 0.01"),
     ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { dist = "normal", mean = 0.01 }\n',
      "sample.friction.mu.sd = None: missing"),
+    ('[sample]\nn = 5\nseed = 1\n"friction.mu" = { mean = 0.01, sd = 0.001 }\n',
+     "sample.friction.mu.dist = None: missing; choose normal, lognormal, uniform"),
     ('[sample]\nn = 5\n"friction.mu" = { dist = "normal", mean = 0.01, sd = 0.001 }\n',
      "sample.seed = None: missing"),
     ('[sample]\nn = 5\nseed = 1\n"friction.mu" = 0.01\n', "sample.friction.mu = 0.01: expected a distribution"),
