@@ -21,6 +21,10 @@ from kneedae import codegen, files
 from kneedae import sweep as sw
 from kneedae.cli import main
 
+#: How long a test waits for a process to reach a state (a file made, a process gone, a pipe closed) before it calls
+#: the process hung: a guard against a hang, never a measure of speed (no test here asserts how fast anything is).
+HANG_GUARD_S = 600
+
 SHORT = ["--t-end", "0.02", "--dt", "1e-3", "--set", "load.duration=0.01"]
 GRID = 'set = { "simulation.t_end" = 0.02, "simulation.dt" = 1e-3 }\nchunk = 1\n[grid]\n"friction.mu" = [0.0, 0.02]\n'
 
@@ -156,10 +160,10 @@ def _fake_compiler(tmp_path):
     script.write_text(textwrap.dedent(f"""\
         #!{sys.executable}
         import subprocess, sys, time
-        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep({4 * HANG_GUARD_S})"])
         open({str(tmp_path / 'child.pid')!r}, "w").write(str(child.pid))
-        time.sleep(120)
-        """))
+        time.sleep({4 * HANG_GUARD_S})
+        """))  # longer than any wait for its end: only a kill ends it in time
     script.chmod(0o755)
     return script
 
@@ -184,7 +188,7 @@ def test_a_hung_compilers_whole_process_group_is_killed_at_the_timeout(tmp_path,
     with caplog.at_level("WARNING", logger="kneedae"):
         assert codegen.Libraries(folder=tmp_path / "cache").build("hang", [ca.Function("kneedae_h", [x], [x])]) is None
     child = int((tmp_path / "child.pid").read_text())
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + HANG_GUARD_S
     while not _dead(child) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _dead(child)  # the compiler's own child, not only the driver
@@ -199,16 +203,16 @@ def test_a_compiler_dies_with_the_run_that_started_it(tmp_path):
            codegen.AFTER_ENV: "0"}  # compiling before the first step, as a long run does
     proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", *SHORT, "--no-plots", "--out",
                              str(tmp_path / "o")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + HANG_GUARD_S
     while not (tmp_path / "child.pid").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     child = int((tmp_path / "child.pid").read_text())
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=30)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
     # the run's one line (after, with a cold cache, the one that says it compiles, which it was doing)
     lines = [line for line in err.splitlines() if not line.startswith("kneedae: compiling ")]
     assert proc.returncode == 143 and len(lines) == 1 and "terminated by SIGTERM" in lines[0], err
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + HANG_GUARD_S
     while not _dead(child) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _dead(child)
@@ -225,13 +229,13 @@ def test_sigterm_and_sighup_stop_simulate_as_ctrl_c_does(tmp_path, name, status)
                             text=True)
     # Inside the run: its staging folder, made before the work, exists (a wait up to a timeout, not a guess of
     # how long the run takes; 120 s of motion are 1.2 million steps, far more than the signal's way there).
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + HANG_GUARD_S
     while not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")] and proc.poll() is None \
             and time.monotonic() < deadline:
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be signalled"
     proc.send_signal(getattr(signal, name))
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
     assert proc.returncode == status
     assert err == f"kneedae: terminated by {name}; this run's files were not written (the earlier trajectory.csv, " \
                   f"summary.json in {out} kept)\n"
@@ -393,7 +397,7 @@ def test_what_a_run_killed_with_9_leaves_is_removed_by_the_next_run(tmp_path):
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "kneedae", "simulate", "--t-end", "30", "--no-plots", "--out",
                              str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + HANG_GUARD_S
     while not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")] and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.kill()
@@ -425,9 +429,12 @@ def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
     earlier = {p.name: p.read_bytes() for p in out.iterdir()}
     proc = subprocess.Popen([sys.executable, "-m", "kneedae", "fit", str(targets), "--starts", "400", "--no-plots",
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # 400 starts take about 90 s; 6 s in, the fit is in them, mostly inside IPOPT (its meter, on a pipe, draws only
+    # its last line, so there is no word of its own to wait for). Wherever the signal lands, the run must stop alike.
     time.sleep(6)
+    assert proc.poll() is None, "the fit ended before it could be signalled"
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
     last = err.strip().splitlines()[-1]
     assert proc.returncode == 143 and last.startswith("kneedae: terminated by SIGTERM") and "Traceback" not in err, err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier

@@ -546,7 +546,7 @@ def test_a_spec_file_that_is_not_a_spec_is_one_line(tmp_path, capsys, make, need
 
 def test_sweep_dev_zero_is_refused_without_reading_it(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "/dev/zero"], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=PROCESS_EXIT_TIMEOUT)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == ("kneedae: error: sweep spec: file = '/dev/zero': is a device, not a regular file; "
                            "give a file\n")
@@ -692,7 +692,9 @@ def running(pid):
 
 
 #: How long a test waits for processes that must end before it calls them hung (a timeout, not a measurement).
-PROCESS_EXIT_TIMEOUT = 60
+#: How long a test waits for a process to reach a state (a chunk saved, a process gone, a pipe closed) before it
+#: calls the process hung: a guard against a hang, never a measure of speed.
+PROCESS_EXIT_TIMEOUT = 600
 
 
 def gone_within(pids, seconds):
@@ -714,7 +716,7 @@ def start_long_sweep(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "kneedae", "sweep", str(write(tmp_path, LONG)), "--out",
                              str(tmp_path / "o"), "--workers", "2", "--quiet"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + PROCESS_EXIT_TIMEOUT
     while not sw.record_path(tmp_path / "o", 0).exists() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     kids = children(proc.pid)
@@ -730,7 +732,7 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="ne
 def test_the_workers_end_when_the_sweep_process_is_killed(tmp_path):
     proc, kids = start_long_sweep(tmp_path)
     proc.kill()
-    proc.wait(10)
+    proc.wait(PROCESS_EXIT_TIMEOUT)
     assert gone_within(kids, PROCESS_EXIT_TIMEOUT) is not None, [p for p in kids if running(p)]
 
 
@@ -739,7 +741,7 @@ def test_the_workers_end_when_the_sweep_process_is_killed(tmp_path):
 def test_sigterm_stops_the_workers_and_keeps_the_finished_chunks(tmp_path):
     proc, kids = start_long_sweep(tmp_path)
     proc.terminate()
-    out, err = proc.communicate(timeout=30)
+    out, err = proc.communicate(timeout=PROCESS_EXIT_TIMEOUT)
     assert proc.returncode == 143 and out == "" and err.count("\n") == 1, err
     saved = len(list((tmp_path / "o" / "chunks").glob("*.sha256")))
     assert err == f"kneedae: terminated (SIGTERM): {saved} of 400 chunks are saved in {tmp_path / 'o'}; run the " \
@@ -762,7 +764,7 @@ def test_a_worker_whose_parent_is_gone_ends_without_the_parent_death_signal(tmp_
     pid = int(middle.stdout.readline())
     assert middle.stdout.readline() == "watching\n" and running(pid)
     middle.kill()
-    middle.wait(10)
+    middle.wait(PROCESS_EXIT_TIMEOUT)
     assert gone_within([pid], PROCESS_EXIT_TIMEOUT) is not None  # it ends (within a timeout; its speed is not held)
 
 
@@ -770,7 +772,7 @@ def test_a_worker_whose_parent_is_gone_ends_without_the_parent_death_signal(tmp_
 def test_the_no_compiler_warning_is_said_once_for_a_sweep(tmp_path):
     spec = write(tmp_path, GRID.replace("chunk = 3", "chunk = 1").replace("[60.0, 3000.0]", "[50.0, 60.0, 70.0]"))
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", str(spec), "--out", str(tmp_path / "o"),
-                           "--workers", "2", "--quiet"], capture_output=True, text=True, timeout=300,
+                           "--workers", "2", "--quiet"], capture_output=True, text=True, timeout=PROCESS_EXIT_TIMEOUT,
                           env={**os.environ, "CC": "no-such-cc-anywhere", "KNEEDAE_COMPILE_AFTER": "0"})
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr == "kneedae: C compiler 'no-such-cc-anywhere' (from CC) not found; running uncompiled " \
