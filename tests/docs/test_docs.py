@@ -220,13 +220,51 @@ def argv(words: list[str]) -> list[str] | None:
     raise AssertionError(f"a documented command that the docs test cannot run: {shlex.join(words)}")
 
 
-def run_command(words: list[str], cwd: Path) -> subprocess.CompletedProcess | None:
-    """Run a documented command in ``cwd`` (None: not run, see :data:`SKIP_PROGRAMS`)."""
+#: The documents whose ``kneedae`` commands run in a new interpreter each, as typed (the README's: the first a new
+#: user meets); the other documents' run in the test's own process, through the command line's ``main``.
+NEW_PROCESS_DOCS = ("README.md",)
+
+
+def in_this_process(words: list[str]) -> bool:
+    """Whether a ``kneedae`` command may run through ``main`` here: one that starts no processes of its own (a sweep
+    or a fit on several workers, or on a scheduler, runs in a new interpreter, as typed)."""
+    args = words[1:] if words[0] == "kneedae" else words[3:]
+    if "--scheduler" in args:
+        return False
+    if "--workers" in args:
+        return args[args.index("--workers") + 1:][:1] == ["1"]
+    return bool(args) and args[0] != "sweep"  # a sweep's default workers are the cores
+
+
+def run_command(words: list[str], cwd: Path, capfd: pytest.CaptureFixture | None = None
+                ) -> subprocess.CompletedProcess | None:
+    """Run a documented command in ``cwd`` (None: not run, see :data:`SKIP_PROGRAMS`): a ``kneedae`` command,
+    with ``capfd``, through the command line's ``main`` in this process where :func:`in_this_process` (its
+    output read from the file descriptors, as a new process's would be), else in a new interpreter."""
     args = argv(words)
     if args is None:
         return None
+    if capfd is not None and args[1:3] == ["-m", "kneedae"] and in_this_process(words):
+        return _run_main(args, cwd, capfd)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     return subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+def _run_main(args: list[str], cwd: Path, capfd: pytest.CaptureFixture) -> subprocess.CompletedProcess:
+    """``python -m kneedae ARGS`` as ``main(ARGS)`` in ``cwd``: its exit status (a SystemExit's too) and what it
+    wrote to standard output and error, Python's and the C libraries' alike."""
+    capfd.readouterr()
+    before = os.getcwd()
+    os.chdir(cwd)
+    try:
+        try:
+            code = cli.main(args[3:])
+        except SystemExit as stop:
+            code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+    finally:
+        os.chdir(before)
+    out, err = capfd.readouterr()
+    return subprocess.CompletedProcess(args, int(code or 0), out, err)
 
 
 def _masked(lines: list[str]) -> list[str]:
@@ -299,8 +337,9 @@ def console_session(text: str) -> Iterator[tuple[list[str], list[str]]]:
 class Session:
     """One document's run: its folder, its Python namespace, what it skipped."""
 
-    def __init__(self, doc: str, folder: Path):
+    def __init__(self, doc: str, folder: Path, capfd: pytest.CaptureFixture | None = None):
         self.doc, self.folder = doc, folder
+        self.capfd = None if doc in NEW_PROCESS_DOCS else capfd
         self.namespace: dict = {"__name__": "__docs__"}
         self.skipped: list[str] = []
         studies = folder / "studies"
@@ -332,7 +371,7 @@ class Session:
 
     def _bash(self, block: Block) -> None:
         for words in commands(block.text):
-            proc = run_command(words, self.folder)
+            proc = run_command(words, self.folder, self.capfd)
             if proc is None:
                 self.skipped.append(f"{block.where}: {shlex.join(words)}: {SKIP_PROGRAMS[words[0]]}")
                 continue
@@ -341,7 +380,7 @@ class Session:
     def _console(self, block: Block) -> None:
         rtol, atol = float(block.options.get("rtol", 0)), float(block.options.get("atol", 0))
         for words, expected in console_session(block.text):
-            proc = run_command(words, self.folder)
+            proc = run_command(words, self.folder, self.capfd)
             assert proc is not None, f"{block.where}: a console block shows the output of a command that is not run"
             assert proc.returncode == int(block.options.get("status", 0)), \
                 f"{block.where}: {shlex.join(words)}\n{proc.stdout}\n{proc.stderr}"
@@ -409,8 +448,8 @@ def _parse_only(block: Block) -> None:
                 raise AssertionError(f"{block.where}: {shlex.join(words)} does not parse") from stop
 
 
-def _run_document(doc: str, folder: Path, slow: bool) -> Session:
-    session = Session(doc, folder)
+def _run_document(doc: str, folder: Path, slow: bool, capfd: pytest.CaptureFixture | None = None) -> Session:
+    session = Session(doc, folder, capfd)
     for block in blocks(doc):
         if slow or not block.slow:
             session.run(block)
@@ -420,19 +459,19 @@ def _run_document(doc: str, folder: Path, slow: bool) -> Session:
 
 
 @pytest.mark.parametrize("doc", DOCS)
-def test_the_documents_quick_blocks_run(doc, tmp_path, monkeypatch):
+def test_the_documents_quick_blocks_run(doc, tmp_path, monkeypatch, capfd):
     monkeypatch.chdir(tmp_path)
-    session = _run_document(doc, tmp_path, slow=False)
+    session = _run_document(doc, tmp_path, slow=False, capfd=capfd)
     assert all(": " in s for s in session.skipped)  # every skipped block says why
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("doc", DOCS)
-def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch):
+def test_every_block_of_the_documents_runs(doc, tmp_path, monkeypatch, capfd):
     """Every block, the quick ones among them (tests/conftest.py then leaves the quick-blocks test of the same
     document out: one run of each block)."""
     monkeypatch.chdir(tmp_path)
-    session = _run_document(doc, tmp_path, slow=True)
+    session = _run_document(doc, tmp_path, slow=True, capfd=capfd)
     assert all(": " in s for s in session.skipped)  # every skipped block says why
 
 
