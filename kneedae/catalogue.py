@@ -82,7 +82,8 @@ def _all() -> list[ParameterInfo]:
                     out.append(_info(f"ligaments.{name}.{f.name}", f, data["ligaments"][name].get(f.name),
                                      f"ligaments.{name}.law"))
         for f in fields:
-            out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.law"))
+            selector = "shape" if section == "load" else "law"  # the key a section's laws follow (schema.py)
+            out.append(_info(f"{section}.{f.name}", f, data[section].get(f.name), f"{section}.{selector}"))
     for f in MUSCLE:  # no preset has a muscle: the keys of one, under the name it is given
         out.append(_info(f"muscles.<name>.{f.name}", f, f.default, "muscles.<name>.shape"))
     patella = preset("patella").data["patella"]

@@ -576,7 +576,7 @@ def feasible_starts(evaluator: Evaluator, first: np.ndarray, count: int, rng: np
 
 
 def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str = DEFAULT_METHOD,
-           plots: bool = True, report: Callable[[str], None] = print) -> dict[str, Any]:
+           plots: bool = True, report: Callable[[str], None] = print, fmt: str = "png") -> dict[str, Any]:
     """Design a load, as ``kneedae design`` does; write ``load.csv``, ``design.json`` and ``design.png`` to ``out``.
 
     Parameters
@@ -595,6 +595,8 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
         Draw ``design.png``.
     report : callable, default print
         Where the progress lines go.
+    fmt : {"png", "svg", "pdf"}, default "png"
+        The figure's file format (``design.svg``).
 
     Returns
     -------
@@ -659,7 +661,7 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     folder.mkdir(parents=True, exist_ok=True)
     write_table(str(folder / "load.csv"), rows)
     if plots:
-        _figure(evaluator, params, spec, method, best.u, folder / "design.png", preset_curves)
+        _figure(evaluator, params, spec, method, best.u, folder / "design.png", preset_curves, fmt)
     (folder / "design.json").write_text(json.dumps(_plain(doc), indent=2) + "\n")
     return doc
 
@@ -804,14 +806,11 @@ def confirm_peak(params: Parameters, rows: list[list[float]], column: str, sense
 
 
 def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: str, u: np.ndarray,
-            path: Path, preset_dy: np.ndarray | None = None) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+            path: Path, preset_dy: np.ndarray | None = None, fmt: str | None = None) -> None:
+    from .style import figure_axes, save_figure  # a figure of its own: the user's matplotlib backend stays
 
     rows = np.array(table_rows(spec, u))
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
+    fig, (ax1, ax2) = figure_axes(None, (2,), (7, 6.5), nrows=2, ncols=1, sharex=True)
     ax1.plot(rows[:, 0], rows[:, 1], "o-", label="designed fx")
     ax1.plot(rows[:, 0], rows[:, 2], "s-", label="designed fy")
     ax1.plot(rows[:, 0], np.hypot(rows[:, 1], rows[:, 2]), "k:", label="designed |F|")
@@ -848,6 +847,4 @@ def _figure(evaluator: Evaluator, params: Parameters, spec: DesignSpec, method: 
         ax2.set_title(f"{spec.objective} under the designed and the preset's load")
     ax2.set_xlabel("time (s)")
     ax2.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, fmt, dpi=110)

@@ -6,8 +6,9 @@ columns are ``t, fx, fy`` and optionally ``moment`` (s, N in the fixed frame, N 
 (or ``[t, fx, fy, moment]``); a muscle's are ``t, force`` (s, N). The force is the linear interpolant of the
 rows, zero outside the table's span. Every check runs before any work, each failure one line naming the key:
 times strictly increasing from >= 0, finite numbers, at least 2 and at most :data:`MAX_TABLE_ROWS` rows, known
-columns, a muscle's force >= 0. The cleaned value has every column a row (an optional one 0 where it is not
-given: the load's ``[t, fx, fy, moment]``), so that a parameter set written back to TOML reads the same table.
+columns, a muscle's force >= 0, every force and moment within a pulse's bounds (1e5 N, 1e4 N m). The cleaned
+value has every column a row (an optional one 0 where it is not given: the load's ``[t, fx, fy, moment]``), so
+that a parameter set written back to TOML reads the same table.
 
 The interpolation itself is the model's (:mod:`kneedae.model`); this module only reads and checks data.
 """
@@ -20,6 +21,7 @@ from typing import Any
 
 from .errors import ParameterError
 from .files import InputError, read_text, write_atomic
+from .schema import MAX_FORCE, MAX_MOMENT
 from .values import number, read_cell
 
 
@@ -34,11 +36,15 @@ class Columns:
         The first ``required`` columns must be given; the others may be absent (0 there).
     nonnegative : tuple of str
         Columns whose entries must be >= 0 (a muscle's force: a muscle pulls).
+    limits : tuple of (str, float, str)
+        Columns whose entries' magnitude may be at most the bound, with its unit (a force's that of a pulse's
+        peak).
     """
 
     names: tuple[str, ...]
     required: int
     nonnegative: tuple[str, ...] = ()
+    limits: tuple[tuple[str, float, str], ...] = ()
 
     @property
     def listed(self) -> str:
@@ -54,9 +60,10 @@ class Columns:
 
 
 #: The external load's table (``load.table``).
-LOAD_TABLE = Columns(("t", "fx", "fy", "moment"), required=3)
+LOAD_TABLE = Columns(("t", "fx", "fy", "moment"), required=3,
+                     limits=(("fx", MAX_FORCE, "N"), ("fy", MAX_FORCE, "N"), ("moment", MAX_MOMENT, "N m")))
 #: A muscle's table (``muscles.<name>.table``): its force above the tone.
-MUSCLE_TABLE = Columns(("t", "force"), required=2, nonnegative=("force",))
+MUSCLE_TABLE = Columns(("t", "force"), required=2, nonnegative=("force",), limits=(("force", MAX_FORCE, "N"),))
 #: The columns of the load's table, in the order of a cleaned row; ``moment`` may be absent.
 TABLE_COLUMNS = LOAD_TABLE.names
 #: Rows a table may have at most: the model evaluates the interpolant as a sum over the rows, so its cost
@@ -105,6 +112,10 @@ def clean_table(key: str, value: Any, columns: Columns = LOAD_TABLE) -> list[lis
         negative = next((columns.names[j] for j in signed if cleaned[j] < 0), None)
         if negative is not None:
             raise ParameterError(f"{key}[{i}]", row, f"{negative} must be >= 0 (a muscle pulls; it cannot push)")
+        for name, bound, unit in columns.limits:
+            if abs(cleaned[columns.names.index(name)]) > bound:
+                raise ParameterError(f"{key}[{i}]", row, f"{name} = {cleaned[columns.names.index(name)]:g} {unit}: "
+                                     f"its magnitude must be <= {bound:g} {unit}")
         out.append(cleaned)
     if out[0][0] < 0:
         raise ParameterError(f"{key}[0]", value[0], "the first time must be >= 0")

@@ -339,6 +339,8 @@ MAX_COEFFICIENT = 1e10
 MAX_STRAIN = 0.5
 #: Forces: 1e5 N is some 150 body weights, beyond any load a knee meets.
 MAX_FORCE = 1e5
+#: The largest magnitude of a load's moment (N m), as a pulse's or a table's.
+MAX_MOMENT = 1e4
 #: Step sizes: below 1e-8 s a run of the paper's length is 2e7 steps (beyond :data:`MAX_STEPS`); above 0.1 s no
 #: pulse is resolved.
 MIN_DT, MAX_DT = 1e-8, 0.1
@@ -385,7 +387,7 @@ SECTIONS: dict[str, tuple[Field, ...]] = {
         Field("duration", unit="s", lower=0.0, lower_open=True, upper=60.0, doc="duration t0 of the pulse"),
         Field("direction", "vector", lower=-1e3, upper=1e3, length=2, check=_direction,
               doc="direction of the force at the centre of mass (normalised)"),
-        Field("moment", unit="N m", lower=-1e4, upper=1e4, typical=1.0,
+        Field("moment", unit="N m", lower=-MAX_MOMENT, upper=MAX_MOMENT, typical=1.0,
               doc="external moment about the centre of mass, applied with the pulse shape"),
         # Under load.shape = "table" only (its ``laws`` are the shapes it enters the model under).
         Field("table", "table", unit="s, N, N, N m", optional=True, laws=("table",),

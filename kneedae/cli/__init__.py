@@ -5,6 +5,8 @@ and an exit status."""
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from collections.abc import Sequence
 
 from .._version import __version__
@@ -54,6 +56,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The exit status when the output's reader has gone: a shell's for a process ended by SIGPIPE.
+PIPE_CLOSED = 128 + 13
+
+
+def _quiet_stdout() -> None:
+    """Point the process's standard output at the null device, so that the interpreter's last flush of a closed
+    pipe raises nothing more (Python's documented handling of SIGPIPE); only where it is the process's own."""
+    if sys.stdout is sys.__stdout__ and sys.__stdout__ is not None:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.__stdout__.fileno())
+        os.close(devnull)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -76,6 +91,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(str(err), err.status)
     except KneedaeError as err:  # bad input: parameters, options, targets, specs
         return _fail(f"error: {err}", 2)
+    except BrokenPipeError:  # the reader of the output left (kneedae params | head): nothing more to say
+        _quiet_stdout()
+        return PIPE_CLOSED
     except OSError as err:  # a file or folder none of the above names
         return _fail(f"error: {_os_text(err)}", 2)
     except KeyboardInterrupt as err:

@@ -437,6 +437,11 @@ def _in_every_format(names: Sequence[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
+def written_names(names: Sequence[str], fmt: str, plots: bool) -> list[str]:
+    """The files a run of ``names`` wrote: each figure in ``fmt`` (``drawer.svg``), or none without plots."""
+    return [_figure_name(n, fmt) if n.endswith(".png") else n for n in names if plots or not n.endswith(".png")]
+
+
 def _out_dir(text: str) -> Path:
     """``--out`` as a folder, checked before any work: not empty (which would be the current folder) and not a
     link to nowhere (found only when the files are moved in, after the run)."""

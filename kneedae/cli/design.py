@@ -14,6 +14,8 @@ from .common import (
     UserError,
     _command,
     _count,
+    _format_option,
+    _in_every_format,
     _key_list,
     _load,
     _natural,
@@ -24,6 +26,7 @@ from .common import (
     _staging,
     _whole_number,
     _writing,
+    written_names,
 )
 from .fit import _column_level
 
@@ -62,6 +65,7 @@ def _design_parser(sub: Any) -> None:
     design.add_argument("--seed", type=_natural, default=0, metavar="S",
                         help="seed of the random starts (default %(default)s)")
     _out_option(design, "design")
+    _format_option(design)
     design.add_argument("--no-plots", action="store_true", help="write load.csv and design.json only")
 
 
@@ -93,8 +97,8 @@ def cmd_design(args: argparse.Namespace) -> int:
             raise UserError(f"--identify = {show(err.value)}: {err.reason}") from None
         raise
     out = _out_dir(args.out)
-    with _writing(_staging(out, DESIGN_FILES, "design.json")) as stage:
-        design(params, spec, stage.folder, plots=not args.no_plots)
-        files = [stage.final(stage.folder / f) for f in DESIGN_FILES if (stage.folder / f).exists()]
+    with _writing(_staging(out, _in_every_format(DESIGN_FILES), "design.json")) as stage:
+        design(params, spec, stage.folder, plots=not args.no_plots, fmt=args.fmt)
+        files = [stage.final(stage.folder / f) for f in written_names(DESIGN_FILES, args.fmt, not args.no_plots)]
     print(f"wrote {', '.join(str(f) for f in files)}{stage.note}")
     return 0

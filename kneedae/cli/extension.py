@@ -56,7 +56,18 @@ def cmd_extension(args: argparse.Namespace) -> int:
     from ..patella.extension import START_FLEXION, extension_curve
     from ..patella.geometry import LENHART2015, from_parameters
     from ..patella.report import plot_extension, rows, summary
-    from .common import RunFailed, UserError, _load, _out_dir, _staging, _writing, csv_text, require_points
+    from .common import (
+        RunFailed,
+        UserError,
+        _in_every_format,
+        _load,
+        _out_dir,
+        _staging,
+        _writing,
+        csv_text,
+        require_points,
+        written_names,
+    )
 
     lower, upper = args.span
     if args.start is not None and not (math.isfinite(args.start) and lower <= args.start <= upper):
@@ -72,7 +83,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
     except StaticError as err:
         raise RunFailed(f"extension: no equilibrium to start from: {err}") from None
     require_points("extension", result, lower, upper)
-    stage = _staging(out, EXTENSION_FILES, "summary.json")
+    stage = _staging(out, _in_every_format(EXTENSION_FILES), "summary.json")
     with _writing(stage):
         header, table = rows(result)
         (stage.folder / "extension.csv").write_text(csv_text(header, table))
@@ -95,8 +106,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
               f"{v['pf_ratio']:>6.3f} {v['patellar_flexion_deg']:>11.2f}")
     for stop in result.stops:
         print(f"kneedae: extension stopped {stop}", file=sys.stderr)
-    names = [n for n in EXTENSION_FILES if not (args.no_plots and n.endswith(".png"))]
-    print(f"written: {', '.join(names)} in {out}")
+    print(f"written: {', '.join(written_names(EXTENSION_FILES, args.fmt, not args.no_plots))} in {out}")
     return 0 if result.complete else 1
 
 

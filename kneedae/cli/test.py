@@ -10,7 +10,7 @@ from typing import Any
 
 from ..parameters import Parameters
 from ..schema import FLEXION_LIMIT
-from .common import COMMANDS, csv_text, require_points
+from .common import COMMANDS, _in_every_format, csv_text, require_points, written_names
 
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
@@ -254,7 +254,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
                   if changed is not None else base)
     except StaticError as err:
         raise RunFailed(f"drawer test: no unloaded equilibrium to start from: {err}") from None
-    stage = _staging(out, DRAWER_FILES, "summary.json")
+    stage = _staging(out, _in_every_format(DRAWER_FILES), "summary.json")
     with _writing(stage):
         header, table = drawer_rows(result)
         (stage.folder / "drawer.csv").write_text(csv_text(header, table))
@@ -281,7 +281,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     for curve in result.curves:
         for stop in curve.stops:
             print(f"kneedae: drawer test at {curve.flexion_deg:g} deg stopped {stop}", file=sys.stderr)
-    print(f"written: {', '.join(n for n in DRAWER_FILES if not (args.no_plots and n.endswith('.png')))} in {out}")
+    print(f"written: {', '.join(written_names(DRAWER_FILES, args.fmt, not args.no_plots))} in {out}")
     return 0 if result.complete else 1
 
 
@@ -331,7 +331,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
     except StaticError as err:
         raise RunFailed(f"passive flexion: no unloaded equilibrium to start from: {err}") from None
     require_points("passive flexion", result, lower, upper)
-    stage = _staging(out, PASSIVE_FILES, "summary.json")
+    stage = _staging(out, _in_every_format(PASSIVE_FILES), "summary.json")
     with _writing(stage):
         header, table = rows(result.model, result.params, result.points)
         (stage.folder / "passive_flexion.csv").write_text(csv_text(header, table))
@@ -359,7 +359,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
           f"{upper:g}")
     for stop in result.stops:
         print(f"kneedae: passive flexion stopped {stop}", file=sys.stderr)
-    print(f"written: {', '.join(n for n in PASSIVE_FILES if not (args.no_plots and n.endswith('.png')))} in {out}")
+    print(f"written: {', '.join(written_names(PASSIVE_FILES, args.fmt, not args.no_plots))} in {out}")
     return 0 if result.complete else 1
 
 

@@ -395,7 +395,8 @@ def _estimate(runner: Runner, setup: Setup, n_starts: int, seed: int, deadline: 
     starts, estimated levels) every start again with the final weights."""
     again = n_starts > 1 and not setup.all_given
     points = start_points(setup.free, n_starts, seed)
-    with _meter(n_starts * (2 if again else 1), "fit", "start", progress) as meter:
+    # A solve a start, twice where the levels are estimated: the meter counts solves, not starts.
+    with _meter(n_starts * (2 if again else 1), "fit", "solve", progress) as meter:
         sigmas = _provisional(setup)
         runs = runner.map(solve_task, [(w0, sigmas, None) for w0 in points], deadline, meter.advance)
         best = _best(runs, max_time, setup.optimizer)

@@ -55,6 +55,12 @@ FORCE_CMAP = "cividis"
 FORCE_LEGEND = "#7f7c75"  # a middle colour of the map, for the legend's ligament
 #: Size of a frame (inches) and its resolution: 960 x 480 pixels.
 FRAME_SIZE, FRAME_DPI = (9.6, 4.8), 100
+#: The most frames an animation has: over an hour of video at 25 fps; a GIF, whose frames are held in memory until
+#: it is written (0.46 MB each), at most MAX_GIF_FRAMES.
+MAX_FRAMES, MAX_GIF_FRAMES = 100_000, 5_000
+#: The most frames per second of a GIF: its frame durations count hundredths of a second, and players slow shorter
+#: ones down.
+MAX_GIF_FPS = 50.0
 #: Length (m) of the arrow of the largest contact force of the run.
 ARROW_LENGTH = 0.025
 #: Columns the animation reads, beside ``force_<name>`` of each ligament.
@@ -450,7 +456,7 @@ def _write_gif(animation: KneeAnimation, tmp: Path, progress: bool) -> None:
         frames.append(image.quantize(palette=palette[0], dither=no_dither))
 
     animation.render(add, progress)
-    duration = round(1000.0 / animation.fps)  # GIF counts frames in ms (players round to 10 ms)
+    duration = 10 * round(100.0 / animation.fps)  # ms, a whole number of the hundredths of a second GIF stores
     frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=duration, loop=0)
 
 
@@ -504,6 +510,15 @@ def write_animation(recording: Recording, path: str | Path | None = None, fps: f
     kind = writer_for(target)
     if not target.parent.is_dir():
         raise OptionError(f"--out {str(target)!r}: folder {str(target.parent)!r} does not exist")
+    frames = frame_count(float(recording.t[-1] - recording.t[0]), fps, speed)
+    most = MAX_GIF_FRAMES if kind == "gif" else MAX_FRAMES
+    if frames > most:
+        raise OptionError(f"--fps {fps:g} --speed {speed:g}: {frames} frames, more than the limit of {most} for "
+                          f"{'a GIF (held in memory until written)' if kind == 'gif' else 'an animation'}; lower "
+                          "--fps or raise --speed")
+    if kind == "gif" and fps > MAX_GIF_FPS:
+        raise OptionError(f"--fps {fps:g}: a GIF shows at most {MAX_GIF_FPS:g} frames per second (its frame "
+                          "durations count hundredths of a second); lower --fps, or write .mp4")
     animation = KneeAnimation(recording, fps, speed)
     with replacing_path(target) as tmp:  # ffmpeg writes by name: into a private folder, created exclusively
         (_write_gif if kind == "gif" else _write_mp4)(animation, tmp, progress)

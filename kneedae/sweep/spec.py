@@ -369,6 +369,9 @@ def _solver(data: Mapping[str, Any], bad: Bad) -> tuple[str, dict[str, Any]]:
     solver = data.get("solver", {})
     if not isinstance(solver, Mapping):
         raise bad("solver", solver, "expected a table of solver options")
+    if "method" in solver:
+        raise bad("solver.method", solver["method"], "the method is the spec's own key (method = \"...\" above "
+                  "[solver]), not a solver option")
     try:  # built once here so that a wrong option is a spec error, not 1e6 failed cases
         make_solver(method, **solver)
     except OptionError as err:

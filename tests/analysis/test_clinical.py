@@ -365,3 +365,13 @@ def test_a_flexion_a_test_cannot_hold_is_a_parameter_error(call):
     """Before any solve: a flexion that is not a finite number within +-180 deg, or a range or step that is not."""
     with pytest.raises(kd.ParameterError, match="flexion|step"):
         call(kd.load_parameters())
+
+
+def test_a_tests_figure_in_another_format_is_named_as_written_and_replaced_by_the_next_run(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["test", "drawer", "--flexion", "20", "--steps", "5", "--format", "svg", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"written: drawer.csv, drawer.svg, summary.json in {out}"
+    assert sorted(p.name for p in out.iterdir()) == ["drawer.csv", "drawer.svg", "summary.json"]
+    assert main(["test", "drawer", "--flexion", "20", "--steps", "5", "--no-plots", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"written: drawer.csv, summary.json in {out}"
+    assert sorted(p.name for p in out.iterdir()) == ["drawer.csv", "summary.json"]  # the earlier figure gone

@@ -88,6 +88,8 @@ BAD = [
     ("t,fx,fy\n0,0,0\n0.1,nan,0\n", "must be finite"),
     ("t,fx,fy\n0,0,0\n0.1,1e999,0\n", "does not fit"),
     ("t,fx,fy\n0,0,0\n", "at least 2 rows"),
+    ("t,fx,fy\n0,0,0\n0.02,1e300,0\n", "line 3: fx = 1e+300 N: its magnitude must be <= 100000 N"),
+    ("t,fx,fy,moment\n0,0,0,0\n0.02,0,0,-2e4\n", "line 3: moment = -20000 N m: its magnitude must be <= 10000 N m"),
     ("t,fx,fy\n0,0,0\n0.1,0\n", "expected 3 values"),
     ("t,fx,fy\n" + "".join(f"{i * 1e-4},0,0\n" for i in range(1001)), "more than 1000 rows"),
 ]

@@ -138,6 +138,8 @@ BAD = [
      "muscles.HAM.table[2]", "times must increase strictly"),
     ({"muscles.HAM.shape": "table", "muscles.HAM.table": [[0.0, 0.0], [0.02, -5.0], [0.04, 0.0]]},
      "muscles.HAM.table[1]", "force must be >= 0"),
+    ({"muscles.HAM.shape": "table", "muscles.HAM.table": [[0.0, 0.0], [0.02, 2e5], [0.04, 0.0]]},
+     "muscles.HAM.table[1]", "force = 200000 N: its magnitude must be <= 100000 N"),
     ({"muscles.HAM.table": [[0.0, 0.0], [0.02, 5.0]]}, "muscles.HAM.table",
      'given, but muscles.HAM.shape = "half-sine"'),
     ({"muscles.HAM.shape": "table"}, "muscles.HAM.table", 'missing: muscles.HAM.shape = "table" needs the table'),

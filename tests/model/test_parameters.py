@@ -291,3 +291,20 @@ def test_profiles_whose_initial_pose_would_overflow_are_out_of_range(paper, chan
         paper.updated(change)
     assert str(info.value).startswith(f"parameter {key} = ") and "(range [-1e+10, 1e+10]" in str(info.value)
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]  # no numpy warnings on stderr
+
+
+def test_every_law_the_catalogue_names_is_chosen_by_a_key_that_takes_it():
+    """``kneedae params``: a key's "when K = LAW" names a key K of the presets whose values include LAW."""
+    from kneedae.catalogue import params
+    from kneedae.schema import field_of
+
+    checked = 0
+    for info in params():
+        if not info.law or "<name>" in info.law:
+            continue
+        key, _, laws = info.law.partition(" = ")
+        selector = field_of(key)
+        assert selector is not None, info
+        assert set(laws.split(" | ")) <= set(selector.choices or ()), (info.key, info.law, selector.choices)
+        checked += 1
+    assert checked > 10 and any(i.key == "load.table" and i.law == "load.shape = table" for i in params())

@@ -98,6 +98,10 @@ def test_animate_writes_a_gif_of_the_frames_and_nothing_else(results, tmp_path, 
         assert gif.n_frames == frame_count(0.012, 20, 0.1) == 4 and gif.size == (960, 480)
         assert gif.info["duration"] == 50
     assert [p.name for p in tmp_path.iterdir()] == ["knee.gif"]
+    # 30 fps: 30 ms a frame (GIF's hundredths of a second), not Pillow's floor of 33 ms
+    assert main(["animate", str(results), "--fps", "30", "--speed", "0.1", "--out", str(path)]) == 0
+    with Image.open(path) as gif:
+        assert gif.info["duration"] == 30
 
 
 @pytest.mark.slow
@@ -153,6 +157,13 @@ def test_bad_results_folders_are_one_line(results, tmp_path, capsys):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and needle in err, err
+    for args, needle in ((["--fps", "1e9"], "240000001 frames, more than the limit of"),
+                         (["--speed", "1e-9", "--out", str(tmp_path / "a.gif")], "more than the limit of 5000"),
+                         (["--fps", "60", "--out", str(tmp_path / "a.gif")], "at most 50 frames per second")):
+        assert main(["animate", str(results), *args]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "a.gif").exists()
     for option in ("--fps", "--speed"):
         with pytest.raises(SystemExit) as info:
             main(["animate", str(results), option, "0"])

@@ -274,6 +274,7 @@ BAD_SPECS = [
     ('[grid]\n"friction.mu" = [0.01, -1.0]\n', "grid.friction.mu = -1.0: must be >= 0"),
     ('base = "nope.toml"\n', "base = 'nope.toml': no such preset and no parameter file"),
     ('method = "euler"\n', "method = 'euler': unknown method"),
+    ('[solver]\nmethod = "idas"\n', "solver.method = 'idas': the method is the spec's own key"),
     ('[solver]\nstep = 1e-4\n', "solver = {'step': 0.0001}: not accepted by method 'generalized-alpha'"),
     ('chunk = 0\n', "chunk = 0: expected a whole number >= 1"),
     ('set = { "body.mass" = -1 }\n', "base case: parameter body.mass = -1.0: must be >= 1"),
