@@ -32,7 +32,7 @@ from .api import get_model, make_solver
 from .errors import OptionError
 from .model import KneeModel
 from .parameters import Parameters
-from .schema import TOLERANCE_RANGE, steps_problem
+from .schema import TOLERANCE_RANGE, step_problem, steps_problem
 from .solution import Solution, Status
 from .solvers.blocks import contact_force
 from .solvers.selfcheck import load_breaks, period_2h_amplitude
@@ -123,7 +123,7 @@ class Comparison:
 
     def table(self) -> str:
         """The rows as a fixed-width text table."""
-        width = max(len(r["label"]) for r in self.rows) + 2
+        width = max(len("method"), *(len(r["label"]) for r in self.rows)) + 2
         head = (f"{'method':<{width}}{'setting':<13}{'wall_s':>8}{'steps':>7}{'flex deg':>10}{'N N':>10}"
                 f"{'lig N':>10}{'2h-mode N':>11}{'constr':>9}{'vel drift':>10}{'energy J':>10}")
         head += f"{'PF N':>10}{'tendon N':>10}" if self.patella else ""
@@ -309,6 +309,13 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
     problem = steps_problem(params["simulation.t_end"], steps[-1], len(params.ligament_names))
     if problem is not None:
         raise OptionError(f"the finest step {steps[-1]:g} s: {problem}")
+    for h in steps:  # each step's own rule, named as the option gives it
+        wrong = step_problem(h, params["simulation.t_end"], params["load.duration"], len(params.ligament_names))
+        if wrong is not None:
+            raise OptionError(f"--steps {h:g}: {wrong[1]}")
+    if rtols is not None and not any(v.controlled or v.adaptive for v in variants):
+        raise OptionError(f"--rtols {','.join(f'{r:g}' for r in rtols)}: no method of --methods takes a tolerance "
+                          "(idas does, and generalized-alpha and hht under error control)")
     model = get_model(params)
     frictionless = params.updated({"friction.mu": 0.0})
     fine = steps[-1]

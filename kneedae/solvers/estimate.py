@@ -219,5 +219,4 @@ def judge(march: March, peaks: dict[str, float], dt: float | None, rtol: float |
     estimate = march.error_estimate
     detail = verdict(estimate, dt, peaks, advice, rtol=rtol)
     if detail is not None:
-        march.suspect = Failure(end, "accuracy", estimate.flexion_deg or 0.0, detail + " (flexion estimate, "
-                                "deg, in value)")
+        march.suspect = Failure(end, "accuracy", estimate.flexion_deg or 0.0, detail)  # value: the flexion's

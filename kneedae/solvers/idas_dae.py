@@ -222,6 +222,6 @@ def failure_flag(err: RuntimeError) -> str:
 def diagnose(out: IdasOutcome, t_last: float, t_next: float) -> Failure:
     """The failure record of a segment IDAS could not finish."""
     h = float(out.stats.get("hlast", float("nan")))
+    step = f"its last step {h:.3g} s (the value)" if np.isfinite(h) else "before its first step"
     return Failure(t_last, "idas", h,
-                   f"IDAS stopped between the output times {t_last:.6g} s and {t_next:.6g} s ({out.flag}); value: "
-                   "its step size at the last output time reached (s), nan if it reached none")
+                   f"IDAS stopped between the output times {t_last:.6g} s and {t_next:.6g} s ({out.flag}), {step}")

@@ -75,6 +75,31 @@ def test_bad_step_list_is_one_line(tmp_path):
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not a multiple" in proc.stderr
 
 
+@pytest.mark.parametrize("args, text", [
+    (["--steps", "0.02", "--t-end", "0.01"], "--steps 0.02: larger than simulation.t_end = 0.01"),
+    (["--methods", "newmark", "--rtols", "1e-4"], "--rtols 0.0001: no method of --methods takes a tolerance"),
+    (["--methods", ""], "expected comma-separated method names"),
+])
+def test_a_setting_compare_cannot_use_is_one_line_naming_its_option(tmp_path, capsys, args, text):
+    from kneedae.cli import main
+
+    try:
+        code = main(["compare", *args, "--out", str(tmp_path / "c")])
+    except SystemExit as stop:
+        code = stop.code
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and text in err, err
+    assert not (tmp_path / "c").exists()
+
+
+def test_the_tables_header_keeps_its_columns_apart_for_one_short_method(tmp_path, capsys):
+    from kneedae.cli import main
+
+    assert main(["compare", "--methods", "idas", "--rtols", "1e-4", "--t-end", "0.02", "--out", str(tmp_path)]) == 0
+    header, row = capsys.readouterr().out.splitlines()[:2]
+    assert header.split()[:3] == ["method", "setting", "wall_s"] and row.split()[:2] == ["idas", "rtol=0.0001"]
+
+
 def _flexion_error(sol, ref):
     k = int(round((sol.t[1] - sol.t[0]) / (ref.t[1] - ref.t[0])))
     return np.max(np.abs(sol["flexion_deg"] - ref["flexion_deg"][::k]))
