@@ -57,6 +57,8 @@ MAX_TIME = 600.0
 WALKERS = 16
 #: Steps of a posterior chain at most, by default (``kneedae fit --sample-steps``); it stops earlier once mixed.
 SAMPLE_STEPS = 4000
+#: The standard deviation of the log-normal prior's log, by default (``kneedae fit --prior-sd``): a factor e.
+PRIOR_SD = 1.0
 #: Starts of a fit at most (``kneedae fit --starts``): each is a full least-squares solve; a thousand take
 #: minutes, more is a typing slip.
 MAX_STARTS = 1000

@@ -21,6 +21,7 @@ from ..schema import (
     MAX_TIME,
     MAX_WALKERS,
     MAX_WORKERS,
+    PRIOR_SD,
     SAMPLE_STEPS,
     WALKERS,
 )
@@ -103,12 +104,12 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--walkers", type=_count(MAX_WALKERS), default=None, metavar="N",
                      help=f"walkers of the ensemble (default {WALKERS}, or 4 per free parameter; at least 4 and twice "
                           f"the free parameters, at most {MAX_WALKERS})")
-    fit.add_argument("--sample-steps", type=_count(MAX_SAMPLE_STEPS), default=SAMPLE_STEPS, metavar="N",
+    fit.add_argument("--sample-steps", type=_count(MAX_SAMPLE_STEPS), default=None, metavar="N",
                      help=f"steps of the chain at most; it stops earlier once it has mixed (default {SAMPLE_STEPS})")
-    fit.add_argument("--prior", choices=("uniform", "lognormal"), default="uniform",
+    fit.add_argument("--prior", choices=("uniform", "lognormal"), default=None,
                      help="uniform in the fit's bounds (default), or log-normal about the start values")
-    fit.add_argument("--prior-sd", type=_positive_float, default=1.0, metavar="S",
-                     help="standard deviation of the log-normal prior's log (default %(default)g)")
+    fit.add_argument("--prior-sd", type=_positive_float, default=None, metavar="S",
+                     help=f"standard deviation of the log-normal prior's log (default {PRIOR_SD:g})")
     _out_option(fit)
     fit.add_argument("--no-plots", action="store_true", help="write fit.json and fitted.toml only")
     _format_option(fit)
@@ -189,10 +190,31 @@ def _fit_files(n_experiments: int) -> tuple[str, ...]:
     return FIT_FILES + tuple(more)
 
 
+#: The options of the posterior's sampling, which mean something only with --sample.
+SAMPLING_FLAGS = (("walkers", "--walkers"), ("sample_steps", "--sample-steps"), ("prior", "--prior"),
+                  ("prior_sd", "--prior-sd"))
+
+
+def _check_sampling_options(args: argparse.Namespace) -> None:
+    """A sampling option without --sample is refused (it would do nothing); with it, the defaults filled in."""
+    if not args.sample:
+        for name, flag in SAMPLING_FLAGS:
+            if getattr(args, name) is not None:
+                raise UserError(f"{flag} {getattr(args, name)}: only with --sample (it sets the posterior's "
+                                "sampling, which runs only then)")
+    if args.prior_sd is not None and args.prior != "lognormal":
+        raise UserError(f"--prior-sd {args.prior_sd:g}: only with --prior lognormal (the uniform prior has no "
+                        "spread to set)")
+    args.sample_steps = SAMPLE_STEPS if args.sample_steps is None else args.sample_steps
+    args.prior = "uniform" if args.prior is None else args.prior
+    args.prior_sd = PRIOR_SD if args.prior_sd is None else args.prior_sd
+
+
 def cmd_fit(args: argparse.Namespace) -> int:
     from ..fitting import BoundError, Experiment, fit
     from ..fitting.targets import TargetOptionError
 
+    _check_sampling_options(args)
     params, _ = _load(args)
     experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
     out = _out_dir(args.out)

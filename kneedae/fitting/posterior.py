@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import OptionError
-from ..schema import MAX_SAMPLE_STEPS, MAX_WALKERS, SAMPLE_STEPS, WALKERS
+from ..schema import MAX_SAMPLE_STEPS, MAX_WALKERS, PRIOR_SD, SAMPLE_STEPS, WALKERS
 from .engines import Engine, EngineSpec
 from .free import FreeParameter
 from .starts import init_worker, worker_engine
@@ -247,7 +247,7 @@ class LogPosterior:
     groups: np.ndarray  # per residual: the estimated column it belongs to, -1 for a given level
     counts: np.ndarray  # samples per estimated column
     prior: str = "uniform"
-    prior_sd: float = 1.0
+    prior_sd: float = PRIOR_SD
     engine: Engine | None = None
 
     def __getstate__(self) -> dict[str, Any]:
@@ -328,7 +328,7 @@ def check_sampling(prior: Any, prior_sd: Any, walkers: Any, steps: Any, free: Se
 def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter], targets: Sequence[Targets],
                      sigmas: list[np.ndarray], w_best: np.ndarray, covariance: np.ndarray, *,
                      walkers: int | None = None, steps: int = SAMPLE_STEPS, prior: str = "uniform",
-                     prior_sd: float = 1.0, seed: int = 0, workers: int = 1,
+                     prior_sd: float = PRIOR_SD, seed: int = 0, workers: int = 1,
                      advance: Callable[[int], None] | None = None,
                      on_block: Callable[[int, Posterior], None] | None = None) -> Posterior:
     """Sample the posterior of the free parameters (see the module docstring).

@@ -328,7 +328,7 @@ def test_progress_meter_redraws_on_a_terminal_and_writes_one_line_otherwise():
 def test_no_module_of_kneedae_selects_a_backend_or_draws_through_pyplot():
     """Every figure is a Figure of its own, saved directly (test_figures_leave_the_matplotlib_backend_alone runs
     one): no module calls matplotlib.use or imports pyplot, which would change a notebook's backend."""
+    banned = ("matplotlib.use(", "import matplotlib.pyplot", "from matplotlib import pyplot")
     found = [f"{path.relative_to(ROOT)}:{n}" for path in sorted((ROOT / "kneedae").rglob("*.py"))
-             for n, line in enumerate(path.read_text().splitlines(), start=1)
-             if "matplotlib.use(" in line or "import matplotlib.pyplot" in line or "from matplotlib import pyplot" in line]
+             for n, line in enumerate(path.read_text().splitlines(), start=1) if any(b in line for b in banned)]
     assert not found, found

@@ -247,3 +247,19 @@ def test_on_a_terminal_each_block_s_line_stays_above_the_redrawn_bar():
     assert "100 of at most 400 steps" in kept[0] and "at most" in kept[0].split("steps/s")[1]
     assert kept[0].endswith("R-hat 1.2000 (< 1.01)")
     assert "200 of at most 400 steps" in kept[1] and "left" not in kept[1]
+
+
+@pytest.mark.parametrize("args, text", [
+    (["--walkers", "8"], "--walkers 8: only with --sample"),
+    (["--sample-steps", "100"], "--sample-steps 100: only with --sample"),
+    (["--prior", "lognormal"], "--prior lognormal: only with --sample"),
+    (["--sample", "--prior-sd", "2"], "--prior-sd 2: only with --prior lognormal"),
+])
+def test_a_sampling_option_that_would_change_nothing_is_refused(tmp_path, capsys, args, text):
+    from pathlib import Path
+
+    targets = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
+    code = main(["fit", str(targets), *args, "--out", str(tmp_path / "o"), "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and text in err, err
+    assert not (tmp_path / "o").exists()
