@@ -51,8 +51,8 @@ def _design_parser(sub: Any) -> None:
     design.add_argument("--direction-range", type=_direction_range, metavar="LO:HI",
                         help="a rig's limit: the force's angle atan2(fy, fx) in [LO, HI] degrees from the fixed "
                              "frame's +x, counterclockwise (HI - LO at most 180; LO = HI: one direction), e.g. "
-                             "90:270 for fx <= 0 (a negative LO after an =: --direction-range=-90:0)")
-    design.add_argument("--criterion", choices=("A", "D", "E"), default="D",
+                             "90:270 for fx <= 0, -90:0 for fx >= 0 and fy <= 0)")
+    design.add_argument("--criterion", choices=("A", "D", "E"), default=None,
                         help="D: log det of the information (default); A: minus log of the trace of its inverse; "
                              "E: log of its least eigenvalue")
     design.add_argument("--columns", type=_key_list, metavar="COLUMN,COLUMN,...",
@@ -82,11 +82,18 @@ def _direction_range(text: str) -> tuple[float, float]:
 def cmd_design(args: argparse.Namespace) -> int:
     from ..design import DESIGN_FILES, DesignSpec, check_spec, design
 
+    if not args.identify:  # a peak design has one output, its --maximise or --minimise column
+        for flag, given in (("--criterion", args.criterion), ("--columns", args.columns), ("--std", args.std)):
+            if given:
+                shown = given if isinstance(given, str) else ",".join(f"{g[0]}={g[1]:g}" if isinstance(g, tuple)
+                                                                        else str(g) for g in given)
+                raise UserError(f"{flag} {shown}: only with --identify (the information's criterion, columns and "
+                                "noise); a peak design reads its one --maximise or --minimise column")
     params, model = _load(args)
     columns = args.columns or [f"force_{m}" for m in model.ligaments]
     spec = DesignSpec(knots=args.knots, duration=args.duration or params["load.duration"],
                       peak=args.peak or params["load.peak"], identify=args.identify or [],
-                      criterion=args.criterion, columns=columns, std=dict(args.std),
+                      criterion=args.criterion or DesignSpec.criterion, columns=columns, std=dict(args.std),
                       objective=args.maximise or args.minimise, sense=-1 if args.minimise else 1,
                       starts=args.starts, seed=args.seed, max_rate=args.max_rate, zero_ends=args.zero_ends,
                       direction=args.direction_range)

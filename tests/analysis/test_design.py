@@ -134,6 +134,19 @@ def test_a_bad_rig_limit_is_one_line_and_exit_2(tmp_path, capsys, words, message
     assert not out.exists()
 
 
+@pytest.mark.parametrize("words, message", [
+    (["--criterion", "A"], "--criterion A: only with --identify"),
+    (["--columns", "force_MC"], "--columns force_MC: only with --identify"),
+    (["--std", "force_MC=2"], "--std force_MC=2: only with --identify"),
+])
+def test_an_information_option_on_a_peak_design_is_refused_not_ignored(tmp_path, capsys, words, message):
+    out = tmp_path / "d"
+    assert cli.main(["design", "--maximise", "force_AC", *words, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and message in err, err
+    assert not out.exists()
+
+
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory, paper):
     spec = DesignSpec(knots=12, duration=0.1, peak=60.0, identify=[PC], columns=COLUMNS, starts=2, **RIG)
