@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from .common import (
@@ -26,7 +27,7 @@ def _show_parser(sub: Any) -> None:
 
 def cmd_show(args: argparse.Namespace) -> int:
     from ..plots import plot_geometry
-    from ..plots.geometry import pose_summary
+    from ..plots.geometry import pose_summary, rest_warning
 
     params, _ = _load(args)
     out = _out_dir(args.out)
@@ -35,4 +36,7 @@ def cmd_show(args: argparse.Namespace) -> int:
         plot_geometry(params, stage.folder / figure)
     print("\n".join(pose_summary(params)))
     print(f"wrote {out / figure}{stage.note}")
+    warning = rest_warning(params)
+    if warning is not None:
+        print(f"kneedae: show: {warning}", file=sys.stderr)
     return 0

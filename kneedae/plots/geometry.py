@@ -441,6 +441,17 @@ def pose_summary(params: Parameters) -> list[str]:
     return lines
 
 
+def rest_warning(params: Parameters) -> str | None:
+    """Why the pose at t = 0 cannot start a run, or None: a contact force at t = 0 that is not compressive (the
+    run's lift-off check would stop it at its first step)."""
+    state = get_model(params).initial_state(params)
+    force = first(state.N)
+    if force > 0:
+        return None
+    return (f"the contact force at t = 0 is {force:.2f} N, not a compression: the bones pull apart at this pose, "
+            "so a run stops at once with lift-off (check the ligaments' insertions and the initial pose)")
+
+
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,
                   sol: Solution | None = None, times: tuple[float, ...] = (), ax: Any = None) -> Figure:
     """The model at its initial pose, to scale: the leg (left) and the joint (right).

@@ -157,6 +157,19 @@ def test_show_command(tmp_path, capsys):
     assert err.count("\n") == 1 and "--format" in err and "'jpg'" in err
 
 
+def test_show_says_when_its_pose_cannot_start_a_run(tmp_path, capsys):
+    """A pose whose contact force at t = 0 pulls (the MC's tibial insertion far off): the figure and the numbers,
+    and one line on stderr that a run would stop at once, as simulate then does."""
+    bad = ["--set", "ligaments.MC.tibia=[0.5,0.5]"]
+    assert main(["show", *bad, "--out", str(tmp_path / "s")]) == 0
+    out, err = capsys.readouterr()
+    force = float(out.split("contact force at t = 0: ")[1].split(" N")[0])
+    assert force < 0 and err.count("\n") == 1 and f"is {force:.2f} N, not a compression" in err
+    assert main(["simulate", *bad, "--no-plots", "--out", str(tmp_path / "r")]) == 1
+    assert "lift-off" in capsys.readouterr().err
+    assert main(["show", "--out", str(tmp_path / "t")]) == 0 and capsys.readouterr().err == ""
+
+
 def test_digitised_points_are_drawn_with_the_profiles_fitted_to_them(paper):
     """Points sampled from the preset's profiles: the femur's drawn where they are (fixed frame), the tibia's
     carried into the fixed frame by the initial pose; the title names the points, not the refitted
