@@ -114,7 +114,9 @@ def simulate(
         A run that stops short raises :class:`~kneedae.SimulationError` (with ``err.solution``),
         or returns its partial solution (``sol.status`` is ``stopped`` or ``failed``).
     t_eval : sequence of float, optional
-        Output times, apart from the step (increasing from 0); default the grid of ``simulation.dt``.
+        Output times, apart from the step (increasing from 0); default the grid of ``simulation.dt``. Without
+        ``t_end``, the run ends at the last of them (which may lie beyond ``simulation.t_end``); with it, they
+        must lie within it.
     refine : bool, default True
         Where the step is the default's (no ``dt`` option, ``simulation.dt`` the presets' 1e-4 s; a fixed-step
         one-step method) and the run's error estimate misses the accuracy claim, march it again at the step the

@@ -82,7 +82,7 @@ class Settings(Record):
     def __post_init__(self) -> None:
         if self.dt is not None and not (isinstance(self.dt, (int, float)) and not isinstance(self.dt, bool)
                                         and self.dt > 0):
-            raise OptionError(f"dt must be positive, got {self.dt!r}")
+            raise OptionError(f"dt = {self.dt!r}: expected a positive number of seconds")
         if self.dt is not None and not MIN_DT <= self.dt <= MAX_DT:
             raise OptionError(f"dt = {self.dt!r}: outside its range [{MIN_DT:g}, {MAX_DT:g}] s")
         if self.compiled is not None and not isinstance(self.compiled, bool):
@@ -259,8 +259,9 @@ class Solver(ABC):
         if times is not None and t_end is None:
             t_end = float(times[-1])
         dt = self.settings.dt if self.settings.dt is not None else params["simulation.dt"]
-        if t_end is not None and not (isinstance(t_end, (int, float)) and 0 < t_end < math.inf):
-            raise OptionError(f"t_end = {t_end!r}: must be positive and finite")
+        if t_end is not None and not (isinstance(t_end, (int, float)) and not isinstance(t_end, bool)
+                                      and 0 < t_end < math.inf):
+            raise OptionError(f"t_end = {t_end!r}: expected a positive finite number of seconds")
         t_end = t_end if t_end is not None else params["simulation.t_end"]
         if self.settings.dt is not None or t_end != params["simulation.t_end"]:
             # The parameter set's own step was checked when it was built; the same check for one given here.

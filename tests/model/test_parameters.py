@@ -260,8 +260,13 @@ def test_step_count_limit_of_the_api(paper):
         kd.simulate(paper, dt=1e-10)
     with pytest.raises(kd.OptionError, match="more steps than a float counts"):
         kd.simulate(paper, t_end=1e308)
-    with pytest.raises(kd.OptionError, match="t_end = nan: must be positive and finite"):
+    with pytest.raises(kd.OptionError, match="t_end = nan: expected a positive finite number"):
         kd.simulate(paper, t_end=float("nan"))
+    for value in (True, "0.1"):  # a count or a word is not a time
+        with pytest.raises(kd.OptionError, match="expected a positive"):
+            kd.simulate(paper, t_end=value)
+        with pytest.raises(kd.OptionError, match="expected a positive"):
+            kd.simulate(paper, dt=value)
 
 
 @pytest.mark.parametrize("change,key,quantity", [
