@@ -71,7 +71,16 @@ def _quiet_stdout() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # said by the command's own parser (kneedae test drawer's), so that its help is the one named
+        where: argparse.ArgumentParser = parser
+        while True:
+            commands = [a for a in where._actions if isinstance(a, argparse._SubParsersAction)]
+            chosen = getattr(args, commands[0].dest, None) if commands else None
+            if chosen not in (commands[0].choices if commands else {}):
+                break
+            where = commands[0].choices[chosen]
+        where.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help()
         return 2

@@ -67,6 +67,18 @@ def test_the_parameters_digest_is_of_their_canonical_json(paper):
     assert parameters_digest(paper.updated({"friction.mu": 0.02}).data) != parameters_digest(data)
 
 
+@pytest.mark.parametrize("argv, help_of", [
+    (["simulate", "--bogus"], "kneedae simulate"),
+    (["test", "drawer", "--bogus"], "kneedae test drawer"),
+    (["--bogus"], "kneedae"),
+])
+def test_an_unknown_option_points_to_its_commands_own_help(capsys, argv, help_of):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err == f"kneedae: error: unrecognized arguments: --bogus (see {help_of} --help)\n"
+
+
 @pytest.mark.parametrize("args,needle", [
     (["--set", "friction.mu=-1"], "parameter friction.mu = -1.0: must be >= 0"),
     (["--set", "body.mass=abc"], "parameter body.mass = 'abc': expected a number"),
