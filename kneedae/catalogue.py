@@ -48,13 +48,23 @@ class ParameterInfo:
         return f"{self.key} = {_shown(self.default)} {'' if self.unit == '1' else self.unit}".rstrip()
 
 
+def _number(value: float) -> str:
+    """``value`` in the fewest significant digits (6 at least) that read back as the same float: a default copied
+    from the catalogue is the preset's own number (-6.889185, not -6.88919)."""
+    for digits in range(6, 18):
+        text = f"{value:.{digits}g}"
+        if float(text) == value:
+            return text
+    return repr(value)
+
+
 def _shown(value: Any) -> str:
     if value is None:
         return "-"
     if isinstance(value, float):
-        return f"{value:g}"
+        return _number(value)
     if isinstance(value, list) and all(isinstance(v, float) for v in value):
-        return "[" + ", ".join(f"{v:g}" for v in value) + "]"
+        return "[" + ", ".join(_number(v) for v in value) + "]"
     return str(value)
 
 
