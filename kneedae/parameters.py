@@ -555,7 +555,8 @@ def _read_preset(name: str) -> Parameters:
             or name not in names:
         hint = next((f"; did you mean {n}?" for n in names if isinstance(name, str) and n == name.lower()), "")
         hint = hint or (did_you_mean(name, names) if isinstance(name, str) else "")
-        raise ParameterError("preset", name, f"no such preset: a preset is one of {', '.join(names)}{hint}")
+        raise ParameterError("preset", name, f"no such preset: a preset is one of {', '.join(names)} (a file's "
+                             f"preset = \"none\" starts from none){hint}")
     text = resources.files("kneedae.presets").joinpath(f"{name}.toml").read_text(encoding="utf-8")
     return Parameters(_toml(text))
 

@@ -216,7 +216,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
     _check_sampling_options(args)
     params, _ = _load(args)
-    experiments = [Experiment(t, _experiment_parameters(p, args)) for t, p in args.experiment]
+    experiments = [Experiment(t, _experiment_parameters(p, args, t)) for t, p in args.experiment]
     out = _out_dir(args.out)
     stage = _staging(out, _in_every_format(_fit_files(1 + len(experiments))), "fit.json", _converged_fit)
     shown: list[Any] = []
@@ -305,7 +305,7 @@ def _converged_fit(path: Path) -> bool:
         return False
 
 
-def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
+def _experiment_parameters(path: str | None, args: argparse.Namespace, targets: str = "") -> Any:
     """An experiment's parameter set: its file merged onto the preset with --set, or None for --config's."""
     if path is None:
         return None
@@ -314,7 +314,7 @@ def _experiment_parameters(path: str | None, args: argparse.Namespace) -> Any:
     except ParameterError as err:
         if err.key == "file":
             raise UserError(f"--experiment {err.value}: {err.reason}") from None
-        raise
+        raise UserError(f"--experiment {targets}:{path}: {err}") from None  # which experiment's file it is
 
 
 def _fit_figures(result: Any, folder: Path, fmt: str | None) -> list[Path]:

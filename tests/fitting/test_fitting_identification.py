@@ -283,6 +283,17 @@ def test_cli_bad_fit_options_one_line(tmp_path, capsys, monkeypatch, extra, mess
     assert not (tmp_path / "out").exists()
 
 
+def test_a_bad_key_in_an_experiments_parameter_file_names_the_experiment(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _write_csv(tmp_path / "t.csv", {"t": TIMES[:20], "force_MC": np.linspace(1.0, 2.0, 20)})
+    (tmp_path / "e.toml").write_text("[friction]\nmuu = 0.1\n")
+    assert cli.main(["fit", "t.csv", "--experiment", "t.csv:e.toml", "--out", "out"]) == 2
+    err = capsys.readouterr().err
+    assert err == "kneedae: error: --experiment t.csv:e.toml: parameter friction.muu = 0.1: unknown key; did you " \
+                  "mean friction.mu?\n"
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("content, message", [
     ("t,force_MC,weight_force_MC\n0.01,1,0\n0.02,2,1\n", "column 'weight_force_MC', sample 1: weight 0.0 must be "
                                                          "positive"),
