@@ -29,7 +29,7 @@ import numpy as np
 
 from . import codegen
 from .api import get_model, make_solver
-from .errors import OptionError
+from .errors import OptionError, SimulationError
 from .model import KneeModel
 from .parameters import Parameters
 from .schema import TOLERANCE_RANGE, step_problem, steps_problem
@@ -319,7 +319,11 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
     model = get_model(params)
     frictionless = params.updated({"friction.mu": 0.0})
     fine = steps[-1]
-    ref = make_solver("idas", rtol=REFERENCE_RTOL, atol=REFERENCE_RTOL * 1e-2, dt=fine).solve(model, params)
+    try:
+        ref = make_solver("idas", rtol=REFERENCE_RTOL, atol=REFERENCE_RTOL * 1e-2, dt=fine).solve(model, params)
+    except SimulationError as err:  # said as the reference's, not as one of the rows'
+        raise SimulationError(err.time, err.cause, err.value, f"the reference run (idas at rtol {REFERENCE_RTOL:g}), "
+                              f"which every row is measured against: {err.detail}", err.solution) from None
     dt = params["simulation.dt"]
     idas_dt = dt if abs(dt / fine - round(dt / fine)) < 1e-9 else fine  # IDAS output on the reference grid
     rows: list[dict] = []

@@ -153,3 +153,12 @@ def test_the_period_2h_column_reads_the_methods_mode_not_the_forces_own_fast_fea
         assert period_2h_error(model, mode, ref) == pytest.approx(amplitude, rel=1e-3)
     damped = kd.simulate(short)  # generalized-alpha, h = 1e-4 s: no mode, only its smooth second-order error
     assert period_2h_error(model, damped, ref) < 0.1 * exact
+
+
+def test_a_reference_that_stops_is_said_to_be_the_reference(tmp_path, capsys):
+    from kneedae.cli import main
+
+    assert main(["compare", "--set", "load.peak=3000", "--t-end", "0.05", "--out", str(tmp_path / "c")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the reference run (idas at rtol 1e-12), which every row is measured" in err
+    assert not (tmp_path / "c").exists()
