@@ -208,8 +208,7 @@ def test_compare_write_failure(tmp_path, capsys, monkeypatch):
         raise _no_space(path)
 
     monkeypatch.setattr("kneedae.plots.plot_work_precision", plot)
-    code = main(["compare", "--methods", "newmark", "--steps", "4e-4,2e-4", "--rtols", "1e-4,1e-6", "--t-end", "0.01",
-                 "--out", str(out)])
+    code = main(["compare", "--methods", "newmark", "--steps", "4e-4,2e-4", "--t-end", "0.01", "--out", str(out)])
     assert code == 1
     err = capsys.readouterr().err
     assert err.startswith(f"kneedae: cannot write work_precision.png into --out '{out}': No space left on device; "
