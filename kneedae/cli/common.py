@@ -225,7 +225,8 @@ COMMANDS = {
         "has no sample), and of further experiments (--experiment), by bounded least squares from one or "
         "several starts, optionally with profile-likelihood intervals. Writes fit.json (values, standard "
         "errors, Wald and profile 95% intervals, identifiability, correlations, residual RMS, every start), "
-        "fit.png, starts.png and profiles.png, and fitted.toml (a parameter file for simulate --config); prints "
+        "fit.png (starts.png with several --starts, profiles.png with --profile), and fitted.toml (a parameter "
+        "file for simulate --config); prints "
         "the table.",
     ),
     "show": (

@@ -138,7 +138,7 @@ def test_a_ligament_not_in_the_set_names_those_that_are_and_how_to_add_one():
 
 def test_presets_are_listed_and_a_wrong_name_names_them():
     assert kd.preset_names() == ["blankevoort", "paper", "patella"]
-    with pytest.raises(ParameterError, match="a preset is one of blankevoort, paper, patella .*; did you mean paper\\?"):
+    with pytest.raises(ParameterError, match="one of blankevoort, paper, patella .*; did you mean paper\\?"):
         kd.preset("Paper")
 
 
