@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -287,7 +288,9 @@ def _write_csv(path, data):
 def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, capsys):
     targets = _write_csv(tmp_path / "targets.csv", _targets(truth_solution, GRID_TIMES[::4], FORCES))
     out = tmp_path / "out"
+    clock = time.perf_counter()
     assert cli.main(["fit", str(targets), "--out", str(out)]) == 0
+    elapsed = time.perf_counter() - clock
     printed = capsys.readouterr().out
     assert "ligaments.MC.stiffness" in printed and "residual RMS" in printed
     record = json.loads((out / "fit.json").read_text())
@@ -302,7 +305,8 @@ def test_cli_fit_writes_results_that_simulate_accepts(truth_solution, tmp_path, 
     corr = np.array(record["correlation"]["matrix"])
     assert corr.shape == (4, 4) and np.allclose(np.diag(corr), 1) and np.allclose(corr, corr.T)
     assert np.all(np.abs(corr[~np.eye(4, dtype=bool)]) < 1)
-    assert record["iterations"] > 0 and record["wall_time_s"] > 0 and record["warnings"] == []
+    # the fit's own clock lies within the command's (seconds, not milliseconds), whatever the machine's speed
+    assert record["iterations"] > 0 and 0 < record["wall_time_s"] <= elapsed and record["warnings"] == []
     assert (out / "fit.png").stat().st_size > 10_000
     fitted = kd.load_parameters(out / "fitted.toml")
     for key, value in TRUTH.items():
