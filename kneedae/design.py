@@ -43,7 +43,7 @@ from .fitting.residuals import ExperimentResiduals
 from .fitting.targets import Targets
 from .loads import write_table
 from .parameters import Parameters
-from .schema import MAX_STARTS
+from .schema import MAX_FORCE, MAX_STARTS
 from .solvers import SteppingSolver
 from .solvers.grid import time_grid
 
@@ -120,8 +120,9 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
     t_end, dt = params["simulation.t_end"], params["simulation.dt"]
     if spec.knots < 2:
         raise OptionError(f"--knots {spec.knots}: at least 2")
-    if not (math.isfinite(spec.peak) and spec.peak > 0):
-        raise OptionError(f"--peak {spec.peak:g}: a positive force (N)")
+    if not (math.isfinite(spec.peak) and 0 < spec.peak <= MAX_FORCE):
+        raise OptionError(f"--peak {spec.peak:g}: a positive force (N) of at most {MAX_FORCE:g}, load.peak's limit "
+                          "(a table's forces keep to it)")
     if not (math.isfinite(spec.duration) and 0 < spec.duration <= t_end):
         raise OptionError(f"--duration {spec.duration:g}: the knots must span (0, simulation.t_end = {t_end:g}] s")
     step = spec.duration / (spec.knots - 1)
@@ -606,12 +607,15 @@ def design(params: Parameters, spec: DesignSpec, out: str | Path, *, method: str
     Raises
     ------
     OptionError
-        A spec that cannot be designed (checked before any work).
+        A spec that cannot be designed, or an unknown ``fmt`` (checked before any work).
     DesignError
         No load of the bounds keeps the model valid.
     """
+    from .style import check_format
+
     clock = time.perf_counter()
     check_spec(params, get_model(params), spec)
+    check_format(fmt)  # before the work, not at the figure after it
     evaluator = Evaluator(params, spec, method)
     rng = np.random.default_rng(spec.seed)
     preset_u = preset_variables(params, spec)

@@ -574,8 +574,9 @@ def entry_field(key: str) -> Field | None:
     """The field of one number of a table (``muscles.<name>.table.force[i]``, ``load.table.fx[i]``), which
     :func:`field_of` does not give (the table's own field is the whole table): a number bounded below by 0 in a
     column whose entries must be >= 0 (a muscle's force: a muscle pulls; the table's columns own the rule,
-    :data:`kneedae.loads.MUSCLE_TABLE`) and in its times (they increase from >= 0), unbounded in another; None for
-    any other key. A fit reads its bounds."""
+    :data:`kneedae.loads.MUSCLE_TABLE`) and in its times (they increase from >= 0), and a force or moment within
+    its column's magnitude (:attr:`kneedae.loads.Columns.limits`); None for any other key. A fit reads its
+    bounds."""
     from .loads import columns_of  # the tables' own module
 
     head, _, column = key.split("[")[0].rpartition(".")
@@ -585,9 +586,11 @@ def entry_field(key: str) -> Field | None:
     unit = "s" if column == "t" else "N m" if column == "moment" else "N"
     if column == "t":  # times increase from >= 0: each is >= 0
         return Field(column, unit=unit, lower=0.0, typical=0.01, doc=f"{head} time entry")
+    bound = next((b for name, b, _ in columns.limits if name == column), None)  # the columns' own magnitude
     if column in columns.nonnegative:
-        return Field(column, unit=unit, lower=0.0, typical=10.0, doc=f"{head} {column} entry")
-    return Field(column, unit=unit, typical=10.0, doc=f"{head} {column} entry")
+        return Field(column, unit=unit, lower=0.0, upper=bound, typical=10.0, doc=f"{head} {column} entry")
+    return Field(column, unit=unit, lower=None if bound is None else -bound, upper=bound, typical=10.0,
+                 doc=f"{head} {column} entry")
 
 
 def model_keys(data: dict[str, Any]) -> list[str]:

@@ -24,6 +24,7 @@ from .common import (
     _Parser,
     _stopping_on_signals,
     check_out,
+    stdout_closed,
 )
 from .compare import _compare_parser
 from .design import _design_parser
@@ -100,10 +101,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(str(err), err.status)
     except KneedaeError as err:  # bad input: parameters, options, targets, specs
         return _fail(f"error: {err}", 2)
-    except BrokenPipeError:  # the reader of the output left (kneedae params | head): nothing more to say
-        _quiet_stdout()
-        return PIPE_CLOSED
-    except OSError as err:  # a file or folder none of the above names
+    except OSError as err:  # a file or folder none of the above names, or the output's reader gone
+        if stdout_closed(err):  # kneedae params | head -1: nothing more to say, as after SIGPIPE
+            _quiet_stdout()
+            return PIPE_CLOSED
         return _fail(f"error: {_os_text(err)}", 2)
     except KeyboardInterrupt as err:
         return _fail(*_interruption(err))

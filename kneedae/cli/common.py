@@ -8,6 +8,7 @@ import csv
 import io
 import os
 import re
+import select
 import signal
 import sys
 import threading
@@ -500,6 +501,20 @@ def _name_max(path: Path) -> int:
         return 255
 
 
+def stdout_closed(err: BaseException) -> bool:
+    """Whether ``err`` is the standard output's reader gone (``kneedae params | head -1``): a BrokenPipeError,
+    with standard output itself unwritable (a pipe to another program, ffmpeg's, is a failure to report)."""
+    if not isinstance(err, BrokenPipeError):
+        return False
+    try:
+        fd = sys.__stdout__.fileno() if sys.__stdout__ is not None else -1
+        poll = select.poll()  # a pipe whose reader has gone polls as an error on its writing end
+        poll.register(fd, select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poll.poll(0))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 @contextmanager
 def _writing(stage: Staging) -> Iterator[Staging]:
     """``stage`` around a run and its writing: its files appear in --out whole when it is done, or not at
@@ -514,6 +529,8 @@ def _writing(stage: Staging) -> Iterator[Staging]:
                     raise
                 raise stop from None
     except OSError as err:
+        if stdout_closed(err):  # not the folder's fault: the run ends as if SIGPIPE had stopped it
+            raise
         raise RunFailed(f"{_cannot_write(err, stage.out)}; this run's files were not written{stage.note}") from None
     except KeyboardInterrupt as err:
         what, status = _interruption(err)

@@ -106,7 +106,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
               f"{v['pf_ratio']:>6.3f} {v['patellar_flexion_deg']:>11.2f}")
     for stop in result.stops:
         print(f"kneedae: extension stopped {stop}", file=sys.stderr)
-    print(f"written: {', '.join(written_names(EXTENSION_FILES, args.fmt, not args.no_plots))} in {out}")
+    print(f"written: {', '.join(written_names(EXTENSION_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 
 

@@ -281,7 +281,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     for curve in result.curves:
         for stop in curve.stops:
             print(f"kneedae: drawer test at {curve.flexion_deg:g} deg stopped {stop}", file=sys.stderr)
-    print(f"written: {', '.join(written_names(DRAWER_FILES, args.fmt, not args.no_plots))} in {out}")
+    print(f"written: {', '.join(written_names(DRAWER_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 
 
@@ -359,7 +359,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
           f"{upper:g}")
     for stop in result.stops:
         print(f"kneedae: passive flexion stopped {stop}", file=sys.stderr)
-    print(f"written: {', '.join(written_names(PASSIVE_FILES, args.fmt, not args.no_plots))} in {out}")
+    print(f"written: {', '.join(written_names(PASSIVE_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 
 

@@ -21,7 +21,16 @@ import numpy as np
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from .static import Curve, StaticError, StaticModel, StaticPoint, check_flexion, check_range, flexion_grid, tibiofemoral
+from .static import (
+    Curve,
+    StaticError,
+    StaticModel,
+    StaticPoint,
+    check_flexions,
+    check_range,
+    flexion_grid,
+    tibiofemoral,
+)
 
 #: The step (deg) of the passive path's continuation in flexion.
 FLEXION_STEP = 0.5
@@ -189,7 +198,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
         raise ParameterError("compression", compression, "the compression must be a finite number (N)")
     if steps < 1:
         raise ParameterError("steps", steps, "at least one load step")
-    flexions = [check_flexion("flexion", x) for x in flexions]
+    flexions = check_flexions(flexions)
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()

@@ -22,6 +22,7 @@ counter-clockwise positive as every moment of the model.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -318,13 +319,17 @@ class StaticModel:
 def check_flexion(name: str, value: Any) -> float:
     """``value`` as a flexion a test may hold (a finite number of degrees within :data:`FLEXION_LIMIT`), else a
     :class:`ParameterError` naming ``name`` and the value."""
-    try:
-        flexion = float(value)
-    except (TypeError, ValueError):
-        flexion = math.nan
+    flexion = float(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else math.nan
     if not (math.isfinite(flexion) and -FLEXION_LIMIT <= flexion <= FLEXION_LIMIT):
         raise ParameterError(name, value, f"expected a flexion in [-{FLEXION_LIMIT:g}, {FLEXION_LIMIT:g}] deg")
     return flexion
+
+
+def check_flexions(values: Any) -> list[float]:
+    """A sequence of flexions, each as :func:`check_flexion`; a single number or a string is not one."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence | np.ndarray):
+        raise ParameterError("flexions", values, "expected a sequence of flexions (deg), e.g. [0, 20, 90]")
+    return [check_flexion("flexion", x) for x in values]
 
 
 def check_range(lower: Any, upper: Any, step: Any) -> tuple[float, float, float]:
@@ -333,12 +338,10 @@ def check_range(lower: Any, upper: Any, step: Any) -> tuple[float, float, float]
     lower, upper = check_flexion("lower flexion", lower), check_flexion("upper flexion", upper)
     if not lower < upper:
         raise ParameterError("flexion range", f"{lower:g}:{upper:g}", "expected lower < upper (deg)")
-    try:
-        step = float(step)
-    except (TypeError, ValueError):
-        step = math.nan
+    given = step
+    step = float(step) if isinstance(step, numbers.Real) and not isinstance(step, bool) else math.nan
     if not (math.isfinite(step) and step > 0):
-        raise ParameterError("step", step, "the flexion step must be a positive finite number (deg)")
+        raise ParameterError("step", given, "the flexion step must be a positive finite number (deg)")
     return lower, upper, step
 
 

@@ -442,14 +442,16 @@ def pose_summary(params: Parameters) -> list[str]:
 
 
 def rest_warning(params: Parameters) -> str | None:
-    """Why the pose at t = 0 cannot start a run, or None: a contact force at t = 0 that is not compressive (the
-    run's lift-off check would stop it at its first step)."""
+    """Why the pose at t = 0 cannot start a run, or None: a contact force at t = 0 that a run reads as a lift-off
+    already (:func:`~kneedae.solvers.events.lifted_off_at_start`), which stops it at once."""
+    from ..solvers.events import lifted_off_at_start  # the runs' own rule
+
     state = get_model(params).initial_state(params)
     force = first(state.N)
-    if force > 0:
+    if not lifted_off_at_start(force):
         return None
-    return (f"the contact force at t = 0 is {force:.2f} N, not a compression: the bones pull apart at this pose, "
-            "so a run stops at once with lift-off (check the ligaments' insertions and the initial pose)")
+    return (f"the contact force at t = 0 is {force:.2f} N, a tension: the bones pull apart at this pose, so a run "
+            "stops at once with lift-off (check the ligaments' insertions and the initial pose)")
 
 
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,

@@ -18,11 +18,16 @@ from .records import Located
 ZERO_FORCE = 1e-6
 
 
+def lifted_off_at_start(contact_force: float) -> bool:
+    """Whether a contact force at t = 0 is a lift-off already: clearly negative (:data:`ZERO_FORCE`), a tension."""
+    return contact_force < -ZERO_FORCE
+
+
 def at_start(event: Event, g0: float) -> bool:
     """Whether a terminal event has happened already at t = 0 (its indicator at or past zero there);
-    a lift-off only when N is clearly negative (:data:`ZERO_FORCE`)."""
+    a lift-off only when N is clearly negative (:func:`lifted_off_at_start`)."""
     if event.cause == "lift-off":
-        return g0 < -ZERO_FORCE
+        return lifted_off_at_start(g0)
     return event.direction * g0 >= 0
 
 

@@ -25,9 +25,13 @@ DISTRIBUTION_KEYS = frozenset({"dist", *BOUNDS, *(k for needs in DISTRIBUTIONS.v
 
 
 def is_distribution(value: Any) -> bool:
-    """Whether a ``[sample]`` table is a distribution (it names ``dist``, or holds only a distribution's keys, so
-    that one without ``dist`` is refused for that, not read as more parameter keys)."""
-    return isinstance(value, Mapping) and ("dist" in value or (bool(value) and set(value) <= DISTRIBUTION_KEYS))
+    """Whether a ``[sample]`` table is a distribution: it names ``dist``, or it is a table of plain values (no
+    table inside) under a distribution's keys only, so that one without ``dist`` is refused for that, not read as
+    more parameter keys (a muscle named ``upper`` is a table of tables, and stays a key)."""
+    if not isinstance(value, Mapping):
+        return False
+    plain = bool(value) and not any(isinstance(v, Mapping) for v in value.values())
+    return "dist" in value or (plain and set(value) <= DISTRIBUTION_KEYS)
 
 
 #: Makes the error for a spec key, its value and what is wrong (``bad(key, value, reason)``).

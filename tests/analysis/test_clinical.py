@@ -356,6 +356,9 @@ def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, 
     lambda p: kd.drawer_test(p, flexions=[float("nan")]),
     lambda p: kd.drawer_test(p, flexions=[20.0, 181.0]),
     lambda p: kd.drawer_test(p, flexions=["twenty"]),
+    lambda p: kd.drawer_test(p, flexions=[True]),
+    lambda p: kd.drawer_test(p, flexions=20.0),
+    lambda p: kd.passive_flexion(p, step=True),
     lambda p: kd.passive_flexion(p, lower=float("nan")),
     lambda p: kd.passive_flexion(p, upper=200.0),
     lambda p: kd.passive_flexion(p, step=float("inf")),
@@ -373,5 +376,6 @@ def test_a_tests_figure_in_another_format_is_named_as_written_and_replaced_by_th
     assert capsys.readouterr().out.splitlines()[-1] == f"written: drawer.csv, drawer.svg, summary.json in {out}"
     assert sorted(p.name for p in out.iterdir()) == ["drawer.csv", "drawer.svg", "summary.json"]
     assert main(["test", "drawer", "--flexion", "20", "--steps", "5", "--no-plots", "--out", str(out)]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == f"written: drawer.csv, summary.json in {out}"
+    assert capsys.readouterr().out.splitlines()[-1] == (f"written: drawer.csv, summary.json in {out} (removed the "
+                                                        f"earlier drawer.svg in {out})")  # said, not silent
     assert sorted(p.name for p in out.iterdir()) == ["drawer.csv", "summary.json"]  # the earlier figure gone

@@ -96,6 +96,7 @@ def test_random_loads_and_the_conforming_keep_the_rig_limits(limits):
     ({"knots": 200}, "under 10 steps"),
     ({"duration": 0.3}, "--duration 0.3"),
     ({"peak": 0.0}, "--peak 0"),
+    ({"peak": 2e5}, "--peak 200000: a positive force .N. of at most 100000"),
     ({"columns": ["force_XX"]}, "--columns 'force_XX'"),
     ({"std": {"flexion_deg": 1.0}}, "--std flexion_deg"),
     ({"identify": ["ligaments.PC.stifness"]}, "did you mean ligaments.PC.stiffness"),

@@ -276,3 +276,23 @@ def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "run" / "summary.json").exists()
+
+
+def test_a_reader_that_leaves_the_output_ends_the_command_quietly(tmp_path):
+    """``kneedae params | head -1``: the pipe's reader gone is not bad input: no line, status 141 (as SIGPIPE's);
+    a run blames no folder for it, and what it wrote before its first line is its finished result."""
+    import os
+    import subprocess
+    import sys
+
+    for argv in (["params"], ["simulate", "--t-end", "0.02", "--no-plots", "--out", str(tmp_path / "o")]):
+        read, write = os.pipe()
+        os.close(read)  # the reader is gone before the first line
+        try:
+            proc = subprocess.run([sys.executable, "-m", "kneedae", *argv], stdout=write, stderr=subprocess.PIPE,
+                                  text=True, timeout=600, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        finally:
+            os.close(write)
+        assert proc.returncode == 141 and "Broken pipe" not in proc.stderr and "error" not in proc.stderr, proc.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())  # written whole before the first print
+    assert summary["status"] == "complete" and not list(tmp_path.glob("*.partial"))

@@ -156,3 +156,16 @@ def test_a_table_needs_its_shape_and_the_shape_its_table(paper):
         paper.updated({"load.shape": "table"})
     with pytest.raises(kd.ParameterError, match="only under"):
         paper.updated({"load.table": [[0, 0, 0], [1, 0, 0]]})
+
+
+def test_a_table_entrys_field_carries_its_columns_bounds():
+    """The bounds a fit of one entry of a table reads are the table's own (a force within 1e5 N, a moment within
+    1e4 N m, a muscle's force >= 0, a time >= 0), so that a fitted table is one the table's check accepts."""
+    from kneedae.schema import entry_field
+
+    bounds = {k: (entry_field(k).lower, entry_field(k).upper) for k in (
+        "load.table.fx[1]", "load.table.fy[0]", "load.table.moment[2]", "muscles.HAM.table.force[1]",
+        "load.table.t[1]")}
+    assert bounds == {"load.table.fx[1]": (-1e5, 1e5), "load.table.fy[0]": (-1e5, 1e5),
+                      "load.table.moment[2]": (-1e4, 1e4), "muscles.HAM.table.force[1]": (0.0, 1e5),
+                      "load.table.t[1]": (0.0, None)}

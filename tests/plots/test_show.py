@@ -164,10 +164,11 @@ def test_show_says_when_its_pose_cannot_start_a_run(tmp_path, capsys):
     assert main(["show", *bad, "--out", str(tmp_path / "s")]) == 0
     out, err = capsys.readouterr()
     force = float(out.split("contact force at t = 0: ")[1].split(" N")[0])
-    assert force < 0 and err.count("\n") == 1 and f"is {force:.2f} N, not a compression" in err
+    assert force < 0 and err.count("\n") == 1 and f"is {force:.2f} N, a tension" in err
     assert main(["simulate", *bad, "--no-plots", "--out", str(tmp_path / "r")]) == 1
     assert "lift-off" in capsys.readouterr().err
-    assert main(["show", "--out", str(tmp_path / "t")]) == 0 and capsys.readouterr().err == ""
+    for fine in ([], ["--set", "ligaments.initial_strain=0"]):  # a compression, and no preload (0 N), which runs
+        assert main(["show", *fine, "--out", str(tmp_path / "t")]) == 0 and capsys.readouterr().err == ""
 
 
 def test_digitised_points_are_drawn_with_the_profiles_fitted_to_them(paper):

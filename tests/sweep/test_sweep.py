@@ -858,3 +858,16 @@ def test_a_chunk_whose_cases_pay_for_compiling_compiles_before_its_first_case(pa
     assert _compiled_when_it_pays(paper, {}, 14) == {}
     assert _compiled_when_it_pays(paper, {"dt": 1e-3}, 100) == {"dt": 1e-3}  # 350 steps a case
     assert _compiled_when_it_pays(paper, {"compile_after": 10**6}, 1000) == {"compile_after": 10**6}
+
+
+def test_a_table_named_as_a_distributions_key_is_still_a_parameter_key(tmp_path):
+    """A muscle named ``upper`` nests a table under a distribution's key: its tone is sampled, not refused as a
+    distribution without ``dist``; a table of a distribution's keys with no ``dist`` is refused for that."""
+    (tmp_path / "base.toml").write_text('[muscles.upper]\nbody = "tibia"\norigin = [0.0, 0.05]\n'
+                                        'insertion = [0.0, -0.02]\ntone = 50.0\n')
+    spec = sw.load_spec(write(tmp_path, 'base = "base.toml"\n[sample]\nn = 2\nseed = 1\n'
+                                        '[sample.muscles.upper.tone]\ndist = "uniform"\nlower = 40\nupper = 60\n'))
+    assert [d.key for d in spec.samples] == ["muscles.upper.tone"]
+    with pytest.raises(kd.KneedaeError, match="sample.muscles.upper.tone.dist = None: missing"):
+        sw.load_spec(write(tmp_path, 'base = "base.toml"\n[sample]\nn = 2\nseed = 1\n'
+                                     '[sample.muscles.upper.tone]\nlower = 40\nupper = 60\n'))
