@@ -228,10 +228,10 @@ NEW_PROCESS_DOCS = ("README.md",)
 def in_this_process(words: list[str]) -> bool:
     """Whether a ``kneedae`` command may run through ``main`` here: one that starts no processes of its own (a sweep
     or a fit on several workers, or on a scheduler, runs in a new interpreter, as typed)."""
-    args = words[1:] if words[0] == "kneedae" else words[3:]
+    args = [part for word in (words[1:] if words[0] == "kneedae" else words[3:]) for part in word.split("=", 1)]
     if "--scheduler" in args:
         return False
-    if "--workers" in args:
+    if "--workers" in args:  # --workers N and --workers=N alike
         return args[args.index("--workers") + 1:][:1] == ["1"]
     return bool(args) and args[0] != "sweep"  # a sweep's default workers are the cores
 
@@ -259,8 +259,10 @@ def _run_main(args: list[str], cwd: Path, capfd: pytest.CaptureFixture) -> subpr
     try:
         try:
             code = cli.main(args[3:])
-        except SystemExit as stop:
+        except SystemExit as stop:  # as the interpreter ends on it: a message goes to stderr, status 1
             code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
+            if not isinstance(stop.code, int) and stop.code is not None:
+                print(stop.code, file=sys.stderr)
     finally:
         os.chdir(before)
     out, err = capfd.readouterr()
@@ -567,3 +569,12 @@ def test_the_harness_masks_solver_counts_but_not_what_the_solver_found():
                         _masked(["ligaments.MC.stiffness 1.95189e+07"]), 0, 0)
     assert list(commands("pip install . && kneedae simulate \\\n  --t-end 0.1  # the default case\n")) == \
         [["pip", "install", "."], ["kneedae", "simulate", "--t-end", "0.1"]]
+
+
+def test_a_documented_command_runs_here_only_when_it_starts_no_processes_of_its_own():
+    assert in_this_process(["kneedae", "simulate", "--out", "x"]) and in_this_process(["kneedae", "fit", "--workers",
+                                                                                      "1"])
+    assert not in_this_process(["kneedae", "sweep", "s.toml"])  # its default workers are the cores
+    assert not in_this_process(["kneedae", "fit", "t.csv", "--workers=2"])
+    assert not in_this_process(["python", "-m", "kneedae", "sweep", "s.toml", "--scheduler", "tcp://x:1"])
+    assert in_this_process(["python", "-m", "kneedae", "sweep", "s.toml", "--workers=1"])
