@@ -37,7 +37,7 @@ def test_too_few_walkers_for_the_ensembles_moves_are_refused_before_any_work(tmp
     code, err = run(["fit", str(STUDIES / "fit_targets.csv"), "--free", "ligaments.PC.stiffness", "--t-range",
                      "0,0.03", "--sample", "--walkers", "3", "--out", str(tmp_path / "o"), "--no-plots"], capsys)
     one_line_usage(code, err)
-    assert "walkers = 3" in err and not (tmp_path / "o").exists()
+    assert "--walkers 3: must be a whole number from 4 to 1000" in err and not (tmp_path / "o").exists()
     paper = kd.preset("paper")
     free = free_parameters(paper, kd.get_model(paper), ["ligaments.PC.stiffness"])
     check_sampling("uniform", 1.0, 4, 150, free)  # the fewest that run
@@ -55,6 +55,7 @@ def test_too_few_walkers_for_the_ensembles_moves_are_refused_before_any_work(tmp
     (["fit", "studies/fit_targets.csv", "--free", "ligaments.PC.stiffness", "--starts", "\u0663"], "whole number"),
     (["design", "--identify", "ligaments.PC.stiffness", "--std", "force_AC=1e-320"], "noise level from 1e-100"),
     (["simulate", "--set", "simulation.t_end=abc", "--t-end", "0.01"], "simulation.t_end = 'abc'"),
+    (["fit", "studies/fit_targets.csv", "--time-offset", "0,0.5"], "--time-offset 0,0.5: wider than the horizon"),
 ])
 def test_counts_levels_and_every_value_given_are_checked(tmp_path, capsys, monkeypatch, argv, needle):
     monkeypatch.chdir(STUDIES.parent)
