@@ -84,7 +84,12 @@ def make_solver(method: str = DEFAULT_METHOD, **options: Any) -> Solver:
     factory = SOLVERS.get(method)
     if factory is None:
         raise OptionError(f"unknown method {method!r}; choose {', '.join(METHODS)}")
-    return factory(**options)
+    return factory(**{name: _python_number(value) for name, value in options.items()})
+
+
+def _python_number(value: Any) -> Any:
+    """A numpy number (``np.float32(1e-4)``, an element of an array) as Python's, as a value typed in is."""
+    return value.item() if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0 else value
 
 
 def simulate(
@@ -151,4 +156,5 @@ def simulate(
         get_model(params).initial_pose(params)
     solver = make_solver(method, **options)
     # dt and t_end given here are checked as the parameter set's own are (Solver.prepare, schema.step_problem).
-    return solver.solve(get_model(params), params, t_end, on_failure=on_failure, t_eval=t_eval, refine=refine)
+    return solver.solve(get_model(params), params, _python_number(t_end), on_failure=on_failure, t_eval=t_eval,
+                        refine=refine)

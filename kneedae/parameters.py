@@ -372,9 +372,13 @@ class Parameters:
         return True
 
     def updated(self, changes: Mapping[str, Any]) -> Parameters:
-        """A new set with dotted keys replaced; raises :class:`ParameterError` on a bad one."""
+        """A new set with dotted keys replaced; raises :class:`ParameterError` on a bad one. A value may be a
+        numpy number or array (a loop over ``np.arange``): it is kept as the plain number or list it is."""
+        if not isinstance(changes, Mapping):
+            raise ParameterError("changes", changes, 'expected a mapping of dotted keys to values, e.g. '
+                                 '{"friction.mu": 0.02}')
         data = self.data
-        for key, value in changes.items():
+        for key, value in ((k, _plain(v)) for k, v in changes.items()):
             _check_not_fitted(data, key, value, changes)
             if _column(key) is not None:
                 _set_column(data, key, value)
@@ -561,6 +565,10 @@ def _read_preset(name: str) -> Parameters:
     return Parameters(_toml(text))
 
 
+def _bad_override(item: Any) -> tuple[str, Any]:
+    raise ParameterError("overrides", item, 'an override is a "KEY=VALUE" string or a (KEY, VALUE) pair')
+
+
 def parse_assignment(text: str) -> tuple[str, Any]:
     """Parse one ``KEY=VALUE`` override; the value is TOML, or else a bare string."""
     key, sep, value = text.partition("=")
@@ -616,11 +624,25 @@ def load_parameters(
     return apply_overrides(params, overrides) if overrides else params
 
 
+def _plain(value: Any) -> Any:
+    """``value`` with numpy's numbers and arrays as Python's (``np.int64(50)`` is 50, an array a list), so that a
+    value from numpy is the number it is, and a set holding it writes and digests as any other."""
+    if type(value).__module__ == "numpy":
+        return value.tolist() if hasattr(value, "tolist") else value
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value] if any(type(v).__module__ == "numpy" for v in value) else value
+    return value
+
+
 def apply_overrides(params: Parameters, overrides: Mapping[str, Any] | Iterable[str]) -> Parameters:
-    """``params`` with dotted-key overrides: a mapping, or ``"KEY=VALUE"`` strings."""
+    """``params`` with dotted-key overrides: a mapping, or ``"KEY=VALUE"`` strings (or ``(KEY, VALUE)`` pairs)."""
     if isinstance(overrides, Mapping):
         return params.updated(dict(overrides))
-    items = [parse_assignment(o) for o in overrides]
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Iterable):
+        raise ParameterError("overrides", overrides, 'expected a mapping {"KEY": VALUE} or a list of "KEY=VALUE" '
+                             "strings")
+    items = [(str(o[0]), o[1]) if isinstance(o, tuple) and len(o) == 2 else parse_assignment(o) if
+             isinstance(o, str) else _bad_override(o) for o in overrides]
     final = dict(items)
     out = params.updated(final)
     # A key given twice (--set simulation.t_end=abc --t-end 0.01) takes its last value, but every value given is

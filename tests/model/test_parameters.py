@@ -313,3 +313,25 @@ def test_every_law_the_catalogue_names_is_chosen_by_a_key_that_takes_it():
         assert set(laws.split(" | ")) <= set(selector.choices or ()), (info.key, info.law, selector.choices)
         checked += 1
     assert checked > 10 and any(i.key == "load.table" and i.law == "load.shape = table" for i in params())
+
+
+def test_numpy_numbers_and_arrays_are_values_like_any_other(tmp_path):
+    """A loop over np.arange, a pandas cell, an array for a vector: the number it is, kept as Python's, so the set
+    saves and digests as one typed in; a container that is not one of overrides is refused in words."""
+    import numpy as np
+
+    from kneedae.provenance import parameters_digest
+
+    typed = kd.load_parameters(overrides={"body.mass": 50, "gravity.vector": [0.0, -9.81]})
+    for mass, gravity in ((np.int64(50), np.array([0.0, -9.81])), (np.float32(50.0), [np.float64(0.0), -9.81])):
+        params = kd.load_parameters(overrides={"body.mass": mass, "gravity.vector": gravity})
+        assert type(params["body.mass"]) is float and params["body.mass"] == 50.0
+        assert parameters_digest(params.data) == parameters_digest(typed.data)
+        params.save(tmp_path / "p.toml")
+        assert kd.load_parameters(tmp_path / "p.toml")["gravity.vector"] == [0.0, -9.81]
+    assert kd.load_parameters(overrides=[("friction.mu", 0.02)])["friction.mu"] == 0.02  # (KEY, VALUE) pairs
+    with pytest.raises(kd.ParameterError, match="overrides = 'friction.mu=0.02': expected a mapping"):
+        kd.load_parameters(overrides="friction.mu=0.02")
+    with pytest.raises(kd.ParameterError, match="changes = None: expected a mapping"):
+        kd.preset().updated(None)
+    assert kd.simulate(dt=np.float32(2e-4), t_end=np.float64(0.01)).status is kd.Status.COMPLETE
