@@ -30,6 +30,7 @@ from .errors import (
     SweepError,
     SweepInterrupted,
     TargetError,
+    UnknownName,
 )
 from .model import KneeModel
 from .parameters import Parameters, preset, preset_names
@@ -80,6 +81,7 @@ __all__ = [
     "SweepError",
     "SweepInterrupted",
     "TargetError",
+    "UnknownName",
     "Termination",
     "clear_cache",
     "default_cache",

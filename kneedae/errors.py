@@ -7,6 +7,7 @@ command-line flag.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 
@@ -33,6 +34,38 @@ class ParameterError(KneedaeError, ValueError):
             super().__init__(f"file {plain(str(value))}: {reason}")
         else:
             super().__init__(f"parameter {plain(key)} = {show(value)}: {reason}")
+
+
+class UnknownName(KneedaeError, KeyError):
+    """A name an object does not have (an output column of a Solution, a key of a parameter set): a KeyError, as
+    a mapping's is, said in words with the closest name it has (worked out only when the message is read, so that
+    ``key in params`` stays cheap).
+
+    Attributes
+    ----------
+    name : Any
+        The name asked for.
+    what : str
+        What it was taken for (``output``, ``parameter key``).
+    """
+
+    def __init__(self, name: Any, what: str, names: Callable[[], Sequence[str]], note: str = ""):
+        super().__init__(name)
+        self.name, self.what, self._names, self.note = name, what, names, note
+
+    def __reduce__(self) -> Any:  # to another process (a sweep's worker's): the names, not the function
+        names = list(self._names())
+        return UnknownName, (self.name, self.what, _FixedNames(names), self.note)
+
+    def __str__(self) -> str:
+        from .schema import did_you_mean  # only when the message is read
+
+        if self.note:  # a name that exists elsewhere, with why it is not here
+            return f"{self.what} {self.name!r} is not in this set: {self.note}"
+        names = list(self._names())
+        hint = did_you_mean(self.name, names) if isinstance(self.name, str) else ""
+        listed = f" (the {self.what}s: {', '.join(names)})" if not hint and len(names) <= 40 else ""
+        return f"unknown {self.what} {self.name!r}{hint}{listed}"
 
 
 class OptionError(KneedaeError, ValueError):
@@ -118,3 +151,13 @@ def plain(text: str, limit: int = 120) -> str:
 
 def _cut(text: str, limit: int) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _FixedNames:
+    """A list that answers when called: :class:`UnknownName`'s names, as pickled."""
+
+    def __init__(self, names: Sequence[str]):
+        self.names = list(names)
+
+    def __call__(self) -> list[str]:
+        return self.names

@@ -26,7 +26,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10
     import tomli as tomllib
 
-from .errors import ParameterError
+from .errors import ParameterError, UnknownName
 from .files import InputError, read_text
 from .loads import columns_of
 from .profiles import fit_profiles, resolve_paths
@@ -358,7 +358,7 @@ class Parameters:
         node: Any = self._data
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:
-                raise KeyError(key)
+                raise UnknownName(key, "parameter key", lambda: _dotted(self._data), _absent_note(key))
             node = node[part]
         if isinstance(node, (float, int, str)):  # immutable: no copy (most reads, and the hot ones)
             return node
@@ -563,6 +563,23 @@ def _read_preset(name: str) -> Parameters:
                              f"preset = \"none\" starts from none){hint}")
     text = resources.files("kneedae.presets").joinpath(f"{name}.toml").read_text(encoding="utf-8")
     return Parameters(_toml(text))
+
+
+def _dotted(data: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of a set's data (its tables' rows are one value)."""
+    out: list[str] = []
+    for name, value in data.items():
+        out += _dotted(value, f"{prefix}{name}.") if isinstance(value, Mapping) else [f"{prefix}{name}"]
+    return out
+
+
+def _absent_note(key: Any) -> str:
+    """What an absent key that the schema knows is: an optional one, its default in force."""
+    field = field_of(key) if isinstance(key, str) else None
+    if field is None or not (field.optional or field.default is not None):
+        return ""
+    default = "" if field.default is None else f", its default {field.default!r} in force"
+    return f"it is optional and absent{default}"
 
 
 def _bad_override(item: Any) -> tuple[str, Any]:

@@ -15,7 +15,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from .errors import SimulationError
+from .errors import OptionError, SimulationError, UnknownName
 from .model import (
     BASE_COLUMNS,
     CONSTRAINT_COLUMNS,
@@ -328,7 +328,7 @@ class Solution:
         try:
             return self.outputs[:, self.output_names.index(name)]
         except ValueError:
-            raise KeyError(name) from None
+            raise UnknownName(name, "output", lambda: ["t", *self.output_names]) from None
 
     def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
         """The outputs at times ``t`` inside the run, on the solver's own interpolant between its steps (a one-step
@@ -352,14 +352,14 @@ class Solution:
         """
         if self.evaluator is None:
             raise ValueError("this solution carries no interpolant (it was not made by a solver)")
+        if name is not None and name not in self.output_names:
+            raise UnknownName(name, "output", lambda: list(self.output_names))
         times = np.atleast_1d(np.asarray(t, dtype=float))
         if times.size == 0 or not np.all((times >= self.t[0]) & (times <= self.t[-1])):
-            raise ValueError(f"evaluate: times must lie within the run [{self.t[0]:g}, {self.t[-1]:g}] s")
+            raise OptionError(f"evaluate: times must lie within the run [{self.t[0]:g}, {self.t[-1]:g}] s")
         out = np.asarray(self.evaluator(self, times))
         if name is None:
             return out
-        if name not in self.output_names:
-            raise KeyError(name)
         return out[:, self.output_names.index(name)]
 
     def truncated(self, n: int) -> Solution:
@@ -420,11 +420,20 @@ class Solution:
         from its value at t = 0; zero for the exact solution without friction and damping)."""
         if all(c in self.output_names for c in ENERGY_TABLE_COLUMNS):  # read back from a file that has them
             return {c: self[c] for c in ENERGY_TABLE_COLUMNS}
+        self._needs_energies()
         contact = self["contact_energy"]
         out = {"kinetic_energy": self["kinetic_energy"], "ligament_energy": self["strain_energy"] - contact,
                "contact_energy": contact, "gravity_energy": self["potential_energy"], **self.works()}
         out["energy_balance"] = self.energy_balance()
         return out
+
+    def _needs_energies(self) -> None:
+        """OptionError where the model's energy outputs are absent: a run read back from a trajectory.csv written
+        without the ``energies`` group."""
+        if "strain_energy" not in self.output_names:  # the model's own output, never a file's column
+            raise OptionError("this solution has no energy columns: it was read back from a trajectory.csv written "
+                              "without them; save the run with the energies group (sol.save(out, ['energies'])) "
+                              "to read its energies back")
 
     @property
     def column_groups(self) -> list[str]:
@@ -520,6 +529,9 @@ class Solution:
         powers over the output grid, whose error (about 5e-7 J on the default grid) is then part of the
         balance. Without friction and damping it is constant for the exact solution.
         """
+        if "energy_balance" in self.output_names:  # read back from a file that has the energies' group
+            return self["energy_balance"]
+        self._needs_energies()
         energy = self["kinetic_energy"] + self["strain_energy"] + self["potential_energy"]
         if self.load_work is not None and self.friction_work is not None:
             work = self.load_work + self.friction_work

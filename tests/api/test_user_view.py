@@ -410,3 +410,34 @@ def test_the_catalogue_of_stiffness_adds_the_literatures_units(capsys):
     assert "N/mm" in out and "kN/strain" in out and "\nMC       quadratic" in out
     assert cli.main(["params", "friction"]) == 0
     assert "N/mm" not in capsys.readouterr().out
+
+
+def test_an_unknown_name_is_a_key_error_said_in_words_with_the_closest_name():
+    """sol["force_ACL"], params["friction.muu"]: a KeyError still (a mapping's), and a kneedae error whose one line
+    names the closest name; an absent optional key says so; it pickles (a sweep's worker sends it back)."""
+    import pickle
+
+    sol = kd.simulate(t_end=0.01)
+    params = kd.preset()
+    for ask, text in ((lambda: sol["force_ACL"], "unknown output 'force_ACL'; did you mean force_AC?"),
+                      (lambda: sol.evaluate(0.005, "flexion"), "unknown output 'flexion'; did you mean flexion_deg?"),
+                      (lambda: params["friction.muu"], "parameter key 'friction.muu'; did you mean friction.mu?"),
+                      (lambda: params["initial.flexion_rate"], "is not in this set: it is optional and absent")):
+        with pytest.raises(KeyError) as info:
+            ask()
+        assert isinstance(info.value, kd.KneedaeError) and text in str(info.value) and "\n" not in str(info.value)
+        assert str(pickle.loads(pickle.dumps(info.value))) == str(info.value)
+    assert "friction.mu" in params and "friction.muu" not in params
+    with pytest.raises(kd.OptionError, match="times must lie within the run"):
+        sol.evaluate(0.5)
+
+
+def test_a_run_read_back_has_its_energies_only_where_they_were_written(tmp_path):
+    sol = kd.simulate(t_end=0.02)
+    sol.save(tmp_path / "plain")
+    sol.save(tmp_path / "full", ["energies"])
+    with pytest.raises(kd.OptionError, match="no energy columns: it was read back from a trajectory.csv"):
+        kd.load_run(tmp_path / "plain").energy_balance()
+    with pytest.raises(kd.OptionError, match="no energy columns"):
+        kd.load_run(tmp_path / "plain").energies()
+    np.testing.assert_allclose(kd.load_run(tmp_path / "full").energy_balance(), sol.energy_balance(), atol=1e-12)
