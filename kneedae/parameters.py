@@ -27,7 +27,7 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from .errors import ParameterError, UnknownName
-from .files import InputError, read_text
+from .files import InputError, read_text, write_atomic
 from .loads import columns_of
 from .profiles import fit_profiles, resolve_paths
 from .schema import (
@@ -417,8 +417,12 @@ class Parameters:
         return "\n".join(lines)
 
     def save(self, path: str | Path) -> None:
-        """Write :meth:`to_toml` to ``path``."""
-        Path(path).write_text(self.to_toml())
+        """Write :meth:`to_toml` to ``path`` (its folder created if needed), whole or not at all
+        (:func:`kneedae.files.write_atomic`); a folder, or no path, is a :class:`ParameterError`."""
+        if not isinstance(path, (str, os.PathLike)) or str(path) == "" or Path(path).is_dir():
+            raise ParameterError("file", str(path), "expected the path of a TOML file to write (not a folder)")
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, self.to_toml())
 
 
 def _tree_copy(node: Any) -> Any:

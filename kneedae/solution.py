@@ -7,6 +7,7 @@ import dataclasses
 import html
 import json
 import math
+import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import Enum
@@ -636,6 +637,8 @@ class Solution:
             The folder cannot be written; then neither file is in ``out_dir``, and an earlier pair
             there is removed, so that no summary outlives the trajectory it described.
         """
+        if not isinstance(out_dir, (str, os.PathLike)) or str(out_dir) == "":
+            raise OptionError(f"out_dir = {out_dir!r}: expected a folder's path (\".\" for the current folder)")
         out = Path(out_dir)
         with Staging(out, SOLUTION_FILES, last="summary.json") as stage:
             self.to_csv(stage.folder / "trajectory.csv", extra)

@@ -280,7 +280,8 @@ def finish_figure(fig: Figure, path: str | Path | None, fmt: str | None = None) 
 
 
 def save_figure(fig: Figure, path: str | Path, fmt: str | None = None, dpi: float = DPI) -> Path:
-    """Write ``fig`` to ``path`` (its suffix replaced by ``fmt`` when given), atomically.
+    """Write ``fig`` to ``path`` (its suffix replaced by ``fmt`` when given, its folder created if needed),
+    atomically.
 
     The figure goes to a new temporary file in the target folder first (:func:`kneedae.files.replacing`),
     renamed over ``path`` only when complete, so a failed or interrupted write never leaves a file that
@@ -293,6 +294,7 @@ def save_figure(fig: Figure, path: str | Path, fmt: str | None = None, dpi: floa
     """
     target = figure_path(path, fmt)
     kind = check_format(target.suffix.lstrip(".").lower() or "png")
+    target.parent.mkdir(parents=True, exist_ok=True)  # as Solution.save makes its folder
     with replacing(target, sync=False) as handle:
         fig.savefig(handle, format=kind, dpi=dpi)
     return target

@@ -441,3 +441,16 @@ def test_a_run_read_back_has_its_energies_only_where_they_were_written(tmp_path)
     with pytest.raises(kd.OptionError, match="no energy columns"):
         kd.load_run(tmp_path / "plain").energies()
     np.testing.assert_allclose(kd.load_run(tmp_path / "full").energy_balance(), sol.energy_balance(), atol=1e-12)
+
+
+def test_files_written_from_python_make_their_folder_and_refuse_what_is_no_path(tmp_path):
+    sol = kd.simulate(t_end=0.01)
+    sol.plot("motion", tmp_path / "new" / "motion.png")
+    kd.preset().save(tmp_path / "also" / "new" / "p.toml")
+    assert (tmp_path / "new" / "motion.png").read_bytes()[:4] == b"\x89PNG"
+    assert kd.load_parameters(tmp_path / "also" / "new" / "p.toml") == kd.preset()
+    with pytest.raises(kd.OptionError, match="out_dir = '': expected a folder"):
+        sol.save("")
+    with pytest.raises(kd.ParameterError, match="not a folder"):
+        kd.preset().save(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["also", "new"]  # nothing written by the refusals
