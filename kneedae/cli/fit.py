@@ -251,7 +251,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
                          workers=args.workers, seed=args.seed, bounds=dict(args.bound), profile=args.profile,
                          t_range=args.t_range, noise_std=dict(args.std), experiments=experiments,
                          sample=args.sample, sampling={"walkers": args.walkers, "steps": args.sample_steps,
-                                                       "prior": args.prior, "prior_sd": args.prior_sd},
+                                                       "prior": args.prior, "prior_sd": args.prior_sd}
+                         if args.sample else None,
                          rtol=args.rtol, atol=args.atol, column_names=dict(args.column) or None,
                          on_fitted=fitted, time_offset=args.time_offset)
             # neither a fit stopped at a limit nor an unmixed chain replaces an earlier converged fit

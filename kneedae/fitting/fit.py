@@ -144,7 +144,9 @@ def fit(
         time is not counted in ``max_time``.
     sampling : mapping, optional
         The sampler's options: ``walkers``, ``steps`` (at most), ``prior`` (``"uniform"`` in the bounds or
-        ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1).
+        ``"lognormal"`` about the start), ``prior_sd`` (of the log-normal's log, default 1); only with
+        ``sample=True`` (refused without it, as it would change nothing). A chain that does not mix adds a line to
+        the result's ``warnings`` (and ``result.posterior.mixed`` is False).
     rtol, atol : float, optional
         Error-controlled steps, as :func:`~kneedae.simulate`'s (the same options, checked by the same
         solver settings): each experiment's step sequence is taken from an error-controlled run at the start
@@ -196,6 +198,9 @@ def fit(
         from . import posterior
 
         posterior.check_options(dict(sampling or {}), setup.free)
+    elif sampling:
+        raise OptionError(f"sampling = {dict(sampling)!r}: options of the posterior's sampling, which runs only with "
+                          "sample=True")
     spec = setup.spec(max_iter, ipopt_options)
     engine = spec.build()
     deadline = time.perf_counter() + max_time
@@ -225,6 +230,9 @@ def fit(
     if sample:
         result.posterior = posterior.posterior_of_fit(engine, spec, setup, estimate, covar, seed=seed, workers=workers,
                                                       progress=progress, options=dict(sampling or {}))
+        if not result.posterior.mixed:  # said where a script reads the fit's warnings, as the command line says it
+            result.warnings.append(f"the posterior's chain did not mix ({'; '.join(result.posterior.problems)}): its "
+                                   "numbers are not to be used; sample longer (sampling={'steps': ...})")
     return result
 
 

@@ -263,3 +263,17 @@ def test_a_sampling_option_that_would_change_nothing_is_refused(tmp_path, capsys
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and text in err, err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_an_unmixed_chain_is_a_warning_of_the_fit_and_sampling_options_need_sample():
+    """From Python as from the command line: a chain that did not mix is said (the fit's warnings), and sampling
+    options without sample=True are refused, not ignored."""
+    from pathlib import Path
+
+    targets = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
+    result = fit(targets, free=["ligaments.MC.stiffness"], t_range=(0, 0.03), sample=True, sampling={"steps": 150})
+    assert not result.posterior.mixed
+    assert any(w.startswith("the posterior's chain did not mix (") for w in result.warnings)
+    with pytest.raises(kd.OptionError, match="sampling = .*only with sample=True"):
+        fit(targets, free=["ligaments.MC.stiffness"], sampling={"steps": 150})
