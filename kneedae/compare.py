@@ -300,7 +300,8 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
     Raises
     ------
     OptionError
-        Steps that are not whole multiples of the finest, repeated settings, tolerances outside (0, 1),
+        Steps that are not whole multiples of the finest, repeated settings, tolerances outside [1e-14, 1)
+        (:data:`~kneedae.schema.TOLERANCE_RANGE`), a step the run cannot take, tolerances for methods that take none,
         or a finest step that makes more than :data:`~kneedae.schema.MAX_STEPS` steps.
     """
     steps = tuple(sorted(steps, reverse=True))

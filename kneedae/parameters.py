@@ -535,7 +535,8 @@ def preset(name: str = "paper") -> Parameters:
     Parameters
     ----------
     name : str, default "paper"
-        One of :func:`preset_names`: ``paper`` (the paper's case) or ``blankevoort`` (Blankevoort ligaments).
+        One of :func:`preset_names`: ``paper`` (the paper's case), ``blankevoort`` (Blankevoort ligaments) or
+        ``patella`` (the paper's case with the patella as a third body).
 
     Raises
     ------

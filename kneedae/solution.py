@@ -221,8 +221,6 @@ class Solution:
         What a run read back from its files (:func:`load_run`) holds beside its columns: the summary's
         ``max_constraint_residual`` (the constraint columns are not written). Empty for a run just made.
 
-    Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
-    the parameters, method, settings, statistics, error estimate, step choice, wall time, termination and events.
     error_estimate : Record or None
         The run's estimate of its own error (:class:`kneedae.solvers.accuracy.ErrorEstimate`: for a one-step
         method, fixed step or tolerance, the largest errors in flexion and in each force by step doubling; for
@@ -232,6 +230,9 @@ class Solution:
         step, the step of this run, the runs made), where its first run's estimate missed the claim and it was
         marched again (:func:`kneedae.simulate`); None where the run kept the step it was given.
         ``step_choice`` in summary.json.
+
+    Two Solutions are equal (``==``) when everything their files hold is equal: the trajectory's columns,
+    the parameters, method, settings, statistics, error estimate, step choice, wall time, termination and events.
     """
 
     t: np.ndarray
