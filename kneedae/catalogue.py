@@ -11,6 +11,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from .errors import OptionError
 from .parameters import preset
 from .schema import LIGAMENT, LIGAMENTS_TABLE, MUSCLE, PATELLA, SECTIONS, Field, known_keys
 
@@ -125,6 +126,9 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     >>> [p.key for p in kd.params("friction")]
     ['friction.mu', 'friction.slip_velocity']
     """
+    if not isinstance(pattern, str):
+        raise OptionError(f"pattern = {pattern!r}: expected the start of a key, a part of one, or a shell pattern "
+                          "(\"\" for every key)")
     rows = _all()
     wanted = pattern.lower()
     if any(c in wanted for c in "*?["):

@@ -373,7 +373,8 @@ class Parameters:
 
     def updated(self, changes: Mapping[str, Any]) -> Parameters:
         """A new set with dotted keys replaced; raises :class:`ParameterError` on a bad one. A value may be a
-        numpy number or array (a loop over ``np.arange``): it is kept as the plain number or list it is."""
+        numpy number or array (a loop over ``np.arange``): it is kept as the plain number or list it is. A table
+        for a table the set has (``{"friction": {"mu": 0.02}}``) changes the keys it names and keeps the others."""
         if not isinstance(changes, Mapping):
             raise ParameterError("changes", changes, 'expected a mapping of dotted keys to values, e.g. '
                                  '{"friction.mu": 0.02}')
@@ -507,6 +508,11 @@ def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
     if parts[-1] not in node and not (parts[0] in ("ligaments", "muscles") and len(parts) in (2, 3)) \
             and field_of(key) is None:
         raise ParameterError(key, value, _unknown(data, key))
+    if isinstance(value, Mapping) and isinstance(node.get(parts[-1]), dict):
+        # a table given for a table the set has ({"friction": {"mu": 0.02}}): its keys changed, the others kept
+        for name, item in value.items():
+            _set_dotted(data, f"{key}.{name}", item)
+        return
     node[parts[-1]] = value
 
 

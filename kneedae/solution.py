@@ -676,6 +676,8 @@ def load_run(folder: str | Path) -> Solution:
     ValueError
         A file that is not what a run writes (one line naming it).
     """
+    if not isinstance(folder, (str, os.PathLike)):
+        raise OptionError(f"folder = {folder!r}: expected the path of a folder a run was written into")
     folder = Path(folder)
     summary_path, table_path = folder / "summary.json", folder / "trajectory.csv"
     for path in (summary_path, table_path):

@@ -91,8 +91,9 @@ def fit(
         last one.
     params : Parameters, path or None
         The start values and everything held fixed; None for the ``paper`` preset.
-    free : iterable of str, optional
-        Keys to fit (see :func:`~kneedae.fitting.fittable_keys`). Default: every ligament's stiffness.
+    free : str or iterable of str, optional
+        Keys to fit (see :func:`~kneedae.fitting.fittable_keys`), or one key alone. Default: every ligament's
+        stiffness.
     overrides : mapping or "KEY=VALUE" strings, optional
         Applied to ``params`` (and to every experiment's) first (``simulation.dt`` sets the step of the fit).
     method : str, default :data:`kneedae.api.DEFAULT_METHOD`
@@ -309,7 +310,8 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
             raise TargetOptionError("noise_std", f"{c}={level!r}",
                                     f"not a target column of {prepared[0].targets.source}{others}")
     model = prepared[0].model
-    keys = list(free) if free is not None else [f"ligaments.{m}.stiffness" for m in model.ligaments]
+    keys = [free] if isinstance(free, str) else list(free) if free is not None else \
+        [f"ligaments.{m}.stiffness" for m in model.ligaments]  # one key may be given alone
     if not keys:
         raise ParameterError("free", "", "no parameter to fit")
     frees = free_parameters(first, model, keys, bounds)

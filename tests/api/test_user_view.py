@@ -454,3 +454,10 @@ def test_files_written_from_python_make_their_folder_and_refuse_what_is_no_path(
     with pytest.raises(kd.ParameterError, match="not a folder"):
         kd.preset().save(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["also", "new"]  # nothing written by the refusals
+
+
+def test_what_is_not_a_key_pattern_or_a_folder_is_refused_in_words():
+    with pytest.raises(kd.OptionError, match="pattern = None: expected"):
+        kd.params(None)
+    with pytest.raises(kd.OptionError, match="folder = None: expected the path of a folder"):
+        kd.load_run(None)

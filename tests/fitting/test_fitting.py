@@ -550,3 +550,13 @@ def test_a_column_too_short_to_estimate_its_noise_is_refused_before_any_solve(tm
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"column 'force_MC' of {path}: 1 sample," in err and "--std force_MC=" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_one_free_key_may_be_given_alone():
+    from pathlib import Path
+
+    targets = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
+    alone = fit(targets, free="ligaments.MC.stiffness", t_range=(0, 0.03))
+    listed = fit(targets, free=["ligaments.MC.stiffness"], t_range=(0, 0.03))
+    assert alone.keys == listed.keys == ["ligaments.MC.stiffness"]
+    np.testing.assert_array_equal(alone.values, listed.values)

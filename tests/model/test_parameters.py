@@ -335,3 +335,12 @@ def test_numpy_numbers_and_arrays_are_values_like_any_other(tmp_path):
     with pytest.raises(kd.ParameterError, match="changes = None: expected a mapping"):
         kd.preset().updated(None)
     assert kd.simulate(dt=np.float32(2e-4), t_end=np.float64(0.01)).status is kd.Status.COMPLETE
+
+
+def test_a_table_given_for_a_table_changes_only_its_keys():
+    params = kd.load_parameters(overrides={"friction": {"mu": 0.02}, "ligaments.MC": {"stiffness": 2e7}})
+    paper = kd.preset()
+    assert params["friction.mu"] == 0.02 and params["friction.slip_velocity"] == paper["friction.slip_velocity"]
+    assert params["ligaments.MC.stiffness"] == 2e7 and params["ligaments.MC.femur"] == paper["ligaments.MC.femur"]
+    with pytest.raises(kd.ParameterError, match="friction.muu = 0.02: unknown key; did you mean friction.mu"):
+        kd.load_parameters(overrides={"friction": {"muu": 0.02}})
