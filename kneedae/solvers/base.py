@@ -142,10 +142,15 @@ class Solver(ABC):
     settings_type: ClassVar[type[Settings]] = Settings
 
     def __init__(self, **options: Any):
-        try:
-            self.settings = self.settings_type(**options)
-        except TypeError as err:  # an unknown keyword
-            raise OptionError(f"{self.name or type(self).__name__}: {err}") from None
+        known = [f.name for f in dataclasses.fields(self.settings_type)]
+        unknown = [name for name in options if name not in known]
+        if unknown:  # said with the method's options, not the settings class's signature
+            from ..schema import did_you_mean
+
+            method = self.name or ("newmark-linearised" if options.get("linearised") else "newmark")
+            raise OptionError(f"{method}: unknown option {unknown[0]!r}{did_you_mean(unknown[0], known)} (its options: "
+                              f"{', '.join(known)})")
+        self.settings = self.settings_type(**options)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.settings})"

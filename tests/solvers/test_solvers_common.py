@@ -140,5 +140,7 @@ def test_settings_are_complete_and_frozen(solver):
     assert recorded["compiled"] in (True, False) and "dt" in recorded
     with pytest.raises(AttributeError):
         made.settings.dt = 1.0
-    with pytest.raises(kd.OptionError, match="unexpected keyword"):
+    with pytest.raises(kd.OptionError, match=f"^{name}: unknown option 'no_such_option' \\(its options: dt, "):
         kd.make_solver(name, no_such_option=1)
+    with pytest.raises(kd.OptionError, match="unknown option 'dtt'; did you mean dt\\?"):
+        kd.make_solver(name, dtt=1e-4)
