@@ -14,6 +14,7 @@ import threading
 
 from .bounded import BoundedCache
 from .codegen import Libraries, default_libraries
+from .errors import OptionError
 from .model import KneeModel, Structure
 from .parameters import Parameters
 
@@ -30,8 +31,8 @@ class Cache:
     """
 
     def __init__(self, max_models: int = 16, libraries: Libraries | None = None):
-        if max_models < 1:
-            raise ValueError(f"max_models must be at least 1, got {max_models}")
+        if isinstance(max_models, bool) or not isinstance(max_models, int) or max_models < 1:
+            raise OptionError(f"max_models = {max_models!r}: must be a whole number, at least 1")
         self.max_models = max_models
         self.libraries = libraries if libraries is not None else default_libraries()
         self._models: BoundedCache[Structure, KneeModel] = BoundedCache(max_models)

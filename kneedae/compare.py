@@ -31,7 +31,7 @@ from . import codegen
 from .api import get_model, make_solver
 from .errors import OptionError, SimulationError
 from .model import KneeModel
-from .parameters import Parameters
+from .parameters import Parameters, require_parameters
 from .schema import TOLERANCE_RANGE, step_problem, steps_problem
 from .solution import Solution, Status
 from .solvers.blocks import contact_force
@@ -304,6 +304,9 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
         (:data:`~kneedae.schema.TOLERANCE_RANGE`), a step the run cannot take, tolerances for methods that take none,
         or a finest step that makes more than :data:`~kneedae.schema.MAX_STEPS` steps.
     """
+    require_parameters(params)
+    if isinstance(steps, (str, bytes)) or (rtols is not None and isinstance(rtols, (str, bytes))):
+        raise OptionError(f"steps = {steps!r}, rtols = {rtols!r}: expected sequences of numbers")
     steps = tuple(sorted(steps, reverse=True))
     rtols = None if rtols is None else tuple(sorted(rtols, reverse=True))
     check_settings(steps, DEFAULT_RTOLS if rtols is None else rtols)

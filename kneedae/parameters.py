@@ -593,6 +593,14 @@ def _absent_note(key: Any) -> str:
     return f"it is optional and absent{default}"
 
 
+def require_parameters(value: Any, name: str = "params") -> Parameters:
+    """``value`` if it is a :class:`Parameters`, else a :class:`ParameterError` naming ``name`` (a preset's name or
+    a file's path where a set belongs: ``kd.preset("paper")``, ``kd.load_parameters(path)`` make one)."""
+    if not isinstance(value, Parameters):
+        raise ParameterError(name, value, 'expected a parameter set (kd.preset("paper"), kd.load_parameters(path))')
+    return value
+
+
 def _bad_override(item: Any) -> tuple[str, Any]:
     raise ParameterError("overrides", item, 'an override is a "KEY=VALUE" string or a (KEY, VALUE) pair')
 

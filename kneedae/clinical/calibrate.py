@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ParameterError
-from ..parameters import Parameters
+from ..parameters import Parameters, require_parameters
 from .laxity import drawer_test, published, without
 
 #: A total laxity (mm) given to the optimiser where a trial knee's curve stops short: far from any datum.
@@ -64,7 +64,7 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
 
     Raises :class:`ParameterError` for a ligament the set does not have, or when no datum is reachable.
     """
-    names = params.ligament_names
+    names = require_parameters(params).ligament_names
     if free == "all":
         groups = {"all": tuple(names)}
     else:

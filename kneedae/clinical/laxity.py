@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..model import KneeModel
-from ..parameters import Parameters
+from ..parameters import Parameters, require_parameters
 from .static import (
     Curve,
     StaticError,
@@ -223,7 +223,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
 
 def _two_body(params: Parameters, model: KneeModel | None, get_model: Any) -> tuple[Parameters, KneeModel]:
     """The set's :func:`~kneedae.clinical.static.tibiofemoral` part and its model (``model`` when it is that part's)."""
-    part = tibiofemoral(params)
+    part = tibiofemoral(require_parameters(params))
     if model is None or part is not params:
         model = get_model(part)
     assert model is not None

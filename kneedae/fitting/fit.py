@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import math
+import numbers
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..api import DEFAULT_METHOD, make_solver
-from ..errors import FitError, OptionError, ParameterError, SimulationError
+from ..errors import FitError, OptionError, ParameterError, SimulationError, TargetError
 from ..parameters import Parameters
 from ..progress import Progress
 from ..schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
@@ -183,6 +184,9 @@ def fit(
         no solve ended at a point or a limit), or the start or fitted case does not run; nothing is
         returned. A fit stopped at ``max_iter`` or ``max_time`` is returned (``status`` ``stopped``).
     """
+    if targets is None or isinstance(targets, (bool, int, float)):
+        raise TargetError(f"targets = {targets!r}: expected the path of a CSV file, a Targets, or a mapping of "
+                          "columns to arrays")
     if time_offset is not None:
         return _fit_offset(targets, params, time_offset, column_names, dict(
             free=free, overrides=overrides, method=method, max_iter=max_iter, max_time=max_time, progress=progress,
@@ -239,10 +243,10 @@ def fit(
 
 def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, workers: Any, seed: Any,
                    t_range: Any) -> None:
-    if not max_iter >= 1:
-        raise OptionError(f"max_iter = {max_iter!r}: must be at least 1")
-    if not max_time > 0:
-        raise OptionError(f"max_time = {max_time!r}: must be positive (math.inf for no limit)")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not max_iter >= 1:
+        raise OptionError(f"max_iter = {max_iter!r}: must be a whole number, at least 1")
+    if isinstance(max_time, bool) or not isinstance(max_time, numbers.Real) or not float(max_time) > 0:
+        raise OptionError(f"max_time = {max_time!r}: must be a positive number of seconds (math.inf for no limit)")
     if optimizer not in OPTIMIZERS:
         raise OptionError(f"optimizer = {optimizer!r}: choose {' or '.join(OPTIMIZERS)}")
     for name, value, most in (("starts", starts, MAX_STARTS), ("workers", workers, MAX_WORKERS)):

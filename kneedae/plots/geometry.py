@@ -23,7 +23,7 @@ from .. import codegen
 from ..api import get_model
 from ..loads import load_peak
 from ..model import KneeModel
-from ..parameters import Parameters
+from ..parameters import Parameters, require_parameters
 from ..schema import ligament_ends
 from ..solution import Solution
 from ..solvers.blocks import first
@@ -482,7 +482,7 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
     Figure
         The figure drawn (written to ``path`` too when it is given).
     """
-    model = get_model(params)
+    model = get_model(require_parameters(params))
     p = model.parameter_vector(params)
     state = model.initial_state(params)  # under compliant contact, the pose pressed in at rest
     q0, s0 = state.q, state.s

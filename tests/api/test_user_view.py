@@ -461,3 +461,17 @@ def test_what_is_not_a_key_pattern_or_a_folder_is_refused_in_words():
         kd.params(None)
     with pytest.raises(kd.OptionError, match="folder = None: expected the path of a folder"):
         kd.load_run(None)
+
+
+@pytest.mark.parametrize("call, error, text", [
+    (lambda: kd.drawer_test(None), kd.ParameterError, "params = None: expected a parameter set"),
+    (lambda: kd.passive_flexion("paper"), kd.ParameterError, "params = 'paper': expected a parameter set"),
+    (lambda: kd.plot_geometry("paper"), kd.ParameterError, "params = 'paper': expected a parameter set"),
+    (lambda: kd.compare_methods(None), kd.ParameterError, "params = None: expected a parameter set"),
+    (lambda: kd.compare_methods(kd.preset(), steps="1e-4"), kd.OptionError, "expected sequences of numbers"),
+    (lambda: kd.fit(None), kd.TargetError, "targets = None: expected the path of a CSV file"),
+    (lambda: kd.Cache(max_models="2"), kd.OptionError, "max_models = '2': must be a whole number"),
+])
+def test_an_entry_point_given_the_wrong_kind_of_thing_says_so(call, error, text):
+    with pytest.raises(error, match=text):
+        call()

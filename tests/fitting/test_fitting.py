@@ -520,8 +520,9 @@ def test_fit_horizon_step_limit():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"max_time": 0}, "max_time = 0: must be positive"), ({"max_time": float("nan")}, "max_time = nan"),
-    ({"max_iter": 0}, "max_iter = 0: must be at least 1"),
+    ({"max_time": 0}, "max_time = 0: must be a positive number"), ({"max_time": float("nan")}, "max_time = nan"),
+    ({"max_iter": 0}, "max_iter = 0: must be a whole number, at least 1"),
+    ({"max_time": "10"}, "max_time = '10': must be a positive number"), ({"max_iter": 2.5}, "max_iter = 2.5"),
 ])
 def test_fit_limits_must_be_positive(kwargs, message):
     with pytest.raises(kd.OptionError, match=message):
