@@ -15,6 +15,7 @@ from .parameters import Parameters, apply_overrides
 from .solution import Solution
 from .solvers import GeneralizedAlphaSolver, HHTSolver, IdasSolver, NewmarkSolver, Solver
 from .solvers.base import OnFailure
+from .values import plain
 
 #: The solvers by method name: a factory taking the solver's options as keywords.
 SOLVERS: dict[str, Callable[..., Solver]] = {
@@ -84,12 +85,7 @@ def make_solver(method: str = DEFAULT_METHOD, **options: Any) -> Solver:
     factory = SOLVERS.get(method)
     if factory is None:
         raise OptionError(f"unknown method {method!r}; choose {', '.join(METHODS)}")
-    return factory(**{name: _python_number(value) for name, value in options.items()})
-
-
-def _python_number(value: Any) -> Any:
-    """A numpy number (``np.float32(1e-4)``, an element of an array) as Python's, as a value typed in is."""
-    return value.item() if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0 else value
+    return factory(**{name: plain(value) for name, value in options.items()})  # numpy numbers as Python's
 
 
 def simulate(
@@ -156,5 +152,5 @@ def simulate(
         get_model(params).initial_pose(params)
     solver = make_solver(method, **options)
     # dt and t_end given here are checked as the parameter set's own are (Solver.prepare, schema.step_problem).
-    return solver.solve(get_model(params), params, _python_number(t_end), on_failure=on_failure, t_eval=t_eval,
+    return solver.solve(get_model(params), params, plain(t_end), on_failure=on_failure, t_eval=t_eval,
                         refine=refine)

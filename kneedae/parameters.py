@@ -49,7 +49,7 @@ from .schema import (
     ligament_names,
     step_problem,
 )
-from .values import read_float
+from .values import plain, read_float
 
 __all__ = ["LOAD_SHAPES", "MAX_FILE_BYTES", "ParameterError", "Parameters", "apply_overrides", "load_parameters",
            "parse_assignment", "preset", "preset_names"]
@@ -379,7 +379,7 @@ class Parameters:
             raise ParameterError("changes", changes, 'expected a mapping of dotted keys to values, e.g. '
                                  '{"friction.mu": 0.02}')
         data = self.data
-        for key, value in ((k, _plain(v)) for k, v in changes.items()):
+        for key, value in ((k, plain(v)) for k, v in changes.items()):
             _check_not_fitted(data, key, value, changes)
             if _column(key) is not None:
                 _set_column(data, key, value)
@@ -658,16 +658,6 @@ def load_parameters(
         _merge(data, raw)
     params = Parameters(data)
     return apply_overrides(params, overrides) if overrides else params
-
-
-def _plain(value: Any) -> Any:
-    """``value`` with numpy's numbers and arrays as Python's (``np.int64(50)`` is 50, an array a list), so that a
-    value from numpy is the number it is, and a set holding it writes and digests as any other."""
-    if type(value).__module__ == "numpy":
-        return value.tolist() if hasattr(value, "tolist") else value
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value] if any(type(v).__module__ == "numpy" for v in value) else value
-    return value
 
 
 def apply_overrides(params: Parameters, overrides: Mapping[str, Any] | Iterable[str]) -> Parameters:

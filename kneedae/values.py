@@ -65,3 +65,13 @@ def number(key: str, value: Any) -> float:
     if not math.isfinite(out):
         raise ParameterError(key, out, "must be finite")
     return out
+
+
+def plain(value: Any) -> Any:
+    """``value`` with numpy's numbers and arrays as Python's (``np.int64(50)`` is 50, an array a list, a list of
+    numpy numbers a list of Python's), so that a value from numpy is the number it is; anything else as it is."""
+    if type(value).__module__ == "numpy":
+        return value.tolist() if hasattr(value, "tolist") else value
+    if isinstance(value, (list, tuple)) and any(type(v).__module__ == "numpy" for v in value):
+        return [plain(v) for v in value]
+    return value

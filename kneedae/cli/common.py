@@ -384,11 +384,17 @@ def _count(most: int) -> Any:
     return count
 
 
-def _key_list(text: str) -> list[str]:
-    keys = [part.strip() for part in text.split(",") if part.strip()]
-    if not keys:
-        raise argparse.ArgumentTypeError(f"expected comma-separated parameter keys, got {text!r}")
-    return keys
+def _comma_list(noun: str) -> Callable[[str], list[str]]:
+    """An argparse type: comma-separated ``noun`` (``parameter keys``, ``method names``), at least one."""
+    def parse(text: str) -> list[str]:
+        items = [part.strip() for part in text.split(",") if part.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {noun}, got {text!r}")
+        return items
+    return parse
+
+
+_key_list = _comma_list("parameter keys")
 
 
 def _column_groups(text: str) -> tuple[str, ...]:

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from .common import (
+    _comma_list,
     _command,
     _default,
     _figure_name,
@@ -23,19 +24,12 @@ from .common import (
 )
 
 
-def _method_list(text: str) -> list[str]:
-    names = [part.strip() for part in text.split(",") if part.strip()]
-    if not names:
-        raise argparse.ArgumentTypeError(f"expected comma-separated method names, got {text!r}")
-    return names
-
-
 def _compare_parser(sub: Any) -> None:
     cmp_ = _command(sub, "compare", cmd_compare)
     cmp_.add_argument("--t-end", type=_positive_float, metavar="T",
                       help=f"end time in s, for a long horizon; sets simulation.t_end (default "
                            f"{_default('simulation.t_end'):g})")
-    cmp_.add_argument("--methods", type=_method_list, metavar="NAME,NAME,...",
+    cmp_.add_argument("--methods", type=_comma_list("method names"), metavar="NAME,NAME,...",
                       help="method families to measure (default all: newmark, newmark-linearised, "
                            "generalized-alpha, hht, idas)")
     from ..compare import CONTROLLED_RTOLS, DEFAULT_RTOLS, DEFAULT_STEPS

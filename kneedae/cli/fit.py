@@ -196,17 +196,16 @@ SAMPLING_FLAGS = (("walkers", "--walkers"), ("sample_steps", "--sample-steps"), 
                   ("prior_sd", "--prior-sd"))
 
 
-#: The fit's keywords whose OptionError the command line says with its option, and how it shows the value.
-KEYWORD_OPTIONS = {"walkers": ("--walkers", "walkers"), "sample_steps": ("--sample-steps", "sample_steps"),
-                   "time_offset": ("--time-offset", "time_offset")}
+#: The fit's keywords whose OptionError the command line says with its option.
+KEYWORD_OPTIONS = {"walkers": "--walkers", "sample_steps": "--sample-steps", "time_offset": "--time-offset"}
 
 
 def _as_option(message: str, args: argparse.Namespace) -> str:
     """An API message that starts with a fit keyword (``walkers = 3: ...``, ``time_offset (0, 0.5): ...``) with
     the command's option and value in its place (``--walkers 3: ...``); any other message as it is."""
-    for keyword, (flag, attribute) in KEYWORD_OPTIONS.items():
+    for keyword, flag in KEYWORD_OPTIONS.items():  # the keyword is the option's attribute too
         if message.startswith((f"{keyword} ", f"{keyword}:")):
-            value = getattr(args, attribute, None)
+            value = getattr(args, keyword, None)
             shown = ",".join(f"{v:g}" for v in value) if isinstance(value, tuple) else str(value)
             return f"{flag} {shown}:{message.split(':', 1)[1]}" if ":" in message else f"{flag} {shown}"
     return message

@@ -10,7 +10,7 @@ from typing import Any
 
 from ..parameters import Parameters
 from ..schema import FLEXION_LIMIT
-from .common import COMMANDS, _in_every_format, csv_text, require_points, written_names
+from .common import COMMANDS, _comma_list, _in_every_format, csv_text, require_points, written_names
 
 DRAWER_FILES = ("drawer.csv", "drawer.png", "summary.json")
 PASSIVE_FILES = ("passive_flexion.csv", "passive_flexion.png", "summary.json")
@@ -31,10 +31,7 @@ def _numbers(text: str) -> tuple[float, ...]:
 
 
 def _names(text: str) -> tuple[str, ...]:
-    names = tuple(part.strip() for part in text.split(",") if part.strip())
-    if not names:
-        raise argparse.ArgumentTypeError(f"expected comma-separated ligament names, got {text!r}")
-    return names
+    return tuple(_comma_list("ligament names")(text))
 
 
 def _scale(text: str) -> tuple[str, float]:
