@@ -29,7 +29,7 @@ import numpy as np
 
 from . import codegen
 from .api import get_model, make_solver
-from .errors import OptionError, SimulationError
+from .errors import OptionError, SimulationError, option
 from .model import KneeModel
 from .parameters import Parameters, require_parameters
 from .schema import TOLERANCE_RANGE, step_problem, steps_problem
@@ -237,13 +237,13 @@ def check_settings(steps: Sequence[float], rtols: Sequence[float]) -> None:
     finest = min(steps)
     for h in steps:
         if abs(h / finest - round(h / finest)) > 1e-9:
-            raise OptionError(f"--steps: {h:g} is not a multiple of the finest step {finest:g}")
+            raise OptionError(f"{option('steps')}: {h:g} is not a multiple of the finest step {finest:g}")
     if len(set(steps)) != len(steps) or len(set(rtols)) != len(rtols):
-        raise OptionError("--steps and --rtols must not repeat a value")
+        raise OptionError(f"{option('steps')} and {option('rtols')} must not repeat a value")
     low, high = TOLERANCE_RANGE
     for r in rtols:
         if not low <= r < high:  # every solver's own rule, checked before any run
-            raise OptionError(f"--rtols {r:g}: a tolerance must lie in [{low:g}, {high:g})")
+            raise OptionError(f"{option('rtols', f'{r:g}')}: a tolerance must lie in [{low:g}, {high:g})")
 
 
 def _reference_check(model: KneeModel, params: Parameters, steps: Sequence[float], ref: Solution) -> dict:
@@ -316,9 +316,11 @@ def compare(params: Parameters, steps: Sequence[float] = DEFAULT_STEPS, rtols: S
     for h in steps:  # each step's own rule, named as the option gives it
         wrong = step_problem(h, params["simulation.t_end"], params["load.duration"], len(params.ligament_names))
         if wrong is not None:
-            raise OptionError(f"--steps {h:g}: {wrong[1]}")
+            raise OptionError(f"{option('steps', f'{h:g}')}: {wrong[1]}")
     if rtols is not None and not any(v.controlled or v.adaptive for v in variants):
-        raise OptionError(f"--rtols {','.join(f'{r:g}' for r in rtols)}: no method of --methods takes a tolerance "
+        listed = ", ".join(f"{r:g}" for r in rtols)
+        given = option("rtols", f"[{listed}]", flag_value=listed.replace(", ", ","))
+        raise OptionError(f"{given}: no method of {option('variants', flag='--methods')} takes a tolerance "
                           "(idas does, and generalized-alpha and hht under error control)")
     model = get_model(params)
     frictionless = params.updated({"friction.mu": 0.0})
@@ -358,7 +360,7 @@ def variants_of(families: Sequence[str]) -> tuple[Variant, ...]:
     """The default variants of the named method families (``newmark``, ``generalized-alpha``, ...)."""
     unknown = [f for f in families if f not in FAMILIES]
     if unknown:
-        raise OptionError(f"--methods: unknown method {unknown[0]!r}; choose from {', '.join(FAMILIES)}")
+        raise OptionError(f"{option('methods')}: unknown method {unknown[0]!r}; choose from {', '.join(FAMILIES)}")
     return tuple(v for v in DEFAULT_VARIANTS if v.method in families)
 
 

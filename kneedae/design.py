@@ -37,7 +37,7 @@ import numpy as np
 
 from . import interrupts
 from .api import DEFAULT_METHOD, get_model, make_solver, simulate
-from .errors import DesignError, OptionError
+from .errors import DesignError, OptionError, option
 from .fitting.free import FreeParameter, free_parameters
 from .fitting.residuals import ExperimentResiduals
 from .fitting.targets import Targets
@@ -119,44 +119,49 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
     identified: :class:`ParameterError` naming ``free``, as the fit's)."""
     t_end, dt = params["simulation.t_end"], params["simulation.dt"]
     if spec.knots < 2:
-        raise OptionError(f"--knots {spec.knots}: at least 2")
+        raise OptionError(f"{option('knots', spec.knots)}: at least 2")
     if not (math.isfinite(spec.peak) and 0 < spec.peak <= MAX_FORCE):
-        raise OptionError(f"--peak {spec.peak:g}: a positive force (N) of at most {MAX_FORCE:g}, load.peak's limit "
-                          "(a table's forces keep to it)")
+        raise OptionError(f"{option('peak', f'{spec.peak:g}')}: a positive force (N) of at most {MAX_FORCE:g}, "
+                          "load.peak's limit (a table's forces keep to it)")
     if not (math.isfinite(spec.duration) and 0 < spec.duration <= t_end):
-        raise OptionError(f"--duration {spec.duration:g}: the knots must span (0, simulation.t_end = {t_end:g}] s")
+        raise OptionError(f"{option('duration', f'{spec.duration:g}')}: the knots must span (0, simulation.t_end = "
+                          f"{t_end:g}] s")
     step = spec.duration / (spec.knots - 1)
     if step < 10 * dt:
-        raise OptionError(f"--knots {spec.knots} over --duration {spec.duration:g} s are {step:g} s apart, under "
-                          f"10 steps of {dt:g} s: fewer knots or a longer duration")
+        raise OptionError(f"{option('knots', spec.knots)} over {option('duration', f'{spec.duration:g}')} s are "
+                          f"{step:g} s apart, under 10 steps of {dt:g} s: fewer knots or a longer duration")
     if spec.criterion not in CRITERIA:
-        raise OptionError(f"--criterion {spec.criterion}: one of {', '.join(CRITERIA)}")
+        given = option("criterion", repr(spec.criterion), flag_value=spec.criterion)
+        raise OptionError(f"{given}: one of {', '.join(CRITERIA)}")
     if isinstance(spec.starts, bool) or not isinstance(spec.starts, int) or not 1 <= spec.starts <= MAX_STARTS:
-        raise OptionError(f"--starts {spec.starts}: a whole number from 1 to {MAX_STARTS}")
+        raise OptionError(f"{option('starts', spec.starts)}: a whole number from 1 to {MAX_STARTS}")
     if spec.max_rate is not None and not (math.isfinite(spec.max_rate) and spec.max_rate > 0):
-        raise OptionError(f"--max-rate {spec.max_rate:g}: a positive rate of change of the force (N/s)")
+        raise OptionError(f"{option('max_rate', f'{spec.max_rate:g}')}: a positive rate of change of the force (N/s)")
     if spec.zero_ends and spec.knots < 3:
-        raise OptionError(f"--zero-ends with --knots {spec.knots}: at least 3 knots (the first and last are held at 0)")
+        raise OptionError(f"{option('zero_ends', True)} with {option('knots', spec.knots)}: at least 3 knots (the "
+                          "first and last are held at 0)")
     if spec.direction is not None:
         lo, hi = spec.direction
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi <= lo + 180):
-            raise OptionError(f"--direction-range {lo:g}:{hi:g}: LO <= HI <= LO + 180 degrees (a sector of the "
+            given = option("direction", f"({lo:g}, {hi:g})", flag="--direction-range", flag_value=f"{lo:g}:{hi:g}")
+            raise OptionError(f"{given}: LO <= HI <= LO + 180 degrees (a sector of the "
                               "force's angle from the fixed frame's +x, counterclockwise)")
     names = model.output_names
     wanted = spec.columns if spec.identify else [spec.objective or ""]
-    option = "--columns" if spec.identify else ("--maximise" if spec.sense > 0 else "--minimise")
     for c in wanted:
         if c not in names:
-            raise OptionError(f"{option} {c!r}: not an output; the outputs are {', '.join(names)}")
+            given = option("columns", repr(c)) if spec.identify else \
+                option("objective", repr(c), flag="--maximise" if spec.sense > 0 else "--minimise")
+            raise OptionError(f"{given}: not an output; the outputs are {', '.join(names)}")
     for c in spec.std:
         if c not in wanted:
-            raise OptionError(f"--std {c}: not a target column ({', '.join(wanted)})")
+            raise OptionError(f"{option('std', repr(c), flag_value=c)}: not a target column ({', '.join(wanted)})")
     if spec.identify:
         free_parameters(params, model, spec.identify)
         for key in spec.identify:
             if key.startswith("load."):
-                raise OptionError(f"--identify {key}: the load is what the design chooses, not a parameter to "
-                                  "determine")
+                raise OptionError(f"{option('identify', repr(key), flag_value=key)}: the load is what the design "
+                                  "chooses, not a parameter to determine")
 
 
 def quantity(spec: DesignSpec) -> str:

@@ -1,14 +1,48 @@
 """Every error kneedae raises on purpose, under one base class.
 
 ``str(err)`` is always one line that names what is wrong (a key and its value, a time and a cause),
-so that the command line can print it as it is. Errors from the Python API never name a
-command-line flag.
+so that the command line can print it as it is. A message names an option through :func:`option`: as the
+command line spells it (``--dt 5e-05``) while :func:`on_the_command_line` holds, as a Python keyword
+(``dt=5e-05``) otherwise, so that errors from the Python API never name a command-line flag.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import contextlib
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
+
+# Whether messages are worded for the command line (held by its main while a command runs; a plain flag
+# rather than a context variable, so that the threads a command starts word them alike).
+_command_line = False
+
+
+@contextlib.contextmanager
+def on_the_command_line() -> Iterator[None]:
+    """Messages built meanwhile name options as the command line spells them (:func:`option`)."""
+    global _command_line
+    before, _command_line = _command_line, True
+    try:
+        yield
+    finally:
+        _command_line = before
+
+
+def option(name: str, value: Any = None, *, flag: str | None = None, flag_value: Any = None) -> str:
+    """An option as a message names it: ``--name value`` on the command line (:func:`on_the_command_line`;
+    ``flag`` where the flag is not the keyword with hyphens, ``flag_value`` where the command line writes the
+    value otherwise; a switch's True not written), ``name=value`` from Python; the name alone where ``value``
+    is None."""
+    if _command_line:
+        shown = value if flag_value is None else flag_value
+        spelled = flag or "--" + name.replace("_", "-")
+        return spelled if shown is None or shown is True else f"{spelled} {shown}"
+    return name if value is None else f"{name}={value}"
+
+
+def run_again_with(what: str) -> str:
+    """``run the same command with WHAT`` on the command line, ``run the same call with WHAT`` from Python."""
+    return f"run the same {'command' if _command_line else 'call'} with {what}"
 
 
 class KneedaeError(Exception):

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from .errors import ParameterError
+from .errors import ParameterError, option
 from .values import number
 
 Kind = Literal["number", "vector", "choice", "points", "table"]
@@ -654,7 +654,7 @@ def undefined_part(key: str, data: dict[str, Any]) -> str | None:
         return None
     needs = "stiffness and two of tibia, femur, patella" if kind == "ligament" else "origin and insertion"
     return (f"the parameter set has no {kind} {parts[1]}: define [{parts[0]}.{parts[1]}] (with its {needs}) in "
-            "the parameter file or by --set first")
+            f"the parameter file or by {option('overrides', flag='--set')} first")
 
 
 def did_you_mean(key: str, candidates: list[str] | tuple[str, ...]) -> str:

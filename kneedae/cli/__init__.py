@@ -10,7 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from .._version import __version__
-from ..errors import DesignError, FitError, KneedaeError, SimulationError, SweepAborted
+from ..errors import DesignError, FitError, KneedaeError, SimulationError, SweepAborted, on_the_command_line
 from .animate import _animate_parser
 from .common import (
     COMMANDS,
@@ -86,6 +86,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     _note_compiling()
+    with on_the_command_line():  # the library's messages name its options as flags
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """The command of ``args`` run, its errors turned into one line and an exit status."""
     try:
         if getattr(args, "out", None) is not None:
             check_out(args.out)

@@ -42,6 +42,11 @@ class Calibration:
     message: str
     evaluations: int
 
+    def __repr__(self) -> str:  # not the calibrated set and every datum
+        factors = ", ".join(f"{k} x{v:.4g}" for k, v in self.factors.items())
+        return (f"Calibration({'converged' if self.success else 'not converged'}, {factors}; {len(self.points)} "
+                f"data, cost {self.cost:.4g}, {self.evaluations} evaluations)")
+
 
 def _total(params: Parameters, flexion: float, force: float, steps: int) -> float | None:
     curve = drawer_test(params, [flexion], force, steps).curves[0]

@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters, require_parameters
+from ..text import count
 from .static import (
     Curve,
     StaticError,
@@ -159,6 +160,11 @@ class DrawerCurve:
         sign = 1 if side == "anterior" else -1
         return any(s.quantity == "flexion" or s.at * sign > 0 for s in self.stops)
 
+    def __repr__(self) -> str:  # the points are many arrays: their count and the laxities instead
+        stops = f", stopped: {len(self.stops)}" if self.stops else ""
+        return (f"DrawerCurve({self.flexion_deg:g} deg, +-{self.force:g} N, anterior {_mm(self.anterior_mm)}, "
+                f"posterior {_mm(self.posterior_mm)}, {count(len(self.points()), 'point')}{stops})")
+
     def points(self) -> list[StaticPoint]:
         """Every point in order of force, posterior to anterior."""
         base = [self.base] if self.base is not None else []
@@ -176,6 +182,10 @@ class DrawerResult:
     @property
     def complete(self) -> bool:
         return all(c.complete for c in self.curves)
+
+    def __repr__(self) -> str:  # not the model and the set: one line a curve
+        lines = [f"DrawerResult({'complete' if self.complete else 'incomplete'}, {count(len(self.curves), 'flexion')})"]
+        return "\n".join(lines + [f"  {c!r}" for c in self.curves])
 
 
 def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0), force: float = 200.0,
@@ -250,6 +260,18 @@ class PassiveResult:
     @property
     def complete(self) -> bool:
         return not self.stops
+
+    def __repr__(self) -> str:  # not the model, the set and every point's arrays
+        flexions = [p.flexion_deg for p in self.points]
+        span = f"{min(flexions):g} to {max(flexions):g} deg" if flexions else "no point"
+        stops = f", stopped: {len(self.stops)}" if self.stops else ""
+        state = "complete" if self.complete else "incomplete"
+        return (f"PassiveResult({state}, {count(len(self.points), 'point')} from "
+                f"{span}, rest at {self.rest.flexion_deg:.4g} deg{stops})")
+
+
+def _mm(value: float | None) -> str:
+    return "stopped" if value is None else f"{value:.4g} mm"
 
 
 def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0, step: float = 1.0,

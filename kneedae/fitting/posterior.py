@@ -187,6 +187,15 @@ class Posterior:
     def walkers(self) -> int:
         return int(self.chain.shape[1])
 
+    def __repr__(self) -> str:  # not the chain: its shape and each key's median and interval
+        steps, walkers, _ = self.chain.shape
+        lines = [f"Posterior({walkers} walkers x {steps} steps, burn-in {self.burn}, "
+                 f"{'mixed' if not self.problems else 'not mixed'})"]
+        for key, s in self.stats.items():
+            low, high = s["ci95"]
+            lines.append(f"  {key}: median {s['median']:.4g}, 95 % [{low:.4g}, {high:.4g}], R-hat {s['r_hat']:.3g}")
+        return "\n".join(lines)
+
     @property
     def samples(self) -> np.ndarray:
         """(N, k): the kept steps of every walker, flattened."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import TargetError, show
+from ..errors import TargetError, option, show
 from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, PATELLA_TRAJECTORY_COLUMNS, KneeModel
 from ..schema import did_you_mean
@@ -20,6 +20,11 @@ from ..values import Overflowed, read_cell
 #: The fewest samples of a column whose noise level a fit estimates from its residuals.
 MIN_ESTIMATED_SAMPLES = 3
 
+
+
+def _std_option(column: str) -> str:
+    """How a column's given noise level is named: ``noise_std={'c': LEVEL}`` from Python, ``--std c=LEVEL``."""
+    return option("noise_std", "{" + repr(column) + ": LEVEL}", flag="--std", flag_value=f"{column}=LEVEL")
 
 class TargetOptionError(TargetError):
     """An option applied to target samples (a time window, a noise level) that they cannot take.
@@ -105,7 +110,8 @@ class Targets:
                 raise TargetError(f"column {show(c)} of {self.source}: {m} sample{'s' if m != 1 else ''}, and its "
                                   f"noise level is estimated from its residuals, which needs at least "
                                   f"{MIN_ESTIMATED_SAMPLES}; give its standard deviation (a std_{c} column, or "
-                                  f"--std {c}=LEVEL) or more samples")
+                                  f"{_std_option(c)}) "
+                                  "or more samples")
 
     def window(self, t_range: Sequence[float]) -> Targets:
         """The samples with ``t_range[0] <= t <= t_range[1]``.

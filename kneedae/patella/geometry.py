@@ -63,7 +63,7 @@ class PatellaGeometry:
     def __post_init__(self) -> None:
         if self.tendon_law not in TENDON_LAWS:
             raise ParameterError("patella.tendon_law", self.tendon_law, f"the quasi-static extension takes a tendon "
-                                 f"{' or '.join(TENDON_LAWS)} (--tendon chooses one)")
+                                 f"{' or '.join(TENDON_LAWS)}")
         if not (self.tendon_length > 0 and math.isfinite(self.tendon_length)):
             raise ParameterError("patella.tendon_length", self.tendon_length, "expected a positive length (m)")
         if not (self.tendon_stiffness > 0 and math.isfinite(self.tendon_stiffness)):

@@ -123,10 +123,10 @@ def plot_fit(result: FitResult, path: str | Path | None = None, fmt: str | None 
                  label="start")
         top.plot(result.solution.t, result.solution[column], color=colour, lw=1.4,
                  label=f"fitted ({result.solution.method})")
-        if window is not None:  # the samples outside --t-range were not fitted
+        if window is not None:  # the samples outside the fit's time window were not fitted
             for ax_ in (top, bottom):
                 ax_.axvspan(*window, color=PALETTE[3], alpha=0.08, lw=0, zorder=0,
-                            label="fitted window (--t-range)" if ax_ is top else None)
+                            label="fitted window" if ax_ is top else None)
         top.set_ylabel(label)
         top.grid(alpha=0.3)
         top.legend(fontsize=8)

@@ -39,7 +39,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from ..api import get_model
-from ..errors import KneedaeError, OptionError, ParameterError
+from ..errors import KneedaeError, OptionError, ParameterError, option
 from ..files import replacing_path
 from ..parameters import Parameters
 from ..progress import Progress
@@ -106,8 +106,8 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
         with open(path, newline="") as handle:
             rows = list(csv.reader(handle))
     except FileNotFoundError:
-        raise AnimationError(f"{path}: not found; RESULTS_DIR must be a folder written by kneedae simulate "
-                             "--out DIR") from None
+        raise AnimationError(f"{path}: not found; the run's folder must be one written by kneedae simulate "
+                             "--out DIR or Solution.save") from None
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise AnimationError(f"{path}: cannot be read ({err})") from None
     if len(rows) < 2:
@@ -172,7 +172,7 @@ def check_rates(fps: float, speed: float) -> None:
     """OptionError unless both are positive and finite."""
     for name, value in (("fps", fps), ("speed", speed)):
         if not (math.isfinite(value) and value > 0):
-            raise OptionError(f"{name} = {value!r}: must be a positive finite number")
+            raise OptionError(f"{option(name, repr(value))}: must be a positive finite number")
 
 
 def frame_rows(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = DEFAULT_SPEED) -> np.ndarray:
@@ -415,13 +415,18 @@ class KneeAnimation:
                 meter.close()
 
 
+def _out(path: Path) -> str:
+    """The animation's file as a message names it (the command line's ``--out``)."""
+    return option("path", repr(str(path)), flag="--out")
+
+
 def writer_for(path: Path) -> str:
     """``gif`` or ``mp4`` from the suffix of ``path``; OptionError for another, or for MP4 without ffmpeg."""
     kind = path.suffix.lower().lstrip(".")
     if kind not in ("gif", "mp4"):
-        raise OptionError(f"--out {str(path)!r}: unknown suffix; write a .gif (Pillow) or a .mp4 (ffmpeg)")
+        raise OptionError(f"{_out(path)}: unknown suffix; write a .gif (Pillow) or a .mp4 (ffmpeg)")
     if kind == "mp4" and shutil.which("ffmpeg") is None:
-        raise OptionError(f"--out {str(path)!r}: MP4 needs ffmpeg, which is not on PATH; write a .gif instead")
+        raise OptionError(f"{_out(path)}: MP4 needs ffmpeg, which is not on PATH; write a .gif instead")
     return kind
 
 
@@ -509,16 +514,17 @@ def write_animation(recording: Recording, path: str | Path | None = None, fps: f
     target = Path(path) if path is not None else default_output(recording.source.parent)
     kind = writer_for(target)
     if not target.parent.is_dir():
-        raise OptionError(f"--out {str(target)!r}: folder {str(target.parent)!r} does not exist")
+        raise OptionError(f"{_out(target)}: folder {str(target.parent)!r} does not exist")
     frames = frame_count(float(recording.t[-1] - recording.t[0]), fps, speed)
     most = MAX_GIF_FRAMES if kind == "gif" else MAX_FRAMES
     if frames > most:
-        raise OptionError(f"--fps {fps:g} --speed {speed:g}: {frames} frames, more than the limit of {most} for "
+        raise OptionError(f"{option('fps', f'{fps:g}')} {option('speed', f'{speed:g}')}: {frames} frames, more than "
+                          f"the limit of {most} for "
                           f"{'a GIF (held in memory until written)' if kind == 'gif' else 'an animation'}; lower "
-                          "--fps or raise --speed")
+                          f"{option('fps')} or raise {option('speed')}")
     if kind == "gif" and fps > MAX_GIF_FPS:
-        raise OptionError(f"--fps {fps:g}: a GIF shows at most {MAX_GIF_FPS:g} frames per second (its frame "
-                          "durations count hundredths of a second); lower --fps, or write .mp4")
+        raise OptionError(f"{option('fps', f'{fps:g}')}: a GIF shows at most {MAX_GIF_FPS:g} frames per second (its "
+                          f"frame durations count hundredths of a second); lower {option('fps')}, or write .mp4")
     animation = KneeAnimation(recording, fps, speed)
     with replacing_path(target) as tmp:  # ffmpeg writes by name: into a private folder, created exclusively
         (_write_gif if kind == "gif" else _write_mp4)(animation, tmp, progress)

@@ -21,6 +21,7 @@ from matplotlib.patches import Arc, Patch
 
 from .. import codegen
 from ..api import get_model
+from ..errors import OptionError, option, show
 from ..loads import load_peak
 from ..model import KneeModel
 from ..parameters import Parameters, require_parameters
@@ -454,6 +455,23 @@ def rest_warning(params: Parameters) -> str | None:
             "stops at once with lift-off (check the ligaments' insertions and the initial pose)")
 
 
+def _check_times(times: Any, sol: Solution | None) -> None:
+    """:class:`OptionError` for times with no run to draw them from, or a time outside the run's output times by
+    more than half a row's spacing (drawn at its nearest row, the run's last, it would not be the time asked)."""
+    if not times:
+        return
+    if sol is None:
+        raise OptionError(f"{option('times', show(times))}: without sol, a run of the set, there is no pose to draw "
+                          "at them")
+    t = np.asarray(sol.t, dtype=float)
+    slack = 0.5 * float(np.max(np.diff(t))) if len(t) > 1 else 0.0
+    for time in times:
+        if isinstance(time, bool) or not isinstance(time, (int, float, np.number)) or not \
+                t[0] - slack <= float(time) <= t[-1] + slack:
+            raise OptionError(f"times: {show(time)} is not a time of the run, which has rows from {t[0]:g} to "
+                              f"{t[-1]:g} s")
+
+
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,
                   sol: Solution | None = None, times: tuple[float, ...] = (), ax: Any = None) -> Figure:
     """The model at its initial pose, to scale: the leg (left) and the joint (right).
@@ -473,7 +491,8 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
     sol : Solution, optional
         A run of ``params``; with ``times``, the tibia is also drawn (dashed) at those times.
     times : tuple of float, default ()
-        Times (s) of ``sol``; each is drawn at the nearest output time.
+        Times (s) of ``sol``; each is drawn at the nearest output time. A time outside the run's, or times without
+        ``sol``, is an :class:`~kneedae.OptionError`.
     ax : two Axes, optional
         Draw the leg and the joint into these instead of a new figure; their figure is returned.
 
@@ -483,6 +502,7 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
         The figure drawn (written to ``path`` too when it is given).
     """
     model = get_model(require_parameters(params))
+    _check_times(times, sol)
     p = model.parameter_vector(params)
     state = model.initial_state(params)  # under compliant contact, the pose pressed in at rest
     q0, s0 = state.q, state.s

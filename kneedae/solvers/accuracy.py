@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import option
 from ..solution import Record
 
 #: The largest estimated error in flexion (deg) a complete run may carry.
@@ -207,11 +208,12 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
     order = _order(estimate)
     if advice is None and rtol is not None:
         # The error of error-controlled steps falls about as the tolerance (docs/integrators.md).
-        advice = f"--rtol {0.8 * rtol / over:.2g} (where this estimate, falling as the tolerance, meets them)"
+        advice = (f"{option('rtol', f'{0.8 * rtol / over:.2g}')} (where this estimate, falling as the tolerance, "
+                  "meets them)")
     elif advice is None:
         needed = advised_step(estimate, dt or 0.0)
-        advice = (f"--dt {needed:.2g} (where this estimate, falling as h^{order:.2g}, meets them) or "
-                  f"--rtol {SUGGESTED_RTOL:g} (error-controlled steps)")
+        advice = (f"{option('dt', f'{needed:.2g}')} (where this estimate, falling as h^{order:.2g}, meets them) or "
+                  f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)")
     return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
             f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
             f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

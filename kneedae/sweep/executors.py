@@ -15,7 +15,7 @@ from concurrent.futures import wait as cf_wait
 from multiprocessing import get_context
 from typing import Any, Protocol
 
-from ..errors import SweepError
+from ..errors import SweepError, option
 from ..workers import end_with_parent
 from .cases import ChunkJob, ChunkResult, run_chunk
 
@@ -185,7 +185,8 @@ class DaskCluster:
         try:
             from distributed import Client
         except ImportError:
-            raise SweepError(f"--scheduler needs dask.distributed, which is not installed: {INSTALL_DASK}") from None
+            raise SweepError(f"{option('scheduler')} needs dask.distributed, which is not installed: "
+                             f"{INSTALL_DASK}") from None
         try:
             self.client = address if isinstance(address, Client) else Client(address, timeout="10s")
         except (OSError, TimeoutError, ValueError) as err:

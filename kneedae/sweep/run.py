@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import SweepAborted, SweepError, SweepInterrupted
+from ..errors import SweepAborted, SweepError, SweepInterrupted, option, run_again_with
 from ..progress import Progress
 from ..schema import MAX_WORKERS
 from ..style import check_format
@@ -27,7 +27,7 @@ from .cases import ChunkResult, make_job
 from .executors import DaskCluster, Executor, InProcess, LocalProcesses
 from .regression import Sensitivity, regressors, sensitivity_of, sensitivity_outputs
 from .sobol import SobolResult, analyse, sobol_outputs_of
-from .spec import SweepSpec, load_spec
+from .spec import SweepSpec, as_spec
 
 LOG = logging.getLogger("kneedae")
 
@@ -147,8 +147,10 @@ def run_sweep(
 
     Parameters
     ----------
-    spec : SweepSpec or path
-        A parsed spec or a spec file.
+    spec : SweepSpec, path or mapping
+        A parsed spec, a spec file, or the tables and keys of one as a mapping (``{"sample": {"body.mass":
+        {"dist": "normal", "mean": 70.0, "sd": 10.0}, "n": 8, "seed": 1}}``), whose TOML is written as
+        ``spec.toml``.
     out_dir : path
         Output folder; created if missing.
     workers : int, optional
@@ -185,10 +187,10 @@ def run_sweep(
         A chunk failed outside its cases (e.g. a worker died), or a file could not be written (a full
         disk; the message names it); the finished chunks are saved.
     """
-    spec = spec if isinstance(spec, SweepSpec) else load_spec(spec)
+    spec = as_spec(spec)
     out = Path(out_dir)
     if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        raise SweepError(f"--workers must be from 1 to {MAX_WORKERS}, got {workers}")
+        raise SweepError(f"{option('workers', workers)}: must be from 1 to {MAX_WORKERS}")
     check_format(fmt)  # before any case runs
     with _stop_signals() as signals:
         try:
@@ -224,7 +226,7 @@ def _run(spec: SweepSpec, out: Path, workers: int | None, scheduler: str | Any |
         return _finish(spec, out, len(done), time.perf_counter() - start, executor.label, fmt, plots)
     except OSError as err:
         raise SweepAborted(f"{store.describe(err)}; the sweep stopped, its finished chunks are saved in {out}: "
-                           "run the same command with --resume once that is fixed") from None
+                           f"{run_again_with(option('resume', True))} once that is fixed") from None
 
 
 class _Signals:
@@ -284,7 +286,7 @@ def _interrupted(spec: SweepSpec, out: Path, terminated: bool) -> SweepInterrupt
         saved = len(store.saved_chunks(spec, out))
     except OSError:
         saved = 0
-    said = f"{saved} of {spec.n_chunks} chunks are saved in {out}; run the same command with --resume to finish"
+    said = f"{saved} of {spec.n_chunks} chunks are saved in {out}; {run_again_with(option('resume', True))} to finish"
     return SweepTerminated(f"terminated (SIGTERM): {said}") if terminated else SweepInterrupted(f"interrupted: {said}")
 
 
@@ -333,7 +335,7 @@ def _drive(executor: Executor, spec: SweepSpec, todo: Sequence[int]) -> Iterator
             except Exception as err:
                 raise SweepAborted(f"chunk {index} failed on its worker ({type(err).__name__}: "
                                    f"{' '.join(str(err).split())}); the finished chunks are saved, run again "
-                                   "with --resume") from None
+                                   f"with {option('resume', True)}") from None
             yield result
         fill()
 

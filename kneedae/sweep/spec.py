@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -248,6 +249,54 @@ def load_spec(path: str | Path) -> SweepSpec:
     except RecursionError:
         raise SpecError("sweep spec", "file", str(path), f"not a spec (nested more than {MAX_DEPTH} deep)") from None
     return parse_spec(data, base_dir=path.parent, source=str(path), text=text)
+
+
+def as_spec(spec: Any) -> SweepSpec:
+    """A spec given as a :class:`SweepSpec`, the path of its file (:func:`load_spec`) or a mapping of its tables
+    and keys as the file's TOML reads (:func:`parse_spec`, its text written in TOML, :func:`toml_text`); anything
+    else is a :class:`SpecError`."""
+    if isinstance(spec, SweepSpec):
+        return spec
+    if isinstance(spec, (str, os.PathLike)):
+        return load_spec(Path(spec))
+    if isinstance(spec, Mapping):
+        try:
+            text = toml_text(spec)
+        except TypeError as err:
+            raise SpecError("sweep spec", "spec", spec, f"not a spec's tables and keys ({err})") from None
+        return parse_spec(spec, text=text)
+    raise SpecError("sweep spec", "spec", spec, "expected a SweepSpec, the path of a spec file, or a mapping of "
+                    "its tables and keys")
+
+
+def toml_text(data: Mapping[str, Any]) -> str:
+    """``data`` (tables of keys: strings, numbers, booleans, lists and tables of them) as the TOML that reads
+    back as it: a table's table inline. A value TOML has no word for is a ``TypeError``."""
+    def key(k: Any) -> str:
+        if not isinstance(k, str):
+            raise TypeError(f"the key {k!r} is not a string")
+        return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, Mapping):
+            return "{" + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + "}"
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"{type(v).__name__} {v!r} is not a TOML value")
+
+    lines = [f"{key(k)} = {value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
+    for name, table in data.items():
+        if isinstance(table, Mapping):
+            lines += ["", f"[{key(name)}]", *(f"{key(k)} = {value(v)}" for k, v in table.items())]
+    return "\n".join(lines).lstrip("\n") + "\n"
 
 
 def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str = "sweep spec",

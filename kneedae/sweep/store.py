@@ -33,7 +33,7 @@ import numpy as np
 
 from .. import files
 from .._version import __version__
-from ..errors import SweepAborted, SweepError
+from ..errors import SweepAborted, SweepError, option
 from ..provenance import parameters_digest, versions
 from .cases import ChunkResult, metric_columns_of
 
@@ -297,18 +297,23 @@ def prepare(spec: SweepSpec, out: Path, resume: bool) -> set[int]:
         for folder in reversed(made):
             with contextlib.suppress(OSError):
                 folder.rmdir()  # only when empty
-        raise SweepError(f"cannot write into --out {str(out)!r} ({describe(err)})") from None
+        raise SweepError(f"cannot write into {_out(out)} ({describe(err)})") from None
+
+
+def _out(out: Path | None = None) -> str:
+    """The sweep's output folder as a message names it (the command line's ``--out``), with ``out`` as its value."""
+    return option("out_dir", None if out is None else repr(str(out)), flag="--out")
 
 
 def _prepare(spec: SweepSpec, out: Path, resume: bool) -> set[int]:
     state = out / "sweep.json"
     digest = spec.digest()
     if out.exists() and not out.is_dir():
-        raise SweepError(f"--out {str(out)!r} is a file, not a folder; choose another --out")
+        raise SweepError(f"{_out(out)} is a file, not a folder; choose another {_out()}")
     if state.exists():
         _check_state(state, out, digest, resume)
     elif (out / "chunks").exists():
-        raise SweepError(f"{out} holds chunks but no sweep.json; choose another --out")
+        raise SweepError(f"{out} holds chunks but no sweep.json; choose another {_out()}")
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     if spec.trajectories:
         (out / "trajectories").mkdir(exist_ok=True)
@@ -373,12 +378,13 @@ def _check_state(state: Path, out: Path, digest: str, resume: bool) -> None:
         why = ""
     if why:
         raise SweepError(f"{state} is unreadable or garbled ({why}), so the spec its chunks belong to is unknown; "
-                         f"remove {out} to start again, or choose another --out")
+                         f"remove {out} to start again, or choose another {_out()}")
     if not resume:
-        raise SweepError(f"{out} already holds a sweep; pass --resume to finish it, or choose another --out")
+        raise SweepError(f"{out} already holds a sweep; pass {option('resume', True)} to finish it, or choose another "
+                         f"{_out()}")
     if old != digest:
         raise SweepError(f"{out} was started by a different spec (digest {str(old)[:12]}, this spec "
-                         f"{digest[:12]}); resume it with its own spec ({out / 'spec.toml'}) or use another --out")
+                         f"{digest[:12]}); resume it with its own spec ({out / 'spec.toml'}) or use another {_out()}")
 
 
 @dataclass
@@ -436,7 +442,7 @@ def assemble(spec: SweepSpec, out: Path, keep: Sequence[str] = ()) -> Tally:
             try:
                 body, rows = _verified(spec, out, index, header)
             except _Damaged as err:
-                raise SweepAborted(f"{err}; cases.csv not written, run again with --resume to redo the "
+                raise SweepAborted(f"{err}; cases.csv not written, run again with {option('resume', True)} to redo the "
                                    "chunk") from None
             handle.write(body.encode())
             status.update(r["status"] for r in rows)

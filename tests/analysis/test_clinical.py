@@ -148,6 +148,8 @@ def test_the_passive_path_stops_at_the_profiles_domain_naming_the_flexion(paper)
     assert 5 < low < 10 and 65 < high < 72  # the paper's tibial profile holds only this far
     assert result.points[0].flexion_deg == math.ceil(low) and result.points[-1].flexion_deg == math.floor(high)
     assert "at flexion" in str(result.stops[0]) and "tibia's domain" in str(result.stops[0])
+    assert repr(result) == (f"PassiveResult(incomplete, {len(result.points)} points from {math.ceil(low)} to "
+                            f"{math.floor(high)} deg, rest at {result.rest.flexion_deg:.4g} deg, stopped: 2)")
     names = result.model.output_names
     at_rest = result.rest
     # at the rest flexion the ligaments' strains are near their reference strain (2 %)
@@ -238,6 +240,9 @@ def test_a_common_stiffness_factor_is_a_drawer_force_divided_by_it(paper):
     assert a.base.moment == pytest.approx(s * b.base.moment, rel=1e-9)
     assert a.anterior_mm == pytest.approx(b.anterior_mm, rel=1e-9)
     assert a.posterior_mm == pytest.approx(b.posterior_mm, rel=1e-9)
+    shown = repr(drawer_test(paper, [20.0], 200.0, 20))  # the laxities, not the points' arrays
+    assert shown.splitlines() == ["DrawerResult(complete, 1 flexion)", f"  DrawerCurve(20 deg, +-200 N, anterior "
+                                  f"{b.anterior_mm:.4g} mm, posterior {b.posterior_mm:.4g} mm, 41 points)"]
 
 
 def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper):
@@ -245,6 +250,7 @@ def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper)
 
     fit = calibrate(paper)
     assert fit.success and fit.free == ("all",)
+    assert repr(fit).startswith(f"Calibration(converged, all x{fit.factors['all']:.4g}; ") and len(repr(fit)) < 200
     used = [p for p in fit.points if p["used"]]
     assert [p["flexion_deg"] for p in used] == [20.0, 30.0]  # 0 and 90 deg are beyond the paper's profiles
     before = sum(((p["before_mm"] - p["published_mm"]) / p["uncertainty_mm"]) ** 2 for p in used)

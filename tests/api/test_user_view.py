@@ -475,3 +475,43 @@ def test_what_is_not_a_key_pattern_or_a_folder_is_refused_in_words():
 def test_an_entry_point_given_the_wrong_kind_of_thing_says_so(call, error, text):
     with pytest.raises(error, match=text):
         call()
+
+
+def test_a_message_names_an_option_as_its_caller_spells_it():
+    from kneedae.errors import on_the_command_line, option
+
+    assert option("dt", "5e-05") == "dt=5e-05" and option("zero_ends", True) == "zero_ends=True"
+    with on_the_command_line():
+        assert option("dt", "5e-05") == "--dt 5e-05" and option("max_rate", 3) == "--max-rate 3"
+        assert option("zero_ends", True) == "--zero-ends" and option("path", "'a.x'", flag="--out") == "--out 'a.x'"
+        with pytest.raises(ZeroDivisionError), on_the_command_line():
+            raise ZeroDivisionError
+        assert option("dt") == "--dt"  # an inner hold ends without ending the outer one
+    assert option("dt") == "dt"
+
+
+def test_the_librarys_messages_name_no_flag_but_through_option():
+    """A flag (``--dt``) in a string of the library outside the command line is a message Python users would read
+    with the command line's words: every one goes through ``errors.option`` (its ``flag=`` spelling) instead.
+    Docstrings, comments and a command quoted whole (``kneedae simulate --out DIR``) are not messages of a call."""
+    import ast
+    import re
+    from pathlib import Path
+
+    flag = re.compile(r"(?<![\w-])--[a-z][a-z-]*")
+    found = []
+    for path in sorted((Path(kd.__file__).parent).rglob("*.py")):
+        if "cli" in path.relative_to(Path(kd.__file__).parent).parts:
+            continue
+        tree = ast.parse(path.read_text())
+        spelled = {id(c) for node in ast.walk(tree) if isinstance(node, ast.Call) for k in node.keywords
+                   if k.arg in ("flag", "flag_value") for c in ast.walk(k.value)}
+        docs = {id(node.body[0].value) for node in ast.walk(tree)
+                if isinstance(node, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+                and node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in spelled | docs:
+                text = node.value
+                if flag.search(text) and "kneedae " not in text and "studies/" not in text:
+                    found.append(f"{path.name}:{node.lineno}: {text.strip()[:60]}")
+    assert not found, found

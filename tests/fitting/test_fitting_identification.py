@@ -539,7 +539,7 @@ def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
     assert [t.get_text() for t in ax.get_legend().get_texts()][:3] == ["profile", "95 % threshold 1.92", "fit"]
     # Every start agrees: the ticks are differences from the best objective, said once in the label.
     assert waterfall.axes[0].get_ylabel() == f"objective - {min(best.get_ydata()):.6g} (1)"
-    # A long title is wrapped inside the figure, and the window of --t-range is marked.
+    # A long title is wrapped inside the figure, and the fitted time window is marked.
     long = dataclasses.replace(result, keys=[f"ligaments.{m}.reference_length" for m in "ABCDEFGH"],
                                settings={**result.settings, "t_range": [0.05, 0.15]})
     window = plot_fit(long)
@@ -547,7 +547,7 @@ def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
     title = window.get_suptitle()
     assert "\n" in title and window._suptitle.get_window_extent().x1 <= window.bbox.x1
     assert window._suptitle.get_window_extent().x0 >= 0
-    spans = [p for p in window.axes[0].patches if p.get_label() == "fitted window (--t-range)"]
+    spans = [p for p in window.axes[0].patches if p.get_label() == "fitted window"]
     assert len(spans) == 1 and spans[0].get_x() == 0.05 and spans[0].get_width() == pytest.approx(0.1)
     for fig in (waterfall, figure, window):
         small = [t.get_text() for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()

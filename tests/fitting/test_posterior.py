@@ -274,6 +274,9 @@ def test_an_unmixed_chain_is_a_warning_of_the_fit_and_sampling_options_need_samp
     targets = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
     result = fit(targets, free=["ligaments.MC.stiffness"], t_range=(0, 0.03), sample=True, sampling={"steps": 150})
     assert not result.posterior.mixed
+    shown = repr(result.posterior)  # its shape and the key's numbers, not the chain's
+    assert shown.startswith("Posterior(") and "not mixed" in shown and "ligaments.MC.stiffness: median" in shown
+    assert len(shown) < 400 and len(shown.splitlines()) == 2
     assert any(w.startswith("the posterior's chain did not mix (") for w in result.warnings)
     with pytest.raises(kd.OptionError, match="sampling = .*only with sample=True"):
         fit(targets, free=["ligaments.MC.stiffness"], sampling={"steps": 150})

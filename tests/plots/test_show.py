@@ -200,3 +200,16 @@ def test_digitised_points_are_drawn_with_the_profiles_fitted_to_them(paper):
     np.testing.assert_allclose(np.column_stack(dots[1].get_data()), expected, atol=1e-15)
     assert "femur from 40 digitised points" in fig._suptitle.get_text()
     assert "profile" not in fig._suptitle.get_text()
+
+
+def test_times_outside_the_run_or_without_one_are_refused_before_drawing(paper):
+    sol = kd.simulate(paper, t_end=0.02, dt=1e-3)
+    fig = kd.plot_geometry(paper, sol=sol, times=(0.01, 0.0204))  # within half a row of the last: its last row
+    assert "t = 0.010 s, t = 0.020 s" in fig._suptitle.get_text().replace("\n", " ")
+    for times, run, needle in (((0.05,), sol, "0.05 is not a time of the run, which has rows from 0 to 0.02 s"),
+                               ((-0.01,), sol, "-0.01 is not a time of the run"),
+                               ((float("nan"),), sol, "nan is not a time of the run"),
+                               (("0.01",), sol, "'0.01' is not a time of the run"),
+                               ((0.01,), None, "without sol")):
+        with pytest.raises(kd.OptionError, match=needle):
+            kd.plot_geometry(paper, sol=run, times=times)

@@ -107,8 +107,8 @@ def test_an_error_controlled_run_beyond_the_claim_is_suspect_and_names_the_toler
     paper = kd.preset("paper")
     sol = kd.simulate(paper, rtol=1e-3, on_failure="return")
     assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
-    assert "--rtol " in sol.error
-    rtol = float(sol.error.split("--rtol ")[1].split()[0])
+    assert "rerun with rtol=" in sol.error  # a Python keyword, as the call takes it
+    rtol = float(sol.error.split("rtol=")[1].split()[0])
     assert kd.simulate(paper, rtol=rtol).complete
 
 
@@ -153,8 +153,8 @@ def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_th
                           "simulation.t_end": 0.02, "simulation.dt": 2.5e-4})
     sol = kd.simulate(case, on_failure="return")
     assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
-    assert "error estimate" in sol.error and "--dt " in sol.error and "--rtol " in sol.error
-    dt = float(sol.error.split("--dt ")[1].split()[0])
+    assert "error estimate" in sol.error and " dt=" in sol.error and " rtol=" in sol.error
+    dt = float(sol.error.split("dt=")[1].split()[0])
     ref = kd.simulate(case, method="idas", rtol=1e-10, atol=1e-12, dt=dt)
     finer = kd.simulate(case, dt=dt)
     assert finer.complete and _errors(finer, ref)[0] < 0.01

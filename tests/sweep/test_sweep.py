@@ -137,13 +137,35 @@ def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path):
     with pytest.raises(sw.SweepInterrupted, match="2 of 3 chunks are saved"):
         sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False, on_chunk=stop_after_two)
     assert not (tmp_path / "cut" / "cases.csv").exists()
-    with pytest.raises(sw.SweepError, match="already holds a sweep; pass --resume"):
+    with pytest.raises(sw.SweepError, match="already holds a sweep; pass resume=True"):
         sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False)
     seen = []
     result = sw.run_sweep(spec, tmp_path / "cut", workers=1, progress=False, resume=True, on_chunk=seen.append)
     assert seen == [2] and result.resumed_chunks == 2
     assert (tmp_path / "cut" / "cases.csv").read_bytes() == (tmp_path / "whole" / "cases.csv").read_bytes()
     assert [int(r["case"]) for r in rows(tmp_path / "cut" / "cases.csv")] == list(range(8))
+
+
+def test_a_spec_given_as_a_mapping_is_the_file_s_spec_and_its_toml_resumes_it(tmp_path):
+    import tomllib
+
+    from kneedae.sweep.spec import as_spec
+
+    file = write(tmp_path, MONTE_CARLO)
+    sw.run_sweep(file, tmp_path / "file", workers=1, progress=False, plots=False)
+    mapping = tomllib.loads(MONTE_CARLO)
+    sw.run_sweep(mapping, tmp_path / "mapping", workers=1, progress=False, plots=False)
+    assert (tmp_path / "mapping" / "cases.csv").read_bytes() == (tmp_path / "file" / "cases.csv").read_bytes()
+    written = tmp_path / "mapping" / "spec.toml"
+    assert tomllib.loads(written.read_text()) == mapping
+    assert sw.load_spec(written).digest() == as_spec(mapping).digest() == sw.load_spec(file).digest()
+    for bad, needle in ((None, "expected a SweepSpec, the path of a spec file, or a mapping"),
+                        ({"sample": {"n": object()}}, "is not a TOML value"),
+                        ({"sample": {"n": 4, "seed": 1, "body.mas": {"dist": "uniform", "lower": 1, "upper": 2}}},
+                         "did you mean body.mass")):
+        with pytest.raises(kd.KneedaeError, match=needle) as err:
+            sw.run_sweep(bad, tmp_path / "bad", workers=1, progress=False)
+        assert "\n" not in str(err.value) and not (tmp_path / "bad").exists()
 
 
 def test_resume_refuses_another_spec(tmp_path, capsys):
