@@ -196,21 +196,6 @@ SAMPLING_FLAGS = (("walkers", "--walkers"), ("sample_steps", "--sample-steps"), 
                   ("prior_sd", "--prior-sd"))
 
 
-#: The fit's keywords whose OptionError the command line says with its option.
-KEYWORD_OPTIONS = {"walkers": "--walkers", "sample_steps": "--sample-steps", "time_offset": "--time-offset"}
-
-
-def _as_option(message: str, args: argparse.Namespace) -> str:
-    """An API message that starts with a fit keyword (``walkers = 3: ...``, ``time_offset (0, 0.5): ...``) with
-    the command's option and value in its place (``--walkers 3: ...``); any other message as it is."""
-    for keyword, flag in KEYWORD_OPTIONS.items():  # the keyword is the option's attribute too
-        if message.startswith((f"{keyword} ", f"{keyword}:")):
-            value = getattr(args, keyword, None)
-            shown = ",".join(f"{v:g}" for v in value) if isinstance(value, tuple) else str(value)
-            return f"{flag} {shown}:{message.split(':', 1)[1]}" if ":" in message else f"{flag} {shown}"
-    return message
-
-
 def _check_sampling_options(args: argparse.Namespace) -> None:
     """A sampling option without --sample is refused (it would do nothing); with it, the defaults filled in."""
     if not args.sample:
@@ -267,8 +252,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise UserError(f"--bound {err.key}={','.join(map(str, err.bounds))}: {err.reason}") from None
     except TargetOptionError as err:
         raise UserError(f"--{'t-range' if err.option == 't_range' else 'std'} {err.value}: {err.detail}") from None
-    except OptionError as err:  # said with the option's name where the API names its keyword
-        raise UserError(_as_option(str(err), args)) from None
+    except OptionError as err:  # (its options named as flags: errors.option)
+        raise UserError(str(err)) from None
     except FitError as err:
         print(f"kneedae: fit failed: {err}{stage.note}", file=sys.stderr)
         return 1

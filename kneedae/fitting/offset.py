@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import OptionError
+from ..errors import OptionError, option
 from .targets import Targets
 
 #: Grid points of the first scan over the range.
@@ -57,16 +57,21 @@ class TimeOffset:
                 f"{self.evaluations} fits)")
 
 
+def _given(lo: float, hi: float) -> str:
+    """The offset's range as a message names it: ``time_offset=(lo, hi)``, ``--time-offset LO,HI``."""
+    return option("time_offset", f"({lo:g}, {hi:g})", flag_value=f"{lo:g},{hi:g}")
+
+
 def check_range(offset: Sequence[float], t_end: float) -> tuple[float, float]:
     """The range ``(lo, hi)`` (s) of the offset, checked: finite, lo < hi, within the horizon."""
     try:
         lo, hi = (float(x) for x in offset)
     except (TypeError, ValueError):
-        raise OptionError(f"time_offset must be a range (lo, hi) in seconds, got {offset!r}") from None
+        raise OptionError(f"{option('time_offset', repr(offset))}: must be a range (lo, hi) in seconds") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise OptionError(f"time_offset ({lo!r}, {hi!r}): expected finite lo < hi (s)")
+        raise OptionError(f"{_given(lo, hi)}: expected finite lo < hi (s)")
     if hi - lo >= t_end:
-        raise OptionError(f"time_offset ({lo:g}, {hi:g}): wider than the horizon {t_end:g} s, no sample would stay "
+        raise OptionError(f"{_given(lo, hi)}: wider than the horizon {t_end:g} s, no sample would stay "
                           "inside it at every offset")
     return lo, hi
 
@@ -75,7 +80,7 @@ def windowed(targets: Targets, lo: float, hi: float, t_end: float) -> Targets:
     """The samples whose time minus any offset in ``[lo, hi]`` lies in ``[0, t_end]``."""
     keep = (targets.t - hi >= 0) & (targets.t - lo <= t_end)
     if np.count_nonzero(keep) < 2:
-        raise OptionError(f"time_offset ({lo:g}, {hi:g}): fewer than 2 samples of {targets.source} lie inside the "
+        raise OptionError(f"{_given(lo, hi)}: fewer than 2 samples of {targets.source} lie inside the "
                           f"horizon [0, {t_end:g}] s at every offset of the range")
     weights = None if targets.weights is None else targets.weights[keep]
     return dataclasses.replace(targets, t=targets.t[keep], values=targets.values[keep], std=targets.std[keep],

@@ -69,7 +69,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import OptionError
+from ..errors import OptionError, option
 from ..schema import MAX_SAMPLE_STEPS, MAX_WALKERS, PRIOR_SD, SAMPLE_STEPS, WALKERS
 from .engines import Engine, EngineSpec
 from .free import FreeParameter
@@ -316,22 +316,32 @@ def residual_groups(targets: Sequence[Targets]) -> tuple[np.ndarray, np.ndarray]
 def check_sampling(prior: Any, prior_sd: Any, walkers: Any, steps: Any, free: Sequence[FreeParameter]) -> None:
     """Refuse a bad sampling option (OptionError naming it and its value)."""
     if prior not in PRIORS:
-        raise OptionError(f"prior = {prior!r}: choose {' or '.join(PRIORS)}")
+        raise OptionError(f"{_given('prior', prior, flag='--prior')}: choose {' or '.join(PRIORS)}")
     if not (isinstance(prior_sd, (int, float)) and math.isfinite(prior_sd) and prior_sd > 0):
-        raise OptionError(f"prior_sd = {prior_sd!r}: must be a positive number (the log-normal's sd of the log)")
+        raise OptionError(f"{_given('prior_sd', prior_sd, flag='--prior-sd')}: must be a positive number (the "
+                          "log-normal's sd of the log)")
     if prior == "lognormal":
         for f in free:
             if not f.log:
-                raise OptionError(f"prior = 'lognormal': {f.key} is not a positive parameter (its value may be "
-                                  "zero or negative); use the uniform prior")
+                raise OptionError(f"{_given('prior', prior, flag='--prior')}: {f.key} is not a positive parameter "
+                                  "(its value may be zero or negative); use the uniform prior")
     # emcee's differential-evolution moves draw from the other half of the ensemble: DESnookerMove needs two
     # there, so 4 walkers at least (3 end in numpy's "a must be greater than 0"), and 2 per parameter.
-    for name, value, least, most in (("walkers", walkers, max(MIN_WALKERS, 2 * len(free)), MAX_WALKERS),
-                                     ("sample_steps", steps, 3 * BLOCK // 2, MAX_SAMPLE_STEPS)):
-        if value is None and name == "walkers":
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not least <= value <= most:
-            raise OptionError(f"{name} = {value!r}: must be a whole number from {least} to {most}")
+    if walkers is not None:  # None: the default's
+        _whole(walkers, max(MIN_WALKERS, 2 * len(free)), MAX_WALKERS, _given("walkers", walkers, flag="--walkers"))
+    _whole(steps, 3 * BLOCK // 2, MAX_SAMPLE_STEPS, _given("steps", steps, flag="--sample-steps"))
+
+
+def _whole(value: Any, least: int, most: int, given: str) -> None:
+    """OptionError naming the option (``given``) unless ``value`` is a whole number from ``least`` to ``most``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not least <= value <= most:
+        raise OptionError(f"{given}: must be a whole number from {least} to {most}")
+
+
+def _given(key: str, value: Any, flag: str) -> str:
+    """A sampling option as a message names it: ``sampling={'walkers': 3}`` from Python, ``--walkers 3`` on the
+    command line (its ``flag``)."""
+    return option("sampling", f"{{{key!r}: {value!r}}}", flag=flag, flag_value=value)
 
 
 def sample_posterior(engine: Engine, spec: EngineSpec, free: list[FreeParameter], targets: Sequence[Targets],

@@ -280,3 +280,7 @@ def test_an_unmixed_chain_is_a_warning_of_the_fit_and_sampling_options_need_samp
     assert any(w.startswith("the posterior's chain did not mix (") for w in result.warnings)
     with pytest.raises(kd.OptionError, match="sampling = .*only with sample=True"):
         fit(targets, free=["ligaments.MC.stiffness"], sampling={"steps": 150})
+    for sampling, said in (({"walkers": 3}, r"^sampling=\{'walkers': 3\}: must be a whole number from 4"),
+                           ({"prior": "flat"}, r"^sampling=\{'prior': 'flat'\}: choose uniform or lognormal")):
+        with pytest.raises(kd.OptionError, match=said):  # named as the call takes it, not as --walkers
+            fit(targets, free=["ligaments.MC.stiffness"], sample=True, sampling=sampling)

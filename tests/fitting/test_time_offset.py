@@ -45,8 +45,21 @@ def test_a_fit_that_ignores_the_offset_misses_the_truth(record):
     assert all(missed)
 
 
-@pytest.mark.parametrize("bad,match", [((0.02, 0.0), "lo < hi"), ((0.0, 1.0), "wider than the horizon"),
-                                       ((0.0, float("nan")), "finite")])
+@pytest.mark.parametrize("bad,match", [((0.02, 0.0), r"^time_offset=\(0.02, 0\): expected finite lo < hi"),
+                                       ((0.0, 1.0), r"^time_offset=\(0, 1\): wider than the horizon"),
+                                       ((0.0, float("nan")), "finite"),
+                                       ("0.1", r"^time_offset='0.1': must be a range")])
 def test_a_bad_offset_range_is_one_line(record, bad, match):
     with pytest.raises(OptionError, match=match):
         fit(record, free=list(TRUTH), time_offset=bad)
+
+
+def test_the_command_line_names_a_bad_offset_range_by_its_option(record, tmp_path, capsys):
+    from kneedae.cli import main
+
+    out, csv = tmp_path / "o", tmp_path / "record.csv"
+    np.savetxt(csv, np.column_stack([record[c] for c in record]), delimiter=",", header=",".join(record), comments="")
+    assert main(["fit", str(csv), "--free", "ligaments.AC.stiffness", "--time-offset", "0,1", "--out",
+                 str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kneedae: error: --time-offset 0,1: wider than the horizon") and not out.exists()
