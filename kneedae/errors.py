@@ -18,10 +18,12 @@ _command_line = False
 
 
 @contextlib.contextmanager
-def on_the_command_line() -> Iterator[None]:
-    """Messages built meanwhile name options as the command line spells them (:func:`option`)."""
+def on_the_command_line(held: bool = True) -> Iterator[None]:
+    """Messages built meanwhile name options as the command line spells them (:func:`option`); with ``held``
+    False, as Python does: a unit of work whose messages must read the same wherever it runs (a sweep's chunk,
+    in this process or in a worker's)."""
     global _command_line
-    before, _command_line = _command_line, True
+    before, _command_line = _command_line, held
     try:
         yield
     finally:
@@ -38,6 +40,17 @@ def option(name: str, value: Any = None, *, flag: str | None = None, flag_value:
         spelled = flag or "--" + name.replace("_", "-")
         return spelled if shown is None or shown is True else f"{spelled} {shown}"
     return name if value is None else f"{name}={value}"
+
+
+def step_option(value: Any = None) -> str:
+    """A run's step as advice names it: ``--dt H`` on the command line; from Python the parameter key
+    ``simulation.dt=H``, which every entry point takes (a set's key, an override, a sweep's ``[set]``)."""
+    return option("simulation.dt", value, flag="--dt")
+
+
+def method_option(name: str) -> str:
+    """A method as advice names it: ``--method idas`` on the command line, ``method='idas'`` from Python."""
+    return option("method", repr(name), flag_value=name)
 
 
 def run_again_with(what: str) -> str:

@@ -643,9 +643,10 @@ def known_keys(ligaments: list[str] | tuple[str, ...] = (), muscles: list[str] |
     return keys
 
 
-def undefined_part(key: str, data: dict[str, Any]) -> str | None:
+def undefined_part(key: str, data: dict[str, Any], where: str | None = None) -> str | None:
     """Why ``key`` names nothing when it is a key of a ligament or muscle the set does not define
-    (``muscles.HAM.peak`` without ``[muscles.HAM]``), else None."""
+    (``muscles.HAM.peak`` without ``[muscles.HAM]``), else None; ``where``: how the caller's set is defined
+    (default: a parameter file or the overrides, ``--set`` on the command line)."""
     parts = key.split("[")[0].split(".")
     if len(parts) != 3 or parts[0] not in ("ligaments", "muscles") or field_of(key) is None:
         return None
@@ -653,8 +654,9 @@ def undefined_part(key: str, data: dict[str, Any]) -> str | None:
     if parts[1] in data.get(parts[0], {}):
         return None
     needs = "stiffness and two of tibia, femur, patella" if kind == "ligament" else "origin and insertion"
+    where = where or f"the parameter file or by {option('overrides', flag='--set')}"
     return (f"the parameter set has no {kind} {parts[1]}: define [{parts[0]}.{parts[1]}] (with its {needs}) in "
-            f"the parameter file or by {option('overrides', flag='--set')} first")
+            f"{where} first")
 
 
 def did_you_mean(key: str, candidates: list[str] | tuple[str, ...]) -> str:

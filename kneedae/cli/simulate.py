@@ -163,8 +163,34 @@ def _method_options(args: argparse.Namespace) -> dict[str, Any]:
     return options
 
 
+def _check_animation(t_end: float) -> None:
+    """--animate of a run too long for an animation at kneedae animate's default rates: refused before the run,
+    with the speed that fits (simulate has no --fps or --speed; kneedae animate has)."""
+    import math
+
+    from ..plots.animation import (
+        DEFAULT_FPS,
+        DEFAULT_SPEED,
+        MAX_FRAMES,
+        MAX_GIF_FRAMES,
+        default_output,
+        frames_beyond_limit,
+    )
+
+    kind = default_output(Path(".")).suffix.lstrip(".")
+    why = frames_beyond_limit(t_end, DEFAULT_FPS, DEFAULT_SPEED, kind)
+    if why is not None:
+        most = MAX_GIF_FRAMES if kind == "gif" else MAX_FRAMES
+        speed = math.ceil(t_end * DEFAULT_FPS / (most - 1) * 100) / 100
+        raise UserError(f"--animate: the run's {t_end:g} s at {DEFAULT_FPS:g} fps and speed {DEFAULT_SPEED:g} (the "
+                        f"animation's defaults) make {why}; simulate without --animate, then animate the results "
+                        f"with kneedae animate OUT --speed {speed:g} or more")
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     params, model = _load(args)
+    if args.animate:
+        _check_animation(float(params["simulation.t_end"]))
     solver = make_solver(args.method, **_method_options(args))
     out = _out_dir(args.out)
     stage = _staging(out, SOLUTION_FILES + _in_every_format(PLOT_FILES + PATELLA_PLOT_FILES), "summary.json",

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..parameters import Parameters, require_parameters
+from ..text import count
 from .laxity import drawer_test, published, without
 
 #: A total laxity (mm) given to the optimiser where a trial knee's curve stops short: far from any datum.
@@ -43,9 +44,10 @@ class Calibration:
     evaluations: int
 
     def __repr__(self) -> str:  # not the calibrated set and every datum
-        factors = ", ".join(f"{k} x{v:.4g}" for k, v in self.factors.items())
-        return (f"Calibration({'converged' if self.success else 'not converged'}, {factors}; {len(self.points)} "
-                f"data, cost {self.cost:.4g}, {self.evaluations} evaluations)")
+        factors = ", ".join(f"{k} x{v:.4g}" for k, v in self.factors.items()) or "no factor"
+        return (f"Calibration({'converged' if self.success else 'not converged'}, {factors}; "
+                f"{count(len(self.points), 'datum', 'data')}, cost {self.cost:.4g}, "
+                f"{count(self.evaluations, 'evaluation')})")
 
 
 def _total(params: Parameters, flexion: float, force: float, steps: int) -> float | None:

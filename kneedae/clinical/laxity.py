@@ -263,11 +263,11 @@ class PassiveResult:
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays
         flexions = [p.flexion_deg for p in self.points]
-        span = f"{min(flexions):g} to {max(flexions):g} deg" if flexions else "no point"
+        span = f"{count(len(flexions), 'point')} from {min(flexions):g} to {max(flexions):g} deg" if flexions \
+            else "no point"
         stops = f", stopped: {len(self.stops)}" if self.stops else ""
         state = "complete" if self.complete else "incomplete"
-        return (f"PassiveResult({state}, {count(len(self.points), 'point')} from "
-                f"{span}, rest at {self.rest.flexion_deg:.4g} deg{stops})")
+        return f"PassiveResult({state}, {span}, rest at {self.rest.flexion_deg:.4g} deg{stops})"
 
 
 def _mm(value: float | None) -> str:

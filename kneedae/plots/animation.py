@@ -439,6 +439,17 @@ def writer_note(path: Path) -> str:
     return f"writing {path}: GIF through Pillow ({found})"
 
 
+def frames_beyond_limit(duration: float, fps: float, speed: float, kind: str) -> str | None:
+    """Why an animation (``kind`` ``gif`` or ``mp4``) of ``duration`` s at ``fps`` and ``speed`` has too many frames
+    (:data:`MAX_GIF_FRAMES`, :data:`MAX_FRAMES`), or None."""
+    frames = frame_count(duration, fps, speed)
+    most = MAX_GIF_FRAMES if kind == "gif" else MAX_FRAMES
+    if frames <= most:
+        return None
+    return (f"{frames} frames, more than the limit of {most} for "
+            f"{'a GIF (held in memory until written)' if kind == 'gif' else 'an animation'}")
+
+
 def default_output(folder: Path) -> Path:
     """``animation.mp4`` in ``folder`` when ffmpeg is on PATH, else ``animation.gif``."""
     return folder / DEFAULT_NAMES["mp4" if shutil.which("ffmpeg") else "gif"]
@@ -515,12 +526,9 @@ def write_animation(recording: Recording, path: str | Path | None = None, fps: f
     kind = writer_for(target)
     if not target.parent.is_dir():
         raise OptionError(f"{_out(target)}: folder {str(target.parent)!r} does not exist")
-    frames = frame_count(float(recording.t[-1] - recording.t[0]), fps, speed)
-    most = MAX_GIF_FRAMES if kind == "gif" else MAX_FRAMES
-    if frames > most:
-        raise OptionError(f"{option('fps', f'{fps:g}')} {option('speed', f'{speed:g}')}: {frames} frames, more than "
-                          f"the limit of {most} for "
-                          f"{'a GIF (held in memory until written)' if kind == 'gif' else 'an animation'}; lower "
+    too_many = frames_beyond_limit(float(recording.t[-1] - recording.t[0]), fps, speed, kind)
+    if too_many is not None:
+        raise OptionError(f"{option('fps', f'{fps:g}')} {option('speed', f'{speed:g}')}: {too_many}; lower "
                           f"{option('fps')} or raise {option('speed')}")
     if kind == "gif" and fps > MAX_GIF_FPS:
         raise OptionError(f"{option('fps', f'{fps:g}')}: a GIF shows at most {MAX_GIF_FPS:g} frames per second (its "

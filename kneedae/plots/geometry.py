@@ -455,21 +455,24 @@ def rest_warning(params: Parameters) -> str | None:
             "stops at once with lift-off (check the ligaments' insertions and the initial pose)")
 
 
-def _check_times(times: Any, sol: Solution | None) -> None:
-    """:class:`OptionError` for times with no run to draw them from, or a time outside the run's output times by
-    more than half a row's spacing (drawn at its nearest row, the run's last, it would not be the time asked)."""
+def _check_times(times: Any, sol: Solution | None) -> tuple[Any, ...]:
+    """``times`` as a tuple (a list, an array, a generator), checked: :class:`OptionError` for times with no run to
+    draw them from, or a time outside the run's output times by more than half a row's spacing (drawn at its
+    nearest row, the run's last, it would not be the time asked)."""
+    times = tuple(np.ravel(np.asarray(list(times), dtype=object))) if not isinstance(times, tuple) else times
     if not times:
-        return
+        return times
     if sol is None:
         raise OptionError(f"{option('times', show(times))}: without sol, a run of the set, there is no pose to draw "
                           "at them")
     t = np.asarray(sol.t, dtype=float)
     slack = 0.5 * float(np.max(np.diff(t))) if len(t) > 1 else 0.0
     for time in times:
-        if isinstance(time, bool) or not isinstance(time, (int, float, np.number)) or not \
+        if isinstance(time, bool) or not isinstance(time, (int, float, np.integer, np.floating)) or not \
                 t[0] - slack <= float(time) <= t[-1] + slack:
             raise OptionError(f"times: {show(time)} is not a time of the run, which has rows from {t[0]:g} to "
                               f"{t[-1]:g} s")
+    return times
 
 
 def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str | None = None, *,
@@ -502,7 +505,7 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
         The figure drawn (written to ``path`` too when it is given).
     """
     model = get_model(require_parameters(params))
-    _check_times(times, sol)
+    times = _check_times(times, sol)
     p = model.parameter_vector(params)
     state = model.initial_state(params)  # under compliant contact, the pose pressed in at rest
     q0, s0 = state.q, state.s

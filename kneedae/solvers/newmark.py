@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ..errors import option
+from ..errors import step_option
 from ..model import KneeModel, Sizes
 from .base import Settings
 from .blocks import contact_column, parts, unknowns
@@ -129,7 +129,7 @@ class NewmarkSolver(SteppingSolver):
                 "method (generalized-alpha or hht) or idas may go through")
 
     def failure_advice(self) -> str:
-        return f"a damped method (generalized-alpha), a smaller step ({option('dt')}) or idas may go through"
+        return f"a damped method (generalized-alpha), a smaller step ({step_option()}) or idas may go through"
 
     def explain(self, run: Run, states: np.ndarray, row: int, index: int) -> str | None:
         if run.model.events[index].cause != "lift-off":

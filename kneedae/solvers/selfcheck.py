@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import option
+from ..errors import step_option
 from .grid import SAME_TIME
 from .records import Failure
 
@@ -26,7 +26,7 @@ def self_check(N: np.ndarray, amplitude: float, time: float, method: str) -> Fai
     if not (amplitude > SELF_CHECK_RATIO * peak):
         return None
     advice = ("a damped method (generalized-alpha) or idas" if method in ("newmark", "newmark-linearised")
-              else f"a smaller step ({option('dt')}), a smaller rho_inf, or idas")
+              else f"a smaller step ({step_option()}), a smaller rho_inf, or idas")
     return Failure(time, "self-check", amplitude,
                    f"the contact force carries an oscillation of period 2h of {amplitude:.3g} N "
                    f"({100 * amplitude / peak:.2g} % of its peak {peak:.4g} N, the self-check allows "

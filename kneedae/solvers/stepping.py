@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
-from ..errors import OptionError, option
+from ..errors import OptionError, step_option
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
@@ -254,7 +254,7 @@ class SteppingSolver(Solver):
 
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""
-        return f"a smaller step ({option('dt')}) or idas may go through"
+        return f"a smaller step ({step_option()}) or idas may go through"
 
     def explain(self, run: Run, states: np.ndarray, row: int, index: int) -> str | None:
         """A method's own diagnosis of an event found at grid row ``row`` (None: the event's detail)."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import codegen
 from ..api import get_model, make_solver
-from ..errors import OptionError, ParameterError
+from ..errors import OptionError, ParameterError, on_the_command_line
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution, Status
 from ..solvers import Solver
@@ -121,7 +121,8 @@ def run_chunk(job: ChunkJob) -> ChunkResult:
     base = Parameters(job.base)
     solver = make_solver(job.method, **_compiled_when_it_pays(base, job.solver, len(job.cases)))
     ligaments = base.ligament_names
-    done = [run_case(base, overrides, solver, ligaments) for _, overrides in job.cases]
+    with on_the_command_line(False):  # a case's message as the spec's keys say it, in any process
+        done = [run_case(base, overrides, solver, ligaments) for _, overrides in job.cases]
     rows: list[dict[str, Any]] = []
     trajectories: dict[str, np.ndarray] | None = {} if job.trajectories else None
     for (case_id, _), (row, sol) in zip(job.cases, done):

@@ -10,7 +10,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -132,7 +132,7 @@ def default_workers() -> int:
 
 
 def run_sweep(
-    spec: SweepSpec | str | Path,
+    spec: SweepSpec | str | Path | Mapping[str, Any],
     out_dir: str | Path,
     *,
     workers: int | None = None,

@@ -24,7 +24,7 @@ from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..files import InputError, check_input, read_limited
 from ..parameters import Parameters, apply_overrides, preset, tomllib
 from ..schema import did_you_mean, field_of, known_keys, step_problem, undefined_part
-from ..values import read_float
+from ..values import plain, read_float
 from .sampling import Bad, Distribution, draw, is_distribution, parse_distribution, sobol_design
 
 SPEC_KEYS = ("base", "set", "method", "solver", "chunk", "trajectories", "grid", "sample", "sobol")
@@ -261,12 +261,32 @@ def as_spec(spec: Any) -> SweepSpec:
         return load_spec(Path(spec))
     if isinstance(spec, Mapping):
         try:
-            text = toml_text(spec)
+            data = _plain_tree(spec)  # numpy numbers as the numbers they are, in the spec and in its TOML
+            base = data.get("base")
+            if isinstance(base, str) and base.endswith(".toml"):  # a file relative to here: resumable from anywhere
+                data = {**data, "base": str(Path(base).resolve())}
+            text = toml_text(data)
+        except RecursionError:  # nested without end: said as a file's would be
+            parse_spec(dict(spec))
+            raise SpecError("sweep spec", "spec", "...", f"nested more than {MAX_DEPTH} deep") from None
         except TypeError as err:
             raise SpecError("sweep spec", "spec", spec, f"not a spec's tables and keys ({err})") from None
-        return parse_spec(spec, text=text)
+        return parse_spec(data, text=text)
     raise SpecError("sweep spec", "spec", spec, "expected a SweepSpec, the path of a spec file, or a mapping of "
                     "its tables and keys")
+
+
+def _plain_tree(value: Any) -> Any:
+    """``value`` with every table copied and every numpy number in it Python's (:func:`kneedae.values.plain`)."""
+    if isinstance(value, Mapping):
+        return {k: _plain_tree(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_tree(v) for v in value]
+    return plain(value)
+
+
+#: The characters of a TOML bare key.
+BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
 
 
 def toml_text(data: Mapping[str, Any]) -> str:
@@ -275,7 +295,10 @@ def toml_text(data: Mapping[str, Any]) -> str:
     def key(k: Any) -> str:
         if not isinstance(k, str):
             raise TypeError(f"the key {k!r} is not a string")
-        return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+        return k if k and all(c in BARE_KEY for c in k) else text(k)
+
+    def text(v: str) -> str:  # a basic string: JSON's escapes are TOML's, but not of a character beyond U+FFFF
+        return json.dumps(v, ensure_ascii=False)
 
     def value(v: Any) -> str:
         if isinstance(v, bool):
@@ -285,7 +308,7 @@ def toml_text(data: Mapping[str, Any]) -> str:
         if isinstance(v, float):
             return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
         if isinstance(v, str):
-            return json.dumps(v)
+            return text(v)
         if isinstance(v, Mapping):
             return "{" + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + "}"
         if isinstance(v, (list, tuple)):
@@ -494,7 +517,7 @@ def _check_key(base: Parameters, key: str, value: Any, where: str, bad: Bad) -> 
             raise bad(f"{where}.{key}", value, f"unknown parameter key {key!r}{_hint(base, key)}")
         return
     if field_of(key) is None or key.rpartition(".")[0] not in base:
-        undefined = undefined_part(key, base.data)
+        undefined = undefined_part(key, base.data, "the base's parameter file or the spec's [set]")
         raise bad(f"{where}.{key}", value, undefined if undefined is not None else
                   f"unknown parameter key {key!r}{_hint(base, key)}")
 

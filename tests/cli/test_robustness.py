@@ -347,7 +347,7 @@ def test_a_lift_off_against_the_forces_trend_is_retried_and_not_reported_as_phys
     keeps contact, so the run ends as step-size (with the step to use), not as a lift-off."""
     params = kd.preset("blankevoort").updated({"friction.mu": 0.3, "simulation.dt": 1e-3, "simulation.t_end": 0.12})
     sol = kd.simulate(params, method="newmark-linearised", on_failure="return")
-    assert sol.termination.cause == "step-size" and "not a lift-off: use dt=0.00025" in sol.error
+    assert sol.termination.cause == "step-size" and "not a lift-off: use simulation.dt=0.00025" in sol.error
     assert not [e for e in sol.events if e.cause == "lift-off"]
     idas = kd.simulate(params, method="idas")
     assert idas.complete and idas.N.min() > 59
@@ -365,7 +365,7 @@ def test_a_run_beyond_its_budget_of_step_retries_stops_with_a_line(paper, monkey
     monkeypatch.setattr(control, "RETRIES_PER_STEP", 0)
     sol = kd.simulate(paper.updated(STIFF), on_failure="return")
     assert sol.status is kd.Status.FAILED and sol.termination.cause == "stall"
-    assert sol.stats["step_retries"] == 11 and "beyond the budget" in sol.error and "method=idas" in sol.error
+    assert sol.stats["step_retries"] == 11 and "beyond the budget" in sol.error and "method='idas'" in sol.error
     again = kd.simulate(paper.updated(STIFF), on_failure="return")
     assert again.termination.time == sol.termination.time
     monkeypatch.undo()

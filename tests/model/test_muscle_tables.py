@@ -185,7 +185,7 @@ def test_rows_narrower_than_the_step_make_the_run_suspect_naming_the_muscle():
     assert unseen_tables(both, grid)["load.table"] == (0.0, None)
     sol = kd.simulate(params, on_failure="return")
     assert sol.status.value == "suspect", sol.status
-    assert "muscle HAM's tabulated force" in sol.termination.detail and "dt=1e-05 or smaller" in \
+    assert "muscle HAM's tabulated force" in sol.termination.detail and "simulation.dt=1e-05 or smaller" in \
         sol.termination.detail
 
 

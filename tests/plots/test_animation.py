@@ -14,6 +14,7 @@ from PIL import Image
 import kneedae as kd
 from kneedae.cli import main
 from kneedae.plots.animation import (
+    MAX_GIF_FRAMES,
     AnimationError,
     KneeAnimation,
     frame_count,
@@ -179,3 +180,14 @@ def test_simulate_animate(tmp_path, capsys, monkeypatch):
     assert capsys.readouterr().out.splitlines()[-1] == f"wrote {tmp_path / 'animation.gif'}"
     with Image.open(tmp_path / "animation.gif") as gif:
         assert gif.n_frames == frame_count(0.004) == 3
+
+
+def test_simulate_animate_of_a_run_too_long_for_its_animation_is_refused_before_the_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path / "no-ffmpeg-here"))  # a GIF: at most MAX_GIF_FRAMES
+    out = tmp_path / "o"
+    assert main(["simulate", "--t-end", "10.5", "--dt", "2e-3", "--no-plots", "--animate", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kneedae: error: --animate: the run's 10.5 s at 25 fps and speed 0.05") and not out.exists()
+    speed = float(err.split("--speed ")[1].split()[0])  # the speed it names fits the limit; a hundredth less does not
+    assert frame_count(10.5, 25, speed) <= MAX_GIF_FRAMES < frame_count(10.5, 25, speed - 0.01)
+    assert "--fps" not in err  # simulate has no such option

@@ -206,6 +206,9 @@ def test_times_outside_the_run_or_without_one_are_refused_before_drawing(paper):
     sol = kd.simulate(paper, t_end=0.02, dt=1e-3)
     fig = kd.plot_geometry(paper, sol=sol, times=(0.01, 0.0204))  # within half a row of the last: its last row
     assert "t = 0.010 s, t = 0.020 s" in fig._suptitle.get_text().replace("\n", " ")
+    for times in (np.array([0.01, 0.02]), [0.01, np.float32(0.02)], (t for t in (0.01, 0.02))):
+        fig = kd.plot_geometry(paper, sol=sol, times=times)  # an array, a list, a generator: each time drawn
+        assert "t = 0.010 s, t = 0.020 s" in fig._suptitle.get_text().replace("\n", " ")
     for times, run, needle in (((0.05,), sol, "0.05 is not a time of the run, which has rows from 0 to 0.02 s"),
                                ((-0.01,), sol, "-0.01 is not a time of the run"),
                                ((float("nan"),), sol, "nan is not a time of the run"),

@@ -153,8 +153,8 @@ def test_a_coarse_fixed_step_beyond_the_limits_is_suspect_and_says_what_meets_th
                           "simulation.t_end": 0.02, "simulation.dt": 2.5e-4})
     sol = kd.simulate(case, on_failure="return")
     assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
-    assert "error estimate" in sol.error and " dt=" in sol.error and " rtol=" in sol.error
-    dt = float(sol.error.split("dt=")[1].split()[0])
+    assert "error estimate" in sol.error and " simulation.dt=" in sol.error and " rtol=" in sol.error
+    dt = float(sol.error.split("simulation.dt=")[1].split()[0])
     ref = kd.simulate(case, method="idas", rtol=1e-10, atol=1e-12, dt=dt)
     finer = kd.simulate(case, dt=dt)
     assert finer.complete and _errors(finer, ref)[0] < 0.01

@@ -46,7 +46,7 @@ def test_the_step_advised_is_the_verdicts_rounded_down_to_divide_the_horizon():
     estimate = ErrorEstimate("step doubling", flexion_deg=0.016, relative_force=0.001, worst_force="force_MC",
                              forces={"force_MC": 0.1}, order=2.0)
     assert excess(estimate) == pytest.approx(2.0)
-    assert "rerun with dt=5.7e-05 " in verdict(estimate, 1e-4, {"force_MC": 100.0})
+    assert "rerun with simulation.dt=5.7e-05 " in verdict(estimate, 1e-4, {"force_MC": 100.0})
     dt = refined_step(estimate, 1e-4, 0.2)
     # 5.657e-05 rounded down to 5.6e-05, then to 0.2 s / 3572 steps (3571.4 steps of 5.6e-05)
     assert dt == 0.2 / 3572 and dt <= 5.6e-5 < 0.8e-4 / np.sqrt(2)
@@ -70,7 +70,7 @@ def test_the_paper_default_is_one_run_at_its_step_bit_for_bit():
 @pytest.mark.slow
 def test_a_stiff_foundation_completes_with_defaults_within_the_claim():
     first = kd.simulate(overrides=STIFF, on_failure="return", refine=False)
-    assert first.status is kd.Status.SUSPECT and "rerun with dt=7.9e-05" in first.error
+    assert first.status is kd.Status.SUSPECT and "rerun with simulation.dt=7.9e-05" in first.error
     assert excess(first.error_estimate) == pytest.approx(1.031, abs=1e-3)
 
     sol = kd.simulate(overrides=STIFF)  # raises were it not complete
@@ -108,7 +108,7 @@ def test_a_step_given_is_never_changed(how):
         sol = kd.make_solver().solve(kd.get_model(params), params, on_failure="return")
         step = 1e-4
     assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
-    assert sol.step_choice is None and sol.settings["dt"] == step and "rerun with dt=" in sol.error
+    assert sol.step_choice is None and sol.settings["dt"] == step and "rerun with simulation.dt=" in sol.error
 
 
 def test_error_controlled_steps_and_idas_choose_nothing():
@@ -125,7 +125,7 @@ def test_a_run_still_beyond_the_claim_stays_suspect_after_the_last_refinement(mo
     monkeypatch.setattr(base, "refined_step", lambda estimate, dt, t_end: t_end / (round(t_end / dt) + 10))
     sol = kd.simulate(overrides=STIFF, on_failure="return")
     choice = sol.step_choice
-    assert sol.status is kd.Status.SUSPECT and "rerun with dt=" in sol.error
+    assert sol.status is kd.Status.SUSPECT and "rerun with simulation.dt=" in sol.error
     assert choice.runs == 1 + REFINEMENTS == 3 and not choice.complete and choice.dt == 0.2 / 2020
     with pytest.raises(kd.SimulationError) as raised:  # on_failure="raise" raises on the last run
         kd.simulate(overrides=STIFF)

@@ -70,7 +70,7 @@ def test_a_spike_narrower_than_the_step_is_never_complete_and_wrong(spike_truth,
     contact = np.max(np.abs(sol.N - truth.N)) / np.max(truth.N)
     assert flexion < 0.02 and contact < 0.01  # on the rows: nearly the truth
     assert sol.status.value == "suspect" and "narrower than the steps" in sol.termination.detail
-    assert "dt=1e-05 or smaller" in sol.termination.detail
+    assert "simulation.dt=1e-05 or smaller" in sol.termination.detail
 
 
 @pytest.mark.slow
@@ -83,7 +83,7 @@ def test_a_spike_whose_top_is_inside_a_step_at_a_small_step(paper):
     truth = kd.simulate(params, method="idas", rtol=1e-10, atol=1e-12)
     for method in ("generalized-alpha", "hht", "newmark"):
         sol = kd.simulate(params, method=method, on_failure="return")
-        assert sol.status.value == "suspect" and "dt=5e-06 or smaller" in sol.termination.detail, method
+        assert sol.status.value == "suspect" and "simulation.dt=5e-06 or smaller" in sol.termination.detail, method
         assert np.max(np.abs(sol["flexion_deg"] - truth["flexion_deg"])) < 1e-3, method
     sol = kd.simulate(params, method="generalized-alpha", dt=5e-6)
     assert sol.complete and abs(sol["flexion_deg"][-1] - truth["flexion_deg"][-1]) < 1e-6
@@ -113,7 +113,7 @@ def test_a_spike_narrower_than_a_thousandth_of_the_step_is_suspect_with_the_step
     for method in ("generalized-alpha", "hht", "newmark"):
         sol = kd.simulate(params, method=method, on_failure="return")
         assert sol.status.value == "suspect" and "narrower than the steps" in sol.termination.detail, method
-        assert "method=idas" in sol.termination.detail  # no step of 1e-8 s or more resolves it
+        assert "method='idas'" in sol.termination.detail  # no step of 1e-8 s or more resolves it
     # Error-controlled steps do not stop on rows 1e-8 s apart either.
     sol = kd.simulate(params, method="generalized-alpha", rtol=1e-6, on_failure="return")
     assert sol.status.value == "suspect" and "narrower than the steps" in sol.termination.detail

@@ -168,6 +168,40 @@ def test_a_spec_given_as_a_mapping_is_the_file_s_spec_and_its_toml_resumes_it(tm
         assert "\n" not in str(err.value) and not (tmp_path / "bad").exists()
 
 
+def test_a_case_s_message_reads_the_same_from_the_command_line_in_any_process(tmp_path, capsys):
+    """A case's advice is worded as the spec's keys are (simulation.dt=H), not as the command line's flags, so that
+    cases.csv is the same whether its chunks ran in the command's process or in a worker's."""
+    spec = write(tmp_path, 'set = { "simulation.t_end" = 0.05 }\n[solver]\ndt = 1e-3\n')  # a step too coarse
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1", "--quiet", "--no-plots"]) == 0
+    (row,) = rows(tmp_path / "o" / "cases.csv")
+    assert row["status"] == "suspect" and "rerun with simulation.dt=" in row["detail"] and "--" not in row["detail"]
+    capsys.readouterr()
+
+
+def test_a_mapping_spec_s_toml_keeps_numpy_numbers_text_and_a_relative_base(tmp_path, monkeypatch):
+    import tomllib
+
+    from kneedae.sweep.spec import as_spec, toml_text
+
+    monkeypatch.chdir(tmp_path)
+    kd.preset("paper").save("mine.toml")
+    spec = {"base": "mine.toml", "set": {"simulation.t_end": np.float64(0.02)},
+            "grid": {"body.mass": np.linspace(60.0, 80.0, 2)}}
+    sw.run_sweep(spec, "o", workers=1, progress=False, plots=False)
+    written = tomllib.loads((tmp_path / "o" / "spec.toml").read_text())
+    assert written["base"] == str(tmp_path / "mine.toml") and written["grid"]["body.mass"] == [60.0, 80.0]
+    monkeypatch.chdir(tmp_path / "o")  # resumed from elsewhere, by its own spec.toml
+    assert sw.run_sweep("spec.toml", ".", workers=1, progress=False, plots=False, resume=True).resumed_chunks == 1
+    text = {"a": "\U0001d11e é", "é": 1, "x²": [True, -0.0, 2**70], "": {"k": 'q"\\'}}
+    assert tomllib.loads(toml_text(text)) == text
+    deep = inner = {}
+    for _ in range(500):
+        inner["a"] = {}
+        inner = inner["a"]
+    with pytest.raises(kd.KneedaeError, match="nested more than 32 deep"):
+        as_spec(deep)
+
+
 def test_resume_refuses_another_spec(tmp_path, capsys):
     spec = write(tmp_path, GRID)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1", "--quiet"]) == 0
