@@ -251,7 +251,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     except BoundError as err:
         raise UserError(f"--bound {err.key}={','.join(map(str, err.bounds))}: {err.reason}") from None
     except TargetOptionError as err:
-        raise UserError(f"--{'t-range' if err.option == 't_range' else 'std'} {err.value}: {err.detail}") from None
+        raise UserError(str(err)) from None  # its option as a flag (errors.option)
     except OptionError as err:  # (its options named as flags: errors.option)
         raise UserError(str(err)) from None
     except FitError as err:

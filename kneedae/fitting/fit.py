@@ -45,7 +45,7 @@ from .sampling import sample
 from .stages import SAME_OPTIMUM, Covariance, Estimate, Setup
 from .starts import Runner, solve_task, start_points
 from .statistics import covariance, noise_levels, profile_threshold, t_quantile
-from .targets import TargetOptionError, Targets, as_targets
+from .targets import TargetOptionError, Targets, as_targets, noise_level
 
 __all__ = ["MAX_ITERATIONS", "MAX_SOLVES", "MAX_STEPS", "MAX_TIME", "Experiment", "fit", "sample"]
 
@@ -312,7 +312,8 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
         if c not in columns:
             others = " or of the other experiments" if experiments else ""
             raise TargetOptionError("noise_std", f"{c}={level!r}",
-                                    f"not a target column of {prepared[0].targets.source}{others}")
+                                    f"not a target column of {prepared[0].targets.source}{others}",
+                                    noise_level(c, level))
     model = prepared[0].model
     keys = [free] if isinstance(free, str) else list(free) if free is not None else \
         [f"ligaments.{m}.stiffness" for m in model.ligaments]  # one key may be given alone

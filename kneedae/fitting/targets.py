@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import errors
 from ..errors import TargetError, option, show
 from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, PATELLA_TRAJECTORY_COLUMNS, KneeModel
@@ -20,6 +21,11 @@ from ..values import Overflowed, read_cell
 #: The fewest samples of a column whose noise level a fit estimates from its residuals.
 MIN_ESTIMATED_SAMPLES = 3
 
+
+
+def noise_level(column: str, level: object) -> str:
+    """A column's noise level as Python writes it: ``{'force_AC': 2.0}``."""
+    return "{" + repr(column) + ": " + repr(level) + "}"
 
 
 def _std_option(column: str) -> str:
@@ -34,14 +40,17 @@ class TargetOptionError(TargetError):
     option : str
         ``t_range`` or ``noise_std``.
     value : str
-        The option's value as given.
+        The option's value as the command line writes it (``0.1,0.2``, ``force_AC=2``).
     detail : str
         What is wrong, naming the targets.
+    shown : str
+        The value as Python writes it (``(0.1, 0.2)``, ``{'force_AC': 2}``), in the message from Python.
     """
 
-    def __init__(self, option: str, value: str, detail: str):
+    def __init__(self, option: str, value: str, detail: str, shown: str | None = None):
         self.option, self.value, self.detail = option, value, detail
-        super().__init__(f"{option} {value}: {detail}")
+        flag = "--std" if option == "noise_std" else None
+        super().__init__(f"{errors.option(option, shown or value, flag=flag, flag_value=value)}: {detail}")
 
 
 #: Bytes a targets file may have at most: 64 MiB is over a million samples of a few columns.
@@ -123,13 +132,14 @@ class Targets:
         """
         lo, hi = (float(x) for x in t_range)
         keep = (self.t >= lo) & (self.t <= hi)
-        given = f"{lo:g},{hi:g}"
+        given, shown = f"{lo:g},{hi:g}", f"({lo:g}, {hi:g})"
         if not keep.any():
             raise TargetOptionError("t_range", given, f"{self.source} has no sample inside (its samples span "
-                                                      f"[{float(self.t[0]):g}, {float(self.t[-1]):g}] s)")
+                                                      f"[{float(self.t[0]):g}, {float(self.t[-1]):g}] s)", shown)
         for j, c in enumerate(self.columns):
             if not self.present[keep, j].any():
-                raise TargetOptionError("t_range", given, f"column {show(c)} of {self.source} has no sample inside")
+                raise TargetOptionError("t_range", given, f"column {show(c)} of {self.source} has no sample inside",
+                                        shown)
         assert self.weights is not None
         return Targets(self.t[keep], list(self.columns), self.values[keep], self.std[keep], self.source,
                        self.weights[keep])
@@ -148,16 +158,16 @@ class Targets:
         std = self.std.copy()
         assert self.weights is not None
         for c, level in levels.items():
-            given = f"{c}={level!r}"
+            given, shown = f"{c}={level!r}", noise_level(c, level)
             if c not in self.columns:
                 raise TargetOptionError("noise_std", given, f"not a target column of {self.source} (its columns: "
-                                                            f"{', '.join(self.columns)})")
+                                                            f"{', '.join(self.columns)})", shown)
             j = self.columns.index(c)
             if np.any(np.isfinite(self.std[:, j])):
                 raise TargetOptionError("noise_std", given, f"{self.source} gives its standard deviations in "
-                                                            f"std_{c} already; give one or the other")
+                                                            f"std_{c} already; give one or the other", shown)
             if isinstance(level, bool) or not isinstance(level, (int, float)) or not (0 < level < math.inf):
-                raise TargetOptionError("noise_std", given, "a noise level must be a positive finite number")
+                raise TargetOptionError("noise_std", given, "a noise level must be a positive finite number", shown)
             std[:, j] = np.where(self.present[:, j], float(level) / np.sqrt(self.weights[:, j]), np.nan)
         return Targets(self.t, list(self.columns), self.values, std, self.source, self.weights)
 
