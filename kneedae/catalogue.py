@@ -135,8 +135,10 @@ def params(pattern: str = "") -> list[ParameterInfo]:
         return [r for r in rows if fnmatch.fnmatchcase(r.key.lower(), wanted)]
     if "." in wanted:
         return [r for r in rows if wanted in r.key.lower()]
-    exact = [r for r in rows if r.key.lower().rpartition(".")[2] == wanted]
-    if exact:  # a key's own name (``mu``) rather than the start of other words (``muscles``)
+    # A section (``patella``: its every key) or a key's own name (``mu``; ``ligaments.MC.patella`` too) rather
+    # than the start of other words (``muscles``).
+    exact = [r for r in rows if wanted in (r.key.lower().partition(".")[0], r.key.lower().rpartition(".")[2])]
+    if exact:
         return exact
     return [r for r in rows if any(w.startswith(wanted) for w in re.split(r"[._]", r.key.lower()))
             or r.key.lower().split(".")[-1].startswith(wanted)]

@@ -397,7 +397,10 @@ class Parameters:
         return isinstance(other, Parameters) and self._data == other._data
 
     def __repr__(self) -> str:
-        return f"Parameters(ligaments={self.ligament_names}, body.mass={self['body.mass']})"
+        more = "".join([f", muscles={self.muscle_names}" if self.muscle_names else "",
+                        ", patella" if self.has_patella else "",
+                        f", contact.law={self['contact.law']!r}" if self["contact.law"] != "rigid" else ""])
+        return f"Parameters(ligaments={self.ligament_names}{more}, body.mass={self['body.mass']})"
 
     def to_toml(self) -> str:
         """A complete TOML file (``preset = "none"``) that :func:`load_parameters` reads back."""

@@ -95,8 +95,10 @@ def cmd_extension(args: argparse.Namespace) -> int:
     print(f"quasi-static extension, quadriceps {args.quadriceps:g} N, tendon {geometry.tendon_law}: solved from "
           f"{data['reached_deg'][0]:.2f} to {data['reached_deg'][1]:.2f} deg of {lower:g} to {upper:g}")
     print(f"{'flexion_deg':>11} {'PT/Q':>6} {'angle_deg':>9} {'arm_mm':>7} {'PF/Q':>6} {'patella_deg':>11}")
-    # Every tenth degree (all rows are in the CSV); a range without one: about ten rows, the first and last among them.
-    shown = [pt for pt in result.points if abs(pt.flexion_deg / 10 - round(pt.flexion_deg / 10)) < 1e-9]
+    # Up to 20 rows all; more, every tenth degree (all rows are in the CSV); a range without one: about ten rows,
+    # the first and last among them.
+    shown = result.points if len(result.points) <= 20 else \
+        [pt for pt in result.points if abs(pt.flexion_deg / 10 - round(pt.flexion_deg / 10)) < 1e-9]
     if not shown:
         every = max(1, len(result.points) // 10)
         shown = [pt for k, pt in enumerate(result.points) if k % every == 0 or k == len(result.points) - 1]

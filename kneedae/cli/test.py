@@ -298,7 +298,11 @@ def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list
             print(f"{c.flexion_deg:>11g} {_fmt(c.anterior_mm):>11} {_fmt(c.posterior_mm):>12} {_fmt(c.total_mm):>8} "
                   f"{pub:>12} {_fmt(moment):>9}  {status}")
         return
-    ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity_increase" and r["force_N"] == force}
+    from ..clinical.laxity import compares_with
+
+    # Markolf's increase is of a knee without its ACL: beside a model without the AC alone, and nothing scaled.
+    ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity_increase" and r["force_N"] == force
+           and not args.scale and compares_with(r, list(args.remove))}
     before = {c.flexion_deg: c for c in intact.curves}
     print(f"{'flexion_deg':>11} {'intact_mm':>9} {'total_mm':>8} {'increase_mm':>11} {'Markolf1984_mm':>14}  status")
     for c in result.curves:
@@ -409,7 +413,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"{'flexion_deg':>11} {'intact_mm':>9} {'deficient_mm':>12} {'increase_mm':>11} {'published_mm':>12}")
     for p in result.prediction:
         print(f"{p['flexion_deg']:>11g} {_fmt(p['intact_mm']):>9} {_fmt(p['deficient_mm']):>12} "
-              f"{_fmt(p['increase_mm']):>11} {p['published_mm']:>12.1f}")
+              f"{_fmt(p['increase_mm']):>11} {_fmt(p['published_mm'], 1):>12}")
     print(f"written: calibration.json, calibrated.toml in {out}")
     if not result.success:
         print(f"kneedae: the least squares did not converge: {result.message}", file=sys.stderr)

@@ -17,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import ParameterError, TargetError
 from ..parameters import Parameters, require_parameters
 from ..text import count
-from .laxity import drawer_test, published, without
+from .laxity import checked_laxities, compares_with, drawer_test, published, without
+from .static import StaticError
 
 #: A total laxity (mm) given to the optimiser where a trial knee's curve stops short: far from any datum.
 STOPPED_LAXITY = 1000.0
@@ -51,7 +52,12 @@ class Calibration:
 
 
 def _total(params: Parameters, flexion: float, force: float, steps: int) -> float | None:
-    curve = drawer_test(params, [flexion], force, steps).curves[0]
+    """The total laxity at ``flexion`` under +-``force``; None where the test stops (a knee with no unloaded
+    equilibrium to start from, after a ligament is taken out, included)."""
+    try:
+        curve = drawer_test(params, [flexion], force, steps).curves[0]
+    except StaticError:
+        return None
     return curve.total_mm
 
 
@@ -69,7 +75,8 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
     increase of total laxity when the ligaments ``remove`` are taken out, at the flexions of the data's
     ``total_laxity_increase`` rows.
 
-    Raises :class:`ParameterError` for a ligament the set does not have, or when no datum is reachable.
+    Raises :class:`ParameterError` for a ligament the set does not have, or when no datum is reachable, and
+    :class:`TargetError` for data that are not laxities (:func:`~kneedae.clinical.laxity.checked_laxities`).
     """
     names = require_parameters(params).ligament_names
     if free == "all":
@@ -80,7 +87,10 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
             if m not in names:
                 raise ParameterError(f"ligaments.{m}", m, f"no such ligament; the set has {', '.join(names)}")
         groups = {m: (m,) for m in chosen}
-    rows = published() if data is None else data
+    try:
+        rows = published() if data is None else checked_laxities(data, "data")
+    except ValueError as err:  # the laxities are the calibration's targets
+        raise TargetError(str(err)) from None
     intact = [r for r in rows if r["quantity"] == "total_laxity" and r.get("knee", "intact") == "intact"]
     points = []
     for r in intact:
@@ -118,8 +128,9 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
         b = _total(deficient, r["flexion_deg"], r["force_N"], steps)
         prediction.append({"flexion_deg": r["flexion_deg"], "force_N": r["force_N"], "intact_mm": a,
                            "deficient_mm": b, "increase_mm": None if a is None or b is None else b - a,
-                           "published_mm": r["value_mm"], "uncertainty_mm": r["uncertainty_mm"],
-                           "source": r["source"]})
+                           # a published increase of a knee without other ligaments is no measure of this one
+                           "published_mm": r["value_mm"] if compares_with(r, list(remove)) else None,
+                           "uncertainty_mm": r["uncertainty_mm"], "source": r["source"], "knee": r["knee"]})
     factors = {g: float(math.exp(v)) for g, v in zip(groups, fit.x)}
     intervals: dict[str, tuple[float, float] | None] = {}
     jac = np.asarray(fit.jac, float)

@@ -46,6 +46,18 @@ _LAXITY_RULES = {"flexion_deg": (lambda v: True, "a finite number"),
                  "force_N": (lambda v: v > 0, "a drawer force > 0 N"),
                  "value_mm": (lambda v: v >= 0, "a laxity >= 0 mm"),
                  "uncertainty_mm": (lambda v: v > 0, "an uncertainty > 0 mm")}
+#: The tests and quantities a laxity row may name, and what the two optional columns default to.
+LAXITY_TESTS = ("drawer",)
+LAXITY_QUANTITIES = ("total_laxity", "total_laxity_increase")
+LAXITY_DEFAULTS = {"knee": "intact", "note": ""}
+#: The ligaments a ``knee`` of a laxity row is without (an increase is compared with a model without the same).
+DEFICIENT = {"ACL-deficient": ("AC",), "PCL-deficient": ("PC",), "MCL-deficient": ("MC",), "LCL-deficient": ("LC",)}
+
+
+def compares_with(row: Mapping[str, Any], removed: Sequence[str]) -> bool:
+    """Whether a ``total_laxity_increase`` row was measured on a knee without exactly the ligaments ``removed``
+    (its ``knee``, :data:`DEFICIENT`): a model's increase may be set beside it only then."""
+    return bool(removed) and sorted(DEFICIENT.get(str(row.get("knee")), ())) == sorted(removed)
 
 
 def published(path: str | None = None) -> list[dict[str, Any]]:
@@ -68,20 +80,41 @@ def published(path: str | None = None) -> list[dict[str, Any]]:
     missing = [c for c in LAXITY_COLUMNS if c not in (reader.fieldnames or [])]
     if missing:
         raise ValueError(f"{name}: no column {', '.join(missing)} (the columns: {', '.join(LAXITY_COLUMNS)}, ...)")
-    rows = list(reader)
+    return checked_laxities(list(reader), name, first_line=2)
+
+
+def checked_laxities(rows: Sequence[Mapping[str, Any]], name: str, first_line: int | None = None
+                     ) -> list[dict[str, Any]]:
+    """``rows`` (a laxity file's, or given from Python) checked and completed: every column of
+    :data:`LAXITY_COLUMNS` there, the numbers by their rules, the test one of :data:`LAXITY_TESTS` and the quantity
+    one of :data:`LAXITY_QUANTITIES`; ``source`` defaults to ``name``, ``knee`` and ``note`` to
+    :data:`LAXITY_DEFAULTS`. ``ValueError`` naming ``name``, the row (the file's line from ``first_line``), the
+    column and the value."""
     if not rows:
         raise ValueError(f"{name}: no laxity in it")
-    for line, row in enumerate(rows, start=2):
+    out = []
+    for i, given in enumerate(rows):
+        where = f"{name}: line {first_line + i}" if first_line is not None else f"{name}: row {i}"
+        if not isinstance(given, Mapping):
+            raise ValueError(f"{where}: {given!r} is not a row of columns ({', '.join(LAXITY_COLUMNS)})")
+        missing = [c for c in LAXITY_COLUMNS if c not in given]
+        if missing:
+            raise ValueError(f"{where}: no {', '.join(missing)} (the columns: {', '.join(LAXITY_COLUMNS)})")
+        row = {**LAXITY_DEFAULTS, "source": name, **{k: v for k, v in given.items() if v not in (None, "")}}
         for key, (rule, what) in _LAXITY_RULES.items():
-            cell = row[key]
+            cell = row.get(key)
             try:
-                value = float(cell)
+                value = math.nan if isinstance(cell, bool) or cell is None else float(cell)
             except (TypeError, ValueError):
                 value = math.nan
             if not (math.isfinite(value) and rule(value)):
-                raise ValueError(f"{name}: line {line}, {key} = {cell!r}: expected {what}")
+                raise ValueError(f"{where}, {key} = {cell!r}: expected {what}")
             row[key] = value
-    return rows
+        for key, allowed in (("test", LAXITY_TESTS), ("quantity", LAXITY_QUANTITIES)):
+            if row.get(key) not in allowed:
+                raise ValueError(f"{where}, {key} = {row.get(key)!r}: expected {' or '.join(allowed)}")
+        out.append(row)
+    return out
 
 
 def without(params: Parameters, remove: Sequence[str] = (), scale: Mapping[str, float] | None = None) -> Parameters:
@@ -206,8 +239,8 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
         raise ParameterError("force", force, "the drawer force must be a positive finite number (N)")
     if not math.isfinite(compression):
         raise ParameterError("compression", compression, "the compression must be a finite number (N)")
-    if steps < 1:
-        raise ParameterError("steps", steps, "at least one load step")
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ParameterError("steps", steps, "a whole number of load steps, at least 1")
     flexions = check_flexions(flexions)
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)

@@ -49,8 +49,9 @@ class TargetOptionError(TargetError):
 
     def __init__(self, option: str, value: str, detail: str, shown: str | None = None):
         self.option, self.value, self.detail = option, value, detail
-        flag = "--std" if option == "noise_std" else None
-        super().__init__(f"{errors.option(option, shown or value, flag=flag, flag_value=value)}: {detail}")
+        given = errors.option(option, shown or value, flag="--std" if option == "noise_std" else None,
+                              flag_value=value)
+        super().__init__(f"{given}: {detail}")
 
 
 #: Bytes a targets file may have at most: 64 MiB is over a million samples of a few columns.

@@ -82,6 +82,13 @@ class ExtensionResult:
     def column(self, name: str) -> np.ndarray:
         return np.array([pt.values[name] for pt in self.points])
 
+    def __repr__(self) -> str:  # not the model, the set and every point's arrays
+        flexions = [pt.flexion_deg for pt in self.points]
+        span = f"{len(flexions)} points from {min(flexions):g} to {max(flexions):g} deg" if flexions else "no point"
+        stops = f", stopped: {len(self.stops)}" if self.stops else ""
+        return (f"ExtensionResult({'complete' if self.complete else 'incomplete'}, quadriceps "
+                f"{self.quadriceps_force:g} N, tendon {self.geometry.tendon_law}, {span}{stops})")
+
 
 class ExtensionModel:
     """The extension problem of one built knee model, one parameter set and one patellofemoral geometry."""

@@ -506,6 +506,10 @@ def plot_geometry(params: Parameters, path: str | Path | None = None, fmt: str |
     """
     model = get_model(require_parameters(params))
     times = _check_times(times, sol)
+    if times and sol is not None and (np.shape(sol.q)[1:], np.shape(sol.s)[1:]) != ((model.sizes.q,), (model.sizes.s,)):
+        raise OptionError(f"sol: a run of another knee ({np.shape(sol.q)[1]} pose coordinates and "
+                          f"{np.shape(sol.s)[1]} contact abscissae, where this set's has {model.sizes.q} and "
+                          f"{model.sizes.s}); give a run of this set")
     p = model.parameter_vector(params)
     state = model.initial_state(params)  # under compliant contact, the pose pressed in at rest
     q0, s0 = state.q, state.s

@@ -342,6 +342,9 @@ def test_a_passive_range_below_the_rest_point_keeps_to_its_range(tmp_path):
     ("drawer,20,200,total_laxity,5.5,-1,intact,x,y", "line 2, uncertainty_mm = '-1': expected an uncertainty > 0"),
     ("drawer,20,-200,total_laxity,5.5,1,intact,x,y", "line 2, force_N = '-200': expected a drawer force > 0 N"),
     ("drawer,20,200,total_laxity,abc,1,intact,x,y", "line 2, value_mm = 'abc': expected a laxity >= 0 mm"),
+    ("lachman,20,200,total_laxity,5.5,1,intact,x,y", "line 2, test = 'lachman': expected drawer"),
+    ("drawer,20,200,total_lax,5.5,1,intact,x,y", "line 2, quantity = 'total_lax': expected total_laxity or "
+                                                 "total_laxity_increase"),
 ])
 def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, monkeypatch, capsys, row, needle):
     """A negative laxity hung the calibration, a zero uncertainty divided by zero, a negative one gave a result that
@@ -358,6 +361,35 @@ def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, 
     assert "no column force_N, quantity, value_mm, uncertainty_mm" in capsys.readouterr().err
 
 
+def test_a_laxity_file_of_the_six_columns_alone_calibrates_and_python_data_are_checked_alike(tmp_path, monkeypatch,
+                                                                                                capsys):
+    """The optional columns (knee, source, note) may be left out; data given from Python are checked as a file's."""
+    from kneedae.clinical.calibrate import calibrate
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "six.csv").write_text("test,flexion_deg,force_N,quantity,value_mm,uncertainty_mm\n"
+                                      "drawer,20,200,total_laxity,5.5,1\ndrawer,30,200,total_laxity,5.2,1\n")
+    assert main(["test", "calibrate", "--data", "six.csv", "--steps", "5", "--out", "cal"]) == 0
+    summary = json.loads((tmp_path / "cal" / "calibration.json").read_text())
+    assert [p["source"] for p in summary["points"]] == ["six.csv", "six.csv"] and summary["success"]
+    row = {"test": "drawer", "flexion_deg": 20.0, "force_N": 200.0, "quantity": "total_laxity", "value_mm": 5.5}
+    for data, needle in (([{**row, "uncertainty_mm": 0.0}], "data: row 0, uncertainty_mm = 0.0: expected an "
+                                                             "uncertainty > 0 mm"),
+                         ([row], "data: row 0: no uncertainty_mm"), ([], "data: no laxity in it"),
+                         ([{**row, "uncertainty_mm": 1.0, "quantity": "laxity"}], "quantity = 'laxity'")):
+        with pytest.raises(kd.TargetError, match=needle):
+            calibrate(kd.preset("paper"), data=data, steps=5)
+    # An increase measured without the ACL is set beside a model without the AC only.
+    rows_ = [{**row, "uncertainty_mm": 1.0}, {**row, "uncertainty_mm": 1.0, "quantity": "total_laxity_increase",
+                                               "knee": "ACL-deficient"}]
+    for remove, beside in ((("AC",), 5.5), (("MC",), None)):
+        (prediction,) = calibrate(kd.preset("paper"), data=rows_, steps=5, remove=remove).prediction
+        assert prediction["published_mm"] == beside and prediction["increase_mm"] > 0
+    capsys.readouterr()
+    assert main(["test", "drawer", "--flexion", "20", "--scale", "MC=2", "--no-plots", "--out", "scaled"]) == 0
+    assert capsys.readouterr().out.splitlines()[2].split()[-2:] == ["-", "complete"]  # no Markolf beside it
+
+
 @pytest.mark.parametrize("call", [
     lambda p: kd.drawer_test(p, flexions=[float("nan")]),
     lambda p: kd.drawer_test(p, flexions=[20.0, 181.0]),
@@ -369,6 +401,8 @@ def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, 
     lambda p: kd.passive_flexion(p, upper=200.0),
     lambda p: kd.passive_flexion(p, step=float("inf")),
     lambda p: kd.passive_flexion(p, lower=50.0, upper=10.0),
+    lambda p: kd.drawer_test(p, steps=2.5),
+    lambda p: kd.drawer_test(p, steps=True),
 ])
 def test_a_flexion_a_test_cannot_hold_is_a_parameter_error(call):
     """Before any solve: a flexion that is not a finite number within +-180 deg, or a range or step that is not."""

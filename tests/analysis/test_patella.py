@@ -278,3 +278,24 @@ def test_a_slow_quadriceps_ramp_follows_the_quasi_static_curve_and_a_fast_one_do
         assert ratio < 2e-4 and angle < 0.01 and arm < 0.005 and moment < 0.05
     ratio, angle, arm, moment = measured[0.25, 25.0]
     assert ratio > 10 * measured[16.0, 25.0][0] and angle > 0.1 and arm > 0.05 and moment > 2.0
+
+
+def test_a_short_range_prints_every_row_a_long_one_every_tenth_degree(tmp_path, capsys):
+    assert main(["test", "extension", "--range", "21:27", "--step", "3", "--no-plots", "--out", str(tmp_path / "a")]) \
+        == 0
+    table = capsys.readouterr().out.splitlines()[2:-1]
+    assert [float(line.split()[0]) for line in table] == [21.0, 24.0, 27.0]  # as the CSV's rows
+    assert main(["test", "extension", "--range", "10:40", "--step", "1", "--no-plots", "--out", str(tmp_path / "b")]) \
+        == 0
+    table = capsys.readouterr().out.splitlines()[2:-1]
+    assert [float(line.split()[0]) for line in table] == [10.0, 20.0, 30.0, 40.0]
+
+
+def test_the_reprs_say_the_patella_and_the_curve_in_one_line():
+    from kneedae.patella.extension import extension_curve
+
+    assert repr(kd.preset("patella")) == ("Parameters(ligaments=['MC', 'LC', 'AC', 'PC'], muscles=['quadriceps'], "
+                                          "patella, body.mass=70.0)")
+    result = extension_curve(kd.preset("patella"), lower=20.0, upper=30.0, step=5.0)
+    assert repr(result) == ("ExtensionResult(complete, quadriceps 100 N, tendon inextensible, 3 points from 20 to "
+                            "30 deg)")

@@ -54,6 +54,11 @@ def test_params_selects_by_word_dotted_part_and_shell_pattern():
     assert [r.key for r in kd.params("MC.stiff")] == ["ligaments.MC.stiffness"]
     assert [r.key for r in kd.params("ligaments.*.femur")] == [f"ligaments.{m}.femur" for m in ("MC", "LC", "AC", "PC")]
     assert kd.params("no-such-thing") == []
+    # A section's name gives its every key, beside the keys of that name (a ligament's patellar end).
+    patella = [r.key for r in kd.params("patella")]
+    assert {r.key for r in kd.params("patella.")} <= set(patella) and "patella.tendon_length" in patella
+    assert "ligaments.MC.patella" in patella and "muscles.quadriceps.origin" not in patella
+    assert {"tibia.profile", "tibia.domain", "ligaments.MC.tibia"} <= {r.key for r in kd.params("tibia")}
 
 
 def test_kneedae_params_prints_the_table(capsys):

@@ -216,3 +216,5 @@ def test_times_outside_the_run_or_without_one_are_refused_before_drawing(paper):
                                ((0.01,), None, "without sol")):
         with pytest.raises(kd.OptionError, match=needle):
             kd.plot_geometry(paper, sol=run, times=times)
+    with pytest.raises(kd.OptionError, match="sol: a run of another knee .3 pose coordinates"):
+        kd.plot_geometry(kd.preset("patella"), sol=sol, times=(0.01,))
