@@ -53,9 +53,10 @@ def cmd_extension(args: argparse.Namespace) -> int:
 
     from ..clinical.static import StaticError
     from ..outputs import json_text
-    from ..patella.extension import START_FLEXION, extension_curve
+    from ..patella.extension import START_FLEXION, extension_curve, left_out_of_extension
     from ..patella.geometry import LENHART2015, from_parameters
     from ..patella.report import plot_extension, rows, summary
+    from ..provenance import parameters_digest, versions
     from .common import (
         RunFailed,
         UserError,
@@ -77,6 +78,9 @@ def cmd_extension(args: argparse.Namespace) -> int:
     geometry = from_parameters(params) if params.has_patella else LENHART2015
     if args.tendon is not None:
         geometry = geometry.with_(tendon_law=args.tendon)
+    left_out = left_out_of_extension(params, args.quadriceps)
+    for what in left_out:
+        print(f"kneedae: note: the quasi-static extension leaves out the set's {what}", file=sys.stderr)
     out = _out_dir(args.out)
     try:
         result = extension_curve(params, geometry, args.quadriceps, lower, upper, args.step, start, model)
@@ -87,7 +91,8 @@ def cmd_extension(args: argparse.Namespace) -> int:
     with _writing(stage):
         header, table = rows(result)
         (stage.folder / "extension.csv").write_text(csv_text(header, table))
-        data = summary(result)
+        data = {**summary(result), "parameters": params.data, "parameters_digest": parameters_digest(params.data),
+                "versions": versions(), "not_in_the_extension": left_out}
         if not args.no_plots:
             plot_extension(result, stage.folder / "extension.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(data))

@@ -266,6 +266,7 @@ def cmd_drawer(args: argparse.Namespace) -> int:
             "curves": [curve_summary(c) for c in result.curves],
             "intact": [curve_summary(c) for c in base.curves] if changed is not None else None,
             "published": data,
+            "warnings": result.warnings,
             **provenance(changed if changed is not None else intact),
         }
         if not args.no_plots:
@@ -278,6 +279,8 @@ def cmd_drawer(args: argparse.Namespace) -> int:
     for curve in result.curves:
         for stop in curve.stops:
             print(f"kneedae: drawer test at {curve.flexion_deg:g} deg stopped {stop}", file=sys.stderr)
+    for warning in result.warnings:
+        print(f"kneedae: warning: {warning}", file=sys.stderr)
     print(f"written: {', '.join(written_names(DRAWER_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 
@@ -347,6 +350,7 @@ def cmd_passive(args: argparse.Namespace) -> int:
                           "plateau (the tibia's X' axis, anterior > 0) from the femur's origin; holding_moment: the "
                           "couple on the tibia that keeps the flexion (N m, counter-clockwise > 0)",
             "stops": [stop_summary(s) for s in result.stops],
+            "warnings": result.warnings,
             **provenance(params),
         }
         if not args.no_plots:
@@ -360,6 +364,8 @@ def cmd_passive(args: argparse.Namespace) -> int:
           f"{upper:g}")
     for stop in result.stops:
         print(f"kneedae: passive flexion stopped {stop}", file=sys.stderr)
+    for warning in result.warnings:
+        print(f"kneedae: warning: {warning}", file=sys.stderr)
     print(f"written: {', '.join(written_names(PASSIVE_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 

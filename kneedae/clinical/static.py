@@ -111,12 +111,12 @@ def tibiofemoral(params: Parameters) -> Parameters:
         del muscles[name]
     if "muscles" in data and not muscles:
         del data["muscles"]
-    for name in _on_patella(params):
+    for name in ligaments_on_patella(params):
         del data["ligaments"][name]
     return Parameters(data)
 
 
-def _on_patella(params: Parameters) -> list[str]:
+def ligaments_on_patella(params: Parameters) -> list[str]:
     """The ligaments of ``params`` with an end on the patella (docs/model.md#ligaments)."""
     return [m for m in params.ligament_names if "patella" in ligament_ends(params[f"ligaments.{m}"])]
 
@@ -127,7 +127,7 @@ def left_out_of_static(params: Parameters) -> list[str]:
     if not params.has_patella:
         return []
     return (["patella"] + [f"muscles.{m}" for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"]
-            + [f"ligaments.{m}" for m in _on_patella(params)])
+            + [f"ligaments.{m}" for m in ligaments_on_patella(params)])
 
 
 class StaticModel:

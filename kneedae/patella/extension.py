@@ -272,6 +272,25 @@ class _Functions:
     report: ca.Function
 
 
+def left_out_of_extension(params: Parameters, quadriceps_force: float) -> list[str]:
+    """What of ``params`` the quasi-static extension leaves out, one phrase each: a compliant patellofemoral contact
+    (the extension's is rigid), each ligament with an end on the patella, and a muscle's tone on the patella where it
+    is not ``quadriceps_force`` (the extension's quadriceps pulls with that force)."""
+    from ..clinical.static import ligaments_on_patella
+
+    if not params.has_patella:
+        return []
+    out = []
+    if params["patella.contact_law"] != "rigid":
+        out.append(f"patella.contact_law = {params['patella.contact_law']!r} (the extension's patellofemoral contact "
+                   "is rigid)")
+    out += [f"ligaments.{m} (a ligament on the patella)" for m in ligaments_on_patella(params)]
+    out += [f"muscles.{m}.tone = {params[f'muscles.{m}.tone']:g} N (the quadriceps pulls with {quadriceps_force:g} N)"
+            for m in params.muscle_names
+            if params[f"muscles.{m}.body"] == "patella" and params[f"muscles.{m}.tone"] != quadriceps_force]
+    return out
+
+
 def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry | None = None,
                     quadriceps_force: float = 100.0, lower: float = 0.0, upper: float = 90.0, step: float = 1.0,
                     start: float = START_FLEXION, model: KneeModel | None = None) -> ExtensionResult:

@@ -419,3 +419,21 @@ def test_a_tests_figure_in_another_format_is_named_as_written_and_replaced_by_th
     assert capsys.readouterr().out.splitlines()[-1] == (f"written: drawer.csv, summary.json in {out} (removed the "
                                                         f"earlier drawer.svg in {out})")  # said, not silent
     assert sorted(p.name for p in out.iterdir()) == ["drawer.csv", "summary.json"]  # the earlier figure gone
+
+
+def test_a_ligament_strained_beyond_rupture_is_a_warning_of_the_test(tmp_path, capsys):
+    """The paper's knee at 60 deg: its PC at 44.6 % strain, no knee's; said on stderr and in summary.json, the
+    result kept. At 20 deg every strain is a knee's: no warning."""
+    from kneedae.clinical.laxity import STRAIN_LIMIT
+
+    result = drawer_test(kd.preset("paper"), [60.0], 200.0, 10)
+    names = result.model.output_names
+    worst = max(pt.y[names.index("strain_PC")] for pt in result.curves[0].points())
+    assert worst > STRAIN_LIMIT and result.complete
+    assert [w.split(" at ")[0] for w in result.warnings] == ["ligament AC", "ligament PC"]
+    assert f"ligament PC at {100 * worst:.3g} % strain" in result.warnings[1]
+    assert drawer_test(kd.preset("paper"), [20.0], 200.0, 10).warnings == []
+    assert main(["test", "drawer", "--flexion", "60", "--steps", "10", "--no-plots", "--out", str(tmp_path / "d")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"kneedae: warning: {w}" for w in result.warnings]
+    assert json.loads((tmp_path / "d" / "summary.json").read_text())["warnings"] == result.warnings

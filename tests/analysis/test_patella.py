@@ -299,3 +299,26 @@ def test_the_reprs_say_the_patella_and_the_curve_in_one_line():
     result = extension_curve(kd.preset("patella"), lower=20.0, upper=30.0, step=5.0)
     assert repr(result) == ("ExtensionResult(complete, quadriceps 100 N, tendon inextensible, 3 points from 20 to "
                             "30 deg)")
+
+
+def test_the_extension_says_what_of_the_set_it_leaves_out_and_records_the_set(tmp_path, capsys):
+    config = tmp_path / "k.toml"
+    config.write_text('preset = "patella"\n[patella]\ncontact_law = "compliant"\ncontact_stiffness = 1e9\n'
+                      '[muscles.quadriceps]\ntone = 200.0\n')
+    out = tmp_path / "e"
+    assert main(["test", "extension", "--config", str(config), "--range", "20:30", "--step", "10", "--no-plots",
+                 "--out", str(out)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["kneedae: note: the quasi-static extension leaves out the set's patella.contact_law = 'compliant' "
+                   "(the extension's patellofemoral contact is rigid)",
+                   "kneedae: note: the quasi-static extension leaves out the set's muscles.quadriceps.tone = 200 N "
+                   "(the quadriceps pulls with 100 N)"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["parameters"]["patella"]["contact_law"] == "compliant" and len(summary["not_in_the_extension"]) == 2
+    from kneedae.provenance import parameters_digest
+
+    assert summary["parameters_digest"] == parameters_digest(kd.load_parameters(config).data)
+    assert "casadi" in summary["versions"]
+    assert main(["test", "extension", "--range", "20:30", "--step", "10", "--no-plots", "--out", str(out)]) == 0
+    assert capsys.readouterr().err == "" and json.loads((out / "summary.json").read_text())["not_in_the_extension"] \
+        == []
