@@ -202,8 +202,10 @@ def test_the_passive_flexion_command_and_set_options(tmp_path, capsys, monkeypat
     status = main(["test", "passive-flexion", "--range", "20:40", "--step", "5", "--set", "ligaments.MC.stiffness=2e7",
                    "--no-plots", "--out", "pf"])
     out, err = capsys.readouterr()
-    assert status == 0 and err == ""
     summary = json.loads((tmp_path / "pf" / "summary.json").read_text())
+    # At 40 deg the paper's PC is just beyond the strain a knee holds: one warning, the path complete.
+    assert status == 0 and err.splitlines() == [f"kneedae: warning: {w}" for w in summary["warnings"]]
+    assert [w.split(" % strain")[0] for w in summary["warnings"]] == ["ligament PC at 15.2"]
     assert summary["reached_deg"] == [20.0, 40.0] and summary["max_residual"] < 1e-9
     header = (tmp_path / "pf" / "passive_flexion.csv").read_text().splitlines()[0].split(",")
     assert {"strain_AC", "length_PC", "force_MC", "holding_moment", "position_mm"} <= set(header)
