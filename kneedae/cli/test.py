@@ -381,6 +381,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     params, _ = _load(args)
     names = params.ligament_names
     free = "all" if args.free == ("all",) else list(args.free)
+    if free != "all" and "all" in free:
+        raise UserError(f"--free {','.join(args.free)}: all stands alone (one factor for every ligament), or name "
+                        f"the ligaments each with its own ({', '.join(names)})")
     for option, chosen in (("--free", [] if free == "all" else free), ("--remove", args.remove)):
         for name in chosen:
             if name not in names:

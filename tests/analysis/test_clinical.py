@@ -439,3 +439,10 @@ def test_a_ligament_strained_beyond_rupture_is_a_warning_of_the_test(tmp_path, c
     err = capsys.readouterr().err.splitlines()
     assert err == [f"kneedae: warning: {w}" for w in result.warnings]
     assert json.loads((tmp_path / "d" / "summary.json").read_text())["warnings"] == result.warnings
+
+
+def test_all_among_named_ligaments_is_refused_in_one_line(tmp_path, capsys):
+    assert main(["test", "calibrate", "--free", "all,MC", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err == ("kneedae: error: --free all,MC: all stands alone (one factor for every ligament), or name the "
+                   "ligaments each with its own (MC, LC, AC, PC)\n") and not (tmp_path / "c").exists()
