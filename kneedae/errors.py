@@ -30,6 +30,11 @@ def on_the_command_line(held: bool = True) -> Iterator[None]:
         _command_line = before
 
 
+def worded_for_command_line() -> bool:
+    """Whether messages built now are for the command line (:func:`on_the_command_line`)."""
+    return _command_line
+
+
 def option(name: str, value: Any = None, *, flag: str | None = None, flag_value: Any = None) -> str:
     """An option as a message names it: ``--name value`` on the command line (:func:`on_the_command_line`;
     ``flag`` where the flag is not the keyword with hyphens, ``flag_value`` where the command line writes the

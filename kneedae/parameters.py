@@ -26,7 +26,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10
     import tomli as tomllib
 
-from .errors import ParameterError, UnknownName
+from .errors import ParameterError, UnknownName, worded_for_command_line
 from .files import InputError, read_text, write_atomic
 from .loads import columns_of
 from .profiles import fit_profiles, resolve_paths
@@ -692,7 +692,11 @@ def _read_file(path: str | Path) -> dict[str, Any]:
     try:
         text = read_text(path, MAX_FILE_BYTES, "parameter file")
     except InputError as err:
-        raise ParameterError("file", str(path), str(err)) from None
+        hint = ""
+        if str(path) in preset_names() and not Path(path).exists():  # a preset's name where a file's belongs
+            hint = f"; {str(path)!r} is a preset: a parameter file that says preset = \"{path}\"" + \
+                ("" if worded_for_command_line() else f", or kd.preset({str(path)!r})")
+        raise ParameterError("file", str(path), f"{err}{hint}") from None
     try:
         return _toml(text)
     except NestingError as err:

@@ -30,6 +30,7 @@ from .static import (
     check_flexions,
     check_range,
     flexion_grid,
+    left_out_of_static,
     tibiofemoral,
 )
 
@@ -235,6 +236,9 @@ class DrawerResult:
     model: KneeModel
     params: Parameters
     curves: list[DrawerCurve]
+    #: What of the set given the test left out (:func:`~kneedae.clinical.static.left_out_of_static`: its patella
+    #: and the muscles and ligaments on it): ``params`` is the rest.
+    left_out: list[str] = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
@@ -246,7 +250,9 @@ class DrawerResult:
         return strain_warnings(self.model, [pt for c in self.curves for pt in c.points()])
 
     def __repr__(self) -> str:  # not the model and the set: one line a curve
-        lines = [f"DrawerResult({'complete' if self.complete else 'incomplete'}, {count(len(self.curves), 'flexion')})"]
+        without = f", without the set's {', '.join(self.left_out)}" if self.left_out else ""
+        lines = [f"DrawerResult({'complete' if self.complete else 'incomplete'}, {count(len(self.curves), 'flexion')}"
+                 f"{without})"]
         return "\n".join(lines + [f"  {c!r}" for c in self.curves])
 
 
@@ -271,6 +277,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ParameterError("steps", steps, "a whole number of load steps, at least 1")
     flexions = check_flexions(flexions)
+    left_out = left_out_of_static(require_parameters(params))
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()
@@ -290,7 +297,7 @@ def drawer_test(params: Parameters, flexions: Sequence[float] = (0.0, 20.0, 90.0
             if ramp.stop is not None:
                 curve.stops.append(ramp.stop)
         curves.append(curve)
-    return DrawerResult(model, params, curves)
+    return DrawerResult(model, params, curves, left_out)
 
 
 def _two_body(params: Parameters, model: KneeModel | None, get_model: Any) -> tuple[Parameters, KneeModel]:
@@ -318,6 +325,8 @@ class PassiveResult:
     stops: list[StaticError]
     lower: float
     upper: float
+    #: As :attr:`DrawerResult.left_out`.
+    left_out: list[str] = field(default_factory=list)
 
     @property
     def complete(self) -> bool:
@@ -334,7 +343,8 @@ class PassiveResult:
             else "no point"
         stops = f", stopped: {len(self.stops)}" if self.stops else ""
         state = "complete" if self.complete else "incomplete"
-        return f"PassiveResult({state}, {span}, rest at {self.rest.flexion_deg:.4g} deg{stops})"
+        without = f", without the set's {', '.join(self.left_out)}" if self.left_out else ""
+        return f"PassiveResult({state}, {span}, rest at {self.rest.flexion_deg:.4g} deg{stops}{without})"
 
 
 def _mm(value: float | None) -> str:
@@ -350,6 +360,7 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
     from ..api import get_model
 
     lower, upper, step = check_range(lower, upper, step)
+    left_out = left_out_of_static(require_parameters(params))
     params, model = _two_body(params, model, get_model)
     static = StaticModel(model, params, compression)
     rest = static.rest()
@@ -369,7 +380,7 @@ def passive_flexion(params: Parameters, lower: float = 0.0, upper: float = 90.0,
     if lower <= rest.flexion_deg <= upper:
         points.append(rest)  # the rest point, where the path starts, when it lies in the range
     points.sort(key=lambda pt: pt.flexion_deg)
-    return PassiveResult(model, params, rest, points, stops, float(lower), float(upper))
+    return PassiveResult(model, params, rest, points, stops, float(lower), float(upper), left_out)
 
 
 def _refined(start: float, targets: list[float]) -> list[float]:

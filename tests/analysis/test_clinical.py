@@ -446,3 +446,12 @@ def test_all_among_named_ligaments_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err == ("kneedae: error: --free all,MC: all stands alone (one factor for every ligament), or name the "
                    "ligaments each with its own (MC, LC, AC, PC)\n") and not (tmp_path / "c").exists()
+
+
+def test_a_static_test_of_a_set_with_a_patella_says_what_it_left_out():
+    result = drawer_test(kd.preset("patella"), [20.0], 200.0, 5)
+    assert result.left_out == ["patella", "muscles.quadriceps"] and not result.params.has_patella
+    assert repr(result).splitlines()[0] == ("DrawerResult(complete, 1 flexion, without the set's patella, "
+                                            "muscles.quadriceps)")
+    assert passive_flexion(kd.preset("patella"), 20.0, 30.0, 5.0).left_out == ["patella", "muscles.quadriceps"]
+    assert drawer_test(kd.preset("paper"), [20.0], 200.0, 5).left_out == []

@@ -520,3 +520,13 @@ def test_the_librarys_messages_name_no_flag_but_through_option():
                 if flag.search(text) and "kneedae " not in text and "studies/" not in text:
                     found.append(f"{path.name}:{node.lineno}: {text.strip()[:60]}")
     assert not found, found
+
+
+def test_a_preset_s_name_given_as_a_file_says_how_to_use_the_preset(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(kd.ParameterError, match=r"'patella' is a preset: a parameter file that says preset = "
+                                                r"\"patella\", or kd.preset\('patella'\)$"):
+        kd.simulate("patella")
+    assert cli.main(["simulate", "--config", "patella", "--out", "o"]) == 2
+    assert capsys.readouterr().err.endswith("'patella' is a preset: a parameter file that says preset = "
+                                            "\"patella\"\n")
