@@ -110,9 +110,9 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     Parameters
     ----------
     pattern : str, optional
-        The start of a word of a key (``friction``, ``stiff``, ``mu``), a part of a key with a dot
-        (``MC.stiff``), or a shell pattern (``ligaments.*.femur``); case does
-        not matter. Empty: every key.
+        A section's name (``patella``: its every key, and the keys of that name, ``ligaments.MC.patella``) or a
+        key's own name (``mu``); else the start of a word of a key (``stiff``), a part of a key with a dot
+        (``MC.stiff``), or a shell pattern (``ligaments.*.femur``); case does not matter. Empty: every key.
 
     Returns
     -------

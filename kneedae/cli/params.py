@@ -11,8 +11,8 @@ from .common import UserError, _command
 def _params_parser(sub: Any) -> None:
     params = _command(sub, "params", cmd_params, case=False)
     params.add_argument("pattern", nargs="?", default="", metavar="PATTERN",
-                        help="part of a key or a shell pattern, e.g. friction or 'ligaments.*.stiffness' "
-                             "(default: every key)")
+                        help="a section (patella: its every key), part of a key or a shell pattern, e.g. "
+                             "friction or 'ligaments.*.stiffness' (default: every key)")
 
 
 def cmd_params(args: argparse.Namespace) -> int:
