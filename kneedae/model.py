@@ -615,7 +615,8 @@ class KneeModel:
                                          "the patella has no pose at rest on the trochlea at this flexion: its "
                                          f"equilibrium at rest needs no patellofemoral force ({w[5]:.2g} N): nothing "
                                          "presses it on the trochlea, and a patella with no force on it has no one "
-                                         "pose at rest (a quadriceps force at t = 0 seats it)")
+                                         "pose at rest (a quadriceps force at t = 0 seats it)"
+                                         f"{_differs_from_patella_preset(params)}")
                 elif self.sizes.N > 2 and w[6] <= 0:
                     why = f"its equilibrium at rest needs the tendon to push ({w[6]:.3g} N)"
                 elif not (lo_t < w[3] < hi_t and lo_p < w[4] < hi_p):
@@ -632,7 +633,8 @@ class KneeModel:
             raise ParameterError("patella.tendon_length", length, tendon_reach_reason(
                 reach, f"initial.flexion_deg = {params['initial.flexion_deg']:g}", inextensible))
         raise ParameterError("initial.flexion_deg", params["initial.flexion_deg"],
-                             f"the patella has no pose at rest on the trochlea at this flexion: {why}")
+                             f"the patella has no pose at rest on the trochlea at this flexion: {why}"
+                             f"{_differs_from_patella_preset(params)}")
 
     def _placement_guesses(self, guess: np.ndarray | None, lo_t: float, hi_t: float, theta: float, force: float,
                            g: np.ndarray):
@@ -1501,6 +1503,25 @@ class InitialState:
     #: The outputs (:attr:`KneeModel.output_names`) and the event indicators at t = 0.
     y: np.ndarray
     g: np.ndarray
+
+
+
+def _differs_from_patella_preset(params: Parameters) -> str:
+    """Where a set's patella (its table, and the tone of the muscles on it) differs from the ``patella`` preset's,
+    which rests on the trochlea from 5.2 to 72.6 deg: ``; the set's patella differs from the patella preset's in
+    KEY = VALUE, ...``, a hint of the cause; empty where it does not."""
+    from .parameters import preset
+
+    reference = preset("patella")
+    changed = [f"patella.{k} = {v!r}" for k, v in params.data["patella"].items()
+               if reference.data["patella"].get(k) != v]
+    changed += [f"muscles.{m}.tone = {params[f'muscles.{m}.tone']:g}" for m in params.muscle_names
+                if params[f"muscles.{m}.body"] == "patella" and m in reference.muscle_names
+                and params[f"muscles.{m}.tone"] != reference[f"muscles.{m}.tone"]]
+    if not changed:
+        return ""
+    shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+    return f"; the set's patella differs from the patella preset's (which rests from 5.2 to 72.6 deg) in {shown}"
 
 
 def contact_pose(params: Parameters, theta0: float) -> tuple[np.ndarray, np.ndarray] | None:

@@ -81,3 +81,27 @@ def test_the_paper_presets_keep_their_parameter_vectors():
     for name in ("paper", "blankevoort"):
         keys = KneeModel(preset(name)).parameter_keys
         assert not any(k.startswith("patella.") for k in keys)
+
+
+def test_the_patella_preset_rests_from_5_2_to_72_6_deg_and_a_changed_patella_is_named_where_it_cannot():
+    """The range the refusal quotes (and docs/patellofemoral.md): the preset's patella has a pose at rest inside
+    it and none just outside; a set whose patella differs from the preset's is told in what."""
+    preset = kd.preset("patella")
+
+    def rests(flexion: float, changes: dict | None = None) -> bool:
+        params = preset.updated({"initial.flexion_deg": flexion, **(changes or {})})
+        try:
+            kd.get_model(params).initial_state(params)
+        except kd.ParameterError as err:
+            assert err.key == "initial.flexion_deg"
+            return False
+        return True
+
+    assert rests(5.25) and rests(72.55) and not rests(5.15) and not rests(72.65)
+    with pytest.raises(kd.ParameterError, match=r"differs from the patella preset's \(which rests from 5.2 to "
+                                                r"72.6 deg\) in patella.tendon_length = 0.09$"):
+        changed = preset.updated({"patella.tendon_length": 0.09})
+        kd.get_model(changed).initial_state(changed)
+    with pytest.raises(kd.ParameterError, match=r"in muscles.quadriceps.tone = 0$"):
+        changed = preset.updated({"muscles.quadriceps.tone": 0.0})
+        kd.get_model(changed).initial_state(changed)
