@@ -110,9 +110,10 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     Parameters
     ----------
     pattern : str, optional
-        A section's name (``patella``: its every key, and the keys of that name, ``ligaments.MC.patella``) or a
-        key's own name (``mu``); else the start of a word of a key (``stiff``), a part of a key with a dot
-        (``MC.stiff``), or a shell pattern (``ligaments.*.femur``); case does not matter. Empty: every key.
+        A section's name (``patella``: its every key, beside the others with a word that starts so,
+        ``ligaments.MC.patella``) or a key's own name (``mu``); else the start of a word of a key (``stiff``), a
+        part of a key with a dot (``MC.stiff``), or a shell pattern (``ligaments.*.femur``); case does not matter.
+        Empty: every key.
 
     Returns
     -------
@@ -135,13 +136,15 @@ def params(pattern: str = "") -> list[ParameterInfo]:
         return [r for r in rows if fnmatch.fnmatchcase(r.key.lower(), wanted)]
     if "." in wanted:
         return [r for r in rows if wanted in r.key.lower()]
-    # A section (``patella``: its every key) or a key's own name (``mu``; ``ligaments.MC.patella`` too) rather
-    # than the start of other words (``muscles``).
-    exact = [r for r in rows if wanted in (r.key.lower().partition(".")[0], r.key.lower().rpartition(".")[2])]
-    if exact:
+    def starts_a_word(key: str) -> bool:
+        return any(w.startswith(wanted) for w in re.split(r"[._]", key)) or key.split(".")[-1].startswith(wanted)
+
+    if any(r.key.lower().partition(".")[0] == wanted for r in rows):  # a section: its keys and the words' matches
+        return [r for r in rows if r.key.lower().partition(".")[0] == wanted or starts_a_word(r.key.lower())]
+    exact = [r for r in rows if r.key.lower().rpartition(".")[2] == wanted]
+    if exact:  # a key's own name (``mu``) rather than the start of other words (``muscles``)
         return exact
-    return [r for r in rows if any(w.startswith(wanted) for w in re.split(r"[._]", r.key.lower()))
-            or r.key.lower().split(".")[-1].startswith(wanted)]
+    return [r for r in rows if starts_a_word(r.key.lower())]
 
 
 def table(rows: list[ParameterInfo]) -> list[str]:

@@ -620,8 +620,9 @@ class KneeModel:
                 elif self.sizes.N > 2 and w[6] <= 0:
                     why = f"its equilibrium at rest needs the tendon to push ({w[6]:.3g} N)"
                 elif not (lo_t < w[3] < hi_t and lo_p < w[4] < hi_p):
-                    outside = [f"{name} {x:.4g} m outside [{lo:.4g}, {hi:.4g}]" for name, x, lo, hi in
-                               (("trochlea", w[3], lo_t, hi_t), ("patella", w[4], lo_p, hi_p)) if not lo < x < hi]
+                    outside = [f"{name} {x:.4g} m, {1000 * max(lo - x, x - hi):.2g} mm beyond [{lo:.4g}, {hi:.4g}]"
+                               for name, x, lo, hi in (("trochlea", w[3], lo_t, hi_t), ("patella", w[4], lo_p, hi_p))
+                               if not lo < x < hi]
                     why = f"its contact point lies outside the profiles' domains ({', '.join(outside)})"
                 else:
                     return np.r_[q[:3], w[0:3]], np.r_[s[:2], w[3:5]]

@@ -196,21 +196,16 @@ def provenance(params: Parameters) -> dict:
     """What a static test ran on, as ``simulate``'s summary.json records it: the parameters, their digest, the
     versions; and what a static test leaves out: a muscle's contraction (a function of time), and the patella with
     the muscles on it (:func:`~kneedae.clinical.static.tibiofemoral`)."""
-    from ..clinical.static import left_out_of_static
+    from ..clinical.static import contracts, left_out_of_static
     from ..provenance import parameters_digest, versions
 
     patella = left_out_of_static(params)
     left_out = [f"muscles.{m}.table" if params[f"muscles.{m}.shape"] == "table" else f"muscles.{m}.peak"
-                for m in params.muscle_names if _contracts(params, m) and f"muscles.{m}" not in patella]
+                for m in params.muscle_names if contracts(params, m) and f"muscles.{m}" not in patella]
     return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
             "not_in_a_static_test": patella + left_out}
 
 
-def _contracts(params: Parameters, muscle: str) -> bool:
-    """Whether a muscle's force changes with time: a pulse of a peak above 0, or a table with a force above 0."""
-    if params[f"muscles.{muscle}.shape"] == "table":
-        return any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
-    return params[f"muscles.{muscle}.peak"] != 0
 
 
 def note_left_out(params: Parameters) -> None:
@@ -303,9 +298,12 @@ def _print_drawer(args: argparse.Namespace, result: Any, intact: Any, data: list
         return
     from ..clinical.laxity import compares_with
 
-    # Markolf's increase is of a knee without its ACL: beside a model without the AC alone, and nothing scaled.
+    # Markolf's increase is of a knee without its ACL: beside a model without the AC alone (removed, or scaled by
+    # 0), no other stiffness scaled.
+    removed = [*args.remove, *(n for n, f in args.scale if f == 0)]
+    scaled = any(f not in (0, 1) for _, f in args.scale)
     ref = {r["flexion_deg"]: r for r in data if r["quantity"] == "total_laxity_increase" and r["force_N"] == force
-           and not args.scale and compares_with(r, list(args.remove))}
+           and not scaled and compares_with(r, removed)}
     before = {c.flexion_deg: c for c in intact.curves}
     print(f"{'flexion_deg':>11} {'intact_mm':>9} {'total_mm':>8} {'increase_mm':>11} {'Markolf1984_mm':>14}  status")
     for c in result.curves:
@@ -423,6 +421,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     for p in result.prediction:
         print(f"{p['flexion_deg']:>11g} {_fmt(p['intact_mm']):>9} {_fmt(p['deficient_mm']):>12} "
               f"{_fmt(p['increase_mm']):>11} {_fmt(p['published_mm'], 1):>12}")
+    for p in result.prediction:
+        if p["stopped"] is not None:
+            print(f"kneedae: note: the prediction at {p['flexion_deg']:g} deg stopped for {p['stopped']}",
+                  file=sys.stderr)
     print(f"written: calibration.json, calibrated.toml in {out}")
     if not result.success:
         print(f"kneedae: the least squares did not converge: {result.message}", file=sys.stderr)

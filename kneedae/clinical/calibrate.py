@@ -52,13 +52,18 @@ class Calibration:
 
 
 def _total(params: Parameters, flexion: float, force: float, steps: int) -> float | None:
-    """The total laxity at ``flexion`` under +-``force``; None where the test stops (a knee with no unloaded
+    """The total laxity at ``flexion`` under +-``force``; None where the test stops (:func:`_total_or_stop`)."""
+    return _total_or_stop(params, flexion, force, steps)[0]
+
+
+def _total_or_stop(params: Parameters, flexion: float, force: float, steps: int) -> tuple[float | None, str | None]:
+    """The total laxity at ``flexion`` under +-``force``, or None and why the test stopped (a knee with no unloaded
     equilibrium to start from, after a ligament is taken out, included)."""
     try:
         curve = drawer_test(params, [flexion], force, steps).curves[0]
-    except StaticError:
-        return None
-    return curve.total_mm
+    except StaticError as err:
+        return None, str(err)
+    return curve.total_mm, (str(curve.stops[0]) if curve.stops else None)
 
 
 def _scaled(params: Parameters, groups: dict[str, tuple[str, ...]], x: np.ndarray) -> Parameters:
@@ -124,10 +129,13 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
     increases = [r for r in rows if r["quantity"] == "total_laxity_increase"]
     deficient = without(calibrated, list(remove)) if remove else calibrated
     for r in increases:
-        a = _total(calibrated, r["flexion_deg"], r["force_N"], steps)
-        b = _total(deficient, r["flexion_deg"], r["force_N"], steps)
+        a, stop_a = _total_or_stop(calibrated, r["flexion_deg"], r["force_N"], steps)
+        b, stop_b = _total_or_stop(deficient, r["flexion_deg"], r["force_N"], steps)
+        stopped = stop_a if a is None else stop_b if b is None else None
         prediction.append({"flexion_deg": r["flexion_deg"], "force_N": r["force_N"], "intact_mm": a,
                            "deficient_mm": b, "increase_mm": None if a is None or b is None else b - a,
+                           "stopped": None if stopped is None else
+                           f"{'the intact knee' if a is None else 'the knee without ' + ', '.join(remove)}: {stopped}",
                            # a published increase of a knee without other ligaments is no measure of this one
                            "published_mm": r["value_mm"] if compares_with(r, list(remove)) else None,
                            "uncertainty_mm": r["uncertainty_mm"], "source": r["source"], "knee": r["knee"]})

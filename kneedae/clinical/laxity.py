@@ -71,7 +71,7 @@ def strain_warnings(model: KneeModel, points: Sequence[StaticPoint]) -> list[str
             continue
         strain = float(worst.y[names.index(f"strain_{m}")])
         if strain > STRAIN_LIMIT:
-            load = f"under a drawer force of {worst.force:g} N" if worst.force else "with no load"
+            load = f"under a drawer force of {worst.force:g} N" if worst.force else "with no drawer force"
             out.append(f"ligament {m} at {100 * strain:.3g} % strain ({float(worst.y[names.index(f'force_{m}')]):.4g} "
                        f"N) at {worst.flexion_deg:.4g} deg {load}: beyond "
                        f"{100 * STRAIN_LIMIT:g} %, where knee ligaments rupture (the ACL at about 10 to 18 %, Bates et "
@@ -115,6 +115,9 @@ def checked_laxities(rows: Sequence[Mapping[str, Any]], name: str, first_line: i
     one of :data:`LAXITY_QUANTITIES`; ``source`` defaults to ``name``, ``knee`` and ``note`` to
     :data:`LAXITY_DEFAULTS`. ``ValueError`` naming ``name``, the row (the file's line from ``first_line``), the
     column and the value."""
+    if isinstance(rows, (str, bytes)) or not isinstance(rows, Sequence):
+        raise ValueError(f"{name}: expected a list of rows (dicts of the columns {', '.join(LAXITY_COLUMNS)}), got "
+                         f"{type(rows).__name__} (a DataFrame: df.to_dict('records'))")
     if not rows:
         raise ValueError(f"{name}: no laxity in it")
     out = []
@@ -133,11 +136,14 @@ def checked_laxities(rows: Sequence[Mapping[str, Any]], name: str, first_line: i
             except (TypeError, ValueError):
                 value = math.nan
             if not (math.isfinite(value) and rule(value)):
-                raise ValueError(f"{where}, {key} = {cell!r}: expected {what}")
+                raise ValueError(f"{where}, {key} = {given.get(key)!r}: expected {what}")
             row[key] = value
         for key, allowed in (("test", LAXITY_TESTS), ("quantity", LAXITY_QUANTITIES)):
             if row.get(key) not in allowed:
-                raise ValueError(f"{where}, {key} = {row.get(key)!r}: expected {' or '.join(allowed)}")
+                raise ValueError(f"{where}, {key} = {given.get(key)!r}: expected {' or '.join(allowed)}")
+        if row["quantity"] == "total_laxity_increase" and row["knee"] not in DEFICIENT:
+            raise ValueError(f"{where}, knee = {given.get('knee')!r}: an increase is of a knee without a ligament, "
+                             f"one of {', '.join(DEFICIENT)}")
         out.append(row)
     return out
 

@@ -121,6 +121,14 @@ def ligaments_on_patella(params: Parameters) -> list[str]:
     return [m for m in params.ligament_names if "patella" in ligament_ends(params[f"ligaments.{m}"])]
 
 
+def contracts(params: Parameters, muscle: str) -> bool:
+    """Whether a muscle's force changes with time (a static test holds its tone alone): a pulse of a peak above 0,
+    or a table with a force above 0."""
+    if params[f"muscles.{muscle}.shape"] == "table":
+        return any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
+    return params[f"muscles.{muscle}.peak"] != 0
+
+
 def left_out_of_static(params: Parameters) -> list[str]:
     """What of ``params`` :func:`tibiofemoral` leaves out: ``patella``, ``muscles.<name>`` of each muscle on the
     patella and ``ligaments.<name>`` of each ligament with an end on it (none without a patella)."""

@@ -31,11 +31,13 @@ from ..clinical.static import (
     StaticModel,
     check_flexion,
     check_range,
+    contracts,
     flexion_grid,
 )
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
+from ..text import count
 from .geometry import LENHART2015, PatellaGeometry
 from .parts import INDICATORS, PatellofemoralParts, parts, tendon_out_of_reach, tendon_reach_reason
 
@@ -84,7 +86,8 @@ class ExtensionResult:
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays
         flexions = [pt.flexion_deg for pt in self.points]
-        span = f"{len(flexions)} points from {min(flexions):g} to {max(flexions):g} deg" if flexions else "no point"
+        span = f"{count(len(flexions), 'point')} from {min(flexions):g} to {max(flexions):g} deg" if flexions \
+            else "no point"
         stops = f", stopped: {len(self.stops)}" if self.stops else ""
         return (f"ExtensionResult({'complete' if self.complete else 'incomplete'}, quadriceps "
                 f"{self.quadriceps_force:g} N, tendon {self.geometry.tendon_law}, {span}{stops})")
@@ -285,10 +288,17 @@ def left_out_of_extension(params: Parameters, quadriceps_force: float) -> list[s
         out.append(f"patella.contact_law = {params['patella.contact_law']!r} (the extension's patellofemoral contact "
                    "is rigid)")
     out += [f"ligaments.{m} (a ligament on the patella)" for m in ligaments_on_patella(params)]
-    out += [f"muscles.{m}.tone = {params[f'muscles.{m}.tone']:g} N (the quadriceps pulls with {quadriceps_force:g} N)"
-            for m in params.muscle_names
-            if params[f"muscles.{m}.body"] == "patella" and params[f"muscles.{m}.tone"] != quadriceps_force]
+    on_patella = [m for m in params.muscle_names if params[f"muscles.{m}.body"] == "patella"]
+    if on_patella and params[f"muscles.{on_patella[0]}.tone"] != quadriceps_force:
+        m = on_patella[0]
+        out.append(f"muscles.{m}.tone = {params[f'muscles.{m}.tone']:g} N (the quadriceps pulls with "
+                   f"{quadriceps_force:g} N)")
+    out += [f"muscles.{m} (a second muscle on the patella: the extension's quadriceps is muscles.{on_patella[0]})"
+            for m in on_patella[1:]]
+    out += [f"muscles.{m}.{'table' if params[f'muscles.{m}.shape'] == 'table' else 'peak'} (a contraction, a "
+            "function of time)" for m in params.muscle_names if m not in on_patella[1:] and contracts(params, m)]
     return out
+
 
 
 def extension_curve(params: Parameters | None = None, geometry: PatellaGeometry | None = None,

@@ -347,6 +347,9 @@ def test_a_passive_range_below_the_rest_point_keeps_to_its_range(tmp_path):
     ("lachman,20,200,total_laxity,5.5,1,intact,x,y", "line 2, test = 'lachman': expected drawer"),
     ("drawer,20,200,total_lax,5.5,1,intact,x,y", "line 2, quantity = 'total_lax': expected total_laxity or "
                                                  "total_laxity_increase"),
+    ("drawer,20,200,total_laxity_increase,5.5,1,,x,y", "line 2, knee = '': an increase is of a knee without a "
+                                                       "ligament, one of ACL-deficient, PCL-deficient"),
+    ("drawer,20,,total_laxity,5.5,1,intact,x,y", "line 2, force_N = '': expected a drawer force > 0 N"),
 ])
 def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, monkeypatch, capsys, row, needle):
     """A negative laxity hung the calibration, a zero uncertainty divided by zero, a negative one gave a result that
@@ -386,10 +389,18 @@ def test_a_laxity_file_of_the_six_columns_alone_calibrates_and_python_data_are_c
                                                "knee": "ACL-deficient"}]
     for remove, beside in ((("AC",), 5.5), (("MC",), None)):
         (prediction,) = calibrate(kd.preset("paper"), data=rows_, steps=5, remove=remove).prediction
-        assert prediction["published_mm"] == beside and prediction["increase_mm"] > 0
+        assert prediction["published_mm"] == beside and prediction["increase_mm"] > 0 and prediction["stopped"] is None
+    # A knee that cannot stand without the ligaments says why it predicts nothing.
+    (prediction,) = calibrate(kd.preset("paper"), data=rows_, steps=5, remove=("MC", "LC")).prediction
+    assert prediction["deficient_mm"] is None and prediction["stopped"].startswith("the knee without MC, LC: at "
+                                                                                  "flexion")
+    with pytest.raises(kd.TargetError, match=r"data: expected a list of rows .* got dict"):
+        calibrate(kd.preset("paper"), data={"flexion_deg": [20.0]})
     capsys.readouterr()
     assert main(["test", "drawer", "--flexion", "20", "--scale", "MC=2", "--no-plots", "--out", "scaled"]) == 0
     assert capsys.readouterr().out.splitlines()[2].split()[-2:] == ["-", "complete"]  # no Markolf beside it
+    assert main(["test", "drawer", "--flexion", "20", "--scale", "AC=0", "--no-plots", "--out", "zero"]) == 0
+    assert capsys.readouterr().out.splitlines()[2].split()[-2:] == ["5.5", "complete"]  # AC=0 takes the AC out
 
 
 @pytest.mark.parametrize("call", [

@@ -322,3 +322,10 @@ def test_the_extension_says_what_of_the_set_it_leaves_out_and_records_the_set(tm
     assert main(["test", "extension", "--range", "20:30", "--step", "10", "--no-plots", "--out", str(out)]) == 0
     assert capsys.readouterr().err == "" and json.loads((out / "summary.json").read_text())["not_in_the_extension"] \
         == []
+    from kneedae.patella.extension import left_out_of_extension
+
+    quadriceps = kd.preset("patella").data["muscles"]["quadriceps"]
+    two = kd.preset("patella").updated({"muscles.vastus": dict(quadriceps), "muscles.quadriceps.peak": 50.0})
+    assert left_out_of_extension(two, 100.0) == [
+        "muscles.vastus (a second muscle on the patella: the extension's quadriceps is muscles.quadriceps)",
+        "muscles.quadriceps.peak (a contraction, a function of time)"]

@@ -59,6 +59,8 @@ def test_params_selects_by_word_dotted_part_and_shell_pattern():
     assert {r.key for r in kd.params("patella.")} <= set(patella) and "patella.tendon_length" in patella
     assert "ligaments.MC.patella" in patella and "muscles.quadriceps.origin" not in patella
     assert {"tibia.profile", "tibia.domain", "ligaments.MC.tibia"} <= {r.key for r in kd.params("tibia")}
+    assert {"ligaments.initial_strain", "initial.flexion_deg"} <= {r.key for r in kd.params("initial")}
+    assert {"contact.law", "initial.tibia_contact", "patella.contact_law"} <= {r.key for r in kd.params("contact")}
 
 
 def test_kneedae_params_prints_the_table(capsys):
