@@ -92,7 +92,7 @@ def cmd_extension(args: argparse.Namespace) -> int:
         header, table = rows(result)
         (stage.folder / "extension.csv").write_text(csv_text(header, table))
         data = {**summary(result), "parameters": params.data, "parameters_digest": parameters_digest(params.data),
-                "versions": versions(), "not_in_the_extension": left_out}
+                "versions": versions(), "not_in_the_extension": left_out, "warnings": result.warnings}
         if not args.no_plots:
             plot_extension(result, stage.folder / "extension.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(data))
@@ -113,6 +113,8 @@ def cmd_extension(args: argparse.Namespace) -> int:
               f"{v['pf_ratio']:>6.3f} {v['patellar_flexion_deg']:>11.2f}")
     for stop in result.stops:
         print(f"kneedae: extension stopped {stop}", file=sys.stderr)
+    for warning in result.warnings:
+        print(f"kneedae: warning: {warning}", file=sys.stderr)
     print(f"written: {', '.join(written_names(EXTENSION_FILES, args.fmt, not args.no_plots))} in {out}{stage.note}")
     return 0 if result.complete else 1
 

@@ -31,6 +31,7 @@ from .static import (
     check_range,
     flexion_grid,
     left_out_of_static,
+    overstrained,
     tibiofemoral,
 )
 
@@ -55,28 +56,16 @@ LAXITY_DEFAULTS = {"knee": "intact", "note": ""}
 DEFICIENT = {"ACL-deficient": ("AC",), "PCL-deficient": ("PC",), "MCL-deficient": ("MC",), "LCL-deficient": ("LC",)}
 
 
-#: A ligament strain beyond which a static test's point is no intact knee's: cadaver knees' ACLs rupture at about 10 to
-#: 18 % strain (median and interquartile range before failure, Bates et al. 2019, Am J Sports Med 47:2143).
-STRAIN_LIMIT = 0.15
-
-
 def strain_warnings(model: KneeModel, points: Sequence[StaticPoint]) -> list[str]:
-    """One line for each ligament whose strain exceeds :data:`STRAIN_LIMIT` at some of ``points``: its largest, with
-    the force and the flexion there; a test's result stays what it computed, but not a knee's that would hold."""
+    """:func:`~kneedae.clinical.static.overstrained` over a drawer test's or a passive path's ``points``."""
     names = model.output_names
-    out = []
-    for m in model.ligaments:
-        worst = max(points, key=lambda pt: pt.y[names.index(f"strain_{m}")], default=None)
-        if worst is None:
-            continue
-        strain = float(worst.y[names.index(f"strain_{m}")])
-        if strain > STRAIN_LIMIT:
-            load = f"under a drawer force of {worst.force:g} N" if worst.force else "with no drawer force"
-            out.append(f"ligament {m} at {100 * strain:.3g} % strain ({float(worst.y[names.index(f'force_{m}')]):.4g} "
-                       f"N) at {worst.flexion_deg:.4g} deg {load}: beyond "
-                       f"{100 * STRAIN_LIMIT:g} %, where knee ligaments rupture (the ACL at about 10 to 18 %, Bates et "
-                       "al. 2019), so no real knee holds this point; the model's ligaments are not meant for it")
-    return out
+
+    def at(pt: StaticPoint, m: str) -> tuple[float, float]:
+        return float(pt.y[names.index(f"strain_{m}")]), float(pt.y[names.index(f"force_{m}")])
+
+    return overstrained(model.ligaments, [
+        (pt.flexion_deg, f"under a drawer force of {pt.force:g} N" if pt.force else "with no drawer force",
+         {m: at(pt, m) for m in model.ligaments}) for pt in points])
 
 
 def compares_with(row: Mapping[str, Any], removed: Sequence[str]) -> bool:
@@ -252,7 +241,8 @@ class DrawerResult:
 
     @property
     def warnings(self) -> list[str]:
-        """Ligament strains beyond :data:`STRAIN_LIMIT` (:func:`strain_warnings`), over every curve's points."""
+        """Ligament strains beyond :data:`~kneedae.clinical.static.STRAIN_LIMIT` (:func:`strain_warnings`), over
+        every curve's points."""
         return strain_warnings(self.model, [pt for c in self.curves for pt in c.points()])
 
     def __repr__(self) -> str:  # not the model and the set: one line a curve
@@ -340,7 +330,8 @@ class PassiveResult:
 
     @property
     def warnings(self) -> list[str]:
-        """Ligament strains beyond :data:`STRAIN_LIMIT` (:func:`strain_warnings`) along the path."""
+        """Ligament strains beyond :data:`~kneedae.clinical.static.STRAIN_LIMIT` (:func:`strain_warnings`) along
+        the path."""
         return strain_warnings(self.model, self.points)
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -119,6 +119,29 @@ def tibiofemoral(params: Parameters) -> Parameters:
 def ligaments_on_patella(params: Parameters) -> list[str]:
     """The ligaments of ``params`` with an end on the patella (docs/model.md#ligaments)."""
     return [m for m in params.ligament_names if "patella" in ligament_ends(params[f"ligaments.{m}"])]
+
+
+#: A ligament strain beyond which a static test's point is no intact knee's: cadaver knees' ACLs rupture at about 10 to
+#: 18 % strain (median and interquartile range before failure, Bates et al. 2019, Am J Sports Med 47:2143).
+STRAIN_LIMIT = 0.15
+
+
+def overstrained(ligaments: Sequence[str], points: Sequence[tuple[float, str, Mapping[str, tuple[float, float]]]]
+                 ) -> list[str]:
+    """One line for each of ``ligaments`` whose strain exceeds :data:`STRAIN_LIMIT` at some of ``points`` (each the
+    flexion, how it is loaded, and every ligament's strain and force there): its largest, with the force, the flexion
+    and the load; a test's result stays what it computed, but not a knee's that would hold."""
+    out = []
+    for m in ligaments:
+        worst = max(points, key=lambda pt: pt[2][m][0], default=None)
+        if worst is None or not worst[2][m][0] > STRAIN_LIMIT:
+            continue
+        flexion, load, values = worst
+        strain, force = values[m]
+        out.append(f"ligament {m} at {100 * strain:.3g} % strain ({force:.4g} N) at {flexion:.4g} deg {load}: beyond "
+                   f"{100 * STRAIN_LIMIT:g} %, where knee ligaments rupture (the ACL at about 10 to 18 %, Bates et "
+                   "al. 2019), so no real knee holds this point; the model's ligaments are not meant for it")
+    return out
 
 
 def contracts(params: Parameters, muscle: str) -> bool:

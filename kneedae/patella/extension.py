@@ -33,6 +33,7 @@ from ..clinical.static import (
     check_range,
     contracts,
     flexion_grid,
+    overstrained,
 )
 from ..errors import ParameterError
 from ..model import KneeModel
@@ -46,7 +47,12 @@ START_FLEXION = 30.0
 #: The continuation's step (deg) and its halvings where Newton fails.
 FLEXION_STEP = 0.5
 MAX_HALVINGS = 10
-#: The per-point columns of the CSV.
+def ligament_columns(model: KneeModel) -> list[str]:
+    """The columns after :data:`COLUMNS`: each ligament's force (N), then each one's strain."""
+    return [f"force_{m}" for m in model.ligaments] + [f"strain_{m}" for m in model.ligaments]
+
+
+#: The per-point columns of the CSV (then :func:`ligament_columns`).
 COLUMNS = ("flexion_deg", "quadriceps_force", "tendon_force", "ratio", "tendon_angle_deg", "moment_arm_mm",
            "pf_contact_force", "pf_ratio", "pf_contact_x", "pf_contact_y", "trochlea_abscissa", "patella_abscissa",
            "patellar_flexion_deg", "xp", "yp", "beta", "tf_contact_force", "tf_contact_x", "tf_contact_y",
@@ -83,6 +89,15 @@ class ExtensionResult:
 
     def column(self, name: str) -> np.ndarray:
         return np.array([pt.values[name] for pt in self.points])
+
+    @property
+    def warnings(self) -> list[str]:
+        """Ligament strains beyond :data:`~kneedae.clinical.static.STRAIN_LIMIT` along the curve
+        (:func:`~kneedae.clinical.static.overstrained`)."""
+        ligaments = self.model.ligaments
+        return overstrained(ligaments, [
+            (pt.flexion_deg, f"under a quadriceps force of {self.quadriceps_force:g} N",
+             {m: (pt.values[f"strain_{m}"], pt.values[f"force_{m}"]) for m in ligaments}) for pt in self.points])
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays
         flexions = [pt.flexion_deg for pt in self.points]
@@ -207,8 +222,10 @@ class ExtensionModel:
         return out, None
 
     def point(self, flexion_deg: float, fq: float, z: np.ndarray, residual: float) -> ExtensionPoint:
-        v = np.array(self.f.report(z, self.par(flexion_deg, fq))).ravel()
+        par = self.par(flexion_deg, fq)
+        v = np.array(self.f.report(z, par)).ravel()
         values = dict(zip(COLUMNS, [float(x) for x in (flexion_deg, fq, *v, residual)]))
+        values.update(zip(ligament_columns(self.model), (float(x) for x in np.array(self.f.ligaments(z, par)).ravel())))
         return ExtensionPoint(flexion_deg, z, residual, values)
 
 
@@ -259,6 +276,9 @@ def _build(model: KneeModel, pf: PatellofemoralParts) -> _Functions:
         rows=f_rows, solve=ca.rootfinder("extension_solve", "newton", f_rows, opts),
         patella_rows=f_prow, patella_solve=ca.rootfinder("patella_solve", "newton", f_prow, opts),
         report=ca.Function("extension_report", [z, par], [report], ["z", "par"], ["values"]),
+        ligaments=ca.Function("extension_ligaments", [z, par], [ca.vertcat(
+            *(outputs[model.output_names.index(f"force_{m}")] for m in model.ligaments),
+            *(outputs[model.output_names.index(f"strain_{m}")] for m in model.ligaments))], ["z", "par"], ["values"]),
     )
 
 
@@ -273,6 +293,8 @@ class _Functions:
     patella_rows: ca.Function
     patella_solve: ca.Function
     report: ca.Function
+    #: Each ligament's force (N), then its strain, at a point (the columns :func:`ligament_columns`).
+    ligaments: ca.Function
 
 
 def left_out_of_extension(params: Parameters, quadriceps_force: float) -> list[str]:

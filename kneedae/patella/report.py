@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..style import save_figure, style_axes
-from .extension import COLUMNS, ExtensionResult
+from .extension import COLUMNS, ExtensionResult, ligament_columns
 
 
 def published() -> list[dict[str, Any]]:
@@ -26,7 +26,8 @@ def published() -> list[dict[str, Any]]:
 
 
 def rows(result: ExtensionResult) -> tuple[list[str], list[list[float]]]:
-    return list(COLUMNS), [[float(pt.values[c]) for c in COLUMNS] for pt in result.points]
+    columns = [*COLUMNS, *ligament_columns(result.model)]
+    return columns, [[float(pt.values[c]) for c in columns] for pt in result.points]
 
 
 def comparison(result: ExtensionResult) -> list[dict[str, Any]]:

@@ -437,7 +437,7 @@ def test_a_tests_figure_in_another_format_is_named_as_written_and_replaced_by_th
 def test_a_ligament_strained_beyond_rupture_is_a_warning_of_the_test(tmp_path, capsys):
     """The paper's knee at 60 deg: its PC at 44.6 % strain, no knee's; said on stderr and in summary.json, the
     result kept. At 20 deg every strain is a knee's: no warning."""
-    from kneedae.clinical.laxity import STRAIN_LIMIT
+    from kneedae.clinical.static import STRAIN_LIMIT
 
     result = drawer_test(kd.preset("paper"), [60.0], 200.0, 10)
     names = result.model.output_names

@@ -329,3 +329,21 @@ def test_the_extension_says_what_of_the_set_it_leaves_out_and_records_the_set(tm
     assert left_out_of_extension(two, 100.0) == [
         "muscles.vastus (a second muscle on the patella: the extension's quadriceps is muscles.quadriceps)",
         "muscles.quadriceps.peak (a contraction, a function of time)"]
+
+
+def test_the_extension_reports_each_ligament_and_warns_of_a_strain_no_knee_holds(tmp_path, capsys):
+    """Its ligament columns are the static tests' (the same tibia at the same flexion: the passive path's PC strain
+    at 68 deg), and a strain beyond 15 % is a warning, as theirs."""
+    result = extension_curve(kd.preset("paper"), lower=60.0, upper=68.0, step=8.0)
+    passive = kd.passive_flexion(kd.preset("paper"), 60.0, 68.0, 8.0)
+    names = passive.model.output_names
+    at68 = next(pt for pt in passive.points if pt.flexion_deg == 68.0)
+    ours = next(pt for pt in result.points if pt.flexion_deg == 68.0)
+    assert ours.values["strain_PC"] == pytest.approx(at68.y[names.index("strain_PC")], rel=1e-3)
+    assert [w.split(" % strain")[0] for w in result.warnings] == ["ligament AC at 27.4", "ligament PC at 58.7"]
+    out = tmp_path / "e"
+    assert main(["test", "extension", "--range", "60:68", "--step", "8", "--no-plots", "--out", str(out)]) == 0
+    assert capsys.readouterr().err.splitlines() == [f"kneedae: warning: {w}" for w in result.warnings]
+    header = (out / "extension.csv").read_text().splitlines()[0].split(",")
+    assert header[-8:] == [f"{q}_{m}" for q in ("force", "strain") for m in ("MC", "LC", "AC", "PC")]
+    assert json.loads((out / "summary.json").read_text())["warnings"] == result.warnings
