@@ -293,6 +293,9 @@ class Solution:
                  "  peak ligament forces "
                  + ", ".join(f"{m} {peak[f'force_{m}']['value']:.2f} N" for m in self.ligaments),
                  f"  minimum flexion {flex['value']:.3f} deg at t = {flex['time']:.4f} s"]
+        if "pf_contact_force" in peak:  # the patella's two forces, as the summary gives them
+            lines.insert(3, f"  peak patellofemoral force {peak['pf_contact_force']['value']:.2f} N, tendon "
+                            f"{peak['tendon_force']['value']:.2f} N")
         if self.termination is not None:
             lines.append(f"  {self.termination.message}")
         lines.append(f"  columns: {', '.join(self.trajectory_columns[:6])}, ... ({len(self.trajectory_columns)}; "

@@ -357,7 +357,8 @@ def cmd_passive(args: argparse.Namespace) -> int:
             plot_passive(result, stage.folder / "passive_flexion.png", args.fmt)
         (stage.folder / "summary.json").write_text(json_text(summary))
         stage.complete = True
-    print(f"passive flexion, {_knee_text(args, result.params)} knee: at rest with no load at "
+    rest = "with no load" if not args.compression else f"under a compression of {args.compression:g} N"
+    print(f"passive flexion, {_knee_text(args, result.params)} knee: at rest {rest} at "
           f"{result.rest.flexion_deg:.2f} deg; solved from {reached[0]:.2f} to {reached[1]:.2f} deg of {lower:g} to "
           f"{upper:g}")
     for stop in result.stops:

@@ -466,3 +466,9 @@ def test_a_static_test_of_a_set_with_a_patella_says_what_it_left_out():
                                             "muscles.quadriceps)")
     assert passive_flexion(kd.preset("patella"), 20.0, 30.0, 5.0).left_out == ["patella", "muscles.quadriceps"]
     assert drawer_test(kd.preset("paper"), [20.0], 200.0, 5).left_out == []
+
+
+def test_a_passive_path_under_compression_says_so(tmp_path, capsys):
+    assert main(["test", "passive-flexion", "--range", "25:35", "--step", "5", "--compression", "50", "--no-plots",
+                 "--out", str(tmp_path / "p")]) == 0
+    assert capsys.readouterr().out.startswith("passive flexion, intact knee: at rest under a compression of 50 N at ")

@@ -347,3 +347,12 @@ def test_the_extension_reports_each_ligament_and_warns_of_a_strain_no_knee_holds
     header = (out / "extension.csv").read_text().splitlines()[0].split(",")
     assert header[-8:] == [f"{q}_{m}" for q in ("force", "strain") for m in ("MC", "LC", "AC", "PC")]
     assert json.loads((out / "summary.json").read_text())["warnings"] == result.warnings
+
+
+def test_a_patella_run_s_repr_gives_its_patellar_peaks():
+    sol = kd.simulate(kd.preset("patella"), t_end=0.02)
+    peak, _ = sol.extremes()
+    line = repr(sol).splitlines()[3]
+    assert line == (f"  peak patellofemoral force {peak['pf_contact_force']['value']:.2f} N, tendon "
+                    f"{peak['tendon_force']['value']:.2f} N")
+    assert "patellofemoral" not in repr(kd.simulate(t_end=0.02))
