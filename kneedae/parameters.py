@@ -190,15 +190,19 @@ def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]
             candidates = [f"{prefix}.{name}" for name in names] + known_keys()
             hint = did_you_mean(f"{prefix}.{key}", candidates)
             raise ParameterError(f"{prefix}.{key}", table[key], f"unknown key{hint}")
+    required = [f.name for f in fields if f.name not in table and f.default is None and not f.optional]
+    if required:  # every one named at once, not one a run
+        others = [f"{prefix}.{n}" for n in required[1:4]] + ([f"{len(required) - 4} more"] if len(required) > 4 else [])
+        more = f", as are {', '.join(others[:-1])} and {others[-1]}" if len(others) > 1 else \
+            f", as is {others[0]}" if others else ""
+        hint = '; preset = "patella" gives the whole table' if prefix == "patella" and others else ""
+        raise ParameterError(f"{prefix}.{required[0]}", None, f"missing{more}{hint}")
     out: dict[str, Any] = {}
     for f in fields:
         if f.name not in table:
             if f.default is not None:
                 out[f.name] = f.clean(f"{prefix}.{f.name}", f.default)
-                continue
-            if f.optional:
-                continue
-            raise ParameterError(f"{prefix}.{f.name}", None, "missing")
+            continue
         out[f.name] = f.clean(f"{prefix}.{f.name}", table[f.name])
     return out
 

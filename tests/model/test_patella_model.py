@@ -105,3 +105,12 @@ def test_the_patella_preset_rests_from_5_2_to_72_6_deg_and_a_changed_patella_is_
     with pytest.raises(kd.ParameterError, match=r"in muscles.quadriceps.tone = 0$"):
         changed = preset.updated({"muscles.quadriceps.tone": 0.0})
         kd.get_model(changed).initial_state(changed)
+
+
+def test_a_partial_patella_table_names_every_key_it_lacks_at_once(tmp_path):
+    path = tmp_path / "p.toml"
+    path.write_text("[patella]\nmass = 0.1\n")
+    with pytest.raises(kd.ParameterError, match=r"^parameter patella.inertia = None: missing, as are patella.trochlea, "
+                                                r"patella.trochlea_origin, patella.trochlea_angle and \d+ more; "
+                                                r'preset = "patella" gives the whole table$'):
+        kd.load_parameters(path)
