@@ -1506,7 +1506,6 @@ class InitialState:
     g: np.ndarray
 
 
-
 def _differs_from_patella_preset(params: Parameters) -> str:
     """Where a set's patella (its table, and the tone of the muscles on it) differs from the ``patella`` preset's,
     which rests on the trochlea from 5.2 to 72.6 deg: ``; the set's patella differs from the patella preset's in

@@ -26,6 +26,7 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10
     import tomli as tomllib
 
+from . import tomlwriter
 from .errors import ParameterError, UnknownName, worded_for_command_line
 from .files import InputError, read_text, write_atomic
 from .loads import columns_of
@@ -443,16 +444,8 @@ def _tree_copy(node: Any) -> Any:
     return node
 
 
-def _toml_value(value: Any) -> str:
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    return repr(float(value))
-
-
 def _toml_table(name: str, table: Mapping[str, Any]) -> list[str]:
-    return [f"[{name}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()] + [""]
+    return tomlwriter.table(name, table, numbers_as_float=True)  # a set's numbers are floats
 
 
 def _check_not_fitted(data: dict[str, Any], key: str, value: Any, changes: Mapping[str, Any]) -> None:

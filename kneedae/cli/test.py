@@ -196,16 +196,14 @@ def provenance(params: Parameters) -> dict:
     """What a static test ran on, as ``simulate``'s summary.json records it: the parameters, their digest, the
     versions; and what a static test leaves out: a muscle's contraction (a function of time), and the patella with
     the muscles on it (:func:`~kneedae.clinical.static.tibiofemoral`)."""
-    from ..clinical.static import contracts, left_out_of_static
+    from ..clinical.static import contraction, left_out_of_static
     from ..provenance import parameters_digest, versions
 
     patella = left_out_of_static(params)
-    left_out = [f"muscles.{m}.table" if params[f"muscles.{m}.shape"] == "table" else f"muscles.{m}.peak"
-                for m in params.muscle_names if contracts(params, m) and f"muscles.{m}" not in patella]
+    left_out = [key for m in params.muscle_names if f"muscles.{m}" not in patella
+                for key in [contraction(params, m)] if key is not None]
     return {"parameters": params.data, "parameters_digest": parameters_digest(params.data), "versions": versions(),
             "not_in_a_static_test": patella + left_out}
-
-
 
 
 def note_left_out(params: Parameters) -> None:

@@ -30,6 +30,7 @@ from .static import (
     check_flexions,
     check_range,
     flexion_grid,
+    flexion_span,
     left_out_of_static,
     overstrained,
     tibiofemoral,
@@ -335,9 +336,7 @@ class PassiveResult:
         return strain_warnings(self.model, self.points)
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays
-        flexions = [p.flexion_deg for p in self.points]
-        span = f"{count(len(flexions), 'point')} from {min(flexions):g} to {max(flexions):g} deg" if flexions \
-            else "no point"
+        span = flexion_span([p.flexion_deg for p in self.points])
         stops = f", stopped: {len(self.stops)}" if self.stops else ""
         state = "complete" if self.complete else "incomplete"
         without = f", without the set's {', '.join(self.left_out)}" if self.left_out else ""

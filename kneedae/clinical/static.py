@@ -34,6 +34,7 @@ from ..errors import KneedaeError, ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import FLEXION_LIMIT, ligament_ends
+from ..text import count
 
 #: The time at which the model's Functions are evaluated in a static problem: before its load starts.
 REST_TIME = -1.0
@@ -144,12 +145,20 @@ def overstrained(ligaments: Sequence[str], points: Sequence[tuple[float, str, Ma
     return out
 
 
-def contracts(params: Parameters, muscle: str) -> bool:
-    """Whether a muscle's force changes with time (a static test holds its tone alone): a pulse of a peak above 0,
-    or a table with a force above 0."""
+def contraction(params: Parameters, muscle: str) -> str | None:
+    """The key of a muscle's force that changes with time (a static test holds its tone alone):
+    ``muscles.<name>.table`` with a force above 0, ``muscles.<name>.peak`` of a pulse above 0; None for neither."""
     if params[f"muscles.{muscle}.shape"] == "table":
-        return any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
-    return params[f"muscles.{muscle}.peak"] != 0
+        moving = any(force != 0 for force in params[f"muscles.{muscle}.table.force"])
+        return f"muscles.{muscle}.table" if moving else None
+    return f"muscles.{muscle}.peak" if params[f"muscles.{muscle}.peak"] != 0 else None
+
+
+def flexion_span(flexions: Sequence[float]) -> str:
+    """``N points from LO to HI deg`` (or ``no point``), as a result's repr gives its points."""
+    if not flexions:
+        return "no point"
+    return f"{count(len(flexions), 'point')} from {min(flexions):g} to {max(flexions):g} deg"
 
 
 def left_out_of_static(params: Parameters) -> list[str]:

@@ -31,14 +31,14 @@ from ..clinical.static import (
     StaticModel,
     check_flexion,
     check_range,
-    contracts,
+    contraction,
     flexion_grid,
+    flexion_span,
     overstrained,
 )
 from ..errors import ParameterError
 from ..model import KneeModel
 from ..parameters import Parameters
-from ..text import count
 from .geometry import LENHART2015, PatellaGeometry
 from .parts import INDICATORS, PatellofemoralParts, parts, tendon_out_of_reach, tendon_reach_reason
 
@@ -47,6 +47,8 @@ START_FLEXION = 30.0
 #: The continuation's step (deg) and its halvings where Newton fails.
 FLEXION_STEP = 0.5
 MAX_HALVINGS = 10
+
+
 def ligament_columns(model: KneeModel) -> list[str]:
     """The columns after :data:`COLUMNS`: each ligament's force (N), then each one's strain."""
     return [f"force_{m}" for m in model.ligaments] + [f"strain_{m}" for m in model.ligaments]
@@ -100,9 +102,7 @@ class ExtensionResult:
              {m: (pt.values[f"strain_{m}"], pt.values[f"force_{m}"]) for m in ligaments}) for pt in self.points])
 
     def __repr__(self) -> str:  # not the model, the set and every point's arrays
-        flexions = [pt.flexion_deg for pt in self.points]
-        span = f"{count(len(flexions), 'point')} from {min(flexions):g} to {max(flexions):g} deg" if flexions \
-            else "no point"
+        span = flexion_span([pt.flexion_deg for pt in self.points])
         stops = f", stopped: {len(self.stops)}" if self.stops else ""
         return (f"ExtensionResult({'complete' if self.complete else 'incomplete'}, quadriceps "
                 f"{self.quadriceps_force:g} N, tendon {self.geometry.tendon_law}, {span}{stops})")
@@ -317,8 +317,8 @@ def left_out_of_extension(params: Parameters, quadriceps_force: float) -> list[s
                    f"{quadriceps_force:g} N)")
     out += [f"muscles.{m} (a second muscle on the patella: the extension's quadriceps is muscles.{on_patella[0]})"
             for m in on_patella[1:]]
-    out += [f"muscles.{m}.{'table' if params[f'muscles.{m}.shape'] == 'table' else 'peak'} (a contraction, a "
-            "function of time)" for m in params.muscle_names if m not in on_patella[1:] and contracts(params, m)]
+    out += [f"{key} (a contraction, a function of time)" for m in params.muscle_names if m not in on_patella[1:]
+            for key in [contraction(params, m)] if key is not None]
     return out
 
 

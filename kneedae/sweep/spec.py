@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import tomlwriter
 from ..api import DEFAULT_METHOD, METHODS, get_model, load_parameters, make_solver
 from ..errors import OptionError, ParameterError, SpecError, SweepError, show
 from ..files import InputError, check_input, read_limited
@@ -285,41 +286,9 @@ def _plain_tree(value: Any) -> Any:
     return plain(value)
 
 
-#: The characters of a TOML bare key.
-BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
-
-
 def toml_text(data: Mapping[str, Any]) -> str:
-    """``data`` (tables of keys: strings, numbers, booleans, lists and tables of them) as the TOML that reads
-    back as it: a table's table inline. A value TOML has no word for is a ``TypeError``."""
-    def key(k: Any) -> str:
-        if not isinstance(k, str):
-            raise TypeError(f"the key {k!r} is not a string")
-        return k if k and all(c in BARE_KEY for c in k) else text(k)
-
-    def text(v: str) -> str:  # a basic string: JSON's escapes are TOML's, but not of a character beyond U+FFFF
-        return json.dumps(v, ensure_ascii=False)
-
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int):
-            return str(v)
-        if isinstance(v, float):
-            return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-        if isinstance(v, str):
-            return text(v)
-        if isinstance(v, Mapping):
-            return "{" + ", ".join(f"{key(k)} = {value(x)}" for k, x in v.items()) + "}"
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"{type(v).__name__} {v!r} is not a TOML value")
-
-    lines = [f"{key(k)} = {value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
-    for name, table in data.items():
-        if isinstance(table, Mapping):
-            lines += ["", f"[{key(name)}]", *(f"{key(k)} = {value(v)}" for k, v in table.items())]
-    return "\n".join(lines).lstrip("\n") + "\n"
+    """A spec's tables and keys as the TOML that reads back as them (:func:`kneedae.tomlwriter.document`)."""
+    return tomlwriter.document(data)
 
 
 def parse_spec(data: Mapping[str, Any], base_dir: str | Path = ".", source: str = "sweep spec",
