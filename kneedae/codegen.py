@@ -20,8 +20,9 @@ Environment:
 - ``KNEEDAE_COMPILE_TIMEOUT``: seconds a compilation may take (default 60) before it is abandoned
   for the uncompiled path, with one logged line.
 - ``KNEEDAE_COMPILE_AFTER``: the solvers' default ``compile_after``, the steps a march runs on the virtual
-  machine in a process before its library is compiled (default :data:`COMPILE_AFTER`; 0 compiles before the
-  first step). A library already in the cache is loaded at once. Compiling pays only for long or many runs:
+  machine (counted over the processes of the cache folder) before its library is compiled (default
+  :data:`COMPILE_AFTER`; 0 compiles before the first step). A library already in the cache is loaded at once.
+  Compiling pays only for long or many runs:
   the paper's default run takes 0.06 to 0.1 s on the virtual machine and 0.01 to 0.02 s compiled, and
   compiling its march 0.6 to 1.1 s (:class:`WhenItPays`, ``studies/compile_policy_benchmark.py``).
 
@@ -253,6 +254,16 @@ class Libraries:
         """The library of a recipe where it is cached (loaded here or on disk), else None: nothing is compiled."""
         return self._find_indexed(kind, recipe, signatures)[0]
 
+    def tally_path(self, kind: str, recipe: bytes) -> Path | None:
+        """The file that counts a recipe's work on the virtual machine over this folder's processes
+        (``kneedae_<kind>_<recipe digest>.tally``: steps and seconds, :class:`WhenItPays`); None without a
+        compiler."""
+        compiler = find_compiler()
+        if compiler is None:
+            return None
+        folder = self.folder if self.folder is not None else cache_dir()
+        return folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.tally"
+
     def _find_indexed(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature]
                       ) -> tuple[dict[str, ca.Function] | None, Path | None]:
         """The library the recipe's index names, if it loads, and the index's path (None without a compiler)."""
@@ -378,10 +389,16 @@ def compile_after() -> int:
 
 class WhenItPays:
     """A library of a recipe (:meth:`Libraries.build_from_recipe`) loaded at once where it is cached, else
-    compiled once its caller has run ``after`` steps, or :data:`COMPILE_AFTER_SECONDS`, on the virtual machine.
+    compiled once its march has run ``after`` steps, or :data:`COMPILE_AFTER_SECONDS`, on the virtual machine,
+    counted over the processes of one cache folder: each process adds its steps and seconds to the recipe's tally
+    file (:meth:`Libraries.tally_path`), so that the command line's short runs, each far below the break-even
+    alone, compile their march once they have passed it together, and every later one loads it.
 
     The virtual machine and the compiled code give the same numbers (``-ffp-contract=off``), so a run may
-    switch between two of its pieces. ``functions`` is None until the library is loaded.
+    switch between two of its pieces. ``functions`` is None until the library is loaded. The tally is only a
+    hint: a tally that cannot be read counts from zero, one that cannot be written is not kept, two processes
+    that write it at once lose one's steps, and a build that fails starts it again from zero (so that a missing
+    or hanging compiler is not tried by every process).
 
     Parameters
     ----------
@@ -395,22 +412,33 @@ class WhenItPays:
     def __init__(self, libraries: Libraries, kind: str, recipe: bytes, signatures: Mapping[str, Signature],
                  make: Callable[[], Sequence[ca.Function]], after: int | None):
         self._libraries, self._args = libraries, (kind, recipe, signatures, make)
-        self._left = -1 if after is None else after  # steps before compiling; -1: never
-        self._seconds = 0.0  # spent on the virtual machine
+        self._after = -1 if after is None else after  # steps before compiling; -1: never
+        self._tried = False  # one try in a process: a failed build logs its line and the caller stays uncompiled
+        self._steps, self._seconds = 0, 0.0  # on the virtual machine, all processes' (where there is no tally file)
+        self._tally: Path | None = None
         self._evaluators: dict[str, Evaluator] = {}
         self.functions: dict[str, ca.Function] | None = None
         if after is not None:
             self.functions = libraries.find_from_recipe(kind, recipe, signatures)
-            if self.functions is None and self._left == 0:
+            if self.functions is None and after == 0:
                 self._build()
+            elif self.functions is None:
+                self._tally = libraries.tally_path(kind, recipe)
 
     def ran(self, steps: int, seconds: float) -> None:
-        """Count ``steps`` run uncompiled in ``seconds``; compile when either reaches its limit."""
-        if self.functions is None and self._left > 0:
-            self._left = max(self._left - steps, 0)
-            self._seconds += seconds
-            if self._left == 0 or self._seconds >= COMPILE_AFTER_SECONDS:
-                self._build()
+        """Count ``steps`` run uncompiled in ``seconds`` (added to the tally as it is now, so that two objects of
+        one recipe, a run's march and its error estimate's, count together); compile when either reaches its
+        limit."""
+        if self.functions is not None or self._tried or self._after <= 0:
+            return
+        if self._tally is not None:
+            self._steps, self._seconds = _read_tally(self._tally)
+        self._steps += steps
+        self._seconds += seconds
+        if self._steps >= self._after or self._seconds >= COMPILE_AFTER_SECONDS:
+            self._build()
+        else:
+            _write_tally(self._tally, self._steps, self._seconds)
 
     def evaluator(self, name: str) -> Evaluator:
         """The loaded library's Function ``name`` as an :class:`Evaluator` (made once; only once ``functions`` is
@@ -422,8 +450,29 @@ class WhenItPays:
         return found
 
     def _build(self) -> None:
-        self._left = -1  # one try: a failed build logs its line and the caller stays uncompiled
+        self._tried = True
         self.functions = self._libraries.build_from_recipe(*self._args)
+        _write_tally(self._tally, 0, 0.0)  # built (the index finds it now) or failed (counted again from zero)
+
+
+def _read_tally(path: Path | None) -> tuple[int, float]:
+    """The steps and seconds a recipe's tally file holds; (0, 0.0) where it is missing or unreadable."""
+    if path is None:
+        return 0, 0.0
+    try:
+        with open(path, "rb") as handle:
+            steps, seconds = handle.read(64).decode("ascii").split()
+        found = int(steps), float(seconds)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return 0, 0.0
+    return (found[0], found[1]) if found[0] >= 0 and 0 <= found[1] < math.inf else (0, 0.0)
+
+
+def _write_tally(path: Path | None, steps: int, seconds: float) -> None:
+    if path is not None:
+        with contextlib.suppress(OSError):  # a hint: a folder that cannot be written keeps none
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, f"{steps} {seconds!r}\n", sync=False)
 
 
 def _record(path: Path) -> Path:

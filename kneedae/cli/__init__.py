@@ -36,11 +36,18 @@ from .study import _study_parser
 from .sweep import _sweep_parser
 from .test import add_parser as _test_parser
 
-__all__ = ["COMMANDS", "build_parser", "check_out", "main"]
+__all__ = ["ADD_COMMAND", "COMMANDS", "build_parser", "check_out", "main"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``kneedae`` parser with its subcommands."""
+#: Each command's parser, added to the subcommands by its module.
+ADD_COMMAND = {"simulate": _simulate_parser, "compare": _compare_parser, "study": _study_parser, "fit": _fit_parser,
+               "sweep": _sweep_parser, "show": _show_parser, "animate": _animate_parser, "design": _design_parser,
+               "params": _params_parser, "test": _test_parser}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``kneedae`` parser with its subcommands; with ``command`` (one of :data:`ADD_COMMAND`), that one alone,
+    which parses its arguments as the whole parser does (a run does not build the nine others' options, 0.05 s)."""
     parser = _Parser(
         prog="kneedae",
         description="Two-dimensional dynamic model of the tibiofemoral knee joint under an impulse load: "
@@ -51,9 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"kneedae {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for add in (_simulate_parser, _compare_parser, _study_parser, _fit_parser, _sweep_parser, _show_parser,
-                _animate_parser, _design_parser, _params_parser, _test_parser):
-        add(sub)
+    for name, add in ADD_COMMAND.items():
+        if command is None or name == command:
+            add(sub)
     return parser
 
 
@@ -71,7 +78,8 @@ def _quiet_stdout() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(words[0] if words and words[0] in ADD_COMMAND else None)
     args, extra = parser.parse_known_args(argv)
     if extra:  # said by the command's own parser (kneedae test drawer's), so that its help is the one named
         where: argparse.ArgumentParser = parser

@@ -67,8 +67,9 @@ class Settings(Record):
         Run compiled C where the solver has it. None when the solver is made: compiled unless the
         environment variable ``KNEEDAE_COMPILE`` is 0 (read once, then fixed for the solver).
     compile_after : int or None
-        Steps a one-step method's march runs on CasADi's virtual machine, in a process, before it is
-        compiled (or :data:`kneedae.codegen.COMPILE_AFTER_SECONDS` of them, 1 s, if that comes first); 0
+        Steps a one-step method's march runs on CasADi's virtual machine, counted over the processes that
+        share the cache folder, before it is compiled (or :data:`kneedae.codegen.COMPILE_AFTER_SECONDS` of
+        them, 1 s, if that comes first; :class:`kneedae.codegen.WhenItPays`); 0
         compiles before the first step. A march already compiled into the cache runs compiled at once, and
         the numbers are the same either way. None when the solver is made:
         ``KNEEDAE_COMPILE_AFTER``, else :data:`kneedae.codegen.COMPILE_AFTER` (50,000). IDAS

@@ -296,3 +296,24 @@ def test_a_reader_that_leaves_the_output_ends_the_command_quietly(tmp_path):
         assert proc.returncode == 141 and "Broken pipe" not in proc.stderr and "error" not in proc.stderr, proc.stderr
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())  # written whole before the first print
     assert summary["status"] == "complete" and not list(tmp_path.glob("*.partial"))
+
+
+def test_a_commands_parser_alone_parses_and_helps_as_the_whole_parser(capsys):
+    """``main`` builds the named command's parser alone: the same help, the same arguments parsed, and a misspelt
+    command still gets the whole parser's refusal naming the commands."""
+    from kneedae import cli
+    from kneedae.cli.common import COMMANDS
+
+    assert set(cli.ADD_COMMAND) == set(COMMANDS)
+    for name in cli.ADD_COMMAND:
+        helps = []
+        for parser in (cli.build_parser(), cli.build_parser(name)):
+            with pytest.raises(SystemExit):
+                parser.parse_args([name, "--help"])
+            helps.append(capsys.readouterr().out)
+        assert helps[0] == helps[1] and helps[0].startswith(f"usage: kneedae {name}"), name
+    args = ["simulate", "--dt", "5e-5", "--no-plots", "--set", "friction.mu=0.1"]
+    assert vars(cli.build_parser("simulate").parse_args(args)) == vars(cli.build_parser().parse_args(args))
+    with pytest.raises(SystemExit) as info:
+        main(["simulat"])
+    assert info.value.code == 2 and "invalid choice: 'simulat'" in capsys.readouterr().err

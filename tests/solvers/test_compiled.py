@@ -228,19 +228,23 @@ def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_th
                                                                                            monkeypatch):
     """Compiling pays only past some steps: below ``compile_after`` nothing is compiled, past it the march
     compiles between two of its pieces and goes on compiled, and the numbers are those of a run that never
-    compiles. A later process finds the library and runs compiled from its first step."""
+    compiles. The steps are counted over the processes of one cache folder (its tally), so that short runs in
+    new processes compile once they have passed the limit together; a later process finds the library and runs
+    compiled from its first step."""
     monkeypatch.setattr(codegen, "COMPILE_AFTER_SECONDS", float("inf"))  # steps alone decide here
     libraries = codegen.Libraries(tmp_path)
     model = kd.KneeModel(paper, libraries=libraries)
     never = kd.make_solver("generalized-alpha", compiled=False).solve(model, paper, t_end=0.1)  # 1000 steps
-    short = kd.make_solver("generalized-alpha", compile_after=5000).solve(model, paper, t_end=0.1)
+    short = kd.make_solver("generalized-alpha", compile_after=6000).solve(model, paper, t_end=0.1)
     assert not short.stats["compiled"] and libraries.stats == {"compiled": 0, "loaded": 0}
-    # 1000 steps and the estimate's 500 + 250, twice: the limit is reached within the second run.
-    solver = kd.make_solver("generalized-alpha", compile_after=2500)
-    first = solver.solve(model, paper, t_end=0.1)
-    assert not first.stats["compiled"] and libraries.stats["compiled"] == 0
-    switched = solver.solve(model, paper, t_end=0.1)
-    assert switched.stats["compiled"] and libraries.stats["compiled"] == 1
+    # Another process (a Libraries of its own on the same folder) counts on from the first's 1750 steps (1000 and
+    # the estimate's 500 + 250): 3500 after its first run, 4500 after its second's first piece.
+    other = kd.KneeModel(paper, libraries=codegen.Libraries(tmp_path))
+    solver = kd.make_solver("generalized-alpha", compile_after=4500)
+    first = solver.solve(other, paper, t_end=0.1)
+    assert not first.stats["compiled"] and other.libraries.stats["compiled"] == 0
+    switched = solver.solve(other, paper, t_end=0.1)
+    assert switched.stats["compiled"] and other.libraries.stats["compiled"] == 1
     for sol in (short, first, switched):
         for name in ("q", "s", "N", "v", "a", "outputs"):
             np.testing.assert_array_equal(getattr(sol, name), getattr(never, name), err_msg=name)
@@ -249,6 +253,42 @@ def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_th
     again = kd.make_solver("generalized-alpha", compile_after=10**9).solve(later, paper, t_end=0.1)
     assert again.stats["compiled"] and later.libraries.stats == {"compiled": 0, "loaded": 1}
     np.testing.assert_array_equal(again.outputs, never.outputs)
+
+
+def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypatch):
+    """A recipe's tally counts its steps over one folder's processes; a damaged one counts from zero, and a
+    build that fails starts it again from zero, so that a failing compiler is not tried by every later process."""
+    monkeypatch.setattr(codegen, "COMPILE_AFTER_SECONDS", float("inf"))
+    monkeypatch.setattr(codegen, "find_compiler", lambda: ["cc"])  # keys the files; nothing is compiled
+    builds = []
+    monkeypatch.setattr(codegen.Libraries, "build_from_recipe",
+                        lambda self, kind, recipe, signatures, make: builds.append(kind))  # a failed build: None
+
+    folder = tmp_path / "not yet made"
+
+    def process(after=100):  # a new process's view of the folder
+        return codegen.WhenItPays(codegen.Libraries(folder), "tally_test", b"recipe", {}, list, after)
+
+    first = process()
+    first.ran(30, 0.01)
+    first.ran(30, 0.01)
+    tally = codegen.Libraries(folder).tally_path("tally_test", b"recipe")
+    assert tally is not None and tally.read_text().split()[0] == "60" and not builds
+    second = process()
+    second.ran(30, 0.01)
+    assert not builds and tally.read_text().split()[0] == "90"
+    second.ran(30, 0.01)  # 120: past the limit of 100
+    assert builds == ["tally_test"] and second.functions is None and tally.read_text().split() == ["0", "0.0"]
+    second.ran(500, 1.0)  # one try in a process
+    assert builds == ["tally_test"]
+    for damaged in (b"", b"garbage", b"-5 0.1", b"12 nan", b"\xff\xfe"):
+        tally.write_bytes(damaged)
+        third = process()
+        third.ran(99, 0.0)
+        assert builds == ["tally_test"] and tally.read_text().split()[0] == "99", damaged
+    process(after=None).ran(10**6, 10.0)  # never compiled: not counted
+    assert tally.read_text().split()[0] == "99"
+    assert process(after=0).functions is None and builds == ["tally_test"] * 2  # at once, whatever the tally
 
 
 @needs_compiler
