@@ -9,25 +9,29 @@ command line spells it (``--dt 5e-05``) while :func:`on_the_command_line` holds,
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 # Whether messages are worded for the command line (held by its main while a command runs; a plain flag
-# rather than a context variable, so that the threads a command starts word them alike).
+# rather than a context variable, so that the threads a command starts word them alike), and the flags of the
+# command that runs (None: any).
 _command_line = False
+_flags: frozenset[str] | None = None
 
 
 @contextlib.contextmanager
-def on_the_command_line(held: bool = True) -> Iterator[None]:
+def on_the_command_line(held: bool = True, flags: Iterable[str] | None = None) -> Iterator[None]:
     """Messages built meanwhile name options as the command line spells them (:func:`option`); with ``held``
     False, as Python does: a unit of work whose messages must read the same wherever it runs (a sweep's chunk,
-    in this process or in a worker's)."""
-    global _command_line
-    before, _command_line = _command_line, held
+    in this process or in a worker's). ``flags``: the options of the command that runs (its parser's), so that
+    an option it does not have is named as Python takes it, never as a flag it would refuse."""
+    global _command_line, _flags
+    before = _command_line, _flags
+    _command_line, _flags = held, (None if flags is None else frozenset(flags))
     try:
         yield
     finally:
-        _command_line = before
+        _command_line, _flags = before
 
 
 def worded_for_command_line() -> bool:
@@ -35,21 +39,28 @@ def worded_for_command_line() -> bool:
     return _command_line
 
 
+def _has(flag: str) -> bool:
+    return _command_line and (_flags is None or flag in _flags)
+
+
 def option(name: str, value: Any = None, *, flag: str | None = None, flag_value: Any = None) -> str:
     """An option as a message names it: ``--name value`` on the command line (:func:`on_the_command_line`;
     ``flag`` where the flag is not the keyword with hyphens, ``flag_value`` where the command line writes the
-    value otherwise; a switch's True not written), ``name=value`` from Python; the name alone where ``value``
-    is None."""
-    if _command_line:
+    value otherwise; a switch's True not written), ``name=value`` from Python, and from a command that has no
+    such flag; the name alone where ``value`` is None."""
+    spelled = flag or "--" + name.replace("_", "-")
+    if _has(spelled):
         shown = value if flag_value is None else flag_value
-        spelled = flag or "--" + name.replace("_", "-")
         return spelled if shown is None or shown is True else f"{spelled} {shown}"
     return name if value is None else f"{name}={value}"
 
 
 def step_option(value: Any = None) -> str:
-    """A run's step as advice names it: ``--dt H`` on the command line; from Python the parameter key
+    """A run's step as advice names it: ``--dt H`` on the command line, ``--set simulation.dt=H`` from a command
+    that has ``--set`` but no ``--dt`` (``kneedae fit``, ``study``, ...); from Python the parameter key
     ``simulation.dt=H``, which every entry point takes (a set's key, an override, a sweep's ``[set]``)."""
+    if not _has("--dt") and _has("--set"):
+        return "--set simulation.dt" if value is None else f"--set simulation.dt={value}"
     return option("simulation.dt", value, flag="--dt")
 
 

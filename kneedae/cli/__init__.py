@@ -81,21 +81,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(words[0] if words and words[0] in ADD_COMMAND else None)
     args, extra = parser.parse_known_args(argv)
+    where = _chosen(parser, args)
     if extra:  # said by the command's own parser (kneedae test drawer's), so that its help is the one named
-        where: argparse.ArgumentParser = parser
-        while True:
-            commands = [a for a in where._actions if isinstance(a, argparse._SubParsersAction)]
-            chosen = getattr(args, commands[0].dest, None) if commands else None
-            if chosen not in (commands[0].choices if commands else {}):
-                break
-            where = commands[0].choices[chosen]
         where.error(f"unrecognized arguments: {' '.join(extra)}")
     if args.command is None:
         parser.print_help()
         return 2
     _note_compiling()
-    with on_the_command_line():  # the library's messages name its options as flags
+    # the library's messages name its options as this command's flags, and others as Python takes them
+    with on_the_command_line(flags=[o for a in where._actions for o in a.option_strings]):
         return _run(args)
+
+
+def _chosen(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the command ``args`` chose, down to its last subcommand (``kneedae test drawer``'s)."""
+    where = parser
+    while True:
+        commands = [a for a in where._actions if isinstance(a, argparse._SubParsersAction)]
+        chosen = getattr(args, commands[0].dest, None) if commands else None
+        if chosen not in (commands[0].choices if commands else {}):
+            return where
+        where = commands[0].choices[chosen]
 
 
 def _run(args: argparse.Namespace) -> int:
