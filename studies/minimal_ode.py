@@ -28,8 +28,6 @@ import math
 
 import numpy as np
 from numpy.polynomial import polynomial as P
-from scipy.integrate import solve_ivp
-from scipy.optimize import minimize_scalar
 
 
 def _rotation(alpha: float) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +68,8 @@ class Knee:
         self.peak, self.duration = params["load.peak"], params["load.duration"]
         self.moment, self.shape = params["load.moment"], params["load.shape"]
         if self.shape == "engin":  # the load is given by its maximum: locate the maximum of the shape
+            from scipy.optimize import minimize_scalar  # imported where used, not by the tests' collection
+
             best = minimize_scalar(lambda x: -math.exp(-4.73 * x * x) * math.sin(math.pi * x), bounds=(0, 1),
                                    method="bounded", options={"xatol": 1e-12})
             self.engin_peak = -best.fun
@@ -212,6 +212,8 @@ class Knee:
             n = int(math.ceil(self.t_end / self.dt - 1e-9))
             t_eval = np.arange(n + 1) * self.dt
             t_eval[-1] = self.t_end
+        from scipy.integrate import solve_ivp
+
         _, s0 = self.initial_pose()
         y = np.array([s0[0], s0[1], 0.0, 0.0])
         breaks = [0.0] + ([self.duration] if 0 < self.duration < self.t_end else []) + [float(t_eval[-1])]

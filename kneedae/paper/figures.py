@@ -6,13 +6,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.colors import ListedColormap
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
 from ..parameters import Parameters, preset
 from ..style import (
@@ -30,10 +26,12 @@ from .design import BODY_FIGURE_NUMBERS, WINDOW, body_figure, short_name
 from .features import windowed
 from .tables import BodyTable, Traces
 
+if TYPE_CHECKING:  # matplotlib is imported by the functions that draw, not with kneedae.paper
+    from matplotlib.figure import Figure
+
 _VERDICT_CODE = {AGREED: 1.0, NOT_AGREED: 0.0, NOT_TESTABLE: 0.5}
 #: Not agreed, not testable, agreed: orange, grey, blue (Okabe-Ito; told apart with any colour vision).
 VERDICT_COLOURS = (PALETTE[1], "#BBBBBB", PALETTE[2])
-VERDICT_CMAP = ListedColormap(VERDICT_COLOURS, name="verdicts")
 STYLES = ("-", "--", "-.", ":")
 
 
@@ -80,6 +78,8 @@ def plot_friction_contact(traces: Traces, path: Path | None, params: Parameters 
         ax.set_ylabel(column_label(column))
         ax.grid(alpha=0.3)
     bottom.set_xlabel(column_label("flexion_deg"))
+    from matplotlib.lines import Line2D
+
     handles = top.get_legend_handles_labels()[0] + [
         direction_handle(), Line2D([], [], ls="none", marker="o", color="k", ms=5, label="t = 0")]
     top.legend(handles=handles, loc="best")
@@ -251,8 +251,11 @@ def plot_sensitivity(rows: Sequence[Mapping[str, Any]], ligaments: Sequence[str]
               for r in rows]
     judged = [verdicts(r["features"], ligaments) for r in rows]
     grid = np.array([[_VERDICT_CODE[v[c][0]] for v in judged] for c in CLAIMS])
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
     fig, ax = figure_axes(ax, (), (max(6, 0.36 * len(rows) + 2), 3.8))
-    ax.imshow(grid, cmap=VERDICT_CMAP, vmin=0, vmax=1, aspect="auto")
+    ax.imshow(grid, cmap=ListedColormap(VERDICT_COLOURS, name="verdicts"), vmin=0, vmax=1, aspect="auto")
     ax.set_yticks(range(len(CLAIMS)), list(CLAIMS))
     ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=8)
     base = "" if params is None else f"; base case: {describe_differences(params)}"

@@ -276,6 +276,11 @@ def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "run" / "summary.json").exists()
+    # The studies' package draws with matplotlib, imported by the functions that draw.
+    code = ("import sys, kneedae.paper; heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('matplotlib', "
+            "'scipy')); assert not heavy, heavy")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_a_reader_that_leaves_the_output_ends_the_command_quietly(tmp_path):

@@ -1,6 +1,7 @@
 """Posterior sampling and model comparison: the chain diagnostics, the information criteria, a chain that did
 not mix, the coverage of the credible intervals and their agreement with the profile intervals."""
 
+import importlib.util
 import json
 import math
 
@@ -14,7 +15,9 @@ from kneedae.fitting.information import information_criteria
 from kneedae.fitting.posterior import ensemble_tau, split_r_hat
 from kneedae.fitting.targets import Targets
 
-pytest.importorskip("emcee")
+# Found, not imported: importing emcee at collection would cost every worker its import.
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("emcee") is None,
+                                reason="needs emcee (pip install '.[uq]')")
 
 KEY = "ligaments.MC.stiffness"
 TRUTH = 1.95e7

@@ -2,6 +2,7 @@
 conditional variance on the knee, resume byte for byte, time-resolved indices, bad specs."""
 
 import csv
+import importlib.util
 import math
 
 import numpy as np
@@ -13,7 +14,9 @@ from kneedae.cli import main
 from kneedae.sweep.sampling import Distribution, sobol_design
 from kneedae.sweep.sobol import COLUMNS, group_size, sobol_indices
 
-pytest.importorskip("SALib")
+# Found, not imported: importing SALib at collection would cost every worker its import.
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("SALib") is None,
+                                reason="needs SALib (pip install '.[uq]')")
 
 # friction.mu = 0 makes friction.slip_velocity inactive: the friction force is mu N tanh(v / v_s) = 0.
 SPEC = """set = { "simulation.t_end" = 0.03, "friction.mu" = 0.0 }
