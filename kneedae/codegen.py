@@ -57,7 +57,8 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -395,10 +396,14 @@ class WhenItPays:
     alone, compile their march once they have passed it together, and every later one loads it.
 
     The virtual machine and the compiled code give the same numbers (``-ffp-contract=off``), so a run may
-    switch between two of its pieces. ``functions`` is None until the library is loaded. The tally is only a
-    hint: a tally that cannot be read counts from zero, one that cannot be written is not kept, two processes
-    that write it at once lose one's steps, and a build that fails starts it again from zero (so that a missing
-    or hanging compiler is not tried by every process).
+    switch between two of its pieces. ``functions`` is None until the library is loaded.
+
+    The tally is a hint, written in place (a few microseconds; a torn write reads as a damaged tally, which counts
+    from zero). A process that passes the limit compiles only if it takes the tally's lock (``.lock`` beside it,
+    created exclusively; one older than the compiler's timeout is taken over), so that processes running at once,
+    a sweep's workers, compile once; the others go on uncompiled and load the library once it is there. A build
+    that fails marks the tally ``failed`` for :data:`TALLY_FAILED_SECONDS`, so that a missing or hanging compiler
+    is not tried by every later process. Steps a process could not write are kept and counted by it.
 
     Parameters
     ----------
@@ -414,7 +419,7 @@ class WhenItPays:
         self._libraries, self._args = libraries, (kind, recipe, signatures, make)
         self._after = -1 if after is None else after  # steps before compiling; -1: never
         self._tried = False  # one try in a process: a failed build logs its line and the caller stays uncompiled
-        self._steps, self._seconds = 0, 0.0  # on the virtual machine, all processes' (where there is no tally file)
+        self._unsaved = (0, 0.0)  # steps and seconds on the virtual machine not yet in the tally
         self._tally: Path | None = None
         self._evaluators: dict[str, Evaluator] = {}
         self.functions: dict[str, ca.Function] | None = None
@@ -426,19 +431,28 @@ class WhenItPays:
                 self._tally = libraries.tally_path(kind, recipe)
 
     def ran(self, steps: int, seconds: float) -> None:
-        """Count ``steps`` run uncompiled in ``seconds`` (added to the tally as it is now, so that two objects of
-        one recipe, a run's march and its error estimate's, count together); compile when either reaches its
-        limit."""
+        """Count ``steps`` run uncompiled in ``seconds``; compile when the tally (all processes' work) reaches a
+        limit, or load the library another process has compiled meanwhile."""
         if self.functions is not None or self._tried or self._after <= 0:
             return
-        if self._tally is not None:
-            self._steps, self._seconds = _read_tally(self._tally)
-        self._steps += steps
-        self._seconds += seconds
-        if self._steps >= self._after or self._seconds >= COMPILE_AFTER_SECONDS:
-            self._build()
-        else:
-            _write_tally(self._tally, self._steps, self._seconds)
+        tally = _read_tally(self._tally)
+        if tally.failed:
+            return
+        unsaved = self._unsaved[0] + steps, self._unsaved[1] + seconds
+        total = tally.steps + unsaved[0], tally.seconds + unsaved[1]
+        if total[0] < self._after and total[1] < COMPILE_AFTER_SECONDS:
+            self._unsaved = (0, 0.0) if _write_tally(self._tally, *total) else unsaved
+            return
+        self._unsaved = unsaved
+        kind, recipe, signatures, _ = self._args
+        self.functions = self._libraries.find_from_recipe(kind, recipe, signatures)  # compiled by another process
+        if self.functions is not None:
+            return
+        with _claimed(self._tally) as mine:
+            if mine:
+                self._build()
+                if self.functions is None:
+                    _write_tally(self._tally, 0, 0.0, failed=True)
 
     def evaluator(self, name: str) -> Evaluator:
         """The loaded library's Function ``name`` as an :class:`Evaluator` (made once; only once ``functions`` is
@@ -452,27 +466,82 @@ class WhenItPays:
     def _build(self) -> None:
         self._tried = True
         self.functions = self._libraries.build_from_recipe(*self._args)
-        _write_tally(self._tally, 0, 0.0)  # built (the index finds it now) or failed (counted again from zero)
 
 
-def _read_tally(path: Path | None) -> tuple[int, float]:
-    """The steps and seconds a recipe's tally file holds; (0, 0.0) where it is missing or unreadable."""
+#: How long a tally marked ``failed`` (its recipe's build failed) keeps processes from trying to compile it (s).
+TALLY_FAILED_SECONDS = 86_400.0
+
+
+@dataclass(frozen=True)
+class _Tally:
+    steps: int = 0
+    seconds: float = 0.0
+    failed: bool = False
+
+
+def _read_tally(path: Path | None) -> _Tally:
+    """What a recipe's tally file holds: ``STEPS SECONDS``, or ``failed TIME``; nothing where it is missing,
+    unreadable or damaged."""
     if path is None:
-        return 0, 0.0
+        return _Tally()
     try:
         with open(path, "rb") as handle:
-            steps, seconds = handle.read(64).decode("ascii").split()
-        found = int(steps), float(seconds)
+            first, second = handle.read(64).decode("ascii").split()
+        if first == "failed":
+            return _Tally(failed=0 <= time.time() - float(second) < TALLY_FAILED_SECONDS)
+        steps, seconds = int(first), float(second)
     except (OSError, ValueError, UnicodeDecodeError):
-        return 0, 0.0
-    return (found[0], found[1]) if found[0] >= 0 and 0 <= found[1] < math.inf else (0, 0.0)
+        return _Tally()
+    return _Tally(steps, seconds) if steps >= 0 and 0 <= seconds < math.inf else _Tally()
 
 
-def _write_tally(path: Path | None, steps: int, seconds: float) -> None:
-    if path is not None:
-        with contextlib.suppress(OSError):  # a hint: a folder that cannot be written keeps none
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(path, f"{steps} {seconds!r}\n", sync=False)
+def _write_tally(path: Path | None, steps: int, seconds: float, failed: bool = False) -> bool:
+    """Write a tally in place (a hint: a folder that cannot be written keeps none); whether it was written."""
+    if path is None:
+        return False
+    text = f"failed {time.time()!r}\n" if failed else f"{steps} {seconds!r}\n"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
+        try:
+            os.pwrite(fd, text.encode(), 0)
+            os.ftruncate(fd, len(text))
+        finally:
+            os.close(fd)
+    except OSError:
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def _claimed(tally: Path | None) -> Iterator[bool]:
+    """Whether this process may compile the tally's recipe now: it has created the lock beside the tally (one
+    older than the compiler's timeout and a minute is taken over), removed when the block ends; True where there
+    is no tally (no other process to wait for)."""
+    if tally is None:
+        yield True
+        return
+    lock = tally.with_name(tally.name + ".lock")
+    for _ in range(2):
+        try:
+            os.close(os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            with contextlib.suppress(OSError, ValueError):
+                if time.time() - lock.stat().st_mtime > compile_timeout() + 60:
+                    lock.unlink()
+                    continue
+            yield False
+            return
+        except OSError:  # a folder that cannot be written: nobody can hold it
+            yield True
+            return
+        try:
+            yield True
+        finally:
+            with contextlib.suppress(OSError):
+                lock.unlink()
+        return
+    yield False
 
 
 def _record(path: Path) -> Path:

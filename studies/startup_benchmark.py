@@ -5,8 +5,8 @@ Usage: ``python studies/startup_benchmark.py [--repeat N] [--until N]``.
 
 Each command runs as a new process in a temporary folder. The cold run gets an empty cache folder
 (``KNEEDAE_CACHE_DIR``) of its own. The default run's march stays below the solvers' ``compile_after``, so it
-runs on CasADi's virtual machine and compiles nothing (the cache stays empty: printed). Later runs use the same
-folder, whose tally counts the steps and seconds every process ran on the virtual machine
+runs on CasADi's virtual machine and compiles nothing (the libraries in the cache: printed). Later runs use the
+same folder, whose tally counts the steps and seconds every process ran on the virtual machine
 (:class:`kneedae.codegen.WhenItPays`): they run on the virtual machine until together they pass the break-even,
 then one compiles the march and every later run loads it. Printed: the runs before that (their median against
 the bare import), the run that compiled and how many runs it took (at most ``--until``), then ``--repeat``

@@ -80,7 +80,7 @@ def _quiet_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(words[0] if words and words[0] in ADD_COMMAND else None)
-    args, extra = parser.parse_known_args(argv)
+    args, extra = parser.parse_known_args(words)
     where = _chosen(parser, args)
     if extra:  # said by the command's own parser (kneedae test drawer's), so that its help is the one named
         where.error(f"unrecognized arguments: {' '.join(extra)}")

@@ -319,6 +319,16 @@ def test_a_commands_parser_alone_parses_and_helps_as_the_whole_parser(capsys):
         assert helps[0] == helps[1] and helps[0].startswith(f"usage: kneedae {name}"), name
     args = ["simulate", "--dt", "5e-5", "--no-plots", "--set", "friction.mu=0.1"]
     assert vars(cli.build_parser("simulate").parse_args(args)) == vars(cli.build_parser().parse_args(args))
-    with pytest.raises(SystemExit) as info:
-        main(["simulat"])
-    assert info.value.code == 2 and "invalid choice: 'simulat'" in capsys.readouterr().err
+    helps = {}
+    for words in (["simulat"], ["--help"], ["--version"], ["-h", "simulate"], []):
+        said = []
+        for run in (lambda w=words: cli.build_parser().parse_args(w), lambda w=words: main(w)):
+            with pytest.raises(SystemExit) as info:
+                status = run()
+                raise SystemExit(status)
+            said.append((info.value.code, capsys.readouterr()))
+        assert said[0] == said[1] or (words == [] and said[1][0] == 2), words
+        helps[" ".join(words)] = said[1][1].out
+    assert all(f"\n    {name} " in helps["--help"] for name in cli.ADD_COMMAND), helps["--help"]  # every command
+    assert helps[""] == helps["--help"]
+    assert len(cli.build_parser("fit")._subparsers._group_actions[0].choices) == 1

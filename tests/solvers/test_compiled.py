@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -256,18 +257,19 @@ def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_th
 
 
 def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypatch):
-    """A recipe's tally counts its steps over one folder's processes; a damaged one counts from zero, and a
-    build that fails starts it again from zero, so that a failing compiler is not tried by every later process."""
+    """A recipe's tally counts its steps over one folder's processes; a damaged one counts from zero; one process
+    compiles, the one that holds the tally's lock (a stale lock is taken over); a build that fails marks the
+    tally, so that a failing compiler is not tried by every later process for a day; steps a process cannot
+    write are still counted by it."""
     monkeypatch.setattr(codegen, "COMPILE_AFTER_SECONDS", float("inf"))
     monkeypatch.setattr(codegen, "find_compiler", lambda: ["cc"])  # keys the files; nothing is compiled
     builds = []
     monkeypatch.setattr(codegen.Libraries, "build_from_recipe",
                         lambda self, kind, recipe, signatures, make: builds.append(kind))  # a failed build: None
-
     folder = tmp_path / "not yet made"
 
-    def process(after=100):  # a new process's view of the folder
-        return codegen.WhenItPays(codegen.Libraries(folder), "tally_test", b"recipe", {}, list, after)
+    def process(after=100, where=folder):  # a new process's view of the folder
+        return codegen.WhenItPays(codegen.Libraries(where), "tally_test", b"recipe", {}, list, after)
 
     first = process()
     first.ran(30, 0.01)
@@ -277,18 +279,32 @@ def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypat
     second = process()
     second.ran(30, 0.01)
     assert not builds and tally.read_text().split()[0] == "90"
-    second.ran(30, 0.01)  # 120: past the limit of 100
-    assert builds == ["tally_test"] and second.functions is None and tally.read_text().split() == ["0", "0.0"]
-    second.ran(500, 1.0)  # one try in a process
+    lock = tally.with_name(tally.name + ".lock")
+    lock.touch()  # another process compiles it now
+    second.ran(30, 0.01)  # 120: past the limit of 100, but not this process's to compile
+    assert not builds and tally.read_text().split()[0] == "90"
+    os.utime(lock, (1.0, 1.0))  # a lock left by a process killed long ago
+    second.ran(1, 0.0)
+    assert builds == ["tally_test"] and second.functions is None and not lock.exists()
+    assert tally.read_text().split()[0] == "failed"  # the build failed: nobody tries for a day
+    second.ran(500, 1.0)
+    process().ran(500, 1.0)
     assert builds == ["tally_test"]
-    for damaged in (b"", b"garbage", b"-5 0.1", b"12 nan", b"\xff\xfe"):
-        tally.write_bytes(damaged)
+    tally.write_text(f"failed {time.time() - 2 * codegen.TALLY_FAILED_SECONDS}\n")  # two days ago: counted again
+    for damaged in (None, b"", b"garbage", b"-5 0.1", b"12 nan", b"\xff\xfe"):
+        if damaged is not None:
+            tally.write_bytes(damaged)
         third = process()
         third.ran(99, 0.0)
         assert builds == ["tally_test"] and tally.read_text().split()[0] == "99", damaged
     process(after=None).ran(10**6, 10.0)  # never compiled: not counted
     assert tally.read_text().split()[0] == "99"
     assert process(after=0).functions is None and builds == ["tally_test"] * 2  # at once, whatever the tally
+    (tmp_path / "a file").write_text("")
+    unwritable = process(where=tmp_path / "a file" / "cache")  # its steps are its own: still counted
+    unwritable.ran(60, 0.0)
+    unwritable.ran(60, 0.0)
+    assert builds == ["tally_test"] * 3
 
 
 @needs_compiler
@@ -433,8 +449,10 @@ def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
     unguarded = [sys.executable, "-c", "import sys; from kneedae import codegen; codegen.COMPILE_AFTER_SECONDS = "
                  "float('inf'); from kneedae.cli import main; sys.exit(main(sys.argv[1:]))", *command[3:]]
     short = subprocess.run(unguarded, env=environ, capture_output=True, text=True, cwd=tmp_path)
-    # 20 steps: below the default compile_after, a run on the virtual machine with nothing to compile or say
-    assert short.returncode == 0 and short.stderr == "" and not (tmp_path / "cache").exists()
+    # 20 steps: below the default compile_after, a run on the virtual machine with nothing to compile or say; the
+    # cache holds its tally of those steps alone
+    assert short.returncode == 0 and short.stderr == ""
+    assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".tally"]
     environ["KNEEDAE_COMPILE_AFTER"] = "0"
     first = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
