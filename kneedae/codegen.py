@@ -65,6 +65,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock, every process that passes the limit compiles
+    fcntl = None  # type: ignore[assignment]
+
 from .bounded import BoundedCache
 from .files import remove_stale, replacing_path, write_atomic
 
@@ -398,10 +403,11 @@ class WhenItPays:
     The virtual machine and the compiled code give the same numbers (``-ffp-contract=off``), so a run may
     switch between two of its pieces. ``functions`` is None until the library is loaded.
 
-    The tally is a hint, written in place (a few microseconds; a torn write reads as a damaged tally, which counts
-    from zero). A process that passes the limit compiles only if it takes the tally's lock (``.lock`` beside it,
-    created exclusively; one older than the compiler's timeout is taken over), so that processes running at once,
-    a sweep's workers, compile once; the others go on uncompiled and load the library once it is there. A build
+    The tally is a hint, written in place in lines of one width (a few microseconds; two processes that write it at
+    once lose one's steps, and a damaged tally counts from zero). A process that passes the limit compiles only if
+    it holds the tally's lock (``.lock`` beside it, :func:`fcntl.flock`, released by the kernel when the process
+    ends, however it ends), so that processes running at once, a sweep's workers, compile once; the others go on
+    uncompiled and load the library once it is there. A build
     that fails marks the tally ``failed`` for :data:`TALLY_FAILED_SECONDS`, so that a missing or hanging compiler
     is not tried by every later process. Steps a process could not write are kept and counted by it.
 
@@ -468,6 +474,8 @@ class WhenItPays:
         self.functions = self._libraries.build_from_recipe(*self._args)
 
 
+#: The width of a tally's line (its text padded with blanks, then a newline).
+TALLY_WIDTH = 63
 #: How long a tally marked ``failed`` (its recipe's build failed) keeps processes from trying to compile it (s).
 TALLY_FAILED_SECONDS = 86_400.0
 
@@ -486,7 +494,7 @@ def _read_tally(path: Path | None) -> _Tally:
         return _Tally()
     try:
         with open(path, "rb") as handle:
-            first, second = handle.read(64).decode("ascii").split()
+            first, second = handle.read(TALLY_WIDTH + 1).decode("ascii").split()
         if first == "failed":
             return _Tally(failed=0 <= time.time() - float(second) < TALLY_FAILED_SECONDS)
         steps, seconds = int(first), float(second)
@@ -499,7 +507,9 @@ def _write_tally(path: Path | None, steps: int, seconds: float, failed: bool = F
     """Write a tally in place (a hint: a folder that cannot be written keeps none); whether it was written."""
     if path is None:
         return False
-    text = f"failed {time.time()!r}\n" if failed else f"{steps} {seconds!r}\n"
+    # One width whatever the numbers, so that a reader between the write and the truncation never reads a longer
+    # text's tail after a shorter one.
+    text = (f"failed {time.time()!r}" if failed else f"{steps} {seconds!r}").ljust(TALLY_WIDTH) + "\n"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o644)
@@ -515,33 +525,29 @@ def _write_tally(path: Path | None, steps: int, seconds: float, failed: bool = F
 
 @contextlib.contextmanager
 def _claimed(tally: Path | None) -> Iterator[bool]:
-    """Whether this process may compile the tally's recipe now: it has created the lock beside the tally (one
-    older than the compiler's timeout and a minute is taken over), removed when the block ends; True where there
-    is no tally (no other process to wait for)."""
-    if tally is None:
+    """Whether this process may compile the tally's recipe now: it holds the lock beside the tally (``.lock``,
+    :func:`fcntl.flock`, which the kernel releases when the block ends or the process dies, so that no lock is
+    ever stale), released when the block ends; True where there is no tally, no ``fcntl`` or a folder that cannot
+    be written (nobody else can hold it there)."""
+    if tally is None or fcntl is None:
         yield True
         return
     lock = tally.with_name(tally.name + ".lock")
-    for _ in range(2):
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_WRONLY | os.O_CREAT, 0o644)
+    except OSError:
+        yield True
+        return
+    try:
         try:
-            os.close(os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
-        except FileExistsError:
-            with contextlib.suppress(OSError, ValueError):
-                if time.time() - lock.stat().st_mtime > compile_timeout() + 60:
-                    lock.unlink()
-                    continue
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # held by another process, which compiles it now
             yield False
             return
-        except OSError:  # a folder that cannot be written: nobody can hold it
-            yield True
-            return
-        try:
-            yield True
-        finally:
-            with contextlib.suppress(OSError):
-                lock.unlink()
-        return
-    yield False
+        yield True
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _record(path: Path) -> Path:

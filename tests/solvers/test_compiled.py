@@ -279,13 +279,15 @@ def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypat
     second = process()
     second.ran(30, 0.01)
     assert not builds and tally.read_text().split()[0] == "90"
-    lock = tally.with_name(tally.name + ".lock")
-    lock.touch()  # another process compiles it now
+    import fcntl
+
+    lock = os.open(tally.with_name(tally.name + ".lock"), os.O_WRONLY | os.O_CREAT)
+    fcntl.flock(lock, fcntl.LOCK_EX)  # another process compiles it now
     second.ran(30, 0.01)  # 120: past the limit of 100, but not this process's to compile
     assert not builds and tally.read_text().split()[0] == "90"
-    os.utime(lock, (1.0, 1.0))  # a lock left by a process killed long ago
+    os.close(lock)  # that process ended (its kernel lock with it, however it ended)
     second.ran(1, 0.0)
-    assert builds == ["tally_test"] and second.functions is None and not lock.exists()
+    assert builds == ["tally_test"] and second.functions is None
     assert tally.read_text().split()[0] == "failed"  # the build failed: nobody tries for a day
     second.ran(500, 1.0)
     process().ran(500, 1.0)
@@ -300,11 +302,25 @@ def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypat
     process(after=None).ran(10**6, 10.0)  # never compiled: not counted
     assert tally.read_text().split()[0] == "99"
     assert process(after=0).functions is None and builds == ["tally_test"] * 2  # at once, whatever the tally
+    tally.write_text("123456789 0.123456789\n")
+    codegen._write_tally(tally, 5, 0.1)  # a shorter line over a longer one: read back alone, whatever the moment
+    assert len(tally.read_bytes()) == codegen.TALLY_WIDTH + 1 and codegen._read_tally(tally).steps == 5
     (tmp_path / "a file").write_text("")
     unwritable = process(where=tmp_path / "a file" / "cache")  # its steps are its own: still counted
     unwritable.ran(60, 0.0)
     unwritable.ran(60, 0.0)
     assert builds == ["tally_test"] * 3
+    # The limit passed at the first step of a folder not made yet: the lock is taken there, one process compiles.
+    fresh = tmp_path / "fresh"
+    lock = codegen.Libraries(fresh).tally_path("tally_test", b"recipe").with_name(tally.name + ".lock")
+    with codegen._claimed(lock.with_name(tally.name)) as mine:
+        assert mine and lock.exists()
+        process(where=fresh).ran(500, 0.0)
+        assert builds == ["tally_test"] * 3  # the other process waits for this one's library
+    # A build that succeeds leaves the tally as it was: the index finds the library from then on.
+    monkeypatch.setattr(codegen.Libraries, "build_from_recipe", lambda self, kind, recipe, signatures, make: {})
+    process(where=fresh).ran(500, 0.0)
+    assert codegen._read_tally(codegen.Libraries(fresh).tally_path("tally_test", b"recipe")) == codegen._Tally()
 
 
 @needs_compiler

@@ -857,7 +857,10 @@ def test_solve_many_gives_what_solve_gives(paper, model):
         for params, sol in zip(cases, many):
             alone = solver.solve(model, params, on_failure="return")
             np.testing.assert_array_equal(sol.trajectory(), alone.trajectory())
-            assert sol.status is alone.status and sol.stats == alone.stats and sol.events == alone.events
+            # whether a march ran compiled follows the cache folder's tally, which the other workers add to
+            same = {k: v for k, v in sol.stats.as_dict().items() if k != "compiled"}
+            assert same == {k: v for k, v in alone.stats.as_dict().items() if k != "compiled"}
+            assert sol.status is alone.status and sol.events == alone.events
 
 
 def test_sweep_json_records_the_versions_and_the_base_digest(tmp_path):
