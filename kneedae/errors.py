@@ -64,6 +64,19 @@ def step_option(value: Any = None) -> str:
     return option("simulation.dt", value, flag="--dt")
 
 
+def offered(flag: str) -> bool:
+    """Whether the caller can take the option of ``flag``: from Python always (every entry point that runs takes
+    its keywords), on the command line where the command that runs has the flag."""
+    return not _command_line or _flags is None or flag in _flags
+
+
+def either(*choices: tuple[bool, str]) -> str:
+    """Advice of several ways out, ``(offered, words)`` each: those offered, joined by commas and a last "or"
+    (the first alone where none is)."""
+    kept = [words for ok, words in choices if ok] or [choices[0][1]]
+    return kept[0] if len(kept) == 1 else ", ".join(kept[:-1]) + " or " + kept[-1]
+
+
 def method_option(name: str) -> str:
     """A method as advice names it: ``--method idas`` on the command line, ``method='idas'`` from Python."""
     return option("method", repr(name), flag_value=name)

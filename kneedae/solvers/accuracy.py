@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import option, step_option
+from ..errors import either, offered, option, step_option
 from ..solution import Record
 
 #: The largest estimated error in flexion (deg) a complete run may carry.
@@ -212,8 +212,9 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
                   "meets them)")
     elif advice is None:
         needed = advised_step(estimate, dt or 0.0)
-        advice = (f"{step_option(f'{needed:.2g}')} (where this estimate, falling as h^{order:.2g}, meets them) or "
-                  f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)")
+        advice = either((True, f"{step_option(f'{needed:.2g}')} (where this estimate, falling as h^{order:.2g}, "
+                                "meets them)"),
+                        (offered("--rtol"), f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)"))
     return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
             f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
             f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

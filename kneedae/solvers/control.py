@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import method_option, step_option
+from ..errors import either, method_option, offered, step_option
 from ..schema import MAX_STEPS
 from .adaptive import COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
 from .grid import SAME_TIME
@@ -97,8 +97,9 @@ class Halving:
         return Failure(time, "stall", float(self.retries),
                        f"{self.retries} step retries (halvings) in {done} steps, beyond the budget of "
                        f"{RETRIES_PER_STEP} a step and {RETRY_ALLOWANCE}: the run stalls on steps it cannot take; "
-                       f"a smaller step ({step_option()}), a larger friction.slip_velocity, or "
-                       f"{method_option('idas')}")
+                       + either((True, f"a smaller step ({step_option()})"),
+                                (True, "a larger friction.slip_velocity"),
+                                (offered("--method"), method_option("idas"))))
 
 
 class ErrorControl:

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
-from ..errors import method_option, option, step_option
+from ..errors import either, method_option, offered, option, step_option
 from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
 from .blocks import columns
 from .grid import step_nodes, unseen_load_failure, unseen_worst
@@ -70,9 +70,10 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
     if short is not None:
         march.suspect = Failure(short, "accuracy", dt,
                                 f"the run at twice the step (the error estimate) stopped at t = {short:.6g} s, "
-                                f"so nothing vouches for this one's accuracy (its step in value); rerun with "
-                                f"{step_option(f'{dt / 2:.2g}')} or {option('rtol', f'{SUGGESTED_RTOL:g}')} "
-                                "(error-controlled steps)")
+                                "so nothing vouches for this one's accuracy (its step in value); rerun with "
+                                + either((True, step_option(f"{dt / 2:.2g}")),
+                                         (offered("--rtol"),
+                                          f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)")))
         return march
     advice = None if companion is None else (f"{method_option(companion.name)} (the converged step: this one's "
                                              "error, its distance from it, does not fall with the step)")

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import OptionError, method_option, step_option
+from ..errors import OptionError, either, method_option, offered, step_option
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import MAX_DT, MAX_STEPS, MIN_DT
@@ -259,8 +259,8 @@ def unseen_load_failure(params: Parameters, nodes: np.ndarray, fraction: float, 
     if not fraction > UNSEEN_LOAD:
         return None
     if needed is not None and needed >= MIN_DT and t / needed <= MAX_STEPS:
-        advice = (f"{step_option(f'{min(needed, MAX_DT):.2g}')} or smaller (the closest rows' spacing) or "
-                  f"{method_option('idas')}")
+        advice = either((True, f"{step_option(f'{min(needed, MAX_DT):.2g}')} or smaller (the closest rows' "
+                                "spacing)"), (offered("--method"), method_option("idas")))
     else:
         advice = f"{method_option('idas')} (its steps stop on each row)"
     muscle = table.split(".")[1] if table.startswith("muscles.") else None

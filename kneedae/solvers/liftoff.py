@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import method_option, option, step_option
+from ..errors import either, method_option, offered, option, step_option
 from ..model import EVENTS
 from ..schema import MIN_DT
 from ..solution import Solution, Status, Termination
@@ -89,7 +89,8 @@ def confirm_lift_off(solver: SteppingSolver, run: Run, sol: Solution) -> Solutio
     least = float(np.min(contact_force(fine.N)[window])) if np.any(window) else float("nan")
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend; a run at dt = {fine_dt:g} s "
               f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
-              f"not a lift-off: use {step_option(f'{fine_dt:g}')} or smaller (or {method_option('idas')})")
+              f"not a lift-off: use {step_option(f'{fine_dt:g}')} or smaller"
+              + (f" (or {method_option('idas')})" if offered("--method") else ""))
     stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
     events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
     return dataclasses.replace(sol, termination=stopped, events=events)
@@ -124,8 +125,9 @@ def _judged_by_consistent_force(run: Run, sol: Solution) -> Solution:
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend, while the contact force of the "
               f"pose and velocity there (the index-1 system) is {N1[-1]:.4g} N: at this step the method's own N "
               f"carries the Newton tolerance over h^2 (noise), so this is not a lift-off; no step a quarter as long "
-              f"is allowed (the smallest is {MIN_DT:g} s) to confirm it: use a larger {step_option()}, "
-              f"{option('rtol', f'{1e-6:g}')} or {method_option('idas')}")
+              f"is allowed (the smallest is {MIN_DT:g} s) to confirm it: use "
+              + either((True, f"a larger {step_option()}"), (offered("--rtol"), option("rtol", f"{1e-6:g}")),
+                       (offered("--method"), method_option("idas"))))
     stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
     events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
     return dataclasses.replace(sol, termination=stopped, events=events)

@@ -499,8 +499,9 @@ def test_a_message_names_an_option_as_its_caller_spells_it():
 
 def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
     """A command names the options it has as flags, and others as Python takes them: a run's step is ``--dt`` in
-    ``kneedae simulate`` and ``--set simulation.dt=`` in the commands that have ``--set`` but no ``--dt``."""
-    from kneedae.errors import on_the_command_line, option, step_option
+    ``kneedae simulate`` and ``--set simulation.dt=`` in the commands that have ``--set`` but no ``--dt``; advice
+    leaves out a way the command does not offer (error-controlled steps in ``kneedae study``)."""
+    from kneedae.errors import either, on_the_command_line, option, step_option
 
     with on_the_command_line(flags=["--dt", "--rtol", "--set"]):
         assert step_option("5e-05") == "--dt 5e-05" and option("rtol", "1e-05") == "--rtol 1e-05"
@@ -509,6 +510,8 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
         assert option("rtol", "1e-05") == "rtol=1e-05" and option("path", "'a'", flag="--out") == "--out 'a'"
     with on_the_command_line(flags=["--out"]):
         assert step_option("5e-05") == "simulation.dt=5e-05"
+        assert either((True, "a"), (False, "b"), (True, "c")) == "a or c" and either((False, "a")) == "a"
+    assert either((True, "a"), (True, "b"), (True, "c")) == "a, b or c"
     # A study's runs at too coarse a step are suspect, and their advice is a flag the study takes.
     code = cli.main(["study", "friction", "--set", "simulation.dt=2e-3", "--out", str(tmp_path / "study")])
     import re
@@ -517,14 +520,15 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
                       (tmp_path / "study" / "friction_traces.csv").read_text().splitlines() if "rerun with " in line)
     flags = {o for a in cli._chosen(cli.build_parser(), cli.build_parser().parse_args(["study", "friction"]))._actions
              for o in a.option_strings}
-    assert code == 0 and "--set simulation.dt=0.0014 " in advice, advice
+    assert code == 0 and "--set simulation.dt=0.0014 " in advice and "rtol" not in advice, advice
     assert set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", advice)) <= flags, advice
 
 
 def test_the_librarys_messages_name_no_flag_but_through_option():
     """A flag (``--dt``) in a string of the library outside the command line is a message Python users would read
     with the command line's words: every one goes through ``errors.option`` (its ``flag=`` spelling) instead.
-    Docstrings, comments and a command quoted whole (``kneedae simulate --out DIR``) are not messages of a call;
+    Docstrings, comments, a command quoted whole (``kneedae simulate --out DIR``) and the flag ``errors.offered`` asks
+    about are not messages of a call;
     ``errors.py``, which spells them for the command that runs (``option``, ``step_option``), is their owner."""
     import ast
     import re
@@ -538,6 +542,8 @@ def test_the_librarys_messages_name_no_flag_but_through_option():
         tree = ast.parse(path.read_text())
         spelled = {id(c) for node in ast.walk(tree) if isinstance(node, ast.Call) for k in node.keywords
                    if k.arg in ("flag", "flag_value") for c in ast.walk(k.value)}
+        spelled |= {id(a) for node in ast.walk(tree) if isinstance(node, ast.Call)  # offered("--rtol"): a question
+                    and getattr(node.func, "id", None) == "offered" for a in node.args}
         docs = {id(node.body[0].value) for node in ast.walk(tree)
                 if isinstance(node, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
                 and node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
