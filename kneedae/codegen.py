@@ -407,9 +407,9 @@ class WhenItPays:
     once lose one's steps, and a damaged tally counts from zero). A process that passes the limit compiles only if
     it holds the tally's lock (``.lock`` beside it, :func:`fcntl.flock`, released by the kernel when the process
     ends, however it ends), so that processes running at once, a sweep's workers, compile once; the others go on
-    uncompiled and load the library once it is there. A build
-    that fails marks the tally ``failed`` for :data:`TALLY_FAILED_SECONDS`, so that a missing or hanging compiler
-    is not tried by every later process. Steps a process could not write are kept and counted by it.
+    uncompiled and load the library once it is there. A build that fails marks the tally ``failed`` for
+    :data:`TALLY_FAILED_SECONDS`, so that a missing or hanging compiler is not tried by every later process. Steps
+    a process could not write are kept and counted by it.
 
     Parameters
     ----------
