@@ -157,7 +157,7 @@ def check_spec(params: Parameters, model: Any, spec: DesignSpec) -> None:
         if c not in wanted:
             raise OptionError(f"{option('std', repr(c), flag_value=c)}: not a target column ({', '.join(wanted)})")
     if spec.identify:
-        free_parameters(params, model, spec.identify)
+        free_parameters(params, model, spec.identify, given="identify")
         for key in spec.identify:
             if key.startswith("load."):
                 raise OptionError(f"{option('identify', repr(key), flag_value=key)}: the load is what the design "
@@ -290,7 +290,7 @@ class Evaluator:
         m = len(self.t)
         targets = Targets(self.t, self.columns, np.zeros((m, len(self.columns))), np.ones((m, len(self.columns))))
         keys = spec.identify or [f"ligaments.{self.model.ligaments[0]}.stiffness"]
-        self.free = free_parameters(self.params, self.model, keys)
+        self.free = free_parameters(self.params, self.model, keys, given="identify")
         # The value: a march with the keys' sensitivities. The gradient: one with the load's too (scaled by
         # the peak: the design variables), and for the information one more per key, a step of THETA_STEP in
         # it, whose difference is the load's mixed second derivative.
@@ -791,7 +791,7 @@ def _preset_information(params: Parameters, spec: DesignSpec, method: str
     t = t[t <= t_end]
     targets = Targets(t, list(spec.columns), np.zeros((len(t), len(spec.columns))),
                       np.ones((len(t), len(spec.columns))))
-    free = free_parameters(params, model, spec.identify)
+    free = free_parameters(params, model, spec.identify, given="identify")
     curves = ExperimentResiduals(solver, model, params, targets, time_grid(t_end, dt), free).curves(np.zeros(len(free)))
     if curves is None:
         return None, None

@@ -5,10 +5,6 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ..errors import (
-    ParameterError,
-    show,
-)
 from ..schema import MAX_STARTS
 from .common import (
     UserError,
@@ -97,12 +93,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                       objective=args.maximise or args.minimise, sense=-1 if args.minimise else 1,
                       starts=args.starts, seed=args.seed, max_rate=args.max_rate, zero_ends=args.zero_ends,
                       direction=args.direction_range)
-    try:
-        check_spec(params, model, spec)
-    except ParameterError as err:
-        if err.key == "free":
-            raise UserError(f"--identify = {show(err.value)}: {err.reason}") from None
-        raise
+    check_spec(params, model, spec)
     out = _out_dir(args.out)
     with _writing(_staging(out, _in_every_format(DESIGN_FILES), "design.json")) as stage:
         design(params, spec, stage.folder, plots=not args.no_plots, fmt=args.fmt)

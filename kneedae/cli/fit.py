@@ -13,7 +13,6 @@ from ..errors import (
     FitError,
     OptionError,
     ParameterError,
-    show,
 )
 from ..schema import (
     MAX_ITERATIONS,
@@ -212,7 +211,7 @@ def _check_sampling_options(args: argparse.Namespace) -> None:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    from ..fitting import BoundError, Experiment, fit
+    from ..fitting import Experiment, fit
     from ..fitting.targets import TargetOptionError
 
     _check_sampling_options(args)
@@ -244,12 +243,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
             files = [stage.final(f) for f in result.save(stage.folder)]
             if not args.no_plots:
                 files += [stage.final(f) for f in _fit_figures(result, stage.folder, args.fmt)]
-    except ParameterError as err:
-        if err.key == "free":
-            raise UserError(f"--free = {show(err.value)}: {err.reason}") from None
-        raise
-    except BoundError as err:
-        raise UserError(f"--bound {err.key}={','.join(map(str, err.bounds))}: {err.reason}") from None
     except TargetOptionError as err:
         raise UserError(str(err)) from None  # its option as a flag (errors.option)
     except OptionError as err:  # (its options named as flags: errors.option)

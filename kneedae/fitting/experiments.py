@@ -20,7 +20,7 @@ from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution
 from ..solvers import SteppingSolver, time_grid
-from .free import current_value, fittable_keys
+from .free import FreeError, current_value, fittable_keys
 from .targets import Targets, checked_targets
 
 #: Steps the horizon of a fit may have at most: the march and its derivatives take about 10 kB a step
@@ -150,7 +150,7 @@ def check_shared(prepared: list[Prepared], keys: list[str], n_free: int) -> list
         allowed = fittable_keys(e.model)
         for key in keys:
             if key not in allowed:
-                raise ParameterError("free", key, f"not a parameter of experiment {e.name}, whose model has other "
+                raise FreeError(key, f"not a parameter of experiment {e.name}, whose model has other "
                                                   "ligaments or profiles")
             mine, shared = current_value(e.params, e.model, key), current_value(first.params, first.model, key)
             if mine != shared:

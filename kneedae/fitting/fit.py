@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..api import DEFAULT_METHOD, make_solver
-from ..errors import FitError, OptionError, ParameterError, SimulationError, TargetError
+from ..errors import FitError, OptionError, SimulationError, TargetError
 from ..parameters import Parameters
 from ..progress import Progress
 from ..schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
@@ -36,7 +36,7 @@ from ..text import count
 from . import identifiability, lsq
 from .engines import OPTIMIZERS, Engine, EngineSpec, Solve, TrustRegion, bounds
 from .experiments import MAX_STEPS, Experiment, case_parameters, check_shared, frozen_grid, prepare
-from .free import free_parameters, with_values
+from .free import FreeError, free_parameters, with_values
 from .lsq import free_variables, gauss_newton_step
 from .profile import Profile, Side, profile_side
 from .report import assemble
@@ -318,7 +318,7 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
     keys = [free] if isinstance(free, str) else list(free) if free is not None else \
         [f"ligaments.{m}.stiffness" for m in model.ligaments]  # one key may be given alone
     if not keys:
-        raise ParameterError("free", "", "no parameter to fit")
+        raise FreeError("", "no parameter to fit")
     frees = free_parameters(first, model, keys, bounds)
     warnings = check_shared(prepared, keys, len(frees))
     return Setup(solver.name, optimizer, prepared, frees, warnings, tolerances)

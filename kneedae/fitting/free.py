@@ -12,7 +12,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import OptionError, ParameterError, plain, show
+from ..errors import OptionError, ParameterError, option, show
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import entry_field, field_of, undefined_part
@@ -73,11 +73,32 @@ class FreeParameter:
 
 
 class BoundError(OptionError):
-    """A bound of a free parameter that cannot be used: ``key``, the bounds as given, and why."""
+    """A bound of a free parameter that cannot be used: ``key``, the bounds as given, and why (named as the caller
+    gives bounds: ``bounds={'friction.mu': (0, 1)}`` from Python, ``--bound friction.mu=0,1`` on the command
+    line)."""
 
     def __init__(self, key: str, bounds: Any, reason: str):
         self.key, self.bounds, self.reason = key, bounds, reason
-        super().__init__(f"bounds of {plain(key)} = {show(bounds)}: {reason}")
+        listed = ",".join(map(str, bounds)) if isinstance(bounds, (list, tuple)) else str(bounds)
+        given = option("bounds", f"{{{key!r}: {show(bounds)}}}", flag="--bound", flag_value=f"{key}={listed}")
+        super().__init__(f"{given}: {reason}")
+
+
+class FreeError(ParameterError):
+    """A free parameter that cannot be fitted (a :class:`~kneedae.ParameterError` of key ``free``), named as the
+    caller gives it (``given``: ``free`` of a fit, ``identify`` of a design): ``free='friction.mu'`` from Python,
+    ``--free 'friction.mu'`` on the command line."""
+
+    def __init__(self, key: str, reason: str, given: str = "free"):
+        super().__init__("free", key, reason)
+        self.given = given
+        self.args = (f"{option(given, show(key))}: {reason}",)
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return FreeError, (self.value, self.reason, self.given)
 
 
 def current_value(params: Parameters, model: KneeModel, key: str) -> float:
@@ -96,7 +117,7 @@ def current_value(params: Parameters, model: KneeModel, key: str) -> float:
 
 
 def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
-                    bounds: Mapping[str, Sequence[float]] | None = None) -> list[FreeParameter]:
+                    bounds: Mapping[str, Sequence[float]] | None = None, given: str = "free") -> list[FreeParameter]:
     """The free parameters for ``keys``: positive keys (by the schema) in log scale, others linear.
 
     Parameters
@@ -109,11 +130,13 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
         The keys to free.
     bounds : mapping of str to (lower, upper), optional
         Bounds of the search for some free keys; the others get :func:`default_bounds`.
+    given : str, default ``"free"``
+        The caller's name of ``keys``, as its errors name them (``identify`` for a design).
 
     Raises
     ------
-    ParameterError
-        Naming ``free``: a key that cannot be fitted (with the closest one), or a key named twice.
+    FreeError
+        A key that cannot be fitted (with the closest one), or a key named twice.
     BoundError
         A bound for a key that is not free, not two finite increasing numbers, outside the values the
         key may take, or not around the start value.
@@ -124,14 +147,14 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
         if key not in allowed:
             undefined = undefined_part(key, params.data)
             if undefined is not None:
-                raise ParameterError("free", key, undefined)
+                raise FreeError(key, undefined, given)
             close = difflib.get_close_matches(key, allowed, n=1)
             hint = f"did you mean {close[0]}? " if close else ""
-            raise ParameterError("free", key, f"not a parameter that can be fitted; {hint}fittable keys are the "
-                                 "model's numbers, e.g. ligaments.MC.stiffness, friction.mu, ligaments.initial_strain")
+            raise FreeError(key, f"not a parameter that can be fitted; {hint}fittable keys are the model's numbers, "
+                                 "e.g. ligaments.MC.stiffness, friction.mu, ligaments.initial_strain", given)
         if key in [f.key for f in out]:
-            raise ParameterError("free", key, "named twice")
-        _check_slack_key(params, key)
+            raise FreeError(key, "named twice", given)
+        _check_slack_key(params, key, given)
         start = current_value(params, model, key)
         field = field_of(key) or entry_field(key)
         if field is not None and field.log_scale and start > 0:
@@ -141,11 +164,11 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
             free = FreeParameter(key, start, False, abs(start) if start != 0 else typical)
         lower, upper = default_bounds(free)
         out.append(dataclasses.replace(free, lower=lower, upper=upper))
-    given = dict(bounds or {})
-    for key in given:
+    limits = dict(bounds or {})
+    for key in limits:
         if key not in keys:
-            raise BoundError(key, given[key], "not a free parameter (bounds apply to the keys of free)")
-    return [_bounded(f, given[f.key]) if f.key in given else f for f in out]
+            raise BoundError(key, limits[key], "not a free parameter (bounds apply to the keys of free)")
+    return [_bounded(f, limits[f.key]) if f.key in limits else f for f in out]
 
 
 def default_bounds(free: FreeParameter) -> tuple[float, float]:
@@ -189,7 +212,7 @@ def _bounded(free: FreeParameter, given: Any) -> FreeParameter:
     return dataclasses.replace(free, lower=lower, upper=upper)
 
 
-def _check_slack_key(params: Parameters, key: str) -> None:
+def _check_slack_key(params: Parameters, key: str, given: str = "free") -> None:
     """A freed reference strain or force must be what sets that ligament's slack length."""
     name, _, what = key.partition(".")[2].partition(".")
     if not key.startswith("ligaments.") or what not in ("reference_strain", "reference_force"):
@@ -197,9 +220,9 @@ def _check_slack_key(params: Parameters, key: str) -> None:
     table = params[f"ligaments.{name}"]
     other = next((k for k in SLACK_KEYS if k != what and k in table), None)
     if other is not None:
-        raise ParameterError("free", key, f"ligaments.{name}'s slack length is set by its {other}")
+        raise FreeError(key, f"ligaments.{name}'s slack length is set by its {other}", given)
     if what == "reference_force" and what not in table:
-        raise ParameterError("free", key, f"ligaments.{name} has no reference_force to start from: give one")
+        raise FreeError(key, f"ligaments.{name} has no reference_force to start from: give one", given)
 
 
 def with_values(params: Parameters, values: Mapping[str, float]) -> Parameters:

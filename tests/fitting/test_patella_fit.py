@@ -88,7 +88,7 @@ def test_a_freed_muscle_table_force_is_bounded_below_by_zero_and_a_negative_boun
     assert [(f.lower, f.upper) for f in free] == [(0.0, 400.0), (0.0, 400.0), (0.0, pytest.approx(4 * T_END))]
     with pytest.raises(BoundError) as error:
         free_parameters(params, model, TABLE_FORCES[:1], {TABLE_FORCES[0]: [-10.0, 200.0]})
-    assert str(error.value) == ("bounds of muscles.quadriceps.table.force[0] = [-10.0, 200.0]: below the values the "
+    assert str(error.value) == ("bounds={'muscles.quadriceps.table.force[0]': [-10.0, 200.0]}: below the values the "
                                 "parameter may take (must be >= 0)")
 
 
