@@ -9,25 +9,33 @@ command line spells it (``--dt 5e-05``) while :func:`on_the_command_line` holds,
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 # Whether messages are worded for the command line (held by its main while a command runs; a plain flag
 # rather than a context variable, so that the threads a command starts word them alike), and the flags of the
 # command that runs (None: any).
 _command_line = False
-_flags: frozenset[str] | None = None
+_flags: dict[str, frozenset[str] | None] | None = None
 
 
 @contextlib.contextmanager
-def on_the_command_line(held: bool = True, flags: Iterable[str] | None = None) -> Iterator[None]:
+def on_the_command_line(held: bool = True, flags: Iterable[str] | Mapping[str, Iterable[str] | None] | None = None
+                        ) -> Iterator[None]:
     """Messages built meanwhile name options as the command line spells them (:func:`option`); with ``held``
     False, as Python does: a unit of work whose messages must read the same wherever it runs (a sweep's chunk,
-    in this process or in a worker's). ``flags``: the options of the command that runs (its parser's), so that
-    an option it does not have is named as Python takes it, never as a flag it would refuse."""
+    in this process or in a worker's). ``flags``: the options of the command that runs (its parser's), each with
+    the values it takes where it takes a choice (a mapping; None: any value), so that an option it does not have is
+    named as Python takes it, never as a flag it would refuse."""
     global _command_line, _flags
     before = _command_line, _flags
-    _command_line, _flags = held, (None if flags is None else frozenset(flags))
+    if flags is None:
+        table = None
+    elif isinstance(flags, Mapping):
+        table = {f: None if c is None else frozenset(map(str, c)) for f, c in flags.items()}
+    else:
+        table = dict.fromkeys(flags)
+    _command_line, _flags = held, table
     try:
         yield
     finally:
@@ -64,10 +72,16 @@ def step_option(value: Any = None) -> str:
     return option("simulation.dt", value, flag="--dt")
 
 
-def offered(flag: str) -> bool:
-    """Whether the caller can take the option of ``flag``: from Python always (every entry point that runs takes
-    its keywords), on the command line where the command that runs has the flag."""
-    return not _command_line or _flags is None or flag in _flags
+def offered(flag: str, value: str | None = None) -> bool:
+    """Whether the caller can take the option of ``flag`` (with ``value``, where given): from Python always (every
+    entry point that runs takes its keywords), on the command line where the command that runs has the flag, and
+    the value among its choices where it has choices."""
+    if not _command_line or _flags is None:
+        return True
+    if flag not in _flags:
+        return False
+    choices = _flags[flag]
+    return value is None or choices is None or value in choices
 
 
 def either(*choices: tuple[bool, str]) -> str:
@@ -77,8 +91,25 @@ def either(*choices: tuple[bool, str]) -> str:
     return kept[0] if len(kept) == 1 else ", ".join(kept[:-1]) + " or " + kept[-1]
 
 
+def other_methods(*names: str) -> list[tuple[bool, str]]:
+    """Methods as ways out for :func:`either`: the damped one-step methods (``generalized-alpha``, ``hht``) as "a
+    damped method (...)", ``idas`` as itself, each offered where the command takes it."""
+    damped = [n for n in names if n != "idas"]
+    ways = []
+    if damped:
+        ways.append((any(offered("--method", n) for n in damped),
+                     f"a damped method ({' or '.join(method_option(n) for n in damped)})"))
+    if "idas" in names:
+        ways.append((offered("--method", "idas"), method_option("idas")))
+    return ways
+
+
 def method_option(name: str) -> str:
-    """A method as advice names it: ``--method idas`` on the command line, ``method='idas'`` from Python."""
+    """A method as advice names it: ``--method idas`` on the command line, ``method='idas'`` from Python, and
+    ``method='idas' from Python`` from a command that does not take it (``kneedae fit``'s methods are the one-step
+    ones, ``study`` has no --method)."""
+    if _command_line and not offered("--method", name):
+        return f"method={name!r} from Python"
     return option("method", repr(name), flag_value=name)
 
 

@@ -89,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     _note_compiling()
     # the library's messages name its options as this command's flags, and others as Python takes them
-    with on_the_command_line(flags=[o for a in where._actions for o in a.option_strings]):
+    with on_the_command_line(flags={o: a.choices for a in where._actions for o in a.option_strings}):
         return _run(args)
 
 

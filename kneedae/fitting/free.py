@@ -83,6 +83,15 @@ class BoundError(OptionError):
         given = option("bounds", f"{{{key!r}: {show(bounds)}}}", flag="--bound", flag_value=f"{key}={listed}")
         super().__init__(f"{given}: {reason}")
 
+    def __reduce__(self) -> tuple[Any, ...]:  # the message as worded where it was raised
+        return _reraised_bound_error, (str(self), self.key, self.bounds, self.reason)
+
+
+def _reraised_bound_error(message: str, key: str, bounds: Any, reason: str) -> BoundError:
+    error = BoundError(key, bounds, reason)
+    error.args = (message,)
+    return error
+
 
 class FreeError(ParameterError):
     """A free parameter that cannot be fitted (a :class:`~kneedae.ParameterError` of key ``free``), named as the
@@ -92,13 +101,20 @@ class FreeError(ParameterError):
     def __init__(self, key: str, reason: str, given: str = "free"):
         super().__init__("free", key, reason)
         self.given = given
-        self.args = (f"{option(given, show(key))}: {reason}",)
+        shown = option(given, "[]") if key == "" else option(given, show(key), flag_value=key)  # no key: free=[]
+        self.args = (f"{shown}: {reason}",)
 
     def __str__(self) -> str:
         return str(self.args[0])
 
-    def __reduce__(self) -> tuple[Any, ...]:
-        return FreeError, (self.value, self.reason, self.given)
+    def __reduce__(self) -> tuple[Any, ...]:  # the message as worded where it was raised, not where it is read
+        return _reraised_free_error, (str(self), self.value, self.reason, self.given)
+
+
+def _reraised_free_error(message: str, key: str, reason: str, given: str) -> FreeError:
+    error = FreeError(key, reason, given)
+    error.args = (message,)
+    return error
 
 
 def current_value(params: Parameters, model: KneeModel, key: str) -> float:
@@ -167,7 +183,7 @@ def free_parameters(params: Parameters, model: KneeModel, keys: Sequence[str],
     limits = dict(bounds or {})
     for key in limits:
         if key not in keys:
-            raise BoundError(key, limits[key], "not a free parameter (bounds apply to the keys of free)")
+            raise BoundError(key, limits[key], f"not a free parameter (bounds apply to the keys of {option('free')})")
     return [_bounded(f, limits[f.key]) if f.key in limits else f for f in out]
 
 

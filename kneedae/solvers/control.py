@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import either, method_option, offered, step_option
+from ..errors import either, other_methods, step_option
 from ..schema import MAX_STEPS
 from .adaptive import COLLAPSE_CHUNKS, FIRST_STEP, STOP_GAP, smallest_step
 from .grid import SAME_TIME
@@ -99,7 +99,7 @@ class Halving:
                        f"{RETRIES_PER_STEP} a step and {RETRY_ALLOWANCE}: the run stalls on steps it cannot take; "
                        + either((True, f"a smaller step ({step_option()})"),
                                 (True, "a larger friction.slip_velocity"),
-                                (offered("--method"), method_option("idas"))))
+                                *other_methods("idas")))
 
 
 class ErrorControl:

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import OptionError, either, method_option, offered, step_option
+from ..errors import OptionError, either, method_option, other_methods, step_option
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..schema import MAX_DT, MAX_STEPS, MIN_DT
@@ -260,7 +260,7 @@ def unseen_load_failure(params: Parameters, nodes: np.ndarray, fraction: float, 
         return None
     if needed is not None and needed >= MIN_DT and t / needed <= MAX_STEPS:
         advice = either((True, f"{step_option(f'{min(needed, MAX_DT):.2g}')} or smaller (the closest rows' "
-                                "spacing)"), (offered("--method"), method_option("idas")))
+                                "spacing)"), *other_methods("idas"))
     else:
         advice = f"{method_option('idas')} (its steps stop on each row)"
     muscle = table.split(".")[1] if table.startswith("muscles.") else None

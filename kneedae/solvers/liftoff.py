@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import either, method_option, offered, option, step_option
+from ..errors import either, method_option, offered, option, other_methods, step_option
 from ..model import EVENTS
 from ..schema import MIN_DT
 from ..solution import Solution, Status, Termination
@@ -90,7 +90,7 @@ def confirm_lift_off(solver: SteppingSolver, run: Run, sol: Solution) -> Solutio
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend; a run at dt = {fine_dt:g} s "
               f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
               f"not a lift-off: use {step_option(f'{fine_dt:g}')} or smaller"
-              + (f" (or {method_option('idas')})" if offered("--method") else ""))
+              + (f" (or {method_option('idas')})" if offered("--method", "idas") else ""))
     stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
     events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
     return dataclasses.replace(sol, termination=stopped, events=events)
@@ -127,7 +127,7 @@ def _judged_by_consistent_force(run: Run, sol: Solution) -> Solution:
               f"carries the Newton tolerance over h^2 (noise), so this is not a lift-off; no step a quarter as long "
               f"is allowed (the smallest is {MIN_DT:g} s) to confirm it: use "
               + either((True, f"a larger {step_option()}"), (offered("--rtol"), option("rtol", f"{1e-6:g}")),
-                       (offered("--method"), method_option("idas"))))
+                       *other_methods("idas")))
     stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
     events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
     return dataclasses.replace(sol, termination=stopped, events=events)

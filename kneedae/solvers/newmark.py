@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from ..errors import step_option
+from ..errors import either, other_methods, step_option
 from ..model import KneeModel, Sizes
 from .base import Settings
 from .blocks import contact_column, parts, unknowns
@@ -125,11 +125,12 @@ class NewmarkSolver(SteppingSolver):
     def step_size_advice(self) -> str:
         # Measured: frictionless over 0.4 s at rtol 1e-5 the step fell to 1.1e-7 s, the contact force's
         # period-2h oscillation at 64 % of its peak (docs/integrators.md).
-        return ("Newmark's undamped period-2h mode keeps its error estimate from falling with the step: a damped "
-                "method (generalized-alpha or hht) or idas may go through")
+        return ("Newmark's undamped period-2h mode keeps its error estimate from falling with the step: "
+                + either(*other_methods("generalized-alpha", "hht", "idas")) + " may go through")
 
     def failure_advice(self) -> str:
-        return f"a damped method (generalized-alpha), a smaller step ({step_option()}) or idas may go through"
+        damped, idas = other_methods("generalized-alpha", "idas")
+        return either(damped, (True, f"a smaller step ({step_option()})"), idas) + " may go through"
 
     def explain(self, run: Run, states: np.ndarray, row: int, index: int) -> str | None:
         if run.model.events[index].cause != "lift-off":
@@ -180,7 +181,7 @@ def oscillation_lift_off(N: np.ndarray) -> str | None:
         return None
     return (f"contact force N <= 0 at a low swing of Newmark's period-2h oscillation in N (+-{swing:.3g} N "
             f"about a mean of {mean:.3g} N over the last steps): a numerical artefact of the method, not "
-            "evidence that the bones separate; rerun with a damped method (generalized-alpha) or idas")
+            "evidence that the bones separate; rerun with " + either(*other_methods("generalized-alpha", "idas")))
 
 
 def filtered_contact_force(N):

@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import step_option
+from ..errors import either, offered, option, other_methods, step_option
 from .grid import SAME_TIME
 from .records import Failure
 
@@ -25,8 +25,11 @@ def self_check(N: np.ndarray, amplitude: float, time: float, method: str) -> Fai
     peak = float(np.max(np.abs(N))) if len(N) else 0.0
     if not (amplitude > SELF_CHECK_RATIO * peak):
         return None
-    advice = ("a damped method (generalized-alpha) or idas" if method in ("newmark", "newmark-linearised")
-              else f"a smaller step ({step_option()}), a smaller rho_inf, or idas")
+    if method in ("newmark", "newmark-linearised"):
+        advice = either(*other_methods("generalized-alpha", "idas"))
+    else:
+        advice = either((True, f"a smaller step ({step_option()})"), (offered("--rho-inf"), f"a smaller "
+                        f"{option('rho_inf')}"), *other_methods("idas"))
     return Failure(time, "self-check", amplitude,
                    f"the contact force carries an oscillation of period 2h of {amplitude:.3g} N "
                    f"({100 * amplitude / peak:.2g} % of its peak {peak:.4g} N, the self-check allows "

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
-from ..errors import OptionError, step_option
+from ..errors import OptionError, either, offered, option, other_methods, step_option
 from ..model import KneeModel
 from ..parameters import Parameters
 from ..solution import Solution
@@ -250,11 +250,12 @@ class SteppingSolver(Solver):
 
     def step_size_advice(self) -> str:
         """What to try after error control cut the step below :func:`~kneedae.solvers.adaptive.smallest_step`."""
-        return "a looser rtol, a fixed step (dt) or idas may go through"
+        return either((offered("--rtol"), f"a looser {option('rtol')}"), (True, f"a fixed step ({step_option()})"),
+                      *other_methods("idas")) + " may go through"
 
     def failure_advice(self) -> str:
         """What to try after a step that no halving made converge."""
-        return f"a smaller step ({step_option()}) or idas may go through"
+        return either((True, f"a smaller step ({step_option()})"), *other_methods("idas")) + " may go through"
 
     def explain(self, run: Run, states: np.ndarray, row: int, index: int) -> str | None:
         """A method's own diagnosis of an event found at grid row ``row`` (None: the event's detail)."""

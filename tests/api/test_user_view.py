@@ -512,6 +512,14 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
         assert step_option("5e-05") == "simulation.dt=5e-05"
         assert either((True, "a"), (False, "b"), (True, "c")) == "a or c" and either((False, "a")) == "a"
     assert either((True, "a"), (True, "b"), (True, "c")) == "a, b or c"
+    from kneedae.errors import method_option, other_methods
+
+    fit_flags = {"--method": ["generalized-alpha", "hht", "newmark"], "--set": None, "--rtol": None}
+    with on_the_command_line(flags=fit_flags):  # kneedae fit's --method takes the one-step methods only
+        assert method_option("idas") == "method='idas' from Python" and method_option("hht") == "--method hht"
+        assert either(*other_methods("generalized-alpha", "idas")) == "a damped method (--method generalized-alpha)"
+    assert either(*other_methods("generalized-alpha", "idas")) == ("a damped method (method='generalized-alpha') or "
+                                                                  "method='idas'")
     # A study's runs at too coarse a step are suspect, and their advice is a flag the study takes.
     code = cli.main(["study", "friction", "--set", "simulation.dt=2e-3", "--out", str(tmp_path / "study")])
     import re
@@ -522,6 +530,7 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
              for o in a.option_strings}
     assert code == 0 and "--set simulation.dt=0.0014 " in advice and "rtol" not in advice, advice
     assert set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", advice)) <= flags, advice
+    assert "method='generalized-alpha' from Python" in advice and " or idas" not in advice, advice  # its Newmark run
 
 
 def test_the_librarys_messages_name_no_flag_but_through_option():

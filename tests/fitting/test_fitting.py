@@ -374,8 +374,9 @@ def test_read_targets_accepts_what_spreadsheets_write(tmp_path, raw):
 
 def test_a_free_key_and_a_bound_are_named_as_their_caller_gives_them(tmp_path, capsys):
     """A key that cannot be freed is ``free='KEY'`` from kd.fit, ``identify='KEY'`` from a design and the flag on
-    the command line (``--free``, ``--identify``); a bad bound ``bounds={'KEY': ...}`` or ``--bound KEY=LO,HI``.
-    The error is a ParameterError of key free, and survives a trip to a worker process."""
+    the command line (``--free KEY``, ``--identify KEY``); a bad bound ``bounds={'KEY': ...}`` or ``--bound
+    KEY=LO,HI``. The error is a ParameterError of key free, and survives a trip to a worker process, worded as
+    where it was raised."""
     import pickle
 
     from kneedae.errors import on_the_command_line
@@ -388,27 +389,32 @@ def test_a_free_key_and_a_bound_are_named_as_their_caller_gives_them(tmp_path, c
             free_parameters(params, model, ["friction.mu", "friction.mu"], given=given)
         assert str(error.value) == f"{spoken}: named twice" and error.value.key == "free"
         assert str(pickle.loads(pickle.dumps(error.value))) == str(error.value)
-    with on_the_command_line(flags=["--free", "--bound"]), pytest.raises(FreeError, match="^--free 'friction.mu'"):
+    with on_the_command_line(flags=["--free", "--bound"]), pytest.raises(FreeError, match="^--free friction.mu: named"):
         free_parameters(params, model, ["friction.mu", "friction.mu"])
     with pytest.raises(BoundError, match=r"^bounds=\{'ligaments.MC.stiffness': \(1.0, 2.0\)\}: "):
         free_parameters(params, model, ["ligaments.MC.stiffness"], {"ligaments.MC.stiffness": (1.0, 2.0)})
     with on_the_command_line(flags=["--bound"]), pytest.raises(BoundError, match="^--bound friction.mu=0,1: not a "):
         free_parameters(params, model, ["ligaments.MC.stiffness"], {"friction.mu": (0, 1)})
     assert cli.main(["design", "--identify", "friction.mu,friction.mu", "--out", str(tmp_path / "d")]) == 2
-    assert capsys.readouterr().err == "kneedae: error: --identify 'friction.mu': named twice\n"
+    assert capsys.readouterr().err == "kneedae: error: --identify friction.mu: named twice\n"
+    with on_the_command_line(flags=["--free", "--bound"]), pytest.raises(BoundError) as error:
+        free_parameters(params, model, ["ligaments.MC.stiffness"], {"friction.mu": (0, 1)})
+    assert str(error.value) == "--bound friction.mu=0,1: not a free parameter (bounds apply to the keys of --free)"
+    assert str(pickle.loads(pickle.dumps(error.value))) == str(error.value)
+    assert str(fitting.free.FreeError("", "no parameter to fit")) == "free=[]: no parameter to fit"
 
 
 def test_cli_unknown_free_key_and_missing_file(tmp_path, capsys):
     path = _write_csv(tmp_path / "t.csv", {"t": [0.01, 0.02, 0.03], "force_MC": [1.0, 2.0, 3.0]})
     assert cli.main(["fit", str(path), "--free", "ligaments.XX.stiffness", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "--free 'ligaments.XX.stiffness': the parameter set has no ligament XX: define [ligaments.XX]" in err \
+    assert "--free ligaments.XX.stiffness: the parameter set has no ligament XX: define [ligaments.XX]" in err \
         and err.count("\n") == 1
     assert cli.main(["fit", str(path), "--free", "ligaments.MC.stifness", "--out", str(tmp_path)]) == 2
     assert "did you mean ligaments.MC.stiffness?" in capsys.readouterr().err
     assert cli.main(["fit", str(path), "--free", "friction.mu,friction.mu", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "--free 'friction.mu': named twice" in err and err.count("\n") == 1
+    assert "--free friction.mu: named twice" in err and err.count("\n") == 1
     for empty in ("", ",", " , "):
         with pytest.raises(SystemExit) as exit_info:
             cli.main(["fit", str(path), "--free", empty, "--out", str(tmp_path)])

@@ -62,7 +62,7 @@ def test_a_lift_off_from_the_period_2h_oscillation_says_so(paper):
     err = info.value
     assert err.cause == "lift-off" and 1.5 < err.time < 2.0
     assert "period-2h oscillation" in str(err) and "not evidence that the bones separate" in str(err)
-    assert "rerun with a damped method (generalized-alpha) or idas" in str(err)
+    assert "rerun with a damped method (method='generalized-alpha') or method='idas'" in str(err)
     assert kd.simulate(long, method="idas").N.min() > 50.0  # the contact holds
 
 
