@@ -264,21 +264,24 @@ class Libraries:
         """The file that counts a recipe's work on the virtual machine over this folder's processes
         (``kneedae_<kind>_<recipe digest>.tally``: steps and seconds, :class:`WhenItPays`); None without a
         compiler."""
+        return self._recipe_file(kind, recipe, ".tally")
+
+    def _recipe_file(self, kind: str, recipe: bytes, suffix: str) -> Path | None:
+        """``kneedae_<kind>_<recipe digest><suffix>`` in the cache folder; None without a compiler."""
         compiler = find_compiler()
         if compiler is None:
             return None
         folder = self.folder if self.folder is not None else cache_dir()
-        return folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.tally"
+        return folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}{suffix}"
 
     def _find_indexed(self, kind: str, recipe: bytes, signatures: Mapping[str, Signature]
                       ) -> tuple[dict[str, ca.Function] | None, Path | None]:
         """The library the recipe's index names, if it loads, and the index's path (None without a compiler)."""
         compiler = find_compiler()
-        if compiler is None or shlex.join(compiler) in self._hung:
+        index = self._recipe_file(kind, recipe, ".recipe")
+        if index is None or compiler is None or shlex.join(compiler) in self._hung:
             return None, None
-        folder = self.folder if self.folder is not None else cache_dir()
-        index = folder / f"kneedae_{kind}_{_recipe_digest(kind, recipe, compiler)}.recipe"
-        return self._load_indexed(kind, folder, index, signatures), index
+        return self._load_indexed(kind, index.parent, index, signatures), index
 
     def _load_indexed(self, kind: str, folder: Path, index: Path, signatures: Mapping[str, Signature]
                       ) -> dict[str, ca.Function] | None:

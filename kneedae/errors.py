@@ -48,7 +48,7 @@ def worded_for_command_line() -> bool:
 
 
 def _has(flag: str) -> bool:
-    return _command_line and (_flags is None or flag in _flags)
+    return _command_line and offered(flag)
 
 
 def option(name: str, value: Any = None, *, flag: str | None = None, flag_value: Any = None) -> str:

@@ -84,13 +84,7 @@ class BoundError(OptionError):
         super().__init__(f"{given}: {reason}")
 
     def __reduce__(self) -> tuple[Any, ...]:  # the message as worded where it was raised
-        return _reraised_bound_error, (str(self), self.key, self.bounds, self.reason)
-
-
-def _reraised_bound_error(message: str, key: str, bounds: Any, reason: str) -> BoundError:
-    error = BoundError(key, bounds, reason)
-    error.args = (message,)
-    return error
+        return _reraised, (type(self), str(self), self.__dict__)
 
 
 class FreeError(ParameterError):
@@ -104,16 +98,15 @@ class FreeError(ParameterError):
         shown = option(given, "[]") if key == "" else option(given, show(key), flag_value=key)  # no key: free=[]
         self.args = (f"{shown}: {reason}",)
 
-    def __str__(self) -> str:
-        return str(self.args[0])
-
     def __reduce__(self) -> tuple[Any, ...]:  # the message as worded where it was raised, not where it is read
-        return _reraised_free_error, (str(self), self.value, self.reason, self.given)
+        return _reraised, (type(self), str(self), self.__dict__)
 
 
-def _reraised_free_error(message: str, key: str, reason: str, given: str) -> FreeError:
-    error = FreeError(key, reason, given)
+def _reraised(kind: type[Exception], message: str, state: dict[str, Any]) -> Exception:
+    """An error of ``kind`` unpickled with its message as it was worded and its attributes (``__reduce__``)."""
+    error = kind.__new__(kind)
     error.args = (message,)
+    error.__dict__.update(state)
     return error
 
 

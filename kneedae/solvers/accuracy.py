@@ -118,6 +118,12 @@ class StepChoice(Record):
     complete: bool
 
 
+def error_controlled() -> tuple[bool, str]:
+    """Error-controlled steps as a way out for :func:`~kneedae.errors.either`: :data:`SUGGESTED_RTOL`, offered
+    where the caller takes a tolerance."""
+    return offered("--rtol"), f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)"
+
+
 def force_columns(output_names: tuple[str, ...] | list[str]) -> list[str]:
     """The forces the rule looks at: the contact force, every ligament's and muscle's, and with the patella the
     patellofemoral contact force and the tendon's."""
@@ -213,8 +219,7 @@ def verdict(estimate: ErrorEstimate, dt: float | None, peaks: dict[str, float], 
     elif advice is None:
         needed = advised_step(estimate, dt or 0.0)
         advice = either((True, f"{step_option(f'{needed:.2g}')} (where this estimate, falling as h^{order:.2g}, "
-                                "meets them)"),
-                        (offered("--rtol"), f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)"))
+                                "meets them)"), error_controlled())
     return (f"the run's error estimate (step doubling: the runs at twice and four times the step) is "
             f"{' and '.join(parts)}, beyond what a complete run may carry (its estimate within {MARGIN:g} of "
             f"{FLEXION_LIMIT:g} deg in flexion and of {100 * FORCE_LIMIT:g} % of a force's peak); rerun with {advice}")

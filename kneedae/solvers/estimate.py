@@ -14,8 +14,8 @@ import casadi as ca
 import numpy as np
 
 from .. import codegen
-from ..errors import either, method_option, offered, option, step_option
-from .accuracy import SUGGESTED_RTOL, ErrorEstimate, force_columns, step_doubling, verdict
+from ..errors import either, method_option, step_option
+from .accuracy import ErrorEstimate, error_controlled, force_columns, step_doubling, verdict
 from .blocks import columns
 from .grid import step_nodes, unseen_load_failure, unseen_worst
 from .marcher import Rows
@@ -71,9 +71,7 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
         march.suspect = Failure(short, "accuracy", dt,
                                 f"the run at twice the step (the error estimate) stopped at t = {short:.6g} s, "
                                 "so nothing vouches for this one's accuracy (its step in value); rerun with "
-                                + either((True, step_option(f"{dt / 2:.2g}")),
-                                         (offered("--rtol"),
-                                          f"{option('rtol', f'{SUGGESTED_RTOL:g}')} (error-controlled steps)")))
+                                + either((True, step_option(f"{dt / 2:.2g}")), error_controlled()))
         return march
     advice = None if companion is None else (f"{method_option(companion.name)} (the converged step: this one's "
                                              "error, its distance from it, does not fall with the step)")
