@@ -556,8 +556,9 @@ def test_the_librarys_messages_name_no_flag_but_through_option():
         docs = {id(node.body[0].value) for node in ast.walk(tree)
                 if isinstance(node, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
                 and node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
+        not_messages = spelled | docs
         for node in ast.walk(tree):
-            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in spelled | docs:
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in not_messages:
                 text = node.value
                 if flag.search(text) and "kneedae " not in text and "studies/" not in text:
                     found.append(f"{path.name}:{node.lineno}: {text.strip()[:60]}")

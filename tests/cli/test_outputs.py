@@ -15,6 +15,21 @@ from kneedae.cli import main
 SHORT = ["--t-end", "0.02", "--dt", "1e-3", "--set", "load.duration=0.01"]
 
 
+@pytest.fixture(autouse=True)
+def blank_figures(monkeypatch):
+    """The standard figures drawn blank but written as every figure is (``kneedae.style.finish_figure``, through a
+    temporary): these tests are about how a command stages its files; what a figure shows is tests/plots'."""
+    from matplotlib.figure import Figure
+
+    from kneedae.style import finish_figure
+
+    def blank(sol, path=None, fmt=None):
+        return finish_figure(Figure(figsize=(1, 1)), path, fmt)
+
+    for name in ("plot_motion", "plot_ligament_forces", "plot_contact_vs_flexion"):
+        monkeypatch.setattr(f"kneedae.plots.series.{name}", blank)
+
+
 def _no_space(path=None):
     return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), *([str(path)] if path is not None else []))
 
