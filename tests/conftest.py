@@ -16,7 +16,7 @@ import kneedae as kd
 SMOKE = (
     "tests/model/test_baseline.py::test_the_stored_trajectories_are_reproduced[paper-generalized-alpha]",
     "tests/solvers/test_idas.py::test_agrees_with_newmark",
-    "tests/solvers/test_idas.py::test_energy_balance_without_friction",
+    "tests/solvers/test_solvers_common.py::test_energy_balance_without_friction[idas]",
     "tests/solvers/test_solvers_common.py::test_constraints_hold",
     "tests/fitting/test_fitting.py::test_recovers_four_stiffnesses_from_noiseless_forces",
     "tests/analysis/test_clinical.py::test_every_point_of_a_curve_is_an_equilibrium",

@@ -451,14 +451,9 @@ def written_names(names: Sequence[str], fmt: str, plots: bool) -> list[str]:
 
 
 def _out_dir(text: str) -> Path:
-    """``--out`` as a folder, checked before any work: not empty (which would be the current folder) and not a
-    link to nowhere (found only when the files are moved in, after the run)."""
-    if not text.strip():
-        raise UserError("--out '': an empty folder name; name the folder to write into (default ./results)")
-    out = Path(text)
-    if out.is_symlink() and not out.exists():
-        raise UserError(f"--out {text!r}: a symbolic link to {os.readlink(out)!r}, which does not exist")
-    return out
+    """``--out`` as a folder, checked before any work (:func:`check_out`)."""
+    check_out(text)
+    return Path(text)
 
 
 def _staging(out: Path, names: Sequence[str], last: str | None, earlier_complete: Any = None) -> Staging:

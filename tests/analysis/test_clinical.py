@@ -83,7 +83,7 @@ def test_a_damped_dynamic_run_settles_to_the_static_point():
 
 def test_the_holding_moment_vanishes_where_the_unloaded_knee_rests(paper, static):
     rest = static.rest()
-    assert abs(rest.moment) == 0 and rest.residual < 1e-9
+    assert rest.residual < 1e-9  # (its moment is zero by what rest() asks for: the hold below checks it)
     assert 25 < rest.flexion_deg < 35  # near the initial pose, whose reference strains are equal
     z, residual = static.held(rest.flexion_deg, 0.0, np.r_[rest.q[:2], rest.s, rest.N, 1.0])
     assert residual < 1e-9 and abs(z[5]) < 1e-9  # held there, nothing is needed to hold it

@@ -40,10 +40,15 @@ def test_compare_writes_the_table_on_a_reduced_grid(tmp_path):
     assert undamped == pytest.approx(newmark, abs=1e-9)  # the same motion to round-off
     for r in rows:
         assert float(r["max_contact_force_error_N"]) <= float(r["max_force_error_N"])
-        assert float(r["max_velocity_drift"]) >= 0
+        assert 0 < float(r["max_velocity_drift"]) < 1e-6
         # the period-2h mode of a fixed-step run; none on the output grid of IDAS or error-controlled steps
         assert np.isnan(float(r["period_2h_amplitude_N"])) == ("rtol" in r["setting"])
-        assert "rtol" in r["setting"] or float(r["period_2h_amplitude_N"]) >= 0
+    drift = [float(r["max_velocity_drift"]) for r in rows]
+    for coarse, fine in zip(drift[0:12:2], drift[1:12:2]):  # a fixed step's drift falls as h^2
+        assert 3 < coarse / fine < 5
+    assert drift[13] < drift[12] / 10 and drift[15] < drift[14] / 10  # and a tolerance's with it
+    amplitude = {r["setting"]: float(r["period_2h_amplitude_N"]) for r in rows[:12]}
+    assert float(rows[1]["period_2h_amplitude_N"]) > 10 * amplitude["rho_inf=0.7 h=0.0001"] > 0  # damped
     table = [line.split() for line in proc.stdout.splitlines() if line.startswith(("idas ", "generalized-alpha "))]
     assert [words[-4] == "-" for words in table] == [any(w.startswith("rtol=") for w in words) for words in table]
     assert (tmp_path / "work_precision.png").read_bytes()[:4] == b"\x89PNG"

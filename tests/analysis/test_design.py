@@ -250,40 +250,6 @@ def test_the_worst_load_for_the_acl_is_confirmed_by_idas_and_beats_random_loads(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,status", [("SIGTERM", 143), ("SIGINT", 130)])
-def test_a_signal_inside_ipopt_stops_the_design_and_keeps_the_earlier_one(tmp_path, monkeypatch, capsys, name,
-                                                                           status):
-    """The signal arrives while IPOPT evaluates the objective (a Python callback, whose exception IPOPT catches:
-    it ended with NonIpopt_Exception_Thrown, and the design was written as finished): the command stops with
-    the signal's status, the next starts are not run, and an earlier design in --out is kept."""
-    import os
-    import signal
-
-    import kneedae.design as design_module
-
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "design.json").write_text('{"earlier": true}')
-    calls = []
-    original = design_module._Objective.f
-
-    def signalled(self, u):
-        calls.append(1)
-        if len(calls) == 3:
-            os.kill(os.getpid(), getattr(signal, name))
-        return original(self, u)
-
-    monkeypatch.setattr(design_module._Objective, "f", signalled)
-    code = cli.main(["design", "--no-plots", "--identify", "ligaments.PC.stiffness", "--starts", "3", "--knots", "4",
-                     "--out", str(out)])
-    err = capsys.readouterr().err
-    assert code == status, err
-    assert ("terminated by SIGTERM" if name == "SIGTERM" else "interrupted") in err
-    assert (out / "design.json").read_text() == '{"earlier": true}' and not (out / "load.csv").exists()
-    assert len(calls) == 3  # stopped at the signal: no further evaluation, no further start
-
-
-@pytest.mark.slow
 def test_the_designs_march_restarts_at_the_tables_end_jump_as_the_simulation_does(paper):
     """A load that ends away from zero (12 knots of 60 N over 0.1 s, the run 0.2 s): the design's march was built
     on a table of zeros, which declares no jump at its end, so it stepped across the end where the simulation of

@@ -297,15 +297,6 @@ def test_a_misspelt_target_column_gets_the_closest_one():
         checked_targets({"t": [0.01, 0.02], "force_MCC": [1.0, 2.0]}, kd.get_model(kd.preset()), 0.2)
 
 
-def test_an_empty_or_dangling_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    assert cli.main(["simulate", "--out", "", "--no-plots"]) == 2
-    assert "--out '': an empty folder name" in capsys.readouterr().err and not list(tmp_path.iterdir())
-    (tmp_path / "link").symlink_to(tmp_path / "nowhere" / "x")
-    assert cli.main(["show", "--out", "link"]) == 2
-    assert "a symbolic link to" in capsys.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["link"]
-
-
 # --- the Python entry points of the commands -------------------------------------------------------
 
 

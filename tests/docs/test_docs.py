@@ -54,11 +54,11 @@ DOCS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").g
 #: Figures in printed output that are wall times: masked before comparing (the group is the time).
 TIMINGS = (r"(\d+(?:\.\d+)?) ms\b", r"wall time (\d+(?:\.\d+)?) s", r"solves?, (\d+(?:\.\d+)?) s$",
            r"done in (\d+(?:\.\d+)?) s")
-#: Counts of an iterative solver's work in printed output (iterations, solves, evaluations): they follow the
-#: floating-point path, which differs between CPUs (BLAS kernels), so they are masked like the timings; what the
-#: solver found (its values, status and intervals) is compared.
+#: Counts of an iterative solver's work in printed output (iterations, solves, evaluations, IDAS's own steps):
+#: they follow the floating-point path, which differs between CPUs (BLAS kernels), so they are masked like the
+#: timings; what the solver found (its values, status and intervals) is compared.
 COUNTS = {r"\b\d+ iterations?\b": "<n> iterations", r"\b\d+ solves?\b": "<n> solves",
-          r"\b\d+ (?:function )?evaluations?\b": "<n> evaluations"}
+          r"\b\d+ (?:function )?evaluations?\b": "<n> evaluations", r"\(idas, \d+ steps\b": "(idas, <n> steps"}
 #: Columns of printed tables that hold wall times (right-aligned under their header).
 TIMING_COLUMNS = ("wall_s",)
 NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
@@ -561,6 +561,7 @@ def test_the_harness_masks_solver_counts_but_not_what_the_solver_found():
                     _masked(["converged, 3 iterations in 2 solves, 0.2 s"]), 0, 0)
     assert not _matches(_masked(doc), _masked(["trust region: stopped, 26 iterations in 4 solves, 7.65 s"]), 0, 0)
     assert _masked(["(generalized-alpha, 2000 steps, 72.6 ms)"]) == ["(generalized-alpha, 2000 steps, <t> ms)"]
+    assert _masked(["(idas, 1063 steps, 55.0 ms)"]) == ["(idas, <n> steps, <t> ms)"]
     assert _masked(["26 iterations in 4 solves"]) == ["<n> iterations in <n> solves"]
     assert last_digit("4.2") == 0.1 and last_digit("1.5626e+07") == 1e3 and last_digit("2000") == 1
     assert _matches(["+/-4.2 %"], ["+/-4.1 %"], 1e-3, 0) and not _matches(["+/-4.2 %"], ["+/-4.0 %"], 1e-3, 0)

@@ -529,10 +529,19 @@ def test_targets_file_limits(tmp_path, monkeypatch):
         Targets.from_columns({"t": np.arange(51) * 1e-3, "force_MC": np.ones(51)})
 
 
-def test_the_stated_limits_of_a_targets_file():
-    from kneedae.fitting import targets as module
-
-    assert module.MAX_FILE_BYTES == 64 * 2**20 and module.MAX_SAMPLES == 100_000
+def test_the_documented_limits_of_a_targets_file_hold(tmp_path):
+    """docs/fitting.md's limits, as a user meets them: 100,000 samples are taken and one more refused; a file of
+    64 MiB and one byte is refused before it is read."""
+    t = np.arange(100_001) * 1e-5
+    assert len(Targets.from_columns({"t": t[:-1], "force_MC": np.ones(100_000)}).t) == 100_000
+    with pytest.raises(TargetError, match=r"100,001 samples, more than the limit of a fit \(100,000\)"):
+        Targets.from_columns({"t": t, "force_MC": np.ones(100_001)})
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as handle:  # sparse: no 64 MiB written
+        handle.truncate(64 * 2**20 + 1)
+    with pytest.raises(TargetError, match=r"big.csv: cannot read the targets file: larger than 64 MiB, the limit "
+                                          r"of a targets file$"):
+        fitting.read_targets(big)
 
 
 @pytest.mark.skipif(not __import__("os").path.exists("/dev/zero"), reason="no /dev/zero")

@@ -192,13 +192,20 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
     assert not (tmp_path / "sweep" / "cases.csv").exists()
 
 
-def test_the_command_line_takes_rtol_for_every_method(tmp_path):
-    out = tmp_path / "run"
-    assert main(["simulate", "--method", "newmark", "--rtol", "1e-5", "--t-end", "0.05", "--no-plots",
-                 "--out", str(out)]) == 0
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["settings"]["rtol"] == 1e-5 and summary["error_estimate"]["method"] == "step doubling"
-    assert summary["stats"]["rejected_steps"] >= 0 and summary["steps"] < 500
+@pytest.mark.parametrize("method", ["newmark", "generalized-alpha", "hht"])
+def test_the_command_line_takes_rtol_for_every_method(tmp_path, method):
+    """--rtol chooses the steps of each one-step method: a tolerance ten times tighter takes more than twice the
+    steps (the error per unit step of an order-2 method falls as h^2), and the run says what it was held to."""
+    steps = {}
+    for rtol in (1e-5, 1e-6):
+        out = tmp_path / f"run{rtol:g}"
+        assert main(["simulate", "--method", method, "--rtol", f"{rtol:g}", "--t-end", "0.05", "--no-plots",
+                     "--out", str(out)]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["settings"]["rtol"] == rtol and summary["error_estimate"]["method"] == "step doubling"
+        assert summary["status"] == "complete"
+        steps[rtol] = summary["steps"]
+    assert 2 * steps[1e-5] < steps[1e-6], steps
 
 
 def test_a_step_that_collapses_stops_the_run(tmp_path, capsys, monkeypatch):

@@ -116,7 +116,9 @@ def test_the_energy_the_damping_takes_vanishes_at_second_order(paper):
     assert drift[0.0][-1] > drift[0.7][-1] > drift[0.9][-1]
 
 
-def test_the_default_method_is_the_damped_one():
-    assert kd.api.DEFAULT_METHOD == "generalized-alpha"
-    solver = kd.make_solver()
-    assert solver.name == "generalized-alpha" and solver.settings["rho_inf"] == 0.7
+def test_the_default_method_is_the_damped_one(default_run):
+    """kd.simulate()'s method damps the period-2h mode of N that the same family's undamped member (rho_inf = 1,
+    Newmark's step) carries, and says which it is."""
+    undamped = kd.simulate(rho_inf=1.0)
+    assert default_run.method == "generalized-alpha" and default_run.settings["rho_inf"] == 0.7
+    assert default_run.stats["period_2h_amplitude"] < undamped.stats["period_2h_amplitude"] / 3

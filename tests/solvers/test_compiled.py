@@ -51,10 +51,12 @@ def test_compiled_linearised_matches_uncompiled(paper, model):
 def test_compiled_idas_matches_uncompiled(paper, model):
     fast = kd.make_solver("idas", rtol=1e-6, atol=1e-8, compiled=True).solve(model, paper)
     slow = kd.make_solver("idas", rtol=1e-6, atol=1e-8, compiled=False).solve(model, paper)
-    assert fast.stats["steps"] == slow.stats["steps"]
-    # The Jacobian is summed in another order; IDAS's error control amplifies that round-off a little.
+    # The Jacobian is summed in another order, and IDAS's steps follow the floating-point path: the same steps here
+    # (562), a few apart where that path differs; a wrong Jacobian would cost many more. The trajectories agree to
+    # well within the tolerance both were held to (measured 4e-10 apart; a change of rtol by 1e-15 moves them 7e-9).
     # (The trajectory's columns: the constraint residuals are round-off themselves in both runs.)
-    assert _relative_gap(fast.trajectory(), slow.trajectory()) <= 1e-9
+    assert abs(fast.stats["steps"] - slow.stats["steps"]) <= 0.02 * slow.stats["steps"]
+    assert _relative_gap(fast.trajectory(), slow.trajectory()) <= 1e-7
 
 
 @needs_compiler
@@ -436,17 +438,31 @@ def test_a_compiler_that_hangs_is_abandoned(tmp_path):
 
 
 @needs_compiler
-def test_a_compilation_is_announced_before_it_runs_and_timed(tmp_path):
+def test_a_compilation_is_announced_before_it_runs_and_timed(tmp_path, monkeypatch):
+    import time
+
     import casadi as ca
 
     x = ca.SX.sym("x")
     f = ca.Function("announce_test_f", [x], [3 * x])
     said: list[str] = []
+    compiler_runs: list[float] = []
+    real = codegen._compile
+
+    def timed(*args):  # the compiler's own time, as the caller sees it
+        start = time.perf_counter()
+        real(*args)
+        compiler_runs.append(time.perf_counter() - start)
+
+    monkeypatch.setattr(codegen, "_compile", timed)
     first = codegen.Libraries(tmp_path)
     first.on_compile = said.append
+    start = time.perf_counter()
     assert float(first.build("announce", [f])["announce_test_f"](2)) == 6
+    elapsed = time.perf_counter() - start
     assert said == [f"compiling the model's announce functions into C code, once: later runs load them from {tmp_path}"]
-    assert first.stats["compiled"] == 1 and first.compile_seconds > 0
+    assert first.stats["compiled"] == 1 and len(compiler_runs) == 1
+    assert compiler_runs[0] <= first.compile_seconds <= elapsed  # the compiler's time, within the build's
     again = codegen.Libraries(tmp_path)  # another process: loads the library, compiles nothing, says nothing
     again.on_compile = said.append
     assert float(again.build("announce", [f])["announce_test_f"](2)) == 6

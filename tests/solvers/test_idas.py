@@ -68,15 +68,13 @@ def test_invariants_drift(paper, idas_run):
     assert unstabilised.stats["max_position_drift"] > 2 * stats["max_position_drift"]
 
 
-def test_energy_balance_without_friction(paper):
-    """mu = 0, rtol 1e-10, atol 1e-12: energy minus the quadrature work stays within 1.3e-9 J (bound
-    1e-8 J) while the kinetic energy reaches 0.47 J. The trapezoidal work on the output grid is off
-    by 5e-7 J by itself, which is why the solver integrates the work as a quadrature."""
+def test_the_energy_balance_holds_on_the_work_as_a_quadrature(paper):
+    """mu = 0, rtol 1e-10, atol 1e-12 (the balance itself, for every solver, is tests/solvers/test_solvers_common.py's):
+    the work is integrated as a quadrature, since the trapezoidal work on the output grid is off by 5e-7 J by itself,
+    where the balance holds within 1.3e-9 J."""
     sol = kd.simulate(paper.updated({"friction.mu": 0.0}), method="idas", rtol=1e-10, atol=1e-12)
     balance = sol.energy_balance()
-    assert np.max(np.abs(balance)) < 1e-8
     assert sol.stats["max_energy_balance"] == pytest.approx(np.max(np.abs(balance)))
-    assert np.max(sol["kinetic_energy"]) > 1e7 * np.max(np.abs(balance))  # not trivially small
     assert np.all(sol.friction_work == 0.0)
     # The load's work is the quadrature of load_power: the trapezoidal rule agrees to its own error.
     trapezoid = np.concatenate([[0.0], np.cumsum(0.5 * (sol["load_power"][1:] + sol["load_power"][:-1])
@@ -86,9 +84,8 @@ def test_energy_balance_without_friction(paper):
     assert np.max(np.abs(energy - energy[0] - trapezoid)) > 10 * np.max(np.abs(balance))  # why quadrature
 
 
-def test_friction_dissipates(idas_run):
+def test_the_quadrature_of_the_friction_work_only_falls(idas_run):
     assert idas_run.friction_work[-1] < 0 and np.all(np.diff(idas_run.friction_work) <= 1e-15)
-    assert np.max(np.abs(idas_run.energy_balance())) < 1e-7  # measured 8.6e-9 J at rtol 1e-8
 
 
 def test_an_event_is_found_in_the_one_integration(paper):
