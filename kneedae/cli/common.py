@@ -85,7 +85,8 @@ def _stopping_on_signals() -> Iterator[None]:
     interrupts.clear()
     earlier = {signum: signal.signal(signum, stop) for signum in (signal.SIGINT, *STOP_SIGNALS)}
     try:
-        yield
+        with _signals_through_c():
+            yield
     finally:
         for signum, handler in earlier.items():
             signal.signal(signum, handler)
@@ -108,15 +109,30 @@ def _time_limit(seconds: float | None) -> Iterator[None]:
         return
 
     def stop(signum: int, frame: Any) -> None:
-        raise TimeLimit(seconds)
+        raise interrupts.note(TimeLimit(seconds))  # noted, as the stop signals are: a C call may swallow it
 
     earlier = signal.signal(signal.SIGALRM, stop)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
-        yield
+        with _signals_through_c():
+            yield
+            interrupts.raise_pending()  # the limit passed inside a call that swallowed it (CasADi's conversions)
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, earlier)
+
+
+@contextmanager
+def _signals_through_c() -> Iterator[None]:
+    """An interruption that a C function let out as a ``SystemError`` (a signal handler that raised while the
+    function ran: "returned a result with an exception set") raised as itself."""
+    try:
+        yield
+    except SystemError as err:
+        cause = err.__cause__ or err.__context__
+        if isinstance(cause, KeyboardInterrupt):
+            raise cause from None
+        raise
 
 
 def _as_interrupt(err: BaseException) -> KeyboardInterrupt | None:

@@ -419,6 +419,33 @@ def test_simulate_stops_at_its_wall_time_limit_in_one_line(tmp_path, capsys):
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
 
 
+@pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="--max-time needs SIGALRM")
+@pytest.mark.parametrize("swallowed_by", ["a call that clears it", "a call that turns it into a SystemError"])
+def test_a_time_limit_a_c_call_swallowed_still_stops_the_run(tmp_path, capsys, monkeypatch, swallowed_by):
+    """The limit's signal can land inside a C function that calls Python (CasADi's conversions of numpy arrays,
+    building the model): one that clears the exception and goes on, or one that returns "a result with an
+    exception set", a SystemError. Either way the run stops at the limit in one line, where it would otherwise run
+    on to a complete run (exit 0) or end in that SystemError's traceback (at --max-time 1-9 ms, 1 run in 4 and 2 in
+    35)."""
+    solver_type = type(kd.make_solver())
+    real = solver_type.solve
+
+    def solve(self, *args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGALRM)  # the limit, here rather than after a wall time
+        except KeyboardInterrupt as err:
+            if swallowed_by == "a call that turns it into a SystemError":
+                raise SystemError("<method 'get' of 'dict' objects> returned a result with an exception set") from err
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(solver_type, "solve", solve)
+    out = tmp_path / "o"
+    assert main(["simulate", "--t-end", "0.01", "--no-plots", "--max-time", "60", "--out", str(out)]) == 1
+    assert capsys.readouterr().err == ("kneedae: stopped at the time limit of 60 s (--max-time; raise it, or a "
+                                       "larger --dt); this run's files were not written\n")
+    assert not out.exists() and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
 @pytest.mark.slow
 def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
     """A signal that arrives inside a CasADi call comes back as CasADi's RuntimeError: still one line, the
