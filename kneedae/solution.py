@@ -327,13 +327,18 @@ class Solution:
     # --- reading -----------------------------------------------------------------------------
 
     def __getitem__(self, name: str) -> np.ndarray:
-        """An output column by name, e.g. ``sol["force_MC"]`` or ``sol["flexion_deg"]``."""
+        """An output column by name, e.g. ``sol["force_MC"]`` or ``sol["flexion_deg"]``, or a column of
+        :meth:`columns`' groups the outputs do not hold (the velocities ``sol["vx0"]``, an energy)."""
         if name == "t":
             return self.t
-        try:
+        if name in self.output_names:
             return self.outputs[:, self.output_names.index(name)]
-        except ValueError:
-            raise UnknownName(name, "output", lambda: ["t", *self.output_names]) from None
+        if name in VELOCITY_COLUMNS and "velocities" in self.column_groups:
+            return self.v[:, VELOCITY_COLUMNS.index(name)]
+        if name in ENERGY_TABLE_COLUMNS and "energies" in self.column_groups:
+            return self.energies()[name]
+        raise UnknownName(name, "output", lambda: ["t", *self.output_names, *(
+            c for group in self.column_groups for c in COLUMN_GROUPS[group] if c not in self.output_names)])
 
     def evaluate(self, t: Any, name: str | None = None) -> np.ndarray:
         """The outputs at times ``t`` inside the run, on the solver's own interpolant between its steps (a one-step

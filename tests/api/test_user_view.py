@@ -224,6 +224,11 @@ def test_a_written_run_reads_back_equal(sol, tmp_path):
     assert finite({k: v for k, v in back.summary().items() if k != "versions"}) == \
         finite({k: v for k, v in sol.summary().items() if k != "versions"})  # as JSON holds them: NaN as null
     assert np.all(np.isnan(back.v)) and back.column_groups == []
+    with pytest.raises(kd.UnknownName, match="unknown output 'vx0'"):  # a run read back without its velocities
+        back["vx0"]
+    # Every column to_pandas and the CSV hold, by name, as the outputs are: the velocities, the energies.
+    assert all(np.array_equal(sol[name], column) for name, column in sol.columns(None).items())
+    assert np.array_equal(sol["valpha"], sol.v[:, 2]) and "valpha" not in sol.output_names
     sol.save(tmp_path / "b", extra=("velocities", "energies"))
     full = kd.load_run(tmp_path / "b")
     assert full == sol and np.array_equal(full.v, sol.v)
