@@ -168,6 +168,16 @@ def excess(estimate: ErrorEstimate) -> float:
     return max(flexion / (MARGIN * FLEXION_LIMIT), relative / (MARGIN * FORCE_LIMIT))
 
 
+def worst_value(estimate: ErrorEstimate) -> float:
+    """The estimate that is furthest beyond its limit, as a suspect run's value: the flexion's (deg), or the worst
+    force's (N) where that is the further (:func:`excess`)."""
+    flexion = (estimate.flexion_deg or 0.0) / FLEXION_LIMIT
+    relative = (estimate.relative_force or 0.0) / FORCE_LIMIT
+    if relative > flexion and estimate.worst_force is not None:
+        return float(estimate.forces[estimate.worst_force])
+    return float(estimate.flexion_deg or 0.0)
+
+
 def _order(estimate: ErrorEstimate) -> float:
     return min(max(estimate.order or ORDER, MIN_ORDER), ORDER)
 

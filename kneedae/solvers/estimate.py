@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import codegen
 from ..errors import either, method_option, step_option
-from .accuracy import ErrorEstimate, error_controlled, force_columns, step_doubling, verdict
+from .accuracy import ErrorEstimate, error_controlled, force_columns, step_doubling, verdict, worst_value
 from .blocks import columns
 from .grid import step_nodes, unseen_load_failure, unseen_worst
 from .marcher import Rows
@@ -220,4 +220,4 @@ def judge(march: March, peaks: dict[str, float], dt: float | None, rtol: float |
     estimate = march.error_estimate
     detail = verdict(estimate, dt, peaks, advice, rtol=rtol)
     if detail is not None:
-        march.suspect = Failure(end, "accuracy", estimate.flexion_deg or 0.0, detail)  # value: the flexion's
+        march.suspect = Failure(end, "accuracy", worst_value(estimate), detail)

@@ -19,6 +19,7 @@ from kneedae.solvers.accuracy import (
     force_columns,
     refined_step,
     verdict,
+    worst_value,
 )
 
 #: An elastic foundation ten times stiffer than the preset's (its k is proportional to the cartilage's modulus):
@@ -55,6 +56,23 @@ def test_the_step_advised_is_the_verdicts_rounded_down_to_divide_the_horizon():
     assert refined_step(ErrorEstimate("step doubling", flexion_deg=0.016, order=1.0), 1e-4, 0.1) == 0.1 / 2500
     within = ErrorEstimate("step doubling", flexion_deg=0.008, relative_force=0.008, order=2.0)
     assert excess(within) == pytest.approx(1.0) and refined_step(within, 1e-4, 0.2) is None
+
+
+def test_a_suspect_runs_value_is_the_estimate_furthest_beyond_its_limit():
+    """The value a suspect run's line and summary.json give: the flexion's estimate (deg) or the worst force's (N),
+    whichever is further beyond its limit."""
+    forces = {"force_MC": 1.5}
+    by_force = ErrorEstimate("step doubling", flexion_deg=0.005, relative_force=0.015, worst_force="force_MC",
+                             forces=forces)
+    by_flexion = ErrorEstimate("step doubling", flexion_deg=0.02, relative_force=0.015, worst_force="force_MC",
+                               forces=forces)
+    assert worst_value(by_force) == 1.5 and worst_value(by_flexion) == 0.02
+    coarse = kd.simulate(dt=1.3e-3, on_failure="return")  # 0.0049 deg in flexion, 0.97 % of force_AC's peak
+    estimate = coarse.error_estimate
+    assert coarse.status is kd.Status.SUSPECT and coarse.termination.cause == "accuracy"
+    assert estimate.relative_force / FORCE_LIMIT > estimate.flexion_deg / FLEXION_LIMIT
+    assert coarse.termination.value == estimate.forces[estimate.worst_force]
+    assert coarse.error.endswith(f"(value {estimate.forces[estimate.worst_force]:.6g})")
 
 
 def test_the_paper_default_is_one_run_at_its_step_bit_for_bit():
