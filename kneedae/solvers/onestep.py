@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import codegen
-from ..errors import OptionError
+from ..errors import OptionError, offered, option, step_option
 from ..schema import DEFAULT_ATOL
 from ..solution import SolverStats
 from .base import Settings
@@ -77,8 +77,9 @@ class SteppingSettings(Settings):
         if self.atol is not None:
             self.tolerance("atol")  # its range first: a value out of it is named as such, with or without rtol
             if self.rtol is None:
-                raise OptionError(f"atol = {self.atol!r} without rtol: the tolerances ask for error-controlled "
-                                  "steps; give rtol too (or dt for a fixed step)")
+                raise OptionError(f"{option('atol', repr(self.atol))} without {option('rtol')}: the tolerances ask "
+                                  f"for error-controlled steps; give {option('rtol')} too (or "
+                                  f"{option('dt') if offered('--dt') else step_option()} for a fixed step)")
         if self.max_step is not None:
             self.positive("max_step")
 

@@ -99,7 +99,7 @@ def test_the_value_only_residuals_are_those_with_the_jacobian_on_the_frozen_grid
     (["--rtol", "2"], "argument --rtol: a tolerance must lie in [1e-14, 1), got '2'"),
     (["--rtol", "x"], "argument --rtol: expected a number, got 'x'"),
     (["--rtol", "1e-6", "--atol", "-1"], "argument --atol: expected a positive finite number, got '-1'"),
-    (["--atol", "1e-8"], "atol = 1e-08 without rtol: the tolerances ask for error-controlled steps"),
+    (["--atol", "1e-8"], "--atol 1e-08 without --rtol: the tolerances ask for error-controlled steps"),
 ])
 def test_bad_tolerances_are_one_line_as_simulate_says_them(tmp_path, capsys, argv, message):
     targets = tmp_path / "targets.csv"
@@ -112,7 +112,8 @@ def test_bad_tolerances_are_one_line_as_simulate_says_them(tmp_path, capsys, arg
         assert message in err and err.count("\n") == 1 and "Traceback" not in err
         assert not out.exists()
         said[command[0]] = err.replace(f"kneedae {command[0]} --help", "")
-    assert said["fit"] == said["simulate"]
+    # the same words, but for a step: fit has no --dt, and names the parameter (docs/command-line.md)
+    assert said["fit"] == said["simulate"].replace("--dt", "--set simulation.dt")
 
 
 def _exit_code(argv: list[str]) -> int:

@@ -182,7 +182,8 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
         assert (reason in str(info.value)) if reason else ("below" not in str(info.value)
                                                           and "no accuracy" not in str(info.value))
     assert kd.make_solver("hht", dt=1e-4, rtol=1e-6).settings.dt == 1e-4  # the output step, as on the command line
-    with pytest.raises(kd.OptionError, match="atol = 1e-08 without rtol"):
+    with pytest.raises(kd.OptionError, match=r"atol=1e-08 without rtol: the tolerances ask for error-controlled "
+                                             r"steps; give rtol too \(or dt for a fixed step\)"):
         kd.make_solver("newmark", atol=1e-8)
     spec = tmp_path / "spec.toml"
     spec.write_text('method = "newmark"\n[solver]\ndt = 0.05\n[grid]\n"friction.mu" = [0.01, 0.02]\n')
