@@ -198,7 +198,6 @@ def literature_stiffness(parameters: Any = None) -> list[LiteratureStiffness]:
     """
     import casadi as ca
 
-    from . import ligaments
     from .cache import default_cache  # the model, only when the table is asked for
 
     params = preset() if parameters is None else parameters
@@ -208,15 +207,54 @@ def literature_stiffness(parameters: Any = None) -> list[LiteratureStiffness]:
     length = ca.SX.sym("L")
     out = []
     for name, l_ref in zip(model.ligaments, init.l):
-        law, k = params[f"ligaments.{name}.law"], params[f"ligaments.{name}.stiffness"]
-        if law == "quadratic":
-            force = ligaments.quadratic(k, length, float(l_ref)).force
-        else:
-            force = ligaments.blankevoort(k, params[f"ligaments.{name}.transition_strain"], 0.0, length, 0.0,
-                                          float(l_ref)).force
+        force = _law_force(params, name, length, float(l_ref))
         slope = float(ca.Function("slope", [length], [ca.jacobian(force, length)])(y[f"length_{name}"]))  # N/m
-        out.append(LiteratureStiffness(name, law, k, float(l_ref), float(y[f"length_{name}"] / l_ref - 1),
+        out.append(LiteratureStiffness(name, params[f"ligaments.{name}.law"], params[f"ligaments.{name}.stiffness"],
+                                       float(l_ref), float(y[f"length_{name}"] / l_ref - 1),
                                        float(y[f"force_{name}"]), slope / 1000, slope * float(l_ref)))
+    return out
+
+
+def _law_force(params: Any, name: str, length: Any, reference_length: float) -> Any:
+    """The force of ligament ``name``'s law at ``length`` (an SX), at rest (no damping)."""
+    from . import ligaments
+
+    k = params[f"ligaments.{name}.stiffness"]
+    if params[f"ligaments.{name}.law"] == "quadratic":
+        return ligaments.quadratic(k, length, reference_length).force
+    return ligaments.blankevoort(k, params[f"ligaments.{name}.transition_strain"], 0.0, length, 0.0,
+                                 reference_length).force
+
+
+#: The strain and the force below which a ligament's law is taken for a stiffness typed in other units: at 10 %
+#: strain the presets' ligaments pull 170 to 690 N, where a quadratic stiffness typed in N/mm (the literature's
+#: unit, :func:`literature_stiffness`) pulls under 0.01 N.
+WEAK_STRAIN, WEAK_FORCE = 0.10, 1.0
+
+
+def weak_ligaments(parameters: Any) -> list[str]:
+    """One line for each ligament of ``parameters`` whose law pulls less than :data:`WEAK_FORCE` at
+    :data:`WEAK_STRAIN` beyond its reference length: a run with it stands, but no knee ligament is that weak, and
+    its stiffness is most likely in other units than the law's (N/m^2 for the quadratic law, N per unit strain
+    for Blankevoort's)."""
+    import casadi as ca
+
+    from .cache import default_cache
+
+    model = default_cache().model(parameters)
+    init = model.initial_state(parameters)
+    length = ca.SX.sym("L")
+    out = []
+    for name, l_ref in zip(model.ligaments, init.l):
+        stretched = (1 + WEAK_STRAIN) * float(l_ref)
+        force = float(ca.Function("force", [length], [_law_force(parameters, name, length, float(l_ref))])(stretched))
+        if force < WEAK_FORCE:
+            law = parameters[f"ligaments.{name}.law"]
+            unit = "N/m^2 (F = K (L - l)^2)" if law == "quadratic" else "N per unit strain"
+            out.append(f"ligaments.{name}.stiffness = {parameters[f'ligaments.{name}.stiffness']:g} pulls "
+                       f"{force:.2g} N at {100 * WEAK_STRAIN:g} % strain (its reference length "
+                       f"{1000 * float(l_ref):.1f} mm), where knee ligaments pull hundreds of newtons: the {law} law "
+                       f"takes it in {unit}; `kneedae params stiffness` lists each ligament's in N/mm too")
     return out
 
 

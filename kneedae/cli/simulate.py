@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..api import DEFAULT_METHOD, METHODS, make_solver
 from ..outputs import PATELLA_PLOT_FILES, PLOT_FILES
 from ..profiles import report_lines
@@ -207,6 +209,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             files += save_plots(sol, stage.folder, args.fmt)
     status = 0 if sol.complete else 1
     _report(sol, out, [stage.final(f) for f in files], stage.note)
+    for warning in run_warnings(sol):  # on stdout with the report, as fit's: stderr keeps its one line of a failure
+        print(f"warning: {warning}")
     where = stage.kept if stage.kept is not None else out
     if args.animate:
         _animate(where, None, None, None)
@@ -218,6 +222,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"kneedae: run INCOMPLETE, stopped {sol.error}; results up to t = {sol.t[-1]:.6g} s "
               f"are in {where} (summary.json status \"incomplete\"){kept}", file=sys.stderr)
     return status
+
+
+def run_warnings(sol: Solution) -> list[str]:
+    """What a run's numbers stand on but no knee does: a ligament too weak for a knee's (a stiffness in other units,
+    :func:`~kneedae.catalogue.weak_ligaments`), a ligament strained beyond where knee ligaments rupture
+    (:func:`~kneedae.clinical.static.overstrained`, as the clinical tests say it)."""
+    from ..catalogue import weak_ligaments
+    from ..clinical.static import overstrained
+
+    names = list(sol.ligaments)
+    strains = np.column_stack([sol[f"strain_{m}"] for m in names])
+    worst = {int(np.argmax(strains[:, i])) for i in range(len(names))}  # each ligament's row of largest strain
+    points = [(float(sol["flexion_deg"][k]), f"at t = {sol.t[k]:.4g} s",
+               {m: (float(strains[k, i]), float(sol[f"force_{m}"][k])) for i, m in enumerate(names)})
+              for k in sorted(worst)]
+    return weak_ligaments(sol.params) + overstrained(names, points)
 
 
 def _complete_summary(path: Path) -> bool:

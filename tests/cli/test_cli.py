@@ -332,3 +332,28 @@ def test_a_commands_parser_alone_parses_and_helps_as_the_whole_parser(capsys):
     assert all(f"\n    {name} " in helps["--help"] for name in cli.ADD_COMMAND), helps["--help"]  # every command
     assert helps[""] == helps["--help"]
     assert len(cli.build_parser("fit")._subparsers._group_actions[0].choices) == 1
+
+
+def test_simulate_warns_of_a_ligament_no_knee_has(tmp_path, capsys):
+    """A run stands on what it was given, but says where no knee does: a stiffness typed in the literature's N/mm
+    (40.6 N/mm is the MC's slope at the initial pose), which pulls 0.0018 N at 10 % strain; and a pulse that
+    strains the PCL beyond 15 %, where knee ligaments rupture (as the clinical tests say it). On stdout with the
+    report: the run is complete, exit 0, stderr empty."""
+    from kneedae.catalogue import weak_ligaments
+
+    assert main(["simulate", "--set", "ligaments.MC.stiffness=40", "--no-plots", "--out", str(tmp_path / "a")]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and out.count("warning: ") == 1
+    assert "warning: ligaments.MC.stiffness = 40 pulls 0.0018 N at 10 % strain (its reference length 67.7 mm)" in out
+    assert "the quadratic law takes it in N/m^2" in out
+    assert main(["simulate", "--set", "load.peak=191", "--no-plots", "--out", str(tmp_path / "b")]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and out.count("warning: ") == 1
+    assert "warning: ligament PC at 17.6 % strain (1534 N) at 41.46 deg at t = 0.2 s: beyond 15 %" in out
+    assert main(["simulate", "--no-plots", "--out", str(tmp_path / "c")]) == 0
+    assert "warning" not in capsys.readouterr().out  # the paper's case: none
+    # Blankevoort's law takes N per unit strain: its AC's 9840 typed in kN pulls 0.69 N at 10 %, the preset's 689 N
+    blankevoort = kd.preset("blankevoort")
+    assert weak_ligaments(blankevoort) == []
+    (weak,) = weak_ligaments(blankevoort.updated({"ligaments.AC.stiffness": 9.84}))
+    assert weak.startswith("ligaments.AC.stiffness = 9.84 pulls 0.69 N") and "N per unit strain" in weak
