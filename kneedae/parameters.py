@@ -184,7 +184,9 @@ def _defaulted(fields: tuple[Field, ...]) -> bool:
 def _table(prefix: str, table: Any, fields: tuple[Field, ...]) -> dict[str, Any]:
     """One table checked field by field: unknown keys, missing keys, each value."""
     if not isinstance(table, Mapping):
-        raise ParameterError(prefix, table, "missing or not a table")
+        keys = ", ".join(f"{prefix}.{f.name}" for f in fields)
+        raise ParameterError(prefix, table, f"missing or not a table (its keys: {keys})" if table is not None
+                             else "missing or not a table")
     names = {f.name for f in fields}
     for key in table:
         if key not in names:

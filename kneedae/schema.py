@@ -663,7 +663,9 @@ def did_you_mean(key: str, candidates: list[str] | tuple[str, ...]) -> str:
     """``"; did you mean friction.mu?"`` for the candidate closest to ``key``, or ``""`` when none is close."""
     import difflib  # only when a key is wrong
 
-    close = difflib.get_close_matches(key, list(candidates), n=1, cutoff=0.6)
+    folded = {c.lower(): c for c in candidates}
+    close = [folded[key.lower()]] if key.lower() in folded else difflib.get_close_matches(key, list(candidates), n=1,
+                                                                                         cutoff=0.6)
     if not close:  # a key whose last part alone is right (``mu`` for ``friction.mu``)
         tail = key.rpartition(".")[2]
         close = [c for c in candidates if c.rpartition(".")[2] == tail][:1]

@@ -344,3 +344,16 @@ def test_a_table_given_for_a_table_changes_only_its_keys():
     assert params["ligaments.MC.stiffness"] == 2e7 and params["ligaments.MC.femur"] == paper["ligaments.MC.femur"]
     with pytest.raises(kd.ParameterError, match="friction.muu = 0.02: unknown key; did you mean friction.mu"):
         kd.load_parameters(overrides={"friction": {"muu": 0.02}})
+
+
+def test_a_section_given_a_value_names_its_keys_and_a_name_in_another_case_is_suggested():
+    with pytest.raises(kd.ParameterError, match=r"^parameter friction = 0.02: missing or not a table \(its keys: "
+                                                r"friction.mu, friction.slip_velocity\)$"):
+        kd.preset().updated({"friction": 0.02})
+    with pytest.raises(kd.ParameterError, match=r"no ligament mc in the set: the ligaments are MC, LC, AC, PC \(did "
+                                                r"you mean MC\?\)"):
+        kd.preset().updated({"ligaments.mc.stiffness": 1e7})
+    from kneedae.schema import did_you_mean
+
+    assert did_you_mean("friction.MU", ["friction.mu", "friction.slip_velocity"]) == "; did you mean friction.mu?"
+    assert did_you_mean("friction.mu", ["friction.mu"]) == ""  # the name itself is no suggestion
