@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ParameterError, TargetError
+from ..errors import ParameterError, TargetError, option
 from ..parameters import Parameters, require_parameters
 from ..text import count
 from .laxity import checked_laxities, compares_with, drawer_test, published, without
@@ -80,8 +80,9 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
     increase of total laxity when the ligaments ``remove`` are taken out, at the flexions of the data's
     ``total_laxity_increase`` rows.
 
-    Raises :class:`ParameterError` for a ligament the set does not have, or when no datum is reachable, and
-    :class:`TargetError` for data that are not laxities (:func:`~kneedae.clinical.laxity.checked_laxities`).
+    Raises :class:`ParameterError` for a ligament the set does not have, and :class:`TargetError` for data that are
+    not laxities (:func:`~kneedae.clinical.laxity.checked_laxities`) or of which none is at a flexion the model
+    reaches.
     """
     names = require_parameters(params).ligament_names
     if free == "all":
@@ -105,7 +106,11 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
                        "used": before is not None})
     used = [p for p in points if p["used"]]
     if not used:
-        raise ParameterError("data", len(points), "no laxity of the data set is at a flexion the model reaches")
+        source = option("data") if data is not None else "the published laxities"
+        flexions = ", ".join(f"{p['flexion_deg']:g}" for p in points)
+        raise TargetError(f"{source}: none of its {len(points)} total laxities of the intact knee is at a flexion the "
+                          f"model reaches (at {flexions or 'no'} deg the drawer test stops before its force; "
+                          "`kneedae test drawer --flexion` shows where it does not)")
     count = 0
 
     def residuals(x: np.ndarray) -> np.ndarray:

@@ -472,3 +472,18 @@ def test_a_passive_path_under_compression_says_so(tmp_path, capsys):
     assert main(["test", "passive-flexion", "--range", "25:35", "--step", "5", "--compression", "50", "--no-plots",
                  "--out", str(tmp_path / "p")]) == 0
     assert capsys.readouterr().out.startswith("passive flexion, intact knee: at rest under a compression of 50 N at ")
+
+
+def test_data_of_which_no_laxity_is_reachable_are_named_with_their_flexions(paper, tmp_path, capsys):
+    from kneedae.clinical.calibrate import calibrate
+
+    far = [{"test": "drawer", "flexion_deg": 89.0, "force_N": 100.0, "quantity": "total_laxity", "value_mm": 5.5,
+            "uncertainty_mm": 1.0}]
+    with pytest.raises(kd.TargetError, match=r"^data: none of its 1 total laxities of the intact knee is at a flexion "
+                                             r"the model reaches \(at 89 deg the drawer test stops before its force"):
+        calibrate(paper, data=far)
+    data = tmp_path / "far.csv"
+    data.write_text("test,flexion_deg,force_N,quantity,value_mm,uncertainty_mm\ndrawer,89,100,total_laxity,5.5,1\n")
+    assert main(["test", "calibrate", "--data", str(data), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("kneedae: error: --data: none of its 1 total laxities") and err.count("\n") == 1
