@@ -358,8 +358,10 @@ def _setting(settings: type, name: str) -> Any:
 def _time_options(parser: Any) -> None:
     """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
     dt = _default("simulation.dt")
-    for flag, metavar, text in (("--dt", "H", f"step size in s; sets simulation.dt (default {dt:g}); the output "
-                                                "grid for IDAS and for error-controlled steps (--rtol)"),
+    for flag, metavar, text in (("--dt", "H", f"step size in s, kept whatever its error estimate says; sets "
+                                                f"simulation.dt (default {dt:g}, which a run without --dt at the "
+                                                "preset's step refines where its estimate misses the accuracy claim); "
+                                                "the output grid for IDAS and for error-controlled steps (--rtol)"),
                                 ("--t-end", "T", "end time in s; sets simulation.t_end (default "
                                                  f"{_default('simulation.t_end'):g})")):
         parser.add_argument(flag, type=_positive_float, metavar=metavar, help=text)
