@@ -127,6 +127,11 @@ def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quant
     return out
 
 
+#: A fit's residual RMS in a target column beyond this multiple of the column's own RMS (the residual of a model
+#: that says zero throughout) is a fit to data the model cannot reach: most likely data in other units.
+MISFIT = 2.0
+
+
 def _warnings(setup: Setup, covar: Covariance, fits: list[ExperimentFit], best: Any,
               profiles: dict[str, Profile]) -> list[str]:
     warnings = list(setup.warnings) + list(covar.warnings) + _short_of_optimum(setup.free, best.w, covar.se,
@@ -134,9 +139,16 @@ def _warnings(setup: Setup, covar: Covariance, fits: list[ExperimentFit], best: 
     for e in fits:
         for j, c in enumerate(e.targets.columns):
             rows = e.targets.present[:, j]
+            where = f" ({e.name})" if len(fits) > 1 else ""
             if np.all(e.targets.values[rows, j] == 0) and np.all(e.fitted[rows, j] == 0):
-                where = f" ({e.name})" if len(fits) > 1 else ""
                 warnings.append(f"target {c}{where} is zero throughout and stays zero: it carries no information")
+            size = float(np.sqrt(np.mean(e.targets.values[rows, j] ** 2))) if np.any(rows) else 0.0
+            misfit = e.residual_rms.get(c, 0.0)
+            if size > 0 and misfit > MISFIT * size:
+                unit = "deg" if c == "flexion_deg" else "N"
+                warnings.append(f"target {c}{where}: the fit is {misfit:.4g} {unit} RMS off data of RMS {size:.4g} "
+                                f"{unit}, further than zero is from them: the model does not reach these data (are "
+                                f"they in {unit}?)")
     for f, wi in zip(setup.free, best.w):
         lo, hi = f.scaled_bounds
         if min(abs(wi - lo), abs(wi - hi)) <= ON_BOUND * max(1.0, abs(wi)):

@@ -602,3 +602,20 @@ def test_one_free_key_may_be_given_alone():
     listed = fit(targets, free=["ligaments.MC.stiffness"], t_range=(0, 0.03))
     assert alone.keys == listed.keys == ["ligaments.MC.stiffness"]
     np.testing.assert_array_equal(alone.values, listed.values)
+
+
+def test_a_fit_to_data_the_model_cannot_reach_says_so():
+    """Forces given in kN where the targets are read in N: the fit converges somewhere, further from the data than
+    zero is, and its warnings say which columns and that the data may be in other units; the same data in N fit with
+    no such word."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "studies" / "fit_targets.csv"
+    data = fitting.read_targets(path)
+    options = {"free": ["ligaments.MC.stiffness"], "t_range": (0, 0.03), "what_would_help": False}
+    in_newtons = fit(data, **options)
+    assert not any("does not reach these data" in w for w in in_newtons.warnings)
+    in_kn = Targets.from_columns({"t": data.t, **{c: data.values[:, j] / 1000 for j, c in enumerate(data.columns)}})
+    result = fit(in_kn, **options)
+    misfits = [w for w in result.warnings if "does not reach these data (are they in N?)" in w]
+    assert misfits and all(w.startswith("target force_") for w in misfits)
