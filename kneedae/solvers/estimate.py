@@ -64,7 +64,11 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
         if exact.outputs is not None and both:
             unseen += np.max(np.abs(fine[:both, kept] - exact.outputs[:both, kept]), axis=0)
     march.error_estimate, peaks, short = doubling_estimate(solver, run, grid, fine, unseen)
-    if march.event is not None or march.failure is not None or march.suspect is not None:
+    # A damped method's period-2h oscillation falls with the step, as its error does: where both miss, the accuracy's
+    # line says so, with the step that meets the claim (the self-check's names none), and the self-check in it.
+    oscillating = march.suspect if march.suspect is not None and march.suspect.cause == "self-check" \
+        and companion is None and not solver.name.startswith("newmark") else None
+    if march.event is not None or march.failure is not None or (march.suspect is not None and oscillating is None):
         return march
     dt = float(grid[1] - grid[0])
     if short is not None:
@@ -76,6 +80,11 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
     advice = None if companion is None else (f"{method_option(companion.name)} (the converged step: this one's "
                                              "error, its distance from it, does not fall with the step)")
     judge(march, peaks, dt, None, advice, float(grid[march.rows - 1]))
+    missed = march.suspect
+    if oscillating is not None and missed is not None and missed is not oscillating:
+        march.suspect = dataclasses.replace(missed, detail=f"{missed.detail}; its contact force also carries an "
+                                            f"oscillation of period 2h of {oscillating.value:.3g} N at t = "
+                                            f"{oscillating.time:.6g} s (the self-check)")
     return march
 
 

@@ -73,3 +73,16 @@ def test_idas_restarts_at_the_end_of_the_pulse_from_the_index_1_system(paper, fr
     damped = kd.simulate(params)
     assert idas.complete and idas.stats["segments"] == 2
     assert np.max(np.abs(idas["flexion_deg"] - damped["flexion_deg"])) < 1e-3
+
+
+def test_a_damped_run_beyond_the_claim_and_the_self_check_says_the_step_that_meets_both(paper):
+    """At h = 1e-2 s the default method's N carries a period-2h oscillation of 0.47 N (0.11 %, the self-check's
+    limit 0.1 %) and its error estimate is 18 times the flexion claim. Both fall with the step, so the line is the
+    accuracy's, with the step that meets the claim, and says the self-check's finding too."""
+    sol = kd.simulate(paper, dt=1e-2, on_failure="return")
+    assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "accuracy"
+    assert sol.termination.value == pytest.approx(sol.error_estimate.flexion_deg)  # the further beyond its limit
+    assert "rerun with simulation.dt=0.0017 " in sol.error
+    assert sol.error.endswith("its contact force also carries an oscillation of period 2h of 0.473 N at t = 0.05 s "
+                              f"(the self-check) (value {sol.termination.value:.6g})")
+    assert sol.stats["period_2h_amplitude"] > 1e-3 * np.max(np.abs(sol.N))
