@@ -227,9 +227,9 @@ def _law_force(params: Any, name: str, length: Any, reference_length: float) -> 
 
 
 #: The strain and the force below which a ligament's law is taken for a stiffness typed in other units: at 10 %
-#: strain the presets' ligaments pull 170 to 690 N, where a quadratic stiffness typed in N/mm (the literature's
-#: unit, :func:`literature_stiffness`) pulls under 0.01 N.
-WEAK_STRAIN, WEAK_FORCE = 0.10, 1.0
+#: strain the presets' ligaments pull 170 to 690 N, where a stiffness typed in the literature's N/mm
+#: (:func:`literature_stiffness`) pulls under 0.01 N under the quadratic law and 1 to 6 N under Blankevoort's.
+WEAK_STRAIN, WEAK_FORCE = 0.10, 10.0
 
 
 def weak_ligaments(parameters: Any) -> list[str]:

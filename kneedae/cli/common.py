@@ -486,8 +486,8 @@ def _staging(out: Path, names: Sequence[str], last: str | None, earlier_complete
 def check_out(out: Path | str) -> None:
     """An --out that is empty (it would write into the current folder) or a symbolic link to nothing is a
     usage error, before any work."""
-    if str(out) == "":
-        raise UserError("--out '': an empty folder name; give a folder (--out . for the current one)")
+    if not str(out).strip():
+        raise UserError(f"--out {str(out)!r}: an empty folder name; give a folder (--out . for the current one)")
     path = Path(out)
     if path.is_symlink() and not path.exists():
         raise UserError(f"--out {plain(str(out))!r} is a symbolic link to {plain(os.readlink(path))!r}, which does "

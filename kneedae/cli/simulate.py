@@ -231,9 +231,10 @@ def run_warnings(sol: Solution) -> list[str]:
     from ..catalogue import weak_ligaments
     from ..clinical.static import overstrained
 
-    names = list(sol.ligaments)
-    strains = np.column_stack([sol[f"strain_{m}"] for m in names])
-    worst = {int(np.argmax(strains[:, i])) for i in range(len(names))}  # each ligament's row of largest strain
+    names = [m for m in sol.ligaments if f"strain_{m}" in sol.output_names]  # (a run read back: those it wrote)
+    strains = np.column_stack([sol[f"strain_{m}"] for m in names]) if names else np.empty((len(sol.t), 0))
+    # each ligament's row of largest strain, a row that is not finite passed over
+    worst = {int(np.nanargmax(strains[:, i])) for i in range(len(names)) if np.any(np.isfinite(strains[:, i]))}
     points = [(float(sol["flexion_deg"][k]), f"at t = {sol.t[k]:.4g} s",
                {m: (float(strains[k, i]), float(sol[f"force_{m}"][k])) for i, m in enumerate(names)})
               for k in sorted(worst)]

@@ -98,19 +98,23 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
     except ValueError as err:  # the laxities are the calibration's targets
         raise TargetError(str(err)) from None
     intact = [r for r in rows if r["quantity"] == "total_laxity" and r.get("knee", "intact") == "intact"]
-    points = []
+    points, stops = [], []
     for r in intact:
-        before = _total(params, r["flexion_deg"], r["force_N"], steps)
+        before, stop = _total_or_stop(params, r["flexion_deg"], r["force_N"], steps)
         points.append({"flexion_deg": r["flexion_deg"], "force_N": r["force_N"], "published_mm": r["value_mm"],
                        "uncertainty_mm": r["uncertainty_mm"], "source": r["source"], "before_mm": before,
                        "used": before is not None})
+        stops.append(stop)
     used = [p for p in points if p["used"]]
     if not used:
         source = option("data") if data is not None else "the published laxities"
-        flexions = ", ".join(f"{p['flexion_deg']:g}" for p in points)
-        raise TargetError(f"{source}: none of its {len(points)} total laxities of the intact knee is at a flexion the "
-                          f"model reaches (at {flexions or 'no'} deg the drawer test stops before its force; "
-                          "`kneedae test drawer --flexion` shows where it does not)")
+        if not points:
+            raise TargetError(f"{source}: no total laxity of the intact knee (quantity total_laxity, knee intact): "
+                              "nothing to calibrate to")
+        why = "; ".join(f"at {p['flexion_deg']:g} deg: {stop}" for p, stop in zip(points, stops))
+        laxities = "laxity" if len(points) == 1 else "laxities"
+        raise TargetError(f"{source}: none of its {len(points)} total {laxities} of the intact knee is one the "
+                          f"model's drawer test reaches ({why})")
     count = 0
 
     def residuals(x: np.ndarray) -> np.ndarray:

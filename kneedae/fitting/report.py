@@ -132,6 +132,17 @@ def _intervals(free: list[FreeParameter], w: np.ndarray, se_u: np.ndarray, quant
 MISFIT = 2.0
 
 
+def _unit(column: str) -> str:
+    """The unit a target column is read in (a figure's axis label's, :func:`~kneedae.style.column_label`; ``deg``
+    for an angle in degrees), or "" for a ratio."""
+    from ..style import column_label
+
+    label = column_label(column)
+    if label.endswith(")") and "(" in label:
+        return label[label.rindex("(") + 1:-1]
+    return "deg" if column.endswith("_deg") else ""
+
+
 def _warnings(setup: Setup, covar: Covariance, fits: list[ExperimentFit], best: Any,
               profiles: dict[str, Profile]) -> list[str]:
     warnings = list(setup.warnings) + list(covar.warnings) + _short_of_optimum(setup.free, best.w, covar.se,
@@ -145,10 +156,11 @@ def _warnings(setup: Setup, covar: Covariance, fits: list[ExperimentFit], best: 
             size = float(np.sqrt(np.mean(e.targets.values[rows, j] ** 2))) if np.any(rows) else 0.0
             misfit = e.residual_rms.get(c, 0.0)
             if size > 0 and misfit > MISFIT * size:
-                unit = "deg" if c == "flexion_deg" else "N"
-                warnings.append(f"target {c}{where}: the fit is {misfit:.4g} {unit} RMS off data of RMS {size:.4g} "
-                                f"{unit}, further than zero is from them: the model does not reach these data (are "
-                                f"they in {unit}?)")
+                unit = _unit(c)
+                shown, named = (f" {unit}", unit) if unit else ("", "the model's units")
+                warnings.append(f"target {c}{where}: the fit is {misfit:.4g}{shown} RMS off data of RMS {size:.4g}"
+                                f"{shown}, further than zero is from them: the model does not reach these data (are "
+                                f"they in {named}?)")
     for f, wi in zip(setup.free, best.w):
         lo, hi = f.scaled_bounds
         if min(abs(wi - lo), abs(wi - hi)) <= ON_BOUND * max(1.0, abs(wi)):

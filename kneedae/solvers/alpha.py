@@ -239,6 +239,10 @@ class _AlphaSolver(SteppingSolver):
     def make_scheme(self, model: KneeModel) -> Scheme:
         return AlphaScheme(model, self.settings.parameters())
 
+    @property
+    def damped(self) -> bool:
+        return bool(self.settings.parameters().rho_inf < 1)
+
     def scheme_key(self) -> tuple[Any, ...]:
         c = self.settings.parameters()
         return (self.name, c.alpha_m, c.alpha_f, c.beta, c.gamma)

@@ -67,7 +67,7 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
     # A damped method's period-2h oscillation falls with the step, as its error does: where both miss, the accuracy's
     # line says so, with the step that meets the claim (the self-check's names none), and the self-check in it.
     oscillating = march.suspect if march.suspect is not None and march.suspect.cause == "self-check" \
-        and companion is None and not solver.name.startswith("newmark") else None
+        and companion is None and solver.damped else None
     if march.event is not None or march.failure is not None or (march.suspect is not None and oscillating is None):
         return march
     dt = float(grid[1] - grid[0])
@@ -76,10 +76,10 @@ def estimated(solver: SteppingSolver, run: Run, march: March) -> March:
                                 f"the run at twice the step (the error estimate) stopped at t = {short:.6g} s, "
                                 "so nothing vouches for this one's accuracy (its step in value); rerun with "
                                 + either((True, step_option(f"{dt / 2:.2g}")), error_controlled()))
-        return march
-    advice = None if companion is None else (f"{method_option(companion.name)} (the converged step: this one's "
-                                             "error, its distance from it, does not fall with the step)")
-    judge(march, peaks, dt, None, advice, float(grid[march.rows - 1]))
+    else:
+        advice = None if companion is None else (f"{method_option(companion.name)} (the converged step: this one's "
+                                                 "error, its distance from it, does not fall with the step)")
+        judge(march, peaks, dt, None, advice, float(grid[march.rows - 1]))
     missed = march.suspect
     if oscillating is not None and missed is not None and missed is not oscillating:
         march.suspect = dataclasses.replace(missed, detail=f"{missed.detail}; its contact force also carries an "

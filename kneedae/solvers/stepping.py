@@ -80,6 +80,12 @@ class SteppingSolver(Solver):
     #: whose own run at that step runs none).
     post_run_checks: tuple[PostRunCheck, ...] = (confirm_lift_off,)
 
+    @property
+    def damped(self) -> bool:
+        """Whether the method damps the period-2h mode of N, so that it falls with the step (generalised-alpha with
+        rho_inf < 1, HHT with alpha < 0); Newmark's step does not."""
+        return False
+
     # --- pieces built once per model ------------------------------------------------------------
 
     def scheme(self, model: KneeModel) -> Scheme:

@@ -479,11 +479,16 @@ def test_data_of_which_no_laxity_is_reachable_are_named_with_their_flexions(pape
 
     far = [{"test": "drawer", "flexion_deg": 89.0, "force_N": 100.0, "quantity": "total_laxity", "value_mm": 5.5,
             "uncertainty_mm": 1.0}]
-    with pytest.raises(kd.TargetError, match=r"^data: none of its 1 total laxities of the intact knee is at a flexion "
-                                             r"the model reaches \(at 89 deg the drawer test stops before its force"):
+    with pytest.raises(kd.TargetError, match=r"^data: none of its 1 total laxity of the intact knee is one the "
+                                             r"model's drawer test reaches \(at 89 deg: at flexion 68.55\d deg: "
+                                             r"domain: tibial contact point xc' left the tibia's domain"):
         calibrate(paper, data=far)
+    deficient = [{**far[0], "flexion_deg": 30.0, "quantity": "total_laxity_increase", "knee": "ACL-deficient"}]
+    with pytest.raises(kd.TargetError, match=r"^data: no total laxity of the intact knee \(quantity total_laxity, "
+                                             r"knee intact\): nothing to calibrate to$"):
+        calibrate(paper, data=deficient)
     data = tmp_path / "far.csv"
     data.write_text("test,flexion_deg,force_N,quantity,value_mm,uncertainty_mm\ndrawer,89,100,total_laxity,5.5,1\n")
     assert main(["test", "calibrate", "--data", str(data), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("kneedae: error: --data: none of its 1 total laxities") and err.count("\n") == 1
+    assert err.startswith("kneedae: error: --data: none of its 1 total laxity") and err.count("\n") == 1

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import kneedae as kd
@@ -352,6 +353,17 @@ def test_simulate_warns_of_a_ligament_no_knee_has(tmp_path, capsys):
     assert "warning: ligament PC at 17.6 % strain (1534 N) at 41.46 deg at t = 0.2 s: beyond 15 %" in out
     assert main(["simulate", "--no-plots", "--out", str(tmp_path / "c")]) == 0
     assert "warning" not in capsys.readouterr().out  # the paper's case: none
+    from kneedae.cli.simulate import run_warnings
+
+    strained = kd.load_run(tmp_path / "b")  # read back: the quadratic law's run writes no strain columns
+    assert "strain_PC" not in strained.output_names and run_warnings(strained) == []
+    import dataclasses
+
+    sol = kd.simulate(overrides={"load.peak": 191.0})
+    outputs = np.array(sol.outputs)
+    outputs[0, sol.output_names.index("strain_PC")] = np.nan  # a row that is not finite is passed over
+    (warning,) = run_warnings(dataclasses.replace(sol, outputs=outputs))
+    assert warning.startswith("ligament PC at 17.6 % strain")
     # Blankevoort's law takes N per unit strain: its AC's 9840 typed in kN pulls 0.69 N at 10 %, the preset's 689 N
     blankevoort = kd.preset("blankevoort")
     assert weak_ligaments(blankevoort) == []

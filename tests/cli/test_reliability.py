@@ -86,3 +86,28 @@ def test_a_damped_run_beyond_the_claim_and_the_self_check_says_the_step_that_mee
     assert sol.error.endswith("its contact force also carries an oscillation of period 2h of 0.473 N at t = 0.05 s "
                               f"(the self-check) (value {sol.termination.value:.6g})")
     assert sol.stats["period_2h_amplitude"] > 1e-3 * np.max(np.abs(sol.N))
+
+
+
+@pytest.mark.parametrize("undamped", [{"method": "newmark"}, {"rho_inf": 1.0}, {"method": "hht", "alpha": 0.0}])
+def test_an_undamped_method_keeps_the_self_checks_line(paper, undamped):
+    """Newmark's step (Newmark, generalized-alpha at rho_inf = 1, HHT at alpha = 0) does not damp the period-2h
+    mode: a smaller step does not take it away, so the line stays the self-check's, whatever the estimate."""
+    sol = kd.simulate(paper, dt=1e-2, on_failure="return", **undamped)
+    assert sol.status is kd.Status.SUSPECT and sol.termination.cause == "self-check"
+    assert "period 2h" in sol.error and "(the self-check)" not in sol.error
+
+
+def test_a_damped_run_whose_coarse_run_stops_short_keeps_the_self_checks_finding(paper, monkeypatch):
+    from kneedae.solvers import estimate
+
+    real = estimate.doubling_estimate
+
+    def stopping_short(*args, **kwargs):
+        value, peaks, _ = real(*args, **kwargs)
+        return value, peaks, 0.15
+
+    monkeypatch.setattr(estimate, "doubling_estimate", stopping_short)
+    sol = kd.simulate(paper, dt=1e-2, on_failure="return")
+    assert sol.termination.cause == "accuracy" and "the run at twice the step (the error estimate) stopped" in sol.error
+    assert "(the self-check)" in sol.error

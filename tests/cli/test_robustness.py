@@ -420,7 +420,8 @@ def test_simulate_stops_at_its_wall_time_limit_in_one_line(tmp_path, capsys):
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGALRM"), reason="--max-time needs SIGALRM")
-@pytest.mark.parametrize("swallowed_by", ["a call that clears it", "a call that turns it into a SystemError"])
+@pytest.mark.parametrize("swallowed_by", ["a call that clears it", "a call that turns it into a SystemError",
+                                          "a call after the march that clears it"])
 def test_a_time_limit_a_c_call_swallowed_still_stops_the_run(tmp_path, capsys, monkeypatch, swallowed_by):
     """The limit's signal can land inside a C function that calls Python (CasADi's conversions of numpy arrays,
     building the model): one that clears the exception and goes on, or one that returns "a result with an
@@ -430,12 +431,19 @@ def test_a_time_limit_a_c_call_swallowed_still_stops_the_run(tmp_path, capsys, m
     solver_type = type(kd.make_solver())
     real = solver_type.solve
 
-    def solve(self, *args, **kwargs):
+    def limit():
         try:
             signal.raise_signal(signal.SIGALRM)  # the limit, here rather than after a wall time
         except KeyboardInterrupt as err:
             if swallowed_by == "a call that turns it into a SystemError":
                 raise SystemError("<method 'get' of 'dict' objects> returned a result with an exception set") from err
+
+    def solve(self, *args, **kwargs):
+        if swallowed_by == "a call after the march that clears it":  # no march left to raise it
+            sol = real(self, *args, **kwargs)
+            limit()
+            return sol
+        limit()
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(solver_type, "solve", solve)

@@ -619,3 +619,10 @@ def test_a_fit_to_data_the_model_cannot_reach_says_so():
     result = fit(in_kn, **options)
     misfits = [w for w in result.warnings if "does not reach these data (are they in N?)" in w]
     assert misfits and all(w.startswith("target force_") for w in misfits)
+
+
+def test_the_misfit_names_each_columns_own_unit():
+    from kneedae.fitting.report import _unit
+
+    assert [_unit(c) for c in ("force_MC", "flexion_deg", "patellar_flexion_deg", "x0", "alpha", "strain_MC")] == \
+        ["N", "deg", "deg", "m", "rad", ""]
