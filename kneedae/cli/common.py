@@ -105,7 +105,9 @@ class TimeLimit(KeyboardInterrupt):
 def _time_limit(seconds: float | None) -> Iterator[None]:
     """Raise :class:`TimeLimit` after ``seconds`` of wall time (None, or no SIGALRM here: no limit)."""
     if seconds is None or not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
-        yield
+        with _signals_through_c():
+            yield
+            interrupts.raise_pending()  # a stop signal that a call swallowed after the last march
         return
 
     def stop(signum: int, frame: Any) -> None:

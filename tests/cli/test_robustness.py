@@ -454,6 +454,25 @@ def test_a_time_limit_a_c_call_swallowed_still_stops_the_run(tmp_path, capsys, m
     assert not out.exists() and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
 
 
+def test_a_stop_signal_a_call_swallowed_after_the_march_still_stops_the_run(tmp_path, capsys, monkeypatch):
+    solver_type = type(kd.make_solver())
+    real = solver_type.solve
+
+    def solve(self, *args, **kwargs):
+        sol = real(self, *args, **kwargs)
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except KeyboardInterrupt:  # as a C call that clears the exception and goes on
+            pass
+        return sol
+
+    monkeypatch.setattr(solver_type, "solve", solve)
+    out = tmp_path / "o"
+    assert main(["simulate", "--t-end", "0.01", "--no-plots", "--out", str(out)]) == 143
+    err = capsys.readouterr().err
+    assert err.startswith("kneedae: terminated by SIGTERM") and err.count("\n") == 1 and not out.exists()
+
+
 @pytest.mark.slow
 def test_sigterm_stops_a_fit_inside_its_compiled_calls_in_one_line(tmp_path):
     """A signal that arrives inside a CasADi call comes back as CasADi's RuntimeError: still one line, the
