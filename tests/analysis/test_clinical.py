@@ -366,6 +366,7 @@ def test_a_laxity_file_with_a_bad_number_is_one_line_before_any_solve(tmp_path, 
     assert "no column force_N, quantity, value_mm, uncertainty_mm" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_a_laxity_file_of_the_six_columns_alone_calibrates_and_python_data_are_checked_alike(tmp_path, monkeypatch,
                                                                                                 capsys):
     """The optional columns (knee, source, note) may be left out; data given from Python are checked as a file's."""

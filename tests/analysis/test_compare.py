@@ -97,6 +97,7 @@ def test_a_setting_compare_cannot_use_is_one_line_naming_its_option(tmp_path, ca
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_the_tables_header_keeps_its_columns_apart_for_one_short_method(tmp_path, capsys):
     from kneedae.cli import main
 

@@ -284,6 +284,7 @@ def test_a_run_that_stops_short_is_recorded_not_raised(tmp_path):
     assert st.rule_c1(st.friction_features(traces, errors))[0] == st.NOT_TESTABLE
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_figures_leave_the_matplotlib_backend_alone(tmp_path):
     import subprocess
     import sys

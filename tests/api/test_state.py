@@ -80,6 +80,7 @@ def test_every_error_on_purpose_has_one_base():
             kd.load_parameters(bad)
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_importing_kneedae_leaves_matplotlib_and_stderr_alone(tmp_path):
     code = ("import matplotlib, sys; before = matplotlib.get_backend(); stream = sys.stderr\n"
             "import kneedae, kneedae.plots, kneedae.cli\n"

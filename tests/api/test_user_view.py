@@ -377,6 +377,7 @@ def test_a_targets_file_is_read_with_its_own_column_names(tmp_path):
         kd.read_targets(path)
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_fit_and_the_command_line_take_the_column_names(tmp_path, capsys):
     path = _renamed_copy(tmp_path)
     options = {"free": ["ligaments.MC.stiffness"], "t_range": (0, 0.03), "what_would_help": False}

@@ -132,6 +132,7 @@ def test_bad_file_is_one_line_without_traceback(tmp_path):
     assert not (tmp_path / "results").exists()
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_failed_run_writes_what_it_computed_marked_incomplete(tmp_path):
     proc = run("simulate", "--set", "load.peak=3000", "--no-plots", cwd=tmp_path)
     assert proc.returncode == 1

@@ -482,6 +482,7 @@ def test_several_starts_on_the_command_line(two_solution, tmp_path):
     assert not (out / "starts.png").exists()
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_experiment_parameters_in_python(two_solution):
     """Experiment objects, and a free key an experiment's file gives otherwise is said to be shared."""
     data = _targets(two_solution, ["force_MC", "force_PC"])
@@ -510,6 +511,7 @@ def test_the_ipopt_formulation_finds_the_same_fit():
     assert theirs.to_dict()["settings"]["optimizer"] == "ipopt" and "IPOPT: converged" in theirs.table()
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_the_figures_of_starts_and_profiles(two_solution, tmp_path):
     """The waterfall and the profiles: what they draw, labels with units, titles that say what the fit is,
     every line in a legend, no small text, and --format's suffixes."""

@@ -218,6 +218,7 @@ def test_the_patella_figure_holds_the_solution_s_columns(run):
     assert min(t.get_fontsize() for t in fig.findobj(Text) if t.get_text().strip()) >= MIN_FONT_PT
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_the_simulate_figures_name_the_tibiofemoral_contact(run, tmp_path):
     paths = save_plots(run, tmp_path)
     assert [p.name for p in paths] == ["motion.png", "ligament_forces.png", "contact_vs_flexion.png", "patella.png"]
@@ -227,6 +228,7 @@ def test_the_simulate_figures_name_the_tibiofemoral_contact(run, tmp_path):
     assert run.plot().axes[0].get_title() == "generalized-alpha; patella preset"
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_the_paper_s_run_has_no_patella_figure(default_run, tmp_path):
     new = tmp_path / "not" / "there"  # made, as Solution.save makes its folder
     assert [p.name for p in save_plots(default_run.truncated(11), new)] == [

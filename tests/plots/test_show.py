@@ -157,6 +157,7 @@ def test_show_command(tmp_path, capsys):
     assert err.count("\n") == 1 and "--format" in err and "'jpg'" in err
 
 
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_show_says_when_its_pose_cannot_start_a_run(tmp_path, capsys):
     """A pose whose contact force at t = 0 pulls (the MC's tibial insertion far off): the figure and the numbers,
     and one line on stderr that a run would stop at once, as simulate then does."""

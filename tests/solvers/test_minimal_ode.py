@@ -33,6 +33,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
 def test_minimal_coordinates_agree_with_newmark_and_idas(paper, case):
     params = paper.updated(CASES[case]) if CASES[case] else paper
     minimal = Knee(params).solve("DOP853", rtol=1e-8, atol=1e-10)
