@@ -405,7 +405,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "stiffness": {m: result.params[f"ligaments.{m}.stiffness"] for m in names},
             "cost": result.cost, "success": result.success, "message": result.message,
             "evaluations": result.evaluations, "points": result.points, "removed": list(args.remove),
-            "prediction": result.prediction, **provenance(params)}))
+            "prediction": result.prediction, "warnings": list(result.warnings), **provenance(params)}))
         stage.complete = result.success
     for group, factor in result.factors.items():
         ci = result.intervals[group]
@@ -424,6 +424,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         if p["stopped"] is not None:
             print(f"kneedae: note: the prediction at {p['flexion_deg']:g} deg stopped for {p['stopped']}",
                   file=sys.stderr)
+    for warning in result.warnings:
+        print(f"warning: {warning}")
     print(f"written: calibration.json, calibrated.toml in {out}")
     if not result.success:
         print(f"kneedae: the least squares did not converge: {result.message}", file=sys.stderr)

@@ -43,6 +43,8 @@ class Calibration:
     success: bool
     message: str
     evaluations: int
+    #: What the calibration stands on but no knee's laxities are (:func:`_unit_warnings`): said, not raised.
+    warnings: tuple[str, ...] = ()
 
     def __repr__(self) -> str:  # not the calibrated set and every datum
         factors = ", ".join(f"{k} x{v:.4g}" for k, v in self.factors.items()) or "no factor"
@@ -64,6 +66,22 @@ def _total_or_stop(params: Parameters, flexion: float, force: float, steps: int)
     except StaticError as err:
         return None, str(err)
     return curve.total_mm, (str(curve.stops[0]) if curve.stops else None)
+
+
+#: Laxities (mm) all under which a data set is no knee's: a knee's total laxity under a drawer force is millimetres
+#: (3.7 to 5.8 mm in the published set), and laxities typed in metres are thousandths of that.
+SMALL_LAXITY = 0.1
+
+
+def _unit_warnings(points: list[dict[str, Any]]) -> tuple[str, ...]:
+    """A warning where every laxity of ``points`` is under :data:`SMALL_LAXITY`: a calibration to them stands (a
+    knee hundreds of times stiffer reaches them), but they are most likely in metres."""
+    values = [float(p["published_mm"]) for p in points]
+    if not values or max(values) >= SMALL_LAXITY:
+        return ()
+    return (f"every laxity of the data is under {SMALL_LAXITY:g} mm (the largest {max(values):.3g} mm), where a knee's "
+            "under a drawer force is millimetres (3.7 to 5.8 mm in the published ones): value_mm is in millimetres; "
+            "are they in metres?",)
 
 
 def _scaled(params: Parameters, groups: dict[str, tuple[str, ...]], x: np.ndarray) -> Parameters:
@@ -163,7 +181,7 @@ def calibrate(params: Parameters, free: str | Sequence[str] = "all", data: list[
             continue
         intervals[g] = (math.exp(fit.x[i] - 1.96 * se), math.exp(fit.x[i] + 1.96 * se))
     return Calibration(tuple(groups), factors, intervals, calibrated, points, prediction, float(fit.cost),
-                       bool(fit.success), str(fit.message), count)
+                       bool(fit.success), str(fit.message), count, _unit_warnings(points))
 
 
 __all__ = ["Calibration", "calibrate"]

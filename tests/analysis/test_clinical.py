@@ -493,3 +493,20 @@ def test_data_of_which_no_laxity_is_reachable_are_named_with_their_flexions(pape
     assert main(["test", "calibrate", "--data", str(data), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("kneedae: error: --data: none of its 1 total laxity") and err.count("\n") == 1
+
+
+@pytest.mark.slow  # a second or more of the quick part's time: the whole suite runs it
+def test_laxities_typed_in_metres_calibrate_with_a_warning(paper):
+    """The published laxities in metres: a knee 580 times stiffer reaches them, so the calibration stands, and says
+    they look like metres; the published ones in millimetres give no warning."""
+    from kneedae.clinical.calibrate import calibrate
+    from kneedae.clinical.laxity import published
+
+    metres = [{**r, "value_mm": r["value_mm"] / 1000, "uncertainty_mm": r["uncertainty_mm"] / 1000}
+              for r in published()]
+    result = calibrate(paper, data=metres)
+    assert result.success and result.factors["all"] > 100
+    (warning,) = result.warnings
+    assert warning.startswith("every laxity of the data is under 0.1 mm (the largest 0.0058 mm)")
+    assert "are they in metres?" in warning
+    assert calibrate(paper).warnings == ()
