@@ -119,7 +119,7 @@ def params(pattern: str = "") -> list[ParameterInfo]:
     -------
     list of ParameterInfo
         In the order of a parameter file; the ligaments are the ``paper`` preset's (a ligament of your own
-        has the same keys).
+        has the same keys). Empty where no key matches (``kneedae params`` then says so, with the closest key).
 
     Examples
     --------
