@@ -216,7 +216,7 @@ def literature_stiffness(parameters: Any = None) -> list[LiteratureStiffness]:
 
 
 def _law_force(params: Any, name: str, length: Any, reference_length: float) -> Any:
-    """The force of ligament ``name``'s law at ``length`` (an SX), at rest (no damping)."""
+    """The force of ligament ``name``'s law at ``length`` (a number, or an SX), at rest (no damping)."""
     from . import ligaments
 
     k = params[f"ligaments.{name}.stiffness"]
@@ -237,17 +237,13 @@ def weak_ligaments(parameters: Any) -> list[str]:
     :data:`WEAK_STRAIN` beyond its reference length: a run with it stands, but no knee ligament is that weak, and
     its stiffness is most likely in other units than the law's (N/m^2 for the quadratic law, N per unit strain
     for Blankevoort's)."""
-    import casadi as ca
-
     from .cache import default_cache
 
     model = default_cache().model(parameters)
     init = model.initial_state(parameters)
-    length = ca.SX.sym("L")
     out = []
     for name, l_ref in zip(model.ligaments, init.l):
-        stretched = (1 + WEAK_STRAIN) * float(l_ref)
-        force = float(ca.Function("force", [length], [_law_force(parameters, name, length, float(l_ref))])(stretched))
+        force = float(_law_force(parameters, name, (1 + WEAK_STRAIN) * float(l_ref), float(l_ref)))
         if force < WEAK_FORCE:
             law = parameters[f"ligaments.{name}.law"]
             unit = "N/m^2 (F = K (L - l)^2)" if law == "quadratic" else "N per unit strain"
