@@ -378,3 +378,11 @@ def test_written_files_have_the_mode_the_umask_gives_a_new_file(tmp_path, capsys
         assert (tmp_path / "one.txt").stat().st_mode & 0o777 == 0o640 and (tmp_path / "one.txt").read_text() == "y"
     finally:
         os.umask(previous)
+
+
+def test_an_out_of_blanks_is_refused_as_an_empty_one(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", *SHORT, "--out", " "]) == 2
+    assert capsys.readouterr().err == "kneedae: error: --out ' ': an empty folder name; give a folder (--out . for " \
+                                      "the current one)\n"
+    assert list(tmp_path.iterdir()) == []
