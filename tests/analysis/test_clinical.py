@@ -63,6 +63,7 @@ def test_the_static_point_has_no_acceleration_in_the_dynamic_model(paper, static
     assert n[0] == pytest.approx(pt.N, rel=1e-10)
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_a_damped_dynamic_run_settles_to_the_static_point():
     """The Blankevoort knee with strong ligament damping and friction (both zero at rest, so the static point
     is the same) under the constant drawer force and holding moment of its static point at 30 deg settles there:
@@ -247,6 +248,7 @@ def test_a_common_stiffness_factor_is_a_drawer_force_divided_by_it(paper):
                                   f"{b.anterior_mm:.4g} mm, posterior {b.posterior_mm:.4g} mm, 41 points)"]
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper):
     from kneedae.clinical.calibrate import calibrate
 

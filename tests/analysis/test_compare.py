@@ -74,10 +74,16 @@ def test_without_rtols_each_family_runs_at_its_own_default_tolerances():
     assert given[("generalized-alpha", False)] == default[("generalized-alpha", False)] == [None] * 10
 
 
-def test_bad_step_list_is_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "kneedae", "compare", "--steps", "2e-4,0.7e-4",
-                           "--out", str(tmp_path)], capture_output=True, text=True)
-    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "not a multiple" in proc.stderr
+def test_bad_step_list_is_one_line(tmp_path, capsys):
+    from kneedae.cli import main
+
+    try:
+        code = main(["compare", "--steps", "2e-4,0.7e-4", "--out", str(tmp_path / "c")])
+    except SystemExit as stop:
+        code = int(stop.code or 0)
+    out, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and "not a multiple" in err and out == ""
+    assert not (tmp_path / "c").exists()
 
 
 @pytest.mark.parametrize("args, text", [

@@ -494,6 +494,7 @@ def test_a_message_names_an_option_as_its_caller_spells_it():
     assert option("dt") == "dt"
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
     """A command names the options it has as flags, and others as Python takes them: a run's step is ``--dt`` in
     ``kneedae simulate`` and ``--set simulation.dt=`` in the commands that have ``--set`` but no ``--dt``; advice
@@ -530,6 +531,7 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
     assert "method='generalized-alpha' from Python" in advice and " or idas" not in advice, advice  # its Newmark run
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_the_librarys_messages_name_no_flag_but_through_option():
     """A flag (``--dt``) in a string of the library outside the command line is a message Python users would read
     with the command line's words: every one goes through ``errors.option`` (its ``flag=`` spelling) instead.

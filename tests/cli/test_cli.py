@@ -21,6 +21,16 @@ def run(*args, cwd):
     return subprocess.run([sys.executable, "-m", "kneedae", *args], cwd=cwd, capture_output=True, text=True)
 
 
+def cli(argv, capsys):
+    """The command line in this process: its exit code, stdout and stderr."""
+    try:
+        code = main(argv)
+    except SystemExit as stop:
+        code = int(stop.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def test_simulate_writes_results_in_a_fresh_folder(tmp_path):
     proc = run("simulate", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -55,9 +65,9 @@ def test_options_reach_the_run(tmp_path):
         "friction.mu=0.02", "simulation.dt=2e-4", "simulation.t_end=0.05"]).data)
 
 
-def test_version_is_the_package_version(tmp_path):
-    proc = run("--version", cwd=tmp_path)
-    assert proc.returncode == 0 and proc.stdout == f"kneedae {kd.__version__}\n" == "kneedae 0.1.0\n"
+def test_version_is_the_package_version(capsys):
+    code, out, _ = cli(["--version"], capsys)
+    assert code == 0 and out == f"kneedae {kd.__version__}\n" == "kneedae 0.1.0\n"
 
 
 def test_the_parameters_digest_is_of_their_canonical_json(paper):
@@ -123,12 +133,13 @@ def test_a_range_that_starts_below_zero_is_a_value():
     assert tuple(args.direction_range) == (-90.0, 0.0)
 
 
-def test_bad_file_is_one_line_without_traceback(tmp_path):
+def test_bad_file_is_one_line_without_traceback(tmp_path, monkeypatch, capsys):
     (tmp_path / "p.toml").write_text("[body]\nmass = -70\n")
-    proc = run("simulate", "--config", "p.toml", cwd=tmp_path)
-    assert proc.returncode == 2
-    assert proc.stderr.strip() == "kneedae: error: parameter body.mass = -70.0: must be >= 1 (range [1, 1000] kg)"
-    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli(["simulate", "--config", "p.toml"], capsys)
+    assert code == 2
+    assert err.strip() == "kneedae: error: parameter body.mass = -70.0: must be >= 1 (range [1, 1000] kg)"
+    assert "Traceback" not in err and out == ""
     assert not (tmp_path / "results").exists()
 
 
@@ -185,9 +196,10 @@ def _raise_from(code):
     raise SystemExit(code)
 
 
-def test_idas_through_the_cli(tmp_path):
-    proc = run("simulate", "--method", "idas", "--rtol", "1e-8", "--no-plots", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr
+def test_idas_through_the_cli(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = cli(["simulate", "--method", "idas", "--rtol", "1e-8", "--no-plots"], capsys)
+    assert code == 0, err
     assert (tmp_path / "results" / "trajectory.csv").read_text().splitlines()[0] == HEADER
     summary = json.loads((tmp_path / "results" / "summary.json").read_text())
     assert summary["solver"] == "idas" and summary["settings"]["rtol"] == 1e-8
@@ -211,13 +223,13 @@ def test_study_command_writes_figures_and_csv(tmp_path, capsys, monkeypatch):
     assert "--from applies to kneedae study report only" in capsys.readouterr().err
 
 
-def test_help_explains_every_option(tmp_path):
-    proc = run("simulate", "--help", cwd=tmp_path)
+def test_help_explains_every_option(capsys):
+    code, out, _ = cli(["simulate", "--help"], capsys)
     for option in ("--config", "--set", "--dt", "--t-end", "--out", "--method", "--rtol", "--atol"):
-        assert option in proc.stdout
-    assert "dotted key" in proc.stdout and "SUNDIALS IDAS" in proc.stdout and "default ./results" in proc.stdout
-    top = run("--help", cwd=tmp_path)
-    assert "simulate" in top.stdout and top.returncode == 0
+        assert option in out
+    assert code == 0 and "dotted key" in out and "SUNDIALS IDAS" in out and "default ./results" in out
+    code, out, _ = cli(["--help"], capsys)
+    assert "simulate" in out and code == 0
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -264,6 +276,7 @@ def test_compare_refuses_a_step_too_fine(tmp_path, capsys):
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     """`kneedae simulate --no-plots` loads neither matplotlib, scipy, dask nor the fit's modules (their
     import is a third of a process's start)."""
@@ -285,6 +298,7 @@ def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_a_reader_that_leaves_the_output_ends_the_command_quietly(tmp_path):
     """``kneedae params | head -1``: the pipe's reader gone is not bad input: no line, status 141 (as SIGPIPE's);
     a run blames no folder for it, and what it wrote before its first line is its finished result."""

@@ -29,6 +29,7 @@ def test_newmark_over_a_long_run_is_suspect_not_complete(paper):
     assert damped.complete and damped.stats["period_2h_amplitude"] < 1e-5 * np.max(damped.N)
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_the_command_line_exits_1_on_a_suspect_run(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "simulate", "--method", "newmark", "--t-end", "2",
                            "--no-plots", "--out", str(tmp_path)], capture_output=True, text=True)

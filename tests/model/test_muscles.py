@@ -4,13 +4,12 @@ insertion to an origin on the femur, built into the same equations as the ligame
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import kneedae as kd
+from kneedae.cli import main
 
 #: A hamstring-like line: from behind the tibia's plateau up the back of the femur (it flexes the knee).
 HAMSTRINGS = {"muscles.HAM.origin": [0.04, -0.25], "muscles.HAM.insertion": [0.02, 0.16]}
@@ -101,12 +100,15 @@ def test_the_muscle_is_in_the_trajectory_file_and_the_parameter_file(tmp_path):
     ([*(f"{k}={v}" for k, v in HAMSTRINGS.items()), "muscles.HAM.pull=3"], "unknown key"),
     ([*(f"{k}={v}" for k, v in HAMSTRINGS.items()), "muscles.HAM.tone=-5"], "must be >= 0"),
 ])
-def test_a_bad_muscle_is_one_line_and_exit_2(tmp_path, setting, message):
+def test_a_bad_muscle_is_one_line_and_exit_2(tmp_path, capsys, setting, message):
     args = [a for s in setting for a in ("--set", s)]
-    proc = subprocess.run([sys.executable, "-m", "kneedae", "simulate", "--no-plots", "--out", str(tmp_path / "o"),
-                           *args], capture_output=True, text=True)
-    assert proc.returncode == 2 and proc.stdout == "" and proc.stderr.count("\n") == 1, proc.stderr
-    assert message in proc.stderr and not (tmp_path / "o").exists()
+    try:
+        code = main(["simulate", "--no-plots", "--out", str(tmp_path / "o"), *args])
+    except SystemExit as stop:
+        code = int(stop.code or 0)
+    out, err = capsys.readouterr()
+    assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err, err
+    assert message in err and not (tmp_path / "o").exists()
 
 
 def test_the_figure_of_the_model_draws_each_muscle_on_its_line(tmp_path):

@@ -129,6 +129,7 @@ def test_a_tabulated_load_is_titled_by_its_rows(paper):
     assert legend.get_text() == "|F| at the centre of mass: table of 3 rows, largest at t = 0.05 s, peak 90 N"
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_a_stopped_runs_title_says_where_it_stopped_and_fits_the_figure(paper):
     many = {"friction.mu": 0.02, "body.mass": 90.0, "initial.flexion_deg": 25.0, "load.peak": 3000.0}
     sol = kd.simulate(paper.updated(many), on_failure="return")

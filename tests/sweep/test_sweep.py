@@ -126,6 +126,7 @@ def test_a_threaded_dask_worker_process_gives_the_table_of_one_local_process(tmp
     assert local == dask and len(rows(tmp_path / "dask" / "cases.csv")) == 8
 
 
+@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
 def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path):
     spec = write(tmp_path, MONTE_CARLO)
     sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
@@ -360,11 +361,12 @@ def test_a_bad_spec_is_one_line(tmp_path, capsys, text, needle):
     assert not (tmp_path / "o").exists()
 
 
-def test_a_missing_spec_file_without_traceback(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "missing.toml"], cwd=tmp_path,
-                          capture_output=True, text=True)
-    assert proc.returncode == 2 and proc.stdout == ""
-    assert proc.stderr == "kneedae: error: sweep spec: file = 'missing.toml': cannot read (No such file or directory)\n"
+def test_a_missing_spec_file_without_traceback(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", "missing.toml"]) == 2
+    out = capsys.readouterr()
+    assert out.out == ""
+    assert out.err == "kneedae: error: sweep spec: file = 'missing.toml': cannot read (No such file or directory)\n"
     assert not (tmp_path / "results").exists()
 
 
