@@ -21,6 +21,11 @@ def run(*args, cwd):
     return subprocess.run([sys.executable, "-m", "kneedae", *args], cwd=cwd, capture_output=True, text=True)
 
 
+def but_compiling(err):
+    """Stderr without the line a cold compile cache adds where a run compiles its model (once)."""
+    return "".join(line for line in err.splitlines(keepends=True) if not line.startswith("kneedae: compiling "))
+
+
 def cli(argv, capsys):
     """The command line in this process: its exit code, stdout and stderr."""
     try:
@@ -49,7 +54,7 @@ def test_simulate_writes_results_in_a_fresh_folder(tmp_path):
     assert summary["peak"]["contact_force"]["value"] == pytest.approx(peak)
     assert "results" in proc.stdout and "peak contact force" in proc.stdout and "minimum flexion" in proc.stdout
     # nothing on stderr but, with a cold compile cache, the one line that says the first run compiles
-    assert [line for line in proc.stderr.splitlines() if not line.startswith("kneedae: compiling ")] == []
+    assert but_compiling(proc.stderr) == ""
 
 
 def test_options_reach_the_run(tmp_path):
@@ -359,12 +364,12 @@ def test_simulate_warns_of_a_ligament_no_knee_has(tmp_path, capsys):
 
     assert main(["simulate", "--set", "ligaments.MC.stiffness=40", "--no-plots", "--out", str(tmp_path / "a")]) == 0
     out, err = capsys.readouterr()
-    assert err == "" and out.count("warning: ") == 1
+    assert but_compiling(err) == "" and out.count("warning: ") == 1
     assert "warning: ligaments.MC.stiffness = 40 pulls 0.0018 N at 10 % strain (its reference length 67.7 mm)" in out
     assert "the quadratic law takes it in N/m^2" in out
     assert main(["simulate", "--set", "load.peak=191", "--no-plots", "--out", str(tmp_path / "b")]) == 0
     out, err = capsys.readouterr()
-    assert err == "" and out.count("warning: ") == 1
+    assert but_compiling(err) == "" and out.count("warning: ") == 1
     assert "warning: ligament PC at 17.6 % strain (1534 N) at 41.46 deg at t = 0.2 s: beyond 15 %" in out
     assert main(["simulate", "--no-plots", "--out", str(tmp_path / "c")]) == 0
     assert "warning" not in capsys.readouterr().out  # the paper's case: none
