@@ -19,7 +19,7 @@ from .common import (
     _as_interrupt,
     _fail,
     _interruption,
-    _note_compiling,
+    _noting_compiles,
     _os_text,
     _Parser,
     _stopping_on_signals,
@@ -87,9 +87,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    _note_compiling()
     # the library's messages name its options as this command's flags, and others as Python takes them
-    with on_the_command_line(flags={o: a.choices for a in where._actions for o in a.option_strings}):
+    with _noting_compiles(), on_the_command_line(flags={o: a.choices for a in where._actions
+                                                        for o in a.option_strings}):
         return _run(args)
 
 

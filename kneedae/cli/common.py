@@ -575,14 +575,20 @@ def _os_text(err: OSError) -> str:
     return f"{plain(os.fspath(err.filename))}: {reason}" if err.filename is not None else reason
 
 
-def _note_compiling() -> None:
-    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once."""
+@contextmanager
+def _noting_compiles() -> Iterator[None]:
+    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once; the
+    library's own hook as it was once the command ends (a ``main`` called from Python leaves no note behind)."""
     from ..codegen import compile_enabled, default_libraries
 
+    libraries = default_libraries()
+    before = libraries.on_compile
     try:
-        if not compile_enabled():  # KNEEDAE_COMPILE=0: nothing is compiled
-            return
+        enabled = compile_enabled()
     except ValueError:  # refused in one line where the command makes its solver
+        enabled = False
+    if not enabled:  # KNEEDAE_COMPILE=0: nothing is compiled
+        yield
         return
     said: list[str] = []
 
@@ -591,7 +597,11 @@ def _note_compiling() -> None:
             said.append(line)
             print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
 
-    default_libraries().on_compile = note
+    libraries.on_compile = note
+    try:
+        yield
+    finally:
+        libraries.on_compile = before
 
 
 def _fail(message: str, status: int) -> int:

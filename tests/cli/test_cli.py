@@ -389,3 +389,25 @@ def test_simulate_warns_of_a_ligament_no_knee_has(tmp_path, capsys):
     assert weak_ligaments(blankevoort) == []
     (weak,) = weak_ligaments(blankevoort.updated({"ligaments.AC.stiffness": 9.84}))
     assert weak.startswith("ligaments.AC.stiffness = 9.84 pulls 0.69 N") and "N per unit strain" in weak
+
+
+def test_a_command_called_from_python_notes_its_compiles_and_leaves_no_note_behind(tmp_path, monkeypatch, capsys):
+    """The note that a command compiles is the command's: set while it runs, and the library's hook as it was once
+    it ends, so that kd.simulate after kneedae.cli.main in one process prints nothing of it."""
+    from kneedae.cli import simulate as command
+    from kneedae.codegen import default_libraries
+
+    libraries = default_libraries()
+    before = libraries.on_compile
+    real = command.make_solver
+
+    def make_solver(*args, **kwargs):  # inside the command: what a first compile would say
+        libraries.on_compile("compiling the model's test functions")
+        libraries.on_compile("compiling the model's other functions")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(command, "make_solver", make_solver)
+    assert main(["simulate", "--t-end", "0.002", "--no-plots", "--out", str(tmp_path / "o")]) == 0
+    said = [line for line in capsys.readouterr().err.splitlines() if "compiling" in line]
+    assert said == ["kneedae: compiling the model's test functions (a few seconds, in this run's printed time)"]
+    assert libraries.on_compile is before
