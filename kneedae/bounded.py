@@ -1,7 +1,7 @@
 """A bounded, thread-safe store of what is built once and reused: the least recently used entry is dropped
 beyond its size. The one implementation behind the built models (:class:`kneedae.cache.Cache`), each model's
-derived objects (:meth:`kneedae.model.KneeModel.artifact`), IDAS's integrators and the loaded compiled
-libraries (:class:`kneedae.codegen.Libraries`)."""
+derived objects (:meth:`kneedae.model.KneeModel.artifact`), IDAS's integrators, the loaded compiled
+libraries (:class:`kneedae.codegen.Libraries`) and the patella's built parts (:func:`kneedae.patella.parts.parts`)."""
 
 from __future__ import annotations
 

@@ -35,6 +35,7 @@ from .parameters import Parameters, require_parameters
 from .schema import TOLERANCE_RANGE, step_problem, steps_problem
 from .solution import Solution, Status
 from .solvers.blocks import contact_force
+from .solvers.grid import SAME_TIME
 from .solvers.selfcheck import load_breaks, period_2h_amplitude
 
 COLUMNS = ("method", "setting", "wall_s", "steps", "max_flexion_error_deg", "max_force_error_N",
@@ -147,9 +148,9 @@ def _or_dash(value: float) -> str:
 
 def _on_grid(sol: Solution, ref: Solution) -> np.ndarray:
     """Indices of ``sol``'s times in ``ref`` (the reference grid contains every compared grid)."""
-    idx = np.searchsorted(ref.t, sol.t - 1e-12)
+    idx = np.searchsorted(ref.t, sol.t - SAME_TIME)
     idx = np.clip(idx, 0, len(ref.t) - 1)
-    if np.max(np.abs(ref.t[idx] - sol.t)) > 1e-12:
+    if np.max(np.abs(ref.t[idx] - sol.t)) > SAME_TIME:
         raise ValueError("the reference grid does not contain the compared grid")
     return idx
 

@@ -41,8 +41,10 @@ FLEXION_LIMIT = 180.0
 TOLERANCE_RANGE = (1e-14, 1.0)
 #: The absolute tolerance when only rtol is given, the same for every method (m, rad; IDAS: and their rates).
 DEFAULT_ATOL = 1e-10
-#: Steps a run may have at most (simulation.t_end / simulation.dt): 1e7 steps of the paper's case need
-#: about 6 GiB of memory and a minute and a half here; more is a typing slip (dt = 1e-9), not a study.
+#: The rows a run may hold at most, one limit for every way a run gets its rows: the steps of a fixed grid
+#: (simulation.t_end / simulation.dt), the accepted steps of error-controlled steps, and the output times
+#: ``t_eval``. 1e7 rows of the paper's case need about 6 GiB of memory and a minute and a half here; more is a
+#: typing slip (dt = 1e-9), not a study.
 MAX_STEPS = 10_000_000
 #: Iterations per solve before a fit stops with its best point (``kneedae fit --max-iter``'s default).
 MAX_ITERATIONS = 100

@@ -30,7 +30,6 @@ from ..interrupts import Terminated
 from ..outputs import Staging
 from ..schema import (
     DEFAULT_ATOL,
-    TOLERANCE_RANGE,
 )
 
 
@@ -177,29 +176,6 @@ def _number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if value != value or value in (float("inf"), float("-inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return value
-
-
-def _ranged(bounds: tuple[float, float], shown: str) -> Callable[[str], float]:
-    """A number within ``bounds`` (a solver setting's range, from the settings that own it), ``shown`` in its
-    message."""
-    def parse(text: str) -> float:
-        from ..solvers.alpha import in_range
-
-        value = _number(text)
-        if not in_range(value, bounds):
-            raise argparse.ArgumentTypeError(f"expected a number in {shown}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _tolerance(text: str) -> float:
-    """A tolerance: a number; its range is the solver settings' one check (TOLERANCE_RANGE)."""
-    value = _positive_float(text)
-    low, high = TOLERANCE_RANGE
-    if not low <= value < high:
-        raise argparse.ArgumentTypeError(f"a tolerance must lie in [{low:g}, {high:g}), got {text!r}")
     return value
 
 
@@ -370,9 +346,10 @@ def _time_options(parser: Any) -> None:
 
 
 def _tolerance_options(parser: Any, rtol_help: str, idas: bool = True) -> None:
-    """``--rtol`` and ``--atol``, of simulate and fit: one type, checked again by the solver's settings."""
-    parser.add_argument("--rtol", type=_tolerance, metavar="R", help=rtol_help)
-    parser.add_argument("--atol", type=_tolerance, metavar="A",
+    """``--rtol`` and ``--atol``, of simulate and fit: numbers, whose range the solver's settings check (once,
+    however a tolerance is given)."""
+    parser.add_argument("--rtol", type=_number, metavar="R", help=rtol_help)
+    parser.add_argument("--atol", type=_number, metavar="A",
                         help=f"absolute tolerance (m, rad{'; IDAS: and their rates' if idas else ''}), with --rtol "
                              f"(default {DEFAULT_ATOL:g})")
 

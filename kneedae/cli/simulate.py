@@ -25,10 +25,10 @@ from .common import (
     _format_option,
     _in_every_format,
     _load,
+    _number,
     _out_dir,
     _out_option,
     _positive_float,
-    _ranged,
     _setting,
     _staging,
     _time_limit,
@@ -47,19 +47,17 @@ def _simulate_parser(sub: Any) -> None:
                           "linearisation per step, as in the paper; generalized-alpha: damped, second order "
                           "(--rho-inf); hht: HHT-alpha (--alpha); idas: SUNDIALS IDAS on the index-reduced DAE")
     from ..solvers.alpha import (
-        HHT_ALPHA_RANGE,
         HHT_ALPHA_TEXT,
-        RHO_INF_RANGE,
         RHO_INF_TEXT,
         GeneralizedAlphaSettings,
         HHTSettings,
     )
     from ..solvers.idas import IdasSettings
 
-    sim.add_argument("--rho-inf", type=_ranged(RHO_INF_RANGE, RHO_INF_TEXT), metavar="R",
+    sim.add_argument("--rho-inf", type=_number, metavar="R",
                      help=f"generalized-alpha: spectral radius at infinite frequency, in {RHO_INF_TEXT} (default "
                           f"{_setting(GeneralizedAlphaSettings, 'rho_inf'):g}; 1 is Newmark's undamped step)")
-    sim.add_argument("--alpha", type=_ranged(HHT_ALPHA_RANGE, HHT_ALPHA_TEXT), metavar="A",
+    sim.add_argument("--alpha", type=_number, metavar="A",
                      help=f"hht: alpha in {HHT_ALPHA_TEXT} (default {_setting(HHTSettings, 'alpha'):g}; 0 is "
                           "Newmark's undamped step)")
     low, high = TOLERANCE_RANGE

@@ -20,6 +20,7 @@ from ..model import KneeModel
 from ..parameters import Parameters, apply_overrides
 from ..solution import Solution
 from ..solvers import SteppingSolver, time_grid
+from ..solvers.grid import SAME_TIME
 from .free import FreeError, current_value, fittable_keys
 from .targets import Targets, checked_targets
 
@@ -133,7 +134,7 @@ def grid_for(params: Parameters, targets: Targets) -> np.ndarray:
     """The step grid up to the first point at or after the last sample, and one step more, for the
     contact-force filter at the last sample."""
     full = time_grid(params["simulation.t_end"], params["simulation.dt"])
-    n = max(int(np.searchsorted(full, targets.t[-1] - 1e-12 * full[-1], side="left")), 1)
+    n = max(int(np.searchsorted(full, targets.t[-1] - SAME_TIME * full[-1], side="left")), 1)
     if n > MAX_STEPS:
         raise ParameterError("simulation.dt", params["simulation.dt"], f"the fit's horizon to t = "
                              f"{float(targets.t[-1]):g} s is {n:,} steps, more than the limit of a fit ({MAX_STEPS:,}: "

@@ -28,7 +28,7 @@ from ..api import DEFAULT_METHOD, make_solver
 from ..errors import FitError, OptionError, SimulationError, TargetError
 from ..parameters import Parameters
 from ..progress import Progress
-from ..schema import DEFAULT_ATOL, MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
+from ..schema import MAX_ITERATIONS, MAX_STARTS, MAX_TIME, MAX_WORKERS
 from ..solvers import SteppingSolver
 from ..solvers.base import no_differentiable_march
 from ..solvers.onestep import SteppingSettings
@@ -276,8 +276,7 @@ def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[floa
         raise OptionError(f"rtol = {rtol!r} with optimizer = 'ipopt': error-controlled steps are the trust region's; "
                           "ipopt marches on fixed steps")
     assert isinstance(solver.settings, SteppingSettings) and solver.settings.rtol is not None
-    return float(solver.settings.rtol), float(solver.settings.atol if solver.settings.atol is not None
-                                              else DEFAULT_ATOL)
+    return float(solver.settings.rtol), float(solver.settings.absolute_tolerance)
 
 
 def _fit_offset(targets: Any, params: Any, time_offset: Sequence[float], column_names: Mapping[str, str] | None,

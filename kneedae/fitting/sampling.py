@@ -8,6 +8,7 @@ import numpy as np
 
 from ..api import get_model, make_solver
 from ..solution import Solution
+from ..solvers.grid import SAME_TIME
 
 
 def sample(solution: Solution, times: Sequence[float] | np.ndarray, columns: Sequence[str]) -> np.ndarray:
@@ -40,7 +41,7 @@ def sample(solution: Solution, times: Sequence[float] | np.ndarray, columns: Seq
     model = get_model(solution.params)
     grid = solution.t
     at = np.asarray(times, dtype=float)
-    if at.size and (at.min() < grid[0] or at.max() > grid[-1] * (1 + 1e-12)):
+    if at.size and (at.min() < grid[0] or at.max() > grid[-1] * (1 + SAME_TIME)):
         raise ValueError(f"times must lie in [{grid[0]}, {grid[-1]}] s")
     q, s, n, v = make_solver(solution.method).sample(solution, at)
     p, l = model.parameter_vector(solution.params), model.reference_lengths(solution.params)  # noqa: E741

@@ -16,6 +16,7 @@ from ..errors import TargetError, option, show
 from ..files import InputError, read_text
 from ..model import BASE_COLUMNS, CONTACT_COLUMNS, PATELLA_TRAJECTORY_COLUMNS, KneeModel
 from ..schema import did_you_mean
+from ..solvers.grid import SAME_TIME
 from ..values import Overflowed, read_cell
 
 #: The fewest samples of a column whose noise level a fit estimates from its residuals.
@@ -419,7 +420,7 @@ def checked_targets(targets: Targets | str | Path | Mapping, model: KneeModel, t
                               f"are trajectory.csv's (e.g. {examples})")
         if c == "load":
             raise TargetError(f"{targets.source}: column 'load' is an input, not something a parameter can fit")
-    if targets.t[0] < 0 or targets.t[-1] > t_end * (1 + 1e-12):
+    if targets.t[0] < 0 or targets.t[-1] > t_end * (1 + SAME_TIME):
         bad = targets.t[0] if targets.t[0] < 0 else targets.t[-1]
         raise TargetError(f"{targets.source}: sample time t = {float(bad)!r} is outside the horizon [0, {t_end}] s "
                           f"(simulation.t_end)")

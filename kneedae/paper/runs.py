@@ -22,6 +22,7 @@ from ..api import simulate
 from ..parameters import Parameters, preset
 from ..progress import Progress
 from ..solution import Solution
+from ..solvers.grid import SAME_TIME
 from ..style import figure_path
 from .design import (
     BODY_TABLE,
@@ -88,7 +89,7 @@ def _body_table(traces: Traces, times: Sequence[float], columns: Sequence[str]) 
     table: BodyTable = {}
     for m, tr in traces.items():
         for t in times:
-            ok = len(tr["t"]) and tr["t"][-1] >= t - 1e-12
+            ok = len(tr["t"]) and tr["t"][-1] >= t - SAME_TIME
             table[(m, float(t))] = {c: float(np.interp(t, tr["t"], tr[c])) if ok else float("nan") for c in columns}
     return table
 

@@ -24,13 +24,13 @@ calls them with the parameter set's [patella] entries.
 
 from __future__ import annotations
 
-import threading
 from types import SimpleNamespace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from ..bounded import BoundedCache
 from ..symbols import ParameterReader
 from .geometry import PatellaGeometry
 
@@ -221,14 +221,12 @@ INDICATORS = (
     ("pf-facing", "the profiles' normals do not face each other"),
 )
 
-_CACHE: dict[tuple, PatellofemoralParts] = {}
-_LOCK = threading.Lock()
+#: Patellofemoral structures whose parts are kept (twice the models a :class:`kneedae.cache.Cache` keeps by
+#: default: a model's parts are rebuilt only after many structures).
+MAX_PARTS = 32
+_CACHE: BoundedCache[tuple, PatellofemoralParts] = BoundedCache(MAX_PARTS)
 
 
 def parts(geometry: PatellaGeometry) -> PatellofemoralParts:
-    """The built parts for ``geometry``'s structure (built once per structure)."""
-    key = geometry.structure()
-    with _LOCK:
-        if key not in _CACHE:
-            _CACHE[key] = PatellofemoralParts(geometry)
-        return _CACHE[key]
+    """The built parts for ``geometry``'s structure (built once per structure, under the cache's lock)."""
+    return _CACHE.get_or_build(geometry.structure(), lambda: PatellofemoralParts(geometry), exclusive=True)

@@ -34,7 +34,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..errors import OptionError
+from ..errors import OptionError, option
 from ..model import KneeModel
 from .blocks import head, parts, unknowns
 from .onestep import SteppingSettings
@@ -200,7 +200,7 @@ class GeneralizedAlphaSettings(SteppingSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not in_range(self.rho_inf, RHO_INF_RANGE):
-            raise OptionError(f"rho_inf must lie in {RHO_INF_TEXT}, got {self.rho_inf!r}")
+            raise OptionError(f"{option('rho_inf')} must lie in {RHO_INF_TEXT}, got {self.rho_inf!r}")
 
     def parameters(self) -> AlphaParameters:
         return AlphaParameters.from_rho_inf(float(self.rho_inf))
@@ -225,7 +225,7 @@ class HHTSettings(SteppingSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not in_range(self.alpha, HHT_ALPHA_RANGE):
-            raise OptionError(f"alpha must lie in {HHT_ALPHA_TEXT}, got {self.alpha!r}")
+            raise OptionError(f"{option('alpha')} must lie in {HHT_ALPHA_TEXT}, got {self.alpha!r}")
 
     def parameters(self) -> AlphaParameters:
         return AlphaParameters.hht(float(self.alpha))

@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import codegen
 from ..cache import default_cache
-from ..errors import OptionError
+from ..errors import OptionError, option
 from ..model import KneeModel
 from ..parameters import Parameters, preset, preset_names
 from ..schema import MAX_DT, MIN_DT, TOLERANCE_RANGE, step_problem
@@ -114,7 +114,7 @@ class Settings(Record):
                 why = f": below {low:g} no method resolves it in double precision (the run would only grind)"
             elif isinstance(value, (int, float)) and not isinstance(value, bool) and value >= high:
                 why = ": a tolerance of 1 or more asks for no accuracy at all"
-            raise OptionError(f"{name} must lie in [{low:g}, {high:g}), got {value!r}{why}")
+            raise OptionError(f"{option(name)} must lie in [{low:g}, {high:g}), got {value!r}{why}")
 
     def positive(self, name: str, integer: bool = False, below: float | None = None) -> None:
         """Check that option ``name`` is a positive number (a whole one; below ``below``)."""

@@ -15,8 +15,8 @@ import numpy as np
 from .adaptive import ATTEMPTS
 from .blocks import contact_column
 from .control import ErrorControl, Landing, error_control_stops
-from .grid import SAME_TIME
-from .loop import Outcome, Piece, Stop, Window
+from .grid import SAME_TIME, reached
+from .loop import Outcome, Piece, Stop, Window, output_rows
 from .onestep import OneStepMethod, SteppingStats
 from .records import Failure, Located, March, Run
 from .sampling import states_at
@@ -61,7 +61,7 @@ class ControlledSteps(OneStepMethod):
         return [Stop(d.time, d.jump) for d in error_control_stops(found, run.t_end)]
 
     def reached(self, t_stop: float) -> bool:
-        return not t_stop - self.t > SAME_TIME * max(1.0, t_stop)
+        return reached(self.t, t_stop)
 
     def advance(self, t_stop: float) -> Piece:
         init, settings, n, control = self.run.init, self.solver.settings, self.n, self.control
@@ -140,9 +140,7 @@ class ControlledSteps(OneStepMethod):
             if row < len(hi):
                 hi[row] = x
         end = event.time if event is not None else float(node_t[-1])
-        # Output times inside the run: up to its end, or before an event (the step holding it included).
-        rows = int(np.searchsorted(run.grid, end, side="right" if event is None else "left"))
-        rows = max(rows, 1)
+        rows = output_rows(run.grid, end, event is not None)
         q, s, N, v, a = states_at(solver, run, node_t, node_x, hi, restored, run.grid[:rows])
         steps = np.diff(node_t)
         steps = steps[steps > 0]

@@ -43,6 +43,12 @@ SAME_TIME = 1e-12
 def same_time(a: float, b: float) -> bool:
     """Whether ``a`` and ``b`` are the same time but for round-off (:data:`SAME_TIME`)."""
     return abs(a - b) <= SAME_TIME * max(1.0, abs(b))
+
+
+def reached(t: float, end: float) -> bool:
+    """Whether ``t`` is at ``end`` or past it, but for round-off (:data:`SAME_TIME`)."""
+    return end - t <= SAME_TIME * max(1.0, abs(end))
+
 #: A jump of the load (see :func:`load_jumps`) closer than this fraction of a step to a node of the grid
 #: is left at that node: a shorter sub-step makes the step equations ill-conditioned, and the pulse is
 #: then off by at most this fraction of a step.
@@ -80,7 +86,7 @@ def on_jumps(times: np.ndarray, jumps: tuple[float, ...]) -> np.ndarray:
     out = np.array(times, dtype=float)
     for b in jumps:
         k = int(np.argmin(np.abs(out - b)))
-        if abs(out[k] - b) <= SAME_TIME * max(1.0, abs(b)):
+        if same_time(out[k], b):
             out[k] = b
     return out
 
@@ -122,9 +128,9 @@ def with_breaks(grid: np.ndarray, breaks: tuple[float, ...], restart_at: tuple[f
             ref = (True, len(added) - 1)
         else:
             ref = ref_left if b - left <= right - b else (False, k)
-            if ref[0] and abs(added[ref[1]] - b) <= SAME_TIME * max(1.0, abs(b)):
+            if ref[0] and same_time(added[ref[1]], b):
                 added[ref[1]] = b
-            elif not ref[0] and abs(nodes[ref[1]] - b) <= SAME_TIME * max(1.0, abs(b)):
+            elif not ref[0] and same_time(nodes[ref[1]], b):
                 nodes[ref[1]] = b
         if b in restart and (not refs or refs[-1] != ref):
             refs.append(ref)

@@ -75,7 +75,7 @@ from ..solution import SolverStats
 from .accuracy import ErrorEstimate
 from .base import Settings, Solver
 from .blocks import public_multipliers
-from .grid import SAME_TIME
+from .grid import reached
 from .idas_dae import QUADRATURES, Dae, diagnose, integrate, segments
 from .loop import Method, Outcome, Piece, Stop, Window, output_rows, run_loop
 from .records import Failure, Located, March, Run
@@ -217,7 +217,7 @@ class IdasSteps(Method):
         self.dae, init = solver.dae(run.model), run.init
         self.P = np.concatenate([init.p, init.l, [solver.settings.omega]])
         found = run.model.discontinuities(run.params, run.t_end)
-        breaks = [d.time for d in found if run.t_end - d.time > SAME_TIME * max(1.0, run.t_end)]
+        breaks = [d.time for d in found if not reached(d.time, run.t_end)]
         breaks = breaks if solver.settings.restart else []
         self.t_break = breaks[-1] if breaks else None  # the last restart, for the statistics
         self.segments = [seg for seg in segments(run.grid, breaks) if len(seg.tout)]

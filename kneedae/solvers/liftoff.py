@@ -38,16 +38,30 @@ REFINEMENT = 4
 TREND_FRACTION = 0.25
 
 
+def _against_trend(t: np.ndarray, N: np.ndarray, time: float) -> bool:
+    """Whether the line through the last two of ``N`` at ``t`` gives, at ``time``, N above
+    :data:`TREND_FRACTION` of its last value (the trend does not lead to zero there)."""
+    slope = (N[-1] - N[-2]) / (t[-1] - t[-2])
+    return bool(N[-1] > 0 and N[-1] + slope * (time - t[-1]) > TREND_FRACTION * N[-1])
+
+
+def _not_a_lift_off(run: Run, sol: Solution, detail: str) -> Solution:
+    """``sol`` ended as ``step-size`` (stopped) at its lift-off's time, with ``detail``, its lift-off event
+    dropped."""
+    term = sol.termination
+    assert term is not None
+    stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
+    events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
+    return dataclasses.replace(sol, termination=stopped, events=events)
+
+
 def disagrees_with_trend(sol: Solution) -> bool:
     """Whether ``sol``'s lift-off comes in a step that N's trend does not lead to zero in (one the method
     has explained already, Newmark's period-2h oscillation, is left as it is)."""
     term = sol.termination
     if term is None or term.cause != "lift-off" or len(sol.t) < 2 or term.detail != LIFT_OFF.detail:
         return False
-    t, N = sol.t, contact_force(sol.N)
-    slope = (N[-1] - N[-2]) / (t[-1] - t[-2])
-    predicted = N[-1] + slope * (term.time - t[-1])
-    return bool(N[-1] > 0 and predicted > TREND_FRACTION * N[-1])
+    return _against_trend(sol.t, contact_force(sol.N), term.time)
 
 
 def confirm_lift_off(solver: SteppingSolver, run: Run, sol: Solution) -> Solution:
@@ -91,9 +105,7 @@ def confirm_lift_off(solver: SteppingSolver, run: Run, sol: Solution) -> Solutio
               f"keeps N >= {least:.4g} N up to t = {term.time + 2 * run.dt:.6g} s, so this is the step's error, "
               f"not a lift-off: use {step_option(f'{fine_dt:g}')} or smaller"
               + (f" (or {method_option('idas')})" if offered("--method", "idas") else ""))
-    stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
-    events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
-    return dataclasses.replace(sol, termination=stopped, events=events)
+    return _not_a_lift_off(run, sol, detail)
 
 
 def consistent_force(run: Run, sol: Solution, rows: np.ndarray) -> np.ndarray:
@@ -118,9 +130,7 @@ def _judged_by_consistent_force(run: Run, sol: Solution) -> Solution:
     assert term is not None
     t = sol.t
     N1 = consistent_force(run, sol, np.arange(len(t) - 2, len(t)))
-    slope = (N1[-1] - N1[-2]) / (t[-1] - t[-2])
-    predicted = N1[-1] + slope * (term.time - t[-1])
-    if not (N1[-1] > 0 and predicted > TREND_FRACTION * N1[-1]):
+    if not _against_trend(t, N1, term.time):
         return sol
     detail = (f"N fell through zero in one step of {run.dt:g} s against its trend, while the contact force of the "
               f"pose and velocity there (the index-1 system) is {N1[-1]:.4g} N: at this step the method's own N "
@@ -128,6 +138,4 @@ def _judged_by_consistent_force(run: Run, sol: Solution) -> Solution:
               f"is allowed (the smallest is {MIN_DT:g} s) to confirm it: use "
               + either((True, f"a larger {step_option()}"), (offered("--rtol"), option("rtol", f"{1e-6:g}")),
                        *other_methods("idas")))
-    stopped = Termination(Status.STOPPED, term.time, "step-size", run.dt, detail)
-    events = tuple(e for e in sol.events if not (e.terminal and e.cause == "lift-off"))
-    return dataclasses.replace(sol, termination=stopped, events=events)
+    return _not_a_lift_off(run, sol, detail)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .blocks import columns, head, public_multipliers
+from .loop import output_rows
 from .records import March, Run
 
 if TYPE_CHECKING:
@@ -61,7 +62,7 @@ def resampled(solver: SteppingSolver, run: Run, on_steps: Run, march: March) -> 
     node_x = np.column_stack([march.q[:march.rows], march.s[:march.rows], march.N[:march.rows],
                               march.v[:march.rows], march.a[:march.rows]])
     end = march.event.time if march.event is not None else float(node_t[-1])
-    rows = max(int(np.searchsorted(run.grid, end, side="right" if march.event is None else "left")), 1)
+    rows = output_rows(run.grid, end, march.event is not None)
     q, s, N, v, a = states_at(solver, run, node_t, node_x, node_x, {}, run.grid[:rows])
 
     def dense(times: np.ndarray) -> tuple[np.ndarray, ...]:

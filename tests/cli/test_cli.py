@@ -161,14 +161,15 @@ def test_failed_run_writes_what_it_computed_marked_incomplete(tmp_path):
     assert proc.stdout.startswith("INCOMPLETE RUN")
 
 
-def test_usage_errors_are_one_line(tmp_path, capsys):
+def test_usage_errors_are_one_line(tmp_path, monkeypatch, capsys):
+    """What argparse refuses (a word that is no number, no method) and what the settings refuse (a value out of
+    its range) alike: exit 2, one line, nothing written."""
+    monkeypatch.chdir(tmp_path)
     for args in (["simulate", "--t-end", "0"], ["simulate", "--method", "foo"], ["simulate", "--dt", "abc"],
                  ["simulate", "--method", "idas", "--atol", "1e300"], ["compare", "--rtols", "1e-6,1e-6"]):
-        with pytest.raises(SystemExit) as info:
-            main(args) if args[0] != "compare" else _raise_from(main(args))
-        assert info.value.code == 2
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and err.startswith("kneedae: error: "), (args, err)
+        code, out, err = cli(args, capsys)
+        assert code == 2 and out == "" and err.count("\n") == 1 and err.startswith("kneedae: error: "), (args, err)
+        assert list(tmp_path.iterdir()) == [], args
 
 
 def test_an_abbreviated_option_is_refused_not_taken_for_the_longer_one(capsys):
@@ -195,10 +196,6 @@ def test_no_parser_of_the_command_line_takes_an_abbreviation(capsys):
             tried += 1
     capsys.readouterr()
     assert tried > 50 and all(sub.allow_abbrev is False for sub in [parser, *action.choices.values()])
-
-
-def _raise_from(code):
-    raise SystemExit(code)
 
 
 def test_idas_through_the_cli(tmp_path, monkeypatch, capsys):

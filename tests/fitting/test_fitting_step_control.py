@@ -95,10 +95,10 @@ def test_the_value_only_residuals_are_those_with_the_jacobian_on_the_frozen_grid
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--rtol", "0"], "argument --rtol: expected a positive finite number, got '0'"),
-    (["--rtol", "2"], "argument --rtol: a tolerance must lie in [1e-14, 1), got '2'"),
+    (["--rtol", "0"], "--rtol must lie in [1e-14, 1), got 0.0"),
+    (["--rtol", "2"], "--rtol must lie in [1e-14, 1), got 2.0: a tolerance of 1 or more asks for no accuracy"),
     (["--rtol", "x"], "argument --rtol: expected a number, got 'x'"),
-    (["--rtol", "1e-6", "--atol", "-1"], "argument --atol: expected a positive finite number, got '-1'"),
+    (["--rtol", "1e-6", "--atol", "-1"], "--atol must lie in [1e-14, 1), got -1.0"),
     (["--atol", "1e-8"], "--atol 1e-08 without --rtol: the tolerances ask for error-controlled steps"),
 ])
 def test_bad_tolerances_are_one_line_as_simulate_says_them(tmp_path, capsys, argv, message):

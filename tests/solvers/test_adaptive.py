@@ -171,9 +171,8 @@ def test_one_check_of_the_step_however_given(tmp_path, capsys, monkeypatch):
     for method in (*ONE_STEP, "idas"):
         with pytest.raises(kd.OptionError, match=r"rtol must lie in \[1e-14, 1\)"):
             kd.make_solver(method, rtol=1e-16)
-        with pytest.raises(SystemExit):
-            main(["simulate", "--method", method, "--rtol", "1e-16"])
-        assert "a tolerance must lie in [1e-14, 1)" in capsys.readouterr().err
+        assert main(["simulate", "--method", method, "--rtol", "1e-16"]) == 2  # the settings' check, the flag named
+        assert "--rtol must lie in [1e-14, 1), got 1e-16: below 1e-14" in capsys.readouterr().err
     # the reason given is the side the value is on
     for value, reason in ((1e-16, "below 1e-14"), (5, "asks for no accuracy"), (float("nan"), None), (-1, None)):
         with pytest.raises(kd.OptionError) as info:
