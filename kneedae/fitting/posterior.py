@@ -36,6 +36,9 @@ Diagnostics, per parameter, over the samples after burn-in:
   the walkers' normalised autocorrelation functions averaged, then summed to Sokal's automatic window;
   the walkers of an ensemble are not independent chains, so N is divided by one tau of the ensemble,
   not a sum of per-walker effective sizes);
+- ``ess_bulk`` and ``ess_tail``: the bulk and tail effective sample sizes of Vehtari et al. (2021), as
+  ``arviz.ess`` computes them, over the walkers' halves taken for independent chains (reported beside ``ess``,
+  whose ensemble tau does not take them so; the mixing rule reads ``ess``);
 - ``r_hat``: the rank-normalised split R-hat of Vehtari et al. (2021), the larger of its bulk and tail
   values (as ``arviz.rhat(method="rank")``), over the walkers, each walker's kept steps cut in two halves,
   so 2 x walkers chains; walkers that have not forgotten their start disagree and raise it. The 1.01 limit
@@ -135,6 +138,73 @@ def _r_hat(halves: np.ndarray) -> np.ndarray:
         return np.sqrt(var_plus / within)
 
 
+def bulk_tail_ess(chains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The bulk and tail effective sample sizes of each parameter over chains, as ``arviz.ess`` computes them
+    (``method="bulk"`` and ``"tail"``, Vehtari et al. 2021): each chain cut in two halves; the bulk ESS of the
+    rank-normalised draws, the tail ESS the lesser of those of the indicators of the 5 % and 95 % quantiles;
+    each with Geyer's initial monotone sequence of the chains' mean autocorrelation. It takes the walkers for
+    independent chains, which an ensemble's are not (:func:`ensemble_tau` does not).
+
+    Parameters
+    ----------
+    chains : (steps, chains, k) array
+
+    Returns
+    -------
+    bulk, tail : (k,) arrays
+        NaN for fewer than 4 steps.
+    """
+    n = chains.shape[0] // 2
+    k = chains.shape[2]
+    if n < 2:
+        return np.full(k, np.nan), np.full(k, np.nan)
+    halves = np.concatenate([chains[:n], chains[chains.shape[0] - n:]], axis=1)  # (n, 2 chains, k)
+    ranked = _rank_normalised(halves)
+    bulk, tail = np.empty(k), np.empty(k)
+    for i in range(k):
+        bulk[i] = _ess(ranked[:, :, i])
+        low, high = np.quantile(chains[:, :, i], [0.05, 0.95])
+        tail[i] = min(_ess((halves[:, :, i] <= low).astype(float)), _ess((halves[:, :, i] <= high).astype(float)))
+    return bulk, tail
+
+
+def _ess(draws: np.ndarray) -> float:
+    """The effective sample size of one parameter's (n, m) draws of m chains (arviz's ``_ess``): the chains'
+    autocovariances by FFT, summed in pairs while the pairs are positive (Geyer's initial positive sequence),
+    made monotone, and the draws over the integrated time (at least 1 / log10 of their number)."""
+    from scipy.fft import next_fast_len
+
+    x = draws.T
+    m, n = x.shape
+    if np.max(x) - np.min(x) < np.finfo(float).resolution:  # constant: every draw counts
+        return float(x.size)
+    size = next_fast_len(2 * n)
+    f = np.fft.rfft(x - x.mean(axis=1, keepdims=True), n=size, axis=1)
+    acov = np.fft.irfft(f * np.conjugate(f), n=size, axis=1)[:, :n] / n
+    mean_var = np.mean(acov[:, 0]) * n / (n - 1.0)
+    var_plus = mean_var * (n - 1.0) / n + (np.var(x.mean(axis=1), ddof=1) if m > 1 else 0.0)
+    rho = np.zeros(n)
+    even, odd = 1.0, 1.0 - (mean_var - np.mean(acov[:, 1])) / var_plus
+    rho[0], rho[1] = even, odd
+    t = 1
+    while t < n - 3 and even + odd > 0.0:
+        even = 1.0 - (mean_var - np.mean(acov[:, t + 1])) / var_plus
+        odd = 1.0 - (mean_var - np.mean(acov[:, t + 2])) / var_plus
+        if even + odd >= 0:
+            rho[t + 1], rho[t + 2] = even, odd
+        t += 2
+    last = t - 2
+    if even > 0:
+        rho[last + 1] = even
+    t = 1
+    while t <= last - 2:  # the initial monotone sequence
+        if rho[t + 1] + rho[t + 2] > rho[t - 1] + rho[t]:
+            rho[t + 1] = rho[t + 2] = (rho[t - 1] + rho[t]) / 2.0
+        t += 2
+    tau = max(-1.0 + 2.0 * np.sum(rho[:last + 1]) + np.sum(rho[last + 1:last + 2]), 1 / np.log10(m * n))
+    return float("nan") if np.isnan(rho).any() else float(m * n / tau)
+
+
 def ensemble_tau(chains: np.ndarray) -> np.ndarray:
     """emcee's integrated autocorrelation time of each parameter of an ensemble (the walkers' autocorrelation
     functions averaged; the length check is :data:`MIN_TAUS`, made by :attr:`Posterior.problems`).
@@ -170,7 +240,8 @@ class Posterior:
     tau : (k,) array
         Integrated autocorrelation times (steps).
     stats : dict
-        Per key: ``mean``, ``median``, ``ci95`` (equal-tailed), ``r_hat``, ``ess``.
+        Per key: ``mean``, ``median``, ``ci95`` (equal-tailed), ``r_hat``, ``ess``, and ``ess_bulk`` and
+        ``ess_tail`` (:func:`bulk_tail_ess`).
     settings : dict
         Walkers, steps, prior, noise treatment, seed, acceptance, wall time.
     """
@@ -223,7 +294,8 @@ class Posterior:
         return not self.problems
 
     def to_dict(self) -> dict[str, Any]:
-        """``fit.json``'s ``posterior``: per parameter its ``mean``, ``median``, ``ci95``, ``r_hat``, ``ess``."""
+        """``fit.json``'s ``posterior``: per parameter its ``mean``, ``median``, ``ci95``, ``r_hat``, ``ess``,
+        ``ess_bulk`` and ``ess_tail``."""
         return {k: dict(v) for k, v in self.stats.items()}
 
     def sampling_dict(self) -> dict[str, Any]:
@@ -233,6 +305,9 @@ class Posterior:
                 "problems": self.problems, "r_hat_limit": R_HAT_LIMIT, "ess_min": ESS_MIN,
                 "chain": "posterior.npz",
                 "ess_definition": "walkers x kept steps / emcee's integrated autocorrelation time of the ensemble",
+                "ess_bulk_tail_definition": "arviz.ess(method='bulk') and (method='tail') over the walkers (each cut "
+                                            "in two halves, taken for independent chains), after burn-in; "
+                                            "reported, not in the mixing rule",
                 "r_hat_definition": "rank-normalised split R-hat (Vehtari et al. 2021, bulk and tail) over the "
                                     "walkers (each cut in two halves), after burn-in"}
 
@@ -457,12 +532,14 @@ def _diagnose(free: list[FreeParameter], chain_w: np.ndarray, k: int, log_prob: 
     kept = chain_w[burn:]
     tau = ensemble_tau(kept)
     r_hat = split_r_hat(kept)
+    bulk, tail = bulk_tail_ess(kept)
     flat = values[burn:].reshape(-1, k)
     stats = {}
     for i, f in enumerate(free):
         lo, med, hi = np.quantile(flat[:, i], [0.025, 0.5, 0.975])
         stats[f.key] = {"mean": float(flat[:, i].mean()), "median": float(med), "ci95": [float(lo), float(hi)],
-                        "r_hat": float(r_hat[i]), "ess": float(flat.shape[0] / tau[i])}
+                        "r_hat": float(r_hat[i]), "ess": float(flat.shape[0] / tau[i]),
+                        "ess_bulk": float(bulk[i]), "ess_tail": float(tail[i])}
     return Posterior([f.key for f in free], values, log_prob if log_prob is not None else np.empty((0, 0)), burn, tau,
                      stats)
 

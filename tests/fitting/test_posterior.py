@@ -48,6 +48,29 @@ def test_r_hat_is_arviz_rank_normalised_one_and_sees_a_walker_wider_than_the_res
         assert split_r_hat(draws) == pytest.approx(arviz, rel=1e-12)
 
 
+def test_bulk_and_tail_ess_are_arviz_s_and_fall_for_a_correlated_or_stuck_chain():
+    """Values of ``arviz.ess(method="bulk")`` and ``(method="tail")`` (arviz 0.23.4) on the same draws, the
+    (steps, walkers, k) chain given to arviz as (walkers, steps, k)."""
+    from kneedae.fitting.posterior import bulk_tail_ess
+
+    rng = np.random.default_rng(5)
+    iid = rng.standard_normal((400, 8, 1))
+    odd = rng.standard_t(3, size=(401, 6, 2))  # an odd number of steps: the middle one is dropped
+    ar = np.zeros((1000, 8, 1))
+    for t in range(1, 1000):
+        ar[t] = 0.8 * ar[t - 1] + rng.standard_normal((8, 1))
+    stuck = iid + np.array([0, 0, 0, 0, 0, 0, 0, 3.0])[None, :, None]  # one walker apart
+    for draws, bulk, tail in ((iid, [3240.239572917284], [3108.115326221489]),
+                              (odd, [2529.655607225588, 2448.224716605941], [2559.082686556703, 2300.522868938254]),
+                              (ar, [731.5148933721031], [1383.504074486114]),
+                              (stuck, [22.96362820426556], [22.799862734428622])):
+        got = bulk_tail_ess(draws)
+        assert got[0] == pytest.approx(bulk, rel=1e-12) and got[1] == pytest.approx(tail, rel=1e-12)
+    # AR(1) at 0.8: about (1 - rho) / (1 + rho) = 1/9 of the 8000 draws; a walker apart leaves almost none
+    assert 8000 / 9 * 0.6 < bulk_tail_ess(ar)[0][0] < 8000 / 9 * 1.4 and bulk_tail_ess(stuck)[0][0] < 50
+    assert np.isnan(bulk_tail_ess(iid[:3])[0]).all()
+
+
 def test_ensemble_tau_of_independent_draws_is_one_and_of_an_ar1_chain_its_theory():
     rng = np.random.default_rng(1)
     assert np.allclose(ensemble_tau(rng.standard_normal((4000, 8, 1))), 1.0, atol=0.15)
@@ -130,7 +153,7 @@ def test_a_chain_that_did_not_mix_says_so_and_exits_1(tmp_path, capsys):
     assert code == 1 and "the chain did not mix" in err, err
     saved = json.loads((tmp_path / "o" / "fit.json").read_text())
     assert saved["posterior_sampling"]["mixed"] is False and set(saved["posterior"]) == {KEY}
-    assert set(saved["posterior"][KEY]) == {"mean", "median", "ci95", "r_hat", "ess"}
+    assert set(saved["posterior"][KEY]) == {"mean", "median", "ci95", "r_hat", "ess", "ess_bulk", "ess_tail"}
     assert {"aic", "aicc", "bic"} <= set(saved)
     with np.load(tmp_path / "o" / "posterior.npz") as chain:
         assert chain["chain"].shape == (150, 4, 1)
