@@ -333,6 +333,13 @@ def _setting(settings: type, name: str) -> Any:
     return next(f.default for f in dataclasses.fields(settings) if f.name == name)
 
 
+def _keyword_default(function: Callable[..., Any], name: str) -> Any:
+    """The default of ``function``'s keyword ``name``: an option's default from the Python function that owns it."""
+    import inspect
+
+    return inspect.signature(function).parameters[name].default
+
+
 def _time_options(parser: Any) -> None:
     """``--dt`` and ``--t-end``: shorthands for ``simulation.dt`` and ``simulation.t_end``."""
     dt = _default("simulation.dt")

@@ -19,6 +19,7 @@ from .common import (
     _out_dir,
     _out_option,
     _positive_float,
+    _setting,
     _staging,
     _whole_number,
     _writing,
@@ -55,10 +56,12 @@ def _design_parser(sub: Any) -> None:
                         help="the target columns of the information (default the ligament forces)")
     design.add_argument("--std", action="append", default=[], type=_column_level, metavar="COLUMN=VALUE",
                         help="noise standard deviation of a target column (repeatable; default 1 in its unit)")
-    design.add_argument("--starts", type=_count(MAX_STARTS), default=3, metavar="N",
+    from ..design import DesignSpec  # the defaults below are its fields
+
+    design.add_argument("--starts", type=_count(MAX_STARTS), default=_setting(DesignSpec, "starts"), metavar="N",
                         help="IPOPT's starts: the preset's load within the bounds, then random loads (default "
                              f"%(default)s; at most {MAX_STARTS})")
-    design.add_argument("--seed", type=_natural, default=0, metavar="S",
+    design.add_argument("--seed", type=_natural, default=_setting(DesignSpec, "seed"), metavar="S",
                         help="seed of the random starts (default %(default)s)")
     _out_option(design, "design")
     _format_option(design)

@@ -33,6 +33,7 @@ from .common import (
     _format_option,
     _in_every_format,
     _key_list,
+    _keyword_default,
     _load,
     _natural,
     _number,
@@ -77,17 +78,21 @@ def _fit_parser(sub: Any) -> None:
     fit.add_argument("--bound", action="append", default=[], type=_bound, metavar="KEY=LO,HI",
                      help="bounds of a free parameter's search (repeatable; default a factor 3 either side of the "
                           "start for positive parameters, 3 scales for the others)")
-    fit.add_argument("--starts", type=_count(MAX_STARTS), default=1, metavar="N",
+    from ..fitting.fit import fit as fit_function  # the defaults below are its keywords
+
+    fit.add_argument("--starts", type=_count(MAX_STARTS), default=_keyword_default(fit_function, "starts"), metavar="N",
                      help="solve from N starts: the start values, then a Latin hypercube over the bounds (default "
                           f"%(default)s; at most {MAX_STARTS})")
-    fit.add_argument("--seed", type=_natural, default=0, metavar="S",
+    fit.add_argument("--seed", type=_natural, default=_keyword_default(fit_function, "seed"), metavar="S",
                      help="seed of the Latin hypercube (default %(default)s)")
-    fit.add_argument("--workers", type=_count(MAX_WORKERS), default=1, metavar="N",
+    fit.add_argument("--workers", type=_count(MAX_WORKERS), default=_keyword_default(fit_function, "workers"),
+                     metavar="N",
                      help="processes for the starts and profiles (default %(default)s: this process; same results; "
                           f"at most {MAX_WORKERS})")
     fit.add_argument("--profile", action="store_true",
                      help="profile likelihood of every free parameter: 95%% profile intervals and identifiability")
-    fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default="trust-region",
+    fit.add_argument("--optimizer", choices=("trust-region", "ipopt"), default=_keyword_default(fit_function,
+                                                                                                "optimizer"),
                      help="trust-region (default): SciPy's bounded least squares (dogbox) on the "
                           "compiled sensitivities; ipopt: the single-shooting NLP (one experiment, slower)")
     fit.add_argument("--max-iter", type=_positive_int, default=MAX_ITERATIONS, metavar="N",
