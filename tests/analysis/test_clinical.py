@@ -63,7 +63,7 @@ def test_the_static_point_has_no_acceleration_in_the_dynamic_model(paper, static
     assert n[0] == pytest.approx(pt.N, rel=1e-10)
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_damped_dynamic_run_settles_to_the_static_point():
     """The Blankevoort knee with strong ligament damping and friction (both zero at rest, so the static point
     is the same) under the constant drawer force and holding moment of its static point at 30 deg settles there:
@@ -181,6 +181,7 @@ def test_the_published_points_carry_their_source_and_uncertainty():
     assert all(r["source"] and r["uncertainty_mm"] > 0 for r in rows)
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_drawer_command_writes_the_curves_and_the_summary(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     status = main(["test", "drawer", "--flexion", "0,20", "--force", "100", "--steps", "10", "--out", "d"])
@@ -248,7 +249,7 @@ def test_a_common_stiffness_factor_is_a_drawer_force_divided_by_it(paper):
                                   f"{b.anterior_mm:.4g} mm, posterior {b.posterior_mm:.4g} mm, 41 points)"]
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper):
     from kneedae.clinical.calibrate import calibrate
 
@@ -266,6 +267,7 @@ def test_calibration_on_the_intact_knee_then_the_acl_deficient_prediction(paper)
     assert at20["increase_mm"] > 0 and at20["published_mm"] == 5.5
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_under_compliant_contact_the_force_law_holds_and_the_laxity_is_near_the_rigid_one(paper):
     knee = paper.updated({"contact.law": "compliant"})
     model = kd.get_model(knee)

@@ -200,6 +200,7 @@ def test_parts_match_numpy():
         assert np.allclose(point, ref[0], atol=1e-15) and np.allclose(normal, ref[1]) and np.allclose(tangent, ref[2])
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_command(tmp_path, capsys):
     out = tmp_path / "ext"
     code = main(["test", "extension", "--range", "20:40", "--step", "10", "--out", str(out)])

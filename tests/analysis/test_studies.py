@@ -272,6 +272,7 @@ def test_claims_on_the_paper_ligaments_left_are_decided(other_ligaments):
     assert "body_weight_fig9_AC.png" in c7 and "fig10_PC" not in c7
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_run_that_stops_short_is_recorded_not_raised(tmp_path):
     import kneedae as kd
 

@@ -338,6 +338,7 @@ def test_a_submodule_imported_does_not_hide_its_entry_point():
     assert kd.compare_methods is kneedae.compare.compare and kd.design_load is kneedae.design.design
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_kd_animate_writes_the_animation_of_a_saved_run(sol, tmp_path):
     sol.save(tmp_path / "run")
     path = kd.animate(tmp_path / "run", tmp_path / "run.gif", fps=5, speed=0.05)
@@ -447,6 +448,7 @@ def test_a_run_read_back_has_its_energies_only_where_they_were_written(tmp_path)
     np.testing.assert_allclose(kd.load_run(tmp_path / "full").energy_balance(), sol.energy_balance(), atol=1e-12)
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_files_written_from_python_make_their_folder_and_refuse_what_is_no_path(tmp_path):
     sol = kd.simulate(t_end=0.01)
     sol.plot("motion", tmp_path / "new" / "motion.png")
@@ -494,7 +496,7 @@ def test_a_message_names_an_option_as_its_caller_spells_it():
     assert option("dt") == "dt"
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
     """A command names the options it has as flags, and others as Python takes them: a run's step is ``--dt`` in
     ``kneedae simulate`` and ``--set simulation.dt=`` in the commands that have ``--set`` but no ``--dt``; advice
@@ -531,7 +533,7 @@ def test_a_message_names_no_flag_the_running_command_lacks(tmp_path):
     assert "method='generalized-alpha' from Python" in advice and " or idas" not in advice, advice  # its Newmark run
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_librarys_messages_name_no_flag_but_through_option():
     """A flag (``--dt``) in a string of the library outside the command line is a message Python users would read
     with the command line's words: every one goes through ``errors.option`` (its ``flag=`` spelling) instead.

@@ -278,7 +278,7 @@ def test_compare_refuses_a_step_too_fine(tmp_path, capsys):
     assert not (tmp_path / "c").exists()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     """`kneedae simulate --no-plots` loads neither matplotlib, scipy, dask nor the fit's modules (their
     import is a third of a process's start)."""
@@ -300,7 +300,7 @@ def test_a_run_without_plots_imports_only_what_it_uses(tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_reader_that_leaves_the_output_ends_the_command_quietly(tmp_path):
     """``kneedae params | head -1``: the pipe's reader gone is not bad input: no line, status 141 (as SIGPIPE's);
     a run blames no folder for it, and what it wrote before its first line is its finished result."""

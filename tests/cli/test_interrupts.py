@@ -60,7 +60,7 @@ def test_a_signal_a_compiled_march_caught_stops_the_run(tmp_path, capsys, monkey
     assert "terminated by SIGTERM" in capsys.readouterr().err and not (out / "summary.json").exists()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_signal_inside_the_fits_ipopt_stops_the_fit(tmp_path, capsys, monkeypatch):
     """The fit's IPOPT runs no Python: CasADi's own interrupt check catches the signal (the handler noted it) and
     IPOPT returns; the fit raises the noted interruption after the solve instead of taking its point."""

@@ -313,6 +313,7 @@ def test_a_read_only_file_system_is_named(tmp_path, capsys, monkeypatch):
     assert capsys.readouterr().err == f"kneedae: error: cannot write into --out '{tmp_path}': Read-only file system\n"
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_study_moves_in_exactly_its_stated_files(tmp_path, capsys):
     from kneedae.paper import study_files
 

@@ -78,7 +78,7 @@ def test_a_sweeps_patella_columns_follow_the_swept_keys(tmp_path, capsys):
     assert all(h > 1.3 * lo for lo, h in zip(low, high))
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_sobol_indices_of_the_patellas_outputs(tmp_path, capsys):
     """Sobol indices over the quadriceps' tone and the tendon's stiffness (linear tendon): every patella metric has
     its rows, the trajectory's tendon force its indices in time, and the quadriceps' peak (its tone) owes nothing to
@@ -118,7 +118,7 @@ def test_compare_measures_the_patellas_forces(tmp_path, monkeypatch, capsys, con
     assert "patellofemoral force" in out and "tendon force" in out
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_compare_of_the_paper_keeps_its_columns(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["compare", "--t-end", "0.01", "--methods", "newmark", "--steps", "2e-4,1e-4", "--out", "cmp"]) == 0
@@ -144,7 +144,7 @@ def test_design_identifies_the_tendons_stiffness(tmp_path, monkeypatch, capsys):
     assert "patella.tendon_stiffness: expected standard error" in capsys.readouterr().out
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_friction_study_runs_on_the_patella_set(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["study", "friction", "--config", str(_write(tmp_path, PATELLA)), "--out", "study"]) == 0
@@ -229,7 +229,7 @@ def test_a_tendon_no_patella_pose_fits_is_named_in_one_line(tmp_path, monkeypatc
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_tendon_reach_bounds_every_patella_on_the_trochlea():
     """The poles of 50,000 patellae touching the trochlea at random abscissae and turns lie within the reach and
     come within 2 % of its span to both its ends; the preset's tendon lies within it."""

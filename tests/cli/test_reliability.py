@@ -14,6 +14,7 @@ from kneedae.solvers.grid import time_grid
 STIFF_FRICTION = {"friction.mu": 0.3, "friction.slip_velocity": 1e-5, "simulation.t_end": 0.14}
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_newmark_over_a_long_run_is_suspect_not_complete(paper):
     """Over 2 s at h = 1e-4 s Newmark's N carries a 1.1 N period-2h oscillation (0.22 % of its peak; IDAS
     says N is 1.1 N off): the run ends, but its status is suspect, with the reason and the advice."""
@@ -29,7 +30,7 @@ def test_newmark_over_a_long_run_is_suspect_not_complete(paper):
     assert damped.complete and damped.stats["period_2h_amplitude"] < 1e-5 * np.max(damped.N)
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_command_line_exits_1_on_a_suspect_run(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "simulate", "--method", "newmark", "--t-end", "2",
                            "--no-plots", "--out", str(tmp_path)], capture_output=True, text=True)

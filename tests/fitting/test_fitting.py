@@ -182,6 +182,7 @@ def test_other_parameters_by_key():
     assert result.params["ligaments.LC.reference_length"] == pytest.approx(truth["ligaments.LC.reference_length"])
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_profile_coefficient_moves_the_initial_pose():
     base = kd.load_parameters()
     profile = base["femur.profile"]
@@ -260,7 +261,7 @@ def test_t_quantile_matches_tabulated_values():
     assert fitting.t_quantile(0.975, np.inf) == pytest.approx(1.959963984540054, rel=1e-12)
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_fit_stopped_at_its_iteration_limit_returns_its_best_point(truth_solution):
     targets = _targets(truth_solution, GRID_TIMES, FORCES)
     stopped = fit(targets, max_iter=1, what_would_help=False)
@@ -595,7 +596,7 @@ def test_a_column_too_short_to_estimate_its_noise_is_refused_before_any_solve(tm
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_one_free_key_may_be_given_alone():
     from pathlib import Path
 

@@ -235,7 +235,7 @@ def _engine(data, free, optimizer="trust-region", overrides=None, method=kd.api.
                       10).build()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_columns_on_their_own_times_and_a_time_window(two_solution, tmp_path):
     data = _targets(two_solution, ["force_MC", "force_PC"])
     data["force_PC"][1::3] = np.nan  # PC sampled at two thirds of the times
@@ -315,7 +315,7 @@ def test_cli_bad_weights_and_cells_one_line(tmp_path, capsys, content, message):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_an_unreachable_target_ends_on_the_bounds_and_says_so(tmp_path, capsys):
     """Targets no parameter can reach (a flexion of 1000 degrees): the search ends on the bounds in well
     under a second (the fit before bounds ran for 200 s, then to its time limit), each named."""
@@ -328,6 +328,7 @@ def test_an_unreachable_target_ends_on_the_bounds_and_says_so(tmp_path, capsys):
     assert record["free"]["ligaments.MC.stiffness"]["bounds"] == [5e6, 4.5e7]
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_cli_time_limit_is_one_line_naming_the_option(two_solution, tmp_path, capsys):
     path = _write_csv(tmp_path / "targets.csv", _targets(two_solution, FORCES))
     """A limit no search can meet (0.1 ms; the setup is not counted, the first evaluation is): the fit ends

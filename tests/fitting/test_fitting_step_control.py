@@ -151,6 +151,7 @@ def test_cli_fit_records_its_step_control(paper, virtual_machine, tmp_path, caps
     capsys.readouterr()
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_fixed_step_fit_has_no_step_control(paper, virtual_machine):
     truth = kd.simulate(paper.updated({**SHORT, "ligaments.MC.stiffness": 1.8e7}))
     result = fit(_data(truth, TIMES, ["force_MC"]), paper.updated(SHORT), free=["ligaments.MC.stiffness"],

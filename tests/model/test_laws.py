@@ -60,6 +60,7 @@ def test_contact_damping_takes_energy_out_of_an_impact():
     assert damped["contact_force"].max() < elastic["contact_force"].max()
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_pulse_away_from_the_femur_runs_on_through_contact_loss_and_re_contact(paper):
     with pytest.raises(kd.SimulationError, match="lift-off"):
         kd.simulate(paper.updated(PULL_AWAY))

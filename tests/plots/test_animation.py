@@ -89,7 +89,7 @@ def test_first_and_last_frames_draw_the_first_and_last_states(results, default_r
     assert min(t.get_fontsize() for t in texts) >= MIN_FONT_PT
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_animate_writes_a_gif_of_the_frames_and_nothing_else(results, tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path / "no-ffmpeg-here"))
     path = tmp_path / "knee.gif"

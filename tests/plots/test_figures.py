@@ -129,7 +129,7 @@ def test_a_tabulated_load_is_titled_by_its_rows(paper):
     assert legend.get_text() == "|F| at the centre of mass: table of 3 rows, largest at t = 0.05 s, peak 90 N"
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_stopped_runs_title_says_where_it_stopped_and_fits_the_figure(paper):
     many = {"friction.mu": 0.02, "body.mass": 90.0, "initial.flexion_deg": 25.0, "load.peak": 3000.0}
     sol = kd.simulate(paper.updated(many), on_failure="return")
@@ -266,6 +266,7 @@ def test_fit_figure_labels_its_columns_with_units(default_run, paper):
     assert_readable(fig)
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_command_line_and_a_run_need_no_matplotlib():
     import subprocess
     import sys
@@ -299,6 +300,7 @@ def test_one_colour_per_method_in_every_figure():
     assert len(set(METHOD_COLOURS.values())) == len(METHOD_COLOURS)
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_sobol_figure_labels_its_indices_and_the_posterior_figures_their_units(paper):
     from kneedae.fitting.posterior import Posterior
     from kneedae.plots.uncertainty import plot_posterior_corner, plot_posterior_trace, plot_sobol

@@ -78,6 +78,7 @@ def test_the_model_gives_the_patella_s_points(patella, start):
     np.testing.assert_allclose(origin.ravel(), patella["muscles.quadriceps.origin"])
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_show_draws_the_patella_where_the_model_puts_it(patella, start, geometry):
     fig, _ = geometry
     leg, joint = fig.axes
@@ -155,7 +156,7 @@ def test_show_prints_the_patella_s_pose(patella, start):
     assert f"contact force {y['pf_contact_force']:.2f} N, tendon force {y['tendon_force']:.2f} N" in lines[2]
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_show_draws_the_patella_at_later_times_too(patella, run):
     fig = kd.plot_geometry(patella, sol=run, times=(0.02,))
     joint = fig.axes[1]
@@ -170,6 +171,7 @@ def test_show_draws_the_patella_at_later_times_too(patella, run):
     assert "patellar profile, t = 0.020 s" in [t.get_text() for t in fig.legends[0].get_texts()]
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_animation_moves_the_patella_with_the_run(run, tmp_path):
     run.save(tmp_path)
     rec = load_recording(tmp_path)
@@ -196,7 +198,7 @@ def test_the_animation_moves_the_patella_with_the_run(run, tmp_path):
     assert min(t.get_fontsize() for t in anim.figure.findobj(Text) if t.get_text().strip()) >= MIN_FONT_PT
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_the_patella_figure_holds_the_solution_s_columns(run):
     fig = plot_patella(run)
     forces, ratio, angle, arm = fig.axes

@@ -141,6 +141,7 @@ def test_the_comparison_sees_a_missing_ligament_or_profile(paper, tmp_path):
     assert compare_images(str(BASELINE), str(bare), tol=TOLERANCE) is not None
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_show_command(tmp_path, capsys):
     assert main(["show", "--out", str(tmp_path), "--format", "pdf", "--set", "body.mass=90"]) == 0
     assert (tmp_path / "geometry.pdf").read_bytes()[:4] == b"%PDF"
@@ -203,6 +204,7 @@ def test_digitised_points_are_drawn_with_the_profiles_fitted_to_them(paper):
     assert "profile" not in fig._suptitle.get_text()
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_times_outside_the_run_or_without_one_are_refused_before_drawing(paper):
     sol = kd.simulate(paper, t_end=0.02, dt=1e-3)
     fig = kd.plot_geometry(paper, sol=sol, times=(0.01, 0.0204))  # within half a row of the last: its last row

@@ -331,7 +331,7 @@ def test_every_method_means_by_rtol_what_idas_means(paper, case):
         assert max(ratios) <= (10 if method != "newmark" else 15) and min(ratios) >= 0.1, (method, ratios)
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_many_cases_on_error_controlled_steps_are_each_run_alone(short):
     """solve_many (the sweep's) with rtol: each case its own steps, the numbers of solve."""
     model = kd.get_model(short)

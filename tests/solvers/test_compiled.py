@@ -146,7 +146,7 @@ def test_cache_is_reused_by_a_second_process_and_rebuilt_for_a_new_structure(tmp
     assert fourth["stats"]["compiled"] == 0 and fourth["N"] != first["N"]
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_without_a_compiler_one_line_and_the_same_results(tmp_path, paper):
     result, stderr = _run(tmp_path / "cache", CC="/nonexistent/kneedae-cc")
     lines = [line for line in stderr.splitlines() if line.strip()]
@@ -227,7 +227,7 @@ def test_a_march_states_the_shapes_of_the_functions_it_builds(paper, monkeypatch
     assert len(stated) == len(codegen.SIZES) and stated == built
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 @needs_compiler
 def test_a_march_runs_on_the_virtual_machine_until_its_limit_then_compiled_to_the_same_bits(tmp_path, paper,
                                                                                            monkeypatch):
@@ -327,7 +327,7 @@ def test_the_tally_of_steps_on_the_virtual_machine_is_a_hint(tmp_path, monkeypat
     assert codegen._read_tally(codegen.Libraries(fresh).tally_path("tally_test", b"recipe")) == codegen._Tally()
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 @needs_compiler
 def test_a_march_whose_steps_cost_more_compiles_after_its_seconds_on_the_virtual_machine(tmp_path, paper,
                                                                                         monkeypatch):

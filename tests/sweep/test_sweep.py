@@ -126,7 +126,7 @@ def test_a_threaded_dask_worker_process_gives_the_table_of_one_local_process(tmp
     assert local == dask and len(rows(tmp_path / "dask" / "cases.csv")) == 8
 
 
-@pytest.mark.slow  # over half a second of the quick part's time: the whole suite runs it
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_an_interrupted_sweep_resumes_to_the_same_table(tmp_path):
     spec = write(tmp_path, MONTE_CARLO)
     sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
@@ -380,6 +380,7 @@ def test_scheduler_without_dask_says_what_to_install(tmp_path, capsys, monkeypat
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_a_chunk_lost_before_the_table_is_assembled_is_redone_by_resume(tmp_path):
     spec = write(tmp_path, MONTE_CARLO)
     sw.run_sweep(spec, tmp_path / "whole", workers=1, progress=False)
@@ -603,6 +604,7 @@ def test_a_spec_file_that_is_not_a_spec_is_one_line(tmp_path, capsys, make, need
     assert needle in err and err.startswith("kneedae: error: sweep spec: file = ") and err.count("\n") == 1
 
 
+@pytest.mark.slow  # about half a second or more of the quick part's time: the whole suite runs it
 def test_sweep_dev_zero_is_refused_without_reading_it(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "kneedae", "sweep", "/dev/zero"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=PROCESS_EXIT_TIMEOUT)
