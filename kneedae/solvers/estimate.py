@@ -25,6 +25,18 @@ if TYPE_CHECKING:
     from .stepping import SteppingSolver
 
 
+def error_estimate(solver: SteppingSolver, run: Run, march: March) -> March:
+    """The march with its error estimate and the verdict of its accuracy claim: :func:`estimated_on_nodes` for
+    error-controlled steps, :func:`estimated` for fixed ones (a check of :attr:`SteppingSolver.march_checks`)."""
+    return estimated_on_nodes(solver, run, march) if solver.settings.adaptive else estimated(solver, run, march)
+
+
+def unseen_load_check(solver: SteppingSolver, run: Run, march: March) -> March:
+    """:func:`load_seen` on the march's own nodes: the accepted ones of error-controlled steps, the grid of fixed
+    ones (a check of :attr:`SteppingSolver.march_checks`)."""
+    return load_seen(solver, run, march, march.nodes if solver.settings.adaptive else run.grid)
+
+
 def load_seen(solver: SteppingSolver, run: Run, march: March, nodes: np.ndarray | None) -> March:
     """A march that got to the end made ``suspect`` where a table (the load's, a muscle's) has more than
     :data:`~kneedae.solvers.grid.UNSEEN_LOAD` of its integral between ``nodes`` (:func:`unseen_load`): a

@@ -6,8 +6,10 @@ t_{n+1}; the update of the rest of the state from ``z``) and its interpolant ins
 :class:`SteppingSolver` marches any scheme, on fixed steps (:class:`~kneedae.solvers.fixed.FixedSteps`) or
 error-controlled ones (:class:`~kneedae.solvers.controlled.ControlledSteps`), each a
 :class:`~kneedae.solvers.loop.Method` of the one run loop (:func:`~kneedae.solvers.loop.run_loop`, which owns the
-stops, the events and the failures); the checks after a run (the error estimate, :mod:`kneedae.solvers.estimate`;
-the lift-off confirmation, :mod:`kneedae.solvers.liftoff`) are the solver's :attr:`SteppingSolver.post_run_checks`:
+stops, the events and the failures). The checks after a run are the solver's: of its march (the error estimate and
+a table's unseen features, :mod:`kneedae.solvers.estimate`), :attr:`SteppingSolver.march_checks`, and of its solution
+(the lift-off confirmation, :mod:`kneedae.solvers.liftoff`), :attr:`SteppingSolver.post_run_checks`; the period-2h
+self-check reads the nodes, inside the method's ``finish``:
 
 - the step is a Newton solve (CasADi's ``fast_newton``, which generates as C) from the predictor
   ``q + h v + h^2 a / 2``; each step also returns the infinity norm of its scaled residual at the
@@ -46,7 +48,7 @@ from .base import Settings, Solver, hermite
 from .blocks import parts
 from .controlled import ControlledSteps
 from .differentiable import differentiable_samples
-from .estimate import estimated, estimated_on_nodes, load_seen
+from .estimate import error_estimate, unseen_load_check
 from .fixed import FixedSteps
 from .grid import step_nodes
 from .liftoff import confirm_lift_off
@@ -67,6 +69,9 @@ __all__ = ["ControlledSteps", "FixedSteps", "Marcher", "Scheme", "SteppingSettin
 #: A check of a finished one-step run: ``(solver, run, solution) -> solution``, the solution as it was or with
 #: its termination changed (:attr:`SteppingSolver.post_run_checks`).
 PostRunCheck = Callable[["SteppingSolver", Run, Solution], Solution]
+#: A check of a finished march, before its solution is made: ``(solver, run, march) -> march``, with its error
+#: estimate or its verdict (:attr:`SteppingSolver.march_checks`).
+MarchCheck = Callable[["SteppingSolver", Run, March], March]
 
 
 class SteppingSolver(Solver):
@@ -79,6 +84,10 @@ class SteppingSolver(Solver):
     #: trend does not lead to is confirmed at a quarter of the step (:func:`~kneedae.solvers.liftoff.confirm_lift_off`,
     #: whose own run at that step runs none).
     post_run_checks: tuple[PostRunCheck, ...] = (confirm_lift_off,)
+    #: The checks run on each march, in order, on the steps it took (before it is sampled at other output times):
+    #: the error estimate and its verdict (:func:`~kneedae.solvers.estimate.error_estimate`), then a table's
+    #: features between the nodes (:func:`~kneedae.solvers.estimate.unseen_load_check`).
+    march_checks: tuple[MarchCheck, ...] = (error_estimate, unseen_load_check)
 
     @property
     def damped(self) -> bool:
@@ -162,13 +171,17 @@ class SteppingSolver(Solver):
     def march(self, run: Run) -> March:
         if self.settings.adaptive:
             method = ControlledSteps(self, run)
-            march = method.finish(run_loop(method, run.t_end))
-            return load_seen(self, run, estimated_on_nodes(self, run, march), march.nodes)
+            return self._checked(run, method.finish(run_loop(method, run.t_end)))
         if run.steps is None:
-            return load_seen(self, run, estimated(self, run, self.fixed_march(run)), run.grid)
+            return self._checked(run, self.fixed_march(run))
         on_steps = dataclasses.replace(run, grid=run.steps, steps=None)
-        march = load_seen(self, on_steps, estimated(self, on_steps, self.fixed_march(on_steps)), on_steps.grid)
-        return resampled(self, run, on_steps, march)
+        return resampled(self, run, on_steps, self._checked(on_steps, self.fixed_march(on_steps)))
+
+    def _checked(self, run: Run, march: March) -> March:
+        """``march`` through :attr:`march_checks`."""
+        for check in self.march_checks:
+            march = check(self, run, march)
+        return march
 
     def fixed_march(self, run: Run) -> March:
         """The march on fixed steps of ``run``'s grid (:class:`~kneedae.solvers.fixed.FixedSteps`), without the
