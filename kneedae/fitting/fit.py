@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..api import DEFAULT_METHOD, make_solver
+from ..api import DEFAULT_METHOD, get_model, make_solver
 from ..errors import FitError, OptionError, SimulationError, TargetError
 from ..parameters import Parameters
 from ..progress import Progress
@@ -301,6 +301,12 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
         raise OptionError("optimizer ipopt fits one experiment; several experiments need the trust-region optimizer")
     first = case_parameters(params, overrides)
     cases = [first] + [case_parameters(e.params, overrides) if e.params is not None else first for e in experiments]
+    model = get_model(first)
+    keys = [free] if isinstance(free, str) else list(free) if free is not None else \
+        [f"ligaments.{m}.stiffness" for m in model.ligaments]  # one key may be given alone
+    if not keys:
+        raise FreeError("", "no parameter to fit")
+    frees = free_parameters(first, model, keys, bounds)  # before any run: a key the set lacks costs none
     all_experiments = [Experiment(targets, params)] + list(experiments)
     prepared = [prepare(e, p, i, method, t_range, noise_std, tolerances, column_names)
                 for i, (e, p) in enumerate(zip(all_experiments, cases))]
@@ -313,12 +319,6 @@ def _setup(targets, params, free, overrides, method: str, optimizer: str, bounds
             raise TargetOptionError("noise_std", f"{c}={level!r}",
                                     f"not a target column of {prepared[0].targets.source}{others}",
                                     noise_level(c, level))
-    model = prepared[0].model
-    keys = [free] if isinstance(free, str) else list(free) if free is not None else \
-        [f"ligaments.{m}.stiffness" for m in model.ligaments]  # one key may be given alone
-    if not keys:
-        raise FreeError("", "no parameter to fit")
-    frees = free_parameters(first, model, keys, bounds)
     warnings = check_shared(prepared, keys, len(frees))
     return Setup(solver.name, optimizer, prepared, frees, warnings, tolerances)
 

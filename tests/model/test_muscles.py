@@ -3,6 +3,7 @@ insertion to an origin on the femur, built into the same equations as the ligame
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -129,11 +130,15 @@ def test_the_figure_of_the_model_draws_each_muscle_on_its_line(tmp_path):
     assert np.array(paper.muscle_points(init.q, paper.parameter_vector(kd.preset("paper")))[0]).shape == (2, 0)
 
 
-def test_a_key_of_a_muscle_the_set_does_not_define_says_so(tmp_path, capsys):
-    """kneedae params lists muscles.<name>.*: a fit or a sweep of a muscle not in the set names what to define."""
-    from kneedae.cli import main
+def test_a_key_of_a_muscle_the_set_does_not_define_says_so(tmp_path, capsys, monkeypatch):
+    """kneedae params lists muscles.<name>.*: a fit or a sweep of a muscle not in the set names what to define,
+    before any run (a start run could compile, and print so, on a cold cache)."""
     from kneedae.sweep import parse_spec
 
+    def no_run(*args, **kwargs):
+        raise AssertionError("the fit ran its start before checking its free keys")
+
+    monkeypatch.setattr(importlib.import_module("kneedae.fitting.fit"), "prepare", no_run)  # the module, not fit()
     targets = "t,force_MC\n0.01,10\n0.02,20\n0.03,30\n0.04,40\n0.05,50\n"
     (tmp_path / "targets.csv").write_text(targets)
     assert main(["fit", str(tmp_path / "targets.csv"), "--free", "muscles.HAM.peak", "--out", str(tmp_path / "o")]) == 2
