@@ -559,9 +559,16 @@ def _os_text(err: OSError) -> str:
     return f"{plain(os.fspath(err.filename))}: {reason}" if err.filename is not None else reason
 
 
+def _on_a_terminal(stream: Any) -> bool:
+    """Whether ``stream`` is a terminal (where a person watches the run, not a log or a pipe)."""
+    isatty = getattr(stream, "isatty", None)
+    return bool(isatty and isatty())
+
+
 @contextmanager
 def _noting_compiles() -> Iterator[None]:
-    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once; the
+    """One line on stderr when the command first compiles C code (a first run's time is mostly that), once, where
+    stderr is a terminal, as the progress bars: in a log or a pipe, stderr keeps to a failure's one line. The
     library's own hook as it was once the command ends (a ``main`` called from Python leaves no note behind)."""
     from ..codegen import compile_enabled, default_libraries
 
@@ -577,7 +584,7 @@ def _noting_compiles() -> Iterator[None]:
     said: list[str] = []
 
     def note(line: str) -> None:
-        if not said:
+        if not said and _on_a_terminal(sys.stderr):
             said.append(line)
             print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
 

@@ -389,8 +389,10 @@ def test_simulate_warns_of_a_ligament_no_knee_has(tmp_path, capsys):
 
 
 def test_a_command_called_from_python_notes_its_compiles_and_leaves_no_note_behind(tmp_path, monkeypatch, capsys):
-    """The note that a command compiles is the command's: set while it runs, and the library's hook as it was once
-    it ends, so that kd.simulate after kneedae.cli.main in one process prints nothing of it."""
+    """The note that a command compiles is the command's: set while it runs (said once, on a terminal), and the
+    library's hook as it was once it ends, so that kd.simulate after kneedae.cli.main in one process prints nothing
+    of it; where stderr is no terminal (a log, a pipe) it keeps to a failure's one line."""
+    from kneedae.cli import common
     from kneedae.cli import simulate as command
     from kneedae.codegen import default_libraries
 
@@ -404,6 +406,9 @@ def test_a_command_called_from_python_notes_its_compiles_and_leaves_no_note_behi
         return real(*args, **kwargs)
 
     monkeypatch.setattr(command, "make_solver", make_solver)
+    assert main(["simulate", "--t-end", "0.002", "--no-plots", "--out", str(tmp_path / "o")]) == 0
+    assert capsys.readouterr().err == ""  # captured: no terminal
+    monkeypatch.setattr(common, "_on_a_terminal", lambda stream: True)
     assert main(["simulate", "--t-end", "0.002", "--no-plots", "--out", str(tmp_path / "o")]) == 0
     said = [line for line in capsys.readouterr().err.splitlines() if "compiling" in line]
     assert said == ["kneedae: compiling the model's test functions (a few seconds, in this run's printed time)"]

@@ -489,10 +489,34 @@ def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
     assert short.returncode == 0 and short.stderr == ""
     assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".tally"]
     environ["KNEEDAE_COMPILE_AFTER"] = "0"
-    first = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
-    assert first.returncode == 0, first.stderr
-    (line,) = first.stderr.splitlines()
+    # stderr a pipe (a log, a script): the run compiles and says nothing, stderr kept for a failure's one line
+    piped = subprocess.run(command, env={**environ, "KNEEDAE_CACHE_DIR": str(tmp_path / "piped")},
+                           capture_output=True, text=True, cwd=tmp_path)
+    assert piped.returncode == 0 and piped.stderr == "" and any((tmp_path / "piped").glob("*.so"))
+    code, said = _on_a_terminal(command, environ, tmp_path)  # stderr a terminal: one line says so
+    assert code == 0, said
+    (line,) = said.splitlines()
     assert line.startswith("kneedae: compiling the model's ") and "into C code, once" in line
     assert str(tmp_path / "cache") in line and "in this run's printed time" in line
-    later = subprocess.run(command, env=environ, capture_output=True, text=True, cwd=tmp_path)
-    assert later.returncode == 0 and later.stderr == ""  # loaded from the cache: nothing to say
+    code, said = _on_a_terminal(command, environ, tmp_path)
+    assert code == 0 and said == ""  # loaded from the cache: nothing to say
+
+
+def _on_a_terminal(command: list[str], environ: dict[str, str], cwd: Path) -> tuple[int, str]:
+    """The exit status and stderr of ``command`` run with its stderr on a pseudo-terminal."""
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run(command, env=environ, cwd=cwd, stdout=subprocess.DEVNULL, stderr=slave)
+    finally:
+        os.close(slave)
+    chunks = []
+    try:
+        while chunk := os.read(master, 4096):
+            chunks.append(chunk)
+    except OSError:  # EIO: the terminal's other end is closed and read to its end
+        pass
+    finally:
+        os.close(master)
+    return proc.returncode, b"".join(chunks).decode().replace("\r\n", "\n")
