@@ -217,9 +217,11 @@ def _check_sampling_options(args: argparse.Namespace) -> None:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     from ..fitting import Experiment, fit
+    from ..fitting.fit import fit_tolerances
     from ..fitting.targets import TargetOptionError
 
     _check_sampling_options(args)
+    fit_tolerances(args.method, args.optimizer, args.rtol, args.atol)  # the settings' one check, before any file
     params, _ = _load(args)
     experiments = [Experiment(t, _experiment_parameters(p, args, t)) for t, p in args.experiment]
     out = _out_dir(args.out)

@@ -196,7 +196,7 @@ def fit(
             on_fitted=on_fitted))
     started = time.perf_counter()
     _check_options(max_iter, max_time, optimizer, starts, workers, seed, t_range)
-    tolerances = _tolerances(method, optimizer, rtol, atol)
+    tolerances = fit_tolerances(method, optimizer, rtol, atol)
     setup = _setup(targets, params, free, overrides, method, optimizer, bounds, t_range, noise_std, experiments,
                    tolerances, column_names)
     if sample:  # posterior sampling: its options checked before the fit runs
@@ -263,7 +263,7 @@ def _check_options(max_iter: Any, max_time: Any, optimizer: Any, starts: Any, wo
             raise OptionError(f"t_range = {t_range!r}: expected two finite times, the first below the second")
 
 
-def _tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[float, float] | None:
+def fit_tolerances(method: str, optimizer: str, rtol: Any, atol: Any) -> tuple[float, float] | None:
     """``(rtol, atol)`` of a fit on error-controlled steps, checked by the solver's settings as simulate's are
     (None: fixed steps)."""
     if rtol is None and atol is None:

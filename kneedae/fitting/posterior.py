@@ -162,6 +162,9 @@ def bulk_tail_ess(chains: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ranked = _rank_normalised(halves)
     bulk, tail = np.empty(k), np.empty(k)
     for i in range(k):
+        if not np.all(np.isfinite(chains[:, :, i])):  # as arviz: a draw that is not a number, no estimate
+            bulk[i] = tail[i] = np.nan
+            continue
         bulk[i] = _ess(ranked[:, :, i])
         low, high = np.quantile(chains[:, :, i], [0.05, 0.95])
         tail[i] = min(_ess((halves[:, :, i] <= low).astype(float)), _ess((halves[:, :, i] <= high).astype(float)))

@@ -27,11 +27,18 @@ def but_compiling(err):
 
 
 def cli(argv, capsys):
-    """The command line in this process: its exit code, stdout and stderr."""
-    try:
-        code = main(argv)
-    except SystemExit as stop:
-        code = int(stop.code or 0)
+    """The command line in this process: its exit code, stdout and stderr; a warning that a process of its own
+    would have printed to its stderr (any but the deprecations Python hides) fails the test."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            code = main(argv)
+        except SystemExit as stop:
+            code = int(stop.code or 0)
+    shown = [w for w in caught if not issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning))]
+    assert not shown, [str(w.message) for w in shown]
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -395,6 +402,8 @@ def test_a_command_called_from_python_notes_its_compiles_and_leaves_no_note_behi
     from kneedae.cli import common
     from kneedae.cli import simulate as command
     from kneedae.codegen import default_libraries
+
+    monkeypatch.delenv("KNEEDAE_COMPILE", raising=False)  # compiling on, whatever the suite runs with
 
     libraries = default_libraries()
     before = libraries.on_compile

@@ -106,11 +106,11 @@ def test_bad_tolerances_are_one_line_as_simulate_says_them(tmp_path, capsys, arg
     targets.write_text("t,force_MC\n0.01,1\n0.02,2\n")
     said = {}
     for command in (["simulate", "--no-plots"], ["fit", str(targets), "--no-plots"]):
-        out = tmp_path / command[0]
+        out = tmp_path / command[0] / "deep"  # refused before any folder of it is made
         assert _exit_code([*command, "--out", str(out), *argv]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1 and "Traceback" not in err
-        assert not out.exists()
+        assert not out.parent.exists()
         said[command[0]] = err.replace(f"kneedae {command[0]} --help", "")
     # the same words, but for a step: fit has no --dt, and names the parameter (docs/command-line.md)
     assert said["fit"] == said["simulate"].replace("--dt", "--set simulation.dt")

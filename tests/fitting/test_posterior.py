@@ -69,6 +69,9 @@ def test_bulk_and_tail_ess_are_arviz_s_and_fall_for_a_correlated_or_stuck_chain(
     # AR(1) at 0.8: about (1 - rho) / (1 + rho) = 1/9 of the 8000 draws; a walker apart leaves almost none
     assert 8000 / 9 * 0.6 < bulk_tail_ess(ar)[0][0] < 8000 / 9 * 1.4 and bulk_tail_ess(stuck)[0][0] < 50
     assert np.isnan(bulk_tail_ess(iid[:3])[0]).all()
+    broken = iid.copy()
+    broken[7, 2, 0] = np.nan  # one draw not a number: neither estimate, as arviz gives none
+    assert np.isnan(bulk_tail_ess(broken)).all()
 
 
 def test_ensemble_tau_of_independent_draws_is_one_and_of_an_ar1_chain_its_theory():

@@ -503,20 +503,30 @@ def test_the_command_line_says_once_that_a_first_run_compiles(tmp_path):
 
 
 def _on_a_terminal(command: list[str], environ: dict[str, str], cwd: Path) -> tuple[int, str]:
-    """The exit status and stderr of ``command`` run with its stderr on a pseudo-terminal."""
-    import pty
+    """The exit status and stderr of ``command`` run with its stderr on a pseudo-terminal, read while it runs (a
+    terminal's buffer is a few kB: a child that wrote more would wait on it), within the hang guard."""
+    import select
 
+    pty = pytest.importorskip("pty")  # POSIX only
     master, slave = pty.openpty()
+    proc = subprocess.Popen(command, env=environ, cwd=cwd, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks, deadline = [], time.monotonic() + 120
     try:
-        proc = subprocess.run(command, env=environ, cwd=cwd, stdout=subprocess.DEVNULL, stderr=slave)
-    finally:
-        os.close(slave)
-    chunks = []
-    try:
-        while chunk := os.read(master, 4096):
-            chunks.append(chunk)
-    except OSError:  # EIO: the terminal's other end is closed and read to its end
-        pass
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.1)
+            if ready:
+                try:
+                    chunk = os.read(master, 4096)
+                except OSError:  # EIO: the child's end is closed and read to its end
+                    break
+                if not chunk:
+                    break
+                chunks.append(chunk)
+            elif proc.poll() is not None and not select.select([master], [], [], 0)[0]:
+                break
     finally:
         os.close(master)
-    return proc.returncode, b"".join(chunks).decode().replace("\r\n", "\n")
+        if proc.poll() is None:
+            proc.kill()
+    return proc.wait(timeout=10), b"".join(chunks).decode().replace("\r\n", "\n")
