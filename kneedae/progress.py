@@ -14,8 +14,13 @@ from __future__ import annotations
 import shutil
 import sys
 import time
-from typing import TextIO
+from typing import Any, TextIO
 
+
+def on_a_terminal(stream: Any) -> bool:
+    """Whether ``stream`` is a terminal, where a person watches the work (not a log, a pipe or a CI job)."""
+    isatty = getattr(stream, "isatty", None)
+    return bool(isatty and isatty())
 
 class Progress:
     """A progress meter for ``total`` items of ``unit`` (``case``, ``run``), labelled ``label``.
@@ -50,8 +55,7 @@ class Progress:
         self.done = self.start_done = done
         self.stream = stream if stream is not None else sys.stderr
         if interactive is None:
-            isatty = getattr(self.stream, "isatty", None)
-            interactive = bool(isatty and isatty())
+            interactive = on_a_terminal(self.stream)
         self.interactive, self.interval, self.width = interactive, interval, width
         self.start = self.last = time.perf_counter()
         self.closed = False

@@ -28,6 +28,7 @@ from ..errors import (
 )
 from ..interrupts import Terminated
 from ..outputs import Staging
+from ..progress import on_a_terminal
 from ..schema import (
     DEFAULT_ATOL,
 )
@@ -559,12 +560,6 @@ def _os_text(err: OSError) -> str:
     return f"{plain(os.fspath(err.filename))}: {reason}" if err.filename is not None else reason
 
 
-def _on_a_terminal(stream: Any) -> bool:
-    """Whether ``stream`` is a terminal (where a person watches the run, not a log or a pipe)."""
-    isatty = getattr(stream, "isatty", None)
-    return bool(isatty and isatty())
-
-
 @contextmanager
 def _noting_compiles() -> Iterator[None]:
     """One line on stderr when the command first compiles C code (a first run's time is mostly that), once, where
@@ -584,7 +579,7 @@ def _noting_compiles() -> Iterator[None]:
     said: list[str] = []
 
     def note(line: str) -> None:
-        if not said and _on_a_terminal(sys.stderr):
+        if not said and on_a_terminal(sys.stderr):
             said.append(line)
             print(f"kneedae: {line} (a few seconds, in this run's printed time)", file=sys.stderr, flush=True)
 

@@ -11,7 +11,7 @@ import sys
 import time
 from typing import TextIO
 
-from ..progress import Progress
+from ..progress import Progress, on_a_terminal
 
 #: Seconds before a run shows its progress (on a terminal only: never in a log or a pipe).
 SHOW_AFTER = 3.0
@@ -23,8 +23,7 @@ class RunWatch:
     def __init__(self, grid: object, n_steps: int, stream: TextIO | None = None):
         self.grid, self.n_steps = grid, n_steps
         self.stream = stream if stream is not None else sys.stderr
-        isatty = getattr(self.stream, "isatty", None)
-        self.terminal = bool(isatty and isatty())
+        self.terminal = on_a_terminal(self.stream)
         self.start = time.perf_counter()
         self.bar: Progress | None = None
 

@@ -417,7 +417,7 @@ def test_a_command_called_from_python_notes_its_compiles_and_leaves_no_note_behi
     monkeypatch.setattr(command, "make_solver", make_solver)
     assert main(["simulate", "--t-end", "0.002", "--no-plots", "--out", str(tmp_path / "o")]) == 0
     assert capsys.readouterr().err == ""  # captured: no terminal
-    monkeypatch.setattr(common, "_on_a_terminal", lambda stream: True)
+    monkeypatch.setattr(common, "on_a_terminal", lambda stream: True)
     assert main(["simulate", "--t-end", "0.002", "--no-plots", "--out", str(tmp_path / "o")]) == 0
     said = [line for line in capsys.readouterr().err.splitlines() if "compiling" in line]
     assert said == ["kneedae: compiling the model's test functions (a few seconds, in this run's printed time)"]
